@@ -1,0 +1,1 @@
+"""layers: the paper's template models as fixed-weight PyTorch modules (pure torch)."""

@@ -1,0 +1,1 @@
+"""training: learners, experiments and plots on top of torchnav."""

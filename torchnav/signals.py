@@ -1,0 +1,415 @@
+"""Analytic stereo disparity (eq. 1) and optic flow (eqs. 2–3) from a depth image.
+
+All functions are batched over ``B`` robots and masked: a pixel is used only where the
+validity mask is ``True`` **and** its depth is finite and positive; everywhere else the
+output is exactly ``0`` (never ``NaN`` or ``inf``, no division by an invalid depth).
+Outputs have the dtype and device of ``depth`` (float32 and float64 both work); velocity
+arguments are cast to it.
+
+Units (``PAPER.md`` §1–2): depth ``Z`` and image coordinates ``x, y`` in cm (the image plane
+is ``[-0.5, 0.5]^2`` cm), focal length in cm, linear velocities in cm/frame, angular
+velocities in rad/frame, flow in image-plane cm/frame, disparity in image-plane cm. Frames:
+camera ``X`` right, ``Y`` down, ``Z`` forward; a positive yaw rate ``omega`` (rotation about
+``+Y``, i.e. down) turns the camera right, so the scene moves left at the image centre.
+
+The validation helpers (:func:`check_shape`, :func:`as_tensor`, :func:`check_positive`)
+raise :class:`ShapeError` / :class:`SignalError`, both :class:`ValueError` subclasses whose
+message names the argument, what was expected and what was given.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "ShapeError",
+    "SignalError",
+    "as_tensor",
+    "check_positive",
+    "check_shape",
+    "curvilinear_flow",
+    "disparity",
+    "optic_flow",
+    "scaled_reciprocal_depth",
+]
+
+#: Stereo baseline of Table 1 in cm.
+DEFAULT_BASELINE = 10.0
+#: Rotation-centre offset ``a`` of eq. 3 (Table 1) in cm.
+DEFAULT_OFFSET = 10.0
+
+
+class SignalError(ValueError):
+    """An argument of a signal or kinematics function is invalid."""
+
+
+class ShapeError(SignalError):
+    """A tensor argument has the wrong shape (or number of dimensions)."""
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def as_tensor(
+    name: str,
+    value: object,
+    dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None,
+    *,
+    floating: bool = True,
+) -> Tensor:
+    """Convert ``value`` to a tensor, checking it is numeric (and floating if asked).
+
+    Args:
+        name: Argument name used in error messages.
+        value: A tensor, number or nested sequence.
+        dtype: Target dtype; ``None`` keeps a tensor's dtype (lists become float64 when
+            ``floating``).
+        device: Target device; ``None`` keeps a tensor's device.
+        floating: Require (or, for non-tensors, produce) a floating-point tensor.
+
+    Raises:
+        SignalError: if the value cannot be converted, or is not floating-point.
+    """
+    if isinstance(value, Tensor):
+        t = value
+    else:
+        try:
+            t = torch.as_tensor(value, dtype=torch.float64 if floating else None)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise SignalError(f"{name}: expected a tensor or numbers, got {value!r}") from exc
+    if floating and dtype is None and not t.is_floating_point():
+        raise SignalError(f"{name}: expected a floating-point tensor, got dtype {t.dtype}")
+    if dtype is not None or device is not None:
+        t = t.to(dtype=dtype if dtype is not None else t.dtype, device=device)
+    return t
+
+
+def check_shape(
+    name: str,
+    tensor: Tensor,
+    pattern: Sequence[int | str],
+    dims: dict[str, int] | None = None,
+) -> dict[str, int]:
+    """Check ``tensor.shape`` against a pattern of sizes and named dimensions.
+
+    A named dimension (a string such as ``"B"``) takes the size it first meets, in ``dims``
+    or in this tensor, and must match it everywhere else.
+
+    Args:
+        name: Argument name used in the error message.
+        tensor: The tensor to check.
+        pattern: Expected shape, e.g. ``("B", "H", "W")`` or ``("B", 3)``.
+        dims: Sizes already bound by earlier checks; updated in place and returned.
+
+    Returns:
+        The (updated) mapping of named dimensions to sizes.
+
+    Raises:
+        ShapeError: naming the argument, the expected pattern (with bound sizes) and the
+            actual shape.
+
+    Example:
+        >>> dims = check_shape("depth", torch.zeros(2, 4, 5), ("B", "H", "W"))
+        >>> dims
+        {'B': 2, 'H': 4, 'W': 5}
+        >>> check_shape("valid", torch.zeros(2, 4), ("B", "H", "W"), dims)
+        Traceback (most recent call last):
+        ...
+        torchnav.signals.ShapeError: valid: expected shape (B, H, W) = (2, 4, 5), got (2, 4)
+    """
+    dims = {} if dims is None else dims
+    shape = tuple(tensor.shape)
+    ok = len(shape) == len(pattern)
+    local = dict(dims)
+    if ok:
+        for size, want in zip(shape, pattern, strict=True):
+            if isinstance(want, str):
+                if local.setdefault(want, size) != size:
+                    ok = False
+            elif size != want:
+                ok = False
+    if not ok:
+        text = ", ".join(str(p) for p in pattern)
+        bound = [str(dims[p]) if isinstance(p, str) and p in dims else str(p) for p in pattern]
+        resolved = ", ".join(bound)
+        comma = "," if len(pattern) == 1 else ""
+        extra = f" = ({resolved}{comma})" if resolved != text else ""
+        raise ShapeError(f"{name}: expected shape ({text}{comma}){extra}, got {shape}")
+    dims.update(local)
+    return dims
+
+
+def check_positive(name: str, value: object) -> float:
+    """Return ``value`` as a float, checking it is a finite positive number.
+
+    Raises:
+        SignalError: otherwise.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SignalError(f"{name}: expected a finite positive number, got {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise SignalError(f"{name}: expected a finite positive number, got {value!r}")
+    return float(value)
+
+
+def _check_depth(depth: object, valid: object) -> tuple[Tensor, Tensor, dict[str, int]]:
+    depth_t = as_tensor("depth", depth)
+    dims = check_shape("depth", depth_t, ("B", "H", "W"))
+    if not isinstance(valid, Tensor):
+        raise SignalError(f"valid: expected a bool tensor, got {type(valid).__name__}")
+    if valid.dtype != torch.bool:
+        raise SignalError(f"valid: expected dtype torch.bool, got {valid.dtype}")
+    check_shape("valid", valid, ("B", "H", "W"), dims)
+    return depth_t, valid.to(depth_t.device), dims
+
+
+def _check_grid(name: str, value: object, like: Tensor, dims: dict[str, int]) -> Tensor:
+    t = as_tensor(name, value, dtype=like.dtype, device=like.device)
+    if t.dim() == 2:
+        check_shape(name, t, ("H", "W"), dims)
+    else:
+        check_shape(name, t, ("B", "H", "W"), dims)
+    return t
+
+
+def _safe_inverse(depth: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+    """``1/Z`` where usable, else 0, and the usable mask ``valid & finite & Z > 0``."""
+    usable = valid & torch.isfinite(depth) & (depth > 0)
+    inv = torch.where(usable, 1.0 / torch.where(usable, depth, torch.ones_like(depth)), 0.0)
+    return inv, usable
+
+
+# --------------------------------------------------------------------------- signals
+
+
+def disparity(
+    depth: Tensor, valid: Tensor, focal_length: float, baseline: float = DEFAULT_BASELINE
+) -> Tensor:
+    """Stereo disparity of two parallel cameras, **eq. 1**: ``d = f b / Z``.
+
+    Args:
+        depth: Depth ``Z`` of the reference camera in cm (``0`` or anything where invalid).
+        valid: Pixels with a signal.
+        focal_length: ``f`` in cm (0.181985 for Table 1).
+        baseline: ``b`` in cm (10).
+
+    Returns:
+        Disparity in image-plane cm, ``0`` where not valid (or depth not finite positive).
+
+    Shape:
+        - depth, valid: ``(B, H, W)``
+        - output: ``(B, H, W)``, dtype of ``depth``
+
+    Example:
+        >>> f = 0.181985
+        >>> d = disparity(torch.tensor([[[10.0, 0.0]]]), torch.tensor([[[True, False]]]), f)
+        >>> d.tolist()
+        [[[0.181985, 0.0]]]
+    """
+    depth_t, valid_t, _ = _check_depth(depth, valid)
+    f = check_positive("focal_length", focal_length)
+    b = check_positive("baseline", baseline)
+    inv, _ = _safe_inverse(depth_t, valid_t)
+    return (f * b) * inv
+
+
+def _velocity(name: str, value: object, like: Tensor, dims: dict[str, int]) -> Tensor:
+    t = as_tensor(name, value, dtype=like.dtype, device=like.device)
+    check_shape(name, t, ("B", 3), dims)
+    return t
+
+
+def optic_flow(
+    depth: Tensor,
+    valid: Tensor,
+    x: Tensor,
+    y: Tensor,
+    focal_length: float,
+    linear_velocity: Tensor,
+    angular_velocity: Tensor,
+    nodal_offset: Tensor | Sequence[float] | None = None,
+) -> Tensor:
+    """Instantaneous optic flow of a pinhole camera in a rigid scene, **eq. 2**.
+
+    The camera rotates with ``w = (wx, wy, wz)`` about a rotation centre that moves with
+    ``v = (vx, vy, vz)``; ``P0 = (X0, Y0, Z0)`` is the nodal point's position relative to
+    the rotation centre (the centre sits at ``-P0`` in camera coordinates), so the nodal
+    point moves with ``v - P0 x w``. All vectors are in camera coordinates (``X`` right,
+    ``Y`` down, ``Z`` forward)::
+
+        [xdot, ydot] = 1/Z * [[-f, 0, x], [0, -f, y]] @ (v - P0 x w)
+                     + 1/f * [[x*y, -(f^2 + x^2), f*y], [f^2 + y^2, -x*y, -f*x]] @ w
+
+    Args:
+        depth: Depth ``Z`` in cm.
+        valid: Pixels with a signal.
+        x: Image-plane x of the pixels in cm (``Camera.grid()[0]``).
+        y: Image-plane y of the pixels in cm, growing downward.
+        focal_length: ``f`` in cm.
+        linear_velocity: ``v`` of the rotation centre in cm/frame.
+        angular_velocity: ``w`` in rad/frame (``wy > 0`` turns right).
+        nodal_offset: ``P0`` in cm; ``None`` means ``0`` (rotation about the nodal point).
+
+    Returns:
+        Flow ``(xdot, ydot)`` in image-plane cm/frame; ``0`` (both components) where not
+        valid or where the depth is not finite and positive.
+
+    Shape:
+        - depth, valid: ``(B, H, W)``
+        - x, y: ``(H, W)`` or ``(B, H, W)``
+        - linear_velocity, angular_velocity: ``(B, 3)``
+        - nodal_offset: ``(3,)`` or ``(B, 3)``
+        - output: ``(B, 2, H, W)``, dtype of ``depth``
+
+    Example:
+        A pure right turn moves the image centre left at ``-omega f``:
+
+        >>> z, ok = torch.full((1, 1, 1), 50.0), torch.ones(1, 1, 1, dtype=torch.bool)
+        >>> zero = torch.zeros(1, 1)
+        >>> w = torch.tensor([[0.0, 0.5, 0.0]])
+        >>> optic_flow(z, ok, zero, zero, 0.2, torch.zeros(1, 3), w).flatten().tolist()
+        [-0.1, 0.0]
+    """
+    depth_t, valid_t, dims = _check_depth(depth, valid)
+    f = check_positive("focal_length", focal_length)
+    xt = _check_grid("x", x, depth_t, dims)
+    yt = _check_grid("y", y, depth_t, dims)
+    v = _velocity("linear_velocity", linear_velocity, depth_t, dims)
+    w = _velocity("angular_velocity", angular_velocity, depth_t, dims)
+    if nodal_offset is None:
+        p0 = torch.zeros_like(v)
+    else:
+        p0 = as_tensor("nodal_offset", nodal_offset, dtype=depth_t.dtype, device=depth_t.device)
+        if p0.dim() == 1:
+            check_shape("nodal_offset", p0, (3,))
+            p0 = p0.expand_as(v)
+        else:
+            check_shape("nodal_offset", p0, ("B", 3), dims)
+    inv, usable = _safe_inverse(depth_t, valid_t)
+    t = v - torch.linalg.cross(p0, w, dim=-1)  # velocity of the nodal point, [B,3]
+    tx, ty, tz = (c[:, None, None] for c in t.unbind(-1))
+    wx, wy, wz = (c[:, None, None] for c in w.unbind(-1))
+    xdot = inv * (-f * tx + xt * tz) + (xt * yt * wx - (f * f + xt * xt) * wy + f * yt * wz) / f
+    ydot = inv * (-f * ty + yt * tz) + ((f * f + yt * yt) * wx - xt * yt * wy - f * xt * wz) / f
+    flow = torch.stack([xdot, ydot], dim=1)
+    return torch.where(usable[:, None], flow, torch.zeros_like(flow))
+
+
+def _speeds(
+    forward_speed: object, yaw_rate: object, like: Tensor, dims: dict[str, int]
+) -> tuple[Tensor, Tensor]:
+    vz = as_tensor("forward_speed", forward_speed, dtype=like.dtype, device=like.device)
+    check_shape("forward_speed", vz, ("B",), dims)
+    om = as_tensor("yaw_rate", yaw_rate, dtype=like.dtype, device=like.device)
+    check_shape("yaw_rate", om, ("B",), dims)
+    return vz, om
+
+
+def _check_offset(offset: object) -> float:
+    if isinstance(offset, bool) or not isinstance(offset, int | float):
+        raise SignalError(f"offset: expected a finite number of cm, got {offset!r}")
+    if not math.isfinite(offset):
+        raise SignalError(f"offset: expected a finite number of cm, got {offset!r}")
+    return float(offset)
+
+
+def scaled_reciprocal_depth(
+    depth: Tensor,
+    valid: Tensor,
+    forward_speed: Tensor,
+    yaw_rate: Tensor,
+    offset: float = DEFAULT_OFFSET,
+) -> Tensor:
+    """The scaled reciprocal depth of **eq. 3**, ``V = (vz - a omega) / Z``.
+
+    Args:
+        depth: Depth ``Z`` in cm.
+        valid: Pixels with a signal.
+        forward_speed: ``vz`` in cm/frame.
+        yaw_rate: ``omega`` in rad/frame (positive turns right).
+        offset: ``a`` in cm (10): the nodal point sits ``a`` to the right of the rotation
+            centre, ``P0 = (a, 0, 0)``.
+
+    Returns:
+        ``V`` in 1/frame; ``0`` where not valid or where the depth is not finite positive.
+
+    Shape:
+        - depth, valid: ``(B, H, W)``
+        - forward_speed, yaw_rate: ``(B,)``
+        - output: ``(B, H, W)``
+    """
+    depth_t, valid_t, dims = _check_depth(depth, valid)
+    vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
+    a = _check_offset(offset)
+    inv, _ = _safe_inverse(depth_t, valid_t)
+    return (vz - a * om)[:, None, None] * inv
+
+
+def curvilinear_flow(
+    depth: Tensor,
+    valid: Tensor,
+    x: Tensor,
+    y: Tensor,
+    focal_length: float,
+    forward_speed: Tensor,
+    yaw_rate: Tensor,
+    offset: float = DEFAULT_OFFSET,
+) -> Tensor:
+    """Optic flow of curvilinear motion, **eq. 3**.
+
+    With ``V = (vz - a omega) / Z`` (:func:`scaled_reciprocal_depth`)::
+
+        xdot = V * x - omega * (f^2 + x^2) / f
+        ydot = V * y - omega * x * y / f
+
+    This is exactly :func:`optic_flow` with ``v = (0, 0, vz)``, ``w = (0, omega, 0)`` and
+    ``P0 = (a, 0, 0)``: the rotation centre is ``a`` cm to the camera's left, so the nodal
+    point moves forward with ``vz - a omega``. It is also the exact flow of the physically
+    mounted camera of :func:`torchnav.kinematics.step_poses` with ``arm = a``.
+
+    Args:
+        depth: Depth ``Z`` in cm.
+        valid: Pixels with a signal.
+        x: Image-plane x of the pixels in cm.
+        y: Image-plane y of the pixels in cm (downward).
+        focal_length: ``f`` in cm.
+        forward_speed: ``vz`` in cm/frame.
+        yaw_rate: ``omega`` in rad/frame (positive turns right).
+        offset: ``a`` in cm (Table 1: 10).
+
+    Returns:
+        Flow ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not valid.
+
+    Shape:
+        - depth, valid: ``(B, H, W)``
+        - x, y: ``(H, W)`` or ``(B, H, W)``
+        - forward_speed, yaw_rate: ``(B,)``
+        - output: ``(B, 2, H, W)``, dtype of ``depth``
+
+    Example:
+        Forward motion at 2 cm/frame toward a pixel at ``x = 0.1`` and depth 20 cm:
+
+        >>> z, ok = torch.full((1, 1, 1), 20.0), torch.ones(1, 1, 1, dtype=torch.bool)
+        >>> px, py = torch.full((1, 1), 0.1), torch.zeros(1, 1)
+        >>> flow = curvilinear_flow(z, ok, px, py, 0.2, torch.tensor([2.0]), torch.zeros(1))
+        >>> [round(v, 6) for v in flow.flatten().tolist()]
+        [0.01, 0.0]
+    """
+    depth_t, valid_t, dims = _check_depth(depth, valid)
+    f = check_positive("focal_length", focal_length)
+    xt = _check_grid("x", x, depth_t, dims)
+    yt = _check_grid("y", y, depth_t, dims)
+    vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
+    a = _check_offset(offset)
+    inv, usable = _safe_inverse(depth_t, valid_t)
+    big_v = (vz - a * om)[:, None, None] * inv
+    omega = om[:, None, None]
+    xdot = big_v * xt - omega * (f * f + xt * xt) / f
+    ydot = big_v * yt - omega * xt * yt / f
+    flow = torch.stack([xdot, ydot], dim=1)
+    return torch.where(usable[:, None], flow, torch.zeros_like(flow))

@@ -1,0 +1,418 @@
+"""Batched ray casting: Möller–Trumbore ray–triangle tests, depth images, ground-truth ranges.
+
+The simulator of ``PAPER.md`` §2 renders a depth image by casting one ray per pixel from the
+camera's nodal point against every triangle of the scene (non-recursive ray casting with
+the barycentric Möller–Trumbore test) and keeps the nearest hit within the range of
+visibility. Ground-truth distances (``PAPER.md`` §1) are horizontal ray casts at camera
+height against the same triangles, with the same intersector.
+
+Everything is vectorized over rays x triangles and chunked over rays, so that the extra
+memory stays bounded whatever the batch size or the resolution. All functions run on the
+device and in the floating dtype of their tensor inputs (``float64`` by default, ``float32``
+allowed).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from torchnav.camera import Camera
+from torchnav.scene import Scene
+
+__all__ = [
+    "DEFAULT_PAIRS_PER_CHUNK",
+    "RenderError",
+    "default_chunk_size",
+    "ground_truth_distances",
+    "ray_triangle_intersect",
+    "render_depth",
+]
+
+#: Ray–triangle pairs evaluated at once by default (``chunk_size = this // T`` rays).
+#: At about 80 bytes per pair in float64 that is a 20 MiB working set, small enough to
+#: stay in the allocator's cache (larger chunks measured slower on CPU).
+DEFAULT_PAIRS_PER_CHUNK = 2**18
+
+#: Barycentric slack by dtype: edges count as inside up to this fraction of the triangle.
+_EDGE_TOL = {torch.float64: 1e-9, torch.float32: 1e-5}
+#: A ray whose direction makes ``|cos(angle to the normal)| <= this`` is parallel: no hit.
+_PARALLEL_TOL = {torch.float64: 1e-12, torch.float32: 1e-6}
+
+
+class RenderError(ValueError):
+    """An argument of a rendering function has the wrong type, shape or value."""
+
+
+def default_chunk_size(num_triangles: int) -> int:
+    """Rays per chunk used when ``chunk_size`` is ``None``: ``DEFAULT_PAIRS_PER_CHUNK // T``."""
+    return max(1, DEFAULT_PAIRS_PER_CHUNK // max(1, num_triangles))
+
+
+def ray_triangle_intersect(
+    origins: Tensor,
+    directions: Tensor,
+    triangles: Tensor,
+    t_max: float = math.inf,
+    chunk_size: int | None = None,
+) -> Tensor:
+    """Nearest ray–triangle hit parameter by the Möller–Trumbore barycentric test.
+
+    For the ray ``o + t d`` and the triangle ``(v0, v1, v2)`` with edges ``e1 = v1 - v0``,
+    ``e2 = v2 - v0`` and ``s = o - v0``, Möller–Trumbore computes ``p = d x e2``,
+    ``q = s x e1``, ``det = e1 . p``, ``u = s . p / det``, ``v = d . q / det`` and
+    ``t = e2 . q / det``, and reports a hit where ``u >= 0``, ``v >= 0``, ``u + v <= 1`` and
+    ``t > 0``. Here the same four numbers are evaluated through scalar-triple-product
+    identities, with ``n = e1 x e2`` and the ray moment ``m = o x d``::
+
+        det = -d . n
+        s . p = m . e2 - d . (e2 x v0)
+        d . q = -m . e1 + d . (e1 x v0)
+        e2 . q = o . n - v0 . n
+
+    Each is bilinear in a per-ray feature ``(d, m, o, 1)`` and a per-triangle column, so a
+    whole chunk of ray–triangle pairs is one matrix product against a table built once per
+    call (edge vectors, normals and the ``e x v0`` moments precomputed per triangle). The
+    coordinates are first shifted to the centre of the triangles' bounding box, which keeps
+    the cancellation in ``m . e2 - d . (e2 x v0)`` at the size of the scene, not of its
+    offset from the origin.
+
+    Edges and degenerate cases:
+        * Edges and vertices are inside (closed triangles) with a barycentric slack of
+          1e-9 (float64) or 1e-5 (float32), so a ray through an edge shared by two triangles
+          never slips through a rounding crack; the nearest of the equal hits is kept.
+        * A ray parallel to a triangle's plane (``|cos|`` of its angle to the normal at most
+          1e-12 in float64, 1e-6 in float32), coplanar rays included, does not hit it.
+        * Hits at ``t <= 0`` (behind or at the origin) and at ``t > t_max`` are ignored.
+        * Zero-area triangles are never hit. ``t`` is in units of ``|d|``: with unit
+          directions it is the Euclidean distance along the ray.
+
+    Memory: the working set beyond the inputs and the ``(R,)`` output is at most about
+    ``10 * chunk_size * T * itemsize`` bytes (80 bytes per ray–triangle pair in float64),
+    whatever ``R``; the default ``chunk_size`` keeps it near ``DEFAULT_PAIRS_PER_CHUNK``
+    pairs (20 MiB).
+
+    Args:
+        origins: Ray origins.
+        directions: Ray directions (need not be unit length; non-zero).
+        triangles: Triangle vertices ``(v0, v1, v2)``.
+        t_max: Hits farther than this ray parameter are ignored (``inf``: none ignored).
+        chunk_size: Rays per chunk; ``None`` picks ``default_chunk_size(T)``.
+
+    Returns:
+        The smallest hit parameter ``t`` per ray, ``+inf`` where no triangle is hit in
+        ``(0, t_max]``. In the dtype and on the device of ``origins`` (float64 if it is
+        not floating); ``directions`` and ``triangles`` are converted to it.
+
+    Shape:
+        - origins: ``(R, 3)``
+        - directions: ``(R, 3)``
+        - triangles: ``(T, 3, 3)``
+        - output: ``(R,)``
+
+    Raises:
+        RenderError: on wrong shapes, non-finite values, zero directions, a non-positive
+            ``t_max`` or a bad ``chunk_size``.
+
+    Example:
+        >>> tri = torch.tensor([[[0.0, 0.0, 5.0], [1.0, 0.0, 5.0], [0.0, 1.0, 5.0]]])
+        >>> o = torch.zeros(2, 3, dtype=torch.float64)
+        >>> d = torch.tensor([[0.1, 0.1, 1.0], [-0.1, 0.0, 1.0]], dtype=torch.float64)
+        >>> ray_triangle_intersect(o, d, tri)
+        tensor([5., inf], dtype=torch.float64)
+    """
+    o = _as_float_tensor("origins", origins, None, None)
+    d = _as_float_tensor("directions", directions, o.dtype, o.device)
+    tri = _as_float_tensor("triangles", triangles, o.dtype, o.device)
+    if o.dim() != 2 or o.shape[1] != 3:
+        raise RenderError(f"origins: expected shape (R, 3), got {tuple(o.shape)}")
+    if d.shape != o.shape:
+        raise RenderError(
+            f"directions: expected shape {tuple(o.shape)} like origins, got {tuple(d.shape)}"
+        )
+    if tri.dim() != 3 or tri.shape[1:] != (3, 3):
+        raise RenderError(f"triangles: expected shape (T, 3, 3), got {tuple(tri.shape)}")
+    for name, value in (("origins", o), ("directions", d), ("triangles", tri)):
+        if not bool(torch.isfinite(value).all()):
+            raise RenderError(f"{name}: expected finite values, got NaN or inf")
+    if isinstance(t_max, bool) or not isinstance(t_max, int | float) or not t_max > 0:
+        raise RenderError(f"t_max: expected a positive number or inf, got {t_max!r}")
+    chunk = _check_chunk_size(chunk_size, tri.shape[0])
+    dnorm = torch.linalg.vector_norm(d, dim=1)
+    if bool((dnorm == 0).any()):
+        bad = int(torch.nonzero(dnorm == 0)[0, 0])
+        raise RenderError(f"directions[{bad}]: expected a non-zero vector, got (0, 0, 0)")
+    # Cast unit rays (so the parallel test is an angle), then rescale t to units of |d|.
+    t = _intersect(o, d / dnorm[:, None], tri, math.inf, chunk) / dnorm
+    return t.masked_fill_(t > t_max, math.inf)
+
+
+def _triangle_table(tri: Tensor, edge_tol: float) -> Tensor:
+    """The ``(10, 5 T)`` matrix mapping ray features ``(d, m, o, 1)`` to ``det, U, V, W, Tn``.
+
+    ``U = s . p`` and ``V = d . q`` are Möller–Trumbore's barycentric numerators of ``v1``
+    and ``v2``, ``W = det - U - V`` that of ``v0``, ``Tn = e2 . q``; the edge slack is
+    folded in (``U + edge_tol * det`` etc., i.e. ``u + edge_tol``). Columns are scaled by
+    ``1 / |n|``, which leaves ``u, v, t`` unchanged and makes ``det`` minus the cosine of
+    the angle between a unit ray and the normal. Zero-area triangles are dropped.
+    """
+    v0, v1, v2 = tri.unbind(1)
+    e1 = v1 - v0
+    e2 = v2 - v0
+    n = torch.linalg.cross(e1, e2)
+    nn = torch.linalg.vector_norm(n, dim=1)
+    scale_ref = torch.linalg.vector_norm(e1, dim=1) * torch.linalg.vector_norm(e2, dim=1)
+    keep = nn > 64 * torch.finfo(tri.dtype).eps * scale_ref
+    v0, e1, e2, n, nn = v0[keep], e1[keep], e2[keep], n[keep], nn[keep]
+    c1 = torch.linalg.cross(e1, v0)
+    c2 = torch.linalg.cross(e2, v0)
+    table = tri.new_zeros(10, 5, v0.shape[0])
+    table[0:3, 0] = -n.T  # det = e1 . (d x e2) = -d . n
+    table[0:3, 1] = -c2.T  # U = s . p = m . e2 - d . (e2 x v0)
+    table[3:6, 1] = e2.T
+    table[0:3, 2] = c1.T  # V = d . q = -m . e1 + d . (e1 x v0)
+    table[3:6, 2] = -e1.T
+    table[:, 3] = table[:, 0] - table[:, 1] - table[:, 2]  # W = det - U - V
+    table[:, 1:4] += edge_tol * table[:, 0:1]
+    table[6:9, 4] = n.T  # Tn = e2 . q = o . n - v0 . n
+    table[9, 4] = -(v0 * n).sum(1)
+    table /= nn
+    return table.reshape(10, -1)
+
+
+def _intersect(o: Tensor, d: Tensor, tri: Tensor, t_max: float, chunk: int) -> Tensor:
+    """Core of :func:`ray_triangle_intersect` on validated inputs with unit ``d``."""
+    r = o.shape[0]
+    out = o.new_full((r,), math.inf)
+    if r == 0 or tri.shape[0] == 0:
+        return out
+    centre = 0.5 * (tri.amax(dim=(0, 1)) + tri.amin(dim=(0, 1)))
+    table = _triangle_table(tri - centre, _EDGE_TOL[o.dtype])
+    t = table.shape[1] // 5
+    if t == 0:
+        return out
+    par_tol = _PARALLEL_TOL[o.dtype]
+    for start in range(0, r, chunk):
+        stop = min(start + chunk, r)
+        oc = o[start:stop] - centre
+        dc = d[start:stop]
+        feats = torch.cat([dc, torch.linalg.cross(oc, dc), oc, oc.new_ones(stop - start, 1)], dim=1)
+        res = (feats @ table).view(stop - start, 5, t)
+        det = res[:, 0]
+        q = res[:, 1:5].mul_(det.reciprocal()[:, None])  # u + tol, v + tol, w + tol, t
+        lowest = torch.minimum(torch.minimum(q[:, 0], q[:, 1]), torch.minimum(q[:, 2], q[:, 3]))
+        hit = lowest > 0
+        hit &= det.abs_() > par_tol
+        out[start:stop] = torch.where(hit, q[:, 3], math.inf).amin(dim=1)
+    if math.isfinite(t_max):
+        out.masked_fill_(out > t_max, math.inf)
+    return out
+
+
+def render_depth(
+    scene: Scene,
+    poses: Tensor,
+    camera: Camera | None = None,
+    chunk_size: int | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Depth images for a batch of poses by casting one ray per pixel (``PAPER.md`` §2).
+
+    Each pixel's ray leaves the nodal point, at ``(x, camera.mount_height, z)`` in world
+    coordinates (the floor is ``y = 0``), through the pixel centre ``(x_j, y_i, f)`` of
+    :meth:`Camera.ray_directions`, rotated into the world by the pose (camera ``X`` right,
+    ``Y`` down, ``Z`` forward along the heading). The depth is the camera-frame ``Z`` of the
+    first hit (not the ray length): a point at depth ``Z`` along pixel ``(x, y)`` is
+    ``Z / f * (x, y, f)``. The range of visibility is measured as the Euclidean distance
+    along the ray: a first hit farther than ``camera.max_range`` from the nodal point, or
+    no hit at all ("sky" above walls), gives depth 0 and ``valid = False``.
+
+    Args:
+        scene: The scene whose triangles are cast against.
+        poses: Rows ``(x, z, heading)``, cm and radians, heading from ``+z`` toward ``+x``.
+        camera: The pinhole camera (default: Table 1's :class:`Camera`).
+        chunk_size: Rays cast at once (see :func:`ray_triangle_intersect`); ``None`` picks
+            ``default_chunk_size(T)``. The results do not depend on it.
+
+    Returns:
+        ``(depth, valid)``: depth in cm, in the dtype and on the device of ``poses`` (float64
+        if ``poses`` is not a floating tensor), 0 where invalid; ``valid`` is ``bool``. Never
+        NaN.
+
+    Shape:
+        - poses: ``(B, 3)``
+        - depth, valid: ``(B, H, W)`` with ``(H, W) = camera.shape``
+
+    Raises:
+        RenderError: if ``scene`` is not a :class:`Scene`, ``camera`` not a :class:`Camera`,
+            ``poses`` is not ``(B, 3)`` or not finite, or ``chunk_size`` is not a positive
+            integer.
+
+    Example:
+        >>> from torchnav.scene import get_scene
+        >>> depth, valid = render_depth(
+        ...     get_scene("fig3"), torch.tensor([[0.0, 0.0, 0.0]]), Camera(width=5, height=5)
+        ... )
+        >>> tuple(depth.shape), float(depth[0, 2, 2]), bool(valid.all())
+        ((1, 5, 5), 15.0, True)
+    """
+    scene, camera = _check_scene_camera(scene, camera)
+    p = _check_poses(poses)
+    tri = scene.triangles.to(dtype=p.dtype, device=p.device)
+    chunk = _check_chunk_size(chunk_size, tri.shape[0])
+    b = p.shape[0]
+    h, w = camera.shape
+    cam_dirs = camera.ray_directions(p.dtype, p.device).reshape(h * w, 3)
+    cam_dirs = cam_dirs / torch.linalg.vector_norm(cam_dirs, dim=1, keepdim=True)
+    big_x, big_y, big_z = cam_dirs.unbind(1)
+    depth = p.new_zeros(b, h * w)
+    valid = torch.zeros(b, h * w, dtype=torch.bool, device=p.device)
+    # A block of whole frames per call keeps the ray tensors themselves bounded too.
+    frames = max(1, chunk // (h * w))
+    for start in range(0, b, frames):
+        blk = p[start : start + frames]
+        sin_h = torch.sin(blk[:, 2:3])
+        cos_h = torch.cos(blk[:, 2:3])
+        # World direction = X * right + Y * (0, -1, 0) + Z * forward, right = (cos, 0, -sin).
+        dirs = torch.stack(
+            [
+                big_x * cos_h + big_z * sin_h,
+                (-big_y).expand(blk.shape[0], -1),
+                big_z * cos_h - big_x * sin_h,
+            ],
+            dim=-1,
+        ).reshape(-1, 3)
+        eye = torch.stack(
+            [blk[:, 0], torch.full_like(blk[:, 0], camera.mount_height), blk[:, 1]], dim=-1
+        )
+        origins = eye[:, None, :].expand(-1, h * w, -1).reshape(-1, 3)
+        t = _intersect(origins, dirs, tri, camera.max_range, chunk).view(-1, h * w)
+        hit = torch.isfinite(t)
+        valid[start : start + frames] = hit
+        depth[start : start + frames] = torch.where(hit, t * big_z, 0.0)
+    return depth.view(b, h, w), valid.view(b, h, w)
+
+
+def ground_truth_distances(
+    scene: Scene,
+    poses: Tensor,
+    camera: Camera | None = None,
+    directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
+) -> Tensor:
+    """Ranges to the first wall along the visual directions (``PAPER.md`` §1–2).
+
+    For each pose and each visual direction ``beta`` (degrees, positive to the camera's
+    right, so the world heading of the ray is ``heading + beta``), a horizontal ray leaves
+    the nodal point at camera height ``camera.mount_height`` and is cast against the
+    scene's triangles with :func:`ray_triangle_intersect`. The result is the Euclidean
+    range in the floor plane to the first hit (not the depth ``Z``; at image column
+    ``x = f tan(beta)`` a wall at depth ``Z`` is at range ``Z / cos(beta)``). The floor is
+    parallel to these rays and never hit; a wall lower than the camera is not seen. No hit
+    within ``camera.max_range`` gives ``camera.max_range`` (the range of visibility, "far").
+
+    Args:
+        scene: The scene.
+        poses: Rows ``(x, z, heading)``, cm and radians.
+        camera: Supplies ``mount_height`` and ``max_range`` (default: Table 1's).
+        directions_deg: Visual directions ``beta`` in degrees, in output order (default the
+            paper's ``(+60, 0, -60)``, i.e. ``d1, d2, d3``).
+
+    Returns:
+        Ranges in cm, in the dtype and on the device of ``poses`` (float64 if it is not a
+        floating tensor), finite, in ``(0, max_range]``.
+
+    Shape:
+        - poses: ``(B, 3)``
+        - output: ``(B, K)``, ``K = len(directions_deg)`` (3 by default)
+
+    Raises:
+        RenderError: on a bad scene, camera, poses or directions.
+
+    Example:
+        >>> import math
+        >>> from torchnav.scene import get_scene
+        >>> pose = torch.tensor([[10.0, 5.0, math.radians(30.0)]], dtype=torch.float64)
+        >>> ground_truth_distances(get_scene("fig3"), pose)
+        tensor([[20.0000, 11.5470, 11.5470]], dtype=torch.float64)
+    """
+    scene, camera = _check_scene_camera(scene, camera)
+    p = _check_poses(poses)
+    betas = _check_directions(directions_deg)
+    tri = scene.triangles.to(dtype=p.dtype, device=p.device)
+    b, k = p.shape[0], len(betas)
+    beta = torch.tensor([math.radians(x) for x in betas], dtype=p.dtype, device=p.device)
+    angle = p[:, 2:3] + beta  # (B, K) world heading of each ray
+    dirs = torch.stack(
+        [torch.sin(angle), torch.zeros_like(angle), torch.cos(angle)], dim=-1
+    ).reshape(-1, 3)
+    eye = torch.stack([p[:, 0], torch.full_like(p[:, 0], camera.mount_height), p[:, 1]], dim=-1)
+    origins = eye[:, None, :].expand(-1, k, -1).reshape(-1, 3)
+    chunk = default_chunk_size(tri.shape[0])
+    t = _intersect(origins, dirs, tri, camera.max_range, chunk).view(b, k)
+    return torch.where(torch.isfinite(t), t, camera.max_range)
+
+
+def _as_float_tensor(
+    name: str, value: object, dtype: torch.dtype | None, device: torch.device | None
+) -> Tensor:
+    """``value`` as a float32/float64 tensor (float64 unless it already is float32/64)."""
+    try:
+        t = value if isinstance(value, Tensor) else torch.as_tensor(value)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise RenderError(
+            f"{name}: expected a tensor of numbers, got {type(value).__name__}"
+        ) from exc
+    if t.dtype == torch.bool or t.is_complex():
+        raise RenderError(f"{name}: expected real numbers, got dtype {t.dtype}")
+    if dtype is None:
+        dtype = t.dtype if t.dtype in (torch.float32, torch.float64) else torch.float64
+    return t.to(dtype=dtype, device=device if device is not None else t.device)
+
+
+def _check_poses(poses: object) -> Tensor:
+    p = _as_float_tensor("poses", poses, None, None)
+    if p.dim() != 2 or p.shape[1] != 3:
+        raise RenderError(
+            f"poses: expected shape (B, 3) rows (x, z, heading), got {tuple(p.shape)}"
+        )
+    if not bool(torch.isfinite(p).all()):
+        bad = int(torch.nonzero(~torch.isfinite(p).all(dim=1))[0, 0])
+        raise RenderError(f"poses[{bad}]: expected finite (x, z, heading), got {p[bad].tolist()}")
+    return p
+
+
+def _check_scene_camera(scene: object, camera: object) -> tuple[Scene, Camera]:
+    if not isinstance(scene, Scene):
+        raise RenderError(f"scene: expected a torchnav Scene, got {type(scene).__name__}")
+    if camera is None:
+        camera = Camera()
+    if not isinstance(camera, Camera):
+        raise RenderError(f"camera: expected a torchnav Camera, got {type(camera).__name__}")
+    return scene, camera
+
+
+def _check_chunk_size(chunk_size: object, num_triangles: int) -> int:
+    if chunk_size is None:
+        return default_chunk_size(num_triangles)
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise RenderError(f"chunk_size: expected a positive integer or None, got {chunk_size!r}")
+    return chunk_size
+
+
+def _check_directions(directions_deg: object) -> list[float]:
+    if isinstance(directions_deg, str | bytes):
+        raise RenderError(f"directions_deg: expected angles in degrees, got {directions_deg!r}")
+    try:
+        values = [float(v) for v in directions_deg]  # type: ignore[attr-defined]
+    except (TypeError, ValueError) as exc:
+        raise RenderError(
+            f"directions_deg: expected a sequence of angles in degrees, got {directions_deg!r}"
+        ) from exc
+    if not all(math.isfinite(v) for v in values):
+        raise RenderError(f"directions_deg: expected finite angles in degrees, got {values}")
+    out = values
+    if not out:
+        raise RenderError("directions_deg: expected at least one direction, got none")
+    return out

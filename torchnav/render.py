@@ -359,7 +359,10 @@ def _as_float_tensor(
 ) -> Tensor:
     """``value`` as a float32/float64 tensor (float64 unless it already is float32/64)."""
     try:
-        t = value if isinstance(value, Tensor) else torch.as_tensor(value)
+        if isinstance(value, Tensor):
+            t = value
+        else:
+            t = torch.as_tensor(value, dtype=dtype or torch.float64)
     except (TypeError, ValueError, RuntimeError) as exc:
         raise RenderError(
             f"{name}: expected a tensor of numbers, got {type(value).__name__}"

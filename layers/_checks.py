@@ -1,0 +1,221 @@
+"""Argument checks shared by the layers: one place that words every shape and dtype error.
+
+Every check names the offending argument, the expected shape (with the sizes bound so far)
+and the actual one, e.g. ``disparity: expected shape (B, H, W) = (B, 50, 50), got (2, 40, 50)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "DTypeError",
+    "ShapeError",
+    "as_scalar",
+    "check_bool_mask",
+    "check_floating",
+    "check_grid",
+    "check_positive",
+    "check_shape",
+]
+
+
+class ShapeError(ValueError):
+    """A tensor argument has the wrong number of dimensions or the wrong sizes."""
+
+
+class DTypeError(TypeError):
+    """A tensor argument has the wrong dtype (e.g. an integer map, or a float mask)."""
+
+
+_FLOATING = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+
+
+def _fmt(spec: Sequence[int | str]) -> str:
+    if len(spec) == 1:
+        return f"({spec[0]},)"
+    return "(" + ", ".join(str(s) for s in spec) + ")"
+
+
+def check_shape(
+    name: str, value: object, spec: Sequence[int | str], dims: dict[str, int] | None = None
+) -> Tensor:
+    """Check that ``value`` is a tensor of shape ``spec``.
+
+    Args:
+        name: Argument name used in the error message.
+        value: The object to check.
+        spec: Expected shape; an ``int`` is a fixed size, a ``str`` a named size that is bound
+            on first use in ``dims`` and must agree afterwards (``"B"``, ``"H"``, ``"W"`` ...).
+        dims: Named sizes bound so far; updated in place. ``None`` binds nothing across calls.
+
+    Returns:
+        ``value``, typed as a tensor.
+
+    Raises:
+        TypeError: ``value`` is not a tensor.
+        ShapeError: wrong number of dimensions or a size that disagrees.
+
+    Example:
+        >>> dims = {}
+        >>> _ = check_shape("flow", torch.zeros(4, 2, 5, 6), ("B", 2, "H", "W"), dims)
+        >>> dims
+        {'B': 4, 'H': 5, 'W': 6}
+        >>> check_shape("valid", torch.zeros(4, 5, 7), ("B", "H", "W"), dims)
+        Traceback (most recent call last):
+        ...
+        layers._checks.ShapeError: valid: expected shape (B, H, W) = (4, 5, 6), got (4, 5, 7)
+    """
+    if not isinstance(value, Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor of shape {_fmt(spec)}, got {type(value)}")
+    if dims is None:
+        dims = {}
+    shape = tuple(value.shape)
+    bound = [dims.get(s, s) if isinstance(s, str) else s for s in spec]
+    ok = len(shape) == len(spec)
+    if ok:
+        new: dict[str, int] = {}
+        for s, n in zip(spec, shape, strict=True):
+            if isinstance(s, str):
+                want = dims.get(s, new.get(s))
+                if want is None:
+                    new[s] = n
+                elif want != n:
+                    ok = False
+            elif s != n:
+                ok = False
+        if ok:
+            dims.update(new)
+            return value
+    expected = _fmt(spec)
+    if bound != list(spec):
+        expected += " = " + _fmt(bound)
+    raise ShapeError(f"{name}: expected shape {expected}, got {_fmt(shape)}")
+
+
+def check_floating(name: str, value: Tensor) -> Tensor:
+    """Raise :class:`DTypeError` unless ``value`` has a floating dtype.
+
+    Example:
+        >>> check_floating("disparity", torch.zeros(2, dtype=torch.int64))
+        Traceback (most recent call last):
+        ...
+        layers._checks.DTypeError: disparity: expected a floating dtype ... got torch.int64
+    """
+    if value.dtype not in _FLOATING:
+        raise DTypeError(
+            f"{name}: expected a floating dtype (float32 or float64), got {value.dtype}"
+        )
+    return value
+
+
+def check_bool_mask(
+    name: str, mask: object, like_name: str, like_shape: Sequence[int], spec: Sequence[int | str]
+) -> Tensor:
+    """Check that ``mask`` is a ``bool`` tensor of exactly ``like_shape``.
+
+    Args:
+        name: The mask's argument name.
+        mask: The object to check.
+        like_name: The argument whose shape the mask must have (for the message).
+        like_shape: The shape it must have.
+        spec: Symbolic form of that shape, e.g. ``("B", "H", "W")``.
+
+    Raises:
+        TypeError: not a tensor.
+        DTypeError: not ``torch.bool``.
+        ShapeError: a shape other than ``like_shape``.
+    """
+    if not isinstance(mask, Tensor):
+        raise TypeError(f"{name}: expected a bool torch.Tensor, got {type(mask)}")
+    if mask.dtype != torch.bool:
+        raise DTypeError(f"{name}: expected dtype torch.bool, got {mask.dtype}")
+    if tuple(mask.shape) != tuple(like_shape):
+        raise ShapeError(
+            f"{name}: expected shape {_fmt(spec)} = {_fmt(like_shape)} (the shape of "
+            f"{like_name}), got {_fmt(tuple(mask.shape))}"
+        )
+    return mask
+
+
+def check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a float after checking that it is a finite positive number.
+
+    ``value`` may be a Python number or a one-element tensor.
+
+    Example:
+        >>> check_positive("sd", 0.1)
+        0.1
+        >>> check_positive("sd", -1)
+        Traceback (most recent call last):
+        ...
+        ValueError: sd: expected a finite positive number, got -1
+    """
+    if isinstance(value, Tensor) and value.numel() == 1:
+        number = float(value)
+    elif isinstance(value, int | float) and not isinstance(value, bool):
+        number = float(value)
+    else:
+        raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
+    if not math.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
+        raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
+    return number
+
+
+def check_grid(x: object, y: object) -> tuple[Tensor, Tensor]:
+    """Check an image grid: ``x``, ``y`` of one shape ``(H, W)`` with ``H, W >= 3``.
+
+    ``x`` must be constant down each column and strictly increasing along a row; ``y``
+    constant along each row and strictly increasing down a column (row 0 is the top of the
+    image, ``y`` grows downward), as ``torchnav.camera.Camera.grid`` builds them.
+
+    Returns:
+        ``(x, y)`` as float64 tensors on their device.
+    """
+    xt = check_shape("x", x, ("H", "W"))
+    dims = {"H": xt.shape[0], "W": xt.shape[1]}
+    yt = check_shape("y", y, ("H", "W"), dims)
+    check_floating("x", xt)
+    check_floating("y", yt)
+    if xt.shape[0] < 3 or xt.shape[1] < 3:
+        raise ShapeError(f"x: expected an image grid of at least 3 x 3, got {tuple(xt.shape)}")
+    xt = xt.detach().to(torch.float64)
+    yt = yt.detach().to(torch.float64)
+    if not (torch.isfinite(xt).all() and torch.isfinite(yt).all()):
+        raise ValueError("x, y: the image grid must be finite")
+    if not torch.equal(xt, xt[:1].expand_as(xt)) or not bool((xt.diff(dim=1) > 0).all()):
+        raise ValueError(
+            "x: expected the image x coordinate constant down each column and strictly "
+            "increasing along each row"
+        )
+    if not torch.equal(yt, yt[:, :1].expand_as(yt)) or not bool((yt.diff(dim=0) > 0).all()):
+        raise ValueError(
+            "y: expected the image y coordinate constant along each row and strictly "
+            "increasing down each column (row 0 at the top)"
+        )
+    return xt, yt
+
+
+def as_scalar(name: str, value: object, like: Tensor | None = None) -> float | Tensor:
+    """A positive scalar parameter as a Python float, or a 0-dim tensor cast like ``like``.
+
+    Python numbers are validated (finite, positive); a one-element tensor (a module's
+    buffer) is reshaped to 0-dim and moved to ``like``'s dtype and device without a device
+    synchronisation (module constructors validate their buffers once).
+
+    Example:
+        >>> as_scalar("sigma", 2)
+        2.0
+        >>> as_scalar("sigma", torch.tensor([0.5], dtype=torch.float64), torch.zeros(1)).dtype
+        torch.float32
+    """
+    if isinstance(value, Tensor):
+        if value.numel() != 1:
+            raise ShapeError(f"{name}: expected a scalar, got shape {tuple(value.shape)}")
+        t = value.reshape(())
+        return t if like is None else t.to(dtype=like.dtype, device=like.device)
+    return check_positive(name, value)

@@ -2,7 +2,7 @@
 analytic stereo disparity and optic flow, kinematics, environments and the CLI."""
 
 from torchnav.camera import Camera
-from torchnav.scene import SCENES, Scene, SceneError, get_scene
+from torchnav.scene import SCENES, Scene, SceneError, get_scene, load_scene
 
-__all__ = ["SCENES", "Camera", "Scene", "SceneError", "get_scene"]
+__all__ = ["SCENES", "Camera", "Scene", "SceneError", "get_scene", "load_scene"]
 __version__ = "0.1.0"

@@ -11,21 +11,13 @@ from __future__ import annotations
 
 import math
 import os
-import sys
+import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch import Tensor
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10 has no tomllib; tomli is the same parser
-    try:
-        import tomli as tomllib
-    except ModuleNotFoundError:
-        tomllib = None
 
 __all__ = [
     "DEFAULT_SLICE_HEIGHT",
@@ -432,8 +424,6 @@ def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
     """
     path = Path(path)
     text = _read_text(path)
-    if tomllib is None:  # pragma: no cover - only on Python 3.10 without tomli
-        raise SceneError(f"{path}: reading TOML needs Python >= 3.11 or the tomli package")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -1,0 +1,360 @@
+"""The batched navigation environment of ``PAPER.md`` §4, natively in torch.
+
+``N`` independent point robots move in one scene. Each step every robot takes one of the
+three actions (forward 2 cm, clockwise 30 deg, counter-clockwise 30 deg), is checked for a
+collision, and senses the three wall distances with the chosen sensor; the distances fall
+into three bins each, giving one of 27 states. A collision ends the epoch (terminated); the
+step limit truncates it. Finished robots are reset at once (auto-reset), the observation
+returned for them being the first one of their new epoch; what they saw last is in
+``StepResult.final_state``.
+
+Each robot owns a :class:`torch.Generator` seeded from its own seed, used only for its start
+poses, so robot ``k`` follows the same trajectory whether it runs alone or among others.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchnav.camera import Camera
+from torchnav.config import EnvConfig, FlowConfig, StereoConfig
+from torchnav.kinematics import sample_free_poses, step_collides, step_poses
+from torchnav.rng import make_generator
+from torchnav.scene import Scene, load_scene
+from torchnav.sensors import SENSOR_NAMES, GroundTruthSensor, make_sensor
+
+__all__ = [
+    "ACTION_NAMES",
+    "NUM_ACTIONS",
+    "NUM_STATES",
+    "NavigationEnv",
+    "Observation",
+    "StepResult",
+    "distance_bins",
+    "state_index",
+]
+
+#: Action indices: 0 forward, 1 clockwise (heading increases), 2 counter-clockwise.
+ACTION_NAMES: tuple[str, str, str] = ("forward", "cw", "ccw")
+NUM_ACTIONS = 3
+NUM_STATES = 27
+
+
+def distance_bins(distances: Tensor, edges: Sequence[float] = (10.0, 20.0, 40.0)) -> Tensor:
+    """Bin each distance into ``(0, e0]`` -> 0, ``(e0, e1]`` -> 1, beyond -> 2 (``PAPER.md`` §4).
+
+    The top edge (40 cm) is the top of the scale: farther counts as the last bin, and so does
+    a direction with no estimate ("far").
+
+    Shape:
+        distances ``(..., 3)`` -> ``(..., 3)`` long.
+
+    >>> distance_bins(torch.tensor([[5.0, 10.0, 10.5], [20.0, 40.0, 1000.0]])).tolist()
+    [[0, 0, 1], [1, 2, 2]]
+    """
+    boundaries = torch.tensor(edges[:2], dtype=distances.dtype, device=distances.device)
+    return torch.bucketize(distances, boundaries, right=False)
+
+
+def state_index(distances: Tensor, edges: Sequence[float] = (10.0, 20.0, 40.0)) -> Tensor:
+    """State ``9 b1 + 3 b2 + b3`` in ``0..26`` of three distances ``(d1, d2, d3)``.
+
+    Shape:
+        distances ``(N, 3)`` -> ``(N,)`` long.
+
+    >>> state_index(torch.tensor([[40.0, 10.0, 10.0], [10.0, 10.0, 40.0]])).tolist()
+    [18, 2]
+    """
+    b = distance_bins(distances, edges)
+    return 9 * b[..., 0] + 3 * b[..., 1] + b[..., 2]
+
+
+class Observation(NamedTuple):
+    """What the robots sense.
+
+    Attributes:
+        distances: ``(N, 3)`` sensed distances (cm), order ``beta = (+60, 0, -60)``.
+        state: ``(N,)`` state index in ``0..26``.
+        true_distances: ``(N, 3)`` ground-truth ranges (cm) at the same poses.
+    """
+
+    distances: Tensor
+    state: Tensor
+    true_distances: Tensor
+
+
+class StepResult(NamedTuple):
+    """One environment step for all robots.
+
+    Attributes:
+        observation: Observation after the step (the new epoch's first for reset robots).
+        reward: ``(N,)`` float64: ``-100`` collision, ``-5`` rotation, summed.
+        terminated: ``(N,)`` bool: the step collided (no bootstrap).
+        truncated: ``(N,)`` bool: the epoch reached ``max_steps`` without collision.
+        final_state: ``(N,)`` long: the state sensed after the step, before any reset
+            (equal to ``observation.state`` for robots that were not reset).
+        path_length: ``(N,)`` float64: the epoch's odometer (forward steps executed, the
+            colliding step excluded) — for finished robots the finished epoch's total.
+        steps: ``(N,)`` long: steps taken in the epoch (for finished robots, its total).
+    """
+
+    observation: Observation
+    reward: Tensor
+    terminated: Tensor
+    truncated: Tensor
+    final_state: Tensor
+    path_length: Tensor
+    steps: Tensor
+
+
+def _replace_rows(values: Tensor, rows: Tensor, new: Tensor) -> Tensor:
+    out = values.clone()
+    out[rows] = new
+    return out
+
+
+@dataclass
+class _RobotState:
+    poses: Tensor  # [N,3]
+    odometer: Tensor  # [N]
+    steps: Tensor  # [N]
+    epochs: Tensor  # [N] finished epochs
+    finished: Tensor  # [N] the epoch ended and the robot awaits its reset
+    generators: list[torch.Generator] = field(default_factory=list)
+
+
+class NavigationEnv:
+    """``N`` robots learning collision avoidance in one scene (``PAPER.md`` §4).
+
+    Args:
+        scene: A :class:`~torchnav.scene.Scene`, a fixed scene name or a scene file path.
+        sensor: ``"gt"``, ``"stereo"`` or ``"flow"`` — where the distances come from.
+        num_envs: Number of robots ``N``.
+        seed: Seed of robot 0; robot ``k`` uses ``seed + k`` (or pass ``seeds``).
+        seeds: One seed per robot (overrides ``seed`` and ``num_envs``).
+        camera: The camera (Table 1 defaults).
+        config: Task parameters (actions, rewards, step limit, bins).
+        stereo: Stereo template parameters (``sensor="stereo"``).
+        flow: Flow template parameters (``sensor="flow"``).
+        auto_reset: Reset finished robots inside :meth:`step` (default). With ``False`` a
+            finished robot keeps its last pose until :meth:`reset_where` is called (the
+            TorchRL and Gymnasium adapters use this).
+
+    Example:
+        >>> env = NavigationEnv("simple", "gt", num_envs=2, seed=0)
+        >>> obs = env.reset()
+        >>> out = env.step(torch.tensor([0, 1]))
+        >>> tuple(out.observation.distances.shape), out.reward.tolist()
+        ((2, 3), [0.0, -5.0])
+    """
+
+    def __init__(
+        self,
+        scene: Scene | str = "simple",
+        sensor: str = "gt",
+        num_envs: int = 1,
+        seed: int = 0,
+        seeds: Sequence[int] | None = None,
+        camera: Camera | None = None,
+        config: EnvConfig | None = None,
+        stereo: StereoConfig | None = None,
+        flow: FlowConfig | None = None,
+        auto_reset: bool = True,
+    ) -> None:
+        self.auto_reset = bool(auto_reset)
+        if seeds is None:
+            if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+                raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
+            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+            seeds = [seed + k for k in range(num_envs)]
+        if len(seeds) == 0:
+            raise ValueError("seeds: expected at least one seed, got none")
+        if sensor not in SENSOR_NAMES:
+            raise ValueError(
+                f"sensor: unknown name {sensor!r}; expected one of {list(SENSOR_NAMES)}"
+            )
+        self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self.camera = camera or Camera()
+        self.config = config or EnvConfig()
+        self.stereo_config = stereo or StereoConfig()
+        self.flow_config = flow or FlowConfig()
+        self.sensor_name = sensor
+        self.seeds = [int(s) for s in seeds]
+        self.num_envs = len(self.seeds)
+        directions = self.config.directions_deg
+        self.truth = GroundTruthSensor(self.scene, self.camera, directions)
+        self.sensor = make_sensor(
+            sensor, self.scene, self.camera, directions, self.stereo_config, self.flow_config
+        )
+        cfg = self.config
+        turn = math.radians(cfg.turn_deg)
+        # [3,2]: per action (forward cm, turn rad)
+        self.action_table = torch.tensor(
+            [[cfg.step_cm, 0.0], [0.0, turn], [0.0, -turn]], dtype=torch.float64
+        )
+        self.arm = self.flow_config.offset if cfg.mounted_camera else 0.0
+        self._robots: _RobotState | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _sense(self, poses: Tensor, actions: Tensor) -> Observation:
+        motion = self.action_table[actions]  # [N,2] velocities of the action just taken
+        true = self.truth(poses)
+        if self.sensor_name == "gt":
+            sensed = true
+        else:
+            sensed = self.sensor(poses, motion[:, 0], motion[:, 1])
+        return Observation(sensed, state_index(sensed, self.config.bin_edges), true)
+
+    def _spawn(self, index: list[int]) -> Tensor:
+        r = self._robot_state
+        gens = [r.generators[k] for k in index]
+        return sample_free_poses(self.scene, len(index), gens, clearance=self.config.clearance)
+
+    @property
+    def _robot_state(self) -> _RobotState:
+        if self._robots is None:
+            raise RuntimeError("NavigationEnv: call reset() before step()")
+        return self._robots
+
+    @property
+    def poses(self) -> Tensor:
+        """``(N, 3)`` current poses ``(x, z, heading rad)``."""
+        return self._robot_state.poses
+
+    @property
+    def epochs(self) -> Tensor:
+        """``(N,)`` number of finished epochs per robot."""
+        return self._robot_state.epochs
+
+    # ------------------------------------------------------------------ API
+    def reset(self, seed: int | None = None) -> Observation:
+        """Start a new epoch for every robot; ``seed`` re-seeds robot ``k`` with ``seed + k``.
+
+        Right after a reset the sensor sees the forward motion (``PAPER.md`` §4).
+        """
+        if seed is not None:
+            self.seeds = [int(seed) + k for k in range(self.num_envs)]
+        n = self.num_envs
+        self._robots = _RobotState(
+            poses=torch.zeros(n, 3, dtype=torch.float64),
+            odometer=torch.zeros(n, dtype=torch.float64),
+            steps=torch.zeros(n, dtype=torch.long),
+            epochs=torch.zeros(n, dtype=torch.long),
+            finished=torch.zeros(n, dtype=torch.bool),
+            generators=[make_generator(s, "env") for s in self.seeds],
+        )
+        self._robots.poses = self._spawn(list(range(n)))
+        return self._sense(self._robots.poses, torch.zeros(n, dtype=torch.long))
+
+    def step(self, actions: Tensor) -> StepResult:
+        """Advance every robot by one action (``0`` forward, ``1`` cw, ``2`` ccw).
+
+        Shape:
+            actions ``(N,)`` integer in ``0..2``.
+        """
+        r = self._robot_state
+        actions = torch.as_tensor(actions)
+        if actions.shape != (self.num_envs,) or actions.dtype.is_floating_point:
+            raise ValueError(
+                f"actions: expected an integer tensor of shape ({self.num_envs},), "
+                f"got {actions.dtype} {tuple(actions.shape)}"
+            )
+        if ((actions < 0) | (actions >= NUM_ACTIONS)).any():
+            raise ValueError(
+                f"actions: expected values in 0..{NUM_ACTIONS - 1}, got {actions.tolist()}"
+            )
+        actions = actions.long()
+        cfg = self.config
+        move = self.action_table[actions]  # [N,2]
+        new_poses = step_poses(r.poses, move[:, 0], move[:, 1], arm=self.arm)
+        moved = (new_poses[:, :2] != r.poses[:, :2]).any(dim=1)
+        collided = torch.zeros(self.num_envs, dtype=torch.bool)
+        if moved.any():  # a turn in place cannot collide; a swing on the arm can
+            collided[moved] = step_collides(
+                r.poses[moved], move[moved, 0], move[moved, 1], self.scene.walls, arm=self.arm
+            )
+        turning = actions != 0
+        reward = torch.where(turning, cfg.turn_reward, 0.0).to(torch.float64)
+        reward = reward + torch.where(collided, cfg.collision_reward, 0.0)
+        # A colliding robot does not move through the wall.
+        r.poses = torch.where(collided[:, None], r.poses, new_poses)
+        r.odometer = r.odometer + torch.where(collided, 0.0, move[:, 0])
+        r.steps = r.steps + 1
+        observation = self._sense(r.poses, actions)
+        terminated = collided
+        truncated = ~collided & (r.steps >= cfg.max_steps)
+        final_state = observation.state
+        path_length = r.odometer.clone()
+        steps = r.steps.clone()
+        done = terminated | truncated
+        r.finished = r.finished | done
+        if self.auto_reset and bool(done.any()):
+            fresh = self.reset_where(done)
+            observation = Observation(
+                *(_replace_rows(o, done, f) for o, f in zip(observation, fresh, strict=True))
+            )
+        return StepResult(
+            observation, reward, terminated, truncated, final_state, path_length, steps
+        )
+
+    def reset_where(self, mask: Tensor) -> Observation:
+        """Start a new epoch for the robots where ``mask`` is true (new random start poses).
+
+        Returns:
+            The observation of the reset robots only (``mask.sum()`` rows), sensed with the
+            forward motion.
+        """
+        r = self._robot_state
+        mask = torch.as_tensor(mask, dtype=torch.bool)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"mask: expected shape ({self.num_envs},), got {tuple(mask.shape)}")
+        index = torch.nonzero(mask).flatten().tolist()
+        r.poses[mask] = self._spawn(index)
+        r.odometer[mask] = 0.0
+        r.steps[mask] = 0
+        r.epochs[mask] += r.finished[mask].long()
+        r.finished[mask] = False
+        return self._sense(r.poses[mask], torch.zeros(len(index), dtype=torch.long))
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly where the robots are (for checkpoints)."""
+        r = self._robot_state
+        return {
+            "seeds": list(self.seeds),
+            "poses": r.poses.clone(),
+            "odometer": r.odometer.clone(),
+            "steps": r.steps.clone(),
+            "epochs": r.epochs.clone(),
+            "finished": r.finished.clone(),
+            "generators": [g.get_state() for g in r.generators],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        if list(state["seeds"]) != self.seeds:
+            raise ValueError(f"state: expected seeds {self.seeds}, got {list(state['seeds'])}")
+        gens = [make_generator(s, "env") for s in self.seeds]
+        for g, s in zip(gens, state["generators"], strict=True):
+            g.set_state(s)
+        self._robots = _RobotState(
+            poses=state["poses"].clone(),
+            odometer=state["odometer"].clone(),
+            steps=state["steps"].clone(),
+            epochs=state["epochs"].clone(),
+            finished=state["finished"].clone(),
+            generators=gens,
+        )
+
+    def observe(self, actions: Tensor | None = None) -> Observation:
+        """Sense at the current poses (with the forward motion unless ``actions`` given)."""
+        r = self._robot_state
+        if actions is None:
+            actions = torch.zeros(self.num_envs, dtype=torch.long)
+        return self._sense(r.poses, actions)

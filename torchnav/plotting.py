@@ -1,0 +1,301 @@
+"""Pictures of the simulator's signals and of the paper's Fig. 3 (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+__all__ = ["figure3", "quiver", "signals_figure"]
+
+
+def _image(
+    ax: Any, values: np.ndarray, valid: np.ndarray, title: str, cmap: str = "viridis"
+) -> None:
+    shown = np.where(valid, values, np.nan)
+    im = ax.imshow(shown, extent=(-0.5, 0.5, 0.5, -0.5), cmap=cmap)
+    ax.set_title(title)
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("y (cm)")
+    ax.figure.colorbar(im, ax=ax, fraction=0.046)
+
+
+def quiver(
+    ax: Any, flow: np.ndarray, valid: np.ndarray, title: str = "optic flow", every: int = 3
+) -> None:
+    """Draw a ``(2, H, W)`` flow field as arrows (image ``y`` down), every ``every``-th pixel."""
+    h, w = valid.shape
+    xs = -0.5 + (np.arange(w) + 0.5) / w
+    ys = -0.5 + (np.arange(h) + 0.5) / h
+    gx, gy = np.meshgrid(xs, ys)
+    s = (slice(None, None, every), slice(None, None, every))
+    u = np.where(valid, flow[0], 0.0)[s]
+    v = np.where(valid, flow[1], 0.0)[s]
+    ax.quiver(gx[s], gy[s], u, v, angles="xy", scale_units="xy", scale=None, width=0.004)
+    ax.set_xlim(-0.5, 0.5)
+    ax.set_ylim(0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_title(title)
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("y (cm)")
+
+
+def signals_figure(arrays: dict[str, np.ndarray], title: str = "") -> Figure:
+    """Depth, disparity and flow side by side, from :func:`torchnav.sensors.render_signals`."""
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    valid = arrays["valid"].astype(bool)
+    _image(axes[0], arrays["depth"], valid, "depth Z (cm)", "magma")
+    _image(axes[1], arrays["disparity"], valid, "disparity (cm), eq. 1")
+    quiver(axes[2], arrays["flow"], valid, "optic flow, eq. 3")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _top_view(ax: Any, scene: Any, pose_deg: tuple, directions: tuple, gt: list, est: dict) -> None:
+    for x1, z1, x2, z2 in scene.walls.tolist():
+        ax.plot([x1, x2], [z1, z2], color="k", lw=2)
+    x, z, h = pose_deg
+    ax.plot([x], [z], "o", color="tab:red")
+    styles = {"ground truth": ("k", "-"), "stereo": ("tab:blue", "--"), "flow": ("tab:orange", ":")}
+    for name, dists in [("ground truth", gt), *est.items()]:
+        color, ls = styles[name]
+        for k, beta in enumerate(directions):
+            a = np.radians(h + beta)
+            d = dists[k]
+            ax.plot(
+                [x, x + d * np.sin(a)],
+                [z, z + d * np.cos(a)],
+                color=color,
+                ls=ls,
+                lw=1.5,
+                label=name if k == 0 else None,
+            )
+    ax.set_aspect("equal")
+    ax.set_title("(a) top view: distances along +60, 0, -60 deg")
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("z (cm)")
+    ax.legend(fontsize=7, loc="lower left")
+
+
+def _labels(ground: np.ndarray, wall: np.ndarray) -> np.ndarray:
+    lab = np.zeros(ground.shape)
+    lab[wall] = 1.0
+    lab[ground] = 2.0
+    return lab
+
+
+def _segmentation(ax: Any, ground: np.ndarray, wall: np.ndarray, title: str) -> None:
+    from matplotlib.colors import ListedColormap
+
+    cmap = ListedColormap(["#dddddd", "#4c72b0", "#55a868"])
+    ax.imshow(_labels(ground, wall), extent=(-0.5, 0.5, 0.5, -0.5), cmap=cmap, vmin=0, vmax=2)
+    ax.set_title(title + " (grey junk, blue wall, green ground)", fontsize=9)
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("y (cm)")
+
+
+def _curves(
+    ax: Any,
+    bank: np.ndarray,
+    curves: np.ndarray,
+    truth: list | None,
+    title: str,
+    xlabel: str,
+    labels: list[str],
+    log: bool | str = True,
+) -> None:
+    for k, c in enumerate(np.atleast_2d(curves)):
+        line = ax.plot(bank, c, label=labels[k] if k < len(labels) else None)[0]
+        if truth is not None:
+            ax.axvline(truth[k], color=line.get_color(), ls=":", lw=1)
+    if log == "symlog":
+        ax.set_xscale("symlog", linthresh=1e-2)
+    elif log:
+        ax.set_xscale("log")
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("mean response")
+    if labels:
+        ax.legend(fontsize=7)
+
+
+def figure3(out: Path) -> list[Path]:
+    """The paper's Fig. 3 for scene ``fig3``: one PNG per panel plus ``figure3.png``.
+
+    Panels: (a) top view with the ground-truth, stereo and flow distances as rays; (b) depth;
+    (c) disparity; (d) stereo segmentation; (e) stereo distance tuning curves (eq. 8);
+    (f) optic flow; (g) yaw-rate tuning (eq. 9); (h) the ``|V|`` map (eq. 10); (i) flow
+    segmentation; (j) translational speed tuning (eq. 11); (k) flow distance tuning (eq. 12).
+    Dotted vertical lines mark the true values.
+
+    Returns:
+        The written paths.
+    """
+    import torch
+
+    from torchnav.camera import Camera
+    from torchnav.config import FlowConfig, StereoConfig
+    from torchnav.render import ground_truth_distances
+    from torchnav.scene import FIG3_MOTION, FIG3_POSE, get_scene
+    from torchnav.sensors import FlowSensor, StereoSensor, render_signals
+
+    scene = get_scene("fig3")
+    camera = Camera()
+    directions = (60.0, 0.0, -60.0)
+    pose = torch.tensor(
+        [[FIG3_POSE[0], FIG3_POSE[1], np.radians(FIG3_POSE[2])]], dtype=torch.float64
+    )
+    v, omega_deg = FIG3_MOTION
+    arrays = render_signals(scene, FIG3_POSE, FIG3_MOTION, camera)
+    gt = ground_truth_distances(scene, pose, camera, directions)[0].tolist()
+    stereo = StereoSensor(scene, camera, directions, StereoConfig()).read(pose)
+    flow_sensor = FlowSensor(scene, camera, directions, FlowConfig())
+    flow = flow_sensor.read(
+        pose,
+        torch.tensor([v], dtype=torch.float64),
+        torch.tensor([np.radians(omega_deg)], dtype=torch.float64),
+    )
+    valid = arrays["valid"].astype(bool)
+    dist_bank = stereo.curves.new_tensor(np.exp(np.linspace(0, np.log(100.0), 99))).numpy()
+    names = ["d1 (+60)", "d2 (0)", "d3 (-60)"]
+    a = FlowConfig().offset
+    true_vt = v - a * np.radians(omega_deg)
+
+    yaw_bank = np.linspace(-100, 100, int(flow.yaw_curve.shape[-1]))
+    mags = np.exp(np.linspace(np.log(1e-2), np.log(1e2), flow.vt_curve.shape[-1] // 2))
+    vt_bank = np.concatenate([-mags[::-1], mags])
+    panels: list[tuple[str, Any]] = [
+        (
+            "a_top_view",
+            lambda ax: _top_view(
+                ax,
+                scene,
+                FIG3_POSE,
+                directions,
+                gt,
+                {"stereo": stereo.distances[0].tolist(), "flow": flow.distances[0].tolist()},
+            ),
+        ),
+        ("b_depth", lambda ax: _image(ax, arrays["depth"], valid, "(b) depth Z (cm)", "magma")),
+        (
+            "c_disparity",
+            lambda ax: _image(ax, arrays["disparity"], valid, "(c) disparity (cm), eq. 1"),
+        ),
+        (
+            "d_stereo_segmentation",
+            lambda ax: _segmentation(
+                ax, stereo.ground[0].numpy(), stereo.wall[0].numpy(), "(d) stereo"
+            ),
+        ),
+        (
+            "e_stereo_tuning",
+            lambda ax: _curves(
+                ax,
+                dist_bank,
+                stereo.curves[0].numpy(),
+                gt,
+                "(e) stereo distance tuning, eq. 8",
+                "distance (cm)",
+                names,
+            ),
+        ),
+        ("f_flow", lambda ax: quiver(ax, arrays["flow"], valid, "(f) optic flow, eq. 3")),
+        (
+            "g_yaw_tuning",
+            lambda ax: _curves(
+                ax,
+                yaw_bank,
+                flow.yaw_curve[0].numpy()[None],
+                [omega_deg],
+                "(g) yaw-rate tuning, eq. 9",
+                "omega (deg/frame)",
+                [],
+                log=False,
+            ),
+        ),
+        (
+            "h_reciprocal_depth",
+            lambda ax: _image(
+                ax,
+                flow.reciprocal_depth[0].numpy(),
+                flow.reciprocal_depth_valid[0].numpy(),
+                "(h) |V| map (1/frame), eq. 10",
+            ),
+        ),
+        (
+            "i_flow_segmentation",
+            lambda ax: _segmentation(ax, flow.ground[0].numpy(), flow.wall[0].numpy(), "(i) flow"),
+        ),
+        (
+            "j_speed_tuning",
+            lambda ax: _curves(
+                ax,
+                vt_bank,
+                flow.vt_curve[0].numpy()[None],
+                [true_vt],
+                "(j) translational speed tuning, eq. 11",
+                "vt (cm/frame)",
+                [],
+                log="symlog",
+            ),
+        ),
+        (
+            "k_flow_distance_tuning",
+            lambda ax: _curves(
+                ax,
+                dist_bank,
+                flow.distance_curves[0].numpy(),
+                gt,
+                "(k) flow distance tuning, eq. 12",
+                "distance (cm)",
+                names,
+            ),
+        ),
+    ]
+    out = Path(out)
+    written = []
+    big, axes = plt.subplots(3, 4, figsize=(18, 12))
+    for (name, draw), ax in zip(panels, axes.flat, strict=False):
+        draw(ax)
+        fig, single = plt.subplots(figsize=(5.5, 4.5))
+        draw(single)
+        fig.tight_layout()
+        path = out / f"fig3_{name}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    axes.flat[-1].axis("off")
+    axes.flat[-1].text(
+        0.0, 0.5, _fig3_text(gt, stereo, flow), family="monospace", fontsize=9, va="center"
+    )
+    big.suptitle("Fig. 3 reproduced: scene fig3, pose (10, 5, 30 deg), v = 0, omega = 30 deg/frame")
+    big.tight_layout()
+    path = out / "figure3.png"
+    big.savefig(path, dpi=90)
+    plt.close(big)
+    written.append(path)
+    return written
+
+
+def _fig3_text(gt: list, stereo: Any, flow: Any) -> str:
+    fmt = lambda v: "  ".join(f"{x:6.2f}" for x in v)  # noqa: E731
+    return "\n".join(
+        [
+            "distances (cm)   d1     d2     d3",
+            f"ground truth  {fmt(gt)}",
+            f"stereo        {fmt(stereo.distances[0].tolist())}",
+            f"flow          {fmt(flow.distances[0].tolist())}",
+            "",
+            f"omega   {float(flow.yaw_rate_deg[0]):7.3f} deg/frame",
+            f"v_trans {float(flow.v_trans[0]):7.3f} cm/frame",
+            f"v       {float(flow.v[0]):7.3f} cm/frame",
+        ]
+    )

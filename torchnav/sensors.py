@@ -1,0 +1,333 @@
+"""Distance sensors: ground truth, and the stereo and flow template pipelines of ``layers``.
+
+A sensor maps poses ``(N, 3)`` (and the velocities of the motion just taken, which the flow
+sensor needs) to the three wall distances ``(N, 3)`` in cm along ``beta = (+60, 0, -60)``
+deg. The stereo and flow sensors render depth with :func:`torchnav.render.render_depth`,
+turn it into disparity (eq. 1) or eq. 3's optic flow, and run
+:class:`layers.StereoPerception` / :class:`layers.FlowPerception` on it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from torchnav.camera import Camera
+from torchnav.config import FlowConfig, StereoConfig
+from torchnav.render import ground_truth_distances, render_depth
+from torchnav.scene import Scene
+from torchnav.signals import curvilinear_flow, disparity
+
+__all__ = [
+    "SENSOR_NAMES",
+    "FlowSensor",
+    "GroundTruthSensor",
+    "StereoSensor",
+    "check_poses_in_scene",
+    "estimate_poses",
+    "flow_module",
+    "make_sensor",
+    "render_signals",
+    "stereo_module",
+]
+
+#: The valid sensor names.
+SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow")
+
+
+class GroundTruthSensor:
+    """Ground-truth ranges: horizontal ray casts at camera height (``PAPER.md`` §2)."""
+
+    def __init__(self, scene: Scene, camera: Camera, directions_deg: Sequence[float]) -> None:
+        self.scene = scene
+        self.camera = camera
+        self.directions_deg = tuple(float(d) for d in directions_deg)
+
+    def __call__(
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
+    ) -> Tensor:
+        return ground_truth_distances(self.scene, poses, self.camera, self.directions_deg)
+
+
+def make_sensor(
+    name: str,
+    scene: Scene,
+    camera: Camera,
+    directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
+    stereo: StereoConfig | None = None,
+    flow: FlowConfig | None = None,
+):
+    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`)."""
+    if name == "gt":
+        return GroundTruthSensor(scene, camera, directions_deg)
+    if name == "stereo":
+        return StereoSensor(scene, camera, directions_deg, stereo or StereoConfig())
+    if name == "flow":
+        return FlowSensor(scene, camera, directions_deg, flow or FlowConfig())
+    raise ValueError(f"sensor: unknown name {name!r}; expected one of {list(SENSOR_NAMES)}")
+
+
+def stereo_module(camera: Camera, directions_deg: Sequence[float], cfg: StereoConfig):
+    """:class:`layers.StereoPerception` on the camera's grid with ``cfg``'s parameters."""
+    from layers import StereoPerception
+
+    x, y = camera.grid(torch.float64)
+    lo, hi, n = cfg.distance_bank
+    return StereoPerception(
+        x,
+        y,
+        camera.focal_length,
+        baseline=cfg.baseline,
+        directions_deg=tuple(directions_deg),
+        sx=cfg.sigma_x,
+        sy=cfg.sigma_y,
+        eta=cfg.eta,
+        sd=cfg.sigma_distance,
+        bank_range=(lo, hi),
+        bank_size=n,
+        neighbors=cfg.neighbours,
+    )
+
+
+def flow_module(camera: Camera, directions_deg: Sequence[float], cfg: FlowConfig):
+    """:class:`layers.FlowPerception` on the camera's grid with ``cfg``'s parameters."""
+    from layers import FlowPerception
+
+    x, y = camera.grid(torch.float64)
+    ylo, yhi, yn = cfg.yaw_bank_deg
+    vlo, vhi, vn = cfg.reciprocal_depth_bank
+    slo, shi, sn = cfg.speed_bank
+    dlo, dhi, dn = cfg.distance_bank
+    return FlowPerception(
+        x,
+        y,
+        camera.focal_length,
+        offset=cfg.offset,
+        hcam=camera.mount_height,
+        directions_deg=tuple(directions_deg),
+        sx=cfg.sigma_x,
+        sy=cfg.sigma_y,
+        eta=cfg.eta,
+        s_omega=math.radians(cfg.sigma_yaw_deg),
+        s_V=cfg.sigma_reciprocal_depth,
+        s_v=cfg.sigma_speed,
+        sd=cfg.sigma_distance,
+        yaw_range_deg=(ylo, yhi),
+        yaw_size=yn,
+        depth_range=(vlo, vhi),
+        depth_size=vn,
+        speed_range=(slo, shi),
+        speed_size=2 * sn,
+        distance_range=(dlo, dhi),
+        distance_size=dn,
+        neighbors=cfg.neighbours,
+    )
+
+
+class StereoSensor:
+    """Render depth, take its disparity (eq. 1), run :class:`layers.StereoPerception`."""
+
+    def __init__(
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float], cfg: StereoConfig
+    ) -> None:
+        self.scene = scene
+        self.camera = camera
+        self.config = cfg
+        self.module = stereo_module(camera, directions_deg, cfg)
+
+    def read(
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
+    ):
+        """The full :class:`layers.StereoResult` at ``poses`` ``(N, 3)``."""
+        depth, valid = render_depth(self.scene, poses, self.camera)
+        disp = disparity(depth, valid, self.camera.focal_length, self.config.baseline)
+        return self.module(disp, valid)
+
+    def __call__(
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
+    ) -> Tensor:
+        return self.read(poses).distances
+
+
+class FlowSensor:
+    """Render depth, take eq. 3's optic flow for the motion, run :class:`layers.FlowPerception`.
+
+    The flow seen is that of the motion just taken: forward speed ``v`` (cm/frame) and yaw
+    rate ``omega`` (rad/frame), with the mounting offset ``a`` of :class:`FlowConfig`.
+    """
+
+    def __init__(
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float], cfg: FlowConfig
+    ) -> None:
+        self.scene = scene
+        self.camera = camera
+        self.config = cfg
+        self.x, self.y = camera.grid(torch.float64)
+        self.module = flow_module(camera, directions_deg, cfg)
+
+    def read(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor):
+        """The full :class:`layers.FlowResult` at ``poses`` ``(N, 3)``."""
+        depth, valid = render_depth(self.scene, poses, self.camera)
+        flow = curvilinear_flow(
+            depth,
+            valid,
+            self.x,
+            self.y,
+            self.camera.focal_length,
+            forward_speed,
+            yaw_rate,
+            offset=self.config.offset,
+        )
+        return self.module(flow, valid)
+
+    def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
+        return self.read(poses, forward_speed, yaw_rate).distances
+
+
+def check_poses_in_scene(scene: Scene, poses: Tensor) -> None:
+    """Raise ``ValueError`` for a pose outside the room or on (inside) a wall.
+
+    A pose is outside when some horizontal ray from it meets no wall
+    (:func:`torchnav.kinematics.inside_room`); it is inside a wall when it lies within
+    ``1e-6`` cm of a wall segment.
+    """
+    from torchnav.kinematics import distance_to_walls, inside_room
+
+    if not torch.isfinite(poses).all():
+        raise ValueError("pose: expected finite numbers, got NaN or inf")
+    points = poses[:, :2]
+    inside = inside_room(points, scene.walls)
+    gap = distance_to_walls(points, scene.walls)
+    for k in range(poses.shape[0]):
+        x, z = points[k].tolist()
+        if not bool(inside[k]):
+            raise ValueError(
+                f"pose {k}: ({x:g}, {z:g}) is outside the room of scene {scene.name!r}"
+            )
+        if float(gap[k]) < 1e-6:
+            raise ValueError(f"pose {k}: ({x:g}, {z:g}) lies on a wall of scene {scene.name!r}")
+
+
+def _poses_tensor(poses_deg: Sequence[Sequence[float]]) -> Tensor:
+    p = torch.tensor([list(map(float, row)) for row in poses_deg], dtype=torch.float64)
+    if p.dim() != 2 or p.shape[1] != 3:
+        raise ValueError(f"poses: expected rows (x, z, heading_deg), got shape {tuple(p.shape)}")
+    p[:, 2] = torch.deg2rad(p[:, 2])
+    return p
+
+
+def estimate_poses(
+    scene: Scene,
+    poses_deg: Sequence[Sequence[float]],
+    motions: Sequence[Sequence[float]],
+    sensors: Sequence[str] = ("gt", "stereo", "flow"),
+    camera: Camera | None = None,
+    directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
+    stereo: StereoConfig | None = None,
+    flow: FlowConfig | None = None,
+) -> list[dict]:
+    """Distances from each sensor at a batch of poses, as JSON-ready dictionaries.
+
+    Args:
+        scene: The scene.
+        poses_deg: Rows ``(x, z, heading_deg)``.
+        motions: Rows ``(v cm/frame, omega deg/frame)``, one per pose (the flow sensor's
+            motion; ``omega > 0`` turns right).
+        sensors: Any of ``"gt"``, ``"stereo"``, ``"flow"``; ground truth is always given.
+
+    Returns:
+        One dictionary per pose: ``pose``, ``motion``, ``directions_deg``, ``ground_truth``
+        and, if asked for, ``stereo: {distances, confidence}`` and
+        ``flow: {distances, confidence, omega_deg, v, v_trans}`` (cm, cm/frame, deg/frame).
+    """
+    unknown = [s for s in sensors if s not in SENSOR_NAMES]
+    if unknown:
+        raise ValueError(
+            f"sensor: unknown name {unknown[0]!r}; expected one of {list(SENSOR_NAMES)}"
+        )
+    camera = camera or Camera()
+    poses = _poses_tensor(poses_deg)
+    mot = torch.tensor([list(map(float, m)) for m in motions], dtype=torch.float64)
+    if mot.shape != (poses.shape[0], 2):
+        raise ValueError(
+            f"motions: expected {poses.shape[0]} rows (v, omega_deg), got {tuple(mot.shape)}"
+        )
+    if not torch.isfinite(mot).all():
+        raise ValueError("motion: expected finite numbers, got NaN or inf")
+    check_poses_in_scene(scene, poses)
+    gt = ground_truth_distances(scene, poses, camera, tuple(directions_deg))
+    out: list[dict] = [
+        {
+            "pose": [float(v) for v in row],
+            "motion": [float(v) for v in m],
+            "directions_deg": [float(d) for d in directions_deg],
+            "ground_truth": gt[k].tolist(),
+        }
+        for k, (row, m) in enumerate(zip(poses_deg, mot.tolist(), strict=True))
+    ]
+    if "stereo" in sensors:
+        res = StereoSensor(scene, camera, directions_deg, stereo or StereoConfig()).read(poses)
+        for k, item in enumerate(out):
+            item["stereo"] = {
+                "distances": res.distances[k].tolist(),
+                "confidence": res.confidence[k].tolist(),
+            }
+    if "flow" in sensors:
+        fres = FlowSensor(scene, camera, directions_deg, flow or FlowConfig()).read(
+            poses, mot[:, 0], torch.deg2rad(mot[:, 1])
+        )
+        for k, item in enumerate(out):
+            item["flow"] = {
+                "distances": fres.distances[k].tolist(),
+                "confidence": fres.confidence[k].tolist(),
+                "omega_deg": float(fres.yaw_rate_deg[k]),
+                "v": float(fres.v[k]),
+                "v_trans": float(fres.v_trans[k]),
+            }
+    return out
+
+
+def render_signals(
+    scene: Scene,
+    pose_deg: Sequence[float],
+    motion: Sequence[float] = (0.0, 0.0),
+    camera: Camera | None = None,
+    baseline: float = 10.0,
+    offset: float = 10.0,
+) -> dict:
+    """Depth, validity, disparity (eq. 1) and eq. 3's flow at one pose, as numpy arrays.
+
+    Returns:
+        ``depth (H, W)``, ``valid (H, W)``, ``disparity (H, W)``, ``flow (2, H, W)``,
+        ``x (H, W)``, ``y (H, W)``.
+    """
+    camera = camera or Camera()
+    poses = _poses_tensor([pose_deg])
+    check_poses_in_scene(scene, poses)
+    v, omega_deg = (float(m) for m in motion)
+    if not (math.isfinite(v) and math.isfinite(omega_deg)):
+        raise ValueError("motion: expected finite numbers, got NaN or inf")
+    depth, valid = render_depth(scene, poses, camera)
+    x, y = camera.grid(torch.float64)
+    disp = disparity(depth, valid, camera.focal_length, baseline)
+    flow = curvilinear_flow(
+        depth,
+        valid,
+        x,
+        y,
+        camera.focal_length,
+        torch.tensor([v], dtype=torch.float64),
+        torch.tensor([math.radians(omega_deg)], dtype=torch.float64),
+        offset=offset,
+    )
+    return {
+        "depth": depth[0].numpy(),
+        "valid": valid[0].numpy(),
+        "disparity": disp[0].numpy(),
+        "flow": flow[0].numpy(),
+        "x": x.numpy(),
+        "y": y.numpy(),
+    }

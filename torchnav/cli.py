@@ -241,7 +241,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     _scene_arg(scene)  # validate early, nothing written
     try:
         config = TrainConfig(
-            scene=scene, sensor=args.sensor, epochs=args.epochs, seeds=args.seeds, seed=args.seed
+            scene=scene,
+            sensor=args.sensor,
+            epochs=args.epochs,
+            seeds=args.seeds,
+            seed=args.seed,
+            checkpoint_every=args.checkpoint_every,
         )
         result = train(config, args.out, resume=args.resume, progress=not args.quiet)
     except RunError as err:
@@ -324,6 +329,13 @@ def _parser() -> _Parser:
     t.add_argument("--seed", type=_nonneg_int, default=0)
     t.add_argument("--out", required=True, metavar="DIR")
     t.add_argument("--resume", action="store_true", help="continue the run in DIR")
+    t.add_argument(
+        "--checkpoint-every",
+        type=_positive_int,
+        default=5000,
+        metavar="STEPS",
+        help="environment steps between checkpoints (default 5000)",
+    )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train)
 

@@ -1,6 +1,14 @@
 """layers: the paper's template models as fixed-weight PyTorch modules (pure torch)."""
 
 from layers._checks import DTypeError, ShapeError
+from layers.segmentation import Segmentation, SegmentationResult, segment
+from layers.stereo import (
+    DEFAULT_DIRECTIONS_DEG,
+    DistanceEstimate,
+    StereoDistance,
+    direction_columns,
+    stereo_distance,
+)
 from layers.tuning import (
     GaussianReadout,
     GaussianTuning,
@@ -18,7 +26,15 @@ from layers.tuning import (
 )
 
 __all__ = [
+    "DEFAULT_DIRECTIONS_DEG",
     "DTypeError",
+    "DistanceEstimate",
+    "Segmentation",
+    "SegmentationResult",
+    "StereoDistance",
+    "direction_columns",
+    "segment",
+    "stereo_distance",
     "GaussianReadout",
     "GaussianTuning",
     "Readout",

@@ -200,22 +200,23 @@ def check_grid(x: object, y: object) -> tuple[Tensor, Tensor]:
     return xt, yt
 
 
-def as_scalar(name: str, value: object, like: Tensor | None = None) -> float | Tensor:
-    """A positive scalar parameter as a Python float, or a 0-dim tensor cast like ``like``.
+def as_scalar(name: str, value: object, like: Tensor, *, allow_zero: bool = False) -> Tensor:
+    """A positive scalar parameter as a 0-dim tensor of ``like``'s dtype and device.
 
     Python numbers are validated (finite, positive); a one-element tensor (a module's
-    buffer) is reshaped to 0-dim and moved to ``like``'s dtype and device without a device
-    synchronisation (module constructors validate their buffers once).
+    buffer) is reshaped to 0-dim and cast without a device synchronisation (module
+    constructors validate their buffers once). Both take the same arithmetic path, so a
+    module and its functional twin agree bit for bit.
 
     Example:
-        >>> as_scalar("sigma", 2)
-        2.0
+        >>> as_scalar("sigma", 2, torch.zeros(1, dtype=torch.float64))
+        tensor(2., dtype=torch.float64)
         >>> as_scalar("sigma", torch.tensor([0.5], dtype=torch.float64), torch.zeros(1)).dtype
         torch.float32
     """
     if isinstance(value, Tensor):
         if value.numel() != 1:
             raise ShapeError(f"{name}: expected a scalar, got shape {tuple(value.shape)}")
-        t = value.reshape(())
-        return t if like is None else t.to(dtype=like.dtype, device=like.device)
-    return check_positive(name, value)
+        return value.reshape(()).to(dtype=like.dtype, device=like.device)
+    number = check_positive(name, value, allow_zero=allow_zero)
+    return torch.tensor(number, dtype=like.dtype, device=like.device)

@@ -1,0 +1,191 @@
+"""Ground/wall segmentation of a disparity or ``|V|`` map (eqs. 4–7, ``PAPER.md`` §3).
+
+Un-normalised 3x3 Sobel filters, applied as correlation on the raw map (pixel units):
+
+    DiffX = [[1, 0, -1], [2, 0, -2], [1, 0, -1]],   DiffY = -DiffX^T
+    tune_x = exp(-(DiffX * M)^2 / (2 sx^2))      # high where d/dx M = 0: ground
+    tune_y = exp(-(DiffY * M)^2 / (2 sy^2))      # high where d/dy M = 0: wall
+    ground: tune_x > tune_y and tune_x > eta
+    wall:   not ground and tune_y > eta          # a frontal wall (both ~1) is wall
+    else junk
+
+Border pixels and pixels with any invalid pixel in their 3x3 neighbourhood are junk (neither
+ground nor wall, tuning 0). The paper's eq. 5/6 labels are swapped; its Table 3 and this
+module have them right.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from layers._checks import (
+    ShapeError,
+    as_scalar,
+    check_bool_mask,
+    check_floating,
+    check_positive,
+    check_shape,
+)
+from layers.tuning import exp_flush
+
+__all__ = ["SOBEL_X", "Segmentation", "SegmentationResult", "segment", "sobel"]
+
+#: The un-normalised Sobel kernel ``DiffX`` of eq. 4 (correlation); ``DiffY = -DiffX^T``.
+SOBEL_X: tuple[tuple[float, ...], ...] = ((1.0, 0.0, -1.0), (2.0, 0.0, -2.0), (1.0, 0.0, -1.0))
+
+
+class SegmentationResult(NamedTuple):
+    """Output of :func:`segment`.
+
+    Attributes:
+        ground: ``(B, H, W)`` bool, ground pixels.
+        wall: ``(B, H, W)`` bool, wall pixels (never also ground).
+        tune_x: ``(B, H, W)`` ground tuning ``exp(-(DiffX*M)^2 / (2 sx^2))``, 0 at junk pixels.
+        tune_y: ``(B, H, W)`` wall tuning ``exp(-(DiffY*M)^2 / (2 sy^2))``, 0 at junk pixels.
+    """
+
+    ground: Tensor
+    wall: Tensor
+    tune_x: Tensor
+    tune_y: Tensor
+
+
+def _check_map(name: str, value: object, valid: Tensor | None) -> tuple[Tensor, Tensor]:
+    m = check_shape(name, value, ("B", "H", "W"))
+    check_floating(name, m)
+    if m.shape[-2] < 3 or m.shape[-1] < 3:
+        raise ShapeError(f"{name}: expected an image of at least 3 x 3, got {tuple(m.shape)}")
+    finite = torch.isfinite(m)
+    if valid is None:
+        ok = finite
+    else:
+        ok = check_bool_mask("valid", valid, name, m.shape, ("B", "H", "W")) & finite
+    return m, ok
+
+
+def sobel(map: Tensor) -> Tensor:
+    """Un-normalised Sobel responses ``(DiffX * M, DiffY * M)`` on the interior (eq. 4).
+
+    Correlation (not convolution) of the raw map with ``DiffX`` and ``DiffY = -DiffX^T``;
+    only the interior, where the 3x3 window fits, is returned.
+
+    Shape:
+        - map: ``(B, H, W)``
+        - Output: ``(B, 2, H - 2, W - 2)``, channel 0 ``DiffX * M``, channel 1 ``DiffY * M``
+
+    Example:
+        >>> ramp = torch.arange(5.0).expand(1, 4, 5)  # M = column index
+        >>> sobel(ramp)[0, :, 0].tolist()
+        [[-8.0, -8.0, -8.0], [0.0, 0.0, 0.0]]
+    """
+    m = check_shape("map", map, ("B", "H", "W"))
+    check_floating("map", m)
+    if m.shape[-2] < 3 or m.shape[-1] < 3:
+        raise ShapeError(f"map: expected an image of at least 3 x 3, got {tuple(m.shape)}")
+    # Separable form of the 3x3 correlations (elementwise ops: no convolution set-up cost):
+    # DiffX * M = [1, 2, 1]^T (rows)  x  [1, 0, -1] (columns); DiffY = -DiffX^T.
+    dx = m[..., :, :-2] - m[..., :, 2:]
+    gx = dx[..., :-2, :] + 2 * dx[..., 1:-1, :] + dx[..., 2:, :]
+    dy = m[..., 2:, :] - m[..., :-2, :]
+    gy = dy[..., :, :-2] + 2 * dy[..., :, 1:-1] + dy[..., :, 2:]
+    return torch.stack([gx, gy], dim=1)
+
+
+def _any_in_window(bad: Tensor) -> Tensor:
+    """``(B, H - 2, W - 2)``: whether any pixel of each interior pixel's 3x3 window is set."""
+    r = bad[..., :, :-2] | bad[..., :, 1:-1] | bad[..., :, 2:]
+    return r[..., :-2, :] | r[..., 1:-1, :] | r[..., 2:, :]
+
+
+def segment(
+    map: Tensor,
+    valid: Tensor | None = None,
+    *,
+    sx: float | Tensor = 0.01,
+    sy: float | Tensor = 0.1,
+    eta: float | Tensor = 0.4,
+) -> SegmentationResult:
+    """Segment a disparity or ``|V|`` map into ground and wall pixels (eqs. 4–7).
+
+    Args:
+        map: The map ``M`` (disparity in cm, or the ``|V|`` map in 1/frame).
+        valid: Pixels with a signal; all finite pixels if ``None``. Non-finite pixels are
+            invalid either way, and their values never reach the output.
+        sx: Width of the ground tuning ``tune_x`` (Table 1: 0.01).
+        sy: Width of the wall tuning ``tune_y`` (Table 1: 0.1).
+        eta: Threshold on the winning tuning (Table 1: 0.4; also used for ``|V|``).
+
+    Returns:
+        :class:`SegmentationResult`; border pixels and pixels with an invalid pixel in their
+        3x3 neighbourhood are junk: neither ground nor wall, tunings 0.
+
+    Shape:
+        - map: ``(B, H, W)``, ``H, W >= 3``
+        - valid: ``(B, H, W)``, bool
+        - Output: four ``(B, H, W)`` tensors
+
+    Example:
+        >>> rows = torch.arange(6.0).view(1, 6, 1).expand(1, 6, 6)  # varies down the image
+        >>> seg = segment(rows)
+        >>> seg.ground[0, 1:-1, 1:-1].all().item(), seg.wall.any().item()
+        (True, False)
+        >>> seg.ground[0, 0].any().item()  # the border is junk
+        False
+    """
+    m, ok = _check_map("map", map, valid)
+    sx_ = as_scalar("sx", sx, m)
+    sy_ = as_scalar("sy", sy, m)
+    eta_ = as_scalar("eta", eta, m)
+    clean = torch.where(ok, m, torch.zeros_like(m))
+    g = sobel(clean)
+    tx = exp_flush(-(g[:, 0] ** 2) / (2.0 * sx_ * sx_))
+    ty = exp_flush(-(g[:, 1] ** 2) / (2.0 * sy_ * sy_))
+    bad = _any_in_window(~ok)
+    usable = F.pad(~bad, (1, 1, 1, 1), value=False)
+    tx = F.pad(tx, (1, 1, 1, 1))
+    ty = F.pad(ty, (1, 1, 1, 1))
+    zero = torch.zeros_like(tx)
+    tx = torch.where(usable, tx, zero)
+    ty = torch.where(usable, ty, zero)
+    ground = usable & (tx > ty) & (tx > eta_)
+    wall = usable & ~ground & (ty > eta_)
+    return SegmentationResult(ground, wall, tx, ty)
+
+
+class Segmentation(nn.Module):
+    """Module twin of :func:`segment` (eqs. 4–7); the widths and threshold are buffers.
+
+    Args:
+        sx: Ground tuning width (0.01).
+        sy: Wall tuning width (0.1).
+        eta: Threshold (0.4).
+
+    Shape:
+        - map: ``(B, H, W)``; valid: ``(B, H, W)`` bool or ``None``
+        - Output: :class:`SegmentationResult` of ``(B, H, W)`` tensors
+
+    Example:
+        >>> seg = Segmentation()(torch.zeros(2, 5, 5))   # flat map: frontal wall
+        >>> seg.wall.sum().item(), seg.ground.sum().item()
+        (18, 0)
+    """
+
+    sx: Tensor
+    sy: Tensor
+    eta: Tensor
+
+    def __init__(self, sx: float = 0.01, sy: float = 0.1, eta: float = 0.4) -> None:
+        super().__init__()
+        for name, v in (("sx", sx), ("sy", sy), ("eta", eta)):
+            value = torch.tensor(check_positive(name, v), dtype=torch.float64)
+            self.register_buffer(name, value, persistent=False)
+
+    def forward(self, map: Tensor, valid: Tensor | None = None) -> SegmentationResult:
+        return segment(map, valid, sx=self.sx, sy=self.sy, eta=self.eta)
+
+    def extra_repr(self) -> str:
+        return f"sx={float(self.sx):g}, sy={float(self.sy):g}, eta={float(self.eta):g}"

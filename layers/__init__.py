@@ -4,7 +4,7 @@ Raudies et al. 2014, §2.4 and Tables 3–4, as restated in ``PAPER.md`` §3: Ga
 over fixed banks (registered buffers, never parameters) and the argmax-neighbourhood
 read-out; ground/wall segmentation (eqs. 4–7); stereo wall distance (eq. 8); yaw rate,
 per-pixel ``|V|``, translational speed and wall distance from optic flow (eqs. 9–12); and the
-two pipelines (to come).
+two pipelines :class:`StereoPerception` and :class:`FlowPerception`.
 
 Every model is a function (the math) with a thin ``nn.Module`` twin holding its
 configuration. Inputs are batched ``(B, H, W)`` maps or ``(B, 2, H, W)`` flow in float32 or
@@ -30,6 +30,14 @@ from layers.flow import (
     translational_flow,
     translational_speed,
     yaw_rate,
+)
+from layers.perception import (
+    FlowPerception,
+    FlowResult,
+    StereoPerception,
+    StereoResult,
+    flow_perception,
+    stereo_perception,
 )
 from layers.segmentation import Segmentation, SegmentationResult, segment
 from layers.stereo import (
@@ -60,6 +68,8 @@ __all__ = [
     "SD_FLOW",
     "DTypeError",
     "DistanceEstimate",
+    "FlowPerception",
+    "FlowResult",
     "FlowWallDistance",
     "GaussianReadout",
     "GaussianTuning",
@@ -71,12 +81,15 @@ __all__ = [
     "ShapeError",
     "SpeedEstimate",
     "StereoDistance",
+    "StereoPerception",
+    "StereoResult",
     "TranslationalSpeed",
     "TuningCurve",
     "TuningReadout",
     "YawRate",
     "YawRateEstimate",
     "direction_columns",
+    "flow_perception",
     "flow_wall_distance",
     "gaussian_readout",
     "gaussian_tuning",
@@ -88,6 +101,7 @@ __all__ = [
     "signed_log_bank",
     "signed_tuning_readout",
     "stereo_distance",
+    "stereo_perception",
     "translational_flow",
     "translational_speed",
     "tuning_curve",

@@ -1,0 +1,268 @@
+"""The stereo and flow perception pipelines (layers.perception) on the Fig. 3 reference."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from layers import (
+    DTypeError,
+    FlowPerception,
+    FlowResult,
+    ShapeError,
+    StereoPerception,
+    StereoResult,
+    flow_perception,
+    stereo_perception,
+)
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+def _finite(result) -> bool:
+    return all(
+        bool(torch.isfinite(t).all())
+        for t in result
+        if isinstance(t, torch.Tensor) and t.is_floating_point()
+    )
+
+
+@pytest.fixture(scope="module")
+def sensors(grid, focal):
+    x, y = grid
+    return StereoPerception(x, y, focal), FlowPerception(x, y, focal)
+
+
+# --------------------------------------------------------------------------------------------
+# Fig. 3 (the issue's "must show")
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fig3_stereo(fig3, sensors, fig3_truth, dtype):
+    stereo, _ = sensors
+    out = stereo(fig3["disparity"].to(dtype)[None], fig3["valid"][None])
+    assert isinstance(out, StereoResult) and out.distances.dtype == dtype
+    assert out.distances.shape == (1, 3) and out.curves.shape == (1, 3, 99)
+    ref = fig3["json"]
+    for got, truth, other in zip(
+        out.distances[0].tolist(), fig3_truth, ref["stereo_distances"], strict=True
+    ):
+        assert abs(got - truth) < 1.0
+        assert got == pytest.approx(other, abs=1e-3)
+    # segmentation: exactly the reference masks (0 differing pixels)
+    assert int((out.ground[0] != fig3["stereo_ground"]).sum()) == 0
+    assert int((out.wall[0] != fig3["stereo_wall"]).sum()) == 0
+    assert int(out.ground.sum()) == ref["pixels"]["stereo_ground"] == 592
+    assert int(out.wall.sum()) == ref["pixels"]["stereo_wall"] == 1712
+    assert bool((out.confidence > 0.9).all())
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fig3_flow(fig3, sensors, fig3_truth, dtype):
+    _, flow = sensors
+    out = flow(fig3["flow"].to(dtype)[None], fig3["valid"][None])
+    assert isinstance(out, FlowResult) and out.distances.dtype == dtype
+    ref = fig3["json"]
+    for got, truth, other in zip(
+        out.distances[0].tolist(), fig3_truth, ref["flow_distances"], strict=True
+    ):
+        assert abs(got - truth) < 1.0
+        assert got == pytest.approx(other, abs=1e-3)
+    assert abs(out.yaw_rate_deg.item() - 30.0) < 1.0
+    assert out.yaw_rate.item() == pytest.approx(math.radians(ref["omega_deg"]), abs=1e-6)
+    assert abs(abs(out.v_trans.item()) - 5.24) < 0.4
+    assert out.v_trans.item() == pytest.approx(ref["v_trans"], abs=1e-3)  # signed: a right turn
+    assert out.v.item() == pytest.approx(ref["v"], abs=1e-3)  # forward speed ~ 0
+    assert out.v.item() == pytest.approx(out.v_trans.item() + 10 * out.yaw_rate.item(), abs=1e-6)
+    assert int((out.ground[0] != fig3["flow_ground"]).sum()) == 0
+    assert int((out.wall[0] != fig3["flow_wall"]).sum()) == 0
+    assert int(out.ground.sum()) == ref["pixels"]["flow_ground"] == 567
+    assert int(out.wall.sum()) == ref["pixels"]["flow_wall"] == 1663
+    tol = 1e-9 if dtype == torch.float64 else 1e-5
+    assert torch.allclose(out.reciprocal_depth[0].double(), fig3["reciprocal_depth"], rtol=tol)
+    shapes = {
+        "distances": (1, 3),
+        "confidence": (1, 3),
+        "yaw_rate": (1,),
+        "v_trans": (1,),
+        "v": (1,),
+        "yaw_curve": (1, 101),
+        "vt_curve": (1, 180),
+        "distance_curves": (1, 3, 99),
+        "reciprocal_depth": (1, 50, 50),
+        "ground": (1, 50, 50),
+        "translational_flow": (1, 2, 50, 50),
+    }
+    for name, shape in shapes.items():
+        assert tuple(getattr(out, name).shape) == shape, name
+
+
+def test_fig3_fast_and_full_depth_readouts_agree(fig3, grid, focal):
+    x, y = grid
+    flow = fig3["flow"][None]
+    fast = FlowPerception(x, y, focal)(flow)
+    full = FlowPerception(x, y, focal, fast=False)(flow)
+    assert torch.allclose(fast.reciprocal_depth, full.reciprocal_depth, rtol=1e-12)
+    assert torch.allclose(fast.distances, full.distances, rtol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# batch, module/function twins, devices
+
+
+def _flow_batch(fig3):
+    base = fig3["flow"]
+    flows = torch.stack(
+        [
+            base,
+            1.3 * base,
+            base.flip(-1) * torch.tensor([-1.0, 1.0]).view(2, 1, 1),
+            torch.zeros_like(base),
+            base,
+        ]
+    )
+    valid = torch.ones(5, 50, 50, dtype=torch.bool)
+    valid[1, :12] = False  # "sky": no signal in the top rows
+    valid[4] = False  # nothing at all
+    flows[4] = math.nan  # and what invalid pixels hold never matters
+    return flows, valid
+
+
+def test_flow_batched_equals_single(fig3, sensors):
+    _, sensor = sensors
+    flows, valid = _flow_batch(fig3)
+    batched = sensor(flows, valid)
+    assert _finite(batched)
+    for i in range(flows.shape[0]):
+        one = sensor(flows[i : i + 1], valid[i : i + 1])
+        for name, a, b in zip(FlowResult._fields, batched, one, strict=True):
+            if a.dtype == torch.bool:
+                assert torch.equal(a[i : i + 1], b), name
+            else:
+                assert torch.allclose(a[i : i + 1], b, rtol=1e-12, atol=1e-14), name
+
+
+def test_stereo_batched_equals_single(fig3, sensors):
+    sensor, _ = sensors
+    d = fig3["disparity"]
+    disp = torch.stack([d, 0.8 * d, d.flip(-1), torch.full_like(d, math.inf)])
+    valid = torch.isfinite(disp)
+    batched = sensor(disp, valid)
+    assert _finite(batched)
+    for i in range(4):
+        one = sensor(disp[i : i + 1], valid[i : i + 1])
+        for name, a, b in zip(StereoResult._fields, batched, one, strict=True):
+            assert torch.allclose(a[i : i + 1].double(), b.double(), rtol=1e-12, atol=1e-14), name
+    # the mirrored image swaps the outer directions
+    assert batched.distances[2].tolist() == pytest.approx(batched.distances[0].flip(0).tolist())
+
+
+def test_modules_equal_functions(fig3, grid, focal):
+    x, y = grid
+    flows, valid = _flow_batch(fig3)
+    for kwargs in ({}, {"neighbors": 2, "eta": 0.5, "directions_deg": (45.0, 10.0, -30.0)}):
+        mod = FlowPerception(x, y, focal, **kwargs)(flows, valid)
+        fn = flow_perception(flows, x, y, focal, valid=valid, **kwargs)
+        for name, a, b in zip(FlowResult._fields, mod, fn, strict=True):
+            assert torch.equal(a, b), name
+    disp = fig3["disparity"][None].expand(2, 50, 50)
+    for kwargs in ({}, {"baseline": 5.0, "sd": 0.2, "neighbors": 0}):
+        mod = StereoPerception(x, y, focal, **kwargs)(disp)
+        fn = stereo_perception(disp, x, focal, **kwargs)
+        for name, a, b in zip(StereoResult._fields, mod, fn, strict=True):
+            assert torch.equal(a, b), name
+    kwargs = {"depth_neighbors": 0, "s_V": 0.5, "offset": 0.0}
+    mod = FlowPerception(x, y, focal, **kwargs)(flows[:1])
+    fn = flow_perception(flows[:1], x, y, focal, **kwargs)
+    assert torch.equal(mod.v, fn.v) and torch.equal(mod.reciprocal_depth, fn.reciprocal_depth)
+    assert torch.equal(mod.v, mod.v_trans)  # a = 0: forward speed is the translational speed
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_device_and_dtype_follow_the_input(fig3, grid, focal, device):
+    x, y = grid
+    stereo = StereoPerception(x, y, focal).to(device)
+    flow = FlowPerception(x, y, focal).to(device)
+    assert list(stereo.parameters()) == [] and list(flow.parameters()) == []
+    assert len(list(flow.buffers())) > 0
+    s = stereo(fig3["disparity"][None].float().to(device))
+    r = flow(fig3["flow"][None].float().to(device))
+    assert s.distances.device.type == device and r.distances.dtype == torch.float32
+    cpu = FlowPerception(x, y, focal)(fig3["flow"][None])
+    assert torch.allclose(r.distances.cpu().double(), cpu.distances, rtol=1e-4)
+
+
+# --------------------------------------------------------------------------------------------
+# degenerate cases: far with confidence 0, never NaN
+
+
+def test_no_signal_at_all(grid, focal, sensors):
+    stereo, flow = sensors
+    none = torch.zeros(3, 50, 50, dtype=torch.bool)
+    s = stereo(torch.full((3, 50, 50), math.nan), none)
+    r = flow(torch.full((3, 2, 50, 50), math.inf), none)
+    for out in (s, r):
+        assert _finite(out)
+        assert torch.equal(out.distances, torch.full((3, 3), 100.0))
+        assert torch.equal(out.confidence, torch.zeros(3, 3))
+    assert r.yaw_rate.tolist() == [0.0] * 3 and r.yaw_rate_confidence.tolist() == [0.0] * 3
+    assert r.v_trans.tolist() == [0.0] * 3 and r.v.tolist() == [0.0] * 3
+    assert r.v_trans_confidence.tolist() == [0.0] * 3
+
+
+def test_no_ground_leaves_vt_undefined(grid, focal, sensors):
+    """Facing a frontal wall 4 cm away, the ground is out of view (y < f hcam / Z is cut)."""
+    x, y = grid
+    _, flow = sensors
+    z = torch.full((1, 50, 50), 4.0, dtype=torch.float64)
+    vz = 2.0
+    f = torch.stack([vz / z * x, vz / z * y], 1)
+    out = flow(f)
+    assert int(out.ground.sum()) == 0 and int(out.wall.sum()) > 0
+    assert out.v_trans_confidence.item() == 0.0 and out.v_trans.item() == 0.0
+    assert out.v.item() == 0.0
+    assert torch.equal(out.distances, torch.full((1, 3), 100.0, dtype=torch.float64))
+    assert torch.equal(out.confidence, torch.zeros(1, 3, dtype=torch.float64))
+    assert _finite(out)
+
+
+def test_stereo_wall_beyond_bank_saturates_far(grid, focal, sensors):
+    stereo, _ = sensors
+    out = stereo(torch.full((1, 50, 50), focal * 10 / 1000.0, dtype=torch.float64))  # 10 m
+    assert torch.allclose(out.distances, torch.full((1, 3), 100.0, dtype=torch.float64), rtol=1e-3)
+    assert bool((out.confidence < 1e-100).all())  # the curve's far tail only
+
+
+# --------------------------------------------------------------------------------------------
+# exceptions
+
+
+def test_exceptions_name_the_argument(grid, focal, sensors):
+    x, y = grid
+    stereo, flow = sensors
+    with pytest.raises(ShapeError, match=r"disparity: expected shape \(B, H, W\) = \(B, 50, 50\)"):
+        stereo(torch.zeros(2, 40, 40))
+    with pytest.raises(ShapeError, match=r"disparity: expected shape \(B, H, W\)"):
+        stereo(torch.zeros(50, 50))
+    with pytest.raises(DTypeError, match="disparity"):
+        stereo(torch.zeros(1, 50, 50, dtype=torch.int64))
+    with pytest.raises(DTypeError, match="valid"):
+        stereo(torch.zeros(1, 50, 50), torch.ones(1, 50, 50))
+    with pytest.raises(ShapeError, match=r"valid: expected shape \(B, H, W\) = \(1, 50, 50\)"):
+        stereo(torch.zeros(1, 50, 50), torch.ones(2, 50, 50, dtype=torch.bool))
+    with pytest.raises(ShapeError, match=r"flow: expected shape \(B, 2, H, W\) = \(B, 2, 50, 50\)"):
+        flow(torch.zeros(1, 3, 50, 50))
+    with pytest.raises(DTypeError, match="flow"):
+        flow(torch.zeros(1, 2, 50, 50, dtype=torch.int32))
+    with pytest.raises(ShapeError, match=r"valid: .*flow\[:, 0\]"):
+        flow(torch.zeros(1, 2, 50, 50), torch.ones(1, 2, 50, 50, dtype=torch.bool))
+    with pytest.raises(ShapeError, match=r"y: expected shape \(H, W\) = \(50, 50\)"):
+        FlowPerception(x, y[:10], focal)
+    with pytest.raises(ValueError, match="offset"):
+        FlowPerception(x, y, focal, offset=-1.0)
+    with pytest.raises(ValueError, match="s_v"):
+        FlowPerception(x, y, focal, s_v=0.0)
+    with pytest.raises(ValueError, match="directions_deg"):
+        StereoPerception(x, y, focal, directions_deg=(60.0, 89.0))

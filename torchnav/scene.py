@@ -181,6 +181,13 @@ def scene_from_walls(
     spawn_t = tuple(float(s) for s in (spawn if spawn is not None else bounds))
     if len(spawn_t) != 4:
         raise SceneError(f"spawn: expected 4 numbers [xmin, zmin, xmax, zmax], got {spawn_t}")
+    sx0, sz0, sx1, sz1 = spawn_t
+    if sx1 <= bounds[0] or sx0 >= bounds[2] or sz1 <= bounds[1] or sz0 >= bounds[3]:
+        # No start pose could ever be drawn there; fail now, not after 1e5 samples.
+        raise SceneError(
+            f"spawn: the box {list(spawn_t)} lies outside the walls' bounding box "
+            f"{list(bounds)}; expected it to overlap the room"
+        )
     return Scene(torch.cat(tris), w, (spawn_t[0], spawn_t[1], spawn_t[2], spawn_t[3]), name)
 
 

@@ -56,7 +56,10 @@ def _nonneg_int(text: str) -> int:
 
 
 def _positive_int(text: str) -> int:
-    value = _nonneg_int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
     return value
@@ -83,6 +86,8 @@ def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | N
         text = Path(path).read_text()
     except OSError as err:
         raise CliError(f"--poses: cannot read {path}: {err.strerror}") from None
+    except UnicodeDecodeError:
+        raise CliError(f"--poses: {path} is not a UTF-8 text file") from None
     reader = csv.reader(io.StringIO(text))
     try:
         header = [h.strip() for h in next(reader)]

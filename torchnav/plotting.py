@@ -37,7 +37,9 @@ def quiver(
     s = (slice(None, None, every), slice(None, None, every))
     u = np.where(valid, flow[0], 0.0)[s]
     v = np.where(valid, flow[1], 0.0)[s]
-    ax.quiver(gx[s], gy[s], u, v, angles="xy", scale_units="xy", scale=None, width=0.004)
+    # Autoscaling divides by the longest arrow: a still scene (all zero) needs a fixed scale.
+    scale = None if (np.any(u) or np.any(v)) else 1.0
+    ax.quiver(gx[s], gy[s], u, v, angles="xy", scale_units="xy", scale=scale, width=0.004)
     ax.set_xlim(-0.5, 0.5)
     ax.set_ylim(0.5, -0.5)
     ax.set_aspect("equal")

@@ -55,10 +55,12 @@ from layers.stereo import (
     sample_columns,
 )
 from layers.tuning import (
-    exp_flush,
+    exp_floor,
+    gauss_of_difference,
     gaussian_readout,
     linear_bank,
     log_bank,
+    module_bank,
     signed_log_bank,
     signed_tuning_readout,
     tuning_curve,
@@ -145,7 +147,7 @@ def _check_flow(flow: object, x: Tensor, y: Tensor, valid: Tensor | None) -> tup
     ok = torch.isfinite(fl).all(dim=1)
     if valid is not None:
         ok = ok & check_bool_mask("valid", valid, "flow[:, 0]", ok.shape, _IMG)
-    fl = torch.where(ok.unsqueeze(1), fl, torch.zeros_like(fl))
+    fl = torch.where(ok.unsqueeze(1), fl, 0.0)
     return fl, xg, yg, ok
 
 
@@ -249,22 +251,18 @@ def yaw_rate_curve(
     w = ok.reshape(b, -1).to(fl.dtype)
     w = w / w.sum(-1, keepdim=True).clamp(min=1)
     scale = 1.0 / (2 * s * s)
-    # Residuals beyond this make responses below ~1e-37 (f32): clamp them there rather than
-    # let exp take its slow subnormal path (see layers.tuning.exp_flush).
-    floor = math.log(torch.finfo(fl.dtype).tiny) + 1.5
-    z2_max = -floor / scale
     rows = max(1, _CHUNK // max(1, shift.numel()))
     parts = []
     for b0 in range(0, b, rows):  # chunks of frames bound the (frames, P, K) temporary
-        z = a[b0 : b0 + rows].unsqueeze(-1) - shift
-        if z.requires_grad:
-            r = torch.exp(-(z * z).clamp(max=z2_max) * scale)
-        else:
-            r = z.square_().clamp_(max=z2_max).mul_(-scale).exp_()
+        r = gauss_of_difference(a[b0 : b0 + rows].unsqueeze(-1) - shift, scale)
         parts.append(torch.bmm(w[b0 : b0 + rows].unsqueeze(1), r).squeeze(1))
-    curve = torch.cat(parts, dim=0)
-    # A bank entry to which every pixel's response was clamped has no response at all.
-    return torch.where(curve > 2 * math.exp(floor), curve, torch.zeros_like(curve))
+    return _drop_floor(torch.cat(parts, dim=0))
+
+
+def _drop_floor(curve: Tensor) -> Tensor:
+    """Zero the entries of an averaged curve (weights summing to at most 1) that only hold
+    responses clamped at the exp floor (see :func:`layers.tuning.gauss_of_difference`)."""
+    return torch.where(curve > 2 * math.exp(exp_floor(curve.dtype)), curve, 0.0)
 
 
 def yaw_rate(
@@ -366,12 +364,12 @@ def reciprocal_depth(
     r_xy = torch.hypot(xg, yg)
     ok = ok & (r_xy > 0)
     vb = log_bank(1e-5, 1e2, 245, dtype=fl.dtype, device=fl.device) if bank is None else bank
-    ratio = torch.hypot(fl[:, 0], fl[:, 1]) / torch.where(r_xy > 0, r_xy, torch.ones_like(r_xy))
-    ratio = torch.where(ok, ratio, torch.ones_like(ratio))
+    ratio = torch.hypot(fl[:, 0], fl[:, 1]) / torch.where(r_xy > 0, r_xy, 1.0)
+    ratio = torch.where(ok, ratio, 1.0)
     mag = gaussian_readout(
         ratio, vb, as_scalar("s_V", s_V, fl), neighbors, log_space=True, fast=fast
     )
-    return ReciprocalDepthMap(torch.where(ok, mag, torch.zeros_like(mag)), ok)
+    return ReciprocalDepthMap(torch.where(ok, mag, 0.0), ok)
 
 
 def translational_speed(
@@ -446,21 +444,21 @@ def translational_speed(
     yp = yg[ii, jj]
     t_norm = torch.hypot(xt, yt)
     moving = t_norm > 0
-    t_safe = torch.where(moving, t_norm, torch.ones_like(t_norm))
+    t_safe = torch.where(moving, t_norm, 1.0)
     r_xy = torch.hypot(xp, yp)
     # cos between t and sign(vt_k) y (x, y): the template's direction up to its sign.
     cos = torch.sign(yp) * (xt * xp + yt * yp) / (t_safe * r_xy)
-    cos = torch.where(moving, cos, torch.zeros_like(cos))
+    cos = torch.where(moving, cos, 0.0)
     u = torch.log(t_safe) - torch.log(yp.abs() * r_xy / (h * fv))
-    g = exp_flush(-((u.unsqueeze(-1) - torch.log(mags)) ** 2) / (2 * s * s))  # (P, U)
+    g = gauss_of_difference(u.unsqueeze(-1) - torch.log(mags), 1.0 / (2 * s * s))  # (P, U)
     w = cos.abs() / count[bi].clamp(min=1).to(fl.dtype)
-    contrib = w.unsqueeze(-1) * g
+    contrib = g.mul_(w.unsqueeze(-1)) if not g.requires_grad else g * w.unsqueeze(-1)
     # Row b collects pixels whose flow points like a positive template (cos > 0), row B + b
     # the negative ones; the rectification gives each pixel to one sign only.
     rows = bi + bsz * (cos < 0).to(bi.dtype)
     acc = torch.zeros(2 * bsz, mags.shape[0], dtype=fl.dtype, device=fl.device)
     acc = acc.index_add(0, rows, contrib)
-    curve = torch.where(positive, acc[:bsz][:, inverse], acc[bsz:][:, inverse])
+    curve = _drop_floor(torch.where(positive, acc[:bsz][:, inverse], acc[bsz:][:, inverse]))
     out = signed_tuning_readout(curve, vb, neighbors, fill=0.0)
     return SpeedEstimate(out.value, out.peak, curve)
 
@@ -544,11 +542,11 @@ def flow_wall_distance(
     r_xy = torch.hypot(xb.unsqueeze(-1), yg[:, 0])  # (L, H)
     mask = sample_column_mask(wl & ok, cols) & (r_xy > 0) & defined.view(-1, 1, 1)
     moving = t_col > 0
-    speed = torch.where(defined, vt.abs(), torch.ones_like(vt)).view(-1, 1, 1)
-    num = speed * torch.where(r_xy > 0, r_xy, torch.ones_like(r_xy))
-    den = torch.where(moving, t_col, torch.ones_like(t_col)) * torch.cos(betas).unsqueeze(-1)
+    speed = torch.where(defined, vt.abs(), 1.0).view(-1, 1, 1)
+    num = speed * torch.where(r_xy > 0, r_xy, 1.0)
+    den = torch.where(moving, t_col, 1.0) * torch.cos(betas).unsqueeze(-1)
     # A sample without translational flow is infinitely far: it responds 0 and still counts.
-    ranges = torch.where(moving, num / den, torch.full_like(t_col, math.inf))
+    ranges = torch.where(moving, num / den, math.inf)
     curve = tuning_curve(ranges, db, sd_, mask, log_space=True)
     out = tuning_readout(curve, db, neighbors, log_space=True)
     return DistanceEstimate(out.value, out.peak, curve)
@@ -624,7 +622,9 @@ class YawRate(_GridModule):
     ) -> None:
         super().__init__(x, y, f)
         self._scalar("s_omega", s_omega)
-        bank = torch.deg2rad(linear_bank(*bank_range_deg, bank_size))
+        bank = torch.deg2rad(
+            module_bank("linear", bank_range_deg, bank_size, range_name="bank_range_deg")
+        )
         self.register_buffer("bank", bank, persistent=False)
         self.neighbors = _check_neighbors(neighbors)
 
@@ -683,7 +683,7 @@ class ReciprocalDepth(_GridModule):
     ) -> None:
         super().__init__(x, y, f)
         self._scalar("s_V", s_V)
-        self.register_buffer("bank", log_bank(*bank_range, bank_size), persistent=False)
+        self.register_buffer("bank", module_bank("log", bank_range, bank_size), persistent=False)
         self.neighbors = _check_neighbors(neighbors)
         self.fast = fast
 
@@ -743,11 +743,7 @@ class TranslationalSpeed(_GridModule):
         super().__init__(x, y, f)
         self._scalar("hcam", hcam)
         self._scalar("s_v", s_v)
-        if isinstance(bank_size, bool) or not isinstance(bank_size, int) or bank_size < 2:
-            raise ValueError(f"bank_size: expected an even integer >= 2, got {bank_size!r}")
-        if bank_size % 2:
-            raise ValueError(f"bank_size: expected an even integer >= 2, got {bank_size!r}")
-        bank = signed_log_bank(*bank_range, bank_size // 2)
+        bank = module_bank("signed", bank_range, bank_size)
         self.register_buffer("bank", bank, persistent=False)
         self.neighbors = _check_neighbors(neighbors)
 
@@ -811,7 +807,7 @@ class FlowWallDistance(_GridModule):
         dirs = _directions(directions_deg)
         direction_columns(self.x, self.f, dirs)  # raises for directions outside the image
         self.register_buffer("directions_deg", dirs, persistent=False)
-        self.register_buffer("bank", log_bank(*bank_range, bank_size), persistent=False)
+        self.register_buffer("bank", module_bank("log", bank_range, bank_size), persistent=False)
         self._scalar("sd", sd)
         self.neighbors = _check_neighbors(neighbors)
 

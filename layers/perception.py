@@ -57,6 +57,7 @@ from layers.stereo import (
     StereoDistance,
     stereo_distance,
 )
+from layers.tuning import module_bank
 
 __all__ = [
     "FlowPerception",
@@ -304,7 +305,7 @@ def flow_perception(
         valid=valid,
         fast=fast,
     )
-    flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, torch.zeros_like(flow_t))
+    flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, 0.0)
     seg = segment(depth.magnitude, depth.valid, sx=sx, sy=sy, eta=eta)
     speed = translational_speed(
         flow_t,
@@ -348,7 +349,7 @@ def _flow_result(
 ) -> FlowResult:
     defined = speed.confidence > 0
     v = speed.v_trans + offset * yaw.omega
-    v = torch.where(defined, v, torch.zeros_like(v))
+    v = torch.where(defined, v, 0.0)
     return FlowResult(
         distances=dist.distance,
         confidence=dist.confidence,
@@ -517,6 +518,15 @@ class FlowPerception(nn.Module):
         super().__init__()
         xg, yg = check_grid(x, y)
         self.f = check_positive("f", f)
+        for kind, rng, size, names in (
+            ("linear", yaw_range_deg, yaw_size, ("yaw_range_deg", "yaw_size")),
+            ("log", depth_range, depth_size, ("depth_range", "depth_size")),
+            ("signed", speed_range, speed_size, ("speed_range", "speed_size")),
+            ("log", distance_range, distance_size, ("distance_range", "distance_size")),
+        ):
+            module_bank(kind, rng, size, range_name=names[0], size_name=names[1])
+        if not isinstance(fast, bool):
+            raise ValueError(f"fast: expected a bool, got {fast!r}")
         a = check_positive("offset", offset, allow_zero=True)
         self.register_buffer("offset", torch.tensor(a, dtype=torch.float64), persistent=False)
         self.yaw = YawRate(
@@ -565,7 +575,7 @@ class FlowPerception(nn.Module):
         yaw = self.yaw(fl, valid)
         flow_t = translational_flow(fl, self.yaw.x, self.yaw.y, self.f, yaw.omega)
         depth = self.depth(flow_t, valid)
-        flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, torch.zeros_like(flow_t))
+        flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, 0.0)
         seg = self.segmentation(depth.magnitude, depth.valid)
         speed = self.speed(flow_t, seg.ground, depth.valid)
         defined = speed.confidence > 0

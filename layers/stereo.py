@@ -30,7 +30,7 @@ from layers._checks import (
     check_positive,
     check_shape,
 )
-from layers.tuning import log_bank, tuning_curve, tuning_readout
+from layers.tuning import log_bank, module_bank, tuning_curve, tuning_readout
 
 __all__ = [
     "DEFAULT_DIRECTIONS_DEG",
@@ -246,9 +246,9 @@ def stereo_distance(
     cols = direction_columns(x, fv, directions_deg)
     betas = torch.deg2rad(_directions(directions_deg)).to(dtype=d.dtype, device=d.device)
 
-    samples = sample_columns(torch.where(torch.isfinite(d), d, torch.zeros_like(d)), cols)
+    samples = sample_columns(torch.where(torch.isfinite(d), d, 0.0), cols)
     mask = sample_column_mask(wl & torch.isfinite(d), cols) & (samples > 0)
-    safe = torch.where(mask, samples, torch.ones_like(samples))
+    safe = torch.where(mask, samples, 1.0)
     ranges = fv * b_ / (safe * torch.cos(betas).unsqueeze(-1))
     curve = tuning_curve(ranges, db, sd_, mask, log_space=True)
     out = tuning_readout(curve, db, neighbors, log_space=True)
@@ -306,7 +306,7 @@ class StereoDistance(nn.Module):
         direction_columns(xg, self.f, dirs)  # validates the grid row and the directions
         self.register_buffer("x", xg.detach().to(torch.float64).clone(), persistent=False)
         self.register_buffer("directions_deg", dirs, persistent=False)
-        self.register_buffer("bank", log_bank(*bank_range, bank_size), persistent=False)
+        self.register_buffer("bank", module_bank("log", bank_range, bank_size), persistent=False)
         for name, v in (("baseline", baseline), ("sd", sd)):
             value = torch.tensor(check_positive(name, v), dtype=torch.float64)
             self.register_buffer(name, value, persistent=False)

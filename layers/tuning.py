@@ -139,6 +139,54 @@ def signed_log_bank(
     return torch.cat([-pos.flip(0), pos])
 
 
+def module_bank(
+    kind: str,
+    bank_range: object,
+    bank_size: object,
+    *,
+    range_name: str = "bank_range",
+    size_name: str = "bank_size",
+) -> Tensor:
+    """Build a module's float64 bank, naming the constructor's arguments in any error.
+
+    Args:
+        kind: ``"linear"``, ``"log"`` or ``"signed"`` (``bank_size`` then counts both signs
+            and must be even).
+        bank_range: ``(lo, hi)``.
+        bank_size: Number of entries, at least 2.
+        range_name: The constructor argument holding ``bank_range``.
+        size_name: The constructor argument holding ``bank_size``.
+
+    Example:
+        >>> module_bank("log", (1, 100), 99).shape
+        torch.Size([99])
+        >>> module_bank("log", (0, 100), 99, range_name="distance_range")
+        Traceback (most recent call last):
+        ...
+        ValueError: distance_range: expected (lo, hi) with 0 < lo < hi, got (0, 100)
+    """
+    ok_size = isinstance(bank_size, int) and not isinstance(bank_size, bool) and bank_size >= 2
+    if not ok_size or (kind == "signed" and bank_size % 2):  # type: ignore[operator]
+        even = " even" if kind == "signed" else ""
+        raise ValueError(f"{size_name}: expected an{even} integer >= 2, got {bank_size!r}")
+    try:
+        lo, hi = (float(v) for v in bank_range)  # type: ignore[attr-defined]
+    except (TypeError, ValueError):
+        raise ValueError(f"{range_name}: expected a pair (lo, hi), got {bank_range!r}") from None
+    positive = kind != "linear"
+    if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo and (lo > 0 or not positive)):
+        cond = "0 < lo < hi" if positive else "lo < hi"
+        raise ValueError(f"{range_name}: expected (lo, hi) with {cond}, got {bank_range!r}")
+    n = int(bank_size)  # type: ignore[call-overload]
+    if kind == "linear":
+        return linear_bank(lo, hi, n)
+    if kind == "log":
+        return log_bank(lo, hi, n)
+    if kind == "signed":
+        return signed_log_bank(lo, hi, n // 2)
+    raise ValueError(f"kind: expected 'linear', 'log' or 'signed', got {kind!r}")
+
+
 def _check_bank(name: str, bank: object) -> Tensor:
     b = check_shape(name, bank, ("K",))
     check_floating(name, b)
@@ -148,26 +196,55 @@ def _check_bank(name: str, bank: object) -> Tensor:
 
 
 def exp_flush(exponent: Tensor) -> Tensor:
-    """``exp(exponent)`` with results below about ``4 * finfo.tiny`` flushed to exactly 0.
+    """``exp(exponent)`` with results below :func:`exp_floor` (``~1e-25`` in float32,
+    ``~1e-295`` in float64) flushed to exactly 0.
 
     Gaussian tunings of far-off inputs have exponents down to ``-1e4`` and beyond; on CPU
-    ``exp`` takes a slow path (up to 10x) for results in or near the subnormal range. Clamping
-    the exponent just above ``log(finfo.tiny)`` and zeroing what was clamped keeps exact zeros
-    (an all-zero curve still means "no response") and changes nothing above ``1e-37``
-    (float32) or ``1e-307`` (float64).
+    ``exp`` takes a slow path (up to 10x) for results in or near the subnormal range, and so
+    does arithmetic on such results (e.g. weighting them by ``1 / N``). Clamping the exponent
+    well above ``log(finfo.tiny)`` and zeroing what was clamped keeps exact zeros (an
+    all-zero curve still means "no response") and changes only responses that small.
 
     Example:
         >>> exp_flush(torch.tensor([0.0, -1.0, -1e4]))
         tensor([1.0000, 0.3679, 0.0000])
     """
-    floor = math.log(torch.finfo(exponent.dtype).tiny) + 1.5
+    floor = exp_floor(exponent.dtype)
     r = torch.exp(exponent.clamp(min=floor))
-    return torch.where(exponent > floor, r, torch.zeros_like(r))
+    return torch.where(exponent > floor, r, 0.0)
+
+
+def exp_floor(dtype: torch.dtype) -> float:
+    """The exponent below which tunings are clamped or flushed: ``log(finfo.tiny) + 30``.
+
+    ``exp`` of it is ``1.07e13 * finfo.tiny`` (``1.3e-25`` in float32, ``2.4e-295`` in
+    float64): far below any response that matters, and far enough above the subnormal range
+    that weighting it by ``1 / N`` for any realistic sample count ``N`` stays normal.
+    """
+    return math.log(torch.finfo(dtype).tiny) + 30.0
+
+
+def gauss_of_difference(z: Tensor, scale: float | Tensor) -> Tensor:
+    """``exp(-scale * z^2)`` of a temporary ``z``, the exponent clamped at :func:`exp_floor`.
+
+    Responses below ``exp(exp_floor)`` (about ``1e-25`` in float32) come out as that value
+    instead of smaller or zero, which keeps ``exp`` and what follows off the slow subnormal
+    path; callers that average such responses treat curve entries at that level as zero.
+    When autograd does not track ``z`` it is overwritten in place: pass a fresh tensor.
+
+    Example:
+        >>> gauss_of_difference(torch.tensor([0.0, 1.0, 1e3]), 0.5)
+        tensor([1.0000e+00, 6.0653e-01, 1.2...e-25])
+    """
+    floor = exp_floor(z.dtype)
+    if z.requires_grad:
+        return torch.exp((-(z * z) * scale).clamp(min=floor))
+    return z.square_().mul_(-scale).clamp_(min=floor).exp_()
 
 
 def _safe_log(values: Tensor, ok: Tensor) -> Tensor:
     """``log(values)`` where ``ok``, 0 elsewhere; no NaN/inf forward or backward."""
-    return torch.log(torch.where(ok, values, torch.ones_like(values)))
+    return torch.log(torch.where(ok, values, 1.0))
 
 
 # --------------------------------------------------------------------------------------------
@@ -213,10 +290,10 @@ def gaussian_tuning(
         g = torch.log(b)
     else:
         ok = torch.isfinite(values)
-        u = torch.where(ok, values, torch.zeros_like(values)).unsqueeze(-1)
+        u = torch.where(ok, values, 0.0).unsqueeze(-1)
         g = b
     r = exp_flush(-((u - g) ** 2) / (2 * s * s))
-    return torch.where(ok.unsqueeze(-1), r, torch.zeros_like(r))
+    return torch.where(ok.unsqueeze(-1), r, 0.0)
 
 
 def tuning_curve(
@@ -261,7 +338,7 @@ def tuning_curve(
         m = torch.ones(values.shape, dtype=torch.bool, device=values.device)
     else:
         m = check_bool_mask("mask", mask, "values", values.shape, ("*", "N"))
-    safe = torch.where(m, values, torch.ones_like(values))
+    safe = torch.where(m, values, 1.0)
     r = gaussian_tuning(safe, bank, sigma, log_space=log_space)
     w = m.to(values.dtype)
     count = w.sum(-1, keepdim=True)
@@ -310,9 +387,9 @@ def _weighted_mean_around(
     nbc = nb.clamp(0, m - 1)
     w = torch.gather(weights, -1, nbc)
     c = coords[nbc] if coords.dim() == 1 else torch.gather(coords, -1, nbc)
-    w = torch.where(ok, w, torch.zeros_like(w))
+    w = torch.where(ok, w, 0.0)
     total = w.sum(-1)
-    mean = (w * c).sum(-1) / torch.where(total > 0, total, torch.ones_like(total))
+    mean = (w * c).sum(-1) / torch.where(total > 0, total, 1.0)
     return mean, total
 
 
@@ -370,10 +447,9 @@ def tuning_readout(
     peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
     mean, total = _weighted_mean_around(curve, coords, idx, k)
     value = torch.exp(mean) if log_space else mean
-    fill_value = b[-1] if fill is None else torch.as_tensor(fill, dtype=curve.dtype)
     good = (peak > 0) & (total > 0)
-    value = torch.where(good, value, fill_value.to(device=curve.device).expand_as(value))
-    peak = torch.where(good, peak, torch.zeros_like(peak))
+    value = torch.where(good, value, b[-1] if fill is None else float(fill))
+    peak = torch.where(good, peak, 0.0)
     return Readout(value, peak)
 
 
@@ -424,8 +500,8 @@ def signed_tuning_readout(
     sign = torch.where(positive[idx], 1.0, -1.0).to(curve.dtype)
     value = sign * torch.exp(mean)
     good = (peak > 0) & (total > 0)
-    value = torch.where(good, value, torch.full_like(value, float(fill)))
-    peak = torch.where(good, peak, torch.zeros_like(peak))
+    value = torch.where(good, value, float(fill))
+    peak = torch.where(good, peak, 0.0)
     return Readout(value, peak)
 
 
@@ -504,7 +580,8 @@ def gaussian_readout(
     if not fast or n <= 2 * k + 3:
         logr = -((u.unsqueeze(-1) - g) ** 2) * scale
         idx = torch.argmax(logr, dim=-1)
-        coords: Tensor = g
+        best = torch.gather(logr, -1, idx.unsqueeze(-1))
+        mean, _ = _weighted_mean_around(exp_flush(logr - best), g, idx, k)
     else:
         step = (g[-1] - g[0]) / (n - 1)
         dev = (g.diff() - step).abs().max()
@@ -519,12 +596,17 @@ def gaussian_readout(
         inside = (win >= 0) & (win < n)
         coords = g[win.clamp(0, n - 1)]
         logr = -((u.unsqueeze(-1) - coords) ** 2) * scale
-        logr = torch.where(inside, logr, torch.full_like(logr, -math.inf))
+        # Entries beyond the bank's ends never win and weigh nothing (finite: no NaN grads).
+        logr = torch.where(inside, logr, torch.finfo(logr.dtype).min)
         # The true winner is within one entry of the rounded position: the window's middle 3.
         idx = torch.argmax(logr[..., k : k + 3], dim=-1) + k
-    best = torch.gather(logr, -1, idx.unsqueeze(-1))
-    weights = exp_flush(logr - best)
-    mean, _ = _weighted_mean_around(weights, coords, idx, k)
+        best = torch.gather(logr, -1, idx.unsqueeze(-1))
+        nb = idx.unsqueeze(-1) + torch.arange(-k, k + 1, device=values.device)
+        floor = exp_floor(logr.dtype)
+        # Weights relative to the winner's (1); clamping below ~1e-25 changes nothing.
+        w = torch.exp((torch.gather(logr, -1, nb) - best).clamp(min=floor))
+        w = torch.where(torch.gather(inside, -1, nb), w, 0.0)
+        mean = (w * torch.gather(coords, -1, nb)).sum(-1) / w.sum(-1)
     if not log_space:
         return mean
     # The limits v -> 0 and v -> inf read exactly the bank's ends (whatever the dtype).

@@ -266,3 +266,9 @@ def test_exceptions_name_the_argument(grid, focal, sensors):
         FlowPerception(x, y, focal, s_v=0.0)
     with pytest.raises(ValueError, match="directions_deg"):
         StereoPerception(x, y, focal, directions_deg=(60.0, 89.0))
+    with pytest.raises(ValueError, match="distance_range"):
+        FlowPerception(x, y, focal, distance_range=(0.0, 100.0))
+    with pytest.raises(ValueError, match="speed_size: expected an even integer"):
+        FlowPerception(x, y, focal, speed_size=181)
+    with pytest.raises(ValueError, match="bank_range"):
+        StereoPerception(x, y, focal, bank_range=(100.0, 1.0))

@@ -23,7 +23,7 @@ from layers import (
     tuning_curve,
     tuning_readout,
 )
-from layers.tuning import exp_flush
+from layers.tuning import exp_floor, exp_flush, gauss_of_difference
 
 # --------------------------------------------------------------------------------------------
 # banks
@@ -132,14 +132,18 @@ def test_gradcheck_tuning_stage():
     assert torch.autograd.gradcheck(lambda t: tuning_curve(t, lin, 0.4), (w,), eps=1e-6)
 
 
-def test_exp_flush_matches_exp_above_tiny():
+def test_exp_flush_and_floor():
     for dtype in (torch.float32, torch.float64):
+        floor = exp_floor(dtype)
+        assert math.exp(floor) < 1e-24 and math.exp(floor) * 1e-9 > torch.finfo(dtype).tiny
         e = torch.linspace(-2000, 0, 10001, dtype=dtype)
-        ref = torch.exp(e)
         got = exp_flush(e)
-        big = ref > 1e3 * torch.finfo(dtype).tiny
-        assert torch.equal(got[big], ref[big])
-        assert bool((got[~big] <= ref[~big] * 2).all()) and bool((got[e < -1000] == 0).all())
+        keep = e > floor
+        assert torch.equal(got[keep], torch.exp(e[keep]))  # exactly exp above the floor
+        assert bool((got[~keep] == 0).all())  # exactly zero below it
+        z = torch.linspace(-50, 50, 1001, dtype=dtype)
+        g = gauss_of_difference(z.clone(), 0.5)
+        assert torch.allclose(g, torch.exp(-0.5 * z * z).clamp(min=math.exp(floor)), rtol=1e-5)
 
 
 # --------------------------------------------------------------------------------------------

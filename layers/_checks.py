@@ -32,7 +32,8 @@ class DTypeError(TypeError):
     """A tensor argument has the wrong dtype (e.g. an integer map, or a float mask)."""
 
 
-_FLOATING = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+# float16/bfloat16 are not supported: their range is too narrow for the tunings' exponents.
+_FLOATING = (torch.float32, torch.float64)
 
 
 def _fmt(spec: Sequence[int | str]) -> str:
@@ -98,7 +99,7 @@ def check_shape(
 
 
 def check_floating(name: str, value: Tensor) -> Tensor:
-    """Raise :class:`DTypeError` unless ``value`` has a floating dtype.
+    """Raise :class:`DTypeError` unless ``value`` is float32 or float64.
 
     Example:
         >>> check_floating("disparity", torch.zeros(2, dtype=torch.int64))

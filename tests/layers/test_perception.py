@@ -235,6 +235,25 @@ def test_stereo_wall_beyond_bank_saturates_far(grid, focal, sensors):
     assert bool((out.confidence < 1e-100).all())  # the curve's far tail only
 
 
+def test_gradients_through_the_pipelines_stay_finite(fig3, sensors):
+    """Invalid pixels holding NaN or inf must not poison the backward pass either."""
+    stereo, flow = sensors
+    valid = fig3["valid"][None].clone()
+    valid[0, :5] = False
+    disp = fig3["disparity"][None].clone()
+    disp[~valid] = math.nan
+    disp.requires_grad_()
+    out = stereo(disp, valid)
+    (out.curves.sum() + out.distances.sum()).backward()
+    assert torch.isfinite(disp.grad).all() and disp.grad.abs().sum() > 0
+    fl = fig3["flow"][None].clone()
+    fl[:, :, :5] = math.inf
+    fl.requires_grad_()
+    res = flow(fl, valid)
+    (res.distance_curves.sum() + res.vt_curve.sum() + res.yaw_curve.sum()).backward()
+    assert torch.isfinite(fl.grad).all() and fl.grad.abs().sum() > 0
+
+
 # --------------------------------------------------------------------------------------------
 # exceptions
 
@@ -256,6 +275,8 @@ def test_exceptions_name_the_argument(grid, focal, sensors):
         flow(torch.zeros(1, 3, 50, 50))
     with pytest.raises(DTypeError, match="flow"):
         flow(torch.zeros(1, 2, 50, 50, dtype=torch.int32))
+    with pytest.raises(DTypeError, match="float32 or float64"):
+        flow(torch.zeros(1, 2, 50, 50, dtype=torch.float16))
     with pytest.raises(ShapeError, match=r"valid: .*flow\[:, 0\]"):
         flow(torch.zeros(1, 2, 50, 50), torch.ones(1, 2, 50, 50, dtype=torch.bool))
     with pytest.raises(ShapeError, match=r"y: expected shape \(H, W\) = \(50, 50\)"):
@@ -272,3 +293,22 @@ def test_exceptions_name_the_argument(grid, focal, sensors):
         FlowPerception(x, y, focal, speed_size=181)
     with pytest.raises(ValueError, match="bank_range"):
         StereoPerception(x, y, focal, bank_range=(100.0, 1.0))
+
+
+def test_layers_import_nothing_of_ours():
+    """layers is pure torch: no import of torchnav or training (ARCHITECTURE.md)."""
+    import ast
+    from pathlib import Path
+
+    import layers
+
+    for path in Path(layers.__file__).parent.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for name in names:
+                assert name.split(".")[0] not in {"torchnav", "training"}, (path.name, name)

@@ -293,9 +293,6 @@ def train(
                 "another folder"
             )
         state = None
-    out.mkdir(exist_ok=True)
-    _atomic_write_text(cfg_path, config_toml_text(config))
-
     seeds = config.seed_list
     k_runs = len(seeds)
     env = NavigationEnv(
@@ -331,6 +328,10 @@ def train(
         total_steps = state["total_steps"]
         global_step = int(state["global_step"])
         elapsed = float(state["elapsed"])
+
+    # Touch the folder only now: a run whose setup fails leaves it as it was.
+    out.mkdir(exist_ok=True)
+    _atomic_write_text(cfg_path, config_toml_text(config))
 
     logger = _Logger(out, seeds, {s: int(epochs_done[k]) for k, s in enumerate(seeds)})
     start = time.perf_counter()
@@ -434,6 +435,21 @@ def train(
     )
 
 
+#: What a checkpoint must hold to be resumed.
+_CHECKPOINT_KEYS = (
+    "env",
+    "agent",
+    "obs_state",
+    "rows",
+    "epochs_done",
+    "err_sum",
+    "td_sum",
+    "total_steps",
+    "global_step",
+    "elapsed",
+)
+
+
 def _load_checkpoint(path: Path) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
@@ -444,6 +460,11 @@ def _load_checkpoint(path: Path) -> dict[str, Any]:
     if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
         raise RunError(
             f"checkpoint: {path} is not a torchnav checkpoint of version {CHECKPOINT_VERSION}"
+        )
+    missing = [key for key in _CHECKPOINT_KEYS if key not in state]
+    if missing:
+        raise RunError(
+            f"checkpoint: {path} is incomplete (no {missing[0]!r}); it cannot be resumed"
         )
     return state
 

@@ -18,6 +18,7 @@ import io
 import json
 import math
 import os
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,7 +31,16 @@ class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
+#: Arguments such as ``-1e3``, ``-inf`` or ``-nan`` are numbers, not options (argparse's own
+#: pattern knows only ``-12`` and ``-1.5``): ``--pose -1e3 0 0`` reaches the number check.
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.I)
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
+
     def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage)
         raise CliError(message)
 

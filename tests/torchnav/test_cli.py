@@ -1,0 +1,624 @@
+"""Tests of the ``torchnav`` command line (``torchnav.cli``).
+
+Good input: ``estimate`` (the Fig. 3 ground truth, the stereo/flow keys, ``--poses`` batches
+equal to single poses) and ``render`` (the ``.npz`` arrays and the PNG). Bad input: one
+table (:data:`BAD_INPUT`) of cases across every subcommand, each of which must exit with
+status 2, print exactly one line ``torchnav: error: ...`` naming the problem on stderr,
+print nothing on stdout, show no traceback and leave no output file behind.
+
+The CLI runs in-process through :func:`torchnav.cli.main` (fast); one test runs the
+installed console script in a subprocess to prove the entry point and its exit status.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torchnav.cli import main
+
+FIG3_TRUTH = (20.0, 20.0 / math.sqrt(3.0), 20.0 / math.sqrt(3.0))
+BOX_WALLS = "[[-30, -15, 30, -15], [30, -15, 30, 15], [30, 15, -30, 15], [-30, 15, -30, -15]]"
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    """Run ``torchnav argv`` in-process; return (exit status, stdout, stderr)."""
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:  # argparse's --help; never expected on bad input
+        code = exc.code if isinstance(exc.code, int) else 1
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def json_lines(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+# ------------------------------------------------------------------------- estimate
+
+
+def test_estimate_fig3_ground_truth_json(capsys):
+    code, out, err = run_cli(capsys, "estimate", "--scene", "fig3", "--sensor", "gt", "--json")
+    assert code == 0 and err == ""
+    (res,) = json_lines(out)
+    assert res["directions_deg"] == [60.0, 0.0, -60.0]
+    assert res["ground_truth"] == pytest.approx(FIG3_TRUTH, abs=1e-3)
+    assert res["pose"] == [10.0, 5.0, 30.0] and res["motion"] == [0.0, 30.0]
+    assert "stereo" not in res and "flow" not in res
+
+
+def _console_script() -> list[str]:
+    script = Path(sys.executable).with_name("torchnav")
+    if script.is_file() and os.access(script, os.X_OK):
+        return [str(script)]
+    return [sys.executable, "-m", "torchnav.cli"]
+
+
+def test_console_script_entry_point(tmp_path):
+    """The installed ``torchnav`` script: JSON on stdout, exit 0, nothing on stderr."""
+    proc = subprocess.run(
+        [*_console_script(), "estimate", "--scene", "fig3", "--sensor", "gt", "--json"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stderr.strip() == ""
+    (res,) = json_lines(proc.stdout)
+    assert res["ground_truth"] == pytest.approx(FIG3_TRUTH, abs=1e-3)
+    assert res["directions_deg"] == [60.0, 0.0, -60.0]
+
+
+@pytest.mark.parametrize(
+    ("sensor", "keys"),
+    [("stereo", {"stereo"}), ("flow", {"flow"}), ("all", {"stereo", "flow"})],
+)
+def test_estimate_sensor_keys(capsys, sensor, keys):
+    code, out, err = run_cli(capsys, "estimate", "--scene", "fig3", "--sensor", sensor, "--json")
+    assert code == 0 and err == ""
+    (res,) = json_lines(out)
+    assert {"pose", "motion", "directions_deg", "ground_truth"} <= set(res)
+    assert keys == set(res) & {"stereo", "flow"}
+    if "stereo" in keys:
+        assert len(res["stereo"]["distances"]) == 3
+        assert res["stereo"]["distances"] == pytest.approx(FIG3_TRUTH, abs=1.0)
+    if "flow" in keys:
+        flow = res["flow"]
+        assert {"distances", "omega_deg", "v", "v_trans"} <= set(flow)
+        assert len(flow["distances"]) == 3
+        assert all(isinstance(flow[k], float) for k in ("omega_deg", "v", "v_trans"))
+        assert flow["omega_deg"] == pytest.approx(30.0, abs=1.0)  # the Fig. 3 motion
+        assert flow["distances"] == pytest.approx(FIG3_TRUTH, abs=1.0)
+    values = json.dumps(res)
+    assert "NaN" not in values and "Infinity" not in values
+
+
+def test_estimate_plain_text_output(capsys):
+    code, out, err = run_cli(capsys, "estimate", "--scene", "fig3", "--sensor", "all")
+    assert code == 0 and err == ""
+    assert "ground truth" in out and "stereo" in out and "flow" in out
+    assert "20.000" in out and "11.547" in out
+
+
+POSES = [(10.0, 5.0, 30.0), (-20.0, -3.0, 200.0), (0.0, 0.0, 95.0), (25.0, 10.0, -45.0)]
+MOTIONS = [(0.0, 30.0), (2.0, 0.0), (1.0, -30.0), (-2.0, 10.0)]
+
+
+def _assert_same_result(batched: dict, single: dict) -> None:
+    """Equal keys and numbers. The flow pipeline reduces over the batch with matrix
+    products, so its floats may differ from a lone pose in the last bit: compare to 1e-9."""
+    assert batched.keys() == single.keys()
+    assert batched["pose"] == single["pose"] and batched["motion"] == single["motion"]
+    assert batched["directions_deg"] == single["directions_deg"]
+    assert batched["ground_truth"] == single["ground_truth"]
+    for sensor in ("stereo", "flow"):
+        for key, value in single[sensor].items():
+            assert batched[sensor][key] == pytest.approx(value, rel=1e-9, abs=1e-9), (sensor, key)
+
+
+@pytest.mark.parametrize("with_motion", [True, False], ids=["x,z,h,v,omega", "x,z,h"])
+def test_estimate_poses_csv_batch_equals_single(capsys, tmp_path, with_motion):
+    csv = tmp_path / "poses.csv"
+    if with_motion:
+        rows = ["x,z,heading_deg,v,omega_deg"]
+        rows += [f"{x},{z},{h},{v},{w}" for (x, z, h), (v, w) in zip(POSES, MOTIONS, strict=True)]
+    else:
+        rows = ["x,z,heading_deg"] + [f"{x},{z},{h}" for x, z, h in POSES]
+    csv.write_text("\n".join(rows) + "\n")
+    code, out, err = run_cli(capsys, "estimate", "--scene", "simple", "--poses", str(csv), "--json")
+    assert code == 0 and err == ""
+    batched = json_lines(out)
+    assert len(out.strip().splitlines()) == len(POSES) == len(batched)
+    assert [r["pose"] for r in batched] == [list(p) for p in POSES]  # in order
+    for k, pose in enumerate(POSES):
+        argv = ["estimate", "--scene", "simple", "--pose", *map(str, pose), "--json"]
+        if with_motion:
+            argv += ["--motion", *map(str, MOTIONS[k])]
+        code, out, err = run_cli(capsys, *argv)
+        assert code == 0 and err == ""
+        (single,) = json_lines(out)
+        assert batched[k]["motion"] == (list(MOTIONS[k]) if with_motion else [2.0, 0.0])
+        _assert_same_result(batched[k], single)
+
+
+def test_estimate_poses_csv_uses_motion_option_without_motion_columns(capsys, tmp_path):
+    csv = tmp_path / "poses.csv"
+    csv.write_text("x,z,heading_deg\n10,5,30\n\n-20,-3,200\n")  # a blank line is skipped
+    code, out, err = run_cli(
+        capsys,
+        "estimate",
+        "--scene",
+        "fig3",
+        "--poses",
+        str(csv),
+        "--motion",
+        "0",
+        "30",
+        "--sensor",
+        "gt",
+        "--json",
+    )
+    assert code == 0 and err == ""
+    res = json_lines(out)
+    assert [r["motion"] for r in res] == [[0.0, 30.0], [0.0, 30.0]]
+    assert res[0]["ground_truth"] == pytest.approx(FIG3_TRUTH, abs=1e-3)
+
+
+def test_estimate_negative_numbers_in_any_notation(capsys):
+    """``-1e1`` and ``-.5`` are values, not options (argparse alone rejects ``-1e1``)."""
+    code, out, err = run_cli(
+        capsys,
+        "estimate",
+        "--scene",
+        "fig3",
+        "--pose",
+        "-1e1",
+        "-.5",
+        "-30",
+        "--sensor",
+        "gt",
+        "--json",
+    )
+    assert code == 0 and err == ""
+    assert json_lines(out)[0]["pose"] == [-10.0, -0.5, -30.0]
+
+
+# ------------------------------------------------------------------------- render
+
+
+@pytest.mark.filterwarnings("error")  # a warning would reach the user's stderr
+@pytest.mark.parametrize("motion", [None, ("2", "0"), ("0", "30")])
+def test_render_writes_npz_and_png(capsys, tmp_path, motion):
+    out, png = tmp_path / "signals.npz", tmp_path / "signals.png"
+    argv = ["render", "--scene", "fig3", "--pose", "10", "5", "30", "--out", str(out)]
+    argv += ["--png", str(png)] + (["--motion", *motion] if motion else [])
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 0 and err == ""
+    with np.load(out) as data:
+        arrays = {k: data[k] for k in data.files}
+    assert {"depth", "valid", "disparity", "flow"} <= set(arrays)
+    h, w = 50, 50
+    assert arrays["depth"].shape == (h, w) and arrays["depth"].dtype == np.float64
+    assert arrays["valid"].shape == (h, w) and arrays["valid"].dtype == np.bool_
+    assert arrays["disparity"].shape == (h, w)
+    assert arrays["flow"].shape == (2, h, w)
+    for key in ("depth", "disparity", "flow"):
+        assert np.isfinite(arrays[key]).all(), key
+    valid = arrays["valid"]
+    assert valid.any() and (arrays["depth"][~valid] == 0).all()
+    assert (arrays["depth"][valid] > 0).all()
+    if motion is None:
+        assert (arrays["flow"] == 0).all()  # no motion, no flow
+    else:
+        assert np.abs(arrays["flow"][:, valid]).max() > 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["signals.npz", "signals.png"]
+
+
+# ------------------------------------------------------------------------- bad input
+
+OBJ_WALL = "v -5 0 -5\nv 5 0 -5\nv 5 20 -5\nv -5 20 -5\n"
+OBJ_BOX = (
+    "v -10 0 -10\nv 10 0 -10\nv 10 0 10\nv -10 0 10\n"
+    "v -10 30 -10\nv 10 30 -10\nv 10 30 10\nv -10 30 10\n"
+    "f 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\nf 1 2 3 4\n"
+)
+
+
+@dataclass(frozen=True)
+class Bad:
+    """One bad-input case: files to create, the command line, what the message must say.
+
+    ``{d}`` in the arguments is replaced by the test's temporary folder. ``absent`` lists
+    paths (relative to it) that must not exist afterwards; ``untouched`` folders that must
+    hold exactly the files they held before.
+    """
+
+    argv: tuple[str, ...]
+    expect: str
+    files: dict[str, str | bytes] = field(default_factory=dict)
+    absent: tuple[str, ...] = ()
+    untouched: tuple[str, ...] = ()
+
+
+def _est(scene: str, *rest: str) -> tuple[str, ...]:
+    return ("estimate", "--scene", scene, *rest)
+
+
+def _toml(name: str, text: str | bytes, expect: str) -> tuple[str, Bad]:
+    return name, Bad(
+        _est(f"{{d}}/{name}.toml", "--pose", "0", "0", "0"), expect, {f"{name}.toml": text}
+    )
+
+
+def _obj(name: str, text: str, expect: str) -> tuple[str, Bad]:
+    return name, Bad(
+        _est(f"{{d}}/{name}.obj", "--pose", "0", "0", "0"), expect, {f"{name}.obj": text}
+    )
+
+
+def _csv(name: str, text: str | bytes, expect: str) -> tuple[str, Bad]:
+    argv = _est("fig3", "--poses", f"{{d}}/{name}.csv", "--json")
+    return name, Bad(argv, expect, {f"{name}.csv": text})
+
+
+def _render(name: str, *rest: str, expect: str, scene: str = "fig3") -> tuple[str, Bad]:
+    argv = ("render", "--scene", scene, *rest)
+    return name, Bad(argv, expect, absent=("out.npz", "out.png", ".out.npz.tmp", ".out.png.tmp"))
+
+
+def _train(name: str, *rest: str, expect: str, files=None, untouched=()) -> tuple[str, Bad]:
+    argv = ("train", "--epochs", "1", "--quiet", *rest)
+    if "--out" not in rest:
+        argv += ("--out", "{d}/run")
+    return name, Bad(argv, expect, files or {}, absent=("run",), untouched=untouched)
+
+
+def _checkpoint_bytes(obj: object) -> bytes:
+    import io
+
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+POSE = ("--pose", "0", "0", "0")
+ON_TOML = f"walls = {BOX_WALLS}\n"
+
+BAD_INPUT: list[tuple[str, Bad]] = [
+    # --- scene names and files
+    ("unknown-scene-name", Bad(_est("nowhere", *POSE), "unknown name 'nowhere'")),
+    ("scene-name-typo", Bad(_est("Simple", *POSE), "expected one of")),
+    ("missing-toml-file", Bad(_est("{d}/missing.toml", *POSE), "no such scene file")),
+    ("missing-obj-file", Bad(_est("{d}/missing.obj", *POSE), "no such scene file")),
+    ("unknown-extension", Bad(_est("{d}/room.txt", *POSE), "extension", {"room.txt": "x"})),
+    (
+        "scene-is-a-folder",
+        Bad(_est("{d}/sub.toml", *POSE), "not a regular file", {"sub.toml/": ""}),
+    ),
+    # --- TOML
+    _toml("truncated", "walls = [[-30, -15, 30, -15], [30, -15, 30", "not valid TOML"),
+    _toml("empty", "", "missing the required key 'walls'"),
+    _toml("missing-walls", "wall_height = 50\n", "missing the required key 'walls'"),
+    _toml("wall-3-numbers", "walls = [[-30, -15, 30], [30, -15, 30, 15]]\n", "exactly 4 numbers"),
+    _toml("wall-5-numbers", "walls = [[-30, -15, 30, -15, 1]]\n", "exactly 4 numbers"),
+    _toml("negative-height", ON_TOML + "wall_height = -5\n", "'wall_height' must be a positive"),
+    _toml("zero-height", ON_TOML + "wall_height = 0\n", "'wall_height' must be a positive"),
+    _toml("nan-height-string", ON_TOML + 'wall_height = "nan"\n', "'wall_height' must be a posit"),
+    _toml("nan-height-literal", ON_TOML + "wall_height = nan\n", "'wall_height' must be a positi"),
+    _toml("inf-height", ON_TOML + "wall_height = inf\n", "'wall_height' must be a positive"),
+    _toml("nan-wall-string", 'walls = [[-30, -15, "nan", -15]]\n', "must hold numbers only"),
+    _toml("nan-wall-literal", "walls = [[nan, -15, 30, -15]]\n", "must hold finite numbers"),
+    _toml("walls-a-string", 'walls = "abc"\n', "'walls' must be a non-empty list"),
+    _toml("walls-empty", "walls = []\n", "'walls' must be a non-empty list"),
+    _toml("walls-flat", "walls = [-30, -15, 30, -15]\n", "'walls[0]' must be a list"),
+    _toml("height-bool", ON_TOML + "wall_height = true\n", "'wall_height' must be a positive"),
+    _toml("name-not-string", ON_TOML + "name = 3\n", "'name' must be a non-empty string"),
+    _toml("spawn-3-numbers", ON_TOML + "spawn = [1, 2, 3]\n", "'spawn' must have exactly 4"),
+    _toml("spawn-inverted", ON_TOML + "spawn = [5, 0, 1, 1]\n", "xmin < xmax"),
+    _toml("spawn-outside", ON_TOML + "spawn = [100, 100, 200, 200]\n", "spawn"),
+    _toml("unknown-key", ON_TOML + "wal_height = 3\n", "unknown key 'wal_height'"),
+    _toml("zero-length-wall", "walls = [[0, 0, 0, 0], [1, 0, 2, 0]]\n", "two distinct end points"),
+    _toml("collinear-walls", "walls = [[0, 0, 1, 0], [1, 0, 2, 0]]\n", "spanning an area"),
+    _toml("not-utf8", b"\xff\xfe\x00walls", "not a UTF-8 text file"),
+    # --- OBJ
+    _obj("no-faces", OBJ_WALL, "no faces"),
+    _obj("empty-obj", "", "no faces"),
+    _obj("index-out-of-range", OBJ_WALL + "f 1 2 5\n", "vertex index 5 out of range"),
+    _obj("negative-index-out-of-range", OBJ_WALL + "f -1 -2 -9\n", "out of range"),
+    _obj("index-zero", OBJ_WALL + "f 0 1 2\n", "vertex index 0 is invalid"),
+    _obj("degenerate-triangle", "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "zero-area triangle"),
+    _obj("repeated-vertex", OBJ_WALL + "f 1 1 2\n", "zero-area triangle"),
+    _obj("face-2-vertices", OBJ_WALL + "f 1 2\n", "at least 3 vertices"),
+    _obj("face-not-integer", OBJ_WALL + "f 1 2 x\n", "integer vertex indices"),
+    _obj("vertex-2-numbers", "v 0 0\n" + OBJ_WALL + "f 2 3 4\n", "three numbers"),
+    _obj("vertex-nan", "v 0 0 nan\n" + OBJ_WALL + "f 2 3 4\n", "finite vertex coordinates"),
+    _obj("floor-only", "v -9 0 -9\nv 9 0 -9\nv 9 0 9\nf 1 2 3\n", "no wall of the mesh crosses"),
+    # --- poses and motions
+    ("pose-outside-room", Bad(_est("fig3", "--pose", "100", "0", "0"), "outside the room")),
+    (
+        "pose-outside-obj-room",
+        Bad(
+            _est("{d}/box.obj", "--pose", "50", "0", "0"), "outside the room", {"box.obj": OBJ_BOX}
+        ),
+    ),
+    ("pose-on-box-wall", Bad(_est("fig3", "--pose", "30", "0", "0"), "lies on a wall")),
+    ("pose-on-inner-wall", Bad(_est("complex", "--pose", "35", "5", "0"), "lies on a wall")),
+    ("pose-nan", Bad(_est("fig3", "--pose", "nan", "0", "0"), "--pose: expected a finite")),
+    ("pose-inf", Bad(_est("fig3", "--pose", "0", "-inf", "0"), "--pose: expected a finite")),
+    ("pose-minus-nan", Bad(_est("fig3", "--pose", "0", "0", "-nan"), "--pose: expected a finite")),
+    ("pose-not-a-number", Bad(_est("fig3", "--pose", "a", "0", "0"), "--pose: expected a number")),
+    ("pose-missing-value", Bad(_est("fig3", "--pose", "1", "2"), "--pose: expected 3 arguments")),
+    ("pose-required", Bad(_est("simple"), "--pose: required")),
+    ("motion-nan", Bad(_est("fig3", *POSE, "--motion", "nan", "0"), "--motion: expected a fin")),
+    ("motion-missing-value", Bad(_est("fig3", *POSE, "--motion", "1"), "--motion: expected 2")),
+    ("unknown-sensor", Bad(_est("fig3", "--sensor", "lidar"), "--sensor: invalid choice: 'lidar'")),
+    (
+        "pose-and-poses",
+        Bad(
+            _est("fig3", *POSE, "--poses", "{d}/p.csv"),
+            "give one of them",
+            {"p.csv": "x,z,heading_deg\n0,0,0\n"},
+        ),
+    ),
+    ("scene-required", Bad(("estimate", *POSE), "--scene")),
+    # --- --poses CSV
+    _csv("csv-missing-column", "x,z\n1,2\n", "expected x,z,heading_deg[,v,omega_deg]"),
+    _csv("csv-wrong-header", "a,b,c\n1,2,3\n", "has header 'a,b,c'"),
+    _csv("csv-no-header", "1,2,3\n", "has header '1,2,3'"),
+    _csv("csv-half-motion", "x,z,heading_deg,v\n1,2,3,4\n", "expected x,z,heading_deg"),
+    _csv("csv-nan", "x,z,heading_deg\n1,nan,3\n", "line 2: expected finite numbers"),
+    _csv("csv-inf-motion", "x,z,heading_deg,v,omega_deg\n1,2,3,inf,0\n", "line 2: expected fin"),
+    _csv("csv-empty", "", "is empty"),
+    _csv("csv-header-only", "x,z,heading_deg\n", "holds no poses"),
+    _csv("csv-non-numeric", "x,z,heading_deg\n1,abc,3\n", "line 2: expected numbers"),
+    _csv("csv-short-row", "x,z,heading_deg\n0,0,0\n1,2\n", "line 3: expected 3 values, got 2"),
+    _csv("csv-long-row", "x,z,heading_deg\n1,2,3,4\n", "line 2: expected 3 values, got 4"),
+    _csv("csv-pose-outside", "x,z,heading_deg\n0,0,0\n100,0,0\n", "pose 1: (100, 0) is outside"),
+    _csv("csv-pose-on-wall", "x,z,heading_deg\n30,0,0\n", "lies on a wall"),
+    _csv("csv-not-utf8", b"x,z,heading_deg\n\xff\xfe,0,0\n", "--poses"),
+    ("csv-missing-file", Bad(_est("fig3", "--poses", "{d}/nope.csv"), "--poses: cannot read")),
+    # --- render
+    _render("render-out-no-folder", *POSE, "--out", "{d}/no/out.npz", expect="--out: folder"),
+    _render(
+        "render-png-no-folder",
+        *POSE,
+        "--out",
+        "{d}/out.npz",
+        "--png",
+        "{d}/no/out.png",
+        expect="--png: folder",
+    ),
+    _render("render-out-is-folder", *POSE, "--out", "{d}", expect="is a folder"),
+    _render(
+        "render-pose-outside",
+        "--pose",
+        "100",
+        "0",
+        "0",
+        "--out",
+        "{d}/out.npz",
+        "--png",
+        "{d}/out.png",
+        expect="outside the room",
+    ),
+    _render(
+        "render-pose-on-wall",
+        "--pose",
+        "-30",
+        "3",
+        "0",
+        "--out",
+        "{d}/out.npz",
+        expect="lies on a wall",
+    ),
+    _render(
+        "render-pose-nan",
+        "--pose",
+        "0",
+        "0",
+        "nan",
+        "--out",
+        "{d}/out.npz",
+        expect="--pose: expected a finite",
+    ),
+    _render(
+        "render-motion-inf",
+        *POSE,
+        "--motion",
+        "inf",
+        "0",
+        "--out",
+        "{d}/out.npz",
+        expect="--motion: expected a finite",
+    ),
+    _render(
+        "render-unknown-scene",
+        *POSE,
+        "--out",
+        "{d}/out.npz",
+        "--png",
+        "{d}/out.png",
+        expect="unknown name 'atlantis'",
+        scene="atlantis",
+    ),
+    _render("render-missing-out", *POSE, expect="--out"),
+    _render("render-missing-pose", "--out", "{d}/out.npz", expect="--pose"),
+    # --- figure3
+    (
+        "figure3-out-no-folder",
+        Bad(("figure3", "--out", "{d}/no/figs"), "--out: folder", absent=("no",)),
+    ),
+    (
+        "figure3-out-is-file",
+        Bad(
+            ("figure3", "--out", "{d}/f.txt"),
+            "is not a folder",
+            {"f.txt": "keep"},
+            untouched=(".",),
+        ),
+    ),
+    # --- train
+    _train("train-out-no-folder", "--out", "{d}/no/run", expect="folder"),
+    _train("train-epochs-negative", "--epochs", "-1", expect="--epochs: expected a positive"),
+    _train("train-epochs-zero", "--epochs", "0", expect="--epochs: expected a positive"),
+    _train("train-epochs-not-int", "--epochs", "2.5", expect="--epochs: expected a positive"),
+    _train("train-seeds-zero", "--seeds", "0", expect="--seeds: expected a positive"),
+    _train("train-seed-negative", "--seed", "-3", expect="--seed: expected a non-negative"),
+    _train("train-resume-nothing", "--resume", expect="nothing to resume"),
+    _train(
+        "train-resume-empty-folder",
+        "--resume",
+        "--out",
+        "{d}/empty",
+        expect="nothing to resume",
+        files={"empty/": ""},
+        untouched=("empty",),
+    ),
+    _train(
+        "train-resume-corrupt",
+        "--resume",
+        "--out",
+        "{d}/old",
+        expect="truncated or corrupt",
+        files={"old/checkpoint.pt": b"\x00garbage"},
+        untouched=("old",),
+    ),
+    _train(
+        "train-resume-bad-config",
+        "--resume",
+        "--out",
+        "{d}/old",
+        expect="config.toml",
+        files={"old/checkpoint.pt": b"x", "old/config.toml": "epochs = ["},
+        untouched=("old",),
+    ),
+    _train(
+        "train-resume-incomplete",
+        "--resume",
+        "--out",
+        "{d}/old",
+        expect="incomplete",
+        files={"old/checkpoint.pt": _checkpoint_bytes({"version": 1})},
+        untouched=("old",),
+    ),
+    _train(
+        "train-resume-foreign",
+        "--resume",
+        "--out",
+        "{d}/old",
+        expect="not a torchnav",
+        files={"old/checkpoint.pt": _checkpoint_bytes([1, 2, 3])},
+        untouched=("old",),
+    ),
+    _train(
+        "train-existing-run",
+        "--out",
+        "{d}/old",
+        expect="already holds a run",
+        files={"old/metrics.csv": "seed,epoch\n"},
+        untouched=("old",),
+    ),
+    _train(
+        "train-out-is-file",
+        "--out",
+        "{d}/f.txt",
+        expect="not a folder",
+        files={"f.txt": "keep"},
+        untouched=(".",),
+    ),
+    _train("train-unknown-scene", "--scene", "atlantis", expect="unknown name 'atlantis'"),
+    _train(
+        "train-bad-scene-file",
+        "--scene",
+        "{d}/bad.toml",
+        expect="not valid TOML",
+        files={"bad.toml": "walls = ["},
+    ),
+    _train(
+        "train-spawn-outside",
+        "--scene",
+        "{d}/s.toml",
+        expect="spawn",
+        files={"s.toml": ON_TOML + "spawn = [100, 100, 200, 200]\n"},
+    ),
+    _train("train-unknown-sensor", "--sensor", "sonar", expect="--sensor: invalid choice"),
+    # --- the command itself
+    ("unknown-subcommand", Bad(("frobnicate",), "invalid choice: 'frobnicate'")),
+    ("no-arguments", Bad((), "required: command")),
+    ("unknown-option", Bad(("estimate", "--scene", "fig3", "--frob"), "unrecognized arguments")),
+]
+
+
+def _make_files(root: Path, files: dict[str, str | bytes]) -> None:
+    for rel, content in files.items():
+        path = root / rel
+        if rel.endswith("/"):
+            path.mkdir(parents=True, exist_ok=True)
+            continue
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            path.write_text(content)
+
+
+def _listing(folder: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else b"<dir>")
+        for p in sorted(folder.rglob("*"))
+    }
+
+
+def test_bad_input_table_is_large_and_unique():
+    names = [name for name, _ in BAD_INPUT]
+    assert len(names) == len(set(names))
+    assert len(BAD_INPUT) >= 100, len(BAD_INPUT)
+
+
+@pytest.mark.parametrize(("name", "case"), BAD_INPUT, ids=[name for name, _ in BAD_INPUT])
+def test_bad_input(capsys, tmp_path, name, case):
+    _make_files(tmp_path, case.files)
+    before = {rel: _listing(tmp_path / rel) for rel in case.untouched}
+    argv = [a.replace("{d}", str(tmp_path)) for a in case.argv]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 2, (code, err)
+    assert "Traceback" not in err and "Traceback" not in out
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("torchnav: error: "), err
+    assert case.expect in lines[0], (case.expect, lines[0])
+    assert out == ""
+    for rel in case.absent:
+        assert not (tmp_path / rel).exists(), f"{rel} left behind"
+    for rel, listing in before.items():
+        assert _listing(tmp_path / rel) == listing, f"{rel} changed"
+    assert not list(tmp_path.rglob("*.tmp")), "temporary file left behind"
+
+
+def test_train_setup_failure_leaves_no_folder(capsys, tmp_path, monkeypatch):
+    """A run that fails after its arguments passed validation (here: no start pose can be
+    drawn) must not leave a half-made output folder behind."""
+    from torchnav.envs.navigation import NavigationEnv
+
+    def fail(self, *args, **kwargs):
+        raise ValueError("sample_free_poses: found 0 of 1 poses (simulated)")
+
+    monkeypatch.setattr(NavigationEnv, "reset", fail)
+    out = tmp_path / "run"
+    code, stdout, err = run_cli(capsys, "train", "--epochs", "1", "--quiet", "--out", str(out))
+    assert code == 2 and stdout == ""
+    assert err.startswith("torchnav: error: ") and len(err.splitlines()) == 1
+    assert not out.exists()

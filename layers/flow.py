@@ -55,7 +55,7 @@ from layers.stereo import (
     sample_columns,
 )
 from layers.tuning import (
-    exp_floor,
+    drop_floor,
     gauss_of_difference,
     gaussian_readout,
     linear_bank,
@@ -256,13 +256,7 @@ def yaw_rate_curve(
     for b0 in range(0, b, rows):  # chunks of frames bound the (frames, P, K) temporary
         r = gauss_of_difference(a[b0 : b0 + rows].unsqueeze(-1) - shift, scale)
         parts.append(torch.bmm(w[b0 : b0 + rows].unsqueeze(1), r).squeeze(1))
-    return _drop_floor(torch.cat(parts, dim=0))
-
-
-def _drop_floor(curve: Tensor) -> Tensor:
-    """Zero the entries of an averaged curve (weights summing to at most 1) that only hold
-    responses clamped at the exp floor (see :func:`layers.tuning.gauss_of_difference`)."""
-    return torch.where(curve > 2 * math.exp(exp_floor(curve.dtype)), curve, 0.0)
+    return drop_floor(torch.cat(parts, dim=0))
 
 
 def yaw_rate(
@@ -458,7 +452,7 @@ def translational_speed(
     rows = bi + bsz * (cos < 0).to(bi.dtype)
     acc = torch.zeros(2 * bsz, mags.shape[0], dtype=fl.dtype, device=fl.device)
     acc = acc.index_add(0, rows, contrib)
-    curve = _drop_floor(torch.where(positive, acc[:bsz][:, inverse], acc[bsz:][:, inverse]))
+    curve = drop_floor(torch.where(positive, acc[:bsz][:, inverse], acc[bsz:][:, inverse]))
     out = signed_tuning_readout(curve, vb, neighbors, fill=0.0)
     return SpeedEstimate(out.value, out.peak, curve)
 

@@ -338,12 +338,33 @@ def tuning_curve(
         m = torch.ones(values.shape, dtype=torch.bool, device=values.device)
     else:
         m = check_bool_mask("mask", mask, "values", values.shape, ("*", "N"))
-    safe = torch.where(m, values, 1.0)
-    r = gaussian_tuning(safe, bank, sigma, log_space=log_space)
+    b = _check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
+    s = as_scalar("sigma", sigma, values)
+    if log_space:
+        ok = torch.isfinite(values) & (values > 0)
+        u = torch.log(torch.where(m & ok, values, 1.0))
+        g = torch.log(b)
+    else:
+        ok = torch.isfinite(values)
+        u = torch.where(m & ok, values, 0.0)
+        g = b
     w = m.to(values.dtype)
-    count = w.sum(-1, keepdim=True)
-    w = w / count.clamp(min=1)
-    return torch.einsum("...nk,...n->...k", r, w)
+    count = w.sum(-1, keepdim=True)  # a sample that cannot respond still counts
+    w = torch.where(ok, w, 0.0) / count.clamp(min=1)
+    r = gauss_of_difference(u.unsqueeze(-1) - g, 1.0 / (2 * s * s))  # (*, N, K)
+    return drop_floor(torch.einsum("...nk,...n->...k", r, w))
+
+
+def drop_floor(curve: Tensor) -> Tensor:
+    """Zero the entries of an averaged curve (weights summing to at most 1) that only hold
+    responses clamped at the exp floor (see :func:`gauss_of_difference`), so that a curve
+    without any real response is exactly zero.
+
+    Example:
+        >>> drop_floor(torch.tensor([0.5, 1e-26, 1e-20]))
+        tensor([5.0000e-01, 0.0000e+00, 1.0000e-20])
+    """
+    return torch.where(curve > 2 * math.exp(exp_floor(curve.dtype)), curve, 0.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -577,6 +598,9 @@ def gaussian_readout(
         g = b
     n = g.shape[0]
     scale = 1.0 / (2 * s * s)
+    # Far outside the bank the read-out is its end: bound u there so no square overflows.
+    span = 1e3 * (g[-1] - g[0] + 1)
+    u = u.clamp(g[0] - span, g[-1] + span)
     if not fast or n <= 2 * k + 3:
         logr = -((u.unsqueeze(-1) - g) ** 2) * scale
         idx = torch.argmax(logr, dim=-1)
@@ -590,23 +614,23 @@ def gaussian_readout(
                 "bank: fast=True needs a uniformly spaced ascending bank "
                 "(log-uniform with log_space=True); use fast=False"
             )
-        centre = torch.round((u - g[0]) / step).clamp(0, n - 1).to(torch.long)
         half = k + 1
-        win = centre.unsqueeze(-1) + torch.arange(-half, half + 1, device=values.device)
-        inside = (win >= 0) & (win < n)
-        coords = g[win.clamp(0, n - 1)]
-        logr = -((u.unsqueeze(-1) - coords) ** 2) * scale
-        # Entries beyond the bank's ends never win and weigh nothing (finite: no NaN grads).
-        logr = torch.where(inside, logr, torch.finfo(logr.dtype).min)
+        # The bank padded with sentinels so far away that they never win and weigh ~1e-25
+        # (tuned on `tuned`), with the end values as their coordinates (`coords`).
+        far = 4 * span
+        tuned = torch.cat([(g[0] - far).expand(half), g, (g[-1] + far).expand(half)])
+        coords = torch.cat([g[0].expand(half), g, g[-1].expand(half)])
+        centre = torch.round((u - g[0]) / step).clamp(0, n - 1).to(torch.long)
+        # Padded positions centre + j hold bank entries centre - half + j, j = 0 .. 2 half.
+        win = centre.unsqueeze(-1) + torch.arange(2 * half + 1, device=values.device)
+        logr = -((u.unsqueeze(-1) - tuned[win]) ** 2) * scale
         # The true winner is within one entry of the rounded position: the window's middle 3.
         idx = torch.argmax(logr[..., k : k + 3], dim=-1) + k
         best = torch.gather(logr, -1, idx.unsqueeze(-1))
         nb = idx.unsqueeze(-1) + torch.arange(-k, k + 1, device=values.device)
-        floor = exp_floor(logr.dtype)
         # Weights relative to the winner's (1); clamping below ~1e-25 changes nothing.
-        w = torch.exp((torch.gather(logr, -1, nb) - best).clamp(min=floor))
-        w = torch.where(torch.gather(inside, -1, nb), w, 0.0)
-        mean = (w * torch.gather(coords, -1, nb)).sum(-1) / w.sum(-1)
+        w = torch.exp((torch.gather(logr, -1, nb) - best).clamp(min=exp_floor(logr.dtype)))
+        mean = (w * coords[torch.gather(win, -1, nb)]).sum(-1) / w.sum(-1)
     if not log_space:
         return mean
     # The limits v -> 0 and v -> inf read exactly the bank's ends (whatever the dtype).

@@ -1,0 +1,486 @@
+"""Property tests (hypothesis) over random rooms, poses and motions.
+
+Random rooms are axis-aligned boxes of random size, position and wall height with up to four
+random internal walls (:func:`torchnav.scene.scene_from_walls`); poses are drawn inside them
+by :func:`torchnav.kinematics.sample_free_poses` from a hypothesis-chosen seed and clearance;
+cameras are coarse (a few pixels square, random field of view and mount height) so that
+each example is cheap.
+
+Properties:
+
+- the renderer equals an independent oracle: the closed-form exit of a ray from a convex
+  box (floor plane, four wall planes, wall top), and trimesh's ray–triangle intersector
+  on rooms with internal walls;
+- eq. 2's analytic flow equals central finite differences of the projected 3-D points of
+  a rendered depth image for a random 6-DoF motion about a random rotation centre, and
+  eq. 3's flow equals finite differences along the mounted camera's real motion
+  (:func:`torchnav.kinematics.step_poses` with ``arm = a``);
+- the stereo and flow pipelines never produce NaN or inf, whatever the room, pose and motion
+  (walls lower than the camera, poses a fraction of a cm from a wall, no motion);
+- the segmentation's labels partition the image (ground and wall disjoint, the rest junk;
+  borders and pixels next to an invalid one are junk) on random maps and rendered disparity;
+- the state index is always in ``0..26``.
+
+Every test is ``derandomize=True`` with no example database, so CI runs the same examples
+each time. :data:`EXAMPLES` records how many each property tries.
+"""
+
+from __future__ import annotations
+
+import math
+
+import hypothesis.extra.numpy as hnp
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from layers import segment
+from torchnav.camera import Camera
+from torchnav.envs.navigation import NUM_STATES, distance_bins, state_index
+from torchnav.kinematics import sample_free_poses, step_poses
+from torchnav.render import render_depth
+from torchnav.scene import Scene, box_walls, scene_from_walls
+from torchnav.sensors import make_sensor
+from torchnav.signals import curvilinear_flow, disparity, optic_flow
+
+F64 = torch.float64
+
+#: Examples per property (the reported counts).
+EXAMPLES = {
+    "render_box_closed_form": 40,
+    "render_trimesh": 30,
+    "flow_eq2_finite_differences": 40,
+    "flow_eq3_mounted_finite_differences": 40,
+    "estimates_finite": 25,
+    "segmentation_random_maps": 50,
+    "segmentation_rendered_disparity": 30,
+    "state_index_range": 50,
+}
+
+
+def _settings(name: str):
+    return settings(
+        max_examples=EXAMPLES[name],
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
+
+
+# ------------------------------------------------------------------------ strategies
+
+
+class Room:
+    """A random box room: the scene and its box ``(xmin, zmin, xmax, zmax)``, wall height."""
+
+    def __init__(self, scene: Scene, box: tuple[float, float, float, float], height: float):
+        self.scene, self.box, self.height = scene, box, height
+
+    def __repr__(self) -> str:  # what hypothesis prints for a failing example
+        return f"Room(box={self.box}, height={self.height}, inner={self.scene.walls[4:].tolist()})"
+
+
+@st.composite
+def rooms(draw, max_inner: int = 4) -> Room:
+    sx = draw(st.floats(20.0, 150.0))
+    sz = draw(st.floats(20.0, 150.0))
+    cx = draw(st.floats(-100.0, 100.0))
+    cz = draw(st.floats(-100.0, 100.0))
+    height = draw(st.floats(4.0, 200.0))  # walls lower than the camera included
+    inner = []
+    for _ in range(draw(st.integers(0, max_inner))):
+        u = [draw(st.floats(0.05, 0.95)) for _ in range(4)]
+        x1, x2 = cx - sx / 2 + u[0] * sx, cx - sx / 2 + u[2] * sx
+        z1, z2 = cz - sz / 2 + u[1] * sz, cz - sz / 2 + u[3] * sz
+        if math.hypot(x2 - x1, z2 - z1) >= 1.0:
+            inner.append([x1, z1, x2, z2])
+    scene = scene_from_walls(box_walls(sx, sz, (cx, cz)) + inner, wall_height=height)
+    return Room(scene, (cx - sx / 2, cz - sz / 2, cx + sx / 2, cz + sz / 2), height)
+
+
+@st.composite
+def cameras(draw) -> Camera:
+    return Camera(
+        width=draw(st.integers(8, 14)),
+        height=draw(st.integers(8, 14)),
+        fov_deg=draw(st.floats(60.0, 150.0)),
+        mount_height=draw(st.floats(2.0, 30.0)),
+    )
+
+
+@st.composite
+def poses_in(draw, room: Room, max_poses: int = 3, clearances=(0.05, 0.5, 2.0, 5.0)):
+    """Poses ``(B, 3)`` (radians) inside ``room``, at least a drawn clearance from walls."""
+    seed = draw(st.integers(0, 2**31 - 1))
+    count = draw(st.integers(1, max_poses))
+    clearance = draw(st.sampled_from(clearances))
+    return sample_free_poses(room.scene, count, seed, clearance=clearance)
+
+
+# ------------------------------------------------------------------------ geometry (numpy)
+
+
+def _pixel_dirs(camera: Camera) -> np.ndarray:
+    """Camera-frame ray directions ``(x, y, f)`` through the pixel centres, ``(H, W, 3)``,
+    from PAPER.md §1 directly (not from Camera.grid)."""
+    half = camera.plane_size / 2
+    xs = -half + (np.arange(camera.width) + 0.5) * camera.plane_size / camera.width
+    ys = -half + (np.arange(camera.height) + 0.5) * camera.plane_size / camera.height
+    gx, gy = np.meshgrid(xs, ys)  # x along columns, y down the rows
+    return np.stack([gx, gy, np.full_like(gx, camera.focal_length)], axis=-1)
+
+
+def _world_rays(camera: Camera, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World eye ``(3,)`` and unnormalised world ray directions ``(H, W, 3)`` of one pose.
+
+    Camera ``X`` right = world ``(cos h, 0, -sin h)``, ``Y`` down = world ``-y``, ``Z``
+    forward = world ``(sin h, 0, cos h)``.
+    """
+    x, z, h = pose
+    d = _pixel_dirs(camera)
+    cx, cy, cz = d[..., 0], d[..., 1], d[..., 2]
+    world = np.stack(
+        [cx * math.cos(h) + cz * math.sin(h), -cy, -cx * math.sin(h) + cz * math.cos(h)], -1
+    )
+    return np.array([x, camera.mount_height, z]), world
+
+
+def _to_camera(points: np.ndarray, pose: np.ndarray, hcam: float) -> np.ndarray:
+    """World points ``(..., 3)`` in the camera frame of ``pose`` (PAPER.md §1)."""
+    x, z, h = pose
+    dx, dz = points[..., 0] - x, points[..., 2] - z
+    big_x = dx * math.cos(h) - dz * math.sin(h)
+    big_z = dx * math.sin(h) + dz * math.cos(h)
+    return np.stack([big_x, hcam - points[..., 1], big_z], axis=-1)
+
+
+def _box_oracle(room: Room, camera: Camera, pose: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Closed-form depth, validity and ambiguity of every pixel of a convex box room.
+
+    From inside the box a ray leaves through the floor (``y = 0``), through one of the four
+    wall planes below the wall top, or over the wall top into the sky (no signal). A pixel is
+    ambiguous when its ray meets a wall plane within 1e-7 cm of the wall top (grazing).
+    """
+    x0, z0, x1, z1 = room.box
+    eye, d = _world_rays(camera, pose)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(d[..., 0] > 0, (x1 - eye[0]) / d[..., 0], (x0 - eye[0]) / d[..., 0])
+        tz = np.where(d[..., 2] > 0, (z1 - eye[2]) / d[..., 2], (z0 - eye[2]) / d[..., 2])
+        tx = np.where(d[..., 0] == 0, np.inf, tx)
+        tz = np.where(d[..., 2] == 0, np.inf, tz)
+        t_floor = np.where(d[..., 1] < 0, -eye[1] / d[..., 1], np.inf)
+    t_wall = np.minimum(tx, tz)
+    floor = t_floor <= t_wall
+    y_top = eye[1] + d[..., 1] * t_wall
+    wall = ~floor & (y_top <= room.height)
+    t = np.where(floor, t_floor, t_wall)
+    ray_length = t * np.linalg.norm(d, axis=-1)
+    valid = (floor | wall) & (ray_length <= camera.max_range)
+    depth = np.where(valid, t * camera.focal_length, 0.0)  # the ray's Z grows by f per unit t
+    ambiguous = ~floor & (np.abs(y_top - room.height) < 1e-7)
+    return depth, valid, ambiguous
+
+
+def _trimesh_depth(scene: Scene, camera: Camera, pose: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Depth and validity by trimesh's ray–triangle intersector (independent of ours)."""
+    trimesh = pytest.importorskip("trimesh")
+    pytest.importorskip("rtree")
+    from trimesh.ray.ray_triangle import RayMeshIntersector
+
+    tris = scene.triangles.numpy()
+    mesh = trimesh.Trimesh(
+        vertices=tris.reshape(-1, 3), faces=np.arange(3 * len(tris)).reshape(-1, 3), process=False
+    )
+    eye, d = _world_rays(camera, pose)
+    norm = np.linalg.norm(d, axis=-1)
+    unit = (d / norm[..., None]).reshape(-1, 3)
+    origins = np.broadcast_to(eye, unit.shape).copy()
+    _, index_ray, loc = RayMeshIntersector(mesh).intersects_id(
+        origins, unit, multiple_hits=False, return_locations=True
+    )
+    dist = np.full(unit.shape[0], np.inf)
+    dist[index_ray] = np.linalg.norm(loc - origins[index_ray], axis=1)
+    dist = dist.reshape(d.shape[:2])
+    valid = dist <= camera.max_range
+    depth = np.where(valid, dist * camera.focal_length / norm, 0.0)
+    return depth, valid, _grazing(origins, unit, tris).reshape(d.shape[:2])
+
+
+def _grazing(origins: np.ndarray, dirs: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Rays passing within 1e-7 (barycentric) of some triangle's edge in front of the eye."""
+    v0, e1, e2 = tris[:, 0], tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    p = np.cross(dirs[:, None], e2[None])
+    det = (e1[None] * p).sum(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = origins[:, None] - v0[None]
+        u = (s * p).sum(-1) / det
+        q = np.cross(s, e1[None])
+        v = (dirs[:, None] * q).sum(-1) / det
+        t = (e2[None] * q).sum(-1) / det
+        margin = np.minimum(np.minimum(u, v), 1 - u - v)
+    return ((np.abs(margin) < 1e-7) & (t > 0)).any(axis=1)
+
+
+def _assert_depth_matches(depth, valid, ref_depth, ref_valid, unsure) -> None:
+    differ = valid != ref_valid
+    both = valid & ref_valid
+    differ |= both & ~np.isclose(depth, ref_depth, rtol=1e-9, atol=1e-7)
+    assert not (differ & ~unsure).any(), (
+        f"{int((differ & ~unsure).sum())} pixels differ: ours {depth[differ & ~unsure]}, "
+        f"oracle {ref_depth[differ & ~unsure]}"
+    )
+    assert (depth[~valid] == 0).all() and np.isfinite(depth).all()
+
+
+# ------------------------------------------------------------------------ renderer
+
+
+@_settings("render_box_closed_form")
+@given(data=st.data(), room=rooms(max_inner=0), camera=cameras())
+def test_render_box_matches_closed_form(data, room, camera):
+    poses = data.draw(poses_in(room))
+    depth, valid = render_depth(room.scene, poses, camera)
+    for k in range(poses.shape[0]):
+        ref_depth, ref_valid, unsure = _box_oracle(room, camera, poses[k].numpy())
+        _assert_depth_matches(depth[k].numpy(), valid[k].numpy(), ref_depth, ref_valid, unsure)
+
+
+@_settings("render_trimesh")
+@given(data=st.data(), room=rooms(max_inner=4), camera=cameras())
+def test_render_matches_trimesh_with_internal_walls(data, room, camera):
+    poses = data.draw(poses_in(room, max_poses=2))
+    depth, valid = render_depth(room.scene, poses, camera)
+    for k in range(poses.shape[0]):
+        ref_depth, ref_valid, unsure = _trimesh_depth(room.scene, camera, poses[k].numpy())
+        _assert_depth_matches(depth[k].numpy(), valid[k].numpy(), ref_depth, ref_valid, unsure)
+
+
+# ------------------------------------------------------------------------ optic flow
+
+DT = 1e-6  # finite-difference step (frames)
+
+
+def _vectors(scale: float):
+    return st.lists(st.floats(-scale, scale), min_size=3, max_size=3)
+
+
+def _rotation(w: np.ndarray, t: float) -> np.ndarray:
+    """``exp(t [w]x)`` by Rodrigues' formula; columns are the rotated camera axes."""
+    theta = float(np.linalg.norm(w)) * t
+    if theta == 0.0:
+        return np.eye(3)
+    k = w / np.linalg.norm(w)
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(theta) * kx + (1 - math.cos(theta)) * kx @ kx
+
+
+def _points(depth: np.ndarray, camera: Camera) -> np.ndarray:
+    """Camera-frame 3-D points ``Z / f * (x, y, f)`` of a depth image, ``(H, W, 3)``."""
+    return depth[..., None] / camera.focal_length * _pixel_dirs(camera)
+
+
+@_settings("flow_eq2_finite_differences")
+@given(
+    data=st.data(),
+    room=rooms(),
+    camera=cameras(),
+    v=_vectors(3.0),
+    w=_vectors(0.5),
+    p0=_vectors(15.0),
+)
+def test_optic_flow_eq2_matches_finite_differences(data, room, camera, v, w, p0):
+    """Static scene points seen from a camera rotating with ``w`` about a centre at ``-P0``
+    (camera frame) that moves with ``v``: the projections' time derivative is eq. 2."""
+    pose = data.draw(poses_in(room, max_poses=1, clearances=(0.5, 2.0, 5.0)))
+    depth, valid = render_depth(room.scene, pose, camera)
+    f = camera.focal_length
+    x, y = camera.grid(F64)
+    vt, wt, pt = (torch.tensor([c], dtype=F64) for c in (v, w, p0))
+    flow = optic_flow(depth, valid, x, y, f, vt, wt, pt)[0].numpy()
+    ok = valid[0].numpy()
+    pts = _points(depth[0].numpy(), camera)[ok]  # (N, 3)
+    v_, w_, p0_ = np.array(v), np.array(w), np.array(p0)
+
+    def project(t: float) -> np.ndarray:
+        rot = _rotation(w_, t)
+        nodal = -p0_ + v_ * t + rot @ p0_
+        cam = (pts - nodal) @ rot  # R^T (P - nodal), row-wise
+        return f * cam[:, :2] / cam[:, 2:3]
+
+    fd = (project(DT) - project(-DT)) / (2 * DT)
+    err = np.abs(flow[:, ok].T - fd)
+    assert (err <= 1e-6 + 1e-6 * np.abs(fd)).all(), float(err.max())
+    assert (flow[:, ~ok] == 0).all() and np.isfinite(flow).all()
+
+
+@_settings("flow_eq3_mounted_finite_differences")
+@given(
+    data=st.data(),
+    room=rooms(),
+    camera=cameras(),
+    vz=st.floats(-3.0, 3.0),
+    omega=st.floats(-1.0, 1.0),
+    arm=st.floats(0.0, 20.0),
+)
+def test_curvilinear_flow_eq3_matches_mounted_camera_motion(data, room, camera, vz, omega, arm):
+    """World points re-projected after the mounted camera's step (forward ``vz dt``, turn
+    ``omega dt`` about an axis ``a`` cm to its left): their image velocity is eq. 3."""
+    pose = data.draw(poses_in(room, max_poses=1, clearances=(0.5, 2.0, 5.0)))
+    depth, valid = render_depth(room.scene, pose, camera)
+    f, hcam = camera.focal_length, camera.mount_height
+    x, y = camera.grid(F64)
+    vzt, omt = torch.tensor([vz], dtype=F64), torch.tensor([omega], dtype=F64)
+    flow = curvilinear_flow(depth, valid, x, y, f, vzt, omt, offset=arm)[0].numpy()
+    ok = valid[0].numpy()
+    p = pose[0].numpy()
+    cam = _points(depth[0].numpy(), camera)[ok]
+    right = np.array([math.cos(p[2]), 0.0, -math.sin(p[2])])
+    fwd = np.array([math.sin(p[2]), 0.0, math.cos(p[2])])
+    eye = np.array([p[0], 0.0, p[1]])
+    world = eye + np.outer(cam[:, 0], right) + np.outer(cam[:, 2], fwd)
+    world[:, 1] = hcam - cam[:, 1]
+
+    def project(t: float) -> np.ndarray:
+        moved = step_poses(pose, vzt * t, omt * t, arm=arm)[0].numpy()
+        c = _to_camera(world, moved, hcam)
+        return f * c[:, :2] / c[:, 2:3]
+
+    fd = (project(DT) - project(-DT)) / (2 * DT)
+    err = np.abs(flow[:, ok].T - fd)
+    assert (err <= 1e-6 + 1e-6 * np.abs(fd)).all(), float(err.max())
+    assert (flow[:, ~ok] == 0).all() and np.isfinite(flow).all()
+
+
+# ------------------------------------------------------------------------ perception
+
+
+def _all_finite(result) -> list[str]:
+    """Names of the floating tensors in a result that hold NaN or inf."""
+    bad = []
+    for name, value in result._asdict().items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point():
+            if not bool(torch.isfinite(value).all()):
+                bad.append(name)
+        elif isinstance(value, tuple) and hasattr(value, "_asdict"):
+            bad += [f"{name}.{n}" for n in _all_finite(value)]
+    return bad
+
+
+@_settings("estimates_finite")
+@given(
+    data=st.data(),
+    room=rooms(),
+    size=st.sampled_from([12, 24, 50]),
+    motion=st.lists(
+        st.tuples(
+            st.one_of(st.just(0.0), st.floats(-5.0, 5.0)),
+            st.one_of(st.just(0.0), st.floats(-90.0, 90.0)),
+        ),
+        min_size=3,
+        max_size=3,
+    ),
+)
+def test_stereo_and_flow_estimates_never_nan(data, room, size, motion):
+    poses = data.draw(poses_in(room))
+    n = poses.shape[0]
+    camera = Camera(width=size, height=size)
+    speeds = torch.tensor([m[0] for m in motion[:n]], dtype=F64)
+    yaw = torch.deg2rad(torch.tensor([m[1] for m in motion[:n]], dtype=F64))
+    stereo = make_sensor("stereo", room.scene, camera).read(poses)
+    flow = make_sensor("flow", room.scene, camera).read(poses, speeds, yaw)
+    assert _all_finite(stereo) == [] and _all_finite(flow) == []
+    for res in (stereo, flow):
+        assert res.distances.shape == (n, 3)
+        assert bool(((res.distances >= 1.0 - 1e-9) & (res.distances <= 100.0 + 1e-9)).all())
+        assert bool(((res.confidence >= 0) & (res.confidence <= 1.0 + 1e-12)).all())
+
+
+# ------------------------------------------------------------------------ segmentation
+
+
+def _check_partition(seg, ok: torch.Tensor) -> None:
+    """Ground and wall disjoint; every pixel exactly one of ground / wall / junk; border
+    pixels and pixels with an unusable pixel in their 3x3 neighbourhood are junk."""
+    ground, wall = seg.ground, seg.wall
+    assert ground.dtype == torch.bool and wall.dtype == torch.bool
+    junk = ~(ground | wall)
+    labels = ground.long() + wall.long() + junk.long()
+    assert bool((labels == 1).all())
+    assert not bool((ground & wall).any())
+    labelled = ground | wall
+    assert not bool(labelled[:, 0].any() or labelled[:, -1].any())
+    assert not bool(labelled[:, :, 0].any() or labelled[:, :, -1].any())
+    bad = torch.nn.functional.max_pool2d((~ok).double()[:, None], 3, stride=1, padding=1)[:, 0]
+    assert not bool((labelled & (bad > 0)).any())
+    for tune in (seg.tune_x, seg.tune_y):
+        assert bool(torch.isfinite(tune).all()) and bool(((tune >= 0) & (tune <= 1)).all())
+
+
+_MAP_VALUES = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.floats(-1.0, 1.0),
+    st.sampled_from([0.0, 0.5, 1e-3]),
+)
+
+
+@_settings("segmentation_random_maps")
+@given(
+    data=st.data(),
+    shape=st.tuples(st.integers(1, 2), st.integers(3, 9), st.integers(3, 9)),
+    with_mask=st.booleans(),
+    sx=st.floats(1e-3, 1.0),
+    sy=st.floats(1e-3, 1.0),
+    eta=st.floats(0.01, 0.99),
+)
+def test_segmentation_partitions_random_maps(data, shape, with_mask, sx, sy, eta):
+    values = data.draw(hnp.arrays(np.float64, shape, elements=_MAP_VALUES))
+    m = torch.from_numpy(values)
+    mask = None
+    if with_mask:
+        mask = torch.from_numpy(data.draw(hnp.arrays(np.bool_, shape)))
+    seg = segment(m, mask, sx=sx, sy=sy, eta=eta)
+    ok = torch.isfinite(m) if mask is None else mask & torch.isfinite(m)
+    _check_partition(seg, ok)
+
+
+@_settings("segmentation_rendered_disparity")
+@given(data=st.data(), room=rooms(), size=st.integers(8, 30))
+def test_segmentation_partitions_rendered_disparity(data, room, size):
+    poses = data.draw(poses_in(room))
+    camera = Camera(width=size, height=size)
+    depth, valid = render_depth(room.scene, poses, camera)
+    disp = disparity(depth, valid, camera.focal_length, 10.0)
+    seg = segment(disp, valid)
+    _check_partition(seg, valid)
+
+
+# ------------------------------------------------------------------------ state index
+
+_DISTANCES = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, -0.0, 10.0, 20.0, 40.0, 1e300, -1e300]),
+    st.floats(-50.0, 100.0),
+)
+
+
+@_settings("state_index_range")
+@given(
+    rows=hnp.arrays(np.float64, st.tuples(st.integers(1, 20), st.just(3)), elements=_DISTANCES),
+    float32=st.booleans(),
+)
+def test_state_index_always_in_range(rows, float32):
+    d = torch.from_numpy(rows)
+    if float32:
+        d = d.float()
+    s = state_index(d)
+    assert s.dtype == torch.long and s.shape == (rows.shape[0],)
+    assert bool(((s >= 0) & (s < NUM_STATES)).all())
+    b = distance_bins(d)
+    assert bool(((b >= 0) & (b <= 2)).all())
+    assert torch.equal(s, 9 * b[:, 0] + 3 * b[:, 1] + b[:, 2])
+    far = torch.isnan(d) | (d > 20.0)
+    assert bool((b[far] == 2).all())  # no estimate (NaN) and beyond 20 cm count as far
+    assert bool((b[~torch.isnan(d) & (d <= 10.0)] == 0).all())

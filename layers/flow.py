@@ -91,8 +91,10 @@ _FLOW = ("B", 2, "H", "W")
 #: Width of the flow distance tuning of eq. 12, ``sqrt(log 2)`` (Table 1).
 SD_FLOW: float = math.sqrt(math.log(2.0))
 
-# Elements per chunk of the (B, pixels, bank) yaw-rate responses: bounds the memory.
-_CHUNK = 1 << 22
+# Elements per chunk of the (frames, pixels, bank) yaw-rate responses (4 frames at 50 x 50):
+# bounds the memory, and keeps the chain of in-place passes in cache (measured: 1.5x faster
+# on one thread than 4M-element chunks).
+_CHUNK = 1 << 20
 
 
 class YawRateEstimate(NamedTuple):

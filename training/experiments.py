@@ -23,7 +23,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import math
 import os
 import time
 from collections.abc import Callable
@@ -186,6 +185,11 @@ def policy_rows(seeds: list[int], policy: Tensor) -> list[dict[str, Any]]:
     return rows
 
 
+def same_run(a: TrainConfig, b: TrainConfig) -> bool:
+    """Whether two configurations give the same results (checkpoint spacing aside)."""
+    return dataclasses.replace(a, checkpoint_every=b.checkpoint_every) == b
+
+
 def config_from_toml_text(text: str) -> TrainConfig:
     """Parse the ``config.toml`` of a run."""
     import tomllib
@@ -283,7 +287,7 @@ def train(
     if resume:
         if not ckpt_path.exists():
             raise RunError(f"--resume: no checkpoint in {out}; nothing to resume")
-        if cfg_path.exists() and config_from_toml_text(cfg_path.read_text()) != config:
+        if cfg_path.exists() and not same_run(config_from_toml_text(cfg_path.read_text()), config):
             raise RunError(f"--resume: the configuration differs from the run in {out}")
         state = _load_checkpoint(ckpt_path)
     else:
@@ -469,4 +473,3 @@ def _load_checkpoint(path: Path) -> dict[str, Any]:
     return state
 
 
-_ = (dataclasses, math)

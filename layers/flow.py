@@ -257,7 +257,8 @@ def yaw_rate_curve(
     parts = []
     for b0 in range(0, b, rows):  # chunks of frames bound the (frames, P, K) temporary
         r = gauss_of_difference(a[b0 : b0 + rows].unsqueeze(-1) - shift, scale)
-        parts.append(torch.bmm(w[b0 : b0 + rows].unsqueeze(1), r).squeeze(1))
+        # Product and sum, not bmm: the result of a frame must not depend on its batch.
+        parts.append((r * w[b0 : b0 + rows].unsqueeze(-1)).sum(-2))
     return drop_floor(torch.cat(parts, dim=0))
 
 

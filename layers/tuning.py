@@ -352,7 +352,9 @@ def tuning_curve(
     count = w.sum(-1, keepdim=True)  # a sample that cannot respond still counts
     w = torch.where(ok, w, 0.0) / count.clamp(min=1)
     r = gauss_of_difference(u.unsqueeze(-1) - g, 1.0 / (2 * s * s))  # (*, N, K)
-    return drop_floor(torch.einsum("...nk,...n->...k", r, w))
+    # An elementwise product and a sum over N, not einsum/matmul: BLAS picks kernels by the
+    # batch size, which would make a frame's result depend on the batch it is in.
+    return drop_floor((r * w.unsqueeze(-1)).sum(-2))
 
 
 def drop_floor(curve: Tensor) -> Tensor:

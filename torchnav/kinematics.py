@@ -220,7 +220,11 @@ def step_poses(poses: Tensor, forward: Tensor, turn: Tensor, arm: float = 0.0) -
         (5.176, True)
     """
     p, fwd, trn, _ = _motion_args(poses, forward, turn)
-    a = _check_arm(arm)
+    return _advance(p, fwd, trn, _check_arm(arm))
+
+
+def _advance(p: Tensor, fwd: Tensor, trn: Tensor, a: float) -> Tensor:
+    """:func:`step_poses` on trusted inputs."""
     h = p[:, 2]
     xz = p[:, :2] + fwd[:, None] * torch.stack([torch.sin(h), torch.cos(h)], dim=-1)
     h1 = h + trn
@@ -267,12 +271,20 @@ def step_collides(
     """Whether each robot's step (:func:`step_path`) touches or crosses any wall.
 
     The swing arc of the mounted camera is checked as ``arc_segments`` chords (see the module
-    docstring for the error bound).
+    docstring for the error bound). Without an arm (``arm = 0``) the path is the straight
+    forward segment alone (its arc sub-segments have zero length and end where it ends, so
+    they cannot add a hit): only that segment is tested.
 
     Shape:
         - poses: ``(B, 3)``; forward, turn: ``(B,)``; walls: ``(W, 4)``
         - output: ``(B,)`` bool
     """
+    if isinstance(arm, int | float) and not isinstance(arm, bool) and arm == 0:
+        p, fwd, _, _ = _motion_args(poses, forward, turn)
+        if isinstance(arc_segments, bool) or not isinstance(arc_segments, int) or arc_segments < 1:
+            raise KinematicsError(f"arc_segments: expected an integer >= 1, got {arc_segments!r}")
+        w = _walls(walls, p)
+        return _straight_collides(p, fwd, w, eps)
     path = step_path(poses, forward, turn, arm, arc_segments)
     b, n, _ = path.shape
     starts = path[:, :-1].reshape(-1, 2)
@@ -281,6 +293,14 @@ def step_collides(
 
 
 # --------------------------------------------------------------------------- geometry
+
+
+def _straight_collides(p: Tensor, fwd: Tensor, walls: Tensor, eps: float = 1e-9) -> Tensor:
+    """:func:`step_collides` for ``arm = 0`` on trusted inputs: the forward segment alone."""
+    h = p[:, 2]
+    start = p[:, :2]
+    end = start + fwd[:, None] * torch.stack([torch.sin(h), torch.cos(h)], dim=-1)
+    return _hits(start, end, walls, eps)
 
 
 def _cross(u: Tensor, v: Tensor) -> Tensor:
@@ -341,7 +361,11 @@ def segment_hits_walls(start: Tensor, end: Tensor, walls: Tensor, eps: float = 1
     p, dims = _points("start", start)
     q = as_tensor("end", end, dtype=p.dtype, device=p.device)
     check_shape("end", q, ("B", 2), dims)
-    w = _walls(walls, p)
+    return _hits(p, q, _walls(walls, p), eps)
+
+
+def _hits(p: Tensor, q: Tensor, w: Tensor, eps: float) -> Tensor:
+    """:func:`segment_hits_walls` on trusted inputs."""
     if w.shape[0] == 0:
         return torch.zeros(p.shape[0], dtype=torch.bool, device=p.device)
     p1, q1 = p[:, None, :], q[:, None, :]  # [B,1,2]

@@ -10,27 +10,52 @@ Everything is vectorized over rays x triangles and chunked over rays, so that th
 memory stays bounded whatever the batch size or the resolution. All functions run on the
 device and in the floating dtype of their tensor inputs (``float64`` by default, ``float32``
 allowed).
+
+Two paths compute the same images:
+
+- ``method="mesh"``, the general path and the reference: every ray against every triangle.
+- ``method="walls"``, exact for scenes built from a wall list (:func:`scene_from_walls`,
+  TOML scene files and the fixed scenes): vertical walls of one height standing on a flat
+  floor. A pixel column's rays share one horizontal direction, so the nearest wall of a
+  column is one 2-D ray cast against the wall segments; a pixel's depth is that wall's
+  depth if the ray meets it between the floor and the wall top, else the floor's
+  ``f hcam / y`` (``y > 0``) where the floor point lies on the floor rectangle. With the
+  camera no higher than the walls this is exactly the first hit of the mesh (a rising ray
+  that clears the nearest wall clears every farther one; a falling ray meets the nearest
+  wall below the camera). Ground-truth ranges are likewise 2-D casts against the segments.
+  :func:`wall_geometry` recognises such a scene by rebuilding its triangles.
+
+``method="auto"`` (the default) takes the walls path where it is exact and the mesh path
+otherwise (OBJ meshes, a camera above the walls); the tests prove both give the same
+validity and depths equal to rounding (``1e-9``) on the fixed and random scenes.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from torchnav.camera import Camera
-from torchnav.scene import Scene
+from torchnav.scene import Scene, SceneError, scene_from_walls
 
 __all__ = [
     "DEFAULT_PAIRS_PER_CHUNK",
+    "METHODS",
     "RenderError",
+    "WallGeometry",
     "default_chunk_size",
     "ground_truth_distances",
     "ray_triangle_intersect",
     "render_depth",
+    "wall_geometry",
 ]
+
+#: Rendering paths accepted by :func:`render_depth` and :func:`ground_truth_distances`.
+METHODS: tuple[str, ...] = ("auto", "mesh", "walls")
 
 #: Ray–triangle pairs evaluated at once by default (``chunk_size = this // T`` rays).
 #: At about 80 bytes per pair in float64 that is a 20 MiB working set, small enough to
@@ -183,14 +208,29 @@ def _triangle_table(tri: Tensor, edge_tol: float) -> Tensor:
     return table.reshape(10, -1)
 
 
-def _intersect(o: Tensor, d: Tensor, tri: Tensor, t_max: float, chunk: int) -> Tensor:
-    """Core of :func:`ray_triangle_intersect` on validated inputs with unit ``d``."""
+def _prepare_mesh(tri: Tensor) -> tuple[Tensor, Tensor]:
+    """``(centre, table)`` of :func:`_intersect` for ``tri``: build once, cast many times."""
+    centre = 0.5 * (tri.amax(dim=(0, 1)) + tri.amin(dim=(0, 1)))
+    return centre, _triangle_table(tri - centre, _EDGE_TOL[tri.dtype])
+
+
+def _intersect(
+    o: Tensor,
+    d: Tensor,
+    tri: Tensor,
+    t_max: float,
+    chunk: int,
+    mesh: tuple[Tensor, Tensor] | None = None,
+) -> Tensor:
+    """Core of :func:`ray_triangle_intersect` on validated inputs with unit ``d``.
+
+    ``mesh`` is :func:`_prepare_mesh` of ``tri`` (built here when ``None``).
+    """
     r = o.shape[0]
     out = o.new_full((r,), math.inf)
     if r == 0 or tri.shape[0] == 0:
         return out
-    centre = 0.5 * (tri.amax(dim=(0, 1)) + tri.amin(dim=(0, 1)))
-    table = _triangle_table(tri - centre, _EDGE_TOL[o.dtype])
+    centre, table = _prepare_mesh(tri) if mesh is None else mesh
     t = table.shape[1] // 5
     if t == 0:
         return out
@@ -212,11 +252,218 @@ def _intersect(o: Tensor, d: Tensor, tri: Tensor, t_max: float, chunk: int) -> T
     return out
 
 
+# --------------------------------------------------------------------------- walls path
+
+
+@dataclass(frozen=True)
+class WallGeometry:
+    """A scene of vertical walls of one height on a flat floor, as 2-D data.
+
+    Attributes:
+        walls: ``(W, 4)`` wall segments ``(x1, z1, x2, z2)`` in cm.
+        height: The walls' height in cm (they stand on the floor ``y = 0``).
+        floor: ``(xmin, zmin, xmax, zmax)``, the floor rectangle (the walls' bounding box).
+    """
+
+    walls: Tensor
+    height: float
+    floor: tuple[float, float, float, float]
+
+    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> WallGeometry:
+        """The same geometry with ``walls`` in ``dtype`` on ``device``."""
+        return WallGeometry(self.walls.to(dtype=dtype, device=device), self.height, self.floor)
+
+
+#: ``wall_geometry`` results by the identity of a scene's tensors (kept alive here, so an id
+#: is never reused while cached).
+_GEOMETRY_CACHE: dict[tuple[int, int], tuple[Tensor, Tensor, WallGeometry | None]] = {}
+
+
+def wall_geometry(scene: Scene) -> WallGeometry | None:
+    """The scene as walls on a floor, or ``None`` where the walls path would not be exact.
+
+    A scene qualifies when its triangles are exactly those :func:`scene_from_walls` builds
+    from its wall segments (vertical quads of one height, in order, then the floor covering
+    their bounding box) — the fixed scenes and TOML scene files. OBJ meshes never qualify
+    unless they are that very mesh. The result is cached per scene (float64, on the CPU).
+
+    Example:
+        >>> from torchnav.scene import get_scene
+        >>> g = wall_geometry(get_scene("simple"))
+        >>> g.height, g.floor, tuple(g.walls.shape)
+        (100.0, (-30.0, -15.0, 30.0, 15.0), (4, 4))
+    """
+    if not isinstance(scene, Scene):
+        raise RenderError(f"scene: expected a torchnav Scene, got {type(scene).__name__}")
+    key = (id(scene.triangles), id(scene.walls))
+    hit = _GEOMETRY_CACHE.get(key)
+    if hit is not None and hit[0] is scene.triangles and hit[1] is scene.walls:
+        return hit[2]
+    geom = _detect_walls(scene)
+    if len(_GEOMETRY_CACHE) >= 64:
+        _GEOMETRY_CACHE.clear()
+    _GEOMETRY_CACHE[key] = (scene.triangles, scene.walls, geom)
+    return geom
+
+
+def _detect_walls(scene: Scene) -> WallGeometry | None:
+    tri = scene.triangles.detach().to(device="cpu", dtype=torch.float64)
+    walls = scene.walls.detach().to(device="cpu", dtype=torch.float64)
+    n = walls.shape[0]
+    if n == 0 or tri.shape[0] != 2 * n + 2:
+        return None
+    height = float(tri[0, 2, 1])
+    if not (math.isfinite(height) and height > 0):
+        return None
+    try:
+        rebuilt = scene_from_walls(walls.tolist(), height)
+    except SceneError:
+        return None
+    if not torch.equal(rebuilt.triangles, tri):
+        return None
+    xs = torch.cat([walls[:, 0], walls[:, 2]])
+    zs = torch.cat([walls[:, 1], walls[:, 3]])
+    floor = (float(xs.min()), float(zs.min()), float(xs.max()), float(zs.max()))
+    return WallGeometry(walls, height, floor)
+
+
+def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, walls: Tensor) -> Tensor:
+    """Nearest ``s > 0`` where the rays ``(ox, oz) + s (dx, dz)`` meet a wall segment.
+
+    ``s`` is in units of ``|(dx, dz)|``; ``+inf`` where no segment is met. A ray parallel to
+    a segment (``|sin|`` of the angle at most the mesh path's parallel tolerance) does not
+    meet it; a segment's end points are inside with the mesh path's edge slack.
+
+    Shape:
+        - ox, oz: ``(B, 1)``; dx, dz: ``(B, K)``; walls: ``(W, 4)``
+        - output: ``(B, K)``
+    """
+    if walls.shape[0] == 0:
+        return torch.full_like(dx, math.inf)
+    ax, az = walls[:, 0], walls[:, 1]
+    ex, ez = walls[:, 2] - ax, walls[:, 3] - az
+    aox = (ax - ox).unsqueeze(1)  # [B,1,W]
+    aoz = (az - oz).unsqueeze(1)
+    dxe, dze = dx.unsqueeze(-1), dz.unsqueeze(-1)  # [B,K,1]
+    denom = dxe * ez - dze * ex  # d x e
+    s = (aox * ez - aoz * ex) / denom  # (a - o) x e / (d x e)
+    u = (aox * dze - aoz * dxe) / denom  # (a - o) x d / (d x e)
+    tol = _EDGE_TOL[dx.dtype]
+    par = _PARALLEL_TOL[dx.dtype] * torch.hypot(dx, dz).unsqueeze(-1) * torch.hypot(ex, ez)
+    hit = (denom.abs() > par) & (s > 0) & (u >= -tol) & (u <= 1 + tol)
+    return torch.where(hit, s, math.inf).amin(dim=-1)
+
+
+def _floor_interval(
+    ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, rect: tuple[float, float, float, float]
+) -> tuple[Tensor, Tensor]:
+    """``[s_in, s_out]``: where the rays ``o + s d`` run over the floor rectangle (slabs)."""
+    lo = torch.full_like(dx, -math.inf)
+    hi = torch.full_like(dx, math.inf)
+    for o, d, a, b in ((ox, dx, rect[0], rect[2]), (oz, dz, rect[1], rect[3])):
+        flat = d == 0
+        inside = (o >= a) & (o <= b)
+        safe = torch.where(flat, 1.0, d)
+        t1 = (a - o) / safe
+        t2 = (b - o) / safe
+        t_lo = torch.where(flat, torch.where(inside, -math.inf, math.inf), torch.minimum(t1, t2))
+        t_hi = torch.where(flat, torch.where(inside, math.inf, -math.inf), torch.maximum(t1, t2))
+        lo = torch.maximum(lo, t_lo)
+        hi = torch.minimum(hi, t_hi)
+    return lo, hi
+
+
+class _ColumnGrid:
+    """Per-camera constants of the walls renderer for a set of pixel columns."""
+
+    def __init__(
+        self, camera: Camera, dtype: torch.dtype, device: torch.device, columns: Tensor | None
+    ) -> None:
+        x, y = camera.grid(dtype, device)
+        xs = x[0] if columns is None else x[0, columns]
+        ys = y[:, 0]
+        f = camera.focal_length
+        self.xs = xs  # [C]
+        self.ys = ys[:, None]  # [H,1]
+        self.norm = torch.sqrt(xs * xs + self.ys * self.ys + f * f)  # [H,C] |(x, y, f)|
+        self.s_floor = torch.where(
+            self.ys > 0, camera.mount_height / torch.where(self.ys > 0, self.ys, 1.0), math.inf
+        )  # [H,1]
+        self.f = f
+        self.hcam = camera.mount_height
+        self.max_range = camera.max_range
+
+
+def _render_walls(
+    geom: WallGeometry, p: Tensor, grid: _ColumnGrid, frames: int | None = None
+) -> tuple[Tensor, Tensor]:
+    """Depth and validity of the walls path on trusted inputs (``geom`` in ``p``'s dtype).
+
+    Shape:
+        - p: ``(B, 3)``; output: ``(B, H, C)`` for the ``C`` columns of ``grid``
+    """
+    b = p.shape[0]
+    h, c = grid.norm.shape
+    step = frames if frames is not None else max(1, (1 << 18) // max(1, h * c))
+    if b > step:
+        parts = [_render_walls(geom, p[i : i + step], grid, step) for i in range(0, b, step)]
+        return torch.cat([q[0] for q in parts]), torch.cat([q[1] for q in parts])
+    sin_h = torch.sin(p[:, 2:3])
+    cos_h = torch.cos(p[:, 2:3])
+    # Horizontal direction of a column's rays: x * right + f * forward, right = (cos, -sin).
+    dx = grid.xs * cos_h + grid.f * sin_h  # [B,C]
+    dz = grid.f * cos_h - grid.xs * sin_h
+    ox, oz = p[:, 0:1], p[:, 1:2]
+    s_wall = _cast_segments(ox, oz, dx, dz, geom.walls).unsqueeze(1)  # [B,1,C]
+    s_in, s_out = _floor_interval(ox, oz, dx, dz, geom.floor)
+    # Height of the ray where it meets the nearest wall: the camera's minus y per unit s.
+    at_wall = grid.hcam - grid.ys * s_wall  # [B,H,C]
+    wall_ok = (at_wall >= 0) & (at_wall <= geom.height)
+    sf = grid.s_floor  # [H,1]
+    floor_ok = (sf >= s_in.unsqueeze(1)) & (sf <= s_out.unsqueeze(1))
+    s = torch.where(wall_ok, s_wall, torch.where(floor_ok, sf, math.inf))
+    valid = s * grid.norm <= grid.max_range  # Euclidean range along the ray
+    depth = torch.where(valid, s * grid.f, 0.0)  # Z = s f
+    return depth, valid
+
+
+def _gt_walls(geom: WallGeometry, p: Tensor, camera: Camera, beta: Tensor) -> Tensor:
+    """Ground-truth ranges of the walls path on trusted inputs (``beta`` in radians)."""
+    if not 0.0 <= camera.mount_height <= geom.height:
+        return p.new_full((p.shape[0], beta.shape[0]), camera.max_range)
+    angle = p[:, 2:3] + beta  # (B, K) world heading of each ray
+    t = _cast_segments(p[:, 0:1], p[:, 1:2], torch.sin(angle), torch.cos(angle), geom.walls)
+    return torch.where(t <= camera.max_range, t, camera.max_range)
+
+
+def _choose_method(
+    method: object, scene: Scene, camera: Camera, *, images: bool = True
+) -> WallGeometry | None:
+    """The wall geometry to cast with, or ``None`` for the mesh path.
+
+    Images need the camera no higher than the walls; horizontal ground-truth rays do not.
+    """
+    if isinstance(method, str) and method == "mesh":
+        return None
+    if not (isinstance(method, str) and method in METHODS):
+        raise RenderError(f"method: expected one of {list(METHODS)}, got {method!r}")
+    geom = wall_geometry(scene)
+    usable = geom is not None and (not images or camera.mount_height <= geom.height)
+    if method == "walls" and not usable:
+        raise RenderError(
+            "method: 'walls' needs a scene of vertical walls of one height on a flat floor "
+            "(a wall list or TOML scene) and a camera no higher than the walls; use 'mesh'"
+        )
+    return geom if usable else None
+
+
 def render_depth(
     scene: Scene,
     poses: Tensor,
     camera: Camera | None = None,
     chunk_size: int | None = None,
+    *,
+    method: str = "auto",
 ) -> tuple[Tensor, Tensor]:
     """Depth images for a batch of poses by casting one ray per pixel (``PAPER.md`` §2).
 
@@ -235,6 +482,9 @@ def render_depth(
         camera: The pinhole camera (default: Table 1's :class:`Camera`).
         chunk_size: Rays cast at once (see :func:`ray_triangle_intersect`); ``None`` picks
             ``default_chunk_size(T)``. The results do not depend on it.
+        method: ``"mesh"`` casts every ray against every triangle (the reference);
+            ``"walls"`` uses the exact walls-on-a-floor path (module docstring; raises for a
+            scene it does not fit); ``"auto"`` takes ``"walls"`` where it fits.
 
     Returns:
         ``(depth, valid)``: depth in cm, in the dtype and on the device of ``poses`` (float64
@@ -247,8 +497,8 @@ def render_depth(
 
     Raises:
         RenderError: if ``scene`` is not a :class:`Scene`, ``camera`` not a :class:`Camera`,
-            ``poses`` is not ``(B, 3)`` or not finite, or ``chunk_size`` is not a positive
-            integer.
+            ``poses`` is not ``(B, 3)`` or not finite, ``chunk_size`` is not a positive
+            integer, or ``method`` is unknown or ``"walls"`` for a scene it does not fit.
 
     Example:
         >>> from torchnav.scene import get_scene
@@ -262,9 +512,30 @@ def render_depth(
     p = _check_poses(poses)
     tri = scene.triangles.to(dtype=p.dtype, device=p.device)
     chunk = _check_chunk_size(chunk_size, tri.shape[0])
+    geom = _choose_method(method, scene, camera)
+    if geom is not None:
+        grid = _ColumnGrid(camera, p.dtype, p.device, None)
+        return _render_walls(geom.to(p.dtype, p.device), p, grid)
+    return _render_mesh(tri, p, camera, chunk)
+
+
+def _render_mesh(
+    tri: Tensor,
+    p: Tensor,
+    camera: Camera,
+    chunk: int,
+    mesh: tuple[Tensor, Tensor] | None = None,
+    columns: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """The mesh path of :func:`render_depth` on trusted inputs (``columns``: only those)."""
+    if mesh is None:
+        mesh = _prepare_mesh(tri)
     b = p.shape[0]
-    h, w = camera.shape
-    cam_dirs = camera.ray_directions(p.dtype, p.device).reshape(h * w, 3)
+    cam_dirs = camera.ray_directions(p.dtype, p.device)
+    if columns is not None:
+        cam_dirs = cam_dirs[:, columns]
+    h, w = cam_dirs.shape[:2]
+    cam_dirs = cam_dirs.reshape(h * w, 3)
     cam_dirs = cam_dirs / torch.linalg.vector_norm(cam_dirs, dim=1, keepdim=True)
     big_x, big_y, big_z = cam_dirs.unbind(1)
     depth = p.new_zeros(b, h * w)
@@ -288,7 +559,7 @@ def render_depth(
             [blk[:, 0], torch.full_like(blk[:, 0], camera.mount_height), blk[:, 1]], dim=-1
         )
         origins = eye[:, None, :].expand(-1, h * w, -1).reshape(-1, 3)
-        t = _intersect(origins, dirs, tri, camera.max_range, chunk).view(-1, h * w)
+        t = _intersect(origins, dirs, tri, camera.max_range, chunk, mesh).view(-1, h * w)
         hit = torch.isfinite(t)
         valid[start : start + frames] = hit
         depth[start : start + frames] = torch.where(hit, t * big_z, 0.0)
@@ -300,6 +571,8 @@ def ground_truth_distances(
     poses: Tensor,
     camera: Camera | None = None,
     directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
+    *,
+    method: str = "auto",
 ) -> Tensor:
     """Ranges to the first wall along the visual directions (``PAPER.md`` §1–2).
 
@@ -318,6 +591,10 @@ def ground_truth_distances(
         camera: Supplies ``mount_height`` and ``max_range`` (default: Table 1's).
         directions_deg: Visual directions ``beta`` in degrees, in output order (default the
             paper's ``(+60, 0, -60)``, i.e. ``d1, d2, d3``).
+        method: ``"mesh"`` casts against the triangles (the reference); ``"walls"`` casts
+            2-D rays against the wall segments, exact for scenes of vertical walls of one
+            height (a wall list or TOML scene; raises otherwise); ``"auto"`` takes
+            ``"walls"`` where it fits.
 
     Returns:
         Ranges in cm, in the dtype and on the device of ``poses`` (float64 if it is not a
@@ -340,9 +617,19 @@ def ground_truth_distances(
     scene, camera = _check_scene_camera(scene, camera)
     p = _check_poses(poses)
     betas = _check_directions(directions_deg)
-    tri = scene.triangles.to(dtype=p.dtype, device=p.device)
-    b, k = p.shape[0], len(betas)
     beta = torch.tensor([math.radians(x) for x in betas], dtype=p.dtype, device=p.device)
+    geom = _choose_method(method, scene, camera, images=False)
+    if geom is not None:
+        return _gt_walls(geom.to(p.dtype, p.device), p, camera, beta)
+    tri = scene.triangles.to(dtype=p.dtype, device=p.device)
+    return _gt_mesh(tri, p, camera, beta)
+
+
+def _gt_mesh(
+    tri: Tensor, p: Tensor, camera: Camera, beta: Tensor, mesh: tuple[Tensor, Tensor] | None = None
+) -> Tensor:
+    """The mesh path of :func:`ground_truth_distances` on trusted inputs."""
+    b, k = p.shape[0], beta.shape[0]
     angle = p[:, 2:3] + beta  # (B, K) world heading of each ray
     dirs = torch.stack(
         [torch.sin(angle), torch.zeros_like(angle), torch.cos(angle)], dim=-1
@@ -350,7 +637,7 @@ def ground_truth_distances(
     eye = torch.stack([p[:, 0], torch.full_like(p[:, 0], camera.mount_height), p[:, 1]], dim=-1)
     origins = eye[:, None, :].expand(-1, k, -1).reshape(-1, 3)
     chunk = default_chunk_size(tri.shape[0])
-    t = _intersect(origins, dirs, tri, camera.max_range, chunk).view(b, k)
+    t = _intersect(origins, dirs, tri, camera.max_range, chunk, mesh).view(b, k)
     return torch.where(torch.isfinite(t), t, camera.max_range)
 
 

@@ -5,6 +5,12 @@ sensor needs) to the three wall distances ``(N, 3)`` in cm along ``beta = (+60, 
 deg. The stereo and flow sensors render depth with :func:`torchnav.render.render_depth`,
 turn it into disparity (eq. 1) or eq. 3's optic flow, and run
 :class:`layers.StereoPerception` / :class:`layers.FlowPerception` on it.
+
+Each sensor has two paths to the same distances: ``read`` (the stereo and flow sensors)
+runs the public, validated functions and returns every intermediate map — the reference;
+``sense`` (and ``__call__``, which checks the poses first) is the per-step fast path of
+:mod:`torchnav.fast` on trusted float64 inputs, with the per-scene data cached. The tests
+prove both give the same distances.
 """
 
 from __future__ import annotations
@@ -17,7 +23,8 @@ from torch import Tensor
 
 from torchnav.camera import Camera
 from torchnav.config import FlowConfig, StereoConfig
-from torchnav.render import ground_truth_distances, render_depth
+from torchnav.fast import FastStereo, FlowFast, SceneCaster
+from torchnav.render import _check_poses, ground_truth_distances, render_depth
 from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity
 
@@ -38,18 +45,51 @@ __all__ = [
 SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow")
 
 
+def _trusted_poses(poses: object) -> Tensor:
+    """Poses checked as :func:`torchnav.render.render_depth` does, as float64."""
+    return _check_poses(poses).to(torch.float64)
+
+
+def _trusted_speed(value: object, n: int, name: str) -> Tensor:
+    t = torch.as_tensor(value, dtype=torch.float64).reshape(-1)
+    if t.shape != (n,) or not bool(torch.isfinite(t).all()):
+        raise ValueError(f"{name}: expected {n} finite numbers, got shape {tuple(t.shape)}")
+    return t
+
+
 class GroundTruthSensor:
-    """Ground-truth ranges: horizontal ray casts at camera height (``PAPER.md`` §2)."""
+    """Ground-truth ranges: horizontal ray casts at camera height (``PAPER.md`` §2).
+
+    ``__call__`` is :func:`torchnav.render.ground_truth_distances`; :meth:`sense` the same
+    ranges on trusted float64 poses with the scene's data cached.
+    """
 
     def __init__(self, scene: Scene, camera: Camera, directions_deg: Sequence[float]) -> None:
         self.scene = scene
         self.camera = camera
         self.directions_deg = tuple(float(d) for d in directions_deg)
+        self._caster: SceneCaster | None = None
+        self._beta = torch.tensor(
+            [math.radians(d) for d in self.directions_deg], dtype=torch.float64
+        )
+
+    @property
+    def caster(self) -> SceneCaster:
+        """The scene's cached ray caster (built on first use)."""
+        if self._caster is None:
+            self._caster = SceneCaster(self.scene, self.camera)
+        return self._caster
 
     def __call__(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
     ) -> Tensor:
         return ground_truth_distances(self.scene, poses, self.camera, self.directions_deg)
+
+    def sense(
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
+    ) -> Tensor:
+        """Ranges ``(N, K)`` at trusted float64 poses ``(N, 3)`` (no checks)."""
+        return self.caster.ground_truth(poses, self._beta)
 
 
 def make_sensor(
@@ -128,7 +168,11 @@ def flow_module(camera: Camera, directions_deg: Sequence[float], cfg: FlowConfig
 
 
 class StereoSensor:
-    """Render depth, take its disparity (eq. 1), run :class:`layers.StereoPerception`."""
+    """Render depth, take its disparity (eq. 1), run :class:`layers.StereoPerception`.
+
+    :meth:`read` is the reference (the whole image, every map); :meth:`sense` renders only
+    the columns the distances depend on (:class:`torchnav.fast.FastStereo`).
+    """
 
     def __init__(
         self, scene: Scene, camera: Camera, directions_deg: Sequence[float], cfg: StereoConfig
@@ -136,20 +180,39 @@ class StereoSensor:
         self.scene = scene
         self.camera = camera
         self.config = cfg
+        self.directions_deg = tuple(float(d) for d in directions_deg)
         self.module = stereo_module(camera, directions_deg, cfg)
+        self._fast: FastStereo | None = None
 
     def read(
-        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
+        self,
+        poses: Tensor,
+        forward_speed: Tensor | None = None,
+        yaw_rate: Tensor | None = None,
+        *,
+        method: str = "auto",
     ):
-        """The full :class:`layers.StereoResult` at ``poses`` ``(N, 3)``."""
-        depth, valid = render_depth(self.scene, poses, self.camera)
+        """The full :class:`layers.StereoResult` at ``poses`` ``(N, 3)``.
+
+        ``method`` is :func:`torchnav.render.render_depth`'s.
+        """
+        depth, valid = render_depth(self.scene, poses, self.camera, method=method)
         disp = disparity(depth, valid, self.camera.focal_length, self.config.baseline)
         return self.module(disp, valid)
+
+    def sense(
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
+    ) -> Tensor:
+        """Distances ``(N, 3)`` at trusted float64 poses ``(N, 3)`` (no checks)."""
+        if self._fast is None:
+            caster = SceneCaster(self.scene, self.camera)
+            self._fast = FastStereo(caster, self.directions_deg, self.config)
+        return self._fast(poses)
 
     def __call__(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
     ) -> Tensor:
-        return self.read(poses).distances
+        return self.sense(_trusted_poses(poses))
 
 
 class FlowSensor:
@@ -157,6 +220,7 @@ class FlowSensor:
 
     The flow seen is that of the motion just taken: forward speed ``v`` (cm/frame) and yaw
     rate ``omega`` (rad/frame), with the mounting offset ``a`` of :class:`FlowConfig`.
+    :meth:`read` is the reference; :meth:`sense` is :class:`torchnav.fast.FlowFast`.
     """
 
     def __init__(
@@ -167,10 +231,14 @@ class FlowSensor:
         self.config = cfg
         self.x, self.y = camera.grid(torch.float64)
         self.module = flow_module(camera, directions_deg, cfg)
+        self._fast: FlowFast | None = None
 
-    def read(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor):
-        """The full :class:`layers.FlowResult` at ``poses`` ``(N, 3)``."""
-        depth, valid = render_depth(self.scene, poses, self.camera)
+    def read(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto"):
+        """The full :class:`layers.FlowResult` at ``poses`` ``(N, 3)``.
+
+        ``method`` is :func:`torchnav.render.render_depth`'s.
+        """
+        depth, valid = render_depth(self.scene, poses, self.camera, method=method)
         flow = curvilinear_flow(
             depth,
             valid,
@@ -183,8 +251,17 @@ class FlowSensor:
         )
         return self.module(flow, valid)
 
+    def sense(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
+        """Distances ``(N, 3)`` at trusted float64 poses and speeds (no checks)."""
+        if self._fast is None:
+            self._fast = FlowFast(SceneCaster(self.scene, self.camera), self.module, self.config)
+        return self._fast(poses, forward_speed, yaw_rate)
+
     def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
-        return self.read(poses, forward_speed, yaw_rate).distances
+        p = _trusted_poses(poses)
+        n = p.shape[0]
+        v = _trusted_speed(forward_speed, n, "forward_speed")
+        return self.sense(p, v, _trusted_speed(yaw_rate, n, "yaw_rate"))
 
 
 def check_poses_in_scene(scene: Scene, poses: Tensor) -> None:

@@ -24,7 +24,13 @@ from torch import Tensor
 
 from torchnav.camera import Camera
 from torchnav.config import EnvConfig, FlowConfig, StereoConfig
-from torchnav.kinematics import sample_free_poses, step_collides, step_poses
+from torchnav.kinematics import (
+    _advance,
+    _straight_collides,
+    sample_free_poses,
+    step_collides,
+    step_poses,
+)
 from torchnav.rng import make_generator
 from torchnav.scene import Scene, load_scene
 from torchnav.sensors import SENSOR_NAMES, GroundTruthSensor, make_sensor
@@ -201,16 +207,24 @@ class NavigationEnv:
         )
         self.arm = self.flow_config.offset if cfg.mounted_camera else 0.0
         self._robots: _RobotState | None = None
+        # Per-scene data for the step's fast path (the sensors cache their own).
+        self._walls = self.scene.walls.to(torch.float64)
+        self._bounds = torch.tensor(tuple(cfg.bin_edges)[:2], dtype=torch.float64)
+        self._state_weights = torch.tensor([9, 3, 1])
 
     # ------------------------------------------------------------------ helpers
-    def _sense(self, poses: Tensor, actions: Tensor) -> Observation:
-        motion = self.action_table[actions]  # [N,2] velocities of the action just taken
-        true = self.truth(poses)
+    def _sense(self, poses: Tensor, actions: Tensor, motion: Tensor | None = None) -> Observation:
+        """Sense at trusted float64 poses with the sensors' fast paths (``PAPER.md`` §4)."""
+        if motion is None:
+            motion = self.action_table[actions]  # [N,2] velocities of the action just taken
+        true = self.truth.sense(poses)
         if self.sensor_name == "gt":
             sensed = true
         else:
-            sensed = self.sensor(poses, motion[:, 0], motion[:, 1])
-        return Observation(sensed, state_index(sensed, self.config.bin_edges), true)
+            sensed = self.sensor.sense(poses, motion[:, 0], motion[:, 1])
+        # state_index(sensed, bin_edges), with the edges cached
+        state = (torch.bucketize(sensed, self._bounds) * self._state_weights).sum(dim=1)
+        return Observation(sensed, state, true)
 
     def _spawn(self, index: list[int]) -> Tensor:
         r = self._robot_state
@@ -273,13 +287,20 @@ class NavigationEnv:
         actions = actions.long()
         cfg = self.config
         move = self.action_table[actions]  # [N,2]
-        new_poses = step_poses(r.poses, move[:, 0], move[:, 1], arm=self.arm)
-        moved = (new_poses[:, :2] != r.poses[:, :2]).any(dim=1)
-        collided = torch.zeros(self.num_envs, dtype=torch.bool)
-        if moved.any():  # a turn in place cannot collide; a swing on the arm can
-            collided[moved] = step_collides(
-                r.poses[moved], move[moved, 0], move[moved, 1], self.scene.walls, arm=self.arm
-            )
+        if self.arm == 0:
+            # Turns stay in place; a forward step collides when its straight segment
+            # touches a wall (step_collides without arc sub-segments, on trusted inputs).
+            new_poses = _advance(r.poses, move[:, 0], move[:, 1], 0.0)
+            moved = (new_poses[:, :2] != r.poses[:, :2]).any(dim=1)
+            collided = _straight_collides(r.poses, move[:, 0], self._walls) & moved
+        else:
+            new_poses = step_poses(r.poses, move[:, 0], move[:, 1], arm=self.arm)
+            moved = (new_poses[:, :2] != r.poses[:, :2]).any(dim=1)
+            collided = torch.zeros(self.num_envs, dtype=torch.bool)
+            if moved.any():  # a swing on the arm can collide
+                collided[moved] = step_collides(
+                    r.poses[moved], move[moved, 0], move[moved, 1], self.scene.walls, arm=self.arm
+                )
         turning = actions != 0
         reward = torch.where(turning, cfg.turn_reward, 0.0).to(torch.float64)
         reward = reward + torch.where(collided, cfg.collision_reward, 0.0)
@@ -287,7 +308,7 @@ class NavigationEnv:
         r.poses = torch.where(collided[:, None], r.poses, new_poses)
         r.odometer = r.odometer + torch.where(collided, 0.0, move[:, 0])
         r.steps = r.steps + 1
-        observation = self._sense(r.poses, actions)
+        observation = self._sense(r.poses, actions, move)
         terminated = collided
         truncated = ~collided & (r.steps >= cfg.max_steps)
         final_state = observation.state

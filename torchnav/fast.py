@@ -126,51 +126,222 @@ def sensor_columns(camera: Camera, directions_deg: Sequence[float]) -> tuple[lis
     return need, j0
 
 
-class FastStereo:
+class _Tuning:
+    """The template models' arithmetic (:mod:`layers.tuning`) on trusted float64 tensors."""
+
+    def __init__(self) -> None:
+        from layers.tuning import exp_floor
+
+        self.floor = exp_floor(F64)
+        self.drop = 2 * math.exp(self.floor)
+
+    def gauss(self, z: Tensor, scale: Tensor | float) -> Tensor:
+        """``layers.tuning.gauss_of_difference`` (``z`` is overwritten)."""
+        return z.square_().mul_(-scale).clamp_(min=self.floor).exp_()
+
+    def drop_floor(self, curve: Tensor) -> Tensor:
+        """``layers.tuning.drop_floor``."""
+        return torch.where(curve > self.drop, curve, 0.0)
+
+    @staticmethod
+    def mean_around(
+        weights: Tensor, coords: Tensor, idx: Tensor, k: int, allowed: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """``layers.tuning._weighted_mean_around``."""
+        m = weights.shape[-1]
+        nb = idx.unsqueeze(-1) + torch.arange(-k, k + 1)
+        ok = (nb >= 0) & (nb < m)
+        if allowed is not None:
+            ok = ok & allowed
+        nbc = nb.clamp(0, m - 1)
+        w = torch.where(ok, torch.gather(weights, -1, nbc), 0.0)
+        total = w.sum(-1)
+        mean = (w * coords[nbc]).sum(-1) / torch.where(total > 0, total, 1.0)
+        return mean, total
+
+    def readout(
+        self, curve: Tensor, coords: Tensor, k: int, log_space: bool, fill: float | Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """``layers.tuning.tuning_readout``: ``(value, peak)``."""
+        idx = torch.argmax(curve, dim=-1)
+        peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
+        mean, total = self.mean_around(curve, coords, idx, k)
+        value = torch.exp(mean) if log_space else mean
+        good = (peak > 0) & (total > 0)
+        return torch.where(good, value, fill), torch.where(good, peak, 0.0)
+
+    def window_curve(
+        self,
+        u: Tensor,
+        w: Tensor,
+        rows: Tensor,
+        n_rows: int,
+        bank: Tensor,
+        step: float | None,
+        scale: Tensor | float,
+        margin: int,
+    ) -> Tensor:
+        """``curve[r, k] = sum_p w_p exp(-scale (u_p - bank_k)^2)`` over the samples ``p`` of
+        row ``r``, evaluated only on the bank window that spans the row's inputs.
+
+        A sum of Gaussians of one width rises below its smallest centre and falls above its
+        largest, so the argmax lies between the bank entries bracketing ``[min u, max u]``;
+        with ``margin`` more entries on each side (the read-out's neighbours and rounding)
+        every entry a read-out looks at is evaluated. Entries outside are left 0. ``step``
+        is the bank's uniform spacing (``None``: not uniform, evaluate it all).
+
+        Shape:
+            - u, w, rows: ``(P,)``; bank: ``(K,)``; output: ``(n_rows, K)``
+        """
+        nk = bank.shape[0]
+        if step is None or u.numel() == 0:
+            g = self.gauss(u.unsqueeze(-1) - bank, scale)
+            return torch.zeros(n_rows, nk, dtype=F64).index_add_(0, rows, g.mul_(w.unsqueeze(-1)))
+        live = w > 0
+        umin = torch.full((n_rows,), math.inf, dtype=F64).scatter_reduce_(
+            0, rows, torch.where(live, u, math.inf), "amin"
+        )
+        umax = torch.full((n_rows,), -math.inf, dtype=F64).scatter_reduce_(
+            0, rows, torch.where(live, u, -math.inf), "amax"
+        )
+        has = umin <= umax
+        lo = torch.where(has, (umin - bank[0]) / step, 0.0).clamp_(-1e6, 1e6)
+        hi = torch.where(has, (umax - bank[0]) / step, 0.0).clamp_(-1e6, 1e6)
+        j_lo = (torch.floor(lo) - margin).clamp_(0, nk - 1).long()
+        j_hi = (torch.ceil(hi) + margin).clamp_(0, nk - 1).long()
+        width = int((j_hi - j_lo).max()) + 1
+        start = j_lo.clamp(max=nk - width)
+        cols = start.unsqueeze(-1) + torch.arange(width)  # (n_rows, width)
+        g = self.gauss(u.unsqueeze(-1) - bank[cols.index_select(0, rows)], scale)
+        acc = torch.zeros(n_rows, width, dtype=F64).index_add_(0, rows, g.mul_(w.unsqueeze(-1)))
+        return torch.zeros(n_rows, nk, dtype=F64).scatter_(1, cols, acc)
+
+    def column_curve(
+        self,
+        ranges: Tensor,
+        mask: Tensor,
+        logb: Tensor,
+        step: float | None,
+        scale: Tensor,
+        margin: int,
+    ) -> Tensor:
+        """``layers.tuning.tuning_curve(ranges, bank, sd, mask, log_space=True)`` where only
+        the read-out's window is needed (see :meth:`window_curve`; entries outside are 0).
+
+        The samples are summed one after the other (``index_add``), so an entry does not
+        depend on the window's width, hence not on the other frames of the batch.
+
+        Shape:
+            - ranges, mask: ``(B, L, N)``; output: ``(B, L, K)``
+        """
+        b, ll, n = ranges.shape
+        live = mask & torch.isfinite(ranges) & (ranges > 0)
+        count = mask.sum(-1).clamp_(min=1).to(F64)  # a sample that cannot respond still counts
+        flat = live.reshape(-1).nonzero().squeeze(1)
+        rows = flat // n
+        u = torch.log(ranges.reshape(-1).index_select(0, flat))
+        w = (1.0 / count).reshape(-1).index_select(0, rows)
+        curve = self.window_curve(u, w, rows, b * ll, logb, step, scale, margin)
+        return self.drop_floor(curve).view(b, ll, -1)
+
+    def segment(
+        self, m: Tensor, ok: Tensor, sx2: Tensor, sy2: Tensor, eta: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """``layers.segmentation.segment`` of a map ``m`` that is 0 where not ``ok``.
+
+        Returns ``(ground, wall)``.
+        """
+        dx = m[..., :, :-2] - m[..., :, 2:]
+        gx = dx[..., :-2, :] + 2 * dx[..., 1:-1, :] + dx[..., 2:, :]
+        dy = m[..., 2:, :] - m[..., :-2, :]
+        gy = dy[..., :, :-2] + 2 * dy[..., :, 1:-1] + dy[..., :, 2:]
+        ex = -(gx**2) / sx2
+        ey = -(gy**2) / sy2
+        tx = torch.where(ex > self.floor, torch.exp(ex.clamp(min=self.floor)), 0.0)
+        ty = torch.where(ey > self.floor, torch.exp(ey.clamp(min=self.floor)), 0.0)
+        bad = ~ok
+        r = bad[..., :, :-2] | bad[..., :, 1:-1] | bad[..., :, 2:]
+        usable = ~(r[..., :-2, :] | r[..., 1:-1, :] | r[..., 2:, :])
+        ground = usable & (tx > ty) & (tx > eta)
+        wall = usable & ~ground & (ty > eta)
+        pad = torch.nn.functional.pad
+        return pad(ground, (1, 1, 1, 1), value=False), pad(wall, (1, 1, 1, 1), value=False)
+
+
+def _uniform_step(bank: Tensor) -> float | None:
+    """The spacing of a uniformly spaced ascending bank, ``None`` if it is not."""
+    n = bank.shape[0]
+    if n < 2:
+        return None
+    step = float((bank[-1] - bank[0]) / (n - 1))
+    dev = float((bank.diff() - step).abs().max())
+    return step if step > 0 and dev <= 1e-6 * step else None
+
+
+def _scale(sigma: Tensor) -> Tensor:
+    s = sigma.to(F64)
+    return 1.0 / (2 * s * s)
+
+
+class FastStereo(_Tuning):
     """Stereo distances from the few image columns they depend on (module docstring).
+
+    The stages are those of :class:`layers.StereoPerception` on the cropped image
+    (segmentation, column sampling, eq. 8's tuning and read-out); the distance curve is
+    evaluated on the window its read-out needs.
 
     Args:
         caster: The scene's :class:`SceneCaster`.
-        directions_deg: Visual directions (deg, positive to the right).
+        module: The reference :class:`layers.StereoPerception` (its bank and widths).
         cfg: Stereo parameters.
     """
 
-    def __init__(
-        self, caster: SceneCaster, directions_deg: Sequence[float], cfg: StereoConfig
-    ) -> None:
-        from layers import StereoPerception
-
+    def __init__(self, caster: SceneCaster, module, cfg: StereoConfig) -> None:
+        super().__init__()
         camera = caster.camera
         self.caster = caster
-        self.columns, _ = sensor_columns(camera, directions_deg)
-        x, y = camera.grid(F64)
-        cols = torch.tensor(self.columns, dtype=torch.long)
-        lo, hi, n = cfg.distance_bank
-        self.module = StereoPerception(
-            x[:, cols],
-            y[:, cols],
-            camera.focal_length,
-            baseline=cfg.baseline,
-            directions_deg=tuple(directions_deg),
-            sx=cfg.sigma_x,
-            sy=cfg.sigma_y,
-            eta=cfg.eta,
-            sd=cfg.sigma_distance,
-            bank_range=(lo, hi),
-            bank_size=n,
-            neighbors=cfg.neighbours,
-        )
-        self.fb = camera.focal_length * cfg.baseline
+        dist = module.distance
+        self.columns, _ = sensor_columns(camera, dist.directions_deg.tolist())
+        from layers.stereo import direction_columns
+
+        cols = direction_columns(dist.x, dist.f, dist.directions_deg)
+        pos = {c: i for i, c in enumerate(self.columns)}
+        self.j0 = torch.tensor([pos[int(c)] for c in cols.column.tolist()], dtype=torch.long)
+        self.t = cols.weight.to(F64).unsqueeze(-1)
+        self.fb = camera.focal_length * cfg.baseline  # signals.disparity's f b
+        self.fb_t = dist.f * dist.baseline.to(F64)  # stereo_distance's f b
+        self.cos_b = torch.cos(torch.deg2rad(dist.directions_deg.to(F64))).unsqueeze(-1)
+        seg = module.segmentation
+        self.sx2 = 2.0 * seg.sx.to(F64) * seg.sx.to(F64)
+        self.sy2 = 2.0 * seg.sy.to(F64) * seg.sy.to(F64)
+        self.eta = seg.eta.to(F64)
+        self.bank = dist.bank.to(F64)
+        self.logb = torch.log(self.bank)
+        self.step = _uniform_step(self.logb)
+        self.scale = _scale(dist.sd)
+        self.k = dist.neighbors
 
     def __call__(self, poses: Tensor) -> Tensor:
         """``(N, 3)`` trusted float64 poses -> ``(N, L)`` distances."""
         depth, valid = self.caster.render(poses, self.columns)
         # torchnav.signals.disparity: f b / Z where valid (rendered depth is positive there)
-        inv = torch.where(valid, 1.0 / torch.where(valid, depth, 1.0), 0.0)
-        return self.module(self.fb * inv, valid).distances
+        disp = self.fb * torch.where(valid, 1.0 / torch.where(valid, depth, 1.0), 0.0)
+        _, wall = self.segment(disp, valid, self.sx2, self.sy2, self.eta)
+        # layers.stereo.stereo_distance
+        j0, t = self.j0, self.t
+        samples = (1 - t) * disp[..., j0].transpose(-1, -2) + t * disp[..., j0 + 1].transpose(
+            -1, -2
+        )
+        left = wall[..., j0].transpose(-1, -2)
+        right = wall[..., j0 + 1].transpose(-1, -2)
+        mask = (left | (t >= 1)) & (right | (t <= 0)) & (samples > 0)
+        ranges = self.fb_t / (torch.where(mask, samples, 1.0) * self.cos_b)
+        curve = self.column_curve(ranges, mask, self.logb, self.step, self.scale, self.k + 2)
+        value, _ = self.readout(curve, self.logb, self.k, True, self.bank[-1])
+        return value
 
 
-class FlowFast:
+class FlowFast(_Tuning):
     """The flow distances of :class:`layers.FlowPerception` on eq. 3's analytic flow.
 
     Args:
@@ -180,8 +351,8 @@ class FlowFast:
     """
 
     def __init__(self, caster: SceneCaster, module, cfg: FlowConfig) -> None:
+        super().__init__()
         from layers.stereo import direction_columns
-        from layers.tuning import exp_floor
 
         cam = caster.camera
         self.caster = caster
@@ -191,23 +362,21 @@ class FlowFast:
         self.x, self.y = x.contiguous(), y.contiguous()
         self.c_rot = f * f + self.x * self.x  # f^2 + x^2
         self.xy = self.x * self.y
-        self.floor = exp_floor(F64)
-        self.drop = 2 * math.exp(self.floor)
-        # eq. 9, by rows: shift[i, k] = f y_i omega_k
+        h, w = self.x.shape
+        # eq. 9 by rows: shift[i, k] = f y_i omega_k
         self.yaw_bank = module.yaw.bank.to(F64)
         self.fy_row = (f * self.y[:, 0]).reshape(-1, 1)  # (H, 1)
         self.yaw_shift = self.fy_row * self.yaw_bank  # (H, K)
-        s = module.yaw.s_omega.to(F64)
-        self.yaw_scale = 1.0 / (2 * s * s)
+        self.yaw_scale = _scale(module.yaw.s_omega)
         self.yaw_k = module.yaw.neighbors
-        # eq. 10: the windowed per-pixel read-out of layers.tuning.gaussian_readout
+        self.yaw_step = _uniform_step(self.yaw_bank)
+        # eq. 10: layers.tuning.gaussian_readout(fast=True) in log space
         vb = module.depth.bank.to(F64)
         g = torch.log(vb)
         n = g.shape[0]
         k = module.depth.neighbors
-        s = module.depth.s_V.to(F64)
         self.v_bank0, self.v_bank1 = vb[0], vb[-1]
-        self.v_scale = 1.0 / (2 * s * s)
+        self.v_scale = _scale(module.depth.s_V)
         span = 1e3 * (g[-1] - g[0] + 1)
         self.v_lo, self.v_hi = g[0] - span, g[-1] + span
         self.v_g0 = g[0]
@@ -228,169 +397,152 @@ class FlowFast:
         self.sx2 = 2.0 * seg.sx.to(F64) * seg.sx.to(F64)
         self.sy2 = 2.0 * seg.sy.to(F64) * seg.sy.to(F64)
         self.eta = seg.eta.to(F64)
-        # eq. 11
+        # eq. 11, per pixel: sign(y), |(x, y)| and log(|y| |(x, y)| / (hcam f))
         sp = module.speed
         self.sp_bank = sp.bank.to(F64)
-        self.sp_mags, self.sp_inverse = torch.unique(self.sp_bank.abs(), return_inverse=True)
-        self.sp_logm = torch.log(self.sp_mags)
-        u = self.sp_logm.shape[0]
-        self.sp_step = float((self.sp_logm[-1] - self.sp_logm[0]) / max(1, u - 1))
+        mags, self.sp_inverse = torch.unique(self.sp_bank.abs(), return_inverse=True)
+        self.sp_logm = torch.log(mags)
+        self.sp_step = _uniform_step(self.sp_logm)
         self.sp_positive = self.sp_bank > 0
         self.sp_logabs = torch.log(self.sp_bank.abs())
-        self.sp_h = sp.hcam.to(F64)
-        s = sp.s_v.to(F64)
-        self.sp_scale = 1.0 / (2 * s * s)
+        self.sp_scale = _scale(sp.s_v)
         self.sp_k = sp.neighbors
-        # uniform log spacing lets the window be found by rounding; otherwise use it all
-        dev = (self.sp_logm.diff() - self.sp_step).abs().max() if u > 1 else torch.zeros(())
-        self.sp_uniform = u > 1 and bool(dev <= 1e-6 * abs(self.sp_step))
+        hcam = sp.hcam.to(F64)
+        self.hw = h * w
+        self.flat_x = self.x.reshape(-1)
+        self.flat_y = self.y.reshape(-1)
+        self.flat_sign_y = torch.sign(self.flat_y)
+        self.flat_r = torch.hypot(self.flat_x, self.flat_y)
+        self.flat_lterm = torch.log(self.flat_y.abs() * self.flat_r / (hcam * f))
+        self.y_nonzero = self.y != 0
+        self.all_y_nonzero = bool(self.y_nonzero.all())
         # eq. 12
         dist = module.distance
         cols = direction_columns(self.x, f, dist.directions_deg)
         self.j0 = cols.column
         self.t = cols.weight.to(F64).unsqueeze(-1)  # (L, 1)
-        betas = torch.deg2rad(dist.directions_deg.to(F64))
-        self.cos_b = torch.cos(betas).unsqueeze(-1)
+        self.cos_b = torch.cos(torch.deg2rad(dist.directions_deg.to(F64))).unsqueeze(-1)
         rb = torch.hypot(cols.x.to(F64).unsqueeze(-1), self.y[:, 0])  # (L, H)
         self.rb_ok = rb > 0
         self.rb_safe = torch.where(self.rb_ok, rb, 1.0)
         self.d_bank = dist.bank.to(F64)
         self.d_logb = torch.log(self.d_bank)
-        s = dist.sd.to(F64)
-        self.d_scale = 1.0 / (2 * s * s)
+        self.d_step = _uniform_step(self.d_logb)
+        self.d_scale = _scale(dist.sd)
         self.d_k = dist.neighbors
-
-    # ------------------------------------------------------------------ helpers
-    def _gauss(self, z: Tensor, scale: Tensor) -> Tensor:
-        """layers.tuning.gauss_of_difference (``z`` is overwritten)."""
-        return z.square_().mul_(-scale).clamp_(min=self.floor).exp_()
-
-    def _drop(self, curve: Tensor) -> Tensor:
-        return torch.where(curve > self.drop, curve, 0.0)
-
-    @staticmethod
-    def _mean_around(
-        weights: Tensor, coords: Tensor, idx: Tensor, k: int, allowed: Tensor | None = None
-    ) -> tuple[Tensor, Tensor]:
-        """layers.tuning._weighted_mean_around."""
-        m = weights.shape[-1]
-        nb = idx.unsqueeze(-1) + torch.arange(-k, k + 1)
-        ok = (nb >= 0) & (nb < m)
-        if allowed is not None:
-            ok = ok & allowed
-        nbc = nb.clamp(0, m - 1)
-        w = torch.where(ok, torch.gather(weights, -1, nbc), 0.0)
-        total = w.sum(-1)
-        mean = (w * coords[nbc]).sum(-1) / torch.where(total > 0, total, 1.0)
-        return mean, total
-
-    def _readout(
-        self, curve: Tensor, coords: Tensor, k: int, log_space: bool, fill: float | Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """layers.tuning.tuning_readout: ``(value, peak)``."""
-        idx = torch.argmax(curve, dim=-1)
-        peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
-        mean, total = self._mean_around(curve, coords, idx, k)
-        value = torch.exp(mean) if log_space else mean
-        good = (peak > 0) & (total > 0)
-        return torch.where(good, value, fill), torch.where(good, peak, 0.0)
 
     # ------------------------------------------------------------------ stages
     def _yaw(self, valid: Tensor, om: Tensor) -> Tensor:
-        """Eq. 9 by image rows; returns the estimated yaw rate ``(B,)``."""
+        """Eq. 9 by image rows; returns the estimated yaw rate ``(B,)``.
+
+        Every row's residual ``f y (omega - omega_k)`` peaks at the true ``omega``, so the
+        curve's argmax is a bank entry next to it: only a window around it is evaluated.
+        """
         n_row = valid.sum(-1).to(F64)  # (B, H) valid pixels per row
         w = n_row / n_row.sum(-1, keepdim=True).clamp(min=1)
         a = self.fy_row.squeeze(-1) * om.unsqueeze(-1)  # (B, H): (ydot x - xdot y) = f y omega
-        r = self._gauss(a.unsqueeze(-1) - self.yaw_shift, self.yaw_scale)  # (B, H, K)
-        curve = self._drop((r * w.unsqueeze(-1)).sum(-2))
-        value, _ = self._readout(curve, self.yaw_bank, self.yaw_k, False, 0.0)
+        nk = self.yaw_bank.shape[0]
+        k = self.yaw_k
+        if self.yaw_step is None:
+            r = self.gauss(a.unsqueeze(-1) - self.yaw_shift, self.yaw_scale)  # (B, H, K)
+            curve = self.drop_floor((r * w.unsqueeze(-1)).sum(-2))
+        else:
+            width = min(nk, 2 * k + 5)
+            j = torch.round((om - self.yaw_bank[0]) / self.yaw_step).clamp_(-1e6, 1e6).long()
+            start = (j - (k + 2)).clamp(0, nk - width)
+            cols = start.unsqueeze(-1) + torch.arange(width)  # (B, width)
+            shift = self.fy_row * self.yaw_bank[cols].unsqueeze(1)  # (B, H, width)
+            r = self.gauss(a.unsqueeze(-1) - shift, self.yaw_scale)
+            part = (r * w.unsqueeze(-1)).sum(-2)
+            curve = self.drop_floor(torch.zeros(om.shape[0], nk, dtype=F64).scatter_(1, cols, part))
+        value, _ = self.readout(curve, self.yaw_bank, k, False, 0.0)
         return value
 
     def _reciprocal_depth(self, ratio: Tensor) -> Tensor:
-        """layers.tuning.gaussian_readout(ratio, bank, s_V, k, log_space=True, fast=True)."""
+        """``layers.tuning.gaussian_readout(ratio, bank, s_V, k, log_space=True, fast=True)``."""
         info = torch.finfo(F64)
-        u = torch.log(ratio.clamp(min=info.tiny, max=info.max))
-        u = u.clamp(self.v_lo, self.v_hi)
+        u = torch.log(ratio.clamp(min=info.tiny, max=info.max)).clamp_(self.v_lo, self.v_hi)
         k = self.v_k
-        centre = torch.round((u - self.v_g0) / self.v_step).clamp(0, self.v_n - 1).to(torch.long)
-        win = centre.unsqueeze(-1) + self.v_win
-        logr = -((u.unsqueeze(-1) - self.v_tuned[win]) ** 2) * self.v_scale
-        idx = torch.argmax(logr[..., k : k + 3], dim=-1) + k
-        best = torch.gather(logr, -1, idx.unsqueeze(-1))
-        nb = idx.unsqueeze(-1) + self.v_nb
-        w = torch.exp((torch.gather(logr, -1, nb) - best).clamp(min=self.floor))
-        mean = (w * self.v_coords[torch.gather(win, -1, nb)]).sum(-1) / w.sum(-1)
+        centre = torch.round((u - self.v_g0) / self.v_step).clamp_(0, self.v_n - 1).long()
+        if k == 1:
+            mean = self._readout_k1(u, centre)
+        else:
+            win = centre.unsqueeze(-1) + self.v_win
+            logr = -((u.unsqueeze(-1) - self.v_tuned[win]) ** 2) * self.v_scale
+            idx = torch.argmax(logr[..., k : k + 3], dim=-1) + k
+            best = torch.gather(logr, -1, idx.unsqueeze(-1))
+            nb = idx.unsqueeze(-1) + self.v_nb
+            wt = torch.exp((torch.gather(logr, -1, nb) - best).clamp(min=self.floor))
+            mean = (wt * self.v_coords[torch.gather(win, -1, nb)]).sum(-1) / wt.sum(-1)
         out = torch.exp(mean)
         out = torch.where(ratio <= 0, self.v_bank0, out)
         return torch.where(torch.isposinf(ratio), self.v_bank1, out)
 
-    def _segment(self, m: Tensor, ok: Tensor) -> tuple[Tensor, Tensor]:
-        """layers.segmentation.segment of the ``|V|`` map (``m`` is 0 where not ``ok``)."""
-        dx = m[..., :, :-2] - m[..., :, 2:]
-        gx = dx[..., :-2, :] + 2 * dx[..., 1:-1, :] + dx[..., 2:, :]
-        dy = m[..., 2:, :] - m[..., :-2, :]
-        gy = dy[..., :, :-2] + 2 * dy[..., :, 1:-1] + dy[..., :, 2:]
-        ex = -(gx**2) / self.sx2
-        ey = -(gy**2) / self.sy2
-        tx = torch.where(ex > self.floor, torch.exp(ex.clamp(min=self.floor)), 0.0)
-        ty = torch.where(ey > self.floor, torch.exp(ey.clamp(min=self.floor)), 0.0)
-        bad = ~ok
-        r = bad[..., :, :-2] | bad[..., :, 1:-1] | bad[..., :, 2:]
-        usable = ~(r[..., :-2, :] | r[..., 1:-1, :] | r[..., 2:, :])
-        ground = usable & (tx > ty) & (tx > self.eta)
-        wall = usable & ~ground & (ty > self.eta)
-        pad = torch.nn.functional.pad
-        return pad(ground, (1, 1, 1, 1), value=False), pad(wall, (1, 1, 1, 1), value=False)
+    def _readout_k1(self, u: Tensor, centre: Tensor) -> Tensor:
+        """The ``neighbors = 1`` read-out as separate planes (no small trailing dims).
+
+        The window of padded positions ``centre .. centre + 4`` holds the bank entries
+        ``centre - 2 .. centre + 2``; the winner is among the middle three. Where it is the
+        middle one (nearly everywhere) the weighted mean needs the middle three only; the
+        other pixels take the general window.
+        """
+        c = centre.reshape(-1)
+        uf = u.reshape(-1)
+        scale = self.v_scale
+
+        def logr(pos: Tensor) -> Tensor:
+            return -((uf - self.v_tuned.index_select(0, pos)) ** 2) * scale
+
+        lm, l0, lp = logr(c + 1), logr(c + 2), logr(c + 3)
+        wl = torch.exp((lm - l0).clamp_(min=self.floor))
+        wr = torch.exp((lp - l0).clamp_(min=self.floor))
+        coords = self.v_coords
+        num = wl * coords.index_select(0, c + 1) + coords.index_select(0, c + 2)
+        num = num + wr * coords.index_select(0, c + 3)
+        mean = num / ((wl + 1.0) + wr)
+        middle = (l0 > lm) & (l0 >= lp)  # argmax of the middle three is the middle one
+        if not bool(middle.all()):
+            other = (~middle).nonzero().squeeze(1)
+            uo = uf.index_select(0, other).unsqueeze(-1)
+            win = c.index_select(0, other).unsqueeze(-1) + self.v_win
+            lr = -((uo - self.v_tuned[win]) ** 2) * scale
+            idx = torch.argmax(lr[..., 1:4], dim=-1) + 1
+            best = torch.gather(lr, -1, idx.unsqueeze(-1))
+            nb = idx.unsqueeze(-1) + self.v_nb
+            wt = torch.exp((torch.gather(lr, -1, nb) - best).clamp(min=self.floor))
+            mo = (wt * coords[torch.gather(win, -1, nb)]).sum(-1) / wt.sum(-1)
+            mean = mean.index_copy(0, other, mo)
+        return mean.view_as(u)
 
     def _speed(self, xt: Tensor, yt: Tensor, ground: Tensor) -> tuple[Tensor, Tensor]:
-        """layers.flow.translational_speed's ``(v_trans, confidence)``, windowed curve."""
+        """``layers.flow.translational_speed``'s ``(v_trans, confidence)``, windowed curve."""
         bsz = xt.shape[0]
-        use = ground & (self.y != 0)  # ground pixels are valid already
+        use = ground if self.all_y_nonzero else ground & self.y_nonzero
         count = use.reshape(bsz, -1).sum(-1)
-        bi, ii, jj = torch.nonzero(use, as_tuple=True)
-        x_t = xt[bi, ii, jj]
-        y_t = yt[bi, ii, jj]
-        xp = self.x[ii, jj]
-        yp = self.y[ii, jj]
+        flat = use.reshape(-1).nonzero().squeeze(1)
+        bi = flat // self.hw
+        pix = flat - bi * self.hw
+        x_t = xt.reshape(-1).index_select(0, flat)
+        y_t = yt.reshape(-1).index_select(0, flat)
+        xp = self.flat_x.index_select(0, pix)
+        yp = self.flat_y.index_select(0, pix)
         t_norm = torch.hypot(x_t, y_t)
         moving = t_norm > 0
         t_safe = torch.where(moving, t_norm, 1.0)
-        r_xy = torch.hypot(xp, yp)
-        cos = torch.sign(yp) * (x_t * xp + y_t * yp) / (t_safe * r_xy)
-        cos = torch.where(moving, cos, 0.0)
-        u = torch.log(t_safe) - torch.log(yp.abs() * r_xy / (self.sp_h * self.f))
-        w = cos.abs() / count[bi].clamp(min=1).to(F64)
+        cos = self.flat_sign_y.index_select(0, pix) * (x_t * xp + y_t * yp)
+        cos = torch.where(moving, cos / (t_safe * self.flat_r.index_select(0, pix)), 0.0)
+        u = torch.log(t_safe) - self.flat_lterm.index_select(0, pix)
+        w = cos.abs() / count.clamp(min=1).to(F64).index_select(0, bi)
         rows = bi + bsz * (cos < 0).to(bi.dtype)
-        nm = self.sp_logm.shape[0]
-        if self.sp_uniform and u.numel():
-            # Window of bank entries spanning each row's inputs (weight > 0), plus the
-            # read-out neighbours: the curve's argmax and the entries read lie inside it.
-            live = w > 0
-            umin = torch.full((2 * bsz,), math.inf, dtype=F64).scatter_reduce(
-                0, rows, torch.where(live, u, math.inf), "amin"
-            )
-            umax = torch.full((2 * bsz,), -math.inf, dtype=F64).scatter_reduce(
-                0, rows, torch.where(live, u, -math.inf), "amax"
-            )
-            has = umin <= umax
-            pos_lo = torch.where(has, (umin - self.sp_logm[0]) / self.sp_step, 0.0)
-            pos_hi = torch.where(has, (umax - self.sp_logm[0]) / self.sp_step, 0.0)
-            margin = self.sp_k + 2
-            j_lo = (torch.floor(pos_lo.clamp(-1e6, 1e6)) - margin).clamp(0, nm - 1).long()
-            j_hi = (torch.ceil(pos_hi.clamp(-1e6, 1e6)) + margin).clamp(0, nm - 1).long()
-            width = int((j_hi - j_lo).max()) + 1
-            start = j_lo.clamp(max=nm - width)
-            cols = start.unsqueeze(-1) + torch.arange(width)  # (2B, width)
-            g = self._gauss(u.unsqueeze(-1) - self.sp_logm[cols[rows]], self.sp_scale)
-            acc_w = torch.zeros(2 * bsz, width, dtype=F64).index_add_(
-                0, rows, g.mul_(w.unsqueeze(-1))
-            )
-            acc = torch.zeros(2 * bsz, nm, dtype=F64).scatter_(1, cols, acc_w)
-        else:
-            g = self._gauss(u.unsqueeze(-1) - self.sp_logm, self.sp_scale)
-            acc = torch.zeros(2 * bsz, nm, dtype=F64).index_add_(0, rows, g.mul_(w.unsqueeze(-1)))
+        acc = self.window_curve(
+            u, w, rows, 2 * bsz, self.sp_logm, self.sp_step, self.sp_scale, self.sp_k + 2
+        )
         inv = self.sp_inverse
-        curve = self._drop(torch.where(self.sp_positive, acc[:bsz][:, inv], acc[bsz:][:, inv]))
+        curve = self.drop_floor(
+            torch.where(
+                self.sp_positive, acc[:bsz].index_select(1, inv), acc[bsz:].index_select(1, inv)
+            )
+        )
         # layers.tuning.signed_tuning_readout
         k = self.sp_k
         m = curve.shape[-1]
@@ -398,7 +550,7 @@ class FlowFast:
         peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
         nb = (idx.unsqueeze(-1) + torch.arange(-k, k + 1)).clamp(0, m - 1)
         same = self.sp_positive[nb] == self.sp_positive[idx].unsqueeze(-1)
-        mean, total = self._mean_around(curve, self.sp_logabs, idx, k, same)
+        mean, total = self.mean_around(curve, self.sp_logabs, idx, k, same)
         sign = torch.where(self.sp_positive[idx], 1.0, -1.0).to(F64)
         good = (peak > 0) & (total > 0)
         value = torch.where(good, sign * torch.exp(mean), 0.0)
@@ -407,9 +559,8 @@ class FlowFast:
     def _distances(
         self, xt: Tensor, yt: Tensor, wall: Tensor, vt: Tensor, defined: Tensor
     ) -> Tensor:
-        """layers.flow.flow_wall_distance's distances (wall pixels are valid already)."""
-        j0 = self.j0
-        t = self.t
+        """``layers.flow.flow_wall_distance``'s distances (wall pixels are valid already)."""
+        j0, t = self.j0, self.t
         mag_l = torch.hypot(xt[..., j0], yt[..., j0]).transpose(-1, -2)  # (B, L, H)
         mag_r = torch.hypot(xt[..., j0 + 1], yt[..., j0 + 1]).transpose(-1, -2)
         t_col = (1 - t) * mag_l + t * mag_r
@@ -418,17 +569,12 @@ class FlowFast:
         mask = (left | (t >= 1)) & (right | (t <= 0)) & self.rb_ok & defined.view(-1, 1, 1)
         moving = t_col > 0
         speed = torch.where(defined, vt.abs(), 1.0).view(-1, 1, 1)
-        num = speed * self.rb_safe
         den = torch.where(moving, t_col, 1.0) * self.cos_b
-        ranges = torch.where(moving, num / den, math.inf)
-        # layers.tuning.tuning_curve (log space) and tuning_readout
-        ok = torch.isfinite(ranges) & (ranges > 0)
-        u = torch.log(torch.where(mask & ok, ranges, 1.0))
-        wm = mask.to(F64)
-        wm = torch.where(ok, wm, 0.0) / wm.sum(-1, keepdim=True).clamp(min=1)
-        r = self._gauss(u.unsqueeze(-1) - self.d_logb, self.d_scale)
-        curve = self._drop((r * wm.unsqueeze(-1)).sum(-2))
-        value, _ = self._readout(curve, self.d_logb, self.d_k, True, self.d_bank[-1])
+        ranges = torch.where(moving, (speed * self.rb_safe) / den, math.inf)
+        curve = self.column_curve(
+            ranges, mask, self.d_logb, self.d_step, self.d_scale, self.d_k + 2
+        )
+        value, _ = self.readout(curve, self.d_logb, self.d_k, True, self.d_bank[-1])
         return value
 
     # ------------------------------------------------------------------ API
@@ -440,21 +586,15 @@ class FlowFast:
         inv = torch.where(valid, 1.0 / torch.where(valid, depth, 1.0), 0.0)
         big_v = (vz - self.offset * om)[:, None, None] * inv
         omega = om[:, None, None]
-        xdot = torch.where(valid, big_v * x - omega * self.c_rot / f, 0.0)
-        ydot = torch.where(valid, big_v * y - omega * x * y / f, 0.0)
-        # eq. 9 and the translational flow (layers.flow.translational_flow)
+        # eq. 9 and the translational flow (layers.flow.translational_flow); invalid pixels
+        # have no flow and read nothing (layers.flow.reciprocal_depth)
         om_e = self._yaw(valid, om).reshape(-1, 1, 1)
-        xt = xdot - (-om_e * self.c_rot / f)
-        yt = ydot - (-om_e * self.xy / f)
-        # eq. 10 (layers.flow.reciprocal_depth): invalid pixels read nothing
         ok = valid & self.r_ok
-        xt = torch.where(valid, xt, 0.0)
-        yt = torch.where(valid, yt, 0.0)
+        xt = torch.where(ok, (big_v * x - omega * self.c_rot / f) - (-om_e * self.c_rot / f), 0.0)
+        yt = torch.where(ok, (big_v * y - omega * x * y / f) - (-om_e * self.xy / f), 0.0)
         ratio = torch.where(ok, torch.hypot(xt, yt) / self.r_safe, 1.0)
         mag = torch.where(ok, self._reciprocal_depth(ratio), 0.0)
-        xt = torch.where(ok, xt, 0.0)
-        yt = torch.where(ok, yt, 0.0)
-        ground, wall = self._segment(mag, ok)
+        ground, wall = self.segment(mag, ok, self.sx2, self.sy2, self.eta)
         vt, conf = self._speed(xt, yt, ground)
         defined = (conf > 0) & torch.isfinite(vt)
         return self._distances(xt, yt, wall, vt, defined)

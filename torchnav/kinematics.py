@@ -295,11 +295,37 @@ def step_collides(
 # --------------------------------------------------------------------------- geometry
 
 
-def _straight_collides(p: Tensor, fwd: Tensor, walls: Tensor, eps: float = 1e-9) -> Tensor:
-    """:func:`step_collides` for ``arm = 0`` on trusted inputs: the forward segment alone."""
+def wall_boxes(walls: Tensor, margin: float = 1e-6) -> tuple[Tensor, Tensor]:
+    """Bounding boxes ``(lo, hi)``, each ``(W, 2)``, of wall segments grown by ``margin`` cm.
+
+    A move whose bounding box misses all of them touches no wall (for ``eps < margin``):
+    :func:`_straight_collides` then skips the exact test.
+    """
+    lo = torch.minimum(walls[:, 0:2], walls[:, 2:4]) - margin
+    hi = torch.maximum(walls[:, 0:2], walls[:, 2:4]) + margin
+    return lo, hi
+
+
+def _straight_collides(
+    p: Tensor,
+    fwd: Tensor,
+    walls: Tensor,
+    eps: float = 1e-9,
+    boxes: tuple[Tensor, Tensor] | None = None,
+) -> Tensor:
+    """:func:`step_collides` for ``arm = 0`` on trusted inputs: the forward segment alone.
+
+    With ``boxes`` (:func:`wall_boxes`, margin above ``eps``) a batch whose moves are all
+    far from every wall returns at once; otherwise the exact test runs on all of it.
+    """
     h = p[:, 2]
     start = p[:, :2]
     end = start + fwd[:, None] * torch.stack([torch.sin(h), torch.cos(h)], dim=-1)
+    if boxes is not None:
+        lo = torch.minimum(start, end).unsqueeze(1)
+        hi = torch.maximum(start, end).unsqueeze(1)
+        if not bool(((lo <= boxes[1]) & (hi >= boxes[0])).all(dim=-1).any()):
+            return torch.zeros(p.shape[0], dtype=torch.bool, device=p.device)
     return _hits(start, end, walls, eps)
 
 
@@ -372,15 +398,22 @@ def _hits(p: Tensor, q: Tensor, w: Tensor, eps: float) -> Tensor:
     a, b = w[None, :, 0:2], w[None, :, 2:4]  # [1,W,2]
     d = q1 - p1
     e = b - a
-    o1 = torch.sign(_cross(d, a - p1))
-    o2 = torch.sign(_cross(d, b - p1))
-    o3 = torch.sign(_cross(e, p1 - a))
-    o4 = torch.sign(_cross(e, q1 - a))
-    proper = (o1 * o2 < 0) & (o3 * o4 < 0)
-    dist = torch.minimum(
-        torch.minimum(point_segment_distance(a, p1, q1), point_segment_distance(b, p1, q1)),
-        torch.minimum(point_segment_distance(p1, a, b), point_segment_distance(q1, a, b)),
+    shape = (4, p.shape[0], w.shape[0], 2)
+    # The four orientations and the four point-segment distances, each as one stacked
+    # evaluation of the same formula (elementwise, so equal to four separate ones):
+    # o = sign(d x (a - p)), sign(d x (b - p)), sign(e x (p - a)), sign(e x (q - a)).
+    o = torch.sign(
+        _cross(
+            torch.stack(torch.broadcast_tensors(d, d, e, e)),
+            torch.stack(torch.broadcast_tensors(a - p1, b - p1, p1 - a, q1 - a)),
+        )
     )
+    proper = (o[0] * o[1] < 0) & (o[2] * o[3] < 0)
+    # Distances of a and b to the move p -> q, and of p and q to the wall a -> b.
+    pts = torch.stack(torch.broadcast_tensors(a, b, p1, q1)).expand(shape)
+    seg_a = torch.stack(torch.broadcast_tensors(p1, p1, a, a)).expand(shape)
+    seg_b = torch.stack(torch.broadcast_tensors(q1, q1, b, b)).expand(shape)
+    dist = point_segment_distance(pts, seg_a, seg_b).amin(dim=0)
     return (proper | (dist <= eps)).any(dim=1)
 
 

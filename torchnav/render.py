@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
@@ -268,6 +268,13 @@ class WallGeometry:
     walls: Tensor
     height: float
     floor: tuple[float, float, float, float]
+    #: ``(ax, az, ex, ez, |e|)`` per wall: start point, edge vector and length (derived).
+    parts: tuple[Tensor, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        ax, az = self.walls[:, 0], self.walls[:, 1]
+        ex, ez = self.walls[:, 2] - ax, self.walls[:, 3] - az
+        object.__setattr__(self, "parts", (ax, az, ex, ez, torch.hypot(ex, ez)))
 
     def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> WallGeometry:
         """The same geometry with ``walls`` in ``dtype`` on ``device``."""
@@ -327,7 +334,7 @@ def _detect_walls(scene: Scene) -> WallGeometry | None:
     return WallGeometry(walls, height, floor)
 
 
-def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, walls: Tensor) -> Tensor:
+def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeometry) -> Tensor:
     """Nearest ``s > 0`` where the rays ``(ox, oz) + s (dx, dz)`` meet a wall segment.
 
     ``s`` is in units of ``|(dx, dz)|``; ``+inf`` where no segment is met. A ray parallel to
@@ -335,13 +342,12 @@ def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, walls: Tensor
     meet it; a segment's end points are inside with the mesh path's edge slack.
 
     Shape:
-        - ox, oz: ``(B, 1)``; dx, dz: ``(B, K)``; walls: ``(W, 4)``
+        - ox, oz: ``(B, 1)``; dx, dz: ``(B, K)``; ``geom.walls``: ``(W, 4)``
         - output: ``(B, K)``
     """
-    if walls.shape[0] == 0:
+    if geom.walls.shape[0] == 0:
         return torch.full_like(dx, math.inf)
-    ax, az = walls[:, 0], walls[:, 1]
-    ex, ez = walls[:, 2] - ax, walls[:, 3] - az
+    ax, az, ex, ez, elen = geom.parts
     aox = (ax - ox).unsqueeze(1)  # [B,1,W]
     aoz = (az - oz).unsqueeze(1)
     dxe, dze = dx.unsqueeze(-1), dz.unsqueeze(-1)  # [B,K,1]
@@ -349,7 +355,7 @@ def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, walls: Tensor
     s = (aox * ez - aoz * ex) / denom  # (a - o) x e / (d x e)
     u = (aox * dze - aoz * dxe) / denom  # (a - o) x d / (d x e)
     tol = _EDGE_TOL[dx.dtype]
-    par = _PARALLEL_TOL[dx.dtype] * torch.hypot(dx, dz).unsqueeze(-1) * torch.hypot(ex, ez)
+    par = (_PARALLEL_TOL[dx.dtype] * torch.hypot(dx, dz)).unsqueeze(-1) * elen
     hit = (denom.abs() > par) & (s > 0) & (u >= -tol) & (u <= 1 + tol)
     return torch.where(hit, s, math.inf).amin(dim=-1)
 
@@ -414,13 +420,21 @@ def _render_walls(
     dx = grid.xs * cos_h + grid.f * sin_h  # [B,C]
     dz = grid.f * cos_h - grid.xs * sin_h
     ox, oz = p[:, 0:1], p[:, 1:2]
-    s_wall = _cast_segments(ox, oz, dx, dz, geom.walls).unsqueeze(1)  # [B,1,C]
-    s_in, s_out = _floor_interval(ox, oz, dx, dz, geom.floor)
+    s_wall = _cast_segments(ox, oz, dx, dz, geom).unsqueeze(1)  # [B,1,C]
     # Height of the ray where it meets the nearest wall: the camera's minus y per unit s.
     at_wall = grid.hcam - grid.ys * s_wall  # [B,H,C]
     wall_ok = (at_wall >= 0) & (at_wall <= geom.height)
     sf = grid.s_floor  # [H,1]
-    floor_ok = (sf >= s_in.unsqueeze(1)) & (sf <= s_out.unsqueeze(1))
+    xmin, zmin, xmax, zmax = geom.floor
+    if bool(((ox > xmin) & (ox < xmax) & (oz > zmin) & (oz < zmax)).all()):
+        # Every camera strictly above the floor rectangle: a ray runs over it from s < 0
+        # until it leaves it, min over the axes of (far side - o) / |d| (inf for d = 0).
+        tx = torch.where(dx >= 0, xmax - ox, ox - xmin) / dx.abs()
+        tz = torch.where(dz >= 0, zmax - oz, oz - zmin) / dz.abs()
+        floor_ok = sf <= torch.minimum(tx, tz).unsqueeze(1)
+    else:
+        s_in, s_out = _floor_interval(ox, oz, dx, dz, geom.floor)
+        floor_ok = (sf >= s_in.unsqueeze(1)) & (sf <= s_out.unsqueeze(1))
     s = torch.where(wall_ok, s_wall, torch.where(floor_ok, sf, math.inf))
     valid = s * grid.norm <= grid.max_range  # Euclidean range along the ray
     depth = torch.where(valid, s * grid.f, 0.0)  # Z = s f
@@ -432,7 +446,7 @@ def _gt_walls(geom: WallGeometry, p: Tensor, camera: Camera, beta: Tensor) -> Te
     if not 0.0 <= camera.mount_height <= geom.height:
         return p.new_full((p.shape[0], beta.shape[0]), camera.max_range)
     angle = p[:, 2:3] + beta  # (B, K) world heading of each ray
-    t = _cast_segments(p[:, 0:1], p[:, 1:2], torch.sin(angle), torch.cos(angle), geom.walls)
+    t = _cast_segments(p[:, 0:1], p[:, 1:2], torch.sin(angle), torch.cos(angle), geom)
     return torch.where(t <= camera.max_range, t, camera.max_range)
 
 

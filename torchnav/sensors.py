@@ -206,7 +206,7 @@ class StereoSensor:
         """Distances ``(N, 3)`` at trusted float64 poses ``(N, 3)`` (no checks)."""
         if self._fast is None:
             caster = SceneCaster(self.scene, self.camera)
-            self._fast = FastStereo(caster, self.directions_deg, self.config)
+            self._fast = FastStereo(caster, self.module, self.config)
         return self._fast(poses)
 
     def __call__(

@@ -30,6 +30,7 @@ from torchnav.kinematics import (
     sample_free_poses,
     step_collides,
     step_poses,
+    wall_boxes,
 )
 from torchnav.rng import make_generator
 from torchnav.scene import Scene, load_scene
@@ -209,6 +210,7 @@ class NavigationEnv:
         self._robots: _RobotState | None = None
         # Per-scene data for the step's fast path (the sensors cache their own).
         self._walls = self.scene.walls.to(torch.float64)
+        self._wall_boxes = wall_boxes(self._walls)
         self._bounds = torch.tensor(tuple(cfg.bin_edges)[:2], dtype=torch.float64)
         self._state_weights = torch.tensor([9, 3, 1])
 
@@ -292,7 +294,9 @@ class NavigationEnv:
             # touches a wall (step_collides without arc sub-segments, on trusted inputs).
             new_poses = _advance(r.poses, move[:, 0], move[:, 1], 0.0)
             moved = (new_poses[:, :2] != r.poses[:, :2]).any(dim=1)
-            collided = _straight_collides(r.poses, move[:, 0], self._walls) & moved
+            collided = (
+                _straight_collides(r.poses, move[:, 0], self._walls, boxes=self._wall_boxes) & moved
+            )
         else:
             new_poses = step_poses(r.poses, move[:, 0], move[:, 1], arm=self.arm)
             moved = (new_poses[:, :2] != r.poses[:, :2]).any(dim=1)

@@ -1,0 +1,348 @@
+"""Every fast path equals its reference path.
+
+- The walls renderer (``method="walls"``) against the general mesh path: identical validity,
+  depth to 1e-9, on the fixed scenes and random TOML wall scenes (poses inside and outside
+  the rooms, several wall and camera heights, float32 too); the 2-D ground truth likewise.
+- Collisions of straight moves (no arc sub-segments, stacked distances, bounding-box
+  pre-check) against the polyline test of ``step_path`` and a verbatim copy of the original
+  segment test.
+- The sensors' fast paths (``sense``: column-cropped stereo, row-grouped flow with windowed
+  curves) against ``read`` — render, signal and ``layers`` pipeline on the whole image.
+- The environment's cached fast step against a step written with the public functions only.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchnav.camera import Camera
+from torchnav.config import FlowConfig, StereoConfig
+from torchnav.envs.navigation import NavigationEnv, Observation, state_index
+from torchnav.kinematics import (
+    _straight_collides,
+    point_segment_distance,
+    sample_free_poses,
+    segment_hits_walls,
+    step_collides,
+    step_path,
+    step_poses,
+    wall_boxes,
+)
+from torchnav.render import RenderError, ground_truth_distances, render_depth, wall_geometry
+from torchnav.scene import Scene, get_scene, load_scene, parse_obj
+from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor
+
+F64 = torch.float64
+CAM = Camera()
+DIRS = (60.0, 0.0, -60.0)
+
+
+def _toml_scene(tmp_path: Path, k: int, gen: torch.Generator) -> Scene:
+    """A random TOML wall scene: a box with random inner walls (some leaving it)."""
+    n = 2 + k
+    inner = (torch.rand(n, 4, generator=gen, dtype=F64) * 100 - 50).round(decimals=3).tolist()
+    half = 40 + 5 * k
+    box = [
+        [-half, -half, half, -half],
+        [half, -half, half, half],
+        [half, half, -half, half],
+        [-half, half, -half, -half],
+    ]
+    walls = ([] if k % 3 == 2 else box) + inner  # some scenes are open (no box)
+    height = [100.0, 12.5, 30.0, 9.0][k % 4]
+    lines = ["walls = ["] + [f"  [{a}, {b}, {c}, {d}]," for a, b, c, d in walls] + ["]"]
+    lines.append(f"wall_height = {height}")
+    path = tmp_path / f"random_{k}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return load_scene(path)
+
+
+def _poses(n: int, lo: float, hi: float, gen: torch.Generator) -> torch.Tensor:
+    u = torch.rand(n, 3, generator=gen, dtype=F64)
+    return torch.stack(
+        [lo + (hi - lo) * u[:, 0], lo + (hi - lo) * u[:, 1], 2 * math.pi * u[:, 2]], 1
+    )
+
+
+def _scenes(tmp_path: Path) -> list[Scene]:
+    gen = torch.Generator().manual_seed(7)
+    return [get_scene(n) for n in ("fig3", "simple", "complex")] + [
+        _toml_scene(tmp_path, k, gen) for k in range(6)
+    ]
+
+
+# --------------------------------------------------------------------------- renderer
+
+
+def test_wall_geometry_detects_wall_scenes_only(tmp_path: Path) -> None:
+    for scene in _scenes(tmp_path):
+        geom = wall_geometry(scene)
+        assert geom is not None, scene.name
+        assert torch.equal(geom.walls, scene.walls)
+    simple = get_scene("simple")
+    moved = simple.triangles.clone()
+    moved[-1, 0, 1] = 0.5  # a floor corner lifted: not a flat floor any more
+    assert wall_geometry(Scene(moved, simple.walls, simple.spawn)) is None
+    obj = "v -10 0 -10\nv 10 0 -10\nv 10 5 10\nv -10 5 10\nf 1 2 3\nf 1 3 4\n"
+    tri = parse_obj(obj)
+    ramp = Scene(tri, torch.tensor([[-10.0, -10.0, 10.0, -10.0]], dtype=F64), (-5, -5, 5, 5))
+    assert wall_geometry(ramp) is None
+    with pytest.raises(RenderError, match="walls"):
+        render_depth(ramp, torch.zeros(1, 3, dtype=F64), method="walls")
+    with pytest.raises(RenderError, match="method"):
+        render_depth(simple, torch.zeros(1, 3, dtype=F64), method="fast")
+
+
+def test_walls_render_equals_mesh_on_fixed_and_random_scenes(tmp_path: Path) -> None:
+    gen = torch.Generator().manual_seed(11)
+    checked = 0
+    for scene in _scenes(tmp_path):
+        geom = wall_geometry(scene)
+        assert geom is not None
+        inside = sample_free_poses(scene, 12, 3, inside=False)
+        anywhere = _poses(12, -70.0, 70.0, gen)  # also outside the rooms, open scenes
+        for hcam in (min(10.0, geom.height), geom.height):
+            cam = Camera(mount_height=hcam, width=36, height=31)
+            for poses in (inside, anywhere):
+                d_mesh, v_mesh = render_depth(scene, poses, cam, method="mesh")
+                d_walls, v_walls = render_depth(scene, poses, cam, method="walls")
+                assert torch.equal(v_mesh, v_walls), (scene.name, hcam)
+                assert torch.allclose(d_walls, d_mesh, rtol=1e-9, atol=1e-9), (scene.name, hcam)
+                assert torch.equal(d_walls == 0, ~v_walls)
+                checked += int(v_mesh.sum())
+    assert checked > 50_000
+
+
+def test_walls_render_float32_and_auto_fallback() -> None:
+    scene = get_scene("complex")
+    poses = sample_free_poses(scene, 16, 5)
+    d64, v64 = render_depth(scene, poses, method="mesh")
+    d32, v32 = render_depth(scene, poses.float(), method="walls")
+    assert d32.dtype == torch.float32
+    assert (v32 != v64).double().mean() < 1e-3  # float32 rounding may flip a grazing ray
+    both = v32 & v64
+    assert torch.allclose(d32[both].double(), d64[both], rtol=1e-5)
+    # a camera above the walls: auto takes the mesh path (and agrees with it)
+    high = Camera(mount_height=150.0, width=20, height=20)
+    d_auto, v_auto = render_depth(scene, poses, high)
+    d_mesh, v_mesh = render_depth(scene, poses, high, method="mesh")
+    assert torch.equal(v_auto, v_mesh) and torch.equal(d_auto, d_mesh)
+    with pytest.raises(RenderError, match="no higher"):
+        render_depth(scene, poses, high, method="walls")
+
+
+def test_walls_ground_truth_equals_triangle_cast(tmp_path: Path) -> None:
+    gen = torch.Generator().manual_seed(13)
+    dirs = (60.0, 0.0, -60.0, 17.0, -89.0, 180.0)
+    for scene in _scenes(tmp_path):
+        poses = torch.cat(
+            [sample_free_poses(scene, 32, 1, inside=False), _poses(32, -70.0, 70.0, gen)]
+        )
+        for hcam in (10.0, 95.0, 150.0):
+            cam = Camera(mount_height=hcam)
+            ref = ground_truth_distances(scene, poses, cam, dirs, method="mesh")
+            fast = ground_truth_distances(scene, poses, cam, dirs, method="walls")
+            assert torch.allclose(fast, ref, rtol=1e-9, atol=1e-9), (scene.name, hcam)
+
+
+# --------------------------------------------------------------------------- kinematics
+
+
+def _reference_hits(p: torch.Tensor, q: torch.Tensor, w: torch.Tensor, eps: float = 1e-9):
+    """The original segment test, four separate point-segment distances (verbatim)."""
+
+    def cross(u, v):
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    p1, q1 = p[:, None, :], q[:, None, :]
+    a, b = w[None, :, 0:2], w[None, :, 2:4]
+    d = q1 - p1
+    e = b - a
+    o1 = torch.sign(cross(d, a - p1))
+    o2 = torch.sign(cross(d, b - p1))
+    o3 = torch.sign(cross(e, p1 - a))
+    o4 = torch.sign(cross(e, q1 - a))
+    proper = (o1 * o2 < 0) & (o3 * o4 < 0)
+    dist = torch.minimum(
+        torch.minimum(point_segment_distance(a, p1, q1), point_segment_distance(b, p1, q1)),
+        torch.minimum(point_segment_distance(p1, a, b), point_segment_distance(q1, a, b)),
+    )
+    return (proper | (dist <= eps)).any(dim=1)
+
+
+def test_segment_test_equals_original_bitwise() -> None:
+    gen = torch.Generator().manual_seed(0)
+    hits = 0
+    for trial in range(60):
+        # lattice points make touching, collinear and end-point cases common
+        p = (torch.rand(40, 2, generator=gen, dtype=F64) * 10).round() / 2
+        q = (torch.rand(40, 2, generator=gen, dtype=F64) * 10).round() / 2
+        if trial % 2:
+            q = p + torch.rand(40, 2, generator=gen, dtype=F64)
+        w = (torch.rand(6, 4, generator=gen, dtype=F64) * 10).round() / 2
+        ref = _reference_hits(p, q, w)
+        assert torch.equal(segment_hits_walls(p, q, w), ref)
+        hits += int(ref.sum())
+    assert 200 < hits < 2300
+
+
+def test_straight_moves_equal_the_polyline_test() -> None:
+    """arm = 0: the forward segment alone gives what the path's sub-segments give."""
+    gen = torch.Generator().manual_seed(1)
+    walls = get_scene("complex").walls
+    poses = torch.cat(
+        [_poses(300, -46.0, 46.0, gen), sample_free_poses(get_scene("complex"), 100, 2)]
+    )
+    fwd = torch.rand(poses.shape[0], generator=gen, dtype=F64) * 15
+    turn = (torch.rand(poses.shape[0], generator=gen, dtype=F64) - 0.5) * 2
+    fwd[::3] = 0.0
+    path = step_path(poses, fwd, turn, 0.0, 8)
+    b, n, _ = path.shape
+    ref = _reference_hits(path[:, :-1].reshape(-1, 2), path[:, 1:].reshape(-1, 2), walls)
+    ref = ref.reshape(b, n - 1).any(dim=1)
+    assert torch.equal(step_collides(poses, fwd, turn, walls), ref)
+    assert torch.equal(_straight_collides(poses, fwd, walls), ref)
+    assert torch.equal(_straight_collides(poses, fwd, walls, boxes=wall_boxes(walls)), ref)
+    far = torch.tensor([[0.0, 0.0, 0.3]], dtype=F64)  # far from every wall: the box test
+    assert not bool(_straight_collides(far, fwd[:1], walls, boxes=wall_boxes(walls)).any())
+    assert 20 < int(ref.sum()) < 300
+
+
+# --------------------------------------------------------------------------- sensors
+
+
+def _motions(n: int, gen: torch.Generator, arbitrary: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    a = torch.arange(n) % 3
+    v = torch.where(a == 0, 2.0, 0.0).to(F64)
+    turn = math.radians(30.0)
+    w = torch.where(a == 1, turn, torch.where(a == 2, -turn, 0.0)).to(F64)
+    if arbitrary:  # off-bank yaw rates and mixed motions too
+        v = torch.rand(n, generator=gen, dtype=F64) * 4 - 0.5
+        w = torch.deg2rad(torch.rand(n, generator=gen, dtype=F64) * 140 - 70)
+    return v, w
+
+
+@pytest.mark.parametrize("arbitrary", [False, True])
+def test_fast_sensors_equal_reference_pipelines(tmp_path: Path, arbitrary: bool) -> None:
+    gen = torch.Generator().manual_seed(17)
+    scenes = _scenes(tmp_path)
+    for scene in scenes[1:3] + scenes[3:9:2]:
+        geom = wall_geometry(scene)
+        assert geom is not None
+        cam = Camera(mount_height=min(10.0, geom.height))
+        poses = sample_free_poses(scene, 24, 4, inside=False)
+        v, w = _motions(24, gen, arbitrary)
+        gt = GroundTruthSensor(scene, cam, DIRS)
+        ref_gt = ground_truth_distances(scene, poses, cam, DIRS, method="mesh")
+        assert torch.allclose(gt.sense(poses), ref_gt, rtol=1e-9, atol=1e-9)
+        stereo = StereoSensor(scene, cam, DIRS, StereoConfig())
+        ref_s = stereo.read(poses, method="mesh")
+        assert torch.allclose(stereo.sense(poses), ref_s.distances, rtol=1e-9, atol=1e-12)
+        flow = FlowSensor(scene, cam, DIRS, FlowConfig())
+        ref_f = flow.read(poses, v, w, method="mesh")
+        assert torch.allclose(flow.sense(poses, v, w), ref_f.distances, rtol=1e-9, atol=1e-12)
+        assert torch.equal(flow(poses, v, w), flow.sense(poses, v, w))
+
+
+def test_fast_sensors_other_parameters_and_mesh_scenes(tmp_path: Path) -> None:
+    """Read-out width 2 (the general |V| window), and an OBJ scene (mesh path rendering)."""
+    scene = get_scene("simple")
+    poses = sample_free_poses(scene, 24, 6)
+    v, w = _motions(24, torch.Generator().manual_seed(2), True)
+    flow = FlowSensor(scene, CAM, DIRS, FlowConfig(neighbours=2))
+    assert torch.allclose(flow.sense(poses, v, w), flow.read(poses, v, w).distances, rtol=1e-9)
+    stereo = StereoSensor(scene, CAM, DIRS, StereoConfig(neighbours=2))
+    assert torch.allclose(stereo.sense(poses), stereo.read(poses).distances, rtol=1e-9)
+    # the same box as an OBJ mesh with one vertex nudged: no longer a wall scene
+    tri = scene.triangles.clone()
+    tri[-1, 1, 0] += 1e-3
+    obj = Scene(tri, scene.walls, scene.spawn, "nudged")
+    assert wall_geometry(obj) is None
+    stereo = StereoSensor(obj, CAM, DIRS, StereoConfig())
+    assert torch.allclose(stereo.sense(poses), stereo.read(poses).distances, rtol=1e-9)
+    flow = FlowSensor(obj, CAM, DIRS, FlowConfig())
+    assert torch.allclose(flow.sense(poses, v, w), flow.read(poses, v, w).distances, rtol=1e-9)
+    gt = GroundTruthSensor(obj, CAM, DIRS)
+    assert torch.allclose(gt.sense(poses), gt(poses), rtol=1e-9)
+
+
+@pytest.mark.parametrize("sensor", ["gt", "stereo", "flow"])
+def test_fast_sensors_do_not_depend_on_the_batch(sensor: str) -> None:
+    scene = get_scene("complex")
+    poses = sample_free_poses(scene, 9, 8)
+    v, w = _motions(9, torch.Generator().manual_seed(3), False)
+    s = {"gt": GroundTruthSensor, "stereo": StereoSensor, "flow": FlowSensor}[sensor]
+    args = (
+        (scene, CAM, DIRS)
+        if sensor == "gt"
+        else (scene, CAM, DIRS, (StereoConfig() if sensor == "stereo" else FlowConfig()))
+    )
+    one = s(*args)
+    batch = one.sense(poses, v, w)
+    for k in range(9):
+        assert torch.equal(one.sense(poses[k : k + 1], v[k : k + 1], w[k : k + 1])[0], batch[k])
+
+
+# --------------------------------------------------------------------------- environment
+
+
+def _reference_step(env: NavigationEnv, actions: torch.Tensor):
+    """One step written with the public, validated functions (the original step)."""
+    r = env._robot_state
+    cfg = env.config
+    move = env.action_table[actions]
+    new_poses = step_poses(r.poses, move[:, 0], move[:, 1], arm=env.arm)
+    moved = (new_poses[:, :2] != r.poses[:, :2]).any(dim=1)
+    collided = torch.zeros(env.num_envs, dtype=torch.bool)
+    if moved.any():
+        collided[moved] = step_collides(
+            r.poses[moved], move[moved, 0], move[moved, 1], env.scene.walls, arm=env.arm
+        )
+    reward = torch.where(actions != 0, cfg.turn_reward, 0.0).to(F64)
+    reward = reward + torch.where(collided, cfg.collision_reward, 0.0)
+    r.poses = torch.where(collided[:, None], r.poses, new_poses)
+    r.steps = r.steps + 1
+    true = ground_truth_distances(env.scene, r.poses, env.camera, cfg.directions_deg, method="mesh")
+    if env.sensor_name == "gt":
+        sensed = true
+    elif env.sensor_name == "stereo":
+        sensed = env.sensor.read(r.poses, method="mesh").distances
+    else:
+        sensed = env.sensor.read(r.poses, move[:, 0], move[:, 1], method="mesh").distances
+    obs = Observation(sensed, state_index(sensed, cfg.bin_edges), true)
+    done = collided | (r.steps >= cfg.max_steps)
+    return obs, reward, collided, done
+
+
+@pytest.mark.parametrize("sensor", ["gt", "stereo", "flow"])
+@pytest.mark.parametrize("scene", ["simple", "complex"])
+def test_env_fast_step_equals_reference_step(scene: str, sensor: str) -> None:
+    """Same states, poses, rewards and collisions; distances to 1e-9 (no resets between)."""
+    fast = NavigationEnv(scene, sensor, seeds=[3, 4, 5], auto_reset=False)
+    ref = NavigationEnv(scene, sensor, seeds=[3, 4, 5], auto_reset=False)
+    fast.reset()
+    ref.reset()
+    gen = torch.Generator().manual_seed(5)
+    steps = 60 if sensor == "gt" else 25
+    collisions = 0
+    for _ in range(steps):
+        acts = torch.where(
+            torch.rand(3, generator=gen) < 0.7, 0, torch.randint(1, 3, (3,), generator=gen)
+        )
+        out = fast.step(acts)
+        obs, reward, collided, done = _reference_step(ref, acts)
+        assert torch.equal(fast.poses, ref.poses)
+        assert torch.equal(out.reward, reward) and torch.equal(out.terminated, collided)
+        assert torch.equal(out.observation.state, obs.state)
+        assert torch.allclose(out.observation.distances, obs.distances, rtol=1e-9, atol=1e-12)
+        assert torch.allclose(out.observation.true_distances, obs.true_distances, rtol=1e-9)
+        collisions += int(collided.sum())
+        if bool(done.any()):  # start both again from the same fresh poses
+            fresh = fast.reset_where(done)
+            ref._robot_state.poses[done] = fast.poses[done]
+            ref._robot_state.steps[done] = 0
+            assert fresh.state.shape[0] == int(done.sum())

@@ -1,0 +1,145 @@
+"""The benchmark: its one-frame-at-a-time baseline does the same work, and a tiny run.
+
+Timings are never asserted (the machines are noisy); only that the baseline computes what
+the torch pipelines compute and that the report has its keys.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchnav.camera import Camera
+from torchnav.config import FlowConfig, StereoConfig
+from torchnav.kinematics import sample_free_poses
+from torchnav.render import render_depth
+from torchnav.scene import FIG3_POSE, get_scene
+from torchnav.sensors import flow_module, stereo_module
+from torchnav.signals import curvilinear_flow, disparity
+from training._baseline import BaselineFlow, BaselineStereo, render_frame
+
+CAM = Camera()
+DIRS = (60.0, 0.0, -60.0)
+
+
+def _frames(scene_name: str, n: int, seed: int):
+    scene = get_scene(scene_name)
+    poses = sample_free_poses(scene, n, seed)
+    if scene_name == "simple":  # the Fig. 3 pose and motion too
+        x, z, h = FIG3_POSE
+        poses[0] = torch.tensor([x, z, math.radians(h)], dtype=torch.float64)
+    a = torch.arange(n) % 3
+    v = torch.where(a == 0, 2.0, 0.0).double()
+    turn = math.radians(30.0)
+    w = torch.where(a == 1, turn, torch.where(a == 2, -turn, 0.0)).double()
+    v[0], w[0] = 0.0, turn
+    depth, valid = render_depth(scene, poses, CAM, method="mesh")
+    x, y = CAM.grid(torch.float64)
+    flow = curvilinear_flow(depth, valid, x, y, CAM.focal_length, v, w)
+    disp = disparity(depth, valid, CAM.focal_length, StereoConfig().baseline)
+    return scene, poses, depth, valid, disp, flow
+
+
+@pytest.mark.parametrize("scene_name", ["simple", "complex"])
+def test_baseline_equals_the_torch_pipelines(scene_name: str) -> None:
+    _, _, _, valid, disp, flow = _frames(scene_name, 6, 4)
+    x, y = CAM.grid(torch.float64)
+    ref_s = stereo_module(CAM, DIRS, StereoConfig())(disp, valid)
+    ref_f = flow_module(CAM, DIRS, FlowConfig())(flow, valid)
+    bs = BaselineStereo(x.numpy(), CAM.focal_length, StereoConfig(), DIRS)
+    bf = BaselineFlow(x.numpy(), y.numpy(), CAM.focal_length, CAM.mount_height, FlowConfig(), DIRS)
+    for k in range(disp.shape[0]):
+        s = bs(disp[k].numpy(), valid[k].numpy())
+        np.testing.assert_allclose(s["distances"], ref_s.distances[k].numpy(), rtol=1e-9)
+        np.testing.assert_allclose(
+            s["confidence"], ref_s.confidence[k].numpy(), rtol=1e-9, atol=1e-15
+        )
+        f = bf(flow[k].numpy(), valid[k].numpy())
+        np.testing.assert_allclose(f["distances"], ref_f.distances[k].numpy(), rtol=1e-9)
+        np.testing.assert_allclose(
+            f["confidence"], ref_f.confidence[k].numpy(), rtol=1e-9, atol=1e-15
+        )
+        assert f["omega"] == pytest.approx(float(ref_f.yaw_rate[k]), rel=1e-9, abs=1e-15)
+        assert f["v_trans"] == pytest.approx(float(ref_f.v_trans[k]), rel=1e-9, abs=1e-15)
+        assert f["v_trans_confidence"] == pytest.approx(
+            float(ref_f.v_trans_confidence[k]), rel=1e-9, abs=1e-15
+        )
+
+
+def test_baseline_renderer_equals_the_mesh_path() -> None:
+    scene, poses, depth, valid, _, _ = _frames("complex", 3, 9)
+    x, y = CAM.grid(torch.float64)
+    tri = scene.triangles.numpy()
+    for k in range(poses.shape[0]):
+        d, ok = render_frame(
+            tri,
+            poses[k].numpy(),
+            x.numpy(),
+            y.numpy(),
+            CAM.focal_length,
+            CAM.mount_height,
+            CAM.max_range,
+        )
+        assert np.array_equal(ok, valid[k].numpy())
+        np.testing.assert_allclose(d, depth[k].numpy(), rtol=1e-9, atol=1e-9)
+
+
+def _tiny(run_bench=None, **kw):
+    if run_bench is None:
+        from training.bench import run_bench
+
+    args = dict(
+        progress=False,
+        resolution=16,
+        batches=(1, 2),
+        env_sizes=(1, 2),
+        env_steps=2,
+        baseline_frames=1,
+        trimesh_frames=1,
+        min_time=0.0,
+    )
+    args.update(kw)
+    return run_bench(**args)
+
+
+def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
+    r = _tiny(full=True, full_resolutions=(12,), full_batches=(3,), out=tmp_path / "s.png")
+    json.dumps(r)  # JSON-ready
+    for key in ("render", "stereo", "flow", "render_mesh"):
+        assert set(r[key]) == {"1", "2", "3"}
+        assert all(v > 0 for v in r[key].values())
+    assert set(r["env"]) == {"gt", "stereo", "flow"}
+    assert all(set(v) == {"1", "2"} for v in r["env"].values())
+    assert set(r["baseline"]) == {"render", "stereo", "flow"}
+    assert {"render", "stereo", "flow", "batch"} <= set(r["ratio"])
+    assert {"exp_per_s", "stereo", "flow", "exps_per_frame", "flow_over_bound"} <= set(
+        r["exp_bound"]
+    )
+    assert r["threads"] == torch.get_num_threads()
+    assert r["machine"]["cpu_count"] >= 1 and r["machine"]["processor"]
+    assert r["trimesh"]["rays"] == 16 * 16 and r["trimesh"]["ours_mesh"] > 0
+    assert set(r["resolutions"]) == {"16x16", "12x12"}
+    assert r["peak_rss_mb"] > 0
+    assert (tmp_path / "s.png").stat().st_size > 1000
+
+
+def test_cli_bench_json(monkeypatch, capsys) -> None:
+    import training.bench as bench
+    from torchnav.cli import main
+
+    seen = {}
+    original = bench.run_bench
+
+    def tiny(full: bool, progress: bool):
+        seen["args"] = (full, progress)
+        return _tiny(original, env_sizes=(1,))
+
+    monkeypatch.setattr(bench, "run_bench", tiny)
+    assert main(["bench", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert seen["args"] == (False, False)
+    assert {"render", "stereo", "flow", "env", "baseline", "exp_bound", "threads"} <= set(out)

@@ -1,0 +1,465 @@
+"""``torchnav bench``: frames per second of rendering and perception, environment steps/s.
+
+:func:`run_bench` measures, in one run and on this machine:
+
+- ``render``, ``stereo``, ``flow``: frames per second at 50 x 50 for batches of 1, 16 and 256
+  frames of the ``complex`` scene — :func:`torchnav.render.render_depth` (the default
+  path, which for this wall scene is the exact walls path; ``render_mesh`` is the general
+  ray–triangle path), :class:`layers.StereoPerception` on disparity and
+  :class:`layers.FlowPerception` on eq. 3's flow (the three learning motions in turn);
+- ``env``: robot steps per second of :class:`torchnav.envs.NavigationEnv` (random
+  actions, auto-reset) for each sensor with ``N = 1`` and ``N = 64`` robots (a batched step
+  of ``N`` robots counts ``N``);
+- ``baseline``: the same work done one frame at a time the straightforward way
+  (:mod:`training._baseline`, numpy, every bank looped over in full) and ``ratio``: the
+  batch-256 rate over the baseline's;
+- ``exp_bound``: the frames/s that the exponentials of the full banks allow — exponentials
+  per frame of the naive evaluation (every pixel against every bank entry: segmentation
+  2 (H-2)(W-2), yaw rate H W x 101, ``|V|`` H W x 245, speed (ground pixels) x 180,
+  distances 3 H x 99) divided by the measured ``torch.exp`` float64 elements per second;
+- ``trimesh``: rays per second of trimesh's ray–triangle intersector (and trimesh with
+  Embree where ``embreex`` imports) against the mesh path and the walls path on the same
+  rays, and their ratios;
+- ``threads`` (``torch.get_num_threads()``: honours ``OMP_NUM_THREADS`` and
+  ``torch.set_num_threads``) and ``machine``.
+
+``full=True`` adds resolutions 100 x 100 and 200 x 200, batches 1024 and 4096 (large batches
+run in chunks of at most 2^21 pixels, so memory stays bounded), the peak resident memory,
+and a scaling plot (``bench_scaling.png``). Timings are medians of repeats; nothing here is
+a pass/fail test (the machines are noisy).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import resource
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchnav.camera import Camera
+from torchnav.config import FlowConfig, StereoConfig
+from torchnav.kinematics import sample_free_poses
+from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
+from torchnav.scene import get_scene
+from torchnav.sensors import SENSOR_NAMES, flow_module, stereo_module
+from torchnav.signals import curvilinear_flow, disparity
+
+__all__ = ["run_bench"]
+
+DIRECTIONS = (60.0, 0.0, -60.0)
+#: Pixels per call above which a batch is processed in chunks of frames.
+CHUNK_PIXELS = 1 << 21
+
+
+def _log(progress: bool, text: str) -> None:
+    if progress:
+        print(text, file=sys.stderr, flush=True)
+
+
+def _median_time(fn: Callable[[], Any], min_time: float, max_repeats: int = 7) -> float:
+    """Median seconds of ``fn()`` over at least 3 repeats or ``min_time`` (after a warm-up)."""
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    if first > 5 * max(min_time, 0.2):  # a slow call: one more, timed
+        t0 = time.perf_counter()
+        fn()
+        return min(first, time.perf_counter() - t0)
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < 3 or (time.perf_counter() - start < min_time and len(times) < max_repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def _motions(n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The three learning motions in turn: forward 2 cm, cw and ccw 30 deg."""
+    a = torch.arange(n) % 3
+    v = torch.where(a == 0, 2.0, 0.0).to(torch.float64)
+    turn = math.radians(30.0)
+    w = torch.where(a == 1, turn, torch.where(a == 2, -turn, 0.0)).to(torch.float64)
+    return v, w
+
+
+def _chunks(n: int, pixels: int) -> list[slice]:
+    step = max(1, CHUNK_PIXELS // pixels)
+    return [slice(i, min(n, i + step)) for i in range(0, n, step)]
+
+
+def _frames(scene_name: str, camera: Camera, batch: int, seed: int = 0) -> dict[str, Any]:
+    scene = get_scene(scene_name)
+    poses = sample_free_poses(scene, batch, seed)
+    x, y = camera.grid(torch.float64)
+    depth, valid = render_depth(scene, poses, camera)
+    v, w = _motions(batch)
+    return {
+        "scene": scene,
+        "poses": poses,
+        "depth": depth,
+        "valid": valid,
+        "disparity": disparity(depth, valid, camera.focal_length, StereoConfig().baseline),
+        "flow": curvilinear_flow(depth, valid, x, y, camera.focal_length, v, w),
+        "x": x,
+        "y": y,
+    }
+
+
+def _pipeline_rates(
+    camera: Camera, batches: Sequence[int], scene_name: str, min_time: float, progress: bool
+) -> tuple[dict[str, dict[str, float]], dict[str, Any]]:
+    """Frames/s of render (default and mesh path), stereo and flow at each batch size."""
+    h, w = camera.shape
+    sm = stereo_module(camera, DIRECTIONS, StereoConfig())
+    fm = flow_module(camera, DIRECTIONS, FlowConfig())
+    out: dict[str, dict[str, float]] = {k: {} for k in ("render", "render_mesh", "stereo", "flow")}
+    biggest: dict[str, Any] = {}
+    for b in batches:
+        data = _frames(scene_name, camera, b)
+        parts = _chunks(b, h * w)
+        scene, poses = data["scene"], data["poses"]
+
+        def render(method: str, scene=scene, poses=poses, parts=parts) -> None:
+            for s in parts:
+                render_depth(scene, poses[s], camera, method=method)
+
+        def stereo(data=data, parts=parts) -> None:
+            for s in parts:
+                sm(data["disparity"][s], data["valid"][s])
+
+        def flow(data=data, parts=parts) -> None:
+            for s in parts:
+                fm(data["flow"][s], data["valid"][s])
+
+        for key, fn in (
+            ("render", lambda: render("auto")),
+            ("render_mesh", lambda: render("mesh")),
+            ("stereo", stereo),
+            ("flow", flow),
+        ):
+            out[key][str(b)] = b / _median_time(fn, min_time)
+        _log(
+            progress,
+            f"  {h}x{w} batch {b}: "
+            + ", ".join(f"{k} {v[str(b)]:.0f}" for k, v in out.items())
+            + " frames/s",
+        )
+        biggest = data
+    return out, biggest
+
+
+def _baseline_rates(
+    camera: Camera, data: dict[str, Any], frames: int, min_time: float
+) -> dict[str, float]:
+    """Frames/s of the one-frame-at-a-time numpy baseline (:mod:`training._baseline`)."""
+    from training._baseline import BaselineFlow, BaselineStereo, render_frame
+
+    x = data["x"].numpy()
+    y = data["y"].numpy()
+    f = camera.focal_length
+    n = min(frames, data["poses"].shape[0])
+    tri = data["scene"].triangles.numpy()
+    poses = data["poses"][:n].numpy()
+    disp = data["disparity"][:n].numpy()
+    flow = data["flow"][:n].numpy()
+    valid = data["valid"][:n].numpy()
+    bs = BaselineStereo(x, f, StereoConfig(), DIRECTIONS)
+    bf = BaselineFlow(x, y, f, camera.mount_height, FlowConfig(), DIRECTIONS)
+
+    def render() -> None:
+        for k in range(n):
+            render_frame(tri, poses[k], x, y, f, camera.mount_height, camera.max_range)
+
+    def stereo() -> None:
+        for k in range(n):
+            bs(disp[k], valid[k])
+
+    def flow_fn() -> None:
+        for k in range(n):
+            bf(flow[k], valid[k])
+
+    return {
+        key: n / _median_time(fn, min_time, max_repeats=3)
+        for key, fn in (("render", render), ("stereo", stereo), ("flow", flow_fn))
+    }
+
+
+def _exp_bound(camera: Camera, data: dict[str, Any]) -> dict[str, Any]:
+    """Frames/s the exponentials of the full banks allow (see the module docstring)."""
+    big = torch.rand(1 << 22, dtype=torch.float64) - 0.5
+    rate = big.numel() / _median_time(lambda: torch.exp(big), 0.2)
+    h, w = camera.shape
+    fc, sc = FlowConfig(), StereoConfig()
+    fm = flow_module(camera, DIRECTIONS, fc)
+    n = min(16, data["flow"].shape[0])
+    res = fm(data["flow"][:n], data["valid"][:n])
+    ground = float(res.ground.reshape(n, -1).sum(-1).double().mean())
+    seg = 2 * (h - 2) * (w - 2)
+    ndir = len(DIRECTIONS)
+    stereo_exps = seg + ndir * h * sc.distance_bank[2]
+    flow_exps = (
+        seg
+        + h * w * fc.yaw_bank_deg[2]
+        + h * w * fc.reciprocal_depth_bank[2]
+        + ground * 2 * fc.speed_bank[2]
+        + ndir * h * fc.distance_bank[2]
+    )
+    return {
+        "exp_per_s": rate,
+        "exps_per_frame": {"stereo": stereo_exps, "flow": flow_exps},
+        "mean_ground_pixels": ground,
+        "stereo": rate / stereo_exps,
+        "flow": rate / flow_exps,
+    }
+
+
+def _env_rates(
+    scene_name: str, sizes: Sequence[int], steps: int, min_time: float, progress: bool
+) -> dict[str, dict[str, float]]:
+    """Robot steps/s of the environment per sensor and number of robots."""
+    from torchnav.envs.navigation import NavigationEnv
+
+    out: dict[str, dict[str, float]] = {}
+    for sensor in SENSOR_NAMES:
+        out[sensor] = {}
+        for n in sizes:
+            env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0)
+            env.reset()
+            gen = torch.Generator().manual_seed(0)
+            count = max(1, steps if n == 1 else max(1, steps // 8))
+            acts = torch.randint(0, 3, (count + 1, n), generator=gen)
+            env.step(acts[-1])
+
+            def run(env=env, acts=acts, count=count) -> None:
+                for k in range(count):
+                    env.step(acts[k])
+
+            out[sensor][str(n)] = n * count / _median_time(run, min_time, max_repeats=3)
+        _log(
+            progress,
+            f"  env {sensor}: "
+            + ", ".join(f"N={k} {v:.0f}" for k, v in out[sensor].items())
+            + " robot steps/s",
+        )
+    return out
+
+
+def _trimesh_rates(
+    camera: Camera, data: dict[str, Any], frames: int, min_time: float
+) -> dict[str, Any]:
+    """Rays/s of trimesh's intersectors and of ours on the same pixel rays."""
+    from torchnav.camera import camera_to_world
+
+    scene = data["scene"]
+    n = min(frames, data["poses"].shape[0])
+    poses = data["poses"][:n]
+    d = camera.ray_directions().reshape(-1, 3)
+    d = d / d.norm(dim=1, keepdim=True)
+    pts = camera_to_world(d.expand(n, -1, -1), poses, camera.mount_height)
+    eye = camera_to_world(torch.zeros(n, 1, 3, dtype=torch.float64), poses, camera.mount_height)
+    dirs = (pts - eye).reshape(-1, 3).contiguous()
+    origins = eye.expand(-1, d.shape[0], -1).reshape(-1, 3).contiguous()
+    rays = origins.shape[0]
+    out: dict[str, Any] = {"rays": rays}
+    tri = scene.triangles
+    _prepare_mesh(tri)
+    out["ours_mesh"] = rays / _median_time(
+        lambda: ray_triangle_intersect(origins, dirs, tri, camera.max_range), min_time
+    )
+    out["ours_walls"] = (
+        n
+        * camera.width
+        * camera.height
+        / _median_time(lambda: render_depth(scene, poses, camera, method="walls"), min_time)
+    )
+    try:
+        import trimesh
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+    except ImportError:
+        out["trimesh"] = None
+        return out
+    mesh = trimesh.Trimesh(
+        vertices=tri.reshape(-1, 3).numpy(),
+        faces=np.arange(3 * tri.shape[0]).reshape(-1, 3),
+        process=False,
+    )
+    o_np, d_np = origins.numpy(), dirs.numpy()
+
+    def run(intersector) -> None:
+        intersector.intersects_id(o_np, d_np, multiple_hits=False, return_locations=True)
+
+    tri_rt = RayMeshIntersector(mesh)
+    out["trimesh"] = rays / _median_time(lambda: run(tri_rt), min_time, max_repeats=3)
+    out["ratio_mesh_vs_trimesh"] = out["ours_mesh"] / out["trimesh"]
+    out["ratio_walls_vs_trimesh"] = out["ours_walls"] / out["trimesh"]
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector as EmbreeIntersector
+
+        emb = EmbreeIntersector(mesh)
+        out["trimesh_embree"] = rays / _median_time(lambda: run(emb), min_time, max_repeats=3)
+        out["ratio_mesh_vs_embree"] = out["ours_mesh"] / out["trimesh_embree"]
+        out["ratio_walls_vs_embree"] = out["ours_walls"] / out["trimesh_embree"]
+    except Exception as err:  # embreex missing or failing: say so
+        out["trimesh_embree"] = None
+        out["embree_error"] = f"{type(err).__name__}: {err}"
+    return out
+
+
+def _machine() -> dict[str, Any]:
+    return {
+        "processor": platform.processor() or platform.machine(),
+        "machine": platform.machine(),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "capability": torch.backends.cpu.get_cpu_capability(),
+    }
+
+
+def _peak_rss_mb() -> float:
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kb / 1024.0 if sys.platform != "darwin" else kb / 2**20
+
+
+def _plot(result: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res = result["resolutions"]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharey=False)
+    for ax, key in zip(axes, ("render", "stereo", "flow"), strict=True):
+        for side, table in res.items():
+            bs = sorted(int(b) for b in table[key])
+            ax.plot(bs, [table[key][str(b)] for b in bs], "o-", label=f"{side}")
+        base = result["baseline"].get(key)
+        if base:
+            ax.axhline(base, color="grey", ls="--", label="baseline 50x50 (numpy, 1 frame)")
+        if key in result["exp_bound"]:
+            ax.axhline(result["exp_bound"][key], color="red", ls=":", label="naive exp bound 50x50")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("batch (frames)")
+        ax.set_title(key)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("frames / s")
+    axes[-1].legend(fontsize=7)
+    machine = _machine()
+    fig.suptitle(
+        f"torchnav bench — {machine['processor']}, {machine['cpu_count']} CPUs, "
+        f"{torch.get_num_threads()} torch threads"
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_bench(
+    full: bool = False,
+    progress: bool = True,
+    *,
+    scene: str = "complex",
+    resolution: int = 50,
+    batches: Sequence[int] = (1, 16, 256),
+    env_sizes: Sequence[int] = (1, 64),
+    env_steps: int = 64,
+    baseline_frames: int = 8,
+    trimesh_frames: int = 16,
+    min_time: float = 0.5,
+    out: str | Path | None = None,
+    full_resolutions: Sequence[int] = (100, 200),
+    full_batches: Sequence[int] = (1024, 4096),
+) -> dict[str, Any]:
+    """Run the benchmark and return its results as a JSON-ready dictionary.
+
+    Args:
+        full: Add resolutions 100 and 200, batches 1024 and 4096, peak memory and the plot.
+        progress: Print what is being measured on stderr.
+        scene: The fixed scene rendered and navigated.
+        resolution: Image side of the main table (50, the paper's).
+        batches: Batch sizes of the main table.
+        env_sizes: Numbers of robots of the environment rates.
+        env_steps: Batched steps per environment measurement with one robot (an eighth of
+            it with more).
+        baseline_frames: Frames the one-frame-at-a-time baseline processes per repeat.
+        trimesh_frames: Frames whose pixel rays the trimesh comparison casts.
+        min_time: Seconds each measurement repeats for (at least 3 repeats).
+        out: The scaling plot's path with ``full`` (default ``bench_scaling.png`` here).
+        full_resolutions: The extra image sides of ``full`` (batches of the main table).
+        full_batches: The extra batch sizes of ``full`` (at ``resolution``).
+
+    Returns:
+        ``render``, ``stereo``, ``flow`` (batch -> frames/s at ``resolution``), ``env``
+        (sensor -> robots -> robot steps/s), ``baseline``, ``ratio``, ``exp_bound``,
+        ``trimesh``, ``render_mesh``, ``threads``, ``machine``, ``settings`` and, with
+        ``full``, ``resolutions``, ``peak_rss_mb`` and ``plot``.
+    """
+    t_start = time.perf_counter()
+    threads = torch.get_num_threads()
+    camera = Camera(width=resolution, height=resolution)
+    _log(progress, f"torchnav bench: {threads} torch threads, scene {scene!r}")
+    with torch.inference_mode():
+        main, data = _pipeline_rates(camera, batches, scene, min_time, progress)
+    result: dict[str, Any] = {
+        "render": main["render"],
+        "stereo": main["stereo"],
+        "flow": main["flow"],
+        "render_mesh": main["render_mesh"],
+    }
+    _log(progress, "  baseline (numpy, one frame at a time) ...")
+    result["baseline"] = _baseline_rates(camera, data, baseline_frames, min_time)
+    top = str(max(batches))
+    result["ratio"] = {
+        k: result[k][top] / result["baseline"][k] for k in ("render", "stereo", "flow")
+    }
+    result["ratio"]["batch"] = int(top)
+    result["exp_bound"] = _exp_bound(camera, data)
+    result["exp_bound"]["flow_over_bound"] = result["flow"][top] / result["exp_bound"]["flow"]
+    result["exp_bound"]["stereo_over_bound"] = result["stereo"][top] / result["exp_bound"]["stereo"]
+    _log(progress, "  environment ...")
+    result["env"] = _env_rates(scene, env_sizes, env_steps, min_time, progress)
+    _log(progress, "  trimesh comparison ...")
+    result["trimesh"] = _trimesh_rates(camera, data, trimesh_frames, min_time)
+    if full:
+        resolutions: dict[str, Any] = {f"{resolution}x{resolution}": main}
+        big_batches = (*tuple(batches), *tuple(full_batches))
+        for side in full_resolutions:
+            _log(progress, f"  {side}x{side} ...")
+            cam = Camera(width=side, height=side)
+            with torch.inference_mode():
+                table, _ = _pipeline_rates(cam, batches, scene, min_time, progress)
+            resolutions[f"{side}x{side}"] = table
+        _log(progress, f"  {resolution}x{resolution}, batches {list(full_batches)} ...")
+        with torch.inference_mode():
+            extra, _ = _pipeline_rates(camera, full_batches, scene, min_time, progress)
+        for key, rates in extra.items():
+            main[key].update(rates)
+        result["resolutions"] = resolutions
+        result["batches_full"] = list(big_batches)
+        result["peak_rss_mb"] = _peak_rss_mb()
+        path = Path(out) if out is not None else Path("bench_scaling.png")
+        _plot(result, path)
+        result["plot"] = str(path)
+    result["threads"] = threads
+    result["machine"] = _machine()
+    result["settings"] = {
+        "scene": scene,
+        "resolution": resolution,
+        "batches": list(batches),
+        "env_sizes": list(env_sizes),
+        "dtype": "float64",
+        "env_rate": "robot steps per second (a batched step of N robots counts N)",
+        "wall_time_s": time.perf_counter() - t_start,
+    }
+    return result

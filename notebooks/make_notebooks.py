@@ -525,10 +525,10 @@ NB02 = [
         optic-flow distances (Fig. 4), and the greedy policy per state (Table 2).
 
         This notebook runs them at a small budget (`TORCHNAV_QUICK=1`: 3 epochs x 2 seeds —
-        a smoke test, nothing is learned; otherwise 60 epochs x 2 seeds; the paper's protocol
-        is `torchnav reproduce --full`, 500 epochs x 4 seeds), plots Fig. 4-style curves with
-        the spread over seeds, prints Table 2, compares with a DQN, and reads the TensorBoard
-        logs back.
+        a smoke test, nothing is learned; otherwise 60 epochs x 2 seeds, about 5 minutes on
+        2 CPU cores; the paper's protocol is `torchnav reproduce --full`, 500 epochs x 4
+        seeds), plots Fig. 4-style curves with the spread over seeds, prints Table 2, compares
+        with a DQN, and reads the TensorBoard logs back.
         """
     ),
     code(

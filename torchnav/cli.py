@@ -1,9 +1,9 @@
 """The ``torchnav`` command line.
 
 Subcommands: ``estimate`` (wall distances at given poses), ``render`` (depth, disparity and
-flow arrays), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-learner),
-``reproduce`` (the paper's six experiments) and ``bench`` (speed). Bad input prints one line
-on stderr and exits with status 2; nothing half-written is left behind.
+flow arrays), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-learner, or
+``--learner dqn``), ``reproduce`` (the paper's six experiments) and ``bench`` (speed). Bad
+input prints one line on stderr and exits with status 2; nothing half-written is left behind.
 
 ``train``, ``reproduce`` and ``bench`` import :mod:`training` inside their functions — the one
 place where the dependency ``layers <- torchnav <- training`` is reached upward, which keeps
@@ -252,6 +252,11 @@ def _cmd_figure3(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from training.experiments import RunError, TrainConfig, train
 
+    if args.learner == "dqn":
+        return _cmd_train_dqn(args)
+    for option, value in (("--dqn-input", args.dqn_input), ("--dqn-epsilon", args.dqn_epsilon)):
+        if value is not None:
+            raise CliError(f"{option}: only with --learner dqn")
     scene = args.scene
     _scene_arg(scene)  # validate early, nothing written
     try:
@@ -275,19 +280,59 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_dqn(args: argparse.Namespace) -> int:
+    from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
+    from training.experiments import RunError
+
+    _scene_arg(args.scene)  # validate early, nothing written
+    try:
+        config = DQNTrainConfig(
+            scene=args.scene,
+            sensor=args.sensor,
+            epochs=args.epochs,
+            seeds=args.seeds,
+            seed=args.seed,
+            checkpoint_every=args.checkpoint_every,
+            dqn=DQNConfig(
+                input=args.dqn_input or "state", epsilon_meaning=args.dqn_epsilon or "paper"
+            ),
+        )
+        result = train_dqn(config, args.out, resume=args.resume, progress=not args.quiet)
+    except RunError as err:
+        raise CliError(str(err)) from None
+    tail = [r["path_length_cm"] for r in result.metrics[-100 * config.seeds :]]
+    print(
+        f"trained DQN ({config.dqn.input}) {config.seeds} seed(s) x {config.epochs} epochs in "
+        f"{result.wall_time:.1f} s, {sum(result.env_steps)} frames; mean path length over "
+        f"the last epochs {sum(tail) / max(len(tail), 1) / 100:.2f} m; wrote {args.out}"
+    )
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from training.experiments import RunError
     from training.reproduce import reproduce
 
     try:
         summary = reproduce(
-            args.out, epochs=args.epochs, seeds=args.seeds, full=args.full, progress=not args.quiet
+            args.out,
+            epochs=args.epochs,
+            seeds=args.seeds,
+            full=args.full,
+            progress=not args.quiet,
+            with_dqn=args.with_dqn,
         )
     except RunError as err:
         raise CliError(str(err)) from None
     for name, item in summary["experiments"].items():
         print(
             f"{name:<16} mean path (last 100 epochs) {item['mean_path_last100_cm'] / 100:6.2f} m  "
+            f"reaches 5 m at epoch {item['first_epoch_mean20_5m']}  ({item['wall_time_s']:.0f} s)"
+        )
+    for name, item in summary.get("dqn", {}).get("experiments", {}).items():
+        print(
+            f"{'dqn ' + name:<16} mean path (last 100 epochs) "
+            f"{item['mean_path_last100_cm'] / 100:6.2f} m  "
             f"reaches 5 m at epoch {item['first_epoch_mean20_5m']}  ({item['wall_time_s']:.0f} s)"
         )
     print(f"wrote {args.out}")
@@ -336,7 +381,7 @@ def _parser() -> _Parser:
     f.add_argument("--out", required=True, metavar="DIR")
     f.set_defaults(func=_cmd_figure3)
 
-    t = sub.add_parser("train", help="train the tabular Q-learner")
+    t = sub.add_parser("train", help="train the tabular Q-learner (or a DQN)")
     t.add_argument("--scene", default="simple")
     t.add_argument("--sensor", choices=["gt", "stereo", "flow"], default="gt")
     t.add_argument("--epochs", type=_positive_int, default=500)
@@ -352,6 +397,25 @@ def _parser() -> _Parser:
         help="environment steps between checkpoints (default 5000)",
     )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--learner",
+        choices=["tabular", "dqn"],
+        default="tabular",
+        help="the tabular Q-learner (default) or torchrl's DQN (training/dqn.py)",
+    )
+    t.add_argument(
+        "--dqn-input",
+        choices=["state", "distances"],
+        default=None,
+        help="DQN input: one-hot state index (default) or the three scaled distances",
+    )
+    t.add_argument(
+        "--dqn-epsilon",
+        choices=["paper", "exploration"],
+        default=None,
+        help="DQN exploration: the paper's (greedy with probability 0.7, default) or the "
+        "standard annealed one (random 1.0 -> 0.05 over 10 000 frames)",
+    )
     t.set_defaults(func=_cmd_train)
 
     rp = sub.add_parser("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
@@ -360,6 +424,11 @@ def _parser() -> _Parser:
     rp.add_argument("--seeds", type=_positive_int, default=None)
     rp.add_argument("--full", action="store_true", help="the paper's protocol: 500 epochs")
     rp.add_argument("--quiet", action="store_true")
+    rp.add_argument(
+        "--with-dqn",
+        action="store_true",
+        help="also train DQN (state input) in simple with gt, stereo, flow: dqn_comparison.png",
+    )
     rp.set_defaults(func=_cmd_reproduce)
 
     b = sub.add_parser("bench", help="frames/s of rendering and perception, env steps/s")

@@ -109,6 +109,7 @@ def reproduce(
     progress: bool = True,
     jobs: int | None = None,
     experiments: tuple[tuple[str, str], ...] = EXPERIMENTS,
+    with_dqn: bool = False,
 ) -> dict[str, Any]:
     """Run the six experiments and write ``fig4.png``, ``table2.md``, ``summary.json``.
 
@@ -120,6 +121,9 @@ def reproduce(
         progress: Show a progress bar over all epochs of all experiments.
         jobs: Worker processes (default: CPU count, at most the number of experiments).
         experiments: ``(scene, sensor)`` pairs to run.
+        with_dqn: Also train the DQN learner (:func:`training.dqn.reproduce_dqn`: state
+            input, ``simple`` with gt, stereo and flow, into ``OUT/dqn_simple_<sensor>/``),
+            write ``dqn_comparison.png`` and add a ``"dqn"`` entry to ``summary.json``.
     """
     from tqdm.auto import tqdm
 
@@ -205,5 +209,9 @@ def reproduce(
         item = summarize(rows, epochs)
         item.update(infos[(scene, sensor)])
         summary["experiments"][f"{scene}/{sensor}"] = item
+    if with_dqn:
+        from training.dqn import reproduce_dqn
+
+        summary["dqn"] = reproduce_dqn(out, epochs, seeds, results, progress=progress, jobs=jobs)
     _atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary

@@ -1,0 +1,1029 @@
+"""A deep Q-network learner from torchrl's own parts, on the same navigation task.
+
+The tabular learner of :mod:`training.qlearning` against a DQN built from torchrl's pieces,
+cleanrl style (one readable file, one config dataclass, one loop):
+
+- :class:`torchrl.modules.QValueActor` over a :class:`torchrl.modules.MLP`, preceded by a small
+  feature module for the chosen input variant (:data:`DQN_INPUTS`):
+
+  * ``state`` — a one-hot of the 27-state index (:class:`StateOneHot`): exactly the
+    information the tabular learner has;
+  * ``distances`` — the three sensed wall distances, divided by ``distance_scale_cm`` and
+    clipped to ``[0, distance_clip]`` (:class:`ScaledDistances`): what a function
+    approximator can exploit beyond the bins;
+
+- :class:`torchrl.modules.EGreedyModule` for exploration. ``epsilon_meaning = "paper"``
+  keeps the paper's meaning of epsilon, the probability of the *greedy* action
+  (``epsilon = 0.7``, constant, so the module explores with ``1 - 0.7 = 0.3``);
+  ``"exploration"`` is the standard annealed exploration probability
+  (``epsilon_start -> epsilon_end`` over ``epsilon_anneal_frames`` frames);
+- :class:`torchrl.data.ReplayBuffer` over a :class:`torchrl.data.LazyTensorStorage`;
+- :class:`torchrl.objectives.DQNLoss` with a target network (``delay_value=True``), a
+  one-step TD target with ``gamma``: a collision (``terminated``) does not bootstrap, the
+  step limit (``truncated``) does — as the tabular learner; the target network follows by
+  :class:`torchrl.objectives.SoftUpdate` (``tau``) or :class:`~torchrl.objectives.HardUpdate`;
+- torchrl's :class:`torchrl.collectors.Collector` over
+  :class:`torchnav.envs.torchrl_env.TorchRLNavigationEnv` (``num_envs`` robots share the
+  network), ``frames_per_batch`` frames per batch, ``utd_ratio`` gradient updates per frame.
+
+:func:`train_dqn` trains seeds one after another (seed ``s`` seeds ``torch`` with
+``derive_seed(s, "dqn")`` and robot ``k`` of its environment with ``s + k``, so robot 0 starts
+where the tabular learner's robot of seed ``s`` starts) until each seed has ``epochs``
+epochs, and writes the tabular run's files under its output folder:
+
+- ``metrics.csv`` — ``seed,epoch,path_length_cm,steps,collided``, one row per epoch: an
+  epoch is one robot's life from a reset to its collision or the step limit, its path length
+  the odometer (the environment's ``"path_length"`` key at the step that ends it). With
+  ``num_envs > 1`` the robots' epochs are numbered in the order they end (by step, then
+  robot); the batch that completes the last epoch is the last one collected;
+- ``policy.csv`` — the greedy action per state, ``seed,d1,d2,d3,action``: for ``state``
+  the network at the 27 one-hot inputs; for ``distances`` the network evaluated at the bins'
+  representative distances (5, 15 and 40 cm for the bins ``(0,10]``, ``(10,20]``, ``>20``) —
+  a summary of a policy that sees more than the bins;
+- ``dqn.pt`` — per seed the Q-network's ``state_dict`` and the Q values at the 27
+  representative inputs;
+- ``config.toml`` — the resolved :class:`DQNTrainConfig`;
+- ``tb/seed_<s>/`` — TensorBoard, x axis the epoch as the tabular run: ``charts/path_length_cm``,
+  ``charts/steps``, ``charts/collided``, ``charts/epsilon`` (exploration probability at
+  the end of the epoch), ``losses/td_loss`` (mean DQN loss of the updates since the
+  previous epoch ended), ``charts/frames``;
+- ``checkpoint.pt`` — written atomically (temporary file, then :func:`os.replace`) at
+  collector-batch boundaries every ``checkpoint_every`` frames and when a seed ends.
+
+Resume is exact: a checkpoint is taken between two collector batches, after the batch's
+gradient updates, and holds everything the rest of the run depends on — the network, target
+network and optimizer (``DQNLoss.state_dict``, ``Adam.state_dict``), the exploration module
+(its ``eps`` buffer) and the target updater's counter, the replay buffer's contents and
+cursor (``ReplayBuffer.state_dict``), the robots (:meth:`TorchRLNavigationEnv.run_state`:
+poses, odometers, random streams, last observation), the collector (its ``state_dict``:
+frame and iteration counters, trajectory ids; and its carrier, the tensordict it steps from
+next, which ``Collector.state_dict`` does not hold and which is restored into the private
+``Collector._carrier``), torch's global random state (the exploration draws of
+``EGreedyModule`` and the replay buffer's sampling use it) and the metrics so far. A
+resumed run rebuilds the same modules and collector, then loads all of that, so its
+``metrics.csv`` equals an uninterrupted run's bit for bit on the same machine and thread
+count.
+
+Example:
+    >>> import tempfile
+    >>> cfg = DQNTrainConfig(epochs=2, dqn=DQNConfig(buffer_size=500, learning_starts=32))
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     result = train_dqn(cfg, d, progress=False)
+    >>> len(result.metrics), tuple(result.policy.shape)
+    (2, (1, 27))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from torchnav.camera import Camera
+from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
+from torchnav.envs.navigation import ACTION_NAMES, NUM_ACTIONS, NUM_STATES
+from torchnav.rng import derive_seed
+from torchnav.sensors import SENSOR_NAMES
+from training.experiments import (
+    CHECKPOINT,
+    METRICS_COLUMNS,
+    POLICY_COLUMNS,
+    RunError,
+    TrainResult,
+    _atomic_write_bytes,
+    _atomic_write_text,
+    _csv_text,
+    _sorted_rows,
+    policy_rows,
+)
+
+__all__ = [
+    "DQN_INPUTS",
+    "EPSILON_MEANINGS",
+    "DQNConfig",
+    "DQNTrainConfig",
+    "ScaledDistances",
+    "StateOneHot",
+    "dqn_comparison_figure",
+    "dqn_config_from_toml_text",
+    "make_q_network",
+    "representative_inputs",
+    "reproduce_dqn",
+    "same_dqn_run",
+    "train_dqn",
+]
+
+#: The input variants: the one-hot state index, or the three scaled distances.
+DQN_INPUTS: tuple[str, ...] = ("state", "distances")
+#: ``paper``: epsilon is the probability of the greedy action; ``exploration``: the usual
+#: annealed probability of a random action.
+EPSILON_MEANINGS: tuple[str, ...] = ("paper", "exploration")
+#: Representative distance (cm) of each bin ``(0,10]``, ``(10,20]``, ``>20`` for ``policy.csv``.
+BIN_REPRESENTATIVES_CM: tuple[float, float, float] = (5.0, 15.0, 40.0)
+DQN_CHECKPOINT_KIND = "torchnav-dqn"
+DQN_CHECKPOINT_VERSION = 1
+
+
+def _check(cond: bool, message: str) -> None:
+    if not cond:
+        raise RunError(message)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(float(value))
+    )
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Hyperparameters of the DQN learner (cleanrl style: one field per knob)."""
+
+    input: str = "state"
+    """Input variant: ``state`` (one-hot of the 27-state index, the tabular learner's
+    information) or ``distances`` (the three sensed distances, scaled and clipped)."""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """Widths of the MLP's hidden layers (ReLU)."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    gamma: float = 0.98
+    """Discount factor (Table 5)."""
+    loss_function: str = "smooth_l1"
+    """TD loss: ``l2`` or ``smooth_l1`` (Huber); rewards of -100 make Huber the calmer one."""
+    double_dqn: bool = False
+    """Double DQN targets (the online network picks the next action)."""
+    reward_scale: float = 0.01
+    """Rewards are multiplied by this in the loss only (-100 -> -1); the policy is unchanged."""
+    buffer_size: int = 100_000
+    """Replay buffer capacity (transitions)."""
+    batch_size: int = 128
+    """Transitions per gradient update."""
+    learning_starts: int = 1_000
+    """Frames collected before the first gradient update."""
+    frames_per_batch: int = 16
+    """Frames per collector batch, over all robots (a multiple of ``num_envs``)."""
+    utd_ratio: float = 0.25
+    """Gradient updates per collected frame (``round(utd_ratio * frames_per_batch)`` per
+    batch, at least one)."""
+    target_update: str = "soft"
+    """Target network updates: ``soft`` (:class:`SoftUpdate`, ``tau``) or ``hard``
+    (:class:`HardUpdate`, every ``hard_update_period`` gradient updates)."""
+    tau: float = 0.005
+    """Soft update rate: ``target += tau * (online - target)`` after each gradient update."""
+    hard_update_period: int = 500
+    """Gradient updates between two copies of the online network into the target."""
+    grad_clip: float = 10.0
+    """Clip the gradients' global norm to this (``0`` disables)."""
+    epsilon_meaning: str = "paper"
+    """``paper``: ``epsilon`` is the probability of the greedy action (the paper's meaning;
+    the exploration module explores with ``1 - epsilon``, constant). ``exploration``: the
+    standard annealed probability of a random action, ``epsilon_start -> epsilon_end``."""
+    epsilon: float = 0.7
+    """Probability of the greedy action (``epsilon_meaning = "paper"``; the paper: 0.7)."""
+    epsilon_start: float = 1.0
+    """Initial exploration probability (``epsilon_meaning = "exploration"``)."""
+    epsilon_end: float = 0.05
+    """Final exploration probability (``epsilon_meaning = "exploration"``)."""
+    epsilon_anneal_frames: int = 10_000
+    """Frames over which the exploration probability anneals linearly
+    (``epsilon_meaning = "exploration"``). Short, because the budget counts epochs and a
+    nearly random robot's epochs are short: 10 000 frames are the first ~100 epochs."""
+    distance_scale_cm: float = 40.0
+    """``distances`` input: distances are divided by this (40 cm: the top of the bins' scale)."""
+    distance_clip: float = 2.0
+    """``distances`` input: scaled distances are clipped to ``[0, distance_clip]`` (missing
+    or infinite estimates count as far, as for the bins)."""
+    num_envs: int = 1
+    """Robots sharing the network (one TorchRL environment with batch size ``num_envs``)."""
+
+    def __post_init__(self) -> None:
+        _check(
+            self.input in DQN_INPUTS,
+            f"input: unknown {self.input!r}; expected one of {list(DQN_INPUTS)}",
+        )
+        _check(
+            self.loss_function in ("l2", "smooth_l1"),
+            f"loss_function: unknown {self.loss_function!r}; expected 'l2' or 'smooth_l1'",
+        )
+        _check(
+            self.target_update in ("soft", "hard"),
+            f"target_update: unknown {self.target_update!r}; expected 'soft' or 'hard'",
+        )
+        _check(
+            self.epsilon_meaning in EPSILON_MEANINGS,
+            f"epsilon_meaning: unknown {self.epsilon_meaning!r}; expected one of "
+            f"{list(EPSILON_MEANINGS)}",
+        )
+        _check(
+            isinstance(self.double_dqn, bool),
+            f"double_dqn: expected a boolean, got {self.double_dqn!r}",
+        )
+        _check(
+            isinstance(self.hidden_sizes, tuple)
+            and len(self.hidden_sizes) >= 1
+            and all(_is_int(h) and h >= 1 for h in self.hidden_sizes),
+            f"hidden_sizes: expected positive integers, got {self.hidden_sizes!r}",
+        )
+        for name in (
+            "buffer_size",
+            "batch_size",
+            "frames_per_batch",
+            "hard_update_period",
+            "epsilon_anneal_frames",
+            "num_envs",
+        ):
+            value = getattr(self, name)
+            _check(
+                _is_int(value) and value >= 1, f"{name}: expected a positive integer, got {value!r}"
+            )
+        _check(
+            _is_int(self.learning_starts) and self.learning_starts >= 0,
+            f"learning_starts: expected a non-negative integer, got {self.learning_starts!r}",
+        )
+        for name, lo, hi in (
+            ("gamma", 0.0, 1.0),
+            ("epsilon", 0.0, 1.0),
+            ("epsilon_start", 0.0, 1.0),
+            ("epsilon_end", 0.0, 1.0),
+        ):
+            value = getattr(self, name)
+            _check(
+                _is_real(value) and lo <= value <= hi,
+                f"{name}: expected a number in [{lo}, {hi}], got {value!r}",
+            )
+        for name in ("lr", "reward_scale", "utd_ratio", "distance_scale_cm", "distance_clip"):
+            value = getattr(self, name)
+            _check(
+                _is_real(value) and value > 0, f"{name}: expected a positive number, got {value!r}"
+            )
+        _check(
+            _is_real(self.tau) and 0 < self.tau <= 1,
+            f"tau: expected a number in (0, 1], got {self.tau!r}",
+        )
+        _check(
+            _is_real(self.grad_clip) and self.grad_clip >= 0,
+            f"grad_clip: expected a non-negative number, got {self.grad_clip!r}",
+        )
+        _check(
+            self.frames_per_batch % self.num_envs == 0,
+            f"frames_per_batch: expected a multiple of num_envs ({self.num_envs}), got "
+            f"{self.frames_per_batch}",
+        )
+
+    @property
+    def updates_per_batch(self) -> int:
+        """Gradient updates after each collector batch."""
+        return max(1, round(self.utd_ratio * self.frames_per_batch))
+
+    @property
+    def exploration_start(self) -> float:
+        """Probability of a random action at the start (what the exploration module holds)."""
+        if self.epsilon_meaning == "paper":
+            return 1.0 - self.epsilon
+        return self.epsilon_start
+
+    @property
+    def exploration_end(self) -> float:
+        """Probability of a random action after annealing."""
+        if self.epsilon_meaning == "paper":
+            return 1.0 - self.epsilon
+        return self.epsilon_end
+
+
+@dataclass(frozen=True)
+class DQNTrainConfig:
+    """One DQN training run: ``seeds`` seeds ``seed, seed+1, ...`` trained one after another."""
+
+    learner: str = "dqn"
+    """Marks the run's ``config.toml`` as a DQN run (always ``dqn``)."""
+    scene: str = "simple"
+    """Fixed scene name (``simple``, ``complex``, ``fig3``) or a scene file path."""
+    sensor: str = "gt"
+    """Where the distances come from: ``gt``, ``stereo`` or ``flow``."""
+    epochs: int = 500
+    """Epochs per seed."""
+    seeds: int = 1
+    """Number of seeds, trained one after another."""
+    seed: int = 0
+    """First seed."""
+    checkpoint_every: int = 5000
+    """Frames between checkpoints (taken at the next collector-batch boundary)."""
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    """The learner's hyperparameters."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The task (actions, rewards, step limit, bins)."""
+    camera: Camera = field(default_factory=Camera)
+    """The camera (Table 1)."""
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    """Stereo template models."""
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    """Flow template models."""
+
+    def __post_init__(self) -> None:
+        _check(self.learner == "dqn", f"learner: expected 'dqn', got {self.learner!r}")
+        for name in ("epochs", "seeds", "checkpoint_every"):
+            value = getattr(self, name)
+            _check(
+                _is_int(value) and value >= 1, f"{name}: expected a positive integer, got {value!r}"
+            )
+        _check(
+            _is_int(self.seed) and self.seed >= 0,
+            f"seed: expected a non-negative integer, got {self.seed!r}",
+        )
+        _check(
+            self.sensor in SENSOR_NAMES,
+            f"sensor: unknown name {self.sensor!r}; expected one of {list(SENSOR_NAMES)}",
+        )
+
+    @property
+    def seed_list(self) -> list[int]:
+        """The seeds ``seed, ..., seed + seeds - 1``."""
+        return list(range(self.seed, self.seed + self.seeds))
+
+
+def same_dqn_run(a: DQNTrainConfig, b: DQNTrainConfig) -> bool:
+    """Whether two configurations give the same results (checkpoint spacing aside)."""
+    return dataclasses.replace(a, checkpoint_every=b.checkpoint_every) == b
+
+
+def dqn_config_toml_text(config: DQNTrainConfig) -> str:
+    """The ``config.toml`` text of a DQN run."""
+    import tomli_w
+
+    return tomli_w.dumps(to_dict(config))
+
+
+def dqn_config_from_toml_text(text: str) -> DQNTrainConfig:
+    """Parse the ``config.toml`` of a DQN run."""
+    import tomllib
+
+    try:
+        return from_dict(DQNTrainConfig, tomllib.loads(text))
+    except (tomllib.TOMLDecodeError, ConfigError, ValueError) as err:
+        raise RunError(f"config.toml: {err}") from None
+
+
+# ---------------------------------------------------------------------------- network
+class StateOneHot(nn.Module):
+    """The state index ``(...,)`` in ``0..26`` as a one-hot float vector ``(..., 27)``."""
+
+    def forward(self, state: Tensor) -> Tensor:
+        return nn.functional.one_hot(state.long(), NUM_STATES).to(torch.float32)
+
+
+class ScaledDistances(nn.Module):
+    """Distances ``(..., 3)`` in cm divided by ``scale_cm`` and clipped to ``[0, clip]``.
+
+    A missing (NaN) or infinite estimate counts as far (``clip``).
+
+    >>> ScaledDistances(40.0, 2.0)(torch.tensor([20.0, 200.0, float("nan")])).tolist()
+    [0.5, 2.0, 2.0]
+    """
+
+    def __init__(self, scale_cm: float, clip: float) -> None:
+        super().__init__()
+        self.scale_cm = float(scale_cm)
+        self.clip = float(clip)
+
+    def forward(self, distances: Tensor) -> Tensor:
+        x = distances.to(torch.float32) / self.scale_cm
+        x = torch.nan_to_num(x, nan=self.clip, posinf=self.clip, neginf=0.0)
+        return x.clamp(0.0, self.clip)
+
+
+def make_q_network(config: DQNConfig) -> nn.Module:
+    """Feature module of the input variant followed by an MLP with one output per action."""
+    from torchrl.modules import MLP
+
+    if config.input == "state":
+        features: nn.Module = StateOneHot()
+        width = NUM_STATES
+    else:
+        features = ScaledDistances(config.distance_scale_cm, config.distance_clip)
+        width = 3
+    mlp = MLP(
+        in_features=width,
+        out_features=NUM_ACTIONS,
+        num_cells=list(config.hidden_sizes),
+        activation_class=nn.ReLU,
+    )
+    return nn.Sequential(features, mlp)
+
+
+def representative_inputs(config: DQNConfig) -> Tensor:
+    """The 27 network inputs that stand for the 27 states (``policy.csv``).
+
+    ``state``: the indices ``0..26``; ``distances``: ``(N, 3)`` bin representatives
+    (:data:`BIN_REPRESENTATIVES_CM`) in the state order ``9 b1 + 3 b2 + b3``.
+
+    >>> representative_inputs(DQNConfig(input="distances"))[[0, 5, 26]].tolist()
+    [[5.0, 5.0, 5.0], [5.0, 15.0, 40.0], [40.0, 40.0, 40.0]]
+    """
+    states = torch.arange(NUM_STATES)
+    if config.input == "state":
+        return states
+    reps = torch.tensor(BIN_REPRESENTATIVES_CM, dtype=torch.float32)
+    bins = torch.stack([states // 9, (states // 3) % 3, states % 3], dim=1)
+    return reps[bins]
+
+
+# ---------------------------------------------------------------------------- run
+class _Learner:
+    """Everything of one seed's DQN: environment, modules, buffer, collector."""
+
+    def __init__(self, config: DQNTrainConfig, seed: int) -> None:
+        from tensordict.nn import TensorDictSequential
+        from torchrl.collectors import Collector
+        from torchrl.data import LazyTensorStorage, ReplayBuffer
+        from torchrl.envs import ExplorationType
+        from torchrl.modules import EGreedyModule, QValueActor
+        from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
+
+        from torchnav.envs.torchrl_env import TorchRLNavigationEnv
+
+        cfg = config.dqn
+        self.cfg = cfg
+        self.key = "state" if cfg.input == "state" else "distances"
+        torch.manual_seed(derive_seed(seed, "dqn"))  # network init, exploration, sampling
+        self.env = TorchRLNavigationEnv(
+            config.scene,
+            config.sensor,
+            num_envs=cfg.num_envs,
+            seed=seed,
+            camera=config.camera,
+            config=config.env,
+            stereo=config.stereo,
+            flow=config.flow,
+        )
+        spec = self.env.action_spec_unbatched
+        self.network = make_q_network(cfg)  # the actor's (and the loss's online) parameters
+        self.actor = QValueActor(self.network, in_keys=[self.key], spec=spec)
+        self.explore = EGreedyModule(
+            spec,
+            eps_init=cfg.exploration_start,
+            eps_end=cfg.exploration_end,
+            annealing_num_steps=cfg.epsilon_anneal_frames,
+        )
+        self.policy = TensorDictSequential(self.actor, self.explore)
+        self.loss = DQNLoss(
+            self.actor,
+            loss_function=cfg.loss_function,
+            delay_value=True,
+            double_dqn=cfg.double_dqn,
+            action_space=spec,
+        )
+        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+        self.updater: SoftUpdate | HardUpdate
+        if cfg.target_update == "soft":
+            self.updater = SoftUpdate(self.loss, tau=cfg.tau)
+        else:
+            self.updater = HardUpdate(
+                self.loss, value_network_update_interval=cfg.hard_update_period
+            )
+        self.optim = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
+        self.buffer = ReplayBuffer(
+            storage=LazyTensorStorage(cfg.buffer_size), batch_size=cfg.batch_size
+        )
+        self.collector = Collector(
+            self.env,
+            self.policy,
+            frames_per_batch=cfg.frames_per_batch,
+            total_frames=-1,
+            exploration_type=ExplorationType.RANDOM,
+            auto_register_policy_transforms=False,  # the MLP policy needs no env transform
+        )
+        self.stored_keys = [
+            self.key,
+            "action",
+            ("next", self.key),
+            ("next", "reward"),
+            ("next", "done"),
+            ("next", "terminated"),
+        ]
+
+    @property
+    def epsilon(self) -> float:
+        """Current probability of a random action."""
+        return float(self.explore.eps)
+
+    def store(self, batch: Any) -> None:
+        """Add a collector batch ``[N, T]`` to the replay buffer (only the keys the loss uses)."""
+        self.buffer.extend(batch.select(*self.stored_keys).reshape(-1))
+
+    def update(self) -> float:
+        """One gradient step on a replay sample; returns the loss."""
+        sample = self.buffer.sample()
+        sample.set(("next", "reward"), sample.get(("next", "reward")) * self.cfg.reward_scale)
+        loss = self.loss(sample)["loss"]
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.grad_clip)
+        self.optim.step()
+        self.updater.step()
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def q_representative(self) -> Tensor:
+        """Q values ``(27, 3)`` at :func:`representative_inputs`."""
+        return self.network(representative_inputs(self.cfg))
+
+    def state_dict(self) -> dict[str, Any]:
+        """The seed's whole state at a collector-batch boundary (see the module docstring)."""
+        return {
+            "loss": self.loss.state_dict(),
+            "optim": self.optim.state_dict(),
+            "explore": self.explore.state_dict(),
+            "updater_counter": getattr(self.updater, "counter", None),
+            "buffer": self.buffer.state_dict(),
+            "env": self.env.run_state(),
+            "collector": self.collector.state_dict(),
+            "carrier": self.collector._carrier.clone(),
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` into freshly built modules."""
+        self.loss.load_state_dict(state["loss"])
+        self.optim.load_state_dict(state["optim"])
+        self.explore.load_state_dict(state["explore"])
+        if state["updater_counter"] is not None:
+            self.updater.counter = state["updater_counter"]
+        self.buffer.load_state_dict(state["buffer"])
+        self.env.load_run_state(state["env"])
+        self.collector.load_state_dict(state["collector"])
+        self.collector._carrier = state["carrier"].clone()
+        torch.set_rng_state(state["torch_rng"])
+
+    def close(self) -> None:
+        self.collector.shutdown()
+
+
+class _Writer:
+    """TensorBoard of one seed (``tb/seed_<s>``), x axis the epoch."""
+
+    def __init__(self, out: Path, seed: int, purge_step: int | None) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(str(out / "tb" / f"seed_{seed}"), purge_step=purge_step)
+
+    def epoch(self, row: dict[str, Any], epsilon: float, td: float | None, frames: int) -> None:
+        w, e = self.writer, row["epoch"]
+        w.add_scalar("charts/path_length_cm", row["path_length_cm"], e)
+        w.add_scalar("charts/steps", row["steps"], e)
+        w.add_scalar("charts/collided", row["collided"], e)
+        w.add_scalar("charts/epsilon", epsilon, e)
+        w.add_scalar("charts/frames", frames, e)
+        if td is not None:
+            w.add_scalar("losses/td_loss", td, e)
+
+    def hparams(self, config: DQNTrainConfig, seed: int, summary: dict[str, float]) -> None:
+        c = config.dqn
+        hp = {
+            "learner": "dqn",
+            "scene": config.scene,
+            "sensor": config.sensor,
+            "input": c.input,
+            "lr": c.lr,
+            "gamma": c.gamma,
+            "epsilon_meaning": c.epsilon_meaning,
+            "batch_size": c.batch_size,
+            "utd_ratio": c.utd_ratio,
+            "seed": seed,
+        }
+        self.writer.add_hparams(hp, summary, run_name=".")
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def _new_progress() -> dict[str, Any]:
+    return {
+        "rows": [],
+        "epochs": 0,
+        "frames": 0,
+        "batches": 0,
+        "loss_sum": 0.0,
+        "loss_count": 0,
+        "elapsed": 0.0,
+    }
+
+
+def train_dqn(
+    config: DQNTrainConfig,
+    out: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    on_checkpoint: Callable[[int], None] | None = None,
+    on_epoch: Callable[[int], None] | None = None,
+) -> TrainResult:
+    """Train ``config.seeds`` DQN seeds one after another; write the run's files to ``out``.
+
+    Sets torch's global random state (restored on return) — the exploration module and the
+    replay buffer draw from it.
+
+    Args:
+        config: The run.
+        out: Output folder; created if its parent exists.
+        resume: Continue the run in ``out`` from its checkpoint (its ``config.toml`` must
+            equal ``config``). Without it, ``out`` must not already hold a run.
+        progress: Show a progress bar (epochs over all seeds).
+        on_checkpoint: Called with the seed's frame count after each checkpoint (tests use
+            it to interrupt a run).
+        on_epoch: Called with the number of epochs that ended in a collector batch.
+
+    Returns:
+        :class:`training.experiments.TrainResult`: ``q`` holds the Q values ``(K, 27, 3)`` at
+        the representative inputs, ``policy`` their greedy actions, ``env_steps`` the frames
+        collected per seed (all robots, including the unfinished epochs of the last batch).
+
+    Raises:
+        RunError: ``out`` unusable, nothing to resume, a corrupt checkpoint, or a config
+            that differs from the run being resumed.
+    """
+    out = Path(out)
+    if not out.parent.exists():
+        raise RunError(f"out: folder {out.parent} does not exist")
+    if out.exists() and not out.is_dir():
+        raise RunError(f"out: {out} exists and is not a folder")
+    ckpt_path = out / CHECKPOINT
+    cfg_path = out / "config.toml"
+    if resume:
+        if not ckpt_path.exists():
+            raise RunError(f"--resume: no checkpoint in {out}; nothing to resume")
+        if cfg_path.exists():
+            try:
+                previous = dqn_config_from_toml_text(cfg_path.read_text())
+            except RunError as err:
+                raise RunError(f"--resume: {out} does not hold a DQN run ({err})") from None
+            if not same_dqn_run(previous, config):
+                raise RunError(f"--resume: the configuration differs from the run in {out}")
+        state = _load_dqn_checkpoint(ckpt_path)
+    else:
+        if ckpt_path.exists() or (out / "metrics.csv").exists():
+            raise RunError(
+                f"out: {out} already holds a run; pass --resume to continue it or choose "
+                "another folder"
+            )
+        state = {"done": [], "current": None}
+    out.mkdir(exist_ok=True)
+    _atomic_write_text(cfg_path, dqn_config_toml_text(config))
+
+    rng_before = torch.get_rng_state()
+    try:
+        done = _train_seeds(config, out, state, progress, on_checkpoint, on_epoch)
+    finally:
+        torch.set_rng_state(rng_before)
+
+    seeds = config.seed_list
+    rows = _sorted_rows([r for d in done for r in d["rows"]])
+    q = torch.stack([d["q"] for d in done])
+    policy = q.argmax(dim=2)
+    _atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, rows))
+    _atomic_write_text(out / "policy.csv", _csv_text(POLICY_COLUMNS, policy_rows(seeds, policy)))
+    buf = io.BytesIO()
+    torch.save(
+        {
+            "seeds": seeds,
+            "input": config.dqn.input,
+            "hidden_sizes": list(config.dqn.hidden_sizes),
+            "state_dicts": [d["network"] for d in done],
+            "q_representative": q,
+            "representative_inputs": representative_inputs(config.dqn),
+            "actions": list(ACTION_NAMES),
+        },
+        buf,
+    )
+    _atomic_write_bytes(out / "dqn.pt", buf.getvalue())
+    return TrainResult(
+        metrics=rows,
+        q=q,
+        policy=policy,
+        wall_time=sum(d["elapsed"] for d in done),
+        env_steps=[int(d["frames"]) for d in done],
+    )
+
+
+def _train_seeds(
+    config: DQNTrainConfig,
+    out: Path,
+    state: dict[str, Any],
+    progress: bool,
+    on_checkpoint: Callable[[int], None] | None,
+    on_epoch: Callable[[int], None] | None,
+) -> list[dict[str, Any]]:
+    """Train the seeds not yet done; returns one summary per seed (rows, Q values, ...)."""
+    from tqdm.auto import tqdm
+
+    done: list[dict[str, Any]] = list(state["done"])
+    seeds = config.seed_list
+    target = config.epochs
+    cfg = config.dqn
+    bar = tqdm(
+        total=len(seeds) * target,
+        initial=len(done) * target
+        + (state["current"]["progress"]["epochs"] if state["current"] else 0),
+        desc=f"dqn {config.scene}/{config.sensor}/{cfg.input}",
+        unit="epoch",
+        disable=not progress,
+        leave=False,
+    )
+    try:
+        for seed in seeds[len(done) :]:
+            current = state["current"]
+            state["current"] = None
+            learner = _Learner(config, seed)
+            if current is not None:
+                learner.load_state_dict(current["learner"])
+                prog = current["progress"]
+            else:
+                prog = _new_progress()
+            # Purge what a killed run logged after its last checkpoint (nothing if fresh).
+            writer = _Writer(out, seed, purge_step=prog["epochs"])
+            start = time.perf_counter()
+            last_ckpt = prog["frames"] // config.checkpoint_every
+
+            def checkpoint(
+                seed: int = seed,
+                learner: _Learner = learner,
+                prog: dict[str, Any] = prog,
+                writer: _Writer = writer,
+                start: float = start,
+            ) -> None:
+                snapshot = dict(prog, elapsed=prog["elapsed"] + time.perf_counter() - start)
+                payload = {
+                    "kind": DQN_CHECKPOINT_KIND,
+                    "version": DQN_CHECKPOINT_VERSION,
+                    "config": dqn_config_toml_text(config),
+                    "done": done,
+                    "current": {
+                        "seed": seed,
+                        "progress": snapshot,
+                        "learner": learner.state_dict(),
+                    },
+                }
+                _write_checkpoint(out, payload, [*done, snapshot])
+                writer.flush()
+                if on_checkpoint is not None:
+                    on_checkpoint(int(prog["frames"]))
+
+            try:
+                if prog["epochs"] < target:
+                    for batch in learner.collector:
+                        finished = _record_epochs(batch, prog, seed, target, learner, writer)
+                        bar.update(finished)
+                        if finished and on_epoch is not None:
+                            on_epoch(finished)
+                        prog["frames"] += batch.numel()
+                        prog["batches"] += 1
+                        learner.store(batch)
+                        if cfg.epsilon_meaning == "exploration":
+                            learner.explore.step(batch.numel())
+                        if prog["frames"] >= cfg.learning_starts:
+                            for _ in range(cfg.updates_per_batch):
+                                prog["loss_sum"] += learner.update()
+                                prog["loss_count"] += 1
+                        if prog["epochs"] >= target:
+                            break
+                        if prog["frames"] // config.checkpoint_every > last_ckpt:
+                            last_ckpt = prog["frames"] // config.checkpoint_every
+                            checkpoint()
+                elapsed = prog["elapsed"] + time.perf_counter() - start
+                q = learner.q_representative().to(torch.float64)
+                tail = [r["path_length_cm"] for r in prog["rows"][-100:]]
+                writer.hparams(
+                    config, seed, {"hparam/mean_path_last100_cm": sum(tail) / max(len(tail), 1)}
+                )
+                done.append(
+                    {
+                        "seed": seed,
+                        "rows": prog["rows"],
+                        "q": q,
+                        "network": {k: v.clone() for k, v in learner.network.state_dict().items()},
+                        "frames": prog["frames"],
+                        "elapsed": elapsed,
+                    }
+                )
+                payload = {
+                    "kind": DQN_CHECKPOINT_KIND,
+                    "version": DQN_CHECKPOINT_VERSION,
+                    "config": dqn_config_toml_text(config),
+                    "done": done,
+                    "current": None,
+                }
+                _write_checkpoint(out, payload, done)
+                if on_checkpoint is not None:
+                    on_checkpoint(int(prog["frames"]))
+            finally:
+                writer.close()
+                learner.close()
+    finally:
+        bar.close()
+    return done
+
+
+def _record_epochs(
+    batch: Any,
+    prog: dict[str, Any],
+    seed: int,
+    target: int,
+    learner: _Learner,
+    writer: _Writer,
+) -> int:
+    """Append a ``metrics.csv`` row per epoch that ended in ``batch`` ``[N, T]``, in step
+    then robot order, up to ``target`` epochs; returns how many."""
+    nxt = batch.get("next")
+    ended = nxt.get("done").reshape(batch.shape).T  # [T, N]
+    if not bool(ended.any()):
+        return 0
+    path = nxt.get("path_length").reshape(batch.shape).T
+    steps = nxt.get("steps").reshape(batch.shape).T
+    collided = nxt.get("terminated").reshape(batch.shape).T
+    count = 0
+    for t, k in torch.nonzero(ended).tolist():
+        if prog["epochs"] >= target:
+            break
+        row = {
+            "seed": seed,
+            "epoch": prog["epochs"],
+            "path_length_cm": round(float(path[t, k]), 6),
+            "steps": int(steps[t, k]),
+            "collided": int(collided[t, k]),
+        }
+        prog["rows"].append(row)
+        td = prog["loss_sum"] / prog["loss_count"] if prog["loss_count"] else None
+        prog["loss_sum"], prog["loss_count"] = 0.0, 0
+        writer.epoch(row, learner.epsilon, td, prog["frames"] + (t + 1) * batch.shape[0])
+        prog["epochs"] += 1
+        count += 1
+    return count
+
+
+def _write_checkpoint(out: Path, payload: dict[str, Any], seeds_so_far: list[dict]) -> None:
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    _atomic_write_bytes(out / CHECKPOINT, buf.getvalue())
+    rows = _sorted_rows([r for d in seeds_so_far for r in d["rows"]])
+    _atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, rows))
+
+
+def _load_dqn_checkpoint(path: Path) -> dict[str, Any]:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises many kinds for a truncated or foreign file
+        raise RunError(
+            f"checkpoint: {path} is truncated or corrupt ({type(err).__name__})"
+        ) from None
+    if (
+        not isinstance(state, dict)
+        or state.get("kind") != DQN_CHECKPOINT_KIND
+        or state.get("version") != DQN_CHECKPOINT_VERSION
+    ):
+        raise RunError(
+            f"checkpoint: {path} is not a torchnav DQN checkpoint of version "
+            f"{DQN_CHECKPOINT_VERSION}"
+        )
+    return state
+
+
+# ---------------------------------------------------------------------------- reproduce
+#: Sensors of the DQN runs of ``torchnav reproduce --with-dqn`` (all in ``simple``).
+DQN_REPRODUCE_SENSORS: tuple[str, ...] = ("gt", "stereo", "flow")
+
+
+def _run_dqn_one(config: DQNTrainConfig, folder: str) -> dict[str, Any]:
+    """One experiment of :func:`reproduce_dqn` (in a worker process): reuse a finished
+    run of the same configuration, resume an interrupted one, else train."""
+    import json
+
+    torch.set_num_threads(1)
+    path = Path(folder)
+    info_path = path / "run.json"
+    cfg_path = path / "config.toml"
+    if (
+        info_path.exists()
+        and cfg_path.exists()
+        and dqn_config_from_toml_text(cfg_path.read_text()) == config
+    ):
+        return dict(json.loads(info_path.read_text()))
+    result = train_dqn(config, path, resume=(path / CHECKPOINT).exists(), progress=False)
+    info = {"wall_time_s": result.wall_time, "env_steps": result.env_steps}
+    _atomic_write_text(info_path, json.dumps(info))
+    return info
+
+
+def dqn_comparison_figure(
+    tabular: dict[tuple[str, str], list[dict[str, Any]]],
+    dqn: dict[tuple[str, str], list[dict[str, Any]]],
+    window: int = 10,
+) -> Any:
+    """Tabular vs DQN path length per epoch, one panel per sensor (mean over seeds,
+    smoothed over ``window`` epochs, and the min–max spread)."""
+    import numpy as np
+
+    from training.plots import SENSOR_TITLES, path_curves, plt, smooth
+
+    keys = list(dqn)
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.4 * len(keys), 3.4), squeeze=False)
+    for ax, key in zip(axes[0], keys, strict=True):
+        for label, color, rows in (
+            ("tabular", "C0", tabular.get(key)),
+            ("DQN (state)", "C1", dqn[key]),
+        ):
+            if not rows:
+                continue
+            seeds, curves = path_curves(rows)
+            sm = smooth(curves, window)
+            t = np.arange(curves.shape[1])
+            ax.fill_between(t, sm.min(axis=0), sm.max(axis=0), alpha=0.2, color=color)
+            ax.plot(t, sm.mean(axis=0), lw=1.5, color=color, label=f"{label}, {len(seeds)} seeds")
+        ax.set_title(f"{key[0]}, {SENSOR_TITLES.get(key[1], key[1])}")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel(f"path length (m), {window}-epoch mean")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def reproduce_dqn(
+    out: str | Path,
+    epochs: int,
+    seeds: int,
+    tabular: dict[tuple[str, str], list[dict[str, Any]]],
+    progress: bool = True,
+    jobs: int | None = None,
+    sensors: tuple[str, ...] = DQN_REPRODUCE_SENSORS,
+) -> dict[str, Any]:
+    """The DQN part of ``torchnav reproduce --with-dqn``.
+
+    Trains the DQN (default :class:`DQNConfig`: state input, the paper's epsilon) in
+    ``simple`` for each of ``sensors`` with ``seeds`` seeds and ``epochs`` epochs into
+    ``OUT/dqn_simple_<sensor>/`` (worker processes, one torch thread each; finished runs
+    are reused, interrupted ones resumed), writes ``OUT/dqn_comparison.png`` against the
+    tabular runs' metrics ``tabular`` (keyed ``(scene, sensor)``) and returns the summary
+    entry: per experiment the :func:`training.reproduce.summarize` numbers, wall time and
+    frames.
+    """
+    import json
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from tqdm.auto import tqdm
+
+    from training.experiments import read_metrics
+    from training.reproduce import summarize
+
+    out = Path(out)
+    configs = {
+        ("simple", s): DQNTrainConfig(scene="simple", sensor=s, epochs=epochs, seeds=seeds)
+        for s in sensors
+    }
+    for (scene, sensor), config in configs.items():
+        cfg = out / f"dqn_{scene}_{sensor}" / "config.toml"
+        if cfg.exists() and dqn_config_from_toml_text(cfg.read_text()) != config:
+            raise RunError(
+                f"out: {cfg.parent} holds a run with another configuration; choose another --out"
+            )
+    jobs = jobs or min(os.cpu_count() or 1, len(configs))
+    infos: dict[tuple[str, str], dict[str, Any]] = {}
+    bar = tqdm(total=len(configs), unit="run", desc="reproduce dqn", disable=not progress)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        futures = {
+            pool.submit(_run_dqn_one, config, str(out / f"dqn_{key[0]}_{key[1]}")): key
+            for key, config in configs.items()
+        }
+        for fut, key in futures.items():
+            infos[key] = fut.result()
+            bar.update(1)
+    bar.close()
+    results = {key: read_metrics(out / f"dqn_{key[0]}_{key[1]}" / "metrics.csv") for key in configs}
+    fig = dqn_comparison_figure(tabular, results)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    _atomic_write_bytes(out / "dqn_comparison.png", buf.getvalue())
+    summary: dict[str, Any] = {"input": "state", "figure": "dqn_comparison.png", "experiments": {}}
+    for (scene, sensor), rows in results.items():
+        item = summarize(rows, epochs)
+        item.update(infos[(scene, sensor)])
+        summary["experiments"][f"{scene}/{sensor}"] = item
+    json.dumps(summary)  # fail here, not after the tabular summary, if not serialisable
+    return summary

@@ -778,7 +778,7 @@ NB03 = [
         1. puts `StereoPerception` in front of a small MLP inside one `nn.Module` and trains
            the MLP to predict the wall distances from the tuning curves `(B, 3, 99)`;
         2. runs both perception pipelines on a batch of random poses and times them;
-        3. plots the benchmark (`training.bench`), where it is available.
+        3. runs and plots the benchmark (`training.bench`), where it is available.
         """
     ),
     code(
@@ -1031,48 +1031,54 @@ NB03 = [
         """
         ## 3. The benchmark
 
-        `torchnav bench` (`training.bench.run_bench`) measures rendering, both pipelines and
-        the environment, and the same work done one frame at a time (`baseline`). Its default
-        run takes about a minute, so quick mode skips it unless `run_bench` offers a
-        small-size option. The cell is skipped, with a message, where `training.bench` is not
-        available.
+        `torchnav bench` (`training.bench.run_bench`) measures rendering and both pipelines
+        (frames/s per batch size, in the complex room at 50 x 50), the environment (robot
+        steps/s), and the same work done one frame at a time with numpy, the way the paper's
+        pseudo-code reads (`baseline`). Its default run takes about a minute; quick mode
+        passes its small-size options (two batch sizes, a few frames, no repeats). The cell is
+        skipped, with a message, where `training.bench` is not available.
         """
     ),
     code(
         """
         # ---- benchmark plot: skipped if training.bench is not importable --------------------
         import inspect
-        import json
 
 
         def plot_bench(result):
-            \"\"\"Frames/s per batch size for render/stereo/flow (solid) and their baseline (dashed).\"\"\"
-            fig, ax = plt.subplots(figsize=(6, 4))
-            baseline = result.get("baseline", {}) if isinstance(result.get("baseline"), dict) else {}
-            drawn = False
+            \"\"\"Frames/s per batch (solid) beside the one-frame-at-a-time baseline (dashed), and
+            the environment's robot steps/s.\"\"\"
+            fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+            ax = axes[0]
             for i, key in enumerate(("render", "stereo", "flow")):
-                for src, ls, suffix in ((result, "-", ""), (baseline, "--", " (baseline)")):
-                    series = src.get(key)
-                    if not isinstance(series, dict):
-                        continue
-                    pts = sorted((int(b), float(r)) for b, r in series.items()
-                                 if str(b).isdigit() and isinstance(r, int | float))
-                    if pts:
-                        sizes, fps = zip(*pts, strict=True)
-                        ax.loglog(sizes, fps, ls, marker="o", color=f"C{i}", label=key + suffix)
-                        drawn = True
+                sizes = sorted(int(b) for b in result[key])
+                ax.loglog(sizes, [result[key][str(b)] for b in sizes], "o-", color=f"C{i}",
+                          label=f"{key}, batched torch")
+                if key in result.get("baseline", {}):
+                    ax.axhline(result["baseline"][key], color=f"C{i}", ls="--", lw=1,
+                               label=f"{key}, one frame at a time (numpy)")
+            batch_sizes = sorted(int(b) for b in result["render"])
+            ax.set_xticks(batch_sizes, [str(b) for b in batch_sizes])
+            ax.minorticks_off()
             ax.set_xlabel("batch size (frames)")
             ax.set_ylabel("frames / s")
-            ax.set_title("torchnav bench")
+            ax.set_title(f"render and perception, torch threads: {result.get('threads', '?')}")
             ax.grid(alpha=0.3, which="both")
-            if drawn:
-                ax.legend(fontsize=8)
-                plt.show()
-            else:
-                plt.close(fig)
-                print("no render/stereo/flow series to plot")
-            if isinstance(result.get("env"), dict):
-                print("environment steps/s:", json.dumps(result["env"]))
+            ax.legend(fontsize=7)
+            ax = axes[1]
+            env = result.get("env", {})
+            robots = sorted({int(n) for per in env.values() for n in per})
+            width = 0.8 / max(1, len(robots))
+            for j, n in enumerate(robots):
+                ax.bar([i + j * width for i in range(len(env))],
+                       [env[s].get(str(n), 0.0) for s in env], width, label=f"{n} robot(s)")
+            ax.set_xticks([i + width * (len(robots) - 1) / 2 for i in range(len(env))], list(env))
+            ax.set_yscale("log")
+            ax.set_ylabel("robot steps / s")
+            ax.set_title("environment (sensor)")
+            ax.legend(fontsize=8)
+            fig.tight_layout()
+            plt.show()
 
 
         try:
@@ -1081,14 +1087,21 @@ NB03 = [
             print(f"benchmark SKIPPED: training.bench is not importable ({err})")
         else:
             get_ipython().run_line_magic("matplotlib", "inline")   # in case it selected Agg
-            params = inspect.signature(run_bench).parameters
-            small = {k: v for k, v in {"quick": True, "small": True}.items() if k in params}
-            if QUICK and not small:
-                print("benchmark SKIPPED in quick mode: run_bench has no small-size option "
+            small = dict(batches=(1, 8), env_sizes=(1, 4), env_steps=4, baseline_frames=1,
+                         trimesh_frames=1, min_time=0.0)
+            missing = set(small) - set(inspect.signature(run_bench).parameters)
+            if QUICK and missing:
+                print(f"benchmark SKIPPED in quick mode: run_bench lacks {sorted(missing)} "
                       "(its default run takes about a minute); unset TORCHNAV_QUICK to run it")
             else:
                 bench = run_bench(full=False, progress=False, **(small if QUICK else {}))
-                print(json.dumps(bench, indent=1)[:2000])
+                print(f"torchnav bench: {bench['settings']['wall_time_s']:.1f} s, "
+                      f"{bench['threads']} threads, {bench['machine']['cpu_count']} CPUs")
+                for key in ("render", "stereo", "flow"):
+                    rates = {int(n): round(r) for n, r in bench[key].items()}
+                    print(f"  {key:<7} frames/s by batch {rates}, "
+                          f"{bench['ratio'][key]:.1f}x the one-frame-at-a-time baseline")
+                print(f"  flow at {bench['exp_bound']['flow_over_bound']:.2f}x its exp bound")
                 plot_bench(bench)
         """
     ),

@@ -132,7 +132,7 @@ def test_layers_notebook(run_notebook):
     assert "all in the MLP; list(model.parameters()) has 4 tensors" in text
     assert "gradient w.r.t. the disparity map: finite True" in text
     assert re.search(r"batch of \d+ frames", text)
-    assert "benchmark SKIPPED" in text or '"render"' in text  # skipped, or its JSON printed
+    assert "benchmark SKIPPED" in text or "torchnav bench:" in text
 
 
 def _builder():

@@ -56,6 +56,7 @@ from layers.stereo import (
 )
 from layers.tuning import (
     drop_floor,
+    exp_floor,
     gauss_of_difference,
     gaussian_readout,
     linear_bank,
@@ -249,10 +250,13 @@ def yaw_rate_curve(
     om = check_shape("bank", bank, ("K",)).to(dtype=fl.dtype, device=fl.device)
     b = fl.shape[0]
     a = (fl[:, 1] * xg - fl[:, 0] * yg).reshape(b, -1)  # (B, P)
-    shift = (fv * yg).reshape(-1, 1) * om  # (P, K): f y omega_k
     w = ok.reshape(b, -1).to(fl.dtype)
     w = w / w.sum(-1, keepdim=True).clamp(min=1)
     scale = 1.0 / (2 * s * s)
+    # float64 without autograd: the expanded exponent (float32 would lose too many digits)
+    if fl.dtype == torch.float64 and not (fl.requires_grad or s.requires_grad or om.requires_grad):
+        return drop_floor(_yaw_curve_expanded(a, (fv * yg).reshape(-1), om, w, scale))
+    shift = (fv * yg).reshape(-1, 1) * om  # (P, K): f y omega_k
     rows = max(1, _CHUNK // max(1, shift.numel()))
     parts = []
     for b0 in range(0, b, rows):  # chunks of frames bound the (frames, P, K) temporary
@@ -260,6 +264,33 @@ def yaw_rate_curve(
         # Product and sum, not bmm: the result of a frame must not depend on its batch.
         parts.append((r * w[b0 : b0 + rows].unsqueeze(-1)).sum(-2))
     return drop_floor(torch.cat(parts, dim=0))
+
+
+def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: Tensor) -> Tensor:
+    """``sum_p w_p exp(-scale (a_p - c_p omega_k)^2)`` with the exponent expanded.
+
+    ``-scale (a - c omega)^2 = alpha + beta omega + gamma omega^2`` (``alpha = -scale a^2``,
+    ``beta = 2 scale a c``, ``gamma = -scale c^2``): one ``(P, 3) @ (3, K)`` product per
+    frame forms all exponents, then the clamp at :func:`layers.tuning.exp_floor`, ``exp``
+    and the weighted sum (a matrix-vector product) — four passes over the ``(P, K)``
+    responses instead of seven. The expanded terms stay small (``|alpha| = scale a^2``), so
+    the exponents agree with the direct ``(a - c omega)^2`` to about ``1e-14`` absolute and
+    the curve to ~1e-13 relative (``tests/layers/test_flow_fast.py``). Each frame is its own
+    product of the same shape, so a frame's curve does not depend on its batch.
+
+    Shape:
+        - a, w: ``(B, P)``; c: ``(P,)``; om: ``(K,)``; output: ``(B, K)``
+    """
+    floor = exp_floor(a.dtype)
+    basis = torch.stack([torch.ones_like(om), om, om * om])  # (3, K)
+    gamma = -scale * c * c
+    out = a.new_empty(a.shape[0], om.shape[0])
+    for i in range(a.shape[0]):
+        ai = a[i]
+        coeff = torch.stack([-scale * ai * ai, (2 * scale) * ai * c, gamma], dim=1)  # (P, 3)
+        r = torch.mm(coeff, basis).clamp_(min=floor).exp_()  # (P, K)
+        out[i] = torch.mv(r.T, w[i])
+    return out
 
 
 def yaw_rate(

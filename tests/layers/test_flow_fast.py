@@ -1,0 +1,69 @@
+"""The fast evaluations of the flow stages equal the full (direct) evaluation.
+
+:func:`layers.flow.yaw_rate_curve` forms the exponents of eq. 9 as one matrix product per
+frame (the square expanded); here it is checked against the direct
+``mean_p exp(-(a_p - f y_p omega_k)^2 / (2 s^2))`` on analytic and noisy flows, with and
+without invalid pixels, to 1e-9 relative on every curve entry (and identical zeros).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from layers.flow import rotational_flow, yaw_rate, yaw_rate_curve
+from layers.tuning import drop_floor, exp_floor, linear_bank
+
+F64 = torch.float64
+
+
+def _grid(n: int = 24):
+    c = (torch.arange(n, dtype=F64) + 0.5) / n - 0.5
+    y, x = torch.meshgrid(c, c, indexing="ij")
+    return x, y
+
+
+def _direct(flow, x, y, f, bank, s, valid):
+    ok = torch.isfinite(flow).all(1) & valid
+    fl = torch.where(ok.unsqueeze(1), flow, 0.0)
+    a = (fl[:, 1] * x - fl[:, 0] * y).reshape(flow.shape[0], -1, 1)
+    r = -((a - (f * y).reshape(1, -1, 1) * bank) ** 2) / (2 * s * s)
+    g = torch.exp(r.clamp(min=exp_floor(F64)))
+    w = ok.reshape(flow.shape[0], -1, 1).to(F64)
+    return drop_floor((g * w).sum(1) / w.sum(1).clamp(min=1))
+
+
+def test_yaw_curve_equals_direct_evaluation() -> None:
+    gen = torch.Generator().manual_seed(0)
+    x, y = _grid()
+    f = 0.182
+    bank = torch.deg2rad(linear_bank(-100.0, 100.0, 101))
+    b = 12
+    omega = torch.deg2rad(torch.rand(b, generator=gen, dtype=F64) * 160 - 80)
+    depth = 5 + 100 * torch.rand(b, 24, 24, generator=gen, dtype=F64)
+    v = torch.rand(b, 1, 1, generator=gen, dtype=F64) * 3
+    flow = (v / depth).unsqueeze(1) * torch.stack([x, y]) + rotational_flow(x, y, f, omega)
+    flow[6:] += 0.02 * torch.randn(6, 2, 24, 24, generator=gen, dtype=F64)  # not eq. 3 flow
+    flow[9] *= 40.0  # large flows: far-off residuals
+    valid = torch.rand(b, 24, 24, generator=gen) > 0.2
+    valid[3] = False  # no valid pixel: a zero curve
+    for s in (0.01, 0.003, 0.1):
+        fast = yaw_rate_curve(flow, x, y, f, bank, s_omega=s, valid=valid)
+        ref = _direct(flow, x, y, f, bank, s, valid)
+        assert torch.equal(fast == 0, ref == 0)
+        nz = ref > 0
+        assert torch.allclose(fast[nz], ref[nz], rtol=1e-9, atol=0)
+    est = yaw_rate(flow, x, y, f, valid=valid)
+    good = est.confidence > 0
+    assert torch.allclose(est.omega[good][:6], omega[good][:6], atol=math.radians(1.0))
+
+
+def test_yaw_curve_frames_do_not_depend_on_the_batch() -> None:
+    gen = torch.Generator().manual_seed(1)
+    x, y = _grid(16)
+    bank = torch.deg2rad(linear_bank(-100.0, 100.0, 101))
+    flow = 0.05 * torch.randn(5, 2, 16, 16, generator=gen, dtype=F64)
+    batch = yaw_rate_curve(flow, x, y, 0.18, bank)
+    for k in range(5):
+        assert torch.equal(yaw_rate_curve(flow[k : k + 1], x, y, 0.18, bank)[0], batch[k])

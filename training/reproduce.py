@@ -49,7 +49,7 @@ EXPERIMENTS: tuple[tuple[str, str], ...] = tuple(
     (scene, sensor) for scene in ("simple", "complex") for sensor in ("gt", "stereo", "flow")
 )
 #: Default budget (``torchnav reproduce`` without options).
-DEFAULT_EPOCHS = 200
+DEFAULT_EPOCHS = 100
 DEFAULT_SEEDS = 2
 #: The paper's protocol (``--full``).
 FULL_EPOCHS = 500

@@ -342,9 +342,27 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from training.bench import run_bench
 
-    result = run_bench(full=args.full, progress=not args.json)
+    if args.out is not None and not args.full:
+        raise CliError("bench: --out names the scaling plot of --full; add --full")
+    if args.out is not None:
+        out = Path(args.out)
+        if not out.parent.is_dir():
+            raise CliError(f"bench: --out {out}: folder {out.parent} does not exist")
+        result = run_bench(full=args.full, progress=not args.json, out=out)
+    else:
+        result = run_bench(full=args.full, progress=not args.json)
     if args.json:
         print(json.dumps(result))
+        return 0
+    print(f"threads {result['threads']}, {result['machine']['processor']}")
+    for key in ("render", "stereo", "flow"):
+        rates = ", ".join(f"{b}: {v:.0f}" for b, v in result[key].items())
+        print(f"{key:7s} frames/s  {rates}  (baseline {result['baseline'][key]:.0f})")
+    for sensor, rates in result["env"].items():
+        print(
+            f"env {sensor:6s} robot steps/s  "
+            + ", ".join(f"N={n}: {v:.0f}" for n, v in rates.items())
+        )
     return 0
 
 
@@ -433,7 +451,10 @@ def _parser() -> _Parser:
 
     b = sub.add_parser("bench", help="frames/s of rendering and perception, env steps/s")
     b.add_argument("--json", action="store_true")
-    b.add_argument("--full", action="store_true")
+    b.add_argument("--full", action="store_true", help="also 100x100, 200x200, batches 1024, 4096")
+    b.add_argument(
+        "--out", metavar="PNG", help="scaling plot of --full (default bench_scaling.png)"
+    )
     b.set_defaults(func=_cmd_bench)
     return p
 

@@ -52,7 +52,7 @@ from torchnav.scene import get_scene
 from torchnav.sensors import SENSOR_NAMES, flow_module, stereo_module
 from torchnav.signals import curvilinear_flow, disparity
 
-__all__ = ["run_bench"]
+__all__ = ["run_bench", "tune_allocator"]
 
 DIRECTIONS = (60.0, 0.0, -60.0)
 #: Pixels per call above which a batch is processed in chunks of frames.
@@ -314,6 +314,30 @@ def _trimesh_rates(
     return out
 
 
+def tune_allocator() -> str:
+    """Let glibc's ``malloc`` reuse large freed blocks instead of unmapping them.
+
+    By default glibc serves blocks above a (dynamic) threshold with ``mmap`` and returns
+    freed memory at the top of the heap to the system, so every batch-sized temporary of a
+    torch or numpy operation is page-faulted in anew — at batch 256 that costs more than the
+    arithmetic. Raising ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` keeps it in the heap
+    (the benchmark's process only; nothing else changes). Returns what was done.
+    """
+    if not sys.platform.startswith("linux"):
+        return "default"
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        ok = libc.mallopt(m_mmap_threshold, 1 << 30) and libc.mallopt(
+            m_trim_threshold, (1 << 31) - 1
+        )
+    except (OSError, AttributeError):
+        return "default"
+    return "glibc mmap/trim thresholds raised" if ok else "default"
+
+
 def _machine() -> dict[str, Any]:
     return {
         "processor": platform.processor() or platform.machine(),
@@ -406,6 +430,7 @@ def run_bench(
         ``full``, ``resolutions``, ``peak_rss_mb`` and ``plot``.
     """
     t_start = time.perf_counter()
+    allocator = tune_allocator()
     threads = torch.get_num_threads()
     camera = Camera(width=resolution, height=resolution)
     _log(progress, f"torchnav bench: {threads} torch threads, scene {scene!r}")
@@ -459,6 +484,7 @@ def run_bench(
         "batches": list(batches),
         "env_sizes": list(env_sizes),
         "dtype": "float64",
+        "allocator": allocator,
         "env_rate": "robot steps per second (a batched step of N robots counts N)",
         "wall_time_s": time.perf_counter() - t_start,
     }

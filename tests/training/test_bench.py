@@ -143,3 +143,12 @@ def test_cli_bench_json(monkeypatch, capsys) -> None:
     out = json.loads(capsys.readouterr().out)
     assert seen["args"] == (False, False)
     assert {"render", "stereo", "flow", "env", "baseline", "exp_bound", "threads"} <= set(out)
+
+
+def test_cli_bench_out_needs_full(capsys, tmp_path) -> None:
+    from torchnav.cli import main
+
+    assert main(["bench", "--out", str(tmp_path / "p.png")]) == 2
+    assert "--full" in capsys.readouterr().err
+    assert main(["bench", "--full", "--out", str(tmp_path / "no" / "p.png")]) == 2
+    assert "does not exist" in capsys.readouterr().err

@@ -323,6 +323,11 @@ class FastStereo(_Tuning):
 
     def __call__(self, poses: Tensor) -> Tensor:
         """``(N, 3)`` trusted float64 poses -> ``(N, L)`` distances."""
+        with torch.inference_mode():  # no autograd bookkeeping; the result is a plain copy
+            out = self._distances(poses)
+        return out.clone()
+
+    def _distances(self, poses: Tensor) -> Tensor:
         depth, valid = self.caster.render(poses, self.columns)
         # torchnav.signals.disparity: f b / Z where valid (rendered depth is positive there)
         disp = self.fb * torch.where(valid, 1.0 / torch.where(valid, depth, 1.0), 0.0)
@@ -580,6 +585,11 @@ class FlowFast(_Tuning):
     # ------------------------------------------------------------------ API
     def __call__(self, poses: Tensor, vz: Tensor, om: Tensor) -> Tensor:
         """Trusted ``(N, 3)`` poses and ``(N,)`` speeds -> ``(N, L)`` flow distances."""
+        with torch.inference_mode():  # no autograd bookkeeping; the result is a plain copy
+            out = self._flow_distances(poses, vz, om)
+        return out.clone()
+
+    def _flow_distances(self, poses: Tensor, vz: Tensor, om: Tensor) -> Tensor:
         depth, valid = self.caster.render(poses)
         x, y, f = self.x, self.y, self.f
         # torchnav.signals.curvilinear_flow (rendered depth is positive where valid)

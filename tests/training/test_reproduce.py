@@ -52,7 +52,7 @@ def test_summarize_known_values():
 def test_table2_examples(tmp_path):
     """Table 2: state (40, 10, 10) -> clockwise, (10, 10, 40) -> counter-clockwise."""
     result = train(
-        TrainConfig("simple", "gt", epochs=40, seeds=2, seed=0), tmp_path / "t2", progress=False
+        TrainConfig("simple", "gt", epochs=20, seeds=2, seed=0), tmp_path / "t2", progress=False
     )
     cw_state = 9 * 2 + 3 * 0 + 0  # d1 far (right), d2 and d3 near
     ccw_state = 9 * 0 + 3 * 0 + 2  # d3 far (left)

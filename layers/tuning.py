@@ -623,6 +623,9 @@ def gaussian_readout(
         tuned = torch.cat([(g[0] - far).expand(half), g, (g[-1] + far).expand(half)])
         coords = torch.cat([g[0].expand(half), g, g[-1].expand(half)])
         centre = torch.round((u - g[0]) / step).clamp(0, n - 1).to(torch.long)
+        if k == 1 and not u.requires_grad:
+            mean = _readout_window_planes(u, centre, tuned, coords, scale, half)
+            return _log_readout_ends(mean, values, b) if log_space else mean
         # Padded positions centre + j hold bank entries centre - half + j, j = 0 .. 2 half.
         win = centre.unsqueeze(-1) + torch.arange(2 * half + 1, device=values.device)
         logr = -((u.unsqueeze(-1) - tuned[win]) ** 2) * scale
@@ -635,10 +638,52 @@ def gaussian_readout(
         mean = (w * coords[torch.gather(win, -1, nb)]).sum(-1) / w.sum(-1)
     if not log_space:
         return mean
-    # The limits v -> 0 and v -> inf read exactly the bank's ends (whatever the dtype).
+    return _log_readout_ends(mean, values, b)
+
+
+def _log_readout_ends(mean: Tensor, values: Tensor, b: Tensor) -> Tensor:
+    """``exp(mean)``; the limits v -> 0 and v -> inf read exactly the bank's ends."""
     out = torch.exp(mean)
     out = torch.where(values <= 0, b[0], out)
     return torch.where(torch.isposinf(values), b[-1], out)
+
+
+def _readout_window_planes(
+    u: Tensor, centre: Tensor, tuned: Tensor, coords: Tensor, scale: Tensor, half: int
+) -> Tensor:
+    """The windowed read-out of :func:`gaussian_readout` for ``neighbors = 1``, by planes.
+
+    The same arithmetic as the general window (log responses against the padded bank, the
+    winner among the middle three entries, weights relative to the winner's), with each
+    window entry a separate ``(*)`` tensor instead of a trailing dimension of 5, whose
+    gathers, arg-max and sums are slow. Where the winner is the middle entry (nearly every
+    value) its neighbours are the window's entries 1 and 3; the few others take the general
+    window. ``half`` is 2 (padded position ``centre + 2`` holds bank entry ``centre``).
+    """
+    c = centre.reshape(-1)
+    uf = u.reshape(-1)
+    floor = exp_floor(u.dtype)
+
+    def logr(pos: Tensor) -> Tensor:
+        return -((uf - tuned.index_select(0, pos)) ** 2) * scale
+
+    lm, l0, lp = logr(c + (half - 1)), logr(c + half), logr(c + (half + 1))
+    wl = torch.exp((lm - l0).clamp_(min=floor))
+    wr = torch.exp((lp - l0).clamp_(min=floor))
+    num = wl * coords.index_select(0, c + (half - 1)) + coords.index_select(0, c + half)
+    mean = (num + wr * coords.index_select(0, c + (half + 1))) / ((wl + 1.0) + wr)
+    middle = (l0 > lm) & (l0 >= lp)  # first maximum of the middle three is the middle one
+    if not bool(middle.all()):
+        other = (~middle).nonzero().squeeze(1)
+        win = c.index_select(0, other).unsqueeze(-1) + torch.arange(2 * half + 1, device=u.device)
+        lr = -((uf.index_select(0, other).unsqueeze(-1) - tuned[win]) ** 2) * scale
+        idx = torch.argmax(lr[..., 1:4], dim=-1) + 1
+        best = torch.gather(lr, -1, idx.unsqueeze(-1))
+        nb = idx.unsqueeze(-1) + torch.arange(-1, 2, device=u.device)
+        w = torch.exp((torch.gather(lr, -1, nb) - best).clamp(min=floor))
+        mo = (w * coords[torch.gather(win, -1, nb)]).sum(-1) / w.sum(-1)
+        mean = mean.index_copy(0, other, mo)
+    return mean.view_as(u)
 
 
 # --------------------------------------------------------------------------------------------

@@ -67,3 +67,31 @@ def test_yaw_curve_frames_do_not_depend_on_the_batch() -> None:
     batch = yaw_rate_curve(flow, x, y, 0.18, bank)
     for k in range(5):
         assert torch.equal(yaw_rate_curve(flow[k : k + 1], x, y, 0.18, bank)[0], batch[k])
+
+
+def test_windowed_readout_planes_equal_the_full_evaluation() -> None:
+    """gaussian_readout's neighbors=1 window (by planes) against the whole bank."""
+    from layers.tuning import gaussian_readout, log_bank
+
+    gen = torch.Generator().manual_seed(2)
+    bank = log_bank(1e-5, 1e2, 245)
+    g = torch.log(bank)
+    mids = torch.exp(0.5 * (g[1:] + g[:-1]))  # halfway between entries: near-ties
+    values = torch.cat(
+        [
+            torch.exp(torch.rand(4000, generator=gen, dtype=F64) * 30 - 18),
+            bank,
+            mids,
+            torch.tensor([0.0, 1e-300, 1e300, float("inf")], dtype=F64),
+        ]
+    ).reshape(-1, 1)
+    for sigma in (1.0, 0.05, 7.0):
+        fast = gaussian_readout(values, bank, sigma, 1, log_space=True)
+        full = gaussian_readout(values, bank, sigma, 1, log_space=True, fast=False)
+        assert torch.allclose(fast, full, rtol=1e-12, atol=0)
+    lin = linear_bank(-3.0, 3.0, 61)
+    x = torch.rand(3000, generator=gen, dtype=F64) * 10 - 5
+    fast = gaussian_readout(x, lin, 0.2, 1)
+    assert torch.allclose(
+        fast, gaussian_readout(x, lin, 0.2, 1, fast=False), rtol=1e-12, atol=1e-15
+    )

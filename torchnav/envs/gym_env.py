@@ -1,6 +1,6 @@
 """Gymnasium adapter: one robot, registered as ``torchnav/Navigation-v0`` (extra ``gym``).
 
-Observation: a dict with ``"distances"`` (``Box(0, inf, (3,), float32)``, cm, order
+Observation: a dict with ``"distances"`` (``Box(0, max_range, (3,), float32)``, cm, order
 ``beta = (+60, 0, -60)``) and ``"state"`` (``Discrete(27)``). Action: ``Discrete(3)`` —
 forward, clockwise, counter-clockwise. ``terminated`` on collision, ``truncated`` at the
 step limit of :class:`~torchnav.config.EnvConfig` (10 000 steps), so no ``TimeLimit``
@@ -43,7 +43,9 @@ class GymNavigationEnv(gym.Env):
         self.nav = NavigationEnv(scene, sensor, num_envs=1, seed=0, auto_reset=False, **kwargs)
         self.observation_space = spaces.Dict(
             {
-                "distances": spaces.Box(0.0, np.inf, shape=(3,), dtype=np.float32),
+                "distances": spaces.Box(
+                    0.0, self.nav.camera.max_range, shape=(3,), dtype=np.float32
+                ),
                 "state": spaces.Discrete(NUM_STATES),
             }
         )

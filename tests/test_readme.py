@@ -18,7 +18,9 @@ def _section(title: str) -> str:
 def test_quick_start_has_exactly_two_commands():
     block = re.search(r"```bash\n(.*?)```", _section("Quick start"), re.S)
     assert block
-    commands = [line for line in block.group(1).splitlines() if line.strip() and not line.startswith("#")]
+    commands = [
+        line for line in block.group(1).splitlines() if line.strip() and not line.startswith("#")
+    ]
     assert commands == ["make reproduce", "make test"]
     ci = (README.parent / ".ci" / "run").read_text()
     assert "make test" in ci

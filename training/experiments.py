@@ -471,5 +471,3 @@ def _load_checkpoint(path: Path) -> dict[str, Any]:
             f"checkpoint: {path} is incomplete (no {missing[0]!r}); it cannot be resumed"
         )
     return state
-
-

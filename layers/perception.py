@@ -141,6 +141,24 @@ class FlowResult(NamedTuple):
         return torch.rad2deg(self.yaw_rate)
 
 
+#: Frames per chunk of the pipeline modules' forward. A frame's results do not depend on
+#: the batch it is in, so a large batch is run in chunks of this many frames, which keeps
+#: the temporaries (``(frames, 3, H, 99)`` tunings, ``(frames, H, W)`` maps) cache-sized;
+#: the outputs are the same, bit for bit.
+CHUNK_FRAMES = 32
+
+
+def _in_chunks(fn, n: int, *tensors: Tensor | None):
+    """``fn(*tensors)`` over chunks of :data:`CHUNK_FRAMES` frames, results concatenated."""
+    if n <= CHUNK_FRAMES:
+        return fn(*tensors)
+    parts = [
+        fn(*(t if t is None else t[i : i + CHUNK_FRAMES] for t in tensors))
+        for i in range(0, n, CHUNK_FRAMES)
+    ]
+    return type(parts[0])(*(torch.cat(field) for field in zip(*parts, strict=True)))
+
+
 def _check_image(
     name: str, value: object, valid: object, grid_shape: Sequence[int] | None
 ) -> Tensor:
@@ -431,7 +449,10 @@ class StereoPerception(nn.Module):
         )
 
     def forward(self, disparity: Tensor, valid: Tensor | None = None) -> StereoResult:
-        _check_image("disparity", disparity, valid, self.distance.x.shape)
+        d = _check_image("disparity", disparity, valid, self.distance.x.shape)
+        return _in_chunks(self._forward, d.shape[0], d, valid)
+
+    def _forward(self, disparity: Tensor, valid: Tensor | None) -> StereoResult:
         seg = self.segmentation(disparity, valid)
         est = self.distance(disparity, seg.wall, valid)
         return StereoResult(
@@ -572,6 +593,9 @@ class FlowPerception(nn.Module):
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:
         fl = _check_image("flow", flow, valid, self.yaw.x.shape)
+        return _in_chunks(self._forward, fl.shape[0], fl, valid)
+
+    def _forward(self, fl: Tensor, valid: Tensor | None) -> FlowResult:
         yaw = self.yaw(fl, valid)
         flow_t = translational_flow(fl, self.yaw.x, self.yaw.y, self.f, yaw.omega)
         depth = self.depth(flow_t, valid)

@@ -95,3 +95,30 @@ def test_windowed_readout_planes_equal_the_full_evaluation() -> None:
     assert torch.allclose(
         fast, gaussian_readout(x, lin, 0.2, 1, fast=False), rtol=1e-12, atol=1e-15
     )
+
+
+def test_pipelines_in_chunks_equal_one_batch(monkeypatch) -> None:
+    """Large batches run in chunks of frames: every output is the same, bit for bit."""
+    import layers.perception as P
+
+    gen = torch.Generator().manual_seed(3)
+    x, y = _grid(20)
+    f = 0.182
+    n = 2 * P.CHUNK_FRAMES + 5
+    depth = torch.where(
+        y > 0.05,
+        f * 10 / y.clamp(min=1e-3),
+        20 + 30 * torch.rand(n, 20, 20, generator=gen, dtype=F64),
+    )
+    valid = torch.rand(n, 20, 20, generator=gen) > 0.05
+    omega = torch.deg2rad(torch.rand(n, generator=gen, dtype=F64) * 60 - 30)
+    flow = (2.0 / depth).unsqueeze(1) * torch.stack([x, y]) + rotational_flow(x, y, f, omega)
+    stereo = P.StereoPerception(x, y, f)
+    flows = P.FlowPerception(x, y, f)
+    chunked = (stereo(f * 10 / depth, valid), flows(flow, valid))
+    monkeypatch.setattr(P, "CHUNK_FRAMES", 10 * n)
+    whole = (stereo(f * 10 / depth, valid), flows(flow, valid))
+    for a, b in zip(chunked, whole, strict=True):
+        assert type(a) is type(b)
+        for name, u, v in zip(a._fields, a, b, strict=True):
+            assert torch.equal(u, v), name

@@ -138,7 +138,9 @@ def _scene_arg(spec: str):
     try:
         return load_scene(spec)
     except SceneError as err:
-        raise CliError(f"--scene: {err}") from None
+        message = str(err)
+        message = message[len("scene: ") :] if message.startswith("scene: ") else message
+        raise CliError(f"--scene: {message}") from None
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:

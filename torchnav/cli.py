@@ -17,12 +17,13 @@ import csv
 import io
 import json
 import math
-import os
 import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
+
+from torchnav.io import atomic_write_bytes
 
 __all__ = ["CliError", "main"]
 
@@ -82,12 +83,6 @@ def _out_file(path: str, option: str) -> Path:
     if p.is_dir():
         raise CliError(f"{option}: {p} is a folder, expected a file name")
     return p
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 # ------------------------------------------------------------------------ estimate
@@ -231,8 +226,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
         fig = signals_figure(arrays, title=f"{args.scene} pose {args.pose} motion {motion}")
         pbuf = io.BytesIO()
         fig.savefig(pbuf, format="png", dpi=110)
-        _atomic_write(png, pbuf.getvalue())
-    _atomic_write(out, buf.getvalue())
+        atomic_write_bytes(png, pbuf.getvalue())
+    atomic_write_bytes(out, buf.getvalue())
     return 0
 
 

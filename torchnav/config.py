@@ -19,6 +19,8 @@ from typing import Any, TypeVar
 
 import tomli_w
 
+from torchnav.io import atomic_write_text
+
 __all__ = [
     "ConfigError",
     "EnvConfig",
@@ -217,10 +219,7 @@ def from_dict(cls: type[T], data: dict[str, Any]) -> T:
 
 def save_toml(config: Any, path: str | Path) -> None:
     """Write a dataclass configuration to a TOML file (written whole, then renamed)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(tomli_w.dumps(to_dict(config)))
-    tmp.replace(path)
+    atomic_write_text(path, tomli_w.dumps(to_dict(config)))
 
 
 def load_toml(cls: type[T], path: str | Path) -> T:

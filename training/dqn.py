@@ -90,6 +90,7 @@ from torch import Tensor, nn
 from torchnav.camera import Camera
 from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES, NUM_ACTIONS, NUM_STATES
+from torchnav.io import atomic_write_bytes, atomic_write_text
 from torchnav.rng import derive_seed
 from torchnav.sensors import SENSOR_NAMES
 from training.experiments import (
@@ -98,8 +99,6 @@ from training.experiments import (
     POLICY_COLUMNS,
     RunError,
     TrainResult,
-    _atomic_write_bytes,
-    _atomic_write_text,
     _csv_text,
     _sorted_rows,
     policy_rows,
@@ -684,7 +683,7 @@ def train_dqn(
             )
         state = {"done": [], "current": None}
     out.mkdir(exist_ok=True)
-    _atomic_write_text(cfg_path, dqn_config_toml_text(config))
+    atomic_write_text(cfg_path, dqn_config_toml_text(config))
 
     rng_before = torch.get_rng_state()
     try:
@@ -696,8 +695,8 @@ def train_dqn(
     rows = _sorted_rows([r for d in done for r in d["rows"]])
     q = torch.stack([d["q"] for d in done])
     policy = q.argmax(dim=2)
-    _atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, rows))
-    _atomic_write_text(out / "policy.csv", _csv_text(POLICY_COLUMNS, policy_rows(seeds, policy)))
+    atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, rows))
+    atomic_write_text(out / "policy.csv", _csv_text(POLICY_COLUMNS, policy_rows(seeds, policy)))
     buf = io.BytesIO()
     torch.save(
         {
@@ -711,7 +710,7 @@ def train_dqn(
         },
         buf,
     )
-    _atomic_write_bytes(out / "dqn.pt", buf.getvalue())
+    atomic_write_bytes(out / "dqn.pt", buf.getvalue())
     return TrainResult(
         metrics=rows,
         q=q,
@@ -879,9 +878,9 @@ def _record_epochs(
 def _write_checkpoint(out: Path, payload: dict[str, Any], seeds_so_far: list[dict]) -> None:
     buf = io.BytesIO()
     torch.save(payload, buf)
-    _atomic_write_bytes(out / CHECKPOINT, buf.getvalue())
+    atomic_write_bytes(out / CHECKPOINT, buf.getvalue())
     rows = _sorted_rows([r for d in seeds_so_far for r in d["rows"]])
-    _atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, rows))
+    atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, rows))
 
 
 def _load_dqn_checkpoint(path: Path) -> dict[str, Any]:
@@ -925,7 +924,7 @@ def _run_dqn_one(config: DQNTrainConfig, folder: str) -> dict[str, Any]:
         return dict(json.loads(info_path.read_text()))
     result = train_dqn(config, path, resume=(path / CHECKPOINT).exists(), progress=False)
     info = {"wall_time_s": result.wall_time, "env_steps": result.env_steps}
-    _atomic_write_text(info_path, json.dumps(info))
+    atomic_write_text(info_path, json.dumps(info))
     return info
 
 
@@ -1019,7 +1018,7 @@ def reproduce_dqn(
     fig = dqn_comparison_figure(tabular, results)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    _atomic_write_bytes(out / "dqn_comparison.png", buf.getvalue())
+    atomic_write_bytes(out / "dqn_comparison.png", buf.getvalue())
     summary: dict[str, Any] = {"input": "state", "figure": "dqn_comparison.png", "experiments": {}}
     for (scene, sensor), rows in results.items():
         item = summarize(rows, epochs)

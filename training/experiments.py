@@ -23,7 +23,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ from torch import Tensor
 from torchnav.camera import Camera
 from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES, NavigationEnv
+from torchnav.io import atomic_write_bytes, atomic_write_text
 from torchnav.sensors import SENSOR_NAMES
 from training.qlearning import QLearningConfig, TabularQLearner
 
@@ -127,19 +127,6 @@ class TrainResult:
 
 
 # ---------------------------------------------------------------------------- files
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    _atomic_write_bytes(path, text.encode())
-
-
 def _csv_text(columns: tuple[str, ...], rows: list[dict[str, Any]]) -> str:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
@@ -335,7 +322,7 @@ def train(
 
     # Touch the folder only now: a run whose setup fails leaves it as it was.
     out.mkdir(exist_ok=True)
-    _atomic_write_text(cfg_path, config_toml_text(config))
+    atomic_write_text(cfg_path, config_toml_text(config))
 
     logger = _Logger(out, seeds, {s: int(epochs_done[k]) for k, s in enumerate(seeds)})
     start = time.perf_counter()
@@ -366,8 +353,8 @@ def train(
         }
         buf = io.BytesIO()
         torch.save(payload, buf)
-        _atomic_write_bytes(ckpt_path, buf.getvalue())
-        _atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, _sorted_rows(rows)))
+        atomic_write_bytes(ckpt_path, buf.getvalue())
+        atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, _sorted_rows(rows)))
         for w in logger.writers.values():
             w.flush()
         if on_checkpoint is not None:
@@ -421,10 +408,10 @@ def train(
 
     rows = _sorted_rows(rows)
     policy = agent.greedy_policy()
-    _atomic_write_text(out / "policy.csv", _csv_text(POLICY_COLUMNS, policy_rows(seeds, policy)))
+    atomic_write_text(out / "policy.csv", _csv_text(POLICY_COLUMNS, policy_rows(seeds, policy)))
     buf = io.BytesIO()
     torch.save({"seeds": seeds, "q": agent.q.clone(), "actions": list(ACTION_NAMES)}, buf)
-    _atomic_write_bytes(out / "q_table.pt", buf.getvalue())
+    atomic_write_bytes(out / "q_table.pt", buf.getvalue())
     for s in seeds:
         mine = [r["path_length_cm"] for r in rows if r["seed"] == s]
         tail = mine[-100:]

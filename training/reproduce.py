@@ -24,13 +24,12 @@ from typing import Any
 
 import torch
 
+from torchnav.io import atomic_write_bytes, atomic_write_text
 from torchnav.scene import load_scene
 from training.experiments import (
     CHECKPOINT,
     RunError,
     TrainConfig,
-    _atomic_write_bytes,
-    _atomic_write_text,
     config_from_toml_text,
     read_metrics,
     train,
@@ -74,7 +73,7 @@ def _run_one(config: TrainConfig, folder: str, progress_queue: Any) -> dict[str,
 
     result = train(config, path, resume=resume, progress=False, on_epoch=on_epoch)
     info = {"wall_time_s": result.wall_time, "env_steps": result.env_steps}
-    _atomic_write_text(done, json.dumps(info))
+    atomic_write_text(done, json.dumps(info))
     return info
 
 
@@ -185,12 +184,12 @@ def reproduce(
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    _atomic_write_bytes(out / "fig4.png", buf.getvalue())
+    atomic_write_bytes(out / "fig4.png", buf.getvalue())
 
     if ("simple", "gt") in configs:
         q_state = torch.load(out / "simple_gt" / "q_table.pt", weights_only=False)
         policy = q_state["q"].argmax(dim=2)
-        _atomic_write_text(
+        atomic_write_text(
             out / "table2.md",
             table2_markdown(
                 policy,
@@ -213,5 +212,5 @@ def reproduce(
         from training.dqn import reproduce_dqn
 
         summary["dqn"] = reproduce_dqn(out, epochs, seeds, results, progress=progress, jobs=jobs)
-    _atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary

@@ -268,6 +268,14 @@ class _Tuning:
         return pad(ground, (1, 1, 1, 1), value=False), pad(wall, (1, 1, 1, 1), value=False)
 
 
+def _reciprocal(depth: Tensor, valid: Tensor) -> Tensor:
+    """``1 / depth`` where ``valid``, else 0, for a rendered depth (positive where valid, 0
+    elsewhere): ``valid / (depth + (1 - valid))`` is that quotient exactly, without
+    ``torch.where``'s slower kernel."""
+    vf = valid.to(F64)
+    return vf / (depth + (1.0 - vf))
+
+
 def _uniform_step(bank: Tensor) -> float | None:
     """The spacing of a uniformly spaced ascending bank, ``None`` if it is not."""
     n = bank.shape[0]
@@ -306,7 +314,8 @@ class FastStereo(_Tuning):
 
         cols = direction_columns(dist.x, dist.f, dist.directions_deg)
         pos = {c: i for i, c in enumerate(self.columns)}
-        self.j0 = torch.tensor([pos[int(c)] for c in cols.column.tolist()], dtype=torch.long)
+        j0 = torch.tensor([pos[int(c)] for c in cols.column.tolist()], dtype=torch.long)
+        self.pair = torch.cat([j0, j0 + 1])  # the columns each direction interpolates
         self.t = cols.weight.to(F64).unsqueeze(-1)
         self.fb = camera.focal_length * cfg.baseline  # signals.disparity's f b
         self.fb_t = dist.f * dist.baseline.to(F64)  # stereo_distance's f b
@@ -330,15 +339,14 @@ class FastStereo(_Tuning):
     def _distances(self, poses: Tensor) -> Tensor:
         depth, valid = self.caster.render(poses, self.columns)
         # torchnav.signals.disparity: f b / Z where valid (rendered depth is positive there)
-        disp = self.fb * torch.where(valid, 1.0 / torch.where(valid, depth, 1.0), 0.0)
+        disp = self.fb * _reciprocal(depth, valid)
         _, wall = self.segment(disp, valid, self.sx2, self.sy2, self.eta)
         # layers.stereo.stereo_distance
-        j0, t = self.j0, self.t
-        samples = (1 - t) * disp[..., j0].transpose(-1, -2) + t * disp[..., j0 + 1].transpose(
-            -1, -2
-        )
-        left = wall[..., j0].transpose(-1, -2)
-        right = wall[..., j0 + 1].transpose(-1, -2)
+        t, n = self.t, self.t.shape[0]
+        d_c = disp.index_select(-1, self.pair).transpose(-1, -2)  # [B,2L,H]: j0s, then j0+1s
+        w_c = wall.index_select(-1, self.pair).transpose(-1, -2)
+        samples = (1 - t) * d_c[:, :n] + t * d_c[:, n:]
+        left, right = w_c[:, :n], w_c[:, n:]
         mask = (left | (t >= 1)) & (right | (t <= 0)) & (samples > 0)
         ranges = self.fb_t / (torch.where(mask, samples, 1.0) * self.cos_b)
         curve = self.column_curve(ranges, mask, self.logb, self.step, self.scale, self.k + 2)
@@ -424,7 +432,7 @@ class FlowFast(_Tuning):
         # eq. 12
         dist = module.distance
         cols = direction_columns(self.x, f, dist.directions_deg)
-        self.j0 = cols.column
+        self.pair = torch.cat([cols.column, cols.column + 1])  # columns j0, then j0 + 1
         self.t = cols.weight.to(F64).unsqueeze(-1)  # (L, 1)
         self.cos_b = torch.cos(torch.deg2rad(dist.directions_deg.to(F64))).unsqueeze(-1)
         rb = torch.hypot(cols.x.to(F64).unsqueeze(-1), self.y[:, 0])  # (L, H)
@@ -565,12 +573,12 @@ class FlowFast(_Tuning):
         self, xt: Tensor, yt: Tensor, wall: Tensor, vt: Tensor, defined: Tensor
     ) -> Tensor:
         """``layers.flow.flow_wall_distance``'s distances (wall pixels are valid already)."""
-        j0, t = self.j0, self.t
-        mag_l = torch.hypot(xt[..., j0], yt[..., j0]).transpose(-1, -2)  # (B, L, H)
-        mag_r = torch.hypot(xt[..., j0 + 1], yt[..., j0 + 1]).transpose(-1, -2)
-        t_col = (1 - t) * mag_l + t * mag_r
-        left = wall[..., j0].transpose(-1, -2)
-        right = wall[..., j0 + 1].transpose(-1, -2)
+        t, n, pair = self.t, self.t.shape[0], self.pair
+        mag = torch.hypot(xt.index_select(-1, pair), yt.index_select(-1, pair))
+        mag = mag.transpose(-1, -2)  # [B,2L,H]: columns j0, then j0 + 1
+        t_col = (1 - t) * mag[:, :n] + t * mag[:, n:]
+        w_c = wall.index_select(-1, pair).transpose(-1, -2)
+        left, right = w_c[:, :n], w_c[:, n:]
         mask = (left | (t >= 1)) & (right | (t <= 0)) & self.rb_ok & defined.view(-1, 1, 1)
         moving = t_col > 0
         speed = torch.where(defined, vt.abs(), 1.0).view(-1, 1, 1)
@@ -593,17 +601,18 @@ class FlowFast(_Tuning):
         depth, valid = self.caster.render(poses)
         x, y, f = self.x, self.y, self.f
         # torchnav.signals.curvilinear_flow (rendered depth is positive where valid)
-        inv = torch.where(valid, 1.0 / torch.where(valid, depth, 1.0), 0.0)
+        inv = _reciprocal(depth, valid)
         big_v = (vz - self.offset * om)[:, None, None] * inv
         omega = om[:, None, None]
         # eq. 9 and the translational flow (layers.flow.translational_flow); invalid pixels
         # have no flow and read nothing (layers.flow.reciprocal_depth)
         om_e = self._yaw(valid, om).reshape(-1, 1, 1)
         ok = valid & self.r_ok
-        xt = torch.where(ok, (big_v * x - omega * self.c_rot / f) - (-om_e * self.c_rot / f), 0.0)
-        yt = torch.where(ok, (big_v * y - omega * x * y / f) - (-om_e * self.xy / f), 0.0)
+        okf = ok.to(F64)  # masks by a product: exact for these finite maps (-0.0 is harmless)
+        xt = ((big_v * x - omega * self.c_rot / f) - (-om_e * self.c_rot / f)) * okf
+        yt = ((big_v * y - omega * x * y / f) - (-om_e * self.xy / f)) * okf
         ratio = torch.where(ok, torch.hypot(xt, yt) / self.r_safe, 1.0)
-        mag = torch.where(ok, self._reciprocal_depth(ratio), 0.0)
+        mag = self._reciprocal_depth(ratio) * okf
         ground, wall = self.segment(mag, ok, self.sx2, self.sy2, self.eta)
         vt, conf = self._speed(xt, yt, ground)
         defined = (conf > 0) & torch.isfinite(vt)

@@ -87,16 +87,15 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from torchnav.camera import Camera
-from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
+from torchnav.config import ConfigError, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES, NUM_ACTIONS, NUM_STATES
 from torchnav.io import atomic_write_bytes, atomic_write_text
 from torchnav.rng import derive_seed
-from torchnav.sensors import SENSOR_NAMES
 from training.experiments import (
     CHECKPOINT,
     METRICS_COLUMNS,
     POLICY_COLUMNS,
+    RunConfig,
     RunError,
     TrainResult,
     _csv_text,
@@ -304,54 +303,17 @@ class DQNConfig:
 
 
 @dataclass(frozen=True)
-class DQNTrainConfig:
+class DQNTrainConfig(RunConfig):
     """One DQN training run: ``seeds`` seeds ``seed, seed+1, ...`` trained one after another."""
 
     learner: str = "dqn"
     """Marks the run's ``config.toml`` as a DQN run (always ``dqn``)."""
-    scene: str = "simple"
-    """Fixed scene name (``simple``, ``complex``, ``fig3``) or a scene file path."""
-    sensor: str = "gt"
-    """Where the distances come from: ``gt``, ``stereo`` or ``flow``."""
-    epochs: int = 500
-    """Epochs per seed."""
-    seeds: int = 1
-    """Number of seeds, trained one after another."""
-    seed: int = 0
-    """First seed."""
-    checkpoint_every: int = 5000
-    """Frames between checkpoints (taken at the next collector-batch boundary)."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """The learner's hyperparameters."""
-    env: EnvConfig = field(default_factory=EnvConfig)
-    """The task (actions, rewards, step limit, bins)."""
-    camera: Camera = field(default_factory=Camera)
-    """The camera (Table 1)."""
-    stereo: StereoConfig = field(default_factory=StereoConfig)
-    """Stereo template models."""
-    flow: FlowConfig = field(default_factory=FlowConfig)
-    """Flow template models."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         _check(self.learner == "dqn", f"learner: expected 'dqn', got {self.learner!r}")
-        for name in ("epochs", "seeds", "checkpoint_every"):
-            value = getattr(self, name)
-            _check(
-                _is_int(value) and value >= 1, f"{name}: expected a positive integer, got {value!r}"
-            )
-        _check(
-            _is_int(self.seed) and self.seed >= 0,
-            f"seed: expected a non-negative integer, got {self.seed!r}",
-        )
-        _check(
-            self.sensor in SENSOR_NAMES,
-            f"sensor: unknown name {self.sensor!r}; expected one of {list(SENSOR_NAMES)}",
-        )
-
-    @property
-    def seed_list(self) -> list[int]:
-        """The seeds ``seed, ..., seed + seeds - 1``."""
-        return list(range(self.seed, self.seed + self.seeds))
 
 
 def same_dqn_run(a: DQNTrainConfig, b: DQNTrainConfig) -> bool:

@@ -42,6 +42,7 @@ from training.qlearning import QLearningConfig, TabularQLearner
 __all__ = [
     "METRICS_COLUMNS",
     "POLICY_COLUMNS",
+    "RunConfig",
     "RunError",
     "TrainConfig",
     "TrainResult",
@@ -61,8 +62,13 @@ class RunError(ValueError):
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """One training run: ``seeds`` runs with seeds ``seed, seed+1, ...`` (cleanrl style)."""
+class RunConfig:
+    """What every training run has: the task and its sensor, the seeds, the checkpoints and
+    the parameters of the simulator and template models.
+
+    :class:`TrainConfig` (the tabular learner) and :class:`training.dqn.DQNTrainConfig`
+    extend it with their learner's settings.
+    """
 
     scene: str = "simple"
     """Fixed scene name (``simple``, ``complex``, ``fig3``) or a scene file path."""
@@ -71,15 +77,12 @@ class TrainConfig:
     epochs: int = 500
     """Epochs per seed (the paper: 500)."""
     seeds: int = 1
-    """Number of independent seeds trained together."""
+    """Number of seeds ``seed, seed + 1, ...``: the tabular learner trains them together in
+    one batched environment, DQN one after another."""
     seed: int = 0
     """First seed."""
     checkpoint_every: int = 5000
-    """Environment steps between checkpoints."""
-    q_image_every: int = 50
-    """Epochs between Q-table images in TensorBoard."""
-    learning: QLearningConfig = field(default_factory=QLearningConfig)
-    """Q-learning hyperparameters (Table 5)."""
+    """Environment steps between checkpoints (DQN: at the next collector batch's end)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The task (actions, rewards, step limit, bins)."""
     camera: Camera = field(default_factory=Camera)
@@ -90,10 +93,7 @@ class TrainConfig:
     """Flow template models."""
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "seeds", "checkpoint_every", "q_image_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise RunError(f"{name}: expected a positive integer, got {value!r}")
+        _check_positive_ints(self, ("epochs", "seeds", "checkpoint_every"))
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise RunError(f"seed: expected a non-negative integer, got {self.seed!r}")
         if self.sensor not in SENSOR_NAMES:
@@ -105,6 +105,28 @@ class TrainConfig:
     def seed_list(self) -> list[int]:
         """The seeds ``seed, ..., seed + seeds - 1``."""
         return list(range(self.seed, self.seed + self.seeds))
+
+
+def _check_positive_ints(config: Any, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise RunError(f"{name}: expected a positive integer, got {value!r}")
+
+
+@dataclass(frozen=True)
+class TrainConfig(RunConfig):
+    """One run of the tabular learner: ``seeds`` runs with seeds ``seed, seed+1, ...``
+    trained together (cleanrl style)."""
+
+    q_image_every: int = 50
+    """Epochs between Q-table images in TensorBoard."""
+    learning: QLearningConfig = field(default_factory=QLearningConfig)
+    """Q-learning hyperparameters (Table 5)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_positive_ints(self, ("q_image_every",))
 
 
 @dataclass

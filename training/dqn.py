@@ -100,6 +100,7 @@ from training.experiments import (
     TrainResult,
     _csv_text,
     _sorted_rows,
+    check_run_folder,
     policy_rows,
 )
 
@@ -620,15 +621,8 @@ def train_dqn(
             that differs from the run being resumed.
     """
     out = Path(out)
-    if not out.parent.exists():
-        raise RunError(f"out: folder {out.parent} does not exist")
-    if out.exists() and not out.is_dir():
-        raise RunError(f"out: {out} exists and is not a folder")
-    ckpt_path = out / CHECKPOINT
-    cfg_path = out / "config.toml"
+    ckpt_path, cfg_path = check_run_folder(out, resume)
     if resume:
-        if not ckpt_path.exists():
-            raise RunError(f"--resume: no checkpoint in {out}; nothing to resume")
         if cfg_path.exists():
             try:
                 previous = dqn_config_from_toml_text(cfg_path.read_text())
@@ -638,11 +632,6 @@ def train_dqn(
                 raise RunError(f"--resume: the configuration differs from the run in {out}")
         state = _load_dqn_checkpoint(ckpt_path)
     else:
-        if ckpt_path.exists() or (out / "metrics.csv").exists():
-            raise RunError(
-                f"out: {out} already holds a run; pass --resume to continue it or choose "
-                "another folder"
-            )
         state = {"done": [], "current": None}
     out.mkdir(exist_ok=True)
     atomic_write_text(cfg_path, dqn_config_toml_text(config))

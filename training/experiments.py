@@ -46,6 +46,7 @@ __all__ = [
     "RunError",
     "TrainConfig",
     "TrainResult",
+    "check_run_folder",
     "read_metrics",
     "train",
 ]
@@ -261,6 +262,30 @@ class _Logger:
             w.close()
 
 
+def check_run_folder(out: Path, resume: bool) -> tuple[Path, Path]:
+    """Check that ``out`` can take a new run, or (``resume``) holds one to continue.
+
+    Returns:
+        The paths of its checkpoint and its ``config.toml``.
+
+    Raises:
+        RunError: the parent folder is missing, ``out`` is a file, ``resume`` without a
+            checkpoint, or a new run into a folder that already holds one.
+    """
+    if not out.parent.exists():
+        raise RunError(f"out: folder {out.parent} does not exist")
+    if out.exists() and not out.is_dir():
+        raise RunError(f"out: {out} exists and is not a folder")
+    ckpt_path = out / CHECKPOINT
+    if resume and not ckpt_path.exists():
+        raise RunError(f"--resume: no checkpoint in {out}; nothing to resume")
+    if not resume and (ckpt_path.exists() or (out / "metrics.csv").exists()):
+        raise RunError(
+            f"out: {out} already holds a run; pass --resume to continue it or choose another folder"
+        )
+    return ckpt_path, out / "config.toml"
+
+
 def train(
     config: TrainConfig,
     out: str | Path,
@@ -287,24 +312,12 @@ def train(
     from tqdm.auto import tqdm
 
     out = Path(out)
-    if not out.parent.exists():
-        raise RunError(f"out: folder {out.parent} does not exist")
-    if out.exists() and not out.is_dir():
-        raise RunError(f"out: {out} exists and is not a folder")
-    ckpt_path = out / CHECKPOINT
-    cfg_path = out / "config.toml"
+    ckpt_path, cfg_path = check_run_folder(out, resume)
     if resume:
-        if not ckpt_path.exists():
-            raise RunError(f"--resume: no checkpoint in {out}; nothing to resume")
         if cfg_path.exists() and not same_run(config_from_toml_text(cfg_path.read_text()), config):
             raise RunError(f"--resume: the configuration differs from the run in {out}")
         state = _load_checkpoint(ckpt_path)
     else:
-        if ckpt_path.exists() or (out / "metrics.csv").exists():
-            raise RunError(
-                f"out: {out} already holds a run; pass --resume to continue it or choose "
-                "another folder"
-            )
         state = None
     seeds = config.seed_list
     k_runs = len(seeds)

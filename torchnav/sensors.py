@@ -11,12 +11,23 @@ runs the public, validated functions and returns every intermediate map — the 
 ``sense`` (and ``__call__``, which checks the poses first) is the per-step fast path of
 :mod:`torchnav.fast` on trusted float64 inputs, with the per-scene data cached. The tests
 prove both give the same distances.
+
+``estimate`` (the stereo and flow sensors) is ``read`` for large batches in bounded memory:
+it renders and perceives the poses in chunks of at most ``chunk_pixels`` pixels
+(:data:`CHUNK_PIXELS`, 2^20, by default; :func:`chunk_frames` frames, at least one) and
+keeps only the per-pose estimates, so no ``(N, H, W)`` map of the whole batch is ever made
+and the peak memory is that of one chunk, whatever ``N``: measured at 200 x 200 (float64,
+2 torch threads), about 110 bytes per chunk pixel for stereo and 370–450 for flow, i.e.
+0.1 and 0.45 GB at the default budget (``torchnav bench --full`` measures 4096 poses). Its
+results equal ``read``'s bit for bit (a frame's results do not depend on its batch).
+:func:`estimate_poses` (``torchnav estimate``) uses it.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -26,14 +37,18 @@ from torchnav.config import FlowConfig, StereoConfig
 from torchnav.fast import FastStereo, FlowFast, SceneCaster
 from torchnav.render import _check_poses, ground_truth_distances, render_depth
 from torchnav.scene import Scene
-from torchnav.signals import curvilinear_flow, disparity
+from torchnav.signals import as_tensor, check_shape, curvilinear_flow, disparity
 
 __all__ = [
+    "CHUNK_PIXELS",
     "SENSOR_NAMES",
+    "FlowEstimate",
     "FlowSensor",
     "GroundTruthSensor",
+    "StereoEstimate",
     "StereoSensor",
     "check_poses_in_scene",
+    "chunk_frames",
     "estimate_poses",
     "flow_module",
     "make_sensor",
@@ -43,6 +58,93 @@ __all__ = [
 
 #: The valid sensor names.
 SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow")
+
+#: Default pixel budget of one chunk of :meth:`StereoSensor.estimate` and
+#: :meth:`FlowSensor.estimate` (2^20 pixels: 26 frames at 200 x 200, 419 at 50 x 50).
+CHUNK_PIXELS = 1 << 20
+
+
+class StereoEstimate(NamedTuple):
+    """Per-pose output of :meth:`StereoSensor.estimate` (the maps are not kept).
+
+    Attributes:
+        distances: ``(N, 3)`` wall distances in cm, as :class:`layers.StereoResult`'s.
+        confidence: ``(N, 3)`` their confidences.
+    """
+
+    distances: Tensor
+    confidence: Tensor
+
+
+class FlowEstimate(NamedTuple):
+    """Per-pose output of :meth:`FlowSensor.estimate` (the maps are not kept).
+
+    Attributes:
+        distances: ``(N, 3)`` wall distances in cm, as :class:`layers.FlowResult`'s.
+        confidence: ``(N, 3)`` their confidences.
+        yaw_rate: ``(N,)`` estimated yaw rate in rad/frame (:attr:`yaw_rate_deg`: deg/frame).
+        v: ``(N,)`` estimated forward speed in cm/frame.
+        v_trans: ``(N,)`` estimated translational speed in cm/frame.
+    """
+
+    distances: Tensor
+    confidence: Tensor
+    yaw_rate: Tensor
+    v: Tensor
+    v_trans: Tensor
+
+    @property
+    def yaw_rate_deg(self) -> Tensor:
+        """``(N,)`` yaw rate in deg/frame."""
+        return torch.rad2deg(self.yaw_rate)
+
+
+def chunk_frames(camera: Camera, chunk_pixels: int = CHUNK_PIXELS) -> int:
+    """Frames per chunk of the bounded-memory paths: ``max(1, chunk_pixels // (H W))``.
+
+    Raises:
+        ValueError: if ``chunk_pixels`` is not a positive integer.
+
+    Example:
+        >>> chunk_frames(Camera(width=200, height=200)), chunk_frames(Camera(), 1)
+        (26, 1)
+    """
+    if isinstance(chunk_pixels, bool) or not isinstance(chunk_pixels, int) or chunk_pixels < 1:
+        raise ValueError(
+            f"chunk_pixels: expected a positive integer number of pixels, got {chunk_pixels!r}"
+        )
+    h, w = camera.shape
+    return max(1, chunk_pixels // (h * w))
+
+
+def _chunk_slices(n: int, step: int) -> list[slice]:
+    """Slices of at most ``step`` frames covering ``n`` (one empty slice for ``n = 0``)."""
+    return [slice(i, min(n, i + step)) for i in range(0, n, step)] or [slice(0, 0)]
+
+
+def _gather(
+    read: Callable[[slice], tuple], n: int, step: int, fields: Sequence[str]
+) -> list[Tensor]:
+    """The named per-pose fields of ``read(s)`` over chunks ``s`` of ``step`` frames.
+
+    Each chunk's fields are copied into outputs allocated once, after the first chunk
+    (``(n, ...)``, its dtypes), and the rest of its result (the maps) is dropped before
+    the next chunk is computed. Keeping no small tensor per chunk matters: interleaved
+    with the chunks' large temporaries such tensors fragment the heap, which then grows
+    with the number of chunks (measured, stereo at 4096 frames of 200 x 200: a peak of
+    564 MB with a kept copy per chunk, 399 MB without).
+    """
+    out: list[Tensor] = []
+    for s in _chunk_slices(n, step):
+        res = read(s)
+        if not out:
+            out = [
+                getattr(res, name).new_empty((n, *getattr(res, name).shape[1:])) for name in fields
+            ]
+        for t, name in zip(out, fields, strict=True):
+            t[s] = getattr(res, name)
+        del res
+    return out
 
 
 def _trusted_poses(poses: object) -> Tensor:
@@ -200,6 +302,52 @@ class StereoSensor:
         disp = disparity(depth, valid, self.camera.focal_length, self.config.baseline)
         return self.module(disp, valid)
 
+    def estimate(
+        self,
+        poses: Tensor,
+        forward_speed: Tensor | None = None,
+        yaw_rate: Tensor | None = None,
+        *,
+        chunk_pixels: int = CHUNK_PIXELS,
+        method: str = "auto",
+    ) -> StereoEstimate:
+        """:meth:`read`'s distances and confidences, in chunks of frames (bounded memory).
+
+        The poses are rendered and perceived :func:`chunk_frames` frames at a time; only
+        the ``(N, 3)`` outputs are kept, so memory does not grow with ``N`` beyond them.
+        The results equal :meth:`read`'s bit for bit.
+
+        Memory: beyond the ``(N, 3)`` outputs, the peak is that of :meth:`read` on one
+        chunk, about 110 bytes per pixel of the chunk, whatever ``N``. Measured as the
+        peak resident memory over the process's after setup (float64, 200 x 200, walls
+        renderer, 2 torch threads, glibc's default allocator, default 2^20-pixel chunks
+        of 26 frames): 107 MB for one chunk, 105 MB for 4096 poses (158 chunks).
+
+        Args:
+            poses: Rows ``(x, z, heading)``, cm and radians.
+            forward_speed: Unused (the sensors' common signature).
+            yaw_rate: Unused.
+            chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`); a chunk
+                holds ``max(1, chunk_pixels // (H W))`` frames.
+            method: :func:`torchnav.render.render_depth`'s.
+
+        Returns:
+            A :class:`StereoEstimate`.
+
+        Shape:
+            - poses: ``(N, 3)``
+            - distances, confidence: ``(N, 3)``
+
+        Raises:
+            ValueError: if ``chunk_pixels`` is not a positive integer, or as :meth:`read`.
+        """
+        step = chunk_frames(self.camera, chunk_pixels)
+        p = _check_poses(poses)
+        fields = _gather(
+            lambda s: self.read(p[s], method=method), p.shape[0], step, StereoEstimate._fields
+        )
+        return StereoEstimate(*fields)
+
     def sense(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
     ) -> Tensor:
@@ -250,6 +398,62 @@ class FlowSensor:
             offset=self.config.offset,
         )
         return self.module(flow, valid)
+
+    def estimate(
+        self,
+        poses: Tensor,
+        forward_speed: Tensor,
+        yaw_rate: Tensor,
+        *,
+        chunk_pixels: int = CHUNK_PIXELS,
+        method: str = "auto",
+    ) -> FlowEstimate:
+        """:meth:`read`'s per-pose estimates, in chunks of frames (bounded memory).
+
+        The poses are rendered, turned into flow and perceived :func:`chunk_frames` frames
+        at a time; only the per-pose outputs are kept, so memory does not grow with ``N``
+        beyond them. The results equal :meth:`read`'s bit for bit.
+
+        Memory: beyond the per-pose outputs, the peak is that of :meth:`read` on one
+        chunk, about 370–450 bytes per pixel of the chunk, whatever ``N``. Measured as
+        the peak resident memory over the process's after setup (float64, 200 x 200,
+        walls renderer, 2 torch threads, glibc's default allocator, default 2^20-pixel
+        chunks of 26 frames): 366 MB for one chunk, 448 MB for 4096 poses (158 chunks;
+        the difference is the allocator's fragmentation, not kept results).
+
+        Args:
+            poses: Rows ``(x, z, heading)``, cm and radians.
+            forward_speed: ``v`` in cm/frame of the motion just taken, one per pose.
+            yaw_rate: ``omega`` in rad/frame (``> 0`` turns right), one per pose.
+            chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`); a chunk
+                holds ``max(1, chunk_pixels // (H W))`` frames.
+            method: :func:`torchnav.render.render_depth`'s.
+
+        Returns:
+            A :class:`FlowEstimate`.
+
+        Shape:
+            - poses: ``(N, 3)``; forward_speed, yaw_rate: ``(N,)``
+            - distances, confidence: ``(N, 3)``; yaw_rate, v, v_trans: ``(N,)``
+
+        Raises:
+            ValueError: if ``chunk_pixels`` is not a positive integer, the speeds are not
+                ``(N,)``, or as :meth:`read`.
+        """
+        step = chunk_frames(self.camera, chunk_pixels)
+        p = _check_poses(poses)
+        dims = {"B": p.shape[0]}
+        vz = as_tensor("forward_speed", forward_speed, dtype=p.dtype)
+        check_shape("forward_speed", vz, ("B",), dims)
+        om = as_tensor("yaw_rate", yaw_rate, dtype=p.dtype)
+        check_shape("yaw_rate", om, ("B",), dims)
+        fields = _gather(
+            lambda s: self.read(p[s], vz[s], om[s], method=method),
+            p.shape[0],
+            step,
+            FlowEstimate._fields,
+        )
+        return FlowEstimate(*fields)
 
     def sense(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
         """Distances ``(N, 3)`` at trusted float64 poses and speeds (no checks)."""
@@ -305,8 +509,14 @@ def estimate_poses(
     directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
     stereo: StereoConfig | None = None,
     flow: FlowConfig | None = None,
+    *,
+    chunk_pixels: int = CHUNK_PIXELS,
 ) -> list[dict]:
     """Distances from each sensor at a batch of poses, as JSON-ready dictionaries.
+
+    The stereo and flow sensors run in bounded memory (:meth:`StereoSensor.estimate`,
+    :meth:`FlowSensor.estimate`): chunks of at most ``chunk_pixels`` pixels, whatever the
+    number of poses.
 
     Args:
         scene: The scene.
@@ -314,6 +524,11 @@ def estimate_poses(
         motions: Rows ``(v cm/frame, omega deg/frame)``, one per pose (the flow sensor's
             motion; ``omega > 0`` turns right).
         sensors: Any of ``"gt"``, ``"stereo"``, ``"flow"``; ground truth is always given.
+        camera: The camera (default: Table 1's :class:`Camera`).
+        directions_deg: The visual directions of the distances.
+        stereo: The stereo sensor's parameters (default :class:`StereoConfig`).
+        flow: The flow sensor's parameters (default :class:`FlowConfig`).
+        chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`).
 
     Returns:
         One dictionary per pose: ``pose``, ``motion``, ``directions_deg``, ``ground_truth``
@@ -326,6 +541,7 @@ def estimate_poses(
             f"sensor: unknown name {unknown[0]!r}; expected one of {list(SENSOR_NAMES)}"
         )
     camera = camera or Camera()
+    chunk_frames(camera, chunk_pixels)  # a bad budget fails before any work
     poses = _poses_tensor(poses_deg)
     mot = torch.tensor([list(map(float, m)) for m in motions], dtype=torch.float64)
     if mot.shape != (poses.shape[0], 2):
@@ -346,15 +562,17 @@ def estimate_poses(
         for k, (row, m) in enumerate(zip(poses_deg, mot.tolist(), strict=True))
     ]
     if "stereo" in sensors:
-        res = StereoSensor(scene, camera, directions_deg, stereo or StereoConfig()).read(poses)
+        res = StereoSensor(scene, camera, directions_deg, stereo or StereoConfig()).estimate(
+            poses, chunk_pixels=chunk_pixels
+        )
         for k, item in enumerate(out):
             item["stereo"] = {
                 "distances": res.distances[k].tolist(),
                 "confidence": res.confidence[k].tolist(),
             }
     if "flow" in sensors:
-        fres = FlowSensor(scene, camera, directions_deg, flow or FlowConfig()).read(
-            poses, mot[:, 0], torch.deg2rad(mot[:, 1])
+        fres = FlowSensor(scene, camera, directions_deg, flow or FlowConfig()).estimate(
+            poses, mot[:, 0], torch.deg2rad(mot[:, 1]), chunk_pixels=chunk_pixels
         )
         for k, item in enumerate(out):
             item["flow"] = {

@@ -10,7 +10,16 @@ import torch
 from torchnav import Camera, get_scene
 from torchnav.config import FlowConfig, StereoConfig
 from torchnav.kinematics import sample_free_poses
-from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor, estimate_poses
+from torchnav.sensors import (
+    CHUNK_PIXELS,
+    FlowEstimate,
+    FlowSensor,
+    GroundTruthSensor,
+    StereoEstimate,
+    StereoSensor,
+    chunk_frames,
+    estimate_poses,
+)
 
 CAM = Camera()
 DIRS = (60.0, 0.0, -60.0)
@@ -95,6 +104,87 @@ def test_batched_equals_single_bitwise(sensor):
     for k, one in enumerate(singles):
         for name in fields:
             assert torch.equal(getattr(batch, name)[k], getattr(one, name)[0]), (k, name)
+
+
+@pytest.mark.parametrize("sensor", ["stereo", "flow"])
+def test_estimate_in_chunks_equals_one_shot_bitwise(sensor):
+    """The bounded-memory path gives ``read``'s estimates bit for bit, whatever the budget."""
+    scene = get_scene("complex")
+    n = 7
+    poses = sample_free_poses(scene, n, torch.Generator().manual_seed(5))
+    _, v, w = _action_motions(n)
+    pixels = CAM.width * CAM.height
+    budgets = (1, 2 * pixels + 1, 3 * pixels, CHUNK_PIXELS)  # 1, 2, 3 and all 7 frames
+    if sensor == "stereo":
+        s = StereoSensor(scene, CAM, DIRS, StereoConfig())
+        ref = s.read(poses)
+        runs = [s.estimate(poses, chunk_pixels=b) for b in budgets]
+        fields = StereoEstimate._fields
+    else:
+        f = FlowSensor(scene, CAM, DIRS, FlowConfig())
+        ref = f.read(poses, v, w)
+        runs = [f.estimate(poses, v, w, chunk_pixels=b) for b in budgets]
+        fields = FlowEstimate._fields
+    for budget, est in zip(budgets, runs, strict=True):
+        for name in fields:
+            assert torch.equal(getattr(est, name), getattr(ref, name)), (budget, name)
+    if sensor == "flow":
+        assert torch.equal(runs[0].yaw_rate_deg, ref.yaw_rate_deg)
+
+
+def test_chunk_frames_from_the_pixel_budget():
+    assert chunk_frames(CAM) == CHUNK_PIXELS // 2500 == 419
+    assert chunk_frames(Camera(width=200, height=200)) == 26
+    assert chunk_frames(CAM, 1) == 1  # below one frame: one frame per chunk
+    assert chunk_frames(CAM, 5000) == 2
+
+
+@pytest.mark.parametrize("budget", [0, -4, 2.5, True, "4096", None])
+def test_bad_chunk_pixels(budget):
+    scene = get_scene("simple")
+    poses = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
+    with pytest.raises(ValueError, match="chunk_pixels: expected a positive integer"):
+        chunk_frames(CAM, budget)
+    with pytest.raises(ValueError, match="chunk_pixels"):
+        StereoSensor(scene, CAM, DIRS, StereoConfig()).estimate(poses, chunk_pixels=budget)
+    with pytest.raises(ValueError, match="chunk_pixels"):
+        FlowSensor(scene, CAM, DIRS, FlowConfig()).estimate(
+            poses, torch.zeros(1), torch.zeros(1), chunk_pixels=budget
+        )
+    with pytest.raises(ValueError, match="chunk_pixels"):
+        estimate_poses(scene, [[0.0, 0.0, 0.0]], [[2.0, 0.0]], chunk_pixels=budget)
+
+
+def test_flow_estimate_checks_the_speeds():
+    scene = get_scene("simple")
+    poses = torch.zeros(2, 3, dtype=torch.float64)
+    f = FlowSensor(scene, CAM, DIRS, FlowConfig())
+    with pytest.raises(ValueError, match="forward_speed: expected shape"):
+        f.estimate(poses, torch.zeros(3), torch.zeros(2))
+    with pytest.raises(ValueError, match="yaw_rate: expected shape"):
+        f.estimate(poses, torch.zeros(2), torch.zeros(1))
+
+
+def test_estimate_poses_renders_in_chunks(monkeypatch):
+    """``estimate_poses`` never renders more frames at once than its budget holds."""
+    import torchnav.sensors as sensors
+
+    scene = get_scene("complex")
+    poses = sample_free_poses(scene, 5, torch.Generator().manual_seed(8))
+    poses_deg = [[x, z, math.degrees(h)] for x, z, h in poses.tolist()]
+    motions = [[2.0, 0.0], [0.0, 30.0], [0.0, -30.0], [2.0, 0.0], [0.0, 30.0]]
+    one_shot = estimate_poses(scene, poses_deg, motions, chunk_pixels=5 * 2500)
+    seen: list[int] = []
+    render = sensors.render_depth
+
+    def counting(scene, poses, *args, **kw):
+        seen.append(poses.shape[0])
+        return render(scene, poses, *args, **kw)
+
+    monkeypatch.setattr(sensors, "render_depth", counting)
+    chunked = estimate_poses(scene, poses_deg, motions, chunk_pixels=2 * 2500)
+    assert seen == [2, 2, 1, 2, 2, 1]  # stereo, then flow
+    assert chunked == one_shot
 
 
 def test_fig3_estimates():

@@ -27,6 +27,18 @@
 run in chunks of at most 2^21 pixels, so memory stays bounded), the peak resident memory,
 and a scaling plot (``bench_scaling.png``). Timings are medians of repeats; nothing here is
 a pass/fail test (the machines are noisy).
+
+``full=True`` also measures ``bounded``: poses to estimates in bounded memory at batch 4096
+and 200 x 200, where one full-batch float64 map would be 1.3 GB and the pipelines make
+many. :meth:`torchnav.sensors.StereoSensor.estimate` and
+:meth:`torchnav.sensors.FlowSensor.estimate` render and perceive the poses in chunks of
+2^20 pixels (26 frames) and keep only the per-pose estimates. They run once each (render
+included: ``stereo_fps``, ``flow_fps``) in a fresh process (``multiprocessing`` spawn,
+same thread count and allocator setting), so that its peak resident memory
+(``peak_rss_mb``, the high-water mark ``VmHWM`` of its own address space on Linux: its
+``ru_maxrss`` would start at the parent's peak; ``stereo_peak_rss_mb`` after the stereo
+half) is its own; ``baseline_rss_mb`` is its resident memory (``VmRSS``) after its imports
+and setup, before the first chunk.
 """
 
 from __future__ import annotations
@@ -38,18 +50,28 @@ import resource
 import sys
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from torchnav import sensors
 from torchnav.camera import Camera
 from torchnav.config import FlowConfig, StereoConfig
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
 from torchnav.scene import get_scene
-from torchnav.sensors import SENSOR_NAMES, flow_module, stereo_module
+from torchnav.sensors import (
+    SENSOR_NAMES,
+    FlowSensor,
+    StereoSensor,
+    chunk_frames,
+    flow_module,
+    stereo_module,
+)
 from torchnav.signals import curvilinear_flow, disparity
 
 __all__ = ["run_bench", "tune_allocator"]
@@ -366,6 +388,75 @@ def _peak_rss_mb() -> float:
     return kb / 1024.0 if sys.platform != "darwin" else kb / 2**20
 
 
+def _own_rss_mb(field: str = "VmHWM") -> float:
+    """This process's own peak (``VmHWM``) or current (``VmRSS``) resident memory in MB.
+
+    Linux keeps ``ru_maxrss`` across ``fork`` and ``execve``, so a spawned child's starts at
+    its parent's peak; ``VmHWM`` of ``/proc/self/status`` is the high-water mark of this
+    process's own address space. Without ``/proc``: ``ru_maxrss``.
+    """
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return _peak_rss_mb()
+
+
+def _bounded_worker(
+    scene_name: str, batch: int, side: int, chunk_pixels: int, threads: int, tune: bool
+) -> dict[str, Any]:
+    """Render + stereo and render + flow of ``batch`` poses in chunks (a fresh process)."""
+    torch.set_num_threads(threads)
+    allocator = tune_allocator() if tune else "default"
+    scene = get_scene(scene_name)
+    camera = Camera(width=side, height=side)
+    poses = sample_free_poses(scene, batch, 0)
+    v, w = _motions(batch)
+    stereo = StereoSensor(scene, camera, DIRECTIONS, StereoConfig())
+    flow = FlowSensor(scene, camera, DIRECTIONS, FlowConfig())
+    baseline = _own_rss_mb("VmRSS")
+    with torch.inference_mode():
+        t0 = time.perf_counter()
+        s_est = stereo.estimate(poses, chunk_pixels=chunk_pixels)
+        t_stereo = time.perf_counter() - t0
+        stereo_peak = _own_rss_mb()
+        t0 = time.perf_counter()
+        f_est = flow.estimate(poses, v, w, chunk_pixels=chunk_pixels)
+        t_flow = time.perf_counter() - t0
+    return {
+        "batch": batch,
+        "resolution": side,
+        "scene": scene_name,
+        "chunk_pixels": chunk_pixels,
+        "chunk_frames": chunk_frames(camera, chunk_pixels),
+        "stereo_fps": batch / t_stereo,
+        "flow_fps": batch / t_flow,
+        "stereo_s": t_stereo,
+        "flow_s": t_flow,
+        "peak_rss_mb": _own_rss_mb(),
+        "stereo_peak_rss_mb": stereo_peak,
+        "baseline_rss_mb": baseline,
+        "finite": bool(
+            torch.isfinite(s_est.distances).all() and torch.isfinite(f_est.distances).all()
+        ),
+        "threads": torch.get_num_threads(),
+        "allocator": allocator,
+    }
+
+
+def _bounded(
+    scene_name: str, batch: int, side: int, chunk_pixels: int, tune: bool
+) -> dict[str, Any]:
+    """:func:`_bounded_worker` in a fresh spawned process, so its peak RSS is its own."""
+    chunk_frames(Camera(width=side, height=side), chunk_pixels)  # a bad budget fails here
+    args = (scene_name, batch, side, chunk_pixels, torch.get_num_threads(), tune)
+    with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
+        return pool.submit(_bounded_worker, *args).result()
+
+
 def _plot(result: dict[str, Any], path: Path) -> None:
     import matplotlib
 
@@ -415,6 +506,9 @@ def run_bench(
     out: str | Path | None = None,
     full_resolutions: Sequence[int] = (100, 200),
     full_batches: Sequence[int] = (1024, 4096),
+    bounded_batch: int = 4096,
+    bounded_resolution: int = 200,
+    bounded_chunk_pixels: int | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its results as a JSON-ready dictionary.
 
@@ -433,12 +527,17 @@ def run_bench(
         out: The scaling plot's path with ``full`` (default ``bench_scaling.png`` here).
         full_resolutions: The extra image sides of ``full`` (batches of the main table).
         full_batches: The extra batch sizes of ``full`` (at ``resolution``).
+        bounded_batch: Poses of ``full``'s bounded-memory measurement (4096).
+        bounded_resolution: Its image side (200).
+        bounded_chunk_pixels: Its pixel budget per chunk (``None``:
+            :data:`torchnav.sensors.CHUNK_PIXELS`, 2^20).
 
     Returns:
         ``render``, ``stereo``, ``flow`` (batch -> frames/s at ``resolution``), ``env``
         (sensor -> robots -> robot steps/s), ``baseline``, ``ratio``, ``exp_bound``,
         ``trimesh``, ``render_mesh``, ``threads``, ``machine``, ``settings`` and, with
-        ``full``, ``resolutions``, ``peak_rss_mb`` and ``plot``.
+        ``full``, ``resolutions``, ``peak_rss_mb``, ``plot`` and ``bounded`` (module
+        docstring).
     """
     t_start = time.perf_counter()
     allocator = tune_allocator()
@@ -484,6 +583,21 @@ def run_bench(
         result["resolutions"] = resolutions
         result["batches_full"] = list(big_batches)
         result["peak_rss_mb"] = _peak_rss_mb()
+        side = bounded_resolution
+        budget = sensors.CHUNK_PIXELS if bounded_chunk_pixels is None else bounded_chunk_pixels
+        _log(
+            progress,
+            f"  bounded memory: {bounded_batch} poses at {side}x{side}, chunks of "
+            f"{budget} pixels, in a fresh process ...",
+        )
+        bounded = _bounded(scene, bounded_batch, side, budget, allocator != "default")
+        _log(
+            progress,
+            f"  bounded: stereo {bounded['stereo_fps']:.1f}, flow {bounded['flow_fps']:.1f} "
+            f"frames/s; peak RSS {bounded['peak_rss_mb']:.0f} MB "
+            f"(after setup {bounded['baseline_rss_mb']:.0f} MB)",
+        )
+        result["bounded"] = bounded
         path = Path(out) if out is not None else Path("bench_scaling.png")
         _plot(result, path)
         result["plot"] = str(path)

@@ -107,7 +107,15 @@ def _tiny(run_bench=None, **kw):
 
 
 def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
-    r = _tiny(full=True, full_resolutions=(12,), full_batches=(3,), out=tmp_path / "s.png")
+    r = _tiny(
+        full=True,
+        full_resolutions=(12,),
+        full_batches=(3,),
+        out=tmp_path / "s.png",
+        bounded_batch=5,
+        bounded_resolution=12,
+        bounded_chunk_pixels=2 * 144,
+    )
     json.dumps(r)  # JSON-ready
     for key in ("render", "stereo", "flow", "render_mesh"):
         assert set(r[key]) == {"1", "2", "3"}
@@ -125,6 +133,18 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
     assert set(r["resolutions"]) == {"16x16", "12x12"}
     assert r["peak_rss_mb"] > 0
     assert (tmp_path / "s.png").stat().st_size > 1000
+    b = r["bounded"]  # measured in its own process
+    assert (b["batch"], b["resolution"], b["chunk_pixels"], b["chunk_frames"]) == (5, 12, 288, 2)
+    assert b["stereo_fps"] > 0 and b["flow_fps"] > 0 and b["finite"]
+    assert 0 < b["baseline_rss_mb"] <= b["stereo_peak_rss_mb"] <= b["peak_rss_mb"]
+    assert b["threads"] == torch.get_num_threads()
+
+
+def test_bounded_bad_chunk_pixels() -> None:
+    from training.bench import _bounded
+
+    with pytest.raises(ValueError, match="chunk_pixels"):
+        _bounded("complex", 4, 12, 0, False)
 
 
 def test_cli_bench_json(monkeypatch, capsys) -> None:

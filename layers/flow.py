@@ -249,8 +249,9 @@ def yaw_rate_curve(
     s = as_scalar("s_omega", s_omega, fl)
     om = check_shape("bank", bank, ("K",)).to(dtype=fl.dtype, device=fl.device)
     b = fl.shape[0]
-    a = (fl[:, 1] * xg - fl[:, 0] * yg).reshape(b, -1)  # (B, P)
-    w = ok.reshape(b, -1).to(fl.dtype)
+    p = xg.numel()
+    a = (fl[:, 1] * xg - fl[:, 0] * yg).reshape(b, p)  # (B, P)
+    w = ok.reshape(b, p).to(fl.dtype)
     w = w / w.sum(-1, keepdim=True).clamp(min=1)
     scale = 1.0 / (2 * s * s)
     # float64 without autograd: the expanded exponent (float32 would lose too many digits)
@@ -258,7 +259,7 @@ def yaw_rate_curve(
         return drop_floor(_yaw_curve_expanded(a, (fv * yg).reshape(-1), om, w, scale))
     shift = (fv * yg).reshape(-1, 1) * om  # (P, K): f y omega_k
     rows = max(1, _CHUNK // max(1, shift.numel()))
-    parts = []
+    parts = [a.new_zeros(0, om.shape[0])]  # an empty batch has an empty curve
     for b0 in range(0, b, rows):  # chunks of frames bound the (frames, P, K) temporary
         r = gauss_of_difference(a[b0 : b0 + rows].unsqueeze(-1) - shift, scale)
         # Product and sum, not bmm: the result of a frame must not depend on its batch.
@@ -464,7 +465,7 @@ def translational_speed(
     positive = vb > 0
     bsz = fl.shape[0]
     use = gr & ok & (yg != 0)
-    count = use.reshape(bsz, -1).sum(-1)
+    count = use.reshape(bsz, use.shape[-2] * use.shape[-1]).sum(-1)
     bi, ii, jj = torch.nonzero(use, as_tuple=True)
     xt = fl[bi, 0, ii, jj]
     yt = fl[bi, 1, ii, jj]

@@ -242,7 +242,7 @@ class _Tuning:
         u = torch.log(ranges.reshape(-1).index_select(0, flat))
         w = (1.0 / count).reshape(-1).index_select(0, rows)
         curve = self.window_curve(u, w, rows, b * ll, logb, step, scale, margin)
-        return self.drop_floor(curve).view(b, ll, -1)
+        return self.drop_floor(curve).view(b, ll, logb.shape[0])
 
     def segment(
         self, m: Tensor, ok: Tensor, sx2: Tensor, sy2: Tensor, eta: Tensor
@@ -531,7 +531,7 @@ class FlowFast(_Tuning):
         """``layers.flow.translational_speed``'s ``(v_trans, confidence)``, windowed curve."""
         bsz = xt.shape[0]
         use = ground if self.all_y_nonzero else ground & self.y_nonzero
-        count = use.reshape(bsz, -1).sum(-1)
+        count = use.reshape(bsz, self.hw).sum(-1)
         flat = use.reshape(-1).nonzero().squeeze(1)
         bi = flat // self.hw
         pix = flat - bi * self.hw

@@ -212,6 +212,21 @@ def test_no_signal_at_all(grid, focal, sensors):
     assert r.v_trans_confidence.tolist() == [0.0] * 3
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_empty_batch_gives_empty_outputs(sensors, dtype):
+    """An empty batch is a batch: every output keeps its trailing shape, with 0 frames."""
+    stereo, flow = sensors
+    s = stereo(torch.zeros(0, 50, 50, dtype=dtype))
+    r = flow(torch.zeros(0, 2, 50, 50, dtype=dtype))
+    for out, full in (
+        (s, stereo(torch.ones(1, 50, 50, dtype=dtype))),
+        (r, flow(torch.ones(1, 2, 50, 50, dtype=dtype))),
+    ):
+        for name, value in out._asdict().items():
+            assert value.shape == (0, *getattr(full, name).shape[1:]), name
+            assert value.dtype == getattr(full, name).dtype, name
+
+
 def test_no_ground_leaves_vt_undefined(grid, focal, sensors):
     """Facing a frontal wall 4 cm away, the ground is out of view (y < f hcam / Z is cut)."""
     x, y = grid

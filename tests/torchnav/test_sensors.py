@@ -132,6 +132,26 @@ def test_estimate_in_chunks_equals_one_shot_bitwise(sensor):
         assert torch.equal(runs[0].yaw_rate_deg, ref.yaw_rate_deg)
 
 
+def test_empty_batch_gives_empty_outputs():
+    """Zero poses are a batch like any other: (0, 3) distances from every path."""
+    scene = get_scene("simple")
+    poses = torch.zeros(0, 3, dtype=torch.float64)
+    speed = torch.zeros(0, dtype=torch.float64)
+    stereo = StereoSensor(scene, CAM, DIRS, StereoConfig())
+    flow = FlowSensor(scene, CAM, DIRS, FlowConfig())
+    outs = {
+        "gt": GroundTruthSensor(scene, CAM, DIRS)(poses),
+        "stereo": stereo(poses),
+        "stereo.read": stereo.read(poses).distances,
+        "stereo.estimate": stereo.estimate(poses).distances,
+        "flow": flow(poses, speed, speed),
+        "flow.read": flow.read(poses, speed, speed).distances,
+        "flow.estimate": flow.estimate(poses, speed, speed).distances,
+    }
+    for name, out in outs.items():
+        assert out.shape == (0, 3) and out.dtype == torch.float64, name
+
+
 def test_chunk_frames_from_the_pixel_budget():
     assert chunk_frames(CAM) == CHUNK_PIXELS // 2500 == 419
     assert chunk_frames(Camera(width=200, height=200)) == 26

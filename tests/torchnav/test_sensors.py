@@ -79,6 +79,20 @@ def test_accuracy_over_random_poses(scene_name):
         f"flow {share(flow, in_bank):.1%}; resolvable ({int(resolvable.sum())}): "
         f"stereo {share(stereo, resolvable):.1%}, flow {share(flow, resolvable):.1%}"
     )
+    # Other stereo read-outs of the same two columns, for the record (README, "Fig. 3"):
+    # each column alone, the nearer column, and an oracle that picks the better column.
+    col_lo = StereoSensor(scene, CAM, lo, StereoConfig())(poses)
+    col_hi = StereoSensor(scene, CAM, hi, StereoConfig())(poses)
+    t = torch.tensor([CAM.column_of(b) % 1.0 for b in DIRS], dtype=torch.float64)
+    nearer = torch.where(t < 0.5, col_lo, col_hi)
+    oracle = torch.where((col_lo - gt).abs() < (col_hi - gt).abs(), col_lo, col_hi)
+    hits = (stereo - gt).abs() <= 0.1 * gt
+    per_direction = [f"{float(hits[:, k][in_bank[:, k]].double().mean()):.1%}" for k in range(3)]
+    print(
+        f"  stereo by direction {list(DIRS)}: {per_direction}; other read-outs over all: "
+        f"left column {share(col_lo, in_bank):.1%}, right column {share(col_hi, in_bank):.1%}, "
+        f"nearer column {share(nearer, in_bank):.1%}, oracle {share(oracle, in_bank):.1%}"
+    )
     mask = in_bank if scene_name == "simple" else resolvable
     assert int(mask.sum()) >= 600  # at least 200 poses' worth of directions are judged
     assert share(stereo, mask) >= 0.95

@@ -55,6 +55,17 @@ FULL_EPOCHS = 500
 FULL_SEEDS = 4
 
 
+#: Relative cost of an environment step per sensor (``torchnav bench``'s ``env`` rates).
+_STEP_COST = {"flow": 3.0, "stereo": 1.5, "gt": 0.5}
+
+
+def _expected_cost(item: tuple[tuple[str, str], TrainConfig]) -> tuple[float, int]:
+    """Sort key starting the costliest experiments first (flow, then stereo, ``simple``
+    before ``complex``, whose epochs are shorter), so that the workers finish together."""
+    (scene, sensor), _ = item
+    return (-_STEP_COST.get(sensor, 1.0), 0 if scene == "simple" else 1)
+
+
 def _run_one(config: TrainConfig, folder: str, progress_queue: Any) -> dict[str, Any]:
     torch.set_num_threads(1)
     path = Path(folder)
@@ -161,7 +172,7 @@ def reproduce(
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
             futures = {
                 pool.submit(_run_one, config, str(out / f"{scene}_{sensor}"), q): (scene, sensor)
-                for (scene, sensor), config in configs.items()
+                for (scene, sensor), config in sorted(configs.items(), key=_expected_cost)
             }
             pending = set(futures)
             while pending:

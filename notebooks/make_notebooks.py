@@ -1034,9 +1034,10 @@ NB03 = [
         `torchnav bench` (`training.bench.run_bench`) measures rendering and both pipelines
         (frames/s per batch size, in the complex room at 50 x 50), the environment (robot
         steps/s), and the same work done one frame at a time with numpy, the way the paper's
-        pseudo-code reads (`baseline`). Its default run takes about a minute; quick mode
-        passes its small-size options (two batch sizes, a few frames, no repeats). The cell is
-        skipped, with a message, where `training.bench` is not available.
+        pseudo-code reads (`baseline`). Its default run takes about 10 s on a quiet 2-core
+        machine; quick mode passes its small-size options (two batch sizes, a few frames, no
+        repeats). The cell is skipped, with a message, where `training.bench` is not
+        available.
         """
     ),
     code(
@@ -1092,7 +1093,7 @@ NB03 = [
             missing = set(small) - set(inspect.signature(run_bench).parameters)
             if QUICK and missing:
                 print(f"benchmark SKIPPED in quick mode: run_bench lacks {sorted(missing)} "
-                      "(its default run takes about a minute); unset TORCHNAV_QUICK to run it")
+                      "(its default run takes about 10 s); unset TORCHNAV_QUICK to run it")
             else:
                 bench = run_bench(full=False, progress=False, **(small if QUICK else {}))
                 print(f"torchnav bench: {bench['settings']['wall_time_s']:.1f} s, "

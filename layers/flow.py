@@ -96,6 +96,8 @@ SD_FLOW: float = math.sqrt(math.log(2.0))
 # bounds the memory, and keeps the chain of in-place passes in cache (measured: 1.5x faster
 # on one thread than 4M-element chunks).
 _CHUNK = 1 << 20
+#: Pixels per block of the expanded yaw-rate curve (:func:`_yaw_curve_expanded`).
+_YAW_BLOCK = 1024
 
 
 class YawRateEstimate(NamedTuple):
@@ -276,8 +278,11 @@ def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: Tens
     and the weighted sum (a matrix-vector product) — four passes over the ``(P, K)``
     responses instead of seven. The expanded terms stay small (``|alpha| = scale a^2``), so
     the exponents agree with the direct ``(a - c omega)^2`` to about ``1e-14`` absolute and
-    the curve to ~1e-13 relative (``tests/layers/test_flow_fast.py``). Each frame is its own
-    product of the same shape, so a frame's curve does not depend on its batch.
+    the curve to ~1e-13 relative (``tests/layers/test_flow_fast.py``). The pixels are taken
+    :data:`_YAW_BLOCK` at a time, so that the ``(block, K)`` responses stay in the CPU's
+    cache through the four passes (1.1–1.5x over whole frames at 50 x 50); each frame is
+    its own sequence of products of the same shapes, so a frame's curve does not depend on
+    its batch.
 
     Shape:
         - a, w: ``(B, P)``; c: ``(P,)``; om: ``(K,)``; output: ``(B, K)``
@@ -285,12 +290,14 @@ def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: Tens
     floor = exp_floor(a.dtype)
     basis = torch.stack([torch.ones_like(om), om, om * om])  # (3, K)
     gamma = -scale * c * c
-    out = a.new_empty(a.shape[0], om.shape[0])
+    out = a.new_zeros(a.shape[0], om.shape[0])
+    p = a.shape[1]
     for i in range(a.shape[0]):
         ai = a[i]
         coeff = torch.stack([-scale * ai * ai, (2 * scale) * ai * c, gamma], dim=1)  # (P, 3)
-        r = torch.mm(coeff, basis).clamp_(min=floor).exp_()  # (P, K)
-        out[i] = torch.mv(r.T, w[i])
+        for j in range(0, p, _YAW_BLOCK):
+            r = torch.mm(coeff[j : j + _YAW_BLOCK], basis).clamp_(min=floor).exp_()  # (P', K)
+            out[i] += torch.mv(r.T, w[i, j : j + _YAW_BLOCK])
     return out
 
 

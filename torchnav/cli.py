@@ -247,61 +247,44 @@ def _cmd_figure3(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------ train & co
 def _cmd_train(args: argparse.Namespace) -> int:
+    from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
     from training.experiments import RunError, TrainConfig, train
 
-    if args.learner == "dqn":
-        return _cmd_train_dqn(args)
-    for option, value in (("--dqn-input", args.dqn_input), ("--dqn-epsilon", args.dqn_epsilon)):
-        if value is not None:
-            raise CliError(f"{option}: only with --learner dqn")
-    scene = args.scene
-    _scene_arg(scene)  # validate early, nothing written
+    dqn = args.learner == "dqn"
+    if not dqn:
+        for option, value in (("--dqn-input", args.dqn_input), ("--dqn-epsilon", args.dqn_epsilon)):
+            if value is not None:
+                raise CliError(f"{option}: only with --learner dqn")
+    _scene_arg(args.scene)  # validate early, nothing written
+    common = {
+        "scene": args.scene,
+        "sensor": args.sensor,
+        "epochs": args.epochs,
+        "seeds": args.seeds,
+        "seed": args.seed,
+        "checkpoint_every": args.checkpoint_every,
+    }
     try:
-        config = TrainConfig(
-            scene=scene,
-            sensor=args.sensor,
-            epochs=args.epochs,
-            seeds=args.seeds,
-            seed=args.seed,
-            checkpoint_every=args.checkpoint_every,
-        )
-        result = train(config, args.out, resume=args.resume, progress=not args.quiet)
+        if dqn:
+            dqn_cfg = DQNConfig(
+                input=args.dqn_input or "state", epsilon_meaning=args.dqn_epsilon or "paper"
+            )
+            dqn_run = DQNTrainConfig(**common, dqn=dqn_cfg)
+            result = train_dqn(dqn_run, args.out, resume=args.resume, progress=not args.quiet)
+            config: TrainConfig | DQNTrainConfig = dqn_run
+            what = f"DQN ({dqn_cfg.input}) {config.seeds} seed(s)"
+            frames = f", {sum(result.env_steps)} frames"
+        else:
+            config = TrainConfig(**common)
+            result = train(config, args.out, resume=args.resume, progress=not args.quiet)
+            what, frames = f"{config.seeds} seed(s)", ""
     except RunError as err:
         raise CliError(str(err)) from None
     tail = [r["path_length_cm"] for r in result.metrics[-100 * config.seeds :]]
     print(
-        f"trained {config.seeds} seed(s) x {config.epochs} epochs in {result.wall_time:.1f} s; "
+        f"trained {what} x {config.epochs} epochs in {result.wall_time:.1f} s{frames}; "
         f"mean path length over the last epochs {sum(tail) / max(len(tail), 1) / 100:.2f} m; "
         f"wrote {args.out}"
-    )
-    return 0
-
-
-def _cmd_train_dqn(args: argparse.Namespace) -> int:
-    from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
-    from training.experiments import RunError
-
-    _scene_arg(args.scene)  # validate early, nothing written
-    try:
-        config = DQNTrainConfig(
-            scene=args.scene,
-            sensor=args.sensor,
-            epochs=args.epochs,
-            seeds=args.seeds,
-            seed=args.seed,
-            checkpoint_every=args.checkpoint_every,
-            dqn=DQNConfig(
-                input=args.dqn_input or "state", epsilon_meaning=args.dqn_epsilon or "paper"
-            ),
-        )
-        result = train_dqn(config, args.out, resume=args.resume, progress=not args.quiet)
-    except RunError as err:
-        raise CliError(str(err)) from None
-    tail = [r["path_length_cm"] for r in result.metrics[-100 * config.seeds :]]
-    print(
-        f"trained DQN ({config.dqn.input}) {config.seeds} seed(s) x {config.epochs} epochs in "
-        f"{result.wall_time:.1f} s, {sum(result.env_steps)} frames; mean path length over "
-        f"the last epochs {sum(tail) / max(len(tail), 1) / 100:.2f} m; wrote {args.out}"
     )
     return 0
 

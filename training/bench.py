@@ -58,12 +58,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchnav import sensors
 from torchnav.camera import Camera
 from torchnav.config import FlowConfig, StereoConfig
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
 from torchnav.scene import get_scene
+from torchnav.sensors import CHUNK_PIXELS as ESTIMATE_CHUNK_PIXELS
 from torchnav.sensors import (
     SENSOR_NAMES,
     FlowSensor,
@@ -584,7 +584,7 @@ def run_bench(
         result["batches_full"] = list(big_batches)
         result["peak_rss_mb"] = _peak_rss_mb()
         side = bounded_resolution
-        budget = sensors.CHUNK_PIXELS if bounded_chunk_pixels is None else bounded_chunk_pixels
+        budget = ESTIMATE_CHUNK_PIXELS if bounded_chunk_pixels is None else bounded_chunk_pixels
         _log(
             progress,
             f"  bounded memory: {bounded_batch} poses at {side}x{side}, chunks of "

@@ -63,7 +63,7 @@ def _expected_cost(item: tuple[tuple[str, str], TrainConfig]) -> tuple[float, in
     """Sort key starting the costliest experiments first (flow, then stereo, ``simple``
     before ``complex``, whose epochs are shorter), so that the workers finish together."""
     (scene, sensor), _ = item
-    return (-_STEP_COST.get(sensor, 1.0), 0 if scene == "simple" else 1)
+    return (-_STEP_COST[sensor], 0 if scene == "simple" else 1)
 
 
 def _run_one(config: TrainConfig, folder: str, progress_queue: Any) -> dict[str, Any]:

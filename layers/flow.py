@@ -280,9 +280,9 @@ def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: Tens
     the exponents agree with the direct ``(a - c omega)^2`` to about ``1e-14`` absolute and
     the curve to ~1e-13 relative (``tests/layers/test_flow_fast.py``). The pixels are taken
     :data:`_YAW_BLOCK` at a time, so that the ``(block, K)`` responses stay in the CPU's
-    cache through the four passes (1.1–1.5x over whole frames at 50 x 50); each frame is
-    its own sequence of products of the same shapes, so a frame's curve does not depend on
-    its batch.
+    cache through the four passes (measured 1.1x with 2 threads, 1.3x with one, over whole
+    frames at 50 x 50); each frame is its own sequence of products of the same shapes, so a
+    frame's curve does not depend on its batch.
 
     Shape:
         - a, w: ``(B, P)``; c: ``(P,)``; om: ``(K,)``; output: ``(B, K)``

@@ -207,8 +207,11 @@ class _Tuning:
         has = umin <= umax
         lo = torch.where(has, (umin - bank[0]) / step, 0.0).clamp_(-1e6, 1e6)
         hi = torch.where(has, (umax - bank[0]) / step, 0.0).clamp_(-1e6, 1e6)
-        j_lo = (torch.floor(lo) - margin).clamp_(0, nk - 1).long()
-        j_hi = (torch.ceil(hi) + margin).clamp_(0, nk - 1).long()
+        # the bracket, clamped into the bank, then widened by the margin: where every input
+        # lies beyond an end of the bank the argmax is that end, and its read-out neighbours
+        # must be in the window too
+        j_lo = (torch.floor(lo).clamp_(0, nk - 1) - margin).clamp_(min=0).long()
+        j_hi = (torch.ceil(hi).clamp_(0, nk - 1) + margin).clamp_(max=nk - 1).long()
         width = int((j_hi - j_lo).max()) + 1
         start = j_lo.clamp(max=nk - width)
         cols = start.unsqueeze(-1) + torch.arange(width)  # (n_rows, width)

@@ -35,6 +35,7 @@ from torch import Tensor
 from torchnav.camera import Camera
 from torchnav.config import FlowConfig, StereoConfig
 from torchnav.fast import FastStereo, FlowFast, SceneCaster
+from torchnav.native import NativeFlow, NativeStereo, flow_kernel, stereo_kernel
 from torchnav.render import _check_poses, ground_truth_distances, render_depth
 from torchnav.scene import Scene
 from torchnav.signals import as_tensor, check_shape, curvilinear_flow, disparity
@@ -273,7 +274,8 @@ class StereoSensor:
     """Render depth, take its disparity (eq. 1), run :class:`layers.StereoPerception`.
 
     :meth:`read` is the reference (the whole image, every map); :meth:`sense` renders only
-    the columns the distances depend on (:class:`torchnav.fast.FastStereo`).
+    the columns the distances depend on (:class:`torchnav.fast.FastStereo`, run by its C
+    twin :class:`torchnav.native.NativeStereo` where that builds: wall scenes).
     """
 
     def __init__(
@@ -285,6 +287,7 @@ class StereoSensor:
         self.directions_deg = tuple(float(d) for d in directions_deg)
         self.module = stereo_module(camera, directions_deg, cfg)
         self._fast: FastStereo | None = None
+        self._native: NativeStereo | None = None
 
     def read(
         self,
@@ -355,6 +358,9 @@ class StereoSensor:
         if self._fast is None:
             caster = SceneCaster(self.scene, self.camera)
             self._fast = FastStereo(caster, self.module, self.config)
+            self._native = stereo_kernel(self._fast)
+        if self._native is not None and poses.shape[0] > 0:
+            return self._native(poses)
         return self._fast(poses)
 
     def __call__(
@@ -368,7 +374,8 @@ class FlowSensor:
 
     The flow seen is that of the motion just taken: forward speed ``v`` (cm/frame) and yaw
     rate ``omega`` (rad/frame), with the mounting offset ``a`` of :class:`FlowConfig`.
-    :meth:`read` is the reference; :meth:`sense` is :class:`torchnav.fast.FlowFast`.
+    :meth:`read` is the reference; :meth:`sense` is :class:`torchnav.fast.FlowFast` (run by its
+    C twin :class:`torchnav.native.NativeFlow` where that builds: wall scenes).
     """
 
     def __init__(
@@ -380,6 +387,7 @@ class FlowSensor:
         self.x, self.y = camera.grid(torch.float64)
         self.module = flow_module(camera, directions_deg, cfg)
         self._fast: FlowFast | None = None
+        self._native: NativeFlow | None = None
 
     def read(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto"):
         """The full :class:`layers.FlowResult` at ``poses`` ``(N, 3)``.
@@ -459,6 +467,9 @@ class FlowSensor:
         """Distances ``(N, 3)`` at trusted float64 poses and speeds (no checks)."""
         if self._fast is None:
             self._fast = FlowFast(SceneCaster(self.scene, self.camera), self.module, self.config)
+            self._native = flow_kernel(self._fast)
+        if self._native is not None and poses.shape[0] > 0:
+            return self._native(poses, forward_speed, yaw_rate)
         return self._fast(poses, forward_speed, yaw_rate)
 
     def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:

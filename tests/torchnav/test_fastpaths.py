@@ -246,6 +246,29 @@ def test_fast_sensors_equal_reference_pipelines(tmp_path: Path, arbitrary: bool)
         ref_f = flow.read(poses, v, w, method="mesh")
         assert torch.allclose(flow.sense(poses, v, w), ref_f.distances, rtol=1e-9, atol=1e-12)
         assert torch.equal(flow(poses, v, w), flow.sense(poses, v, w))
+        # sense runs the native kernels where they build; the torch fast paths, too:
+        assert torch.allclose(stereo._fast(poses), ref_s.distances, rtol=1e-9, atol=1e-12)
+        assert torch.allclose(flow._fast(poses, v, w), ref_f.distances, rtol=1e-9, atol=1e-12)
+
+
+def test_fast_window_reaches_the_read_out_beyond_the_bank(tmp_path: Path) -> None:
+    """One frame whose 60-deg ranges all lie beyond the bank's top (100 cm): the curve's
+    argmax is the last entry and its neighbour must be evaluated too. Found by the native
+    kernel (one window per curve); the torch path shares one window width among the curves
+    of a batch, so it went wrong only where no other curve widened it: one direction."""
+    scene = _scenes(tmp_path)[7]  # random_4
+    cam = Camera(mount_height=min(10.0, wall_geometry(scene).height))
+    pose = torch.tensor([[57.54771313022199, 39.094752280209676, 1.6503812905003568]], dtype=F64)
+    v = torch.tensor([1.4396135143917421], dtype=F64)
+    w = torch.tensor([0.3316245276918869], dtype=F64)
+    flow = FlowSensor(scene, cam, DIRS, FlowConfig())
+    ref = flow.read(pose, v, w, method="mesh").distances
+    assert 97.0 < float(ref[0, 0]) < 99.0  # read out between the last two entries
+    assert torch.allclose(flow.sense(pose, v, w), ref, rtol=1e-9)
+    assert torch.allclose(flow._fast(pose, v, w), ref, rtol=1e-9)
+    one = FlowSensor(scene, cam, DIRS[:1], FlowConfig())
+    assert torch.allclose(one.sense(pose, v, w), ref[:, :1], rtol=1e-9)
+    assert torch.allclose(one._fast(pose, v, w), ref[:, :1], rtol=1e-9)
 
 
 def test_fast_sensors_other_parameters_and_mesh_scenes(tmp_path: Path) -> None:

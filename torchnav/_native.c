@@ -30,6 +30,7 @@ typedef struct {       /* a uniformly spaced bank (linear or log) and its read-o
     int64_t n, k;      /* size, read-out neighbours */
     const double *bank;/* [n] (log values for log banks) */
     double step, scale;/* spacing; 1 / (2 sd^2) */
+    double q;          /* exp(-2 scale step^2): the ratio of successive Gaussian ratios */
 } tn_bank;
 
 typedef struct {
@@ -162,6 +163,25 @@ static void render(const tn_caster *g, const double *p, double *depth, uint8_t *
     }
 }
 
+/* torchnav.render._gt_walls: ranges [n*nb] of horizontal rays at the directions beta [nb] */
+int tn_ground_truth(const tn_caster *g, int64_t n, const double *poses, int64_t nb,
+                    const double *beta, double *out) {
+    int seen = 0 <= g->hcam && g->hcam <= g->height;
+    for (int64_t b = 0; b < n; b++) {
+        const double *p = poses + 3 * b;
+        for (int64_t j = 0; j < nb; j++) {
+            double t = g->max_range;
+            if (seen) {
+                double angle = p[2] + beta[j];
+                double s = cast_segments(g, p[0], p[1], sin(angle), cos(angle));
+                t = s <= g->max_range ? s : g->max_range;
+            }
+            out[b * nb + j] = t;
+        }
+    }
+    return 0;
+}
+
 /* ------------------------------------------------------------------ tuning */
 
 /* The segmentation compares the tunings tx = exp(ex), ty = exp(ey) (0 where the exponent is
@@ -237,9 +257,38 @@ static void window_curve(int64_t ns, const double *u, const double *w, const tn_
     int64_t jhi = (int64_t)clampd(ceil(hi), 0.0, (double)(n - 1)) + margin;
     if (jlo < 0) jlo = 0;
     if (jhi > n - 1) jhi = n - 1;
+    /* exp(-scale (u - b_j)^2) over j: exact at the entry nearest u, then outwards by the
+     * recurrence g_{j+1} = g_j r_j, r_{j+1} = r_j q of a uniform bank (3 exps a sample
+     * instead of one per entry; within ~1e-13 relative of the direct evaluation). The
+     * values fall outwards, so clamping each at exp(floor) is the exponent's clamp. */
+    double gfloor = exp(efloor);
     for (int64_t i = 0; i < ns; i++) {
         if (!(w[i] > 0)) continue;
-        for (int64_t j = jlo; j <= jhi; j++) curve[j] += gauss(u[i] - b->bank[j], b->scale, efloor) * w[i];
+        double ui = u[i], wi = w[i];
+        double jd = clampd(rint_even((ui - b->bank[0]) / b->step), (double)jlo, (double)jhi);
+        int64_t jp = (int64_t)jd;
+        double zp = ui - b->bank[jp];
+        double ep = -(zp * zp) * b->scale;
+        double g = exp(ep < efloor ? efloor : ep);
+        curve[jp] += g * wi;
+        if (jp < jhi) {
+            double z1 = ui - b->bank[jp + 1];
+            double r = exp(-(z1 * z1) * b->scale - ep), v = g;
+            for (int64_t j = jp + 1; j <= jhi; j++) {
+                v *= r;
+                r *= b->q;
+                curve[j] += (v > gfloor ? v : gfloor) * wi;
+            }
+        }
+        if (jp > jlo) {
+            double z1 = ui - b->bank[jp - 1];
+            double r = exp(-(z1 * z1) * b->scale - ep), v = g;
+            for (int64_t j = jp - 1; j >= jlo; j--) {
+                v *= r;
+                r *= b->q;
+                curve[j] += (v > gfloor ? v : gfloor) * wi;
+            }
+        }
     }
     for (int64_t j = jlo; j <= jhi; j++)
         if (!(curve[j] > drop)) curve[j] = 0.0;

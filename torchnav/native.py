@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import os
 import platform
 import shutil
@@ -44,7 +45,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["NativeFlow", "NativeStereo", "flow_kernel", "status", "stereo_kernel"]
+__all__ = [
+    "NativeFlow",
+    "NativeStereo",
+    "NativeTruth",
+    "flow_kernel",
+    "status",
+    "stereo_kernel",
+    "truth_kernel",
+]
 
 _SOURCE = Path(__file__).with_name("_native.c")
 _FLAGS = ("-O2", "-fPIC", "-shared", "-std=c11", "-ffp-contract=off", "-fno-fast-math")
@@ -98,11 +107,14 @@ def _build() -> ctypes.CDLL:
             if os.path.exists(tmp):
                 os.unlink(tmp)
     lib = ctypes.CDLL(str(target))
+    truth = lib.tn_ground_truth
+    truth.restype = ctypes.c_int
+    ptr = ctypes.c_void_p
+    truth.argtypes = [ctypes.POINTER(_Caster), ctypes.c_int64, ptr, ctypes.c_int64, ptr, ptr]
     for name, struct in (("tn_stereo_distances", _Stereo), ("tn_flow_distances", _Flow)):
         fn = getattr(lib, name)
         fn.restype = ctypes.c_int
         speeds = [ctypes.c_void_p] * (2 if name == "tn_flow_distances" else 0)
-        ptr = ctypes.c_void_p
         fn.argtypes = [ctypes.POINTER(struct), ctypes.c_int64, ptr, *speeds, ptr]
     return lib
 
@@ -153,7 +165,7 @@ class _Caster(ctypes.Structure):
 
 
 class _Bank(ctypes.Structure):
-    _fields_ = [("n", _I), ("k", _I), ("bank", _P), ("step", _D), ("scale", _D)]
+    _fields_ = [("n", _I), ("k", _I), ("bank", _P), ("step", _D), ("scale", _D), ("q", _D)]
 
 
 class _Stereo(ctypes.Structure):
@@ -197,7 +209,9 @@ class _Arrays:
 
 
 def _bank(arr: _Arrays, bank: Tensor, step: float, sd_scale: Tensor | float, k: int) -> _Bank:
-    return _Bank(bank.numel(), int(k), arr(bank), float(step), float(sd_scale))
+    scale = float(sd_scale)
+    q = math.exp(-2.0 * scale * step * step)
+    return _Bank(bank.numel(), int(k), arr(bank), float(step), scale, q)
 
 
 def _caster(arr: _Arrays, caster: Any, columns: Tensor | None) -> _Caster:
@@ -291,6 +305,34 @@ class NativeFlow:
         if self._fn(ctypes.byref(self._s), *args) != 0:
             raise MemoryError("torchnav native flow kernel: out of memory")
         return torch.from_numpy(out)
+
+
+class NativeTruth:
+    """:meth:`torchnav.fast.SceneCaster.ground_truth` (the walls path) in one C call."""
+
+    def __init__(self, caster: Any, beta: Tensor, lib: ctypes.CDLL) -> None:
+        self._arrays = _Arrays()
+        self._fn = lib.tn_ground_truth
+        self._beta = np.ascontiguousarray(beta.numpy(), dtype=np.float64)
+        self._c = _caster(self._arrays, caster, torch.zeros(1, dtype=torch.long))
+
+    def __call__(self, poses: Tensor) -> Tensor:
+        """``(N, 3)`` trusted float64 poses -> ``(N, K)`` ranges."""
+        p = _poses_arg(poses)
+        nb = self._beta.shape[0]
+        out = np.empty((p.shape[0], nb), dtype=np.float64)
+        self._fn(ctypes.byref(self._c), p.shape[0], p.ctypes.data, nb, self._beta.ctypes.data,
+                 out.ctypes.data)  # fmt: skip
+        return torch.from_numpy(out)
+
+
+def truth_kernel(caster: Any, beta: Tensor) -> NativeTruth | None:
+    """The native twin of a walls scene's ground truth, ``None`` for a mesh scene (or
+    disabled, or no compiler)."""
+    if caster.geometry is None:
+        return None
+    lib = _library()
+    return None if lib is None else NativeTruth(caster, beta, lib)
 
 
 def stereo_kernel(fast: Any) -> NativeStereo | None:

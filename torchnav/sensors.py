@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import torch
 from torch import Tensor
@@ -35,7 +35,14 @@ from torch import Tensor
 from torchnav.camera import Camera
 from torchnav.config import FlowConfig, StereoConfig
 from torchnav.fast import FastStereo, FlowFast, SceneCaster
-from torchnav.native import NativeFlow, NativeStereo, flow_kernel, stereo_kernel
+from torchnav.native import (
+    NativeFlow,
+    NativeStereo,
+    NativeTruth,
+    flow_kernel,
+    stereo_kernel,
+    truth_kernel,
+)
 from torchnav.render import _check_poses, ground_truth_distances, render_depth
 from torchnav.scene import Scene
 from torchnav.signals import as_tensor, check_shape, curvilinear_flow, disparity
@@ -172,6 +179,7 @@ class GroundTruthSensor:
         self.camera = camera
         self.directions_deg = tuple(float(d) for d in directions_deg)
         self._caster: SceneCaster | None = None
+        self._native: NativeTruth | Literal[False] | None = None  # False: not available
         self._beta = torch.tensor(
             [math.radians(d) for d in self.directions_deg], dtype=torch.float64
         )
@@ -191,7 +199,12 @@ class GroundTruthSensor:
     def sense(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
     ) -> Tensor:
-        """Ranges ``(N, K)`` at trusted float64 poses ``(N, 3)`` (no checks)."""
+        """Ranges ``(N, K)`` at trusted float64 poses ``(N, 3)`` (no checks); the C twin
+        :class:`torchnav.native.NativeTruth` where it builds (wall scenes)."""
+        if self._native is None:
+            self._native = truth_kernel(self.caster, self._beta) or False
+        if self._native and poses.shape[0] > 0:
+            return self._native(poses)
         return self.caster.ground_truth(poses, self._beta)
 
 

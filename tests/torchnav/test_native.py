@@ -27,7 +27,7 @@ from torchnav.envs.navigation import NavigationEnv
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import wall_geometry
 from torchnav.scene import Scene, get_scene
-from torchnav.sensors import FlowSensor, StereoSensor
+from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_fastpaths import _motions, _scenes
@@ -85,6 +85,19 @@ def test_native_known_values_equal_torch_fast_paths(tmp_path: Path, arbitrary: b
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
+def test_native_ground_truth_equals_torch_path(tmp_path: Path) -> None:
+    for scene in _scenes(tmp_path):
+        for height in (5.0, 10.0, 150.0):  # 150: above the walls, nothing is seen
+            gt = GroundTruthSensor(scene, Camera(mount_height=height), (75.0, 0.0, -33.0))
+            poses = sample_free_poses(scene, 30, 3, inside=False)
+            out = gt.sense(poses)
+            assert gt._native
+            ref = gt.caster.ground_truth(poses, gt._beta)
+            torch.testing.assert_close(out, ref, rtol=1e-12, atol=0)
+            torch.testing.assert_close(out, gt(poses), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
 def test_native_other_read_out_widths_and_offset() -> None:
     scene = get_scene("complex")
     poses = sample_free_poses(scene, 30, 9)
@@ -127,7 +140,7 @@ def _run(sensor: str, steps: int) -> tuple[list[int], torch.Tensor, torch.Tensor
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
-@pytest.mark.parametrize("sensor", ["stereo", "flow"])
+@pytest.mark.parametrize("sensor", ["gt", "stereo", "flow"])
 def test_native_environment_runs_like_the_torch_path(
     sensor: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -177,4 +190,7 @@ def test_native_not_used_for_mesh_scenes() -> None:
     s = StereoSensor(obj, Camera(), DIRS, StereoConfig())
     s.sense(torch.zeros(1, 3, dtype=F64))
     assert s._native is None and s._fast is not None
+    gt = GroundTruthSensor(obj, Camera(), DIRS)
+    gt.sense(torch.zeros(1, 3, dtype=F64))
+    assert gt._native is False  # the mesh caster
     assert math.isfinite(float(s.sense(torch.zeros(1, 3, dtype=F64))[0, 0]))

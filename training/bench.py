@@ -9,7 +9,9 @@
   :class:`layers.FlowPerception` on eq. 3's flow (the three learning motions in turn);
 - ``env``: robot steps per second of :class:`torchnav.envs.NavigationEnv` (random
   actions, auto-reset) for each sensor with ``N = 1`` and ``N = 64`` robots (a batched step
-  of ``N`` robots counts ``N``);
+  of ``N`` robots counts ``N``), with the sensors' native kernels where they build
+  (``native``: :func:`torchnav.native.status`), and ``env_torch`` the same on the torch
+  fast paths (``TORCHNAV_NATIVE=0``);
 - ``baseline``: the same work done one frame at a time the straightforward way
   (:mod:`training._baseline`, numpy, every bank looped over in full) and ``ratio``: the
   batch-256 rate over the baseline's;
@@ -61,6 +63,7 @@ import torch
 from torchnav.camera import Camera
 from torchnav.config import FlowConfig, StereoConfig
 from torchnav.kinematics import sample_free_poses
+from torchnav.native import status as native_status
 from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
 from torchnav.scene import get_scene
 from torchnav.sensors import CHUNK_PIXELS as ESTIMATE_CHUNK_PIXELS
@@ -245,17 +248,32 @@ def _exp_bound(camera: Camera, data: dict[str, Any]) -> dict[str, Any]:
 
 
 def _env_rates(
-    scene_name: str, sizes: Sequence[int], steps: int, min_time: float, progress: bool
+    scene_name: str,
+    sizes: Sequence[int],
+    steps: int,
+    min_time: float,
+    progress: bool,
+    native: bool = True,
 ) -> dict[str, dict[str, float]]:
-    """Robot steps/s of the environment per sensor and number of robots."""
+    """Robot steps/s of the environment per sensor and number of robots; ``native=False``
+    builds the sensors with ``TORCHNAV_NATIVE=0`` (the torch fast paths)."""
     from torchnav.envs.navigation import NavigationEnv
 
     out: dict[str, dict[str, float]] = {}
     for sensor in SENSOR_NAMES:
         out[sensor] = {}
         for n in sizes:
-            env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0)
-            env.reset()
+            saved = os.environ.get("TORCHNAV_NATIVE")
+            if not native:
+                os.environ["TORCHNAV_NATIVE"] = "0"
+            try:
+                env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0)
+                env.reset()  # the sensors pick their path on first use
+            finally:
+                if saved is None:
+                    os.environ.pop("TORCHNAV_NATIVE", None)
+                else:
+                    os.environ["TORCHNAV_NATIVE"] = saved
             gen = torch.Generator().manual_seed(0)
             count = max(1, steps if n == 1 else max(1, steps // 8))
             acts = torch.randint(0, 3, (count + 1, n), generator=gen)
@@ -268,7 +286,7 @@ def _env_rates(
             out[sensor][str(n)] = n * count / _median_time(run, min_time, max_repeats=3)
         _log(
             progress,
-            f"  env {sensor}: "
+            f"  env {sensor}{'' if native else ' (torch paths)'}: "
             + ", ".join(f"N={k} {v:.0f}" for k, v in out[sensor].items())
             + " robot steps/s",
         )
@@ -563,7 +581,10 @@ def run_bench(
     result["exp_bound"]["flow_over_bound"] = result["flow"][top] / result["exp_bound"]["flow"]
     result["exp_bound"]["stereo_over_bound"] = result["stereo"][top] / result["exp_bound"]["stereo"]
     _log(progress, "  environment ...")
+    result["native"] = native_status()
     result["env"] = _env_rates(scene, env_sizes, env_steps, min_time, progress)
+    if result["native"]["native"]:  # the same without the C kernels, for the ratio
+        result["env_torch"] = _env_rates(scene, env_sizes, env_steps, min_time, progress, False)
     _log(progress, "  trimesh comparison ...")
     result["trimesh"] = _trimesh_rates(camera, data, trimesh_frames, min_time)
     if full:

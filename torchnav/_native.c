@@ -13,6 +13,24 @@
 #include <stdlib.h>
 #include <string.h>
 
+#ifdef TN_MVEC
+/* Built with -fopenmp-simd and glibc's libmvec: the loops marked "omp simd" below call its
+ * vector exp and log (within 4 ulp, as accurate as torch's within rounding). */
+#pragma omp declare simd notinbranch
+extern double exp(double);
+#pragma omp declare simd notinbranch
+extern double log(double);
+#endif
+
+/* 1 where built with the vector exp and log (TN_MVEC), else 0 */
+int tn_vectorized(void) {
+#ifdef TN_MVEC
+    return 1;
+#else
+    return 0;
+#endif
+}
+
 typedef struct {
     int64_t nwalls;
     const double *ax, *az, *ex, *ez, *elen; /* [nwalls] start, edge, length */
@@ -414,34 +432,73 @@ static double yaw_estimate(const tn_flow *s, int64_t h, int64_t w, const uint8_t
     return readout(curve, b->bank, nk, k, 0, 0.0, NULL);
 }
 
-/* layers.tuning.gaussian_readout(ratio, bank, s_V, k, log_space=True, fast=True) */
-static double reciprocal_depth(const tn_flow *s, double ratio) {
-    int64_t k = s->v_k;
-    double u = clampd(log(clampd(ratio, 2.2250738585072014e-308, 1.7976931348623157e308)),
-                      s->v_lo, s->v_hi);
-    int64_t centre = (int64_t)clampd(rint_even((u - s->v_g0) / s->v_step), 0.0,
-                                     (double)(s->v_n - 1));
-    const double *tuned = s->v_tuned + centre, *coords = s->v_coords + centre;
-    double lr[3];
-    int64_t idx = k;
-    for (int64_t i = 0; i < 3; i++) {
-        double z = u - tuned[k + i];
-        lr[i] = -(z * z) * s->v_scale;
+/* The |V| map of eq. 10 for one frame, mag [np] (0 where not ok): layers.tuning.
+ * gaussian_readout(|(xt, yt)| / |(x, y)|, bank, s_V, k, log_space=True, fast=True) as
+ * torchnav.fast.FlowFast._reciprocal_depth computes it, in passes over the pixels so that
+ * the exps and logs run as vector calls (work: np (2 k + 2) doubles, pos: np). */
+static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
+                                 const double *yt, const uint8_t *ok, double *mag,
+                                 double *work, int64_t *pos) {
+    int64_t k = s->v_k, nw = 2 * k;
+    double *ratio = work, *u = work + np, *e = work + 2 * np;
+    const double tiny = 2.2250738585072014e-308, big = 1.7976931348623157e308;
+    const double *restrict r_safe = s->r_safe;
+#pragma omp simd
+    for (int64_t q = 0; q < np; q++) {
+        double t2 = xt[q] * xt[q] + yt[q] * yt[q];
+        double v = sqrt(t2) / r_safe[q];
+        ratio[q] = ok[q] ? v : 1.0;
     }
-    if (lr[1] > lr[0]) idx = k + 1;
-    if (lr[2] > lr[idx - k]) idx = k + 2;
-    double best = lr[idx - k], num = 0.0, den = 0.0;
-    for (int64_t j = -k; j <= k; j++) {
-        double z = u - tuned[idx + j];
-        double e = -(z * z) * s->v_scale - best;
-        double wt = j == 0 ? 1.0 : exp(e < s->floor ? s->floor : e); /* exp(0) = 1 */
-        num += wt * coords[idx + j];
-        den += wt;
+    for (int64_t q = 0; q < np; q++) { /* hypot where the squares leave the safe range */
+        double t2 = xt[q] * xt[q] + yt[q] * yt[q];
+        if (ok[q] && !(t2 >= 0x1p-1000 && t2 <= 0x1p1000) && (xt[q] != 0 || yt[q] != 0))
+            ratio[q] = hypot(xt[q], yt[q]) / s->r_safe[q];
     }
-    double out = exp(num / den);
-    if (ratio <= 0) out = s->v_bank0;
-    if (isinf(ratio) && ratio > 0) out = s->v_bank1;
-    return out;
+#pragma omp simd
+    for (int64_t q = 0; q < np; q++) u[q] = log(clampd(ratio[q], tiny, big));
+    for (int64_t q = 0; q < np; q++) {
+        double uq = clampd(u[q], s->v_lo, s->v_hi);
+        int64_t centre = (int64_t)clampd(rint_even((uq - s->v_g0) / s->v_step), 0.0,
+                                         (double)(s->v_n - 1));
+        const double *tuned = s->v_tuned + centre;
+        double lr[3];
+        for (int64_t i = 0; i < 3; i++) {
+            double z = uq - tuned[k + i];
+            lr[i] = -(z * z) * s->v_scale;
+        }
+        int64_t idx = k;
+        if (lr[1] > lr[0]) idx = k + 1;
+        if (lr[2] > lr[idx - k]) idx = k + 2;
+        double best = lr[idx - k];
+        double *eq = e + q * nw;
+        for (int64_t j = -k, i = 0; j <= k; j++) {
+            if (j == 0) continue;
+            double z = uq - tuned[idx + j];
+            double x = -(z * z) * s->v_scale - best;
+            eq[i++] = x < s->floor ? s->floor : x;
+        }
+        pos[q] = centre + idx;
+        u[q] = uq;
+    }
+#pragma omp simd
+    for (int64_t i = 0; i < np * nw; i++) e[i] = exp(e[i]);
+    for (int64_t q = 0; q < np; q++) {
+        const double *coords = s->v_coords + pos[q], *eq = e + q * nw;
+        double num = 0.0, den = 0.0;
+        for (int64_t j = -k, i = 0; j <= k; j++) {
+            double wt = j == 0 ? 1.0 : eq[i++]; /* exp(0) = 1 */
+            num += wt * coords[j];
+            den += wt;
+        }
+        u[q] = num / den;
+    }
+#pragma omp simd
+    for (int64_t q = 0; q < np; q++) mag[q] = exp(u[q]);
+    for (int64_t q = 0; q < np; q++) {
+        if (!ok[q]) mag[q] = 0.0;
+        else if (ratio[q] <= 0) mag[q] = s->v_bank0;
+        else if (isinf(ratio[q]) && ratio[q] > 0) mag[q] = s->v_bank1;
+    }
 }
 
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const double *vz,
@@ -452,7 +509,12 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
     size_t nf = (size_t)(6 * np + 2 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
     double *depth = malloc(sizeof(double) * nf);
     uint8_t *bytes = malloc((size_t)(4 * np + L * h));
-    if (!depth || !bytes) { free(depth); free(bytes); return 1; }
+    double *work = malloc(sizeof(double) * (size_t)(np * (2 * s->v_k + 2)));
+    int64_t *pos = malloc(sizeof(int64_t) * (size_t)np);
+    if (!depth || !bytes || !work || !pos) {
+        free(depth); free(bytes); free(work); free(pos);
+        return 1;
+    }
     double *xt = depth + np, *yt = xt + np, *mag = yt + np, *su = mag + np, *sw = su + np;
     double *ranges = sw + np, *yaw_curve = ranges + L * h, *acc = yaw_curve + s->yaw.n;
     double *curve = acc + 2 * s->speed.n, *dcurve = curve + s->sp_m;
@@ -465,16 +527,20 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
         render(g, poses + 3 * b, depth, valid);
         double om_e = yaw_estimate(s, h, w, valid, om, yaw_curve);
         double vscale = vz[b] - s->offset * om;
+        const double *restrict x = s->x, *restrict y = s->y, *restrict c_rot = s->c_rot;
+        const double *restrict xy = s->xy;
+        const uint8_t *restrict r_ok = s->r_ok;
+#pragma omp simd
         for (int64_t q = 0; q < np; q++) {
             double vf = valid[q] ? 1.0 : 0.0;
             double big_v = vscale * (vf / (depth[q] + (1.0 - vf)));
-            int okq = valid[q] && s->r_ok[q];
+            int okq = valid[q] & r_ok[q];
             double okf = okq ? 1.0 : 0.0;
             ok[q] = (uint8_t)okq;
-            xt[q] = ((big_v * s->x[q] - (om * s->c_rot[q]) / f) - ((-om_e) * s->c_rot[q]) / f) * okf;
-            yt[q] = ((big_v * s->y[q] - ((om * s->x[q]) * s->y[q]) / f) - ((-om_e) * s->xy[q]) / f) * okf;
-            mag[q] = okq ? reciprocal_depth(s, norm2(xt[q], yt[q]) / s->r_safe[q]) : 0.0;
+            xt[q] = ((big_v * x[q] - (om * c_rot[q]) / f) - ((-om_e) * c_rot[q]) / f) * okf;
+            yt[q] = ((big_v * y[q] - ((om * x[q]) * y[q]) / f) - ((-om_e) * xy[q]) / f) * okf;
         }
+        reciprocal_depth_map(s, np, xt, yt, ok, mag, work, pos);
         segment(h, w, mag, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
         /* eq. 11: the signed speed curve from the ground pixels */
         int64_t count = 0;
@@ -557,5 +623,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
     }
     free(depth);
     free(bytes);
+    free(work);
+    free(pos);
     return 0;
 }

@@ -15,8 +15,11 @@ system's C compiler in about a second and is cached.
 
 - **Build**: on first use, ``$CC`` (default ``cc``) compiles :file:`_native.c` with
   ``-O2 -ffp-contract=off`` (no fused multiply-adds: each product and sum is rounded as in
-  torch) into ``$TORCHNAV_CACHE`` (default ``~/.cache/torchnav``), named by a hash of the
-  source and flags, written to a temporary file and renamed (parallel workers are safe).
+  torch) and, where they work, ``-march=native -fopenmp-simd`` with glibc's vector
+  ``exp``/``log`` (libmvec; the per-pixel ``|V|`` read-out runs 4 pixels at a time); else
+  without them. The library goes to ``$TORCHNAV_CACHE`` (default ``~/.cache/torchnav``),
+  named by a hash of the source, flags and CPU, written to a temporary file and renamed
+  (parallel workers are safe).
 - **Opting out**: ``TORCHNAV_NATIVE=0`` uses the torch fast paths. Without a working
   compiler the sensors warn once and use them too; :func:`status` says which is in use.
 - **Equality**: every native distance equals the torch path's (hence the reference
@@ -56,7 +59,11 @@ __all__ = [
 ]
 
 _SOURCE = Path(__file__).with_name("_native.c")
-_FLAGS = ("-O2", "-fPIC", "-shared", "-std=c11", "-ffp-contract=off", "-fno-fast-math")
+_FLAGS = (
+    "-O2", "-fPIC", "-shared", "-std=c11", "-ffp-contract=off", "-fno-fast-math", "-fno-math-errno"
+)  # fmt: skip
+#: Tried first: this CPU's vector instructions and glibc's vector exp/log (libmvec).
+_VECTOR = ("-march=native", "-fopenmp-simd", "-DTN_MVEC")
 _F64 = torch.float64
 
 _lib: ctypes.CDLL | None = None
@@ -76,11 +83,34 @@ def _enabled() -> bool:
     return os.environ.get("TORCHNAV_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
+def _cpu() -> str:
+    """What ``-march=native`` depends on: the CPU's model and flags where Linux says."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor()
+    keep = [ln for ln in lines if ln.startswith(("model name", "flags"))]
+    return "\n".join(sorted(set(keep)))
+
+
+def _compile(cc: str, tmp: str) -> None:
+    """Compile with the vector flags, or without them where that fails (no libmvec)."""
+    errors = []
+    for extra, libs in ((_VECTOR, ("-lmvec", "-lm")), ((), ("-lm",))):
+        cmd = [cc, *_FLAGS, *extra, "-o", tmp, str(_SOURCE), *libs]
+        run = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if run.returncode == 0:
+            return
+        errors.append(run.stderr.strip()[:300])
+    raise OSError(f"{cc} failed: {errors[-1]}")
+
+
 def _build() -> ctypes.CDLL:
     source = _SOURCE.read_bytes()
     cc = os.environ.get("CC", "cc")
     key = hashlib.sha256(
-        source + " ".join((cc, *_FLAGS, platform.machine(), sys.platform)).encode()
+        source
+        + " ".join((cc, *_FLAGS, *_VECTOR, platform.machine(), sys.platform, _cpu())).encode()
     ).hexdigest()[:16]
     folder = _cache_dir()
     target = folder / f"_native-{key}.so"
@@ -91,14 +121,7 @@ def _build() -> ctypes.CDLL:
         fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
         os.close(fd)
         try:
-            run = subprocess.run(
-                [cc, *_FLAGS, "-o", tmp, str(_SOURCE), "-lm"],
-                capture_output=True,
-                text=True,
-                check=False,
-            )
-            if run.returncode != 0:
-                raise OSError(f"{cc} failed: {run.stderr.strip()[:500]}")
+            _compile(cc, tmp)
             os.replace(tmp, target)
             for old in folder.glob("_native-*.so"):  # builds of earlier sources
                 if old != target:
@@ -111,6 +134,8 @@ def _build() -> ctypes.CDLL:
     truth.restype = ctypes.c_int
     ptr = ctypes.c_void_p
     truth.argtypes = [ctypes.POINTER(_Caster), ctypes.c_int64, ptr, ctypes.c_int64, ptr, ptr]
+    lib.tn_vectorized.restype = ctypes.c_int
+    lib.tn_vectorized.argtypes = []
     for name, struct in (("tn_stereo_distances", _Stereo), ("tn_flow_distances", _Flow)):
         fn = getattr(lib, name)
         fn.restype = ctypes.c_int
@@ -141,11 +166,14 @@ def _library() -> ctypes.CDLL | None:
 
 
 def status() -> dict[str, Any]:
-    """Whether the native kernels are used: ``{"native": bool, "reason": str}``."""
+    """Whether the native kernels are used: ``{"native": bool, "vector": bool, "reason":
+    str}`` (``vector``: built with this CPU's vector instructions and libmvec's exp/log;
+    ``reason``: why not native)."""
     lib = _library()
     if lib is not None:
-        return {"native": True, "reason": ""}
-    return {"native": False, "reason": "TORCHNAV_NATIVE=0" if not _enabled() else _reason}
+        return {"native": True, "vector": bool(lib.tn_vectorized()), "reason": ""}
+    reason = "TORCHNAV_NATIVE=0" if not _enabled() else _reason
+    return {"native": False, "vector": False, "reason": reason}
 
 
 # ---------------------------------------------------------------------- structures

@@ -49,7 +49,7 @@ def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
 def test_native_smoke_builds_and_caches(fresh: Path) -> None:
-    assert native.status() == {"native": True, "reason": ""}
+    assert native.status() == {"native": True, "vector": True, "reason": ""}
     built = list((fresh / "cache").glob("_native-*.so"))
     assert len(built) == 1
     stamp = built[0].stat().st_mtime_ns
@@ -153,11 +153,31 @@ def test_native_environment_runs_like_the_torch_path(
 
 def test_native_disabled_by_environment(fresh: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("TORCHNAV_NATIVE", "0")
-    assert native.status() == {"native": False, "reason": "TORCHNAV_NATIVE=0"}
+    assert native.status() == {"native": False, "vector": False, "reason": "TORCHNAV_NATIVE=0"}
     s = StereoSensor(get_scene("simple"), Camera(), DIRS, StereoConfig())
     s.sense(torch.zeros(1, 3, dtype=F64))
     assert s._native is None
     assert not (fresh / "cache").exists()  # nothing was built
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
+def test_native_plain_build_where_the_vector_flags_fail(
+    fresh: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Without libmvec (here: a vector flag the compiler rejects) it builds without them;
+    the scalar exp and log give the same distances to rounding."""
+    scene = get_scene("complex")
+    poses = sample_free_poses(scene, 12, 1)
+    v, w = _motions(12, torch.Generator().manual_seed(8), True)
+    vector = FlowSensor(scene, Camera(), DIRS, FlowConfig())
+    vector.sense(poses, v, w)
+    monkeypatch.setattr(native, "_VECTOR", ("-fno-such-flag-torchnav",))
+    native._tried = False
+    native._lib = None
+    assert native.status() == {"native": True, "vector": False, "reason": ""}
+    plain = FlowSensor(scene, Camera(), DIRS, FlowConfig())
+    got, want = plain.sense(poses, v, w), vector.sense(poses, v, w)
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=0)
 
 
 def test_native_failed_build_warns_once_and_uses_torch(

@@ -72,11 +72,20 @@ _reason = ""
 
 
 def _cache_dir() -> Path:
+    """``$TORCHNAV_CACHE``, else ``$XDG_CACHE_HOME/torchnav`` or ``~/.cache/torchnav``; a
+    folder under the system's temporary directory where that cannot be created or written."""
     env = os.environ.get("TORCHNAV_CACHE")
     if env:
         return Path(env)
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "torchnav"
+    folder = Path(base) / "torchnav"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if os.access(folder, os.W_OK):
+            return folder
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir()) / "torchnav-cache"
 
 
 def _enabled() -> bool:

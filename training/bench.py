@@ -274,6 +274,8 @@ def _env_rates(
                     os.environ.pop("TORCHNAV_NATIVE", None)
                 else:
                     os.environ["TORCHNAV_NATIVE"] = saved
+            if not native and (env.truth._native or getattr(env.sensor, "_native", None)):
+                raise RuntimeError("bench: the torch-path environment runs a native kernel")
             gen = torch.Generator().manual_seed(0)
             count = max(1, steps if n == 1 else max(1, steps // 8))
             acts = torch.randint(0, 3, (count + 1, n), generator=gen)

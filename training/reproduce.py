@@ -55,8 +55,9 @@ FULL_EPOCHS = 500
 FULL_SEEDS = 4
 
 
-#: Relative cost of an environment step per sensor (``torchnav bench``'s ``env`` rates).
-_STEP_COST = {"flow": 3.0, "stereo": 1.5, "gt": 0.5}
+#: Milliseconds an environment step with the learner takes per sensor (4 robots, the native
+#: kernels; measured in the README's ``--full`` run): only their order is used.
+_STEP_COST = {"flow": 1.4, "stereo": 0.6, "gt": 0.43}
 
 
 def _expected_cost(item: tuple[tuple[str, str], TrainConfig]) -> tuple[float, int]:

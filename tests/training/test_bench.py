@@ -122,6 +122,9 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         assert all(v > 0 for v in r[key].values())
     assert set(r["env"]) == {"gt", "stereo", "flow"}
     assert all(set(v) == {"1", "2"} for v in r["env"].values())
+    assert r["native"]["native"] == ("env_torch" in r)  # the torch paths beside the kernels
+    if r["native"]["native"]:
+        assert set(r["env_torch"]) == set(r["env"])
     assert set(r["baseline"]) == {"render", "stereo", "flow"}
     assert {"render", "stereo", "flow", "batch"} <= set(r["ratio"])
     assert {"exp_per_s", "stereo", "flow", "exps_per_frame", "flow_over_bound"} <= set(

@@ -1,10 +1,12 @@
 /* Native kernels of the per-step sensors (torchnav.native): one call per environment step.
  *
  * Each function is the arithmetic of torchnav.fast's torch path (FastStereo, FlowFast) for
- * scenes of vertical walls, written as loops over one robot at a time: the same IEEE
- * operations in the same order wherever the torch path fixes one, so a distance differs from
- * the torch path's only by the last bits of exp/log/sin/cos/hypot (libm instead of SLEEF).
- * Compiled without -ffast-math and with -ffp-contract=off (no fused multiply-adds).
+ * scenes of vertical walls, written as loops over one robot at a time, in the torch path's
+ * order of operations. A distance differs from the torch path's by rounding only: libm's (or
+ * libmvec's) exp/log/sin/cos/hypot round differently from torch's SLEEF in the last bits, the
+ * window curves' Gaussians come from a recurrence (within ~1e-13 relative), and the
+ * segmentation compares tuning exponents where their order is clear (see tune_gt). Compiled
+ * without -ffast-math and with -ffp-contract=off (no fused multiply-adds).
  *
  * Every array is float64 (or int64/uint8 where named), C-contiguous, owned by the caller.
  */

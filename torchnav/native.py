@@ -23,10 +23,13 @@ system's C compiler in about a second and is cached.
 - **Opting out**: ``TORCHNAV_NATIVE=0`` uses the torch fast paths. Without a working
   compiler the sensors warn once and use them too; :func:`status` says which is in use.
 - **Equality**: every native distance equals the torch path's (hence the reference
-  pipeline's) to rounding: they differ only where libm's ``exp``, ``log``, ``sin``, ``cos``
-  and ``hypot`` round differently from torch's vectorised ones, in the last bits.
-  ``tests/torchnav/test_native.py`` checks this on the fixed and random wall scenes, and
-  that the environment's states and trajectories are the same on either path.
+  pipeline's) to rounding, 1e-12 relative in the tests: libm's ``exp``, ``log``, ``sin``,
+  ``cos`` and ``hypot`` round differently from torch's vectorised ones in the last bits,
+  and the window curves' Gaussians come from a recurrence (3 ``exp`` a sample instead of
+  one per bank entry, within ~1e-13 relative). ``tests/torchnav/test_native.py`` checks
+  this on the fixed and random wall scenes, and that the environment's states and
+  trajectories are the same on either path; the full protocol's metrics are byte for byte
+  those of the torch paths (README).
 """
 
 from __future__ import annotations

@@ -134,10 +134,7 @@ def _build() -> ctypes.CDLL:
         os.close(fd)
         try:
             _compile(cc, tmp)
-            os.replace(tmp, target)
-            for old in folder.glob("_native-*.so"):  # builds of earlier sources
-                if old != target:
-                    old.unlink(missing_ok=True)
+            os.replace(tmp, target)  # builds of other sources stay: another checkout may use one
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)

@@ -246,8 +246,14 @@ def stereo_distance(
     cols = direction_columns(x, fv, directions_deg)
     betas = torch.deg2rad(_directions(directions_deg)).to(dtype=d.dtype, device=d.device)
 
-    samples = sample_columns(torch.where(torch.isfinite(d), d, 0.0), cols)
-    mask = sample_column_mask(wl & torch.isfinite(d), cols) & (samples > 0)
+    # Only the columns j0 and j0 + 1 are read: take them first (direction l's pair becomes
+    # columns 2 l and 2 l + 1), then clean them, instead of checking every pixel of the map.
+    pair = torch.stack([cols.column, cols.column + 1], dim=-1).reshape(-1).to(d.device)
+    d_c = d.index_select(-1, pair)  # [B,H,2L]
+    finite = torch.isfinite(d_c)
+    sub = Columns(torch.arange(0, 2 * cols.column.numel(), 2), cols.weight, cols.x)
+    samples = sample_columns(torch.where(finite, d_c, 0.0), sub)
+    mask = sample_column_mask(wl.index_select(-1, pair) & finite, sub) & (samples > 0)
     safe = torch.where(mask, samples, 1.0)
     ranges = fv * b_ / (safe * torch.cos(betas).unsqueeze(-1))
     curve = tuning_curve(ranges, db, sd_, mask, log_space=True)

@@ -282,6 +282,7 @@ class NativeStereo:
     """:class:`torchnav.fast.FastStereo` in one C call (see the module docstring)."""
 
     def __init__(self, fast: Any, lib: ctypes.CDLL) -> None:
+        self._source = fast
         arr = self._arrays = _Arrays()
         n_dir = fast.t.shape[0]
         self._fn = lib.tn_stereo_distances
@@ -293,6 +294,11 @@ class NativeStereo:
             n_dir, arr(fast.pair, np.int64), arr(fast.t), arr(fast.cos_b),
             _bank(arr, fast.logb, fast.step, fast.scale, fast.k),
         )  # fmt: skip
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # ctypes pointers do not pickle: a copy builds its kernel again (or runs the torch
+        # path where the copy's process cannot)
+        return (stereo_kernel, (self._source,))
 
     def __call__(self, poses: Tensor) -> Tensor:
         """``(N, 3)`` trusted float64 poses -> ``(N, L)`` distances."""
@@ -307,6 +313,7 @@ class NativeFlow:
     """:class:`torchnav.fast.FlowFast` in one C call (see the module docstring)."""
 
     def __init__(self, fast: Any, lib: ctypes.CDLL) -> None:
+        self._source = fast
         arr = self._arrays = _Arrays()
         u8 = np.uint8
         n_dir = fast.t.shape[0]
@@ -332,6 +339,9 @@ class NativeFlow:
             _bank(arr, fast.d_logb, fast.d_step, fast.d_scale, fast.d_k), float(fast.d_bank[-1]),
         )  # fmt: skip
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (flow_kernel, (self._source,))
+
     def __call__(self, poses: Tensor, vz: Tensor, om: Tensor) -> Tensor:
         """Trusted ``(N, 3)`` poses and ``(N,)`` speeds -> ``(N, L)`` flow distances."""
         p = _poses_arg(poses)
@@ -348,10 +358,14 @@ class NativeTruth:
     """:meth:`torchnav.fast.SceneCaster.ground_truth` (the walls path) in one C call."""
 
     def __init__(self, caster: Any, beta: Tensor, lib: ctypes.CDLL) -> None:
+        self._source = (caster, beta)
         self._arrays = _Arrays()
         self._fn = lib.tn_ground_truth
         self._beta = np.ascontiguousarray(beta.numpy(), dtype=np.float64)
         self._c = _caster(self._arrays, caster, torch.zeros(1, dtype=torch.long))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (truth_kernel, self._source)
 
     def __call__(self, poses: Tensor) -> Tensor:
         """``(N, 3)`` trusted float64 poses -> ``(N, K)`` ranges."""

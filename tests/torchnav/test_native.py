@@ -214,3 +214,24 @@ def test_native_not_used_for_mesh_scenes() -> None:
     gt.sense(torch.zeros(1, 3, dtype=F64))
     assert gt._native is False  # the mesh caster
     assert math.isfinite(float(s.sense(torch.zeros(1, 3, dtype=F64))[0, 0]))
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
+@pytest.mark.parametrize("sensor", ["gt", "stereo", "flow"])
+def test_native_environment_pickles_and_copies(sensor: str) -> None:
+    """ctypes pointers do not pickle: a copy builds its own kernels and steps alike."""
+    import copy
+    import pickle
+
+    env = NavigationEnv("complex", sensor, seeds=[0, 1])
+    env.reset()
+    env.step(torch.tensor([0, 1]))
+    twins = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+    want = env.step(torch.tensor([0, 2]))
+    mine = env.truth._native if sensor == "gt" else env.sensor._native
+    for twin in twins:
+        kernel = twin.truth._native if sensor == "gt" else twin.sensor._native
+        assert kernel and kernel is not mine
+        got = twin.step(torch.tensor([0, 2]))
+        assert torch.equal(got.observation.distances, want.observation.distances)
+        assert torch.equal(got.observation.state, want.observation.state)

@@ -80,13 +80,13 @@ def _cache_dir() -> Path:
     env = os.environ.get("TORCHNAV_CACHE")
     if env:
         return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    folder = Path(base) / "torchnav"
     try:
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        folder = Path(base) / "torchnav"
         folder.mkdir(parents=True, exist_ok=True)
         if os.access(folder, os.W_OK):
             return folder
-    except OSError:
+    except (OSError, RuntimeError, KeyError):  # no home folder, or not writable
         pass
     return Path(tempfile.gettempdir()) / "torchnav-cache"
 

@@ -15,6 +15,7 @@ import math
 import os
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -235,3 +236,15 @@ def test_native_environment_pickles_and_copies(sensor: str) -> None:
         got = twin.step(torch.tensor([0, 2]))
         assert torch.equal(got.observation.distances, want.observation.distances)
         assert torch.equal(got.observation.state, want.observation.state)
+
+
+def test_native_cache_folder_falls_back_to_the_temp_dir(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.delenv("TORCHNAV_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert native._cache_dir() == tmp_path / "xdg" / "torchnav"
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))  # ~/.cache cannot be created
+    assert native._cache_dir().parent == Path(tempfile.gettempdir())

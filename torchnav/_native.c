@@ -403,7 +403,7 @@ int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *poses, doub
 /* ------------------------------------------------------------------ flow */
 
 static double yaw_estimate(const tn_flow *s, int64_t h, int64_t w, const uint8_t *valid,
-                           double om, double *curve) {
+                           double om, double *curve, int64_t *n_row /* scratch [h] */) {
     const tn_bank *b = &s->yaw;
     int64_t nk = b->n, k = b->k, total = 0;
     int64_t width = nk < 2 * k + 5 ? nk : 2 * k + 5;
@@ -411,9 +411,6 @@ static double yaw_estimate(const tn_flow *s, int64_t h, int64_t w, const uint8_t
     int64_t start = (int64_t)jd - (k + 2);
     if (start < 0) start = 0;
     if (start > nk - width) start = nk - width;
-    int64_t rows[4096];
-    int64_t *n_row = h <= 4096 ? rows : malloc(sizeof(int64_t) * (size_t)h);
-    if (!n_row) return NAN;
     for (int64_t r = 0; r < h; r++) {
         int64_t cnt = 0;
         for (int64_t c = 0; c < w; c++) cnt += valid[r * w + c];
@@ -430,7 +427,6 @@ static double yaw_estimate(const tn_flow *s, int64_t h, int64_t w, const uint8_t
         }
         curve[start + i] = part > s->drop ? part : 0.0;
     }
-    if (n_row != rows) free(n_row);
     return readout(curve, b->bank, nk, k, 0, 0.0, NULL);
 }
 
@@ -508,7 +504,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
     const tn_caster *g = &s->cast;
     int64_t h = g->h, w = g->c, np = h * w, L = s->ndir;
     int64_t nd = s->dist.n > s->speed.n ? s->dist.n : s->speed.n;
-    size_t nf = (size_t)(6 * np + 2 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
+    size_t nf = (size_t)(6 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
     double *depth = malloc(sizeof(double) * nf);
     uint8_t *bytes = malloc((size_t)(4 * np + L * h));
     double *work = malloc(sizeof(double) * (size_t)(np * (2 * s->v_k + 2)));
@@ -518,16 +514,16 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
         return 1;
     }
     double *xt = depth + np, *yt = xt + np, *mag = yt + np, *su = mag + np, *sw = su + np;
-    double *ranges = sw + np, *yaw_curve = ranges + L * h, *acc = yaw_curve + s->yaw.n;
+    double *ranges = sw + np, *du = ranges + L * h, *dw = du + L * h; /* eq. 12's samples */
+    double *yaw_curve = dw + L * h, *acc = yaw_curve + s->yaw.n;
     double *curve = acc + 2 * s->speed.n, *dcurve = curve + s->sp_m;
-    double *du = su, *dw = sw; /* reused after the speed curve */
     uint8_t *valid = bytes, *ok = bytes + np, *ground = bytes + 2 * np, *wall = bytes + 3 * np;
     uint8_t *mask = bytes + 4 * np;
     double f = s->f;
     for (int64_t b = 0; b < n; b++) {
         double om = om_in[b];
         render(g, poses + 3 * b, depth, valid);
-        double om_e = yaw_estimate(s, h, w, valid, om, yaw_curve);
+        double om_e = yaw_estimate(s, h, w, valid, om, yaw_curve, pos); /* pos: scratch */
         double vscale = vz[b] - s->offset * om;
         const double *restrict x = s->x, *restrict y = s->y, *restrict c_rot = s->c_rot;
         const double *restrict xy = s->xy;

@@ -248,3 +248,20 @@ def test_native_cache_folder_falls_back_to_the_temp_dir(
     blocker.write_text("not a folder")
     monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))  # ~/.cache cannot be created
     assert native._cache_dir().parent == Path(tempfile.gettempdir())
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
+def test_native_more_directions_than_columns() -> None:
+    """12 directions on an 8 x 8 image: more column samples (L H) than pixels (H W)."""
+    cam = Camera(width=8, height=8)
+    dirs = tuple(float(d) for d in range(-55, 56, 10))  # 12 directions
+    scene = get_scene("complex")
+    poses = sample_free_poses(scene, 10, 2)
+    v, w = _motions(10, torch.Generator().manual_seed(5), True)
+    s = StereoSensor(scene, cam, dirs, StereoConfig())
+    f = FlowSensor(scene, cam, dirs, FlowConfig())
+    out_s, out_f = s.sense(poses), f.sense(poses, v, w)
+    assert s._native is not None and f._native is not None and out_f.shape == (10, 12)
+    torch.testing.assert_close(out_s, s._fast(poses), rtol=1e-12, atol=0)
+    torch.testing.assert_close(out_f, f._fast(poses, v, w), rtol=1e-12, atol=0)
+    torch.testing.assert_close(out_f, f.read(poses, v, w).distances, rtol=1e-9, atol=1e-12)

@@ -4,7 +4,7 @@
  * scenes of vertical walls, written as loops over one robot at a time, in the torch path's
  * order of operations. A distance differs from the torch path's by rounding only: libm's (or
  * libmvec's) exp/log/sin/cos/hypot round differently from torch's SLEEF in the last bits, the
- * window curves' Gaussians come from a recurrence (within ~1e-13 relative), and the
+ * window curves' Gaussians come from a recurrence (within 5e-12 relative), and the
  * segmentation compares tuning exponents where their order is clear (see tune_gt). Compiled
  * without -ffast-math and with -ffp-contract=off (no fused multiply-adds).
  *
@@ -105,13 +105,6 @@ static inline double rint_even(double x) {
     double a = fabs(x);
     if (!(a < 0x1p52)) return x;
     return copysign((a + 0x1p52) - 0x1p52, x);
-}
-
-static inline double norm2(double x, double y) {
-    /* hypot, without its overflow care where none is needed: within an ulp of it */
-    double a = fabs(x), b = fabs(y);
-    if (a > 0x1p500 || b > 0x1p500 || (a < 0x1p-500 && b < 0x1p-500)) return hypot(x, y);
-    return sqrt(x * x + y * y);
 }
 
 static inline double gauss(double z, double scale, double efloor) {
@@ -219,10 +212,11 @@ static inline int tune_gt(double a, double b, double efloor) { /* exp-tuning(a) 
     return exp(a) > exp(b);
 }
 
-static inline int above(double a, double eta, double efloor) { /* exp-tuning(a) > eta */
+static inline int above(double a, double eta, double ln_eta, double efloor) {
+    /* exp-tuning(a) > eta; ln_eta = log(eta) */
     if (!(a > efloor)) return 0.0 > eta;
     if (!(eta > 0)) return 1; /* exp(a) > 0 >= eta */
-    double d = a - log(eta), tol = TUNE_TOL * (1.0 + fabs(a));
+    double d = a - ln_eta, tol = TUNE_TOL * (1.0 + fabs(a));
     if (d > tol) return 1;
     if (d < -tol) return 0;
     return exp(a) > eta;
@@ -233,6 +227,7 @@ static void segment(int64_t h, int64_t w, const double *m, const uint8_t *ok, do
                     double sy2, double eta, double efloor, uint8_t *ground, uint8_t *wall) {
     memset(ground, 0, (size_t)(h * w));
     memset(wall, 0, (size_t)(h * w));
+    double ln_eta = eta > 0 ? log(eta) : 0.0;
     for (int64_t r = 1; r + 1 < h; r++) {
         for (int64_t c = 1; c + 1 < w; c++) {
             int usable = 1;
@@ -248,9 +243,9 @@ static void segment(int64_t h, int64_t w, const double *m, const uint8_t *ok, do
             double gy = (d[c - 1] - u[c - 1]) + 2 * (d[c] - u[c]);
             gy = gy + (d[c + 1] - u[c + 1]);
             double ex = -(gx * gx) / sx2, ey = -(gy * gy) / sy2;
-            int g = above(ex, eta, efloor) && tune_gt(ex, ey, efloor);
+            int g = above(ex, eta, ln_eta, efloor) && tune_gt(ex, ey, efloor);
             ground[r * w + c] = (uint8_t)g;
-            wall[r * w + c] = (uint8_t)(!g && above(ey, eta, efloor));
+            wall[r * w + c] = (uint8_t)(!g && above(ey, eta, ln_eta, efloor));
         }
     }
 }
@@ -279,7 +274,7 @@ static void window_curve(int64_t ns, const double *u, const double *w, const tn_
     if (jhi > n - 1) jhi = n - 1;
     /* exp(-scale (u - b_j)^2) over j: exact at the entry nearest u, then outwards by the
      * recurrence g_{j+1} = g_j r_j, r_{j+1} = r_j q of a uniform bank (3 exps a sample
-     * instead of one per entry; within ~1e-13 relative of the direct evaluation). The
+     * instead of one per entry; within 5e-12 relative of the direct evaluation). The
      * values fall outwards, so clamping each at exp(floor) is the exponent's clamp. */
     double gfloor = exp(efloor);
     for (int64_t i = 0; i < ns; i++) {
@@ -321,26 +316,27 @@ static int64_t argmax(const double *v, int64_t n) {
     return best;
 }
 
-/* layers.tuning.tuning_readout: value (exp of the mean if log_space), fill without peak */
+/* layers.tuning.tuning_readout: value (exp of the mean if log_space), fill without peak.
+ * With sign (signed_tuning_readout's positive entries), the neighbours of the other sign
+ * than the argmax's are left out, and the value is negated for a negative argmax. */
 static double readout(const double *curve, const double *coords, int64_t n, int64_t k,
-                      int log_space, double fill, double *peak_out) {
+                      int log_space, double fill, double *peak_out, const uint8_t *sign) {
     int64_t idx = argmax(curve, n);
     double peak = curve[idx], total = 0.0, num = 0.0;
     for (int64_t j = -k; j <= k; j++) {
         int64_t q = idx + j;
-        double w = (q >= 0 && q < n) ? curve[q] : 0.0;
-        total += w;
-    }
-    for (int64_t j = -k; j <= k; j++) {
-        int64_t q = idx + j;
         int64_t qc = q < 0 ? 0 : (q > n - 1 ? n - 1 : q);
-        double w = (q >= 0 && q < n) ? curve[q] : 0.0;
+        int allowed = q >= 0 && q < n && (!sign || sign[qc] == sign[idx]);
+        double w = allowed ? curve[qc] : 0.0;
+        total += w;
         num += w * coords[qc];
     }
     double mean = num / (total > 0 ? total : 1.0);
     int good = peak > 0 && total > 0;
     if (peak_out) *peak_out = good ? peak : 0.0;
-    return good ? (log_space ? exp(mean) : mean) : fill;
+    double value = log_space ? exp(mean) : mean;
+    if (sign && !sign[idx]) value = -value;
+    return good ? value : fill;
 }
 
 /* The column curves and read-outs of eq. 8 / eq. 12: ranges, mask [ndir*h] -> out [ndir] */
@@ -360,7 +356,7 @@ static void column_distances(int64_t ndir, int64_t h, const double *ranges, cons
             }
         }
         window_curve(ns, u, w, b, b->k + 2, efloor, drop, curve);
-        out[l] = readout(curve, b->bank, b->n, b->k, 1, fill, NULL);
+        out[l] = readout(curve, b->bank, b->n, b->k, 1, fill, NULL, NULL);
     }
 }
 
@@ -427,30 +423,34 @@ static double yaw_estimate(const tn_flow *s, int64_t h, int64_t w, const uint8_t
         }
         curve[start + i] = part > s->drop ? part : 0.0;
     }
-    return readout(curve, b->bank, nk, k, 0, 0.0, NULL);
+    return readout(curve, b->bank, nk, k, 0, 0.0, NULL, NULL);
 }
 
-/* The |V| map of eq. 10 for one frame, mag [np] (0 where not ok): layers.tuning.
- * gaussian_readout(|(xt, yt)| / |(x, y)|, bank, s_V, k, log_space=True, fast=True) as
- * torchnav.fast.FlowFast._reciprocal_depth computes it, in passes over the pixels so that
- * the exps and logs run as vector calls (work: np (2 k + 2) doubles, pos: np). */
+/* The |V| map of eq. 10 for one frame, mag [np] (0 where not ok), and the translational
+ * flow's magnitude tnorm [np]: layers.tuning.gaussian_readout(|(xt, yt)| / |(x, y)|, bank,
+ * s_V, k, log_space=True, fast=True) as torchnav.fast.FlowFast._reciprocal_depth computes
+ * it, in passes over the pixels so that the exps and logs run as vector calls (work:
+ * np (2 k + 2) doubles, pos: np). */
 static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
-                                 const double *yt, const uint8_t *ok, double *mag,
-                                 double *work, int64_t *pos) {
+                                 const double *yt, const uint8_t *ok, double *tnorm,
+                                 double *mag, double *work, int64_t *pos) {
     int64_t k = s->v_k, nw = 2 * k;
     double *ratio = work, *u = work + np, *e = work + 2 * np;
     const double tiny = 2.2250738585072014e-308, big = 1.7976931348623157e308;
     const double *restrict r_safe = s->r_safe;
+    /* tnorm = |(xt, yt)| (torch.hypot) for this and the later stages: sqrt of the sum of
+     * squares (within an ulp of hypot), hypot itself where the squares leave the safe range */
 #pragma omp simd
+    for (int64_t q = 0; q < np; q++) tnorm[q] = sqrt(xt[q] * xt[q] + yt[q] * yt[q]);
     for (int64_t q = 0; q < np; q++) {
         double t2 = xt[q] * xt[q] + yt[q] * yt[q];
-        double v = sqrt(t2) / r_safe[q];
-        ratio[q] = ok[q] ? v : 1.0;
+        if (!(t2 >= 0x1p-1000 && t2 <= 0x1p1000) && (xt[q] != 0 || yt[q] != 0))
+            tnorm[q] = hypot(xt[q], yt[q]);
     }
-    for (int64_t q = 0; q < np; q++) { /* hypot where the squares leave the safe range */
-        double t2 = xt[q] * xt[q] + yt[q] * yt[q];
-        if (ok[q] && !(t2 >= 0x1p-1000 && t2 <= 0x1p1000) && (xt[q] != 0 || yt[q] != 0))
-            ratio[q] = hypot(xt[q], yt[q]) / s->r_safe[q];
+#pragma omp simd
+    for (int64_t q = 0; q < np; q++) {
+        double v = tnorm[q] / r_safe[q];
+        ratio[q] = ok[q] ? v : 1.0;
     }
 #pragma omp simd
     for (int64_t q = 0; q < np; q++) u[q] = log(clampd(ratio[q], tiny, big));
@@ -476,7 +476,6 @@ static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
             eq[i++] = x < s->floor ? s->floor : x;
         }
         pos[q] = centre + idx;
-        u[q] = uq;
     }
 #pragma omp simd
     for (int64_t i = 0; i < np * nw; i++) e[i] = exp(e[i]);
@@ -504,7 +503,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
     const tn_caster *g = &s->cast;
     int64_t h = g->h, w = g->c, np = h * w, L = s->ndir;
     int64_t nd = s->dist.n > s->speed.n ? s->dist.n : s->speed.n;
-    size_t nf = (size_t)(6 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
+    size_t nf = (size_t)(9 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
     double *depth = malloc(sizeof(double) * nf);
     uint8_t *bytes = malloc((size_t)(4 * np + L * h));
     double *work = malloc(sizeof(double) * (size_t)(np * (2 * s->v_k + 2)));
@@ -513,8 +512,9 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
         free(depth); free(bytes); free(work); free(pos);
         return 1;
     }
-    double *xt = depth + np, *yt = xt + np, *mag = yt + np, *su = mag + np, *sw = su + np;
-    double *ranges = sw + np, *du = ranges + L * h, *dw = du + L * h; /* eq. 12's samples */
+    double *xt = depth + np, *yt = xt + np, *tnorm = yt + np, *mag = tnorm + np;
+    double *pu = mag + np, *pw = pu + np, *nu = pw + np, *nw = nu + np; /* eq. 11's samples */
+    double *ranges = nw + np, *du = ranges + L * h, *dw = du + L * h;   /* eq. 12's */
     double *yaw_curve = dw + L * h, *acc = yaw_curve + s->yaw.n;
     double *curve = acc + 2 * s->speed.n, *dcurve = curve + s->sp_m;
     uint8_t *valid = bytes, *ok = bytes + np, *ground = bytes + 2 * np, *wall = bytes + 3 * np;
@@ -538,19 +538,17 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
             xt[q] = ((big_v * x[q] - (om * c_rot[q]) / f) - ((-om_e) * c_rot[q]) / f) * okf;
             yt[q] = ((big_v * y[q] - ((om * x[q]) * y[q]) / f) - ((-om_e) * xy[q]) / f) * okf;
         }
-        reciprocal_depth_map(s, np, xt, yt, ok, mag, work, pos);
+        reciprocal_depth_map(s, np, xt, yt, ok, tnorm, mag, work, pos);
         segment(h, w, mag, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
-        /* eq. 11: the signed speed curve from the ground pixels */
+        /* eq. 11: the signed speed curve from the ground pixels, positive-cos samples in
+         * (pu, pw), negative ones in (nu, nw), each in pixel order */
         int64_t count = 0;
         for (int64_t q = 0; q < np; q++) count += ground[q] && s->y_nonzero[q];
         double cden = (double)(count > 1 ? count : 1);
         int64_t npos = 0, nneg = 0;
-        /* positive-cos samples fill su/sw from the front, negative ones from the back */
-        double *pu = su, *pw = sw;
         for (int64_t q = 0; q < np; q++) {
             if (!(ground[q] && s->y_nonzero[q])) continue;
-            double x_t = xt[q], y_t = yt[q];
-            double t_norm = norm2(x_t, y_t);
+            double x_t = xt[q], y_t = yt[q], t_norm = tnorm[q];
             int moving = t_norm > 0;
             double t_safe = moving ? t_norm : 1.0;
             double cs = s->sign_y[q] * (x_t * s->x[q] + y_t * s->y[q]);
@@ -558,47 +556,22 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
             double uu = log(t_safe) - s->lterm[q];
             double ww = fabs(cs) / cden;
             if (cs < 0) {
-                nneg++;
-                su[np - nneg] = uu;
-                sw[np - nneg] = ww;
+                nu[nneg] = uu;
+                nw[nneg++] = ww;
             } else {
                 pu[npos] = uu;
-                pw[npos] = ww;
-                npos++;
+                pw[npos++] = ww;
             }
         }
-        /* the negative samples, back in pixel order */
-        for (int64_t i = 0, j = nneg - 1; i < j; i++, j--) {
-            double t0 = su[np - nneg + i]; su[np - nneg + i] = su[np - nneg + j]; su[np - nneg + j] = t0;
-            t0 = sw[np - nneg + i]; sw[np - nneg + i] = sw[np - nneg + j]; sw[np - nneg + j] = t0;
-        }
         window_curve(npos, pu, pw, &s->speed, s->speed.k + 2, s->floor, s->drop, acc);
-        window_curve(nneg, su + np - nneg, sw + np - nneg, &s->speed, s->speed.k + 2, s->floor,
-                     s->drop, acc + s->speed.n);
-        for (int64_t j = 0; j < s->sp_m; j++) {
-            double v = s->sp_positive[j] ? acc[s->sp_inverse[j]] : acc[s->speed.n + s->sp_inverse[j]];
-            curve[j] = v;
-        }
+        window_curve(nneg, nu, nw, &s->speed, s->speed.k + 2, s->floor, s->drop,
+                     acc + s->speed.n);
+        for (int64_t j = 0; j < s->sp_m; j++)
+            curve[j] = acc[s->sp_inverse[j] + (s->sp_positive[j] ? 0 : s->speed.n)];
         /* layers.tuning.signed_tuning_readout (the drop of the floor is already applied) */
-        int64_t m = s->sp_m, k = s->speed.k, idx = argmax(curve, m);
-        double peak = curve[idx], total = 0.0, num = 0.0;
-        int pos = s->sp_positive[idx];
-        for (int64_t j = -k; j <= k; j++) {
-            int64_t qq = idx + j;
-            int64_t qc = qq < 0 ? 0 : (qq > m - 1 ? m - 1 : qq);
-            int allowed = qq >= 0 && qq < m && s->sp_positive[qc] == pos;
-            total += allowed ? curve[qc] : 0.0;
-        }
-        for (int64_t j = -k; j <= k; j++) {
-            int64_t qq = idx + j;
-            int64_t qc = qq < 0 ? 0 : (qq > m - 1 ? m - 1 : qq);
-            int allowed = qq >= 0 && qq < m && s->sp_positive[qc] == pos;
-            num += (allowed ? curve[qc] : 0.0) * s->sp_logabs[qc];
-        }
-        double mean = num / (total > 0 ? total : 1.0);
-        int good = peak > 0 && total > 0;
-        double vt = good ? (pos ? 1.0 : -1.0) * exp(mean) : 0.0;
-        double conf = good ? peak : 0.0;
+        double conf;
+        double vt = readout(curve, s->sp_logabs, s->sp_m, s->speed.k, 1, 0.0, &conf,
+                            s->sp_positive);
         int defined = conf > 0 && isfinite(vt);
         /* eq. 12 */
         double speed = defined ? fabs(vt) : 1.0;
@@ -607,8 +580,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
             int64_t c0 = s->j0[l], c1 = c0 + 1;
             for (int64_t r = 0; r < h; r++) {
                 int64_t q0 = r * w + c0, q1 = r * w + c1;
-                double m0 = norm2(xt[q0], yt[q0]), m1 = norm2(xt[q1], yt[q1]);
-                double t_col = (1 - t) * m0 + t * m1;
+                double t_col = (1 - t) * tnorm[q0] + t * tnorm[q1];
                 int mk = (wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r] && defined;
                 int moving = t_col > 0;
                 double den = (moving ? t_col : 1.0) * s->cos_b[l];

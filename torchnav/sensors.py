@@ -203,7 +203,7 @@ class GroundTruthSensor:
         :class:`torchnav.native.NativeTruth` where it builds (wall scenes)."""
         if self._native is None:
             self._native = truth_kernel(self.caster, self._beta) or False
-        if self._native and poses.shape[0] > 0:
+        if self._native:
             return self._native(poses)
         return self.caster.ground_truth(poses, self._beta)
 
@@ -372,7 +372,7 @@ class StereoSensor:
             caster = SceneCaster(self.scene, self.camera)
             self._fast = FastStereo(caster, self.module, self.config)
             self._native = stereo_kernel(self._fast)
-        if self._native is not None and poses.shape[0] > 0:
+        if self._native is not None:
             return self._native(poses)
         return self._fast(poses)
 
@@ -481,7 +481,7 @@ class FlowSensor:
         if self._fast is None:
             self._fast = FlowFast(SceneCaster(self.scene, self.camera), self.module, self.config)
             self._native = flow_kernel(self._fast)
-        if self._native is not None and poses.shape[0] > 0:
+        if self._native is not None:
             return self._native(poses, forward_speed, yaw_rate)
         return self._fast(poses, forward_speed, yaw_rate)
 

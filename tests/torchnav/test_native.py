@@ -121,7 +121,7 @@ def test_native_batched_equals_single() -> None:
     for k in range(7):
         assert torch.equal(s._native(poses[k : k + 1])[0], bs[k])
         assert torch.equal(f._native(poses[k : k + 1], v[k : k + 1], w[k : k + 1])[0], bf[k])
-    assert s.sense(poses[:0]).shape == (0, 3)  # an empty batch: the torch path's answer
+    assert s.sense(poses[:0]).shape == (0, 3)  # an empty batch
     assert f.sense(poses[:0], v[:0], w[:0]).shape == (0, 3)
 
 

@@ -7,11 +7,11 @@ maps of 10 000 pixels. :file:`_native.c` does the same arithmetic as
 plain loops, one robot after the other, so a step is one call.
 
 Why hand-written C and not a library: of what the project depends on, ``torch.compile``
-was measured and does not fuse this code well (the per-pixel ``|V|`` read-out and
-segmentation of 4 frames at 50 x 50: 1.77 ms compiled against 2.1 ms eager on this machine,
-after 4–12 s of compiling per graph; its window gathers stay scalar loops), and numba is not
-a dependency. The C file needs no headers beyond the C library, so it builds with the
-system's C compiler in about a second and is cached.
+was measured and gains little here (the per-pixel ``|V|`` read-out and segmentation of 4
+frames at 50 x 50: 1.77–1.81 ms compiled against 2.1–2.6 ms eager on this machine, after 12 s
+of compiling, 4 s with inductor's cache warm), and numba is not a dependency. The C file
+needs no headers beyond the C library, so it builds with the system's C compiler in about a
+second and is cached.
 
 - **Build**: on first use, ``$CC`` (default ``cc``) compiles :file:`_native.c` with
   ``-O2 -ffp-contract=off`` (no fused multiply-adds: each product and sum is rounded as in
@@ -26,10 +26,11 @@ system's C compiler in about a second and is cached.
   pipeline's) to rounding, 1e-12 relative in the tests: libm's ``exp``, ``log``, ``sin``,
   ``cos`` and ``hypot`` round differently from torch's vectorised ones in the last bits,
   and the window curves' Gaussians come from a recurrence (3 ``exp`` a sample instead of
-  one per bank entry, within ~1e-13 relative). ``tests/torchnav/test_native.py`` checks
-  this on the fixed and random wall scenes, and that the environment's states and
-  trajectories are the same on either path; the full protocol's metrics are byte for byte
-  those of the torch paths (README).
+  one per bank entry; within 5e-12 relative of the direct ``exp`` over a whole bank,
+  8e-13 within 10 entries of the sample, measured by replaying it in Python).
+  ``tests/torchnav/test_native.py`` checks this on the fixed and random wall scenes, and
+  that the environment's states and trajectories are the same on either path; the full
+  protocol's metrics are byte for byte those of the torch paths (README).
 """
 
 from __future__ import annotations

@@ -53,9 +53,11 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import numpy as np
 import torch
@@ -263,17 +265,10 @@ def _env_rates(
     for sensor in SENSOR_NAMES:
         out[sensor] = {}
         for n in sizes:
-            saved = os.environ.get("TORCHNAV_NATIVE")
-            if not native:
-                os.environ["TORCHNAV_NATIVE"] = "0"
-            try:
+            path = nullcontext() if native else mock.patch.dict(os.environ, TORCHNAV_NATIVE="0")
+            with path:
                 env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0)
                 env.reset()  # the sensors pick their path on first use
-            finally:
-                if saved is None:
-                    os.environ.pop("TORCHNAV_NATIVE", None)
-                else:
-                    os.environ["TORCHNAV_NATIVE"] = saved
             if not native and (env.truth._native or getattr(env.sensor, "_native", None)):
                 raise RuntimeError("bench: the torch-path environment runs a native kernel")
             gen = torch.Generator().manual_seed(0)

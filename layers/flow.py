@@ -1,4 +1,4 @@
-"""Optic-flow template models (eqs. 9–12, ``PAPER.md`` §3, paper Table 4).
+"""Optic-flow template models (eqs. 9–12, paper Table 4; ``docs/model.md``).
 
 Curvilinear motion (eq. 3) with yaw rate ``omega`` (rad/frame, ``> 0`` turns right) and
 scaled reciprocal depth ``V = vt / Z``, ``vt = vz - a omega``:
@@ -7,8 +7,8 @@ scaled reciprocal depth ``V = vt / Z``, ``vt = vz - a omega``:
 
 1. **Yaw rate (eq. 9).** The translational flow is parallel to ``(x, y)``, so the residual
    ``(ydot + x y w/f) x - (xdot + (f^2 + x^2) w/f) y = (ydot x - xdot y) - f y w`` vanishes
-   at ``w = omega``. It is tuned with ``s_omega = 0.01`` and averaged over valid pixels,
-   over 101 values linear in ``[-100, 100]`` deg/frame.
+   at ``w = omega``. It is tuned with ``s_omega = 0.573`` deg/frame and averaged over valid
+   pixels, over 101 values linear in ``[-100, 100]`` deg/frame.
 2. **Scaled reciprocal depth (eq. 10)**, per pixel: the translational flow
    ``(xt, yt) = (xdot + omega (f^2 + x^2)/f, ydot + omega x y / f)`` is tuned
    ``exp(-(log|(xt, yt)| - log|V_k (x, y)|)^2 / 2)`` (``s_V = 1``) over 245 log-spaced
@@ -22,11 +22,12 @@ scaled reciprocal depth ``V = vt / Z``, ``vt = vz - a omega``:
    tuned ``exp(-(log|(xt, yt)| - log|vt / Z_k (x, y)|)^2 / (2 sd^2))``, ``Z_k = d_k cos beta``,
    the 99 distances of eq. 8, ``sd = sqrt(log 2)``.
 
-Degenerate cases (never NaN): no valid pixel gives ``omega = 0`` with confidence 0; pixels
-without a signal, and the image centre ``|(x, y)| = 0``, have no ``|V|`` (0, invalid); no
-ground pixel leaves ``vt`` undefined: ``vt = 0`` with confidence 0, and then every flow
-distance is "far" (the bank's upper end, 100 cm) with confidence 0, as is any direction
-without wall samples.
+The parameters are a :class:`layers.params.FlowParams`; the camera's focal length ``f`` and
+mount height ``hcam`` are arguments. Degenerate cases (never NaN): no valid pixel gives
+``omega = 0`` with confidence 0; pixels without a signal, and the image centre
+``|(x, y)| = 0``, have no ``|V|`` (0, invalid); no ground pixel leaves ``vt`` undefined:
+``vt = 0`` with confidence 0, and then every flow distance is "far" (the bank's upper end,
+100 cm) with confidence 0, as is any direction without wall samples.
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from layers._checks import (
+from layers.checks import (
+    InputError,
     as_scalar,
     check_bool_mask,
     check_floating,
@@ -46,30 +48,30 @@ from layers._checks import (
     check_positive,
     check_shape,
 )
+from layers.params import FlowParams
 from layers.stereo import (
     DEFAULT_DIRECTIONS_DEG,
+    Columns,
     DistanceEstimate,
-    _directions,
+    _log_distance,
     direction_columns,
+    directions_tensor,
     sample_column_mask,
     sample_columns,
 )
 from layers.tuning import (
+    _gaussian_readout,
+    _readout,
+    _signed_readout,
+    _uniform_step,
+    _window,
+    _Window,
     drop_floor,
     exp_floor,
     gauss_of_difference,
-    gaussian_readout,
-    linear_bank,
-    log_bank,
-    module_bank,
-    signed_log_bank,
-    signed_tuning_readout,
-    tuning_curve,
-    tuning_readout,
 )
 
 __all__ = [
-    "SD_FLOW",
     "FlowWallDistance",
     "ReciprocalDepth",
     "ReciprocalDepthMap",
@@ -89,12 +91,9 @@ __all__ = [
 _IMG = ("B", "H", "W")
 _FLOW = ("B", 2, "H", "W")
 
-#: Width of the flow distance tuning of eq. 12, ``sqrt(log 2)`` (Table 1).
-SD_FLOW: float = math.sqrt(math.log(2.0))
-
-# Elements per chunk of the (frames, pixels, bank) yaw-rate responses (4 frames at 50 x 50):
-# bounds the memory, and keeps the chain of in-place passes in cache (measured: 1.5x faster
-# on one thread than 4M-element chunks).
+# Elements per chunk of the (frames, pixels, bank) yaw-rate responses of the direct
+# evaluation (4 frames at 50 x 50): bounds the memory, and keeps the chain of in-place
+# passes in cache.
 _CHUNK = 1 << 20
 #: Pixels per block of the expanded yaw-rate curve (:func:`_yaw_curve_expanded`).
 _YAW_BLOCK = 1024
@@ -143,6 +142,8 @@ class SpeedEstimate(NamedTuple):
 
 
 def _check_flow(flow: object, x: Tensor, y: Tensor, valid: Tensor | None) -> tuple[Tensor, ...]:
+    """The flow with invalid and non-finite pixels zeroed, the grid in its dtype, and the
+    valid pixels."""
     dims: dict[str, int] = {}
     fl = check_shape("flow", flow, _FLOW, dims)
     check_floating("flow", fl)
@@ -210,56 +211,23 @@ def translational_flow(flow: Tensor, x: Tensor, y: Tensor, f: float, omega: Tens
     return fl - rotational_flow(xg, yg, f, om)
 
 
-def yaw_rate_curve(
-    flow: Tensor,
-    x: Tensor,
-    y: Tensor,
-    f: float,
-    bank: Tensor,
-    *,
-    s_omega: float | Tensor = 0.01,
-    valid: Tensor | None = None,
-) -> Tensor:
-    """Averaged yaw-rate tuning curve (eq. 9), ``mean_p exp(-r_k(p)^2 / (2 s_omega^2))``.
+# --------------------------------------------------------------------------------------------
+# Eq. 9
 
-    ``r_k = (ydot x - xdot y) - f y omega_k``, i.e. the residual
-    ``(ydot + x y omega_k/f) x - (xdot + (f^2 + x^2) omega_k/f) y`` with ``x^2 y`` cancelled.
 
-    Args:
-        flow: Optic flow ``(xdot, ydot)`` in image cm/frame.
-        x: Image x coordinates.
-        y: Image y coordinates (down).
-        f: Focal length in cm.
-        bank: Yaw rates ``omega_k`` in rad/frame.
-        s_omega: Tuning width of the residual (0.01, i.e. 0.573 deg/frame).
-        valid: Pixels with a signal; non-finite flow is invalid either way.
-
-    Shape:
-        - flow: ``(B, 2, H, W)``; x, y: ``(H, W)``; valid: ``(B, H, W)`` bool
-        - bank: ``(K,)``; Output: ``(B, K)``, zero without valid pixels
-
-    Example:
-        >>> x, y = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
-        ...                       indexing="xy")
-        >>> bank = torch.deg2rad(linear_bank(-100, 100, 101))
-        >>> flow = rotational_flow(x, y, 0.18, torch.tensor([math.radians(30)]))
-        >>> int(yaw_rate_curve(flow, x, y, 0.18, bank).argmax())  # bank[65] = 30 deg
-        65
-    """
-    fl, xg, yg, ok = _check_flow(flow, x, y, valid)
-    fv = check_positive("f", f)
-    s = as_scalar("s_omega", s_omega, fl)
-    om = check_shape("bank", bank, ("K",)).to(dtype=fl.dtype, device=fl.device)
+def _yaw_curve(fl: Tensor, ok: Tensor, xg: Tensor, yg: Tensor, f: float, om: Tensor,
+               scale: Tensor) -> Tensor:  # fmt: skip
+    """Eq. 9's averaged curve on trusted inputs (``fl`` zero where not ``ok``; ``om`` the
+    bank in rad/frame; ``scale = 1 / (2 s_omega^2)``)."""
     b = fl.shape[0]
     p = xg.numel()
     a = (fl[:, 1] * xg - fl[:, 0] * yg).reshape(b, p)  # (B, P)
     w = ok.reshape(b, p).to(fl.dtype)
     w = w / w.sum(-1, keepdim=True).clamp(min=1)
-    scale = 1.0 / (2 * s * s)
     # float64 without autograd: the expanded exponent (float32 would lose too many digits)
-    if fl.dtype == torch.float64 and not (fl.requires_grad or s.requires_grad or om.requires_grad):
-        return drop_floor(_yaw_curve_expanded(a, (fv * yg).reshape(-1), om, w, scale))
-    shift = (fv * yg).reshape(-1, 1) * om  # (P, K): f y omega_k
+    if fl.dtype == torch.float64 and not (fl.requires_grad or scale.requires_grad):
+        return drop_floor(_yaw_curve_expanded(a, (f * yg).reshape(-1), om, w, scale))
+    shift = (f * yg).reshape(-1, 1) * om  # (P, K): f y omega_k
     rows = max(1, _CHUNK // max(1, shift.numel()))
     parts = [a.new_zeros(0, om.shape[0])]  # an empty batch has an empty curve
     for b0 in range(0, b, rows):  # chunks of frames bound the (frames, P, K) temporary
@@ -277,11 +245,9 @@ def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: Tens
     frame forms all exponents, then the clamp at :func:`layers.tuning.exp_floor`, ``exp``
     and the weighted sum (a matrix-vector product) — four passes over the ``(P, K)``
     responses instead of seven. The expanded terms stay small (``|alpha| = scale a^2``), so
-    the exponents agree with the direct ``(a - c omega)^2`` to about ``1e-14`` absolute and
-    the curve to ~1e-13 relative (``tests/layers/test_flow_fast.py``). The pixels are taken
-    :data:`_YAW_BLOCK` at a time, so that the ``(block, K)`` responses stay in the CPU's
-    cache through the four passes (measured 1.1x with 2 threads, 1.3x with one, over whole
-    frames at 50 x 50); each frame is its own sequence of products of the same shapes, so a
+    the exponents agree with the direct ``(a - c omega)^2`` to about ``1e-14`` absolute. The
+    pixels are taken :data:`_YAW_BLOCK` at a time, so that the ``(block, K)`` responses stay
+    in the CPU's cache; each frame is its own sequence of products of the same shapes, so a
     frame's curve does not depend on its batch.
 
     Shape:
@@ -301,15 +267,59 @@ def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: Tens
     return out
 
 
+def _yaw_terms(params: FlowParams, like: Tensor) -> tuple[Tensor, Tensor]:
+    """The yaw bank in rad/frame and ``1 / (2 s_omega^2)``, in ``like``'s dtype and device."""
+    bank = torch.deg2rad(params.yaw_bank_deg.values()).to(like)
+    s = math.radians(params.sigma_yaw_deg)
+    return bank, torch.tensor(1.0 / (2 * s * s), dtype=like.dtype, device=like.device)
+
+
+def yaw_rate_curve(
+    flow: Tensor,
+    x: Tensor,
+    y: Tensor,
+    f: float,
+    params: FlowParams | None = None,
+    *,
+    valid: Tensor | None = None,
+) -> Tensor:
+    """Averaged yaw-rate tuning curve (eq. 9), ``mean_p exp(-r_k(p)^2 / (2 s_omega^2))``.
+
+    ``r_k = (ydot x - xdot y) - f y omega_k``, i.e. the residual
+    ``(ydot + x y omega_k/f) x - (xdot + (f^2 + x^2) omega_k/f) y`` with ``x^2 y`` cancelled.
+
+    Args:
+        flow: Optic flow ``(xdot, ydot)`` in image cm/frame.
+        x: Image x coordinates.
+        y: Image y coordinates (down).
+        f: Focal length in cm.
+        params: The bank ``yaw_bank_deg`` and width ``sigma_yaw_deg`` (default
+            :class:`FlowParams`).
+        valid: Pixels with a signal; non-finite flow is invalid either way.
+
+    Shape:
+        - flow: ``(B, 2, H, W)``; x, y: ``(H, W)``; valid: ``(B, H, W)`` bool
+        - Output: ``(B, K)``, zero without valid pixels
+
+    Example:
+        >>> x, y = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
+        ...                       indexing="xy")
+        >>> flow = rotational_flow(x, y, 0.18, torch.tensor([math.radians(30)]))
+        >>> int(yaw_rate_curve(flow, x, y, 0.18).argmax())  # bank[65] = 30 deg
+        65
+    """
+    fl, xg, yg, ok = _check_flow(flow, x, y, valid)
+    om, scale = _yaw_terms(params or FlowParams(), fl)
+    return _yaw_curve(fl, ok, xg, yg, check_positive("f", f), om, scale)
+
+
 def yaw_rate(
     flow: Tensor,
     x: Tensor,
     y: Tensor,
     f: float,
+    params: FlowParams | None = None,
     *,
-    bank: Tensor | None = None,
-    s_omega: float | Tensor = 0.01,
-    neighbors: int = 1,
     valid: Tensor | None = None,
 ) -> YawRateEstimate:
     """Yaw rate of the camera from optic flow (eq. 9).
@@ -319,9 +329,8 @@ def yaw_rate(
         x: Image x coordinates.
         y: Image y coordinates (down).
         f: Focal length in cm.
-        bank: Yaw rates in rad/frame; default 101 values linear in ``[-100, 100]`` deg/frame.
-        s_omega: Residual tuning width (0.01).
-        neighbors: Read-out neighbours on each side (1).
+        params: Default :class:`FlowParams` (``yaw_bank_deg``, ``sigma_yaw_deg``,
+            ``neighbors``).
         valid: Pixels with a signal.
 
     Returns:
@@ -338,48 +347,62 @@ def yaw_rate(
         >>> round(math.degrees(float(yaw_rate(flow, x, y, 0.18).omega[0])), 3)
         -12.0
     """
-    fl = check_shape("flow", flow, _FLOW)
-    check_floating("flow", fl)
-    om = (
-        torch.deg2rad(linear_bank(-100.0, 100.0, 101, dtype=fl.dtype, device=fl.device))
-        if bank is None
-        else bank
-    )
-    curve = yaw_rate_curve(fl, x, y, f, om, s_omega=s_omega, valid=valid)
-    out = tuning_readout(curve, om.to(curve), neighbors, fill=0.0)
+    p = params or FlowParams()
+    fl, xg, yg, ok = _check_flow(flow, x, y, valid)
+    om, scale = _yaw_terms(p, fl)
+    curve = _yaw_curve(fl, ok, xg, yg, check_positive("f", f), om, scale)
+    out = _readout(curve, om, p.neighbors, False, 0.0)
     return YawRateEstimate(out.value, out.peak, curve)
+
+
+# --------------------------------------------------------------------------------------------
+# Eq. 10
+
+
+def _reciprocal_depth(
+    fl: Tensor, ok: Tensor, r_xy: Tensor, bank: Tensor, g: Tensor, scale: Tensor | float,
+    neighbors: int, window: _Window | None,
+) -> ReciprocalDepthMap:  # fmt: skip
+    """Eq. 10 on trusted inputs (``g = log bank``, ``r_xy = |(x, y)|``)."""
+    ok = ok & (r_xy > 0)
+    ratio = torch.hypot(fl[:, 0], fl[:, 1]) / torch.where(r_xy > 0, r_xy, 1.0)
+    ratio = torch.where(ok, ratio, 1.0)
+    mag = _gaussian_readout(ratio, g, bank, scale, neighbors, True, window)
+    return ReciprocalDepthMap(torch.where(ok, mag, 0.0), ok)
+
+
+def _depth_terms(params: FlowParams, like: Tensor) -> tuple[Tensor, Tensor, Tensor, _Window | None]:
+    """The ``V_k`` bank, its logs, ``1 / (2 s_V^2)`` and its read-out window."""
+    bank = params.reciprocal_depth_bank.values(like.dtype, like.device)
+    g = torch.log(bank)
+    s = params.sigma_reciprocal_depth
+    step = _uniform_step(g)
+    window = None if step is None else _window(g, step, params.depth_neighbors)
+    return bank, g, torch.tensor(1.0 / (2 * s * s), dtype=like.dtype, device=like.device), window
 
 
 def reciprocal_depth(
     flow_t: Tensor,
     x: Tensor,
     y: Tensor,
+    params: FlowParams | None = None,
     *,
-    bank: Tensor | None = None,
-    s_V: float | Tensor = 1.0,
-    neighbors: int = 1,
     valid: Tensor | None = None,
-    fast: bool = True,
 ) -> ReciprocalDepthMap:
     """Per-pixel ``|V|`` from the translational flow (eq. 10).
 
     Each pixel tunes ``log|(xt, yt)| - log|(x, y)|`` against ``log V_k`` with width ``s_V``
-    and is read out on its own curve (:func:`layers.tuning.gaussian_readout`). With
-    ``fast=True`` only a window of ``2 * neighbors + 3`` bank entries around the nearest
-    entry is evaluated instead of all 245; ``fast=False`` evaluates the whole bank (the
-    reference; both give the same winner and agree to rounding).
+    and is read out on its own curve (:func:`layers.tuning.gaussian_readout`: only the
+    window of bank entries around the nearest one is evaluated).
 
     Args:
         flow_t: Translational flow ``(xt, yt)`` (:func:`translational_flow`).
         x: Image x coordinates.
         y: Image y coordinates (down).
-        bank: ``V_k`` in 1/frame, log-uniform for ``fast``; default
-            ``log_bank(1e-5, 1e2, 245)``.
-        s_V: Tuning width in natural-log units (1).
-        neighbors: Read-out neighbours (1; 0 is a plain argmax).
+        params: Default :class:`FlowParams` (``reciprocal_depth_bank``,
+            ``sigma_reciprocal_depth``, ``depth_neighbors``).
         valid: Pixels with a signal; the image centre ``|(x, y)| = 0`` and non-finite flow
             are invalid either way.
-        fast: Windowed evaluation.
 
     Returns:
         :class:`ReciprocalDepthMap`; ``magnitude`` is 0 at invalid pixels, and a pixel with
@@ -396,16 +419,80 @@ def reciprocal_depth(
         >>> reciprocal_depth(flow_t, x, y).magnitude  # 0.5 quantised by the 245-entry bank
         tensor([[[0.5069, 0.5069]]], dtype=torch.float64)
     """
+    p = params or FlowParams()
     fl, xg, yg, ok = _check_flow(flow_t, x, y, valid)
-    r_xy = torch.hypot(xg, yg)
-    ok = ok & (r_xy > 0)
-    vb = log_bank(1e-5, 1e2, 245, dtype=fl.dtype, device=fl.device) if bank is None else bank
-    ratio = torch.hypot(fl[:, 0], fl[:, 1]) / torch.where(r_xy > 0, r_xy, 1.0)
-    ratio = torch.where(ok, ratio, 1.0)
-    mag = gaussian_readout(
-        ratio, vb, as_scalar("s_V", s_V, fl), neighbors, log_space=True, fast=fast
+    bank, g, scale, window = _depth_terms(p, fl)
+    return _reciprocal_depth(fl, ok, torch.hypot(xg, yg), bank, g, scale, p.depth_neighbors,
+                             window)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Eq. 11
+
+
+class _SpeedBank(NamedTuple):
+    """The signed speed bank split for eq. 11: its distinct magnitudes (log), the magnitude
+    of each signed entry, the entries' signs and ``log|vt_k|``."""
+
+    log_mags: Tensor
+    inverse: Tensor
+    positive: Tensor
+    log_abs: Tensor
+
+
+def _speed_bank(bank: Tensor) -> _SpeedBank:
+    if not bool((bank != 0).all()):
+        raise InputError("speed_bank: the signed speed bank must not contain 0")
+    mags, inverse = torch.unique(bank.abs(), return_inverse=True)
+    return _SpeedBank(torch.log(mags), inverse, bank > 0, torch.log(bank.abs()))
+
+
+def _ground_samples(
+    fl: Tensor, use: Tensor, xg: Tensor, yg: Tensor, f: float, hcam: Tensor | float
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Eq. 11's samples on the pixels ``use``: ``(u, weight, row, count)``.
+
+    ``u = log|t| - log(|y| |(x, y)| / (hcam f))`` is the log of the speed each pixel implies,
+    its weight ``|cos| / count`` the rectified cosine to the template direction
+    ``sign(y) (x, y)`` over the frame's pixel count, and its row ``b`` (positive cosine) or
+    ``B + b`` (negative): the rectification gives each pixel to one sign only.
+    """
+    bsz = fl.shape[0]
+    count = use.reshape(bsz, use.shape[-2] * use.shape[-1]).sum(-1)
+    bi, ii, jj = torch.nonzero(use, as_tuple=True)
+    xt = fl[bi, 0, ii, jj]
+    yt = fl[bi, 1, ii, jj]
+    xp = xg[ii, jj]
+    yp = yg[ii, jj]
+    t_norm = torch.hypot(xt, yt)
+    moving = t_norm > 0
+    t_safe = torch.where(moving, t_norm, 1.0)
+    r_xy = torch.hypot(xp, yp)
+    # cos between t and sign(vt_k) y (x, y): the template's direction up to its sign.
+    cos = torch.sign(yp) * (xt * xp + yt * yp) / (t_safe * r_xy)
+    cos = torch.where(moving, cos, 0.0)
+    u = torch.log(t_safe) - torch.log(yp.abs() * r_xy / (hcam * f))
+    w = cos.abs() / count[bi].clamp(min=1).to(fl.dtype)
+    rows = bi + bsz * (cos < 0).to(bi.dtype)
+    return u, w, rows, count
+
+
+def _translational_speed(
+    fl: Tensor, use: Tensor, xg: Tensor, yg: Tensor, f: float, hcam: Tensor | float,
+    sb: _SpeedBank, scale: Tensor | float, neighbors: int,
+) -> SpeedEstimate:  # fmt: skip
+    """Eq. 11 on trusted inputs (``use``: ground pixels with a signal and ``y != 0``)."""
+    bsz = fl.shape[0]
+    u, w, rows, _ = _ground_samples(fl, use, xg, yg, f, hcam)
+    g = gauss_of_difference(u.unsqueeze(-1) - sb.log_mags, scale)  # (P, U)
+    contrib = g.mul_(w.unsqueeze(-1)) if not g.requires_grad else g * w.unsqueeze(-1)
+    acc = torch.zeros(2 * bsz, sb.log_mags.shape[0], dtype=fl.dtype, device=fl.device)
+    acc = acc.index_add(0, rows, contrib)
+    curve = drop_floor(
+        torch.where(sb.positive, acc[:bsz][:, sb.inverse], acc[bsz:][:, sb.inverse])
     )
-    return ReciprocalDepthMap(torch.where(ok, mag, 0.0), ok)
+    out = _signed_readout(curve, sb.positive, sb.log_abs, neighbors, 0.0)
+    return SpeedEstimate(out.value, out.peak, curve)
 
 
 def translational_speed(
@@ -414,11 +501,9 @@ def translational_speed(
     y: Tensor,
     f: float,
     ground: Tensor,
+    params: FlowParams | None = None,
     *,
-    hcam: float | Tensor = 10.0,
-    bank: Tensor | None = None,
-    s_v: float | Tensor = 0.1,
-    neighbors: int = 1,
+    hcam: float = 10.0,
     valid: Tensor | None = None,
 ) -> SpeedEstimate:
     """Signed total translational speed ``vt = vz - a omega`` from the ground flow (eq. 11).
@@ -427,8 +512,8 @@ def translational_speed(
     response is ``relu(cos angle(t, template)) * exp(-(log|t| - log|template|)^2 /
     (2 s_v^2))``, averaged over ground pixels. The cosine only depends on the template's sign
     and the Gaussian only on ``|vt_k|``, so each distinct ``|vt_k|`` is evaluated once per
-    pixel (90 exponentials for the default symmetric bank, not 180), and only on ground
-    pixels. The read-out is :func:`layers.tuning.signed_tuning_readout`.
+    pixel, and only on ground pixels. The read-out is
+    :func:`layers.tuning.signed_tuning_readout`.
 
     Args:
         flow_t: Translational flow ``(xt, yt)`` in image cm/frame.
@@ -436,10 +521,9 @@ def translational_speed(
         y: Image y coordinates (down; the ground is at ``y > 0``).
         f: Focal length in cm.
         ground: Ground pixels (segmentation of the ``|V|`` map).
-        hcam: Camera height above the floor in cm (10).
-        bank: Signed speeds in cm/frame, no zero; default ``signed_log_bank(1e-2, 1e2, 90)``.
-        s_v: Tuning width in natural-log units (0.1).
-        neighbors: Read-out neighbours (1; same sign only).
+        params: Default :class:`FlowParams` (``speed_bank``, ``sigma_speed``,
+            ``neighbors``).
+        hcam: The camera's height above the ground in cm (10).
         valid: Pixels with a signal (optional; ground pixels are valid already).
 
     Returns:
@@ -459,44 +543,54 @@ def translational_speed(
         >>> round(float(est.v_trans[0]), 2)
         -4.98
     """
+    p = params or FlowParams()
     fl, xg, yg, ok = _check_flow(flow_t, x, y, valid)
     gr = check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
     fv = check_positive("f", f)
     h = as_scalar("hcam", hcam, fl)
-    s = as_scalar("s_v", s_v, fl)
-    vb = signed_log_bank(1e-2, 1e2, 90, dtype=fl.dtype, device=fl.device) if bank is None else bank
-    vb = check_shape("bank", vb, ("K",)).to(dtype=fl.dtype, device=fl.device)
-    if not bool((vb != 0).all()):
-        raise ValueError("bank: the signed speed bank must not contain 0")
-    mags, inverse = torch.unique(vb.abs(), return_inverse=True)
-    positive = vb > 0
-    bsz = fl.shape[0]
-    use = gr & ok & (yg != 0)
-    count = use.reshape(bsz, use.shape[-2] * use.shape[-1]).sum(-1)
-    bi, ii, jj = torch.nonzero(use, as_tuple=True)
-    xt = fl[bi, 0, ii, jj]
-    yt = fl[bi, 1, ii, jj]
-    xp = xg[ii, jj]
-    yp = yg[ii, jj]
-    t_norm = torch.hypot(xt, yt)
-    moving = t_norm > 0
-    t_safe = torch.where(moving, t_norm, 1.0)
-    r_xy = torch.hypot(xp, yp)
-    # cos between t and sign(vt_k) y (x, y): the template's direction up to its sign.
-    cos = torch.sign(yp) * (xt * xp + yt * yp) / (t_safe * r_xy)
-    cos = torch.where(moving, cos, 0.0)
-    u = torch.log(t_safe) - torch.log(yp.abs() * r_xy / (h * fv))
-    g = gauss_of_difference(u.unsqueeze(-1) - torch.log(mags), 1.0 / (2 * s * s))  # (P, U)
-    w = cos.abs() / count[bi].clamp(min=1).to(fl.dtype)
-    contrib = g.mul_(w.unsqueeze(-1)) if not g.requires_grad else g * w.unsqueeze(-1)
-    # Row b collects pixels whose flow points like a positive template (cos > 0), row B + b
-    # the negative ones; the rectification gives each pixel to one sign only.
-    rows = bi + bsz * (cos < 0).to(bi.dtype)
-    acc = torch.zeros(2 * bsz, mags.shape[0], dtype=fl.dtype, device=fl.device)
-    acc = acc.index_add(0, rows, contrib)
-    curve = drop_floor(torch.where(positive, acc[:bsz][:, inverse], acc[bsz:][:, inverse]))
-    out = signed_tuning_readout(curve, vb, neighbors, fill=0.0)
-    return SpeedEstimate(out.value, out.peak, curve)
+    sb = _speed_bank(p.speed_bank.values(fl.dtype, fl.device))
+    s = p.sigma_speed
+    return _translational_speed(fl, gr & ok & (yg != 0), xg, yg, fv, h, sb, 1.0 / (2 * s * s),
+                                p.neighbors)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Eq. 12
+
+
+def _flow_ranges(
+    fl: Tensor, use: Tensor, yg: Tensor, columns: Columns, cos_b: Tensor, vt: Tensor,
+    defined: Tensor,
+) -> tuple[Tensor, Tensor]:  # fmt: skip
+    """Eq. 12's samples: the ranges ``|vt| |(x, y)| / (|t| cos beta)`` at the direction columns
+    and which count (``use`` on both interpolated pixels, ``|(x, y)| > 0``, ``vt`` defined);
+    a sample without translational flow is infinitely far (it responds 0 and still counts).
+
+    Shape:
+        - fl: ``(B, 2, H, W)``; use: ``(B, H, W)``; yg: ``(H, W)``; cos_b: ``(L, 1)``;
+          vt, defined: ``(B,)``
+        - Output: ranges, mask ``(B, L, H)``
+    """
+    t_col = sample_columns(torch.hypot(fl[:, 0], fl[:, 1]), columns)  # (B, L, H)
+    r_xy = torch.hypot(columns.x.unsqueeze(-1), yg[:, 0])  # (L, H)
+    mask = sample_column_mask(use, columns) & (r_xy > 0) & defined.view(-1, 1, 1)
+    moving = t_col > 0
+    speed = torch.where(defined, vt.abs(), 1.0).view(-1, 1, 1)
+    num = speed * torch.where(r_xy > 0, r_xy, 1.0)
+    den = torch.where(moving, t_col, 1.0) * cos_b
+    return torch.where(moving, num / den, math.inf), mask
+
+
+def _flow_wall_distance(
+    fl: Tensor, use: Tensor, yg: Tensor, columns: Columns, cos_b: Tensor, vt: Tensor,
+    defined: Tensor, bank: Tensor, scale: Tensor | float, neighbors: int,
+) -> DistanceEstimate:  # fmt: skip
+    """Eq. 12 on trusted inputs (``use``: wall pixels with a signal)."""
+    ranges, mask = _flow_ranges(fl, use, yg, columns, cos_b, vt, defined)
+    log_bank = torch.log(bank)
+    curve = _log_distance(ranges, mask, log_bank, scale)
+    out = _readout(curve, log_bank, neighbors, True, bank[-1])
+    return DistanceEstimate(out.value, out.peak, curve)
 
 
 def flow_wall_distance(
@@ -506,12 +600,10 @@ def flow_wall_distance(
     f: float,
     v_trans: Tensor,
     wall: Tensor,
+    params: FlowParams | None = None,
     *,
-    v_trans_valid: Tensor | None = None,
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    bank: Tensor | None = None,
-    sd: float | Tensor = SD_FLOW,
-    neighbors: int = 1,
+    v_trans_valid: Tensor | None = None,
     valid: Tensor | None = None,
 ) -> DistanceEstimate:
     """Wall distance along each visual direction from the translational flow (eq. 12).
@@ -529,12 +621,11 @@ def flow_wall_distance(
         f: Focal length in cm.
         v_trans: Translational speed ``vt`` in cm/frame (only ``|vt|`` enters).
         wall: Wall pixels (segmentation of the ``|V|`` map).
+        params: Default :class:`FlowParams` (``distance_bank``, ``sigma_distance``,
+            ``neighbors``).
+        directions_deg: Visual directions, deg, positive to the right.
         v_trans_valid: Frames whose ``vt`` is defined; default ``v_trans != 0``. Frames
             without it read "far" with confidence 0.
-        directions_deg: Visual directions, deg, positive to the right.
-        bank: Distance bank in cm; default ``log_bank(1, 100, 99)``.
-        sd: Tuning width in natural-log units (``sqrt(log 2)``).
-        neighbors: Read-out neighbours (1).
         valid: Pixels with a signal (optional; wall pixels are valid already).
 
     Returns:
@@ -555,64 +646,49 @@ def flow_wall_distance(
         >>> round(float(est.distance[0, 0]), 2)  # the bank entry nearest 30 is 29.47
         29.47
     """
+    p = params or FlowParams()
     fl, xg, yg, ok = _check_flow(flow_t, x, y, valid)
     wl = check_bool_mask("wall", wall, "flow_t[:, 0]", ok.shape, _IMG)
     fv = check_positive("f", f)
     bsz = fl.shape[0]
-    vt = check_shape("v_trans", v_trans, ("B",), {"B": bsz})
-    check_floating("v_trans", vt)
-    vt = vt.to(dtype=fl.dtype, device=fl.device)
+    vt = check_floating("v_trans", check_shape("v_trans", v_trans, ("B",), {"B": bsz}))
+    vt = vt.to(fl)
     if v_trans_valid is None:
         defined = vt != 0
     else:
         defined = check_bool_mask("v_trans_valid", v_trans_valid, "v_trans", vt.shape, ("B",))
-    defined = defined & torch.isfinite(vt)
-    sd_ = as_scalar("sd", sd, fl)
-    db = log_bank(1.0, 100.0, 99, dtype=fl.dtype, device=fl.device) if bank is None else bank
-    db = db.to(dtype=fl.dtype, device=fl.device)
     cols = direction_columns(xg, fv, directions_deg)
-    betas = torch.deg2rad(_directions(directions_deg)).to(dtype=fl.dtype, device=fl.device)
-    xb = cols.x.to(dtype=fl.dtype, device=fl.device)
-
-    t_col = sample_columns(torch.hypot(fl[:, 0], fl[:, 1]), cols)  # (B, L, H)
-    r_xy = torch.hypot(xb.unsqueeze(-1), yg[:, 0])  # (L, H)
-    mask = sample_column_mask(wl & ok, cols) & (r_xy > 0) & defined.view(-1, 1, 1)
-    moving = t_col > 0
-    speed = torch.where(defined, vt.abs(), 1.0).view(-1, 1, 1)
-    num = speed * torch.where(r_xy > 0, r_xy, 1.0)
-    den = torch.where(moving, t_col, 1.0) * torch.cos(betas).unsqueeze(-1)
-    # A sample without translational flow is infinitely far: it responds 0 and still counts.
-    ranges = torch.where(moving, num / den, math.inf)
-    curve = tuning_curve(ranges, db, sd_, mask, log_space=True)
-    out = tuning_readout(curve, db, neighbors, log_space=True)
-    return DistanceEstimate(out.value, out.peak, curve)
+    cols = Columns(cols.column, cols.weight.to(fl), cols.x.to(fl))
+    betas = torch.deg2rad(directions_tensor(directions_deg)).to(fl)
+    s = p.sigma_distance
+    return _flow_wall_distance(
+        fl, wl & ok, yg, cols, torch.cos(betas).unsqueeze(-1), vt, defined & torch.isfinite(vt),
+        p.distance_bank.values(fl.dtype, fl.device), 1.0 / (2 * s * s), p.neighbors,
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
 # Module twins
 
 
-def _check_neighbors(neighbors: int) -> int:
-    if isinstance(neighbors, bool) or not isinstance(neighbors, int) or neighbors < 0:
-        raise ValueError(f"neighbors: expected an integer >= 0, got {neighbors!r}")
-    return neighbors
-
-
 class _GridModule(nn.Module):
+    """A flow template model on one pixel grid: the grid and the parameters' banks as buffers."""
+
     x: Tensor
     y: Tensor
 
-    def __init__(self, x: Tensor, y: Tensor, f: float) -> None:
+    def __init__(
+        self, x: Tensor, y: Tensor, f: float | None, params: FlowParams | None
+    ) -> None:
         super().__init__()
         xg, yg = check_grid(x, y)
         self.register_buffer("x", xg.clone(), persistent=False)
         self.register_buffer("y", yg.clone(), persistent=False)
-        self.f = check_positive("f", f)
+        self.f = 1.0 if f is None else check_positive("f", f)
+        self.params = params or FlowParams()
 
-    def _scalar(self, name: str, value: float) -> None:
-        self.register_buffer(
-            name, torch.tensor(check_positive(name, value), dtype=torch.float64), persistent=False
-        )
+    def _buffer(self, name: str, value: Tensor) -> None:
+        self.register_buffer(name, value.to(self.x.device), persistent=False)
 
 
 class YawRate(_GridModule):
@@ -622,10 +698,7 @@ class YawRate(_GridModule):
         x: Image x coordinates, ``(H, W)``.
         y: Image y coordinates (down), ``(H, W)``.
         f: Focal length in cm.
-        s_omega: Residual tuning width (0.01).
-        bank_range_deg: Yaw-rate bank ends in deg/frame (``(-100, 100)``), linear.
-        bank_size: Number of yaw rates (101).
-        neighbors: Read-out neighbours (1).
+        params: Default :class:`FlowParams`.
 
     Attributes:
         bank: ``(K,)`` buffer, the yaw rates in rad/frame.
@@ -643,38 +716,20 @@ class YawRate(_GridModule):
     """
 
     bank: Tensor
-    s_omega: Tensor
+    scale: Tensor
 
-    def __init__(
-        self,
-        x: Tensor,
-        y: Tensor,
-        f: float,
-        *,
-        s_omega: float = 0.01,
-        bank_range_deg: tuple[float, float] = (-100.0, 100.0),
-        bank_size: int = 101,
-        neighbors: int = 1,
-    ) -> None:
-        super().__init__(x, y, f)
-        self._scalar("s_omega", s_omega)
-        bank = torch.deg2rad(
-            module_bank("linear", bank_range_deg, bank_size, range_name="bank_range_deg")
-        )
-        self.register_buffer("bank", bank, persistent=False)
-        self.neighbors = _check_neighbors(neighbors)
+    def __init__(self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None) -> None:
+        super().__init__(x, y, f, params)
+        bank, scale = _yaw_terms(self.params, self.x)
+        self._buffer("bank", bank)
+        self._buffer("scale", scale)
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> YawRateEstimate:
-        return yaw_rate(
-            flow,
-            self.x,
-            self.y,
-            self.f,
-            bank=self.bank,
-            s_omega=self.s_omega,
-            neighbors=self.neighbors,
-            valid=valid,
-        )
+        fl, xg, yg, ok = _check_flow(flow, self.x, self.y, valid)
+        om = self.bank.to(fl)
+        curve = _yaw_curve(fl, ok, xg, yg, self.f, om, self.scale.to(fl))
+        out = _readout(curve, om, self.params.neighbors, False, 0.0)
+        return YawRateEstimate(out.value, out.peak, curve)
 
 
 class ReciprocalDepth(_GridModule):
@@ -683,12 +738,7 @@ class ReciprocalDepth(_GridModule):
     Args:
         x: Image x coordinates, ``(H, W)``.
         y: Image y coordinates, ``(H, W)``.
-        f: Focal length in cm (kept for a uniform signature; eq. 10 does not use it).
-        s_V: Tuning width, natural-log units (1).
-        bank_range: ``V_k`` bank ends in 1/frame (``(1e-5, 1e2)``), log-spaced.
-        bank_size: Number of ``V_k`` (245).
-        neighbors: Read-out neighbours (1; 0 is a plain argmax).
-        fast: Windowed evaluation (default) instead of the whole bank.
+        params: Default :class:`FlowParams`.
 
     Shape:
         - flow_t: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
@@ -697,43 +747,37 @@ class ReciprocalDepth(_GridModule):
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 4), torch.linspace(-.4, .4, 4),
         ...                       indexing="ij")
-        >>> m = ReciprocalDepth(x, y, 0.18)
+        >>> m = ReciprocalDepth(x, y)
         >>> m(0.3 * torch.stack([x, y]).unsqueeze(0)).magnitude.shape
         torch.Size([1, 4, 4])
     """
 
     bank: Tensor
-    s_V: Tensor
+    scale: Tensor
+    r_xy: Tensor
+    tuned: Tensor
+    coords: Tensor
 
-    def __init__(
-        self,
-        x: Tensor,
-        y: Tensor,
-        f: float,
-        *,
-        s_V: float = 1.0,
-        bank_range: tuple[float, float] = (1e-5, 1e2),
-        bank_size: int = 245,
-        neighbors: int = 1,
-        fast: bool = True,
-    ) -> None:
-        super().__init__(x, y, f)
-        self._scalar("s_V", s_V)
-        self.register_buffer("bank", module_bank("log", bank_range, bank_size), persistent=False)
-        self.neighbors = _check_neighbors(neighbors)
-        self.fast = fast
+    def __init__(self, x: Tensor, y: Tensor, params: FlowParams | None = None) -> None:
+        super().__init__(x, y, None, params)
+        bank, g, scale, window = _depth_terms(self.params, torch.zeros((), dtype=torch.float64))
+        self._buffer("bank", bank)
+        self._buffer("scale", scale)
+        self._buffer("r_xy", torch.hypot(self.x, self.y))
+        self._step = None if window is None else window.step
+        if window is not None:
+            self._buffer("tuned", window.tuned)
+            self._buffer("coords", window.coords)
 
     def forward(self, flow_t: Tensor, valid: Tensor | None = None) -> ReciprocalDepthMap:
-        return reciprocal_depth(
-            flow_t,
-            self.x,
-            self.y,
-            bank=self.bank,
-            s_V=self.s_V,
-            neighbors=self.neighbors,
-            valid=valid,
-            fast=self.fast,
-        )
+        fl, _, _, ok = _check_flow(flow_t, self.x, self.y, valid)
+        bank = self.bank.to(fl)
+        g = torch.log(bank)
+        window = None
+        if self._step is not None:
+            window = _Window(g[0], self._step, g.shape[0], self.tuned.to(fl), self.coords.to(fl))
+        return _reciprocal_depth(fl, ok, self.r_xy.to(fl), bank, g, self.scale.to(fl),
+                                 self.params.depth_neighbors, window)  # fmt: skip
 
 
 class TranslationalSpeed(_GridModule):
@@ -743,11 +787,8 @@ class TranslationalSpeed(_GridModule):
         x: Image x coordinates, ``(H, W)``.
         y: Image y coordinates (down), ``(H, W)``.
         f: Focal length in cm.
-        hcam: Camera height in cm (10).
-        s_v: Tuning width, natural-log units (0.1).
-        bank_range: Speed magnitudes in cm/frame (``(1e-2, 1e2)``), log-spaced per sign.
-        bank_size: Total number of signed speeds (180: 90 per sign).
-        neighbors: Read-out neighbours (1).
+        params: Default :class:`FlowParams`.
+        hcam: The camera's height above the ground in cm (10).
 
     Shape:
         - flow_t: ``(B, 2, H, W)``; ground, valid: ``(B, H, W)`` bool
@@ -762,54 +803,42 @@ class TranslationalSpeed(_GridModule):
 
     bank: Tensor
     hcam: Tensor
-    s_v: Tensor
+    log_mags: Tensor
+    inverse: Tensor
+    positive: Tensor
+    log_abs: Tensor
 
     def __init__(
-        self,
-        x: Tensor,
-        y: Tensor,
-        f: float,
-        *,
+        self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
         hcam: float = 10.0,
-        s_v: float = 0.1,
-        bank_range: tuple[float, float] = (1e-2, 1e2),
-        bank_size: int = 180,
-        neighbors: int = 1,
-    ) -> None:
-        super().__init__(x, y, f)
-        self._scalar("hcam", hcam)
-        self._scalar("s_v", s_v)
-        bank = module_bank("signed", bank_range, bank_size)
-        self.register_buffer("bank", bank, persistent=False)
-        self.neighbors = _check_neighbors(neighbors)
+    ) -> None:  # fmt: skip
+        super().__init__(x, y, f, params)
+        bank = self.params.speed_bank.values()
+        self._buffer("bank", bank)
+        self._buffer("hcam", torch.tensor(check_positive("hcam", hcam), dtype=torch.float64))
+        for name, value in _speed_bank(bank)._asdict().items():
+            self._buffer(name, value)
 
     def forward(self, flow_t: Tensor, ground: Tensor, valid: Tensor | None = None) -> SpeedEstimate:
-        return translational_speed(
-            flow_t,
-            self.x,
-            self.y,
-            self.f,
-            ground,
-            hcam=self.hcam,
-            bank=self.bank,
-            s_v=self.s_v,
-            neighbors=self.neighbors,
-            valid=valid,
-        )
+        fl, xg, yg, ok = _check_flow(flow_t, self.x, self.y, valid)
+        gr = check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
+        sb = _SpeedBank(self.log_mags.to(fl), self.inverse, self.positive, self.log_abs.to(fl))
+        s = self.params.sigma_speed
+        return _translational_speed(fl, gr & ok & (yg != 0), xg, yg, self.f, self.hcam.to(fl),
+                                    sb, 1.0 / (2 * s * s), self.params.neighbors)  # fmt: skip
 
 
 class FlowWallDistance(_GridModule):
     """Module twin of :func:`flow_wall_distance` (eq. 12).
 
+    The direction columns are found once, when the module is built.
+
     Args:
         x: Image x coordinates, ``(H, W)``.
         y: Image y coordinates (down), ``(H, W)``.
         f: Focal length in cm.
+        params: Default :class:`FlowParams`.
         directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
-        bank_range: Distance bank ends in cm (``(1, 100)``), log-spaced.
-        bank_size: Number of distances (99).
-        sd: Tuning width, natural-log units (``sqrt(log 2)``).
-        neighbors: Read-out neighbours (1).
 
     Shape:
         - flow_t: ``(B, 2, H, W)``; v_trans, v_trans_valid: ``(B,)``; wall, valid:
@@ -824,28 +853,25 @@ class FlowWallDistance(_GridModule):
     """
 
     bank: Tensor
-    sd: Tensor
     directions_deg: Tensor
+    column: Tensor
+    weight: Tensor
+    column_x: Tensor
+    cos_b: Tensor
 
     def __init__(
-        self,
-        x: Tensor,
-        y: Tensor,
-        f: float,
-        *,
-        directions_deg: Sequence[float] = DEFAULT_DIRECTIONS_DEG,
-        bank_range: tuple[float, float] = (1.0, 100.0),
-        bank_size: int = 99,
-        sd: float = SD_FLOW,
-        neighbors: int = 1,
-    ) -> None:
-        super().__init__(x, y, f)
-        dirs = _directions(directions_deg)
-        direction_columns(self.x, self.f, dirs)  # raises for directions outside the image
-        self.register_buffer("directions_deg", dirs, persistent=False)
-        self.register_buffer("bank", module_bank("log", bank_range, bank_size), persistent=False)
-        self._scalar("sd", sd)
-        self.neighbors = _check_neighbors(neighbors)
+        self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
+        directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
+    ) -> None:  # fmt: skip
+        super().__init__(x, y, f, params)
+        dirs = directions_tensor(directions_deg)
+        cols = direction_columns(self.x, self.f, dirs)
+        self._buffer("directions_deg", dirs)
+        self._buffer("bank", self.params.distance_bank.values())
+        self._buffer("column", cols.column)
+        self._buffer("weight", cols.weight)
+        self._buffer("column_x", cols.x)
+        self._buffer("cos_b", torch.cos(torch.deg2rad(dirs)).unsqueeze(-1))
 
     def forward(
         self,
@@ -855,17 +881,17 @@ class FlowWallDistance(_GridModule):
         v_trans_valid: Tensor | None = None,
         valid: Tensor | None = None,
     ) -> DistanceEstimate:
-        return flow_wall_distance(
-            flow_t,
-            self.x,
-            self.y,
-            self.f,
-            v_trans,
-            wall,
-            v_trans_valid=v_trans_valid,
-            directions_deg=self.directions_deg,
-            bank=self.bank,
-            sd=self.sd,
-            neighbors=self.neighbors,
-            valid=valid,
-        )
+        fl, _, yg, ok = _check_flow(flow_t, self.x, self.y, valid)
+        wl = check_bool_mask("wall", wall, "flow_t[:, 0]", ok.shape, _IMG)
+        vt = check_floating("v_trans", check_shape("v_trans", v_trans, ("B",), {"B": fl.shape[0]}))
+        vt = vt.to(fl)
+        if v_trans_valid is None:
+            defined = vt != 0
+        else:
+            defined = check_bool_mask("v_trans_valid", v_trans_valid, "v_trans", vt.shape, ("B",))
+        cols = Columns(self.column, self.weight.to(fl), self.column_x.to(fl))
+        s = self.params.sigma_distance
+        return _flow_wall_distance(
+            fl, wl & ok, yg, cols, self.cos_b.to(fl), vt, defined & torch.isfinite(vt),
+            self.bank.to(fl), 1.0 / (2 * s * s), self.params.neighbors,
+        )  # fmt: skip

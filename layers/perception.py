@@ -1,4 +1,4 @@
-"""The stereo and flow perception pipelines (paper §2.4, ``PAPER.md`` §3).
+"""The stereo and flow perception pipelines (paper §2.4; ``docs/model.md``).
 
 - :class:`StereoPerception`: disparity -> segmentation (eqs. 4–7) -> three wall distances
   (eq. 8).
@@ -8,7 +8,9 @@
 
 Each has a functional twin (:func:`stereo_perception`, :func:`flow_perception`) and returns
 a small typed result carrying the estimates, their confidences (the peak of the averaged
-tuning curve, 0 without samples), the intermediate maps and the tuning curves.
+tuning curve, 0 without samples), the intermediate maps and the tuning curves. The modules'
+:meth:`~StereoPerception.distances` is distance-only inference on a chosen backend
+(:mod:`layers.backends`).
 
 Units: distances in cm along the visual directions ``beta = (+60, 0, -60)`` deg (positive to
 the camera's right, always in that order), yaw rate in rad/frame (``> 0`` turns right),
@@ -21,13 +23,14 @@ confidence 0.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor, nn
 
-from layers._checks import (
+from layers import backends, native
+from layers.checks import (
     as_scalar,
     check_bool_mask,
     check_floating,
@@ -36,7 +39,6 @@ from layers._checks import (
     check_shape,
 )
 from layers.flow import (
-    SD_FLOW,
     FlowWallDistance,
     ReciprocalDepth,
     ReciprocalDepthMap,
@@ -50,6 +52,7 @@ from layers.flow import (
     translational_speed,
     yaw_rate,
 )
+from layers.params import FlowParams, StereoParams
 from layers.segmentation import Segmentation, SegmentationResult, segment
 from layers.stereo import (
     DEFAULT_DIRECTIONS_DEG,
@@ -57,7 +60,6 @@ from layers.stereo import (
     StereoDistance,
     stereo_distance,
 )
-from layers.tuning import module_bank
 
 __all__ = [
     "FlowPerception",
@@ -73,10 +75,10 @@ class StereoResult(NamedTuple):
     """Output of :class:`StereoPerception`.
 
     Attributes:
-        distances: ``(B, 3)`` wall distances in cm for ``beta = (+60, 0, -60)`` deg; 100 cm
+        distances: ``(B, L)`` wall distances in cm for ``beta = (+60, 0, -60)`` deg; 100 cm
             ("far") where ``confidence`` is 0.
-        confidence: ``(B, 3)`` peak of each averaged tuning curve; 0 without wall samples.
-        curves: ``(B, 3, 99)`` averaged distance tuning curves (eq. 8).
+        confidence: ``(B, L)`` peak of each averaged tuning curve; 0 without wall samples.
+        curves: ``(B, L, 99)`` averaged distance tuning curves (eq. 8).
         ground: ``(B, H, W)`` bool, ground pixels of the disparity map.
         wall: ``(B, H, W)`` bool, wall pixels of the disparity map.
         tune_x: ``(B, H, W)`` ground tuning map (eq. 5), 0 at junk pixels.
@@ -96,9 +98,9 @@ class FlowResult(NamedTuple):
     """Output of :class:`FlowPerception`.
 
     Attributes:
-        distances: ``(B, 3)`` wall distances in cm for ``beta = (+60, 0, -60)`` deg; 100 cm
+        distances: ``(B, L)`` wall distances in cm for ``beta = (+60, 0, -60)`` deg; 100 cm
             ("far") where ``confidence`` is 0.
-        confidence: ``(B, 3)`` peak of each averaged distance tuning curve; 0 without wall
+        confidence: ``(B, L)`` peak of each averaged distance tuning curve; 0 without wall
             samples or without a defined ``vt``.
         yaw_rate: ``(B,)`` yaw rate ``omega`` in rad/frame, ``> 0`` turning right
             (:attr:`yaw_rate_deg` in deg/frame).
@@ -111,7 +113,7 @@ class FlowResult(NamedTuple):
             (``vt`` undefined).
         yaw_curve: ``(B, 101)`` yaw-rate tuning curve (eq. 9).
         vt_curve: ``(B, 180)`` signed speed tuning curve (eq. 11).
-        distance_curves: ``(B, 3, 99)`` distance tuning curves (eq. 12).
+        distance_curves: ``(B, L, 99)`` distance tuning curves (eq. 12).
         reciprocal_depth: ``(B, H, W)`` the ``|V|`` map in 1/frame (eq. 10), 0 where invalid.
         reciprocal_depth_valid: ``(B, H, W)`` bool, pixels with a ``|V|`` read-out.
         ground: ``(B, H, W)`` bool, ground pixels of the ``|V|`` map.
@@ -148,7 +150,7 @@ class FlowResult(NamedTuple):
 CHUNK_FRAMES = 32
 
 
-def _in_chunks(fn, n: int, *tensors: Tensor | None):
+def _in_chunks(fn: Callable[..., Any], n: int, *tensors: Tensor | None) -> Any:
     """``fn(*tensors)`` over chunks of :data:`CHUNK_FRAMES` frames, results concatenated."""
     if n <= CHUNK_FRAMES:
         return fn(*tensors)
@@ -180,16 +182,10 @@ def stereo_perception(
     disparity: Tensor,
     x: Tensor,
     f: float,
+    params: StereoParams | None = None,
     *,
     valid: Tensor | None = None,
-    baseline: float | Tensor = 10.0,
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    sx: float | Tensor = 0.01,
-    sy: float | Tensor = 0.1,
-    eta: float | Tensor = 0.4,
-    sd: float | Tensor = 0.1,
-    bank: Tensor | None = None,
-    neighbors: int = 1,
 ) -> StereoResult:
     """Functional twin of :class:`StereoPerception`: segment, then eq. 8.
 
@@ -197,15 +193,9 @@ def stereo_perception(
         disparity: Disparity ``f b / Z`` in cm.
         x: Image x coordinates of the pixel centres.
         f: Focal length in cm.
+        params: Default :class:`StereoParams` (Table 1).
         valid: Pixels with a signal (bool); all finite pixels if ``None``.
-        baseline: Stereo baseline in cm (10).
         directions_deg: Visual directions, deg, positive to the right.
-        sx: Ground tuning width (0.01).
-        sy: Wall tuning width (0.1).
-        eta: Segmentation threshold (0.4).
-        sd: Distance tuning width, natural-log units (0.1).
-        bank: Distance bank in cm; default ``log_bank(1, 100, 99)``.
-        neighbors: Read-out neighbours (1).
 
     Shape:
         - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool; x: ``(H, W)``
@@ -220,20 +210,10 @@ def stereo_perception(
         >>> out.distances[:, 1].tolist()  # 30 cm ahead, read out on the 99-distance bank
         [29.54..., 29.54...]
     """
+    p = params or StereoParams()
     _check_image("disparity", disparity, valid, None)
-    seg = segment(disparity, valid, sx=sx, sy=sy, eta=eta)
-    est = stereo_distance(
-        disparity,
-        seg.wall,
-        x,
-        f,
-        baseline=baseline,
-        directions_deg=directions_deg,
-        bank=bank,
-        sd=sd,
-        neighbors=neighbors,
-        valid=valid,
-    )
+    seg = segment(disparity, valid, p.segmentation)
+    est = stereo_distance(disparity, seg.wall, x, f, p, directions_deg=directions_deg, valid=valid)
     return StereoResult(
         est.distance, est.confidence, est.curve, seg.ground, seg.wall, seg.tune_x, seg.tune_y
     )
@@ -244,25 +224,11 @@ def flow_perception(
     x: Tensor,
     y: Tensor,
     f: float,
+    params: FlowParams | None = None,
     *,
+    hcam: float = 10.0,
     valid: Tensor | None = None,
-    offset: float | Tensor = 10.0,
-    hcam: float | Tensor = 10.0,
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    sx: float | Tensor = 0.01,
-    sy: float | Tensor = 0.1,
-    eta: float | Tensor = 0.4,
-    s_omega: float | Tensor = 0.01,
-    s_V: float | Tensor = 1.0,
-    s_v: float | Tensor = 0.1,
-    sd: float | Tensor = SD_FLOW,
-    yaw_bank: Tensor | None = None,
-    depth_bank: Tensor | None = None,
-    speed_bank: Tensor | None = None,
-    distance_bank: Tensor | None = None,
-    neighbors: int = 1,
-    depth_neighbors: int = 1,
-    fast: bool = True,
 ) -> FlowResult:
     """Functional twin of :class:`FlowPerception`: eqs. 9, 10, 4–7 on ``|V|``, 11, 12.
 
@@ -271,24 +237,10 @@ def flow_perception(
         x: Image x coordinates.
         y: Image y coordinates (down; ground at ``y > 0``).
         f: Focal length in cm.
+        params: Default :class:`FlowParams` (Table 1).
+        hcam: The camera's height above the ground in cm (10).
         valid: Pixels with a signal (bool); all pixels with finite flow if ``None``.
-        offset: Camera mounting offset ``a`` of eq. 3 in cm (10): ``v = vt + a omega``.
-        hcam: Camera height in cm (10).
         directions_deg: Visual directions, deg, positive to the right.
-        sx: Ground tuning width of the ``|V|`` segmentation (0.01).
-        sy: Wall tuning width (0.1).
-        eta: Segmentation threshold (0.4, assumed equal to the disparity one).
-        s_omega: Yaw-rate residual width (0.01).
-        s_V: ``|V|`` tuning width, natural-log units (1).
-        s_v: Speed tuning width, natural-log units (0.1).
-        sd: Distance tuning width, natural-log units (``sqrt(log 2)``).
-        yaw_bank: Yaw rates in rad/frame; default 101 linear in ``[-100, 100]`` deg/frame.
-        depth_bank: ``V_k`` in 1/frame; default ``log_bank(1e-5, 1e2, 245)``.
-        speed_bank: Signed speeds in cm/frame; default ``signed_log_bank(1e-2, 1e2, 90)``.
-        distance_bank: Distances in cm; default ``log_bank(1, 100, 99)``.
-        neighbors: Read-out neighbours of the averaged curves (yaw, speed, distances) (1).
-        depth_neighbors: Read-out neighbours of the per-pixel ``|V|`` (1; 0 = argmax).
-        fast: Windowed per-pixel ``|V|`` read-out (see :func:`layers.flow.reciprocal_depth`).
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool; x, y: ``(H, W)``
@@ -309,50 +261,20 @@ def flow_perception(
         >>> [abs(d - t) < 1.0 for d, t in zip(out.distances[0].tolist(), truth)]
         [True, True, True]
     """
+    p = params or FlowParams()
     fl = _check_image("flow", flow, valid, None)
     fv = check_positive("f", f)
-    yaw = yaw_rate(fl, x, y, fv, bank=yaw_bank, s_omega=s_omega, neighbors=neighbors, valid=valid)
+    yaw = yaw_rate(fl, x, y, fv, p, valid=valid)
     flow_t = translational_flow(fl, x, y, fv, yaw.omega)
-    depth = reciprocal_depth(
-        flow_t,
-        x,
-        y,
-        bank=depth_bank,
-        s_V=s_V,
-        neighbors=depth_neighbors,
-        valid=valid,
-        fast=fast,
-    )
+    depth = reciprocal_depth(flow_t, x, y, p, valid=valid)
     flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, 0.0)
-    seg = segment(depth.magnitude, depth.valid, sx=sx, sy=sy, eta=eta)
-    speed = translational_speed(
-        flow_t,
-        x,
-        y,
-        fv,
-        seg.ground,
-        hcam=hcam,
-        bank=speed_bank,
-        s_v=s_v,
-        neighbors=neighbors,
-        valid=depth.valid,
-    )
-    defined = speed.confidence > 0
+    seg = segment(depth.magnitude, depth.valid, p.segmentation)
+    speed = translational_speed(flow_t, x, y, fv, seg.ground, p, hcam=hcam, valid=depth.valid)
     dist = flow_wall_distance(
-        flow_t,
-        x,
-        y,
-        fv,
-        speed.v_trans,
-        seg.wall,
-        v_trans_valid=defined,
-        directions_deg=directions_deg,
-        bank=distance_bank,
-        sd=sd,
-        neighbors=neighbors,
-        valid=depth.valid,
-    )
-    a = as_scalar("offset", offset, fl, allow_zero=True)
+        flow_t, x, y, fv, speed.v_trans, seg.wall, p, directions_deg=directions_deg,
+        v_trans_valid=speed.confidence > 0, valid=depth.valid,
+    )  # fmt: skip
+    a = as_scalar("offset", p.offset, fl, allow_zero=True)
     return _flow_result(yaw, flow_t, depth, seg, speed, dist, a)
 
 
@@ -387,6 +309,23 @@ def _flow_result(
     )
 
 
+class _Backends:
+    """The distance-only plans of one model, per backend, device and dtype (built once)."""
+
+    def __init__(self) -> None:
+        self.plans: dict[tuple[str, str, torch.dtype], Any] = {}
+
+    def get(self, key: tuple[str, str, torch.dtype], build: Callable[[], Any]) -> Any:
+        plan = self.plans.get(key)
+        if plan is None:
+            plan = self.plans[key] = build()
+        return plan
+
+
+def _valid_or_all(valid: Tensor | None, shape: torch.Size, device: torch.device) -> Tensor:
+    return torch.ones(shape, dtype=torch.bool, device=device) if valid is None else valid
+
+
 class StereoPerception(nn.Module):
     """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8).
 
@@ -394,15 +333,11 @@ class StereoPerception(nn.Module):
         x: Image x coordinates of the pixel centres, ``(H, W)``.
         y: Image y coordinates (down), ``(H, W)`` (checked with ``x`` as a grid).
         f: Focal length in cm (``0.5 / tan(70 deg)`` for Table 1).
-        baseline: Stereo baseline ``b`` in cm (10).
+        params: Default :class:`StereoParams` (Table 1).
         directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
-        sx: Ground tuning width (0.01).
-        sy: Wall tuning width (0.1).
-        eta: Segmentation threshold (0.4).
-        sd: Distance tuning width, natural-log units (0.1).
-        bank_range: Distance bank ends in cm (``(1, 100)``), log-spaced.
-        bank_size: Number of distances (99).
-        neighbors: Read-out neighbours (1).
+
+    Attributes:
+        columns: The image columns the distances depend on (:func:`layers.backends.crop_columns`).
 
     Shape:
         - disparity: ``(B, H, W)`` float32 or float64; valid: ``(B, H, W)`` bool or ``None``
@@ -416,6 +351,8 @@ class StereoPerception(nn.Module):
         >>> out = sensor(torch.full((4, 50, 50), 0.05))   # a frontal wall, Z = 36.4 cm
         >>> out.distances.shape, out.curves.shape
         (torch.Size([4, 3]), torch.Size([4, 3, 99]))
+        >>> torch.allclose(sensor.distances(torch.full((4, 50, 50), 0.05)), out.distances)
+        True
     """
 
     def __init__(
@@ -423,30 +360,20 @@ class StereoPerception(nn.Module):
         x: Tensor,
         y: Tensor,
         f: float,
+        params: StereoParams | None = None,
         *,
-        baseline: float = 10.0,
-        directions_deg: Sequence[float] = DEFAULT_DIRECTIONS_DEG,
-        sx: float = 0.01,
-        sy: float = 0.1,
-        eta: float = 0.4,
-        sd: float = 0.1,
-        bank_range: tuple[float, float] = (1.0, 100.0),
-        bank_size: int = 99,
-        neighbors: int = 1,
+        directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
     ) -> None:
         super().__init__()
+        self.params = p = params or StereoParams()
         xg, _ = check_grid(x, y)
-        self.segmentation = Segmentation(sx, sy, eta)
-        self.distance = StereoDistance(
-            xg,
-            f,
-            baseline=baseline,
-            directions_deg=directions_deg,
-            bank_range=bank_range,
-            bank_size=bank_size,
-            sd=sd,
-            neighbors=neighbors,
+        self.segmentation = Segmentation(p.segmentation)
+        self.distance = StereoDistance(xg, f, p, directions_deg=directions_deg)
+        self.width = int(xg.shape[1])
+        self.columns: list[int] = (
+            [] if xg.is_meta else backends.crop_columns(self.distance.column, self.width)
         )
+        self._backends = _Backends()
 
     def forward(self, disparity: Tensor, valid: Tensor | None = None) -> StereoResult:
         d = _check_image("disparity", disparity, valid, self.distance.x.shape)
@@ -459,6 +386,84 @@ class StereoPerception(nn.Module):
             est.distance, est.confidence, est.curve, seg.ground, seg.wall, seg.tune_x, seg.tune_y
         )
 
+    def _plan(self, kind: str, like: Tensor) -> Any:
+        def build() -> Any:
+            plan = backends.stereo_plan(
+                self.distance.column, self.distance.weight, self.distance.column_x, self.width,
+                self.distance.f, self.params, self.distance.directions_deg,
+                like.device, torch.float64 if kind == "native" else like.dtype,
+            )  # fmt: skip
+            return native.stereo_kernel(plan, self.distance.x.shape[0]) if kind == "native" else plan
+
+        return self._backends.get((kind, str(like.device), like.dtype), build)
+
+    def distances(
+        self, disparity: Tensor, valid: Tensor | None = None, *, backend: str = "auto"
+    ) -> Tensor:
+        """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
+
+        Args:
+            disparity: Disparity in cm.
+            valid: Pixels with a signal (all finite pixels if ``None``).
+            backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
+
+        Returns:
+            ``(B, L)`` distances in cm, ``disparity``'s dtype and device; equal to
+            ``self(disparity, valid).distances`` to rounding.
+
+        Raises:
+            InputError: an unknown or unusable backend (the message lists the valid ones).
+
+        Shape:
+            - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool or ``None``
+            - Output: ``(B, L)``
+        """
+        d = _check_image("disparity", disparity, valid, self.distance.x.shape)
+        ok = native.supports_stereo(self.params)
+        name = backends.resolve(backend, (d,), ok, native.why_not(ok))
+        if name == "reference":
+            return self(d, valid).distances
+        crop = torch.tensor(self.columns, dtype=torch.long, device=d.device)
+        mask = _valid_or_all(valid, d.shape, d.device)
+        return self.column_distances(
+            d.index_select(-1, crop), mask.index_select(-1, crop), backend=name
+        )
+
+    def column_distances(
+        self, disparity: Tensor, valid: Tensor, *, backend: str = "auto"
+    ) -> Tensor:
+        """:meth:`distances` of an image of which only :attr:`columns` are given.
+
+        The per-step stereo sensor renders only these columns (a quarter of a 50-column
+        image): this is the one entry point of the ``torch`` and ``native`` backends, and
+        ``reference`` runs the full pipeline on a grid of these columns.
+
+        Shape:
+            - disparity: ``(B, H, C)``; valid: ``(B, H, C)`` bool, ``C = len(columns)``
+            - Output: ``(B, L)``
+        """
+        shape = (self.distance.x.shape[0], len(self.columns))
+        d = _check_image("disparity", disparity, valid, shape)
+        ok = native.supports_stereo(self.params)
+        name = backends.resolve(backend, (d,), ok, native.why_not(ok))
+        if name == "reference":
+            return self._cropped_reference()(d, valid).distances
+        plan = self._plan(name, d)
+        if name == "native":
+            return plan(d, valid)
+        return backends.torch_stereo(plan, d, valid)
+
+    def _cropped_reference(self) -> StereoPerception:
+        def build() -> StereoPerception:
+            crop = torch.tensor(self.columns, dtype=torch.long)
+            x = self.distance.x.cpu()[:, crop]
+            y = torch.zeros_like(x) + torch.arange(x.shape[0], dtype=x.dtype).unsqueeze(-1)
+            return StereoPerception(x, y, self.distance.f, self.params,
+                                    directions_deg=self.distance.directions_deg.cpu())  # fmt: skip
+
+        module = self._backends.get(("crop", "cpu", torch.float64), build)
+        return module.to(self.distance.x.device)
+
 
 class FlowPerception(nn.Module):
     """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances.
@@ -470,27 +475,9 @@ class FlowPerception(nn.Module):
         x: Image x coordinates, ``(H, W)``.
         y: Image y coordinates (down), ``(H, W)``.
         f: Focal length in cm.
-        offset: Mounting offset ``a`` in cm (10): ``v = vt + a omega``.
-        hcam: Camera height in cm (10).
+        params: Default :class:`FlowParams` (Table 1).
+        hcam: The camera's height above the ground in cm (10).
         directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
-        sx: Ground tuning width of the ``|V|`` segmentation (0.01).
-        sy: Wall tuning width (0.1).
-        eta: Segmentation threshold (0.4).
-        s_omega: Yaw-rate residual width (0.01 rad).
-        s_V: ``|V|`` tuning width, natural-log units (1).
-        s_v: Speed tuning width, natural-log units (0.1).
-        sd: Distance tuning width, natural-log units (``sqrt(log 2)``).
-        yaw_range_deg: Yaw-rate bank ends in deg/frame (``(-100, 100)``), linear.
-        yaw_size: Number of yaw rates (101).
-        depth_range: ``V_k`` bank ends in 1/frame (``(1e-5, 1e2)``), log-spaced.
-        depth_size: Number of ``V_k`` (245).
-        speed_range: Speed magnitudes in cm/frame (``(1e-2, 1e2)``), log-spaced per sign.
-        speed_size: Number of signed speeds (180).
-        distance_range: Distance bank ends in cm (``(1, 100)``), log-spaced.
-        distance_size: Number of distances (99).
-        neighbors: Read-out neighbours of the averaged curves (1).
-        depth_neighbors: Read-out neighbours of the per-pixel ``|V|`` (1; 0 = plain argmax).
-        fast: Windowed per-pixel ``|V|`` read-out (default) rather than the whole bank.
 
     Shape:
         - flow: ``(B, 2, H, W)`` float32 or float64; valid: ``(B, H, W)`` bool or ``None``
@@ -513,83 +500,24 @@ class FlowPerception(nn.Module):
         x: Tensor,
         y: Tensor,
         f: float,
+        params: FlowParams | None = None,
         *,
-        offset: float = 10.0,
         hcam: float = 10.0,
-        directions_deg: Sequence[float] = DEFAULT_DIRECTIONS_DEG,
-        sx: float = 0.01,
-        sy: float = 0.1,
-        eta: float = 0.4,
-        s_omega: float = 0.01,
-        s_V: float = 1.0,
-        s_v: float = 0.1,
-        sd: float = SD_FLOW,
-        yaw_range_deg: tuple[float, float] = (-100.0, 100.0),
-        yaw_size: int = 101,
-        depth_range: tuple[float, float] = (1e-5, 1e2),
-        depth_size: int = 245,
-        speed_range: tuple[float, float] = (1e-2, 1e2),
-        speed_size: int = 180,
-        distance_range: tuple[float, float] = (1.0, 100.0),
-        distance_size: int = 99,
-        neighbors: int = 1,
-        depth_neighbors: int = 1,
-        fast: bool = True,
+        directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
     ) -> None:
         super().__init__()
+        self.params = p = params or FlowParams()
         xg, yg = check_grid(x, y)
         self.f = check_positive("f", f)
-        for kind, rng, size, names in (
-            ("linear", yaw_range_deg, yaw_size, ("yaw_range_deg", "yaw_size")),
-            ("log", depth_range, depth_size, ("depth_range", "depth_size")),
-            ("signed", speed_range, speed_size, ("speed_range", "speed_size")),
-            ("log", distance_range, distance_size, ("distance_range", "distance_size")),
-        ):
-            module_bank(kind, rng, size, range_name=names[0], size_name=names[1])
-        if not isinstance(fast, bool):
-            raise ValueError(f"fast: expected a bool, got {fast!r}")
-        a = check_positive("offset", offset, allow_zero=True)
-        self.register_buffer("offset", torch.tensor(a, dtype=torch.float64), persistent=False)
-        self.yaw = YawRate(
-            xg,
-            yg,
-            f,
-            s_omega=s_omega,
-            bank_range_deg=yaw_range_deg,
-            bank_size=yaw_size,
-            neighbors=neighbors,
-        )
-        self.depth = ReciprocalDepth(
-            xg,
-            yg,
-            f,
-            s_V=s_V,
-            bank_range=depth_range,
-            bank_size=depth_size,
-            neighbors=depth_neighbors,
-            fast=fast,
-        )
-        self.segmentation = Segmentation(sx, sy, eta)
-        self.speed = TranslationalSpeed(
-            xg,
-            yg,
-            f,
-            hcam=hcam,
-            s_v=s_v,
-            bank_range=speed_range,
-            bank_size=speed_size,
-            neighbors=neighbors,
-        )
-        self.distance = FlowWallDistance(
-            xg,
-            yg,
-            f,
-            directions_deg=directions_deg,
-            bank_range=distance_range,
-            bank_size=distance_size,
-            sd=sd,
-            neighbors=neighbors,
-        )
+        self.hcam = check_positive("hcam", hcam)
+        self.register_buffer("offset", torch.tensor(p.offset, dtype=torch.float64),
+                             persistent=False)  # fmt: skip
+        self.yaw = YawRate(xg, yg, f, p)
+        self.depth = ReciprocalDepth(xg, yg, p)
+        self.segmentation = Segmentation(p.segmentation)
+        self.speed = TranslationalSpeed(xg, yg, f, p, hcam=hcam)
+        self.distance = FlowWallDistance(xg, yg, f, p, directions_deg=directions_deg)
+        self._backends = _Backends()
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:
         fl = _check_image("flow", flow, valid, self.yaw.x.shape)
@@ -606,3 +534,59 @@ class FlowPerception(nn.Module):
         dist = self.distance(flow_t, speed.v_trans, seg.wall, defined, depth.valid)
         a = as_scalar("offset", self.offset, fl)
         return _flow_result(yaw, flow_t, depth, seg, speed, dist, a)
+
+    def distances(
+        self,
+        flow: Tensor,
+        valid: Tensor | None = None,
+        *,
+        backend: str = "auto",
+        analytic_yaw_rate: Tensor | None = None,
+    ) -> Tensor:
+        """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
+
+        Args:
+            flow: Optic flow in image cm/frame.
+            valid: Pixels with a signal (all pixels with finite flow if ``None``).
+            backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
+            analytic_yaw_rate: ``(B,)`` rad/frame, only for flow that is exactly eq. 3's
+                curvilinear flow of this yaw rate (no noise): eq. 9's residual is then
+                ``f y omega`` on every valid pixel, and the ``torch`` and ``native``
+                backends evaluate eq. 9 by image rows — the same curve to rounding, 50
+                times fewer exponentials. The yaw rate is still estimated from the curve;
+                ``reference`` ignores the argument. Wrong for any other flow.
+
+        Returns:
+            ``(B, L)`` distances in cm, ``flow``'s dtype and device; equal to
+            ``self(flow, valid).distances`` to rounding.
+
+        Raises:
+            InputError: an unknown or unusable backend (the message lists the valid ones).
+
+        Shape:
+            - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``;
+              analytic_yaw_rate: ``(B,)``
+            - Output: ``(B, L)``
+        """
+        fl = _check_image("flow", flow, valid, self.yaw.x.shape)
+        if analytic_yaw_rate is not None:
+            check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
+        ok = native.supports_flow(self.params)
+        name = backends.resolve(backend, (fl,), ok, native.why_not(ok))
+        if name == "reference":
+            return self(fl, valid).distances
+        mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
+        dtype = torch.float64 if name == "native" else fl.dtype
+
+        def build() -> Any:
+            plan = backends.flow_plan(
+                self.yaw.x, self.yaw.y, self.f, self.hcam, self.params, self.distance.column,
+                self.distance.weight, self.distance.column_x, self.distance.directions_deg,
+                fl.device, dtype,
+            )  # fmt: skip
+            return native.flow_kernel(plan) if name == "native" else plan
+
+        plan = self._backends.get((name, str(fl.device), fl.dtype), build)
+        if name == "native":
+            return plan(fl, mask, analytic_yaw_rate)
+        return backends.torch_flow(plan, fl, mask, analytic_yaw_rate)

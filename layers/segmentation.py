@@ -11,7 +11,7 @@ Un-normalised 3x3 Sobel filters, applied as correlation on the raw map (pixel un
 
 Border pixels and pixels with any invalid pixel in their 3x3 neighbourhood are junk (neither
 ground nor wall, tuning 0). The paper's eq. 5/6 labels are swapped; its Table 3 and this
-module have them right.
+module have them right. The widths and threshold are a :class:`layers.params.SegmentationParams`.
 """
 
 from __future__ import annotations
@@ -22,14 +22,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from layers._checks import (
+from layers.checks import (
     ShapeError,
     as_scalar,
     check_bool_mask,
     check_floating,
-    check_positive,
     check_shape,
 )
+from layers.params import SegmentationParams
 from layers.tuning import exp_flush
 
 __all__ = ["SOBEL_X", "Segmentation", "SegmentationResult", "segment", "sobel"]
@@ -82,10 +82,12 @@ def sobel(map: Tensor) -> Tensor:
         >>> sobel(ramp)[0, :, 0].tolist()
         [[-8.0, -8.0, -8.0], [0.0, 0.0, 0.0]]
     """
-    m = check_shape("map", map, ("B", "H", "W"))
-    check_floating("map", m)
-    if m.shape[-2] < 3 or m.shape[-1] < 3:
-        raise ShapeError(f"map: expected an image of at least 3 x 3, got {tuple(m.shape)}")
+    m, _ = _check_map("map", map, None)
+    return _sobel(m)
+
+
+def _sobel(m: Tensor) -> Tensor:
+    """:func:`sobel` on a trusted map."""
     # Separable form of the 3x3 correlations (elementwise ops: no convolution set-up cost):
     # DiffX * M = [1, 2, 1]^T (rows)  x  [1, 0, -1] (columns); DiffY = -DiffX^T.
     dx = m[..., :, :-2] - m[..., :, 2:]
@@ -101,13 +103,25 @@ def _any_in_window(bad: Tensor) -> Tensor:
     return r[..., :-2, :] | r[..., 1:-1, :] | r[..., 2:, :]
 
 
+def _segment(clean: Tensor, ok: Tensor, sx: Tensor, sy: Tensor, eta: Tensor) -> SegmentationResult:
+    """:func:`segment` of a map ``clean`` that is 0 where not ``ok`` (trusted inputs).
+
+    Shape:
+        - clean: ``(B, H, W)``; ok: ``(B, H, W)`` bool; sx, sy, eta: 0-dim, ``clean``'s dtype
+    """
+    g = _sobel(clean)
+    tx = exp_flush(-(g[:, 0] ** 2) / (2.0 * sx * sx))
+    ty = exp_flush(-(g[:, 1] ** 2) / (2.0 * sy * sy))
+    usable = F.pad(~_any_in_window(~ok), (1, 1, 1, 1), value=False)
+    tx = torch.where(usable, F.pad(tx, (1, 1, 1, 1)), 0.0)
+    ty = torch.where(usable, F.pad(ty, (1, 1, 1, 1)), 0.0)
+    ground = usable & (tx > ty) & (tx > eta)
+    wall = usable & ~ground & (ty > eta)
+    return SegmentationResult(ground, wall, tx, ty)
+
+
 def segment(
-    map: Tensor,
-    valid: Tensor | None = None,
-    *,
-    sx: float | Tensor = 0.01,
-    sy: float | Tensor = 0.1,
-    eta: float | Tensor = 0.4,
+    map: Tensor, valid: Tensor | None = None, params: SegmentationParams | None = None
 ) -> SegmentationResult:
     """Segment a disparity or ``|V|`` map into ground and wall pixels (eqs. 4–7).
 
@@ -115,13 +129,17 @@ def segment(
         map: The map ``M`` (disparity in cm, or the ``|V|`` map in 1/frame).
         valid: Pixels with a signal; all finite pixels if ``None``. Non-finite pixels are
             invalid either way, and their values never reach the output.
-        sx: Width of the ground tuning ``tune_x`` (Table 1: 0.01).
-        sy: Width of the wall tuning ``tune_y`` (Table 1: 0.1).
-        eta: Threshold on the winning tuning (Table 1: 0.4; also used for ``|V|``).
+        params: The tuning widths and threshold (default :class:`SegmentationParams`:
+            Table 1's ``sx = 0.01``, ``sy = 0.1``, ``eta = 0.4``).
 
     Returns:
         :class:`SegmentationResult`; border pixels and pixels with an invalid pixel in their
         3x3 neighbourhood are junk: neither ground nor wall, tunings 0.
+
+    Raises:
+        InputTypeError: ``map`` is not a tensor.
+        DTypeError: ``map`` is not floating-point, or ``valid`` not bool.
+        ShapeError: ``map`` is not ``(B, H, W)`` with ``H, W >= 3``, or ``valid`` differs.
 
     Shape:
         - map: ``(B, H, W)``, ``H, W >= 3``
@@ -136,32 +154,22 @@ def segment(
         >>> seg.ground[0, 0].any().item()  # the border is junk
         False
     """
+    p = params or SegmentationParams()
     m, ok = _check_map("map", map, valid)
-    sx_ = as_scalar("sx", sx, m)
-    sy_ = as_scalar("sy", sy, m)
-    eta_ = as_scalar("eta", eta, m)
-    clean = torch.where(ok, m, 0.0)
-    g = sobel(clean)
-    tx = exp_flush(-(g[:, 0] ** 2) / (2.0 * sx_ * sx_))
-    ty = exp_flush(-(g[:, 1] ** 2) / (2.0 * sy_ * sy_))
-    bad = _any_in_window(~ok)
-    usable = F.pad(~bad, (1, 1, 1, 1), value=False)
-    tx = F.pad(tx, (1, 1, 1, 1))
-    ty = F.pad(ty, (1, 1, 1, 1))
-    tx = torch.where(usable, tx, 0.0)
-    ty = torch.where(usable, ty, 0.0)
-    ground = usable & (tx > ty) & (tx > eta_)
-    wall = usable & ~ground & (ty > eta_)
-    return SegmentationResult(ground, wall, tx, ty)
+    return _segment(
+        torch.where(ok, m, 0.0),
+        ok,
+        as_scalar("sigma_x", p.sigma_x, m),
+        as_scalar("sigma_y", p.sigma_y, m),
+        as_scalar("eta", p.eta, m),
+    )
 
 
 class Segmentation(nn.Module):
     """Module twin of :func:`segment` (eqs. 4–7); the widths and threshold are buffers.
 
     Args:
-        sx: Ground tuning width (0.01).
-        sy: Wall tuning width (0.1).
-        eta: Threshold (0.4).
+        params: Widths and threshold (default :class:`SegmentationParams`).
 
     Shape:
         - map: ``(B, H, W)``; valid: ``(B, H, W)`` bool or ``None``
@@ -173,18 +181,26 @@ class Segmentation(nn.Module):
         (18, 0)
     """
 
-    sx: Tensor
-    sy: Tensor
+    sigma_x: Tensor
+    sigma_y: Tensor
     eta: Tensor
 
-    def __init__(self, sx: float = 0.01, sy: float = 0.1, eta: float = 0.4) -> None:
+    def __init__(self, params: SegmentationParams | None = None) -> None:
         super().__init__()
-        for name, v in (("sx", sx), ("sy", sy), ("eta", eta)):
-            value = torch.tensor(check_positive(name, v), dtype=torch.float64)
+        self.params = params or SegmentationParams()
+        for name in ("sigma_x", "sigma_y", "eta"):
+            value = torch.tensor(getattr(self.params, name), dtype=torch.float64)
             self.register_buffer(name, value, persistent=False)
 
     def forward(self, map: Tensor, valid: Tensor | None = None) -> SegmentationResult:
-        return segment(map, valid, sx=self.sx, sy=self.sy, eta=self.eta)
+        m, ok = _check_map("map", map, valid)
+        return _segment(
+            torch.where(ok, m, 0.0),
+            ok,
+            as_scalar("sigma_x", self.sigma_x, m),
+            as_scalar("sigma_y", self.sigma_y, m),
+            as_scalar("eta", self.eta, m),
+        )
 
     def extra_repr(self) -> str:
-        return f"sx={float(self.sx):g}, sy={float(self.sy):g}, eta={float(self.eta):g}"
+        return repr(self.params)

@@ -1,6 +1,6 @@
 """Gaussian tuning over a fixed parameter bank, and the template models' read-out.
 
-A template model (``PAPER.md`` §3, paper §2.4) evaluates Gaussian tuning responses of its
+A template model (paper §2.4; ``docs/model.md``) evaluates Gaussian tuning responses of its
 input against a fixed bank of parameter values ``b_k`` and reads the winner out:
 
     r_k = exp(-(g(v) - g(b_k))^2 / (2 sigma^2)),   g = identity, or log for log banks
@@ -11,28 +11,40 @@ default, ``0`` is a plain argmax), taken in log space for log-sampled banks. Tie
 first (lowest-index) maximum. The signed velocity bank of eq. 11 is read out in ``log|b|``
 among the winner's neighbours of the same sign, with the winner's sign.
 
-Everything here is pure torch, batched over any leading dimensions, differentiable in the
-responses (the argmax itself is piecewise constant), and NaN-free for masked samples.
+Each public function checks its arguments and calls an unchecked kernel (a function whose
+name starts with ``_``, or :func:`window_curve`), which the distance-only backends
+(:mod:`layers.backends`) call directly. Everything here is pure torch, batched over any
+leading dimensions, differentiable in the responses (the argmax itself is piecewise
+constant), and NaN-free for masked samples.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
-from layers._checks import (
+from layers.checks import (
+    ConfigError,
+    InputError,
     ShapeError,
     as_scalar,
     check_bool_mask,
+    check_choice,
     check_floating,
+    check_int,
+    check_number,
     check_positive,
     check_shape,
+    check_tensor,
 )
 
 __all__ = [
+    "SPACINGS",
+    "Bank",
     "GaussianReadout",
     "GaussianTuning",
     "Readout",
@@ -46,6 +58,7 @@ __all__ = [
     "signed_tuning_readout",
     "tuning_curve",
     "tuning_readout",
+    "window_curve",
 ]
 
 
@@ -54,15 +67,13 @@ __all__ = [
 
 
 def _check_bank_args(lo: float, hi: float, n: int, *, log: bool) -> None:
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n: expected an integer >= 1, got {n!r}")
+    check_int("n", n, minimum=1)
     for name, v in (("lo", lo), ("hi", hi)):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ValueError(f"{name}: expected a finite number, got {v!r}")
+        check_number(name, v)
         if log and v <= 0:
-            raise ValueError(f"{name}: a log-spaced bank needs positive bounds, got {v!r}")
+            raise InputError(f"{name}: a log-spaced bank needs positive bounds, got {v!r}")
     if not hi > lo and not (n == 1 and hi == lo):
-        raise ValueError(f"hi: expected hi > lo, got lo={lo!r}, hi={hi!r}")
+        raise InputError(f"hi: expected hi > lo, got lo={lo!r}, hi={hi!r}")
 
 
 def linear_bank(
@@ -94,7 +105,7 @@ def log_bank(
     dtype: torch.dtype = torch.float64,
     device: torch.device | str | None = None,
 ) -> Tensor:
-    """Log-spaced bank ``exp(linspace(log lo, log hi, n))`` (``PAPER.md`` §3), ends exact.
+    """Log-spaced bank ``exp(linspace(log lo, log hi, n))``, its ends exactly ``lo`` and ``hi``.
 
     Shape:
         - Output: ``(n,)``.
@@ -124,8 +135,8 @@ def signed_log_bank(
 ) -> Tensor:
     """Signed log bank of eq. 11: ``-log_bank(lo, hi, n)`` reversed, then ``+log_bank(lo, hi, n)``.
 
-    Sorted ascending, ``2 n`` values; the default velocity bank is ``signed_log_bank(1e-2,
-    1e2, 90)`` (180 values, ``PAPER.md`` §3 step 3).
+    Sorted ascending, ``2 n`` values; the default speed bank is ``signed_log_bank(1e-2,
+    1e2, 90)`` (180 values).
 
     Shape:
         - Output: ``(2 n,)``.
@@ -139,52 +150,61 @@ def signed_log_bank(
     return torch.cat([-pos.flip(0), pos])
 
 
-def module_bank(
-    kind: str,
-    bank_range: object,
-    bank_size: object,
-    *,
-    range_name: str = "bank_range",
-    size_name: str = "bank_size",
-) -> Tensor:
-    """Build a module's float64 bank, naming the constructor's arguments in any error.
+#: The spacings of a :class:`Bank` and the function that builds each (``count`` entries).
+SPACINGS = {
+    "linear": lambda b, **kw: linear_bank(b.low, b.high, b.count, **kw),
+    "log": lambda b, **kw: log_bank(b.low, b.high, b.count, **kw),
+    "signed_log": lambda b, **kw: signed_log_bank(b.low, b.high, b.count // 2, **kw),
+}
 
-    Args:
-        kind: ``"linear"``, ``"log"`` or ``"signed"`` (``bank_size`` then counts both signs
-            and must be even).
-        bank_range: ``(lo, hi)``.
-        bank_size: Number of entries, at least 2.
-        range_name: The constructor argument holding ``bank_range``.
-        size_name: The constructor argument holding ``bank_size``.
+
+@dataclass(frozen=True)
+class Bank:
+    """A fixed bank of ``count`` parameter values, ascending.
+
+    ``spacing`` is ``"linear"`` (:func:`linear_bank`), ``"log"`` (:func:`log_bank`) or
+    ``"signed_log"`` (:func:`signed_log_bank`: ``count / 2`` magnitudes in
+    ``[low, high]`` of each sign, so ``count`` is even). The values are in the unit of the
+    parameter object field that holds the bank.
 
     Example:
-        >>> module_bank("log", (1, 100), 99).shape
+        >>> Bank(1.0, 100.0, 99).values().shape
         torch.Size([99])
-        >>> module_bank("log", (0, 100), 99, range_name="distance_range")
+        >>> Bank(1.0, 100.0, 99, "cubic")
         Traceback (most recent call last):
         ...
-        ValueError: distance_range: expected (lo, hi) with 0 < lo < hi, got (0, 100)
+        layers.checks.ConfigError: spacing: unknown 'cubic'; expected one of ['linear', 'log', 'signed_log']
     """
-    ok_size = isinstance(bank_size, int) and not isinstance(bank_size, bool) and bank_size >= 2
-    if not ok_size or (kind == "signed" and bank_size % 2):  # type: ignore[operator]
-        even = " even" if kind == "signed" else ""
-        raise ValueError(f"{size_name}: expected an{even} integer >= 2, got {bank_size!r}")
-    try:
-        lo, hi = (float(v) for v in bank_range)  # type: ignore[attr-defined]
-    except (TypeError, ValueError):
-        raise ValueError(f"{range_name}: expected a pair (lo, hi), got {bank_range!r}") from None
-    positive = kind != "linear"
-    if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo and (lo > 0 or not positive)):
-        cond = "0 < lo < hi" if positive else "lo < hi"
-        raise ValueError(f"{range_name}: expected (lo, hi) with {cond}, got {bank_range!r}")
-    n = int(bank_size)  # type: ignore[call-overload]
-    if kind == "linear":
-        return linear_bank(lo, hi, n)
-    if kind == "log":
-        return log_bank(lo, hi, n)
-    if kind == "signed":
-        return signed_log_bank(lo, hi, n // 2)
-    raise ValueError(f"kind: expected 'linear', 'log' or 'signed', got {kind!r}")
+
+    low: float
+    """Lowest value (the smallest magnitude for ``signed_log``)."""
+    high: float
+    """Highest value (the largest magnitude for ``signed_log``)."""
+    count: int
+    """Number of entries (both signs together for ``signed_log``)."""
+    spacing: str = "log"
+    """``linear``, ``log`` or ``signed_log``."""
+
+    def __post_init__(self) -> None:
+        try:
+            check_choice("spacing", self.spacing, tuple(SPACINGS))
+            check_int("count", self.count, minimum=2)
+            check_number("low", self.low)
+            check_number("high", self.high)
+            if self.spacing == "signed_log" and self.count % 2:
+                raise InputError(f"count: a signed_log bank needs an even count, got {self.count}")
+            if self.spacing != "linear" and not self.low > 0:
+                raise InputError(f"low: a {self.spacing} bank needs low > 0, got {self.low!r}")
+            if not self.high > self.low:
+                raise InputError(f"high: expected high > low, got {self.low!r}, {self.high!r}")
+        except InputError as err:
+            raise ConfigError(str(err)) from None
+
+    def values(
+        self, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None
+    ) -> Tensor:
+        """The ``(count,)`` bank values."""
+        return SPACINGS[self.spacing](self, dtype=dtype, device=device)
 
 
 def _check_bank(name: str, bank: object) -> Tensor:
@@ -195,15 +215,31 @@ def _check_bank(name: str, bank: object) -> Tensor:
     return b
 
 
-def exp_flush(exponent: Tensor) -> Tensor:
-    """``exp(exponent)`` with results below :func:`exp_floor` (``~1e-25`` in float32,
-    ``~1e-295`` in float64) flushed to exactly 0.
+def _buffer_bank(bank: Tensor | Bank) -> Tensor:
+    """A module's float64 bank buffer from a tensor or a :class:`Bank`."""
+    if isinstance(bank, Bank):
+        return bank.values()
+    return _check_bank("bank", bank).detach().to(torch.float64).clone()
 
-    Gaussian tunings of far-off inputs have exponents down to ``-1e4`` and beyond; on CPU
-    ``exp`` takes a slow path (up to 10x) for results in or near the subnormal range, and so
-    does arithmetic on such results (e.g. weighting them by ``1 / N``). Clamping the exponent
-    well above ``log(finfo.tiny)`` and zeroing what was clamped keeps exact zeros (an
-    all-zero curve still means "no response") and changes only responses that small.
+
+# --------------------------------------------------------------------------------------------
+# The exponent floor
+
+
+def exp_floor(dtype: torch.dtype) -> float:
+    """The exponent below which tunings are clamped or flushed: ``log(finfo.tiny) + 30``.
+
+    ``exp`` of it is ``1.07e13 * finfo.tiny`` (``1.3e-25`` in float32, ``2.4e-295`` in
+    float64): far below any response that matters, and far enough above the subnormal range
+    that weighting it by ``1 / N`` for any realistic sample count ``N`` stays normal. CPUs
+    take a slow path for ``exp`` and arithmetic near the subnormal range; the floor keeps the
+    tunings off it.
+    """
+    return math.log(torch.finfo(dtype).tiny) + 30.0
+
+
+def exp_flush(exponent: Tensor) -> Tensor:
+    """``exp(exponent)`` with results below ``exp(exp_floor)`` flushed to exactly 0.
 
     Example:
         >>> exp_flush(torch.tensor([0.0, -1.0, -1e4]))
@@ -214,23 +250,13 @@ def exp_flush(exponent: Tensor) -> Tensor:
     return torch.where(exponent > floor, r, 0.0)
 
 
-def exp_floor(dtype: torch.dtype) -> float:
-    """The exponent below which tunings are clamped or flushed: ``log(finfo.tiny) + 30``.
-
-    ``exp`` of it is ``1.07e13 * finfo.tiny`` (``1.3e-25`` in float32, ``2.4e-295`` in
-    float64): far below any response that matters, and far enough above the subnormal range
-    that weighting it by ``1 / N`` for any realistic sample count ``N`` stays normal.
-    """
-    return math.log(torch.finfo(dtype).tiny) + 30.0
-
-
 def gauss_of_difference(z: Tensor, scale: float | Tensor) -> Tensor:
     """``exp(-scale * z^2)`` of a temporary ``z``, the exponent clamped at :func:`exp_floor`.
 
-    Responses below ``exp(exp_floor)`` (about ``1e-25`` in float32) come out as that value
-    instead of smaller or zero, which keeps ``exp`` and what follows off the slow subnormal
-    path; callers that average such responses treat curve entries at that level as zero.
-    When autograd does not track ``z`` it is overwritten in place: pass a fresh tensor.
+    Responses below ``exp(exp_floor)`` come out as that value instead of smaller or zero;
+    callers that average such responses drop curve entries at that level
+    (:func:`drop_floor`). When autograd does not track ``z`` it is overwritten in place:
+    pass a fresh tensor.
 
     Example:
         >>> gauss_of_difference(torch.tensor([0.0, 1.0, 1e3]), 0.5)
@@ -242,13 +268,33 @@ def gauss_of_difference(z: Tensor, scale: float | Tensor) -> Tensor:
     return z.square_().mul_(-scale).clamp_(min=floor).exp_()
 
 
-def _safe_log(values: Tensor, ok: Tensor) -> Tensor:
-    """``log(values)`` where ``ok``, 0 elsewhere; no NaN/inf forward or backward."""
-    return torch.log(torch.where(ok, values, 1.0))
+def drop_floor(curve: Tensor) -> Tensor:
+    """Zero the entries of an averaged curve (weights summing to at most 1) that only hold
+    responses clamped at the exp floor, so that a curve without any real response is 0.
+
+    Example:
+        >>> drop_floor(torch.tensor([0.5, 1e-26, 1e-20]))
+        tensor([5.0000e-01, 0.0000e+00, 1.0000e-20])
+    """
+    return torch.where(curve > 2 * math.exp(exp_floor(curve.dtype)), curve, 0.0)
 
 
 # --------------------------------------------------------------------------------------------
 # Tuning
+
+
+def _tuning_inputs(values: Tensor, mask: Tensor, log_space: bool) -> tuple[Tensor, Tensor]:
+    """``(u, ok)``: ``g(values)`` (0, or log 1, where not ``mask & ok``) and the samples that
+    can respond (finite, and positive for ``log_space``)."""
+    if log_space:
+        ok = torch.isfinite(values) & (values > 0)
+        return torch.log(torch.where(mask & ok, values, 1.0)), ok
+    ok = torch.isfinite(values)
+    return torch.where(mask & ok, values, 0.0), ok
+
+
+def _coordinates(bank: Tensor, log_space: bool) -> Tensor:
+    return torch.log(bank) if log_space else bank
 
 
 def gaussian_tuning(
@@ -269,6 +315,11 @@ def gaussian_tuning(
     Returns:
         The responses, in ``[0, 1]``.
 
+    Raises:
+        InputTypeError: ``values`` or ``bank`` is not a tensor.
+        DTypeError: not floating-point.
+        InputError: ``sigma`` is not a positive number.
+
     Shape:
         - values: ``(*)``
         - bank: ``(K,)``
@@ -279,21 +330,33 @@ def gaussian_tuning(
         >>> r.shape, float(r[0, 2])
         (torch.Size([1, 5]), 1.0)
     """
-    if not isinstance(values, Tensor):
-        raise TypeError(f"values: expected a torch.Tensor, got {type(values)}")
-    check_floating("values", values)
-    b = _check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
-    s = as_scalar("sigma", sigma, values)
-    if log_space:
-        ok = torch.isfinite(values) & (values > 0)
-        u = _safe_log(values, ok).unsqueeze(-1)
-        g = torch.log(b)
-    else:
-        ok = torch.isfinite(values)
-        u = torch.where(ok, values, 0.0).unsqueeze(-1)
-        g = b
-    r = exp_flush(-((u - g) ** 2) / (2 * s * s))
+    v = check_floating("values", check_tensor("values", values))
+    b = _check_bank("bank", bank).to(dtype=v.dtype, device=v.device)
+    s = as_scalar("sigma", sigma, v)
+    u, ok = _tuning_inputs(v, torch.ones_like(v, dtype=torch.bool), log_space)
+    r = exp_flush(-((u.unsqueeze(-1) - _coordinates(b, log_space)) ** 2) / (2 * s * s))
     return torch.where(ok.unsqueeze(-1), r, 0.0)
+
+
+def _curve(u: Tensor, w: Tensor, g: Tensor, scale: Tensor | float) -> Tensor:
+    """``sum_n w[..., n] exp(-scale (u[..., n] - g_k)^2)``, floor dropped: the averaged curve.
+
+    An elementwise product and a sum over ``N``, not einsum/matmul: BLAS picks kernels by
+    the batch size, which would make a frame's result depend on the batch it is in.
+
+    Shape:
+        - u, w: ``(*, N)``; g: ``(K,)``; output: ``(*, K)``
+    """
+    r = gauss_of_difference(u.unsqueeze(-1) - g, scale)  # (*, N, K)
+    return drop_floor((r * w.unsqueeze(-1)).sum(-2))
+
+
+def _sample_weights(mask: Tensor, ok: Tensor, dtype: torch.dtype) -> Tensor:
+    """``mask / count`` where the sample can respond, 0 elsewhere; a masked sample that cannot
+    respond still counts in ``count``."""
+    w = mask.to(dtype)
+    count = w.sum(-1, keepdim=True)
+    return torch.where(ok, w, 0.0) / count.clamp(min=1)
 
 
 def tuning_curve(
@@ -329,9 +392,7 @@ def tuning_curve(
         >>> c.shape, float(c[0, 2]), float(c[0, 0]) < 1e-10
         (torch.Size([1, 5]), 1.0, True)
     """
-    if not isinstance(values, Tensor):
-        raise TypeError(f"values: expected a torch.Tensor, got {type(values)}")
-    check_floating("values", values)
+    check_floating("values", check_tensor("values", values))
     if values.dim() < 1:
         raise ShapeError(f"values: expected shape (*, N), got {tuple(values.shape)}")
     if mask is None:
@@ -340,33 +401,67 @@ def tuning_curve(
         m = check_bool_mask("mask", mask, "values", values.shape, ("*", "N"))
     b = _check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
     s = as_scalar("sigma", sigma, values)
-    if log_space:
-        ok = torch.isfinite(values) & (values > 0)
-        u = torch.log(torch.where(m & ok, values, 1.0))
-        g = torch.log(b)
-    else:
-        ok = torch.isfinite(values)
-        u = torch.where(m & ok, values, 0.0)
-        g = b
-    w = m.to(values.dtype)
-    count = w.sum(-1, keepdim=True)  # a sample that cannot respond still counts
-    w = torch.where(ok, w, 0.0) / count.clamp(min=1)
-    r = gauss_of_difference(u.unsqueeze(-1) - g, 1.0 / (2 * s * s))  # (*, N, K)
-    # An elementwise product and a sum over N, not einsum/matmul: BLAS picks kernels by the
-    # batch size, which would make a frame's result depend on the batch it is in.
-    return drop_floor((r * w.unsqueeze(-1)).sum(-2))
+    u, ok = _tuning_inputs(values, m, log_space)
+    w = _sample_weights(m, ok, values.dtype)
+    return _curve(u, w, _coordinates(b, log_space), 1.0 / (2 * s * s))
 
 
-def drop_floor(curve: Tensor) -> Tensor:
-    """Zero the entries of an averaged curve (weights summing to at most 1) that only hold
-    responses clamped at the exp floor (see :func:`gauss_of_difference`), so that a curve
-    without any real response is exactly zero.
+def window_curve(
+    u: Tensor,
+    w: Tensor,
+    rows: Tensor,
+    n_rows: int,
+    coords: Tensor,
+    step: float | None,
+    scale: Tensor | float,
+    margin: int,
+) -> Tensor:
+    """The averaged curves ``curve[r, k] = sum_p w_p exp(-scale (u_p - coords_k)^2)`` over the
+    samples ``p`` of row ``r``, evaluated only on the bank window that their read-out needs.
 
-    Example:
-        >>> drop_floor(torch.tensor([0.5, 1e-26, 1e-20]))
-        tensor([5.0000e-01, 0.0000e+00, 1.0000e-20])
+    A sum of Gaussians of one width rises below its smallest centre and falls above its
+    largest, so its argmax lies between the bank entries bracketing ``[min u, max u]``;
+    with ``margin`` more entries on each side (the read-out's neighbours and rounding)
+    every entry a read-out looks at is evaluated; entries outside are 0. ``step`` is the
+    coordinates' uniform spacing (``None``: not uniform, the whole bank is evaluated). The
+    samples are summed one after the other (``index_add``), so an entry does not depend on
+    the window's width, hence not on the other rows. The kernel of the distance-only torch
+    backend (:mod:`layers.backends`); floor-level entries are not dropped here.
+
+    Shape:
+        - u, w, rows: ``(P,)`` (``rows`` long, in ``[0, n_rows)``); coords: ``(K,)``
+        - output: ``(n_rows, K)``
     """
-    return torch.where(curve > 2 * math.exp(exp_floor(curve.dtype)), curve, 0.0)
+    nk = coords.shape[0]
+    dt, dev = u.dtype, u.device
+    if step is None or u.numel() == 0:
+        g = gauss_of_difference(u.unsqueeze(-1) - coords, scale)
+        return torch.zeros(n_rows, nk, dtype=dt, device=dev).index_add_(
+            0, rows, g.mul_(w.unsqueeze(-1))
+        )
+    live = w > 0
+    umin = torch.full((n_rows,), math.inf, dtype=dt, device=dev).scatter_reduce_(
+        0, rows, torch.where(live, u, math.inf), "amin"
+    )
+    umax = torch.full((n_rows,), -math.inf, dtype=dt, device=dev).scatter_reduce_(
+        0, rows, torch.where(live, u, -math.inf), "amax"
+    )
+    has = umin <= umax
+    lo = torch.where(has, (umin - coords[0]) / step, 0.0).clamp_(-1e6, 1e6)
+    hi = torch.where(has, (umax - coords[0]) / step, 0.0).clamp_(-1e6, 1e6)
+    # the bracket, clamped into the bank, then widened by the margin: where every input
+    # lies beyond an end of the bank the argmax is that end, and its read-out neighbours
+    # must be in the window too
+    j_lo = (torch.floor(lo).clamp_(0, nk - 1) - margin).clamp_(min=0).long()
+    j_hi = (torch.ceil(hi).clamp_(0, nk - 1) + margin).clamp_(max=nk - 1).long()
+    width = int((j_hi - j_lo).max()) + 1
+    start = j_lo.clamp(max=nk - width)
+    cols = start.unsqueeze(-1) + torch.arange(width, device=dev)  # (n_rows, width)
+    g = gauss_of_difference(u.unsqueeze(-1) - coords[cols.index_select(0, rows)], scale)
+    acc = torch.zeros(n_rows, width, dtype=dt, device=dev).index_add_(
+        0, rows, g.mul_(w.unsqueeze(-1))
+    )
+    return torch.zeros(n_rows, nk, dtype=dt, device=dev).scatter_(1, cols, acc)
 
 
 # --------------------------------------------------------------------------------------------
@@ -384,12 +479,6 @@ class Readout(NamedTuple):
 
     value: Tensor
     peak: Tensor
-
-
-def _check_neighbors(neighbors: int) -> int:
-    if isinstance(neighbors, bool) or not isinstance(neighbors, int) or neighbors < 0:
-        raise ValueError(f"neighbors: expected an integer >= 0, got {neighbors!r}")
-    return neighbors
 
 
 def _weighted_mean_around(
@@ -414,6 +503,48 @@ def _weighted_mean_around(
     total = w.sum(-1)
     mean = (w * c).sum(-1) / torch.where(total > 0, total, 1.0)
     return mean, total
+
+
+def _readout(
+    curve: Tensor, coords: Tensor, neighbors: int, log_space: bool, fill: float | Tensor
+) -> Readout:
+    """:func:`tuning_readout` on trusted inputs: ``coords`` is ``log bank`` when ``log_space``."""
+    idx = torch.argmax(curve, dim=-1)
+    peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
+    mean, total = _weighted_mean_around(curve, coords, idx, neighbors)
+    value = torch.exp(mean) if log_space else mean
+    good = (peak > 0) & (total > 0)
+    return Readout(torch.where(good, value, fill), torch.where(good, peak, 0.0))
+
+
+def _signed_readout(
+    curve: Tensor, positive: Tensor, log_abs: Tensor, neighbors: int, fill: float
+) -> Readout:
+    """:func:`signed_tuning_readout` on trusted inputs (``positive = bank > 0``,
+    ``log_abs = log|bank|``)."""
+    m = curve.shape[-1]
+    idx = torch.argmax(curve, dim=-1)
+    peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
+    offsets = torch.arange(-neighbors, neighbors + 1, device=curve.device)
+    nb = (idx.unsqueeze(-1) + offsets).clamp(0, m - 1)
+    same = positive[nb] == positive[idx].unsqueeze(-1)
+    mean, total = _weighted_mean_around(curve, log_abs, idx, neighbors, same)
+    sign = torch.where(positive[idx], 1.0, -1.0).to(curve.dtype)
+    good = (peak > 0) & (total > 0)
+    return Readout(
+        torch.where(good, sign * torch.exp(mean), fill), torch.where(good, peak, 0.0)
+    )
+
+
+def _check_curve(curve: object, bank: object) -> tuple[Tensor, Tensor]:
+    c = check_floating("curve", check_tensor("curve", curve))
+    b = _check_bank("bank", bank).to(dtype=c.dtype, device=c.device)
+    if c.dim() < 1 or c.shape[-1] != b.shape[0]:
+        raise ShapeError(
+            f"curve: expected shape (*, K) = (*, {b.shape[0]}) (K = len(bank)), "
+            f"got {tuple(c.shape)}"
+        )
+    return c, b
 
 
 def tuning_readout(
@@ -453,27 +584,11 @@ def tuning_readout(
         >>> tuning_readout(torch.zeros(4), bank, fill=0.0)
         Readout(value=tensor(0.), peak=tensor(0.))
     """
-    if not isinstance(curve, Tensor):
-        raise TypeError(f"curve: expected a torch.Tensor, got {type(curve)}")
-    check_floating("curve", curve)
-    b = _check_bank("bank", bank).to(dtype=curve.dtype, device=curve.device)
-    if curve.dim() < 1 or curve.shape[-1] != b.shape[0]:
-        raise ShapeError(
-            f"curve: expected shape (*, K) = (*, {b.shape[0]}) (K = len(bank)), "
-            f"got {tuple(curve.shape)}"
-        )
-    k = _check_neighbors(neighbors)
+    c, b = _check_curve(curve, bank)
+    k = check_int("neighbors", neighbors)
     if log_space and not bool((b > 0).all()):
-        raise ValueError("bank: a log-space read-out needs a positive bank")
-    coords = torch.log(b) if log_space else b
-    idx = torch.argmax(curve, dim=-1)
-    peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
-    mean, total = _weighted_mean_around(curve, coords, idx, k)
-    value = torch.exp(mean) if log_space else mean
-    good = (peak > 0) & (total > 0)
-    value = torch.where(good, value, b[-1] if fill is None else float(fill))
-    peak = torch.where(good, peak, 0.0)
-    return Readout(value, peak)
+        raise InputError("bank: a log-space read-out needs a positive bank")
+    return _readout(c, _coordinates(b, log_space), k, log_space, b[-1] if fill is None else fill)
 
 
 def signed_tuning_readout(
@@ -483,7 +598,7 @@ def signed_tuning_readout(
 
     The argmax picks the winner; its window (``+-neighbors``, clipped at the bank's ends)
     keeps only entries of the winner's sign; the response-weighted mean of ``log|b|`` there is
-    exponentiated and given the winner's sign (``PAPER.md`` §3 step 3).
+    exponentiated and given the winner's sign.
 
     Args:
         curve: Non-negative tuning curves over the bank.
@@ -501,164 +616,87 @@ def signed_tuning_readout(
         >>> signed_tuning_readout(torch.tensor([0.0, 0.0, 1.0, 1.0, 0.0, 0.0]), bank).value
         tensor(-1.)
     """
-    if not isinstance(curve, Tensor):
-        raise TypeError(f"curve: expected a torch.Tensor, got {type(curve)}")
-    check_floating("curve", curve)
-    b = _check_bank("bank", bank).to(dtype=curve.dtype, device=curve.device)
-    if curve.dim() < 1 or curve.shape[-1] != b.shape[0]:
-        raise ShapeError(
-            f"curve: expected shape (*, K) = (*, {b.shape[0]}) (K = len(bank)), "
-            f"got {tuple(curve.shape)}"
-        )
-    k = _check_neighbors(neighbors)
+    c, b = _check_curve(curve, bank)
+    k = check_int("neighbors", neighbors)
     if not bool((b != 0).all()):
-        raise ValueError("bank: a signed log bank must not contain 0")
-    positive = b > 0
-    idx = torch.argmax(curve, dim=-1)
-    peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
-    m = b.shape[0]
-    nb = (idx.unsqueeze(-1) + torch.arange(-k, k + 1, device=curve.device)).clamp(0, m - 1)
-    same = positive[nb] == positive[idx].unsqueeze(-1)
-    mean, total = _weighted_mean_around(curve, torch.log(b.abs()), idx, k, same)
-    sign = torch.where(positive[idx], 1.0, -1.0).to(curve.dtype)
-    value = sign * torch.exp(mean)
-    good = (peak > 0) & (total > 0)
-    value = torch.where(good, value, float(fill))
-    peak = torch.where(good, peak, 0.0)
-    return Readout(value, peak)
+        raise InputError("bank: a signed log bank must not contain 0")
+    return _signed_readout(c, b > 0, torch.log(b.abs()), k, float(fill))
 
 
-def gaussian_readout(
-    values: Tensor,
-    bank: Tensor,
-    sigma: float | Tensor,
-    neighbors: int = 1,
-    *,
-    log_space: bool = False,
-    fast: bool = True,
-) -> Tensor:
-    """Per-element read-out of each value's own tuning curve (the per-pixel ``|V|`` of eq. 10).
+def _uniform_step(coords: Tensor, rtol: float = 1e-3) -> float | None:
+    """The spacing of uniformly spaced ascending coordinates, ``None`` if they are not."""
+    n = coords.shape[0]
+    if n < 2 or coords.is_meta:
+        return None
+    step = float((coords[-1] - coords[0]) / (n - 1))
+    dev = float((coords.diff() - step).abs().max())
+    return step if step > 0 and dev <= rtol * step else None
 
-    Equivalent to ``tuning_readout(gaussian_tuning(values, bank, sigma), bank, neighbors)``
-    (in log space when ``log_space``), evaluated stably: the argmax is taken on the log
-    responses ``-(g(v) - g(b_k))^2 / (2 sigma^2)`` and the weights are normalised by the
-    winner's response, so values far outside the bank still read out the nearest end instead
-    of underflowing.
 
-    ``fast=True`` (the default) never evaluates the whole bank: a Gaussian peaks at the bank
-    entry nearest its input, so on a uniformly spaced bank (linear, or log-uniform with
-    ``log_space``) the winner is the rounded position ``(g(v) - g(b_0)) / step`` up to one
-    entry; only a window of ``2 * neighbors + 3`` entries around it is evaluated. It gives the
-    same winner as the full evaluation and the same value up to rounding. ``fast=False`` is the
-    full-evaluation reference (``(*, K)`` responses).
+def _readout_full(u: Tensor, g: Tensor, scale: Tensor | float, neighbors: int) -> Tensor:
+    """The per-element read-out's mean coordinate, every bank entry evaluated (reference)."""
+    logr = -((u.unsqueeze(-1) - g) ** 2) * scale
+    idx = torch.argmax(logr, dim=-1)
+    best = torch.gather(logr, -1, idx.unsqueeze(-1))
+    mean, _ = _weighted_mean_around(exp_flush(logr - best), g, idx, neighbors)
+    return mean
 
-    Args:
-        values: The inputs. With ``log_space``, values ``<= 0`` read exactly the bank's
-            lower end (a zero ``|V|`` is below any positive bank) and ``+inf`` exactly the
-            upper end. NaN inputs give NaN: mask them before.
-        bank: The bank, ascending; uniformly spaced (in ``log`` when ``log_space``) for
-            ``fast``.
-        sigma: Tuning width (natural-log units when ``log_space``).
-        neighbors: Neighbours on each side of the winner (``0``: plain argmax).
-        log_space: Tune and average in log space.
-        fast: Use the windowed evaluation (see above).
 
-    Returns:
-        The read-out values, in the bank's units.
+class _Window(NamedTuple):
+    """A uniform bank padded for the windowed read-out (:func:`_window`)."""
 
-    Raises:
-        ValueError: ``fast`` with a bank that is not uniformly spaced.
+    g0: Tensor  # first coordinate
+    step: float  # spacing
+    n: int  # bank size
+    tuned: Tensor  # the coordinates padded with far sentinels (never win, weigh ~1e-25)
+    coords: Tensor  # the coordinates padded with the end values
 
-    Shape:
-        - values: ``(*)``
-        - bank: ``(K,)``
-        - Output: ``(*)``
 
-    Example:
-        >>> bank = log_bank(1e-5, 1e2, 245)
-        >>> v = torch.tensor([0.0, 0.3, 0.5, 1e9], dtype=torch.float64)
-        >>> gaussian_readout(v, bank, 1.0, log_space=True).tolist()  # bank-quantised
-        [1e-05, 0.2988..., 0.5068..., 98.32...]
-        >>> full = gaussian_readout(v, bank, 1.0, log_space=True, fast=False)
-        >>> torch.allclose(full, gaussian_readout(v, bank, 1.0, log_space=True))
-        True
-    """
-    if not isinstance(values, Tensor):
-        raise TypeError(f"values: expected a torch.Tensor, got {type(values)}")
-    check_floating("values", values)
-    b = _check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
-    s = as_scalar("sigma", sigma, values)
-    k = _check_neighbors(neighbors)
-    if log_space:
-        if not bool((b > 0).all()):
-            raise ValueError("bank: a log-space read-out needs a positive bank")
-        info = torch.finfo(values.dtype)
-        u = torch.log(values.clamp(min=info.tiny, max=info.max))
-        g = torch.log(b)
-    else:
-        u = values
-        g = b
-    n = g.shape[0]
-    scale = 1.0 / (2 * s * s)
-    # Far outside the bank the read-out is its end: bound u there so no square overflows.
+def _window(g: Tensor, step: float, neighbors: int) -> _Window:
+    half = neighbors + 1
     span = 1e3 * (g[-1] - g[0] + 1)
-    u = u.clamp(g[0] - span, g[-1] + span)
-    if not fast or n <= 2 * k + 3:
-        logr = -((u.unsqueeze(-1) - g) ** 2) * scale
-        idx = torch.argmax(logr, dim=-1)
-        best = torch.gather(logr, -1, idx.unsqueeze(-1))
-        mean, _ = _weighted_mean_around(exp_flush(logr - best), g, idx, k)
-    else:
-        step = (g[-1] - g[0]) / (n - 1)
-        dev = (g.diff() - step).abs().max()
-        if not bool(step > 0) or not bool(dev <= 1e-3 * step):
-            raise ValueError(
-                "bank: fast=True needs a uniformly spaced ascending bank "
-                "(log-uniform with log_space=True); use fast=False"
-            )
-        half = k + 1
-        # The bank padded with sentinels so far away that they never win and weigh ~1e-25
-        # (tuned on `tuned`), with the end values as their coordinates (`coords`).
-        far = 4 * span
-        tuned = torch.cat([(g[0] - far).expand(half), g, (g[-1] + far).expand(half)])
-        coords = torch.cat([g[0].expand(half), g, g[-1].expand(half)])
-        centre = torch.round((u - g[0]) / step).clamp(0, n - 1).to(torch.long)
-        if k == 1 and not u.requires_grad:
-            mean = _readout_window_planes(u, centre, tuned, coords, scale, half)
-            return _log_readout_ends(mean, values, b) if log_space else mean
-        # Padded positions centre + j hold bank entries centre - half + j, j = 0 .. 2 half.
-        win = centre.unsqueeze(-1) + torch.arange(2 * half + 1, device=values.device)
-        logr = -((u.unsqueeze(-1) - tuned[win]) ** 2) * scale
-        # The true winner is within one entry of the rounded position: the window's middle 3.
-        idx = torch.argmax(logr[..., k : k + 3], dim=-1) + k
-        best = torch.gather(logr, -1, idx.unsqueeze(-1))
-        nb = idx.unsqueeze(-1) + torch.arange(-k, k + 1, device=values.device)
-        # Weights relative to the winner's (1); clamping below ~1e-25 changes nothing.
-        w = torch.exp((torch.gather(logr, -1, nb) - best).clamp(min=exp_floor(logr.dtype)))
-        mean = (w * coords[torch.gather(win, -1, nb)]).sum(-1) / w.sum(-1)
-    if not log_space:
-        return mean
-    return _log_readout_ends(mean, values, b)
+    far = 4 * span
+    tuned = torch.cat([(g[0] - far).expand(half), g, (g[-1] + far).expand(half)])
+    coords = torch.cat([g[0].expand(half), g, g[-1].expand(half)])
+    return _Window(g[0], step, g.shape[0], tuned, coords)
 
 
-def _log_readout_ends(mean: Tensor, values: Tensor, b: Tensor) -> Tensor:
-    """``exp(mean)``; the limits v -> 0 and v -> inf read exactly the bank's ends."""
-    out = torch.exp(mean)
-    out = torch.where(values <= 0, b[0], out)
-    return torch.where(torch.isposinf(values), b[-1], out)
+def _readout_window(u: Tensor, win: _Window, scale: Tensor | float, neighbors: int) -> Tensor:
+    """The per-element read-out's mean coordinate on a uniform bank, windowed.
+
+    A Gaussian peaks at the bank entry nearest its input: the winner is the rounded position
+    ``(u - g_0) / step`` up to one entry, so only a window of ``2 neighbors + 3`` entries
+    around it is evaluated, with the same winner as the full evaluation and the same value
+    up to rounding. Weights are relative to the winner's, so values far outside the bank
+    still read out its nearest end.
+    """
+    k = neighbors
+    half = k + 1
+    centre = torch.round((u - win.g0) / win.step).clamp(0, win.n - 1).to(torch.long)
+    if k == 1 and not u.requires_grad:
+        return _readout_window_planes(u, centre, win.tuned, win.coords, scale, half)
+    # Padded positions centre + j hold bank entries centre - half + j, j = 0 .. 2 half.
+    idx_win = centre.unsqueeze(-1) + torch.arange(2 * half + 1, device=u.device)
+    logr = -((u.unsqueeze(-1) - win.tuned[idx_win]) ** 2) * scale
+    # The true winner is within one entry of the rounded position: the window's middle 3.
+    idx = torch.argmax(logr[..., k : k + 3], dim=-1) + k
+    best = torch.gather(logr, -1, idx.unsqueeze(-1))
+    nb = idx.unsqueeze(-1) + torch.arange(-k, k + 1, device=u.device)
+    # Weights relative to the winner's (1); clamping below ~1e-25 changes nothing.
+    w = torch.exp((torch.gather(logr, -1, nb) - best).clamp(min=exp_floor(logr.dtype)))
+    return (w * win.coords[torch.gather(idx_win, -1, nb)]).sum(-1) / w.sum(-1)
 
 
 def _readout_window_planes(
-    u: Tensor, centre: Tensor, tuned: Tensor, coords: Tensor, scale: Tensor, half: int
+    u: Tensor, centre: Tensor, tuned: Tensor, coords: Tensor, scale: Tensor | float, half: int
 ) -> Tensor:
-    """The windowed read-out of :func:`gaussian_readout` for ``neighbors = 1``, by planes.
+    """:func:`_readout_window` for ``neighbors = 1``, by planes.
 
-    The same arithmetic as the general window (log responses against the padded bank, the
-    winner among the middle three entries, weights relative to the winner's), with each
-    window entry a separate ``(*)`` tensor instead of a trailing dimension of 5, whose
-    gathers, arg-max and sums are slow. Where the winner is the middle entry (nearly every
-    value) its neighbours are the window's entries 1 and 3; the few others take the general
-    window. ``half`` is 2 (padded position ``centre + 2`` holds bank entry ``centre``).
+    The same arithmetic as the general window, with each window entry a separate ``(*)``
+    tensor instead of a trailing dimension of 5, whose gathers, arg-max and sums are slow.
+    Where the winner is the middle entry (nearly every value) its neighbours are the
+    window's entries 1 and 3; the few others take the general window. ``half`` is 2 (padded
+    position ``centre + 2`` holds bank entry ``centre``).
     """
     c = centre.reshape(-1)
     uf = u.reshape(-1)
@@ -686,6 +724,90 @@ def _readout_window_planes(
     return mean.view_as(u)
 
 
+def _gaussian_readout(
+    values: Tensor,
+    g: Tensor,
+    bank: Tensor,
+    scale: Tensor | float,
+    neighbors: int,
+    log_space: bool,
+    window: _Window | None,
+) -> Tensor:
+    """:func:`gaussian_readout` on trusted inputs (``g = log bank`` when ``log_space``;
+    ``window``: :func:`_window` of a uniform bank, or ``None`` for the full evaluation)."""
+    if log_space:
+        info = torch.finfo(values.dtype)
+        u = torch.log(values.clamp(min=info.tiny, max=info.max))
+    else:
+        u = values
+    # Far outside the bank the read-out is its end: bound u there so no square overflows.
+    span = 1e3 * (g[-1] - g[0] + 1)
+    u = u.clamp(g[0] - span, g[-1] + span)
+    if window is None or g.shape[0] <= 2 * neighbors + 3:
+        mean = _readout_full(u, g, scale, neighbors)
+    else:
+        mean = _readout_window(u, window, scale, neighbors)
+    if not log_space:
+        return mean
+    # exp(mean); the limits v -> 0 and v -> inf read exactly the bank's ends
+    out = torch.exp(mean)
+    out = torch.where(values <= 0, bank[0], out)
+    return torch.where(torch.isposinf(values), bank[-1], out)
+
+
+def gaussian_readout(
+    values: Tensor,
+    bank: Tensor,
+    sigma: float | Tensor,
+    neighbors: int = 1,
+    *,
+    log_space: bool = False,
+) -> Tensor:
+    """Per-element read-out of each value's own tuning curve (the per-pixel ``|V|`` of eq. 10).
+
+    Equivalent to ``tuning_readout(gaussian_tuning(values, bank, sigma), bank, neighbors)``
+    (in log space when ``log_space``), evaluated stably: the argmax is taken on the log
+    responses ``-(g(v) - g(b_k))^2 / (2 sigma^2)`` and the weights are normalised by the
+    winner's response, so values far outside the bank still read out the nearest end instead
+    of underflowing. On a uniformly spaced bank (linear, or log-uniform with ``log_space``)
+    only the window of ``2 neighbors + 3`` entries around the nearest entry is evaluated
+    (same winner, same value to rounding); other banks are evaluated in full.
+
+    Args:
+        values: The inputs. With ``log_space``, values ``<= 0`` read exactly the bank's
+            lower end (a zero ``|V|`` is below any positive bank) and ``+inf`` exactly the
+            upper end. NaN inputs give NaN: mask them before.
+        bank: The bank, ascending.
+        sigma: Tuning width (natural-log units when ``log_space``).
+        neighbors: Neighbours on each side of the winner (``0``: plain argmax).
+        log_space: Tune and average in log space.
+
+    Returns:
+        The read-out values, in the bank's units.
+
+    Shape:
+        - values: ``(*)``
+        - bank: ``(K,)``
+        - Output: ``(*)``
+
+    Example:
+        >>> bank = log_bank(1e-5, 1e2, 245)
+        >>> v = torch.tensor([0.0, 0.3, 0.5, 1e9], dtype=torch.float64)
+        >>> gaussian_readout(v, bank, 1.0, log_space=True).tolist()  # bank-quantised
+        [1e-05, 0.2988..., 0.5068..., 98.32...]
+    """
+    check_floating("values", check_tensor("values", values))
+    b = _check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
+    s = as_scalar("sigma", sigma, values)
+    k = check_int("neighbors", neighbors)
+    if log_space and not bool((b > 0).all()):
+        raise InputError("bank: a log-space read-out needs a positive bank")
+    g = _coordinates(b, log_space)
+    step = _uniform_step(g)
+    window = None if step is None else _window(g, step, k)
+    return _gaussian_readout(values, g, b, 1.0 / (2 * s * s), k, log_space, window)
+
+
 # --------------------------------------------------------------------------------------------
 # Module twins
 
@@ -694,7 +816,8 @@ class GaussianTuning(nn.Module):
     """Module twin of :func:`gaussian_tuning`: a fixed bank and width as buffers.
 
     Args:
-        bank: The bank ``b_k``, ascending (copied into a float64 buffer).
+        bank: The bank ``b_k``, ascending: a tensor (copied into a float64 buffer) or a
+            :class:`Bank`.
         sigma: Tuning width (natural-log units when ``log_space``).
         log_space: Tune in log space.
 
@@ -703,7 +826,7 @@ class GaussianTuning(nn.Module):
         - Output: ``(*, K)``
 
     Example:
-        >>> m = GaussianTuning(log_bank(1, 100, 99), 0.1, log_space=True)
+        >>> m = GaussianTuning(Bank(1, 100, 99), 0.1, log_space=True)
         >>> m(torch.rand(2, 7) * 50 + 1).shape
         torch.Size([2, 7, 99])
     """
@@ -711,12 +834,12 @@ class GaussianTuning(nn.Module):
     bank: Tensor
     sigma: Tensor
 
-    def __init__(self, bank: Tensor, sigma: float, *, log_space: bool = False) -> None:
+    def __init__(self, bank: Tensor | Bank, sigma: float, *, log_space: bool = False) -> None:
         super().__init__()
-        b = _check_bank("bank", bank).detach().to(torch.float64)
+        b = _buffer_bank(bank)
         if log_space and not bool((b > 0).all()):
-            raise ValueError("bank: a log-space tuning needs a positive bank")
-        self.register_buffer("bank", b.clone(), persistent=False)
+            raise InputError("bank: a log-space tuning needs a positive bank")
+        self.register_buffer("bank", b, persistent=False)
         self.register_buffer(
             "sigma",
             torch.tensor(check_positive("sigma", sigma), dtype=torch.float64),
@@ -744,7 +867,7 @@ class TuningCurve(GaussianTuning):
         torch.Size([2, 3, 99])
     """
 
-    def forward(self, values: Tensor, mask: Tensor | None = None) -> Tensor:
+    def forward(self, values: Tensor, mask: Tensor | None = None) -> Tensor:  # type: ignore[override]
         return tuning_curve(values, self.bank, self.sigma, mask, log_space=self.log_space)
 
 
@@ -752,7 +875,7 @@ class TuningReadout(nn.Module):
     """Module twin of :func:`tuning_readout` (and, with ``signed``, :func:`signed_tuning_readout`).
 
     Args:
-        bank: The bank, ascending.
+        bank: The bank, ascending (a tensor or a :class:`Bank`).
         neighbors: Neighbours on each side of the winner.
         log_space: Average in log space (ignored when ``signed``, which always is).
         signed: Read a signed log bank out (eq. 11).
@@ -772,7 +895,7 @@ class TuningReadout(nn.Module):
 
     def __init__(
         self,
-        bank: Tensor,
+        bank: Tensor | Bank,
         neighbors: int = 1,
         *,
         log_space: bool = False,
@@ -780,16 +903,16 @@ class TuningReadout(nn.Module):
         fill: float | None = None,
     ) -> None:
         super().__init__()
-        b = _check_bank("bank", bank).detach().to(torch.float64)
-        self.register_buffer("bank", b.clone(), persistent=False)
-        self.neighbors = _check_neighbors(neighbors)
+        b = _buffer_bank(bank)
+        self.register_buffer("bank", b, persistent=False)
+        self.neighbors = check_int("neighbors", neighbors)
         self.log_space = log_space
         self.signed = signed
         self.fill = fill
         if signed and not bool((b != 0).all()):
-            raise ValueError("bank: a signed log bank must not contain 0")
+            raise InputError("bank: a signed log bank must not contain 0")
         if log_space and not signed and not bool((b > 0).all()):
-            raise ValueError("bank: a log-space read-out needs a positive bank")
+            raise InputError("bank: a log-space read-out needs a positive bank")
 
     def forward(self, curve: Tensor) -> Readout:
         if self.signed:
@@ -804,18 +927,17 @@ class GaussianReadout(nn.Module):
     """Module twin of :func:`gaussian_readout` (per-element tuning and read-out).
 
     Args:
-        bank: The bank, ascending (uniformly spaced for ``fast``; checked here).
+        bank: The bank, ascending (a tensor or a :class:`Bank`).
         sigma: Tuning width.
         neighbors: Neighbours on each side of the winner.
         log_space: Tune and average in log space.
-        fast: Windowed evaluation (see :func:`gaussian_readout`).
 
     Shape:
         - Input: ``(*)``
         - Output: ``(*)``
 
     Example:
-        >>> m = GaussianReadout(log_bank(1e-5, 1e2, 245), 1.0, log_space=True)
+        >>> m = GaussianReadout(Bank(1e-5, 1e2, 245), 1.0, log_space=True)
         >>> m(torch.tensor([0.5])).shape
         torch.Size([1])
     """
@@ -824,35 +946,22 @@ class GaussianReadout(nn.Module):
     sigma: Tensor
 
     def __init__(
-        self,
-        bank: Tensor,
-        sigma: float,
-        neighbors: int = 1,
-        *,
-        log_space: bool = False,
-        fast: bool = True,
+        self, bank: Tensor | Bank, sigma: float, neighbors: int = 1, *, log_space: bool = False
     ) -> None:
         super().__init__()
-        b = _check_bank("bank", bank).detach().to(torch.float64)
-        self.register_buffer("bank", b.clone(), persistent=False)
+        b = _buffer_bank(bank)
+        if log_space and not bool((b > 0).all()):
+            raise InputError("bank: a log-space read-out needs a positive bank")
+        self.register_buffer("bank", b, persistent=False)
         self.register_buffer(
             "sigma",
             torch.tensor(check_positive("sigma", sigma), dtype=torch.float64),
             persistent=False,
         )
-        self.neighbors = _check_neighbors(neighbors)
+        self.neighbors = check_int("neighbors", neighbors)
         self.log_space = log_space
-        self.fast = fast
-        # Validate the bank once (raises for log banks with non-positive entries, and for a
-        # non-uniform bank with fast=True).
-        gaussian_readout(b[:1], b, self.sigma, self.neighbors, log_space=log_space, fast=fast)
 
     def forward(self, values: Tensor) -> Tensor:
         return gaussian_readout(
-            values,
-            self.bank,
-            self.sigma,
-            self.neighbors,
-            log_space=self.log_space,
-            fast=self.fast,
+            values, self.bank, self.sigma, self.neighbors, log_space=self.log_space
         )

@@ -1,10 +1,19 @@
-"""Configuration dataclasses with the paper's defaults, and their TOML round trip.
+"""Configuration: the template models' parameter objects, the task, and their TOML round trip.
 
-One dataclass per concern: the camera (:class:`torchnav.camera.Camera`), the stereo and
-flow template models (:class:`StereoConfig`, :class:`FlowConfig`), the environment
-(:class:`EnvConfig`). Learning has its own dataclass beside the learner
+The stereo and flow template models are configured by ``layers``' own parameter objects,
+:class:`layers.StereoParams` and :class:`layers.FlowParams` (declared there once, with
+units and Table 1's defaults; ``StereoConfig`` and ``FlowConfig`` are the same classes under
+their former names); the camera by :class:`torchnav.camera.Camera`; the navigation task by
+:class:`EnvConfig`. Learning has its own dataclass beside the learner
 (``training.qlearning.QLearningConfig``). :func:`to_dict` / :func:`from_dict` convert any
 of them (nested too) to plain dictionaries, :func:`save_toml` / :func:`load_toml` to files.
+A bad value is a :class:`ConfigError` naming its dotted key, e.g.
+``flow.segmentation.eta: expected a finite positive number, got -1``.
+
+``config.toml`` files of earlier versions, whose ``[stereo]``/``[flow]`` sections held
+``sigma_x``/``sigma_y``/``eta`` at the top, ``neighbours`` and banks as ``[low, high,
+count]`` lists (the speed bank's count per sign), load unchanged: :func:`from_dict` converts
+them (:func:`upgrade_params`).
 """
 
 from __future__ import annotations
@@ -19,6 +28,8 @@ from typing import Any, TypeVar
 
 import tomli_w
 
+from layers.checks import ConfigError
+from layers.params import FlowParams, StereoParams
 from torchnav.io import atomic_write_text
 
 __all__ = [
@@ -30,13 +41,14 @@ __all__ = [
     "load_toml",
     "save_toml",
     "to_dict",
+    "upgrade_params",
 ]
 
 T = TypeVar("T")
 
-
-class ConfigError(ValueError):
-    """A configuration value or file is invalid."""
+#: The former names of the template models' parameter objects.
+StereoConfig = StereoParams
+FlowConfig = FlowParams
 
 
 def _positive(name: str, value: float) -> None:
@@ -46,88 +58,43 @@ def _positive(name: str, value: float) -> None:
         raise ConfigError(f"{name}: expected a positive number, got {value!r}")
 
 
-def _bank(name: str, bank: tuple) -> None:
-    if len(bank) != 3:
-        raise ConfigError(f"{name}: expected (low, high, count), got {bank!r}")
-    lo, hi, n = bank
-    if not (isinstance(n, int) and n >= 2) or not lo < hi:
-        raise ConfigError(f"{name}: expected low < high and an integer count >= 2, got {bank!r}")
+#: Spacing of each bank field of the parameter objects (for :func:`upgrade_params`).
+_BANK_SPACING = {
+    "distance_bank": "log",
+    "yaw_bank_deg": "linear",
+    "reciprocal_depth_bank": "log",
+    "speed_bank": "signed_log",
+}
 
 
-@dataclasses.dataclass(frozen=True)
-class StereoConfig:
-    """Stereo template models (eqs. 1, 4–8; Table 1)."""
+def upgrade_params(cls: type, data: dict[str, Any]) -> dict[str, Any]:
+    """A ``[stereo]`` or ``[flow]`` table of an earlier ``config.toml`` in today's form.
 
-    baseline: float = 10.0
-    """Stereo baseline ``b`` in cm (eq. 1)."""
-    sigma_x: float = 0.01
-    """Width of the horizontal-gradient tuning (ground), eq. 5."""
-    sigma_y: float = 0.1
-    """Width of the vertical-gradient tuning (wall), eq. 6."""
-    eta: float = 0.4
-    """Segmentation threshold, eq. 7."""
-    sigma_distance: float = 0.1
-    """Width of the log-distance tuning, eq. 8 (natural-log units)."""
-    distance_bank: tuple[float, float, int] = (1.0, 100.0, 99)
-    """Log-spaced distance bank ``(low cm, high cm, count)``."""
-    neighbours: int = 1
-    """Read-out width: bank values on each side of the argmax in the weighted mean."""
+    Moves ``sigma_x``/``sigma_y``/``eta`` into ``segmentation``, renames ``neighbours`` to
+    ``neighbors`` and turns ``[low, high, count]`` bank lists into :class:`layers.Bank`
+    tables (``speed_bank``'s count was per sign: it is doubled). Today's tables pass
+    unchanged.
 
-    def __post_init__(self) -> None:
-        for name in ("baseline", "sigma_x", "sigma_y", "eta", "sigma_distance"):
-            _positive(name, getattr(self, name))
-        _bank("distance_bank", self.distance_bank)
-        if self.neighbours < 0:
-            raise ConfigError(f"neighbours: expected >= 0, got {self.neighbours}")
-
-
-@dataclasses.dataclass(frozen=True)
-class FlowConfig:
-    """Optic-flow template models (eqs. 2–3, 9–12; Table 1)."""
-
-    offset: float = 10.0
-    """Camera offset ``a`` from the rotation axis in cm (eq. 3)."""
-    sigma_x: float = 0.01
-    """Width of the horizontal-gradient tuning of the ``|V|`` map (ground)."""
-    sigma_y: float = 0.1
-    """Width of the vertical-gradient tuning of the ``|V|`` map (wall)."""
-    eta: float = 0.4
-    """Segmentation threshold (Table 1 gives it for disparity only; ours for flow too)."""
-    sigma_yaw_deg: float = 0.573
-    """Width of the yaw-rate tuning, deg/frame (0.01 rad), eq. 9."""
-    yaw_bank_deg: tuple[float, float, int] = (-100.0, 100.0, 101)
-    """Linear yaw-rate bank ``(low, high, count)`` in deg/frame."""
-    sigma_reciprocal_depth: float = 1.0
-    """Width of the ``|V|`` tuning in natural-log units, eq. 10."""
-    reciprocal_depth_bank: tuple[float, float, int] = (1e-5, 1e2, 245)
-    """Log-spaced ``|V|`` bank ``(low, high, count)`` in 1/frame."""
-    sigma_speed: float = 0.1
-    """Width of the log-speed tuning of eq. 11."""
-    speed_bank: tuple[float, float, int] = (1e-2, 1e2, 90)
-    """Magnitudes of the signed speed bank: ``-logspace`` reversed then ``+logspace``."""
-    sigma_distance: float = 0.8325546111576977
-    """Width of the flow distance tuning, ``sqrt(log 2)``, eq. 12."""
-    distance_bank: tuple[float, float, int] = (1.0, 100.0, 99)
-    """Log-spaced distance bank ``(low cm, high cm, count)``."""
-    neighbours: int = 1
-    """Read-out width: bank values on each side of the argmax in the weighted mean."""
-
-    def __post_init__(self) -> None:
-        for name in (
-            "offset",
-            "sigma_x",
-            "sigma_y",
-            "eta",
-            "sigma_yaw_deg",
-            "sigma_reciprocal_depth",
-            "sigma_speed",
-            "sigma_distance",
-        ):
-            _positive(name, getattr(self, name))
-        for name in ("yaw_bank_deg", "reciprocal_depth_bank", "speed_bank", "distance_bank"):
-            _bank(name, getattr(self, name))
-        if self.neighbours < 0:
-            raise ConfigError(f"neighbours: expected >= 0, got {self.neighbours}")
+    Example:
+        >>> upgrade_params(StereoParams, {"eta": 0.5, "distance_bank": [1.0, 100.0, 99]})
+        {'distance_bank': {'low': 1.0, 'high': 100.0, 'count': 99, 'spacing': 'log'}, 'segmentation': {'eta': 0.5}}
+    """
+    if cls not in (StereoParams, FlowParams):
+        return data
+    out = dict(data)
+    seg = {k: out.pop(k) for k in ("sigma_x", "sigma_y", "eta") if k in out}
+    if "neighbours" in out:
+        out["neighbors"] = out.pop("neighbours")
+    for name, spacing in _BANK_SPACING.items():
+        value = out.get(name)
+        if isinstance(value, list) and len(value) == 3:
+            low, high, count = value
+            if spacing == "signed_log" and isinstance(count, int):
+                count *= 2
+            out[name] = {"low": low, "high": high, "count": count, "spacing": spacing}
+    if seg:
+        out["segmentation"] = {**seg, **out.get("segmentation", {})}
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,27 +151,42 @@ def to_dict(config: Any) -> dict[str, Any]:
     return out
 
 
-def from_dict(cls: type[T], data: dict[str, Any]) -> T:
+def from_dict(cls: type[T], data: dict[str, Any], key: str = "") -> T:
     """Build dataclass ``cls`` from :func:`to_dict`'s output; unknown keys are errors.
+
+    Args:
+        cls: The dataclass.
+        data: Its fields, nested dataclasses as tables.
+        key: The dotted key of ``data`` in the whole configuration (for error messages).
+
+    Raises:
+        ConfigError: a key ``cls`` does not have, a value of the wrong type, or one its
+            validation refuses; the message starts with the offending dotted key.
 
     >>> from_dict(EnvConfig, to_dict(EnvConfig(step_cm=10.0))).step_cm
     10.0
+    >>> from_dict(FlowParams, {"segmentation": {"eta": -1}}, "flow")
+    Traceback (most recent call last):
+    ...
+    layers.checks.ConfigError: flow.segmentation.eta: expected a finite positive number, got -1
     """
+    where = f"{key}." if key else ""
     if not isinstance(data, dict):
-        raise ConfigError(f"{cls.__name__}: expected a table, got {type(data).__name__}")
+        raise ConfigError(f"{key or cls.__name__}: expected a table, got {type(data).__name__}")
+    data = upgrade_params(cls, data)
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - names)
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(names))
     if unknown:
         raise ConfigError(
-            f"{cls.__name__}: unknown keys {unknown}; expected some of {sorted(names)}"
+            f"{where}{unknown[0]}: unknown key; expected one of {names}"
         )
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         hint = hints[name]
         origin = typing.get_origin(hint)
         if dataclasses.is_dataclass(hint):
-            kwargs[name] = from_dict(hint, value)  # type: ignore[arg-type]
+            kwargs[name] = from_dict(hint, value, f"{where}{name}")  # type: ignore[arg-type]
         elif origin is tuple and isinstance(value, list):
             kwargs[name] = tuple(value)
         elif origin in (typing.Union, types.UnionType) and isinstance(value, list):
@@ -213,8 +195,11 @@ def from_dict(cls: type[T], data: dict[str, Any]) -> T:
             kwargs[name] = value
     try:
         return cls(**kwargs)
-    except TypeError as err:
-        raise ConfigError(f"{cls.__name__}: {err}") from None
+    except ConfigError as err:
+        text = str(err)
+        raise ConfigError(f"{where}{text}" if key else text) from None
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{key or cls.__name__}: {err}") from None
 
 
 def save_toml(config: Any, path: str | Path) -> None:

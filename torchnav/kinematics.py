@@ -33,7 +33,8 @@ import torch
 from torch import Tensor
 
 from torchnav.scene import Scene
-from torchnav.signals import SignalError, as_tensor, check_shape
+from layers.checks import as_tensor, check_shape
+from torchnav.signals import SignalError
 
 __all__ = [
     "ACTIONS",
@@ -173,7 +174,8 @@ def _motion_args(
     poses: object, forward: object, turn: object
 ) -> tuple[Tensor, Tensor, Tensor, dict[str, int]]:
     p = as_tensor("poses", poses)
-    dims = check_shape("poses", p, ("B", 3))
+    dims: dict[str, int] = {}
+    check_shape("poses", p, ("B", 3), dims)
     fwd = as_tensor("forward", forward, dtype=p.dtype, device=p.device)
     check_shape("forward", fwd, ("B",), dims)
     trn = as_tensor("turn", turn, dtype=p.dtype, device=p.device)
@@ -341,7 +343,9 @@ def _walls(walls: object, like: Tensor) -> Tensor:
 
 def _points(name: str, points: object) -> tuple[Tensor, dict[str, int]]:
     p = as_tensor(name, points)
-    return p, check_shape(name, p, ("B", 2))
+    dims: dict[str, int] = {}
+    check_shape(name, p, ("B", 2), dims)
+    return p, dims
 
 
 def point_segment_distance(points: Tensor, a: Tensor, b: Tensor) -> Tensor:

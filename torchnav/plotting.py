@@ -141,7 +141,7 @@ def figure3(out: Path) -> list[Path]:
     import torch
 
     from torchnav.camera import Camera
-    from torchnav.config import FlowConfig, StereoConfig
+    from layers import FlowParams
     from torchnav.render import ground_truth_distances
     from torchnav.scene import FIG3_MOTION, FIG3_POSE, get_scene
     from torchnav.sensors import FlowSensor, StereoSensor, render_signals
@@ -155,17 +155,15 @@ def figure3(out: Path) -> list[Path]:
     v, omega_deg = FIG3_MOTION
     arrays = render_signals(scene, FIG3_POSE, FIG3_MOTION, camera)
     gt = ground_truth_distances(scene, pose, camera, directions)[0].tolist()
-    stereo = StereoSensor(scene, camera, directions, StereoConfig()).read(pose)
-    flow_sensor = FlowSensor(scene, camera, directions, FlowConfig())
-    flow = flow_sensor.read(
-        pose,
-        torch.tensor([v], dtype=torch.float64),
-        torch.tensor([np.radians(omega_deg)], dtype=torch.float64),
-    )
     valid = arrays["valid"].astype(bool)
+    valid_t = torch.from_numpy(valid)[None]
+    stereo = StereoSensor(scene, camera, directions).module(
+        torch.from_numpy(arrays["disparity"])[None], valid_t
+    )
+    flow = FlowSensor(scene, camera, directions).module(torch.from_numpy(arrays["flow"])[None], valid_t)
     dist_bank = stereo.curves.new_tensor(np.exp(np.linspace(0, np.log(100.0), 99))).numpy()
     names = ["d1 (+60)", "d2 (0)", "d3 (-60)"]
-    a = FlowConfig().offset
+    a = FlowParams().offset
     true_vt = v - a * np.radians(omega_deg)
 
     yaw_bank = np.linspace(-100, 100, int(flow.yaw_curve.shape[-1]))

@@ -1,51 +1,52 @@
 """Distance sensors: ground truth, and the stereo and flow template pipelines of ``layers``.
 
 A sensor maps poses ``(N, 3)`` (and the velocities of the motion just taken, which the flow
-sensor needs) to the three wall distances ``(N, 3)`` in cm along ``beta = (+60, 0, -60)``
-deg. The stereo and flow sensors render depth with :func:`torchnav.render.render_depth`,
-turn it into disparity (eq. 1) or eq. 3's optic flow, and run
-:class:`layers.StereoPerception` / :class:`layers.FlowPerception` on it.
+sensor needs) to the wall distances ``(N, L)`` in cm along the visual directions (``beta =
+(+60, 0, -60)`` deg by default). The stereo and flow sensors render depth with a
+:class:`torchnav.caster.SceneCaster`, turn it into disparity (eq. 1) or eq. 3's optic flow,
+and run :class:`layers.StereoPerception` / :class:`layers.FlowPerception` on it.
 
-Each sensor has two paths to the same distances: ``read`` (the stereo and flow sensors)
-runs the public, validated functions and returns every intermediate map — the reference;
-``sense`` (and ``__call__``, which checks the poses first) is the per-step fast path of
-:mod:`torchnav.fast` on trusted float64 inputs, with the per-scene data cached. The tests
-prove both give the same distances.
+Each sensor has three entry points:
 
-``estimate`` (the stereo and flow sensors) is ``read`` for large batches in bounded memory:
-it renders and perceives the poses in chunks of at most ``chunk_pixels`` pixels
-(:data:`CHUNK_PIXELS`, 2^20, by default; :func:`chunk_frames` frames, at least one) and
-keeps only the per-pose estimates, so no ``(N, H, W)`` map of the whole batch is ever made
-and the peak memory is that of one chunk, whatever ``N``: measured at 200 x 200 (float64,
-2 torch threads), about 110 bytes per chunk pixel for stereo and 370–450 for flow, i.e.
-0.1 and 0.45 GB at the default budget (``torchnav bench --full`` measures 4096 poses). Its
-results equal ``read``'s bit for bit (a frame's results do not depend on its batch).
-:func:`estimate_poses` (``torchnav estimate``) uses it.
+- ``sensor(poses, forward_speed, yaw_rate)`` — the distances alone, computed by the
+  sensor's backend (:mod:`layers.backends`; ``auto`` by default: the C kernels where they
+  build, torch otherwise). The stereo sensor renders only the image columns its distances
+  depend on; the flow sensor tells the backend that its flow is eq. 3's analytic flow
+  (:meth:`layers.FlowPerception.distances`). The environment calls this every step, with
+  the input checks switched off (:func:`layers.checks.disabled`).
+- ``sensor.read(...)`` — the reference pipeline's whole result (:class:`layers.StereoResult`
+  or :class:`layers.FlowResult`: every map and tuning curve) on the full rendered images.
+- ``sensor.estimate(...)`` — the reference pipeline's per-pose estimates (distances,
+  confidences, and for flow the yaw rate and speeds), in bounded memory: the poses are
+  rendered and perceived in chunks of at most ``chunk_pixels`` pixels
+  (:data:`CHUNK_PIXELS`, 2^20, by default; :func:`chunk_frames` frames, at least one) and
+  only the per-pose estimates are kept. Its results do not depend on the chunking.
+  :func:`estimate_poses` (``torchnav estimate``) uses it.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
-from torchnav.camera import Camera
-from torchnav.config import FlowConfig, StereoConfig
-from torchnav.fast import FastStereo, FlowFast, SceneCaster
-from torchnav.native import (
-    NativeFlow,
-    NativeStereo,
-    NativeTruth,
-    flow_kernel,
-    stereo_kernel,
-    truth_kernel,
+from layers import (
+    FlowParams,
+    FlowPerception,
+    FlowResult,
+    StereoParams,
+    StereoPerception,
+    StereoResult,
 )
+from layers.checks import as_tensor, check_shape, enabled
+from torchnav.camera import Camera
+from torchnav.caster import SceneCaster
 from torchnav.render import _check_poses, ground_truth_distances, render_depth
 from torchnav.scene import Scene
-from torchnav.signals import as_tensor, check_shape, curvilinear_flow, disparity
+from torchnav.signals import _curvilinear_flow, _disparity, curvilinear_flow, disparity
 
 __all__ = [
     "CHUNK_PIXELS",
@@ -58,10 +59,8 @@ __all__ = [
     "check_poses_in_scene",
     "chunk_frames",
     "estimate_poses",
-    "flow_module",
     "make_sensor",
     "render_signals",
-    "stereo_module",
 ]
 
 #: The valid sensor names.
@@ -155,57 +154,53 @@ def _gather(
     return out
 
 
-def _trusted_poses(poses: object) -> Tensor:
-    """Poses checked as :func:`torchnav.render.render_depth` does, as float64."""
+def _poses_arg(poses: object) -> Tensor:
+    """Poses checked as :func:`torchnav.render.render_depth` does, as float64 (trusted as
+    they are inside :func:`layers.checks.disabled`)."""
+    if not enabled() and isinstance(poses, Tensor):
+        return poses
     return _check_poses(poses).to(torch.float64)
 
 
-def _trusted_speed(value: object, n: int, name: str) -> Tensor:
-    t = torch.as_tensor(value, dtype=torch.float64).reshape(-1)
+def _speed_arg(value: object, n: int, name: str) -> Tensor:
+    if not enabled() and isinstance(value, Tensor):
+        return value
+    t = as_tensor(name, value, dtype=torch.float64).reshape(-1)
     if t.shape != (n,) or not bool(torch.isfinite(t).all()):
         raise ValueError(f"{name}: expected {n} finite numbers, got shape {tuple(t.shape)}")
     return t
 
 
 class GroundTruthSensor:
-    """Ground-truth ranges: horizontal ray casts at camera height (``PAPER.md`` §2).
+    """Ground-truth ranges: horizontal ray casts at camera height (``docs/model.md``).
 
-    ``__call__`` is :func:`torchnav.render.ground_truth_distances`; :meth:`sense` the same
-    ranges on trusted float64 poses with the scene's data cached.
+    ``sensor(poses)`` is :func:`torchnav.render.ground_truth_distances` with the scene's data
+    cached (in C for wall scenes where it builds, :class:`torchnav.caster.SceneCaster`).
+
+    Args:
+        scene: The scene.
+        camera: The camera (its height and range of visibility).
+        directions_deg: Visual directions, deg, positive to the right.
+        native: The C walls renderer where it builds (``None``), or never (``False``).
     """
 
-    def __init__(self, scene: Scene, camera: Camera, directions_deg: Sequence[float]) -> None:
+    def __init__(
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
+        native: bool | None = None,
+    ) -> None:  # fmt: skip
         self.scene = scene
         self.camera = camera
         self.directions_deg = tuple(float(d) for d in directions_deg)
-        self._caster: SceneCaster | None = None
-        self._native: NativeTruth | Literal[False] | None = None  # False: not available
+        self.caster = SceneCaster(scene, camera, native)
         self._beta = torch.tensor(
             [math.radians(d) for d in self.directions_deg], dtype=torch.float64
         )
 
-    @property
-    def caster(self) -> SceneCaster:
-        """The scene's cached ray caster (built on first use)."""
-        if self._caster is None:
-            self._caster = SceneCaster(self.scene, self.camera)
-        return self._caster
-
     def __call__(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
     ) -> Tensor:
-        return ground_truth_distances(self.scene, poses, self.camera, self.directions_deg)
-
-    def sense(
-        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
-    ) -> Tensor:
-        """Ranges ``(N, K)`` at trusted float64 poses ``(N, 3)`` (no checks); the C twin
-        :class:`torchnav.native.NativeTruth` where it builds (wall scenes)."""
-        if self._native is None:
-            self._native = truth_kernel(self.caster, self._beta) or False
-        if self._native:
-            return self._native(poses)
-        return self.caster.ground_truth(poses, self._beta)
+        """Ranges ``(N, L)`` in cm at poses ``(N, 3)`` (the speeds are not used)."""
+        return self.caster.ground_truth(_poses_arg(poses), self._beta)
 
 
 def make_sensor(
@@ -213,109 +208,63 @@ def make_sensor(
     scene: Scene,
     camera: Camera,
     directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
-    stereo: StereoConfig | None = None,
-    flow: FlowConfig | None = None,
+    stereo: StereoParams | None = None,
+    flow: FlowParams | None = None,
+    *,
+    backend: str = "auto",
 ):
-    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`)."""
+    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``."""
+    native = None if backend in ("auto", "native") else False
     if name == "gt":
-        return GroundTruthSensor(scene, camera, directions_deg)
+        return GroundTruthSensor(scene, camera, directions_deg, native)
     if name == "stereo":
-        return StereoSensor(scene, camera, directions_deg, stereo or StereoConfig())
+        return StereoSensor(scene, camera, directions_deg, stereo, backend=backend)
     if name == "flow":
-        return FlowSensor(scene, camera, directions_deg, flow or FlowConfig())
+        return FlowSensor(scene, camera, directions_deg, flow, backend=backend)
     raise ValueError(f"sensor: unknown name {name!r}; expected one of {list(SENSOR_NAMES)}")
-
-
-def stereo_module(camera: Camera, directions_deg: Sequence[float], cfg: StereoConfig):
-    """:class:`layers.StereoPerception` on the camera's grid with ``cfg``'s parameters."""
-    from layers import StereoPerception
-
-    x, y = camera.grid(torch.float64)
-    lo, hi, n = cfg.distance_bank
-    return StereoPerception(
-        x,
-        y,
-        camera.focal_length,
-        baseline=cfg.baseline,
-        directions_deg=tuple(directions_deg),
-        sx=cfg.sigma_x,
-        sy=cfg.sigma_y,
-        eta=cfg.eta,
-        sd=cfg.sigma_distance,
-        bank_range=(lo, hi),
-        bank_size=n,
-        neighbors=cfg.neighbours,
-    )
-
-
-def flow_module(camera: Camera, directions_deg: Sequence[float], cfg: FlowConfig):
-    """:class:`layers.FlowPerception` on the camera's grid with ``cfg``'s parameters."""
-    from layers import FlowPerception
-
-    x, y = camera.grid(torch.float64)
-    ylo, yhi, yn = cfg.yaw_bank_deg
-    vlo, vhi, vn = cfg.reciprocal_depth_bank
-    slo, shi, sn = cfg.speed_bank
-    dlo, dhi, dn = cfg.distance_bank
-    return FlowPerception(
-        x,
-        y,
-        camera.focal_length,
-        offset=cfg.offset,
-        hcam=camera.mount_height,
-        directions_deg=tuple(directions_deg),
-        sx=cfg.sigma_x,
-        sy=cfg.sigma_y,
-        eta=cfg.eta,
-        s_omega=math.radians(cfg.sigma_yaw_deg),
-        s_V=cfg.sigma_reciprocal_depth,
-        s_v=cfg.sigma_speed,
-        sd=cfg.sigma_distance,
-        yaw_range_deg=(ylo, yhi),
-        yaw_size=yn,
-        depth_range=(vlo, vhi),
-        depth_size=vn,
-        speed_range=(slo, shi),
-        speed_size=2 * sn,
-        distance_range=(dlo, dhi),
-        distance_size=dn,
-        neighbors=cfg.neighbours,
-    )
 
 
 class StereoSensor:
     """Render depth, take its disparity (eq. 1), run :class:`layers.StereoPerception`.
 
-    :meth:`read` is the reference (the whole image, every map); :meth:`sense` renders only
-    the columns the distances depend on (:class:`torchnav.fast.FastStereo`, run by its C
-    twin :class:`torchnav.native.NativeStereo` where that builds: wall scenes).
+    Args:
+        scene: The scene.
+        camera: The camera (its grid and focal length).
+        directions_deg: Visual directions, deg, positive to the right.
+        params: The stereo template parameters (default :class:`layers.StereoParams`).
+        backend: The backend of ``sensor(poses)`` (:mod:`layers.backends`).
     """
 
     def __init__(
-        self, scene: Scene, camera: Camera, directions_deg: Sequence[float], cfg: StereoConfig
-    ) -> None:
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
+        params: StereoParams | None = None, *, backend: str = "auto",
+    ) -> None:  # fmt: skip
         self.scene = scene
         self.camera = camera
-        self.config = cfg
+        self.params = params or StereoParams()
+        self.backend = backend
         self.directions_deg = tuple(float(d) for d in directions_deg)
-        self.module = stereo_module(camera, directions_deg, cfg)
-        self._fast: FastStereo | None = None
-        self._native: NativeStereo | None = None
+        x, y = camera.grid(torch.float64)
+        self.module = StereoPerception(
+            x, y, camera.focal_length, self.params, directions_deg=self.directions_deg
+        )
+        self.caster = SceneCaster(scene, camera, None if backend in ("auto", "native") else False)
+        self._fb = camera.focal_length * self.params.baseline
 
-    def read(
-        self,
-        poses: Tensor,
-        forward_speed: Tensor | None = None,
-        yaw_rate: Tensor | None = None,
-        *,
-        method: str = "auto",
-    ):
-        """The full :class:`layers.StereoResult` at ``poses`` ``(N, 3)``.
+    def __call__(
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
+    ) -> Tensor:
+        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` (the speeds are not used)."""
+        depth, valid = self.caster.render(_poses_arg(poses), self.module.columns)
+        return self.module.column_distances(
+            _disparity(depth, valid, self._fb), valid, backend=self.backend
+        )
 
-        ``method`` is :func:`torchnav.render.render_depth`'s.
-        """
+    def read(self, poses: Tensor, *, method: str = "auto") -> StereoResult:
+        """The reference pipeline's whole :class:`layers.StereoResult` at ``poses`` ``(N, 3)``
+        (``method``: :func:`torchnav.render.render_depth`'s)."""
         depth, valid = render_depth(self.scene, poses, self.camera, method=method)
-        disp = disparity(depth, valid, self.camera.focal_length, self.config.baseline)
+        disp = disparity(depth, valid, self.camera.focal_length, self.params.baseline)
         return self.module(disp, valid)
 
     def estimate(
@@ -327,17 +276,12 @@ class StereoSensor:
         chunk_pixels: int = CHUNK_PIXELS,
         method: str = "auto",
     ) -> StereoEstimate:
-        """:meth:`read`'s distances and confidences, in chunks of frames (bounded memory).
+        """The reference pipeline's distances and confidences, in chunks (bounded memory).
 
-        The poses are rendered and perceived :func:`chunk_frames` frames at a time; only
-        the ``(N, 3)`` outputs are kept, so memory does not grow with ``N`` beyond them.
-        The results equal :meth:`read`'s bit for bit.
-
-        Memory: beyond the ``(N, 3)`` outputs, the peak is that of :meth:`read` on one
-        chunk, about 110 bytes per pixel of the chunk, whatever ``N``. Measured as the
-        peak resident memory over the process's after setup (float64, 200 x 200, walls
-        renderer, 2 torch threads, glibc's default allocator, default 2^20-pixel chunks
-        of 26 frames): 107 MB for one chunk, 105 MB for 4096 poses (158 chunks).
+        The poses are rendered (:func:`torchnav.render.render_depth`) and perceived
+        :func:`chunk_frames` frames at a time; only the ``(N, L)`` outputs are kept, so
+        the peak memory is that of one chunk whatever ``N``, and the results do not depend
+        on the chunking. ``docs/benchmarks.md`` has measured peaks.
 
         Args:
             poses: Rows ``(x, z, heading)``, cm and radians.
@@ -352,72 +296,67 @@ class StereoSensor:
 
         Shape:
             - poses: ``(N, 3)``
-            - distances, confidence: ``(N, 3)``
+            - distances, confidence: ``(N, L)``
 
         Raises:
-            ValueError: if ``chunk_pixels`` is not a positive integer, or as :meth:`read`.
+            ValueError: if ``chunk_pixels`` is not a positive integer, or the poses are bad.
         """
         step = chunk_frames(self.camera, chunk_pixels)
         p = _check_poses(poses)
-        fields = _gather(
-            lambda s: self.read(p[s], method=method), p.shape[0], step, StereoEstimate._fields
-        )
+        fields = _gather(lambda s: self.read(p[s], method=method), p.shape[0], step,
+                         StereoEstimate._fields)  # fmt: skip
         return StereoEstimate(*fields)
-
-    def sense(
-        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
-    ) -> Tensor:
-        """Distances ``(N, 3)`` at trusted float64 poses ``(N, 3)`` (no checks)."""
-        if self._fast is None:
-            caster = SceneCaster(self.scene, self.camera)
-            self._fast = FastStereo(caster, self.module, self.config)
-            self._native = stereo_kernel(self._fast)
-        if self._native is not None:
-            return self._native(poses)
-        return self._fast(poses)
-
-    def __call__(
-        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
-    ) -> Tensor:
-        return self.sense(_trusted_poses(poses))
 
 
 class FlowSensor:
     """Render depth, take eq. 3's optic flow for the motion, run :class:`layers.FlowPerception`.
 
     The flow seen is that of the motion just taken: forward speed ``v`` (cm/frame) and yaw
-    rate ``omega`` (rad/frame), with the mounting offset ``a`` of :class:`FlowConfig`.
-    :meth:`read` is the reference; :meth:`sense` is :class:`torchnav.fast.FlowFast` (run by its
-    C twin :class:`torchnav.native.NativeFlow` where that builds: wall scenes).
+    rate ``omega`` (rad/frame), with the mounting offset ``a`` of the parameters.
+
+    Args:
+        scene: The scene.
+        camera: The camera (its grid, focal length and mount height).
+        directions_deg: Visual directions, deg, positive to the right.
+        params: The flow template parameters (default :class:`layers.FlowParams`).
+        backend: The backend of ``sensor(poses, v, omega)`` (:mod:`layers.backends`).
     """
 
     def __init__(
-        self, scene: Scene, camera: Camera, directions_deg: Sequence[float], cfg: FlowConfig
-    ) -> None:
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
+        params: FlowParams | None = None, *, backend: str = "auto",
+    ) -> None:  # fmt: skip
         self.scene = scene
         self.camera = camera
-        self.config = cfg
+        self.params = params or FlowParams()
+        self.backend = backend
         self.x, self.y = camera.grid(torch.float64)
-        self.module = flow_module(camera, directions_deg, cfg)
-        self._fast: FlowFast | None = None
-        self._native: NativeFlow | None = None
+        self.module = FlowPerception(
+            self.x, self.y, camera.focal_length, self.params, hcam=camera.mount_height,
+            directions_deg=tuple(directions_deg),
+        )  # fmt: skip
+        self.caster = SceneCaster(scene, camera, None if backend in ("auto", "native") else False)
 
-    def read(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto"):
-        """The full :class:`layers.FlowResult` at ``poses`` ``(N, 3)``.
+    def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
+        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion ``(v, omega)``."""
+        p = _poses_arg(poses)
+        n = p.shape[0]
+        vz = _speed_arg(forward_speed, n, "forward_speed")
+        om = _speed_arg(yaw_rate, n, "yaw_rate")
+        depth, valid = self.caster.render(p)
+        flow = _curvilinear_flow(depth, valid, self.x, self.y, self.camera.focal_length, vz, om,
+                                 self.params.offset)  # fmt: skip
+        return self.module.distances(flow, valid, backend=self.backend, analytic_yaw_rate=om)
 
-        ``method`` is :func:`torchnav.render.render_depth`'s.
-        """
+    def read(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto"
+    ) -> FlowResult:
+        """The reference pipeline's whole :class:`layers.FlowResult` at ``poses`` ``(N, 3)``
+        after the motion ``(v, omega)`` (``method``: :func:`torchnav.render.render_depth`'s)."""
+        vz, om = forward_speed, yaw_rate
         depth, valid = render_depth(self.scene, poses, self.camera, method=method)
-        flow = curvilinear_flow(
-            depth,
-            valid,
-            self.x,
-            self.y,
-            self.camera.focal_length,
-            forward_speed,
-            yaw_rate,
-            offset=self.config.offset,
-        )
+        flow = curvilinear_flow(depth, valid, self.x, self.y, self.camera.focal_length, vz, om,
+                                offset=self.params.offset)  # fmt: skip
         return self.module(flow, valid)
 
     def estimate(
@@ -429,25 +368,15 @@ class FlowSensor:
         chunk_pixels: int = CHUNK_PIXELS,
         method: str = "auto",
     ) -> FlowEstimate:
-        """:meth:`read`'s per-pose estimates, in chunks of frames (bounded memory).
+        """The reference pipeline's per-pose estimates, in chunks (bounded memory).
 
-        The poses are rendered, turned into flow and perceived :func:`chunk_frames` frames
-        at a time; only the per-pose outputs are kept, so memory does not grow with ``N``
-        beyond them. The results equal :meth:`read`'s bit for bit.
-
-        Memory: beyond the per-pose outputs, the peak is that of :meth:`read` on one
-        chunk, about 370–450 bytes per pixel of the chunk, whatever ``N``. Measured as
-        the peak resident memory over the process's after setup (float64, 200 x 200,
-        walls renderer, 2 torch threads, glibc's default allocator, default 2^20-pixel
-        chunks of 26 frames): 366 MB for one chunk, 448 MB for 4096 poses (158 chunks;
-        the difference is the allocator's fragmentation, not kept results).
+        As :meth:`StereoSensor.estimate`, for the flow of the motion ``(v, omega)``.
 
         Args:
             poses: Rows ``(x, z, heading)``, cm and radians.
             forward_speed: ``v`` in cm/frame of the motion just taken, one per pose.
             yaw_rate: ``omega`` in rad/frame (``> 0`` turns right), one per pose.
-            chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`); a chunk
-                holds ``max(1, chunk_pixels // (H W))`` frames.
+            chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`).
             method: :func:`torchnav.render.render_depth`'s.
 
         Returns:
@@ -455,11 +384,11 @@ class FlowSensor:
 
         Shape:
             - poses: ``(N, 3)``; forward_speed, yaw_rate: ``(N,)``
-            - distances, confidence: ``(N, 3)``; yaw_rate, v, v_trans: ``(N,)``
+            - distances, confidence: ``(N, L)``; yaw_rate, v, v_trans: ``(N,)``
 
         Raises:
             ValueError: if ``chunk_pixels`` is not a positive integer, the speeds are not
-                ``(N,)``, or as :meth:`read`.
+                ``(N,)``, or the poses are bad.
         """
         step = chunk_frames(self.camera, chunk_pixels)
         p = _check_poses(poses)
@@ -468,28 +397,9 @@ class FlowSensor:
         check_shape("forward_speed", vz, ("B",), dims)
         om = as_tensor("yaw_rate", yaw_rate, dtype=p.dtype)
         check_shape("yaw_rate", om, ("B",), dims)
-        fields = _gather(
-            lambda s: self.read(p[s], vz[s], om[s], method=method),
-            p.shape[0],
-            step,
-            FlowEstimate._fields,
-        )
+        fields = _gather(lambda s: self.read(p[s], vz[s], om[s], method=method), p.shape[0], step,
+                         FlowEstimate._fields)  # fmt: skip
         return FlowEstimate(*fields)
-
-    def sense(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
-        """Distances ``(N, 3)`` at trusted float64 poses and speeds (no checks)."""
-        if self._fast is None:
-            self._fast = FlowFast(SceneCaster(self.scene, self.camera), self.module, self.config)
-            self._native = flow_kernel(self._fast)
-        if self._native is not None:
-            return self._native(poses, forward_speed, yaw_rate)
-        return self._fast(poses, forward_speed, yaw_rate)
-
-    def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
-        p = _trusted_poses(poses)
-        n = p.shape[0]
-        v = _trusted_speed(forward_speed, n, "forward_speed")
-        return self.sense(p, v, _trusted_speed(yaw_rate, n, "yaw_rate"))
 
 
 def check_poses_in_scene(scene: Scene, poses: Tensor) -> None:
@@ -531,8 +441,8 @@ def estimate_poses(
     sensors: Sequence[str] = ("gt", "stereo", "flow"),
     camera: Camera | None = None,
     directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
-    stereo: StereoConfig | None = None,
-    flow: FlowConfig | None = None,
+    stereo: StereoParams | None = None,
+    flow: FlowParams | None = None,
     *,
     chunk_pixels: int = CHUNK_PIXELS,
 ) -> list[dict]:
@@ -550,8 +460,8 @@ def estimate_poses(
         sensors: Any of ``"gt"``, ``"stereo"``, ``"flow"``; ground truth is always given.
         camera: The camera (default: Table 1's :class:`Camera`).
         directions_deg: The visual directions of the distances.
-        stereo: The stereo sensor's parameters (default :class:`StereoConfig`).
-        flow: The flow sensor's parameters (default :class:`FlowConfig`).
+        stereo: The stereo sensor's parameters (default :class:`layers.StereoParams`).
+        flow: The flow sensor's parameters (default :class:`layers.FlowParams`).
         chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`).
 
     Returns:
@@ -586,7 +496,7 @@ def estimate_poses(
         for k, (row, m) in enumerate(zip(poses_deg, mot.tolist(), strict=True))
     ]
     if "stereo" in sensors:
-        res = StereoSensor(scene, camera, directions_deg, stereo or StereoConfig()).estimate(
+        res = StereoSensor(scene, camera, directions_deg, stereo).estimate(
             poses, chunk_pixels=chunk_pixels
         )
         for k, item in enumerate(out):
@@ -595,7 +505,7 @@ def estimate_poses(
                 "confidence": res.confidence[k].tolist(),
             }
     if "flow" in sensors:
-        fres = FlowSensor(scene, camera, directions_deg, flow or FlowConfig()).estimate(
+        fres = FlowSensor(scene, camera, directions_deg, flow).estimate(
             poses, mot[:, 0], torch.deg2rad(mot[:, 1]), chunk_pixels=chunk_pixels
         )
         for k, item in enumerate(out):

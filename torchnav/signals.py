@@ -12,8 +12,8 @@ velocities in rad/frame, flow in image-plane cm/frame, disparity in image-plane 
 camera ``X`` right, ``Y`` down, ``Z`` forward; a positive yaw rate ``omega`` (rotation about
 ``+Y``, i.e. down) turns the camera right, so the scene moves left at the image centre.
 
-The validation helpers (:func:`check_shape`, :func:`as_tensor`, :func:`check_positive`)
-raise :class:`ShapeError` / :class:`SignalError`, both :class:`ValueError` subclasses whose
+Bad arguments raise :class:`SignalError` (or :class:`layers.checks.ShapeError` /
+:class:`layers.checks.DTypeError`), :class:`layers.checks.TorchnavError` subclasses whose
 message names the argument, what was expected and what was given.
 """
 
@@ -25,12 +25,11 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from layers.checks import InputError, ShapeError, as_tensor, check_shape
+
 __all__ = [
     "ShapeError",
     "SignalError",
-    "as_tensor",
-    "check_positive",
-    "check_shape",
     "curvilinear_flow",
     "disparity",
     "optic_flow",
@@ -43,113 +42,11 @@ DEFAULT_BASELINE = 10.0
 DEFAULT_OFFSET = 10.0
 
 
-class SignalError(ValueError):
+class SignalError(InputError):
     """An argument of a signal or kinematics function is invalid."""
 
 
-class ShapeError(SignalError):
-    """A tensor argument has the wrong shape (or number of dimensions)."""
-
-
-# --------------------------------------------------------------------------- validation
-
-
-def as_tensor(
-    name: str,
-    value: object,
-    dtype: torch.dtype | None = None,
-    device: torch.device | str | None = None,
-    *,
-    floating: bool = True,
-) -> Tensor:
-    """Convert ``value`` to a tensor, checking it is numeric (and floating if asked).
-
-    Args:
-        name: Argument name used in error messages.
-        value: A tensor, number or nested sequence.
-        dtype: Target dtype; ``None`` keeps a tensor's dtype (lists become float64 when
-            ``floating``).
-        device: Target device; ``None`` keeps a tensor's device.
-        floating: Require (or, for non-tensors, produce) a floating-point tensor.
-
-    Raises:
-        SignalError: if the value cannot be converted, or is not floating-point.
-    """
-    if isinstance(value, Tensor):
-        t = value
-    else:
-        try:
-            t = torch.as_tensor(value, dtype=torch.float64 if floating else None)
-        except (TypeError, ValueError, RuntimeError) as exc:
-            raise SignalError(f"{name}: expected a tensor or numbers, got {value!r}") from exc
-    if floating and dtype is None and not t.is_floating_point():
-        raise SignalError(f"{name}: expected a floating-point tensor, got dtype {t.dtype}")
-    if dtype is not None or device is not None:
-        t = t.to(dtype=dtype if dtype is not None else t.dtype, device=device)
-    return t
-
-
-def check_shape(
-    name: str,
-    tensor: Tensor,
-    pattern: Sequence[int | str],
-    dims: dict[str, int] | None = None,
-) -> dict[str, int]:
-    """Check ``tensor.shape`` against a pattern of sizes and named dimensions.
-
-    A named dimension (a string such as ``"B"``) takes the size it first meets, in ``dims``
-    or in this tensor, and must match it everywhere else.
-
-    Args:
-        name: Argument name used in the error message.
-        tensor: The tensor to check.
-        pattern: Expected shape, e.g. ``("B", "H", "W")`` or ``("B", 3)``.
-        dims: Sizes already bound by earlier checks; updated in place and returned.
-
-    Returns:
-        The (updated) mapping of named dimensions to sizes.
-
-    Raises:
-        ShapeError: naming the argument, the expected pattern (with bound sizes) and the
-            actual shape.
-
-    Example:
-        >>> dims = check_shape("depth", torch.zeros(2, 4, 5), ("B", "H", "W"))
-        >>> dims
-        {'B': 2, 'H': 4, 'W': 5}
-        >>> check_shape("valid", torch.zeros(2, 4), ("B", "H", "W"), dims)
-        Traceback (most recent call last):
-        ...
-        torchnav.signals.ShapeError: valid: expected shape (B, H, W) = (2, 4, 5), got (2, 4)
-    """
-    dims = {} if dims is None else dims
-    shape = tuple(tensor.shape)
-    ok = len(shape) == len(pattern)
-    local = dict(dims)
-    if ok:
-        for size, want in zip(shape, pattern, strict=True):
-            if isinstance(want, str):
-                if local.setdefault(want, size) != size:
-                    ok = False
-            elif size != want:
-                ok = False
-    if not ok:
-        text = ", ".join(str(p) for p in pattern)
-        bound = [str(dims[p]) if isinstance(p, str) and p in dims else str(p) for p in pattern]
-        resolved = ", ".join(bound)
-        comma = "," if len(pattern) == 1 else ""
-        extra = f" = ({resolved}{comma})" if resolved != text else ""
-        raise ShapeError(f"{name}: expected shape ({text}{comma}){extra}, got {shape}")
-    dims.update(local)
-    return dims
-
-
-def check_positive(name: str, value: object) -> float:
-    """Return ``value`` as a float, checking it is a finite positive number.
-
-    Raises:
-        SignalError: otherwise.
-    """
+def _positive(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise SignalError(f"{name}: expected a finite positive number, got {value!r}")
     if not (math.isfinite(value) and value > 0):
@@ -157,9 +54,21 @@ def check_positive(name: str, value: object) -> float:
     return float(value)
 
 
+def _tensor(name: str, value: object, like: Tensor | None = None) -> Tensor:
+    try:
+        if like is None:
+            return as_tensor(name, value)
+        return as_tensor(name, value, dtype=like.dtype, device=like.device)
+    except InputError as err:
+        raise SignalError(str(err)) from None
+
+
 def _check_depth(depth: object, valid: object) -> tuple[Tensor, Tensor, dict[str, int]]:
-    depth_t = as_tensor("depth", depth)
-    dims = check_shape("depth", depth_t, ("B", "H", "W"))
+    depth_t = _tensor("depth", depth)
+    if not depth_t.is_floating_point():
+        raise SignalError(f"depth: expected a floating-point tensor, got dtype {depth_t.dtype}")
+    dims: dict[str, int] = {}
+    check_shape("depth", depth_t, ("B", "H", "W"), dims)
     if not isinstance(valid, Tensor):
         raise SignalError(f"valid: expected a bool tensor, got {type(valid).__name__}")
     if valid.dtype != torch.bool:
@@ -169,7 +78,7 @@ def _check_depth(depth: object, valid: object) -> tuple[Tensor, Tensor, dict[str
 
 
 def _check_grid(name: str, value: object, like: Tensor, dims: dict[str, int]) -> Tensor:
-    t = as_tensor(name, value, dtype=like.dtype, device=like.device)
+    t = _tensor(name, value, like)
     if t.dim() == 2:
         check_shape(name, t, ("H", "W"), dims)
     else:
@@ -212,14 +121,19 @@ def disparity(
         [[[0.181985, 0.0]]]
     """
     depth_t, valid_t, _ = _check_depth(depth, valid)
-    f = check_positive("focal_length", focal_length)
-    b = check_positive("baseline", baseline)
-    inv, _ = _safe_inverse(depth_t, valid_t)
-    return (f * b) * inv
+    f = _positive("focal_length", focal_length)
+    b = _positive("baseline", baseline)
+    return _disparity(depth_t, valid_t, f * b)
+
+
+def _disparity(depth: Tensor, valid: Tensor, fb: float) -> Tensor:
+    """:func:`disparity` on trusted inputs (``fb = f b``)."""
+    inv, _ = _safe_inverse(depth, valid)
+    return fb * inv
 
 
 def _velocity(name: str, value: object, like: Tensor, dims: dict[str, int]) -> Tensor:
-    t = as_tensor(name, value, dtype=like.dtype, device=like.device)
+    t = _tensor(name, value, like)
     check_shape(name, t, ("B", 3), dims)
     return t
 
@@ -276,7 +190,7 @@ def optic_flow(
         [-0.1, 0.0]
     """
     depth_t, valid_t, dims = _check_depth(depth, valid)
-    f = check_positive("focal_length", focal_length)
+    f = _positive("focal_length", focal_length)
     xt = _check_grid("x", x, depth_t, dims)
     yt = _check_grid("y", y, depth_t, dims)
     v = _velocity("linear_velocity", linear_velocity, depth_t, dims)
@@ -284,7 +198,7 @@ def optic_flow(
     if nodal_offset is None:
         p0 = torch.zeros_like(v)
     else:
-        p0 = as_tensor("nodal_offset", nodal_offset, dtype=depth_t.dtype, device=depth_t.device)
+        p0 = _tensor("nodal_offset", nodal_offset, depth_t)
         if p0.dim() == 1:
             check_shape("nodal_offset", p0, (3,))
             p0 = p0.expand_as(v)
@@ -303,9 +217,9 @@ def optic_flow(
 def _speeds(
     forward_speed: object, yaw_rate: object, like: Tensor, dims: dict[str, int]
 ) -> tuple[Tensor, Tensor]:
-    vz = as_tensor("forward_speed", forward_speed, dtype=like.dtype, device=like.device)
+    vz = _tensor("forward_speed", forward_speed, like)
     check_shape("forward_speed", vz, ("B",), dims)
-    om = as_tensor("yaw_rate", yaw_rate, dtype=like.dtype, device=like.device)
+    om = _tensor("yaw_rate", yaw_rate, like)
     check_shape("yaw_rate", om, ("B",), dims)
     return vz, om
 
@@ -401,15 +315,22 @@ def curvilinear_flow(
         [0.01, 0.0]
     """
     depth_t, valid_t, dims = _check_depth(depth, valid)
-    f = check_positive("focal_length", focal_length)
+    f = _positive("focal_length", focal_length)
     xt = _check_grid("x", x, depth_t, dims)
     yt = _check_grid("y", y, depth_t, dims)
     vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
-    a = _check_offset(offset)
-    inv, usable = _safe_inverse(depth_t, valid_t)
+    return _curvilinear_flow(depth_t, valid_t, xt, yt, f, vz, om, _check_offset(offset))
+
+
+def _curvilinear_flow(
+    depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, vz: Tensor, om: Tensor,
+    a: float,
+) -> Tensor:  # fmt: skip
+    """:func:`curvilinear_flow` on trusted inputs (``vz``, ``om``: ``(B,)`` in depth's dtype)."""
+    inv, usable = _safe_inverse(depth, valid)
     big_v = (vz - a * om)[:, None, None] * inv
     omega = om[:, None, None]
-    xdot = big_v * xt - omega * (f * f + xt * xt) / f
-    ydot = big_v * yt - omega * xt * yt / f
+    xdot = big_v * x - omega * (f * f + x * x) / f
+    ydot = big_v * y - omega * x * y / f
     flow = torch.stack([xdot, ydot], dim=1)
     return torch.where(usable[:, None], flow, torch.zeros_like(flow))

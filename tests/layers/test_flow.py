@@ -9,7 +9,10 @@ import torch
 
 from layers import (
     SD_FLOW,
+    Bank,
+    ConfigError,
     DTypeError,
+    FlowParams,
     FlowWallDistance,
     ReciprocalDepth,
     ShapeError,
@@ -27,6 +30,7 @@ from layers import (
     yaw_rate,
 )
 from layers.flow import yaw_rate_curve
+from layers.tuning import _gaussian_readout
 
 OMEGA = math.radians(30.0)  # Fig. 3: turning right in place at 30 deg/frame, a = 10 cm
 VT = -10.0 * OMEGA  # vt = vz - a omega with vz = 0
@@ -81,12 +85,13 @@ def test_yaw_rate_curve_equals_printed_residual(grid_of, focal):
     flow = 0.2 * torch.randn(3, 2, 12, 12, dtype=torch.float64, generator=gen)
     valid = torch.rand(3, 12, 12, generator=gen) > 0.2
     bank = torch.deg2rad(linear_bank(-100, 100, 101))
+    s = math.radians(FlowParams().sigma_yaw_deg)  # Table 1: 0.573 deg/frame
     xd, yd = flow[:, 0].unsqueeze(-1), flow[:, 1].unsqueeze(-1)
     xs, ys = x.unsqueeze(-1), y.unsqueeze(-1)
     resid = (yd + xs * ys * bank / focal) * xs - (xd + (focal**2 + xs**2) * bank / focal) * ys
-    resp = torch.exp(-(resid**2) / (2 * 0.01**2))
+    resp = torch.exp(-(resid**2) / (2 * s**2))
     expected = (resp * valid.unsqueeze(-1)).sum((1, 2)) / valid.sum((1, 2)).unsqueeze(-1)
-    got = yaw_rate_curve(flow, x, y, focal, bank, valid=valid)
+    got = yaw_rate_curve(flow, x, y, focal, valid=valid)
     assert torch.allclose(got, expected, rtol=1e-9, atol=1e-12)
 
 
@@ -140,10 +145,13 @@ def test_reciprocal_depth_fast_equals_full(grid_of, focal, neighbors):
         flow_t = scale * torch.randn(8, 2, 30, 30, dtype=dtype, generator=gen)
         flow_t[0, :, :5] = 0.0  # no translation: reads the bank's lower end
         xg, yg = x.to(dtype), y.to(dtype)
-        fast = reciprocal_depth(flow_t, xg, yg, neighbors=neighbors)
-        full = reciprocal_depth(flow_t, xg, yg, neighbors=neighbors, fast=False)
-        assert torch.equal(fast.valid, full.valid)
-        assert torch.allclose(fast.magnitude, full.magnitude, rtol=1e-5, atol=0)
+        fast = reciprocal_depth(flow_t, xg, yg, FlowParams(depth_neighbors=neighbors))
+        bank = log_bank(1e-5, 1e2, 245, dtype=dtype)
+        r_xy = torch.hypot(xg, yg)
+        ratio = torch.hypot(flow_t[:, 0], flow_t[:, 1]) / r_xy
+        full = _gaussian_readout(ratio, torch.log(bank), bank, 0.5, neighbors, True, None)
+        assert bool(fast.valid.all())
+        assert torch.allclose(fast.magnitude, full, rtol=1e-5, atol=0)
         assert fast.magnitude[0, :5].eq(fast.magnitude.new_tensor(1e-5)).all()
 
 
@@ -291,7 +299,7 @@ def test_batched_equals_single_and_modules_equal_functions(grid_of, focal):
 
     mods = (
         (YawRate(x, y, focal)(flow, valid), yaw),
-        (ReciprocalDepth(x, y, focal)(flow_t, valid), depth),
+        (ReciprocalDepth(x, y)(flow_t, valid), depth),
         (TranslationalSpeed(x, y, focal)(flow_t, ground, depth.valid), speed),
         (FlowWallDistance(x, y, focal)(flow_t, speed.v_trans, wall, None, depth.valid), dist),
     )
@@ -320,7 +328,7 @@ def test_modules_hold_buffers_and_follow_input_dtype(grid_of, focal):
     x, y = grid_of(10)
     mod = YawRate(x.float(), y.float(), focal)
     assert list(mod.parameters()) == [] and mod.bank.dtype == torch.float64
-    assert set(dict(mod.named_buffers())) == {"x", "y", "bank", "s_omega"}
+    assert set(dict(mod.named_buffers())) == {"x", "y", "bank", "scale"}
     flow = rotational_flow(x, y, focal, torch.tensor([0.3], dtype=torch.float64))
     out32 = mod(flow.float())
     assert out32.omega.dtype == torch.float32
@@ -332,24 +340,26 @@ def test_gradcheck_flow_tuning_stages(grid_of, focal):
     x, y = grid_of(7)
     gen = torch.Generator().manual_seed(6)
     flow = (0.05 * torch.randn(1, 2, 7, 7, dtype=torch.float64, generator=gen)).requires_grad_()
-    bank = torch.deg2rad(linear_bank(-100, 100, 11))
+    params = FlowParams(
+        yaw_bank_deg=Bank(-100.0, 100.0, 11, "linear"), sigma_yaw_deg=math.degrees(0.05),
+        speed_bank=Bank(0.1, 10.0, 12, "signed_log"), sigma_speed=0.5,
+        distance_bank=Bank(1.0, 100.0, 8),
+    )  # fmt: skip
     assert torch.autograd.gradcheck(
-        lambda t: yaw_rate_curve(t, x, y, focal, bank, s_omega=0.05), (flow,), eps=1e-7
+        lambda t: yaw_rate_curve(t, x, y, focal, params), (flow,), eps=1e-7
     )
     vt = torch.tensor([-1.0], dtype=torch.float64).view(-1, 1, 1, 1)
     tmpl = torch.stack([x * y, y * y]) / (10 * focal)
     flow_t = vt * tmpl + 0.001 * torch.randn(1, 2, 7, 7, dtype=torch.float64, generator=gen)
     flow_t = flow_t.requires_grad_()
     ground = (y > 0).expand(1, 7, 7)
-    sbank = signed_log_bank(0.1, 10, 6)
     assert torch.autograd.gradcheck(
-        lambda t: translational_speed(t, x, y, focal, ground, bank=sbank, s_v=0.5).curve,
+        lambda t: translational_speed(t, x, y, focal, ground, params).curve,
         (flow_t,),
         eps=1e-7,
         atol=1e-6,
     )
     wall = torch.ones(1, 7, 7, dtype=torch.bool)
-    dbank = log_bank(1, 100, 8)
     assert torch.autograd.gradcheck(
         lambda t: (
             flow_wall_distance(
@@ -359,7 +369,7 @@ def test_gradcheck_flow_tuning_stages(grid_of, focal):
                 focal,
                 torch.tensor([2.0], dtype=torch.float64),
                 wall,
-                bank=dbank,
+                params,
                 directions_deg=(20.0, -20.0),
             ).curve
         ),
@@ -391,7 +401,9 @@ def test_exceptions_name_the_argument(grid_of, focal):
         yaw_rate(flow, x, y, 0.0)
     with pytest.raises(ValueError, match="y: expected"):
         YawRate(x, y.flip(0), focal)
-    with pytest.raises(ValueError, match="bank_size"):
-        TranslationalSpeed(x, y, focal, bank_size=181)
+    with pytest.raises(ConfigError, match="count"):
+        Bank(1e-2, 1e2, 181, "signed_log")
+    with pytest.raises(ConfigError, match="speed_bank"):
+        FlowParams(speed_bank=Bank(1e-2, 1e2, 180, "log"))
     with pytest.raises(ValueError, match="directions_deg"):
         FlowWallDistance(x, y, focal, directions_deg=(80.0,))

@@ -12,8 +12,9 @@ import math
 
 import torch
 
+from layers import FlowParams
 from layers.flow import rotational_flow, yaw_rate, yaw_rate_curve
-from layers.tuning import drop_floor, exp_floor, linear_bank
+from layers.tuning import _gaussian_readout, drop_floor, exp_floor, linear_bank
 
 F64 = torch.float64
 
@@ -39,7 +40,7 @@ def test_yaw_curve_equals_direct_evaluation() -> None:
     x, y = _grid()
     f = 0.182
     bank = torch.deg2rad(linear_bank(-100.0, 100.0, 101))
-    b = 12
+    b = 12  # the default yaw bank
     omega = torch.deg2rad(torch.rand(b, generator=gen, dtype=F64) * 160 - 80)
     depth = 5 + 100 * torch.rand(b, 24, 24, generator=gen, dtype=F64)
     v = torch.rand(b, 1, 1, generator=gen, dtype=F64) * 3
@@ -49,7 +50,8 @@ def test_yaw_curve_equals_direct_evaluation() -> None:
     valid = torch.rand(b, 24, 24, generator=gen) > 0.2
     valid[3] = False  # no valid pixel: a zero curve
     for s in (0.01, 0.003, 0.1):
-        fast = yaw_rate_curve(flow, x, y, f, bank, s_omega=s, valid=valid)
+        fast = yaw_rate_curve(flow, x, y, f, FlowParams(sigma_yaw_deg=math.degrees(s)),
+                              valid=valid)  # fmt: skip
         ref = _direct(flow, x, y, f, bank, s, valid)
         assert torch.equal(fast == 0, ref == 0)
         nz = ref > 0
@@ -62,11 +64,10 @@ def test_yaw_curve_equals_direct_evaluation() -> None:
 def test_yaw_curve_frames_do_not_depend_on_the_batch() -> None:
     gen = torch.Generator().manual_seed(1)
     x, y = _grid(16)
-    bank = torch.deg2rad(linear_bank(-100.0, 100.0, 101))
     flow = 0.05 * torch.randn(5, 2, 16, 16, generator=gen, dtype=F64)
-    batch = yaw_rate_curve(flow, x, y, 0.18, bank)
+    batch = yaw_rate_curve(flow, x, y, 0.18)
     for k in range(5):
-        assert torch.equal(yaw_rate_curve(flow[k : k + 1], x, y, 0.18, bank)[0], batch[k])
+        assert torch.equal(yaw_rate_curve(flow[k : k + 1], x, y, 0.18)[0], batch[k])
 
 
 def test_windowed_readout_planes_equal_the_full_evaluation() -> None:
@@ -87,14 +88,13 @@ def test_windowed_readout_planes_equal_the_full_evaluation() -> None:
     ).reshape(-1, 1)
     for sigma in (1.0, 0.05, 7.0):
         fast = gaussian_readout(values, bank, sigma, 1, log_space=True)
-        full = gaussian_readout(values, bank, sigma, 1, log_space=True, fast=False)
+        full = _gaussian_readout(values, g, bank, 1 / (2 * sigma**2), 1, True, None)
         assert torch.allclose(fast, full, rtol=1e-12, atol=0)
     lin = linear_bank(-3.0, 3.0, 61)
     x = torch.rand(3000, generator=gen, dtype=F64) * 10 - 5
     fast = gaussian_readout(x, lin, 0.2, 1)
-    assert torch.allclose(
-        fast, gaussian_readout(x, lin, 0.2, 1, fast=False), rtol=1e-12, atol=1e-15
-    )
+    full = _gaussian_readout(x, lin, lin, 1 / (2 * 0.2**2), 1, False, None)
+    assert torch.allclose(fast, full, rtol=1e-12, atol=1e-15)
 
 
 def test_pipelines_in_chunks_equal_one_batch(monkeypatch) -> None:

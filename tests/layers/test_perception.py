@@ -8,10 +8,15 @@ import pytest
 import torch
 
 from layers import (
+    Bank,
+    ConfigError,
     DTypeError,
+    FlowParams,
     FlowPerception,
     FlowResult,
+    SegmentationParams,
     ShapeError,
+    StereoParams,
     StereoPerception,
     StereoResult,
     flow_perception,
@@ -99,13 +104,16 @@ def test_fig3_flow(fig3, sensors, fig3_truth, dtype):
         assert tuple(getattr(out, name).shape) == shape, name
 
 
-def test_fig3_fast_and_full_depth_readouts_agree(fig3, grid, focal):
+def test_fig3_windowed_and_full_depth_readouts_agree(fig3, grid, focal, monkeypatch):
+    import layers.flow
+
     x, y = grid
     flow = fig3["flow"][None]
-    fast = FlowPerception(x, y, focal)(flow)
-    full = FlowPerception(x, y, focal, fast=False)(flow)
-    assert torch.allclose(fast.reciprocal_depth, full.reciprocal_depth, rtol=1e-12)
-    assert torch.allclose(fast.distances, full.distances, rtol=1e-12)
+    windowed = FlowPerception(x, y, focal)(flow)
+    monkeypatch.setattr(layers.flow, "_uniform_step", lambda g: None)  # the whole bank
+    full = flow_perception(flow, x, y, focal)
+    assert torch.allclose(windowed.reciprocal_depth, full.reciprocal_depth, rtol=1e-12)
+    assert torch.allclose(windowed.distances, full.distances, rtol=1e-12)
 
 
 # --------------------------------------------------------------------------------------------
@@ -162,20 +170,21 @@ def test_stereo_batched_equals_single(fig3, sensors):
 def test_modules_equal_functions(fig3, grid, focal):
     x, y = grid
     flows, valid = _flow_batch(fig3)
-    for kwargs in ({}, {"neighbors": 2, "eta": 0.5, "directions_deg": (45.0, 10.0, -30.0)}):
-        mod = FlowPerception(x, y, focal, **kwargs)(flows, valid)
-        fn = flow_perception(flows, x, y, focal, valid=valid, **kwargs)
+    other = FlowParams(neighbors=2, segmentation=SegmentationParams(eta=0.5))
+    for params, dirs in ((None, (60.0, 0.0, -60.0)), (other, (45.0, 10.0, -30.0))):
+        mod = FlowPerception(x, y, focal, params, directions_deg=dirs)(flows, valid)
+        fn = flow_perception(flows, x, y, focal, params, valid=valid, directions_deg=dirs)
         for name, a, b in zip(FlowResult._fields, mod, fn, strict=True):
             assert torch.equal(a, b), name
     disp = fig3["disparity"][None].expand(2, 50, 50)
-    for kwargs in ({}, {"baseline": 5.0, "sd": 0.2, "neighbors": 0}):
-        mod = StereoPerception(x, y, focal, **kwargs)(disp)
-        fn = stereo_perception(disp, x, focal, **kwargs)
+    for sp in (None, StereoParams(baseline=5.0, sigma_distance=0.2, neighbors=0)):
+        mod = StereoPerception(x, y, focal, sp)(disp)
+        fn = stereo_perception(disp, x, focal, sp)
         for name, a, b in zip(StereoResult._fields, mod, fn, strict=True):
             assert torch.equal(a, b), name
-    kwargs = {"depth_neighbors": 0, "s_V": 0.5, "offset": 0.0}
-    mod = FlowPerception(x, y, focal, **kwargs)(flows[:1])
-    fn = flow_perception(flows[:1], x, y, focal, **kwargs)
+    fp = FlowParams(depth_neighbors=0, sigma_reciprocal_depth=0.5, offset=0.0)
+    mod = FlowPerception(x, y, focal, fp)(flows[:1])
+    fn = flow_perception(flows[:1], x, y, focal, fp)
     assert torch.equal(mod.v, fn.v) and torch.equal(mod.reciprocal_depth, fn.reciprocal_depth)
     assert torch.equal(mod.v, mod.v_trans)  # a = 0: forward speed is the translational speed
 
@@ -296,18 +305,20 @@ def test_exceptions_name_the_argument(grid, focal, sensors):
         flow(torch.zeros(1, 2, 50, 50), torch.ones(1, 2, 50, 50, dtype=torch.bool))
     with pytest.raises(ShapeError, match=r"y: expected shape \(H, W\) = \(50, 50\)"):
         FlowPerception(x, y[:10], focal)
-    with pytest.raises(ValueError, match="offset"):
-        FlowPerception(x, y, focal, offset=-1.0)
-    with pytest.raises(ValueError, match="s_v"):
-        FlowPerception(x, y, focal, s_v=0.0)
+    with pytest.raises(ConfigError, match="offset"):
+        FlowParams(offset=-1.0)
+    with pytest.raises(ConfigError, match="sigma_speed"):
+        FlowParams(sigma_speed=0.0)
     with pytest.raises(ValueError, match="directions_deg"):
         StereoPerception(x, y, focal, directions_deg=(60.0, 89.0))
-    with pytest.raises(ValueError, match="distance_range"):
-        FlowPerception(x, y, focal, distance_range=(0.0, 100.0))
-    with pytest.raises(ValueError, match="speed_size: expected an even integer"):
-        FlowPerception(x, y, focal, speed_size=181)
-    with pytest.raises(ValueError, match="bank_range"):
-        StereoPerception(x, y, focal, bank_range=(100.0, 1.0))
+    with pytest.raises(ConfigError, match="low: a log bank needs low > 0"):
+        Bank(0.0, 100.0, 99)
+    with pytest.raises(ConfigError, match="count: a signed_log bank needs an even count"):
+        Bank(1e-2, 1e2, 181, "signed_log")
+    with pytest.raises(ConfigError, match="high: expected high > low"):
+        Bank(100.0, 1.0, 99)
+    with pytest.raises(ValueError, match="backend: unknown 'gpu'"):
+        StereoPerception(x, y, focal).distances(torch.zeros(1, 50, 50), backend="gpu")
 
 
 def test_layers_import_nothing_of_ours():

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from layers import DTypeError, Segmentation, ShapeError, segment
+from layers import ConfigError, DTypeError, Segmentation, SegmentationParams, ShapeError, segment
 from layers.segmentation import sobel
 
 
@@ -88,18 +88,19 @@ def test_batched_equals_single_and_module_equals_function(fig3):
         one = segment(maps[i : i + 1], valid[i : i + 1])
         for a, b in zip(batched, one, strict=True):
             assert torch.equal(a[i : i + 1], b)
-    custom = Segmentation(sx=0.02, sy=0.2, eta=0.5)
-    assert [n for n, _ in custom.named_buffers()] == ["sx", "sy", "eta"]
+    params = SegmentationParams(sigma_x=0.02, sigma_y=0.2, eta=0.5)
+    custom = Segmentation(params)
+    assert [n for n, _ in custom.named_buffers()] == ["sigma_x", "sigma_y", "eta"]
     assert list(custom.parameters()) == []
-    for a, b in zip(custom(maps), segment(maps, sx=0.02, sy=0.2, eta=0.5), strict=True):
+    for a, b in zip(custom(maps), segment(maps, None, params), strict=True):
         assert torch.equal(a, b)
 
 
 def test_gradcheck_tuning_maps():
     torch.manual_seed(1)
     m = (torch.rand(2, 5, 6, dtype=torch.float64) * 0.05).requires_grad_()
-    assert torch.autograd.gradcheck(lambda t: segment(t, sx=0.05, sy=0.1).tune_x, (m,), eps=1e-7)
-    assert torch.autograd.gradcheck(lambda t: segment(t, sx=0.05, sy=0.1).tune_y, (m,), eps=1e-7)
+    assert torch.autograd.gradcheck(lambda t: segment(t, None, SegmentationParams(sigma_x=0.05)).tune_x, (m,), eps=1e-7)
+    assert torch.autograd.gradcheck(lambda t: segment(t, None, SegmentationParams(sigma_x=0.05)).tune_y, (m,), eps=1e-7)
 
 
 def test_exceptions_name_the_argument():
@@ -114,6 +115,6 @@ def test_exceptions_name_the_argument():
     with pytest.raises(ShapeError, match=r"valid: expected shape \(B, H, W\) = \(1, 5, 5\)"):
         segment(torch.zeros(1, 5, 5), torch.ones(1, 5, 4, dtype=torch.bool))
     with pytest.raises(ValueError, match="eta"):
-        segment(torch.zeros(1, 5, 5), eta=-0.1)
-    with pytest.raises(ValueError, match="sx"):
-        Segmentation(sx=0.0)
+        segment(torch.zeros(1, 5, 5), None, SegmentationParams(eta=-0.1))
+    with pytest.raises(ConfigError, match="sigma_x"):
+        Segmentation(SegmentationParams(sigma_x=0.0))

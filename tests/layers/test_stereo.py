@@ -8,9 +8,12 @@ import pytest
 import torch
 
 from layers import (
+    Bank,
+    ConfigError,
     DTypeError,
     ShapeError,
     StereoDistance,
+    StereoParams,
     direction_columns,
     log_bank,
     segment,
@@ -121,11 +124,10 @@ def test_batched_equals_single_and_module_equals_function(fig3, grid, focal):
         one = stereo_distance(disp[i : i + 1], wall[i : i + 1], x, focal, valid=valid[i : i + 1])
         for a, b in zip(batched, one, strict=True):
             assert torch.allclose(a[i : i + 1], b, rtol=1e-12, atol=1e-15)
-    mod = StereoDistance(x, focal, baseline=5.0, directions_deg=(30.0, -10.0), sd=0.2, neighbors=2)
+    params = StereoParams(baseline=5.0, sigma_distance=0.2, neighbors=2)
+    mod = StereoDistance(x, focal, params, directions_deg=(30.0, -10.0))
     assert list(mod.parameters()) == []
-    fn = stereo_distance(
-        disp, wall, x, focal, baseline=5.0, directions_deg=(30.0, -10.0), sd=0.2, neighbors=2
-    )
+    fn = stereo_distance(disp, wall, x, focal, params, directions_deg=(30.0, -10.0))
     for a, b in zip(mod(disp, wall), fn, strict=True):
         assert torch.equal(a, b)
 
@@ -135,9 +137,9 @@ def test_gradcheck_curve_in_disparity(grid_of, focal):
     torch.manual_seed(2)
     disp = (0.05 + 0.05 * torch.rand(1, 9, 9, dtype=torch.float64)).requires_grad_()
     wall = torch.rand(1, 9, 9) > 0.3
-    bank = log_bank(1, 100, 15)
+    params = StereoParams(sigma_distance=0.3, distance_bank=Bank(1.0, 100.0, 15))
     assert torch.autograd.gradcheck(
-        lambda d: stereo_distance(d, wall, x, focal, bank=bank, sd=0.3).curve,
+        lambda d: stereo_distance(d, wall, x, focal, params).curve,
         (disp,),
         eps=1e-7,
         atol=1e-6,
@@ -162,7 +164,7 @@ def test_exceptions_name_the_argument(grid, focal):
         stereo_distance(d, w, x[:40], focal)
     with pytest.raises(ValueError, match="f: expected a finite positive"):
         stereo_distance(d, w, x, -1.0)
-    with pytest.raises(ValueError, match="baseline"):
-        StereoDistance(x, focal, baseline=0.0)
-    with pytest.raises(ValueError, match="neighbors"):
-        StereoDistance(x, focal, neighbors=-1)
+    with pytest.raises(ConfigError, match="baseline"):
+        StereoParams(baseline=0.0)
+    with pytest.raises(ConfigError, match="neighbors"):
+        StereoParams(neighbors=-1)

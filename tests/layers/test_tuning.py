@@ -23,7 +23,14 @@ from layers import (
     tuning_curve,
     tuning_readout,
 )
-from layers.tuning import exp_floor, exp_flush, gauss_of_difference
+from layers.tuning import _gaussian_readout, exp_floor, exp_flush, gauss_of_difference
+
+
+def full_readout(values, bank, sigma, neighbors=1, *, log_space=False):
+    """The per-element read-out with every bank entry evaluated (no window)."""
+    b = bank.to(values.dtype)
+    g = torch.log(b) if log_space else b
+    return _gaussian_readout(values, g, b, 1.0 / (2 * sigma * sigma), neighbors, log_space, None)
 
 # --------------------------------------------------------------------------------------------
 # banks
@@ -219,7 +226,7 @@ def test_gaussian_readout_fast_equals_full(neighbors, dtype):
     v = torch.exp(torch.empty(20000, dtype=torch.float64).uniform_(-16, 8, generator=gen))
     v = torch.cat([v, torch.tensor([0.0, 1e-30, 1e30, math.inf]), bank.double()]).to(dtype)
     fast = gaussian_readout(v, bank, 1.0, neighbors, log_space=True)
-    full = gaussian_readout(v, bank, 1.0, neighbors, log_space=True, fast=False)
+    full = full_readout(v, bank, 1.0, neighbors, log_space=True)
     assert torch.isfinite(fast).all()
     assert torch.allclose(fast, full, rtol=1e-5, atol=0)
     # and the full path is the generic read-out of the per-element curve
@@ -239,7 +246,7 @@ def test_gaussian_readout_linear_bank_and_narrow_width():
     v = torch.empty(5000, dtype=torch.float64).uniform_(-4, 4, generator=gen)
     for sigma in (0.05, 0.3):
         fast = gaussian_readout(v, bank, sigma)
-        full = gaussian_readout(v, bank, sigma, fast=False)
+        full = full_readout(v, bank, sigma)
         assert torch.allclose(fast, full, rtol=1e-9, atol=1e-12)
 
 
@@ -252,9 +259,11 @@ def test_gaussian_readout_closed_form(single_readout):
         assert got.item() == pytest.approx(single_readout(value, bank, 1.0), rel=1e-12)
 
 
-def test_gaussian_readout_fast_needs_uniform_bank():
-    with pytest.raises(ValueError, match="uniform"):
-        gaussian_readout(torch.ones(3), torch.tensor([1.0, 2.0, 5.0, 6.0, 9.0, 20.0]), 1.0)
+def test_gaussian_readout_non_uniform_bank_is_evaluated_in_full():
+    bank = torch.tensor([1.0, 2.0, 5.0, 6.0, 9.0, 20.0], dtype=torch.float64)
+    v = torch.tensor([0.5, 3.0, 5.6, 7.7, 14.0, 30.0], dtype=torch.float64)
+    ref = tuning_readout(gaussian_tuning(v, bank, 2.0), bank, 1).value
+    assert torch.allclose(gaussian_readout(v, bank, 2.0), ref, rtol=1e-12)
 
 
 # --------------------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ import dataclasses
 
 import pytest
 
+from layers import Bank, FlowParams, SegmentationParams, StereoParams
 from torchnav.camera import Camera
 from torchnav.config import (
     ConfigError,
@@ -28,10 +29,14 @@ def test_paper_defaults():
     env, stereo, flow = EnvConfig(), StereoConfig(), FlowConfig()
     assert (env.step_cm, env.turn_deg, env.max_steps) == (2.0, 30.0, 10_000)
     assert (env.collision_reward, env.turn_reward) == (-100.0, -5.0)
-    assert (stereo.sigma_x, stereo.sigma_y, stereo.eta, stereo.baseline) == (0.01, 0.1, 0.4, 10.0)
-    assert stereo.distance_bank == (1.0, 100.0, 99)
-    assert flow.reciprocal_depth_bank == (1e-5, 1e2, 245) and flow.yaw_bank_deg[2] == 101
+    seg = stereo.segmentation
+    assert (seg.sigma_x, seg.sigma_y, seg.eta, stereo.baseline) == (0.01, 0.1, 0.4, 10.0)
+    assert stereo.distance_bank == Bank(1.0, 100.0, 99, "log")
+    assert flow.reciprocal_depth_bank == Bank(1e-5, 1e2, 245) and flow.yaw_bank_deg.count == 101
+    assert flow.speed_bank == Bank(1e-2, 1e2, 180, "signed_log")
     assert flow.sigma_distance == pytest.approx(0.8326, abs=1e-4)
+    # the configuration's classes are layers' parameter objects, not copies of them
+    assert StereoConfig is StereoParams and FlowConfig is FlowParams
 
 
 def test_toml_round_trip(tmp_path):
@@ -48,8 +53,9 @@ def test_toml_round_trip(tmp_path):
         (EnvConfig, {"step_cm": -2.0}, "step_cm"),
         (EnvConfig, {"max_steps": 0}, "max_steps"),
         (EnvConfig, {"bin_edges": (20.0, 10.0, 40.0)}, "bin_edges"),
-        (StereoConfig, {"sigma_x": 0.0}, "sigma_x"),
+        (SegmentationParams, {"sigma_x": 0.0}, "sigma_x"),
         (StereoConfig, {"distance_bank": (100.0, 1.0, 99)}, "distance_bank"),
+        (Bank, {"low": 100.0, "high": 1.0, "count": 99}, "high"),
         (FlowConfig, {"offset": float("nan")}, "offset"),
     ],
 )
@@ -58,8 +64,35 @@ def test_exceptions(cls, kwargs, match):
         cls(**kwargs)
 
 
+def test_errors_name_the_dotted_key():
+    with pytest.raises(ConfigError, match=r"^flow\.segmentation\.eta: expected a finite positive"):
+        from_dict(_Nested, {"flow": {"segmentation": {"eta": -1.0}}})
+    with pytest.raises(ConfigError, match=r"^flow\.speed_bank\.count: a signed_log bank needs"):
+        from_dict(_Nested, {"flow": {"speed_bank": {"low": 0.01, "high": 100.0, "count": 181,
+                                                    "spacing": "signed_log"}}})  # fmt: skip
+    with pytest.raises(ConfigError, match=r"^env\.step: unknown key"):
+        from_dict(_Nested, {"env": {"step": 2.0}})
+
+
+def test_config_files_of_earlier_versions_load():
+    """[stereo]/[flow] tables as main wrote them before the parameter objects."""
+    legacy = {
+        "sigma_x": 0.02, "sigma_y": 0.1, "eta": 0.4, "sigma_yaw_deg": 0.573,
+        "yaw_bank_deg": [-100.0, 100.0, 101], "reciprocal_depth_bank": [1e-5, 100.0, 245],
+        "speed_bank": [0.01, 100.0, 90], "distance_bank": [1.0, 100.0, 99], "neighbours": 2,
+        "offset": 10.0, "sigma_reciprocal_depth": 1.0, "sigma_speed": 0.1,
+        "sigma_distance": 0.8325546111576977,
+    }  # fmt: skip
+    got = from_dict(FlowParams, legacy)
+    assert got == FlowParams(segmentation=SegmentationParams(sigma_x=0.02), neighbors=2)
+    stereo = from_dict(StereoParams, {"baseline": 10.0, "sigma_x": 0.01, "sigma_y": 0.1,
+                                      "eta": 0.4, "sigma_distance": 0.1,
+                                      "distance_bank": [1.0, 100.0, 99], "neighbours": 1})  # fmt: skip
+    assert stereo == StereoParams()
+
+
 def test_unknown_key_and_bad_file(tmp_path):
-    with pytest.raises(ConfigError, match="unknown keys"):
+    with pytest.raises(ConfigError, match="step: unknown key"):
         from_dict(EnvConfig, {"step": 2.0})
     bad = tmp_path / "bad.toml"
     bad.write_text("step_cm = [")

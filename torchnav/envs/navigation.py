@@ -23,7 +23,9 @@ import torch
 from torch import Tensor
 
 from torchnav.camera import Camera
-from torchnav.config import EnvConfig, FlowConfig, StereoConfig
+from layers import FlowParams, StereoParams, checks
+from layers.backends import BACKENDS
+from torchnav.config import EnvConfig
 from torchnav.kinematics import (
     _advance,
     _straight_collides,
@@ -152,6 +154,8 @@ class NavigationEnv:
         auto_reset: Reset finished robots inside :meth:`step` (default). With ``False`` a
             finished robot keeps its last pose until :meth:`reset_where` is called (the
             TorchRL and Gymnasium adapters use this).
+        backend: The sensors' backend (:mod:`layers.backends`: ``auto``, ``native``,
+            ``torch`` or ``reference``); every backend gives the same states to rounding.
 
     Example:
         >>> env = NavigationEnv("simple", "gt", num_envs=2, seed=0)
@@ -170,9 +174,10 @@ class NavigationEnv:
         seeds: Sequence[int] | None = None,
         camera: Camera | None = None,
         config: EnvConfig | None = None,
-        stereo: StereoConfig | None = None,
-        flow: FlowConfig | None = None,
+        stereo: StereoParams | None = None,
+        flow: FlowParams | None = None,
         auto_reset: bool = True,
+        backend: str = "auto",
     ) -> None:
         self.auto_reset = bool(auto_reset)
         if seeds is None:
@@ -190,15 +195,18 @@ class NavigationEnv:
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         self.camera = camera or Camera()
         self.config = config or EnvConfig()
-        self.stereo_config = stereo or StereoConfig()
-        self.flow_config = flow or FlowConfig()
+        checks.check_choice("backend", backend, (*BACKENDS, "auto"))
+        self.stereo_config = stereo or StereoParams()
+        self.flow_config = flow or FlowParams()
         self.sensor_name = sensor
         self.seeds = [int(s) for s in seeds]
         self.num_envs = len(self.seeds)
         directions = self.config.directions_deg
-        self.truth = GroundTruthSensor(self.scene, self.camera, directions)
+        native = None if backend in ("auto", "native") else False
+        self.truth = GroundTruthSensor(self.scene, self.camera, directions, native)
         self.sensor = make_sensor(
-            sensor, self.scene, self.camera, directions, self.stereo_config, self.flow_config
+            sensor, self.scene, self.camera, directions, self.stereo_config, self.flow_config,
+            backend=backend,
         )
         cfg = self.config
         turn = math.radians(cfg.turn_deg)
@@ -219,11 +227,12 @@ class NavigationEnv:
         """Sense at trusted float64 poses with the sensors' fast paths (``PAPER.md`` §4)."""
         if motion is None:
             motion = self.action_table[actions]  # [N,2] velocities of the action just taken
-        true = self.truth.sense(poses)
-        if self.sensor_name == "gt":
-            sensed = true
-        else:
-            sensed = self.sensor.sense(poses, motion[:, 0], motion[:, 1])
+        with checks.disabled():  # poses and motions built here
+            true = self.truth(poses)
+            if self.sensor_name == "gt":
+                sensed = true
+            else:
+                sensed = self.sensor(poses, motion[:, 0].contiguous(), motion[:, 1].contiguous())
         # state_index(sensed, bin_edges), with the edges cached
         state = (torch.bucketize(sensed, self._bounds) * self._state_weights).sum(dim=1)
         return Observation(sensed, state, true)

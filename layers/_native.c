@@ -1,19 +1,20 @@
-/* Native kernels of the per-step sensors (torchnav.native): one call per environment step.
+/* The native backend of distance-only inference (layers.backends, layers.native).
  *
- * Each function is the arithmetic of torchnav.fast's torch path (FastStereo, FlowFast) for
- * scenes of vertical walls, written as loops over one robot at a time, in the torch path's
- * order of operations. A distance differs from the torch path's by rounding only: libm's (or
- * libmvec's) exp/log/sin/cos/hypot round differently from torch's SLEEF in the last bits, the
+ * Each function is the arithmetic of the torch backend (layers.backends.torch_stereo,
+ * torch_flow), written as loops over one frame at a time, in the torch path's order of
+ * operations. A distance differs from the torch backend's by rounding only: libm's (or
+ * libmvec's) exp/log/hypot round differently from torch's SLEEF in the last bits, the
  * window curves' Gaussians come from a recurrence (within 5e-12 relative), and the
  * segmentation compares tuning exponents where their order is clear (see tune_gt). Compiled
- * without -ffast-math and with -ffp-contract=off (no fused multiply-adds).
- *
- * Every array is float64 (or int64/uint8 where named), C-contiguous, owned by the caller.
+ * without -ffast-math and with -ffp-contract=off (no fused multiply-adds). The parameter
+ * layout is _native.h's.
  */
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "_native.h"
 
 #ifdef TN_MVEC
 /* Built with -fopenmp-simd and glibc's libmvec: the loops marked "omp simd" below call its
@@ -33,68 +34,6 @@ int tn_vectorized(void) {
 #endif
 }
 
-typedef struct {
-    int64_t nwalls;
-    const double *ax, *az, *ex, *ez, *elen; /* [nwalls] start, edge, length */
-    double height, xmin, zmin, xmax, zmax;  /* wall height, floor rectangle */
-    double edge_tol, par_tol;
-    int64_t h, c;                           /* rows, rendered columns */
-    const double *xs;                       /* [c] image x of the columns */
-    const double *ys;                       /* [h] image y of the rows */
-    const double *norm;                     /* [h*c] |(x, y, f)| */
-    const double *s_floor;                  /* [h] floor hit parameter, inf above */
-    double f, hcam, max_range;
-} tn_caster;
-
-typedef struct {       /* a uniformly spaced bank (linear or log) and its read-out */
-    int64_t n, k;      /* size, read-out neighbours */
-    const double *bank;/* [n] (log values for log banks) */
-    double step, scale;/* spacing; 1 / (2 sd^2) */
-    double q;          /* exp(-2 scale step^2): the ratio of successive Gaussian ratios */
-} tn_bank;
-
-typedef struct {
-    tn_caster cast;
-    double fb, fb_t, sx2, sy2, eta, floor, drop, fill;
-    int64_t ndir;
-    const int64_t *pair; /* [2 ndir] positions of columns j0, then j0 + 1, among the rendered */
-    const double *t, *cos_b; /* [ndir] */
-    tn_bank dist;
-} tn_stereo;
-
-typedef struct {
-    tn_caster cast;     /* all columns */
-    double offset, f, floor, drop;
-    const double *x, *y, *c_rot, *xy; /* [h*w] */
-    const uint8_t *r_ok;               /* [h*w] */
-    const double *r_safe;              /* [h*w] */
-    /* eq. 9 */
-    tn_bank yaw;                       /* linear bank, rad */
-    const double *fy_row;              /* [h] f y of each row */
-    /* eq. 10 */
-    int64_t v_n, v_k;
-    const double *v_tuned, *v_coords;  /* [v_n + 2 (v_k + 1)] padded log bank */
-    double v_scale, v_lo, v_hi, v_g0, v_step, v_bank0, v_bank1;
-    /* segmentation */
-    double sx2, sy2, eta;
-    /* eq. 11 */
-    tn_bank speed;                     /* the magnitudes' log bank */
-    int64_t sp_m;                      /* signed bank size */
-    const int64_t *sp_inverse;         /* [sp_m] magnitude of each signed entry */
-    const uint8_t *sp_positive;        /* [sp_m] */
-    const double *sp_logabs;           /* [sp_m] */
-    const uint8_t *y_nonzero;          /* [h*w] */
-    const double *sign_y, *flat_r, *lterm; /* [h*w] */
-    /* eq. 12 */
-    int64_t ndir;
-    const int64_t *j0;                 /* [ndir] left columns */
-    const double *t, *cos_b;           /* [ndir] */
-    const uint8_t *rb_ok;              /* [ndir*h] */
-    const double *rb_safe;             /* [ndir*h] */
-    tn_bank dist;
-    double dist_fill;
-} tn_flow;
-
 static inline double clampd(double v, double lo, double hi) {
     /* torch.clamp: NaN stays NaN */
     return v < lo ? lo : (v > hi ? hi : v);
@@ -113,89 +52,9 @@ static inline double gauss(double z, double scale, double efloor) {
     return exp(e < efloor ? efloor : e);
 }
 
-/* ------------------------------------------------------------------ rendering (walls) */
-
-static double cast_segments(const tn_caster *g, double ox, double oz, double dx, double dz) {
-    double best = INFINITY;
-    double par0 = g->par_tol * hypot(dx, dz);
-    for (int64_t i = 0; i < g->nwalls; i++) {
-        double aox = g->ax[i] - ox, aoz = g->az[i] - oz;
-        double denom = dx * g->ez[i] - dz * g->ex[i];
-        double s = (aox * g->ez[i] - aoz * g->ex[i]) / denom;
-        double u = (aox * dz - aoz * dx) / denom;
-        double par = par0 * g->elen[i];
-        if (fabs(denom) > par && s > 0 && u >= -g->edge_tol && u <= 1 + g->edge_tol && s < best)
-            best = s;
-    }
-    return best;
-}
-
-/* depth [h*c], valid [h*c] of one pose p = (x, z, heading) */
-static void render(const tn_caster *g, const double *p, double *depth, uint8_t *valid) {
-    double sin_h = sin(p[2]), cos_h = cos(p[2]);
-    double ox = p[0], oz = p[1];
-    int inside = ox > g->xmin && ox < g->xmax && oz > g->zmin && oz < g->zmax;
-    for (int64_t j = 0; j < g->c; j++) {
-        double dx = g->xs[j] * cos_h + g->f * sin_h;
-        double dz = g->f * cos_h - g->xs[j] * sin_h;
-        double s_wall = cast_segments(g, ox, oz, dx, dz);
-        double s_in = -INFINITY, s_out = INFINITY, t_far = INFINITY;
-        if (inside) {
-            double tx = (dx >= 0 ? g->xmax - ox : ox - g->xmin) / fabs(dx);
-            double tz = (dz >= 0 ? g->zmax - oz : oz - g->zmin) / fabs(dz);
-            t_far = tx < tz ? tx : tz;
-        } else {
-            double o[2] = {ox, oz}, d[2] = {dx, dz};
-            double a[2] = {g->xmin, g->zmin}, b[2] = {g->xmax, g->zmax};
-            for (int ax = 0; ax < 2; ax++) {
-                double t_lo, t_hi;
-                if (d[ax] == 0) {
-                    int in = o[ax] >= a[ax] && o[ax] <= b[ax];
-                    t_lo = in ? -INFINITY : INFINITY;
-                    t_hi = in ? INFINITY : -INFINITY;
-                } else {
-                    double t1 = (a[ax] - o[ax]) / d[ax], t2 = (b[ax] - o[ax]) / d[ax];
-                    t_lo = t1 < t2 ? t1 : t2;
-                    t_hi = t1 > t2 ? t1 : t2;
-                }
-                if (t_lo > s_in) s_in = t_lo;
-                if (t_hi < s_out) s_out = t_hi;
-            }
-        }
-        for (int64_t r = 0; r < g->h; r++) {
-            double sf = g->s_floor[r];
-            int floor_ok = inside ? sf <= t_far : (sf >= s_in && sf <= s_out);
-            double at_wall = g->hcam - g->ys[r] * s_wall;
-            int wall_ok = at_wall >= 0 && at_wall <= g->height;
-            double s = wall_ok ? s_wall : (floor_ok ? sf : INFINITY);
-            int64_t q = r * g->c + j;
-            int ok = s * g->norm[q] <= g->max_range;
-            valid[q] = (uint8_t)ok;
-            depth[q] = ok ? s * g->f : 0.0;
-        }
-    }
-}
-
-/* torchnav.render._gt_walls: ranges [n*nb] of horizontal rays at the directions beta [nb] */
-int tn_ground_truth(const tn_caster *g, int64_t n, const double *poses, int64_t nb,
-                    const double *beta, double *out) {
-    int seen = 0 <= g->hcam && g->hcam <= g->height;
-    for (int64_t b = 0; b < n; b++) {
-        const double *p = poses + 3 * b;
-        for (int64_t j = 0; j < nb; j++) {
-            double t = g->max_range;
-            if (seen) {
-                double angle = p[2] + beta[j];
-                double s = cast_segments(g, p[0], p[1], sin(angle), cos(angle));
-                t = s <= g->max_range ? s : g->max_range;
-            }
-            out[b * nb + j] = t;
-        }
-    }
-    return 0;
-}
-
 /* ------------------------------------------------------------------ tuning */
+
+
 
 /* The segmentation compares the tunings tx = exp(ex), ty = exp(ey) (0 where the exponent is
  * at most the floor) with each other and with eta. exp is increasing and accurate to an ulp,
@@ -362,46 +221,52 @@ static void column_distances(int64_t ndir, int64_t h, const double *ranges, cons
 
 /* ------------------------------------------------------------------ stereo */
 
-int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *poses, double *out) {
-    const tn_caster *g = &s->cast;
-    int64_t h = g->h, c = g->c, L = s->ndir, np = h * c;
-    double *depth = malloc(sizeof(double) * (size_t)(2 * np + 4 * L * h + s->dist.n));
+/* layers.backends.torch_stereo: disparity and validity of the crop [n][h*c] -> out [n][ndir] */
+int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
+                        double *out) {
+    int64_t h = s->h, c = s->c, L = s->ndir, np = h * c;
+    double sx2 = (2.0 * s->sx) * s->sx, sy2 = (2.0 * s->sy) * s->sy;
+    double *clean = malloc(sizeof(double) * (size_t)(np + 4 * L * h + s->dist.n));
     uint8_t *bytes = malloc((size_t)(3 * np + L * h));
-    if (!depth || !bytes) { free(depth); free(bytes); return 1; }
-    double *disp = depth + np, *ranges = disp + np, *u = ranges + L * h, *w = u + L * h;
+    if (!clean || !bytes) { free(clean); free(bytes); return 1; }
+    double *ranges = clean + np, *u = ranges + L * h, *w = u + L * h;
     double *curve = w + 2 * L * h;
-    uint8_t *valid = bytes, *ground = bytes + np, *wall = bytes + 2 * np, *mask = bytes + 3 * np;
+    uint8_t *ok = bytes, *ground = bytes + np, *wall = bytes + 2 * np, *mask = bytes + 3 * np;
     for (int64_t b = 0; b < n; b++) {
-        render(g, poses + 3 * b, depth, valid);
+        const double *d = disp + b * np;
+        const uint8_t *v = valid + b * np;
         for (int64_t q = 0; q < np; q++) {
-            double vf = valid[q] ? 1.0 : 0.0;
-            disp[q] = s->fb * (vf / (depth[q] + (1.0 - vf)));
+            int okq = v[q] && isfinite(d[q]);
+            ok[q] = (uint8_t)okq;
+            clean[q] = okq ? d[q] : 0.0;
         }
-        segment(h, c, disp, valid, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
+        segment(h, c, clean, ok, sx2, sy2, s->eta, s->floor, ground, wall);
         for (int64_t l = 0; l < L; l++) {
             double t = s->t[l];
             int64_t c0 = s->pair[l], c1 = s->pair[l + L];
             for (int64_t r = 0; r < h; r++) {
-                double sample = (1 - t) * disp[r * c + c0] + t * disp[r * c + c1];
+                double sample = (1 - t) * clean[r * c + c0] + t * clean[r * c + c1];
                 int m = (wall[r * c + c0] || t >= 1) && (wall[r * c + c1] || t <= 0) && sample > 0;
                 mask[l * h + r] = (uint8_t)m;
-                ranges[l * h + r] = s->fb_t / ((m ? sample : 1.0) * s->cos_b[l]);
+                ranges[l * h + r] = s->fb / ((m ? sample : 1.0) * s->cos_b[l]);
             }
         }
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->fill, u, w, curve,
                          out + L * b);
     }
-    free(depth);
+    free(clean);
     free(bytes);
     return 0;
 }
 
 /* ------------------------------------------------------------------ flow */
 
-static double yaw_estimate(const tn_flow *s, int64_t h, int64_t w, const uint8_t *valid,
-                           double om, double *curve, int64_t *n_row /* scratch [h] */) {
+/* eq. 9 by rows (layers.backends._yaw_by_rows): for eq. 3's flow of yaw rate om the
+ * residual is f y om on every valid pixel of a row */
+static double yaw_by_rows(const tn_flow *s, const uint8_t *ok, double om, double *curve,
+                          int64_t *n_row /* scratch [h] */) {
     const tn_bank *b = &s->yaw;
-    int64_t nk = b->n, k = b->k, total = 0;
+    int64_t h = s->h, w = s->w, nk = b->n, k = b->k, total = 0;
     int64_t width = nk < 2 * k + 5 ? nk : 2 * k + 5;
     double jd = clampd(rint_even((om - b->bank[0]) / b->step), -1e6, 1e6);
     int64_t start = (int64_t)jd - (k + 2);
@@ -409,7 +274,7 @@ static double yaw_estimate(const tn_flow *s, int64_t h, int64_t w, const uint8_t
     if (start > nk - width) start = nk - width;
     for (int64_t r = 0; r < h; r++) {
         int64_t cnt = 0;
-        for (int64_t c = 0; c < w; c++) cnt += valid[r * w + c];
+        for (int64_t c = 0; c < w; c++) cnt += ok[r * w + c];
         n_row[r] = cnt;
         total += cnt;
     }
@@ -418,12 +283,41 @@ static double yaw_estimate(const tn_flow *s, int64_t h, int64_t w, const uint8_t
     for (int64_t i = 0; i < width; i++) {
         double bk = b->bank[start + i], part = 0.0;
         for (int64_t r = 0; r < h; r++) {
-            double a = s->fy_row[r] * om;
-            part += gauss(a - s->fy_row[r] * bk, b->scale, s->floor) * ((double)n_row[r] / denom);
+            double fy = s->fy[r * w];
+            double a = fy * om;
+            part += gauss(a - fy * bk, b->scale, s->floor) * ((double)n_row[r] / denom);
         }
         curve[start + i] = part > s->drop ? part : 0.0;
     }
     return readout(curve, b->bank, nk, k, 0, 0.0, NULL, NULL);
+}
+
+/* eq. 9 over every valid pixel (layers.flow._yaw_curve): the residual a = ydot x - xdot y
+ * of each pixel against f y omega_k, for every bank entry */
+static double yaw_full(const tn_flow *s, const double *fx, const double *fy_flow,
+                       const uint8_t *ok, double *curve, double *a /* scratch [h w] */,
+                       double *e /* scratch [h w] */) {
+    const tn_bank *b = &s->yaw;
+    int64_t np = s->h * s->w, nk = b->n, total = 0;
+    for (int64_t q = 0; q < np; q++) {
+        total += ok[q];
+        a[q] = ok[q] ? fy_flow[q] * s->x[q] - fx[q] * s->y[q] : 0.0;
+    }
+    double inv = 1.0 / (double)(total > 1 ? total : 1);
+    const double *restrict fyg = s->fy;
+    for (int64_t j = 0; j < nk; j++) {
+        double om = b->bank[j], part = 0.0;
+#pragma omp simd
+        for (int64_t q = 0; q < np; q++) {
+            double z = a[q] - fyg[q] * om;
+            double x = (z * z) * (-b->scale);
+            e[q] = exp(x < s->floor ? s->floor : x);
+        }
+        for (int64_t q = 0; q < np; q++)
+            if (ok[q]) part += e[q] * inv;
+        curve[j] = part > s->drop ? part : 0.0;
+    }
+    return readout(curve, b->bank, nk, b->k, 0, 0.0, NULL, NULL);
 }
 
 /* The |V| map of eq. 10 for one frame, mag [np] (0 where not ok), and the translational
@@ -498,48 +392,53 @@ static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
     }
 }
 
-int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const double *vz,
-                      const double *om_in, double *out) {
-    const tn_caster *g = &s->cast;
-    int64_t h = g->h, w = g->c, np = h * w, L = s->ndir;
+/* layers.backends.torch_flow: flow [n][2][h*w] and validity [n][h*w] -> out [n][ndir];
+ * omega_rows [n] (or NULL): the yaw rate of eq. 3's analytic flow, for eq. 9 by rows */
+int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
+                      const double *omega_rows, double *out) {
+    int64_t h = s->h, w = s->w, np = h * w, L = s->ndir;
     int64_t nd = s->dist.n > s->speed.n ? s->dist.n : s->speed.n;
-    size_t nf = (size_t)(9 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
-    double *depth = malloc(sizeof(double) * nf);
-    uint8_t *bytes = malloc((size_t)(4 * np + L * h));
+    double sx2 = (2.0 * s->sx) * s->sx, sy2 = (2.0 * s->sy) * s->sy;
+    size_t nf = (size_t)(10 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
+    double *fx = malloc(sizeof(double) * nf);
+    uint8_t *bytes = malloc((size_t)(5 * np + L * h));
     double *work = malloc(sizeof(double) * (size_t)(np * (2 * s->v_k + 2)));
     int64_t *pos = malloc(sizeof(int64_t) * (size_t)np);
-    if (!depth || !bytes || !work || !pos) {
-        free(depth); free(bytes); free(work); free(pos);
+    if (!fx || !bytes || !work || !pos) {
+        free(fx); free(bytes); free(work); free(pos);
         return 1;
     }
-    double *xt = depth + np, *yt = xt + np, *tnorm = yt + np, *mag = tnorm + np;
+    double *fyv = fx + np, *xt = fyv + np, *yt = xt + np, *tnorm = yt + np, *mag = tnorm + np;
     double *pu = mag + np, *pw = pu + np, *nu = pw + np, *nw = nu + np; /* eq. 11's samples */
     double *ranges = nw + np, *du = ranges + L * h, *dw = du + L * h;   /* eq. 12's */
     double *yaw_curve = dw + L * h, *acc = yaw_curve + s->yaw.n;
     double *curve = acc + 2 * s->speed.n, *dcurve = curve + s->sp_m;
-    uint8_t *valid = bytes, *ok = bytes + np, *ground = bytes + 2 * np, *wall = bytes + 3 * np;
-    uint8_t *mask = bytes + 4 * np;
+    uint8_t *ok0 = bytes, *ok = bytes + np, *ground = bytes + 2 * np, *wall = bytes + 3 * np;
+    uint8_t *mask = bytes + 5 * np;
     double f = s->f;
     for (int64_t b = 0; b < n; b++) {
-        double om = om_in[b];
-        render(g, poses + 3 * b, depth, valid);
-        double om_e = yaw_estimate(s, h, w, valid, om, yaw_curve, pos); /* pos: scratch */
-        double vscale = vz[b] - s->offset * om;
-        const double *restrict x = s->x, *restrict y = s->y, *restrict c_rot = s->c_rot;
-        const double *restrict xy = s->xy;
+        const double *in_x = flow + 2 * b * np, *in_y = in_x + np;
+        const uint8_t *v = valid + b * np;
+        for (int64_t q = 0; q < np; q++) {
+            int okq = v[q] && isfinite(in_x[q]) && isfinite(in_y[q]);
+            ok0[q] = (uint8_t)okq;
+            fx[q] = okq ? in_x[q] : 0.0;
+            fyv[q] = okq ? in_y[q] : 0.0;
+        }
+        double om_e = omega_rows ? yaw_by_rows(s, ok0, omega_rows[b], yaw_curve, pos)
+                                 : yaw_full(s, fx, fyv, ok0, yaw_curve, xt, yt);
+        const double *restrict c_rot = s->c_rot, *restrict xy = s->xy;
         const uint8_t *restrict r_ok = s->r_ok;
 #pragma omp simd
         for (int64_t q = 0; q < np; q++) {
-            double vf = valid[q] ? 1.0 : 0.0;
-            double big_v = vscale * (vf / (depth[q] + (1.0 - vf)));
-            int okq = valid[q] & r_ok[q];
+            int okq = ok0[q] & r_ok[q];
             double okf = okq ? 1.0 : 0.0;
             ok[q] = (uint8_t)okq;
-            xt[q] = ((big_v * x[q] - (om * c_rot[q]) / f) - ((-om_e) * c_rot[q]) / f) * okf;
-            yt[q] = ((big_v * y[q] - ((om * x[q]) * y[q]) / f) - ((-om_e) * xy[q]) / f) * okf;
+            xt[q] = (fx[q] - ((-om_e) * c_rot[q]) / f) * okf;
+            yt[q] = (fyv[q] - ((-om_e) * xy[q]) / f) * okf;
         }
         reciprocal_depth_map(s, np, xt, yt, ok, tnorm, mag, work, pos);
-        segment(h, w, mag, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
+        segment(h, w, mag, ok, sx2, sy2, s->eta, s->floor, ground, wall);
         /* eq. 11: the signed speed curve from the ground pixels, positive-cos samples in
          * (pu, pw), negative ones in (nu, nw), each in pixel order */
         int64_t count = 0;
@@ -552,7 +451,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
             int moving = t_norm > 0;
             double t_safe = moving ? t_norm : 1.0;
             double cs = s->sign_y[q] * (x_t * s->x[q] + y_t * s->y[q]);
-            cs = moving ? cs / (t_safe * s->flat_r[q]) : 0.0;
+            cs = moving ? cs / (t_safe * s->r_safe[q]) : 0.0;
             double uu = log(t_safe) - s->lterm[q];
             double ww = fabs(cs) / cden;
             if (cs < 0) {
@@ -568,7 +467,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
                      acc + s->speed.n);
         for (int64_t j = 0; j < s->sp_m; j++)
             curve[j] = acc[s->sp_inverse[j] + (s->sp_positive[j] ? 0 : s->speed.n)];
-        /* layers.tuning.signed_tuning_readout (the drop of the floor is already applied) */
+        /* layers.tuning._signed_readout (the drop of the floor is already applied) */
         double conf;
         double vt = readout(curve, s->sp_logabs, s->sp_m, s->speed.k, 1, 0.0, &conf,
                             s->sp_positive);
@@ -581,7 +480,8 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
             for (int64_t r = 0; r < h; r++) {
                 int64_t q0 = r * w + c0, q1 = r * w + c1;
                 double t_col = (1 - t) * tnorm[q0] + t * tnorm[q1];
-                int mk = (wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r] && defined;
+                int mk = (wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r]
+                         && defined;
                 int moving = t_col > 0;
                 double den = (moving ? t_col : 1.0) * s->cos_b[l];
                 mask[l * h + r] = (uint8_t)mk;
@@ -591,7 +491,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *poses, const do
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->dist_fill, du, dw,
                          dcurve, out + L * b);
     }
-    free(depth);
+    free(fx);
     free(bytes);
     free(work);
     free(pos);

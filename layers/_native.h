@@ -1,0 +1,81 @@
+/* The native backend's parameter layout: read by cffi (layers/native.py), which fills each
+ * field by name, and included by _native.c. Plain declarations only (no preprocessor).
+ * Every array is float64 (or int64/uint8 where named), C-contiguous, owned by the caller. */
+
+typedef struct {
+    int64_t n;            /* bank size */
+    int64_t k;            /* read-out neighbours */
+    const double *bank;   /* [n] coordinates: the values, or their logs for log banks */
+    double step;          /* the coordinates' uniform spacing */
+    double scale;         /* 1 / (2 sigma^2) */
+    double q;             /* exp(-2 scale step^2): ratio of successive Gaussian ratios */
+} tn_bank;
+
+typedef struct {
+    int64_t h;            /* rows */
+    int64_t c;            /* columns of the crop (layers.backends.crop_columns) */
+    double fb;            /* f b */
+    double sx;            /* segmentation widths and threshold */
+    double sy;
+    double eta;
+    double floor;         /* layers.tuning.exp_floor(float64) */
+    double drop;          /* curve entries at most this are 0 (layers.tuning.drop_floor) */
+    double fill;          /* "far": the distance bank's upper end */
+    int64_t ndir;         /* visual directions */
+    const int64_t *pair;  /* [2 ndir] crop positions of the columns j0, then j0 + 1 */
+    const double *t;      /* [ndir] interpolation weights */
+    const double *cos_b;  /* [ndir] */
+    tn_bank dist;         /* the log distance bank */
+} tn_stereo;
+
+typedef struct {
+    int64_t h;
+    int64_t w;
+    double f;
+    double floor;
+    double drop;
+    const double *x;         /* [h w] image grid */
+    const double *y;
+    const double *c_rot;     /* [h w] f^2 + x^2 */
+    const double *xy;        /* [h w] x y */
+    const double *fy;        /* [h w] f y */
+    const uint8_t *r_ok;     /* [h w] |(x, y)| > 0 */
+    const double *r_safe;    /* [h w] |(x, y)|, 1 where 0 */
+    tn_bank yaw;             /* eq. 9: the linear bank in rad/frame */
+    int64_t v_n;             /* eq. 10: the log bank's size, read-out neighbours */
+    int64_t v_k;
+    const double *v_tuned;   /* [v_n + 2 (v_k + 1)] the padded log bank */
+    const double *v_coords;
+    double v_scale;
+    double v_lo;             /* inputs are clamped to [v_lo, v_hi] */
+    double v_hi;
+    double v_g0;             /* first log entry, and the spacing */
+    double v_step;
+    double v_bank0;          /* the bank's ends */
+    double v_bank1;
+    double sx;               /* segmentation of |V| */
+    double sy;
+    double eta;
+    tn_bank speed;           /* eq. 11: the magnitudes' log bank */
+    int64_t sp_m;            /* signed bank size */
+    const int64_t *sp_inverse;   /* [sp_m] magnitude of each signed entry */
+    const uint8_t *sp_positive;  /* [sp_m] */
+    const double *sp_logabs;     /* [sp_m] */
+    const uint8_t *y_nonzero;    /* [h w] */
+    const double *sign_y;        /* [h w] */
+    const double *lterm;         /* [h w] log(|y| |(x, y)| / (hcam f)) */
+    int64_t ndir;            /* eq. 12 */
+    const int64_t *j0;       /* [ndir] left columns */
+    const double *t;         /* [ndir] */
+    const double *cos_b;     /* [ndir] */
+    const uint8_t *rb_ok;    /* [ndir h] |(x_beta, y)| > 0 */
+    const double *rb_safe;   /* [ndir h] */
+    tn_bank dist;
+    double dist_fill;
+} tn_flow;
+
+int tn_vectorized(void);
+int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
+                        double *out);
+int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
+                      const double *omega_rows, double *out);

@@ -1,0 +1,478 @@
+"""The ``native`` backend of :mod:`layers.backends`, and how its C code is built and loaded.
+
+:file:`_native.c` does the arithmetic of the ``torch`` backend (:func:`layers.backends.
+torch_stereo`, :func:`~layers.backends.torch_flow`) in plain loops, one frame after the
+other, so a batch is one call; :file:`_native.h` declares its parameter layout once, and
+`cffi <https://cffi.readthedocs.io>`_ reads that header and fills each field by name from
+the backend's plan (a field the plan does not give, or one the header does not know, is an
+error). Why C and not a library: the per-pixel read-out and segmentation are short chains of
+scalar branches that torch runs as dozens of whole-array passes; ``torch.compile`` gained
+little on them, and numba would add a JIT dependency whose first call compiles for seconds
+in every worker process. The C needs only the C library; it builds in about a second.
+
+- **Build** (:func:`build_library`): on first use, ``$CC`` (default ``cc``) compiles the
+  source with ``-O2 -ffp-contract=off`` (no fused multiply-adds: each product and sum is
+  rounded as in torch) and, where they work, ``-march=native -fopenmp-simd`` with glibc's
+  vector ``exp``/``log`` (libmvec); otherwise without them (``TORCHNAV_NATIVE_VECTOR=0``
+  forces that plain build). The library is named by a hash of the source, header, flags and
+  CPU.
+- **Where it is kept, and what is loaded**: ``$TORCHNAV_CACHE``, else
+  ``$XDG_CACHE_HOME/torchnav`` or ``~/.cache/torchnav``, created private (mode 0700). A
+  folder is used only if it is a real folder owned by the user and writable by nobody else;
+  a library is loaded only if it is a regular file (not a link) owned by the user and
+  writable by nobody else. Where the cache cannot be used, the library is built into a
+  private temporary folder of this process and loaded from there. A library that fails the
+  checks is never loaded: it is rebuilt in place when the folder is the user's own, or in a
+  private folder otherwise (a warning says so).
+- **Opting out**: ``TORCHNAV_NATIVE=0``. Without a working compiler the backend is
+  unavailable (``auto`` then runs ``torch``; :func:`status` says why).
+- **Threads**: a batch is split over ``torch.get_num_threads()`` threads (the C call
+  releases the GIL); a frame's result does not depend on its batch or thread.
+"""
+
+from __future__ import annotations
+
+import atexit
+import hashlib
+import os
+import platform
+import shutil
+import stat
+import subprocess
+import sys
+import tempfile
+import threading
+import warnings
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from layers.backends import FlowPlan, StereoPlan
+from layers.checks import TorchnavError
+from layers.params import FlowParams, StereoParams
+from layers.tuning import _uniform_step, exp_floor
+
+__all__ = [
+    "FlowKernel",
+    "NativeBuildError",
+    "StereoKernel",
+    "available",
+    "build_library",
+    "status",
+]
+
+_HERE = Path(__file__).parent
+_FLAGS = (
+    "-O2", "-fPIC", "-shared", "-std=c11", "-ffp-contract=off", "-fno-fast-math",
+    "-fno-math-errno",
+)  # fmt: skip
+#: Tried first: this CPU's vector instructions and glibc's vector exp/log (libmvec).
+_VECTOR = ("-march=native", "-fopenmp-simd", "-DTN_MVEC")
+_F64 = torch.float64
+
+
+class NativeBuildError(TorchnavError, OSError):
+    """The native code cannot be built or loaded (no compiler, a failed build, no cffi)."""
+
+
+def _enabled() -> bool:
+    return os.environ.get("TORCHNAV_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def _vector_allowed() -> bool:
+    flag = os.environ.get("TORCHNAV_NATIVE_VECTOR", "1").strip().lower()
+    return flag not in ("0", "false", "no", "off")
+
+
+def _cpu() -> str:
+    """What ``-march=native`` depends on: the CPU's model and flags where Linux says."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor()
+    keep = [ln for ln in lines if ln.startswith(("model name", "flags"))]
+    return "\n".join(sorted(set(keep)))
+
+
+# --------------------------------------------------------------------------------------------
+# Where libraries are kept, and which may be loaded
+
+
+def _private(path: Path, *, folder: bool) -> bool:
+    """Whether ``path`` is a real folder (``folder``) or regular file, not a link, owned by
+    this user and writable by nobody else."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    kind = stat.S_ISDIR(st.st_mode) if folder else stat.S_ISREG(st.st_mode)
+    mine = not hasattr(os, "getuid") or st.st_uid == os.getuid()
+    return kind and mine and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+
+
+def _cache_dir() -> Path | None:
+    """The user's cache folder for compiled libraries, made private where it is new; ``None``
+    where no usable one exists (``$TORCHNAV_CACHE`` or the home cache is another user's, is
+    writable by others, or cannot be created)."""
+    env = os.environ.get("TORCHNAV_CACHE")
+    try:
+        if env:
+            folder = Path(env)
+        else:
+            base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+            folder = Path(base) / "torchnav"
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except (OSError, RuntimeError, KeyError):  # no home folder, or not writable
+        return None
+    return folder if _private(folder, folder=True) and os.access(folder, os.W_OK) else None
+
+
+_scratch: list[Path] = []
+_scratch_lock = threading.Lock()
+
+
+def _scratch_dir() -> Path:
+    """A private temporary folder of this process (mode 0700), removed at exit."""
+    with _scratch_lock:
+        if not _scratch:
+            _scratch.append(Path(tempfile.mkdtemp(prefix="torchnav-native-")))
+            atexit.register(shutil.rmtree, _scratch[0], True)
+        return _scratch[0]
+
+
+def _compile(cc: str, sources: Sequence[Path], include: Path, out: Path) -> bool:
+    """Compile ``sources`` into ``out``; returns whether the vector build was the one made."""
+    errors = []
+    tries = [(_VECTOR, ("-lmvec", "-lm"))] if _vector_allowed() else []
+    for extra, libs in (*tries, ((), ("-lm",))):
+        cmd = [cc, *_FLAGS, *extra, f"-I{include}", "-o", str(out), *map(str, sources), *libs]
+        run = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if run.returncode == 0:
+            return bool(extra)
+        errors.append(run.stderr.strip()[:300])
+    raise NativeBuildError(f"{cc} failed: {errors[-1]}")
+
+
+def _build_into(folder: Path, name: str, key: str, cc: str, sources: Sequence[Path],
+                header: Path) -> Path:  # fmt: skip
+    target = folder / f"{name}-{key}.so"
+    if target.exists() and _private(target, folder=False):
+        return target
+    if target.exists() or target.is_symlink():
+        warnings.warn(
+            f"torchnav: not loading {target}: it is not a private file of this user; "
+            "building it again",
+            RuntimeWarning,
+            stacklevel=4,
+        )
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
+    os.close(fd)
+    try:
+        _compile(cc, sources, header.parent, Path(tmp))
+        os.chmod(tmp, 0o700)
+        os.replace(tmp, target)  # builds of other sources stay: another checkout may use one
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
+
+
+def build_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any, Any]:
+    """Build (or find cached) and load a C library whose interface is ``header``.
+
+    Args:
+        name: The library's name (its file is ``<name>-<hash>.so``).
+        sources: The C sources.
+        header: Plain C declarations, both ``#include``-d by the sources and read by cffi.
+
+    Returns:
+        ``(ffi, lib)``: the :class:`cffi.FFI` holding the header's declarations and the
+        loaded library.
+
+    Raises:
+        NativeBuildError: native code is disabled, cffi or a compiler is missing, or the
+            build fails.
+    """
+    if not _enabled():
+        raise NativeBuildError("disabled by TORCHNAV_NATIVE=0")
+    try:
+        import cffi
+    except ImportError:
+        raise NativeBuildError("cffi is not installed (pip install 'torchnav[native]')") from None
+    cc = os.environ.get("CC", "cc")
+    text = header.read_text()
+    blob = b"".join(p.read_bytes() for p in sources) + text.encode()
+    flags = " ".join((cc, *_FLAGS, *_VECTOR, str(_vector_allowed())))
+    meta = " ".join((flags, platform.machine(), sys.platform, _cpu())).encode()
+    key = hashlib.sha256(blob + meta).hexdigest()[:16]
+    if shutil.which(cc) is None:
+        raise NativeBuildError(f"no C compiler {cc!r} on PATH (set CC)")
+    folder = _cache_dir()
+    if folder is None:
+        folder = _scratch_dir()
+    path = _build_into(folder, name, key, cc, sources, header)
+    if not _private(path, folder=False):  # replaced since it was checked: never load it
+        path = _build_into(_scratch_dir(), name, key, cc, sources, header)
+    ffi = cffi.FFI()
+    ffi.cdef(text)
+    try:
+        return ffi, ffi.dlopen(str(path))
+    except OSError as err:
+        raise NativeBuildError(f"cannot load {path}: {err}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# The layers library
+
+_state: dict[str, Any] = {"tried": False, "ffi": None, "lib": None, "reason": ""}
+_lock = threading.Lock()
+
+
+def _library() -> tuple[Any, Any] | None:
+    """The compiled kernels, or ``None`` (disabled, or the build failed)."""
+    if not _enabled():
+        return None
+    with _lock:
+        if not _state["tried"]:
+            _state["tried"] = True
+            try:
+                _state["ffi"], _state["lib"] = build_library(
+                    "layers-native", [_HERE / "_native.c"], _HERE / "_native.h"
+                )
+                _state["reason"] = ""
+            except NativeBuildError as err:
+                _state["reason"] = str(err)
+    if _state["lib"] is None:
+        return None
+    return _state["ffi"], _state["lib"]
+
+
+def available() -> bool:
+    """Whether the native backend can run here (enabled, and the library built)."""
+    return _library() is not None
+
+
+def status() -> dict[str, Any]:
+    """``{"native": bool, "vector": bool, "reason": str}``: whether the native backend is
+    available, whether it was built with the CPU's vector instructions and libmvec's
+    exp/log, and why not where it is unavailable."""
+    got = _library()
+    if got is not None:
+        return {"native": True, "vector": bool(got[1].tn_vectorized()), "reason": ""}
+    reason = "disabled by TORCHNAV_NATIVE=0" if not _enabled() else _state["reason"]
+    return {"native": False, "vector": False, "reason": reason}
+
+
+def _uniform(*coords: Tensor) -> bool:
+    return all(_uniform_step(c, 1e-6) is not None for c in coords)
+
+
+def supports_stereo(params: StereoParams) -> bool:
+    """Whether the native backend runs these parameters (it needs a uniform log bank) here."""
+    return _uniform(torch.log(params.distance_bank.values())) and available()
+
+
+def supports_flow(params: FlowParams) -> bool:
+    """Whether the native backend runs these parameters here (uniformly spaced banks)."""
+    speeds = params.speed_bank.values()
+    mags = torch.log(speeds[speeds > 0])
+    return (
+        _uniform(
+            params.yaw_bank_deg.values(), torch.log(params.reciprocal_depth_bank.values()),
+            mags, torch.log(params.distance_bank.values()),
+        )
+        and available()
+    )  # fmt: skip
+
+
+def why_not(ok: bool) -> str:
+    """Why the native backend cannot run (for an error message); empty where it can."""
+    if ok:
+        return ""
+    info = status()
+    return info["reason"] or "it needs uniformly spaced banks"
+
+
+class CStruct:
+    """A C structure of the header filled by field name, with the arrays it points into."""
+
+    def __init__(self, ffi: Any, kind: str, values: dict[str, Any]) -> None:
+        self.ffi = ffi
+        self.keep: list[np.ndarray] = []
+        self.ptr = ffi.new(f"{kind} *")
+        self._fill(self.ptr[0], kind, values)
+
+    def _fill(self, target: Any, kind: str, values: dict[str, Any]) -> None:
+        fields = dict(self.ffi.typeof(kind).fields)
+        missing = sorted(set(fields) - set(values))
+        extra = sorted(set(values) - set(fields))
+        if missing or extra:
+            raise NativeBuildError(f"{kind}: fields {missing} not given, {extra} not in the header")
+        for name, field in fields.items():
+            value = values[name]
+            ctype = field.type
+            if ctype.kind == "struct":
+                self._fill(getattr(target, name), ctype.cname, value)
+            elif ctype.kind == "pointer":
+                setattr(target, name, self._array(value, ctype.item.cname))
+            else:
+                setattr(target, name, int(value) if "int" in ctype.cname else float(value))
+
+    def _array(self, value: Tensor | np.ndarray, cname: str) -> Any:
+        dtype = {"double": np.float64, "int64_t": np.int64, "uint8_t": np.uint8}[cname]
+        a = value.detach().cpu().numpy() if isinstance(value, Tensor) else np.asarray(value)
+        a = np.ascontiguousarray(a, dtype=dtype).reshape(-1)
+        self.keep.append(a)
+        return self.ffi.cast(f"{cname} *", a.ctypes.data)
+
+
+def _bank(coords: Tensor, step: float | None, scale: float, k: int) -> dict[str, Any]:
+    assert step is not None
+    return {"n": coords.numel(), "k": k, "bank": coords, "step": step, "scale": scale,
+            "q": float(np.exp(-2.0 * scale * step * step))}  # fmt: skip
+
+
+_FLOOR = exp_floor(_F64)
+_DROP = 2 * float(np.exp(_FLOOR))
+
+
+class _Kernel:
+    """A native kernel with its filled structure; batches split over torch's threads."""
+
+    def __init__(self, plan: Any, kind: str, values: dict[str, Any], ndir: int) -> None:
+        got = _library()
+        if got is None:
+            raise NativeBuildError(status()["reason"])
+        self.plan = plan
+        self.ffi, self.lib = got
+        self.struct = CStruct(self.ffi, kind, values)
+        self.ndir = ndir
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # cffi pointers do not pickle: a copy builds its structure again
+        return (type(self), (self.plan,))
+
+    def _run(self, call: Callable[[int, int, np.ndarray], None], n: int, per_frame: int) -> Tensor:
+        out = np.empty((n, self.ndir), dtype=np.float64)
+        threads = max(1, min(torch.get_num_threads(), n // 8 if n * per_frame > 20000 else 1))
+        if threads == 1:
+            call(0, n, out)
+        else:
+            step = -(-n // threads)
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(lambda i: call(i, min(n, i + step), out), range(0, n, step)))
+        return torch.from_numpy(out)
+
+
+def _as_f64(t: Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64)
+
+
+def _as_u8(t: Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.uint8)
+
+
+class StereoKernel(_Kernel):
+    """The native twin of :func:`layers.backends.torch_stereo` for one :class:`StereoPlan`."""
+
+    def __init__(self, plan: StereoPlan, height: int) -> None:
+        cols, curve = plan.columns, plan.curve
+        ndir = cols.column.numel()
+        values = {
+            "h": height, "c": plan.crop.numel(), "fb": float(plan.fb), "sx": float(plan.sx),
+            "sy": float(plan.sy), "eta": float(plan.eta), "floor": _FLOOR, "drop": _DROP,
+            "fill": float(curve.bank[-1]), "ndir": ndir,
+            "pair": torch.cat([cols.column, cols.column + 1]), "t": cols.weight,
+            "cos_b": plan.cos_b.reshape(-1),
+            "dist": _bank(curve.log_bank, curve.step, curve.scale, curve.neighbors),
+        }  # fmt: skip
+        super().__init__(plan, "tn_stereo", values, ndir)
+        self.height = height
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.plan, self.height))
+
+    def __call__(self, disparity: Tensor, valid: Tensor) -> Tensor:
+        """``(B, H, C)`` cropped disparity and validity -> ``(B, L)`` distances."""
+        d, v = _as_f64(disparity), _as_u8(valid)
+        ffi, fn, s = self.ffi, self.lib.tn_stereo_distances, self.struct.ptr
+        per = d[0].size if d.shape[0] else 0
+
+        def call(i: int, j: int, out: np.ndarray) -> None:
+            if j > i and fn(s, j - i, ffi.cast("double *", d[i:j].ctypes.data),
+                            ffi.cast("uint8_t *", v[i:j].ctypes.data),
+                            ffi.cast("double *", out[i:j].ctypes.data)) != 0:  # fmt: skip
+                raise MemoryError("torchnav native stereo kernel: out of memory")
+
+        return self._run(call, d.shape[0], per).to(disparity.dtype)
+
+
+class FlowKernel(_Kernel):
+    """The native twin of :func:`layers.backends.torch_flow` for one :class:`FlowPlan`."""
+
+    def __init__(self, plan: FlowPlan) -> None:
+        p = plan
+        x, y = p.x.to(_F64), p.y.to(_F64)
+        h, w = x.shape
+        r_ok = p.r_xy > 0
+        win = p.depth_window
+        assert win is not None
+        sb = p.speed
+        hcam = float(p.hcam)
+        cols = p.columns
+        rb = torch.hypot(cols.x.to(_F64).unsqueeze(-1), y[:, 0])  # (L, H)
+        ndir = cols.column.numel()
+        values = {
+            "h": h, "w": w, "f": p.f, "floor": _FLOOR, "drop": _DROP, "x": x, "y": y,
+            "c_rot": p.c_rot, "xy": p.xy, "fy": p.f * y, "r_ok": r_ok,
+            "r_safe": torch.where(r_ok, p.r_xy, 1.0),
+            "yaw": _bank(p.yaw_bank, p.yaw_step, float(p.yaw_scale), p.yaw_k),
+            "v_n": p.depth_bank.numel(), "v_k": p.depth_k, "v_tuned": win.tuned,
+            "v_coords": win.coords, "v_scale": float(p.depth_scale),
+            "v_lo": float(p.depth_g[0] - 1e3 * (p.depth_g[-1] - p.depth_g[0] + 1)),
+            "v_hi": float(p.depth_g[-1] + 1e3 * (p.depth_g[-1] - p.depth_g[0] + 1)),
+            "v_g0": float(win.g0), "v_step": win.step, "v_bank0": float(p.depth_bank[0]),
+            "v_bank1": float(p.depth_bank[-1]),
+            "sx": float(p.sx), "sy": float(p.sy), "eta": float(p.eta),
+            "speed": _bank(sb.log_mags, p.speed_step, p.speed_scale, p.speed_k),
+            "sp_m": sb.positive.numel(), "sp_inverse": sb.inverse, "sp_positive": sb.positive,
+            "sp_logabs": sb.log_abs, "y_nonzero": p.y_nonzero, "sign_y": torch.sign(y),
+            "lterm": torch.log(y.abs() * torch.hypot(x, y) / (hcam * p.f)),
+            "ndir": ndir, "j0": cols.column, "t": cols.weight, "cos_b": p.cos_b.reshape(-1),
+            "rb_ok": rb > 0, "rb_safe": torch.where(rb > 0, rb, 1.0),
+            "dist": _bank(p.curve.log_bank, p.curve.step, p.curve.scale, p.curve.neighbors),
+            "dist_fill": float(p.curve.bank[-1]),
+        }  # fmt: skip
+        super().__init__(plan, "tn_flow", values, ndir)
+
+    def __call__(self, flow: Tensor, valid: Tensor, omega: Tensor | None = None) -> Tensor:
+        """``(B, 2, H, W)`` flow and ``(B, H, W)`` validity -> ``(B, L)`` distances; ``omega``
+        ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``."""
+        fl, v = _as_f64(flow), _as_u8(valid)
+        om = None if omega is None else _as_f64(omega.reshape(-1))
+        ffi, fn, s = self.ffi, self.lib.tn_flow_distances, self.struct.ptr
+        per = v[0].size * (1 if om is not None else 40) if v.shape[0] else 0
+
+        def call(i: int, j: int, out: np.ndarray) -> None:
+            rows = ffi.NULL if om is None else ffi.cast("double *", om[i:j].ctypes.data)
+            if j > i and fn(s, j - i, ffi.cast("double *", fl[i:j].ctypes.data),
+                            ffi.cast("uint8_t *", v[i:j].ctypes.data), rows,
+                            ffi.cast("double *", out[i:j].ctypes.data)) != 0:  # fmt: skip
+                raise MemoryError("torchnav native flow kernel: out of memory")
+
+        return self._run(call, v.shape[0], per).to(flow.dtype)
+
+
+def stereo_kernel(plan: StereoPlan, height: int) -> StereoKernel:
+    """The :class:`StereoKernel` of a plan (raises :class:`NativeBuildError` if unavailable)."""
+    return StereoKernel(plan, height)
+
+
+def flow_kernel(plan: FlowPlan) -> FlowKernel:
+    """The :class:`FlowKernel` of a plan (raises :class:`NativeBuildError` if unavailable)."""
+    return FlowKernel(plan)

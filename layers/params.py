@@ -1,0 +1,159 @@
+"""The template models' parameters: one frozen object per model family, with Table 1's values.
+
+- :class:`SegmentationParams` — eqs. 4–7, shared by the disparity and the ``|V|`` map;
+- :class:`StereoParams` — eq. 1's baseline and eq. 8;
+- :class:`FlowParams` — eqs. 3 and 9–12;
+- banks are :class:`layers.tuning.Bank` values ``(low, high, count, spacing)``.
+
+Each field is declared once, here, with its unit and equation; the objects validate
+themselves when built (a wrong value raises :class:`layers.checks.ConfigError` naming the
+field) and are used unchanged by the functions, the modules, the accelerated backend and
+``torchnav``'s configuration (its ``[stereo]`` and ``[flow]`` TOML sections are these
+objects' fields, e.g. ``flow.segmentation.eta``). The camera's geometry — its pixel grid,
+focal length ``f`` and mount height ``hcam`` — is not a parameter of the models but of the
+camera: the functions and modules take it as arguments.
+
+Example:
+    >>> p = FlowParams(sigma_speed=0.2)
+    >>> p.speed_bank
+    Bank(low=0.01, high=100.0, count=180, spacing='signed_log')
+    >>> FlowParams(eta=-1)
+    Traceback (most recent call last):
+    ...
+    TypeError: FlowParams.__init__() got an unexpected keyword argument 'eta'
+    >>> SegmentationParams(eta=-1)
+    Traceback (most recent call last):
+    ...
+    layers.checks.ConfigError: eta: expected a finite positive number, got -1
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from layers.checks import ConfigError, InputError, check_int, check_positive
+from layers.tuning import Bank
+
+__all__ = ["FlowParams", "SegmentationParams", "StereoParams"]
+
+#: Width of the flow distance tuning of eq. 12, ``sqrt(log 2)`` (Table 1).
+SD_FLOW: float = math.sqrt(math.log(2.0))
+
+
+def _validate(
+    obj: object,
+    positive: tuple[str, ...],
+    ints: tuple[str, ...] = (),
+    banks: dict[str, str] | None = None,
+    nonnegative: tuple[str, ...] = (),
+) -> None:
+    """Raise :class:`ConfigError` naming the first field that is not a finite positive number
+    (``positive``) or a finite non-negative one (``nonnegative``), a non-negative integer
+    (``ints``), a :class:`Bank` of the given spacing (``banks``: name -> spacing) or, for
+    ``segmentation``, a :class:`SegmentationParams`."""
+    try:
+        for name in positive:
+            check_positive(name, getattr(obj, name))
+        for name in nonnegative:
+            check_positive(name, getattr(obj, name), allow_zero=True)
+        for name in ints:
+            check_int(name, getattr(obj, name))
+    except InputError as err:
+        raise ConfigError(str(err)) from None
+    for name, spacing in (banks or {}).items():
+        bank = getattr(obj, name)
+        if not isinstance(bank, Bank):
+            raise ConfigError(f"{name}: expected a Bank, got {bank!r}")
+        if bank.spacing != spacing:
+            raise ConfigError(f"{name}: expected a bank with spacing {spacing!r}, got {bank!r}")
+    seg = getattr(obj, "segmentation", None)
+    if seg is not None and not isinstance(seg, SegmentationParams):
+        raise ConfigError(f"segmentation: expected a SegmentationParams, got {seg!r}")
+
+
+@dataclass(frozen=True)
+class SegmentationParams:
+    """Ground/wall segmentation of a disparity or ``|V|`` map (eqs. 4–7, Table 1).
+
+    The un-normalised 3x3 Sobel responses ``g`` of the raw map are tuned with
+    ``exp(-g^2 / (2 sigma^2))``; a pixel is ground where the ``x`` tuning wins and exceeds
+    ``eta``, wall where it is not ground and the ``y`` tuning exceeds ``eta``.
+    """
+
+    sigma_x: float = 0.01
+    """Width of the ground tuning of the horizontal gradient (eq. 5), in the map's units
+    per pixel (cm for disparity, 1/frame for ``|V|``)."""
+    sigma_y: float = 0.1
+    """Width of the wall tuning of the vertical gradient (eq. 6), same units."""
+    eta: float = 0.4
+    """Threshold on the winning tuning (eq. 7). Table 1 gives it for disparity; the same
+    value for ``|V|`` is this library's assumption."""
+
+    def __post_init__(self) -> None:
+        _validate(self, ("sigma_x", "sigma_y", "eta"))
+
+
+@dataclass(frozen=True)
+class StereoParams:
+    """Stereo template models: disparity segmentation and wall distance (eqs. 1, 4–8)."""
+
+    baseline: float = 10.0
+    """Stereo baseline ``b`` in cm (eq. 1, ``d = f b / Z``; eq. 8)."""
+    segmentation: SegmentationParams = field(default_factory=SegmentationParams)
+    """Segmentation of the disparity map (eqs. 4–7)."""
+    sigma_distance: float = 0.1
+    """Width of the log-range tuning of eq. 8, natural-log units."""
+    distance_bank: Bank = field(default_factory=lambda: Bank(1.0, 100.0, 99, "log"))
+    """Wall distances ``d_k`` in cm (eq. 8): 99 log-spaced in ``[1, 100]``."""
+    neighbors: int = 1
+    """Read-out width: bank entries on each side of the argmax in the weighted mean
+    (``0`` is a plain argmax)."""
+
+    def __post_init__(self) -> None:
+        _validate(
+            self, ("baseline", "sigma_distance"), ("neighbors",), {"distance_bank": "log"}
+        )
+
+
+@dataclass(frozen=True)
+class FlowParams:
+    """Optic-flow template models: yaw rate, ``|V|``, speed and wall distance (eqs. 3, 9–12)."""
+
+    offset: float = 10.0
+    """Mounting offset ``a`` of eq. 3 in cm, at least 0: the nodal point's distance from the
+    rotation axis; the forward speed is ``v = vt + a omega``."""
+    segmentation: SegmentationParams = field(default_factory=SegmentationParams)
+    """Segmentation of the ``|V|`` map (eqs. 4–7)."""
+    sigma_yaw_deg: float = 0.573
+    """Width of eq. 9's residual tuning, deg/frame (Table 1: 0.573, about 0.01 rad)."""
+    yaw_bank_deg: Bank = field(default_factory=lambda: Bank(-100.0, 100.0, 101, "linear"))
+    """Yaw rates ``omega_k`` in deg/frame (eq. 9): 101 linear in ``[-100, 100]``."""
+    sigma_reciprocal_depth: float = 1.0
+    """Width ``s_V`` of eq. 10's per-pixel ``|V|`` tuning, natural-log units."""
+    reciprocal_depth_bank: Bank = field(default_factory=lambda: Bank(1e-5, 1e2, 245, "log"))
+    """Scaled reciprocal depths ``V_k`` in 1/frame (eq. 10): 245 log-spaced in
+    ``[1e-5, 1e2]``."""
+    depth_neighbors: int = 1
+    """Read-out width of the per-pixel ``|V|`` (``0``: plain argmax)."""
+    sigma_speed: float = 0.1
+    """Width ``s_v`` of eq. 11's log-speed tuning, natural-log units."""
+    speed_bank: Bank = field(default_factory=lambda: Bank(1e-2, 1e2, 180, "signed_log"))
+    """Signed translational speeds ``vt_k`` in cm/frame (eq. 11): 90 log-spaced magnitudes
+    in ``[1e-2, 1e2]`` of each sign, 180 in all."""
+    sigma_distance: float = SD_FLOW
+    """Width of eq. 12's distance tuning, natural-log units (``sqrt(log 2)``)."""
+    distance_bank: Bank = field(default_factory=lambda: Bank(1.0, 100.0, 99, "log"))
+    """Wall distances ``d_k`` in cm (eq. 12): the 99 of eq. 8."""
+    neighbors: int = 1
+    """Read-out width of the averaged curves (yaw rate, speed, distances)."""
+
+    def __post_init__(self) -> None:
+        _validate(
+            self,
+            ("sigma_yaw_deg", "sigma_reciprocal_depth", "sigma_speed", "sigma_distance"),
+            ("depth_neighbors", "neighbors"),
+            {"yaw_bank_deg": "linear", "reciprocal_depth_bank": "log",
+             "speed_bank": "signed_log", "distance_bank": "log"},
+            nonnegative=("offset",),
+        )  # fmt: skip

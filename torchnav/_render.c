@@ -1,0 +1,99 @@
+/* The walls renderer of torchnav.render in C (torchnav.caster): depth images and ground-truth
+ * ranges of scenes of vertical walls on a flat floor, one pose after the other, in the torch
+ * path's order of operations (_cast_segments, _render_walls, _gt_walls). libm's sin, cos and
+ * hypot round differently from torch's in the last bits. The layout is _render.h's.
+ */
+#include <math.h>
+#include <stdint.h>
+
+#include "_render.h"
+
+/* ------------------------------------------------------------------ rendering (walls) */
+
+static double cast_segments(const tn_caster *g, double ox, double oz, double dx, double dz) {
+    double best = INFINITY;
+    double par0 = g->par_tol * hypot(dx, dz);
+    for (int64_t i = 0; i < g->nwalls; i++) {
+        double aox = g->ax[i] - ox, aoz = g->az[i] - oz;
+        double denom = dx * g->ez[i] - dz * g->ex[i];
+        double s = (aox * g->ez[i] - aoz * g->ex[i]) / denom;
+        double u = (aox * dz - aoz * dx) / denom;
+        double par = par0 * g->elen[i];
+        if (fabs(denom) > par && s > 0 && u >= -g->edge_tol && u <= 1 + g->edge_tol && s < best)
+            best = s;
+    }
+    return best;
+}
+
+/* depth [h*c], valid [h*c] of one pose p = (x, z, heading) */
+static void render_one(const tn_caster *g, const double *p, double *depth, uint8_t *valid) {
+    double sin_h = sin(p[2]), cos_h = cos(p[2]);
+    double ox = p[0], oz = p[1];
+    int inside = ox > g->xmin && ox < g->xmax && oz > g->zmin && oz < g->zmax;
+    for (int64_t j = 0; j < g->c; j++) {
+        double dx = g->xs[j] * cos_h + g->f * sin_h;
+        double dz = g->f * cos_h - g->xs[j] * sin_h;
+        double s_wall = cast_segments(g, ox, oz, dx, dz);
+        double s_in = -INFINITY, s_out = INFINITY, t_far = INFINITY;
+        if (inside) {
+            double tx = (dx >= 0 ? g->xmax - ox : ox - g->xmin) / fabs(dx);
+            double tz = (dz >= 0 ? g->zmax - oz : oz - g->zmin) / fabs(dz);
+            t_far = tx < tz ? tx : tz;
+        } else {
+            double o[2] = {ox, oz}, d[2] = {dx, dz};
+            double a[2] = {g->xmin, g->zmin}, b[2] = {g->xmax, g->zmax};
+            for (int ax = 0; ax < 2; ax++) {
+                double t_lo, t_hi;
+                if (d[ax] == 0) {
+                    int in = o[ax] >= a[ax] && o[ax] <= b[ax];
+                    t_lo = in ? -INFINITY : INFINITY;
+                    t_hi = in ? INFINITY : -INFINITY;
+                } else {
+                    double t1 = (a[ax] - o[ax]) / d[ax], t2 = (b[ax] - o[ax]) / d[ax];
+                    t_lo = t1 < t2 ? t1 : t2;
+                    t_hi = t1 > t2 ? t1 : t2;
+                }
+                if (t_lo > s_in) s_in = t_lo;
+                if (t_hi < s_out) s_out = t_hi;
+            }
+        }
+        for (int64_t r = 0; r < g->h; r++) {
+            double sf = g->s_floor[r];
+            int floor_ok = inside ? sf <= t_far : (sf >= s_in && sf <= s_out);
+            double at_wall = g->hcam - g->ys[r] * s_wall;
+            int wall_ok = at_wall >= 0 && at_wall <= g->height;
+            double s = wall_ok ? s_wall : (floor_ok ? sf : INFINITY);
+            int64_t q = r * g->c + j;
+            int ok = s * g->norm[q] <= g->max_range;
+            valid[q] = (uint8_t)ok;
+            depth[q] = ok ? s * g->f : 0.0;
+        }
+    }
+}
+
+/* torchnav.render._gt_walls: ranges [n*nb] of horizontal rays at the directions beta [nb] */
+int tn_ground_truth(const tn_caster *g, int64_t n, const double *poses, int64_t nb,
+                    const double *beta, double *out) {
+    int seen = 0 <= g->hcam && g->hcam <= g->height;
+    for (int64_t b = 0; b < n; b++) {
+        const double *p = poses + 3 * b;
+        for (int64_t j = 0; j < nb; j++) {
+            double t = g->max_range;
+            if (seen) {
+                double angle = p[2] + beta[j];
+                double s = cast_segments(g, p[0], p[1], sin(angle), cos(angle));
+                t = s <= g->max_range ? s : g->max_range;
+            }
+            out[b * nb + j] = t;
+        }
+    }
+    return 0;
+}
+
+/* torchnav.render._render_walls: depth, valid [n][h*c] of the poses [n][3] */
+int tn_render(const tn_caster *g, int64_t n, const double *poses, double *depth,
+              uint8_t *valid) {
+    int64_t np = g->h * g->c;
+    for (int64_t b = 0; b < n; b++) render_one(g, poses + 3 * b, depth + b * np, valid + b * np);
+    return 0;
+}

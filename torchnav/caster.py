@@ -1,0 +1,199 @@
+"""Ray casting for one scene and camera, its per-scene data cached: the sensors' renderer.
+
+:class:`SceneCaster` renders depth images (all columns, or only some) and ground-truth
+ranges at trusted float64 poses, as :func:`torchnav.render.render_depth` and
+:func:`torchnav.render.ground_truth_distances` do, without checking them again and with the
+scene's data built once. Scenes of vertical walls on a flat floor take the exact walls path
+(:func:`torchnav.render.wall_geometry`), in C (:file:`_render.c`, built and loaded like the
+``native`` backend of ``layers``: :func:`layers.native.build_library`) where native code is
+enabled and builds, in torch otherwise; other scenes take the mesh path with its triangle
+table built once. Both walls paths give the same images to the last bits of libm's
+``sin``/``cos``/``hypot`` (``tests/torchnav/test_caster.py``).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from layers.native import CStruct, NativeBuildError, build_library
+from torchnav.camera import Camera
+from torchnav.render import (
+    _EDGE_TOL,
+    _PARALLEL_TOL,
+    WallGeometry,
+    _ColumnGrid,
+    _gt_mesh,
+    _gt_walls,
+    _prepare_mesh,
+    _render_mesh,
+    _render_walls,
+    default_chunk_size,
+    wall_geometry,
+)
+from torchnav.scene import Scene
+
+__all__ = ["SceneCaster", "native_status"]
+
+F64 = torch.float64
+_HERE = Path(__file__).parent
+_lib: dict[str, Any] = {}
+_lock = threading.Lock()
+
+
+def _library() -> tuple[Any, Any] | None:
+    """The compiled walls renderer, or ``None`` (disabled, or it does not build)."""
+    with _lock:
+        if "lib" not in _lib:
+            try:
+                _lib["lib"] = build_library(
+                    "torchnav-render", [_HERE / "_render.c"], _HERE / "_render.h"
+                )
+                _lib["reason"] = ""
+            except NativeBuildError as err:
+                _lib["lib"] = None
+                _lib["reason"] = str(err)
+    return _lib["lib"]
+
+
+def native_status() -> dict[str, Any]:
+    """``{"native": bool, "reason": str}``: whether the C walls renderer is in use."""
+    got = _library()
+    return {"native": got is not None, "reason": "" if got is not None else _lib["reason"]}
+
+
+class _Native:
+    """The C walls renderer for one geometry and set of columns."""
+
+    def __init__(self, geometry: WallGeometry, grid: _ColumnGrid, lib: tuple[Any, Any]) -> None:
+        self.ffi, self.lib = lib
+        ax, az, ex, ez, elen = geometry.parts
+        xmin, zmin, xmax, zmax = geometry.floor
+        h, c = grid.norm.shape
+        values = {
+            "nwalls": ax.numel(), "ax": ax, "az": az, "ex": ex, "ez": ez, "elen": elen,
+            "height": geometry.height, "xmin": xmin, "zmin": zmin, "xmax": xmax, "zmax": zmax,
+            "edge_tol": _EDGE_TOL[F64], "par_tol": _PARALLEL_TOL[F64], "h": h, "c": c,
+            "xs": grid.xs, "ys": grid.ys, "norm": grid.norm, "s_floor": grid.s_floor,
+            "f": grid.f, "hcam": grid.hcam, "max_range": grid.max_range,
+        }  # fmt: skip
+        self.struct = CStruct(self.ffi, "tn_caster", values)
+        self.shape = (h, c)
+
+    def render(self, poses: Tensor) -> tuple[Tensor, Tensor]:
+        p = np.ascontiguousarray(poses.numpy(), dtype=np.float64)
+        n = p.shape[0]
+        depth = np.empty((n, *self.shape), dtype=np.float64)
+        valid = np.empty((n, *self.shape), dtype=np.uint8)
+        cast = self.ffi.cast
+        self.lib.tn_render(self.struct.ptr, n, cast("double *", p.ctypes.data),
+                           cast("double *", depth.ctypes.data),
+                           cast("uint8_t *", valid.ctypes.data))  # fmt: skip
+        return torch.from_numpy(depth), torch.from_numpy(valid.view(np.bool_))
+
+    def ground_truth(self, poses: Tensor, beta: Tensor) -> Tensor:
+        p = np.ascontiguousarray(poses.numpy(), dtype=np.float64)
+        b = np.ascontiguousarray(beta.numpy(), dtype=np.float64)
+        out = np.empty((p.shape[0], b.shape[0]), dtype=np.float64)
+        cast = self.ffi.cast
+        self.lib.tn_ground_truth(self.struct.ptr, p.shape[0], cast("double *", p.ctypes.data),
+                                 b.shape[0], cast("double *", b.ctypes.data),
+                                 cast("double *", out.ctypes.data))  # fmt: skip
+        return torch.from_numpy(out)
+
+
+class SceneCaster:
+    """Ground-truth rays and depth images of one scene and camera, per-scene data cached.
+
+    Args:
+        scene: The scene.
+        camera: The camera.
+        native: Use the C walls renderer: ``None`` (default) where it builds, ``False``
+            never (the torch walls path).
+
+    Shape:
+        - poses: ``(B, 3)`` float64 on the CPU, trusted (finite, as built by the caller)
+    """
+
+    def __init__(self, scene: Scene, camera: Camera, native: bool | None = None) -> None:
+        self.scene = scene
+        self.camera = camera
+        self.use_native = native is not False
+        geom = wall_geometry(scene)
+        self.geometry: WallGeometry | None = geom.to(F64) if geom is not None else None
+        self.walls_images = self.geometry is not None and (
+            camera.mount_height <= self.geometry.height
+        )
+        self._tri = scene.triangles.to(F64)
+        self._mesh: tuple[Tensor, Tensor] | None = None
+        self._grids: dict[tuple[int, ...] | None, _ColumnGrid] = {}
+        self._native: dict[tuple[int, ...] | None, _Native | None] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_native"] = {}  # C structures do not pickle: a copy builds its own
+        return state
+
+    @property
+    def mesh(self) -> tuple[Tensor, Tensor]:
+        """The mesh path's ``(centre, table)``, built on first use."""
+        if self._mesh is None:
+            self._mesh = _prepare_mesh(self._tri)
+        return self._mesh
+
+    def _grid(self, key: tuple[int, ...] | None) -> _ColumnGrid:
+        grid = self._grids.get(key)
+        if grid is None:
+            cols = None if key is None else torch.tensor(key, dtype=torch.long)
+            grid = self._grids[key] = _ColumnGrid(self.camera, F64, torch.device("cpu"), cols)
+        return grid
+
+    def _kernel(self, key: tuple[int, ...] | None) -> _Native | None:
+        if key not in self._native:
+            lib = _library() if self.use_native and self.geometry is not None else None
+            self._native[key] = (
+                None if lib is None else _Native(self.geometry, self._grid(key), lib)  # type: ignore[arg-type]
+            )
+        return self._native[key]
+
+    @property
+    def native(self) -> bool:
+        """Whether the C walls renderer runs (a walls scene, enabled, and it builds)."""
+        return self._kernel(None) is not None
+
+    def ground_truth(self, poses: Tensor, beta: Tensor) -> Tensor:
+        """:func:`torchnav.render.ground_truth_distances` of trusted ``poses``, ``beta`` rad.
+
+        Shape:
+            - poses: ``(B, 3)``; beta: ``(K,)``; output: ``(B, K)``
+        """
+        if self.geometry is not None:
+            kernel = self._kernel((0,))
+            if kernel is not None:
+                return kernel.ground_truth(poses, beta)
+            return _gt_walls(self.geometry, poses, self.camera, beta)
+        return _gt_mesh(self._tri, poses, self.camera, beta, self.mesh)
+
+    def render(self, poses: Tensor, columns: Sequence[int] | None = None) -> tuple[Tensor, Tensor]:
+        """:func:`torchnav.render.render_depth` of trusted ``poses``, only ``columns`` if given.
+
+        Shape:
+            - poses: ``(B, 3)``; output: depth, valid ``(B, H, C)`` (``C = W`` without
+              ``columns``)
+        """
+        key = None if columns is None else tuple(int(c) for c in columns)
+        if self.walls_images:
+            assert self.geometry is not None
+            kernel = self._kernel(key)
+            if kernel is not None:
+                return kernel.render(poses)
+            return _render_walls(self.geometry, poses, self._grid(key))
+        cols = None if key is None else torch.tensor(key, dtype=torch.long)
+        chunk = default_chunk_size(self._tri.shape[0])
+        return _render_mesh(self._tri, poses, self.camera, chunk, self.mesh, cols)

@@ -481,18 +481,49 @@ def _translational_speed(
     fl: Tensor, use: Tensor, xg: Tensor, yg: Tensor, f: float, hcam: Tensor | float,
     sb: _SpeedBank, scale: Tensor | float, neighbors: int,
 ) -> SpeedEstimate:  # fmt: skip
-    """Eq. 11 on trusted inputs (``use``: ground pixels with a signal and ``y != 0``)."""
+    """Eq. 11 on trusted inputs (``use``: ground pixels with a signal and ``y != 0``).
+
+    On the CPU only the ground pixels are gathered (:func:`_ground_samples`); elsewhere
+    every pixel is tuned and the others weigh 0, which reads nothing back from the device
+    (and runs on ``meta`` tensors)."""
     bsz = fl.shape[0]
-    u, w, rows, _ = _ground_samples(fl, use, xg, yg, f, hcam)
-    g = gauss_of_difference(u.unsqueeze(-1) - sb.log_mags, scale)  # (P, U)
-    contrib = g.mul_(w.unsqueeze(-1)) if not g.requires_grad else g * w.unsqueeze(-1)
-    acc = torch.zeros(2 * bsz, sb.log_mags.shape[0], dtype=fl.dtype, device=fl.device)
-    acc = acc.index_add(0, rows, contrib)
-    curve = drop_floor(
-        torch.where(sb.positive, acc[:bsz][:, sb.inverse], acc[bsz:][:, sb.inverse])
-    )
+    if fl.device.type == "cpu":
+        u, w, rows, _ = _ground_samples(fl, use, xg, yg, f, hcam)
+        g = gauss_of_difference(u.unsqueeze(-1) - sb.log_mags, scale)  # (P, U)
+        contrib = g.mul_(w.unsqueeze(-1)) if not g.requires_grad else g * w.unsqueeze(-1)
+        acc = torch.zeros(2 * bsz, sb.log_mags.shape[0], dtype=fl.dtype, device=fl.device)
+        acc = acc.index_add(0, rows, contrib)
+        pos, neg = acc[:bsz], acc[bsz:]
+    else:
+        u, w, negative = _dense_ground_samples(fl, use, xg, yg, f, hcam)
+        g = gauss_of_difference(u.unsqueeze(-1) - sb.log_mags, scale)  # (B, P, U)
+        pos = (g * (w * ~negative).unsqueeze(-1)).sum(1)
+        neg = (g * (w * negative).unsqueeze(-1)).sum(1)
+    curve = drop_floor(torch.where(sb.positive, pos[:, sb.inverse], neg[:, sb.inverse]))
     out = _signed_readout(curve, sb.positive, sb.log_abs, neighbors, 0.0)
     return SpeedEstimate(out.value, out.peak, curve)
+
+
+def _dense_ground_samples(
+    fl: Tensor, use: Tensor, xg: Tensor, yg: Tensor, f: float, hcam: Tensor | float
+) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`_ground_samples` for every pixel: ``(u, weight, negative)``, each ``(B, P)``,
+    weight 0 off the pixels ``use``."""
+    bsz = fl.shape[0]
+    m = use.reshape(bsz, -1)
+    xt, yt = fl[:, 0].reshape(bsz, -1), fl[:, 1].reshape(bsz, -1)
+    xp, yp = xg.reshape(-1), yg.reshape(-1)
+    t_norm = torch.hypot(xt, yt)
+    moving = t_norm > 0
+    t_safe = torch.where(moving, t_norm, 1.0)
+    r_xy = torch.hypot(xp, yp)
+    r_safe = torch.where(r_xy > 0, r_xy, 1.0)
+    cos = torch.sign(yp) * (xt * xp + yt * yp) / (t_safe * r_safe)
+    cos = torch.where(moving & m, cos, 0.0)
+    lterm = torch.log(torch.where(m, yp.abs() * r_xy / (hcam * f), 1.0))
+    u = torch.where(m, torch.log(t_safe) - lterm, 0.0)
+    count = m.sum(-1, keepdim=True).clamp(min=1).to(fl.dtype)
+    return u, cos.abs() / count, cos < 0
 
 
 def translational_speed(

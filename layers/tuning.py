@@ -673,7 +673,7 @@ def _readout_window(u: Tensor, win: _Window, scale: Tensor | float, neighbors: i
     k = neighbors
     half = k + 1
     centre = torch.round((u - win.g0) / win.step).clamp(0, win.n - 1).to(torch.long)
-    if k == 1 and not u.requires_grad:
+    if k == 1 and not u.requires_grad and u.device.type == "cpu":  # (it reads a flag back)
         return _readout_window_planes(u, centre, win.tuned, win.coords, scale, half)
     # Padded positions centre + j hold bank entries centre - half + j, j = 0 .. 2 half.
     idx_win = centre.unsqueeze(-1) + torch.arange(2 * half + 1, device=u.device)

@@ -6,9 +6,12 @@
 - Collisions of straight moves (no arc sub-segments, stacked distances, bounding-box
   pre-check) against the polyline test of ``step_path`` and a verbatim copy of the original
   segment test.
-- The sensors' fast paths (``sense``: column-cropped stereo, row-grouped flow with windowed
-  curves) against ``read`` — render, signal and ``layers`` pipeline on the whole image.
-- The environment's cached fast step against a step written with the public functions only.
+- The sensors on every backend (``sensor(...)``: column-cropped stereo, flow with eq. 9 by
+  rows and windowed curves, in torch and in C) against ``read`` — render, signal and the
+  ``layers`` reference pipeline on the whole image — and against each other; the C walls
+  renderer against the torch walls path.
+- The environment's cached step against a step written with the public functions only, and
+  on every backend.
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ import pytest
 import torch
 
 from torchnav.camera import Camera
-from torchnav.config import FlowConfig, StereoConfig
+from layers import FlowParams, StereoParams
+from torchnav.caster import SceneCaster, native_status
 from torchnav.envs.navigation import NavigationEnv, Observation, state_index
 from torchnav.kinematics import (
     _straight_collides,
@@ -39,6 +43,10 @@ from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor
 F64 = torch.float64
 CAM = Camera()
 DIRS = (60.0, 0.0, -60.0)
+BACKENDS = ("native", "torch")
+needs_native = pytest.mark.skipif(
+    not native_status()["native"], reason="native code does not build here"
+)
 
 
 def _toml_scene(tmp_path: Path, k: int, gen: torch.Generator) -> Scene:
@@ -227,7 +235,7 @@ def _motions(n: int, gen: torch.Generator, arbitrary: bool) -> tuple[torch.Tenso
 
 
 @pytest.mark.parametrize("arbitrary", [False, True])
-def test_fast_sensors_equal_reference_pipelines(tmp_path: Path, arbitrary: bool) -> None:
+def test_sensors_on_every_backend_equal_the_reference(tmp_path: Path, arbitrary: bool) -> None:
     gen = torch.Generator().manual_seed(17)
     scenes = _scenes(tmp_path)
     for scene in scenes[1:3] + scenes[3:9:2]:
@@ -236,78 +244,118 @@ def test_fast_sensors_equal_reference_pipelines(tmp_path: Path, arbitrary: bool)
         cam = Camera(mount_height=min(10.0, geom.height))
         poses = sample_free_poses(scene, 24, 4, inside=False)
         v, w = _motions(24, gen, arbitrary)
-        gt = GroundTruthSensor(scene, cam, DIRS)
         ref_gt = ground_truth_distances(scene, poses, cam, DIRS, method="mesh")
-        assert torch.allclose(gt.sense(poses), ref_gt, rtol=1e-9, atol=1e-9)
-        stereo = StereoSensor(scene, cam, DIRS, StereoConfig())
-        ref_s = stereo.read(poses, method="mesh")
-        assert torch.allclose(stereo.sense(poses), ref_s.distances, rtol=1e-9, atol=1e-12)
-        flow = FlowSensor(scene, cam, DIRS, FlowConfig())
-        ref_f = flow.read(poses, v, w, method="mesh")
-        assert torch.allclose(flow.sense(poses, v, w), ref_f.distances, rtol=1e-9, atol=1e-12)
-        assert torch.equal(flow(poses, v, w), flow.sense(poses, v, w))
-        # sense runs the native kernels where they build; the torch fast paths, too:
-        assert torch.allclose(stereo._fast(poses), ref_s.distances, rtol=1e-9, atol=1e-12)
-        assert torch.allclose(flow._fast(poses, v, w), ref_f.distances, rtol=1e-9, atol=1e-12)
+        ref_s = StereoSensor(scene, cam, DIRS).read(poses, method="mesh").distances
+        ref_f = FlowSensor(scene, cam, DIRS).read(poses, v, w, method="mesh").distances
+        for backend in BACKENDS:
+            native = None if backend == "native" else False
+            gt = GroundTruthSensor(scene, cam, DIRS, native)
+            assert torch.allclose(gt(poses), ref_gt, rtol=1e-9, atol=1e-9)
+            stereo = StereoSensor(scene, cam, DIRS, backend=backend)
+            assert torch.allclose(stereo(poses), ref_s, rtol=1e-9, atol=1e-12), backend
+            flow = FlowSensor(scene, cam, DIRS, backend=backend)
+            assert torch.allclose(flow(poses, v, w), ref_f, rtol=1e-9, atol=1e-12), backend
 
 
-def test_fast_window_reaches_the_read_out_beyond_the_bank(tmp_path: Path) -> None:
+def test_window_reaches_the_read_out_beyond_the_bank(tmp_path: Path) -> None:
     """One frame whose 60-deg ranges all lie beyond the bank's top (100 cm): the curve's
-    argmax is the last entry and its neighbour must be evaluated too. Found by the native
-    kernel (one window per curve); the torch path shares one window width among the curves
-    of a batch, so it went wrong only where no other curve widened it: one direction."""
+    argmax is the last entry and its neighbour must be evaluated too (the torch backend
+    shares one window width among the curves of a batch, so it could go wrong only where no
+    other curve widened it: one direction)."""
     scene = _scenes(tmp_path)[7]  # random_4
     cam = Camera(mount_height=min(10.0, wall_geometry(scene).height))
     pose = torch.tensor([[57.54771313022199, 39.094752280209676, 1.6503812905003568]], dtype=F64)
     v = torch.tensor([1.4396135143917421], dtype=F64)
     w = torch.tensor([0.3316245276918869], dtype=F64)
-    flow = FlowSensor(scene, cam, DIRS, FlowConfig())
-    ref = flow.read(pose, v, w, method="mesh").distances
+    ref = FlowSensor(scene, cam, DIRS).read(pose, v, w, method="mesh").distances
     assert 97.0 < float(ref[0, 0]) < 99.0  # read out between the last two entries
-    assert torch.allclose(flow.sense(pose, v, w), ref, rtol=1e-9)
-    assert torch.allclose(flow._fast(pose, v, w), ref, rtol=1e-9)
-    one = FlowSensor(scene, cam, DIRS[:1], FlowConfig())
-    assert torch.allclose(one.sense(pose, v, w), ref[:, :1], rtol=1e-9)
-    assert torch.allclose(one._fast(pose, v, w), ref[:, :1], rtol=1e-9)
+    for backend in BACKENDS:
+        flow = FlowSensor(scene, cam, DIRS, backend=backend)
+        assert torch.allclose(flow(pose, v, w), ref, rtol=1e-9)
+        one = FlowSensor(scene, cam, DIRS[:1], backend=backend)
+        assert torch.allclose(one(pose, v, w), ref[:, :1], rtol=1e-9)
 
 
-def test_fast_sensors_other_parameters_and_mesh_scenes(tmp_path: Path) -> None:
+def test_sensors_other_parameters_and_mesh_scenes(tmp_path: Path) -> None:
     """Read-out width 2 (the general |V| window), and an OBJ scene (mesh path rendering)."""
     scene = get_scene("simple")
     poses = sample_free_poses(scene, 24, 6)
     v, w = _motions(24, torch.Generator().manual_seed(2), True)
-    flow = FlowSensor(scene, CAM, DIRS, FlowConfig(neighbours=2))
-    assert torch.allclose(flow.sense(poses, v, w), flow.read(poses, v, w).distances, rtol=1e-9)
-    stereo = StereoSensor(scene, CAM, DIRS, StereoConfig(neighbours=2))
-    assert torch.allclose(stereo.sense(poses), stereo.read(poses).distances, rtol=1e-9)
     # the same box as an OBJ mesh with one vertex nudged: no longer a wall scene
     tri = scene.triangles.clone()
     tri[-1, 1, 0] += 1e-3
     obj = Scene(tri, scene.walls, scene.spawn, "nudged")
     assert wall_geometry(obj) is None
-    stereo = StereoSensor(obj, CAM, DIRS, StereoConfig())
-    assert torch.allclose(stereo.sense(poses), stereo.read(poses).distances, rtol=1e-9)
-    flow = FlowSensor(obj, CAM, DIRS, FlowConfig())
-    assert torch.allclose(flow.sense(poses, v, w), flow.read(poses, v, w).distances, rtol=1e-9)
+    assert not SceneCaster(obj, CAM).native
+    for backend in BACKENDS:
+        flow = FlowSensor(scene, CAM, DIRS, FlowParams(neighbors=2, depth_neighbors=2),
+                          backend=backend)  # fmt: skip
+        assert torch.allclose(flow(poses, v, w), flow.read(poses, v, w).distances, rtol=1e-9)
+        stereo = StereoSensor(scene, CAM, DIRS, StereoParams(neighbors=2), backend=backend)
+        assert torch.allclose(stereo(poses), stereo.read(poses).distances, rtol=1e-9)
+        stereo = StereoSensor(obj, CAM, DIRS, backend=backend)
+        assert torch.allclose(stereo(poses), stereo.read(poses).distances, rtol=1e-9)
+        flow = FlowSensor(obj, CAM, DIRS, backend=backend)
+        assert torch.allclose(flow(poses, v, w), flow.read(poses, v, w).distances, rtol=1e-9)
     gt = GroundTruthSensor(obj, CAM, DIRS)
-    assert torch.allclose(gt.sense(poses), gt(poses), rtol=1e-9)
+    ref = ground_truth_distances(obj, poses, CAM, DIRS)
+    assert torch.allclose(gt(poses), ref, rtol=1e-9)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("sensor", ["gt", "stereo", "flow"])
-def test_fast_sensors_do_not_depend_on_the_batch(sensor: str) -> None:
+def test_sensors_do_not_depend_on_the_batch(sensor: str, backend: str) -> None:
     scene = get_scene("complex")
     poses = sample_free_poses(scene, 9, 8)
     v, w = _motions(9, torch.Generator().manual_seed(3), False)
-    s = {"gt": GroundTruthSensor, "stereo": StereoSensor, "flow": FlowSensor}[sensor]
-    args = (
-        (scene, CAM, DIRS)
-        if sensor == "gt"
-        else (scene, CAM, DIRS, (StereoConfig() if sensor == "stereo" else FlowConfig()))
-    )
-    one = s(*args)
-    batch = one.sense(poses, v, w)
+    if sensor == "gt":
+        one = GroundTruthSensor(scene, CAM, DIRS, None if backend == "native" else False)
+    else:
+        cls = StereoSensor if sensor == "stereo" else FlowSensor
+        one = cls(scene, CAM, DIRS, backend=backend)
+    batch = one(poses, v, w)
     for k in range(9):
-        assert torch.equal(one.sense(poses[k : k + 1], v[k : k + 1], w[k : k + 1])[0], batch[k])
+        assert torch.equal(one(poses[k : k + 1], v[k : k + 1], w[k : k + 1])[0], batch[k])
+    assert one(poses[:0], v[:0], w[:0]).shape == (0, 3)  # an empty batch
+
+
+@needs_native
+def test_native_walls_renderer_equals_the_torch_walls_path(tmp_path: Path) -> None:
+    gen = torch.Generator().manual_seed(19)
+    for scene in _scenes(tmp_path):
+        geom = wall_geometry(scene)
+        cam = Camera(mount_height=min(10.0, geom.height), width=30, height=27)
+        c, t = SceneCaster(scene, cam), SceneCaster(scene, cam, native=False)
+        assert c.native and not t.native
+        poses = torch.cat([sample_free_poses(scene, 16, 3, inside=False), _poses(16, -70, 70, gen)])
+        for columns in (None, [0, 3, 4, 5, 29]):
+            dn, vn = c.render(poses, columns)
+            dt, vt = t.render(poses, columns)
+            assert torch.equal(vn, vt), scene.name
+            torch.testing.assert_close(dn, dt, rtol=1e-12, atol=0)
+        beta = torch.deg2rad(torch.tensor([75.0, 0.0, -33.0, 180.0], dtype=F64))
+        for height in (5.0, 10.0, 150.0):  # 150: above the walls, nothing is seen
+            hc = Camera(mount_height=height)
+            got = SceneCaster(scene, hc).ground_truth(poses, beta)
+            want = SceneCaster(scene, hc, native=False).ground_truth(poses, beta)
+            torch.testing.assert_close(got, want, rtol=1e-12, atol=0)
+
+
+@needs_native
+def test_more_directions_than_columns() -> None:
+    """12 directions on an 8 x 8 image: more column samples (L H) than pixels (H W)."""
+    cam = Camera(width=8, height=8)
+    dirs = tuple(float(d) for d in range(-55, 56, 10))  # 12 directions
+    scene = get_scene("complex")
+    poses = sample_free_poses(scene, 10, 2)
+    v, w = _motions(10, torch.Generator().manual_seed(5), True)
+    outs = {b: (StereoSensor(scene, cam, dirs, backend=b)(poses),
+                FlowSensor(scene, cam, dirs, backend=b)(poses, v, w)) for b in BACKENDS}  # fmt: skip
+    assert outs["native"][1].shape == (10, 12)
+    torch.testing.assert_close(outs["native"][0], outs["torch"][0], rtol=1e-12, atol=0)
+    torch.testing.assert_close(outs["native"][1], outs["torch"][1], rtol=1e-12, atol=0)
+    ref = FlowSensor(scene, cam, dirs).read(poses, v, w).distances
+    torch.testing.assert_close(outs["native"][1], ref, rtol=1e-9, atol=1e-12)
 
 
 # --------------------------------------------------------------------------- environment
@@ -369,3 +417,44 @@ def test_env_fast_step_equals_reference_step(scene: str, sensor: str) -> None:
             ref._robot_state.poses[done] = fast.poses[done]
             ref._robot_state.steps[done] = 0
             assert fresh.state.shape[0] == int(done.sum())
+
+
+def _run(sensor: str, steps: int, backend: str) -> tuple[list[int], torch.Tensor, torch.Tensor]:
+    env = NavigationEnv("complex", sensor, seeds=[0, 1, 2], backend=backend)
+    env.reset()
+    gen = torch.Generator().manual_seed(9)
+    states, rewards = [], []
+    for _ in range(steps):
+        acts = torch.where(
+            torch.rand(3, generator=gen) < 0.6, 0, torch.randint(1, 3, (3,), generator=gen)
+        )
+        out = env.step(acts)
+        states += out.observation.state.tolist()
+        rewards.append(out.reward)
+    return states, env.poses, torch.stack(rewards)
+
+
+@needs_native
+@pytest.mark.parametrize("sensor", ["gt", "stereo", "flow"])
+def test_environment_runs_alike_on_every_backend(sensor: str) -> None:
+    fast = _run(sensor, 150, "native")
+    slow = _run(sensor, 150, "torch")
+    assert fast[0] == slow[0]
+    assert torch.equal(fast[1], slow[1]) and torch.equal(fast[2], slow[2])
+
+
+@pytest.mark.parametrize("sensor", ["gt", "stereo", "flow"])
+def test_environment_pickles_and_copies(sensor: str) -> None:
+    """C structures do not pickle: a copy builds its own and steps alike."""
+    import copy
+    import pickle
+
+    env = NavigationEnv("complex", sensor, seeds=[0, 1])
+    env.reset()
+    env.step(torch.tensor([0, 1]))
+    twins = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+    want = env.step(torch.tensor([0, 2]))
+    for twin in twins:
+        got = twin.step(torch.tensor([0, 2]))
+        assert torch.equal(got.observation.distances, want.observation.distances)
+        assert torch.equal(got.observation.state, want.observation.state)

@@ -339,4 +339,3 @@ def torch_flow(plan: FlowPlan, flow: Tensor, valid: Tensor, omega: Tensor | None
     ranges, mask = _flow_ranges(flow_t, seg.wall & depth.valid, plan.y, plan.columns,
                                 plan.cos_b, vt, defined)  # fmt: skip
     return _distances(ranges, mask, plan.curve)
-

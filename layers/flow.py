@@ -64,8 +64,8 @@ from layers.tuning import (
     _readout,
     _signed_readout,
     _uniform_step,
-    _window,
     _Window,
+    _window,
     drop_floor,
     exp_floor,
     gauss_of_difference,
@@ -708,9 +708,7 @@ class _GridModule(nn.Module):
     x: Tensor
     y: Tensor
 
-    def __init__(
-        self, x: Tensor, y: Tensor, f: float | None, params: FlowParams | None
-    ) -> None:
+    def __init__(self, x: Tensor, y: Tensor, f: float | None, params: FlowParams | None) -> None:
         super().__init__()
         xg, yg = check_grid(x, y)
         self.register_buffer("x", xg.clone(), persistent=False)
@@ -791,7 +789,7 @@ class ReciprocalDepth(_GridModule):
 
     def __init__(self, x: Tensor, y: Tensor, params: FlowParams | None = None) -> None:
         super().__init__(x, y, None, params)
-        bank, g, scale, window = _depth_terms(self.params, torch.zeros((), dtype=torch.float64))
+        bank, _, scale, window = _depth_terms(self.params, torch.zeros((), dtype=torch.float64))
         self._buffer("bank", bank)
         self._buffer("scale", scale)
         self._buffer("r_xy", torch.hypot(self.x, self.y))

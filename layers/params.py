@@ -111,9 +111,7 @@ class StereoParams:
     (``0`` is a plain argmax)."""
 
     def __post_init__(self) -> None:
-        _validate(
-            self, ("baseline", "sigma_distance"), ("neighbors",), {"distance_bank": "log"}
-        )
+        _validate(self, ("baseline", "sigma_distance"), ("neighbors",), {"distance_bank": "log"})
 
 
 @dataclass(frozen=True)

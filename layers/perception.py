@@ -393,7 +393,9 @@ class StereoPerception(nn.Module):
                 self.distance.f, self.params, self.distance.directions_deg,
                 like.device, torch.float64 if kind == "native" else like.dtype,
             )  # fmt: skip
-            return native.stereo_kernel(plan, self.distance.x.shape[0]) if kind == "native" else plan
+            return (
+                native.stereo_kernel(plan, self.distance.x.shape[0]) if kind == "native" else plan
+            )
 
         return self._backends.get((kind, str(like.device), like.dtype), build)
 

@@ -155,13 +155,20 @@ def segment(
         False
     """
     p = params or SegmentationParams()
+    return _segment_map(map, valid, p.sigma_x, p.sigma_y, p.eta)
+
+
+def _segment_map(
+    map: object, valid: Tensor | None, sx: float | Tensor, sy: float | Tensor, eta: float | Tensor
+) -> SegmentationResult:
+    """The checks of :func:`segment`, then its kernel (numbers, or a module's buffers)."""
     m, ok = _check_map("map", map, valid)
     return _segment(
         torch.where(ok, m, 0.0),
         ok,
-        as_scalar("sigma_x", p.sigma_x, m),
-        as_scalar("sigma_y", p.sigma_y, m),
-        as_scalar("eta", p.eta, m),
+        as_scalar("sigma_x", sx, m),
+        as_scalar("sigma_y", sy, m),
+        as_scalar("eta", eta, m),
     )
 
 
@@ -193,14 +200,7 @@ class Segmentation(nn.Module):
             self.register_buffer(name, value, persistent=False)
 
     def forward(self, map: Tensor, valid: Tensor | None = None) -> SegmentationResult:
-        m, ok = _check_map("map", map, valid)
-        return _segment(
-            torch.where(ok, m, 0.0),
-            ok,
-            as_scalar("sigma_x", self.sigma_x, m),
-            as_scalar("sigma_y", self.sigma_y, m),
-            as_scalar("eta", self.eta, m),
-        )
+        return _segment_map(map, valid, self.sigma_x, self.sigma_y, self.eta)
 
     def extra_repr(self) -> str:
         return repr(self.params)

@@ -173,7 +173,7 @@ class Bank:
         >>> Bank(1.0, 100.0, 99, "cubic")
         Traceback (most recent call last):
         ...
-        layers.checks.ConfigError: spacing: unknown 'cubic'; expected one of ['linear', 'log', 'signed_log']
+        layers.checks.ConfigError: spacing: unknown 'cubic'; expected one of [...]
     """
 
     low: float
@@ -531,9 +531,7 @@ def _signed_readout(
     mean, total = _weighted_mean_around(curve, log_abs, idx, neighbors, same)
     sign = torch.where(positive[idx], 1.0, -1.0).to(curve.dtype)
     good = (peak > 0) & (total > 0)
-    return Readout(
-        torch.where(good, sign * torch.exp(mean), fill), torch.where(good, peak, 0.0)
-    )
+    return Readout(torch.where(good, sign * torch.exp(mean), fill), torch.where(good, peak, 0.0))
 
 
 def _check_curve(curve: object, bank: object) -> tuple[Tensor, Tensor]:
@@ -867,7 +865,7 @@ class TuningCurve(GaussianTuning):
         torch.Size([2, 3, 99])
     """
 
-    def forward(self, values: Tensor, mask: Tensor | None = None) -> Tensor:  # type: ignore[override]
+    def forward(self, values: Tensor, mask: Tensor | None = None) -> Tensor:
         return tuning_curve(values, self.bank, self.sigma, mask, log_space=self.log_space)
 
 

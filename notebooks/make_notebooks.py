@@ -1032,12 +1032,13 @@ NB03 = [
         ## 3. The benchmark
 
         `torchnav bench` (`training.bench.run_bench`) measures rendering and both pipelines
-        (frames/s per batch size, in the complex room at 50 x 50), the environment (robot
-        steps/s), and the same work done one frame at a time with numpy, the way the paper's
-        pseudo-code reads (`baseline`). Its default run takes about 10 s on a quiet 2-core
-        machine; quick mode passes its small-size options (two batch sizes, a few frames, no
-        repeats). The cell is skipped, with a message, where `training.bench` is not
-        available.
+        (frames/s per batch size, in the complex room at 50 x 50) on each backend of
+        `layers.backends` — `reference` computes every map and curve, `torch` and `native`
+        only the distances — the environment (robot steps/s), and the same work done one
+        frame at a time with numpy (`baseline`: `vectorized`, whole-array numpy, and `loop`,
+        the paper's pseudo-code with a Python loop over each bank). Quick mode passes its
+        small-size options (two batch sizes, a few frames, no repeats). The cell is skipped,
+        with a message, where `training.bench` is not available.
         """
     ),
     code(
@@ -1047,27 +1048,25 @@ NB03 = [
 
 
         def plot_bench(result):
-            \"\"\"Frames/s per batch (solid) beside the one-frame-at-a-time baseline (dashed), and
-            the environment's robot steps/s.\"\"\"
-            fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-            ax = axes[0]
-            for i, key in enumerate(("render", "stereo", "flow")):
-                sizes = sorted(int(b) for b in result[key])
-                ax.loglog(sizes, [result[key][str(b)] for b in sizes], "o-", color=f"C{i}",
-                          label=f"{key}, batched torch")
-                if key in result.get("baseline", {}):
-                    ax.axhline(result["baseline"][key], color=f"C{i}", ls="--", lw=1,
-                               label=f"{key}, one frame at a time (numpy)")
-            batch_sizes = sorted(int(b) for b in result["render"])
-            ax.set_xticks(batch_sizes, [str(b) for b in batch_sizes])
-            ax.minorticks_off()
-            ax.set_xlabel("batch size (frames)")
-            ax.set_ylabel("frames / s")
-            ax.set_title(f"render and perception, torch threads: {result.get('threads', '?')}")
-            ax.grid(alpha=0.3, which="both")
-            ax.legend(fontsize=7)
-            ax = axes[1]
-            env = result.get("env", {})
+            \"\"\"Frames/s per batch on each backend (solid) beside the vectorized one-frame-at-
+            a-time numpy baseline (dashed), and the environment's robot steps/s.\"\"\"
+            fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+            for ax, key in zip(axes[:2], ("stereo", "flow")):
+                for i, (backend, rates) in enumerate(result[key].items()):
+                    sizes = sorted(int(b) for b in rates)
+                    ax.loglog(sizes, [rates[str(b)] for b in sizes], "o-", color=f"C{i}",
+                              label=backend)
+                ax.axhline(result["baseline"]["vectorized"][key], color="grey", ls="--", lw=1,
+                           label="numpy, vectorized, one frame at a time")
+                ax.set_xticks(sizes, [str(b) for b in sizes])
+                ax.minorticks_off()
+                ax.set_xlabel("batch size (frames)")
+                ax.set_ylabel("frames / s")
+                ax.set_title(f"{key} distances, torch threads: {result.get('threads', '?')}")
+                ax.grid(alpha=0.3, which="both")
+                ax.legend(fontsize=7)
+            ax = axes[2]
+            env = result["env"][next(iter(result["env"]))]  # the fastest backend's table
             robots = sorted({int(n) for per in env.values() for n in per})
             width = 0.8 / max(1, len(robots))
             for j, n in enumerate(robots):
@@ -1076,7 +1075,7 @@ NB03 = [
             ax.set_xticks([i + width * (len(robots) - 1) / 2 for i in range(len(env))], list(env))
             ax.set_yscale("log")
             ax.set_ylabel("robot steps / s")
-            ax.set_title("environment (sensor)")
+            ax.set_title(f"environment (sensor), {next(iter(result['env']))} backend")
             ax.legend(fontsize=8)
             fig.tight_layout()
             plt.show()
@@ -1098,11 +1097,14 @@ NB03 = [
                 bench = run_bench(full=False, progress=False, **(small if QUICK else {}))
                 print(f"torchnav bench: {bench['settings']['wall_time_s']:.1f} s, "
                       f"{bench['threads']} threads, {bench['machine']['cpu_count']} CPUs")
-                for key in ("render", "stereo", "flow"):
-                    rates = {int(n): round(r) for n, r in bench[key].items()}
-                    print(f"  {key:<7} frames/s by batch {rates}, "
-                          f"{bench['ratio'][key]:.1f}x the one-frame-at-a-time baseline")
-                print(f"  flow at {bench['exp_bound']['flow_over_bound']:.2f}x its exp bound")
+                for key in ("stereo", "flow"):
+                    for backend, table in bench[key].items():
+                        rates = {int(n): round(r) for n, r in table.items()}
+                        print(f"  {key:<6} {backend:<9} frames/s by batch {rates}, "
+                              f"{bench['ratio'][key][backend]:.1f}x numpy (vectorized)")
+                if not bench["load"]["trusted"]:
+                    print(f"  the machine was busy ({bench['load']['reason']}): "
+                          "these ratios cannot be trusted")
                 plot_bench(bench)
         """
     ),

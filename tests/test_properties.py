@@ -19,6 +19,10 @@ Properties:
   (walls lower than the camera, poses a fraction of a cm from a wall, no motion);
 - the segmentation's labels partition the image (ground and wall disjoint, the rest junk;
   borders and pixels next to an invalid one are junk) on random maps and rendered disparity;
+- every backend of distance-only inference (``torch``, and ``native`` where it builds) gives
+  the reference pipeline's distances, over the configuration space: segmentation widths and
+  threshold, tuning widths, banks (range and size), read-out widths, the mounting offset,
+  the visual directions, cameras, random rooms and the fixed scenes, motions;
 - the state index is always in ``0..26``.
 
 Every test is ``derandomize=True`` with no example database, so CI runs the same examples
@@ -36,13 +40,20 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from layers import segment
+from layers import (
+    Bank,
+    FlowParams,
+    SegmentationParams,
+    StereoParams,
+    native,
+    segment,
+)
 from torchnav.camera import Camera
 from torchnav.envs.navigation import NUM_STATES, distance_bins, state_index
 from torchnav.kinematics import sample_free_poses, step_poses
 from torchnav.render import render_depth
-from torchnav.scene import Scene, box_walls, scene_from_walls
-from torchnav.sensors import make_sensor
+from torchnav.scene import Scene, box_walls, get_scene, scene_from_walls
+from torchnav.sensors import FlowSensor, StereoSensor, make_sensor
 from torchnav.signals import curvilinear_flow, disparity, optic_flow
 
 F64 = torch.float64
@@ -57,6 +68,7 @@ EXAMPLES = {
     "segmentation_random_maps": 50,
     "segmentation_rendered_disparity": 30,
     "state_index_range": 50,
+    "backends_equal_reference": 40,
 }
 
 
@@ -441,7 +453,7 @@ def test_segmentation_partitions_random_maps(data, shape, with_mask, sx, sy, eta
     mask = None
     if with_mask:
         mask = torch.from_numpy(data.draw(hnp.arrays(np.bool_, shape)))
-    seg = segment(m, mask, sx=sx, sy=sy, eta=eta)
+    seg = segment(m, mask, SegmentationParams(sigma_x=sx, sigma_y=sy, eta=eta))
     ok = torch.isfinite(m) if mask is None else mask & torch.isfinite(m)
     _check_partition(seg, ok)
 
@@ -484,3 +496,93 @@ def test_state_index_always_in_range(rows, float32):
     far = torch.isnan(d) | (d > 20.0)
     assert bool((b[far] == 2).all())  # no estimate (NaN) and beyond 20 cm count as far
     assert bool((b[~torch.isnan(d) & (d <= 10.0)] == 0).all())
+
+
+# ------------------------------------------------------------------------ backends
+
+_BACKENDS = ("torch", "native") if native.available() else ("torch",)
+
+
+@st.composite
+def segmentation_params(draw) -> SegmentationParams:
+    return SegmentationParams(
+        sigma_x=draw(st.floats(0.003, 0.05)),
+        sigma_y=draw(st.floats(0.03, 0.5)),
+        eta=draw(st.floats(0.1, 0.9)),
+    )
+
+
+def _log_bank_of(draw, low: tuple[float, float], high: tuple[float, float], count, spacing="log"):
+    return Bank(draw(st.floats(*low)), draw(st.floats(*high)), draw(count), spacing)
+
+
+@st.composite
+def stereo_params(draw) -> StereoParams:
+    return StereoParams(
+        baseline=draw(st.floats(2.0, 20.0)),
+        segmentation=draw(segmentation_params()),
+        sigma_distance=draw(st.floats(0.05, 0.4)),
+        distance_bank=_log_bank_of(draw, (0.5, 2.0), (60.0, 300.0), st.integers(20, 150)),
+        neighbors=draw(st.integers(0, 2)),
+    )
+
+
+@st.composite
+def flow_params(draw) -> FlowParams:
+    # odd yaw bank sizes on a symmetric range: 0 deg/frame is an entry, not a midpoint
+    yaw = draw(st.sampled_from([(-100.0, 100.0, 101), (-100.0, 100.0, 51), (-60.0, 60.0, 121)]))
+    return FlowParams(
+        offset=draw(st.floats(0.0, 20.0)),
+        segmentation=draw(segmentation_params()),
+        sigma_yaw_deg=draw(st.floats(0.2, 2.0)),
+        yaw_bank_deg=Bank(*yaw, "linear"),
+        sigma_reciprocal_depth=draw(st.floats(0.3, 2.0)),
+        reciprocal_depth_bank=_log_bank_of(draw, (1e-6, 1e-4), (10.0, 1e3), st.integers(100, 300)),
+        depth_neighbors=draw(st.integers(0, 2)),
+        sigma_speed=draw(st.floats(0.05, 0.3)),
+        speed_bank=_log_bank_of(
+            draw, (1e-3, 1e-1), (10.0, 1e3), st.integers(30, 120).map(lambda n: 2 * n), "signed_log"
+        ),
+        sigma_distance=draw(st.floats(0.4, 1.2)),
+        distance_bank=_log_bank_of(draw, (0.5, 2.0), (60.0, 300.0), st.integers(20, 150)),
+        neighbors=draw(st.integers(0, 2)),
+    )
+
+
+@_settings("backends_equal_reference")
+@given(
+    data=st.data(),
+    scene_name=st.sampled_from(["room", "simple", "complex"]),
+    size=st.sampled_from([(16, 16), (31, 24), (50, 50)]),
+    fov=st.sampled_from([100.0, 140.0]),
+    directions=st.lists(st.floats(-40.0, 40.0), min_size=1, max_size=5),
+    stereo=stereo_params(),
+    flow=flow_params(),
+)
+def test_every_backend_equals_the_reference(data, scene_name, size, fov, directions, stereo, flow):
+    """Distance-only inference on every backend against the reference pipeline's
+    distances, at rendered poses with the learning motions or arbitrary ones."""
+    if scene_name == "room":
+        room = data.draw(rooms())
+        scene, height = room.scene, room.height
+    else:
+        scene, height = get_scene(scene_name), 100.0
+        room = Room(scene, (0.0, 0.0, 0.0, 0.0), height)
+    camera = Camera(width=size[0], height=size[1], fov_deg=fov,
+                    mount_height=min(10.0, 0.9 * height))  # fmt: skip
+    poses = data.draw(poses_in(room, max_poses=4))
+    n = poses.shape[0]
+    # arbitrary motions are offset off round numbers: a yaw rate exactly halfway between two
+    # bank entries is a tie that rounding breaks differently on each backend
+    motion = data.draw(st.lists(st.tuples(st.floats(-1.0, 4.0), st.floats(-70.0, 70.0)),
+                                min_size=n, max_size=n))  # fmt: skip
+    v = torch.tensor([m[0] + 1e-3 * math.sqrt(2) for m in motion], dtype=F64)
+    w = torch.deg2rad(torch.tensor([m[1] + 1e-3 * math.sqrt(3) for m in motion], dtype=F64))
+    dirs = tuple(directions)
+    ref_s = StereoSensor(scene, camera, dirs, stereo).read(poses).distances
+    ref_f = FlowSensor(scene, camera, dirs, flow).read(poses, v, w).distances
+    for backend in _BACKENDS:
+        got_s = StereoSensor(scene, camera, dirs, stereo, backend=backend)(poses)
+        got_f = FlowSensor(scene, camera, dirs, flow, backend=backend)(poses, v, w)
+        torch.testing.assert_close(got_s, ref_s, rtol=1e-9, atol=1e-12, msg=backend)
+        torch.testing.assert_close(got_f, ref_f, rtol=1e-9, atol=1e-12, msg=backend)

@@ -335,14 +335,30 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(json.dumps(result))
         return 0
     print(f"threads {result['threads']}, {result['machine']['processor']}")
-    for key in ("render", "stereo", "flow"):
-        rates = ", ".join(f"{b}: {v:.0f}" for b, v in result[key].items())
-        print(f"{key:7s} frames/s  {rates}  (baseline {result['baseline'][key]:.0f})")
-    for sensor, rates in result["env"].items():
+    load = result["load"]
+    top = str(result["ratio"]["batch"])
+    rates = ", ".join(f"{b}: {v:.0f}" for b, v in result["render"].items())
+    print(f"{'render':<17} frames/s  {rates}")
+    for key in ("stereo", "flow"):
+        for backend, table in result[key].items():
+            rates = ", ".join(f"{b}: {v:.0f}" for b, v in table.items())
+            ratio = f"  ({result['ratio'][key][backend]:.1f}x numpy)" if load["trusted"] else ""
+            print(f"{key + ' ' + backend:<17} frames/s  {rates}{ratio}")
         print(
-            f"env {sensor:6s} robot steps/s  "
-            + ", ".join(f"N={n}: {v:.0f}" for n, v in rates.items())
+            f"{key + ' numpy':<17} frames/s  vectorized {result['baseline']['vectorized'][key]:.0f}"
+            f", loop {result['baseline']['loop'][key]:.0f} (one frame at a time)"
         )
+    for backend, table in result["env"].items():
+        for sensor, rates in table.items():
+            print(
+                f"env {sensor} ({backend})".ljust(24)
+                + " robot steps/s  "
+                + ", ".join(f"N={n}: {v:.0f}" for n, v in rates.items())
+            )
+    if not load["trusted"]:
+        print(f"machine busy ({load['reason']}): ratios not shown; rerun on a quiet machine")
+    else:
+        print(f"ratios at batch {top} over numpy vectorized, one frame at a time, one thread")
     return 0
 
 

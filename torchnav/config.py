@@ -76,8 +76,9 @@ def upgrade_params(cls: type, data: dict[str, Any]) -> dict[str, Any]:
     unchanged.
 
     Example:
-        >>> upgrade_params(StereoParams, {"eta": 0.5, "distance_bank": [1.0, 100.0, 99]})
-        {'distance_bank': {'low': 1.0, 'high': 100.0, 'count': 99, 'spacing': 'log'}, 'segmentation': {'eta': 0.5}}
+        >>> new = upgrade_params(StereoParams, {"eta": 0.5, "distance_bank": [1.0, 100.0, 99]})
+        >>> new["segmentation"], new["distance_bank"]["spacing"]
+        ({'eta': 0.5}, 'log')
     """
     if cls not in (StereoParams, FlowParams):
         return data
@@ -178,9 +179,7 @@ def from_dict(cls: type[T], data: dict[str, Any], key: str = "") -> T:
     names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(names))
     if unknown:
-        raise ConfigError(
-            f"{where}{unknown[0]}: unknown key; expected one of {names}"
-        )
+        raise ConfigError(f"{where}{unknown[0]}: unknown key; expected one of {names}")
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         hint = hints[name]

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torchnav.scene import Scene
 from layers.checks import as_tensor, check_shape
+from torchnav.scene import Scene
 from torchnav.signals import SignalError
 
 __all__ = [

@@ -140,8 +140,8 @@ def figure3(out: Path) -> list[Path]:
     """
     import torch
 
-    from torchnav.camera import Camera
     from layers import FlowParams
+    from torchnav.camera import Camera
     from torchnav.render import ground_truth_distances
     from torchnav.scene import FIG3_MOTION, FIG3_POSE, get_scene
     from torchnav.sensors import FlowSensor, StereoSensor, render_signals
@@ -160,7 +160,9 @@ def figure3(out: Path) -> list[Path]:
     stereo = StereoSensor(scene, camera, directions).module(
         torch.from_numpy(arrays["disparity"])[None], valid_t
     )
-    flow = FlowSensor(scene, camera, directions).module(torch.from_numpy(arrays["flow"])[None], valid_t)
+    flow = FlowSensor(scene, camera, directions).module(
+        torch.from_numpy(arrays["flow"])[None], valid_t
+    )
     dist_bank = stereo.curves.new_tensor(np.exp(np.linspace(0, np.log(100.0), 99))).numpy()
     names = ["d1 (+60)", "d2 (0)", "d3 (-60)"]
     a = FlowParams().offset

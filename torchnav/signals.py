@@ -25,7 +25,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from layers.checks import InputError, ShapeError, as_tensor, check_shape
+from layers.checks import InputError, InputTypeError, ShapeError, as_tensor, check_shape
 
 __all__ = [
     "ShapeError",
@@ -59,7 +59,7 @@ def _tensor(name: str, value: object, like: Tensor | None = None) -> Tensor:
         if like is None:
             return as_tensor(name, value)
         return as_tensor(name, value, dtype=like.dtype, device=like.device)
-    except InputError as err:
+    except (InputError, InputTypeError) as err:
         raise SignalError(str(err)) from None
 
 

@@ -1,17 +1,22 @@
-"""The straightforward baseline of the benchmark: one frame at a time, in numpy.
+"""The baselines of the benchmark: the template models one frame at a time, in numpy.
 
-This is the paper's pseudo-code (Tables 3–4, ``PAPER.md`` §3) written the obvious way, so
-that ``torchnav bench`` compares the torch implementation against the same work done
-without batching: every function takes **one** frame; within a frame the pixels are
-vectorised with numpy, but every tuning bank is a Python loop over its entries (one
-response map per entry, as the pseudo-code's ``for k = 1 .. N``), the banks are evaluated
-in full (all 101 yaw rates, all 245 ``V_k`` for every pixel, all 180 signed speeds, all 99
-distances), and nothing is skipped or windowed. The renderer is a per-frame numpy
-Möller–Trumbore test of every pixel's ray against every triangle.
+Two independent numpy statements of the paper's pseudo-code (Tables 3–4, ``docs/model.md``),
+which ``torchnav bench`` runs beside ``layers``:
 
-It follows the conventions of :mod:`layers` (read-out, validity, degenerate cases, the
-exponent floor), so its outputs equal :class:`layers.StereoPerception` and
-:class:`layers.FlowPerception` to rounding: ``tests/training/test_bench.py`` checks it.
+- :class:`BaselineStereo`, :class:`BaselineFlow` — the pseudo-code written the obvious
+  way: every function takes **one** frame; within a frame the pixels are vectorised, but
+  every tuning bank is a Python loop over its entries (one response map per entry, as the
+  pseudo-code's ``for k = 1 .. N``), the banks are evaluated in full, and nothing is
+  skipped or windowed. :func:`render_frame` is a per-frame numpy Möller–Trumbore test of
+  every pixel's ray against every triangle.
+- :class:`VectorizedStereo`, :class:`VectorizedFlow` — what a competent numpy user writes
+  instead: still one frame at a time and every bank in full, but whole-array numpy, no
+  Python loop over pixels or bank entries (the tunings are ``(pixels, bank)`` broadcasts).
+
+Both follow the conventions of :mod:`layers` (read-out, validity, degenerate cases, the
+exponent floor) and take its parameter objects, so their outputs equal
+:class:`layers.StereoPerception` and :class:`layers.FlowPerception` to rounding
+(``tests/training/test_bench.py``).
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ import numpy as np
 __all__ = [
     "BaselineFlow",
     "BaselineStereo",
+    "VectorizedFlow",
+    "VectorizedStereo",
     "render_frame",
 ]
 
@@ -43,6 +50,16 @@ def _log_bank(lo: float, hi: float, n: int) -> np.ndarray:
     bank = np.exp(np.linspace(math.log(lo), math.log(hi), n))
     bank[0], bank[-1] = lo, hi
     return bank
+
+
+def _bank(b: Any) -> np.ndarray:
+    """The values of a :class:`layers.Bank` (linear, log or signed log), in numpy."""
+    if b.spacing == "linear":
+        return np.linspace(b.low, b.high, b.count)
+    if b.spacing == "log":
+        return _log_bank(b.low, b.high, b.count)
+    pos = _log_bank(b.low, b.high, b.count // 2)
+    return np.concatenate([-pos[::-1], pos])
 
 
 def _readout(
@@ -116,7 +133,7 @@ class BaselineStereo:
     Args:
         x: ``(H, W)`` image x coordinates.
         f: Focal length (cm).
-        cfg: A :class:`torchnav.config.StereoConfig` (or anything with its fields).
+        cfg: A :class:`layers.StereoParams`.
         directions_deg: Visual directions.
     """
 
@@ -125,8 +142,7 @@ class BaselineStereo:
         self.f = float(f)
         self.cfg = cfg
         self.directions = tuple(float(d) for d in directions_deg)
-        lo, hi, n = cfg.distance_bank
-        self.bank = _log_bank(lo, hi, n)
+        self.bank = _bank(cfg.distance_bank)
         self.cols = _columns(self.x[0], self.f, self.directions)
 
     def __call__(self, disparity: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
@@ -134,7 +150,8 @@ class BaselineStereo:
         cfg = self.cfg
         d = np.asarray(disparity, dtype=np.float64)
         ok = np.asarray(valid, dtype=bool) & np.isfinite(d)
-        _, wall = _segment(d, ok, cfg.sigma_x, cfg.sigma_y, cfg.eta)
+        seg = cfg.segmentation
+        _, wall = _segment(d, ok, seg.sigma_x, seg.sigma_y, seg.eta)
         dist, conf = [], []
         for (j0, t, _), beta in zip(self.cols, self.directions, strict=True):
             samples = (1 - t) * d[:, j0] + t * d[:, j0 + 1]
@@ -144,7 +161,7 @@ class BaselineStereo:
                 * cfg.baseline
                 / (np.where(mask, samples, 1.0) * math.cos(math.radians(beta)))
             )
-            v, c = _distance(ranges, mask, self.bank, cfg.sigma_distance, cfg.neighbours)
+            v, c = _distance(ranges, mask, self.bank, cfg.sigma_distance, cfg.neighbors)
             dist.append(v)
             conf.append(c)
         return {"distances": np.array(dist), "confidence": np.array(conf)}
@@ -157,7 +174,7 @@ class BaselineFlow:
         x, y: ``(H, W)`` image coordinates.
         f: Focal length (cm).
         hcam: Camera height (cm).
-        cfg: A :class:`torchnav.config.FlowConfig` (or anything with its fields).
+        cfg: A :class:`layers.FlowParams`.
         directions_deg: Visual directions.
     """
 
@@ -176,22 +193,18 @@ class BaselineFlow:
         self.hcam = float(hcam)
         self.cfg = cfg
         self.directions = tuple(float(d) for d in directions_deg)
-        lo, hi, n = cfg.yaw_bank_deg
-        self.yaw_bank = np.radians(np.linspace(lo, hi, n))
-        lo, hi, n = cfg.reciprocal_depth_bank
-        self.v_bank = _log_bank(lo, hi, n)
-        lo, hi, n = cfg.speed_bank
-        pos = _log_bank(lo, hi, n)
-        self.speed_bank = np.concatenate([-pos[::-1], pos])
-        lo, hi, n = cfg.distance_bank
-        self.d_bank = _log_bank(lo, hi, n)
+        self.yaw_bank = np.radians(_bank(cfg.yaw_bank_deg))
+        self.v_bank = _bank(cfg.reciprocal_depth_bank)
+        self.speed_bank = _bank(cfg.speed_bank)
+        self.d_bank = _bank(cfg.distance_bank)
         self.cols = _columns(self.x[0], self.f, self.directions)
 
     def __call__(self, flow: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
         """One ``(2, H, W)`` flow -> ``distances``, ``confidence``, ``omega``, ``v_trans``."""
         cfg = self.cfg
         x, y, f = self.x, self.y, self.f
-        k = cfg.neighbours
+        k = cfg.neighbors
+        kv = cfg.depth_neighbors
         fl = np.asarray(flow, dtype=np.float64)
         ok = np.asarray(valid, dtype=bool) & np.isfinite(fl).all(axis=0)
         xdot = np.where(ok, fl[0], 0.0)
@@ -228,7 +241,7 @@ class BaselineFlow:
         best = np.take_along_axis(logr, win[None], 0)[0]
         num = np.zeros_like(u)
         den = np.zeros_like(u)
-        for off in range(-k, k + 1):
+        for off in range(-kv, kv + 1):
             j = win + off
             inside = (j >= 0) & (j < len(g))
             jc = np.clip(j, 0, len(g) - 1)
@@ -240,7 +253,8 @@ class BaselineFlow:
         mag = np.where(ratio <= 0, self.v_bank[0], mag)
         mag = np.where(okv, mag, 0.0)
 
-        ground, wall = _segment(mag, okv, cfg.sigma_x, cfg.sigma_y, cfg.eta)
+        seg = cfg.segmentation
+        ground, wall = _segment(mag, okv, seg.sigma_x, seg.sigma_y, seg.eta)
 
         # eq. 11: every signed speed of the bank against every ground pixel
         use = ground & (y != 0)
@@ -298,6 +312,155 @@ class BaselineFlow:
             "v_trans": v_trans,
             "v_trans_confidence": conf_v,
         }
+
+
+def _readouts(curves: np.ndarray, coords: np.ndarray, k: int, fill: float, log_space: bool,
+              allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """:func:`_readout` of every row of ``curves`` ``(R, K)`` at once; ``allowed(R, 2k+1)``
+    restricts the neighbours (the signed read-out). Returns ``(values, peaks)``."""
+    n = curves.shape[-1]
+    idx = np.argmax(curves, axis=-1)  # the first maximum, as torch.argmax
+    peak = np.take_along_axis(curves, idx[:, None], -1)[:, 0]
+    nb = idx[:, None] + np.arange(-k, k + 1)
+    inside = (nb >= 0) & (nb < n)
+    if allowed is not None:
+        inside &= allowed
+    nbc = np.clip(nb, 0, n - 1)
+    w = np.where(inside, np.take_along_axis(curves, nbc, -1), 0.0)
+    total = w.sum(-1)
+    mean = (w * coords[nbc]).sum(-1) / np.where(total > 0, total, 1.0)
+    value = np.exp(mean) if log_space else mean
+    good = (peak > 0) & (total > 0)
+    return np.where(good, value, fill), np.where(good, peak, 0.0)
+
+
+def _mean_curves(u: np.ndarray, w: np.ndarray, coords: np.ndarray, sigma: float) -> np.ndarray:
+    """``sum_n w[r, n] exp(-(u[r, n] - coords_k)^2 / (2 sigma^2))`` for every row ``r``: the
+    ``(R, N, K)`` responses at once, the exponent clamped at the floor, floor-level entries
+    dropped."""
+    r = np.exp(np.maximum(-((u[..., None] - coords) ** 2) / (2 * sigma * sigma), _FLOOR))
+    curve = (r * w[..., None]).sum(-2)
+    return np.where(curve > _DROP, curve, 0.0)
+
+
+def _vector_distances(ranges: np.ndarray, mask: np.ndarray, bank: np.ndarray, sigma: float,
+                      k: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Eqs. 8 / 12 for all directions at once: ``ranges, mask (L, H)`` -> ``(L,)`` twice."""
+    ok = mask & np.isfinite(ranges) & (ranges > 0)
+    u = np.log(np.where(ok, ranges, 1.0))
+    w = np.where(ok, 1.0, 0.0) / np.maximum(mask.sum(-1, keepdims=True), 1)
+    logb = np.log(bank)
+    return _readouts(_mean_curves(u, w, logb, sigma), logb, k, float(bank[-1]), True)
+
+
+class VectorizedStereo(BaselineStereo):
+    """:class:`BaselineStereo` in whole-array numpy: no Python loop over bank entries or
+    directions (one frame at a time)."""
+
+    def __init__(self, x: np.ndarray, f: float, cfg: Any, directions_deg=(60.0, 0.0, -60.0)):
+        super().__init__(x, f, cfg, directions_deg)
+        self.j0 = np.array([c[0] for c in self.cols])
+        self.t = np.array([c[1] for c in self.cols])[:, None]
+        self.cos_b = np.cos(np.radians(self.directions))[:, None]
+
+    def __call__(self, disparity: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
+        cfg, seg = self.cfg, self.cfg.segmentation
+        d = np.asarray(disparity, dtype=np.float64)
+        ok = np.asarray(valid, dtype=bool) & np.isfinite(d)
+        m = np.where(ok, d, 0.0)
+        _, wall = _segment(m, ok, seg.sigma_x, seg.sigma_y, seg.eta)
+        t, j0 = self.t, self.j0
+        samples = (1 - t) * m[:, j0].T + t * m[:, j0 + 1].T  # (L, H)
+        mask = (wall[:, j0].T | (t >= 1)) & (wall[:, j0 + 1].T | (t <= 0)) & (samples > 0)
+        ranges = self.f * cfg.baseline / (np.where(mask, samples, 1.0) * self.cos_b)
+        dist, conf = _vector_distances(ranges, mask, self.bank, cfg.sigma_distance,
+                                       cfg.neighbors)  # fmt: skip
+        return {"distances": dist, "confidence": conf}
+
+
+class VectorizedFlow(BaselineFlow):
+    """:class:`BaselineFlow` in whole-array numpy: every bank a ``(pixels, bank)`` broadcast
+    (one frame at a time)."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, f: float, hcam: float, cfg: Any,
+                 directions_deg=(60.0, 0.0, -60.0)):  # fmt: skip
+        super().__init__(x, y, f, hcam, cfg, directions_deg)
+        self.j0 = np.array([c[0] for c in self.cols])
+        self.t = np.array([c[1] for c in self.cols])[:, None]
+        self.xb = np.array([c[2] for c in self.cols])[:, None]
+        self.cos_b = np.cos(np.radians(self.directions))[:, None]
+        self.r_xy = np.hypot(self.x, self.y)
+        self.g = np.log(self.v_bank)
+        self.positive = self.speed_bank > 0
+        self.log_abs = np.log(np.abs(self.speed_bank))
+
+    def __call__(self, flow: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
+        cfg, seg = self.cfg, self.cfg.segmentation
+        x, y, f = self.x, self.y, self.f
+        k, kv = cfg.neighbors, cfg.depth_neighbors
+        fl = np.asarray(flow, dtype=np.float64)
+        ok = np.asarray(valid, dtype=bool) & np.isfinite(fl).all(axis=0)
+        xdot, ydot = np.where(ok, fl[0], 0.0), np.where(ok, fl[1], 0.0)
+        # eq. 9: the (pixels, yaw rates) residuals
+        a = (ydot * x - xdot * y).reshape(-1, 1)
+        z = a - (f * y).reshape(-1, 1) * self.yaw_bank
+        s_om = math.radians(cfg.sigma_yaw_deg)
+        r = np.exp(np.maximum(-(z * z) / (2 * s_om * s_om), _FLOOR))
+        yaw = (r * ok.reshape(-1, 1)).sum(0) / max(int(ok.sum()), 1)
+        yaw = np.where(yaw > _DROP, yaw, 0.0)
+        (omega,), _ = _readouts(yaw[None], self.yaw_bank, k, 0.0, False)
+        # eq. 10: the (pixels, V_k) log responses, read out per pixel
+        okv = ok & (self.r_xy > 0)
+        xt = np.where(okv, xdot + omega * (f * f + x * x) / f, 0.0)
+        yt = np.where(okv, ydot + omega * x * y / f, 0.0)
+        ratio = np.where(okv, np.hypot(xt, yt) / np.where(self.r_xy > 0, self.r_xy, 1.0), 1.0)
+        g = self.g
+        span = 1e3 * (g[-1] - g[0] + 1)
+        u = np.clip(np.log(np.clip(ratio, np.finfo(np.float64).tiny, None)), g[0] - span,
+                    g[-1] + span).reshape(-1, 1)  # fmt: skip
+        s_v = cfg.sigma_reciprocal_depth
+        logr = -((u - g) ** 2) / (2 * s_v * s_v)  # (P, K)
+        win = np.argmax(logr, axis=1)
+        rel = logr - np.take_along_axis(logr, win[:, None], 1)
+        nb = win[:, None] + np.arange(-kv, kv + 1)
+        inside = (nb >= 0) & (nb < len(g))
+        nbc = np.clip(nb, 0, len(g) - 1)
+        e = np.take_along_axis(rel, nbc, 1)
+        wgt = np.where(inside & (e > _FLOOR), np.exp(np.maximum(e, _FLOOR)), 0.0)
+        mag = np.exp((wgt * g[nbc]).sum(1) / wgt.sum(1)).reshape(x.shape)
+        mag = np.where(okv, np.where(ratio <= 0, self.v_bank[0], mag), 0.0)
+        ground, wall = _segment(mag, okv, seg.sigma_x, seg.sigma_y, seg.eta)
+        # eq. 11: the (ground pixels, signed speeds) templates
+        use = ground & (y != 0)
+        tx, ty, px, py = xt[use], yt[use], x[use], y[use]
+        tn, rp = np.hypot(tx, ty), np.hypot(px, py)
+        cos = np.where(tn > 0, np.sign(py) * (tx * px + ty * py) / (np.where(tn > 0, tn, 1.0) * rp),
+                       0.0)  # fmt: skip
+        u_s = np.log(np.where(tn > 0, tn, 1.0)) - np.log(np.abs(py) * rp / (self.hcam * f))
+        rect = np.maximum(np.sign(self.speed_bank) * cos[:, None], 0.0)
+        gs = np.exp(np.maximum(-((u_s[:, None] - self.log_abs) ** 2) / (2 * cfg.sigma_speed**2),
+                               _FLOOR))  # fmt: skip
+        v_curve = (rect * gs).sum(0) / max(int(use.sum()), 1)
+        v_curve = np.where(v_curve > _DROP, v_curve, 0.0)[None]
+        i = int(np.argmax(v_curve[0]))
+        nb = np.clip(i + np.arange(-k, k + 1), 0, len(self.speed_bank) - 1)
+        same = (self.positive[nb] == self.positive[i])[None]
+        (mag_vt,), (conf_v,) = _readouts(v_curve, self.log_abs, k, 0.0, True, same)
+        v_trans = math.copysign(mag_vt, self.speed_bank[i]) if conf_v > 0 else 0.0
+        # eq. 12: all directions at once
+        mag_t = np.hypot(xt, yt)
+        t, j0 = self.t, self.j0
+        t_col = (1 - t) * mag_t[:, j0].T + t * mag_t[:, j0 + 1].T  # (L, H)
+        rb = np.hypot(self.xb, y[:, 0])
+        mask = (wall[:, j0].T | (t >= 1)) & (wall[:, j0 + 1].T | (t <= 0)) & (rb > 0)
+        mask &= conf_v > 0
+        speed = abs(v_trans) if conf_v > 0 else 1.0
+        moving = t_col > 0
+        ranges = np.where(moving, speed * np.where(rb > 0, rb, 1.0)
+                          / (np.where(moving, t_col, 1.0) * self.cos_b), np.inf)  # fmt: skip
+        dist, conf = _vector_distances(ranges, mask, self.d_bank, cfg.sigma_distance, k)
+        return {"distances": dist, "confidence": conf, "omega": float(omega),
+                "v_trans": v_trans, "v_trans_confidence": float(conf_v)}  # fmt: skip
 
 
 def render_frame(

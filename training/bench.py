@@ -2,49 +2,44 @@
 
 :func:`run_bench` measures, in one run and on this machine:
 
-- ``render``, ``stereo``, ``flow``: frames per second at 50 x 50 for batches of 1, 16 and 256
-  frames of the ``complex`` scene — :func:`torchnav.render.render_depth` (the default
-  path, which for this wall scene is the exact walls path; ``render_mesh`` is the general
-  ray–triangle path), :class:`layers.StereoPerception` on disparity and
-  :class:`layers.FlowPerception` on eq. 3's flow (the three learning motions in turn);
+- ``render``, ``render_mesh``: frames per second of :func:`torchnav.render.render_depth` at
+  50 x 50 for batches of 1, 16 and 256 frames of the ``complex`` scene (the default path,
+  which for this wall scene is the exact walls path, and the general ray–triangle path);
+- ``perception``: frames per second of :class:`layers.StereoPerception` on disparity and
+  :class:`layers.FlowPerception` on eq. 3's flow (the three learning motions in turn), per
+  backend of :mod:`layers.backends` (``reference``: every map and curve; ``torch`` and
+  ``native``: distance-only inference) and batch;
+- ``baseline``: the same work one frame at a time in numpy (:mod:`training._baseline`):
+  ``loop`` (every bank a Python loop over its entries, and a per-frame numpy renderer) and
+  ``vectorized`` (whole-array numpy, every bank a broadcast), one thread; ``ratio``: the
+  batch-256 rate of each backend over the vectorized baseline's;
+- ``exp_bound``: the frames/s that the exponentials of the full banks allow — exponentials
+  per frame of the naive evaluation divided by the measured ``torch.exp`` float64
+  elements per second;
 - ``env``: robot steps per second of :class:`torchnav.envs.NavigationEnv` (random
   actions, auto-reset) for each sensor with ``N = 1`` and ``N = 64`` robots (a batched step
-  of ``N`` robots counts ``N``), with the sensors' native kernels where they build
-  (``native``: :func:`torchnav.native.status`), and ``env_torch`` the same on the torch
-  fast paths (``TORCHNAV_NATIVE=0``);
-- ``baseline``: the same work done one frame at a time the straightforward way
-  (:mod:`training._baseline`, numpy, every bank looped over in full) and ``ratio``: the
-  batch-256 rate over the baseline's;
-- ``exp_bound``: the frames/s that the exponentials of the full banks allow — exponentials
-  per frame of the naive evaluation (every pixel against every bank entry: segmentation
-  2 (H-2)(W-2), yaw rate H W x 101, ``|V|`` H W x 245, speed (ground pixels) x 180,
-  distances 3 H x 99) divided by the measured ``torch.exp`` float64 elements per second;
+  of ``N`` robots counts ``N``), per backend (``native`` where it builds, and ``torch``);
 - ``trimesh``: rays per second of trimesh's ray–triangle intersector (and trimesh with
   Embree where ``embreex`` imports) against the mesh path and the walls path on the same
   rays, and their ratios;
-- ``threads`` (``torch.get_num_threads()``: honours ``OMP_NUM_THREADS`` and
-  ``torch.set_num_threads``) and ``machine``.
+- ``load``: whether the machine was busy — the load average before and after, and how far
+  the repeats of each measurement disagree; ``trusted`` is false when either says the
+  numbers cannot be compared (the text output then says so instead of printing ratios);
+- ``threads`` (``torch.get_num_threads()``), ``native`` (which native code was used) and
+  ``machine``.
 
 ``full=True`` adds resolutions 100 x 100 and 200 x 200, batches 1024 and 4096 (large batches
 run in chunks of at most 2^21 pixels, so memory stays bounded), the peak resident memory,
-and a scaling plot (``bench_scaling.png``). Timings are medians of repeats; nothing here is
-a pass/fail test (the machines are noisy).
-
-``full=True`` also measures ``bounded``: poses to estimates in bounded memory at batch 4096
-and 200 x 200, where one full-batch float64 map would be 1.3 GB and the pipelines make
-many. :meth:`torchnav.sensors.StereoSensor.estimate` and
-:meth:`torchnav.sensors.FlowSensor.estimate` render and perceive the poses in chunks of
-2^20 pixels (26 frames) and keep only the per-pose estimates. They run once each (render
-included: ``stereo_fps``, ``flow_fps``) in a fresh process (``multiprocessing`` spawn,
-same thread count and allocator setting), so that its peak resident memory
-(``peak_rss_mb``, the high-water mark ``VmHWM`` of its own address space on Linux: its
-``ru_maxrss`` would start at the parent's peak; ``stereo_peak_rss_mb`` after the stereo
-half) is its own; ``baseline_rss_mb`` is its resident memory (``VmRSS``) after its imports
-and setup, before the first chunk.
+a scaling plot (``bench_scaling.png``), and ``bounded``: poses to estimates in bounded
+memory at batch 4096 and 200 x 200 (:meth:`torchnav.sensors.StereoSensor.estimate` and
+:meth:`~torchnav.sensors.FlowSensor.estimate`, chunks of 2^20 pixels) in a fresh process
+whose peak resident memory (``VmHWM``) is its own. Timings are medians of repeats; nothing
+here is a pass/fail test. ``docs/benchmarks.md`` keeps the measured tables.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import platform
@@ -53,30 +48,22 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import nullcontext
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
-from unittest import mock
 
 import numpy as np
 import torch
 
+from layers import FlowParams, FlowPerception, StereoParams, StereoPerception
+from layers import native as layers_native
 from torchnav.camera import Camera
-from torchnav.config import FlowConfig, StereoConfig
+from torchnav.caster import native_status as render_native_status
 from torchnav.kinematics import sample_free_poses
-from torchnav.native import status as native_status
 from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
 from torchnav.scene import get_scene
 from torchnav.sensors import CHUNK_PIXELS as ESTIMATE_CHUNK_PIXELS
-from torchnav.sensors import (
-    SENSOR_NAMES,
-    FlowSensor,
-    StereoSensor,
-    chunk_frames,
-    flow_module,
-    stereo_module,
-)
+from torchnav.sensors import SENSOR_NAMES, FlowSensor, StereoSensor, chunk_frames
 from torchnav.signals import curvilinear_flow, disparity
 
 __all__ = ["run_bench", "tune_allocator"]
@@ -91,6 +78,11 @@ def _log(progress: bool, text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
 
+#: The ratio ``max / min`` of every measurement's repeats (:func:`_median_time`), for
+#: :func:`_load_report`.
+_SPREADS: list[float] = []
+
+
 def _median_time(fn: Callable[[], Any], min_time: float, max_repeats: int = 7) -> float:
     """Median seconds of ``fn()`` over at least 3 repeats or ``min_time`` (after a warm-up)."""
     t0 = time.perf_counter()
@@ -99,14 +91,51 @@ def _median_time(fn: Callable[[], Any], min_time: float, max_repeats: int = 7) -
     if first > 5 * max(min_time, 0.2):  # a slow call: one more, timed
         t0 = time.perf_counter()
         fn()
-        return min(first, time.perf_counter() - t0)
+        second = time.perf_counter() - t0
+        _SPREADS.append(max(first, second) / max(min(first, second), 1e-12))
+        return min(first, second)
     times: list[float] = []
     start = time.perf_counter()
     while len(times) < 3 or (time.perf_counter() - start < min_time and len(times) < max_repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
+    _SPREADS.append(max(times) / max(min(times), 1e-12))
     return float(np.median(times))
+
+
+#: A machine whose 1-minute load average is above this many busy cores before the run is
+#: busy with other work; so are repeats whose median spread (max / min) exceeds
+#: :data:`SPREAD_LIMIT`.
+LOAD_LIMIT = 0.5
+SPREAD_LIMIT = 1.25
+
+
+def _loadavg() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except (OSError, AttributeError):
+        return None
+
+
+def _load_report(before: float | None) -> dict[str, Any]:
+    """Whether the machine was busy with other work during the run (module docstring)."""
+    spread = float(np.median(_SPREADS)) if _SPREADS else 1.0
+    busy = before is not None and before > LOAD_LIMIT
+    noisy = spread > SPREAD_LIMIT
+    reasons = []
+    if busy:
+        reasons.append(f"load average {before:.2f} before the run (limit {LOAD_LIMIT})")
+    if noisy:
+        reasons.append(f"repeats disagree by {100 * (spread - 1):.0f} % (limit "
+                       f"{100 * (SPREAD_LIMIT - 1):.0f} %)")  # fmt: skip
+    return {
+        "load_before": before,
+        "load_after": _loadavg(),
+        "median_repeat_spread": spread,
+        "trusted": not (busy or noisy),
+        "reason": "; ".join(reasons),
+    }
 
 
 def _motions(n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -134,21 +163,32 @@ def _frames(scene_name: str, camera: Camera, batch: int, seed: int = 0) -> dict[
         "poses": poses,
         "depth": depth,
         "valid": valid,
-        "disparity": disparity(depth, valid, camera.focal_length, StereoConfig().baseline),
+        "disparity": disparity(depth, valid, camera.focal_length, StereoParams().baseline),
         "flow": curvilinear_flow(depth, valid, x, y, camera.focal_length, v, w),
         "x": x,
         "y": y,
     }
 
 
+def _perception_backends() -> tuple[str, ...]:
+    return ("reference", "torch", "native") if layers_native.available() else ("reference", "torch")
+
+
 def _pipeline_rates(
     camera: Camera, batches: Sequence[int], scene_name: str, min_time: float, progress: bool
-) -> tuple[dict[str, dict[str, float]], dict[str, Any]]:
-    """Frames/s of render (default and mesh path), stereo and flow at each batch size."""
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Frames/s of render (default and mesh path), and of stereo and flow per backend, at
+    each batch size."""
     h, w = camera.shape
-    sm = stereo_module(camera, DIRECTIONS, StereoConfig())
-    fm = flow_module(camera, DIRECTIONS, FlowConfig())
-    out: dict[str, dict[str, float]] = {k: {} for k in ("render", "render_mesh", "stereo", "flow")}
+    x, y = camera.grid(torch.float64)
+    sm = StereoPerception(x, y, camera.focal_length, directions_deg=DIRECTIONS)
+    fm = FlowPerception(x, y, camera.focal_length, hcam=camera.mount_height,
+                        directions_deg=DIRECTIONS)  # fmt: skip
+    backends = _perception_backends()
+    out: dict[str, Any] = {
+        "render": {}, "render_mesh": {},
+        "stereo": {b: {} for b in backends}, "flow": {b: {} for b in backends},
+    }  # fmt: skip
     biggest: dict[str, Any] = {}
     for b in batches:
         data = _frames(scene_name, camera, b)
@@ -159,25 +199,26 @@ def _pipeline_rates(
             for s in parts:
                 render_depth(scene, poses[s], camera, method=method)
 
-        def stereo(data=data, parts=parts) -> None:
+        def stereo(backend: str, data=data, parts=parts) -> None:
             for s in parts:
-                sm(data["disparity"][s], data["valid"][s])
+                sm.distances(data["disparity"][s], data["valid"][s], backend=backend)
 
-        def flow(data=data, parts=parts) -> None:
+        def flow(backend: str, data=data, parts=parts) -> None:
             for s in parts:
-                fm(data["flow"][s], data["valid"][s])
+                fm.distances(data["flow"][s], data["valid"][s], backend=backend)
 
-        for key, fn in (
-            ("render", lambda: render("auto")),
-            ("render_mesh", lambda: render("mesh")),
-            ("stereo", stereo),
-            ("flow", flow),
-        ):
-            out[key][str(b)] = b / _median_time(fn, min_time)
+        out["render"][str(b)] = b / _median_time(lambda: render("auto"), min_time)
+        out["render_mesh"][str(b)] = b / _median_time(lambda: render("mesh"), min_time)
+        for backend in backends:
+            for key, fn in (("stereo", stereo), ("flow", flow)):
+                run: Callable[[], None] = functools.partial(fn, backend)
+                out[key][backend][str(b)] = b / _median_time(run, min_time)
         _log(
             progress,
-            f"  {h}x{w} batch {b}: "
-            + ", ".join(f"{k} {v[str(b)]:.0f}" for k, v in out.items())
+            f"  {h}x{w} batch {b}: render {out['render'][str(b)]:.0f}, "
+            + ", ".join(
+                f"{k} {kb} {out[k][kb][str(b)]:.0f}" for k in ("stereo", "flow") for kb in backends
+            )
             + " frames/s",
         )
         biggest = data
@@ -186,9 +227,15 @@ def _pipeline_rates(
 
 def _baseline_rates(
     camera: Camera, data: dict[str, Any], frames: int, min_time: float
-) -> dict[str, float]:
-    """Frames/s of the one-frame-at-a-time numpy baseline (:mod:`training._baseline`)."""
-    from training._baseline import BaselineFlow, BaselineStereo, render_frame
+) -> dict[str, dict[str, float]]:
+    """Frames/s of the one-frame-at-a-time numpy baselines (:mod:`training._baseline`)."""
+    from training._baseline import (
+        BaselineFlow,
+        BaselineStereo,
+        VectorizedFlow,
+        VectorizedStereo,
+        render_frame,
+    )
 
     x = data["x"].numpy()
     y = data["y"].numpy()
@@ -199,25 +246,35 @@ def _baseline_rates(
     disp = data["disparity"][:n].numpy()
     flow = data["flow"][:n].numpy()
     valid = data["valid"][:n].numpy()
-    bs = BaselineStereo(x, f, StereoConfig(), DIRECTIONS)
-    bf = BaselineFlow(x, y, f, camera.mount_height, FlowConfig(), DIRECTIONS)
+    sp, fp = StereoParams(), FlowParams()
+    kinds = {
+        "loop": (BaselineStereo(x, f, sp, DIRECTIONS),
+                 BaselineFlow(x, y, f, camera.mount_height, fp, DIRECTIONS)),
+        "vectorized": (VectorizedStereo(x, f, sp, DIRECTIONS),
+                       VectorizedFlow(x, y, f, camera.mount_height, fp, DIRECTIONS)),
+    }  # fmt: skip
 
     def render() -> None:
         for k in range(n):
             render_frame(tri, poses[k], x, y, f, camera.mount_height, camera.max_range)
 
-    def stereo() -> None:
-        for k in range(n):
-            bs(disp[k], valid[k])
+    out: dict[str, dict[str, float]] = {}
+    for kind, (bs, bf) in kinds.items():
 
-    def flow_fn() -> None:
-        for k in range(n):
-            bf(flow[k], valid[k])
+        def stereo(bs=bs) -> None:
+            for k in range(n):
+                bs(disp[k], valid[k])
 
-    return {
-        key: n / _median_time(fn, min_time, max_repeats=3)
-        for key, fn in (("render", render), ("stereo", stereo), ("flow", flow_fn))
-    }
+        def flow_fn(bf=bf) -> None:
+            for k in range(n):
+                bf(flow[k], valid[k])
+
+        out[kind] = {
+            key: n / _median_time(fn, min_time, max_repeats=3)
+            for key, fn in (("stereo", stereo), ("flow", flow_fn))
+        }
+    out["loop"]["render"] = n / _median_time(render, min_time, max_repeats=3)
+    return out
 
 
 def _exp_bound(camera: Camera, data: dict[str, Any]) -> dict[str, Any]:
@@ -225,20 +282,21 @@ def _exp_bound(camera: Camera, data: dict[str, Any]) -> dict[str, Any]:
     big = torch.rand(1 << 22, dtype=torch.float64) - 0.5
     rate = big.numel() / _median_time(lambda: torch.exp(big), 0.2)
     h, w = camera.shape
-    fc, sc = FlowConfig(), StereoConfig()
-    fm = flow_module(camera, DIRECTIONS, fc)
+    fc, sc = FlowParams(), StereoParams()
+    x, y = camera.grid(torch.float64)
+    fm = FlowPerception(x, y, camera.focal_length, fc, hcam=camera.mount_height)
     n = min(16, data["flow"].shape[0])
     res = fm(data["flow"][:n], data["valid"][:n])
     ground = float(res.ground.reshape(n, -1).sum(-1).double().mean())
     seg = 2 * (h - 2) * (w - 2)
     ndir = len(DIRECTIONS)
-    stereo_exps = seg + ndir * h * sc.distance_bank[2]
+    stereo_exps = seg + ndir * h * sc.distance_bank.count
     flow_exps = (
         seg
-        + h * w * fc.yaw_bank_deg[2]
-        + h * w * fc.reciprocal_depth_bank[2]
-        + ground * 2 * fc.speed_bank[2]
-        + ndir * h * fc.distance_bank[2]
+        + h * w * fc.yaw_bank_deg.count
+        + h * w * fc.reciprocal_depth_bank.count
+        + ground * fc.speed_bank.count
+        + ndir * h * fc.distance_bank.count
     )
     return {
         "exp_per_s": rate,
@@ -255,22 +313,17 @@ def _env_rates(
     steps: int,
     min_time: float,
     progress: bool,
-    native: bool = True,
+    backend: str,
 ) -> dict[str, dict[str, float]]:
-    """Robot steps/s of the environment per sensor and number of robots; ``native=False``
-    builds the sensors with ``TORCHNAV_NATIVE=0`` (the torch fast paths)."""
+    """Robot steps/s of the environment per sensor and number of robots on ``backend``."""
     from torchnav.envs.navigation import NavigationEnv
 
     out: dict[str, dict[str, float]] = {}
     for sensor in SENSOR_NAMES:
         out[sensor] = {}
         for n in sizes:
-            path = nullcontext() if native else mock.patch.dict(os.environ, TORCHNAV_NATIVE="0")
-            with path:
-                env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0)
-                env.reset()  # the sensors pick their path on first use
-            if not native and (env.truth._native or getattr(env.sensor, "_native", None)):
-                raise RuntimeError("bench: the torch-path environment runs a native kernel")
+            env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0, backend=backend)
+            env.reset()
             gen = torch.Generator().manual_seed(0)
             count = max(1, steps if n == 1 else max(1, steps // 8))
             acts = torch.randint(0, 3, (count + 1, n), generator=gen)
@@ -283,7 +336,7 @@ def _env_rates(
             out[sensor][str(n)] = n * count / _median_time(run, min_time, max_repeats=3)
         _log(
             progress,
-            f"  env {sensor}{'' if native else ' (torch paths)'}: "
+            f"  env {sensor} ({backend}): "
             + ", ".join(f"N={k} {v:.0f}" for k, v in out[sensor].items())
             + " robot steps/s",
         )
@@ -430,8 +483,8 @@ def _bounded_worker(
     camera = Camera(width=side, height=side)
     poses = sample_free_poses(scene, batch, 0)
     v, w = _motions(batch)
-    stereo = StereoSensor(scene, camera, DIRECTIONS, StereoConfig())
-    flow = FlowSensor(scene, camera, DIRECTIONS, FlowConfig())
+    stereo = StereoSensor(scene, camera, DIRECTIONS)
+    flow = FlowSensor(scene, camera, DIRECTIONS)
     baseline = _own_rss_mb("VmRSS")
     with torch.inference_mode():
         t0 = time.perf_counter()
@@ -472,6 +525,12 @@ def _bounded(
         return pool.submit(_bounded_worker, *args).result()
 
 
+def _best(table: dict[str, dict[str, float]]) -> dict[str, float]:
+    """The fastest backend's rate per batch of a ``{backend: {batch: rate}}`` table."""
+    batches = next(iter(table.values())).keys()
+    return {b: max(rates[b] for rates in table.values()) for b in batches}
+
+
 def _plot(result: dict[str, Any], path: Path) -> None:
     import matplotlib
 
@@ -482,17 +541,18 @@ def _plot(result: dict[str, Any], path: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharey=False)
     for ax, key in zip(axes, ("render", "stereo", "flow"), strict=True):
         for side, table in res.items():
-            bs = sorted(int(b) for b in table[key])
-            ax.plot(bs, [table[key][str(b)] for b in bs], "o-", label=f"{side}")
-        base = result["baseline"].get(key)
-        if base:
-            ax.axhline(base, color="grey", ls="--", label="baseline 50x50 (numpy, 1 frame)")
+            rates = table[key] if key == "render" else _best(table[key])
+            bs = sorted(int(b) for b in rates)
+            ax.plot(bs, [rates[str(b)] for b in bs], "o-", label=f"{side}")
+        if key != "render":
+            base = result["baseline"]["vectorized"][key]
+            ax.axhline(base, color="grey", ls="--", label="numpy, vectorized, 1 frame (50x50)")
         if key in result["exp_bound"]:
             ax.axhline(result["exp_bound"][key], color="red", ls=":", label="naive exp bound 50x50")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("batch (frames)")
-        ax.set_title(key)
+        ax.set_title(key if key == "render" else f"{key} distances (fastest backend)")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("frames / s")
     axes[-1].legend(fontsize=7)
@@ -536,7 +596,7 @@ def run_bench(
         env_sizes: Numbers of robots of the environment rates.
         env_steps: Batched steps per environment measurement with one robot (an eighth of
             it with more).
-        baseline_frames: Frames the one-frame-at-a-time baseline processes per repeat.
+        baseline_frames: Frames the one-frame-at-a-time baselines process per repeat.
         trimesh_frames: Frames whose pixel rays the trimesh comparison casts.
         min_time: Seconds each measurement repeats for (at least 3 repeats).
         out: The scaling plot's path with ``full`` (default ``bench_scaling.png`` here).
@@ -548,40 +608,42 @@ def run_bench(
             :data:`torchnav.sensors.CHUNK_PIXELS`, 2^20).
 
     Returns:
-        ``render``, ``stereo``, ``flow`` (batch -> frames/s at ``resolution``), ``env``
-        (sensor -> robots -> robot steps/s), ``baseline``, ``ratio``, ``exp_bound``,
-        ``trimesh``, ``render_mesh``, ``threads``, ``machine``, ``settings`` and, with
+        ``render``, ``render_mesh`` (batch -> frames/s), ``stereo`` and ``flow`` (backend ->
+        batch -> frames/s), ``baseline`` (``loop`` and ``vectorized`` -> frames/s),
+        ``ratio``, ``exp_bound``, ``env`` (backend -> sensor -> robots -> robot steps/s),
+        ``trimesh``, ``load``, ``native``, ``threads``, ``machine``, ``settings`` and, with
         ``full``, ``resolutions``, ``peak_rss_mb``, ``plot`` and ``bounded`` (module
         docstring).
     """
     t_start = time.perf_counter()
+    load_before = _loadavg()
+    _SPREADS.clear()
     allocator = tune_allocator()
     threads = torch.get_num_threads()
     camera = Camera(width=resolution, height=resolution)
     _log(progress, f"torchnav bench: {threads} torch threads, scene {scene!r}")
     with torch.inference_mode():
         main, data = _pipeline_rates(camera, batches, scene, min_time, progress)
-    result: dict[str, Any] = {
-        "render": main["render"],
-        "stereo": main["stereo"],
-        "flow": main["flow"],
-        "render_mesh": main["render_mesh"],
-    }
-    _log(progress, "  baseline (numpy, one frame at a time) ...")
+    result: dict[str, Any] = dict(main)
+    _log(progress, "  baselines (numpy, one frame at a time) ...")
     result["baseline"] = _baseline_rates(camera, data, baseline_frames, min_time)
     top = str(max(batches))
+    vec = result["baseline"]["vectorized"]
     result["ratio"] = {
-        k: result[k][top] / result["baseline"][k] for k in ("render", "stereo", "flow")
+        "batch": int(top),
+        "over": "numpy, vectorized, one frame at a time",
+        "render_over_loop": result["render"][top] / result["baseline"]["loop"]["render"],
+        **{k: {b: r[top] / vec[k] for b, r in result[k].items()} for k in ("stereo", "flow")},
     }
-    result["ratio"]["batch"] = int(top)
     result["exp_bound"] = _exp_bound(camera, data)
-    result["exp_bound"]["flow_over_bound"] = result["flow"][top] / result["exp_bound"]["flow"]
-    result["exp_bound"]["stereo_over_bound"] = result["stereo"][top] / result["exp_bound"]["stereo"]
+    for k in ("stereo", "flow"):
+        result["exp_bound"][f"{k}_over_bound"] = _best(result[k])[top] / result["exp_bound"][k]
     _log(progress, "  environment ...")
-    result["native"] = native_status()
-    result["env"] = _env_rates(scene, env_sizes, env_steps, min_time, progress)
-    if result["native"]["native"]:  # the same without the C kernels, for the ratio
-        result["env_torch"] = _env_rates(scene, env_sizes, env_steps, min_time, progress, False)
+    result["native"] = {"layers": layers_native.status(), "render": render_native_status()}
+    env_backends = ("native", "torch") if layers_native.available() else ("torch",)
+    result["env"] = {
+        b: _env_rates(scene, env_sizes, env_steps, min_time, progress, b) for b in env_backends
+    }
     _log(progress, "  trimesh comparison ...")
     result["trimesh"] = _trimesh_rates(camera, data, trimesh_frames, min_time)
     if full:
@@ -596,8 +658,11 @@ def run_bench(
         _log(progress, f"  {resolution}x{resolution}, batches {list(full_batches)} ...")
         with torch.inference_mode():
             extra, _ = _pipeline_rates(camera, full_batches, scene, min_time, progress)
-        for key, rates in extra.items():
-            main[key].update(rates)
+        for key in ("render", "render_mesh"):
+            main[key].update(extra[key])
+        for key in ("stereo", "flow"):
+            for backend, rates in extra[key].items():
+                main[key][backend].update(rates)
         result["resolutions"] = resolutions
         result["batches_full"] = list(big_batches)
         result["peak_rss_mb"] = _peak_rss_mb()
@@ -619,6 +684,7 @@ def run_bench(
         path = Path(out) if out is not None else Path("bench_scaling.png")
         _plot(result, path)
         result["plot"] = str(path)
+    result["load"] = _load_report(load_before)
     result["threads"] = threads
     result["machine"] = _machine()
     result["settings"] = {

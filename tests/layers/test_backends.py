@@ -132,4 +132,3 @@ def test_modules_on_the_meta_device(grid, focal):
         res = flow(torch.zeros(2, 2, 50, 50, device="meta"))
         assert res.distances.shape == (2, 3) and res.vt_curve.shape == (2, 180)
         assert res.reciprocal_depth.is_meta
-

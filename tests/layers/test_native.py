@@ -52,7 +52,9 @@ def _distances(backend: str) -> tuple[torch.Tensor, torch.Tensor]:
     disp = a["disparity"][None] * torch.tensor([1.0, 0.8, 1.3], dtype=torch.float64).view(3, 1, 1)
     # yaw rates 30, 18, 60 deg/frame: on bank entries, not halfway (a tie rounding breaks)
     fl = a["flow"][None] * torch.tensor([1.0, 0.6, 2.0], dtype=torch.float64).view(3, 1, 1, 1)
-    return stereo.distances(disp, valid, backend=backend), flow.distances(fl, valid, backend=backend)
+    return stereo.distances(disp, valid, backend=backend), flow.distances(
+        fl, valid, backend=backend
+    )
 
 
 @needs_cc
@@ -90,10 +92,10 @@ def test_a_library_planted_by_another_user_is_never_loaded(fresh: Path) -> None:
     (lib,) = fresh.glob("layers-native-*.so")
     planted = fresh.parent / "planted.c"
     planted.write_text(
-        '#include <stdlib.h>\n__attribute__((constructor)) static void boom(void) { exit(99); }\n'
+        "#include <stdlib.h>\n__attribute__((constructor)) static void boom(void) { exit(99); }\n"
     )
     lib.unlink()
-    os.system(f"cc -shared -fPIC -o {lib} {planted}")  # noqa: S605 - a test fixture
+    os.system(f"cc -shared -fPIC -o {lib} {planted}")
     os.chown(lib, 65534, 65534)  # owned by 'nobody'
     lib.chmod(0o755)
     native._state["tried"] = False
@@ -103,7 +105,9 @@ def test_a_library_planted_by_another_user_is_never_loaded(fresh: Path) -> None:
 
 
 @needs_cc
-def test_a_cache_folder_of_others_is_not_used(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_a_cache_folder_of_others_is_not_used(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     shared = tmp_path / "shared"
     shared.mkdir()
     shared.chmod(0o777)  # e.g. a folder under /tmp that every user can write
@@ -172,7 +176,7 @@ def test_structure_fields_are_filled_by_name() -> None:
 
 @needs_cc
 def test_kernels_pickle_and_split_batches_over_threads() -> None:
-    stereo, flow, a = _fig3()
+    _, flow, a = _fig3()
     valid = a["valid"][None].expand(64, 50, 50)
     fl = a["flow"][None].expand(64, 2, 50, 50)
     before = torch.get_num_threads()

@@ -99,8 +99,12 @@ def test_batched_equals_single_and_module_equals_function(fig3):
 def test_gradcheck_tuning_maps():
     torch.manual_seed(1)
     m = (torch.rand(2, 5, 6, dtype=torch.float64) * 0.05).requires_grad_()
-    assert torch.autograd.gradcheck(lambda t: segment(t, None, SegmentationParams(sigma_x=0.05)).tune_x, (m,), eps=1e-7)
-    assert torch.autograd.gradcheck(lambda t: segment(t, None, SegmentationParams(sigma_x=0.05)).tune_y, (m,), eps=1e-7)
+    assert torch.autograd.gradcheck(
+        lambda t: segment(t, None, SegmentationParams(sigma_x=0.05)).tune_x, (m,), eps=1e-7
+    )
+    assert torch.autograd.gradcheck(
+        lambda t: segment(t, None, SegmentationParams(sigma_x=0.05)).tune_y, (m,), eps=1e-7
+    )
 
 
 def test_exceptions_name_the_argument():

@@ -32,6 +32,7 @@ def full_readout(values, bank, sigma, neighbors=1, *, log_space=False):
     g = torch.log(b) if log_space else b
     return _gaussian_readout(values, g, b, 1.0 / (2 * sigma * sigma), neighbors, log_space, None)
 
+
 # --------------------------------------------------------------------------------------------
 # banks
 

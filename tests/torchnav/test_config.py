@@ -85,9 +85,16 @@ def test_config_files_of_earlier_versions_load():
     }  # fmt: skip
     got = from_dict(FlowParams, legacy)
     assert got == FlowParams(segmentation=SegmentationParams(sigma_x=0.02), neighbors=2)
-    stereo = from_dict(StereoParams, {"baseline": 10.0, "sigma_x": 0.01, "sigma_y": 0.1,
-                                      "eta": 0.4, "sigma_distance": 0.1,
-                                      "distance_bank": [1.0, 100.0, 99], "neighbours": 1})  # fmt: skip
+    legacy_stereo = {
+        "baseline": 10.0,
+        "sigma_x": 0.01,
+        "sigma_y": 0.1,
+        "eta": 0.4,
+        "sigma_distance": 0.1,
+        "distance_bank": [1.0, 100.0, 99],
+        "neighbours": 1,
+    }
+    stereo = from_dict(StereoParams, legacy_stereo)
     assert stereo == StereoParams()
 
 

@@ -22,8 +22,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchnav.camera import Camera
 from layers import FlowParams, StereoParams
+from torchnav.camera import Camera
 from torchnav.caster import SceneCaster, native_status
 from torchnav.envs.navigation import NavigationEnv, Observation, state_index
 from torchnav.kinematics import (
@@ -349,8 +349,13 @@ def test_more_directions_than_columns() -> None:
     scene = get_scene("complex")
     poses = sample_free_poses(scene, 10, 2)
     v, w = _motions(10, torch.Generator().manual_seed(5), True)
-    outs = {b: (StereoSensor(scene, cam, dirs, backend=b)(poses),
-                FlowSensor(scene, cam, dirs, backend=b)(poses, v, w)) for b in BACKENDS}  # fmt: skip
+    outs = {
+        b: (
+            StereoSensor(scene, cam, dirs, backend=b)(poses),
+            FlowSensor(scene, cam, dirs, backend=b)(poses, v, w),
+        )
+        for b in BACKENDS
+    }
     assert outs["native"][1].shape == (10, 12)
     torch.testing.assert_close(outs["native"][0], outs["torch"][0], rtol=1e-12, atol=0)
     torch.testing.assert_close(outs["native"][1], outs["torch"][1], rtol=1e-12, atol=0)

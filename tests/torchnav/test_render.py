@@ -3,7 +3,7 @@
 Oracles: trimesh's rtree-based ``RayMeshIntersector`` (an independent ray–triangle
 implementation) on random meshes and poses; the closed-form plane depth
 ``Z = f d / (nx x + ny y + nz f)`` of ``PAPER.md`` §2 for the box scenes; the paper's Fig. 3
-ground truth; and the spec's reference arrays where they are available.
+ground truth; and the independent reference arrays of Fig. 3 the repository ships.
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ from torchnav.render import (
 from torchnav.scene import Scene, box_walls, get_scene, scene_from_walls
 
 F64 = torch.float64
-SPEC = Path(__file__).resolve().parents[3] / "shared" / "spec"
+#: The independent implementation's Fig. 3 arrays the repository ships (tests/layers/data).
+REFERENCE = Path(__file__).resolve().parents[1] / "layers" / "data" / "fig3_reference.npz"
 #: A ray "grazes" a triangle when its plane hit lies within this barycentric margin of an
 #: edge; validity may legitimately differ between two intersectors there.
 GRAZE = 1e-7
@@ -319,11 +320,8 @@ def test_render_known_values_ground_and_frontal_wall() -> None:
     assert bool(valid.all())  # no sky in fig3 from its centre: walls nearer than 33 cm
 
 
-def test_render_matches_spec_reference_arrays() -> None:
-    path = SPEC / "fig3_reference.npz"
-    if not path.exists():
-        pytest.skip("the spec's fig3_reference.npz is not available here")
-    ref = np.load(path)
+def test_render_matches_the_reference_arrays() -> None:
+    ref = np.load(REFERENCE)
     cam = Camera()
     depth, valid = render_depth(get_scene("fig3"), _poses([[10.0, 5.0, 30.0]]), cam)
     np.testing.assert_allclose(cam.grid()[0].numpy(), ref["x"], rtol=0, atol=1e-12)

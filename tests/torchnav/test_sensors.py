@@ -155,16 +155,24 @@ def test_empty_batch_gives_empty_outputs():
     flow = FlowSensor(scene, CAM, DIRS, FlowConfig())
     outs = {
         "gt": GroundTruthSensor(scene, CAM, DIRS)(poses),
-        **{f"stereo/{b}": stereo.module.column_distances(
-            torch.zeros(0, 50, 12, dtype=torch.float64), torch.zeros(0, 50, 12, dtype=torch.bool),
-            backend=b) for b in ("reference", "torch", "native")},  # fmt: skip
+        **{
+            f"stereo/{b}": stereo.module.column_distances(
+                torch.zeros(0, 50, 12, dtype=torch.float64),
+                torch.zeros(0, 50, 12, dtype=torch.bool),
+                backend=b,
+            )
+            for b in ("reference", "torch", "native")
+        },
         "stereo": stereo(poses),
         "stereo.read": stereo.read(poses).distances,
         "stereo.estimate": stereo.estimate(poses).distances,
         "flow": flow(poses, speed, speed),
-        **{f"flow/{b}": flow.module.distances(
-            torch.zeros(0, 2, 50, 50, dtype=torch.float64), backend=b)
-           for b in ("reference", "torch", "native")},  # fmt: skip
+        **{
+            f"flow/{b}": flow.module.distances(
+                torch.zeros(0, 2, 50, 50, dtype=torch.float64), backend=b
+            )
+            for b in ("reference", "torch", "native")
+        },
         "flow.read": flow.read(poses, speed, speed).distances,
         "flow.estimate": flow.estimate(poses, speed, speed).distances,
     }

@@ -13,14 +13,19 @@ import numpy as np
 import pytest
 import torch
 
+from layers import FlowParams, FlowPerception, StereoParams, StereoPerception
 from torchnav.camera import Camera
-from torchnav.config import FlowConfig, StereoConfig
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import render_depth
 from torchnav.scene import FIG3_POSE, get_scene
-from torchnav.sensors import flow_module, stereo_module
 from torchnav.signals import curvilinear_flow, disparity
-from training._baseline import BaselineFlow, BaselineStereo, render_frame
+from training._baseline import (
+    BaselineFlow,
+    BaselineStereo,
+    VectorizedFlow,
+    VectorizedStereo,
+    render_frame,
+)
 
 CAM = Camera()
 DIRS = (60.0, 0.0, -60.0)
@@ -40,18 +45,23 @@ def _frames(scene_name: str, n: int, seed: int):
     depth, valid = render_depth(scene, poses, CAM, method="mesh")
     x, y = CAM.grid(torch.float64)
     flow = curvilinear_flow(depth, valid, x, y, CAM.focal_length, v, w)
-    disp = disparity(depth, valid, CAM.focal_length, StereoConfig().baseline)
+    disp = disparity(depth, valid, CAM.focal_length, StereoParams().baseline)
     return scene, poses, depth, valid, disp, flow
 
 
+@pytest.mark.parametrize("kind", ["loop", "vectorized"])
 @pytest.mark.parametrize("scene_name", ["simple", "complex"])
-def test_baseline_equals_the_torch_pipelines(scene_name: str) -> None:
+def test_baselines_equal_the_torch_pipelines(scene_name: str, kind: str) -> None:
     _, _, _, valid, disp, flow = _frames(scene_name, 6, 4)
     x, y = CAM.grid(torch.float64)
-    ref_s = stereo_module(CAM, DIRS, StereoConfig())(disp, valid)
-    ref_f = flow_module(CAM, DIRS, FlowConfig())(flow, valid)
-    bs = BaselineStereo(x.numpy(), CAM.focal_length, StereoConfig(), DIRS)
-    bf = BaselineFlow(x.numpy(), y.numpy(), CAM.focal_length, CAM.mount_height, FlowConfig(), DIRS)
+    f = CAM.focal_length
+    ref_s = StereoPerception(x, y, f)(disp, valid)
+    ref_f = FlowPerception(x, y, f)(flow, valid)
+    stereo_cls, flow_cls = (
+        (BaselineStereo, BaselineFlow) if kind == "loop" else (VectorizedStereo, VectorizedFlow)
+    )
+    bs = stereo_cls(x.numpy(), f, StereoParams(), DIRS)
+    bf = flow_cls(x.numpy(), y.numpy(), f, CAM.mount_height, FlowParams(), DIRS)
     for k in range(disp.shape[0]):
         s = bs(disp[k].numpy(), valid[k].numpy())
         np.testing.assert_allclose(s["distances"], ref_s.distances[k].numpy(), rtol=1e-9)
@@ -117,16 +127,24 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         bounded_chunk_pixels=2 * 144,
     )
     json.dumps(r)  # JSON-ready
-    for key in ("render", "stereo", "flow", "render_mesh"):
-        assert set(r[key]) == {"1", "2", "3"}
-        assert all(v > 0 for v in r[key].values())
-    assert set(r["env"]) == {"gt", "stereo", "flow"}
-    assert all(set(v) == {"1", "2"} for v in r["env"].values())
-    assert r["native"]["native"] == ("env_torch" in r)  # the torch paths beside the kernels
-    if r["native"]["native"]:
-        assert set(r["env_torch"]) == set(r["env"])
-    assert set(r["baseline"]) == {"render", "stereo", "flow"}
-    assert {"render", "stereo", "flow", "batch"} <= set(r["ratio"])
+    native = r["native"]["layers"]["native"]
+    backends = {"reference", "torch", "native"} if native else {"reference", "torch"}
+    for key in ("render", "render_mesh"):
+        assert set(r[key]) == {"1", "2", "3"} and all(v > 0 for v in r[key].values())
+    for key in ("stereo", "flow"):
+        assert set(r[key]) == backends
+        assert all(set(v) == {"1", "2", "3"} and min(v.values()) > 0 for v in r[key].values())
+        assert set(r["ratio"][key]) == backends
+    assert set(r["env"]) == ({"native", "torch"} if native else {"torch"})
+    for rates in r["env"].values():
+        assert set(rates) == {"gt", "stereo", "flow"}
+        assert all(set(v) == {"1", "2"} for v in rates.values())
+    assert set(r["baseline"]) == {"loop", "vectorized"}
+    assert set(r["baseline"]["loop"]) == {"render", "stereo", "flow"}
+    assert set(r["baseline"]["vectorized"]) == {"stereo", "flow"}
+    assert r["ratio"]["batch"] == 2
+    assert set(r["load"]) == {"load_before", "load_after", "median_repeat_spread", "trusted",
+                              "reason"}  # fmt: skip
     assert {"exp_per_s", "stereo", "flow", "exps_per_frame", "flow_over_bound"} <= set(
         r["exp_bound"]
     )
@@ -175,3 +193,34 @@ def test_cli_bench_out_needs_full(capsys, tmp_path) -> None:
     assert "--full" in capsys.readouterr().err
     assert main(["bench", "--full", "--out", str(tmp_path / "no" / "p.png")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_load_report_says_when_ratios_cannot_be_trusted(monkeypatch) -> None:
+    import training.bench as bench
+
+    monkeypatch.setattr(bench, "_SPREADS", [1.02, 1.05, 1.01])
+    quiet = bench._load_report(0.1)
+    assert quiet["trusted"] and quiet["reason"] == ""
+    busy = bench._load_report(1.7)
+    assert not busy["trusted"] and "load average 1.70" in busy["reason"]
+    monkeypatch.setattr(bench, "_SPREADS", [1.6, 2.0, 1.1])
+    noisy = bench._load_report(None)
+    assert not noisy["trusted"] and "repeats disagree by 60 %" in noisy["reason"]
+
+
+def test_cli_bench_text_hides_ratios_on_a_busy_machine(monkeypatch, capsys) -> None:
+    import training.bench as bench
+    from torchnav.cli import main
+
+    original = bench.run_bench
+
+    def busy(full: bool, progress: bool):
+        r = _tiny(original, env_sizes=(1,))
+        r["load"] = {**r["load"], "trusted": False, "reason": "load average 3.00 before the run"}
+        return r
+
+    monkeypatch.setattr(bench, "run_bench", busy)
+    assert main(["bench"]) == 0
+    out = capsys.readouterr().out
+    assert "machine busy (load average 3.00 before the run): ratios not shown" in out
+    assert "x numpy" not in out

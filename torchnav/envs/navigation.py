@@ -22,9 +22,9 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from torchnav.camera import Camera
 from layers import FlowParams, StereoParams, checks
 from layers.backends import BACKENDS
+from torchnav.camera import Camera
 from torchnav.config import EnvConfig
 from torchnav.kinematics import (
     _advance,
@@ -205,7 +205,12 @@ class NavigationEnv:
         native = None if backend in ("auto", "native") else False
         self.truth = GroundTruthSensor(self.scene, self.camera, directions, native)
         self.sensor = make_sensor(
-            sensor, self.scene, self.camera, directions, self.stereo_config, self.flow_config,
+            sensor,
+            self.scene,
+            self.camera,
+            directions,
+            self.stereo_config,
+            self.flow_config,
             backend=backend,
         )
         cfg = self.config

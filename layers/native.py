@@ -341,8 +341,12 @@ _FLOOR = exp_floor(_F64)
 _DROP = 2 * float(np.exp(_FLOOR))
 
 
+#: Pixels per call below which a batch runs on one thread (a thread pool costs ~0.1 ms).
+_THREAD_PIXELS = 1 << 16
+
+
 class _Kernel:
-    """A native kernel with its filled structure; batches split over torch's threads."""
+    """A native kernel with its filled structure; large batches split over torch's threads."""
 
     def __init__(self, plan: Any, kind: str, values: dict[str, Any], ndir: int) -> None:
         got = _library()
@@ -357,24 +361,33 @@ class _Kernel:
         # cffi pointers do not pickle: a copy builds its structure again
         return (type(self), (self.plan,))
 
-    def _run(self, call: Callable[[int, int, np.ndarray], None], n: int, per_frame: int) -> Tensor:
-        out = np.empty((n, self.ndir), dtype=np.float64)
-        threads = max(1, min(torch.get_num_threads(), n // 8 if n * per_frame > 20000 else 1))
-        if threads == 1:
-            call(0, n, out)
+    def _run(self, call: Callable[[int, int, Tensor], int], n: int, pixels: int) -> Tensor:
+        """``call(i, j, out)`` over frames ``[i, j)`` into ``out`` ``(n, L)`` float64."""
+        out = torch.empty((n, self.ndir), dtype=_F64)
+        threads = min(torch.get_num_threads(), n) if n * pixels >= _THREAD_PIXELS else 1
+        if threads <= 1:
+            codes = [call(0, n, out)] if n else []
         else:
             step = -(-n // threads)
             with ThreadPoolExecutor(threads) as pool:
-                list(pool.map(lambda i: call(i, min(n, i + step), out), range(0, n, step)))
-        return torch.from_numpy(out)
+                codes = list(pool.map(lambda i: call(i, min(n, i + step), out), range(0, n, step)))
+        if any(codes):
+            raise MemoryError(f"torchnav native kernel {type(self).__name__}: out of memory")
+        return out
 
 
-def _as_f64(t: Tensor) -> np.ndarray:
-    return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64)
+def _f64(t: Tensor) -> Tensor:
+    """A contiguous float64 CPU copy of ``t`` (``t`` itself where it already is one)."""
+    if t.dtype is _F64 and not t.requires_grad and t.is_contiguous() and not t.is_cuda:
+        return t
+    return t.detach().to(device="cpu", dtype=_F64).contiguous()
 
 
-def _as_u8(t: Tensor) -> np.ndarray:
-    return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.uint8)
+def _u8(t: Tensor) -> Tensor:
+    """A contiguous bool CPU tensor (one byte per element: a ``uint8_t`` array)."""
+    if t.dtype is torch.bool and t.is_contiguous() and not t.is_cuda:
+        return t
+    return t.detach().to(device="cpu", dtype=torch.bool).contiguous()
 
 
 class StereoKernel(_Kernel):
@@ -399,15 +412,15 @@ class StereoKernel(_Kernel):
 
     def __call__(self, disparity: Tensor, valid: Tensor) -> Tensor:
         """``(B, H, C)`` cropped disparity and validity -> ``(B, L)`` distances."""
-        d, v = _as_f64(disparity), _as_u8(valid)
-        ffi, fn, s = self.ffi, self.lib.tn_stereo_distances, self.struct.ptr
-        per = d[0].size if d.shape[0] else 0
+        d, v = _f64(disparity), _u8(valid)
+        cast, fn, s = self.ffi.cast, self.lib.tn_stereo_distances, self.struct.ptr
+        per = d[0].numel() if d.shape[0] else 0
+        dp, vp = d.data_ptr(), v.data_ptr()
 
-        def call(i: int, j: int, out: np.ndarray) -> None:
-            if j > i and fn(s, j - i, ffi.cast("double *", d[i:j].ctypes.data),
-                            ffi.cast("uint8_t *", v[i:j].ctypes.data),
-                            ffi.cast("double *", out[i:j].ctypes.data)) != 0:  # fmt: skip
-                raise MemoryError("torchnav native stereo kernel: out of memory")
+        def call(i: int, j: int, out: Tensor) -> int:
+            return fn(s, j - i, cast("double *", dp + 8 * i * per),
+                      cast("uint8_t *", vp + i * per),
+                      cast("double *", out.data_ptr() + 8 * i * self.ndir))  # fmt: skip
 
         return self._run(call, d.shape[0], per).to(disparity.dtype)
 
@@ -453,19 +466,22 @@ class FlowKernel(_Kernel):
     def __call__(self, flow: Tensor, valid: Tensor, omega: Tensor | None = None) -> Tensor:
         """``(B, 2, H, W)`` flow and ``(B, H, W)`` validity -> ``(B, L)`` distances; ``omega``
         ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``."""
-        fl, v = _as_f64(flow), _as_u8(valid)
-        om = None if omega is None else _as_f64(omega.reshape(-1))
-        ffi, fn, s = self.ffi, self.lib.tn_flow_distances, self.struct.ptr
-        per = v[0].size * (1 if om is not None else 40) if v.shape[0] else 0
+        fl, v = _f64(flow), _u8(valid)
+        om = None if omega is None else _f64(omega.reshape(-1))
+        cast, fn, s = self.ffi.cast, self.lib.tn_flow_distances, self.struct.ptr
+        per = v[0].numel() if v.shape[0] else 0
+        fp, vp = fl.data_ptr(), v.data_ptr()
+        op = None if om is None else om.data_ptr()
+        null = self.ffi.NULL
 
-        def call(i: int, j: int, out: np.ndarray) -> None:
-            rows = ffi.NULL if om is None else ffi.cast("double *", om[i:j].ctypes.data)
-            if j > i and fn(s, j - i, ffi.cast("double *", fl[i:j].ctypes.data),
-                            ffi.cast("uint8_t *", v[i:j].ctypes.data), rows,
-                            ffi.cast("double *", out[i:j].ctypes.data)) != 0:  # fmt: skip
-                raise MemoryError("torchnav native flow kernel: out of memory")
+        def call(i: int, j: int, out: Tensor) -> int:
+            rows = null if op is None else cast("double *", op + 8 * i)
+            return fn(s, j - i, cast("double *", fp + 16 * i * per),
+                      cast("uint8_t *", vp + i * per), rows,
+                      cast("double *", out.data_ptr() + 8 * i * self.ndir))  # fmt: skip
 
-        return self._run(call, v.shape[0], per).to(flow.dtype)
+        # eq. 9 over every pixel costs a bank's worth of exponentials per pixel
+        return self._run(call, v.shape[0], per * (1 if om is not None else 100)).to(flow.dtype)
 
 
 def stereo_kernel(plan: StereoPlan, height: int) -> StereoKernel:

@@ -310,10 +310,33 @@ def _flow_result(
 
 
 class _Backends:
-    """The distance-only plans of one model, per backend, device and dtype (built once)."""
+    """The distance-only plans of one model, per backend, device and dtype (built once), and
+    whether the native backend runs its parameters here (asked once)."""
 
-    def __init__(self) -> None:
+    def __init__(self, params: StereoParams | FlowParams) -> None:
         self.plans: dict[tuple[str, str, torch.dtype], Any] = {}
+        self._params = params
+        self._ok: bool | None = None
+        self._resolved: dict[tuple[Any, ...], str] = {}
+
+    def resolve(self, backend: str, inputs: tuple[Tensor, ...]) -> str:
+        """:func:`layers.backends.resolve` for this model (memoised per kind of input)."""
+        key = (backend, *((t.device.type, t.requires_grad) for t in inputs))
+        name = self._resolved.get(key)
+        if name is None:
+            name = self._resolved[key] = self._resolve(backend, inputs)
+        return name
+
+    def _resolve(self, backend: str, inputs: tuple[Tensor, ...]) -> str:
+        if self._ok is None:
+            p = self._params
+            ok = (
+                native.supports_stereo(p)
+                if isinstance(p, StereoParams)
+                else native.supports_flow(p)
+            )
+            self._ok = ok
+        return backends.resolve(backend, inputs, self._ok, native.why_not(self._ok))
 
     def get(self, key: tuple[str, str, torch.dtype], build: Callable[[], Any]) -> Any:
         plan = self.plans.get(key)
@@ -373,7 +396,7 @@ class StereoPerception(nn.Module):
         self.columns: list[int] = (
             [] if xg.is_meta else backends.crop_columns(self.distance.column, self.width)
         )
-        self._backends = _Backends()
+        self._backends = _Backends(p)
 
     def forward(self, disparity: Tensor, valid: Tensor | None = None) -> StereoResult:
         d = _check_image("disparity", disparity, valid, self.distance.x.shape)
@@ -421,8 +444,7 @@ class StereoPerception(nn.Module):
             - Output: ``(B, L)``
         """
         d = _check_image("disparity", disparity, valid, self.distance.x.shape)
-        ok = native.supports_stereo(self.params)
-        name = backends.resolve(backend, (d,), ok, native.why_not(ok))
+        name = self._backends.resolve(backend, (d,))
         if name == "reference":
             return self(d, valid).distances
         crop = torch.tensor(self.columns, dtype=torch.long, device=d.device)
@@ -446,8 +468,7 @@ class StereoPerception(nn.Module):
         """
         shape = (self.distance.x.shape[0], len(self.columns))
         d = _check_image("disparity", disparity, valid, shape)
-        ok = native.supports_stereo(self.params)
-        name = backends.resolve(backend, (d,), ok, native.why_not(ok))
+        name = self._backends.resolve(backend, (d,))
         if name == "reference":
             return self._cropped_reference()(d, valid).distances
         plan = self._plan(name, d)
@@ -519,7 +540,7 @@ class FlowPerception(nn.Module):
         self.segmentation = Segmentation(p.segmentation)
         self.speed = TranslationalSpeed(xg, yg, f, p, hcam=hcam)
         self.distance = FlowWallDistance(xg, yg, f, p, directions_deg=directions_deg)
-        self._backends = _Backends()
+        self._backends = _Backends(p)
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:
         fl = _check_image("flow", flow, valid, self.yaw.x.shape)
@@ -573,8 +594,7 @@ class FlowPerception(nn.Module):
         fl = _check_image("flow", flow, valid, self.yaw.x.shape)
         if analytic_yaw_rate is not None:
             check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
-        ok = native.supports_flow(self.params)
-        name = backends.resolve(backend, (fl,), ok, native.why_not(ok))
+        name = self._backends.resolve(backend, (fl,))
         if name == "reference":
             return self(fl, valid).distances
         mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)

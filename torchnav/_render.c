@@ -97,3 +97,47 @@ int tn_render(const tn_caster *g, int64_t n, const double *poses, double *depth,
     for (int64_t b = 0; b < n; b++) render_one(g, poses + 3 * b, depth + b * np, valid + b * np);
     return 0;
 }
+
+/* torchnav.signals._disparity of the rendered depth: disp [n][h*c] = fb / Z where valid,
+ * 0 elsewhere (the rendered depth is finite and positive where valid) */
+int tn_render_disparity(const tn_caster *g, int64_t n, const double *poses, double fb,
+                        double *disp, uint8_t *valid) {
+    int64_t np = g->h * g->c;
+    for (int64_t b = 0; b < n; b++) {
+        double *d = disp + b * np;
+        uint8_t *v = valid + b * np;
+        render_one(g, poses + 3 * b, d, v);
+        for (int64_t q = 0; q < np; q++) d[q] = v[q] ? fb * (1.0 / d[q]) : 0.0;
+    }
+    return 0;
+}
+
+/* torchnav.signals._curvilinear_flow (eq. 3) of the rendered depth, all columns:
+ * flow [n][2][h*c] for the motions (vz, om) [n] and the mounting offset a */
+int tn_render_flow(const tn_caster *g, int64_t n, const double *poses, const double *vz,
+                   const double *om, double a, double *flow, uint8_t *valid) {
+    int64_t h = g->h, c = g->c, np = h * c;
+    double f = g->f;
+    for (int64_t b = 0; b < n; b++) {
+        double *fx = flow + 2 * b * np, *fy = fx + np;
+        uint8_t *v = valid + b * np;
+        render_one(g, poses + 3 * b, fx, v);
+        double scale = vz[b] - a * om[b], w = om[b];
+        for (int64_t r = 0; r < h; r++) {
+            double y = g->ys[r];
+            for (int64_t j = 0; j < c; j++) {
+                int64_t q = r * c + j;
+                double x = g->xs[j];
+                if (!v[q]) {
+                    fx[q] = 0.0;
+                    fy[q] = 0.0;
+                    continue;
+                }
+                double big_v = scale * (1.0 / fx[q]);
+                fy[q] = big_v * y - ((w * x) * y) / f;
+                fx[q] = big_v * x - (w * (f * f + x * x)) / f;
+            }
+        }
+    }
+    return 0;
+}

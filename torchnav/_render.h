@@ -29,3 +29,7 @@ typedef struct {
 int tn_render(const tn_caster *g, int64_t n, const double *poses, double *depth, uint8_t *valid);
 int tn_ground_truth(const tn_caster *g, int64_t n, const double *poses, int64_t nb,
                     const double *beta, double *out);
+int tn_render_disparity(const tn_caster *g, int64_t n, const double *poses, double fb,
+                        double *disp, uint8_t *valid);
+int tn_render_flow(const tn_caster *g, int64_t n, const double *poses, const double *vz,
+                   const double *om, double a, double *flow, uint8_t *valid);

@@ -18,7 +18,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -38,6 +37,7 @@ from torchnav.render import (
     wall_geometry,
 )
 from torchnav.scene import Scene
+from torchnav.signals import _curvilinear_flow, _disparity
 
 __all__ = ["SceneCaster", "native_status"]
 
@@ -68,6 +68,11 @@ def native_status() -> dict[str, Any]:
     return {"native": got is not None, "reason": "" if got is not None else _lib["reason"]}
 
 
+def _ptr(ffi: Any, kind: str, t: Tensor) -> Any:
+    """A C pointer into a contiguous CPU tensor (float64 or bool/uint8)."""
+    return ffi.cast(kind, t.data_ptr())
+
+
 class _Native:
     """The C walls renderer for one geometry and set of columns."""
 
@@ -86,26 +91,47 @@ class _Native:
         self.struct = CStruct(self.ffi, "tn_caster", values)
         self.shape = (h, c)
 
-    def render(self, poses: Tensor) -> tuple[Tensor, Tensor]:
-        p = np.ascontiguousarray(poses.numpy(), dtype=np.float64)
+    def _images(self, poses: Tensor, channels: int) -> tuple[Tensor, Tensor, Tensor, Any]:
+        p = poses.contiguous()
         n = p.shape[0]
-        depth = np.empty((n, *self.shape), dtype=np.float64)
-        valid = np.empty((n, *self.shape), dtype=np.uint8)
-        cast = self.ffi.cast
-        self.lib.tn_render(self.struct.ptr, n, cast("double *", p.ctypes.data),
-                           cast("double *", depth.ctypes.data),
-                           cast("uint8_t *", valid.ctypes.data))  # fmt: skip
-        return torch.from_numpy(depth), torch.from_numpy(valid.view(np.bool_))
+        out = torch.empty((n, channels, *self.shape) if channels > 1 else (n, *self.shape),
+                          dtype=F64)  # fmt: skip
+        valid = torch.empty((n, *self.shape), dtype=torch.bool)
+        return p, out, valid, self.struct.ptr
+
+    def render(self, poses: Tensor) -> tuple[Tensor, Tensor]:
+        p, depth, valid, s = self._images(poses, 1)
+        ffi = self.ffi
+        self.lib.tn_render(s, p.shape[0], _ptr(ffi, "double *", p), _ptr(ffi, "double *", depth),
+                           _ptr(ffi, "uint8_t *", valid))  # fmt: skip
+        return depth, valid
+
+    def disparity(self, poses: Tensor, fb: float) -> tuple[Tensor, Tensor]:
+        p, disp, valid, s = self._images(poses, 1)
+        ffi = self.ffi
+        self.lib.tn_render_disparity(s, p.shape[0], _ptr(ffi, "double *", p), fb,
+                                     _ptr(ffi, "double *", disp),
+                                     _ptr(ffi, "uint8_t *", valid))  # fmt: skip
+        return disp, valid
+
+    def flow(self, poses: Tensor, vz: Tensor, om: Tensor, a: float) -> tuple[Tensor, Tensor]:
+        p, flow, valid, s = self._images(poses, 2)
+        ffi = self.ffi
+        vz, om = vz.contiguous(), om.contiguous()
+        self.lib.tn_render_flow(s, p.shape[0], _ptr(ffi, "double *", p),
+                                _ptr(ffi, "double *", vz), _ptr(ffi, "double *", om), a,
+                                _ptr(ffi, "double *", flow),
+                                _ptr(ffi, "uint8_t *", valid))  # fmt: skip
+        return flow, valid
 
     def ground_truth(self, poses: Tensor, beta: Tensor) -> Tensor:
-        p = np.ascontiguousarray(poses.numpy(), dtype=np.float64)
-        b = np.ascontiguousarray(beta.numpy(), dtype=np.float64)
-        out = np.empty((p.shape[0], b.shape[0]), dtype=np.float64)
-        cast = self.ffi.cast
-        self.lib.tn_ground_truth(self.struct.ptr, p.shape[0], cast("double *", p.ctypes.data),
-                                 b.shape[0], cast("double *", b.ctypes.data),
-                                 cast("double *", out.ctypes.data))  # fmt: skip
-        return torch.from_numpy(out)
+        p = poses.contiguous()
+        out = torch.empty((p.shape[0], beta.shape[0]), dtype=F64)
+        ffi = self.ffi
+        self.lib.tn_ground_truth(self.struct.ptr, p.shape[0], _ptr(ffi, "double *", p),
+                                 beta.shape[0], _ptr(ffi, "double *", beta),
+                                 _ptr(ffi, "double *", out))  # fmt: skip
+        return out
 
 
 class SceneCaster:
@@ -134,6 +160,7 @@ class SceneCaster:
         self._mesh: tuple[Tensor, Tensor] | None = None
         self._grids: dict[tuple[int, ...] | None, _ColumnGrid] = {}
         self._native: dict[tuple[int, ...] | None, _Native | None] = {}
+        self._xy: tuple[Tensor, Tensor] | None = None
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
@@ -179,6 +206,45 @@ class SceneCaster:
                 return kernel.ground_truth(poses, beta)
             return _gt_walls(self.geometry, poses, self.camera, beta)
         return _gt_mesh(self._tri, poses, self.camera, beta, self.mesh)
+
+    def disparity(
+        self, poses: Tensor, fb: float, columns: Sequence[int] | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """Eq. 1's disparity ``f b / Z`` (:func:`torchnav.signals.disparity`) of the depth
+        :meth:`render` gives, and its validity; ``fb`` is ``f b`` in cm^2.
+
+        Shape:
+            - poses: ``(B, 3)``; output: disparity, valid ``(B, H, C)``
+        """
+        key = None if columns is None else tuple(int(c) for c in columns)
+        kernel = self._kernel(key) if self.walls_images else None
+        if kernel is not None:
+            return kernel.disparity(poses, fb)
+        depth, valid = self.render(poses, columns)
+        return _disparity(depth, valid, fb), valid
+
+    def flow(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, offset: float
+    ) -> tuple[Tensor, Tensor]:
+        """Eq. 3's optic flow (:func:`torchnav.signals.curvilinear_flow`) of the motion
+        ``(v, omega)`` with the mounting offset ``a``, on the depth :meth:`render` gives.
+
+        Shape:
+            - poses: ``(B, 3)``; forward_speed, yaw_rate: ``(B,)``; output: flow
+              ``(B, 2, H, W)``, valid ``(B, H, W)``
+        """
+        kernel = self._kernel(None) if self.walls_images else None
+        if kernel is not None:
+            return kernel.flow(poses, forward_speed, yaw_rate, offset)
+        depth, valid = self.render(poses)
+        x, y = self._grid_xy()
+        f = self.camera.focal_length
+        return _curvilinear_flow(depth, valid, x, y, f, forward_speed, yaw_rate, offset), valid
+
+    def _grid_xy(self) -> tuple[Tensor, Tensor]:
+        if self._xy is None:
+            self._xy = self.camera.grid(F64)
+        return self._xy
 
     def render(self, poses: Tensor, columns: Sequence[int] | None = None) -> tuple[Tensor, Tensor]:
         """:func:`torchnav.render.render_depth` of trusted ``poses``, only ``columns`` if given.

@@ -46,7 +46,7 @@ from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.render import _check_poses, ground_truth_distances, render_depth
 from torchnav.scene import Scene
-from torchnav.signals import _curvilinear_flow, _disparity, curvilinear_flow, disparity
+from torchnav.signals import curvilinear_flow, disparity
 
 __all__ = [
     "CHUNK_PIXELS",
@@ -136,10 +136,8 @@ def _gather(
 
     Each chunk's fields are copied into outputs allocated once, after the first chunk
     (``(n, ...)``, its dtypes), and the rest of its result (the maps) is dropped before
-    the next chunk is computed. Keeping no small tensor per chunk matters: interleaved
-    with the chunks' large temporaries such tensors fragment the heap, which then grows
-    with the number of chunks (measured, stereo at 4096 frames of 200 x 200: a peak of
-    564 MB with a kept copy per chunk, 399 MB without).
+    the next chunk is computed: no small tensor is kept per chunk, which, interleaved with
+    the chunks' large temporaries, would fragment the heap (``docs/benchmarks.md``).
     """
     out: list[Tensor] = []
     for s in _chunk_slices(n, step):
@@ -255,10 +253,8 @@ class StereoSensor:
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
     ) -> Tensor:
         """Distances ``(N, L)`` in cm at poses ``(N, 3)`` (the speeds are not used)."""
-        depth, valid = self.caster.render(_poses_arg(poses), self.module.columns)
-        return self.module.column_distances(
-            _disparity(depth, valid, self._fb), valid, backend=self.backend
-        )
+        disp, valid = self.caster.disparity(_poses_arg(poses), self._fb, self.module.columns)
+        return self.module.column_distances(disp, valid, backend=self.backend)
 
     def read(self, poses: Tensor, *, method: str = "auto") -> StereoResult:
         """The reference pipeline's whole :class:`layers.StereoResult` at ``poses`` ``(N, 3)``
@@ -343,9 +339,7 @@ class FlowSensor:
         n = p.shape[0]
         vz = _speed_arg(forward_speed, n, "forward_speed")
         om = _speed_arg(yaw_rate, n, "yaw_rate")
-        depth, valid = self.caster.render(p)
-        flow = _curvilinear_flow(depth, valid, self.x, self.y, self.camera.focal_length, vz, om,
-                                 self.params.offset)  # fmt: skip
+        flow, valid = self.caster.flow(p, vz, om, self.params.offset)
         return self.module.distances(flow, valid, backend=self.backend, analytic_yaw_rate=om)
 
     def read(

@@ -5,6 +5,11 @@ flow arrays), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-
 ``--learner dqn``), ``reproduce`` (the paper's six experiments) and ``bench`` (speed). Bad
 input prints one line on stderr and exits with status 2; nothing half-written is left behind.
 
+Outputs go through :mod:`torchnav.io`: an output path that exists and is not a regular file
+(a folder, FIFO, device node such as ``/dev/null``, or a link to one) is refused before any
+work, never replaced; ``render`` writes to standard output where ``--out`` or ``--png`` is
+``-``. Errors name the option and the path as given.
+
 ``train``, ``reproduce`` and ``bench`` import :mod:`training` inside their functions — the one
 place where the dependency ``layers <- torchnav <- training`` is reached upward, which keeps
 ``torchnav estimate`` quick to start.
@@ -18,12 +23,11 @@ import io
 import json
 import math
 import re
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
-
-from torchnav.io import atomic_write_bytes
 
 __all__ = ["CliError", "main"]
 
@@ -76,13 +80,62 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _out_file(path: str, option: str) -> Path:
+#: The output options that accept ``-`` for standard output.
+STDOUT = "-"
+
+
+def _out_file(path: str, option: str, *, stdout: bool = False) -> Path | None:
+    """``path`` checked as a new or replaceable regular file; ``None`` for ``-`` (stdout).
+
+    Raises :class:`CliError` for a missing folder, a folder, or anything that exists and is
+    not a regular file (a device node, FIFO, socket or a link to one): those are never
+    replaced.
+    """
+    from torchnav.io import OutputError, check_output_path
+
+    if stdout and path == STDOUT:
+        return None
     p = Path(path)
     if not p.parent.exists() or not p.parent.is_dir():
         raise CliError(f"{option}: folder {p.parent} does not exist")
     if p.is_dir():
         raise CliError(f"{option}: {p} is a folder, expected a file name")
+    try:
+        check_output_path(p)
+    except OutputError as err:
+        hint = f" (give {STDOUT} for standard output)" if stdout else ""
+        raise CliError(f"{option}: {err}{hint}") from None
     return p
+
+
+def _out_dir_arg(text: str) -> str:
+    """An output folder: its parent exists, and it is a folder if it exists (argparse type)."""
+    p = Path(text)
+    if not p.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"folder {p.parent} does not exist")
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{p} exists and is not a folder")
+    return text
+
+
+def _write_outputs(items: Sequence[tuple[str, Path | None, bytes]]) -> None:
+    """Write ``(option, path, data)`` all or none (``path`` ``None``: to stdout, last).
+
+    Errors name the option and the user's path (:class:`torchnav.io.OutputError`).
+    """
+    from torchnav.io import OutputError, atomic_write_many
+
+    files = [(path, data) for _, path, data in items if path is not None]
+    options = {str(path): option for option, path, _ in items if path is not None}
+    try:
+        atomic_write_many(files)
+    except OutputError as err:
+        raise CliError(f"{options.get(err.path, 'output')}: {err}") from None
+    for _, path, data in items:
+        if path is None:
+            sys.stdout.flush()
+            sys.stdout.buffer.write(data)
+            sys.stdout.buffer.flush()
 
 
 # ------------------------------------------------------------------------ estimate
@@ -211,8 +264,13 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from torchnav.sensors import render_signals
 
     scene = _scene_arg(args.scene)
-    out = _out_file(args.out, "--out")
-    png = _out_file(args.png, "--png") if args.png else None
+    if args.out == STDOUT and args.png == STDOUT:
+        raise CliError("--out and --png: only one of them can be - (standard output)")
+    out = _out_file(args.out, "--out", stdout=True)
+    png = _out_file(args.png, "--png", stdout=True) if args.png else None
+    if STDOUT in (args.out, args.png) and sys.stdout.isatty():
+        option = "--out" if args.out == STDOUT else "--png"
+        raise CliError(f"{option}: - writes binary data; redirect standard output first")
     motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
     try:
         arrays = render_signals(scene, list(args.pose), motion)
@@ -220,27 +278,36 @@ def _cmd_render(args: argparse.Namespace) -> int:
         raise CliError(str(err)) from None
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    if png is not None:
+    items: list[tuple[str, Path | None, bytes]] = [("--out", out, buf.getvalue())]
+    if args.png:
+        import matplotlib.pyplot as plt
+
         from torchnav.plotting import signals_figure
 
         fig = signals_figure(arrays, title=f"{args.scene} pose {args.pose} motion {motion}")
         pbuf = io.BytesIO()
         fig.savefig(pbuf, format="png", dpi=110)
-        atomic_write_bytes(png, pbuf.getvalue())
-    atomic_write_bytes(out, buf.getvalue())
+        plt.close(fig)
+        items.append(("--png", png, pbuf.getvalue()))
+    _write_outputs(items)
     return 0
 
 
 def _cmd_figure3(args: argparse.Namespace) -> int:
+    from torchnav.io import OutputError
     from torchnav.plotting import figure3
 
     out = Path(args.out)
-    if not out.parent.exists():
-        raise CliError(f"--out: folder {out.parent} does not exist")
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--out: {out} exists and is not a folder")
+    created = not out.exists()
     out.mkdir(exist_ok=True)
-    for path in figure3(out):
+    try:
+        paths = figure3(out)
+    except OutputError as err:
+        raise CliError(f"--out: {err}") from None
+    finally:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # a failed run leaves no empty folder behind
+    for path in paths:
         print(path)
     return 0
 
@@ -319,15 +386,18 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``bench --full``'s scaling plot without ``--out`` (:func:`training.bench.run_bench`).
+BENCH_PLOT = "bench_scaling.png"
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from training.bench import run_bench
 
+    if args.out is not None or args.full:  # the plot is refused before minutes of work
+        out = _out_file(args.out if args.out is not None else BENCH_PLOT, "--out")
     if args.out is not None and not args.full:
-        raise CliError("bench: --out names the scaling plot of --full; add --full")
+        raise CliError("--out: names the scaling plot of --full; add --full")
     if args.out is not None:
-        out = Path(args.out)
-        if not out.parent.is_dir():
-            raise CliError(f"bench: --out {out}: folder {out.parent} does not exist")
         result = run_bench(full=args.full, progress=not args.json, out=out)
     else:
         result = run_bench(full=args.full, progress=not args.json)
@@ -371,13 +441,13 @@ def _parser() -> _Parser:
         "--pose", nargs=3, type=_finite, required=True, metavar=("X", "Z", "HEADING_DEG")
     )
     r.add_argument("--motion", nargs=2, type=_finite, metavar=("V", "OMEGA_DEG"))
-    r.add_argument("--out", required=True, metavar="FILE.npz")
-    r.add_argument("--png", metavar="FILE.png")
-    r.set_defaults(func=_cmd_render)
+    r.add_argument("--out", required=True, metavar="FILE.npz", help="the arrays; - for stdout")
+    r.add_argument("--png", metavar="FILE.png", help="a picture of them; - for stdout")
+    r.set_defaults(func=_cmd_render, on_sigterm=True)
 
     f = sub.add_parser("figure3", help="the paper's Fig. 3 panels as PNG")
-    f.add_argument("--out", required=True, metavar="DIR")
-    f.set_defaults(func=_cmd_figure3)
+    f.add_argument("--out", required=True, type=_out_dir_arg, metavar="DIR")
+    f.set_defaults(func=_cmd_figure3, on_sigterm=True)
 
     t = sub.add_parser("train", help="train the tabular Q-learner (or a DQN)")
     t.add_argument("--scene", default="simple")
@@ -385,7 +455,7 @@ def _parser() -> _Parser:
     t.add_argument("--epochs", type=_positive_int, default=500)
     t.add_argument("--seeds", type=_positive_int, default=1)
     t.add_argument("--seed", type=_nonneg_int, default=0)
-    t.add_argument("--out", required=True, metavar="DIR")
+    t.add_argument("--out", required=True, type=_out_dir_arg, metavar="DIR")
     t.add_argument("--resume", action="store_true", help="continue the run in DIR")
     t.add_argument(
         "--checkpoint-every",
@@ -417,7 +487,7 @@ def _parser() -> _Parser:
     t.set_defaults(func=_cmd_train)
 
     rp = sub.add_parser("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
-    rp.add_argument("--out", required=True, metavar="DIR")
+    rp.add_argument("--out", required=True, type=_out_dir_arg, metavar="DIR")
     rp.add_argument("--epochs", type=_positive_int, default=None)
     rp.add_argument("--seeds", type=_positive_int, default=None)
     rp.add_argument("--full", action="store_true", help="the paper's protocol: 500 epochs")
@@ -439,11 +509,37 @@ def _parser() -> _Parser:
     return p
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised where the process was, so that ``finally`` clauses clean up."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise _Terminated(signum)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """``args.func(args)``; commands marked ``on_sigterm`` turn SIGTERM into an exception
+    while they run, so a kill between writing and renaming leaves no temporary file."""
+    if not getattr(args, "on_sigterm", False):
+        return int(args.func(args))
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread: leave signals alone
+        return int(args.func(args))
+    try:
+        return int(args.func(args))
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit status (2 on bad input)."""
+    """Run the CLI; returns the exit status (2 on bad input, 130 on Ctrl-C, 143 on SIGTERM)."""
     try:
         args = _parser().parse_args(argv)
-        return int(args.func(args))
+        return _run(args)
+    except _Terminated:
+        print("torchnav: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except CliError as err:
         print(f"torchnav: error: {err}", file=sys.stderr)
         return 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
@@ -9,7 +10,24 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-__all__ = ["figure3", "quiver", "signals_figure"]
+from torchnav.io import atomic_write_many, check_output_path
+
+__all__ = ["FIG3_PANELS", "figure3", "quiver", "signals_figure"]
+
+#: The panels of :func:`figure3`, one file ``fig3_<name>.png`` each.
+FIG3_PANELS: tuple[str, ...] = (
+    "a_top_view",
+    "b_depth",
+    "c_disparity",
+    "d_stereo_segmentation",
+    "e_stereo_tuning",
+    "f_flow",
+    "g_yaw_tuning",
+    "h_reciprocal_depth",
+    "i_flow_segmentation",
+    "j_speed_tuning",
+    "k_flow_distance_tuning",
+)
 
 
 def _image(
@@ -135,9 +153,23 @@ def figure3(out: Path) -> list[Path]:
     segmentation; (j) translational speed tuning (eq. 11); (k) flow distance tuning (eq. 12).
     Dotted vertical lines mark the true values.
 
+    The files are written together (:func:`torchnav.io.atomic_write_many`); every target
+    is checked first, so an existing non-regular file of one of the names (a FIFO, a device
+    node) is refused before any work.
+
+    Args:
+        out: An existing folder.
+
     Returns:
-        The written paths.
+        The written paths: ``fig3_<panel>.png`` for each of :data:`FIG3_PANELS`, then
+        ``figure3.png``.
+
+    Raises:
+        torchnav.io.OutputError: if one of the files cannot be written.
     """
+    out = Path(out)
+    for name in (*(f"fig3_{p}.png" for p in FIG3_PANELS), "figure3.png"):
+        check_output_path(out / name)
     import torch
 
     from torchnav.camera import Camera
@@ -259,29 +291,32 @@ def figure3(out: Path) -> list[Path]:
             ),
         ),
     ]
-    out = Path(out)
-    written = []
+    assert [name for name, _ in panels] == list(FIG3_PANELS)
+    files: list[tuple[Path, bytes]] = []
     big, axes = plt.subplots(3, 4, figsize=(18, 12))
     for (name, draw), ax in zip(panels, axes.flat, strict=False):
         draw(ax)
         fig, single = plt.subplots(figsize=(5.5, 4.5))
         draw(single)
         fig.tight_layout()
-        path = out / f"fig3_{name}.png"
-        fig.savefig(path, dpi=100)
+        files.append((out / f"fig3_{name}.png", _png(fig, 100)))
         plt.close(fig)
-        written.append(path)
     axes.flat[-1].axis("off")
     axes.flat[-1].text(
         0.0, 0.5, _fig3_text(gt, stereo, flow), family="monospace", fontsize=9, va="center"
     )
     big.suptitle("Fig. 3 reproduced: scene fig3, pose (10, 5, 30 deg), v = 0, omega = 30 deg/frame")
     big.tight_layout()
-    path = out / "figure3.png"
-    big.savefig(path, dpi=90)
+    files.append((out / "figure3.png", _png(big, 90)))
     plt.close(big)
-    written.append(path)
-    return written
+    atomic_write_many(files)
+    return [path for path, _ in files]
+
+
+def _png(fig: Figure, dpi: int) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
 
 
 def _fig3_text(gt: list, stereo: Any, flow: Any) -> str:

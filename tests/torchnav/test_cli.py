@@ -12,9 +12,12 @@ installed console script in a subprocess to prove the entry point and its exit s
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
+import re
+import stat
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -225,6 +228,74 @@ def test_render_writes_npz_and_png(capsys, tmp_path, motion):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["signals.npz", "signals.png"]
 
 
+def test_render_to_stdout(tmp_path):
+    """``--out -`` writes the ``.npz`` to standard output (here a pipe)."""
+    proc = subprocess.run(
+        [*_console_script(), "render", "--scene", "fig3", "--pose", "10", "5", "30", "--out", "-"],
+        capture_output=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert proc.returncode == 0 and proc.stderr == b"", proc.stderr
+    with np.load(io.BytesIO(proc.stdout)) as data:
+        assert data["depth"].shape == (50, 50)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_render_refuses_dev_null(capsys, tmp_path):
+    """``/dev/null`` is left a device node. Only run where the writers' own check refuses it
+    without writing, so that a broken build never replaces the real device (as root)."""
+    from torchnav.io import OutputError, check_output_path
+
+    with pytest.raises(OutputError):
+        check_output_path("/dev/null")
+    before = os.stat("/dev/null")
+    argv = ["render", "--scene", "fig3", "--pose", "0", "0", "0", "--out", "/dev/null"]
+    code, out, err = run_cli(capsys, *argv, "--png", str(tmp_path / "p.png"))
+    assert code == 2 and out == ""
+    assert err.startswith("torchnav: error: --out: /dev/null exists and is a character device")
+    after = os.stat("/dev/null")
+    assert stat.S_ISCHR(after.st_mode) and after.st_rdev == before.st_rdev
+    assert (after.st_ino, after.st_dev) == (before.st_ino, before.st_dev)
+    assert list(tmp_path.iterdir()) == []
+
+
+def _limit_file_size(limit: int) -> None:
+    """In the child: a file-size limit of ``limit`` bytes, SIGXFSZ ignored (so a write past
+    it fails with EFBIG instead of killing the process)."""
+    import resource
+    import signal
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+
+def test_render_file_size_limit_names_option_and_leaves_nothing(tmp_path):
+    """``ulimit -f 20``: the one-line error names the option and the user's path, and
+    neither output nor any temporary file is left behind."""
+    proc = subprocess.run(
+        [
+            *_console_script(),
+            *("render", "--scene", "simple", "--pose", "0", "0", "0"),
+            *("--out", "lim.npz", "--png", "lim.png"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+        preexec_fn=lambda: _limit_file_size(20 * 1024),
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert re.fullmatch(
+        r"torchnav: error: (--out: cannot write lim\.npz|--png: cannot write lim\.png): "
+        r"File too large",
+        lines[0],
+    ), lines[0]
+    assert sorted(os.listdir(tmp_path)) == []
+
+
 # ------------------------------------------------------------------------- bad input
 
 OBJ_WALL = "v -5 0 -5\nv 5 0 -5\nv 5 20 -5\nv -5 20 -5\n"
@@ -233,6 +304,19 @@ OBJ_BOX = (
     "v -10 30 -10\nv 10 30 -10\nv 10 30 10\nv -10 30 10\n"
     "f 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\nf 1 2 3 4\n"
 )
+
+
+@dataclass(frozen=True)
+class Node:
+    """A special file for :attr:`Bad.files`: ``"fifo"`` (``os.mkfifo``), ``"chardev"`` (a
+    twin of ``/dev/null`` made with ``os.mknod``, which needs root: skipped otherwise) or
+    ``"link"`` (a symbolic link to ``target``)."""
+
+    kind: str
+    target: str = ""
+
+
+FIFO, CHARDEV = Node("fifo"), Node("chardev")
 
 
 @dataclass(frozen=True)
@@ -246,7 +330,7 @@ class Bad:
 
     argv: tuple[str, ...]
     expect: str
-    files: dict[str, str | bytes] = field(default_factory=dict)
+    files: dict[str, str | bytes | Node] = field(default_factory=dict)
     absent: tuple[str, ...] = ()
     untouched: tuple[str, ...] = ()
 
@@ -285,8 +369,6 @@ def _train(name: str, *rest: str, expect: str, files=None, untouched=()) -> tupl
 
 
 def _checkpoint_bytes(obj: object) -> bytes:
-    import io
-
     import torch
 
     buf = io.BytesIO()
@@ -455,6 +537,82 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         scene="atlantis",
     ),
     _render("render-missing-out", *POSE, expect="--out"),
+    # --- outputs that exist and are not regular files are never replaced
+    *(
+        (
+            f"render-{option[2:]}-{node.kind}",
+            Bad(
+                ("render", "--scene", "fig3", *POSE, "--out", "{d}/x.npz", option, "{d}/out"),
+                expect=f"{option}: {{d}}/out exists and is a {what}",
+                files={"out": node},
+                absent=("x.npz",),
+                untouched=(".",),
+            ),
+        )
+        for option in ("--out", "--png")
+        for node, what in ((FIFO, "FIFO"), (CHARDEV, "character device"))
+    ),
+    (
+        "render-out-link-to-fifo",
+        Bad(
+            ("render", "--scene", "fig3", *POSE, "--out", "{d}/link.npz"),
+            "--out: {d}/link.npz exists and is a FIFO",
+            {"fifo": FIFO, "link.npz": Node("link", "fifo")},
+            untouched=(".",),
+        ),
+    ),
+    (
+        "render-out-in-proc",
+        Bad(
+            ("render", "--scene", "fig3", *POSE, "--out", "/proc/self/f.npz"),
+            "--out: cannot write /proc/self/f.npz: No such file or directory",
+        ),
+    ),
+    (
+        "render-out-and-png-both-stdout",
+        Bad(("render", "--scene", "fig3", *POSE, "--out", "-", "--png", "-"), "only one of them"),
+    ),
+    (
+        "figure3-panel-is-chardev",
+        Bad(
+            ("figure3", "--out", "{d}/figs"),
+            "--out: {d}/figs/fig3_f_flow.png exists and is a character device",
+            {"figs/fig3_f_flow.png": CHARDEV},
+            untouched=(".",),
+        ),
+    ),
+    (
+        "figure3-panel-is-fifo",
+        Bad(
+            ("figure3", "--out", "{d}/figs"),
+            "--out: {d}/figs/figure3.png exists and is a FIFO",
+            {"figs/figure3.png": FIFO},
+            untouched=(".",),
+        ),
+    ),
+    (
+        "figure3-out-is-fifo",
+        Bad(("figure3", "--out", "{d}/p"), "--out: {d}/p exists and is not a folder", {"p": FIFO}),
+    ),
+    (
+        "reproduce-out-is-fifo",
+        Bad(
+            ("reproduce", "--epochs", "1", "--quiet", "--out", "{d}/p"),
+            "--out: {d}/p exists and is not a folder",
+            {"p": FIFO},
+            untouched=(".",),
+        ),
+    ),
+    _train("train-out-is-fifo", "--out", "{d}/p", expect="not a folder", files={"p": FIFO}),
+    (
+        "bench-out-is-fifo",
+        Bad(
+            ("bench", "--full", "--out", "{d}/plot.png"),
+            "--out: {d}/plot.png exists and is a FIFO",
+            {"plot.png": FIFO},
+            untouched=(".",),
+        ),
+    ),
     _render("render-missing-pose", "--out", "{d}/out.npz", expect="--pose"),
     # --- figure3
     (
@@ -562,24 +720,38 @@ BAD_INPUT: list[tuple[str, Bad]] = [
 ]
 
 
-def _make_files(root: Path, files: dict[str, str | bytes]) -> None:
+def _make_files(root: Path, files: dict[str, str | bytes | Node]) -> None:
     for rel, content in files.items():
         path = root / rel
         if rel.endswith("/"):
             path.mkdir(parents=True, exist_ok=True)
             continue
         path.parent.mkdir(parents=True, exist_ok=True)
-        if isinstance(content, bytes):
+        if content == FIFO:
+            os.mkfifo(path)
+        elif isinstance(content, Node) and content.kind == "link":
+            os.symlink(content.target, path)
+        elif content == CHARDEV:
+            if os.geteuid() != 0:
+                pytest.skip("os.mknod of a device node needs root")
+            os.mknod(path, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+        elif isinstance(content, bytes):
             path.write_bytes(content)
         else:
+            assert isinstance(content, str)
             path.write_text(content)
 
 
+def _entry(path: Path) -> bytes:
+    """A file's bytes, or what the entry is (a FIFO or device is never opened)."""
+    mode = os.lstat(path).st_mode
+    if stat.S_ISREG(mode):
+        return path.read_bytes()
+    return f"<{stat.S_IFMT(mode):o}>".encode()
+
+
 def _listing(folder: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else b"<dir>")
-        for p in sorted(folder.rglob("*"))
-    }
+    return {str(p.relative_to(folder)): _entry(p) for p in sorted(folder.rglob("*"))}
 
 
 def test_bad_input_table_is_large_and_unique():
@@ -599,7 +771,9 @@ def test_bad_input(capsys, tmp_path, name, case):
     lines = err.splitlines()
     assert len(lines) == 1, err
     assert lines[0].startswith("torchnav: error: "), err
-    assert case.expect in lines[0], (case.expect, lines[0])
+    expect = case.expect.replace("{d}", str(tmp_path))
+    assert expect in lines[0], (expect, lines[0])
+    assert ".tmp" not in lines[0], "the message names a temporary file"
     assert out == ""
     for rel in case.absent:
         assert not (tmp_path / rel).exists(), f"{rel} left behind"

@@ -296,6 +296,35 @@ def test_render_file_size_limit_names_option_and_leaves_nothing(tmp_path):
     assert sorted(os.listdir(tmp_path)) == []
 
 
+_SIGTERM_BEFORE_RENAME = """
+import os, signal, sys
+import torchnav.io
+from torchnav.cli import main
+
+def replace(src, dst):  # SIGTERM arrives after the data is written, before the rename
+    os.kill(os.getpid(), signal.SIGTERM)
+    raise AssertionError("SIGTERM was not delivered")
+
+torchnav.io.os.replace = replace
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_render_sigterm_before_rename_leaves_nothing(tmp_path):
+    """SIGTERM between writing and renaming: exit 143, no output and no temporary file."""
+    argv = ["render", "--scene", "fig3", "--pose", "0", "0", "0", "--out", "out.npz"]
+    proc = subprocess.run(
+        [sys.executable, "-c", _SIGTERM_BEFORE_RENAME, *argv],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert proc.returncode == 143, proc.stderr
+    assert proc.stderr == "torchnav: terminated\n"
+    assert os.listdir(tmp_path) == []
+
+
 # ------------------------------------------------------------------------- bad input
 
 OBJ_WALL = "v -5 0 -5\nv 5 0 -5\nv 5 20 -5\nv -5 20 -5\n"

@@ -3,8 +3,11 @@
 The simulator of ``PAPER.md`` §2 renders a depth image by casting one ray per pixel from the
 camera's nodal point against every triangle of the scene (non-recursive ray casting with
 the barycentric Möller–Trumbore test) and keeps the nearest hit within the range of
-visibility. Ground-truth distances (``PAPER.md`` §1) are horizontal ray casts at camera
-height against the same triangles, with the same intersector.
+visibility. Ground-truth distances (``PAPER.md`` §1) measure what the robot can hit: the
+range in the floor plane to the scene's wall segments (``scene.walls``, which the collision
+check uses), whatever the walls' height — also where they are lower than the camera and the
+images see over them. For an OBJ mesh (whose segments are its slice at the camera height)
+they are horizontal ray casts at camera height against its triangles.
 
 Everything is vectorized over rays x triangles and chunked over rays, so that the extra
 memory stays bounded whatever the batch size or the resolution. All functions run on the
@@ -22,7 +25,8 @@ Two paths compute the same images:
   ``f hcam / y`` (``y > 0``) where the floor point lies on the floor rectangle. With the
   camera no higher than the walls this is exactly the first hit of the mesh (a rising ray
   that clears the nearest wall clears every farther one; a falling ray meets the nearest
-  wall below the camera). Ground-truth ranges are likewise 2-D casts against the segments.
+  wall below the camera). Ground-truth ranges are 2-D casts against the segments, for any
+  wall height.
   :func:`wall_geometry` recognises such a scene by rebuilding its triangles.
 
 ``method="auto"`` (the default) takes the walls path where it is exact and the mesh path
@@ -442,9 +446,11 @@ def _render_walls(
 
 
 def _gt_walls(geom: WallGeometry, p: Tensor, camera: Camera, beta: Tensor) -> Tensor:
-    """Ground-truth ranges of the walls path on trusted inputs (``beta`` in radians)."""
-    if not 0.0 <= camera.mount_height <= geom.height:
-        return p.new_full((p.shape[0], beta.shape[0]), camera.max_range)
+    """Ground-truth ranges of the walls path on trusted inputs (``beta`` in radians).
+
+    The range to the nearest wall segment, whatever the walls' height relative to the
+    camera: the robot collides with a wall lower than its camera all the same.
+    """
     angle = p[:, 2:3] + beta  # (B, K) world heading of each ray
     t = _cast_segments(p[:, 0:1], p[:, 1:2], torch.sin(angle), torch.cos(angle), geom)
     return torch.where(t <= camera.max_range, t, camera.max_range)
@@ -591,13 +597,21 @@ def ground_truth_distances(
     """Ranges to the first wall along the visual directions (``PAPER.md`` §1–2).
 
     For each pose and each visual direction ``beta`` (degrees, positive to the camera's
-    right, so the world heading of the ray is ``heading + beta``), a horizontal ray leaves
-    the nodal point at camera height ``camera.mount_height`` and is cast against the
-    scene's triangles with :func:`ray_triangle_intersect`. The result is the Euclidean
-    range in the floor plane to the first hit (not the depth ``Z``; at image column
-    ``x = f tan(beta)`` a wall at depth ``Z`` is at range ``Z / cos(beta)``). The floor is
-    parallel to these rays and never hit; a wall lower than the camera is not seen. No hit
-    within ``camera.max_range`` gives ``camera.max_range`` (the range of visibility, "far").
+    right, so the world heading of the ray is ``heading + beta``), the range in the floor
+    plane from ``(x, z)`` to the first wall along the heading ``heading + beta`` (not the
+    depth ``Z``; at image column ``x = f tan(beta)`` a wall at depth ``Z`` is at range
+    ``Z / cos(beta)``). No hit within ``camera.max_range`` gives ``camera.max_range`` (the
+    range of visibility, "far").
+
+    Ground truth is what the robot can hit. For a scene of vertical walls (a wall list or
+    TOML scene) it is the 2-D ray cast against ``scene.walls`` — the segments the collision
+    check uses — whatever the walls' height, also where they are lower than the camera
+    (the images then see over them; the robot still collides with them). For another mesh
+    (an OBJ file, whose ``walls`` are its slice at the camera height) a horizontal ray
+    leaves the nodal point at ``camera.mount_height`` and is cast against the triangles
+    with :func:`ray_triangle_intersect`; the floor is parallel to it and never hit. The
+    mesh path casts the same rays; for a wall scene lower than the camera it casts them at
+    half the walls' height instead (any height within the walls gives the same ranges).
 
     Args:
         scene: The scene.
@@ -605,10 +619,9 @@ def ground_truth_distances(
         camera: Supplies ``mount_height`` and ``max_range`` (default: Table 1's).
         directions_deg: Visual directions ``beta`` in degrees, in output order (default the
             paper's ``(+60, 0, -60)``, i.e. ``d1, d2, d3``).
-        method: ``"mesh"`` casts against the triangles (the reference); ``"walls"`` casts
-            2-D rays against the wall segments, exact for scenes of vertical walls of one
-            height (a wall list or TOML scene; raises otherwise); ``"auto"`` takes
-            ``"walls"`` where it fits.
+        method: ``"mesh"`` casts horizontal rays against the triangles (the reference);
+            ``"walls"`` casts 2-D rays against the wall segments (a wall list or TOML
+            scene; raises otherwise); ``"auto"`` takes ``"walls"`` where it fits.
 
     Returns:
         Ranges in cm, in the dtype and on the device of ``poses`` (float64 if it is not a
@@ -636,19 +649,30 @@ def ground_truth_distances(
     if geom is not None:
         return _gt_walls(geom.to(p.dtype, p.device), p, camera, beta)
     tri = scene.triangles.to(dtype=p.dtype, device=p.device)
-    return _gt_mesh(tri, p, camera, beta)
+    walls = wall_geometry(scene)
+    ray_height = None  # the camera's, unless it looks over the walls
+    if walls is not None and camera.mount_height > walls.height:
+        ray_height = walls.height / 2
+    return _gt_mesh(tri, p, camera, beta, height=ray_height)
 
 
 def _gt_mesh(
-    tri: Tensor, p: Tensor, camera: Camera, beta: Tensor, mesh: tuple[Tensor, Tensor] | None = None
+    tri: Tensor,
+    p: Tensor,
+    camera: Camera,
+    beta: Tensor,
+    mesh: tuple[Tensor, Tensor] | None = None,
+    height: float | None = None,
 ) -> Tensor:
-    """The mesh path of :func:`ground_truth_distances` on trusted inputs."""
+    """The mesh path of :func:`ground_truth_distances` on trusted inputs: horizontal rays
+    at ``height`` (default the camera's) against the triangles."""
     b, k = p.shape[0], beta.shape[0]
     angle = p[:, 2:3] + beta  # (B, K) world heading of each ray
     dirs = torch.stack(
         [torch.sin(angle), torch.zeros_like(angle), torch.cos(angle)], dim=-1
     ).reshape(-1, 3)
-    eye = torch.stack([p[:, 0], torch.full_like(p[:, 0], camera.mount_height), p[:, 1]], dim=-1)
+    y = camera.mount_height if height is None else height
+    eye = torch.stack([p[:, 0], torch.full_like(p[:, 0], y), p[:, 1]], dim=-1)
     origins = eye[:, None, :].expand(-1, k, -1).reshape(-1, 3)
     chunk = default_chunk_size(tri.shape[0])
     t = _intersect(origins, dirs, tri, camera.max_range, chunk, mesh).view(b, k)

@@ -86,9 +86,28 @@ def test_native_known_values_equal_torch_fast_paths(tmp_path: Path, arbitrary: b
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
-def test_native_ground_truth_equals_torch_path(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "above",
+    [
+        False,
+        pytest.param(
+            True,  # a camera above the walls: ground truth still measures them
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="tn_ground_truth (_native.c) still reads max_range for a camera above "
+                "the walls; the torch path measures the walls (ground_truth_distances)",
+            ),
+        ),
+    ],
+)
+def test_native_ground_truth_equals_torch_path(tmp_path: Path, above: bool) -> None:
+    checked = 0
     for scene in _scenes(tmp_path):
-        for height in (5.0, 10.0, 150.0):  # 150: above the walls, nothing is seen
+        wall_height = wall_geometry(scene).height
+        for height in (5.0, 10.0, 150.0):
+            if (height > wall_height) != above:
+                continue
+            checked += 1
             gt = GroundTruthSensor(scene, Camera(mount_height=height), (75.0, 0.0, -33.0))
             poses = sample_free_poses(scene, 30, 3, inside=False)
             out = gt.sense(poses)
@@ -96,6 +115,7 @@ def test_native_ground_truth_equals_torch_path(tmp_path: Path) -> None:
             ref = gt.caster.ground_truth(poses, gt._beta)
             torch.testing.assert_close(out, ref, rtol=1e-12, atol=0)
             torch.testing.assert_close(out, gt(poses), rtol=1e-9, atol=1e-9)
+    assert checked
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")

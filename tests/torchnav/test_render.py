@@ -23,7 +23,7 @@ from torchnav.render import (
     ray_triangle_intersect,
     render_depth,
 )
-from torchnav.scene import Scene, box_walls, get_scene, scene_from_walls
+from torchnav.scene import Scene, box_walls, get_scene, load_toml_scene, scene_from_walls
 
 F64 = torch.float64
 SPEC = Path(__file__).resolve().parents[3] / "shared" / "spec"
@@ -481,10 +481,41 @@ def test_ground_truth_axis_aligned_known_values() -> None:
     torch.testing.assert_close(gt, torch.tensor([[30.0, 30.0, 15.0]], dtype=F64))
 
 
+@pytest.mark.parametrize("method", ["auto", "walls", "mesh"])
+def test_ground_truth_sees_walls_lower_than_the_camera(tmp_path, method) -> None:
+    """Walls 5 cm high, camera at 10 cm: the robot collides with them, so ground truth
+    measures them, as for tall walls (it used to read 1000 cm in every direction)."""
+    toml = tmp_path / "low.toml"
+    toml.write_text(f"walls = {box_walls(60.0, 30.0)}\nwall_height = 5\n")
+    low = load_toml_scene(toml)
+    poses = _poses([[0, 0, 0], [3, 4, 45], [-20, 10, 200]])
+    tall = ground_truth_distances(get_scene("simple"), poses, method="mesh")
+    gt = ground_truth_distances(low, poses, method=method)
+    torch.testing.assert_close(gt, tall, rtol=0, atol=1e-9)
+    assert bool((gt < 100.0).all())
+    # the images do see over them: the rows above the horizon are sky
+    _, valid = render_depth(low, poses[:1])
+    assert not bool(valid[0, 0].any()) and bool(valid[0, -1].all())
+
+
+def test_environment_ground_truth_sees_low_walls_torch_path(tmp_path, monkeypatch) -> None:
+    """``NavigationEnv(sensor="gt")`` on the torch path (``TORCHNAV_NATIVE=0``) senses the
+    low walls, and its readings equal :func:`ground_truth_distances` (they are the ranges
+    the collision check stops the robot at)."""
+    from torchnav.envs.navigation import NavigationEnv
+
+    monkeypatch.setenv("TORCHNAV_NATIVE", "0")
+    toml = tmp_path / "low.toml"
+    toml.write_text(f"walls = {box_walls(60.0, 30.0)}\nwall_height = 5\n")
+    env = NavigationEnv(str(toml), "gt", num_envs=8, seed=3)
+    obs = env.reset()
+    assert env.truth._native is False  # the torch path was used
+    expected = ground_truth_distances(get_scene("simple"), env.poses)
+    torch.testing.assert_close(obs.distances, expected, rtol=0, atol=1e-9)
+    assert bool((obs.distances < 100.0).all())
+
+
 def test_ground_truth_no_hit_gives_max_range_and_float32() -> None:
-    low = scene_from_walls(box_walls(60.0, 30.0), wall_height=5.0)  # below the camera
-    gt = ground_truth_distances(low, _poses([[0, 0, 0], [3, 4, 45]]))
-    assert bool((gt == 1000.0).all())
     near = ground_truth_distances(get_scene("fig3"), _poses([[10, 5, 30]]), Camera(max_range=15.0))
     torch.testing.assert_close(
         near, torch.tensor([[15.0, 20 / math.sqrt(3), 20 / math.sqrt(3)]], dtype=F64)

@@ -139,7 +139,8 @@ def _write_outputs(items: Sequence[tuple[str, Path | None, bytes]]) -> None:
 
 
 # ------------------------------------------------------------------------ estimate
-def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | None]:
+def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | None, list[int]]:
+    """The poses, the motions (``None`` without those columns) and each pose's line."""
     try:
         text = Path(path).read_text()
     except OSError as err:
@@ -160,6 +161,7 @@ def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | N
         )
     poses: list[list[float]] = []
     motions: list[list[float]] = []
+    lines: list[int] = []
     for line, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
             continue
@@ -175,9 +177,10 @@ def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | N
             raise CliError(f"--poses: {path} line {line}: expected finite numbers, got {row}")
         poses.append(values[:3])
         motions.append(values[3:] if len(header) == 5 else [])
+        lines.append(line)
     if not poses:
         raise CliError(f"--poses: {path} holds no poses")
-    return poses, (motions if len(header) == 5 else None)
+    return poses, (motions if len(header) == 5 else None), lines
 
 
 def _scene_arg(spec: str):
@@ -199,7 +202,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     if args.pose is not None and args.poses is not None:
         raise CliError("--pose and --poses: give one of them, not both")
     if args.poses is not None:
-        poses, motions = _read_poses_csv(args.poses)
+        poses, motions, lines = _read_poses_csv(args.poses)
+        labels = [f"--poses: {args.poses} line {line}" for line in lines]
         if motions is None:
             default = args.motion if args.motion is not None else [2.0, 0.0]
             motions = [list(default)] * len(poses)
@@ -214,14 +218,14 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         else:
             pose = list(args.pose)
             motion = list(args.motion) if args.motion is not None else [2.0, 0.0]
-        poses, motions = [pose], [motion]
+        poses, motions, labels = [pose], [motion], ["--pose"]
     sensors = (
         ["gt", "stereo", "flow"]
         if args.sensor == "all"
         else (["gt"] if args.sensor == "gt" else ["gt", args.sensor])
     )
     try:
-        results = estimate_poses(scene, poses, motions, sensors)
+        results = estimate_poses(scene, poses, motions, sensors, labels=labels)
     except ValueError as err:
         raise CliError(str(err)) from None
     for res in results:
@@ -273,7 +277,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
         raise CliError(f"{option}: - writes binary data; redirect standard output first")
     motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
     try:
-        arrays = render_signals(scene, list(args.pose), motion)
+        arrays = render_signals(scene, list(args.pose), motion, label="--pose")
     except ValueError as err:
         raise CliError(str(err)) from None
     buf = io.BytesIO()

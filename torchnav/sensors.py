@@ -49,6 +49,7 @@ from torchnav.signals import as_tensor, check_shape, curvilinear_flow, disparity
 
 __all__ = [
     "CHUNK_PIXELS",
+    "MAX_HEADING_DEG",
     "SENSOR_NAMES",
     "FlowEstimate",
     "FlowSensor",
@@ -492,12 +493,22 @@ class FlowSensor:
         return self.sense(p, v, _trusted_speed(yaw_rate, n, "yaw_rate"))
 
 
-def check_poses_in_scene(scene: Scene, poses: Tensor) -> None:
+def _pose_label(labels: Sequence[str] | None, k: int) -> str:
+    return labels[k] if labels is not None else f"pose {k}"
+
+
+def check_poses_in_scene(scene: Scene, poses: Tensor, labels: Sequence[str] | None = None) -> None:
     """Raise ``ValueError`` for a pose outside the room or on (inside) a wall.
 
     A pose is outside when some horizontal ray from it meets no wall
     (:func:`torchnav.kinematics.inside_room`); it is inside a wall when it lies within
     ``1e-6`` cm of a wall segment.
+
+    Args:
+        scene: The scene.
+        poses: ``(N, 3)`` rows ``(x, z, heading)``.
+        labels: How the messages name pose ``k`` (default ``"pose k"``), e.g. a file's
+            line.
     """
     from torchnav.kinematics import distance_to_walls, inside_room
 
@@ -508,19 +519,57 @@ def check_poses_in_scene(scene: Scene, poses: Tensor) -> None:
     gap = distance_to_walls(points, scene.walls)
     for k in range(poses.shape[0]):
         x, z = points[k].tolist()
+        name = _pose_label(labels, k)
         if not bool(inside[k]):
-            raise ValueError(
-                f"pose {k}: ({x:g}, {z:g}) is outside the room of scene {scene.name!r}"
-            )
+            raise ValueError(f"{name}: ({x:g}, {z:g}) is outside the room of scene {scene.name!r}")
         if float(gap[k]) < 1e-6:
-            raise ValueError(f"pose {k}: ({x:g}, {z:g}) lies on a wall of scene {scene.name!r}")
+            raise ValueError(f"{name}: ({x:g}, {z:g}) lies on a wall of scene {scene.name!r}")
 
 
-def _poses_tensor(poses_deg: Sequence[Sequence[float]]) -> Tensor:
+#: The largest ``|heading|`` in degrees that :func:`estimate_poses` and
+#: :func:`render_signals` accept. Below it float64 resolves a heading to 2^-23 deg
+#: (1.2e-7 deg) or finer; beyond it the number itself no longer names a direction.
+MAX_HEADING_DEG = 1e9
+
+
+def _heading_rad(heading_deg: float) -> float:
+    """``heading_deg`` reduced exactly to ``(-180, 180]`` degrees, then in radians, so that
+    ``h`` and ``h + 360 k`` are one pose to the bit on every path (torch and C reduce large
+    arguments of sin and cos differently). Non-finite values pass through.
+
+    :func:`math.fmod` is exact, and so is the one step of 360 after it (Sterbenz: both
+    operands lie within a factor of two of each other).
+    """
+    if not math.isfinite(heading_deg):
+        return heading_deg
+    r = math.fmod(heading_deg, 360.0)  # (-360, 360), exact
+    if r > 180.0:
+        r -= 360.0
+    elif r <= -180.0:
+        r += 360.0
+    return math.radians(r)
+
+
+def _poses_tensor(
+    poses_deg: Sequence[Sequence[float]], labels: Sequence[str] | None = None
+) -> Tensor:
+    """Rows ``(x, z, heading_deg)`` as ``(N, 3)`` float64 ``(x, z, heading rad)``.
+
+    Raises:
+        ValueError: for rows that are not three numbers, or ``|heading| >``
+            :data:`MAX_HEADING_DEG`.
+    """
     p = torch.tensor([list(map(float, row)) for row in poses_deg], dtype=torch.float64)
     if p.dim() != 2 or p.shape[1] != 3:
         raise ValueError(f"poses: expected rows (x, z, heading_deg), got shape {tuple(p.shape)}")
-    p[:, 2] = torch.deg2rad(p[:, 2])
+    headings = p[:, 2].tolist()
+    for k, h in enumerate(headings):
+        if math.isfinite(h) and abs(h) > MAX_HEADING_DEG:
+            raise ValueError(
+                f"{_pose_label(labels, k)}: heading {h:g} deg is too large; expected "
+                f"|heading| <= {MAX_HEADING_DEG:g} deg"
+            )
+    p[:, 2] = torch.tensor([_heading_rad(h) for h in headings], dtype=torch.float64)
     return p
 
 
@@ -535,6 +584,7 @@ def estimate_poses(
     flow: FlowConfig | None = None,
     *,
     chunk_pixels: int = CHUNK_PIXELS,
+    labels: Sequence[str] | None = None,
 ) -> list[dict]:
     """Distances from each sensor at a batch of poses, as JSON-ready dictionaries.
 
@@ -542,9 +592,13 @@ def estimate_poses(
     :meth:`FlowSensor.estimate`): chunks of at most ``chunk_pixels`` pixels, whatever the
     number of poses.
 
+    Headings are reduced exactly to ``(-180, 180]`` degrees before they become radians, so
+    ``h`` and ``h + 360 k`` give the same results to the bit; ``|heading|`` above
+    :data:`MAX_HEADING_DEG` is refused.
+
     Args:
         scene: The scene.
-        poses_deg: Rows ``(x, z, heading_deg)``.
+        poses_deg: Rows ``(x, z, heading_deg)``, ``|heading_deg| <=`` :data:`MAX_HEADING_DEG`.
         motions: Rows ``(v cm/frame, omega deg/frame)``, one per pose (the flow sensor's
             motion; ``omega > 0`` turns right).
         sensors: Any of ``"gt"``, ``"stereo"``, ``"flow"``; ground truth is always given.
@@ -553,6 +607,7 @@ def estimate_poses(
         stereo: The stereo sensor's parameters (default :class:`StereoConfig`).
         flow: The flow sensor's parameters (default :class:`FlowConfig`).
         chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`).
+        labels: How error messages name pose ``k`` (default ``"pose k"``).
 
     Returns:
         One dictionary per pose: ``pose``, ``motion``, ``directions_deg``, ``ground_truth``
@@ -566,7 +621,7 @@ def estimate_poses(
         )
     camera = camera or Camera()
     chunk_frames(camera, chunk_pixels)  # a bad budget fails before any work
-    poses = _poses_tensor(poses_deg)
+    poses = _poses_tensor(poses_deg, labels)
     mot = torch.tensor([list(map(float, m)) for m in motions], dtype=torch.float64)
     if mot.shape != (poses.shape[0], 2):
         raise ValueError(
@@ -574,7 +629,7 @@ def estimate_poses(
         )
     if not torch.isfinite(mot).all():
         raise ValueError("motion: expected finite numbers, got NaN or inf")
-    check_poses_in_scene(scene, poses)
+    check_poses_in_scene(scene, poses, labels)
     gt = ground_truth_distances(scene, poses, camera, tuple(directions_deg))
     out: list[dict] = [
         {
@@ -616,16 +671,22 @@ def render_signals(
     camera: Camera | None = None,
     baseline: float = 10.0,
     offset: float = 10.0,
+    *,
+    label: str = "pose",
 ) -> dict:
     """Depth, validity, disparity (eq. 1) and eq. 3's flow at one pose, as numpy arrays.
+
+    ``pose_deg`` is ``(x, z, heading_deg)``; the heading is reduced exactly to
+    ``(-180, 180]`` degrees, and ``|heading_deg| >`` :data:`MAX_HEADING_DEG` is refused (``ValueError``,
+    naming the pose ``label``).
 
     Returns:
         ``depth (H, W)``, ``valid (H, W)``, ``disparity (H, W)``, ``flow (2, H, W)``,
         ``x (H, W)``, ``y (H, W)``.
     """
     camera = camera or Camera()
-    poses = _poses_tensor([pose_deg])
-    check_poses_in_scene(scene, poses)
+    poses = _poses_tensor([pose_deg], [label])
+    check_poses_in_scene(scene, poses, [label])
     v, omega_deg = (float(m) for m in motion)
     if not (math.isfinite(v) and math.isfinite(omega_deg)):
         raise ValueError("motion: expected finite numbers, got NaN or inf")

@@ -177,6 +177,18 @@ def test_estimate_poses_csv_uses_motion_option_without_motion_columns(capsys, tm
     assert res[0]["ground_truth"] == pytest.approx(FIG3_TRUTH, abs=1e-3)
 
 
+def test_estimate_heading_plus_turns_is_the_same_pose(capsys):
+    """``--pose 0 0 30`` and ``--pose 0 0 30+360k``: the same numbers to the bit."""
+    outs = []
+    for heading in ("30", "360000030", "-330"):
+        code, out, err = run_cli(capsys, "estimate", "--scene", "simple", "--pose", "3", "2",
+                                 heading, "--json")  # fmt: skip
+        assert code == 0 and err == ""
+        (res,) = json_lines(out)
+        outs.append({k: v for k, v in res.items() if k != "pose"})
+    assert outs[1] == outs[0] and outs[2] == outs[0]
+
+
 def test_estimate_negative_numbers_in_any_notation(capsys):
     """``-1e1`` and ``-.5`` are values, not options (argparse alone rejects ``-1e1``)."""
     code, out, err = run_cli(
@@ -468,6 +480,14 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ("pose-on-box-wall", Bad(_est("fig3", "--pose", "30", "0", "0"), "lies on a wall")),
     ("pose-on-inner-wall", Bad(_est("complex", "--pose", "35", "5", "0"), "lies on a wall")),
     ("pose-nan", Bad(_est("fig3", "--pose", "nan", "0", "0"), "--pose: expected a finite")),
+    (
+        "pose-huge-heading",
+        Bad(_est("simple", "--pose", "0", "0", "1e300"), "--pose: heading 1e+300 deg is too large"),
+    ),
+    (
+        "pose-huge-negative-heading",
+        Bad(_est("simple", "--pose", "0", "0", "-2e9"), "expected |heading| <= 1e+09 deg"),
+    ),
     ("pose-inf", Bad(_est("fig3", "--pose", "0", "-inf", "0"), "--pose: expected a finite")),
     ("pose-minus-nan", Bad(_est("fig3", "--pose", "0", "0", "-nan"), "--pose: expected a finite")),
     ("pose-not-a-number", Bad(_est("fig3", "--pose", "a", "0", "0"), "--pose: expected a number")),
@@ -497,7 +517,16 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     _csv("csv-non-numeric", "x,z,heading_deg\n1,abc,3\n", "line 2: expected numbers"),
     _csv("csv-short-row", "x,z,heading_deg\n0,0,0\n1,2\n", "line 3: expected 3 values, got 2"),
     _csv("csv-long-row", "x,z,heading_deg\n1,2,3,4\n", "line 2: expected 3 values, got 4"),
-    _csv("csv-pose-outside", "x,z,heading_deg\n0,0,0\n100,0,0\n", "pose 1: (100, 0) is outside"),
+    _csv("csv-pose-outside", "x,z,heading_deg\n0,0,0\n100,0,0\n", "line 3: (100, 0) is outside"),
+    _csv(
+        "csv-pose-outside-after-blank-lines",
+        "x,z,heading_deg\n0,0,0\n\n\n100,0,0\n",
+        "csv line 5: (100, 0) is outside",
+    ),
+    _csv(
+        "csv-pose-on-wall-line", "x,z,heading_deg\n0,0,0\n30,0,0\n", "csv line 3: (30, 0) lies on"
+    ),
+    _csv("csv-huge-heading", "x,z,heading_deg\n0,0,0\n0,0,1e300\n", "line 3: heading 1e+300 deg"),
     _csv("csv-pose-on-wall", "x,z,heading_deg\n30,0,0\n", "lies on a wall"),
     _csv("csv-not-utf8", b"x,z,heading_deg\n\xff\xfe,0,0\n", "--poses"),
     ("csv-missing-file", Bad(_est("fig3", "--poses", "{d}/nope.csv"), "--poses: cannot read")),
@@ -523,7 +552,7 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "{d}/out.npz",
         "--png",
         "{d}/out.png",
-        expect="outside the room",
+        expect="--pose: (100, 0) is outside the room",
     ),
     _render(
         "render-pose-on-wall",
@@ -534,6 +563,16 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "--out",
         "{d}/out.npz",
         expect="lies on a wall",
+    ),
+    _render(
+        "render-huge-heading",
+        "--pose",
+        "0",
+        "0",
+        "1e300",
+        "--out",
+        "{d}/out.npz",
+        expect="--pose: heading 1e+300 deg is too large",
     ),
     _render(
         "render-pose-nan",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -12,6 +13,7 @@ from torchnav.config import FlowConfig, StereoConfig
 from torchnav.kinematics import sample_free_poses
 from torchnav.sensors import (
     CHUNK_PIXELS,
+    MAX_HEADING_DEG,
     FlowEstimate,
     FlowSensor,
     GroundTruthSensor,
@@ -19,6 +21,7 @@ from torchnav.sensors import (
     StereoSensor,
     chunk_frames,
     estimate_poses,
+    render_signals,
 )
 
 CAM = Camera()
@@ -241,3 +244,45 @@ def test_fig3_estimates():
 def test_estimate_bad_poses(pose, match):
     with pytest.raises(ValueError, match=match):
         estimate_poses(get_scene("simple"), [pose], [[2.0, 0.0]], ["gt"])
+
+
+def _without_pose(res: dict) -> dict:
+    return {k: v for k, v in res.items() if k != "pose"}
+
+
+def test_headings_reduced_modulo_360_exactly():
+    """``h`` and ``h + 360 k`` are one pose: the same numbers to the bit from every sensor
+    and in the rendered arrays (sin and cos of huge radians are reduced differently by
+    torch and C, and differ from those of the reduced angle in the last bits). One pose
+    per call: vectorised and scalar lanes of one batch may round differently."""
+    scene = get_scene("simple")
+    rows = [[3.0, 2.0, 30.0], [3.0, 2.0, 30.0 + 360.0 * 10**6], [3.0, 2.0, 30.0 - 360.0 * 2**21]]
+    res = [estimate_poses(scene, [row], [[2.0, 5.0]])[0] for row in rows]
+    assert [r["pose"] for r in res] == rows  # the poses as given
+    assert _without_pose(res[1]) == _without_pose(res[0])
+    assert _without_pose(res[2]) == _without_pose(res[0])
+    a = render_signals(scene, rows[0], (2.0, 5.0))
+    b = render_signals(scene, rows[1], (2.0, 5.0))
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("heading", [1e300, -1e10, 1e9 * (1 + 1e-15)])
+def test_huge_headings_refused(heading):
+    """Beyond MAX_HEADING_DEG (1e9 deg, where float64 still resolves 1.2e-7 deg) a
+    heading is refused, naming the pose; at the bound it is accepted."""
+    scene = get_scene("simple")
+    with pytest.raises(ValueError, match=r"^pose 1: heading .* deg is too large; expected"):
+        estimate_poses(scene, [[0.0, 0.0, 0.0], [0.0, 0.0, heading]], [[2.0, 0.0]] * 2, ["gt"])
+    with pytest.raises(ValueError, match=r"^--pose: heading .* too large"):
+        render_signals(scene, [0.0, 0.0, heading], label="--pose")
+    assert MAX_HEADING_DEG == 1e9
+    (ok,) = estimate_poses(scene, [[0.0, 0.0, -MAX_HEADING_DEG]], [[2.0, 0.0]], ["gt"])
+    (ref,) = estimate_poses(scene, [[0.0, 0.0, math.fmod(-1e9, 360.0)]], [[2.0, 0.0]], ["gt"])
+    assert ok["ground_truth"] == ref["ground_truth"]
+
+
+def test_pose_labels_name_the_pose_in_messages():
+    scene = get_scene("simple")
+    rows = [[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]]
+    with pytest.raises(ValueError, match=r"^poses\.csv line 7: \(100, 0\) is outside"):
+        estimate_poses(scene, rows, [[2.0, 0.0]] * 2, ["gt"], labels=["a", "poses.csv line 7"])

@@ -25,6 +25,7 @@ import math
 import re
 import signal
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -236,27 +237,34 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Widths of the text table of ``estimate``: the row names, then each direction's column.
+_NAME_WIDTH, _COLUMN_WIDTH = 20, 14
+
+
 def _format_estimate(res: dict[str, Any]) -> str:
+    """One pose's results as an aligned table: distances (cm) and confidences (0 to 1) per
+    direction, then the flow sensor's motion estimate."""
     x, z, h = res["pose"]
+    v, omega = res["motion"]
     lines = [
-        f"pose x={x:g} z={z:g} heading={h:g} deg, "
-        f"motion v={res['motion'][0]:g} omega={res['motion'][1]:g}"
+        f"pose x={x:g} cm, z={z:g} cm, heading={h:g} deg; "
+        f"motion v={v:g} cm/frame, omega={omega:g} deg/frame"
     ]
-    dirs = "  ".join(f"{d:+.0f}°" for d in res["directions_deg"])
-    lines.append(f"  {'directions':<13}{dirs}")
 
-    def row(name: str, values: list[float]) -> str:
-        return f"  {name:<13}" + "  ".join(f"{v:7.3f}" for v in values)
+    def row(name: str, cells: list[str]) -> str:
+        return f"  {name:<{_NAME_WIDTH}}" + "".join(f"{c:>{_COLUMN_WIDTH}}" for c in cells)
 
-    lines.append(row("ground truth", res["ground_truth"]))
-    if "stereo" in res:
-        lines.append(row("stereo", res["stereo"]["distances"]))
+    lines.append(row("", [f"d{k + 1} ({d:+g} deg)" for k, d in enumerate(res["directions_deg"])]))
+    lines.append(row("ground truth (cm)", [f"{d:.3f}" for d in res["ground_truth"]]))
+    for name in ("stereo", "flow"):
+        if name in res:
+            lines.append(row(f"{name} (cm)", [f"{d:.3f}" for d in res[name]["distances"]]))
+            lines.append(row(f"{name} confidence", [f"{c:.3f}" for c in res[name]["confidence"]]))
     if "flow" in res:
         f = res["flow"]
-        lines.append(row("flow", f["distances"]))
         lines.append(
-            f"  flow: omega={f['omega_deg']:.3f} deg/frame  "
-            f"v_trans={f['v_trans']:.3f}  v={f['v']:.3f} cm/frame"
+            f"  flow motion estimate: omega={f['omega_deg']:.3f} deg/frame, "
+            f"v_trans={f['v_trans']:.3f} cm/frame, v={f['v']:.3f} cm/frame"
         )
     return "\n".join(lines)
 
@@ -536,11 +544,29 @@ def _run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
 
 
+def _show_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: Any = None,
+    line: str | None = None,
+) -> None:
+    """Warnings as one line each on stderr, ``torchnav: warning: ...``."""
+    print(f"torchnav: warning: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit status (2 on bad input, 130 on Ctrl-C, 143 on SIGTERM)."""
+    """Run the CLI; returns the exit status (2 on bad input, 130 on Ctrl-C, 143 on SIGTERM).
+
+    Warnings print one line each, ``torchnav: warning: ...`` (a scene's, such as a mesh
+    without a floor, once per scene file: :func:`torchnav.scene.load_obj_scene`).
+    """
     try:
         args = _parser().parse_args(argv)
-        return _run(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return _run(args)
     except _Terminated:
         print("torchnav: terminated", file=sys.stderr)
         return 128 + signal.SIGTERM

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,12 +25,15 @@ __all__ = [
     "DEFAULT_WALL_HEIGHT",
     "FIG3_MOTION",
     "FIG3_POSE",
+    "FLOOR_TILT_DEG",
     "SCENES",
     "Scene",
     "SceneError",
+    "SceneWarning",
     "box_walls",
     "floor_quad",
     "get_scene",
+    "has_floor",
     "load_obj_scene",
     "load_scene",
     "load_toml_scene",
@@ -52,6 +56,10 @@ DEFAULT_SLICE_HEIGHT = 10.0
 
 class SceneError(ValueError):
     """A scene, scene file or scene name is invalid."""
+
+
+class SceneWarning(UserWarning):
+    """A scene loads, but a sensor cannot work in it as it should (e.g. no floor)."""
 
 
 @dataclass(frozen=True)
@@ -237,6 +245,48 @@ def get_scene(name: str) -> Scene:
 
 
 # --------------------------------------------------------------------------- slicing
+
+
+#: Scene files already warned about for having no floor: ``(resolved path, slice height)``.
+_WARNED_NO_FLOOR: set[tuple[str, float]] = set()
+
+#: A triangle counts as floor when its normal is within this many degrees of vertical.
+FLOOR_TILT_DEG = 30.0
+
+
+def has_floor(triangles: Tensor, walls: Tensor, height: float) -> bool:
+    """Whether some floor lies under the walls, for the flow sensor's ground plane.
+
+    Floor is a triangle facing up (triangles are two-sided, so: a normal within
+    :data:`FLOOR_TILT_DEG` of vertical) lying wholly below ``y = height`` whose floor-plane
+    bounding box overlaps that of ``walls``.
+
+    Shape:
+        - triangles: ``(T, 3, 3)``; walls: ``(W, 4)``
+
+    Example:
+        >>> tri = torch.cat([wall_quad(0, 0, 10, 0, 50), floor_quad(0, -5, 10, 5)])
+        >>> walls = slice_walls(tri, 10.0)
+        >>> has_floor(tri, walls, 10.0), has_floor(tri[:2], walls, 10.0)
+        (True, False)
+    """
+    tri = torch.as_tensor(triangles, dtype=torch.float64)
+    if tri.shape[0] == 0 or walls.shape[0] == 0:
+        return False
+    n = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = torch.linalg.vector_norm(n, dim=1)
+    flat = (n[:, 1].abs() >= math.cos(math.radians(FLOOR_TILT_DEG)) * norm) & (norm > 0)
+    low = tri[:, :, 1].amax(dim=1) < height
+    xs = torch.cat([walls[:, 0], walls[:, 2]])
+    zs = torch.cat([walls[:, 1], walls[:, 3]])
+    tx, tz = tri[:, :, 0], tri[:, :, 2]
+    under = (
+        (tx.amax(dim=1) > xs.min())
+        & (tx.amin(dim=1) < xs.max())
+        & (tz.amax(dim=1) > zs.min())
+        & (tz.amin(dim=1) < zs.max())
+    )
+    return bool((flat & low & under).any())
 
 
 def slice_walls(triangles: Tensor, height: float, merge: bool = True) -> Tensor:
@@ -478,7 +528,10 @@ def load_obj_scene(
     The triangles are the mesh's faces (:func:`parse_obj`). The wall segments used for
     collisions come from slicing the non-horizontal triangles at ``y = slice_height``
     (:func:`slice_walls`); the spawn box is their bounding box; the name is the file's
-    stem. A mesh without a floor renders "sky" below the horizon.
+    stem. A mesh without a floor (:func:`has_floor`) renders "sky" below the horizon, where
+    the flow sensor finds no ground: it cannot measure its speed and reads the far range
+    with confidence 0. Such a mesh loads with a :class:`SceneWarning` naming the file, the
+    first time that file (at that slicing height) is loaded in the process.
 
     Raises:
         SceneError: for an unreadable file, any problem :func:`parse_obj` reports, or a
@@ -506,9 +559,20 @@ def load_obj_scene(
             "axis-parallel line), so there is no spawn box"
         )
     try:
-        return Scene(triangles, walls, (xmin, zmin, xmax, zmax), path.stem)
+        scene = Scene(triangles, walls, (xmin, zmin, xmax, zmax), path.stem)
     except SceneError as exc:
         raise SceneError(f"{path}: {exc}") from None
+    key = (str(path.resolve()), float(slice_height))
+    if key not in _WARNED_NO_FLOOR and not has_floor(triangles, walls, float(slice_height)):
+        _WARNED_NO_FLOOR.add(key)
+        warnings.warn(
+            f"{path}: the mesh has no floor (no upward-facing triangle below y = "
+            f"{slice_height:g} cm under the walls); the flow sensor sees no ground, so it "
+            "reads the far range with confidence 0",
+            SceneWarning,
+            stacklevel=2,
+        )
+    return scene
 
 
 def parse_obj(text: str, source: str = "<obj>") -> Tensor:

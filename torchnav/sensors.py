@@ -677,8 +677,8 @@ def render_signals(
     """Depth, validity, disparity (eq. 1) and eq. 3's flow at one pose, as numpy arrays.
 
     ``pose_deg`` is ``(x, z, heading_deg)``; the heading is reduced exactly to
-    ``(-180, 180]`` degrees, and ``|heading_deg| >`` :data:`MAX_HEADING_DEG` is refused (``ValueError``,
-    naming the pose ``label``).
+    ``(-180, 180]`` degrees, and ``|heading_deg| >`` :data:`MAX_HEADING_DEG` is refused
+    (``ValueError``, naming the pose ``label``).
 
     Returns:
         ``depth (H, W)``, ``valid (H, W)``, ``disparity (H, W)``, ``flow (2, H, W)``,

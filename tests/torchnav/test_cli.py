@@ -113,6 +113,58 @@ def test_estimate_plain_text_output(capsys):
     assert "20.000" in out and "11.547" in out
 
 
+def _cells(line: str) -> list[tuple[str, int]]:
+    """A table row's cells (runs of words with single spaces) and the column each ends at."""
+    return [(m.group(), m.end()) for m in re.finditer(r"\S+(?: \S+)*", line)]
+
+
+def test_estimate_text_table_aligned_with_units_and_confidence(capsys):
+    """Every column of the table ends at the same place in every row, the header's too;
+    distances say cm, the flow's motion deg/frame and cm/frame; each sensor shows its
+    confidence, and the numbers are the JSON's."""
+    argv = ["estimate", "--scene", "simple", "--pose", "3", "2", "30", "--motion", "2", "5"]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 0 and err == ""
+    code, js, _ = run_cli(capsys, *argv, "--json")
+    (res,) = json_lines(js)
+    header, *rows = [_cells(line) for line in out.splitlines()[1:7]]
+    assert [c for c, _ in header] == ["d1 (+60 deg)", "d2 (+0 deg)", "d3 (-60 deg)"]
+    table = {row[0][0]: row[1:] for row in rows}
+    assert list(table) == ["ground truth (cm)", "stereo (cm)", "stereo confidence",
+                           "flow (cm)", "flow confidence"]  # fmt: skip
+    for name, cells in table.items():
+        assert [end for _, end in cells] == [end for _, end in header], name
+    for name, values in (
+        ("ground truth (cm)", res["ground_truth"]),
+        ("stereo (cm)", res["stereo"]["distances"]),
+        ("stereo confidence", res["stereo"]["confidence"]),
+        ("flow (cm)", res["flow"]["distances"]),
+        ("flow confidence", res["flow"]["confidence"]),
+    ):
+        assert [float(c) for c, _ in table[name]] == pytest.approx(values, abs=5e-4), name
+    assert out.splitlines()[0] == (
+        "pose x=3 cm, z=2 cm, heading=30 deg; motion v=2 cm/frame, omega=5 deg/frame"
+    )
+    motion = out.splitlines()[7]
+    assert f"omega={res['flow']['omega_deg']:.3f} deg/frame" in motion
+    assert f"v_trans={res['flow']['v_trans']:.3f} cm/frame" in motion
+
+
+def test_estimate_obj_without_floor_warns_once_and_shows_confidence(capsys, tmp_path):
+    """A mesh without a floor: one warning line on stderr for the whole batch, and the
+    flow's zero confidence shows in the text table (not only in the JSON)."""
+    obj = tmp_path / "nofloor.obj"
+    obj.write_text(OBJ_BOX.rsplit("f 1 2 3 4", 1)[0])  # the box without its floor face
+    csv = tmp_path / "p.csv"
+    csv.write_text("x,z,heading_deg\n0,0,0\n1,1,10\n")
+    code, out, err = run_cli(capsys, "estimate", "--scene", str(obj), "--poses", str(csv))
+    assert code == 0, err
+    (line,) = err.splitlines()
+    assert line.startswith(f"torchnav: warning: {obj}: the mesh has no floor")
+    flow_conf = [ln.split()[-3:] for ln in out.splitlines() if "flow confidence" in ln]
+    assert flow_conf == [["0.000"] * 3] * 2
+
+
 POSES = [(10.0, 5.0, 30.0), (-20.0, -3.0, 200.0), (0.0, 0.0, 95.0), (25.0, 10.0, -45.0)]
 MOTIONS = [(0.0, 30.0), (2.0, 0.0), (1.0, -30.0), (-2.0, 10.0)]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import pytest
@@ -13,8 +14,11 @@ from torchnav.scene import (
     SCENES,
     Scene,
     SceneError,
+    SceneWarning,
     box_walls,
+    floor_quad,
     get_scene,
+    has_floor,
     load_scene,
     parse_obj,
     scene_from_walls,
@@ -316,3 +320,44 @@ def test_scene_error_is_value_error() -> None:
     assert issubclass(SceneError, ValueError)
     with pytest.raises(ValueError):
         get_scene("nope")
+
+
+# ---------------------------------------------------------------------------- floors
+
+NO_FLOOR_OBJ = "\n".join(BOX_OBJ.splitlines()[:-1]) + "\n"  # the box without its floor quad
+
+
+def test_has_floor_known_values() -> None:
+    walls = torch.tensor(box_walls(60.0, 30.0), dtype=torch.float64)
+    box = get_scene("simple")
+    assert has_floor(box.triangles, box.walls, 10.0)
+    assert not has_floor(box.triangles[:-2], box.walls, 10.0)  # the floor's two triangles
+    floor = floor_quad(-30.0, -15.0, 30.0, 15.0)
+    assert not has_floor(floor + torch.tensor([0.0, 20.0, 0.0]), walls, 10.0)  # above y = 10
+    assert not has_floor(floor + torch.tensor([100.0, 0.0, 0.0]), walls, 10.0)  # beside them
+    tilted = floor.clone()
+    tilted[:, :, 1] = tilted[:, :, 0] * 0.1  # 5.7 deg: still a floor
+    assert has_floor(tilted - torch.tensor([0.0, 5.0, 0.0]), walls, 10.0)
+    steep = floor.clone()
+    steep[:, :, 1] = steep[:, :, 0] * 2.0  # 63 deg from horizontal: a ramp, not a floor
+    assert not has_floor(steep, walls, 1e9)
+
+
+def test_obj_without_floor_warns_once_per_file(tmp_path: Path) -> None:
+    """A mesh without a floor: one SceneWarning naming the file, however often it is
+    loaded; another such file warns for itself; a mesh with a floor never warns."""
+    a, b, ok = tmp_path / "a.obj", tmp_path / "b.obj", tmp_path / "ok.obj"
+    a.write_text(NO_FLOOR_OBJ)
+    b.write_text(NO_FLOOR_OBJ)
+    ok.write_text(BOX_OBJ)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")  # no deduplication by the warnings module itself
+        for _ in range(3):
+            load_scene(a)
+            load_scene(ok)
+        load_scene(b)
+    messages = [str(w.message) for w in caught if issubclass(w.category, SceneWarning)]
+    assert len(messages) == 2 and len(caught) == 2, [str(w.message) for w in caught]
+    assert messages[0].startswith(f"{a}: the mesh has no floor")
+    assert messages[1].startswith(f"{b}: the mesh has no floor")
+    assert "confidence 0" in messages[0]

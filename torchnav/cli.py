@@ -22,6 +22,7 @@ import csv
 import io
 import json
 import math
+import os
 import re
 import signal
 import sys
@@ -428,11 +429,39 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Torch threads of every subcommand unless ``--threads`` or ``OMP_NUM_THREADS`` says
+#: otherwise. One thread: the learners' per-step tensors are tiny, and on a machine whose
+#: cores are busy extra threads wait on each other instead of working (measured on a
+#: shared 2-core machine for train, estimate, render and figure3 alike).
+DEFAULT_THREADS = 1
+
+
+def _threads(args: argparse.Namespace) -> int | None:
+    """The torch threads to use, ``None`` to leave torch's own choice (``OMP_NUM_THREADS``)."""
+    if args.threads is not None:
+        return int(args.threads)
+    if os.environ.get("OMP_NUM_THREADS", "").strip():
+        return None
+    return DEFAULT_THREADS
+
+
 def _parser() -> _Parser:
     p = _Parser(prog="torchnav", description=__doc__.splitlines()[0])
+    common = _Parser(add_help=False)
+    common.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help=f"torch threads (default {DEFAULT_THREADS}, or torch's own where "
+        "OMP_NUM_THREADS is set)",
+    )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    e = sub.add_parser("estimate", help="wall distances at given poses")
+    def add(name: str, **kwargs: Any) -> _Parser:
+        return sub.add_parser(name, parents=[common], **kwargs)
+
+    e = add("estimate", help="wall distances at given poses")
     e.add_argument("--scene", required=True, help="fig3, simple, complex, PATH.toml or PATH.obj")
     e.add_argument("--pose", nargs=3, type=_finite, metavar=("X", "Z", "HEADING_DEG"))
     e.add_argument("--poses", metavar="FILE.csv", help="header x,z,heading_deg[,v,omega_deg]")
@@ -447,7 +476,7 @@ def _parser() -> _Parser:
     e.add_argument("--json", action="store_true", help="one JSON object per pose on stdout")
     e.set_defaults(func=_cmd_estimate)
 
-    r = sub.add_parser("render", help="depth, disparity and optic flow arrays (.npz)")
+    r = add("render", help="depth, disparity and optic flow arrays (.npz)")
     r.add_argument("--scene", required=True)
     r.add_argument(
         "--pose", nargs=3, type=_finite, required=True, metavar=("X", "Z", "HEADING_DEG")
@@ -457,11 +486,11 @@ def _parser() -> _Parser:
     r.add_argument("--png", metavar="FILE.png", help="a picture of them; - for stdout")
     r.set_defaults(func=_cmd_render, on_sigterm=True)
 
-    f = sub.add_parser("figure3", help="the paper's Fig. 3 panels as PNG")
+    f = add("figure3", help="the paper's Fig. 3 panels as PNG")
     f.add_argument("--out", required=True, type=_out_dir_arg, metavar="DIR")
     f.set_defaults(func=_cmd_figure3, on_sigterm=True)
 
-    t = sub.add_parser("train", help="train the tabular Q-learner (or a DQN)")
+    t = add("train", help="train the tabular Q-learner (or a DQN)")
     t.add_argument("--scene", default="simple")
     t.add_argument("--sensor", choices=["gt", "stereo", "flow"], default="gt")
     t.add_argument("--epochs", type=_positive_int, default=500)
@@ -498,7 +527,7 @@ def _parser() -> _Parser:
     )
     t.set_defaults(func=_cmd_train)
 
-    rp = sub.add_parser("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
+    rp = add("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
     rp.add_argument("--out", required=True, type=_out_dir_arg, metavar="DIR")
     rp.add_argument("--epochs", type=_positive_int, default=None)
     rp.add_argument("--seeds", type=_positive_int, default=None)
@@ -511,7 +540,7 @@ def _parser() -> _Parser:
     )
     rp.set_defaults(func=_cmd_reproduce)
 
-    b = sub.add_parser("bench", help="frames/s of rendering and perception, env steps/s")
+    b = add("bench", help="frames/s of rendering and perception, env steps/s")
     b.add_argument("--json", action="store_true")
     b.add_argument("--full", action="store_true", help="also 100x100, 200x200, batches 1024, 4096")
     b.add_argument(
@@ -530,6 +559,21 @@ def _raise_terminated(signum: int, frame: object) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    """``args.func(args)`` with :func:`_threads` torch threads (restored afterwards)."""
+    threads = _threads(args)
+    if threads is None:
+        return _run_command(args)
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _run_command(args)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _run_command(args: argparse.Namespace) -> int:
     """``args.func(args)``; commands marked ``on_sigterm`` turn SIGTERM into an exception
     while they run, so a kill between writing and renaming leaves no temporary file."""
     if not getattr(args, "on_sigterm", False):

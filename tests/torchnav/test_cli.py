@@ -389,6 +389,50 @@ def test_render_sigterm_before_rename_leaves_nothing(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+# ------------------------------------------------------------------------- threads
+
+#: Each subcommand with the least arguments it needs (``{d}``: the test's folder).
+SUBCOMMANDS = {
+    "estimate": ("estimate", "--scene", "fig3"),
+    "render": ("render", "--scene", "fig3", "--pose", "0", "0", "0", "--out", "{d}/o.npz"),
+    "figure3": ("figure3", "--out", "{d}/figs"),
+    "train": ("train", "--out", "{d}/run"),
+    "reproduce": ("reproduce", "--out", "{d}/rep"),
+    "bench": ("bench",),
+}
+
+
+@pytest.mark.parametrize("command", list(SUBCOMMANDS))
+@pytest.mark.parametrize(
+    ("option", "env", "expected"),
+    [(("--threads", "3"), None, 3), ((), None, 1), ((), "2", None)],
+    ids=["option", "default", "OMP_NUM_THREADS"],
+)
+def test_threads_option_of_every_subcommand(
+    capsys, tmp_path, monkeypatch, command, option, env, expected
+):
+    """``--threads N`` sets torch's threads before the command's work starts; without it
+    the default is one thread, unless ``OMP_NUM_THREADS`` is set (then torch's own choice
+    stays). The caller's setting is restored afterwards."""
+    import torch
+
+    import torchnav.cli as cli
+
+    seen = []
+    func = f"_cmd_{command}"
+    monkeypatch.setattr(cli, func, lambda args: seen.append(torch.get_num_threads()) or 0)
+    if env is None:
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    else:
+        monkeypatch.setenv("OMP_NUM_THREADS", env)
+    before = torch.get_num_threads()
+    argv = [a.replace("{d}", str(tmp_path)) for a in SUBCOMMANDS[command]]
+    code, _, err = run_cli(capsys, *argv, *option)
+    assert code == 0 and err == "", err
+    assert seen == [before if expected is None else expected]
+    assert torch.get_num_threads() == before
+
+
 # ------------------------------------------------------------------------- bad input
 
 OBJ_WALL = "v -5 0 -5\nv 5 0 -5\nv 5 20 -5\nv -5 20 -5\n"
@@ -833,6 +877,20 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         files={"s.toml": ON_TOML + "spawn = [100, 100, 200, 200]\n"},
     ),
     _train("train-unknown-sensor", "--sensor", "sonar", expect="--sensor: invalid choice"),
+    # --- --threads, an option of every subcommand
+    *(
+        (
+            f"{command}-threads-{label}",
+            Bad(
+                (*SUBCOMMANDS[command], "--threads", value),
+                f"--threads: expected a positive integer, got {shown}",
+                absent=("o.npz", "figs", "run", "rep"),
+            ),
+        )
+        for command in SUBCOMMANDS
+        for label, value, shown in (("zero", "0", "0"), ("text", "two", "'two'"))
+    ),
+    ("threads-negative", Bad((*SUBCOMMANDS["estimate"], "--threads", "-1"), "--threads: exp")),
     # --- the command itself
     ("unknown-subcommand", Bad(("frobnicate",), "invalid choice: 'frobnicate'")),
     ("no-arguments", Bad((), "required: command")),

@@ -196,6 +196,20 @@ def _scene_arg(spec: str):
         raise CliError(f"--scene: {message}") from None
 
 
+#: ``estimate --poses`` shows a progress bar from this many poses on (stderr a terminal).
+PROGRESS_MIN_POSES = 500
+
+
+def _progress_bar(total: int) -> Any:
+    """A tqdm bar over ``total`` poses on stderr, or ``None``: only for a terminal (a log
+    file or a pipe gets no control characters) and at least :data:`PROGRESS_MIN_POSES`."""
+    if total < PROGRESS_MIN_POSES or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="pose", desc="estimate", file=sys.stderr, leave=False)
+
+
 def _cmd_estimate(args: argparse.Namespace) -> int:
     from torchnav.scene import FIG3_MOTION, FIG3_POSE
     from torchnav.sensors import estimate_poses
@@ -226,10 +240,21 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         if args.sensor == "all"
         else (["gt"] if args.sensor == "gt" else ["gt", args.sensor])
     )
+    bar = _progress_bar(len(poses)) if args.poses is not None else None
     try:
-        results = estimate_poses(scene, poses, motions, sensors, labels=labels)
+        results = estimate_poses(
+            scene,
+            poses,
+            motions,
+            sensors,
+            labels=labels,
+            progress=bar.update if bar is not None else None,
+        )
     except ValueError as err:
         raise CliError(str(err)) from None
+    finally:
+        if bar is not None:
+            bar.close()
     for res in results:
         if args.json:
             print(json.dumps(res))
@@ -384,23 +409,46 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         )
     except RunError as err:
         raise CliError(str(err)) from None
-    for name, item in summary["experiments"].items():
-        print(
-            f"{name:<16} mean path (last 100 epochs) {item['mean_path_last100_cm'] / 100:6.2f} m  "
-            f"reaches 5 m at epoch {item['first_epoch_mean20_5m']}  ({item['wall_time_s']:.0f} s)"
-        )
-    for name, item in summary.get("dqn", {}).get("experiments", {}).items():
-        print(
-            f"{'dqn ' + name:<16} mean path (last 100 epochs) "
-            f"{item['mean_path_last100_cm'] / 100:6.2f} m  "
-            f"reaches 5 m at epoch {item['first_epoch_mean20_5m']}  ({item['wall_time_s']:.0f} s)"
-        )
+    _print_reproduce_summary(args, summary)
     print(f"wrote {args.out}")
     return 0
 
 
+#: :func:`training.reproduce.reproduce`'s protocols (its ``DEFAULT_*`` and ``FULL_*``), for
+#: the help texts without importing :mod:`training` (a test keeps them equal).
+REPRODUCE_EPOCHS, REPRODUCE_SEEDS, FULL_EPOCHS, FULL_SEEDS = 100, 2, 500, 4
+
 #: ``bench --full``'s scaling plot without ``--out`` (:func:`training.bench.run_bench`).
 BENCH_PLOT = "bench_scaling.png"
+
+
+def _print_reproduce_summary(args: argparse.Namespace, summary: dict[str, Any]) -> None:
+    """One line per experiment: the mean path over the last ``min(100, epochs)`` epochs and
+    the first epoch whose 20-epoch mean reaches 5 m (``never``; ``n/a`` below 20 epochs),
+    after a line stating the protocol, and that it is not the paper's where ``--full``
+    was overridden."""
+    epochs, seeds = int(summary["epochs"]), int(summary["seeds"])
+    protocol = f"protocol: {epochs} epochs x {seeds} seeds per experiment"
+    if args.full and (args.epochs is not None or args.seeds is not None):
+        protocol += (
+            f" (--full overridden by --epochs/--seeds: not the paper's "
+            f"{FULL_EPOCHS} epochs x {FULL_SEEDS} seeds)"
+        )
+    print(protocol)
+    last = min(100, epochs)
+    items = list(summary["experiments"].items())
+    items += [(f"dqn {n}", i) for n, i in summary.get("dqn", {}).get("experiments", {}).items()]
+    for name, item in items:
+        first = item["first_epoch_mean20_5m"]
+        if first is not None:
+            reaches = f"at epoch {first}"
+        else:
+            reaches = "never" if epochs >= 20 else "n/a (needs 20 epochs)"
+        print(
+            f"{name:<16} mean path (last {last} epochs) "
+            f"{item['mean_path_last100_cm'] / 100:6.2f} m  "
+            f"reaches 5 m (20-epoch mean) {reaches}  ({item['wall_time_s']:.0f} s)"
+        )
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -445,8 +493,23 @@ def _threads(args: argparse.Namespace) -> int | None:
     return DEFAULT_THREADS
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("torchnav")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+#: ``--scene``'s help: the fixed scenes and the scene files.
+_SCENE_HELP = "fig3, simple, complex, or a scene file PATH.toml or PATH.obj"
+_POSE_HELP = "position x, z in cm and heading in deg from +z toward +x (|heading| <= 1e9 deg)"
+
+
 def _parser() -> _Parser:
     p = _Parser(prog="torchnav", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"torchnav {_version()}")
     common = _Parser(add_help=False)
     common.add_argument(
         "--threads",
@@ -462,42 +525,113 @@ def _parser() -> _Parser:
         return sub.add_parser(name, parents=[common], **kwargs)
 
     e = add("estimate", help="wall distances at given poses")
-    e.add_argument("--scene", required=True, help="fig3, simple, complex, PATH.toml or PATH.obj")
-    e.add_argument("--pose", nargs=3, type=_finite, metavar=("X", "Z", "HEADING_DEG"))
-    e.add_argument("--poses", metavar="FILE.csv", help="header x,z,heading_deg[,v,omega_deg]")
+    e.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")
+    e.add_argument(
+        "--pose",
+        nargs=3,
+        type=_finite,
+        metavar=("X", "Z", "HEADING_DEG"),
+        help=f"one pose: {_POSE_HELP} (default: the Fig. 3 pose 10 5 30 with --scene fig3; "
+        "required otherwise unless --poses is given)",
+    )
+    e.add_argument(
+        "--poses",
+        metavar="FILE.csv",
+        help="many poses: a CSV file with the header x,z,heading_deg[,v,omega_deg] "
+        "(cm, deg, cm/frame, deg/frame); errors name its lines (default: none, use --pose)",
+    )
     e.add_argument(
         "--motion",
         nargs=2,
         type=_finite,
         metavar=("V", "OMEGA_DEG"),
-        help="forward speed cm/frame and yaw rate deg/frame (default: the forward action, 2 0)",
+        help="the flow sensor's motion: forward speed in cm/frame and yaw rate in deg/frame, "
+        "positive to the right (default 2 0, the forward action; with --scene fig3 and no "
+        "--pose the Fig. 3 motion 0 30)",
     )
-    e.add_argument("--sensor", choices=["gt", "stereo", "flow", "all"], default="all")
-    e.add_argument("--json", action="store_true", help="one JSON object per pose on stdout")
+    e.add_argument(
+        "--sensor",
+        choices=["gt", "stereo", "flow", "all"],
+        default="all",
+        help="which distances besides the ground truth (default all)",
+    )
+    e.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object per pose on stdout (default: a text table per pose)",
+    )
     e.set_defaults(func=_cmd_estimate)
 
     r = add("render", help="depth, disparity and optic flow arrays (.npz)")
-    r.add_argument("--scene", required=True)
+    r.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")
     r.add_argument(
-        "--pose", nargs=3, type=_finite, required=True, metavar=("X", "Z", "HEADING_DEG")
+        "--pose",
+        nargs=3,
+        type=_finite,
+        required=True,
+        metavar=("X", "Z", "HEADING_DEG"),
+        help=f"the pose: {_POSE_HELP} (required)",
     )
-    r.add_argument("--motion", nargs=2, type=_finite, metavar=("V", "OMEGA_DEG"))
-    r.add_argument("--out", required=True, metavar="FILE.npz", help="the arrays; - for stdout")
-    r.add_argument("--png", metavar="FILE.png", help="a picture of them; - for stdout")
+    r.add_argument(
+        "--motion",
+        nargs=2,
+        type=_finite,
+        metavar=("V", "OMEGA_DEG"),
+        help="forward speed in cm/frame and yaw rate in deg/frame of eq. 3's flow "
+        "(default 0 0: no motion, zero flow)",
+    )
+    r.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE.npz",
+        help="the arrays depth (cm), valid, disparity (cm), flow (cm/frame on the image "
+        "plane), x, y (cm); - for stdout (required)",
+    )
+    r.add_argument(
+        "--png",
+        metavar="FILE.png",
+        help="also a picture of depth, disparity and flow; - for stdout (default: none)",
+    )
     r.set_defaults(func=_cmd_render, on_sigterm=True)
 
     f = add("figure3", help="the paper's Fig. 3 panels as PNG")
-    f.add_argument("--out", required=True, type=_out_dir_arg, metavar="DIR")
+    f.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for fig3_*.png and figure3.png, created if missing; its parent must "
+        "exist (required)",
+    )
     f.set_defaults(func=_cmd_figure3, on_sigterm=True)
 
     t = add("train", help="train the tabular Q-learner (or a DQN)")
-    t.add_argument("--scene", default="simple")
-    t.add_argument("--sensor", choices=["gt", "stereo", "flow"], default="gt")
-    t.add_argument("--epochs", type=_positive_int, default=500)
-    t.add_argument("--seeds", type=_positive_int, default=1)
-    t.add_argument("--seed", type=_nonneg_int, default=0)
-    t.add_argument("--out", required=True, type=_out_dir_arg, metavar="DIR")
-    t.add_argument("--resume", action="store_true", help="continue the run in DIR")
+    t.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
+    t.add_argument(
+        "--sensor",
+        choices=["gt", "stereo", "flow"],
+        default="gt",
+        help="where the robot's distances come from (default gt, the ground truth)",
+    )
+    t.add_argument(
+        "--epochs", type=_positive_int, default=500, help="epochs per seed (default 500)"
+    )
+    t.add_argument(
+        "--seeds", type=_positive_int, default=1, help="seeds SEED, SEED+1, ... (default 1)"
+    )
+    t.add_argument("--seed", type=_nonneg_int, default=0, help="the first seed (default 0)")
+    t.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="the run's folder: config, metrics, checkpoints, policy (required)",
+    )
+    t.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in DIR (default: start a new run; DIR must hold none)",
+    )
     t.add_argument(
         "--checkpoint-every",
         type=_positive_int,
@@ -505,46 +639,83 @@ def _parser() -> _Parser:
         metavar="STEPS",
         help="environment steps between checkpoints (default 5000)",
     )
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
     t.add_argument(
         "--learner",
         choices=["tabular", "dqn"],
         default="tabular",
-        help="the tabular Q-learner (default) or torchrl's DQN (training/dqn.py)",
+        help="the tabular Q-learner (default tabular) or torchrl's DQN (training/dqn.py)",
     )
     t.add_argument(
         "--dqn-input",
         choices=["state", "distances"],
         default=None,
-        help="DQN input: one-hot state index (default) or the three scaled distances",
+        help="DQN input: the one-hot state index or the three scaled distances "
+        "(default state; only with --learner dqn)",
     )
     t.add_argument(
         "--dqn-epsilon",
         choices=["paper", "exploration"],
         default=None,
-        help="DQN exploration: the paper's (greedy with probability 0.7, default) or the "
-        "standard annealed one (random 1.0 -> 0.05 over 10 000 frames)",
+        help="DQN exploration: the paper's (greedy with probability 0.7) or the standard "
+        "annealed one (random 1.0 -> 0.05 over 10 000 frames) (default paper; only with "
+        "--learner dqn)",
     )
     t.set_defaults(func=_cmd_train)
 
     rp = add("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
-    rp.add_argument("--out", required=True, type=_out_dir_arg, metavar="DIR")
-    rp.add_argument("--epochs", type=_positive_int, default=None)
-    rp.add_argument("--seeds", type=_positive_int, default=None)
-    rp.add_argument("--full", action="store_true", help="the paper's protocol: 500 epochs")
-    rp.add_argument("--quiet", action="store_true")
+    rp.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for the runs, fig4.png, table2.md and summary.json (required)",
+    )
+    rp.add_argument(
+        "--epochs",
+        type=_positive_int,
+        default=None,
+        help=f"epochs per seed (default {REPRODUCE_EPOCHS}, or {FULL_EPOCHS} with --full)",
+    )
+    rp.add_argument(
+        "--seeds",
+        type=_positive_int,
+        default=None,
+        help=f"seeds per experiment (default {REPRODUCE_SEEDS}, or {FULL_SEEDS} with --full)",
+    )
+    rp.add_argument(
+        "--full",
+        action="store_true",
+        help=f"the paper's protocol: {FULL_EPOCHS} epochs x {FULL_SEEDS} seeds; --epochs and "
+        "--seeds still override it, and the summary says so (default: the quick protocol)",
+    )
+    rp.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
     rp.add_argument(
         "--with-dqn",
         action="store_true",
-        help="also train DQN (state input) in simple with gt, stereo, flow: dqn_comparison.png",
+        help="also train DQN (state input) in simple with gt, stereo, flow: "
+        "dqn_comparison.png (default: tabular only)",
     )
     rp.set_defaults(func=_cmd_reproduce)
 
     b = add("bench", help="frames/s of rendering and perception, env steps/s")
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--full", action="store_true", help="also 100x100, 200x200, batches 1024, 4096")
     b.add_argument(
-        "--out", metavar="PNG", help="scaling plot of --full (default bench_scaling.png)"
+        "--json", action="store_true", help="the results as JSON on stdout (default: a table)"
+    )
+    b.add_argument(
+        "--full",
+        action="store_true",
+        help="also 100x100, 200x200, batches 1024, 4096 and the scaling plot "
+        "(default: 50x50, batches up to 256)",
+    )
+    b.add_argument(
+        "--out",
+        metavar="PNG",
+        help=f"the scaling plot of --full (default {BENCH_PLOT} in the current folder)",
     )
     b.set_defaults(func=_cmd_bench)
     return p
@@ -600,8 +771,20 @@ def _show_warning(
     print(f"torchnav: warning: {message}", file=sys.stderr)
 
 
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so that flushing it at exit cannot fail again (the
+    standard answer to a closed pipe, Python's ``signal`` documentation)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass  # stdout is not a file descriptor (e.g. captured in-process)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit status (2 on bad input, 130 on Ctrl-C, 143 on SIGTERM).
+    """Run the CLI; returns the exit status (2 on bad input, 130 on Ctrl-C, 143 on SIGTERM,
+    0 where the reader of stdout closed it early).
 
     Warnings print one line each, ``torchnav: warning: ...`` (a scene's, such as a mesh
     without a floor, once per scene file: :func:`torchnav.scene.load_obj_scene`).
@@ -610,7 +793,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = _parser().parse_args(argv)
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
-            return _run(args)
+            status = _run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
+        return status
+    except BrokenPipeError:  # e.g. `torchnav estimate ... | head -1`: the reader is done
+        _silence_stdout()
+        return 0
     except _Terminated:
         print("torchnav: terminated", file=sys.stderr)
         return 128 + signal.SIGTERM

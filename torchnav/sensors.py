@@ -585,12 +585,14 @@ def estimate_poses(
     *,
     chunk_pixels: int = CHUNK_PIXELS,
     labels: Sequence[str] | None = None,
+    progress: Callable[[int], object] | None = None,
 ) -> list[dict]:
     """Distances from each sensor at a batch of poses, as JSON-ready dictionaries.
 
     The stereo and flow sensors run in bounded memory (:meth:`StereoSensor.estimate`,
-    :meth:`FlowSensor.estimate`): chunks of at most ``chunk_pixels`` pixels, whatever the
-    number of poses.
+    :meth:`FlowSensor.estimate`): blocks of :func:`chunk_frames` poses (at most
+    ``chunk_pixels`` pixels), stereo then flow for each block, whatever the number of
+    poses. The results do not depend on the blocks.
 
     Headings are reduced exactly to ``(-180, 180]`` degrees before they become radians, so
     ``h`` and ``h + 360 k`` give the same results to the bit; ``|heading|`` above
@@ -608,6 +610,8 @@ def estimate_poses(
         flow: The flow sensor's parameters (default :class:`FlowConfig`).
         chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`).
         labels: How error messages name pose ``k`` (default ``"pose k"``).
+        progress: Called with the number of poses done after each block (e.g. a progress
+            bar's ``update``).
 
     Returns:
         One dictionary per pose: ``pose``, ``motion``, ``directions_deg``, ``ground_truth``
@@ -620,7 +624,7 @@ def estimate_poses(
             f"sensor: unknown name {unknown[0]!r}; expected one of {list(SENSOR_NAMES)}"
         )
     camera = camera or Camera()
-    chunk_frames(camera, chunk_pixels)  # a bad budget fails before any work
+    step = chunk_frames(camera, chunk_pixels)  # a bad budget fails before any work
     poses = _poses_tensor(poses_deg, labels)
     mot = torch.tensor([list(map(float, m)) for m in motions], dtype=torch.float64)
     if mot.shape != (poses.shape[0], 2):
@@ -640,27 +644,40 @@ def estimate_poses(
         }
         for k, (row, m) in enumerate(zip(poses_deg, mot.tolist(), strict=True))
     ]
-    if "stereo" in sensors:
-        res = StereoSensor(scene, camera, directions_deg, stereo or StereoConfig()).estimate(
-            poses, chunk_pixels=chunk_pixels
-        )
-        for k, item in enumerate(out):
-            item["stereo"] = {
-                "distances": res.distances[k].tolist(),
-                "confidence": res.confidence[k].tolist(),
-            }
-    if "flow" in sensors:
-        fres = FlowSensor(scene, camera, directions_deg, flow or FlowConfig()).estimate(
-            poses, mot[:, 0], torch.deg2rad(mot[:, 1]), chunk_pixels=chunk_pixels
-        )
-        for k, item in enumerate(out):
-            item["flow"] = {
-                "distances": fres.distances[k].tolist(),
-                "confidence": fres.confidence[k].tolist(),
-                "omega_deg": float(fres.yaw_rate_deg[k]),
-                "v": float(fres.v[k]),
-                "v_trans": float(fres.v_trans[k]),
-            }
+    stereo_sensor = (
+        StereoSensor(scene, camera, directions_deg, stereo or StereoConfig())
+        if "stereo" in sensors
+        else None
+    )
+    flow_sensor = (
+        FlowSensor(scene, camera, directions_deg, flow or FlowConfig())
+        if "flow" in sensors
+        else None
+    )
+    omega = torch.deg2rad(mot[:, 1])
+    for start in range(0, len(out), step):
+        block = slice(start, min(start + step, len(out)))
+        if stereo_sensor is not None:
+            res = stereo_sensor.estimate(poses[block], chunk_pixels=chunk_pixels)
+            for k, item in enumerate(out[block]):
+                item["stereo"] = {
+                    "distances": res.distances[k].tolist(),
+                    "confidence": res.confidence[k].tolist(),
+                }
+        if flow_sensor is not None:
+            fres = flow_sensor.estimate(
+                poses[block], mot[block, 0], omega[block], chunk_pixels=chunk_pixels
+            )
+            for k, item in enumerate(out[block]):
+                item["flow"] = {
+                    "distances": fres.distances[k].tolist(),
+                    "confidence": fres.confidence[k].tolist(),
+                    "omega_deg": float(fres.yaw_rate_deg[k]),
+                    "v": float(fres.v[k]),
+                    "v_trans": float(fres.v_trans[k]),
+                }
+        if progress is not None:
+            progress(block.stop - block.start)
     return out
 
 

@@ -12,6 +12,7 @@ installed console script in a subprocess to prove the entry point and its exit s
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import math
@@ -206,6 +207,28 @@ def test_estimate_poses_csv_batch_equals_single(capsys, tmp_path, with_motion):
         _assert_same_result(batched[k], single)
 
 
+@pytest.mark.parametrize(("poses", "tty", "bar"), [(600, True, True), (600, False, False),
+                                                    (499, True, False)])  # fmt: skip
+def test_estimate_poses_progress_bar(capsys, tmp_path, monkeypatch, poses, tty, bar):
+    """A progress bar on stderr for a large ``--poses`` file (500 poses or more), only where
+    stderr is a terminal; stdout holds the results either way."""
+    import torchnav.cli as cli
+
+    csv = tmp_path / "many.csv"
+    rows = [f"{(k % 50) - 25},{(k % 20) - 10},{k % 360}" for k in range(poses)]
+    csv.write_text("x,z,heading_deg\n" + "\n".join(rows) + "\n")
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: tty)
+    assert cli.PROGRESS_MIN_POSES == 500
+    argv = ["estimate", "--scene", "simple", "--poses", str(csv), "--sensor", "gt", "--json"]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 0
+    assert len(json_lines(out)) == poses
+    if bar:
+        assert "estimate:   0%" in err and f"0/{poses}" in err and "pose" in err
+    else:
+        assert err == ""
+
+
 def test_estimate_poses_csv_uses_motion_option_without_motion_columns(capsys, tmp_path):
     csv = tmp_path / "poses.csv"
     csv.write_text("x,z,heading_deg\n10,5,30\n\n-20,-3,200\n")  # a blank line is skipped
@@ -290,6 +313,29 @@ def test_render_writes_npz_and_png(capsys, tmp_path, motion):
         assert np.abs(arrays["flow"][:, valid]).max() > 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["signals.npz", "signals.png"]
+
+
+@pytest.mark.parametrize("json_flag", [True, False], ids=["json", "text"])
+def test_closed_pipe_ends_quietly(tmp_path, json_flag):
+    """``torchnav estimate ... | head -1``: the reader closes the pipe after one line; the
+    command ends with status 0 and says nothing on stderr (no BrokenPipeError)."""
+    csv = tmp_path / "many.csv"
+    rows = [f"{(k % 50) - 25},{(k % 20) - 10},{k % 360}" for k in range(3000)]
+    csv.write_text("x,z,heading_deg\n" + "\n".join(rows) + "\n")
+    argv = ["estimate", "--scene", "simple", "--poses", str(csv), "--sensor", "gt"]
+    proc = subprocess.Popen(
+        [*_console_script(), *argv, *(["--json"] if json_flag else [])],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=tmp_path,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    first = proc.stdout.readline()  # then close, as head -1 does: the rest cannot be written
+    proc.stdout.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0, err
+    assert err == b"" and first.startswith(b"{" if json_flag else b"pose x=")
+    assert len(rows) * 100 > 2**16  # more than a pipe's buffer was to be written
 
 
 def test_render_to_stdout(tmp_path):
@@ -387,6 +433,99 @@ def test_render_sigterm_before_rename_leaves_nothing(tmp_path):
     assert proc.returncode == 143, proc.stderr
     assert proc.stderr == "torchnav: terminated\n"
     assert os.listdir(tmp_path) == []
+
+
+# ------------------------------------------------------------------------- help, version
+
+
+def _subparsers() -> dict[str, argparse.ArgumentParser]:
+    from torchnav.cli import _parser
+
+    (sub,) = [a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(sub.choices)
+
+
+def test_every_option_has_help_with_its_default():
+    """Every option of every subcommand explains itself; an optional one that takes a value
+    names its default, and a required one says so."""
+    parsers = _subparsers()
+    assert set(parsers) == set(SUBCOMMANDS)
+    for command, parser in parsers.items():
+        for action in parser._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            name = f"{command} {action.option_strings[0]}"
+            assert action.help and len(action.help) > 15, name
+            if action.required:
+                assert "(required)" in action.help, name
+            elif action.nargs != 0:  # not a flag: it has a default to name
+                assert "default" in action.help, name
+            if action.default not in (None, False):
+                assert str(action.default) in action.help, (name, action.default)
+
+
+def test_help_states_the_protocols_of_training_reproduce():
+    """The help texts name reproduce's protocols without importing training at start-up."""
+    import torchnav.cli as cli
+    from training import reproduce
+
+    assert (cli.REPRODUCE_EPOCHS, cli.REPRODUCE_SEEDS) == (
+        reproduce.DEFAULT_EPOCHS,
+        reproduce.DEFAULT_SEEDS,
+    )
+    assert (cli.FULL_EPOCHS, cli.FULL_SEEDS) == (reproduce.FULL_EPOCHS, reproduce.FULL_SEEDS)
+
+
+def test_version_from_package_metadata(capsys):
+    from importlib.metadata import version
+
+    code, out, err = run_cli(capsys, "--version")
+    assert code == 0 and err == ""
+    assert out == f"torchnav {version('torchnav')}\n"
+
+
+# ------------------------------------------------------------------------- reproduce
+
+
+def _summary(epochs: int, seeds: int, first: int | None) -> dict:
+    item = {"mean_path_last100_cm": 123.0, "first_epoch_mean20_5m": first, "wall_time_s": 2.0}
+    return {"epochs": epochs, "seeds": seeds, "experiments": {"simple/gt": item}}
+
+
+@pytest.mark.parametrize(
+    ("argv", "summary", "expect"),
+    [
+        (("--epochs", "5"), _summary(5, 2, None), ["last 5 epochs", "n/a (needs 20 epochs)"]),
+        (
+            ("--epochs", "50"),
+            _summary(50, 2, None),
+            ["last 50 epochs", "5 m (20-epoch mean) never"],
+        ),
+        ((), _summary(100, 2, 42), ["last 100 epochs", "at epoch 42"]),
+        (("--epochs", "300"), _summary(300, 2, 7), ["last 100 epochs", "at epoch 7"]),
+        (
+            ("--full", "--epochs", "5"),
+            _summary(5, 4, None),
+            ["5 epochs x 4 seeds", "--full overridden", "not the paper's 500 epochs x 4 seeds"],
+        ),
+    ],
+)
+def test_reproduce_summary_wording(capsys, tmp_path, monkeypatch, argv, summary, expect):
+    """The printed summary fits the run: the window is min(100, epochs) epochs, an
+    experiment that never reaches 5 m says "never" (not "None"), and --full overridden by
+    --epochs says so."""
+    import training.reproduce
+
+    monkeypatch.setattr(training.reproduce, "reproduce", lambda out, **kw: summary)
+    code, out, err = run_cli(capsys, "reproduce", "--quiet", "--out", str(tmp_path / "r"), *argv)
+    assert code == 0, err
+    for text in expect:
+        assert text in out, (text, out)
+    assert "None" not in out
+    if summary["epochs"] < 100:
+        assert "last 100 epochs" not in out
+    if "--full" not in argv:
+        assert "overridden" not in out
 
 
 # ------------------------------------------------------------------------- threads

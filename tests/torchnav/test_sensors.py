@@ -219,8 +219,10 @@ def test_estimate_poses_renders_in_chunks(monkeypatch):
         return render(scene, poses, *args, **kw)
 
     monkeypatch.setattr(sensors, "render_depth", counting)
-    chunked = estimate_poses(scene, poses_deg, motions, chunk_pixels=2 * 2500)
-    assert seen == [2, 2, 1, 2, 2, 1]  # stereo, then flow
+    done: list[int] = []
+    chunked = estimate_poses(scene, poses_deg, motions, chunk_pixels=2 * 2500, progress=done.append)
+    assert seen == [2, 2, 2, 2, 1, 1]  # per block of 2 poses: stereo, then flow
+    assert done == [2, 2, 1]  # the progress callback counts the poses of each block
     assert chunked == one_shot
 
 

@@ -320,9 +320,9 @@ def _cmd_render(args: argparse.Namespace) -> int:
     if args.png:
         import matplotlib.pyplot as plt
 
-        from torchnav.plotting import signals_figure
+        from torchnav.plotting import signals_figure, signals_title
 
-        fig = signals_figure(arrays, title=f"{args.scene} pose {args.pose} motion {motion}")
+        fig = signals_figure(arrays, title=signals_title(args.scene, args.pose, motion))
         pbuf = io.BytesIO()
         fig.savefig(pbuf, format="png", dpi=110)
         plt.close(fig)

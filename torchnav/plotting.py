@@ -8,11 +8,12 @@ from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
 from torchnav.io import atomic_write_many, check_output_path
 
-__all__ = ["FIG3_PANELS", "figure3", "quiver", "signals_figure"]
+__all__ = ["FIG3_PANELS", "SKY", "figure3", "quiver", "signals_figure", "signals_title"]
 
 #: The panels of :func:`figure3`, one file ``fig3_<name>.png`` each.
 FIG3_PANELS: tuple[str, ...] = (
@@ -30,76 +31,154 @@ FIG3_PANELS: tuple[str, ...] = (
 )
 
 
+#: Colour of invalid pixels: no surface within the camera's range ("sky").
+SKY = "#cfcfcf"
+_SKY_NOTE = "Grey: no surface within range ('sky', invalid pixels)"
+
+
 def _image(
-    ax: Any, values: np.ndarray, valid: np.ndarray, title: str, cmap: str = "viridis"
+    ax: Any,
+    values: np.ndarray,
+    valid: np.ndarray,
+    title: str,
+    cmap: str = "viridis",
+    label: str = "",
 ) -> None:
-    shown = np.where(valid, values, np.nan)
-    im = ax.imshow(shown, extent=(-0.5, 0.5, 0.5, -0.5), cmap=cmap)
+    """``values`` as an image on the image plane (cm), invalid pixels in :data:`SKY`."""
+    shown = np.ma.masked_array(values, mask=~valid)
+    colours = plt.get_cmap(cmap).with_extremes(bad=SKY)
+    im = ax.imshow(shown, extent=(-0.5, 0.5, 0.5, -0.5), cmap=colours)
     ax.set_title(title)
     ax.set_xlabel("x (cm)")
     ax.set_ylabel("y (cm)")
-    ax.figure.colorbar(im, ax=ax, fraction=0.046)
+    bar = ax.figure.colorbar(im, ax=ax, fraction=0.046)
+    if label:
+        bar.set_label(label)
+
+
+def _nice(value: float) -> float:
+    """The largest of 1, 2, 5 times a power of ten not above ``value`` (> 0)."""
+    power = 10.0 ** np.floor(np.log10(value))
+    return float(max(m * power for m in (1.0, 2.0, 5.0) if m * power <= value * (1 + 1e-12)))
 
 
 def quiver(
-    ax: Any, flow: np.ndarray, valid: np.ndarray, title: str = "optic flow", every: int = 3
+    ax: Any,
+    flow: np.ndarray,
+    valid: np.ndarray,
+    title: str = "optic flow",
+    every: int = 3,
+    unit: str = "cm/frame",
 ) -> None:
-    """Draw a ``(2, H, W)`` flow field as arrows (image ``y`` down), every ``every``-th pixel."""
+    """Draw a ``(2, H, W)`` flow field as arrows (image ``y`` down), every ``every``-th pixel.
+
+    Arrows are drawn at valid pixels only, over a :data:`SKY` background where the pixels
+    are invalid. The arrow lengths are scaled to fit; a key arrow above the panel gives
+    the scale in ``unit`` (none for a still scene).
+    """
     h, w = valid.shape
     xs = -0.5 + (np.arange(w) + 0.5) / w
     ys = -0.5 + (np.arange(h) + 0.5) / h
     gx, gy = np.meshgrid(xs, ys)
+    if not valid.all():
+        sky = np.ma.masked_array(np.ones(valid.shape), mask=valid)
+        ax.imshow(sky, extent=(-0.5, 0.5, 0.5, -0.5), cmap=ListedColormap([SKY]))
     s = (slice(None, None, every), slice(None, None, every))
-    u = np.where(valid, flow[0], 0.0)[s]
-    v = np.where(valid, flow[1], 0.0)[s]
+    keep = valid[s]
+    u, v = flow[0][s][keep], flow[1][s][keep]
+    longest = float(np.hypot(u, v).max()) if u.size else 0.0
     # Autoscaling divides by the longest arrow: a still scene (all zero) needs a fixed scale.
-    scale = None if (np.any(u) or np.any(v)) else 1.0
-    ax.quiver(gx[s], gy[s], u, v, angles="xy", scale_units="xy", scale=scale, width=0.004)
+    scale = None if longest > 0 else 1.0
+    arrows = ax.quiver(
+        gx[s][keep], gy[s][keep], u, v, angles="xy", scale_units="xy", scale=scale, width=0.004
+    )
+    if longest > 0:
+        key = _nice(longest)
+        ax.quiverkey(
+            arrows, 0.70, 1.035, key, f"{key:g} {unit}", labelpos="E", coordinates="axes",
+            fontproperties={"size": 8},
+        )  # fmt: skip
     ax.set_xlim(-0.5, 0.5)
     ax.set_ylim(0.5, -0.5)
     ax.set_aspect("equal")
-    ax.set_title(title)
+    ax.set_title(title, loc="left" if longest > 0 else "center")
     ax.set_xlabel("x (cm)")
     ax.set_ylabel("y (cm)")
 
 
+def signals_title(scene: str, pose_deg: Any, motion: Any) -> str:
+    """``scene``, a pose ``(x, z, heading_deg)`` and a motion ``(v, omega_deg)``, named and
+    with units, for :func:`signals_figure`."""
+    x, z, h = (float(p) for p in pose_deg)
+    v, omega = (float(m) for m in motion)
+    return (
+        f"scene {scene}: pose x = {x:g} cm, z = {z:g} cm, heading = {h:g} deg; "
+        f"motion v = {v:g} cm/frame, omega = {omega:g} deg/frame"
+    )
+
+
 def signals_figure(arrays: dict[str, np.ndarray], title: str = "") -> Figure:
-    """Depth, disparity and flow side by side, from :func:`torchnav.sensors.render_signals`."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    """Depth, disparity and flow side by side, from :func:`torchnav.sensors.render_signals`.
+
+    Invalid pixels (no surface within the camera's range, "sky") are grey in every panel;
+    a footnote says so and how the arrows are scaled.
+    """
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.6))
     valid = arrays["valid"].astype(bool)
-    _image(axes[0], arrays["depth"], valid, "depth Z (cm)", "magma")
-    _image(axes[1], arrays["disparity"], valid, "disparity (cm), eq. 1")
+    _image(axes[0], arrays["depth"], valid, "depth Z", "magma", "depth Z (cm)")
+    _image(axes[1], arrays["disparity"], valid, "disparity, eq. 1", label="disparity (cm)")
     quiver(axes[2], arrays["flow"], valid, "optic flow, eq. 3")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.text(
+        0.5,
+        0.01,
+        f"x, y: image-plane coordinates (cm). {_SKY_NOTE}. Arrows: image-plane flow at "
+        "every 3rd pixel, lengths scaled to fit; the key above the panel gives the scale.",
+        ha="center",
+        fontsize=8,
+    )
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     return fig
 
 
 def _top_view(ax: Any, scene: Any, pose_deg: tuple, directions: tuple, gt: list, est: dict) -> None:
+    """The room from above: the ground-truth rays d1, d2, d3 (labelled at their ends) and
+    where the stereo and flow sensors put the walls along them (markers); the legend sits
+    below the room, never over it."""
     for x1, z1, x2, z2 in scene.walls.tolist():
         ax.plot([x1, x2], [z1, z2], color="k", lw=2)
     x, z, h = pose_deg
-    ax.plot([x], [z], "o", color="tab:red")
-    styles = {"ground truth": ("k", "-"), "stereo": ("tab:blue", "--"), "flow": ("tab:orange", ":")}
-    for name, dists in [("ground truth", gt), *est.items()]:
-        color, ls = styles[name]
-        for k, beta in enumerate(directions):
-            a = np.radians(h + beta)
-            d = dists[k]
-            ax.plot(
-                [x, x + d * np.sin(a)],
-                [z, z + d * np.cos(a)],
-                color=color,
-                ls=ls,
-                lw=1.5,
-                label=name if k == 0 else None,
-            )
+    ax.plot([x], [z], "o", color="tab:red", label="robot")
+    for k, beta in enumerate(directions):
+        a = np.radians(h + beta)
+        ex, ez = x + gt[k] * np.sin(a), z + gt[k] * np.cos(a)
+        ax.plot([x, ex], [z, ez], color="k", lw=1.2, label="ground truth" if k == 0 else None)
+        sx, sz = np.sin(a), np.cos(a)
+        ax.annotate(  # beyond the ray's end, along the ray
+            f"d{k + 1} ({beta:+g}°)",
+            (ex, ez),
+            textcoords="offset points",
+            xytext=(7 * sx, 7 * sz),
+            fontsize=7,
+            ha="left" if sx > 0.3 else "right" if sx < -0.3 else "center",
+            va="bottom" if sz > 0.3 else "top" if sz < -0.3 else "center",
+        )
+    markers = {"stereo": ("tab:blue", "x", 7), "flow": ("tab:orange", "+", 9)}
+    for name, dists in est.items():
+        color, marker, size = markers[name]
+        pts = [
+            (x + d * np.sin(np.radians(h + b)), z + d * np.cos(np.radians(h + b)))
+            for b, d in zip(directions, dists, strict=True)
+        ]
+        ax.plot(*zip(*pts, strict=True), ls="none", marker=marker, ms=size, mew=1.5,
+                color=color, label=f"{name}: wall found at")  # fmt: skip
     ax.set_aspect("equal")
+    ax.margins(0.15)  # room for the ray labels outside the walls
     ax.set_title("(a) top view: distances along +60, 0, -60 deg")
     ax.set_xlabel("x (cm)")
     ax.set_ylabel("z (cm)")
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2, frameon=False)
 
 
 def _labels(ground: np.ndarray, wall: np.ndarray) -> np.ndarray:
@@ -110,13 +189,16 @@ def _labels(ground: np.ndarray, wall: np.ndarray) -> np.ndarray:
 
 
 def _segmentation(ax: Any, ground: np.ndarray, wall: np.ndarray, title: str) -> None:
-    from matplotlib.colors import ListedColormap
-
     cmap = ListedColormap(["#dddddd", "#4c72b0", "#55a868"])
     ax.imshow(_labels(ground, wall), extent=(-0.5, 0.5, 0.5, -0.5), cmap=cmap, vmin=0, vmax=2)
     ax.set_title(title + " (grey junk, blue wall, green ground)", fontsize=9)
     ax.set_xlabel("x (cm)")
     ax.set_ylabel("y (cm)")
+
+
+#: Curves closer than this (max absolute difference of the mean response) are drawn as one
+#: above the other: the later one dashed, and its legend entry says which it equals.
+_SAME_CURVE = 0.02
 
 
 def _curves(
@@ -129,12 +211,24 @@ def _curves(
     labels: list[str],
     log: bool | str = True,
 ) -> None:
-    for k, c in enumerate(np.atleast_2d(curves)):
-        line = ax.plot(bank, c, label=labels[k] if k < len(labels) else None)[0]
+    """Tuning curves over ``bank`` with dotted lines at the true values. A curve that
+    coincides with an earlier one is dashed and labelled so, e.g. ``d3 (-60) = d2``."""
+    rows = np.atleast_2d(curves)
+    for k, c in enumerate(rows):
+        label = labels[k] if k < len(labels) else None
+        same = [j for j in range(k) if np.max(np.abs(rows[j] - c)) < _SAME_CURVE]
+        style: dict[str, Any] = {}
+        if same and label is not None:
+            label += f" = {labels[same[0]].split()[0]} (dashed)"
+            style = {"ls": (0, (4, 3)), "lw": 1.8}
+        line = ax.plot(bank, c, label=label, **style)[0]
         if truth is not None:
             ax.axvline(truth[k], color=line.get_color(), ls=":", lw=1)
     if log == "symlog":
         ax.set_xscale("symlog", linthresh=1e-2)
+        ticks = [-100.0, -1.0, -0.01, 0.0, 0.01, 1.0, 100.0]  # every other decade: no overlap
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.xaxis.set_minor_locator(plt.NullLocator())
     elif log:
         ax.set_xscale("log")
     ax.set_title(title, fontsize=10)

@@ -65,7 +65,9 @@ def fig4(
     """The paper's Fig. 4 layout: per scene a row with its top view and one panel per sensor.
 
     Each panel shows the path length per epoch (m): the mean over seeds (smoothed over
-    ``window`` epochs) and the spread (min to max over seeds, smoothed the same way).
+    ``window`` epochs) and the spread (min to max over seeds, smoothed the same way). The
+    sensor panels of one row (one scene) share their y-limits, so that they compare at a
+    glance.
     """
     scene_names = list(dict.fromkeys(s for s, _ in results))
     sensors = list(dict.fromkeys(s for _, s in results))
@@ -98,6 +100,12 @@ def fig4(
             ax.grid(alpha=0.3)
             if i == 0 and j == 0:
                 ax.legend(loc="upper left", fontsize=8)
+        shown = [ax for ax in axes[i, 1:] if ax.get_visible()]
+        if shown:
+            low = min(ax.get_ylim()[0] for ax in shown)
+            high = max(ax.get_ylim()[1] for ax in shown)
+            for ax in shown:
+                ax.set_ylim(low, high)
     fig.tight_layout()
     return fig
 

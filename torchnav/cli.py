@@ -477,11 +477,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-#: Torch threads of every subcommand unless ``--threads`` or ``OMP_NUM_THREADS`` says
-#: otherwise. One thread: the learners' per-step tensors are tiny, and on a machine whose
-#: cores are busy extra threads wait on each other instead of working (measured on a
-#: shared 2-core machine for train, estimate, render and figure3 alike).
-DEFAULT_THREADS = 1
+#: Torch threads per subcommand unless ``--threads`` or ``OMP_NUM_THREADS`` says otherwise
+#: (``None``: torch's own choice, one thread per core). One thread where the work is many
+#: small operations (the learners' per-step tensors, one 50 x 50 frame at a time) and for
+#: ``estimate``'s batches: on a machine whose cores are busy, extra threads wait on each
+#: other instead of working. ``bench`` measures the library at torch's own thread count
+#: and reports it.
+DEFAULT_THREADS: dict[str, int | None] = {
+    "estimate": 1,
+    "render": 1,
+    "figure3": 1,
+    "train": 1,
+    "reproduce": 1,
+    "bench": None,
+}
 
 
 def _threads(args: argparse.Namespace) -> int | None:
@@ -490,7 +499,15 @@ def _threads(args: argparse.Namespace) -> int | None:
         return int(args.threads)
     if os.environ.get("OMP_NUM_THREADS", "").strip():
         return None
-    return DEFAULT_THREADS
+    return DEFAULT_THREADS[args.command]
+
+
+def _threads_help(command: str) -> str:
+    default = DEFAULT_THREADS[command]
+    if default is None:
+        return "torch threads (default: OMP_NUM_THREADS if set, else torch's own, one per core)"
+    extra = "; each experiment's worker process uses one" if command == "reproduce" else ""
+    return f"torch threads (default {default}; OMP_NUM_THREADS instead if set{extra})"
 
 
 def _version() -> str:
@@ -510,19 +527,14 @@ _POSE_HELP = "position x, z in cm and heading in deg from +z toward +x (|heading
 def _parser() -> _Parser:
     p = _Parser(prog="torchnav", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"torchnav {_version()}")
-    common = _Parser(add_help=False)
-    common.add_argument(
-        "--threads",
-        type=_positive_int,
-        default=None,
-        metavar="N",
-        help=f"torch threads (default {DEFAULT_THREADS}, or torch's own where "
-        "OMP_NUM_THREADS is set)",
-    )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def add(name: str, **kwargs: Any) -> _Parser:
-        return sub.add_parser(name, parents=[common], **kwargs)
+        command = sub.add_parser(name, **kwargs)
+        command.add_argument(
+            "--threads", type=_positive_int, default=None, metavar="N", help=_threads_help(name)
+        )
+        return command
 
     e = add("estimate", help="wall distances at given poses")
     e.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")

@@ -544,18 +544,23 @@ SUBCOMMANDS = {
 @pytest.mark.parametrize("command", list(SUBCOMMANDS))
 @pytest.mark.parametrize(
     ("option", "env", "expected"),
-    [(("--threads", "3"), None, 3), ((), None, 1), ((), "2", None)],
+    [(("--threads", "3"), None, 3), ((), None, "default"), ((), "2", None)],
     ids=["option", "default", "OMP_NUM_THREADS"],
 )
 def test_threads_option_of_every_subcommand(
     capsys, tmp_path, monkeypatch, command, option, env, expected
 ):
     """``--threads N`` sets torch's threads before the command's work starts; without it
-    the default is one thread, unless ``OMP_NUM_THREADS`` is set (then torch's own choice
-    stays). The caller's setting is restored afterwards."""
+    the command's default applies (one thread; bench: torch's own), unless
+    ``OMP_NUM_THREADS`` is set (then torch's own choice stays). The caller's setting is
+    restored afterwards."""
     import torch
 
     import torchnav.cli as cli
+
+    if expected == "default":
+        expected = {"bench": None}.get(command, 1)
+        assert cli.DEFAULT_THREADS[command] == expected
 
     seen = []
     func = f"_cmd_{command}"

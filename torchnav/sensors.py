@@ -527,8 +527,8 @@ def check_poses_in_scene(scene: Scene, poses: Tensor, labels: Sequence[str] | No
 
 
 #: The largest ``|heading|`` in degrees that :func:`estimate_poses` and
-#: :func:`render_signals` accept. Below it float64 resolves a heading to 2^-23 deg
-#: (1.2e-7 deg) or finer; beyond it the number itself no longer names a direction.
+#: :func:`render_signals` accept. Up to it float64 holds a heading to 2^-23 deg (1.2e-7
+#: deg) or finer; a larger value is refused as an input error.
 MAX_HEADING_DEG = 1e9
 
 

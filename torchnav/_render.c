@@ -71,20 +71,16 @@ static void render_one(const tn_caster *g, const double *p, double *depth, uint8
     }
 }
 
-/* torchnav.render._gt_walls: ranges [n*nb] of horizontal rays at the directions beta [nb] */
+/* torchnav.render._gt_walls: ranges [n*nb] to the wall segments along the directions
+ * beta [nb], whatever the walls' height */
 int tn_ground_truth(const tn_caster *g, int64_t n, const double *poses, int64_t nb,
                     const double *beta, double *out) {
-    int seen = 0 <= g->hcam && g->hcam <= g->height;
     for (int64_t b = 0; b < n; b++) {
         const double *p = poses + 3 * b;
         for (int64_t j = 0; j < nb; j++) {
-            double t = g->max_range;
-            if (seen) {
-                double angle = p[2] + beta[j];
-                double s = cast_segments(g, p[0], p[1], sin(angle), cos(angle));
-                t = s <= g->max_range ? s : g->max_range;
-            }
-            out[b * nb + j] = t;
+            double angle = p[2] + beta[j];
+            double s = cast_segments(g, p[0], p[1], sin(angle), cos(angle));
+            out[b * nb + j] = s <= g->max_range ? s : g->max_range;
         }
     }
     return 0;

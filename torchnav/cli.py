@@ -5,6 +5,11 @@ flow arrays), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-
 ``--learner dqn``), ``reproduce`` (the paper's six experiments) and ``bench`` (speed). Bad
 input prints one line on stderr and exits with status 2; nothing half-written is left behind.
 
+Outputs go through :mod:`torchnav.io`: an output path that exists and is not a regular file
+(a folder, FIFO, device node such as ``/dev/null``, or a link to one) is refused before any
+work, never replaced; ``render`` writes to standard output where ``--out`` or ``--png`` is
+``-``. Errors name the option and the path as given.
+
 ``train``, ``reproduce`` and ``bench`` import :mod:`training` inside their functions — the one
 place where the dependency ``layers <- torchnav <- training`` is reached upward, which keeps
 ``torchnav estimate`` quick to start.
@@ -17,13 +22,14 @@ import csv
 import io
 import json
 import math
+import os
 import re
+import signal
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
-
-from torchnav.io import atomic_write_bytes
 
 __all__ = ["CliError", "main"]
 
@@ -76,17 +82,67 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _out_file(path: str, option: str) -> Path:
+#: The output options that accept ``-`` for standard output.
+STDOUT = "-"
+
+
+def _out_file(path: str, option: str, *, stdout: bool = False) -> Path | None:
+    """``path`` checked as a new or replaceable regular file; ``None`` for ``-`` (stdout).
+
+    Raises :class:`CliError` for a missing folder, a folder, or anything that exists and is
+    not a regular file (a device node, FIFO, socket or a link to one): those are never
+    replaced.
+    """
+    from torchnav.io import OutputError, check_output_path
+
+    if stdout and path == STDOUT:
+        return None
     p = Path(path)
     if not p.parent.exists() or not p.parent.is_dir():
         raise CliError(f"{option}: folder {p.parent} does not exist")
     if p.is_dir():
         raise CliError(f"{option}: {p} is a folder, expected a file name")
+    try:
+        check_output_path(p)
+    except OutputError as err:
+        hint = f" (give {STDOUT} for standard output)" if stdout else ""
+        raise CliError(f"{option}: {err}{hint}") from None
     return p
 
 
+def _out_dir_arg(text: str) -> str:
+    """An output folder: its parent exists, and it is a folder if it exists (argparse type)."""
+    p = Path(text)
+    if not p.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"folder {p.parent} does not exist")
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{p} exists and is not a folder")
+    return text
+
+
+def _write_outputs(items: Sequence[tuple[str, Path | None, bytes]]) -> None:
+    """Write ``(option, path, data)`` all or none (``path`` ``None``: to stdout, last).
+
+    Errors name the option and the user's path (:class:`torchnav.io.OutputError`).
+    """
+    from torchnav.io import OutputError, atomic_write_many
+
+    files = [(path, data) for _, path, data in items if path is not None]
+    options = {str(path): option for option, path, _ in items if path is not None}
+    try:
+        atomic_write_many(files)
+    except OutputError as err:
+        raise CliError(f"{options.get(err.path, 'output')}: {err}") from None
+    for _, path, data in items:
+        if path is None:
+            sys.stdout.flush()
+            sys.stdout.buffer.write(data)
+            sys.stdout.buffer.flush()
+
+
 # ------------------------------------------------------------------------ estimate
-def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | None]:
+def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | None, list[int]]:
+    """The poses, the motions (``None`` without those columns) and each pose's line."""
     try:
         text = Path(path).read_text()
     except OSError as err:
@@ -107,6 +163,7 @@ def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | N
         )
     poses: list[list[float]] = []
     motions: list[list[float]] = []
+    lines: list[int] = []
     for line, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
             continue
@@ -122,9 +179,10 @@ def _read_poses_csv(path: str) -> tuple[list[list[float]], list[list[float]] | N
             raise CliError(f"--poses: {path} line {line}: expected finite numbers, got {row}")
         poses.append(values[:3])
         motions.append(values[3:] if len(header) == 5 else [])
+        lines.append(line)
     if not poses:
         raise CliError(f"--poses: {path} holds no poses")
-    return poses, (motions if len(header) == 5 else None)
+    return poses, (motions if len(header) == 5 else None), lines
 
 
 def _scene_arg(spec: str):
@@ -138,6 +196,20 @@ def _scene_arg(spec: str):
         raise CliError(f"--scene: {message}") from None
 
 
+#: ``estimate --poses`` shows a progress bar from this many poses on (stderr a terminal).
+PROGRESS_MIN_POSES = 500
+
+
+def _progress_bar(total: int) -> Any:
+    """A tqdm bar over ``total`` poses on stderr, or ``None``: only for a terminal (a log
+    file or a pipe gets no control characters) and at least :data:`PROGRESS_MIN_POSES`."""
+    if total < PROGRESS_MIN_POSES or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="pose", desc="estimate", file=sys.stderr, leave=False)
+
+
 def _cmd_estimate(args: argparse.Namespace) -> int:
     from torchnav.scene import FIG3_MOTION, FIG3_POSE
     from torchnav.sensors import estimate_poses
@@ -146,7 +218,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     if args.pose is not None and args.poses is not None:
         raise CliError("--pose and --poses: give one of them, not both")
     if args.poses is not None:
-        poses, motions = _read_poses_csv(args.poses)
+        poses, motions, lines = _read_poses_csv(args.poses)
+        labels = [f"--poses: {args.poses} line {line}" for line in lines]
         if motions is None:
             default = args.motion if args.motion is not None else [2.0, 0.0]
             motions = [list(default)] * len(poses)
@@ -161,16 +234,27 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         else:
             pose = list(args.pose)
             motion = list(args.motion) if args.motion is not None else [2.0, 0.0]
-        poses, motions = [pose], [motion]
+        poses, motions, labels = [pose], [motion], ["--pose"]
     sensors = (
         ["gt", "stereo", "flow"]
         if args.sensor == "all"
         else (["gt"] if args.sensor == "gt" else ["gt", args.sensor])
     )
+    bar = _progress_bar(len(poses)) if args.poses is not None else None
     try:
-        results = estimate_poses(scene, poses, motions, sensors)
+        results = estimate_poses(
+            scene,
+            poses,
+            motions,
+            sensors,
+            labels=labels,
+            progress=bar.update if bar is not None else None,
+        )
     except ValueError as err:
         raise CliError(str(err)) from None
+    finally:
+        if bar is not None:
+            bar.close()
     for res in results:
         if args.json:
             print(json.dumps(res))
@@ -179,27 +263,34 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Widths of the text table of ``estimate``: the row names, then each direction's column.
+_NAME_WIDTH, _COLUMN_WIDTH = 20, 14
+
+
 def _format_estimate(res: dict[str, Any]) -> str:
+    """One pose's results as an aligned table: distances (cm) and confidences (0 to 1) per
+    direction, then the flow sensor's motion estimate."""
     x, z, h = res["pose"]
+    v, omega = res["motion"]
     lines = [
-        f"pose x={x:g} z={z:g} heading={h:g} deg, "
-        f"motion v={res['motion'][0]:g} omega={res['motion'][1]:g}"
+        f"pose x={x:g} cm, z={z:g} cm, heading={h:g} deg; "
+        f"motion v={v:g} cm/frame, omega={omega:g} deg/frame"
     ]
-    dirs = "  ".join(f"{d:+.0f}°" for d in res["directions_deg"])
-    lines.append(f"  {'directions':<13}{dirs}")
 
-    def row(name: str, values: list[float]) -> str:
-        return f"  {name:<13}" + "  ".join(f"{v:7.3f}" for v in values)
+    def row(name: str, cells: list[str]) -> str:
+        return f"  {name:<{_NAME_WIDTH}}" + "".join(f"{c:>{_COLUMN_WIDTH}}" for c in cells)
 
-    lines.append(row("ground truth", res["ground_truth"]))
-    if "stereo" in res:
-        lines.append(row("stereo", res["stereo"]["distances"]))
+    lines.append(row("", [f"d{k + 1} ({d:+g} deg)" for k, d in enumerate(res["directions_deg"])]))
+    lines.append(row("ground truth (cm)", [f"{d:.3f}" for d in res["ground_truth"]]))
+    for name in ("stereo", "flow"):
+        if name in res:
+            lines.append(row(f"{name} (cm)", [f"{d:.3f}" for d in res[name]["distances"]]))
+            lines.append(row(f"{name} confidence", [f"{c:.3f}" for c in res[name]["confidence"]]))
     if "flow" in res:
         f = res["flow"]
-        lines.append(row("flow", f["distances"]))
         lines.append(
-            f"  flow: omega={f['omega_deg']:.3f} deg/frame  "
-            f"v_trans={f['v_trans']:.3f}  v={f['v']:.3f} cm/frame"
+            f"  flow motion estimate: omega={f['omega_deg']:.3f} deg/frame, "
+            f"v_trans={f['v_trans']:.3f} cm/frame, v={f['v']:.3f} cm/frame"
         )
     return "\n".join(lines)
 
@@ -211,36 +302,50 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from torchnav.sensors import render_signals
 
     scene = _scene_arg(args.scene)
-    out = _out_file(args.out, "--out")
-    png = _out_file(args.png, "--png") if args.png else None
+    if args.out == STDOUT and args.png == STDOUT:
+        raise CliError("--out and --png: only one of them can be - (standard output)")
+    out = _out_file(args.out, "--out", stdout=True)
+    png = _out_file(args.png, "--png", stdout=True) if args.png else None
+    if STDOUT in (args.out, args.png) and sys.stdout.isatty():
+        option = "--out" if args.out == STDOUT else "--png"
+        raise CliError(f"{option}: - writes binary data; redirect standard output first")
     motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
     try:
-        arrays = render_signals(scene, list(args.pose), motion)
+        arrays = render_signals(scene, list(args.pose), motion, label="--pose")
     except ValueError as err:
         raise CliError(str(err)) from None
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    if png is not None:
-        from torchnav.plotting import signals_figure
+    items: list[tuple[str, Path | None, bytes]] = [("--out", out, buf.getvalue())]
+    if args.png:
+        import matplotlib.pyplot as plt
 
-        fig = signals_figure(arrays, title=f"{args.scene} pose {args.pose} motion {motion}")
+        from torchnav.plotting import signals_figure, signals_title
+
+        fig = signals_figure(arrays, title=signals_title(args.scene, args.pose, motion))
         pbuf = io.BytesIO()
         fig.savefig(pbuf, format="png", dpi=110)
-        atomic_write_bytes(png, pbuf.getvalue())
-    atomic_write_bytes(out, buf.getvalue())
+        plt.close(fig)
+        items.append(("--png", png, pbuf.getvalue()))
+    _write_outputs(items)
     return 0
 
 
 def _cmd_figure3(args: argparse.Namespace) -> int:
+    from torchnav.io import OutputError
     from torchnav.plotting import figure3
 
     out = Path(args.out)
-    if not out.parent.exists():
-        raise CliError(f"--out: folder {out.parent} does not exist")
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--out: {out} exists and is not a folder")
+    created = not out.exists()
     out.mkdir(exist_ok=True)
-    for path in figure3(out):
+    try:
+        paths = figure3(out)
+    except OutputError as err:
+        raise CliError(f"--out: {err}") from None
+    finally:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # a failed run leaves no empty folder behind
+    for path in paths:
         print(path)
     return 0
 
@@ -304,30 +409,56 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         )
     except RunError as err:
         raise CliError(str(err)) from None
-    for name, item in summary["experiments"].items():
-        print(
-            f"{name:<16} mean path (last 100 epochs) {item['mean_path_last100_cm'] / 100:6.2f} m  "
-            f"reaches 5 m at epoch {item['first_epoch_mean20_5m']}  ({item['wall_time_s']:.0f} s)"
-        )
-    for name, item in summary.get("dqn", {}).get("experiments", {}).items():
-        print(
-            f"{'dqn ' + name:<16} mean path (last 100 epochs) "
-            f"{item['mean_path_last100_cm'] / 100:6.2f} m  "
-            f"reaches 5 m at epoch {item['first_epoch_mean20_5m']}  ({item['wall_time_s']:.0f} s)"
-        )
+    _print_reproduce_summary(args, summary)
     print(f"wrote {args.out}")
     return 0
+
+
+#: :func:`training.reproduce.reproduce`'s protocols (its ``DEFAULT_*`` and ``FULL_*``), for
+#: the help texts without importing :mod:`training` (a test keeps them equal).
+REPRODUCE_EPOCHS, REPRODUCE_SEEDS, FULL_EPOCHS, FULL_SEEDS = 100, 2, 500, 4
+
+#: ``bench --full``'s scaling plot without ``--out`` (:func:`training.bench.run_bench`).
+BENCH_PLOT = "bench_scaling.png"
+
+
+def _print_reproduce_summary(args: argparse.Namespace, summary: dict[str, Any]) -> None:
+    """One line per experiment: the mean path over the last ``min(100, epochs)`` epochs and
+    the first epoch whose 20-epoch mean reaches 5 m (``never``; ``n/a`` below 20 epochs),
+    after a line stating the protocol, and that it is not the paper's where ``--full``
+    was overridden."""
+    epochs, seeds = int(summary["epochs"]), int(summary["seeds"])
+    protocol = f"protocol: {epochs} epochs x {seeds} seeds per experiment"
+    if args.full and (args.epochs is not None or args.seeds is not None):
+        protocol += (
+            f" (--full overridden by --epochs/--seeds: not the paper's "
+            f"{FULL_EPOCHS} epochs x {FULL_SEEDS} seeds)"
+        )
+    print(protocol)
+    last = min(100, epochs)
+    items = list(summary["experiments"].items())
+    items += [(f"dqn {n}", i) for n, i in summary.get("dqn", {}).get("experiments", {}).items()]
+    for name, item in items:
+        first = item["first_epoch_mean20_5m"]
+        if first is not None:
+            reaches = f"at epoch {first}"
+        else:
+            reaches = "never" if epochs >= 20 else "n/a (needs 20 epochs)"
+        print(
+            f"{name:<16} mean path (last {last} epochs) "
+            f"{item['mean_path_last100_cm'] / 100:6.2f} m  "
+            f"reaches 5 m (20-epoch mean) {reaches}  ({item['wall_time_s']:.0f} s)"
+        )
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from training.bench import run_bench
 
+    if args.out is not None or args.full:  # the plot is refused before minutes of work
+        out = _out_file(args.out if args.out is not None else BENCH_PLOT, "--out")
     if args.out is not None and not args.full:
-        raise CliError("bench: --out names the scaling plot of --full; add --full")
+        raise CliError("--out: names the scaling plot of --full; add --full")
     if args.out is not None:
-        out = Path(args.out)
-        if not out.parent.is_dir():
-            raise CliError(f"bench: --out {out}: folder {out.parent} does not exist")
         result = run_bench(full=args.full, progress=not args.json, out=out)
     else:
         result = run_bench(full=args.full, progress=not args.json)
@@ -362,47 +493,173 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Torch threads per subcommand unless ``--threads`` or ``OMP_NUM_THREADS`` says otherwise
+#: (``None``: torch's own choice, one thread per core). One thread where the work is many
+#: small operations (the learners' per-step tensors, one 50 x 50 frame at a time) and for
+#: ``estimate``'s batches: on a machine whose cores are busy, extra threads wait on each
+#: other instead of working. ``bench`` measures the library at torch's own thread count
+#: and reports it.
+DEFAULT_THREADS: dict[str, int | None] = {
+    "estimate": 1,
+    "render": 1,
+    "figure3": 1,
+    "train": 1,
+    "reproduce": 1,
+    "bench": None,
+}
+
+
+def _threads(args: argparse.Namespace) -> int | None:
+    """The torch threads to use, ``None`` to leave torch's own choice (``OMP_NUM_THREADS``)."""
+    if args.threads is not None:
+        return int(args.threads)
+    if os.environ.get("OMP_NUM_THREADS", "").strip():
+        return None
+    return DEFAULT_THREADS[args.command]
+
+
+def _threads_help(command: str) -> str:
+    default = DEFAULT_THREADS[command]
+    if default is None:
+        return "torch threads (default: OMP_NUM_THREADS if set, else torch's own, one per core)"
+    extra = "; each experiment's worker process uses one" if command == "reproduce" else ""
+    return f"torch threads (default {default}; OMP_NUM_THREADS instead if set{extra})"
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("torchnav")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+#: ``--scene``'s help: the fixed scenes and the scene files.
+_SCENE_HELP = "fig3, simple, complex, or a scene file PATH.toml or PATH.obj"
+_POSE_HELP = "position x, z in cm and heading in deg from +z toward +x (|heading| <= 1e9 deg)"
+
+
 def _parser() -> _Parser:
     p = _Parser(prog="torchnav", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"torchnav {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    e = sub.add_parser("estimate", help="wall distances at given poses")
-    e.add_argument("--scene", required=True, help="fig3, simple, complex, PATH.toml or PATH.obj")
-    e.add_argument("--pose", nargs=3, type=_finite, metavar=("X", "Z", "HEADING_DEG"))
-    e.add_argument("--poses", metavar="FILE.csv", help="header x,z,heading_deg[,v,omega_deg]")
+    def add(name: str, **kwargs: Any) -> _Parser:
+        command = sub.add_parser(name, **kwargs)
+        command.add_argument(
+            "--threads", type=_positive_int, default=None, metavar="N", help=_threads_help(name)
+        )
+        return command
+
+    e = add("estimate", help="wall distances at given poses")
+    e.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")
+    e.add_argument(
+        "--pose",
+        nargs=3,
+        type=_finite,
+        metavar=("X", "Z", "HEADING_DEG"),
+        help=f"one pose: {_POSE_HELP} (default: the Fig. 3 pose 10 5 30 with --scene fig3; "
+        "required otherwise unless --poses is given)",
+    )
+    e.add_argument(
+        "--poses",
+        metavar="FILE.csv",
+        help="many poses: a CSV file with the header x,z,heading_deg[,v,omega_deg] "
+        "(cm, deg, cm/frame, deg/frame); errors name its lines (default: none, use --pose)",
+    )
     e.add_argument(
         "--motion",
         nargs=2,
         type=_finite,
         metavar=("V", "OMEGA_DEG"),
-        help="forward speed cm/frame and yaw rate deg/frame (default: the forward action, 2 0)",
+        help="the flow sensor's motion: forward speed in cm/frame and yaw rate in deg/frame, "
+        "positive to the right (default 2 0, the forward action; with --scene fig3 and no "
+        "--pose the Fig. 3 motion 0 30)",
     )
-    e.add_argument("--sensor", choices=["gt", "stereo", "flow", "all"], default="all")
-    e.add_argument("--json", action="store_true", help="one JSON object per pose on stdout")
+    e.add_argument(
+        "--sensor",
+        choices=["gt", "stereo", "flow", "all"],
+        default="all",
+        help="which distances besides the ground truth (default all)",
+    )
+    e.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object per pose on stdout (default: a text table per pose)",
+    )
     e.set_defaults(func=_cmd_estimate)
 
-    r = sub.add_parser("render", help="depth, disparity and optic flow arrays (.npz)")
-    r.add_argument("--scene", required=True)
+    r = add("render", help="depth, disparity and optic flow arrays (.npz)")
+    r.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")
     r.add_argument(
-        "--pose", nargs=3, type=_finite, required=True, metavar=("X", "Z", "HEADING_DEG")
+        "--pose",
+        nargs=3,
+        type=_finite,
+        required=True,
+        metavar=("X", "Z", "HEADING_DEG"),
+        help=f"the pose: {_POSE_HELP} (required)",
     )
-    r.add_argument("--motion", nargs=2, type=_finite, metavar=("V", "OMEGA_DEG"))
-    r.add_argument("--out", required=True, metavar="FILE.npz")
-    r.add_argument("--png", metavar="FILE.png")
-    r.set_defaults(func=_cmd_render)
+    r.add_argument(
+        "--motion",
+        nargs=2,
+        type=_finite,
+        metavar=("V", "OMEGA_DEG"),
+        help="forward speed in cm/frame and yaw rate in deg/frame of eq. 3's flow "
+        "(default 0 0: no motion, zero flow)",
+    )
+    r.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE.npz",
+        help="the arrays depth (cm), valid, disparity (cm), flow (cm/frame on the image "
+        "plane), x, y (cm); - for stdout (required)",
+    )
+    r.add_argument(
+        "--png",
+        metavar="FILE.png",
+        help="also a picture of depth, disparity and flow; - for stdout (default: none)",
+    )
+    r.set_defaults(func=_cmd_render, on_sigterm=True)
 
-    f = sub.add_parser("figure3", help="the paper's Fig. 3 panels as PNG")
-    f.add_argument("--out", required=True, metavar="DIR")
-    f.set_defaults(func=_cmd_figure3)
+    f = add("figure3", help="the paper's Fig. 3 panels as PNG")
+    f.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for fig3_*.png and figure3.png, created if missing; its parent must "
+        "exist (required)",
+    )
+    f.set_defaults(func=_cmd_figure3, on_sigterm=True)
 
-    t = sub.add_parser("train", help="train the tabular Q-learner (or a DQN)")
-    t.add_argument("--scene", default="simple")
-    t.add_argument("--sensor", choices=["gt", "stereo", "flow"], default="gt")
-    t.add_argument("--epochs", type=_positive_int, default=500)
-    t.add_argument("--seeds", type=_positive_int, default=1)
-    t.add_argument("--seed", type=_nonneg_int, default=0)
-    t.add_argument("--out", required=True, metavar="DIR")
-    t.add_argument("--resume", action="store_true", help="continue the run in DIR")
+    t = add("train", help="train the tabular Q-learner (or a DQN)")
+    t.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
+    t.add_argument(
+        "--sensor",
+        choices=["gt", "stereo", "flow"],
+        default="gt",
+        help="where the robot's distances come from (default gt, the ground truth)",
+    )
+    t.add_argument(
+        "--epochs", type=_positive_int, default=500, help="epochs per seed (default 500)"
+    )
+    t.add_argument(
+        "--seeds", type=_positive_int, default=1, help="seeds SEED, SEED+1, ... (default 1)"
+    )
+    t.add_argument("--seed", type=_nonneg_int, default=0, help="the first seed (default 0)")
+    t.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="the run's folder: config, metrics, checkpoints, policy (required)",
+    )
+    t.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in DIR (default: start a new run; DIR must hold none)",
+    )
     t.add_argument(
         "--checkpoint-every",
         type=_positive_int,
@@ -410,56 +667,169 @@ def _parser() -> _Parser:
         metavar="STEPS",
         help="environment steps between checkpoints (default 5000)",
     )
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
     t.add_argument(
         "--learner",
         choices=["tabular", "dqn"],
         default="tabular",
-        help="the tabular Q-learner (default) or torchrl's DQN (training/dqn.py)",
+        help="the tabular Q-learner (default tabular) or torchrl's DQN (training/dqn.py)",
     )
     t.add_argument(
         "--dqn-input",
         choices=["state", "distances"],
         default=None,
-        help="DQN input: one-hot state index (default) or the three scaled distances",
+        help="DQN input: the one-hot state index or the three scaled distances "
+        "(default state; only with --learner dqn)",
     )
     t.add_argument(
         "--dqn-epsilon",
         choices=["paper", "exploration"],
         default=None,
-        help="DQN exploration: the paper's (greedy with probability 0.7, default) or the "
-        "standard annealed one (random 1.0 -> 0.05 over 10 000 frames)",
+        help="DQN exploration: the paper's (greedy with probability 0.7) or the standard "
+        "annealed one (random 1.0 -> 0.05 over 10 000 frames) (default paper; only with "
+        "--learner dqn)",
     )
     t.set_defaults(func=_cmd_train)
 
-    rp = sub.add_parser("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
-    rp.add_argument("--out", required=True, metavar="DIR")
-    rp.add_argument("--epochs", type=_positive_int, default=None)
-    rp.add_argument("--seeds", type=_positive_int, default=None)
-    rp.add_argument("--full", action="store_true", help="the paper's protocol: 500 epochs")
-    rp.add_argument("--quiet", action="store_true")
+    rp = add("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
+    rp.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for the runs, fig4.png, table2.md and summary.json (required)",
+    )
+    rp.add_argument(
+        "--epochs",
+        type=_positive_int,
+        default=None,
+        help=f"epochs per seed (default {REPRODUCE_EPOCHS}, or {FULL_EPOCHS} with --full)",
+    )
+    rp.add_argument(
+        "--seeds",
+        type=_positive_int,
+        default=None,
+        help=f"seeds per experiment (default {REPRODUCE_SEEDS}, or {FULL_SEEDS} with --full)",
+    )
+    rp.add_argument(
+        "--full",
+        action="store_true",
+        help=f"the paper's protocol: {FULL_EPOCHS} epochs x {FULL_SEEDS} seeds; --epochs and "
+        "--seeds still override it, and the summary says so (default: the quick protocol)",
+    )
+    rp.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
     rp.add_argument(
         "--with-dqn",
         action="store_true",
-        help="also train DQN (state input) in simple with gt, stereo, flow: dqn_comparison.png",
+        help="also train DQN (state input) in simple with gt, stereo, flow: "
+        "dqn_comparison.png (default: tabular only)",
     )
     rp.set_defaults(func=_cmd_reproduce)
 
-    b = sub.add_parser("bench", help="frames/s of rendering and perception, env steps/s")
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--full", action="store_true", help="also 100x100, 200x200, batches 1024, 4096")
+    b = add("bench", help="frames/s of rendering and perception, env steps/s")
     b.add_argument(
-        "--out", metavar="PNG", help="scaling plot of --full (default bench_scaling.png)"
+        "--json", action="store_true", help="the results as JSON on stdout (default: a table)"
+    )
+    b.add_argument(
+        "--full",
+        action="store_true",
+        help="also 100x100, 200x200, batches 1024, 4096 and the scaling plot "
+        "(default: 50x50, batches up to 256)",
+    )
+    b.add_argument(
+        "--out",
+        metavar="PNG",
+        help=f"the scaling plot of --full (default {BENCH_PLOT} in the current folder)",
     )
     b.set_defaults(func=_cmd_bench)
     return p
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised where the process was, so that ``finally`` clauses clean up."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise _Terminated(signum)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """``args.func(args)`` with :func:`_threads` torch threads (restored afterwards)."""
+    threads = _threads(args)
+    if threads is None:
+        return _run_command(args)
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _run_command(args)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _run_command(args: argparse.Namespace) -> int:
+    """``args.func(args)``; commands marked ``on_sigterm`` turn SIGTERM into an exception
+    while they run, so a kill between writing and renaming leaves no temporary file."""
+    if not getattr(args, "on_sigterm", False):
+        return int(args.func(args))
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread: leave signals alone
+        return int(args.func(args))
+    try:
+        return int(args.func(args))
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _show_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: Any = None,
+    line: str | None = None,
+) -> None:
+    """Warnings as one line each on stderr, ``torchnav: warning: ...``."""
+    print(f"torchnav: warning: {message}", file=sys.stderr)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so that flushing it at exit cannot fail again (the
+    standard answer to a closed pipe, Python's ``signal`` documentation)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass  # stdout is not a file descriptor (e.g. captured in-process)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit status (2 on bad input)."""
+    """Run the CLI; returns the exit status (2 on bad input, 130 on Ctrl-C, 143 on SIGTERM,
+    0 where the reader of stdout closed it early).
+
+    Warnings print one line each, ``torchnav: warning: ...`` (a scene's, such as a mesh
+    without a floor, once per scene file: :func:`torchnav.scene.load_obj_scene`).
+    """
     try:
         args = _parser().parse_args(argv)
-        return int(args.func(args))
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            status = _run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
+        return status
+    except BrokenPipeError:  # e.g. `torchnav estimate ... | head -1`: the reader is done
+        _silence_stdout()
+        return 0
+    except _Terminated:
+        print("torchnav: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except CliError as err:
         print(f"torchnav: error: {err}", file=sys.stderr)
         return 2

@@ -12,9 +12,13 @@ installed console script in a subprocess to prove the entry point and its exit s
 
 from __future__ import annotations
 
+import argparse
+import io
 import json
 import math
 import os
+import re
+import stat
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -110,6 +114,58 @@ def test_estimate_plain_text_output(capsys):
     assert "20.000" in out and "11.547" in out
 
 
+def _cells(line: str) -> list[tuple[str, int]]:
+    """A table row's cells (runs of words with single spaces) and the column each ends at."""
+    return [(m.group(), m.end()) for m in re.finditer(r"\S+(?: \S+)*", line)]
+
+
+def test_estimate_text_table_aligned_with_units_and_confidence(capsys):
+    """Every column of the table ends at the same place in every row, the header's too;
+    distances say cm, the flow's motion deg/frame and cm/frame; each sensor shows its
+    confidence, and the numbers are the JSON's."""
+    argv = ["estimate", "--scene", "simple", "--pose", "3", "2", "30", "--motion", "2", "5"]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 0 and err == ""
+    code, js, _ = run_cli(capsys, *argv, "--json")
+    (res,) = json_lines(js)
+    header, *rows = [_cells(line) for line in out.splitlines()[1:7]]
+    assert [c for c, _ in header] == ["d1 (+60 deg)", "d2 (+0 deg)", "d3 (-60 deg)"]
+    table = {row[0][0]: row[1:] for row in rows}
+    assert list(table) == ["ground truth (cm)", "stereo (cm)", "stereo confidence",
+                           "flow (cm)", "flow confidence"]  # fmt: skip
+    for name, cells in table.items():
+        assert [end for _, end in cells] == [end for _, end in header], name
+    for name, values in (
+        ("ground truth (cm)", res["ground_truth"]),
+        ("stereo (cm)", res["stereo"]["distances"]),
+        ("stereo confidence", res["stereo"]["confidence"]),
+        ("flow (cm)", res["flow"]["distances"]),
+        ("flow confidence", res["flow"]["confidence"]),
+    ):
+        assert [float(c) for c, _ in table[name]] == pytest.approx(values, abs=5e-4), name
+    assert out.splitlines()[0] == (
+        "pose x=3 cm, z=2 cm, heading=30 deg; motion v=2 cm/frame, omega=5 deg/frame"
+    )
+    motion = out.splitlines()[7]
+    assert f"omega={res['flow']['omega_deg']:.3f} deg/frame" in motion
+    assert f"v_trans={res['flow']['v_trans']:.3f} cm/frame" in motion
+
+
+def test_estimate_obj_without_floor_warns_once_and_shows_confidence(capsys, tmp_path):
+    """A mesh without a floor: one warning line on stderr for the whole batch, and the
+    flow's zero confidence shows in the text table (not only in the JSON)."""
+    obj = tmp_path / "nofloor.obj"
+    obj.write_text(OBJ_BOX.rsplit("f 1 2 3 4", 1)[0])  # the box without its floor face
+    csv = tmp_path / "p.csv"
+    csv.write_text("x,z,heading_deg\n0,0,0\n1,1,10\n")
+    code, out, err = run_cli(capsys, "estimate", "--scene", str(obj), "--poses", str(csv))
+    assert code == 0, err
+    (line,) = err.splitlines()
+    assert line.startswith(f"torchnav: warning: {obj}: the mesh has no floor")
+    flow_conf = [ln.split()[-3:] for ln in out.splitlines() if "flow confidence" in ln]
+    assert flow_conf == [["0.000"] * 3] * 2
+
+
 POSES = [(10.0, 5.0, 30.0), (-20.0, -3.0, 200.0), (0.0, 0.0, 95.0), (25.0, 10.0, -45.0)]
 MOTIONS = [(0.0, 30.0), (2.0, 0.0), (1.0, -30.0), (-2.0, 10.0)]
 
@@ -151,6 +207,28 @@ def test_estimate_poses_csv_batch_equals_single(capsys, tmp_path, with_motion):
         _assert_same_result(batched[k], single)
 
 
+@pytest.mark.parametrize(("poses", "tty", "bar"), [(600, True, True), (600, False, False),
+                                                    (499, True, False)])  # fmt: skip
+def test_estimate_poses_progress_bar(capsys, tmp_path, monkeypatch, poses, tty, bar):
+    """A progress bar on stderr for a large ``--poses`` file (500 poses or more), only where
+    stderr is a terminal; stdout holds the results either way."""
+    import torchnav.cli as cli
+
+    csv = tmp_path / "many.csv"
+    rows = [f"{(k % 50) - 25},{(k % 20) - 10},{k % 360}" for k in range(poses)]
+    csv.write_text("x,z,heading_deg\n" + "\n".join(rows) + "\n")
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: tty)
+    assert cli.PROGRESS_MIN_POSES == 500
+    argv = ["estimate", "--scene", "simple", "--poses", str(csv), "--sensor", "gt", "--json"]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 0
+    assert len(json_lines(out)) == poses
+    if bar:
+        assert "estimate:   0%" in err and f"0/{poses}" in err and "pose" in err
+    else:
+        assert err == ""
+
+
 def test_estimate_poses_csv_uses_motion_option_without_motion_columns(capsys, tmp_path):
     csv = tmp_path / "poses.csv"
     csv.write_text("x,z,heading_deg\n10,5,30\n\n-20,-3,200\n")  # a blank line is skipped
@@ -172,6 +250,18 @@ def test_estimate_poses_csv_uses_motion_option_without_motion_columns(capsys, tm
     res = json_lines(out)
     assert [r["motion"] for r in res] == [[0.0, 30.0], [0.0, 30.0]]
     assert res[0]["ground_truth"] == pytest.approx(FIG3_TRUTH, abs=1e-3)
+
+
+def test_estimate_heading_plus_turns_is_the_same_pose(capsys):
+    """``--pose 0 0 30`` and ``--pose 0 0 30+360k``: the same numbers to the bit."""
+    outs = []
+    for heading in ("30", "360000030", "-330"):
+        code, out, err = run_cli(capsys, "estimate", "--scene", "simple", "--pose", "3", "2",
+                                 heading, "--json")  # fmt: skip
+        assert code == 0 and err == ""
+        (res,) = json_lines(out)
+        outs.append({k: v for k, v in res.items() if k != "pose"})
+    assert outs[1] == outs[0] and outs[2] == outs[0]
 
 
 def test_estimate_negative_numbers_in_any_notation(capsys):
@@ -225,6 +315,268 @@ def test_render_writes_npz_and_png(capsys, tmp_path, motion):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["signals.npz", "signals.png"]
 
 
+@pytest.mark.parametrize("json_flag", [True, False], ids=["json", "text"])
+def test_closed_pipe_ends_quietly(tmp_path, json_flag):
+    """``torchnav estimate ... | head -1``: the reader closes the pipe after one line; the
+    command ends with status 0 and says nothing on stderr (no BrokenPipeError)."""
+    csv = tmp_path / "many.csv"
+    rows = [f"{(k % 50) - 25},{(k % 20) - 10},{k % 360}" for k in range(3000)]
+    csv.write_text("x,z,heading_deg\n" + "\n".join(rows) + "\n")
+    argv = ["estimate", "--scene", "simple", "--poses", str(csv), "--sensor", "gt"]
+    proc = subprocess.Popen(
+        [*_console_script(), *argv, *(["--json"] if json_flag else [])],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=tmp_path,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    first = proc.stdout.readline()  # then close, as head -1 does: the rest cannot be written
+    proc.stdout.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0, err
+    assert err == b"" and first.startswith(b"{" if json_flag else b"pose x=")
+    assert len(rows) * 100 > 2**16  # more than a pipe's buffer was to be written
+
+
+def test_render_to_stdout(tmp_path):
+    """``--out -`` writes the ``.npz`` to standard output (here a pipe)."""
+    proc = subprocess.run(
+        [*_console_script(), "render", "--scene", "fig3", "--pose", "10", "5", "30", "--out", "-"],
+        capture_output=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert proc.returncode == 0 and proc.stderr == b"", proc.stderr
+    with np.load(io.BytesIO(proc.stdout)) as data:
+        assert data["depth"].shape == (50, 50)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_render_refuses_dev_null(capsys, tmp_path):
+    """``/dev/null`` is left a device node. Only run where the writers' own check refuses it
+    without writing, so that a broken build never replaces the real device (as root)."""
+    from torchnav.io import OutputError, check_output_path
+
+    with pytest.raises(OutputError):
+        check_output_path("/dev/null")
+    before = os.stat("/dev/null")
+    argv = ["render", "--scene", "fig3", "--pose", "0", "0", "0", "--out", "/dev/null"]
+    code, out, err = run_cli(capsys, *argv, "--png", str(tmp_path / "p.png"))
+    assert code == 2 and out == ""
+    assert err.startswith("torchnav: error: --out: /dev/null exists and is a character device")
+    after = os.stat("/dev/null")
+    assert stat.S_ISCHR(after.st_mode) and after.st_rdev == before.st_rdev
+    assert (after.st_ino, after.st_dev) == (before.st_ino, before.st_dev)
+    assert list(tmp_path.iterdir()) == []
+
+
+def _limit_file_size(limit: int) -> None:
+    """In the child: a file-size limit of ``limit`` bytes, SIGXFSZ ignored (so a write past
+    it fails with EFBIG instead of killing the process)."""
+    import resource
+    import signal
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+
+def test_render_file_size_limit_names_option_and_leaves_nothing(tmp_path):
+    """``ulimit -f 20``: the one-line error names the option and the user's path, and
+    neither output nor any temporary file is left behind."""
+    proc = subprocess.run(
+        [
+            *_console_script(),
+            *("render", "--scene", "simple", "--pose", "0", "0", "0"),
+            *("--out", "lim.npz", "--png", "lim.png"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+        preexec_fn=lambda: _limit_file_size(20 * 1024),
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert re.fullmatch(
+        r"torchnav: error: (--out: cannot write lim\.npz|--png: cannot write lim\.png): "
+        r"File too large",
+        lines[0],
+    ), lines[0]
+    assert sorted(os.listdir(tmp_path)) == []
+
+
+_SIGTERM_BEFORE_RENAME = """
+import os, signal, sys
+import torchnav.io
+from torchnav.cli import main
+
+def replace(src, dst):  # SIGTERM arrives after the data is written, before the rename
+    os.kill(os.getpid(), signal.SIGTERM)
+    raise AssertionError("SIGTERM was not delivered")
+
+torchnav.io.os.replace = replace
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_render_sigterm_before_rename_leaves_nothing(tmp_path):
+    """SIGTERM between writing and renaming: exit 143, no output and no temporary file."""
+    argv = ["render", "--scene", "fig3", "--pose", "0", "0", "0", "--out", "out.npz"]
+    proc = subprocess.run(
+        [sys.executable, "-c", _SIGTERM_BEFORE_RENAME, *argv],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert proc.returncode == 143, proc.stderr
+    assert proc.stderr == "torchnav: terminated\n"
+    assert os.listdir(tmp_path) == []
+
+
+# ------------------------------------------------------------------------- help, version
+
+
+def _subparsers() -> dict[str, argparse.ArgumentParser]:
+    from torchnav.cli import _parser
+
+    (sub,) = [a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(sub.choices)
+
+
+def test_every_option_has_help_with_its_default():
+    """Every option of every subcommand explains itself; an optional one that takes a value
+    names its default, and a required one says so."""
+    parsers = _subparsers()
+    assert set(parsers) == set(SUBCOMMANDS)
+    for command, parser in parsers.items():
+        for action in parser._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            name = f"{command} {action.option_strings[0]}"
+            assert action.help and len(action.help) > 15, name
+            if action.required:
+                assert "(required)" in action.help, name
+            elif action.nargs != 0:  # not a flag: it has a default to name
+                assert "default" in action.help, name
+            if action.default not in (None, False):
+                assert str(action.default) in action.help, (name, action.default)
+
+
+def test_help_states_the_protocols_of_training_reproduce():
+    """The help texts name reproduce's protocols without importing training at start-up."""
+    import torchnav.cli as cli
+    from training import reproduce
+
+    assert (cli.REPRODUCE_EPOCHS, cli.REPRODUCE_SEEDS) == (
+        reproduce.DEFAULT_EPOCHS,
+        reproduce.DEFAULT_SEEDS,
+    )
+    assert (cli.FULL_EPOCHS, cli.FULL_SEEDS) == (reproduce.FULL_EPOCHS, reproduce.FULL_SEEDS)
+
+
+def test_version_from_package_metadata(capsys):
+    from importlib.metadata import version
+
+    code, out, err = run_cli(capsys, "--version")
+    assert code == 0 and err == ""
+    assert out == f"torchnav {version('torchnav')}\n"
+
+
+# ------------------------------------------------------------------------- reproduce
+
+
+def _summary(epochs: int, seeds: int, first: int | None) -> dict:
+    item = {"mean_path_last100_cm": 123.0, "first_epoch_mean20_5m": first, "wall_time_s": 2.0}
+    return {"epochs": epochs, "seeds": seeds, "experiments": {"simple/gt": item}}
+
+
+@pytest.mark.parametrize(
+    ("argv", "summary", "expect"),
+    [
+        (("--epochs", "5"), _summary(5, 2, None), ["last 5 epochs", "n/a (needs 20 epochs)"]),
+        (
+            ("--epochs", "50"),
+            _summary(50, 2, None),
+            ["last 50 epochs", "5 m (20-epoch mean) never"],
+        ),
+        ((), _summary(100, 2, 42), ["last 100 epochs", "at epoch 42"]),
+        (("--epochs", "300"), _summary(300, 2, 7), ["last 100 epochs", "at epoch 7"]),
+        (
+            ("--full", "--epochs", "5"),
+            _summary(5, 4, None),
+            ["5 epochs x 4 seeds", "--full overridden", "not the paper's 500 epochs x 4 seeds"],
+        ),
+    ],
+)
+def test_reproduce_summary_wording(capsys, tmp_path, monkeypatch, argv, summary, expect):
+    """The printed summary fits the run: the window is min(100, epochs) epochs, an
+    experiment that never reaches 5 m says "never" (not "None"), and --full overridden by
+    --epochs says so."""
+    import training.reproduce
+
+    monkeypatch.setattr(training.reproduce, "reproduce", lambda out, **kw: summary)
+    code, out, err = run_cli(capsys, "reproduce", "--quiet", "--out", str(tmp_path / "r"), *argv)
+    assert code == 0, err
+    for text in expect:
+        assert text in out, (text, out)
+    assert "None" not in out
+    if summary["epochs"] < 100:
+        assert "last 100 epochs" not in out
+    if "--full" not in argv:
+        assert "overridden" not in out
+
+
+# ------------------------------------------------------------------------- threads
+
+#: Each subcommand with the least arguments it needs (``{d}``: the test's folder).
+SUBCOMMANDS = {
+    "estimate": ("estimate", "--scene", "fig3"),
+    "render": ("render", "--scene", "fig3", "--pose", "0", "0", "0", "--out", "{d}/o.npz"),
+    "figure3": ("figure3", "--out", "{d}/figs"),
+    "train": ("train", "--out", "{d}/run"),
+    "reproduce": ("reproduce", "--out", "{d}/rep"),
+    "bench": ("bench",),
+}
+
+
+@pytest.mark.parametrize("command", list(SUBCOMMANDS))
+@pytest.mark.parametrize(
+    ("option", "env", "expected"),
+    [(("--threads", "3"), None, 3), ((), None, "default"), ((), "2", None)],
+    ids=["option", "default", "OMP_NUM_THREADS"],
+)
+def test_threads_option_of_every_subcommand(
+    capsys, tmp_path, monkeypatch, command, option, env, expected
+):
+    """``--threads N`` sets torch's threads before the command's work starts; without it
+    the command's default applies (one thread; bench: torch's own), unless
+    ``OMP_NUM_THREADS`` is set (then torch's own choice stays). The caller's setting is
+    restored afterwards."""
+    import torch
+
+    import torchnav.cli as cli
+
+    if expected == "default":
+        expected = {"bench": None}.get(command, 1)
+        assert cli.DEFAULT_THREADS[command] == expected
+
+    seen = []
+    func = f"_cmd_{command}"
+    monkeypatch.setattr(cli, func, lambda args: seen.append(torch.get_num_threads()) or 0)
+    if env is None:
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    else:
+        monkeypatch.setenv("OMP_NUM_THREADS", env)
+    before = torch.get_num_threads()
+    argv = [a.replace("{d}", str(tmp_path)) for a in SUBCOMMANDS[command]]
+    code, _, err = run_cli(capsys, *argv, *option)
+    assert code == 0 and err == "", err
+    assert seen == [before if expected is None else expected]
+    assert torch.get_num_threads() == before
+
+
 # ------------------------------------------------------------------------- bad input
 
 OBJ_WALL = "v -5 0 -5\nv 5 0 -5\nv 5 20 -5\nv -5 20 -5\n"
@@ -233,6 +585,19 @@ OBJ_BOX = (
     "v -10 30 -10\nv 10 30 -10\nv 10 30 10\nv -10 30 10\n"
     "f 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\nf 1 2 3 4\n"
 )
+
+
+@dataclass(frozen=True)
+class Node:
+    """A special file for :attr:`Bad.files`: ``"fifo"`` (``os.mkfifo``), ``"chardev"`` (a
+    twin of ``/dev/null`` made with ``os.mknod``, which needs root: skipped otherwise) or
+    ``"link"`` (a symbolic link to ``target``)."""
+
+    kind: str
+    target: str = ""
+
+
+FIFO, CHARDEV = Node("fifo"), Node("chardev")
 
 
 @dataclass(frozen=True)
@@ -246,7 +611,7 @@ class Bad:
 
     argv: tuple[str, ...]
     expect: str
-    files: dict[str, str | bytes] = field(default_factory=dict)
+    files: dict[str, str | bytes | Node] = field(default_factory=dict)
     absent: tuple[str, ...] = ()
     untouched: tuple[str, ...] = ()
 
@@ -285,8 +650,6 @@ def _train(name: str, *rest: str, expect: str, files=None, untouched=()) -> tupl
 
 
 def _checkpoint_bytes(obj: object) -> bytes:
-    import io
-
     import torch
 
     buf = io.BytesIO()
@@ -357,6 +720,14 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ("pose-on-box-wall", Bad(_est("fig3", "--pose", "30", "0", "0"), "lies on a wall")),
     ("pose-on-inner-wall", Bad(_est("complex", "--pose", "35", "5", "0"), "lies on a wall")),
     ("pose-nan", Bad(_est("fig3", "--pose", "nan", "0", "0"), "--pose: expected a finite")),
+    (
+        "pose-huge-heading",
+        Bad(_est("simple", "--pose", "0", "0", "1e300"), "--pose: heading 1e+300 deg is too large"),
+    ),
+    (
+        "pose-huge-negative-heading",
+        Bad(_est("simple", "--pose", "0", "0", "-2e9"), "expected |heading| <= 1e+09 deg"),
+    ),
     ("pose-inf", Bad(_est("fig3", "--pose", "0", "-inf", "0"), "--pose: expected a finite")),
     ("pose-minus-nan", Bad(_est("fig3", "--pose", "0", "0", "-nan"), "--pose: expected a finite")),
     ("pose-not-a-number", Bad(_est("fig3", "--pose", "a", "0", "0"), "--pose: expected a number")),
@@ -386,7 +757,16 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     _csv("csv-non-numeric", "x,z,heading_deg\n1,abc,3\n", "line 2: expected numbers"),
     _csv("csv-short-row", "x,z,heading_deg\n0,0,0\n1,2\n", "line 3: expected 3 values, got 2"),
     _csv("csv-long-row", "x,z,heading_deg\n1,2,3,4\n", "line 2: expected 3 values, got 4"),
-    _csv("csv-pose-outside", "x,z,heading_deg\n0,0,0\n100,0,0\n", "pose 1: (100, 0) is outside"),
+    _csv("csv-pose-outside", "x,z,heading_deg\n0,0,0\n100,0,0\n", "line 3: (100, 0) is outside"),
+    _csv(
+        "csv-pose-outside-after-blank-lines",
+        "x,z,heading_deg\n0,0,0\n\n\n100,0,0\n",
+        "csv line 5: (100, 0) is outside",
+    ),
+    _csv(
+        "csv-pose-on-wall-line", "x,z,heading_deg\n0,0,0\n30,0,0\n", "csv line 3: (30, 0) lies on"
+    ),
+    _csv("csv-huge-heading", "x,z,heading_deg\n0,0,0\n0,0,1e300\n", "line 3: heading 1e+300 deg"),
     _csv("csv-pose-on-wall", "x,z,heading_deg\n30,0,0\n", "lies on a wall"),
     _csv("csv-not-utf8", b"x,z,heading_deg\n\xff\xfe,0,0\n", "--poses"),
     ("csv-missing-file", Bad(_est("fig3", "--poses", "{d}/nope.csv"), "--poses: cannot read")),
@@ -412,7 +792,7 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "{d}/out.npz",
         "--png",
         "{d}/out.png",
-        expect="outside the room",
+        expect="--pose: (100, 0) is outside the room",
     ),
     _render(
         "render-pose-on-wall",
@@ -423,6 +803,16 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "--out",
         "{d}/out.npz",
         expect="lies on a wall",
+    ),
+    _render(
+        "render-huge-heading",
+        "--pose",
+        "0",
+        "0",
+        "1e300",
+        "--out",
+        "{d}/out.npz",
+        expect="--pose: heading 1e+300 deg is too large",
     ),
     _render(
         "render-pose-nan",
@@ -455,6 +845,82 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         scene="atlantis",
     ),
     _render("render-missing-out", *POSE, expect="--out"),
+    # --- outputs that exist and are not regular files are never replaced
+    *(
+        (
+            f"render-{option[2:]}-{node.kind}",
+            Bad(
+                ("render", "--scene", "fig3", *POSE, "--out", "{d}/x.npz", option, "{d}/out"),
+                expect=f"{option}: {{d}}/out exists and is a {what}",
+                files={"out": node},
+                absent=("x.npz",),
+                untouched=(".",),
+            ),
+        )
+        for option in ("--out", "--png")
+        for node, what in ((FIFO, "FIFO"), (CHARDEV, "character device"))
+    ),
+    (
+        "render-out-link-to-fifo",
+        Bad(
+            ("render", "--scene", "fig3", *POSE, "--out", "{d}/link.npz"),
+            "--out: {d}/link.npz exists and is a FIFO",
+            {"fifo": FIFO, "link.npz": Node("link", "fifo")},
+            untouched=(".",),
+        ),
+    ),
+    (
+        "render-out-in-proc",
+        Bad(
+            ("render", "--scene", "fig3", *POSE, "--out", "/proc/self/f.npz"),
+            "--out: cannot write /proc/self/f.npz: No such file or directory",
+        ),
+    ),
+    (
+        "render-out-and-png-both-stdout",
+        Bad(("render", "--scene", "fig3", *POSE, "--out", "-", "--png", "-"), "only one of them"),
+    ),
+    (
+        "figure3-panel-is-chardev",
+        Bad(
+            ("figure3", "--out", "{d}/figs"),
+            "--out: {d}/figs/fig3_f_flow.png exists and is a character device",
+            {"figs/fig3_f_flow.png": CHARDEV},
+            untouched=(".",),
+        ),
+    ),
+    (
+        "figure3-panel-is-fifo",
+        Bad(
+            ("figure3", "--out", "{d}/figs"),
+            "--out: {d}/figs/figure3.png exists and is a FIFO",
+            {"figs/figure3.png": FIFO},
+            untouched=(".",),
+        ),
+    ),
+    (
+        "figure3-out-is-fifo",
+        Bad(("figure3", "--out", "{d}/p"), "--out: {d}/p exists and is not a folder", {"p": FIFO}),
+    ),
+    (
+        "reproduce-out-is-fifo",
+        Bad(
+            ("reproduce", "--epochs", "1", "--quiet", "--out", "{d}/p"),
+            "--out: {d}/p exists and is not a folder",
+            {"p": FIFO},
+            untouched=(".",),
+        ),
+    ),
+    _train("train-out-is-fifo", "--out", "{d}/p", expect="not a folder", files={"p": FIFO}),
+    (
+        "bench-out-is-fifo",
+        Bad(
+            ("bench", "--full", "--out", "{d}/plot.png"),
+            "--out: {d}/plot.png exists and is a FIFO",
+            {"plot.png": FIFO},
+            untouched=(".",),
+        ),
+    ),
     _render("render-missing-pose", "--out", "{d}/out.npz", expect="--pose"),
     # --- figure3
     (
@@ -555,6 +1021,20 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         files={"s.toml": ON_TOML + "spawn = [100, 100, 200, 200]\n"},
     ),
     _train("train-unknown-sensor", "--sensor", "sonar", expect="--sensor: invalid choice"),
+    # --- --threads, an option of every subcommand
+    *(
+        (
+            f"{command}-threads-{label}",
+            Bad(
+                (*SUBCOMMANDS[command], "--threads", value),
+                f"--threads: expected a positive integer, got {shown}",
+                absent=("o.npz", "figs", "run", "rep"),
+            ),
+        )
+        for command in SUBCOMMANDS
+        for label, value, shown in (("zero", "0", "0"), ("text", "two", "'two'"))
+    ),
+    ("threads-negative", Bad((*SUBCOMMANDS["estimate"], "--threads", "-1"), "--threads: exp")),
     # --- the command itself
     ("unknown-subcommand", Bad(("frobnicate",), "invalid choice: 'frobnicate'")),
     ("no-arguments", Bad((), "required: command")),
@@ -562,24 +1042,38 @@ BAD_INPUT: list[tuple[str, Bad]] = [
 ]
 
 
-def _make_files(root: Path, files: dict[str, str | bytes]) -> None:
+def _make_files(root: Path, files: dict[str, str | bytes | Node]) -> None:
     for rel, content in files.items():
         path = root / rel
         if rel.endswith("/"):
             path.mkdir(parents=True, exist_ok=True)
             continue
         path.parent.mkdir(parents=True, exist_ok=True)
-        if isinstance(content, bytes):
+        if content == FIFO:
+            os.mkfifo(path)
+        elif isinstance(content, Node) and content.kind == "link":
+            os.symlink(content.target, path)
+        elif content == CHARDEV:
+            if os.geteuid() != 0:
+                pytest.skip("os.mknod of a device node needs root")
+            os.mknod(path, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+        elif isinstance(content, bytes):
             path.write_bytes(content)
         else:
+            assert isinstance(content, str)
             path.write_text(content)
 
 
+def _entry(path: Path) -> bytes:
+    """A file's bytes, or what the entry is (a FIFO or device is never opened)."""
+    mode = os.lstat(path).st_mode
+    if stat.S_ISREG(mode):
+        return path.read_bytes()
+    return f"<{stat.S_IFMT(mode):o}>".encode()
+
+
 def _listing(folder: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else b"<dir>")
-        for p in sorted(folder.rglob("*"))
-    }
+    return {str(p.relative_to(folder)): _entry(p) for p in sorted(folder.rglob("*"))}
 
 
 def test_bad_input_table_is_large_and_unique():
@@ -599,7 +1093,9 @@ def test_bad_input(capsys, tmp_path, name, case):
     lines = err.splitlines()
     assert len(lines) == 1, err
     assert lines[0].startswith("torchnav: error: "), err
-    assert case.expect in lines[0], (case.expect, lines[0])
+    expect = case.expect.replace("{d}", str(tmp_path))
+    assert expect in lines[0], (expect, lines[0])
+    assert ".tmp" not in lines[0], "the message names a temporary file"
     assert out == ""
     for rel in case.absent:
         assert not (tmp_path / rel).exists(), f"{rel} left behind"

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
+from layers import FlowParams, StereoParams
 from torchnav import Camera, get_scene
-from torchnav.config import FlowConfig, StereoConfig
 from torchnav.kinematics import sample_free_poses
 from torchnav.sensors import (
     CHUNK_PIXELS,
+    MAX_HEADING_DEG,
     FlowEstimate,
     FlowSensor,
     GroundTruthSensor,
@@ -19,6 +21,7 @@ from torchnav.sensors import (
     StereoSensor,
     chunk_frames,
     estimate_poses,
+    render_signals,
 )
 
 CAM = Camera()
@@ -61,8 +64,8 @@ def test_accuracy_over_random_poses(scene_name):
     poses = sample_free_poses(scene, n, torch.Generator().manual_seed(1))
     _, v, w = _action_motions(n)
     gt = GroundTruthSensor(scene, CAM, DIRS)(poses)
-    stereo = StereoSensor(scene, CAM, DIRS, StereoConfig())(poses)
-    flow = FlowSensor(scene, CAM, DIRS, FlowConfig())(poses, v, w)
+    stereo = StereoSensor(scene, CAM, DIRS, StereoParams())(poses)
+    flow = FlowSensor(scene, CAM, DIRS, FlowParams())(poses, v, w)
     assert torch.isfinite(stereo).all() and torch.isfinite(flow).all()
     lo, hi = _bracketing_directions()
     gt_lo = GroundTruthSensor(scene, CAM, lo)(poses)
@@ -81,8 +84,8 @@ def test_accuracy_over_random_poses(scene_name):
     )
     # Other stereo read-outs of the same two columns, for the record (README, "Fig. 3"):
     # each column alone, the nearer column, and an oracle that picks the better column.
-    col_lo = StereoSensor(scene, CAM, lo, StereoConfig())(poses)
-    col_hi = StereoSensor(scene, CAM, hi, StereoConfig())(poses)
+    col_lo = StereoSensor(scene, CAM, lo, StereoParams())(poses)
+    col_hi = StereoSensor(scene, CAM, hi, StereoParams())(poses)
     t = torch.tensor([CAM.column_of(b) % 1.0 for b in DIRS], dtype=torch.float64)
     nearer = torch.where(t < 0.5, col_lo, col_hi)
     oracle = torch.where((col_lo - gt).abs() < (col_hi - gt).abs(), col_lo, col_hi)
@@ -106,12 +109,12 @@ def test_batched_equals_single_bitwise(sensor):
     poses = sample_free_poses(scene, 7, torch.Generator().manual_seed(3))
     _, v, w = _action_motions(7)
     if sensor == "stereo":
-        s = StereoSensor(scene, CAM, DIRS, StereoConfig())
+        s = StereoSensor(scene, CAM, DIRS, StereoParams())
         batch = s.read(poses)
         singles = [s.read(poses[k : k + 1]) for k in range(7)]
         fields = ("distances", "confidence", "ground", "wall")
     else:
-        s = FlowSensor(scene, CAM, DIRS, FlowConfig())
+        s = FlowSensor(scene, CAM, DIRS, FlowParams())
         batch = s.read(poses, v, w)
         singles = [s.read(poses[k : k + 1], v[k : k + 1], w[k : k + 1]) for k in range(7)]
         fields = ("distances", "confidence", "yaw_rate", "v_trans", "v", "ground", "wall")
@@ -130,12 +133,12 @@ def test_estimate_in_chunks_equals_one_shot_bitwise(sensor):
     pixels = CAM.width * CAM.height
     budgets = (1, 2 * pixels + 1, 3 * pixels, CHUNK_PIXELS)  # 1, 2, 3 and all 7 frames
     if sensor == "stereo":
-        s = StereoSensor(scene, CAM, DIRS, StereoConfig())
+        s = StereoSensor(scene, CAM, DIRS, StereoParams())
         ref = s.read(poses)
         runs = [s.estimate(poses, chunk_pixels=b) for b in budgets]
         fields = StereoEstimate._fields
     else:
-        f = FlowSensor(scene, CAM, DIRS, FlowConfig())
+        f = FlowSensor(scene, CAM, DIRS, FlowParams())
         ref = f.read(poses, v, w)
         runs = [f.estimate(poses, v, w, chunk_pixels=b) for b in budgets]
         fields = FlowEstimate._fields
@@ -151,8 +154,8 @@ def test_empty_batch_gives_empty_outputs():
     scene = get_scene("simple")
     poses = torch.zeros(0, 3, dtype=torch.float64)
     speed = torch.zeros(0, dtype=torch.float64)
-    stereo = StereoSensor(scene, CAM, DIRS, StereoConfig())
-    flow = FlowSensor(scene, CAM, DIRS, FlowConfig())
+    stereo = StereoSensor(scene, CAM, DIRS, StereoParams())
+    flow = FlowSensor(scene, CAM, DIRS, FlowParams())
     outs = {
         "gt": GroundTruthSensor(scene, CAM, DIRS)(poses),
         **{
@@ -194,9 +197,9 @@ def test_bad_chunk_pixels(budget):
     with pytest.raises(ValueError, match="chunk_pixels: expected a positive integer"):
         chunk_frames(CAM, budget)
     with pytest.raises(ValueError, match="chunk_pixels"):
-        StereoSensor(scene, CAM, DIRS, StereoConfig()).estimate(poses, chunk_pixels=budget)
+        StereoSensor(scene, CAM, DIRS, StereoParams()).estimate(poses, chunk_pixels=budget)
     with pytest.raises(ValueError, match="chunk_pixels"):
-        FlowSensor(scene, CAM, DIRS, FlowConfig()).estimate(
+        FlowSensor(scene, CAM, DIRS, FlowParams()).estimate(
             poses, torch.zeros(1), torch.zeros(1), chunk_pixels=budget
         )
     with pytest.raises(ValueError, match="chunk_pixels"):
@@ -206,7 +209,7 @@ def test_bad_chunk_pixels(budget):
 def test_flow_estimate_checks_the_speeds():
     scene = get_scene("simple")
     poses = torch.zeros(2, 3, dtype=torch.float64)
-    f = FlowSensor(scene, CAM, DIRS, FlowConfig())
+    f = FlowSensor(scene, CAM, DIRS, FlowParams())
     with pytest.raises(ValueError, match="forward_speed: expected shape"):
         f.estimate(poses, torch.zeros(3), torch.zeros(2))
     with pytest.raises(ValueError, match="yaw_rate: expected shape"):
@@ -230,8 +233,10 @@ def test_estimate_poses_renders_in_chunks(monkeypatch):
         return render(scene, poses, *args, **kw)
 
     monkeypatch.setattr(sensors, "render_depth", counting)
-    chunked = estimate_poses(scene, poses_deg, motions, chunk_pixels=2 * 2500)
-    assert seen == [2, 2, 1, 2, 2, 1]  # stereo, then flow
+    done: list[int] = []
+    chunked = estimate_poses(scene, poses_deg, motions, chunk_pixels=2 * 2500, progress=done.append)
+    assert seen == [2, 2, 2, 2, 1, 1]  # per block of 2 poses: stereo, then flow
+    assert done == [2, 2, 1]  # the progress callback counts the poses of each block
     assert chunked == one_shot
 
 
@@ -255,3 +260,45 @@ def test_fig3_estimates():
 def test_estimate_bad_poses(pose, match):
     with pytest.raises(ValueError, match=match):
         estimate_poses(get_scene("simple"), [pose], [[2.0, 0.0]], ["gt"])
+
+
+def _without_pose(res: dict) -> dict:
+    return {k: v for k, v in res.items() if k != "pose"}
+
+
+def test_headings_reduced_modulo_360_exactly():
+    """``h`` and ``h + 360 k`` are one pose: the same numbers to the bit from every sensor
+    and in the rendered arrays (sin and cos of huge radians are reduced differently by
+    torch and C, and differ from those of the reduced angle in the last bits). One pose
+    per call: vectorised and scalar lanes of one batch may round differently."""
+    scene = get_scene("simple")
+    rows = [[3.0, 2.0, 30.0], [3.0, 2.0, 30.0 + 360.0 * 10**6], [3.0, 2.0, 30.0 - 360.0 * 2**21]]
+    res = [estimate_poses(scene, [row], [[2.0, 5.0]])[0] for row in rows]
+    assert [r["pose"] for r in res] == rows  # the poses as given
+    assert _without_pose(res[1]) == _without_pose(res[0])
+    assert _without_pose(res[2]) == _without_pose(res[0])
+    a = render_signals(scene, rows[0], (2.0, 5.0))
+    b = render_signals(scene, rows[1], (2.0, 5.0))
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("heading", [1e300, -1e10, 1e9 * (1 + 1e-15)])
+def test_huge_headings_refused(heading):
+    """Beyond MAX_HEADING_DEG (1e9 deg, where float64 still resolves 1.2e-7 deg) a
+    heading is refused, naming the pose; at the bound it is accepted."""
+    scene = get_scene("simple")
+    with pytest.raises(ValueError, match=r"^pose 1: heading .* deg is too large; expected"):
+        estimate_poses(scene, [[0.0, 0.0, 0.0], [0.0, 0.0, heading]], [[2.0, 0.0]] * 2, ["gt"])
+    with pytest.raises(ValueError, match=r"^--pose: heading .* too large"):
+        render_signals(scene, [0.0, 0.0, heading], label="--pose")
+    assert MAX_HEADING_DEG == 1e9
+    (ok,) = estimate_poses(scene, [[0.0, 0.0, -MAX_HEADING_DEG]], [[2.0, 0.0]], ["gt"])
+    (ref,) = estimate_poses(scene, [[0.0, 0.0, math.fmod(-1e9, 360.0)]], [[2.0, 0.0]], ["gt"])
+    assert ok["ground_truth"] == ref["ground_truth"]
+
+
+def test_pose_labels_name_the_pose_in_messages():
+    scene = get_scene("simple")
+    rows = [[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]]
+    with pytest.raises(ValueError, match=r"^poses\.csv line 7: \(100, 0\) is outside"):
+        estimate_poses(scene, rows, [[2.0, 0.0]] * 2, ["gt"], labels=["a", "poses.csv line 7"])

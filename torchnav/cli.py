@@ -320,13 +320,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
     if args.png:
         import matplotlib.pyplot as plt
 
-        from torchnav.plotting import signals_figure, signals_title
+        from torchnav.plotting import png_bytes, signals_figure, signals_title
 
         fig = signals_figure(arrays, title=signals_title(args.scene, args.pose, motion))
-        pbuf = io.BytesIO()
-        fig.savefig(pbuf, format="png", dpi=110)
+        data = png_bytes(fig)
         plt.close(fig)
-        items.append(("--png", png, pbuf.getvalue()))
+        items.append(("--png", png, data))
     _write_outputs(items)
     return 0
 

@@ -13,7 +13,15 @@ from matplotlib.figure import Figure
 
 from torchnav.io import atomic_write_many, check_output_path
 
-__all__ = ["FIG3_PANELS", "SKY", "figure3", "quiver", "signals_figure", "signals_title"]
+__all__ = [
+    "FIG3_PANELS",
+    "SKY",
+    "figure3",
+    "png_bytes",
+    "quiver",
+    "signals_figure",
+    "signals_title",
+]
 
 #: The panels of :func:`figure3`, one file ``fig3_<name>.png`` each.
 FIG3_PANELS: tuple[str, ...] = (
@@ -393,7 +401,7 @@ def figure3(out: Path) -> list[Path]:
         fig, single = plt.subplots(figsize=(5.5, 4.5))
         draw(single)
         fig.tight_layout()
-        files.append((out / f"fig3_{name}.png", _png(fig, 100)))
+        files.append((out / f"fig3_{name}.png", png_bytes(fig, 100)))
         plt.close(fig)
     axes.flat[-1].axis("off")
     axes.flat[-1].text(
@@ -401,13 +409,14 @@ def figure3(out: Path) -> list[Path]:
     )
     big.suptitle("Fig. 3 reproduced: scene fig3, pose (10, 5, 30 deg), v = 0, omega = 30 deg/frame")
     big.tight_layout()
-    files.append((out / "figure3.png", _png(big, 90)))
+    files.append((out / "figure3.png", png_bytes(big, 90)))
     plt.close(big)
     atomic_write_many(files)
     return [path for path, _ in files]
 
 
-def _png(fig: Figure, dpi: int) -> bytes:
+def png_bytes(fig: Figure, dpi: int = 110) -> bytes:
+    """``fig`` as PNG bytes (to be written with :func:`torchnav.io.atomic_write_bytes`)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()

@@ -59,6 +59,7 @@ from layers import FlowParams, FlowPerception, StereoParams, StereoPerception
 from layers import native as layers_native
 from torchnav.camera import Camera
 from torchnav.caster import native_status as render_native_status
+from torchnav.io import atomic_write_bytes
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
 from torchnav.scene import get_scene
@@ -537,6 +538,8 @@ def _plot(result: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from torchnav.plotting import png_bytes
+
     res = result["resolutions"]
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharey=False)
     for ax, key in zip(axes, ("render", "stereo", "flow"), strict=True):
@@ -562,7 +565,7 @@ def _plot(result: dict[str, Any], path: Path) -> None:
         f"{torch.get_num_threads()} torch threads"
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_write_bytes(path, png_bytes(fig))
     plt.close(fig)
 
 

@@ -48,6 +48,7 @@ from layers.checks import (
     TorchnavError,
 )
 from layers.flow import (
+    FlowDistanceEstimate,
     FlowWallDistance,
     ReciprocalDepth,
     ReciprocalDepthMap,
@@ -63,7 +64,13 @@ from layers.flow import (
     yaw_rate,
     yaw_rate_curve,
 )
-from layers.params import SD_FLOW, FlowParams, SegmentationParams, StereoParams
+from layers.params import (
+    NO_GROUND_RULES,
+    SD_FLOW,
+    FlowParams,
+    SegmentationParams,
+    StereoParams,
+)
 from layers.perception import (
     FlowPerception,
     FlowResult,
@@ -100,11 +107,13 @@ from layers.tuning import (
 __all__ = [
     "BACKENDS",
     "DEFAULT_DIRECTIONS_DEG",
+    "NO_GROUND_RULES",
     "SD_FLOW",
     "Bank",
     "ConfigError",
     "DTypeError",
     "DistanceEstimate",
+    "FlowDistanceEstimate",
     "FlowParams",
     "FlowPerception",
     "FlowResult",

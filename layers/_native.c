@@ -490,6 +490,22 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
         }
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->dist_fill, du, dw,
                          dcurve, out + L * b);
+        /* layers.flow._no_ground: without vt, a column with a wall sample that has
+         * translational flow reads the floor's visibility limit at its lowest such sample */
+        if (!defined && s->no_ground) {
+            for (int64_t l = 0; l < L; l++) {
+                double t = s->t[l];
+                for (int64_t r = h - 1; r >= 0; r--) {
+                    int64_t q0 = r * w + s->j0[l], q1 = q0 + 1;
+                    double t_col = (1 - t) * tnorm[q0] + t * tnorm[q1];
+                    if ((wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r]
+                        && t_col > 0) {
+                        if (isfinite(s->bound[l * h + r])) out[L * b + l] = s->bound[l * h + r];
+                        break;
+                    }
+                }
+            }
+        }
     }
     free(fx);
     free(bytes);

@@ -72,6 +72,8 @@ typedef struct {
     const double *rb_safe;   /* [ndir h] */
     tn_bank dist;
     double dist_fill;
+    int64_t no_ground;       /* 1: FlowParams.no_ground "bound", 0: "far" */
+    const double *bound;     /* [ndir h] the visibility limits f hcam / (y cos beta) per row */
 } tn_flow;
 
 int tn_vectorized(void);

@@ -35,9 +35,11 @@ from layers.flow import (
     _depth_terms,
     _flow_ranges,
     _ground_samples,
+    _no_ground,
     _reciprocal_depth,
     _speed_bank,
     _SpeedBank,
+    _visibility_bound,
     _yaw_curve,
     _yaw_terms,
 )
@@ -197,6 +199,7 @@ class FlowPlan(NamedTuple):
     columns: Columns
     cos_b: Tensor
     curve: _Curve
+    bound: Tensor | None  # the visibility limits of FlowParams.no_ground "bound", (L, H)
 
 
 def flow_plan(
@@ -223,6 +226,8 @@ def flow_plan(
         return v
 
     s = params.sigma_speed
+    cos_b = torch.cos(torch.deg2rad(betas_deg.cpu().to(torch.float64))).unsqueeze(-1)
+    bound = _visibility_bound(y64, f, hcam, cos_b) if params.no_ground == "bound" else None
     return FlowPlan(
         t(x64), t(y64), f, t(float(hcam)), t(torch.hypot(x64, y64)),
         t(f * f + x64 * x64), t(x64 * y64),
@@ -235,9 +240,10 @@ def flow_plan(
         params.neighbors,
         t(y64 != 0),
         Columns(column.to(device), t(weight.cpu()), t(column_x.cpu())),
-        t(torch.cos(torch.deg2rad(betas_deg.cpu().to(torch.float64))).unsqueeze(-1)),
+        t(cos_b),
         _log_curve(params.distance_bank.values(dtype, device), params.sigma_distance,
                    params.neighbors),
+        None if bound is None else t(bound),
     )  # fmt: skip
 
 
@@ -336,6 +342,10 @@ def torch_flow(plan: FlowPlan, flow: Tensor, valid: Tensor, omega: Tensor | None
     seg = _segment(depth.magnitude, depth.valid, plan.sx, plan.sy, plan.eta)
     vt, conf = _speed(plan, flow_t, seg.ground)
     defined = (conf > 0) & torch.isfinite(vt)
-    ranges, mask = _flow_ranges(flow_t, seg.wall & depth.valid, plan.y, plan.columns,
-                                plan.cos_b, vt, defined)  # fmt: skip
-    return _distances(ranges, mask, plan.curve)
+    use = seg.wall & depth.valid
+    ranges, mask, walls = _flow_ranges(flow_t, use, plan.y, plan.columns, plan.cos_b, vt, defined)
+    out = _distances(ranges, mask, plan.curve)
+    if plan.bound is None:
+        return out
+    bounded, bound = _no_ground(walls, defined, plan.bound)
+    return torch.where(bounded, bound, out)

@@ -26,8 +26,10 @@ The parameters are a :class:`layers.params.FlowParams`; the camera's focal lengt
 mount height ``hcam`` are arguments. Degenerate cases (never NaN): no valid pixel gives
 ``omega = 0`` with confidence 0; pixels without a signal, and the image centre
 ``|(x, y)| = 0``, have no ``|V|`` (0, invalid); no ground pixel leaves ``vt`` undefined:
-``vt = 0`` with confidence 0, and then every flow distance is "far" (the bank's upper end,
-100 cm) with confidence 0, as is any direction without wall samples.
+``vt = 0`` with confidence 0, and then a direction whose column shows a moving wall reads
+the floor's visibility limit at its lowest wall pixel (an upper bound,
+:attr:`FlowParams.no_ground`; ``"far"`` is the paper's rule), the others "far" (the bank's
+upper end, 100 cm) with confidence 0, as is any direction without wall samples.
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ from layers.tuning import (
 )
 
 __all__ = [
+    "FlowDistanceEstimate",
     "FlowWallDistance",
     "ReciprocalDepth",
     "ReciprocalDepthMap",
@@ -124,6 +127,25 @@ class ReciprocalDepthMap(NamedTuple):
 
     magnitude: Tensor
     valid: Tensor
+
+
+class FlowDistanceEstimate(NamedTuple):
+    """Wall distances from flow along the visual directions (eq. 12).
+
+    Attributes:
+        distance: ``(B, L)`` range in cm; the bank's upper end ("far") where ``confidence``
+            is 0 and the distance is not ``bounded``.
+        confidence: ``(B, L)`` peak of the averaged tuning curve; 0 without a sample or a
+            defined ``vt``.
+        curve: ``(B, L, K)`` averaged tuning curves over the distance bank.
+        bounded: ``(B, L)`` bool: ``distance`` is the floor's visibility limit, an upper
+            bound, not a tuning estimate (:attr:`layers.FlowParams.no_ground`).
+    """
+
+    distance: Tensor
+    confidence: Tensor
+    curve: Tensor
+    bounded: Tensor
 
 
 class SpeedEstimate(NamedTuple):
@@ -592,36 +614,66 @@ def translational_speed(
 def _flow_ranges(
     fl: Tensor, use: Tensor, yg: Tensor, columns: Columns, cos_b: Tensor, vt: Tensor,
     defined: Tensor,
-) -> tuple[Tensor, Tensor]:  # fmt: skip
+) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
     """Eq. 12's samples: the ranges ``|vt| |(x, y)| / (|t| cos beta)`` at the direction columns
     and which count (``use`` on both interpolated pixels, ``|(x, y)| > 0``, ``vt`` defined);
     a sample without translational flow is infinitely far (it responds 0 and still counts).
+    Also the wall samples that have translational flow, whether ``vt`` is defined or not
+    (for :func:`_no_ground`).
 
     Shape:
         - fl: ``(B, 2, H, W)``; use: ``(B, H, W)``; yg: ``(H, W)``; cos_b: ``(L, 1)``;
           vt, defined: ``(B,)``
-        - Output: ranges, mask ``(B, L, H)``
+        - Output: ranges, mask, moving wall samples ``(B, L, H)``
     """
     t_col = sample_columns(torch.hypot(fl[:, 0], fl[:, 1]), columns)  # (B, L, H)
     r_xy = torch.hypot(columns.x.unsqueeze(-1), yg[:, 0])  # (L, H)
-    mask = sample_column_mask(use, columns) & (r_xy > 0) & defined.view(-1, 1, 1)
+    walls = sample_column_mask(use, columns) & (r_xy > 0)
+    mask = walls & defined.view(-1, 1, 1)
     moving = t_col > 0
     speed = torch.where(defined, vt.abs(), 1.0).view(-1, 1, 1)
     num = speed * torch.where(r_xy > 0, r_xy, 1.0)
     den = torch.where(moving, t_col, 1.0) * cos_b
-    return torch.where(moving, num / den, math.inf), mask
+    return torch.where(moving, num / den, math.inf), mask, walls & moving
+
+
+def _visibility_bound(yg: Tensor, f: float, hcam: Tensor | float, cos_b: Tensor) -> Tensor:
+    """``f hcam / (y cos beta)`` ``(L, H)`` for every image row: a wall seen in a row hides
+    the floor, which that row would see at depth ``f hcam / y``, so the wall is at most
+    this range away along ``beta`` (``inf`` for rows not below the horizon)."""
+    y = yg[:, 0]
+    bound = (f * hcam) / (y * cos_b.reshape(-1, 1))
+    return torch.where(y > 0, bound, math.inf)
+
+
+def _no_ground(walls: Tensor, defined: Tensor, bound: Tensor) -> tuple[Tensor, Tensor]:
+    """``(bounded, distance)`` ``(B, L)``: the directions of frames without ``vt`` whose
+    column has a wall sample with translational flow (``walls``, ``(B, L, H)``: without
+    motion nothing is seen to be near) below the horizon, and the bound at the column's
+    lowest such sample (the tightest)."""
+    rows = torch.arange(walls.shape[-1], device=walls.device)
+    low = torch.where(walls, rows, -1).amax(-1)  # (B, L), -1: no wall sample
+    b = bound.expand(walls.shape).gather(-1, low.clamp(min=0).unsqueeze(-1)).squeeze(-1)
+    bounded = (low >= 0) & ~defined.view(-1, 1) & torch.isfinite(b)
+    return bounded, b
 
 
 def _flow_wall_distance(
     fl: Tensor, use: Tensor, yg: Tensor, columns: Columns, cos_b: Tensor, vt: Tensor,
     defined: Tensor, bank: Tensor, scale: Tensor | float, neighbors: int,
-) -> DistanceEstimate:  # fmt: skip
-    """Eq. 12 on trusted inputs (``use``: wall pixels with a signal)."""
-    ranges, mask = _flow_ranges(fl, use, yg, columns, cos_b, vt, defined)
+    bound: Tensor | None,
+) -> FlowDistanceEstimate:  # fmt: skip
+    """Eq. 12 on trusted inputs (``use``: wall pixels with a signal; ``bound``: the
+    visibility limits of :attr:`FlowParams.no_ground` ``"bound"``, or ``None`` for
+    ``"far"``)."""
+    ranges, mask, walls = _flow_ranges(fl, use, yg, columns, cos_b, vt, defined)
     log_bank = torch.log(bank)
     curve = _log_distance(ranges, mask, log_bank, scale)
     out = _readout(curve, log_bank, neighbors, True, bank[-1])
-    return DistanceEstimate(out.value, out.peak, curve)
+    if bound is None:
+        return FlowDistanceEstimate(out.value, out.peak, curve, torch.zeros_like(mask[..., 0]))
+    bounded, b = _no_ground(walls, defined, bound)
+    return FlowDistanceEstimate(torch.where(bounded, b, out.value), out.peak, curve, bounded)
 
 
 def flow_wall_distance(
@@ -636,7 +688,8 @@ def flow_wall_distance(
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
     v_trans_valid: Tensor | None = None,
     valid: Tensor | None = None,
-) -> DistanceEstimate:
+    hcam: float = 10.0,
+) -> FlowDistanceEstimate:
     """Wall distance along each visual direction from the translational flow (eq. 12).
 
     Over wall samples of the column ``x = f tan(beta)`` (``|(xt, yt)|`` interpolated
@@ -656,12 +709,14 @@ def flow_wall_distance(
             ``neighbors``).
         directions_deg: Visual directions, deg, positive to the right.
         v_trans_valid: Frames whose ``vt`` is defined; default ``v_trans != 0``. Frames
-            without it read "far" with confidence 0.
+            without it follow :attr:`FlowParams.no_ground`.
         valid: Pixels with a signal (optional; wall pixels are valid already).
+        hcam: The camera's height above the ground in cm (10), for the visibility bound.
 
     Returns:
-        :class:`layers.stereo.DistanceEstimate`; "far" (``bank[-1]``, 100 cm) with
-        confidence 0 where a direction has no wall sample or ``vt`` is undefined.
+        :class:`FlowDistanceEstimate`; "far" (``bank[-1]``, 100 cm) with confidence 0
+        where a direction has no wall sample, and where ``vt`` is undefined unless the
+        direction is ``bounded``.
 
     Shape:
         - flow_t: ``(B, 2, H, W)``; x, y: ``(H, W)``; v_trans, v_trans_valid: ``(B,)``;
@@ -692,9 +747,13 @@ def flow_wall_distance(
     cols = Columns(cols.column, cols.weight.to(fl), cols.x.to(fl))
     betas = torch.deg2rad(directions_tensor(directions_deg)).to(fl)
     s = p.sigma_distance
+    cos_b = torch.cos(betas).unsqueeze(-1)
+    bound = None
+    if p.no_ground == "bound":
+        bound = _visibility_bound(yg, fv, check_positive("hcam", hcam), cos_b)
     return _flow_wall_distance(
-        fl, wl & ok, yg, cols, torch.cos(betas).unsqueeze(-1), vt, defined & torch.isfinite(vt),
-        p.distance_bank.values(fl.dtype, fl.device), 1.0 / (2 * s * s), p.neighbors,
+        fl, wl & ok, yg, cols, cos_b, vt, defined & torch.isfinite(vt),
+        p.distance_bank.values(fl.dtype, fl.device), 1.0 / (2 * s * s), p.neighbors, bound,
     )  # fmt: skip
 
 
@@ -868,11 +927,12 @@ class FlowWallDistance(_GridModule):
         f: Focal length in cm.
         params: Default :class:`FlowParams`.
         directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
+        hcam: The camera's height above the ground in cm (10), for the visibility bound.
 
     Shape:
         - flow_t: ``(B, 2, H, W)``; v_trans, v_trans_valid: ``(B,)``; wall, valid:
           ``(B, H, W)`` bool
-        - Output: :class:`layers.stereo.DistanceEstimate`
+        - Output: :class:`FlowDistanceEstimate`
 
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
@@ -887,10 +947,11 @@ class FlowWallDistance(_GridModule):
     weight: Tensor
     column_x: Tensor
     cos_b: Tensor
+    bound: Tensor
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
-        directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
+        directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG, hcam: float = 10.0,
     ) -> None:  # fmt: skip
         super().__init__(x, y, f, params)
         dirs = directions_tensor(directions_deg)
@@ -901,6 +962,8 @@ class FlowWallDistance(_GridModule):
         self._buffer("weight", cols.weight)
         self._buffer("column_x", cols.x)
         self._buffer("cos_b", torch.cos(torch.deg2rad(dirs)).unsqueeze(-1))
+        bound = _visibility_bound(self.y, self.f, check_positive("hcam", hcam), self.cos_b)
+        self._buffer("bound", bound)
 
     def forward(
         self,
@@ -909,7 +972,7 @@ class FlowWallDistance(_GridModule):
         wall: Tensor,
         v_trans_valid: Tensor | None = None,
         valid: Tensor | None = None,
-    ) -> DistanceEstimate:
+    ) -> FlowDistanceEstimate:
         fl, _, yg, ok = _check_flow(flow_t, self.x, self.y, valid)
         wl = check_bool_mask("wall", wall, "flow_t[:, 0]", ok.shape, _IMG)
         vt = check_floating("v_trans", check_shape("v_trans", v_trans, ("B",), {"B": fl.shape[0]}))
@@ -923,4 +986,5 @@ class FlowWallDistance(_GridModule):
         return _flow_wall_distance(
             fl, wl & ok, yg, cols, self.cos_b.to(fl), vt, defined & torch.isfinite(vt),
             self.bank.to(fl), 1.0 / (2 * s * s), self.params.neighbors,
+            self.bound.to(fl) if self.params.no_ground == "bound" else None,
         )  # fmt: skip

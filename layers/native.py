@@ -33,6 +33,7 @@ in every worker process. The C needs only the C library; it builds in about a se
 from __future__ import annotations
 
 import atexit
+import math
 import hashlib
 import os
 import platform
@@ -460,6 +461,8 @@ class FlowKernel(_Kernel):
             "rb_ok": rb > 0, "rb_safe": torch.where(rb > 0, rb, 1.0),
             "dist": _bank(p.curve.log_bank, p.curve.step, p.curve.scale, p.curve.neighbors),
             "dist_fill": float(p.curve.bank[-1]),
+            "no_ground": int(p.bound is not None),
+            "bound": p.bound if p.bound is not None else torch.full((ndir, h), math.inf),
         }  # fmt: skip
         super().__init__(plan, "tn_flow", values, ndir)
 

@@ -32,10 +32,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from layers.checks import ConfigError, InputError, check_int, check_positive
+from layers.checks import ConfigError, InputError, check_choice, check_int, check_positive
 from layers.tuning import Bank
 
-__all__ = ["FlowParams", "SegmentationParams", "StereoParams"]
+__all__ = ["NO_GROUND_RULES", "FlowParams", "SegmentationParams", "StereoParams"]
+
+#: What eq. 12 reports for a frame without ground pixels (:attr:`FlowParams.no_ground`).
+NO_GROUND_RULES: tuple[str, ...] = ("bound", "far")
 
 #: Width of the flow distance tuning of eq. 12, ``sqrt(log 2)`` (Table 1).
 SD_FLOW: float = math.sqrt(math.log(2.0))
@@ -145,8 +148,21 @@ class FlowParams:
     """Wall distances ``d_k`` in cm (eq. 12): the 99 of eq. 8."""
     neighbors: int = 1
     """Read-out width of the averaged curves (yaw rate, speed, distances)."""
+    no_ground: str = "bound"
+    """What eq. 12 reports for a frame whose ``|V|`` map has no ground pixel, where eq. 11's
+    speed ``vt`` and so every flow distance is undefined (a wall within a few cm hides the
+    floor). ``"bound"``: a direction whose column has wall pixels below the horizon reads
+    the floor's visibility limit at its lowest wall pixel, ``f hcam / (y cos beta)``: the
+    wall hides the floor that pixel would otherwise see at depth ``f hcam / y``, so it is at
+    most that far (about 4 cm straight ahead from the image's lowest rows, Table 1's
+    camera); confidence 0; the other directions read "far". ``"far"``: every direction reads
+    "far" with confidence 0 (the paper's rule)."""
 
     def __post_init__(self) -> None:
+        try:
+            check_choice("no_ground", self.no_ground, NO_GROUND_RULES)
+        except InputError as err:
+            raise ConfigError(str(err)) from None
         _validate(
             self,
             ("sigma_yaw_deg", "sigma_reciprocal_depth", "sigma_speed", "sigma_distance"),

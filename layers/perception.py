@@ -14,9 +14,11 @@ tuning curve, 0 without samples), the intermediate maps and the tuning curves. T
 
 Units: distances in cm along the visual directions ``beta = (+60, 0, -60)`` deg (positive to
 the camera's right, always in that order), yaw rate in rad/frame (``> 0`` turns right),
-speeds in cm/frame. Degenerate inputs never give NaN: a direction without wall samples, a
-frame without ground pixels (``vt`` undefined) or without any valid pixel reads "far" — the
-distance bank's upper end, 100 cm — with confidence 0; an undefined ``vt`` is reported as
+speeds in cm/frame. Degenerate inputs never give NaN: a direction without wall samples, or
+a frame without any valid pixel, reads "far" — the distance bank's upper end, 100 cm — with
+confidence 0; in a frame without ground pixels (``vt`` undefined) a direction that sees a
+moving wall reads the floor's visibility limit instead (``FlowResult.distance_bounded``,
+:attr:`layers.FlowParams.no_ground`); an undefined ``vt`` is reported as
 ``v_trans = v = 0`` with ``v_trans_confidence = 0``; no valid pixel gives ``omega = 0`` with
 confidence 0.
 """
@@ -39,6 +41,7 @@ from layers.checks import (
     check_shape,
 )
 from layers.flow import (
+    FlowDistanceEstimate,
     FlowWallDistance,
     ReciprocalDepth,
     ReciprocalDepthMap,
@@ -119,6 +122,8 @@ class FlowResult(NamedTuple):
         ground: ``(B, H, W)`` bool, ground pixels of the ``|V|`` map.
         wall: ``(B, H, W)`` bool, wall pixels of the ``|V|`` map.
         translational_flow: ``(B, 2, H, W)`` flow with the estimated rotation removed.
+        distance_bounded: ``(B, L)`` bool, distances that are the floor's visibility limit
+            (an upper bound) in frames without ground (:attr:`layers.FlowParams.no_ground`).
     """
 
     distances: Tensor
@@ -136,6 +141,7 @@ class FlowResult(NamedTuple):
     ground: Tensor
     wall: Tensor
     translational_flow: Tensor
+    distance_bounded: Tensor
 
     @property
     def yaw_rate_deg(self) -> Tensor:
@@ -272,7 +278,7 @@ def flow_perception(
     speed = translational_speed(flow_t, x, y, fv, seg.ground, p, hcam=hcam, valid=depth.valid)
     dist = flow_wall_distance(
         flow_t, x, y, fv, speed.v_trans, seg.wall, p, directions_deg=directions_deg,
-        v_trans_valid=speed.confidence > 0, valid=depth.valid,
+        v_trans_valid=speed.confidence > 0, valid=depth.valid, hcam=hcam,
     )  # fmt: skip
     a = as_scalar("offset", p.offset, fl, allow_zero=True)
     return _flow_result(yaw, flow_t, depth, seg, speed, dist, a)
@@ -284,7 +290,7 @@ def _flow_result(
     depth: ReciprocalDepthMap,
     seg: SegmentationResult,
     speed: SpeedEstimate,
-    dist: DistanceEstimate,
+    dist: FlowDistanceEstimate,
     offset: Tensor,
 ) -> FlowResult:
     defined = speed.confidence > 0
@@ -306,6 +312,7 @@ def _flow_result(
         ground=seg.ground,
         wall=seg.wall,
         translational_flow=flow_t,
+        distance_bounded=dist.bounded,
     )
 
 
@@ -539,7 +546,7 @@ class FlowPerception(nn.Module):
         self.depth = ReciprocalDepth(xg, yg, p)
         self.segmentation = Segmentation(p.segmentation)
         self.speed = TranslationalSpeed(xg, yg, f, p, hcam=hcam)
-        self.distance = FlowWallDistance(xg, yg, f, p, directions_deg=directions_deg)
+        self.distance = FlowWallDistance(xg, yg, f, p, directions_deg=directions_deg, hcam=hcam)
         self._backends = _Backends(p)
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:

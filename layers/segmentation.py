@@ -1,4 +1,4 @@
-"""Ground/wall segmentation of a disparity or ``|V|`` map (eqs. 4–7, ``PAPER.md`` §3).
+"""Ground/wall segmentation of a disparity or ``|V|`` map (eqs. 4–7, ``docs/model.md`` §3).
 
 Un-normalised 3x3 Sobel filters, applied as correlation on the raw map (pixel units):
 

@@ -56,7 +56,7 @@ NB01 = [
            `torchnav estimate --scene fig3 --json`;
         5. the same layers on a room of your own, loaded from a TOML file.
 
-        Conventions (see `PAPER.md` §1): image `x` right, `y` down (row 0 on top, the ground at
+        Conventions (see `docs/model.md` §1): image `x` right, `y` down (row 0 on top, the ground at
         `y > 0`), cm and frames; a positive yaw rate turns right.
         """
     ),

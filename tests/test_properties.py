@@ -23,6 +23,9 @@ Properties:
   the reference pipeline's distances, over the configuration space: segmentation widths and
   threshold, tuning widths, banks (range and size), read-out widths, the mounting offset,
   the visual directions, cameras, random rooms and the fixed scenes, motions;
+- in a frame without ground, the flow sensor's visibility bound (``no_ground = "bound"``)
+  is an upper bound of the true range, so it never reads a wall near where the view ahead
+  is open (random rooms, poses close to and far from walls, motions);
 - the state index is always in ``0..26``.
 
 Every test is ``derandomize=True`` with no example database, so CI runs the same examples
@@ -53,7 +56,7 @@ from torchnav.envs.navigation import NUM_STATES, distance_bins, state_index
 from torchnav.kinematics import sample_free_poses, step_poses
 from torchnav.render import render_depth
 from torchnav.scene import Scene, box_walls, get_scene, scene_from_walls
-from torchnav.sensors import FlowSensor, StereoSensor, make_sensor
+from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor, make_sensor
 from torchnav.signals import curvilinear_flow, disparity, optic_flow
 
 F64 = torch.float64
@@ -69,6 +72,7 @@ EXAMPLES = {
     "segmentation_rendered_disparity": 30,
     "state_index_range": 50,
     "backends_equal_reference": 40,
+    "no_ground_bound": 20,
 }
 
 
@@ -137,7 +141,7 @@ def poses_in(draw, room: Room, max_poses: int = 3, clearances=(0.05, 0.5, 2.0, 5
 
 def _pixel_dirs(camera: Camera) -> np.ndarray:
     """Camera-frame ray directions ``(x, y, f)`` through the pixel centres, ``(H, W, 3)``,
-    from PAPER.md §1 directly (not from Camera.grid)."""
+    from docs/model.md §1 directly (not from Camera.grid)."""
     half = camera.plane_size / 2
     xs = -half + (np.arange(camera.width) + 0.5) * camera.plane_size / camera.width
     ys = -half + (np.arange(camera.height) + 0.5) * camera.plane_size / camera.height
@@ -161,7 +165,7 @@ def _world_rays(camera: Camera, pose: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _to_camera(points: np.ndarray, pose: np.ndarray, hcam: float) -> np.ndarray:
-    """World points ``(..., 3)`` in the camera frame of ``pose`` (PAPER.md §1)."""
+    """World points ``(..., 3)`` in the camera frame of ``pose`` (docs/model.md §1)."""
     x, z, h = pose
     dx, dz = points[..., 0] - x, points[..., 2] - z
     big_x = dx * math.cos(h) - dz * math.sin(h)
@@ -586,3 +590,48 @@ def test_every_backend_equals_the_reference(data, scene_name, size, fov, directi
         got_f = FlowSensor(scene, camera, dirs, flow, backend=backend)(poses, v, w)
         torch.testing.assert_close(got_s, ref_s, rtol=1e-9, atol=1e-12, msg=backend)
         torch.testing.assert_close(got_f, ref_f, rtol=1e-9, atol=1e-12, msg=backend)
+
+
+@st.composite
+def poses_facing_the_box(draw, room: Room, count: int = 4) -> torch.Tensor:
+    """Poses ``(count, 3)`` 0.3–8 cm from the room's box walls, facing them within 40 deg."""
+    xmin, zmin, xmax, zmax = room.box
+    rows = []
+    for _ in range(count):
+        side = draw(st.integers(0, 3))
+        u = draw(st.floats(0.1, 0.9))
+        d = draw(st.floats(0.3, 8.0))
+        off = math.radians(draw(st.floats(-40.0, 40.0)))
+        # heading 0 faces +z; the walls at zmax, xmax, zmin, xmin face headings 0, 90, 180, 270
+        if side == 0:
+            x, z, h = xmin + u * (xmax - xmin), zmax - d, 0.0
+        elif side == 1:
+            x, z, h = xmax - d, zmin + u * (zmax - zmin), math.pi / 2
+        elif side == 2:
+            x, z, h = xmin + u * (xmax - xmin), zmin + d, math.pi
+        else:
+            x, z, h = xmin + d, zmin + u * (zmax - zmin), 1.5 * math.pi
+        rows.append([x, z, h + off])
+    return torch.tensor(rows, dtype=F64)
+
+
+@_settings("no_ground_bound")
+@given(data=st.data(), room=rooms(), fov=st.sampled_from([130.0, 140.0]))
+def test_visibility_bound_never_invents_a_near_wall(data, room, fov):
+    camera = Camera(fov_deg=fov, mount_height=min(10.0, 0.9 * room.height))
+    anywhere = data.draw(poses_in(room, max_poses=2, clearances=(0.05, 1.0, 4.0)))
+    poses = torch.cat([anywhere, data.draw(poses_facing_the_box(room))])
+    inside = GroundTruthSensor(room.scene, camera, (0.0,))(poses)[:, 0] > 0.05
+    poses = poses[inside]  # not on (or through) an inner wall
+    n = poses.shape[0]
+    motion = data.draw(st.lists(st.tuples(st.floats(0.5, 4.0), st.floats(-45.0, 45.0)),
+                                min_size=n, max_size=n))  # fmt: skip
+    v = torch.tensor([m[0] for m in motion], dtype=F64)
+    w = torch.deg2rad(torch.tensor([m[1] for m in motion], dtype=F64))
+    res = FlowSensor(room.scene, camera, (60.0, 0.0, -60.0)).read(poses, v, w)
+    truth = GroundTruthSensor(room.scene, camera, (60.0, 0.0, -60.0))(poses)
+    b = res.distance_bounded
+    assert bool((truth[b] <= res.distances[b] * (1 + 1e-9)).all())  # an upper bound
+    open_ahead = truth > 20.0
+    assert not bool((b & open_ahead).any())
+    assert not bool((b & (res.confidence > 0)).any())

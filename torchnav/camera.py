@@ -1,6 +1,6 @@
 """The Table 1 pinhole camera, its pixel grid and the world-to-camera transform.
 
-Conventions (``PAPER.md`` §1): the world floor is the ``x``–``z`` plane with ``+y`` up; a
+Conventions (``docs/model.md`` §1): the world floor is the ``x``–``z`` plane with ``+y`` up; a
 pose is ``(x, z, heading)`` of the camera's nodal point with ``heading`` measured from
 ``+z`` toward ``+x`` (clockwise seen from above). The camera frame has ``X`` right, ``Y``
 down and ``Z`` forward, so the floor is the plane ``Y = +height``. Image coordinates are
@@ -91,7 +91,7 @@ class Camera:
     def column_of(self, beta_deg: float) -> float:
         """Fractional pixel column of the visual direction ``beta`` (positive to the right).
 
-        The image column of a direction is ``x = f tan(beta)`` (``PAPER.md`` §1); the return
+        The image column of a direction is ``x = f tan(beta)`` (``docs/model.md`` §1); the return
         value is in pixel units, ``0`` being the centre of the first column.
         """
         x = self.focal_length * math.tan(math.radians(beta_deg))

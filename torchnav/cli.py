@@ -492,6 +492,25 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_audit(args: argparse.Namespace) -> int:
+    from torchnav.audit import near_wall_audit
+
+    scene = _scene_arg(args.scene)
+    sensors = ["gt", "stereo", "flow"] if args.sensor == "all" else [args.sensor]
+    for name in sensors:
+        res = near_wall_audit(scene, name, steps=args.steps, num_envs=args.robots, seed=args.seed)
+        if args.json:
+            print(json.dumps({"scene": args.scene, "sensor": name, **res}))
+            continue
+        by = "  ".join(f"{k} {100 * v:.1f}%" for k, v in res["far_by_distance"].items())
+        print(
+            f"{args.scene} {name:<6} walls within 10 cm: near bin {100 * res['near_bin']:.1f}%, "
+            f"far {100 * res['far']:.2f}% of {res['near_samples']} samples; far by cm: {by}; "
+            f"false near {100 * res['false_near']:.2f}%"
+        )
+    return 0
+
+
 #: Torch threads per subcommand unless ``--threads`` or ``OMP_NUM_THREADS`` says otherwise
 #: (``None``: torch's own choice, one thread per core). One thread where the work is many
 #: small operations (the learners' per-step tensors, one 50 x 50 frame at a time) and for
@@ -505,6 +524,7 @@ DEFAULT_THREADS: dict[str, int | None] = {
     "train": 1,
     "reproduce": 1,
     "bench": None,
+    "audit": 1,
 }
 
 
@@ -745,6 +765,32 @@ def _parser() -> _Parser:
         help=f"the scaling plot of --full (default {BENCH_PLOT} in the current folder)",
     )
     b.set_defaults(func=_cmd_bench)
+
+    a = add("audit", help="how often each sensor reads a wall within 10 cm in the near bin")
+    a.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
+    a.add_argument(
+        "--sensor",
+        choices=["gt", "stereo", "flow", "all"],
+        default="all",
+        help="the sensor(s) audited (default all)",
+    )
+    a.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=1500,
+        help="batched random-action steps (default 1500)",
+    )
+    a.add_argument("--robots", type=_positive_int, default=32, help="robots (default 32)")
+    a.add_argument(
+        "--seed",
+        type=_nonneg_int,
+        default=0,
+        help="seed of the start poses and the actions (default 0)",
+    )
+    a.add_argument(
+        "--json", action="store_true", help="one JSON object per sensor (default: a text line)"
+    )
+    a.set_defaults(func=_cmd_audit)
     return p
 
 

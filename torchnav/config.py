@@ -100,7 +100,7 @@ def upgrade_params(cls: type, data: dict[str, Any]) -> dict[str, Any]:
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """The navigation task of ``PAPER.md`` §4."""
+    """The navigation task of ``docs/model.md`` §5."""
 
     step_cm: float = 2.0
     """Length of the forward action in cm (the Discussion's 2 cm/frame)."""

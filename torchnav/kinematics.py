@@ -1,4 +1,4 @@
-"""Kinematics, collisions and start poses (``PAPER.md`` §2 and §4).
+"""Kinematics, collisions and start poses (``docs/model.md`` §2 and §5).
 
 The robot is the paper's rigid massless model without accelerations, one frame per step.
 A pose is ``(x, z, heading)`` of the camera's nodal point (cm, cm, radians), heading measured

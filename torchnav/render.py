@@ -1,9 +1,9 @@
 """Batched ray casting: Möller–Trumbore ray–triangle tests, depth images, ground-truth ranges.
 
-The simulator of ``PAPER.md`` §2 renders a depth image by casting one ray per pixel from the
+The simulator of ``docs/model.md`` §2 renders a depth image by casting one ray per pixel from the
 camera's nodal point against every triangle of the scene (non-recursive ray casting with
 the barycentric Möller–Trumbore test) and keeps the nearest hit within the range of
-visibility. Ground-truth distances (``PAPER.md`` §1) measure what the robot can hit: the
+visibility. Ground-truth distances (``docs/model.md`` §1) measure what the robot can hit: the
 range in the floor plane to the scene's wall segments (``scene.walls``, which the collision
 check uses), whatever the walls' height — also where they are lower than the camera and the
 images see over them. For an OBJ mesh (whose segments are its slice at the camera height)
@@ -485,7 +485,7 @@ def render_depth(
     *,
     method: str = "auto",
 ) -> tuple[Tensor, Tensor]:
-    """Depth images for a batch of poses by casting one ray per pixel (``PAPER.md`` §2).
+    """Depth images for a batch of poses by casting one ray per pixel (``docs/model.md`` §2).
 
     Each pixel's ray leaves the nodal point, at ``(x, camera.mount_height, z)`` in world
     coordinates (the floor is ``y = 0``), through the pixel centre ``(x_j, y_i, f)`` of
@@ -594,7 +594,7 @@ def ground_truth_distances(
     *,
     method: str = "auto",
 ) -> Tensor:
-    """Ranges to the first wall along the visual directions (``PAPER.md`` §1–2).
+    """Ranges to the first wall along the visual directions (``docs/model.md`` §1–2).
 
     For each pose and each visual direction ``beta`` (degrees, positive to the camera's
     right, so the world heading of the ray is ``heading + beta``), the range in the floor

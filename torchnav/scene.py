@@ -2,7 +2,7 @@
 
 A :class:`Scene` holds the triangles the renderer casts rays against (walls and floor, in
 world coordinates ``(x, y, z)``, cm, ``+y`` up) and the wall segments in the floor plane
-that collisions and ground-truth distances use. The fixed scenes are ``PAPER.md`` §2's
+that collisions and ground-truth distances use. The fixed scenes are ``docs/model.md`` §2's
 readings: ``fig3`` and ``simple`` are a 60 x 30 cm box, ``complex`` a 90 x 60 cm box with
 ten internal walls.
 """
@@ -43,7 +43,7 @@ __all__ = [
     "wall_quad",
 ]
 
-#: The Fig. 3 pose ``(x, z, heading_deg)`` in scene ``fig3`` (``PAPER.md`` §2).
+#: The Fig. 3 pose ``(x, z, heading_deg)`` in scene ``fig3`` (``docs/model.md`` §2).
 FIG3_POSE: tuple[float, float, float] = (10.0, 5.0, 30.0)
 #: The Fig. 3 motion ``(v cm/frame, omega deg/frame)``.
 FIG3_MOTION: tuple[float, float] = (0.0, 30.0)
@@ -461,7 +461,7 @@ _TOML_KEYS = ("walls", "wall_height", "spawn", "name")
 
 
 def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
-    """A scene from a TOML wall list (``PAPER.md`` §2, "Scene files").
+    """A scene from a TOML wall list (``docs/model.md`` §2, "Scene files").
 
     The file holds ``walls = [[x1, z1, x2, z2], ...]`` (cm, required), and optionally
     ``wall_height`` (cm, default 100), ``spawn = [xmin, zmin, xmax, zmax]`` (default: the
@@ -523,7 +523,7 @@ def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
 def load_obj_scene(
     path: str | os.PathLike[str], *, slice_height: float = DEFAULT_SLICE_HEIGHT
 ) -> Scene:
-    """A scene from a Wavefront OBJ mesh (``y`` up, cm), used as it is (``PAPER.md`` §2).
+    """A scene from a Wavefront OBJ mesh (``y`` up, cm), used as it is (``docs/model.md`` §2).
 
     The triangles are the mesh's faces (:func:`parse_obj`). The wall segments used for
     collisions come from slicing the non-horizontal triangles at ``y = slice_height``

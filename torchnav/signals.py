@@ -6,7 +6,7 @@ output is exactly ``0`` (never ``NaN`` or ``inf``, no division by an invalid dep
 Outputs have the dtype and device of ``depth`` (float32 and float64 both work); velocity
 arguments are cast to it.
 
-Units (``PAPER.md`` §1–2): depth ``Z`` and image coordinates ``x, y`` in cm (the image plane
+Units (``docs/model.md`` §1–2): depth ``Z`` and image coordinates ``x, y`` in cm (the image plane
 is ``[-0.5, 0.5]^2`` cm), focal length in cm, linear velocities in cm/frame, angular
 velocities in rad/frame, flow in image-plane cm/frame, disparity in image-plane cm. Frames:
 camera ``X`` right, ``Y`` down, ``Z`` forward; a positive yaw rate ``omega`` (rotation about

@@ -1,8 +1,8 @@
 """Shared inputs of the layers tests: the Table 1 camera grid and the Fig. 3 reference.
 
-``data/fig3_reference.{npz,json}`` are verbatim copies of ``shared/spec/`` (an independent
-implementation's arrays and estimates for the ``fig3`` scene at 50 x 50): the layers are
-tested on them without the simulator.
+``data/fig3_reference.{npz,json}`` hold an independent implementation's arrays and
+estimates for the ``fig3`` scene at 50 x 50 (``docs/model.md`` §7): the layers are tested
+on them without the simulator.
 """
 
 from __future__ import annotations
@@ -19,12 +19,12 @@ DATA = Path(__file__).parent / "data"
 
 #: Table 1 pinhole: 140 deg field of view on a 1 cm image plane.
 F = 0.5 / math.tan(math.radians(70.0))
-#: Ground-truth ranges of the Fig. 3 pose (PAPER.md §2), beta = (+60, 0, -60) deg.
+#: Ground-truth ranges of the Fig. 3 pose (docs/model.md §2), beta = (+60, 0, -60) deg.
 FIG3_TRUTH = (20.0, 20.0 / math.sqrt(3.0), 20.0 / math.sqrt(3.0))
 
 
 def make_grid(n: int = 50, dtype: torch.dtype = torch.float64) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cell-centre image grid of PAPER.md §1: ``x`` along columns, ``y`` down the rows."""
+    """Cell-centre image grid of docs/model.md §1: ``x`` along columns, ``y`` down the rows."""
     c = -0.5 + (torch.arange(n, dtype=dtype) + 0.5) / n
     y, x = torch.meshgrid(c, c, indexing="ij")
     return x, y
@@ -64,7 +64,7 @@ def grid_of():
 
 
 def reference_readout(curve, coords, neighbors: int = 1, allowed=None) -> float:
-    """Plain-Python read-out (PAPER.md §3): first argmax, then the response-weighted mean of
+    """Plain-Python read-out (docs/model.md §3): first argmax, then the response-weighted mean of
     ``coords`` over the winner and its ``neighbors`` on each side (clipped; optionally only
     where ``allowed[j]``). An independent check of layers.tuning, written from the spec."""
     curve = [float(c) for c in curve]

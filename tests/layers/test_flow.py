@@ -1,4 +1,4 @@
-"""Optic-flow template models, eqs. 9–12 (layers.flow, PAPER.md §3)."""
+"""Optic-flow template models, eqs. 9–12 (layers.flow, docs/model.md §3)."""
 
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ def test_translational_flow_removes_rotation_exactly(grid_of, focal):
     # what is left is radial: parallel to (x, y) everywhere
     cross = t[:, 0] * y - t[:, 1] * x
     assert cross.abs().max().item() < 1e-14
-    # pure rotation at the image centre row moves left for omega > 0 (PAPER.md §1)
+    # pure rotation at the image centre row moves left for omega > 0 (docs/model.md §1)
     rot = rotational_flow(x, y, focal, torch.tensor([0.1], dtype=torch.float64))
     assert bool((rot[0, 0] < 0).all())
 
@@ -262,20 +262,48 @@ def test_flow_wall_distance_degenerate(grid_of, focal):
     wall = torch.ones(3, 20, 20, dtype=torch.bool)
     wall[2] = False
     vt = torch.tensor([2.0, 0.0, 2.0], dtype=torch.float64)  # frame 1: vt undefined
-    est = flow_wall_distance(flow_t, x, y, focal, vt, wall)
+    far = FlowParams(no_ground="far")
+    est = flow_wall_distance(flow_t, x, y, focal, vt, wall, far)
     assert torch.equal(est.distance, torch.full((3, 3), 100.0, dtype=torch.float64))
     assert torch.equal(est.confidence, torch.zeros(3, 3, dtype=torch.float64))
-    assert torch.isfinite(est.curve).all()
+    assert torch.isfinite(est.curve).all() and not est.bounded.any()
     undefined = flow_wall_distance(
-        torch.ones_like(flow_t),
-        x,
-        y,
-        focal,
-        vt,
-        wall,
+        torch.ones_like(flow_t), x, y, focal, vt, wall, far,
         v_trans_valid=torch.tensor([False, False, False]),
-    )
+    )  # fmt: skip
     assert torch.equal(undefined.confidence, torch.zeros(3, 3, dtype=torch.float64))
+
+
+def test_flow_wall_distance_bound_without_ground(grid_of, focal):
+    """vt undefined (no ground): a column's lowest wall pixel hides the floor that pixel
+    would see at depth f hcam / y, so the direction reads that bound (no_ground "bound",
+    the default); a column without wall samples below the horizon stays far."""
+    x, y = grid_of(20)
+    flow_t = 0.3 * torch.stack([x, y]).expand(2, 2, 20, 20)  # a frontal wall, V = 0.3
+    wall = torch.ones(2, 20, 20, dtype=torch.bool)
+    wall[1, 13:, :7] = False  # frame 1: the left columns' lowest wall pixel is row 12
+    wall[1, 10:, 14:] = False  # and the right columns have none below the horizon
+    vt = torch.zeros(2, dtype=torch.float64)  # undefined in both frames
+    dirs = (45.0, 0.0, -45.0)
+    est = flow_wall_distance(flow_t, x, y, focal, vt, wall, directions_deg=dirs, hcam=8.0)
+
+    def bound(row: int, beta: float) -> float:
+        return focal * 8.0 / (float(y[row, 0]) * math.cos(math.radians(beta)))
+
+    assert est.distance[0].tolist() == pytest.approx([bound(19, b) for b in dirs], rel=1e-12)
+    assert est.distance[1, 1].item() == pytest.approx(bound(19, 0.0), rel=1e-12)
+    assert est.distance[1, 2].item() == pytest.approx(bound(12, -45.0), rel=1e-12)
+    assert est.distance[1, 0].item() == 100.0  # +45 deg looks right: no wall below horizon
+    assert est.bounded.tolist() == [[True, True, True], [False, True, True]]
+    assert torch.equal(est.confidence, torch.zeros(2, 3, dtype=torch.float64))
+    # a defined vt never reads the bound; neither does the paper's rule
+    defined = flow_wall_distance(flow_t, x, y, focal, vt + 2.0, wall, directions_deg=dirs)
+    assert not defined.bounded.any()
+    paper = flow_wall_distance(flow_t, x, y, focal, vt, wall, FlowParams(no_ground="far"))
+    assert not paper.bounded.any() and bool((paper.distance == 100.0).all())
+    # without motion nothing is seen to be near
+    still = flow_wall_distance(torch.zeros_like(flow_t), x, y, focal, vt, wall)
+    assert not still.bounded.any() and bool((still.distance == 100.0).all())
 
 
 # --------------------------------------------------------------------------------------------

@@ -237,19 +237,26 @@ def test_empty_batch_gives_empty_outputs(sensors, dtype):
 
 
 def test_no_ground_leaves_vt_undefined(grid, focal, sensors):
-    """Facing a frontal wall 4 cm away, the ground is out of view (y < f hcam / Z is cut)."""
+    """Facing a frontal wall 3.5 cm away, the ground is out of view (the lowest row would
+    see it at f hcam / y = 3.7 cm): vt is undefined; the distances are the floor's
+    visibility limit (the default rule) or far (the paper's)."""
     x, y = grid
     _, flow = sensors
-    z = torch.full((1, 50, 50), 4.0, dtype=torch.float64)
+    z = torch.full((1, 50, 50), 3.5, dtype=torch.float64)
     vz = 2.0
     f = torch.stack([vz / z * x, vz / z * y], 1)
     out = flow(f)
     assert int(out.ground.sum()) == 0 and int(out.wall.sum()) > 0
     assert out.v_trans_confidence.item() == 0.0 and out.v_trans.item() == 0.0
     assert out.v.item() == 0.0
-    assert torch.equal(out.distances, torch.full((1, 3), 100.0, dtype=torch.float64))
+    truth = torch.tensor([[7.0, 3.5, 7.0]], dtype=torch.float64)  # ranges to the wall
+    assert out.distance_bounded.all() and bool((out.distances >= truth).all())
+    assert bool((out.distances < 10.0).all())  # the near bin, as the truth
     assert torch.equal(out.confidence, torch.zeros(1, 3, dtype=torch.float64))
     assert _finite(out)
+    paper = FlowPerception(x, y, focal, FlowParams(no_ground="far"))(f)
+    assert torch.equal(paper.distances, torch.full((1, 3), 100.0, dtype=torch.float64))
+    assert not paper.distance_bounded.any()
 
 
 def test_stereo_wall_beyond_bank_saturates_far(grid, focal, sensors):

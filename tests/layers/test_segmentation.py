@@ -1,4 +1,4 @@
-"""Ground/wall segmentation, eqs. 4–7 (layers.segmentation, PAPER.md §3)."""
+"""Ground/wall segmentation, eqs. 4–7 (layers.segmentation, docs/model.md §3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Stereo wall distance, eq. 8 (layers.stereo, PAPER.md §3)."""
+"""Stereo wall distance, eq. 8 (layers.stereo, docs/model.md §3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Gaussian tuning, banks and the read-out (layers.tuning, PAPER.md §3)."""
+"""Gaussian tuning, banks and the read-out (layers.tuning, docs/model.md §3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of the Table 1 camera, its pixel grid and the world/camera transforms (PAPER.md §1)."""
+"""Tests of the Table 1 camera, its pixel grid and the world/camera transforms (docs/model.md §1)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ def test_camera_smoke_defaults() -> None:
 
 
 def test_camera_focal_length_known_value() -> None:
-    # f = 0.5 / tan(70 deg) (PAPER.md §1).
+    # f = 0.5 / tan(70 deg) (docs/model.md §1).
     assert Camera().focal_length == pytest.approx(0.181985, abs=5e-7)
     assert Camera().focal_length == pytest.approx(0.5 / math.tan(math.radians(70.0)), rel=1e-15)
     assert Camera(fov_deg=90.0).focal_length == pytest.approx(0.5, rel=1e-12)

@@ -538,6 +538,7 @@ SUBCOMMANDS = {
     "train": ("train", "--out", "{d}/run"),
     "reproduce": ("reproduce", "--out", "{d}/rep"),
     "bench": ("bench",),
+    "audit": ("audit", "--steps", "2"),
 }
 
 
@@ -1035,6 +1036,9 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         for label, value, shown in (("zero", "0", "0"), ("text", "two", "'two'"))
     ),
     ("threads-negative", Bad((*SUBCOMMANDS["estimate"], "--threads", "-1"), "--threads: exp")),
+    ("audit-steps-zero", Bad(("audit", "--steps", "0"), "--steps: expected a positive")),
+    ("audit-bad-sensor", Bad(("audit", "--sensor", "sonar"), "--sensor: invalid choice")),
+    ("audit-bad-scene", Bad(("audit", "--scene", "nowhere"), "--scene:")),
     # --- the command itself
     ("unknown-subcommand", Bad(("frobnicate",), "invalid choice: 'frobnicate'")),
     ("no-arguments", Bad((), "required: command")),
@@ -1118,3 +1122,15 @@ def test_train_setup_failure_leaves_no_folder(capsys, tmp_path, monkeypatch):
     assert code == 2 and stdout == ""
     assert err.startswith("torchnav: error: ") and len(err.splitlines()) == 1
     assert not out.exists()
+
+
+def test_audit_reports_the_near_bin_share_per_sensor(capsys):
+    """``torchnav audit --json``: one object per sensor with the near-wall shares."""
+    code, out, err = run_cli(capsys, "audit", "--steps", "40", "--robots", "4", "--json")
+    assert code == 0 and err == ""
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert [r["sensor"] for r in rows] == ["gt", "stereo", "flow"]
+    for r in rows:
+        assert {"near_samples", "near_bin", "far", "far_by_distance", "false_near"} <= set(r)
+        assert 0.0 <= r["near_bin"] <= 1.0 and 0.0 <= r["far"] <= 1.0
+    assert rows[0]["far"] == 0.0 and rows[0]["false_near"] == 0.0  # ground truth

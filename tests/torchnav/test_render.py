@@ -2,7 +2,7 @@
 
 Oracles: trimesh's rtree-based ``RayMeshIntersector`` (an independent ray–triangle
 implementation) on random meshes and poses; the closed-form plane depth
-``Z = f d / (nx x + ny y + nz f)`` of ``PAPER.md`` §2 for the box scenes; the paper's Fig. 3
+``Z = f d / (nx x + ny y + nz f)`` of ``docs/model.md`` §2 for the box scenes; the paper's Fig. 3
 ground truth; and the independent reference arrays of Fig. 3 the repository ships.
 """
 
@@ -311,7 +311,7 @@ def test_render_known_values_ground_and_frontal_wall() -> None:
     cam = Camera()
     f, x, y = cam.focal_length, *cam.grid()
     depth, valid = render_depth(get_scene("fig3"), _poses([[0, 0, 0]]), cam)
-    # Bottom rows see the floor: Z = f hcam / y (PAPER.md §2, n = (0, 1, 0), d = hcam).
+    # Bottom rows see the floor: Z = f hcam / y (docs/model.md §2, n = (0, 1, 0), d = hcam).
     torch.testing.assert_close(depth[0, 45:], f * 10.0 / y[45:], rtol=0, atol=1e-12)
     # The centre row sees the frontal wall z = 15 (n = (0, 0, 1), d = 15): Z = 15 where
     # the hit lies between the side walls (|x| 15 / f < 30).
@@ -453,7 +453,7 @@ def test_render_other_exceptions() -> None:
 
 
 def test_ground_truth_fig3_paper_values() -> None:
-    # PAPER.md §2: (20, 20/sqrt(3), 20/sqrt(3)) for beta = (+60, 0, -60) at (10, 5, 30 deg).
+    # docs/model.md §2: (20, 20/sqrt(3), 20/sqrt(3)) for beta = (+60, 0, -60) at (10, 5, 30 deg).
     gt = ground_truth_distances(get_scene("fig3"), _poses([[10.0, 5.0, 30.0]]))
     assert gt.shape == (1, 3) and gt.dtype == F64
     expected = torch.tensor([[20.0, 20 / math.sqrt(3), 20 / math.sqrt(3)]], dtype=F64)

@@ -1,4 +1,4 @@
-"""Tests of scenes: the fixed scenes, TOML/OBJ loading, wall slicing and bad input (PAPER.md §2)."""
+"""Tests of scenes: the fixed scenes, TOML/OBJ loading, wall slicing and bad input (docs/model.md §2)."""
 
 from __future__ import annotations
 

@@ -302,3 +302,28 @@ def test_pose_labels_name_the_pose_in_messages():
     rows = [[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]]
     with pytest.raises(ValueError, match=r"^poses\.csv line 7: \(100, 0\) is outside"):
         estimate_poses(scene, rows, [[2.0, 0.0]] * 2, ["gt"], labels=["a", "poses.csv line 7"])
+
+
+@pytest.mark.parametrize("backend", ["reference", "torch", "native"])
+@pytest.mark.parametrize("scene_name", ["simple", "complex"])
+def test_flow_reads_near_walls_near(scene_name, backend):
+    """Within 8 cm of a wall the floor may be out of view (eq. 11 then has no ground): the
+    flow sensor still reads the near bin (the floor's visibility limit, ``no_ground =
+    "bound"``), as ground truth does; the paper's rule reads "far" there."""
+    scene = get_scene(scene_name)
+    gen = torch.Generator().manual_seed(11)
+    poses = sample_free_poses(scene, 600, gen, clearance=0.2)
+    truth = GroundTruthSensor(scene, CAM, DIRS)(poses)
+    near = truth.min(dim=1).values <= 8.0
+    poses, truth = poses[near], truth[near]
+    acts, v, w = _action_motions(poses.shape[0])
+    if backend == "reference":
+        got = FlowSensor(scene, CAM, DIRS).read(poses, v, w).distances
+    else:
+        got = FlowSensor(scene, CAM, DIRS, backend=backend)(poses, v, w)
+    close = truth <= 10.0
+    assert int(close.sum()) >= 100
+    assert float((got[close] <= 10.0).double().mean()) >= 0.97
+    assert float((got[close] > 20.0).double().mean()) <= 0.01
+    paper = FlowSensor(scene, CAM, DIRS, FlowParams(no_ground="far")).read(poses, v, w)
+    assert float((paper.distances[close] > 20.0).double().mean()) > 0.02  # what was fixed

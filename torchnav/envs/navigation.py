@@ -1,4 +1,4 @@
-"""The batched navigation environment of ``PAPER.md`` §4, natively in torch.
+"""The batched navigation environment of ``docs/model.md`` §5, natively in torch.
 
 ``N`` independent point robots move in one scene. Each step every robot takes one of the
 three actions (forward 2 cm, clockwise 30 deg, counter-clockwise 30 deg), is checked for a
@@ -56,7 +56,7 @@ NUM_STATES = 27
 
 
 def distance_bins(distances: Tensor, edges: Sequence[float] = (10.0, 20.0, 40.0)) -> Tensor:
-    """Bin each distance into ``(0, e0]`` -> 0, ``(e0, e1]`` -> 1, beyond -> 2 (``PAPER.md`` §4).
+    """Bin each distance into ``(0, e0]`` -> 0, ``(e0, e1]`` -> 1, beyond -> 2 (``docs/model.md`` §5).
 
     The top edge (40 cm) is the top of the scale: farther counts as the last bin, and so does
     a direction with no estimate ("far").
@@ -139,7 +139,7 @@ class _RobotState:
 
 
 class NavigationEnv:
-    """``N`` robots learning collision avoidance in one scene (``PAPER.md`` §4).
+    """``N`` robots learning collision avoidance in one scene (``docs/model.md`` §5).
 
     Args:
         scene: A :class:`~torchnav.scene.Scene`, a fixed scene name or a scene file path.
@@ -229,7 +229,7 @@ class NavigationEnv:
 
     # ------------------------------------------------------------------ helpers
     def _sense(self, poses: Tensor, actions: Tensor, motion: Tensor | None = None) -> Observation:
-        """Sense at trusted float64 poses with the sensors' fast paths (``PAPER.md`` §4)."""
+        """Sense at trusted float64 poses with the sensors' fast paths (``docs/model.md`` §5)."""
         if motion is None:
             motion = self.action_table[actions]  # [N,2] velocities of the action just taken
         with checks.disabled():  # poses and motions built here
@@ -267,7 +267,7 @@ class NavigationEnv:
     def reset(self, seed: int | None = None) -> Observation:
         """Start a new epoch for every robot; ``seed`` re-seeds robot ``k`` with ``seed + k``.
 
-        Right after a reset the sensor sees the forward motion (``PAPER.md`` §4).
+        Right after a reset the sensor sees the forward motion (``docs/model.md`` §5).
         """
         if seed is not None:
             self.seeds = [int(seed) + k for k in range(self.num_envs)]

@@ -24,6 +24,7 @@ import tomllib
 import types
 import typing
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any, TypeVar
 
 import tomli_w
@@ -37,6 +38,7 @@ __all__ = [
     "EnvConfig",
     "FlowConfig",
     "StereoConfig",
+    "apply_overrides",
     "from_dict",
     "load_toml",
     "save_toml",
@@ -215,3 +217,76 @@ def load_toml(cls: type[T], path: str | Path) -> T:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"config: {path} is not valid TOML: {err}") from None
     return from_dict(cls, data)
+
+
+def _parse_value(key: str, text: str) -> Any:
+    """A ``--set`` value: a TOML value (``20``, ``0.5``, ``true``, ``"x"``, ``[1, 2]``), or
+    the text itself where it is not one (``simple``, ``runs/a.toml``)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+#: How a ``--set`` error names the type a key expects.
+_KINDS = {float: "a number", int: "an integer", bool: "true or false", str: "text", list: "a list"}
+
+
+def apply_overrides(config: T, assignments: Sequence[str]) -> T:
+    """``config`` with dotted-key assignments ``KEY=VALUE`` applied (``--set``).
+
+    Args:
+        config: A (nested) dataclass configuration.
+        assignments: ``"env.turn_deg=20"``, ``"flow.segmentation.eta=0.5"``, ...; values
+            are TOML values, or plain text for strings.
+
+    Returns:
+        A new configuration of ``config``'s class, validated as a whole.
+
+    Raises:
+        ConfigError: a malformed assignment, an unknown key (the message lists the valid
+            ones at that level), a table assigned a value (or the reverse), or a value its
+            field refuses; the message starts with the dotted key.
+
+    Example:
+        >>> apply_overrides(EnvConfig(), ["turn_deg=20", "mounted_camera=true"]).turn_deg
+        20.0
+        >>> apply_overrides(EnvConfig(), ["turn=20"])
+        Traceback (most recent call last):
+        ...
+        layers.checks.ConfigError: turn: unknown key; expected one of [...]
+    """
+    data = to_dict(config)
+    for item in assignments:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"--set: expected KEY=VALUE with a dotted KEY, got {item!r}")
+        *path, last = key.split(".")
+        table = data
+        for depth, part in enumerate(path):
+            here = ".".join(path[: depth + 1])
+            if part not in table:
+                raise ConfigError(f"{here}: unknown key; expected one of {sorted(table)}")
+            if not isinstance(table[part], dict):
+                raise ConfigError(f"{here}: is a value, not a table; cannot set {key}")
+            table = table[part]
+        if last not in table:
+            raise ConfigError(f"{key}: unknown key; expected one of {sorted(table)}")
+        if isinstance(table[last], dict):
+            raise ConfigError(f"{key}: is a table; set one of its keys {sorted(table[last])}")
+        value = _parse_value(key, text.strip())
+        old = table[last]
+        if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        kind = type(old)
+        if (
+            old is not None
+            and not isinstance(value, kind)
+            or isinstance(value, bool) != (kind is bool)
+        ):
+            what = _KINDS.get(kind, kind.__name__)
+            like = tomli_w.dumps({"v": old}).split("=", 1)[1].strip()
+            raise ConfigError(f"{key}: expected {what} like {like}, got {text.strip()}")
+        table[last] = value
+    return from_dict(type(config), data)

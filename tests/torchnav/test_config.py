@@ -11,6 +11,7 @@ from torchnav.config import (
     EnvConfig,
     FlowConfig,
     StereoConfig,
+    apply_overrides,
     from_dict,
     load_toml,
     save_toml,
@@ -107,3 +108,34 @@ def test_unknown_key_and_bad_file(tmp_path):
         load_toml(EnvConfig, bad)
     with pytest.raises(ConfigError, match="cannot read"):
         load_toml(EnvConfig, tmp_path / "missing.toml")
+
+
+def test_dotted_key_overrides():
+    cfg = _Nested()
+    new = apply_overrides(cfg, ["env.turn_deg=20", "flow.segmentation.eta=0.5",
+                                "flow.no_ground=far", "camera.width=30"])  # fmt: skip
+    assert new.env.turn_deg == 20.0 and new.flow.segmentation.eta == 0.5
+    assert new.flow.no_ground == "far" and new.camera.width == 30
+    assert cfg.env.turn_deg == 30.0  # the original is unchanged
+    assert apply_overrides(cfg, []) == cfg
+
+
+@pytest.mark.parametrize(
+    "assignment,match",
+    [
+        ("env.turn=20", r"^env\.turn: unknown key; expected one of \[.*'turn_deg'"),
+        ("envs.turn_deg=20", r"^envs: unknown key"),
+        ("env.turn_deg=abc", r"^env\.turn_deg: expected a number like 30\.0, got abc"),
+        ("env.turn_deg=-5", r"^env\.turn_deg: expected a positive number"),
+        ("env.max_steps=1.5", r"^env\.max_steps: expected an integer like 10000"),
+        ("env.mounted_camera=1", r"^env\.mounted_camera: expected true or false"),
+        ("flow.segmentation=1", r"^flow\.segmentation: is a table"),
+        ("env.turn_deg.x=1", r"^env\.turn_deg: is a value, not a table"),
+        ("flow.no_ground=maybe", r"^flow\.no_ground: unknown 'maybe'; expected one of"),
+        ("env.turn_deg", r"expected KEY=VALUE"),
+        ("=3", r"expected KEY=VALUE"),
+    ],
+)
+def test_dotted_key_override_errors_name_the_key(assignment, match):
+    with pytest.raises(ConfigError, match=match):
+        apply_overrides(_Nested(), [assignment])

@@ -351,6 +351,16 @@ def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeo
     """
     if geom.walls.shape[0] == 0:
         return torch.full_like(dx, math.inf)
+    return _segment_hits(ox, oz, dx, dz, geom).amin(dim=-1)
+
+
+def _segment_hits(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeometry) -> Tensor:
+    """:func:`_cast_segments`'s ``s`` for every wall, ``+inf`` where a wall is not met.
+
+    Shape:
+        - ox, oz: ``(B, 1)``; dx, dz: ``(B, K)``; ``geom.walls``: ``(W, 4)``, ``W >= 1``
+        - output: ``(B, K, W)``
+    """
     ax, az, ex, ez, elen = geom.parts
     aox = (ax - ox).unsqueeze(1)  # [B,1,W]
     aoz = (az - oz).unsqueeze(1)
@@ -361,7 +371,7 @@ def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeo
     tol = _EDGE_TOL[dx.dtype]
     par = (_PARALLEL_TOL[dx.dtype] * torch.hypot(dx, dz)).unsqueeze(-1) * elen
     hit = (denom.abs() > par) & (s > 0) & (u >= -tol) & (u <= 1 + tol)
-    return torch.where(hit, s, math.inf).amin(dim=-1)
+    return torch.where(hit, s, math.inf)
 
 
 def _floor_interval(

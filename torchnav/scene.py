@@ -14,8 +14,9 @@ import os
 import tomllib
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -72,12 +73,16 @@ class Scene:
             for collisions and ground-truth ranges.
         spawn: ``(xmin, zmin, xmax, zmax)`` box inside which random start poses are drawn.
         name: A label for logs and plots.
+        textures: The surfaces' textures that differ from the defaults, material ->
+            :class:`torchnav.textures.Texture` (``walls``, ``floor``, ``wallN``); only the
+            image sensors (:mod:`torchnav.images`) use them.
     """
 
     triangles: Tensor
     walls: Tensor
     spawn: tuple[float, float, float, float]
     name: str = "scene"
+    textures: dict[str, Any] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
         if self.triangles.dim() != 3 or self.triangles.shape[1:] != (3, 3):
@@ -457,7 +462,7 @@ def load_scene(
     return load_obj_scene(path, slice_height=slice_height)
 
 
-_TOML_KEYS = ("walls", "wall_height", "spawn", "name")
+_TOML_KEYS = ("walls", "wall_height", "spawn", "name", "textures")
 
 
 def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
@@ -465,7 +470,8 @@ def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
 
     The file holds ``walls = [[x1, z1, x2, z2], ...]`` (cm, required), and optionally
     ``wall_height`` (cm, default 100), ``spawn = [xmin, zmin, xmax, zmax]`` (default: the
-    walls' bounding box) and ``name`` (default: the file's stem). Each wall becomes a
+    walls' bounding box), ``name`` (default: the file's stem) and a ``[textures]`` table
+    for the image sensors (:func:`torchnav.textures.parse_textures`). Each wall becomes a
     vertical quad of ``wall_height``; a floor covers the walls' bounding box
     (:func:`scene_from_walls`). Other keys are rejected, so a misspelt key is not
     silently ignored. Parsed with the standard library's ``tomllib``.
@@ -515,9 +521,17 @@ def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
     if not isinstance(name, str) or not name:
         raise SceneError(f"{path}: 'name' must be a non-empty string, got {_describe(name)}")
     try:
-        return scene_from_walls(walls, float(wall_height), spawn, name)
+        scene = scene_from_walls(walls, float(wall_height), spawn, name)
     except SceneError as exc:
         raise SceneError(f"{path}: {exc}") from None
+    if "textures" in data:
+        from torchnav.textures import TextureError, parse_textures
+
+        try:
+            scene = replace(scene, textures=parse_textures(data["textures"], len(walls)))
+        except TextureError as exc:
+            raise SceneError(f"{path}: {exc}") from None
+    return scene
 
 
 def load_obj_scene(

@@ -49,7 +49,9 @@ from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity
 
 __all__ = [
+    "ANALYTIC_SENSOR_NAMES",
     "CHUNK_PIXELS",
+    "IMAGE_SENSOR_NAMES",
     "MAX_HEADING_DEG",
     "SENSOR_NAMES",
     "FlowEstimate",
@@ -64,8 +66,13 @@ __all__ = [
     "render_signals",
 ]
 
+#: The sensors fed by the simulator's analytic signals (and the ground truth).
+ANALYTIC_SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow")
+#: The sensors that measure disparity and flow in rendered images (:mod:`torchnav.images`;
+#: they need the extra ``images``, OpenCV).
+IMAGE_SENSOR_NAMES: tuple[str, ...] = ("stereo-image", "flow-image")
 #: The valid sensor names.
-SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow")
+SENSOR_NAMES: tuple[str, ...] = ANALYTIC_SENSOR_NAMES + IMAGE_SENSOR_NAMES
 
 #: Default pixel budget of one chunk of :meth:`StereoSensor.estimate` and
 #: :meth:`FlowSensor.estimate` (2^20 pixels: 26 frames at 200 x 200, 419 at 50 x 50).
@@ -211,9 +218,22 @@ def make_sensor(
     flow: FlowParams | None = None,
     *,
     backend: str = "auto",
+    images: object = None,
 ):
-    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``."""
+    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``.
+
+    ``images`` is the image sensors' :class:`torchnav.images.ImageParams` (default
+    ``ImageParams()``); the other sensors ignore it.
+    """
     native = None if backend in ("auto", "native") else False
+    if name in IMAGE_SENSOR_NAMES:
+        from torchnav.images import FlowImageSensor, StereoImageSensor
+
+        if name == "stereo-image":
+            return StereoImageSensor(scene, camera, directions_deg, stereo, images,  # type: ignore[arg-type]
+                                     backend=backend)  # fmt: skip
+        return FlowImageSensor(scene, camera, directions_deg, flow, images,  # type: ignore[arg-type]
+                               backend=backend)  # fmt: skip
     if name == "gt":
         return GroundTruthSensor(scene, camera, directions_deg, native)
     if name == "stereo":

@@ -63,8 +63,8 @@ from torchnav.io import atomic_write_bytes
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
 from torchnav.scene import get_scene
+from torchnav.sensors import ANALYTIC_SENSOR_NAMES, FlowSensor, StereoSensor, chunk_frames
 from torchnav.sensors import CHUNK_PIXELS as ESTIMATE_CHUNK_PIXELS
-from torchnav.sensors import SENSOR_NAMES, FlowSensor, StereoSensor, chunk_frames
 from torchnav.signals import curvilinear_flow, disparity
 
 __all__ = ["run_bench", "tune_allocator"]
@@ -320,7 +320,7 @@ def _env_rates(
     from torchnav.envs.navigation import NavigationEnv
 
     out: dict[str, dict[str, float]] = {}
-    for sensor in SENSOR_NAMES:
+    for sensor in ANALYTIC_SENSOR_NAMES:  # the image sensors: _image_sensor_costs
         out[sensor] = {}
         for n in sizes:
             env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0, backend=backend)

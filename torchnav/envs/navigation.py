@@ -143,7 +143,8 @@ class NavigationEnv:
 
     Args:
         scene: A :class:`~torchnav.scene.Scene`, a fixed scene name or a scene file path.
-        sensor: ``"gt"``, ``"stereo"`` or ``"flow"`` — where the distances come from.
+        sensor: ``"gt"``, ``"stereo"``, ``"flow"``, ``"stereo-image"`` or ``"flow-image"``
+            (:data:`torchnav.sensors.SENSOR_NAMES`) — where the distances come from.
         num_envs: Number of robots ``N``.
         seed: Seed of robot 0; robot ``k`` uses ``seed + k`` (or pass ``seeds``).
         seeds: One seed per robot (overrides ``seed`` and ``num_envs``).
@@ -156,6 +157,8 @@ class NavigationEnv:
             TorchRL and Gymnasium adapters use this).
         backend: The sensors' backend (:mod:`layers.backends`: ``auto``, ``native``,
             ``torch`` or ``reference``); every backend gives the same states to rounding.
+        images: How the image sensors (``stereo-image``, ``flow-image``) render and
+            measure, a :class:`torchnav.images.ImageParams` (default ``ImageParams()``).
 
     Example:
         >>> env = NavigationEnv("simple", "gt", num_envs=2, seed=0)
@@ -178,6 +181,7 @@ class NavigationEnv:
         flow: FlowParams | None = None,
         auto_reset: bool = True,
         backend: str = "auto",
+        images: Any = None,
     ) -> None:
         self.auto_reset = bool(auto_reset)
         if seeds is None:
@@ -212,6 +216,7 @@ class NavigationEnv:
             self.stereo_config,
             self.flow_config,
             backend=backend,
+            images=images,
         )
         cfg = self.config
         turn = math.radians(cfg.turn_deg)

@@ -1,8 +1,10 @@
 """The ``torchnav`` command line.
 
-Subcommands: ``estimate`` (wall distances at given poses), ``render`` (depth, disparity and
-flow arrays), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-learner, or
-``--learner dqn``), ``reproduce`` (the paper's six experiments) and ``bench`` (speed). Bad
+Subcommands: ``estimate`` (wall distances at given poses, or from camera images with
+``--images``), ``render`` (depth, disparity and flow arrays; camera images with
+``--images``), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-learner, or
+``--learner dqn``), ``reproduce`` (the paper's six experiments), ``accuracy`` (the image
+sensors against the analytic ones) and ``bench`` (speed). Bad
 input prints one line on stderr and exits with status 2; nothing half-written is left behind.
 
 Outputs go through :mod:`torchnav.io`: an output path that exists and is not a regular file
@@ -110,6 +112,13 @@ def _out_file(path: str, option: str, *, stdout: bool = False) -> Path | None:
     return p
 
 
+def _in_dir_arg(text: str) -> str:
+    """An existing folder to read (argparse type)."""
+    if not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is not a folder")
+    return text
+
+
 def _out_dir_arg(text: str) -> str:
     """An output folder: its parent exists, and it is a folder if it exists (argparse type)."""
     p = Path(text)
@@ -214,6 +223,10 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from torchnav.scene import FIG3_MOTION, FIG3_POSE
     from torchnav.sensors import estimate_poses
 
+    if args.images is not None:
+        return _estimate_images(args)
+    if args.scene is None:
+        raise CliError("--scene: required (or --images DIR to read images)")
     scene = _scene_arg(args.scene)
     if args.pose is not None and args.poses is not None:
         raise CliError("--pose and --poses: give one of them, not both")
@@ -263,6 +276,39 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``estimate --images``'s ``--sensor`` choices and the pipelines each runs.
+_IMAGE_SENSORS = {"all": ("stereo", "flow"), "stereo": ("stereo",), "flow": ("flow",)}
+
+
+def _estimate_images(args: argparse.Namespace) -> int:
+    """``estimate --images DIR``: the stereo and flow distances of a folder of images."""
+    from torchnav.images import ImageError, estimate_image_set
+
+    for option, value in (("--scene", args.scene), ("--pose", args.pose),
+                          ("--poses", args.poses), ("--motion", args.motion)):  # fmt: skip
+        if value is not None:
+            raise CliError(f"{option}: not with --images (the images are the input)")
+    if args.sensor not in _IMAGE_SENSORS:
+        raise CliError(
+            f"--sensor: with --images one of {', '.join(_IMAGE_SENSORS)}, got {args.sensor!r}"
+        )
+    try:
+        res = estimate_image_set(args.images, _IMAGE_SENSORS[args.sensor])
+    except ImageError as err:
+        raise CliError(f"--images: {err}") from None
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    cal = res["calibration"]
+    print(
+        f"images {args.images}: {cal['width']} x {cal['height']} pixels, f = "
+        f"{cal['focal_length_px']:.3f} px, baseline {cal['baseline_cm']:g} cm, frames "
+        f"{cal['frame_interval']:g} steps apart"
+    )
+    print(_format_rows(res))
+    return 0
+
+
 #: Widths of the text table of ``estimate``: the row names, then each direction's column.
 _NAME_WIDTH, _COLUMN_WIDTH = 20, 14
 
@@ -277,21 +323,34 @@ def _format_estimate(res: dict[str, Any]) -> str:
         f"motion v={v:g} cm/frame, omega={omega:g} deg/frame"
     ]
 
-    def row(name: str, cells: list[str]) -> str:
-        return f"  {name:<{_NAME_WIDTH}}" + "".join(f"{c:>{_COLUMN_WIDTH}}" for c in cells)
+    lines.append(_format_rows(res))
+    return "\n".join(lines)
 
-    lines.append(row("", [f"d{k + 1} ({d:+g} deg)" for k, d in enumerate(res["directions_deg"])]))
-    lines.append(row("ground truth (cm)", [f"{d:.3f}" for d in res["ground_truth"]]))
-    for name in ("stereo", "flow"):
+
+def _format_rows(res: dict[str, Any]) -> str:
+    """The direction header, the ground truth (where given) and each sensor's distances,
+    confidences and flow motion estimate, as rows of the ``estimate`` table."""
+
+    names = ("stereo", "flow", "stereo-image", "flow-image")
+    width = max([_NAME_WIDTH] + [len(n) + 12 for n in names if n in res])
+
+    def row(name: str, cells: list[str]) -> str:
+        return f"  {name:<{width}}" + "".join(f"{c:>{_COLUMN_WIDTH}}" for c in cells)
+
+    lines = [row("", [f"d{k + 1} ({d:+g} deg)" for k, d in enumerate(res["directions_deg"])])]
+    if "ground_truth" in res:
+        lines.append(row("ground truth (cm)", [f"{d:.3f}" for d in res["ground_truth"]]))
+    for name in names:
         if name in res:
             lines.append(row(f"{name} (cm)", [f"{d:.3f}" for d in res[name]["distances"]]))
             lines.append(row(f"{name} confidence", [f"{c:.3f}" for c in res[name]["confidence"]]))
-    if "flow" in res:
-        f = res["flow"]
-        lines.append(
-            f"  flow motion estimate: omega={f['omega_deg']:.3f} deg/frame, "
-            f"v_trans={f['v_trans']:.3f} cm/frame, v={f['v']:.3f} cm/frame"
-        )
+    for name in names:
+        if name in res and "omega_deg" in res[name]:
+            f = res[name]
+            lines.append(
+                f"  {name} motion estimate: omega={f['omega_deg']:.3f} deg/frame, "
+                f"v_trans={f['v_trans']:.3f} cm/frame, v={f['v']:.3f} cm/frame"
+            )
     return "\n".join(lines)
 
 
@@ -302,6 +361,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from torchnav.sensors import render_signals
 
     scene = _scene_arg(args.scene)
+    if args.out is None and args.images is None:
+        raise CliError("--out: required (or --images DIR for camera images)")
+    if args.out is None:
+        if args.png:
+            raise CliError("--png: pictures the arrays of --out; add --out")
+        return _render_images(args, scene)
     if args.out == STDOUT and args.png == STDOUT:
         raise CliError("--out and --png: only one of them can be - (standard output)")
     out = _out_file(args.out, "--out", stdout=True)
@@ -327,6 +392,86 @@ def _cmd_render(args: argparse.Namespace) -> int:
         plt.close(fig)
         items.append(("--png", png, data))
     _write_outputs(items)
+    if args.images is not None:
+        return _render_images(args, scene)
+    return 0
+
+
+def _render_images(args: argparse.Namespace, scene: Any) -> int:
+    """``render --images DIR``: the image sensors' images and ``camera.toml``."""
+    from torchnav.images import ImageParams, render_image_set, write_image_set
+    from torchnav.io import OutputError
+    from torchnav.sensors import _poses_tensor, check_poses_in_scene
+
+    motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
+    try:
+        pose = _poses_tensor([list(args.pose)], ["--pose"])
+        check_poses_in_scene(scene, pose, ["--pose"])
+        image_set = render_image_set(
+            scene, pose, motion[0], math.radians(motion[1]),
+            images=ImageParams(texture_seed=args.texture_seed),
+        )  # fmt: skip
+    except ValueError as err:
+        raise CliError(str(err)) from None
+    try:
+        write_image_set(args.images, image_set)
+    except OutputError as err:
+        raise CliError(f"--images: {err}") from None
+    return 0
+
+
+def _accuracy_scenes(specs: Sequence[str] | None) -> list[str]:
+    """The scenes of ``accuracy``: those given, or simple, complex and the gallery room."""
+    if specs:
+        return list(specs)
+    return ["simple", "complex", str(Path(__file__).parent / "scenes" / "gallery.toml")]
+
+
+def _cmd_accuracy(args: argparse.Namespace) -> int:
+    from torchnav.images import accuracy_figure, accuracy_study, format_accuracy
+
+    scenes = [_scene_arg(spec) for spec in _accuracy_scenes(args.scene)]
+    figure = _out_file(args.figure, "--figure") if args.figure else None
+    rows = []
+    bar = None
+    if not args.json and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.poses * len(scenes), unit="pose", desc="accuracy", file=sys.stderr,
+                   leave=False)  # fmt: skip
+    try:
+        update = bar.update if bar is not None else None
+        for scene in scenes:
+            rows.append(accuracy_study(scene, args.poses, args.seed, progress=update))
+    finally:
+        if bar is not None:
+            bar.close()
+    if figure is not None:
+        import matplotlib.pyplot as plt
+
+        from torchnav.plotting import png_bytes
+        from torchnav.sensors import _poses_tensor, check_poses_in_scene
+
+        scene = scenes[0]
+        where = list(args.figure_pose) if args.figure_pose is not None else [-10.0, -5.0, 60.0]
+        pose = _poses_tensor([where], ["--figure-pose"])
+        try:
+            check_poses_in_scene(scene, pose, ["--figure-pose"])
+        except ValueError as err:
+            raise CliError(str(err)) from None
+        v, omega = args.figure_motion if args.figure_motion is not None else (2.0, 0.0)
+        x, z, h = where
+        fig = accuracy_figure(scene, pose, v, math.radians(omega),
+                              title=f"scene {scene.name}: pose x = {x:g} cm, z = {z:g} cm, "
+                              f"heading = {h:g} deg; motion v = {v:g} cm/step, omega = "
+                              f"{omega:g} deg/step")  # fmt: skip
+        data = png_bytes(fig)
+        plt.close(fig)
+        _write_outputs([("--figure", figure, data)])
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print(format_accuracy(rows))
     return 0
 
 
@@ -499,6 +644,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 #: other instead of working. ``bench`` measures the library at torch's own thread count
 #: and reports it.
 DEFAULT_THREADS: dict[str, int | None] = {
+    "accuracy": 1,
     "estimate": 1,
     "render": 1,
     "figure3": 1,
@@ -551,8 +697,11 @@ def _parser() -> _Parser:
         )
         return command
 
-    e = add("estimate", help="wall distances at given poses")
-    e.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")
+    e = add("estimate", help="wall distances at given poses, or from camera images")
+    e.add_argument(
+        "--scene",
+        help=f"the scene: {_SCENE_HELP} (required, except with --images; no default)",
+    )
     e.add_argument(
         "--pose",
         nargs=3,
@@ -578,9 +727,18 @@ def _parser() -> _Parser:
     )
     e.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "all"],
+        choices=["gt", "stereo", "flow", "stereo-image", "flow-image", "all"],
         default="all",
-        help="which distances besides the ground truth (default all)",
+        help="which distances besides the ground truth; all: stereo and flow (default all); "
+        "with --images stereo, flow or all",
+    )
+    e.add_argument(
+        "--images",
+        metavar="DIR",
+        type=_in_dir_arg,
+        help="estimate from camera images instead of a scene: DIR holds left.png, right.png "
+        "(stereo), next.png and optionally prev.png (flow) and camera.toml, as render "
+        "--images writes them (default: none, render the scene)",
     )
     e.add_argument(
         "--json",
@@ -609,10 +767,23 @@ def _parser() -> _Parser:
     )
     r.add_argument(
         "--out",
-        required=True,
         metavar="FILE.npz",
         help="the arrays depth (cm), valid, disparity (cm), flow (cm/frame on the image "
-        "plane), x, y (cm); - for stdout (required)",
+        "plane), x, y (cm); - for stdout (required unless --images; no default)",
+    )
+    r.add_argument(
+        "--images",
+        metavar="DIR",
+        type=_out_dir_arg,
+        help="also (or only) the image sensors' camera images: left.png, right.png, "
+        "prev.png, next.png and camera.toml, in DIR, created if missing (default: none)",
+    )
+    r.add_argument(
+        "--texture-seed",
+        type=_nonneg_int,
+        default=0,
+        metavar="N",
+        help="added to every texture's seed for --images: other textures, same room (default 0)",
     )
     r.add_argument(
         "--png",
@@ -636,9 +807,10 @@ def _parser() -> _Parser:
     t.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
     t.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow"],
+        choices=["gt", "stereo", "flow", "stereo-image", "flow-image"],
         default="gt",
-        help="where the robot's distances come from (default gt, the ground truth)",
+        help="where the robot's distances come from (default gt, the ground truth); the "
+        "-image sensors measure in rendered images (the extra 'images')",
     )
     t.add_argument(
         "--epochs", type=_positive_int, default=500, help="epochs per seed (default 500)"
@@ -728,6 +900,43 @@ def _parser() -> _Parser:
         "dqn_comparison.png (default: tabular only)",
     )
     rp.set_defaults(func=_cmd_reproduce)
+
+    a = add("accuracy", help="the image sensors against the analytic ones (docs/images.md)")
+    a.add_argument(
+        "--scene",
+        action="append",
+        metavar="SCENE",
+        help=f"a scene ({_SCENE_HELP}), repeatable (default: simple, complex and "
+        "torchnav/scenes/gallery.toml)",
+    )
+    a.add_argument(
+        "--poses", type=_positive_int, default=200, help="random poses per scene (default 200)"
+    )
+    a.add_argument("--seed", type=_nonneg_int, default=0, help="the poses' seed (default 0)")
+    a.add_argument(
+        "--json", action="store_true", help="the results as JSON (default: Markdown tables)"
+    )
+    a.add_argument(
+        "--figure",
+        metavar="PNG",
+        help="also analytic and estimated disparity and flow side by side at --figure-pose "
+        "in the first scene (default: none)",
+    )
+    a.add_argument(
+        "--figure-pose",
+        nargs=3,
+        type=_finite,
+        metavar=("X", "Z", "HEADING_DEG"),
+        help=f"the figure's pose: {_POSE_HELP} (default -10 -5 60)",
+    )
+    a.add_argument(
+        "--figure-motion",
+        nargs=2,
+        type=_finite,
+        metavar=("V", "OMEGA_DEG"),
+        help="the figure's motion, cm/step and deg/step (default 2 0)",
+    )
+    a.set_defaults(func=_cmd_accuracy, on_sigterm=True)
 
     b = add("bench", help="frames/s of rendering and perception, env steps/s")
     b.add_argument(
@@ -833,6 +1042,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"torchnav: error: {err}", file=sys.stderr)
         return 2
     except (ValueError, TypeError, OSError) as err:  # library validation errors
+        print(f"torchnav: error: {err}", file=sys.stderr)
+        return 2
+    except ImportError as err:  # an optional extra that is not installed names itself
+        if getattr(err, "extra", None) is None:
+            raise
         print(f"torchnav: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

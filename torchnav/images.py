@@ -26,9 +26,12 @@ cameras would see instead, and measure both signals from the pictures:
    ``(F(left -> next) - F(left -> prev)) / (2 dt)``, is the flow per step at the pose: a
    finite turn of 30 deg does not move the image as eq. 3's instantaneous flow says
    (``docs/images.md`` measures it), a short interval does.
-3. **Estimation** (OpenCV, the optional extra ``images``): disparity by semi-global block
-   matching (:data:`STEREO_METHODS`: ``sgbm``, or ``bm``), its own left-right check and
-   speckle filter marking pixels invalid; flow by DIS (:data:`FLOW_METHODS`: ``dis``, or
+3. **Estimation** (OpenCV, the optional extra ``images``): disparity by DIS optic flow
+   along the rectified rows (:data:`STEREO_METHODS`: ``dis``; pixels invalid where the
+   match leaves its row), or by semi-global block matching (``sgbm``) or block matching
+   (``bm``) with their own left-right check and speckle filter (``docs/images.md``
+   compares them: block matching's sub-pixel disparity locks to whole pixels, 7 % off at
+   2.4 pixels); flow by DIS (:data:`FLOW_METHODS`: ``dis``, or
    ``farneback``), pixels invalid where the two flows of the central difference disagree
    or leave the image. Both drop pixels whose neighbourhood has no texture (local standard
    deviation below ``min_texture`` grey levels): a matcher fills such regions from their
@@ -97,7 +100,7 @@ __all__ = [
 F64 = torch.float64
 
 #: Stereo matchers of :func:`estimate_disparity`.
-STEREO_METHODS: tuple[str, ...] = ("sgbm", "bm")
+STEREO_METHODS: tuple[str, ...] = ("dis", "sgbm", "bm")
 #: Optic-flow estimators of :func:`estimate_flow`.
 FLOW_METHODS: tuple[str, ...] = ("dis", "farneback")
 #: The image files of an image set, in the order they are checked.
@@ -148,8 +151,10 @@ class ImageParams:
     """Intensity in [0, 1] of pixels without a surface."""
     texture_seed: int = 0
     """Added to every texture's seed: another value gives the same room other textures."""
-    stereo: str = "sgbm"
-    """Stereo matcher, one of :data:`STEREO_METHODS`."""
+    stereo: str = "dis"
+    """Stereo matcher, one of :data:`STEREO_METHODS`: ``dis``, DIS optic flow from the
+    left to the right image along the rows; ``sgbm``, semi-global block matching; ``bm``,
+    block matching."""
     stereo_baseline: float = 2.0
     """Baseline of the cameras in cm; their disparity is scaled by ``StereoParams.baseline /
     stereo_baseline`` to eq. 1's (a short baseline keeps the two views alike enough to
@@ -482,6 +487,8 @@ def estimate_disparity(
         ExtraMissingError: without OpenCV.
     """
     cv2 = _cv2()
+    if params.stereo == "dis":
+        return _dis_disparity(cv2, left, right, params)
     w = left.shape[1]
     nd = _num_disparities(params, w, f_px)
     bs = params.block_size
@@ -504,6 +511,21 @@ def estimate_disparity(
     disp = raw.astype(np.float32) / 16.0
     valid = (raw > 0) & _textured(cv2, left, bs, params.min_texture)
     return np.where(valid, disp, 0.0).astype(np.float32), valid
+
+
+def _dis_disparity(
+    cv2: Any, left: np.ndarray, right: np.ndarray, params: ImageParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """Disparity as DIS's flow from the left image to the right one, ``d = -flow_x``; valid
+    where the flow keeps to the row (``|flow_y| <= 0.5`` pixel: the pair is rectified),
+    ``d > 0``, the match lies inside the right image and the left pixel has texture."""
+    flow = _flow_px(cv2, left, right, params)
+    d = -flow[..., 0]
+    w = left.shape[1]
+    cols = np.arange(w, dtype=np.float32)[None, :]
+    valid = (np.abs(flow[..., 1]) <= 0.5) & (d > 0) & (cols - d >= 0)
+    valid &= _textured(cv2, left, params.block_size, params.min_texture)
+    return np.where(valid, d, 0.0).astype(np.float32), valid
 
 
 def _flow_px(cv2: Any, a: np.ndarray, b: np.ndarray, params: ImageParams) -> np.ndarray:
@@ -1123,4 +1145,264 @@ def estimate_image_set(
             "v": float(fres.v[0]),
             "v_trans": float(fres.v_trans[0]),
         }
+    return out
+
+
+# --------------------------------------------------------------------------- accuracy
+
+
+def _study_poses(scene: Scene, n: int, seed: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``n`` seeded free poses of ``scene`` and, for each, one of the three learning
+    motions (forward 2 cm, 30 deg right, 30 deg left) drawn uniformly."""
+    from torchnav.kinematics import sample_free_poses
+    from torchnav.rng import make_generator
+
+    gens = [make_generator(seed * 100_003 + k, "accuracy") for k in range(n)]
+    poses = sample_free_poses(scene, n, gens, clearance=2.0)
+    pick = torch.randint(0, 3, (n,), generator=make_generator(seed, "accuracy motions"))
+    table = torch.tensor([[2.0, 0.0], [0.0, math.radians(30)], [0.0, -math.radians(30)]],
+                         dtype=F64)  # fmt: skip
+    return poses, table[pick, 0].contiguous(), table[pick, 1].contiguous()
+
+
+def _shares(est: Tensor, truth: Tensor) -> dict[str, Any]:
+    """Within-10 % share and bin accuracy (10 / 20 cm edges) of ``est`` against ``truth``."""
+    from torchnav.envs.navigation import distance_bins
+
+    close = (est - truth).abs() <= 0.1 * truth
+    same = distance_bins(est) == distance_bins(truth)
+    return {
+        "within10": float(close.double().mean()),
+        "within10_by_direction": close.double().mean(dim=0).tolist(),
+        "bins": float(same.double().mean()),
+    }
+
+
+def _pixel_errors(est: Tensor, est_valid: Tensor, ref: Tensor, ref_valid: Tensor) -> dict:
+    """Per-pixel errors of an estimated map (``(B, H, W)`` or ``(B, 2, H, W)``) where both it
+    and the analytic map are valid: median and 90th percentile of the absolute error
+    (the vector's length for flow) in cm, its median relative to the analytic value, and
+    the share of the analytic map's valid pixels that the estimate covers."""
+    both = est_valid & ref_valid
+    diff = est - ref
+    if diff.dim() == 4:
+        err = torch.linalg.vector_norm(diff, dim=1)[both]
+        size = torch.linalg.vector_norm(ref, dim=1)[both]
+    else:
+        err, size = diff.abs()[both], ref.abs()[both]
+    if err.numel() == 0:
+        return {"median_abs": math.nan, "p90_abs": math.nan, "median_rel": math.nan,
+                "coverage": 0.0}  # fmt: skip
+    rel = err / size.clamp(min=1e-12)
+    return {
+        "median_abs": float(err.median()),
+        "p90_abs": float(torch.quantile(err, 0.9)),
+        "median_rel": float(rel.median()),
+        "coverage": float(both.sum()) / max(1, int(ref_valid.sum())),
+    }
+
+
+def accuracy_study(
+    scene: Scene,
+    n_poses: int = 200,
+    seed: int = 0,
+    camera: Camera | None = None,
+    stereo: StereoParams | None = None,
+    flow: FlowParams | None = None,
+    images: ImageParams | None = None,
+    *,
+    chunk: int = 8,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """The image sensors against the analytic ones over seeded random poses of ``scene``.
+
+    ``n_poses`` free poses (2 cm from every wall) and one learning motion each are drawn
+    from ``seed``; ground truth, the analytic sensors and the image sensors (reference
+    pipelines) read each pose.
+
+    Returns:
+        ``scene``, ``poses``, ``seed`` and, for ``stereo``, ``stereo-image``, ``flow`` and
+        ``flow-image``: ``within10`` (share of distances within 10 % of the ground truth),
+        ``within10_by_direction``, ``bins`` (share in the ground truth's distance bin);
+        ``ratio``: each image sensor's ``within10`` over its analytic twin's; ``pixels``:
+        per-pixel errors on the template grid of the estimated disparity and flow against
+        eq. 1's and eq. 3's (:func:`_pixel_errors`: cm and cm/step).
+
+    Raises:
+        ExtraMissingError: without OpenCV.
+    """
+    from torchnav.render import render_depth
+    from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor
+    from torchnav.signals import _curvilinear_flow, _disparity
+
+    camera = camera or Camera()
+    stereo = stereo or StereoParams()
+    flow = flow or FlowParams()
+    dirs = (60.0, 0.0, -60.0)
+    poses, v, om = _study_poses(scene, n_poses, seed)
+    truth = GroundTruthSensor(scene, camera, dirs)(poses)
+    st_a = StereoSensor(scene, camera, dirs, stereo).estimate(poses).distances
+    fl_a = FlowSensor(scene, camera, dirs, flow).estimate(poses, v, om).distances
+    st_s = StereoImageSensor(scene, camera, dirs, stereo, images)
+    fl_s = FlowImageSensor(scene, camera, dirs, flow, images)
+    x, y = camera.grid(F64)
+    st_i, fl_i = [], []
+    maps: dict[str, list[Tensor]] = {k: [] for k in ("d", "dv", "da", "av", "f", "fv", "fa")}
+    for s in range(0, n_poses, chunk):
+        p, vs, oms = poses[s : s + chunk], v[s : s + chunk], om[s : s + chunk]
+        d, dv = st_s.maps(p)
+        st_i.append(st_s.module(d, dv).distances)
+        fm, fv = fl_s.maps(p, vs, oms)
+        fl_i.append(fl_s.module(fm, fv).distances)
+        depth, valid = render_depth(scene, p, camera)
+        maps["d"].append(d)
+        maps["dv"].append(dv)
+        maps["da"].append(_disparity(depth, valid, camera.focal_length * stereo.baseline))
+        maps["av"].append(valid)
+        maps["f"].append(fm)
+        maps["fv"].append(fv)
+        maps["fa"].append(_curvilinear_flow(depth, valid, x, y, camera.focal_length, vs, oms,
+                                            flow.offset))  # fmt: skip
+        if progress is not None:
+            progress(p.shape[0])
+    m = {k: torch.cat(t) for k, t in maps.items()}
+    out: dict[str, Any] = {"scene": scene.name, "poses": n_poses, "seed": seed}
+    for name, est in (("stereo", st_a), ("stereo-image", torch.cat(st_i)), ("flow", fl_a),
+                      ("flow-image", torch.cat(fl_i))):  # fmt: skip
+        out[name] = _shares(est, truth)
+    out["ratio"] = {
+        name: out[name]["within10"] / max(out[name[:-6]]["within10"], 1e-12)
+        for name in ("stereo-image", "flow-image")
+    }
+    out["pixels"] = {
+        "disparity_cm": _pixel_errors(m["d"], m["dv"], m["da"], m["av"]),
+        "flow_cm_per_step": _pixel_errors(m["f"], m["fv"], m["fa"], m["av"]),
+    }
+    return out
+
+
+def format_accuracy(rows: Sequence[dict[str, Any]]) -> str:
+    """The results of :func:`accuracy_study` for some scenes as a Markdown table."""
+    lines = [
+        "| scene | poses | sensor | within 10 % | d1, d2, d3 | bins | image / analytic |",
+        "|---|---:|---|---:|---|---:|---:|",
+    ]
+    for r in rows:
+        for name in ("stereo", "stereo-image", "flow", "flow-image"):
+            res = r[name]
+            ratio = f"{r['ratio'][name]:.2f}" if name in r["ratio"] else ""
+            by = ", ".join(f"{v:.2f}" for v in res["within10_by_direction"])
+            lines.append(
+                f"| {r['scene']} | {r['poses']} | {name} | {res['within10']:.3f} | {by} | "
+                f"{res['bins']:.3f} | {ratio} |"
+            )
+    lines += [
+        "",
+        "| scene | map | median abs. error | 90th percentile | median rel. error | coverage |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        for name, unit in (("disparity_cm", "cm"), ("flow_cm_per_step", "cm/step")):
+            e = r["pixels"][name]
+            lines.append(
+                f"| {r['scene']} | {name.split('_')[0]} | {e['median_abs']:.2e} {unit} | "
+                f"{e['p90_abs']:.2e} {unit} | {e['median_rel']:.3f} | {e['coverage']:.3f} |"
+            )
+    return "\n".join(lines)
+
+
+def accuracy_figure(
+    scene: Scene,
+    pose: Tensor,
+    forward_speed: float,
+    yaw_rate: float,
+    camera: Camera | None = None,
+    images: ImageParams | None = None,
+    title: str = "",
+) -> Any:
+    """Analytic and estimated disparity and flow side by side at one pose ``(1, 3)``.
+
+    Rows: disparity (eq. 1, estimated, their difference) and flow (eq. 3, estimated,
+    the length of their difference); the left image heads the first row. Returns a
+    matplotlib figure.
+    """
+    import matplotlib.pyplot as plt
+
+    from torchnav.plotting import _image, quiver
+    from torchnav.render import render_depth
+    from torchnav.signals import _curvilinear_flow, _disparity
+
+    camera = camera or Camera()
+    p = _check_poses(pose).to(F64)
+    dirs = (60.0, 0.0, -60.0)
+    st = StereoImageSensor(scene, camera, dirs, None, images)
+    fl = FlowImageSensor(scene, camera, dirs, None, images)
+    v = torch.tensor([float(forward_speed)], dtype=F64)
+    om = torch.tensor([float(yaw_rate)], dtype=F64)
+    left = st.render(p)["left"][0].numpy()
+    d, dv = st.maps(p)
+    f, fv = fl.maps(p, v, om)
+    depth, valid = render_depth(scene, p, camera)
+    x, y = camera.grid(F64)
+    da = _disparity(depth, valid, camera.focal_length * st.params.baseline)
+    fa = _curvilinear_flow(depth, valid, x, y, camera.focal_length, v, om, fl.params.offset)
+    fig, axes = plt.subplots(2, 4, figsize=(18, 8.4))
+    axes[0, 0].imshow(left, cmap="gray", vmin=0, vmax=255, extent=(-0.5, 0.5, 0.5, -0.5))
+    axes[0, 0].set_title("left image")
+    ok_a, ok_e = valid[0].numpy(), dv[0].numpy()
+    hi = float(da[0][valid[0]].max()) if bool(valid.any()) else 1.0
+    for ax, values, ok, name in ((axes[0, 1], da[0], ok_a, "disparity, eq. 1"),
+                                 (axes[0, 2], d[0], ok_e, "disparity, estimated")):  # fmt: skip
+        _image(ax, np.clip(values.numpy(), 0, hi), ok, name, label="disparity (cm)")
+    both = ok_a & ok_e
+    _image(axes[0, 3], (d[0] - da[0]).numpy(), both, "estimated - eq. 1", "RdBu",
+           "disparity error (cm)")  # fmt: skip
+    quiver(axes[1, 0], fa[0].numpy(), ok_a, "optic flow, eq. 3", unit="cm/step")
+    quiver(axes[1, 1], f[0].numpy(), fv[0].numpy(), "optic flow, estimated", unit="cm/step")
+    fboth = ok_a & fv[0].numpy()
+    err = torch.linalg.vector_norm(f[0] - fa[0], dim=0).numpy()
+    _image(axes[1, 2], err, fboth, "|estimated - eq. 3|", "magma", "flow error (cm/step)")
+    rel = err / np.maximum(np.hypot(*fa[0].numpy()), 1e-12)
+    _image(axes[1, 3], np.clip(rel, 0, 0.5), fboth, "relative flow error (clipped at 0.5)",
+           "magma", "relative error")  # fmt: skip
+    if title:
+        fig.suptitle(title)
+    fig.text(0.5, 0.01, "Grey: invalid pixels (no surface, or no estimate). x, y: image-plane "
+             "coordinates (cm); maps on the 50 x 50 template grid.", ha="center",
+             fontsize=8)  # fmt: skip
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    return fig
+
+
+def image_estimates(
+    sensor: StereoImageSensor | FlowImageSensor,
+    poses: Tensor,
+    forward_speed: Tensor,
+    yaw_rate: Tensor,
+    chunk: int = 8,
+) -> list[dict[str, Any]]:
+    """Per-pose estimates of an image sensor's reference pipeline, ``chunk`` poses at a time,
+    as :func:`torchnav.sensors.estimate_poses` reports them: ``distances``, ``confidence``
+    and, for flow, ``omega_deg``, ``v``, ``v_trans`` (cm, cm/step, deg/step)."""
+    out: list[dict[str, Any]] = []
+    for s in range(0, poses.shape[0], chunk):
+        p = poses[s : s + chunk]
+        if isinstance(sensor, StereoImageSensor):
+            res = sensor.read(p)
+            out += [
+                {"distances": res.distances[k].tolist(), "confidence": res.confidence[k].tolist()}
+                for k in range(p.shape[0])
+            ]
+        else:
+            fr = sensor.read(p, forward_speed[s : s + chunk], yaw_rate[s : s + chunk])
+            out += [
+                {
+                    "distances": fr.distances[k].tolist(),
+                    "confidence": fr.confidence[k].tolist(),
+                    "omega_deg": float(fr.yaw_rate_deg[k]),
+                    "v": float(fr.v[k]),
+                    "v_trans": float(fr.v_trans[k]),
+                }
+                for k in range(p.shape[0])
+            ]
     return out

@@ -527,7 +527,8 @@ def estimate_poses(
         poses_deg: Rows ``(x, z, heading_deg)``, ``|heading_deg| <=`` :data:`MAX_HEADING_DEG`.
         motions: Rows ``(v cm/frame, omega deg/frame)``, one per pose (the flow sensor's
             motion; ``omega > 0`` turns right).
-        sensors: Any of ``"gt"``, ``"stereo"``, ``"flow"``; ground truth is always given.
+        sensors: Any of :data:`SENSOR_NAMES`; ground truth is always given. The image
+            sensors (``stereo-image``, ``flow-image``) render and measure 8 poses at a time.
         camera: The camera (default: Table 1's :class:`Camera`).
         directions_deg: The visual directions of the distances.
         stereo: The stereo sensor's parameters (default :class:`layers.StereoParams`).
@@ -540,7 +541,8 @@ def estimate_poses(
     Returns:
         One dictionary per pose: ``pose``, ``motion``, ``directions_deg``, ``ground_truth``
         and, if asked for, ``stereo: {distances, confidence}`` and
-        ``flow: {distances, confidence, omega_deg, v, v_trans}`` (cm, cm/frame, deg/frame).
+        ``flow: {distances, confidence, omega_deg, v, v_trans}`` (cm, cm/frame, deg/frame),
+        and ``stereo-image`` and ``flow-image`` as ``stereo`` and ``flow``.
     """
     unknown = [s for s in sensors if s not in SENSOR_NAMES]
     if unknown:
@@ -572,6 +574,11 @@ def estimate_poses(
         StereoSensor(scene, camera, directions_deg, stereo) if "stereo" in sensors else None
     )
     flow_sensor = FlowSensor(scene, camera, directions_deg, flow) if "flow" in sensors else None
+    image_sensors = {
+        name: make_sensor(name, scene, camera, directions_deg, stereo, flow)
+        for name in sensors
+        if name in IMAGE_SENSOR_NAMES
+    }
     omega = torch.deg2rad(mot[:, 1])
     for start in range(0, len(out), step):
         block = slice(start, min(start + step, len(out)))
@@ -594,6 +601,13 @@ def estimate_poses(
                     "v": float(fres.v[k]),
                     "v_trans": float(fres.v_trans[k]),
                 }
+        if image_sensors:
+            from torchnav.images import image_estimates
+
+            for name, sensor in image_sensors.items():
+                found = image_estimates(sensor, poses[block], mot[block, 0], omega[block])
+                for item, est in zip(out[block], found, strict=True):
+                    item[name] = est
         if progress is not None:
             progress(block.stop - block.start)
     return out

@@ -537,6 +537,7 @@ SUBCOMMANDS = {
     "figure3": ("figure3", "--out", "{d}/figs"),
     "train": ("train", "--out", "{d}/run"),
     "reproduce": ("reproduce", "--out", "{d}/rep"),
+    "accuracy": ("accuracy", "--poses", "1"),
     "bench": ("bench",),
 }
 

@@ -630,6 +630,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                 + " robot steps/s  "
                 + ", ".join(f"N={n}: {v:.0f}" for n, v in rates.items())
             )
+    images = result.get("image_sensors", {})
+    if "skipped" in images:
+        print(f"image sensors not measured: {images['skipped']}")
+    for sensor, costs in images.items():
+        if sensor != "skipped":
+            print(
+                f"env {sensor}".ljust(24)
+                + " ms per robot step  "
+                + ", ".join(f"N={n}: {v:.1f}" for n, v in costs.items())
+            )
     if not load["trusted"]:
         print(f"machine busy ({load['reason']}): ratios not shown; rerun on a quiet machine")
     else:

@@ -171,6 +171,9 @@ class ImageParams:
     1, half of it)."""
     frame_interval: float = 0.125
     """Time between the flow camera's frames in steps (``dt``)."""
+    central: bool = True
+    """Flow as the central difference of ``prev``, ``left`` and ``next`` (``True``), or the
+    forward difference of ``left`` and ``next`` alone."""
     flow_tolerance: float = 0.5
     """Largest disagreement in pixels between the two flows of the central difference,
     ``|F(left -> next) + F(left -> prev)|``, plus ``flow_tolerance_rel`` of their size."""
@@ -200,6 +203,8 @@ class ImageParams:
             )
         if self.stereo not in STEREO_METHODS:
             raise ValueError(f"stereo: expected one of {list(STEREO_METHODS)}, got {self.stereo!r}")
+        if not isinstance(self.central, bool):
+            raise ValueError(f"central: expected true or false, got {self.central!r}")
         if self.flow not in FLOW_METHODS:
             raise ValueError(f"flow: expected one of {list(FLOW_METHODS)}, got {self.flow!r}")
         for name, low, high, closed in (
@@ -766,11 +771,14 @@ class FlowImageSensor(_ImageSensor):
         )  # fmt: skip
 
     def render(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> dict[str, Tensor]:
-        """The frames ``prev``, ``left`` (at the poses) and ``next``, ``(B, H, W)`` uint8."""
+        """The frames ``left`` (at the poses), ``next`` and (``central``) ``prev``, each
+        ``(B, H, W)`` uint8."""
         prev, nxt = flow_frame_poses(poses, forward_speed, yaw_rate,
                                      self.images.frame_interval, self.params.offset)  # fmt: skip
-        return {"prev": self.renderer.render(prev), "left": self.renderer.render(poses),
-                "next": self.renderer.render(nxt)}  # fmt: skip
+        out = {"left": self.renderer.render(poses), "next": self.renderer.render(nxt)}
+        if self.images.central:
+            out["prev"] = self.renderer.render(prev)
+        return out
 
     def maps(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> tuple[Tensor, Tensor]:
         """Flow per step on the template grid in image-plane cm, and its validity.
@@ -981,6 +989,8 @@ def render_image_set(
     prev, nxt = flow_frame_poses(p, v, om, prm.frame_interval, flow.offset)
     poses = {"left.png": p, "right.png": stereo_poses(p, prm.stereo_baseline),
              "prev.png": prev, "next.png": nxt}  # fmt: skip
+    if not prm.central:
+        del poses["prev.png"]
     out = {name: renderer.render(q)[0].numpy() for name, q in poses.items()}
     cam = renderer.image_camera
     cal = Calibration(

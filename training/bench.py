@@ -19,6 +19,9 @@
 - ``env``: robot steps per second of :class:`torchnav.envs.NavigationEnv` (random
   actions, auto-reset) for each sensor with ``N = 1`` and ``N = 64`` robots (a batched step
   of ``N`` robots counts ``N``), per backend (``native`` where it builds, and ``torch``);
+- ``image_sensors``: milliseconds per robot step of the environment with ``stereo-image``
+  and ``flow-image`` (:mod:`torchnav.images`: rendering, OpenCV's matching, the templates)
+  with ``N = 1`` and ``N = 4`` robots (``skipped`` without OpenCV);
 - ``trimesh``: rays per second of trimesh's ray–triangle intersector (and trimesh with
   Embree where ``embreex`` imports) against the mesh path and the walls path on the same
   rays, and their ratios;
@@ -344,6 +347,41 @@ def _env_rates(
     return out
 
 
+def _image_sensor_costs(
+    scene_name: str, sizes: Sequence[int], steps: int, min_time: float, progress: bool
+) -> dict[str, Any]:
+    """Milliseconds per robot step of the environment with each image sensor (random
+    actions, ``N`` robots a step; :mod:`torchnav.images`), or why they were not measured."""
+    from torchnav.envs.navigation import NavigationEnv
+    from torchnav.images import ExtraMissingError
+    from torchnav.sensors import IMAGE_SENSOR_NAMES
+
+    out: dict[str, Any] = {}
+    for sensor in IMAGE_SENSOR_NAMES:
+        out[sensor] = {}
+        for n in sizes:
+            try:
+                env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0)
+            except ExtraMissingError as err:
+                return {"skipped": str(err)}
+            env.reset()
+            acts = torch.randint(0, 3, (steps, n), generator=torch.Generator().manual_seed(0))
+
+            def run(env=env, acts=acts) -> None:
+                for a in acts:
+                    env.step(a)
+
+            seconds = _median_time(run, min_time, max_repeats=3)
+            out[sensor][str(n)] = 1000.0 * seconds / (steps * n)
+        _log(
+            progress,
+            f"  env {sensor}: "
+            + ", ".join(f"N={k} {v:.1f}" for k, v in out[sensor].items())
+            + " ms per robot step",
+        )
+    return out
+
+
 def _trimesh_rates(
     camera: Camera, data: dict[str, Any], frames: int, min_time: float
 ) -> dict[str, Any]:
@@ -587,6 +625,8 @@ def run_bench(
     bounded_batch: int = 4096,
     bounded_resolution: int = 200,
     bounded_chunk_pixels: int | None = None,
+    image_sizes: Sequence[int] = (1, 4),
+    image_steps: int = 8,
 ) -> dict[str, Any]:
     """Run the benchmark and return its results as a JSON-ready dictionary.
 
@@ -609,11 +649,14 @@ def run_bench(
         bounded_resolution: Its image side (200).
         bounded_chunk_pixels: Its pixel budget per chunk (``None``:
             :data:`torchnav.sensors.CHUNK_PIXELS`, 2^20).
+        image_sizes: Numbers of robots of the image sensors' per-step costs.
+        image_steps: Batched steps per image sensor measurement.
 
     Returns:
         ``render``, ``render_mesh`` (batch -> frames/s), ``stereo`` and ``flow`` (backend ->
         batch -> frames/s), ``baseline`` (``loop`` and ``vectorized`` -> frames/s),
         ``ratio``, ``exp_bound``, ``env`` (backend -> sensor -> robots -> robot steps/s),
+        ``image_sensors`` (sensor -> robots -> ms per robot step, or ``skipped``),
         ``trimesh``, ``load``, ``native``, ``threads``, ``machine``, ``settings`` and, with
         ``full``, ``resolutions``, ``peak_rss_mb``, ``plot`` and ``bounded`` (module
         docstring).
@@ -647,6 +690,10 @@ def run_bench(
     result["env"] = {
         b: _env_rates(scene, env_sizes, env_steps, min_time, progress, b) for b in env_backends
     }
+    _log(progress, "  image sensors ...")
+    result["image_sensors"] = _image_sensor_costs(
+        scene, image_sizes, image_steps, min_time, progress
+    )
     _log(progress, "  trimesh comparison ...")
     result["trimesh"] = _trimesh_rates(camera, data, trimesh_frames, min_time)
     if full:

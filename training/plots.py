@@ -5,7 +5,10 @@ Matplotlib only, with the Agg backend (no screen needed).
 
 from __future__ import annotations
 
+import math
+import sys
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import matplotlib.pyplot as plt
@@ -16,9 +19,24 @@ from matplotlib.figure import Figure
 from torchnav.envs.navigation import ACTION_NAMES
 from torchnav.scene import Scene
 
-__all__ = ["draw_scene", "fig4", "path_curves", "smooth", "table2_markdown"]
+__all__ = [
+    "compare_runs",
+    "draw_scene",
+    "fig4",
+    "main",
+    "mean_path",
+    "path_curves",
+    "smooth",
+    "table2_markdown",
+]
 
-SENSOR_TITLES = {"gt": "ground truth", "stereo": "stereo", "flow": "optic flow"}
+SENSOR_TITLES = {
+    "gt": "ground truth",
+    "stereo": "stereo",
+    "flow": "optic flow",
+    "stereo-image": "stereo from images",
+    "flow-image": "optic flow from images",
+}
 BIN_LABELS = ("10", "20", "40")
 
 
@@ -142,3 +160,88 @@ def table2_markdown(policy: torch.Tensor, seeds: Sequence[int], title: str = "")
         "d2 straight ahead, d3 at -60 deg (left); cw = clockwise (right) turn."
     )
     return "\n".join(lines) + "\n"
+
+
+def mean_path(rows: Sequence[Mapping[str, Any]], first: int = 200, last: int = 299) -> float:
+    """Mean path length in metres over epochs ``first`` to ``last`` and all seeds (NaN if the
+    run has none of them)."""
+    values = [float(r["path_length_cm"]) / 100 for r in rows if first <= int(r["epoch"]) <= last]
+    return sum(values) / len(values) if values else math.nan
+
+
+def compare_runs(
+    runs: Mapping[tuple[str, str], str | Path], out: str | Path, window: int = 10
+) -> dict[str, Any]:
+    """Fig. 4's layout for some training runs (e.g. the image sensors beside the analytic
+    ones), written to ``out`` (PNG), and each run's mean path over epochs 200–299.
+
+    Args:
+        runs: ``(scene, sensor)`` -> the run's folder (its ``metrics.csv``); the scene is a
+            fixed name or a scene file.
+        out: The PNG to write.
+        window: Epochs of the moving average.
+
+    Returns:
+        ``{"scene/sensor": {"mean_path_200_299_m": ..., "seeds": ..., "epochs": ...}}``,
+        and for each ``-image`` sensor with its analytic twin in the same scene
+        ``ratio_to_analytic``.
+    """
+    from torchnav.io import atomic_write_bytes
+    from torchnav.plotting import png_bytes
+    from torchnav.scene import load_scene
+    from training.experiments import read_metrics
+
+    results = {key: read_metrics(Path(folder) / "metrics.csv") for key, folder in runs.items()}
+    scenes = {sc: load_scene(sc) for sc, _ in results}
+    fig = fig4(results, scenes, window=window)
+    atomic_write_bytes(out, png_bytes(fig))
+    plt.close(fig)
+    summary: dict[str, Any] = {}
+    for (sc, sensor), rows in results.items():
+        seeds, curves = path_curves(rows)
+        summary[f"{sc}/{sensor}"] = {
+            "mean_path_200_299_m": mean_path(rows),
+            "seeds": len(seeds),
+            "epochs": int(curves.shape[1]),
+        }
+    for (sc, sensor), _ in results.items():
+        twin = f"{sc}/{sensor.removesuffix('-image')}"
+        if sensor.endswith("-image") and twin in summary:
+            mine = summary[f"{sc}/{sensor}"]
+            mine["ratio_to_analytic"] = (
+                mine["mean_path_200_299_m"] / summary[twin]["mean_path_200_299_m"]
+            )
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m training.plots --run SCENE:SENSOR=DIR ... --out PNG``: :func:`compare_runs`
+    and a table of the mean paths."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m training.plots", description=main.__doc__)
+    parser.add_argument("--run", action="append", required=True, metavar="SCENE:SENSOR=DIR",
+                        help="a training run's folder (repeatable; required)")  # fmt: skip
+    parser.add_argument("--out", required=True, metavar="PNG", help="the figure (required)")
+    args = parser.parse_args(argv)
+    runs: dict[tuple[str, str], str] = {}
+    for item in args.run:
+        key, sep, folder = item.partition("=")
+        scene, colon, sensor = key.rpartition(":")
+        if not sep or not colon or not scene or not sensor:
+            parser.error(f"--run: expected SCENE:SENSOR=DIR, got {item!r}")
+        runs[(scene, sensor)] = folder
+    summary = compare_runs(runs, args.out)
+    print("| run | seeds | epochs | mean path, epochs 200-299 | image / analytic |")
+    print("|---|---:|---:|---:|---:|")
+    for name, item in summary.items():
+        ratio = item.get("ratio_to_analytic")
+        print(
+            f"| {name} | {item['seeds']} | {item['epochs']} | "
+            f"{item['mean_path_200_299_m']:.2f} m | {'' if ratio is None else f'{ratio:.2f}'} |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

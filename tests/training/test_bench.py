@@ -111,6 +111,8 @@ def _tiny(run_bench=None, **kw):
         baseline_frames=1,
         trimesh_frames=1,
         min_time=0.0,
+        image_sizes=(1,),
+        image_steps=1,
     )
     args.update(kw)
     return run_bench(**args)
@@ -136,6 +138,10 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         assert all(set(v) == {"1", "2", "3"} and min(v.values()) > 0 for v in r[key].values())
         assert set(r["ratio"][key]) == backends
     assert set(r["env"]) == ({"native", "torch"} if native else {"torch"})
+    if "skipped" not in r["image_sensors"]:  # OpenCV (the extra 'images') is there
+        assert set(r["image_sensors"]) == {"stereo-image", "flow-image"}
+        for costs in r["image_sensors"].values():
+            assert set(costs) == {"1"} and all(v > 0 for v in costs.values())
     for rates in r["env"].values():
         assert set(rates) == {"gt", "stereo", "flow"}
         assert all(set(v) == {"1", "2"} for v in rates.values())

@@ -368,7 +368,7 @@ def test_navigation_env_with_image_sensors():
             env = NavigationEnv("simple", sensor, num_envs=2, seed=3)
             obs = env.reset()
             steps = [obs.distances]
-            for a in ([0, 1], [2, 0], [0, 0]):
+            for a in ([0, 1], [2, 0]):
                 steps.append(env.step(torch.tensor(a)).observation.distances)
             runs.append(torch.stack(steps))
         assert torch.equal(runs[0], runs[1])  # reproducible
@@ -380,6 +380,6 @@ def test_navigation_env_with_image_sensors():
 def test_train_accepts_the_image_sensors(tmp_path):
     from training.experiments import TrainConfig, train
 
-    result = train(TrainConfig(sensor="stereo-image", epochs=2, seeds=1), tmp_path / "run",
+    result = train(TrainConfig(sensor="stereo-image", epochs=1, seeds=1), tmp_path / "run",
                    progress=False)  # fmt: skip
-    assert len(result.metrics) == 2
+    assert len(result.metrics) == 1

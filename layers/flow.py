@@ -54,7 +54,6 @@ from layers.params import FlowParams
 from layers.stereo import (
     DEFAULT_DIRECTIONS_DEG,
     Columns,
-    DistanceEstimate,
     _log_distance,
     direction_columns,
     directions_tensor,

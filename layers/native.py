@@ -33,8 +33,8 @@ in every worker process. The C needs only the C library; it builds in about a se
 from __future__ import annotations
 
 import atexit
-import math
 import hashlib
+import math
 import os
 import platform
 import shutil

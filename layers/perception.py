@@ -59,7 +59,6 @@ from layers.params import FlowParams, StereoParams
 from layers.segmentation import Segmentation, SegmentationResult, segment
 from layers.stereo import (
     DEFAULT_DIRECTIONS_DEG,
-    DistanceEstimate,
     StereoDistance,
     stereo_distance,
 )

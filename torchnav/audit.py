@@ -13,6 +13,7 @@ Example:
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import torch
@@ -83,7 +84,7 @@ def near_wall_audit(
         return float((mask & of).sum()) / max(int(of.sum()), 1)
 
     by_distance = {}
-    for lo, hi in zip(BUCKETS_CM[:-1], BUCKETS_CM[1:], strict=True):
+    for lo, hi in itertools.pairwise(BUCKETS_CM):
         by_distance[f"({lo:g}, {hi:g}]"] = share(far, (truth > lo) & (truth <= hi))
     frames = near.any(dim=1)
     return {

@@ -23,8 +23,8 @@ import math
 import tomllib
 import types
 import typing
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 import tomli_w
@@ -280,11 +280,8 @@ def apply_overrides(config: T, assignments: Sequence[str]) -> T:
         if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         kind = type(old)
-        if (
-            old is not None
-            and not isinstance(value, kind)
-            or isinstance(value, bool) != (kind is bool)
-        ):
+        wrong_kind = old is not None and not isinstance(value, kind)
+        if wrong_kind or isinstance(value, bool) != (kind is bool):
             what = _KINDS.get(kind, kind.__name__)
             like = tomli_w.dumps({"v": old}).split("=", 1)[1].strip()
             raise ConfigError(f"{key}: expected {what} like {like}, got {text.strip()}")

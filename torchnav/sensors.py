@@ -49,7 +49,9 @@ from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity
 
 __all__ = [
+    "ANALYTIC_SENSOR_NAMES",
     "CHUNK_PIXELS",
+    "IMAGE_SENSOR_NAMES",
     "MAX_HEADING_DEG",
     "SENSOR_NAMES",
     "FlowEstimate",
@@ -64,8 +66,13 @@ __all__ = [
     "render_signals",
 ]
 
+#: The sensors fed by the simulator's analytic signals (and the ground truth).
+ANALYTIC_SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow")
+#: The sensors that measure disparity and flow in rendered images (:mod:`torchnav.images`;
+#: they need the extra ``images``, OpenCV).
+IMAGE_SENSOR_NAMES: tuple[str, ...] = ("stereo-image", "flow-image")
 #: The valid sensor names.
-SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow")
+SENSOR_NAMES: tuple[str, ...] = ANALYTIC_SENSOR_NAMES + IMAGE_SENSOR_NAMES
 
 #: Default pixel budget of one chunk of :meth:`StereoSensor.estimate` and
 #: :meth:`FlowSensor.estimate` (2^20 pixels: 26 frames at 200 x 200, 419 at 50 x 50).
@@ -211,9 +218,22 @@ def make_sensor(
     flow: FlowParams | None = None,
     *,
     backend: str = "auto",
+    images: object = None,
 ):
-    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``."""
+    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``.
+
+    ``images`` is the image sensors' :class:`torchnav.images.ImageParams` (default
+    ``ImageParams()``); the other sensors ignore it.
+    """
     native = None if backend in ("auto", "native") else False
+    if name in IMAGE_SENSOR_NAMES:
+        from torchnav.images import FlowImageSensor, StereoImageSensor
+
+        if name == "stereo-image":
+            return StereoImageSensor(scene, camera, directions_deg, stereo, images,  # type: ignore[arg-type]
+                                     backend=backend)  # fmt: skip
+        return FlowImageSensor(scene, camera, directions_deg, flow, images,  # type: ignore[arg-type]
+                               backend=backend)  # fmt: skip
     if name == "gt":
         return GroundTruthSensor(scene, camera, directions_deg, native)
     if name == "stereo":
@@ -507,7 +527,8 @@ def estimate_poses(
         poses_deg: Rows ``(x, z, heading_deg)``, ``|heading_deg| <=`` :data:`MAX_HEADING_DEG`.
         motions: Rows ``(v cm/frame, omega deg/frame)``, one per pose (the flow sensor's
             motion; ``omega > 0`` turns right).
-        sensors: Any of ``"gt"``, ``"stereo"``, ``"flow"``; ground truth is always given.
+        sensors: Any of :data:`SENSOR_NAMES`; ground truth is always given. The image
+            sensors (``stereo-image``, ``flow-image``) render and measure 8 poses at a time.
         camera: The camera (default: Table 1's :class:`Camera`).
         directions_deg: The visual directions of the distances.
         stereo: The stereo sensor's parameters (default :class:`layers.StereoParams`).
@@ -520,7 +541,8 @@ def estimate_poses(
     Returns:
         One dictionary per pose: ``pose``, ``motion``, ``directions_deg``, ``ground_truth``
         and, if asked for, ``stereo: {distances, confidence}`` and
-        ``flow: {distances, confidence, omega_deg, v, v_trans}`` (cm, cm/frame, deg/frame).
+        ``flow: {distances, confidence, omega_deg, v, v_trans}`` (cm, cm/frame, deg/frame),
+        and ``stereo-image`` and ``flow-image`` as ``stereo`` and ``flow``.
     """
     unknown = [s for s in sensors if s not in SENSOR_NAMES]
     if unknown:
@@ -552,6 +574,11 @@ def estimate_poses(
         StereoSensor(scene, camera, directions_deg, stereo) if "stereo" in sensors else None
     )
     flow_sensor = FlowSensor(scene, camera, directions_deg, flow) if "flow" in sensors else None
+    image_sensors = {
+        name: make_sensor(name, scene, camera, directions_deg, stereo, flow)
+        for name in sensors
+        if name in IMAGE_SENSOR_NAMES
+    }
     omega = torch.deg2rad(mot[:, 1])
     for start in range(0, len(out), step):
         block = slice(start, min(start + step, len(out)))
@@ -574,6 +601,13 @@ def estimate_poses(
                     "v": float(fres.v[k]),
                     "v_trans": float(fres.v_trans[k]),
                 }
+        if image_sensors:
+            from torchnav.images import image_estimates
+
+            for name, sensor in image_sensors.items():
+                found = image_estimates(sensor, poses[block], mot[block, 0], omega[block])
+                for item, est in zip(out[block], found, strict=True):
+                    item[name] = est
         if progress is not None:
             progress(block.stop - block.start)
     return out

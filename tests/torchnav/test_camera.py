@@ -1,4 +1,4 @@
-"""Tests of the Table 1 camera, its pixel grid and the world/camera transforms (docs/model.md §1)."""
+"""Tests of the Table 1 camera, its pixel grid and the world/camera transforms (docs/model.md)."""
 
 from __future__ import annotations
 

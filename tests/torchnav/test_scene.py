@@ -1,4 +1,4 @@
-"""Tests of scenes: the fixed scenes, TOML/OBJ loading, wall slicing and bad input (docs/model.md §2)."""
+"""Tests of scenes: the fixed scenes, TOML/OBJ loading, wall slicing and bad input (model.md §2)."""
 
 from __future__ import annotations
 
@@ -360,4 +360,4 @@ def test_obj_without_floor_warns_once_per_file(tmp_path: Path) -> None:
     assert len(messages) == 2 and len(caught) == 2, [str(w.message) for w in caught]
     assert messages[0].startswith(f"{a}: the mesh has no floor")
     assert messages[1].startswith(f"{b}: the mesh has no floor")
-    assert "confidence 0" in messages[0]
+    assert "no-ground rule" in messages[0]

@@ -316,7 +316,7 @@ def test_flow_reads_near_walls_near(scene_name, backend):
     truth = GroundTruthSensor(scene, CAM, DIRS)(poses)
     near = truth.min(dim=1).values <= 8.0
     poses, truth = poses[near], truth[near]
-    acts, v, w = _action_motions(poses.shape[0])
+    _, v, w = _action_motions(poses.shape[0])
     if backend == "reference":
         got = FlowSensor(scene, CAM, DIRS).read(poses, v, w).distances
     else:

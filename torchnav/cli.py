@@ -248,7 +248,8 @@ def _cmd_figure3(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------ train & co
 def _cmd_train(args: argparse.Namespace) -> int:
     from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
-    from training.experiments import RunError, TrainConfig, train
+    from training.qlearning import TrainConfig, train
+    from training.runs import RunError
 
     dqn = args.learner == "dqn"
     if not dqn:
@@ -290,8 +291,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from training.experiments import RunError
     from training.reproduce import reproduce
+    from training.runs import RunError
 
     try:
         summary = reproduce(

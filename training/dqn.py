@@ -29,26 +29,24 @@ cleanrl style (one readable file, one config dataclass, one loop):
 :func:`train_dqn` trains seeds one after another (seed ``s`` seeds ``torch`` with
 ``derive_seed(s, "dqn")`` and robot ``k`` of its environment with ``s + k``, so robot 0 starts
 where the tabular learner's robot of seed ``s`` starts) until each seed has ``epochs``
-epochs, and writes the tabular run's files under its output folder:
+epochs, and writes the run folder of :mod:`training.runs`:
 
-- ``metrics.csv`` — ``seed,epoch,path_length_cm,steps,collided``, one row per epoch: an
-  epoch is one robot's life from a reset to its collision or the step limit, its path length
-  the odometer (the environment's ``"path_length"`` key at the step that ends it). With
-  ``num_envs > 1`` the robots' epochs are numbered in the order they end (by step, then
-  robot); the batch that completes the last epoch is the last one collected;
-- ``policy.csv`` — the greedy action per state, ``seed,d1,d2,d3,action``: for ``state``
-  the network at the 27 one-hot inputs; for ``distances`` the network evaluated at the bins'
-  representative distances (5, 15 and 40 cm for the bins ``(0,10]``, ``(10,20]``, ``>20``) —
-  a summary of a policy that sees more than the bins;
+- ``metrics.csv`` — one row per epoch: an epoch is one robot's life from a reset to its
+  collision or the step limit, its path length the odometer (the environment's
+  ``"path_length"`` key at the step that ends it). With ``num_envs > 1`` the robots' epochs
+  are numbered in the order they end (by step, then robot); the batch that completes the
+  last epoch is the last one collected;
+- ``policy.csv`` — the greedy action per state: for ``state`` the network at the 27 one-hot
+  inputs; for ``distances`` the network evaluated at the bins' representative distances (5,
+  15 and 40 cm for the bins ``(0,10]``, ``(10,20]``, ``>20``) — a summary of a policy that
+  sees more than the bins;
 - ``dqn.pt`` — per seed the Q-network's ``state_dict`` and the Q values at the 27
   representative inputs;
-- ``config.toml`` — the resolved :class:`DQNTrainConfig`;
-- ``tb/seed_<s>/`` — TensorBoard, x axis the epoch as the tabular run: ``charts/path_length_cm``,
-  ``charts/steps``, ``charts/collided``, ``charts/epsilon`` (exploration probability at
-  the end of the epoch), ``losses/td_loss`` (mean DQN loss of the updates since the
-  previous epoch ended), ``charts/frames``;
-- ``checkpoint.pt`` — written atomically (temporary file, then :func:`os.replace`) at
-  collector-batch boundaries every ``checkpoint_every`` frames and when a seed ends.
+- ``tb/seed_<s>/`` — ``charts/path_length_cm``, ``charts/steps``, ``charts/collided``,
+  ``charts/epsilon`` (exploration probability at the end of the epoch), ``losses/td_loss``
+  (mean DQN loss of the updates since the previous epoch ended), ``charts/frames``;
+- ``checkpoint.pt`` — written at collector-batch boundaries every ``checkpoint_every``
+  frames and when a seed ends.
 
 Resume is exact: a checkpoint is taken between two collector batches, after the batch's
 gradient updates, and holds everything the rest of the run depends on — the network, target
@@ -75,34 +73,21 @@ Example:
 
 from __future__ import annotations
 
-import dataclasses
 import io
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
 
-from torchnav.config import ConfigError, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES, NUM_ACTIONS, NUM_STATES
-from torchnav.io import atomic_write_bytes, atomic_write_text
+from torchnav.io import atomic_write_bytes
 from torchnav.rng import derive_seed
-from training.experiments import (
-    CHECKPOINT,
-    METRICS_COLUMNS,
-    POLICY_COLUMNS,
-    RunConfig,
-    RunError,
-    TrainResult,
-    _csv_text,
-    _sorted_rows,
-    check_run_folder,
-    policy_rows,
-)
+from training import runs
+from training.runs import RunConfig, TrainResult
 
 __all__ = [
     "DQN_INPUTS",
@@ -112,11 +97,8 @@ __all__ = [
     "ScaledDistances",
     "StateOneHot",
     "dqn_comparison_figure",
-    "dqn_config_from_toml_text",
     "make_q_network",
     "representative_inputs",
-    "reproduce_dqn",
-    "same_dqn_run",
     "train_dqn",
 ]
 
@@ -127,25 +109,6 @@ DQN_INPUTS: tuple[str, ...] = ("state", "distances")
 EPSILON_MEANINGS: tuple[str, ...] = ("paper", "exploration")
 #: Representative distance (cm) of each bin ``(0,10]``, ``(10,20]``, ``>20`` for ``policy.csv``.
 BIN_REPRESENTATIVES_CM: tuple[float, float, float] = (5.0, 15.0, 40.0)
-DQN_CHECKPOINT_KIND = "torchnav-dqn"
-DQN_CHECKPOINT_VERSION = 1
-
-
-def _check(cond: bool, message: str) -> None:
-    if not cond:
-        raise RunError(message)
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value: Any) -> bool:
-    return (
-        isinstance(value, int | float)
-        and not isinstance(value, bool)
-        and math.isfinite(float(value))
-    )
 
 
 @dataclass(frozen=True)
@@ -210,31 +173,31 @@ class DQNConfig:
     """Robots sharing the network (one TorchRL environment with batch size ``num_envs``)."""
 
     def __post_init__(self) -> None:
-        _check(
+        runs.check(
             self.input in DQN_INPUTS,
             f"input: unknown {self.input!r}; expected one of {list(DQN_INPUTS)}",
         )
-        _check(
+        runs.check(
             self.loss_function in ("l2", "smooth_l1"),
             f"loss_function: unknown {self.loss_function!r}; expected 'l2' or 'smooth_l1'",
         )
-        _check(
+        runs.check(
             self.target_update in ("soft", "hard"),
             f"target_update: unknown {self.target_update!r}; expected 'soft' or 'hard'",
         )
-        _check(
+        runs.check(
             self.epsilon_meaning in EPSILON_MEANINGS,
             f"epsilon_meaning: unknown {self.epsilon_meaning!r}; expected one of "
             f"{list(EPSILON_MEANINGS)}",
         )
-        _check(
+        runs.check(
             isinstance(self.double_dqn, bool),
             f"double_dqn: expected a boolean, got {self.double_dqn!r}",
         )
-        _check(
+        runs.check(
             isinstance(self.hidden_sizes, tuple)
             and len(self.hidden_sizes) >= 1
-            and all(_is_int(h) and h >= 1 for h in self.hidden_sizes),
+            and all(runs.is_int(h) and h >= 1 for h in self.hidden_sizes),
             f"hidden_sizes: expected positive integers, got {self.hidden_sizes!r}",
         )
         for name in (
@@ -246,11 +209,12 @@ class DQNConfig:
             "num_envs",
         ):
             value = getattr(self, name)
-            _check(
-                _is_int(value) and value >= 1, f"{name}: expected a positive integer, got {value!r}"
+            runs.check(
+                runs.is_int(value) and value >= 1,
+                f"{name}: expected a positive integer, got {value!r}",
             )
-        _check(
-            _is_int(self.learning_starts) and self.learning_starts >= 0,
+        runs.check(
+            runs.is_int(self.learning_starts) and self.learning_starts >= 0,
             f"learning_starts: expected a non-negative integer, got {self.learning_starts!r}",
         )
         for name, lo, hi in (
@@ -260,24 +224,25 @@ class DQNConfig:
             ("epsilon_end", 0.0, 1.0),
         ):
             value = getattr(self, name)
-            _check(
-                _is_real(value) and lo <= value <= hi,
+            runs.check(
+                runs.is_real(value) and lo <= value <= hi,
                 f"{name}: expected a number in [{lo}, {hi}], got {value!r}",
             )
         for name in ("lr", "reward_scale", "utd_ratio", "distance_scale_cm", "distance_clip"):
             value = getattr(self, name)
-            _check(
-                _is_real(value) and value > 0, f"{name}: expected a positive number, got {value!r}"
+            runs.check(
+                runs.is_real(value) and value > 0,
+                f"{name}: expected a positive number, got {value!r}",
             )
-        _check(
-            _is_real(self.tau) and 0 < self.tau <= 1,
+        runs.check(
+            runs.is_real(self.tau) and 0 < self.tau <= 1,
             f"tau: expected a number in (0, 1], got {self.tau!r}",
         )
-        _check(
-            _is_real(self.grad_clip) and self.grad_clip >= 0,
+        runs.check(
+            runs.is_real(self.grad_clip) and self.grad_clip >= 0,
             f"grad_clip: expected a non-negative number, got {self.grad_clip!r}",
         )
-        _check(
+        runs.check(
             self.frames_per_batch % self.num_envs == 0,
             f"frames_per_batch: expected a multiple of num_envs ({self.num_envs}), got "
             f"{self.frames_per_batch}",
@@ -307,36 +272,10 @@ class DQNConfig:
 class DQNTrainConfig(RunConfig):
     """One DQN training run: ``seeds`` seeds ``seed, seed+1, ...`` trained one after another."""
 
-    learner: str = "dqn"
-    """Marks the run's ``config.toml`` as a DQN run (always ``dqn``)."""
+    learner: ClassVar[str] = "dqn"
+
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """The learner's hyperparameters."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        _check(self.learner == "dqn", f"learner: expected 'dqn', got {self.learner!r}")
-
-
-def same_dqn_run(a: DQNTrainConfig, b: DQNTrainConfig) -> bool:
-    """Whether two configurations give the same results (checkpoint spacing aside)."""
-    return dataclasses.replace(a, checkpoint_every=b.checkpoint_every) == b
-
-
-def dqn_config_toml_text(config: DQNTrainConfig) -> str:
-    """The ``config.toml`` text of a DQN run."""
-    import tomli_w
-
-    return tomli_w.dumps(to_dict(config))
-
-
-def dqn_config_from_toml_text(text: str) -> DQNTrainConfig:
-    """Parse the ``config.toml`` of a DQN run."""
-    import tomllib
-
-    try:
-        return from_dict(DQNTrainConfig, tomllib.loads(text))
-    except (tomllib.TOMLDecodeError, ConfigError, ValueError) as err:
-        raise RunError(f"config.toml: {err}") from None
 
 
 # ---------------------------------------------------------------------------- network
@@ -403,7 +342,7 @@ def representative_inputs(config: DQNConfig) -> Tensor:
     return reps[bins]
 
 
-# ---------------------------------------------------------------------------- run
+# ---------------------------------------------------------------------------- learner
 class _Learner:
     """Everything of one seed's DQN: environment, modules, buffer, collector."""
 
@@ -535,48 +474,9 @@ class _Learner:
         self.collector.shutdown()
 
 
-class _Writer:
-    """TensorBoard of one seed (``tb/seed_<s>``), x axis the epoch."""
-
-    def __init__(self, out: Path, seed: int, purge_step: int | None) -> None:
-        from torch.utils.tensorboard import SummaryWriter
-
-        self.writer = SummaryWriter(str(out / "tb" / f"seed_{seed}"), purge_step=purge_step)
-
-    def epoch(self, row: dict[str, Any], epsilon: float, td: float | None, frames: int) -> None:
-        w, e = self.writer, row["epoch"]
-        w.add_scalar("charts/path_length_cm", row["path_length_cm"], e)
-        w.add_scalar("charts/steps", row["steps"], e)
-        w.add_scalar("charts/collided", row["collided"], e)
-        w.add_scalar("charts/epsilon", epsilon, e)
-        w.add_scalar("charts/frames", frames, e)
-        if td is not None:
-            w.add_scalar("losses/td_loss", td, e)
-
-    def hparams(self, config: DQNTrainConfig, seed: int, summary: dict[str, float]) -> None:
-        c = config.dqn
-        hp = {
-            "learner": "dqn",
-            "scene": config.scene,
-            "sensor": config.sensor,
-            "input": c.input,
-            "lr": c.lr,
-            "gamma": c.gamma,
-            "epsilon_meaning": c.epsilon_meaning,
-            "batch_size": c.batch_size,
-            "utd_ratio": c.utd_ratio,
-            "seed": seed,
-        }
-        self.writer.add_hparams(hp, summary, run_name=".")
-
-    def flush(self) -> None:
-        self.writer.flush()
-
-    def close(self) -> None:
-        self.writer.close()
-
-
+# ---------------------------------------------------------------------------- training
 def _new_progress() -> dict[str, Any]:
+    """A seed's progress: its rows, counters, loss since the last epoch."""
     return {
         "rows": [],
         "epochs": 0,
@@ -605,15 +505,16 @@ def train_dqn(
         config: The run.
         out: Output folder; created if its parent exists.
         resume: Continue the run in ``out`` from its checkpoint (its ``config.toml`` must
-            equal ``config``). Without it, ``out`` must not already hold a run.
+            equal ``config``, but for ``checkpoint_every``). Without it, ``out`` must not
+            already hold a run.
         progress: Show a progress bar (epochs over all seeds).
         on_checkpoint: Called with the seed's frame count after each checkpoint (tests use
             it to interrupt a run).
         on_epoch: Called with the number of epochs that ended in a collector batch.
 
     Returns:
-        :class:`training.experiments.TrainResult`: ``q`` holds the Q values ``(K, 27, 3)`` at
-        the representative inputs, ``policy`` their greedy actions, ``env_steps`` the frames
+        :class:`training.runs.TrainResult`: ``q`` holds the Q values ``(K, 27, 3)`` at the
+        representative inputs, ``policy`` their greedy actions, ``env_steps`` the frames
         collected per seed (all robots, including the unfinished epochs of the last batch).
 
     Raises:
@@ -621,40 +522,29 @@ def train_dqn(
             that differs from the run being resumed.
     """
     out = Path(out)
-    ckpt_path, cfg_path = check_run_folder(out, resume)
-    if resume:
-        if cfg_path.exists():
-            try:
-                previous = dqn_config_from_toml_text(cfg_path.read_text())
-            except RunError as err:
-                raise RunError(f"--resume: {out} does not hold a DQN run ({err})") from None
-            if not same_dqn_run(previous, config):
-                raise RunError(f"--resume: the configuration differs from the run in {out}")
-        state = _load_dqn_checkpoint(ckpt_path)
-    else:
-        state = {"done": [], "current": None}
-    out.mkdir(exist_ok=True)
-    atomic_write_text(cfg_path, dqn_config_toml_text(config))
-
+    state = runs.open_run(config, out, resume, ("seeds",), _upgrade_state)
+    runs.begin_run(out, config)
+    entries = {e["seed"]: e for e in state["seeds"]} if state else {}
     rng_before = torch.get_rng_state()
     try:
-        done = _train_seeds(config, out, state, progress, on_checkpoint, on_epoch)
+        _train_seeds(config, out, entries, progress, on_checkpoint, on_epoch)
     finally:
         torch.set_rng_state(rng_before)
 
     seeds = config.seed_list
-    rows = _sorted_rows([r for d in done for r in d["rows"]])
-    q = torch.stack([d["q"] for d in done])
+    done = [entries[s] for s in seeds]
+    rows = runs.sorted_rows([r for e in done for r in e["progress"]["rows"]])
+    q = torch.stack([e["q"] for e in done])
     policy = q.argmax(dim=2)
-    atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, rows))
-    atomic_write_text(out / "policy.csv", _csv_text(POLICY_COLUMNS, policy_rows(seeds, policy)))
+    runs.write_metrics(out, rows)
+    runs.write_policy(out, seeds, policy)
     buf = io.BytesIO()
     torch.save(
         {
             "seeds": seeds,
             "input": config.dqn.input,
             "hidden_sizes": list(config.dqn.hidden_sizes),
-            "state_dicts": [d["network"] for d in done],
+            "state_dicts": [e["network"] for e in done],
             "q_representative": q,
             "representative_inputs": representative_inputs(config.dqn),
             "actions": list(ACTION_NAMES),
@@ -666,127 +556,113 @@ def train_dqn(
         metrics=rows,
         q=q,
         policy=policy,
-        wall_time=sum(d["elapsed"] for d in done),
-        env_steps=[int(d["frames"]) for d in done],
+        wall_time=sum(e["progress"]["elapsed"] for e in done),
+        env_steps=[int(e["progress"]["frames"]) for e in done],
     )
 
 
 def _train_seeds(
     config: DQNTrainConfig,
     out: Path,
-    state: dict[str, Any],
+    entries: dict[int, dict[str, Any]],
     progress: bool,
     on_checkpoint: Callable[[int], None] | None,
     on_epoch: Callable[[int], None] | None,
-) -> list[dict[str, Any]]:
-    """Train the seeds not yet done; returns one summary per seed (rows, Q values, ...)."""
+) -> None:
+    """Train every seed not finished in ``entries`` (``seed -> {seed, progress, learner,
+    finished, q, network}``, updated in place)."""
     from tqdm.auto import tqdm
 
-    done: list[dict[str, Any]] = list(state["done"])
-    seeds = config.seed_list
-    target = config.epochs
-    cfg = config.dqn
+    seeds, target = config.seed_list, config.epochs
     bar = tqdm(
         total=len(seeds) * target,
-        initial=len(done) * target
-        + (state["current"]["progress"]["epochs"] if state["current"] else 0),
-        desc=f"dqn {config.scene}/{config.sensor}/{cfg.input}",
+        initial=sum(e["progress"]["epochs"] for e in entries.values()),
+        desc=f"dqn {config.scene}/{config.sensor}/{config.dqn.input}",
         unit="epoch",
         disable=not progress,
         leave=False,
     )
+
+    def count(finished: int) -> None:
+        bar.update(finished)
+        if finished and on_epoch is not None:
+            on_epoch(finished)
+
+    def checkpoint(entry: dict[str, Any]) -> None:
+        entries[entry["seed"]] = entry
+        state = {"seeds": [entries[s] for s in seeds if s in entries]}
+        rows = [r for s in seeds if s in entries for r in entries[s]["progress"]["rows"]]
+        runs.save_checkpoint(out, config, state, rows)
+        if on_checkpoint is not None:
+            on_checkpoint(int(entry["progress"]["frames"]))
+
     try:
-        for seed in seeds[len(done) :]:
-            current = state["current"]
-            state["current"] = None
-            learner = _Learner(config, seed)
-            if current is not None:
-                learner.load_state_dict(current["learner"])
-                prog = current["progress"]
-            else:
-                prog = _new_progress()
-            # Purge what a killed run logged after its last checkpoint (nothing if fresh).
-            writer = _Writer(out, seed, purge_step=prog["epochs"])
-            start = time.perf_counter()
-            last_ckpt = prog["frames"] // config.checkpoint_every
-
-            def checkpoint(
-                seed: int = seed,
-                learner: _Learner = learner,
-                prog: dict[str, Any] = prog,
-                writer: _Writer = writer,
-                start: float = start,
-            ) -> None:
-                snapshot = dict(prog, elapsed=prog["elapsed"] + time.perf_counter() - start)
-                payload = {
-                    "kind": DQN_CHECKPOINT_KIND,
-                    "version": DQN_CHECKPOINT_VERSION,
-                    "config": dqn_config_toml_text(config),
-                    "done": done,
-                    "current": {
-                        "seed": seed,
-                        "progress": snapshot,
-                        "learner": learner.state_dict(),
-                    },
-                }
-                _write_checkpoint(out, payload, [*done, snapshot])
-                writer.flush()
-                if on_checkpoint is not None:
-                    on_checkpoint(int(prog["frames"]))
-
-            try:
-                if prog["epochs"] < target:
-                    for batch in learner.collector:
-                        finished = _record_epochs(batch, prog, seed, target, learner, writer)
-                        bar.update(finished)
-                        if finished and on_epoch is not None:
-                            on_epoch(finished)
-                        prog["frames"] += batch.numel()
-                        prog["batches"] += 1
-                        learner.store(batch)
-                        if cfg.epsilon_meaning == "exploration":
-                            learner.explore.step(batch.numel())
-                        if prog["frames"] >= cfg.learning_starts:
-                            for _ in range(cfg.updates_per_batch):
-                                prog["loss_sum"] += learner.update()
-                                prog["loss_count"] += 1
-                        if prog["epochs"] >= target:
-                            break
-                        if prog["frames"] // config.checkpoint_every > last_ckpt:
-                            last_ckpt = prog["frames"] // config.checkpoint_every
-                            checkpoint()
-                elapsed = prog["elapsed"] + time.perf_counter() - start
-                q = learner.q_representative().to(torch.float64)
-                tail = [r["path_length_cm"] for r in prog["rows"][-100:]]
-                writer.hparams(
-                    config, seed, {"hparam/mean_path_last100_cm": sum(tail) / max(len(tail), 1)}
-                )
-                done.append(
-                    {
-                        "seed": seed,
-                        "rows": prog["rows"],
-                        "q": q,
-                        "network": {k: v.clone() for k, v in learner.network.state_dict().items()},
-                        "frames": prog["frames"],
-                        "elapsed": elapsed,
-                    }
-                )
-                payload = {
-                    "kind": DQN_CHECKPOINT_KIND,
-                    "version": DQN_CHECKPOINT_VERSION,
-                    "config": dqn_config_toml_text(config),
-                    "done": done,
-                    "current": None,
-                }
-                _write_checkpoint(out, payload, done)
-                if on_checkpoint is not None:
-                    on_checkpoint(int(prog["frames"]))
-            finally:
-                writer.close()
-                learner.close()
+        for seed in seeds:
+            entry = entries.get(seed)
+            if entry is None or not entry["finished"]:
+                _train_seed(config, out, seed, entry, count, checkpoint)
     finally:
         bar.close()
-    return done
+
+
+def _train_seed(
+    config: DQNTrainConfig,
+    out: Path,
+    seed: int,
+    entry: dict[str, Any] | None,
+    count: Callable[[int], None],
+    checkpoint: Callable[[dict[str, Any]], None],
+) -> None:
+    """Train one seed from ``entry`` (``None``: from the start) to ``config.epochs`` epochs,
+    handing each checkpoint's entry to ``checkpoint``."""
+    cfg, target = config.dqn, config.epochs
+    learner = _Learner(config, seed)
+    if entry is None:
+        prog = _new_progress()
+    else:
+        learner.load_state_dict(entry["learner"])
+        prog = entry["progress"]
+    # Purge what a killed run logged after its last checkpoint (nothing if fresh).
+    tb = runs.TensorBoard(out, [seed], {seed: prog["epochs"]})
+    start, elapsed = time.perf_counter(), prog["elapsed"]
+
+    def save(finished: bool) -> None:
+        entry = {
+            "seed": seed,
+            "progress": dict(prog, elapsed=elapsed + time.perf_counter() - start),
+            "learner": None if finished else learner.state_dict(),
+            "finished": finished,
+        }
+        if finished:
+            entry["q"] = learner.q_representative().to(torch.float64)
+            entry["network"] = {k: v.clone() for k, v in learner.network.state_dict().items()}
+        checkpoint(entry)
+        tb.flush()
+
+    try:
+        last_ckpt = prog["frames"] // config.checkpoint_every
+        if prog["epochs"] < target:
+            for batch in learner.collector:
+                count(_record_epochs(batch, prog, seed, target, learner, tb))
+                prog["frames"] += batch.numel()
+                prog["batches"] += 1
+                learner.store(batch)
+                if cfg.epsilon_meaning == "exploration":
+                    learner.explore.step(batch.numel())
+                if prog["frames"] >= cfg.learning_starts:
+                    for _ in range(cfg.updates_per_batch):
+                        prog["loss_sum"] += learner.update()
+                        prog["loss_count"] += 1
+                if prog["epochs"] >= target:
+                    break
+                if prog["frames"] // config.checkpoint_every > last_ckpt:
+                    last_ckpt = prog["frames"] // config.checkpoint_every
+                    save(finished=False)
+        tb.hparams(seed, _hparams(config, seed), prog["rows"])
+        save(finished=True)
+    finally:
+        tb.close()
+        learner.close()
 
 
 def _record_epochs(
@@ -795,7 +671,7 @@ def _record_epochs(
     seed: int,
     target: int,
     learner: _Learner,
-    writer: _Writer,
+    tb: runs.TensorBoard,
 ) -> int:
     """Append a ``metrics.csv`` row per epoch that ended in ``batch`` ``[N, T]``, in step
     then robot order, up to ``target`` epochs; returns how many."""
@@ -817,68 +693,71 @@ def _record_epochs(
             "steps": int(steps[t, k]),
             "collided": int(collided[t, k]),
         }
-        prog["rows"].append(row)
         td = prog["loss_sum"] / prog["loss_count"] if prog["loss_count"] else None
         prog["loss_sum"], prog["loss_count"] = 0.0, 0
-        writer.epoch(row, learner.epsilon, td, prog["frames"] + (t + 1) * batch.shape[0])
+        scalars = {
+            "charts/epsilon": learner.epsilon,
+            "losses/td_loss": td,
+            "charts/frames": prog["frames"] + (t + 1) * batch.shape[0],
+        }
+        prog["rows"].append(row)
+        tb.epoch(seed, row, scalars)
         prog["epochs"] += 1
         count += 1
     return count
 
 
-def _write_checkpoint(out: Path, payload: dict[str, Any], seeds_so_far: list[dict]) -> None:
-    buf = io.BytesIO()
-    torch.save(payload, buf)
-    atomic_write_bytes(out / CHECKPOINT, buf.getvalue())
-    rows = _sorted_rows([r for d in seeds_so_far for r in d["rows"]])
-    atomic_write_text(out / "metrics.csv", _csv_text(METRICS_COLUMNS, rows))
+def _hparams(config: DQNTrainConfig, seed: int) -> dict[str, Any]:
+    c = config.dqn
+    return {
+        "learner": "dqn",
+        "scene": config.scene,
+        "sensor": config.sensor,
+        "input": c.input,
+        "lr": c.lr,
+        "gamma": c.gamma,
+        "epsilon_meaning": c.epsilon_meaning,
+        "batch_size": c.batch_size,
+        "utd_ratio": c.utd_ratio,
+        "seed": seed,
+    }
 
 
-def _load_dqn_checkpoint(path: Path) -> dict[str, Any]:
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # torch raises many kinds for a truncated or foreign file
-        raise RunError(
-            f"checkpoint: {path} is truncated or corrupt ({type(err).__name__})"
-        ) from None
-    if (
-        not isinstance(state, dict)
-        or state.get("kind") != DQN_CHECKPOINT_KIND
-        or state.get("version") != DQN_CHECKPOINT_VERSION
-    ):
-        raise RunError(
-            f"checkpoint: {path} is not a torchnav DQN checkpoint of version "
-            f"{DQN_CHECKPOINT_VERSION}"
+def _upgrade_state(version: int, state: dict[str, Any]) -> dict[str, Any]:
+    """A DQN checkpoint state of format 1 (``done`` and ``current``) in the current layout."""
+    seeds = []
+    for d in state["done"]:
+        progress = {
+            **_new_progress(),
+            "rows": d["rows"],
+            "epochs": len(d["rows"]),
+            "frames": d["frames"],
+            "elapsed": d["elapsed"],
+        }
+        seeds.append(
+            {
+                "seed": d["seed"],
+                "progress": progress,
+                "learner": None,
+                "finished": True,
+                "q": d["q"],
+                "network": d["network"],
+            }
         )
-    return state
+    current = state["current"]
+    if current is not None:
+        seeds.append(
+            {
+                "seed": current["seed"],
+                "progress": current["progress"],
+                "learner": current["learner"],
+                "finished": False,
+            }
+        )
+    return {"seeds": seeds}
 
 
-# ---------------------------------------------------------------------------- reproduce
-#: Sensors of the DQN runs of ``torchnav reproduce --with-dqn`` (all in ``simple``).
-DQN_REPRODUCE_SENSORS: tuple[str, ...] = ("gt", "stereo", "flow")
-
-
-def _run_dqn_one(config: DQNTrainConfig, folder: str) -> dict[str, Any]:
-    """One experiment of :func:`reproduce_dqn` (in a worker process): reuse a finished
-    run of the same configuration, resume an interrupted one, else train."""
-    import json
-
-    torch.set_num_threads(1)
-    path = Path(folder)
-    info_path = path / "run.json"
-    cfg_path = path / "config.toml"
-    if (
-        info_path.exists()
-        and cfg_path.exists()
-        and dqn_config_from_toml_text(cfg_path.read_text()) == config
-    ):
-        return dict(json.loads(info_path.read_text()))
-    result = train_dqn(config, path, resume=(path / CHECKPOINT).exists(), progress=False)
-    info = {"wall_time_s": result.wall_time, "env_steps": result.env_steps}
-    atomic_write_text(info_path, json.dumps(info))
-    return info
-
-
+# ---------------------------------------------------------------------------- figure
 def dqn_comparison_figure(
     tabular: dict[tuple[str, str], list[dict[str, Any]]],
     dqn: dict[tuple[str, str], list[dict[str, Any]]],
@@ -911,69 +790,3 @@ def dqn_comparison_figure(
         ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig
-
-
-def reproduce_dqn(
-    out: str | Path,
-    epochs: int,
-    seeds: int,
-    tabular: dict[tuple[str, str], list[dict[str, Any]]],
-    progress: bool = True,
-    jobs: int | None = None,
-    sensors: tuple[str, ...] = DQN_REPRODUCE_SENSORS,
-) -> dict[str, Any]:
-    """The DQN part of ``torchnav reproduce --with-dqn``.
-
-    Trains the DQN (default :class:`DQNConfig`: state input, the paper's epsilon) in
-    ``simple`` for each of ``sensors`` with ``seeds`` seeds and ``epochs`` epochs into
-    ``OUT/dqn_simple_<sensor>/`` (worker processes, one torch thread each; finished runs
-    are reused, interrupted ones resumed), writes ``OUT/dqn_comparison.png`` against the
-    tabular runs' metrics ``tabular`` (keyed ``(scene, sensor)``) and returns the summary
-    entry: per experiment the :func:`training.reproduce.summarize` numbers, wall time and
-    frames.
-    """
-    import json
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
-    from tqdm.auto import tqdm
-
-    from training.experiments import read_metrics
-    from training.reproduce import summarize
-
-    out = Path(out)
-    configs = {
-        ("simple", s): DQNTrainConfig(scene="simple", sensor=s, epochs=epochs, seeds=seeds)
-        for s in sensors
-    }
-    for (scene, sensor), config in configs.items():
-        cfg = out / f"dqn_{scene}_{sensor}" / "config.toml"
-        if cfg.exists() and dqn_config_from_toml_text(cfg.read_text()) != config:
-            raise RunError(
-                f"out: {cfg.parent} holds a run with another configuration; choose another --out"
-            )
-    jobs = jobs or min(os.cpu_count() or 1, len(configs))
-    infos: dict[tuple[str, str], dict[str, Any]] = {}
-    bar = tqdm(total=len(configs), unit="run", desc="reproduce dqn", disable=not progress)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-        futures = {
-            pool.submit(_run_dqn_one, config, str(out / f"dqn_{key[0]}_{key[1]}")): key
-            for key, config in configs.items()
-        }
-        for fut, key in futures.items():
-            infos[key] = fut.result()
-            bar.update(1)
-    bar.close()
-    results = {key: read_metrics(out / f"dqn_{key[0]}_{key[1]}" / "metrics.csv") for key in configs}
-    fig = dqn_comparison_figure(tabular, results)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(out / "dqn_comparison.png", buf.getvalue())
-    summary: dict[str, Any] = {"input": "state", "figure": "dqn_comparison.png", "experiments": {}}
-    for (scene, sensor), rows in results.items():
-        item = summarize(rows, epochs)
-        item.update(infos[(scene, sensor)])
-        summary["experiments"][f"{scene}/{sensor}"] = item
-    json.dumps(summary)  # fail here, not after the tabular summary, if not serialisable
-    return summary

@@ -1,4 +1,5 @@
-"""The tabular Q-learner of the paper's Table 5, batched over independent runs.
+"""The tabular Q-learner of the paper's Table 5, batched over independent runs, and its
+training loop.
 
 ``K`` runs (one per seed) each own a ``27 x 3`` Q table and a random stream; one call of
 :meth:`TabularQLearner.act` / :meth:`~TabularQLearner.update` serves all of them, so ``K``
@@ -6,20 +7,36 @@ seeds train in one pass and run ``k`` gives the same result alone or among other
 
 Epsilon keeps the paper's meaning: with probability ``epsilon = 0.7`` the robot takes the
 *greedy* action (ties broken at random), otherwise a uniformly random one.
+
+:func:`train` runs the ``K`` seeds of a :class:`TrainConfig` in one batched environment and
+writes the run folder of :mod:`training.runs` (``metrics.csv``, ``policy.csv``,
+``config.toml``, ``checkpoint.pt``, ``tb/seed_<s>/``) and ``q_table.pt``, the Q tables
+``(K, 27, 3)`` and the seeds. TensorBoard gets ``charts/path_length_cm``, ``charts/steps``,
+``charts/collided``, ``charts/sensor_error_cm``, ``losses/td_error``, the Q table as an
+image (``charts/q_table``) and the hyperparameters. The checkpoint holds the whole state
+(environment, learner, random streams, metrics so far); it is written every
+``checkpoint_every`` steps, so a run killed at any moment continues with ``resume=True`` and
+ends with exactly the metrics of an uninterrupted run.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor
 
+from torchnav.envs.navigation import ACTION_NAMES, NavigationEnv
+from torchnav.io import atomic_write_bytes
 from torchnav.rng import UniformStreams
+from training import runs
+from training.runs import RunConfig, TrainResult
 
-__all__ = ["QLearningConfig", "TabularQLearner"]
+__all__ = ["QLearningConfig", "TabularQLearner", "TrainConfig", "train"]
 
 
 @dataclass(frozen=True)
@@ -154,3 +171,223 @@ class TabularQLearner:
             )
         self.q = state["q"].clone()
         self.streams.load_state_dict(state["streams"])
+
+
+# ---------------------------------------------------------------------------- training
+@dataclass(frozen=True)
+class TrainConfig(RunConfig):
+    """One run of the tabular learner: ``seeds`` runs with seeds ``seed, seed+1, ...``
+    trained together (cleanrl style)."""
+
+    learner: ClassVar[str] = "tabular"
+
+    q_image_every: int = 50
+    """Epochs between Q-table images in TensorBoard."""
+    learning: QLearningConfig = field(default_factory=QLearningConfig)
+    """Q-learning hyperparameters (Table 5)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        runs.check_positive_ints(self, ("q_image_every",))
+
+
+#: What the learner's checkpoint state holds.
+_STATE_KEYS = (
+    "env",
+    "agent",
+    "obs_state",
+    "rows",
+    "epochs_done",
+    "err_sum",
+    "td_sum",
+    "total_steps",
+    "global_step",
+    "elapsed",
+)
+
+
+def train(
+    config: TrainConfig,
+    out: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    on_checkpoint: Callable[[int], None] | None = None,
+    on_epoch: Callable[[int], None] | None = None,
+) -> TrainResult:
+    """Train ``config.seeds`` seeds of the tabular Q-learner; write the run's files to ``out``.
+
+    Args:
+        config: The run.
+        out: Output folder; created if its parent exists.
+        resume: Continue the run in ``out`` from its checkpoint (its ``config.toml`` must
+            equal ``config``, but for ``checkpoint_every``). Without it, ``out`` must not
+            already hold a run.
+        progress: Show a progress bar (epochs over all seeds).
+        on_checkpoint: Called with the global step after each checkpoint (tests use it).
+        on_epoch: Called with the number of epochs that finished at a step.
+
+    Raises:
+        RunError: ``out`` unusable, nothing to resume, a corrupt checkpoint, or a config
+            that differs from the run being resumed.
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    state = runs.open_run(config, out, resume, _STATE_KEYS)
+    seeds = config.seed_list
+    k_runs = len(seeds)
+    env = NavigationEnv(
+        config.scene,
+        config.sensor,
+        seeds=seeds,
+        camera=config.camera,
+        config=config.env,
+        stereo=config.stereo,
+        flow=config.flow,
+    )
+    agent = TabularQLearner(seeds, config.learning)
+
+    # ---- one explicit seeding / state block -------------------------------------
+    if state is None:
+        observation = env.reset()
+        obs_state = observation.state
+        rows: list[dict[str, Any]] = []
+        epochs_done = torch.zeros(k_runs, dtype=torch.long)
+        err_sum = torch.zeros(k_runs, dtype=torch.float64)
+        td_sum = torch.zeros(k_runs, dtype=torch.float64)
+        total_steps = torch.zeros(k_runs, dtype=torch.long)
+        global_step = 0
+        elapsed = 0.0
+    else:
+        env.load_state_dict(state["env"])
+        agent.load_state_dict(state["agent"])
+        obs_state = state["obs_state"]
+        rows = state["rows"]
+        epochs_done = state["epochs_done"]
+        err_sum = state["err_sum"]
+        td_sum = state["td_sum"]
+        total_steps = state["total_steps"]
+        global_step = int(state["global_step"])
+        elapsed = float(state["elapsed"])
+
+    # Touch the folder only now: a run whose setup fails leaves it as it was.
+    runs.begin_run(out, config)
+    tb = runs.TensorBoard(out, seeds, {s: int(epochs_done[k]) for k, s in enumerate(seeds)})
+    start = time.perf_counter()
+    target = config.epochs
+    bar = tqdm(
+        total=k_runs * target,
+        initial=int(epochs_done.clamp(max=target).sum()),
+        desc=f"{config.scene}/{config.sensor}",
+        unit="epoch",
+        disable=not progress,
+        leave=False,
+    )
+
+    def checkpoint() -> None:
+        learner_state = {
+            "env": env.state_dict(),
+            "agent": agent.state_dict(),
+            "obs_state": obs_state,
+            "rows": rows,
+            "epochs_done": epochs_done,
+            "err_sum": err_sum,
+            "td_sum": td_sum,
+            "total_steps": total_steps,
+            "global_step": global_step,
+            "elapsed": elapsed + time.perf_counter() - start,
+        }
+        runs.save_checkpoint(out, config, learner_state, rows)
+        tb.flush()
+        if on_checkpoint is not None:
+            on_checkpoint(global_step)
+
+    try:
+        while bool((epochs_done < target).any()):
+            active = epochs_done < target
+            actions = agent.act(obs_state)
+            result = env.step(actions)
+            td = agent.update(
+                obs_state, actions, result.reward, result.final_state, result.terminated, active
+            )
+            obs = result.observation
+            global_step += 1
+            total_steps += active.long()
+            # Error of the sensed distances against ground truth (the state the learner sees).
+            err_sum += torch.where(
+                active, (obs.distances - obs.true_distances).abs().mean(dim=1), 0.0
+            )
+            td_sum += td.abs()
+            done = (result.terminated | result.truncated) & active
+            if bool(done.any()):
+                for k in torch.nonzero(done).flatten().tolist():
+                    n = int(result.steps[k])
+                    row = {
+                        "seed": seeds[k],
+                        "epoch": int(epochs_done[k]),
+                        "path_length_cm": round(float(result.path_length[k]), 6),
+                        "steps": n,
+                        "collided": int(result.terminated[k]),
+                    }
+                    rows.append(row)
+                    scalars = {
+                        "charts/sensor_error_cm": float(err_sum[k]) / n,
+                        "losses/td_error": float(td_sum[k]) / n,
+                    }
+                    tb.epoch(seeds[k], row, scalars)
+                    if row["epoch"] % config.q_image_every == 0:
+                        tb.image(seeds[k], "charts/q_table", row["epoch"], _image(agent.q[k]))
+                    err_sum[k] = 0.0
+                    td_sum[k] = 0.0
+                epochs_done += done.long()
+                bar.update(int(done.sum()))
+                if on_epoch is not None:
+                    on_epoch(int(done.sum()))
+            obs_state = obs.state
+            if global_step % config.checkpoint_every == 0:
+                checkpoint()
+        checkpoint()
+    except BaseException:
+        tb.close()
+        raise
+    finally:
+        bar.close()
+
+    rows = runs.sorted_rows(rows)
+    policy = agent.greedy_policy()
+    runs.write_policy(out, seeds, policy)
+    _save_q_tables(out, seeds, agent.q)
+    for s in seeds:
+        hparams = {
+            "scene": config.scene,
+            "sensor": config.sensor,
+            "alpha": config.learning.alpha,
+            "gamma": config.learning.gamma,
+            "epsilon": config.learning.epsilon,
+            "step_cm": config.env.step_cm,
+            "seed": s,
+        }
+        tb.hparams(s, hparams, [r for r in rows if r["seed"] == s])
+    tb.close()
+    return TrainResult(
+        metrics=rows,
+        q=agent.q.clone(),
+        policy=policy,
+        wall_time=elapsed + time.perf_counter() - start,
+        env_steps=[int(t) for t in total_steps],
+    )
+
+
+def _image(q: Tensor) -> Tensor:
+    """A ``(27, 3)`` Q table as a ``(1, 3, 27)`` image scaled to ``[0, 1]``."""
+    lo, hi = float(q.min()), float(q.max())
+    img = (q - lo) / (hi - lo) if hi > lo else torch.zeros_like(q)
+    return img.float().T[None]
+
+
+def _save_q_tables(out: Path, seeds: list[int], q: Tensor) -> None:
+    import io
+
+    buf = io.BytesIO()
+    torch.save({"seeds": seeds, "q": q.clone(), "actions": list(ACTION_NAMES)}, buf)
+    atomic_write_bytes(out / "q_table.pt", buf.getvalue())

@@ -10,22 +10,10 @@ import pytest
 import torch
 
 from torchnav.cli import main
-from training.dqn import (
-    DQNConfig,
-    DQNTrainConfig,
-    _Learner,
-    dqn_config_from_toml_text,
-    reproduce_dqn,
-    train_dqn,
-)
-from training.experiments import (
-    METRICS_COLUMNS,
-    POLICY_COLUMNS,
-    RunError,
-    TrainConfig,
-    read_metrics,
-    train,
-)
+from training.dqn import DQNConfig, DQNTrainConfig, _Learner, train_dqn
+from training.qlearning import TrainConfig, train
+from training.reproduce import reproduce
+from training.runs import METRICS_COLUMNS, POLICY_COLUMNS, RunError, read_config, read_metrics
 
 #: A tiny budget that still runs gradient updates and several checkpoints.
 SMALL = DQNConfig(buffer_size=1000, batch_size=32, learning_starts=48, frames_per_batch=16)
@@ -73,7 +61,7 @@ def test_cli_train_dqn_outputs(tmp_path, capsys):
     assert len(policy) == 27 and {p["action"] for p in policy} <= {"forward", "cw", "ccw"}
     saved = torch.load(out / "dqn.pt", weights_only=False)
     assert saved["seeds"] == [2] and saved["q_representative"].shape == (1, 27, 3)
-    cfg = dqn_config_from_toml_text((out / "config.toml").read_text())
+    cfg = read_config(out, (DQNTrainConfig,))
     assert cfg.learner == "dqn" and cfg.dqn.input == "state" and cfg.seed == 2
     assert (out / "checkpoint.pt").exists()
     events = list((out / "tb" / "seed_2").glob("events.out.tfevents.*"))
@@ -92,7 +80,7 @@ def test_cli_train_dqn_distances_annealed(tmp_path):
     argv = ["train", "--learner", "dqn", "--dqn-input", "distances", "--dqn-epsilon"]
     argv += ["exploration", "--epochs", "2", "--out", str(out), "--quiet"]
     assert main(argv) == 0
-    cfg = dqn_config_from_toml_text((out / "config.toml").read_text())
+    cfg = read_config(out, (DQNTrainConfig,))
     assert (cfg.dqn.input, cfg.dqn.epsilon_meaning) == ("distances", "exploration")
     assert len(read_metrics(out / "metrics.csv")) == 2
     with open(out / "policy.csv") as fh:  # the network at the bins' representative distances
@@ -199,10 +187,10 @@ def test_errors(tmp_path, capsys):
     train_dqn(_tiny(epochs=1), tmp_path / "run", progress=False)
     with pytest.raises(RunError, match="already holds a run"):
         train_dqn(_tiny(epochs=1), tmp_path / "run", progress=False)
-    with pytest.raises(RunError, match="differs"):
-        train_dqn(_tiny(epochs=2), tmp_path / "run", resume=True, progress=False)
+    with pytest.raises(RunError, match="configuration differs"):
+        train_dqn(_tiny(epochs=1, lr=0.01), tmp_path / "run", resume=True, progress=False)
     train(TrainConfig(epochs=1), tmp_path / "tab", progress=False)
-    with pytest.raises(RunError, match="not hold a DQN run"):
+    with pytest.raises(RunError, match="holds a 'tabular' run; expected a 'dqn' run"):
         train_dqn(_tiny(epochs=1), tmp_path / "tab", resume=True, progress=False)
 
     base = ["train", "--scene", "simple", "--epochs", "1", "--out", str(tmp_path / "x")]
@@ -220,19 +208,25 @@ def test_errors(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
-def test_reproduce_dqn_comparison(tmp_path):
+def test_reproduce_with_dqn(tmp_path):
     out = tmp_path / "repro"
-    out.mkdir()
-    tab = train(TrainConfig(epochs=2), out / "simple_gt", progress=False)
-    summary = reproduce_dqn(
+    summary = reproduce(
         out,
         epochs=2,
         seeds=1,
-        tabular={("simple", "gt"): tab.metrics},
         progress=False,
-        sensors=("gt",),
+        jobs=2,
+        experiments=(("simple", "gt"),),
+        with_dqn=True,
+        dqn_sensors=("gt",),
     )
     assert (out / "dqn_comparison.png").stat().st_size > 1000
-    item = summary["experiments"]["simple/gt"]
+    item = summary["dqn"]["experiments"]["simple/gt"]
     assert {"mean_path_last100_cm", "wall_time_s", "env_steps"} <= set(item)
     assert len(read_metrics(out / "dqn_simple_gt" / "metrics.csv")) == 2
+    # The same DQN run trained alone gives the same metrics as in the worker process.
+    alone = DQNTrainConfig(scene="simple", sensor="gt", epochs=2, seeds=1)
+    train_dqn(alone, tmp_path / "alone", progress=False)
+    assert (out / "dqn_simple_gt" / "metrics.csv").read_bytes() == (
+        tmp_path / "alone" / "metrics.csv"
+    ).read_bytes()

@@ -1,4 +1,4 @@
-"""Training runs: outputs, determinism, batch independence, checkpoints and resume."""
+"""Tabular training runs: outputs, determinism, batch independence, checkpoints, resume."""
 
 from __future__ import annotations
 
@@ -14,15 +14,8 @@ import pytest
 import torch
 
 from torchnav.cli import main
-from training.experiments import (
-    METRICS_COLUMNS,
-    POLICY_COLUMNS,
-    RunError,
-    TrainConfig,
-    config_from_toml_text,
-    read_metrics,
-    train,
-)
+from training.qlearning import TrainConfig, train
+from training.runs import METRICS_COLUMNS, POLICY_COLUMNS, RunError, read_config, read_metrics
 
 TINY = {"scene": "simple", "sensor": "gt", "epochs": 6}
 
@@ -58,7 +51,7 @@ def test_train_smoke_outputs(tmp_path):
     q = torch.load(out / "q_table.pt", weights_only=False)
     assert q["q"].shape == (2, 27, 3) and q["seeds"] == [3, 4]
     assert torch.equal(q["q"], result.q)
-    assert config_from_toml_text((out / "config.toml").read_text()) == cfg
+    assert read_config(out, (TrainConfig,)) == cfg
     events = list((out / "tb").rglob("events.out.tfevents.*"))
     assert {p.parent.name for p in events} >= {"seed_3", "seed_4"}
     assert sum(result.env_steps) == sum(int(r["steps"]) for r in rows)

@@ -1,0 +1,128 @@
+"""The run folder of training.runs: config.toml, checkpoints, TensorBoard."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+import tomli_w
+import torch
+
+from torchnav.config import to_dict
+from training.dqn import DQNConfig, DQNTrainConfig
+from training.qlearning import TrainConfig
+from training.runs import (
+    CHECKPOINT,
+    RunError,
+    TensorBoard,
+    config_from_toml_text,
+    config_toml_text,
+    load_checkpoint,
+    save_checkpoint,
+)
+
+BOTH = (TrainConfig, DQNTrainConfig)
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        TrainConfig(scene="complex", sensor="stereo", epochs=7, seeds=3, seed=2),
+        DQNTrainConfig(sensor="flow", epochs=4, dqn=DQNConfig(input="distances", lr=3e-4)),
+    ],
+    ids=["tabular", "dqn"],
+)
+def test_config_round_trip_records_the_learner(config):
+    text = config_toml_text(config)
+    import tomllib
+
+    assert tomllib.loads(text)["learner"] == config.learner
+    assert config_from_toml_text(text, BOTH) == config
+    with pytest.raises(RunError, match=f"holds a '{config.learner}' run"):
+        config_from_toml_text(text, tuple(c for c in BOTH if c is not type(config)))
+
+
+def test_config_toml_of_earlier_versions():
+    """Tabular runs recorded no learner; DQN runs recorded it among the fields."""
+    tabular = TrainConfig(epochs=9, seed=4)
+    assert config_from_toml_text(tomli_w.dumps(to_dict(tabular)), BOTH) == tabular
+    dqn = DQNTrainConfig(epochs=2, dqn=DQNConfig(input="distances"))
+    old = tomli_w.dumps({**to_dict(dqn), "learner": "dqn"})
+    assert config_from_toml_text(old, BOTH) == dqn
+
+
+def test_config_toml_errors_name_the_file_and_the_key():
+    with pytest.raises(RunError, match=r"here\.toml: Invalid value"):
+        config_from_toml_text("epochs = [", BOTH, "here.toml")
+    text = config_toml_text(TrainConfig()).replace("epochs =", "epochz =")
+    with pytest.raises(RunError, match=r"epochz.*start a new run"):
+        config_from_toml_text(text, BOTH)
+    with pytest.raises(RunError, match="holds a 'sarsa' run; expected a 'tabular' or 'dqn' run"):
+        config_from_toml_text('learner = "sarsa"\n', BOTH)
+
+
+def _payload(obj: object) -> bytes:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize(
+    "content,match",
+    [
+        (b"\x80\x02 truncated", "truncated or corrupt"),
+        (_payload([1, 2, 3]), "not a torchnav checkpoint"),
+        (_payload({"kind": "torchnav-run", "version": 99, "state": {}}), "format 99"),
+        (_payload({"version": 1}), "incomplete \\(no 'a'\\)"),
+        (_payload({"kind": "torchnav-dqn", "version": 1}), "holds a 'dqn' run"),
+    ],
+    ids=["truncated", "foreign", "newer", "incomplete", "other-learner"],
+)
+def test_checkpoint_errors(tmp_path, content, match):
+    path = tmp_path / CHECKPOINT
+    path.write_bytes(content)
+    with pytest.raises(RunError, match=match) as err:
+        load_checkpoint(path, "tabular", ("a",))
+    assert "\n" not in str(err.value)
+
+
+def test_checkpoint_round_trip_and_upgrade(tmp_path):
+    config = TrainConfig(epochs=2)
+    rows = [{"seed": 1, "epoch": 0, "path_length_cm": 2.0, "steps": 3, "collided": 1}]
+    rows.insert(0, {"seed": 1, "epoch": 1, "path_length_cm": 4.0, "steps": 5, "collided": 0})
+    save_checkpoint(tmp_path, config, {"a": torch.arange(3)}, rows)
+    assert torch.equal(
+        load_checkpoint(tmp_path / CHECKPOINT, "tabular", ("a",))["a"], torch.arange(3)
+    )
+    lines = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert lines[1].startswith("1,0,") and lines[2].startswith("1,1,")  # sorted by epoch
+    with pytest.raises(RunError, match="holds a 'tabular' run, not a 'dqn' run"):
+        load_checkpoint(tmp_path / CHECKPOINT, "dqn", ())
+    (tmp_path / CHECKPOINT).write_bytes(_payload({"version": 1, "old": 5}))
+
+    def upgrade(version: int, state: dict) -> dict:
+        return {"a": state["old"] + version}
+
+    assert load_checkpoint(tmp_path / CHECKPOINT, "tabular", ("a",), upgrade) == {"a": 6}
+    with pytest.raises(RunError, match="incomplete \\(no 'old'\\)"):
+        (tmp_path / CHECKPOINT).write_bytes(_payload({"version": 1}))
+        load_checkpoint(tmp_path / CHECKPOINT, "tabular", ("a",), upgrade)
+
+
+def test_tensorboard_tags_are_namespaced(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tb = TensorBoard(tmp_path, [3])
+    row = {"epoch": 0, "path_length_cm": 12.0, "steps": 7, "collided": 1}
+    tb.epoch(3, row, {"losses/td": 0.5, "charts/skipped": None})
+    with pytest.raises(ValueError, match="tag: expected one of"):
+        tb.epoch(3, row, {"td": 0.5})
+    tb.close()
+    acc = EventAccumulator(str(tmp_path / "tb" / "seed_3"))
+    acc.Reload()
+    assert set(acc.Tags()["scalars"]) == {
+        "charts/path_length_cm",
+        "charts/steps",
+        "charts/collided",
+        "losses/td",
+    }

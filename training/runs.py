@@ -1,0 +1,763 @@
+"""Training runs, for every learner: the run folder and its files, checkpoints, TensorBoard,
+interrupts, the worker processes that run experiments side by side, and their summaries.
+
+A run folder holds:
+
+- ``config.toml`` — ``learner = "tabular"`` or ``"dqn"`` and the run's whole configuration
+  (:func:`config_toml_text`; :func:`read_config` reads it back, and also reads the folders
+  of earlier versions, whose tabular runs recorded no learner);
+- ``metrics.csv`` — ``seed,epoch,path_length_cm,steps,collided``, one row per seed and epoch,
+  sorted by seed then epoch (:data:`METRICS_COLUMNS`);
+- ``policy.csv`` — the greedy action per seed and state, ``seed,d1,d2,d3,action``;
+- ``checkpoint.pt`` — the learner's whole state, versioned (:func:`save_checkpoint`,
+  :func:`load_checkpoint`), rewritten with ``metrics.csv`` at every checkpoint;
+- ``tb/seed_<s>/`` — TensorBoard events (:class:`TensorBoard`), x axis the epoch;
+- ``run.json`` — wall time and environment steps, written by :func:`run_experiment` when the
+  run has finished;
+- the learner's own result (``q_table.pt`` or ``dqn.pt``).
+
+Every file is written whole to a temporary name and then renamed, so a kill never leaves a
+half-written file behind.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import pickle
+import queue
+import time
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, ClassVar, TypeVar
+
+import torch
+from torch import Tensor
+
+from torchnav.camera import Camera
+from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
+from torchnav.envs.navigation import ACTION_NAMES
+from torchnav.io import atomic_write_bytes, atomic_write_text
+from torchnav.sensors import SENSOR_NAMES
+
+__all__ = [
+    "CHECKPOINT",
+    "CHECKPOINT_KIND",
+    "CHECKPOINT_VERSION",
+    "CONFIG",
+    "METRICS_COLUMNS",
+    "POLICY_COLUMNS",
+    "Experiment",
+    "RunConfig",
+    "RunError",
+    "TensorBoard",
+    "TrainResult",
+    "begin_run",
+    "check",
+    "check_positive_ints",
+    "check_run_folder",
+    "config_from_toml_text",
+    "config_toml_text",
+    "is_int",
+    "is_real",
+    "load_checkpoint",
+    "open_run",
+    "policy_rows",
+    "read_config",
+    "read_metrics",
+    "run_experiment",
+    "run_experiments",
+    "same_run",
+    "save_checkpoint",
+    "sorted_rows",
+    "summarize",
+    "write_metrics",
+    "write_policy",
+]
+
+METRICS_COLUMNS = ("seed", "epoch", "path_length_cm", "steps", "collided")
+POLICY_COLUMNS = ("seed", "d1", "d2", "d3", "action")
+BIN_LABELS = ("10", "20", "40")
+CONFIG = "config.toml"
+CHECKPOINT = "checkpoint.pt"
+RUN_INFO = "run.json"
+#: Format of ``checkpoint.pt``: 2 wraps the learner's state with the learner and the config;
+#: 1 (earlier versions) was the tabular state itself, or the DQN's with ``kind``.
+CHECKPOINT_VERSION = 2
+CHECKPOINT_KIND = "torchnav-run"
+_DQN_V1_KIND = "torchnav-dqn"
+
+C = TypeVar("C", bound="RunConfig")
+
+
+class RunError(ValueError):
+    """A training run cannot start or continue (bad arguments, nothing to resume, ...)."""
+
+
+# ---------------------------------------------------------------------------- checks
+def check(cond: bool, message: str) -> None:
+    """Raise :class:`RunError` with ``message`` unless ``cond``."""
+    if not cond:
+        raise RunError(message)
+
+
+def is_int(value: Any) -> bool:
+    """Whether ``value`` is an integer (not a boolean)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def is_real(value: Any) -> bool:
+    """Whether ``value`` is a finite real number (not a boolean)."""
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(float(value))
+    )
+
+
+def check_positive_ints(config: Any, names: Iterable[str]) -> None:
+    """Raise :class:`RunError` naming the first of ``config``'s ``names`` that is not a
+    positive integer."""
+    for name in names:
+        value = getattr(config, name)
+        check(is_int(value) and value >= 1, f"{name}: expected a positive integer, got {value!r}")
+
+
+# ---------------------------------------------------------------------------- configs
+@dataclass(frozen=True)
+class RunConfig:
+    """What every training run has: the task and its sensor, the seeds, the checkpoints and
+    the parameters of the simulator and template models.
+
+    Each learner's configuration extends it (``training.qlearning.TrainConfig``,
+    ``training.dqn.DQNTrainConfig``) and names itself in :attr:`learner`, which
+    ``config.toml`` records.
+    """
+
+    learner: ClassVar[str] = ""
+    """The learner's name in ``config.toml`` (``tabular``, ``dqn``)."""
+
+    scene: str = "simple"
+    """Fixed scene name (``simple``, ``complex``, ``fig3``) or a scene file path."""
+    sensor: str = "gt"
+    """Where the distances come from: ``gt``, ``stereo`` or ``flow``."""
+    epochs: int = 500
+    """Epochs per seed (the paper: 500)."""
+    seeds: int = 1
+    """Number of seeds ``seed, seed + 1, ...``: the tabular learner trains them together in
+    one batched environment, DQN one after another."""
+    seed: int = 0
+    """First seed."""
+    checkpoint_every: int = 5000
+    """Environment steps between checkpoints (DQN: at the next collector batch's end)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The task (actions, rewards, step limit, bins)."""
+    camera: Camera = field(default_factory=Camera)
+    """The camera (Table 1)."""
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    """Stereo template models."""
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    """Flow template models."""
+
+    def __post_init__(self) -> None:
+        check_positive_ints(self, ("epochs", "seeds", "checkpoint_every"))
+        check(
+            is_int(self.seed) and self.seed >= 0,
+            f"seed: expected a non-negative integer, got {self.seed!r}",
+        )
+        check(
+            self.sensor in SENSOR_NAMES,
+            f"sensor: unknown name {self.sensor!r}; expected one of {list(SENSOR_NAMES)}",
+        )
+
+    @property
+    def seed_list(self) -> list[int]:
+        """The seeds ``seed, ..., seed + seeds - 1``."""
+        return list(range(self.seed, self.seed + self.seeds))
+
+
+@dataclass
+class TrainResult:
+    """What a learner's ``train`` returns.
+
+    Attributes:
+        metrics: Rows of ``metrics.csv`` as dictionaries, sorted by seed then epoch.
+        q: ``(K, 27, 3)`` Q values (tabular: the tables; DQN: the network at the 27
+            representative inputs).
+        policy: ``(K, 27)`` greedy actions.
+        wall_time: Seconds spent training (summed over resumed segments).
+        env_steps: Environment steps per seed.
+    """
+
+    metrics: list[dict[str, Any]]
+    q: Tensor
+    policy: Tensor
+    wall_time: float
+    env_steps: list[int]
+
+
+def config_toml_text(config: RunConfig) -> str:
+    """The ``config.toml`` text of a run: its learner, then the configuration.
+
+    Example:
+        >>> from training.qlearning import TrainConfig
+        >>> config_toml_text(TrainConfig(epochs=3)).splitlines()[:3]
+        ['learner = "tabular"', 'scene = "simple"', 'sensor = "gt"']
+    """
+    import tomli_w
+
+    return tomli_w.dumps({"learner": config.learner, **to_dict(config)})
+
+
+def config_from_toml_text(text: str, classes: Sequence[type[C]], where: str = CONFIG) -> C:
+    """Parse a run's ``config.toml`` into whichever of ``classes`` its learner names.
+
+    A text without ``learner`` (a tabular run of an earlier version) is a ``tabular`` run.
+
+    Raises:
+        RunError: invalid TOML, unknown or invalid keys, or a learner none of ``classes``
+            is (the message names ``where``, the learner found and the ones expected).
+    """
+    import tomllib
+
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise RunError(f"{where}: {err}") from None
+    learner = data.pop("learner", "tabular")
+    matching = [cls for cls in classes if cls.learner == learner]
+    if not matching:
+        expected = " or ".join(repr(cls.learner) for cls in classes)
+        raise RunError(f"{where}: holds a {learner!r} run; expected a {expected} run")
+    try:
+        return from_dict(matching[0], data)
+    except (ConfigError, ValueError) as err:
+        raise RunError(
+            f"{where}: {err} (the run's configuration does not fit this torchnav; edit the "
+            "keys named to the current ones, or start a new run)"
+        ) from None
+
+
+def read_config(out: str | Path, classes: Sequence[type[C]]) -> C:
+    """The configuration in the ``config.toml`` of the run in ``out``.
+
+    Raises:
+        RunError: what :func:`config_from_toml_text` raises.
+    """
+    path = Path(out) / CONFIG
+    return config_from_toml_text(path.read_text(), classes, str(path))
+
+
+def same_run(a: RunConfig, b: RunConfig) -> bool:
+    """Whether two configurations give the same results (checkpoint spacing aside)."""
+    return type(a) is type(b) and dataclasses.replace(a, checkpoint_every=b.checkpoint_every) == b
+
+
+# ---------------------------------------------------------------------------- folder
+def check_run_folder(out: str | Path, resume: bool) -> tuple[Path, Path]:
+    """Check that ``out`` can take a new run, or (``resume``) holds one to continue.
+
+    Returns:
+        The paths of its checkpoint and its ``config.toml``.
+
+    Raises:
+        RunError: the parent folder is missing, ``out`` is a file, ``resume`` without a
+            checkpoint, or a new run into a folder that already holds one.
+    """
+    out = Path(out)
+    if not out.parent.exists():
+        raise RunError(f"out: folder {out.parent} does not exist")
+    if out.exists() and not out.is_dir():
+        raise RunError(f"out: {out} exists and is not a folder")
+    ckpt_path = out / CHECKPOINT
+    if resume and not ckpt_path.exists():
+        raise RunError(f"--resume: no checkpoint in {out}; nothing to resume")
+    if not resume and (ckpt_path.exists() or (out / "metrics.csv").exists()):
+        raise RunError(
+            f"out: {out} already holds a run; pass --resume to continue it or choose another folder"
+        )
+    return ckpt_path, out / CONFIG
+
+
+def open_run(
+    config: RunConfig,
+    out: str | Path,
+    resume: bool,
+    required: Sequence[str],
+    upgrade: Callable[[int, dict[str, Any]], dict[str, Any]] | None = None,
+) -> dict[str, Any] | None:
+    """Check ``out`` for a new run of ``config``, or load the state of the run to resume.
+
+    Args:
+        config: The run.
+        out: Its folder.
+        resume: Continue the run in ``out``: its configuration must equal ``config`` (but
+            for ``checkpoint_every``).
+        required: Keys the learner's state must hold.
+        upgrade: Turns the state of an earlier checkpoint version into the current one.
+
+    Returns:
+        The learner's state from the checkpoint, or ``None`` for a new run.
+
+    Raises:
+        RunError: what :func:`check_run_folder`, :func:`read_config` and
+            :func:`load_checkpoint` raise, or a configuration that differs from the run's.
+    """
+    ckpt_path, cfg_path = check_run_folder(out, resume)
+    if not resume:
+        return None
+    if cfg_path.exists() and not same_run(read_config(out, (type(config),)), config):
+        raise RunError(f"--resume: the configuration differs from the run in {out}")
+    return load_checkpoint(ckpt_path, config.learner, required, upgrade)
+
+
+def begin_run(out: str | Path, config: RunConfig) -> None:
+    """Create ``out`` and write its ``config.toml``. Learners call it once their setup
+    succeeded."""
+    out = Path(out)
+    out.mkdir(exist_ok=True)
+    atomic_write_text(out / CONFIG, config_toml_text(config))
+
+
+# ---------------------------------------------------------------------------- checkpoints
+def save_checkpoint(
+    out: str | Path, config: RunConfig, state: dict[str, Any], rows: list[dict[str, Any]]
+) -> None:
+    """Write ``checkpoint.pt`` (the learner's ``state``, with the learner and the
+    configuration) and ``metrics.csv`` (``rows`` so far), each whole, then renamed."""
+    out = Path(out)
+    payload = {
+        "kind": CHECKPOINT_KIND,
+        "version": CHECKPOINT_VERSION,
+        "learner": config.learner,
+        "config": config_toml_text(config),
+        "state": state,
+    }
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    atomic_write_bytes(out / CHECKPOINT, buf.getvalue())
+    write_metrics(out, rows)
+
+
+def _read_checkpoint(path: Path) -> dict[str, Any]:
+    """``{"learner", "version", "config", "state"}`` of any checkpoint version."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises many kinds for a truncated or foreign file
+        raise RunError(
+            f"checkpoint: {path} is truncated or corrupt ({type(err).__name__})"
+        ) from None
+    if not isinstance(payload, dict):
+        payload = {}
+    kind, version = payload.get("kind"), payload.get("version")
+    if kind == CHECKPOINT_KIND and version == CHECKPOINT_VERSION:
+        return {
+            "learner": payload.get("learner"),
+            "version": version,
+            "config": payload.get("config"),
+            "state": payload.get("state"),
+        }
+    if kind == CHECKPOINT_KIND:
+        raise RunError(
+            f"checkpoint: {path} has format {version!r}; this torchnav reads formats 1 to "
+            f"{CHECKPOINT_VERSION} (use the torchnav that wrote it)"
+        )
+    if version == 1 and kind in (None, _DQN_V1_KIND):
+        learner = "dqn" if kind == _DQN_V1_KIND else "tabular"
+        return {"learner": learner, "version": 1, "config": payload.get("config"), "state": payload}
+    raise RunError(f"checkpoint: {path} is not a torchnav checkpoint (formats 1 to 2)")
+
+
+def load_checkpoint(
+    path: str | Path,
+    learner: str,
+    required: Sequence[str],
+    upgrade: Callable[[int, dict[str, Any]], dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """The learner's state saved by :func:`save_checkpoint` (or by an earlier version).
+
+    Args:
+        path: The checkpoint.
+        learner: The learner that reads it (``tabular``, ``dqn``).
+        required: Keys the state must hold.
+        upgrade: Called with an earlier format's number and state; returns the state in the
+            current layout (without it, earlier states are taken as they are).
+
+    Raises:
+        RunError: one line for each way a checkpoint can be unusable: truncated or corrupt,
+            not a torchnav checkpoint, an unknown format, another learner's, incomplete.
+    """
+    path = Path(path)
+    payload = _read_checkpoint(path)
+    if payload["learner"] != learner:
+        raise RunError(
+            f"checkpoint: {path} holds a {payload['learner']!r} run, not a {learner!r} run"
+        )
+    state = payload["state"]
+    missing: object = "state"
+    if isinstance(state, dict):
+        try:
+            if payload["version"] != CHECKPOINT_VERSION and upgrade is not None:
+                state = upgrade(payload["version"], state)
+            missing = next((key for key in required if key not in state), None)
+        except KeyError as err:
+            missing = err.args[0]
+    if missing is not None:
+        raise RunError(f"checkpoint: {path} is incomplete (no {missing!r}); it cannot be resumed")
+    return state
+
+
+# ---------------------------------------------------------------------------- csv files
+def _csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def sorted_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``metrics.csv`` rows sorted by seed, then epoch."""
+    return sorted(rows, key=lambda r: (r["seed"], r["epoch"]))
+
+
+def write_metrics(out: str | Path, rows: Iterable[dict[str, Any]]) -> None:
+    """Write ``out/metrics.csv`` from rows with :data:`METRICS_COLUMNS`, sorted."""
+    atomic_write_text(Path(out) / "metrics.csv", _csv_text(METRICS_COLUMNS, sorted_rows(rows)))
+
+
+def read_metrics(path: str | Path) -> list[dict[str, Any]]:
+    """Read a ``metrics.csv`` into typed rows."""
+    with open(path, newline="") as fh:
+        return [
+            {
+                "seed": int(r["seed"]),
+                "epoch": int(r["epoch"]),
+                "path_length_cm": float(r["path_length_cm"]),
+                "steps": int(r["steps"]),
+                "collided": int(r["collided"]),
+            }
+            for r in csv.DictReader(fh)
+        ]
+
+
+def policy_rows(seeds: Sequence[int], policy: Tensor) -> list[dict[str, Any]]:
+    """Rows of ``policy.csv`` from a ``(K, 27)`` greedy policy."""
+    rows = []
+    for k, seed in enumerate(seeds):
+        for s in range(27):
+            b1, b2, b3 = s // 9, (s // 3) % 3, s % 3
+            rows.append(
+                {
+                    "seed": seed,
+                    "d1": BIN_LABELS[b1],
+                    "d2": BIN_LABELS[b2],
+                    "d3": BIN_LABELS[b3],
+                    "action": ACTION_NAMES[int(policy[k, s])],
+                }
+            )
+    return rows
+
+
+def write_policy(out: str | Path, seeds: Sequence[int], policy: Tensor) -> None:
+    """Write ``out/policy.csv`` from a ``(K, 27)`` greedy policy."""
+    atomic_write_text(
+        Path(out) / "policy.csv", _csv_text(POLICY_COLUMNS, policy_rows(seeds, policy))
+    )
+
+
+# ---------------------------------------------------------------------------- tensorboard
+class TensorBoard:
+    """TensorBoard event files of a run, one folder per seed (``tb/seed_<s>``), x axis the
+    epoch, tags namespaced as in cleanrl (``charts/...``, ``losses/...``).
+
+    Args:
+        out: The run folder.
+        seeds: The seeds to write for.
+        purge: Per seed, the first epoch to drop from earlier event files (what a killed
+            run logged after its last checkpoint).
+    """
+
+    NAMESPACES = ("charts/", "losses/")
+
+    def __init__(
+        self, out: str | Path, seeds: Sequence[int], purge: Mapping[int, int] | None = None
+    ) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self._writers = {
+            s: SummaryWriter(str(Path(out) / "tb" / f"seed_{s}"), purge_step=(purge or {}).get(s))
+            for s in seeds
+        }
+
+    def epoch(self, seed: int, row: Mapping[str, Any], scalars: Mapping[str, float | None]) -> None:
+        """Log an epoch's ``metrics.csv`` row (``charts/path_length_cm``, ``charts/steps``,
+        ``charts/collided``) and the learner's ``scalars`` (``None`` values are skipped).
+
+        Raises:
+            ValueError: a tag outside :attr:`NAMESPACES`.
+        """
+        w, e = self._writers[seed], int(row["epoch"])
+        for name in ("path_length_cm", "steps", "collided"):
+            w.add_scalar(f"charts/{name}", row[name], e)
+        for tag, value in scalars.items():
+            if not tag.startswith(self.NAMESPACES):
+                raise ValueError(f"tag: expected one of {self.NAMESPACES} first, got {tag!r}")
+            if value is not None:
+                w.add_scalar(tag, value, e)
+
+    def image(self, seed: int, tag: str, epoch: int, image: Tensor) -> None:
+        """Log a ``(C, H, W)`` image with values in ``[0, 1]``."""
+        self._writers[seed].add_image(tag, image, epoch)
+
+    def hparams(self, seed: int, hparams: dict[str, Any], rows: Sequence[Mapping]) -> None:
+        """Log the seed's hyperparameters against ``hparam/mean_path_last100_cm``, the mean
+        path length of its last 100 ``rows``."""
+        tail = [r["path_length_cm"] for r in rows[-100:]]
+        metrics = {"hparam/mean_path_last100_cm": sum(tail) / max(len(tail), 1)}
+        self._writers[seed].add_hparams(hparams, metrics, run_name=".")
+
+    def flush(self) -> None:
+        """Write the events so far to disk."""
+        for w in self._writers.values():
+            w.flush()
+
+    def close(self) -> None:
+        """Flush and close the event files."""
+        for w in self._writers.values():
+            w.close()
+
+
+# ---------------------------------------------------------------------------- workers
+@dataclass(frozen=True)
+class Experiment:
+    """One training run for :func:`run_experiments`.
+
+    Attributes:
+        train: The learner's ``train(config, folder, resume=, progress=, on_epoch=)``
+            (``training.qlearning.train``, ``training.dqn.train_dqn``); a module-level
+            function, so that worker processes can import it.
+        config: The run.
+        folder: Its folder.
+    """
+
+    train: Callable[..., TrainResult]
+    config: RunConfig
+    folder: Path
+
+
+def run_experiment(
+    experiment: Experiment, on_epoch: Callable[[int], None] | None = None
+) -> dict[str, Any]:
+    """Run one experiment: reuse its finished run if the folder holds one of the same
+    configuration, resume it from its checkpoint if interrupted, else train it.
+
+    Returns:
+        ``run.json``'s content: ``wall_time_s`` (training time, summed over resumed
+        segments) and ``env_steps`` (per seed).
+
+    Raises:
+        RunError: what the learner's ``train`` raises.
+    """
+    config, folder = experiment.config, Path(experiment.folder)
+    info_path = folder / RUN_INFO
+    if info_path.exists() and (folder / CONFIG).exists():
+        if same_run(read_config(folder, (type(config),)), config):
+            if on_epoch is not None:
+                on_epoch(config.epochs * config.seeds)
+            return dict(json.loads(info_path.read_text()))
+    resume = (folder / CHECKPOINT).exists()
+    result = experiment.train(config, folder, resume=resume, progress=False, on_epoch=on_epoch)
+    info = {"wall_time_s": result.wall_time, "env_steps": result.env_steps}
+    atomic_write_text(info_path, json.dumps(info))
+    return info
+
+
+def _worker(key: str, experiment: Experiment, messages: Any) -> None:
+    """A worker process's body: one torch thread, progress and the outcome as messages."""
+    torch.set_num_threads(1)
+
+    def on_epoch(n: int) -> None:
+        messages.put(("epochs", key, n))
+
+    try:
+        info = run_experiment(experiment, on_epoch)
+    except BaseException as err:
+        try:
+            pickle.dumps(err)
+        except Exception:
+            err = RuntimeError(repr(err))
+        messages.put(("failed", key, err, traceback.format_exc()))
+    else:
+        messages.put(("done", key, info))
+
+
+#: Seconds the workers get to exit once asked to stop.
+STOP_GRACE_S = 30.0
+
+
+class _Pool:
+    """Worker processes (spawned, at most ``jobs`` at a time) and their messages."""
+
+    def __init__(self, experiments: Mapping[str, Experiment], jobs: int, bar: Any) -> None:
+        self.ctx = get_context("spawn")
+        self.messages = self.ctx.Queue()
+        self.waiting = list(experiments)
+        self.experiments = experiments
+        self.jobs = jobs
+        self.bar = bar
+        self.running: dict[str, Any] = {}
+        self.infos: dict[str, dict[str, Any]] = {}
+        self.failure: BaseException | None = None
+        self._ended: set[str] = set()
+
+    def start_more(self) -> None:
+        while self.waiting and len(self.running) < self.jobs:
+            key = self.waiting.pop(0)
+            process = self.ctx.Process(
+                target=_worker,
+                args=(key, self.experiments[key], self.messages),
+                name=f"torchnav-{key}",
+                daemon=True,
+            )
+            process.start()
+            self.running[key] = process
+
+    def receive(self, timeout: float) -> None:
+        """Handle the messages that come within ``timeout`` seconds, then reap the workers
+        that ended."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                message = self.messages.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                break
+            self._handle(message)
+        for key, process in list(self.running.items()):
+            if process.is_alive():
+                continue
+            process.join()
+            while key not in self._ended:  # its last message may still be in the pipe
+                try:
+                    self._handle(self.messages.get(timeout=1.0))
+                except queue.Empty:
+                    break
+            del self.running[key]
+            if key not in self._ended and self.failure is None:
+                self.failure = RunError(
+                    f"{key}: its worker process ended without a result (exit code "
+                    f"{process.exitcode})"
+                )
+
+    def _handle(self, message: tuple) -> None:
+        kind, key = message[0], message[1]
+        if kind == "epochs":
+            self.bar.update(message[2])
+            return
+        self._ended.add(key)
+        if kind == "done":
+            self.infos[key] = message[2]
+        elif self.failure is None:
+            err, text = message[2], message[3]
+            if not isinstance(err, RunError):
+                err.add_note(f"in the worker process of {key}:\n{text}")
+            self.failure = err
+
+    def stop(self) -> None:
+        """Ask every running worker to stop (SIGTERM), wait for them (at most
+        :data:`STOP_GRACE_S`), then kill what is left."""
+        self.waiting.clear()
+        for process in self.running.values():
+            process.terminate()
+        deadline = time.monotonic() + STOP_GRACE_S
+        while self.running and time.monotonic() < deadline:
+            self.receive(0.05)
+        for process in self.running.values():
+            process.kill()
+            process.join()
+        self.running.clear()
+
+
+def run_experiments(
+    experiments: Mapping[str, Experiment],
+    jobs: int,
+    progress: bool = True,
+    desc: str = "runs",
+) -> dict[str, dict[str, Any]]:
+    """Run experiments in worker processes (spawned, one torch thread each), at most
+    ``jobs`` at a time, in the given order, each through :func:`run_experiment`.
+
+    An exception here (a worker's, or ``KeyboardInterrupt``) stops the workers first.
+    Finished runs stay as they are, so calling again with the same experiments continues
+    where they stopped.
+
+    Args:
+        experiments: By name.
+        jobs: Worker processes at most.
+        progress: Show a progress bar over all epochs.
+        desc: The bar's label.
+
+    Returns:
+        Per name, :func:`run_experiment`'s result.
+
+    Raises:
+        RunError: an experiment's (the others are stopped first); any other exception of a
+            worker carries the worker's traceback as a note.
+    """
+    from tqdm.auto import tqdm
+
+    total = sum(e.config.epochs * e.config.seeds for e in experiments.values())
+    bar = tqdm(total=total, unit="epoch", desc=desc, disable=not progress)
+    pool = _Pool(experiments, max(1, jobs), bar)
+    try:
+        while (pool.waiting or pool.running) and pool.failure is None:
+            pool.start_more()
+            pool.receive(0.2)
+    finally:
+        pool.stop()
+        bar.close()
+    if pool.failure is not None:
+        raise pool.failure
+    return pool.infos
+
+
+# ---------------------------------------------------------------------------- summaries
+def summarize(rows: list[dict[str, Any]], epochs: int) -> dict[str, Any]:
+    """Summary of an experiment's ``metrics.csv`` rows over its seeds.
+
+    Returns:
+        ``mean_path_last100_cm``: the mean path length over the last 100 epochs;
+        ``first_epoch_mean20_5m``: the first epoch whose 20-epoch mean (of the
+        seed-averaged curve) reaches 5 m (``None`` if never); ``collision_rate_last100``:
+        the fraction of the last 100 epochs that ended in a collision.
+
+    Example:
+        >>> rows = [{"seed": 0, "epoch": e, "path_length_cm": 600.0, "collided": 1}
+        ...         for e in range(30)]
+        >>> summarize(rows, 30)["first_epoch_mean20_5m"]
+        19
+    """
+    seeds = sorted({r["seed"] for r in rows})
+    curve = torch.zeros(epochs, dtype=torch.float64)
+    for r in rows:
+        curve[r["epoch"]] += r["path_length_cm"] / len(seeds)
+    last = curve[-min(100, epochs) :]
+    first = None
+    for t in range(19, epochs):
+        if float(curve[t - 19 : t + 1].mean()) >= 500.0:
+            first = t
+            break
+    return {
+        "mean_path_last100_cm": float(last.mean()),
+        "first_epoch_mean20_5m": first,
+        "collision_rate_last100": sum(
+            r["collided"] for r in rows if r["epoch"] >= epochs - min(100, epochs)
+        )
+        / (len(seeds) * min(100, epochs)),
+    }

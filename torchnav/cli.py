@@ -249,7 +249,7 @@ def _cmd_figure3(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
     from training.qlearning import TrainConfig, train
-    from training.runs import RunError
+    from training.runs import Interrupted, RunError
 
     dqn = args.learner == "dqn"
     if not dqn:
@@ -281,6 +281,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
             what, frames = f"{config.seeds} seed(s)", ""
     except RunError as err:
         raise CliError(str(err)) from None
+    except Interrupted as stop:
+        command = ["torchnav", "train", "--out", args.out, "--resume", "--learner", args.learner]
+        for option, value in (
+            ("--scene", args.scene),
+            ("--sensor", args.sensor),
+            ("--epochs", args.epochs),
+            ("--seeds", args.seeds),
+            ("--seed", args.seed),
+            ("--checkpoint-every", args.checkpoint_every),
+            ("--dqn-input", args.dqn_input),
+            ("--dqn-epsilon", args.dqn_epsilon),
+        ):
+            command += [option, str(value)] * (value is not None)
+        return _interrupted(stop, "the run is saved", command + ["--quiet"] * args.quiet)
     tail = [r["path_length_cm"] for r in result.metrics[-100 * config.seeds :]]
     print(
         f"trained {what} x {config.epochs} epochs in {result.wall_time:.1f} s{frames}; "
@@ -288,6 +302,19 @@ def _cmd_train(args: argparse.Namespace) -> int:
         f"wrote {args.out}"
     )
     return 0
+
+
+def _interrupted(stop: Any, saved: str, command: list[str]) -> int:
+    """One line on stderr saying how to resume; the exit status 128 + the signal's number."""
+    import shlex
+    import signal
+
+    name = signal.Signals(stop.signum).name
+    print(
+        f"torchnav: interrupted by {name}; {saved}: resume with {shlex.join(command)}",
+        file=sys.stderr,
+    )
+    return 128 + int(stop.signum)
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:

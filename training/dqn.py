@@ -46,7 +46,8 @@ epochs, and writes the run folder of :mod:`training.runs`:
   ``charts/epsilon`` (exploration probability at the end of the epoch), ``losses/td_loss``
   (mean DQN loss of the updates since the previous epoch ended), ``charts/frames``;
 - ``checkpoint.pt`` — written at collector-batch boundaries every ``checkpoint_every``
-  frames and when a seed ends.
+  frames, when a seed ends, and at the end of the batch in which SIGINT or SIGTERM came
+  (the run then raises :class:`training.runs.Interrupted`).
 
 Resume is exact: a checkpoint is taken between two collector batches, after the batch's
 gradient updates, and holds everything the rest of the run depends on — the network, target
@@ -499,7 +500,8 @@ def train_dqn(
     """Train ``config.seeds`` DQN seeds one after another; write the run's files to ``out``.
 
     Sets torch's global random state (restored on return) — the exploration module and the
-    replay buffer draw from it.
+    replay buffer draw from it. SIGINT and SIGTERM stop the run at the end of the current
+    collector batch: it writes its checkpoint and raises :class:`training.runs.Interrupted`.
 
     Args:
         config: The run.
@@ -520,16 +522,18 @@ def train_dqn(
     Raises:
         RunError: ``out`` unusable, nothing to resume, a corrupt checkpoint, or a config
             that differs from the run being resumed.
+        Interrupted: SIGINT or SIGTERM (the checkpoint is written).
     """
     out = Path(out)
-    state = runs.open_run(config, out, resume, ("seeds",), _upgrade_state)
-    runs.begin_run(out, config)
-    entries = {e["seed"]: e for e in state["seeds"]} if state else {}
-    rng_before = torch.get_rng_state()
-    try:
-        _train_seeds(config, out, entries, progress, on_checkpoint, on_epoch)
-    finally:
-        torch.set_rng_state(rng_before)
+    with runs.StopSignals() as stop:
+        state = runs.open_run(config, out, resume, ("seeds",), _upgrade_state)
+        runs.begin_run(out, config)
+        entries = {e["seed"]: e for e in state["seeds"]} if state else {}
+        rng_before = torch.get_rng_state()
+        try:
+            _train_seeds(config, out, entries, stop, progress, on_checkpoint, on_epoch)
+        finally:
+            torch.set_rng_state(rng_before)
 
     seeds = config.seed_list
     done = [entries[s] for s in seeds]
@@ -565,6 +569,7 @@ def _train_seeds(
     config: DQNTrainConfig,
     out: Path,
     entries: dict[int, dict[str, Any]],
+    stop: runs.StopSignals,
     progress: bool,
     on_checkpoint: Callable[[int], None] | None,
     on_epoch: Callable[[int], None] | None,
@@ -600,7 +605,9 @@ def _train_seeds(
         for seed in seeds:
             entry = entries.get(seed)
             if entry is None or not entry["finished"]:
-                _train_seed(config, out, seed, entry, count, checkpoint)
+                _train_seed(config, out, seed, entry, stop, count, checkpoint)
+            if stop.signum is not None:
+                raise stop.interrupted(f"training {out}")
     finally:
         bar.close()
 
@@ -610,6 +617,7 @@ def _train_seed(
     out: Path,
     seed: int,
     entry: dict[str, Any] | None,
+    stop: runs.StopSignals,
     count: Callable[[int], None],
     checkpoint: Callable[[dict[str, Any]], None],
 ) -> None:
@@ -655,6 +663,9 @@ def _train_seed(
                         prog["loss_count"] += 1
                 if prog["epochs"] >= target:
                     break
+                if stop.signum is not None:
+                    save(finished=False)
+                    raise stop.interrupted(f"training {out}")
                 if prog["frames"] // config.checkpoint_every > last_ckpt:
                     last_ckpt = prog["frames"] // config.checkpoint_every
                     save(finished=False)

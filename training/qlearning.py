@@ -15,8 +15,8 @@ writes the run folder of :mod:`training.runs` (``metrics.csv``, ``policy.csv``,
 ``charts/collided``, ``charts/sensor_error_cm``, ``losses/td_error``, the Q table as an
 image (``charts/q_table``) and the hyperparameters. The checkpoint holds the whole state
 (environment, learner, random streams, metrics so far); it is written every
-``checkpoint_every`` steps, so a run killed at any moment continues with ``resume=True`` and
-ends with exactly the metrics of an uninterrupted run.
+``checkpoint_every`` steps and on SIGINT or SIGTERM, so a run stopped at any moment continues
+with ``resume=True`` and ends with exactly the metrics of an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -216,6 +216,9 @@ def train(
 ) -> TrainResult:
     """Train ``config.seeds`` seeds of the tabular Q-learner; write the run's files to ``out``.
 
+    SIGINT and SIGTERM stop the run after the current step: it writes its checkpoint and
+    raises :class:`training.runs.Interrupted`.
+
     Args:
         config: The run.
         out: Output folder; created if its parent exists.
@@ -229,129 +232,134 @@ def train(
     Raises:
         RunError: ``out`` unusable, nothing to resume, a corrupt checkpoint, or a config
             that differs from the run being resumed.
+        Interrupted: SIGINT or SIGTERM (the checkpoint is written).
     """
     from tqdm.auto import tqdm
 
     out = Path(out)
-    state = runs.open_run(config, out, resume, _STATE_KEYS)
-    seeds = config.seed_list
-    k_runs = len(seeds)
-    env = NavigationEnv(
-        config.scene,
-        config.sensor,
-        seeds=seeds,
-        camera=config.camera,
-        config=config.env,
-        stereo=config.stereo,
-        flow=config.flow,
-    )
-    agent = TabularQLearner(seeds, config.learning)
+    with runs.StopSignals() as stop:
+        state = runs.open_run(config, out, resume, _STATE_KEYS)
+        seeds = config.seed_list
+        k_runs = len(seeds)
+        env = NavigationEnv(
+            config.scene,
+            config.sensor,
+            seeds=seeds,
+            camera=config.camera,
+            config=config.env,
+            stereo=config.stereo,
+            flow=config.flow,
+        )
+        agent = TabularQLearner(seeds, config.learning)
 
-    # ---- one explicit seeding / state block -------------------------------------
-    if state is None:
-        observation = env.reset()
-        obs_state = observation.state
-        rows: list[dict[str, Any]] = []
-        epochs_done = torch.zeros(k_runs, dtype=torch.long)
-        err_sum = torch.zeros(k_runs, dtype=torch.float64)
-        td_sum = torch.zeros(k_runs, dtype=torch.float64)
-        total_steps = torch.zeros(k_runs, dtype=torch.long)
-        global_step = 0
-        elapsed = 0.0
-    else:
-        env.load_state_dict(state["env"])
-        agent.load_state_dict(state["agent"])
-        obs_state = state["obs_state"]
-        rows = state["rows"]
-        epochs_done = state["epochs_done"]
-        err_sum = state["err_sum"]
-        td_sum = state["td_sum"]
-        total_steps = state["total_steps"]
-        global_step = int(state["global_step"])
-        elapsed = float(state["elapsed"])
+        # ---- one explicit seeding / state block -------------------------------------
+        if state is None:
+            observation = env.reset()
+            obs_state = observation.state
+            rows: list[dict[str, Any]] = []
+            epochs_done = torch.zeros(k_runs, dtype=torch.long)
+            err_sum = torch.zeros(k_runs, dtype=torch.float64)
+            td_sum = torch.zeros(k_runs, dtype=torch.float64)
+            total_steps = torch.zeros(k_runs, dtype=torch.long)
+            global_step = 0
+            elapsed = 0.0
+        else:
+            env.load_state_dict(state["env"])
+            agent.load_state_dict(state["agent"])
+            obs_state = state["obs_state"]
+            rows = state["rows"]
+            epochs_done = state["epochs_done"]
+            err_sum = state["err_sum"]
+            td_sum = state["td_sum"]
+            total_steps = state["total_steps"]
+            global_step = int(state["global_step"])
+            elapsed = float(state["elapsed"])
 
-    # Touch the folder only now: a run whose setup fails leaves it as it was.
-    runs.begin_run(out, config)
-    tb = runs.TensorBoard(out, seeds, {s: int(epochs_done[k]) for k, s in enumerate(seeds)})
-    start = time.perf_counter()
-    target = config.epochs
-    bar = tqdm(
-        total=k_runs * target,
-        initial=int(epochs_done.clamp(max=target).sum()),
-        desc=f"{config.scene}/{config.sensor}",
-        unit="epoch",
-        disable=not progress,
-        leave=False,
-    )
+        # Touch the folder only now: a run whose setup fails leaves it as it was.
+        runs.begin_run(out, config)
+        tb = runs.TensorBoard(out, seeds, {s: int(epochs_done[k]) for k, s in enumerate(seeds)})
+        start = time.perf_counter()
+        target = config.epochs
+        bar = tqdm(
+            total=k_runs * target,
+            initial=int(epochs_done.clamp(max=target).sum()),
+            desc=f"{config.scene}/{config.sensor}",
+            unit="epoch",
+            disable=not progress,
+            leave=False,
+        )
 
-    def checkpoint() -> None:
-        learner_state = {
-            "env": env.state_dict(),
-            "agent": agent.state_dict(),
-            "obs_state": obs_state,
-            "rows": rows,
-            "epochs_done": epochs_done,
-            "err_sum": err_sum,
-            "td_sum": td_sum,
-            "total_steps": total_steps,
-            "global_step": global_step,
-            "elapsed": elapsed + time.perf_counter() - start,
-        }
-        runs.save_checkpoint(out, config, learner_state, rows)
-        tb.flush()
-        if on_checkpoint is not None:
-            on_checkpoint(global_step)
+        def checkpoint() -> None:
+            learner_state = {
+                "env": env.state_dict(),
+                "agent": agent.state_dict(),
+                "obs_state": obs_state,
+                "rows": rows,
+                "epochs_done": epochs_done,
+                "err_sum": err_sum,
+                "td_sum": td_sum,
+                "total_steps": total_steps,
+                "global_step": global_step,
+                "elapsed": elapsed + time.perf_counter() - start,
+            }
+            runs.save_checkpoint(out, config, learner_state, rows)
+            tb.flush()
+            if on_checkpoint is not None:
+                on_checkpoint(global_step)
 
-    try:
-        while bool((epochs_done < target).any()):
-            active = epochs_done < target
-            actions = agent.act(obs_state)
-            result = env.step(actions)
-            td = agent.update(
-                obs_state, actions, result.reward, result.final_state, result.terminated, active
-            )
-            obs = result.observation
-            global_step += 1
-            total_steps += active.long()
-            # Error of the sensed distances against ground truth (the state the learner sees).
-            err_sum += torch.where(
-                active, (obs.distances - obs.true_distances).abs().mean(dim=1), 0.0
-            )
-            td_sum += td.abs()
-            done = (result.terminated | result.truncated) & active
-            if bool(done.any()):
-                for k in torch.nonzero(done).flatten().tolist():
-                    n = int(result.steps[k])
-                    row = {
-                        "seed": seeds[k],
-                        "epoch": int(epochs_done[k]),
-                        "path_length_cm": round(float(result.path_length[k]), 6),
-                        "steps": n,
-                        "collided": int(result.terminated[k]),
-                    }
-                    rows.append(row)
-                    scalars = {
-                        "charts/sensor_error_cm": float(err_sum[k]) / n,
-                        "losses/td_error": float(td_sum[k]) / n,
-                    }
-                    tb.epoch(seeds[k], row, scalars)
-                    if row["epoch"] % config.q_image_every == 0:
-                        tb.image(seeds[k], "charts/q_table", row["epoch"], _image(agent.q[k]))
-                    err_sum[k] = 0.0
-                    td_sum[k] = 0.0
-                epochs_done += done.long()
-                bar.update(int(done.sum()))
-                if on_epoch is not None:
-                    on_epoch(int(done.sum()))
-            obs_state = obs.state
-            if global_step % config.checkpoint_every == 0:
-                checkpoint()
-        checkpoint()
-    except BaseException:
-        tb.close()
-        raise
-    finally:
-        bar.close()
+        try:
+            while bool((epochs_done < target).any()):
+                if stop.signum is not None:
+                    checkpoint()
+                    raise stop.interrupted(f"training {out}")
+                active = epochs_done < target
+                actions = agent.act(obs_state)
+                result = env.step(actions)
+                td = agent.update(
+                    obs_state, actions, result.reward, result.final_state, result.terminated, active
+                )
+                obs = result.observation
+                global_step += 1
+                total_steps += active.long()
+                # Error of the sensed distances against ground truth (the state the learner sees).
+                err_sum += torch.where(
+                    active, (obs.distances - obs.true_distances).abs().mean(dim=1), 0.0
+                )
+                td_sum += td.abs()
+                done = (result.terminated | result.truncated) & active
+                if bool(done.any()):
+                    for k in torch.nonzero(done).flatten().tolist():
+                        n = int(result.steps[k])
+                        row = {
+                            "seed": seeds[k],
+                            "epoch": int(epochs_done[k]),
+                            "path_length_cm": round(float(result.path_length[k]), 6),
+                            "steps": n,
+                            "collided": int(result.terminated[k]),
+                        }
+                        rows.append(row)
+                        scalars = {
+                            "charts/sensor_error_cm": float(err_sum[k]) / n,
+                            "losses/td_error": float(td_sum[k]) / n,
+                        }
+                        tb.epoch(seeds[k], row, scalars)
+                        if row["epoch"] % config.q_image_every == 0:
+                            tb.image(seeds[k], "charts/q_table", row["epoch"], _image(agent.q[k]))
+                        err_sum[k] = 0.0
+                        td_sum[k] = 0.0
+                    epochs_done += done.long()
+                    bar.update(int(done.sum()))
+                    if on_epoch is not None:
+                        on_epoch(int(done.sum()))
+                obs_state = obs.state
+                if global_step % config.checkpoint_every == 0:
+                    checkpoint()
+            checkpoint()
+        except BaseException:
+            tb.close()
+            raise
+        finally:
+            bar.close()
 
     rows = runs.sorted_rows(rows)
     policy = agent.greedy_policy()

@@ -17,7 +17,9 @@ A run folder holds:
 - the learner's own result (``q_table.pt`` or ``dqn.pt``).
 
 Every file is written whole to a temporary name and then renamed, so a kill never leaves a
-half-written file behind.
+half-written file behind. While a learner trains, SIGINT and SIGTERM ask it to stop at its
+next safe point (:class:`StopSignals`): it writes a checkpoint and raises
+:class:`Interrupted`, and ``resume=True`` continues exactly where it stopped.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ import json
 import math
 import pickle
 import queue
+import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -54,8 +58,10 @@ __all__ = [
     "METRICS_COLUMNS",
     "POLICY_COLUMNS",
     "Experiment",
+    "Interrupted",
     "RunConfig",
     "RunError",
+    "StopSignals",
     "TensorBoard",
     "TrainResult",
     "begin_run",
@@ -98,6 +104,18 @@ C = TypeVar("C", bound="RunConfig")
 
 class RunError(ValueError):
     """A training run cannot start or continue (bad arguments, nothing to resume, ...)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run or a set of experiments stopped on SIGINT or SIGTERM, resumable.
+
+    Attributes:
+        signum: The signal that stopped it.
+    """
+
+    def __init__(self, signum: int, message: str) -> None:
+        super().__init__(message)
+        self.signum = int(signum)
 
 
 # ---------------------------------------------------------------------------- checks
@@ -534,6 +552,50 @@ class TensorBoard:
             w.close()
 
 
+# ---------------------------------------------------------------------------- interrupts
+class StopSignals:
+    """While active (``with``), SIGINT and SIGTERM ask for a stop instead of interrupting.
+
+    A training loop looks at :attr:`signum` at its safe points; once a signal came, it
+    writes a checkpoint and raises :meth:`interrupted`. More signals change nothing. Outside
+    the main thread (where handlers cannot be installed) it is inert. The previous handlers
+    come back on exit.
+
+    Example:
+        >>> import os, signal
+        >>> with StopSignals() as stop:
+        ...     os.kill(os.getpid(), signal.SIGTERM)
+        ...     stop.signum == signal.SIGTERM
+        True
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        self._previous.clear()
+
+    def interrupted(self, what: str) -> Interrupted:
+        """The exception to raise once the state is saved (``what`` was interrupted)."""
+        signum = self.signum if self.signum is not None else signal.SIGINT
+        return Interrupted(signum, f"{what}: interrupted by {signal.Signals(signum).name}")
+
+
 # ---------------------------------------------------------------------------- workers
 @dataclass(frozen=True)
 class Experiment:
@@ -564,6 +626,7 @@ def run_experiment(
 
     Raises:
         RunError: what the learner's ``train`` raises.
+        Interrupted: SIGINT or SIGTERM while training (a checkpoint was written).
     """
     config, folder = experiment.config, Path(experiment.folder)
     info_path = folder / RUN_INFO

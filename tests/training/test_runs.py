@@ -1,8 +1,10 @@
-"""The run folder of training.runs: config.toml, checkpoints, TensorBoard."""
+"""The run folder of training.runs: config.toml, checkpoints, TensorBoard, stop signals."""
 
 from __future__ import annotations
 
 import io
+import os
+import signal
 
 import pytest
 import tomli_w
@@ -14,6 +16,7 @@ from training.qlearning import TrainConfig
 from training.runs import (
     CHECKPOINT,
     RunError,
+    StopSignals,
     TensorBoard,
     config_from_toml_text,
     config_toml_text,
@@ -126,3 +129,16 @@ def test_tensorboard_tags_are_namespaced(tmp_path):
         "charts/collided",
         "losses/td",
     }
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_stop_signals_record_the_first_signal_and_restore_the_handlers(signum):
+    before = {s: signal.getsignal(s) for s in StopSignals.SIGNALS}
+    with StopSignals() as stop:
+        assert stop.signum is None
+        os.kill(os.getpid(), signum)
+        os.kill(os.getpid(), signal.SIGTERM if signum == signal.SIGINT else signal.SIGINT)
+        assert stop.signum == signum
+        err = stop.interrupted("here")
+    assert {s: signal.getsignal(s) for s in StopSignals.SIGNALS} == before
+    assert isinstance(err, KeyboardInterrupt) and err.signum == signum

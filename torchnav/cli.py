@@ -319,7 +319,7 @@ def _interrupted(stop: Any, saved: str, command: list[str]) -> int:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from training.reproduce import reproduce
-    from training.runs import RunError
+    from training.runs import Interrupted, RunError
 
     try:
         summary = reproduce(
@@ -332,6 +332,13 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         )
     except RunError as err:
         raise CliError(str(err)) from None
+    except Interrupted as stop:
+        command = ["torchnav", "reproduce", "--out", args.out]
+        command += [f"--epochs={args.epochs}"] * (args.epochs is not None)
+        command += [f"--seeds={args.seeds}"] * (args.seeds is not None)
+        flags = (("--full", args.full), ("--with-dqn", args.with_dqn), ("--quiet", args.quiet))
+        command += [flag for flag, on in flags if on]
+        return _interrupted(stop, "finished experiments are kept, the others checkpointed", command)
     for name, item in summary["experiments"].items():
         print(
             f"{name:<16} mean path (last 100 epochs) {item['mean_path_last100_cm'] / 100:6.2f} m  "
@@ -444,7 +451,13 @@ def _parser() -> _Parser:
     )
     t.set_defaults(func=_cmd_train)
 
-    rp = sub.add_parser("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
+    rp = sub.add_parser(
+        "reproduce",
+        help="the paper's six experiments, Fig. 4 and Table 2",
+        description="Run the paper's six experiments into DIR. Rerunning the same command "
+        "reuses the finished experiments and resumes the interrupted ones (Ctrl-C stops "
+        "them at a checkpoint).",
+    )
     rp.add_argument("--out", required=True, metavar="DIR")
     rp.add_argument("--epochs", type=_positive_int, default=None)
     rp.add_argument("--seeds", type=_positive_int, default=None)

@@ -11,8 +11,8 @@ state for ground truth in the simple scene), ``OUT/summary.json`` and, with the 
 Experiments run in parallel worker processes (:func:`training.runs.run_experiments`: one
 torch thread each, as many workers as CPU cores, at most one per experiment). A finished
 experiment whose folder holds the same configuration is reused, an interrupted one is
-resumed from its checkpoint, so rerunning the command after a kill continues where it
-stopped.
+resumed from its checkpoint, so rerunning the command after a kill or a Ctrl-C continues
+where it stopped.
 """
 
 from __future__ import annotations
@@ -108,6 +108,8 @@ def reproduce(
     Raises:
         RunError: ``out`` unusable, or one of its experiment folders holds a run with
             another configuration.
+        training.runs.Interrupted: SIGINT or SIGTERM; finished experiments are kept, the
+            others resume from their checkpoints when called again with the same arguments.
     """
     from training.plots import fig4, table2_markdown
 

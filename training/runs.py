@@ -651,6 +651,8 @@ def _worker(key: str, experiment: Experiment, messages: Any) -> None:
 
     try:
         info = run_experiment(experiment, on_epoch)
+    except Interrupted as err:
+        messages.put(("interrupted", key, err.signum))
     except BaseException as err:
         try:
             pickle.dumps(err)
@@ -661,7 +663,7 @@ def _worker(key: str, experiment: Experiment, messages: Any) -> None:
         messages.put(("done", key, info))
 
 
-#: Seconds the workers get to exit once asked to stop.
+#: Seconds the workers get to write their checkpoints and exit once asked to stop.
 STOP_GRACE_S = 30.0
 
 
@@ -678,6 +680,7 @@ class _Pool:
         self.running: dict[str, Any] = {}
         self.infos: dict[str, dict[str, Any]] = {}
         self.failure: BaseException | None = None
+        self.interrupted: int | None = None
         self._ended: set[str] = set()
 
     def start_more(self) -> None:
@@ -689,7 +692,16 @@ class _Pool:
                 name=f"torchnav-{key}",
                 daemon=True,
             )
-            process.start()
+            # Started with SIGINT ignored (inherited through exec), a worker shows no
+            # traceback for a Ctrl-C that reaches the whole process group: the learner's
+            # own StopSignals handles it once training, this process otherwise.
+            main = threading.current_thread() is threading.main_thread()
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+            try:
+                process.start()
+            finally:
+                if main:
+                    signal.signal(signal.SIGINT, previous)
             self.running[key] = process
 
     def receive(self, timeout: float) -> None:
@@ -706,13 +718,15 @@ class _Pool:
             if process.is_alive():
                 continue
             process.join()
-            while key not in self._ended:  # its last message may still be in the pipe
+            # Once a worker has exited, all it sent is in the pipe (its queue's feeder thread
+            # is joined at exit): read what is left, without waiting for more.
+            while key not in self._ended:
                 try:
-                    self._handle(self.messages.get(timeout=1.0))
+                    self._handle(self.messages.get(timeout=0.05))
                 except queue.Empty:
                     break
             del self.running[key]
-            if key not in self._ended and self.failure is None:
+            if key not in self._ended and self.failure is None and self.interrupted is None:
                 self.failure = RunError(
                     f"{key}: its worker process ended without a result (exit code "
                     f"{process.exitcode})"
@@ -726,6 +740,8 @@ class _Pool:
         self._ended.add(key)
         if kind == "done":
             self.infos[key] = message[2]
+        elif kind == "interrupted":
+            self.interrupted = self.interrupted or message[2]
         elif self.failure is None:
             err, text = message[2], message[3]
             if not isinstance(err, RunError):
@@ -733,8 +749,8 @@ class _Pool:
             self.failure = err
 
     def stop(self) -> None:
-        """Ask every running worker to stop (SIGTERM), wait for them (at most
-        :data:`STOP_GRACE_S`), then kill what is left."""
+        """Ask every running worker to stop (SIGTERM: each writes its checkpoint), wait for
+        them (at most :data:`STOP_GRACE_S`), then kill what is left."""
         self.waiting.clear()
         for process in self.running.values():
             process.terminate()
@@ -756,9 +772,10 @@ def run_experiments(
     """Run experiments in worker processes (spawned, one torch thread each), at most
     ``jobs`` at a time, in the given order, each through :func:`run_experiment`.
 
-    An exception here (a worker's, or ``KeyboardInterrupt``) stops the workers first.
-    Finished runs stay as they are, so calling again with the same experiments continues
-    where they stopped.
+    SIGINT or SIGTERM (a Ctrl-C reaches the workers too) stops every worker at its next
+    safe point: it writes its checkpoint and exits; experiments not started are not
+    started. Finished runs stay as they are, so calling again with the same experiments
+    continues where they stopped.
 
     Args:
         experiments: By name.
@@ -770,21 +787,28 @@ def run_experiments(
         Per name, :func:`run_experiment`'s result.
 
     Raises:
-        RunError: an experiment's (the others are stopped first); any other exception of a
-            worker carries the worker's traceback as a note.
+        Interrupted: after SIGINT or SIGTERM, once the workers have ended.
+        RunError: an experiment's (the others are stopped first, resumable); any other
+            exception of a worker carries the worker's traceback as a note.
     """
     from tqdm.auto import tqdm
 
     total = sum(e.config.epochs * e.config.seeds for e in experiments.values())
     bar = tqdm(total=total, unit="epoch", desc=desc, disable=not progress)
-    pool = _Pool(experiments, max(1, jobs), bar)
-    try:
-        while (pool.waiting or pool.running) and pool.failure is None:
-            pool.start_more()
-            pool.receive(0.2)
-    finally:
-        pool.stop()
-        bar.close()
+    with StopSignals() as signals:
+        pool = _Pool(experiments, max(1, jobs), bar)
+        try:
+            while pool.waiting or pool.running:
+                if signals.signum is not None or pool.interrupted or pool.failure:
+                    break
+                pool.start_more()
+                pool.receive(0.2)
+        finally:
+            pool.stop()
+            bar.close()
+    if signals.signum is not None or pool.interrupted is not None:
+        signum = signals.signum or pool.interrupted or signal.SIGINT
+        raise Interrupted(signum, f"{desc}: interrupted by {signal.Signals(signum).name}")
     if pool.failure is not None:
         raise pool.failure
     return pool.infos

@@ -1,4 +1,5 @@
-"""SIGINT and SIGTERM: ``torchnav train`` checkpoints and resumes losing nothing.
+"""SIGINT and SIGTERM: ``torchnav train`` checkpoints and resumes losing nothing;
+``torchnav reproduce`` stops its workers, keeps what finished and resumes the rest.
 
 Real processes get real signals. Every wait is bounded (``DEADLINE_S``), none is asserted.
 """
@@ -11,11 +12,13 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from torchnav.cli import main
-from training.runs import read_metrics
+from training.qlearning import TrainConfig, train
+from training.runs import CHECKPOINT, Experiment, load_checkpoint, read_metrics, run_experiment
 
 DEADLINE_S = 180.0
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -60,3 +63,55 @@ def test_train_checkpoints_on_a_signal(tmp_path, learner, sensor, epochs, signum
     assert command[:2] == ["torchnav", "train"] and "--resume" in command
     assert main(command[1:]) == 0  # the command it printed
     assert (cut / "metrics.csv").read_bytes() == (tmp_path / "full" / "metrics.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_reproduce_stops_its_workers_on_ctrl_c(tmp_path):
+    """Ctrl-C reaches the whole process group, as in a terminal."""
+    psutil = pytest.importorskip("psutil")
+    out, epochs = tmp_path / "res", 30
+    out.mkdir()
+    # A finished experiment, as a worker leaves it: the run reuses it and must keep it.
+    finished = out / "complex_gt"
+    run_experiment(Experiment(train, TrainConfig("complex", "gt", epochs, seeds=1), finished))
+    kept = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in finished.rglob("*") if p.is_file()}
+    argv = ["reproduce", "--out", str(out), f"--epochs={epochs}", "--seeds=1", "--quiet"]
+    proc = _cli(*argv, start_new_session=True)
+
+    def training() -> list[Path]:
+        return [d for d in out.iterdir() if (d / "tb").exists() and not (d / "run.json").exists()]
+
+    _wait(lambda: len(training()) >= 2, proc, "two experiments training")
+    children = psutil.Process(proc.pid).children(recursive=True)
+    workers = [c.pid for c in children if "spawn_main" in " ".join(c.cmdline())]
+    assert len(workers) >= 2
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=DEADLINE_S)
+    assert proc.returncode == 130, err
+    text = err.decode()
+    assert "Traceback" not in text, text
+    lines = text.splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("torchnav: interrupted by SIGINT")
+    assert lines[0].endswith("resume with torchnav " + " ".join(argv))
+    alive = [pid for pid in workers if psutil.pid_exists(pid)]
+    assert [p for p in alive if psutil.Process(p).status() != psutil.STATUS_ZOMBIE] == []
+    assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in kept} == kept
+    interrupted = [d for d in out.iterdir() if d.is_dir() and not (d / "run.json").exists()]
+    checkpointed = [d for d in interrupted if (d / CHECKPOINT).exists()]
+    assert checkpointed, [d.name for d in interrupted]
+    for folder in checkpointed:
+        state = load_checkpoint(folder / CHECKPOINT, "tabular", ("rows",))
+        assert len(state["rows"]) < epochs
+        assert read_metrics(folder / "metrics.csv") == sorted(
+            state["rows"], key=lambda r: (r["seed"], r["epoch"])
+        )
+    # An interrupted experiment continues from its checkpoint to the uninterrupted result.
+    folder = min(checkpointed, key=lambda d: epochs - len(read_metrics(d / "metrics.csv")))
+    scene, sensor = folder.name.split("_")
+    config = TrainConfig(scene, sensor, epochs, seeds=1)
+    run_experiment(Experiment(train, config, folder))
+    train(config, tmp_path / "fresh", progress=False)
+    assert (folder / "metrics.csv").read_bytes() == (
+        tmp_path / "fresh" / "metrics.csv"
+    ).read_bytes()

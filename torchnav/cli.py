@@ -247,54 +247,60 @@ def _cmd_figure3(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------ train & co
 def _cmd_train(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
     from training.qlearning import TrainConfig, train
-    from training.runs import Interrupted, RunError
+    from training.runs import (
+        Interrupted,
+        RunConfig,
+        RunError,
+        check_run_folder,
+        read_config,
+        resume_changes,
+    )
 
-    dqn = args.learner == "dqn"
-    if not dqn:
-        for option, value in (("--dqn-input", args.dqn_input), ("--dqn-epsilon", args.dqn_epsilon)):
-            if value is not None:
-                raise CliError(f"{option}: only with --learner dqn")
-    _scene_arg(args.scene)  # validate early, nothing written
-    common = {
-        "scene": args.scene,
-        "sensor": args.sensor,
-        "epochs": args.epochs,
-        "seeds": args.seeds,
-        "seed": args.seed,
-        "checkpoint_every": args.checkpoint_every,
-    }
+    names = ("scene", "sensor", "epochs", "seeds", "seed", "checkpoint_every")
+    given: dict[str, Any] = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+    dqn_options = {"--dqn-input": ("input", args.dqn_input)}
+    dqn_options["--dqn-epsilon"] = ("epsilon_meaning", args.dqn_epsilon)
+    dqn_given = {key: value for key, value in dqn_options.values() if value is not None}
+    config: RunConfig
     try:
-        if dqn:
-            dqn_cfg = DQNConfig(
-                input=args.dqn_input or "state", epsilon_meaning=args.dqn_epsilon or "paper"
-            )
-            dqn_run = DQNTrainConfig(**common, dqn=dqn_cfg)
-            result = train_dqn(dqn_run, args.out, resume=args.resume, progress=not args.quiet)
-            config: TrainConfig | DQNTrainConfig = dqn_run
-            what = f"DQN ({dqn_cfg.input}) {config.seeds} seed(s)"
+        if args.resume:  # the run's own configuration, with the options given applied
+            check_run_folder(Path(args.out), resume=True)
+            previous = read_config(args.out, (TrainConfig, DQNTrainConfig))
+            learner = args.learner or previous.learner
+        else:
+            learner = args.learner or "tabular"
+        for option, (_, value) in dqn_options.items():
+            if value is not None and learner != "dqn":
+                raise CliError(f"{option}: only with --learner dqn")
+        if "scene" in given or not args.resume:
+            _scene_arg(given.get("scene", "simple"))  # validate early, nothing written
+        if args.resume and learner == previous.learner:
+            if isinstance(previous, DQNTrainConfig) and dqn_given:
+                given["dqn"] = dataclasses.replace(previous.dqn, **dqn_given)
+            config = dataclasses.replace(previous, **given)
+            for key, was, now in resume_changes(previous, config, args.out):
+                print(f"torchnav: --resume: {key} {was!r} -> {now!r}", file=sys.stderr)
+        elif learner == "dqn":
+            config = DQNTrainConfig(**given, dqn=DQNConfig(**dqn_given))
+        else:
+            config = TrainConfig(**given)
+        if isinstance(config, DQNTrainConfig):
+            result = train_dqn(config, args.out, resume=args.resume, progress=not args.quiet)
+            what = f"DQN ({config.dqn.input}) {config.seeds} seed(s)"
             frames = f", {sum(result.env_steps)} frames"
         else:
-            config = TrainConfig(**common)
+            assert isinstance(config, TrainConfig)
             result = train(config, args.out, resume=args.resume, progress=not args.quiet)
             what, frames = f"{config.seeds} seed(s)", ""
     except RunError as err:
         raise CliError(str(err)) from None
     except Interrupted as stop:
-        command = ["torchnav", "train", "--out", args.out, "--resume", "--learner", args.learner]
-        for option, value in (
-            ("--scene", args.scene),
-            ("--sensor", args.sensor),
-            ("--epochs", args.epochs),
-            ("--seeds", args.seeds),
-            ("--seed", args.seed),
-            ("--checkpoint-every", args.checkpoint_every),
-            ("--dqn-input", args.dqn_input),
-            ("--dqn-epsilon", args.dqn_epsilon),
-        ):
-            command += [option, str(value)] * (value is not None)
-        return _interrupted(stop, "the run is saved", command + ["--quiet"] * args.quiet)
+        command = ["torchnav", "train", "--out", args.out, "--resume"]
+        return _interrupted(stop, "the run is saved", command + (["--quiet"] * args.quiet))
     tail = [r["path_length_cm"] for r in result.metrics[-100 * config.seeds :]]
     print(
         f"trained {what} x {config.epochs} epochs in {result.wall_time:.1f} s{frames}; "
@@ -414,18 +420,24 @@ def _parser() -> _Parser:
     f.add_argument("--out", required=True, metavar="DIR")
     f.set_defaults(func=_cmd_figure3)
 
-    t = sub.add_parser("train", help="train the tabular Q-learner (or a DQN)")
-    t.add_argument("--scene", default="simple")
-    t.add_argument("--sensor", choices=["gt", "stereo", "flow"], default="gt")
-    t.add_argument("--epochs", type=_positive_int, default=500)
-    t.add_argument("--seeds", type=_positive_int, default=1)
-    t.add_argument("--seed", type=_nonneg_int, default=0)
+    t = sub.add_parser(
+        "train",
+        help="train the tabular Q-learner (or a DQN)",
+        description="Train a learner into DIR. With --resume the run's configuration comes "
+        "from DIR; of the options given, only a higher --epochs (training continues) and "
+        "--checkpoint-every may differ from it.",
+    )
+    t.add_argument("--scene", default=None, help="simple (default), complex, fig3 or a file")
+    t.add_argument("--sensor", choices=["gt", "stereo", "flow"], default=None, help="default gt")
+    t.add_argument("--epochs", type=_positive_int, default=None, help="default 500")
+    t.add_argument("--seeds", type=_positive_int, default=None, help="default 1")
+    t.add_argument("--seed", type=_nonneg_int, default=None, help="first seed, default 0")
     t.add_argument("--out", required=True, metavar="DIR")
     t.add_argument("--resume", action="store_true", help="continue the run in DIR")
     t.add_argument(
         "--checkpoint-every",
         type=_positive_int,
-        default=5000,
+        default=None,
         metavar="STEPS",
         help="environment steps between checkpoints (default 5000)",
     )
@@ -433,7 +445,7 @@ def _parser() -> _Parser:
     t.add_argument(
         "--learner",
         choices=["tabular", "dqn"],
-        default="tabular",
+        default=None,
         help="the tabular Q-learner (default) or torchrl's DQN (training/dqn.py)",
     )
     t.add_argument(

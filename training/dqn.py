@@ -61,7 +61,9 @@ next, which ``Collector.state_dict`` does not hold and which is restored into th
 ``EGreedyModule`` and the replay buffer's sampling use it) and the metrics so far. A
 resumed run rebuilds the same modules and collector, then loads all of that, so its
 ``metrics.csv`` equals an uninterrupted run's bit for bit on the same machine and thread
-count.
+count. Finished seeds keep their whole state too, with the epochs that ended in their last
+batch after the last one counted: resuming with a higher ``epochs`` continues every seed
+and gives the run that was started with it.
 
 Example:
     >>> import tempfile
@@ -347,7 +349,7 @@ def representative_inputs(config: DQNConfig) -> Tensor:
 class _Learner:
     """Everything of one seed's DQN: environment, modules, buffer, collector."""
 
-    def __init__(self, config: DQNTrainConfig, seed: int) -> None:
+    def __init__(self, config: DQNTrainConfig, seed: int, scene: str | None = None) -> None:
         from tensordict.nn import TensorDictSequential
         from torchrl.collectors import Collector
         from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -362,7 +364,7 @@ class _Learner:
         self.key = "state" if cfg.input == "state" else "distances"
         torch.manual_seed(derive_seed(seed, "dqn"))  # network init, exploration, sampling
         self.env = TorchRLNavigationEnv(
-            config.scene,
+            scene or config.scene,
             config.sensor,
             num_envs=cfg.num_envs,
             seed=seed,
@@ -477,7 +479,8 @@ class _Learner:
 
 # ---------------------------------------------------------------------------- training
 def _new_progress() -> dict[str, Any]:
-    """A seed's progress: its rows, counters, loss since the last epoch."""
+    """A seed's progress: its rows, counters, loss since the last epoch, the epochs that
+    ended after its target in its last batch (``overflow``: row and scalars each)."""
     return {
         "rows": [],
         "epochs": 0,
@@ -486,6 +489,7 @@ def _new_progress() -> dict[str, Any]:
         "loss_sum": 0.0,
         "loss_count": 0,
         "elapsed": 0.0,
+        "overflow": [],
     }
 
 
@@ -506,9 +510,9 @@ def train_dqn(
     Args:
         config: The run.
         out: Output folder; created if its parent exists.
-        resume: Continue the run in ``out`` from its checkpoint (its ``config.toml`` must
-            equal ``config``, but for ``checkpoint_every``). Without it, ``out`` must not
-            already hold a run.
+        resume: Continue the run in ``out`` from its checkpoint. ``config`` must equal the
+            run's configuration but for ``checkpoint_every`` and a raised ``epochs``, up to
+            which every seed then trains. Without it, ``out`` must not already hold a run.
         progress: Show a progress bar (epochs over all seeds).
         on_checkpoint: Called with the seed's frame count after each checkpoint (tests use
             it to interrupt a run).
@@ -527,11 +531,19 @@ def train_dqn(
     out = Path(out)
     with runs.StopSignals() as stop:
         state = runs.open_run(config, out, resume, ("seeds",), _upgrade_state)
-        runs.begin_run(out, config)
         entries = {e["seed"]: e for e in state["seeds"]} if state else {}
+        for seed, entry in entries.items():  # before the folder is touched
+            runs.check(
+                entry["learner"] is not None or entry["progress"]["epochs"] >= config.epochs,
+                f"--resume: epochs: seed {seed} of the run in {out} finished in a checkpoint "
+                "of format 1, which kept no learner state; it cannot train further (start a "
+                "new run)",
+            )
+        runs.begin_run(out, config, resume)
+        scene = runs.scene_for(out, config, resume)
         rng_before = torch.get_rng_state()
         try:
-            _train_seeds(config, out, entries, stop, progress, on_checkpoint, on_epoch)
+            _train_seeds(config, out, scene, entries, stop, progress, on_checkpoint, on_epoch)
         finally:
             torch.set_rng_state(rng_before)
 
@@ -568,20 +580,21 @@ def train_dqn(
 def _train_seeds(
     config: DQNTrainConfig,
     out: Path,
+    scene: str,
     entries: dict[int, dict[str, Any]],
     stop: runs.StopSignals,
     progress: bool,
     on_checkpoint: Callable[[int], None] | None,
     on_epoch: Callable[[int], None] | None,
 ) -> None:
-    """Train every seed not finished in ``entries`` (``seed -> {seed, progress, learner,
-    finished, q, network}``, updated in place)."""
+    """Train every seed of ``entries`` (``seed -> {seed, progress, learner, finished, q,
+    network}``, updated in place) that has fewer than ``config.epochs`` epochs."""
     from tqdm.auto import tqdm
 
     seeds, target = config.seed_list, config.epochs
     bar = tqdm(
         total=len(seeds) * target,
-        initial=sum(e["progress"]["epochs"] for e in entries.values()),
+        initial=sum(min(e["progress"]["epochs"], target) for e in entries.values()),
         desc=f"dqn {config.scene}/{config.sensor}/{config.dqn.input}",
         unit="epoch",
         disable=not progress,
@@ -604,8 +617,8 @@ def _train_seeds(
     try:
         for seed in seeds:
             entry = entries.get(seed)
-            if entry is None or not entry["finished"]:
-                _train_seed(config, out, seed, entry, stop, count, checkpoint)
+            if entry is None or entry["progress"]["epochs"] < target:
+                _train_seed(config, out, scene, seed, entry, stop, count, checkpoint)
             if stop.signum is not None:
                 raise stop.interrupted(f"training {out}")
     finally:
@@ -615,6 +628,7 @@ def _train_seeds(
 def _train_seed(
     config: DQNTrainConfig,
     out: Path,
+    scene: str,
     seed: int,
     entry: dict[str, Any] | None,
     stop: runs.StopSignals,
@@ -624,7 +638,7 @@ def _train_seed(
     """Train one seed from ``entry`` (``None``: from the start) to ``config.epochs`` epochs,
     handing each checkpoint's entry to ``checkpoint``."""
     cfg, target = config.dqn, config.epochs
-    learner = _Learner(config, seed)
+    learner = _Learner(config, seed, scene)
     if entry is None:
         prog = _new_progress()
     else:
@@ -638,7 +652,7 @@ def _train_seed(
         entry = {
             "seed": seed,
             "progress": dict(prog, elapsed=elapsed + time.perf_counter() - start),
-            "learner": None if finished else learner.state_dict(),
+            "learner": learner.state_dict(),
             "finished": finished,
         }
         if finished:
@@ -648,6 +662,7 @@ def _train_seed(
         tb.flush()
 
     try:
+        count(_take_overflow(prog, seed, target, tb))
         last_ckpt = prog["frames"] // config.checkpoint_every
         if prog["epochs"] < target:
             for batch in learner.collector:
@@ -685,7 +700,8 @@ def _record_epochs(
     tb: runs.TensorBoard,
 ) -> int:
     """Append a ``metrics.csv`` row per epoch that ended in ``batch`` ``[N, T]``, in step
-    then robot order, up to ``target`` epochs; returns how many."""
+    then robot order, up to ``target`` epochs (those after go to ``prog["overflow"]``);
+    returns how many were appended."""
     nxt = batch.get("next")
     ended = nxt.get("done").reshape(batch.shape).T  # [T, N]
     if not bool(ended.any()):
@@ -695,11 +711,9 @@ def _record_epochs(
     collided = nxt.get("terminated").reshape(batch.shape).T
     count = 0
     for t, k in torch.nonzero(ended).tolist():
-        if prog["epochs"] >= target:
-            break
         row = {
             "seed": seed,
-            "epoch": prog["epochs"],
+            "epoch": prog["epochs"] + len(prog["overflow"]),
             "path_length_cm": round(float(path[t, k]), 6),
             "steps": int(steps[t, k]),
             "collided": int(collided[t, k]),
@@ -711,6 +725,22 @@ def _record_epochs(
             "losses/td_loss": td,
             "charts/frames": prog["frames"] + (t + 1) * batch.shape[0],
         }
+        if prog["epochs"] < target:
+            prog["rows"].append(row)
+            tb.epoch(seed, row, scalars)
+            prog["epochs"] += 1
+            count += 1
+        else:
+            prog["overflow"].append((row, scalars))
+    return count
+
+
+def _take_overflow(prog: dict[str, Any], seed: int, target: int, tb: runs.TensorBoard) -> int:
+    """Count the epochs of a seed's last batch that ended after its former target, up to
+    ``target``; returns how many."""
+    count = 0
+    while prog["overflow"] and prog["epochs"] < target:
+        row, scalars = prog["overflow"].pop(0)
         prog["rows"].append(row)
         tb.epoch(seed, row, scalars)
         prog["epochs"] += 1
@@ -735,7 +765,8 @@ def _hparams(config: DQNTrainConfig, seed: int) -> dict[str, Any]:
 
 
 def _upgrade_state(version: int, state: dict[str, Any]) -> dict[str, Any]:
-    """A DQN checkpoint state of format 1 (``done`` and ``current``) in the current layout."""
+    """A DQN checkpoint state of format 1 (``done`` and ``current``) in the current layout.
+    Format 1 kept no learner state for finished seeds."""
     seeds = []
     for d in state["done"]:
         progress = {
@@ -760,7 +791,7 @@ def _upgrade_state(version: int, state: dict[str, Any]) -> dict[str, Any]:
         seeds.append(
             {
                 "seed": current["seed"],
-                "progress": current["progress"],
+                "progress": {**_new_progress(), **current["progress"]},
                 "learner": current["learner"],
                 "finished": False,
             }

@@ -222,9 +222,11 @@ def train(
     Args:
         config: The run.
         out: Output folder; created if its parent exists.
-        resume: Continue the run in ``out`` from its checkpoint (its ``config.toml`` must
-            equal ``config``, but for ``checkpoint_every``). Without it, ``out`` must not
-            already hold a run.
+        resume: Continue the run in ``out`` from its checkpoint. ``config`` must equal the
+            run's configuration but for ``checkpoint_every`` and a raised ``epochs``, up to
+            which the run then trains. (A seed that reached the former ``epochs`` before the
+            others waited, its robot moving and its table unchanged, so with several seeds
+            the continued run differs from one started with the higher ``epochs``.)
         progress: Show a progress bar (epochs over all seeds).
         on_checkpoint: Called with the global step after each checkpoint (tests use it).
         on_epoch: Called with the number of epochs that finished at a step.
@@ -242,7 +244,7 @@ def train(
         seeds = config.seed_list
         k_runs = len(seeds)
         env = NavigationEnv(
-            config.scene,
+            runs.scene_for(out, config, resume),
             config.sensor,
             seeds=seeds,
             camera=config.camera,
@@ -276,7 +278,7 @@ def train(
             elapsed = float(state["elapsed"])
 
         # Touch the folder only now: a run whose setup fails leaves it as it was.
-        runs.begin_run(out, config)
+        runs.begin_run(out, config, resume)
         tb = runs.TensorBoard(out, seeds, {s: int(epochs_done[k]) for k, s in enumerate(seeds)})
         start = time.perf_counter()
         target = config.epochs

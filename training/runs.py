@@ -6,6 +6,8 @@ A run folder holds:
 - ``config.toml`` — ``learner = "tabular"`` or ``"dqn"`` and the run's whole configuration
   (:func:`config_toml_text`; :func:`read_config` reads it back, and also reads the folders
   of earlier versions, whose tabular runs recorded no learner);
+- ``scene.toml`` / ``scene.obj`` — for a scene given as a file, a copy of it: a resumed run
+  reads the copy, so it resumes from any working directory;
 - ``metrics.csv`` — ``seed,epoch,path_length_cm,steps,collided``, one row per seed and epoch,
   sorted by seed then epoch (:data:`METRICS_COLUMNS`);
 - ``policy.csv`` — the greedy action per seed and state, ``seed,d1,d2,d3,action``;
@@ -48,6 +50,7 @@ from torchnav.camera import Camera
 from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES
 from torchnav.io import atomic_write_bytes, atomic_write_text
+from torchnav.scene import SCENES
 from torchnav.sensors import SENSOR_NAMES
 
 __all__ = [
@@ -77,10 +80,12 @@ __all__ = [
     "policy_rows",
     "read_config",
     "read_metrics",
+    "resume_changes",
     "run_experiment",
     "run_experiments",
     "same_run",
     "save_checkpoint",
+    "scene_for",
     "sorted_rows",
     "summarize",
     "write_metrics",
@@ -98,6 +103,9 @@ RUN_INFO = "run.json"
 CHECKPOINT_VERSION = 2
 CHECKPOINT_KIND = "torchnav-run"
 _DQN_V1_KIND = "torchnav-dqn"
+#: What a resumed run may change, and how: ``epochs`` only upwards (training continues),
+#: ``checkpoint_every`` freely (it does not change results).
+RESUMABLE = {"epochs": "raise", "checkpoint_every": "any"}
 
 C = TypeVar("C", bound="RunConfig")
 
@@ -263,18 +271,92 @@ def config_from_toml_text(text: str, classes: Sequence[type[C]], where: str = CO
 
 
 def read_config(out: str | Path, classes: Sequence[type[C]]) -> C:
-    """The configuration in the ``config.toml`` of the run in ``out``.
+    """The configuration of the run in ``out``: its ``config.toml``, or, where that is
+    missing, the copy inside its checkpoint.
 
     Raises:
-        RunError: what :func:`config_from_toml_text` raises.
+        RunError: no run in ``out``, or what :func:`config_from_toml_text` and
+            :func:`load_checkpoint` raise.
     """
-    path = Path(out) / CONFIG
-    return config_from_toml_text(path.read_text(), classes, str(path))
+    out = Path(out)
+    if (out / CONFIG).is_file():
+        return config_from_toml_text((out / CONFIG).read_text(), classes, str(out / CONFIG))
+    if (out / CHECKPOINT).is_file():
+        payload = _read_checkpoint(out / CHECKPOINT)
+        text = payload["config"]
+        if not isinstance(text, str):
+            raise RunError(
+                f"checkpoint: {out / CHECKPOINT} is incomplete (no 'config'); it cannot be resumed"
+            )
+        return config_from_toml_text(text, classes, f"{out / CHECKPOINT} (its config)")
+    raise RunError(f"--resume: no checkpoint in {out}; nothing to resume")
 
 
 def same_run(a: RunConfig, b: RunConfig) -> bool:
     """Whether two configurations give the same results (checkpoint spacing aside)."""
     return type(a) is type(b) and dataclasses.replace(a, checkpoint_every=b.checkpoint_every) == b
+
+
+def _flat(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def resume_changes(
+    previous: RunConfig, config: RunConfig, out: str | Path
+) -> list[tuple[str, Any, Any]]:
+    """What resuming the run ``previous`` (in ``out``) with ``config`` changes.
+
+    Only :data:`RESUMABLE` keys may change: ``epochs`` upwards (the run trains the extra
+    epochs) and ``checkpoint_every``.
+
+    Returns:
+        ``(key, run's value, new value)`` for each change, keys dotted (``dqn.input``).
+
+    Raises:
+        RunError: another learner, or a change of any other key (naming the first such key,
+            the run's value and the given one), or fewer epochs.
+    """
+    if type(previous) is not type(config):
+        raise RunError(
+            f"--resume: {out} holds a {previous.learner!r} run, not a {config.learner!r} run"
+        )
+    old, new = _flat(to_dict(previous)), _flat(to_dict(config))
+    changes = [(key, old[key], new[key]) for key in old if old[key] != new[key]]
+    for key, was, now in changes:
+        rule = RESUMABLE.get(key)
+        if rule is None:
+            raise RunError(
+                f"--resume: {key}: the run in {out} has {was!r}, given {now!r}; a resumed run "
+                f"keeps its configuration (only {' and '.join(RESUMABLE)} may change)"
+            )
+        if rule == "raise" and now < was:
+            raise RunError(
+                f"--resume: {key}: the run in {out} has {was!r}, given {now!r}; it can only be "
+                "raised"
+            )
+    return changes
+
+
+# ---------------------------------------------------------------------------- scene
+def _scene_copy(out: Path, scene: str) -> Path | None:
+    if scene in SCENES:
+        return None
+    return out / f"scene{Path(scene).suffix.lower()}"
+
+
+def scene_for(out: str | Path, config: RunConfig, resume: bool) -> str:
+    """The scene to build the run's environment from: for a resumed run whose scene is a
+    file, the copy in ``out`` (where there is one); otherwise ``config.scene``."""
+    copy = _scene_copy(Path(out), config.scene)
+    if resume and copy is not None and copy.is_file():
+        return str(copy)
+    return config.scene
 
 
 # ---------------------------------------------------------------------------- folder
@@ -315,8 +397,8 @@ def open_run(
     Args:
         config: The run.
         out: Its folder.
-        resume: Continue the run in ``out``: its configuration must equal ``config`` (but
-            for ``checkpoint_every``).
+        resume: Continue the run in ``out``: its configuration must equal ``config`` but for
+            :func:`resume_changes`' allowed changes.
         required: Keys the learner's state must hold.
         upgrade: Turns the state of an earlier checkpoint version into the current one.
 
@@ -324,22 +406,24 @@ def open_run(
         The learner's state from the checkpoint, or ``None`` for a new run.
 
     Raises:
-        RunError: what :func:`check_run_folder`, :func:`read_config` and
-            :func:`load_checkpoint` raise, or a configuration that differs from the run's.
+        RunError: what :func:`check_run_folder`, :func:`read_config`,
+            :func:`resume_changes` and :func:`load_checkpoint` raise.
     """
-    ckpt_path, cfg_path = check_run_folder(out, resume)
+    ckpt_path, _ = check_run_folder(out, resume)
     if not resume:
         return None
-    if cfg_path.exists() and not same_run(read_config(out, (type(config),)), config):
-        raise RunError(f"--resume: the configuration differs from the run in {out}")
+    resume_changes(read_config(out, (type(config),)), config, out)
     return load_checkpoint(ckpt_path, config.learner, required, upgrade)
 
 
-def begin_run(out: str | Path, config: RunConfig) -> None:
-    """Create ``out`` and write its ``config.toml``. Learners call it once their setup
-    succeeded."""
+def begin_run(out: str | Path, config: RunConfig, resume: bool) -> None:
+    """Create ``out`` and write its ``config.toml`` and, for a scene file, the scene's copy
+    (a resumed run keeps the copy it has). Learners call it once their setup succeeded."""
     out = Path(out)
     out.mkdir(exist_ok=True)
+    copy = _scene_copy(out, config.scene)
+    if copy is not None and not (resume and copy.is_file()):
+        atomic_write_bytes(copy, Path(config.scene).read_bytes())
     atomic_write_text(out / CONFIG, config_toml_text(config))
 
 

@@ -187,7 +187,7 @@ def test_errors(tmp_path, capsys):
     train_dqn(_tiny(epochs=1), tmp_path / "run", progress=False)
     with pytest.raises(RunError, match="already holds a run"):
         train_dqn(_tiny(epochs=1), tmp_path / "run", progress=False)
-    with pytest.raises(RunError, match="configuration differs"):
+    with pytest.raises(RunError, match=r"dqn.lr: the run in .* has 0.001, given 0.01"):
         train_dqn(_tiny(epochs=1, lr=0.01), tmp_path / "run", resume=True, progress=False)
     train(TrainConfig(epochs=1), tmp_path / "tab", progress=False)
     with pytest.raises(RunError, match="holds a 'tabular' run; expected a 'dqn' run"):

@@ -163,7 +163,7 @@ def test_run_errors(tmp_path):
     train(TrainConfig(**{**TINY, "epochs": 2}), tmp_path / "run", progress=False)
     with pytest.raises(RunError, match="already holds a run"):
         train(cfg, tmp_path / "run", progress=False)
-    with pytest.raises(RunError, match="configuration differs"):
+    with pytest.raises(RunError, match=r"sensor: the run in .* has 'gt', given 'stereo'"):
         train(
             TrainConfig(**{**TINY, "sensor": "stereo"}),
             tmp_path / "run",

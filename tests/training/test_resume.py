@@ -1,21 +1,134 @@
-"""Resuming runs: folders of the earlier checkpoint format still resume."""
+"""Resuming runs with ``torchnav train --resume``: the configuration comes from the run
+folder, only allowed options may change, the scene travels with the folder, and folders of
+the earlier checkpoint format still resume."""
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
-from training.dqn import DQNTrainConfig, train_dqn
+from torchnav.cli import main
+from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
 from training.qlearning import TrainConfig, train
-from training.runs import RunError, read_config
+from training.runs import RunError, read_config, read_metrics
 
 DATA = Path(__file__).parent / "data"
+SMALL = DQNConfig(buffer_size=1000, batch_size=32, learning_starts=48, frames_per_batch=16)
+ROOM = """walls = [[-30, -15, 30, -15], [30, -15, 30, 15], [30, 15, -30, 15], [-30, 15, -30, -15],
+         [0, -15, 0, 0]]
+spawn = [-28, -13, 28, 13]
+"""
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_at(n: int):
+    calls = []
+
+    def stop(_: int) -> None:
+        calls.append(_)
+        if len(calls) == n:
+            raise _Stop
+
+    return stop
+
+
+def _cli(capsys, *argv: str) -> tuple[int, str, str]:
+    capsys.readouterr()
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
 
 
 def _same_metrics(a: Path, b: Path) -> bool:
     return (a / "metrics.csv").read_bytes() == (b / "metrics.csv").read_bytes()
+
+
+def test_resume_takes_the_configuration_from_the_folder(tmp_path, capsys):
+    flags = ["--sensor", "stereo", "--epochs", "4", "--seeds", "2", "--seed", "3"]
+    flags += ["--checkpoint-every", "40", "--quiet"]
+    assert main(["train", *flags, "--out", str(tmp_path / "full")]) == 0
+    config = read_config(tmp_path / "full", (TrainConfig,))
+    with pytest.raises(_Stop):
+        train(config, tmp_path / "cut", progress=False, on_checkpoint=_stop_at(2))
+    code, _, err = _cli(capsys, "train", "--out", str(tmp_path / "cut"), "--resume", "--quiet")
+    assert code == 0, err
+    assert err == ""  # nothing changed, nothing listed
+    assert _same_metrics(tmp_path / "cut", tmp_path / "full")
+
+
+def test_resume_refuses_another_sensor_naming_the_key(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--epochs", "2", "--quiet", "--out", str(run)]) == 0
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    code, out, err = _cli(capsys, "train", "--out", str(run), "--resume", "--sensor", "stereo")
+    assert code == 2 and out == ""
+    assert len(err.splitlines()) == 1 and err.startswith("torchnav: error: "), err
+    assert "sensor" in err and "'gt'" in err and "'stereo'" in err
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+    code, _, err = _cli(capsys, "train", "--out", str(run), "--resume", "--learner", "dqn")
+    assert code == 2 and "'tabular'" in err and "'dqn'" in err and len(err.splitlines()) == 1
+
+
+def test_resume_with_more_epochs_trains_them(tmp_path, capsys):
+    short, long = tmp_path / "short", tmp_path / "long"
+    assert main(["train", "--epochs", "3", "--quiet", "--out", str(short)]) == 0
+    code, _, err = _cli(capsys, "train", "--out", str(short), "--resume", "--epochs", "7")
+    assert code == 0
+    assert "epochs 3 -> 7" in err
+    assert main(["train", "--epochs", "7", "--quiet", "--out", str(long)]) == 0
+    # One seed: continuing is the same as having asked for 7 epochs from the start.
+    assert _same_metrics(short, long)
+    assert read_config(short, (TrainConfig,)).epochs == 7
+    # Several seeds: every seed gets its extra epochs.
+    many = tmp_path / "many"
+    assert main(["train", "--epochs", "2", "--seeds", "3", "--quiet", "--out", str(many)]) == 0
+    assert main(["train", "--out", str(many), "--resume", "--epochs", "5", "--quiet"]) == 0
+    rows = read_metrics(many / "metrics.csv")
+    assert [(r["seed"], r["epoch"]) for r in rows] == [(s, e) for s in range(3) for e in range(5)]
+    code, _, err = _cli(capsys, "train", "--out", str(many), "--resume", "--epochs", "4")
+    assert code == 2 and "only be raised" in err
+
+
+def test_dqn_resume_with_more_epochs_equals_a_longer_run(tmp_path):
+    # Four robots and 32 frames per batch: the batch that ends a seed's third epoch ends
+    # more epochs, which the longer run counts.
+    robots = dataclasses.replace(SMALL, num_envs=4, frames_per_batch=32)
+    config = DQNTrainConfig(epochs=3, seeds=2, checkpoint_every=32, dqn=robots)
+    longer = dataclasses.replace(config, epochs=6)
+    train_dqn(config, tmp_path / "short", progress=False)
+    train_dqn(longer, tmp_path / "short", resume=True, progress=False)
+    train_dqn(longer, tmp_path / "long", progress=False)
+    assert len(read_metrics(tmp_path / "short" / "metrics.csv")) == 12
+    assert _same_metrics(tmp_path / "short", tmp_path / "long")
+    a = torch.load(tmp_path / "short" / "dqn.pt", weights_only=False)["state_dicts"]
+    b = torch.load(tmp_path / "long" / "dqn.pt", weights_only=False)["state_dicts"]
+    assert all(torch.equal(a[k][n], b[k][n]) for k in range(2) for n in a[k])
+
+
+def test_scene_file_travels_with_the_run(tmp_path, monkeypatch, capsys):
+    """A run from ``--scene room.toml`` resumes from another folder, with the file gone."""
+    here, elsewhere = tmp_path / "here", tmp_path / "elsewhere"
+    here.mkdir()
+    elsewhere.mkdir()
+    (here / "room.toml").write_text(ROOM)
+    monkeypatch.chdir(here)
+    config = TrainConfig(scene="room.toml", epochs=5, seeds=2, checkpoint_every=50)
+    train(config, here / "full", progress=False)
+    with pytest.raises(_Stop):
+        train(config, here / "cut", progress=False, on_checkpoint=_stop_at(2))
+    (here / "room.toml").unlink()
+    monkeypatch.chdir(elsewhere)
+    code, _, err = _cli(capsys, "train", "--out", str(here / "cut"), "--resume", "--quiet")
+    assert code == 0, err
+    assert _same_metrics(here / "cut", here / "full")
+    assert (here / "cut" / "scene.toml").read_text() == ROOM
 
 
 @pytest.mark.parametrize("learner", ["tabular", "dqn"])
@@ -30,6 +143,11 @@ def test_folders_of_the_earlier_format_resume(tmp_path, learner):
         assert "\n" not in str(err) and "start a new run" in str(err)
         return
     assert config.learner == learner
+    if isinstance(config, DQNTrainConfig):  # its seed 0 finished, with no learner state kept
+        before = {p: p.read_bytes() for p in run.iterdir()}
+        with pytest.raises(RunError, match=r"seed 0 .* format 1.* cannot train further"):
+            train_dqn(dataclasses.replace(config, epochs=5), run, resume=True, progress=False)
+        assert {p: p.read_bytes() for p in run.iterdir()} == before
     fit = train_dqn if isinstance(config, DQNTrainConfig) else train
     fit(config, run, resume=True, progress=False)  # type: ignore[arg-type]
     fit(config, tmp_path / "fresh", progress=False)  # type: ignore[arg-type]

@@ -1,4 +1,5 @@
-"""The run folder of training.runs: config.toml, checkpoints, TensorBoard, stop signals."""
+"""The run folder of training.runs: config.toml, checkpoints, resume rules, TensorBoard,
+stop signals."""
 
 from __future__ import annotations
 
@@ -15,12 +16,15 @@ from training.dqn import DQNConfig, DQNTrainConfig
 from training.qlearning import TrainConfig
 from training.runs import (
     CHECKPOINT,
+    CONFIG,
     RunError,
     StopSignals,
     TensorBoard,
     config_from_toml_text,
     config_toml_text,
     load_checkpoint,
+    read_config,
+    resume_changes,
     save_checkpoint,
 )
 
@@ -62,6 +66,31 @@ def test_config_toml_errors_name_the_file_and_the_key():
         config_from_toml_text(text, BOTH)
     with pytest.raises(RunError, match="holds a 'sarsa' run; expected a 'tabular' or 'dqn' run"):
         config_from_toml_text('learner = "sarsa"\n', BOTH)
+
+
+def test_read_config_falls_back_to_the_checkpoint(tmp_path):
+    config = TrainConfig(epochs=3, sensor="flow")
+    save_checkpoint(tmp_path, config, {"x": 1}, [])
+    assert not (tmp_path / CONFIG).exists()
+    assert read_config(tmp_path, BOTH) == config
+    with pytest.raises(RunError, match="nothing to resume"):
+        read_config(tmp_path / "none", BOTH)
+
+
+def test_resume_changes():
+    run = DQNTrainConfig(epochs=5, checkpoint_every=100)
+    more = DQNTrainConfig(epochs=8, checkpoint_every=7)
+    assert resume_changes(run, more, "R") == [("epochs", 5, 8), ("checkpoint_every", 100, 7)]
+    assert resume_changes(run, run, "R") == []
+    with pytest.raises(
+        RunError, match="epochs: the run in R has 5, given 4; it can only be raised"
+    ):
+        resume_changes(run, DQNTrainConfig(epochs=4, checkpoint_every=100), "R")
+    other = DQNTrainConfig(epochs=5, checkpoint_every=100, dqn=DQNConfig(input="distances"))
+    with pytest.raises(RunError, match=r"dqn\.input: the run in R has 'state', given 'distances'"):
+        resume_changes(run, other, "R")
+    with pytest.raises(RunError, match="holds a 'dqn' run, not a 'tabular' run"):
+        resume_changes(run, TrainConfig(epochs=5), "R")
 
 
 def _payload(obj: object) -> bytes:

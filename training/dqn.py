@@ -76,9 +76,11 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import io
+import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -506,6 +508,8 @@ def train_dqn(
     Sets torch's global random state (restored on return) — the exploration module and the
     replay buffer draw from it. SIGINT and SIGTERM stop the run at the end of the current
     collector batch: it writes its checkpoint and raises :class:`training.runs.Interrupted`.
+    torchrl's log lines below WARNING are dropped while it trains (the rest goes through
+    the progress bar).
 
     Args:
         config: The run.
@@ -529,7 +533,7 @@ def train_dqn(
         Interrupted: SIGINT or SIGTERM (the checkpoint is written).
     """
     out = Path(out)
-    with runs.StopSignals() as stop:
+    with runs.StopSignals() as stop, _torchrl_warnings_only():
         state = runs.open_run(config, out, resume, ("seeds",), _upgrade_state)
         entries = {e["seed"]: e for e in state["seeds"]} if state else {}
         for seed, entry in entries.items():  # before the folder is touched
@@ -797,6 +801,23 @@ def _upgrade_state(version: int, state: dict[str, Any]) -> dict[str, Any]:
             }
         )
     return {"seeds": seeds}
+
+
+@contextlib.contextmanager
+def _torchrl_warnings_only() -> Iterator[None]:
+    """Drop torchrl's log lines below WARNING (it reports, say, each replay buffer's first
+    write at INFO, which would break the progress bar) and write the others through tqdm."""
+    import torchrl  # noqa: F401  (it sets up its logger when first imported)
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    logger = logging.getLogger("torchrl")
+    level = logger.level
+    logger.setLevel(max(level, logging.WARNING))
+    try:
+        with logging_redirect_tqdm(loggers=[logger]):
+            yield
+    finally:
+        logger.setLevel(level)
 
 
 # ---------------------------------------------------------------------------- figure

@@ -230,3 +230,24 @@ def test_reproduce_with_dqn(tmp_path):
     assert (out / "dqn_simple_gt" / "metrics.csv").read_bytes() == (
         tmp_path / "alone" / "metrics.csv"
     ).read_bytes()
+
+
+def test_torchrl_info_lines_stay_off_the_progress_bar(tmp_path):
+    """torchrl logs, say, the replay buffer's first write at INFO through its own handler,
+    which would break the progress bar: while training only WARNING and above get out."""
+    import logging
+
+    import torchrl  # noqa: F401  (sets up its logger)
+
+    logger = logging.getLogger("torchrl")
+    level = logger.level
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append  # type: ignore[method-assign]
+    logger.addHandler(handler)
+    try:
+        train_dqn(_tiny(epochs=2), tmp_path / "run", progress=False)
+    finally:
+        logger.removeHandler(handler)
+    assert [r.getMessage() for r in records if r.levelno < logging.WARNING] == []
+    assert logger.level == level

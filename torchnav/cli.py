@@ -262,8 +262,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     names = ("scene", "sensor", "epochs", "seeds", "seed", "checkpoint_every")
     given: dict[str, Any] = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
-    dqn_options = {"--dqn-input": ("input", args.dqn_input)}
-    dqn_options["--dqn-epsilon"] = ("epsilon_meaning", args.dqn_epsilon)
+    dqn_options = {
+        "--dqn-input": ("input", args.dqn_input),
+        "--dqn-epsilon": ("epsilon_meaning", args.dqn_epsilon),
+    }
     dqn_given = {key: value for key, value in dqn_options.values() if value is not None}
     config: RunConfig
     try:

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from torchnav.cli import main
 from training.qlearning import TrainConfig, train
@@ -22,6 +23,15 @@ from training.runs import CHECKPOINT, Experiment, load_checkpoint, read_metrics,
 
 DEADLINE_S = 180.0
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """The runs in this process use one torch thread, as those it starts."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def _wait(condition, proc: subprocess.Popen, what: str) -> None:
@@ -33,14 +43,16 @@ def _wait(condition, proc: subprocess.Popen, what: str) -> None:
 
 
 def _cli(*argv: str, **kwargs) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "torchnav.cli", *argv]
+    """``torchnav ARGV`` at a lower priority than the test, which thus sees its progress in
+    time to signal it while it trains."""
+    cmd = ["nice", "-n", "5", sys.executable, "-m", "torchnav.cli", *argv]
     return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kwargs)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "learner,sensor,epochs,signum",
-    [("tabular", "gt", 20, signal.SIGINT), ("dqn", "stereo", 12, signal.SIGTERM)],
+    [("tabular", "gt", 30, signal.SIGINT), ("dqn", "stereo", 12, signal.SIGTERM)],
     ids=["tabular-SIGINT", "dqn-SIGTERM"],
 )
 def test_train_checkpoints_on_a_signal(tmp_path, learner, sensor, epochs, signum):

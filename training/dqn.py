@@ -91,6 +91,7 @@ from torch import Tensor, nn
 from torchnav.envs.navigation import ACTION_NAMES, NUM_ACTIONS, NUM_STATES
 from torchnav.io import atomic_write_bytes
 from torchnav.rng import derive_seed
+from torchnav.scene import load_scene
 from training import runs
 from training.runs import RunConfig, TrainResult
 
@@ -543,8 +544,9 @@ def train_dqn(
                 "of format 1, which kept no learner state; it cannot train further (start a "
                 "new run)",
             )
-        runs.begin_run(out, config, resume)
         scene = runs.scene_for(out, config, resume)
+        load_scene(scene)  # a scene that does not load fails here, the folder untouched
+        runs.begin_run(out, config, resume)
         rng_before = torch.get_rng_state()
         try:
             _train_seeds(config, out, scene, entries, stop, progress, on_checkpoint, on_epoch)

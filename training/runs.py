@@ -418,12 +418,14 @@ def open_run(
 
 def begin_run(out: str | Path, config: RunConfig, resume: bool) -> None:
     """Create ``out`` and write its ``config.toml`` and, for a scene file, the scene's copy
-    (a resumed run keeps the copy it has). Learners call it once their setup succeeded."""
+    (a resumed run keeps the copy it has; a missing file is left to the environment to
+    report). Learners call it once their setup succeeded."""
     out = Path(out)
     out.mkdir(exist_ok=True)
     copy = _scene_copy(out, config.scene)
-    if copy is not None and not (resume and copy.is_file()):
-        atomic_write_bytes(copy, Path(config.scene).read_bytes())
+    source = Path(config.scene)
+    if copy is not None and not (resume and copy.is_file()) and source.is_file():
+        atomic_write_bytes(copy, source.read_bytes())
     atomic_write_text(out / CONFIG, config_toml_text(config))
 
 

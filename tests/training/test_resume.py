@@ -131,6 +131,22 @@ def test_scene_file_travels_with_the_run(tmp_path, monkeypatch, capsys):
     assert (here / "cut" / "scene.toml").read_text() == ROOM
 
 
+def test_a_missing_scene_leaves_the_folder_as_it_was(tmp_path, monkeypatch, capsys):
+    """With neither the copy nor the file left, resuming fails in one line, changing nothing."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "room.toml").write_text(ROOM)
+    run = tmp_path / "run"
+    argv = ["train", "--learner", "dqn", "--scene", "room.toml", "--epochs", "1", "--quiet"]
+    assert main([*argv, "--out", str(run)]) == 0
+    (tmp_path / "room.toml").unlink()
+    (run / "scene.toml").unlink()
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    code, _, err = _cli(capsys, "train", "--out", str(run), "--resume", "--epochs", "2")
+    assert code == 2 and err.splitlines()[-1].startswith("torchnav: error: "), err
+    assert "room.toml" in err.splitlines()[-1]
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+
 @pytest.mark.parametrize("learner", ["tabular", "dqn"])
 def test_folders_of_the_earlier_format_resume(tmp_path, learner):
     """The run resumes to the metrics of an uninterrupted run of its configuration, or, if

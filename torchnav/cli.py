@@ -428,7 +428,7 @@ def _accuracy_scenes(specs: Sequence[str] | None) -> list[str]:
 
 
 def _cmd_accuracy(args: argparse.Namespace) -> int:
-    from torchnav.images import accuracy_figure, accuracy_study, format_accuracy
+    from torchnav.accuracy import accuracy_figure, accuracy_study, format_accuracy
 
     scenes = [_scene_arg(spec) for spec in _accuracy_scenes(args.scene)]
     figure = _out_file(args.figure, "--figure") if args.figure else None
@@ -496,39 +496,62 @@ def _cmd_figure3(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------ train & co
 def _cmd_train(args: argparse.Namespace) -> int:
-    from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
-    from training.experiments import RunError, TrainConfig, train
+    import dataclasses
 
-    dqn = args.learner == "dqn"
-    if not dqn:
-        for option, value in (("--dqn-input", args.dqn_input), ("--dqn-epsilon", args.dqn_epsilon)):
-            if value is not None:
-                raise CliError(f"{option}: only with --learner dqn")
-    _scene_arg(args.scene)  # validate early, nothing written
-    common = {
-        "scene": args.scene,
-        "sensor": args.sensor,
-        "epochs": args.epochs,
-        "seeds": args.seeds,
-        "seed": args.seed,
-        "checkpoint_every": args.checkpoint_every,
+    from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
+    from training.qlearning import TrainConfig, train
+    from training.runs import (
+        Interrupted,
+        RunConfig,
+        RunError,
+        check_run_folder,
+        read_config,
+        resume_changes,
+    )
+
+    names = ("scene", "sensor", "epochs", "seeds", "seed", "checkpoint_every")
+    given: dict[str, Any] = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+    dqn_options = {
+        "--dqn-input": ("input", args.dqn_input),
+        "--dqn-epsilon": ("epsilon_meaning", args.dqn_epsilon),
     }
+    dqn_given = {key: value for key, value in dqn_options.values() if value is not None}
+    config: RunConfig
     try:
-        if dqn:
-            dqn_cfg = DQNConfig(
-                input=args.dqn_input or "state", epsilon_meaning=args.dqn_epsilon or "paper"
-            )
-            dqn_run = DQNTrainConfig(**common, dqn=dqn_cfg)
-            result = train_dqn(dqn_run, args.out, resume=args.resume, progress=not args.quiet)
-            config: TrainConfig | DQNTrainConfig = dqn_run
-            what = f"DQN ({dqn_cfg.input}) {config.seeds} seed(s)"
+        if args.resume:  # the run's own configuration, with the options given applied
+            check_run_folder(Path(args.out), resume=True)
+            previous = read_config(args.out, (TrainConfig, DQNTrainConfig))
+            learner = args.learner or previous.learner
+        else:
+            learner = args.learner or "tabular"
+        for option, (_, value) in dqn_options.items():
+            if value is not None and learner != "dqn":
+                raise CliError(f"{option}: only with --learner dqn")
+        if "scene" in given or not args.resume:
+            _scene_arg(given.get("scene", "simple"))  # validate early, nothing written
+        if args.resume and learner == previous.learner:
+            if isinstance(previous, DQNTrainConfig) and dqn_given:
+                given["dqn"] = dataclasses.replace(previous.dqn, **dqn_given)
+            config = dataclasses.replace(previous, **given)
+            for key, was, now in resume_changes(previous, config, args.out):
+                print(f"torchnav: --resume: {key} {was!r} -> {now!r}", file=sys.stderr)
+        elif learner == "dqn":
+            config = DQNTrainConfig(**given, dqn=DQNConfig(**dqn_given))
+        else:
+            config = TrainConfig(**given)
+        if isinstance(config, DQNTrainConfig):
+            result = train_dqn(config, args.out, resume=args.resume, progress=not args.quiet)
+            what = f"DQN ({config.dqn.input}) {config.seeds} seed(s)"
             frames = f", {sum(result.env_steps)} frames"
         else:
-            config = TrainConfig(**common)
+            assert isinstance(config, TrainConfig)
             result = train(config, args.out, resume=args.resume, progress=not args.quiet)
             what, frames = f"{config.seeds} seed(s)", ""
     except RunError as err:
         raise CliError(str(err)) from None
+    except Interrupted as stop:
+        command = ["torchnav", "train", "--out", args.out, "--resume"]
+        return _interrupted(stop, "the run is saved", command + (["--quiet"] * args.quiet))
     tail = [r["path_length_cm"] for r in result.metrics[-100 * config.seeds :]]
     print(
         f"trained {what} x {config.epochs} epochs in {result.wall_time:.1f} s{frames}; "
@@ -538,9 +561,22 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _interrupted(stop: Any, saved: str, command: list[str]) -> int:
+    """One line on stderr saying how to resume; the exit status 128 + the signal's number."""
+    import shlex
+    import signal
+
+    name = signal.Signals(stop.signum).name
+    print(
+        f"torchnav: interrupted by {name}; {saved}: resume with {shlex.join(command)}",
+        file=sys.stderr,
+    )
+    return 128 + int(stop.signum)
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from training.experiments import RunError
     from training.reproduce import reproduce
+    from training.runs import Interrupted, RunError
 
     try:
         summary = reproduce(
@@ -553,6 +589,13 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         )
     except RunError as err:
         raise CliError(str(err)) from None
+    except Interrupted as stop:
+        command = ["torchnav", "reproduce", "--out", args.out]
+        command += [f"--epochs={args.epochs}"] * (args.epochs is not None)
+        command += [f"--seeds={args.seeds}"] * (args.seeds is not None)
+        flags = (("--full", args.full), ("--with-dqn", args.with_dqn), ("--quiet", args.quiet))
+        command += [flag for flag, on in flags if on]
+        return _interrupted(stop, "finished experiments are kept, the others checkpointed", command)
     _print_reproduce_summary(args, summary)
     print(f"wrote {args.out}")
     return 0
@@ -833,22 +876,28 @@ def _parser() -> _Parser:
     )
     f.set_defaults(func=_cmd_figure3, on_sigterm=True)
 
-    t = add("train", help="train the tabular Q-learner (or a DQN)")
-    t.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
+    t = add(
+        "train",
+        help="train the tabular Q-learner (or a DQN)",
+        description="Train a learner into DIR. With --resume the run's configuration comes "
+        "from DIR; of the options given, only a higher --epochs (training continues) and "
+        "--checkpoint-every may differ from it.",
+    )
+    t.add_argument("--scene", default=None, help=f"the scene: {_SCENE_HELP} (default simple)")
     t.add_argument(
         "--sensor",
         choices=["gt", "stereo", "flow", "stereo-image", "flow-image"],
-        default="gt",
+        default=None,
         help="where the robot's distances come from (default gt, the ground truth); the "
         "-image sensors measure in rendered images (the extra 'images')",
     )
     t.add_argument(
-        "--epochs", type=_positive_int, default=500, help="epochs per seed (default 500)"
+        "--epochs", type=_positive_int, default=None, help="epochs per seed (default 500)"
     )
     t.add_argument(
-        "--seeds", type=_positive_int, default=1, help="seeds SEED, SEED+1, ... (default 1)"
+        "--seeds", type=_positive_int, default=None, help="seeds SEED, SEED+1, ... (default 1)"
     )
-    t.add_argument("--seed", type=_nonneg_int, default=0, help="the first seed (default 0)")
+    t.add_argument("--seed", type=_nonneg_int, default=None, help="the first seed (default 0)")
     t.add_argument(
         "--out",
         required=True,
@@ -859,12 +908,13 @@ def _parser() -> _Parser:
     t.add_argument(
         "--resume",
         action="store_true",
-        help="continue the run in DIR (default: start a new run; DIR must hold none)",
+        help="continue the run in DIR with its own configuration (default: start a new run; "
+        "DIR must hold none)",
     )
     t.add_argument(
         "--checkpoint-every",
         type=_positive_int,
-        default=5000,
+        default=None,
         metavar="STEPS",
         help="environment steps between checkpoints (default 5000)",
     )
@@ -874,7 +924,7 @@ def _parser() -> _Parser:
     t.add_argument(
         "--learner",
         choices=["tabular", "dqn"],
-        default="tabular",
+        default=None,
         help="the tabular Q-learner (default tabular) or torchrl's DQN (training/dqn.py)",
     )
     t.add_argument(
@@ -894,7 +944,13 @@ def _parser() -> _Parser:
     )
     t.set_defaults(func=_cmd_train)
 
-    rp = add("reproduce", help="the paper's six experiments, Fig. 4 and Table 2")
+    rp = add(
+        "reproduce",
+        help="the paper's six experiments, Fig. 4 and Table 2",
+        description="Run the paper's six experiments into DIR. Rerunning the same command "
+        "reuses the finished experiments and resumes the interrupted ones (Ctrl-C stops "
+        "them at a checkpoint).",
+    )
     rp.add_argument(
         "--out",
         required=True,

@@ -26,9 +26,7 @@ from torchnav.images import (
     ImageParams,
     ImageRenderer,
     StereoImageSensor,
-    accuracy_study,
     estimate_image_set,
-    format_accuracy,
     pool_valid,
     read_image_set,
     render_image_set,
@@ -199,21 +197,6 @@ def test_flow_image_sensor_measures_the_motion():
         assert res.yaw_rate_deg.tolist() == pytest.approx([om_deg] * 2, abs=2.5)
         vt = v - 10.0 * math.radians(om_deg)
         assert res.v_trans.tolist() == pytest.approx([vt] * 2, rel=0.1, abs=0.1)
-
-
-def test_small_accuracy_study(capsys):
-    """Seeded poses in ``simple``: the image sensors come close to the analytic ones. The
-    targets (0.9 and 0.8 of the analytic shares) are measured over 200 poses per room in
-    ``docs/images.md``; 12 poses leave room for chance."""
-    r = accuracy_study(get_scene("simple"), 12, seed=0)
-    with capsys.disabled():
-        print("\n" + format_accuracy([r]))
-    assert r["stereo"]["within10"] >= 0.8
-    assert r["stereo-image"]["within10"] >= 0.6 * r["stereo"]["within10"]
-    assert r["flow-image"]["within10"] >= 0.5 * r["flow"]["within10"]
-    assert r["pixels"]["disparity_cm"]["median_rel"] < 0.05
-    assert r["pixels"]["flow_cm_per_step"]["median_rel"] < 0.1
-    assert 0.5 < r["pixels"]["disparity_cm"]["coverage"] <= 1.0
 
 
 # ------------------------------------------------------------------------- files & CLI

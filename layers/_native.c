@@ -201,7 +201,7 @@ static double readout(const double *curve, const double *coords, int64_t n, int6
 /* The column curves and read-outs of eq. 8 / eq. 12: ranges, mask [ndir*h] -> out [ndir] */
 static void column_distances(int64_t ndir, int64_t h, const double *ranges, const uint8_t *mask,
                              const tn_bank *b, double efloor, double drop, double fill,
-                             double *u, double *w, double *curve, double *out) {
+                             double *u, double *w, double *curve, double *out, double *conf) {
     for (int64_t l = 0; l < ndir; l++) {
         int64_t count = 0, ns = 0;
         for (int64_t r = 0; r < h; r++) count += mask[l * h + r];
@@ -215,15 +215,16 @@ static void column_distances(int64_t ndir, int64_t h, const double *ranges, cons
             }
         }
         window_curve(ns, u, w, b, b->k + 2, efloor, drop, curve);
-        out[l] = readout(curve, b->bank, b->n, b->k, 1, fill, NULL, NULL);
+        out[l] = readout(curve, b->bank, b->n, b->k, 1, fill, conf ? conf + l : NULL, NULL);
     }
 }
 
 /* ------------------------------------------------------------------ stereo */
 
-/* layers.backends.torch_stereo: disparity and validity of the crop [n][h*c] -> out [n][ndir] */
+/* layers.backends.torch_stereo: disparity and validity of the crop [n][h*c] -> out [n][ndir],
+ * and the confidences conf [n][ndir] where conf is not NULL */
 int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
-                        double *out) {
+                        double *out, double *conf) {
     int64_t h = s->h, c = s->c, L = s->ndir, np = h * c;
     double sx2 = (2.0 * s->sx) * s->sx, sy2 = (2.0 * s->sy) * s->sy;
     double *clean = malloc(sizeof(double) * (size_t)(np + 4 * L * h + s->dist.n));
@@ -252,7 +253,7 @@ int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const
             }
         }
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->fill, u, w, curve,
-                         out + L * b);
+                         out + L * b, conf ? conf + L * b : NULL);
     }
     free(clean);
     free(bytes);
@@ -392,10 +393,11 @@ static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
     }
 }
 
-/* layers.backends.torch_flow: flow [n][2][h*w] and validity [n][h*w] -> out [n][ndir];
+/* layers.backends.torch_flow: flow [n][2][h*w] and validity [n][h*w] -> out [n][ndir], and
+ * the confidences conf_out [n][ndir] where it is not NULL (0 for a visibility bound);
  * omega_rows [n] (or NULL): the yaw rate of eq. 3's analytic flow, for eq. 9 by rows */
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
-                      const double *omega_rows, double *out) {
+                      const double *omega_rows, double *out, double *conf_out) {
     int64_t h = s->h, w = s->w, np = h * w, L = s->ndir;
     int64_t nd = s->dist.n > s->speed.n ? s->dist.n : s->speed.n;
     double sx2 = (2.0 * s->sx) * s->sx, sy2 = (2.0 * s->sy) * s->sy;
@@ -489,7 +491,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
             }
         }
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->dist_fill, du, dw,
-                         dcurve, out + L * b);
+                         dcurve, out + L * b, conf_out ? conf_out + L * b : NULL);
         /* layers.flow._no_ground: without vt, a column with a wall sample that has
          * translational flow reads the floor's visibility limit at its lowest such sample */
         if (!defined && s->no_ground) {

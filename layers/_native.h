@@ -77,7 +77,8 @@ typedef struct {
 } tn_flow;
 
 int tn_vectorized(void);
+/* out [n ndir] the distances; conf [n ndir] their confidences, or NULL */
 int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
-                        double *out);
+                        double *out, double *conf);
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
-                      const double *omega_rows, double *out);
+                      const double *omega_rows, double *out, double *conf_out);

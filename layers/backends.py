@@ -270,18 +270,24 @@ def _windowed_log_distance(ranges: Tensor, mask: Tensor, curve: _Curve) -> Tenso
     return drop_floor(acc).view(b, ll, curve.log_bank.shape[0])
 
 
-def _distances(ranges: Tensor, mask: Tensor, curve: _Curve) -> Tensor:
+def _distances(ranges: Tensor, mask: Tensor, curve: _Curve) -> tuple[Tensor, Tensor]:
+    """The read-out ``(distance, confidence)`` of eqs. 8 and 12's curves."""
     c = _windowed_log_distance(ranges, mask, curve)
-    return _readout(c, curve.log_bank, curve.neighbors, True, curve.bank[-1]).value
+    out = _readout(c, curve.log_bank, curve.neighbors, True, curve.bank[-1])
+    return out.value, out.peak
 
 
-def torch_stereo(plan: StereoPlan, disparity: Tensor, valid: Tensor) -> Tensor:
-    """Stereo distances ``(B, L)`` from the cropped disparity and validity ``(B, H, C)``."""
+def torch_stereo(
+    plan: StereoPlan, disparity: Tensor, valid: Tensor, confidence: bool = False
+) -> Tensor | tuple[Tensor, Tensor]:
+    """Stereo distances ``(B, L)`` from the cropped disparity and validity ``(B, H, C)``;
+    with ``confidence``, ``(distances, confidences)`` (the curves' peaks)."""
     ok = valid & torch.isfinite(disparity)
     clean = torch.where(ok, disparity, 0.0)
     wall = _segment(clean, ok, plan.sx, plan.sy, plan.eta).wall
     ranges, mask = stereo_ranges(clean, wall, plan.columns, plan.fb, plan.cos_b)
-    return _distances(ranges, mask, plan.curve)
+    dist, peak = _distances(ranges, mask, plan.curve)
+    return (dist, peak) if confidence else dist
 
 
 def _yaw_by_rows(plan: FlowPlan, ok: Tensor, omega: Tensor) -> Tensor:
@@ -324,9 +330,13 @@ def _speed(plan: FlowPlan, flow_t: Tensor, ground: Tensor) -> tuple[Tensor, Tens
     return out.value, out.peak
 
 
-def torch_flow(plan: FlowPlan, flow: Tensor, valid: Tensor, omega: Tensor | None) -> Tensor:
+def torch_flow(
+    plan: FlowPlan, flow: Tensor, valid: Tensor, omega: Tensor | None, confidence: bool = False
+) -> Tensor | tuple[Tensor, Tensor]:
     """Flow distances ``(B, L)`` from the flow ``(B, 2, H, W)`` and its validity ``(B, H, W)``;
-    ``omega`` ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``."""
+    ``omega`` ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``.
+    With ``confidence``, ``(distances, confidences)`` (the curves' peaks; 0 where a distance
+    is a visibility bound)."""
     ok = valid & torch.isfinite(flow).all(dim=1)
     fl = torch.where(ok.unsqueeze(1), flow, 0.0)
     if omega is None:
@@ -344,8 +354,8 @@ def torch_flow(plan: FlowPlan, flow: Tensor, valid: Tensor, omega: Tensor | None
     defined = (conf > 0) & torch.isfinite(vt)
     use = seg.wall & depth.valid
     ranges, mask, walls = _flow_ranges(flow_t, use, plan.y, plan.columns, plan.cos_b, vt, defined)
-    out = _distances(ranges, mask, plan.curve)
-    if plan.bound is None:
-        return out
-    bounded, bound = _no_ground(walls, defined, plan.bound)
-    return torch.where(bounded, bound, out)
+    out, peak = _distances(ranges, mask, plan.curve)
+    if plan.bound is not None:
+        bounded, bound = _no_ground(walls, defined, plan.bound)
+        out = torch.where(bounded, bound, out)
+    return (out, peak) if confidence else out

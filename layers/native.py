@@ -33,8 +33,8 @@ in every worker process. The C needs only the C library; it builds in about a se
 from __future__ import annotations
 
 import atexit
-import math
 import hashlib
+import math
 import os
 import platform
 import shutil
@@ -362,19 +362,33 @@ class _Kernel:
         # cffi pointers do not pickle: a copy builds its structure again
         return (type(self), (self.plan,))
 
-    def _run(self, call: Callable[[int, int, Tensor], int], n: int, pixels: int) -> Tensor:
-        """``call(i, j, out)`` over frames ``[i, j)`` into ``out`` ``(n, L)`` float64."""
+    def _run(
+        self, call: Callable[[int, int, Any, Any], int], n: int, pixels: int, confidence: bool
+    ) -> tuple[Tensor, Tensor | None]:
+        """``call(i, j, out, conf)`` over frames ``[i, j)`` with C pointers to rows ``i`` of
+        ``out`` ``(n, L)`` float64 and, with ``confidence``, of ``conf`` (else ``NULL``)."""
         out = torch.empty((n, self.ndir), dtype=_F64)
+        conf = torch.empty((n, self.ndir), dtype=_F64) if confidence else None
+        cast, row = self.ffi.cast, 8 * self.ndir
+
+        def rows(i: int, j: int) -> int:
+            c = self.ffi.NULL if conf is None else cast("double *", conf.data_ptr() + row * i)
+            return call(i, j, cast("double *", out.data_ptr() + row * i), c)
+
         threads = min(torch.get_num_threads(), n) if n * pixels >= _THREAD_PIXELS else 1
         if threads <= 1:
-            codes = [call(0, n, out)] if n else []
+            codes = [rows(0, n)] if n else []
         else:
             step = -(-n // threads)
             with ThreadPoolExecutor(threads) as pool:
-                codes = list(pool.map(lambda i: call(i, min(n, i + step), out), range(0, n, step)))
+                codes = list(pool.map(lambda i: rows(i, min(n, i + step)), range(0, n, step)))
         if any(codes):
             raise MemoryError(f"torchnav native kernel {type(self).__name__}: out of memory")
-        return out
+        return out, conf
+
+    @staticmethod
+    def _result(out: Tensor, conf: Tensor | None, dtype: torch.dtype) -> Any:
+        return out.to(dtype) if conf is None else (out.to(dtype), conf.to(dtype))
 
 
 def _f64(t: Tensor) -> Tensor:
@@ -411,19 +425,19 @@ class StereoKernel(_Kernel):
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.plan, self.height))
 
-    def __call__(self, disparity: Tensor, valid: Tensor) -> Tensor:
-        """``(B, H, C)`` cropped disparity and validity -> ``(B, L)`` distances."""
+    def __call__(self, disparity: Tensor, valid: Tensor, confidence: bool = False) -> Any:
+        """``(B, H, C)`` cropped disparity and validity -> ``(B, L)`` distances; with
+        ``confidence``, ``(distances, confidences)``."""
         d, v = _f64(disparity), _u8(valid)
         cast, fn, s = self.ffi.cast, self.lib.tn_stereo_distances, self.struct.ptr
         per = d[0].numel() if d.shape[0] else 0
         dp, vp = d.data_ptr(), v.data_ptr()
 
-        def call(i: int, j: int, out: Tensor) -> int:
+        def call(i: int, j: int, out: Any, conf: Any) -> int:
             return fn(s, j - i, cast("double *", dp + 8 * i * per),
-                      cast("uint8_t *", vp + i * per),
-                      cast("double *", out.data_ptr() + 8 * i * self.ndir))  # fmt: skip
+                      cast("uint8_t *", vp + i * per), out, conf)  # fmt: skip
 
-        return self._run(call, d.shape[0], per).to(disparity.dtype)
+        return self._result(*self._run(call, d.shape[0], per, confidence), disparity.dtype)
 
 
 class FlowKernel(_Kernel):
@@ -466,9 +480,12 @@ class FlowKernel(_Kernel):
         }  # fmt: skip
         super().__init__(plan, "tn_flow", values, ndir)
 
-    def __call__(self, flow: Tensor, valid: Tensor, omega: Tensor | None = None) -> Tensor:
+    def __call__(
+        self, flow: Tensor, valid: Tensor, omega: Tensor | None = None, confidence: bool = False
+    ) -> Any:
         """``(B, 2, H, W)`` flow and ``(B, H, W)`` validity -> ``(B, L)`` distances; ``omega``
-        ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``."""
+        ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``; with
+        ``confidence``, ``(distances, confidences)``."""
         fl, v = _f64(flow), _u8(valid)
         om = None if omega is None else _f64(omega.reshape(-1))
         cast, fn, s = self.ffi.cast, self.lib.tn_flow_distances, self.struct.ptr
@@ -477,14 +494,14 @@ class FlowKernel(_Kernel):
         op = None if om is None else om.data_ptr()
         null = self.ffi.NULL
 
-        def call(i: int, j: int, out: Tensor) -> int:
+        def call(i: int, j: int, out: Any, conf: Any) -> int:
             rows = null if op is None else cast("double *", op + 8 * i)
             return fn(s, j - i, cast("double *", fp + 16 * i * per),
-                      cast("uint8_t *", vp + i * per), rows,
-                      cast("double *", out.data_ptr() + 8 * i * self.ndir))  # fmt: skip
+                      cast("uint8_t *", vp + i * per), rows, out, conf)  # fmt: skip
 
         # eq. 9 over every pixel costs a bank's worth of exponentials per pixel
-        return self._run(call, v.shape[0], per * (1 if om is not None else 100)).to(flow.dtype)
+        pixels = per * (1 if om is not None else 100)
+        return self._result(*self._run(call, v.shape[0], pixels, confidence), flow.dtype)
 
 
 def stereo_kernel(plan: StereoPlan, height: int) -> StereoKernel:

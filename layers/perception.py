@@ -59,7 +59,6 @@ from layers.params import FlowParams, StereoParams
 from layers.segmentation import Segmentation, SegmentationResult, segment
 from layers.stereo import (
     DEFAULT_DIRECTIONS_DEG,
-    DistanceEstimate,
     StereoDistance,
     stereo_distance,
 )
@@ -430,18 +429,21 @@ class StereoPerception(nn.Module):
         return self._backends.get((kind, str(like.device), like.dtype), build)
 
     def distances(
-        self, disparity: Tensor, valid: Tensor | None = None, *, backend: str = "auto"
-    ) -> Tensor:
+        self, disparity: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
+        confidence: bool = False,
+    ) -> Any:  # fmt: skip
         """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
 
         Args:
             disparity: Disparity in cm.
             valid: Pixels with a signal (all finite pixels if ``None``).
             backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
+            confidence: Also return the confidences (the curves' peaks).
 
         Returns:
             ``(B, L)`` distances in cm, ``disparity``'s dtype and device; equal to
-            ``self(disparity, valid).distances`` to rounding.
+            ``self(disparity, valid).distances`` to rounding. With ``confidence``, the pair
+            ``(distances, confidences)``, the latter equal to ``.confidence`` to rounding.
 
         Raises:
             InputError: an unknown or unusable backend (the message lists the valid ones).
@@ -453,35 +455,39 @@ class StereoPerception(nn.Module):
         d = _check_image("disparity", disparity, valid, self.distance.x.shape)
         name = self._backends.resolve(backend, (d,))
         if name == "reference":
-            return self(d, valid).distances
+            res = self(d, valid)
+            return (res.distances, res.confidence) if confidence else res.distances
         crop = torch.tensor(self.columns, dtype=torch.long, device=d.device)
         mask = _valid_or_all(valid, d.shape, d.device)
         return self.column_distances(
-            d.index_select(-1, crop), mask.index_select(-1, crop), backend=name
-        )
+            d.index_select(-1, crop), mask.index_select(-1, crop), backend=name,
+            confidence=confidence,
+        )  # fmt: skip
 
     def column_distances(
-        self, disparity: Tensor, valid: Tensor, *, backend: str = "auto"
-    ) -> Tensor:
+        self, disparity: Tensor, valid: Tensor, *, backend: str = "auto", confidence: bool = False
+    ) -> Any:
         """:meth:`distances` of an image of which only :attr:`columns` are given.
 
         The per-step stereo sensor renders only these columns (a quarter of a 50-column
         image): this is the one entry point of the ``torch`` and ``native`` backends, and
-        ``reference`` runs the full pipeline on a grid of these columns.
+        ``reference`` runs the full pipeline on a grid of these columns. With
+        ``confidence``, returns ``(distances, confidences)``.
 
         Shape:
             - disparity: ``(B, H, C)``; valid: ``(B, H, C)`` bool, ``C = len(columns)``
-            - Output: ``(B, L)``
+            - Output: ``(B, L)`` (each of the pair with ``confidence``)
         """
         shape = (self.distance.x.shape[0], len(self.columns))
         d = _check_image("disparity", disparity, valid, shape)
         name = self._backends.resolve(backend, (d,))
         if name == "reference":
-            return self._cropped_reference()(d, valid).distances
+            res = self._cropped_reference()(d, valid)
+            return (res.distances, res.confidence) if confidence else res.distances
         plan = self._plan(name, d)
         if name == "native":
-            return plan(d, valid)
-        return backends.torch_stereo(plan, d, valid)
+            return plan(d, valid, confidence)
+        return backends.torch_stereo(plan, d, valid, confidence)
 
     def _cropped_reference(self) -> StereoPerception:
         def build() -> StereoPerception:
@@ -572,7 +578,8 @@ class FlowPerception(nn.Module):
         *,
         backend: str = "auto",
         analytic_yaw_rate: Tensor | None = None,
-    ) -> Tensor:
+        confidence: bool = False,
+    ) -> Any:
         """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
 
         Args:
@@ -584,11 +591,15 @@ class FlowPerception(nn.Module):
                 ``f y omega`` on every valid pixel, and the ``torch`` and ``native``
                 backends evaluate eq. 9 by image rows — the same curve to rounding, 50
                 times fewer exponentials. The yaw rate is still estimated from the curve;
-                ``reference`` ignores the argument. Wrong for any other flow.
+                ``reference`` ignores the argument. Wrong for any other flow (noisy, or
+                seen by a pitched camera).
+            confidence: Also return the confidences (the curves' peaks; 0 where a distance
+                is "far" or a visibility bound, ``FlowResult.distance_bounded``).
 
         Returns:
             ``(B, L)`` distances in cm, ``flow``'s dtype and device; equal to
-            ``self(flow, valid).distances`` to rounding.
+            ``self(flow, valid).distances`` to rounding. With ``confidence``, the pair
+            ``(distances, confidences)``, the latter equal to ``.confidence`` to rounding.
 
         Raises:
             InputError: an unknown or unusable backend (the message lists the valid ones).
@@ -603,7 +614,8 @@ class FlowPerception(nn.Module):
             check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
         name = self._backends.resolve(backend, (fl,))
         if name == "reference":
-            return self(fl, valid).distances
+            res = self(fl, valid)
+            return (res.distances, res.confidence) if confidence else res.distances
         mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
         dtype = torch.float64 if name == "native" else fl.dtype
 
@@ -617,5 +629,5 @@ class FlowPerception(nn.Module):
 
         plan = self._backends.get((name, str(fl.device), fl.dtype), build)
         if name == "native":
-            return plan(fl, mask, analytic_yaw_rate)
-        return backends.torch_flow(plan, fl, mask, analytic_yaw_rate)
+            return plan(fl, mask, analytic_yaw_rate, confidence)
+        return backends.torch_flow(plan, fl, mask, analytic_yaw_rate, confidence)

@@ -27,6 +27,7 @@ from torchnav.render import (
     _EDGE_TOL,
     _PARALLEL_TOL,
     WallGeometry,
+    _check_pitch,
     _ColumnGrid,
     _gt_mesh,
     _gt_walls,
@@ -37,7 +38,7 @@ from torchnav.render import (
     wall_geometry,
 )
 from torchnav.scene import Scene
-from torchnav.signals import _curvilinear_flow, _disparity
+from torchnav.signals import _curvilinear_flow, _disparity, _pitched_flow
 
 __all__ = ["SceneCaster", "native_status"]
 
@@ -142,15 +143,22 @@ class SceneCaster:
         camera: The camera.
         native: Use the C walls renderer: ``None`` (default) where it builds, ``False``
             never (the torch walls path).
+        pitch_deg: Tilt of the optical axis, degrees down (:func:`torchnav.render.
+            render_depth`'s). The C renderer draws level cameras only: a pitched camera's
+            images take the torch walls path, whose rays are cast one per pixel (ground
+            truth, horizontal, stays in C).
 
     Shape:
         - poses: ``(B, 3)`` float64 on the CPU, trusted (finite, as built by the caller)
     """
 
-    def __init__(self, scene: Scene, camera: Camera, native: bool | None = None) -> None:
+    def __init__(
+        self, scene: Scene, camera: Camera, native: bool | None = None, pitch_deg: float = 0.0
+    ) -> None:
         self.scene = scene
         self.camera = camera
         self.use_native = native is not False
+        self.pitch = _check_pitch(pitch_deg)
         geom = wall_geometry(scene)
         self.geometry: WallGeometry | None = geom.to(F64) if geom is not None else None
         self.walls_images = self.geometry is not None and (
@@ -178,8 +186,14 @@ class SceneCaster:
         grid = self._grids.get(key)
         if grid is None:
             cols = None if key is None else torch.tensor(key, dtype=torch.long)
-            grid = self._grids[key] = _ColumnGrid(self.camera, F64, torch.device("cpu"), cols)
+            grid = self._grids[key] = _ColumnGrid(
+                self.camera, F64, torch.device("cpu"), cols, self.pitch
+            )
         return grid
+
+    def _image_kernel(self, key: tuple[int, ...] | None) -> _Native | None:
+        """The C renderer of images: a level camera's only."""
+        return self._kernel(key) if self.walls_images and self.pitch == 0 else None
 
     def _kernel(self, key: tuple[int, ...] | None) -> _Native | None:
         if key not in self._native:
@@ -217,7 +231,7 @@ class SceneCaster:
             - poses: ``(B, 3)``; output: disparity, valid ``(B, H, C)``
         """
         key = None if columns is None else tuple(int(c) for c in columns)
-        kernel = self._kernel(key) if self.walls_images else None
+        kernel = self._image_kernel(key)
         if kernel is not None:
             return kernel.disparity(poses, fb)
         depth, valid = self.render(poses, columns)
@@ -227,18 +241,24 @@ class SceneCaster:
         self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, offset: float
     ) -> tuple[Tensor, Tensor]:
         """Eq. 3's optic flow (:func:`torchnav.signals.curvilinear_flow`) of the motion
-        ``(v, omega)`` with the mounting offset ``a``, on the depth :meth:`render` gives.
+        ``(v, omega)`` with the mounting offset ``a``, on the depth :meth:`render` gives; for
+        a pitched camera eq. 2's flow of the same motion
+        (:func:`torchnav.signals.pitched_curvilinear_flow`).
 
         Shape:
             - poses: ``(B, 3)``; forward_speed, yaw_rate: ``(B,)``; output: flow
               ``(B, 2, H, W)``, valid ``(B, H, W)``
         """
-        kernel = self._kernel(None) if self.walls_images else None
+        kernel = self._image_kernel(None)
         if kernel is not None:
             return kernel.flow(poses, forward_speed, yaw_rate, offset)
         depth, valid = self.render(poses)
         x, y = self._grid_xy()
         f = self.camera.focal_length
+        if self.pitch != 0:
+            flow = _pitched_flow(depth, valid, x, y, f, forward_speed, yaw_rate, offset,
+                                 self.pitch)  # fmt: skip
+            return flow, valid
         return _curvilinear_flow(depth, valid, x, y, f, forward_speed, yaw_rate, offset), valid
 
     def _grid_xy(self) -> tuple[Tensor, Tensor]:
@@ -256,10 +276,10 @@ class SceneCaster:
         key = None if columns is None else tuple(int(c) for c in columns)
         if self.walls_images:
             assert self.geometry is not None
-            kernel = self._kernel(key)
+            kernel = self._image_kernel(key)
             if kernel is not None:
                 return kernel.render(poses)
             return _render_walls(self.geometry, poses, self._grid(key))
         cols = None if key is None else torch.tensor(key, dtype=torch.long)
         chunk = default_chunk_size(self._tri.shape[0])
-        return _render_mesh(self._tri, poses, self.camera, chunk, self.mesh, cols)
+        return _render_mesh(self._tri, poses, self.camera, chunk, self.mesh, cols, self.pitch)

@@ -384,11 +384,18 @@ def _floor_interval(
 
 
 class _ColumnGrid:
-    """Per-camera constants of the walls renderer for a set of pixel columns."""
+    """Per-camera constants of the walls renderer for a set of pixel columns.
+
+    With a pitch ``p`` (rad, down positive) the ray through ``(x, y, f)`` runs horizontally
+    along ``x right + (f cos p - y sin p) forward`` (:attr:`fwd`, per row) and falls by
+    ``y cos p + f sin p`` (:attr:`drop`) per unit of the ray parameter ``s`` (depth
+    ``Z = s f``); level (``p = 0``): ``f`` and ``y``.
+    """
 
     def __init__(
-        self, camera: Camera, dtype: torch.dtype, device: torch.device, columns: Tensor | None
-    ) -> None:
+        self, camera: Camera, dtype: torch.dtype, device: torch.device, columns: Tensor | None,
+        pitch: float = 0.0,
+    ) -> None:  # fmt: skip
         x, y = camera.grid(dtype, device)
         xs = x[0] if columns is None else x[0, columns]
         ys = y[:, 0]
@@ -396,8 +403,18 @@ class _ColumnGrid:
         self.xs = xs  # [C]
         self.ys = ys[:, None]  # [H,1]
         self.norm = torch.sqrt(xs * xs + self.ys * self.ys + f * f)  # [H,C] |(x, y, f)|
+        self.pitch = float(pitch)
+        if self.pitch == 0:
+            self.fwd = None
+            self.drop = self.ys
+        else:
+            cp, sp = math.cos(self.pitch), math.sin(self.pitch)
+            self.fwd = f * cp - self.ys * sp  # [H,1]
+            self.drop = self.ys * cp + f * sp  # [H,1]
         self.s_floor = torch.where(
-            self.ys > 0, camera.mount_height / torch.where(self.ys > 0, self.ys, 1.0), math.inf
+            self.drop > 0,
+            camera.mount_height / torch.where(self.drop > 0, self.drop, 1.0),
+            math.inf,
         )  # [H,1]
         self.f = f
         self.hcam = camera.mount_height
@@ -418,6 +435,8 @@ def _render_walls(
     if b > step:
         parts = [_render_walls(geom, p[i : i + step], grid, step) for i in range(0, b, step)]
         return torch.cat([q[0] for q in parts]), torch.cat([q[1] for q in parts])
+    if grid.fwd is not None:
+        return _render_walls_pitched(geom, p, grid)
     sin_h = torch.sin(p[:, 2:3])
     cos_h = torch.cos(p[:, 2:3])
     # Horizontal direction of a column's rays: x * right + f * forward, right = (cos, -sin).
@@ -442,6 +461,33 @@ def _render_walls(
     s = torch.where(wall_ok, s_wall, torch.where(floor_ok, sf, math.inf))
     valid = s * grid.norm <= grid.max_range  # Euclidean range along the ray
     depth = torch.where(valid, s * grid.f, 0.0)  # Z = s f
+    return depth, valid
+
+
+def _render_walls_pitched(
+    geom: WallGeometry, p: Tensor, grid: _ColumnGrid
+) -> tuple[Tensor, Tensor]:
+    """:func:`_render_walls` for a pitched camera: every pixel's ray has its own horizontal
+    direction, so each is its own 2-D cast (``docs/model.md`` §2.2 holds per ray: a rising
+    ray that clears the nearest wall clears every farther one, a falling ray meets it below
+    the camera)."""
+    b = p.shape[0]
+    h, c = grid.norm.shape
+    assert grid.fwd is not None
+    sin_h = torch.sin(p[:, 2]).view(b, 1, 1)
+    cos_h = torch.cos(p[:, 2]).view(b, 1, 1)
+    dx = (grid.xs * cos_h + grid.fwd * sin_h).reshape(b, h * c)  # [B,H*C]
+    dz = (grid.fwd * cos_h - grid.xs * sin_h).reshape(b, h * c)
+    ox, oz = p[:, 0:1], p[:, 1:2]
+    s_wall = _cast_segments(ox, oz, dx, dz, geom).view(b, h, c)
+    at_wall = grid.hcam - grid.drop * s_wall
+    wall_ok = (at_wall >= 0) & (at_wall <= geom.height)
+    s_in, s_out = _floor_interval(ox, oz, dx, dz, geom.floor)
+    sf = grid.s_floor  # [H,1]
+    floor_ok = (sf >= s_in.view(b, h, c)) & (sf <= s_out.view(b, h, c))
+    s = torch.where(wall_ok, s_wall, torch.where(floor_ok, sf, math.inf))
+    valid = s * grid.norm <= grid.max_range
+    depth = torch.where(valid, s * grid.f, 0.0)
     return depth, valid
 
 
@@ -484,6 +530,7 @@ def render_depth(
     chunk_size: int | None = None,
     *,
     method: str = "auto",
+    pitch_deg: float = 0.0,
 ) -> tuple[Tensor, Tensor]:
     """Depth images for a batch of poses by casting one ray per pixel (``docs/model.md`` §2).
 
@@ -505,6 +552,10 @@ def render_depth(
         method: ``"mesh"`` casts every ray against every triangle (the reference);
             ``"walls"`` uses the exact walls-on-a-floor path (module docstring; raises for a
             scene it does not fit); ``"auto"`` takes ``"walls"`` where it fits.
+        pitch_deg: Tilt of the optical axis from the horizontal in degrees, down ``+``
+            (:class:`torchnav.perturb.PerturbConfig`): camera ``X`` stays horizontal, ``Z``
+            points ``pitch_deg`` below the horizon. The depth is still the camera-frame
+            ``Z``; 0 (default) is the level camera of ``docs/model.md``.
 
     Returns:
         ``(depth, valid)``: depth in cm, in the dtype and on the device of ``poses`` (float64
@@ -530,13 +581,23 @@ def render_depth(
     """
     scene, camera = _check_scene_camera(scene, camera)
     p = _check_poses(poses)
+    pitch = _check_pitch(pitch_deg)
     tri = scene.triangles.to(dtype=p.dtype, device=p.device)
     chunk = _check_chunk_size(chunk_size, tri.shape[0])
     geom = _choose_method(method, scene, camera)
     if geom is not None:
-        grid = _ColumnGrid(camera, p.dtype, p.device, None)
+        grid = _ColumnGrid(camera, p.dtype, p.device, None, pitch)
         return _render_walls(geom.to(p.dtype, p.device), p, grid)
-    return _render_mesh(tri, p, camera, chunk)
+    return _render_mesh(tri, p, camera, chunk, pitch=pitch)
+
+
+def _check_pitch(pitch_deg: object) -> float:
+    """``pitch_deg`` in radians (finite, ``|pitch| < 90`` deg)."""
+    if isinstance(pitch_deg, bool) or not isinstance(pitch_deg, int | float):
+        raise RenderError(f"pitch_deg: expected a number of degrees, got {pitch_deg!r}")
+    if not (math.isfinite(pitch_deg) and abs(pitch_deg) < 90):
+        raise RenderError(f"pitch_deg: expected degrees in (-90, 90), got {pitch_deg!r}")
+    return math.radians(pitch_deg) if pitch_deg != 0 else 0.0
 
 
 def _render_mesh(
@@ -546,8 +607,10 @@ def _render_mesh(
     chunk: int,
     mesh: tuple[Tensor, Tensor] | None = None,
     columns: Tensor | None = None,
+    pitch: float = 0.0,
 ) -> tuple[Tensor, Tensor]:
-    """The mesh path of :func:`render_depth` on trusted inputs (``columns``: only those)."""
+    """The mesh path of :func:`render_depth` on trusted inputs (``columns``: only those;
+    ``pitch`` in radians, down positive)."""
     if mesh is None:
         mesh = _prepare_mesh(tri)
     b = p.shape[0]
@@ -558,6 +621,12 @@ def _render_mesh(
     cam_dirs = cam_dirs.reshape(h * w, 3)
     cam_dirs = cam_dirs / torch.linalg.vector_norm(cam_dirs, dim=1, keepdim=True)
     big_x, big_y, big_z = cam_dirs.unbind(1)
+    # Along forward and up: (Z, -Y) level; pitched, Z = cos p forward - sin p up and
+    # Y = -cos p up - sin p forward.
+    along, rise = big_z, -big_y
+    if pitch != 0:
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        along, rise = big_z * cp - big_y * sp, -(big_y * cp + big_z * sp)
     depth = p.new_zeros(b, h * w)
     valid = torch.zeros(b, h * w, dtype=torch.bool, device=p.device)
     # A block of whole frames per call keeps the ray tensors themselves bounded too.
@@ -569,9 +638,9 @@ def _render_mesh(
         # World direction = X * right + Y * (0, -1, 0) + Z * forward, right = (cos, 0, -sin).
         dirs = torch.stack(
             [
-                big_x * cos_h + big_z * sin_h,
-                (-big_y).expand(blk.shape[0], -1),
-                big_z * cos_h - big_x * sin_h,
+                big_x * cos_h + along * sin_h,
+                rise.expand(blk.shape[0], -1),
+                along * cos_h - big_x * sin_h,
             ],
             dim=-1,
         ).reshape(-1, 3)

@@ -33,6 +33,7 @@ __all__ = [
     "curvilinear_flow",
     "disparity",
     "optic_flow",
+    "pitched_curvilinear_flow",
     "scaled_reciprocal_depth",
 ]
 
@@ -204,12 +205,20 @@ def optic_flow(
             p0 = p0.expand_as(v)
         else:
             check_shape("nodal_offset", p0, ("B", 3), dims)
-    inv, usable = _safe_inverse(depth_t, valid_t)
+    return _optic_flow(depth_t, valid_t, xt, yt, f, v, w, p0)
+
+
+def _optic_flow(
+    depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, v: Tensor, w: Tensor,
+    p0: Tensor,
+) -> Tensor:  # fmt: skip
+    """:func:`optic_flow` on trusted inputs (``v``, ``w``, ``p0``: ``(B, 3)``)."""
+    inv, usable = _safe_inverse(depth, valid)
     t = v - torch.linalg.cross(p0, w, dim=-1)  # velocity of the nodal point, [B,3]
     tx, ty, tz = (c[:, None, None] for c in t.unbind(-1))
     wx, wy, wz = (c[:, None, None] for c in w.unbind(-1))
-    xdot = inv * (-f * tx + xt * tz) + (xt * yt * wx - (f * f + xt * xt) * wy + f * yt * wz) / f
-    ydot = inv * (-f * ty + yt * tz) + ((f * f + yt * yt) * wx - xt * yt * wy - f * xt * wz) / f
+    xdot = inv * (-f * tx + x * tz) + (x * y * wx - (f * f + x * x) * wy + f * y * wz) / f
+    ydot = inv * (-f * ty + y * tz) + ((f * f + y * y) * wx - x * y * wy - f * x * wz) / f
     flow = torch.stack([xdot, ydot], dim=1)
     return torch.where(usable[:, None], flow, torch.zeros_like(flow))
 
@@ -334,3 +343,84 @@ def _curvilinear_flow(
     ydot = big_v * y - omega * x * y / f
     flow = torch.stack([xdot, ydot], dim=1)
     return torch.where(usable[:, None], flow, torch.zeros_like(flow))
+
+
+def pitched_curvilinear_flow(
+    depth: Tensor,
+    valid: Tensor,
+    x: Tensor,
+    y: Tensor,
+    focal_length: float,
+    forward_speed: Tensor,
+    yaw_rate: Tensor,
+    offset: float = DEFAULT_OFFSET,
+    pitch_deg: float = 0.0,
+) -> Tensor:
+    """Eq. 2's flow of the robot's curvilinear motion seen by a pitched camera.
+
+    The robot moves forward with ``vz`` along the floor and turns with ``omega`` about the
+    world vertical, the nodal point ``a`` to the right of the rotation axis (eq. 3's
+    motion); the camera's optical axis is tilted ``p = pitch_deg`` below the horizon (up for
+    ``p < 0``), its ``X`` axis still horizontal. In the pitched camera frame the forward
+    direction is ``(0, -sin p, cos p)`` and the world's downward vertical ``(0, cos p,
+    sin p)``, so this is :func:`optic_flow` with::
+
+        v  = vz    (0, -sin p, cos p)
+        w  = omega (0,  cos p, sin p)
+        P0 = (a, 0, 0)
+
+    At ``p = 0`` it is eq. 3's :func:`curvilinear_flow` (equal to rounding).
+
+    Args:
+        depth: Depth ``Z`` (along the pitched optical axis) in cm.
+        valid: Pixels with a signal.
+        x: Image-plane x of the pixels in cm.
+        y: Image-plane y of the pixels in cm (downward).
+        focal_length: ``f`` in cm.
+        forward_speed: ``vz`` in cm/frame.
+        yaw_rate: ``omega`` in rad/frame (positive turns right).
+        offset: ``a`` in cm.
+        pitch_deg: ``p`` in degrees, down ``+``, in ``(-90, 90)``.
+
+    Returns:
+        Flow ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not valid.
+
+    Shape:
+        - depth, valid: ``(B, H, W)``; x, y: ``(H, W)`` or ``(B, H, W)``
+        - forward_speed, yaw_rate: ``(B,)``; output: ``(B, 2, H, W)``
+
+    Example:
+        A camera pitched 10 deg down turning in place about its nodal point sees the image
+        centre move left at ``omega f cos p`` (the part of the yaw about its own ``Y``):
+
+        >>> z, ok = torch.full((1, 1, 1), 50.0), torch.ones(1, 1, 1, dtype=torch.bool)
+        >>> zero = torch.zeros(1, 1)
+        >>> flow = pitched_curvilinear_flow(z, ok, zero, zero, 0.2, torch.zeros(1),
+        ...                                 torch.tensor([0.1]), offset=0.0, pitch_deg=10.0)
+        >>> [round(v, 5) for v in flow.flatten().tolist()]
+        [-0.0197, 0.0]
+    """
+    depth_t, valid_t, dims = _check_depth(depth, valid)
+    f = _positive("focal_length", focal_length)
+    xt = _check_grid("x", x, depth_t, dims)
+    yt = _check_grid("y", y, depth_t, dims)
+    vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
+    if isinstance(pitch_deg, bool) or not isinstance(pitch_deg, int | float):
+        raise SignalError(f"pitch_deg: expected a number of degrees, got {pitch_deg!r}")
+    if not (math.isfinite(pitch_deg) and abs(pitch_deg) < 90):
+        raise SignalError(f"pitch_deg: expected degrees in (-90, 90), got {pitch_deg!r}")
+    a = _check_offset(offset)
+    return _pitched_flow(depth_t, valid_t, xt, yt, f, vz, om, a, math.radians(pitch_deg))
+
+
+def _pitched_flow(
+    depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, vz: Tensor, om: Tensor,
+    a: float, pitch: float,
+) -> Tensor:  # fmt: skip
+    """:func:`pitched_curvilinear_flow` on trusted inputs (``pitch`` in radians)."""
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    zero = torch.zeros_like(vz)
+    v = torch.stack([zero, -sp * vz, cp * vz], dim=-1)
+    w = torch.stack([zero, cp * om, sp * om], dim=-1)
+    p0 = torch.tensor([a, 0.0, 0.0], dtype=depth.dtype, device=depth.device).expand_as(v)
+    return _optic_flow(depth, valid, x, y, f, v, w, p0)

@@ -23,24 +23,30 @@ import math
 import tomllib
 import types
 import typing
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 import tomli_w
 
 from layers.checks import ConfigError
 from layers.params import FlowParams, StereoParams
+from torchnav.camera import Camera
 from torchnav.io import atomic_write_text
+from torchnav.perturb import PerturbConfig
 
 __all__ = [
+    "RUN_ONLY_KEYS",
     "ConfigError",
     "EnvConfig",
     "FlowConfig",
+    "PerturbConfig",
+    "SensingConfig",
     "StereoConfig",
     "apply_overrides",
     "from_dict",
     "load_toml",
+    "read_config",
     "save_toml",
     "to_dict",
     "upgrade_params",
@@ -280,13 +286,96 @@ def apply_overrides(config: T, assignments: Sequence[str]) -> T:
         if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         kind = type(old)
-        if (
-            old is not None
-            and not isinstance(value, kind)
-            or isinstance(value, bool) != (kind is bool)
+        if (old is not None and not isinstance(value, kind)) or isinstance(value, bool) != (
+            kind is bool
         ):
             what = _KINDS.get(kind, kind.__name__)
             like = tomli_w.dumps({"v": old}).split("=", 1)[1].strip()
             raise ConfigError(f"{key}: expected {what} like {like}, got {text.strip()}")
         table[last] = value
     return from_dict(type(config), data)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensingConfig:
+    """The sections of a run's ``config.toml`` that sensing reads (``torchnav estimate``,
+    ``torchnav render``): a run's configuration without its learning.
+
+    A training run's file holds these sections and more (:data:`RUN_ONLY_KEYS`), which
+    :func:`read_config` passes over for this class.
+    """
+
+    camera: Camera = dataclasses.field(default_factory=Camera)
+    """The camera (Table 1)."""
+    stereo: StereoParams = dataclasses.field(default_factory=StereoParams)
+    """Stereo template models."""
+    flow: FlowParams = dataclasses.field(default_factory=FlowParams)
+    """Flow template models."""
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    """The task (its visual directions and bins)."""
+    perturb: PerturbConfig = dataclasses.field(default_factory=PerturbConfig)
+    """Perturbations between the simulator and the templates (none by default)."""
+
+    def __post_init__(self) -> None:
+        self.perturb.check_camera(self.camera)
+
+
+#: Top-level keys of a training run's ``config.toml`` that belong to the run, not to
+#: sensing: a file given to ``estimate`` or ``render`` may hold them, and they are ignored.
+RUN_ONLY_KEYS: tuple[str, ...] = (
+    "scene", "sensor", "epochs", "seeds", "seed", "checkpoint_every", "q_image_every",
+    "learner", "learning", "dqn",
+)  # fmt: skip
+
+
+def read_config(
+    cls: type[T],
+    path: str | Path | None = None,
+    assignments: Sequence[str] = (),
+    *,
+    ignore: Sequence[str] = (),
+) -> T:
+    """A configuration of ``cls`` from a TOML file (``--config``) and ``--set`` assignments.
+
+    The file has the format of a run's ``config.toml`` (:func:`to_dict` of ``cls``); keys
+    it does not give keep their defaults, and top-level keys named in ``ignore`` are passed
+    over (:data:`RUN_ONLY_KEYS` for :class:`SensingConfig`). The assignments
+    (:func:`apply_overrides`) apply after the file, in order.
+
+    Args:
+        cls: The configuration's dataclass (:class:`SensingConfig`, a run's configuration).
+        path: The TOML file, or ``None`` for the defaults.
+        assignments: ``KEY=VALUE`` items with dotted keys.
+        ignore: Top-level keys the file may hold that ``cls`` does not use.
+
+    Returns:
+        The configuration, validated as a whole.
+
+    Raises:
+        ConfigError: an unreadable or invalid file (the message names ``--config`` and the
+            path), an unknown key, a value of the wrong type or out of range (the message
+            starts with the dotted key and says what was expected).
+
+    Example:
+        >>> cfg = read_config(SensingConfig, None, ["perturb.flow_sigma_px=0.2"])
+        >>> cfg.perturb.flow_sigma_px, cfg.camera.width
+        (0.2, 50)
+        >>> read_config(SensingConfig, None, ["perturb.dropout=2"])
+        Traceback (most recent call last):
+        ...
+        layers.checks.ConfigError: perturb.dropout: expected a value in [0, 1), got 2.0
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except OSError as err:
+            raise ConfigError(f"--config: cannot read {path}: {err.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"--config: {path} is not a UTF-8 text file") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"--config: {path} is not valid TOML: {err}") from None
+        for key in ignore:
+            data.pop(key, None)
+    config = from_dict(cls, data)
+    return apply_overrides(config, assignments) if assignments else config

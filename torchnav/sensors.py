@@ -44,9 +44,18 @@ from layers import (
 from layers.checks import as_tensor, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
+from torchnav.fusion import DEFAULT_RULE, fuse
+from torchnav.perturb import (
+    PerturbConfig,
+    PerturbStreams,
+    frame_streams,
+    perturb_disparity,
+    perturb_flow,
+    render_camera,
+)
 from torchnav.render import _check_poses, ground_truth_distances, render_depth
 from torchnav.scene import Scene
-from torchnav.signals import curvilinear_flow, disparity
+from torchnav.signals import curvilinear_flow, disparity, pitched_curvilinear_flow
 
 __all__ = [
     "CHUNK_PIXELS",
@@ -54,6 +63,8 @@ __all__ = [
     "SENSOR_NAMES",
     "FlowEstimate",
     "FlowSensor",
+    "FusedEstimate",
+    "FusedSensor",
     "GroundTruthSensor",
     "StereoEstimate",
     "StereoSensor",
@@ -64,8 +75,9 @@ __all__ = [
     "render_signals",
 ]
 
-#: The valid sensor names.
-SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow")
+#: The valid sensor names: ground truth, the two template pipelines and their fusion
+#: (:class:`FusedSensor`).
+SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow", "fused")
 
 #: Default pixel budget of one chunk of :meth:`StereoSensor.estimate` and
 #: :meth:`FlowSensor.estimate` (2^20 pixels: 26 frames at 200 x 200, 419 at 50 x 50).
@@ -105,6 +117,22 @@ class FlowEstimate(NamedTuple):
     def yaw_rate_deg(self) -> Tensor:
         """``(N,)`` yaw rate in deg/frame."""
         return torch.rad2deg(self.yaw_rate)
+
+
+class FusedEstimate(NamedTuple):
+    """Per-pose output of :meth:`FusedSensor.estimate`.
+
+    Attributes:
+        distances: ``(N, 3)`` fused wall distances in cm (:func:`torchnav.fusion.fuse`).
+        confidence: ``(N, 3)`` the larger of the two cues' confidences.
+        stereo: The stereo cue's :class:`StereoEstimate`.
+        flow: The flow cue's :class:`FlowEstimate`.
+    """
+
+    distances: Tensor
+    confidence: Tensor
+    stereo: StereoEstimate
+    flow: FlowEstimate
 
 
 def chunk_frames(camera: Camera, chunk_pixels: int = CHUNK_PIXELS) -> int:
@@ -211,16 +239,37 @@ def make_sensor(
     flow: FlowParams | None = None,
     *,
     backend: str = "auto",
+    perturb: PerturbConfig | None = None,
 ):
-    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``."""
+    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``, its signals
+    perturbed by ``perturb`` (ground truth never is)."""
     native = None if backend in ("auto", "native") else False
     if name == "gt":
         return GroundTruthSensor(scene, camera, directions_deg, native)
     if name == "stereo":
-        return StereoSensor(scene, camera, directions_deg, stereo, backend=backend)
+        return StereoSensor(scene, camera, directions_deg, stereo, backend=backend,
+                            perturb=perturb)  # fmt: skip
     if name == "flow":
-        return FlowSensor(scene, camera, directions_deg, flow, backend=backend)
+        return FlowSensor(scene, camera, directions_deg, flow, backend=backend, perturb=perturb)
+    if name == "fused":
+        return FusedSensor(scene, camera, directions_deg, stereo, flow, backend=backend,
+                           perturb=perturb)  # fmt: skip
     raise ValueError(f"sensor: unknown name {name!r}; expected one of {list(SENSOR_NAMES)}")
+
+
+def _streams_arg(streams: PerturbStreams | None, n: int, perturb: PerturbConfig) -> PerturbStreams:
+    """The caller's per-frame streams, or frames ``0 .. n - 1``'s (:func:`frame_streams`)."""
+    if streams is None:
+        return frame_streams(n, perturb.seed)
+    if len(streams) != n:
+        raise ValueError(f"streams: expected one per pose ({n}), got {len(streams)}")
+    return streams
+
+
+def _caster(scene: Scene, camera: Camera, backend: str, perturb: PerturbConfig) -> SceneCaster:
+    """The renderer of a perturbed sensor: the true mount height, the pitch."""
+    native = None if backend in ("auto", "native") else False
+    return SceneCaster(scene, render_camera(camera, perturb), native, pitch_deg=perturb.pitch_deg)
 
 
 class StereoSensor:
@@ -228,40 +277,73 @@ class StereoSensor:
 
     Args:
         scene: The scene.
-        camera: The camera (its grid and focal length).
+        camera: The camera (its grid and focal length; the templates' mount height).
         directions_deg: Visual directions, deg, positive to the right.
         params: The stereo template parameters (default :class:`layers.StereoParams`).
         backend: The backend of ``sensor(poses)`` (:mod:`layers.backends`).
+        perturb: Perturbations between the simulator and the templates (default none):
+            the camera renders pitched and at its true height, the disparity is perturbed
+            (:func:`torchnav.perturb.perturb_disparity`) with each frame's ``stereo`` stream.
     """
 
     def __init__(
         self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
         params: StereoParams | None = None, *, backend: str = "auto",
+        perturb: PerturbConfig | None = None,
     ) -> None:  # fmt: skip
         self.scene = scene
         self.camera = camera
         self.params = params or StereoParams()
         self.backend = backend
+        self.perturb = perturb or PerturbConfig()
         self.directions_deg = tuple(float(d) for d in directions_deg)
         x, y = camera.grid(torch.float64)
         self.module = StereoPerception(
             x, y, camera.focal_length, self.params, directions_deg=self.directions_deg
         )
-        self.caster = SceneCaster(scene, camera, None if backend in ("auto", "native") else False)
+        self.caster = _caster(scene, camera, backend, self.perturb)
         self._fb = camera.focal_length * self.params.baseline
 
     def __call__(
-        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
-    ) -> Tensor:
-        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` (the speeds are not used)."""
-        disp, valid = self.caster.disparity(_poses_arg(poses), self._fb, self.module.columns)
-        return self.module.column_distances(disp, valid, backend=self.backend)
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
+        *, streams: PerturbStreams | None = None, confidence: bool = False,
+    ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
+        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` (the speeds are not used).
 
-    def read(self, poses: Tensor, *, method: str = "auto") -> StereoResult:
-        """The reference pipeline's whole :class:`layers.StereoResult` at ``poses`` ``(N, 3)``
-        (``method``: :func:`torchnav.render.render_depth`'s)."""
-        depth, valid = render_depth(self.scene, poses, self.camera, method=method)
+        ``streams``: each pose's perturbation streams (default :func:`torchnav.perturb.
+        frame_streams`); with ``confidence``, ``(distances, confidences)``.
+        """
+        p = _poses_arg(poses)
+        cols = self.module.columns
+        disp, valid = self.caster.disparity(p, self._fb, cols)
+        if self.perturb.stereo_noise:
+            gens = _streams_arg(streams, p.shape[0], self.perturb).generators["stereo"]
+            disp, valid = perturb_disparity(disp, valid, self.perturb, self.camera, gens, cols)
+        return self.module.column_distances(
+            disp, valid, backend=self.backend, confidence=confidence
+        )
+
+    def signals(
+        self, poses: Tensor, *, method: str = "auto", streams: PerturbStreams | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """The disparity the templates see at ``poses`` ``(N, 3)``, and its validity, full
+        images ``(N, H, W)`` (perturbed as configured; ``method``:
+        :func:`torchnav.render.render_depth`'s)."""
+        depth, valid = render_depth(self.scene, poses, render_camera(self.camera, self.perturb),
+                                    method=method, pitch_deg=self.perturb.pitch_deg)  # fmt: skip
         disp = disparity(depth, valid, self.camera.focal_length, self.params.baseline)
+        if self.perturb.stereo_noise:
+            gens = _streams_arg(streams, depth.shape[0], self.perturb).generators["stereo"]
+            disp, valid = perturb_disparity(disp, valid, self.perturb, self.camera, gens)
+        return disp, valid
+
+    def read(
+        self, poses: Tensor, *, method: str = "auto", streams: PerturbStreams | None = None
+    ) -> StereoResult:
+        """The reference pipeline's whole :class:`layers.StereoResult` at ``poses`` ``(N, 3)``
+        (``method``: :func:`torchnav.render.render_depth`'s; ``streams``: as in
+        :meth:`__call__`)."""
+        disp, valid = self.signals(poses, method=method, streams=streams)
         return self.module(disp, valid)
 
     def estimate(
@@ -272,6 +354,7 @@ class StereoSensor:
         *,
         chunk_pixels: int = CHUNK_PIXELS,
         method: str = "auto",
+        streams: PerturbStreams | None = None,
     ) -> StereoEstimate:
         """The reference pipeline's distances and confidences, in chunks (bounded memory).
 
@@ -287,6 +370,8 @@ class StereoSensor:
             chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`); a chunk
                 holds ``max(1, chunk_pixels // (H W))`` frames.
             method: :func:`torchnav.render.render_depth`'s.
+            streams: Each pose's perturbation streams (default: pose ``k`` draws from
+                :func:`torchnav.perturb.frame_streams`'s stream ``k``, whatever the chunks).
 
         Returns:
             A :class:`StereoEstimate`.
@@ -300,8 +385,9 @@ class StereoSensor:
         """
         step = chunk_frames(self.camera, chunk_pixels)
         p = _check_poses(poses)
-        fields = _gather(lambda s: self.read(p[s], method=method), p.shape[0], step,
-                         StereoEstimate._fields)  # fmt: skip
+        st = _streams_arg(streams, p.shape[0], self.perturb)
+        fields = _gather(lambda s: self.read(p[s], method=method, streams=st.select(s)),
+                         p.shape[0], step, StereoEstimate._fields)  # fmt: skip
         return StereoEstimate(*fields)
 
 
@@ -313,45 +399,87 @@ class FlowSensor:
 
     Args:
         scene: The scene.
-        camera: The camera (its grid, focal length and mount height).
+        camera: The camera (its grid, focal length and the templates' mount height ``hcam``).
         directions_deg: Visual directions, deg, positive to the right.
         params: The flow template parameters (default :class:`layers.FlowParams`).
         backend: The backend of ``sensor(poses, v, omega)`` (:mod:`layers.backends`).
+        perturb: Perturbations between the simulator and the templates (default none):
+            the camera renders pitched (its flow is then eq. 2's,
+            :func:`torchnav.signals.pitched_curvilinear_flow`) and at its true height, and
+            the flow is perturbed (:func:`torchnav.perturb.perturb_flow`) with each frame's
+            ``flow`` stream; the templates keep ``hcam = camera.mount_height``.
     """
 
     def __init__(
         self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
         params: FlowParams | None = None, *, backend: str = "auto",
+        perturb: PerturbConfig | None = None,
     ) -> None:  # fmt: skip
         self.scene = scene
         self.camera = camera
         self.params = params or FlowParams()
         self.backend = backend
+        self.perturb = perturb or PerturbConfig()
         self.x, self.y = camera.grid(torch.float64)
         self.module = FlowPerception(
             self.x, self.y, camera.focal_length, self.params, hcam=camera.mount_height,
             directions_deg=tuple(directions_deg),
         )  # fmt: skip
-        self.caster = SceneCaster(scene, camera, None if backend in ("auto", "native") else False)
+        self.caster = _caster(scene, camera, backend, self.perturb)
 
-    def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
-        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion ``(v, omega)``."""
+    def __call__(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *,
+        streams: PerturbStreams | None = None, confidence: bool = False,
+    ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
+        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion ``(v, omega)``.
+
+        The backend is told the flow is eq. 3's (eq. 9 by rows) only where it is: no noise
+        or dropout on it and a level camera (:attr:`torchnav.perturb.PerturbConfig.
+        exact_flow`). ``streams`` and ``confidence``: as :meth:`StereoSensor.__call__`'s.
+        """
         p = _poses_arg(poses)
         n = p.shape[0]
         vz = _speed_arg(forward_speed, n, "forward_speed")
         om = _speed_arg(yaw_rate, n, "yaw_rate")
         flow, valid = self.caster.flow(p, vz, om, self.params.offset)
-        return self.module.distances(flow, valid, backend=self.backend, analytic_yaw_rate=om)
+        if self.perturb.flow_noise:
+            gens = _streams_arg(streams, n, self.perturb).generators["flow"]
+            flow, valid = perturb_flow(flow, valid, self.perturb, self.camera, gens)
+        analytic = om if self.perturb.exact_flow else None
+        return self.module.distances(flow, valid, backend=self.backend,
+                                     analytic_yaw_rate=analytic, confidence=confidence)  # fmt: skip
+
+    def signals(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto",
+        streams: PerturbStreams | None = None,
+    ) -> tuple[Tensor, Tensor]:  # fmt: skip
+        """The flow the templates see at ``poses`` ``(N, 3)`` after the motion
+        ``(v, omega)``, ``(N, 2, H, W)``, and its validity ``(N, H, W)`` (perturbed as
+        configured)."""
+        vz, om = forward_speed, yaw_rate
+        pitch = self.perturb.pitch_deg
+        depth, valid = render_depth(self.scene, poses, render_camera(self.camera, self.perturb),
+                                    method=method, pitch_deg=pitch)  # fmt: skip
+        f, a = self.camera.focal_length, self.params.offset
+        if pitch == 0:
+            flow = curvilinear_flow(depth, valid, self.x, self.y, f, vz, om, offset=a)
+        else:
+            flow = pitched_curvilinear_flow(depth, valid, self.x, self.y, f, vz, om, offset=a,
+                                            pitch_deg=pitch)  # fmt: skip
+        if self.perturb.flow_noise:
+            gens = _streams_arg(streams, depth.shape[0], self.perturb).generators["flow"]
+            flow, valid = perturb_flow(flow, valid, self.perturb, self.camera, gens)
+        return flow, valid
 
     def read(
-        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto"
-    ) -> FlowResult:
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto",
+        streams: PerturbStreams | None = None,
+    ) -> FlowResult:  # fmt: skip
         """The reference pipeline's whole :class:`layers.FlowResult` at ``poses`` ``(N, 3)``
-        after the motion ``(v, omega)`` (``method``: :func:`torchnav.render.render_depth`'s)."""
-        vz, om = forward_speed, yaw_rate
-        depth, valid = render_depth(self.scene, poses, self.camera, method=method)
-        flow = curvilinear_flow(depth, valid, self.x, self.y, self.camera.focal_length, vz, om,
-                                offset=self.params.offset)  # fmt: skip
+        after the motion ``(v, omega)`` (``method``: :func:`torchnav.render.render_depth`'s;
+        ``streams``: as in :meth:`__call__`)."""
+        flow, valid = self.signals(poses, forward_speed, yaw_rate, method=method,
+                                   streams=streams)  # fmt: skip
         return self.module(flow, valid)
 
     def estimate(
@@ -362,6 +490,7 @@ class FlowSensor:
         *,
         chunk_pixels: int = CHUNK_PIXELS,
         method: str = "auto",
+        streams: PerturbStreams | None = None,
     ) -> FlowEstimate:
         """The reference pipeline's per-pose estimates, in chunks (bounded memory).
 
@@ -373,6 +502,7 @@ class FlowSensor:
             yaw_rate: ``omega`` in rad/frame (``> 0`` turns right), one per pose.
             chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`).
             method: :func:`torchnav.render.render_depth`'s.
+            streams: As :meth:`StereoSensor.estimate`'s.
 
         Returns:
             A :class:`FlowEstimate`.
@@ -392,9 +522,81 @@ class FlowSensor:
         check_shape("forward_speed", vz, ("B",), dims)
         om = as_tensor("yaw_rate", yaw_rate, dtype=p.dtype)
         check_shape("yaw_rate", om, ("B",), dims)
-        fields = _gather(lambda s: self.read(p[s], vz[s], om[s], method=method), p.shape[0], step,
-                         FlowEstimate._fields)  # fmt: skip
+        st = _streams_arg(streams, p.shape[0], self.perturb)
+        fields = _gather(
+            lambda s: self.read(p[s], vz[s], om[s], method=method, streams=st.select(s)),
+            p.shape[0], step, FlowEstimate._fields,
+        )  # fmt: skip
         return FlowEstimate(*fields)
+
+
+class FusedSensor:
+    """Stereo and flow at once, their distances fused per direction (:func:`torchnav.fusion.fuse`).
+
+    Each cue runs as its own sensor (:class:`StereoSensor`, :class:`FlowSensor`, the same
+    backend and perturbations, each with its own stream), so the fused sensor's cues are
+    exactly what the single sensors read. The fusion rule is
+    :data:`torchnav.fusion.DEFAULT_RULE` (``docs/robustness.md`` compares the rules).
+
+    Args:
+        scene: The scene.
+        camera: The camera.
+        directions_deg: Visual directions, deg, positive to the right.
+        stereo: The stereo template parameters.
+        flow: The flow template parameters.
+        backend: Both cues' backend.
+        perturb: Both cues' perturbations.
+        rule: A rule of :data:`torchnav.fusion.RULES` computed from distances and
+            confidences.
+    """
+
+    def __init__(
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
+        stereo: StereoParams | None = None, flow: FlowParams | None = None, *,
+        backend: str = "auto", perturb: PerturbConfig | None = None, rule: str = DEFAULT_RULE,
+    ) -> None:  # fmt: skip
+        self.stereo = StereoSensor(scene, camera, directions_deg, stereo, backend=backend,
+                                   perturb=perturb)  # fmt: skip
+        self.flow = FlowSensor(scene, camera, directions_deg, flow, backend=backend,
+                               perturb=perturb)  # fmt: skip
+        fuse(torch.ones(1, 1), torch.ones(1, 1), torch.ones(1, 1), torch.ones(1, 1), rule)
+        self.rule = rule
+        self.perturb = self.stereo.perturb
+        self.camera = camera
+
+    def __call__(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *,
+        streams: PerturbStreams | None = None, confidence: bool = False,
+    ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
+        """Fused distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion
+        ``(v, omega)`` (``streams``, ``confidence``: as :meth:`StereoSensor.__call__`'s)."""
+        p = _poses_arg(poses)
+        st = _streams_arg(streams, p.shape[0], self.perturb) if self.perturb.signal_noise else None
+        ds, cs = self.stereo(p, streams=st, confidence=True)
+        df, cf = self.flow(p, forward_speed, yaw_rate, streams=st, confidence=True)
+        d, c = fuse(ds, cs, df, cf, self.rule)
+        return (d, c) if confidence else d
+
+    def estimate(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *,
+        chunk_pixels: int = CHUNK_PIXELS, method: str = "auto",
+        streams: PerturbStreams | None = None,
+    ) -> FusedEstimate:  # fmt: skip
+        """The reference pipelines' estimates of both cues and their fusion, in chunks.
+
+        Returns:
+            A :class:`FusedEstimate`.
+
+        Shape:
+            As :meth:`FlowSensor.estimate`'s; distances, confidence ``(N, L)``.
+        """
+        p = _check_poses(poses)
+        st = _streams_arg(streams, p.shape[0], self.perturb)
+        s = self.stereo.estimate(p, chunk_pixels=chunk_pixels, method=method, streams=st)
+        f = self.flow.estimate(p, forward_speed, yaw_rate, chunk_pixels=chunk_pixels,
+                               method=method, streams=st)  # fmt: skip
+        d, c = fuse(s.distances, s.confidence, f.distances, f.confidence, self.rule)
+        return FusedEstimate(d, c, s, f)
 
 
 def _pose_label(labels: Sequence[str] | None, k: int) -> str:
@@ -490,6 +692,7 @@ def estimate_poses(
     chunk_pixels: int = CHUNK_PIXELS,
     labels: Sequence[str] | None = None,
     progress: Callable[[int], object] | None = None,
+    perturb: PerturbConfig | None = None,
 ) -> list[dict]:
     """Distances from each sensor at a batch of poses, as JSON-ready dictionaries.
 
@@ -507,7 +710,8 @@ def estimate_poses(
         poses_deg: Rows ``(x, z, heading_deg)``, ``|heading_deg| <=`` :data:`MAX_HEADING_DEG`.
         motions: Rows ``(v cm/frame, omega deg/frame)``, one per pose (the flow sensor's
             motion; ``omega > 0`` turns right).
-        sensors: Any of ``"gt"``, ``"stereo"``, ``"flow"``; ground truth is always given.
+        sensors: Any of :data:`SENSOR_NAMES`; ground truth is always given; ``"fused"``
+            fuses the stereo and flow estimates (:class:`FusedSensor`).
         camera: The camera (default: Table 1's :class:`Camera`).
         directions_deg: The visual directions of the distances.
         stereo: The stereo sensor's parameters (default :class:`layers.StereoParams`).
@@ -516,11 +720,15 @@ def estimate_poses(
         labels: How error messages name pose ``k`` (default ``"pose k"``).
         progress: Called with the number of poses done after each block (e.g. a progress
             bar's ``update``).
+        perturb: Perturbations of the sensors' signals and camera (default none); pose
+            ``k`` draws its noise from stream ``k`` (:func:`torchnav.perturb.frame_streams`),
+            whatever the blocks.
 
     Returns:
         One dictionary per pose: ``pose``, ``motion``, ``directions_deg``, ``ground_truth``
-        and, if asked for, ``stereo: {distances, confidence}`` and
-        ``flow: {distances, confidence, omega_deg, v, v_trans}`` (cm, cm/frame, deg/frame).
+        and, if asked for, ``stereo: {distances, confidence}``,
+        ``flow: {distances, confidence, omega_deg, v, v_trans}`` (cm, cm/frame, deg/frame)
+        and ``fused: {distances, confidence}``.
     """
     unknown = [s for s in sensors if s not in SENSOR_NAMES]
     if unknown:
@@ -548,25 +756,37 @@ def estimate_poses(
         }
         for k, (row, m) in enumerate(zip(poses_deg, mot.tolist(), strict=True))
     ]
+    perturb = perturb or PerturbConfig()
+    perturb.check_camera(camera)
+    fused = "fused" in sensors
     stereo_sensor = (
-        StereoSensor(scene, camera, directions_deg, stereo) if "stereo" in sensors else None
+        StereoSensor(scene, camera, directions_deg, stereo, perturb=perturb)
+        if "stereo" in sensors or fused
+        else None
     )
-    flow_sensor = FlowSensor(scene, camera, directions_deg, flow) if "flow" in sensors else None
+    flow_sensor = (
+        FlowSensor(scene, camera, directions_deg, flow, perturb=perturb)
+        if "flow" in sensors or fused
+        else None
+    )
     omega = torch.deg2rad(mot[:, 1])
+    streams = frame_streams(len(out), perturb.seed)
     for start in range(0, len(out), step):
         block = slice(start, min(start + step, len(out)))
+        st = streams.select(block)
         if stereo_sensor is not None:
-            res = stereo_sensor.estimate(poses[block], chunk_pixels=chunk_pixels)
+            res = stereo_sensor.estimate(poses[block], chunk_pixels=chunk_pixels, streams=st)
             for k, item in enumerate(out[block]):
-                item["stereo"] = {
-                    "distances": res.distances[k].tolist(),
-                    "confidence": res.confidence[k].tolist(),
-                }
+                if "stereo" in sensors:
+                    item["stereo"] = {
+                        "distances": res.distances[k].tolist(),
+                        "confidence": res.confidence[k].tolist(),
+                    }
         if flow_sensor is not None:
             fres = flow_sensor.estimate(
-                poses[block], mot[block, 0], omega[block], chunk_pixels=chunk_pixels
+                poses[block], mot[block, 0], omega[block], chunk_pixels=chunk_pixels, streams=st
             )
-            for k, item in enumerate(out[block]):
+            for k, item in enumerate(out[block] if "flow" in sensors else []):
                 item["flow"] = {
                     "distances": fres.distances[k].tolist(),
                     "confidence": fres.confidence[k].tolist(),
@@ -574,6 +794,10 @@ def estimate_poses(
                     "v": float(fres.v[k]),
                     "v_trans": float(fres.v_trans[k]),
                 }
+        if fused:
+            d, c = fuse(res.distances, res.confidence, fres.distances, fres.confidence)
+            for k, item in enumerate(out[block]):
+                item["fused"] = {"distances": d[k].tolist(), "confidence": c[k].tolist()}
         if progress is not None:
             progress(block.stop - block.start)
     return out
@@ -588,6 +812,7 @@ def render_signals(
     offset: float = 10.0,
     *,
     label: str = "pose",
+    perturb: PerturbConfig | None = None,
 ) -> dict:
     """Depth, validity, disparity (eq. 1) and eq. 3's flow at one pose, as numpy arrays.
 
@@ -595,29 +820,42 @@ def render_signals(
     ``(-180, 180]`` degrees, and ``|heading_deg| >`` :data:`MAX_HEADING_DEG` is refused
     (``ValueError``, naming the pose ``label``).
 
+    With ``perturb``, the signals are those the perturbed sensors see: the camera rendered
+    pitched and at its true height (eq. 2's flow for a pitch), the disparity and flow
+    perturbed from stream 0 (:func:`torchnav.perturb.frame_streams`), each with its own
+    validity (``disparity_valid``, ``flow_valid``); ``valid`` is the rendered image's.
+
     Returns:
         ``depth (H, W)``, ``valid (H, W)``, ``disparity (H, W)``, ``flow (2, H, W)``,
-        ``x (H, W)``, ``y (H, W)``.
+        ``x (H, W)``, ``y (H, W)``; with a signal perturbation also ``disparity_valid`` and
+        ``flow_valid`` ``(H, W)``.
     """
     camera = camera or Camera()
+    perturb = perturb or PerturbConfig()
     poses = _poses_tensor([pose_deg], [label])
     check_poses_in_scene(scene, poses, [label])
     v, omega_deg = (float(m) for m in motion)
     if not (math.isfinite(v) and math.isfinite(omega_deg)):
         raise ValueError("motion: expected finite numbers, got NaN or inf")
-    depth, valid = render_depth(scene, poses, camera)
+    depth, valid = render_depth(scene, poses, render_camera(camera, perturb),
+                                pitch_deg=perturb.pitch_deg)  # fmt: skip
     x, y = camera.grid(torch.float64)
     disp = disparity(depth, valid, camera.focal_length, baseline)
-    flow = curvilinear_flow(
-        depth,
-        valid,
-        x,
-        y,
-        camera.focal_length,
-        torch.tensor([v], dtype=torch.float64),
-        torch.tensor([math.radians(omega_deg)], dtype=torch.float64),
-        offset=offset,
-    )
+    vz = torch.tensor([v], dtype=torch.float64)
+    om = torch.tensor([math.radians(omega_deg)], dtype=torch.float64)
+    f = camera.focal_length
+    if perturb.pitch_deg == 0:
+        flow = curvilinear_flow(depth, valid, x, y, f, vz, om, offset=offset)
+    else:
+        flow = pitched_curvilinear_flow(depth, valid, x, y, f, vz, om, offset=offset,
+                                        pitch_deg=perturb.pitch_deg)  # fmt: skip
+    out = {}
+    if perturb.signal_noise:
+        streams = frame_streams(1, perturb.seed)
+        disp, disp_ok = perturb_disparity(disp, valid, perturb, camera,
+                                          streams.generators["stereo"])  # fmt: skip
+        flow, flow_ok = perturb_flow(flow, valid, perturb, camera, streams.generators["flow"])
+        out = {"disparity_valid": disp_ok[0].numpy(), "flow_valid": flow_ok[0].numpy()}
     return {
         "depth": depth[0].numpy(),
         "valid": valid[0].numpy(),
@@ -625,4 +863,5 @@ def render_signals(
         "flow": flow[0].numpy(),
         "x": x.numpy(),
         "y": y.numpy(),
+        **out,
     }

@@ -10,6 +10,9 @@ returned for them being the first one of their new epoch; what they saw last is 
 
 Each robot owns a :class:`torch.Generator` seeded from its own seed, used only for its start
 poses, so robot ``k`` follows the same trajectory whether it runs alone or among others.
+Under signal perturbations (:class:`torchnav.perturb.PerturbConfig`) each robot also owns
+one stream per cue for its sensor's noise (:class:`torchnav.perturb.PerturbStreams`), kept
+in :meth:`NavigationEnv.state_dict` like the others.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from torchnav.kinematics import (
     step_poses,
     wall_boxes,
 )
+from torchnav.perturb import PerturbConfig, PerturbStreams
 from torchnav.rng import make_generator
 from torchnav.scene import Scene, load_scene
 from torchnav.sensors import SENSOR_NAMES, GroundTruthSensor, make_sensor
@@ -136,6 +140,7 @@ class _RobotState:
     epochs: Tensor  # [N] finished epochs
     finished: Tensor  # [N] the epoch ended and the robot awaits its reset
     generators: list[torch.Generator] = field(default_factory=list)
+    streams: PerturbStreams | None = None  # the sensors' noise, under signal perturbations
 
 
 class NavigationEnv:
@@ -143,7 +148,8 @@ class NavigationEnv:
 
     Args:
         scene: A :class:`~torchnav.scene.Scene`, a fixed scene name or a scene file path.
-        sensor: ``"gt"``, ``"stereo"`` or ``"flow"`` — where the distances come from.
+        sensor: ``"gt"``, ``"stereo"``, ``"flow"`` or ``"fused"`` (both cues fused,
+            :class:`torchnav.sensors.FusedSensor`) — where the distances come from.
         num_envs: Number of robots ``N``.
         seed: Seed of robot 0; robot ``k`` uses ``seed + k`` (or pass ``seeds``).
         seeds: One seed per robot (overrides ``seed`` and ``num_envs``).
@@ -156,6 +162,8 @@ class NavigationEnv:
             TorchRL and Gymnasium adapters use this).
         backend: The sensors' backend (:mod:`layers.backends`: ``auto``, ``native``,
             ``torch`` or ``reference``); every backend gives the same states to rounding.
+        perturb: Perturbations between the simulator and the templates (default none,
+            :class:`torchnav.perturb.PerturbConfig`); ground truth is never perturbed.
 
     Example:
         >>> env = NavigationEnv("simple", "gt", num_envs=2, seed=0)
@@ -178,6 +186,7 @@ class NavigationEnv:
         flow: FlowParams | None = None,
         auto_reset: bool = True,
         backend: str = "auto",
+        perturb: PerturbConfig | None = None,
     ) -> None:
         self.auto_reset = bool(auto_reset)
         if seeds is None:
@@ -198,6 +207,7 @@ class NavigationEnv:
         checks.check_choice("backend", backend, (*BACKENDS, "auto"))
         self.stereo_config = stereo or StereoParams()
         self.flow_config = flow or FlowParams()
+        self.perturb = perturb or PerturbConfig()
         self.sensor_name = sensor
         self.seeds = [int(s) for s in seeds]
         self.num_envs = len(self.seeds)
@@ -212,7 +222,10 @@ class NavigationEnv:
             self.stereo_config,
             self.flow_config,
             backend=backend,
+            perturb=self.perturb,
         )
+        #: Whether the sensor draws noise (then every robot has its perturbation streams).
+        self._noisy = self.sensor_name != "gt" and self.perturb.signal_noise
         cfg = self.config
         turn = math.radians(cfg.turn_deg)
         # [3,2]: per action (forward cm, turn rad)
@@ -228,8 +241,12 @@ class NavigationEnv:
         self._state_weights = torch.tensor([9, 3, 1])
 
     # ------------------------------------------------------------------ helpers
-    def _sense(self, poses: Tensor, actions: Tensor, motion: Tensor | None = None) -> Observation:
-        """Sense at trusted float64 poses with the sensors' fast paths (``docs/model.md`` §5)."""
+    def _sense(
+        self, poses: Tensor, actions: Tensor, motion: Tensor | None = None,
+        rows: list[int] | None = None,
+    ) -> Observation:  # fmt: skip
+        """Sense at trusted float64 poses with the sensors' fast paths (``docs/model.md`` §5);
+        ``rows``: the robots sensing (default all), whose perturbation streams are drawn."""
         if motion is None:
             motion = self.action_table[actions]  # [N,2] velocities of the action just taken
         with checks.disabled():  # poses and motions built here
@@ -237,7 +254,15 @@ class NavigationEnv:
             if self.sensor_name == "gt":
                 sensed = true
             else:
-                sensed = self.sensor(poses, motion[:, 0].contiguous(), motion[:, 1].contiguous())
+                v, om = motion[:, 0].contiguous(), motion[:, 1].contiguous()
+                if self._noisy:
+                    streams = self._robot_state.streams
+                    assert streams is not None
+                    if rows is not None:
+                        streams = streams.select(rows)
+                    sensed = self.sensor(poses, v, om, streams=streams)
+                else:
+                    sensed = self.sensor(poses, v, om)
         # state_index(sensed, bin_edges), with the edges cached
         state = (torch.bucketize(sensed, self._bounds) * self._state_weights).sum(dim=1)
         return Observation(sensed, state, true)
@@ -279,6 +304,7 @@ class NavigationEnv:
             epochs=torch.zeros(n, dtype=torch.long),
             finished=torch.zeros(n, dtype=torch.bool),
             generators=[make_generator(s, "env") for s in self.seeds],
+            streams=self._new_streams(),
         )
         self._robots.poses = self._spawn(list(range(n)))
         return self._sense(self._robots.poses, torch.zeros(n, dtype=torch.long))
@@ -360,7 +386,10 @@ class NavigationEnv:
         r.steps[mask] = 0
         r.epochs[mask] += r.finished[mask].long()
         r.finished[mask] = False
-        return self._sense(r.poses[mask], torch.zeros(len(index), dtype=torch.long))
+        return self._sense(r.poses[mask], torch.zeros(len(index), dtype=torch.long), rows=index)
+
+    def _new_streams(self) -> PerturbStreams | None:
+        return PerturbStreams(self.seeds, self.perturb.seed) if self._noisy else None
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly where the robots are (for checkpoints)."""
@@ -373,6 +402,7 @@ class NavigationEnv:
             "epochs": r.epochs.clone(),
             "finished": r.finished.clone(),
             "generators": [g.get_state() for g in r.generators],
+            **({"perturb_streams": r.streams.state_dict()} if r.streams is not None else {}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -382,6 +412,11 @@ class NavigationEnv:
         gens = [make_generator(s, "env") for s in self.seeds]
         for g, s in zip(gens, state["generators"], strict=True):
             g.set_state(s)
+        streams = self._new_streams()
+        if streams is not None:
+            if "perturb_streams" not in state:
+                raise ValueError("state: holds no perturbation streams; it is not this env's")
+            streams.load_state_dict(state["perturb_streams"])
         self._robots = _RobotState(
             poses=state["poses"].clone(),
             odometer=state["odometer"].clone(),
@@ -389,6 +424,7 @@ class NavigationEnv:
             epochs=state["epochs"].clone(),
             finished=state["finished"].clone(),
             generators=gens,
+            streams=streams,
         )
 
     def observe(self, actions: Tensor | None = None) -> Observation:

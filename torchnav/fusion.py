@@ -1,0 +1,138 @@
+"""Fusion of the stereo and flow distance estimates, per visual direction.
+
+The paper names "the fusion of optic flow and stereo information" as future work. Both
+cues estimate the same wall distances on the same distance bank (eqs. 8 and 12) and give a
+confidence per direction, the peak of the averaged tuning curve (``docs/model.md`` §3.3).
+:func:`fuse` combines one estimate of each per direction by one of :data:`RULES`:
+
+- ``logmean`` — the confidence-weighted mean in log distance,
+  ``exp((c_s log d_s + c_f log d_f) / (c_s + c_f))``;
+- ``precision`` — the same with each confidence divided by its cue's tuning variance
+  (``sigma_distance^2``: 0.1^2 for stereo, log 2 for flow), the maximum-likelihood
+  combination of two Gaussian read-outs;
+- ``maxconf`` — the estimate of the more confident cue (stereo on ties);
+- ``stereo_first`` — stereo's estimate wherever it has one, flow's elsewhere.
+
+Whatever the rule, a flow reading of confidence 0 is an upper bound on the distance — the
+bank's upper end ("far"), or, in a frame without ground, the floor's visibility limit
+(``FlowResult.distance_bounded``: a wall hides the floor that the lowest wall row would
+see) — so the fused distance is at most that reading; where neither cue has a confidence
+the fused distance is the smaller reading (the visibility limit where there is one, else
+"far"). The fused confidence is the larger of the two.
+
+:func:`product_readout` is the fusion of the whole population responses, the product of
+the two cues' averaged curves over the shared bank, read out like a single curve; it needs
+the curves of the reference pipelines and serves as the comparison in
+``docs/robustness.md``, which measured the rules against each other and chose
+:data:`DEFAULT_RULE`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from layers.tuning import tuning_readout
+
+__all__ = ["DEFAULT_RULE", "RULES", "fuse", "product_readout"]
+
+#: The rules of :func:`fuse`.
+RULES: tuple[str, ...] = ("logmean", "precision", "maxconf", "stereo_first")
+
+#: The rule of the ``fused`` sensor (chosen by measurement, ``docs/robustness.md``).
+DEFAULT_RULE = "logmean"
+
+#: Eq. 8's and eq. 12's tuning widths (``StereoParams``/``FlowParams.sigma_distance``).
+_SIGMA_STEREO, _SIGMA_FLOW = 0.1, math.sqrt(math.log(2.0))
+
+
+def fuse(
+    stereo: Tensor,
+    stereo_confidence: Tensor,
+    flow: Tensor,
+    flow_confidence: Tensor,
+    rule: str = DEFAULT_RULE,
+    *,
+    sigma_stereo: float = _SIGMA_STEREO,
+    sigma_flow: float = _SIGMA_FLOW,
+) -> tuple[Tensor, Tensor]:
+    """Fuse per direction the stereo and flow distances by ``rule`` (module docstring).
+
+    Args:
+        stereo: Stereo distances in cm (positive).
+        stereo_confidence: Their confidences in ``[0, 1]``.
+        flow: Flow distances in cm (positive).
+        flow_confidence: Their confidences; 0 marks a reading that is an upper bound.
+        rule: One of :data:`RULES`.
+        sigma_stereo: Stereo's tuning width in natural-log units (``precision`` only).
+        sigma_flow: Flow's (``precision`` only).
+
+    Returns:
+        ``(distances, confidences)``, the inputs' shape and dtype.
+
+    Raises:
+        ValueError: an unknown rule.
+
+    Shape:
+        - every input: ``(..., L)``, the same; outputs likewise
+
+    Example:
+        >>> d, c = fuse(torch.tensor([10.0, 100.0]), torch.tensor([0.5, 0.0]),
+        ...             torch.tensor([40.0, 3.9]), torch.tensor([0.5, 0.0]))
+        >>> [round(v, 3) for v in d.tolist()], c.tolist()
+        ([20.0, 3.9], [0.5, 0.0])
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule: expected one of {list(RULES)}, got {rule!r}")
+    cs, cf = stereo_confidence, flow_confidence
+    if rule == "stereo_first":
+        out = torch.where(cs > 0, stereo, flow)
+    elif rule == "maxconf":
+        out = torch.where(cs >= cf, stereo, flow)
+    else:
+        ws, wf = cs, cf
+        if rule == "precision":
+            ws, wf = cs / sigma_stereo**2, cf / sigma_flow**2
+        total = ws + wf
+        safe = torch.where(total > 0, total, 1.0)
+        log_mean = (ws * torch.log(stereo) + wf * torch.log(flow)) / safe
+        out = torch.where(total > 0, torch.exp(log_mean), torch.minimum(stereo, flow))
+    none = (cs <= 0) & (cf <= 0)
+    out = torch.where(none, torch.minimum(stereo, flow), out)
+    out = torch.where(cf <= 0, torch.minimum(out, flow), out)
+    return out, torch.maximum(cs, cf)
+
+
+def product_readout(
+    stereo_curves: Tensor,
+    flow_curves: Tensor,
+    bank: Tensor,
+    neighbors: int = 1,
+    flow: Tensor | None = None,
+    flow_confidence: Tensor | None = None,
+) -> Tensor:
+    """The product of the two cues' averaged distance curves, read out (``docs/model.md``
+    §3.3, log space); where one cue's curve is all zero the other's is read alone, where
+    both are the fill value "far" (the bank's upper end) is read. With ``flow`` and
+    ``flow_confidence``, zero-confidence flow readings bound the result as in :func:`fuse`.
+
+    Shape:
+        - stereo_curves, flow_curves: ``(..., L, K)``; bank: ``(K,)``; flow: ``(..., L)``
+        - output: ``(..., L)``
+    """
+
+    def log_or_one(c: Tensor) -> Tensor:  # a curve without responses is left out (log 1)
+        live = c.amax(-1, keepdim=True) > 0
+        return torch.where(live, torch.log(c.clamp_min(1e-300)), 0.0)
+
+    # The product underflows where the curves barely overlap: it is formed in logs and
+    # scaled to a peak of 1 (the read-out does not depend on the scale).
+    log_prod = log_or_one(stereo_curves) + log_or_one(flow_curves)
+    any_live = (stereo_curves.amax(-1, keepdim=True) > 0) | (flow_curves.amax(-1, keepdim=True) > 0)
+    curve = torch.where(any_live, torch.exp(log_prod - log_prod.amax(-1, keepdim=True)), 0.0)
+    out = tuning_readout(curve, bank, neighbors=neighbors, log_space=True).value
+    if flow is not None and flow_confidence is not None:
+        out = torch.where(flow_confidence <= 0, torch.minimum(out, flow), out)
+    return out

@@ -1,0 +1,370 @@
+"""Perturbations between the simulator and the template models (``docs/robustness.md``).
+
+The paper's model sees perfect analytic signals from a camera whose optical axis is level
+at the height the templates assume. :class:`PerturbConfig` (the ``[perturb]`` section of a
+run's ``config.toml``; every level 0 by default, which is exactly the unperturbed model)
+departs from that in six ways:
+
+- **signals** (:func:`perturb_disparity`, :func:`perturb_flow`): additive Gaussian noise on
+  the disparity and on each flow component, quantisation of the disparity to steps (as a
+  block matcher gives), and a share of pixels whose measurement is missing (invalid);
+- **geometry** (applied by the sensors when they render): the optical axis pitched down
+  (``+``) or up (``-``) from the horizontal — rendered, and in eq. 2's flow of the robot's
+  motion — while the templates still assume a level camera; and a mount height that
+  differs from the ``hcam`` the templates assume.
+
+Pixel units are the template grid's: one pixel is ``camera.plane_size / camera.width`` cm
+of the image plane (0.02 cm for Table 1's camera).
+
+**Random streams.** Each frame's noise comes from its own :class:`torch.Generator`, one per
+cue (``stereo`` draws the disparity's, ``flow`` the flow's), so that a frame's noise does not
+depend on the batch it is sensed in, nor on which other sensor runs. The environment gives
+robot ``k`` the streams :func:`stream_generator` ``(seed_k, cue, perturb.seed)`` and keeps
+them in its checkpoints; :func:`frame_streams` gives the ``n`` frames of a batch of poses the
+streams ``0 .. n - 1`` (``torchnav estimate``, ``torchnav robustness``). A frame draws its
+noise for the whole image, whatever columns a sensor reads (the stereo sensor renders only
+:attr:`layers.StereoPerception.columns`), in a fixed order: the Gaussian noise (``H W``
+numbers for disparity, ``2 H W`` for flow) where its sigma is positive, then ``H W``
+uniform numbers where ``dropout`` is positive.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from layers.checks import ConfigError
+from torchnav.camera import Camera
+from torchnav.rng import make_generator
+
+__all__ = [
+    "CUES",
+    "MAX_PITCH_DEG",
+    "PerturbConfig",
+    "PerturbStreams",
+    "frame_streams",
+    "perturb_disparity",
+    "perturb_flow",
+    "render_camera",
+    "stream_generator",
+]
+
+#: The cues with their own random streams.
+CUES: tuple[str, ...] = ("stereo", "flow")
+
+#: The largest ``|pitch_deg|`` accepted: beyond it the bottom rows of Table 1's 140 deg
+#: field of view look backward, and the top rows see over every wall.
+MAX_PITCH_DEG = 30.0
+
+
+def _level(name: str, value: object, *, low: float = 0.0, high: float = math.inf,
+           open_high: bool = False, signed: bool = False) -> None:  # fmt: skip
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ConfigError(f"{name}: expected a finite number, got {value!r}")
+    if signed:
+        if not -high <= value <= high:
+            raise ConfigError(f"{name}: expected a value in [{-high:g}, {high:g}], got {value!r}")
+        return
+    if value < low or value > high or (open_high and value >= high):
+        bracket = ")" if open_high else "]"
+        raise ConfigError(f"{name}: expected a value in [{low:g}, {high:g}{bracket}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PerturbConfig:
+    """The perturbations of a run (``[perturb]``); all 0 by default: none.
+
+    Example:
+        >>> PerturbConfig(flow_sigma_px=0.2).active, PerturbConfig().active
+        (True, False)
+        >>> PerturbConfig(dropout=1.0)
+        Traceback (most recent call last):
+        ...
+        layers.checks.ConfigError: dropout: expected a value in [0, 1), got 1.0
+    """
+
+    disparity_sigma_px: float = 0.0
+    """Standard deviation of the additive Gaussian noise on the disparity, template-grid
+    pixels (``>= 0``)."""
+    disparity_step_px: float = 0.0
+    """Quantisation step of the disparity, pixels (``>= 0``; 0: none): the noisy disparity
+    is rounded to the nearest multiple, as a block matcher's integer search gives."""
+    flow_sigma_px: float = 0.0
+    """Standard deviation of the additive Gaussian noise on each flow component,
+    pixels/frame (``>= 0``)."""
+    dropout: float = 0.0
+    """Share of the pixels whose measurement is missing (invalid), in ``[0, 1)``; drawn
+    independently per pixel, frame and cue."""
+    pitch_deg: float = 0.0
+    """Tilt of the optical axis from the horizontal, degrees, down ``+`` and up ``-``
+    (``|pitch_deg| <=`` :data:`MAX_PITCH_DEG`); rendered and in eq. 2's flow, while the
+    templates assume a level camera."""
+    height_error_cm: float = 0.0
+    """The true mount height minus the ``hcam`` the templates assume, cm: the camera renders
+    at ``camera.mount_height + height_error_cm`` (which must stay above the floor)."""
+    seed: int = 0
+    """Mixed into every stream of the perturbations (a non-negative integer): the same run
+    with another ``seed`` sees other noise."""
+
+    def __post_init__(self) -> None:
+        for name in ("disparity_sigma_px", "disparity_step_px", "flow_sigma_px"):
+            _level(name, getattr(self, name))
+        _level("dropout", self.dropout, high=1.0, open_high=True)
+        _level("pitch_deg", self.pitch_deg, high=MAX_PITCH_DEG, signed=True)
+        _level("height_error_cm", self.height_error_cm, high=math.inf, signed=True)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed: expected a non-negative integer, got {self.seed!r}")
+
+    @property
+    def active(self) -> bool:
+        """Whether any perturbation is on."""
+        return self.signal_noise or self.pitch_deg != 0 or self.height_error_cm != 0
+
+    @property
+    def signal_noise(self) -> bool:
+        """Whether a signal perturbation (noise, quantisation, dropout) is on."""
+        return self.stereo_noise or self.flow_noise
+
+    @property
+    def stereo_noise(self) -> bool:
+        """Whether the disparity is perturbed (noise, quantisation or dropout)."""
+        return self.disparity_sigma_px > 0 or self.disparity_step_px > 0 or self.dropout > 0
+
+    @property
+    def flow_noise(self) -> bool:
+        """Whether the flow is perturbed (noise or dropout)."""
+        return self.flow_sigma_px > 0 or self.dropout > 0
+
+    @property
+    def exact_flow(self) -> bool:
+        """Whether the flow the sensor sees is still exactly eq. 3's (no signal noise on it,
+        no pitch): the condition of eq. 9 by rows (:meth:`layers.FlowPerception.distances`)."""
+        return not self.flow_noise and self.pitch_deg == 0
+
+    def check_camera(self, camera: Camera, key: str = "perturb") -> None:
+        """Raise :class:`ConfigError` where ``height_error_cm`` puts ``camera`` at or below
+        the floor."""
+        if camera.mount_height + self.height_error_cm <= 0:
+            raise ConfigError(
+                f"{key}.height_error_cm: expected more than {-camera.mount_height:g} cm "
+                f"(the camera's mount height is {camera.mount_height:g} cm), "
+                f"got {self.height_error_cm!r}"
+            )
+
+
+def render_camera(camera: Camera, perturb: PerturbConfig) -> Camera:
+    """The camera that renders: ``camera`` at ``mount_height + height_error_cm``.
+
+    Raises:
+        ConfigError: where that height is not above the floor.
+    """
+    if perturb.height_error_cm == 0:
+        return camera
+    perturb.check_camera(camera)
+    return dataclasses.replace(camera, mount_height=camera.mount_height + perturb.height_error_cm)
+
+
+def stream_generator(seed: int, cue: str, perturb_seed: int = 0) -> torch.Generator:
+    """The perturbation stream of cue ``cue`` for the robot (or frame) with seed ``seed``.
+
+    Example:
+        >>> a, b = stream_generator(3, "flow"), stream_generator(3, "flow")
+        >>> torch.equal(torch.rand(2, generator=a), torch.rand(2, generator=b))
+        True
+    """
+    if cue not in CUES:
+        raise ValueError(f"cue: expected one of {list(CUES)}, got {cue!r}")
+    return make_generator(int(seed), f"perturb-{cue}-{int(perturb_seed)}")
+
+
+class PerturbStreams:
+    """One random stream per frame (robot) and cue.
+
+    Args:
+        seeds: One seed per frame.
+        perturb_seed: :attr:`PerturbConfig.seed`.
+
+    Attributes:
+        generators: ``{cue: [generator per frame]}``.
+    """
+
+    def __init__(self, seeds: Iterable[int], perturb_seed: int = 0) -> None:
+        self.seeds = [int(s) for s in seeds]
+        self.perturb_seed = int(perturb_seed)
+        self.generators: dict[str, list[torch.Generator]] = {
+            cue: [stream_generator(s, cue, self.perturb_seed) for s in self.seeds] for cue in CUES
+        }
+
+    def __len__(self) -> int:
+        return len(self.seeds)
+
+    def select(self, index: Sequence[int] | slice | Tensor) -> PerturbStreams:
+        """The streams of frames ``index`` (the same generator objects, not copies)."""
+        if isinstance(index, Tensor):
+            index = (
+                torch.nonzero(index).flatten().tolist()
+                if index.dtype == torch.bool
+                else index.tolist()
+            )
+        rows = range(len(self))[index] if isinstance(index, slice) else list(index)
+        out = PerturbStreams.__new__(PerturbStreams)
+        out.seeds = [self.seeds[k] for k in rows]
+        out.perturb_seed = self.perturb_seed
+        out.generators = {cue: [g[k] for k in rows] for cue, g in self.generators.items()}
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """The seeds and every generator's state (for checkpoints)."""
+        return {
+            "seeds": list(self.seeds),
+            "perturb_seed": self.perturb_seed,
+            "generators": {
+                cue: [g.get_state() for g in gens] for cue, gens in self.generators.items()
+            },
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned (the same seeds)."""
+        if list(state["seeds"]) != self.seeds or int(state["perturb_seed"]) != self.perturb_seed:
+            raise ValueError(
+                f"state: expected perturbation streams of seeds {self.seeds} "
+                f"(perturb.seed {self.perturb_seed}), got {list(state['seeds'])} "
+                f"(perturb.seed {state['perturb_seed']})"
+            )
+        for cue, gens in self.generators.items():
+            for g, s in zip(gens, state["generators"][cue], strict=True):
+                g.set_state(s)
+
+
+def frame_streams(n: int, perturb_seed: int = 0, start: int = 0) -> PerturbStreams:
+    """The streams of frames ``start .. start + n - 1`` of a batch of poses."""
+    return PerturbStreams(range(start, start + n), perturb_seed)
+
+
+def _pixel(camera: Camera) -> float:
+    """One template-grid pixel in image-plane cm."""
+    return camera.plane_size / camera.width
+
+
+def _draws(
+    gens: Sequence[torch.Generator], shape: tuple[int, ...], sigma: float, dropout: float
+) -> tuple[Tensor | None, Tensor | None]:
+    """Each frame's standard normal noise ``(B, *shape)`` (where ``sigma > 0``), then its
+    uniform numbers ``(B, H, W)`` (where ``dropout > 0``), from its own generator."""
+    noise, keep = [], []
+    for g in gens:
+        if sigma > 0:
+            noise.append(torch.randn(shape, generator=g, dtype=torch.float64))
+        if dropout > 0:
+            keep.append(torch.rand(shape[-2:], generator=g, dtype=torch.float64) >= dropout)
+    return (
+        torch.stack(noise) if noise else None,
+        torch.stack(keep) if keep else None,
+    )
+
+
+def _check_batch(gens: Sequence[torch.Generator], n: int) -> None:
+    if len(gens) != n:
+        raise ValueError(f"streams: expected one per frame ({n}), got {len(gens)}")
+
+
+def perturb_disparity(
+    disparity: Tensor,
+    valid: Tensor,
+    perturb: PerturbConfig,
+    camera: Camera,
+    generators: Sequence[torch.Generator],
+    columns: Sequence[int] | None = None,
+) -> tuple[Tensor, Tensor]:
+    """The disparity a noisy matcher reports: noise, then quantisation, then dropout.
+
+    Where ``valid``: ``d + disparity_sigma_px * n`` (``n`` standard normal, in pixels of
+    ``camera``'s grid), rounded to the nearest multiple of ``disparity_step_px`` (where
+    positive); a pixel then stays valid with probability ``1 - dropout``. Invalid pixels
+    read 0. Without a signal perturbation the inputs are returned as they are.
+
+    Args:
+        disparity: Disparity in image-plane cm.
+        valid: Pixels with a signal.
+        perturb: The levels.
+        camera: The template grid (its pixel size and shape).
+        generators: One per frame (:attr:`PerturbStreams.generators` ``["stereo"]``).
+        columns: The image columns ``disparity`` holds (default all): the noise is drawn for
+            the whole ``(H, W)`` image and these columns are kept.
+
+    Returns:
+        ``(disparity, valid)``, new tensors, float64.
+
+    Shape:
+        - disparity, valid: ``(B, H, C)``; generators: ``B``
+
+    Example:
+        >>> cam = Camera(width=4, height=4)
+        >>> d = torch.full((1, 4, 4), 0.05, dtype=torch.float64)
+        >>> ok = torch.ones(1, 4, 4, dtype=torch.bool)
+        >>> step = PerturbConfig(disparity_step_px=1.0)
+        >>> q, _ = perturb_disparity(d, ok, step, cam, [stream_generator(0, "stereo")])
+        >>> float(q[0, 0, 0])  # 0.05 cm is 0.2 pixels of 0.25 cm: rounds to 0
+        0.0
+    """
+    if not perturb.stereo_noise:
+        return disparity, valid
+    _check_batch(generators, disparity.shape[0])
+    h, w = camera.shape
+    px = _pixel(camera)
+    noise, keep = _draws(generators, (h, w), perturb.disparity_sigma_px, perturb.dropout)
+    if columns is not None:
+        cols = torch.as_tensor(list(columns), dtype=torch.long)
+        noise = None if noise is None else noise.index_select(-1, cols)
+        keep = None if keep is None else keep.index_select(-1, cols)
+    d = disparity.to(torch.float64)
+    if noise is not None:
+        d = d + (perturb.disparity_sigma_px * px) * noise
+    if perturb.disparity_step_px > 0:
+        step = perturb.disparity_step_px * px
+        d = torch.round(d / step) * step
+    ok = valid if keep is None else valid & keep
+    return torch.where(ok, d, 0.0), ok
+
+
+def perturb_flow(
+    flow: Tensor,
+    valid: Tensor,
+    perturb: PerturbConfig,
+    camera: Camera,
+    generators: Sequence[torch.Generator],
+) -> tuple[Tensor, Tensor]:
+    """The flow a noisy estimator reports: noise on each component, then dropout.
+
+    Where ``valid``: each component plus ``flow_sigma_px * n`` pixels/frame (``n`` standard
+    normal); a pixel stays valid with probability ``1 - dropout``; invalid pixels read 0.
+    Without a flow perturbation the inputs are returned as they are.
+
+    Args:
+        flow: ``(xdot, ydot)`` in image-plane cm/frame.
+        valid: Pixels with a signal.
+        perturb: The levels.
+        camera: The template grid.
+        generators: One per frame (:attr:`PerturbStreams.generators` ``["flow"]``).
+
+    Returns:
+        ``(flow, valid)``, new tensors, float64.
+
+    Shape:
+        - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)``; generators: ``B``
+    """
+    if not perturb.flow_noise:
+        return flow, valid
+    _check_batch(generators, flow.shape[0])
+    h, w = camera.shape
+    noise, keep = _draws(generators, (2, h, w), perturb.flow_sigma_px, perturb.dropout)
+    fl = flow.to(torch.float64)
+    if noise is not None:
+        fl = fl + (perturb.flow_sigma_px * _pixel(camera)) * noise
+    ok = valid if keep is None else valid & keep
+    return torch.where(ok.unsqueeze(1), fl, 0.0), ok

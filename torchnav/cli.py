@@ -2,7 +2,10 @@
 
 Subcommands: ``estimate`` (wall distances at given poses), ``render`` (depth, disparity and
 flow arrays), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-learner, or
-``--learner dqn``), ``reproduce`` (the paper's six experiments) and ``bench`` (speed). Bad
+``--learner dqn``), ``reproduce`` (the paper's six experiments), ``bench`` (speed),
+``audit`` (near-wall bins) and ``robustness`` (accuracy under perturbations). ``estimate``,
+``render`` and ``robustness`` read a run's ``config.toml`` (``--config``) and dotted-key
+overrides (``--set perturb.flow_sigma_px=0.2``). Bad
 input prints one line on stderr and exits with status 2; nothing half-written is left behind.
 
 Outputs go through :mod:`torchnav.io`: an output path that exists and is not a regular file
@@ -210,10 +213,22 @@ def _progress_bar(total: int) -> Any:
     return tqdm(total=total, unit="pose", desc="estimate", file=sys.stderr, leave=False)
 
 
+def _sensing_config(args: argparse.Namespace) -> Any:
+    """The :class:`torchnav.config.SensingConfig` of ``--config`` and ``--set`` (one-line
+    errors naming the key)."""
+    from torchnav.config import RUN_ONLY_KEYS, ConfigError, SensingConfig, read_config
+
+    try:
+        return read_config(SensingConfig, args.config, args.set or (), ignore=RUN_ONLY_KEYS)
+    except ConfigError as err:
+        raise CliError(str(err)) from None
+
+
 def _cmd_estimate(args: argparse.Namespace) -> int:
     from torchnav.scene import FIG3_MOTION, FIG3_POSE
     from torchnav.sensors import estimate_poses
 
+    cfg = _sensing_config(args)
     scene = _scene_arg(args.scene)
     if args.pose is not None and args.poses is not None:
         raise CliError("--pose and --poses: give one of them, not both")
@@ -236,7 +251,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             motion = list(args.motion) if args.motion is not None else [2.0, 0.0]
         poses, motions, labels = [pose], [motion], ["--pose"]
     sensors = (
-        ["gt", "stereo", "flow"]
+        ["gt", "stereo", "flow", "fused"]
         if args.sensor == "all"
         else (["gt"] if args.sensor == "gt" else ["gt", args.sensor])
     )
@@ -247,8 +262,13 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             poses,
             motions,
             sensors,
+            cfg.camera,
+            cfg.env.directions_deg,
+            cfg.stereo,
+            cfg.flow,
             labels=labels,
             progress=bar.update if bar is not None else None,
+            perturb=cfg.perturb,
         )
     except ValueError as err:
         raise CliError(str(err)) from None
@@ -282,7 +302,7 @@ def _format_estimate(res: dict[str, Any]) -> str:
 
     lines.append(row("", [f"d{k + 1} ({d:+g} deg)" for k, d in enumerate(res["directions_deg"])]))
     lines.append(row("ground truth (cm)", [f"{d:.3f}" for d in res["ground_truth"]]))
-    for name in ("stereo", "flow"):
+    for name in ("stereo", "flow", "fused"):
         if name in res:
             lines.append(row(f"{name} (cm)", [f"{d:.3f}" for d in res[name]["distances"]]))
             lines.append(row(f"{name} confidence", [f"{c:.3f}" for c in res[name]["confidence"]]))
@@ -310,8 +330,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
         option = "--out" if args.out == STDOUT else "--png"
         raise CliError(f"{option}: - writes binary data; redirect standard output first")
     motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
+    cfg = _sensing_config(args)
     try:
-        arrays = render_signals(scene, list(args.pose), motion, label="--pose")
+        arrays = render_signals(
+            scene, list(args.pose), motion, cfg.camera, cfg.stereo.baseline, cfg.flow.offset,
+            label="--pose", perturb=cfg.perturb,
+        )  # fmt: skip
     except ValueError as err:
         raise CliError(str(err)) from None
     buf = io.BytesIO()
@@ -492,6 +516,70 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``torchnav robustness``'s poses per level, and with ``--quick``.
+ROBUSTNESS_POSES, ROBUSTNESS_QUICK_POSES = 400, 100
+
+
+def _cmd_robustness(args: argparse.Namespace) -> int:
+    import matplotlib.pyplot as plt
+    from tqdm import tqdm
+
+    from torchnav.io import OutputError, atomic_write_many
+    from torchnav.plotting import png_bytes
+    from torchnav.robustness import (
+        COLUMNS,
+        LEVELS,
+        QUICK_LEVELS,
+        robustness_markdown,
+        robustness_study,
+        study_figure,
+    )
+
+    cfg = _sensing_config(args)
+    scene = _scene_arg(args.scene)
+    out = Path(args.out)
+    names = ("robustness.csv", "robustness.png", "robustness.md", "fusion_rules.csv")
+    if out.is_dir():  # outputs that cannot be written are refused before any work
+        for name in names:
+            _out_file(str(out / name), "--out")
+    levels = QUICK_LEVELS if args.quick else LEVELS
+    poses = args.poses or (ROBUSTNESS_QUICK_POSES if args.quick else ROBUSTNESS_POSES)
+    total = sum(len(v) for v in levels.values())
+    with tqdm(total=total, unit="level", desc="robustness", file=sys.stderr,
+              disable=args.quiet, leave=False) as bar:  # fmt: skip
+        result = robustness_study(
+            scene, poses=poses, levels=levels, seed=args.seed, camera=cfg.camera,
+            config=cfg.env, progress=bar.update,
+        )  # fmt: skip
+
+    def csv_text(rows: list[dict[str, Any]], columns: Sequence[str]) -> bytes:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+        return buf.getvalue().encode()
+
+    fig = study_figure(result)
+    png = png_bytes(fig)
+    plt.close(fig)
+    rule_columns = ("perturbation", "level", "rule", "within_10pct", "bin_accuracy")
+    out.mkdir(exist_ok=True)
+    files = [
+        (out / "robustness.csv", csv_text(result.rows, COLUMNS)),
+        (out / "robustness.png", png),
+        (out / "robustness.md", robustness_markdown(result).encode()),
+        (out / "fusion_rules.csv", csv_text(result.rules, rule_columns)),
+    ]
+    try:
+        atomic_write_many(files)
+    except OutputError as err:
+        raise CliError(f"--out: {err}") from None
+    for path, _ in files:
+        print(path)
+    return 0
+
+
 def _cmd_audit(args: argparse.Namespace) -> int:
     from torchnav.audit import near_wall_audit
 
@@ -525,6 +613,7 @@ DEFAULT_THREADS: dict[str, int | None] = {
     "reproduce": 1,
     "bench": None,
     "audit": 1,
+    "robustness": 1,
 }
 
 
@@ -571,7 +660,23 @@ def _parser() -> _Parser:
         )
         return command
 
+    def config_options(command: _Parser) -> None:
+        command.add_argument(
+            "--config",
+            metavar="FILE.toml",
+            help="the camera, stereo, flow, env and perturb sections of a run's config.toml "
+            "(a training run's other keys are ignored; default: Table 1's values)",
+        )
+        command.add_argument(
+            "--set",
+            action="append",
+            metavar="KEY=VALUE",
+            help="override one dotted key after --config, e.g. perturb.flow_sigma_px=0.2 or "
+            "camera.width=100; repeatable (default: none)",
+        )
+
     e = add("estimate", help="wall distances at given poses")
+    config_options(e)
     e.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")
     e.add_argument(
         "--pose",
@@ -598,9 +703,10 @@ def _parser() -> _Parser:
     )
     e.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "all"],
+        choices=["gt", "stereo", "flow", "fused", "all"],
         default="all",
-        help="which distances besides the ground truth (default all)",
+        help="which distances besides the ground truth; fused: stereo and flow fused per "
+        "direction (default all)",
     )
     e.add_argument(
         "--json",
@@ -610,6 +716,7 @@ def _parser() -> _Parser:
     e.set_defaults(func=_cmd_estimate)
 
     r = add("render", help="depth, disparity and optic flow arrays (.npz)")
+    config_options(r)
     r.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")
     r.add_argument(
         "--pose",
@@ -765,6 +872,37 @@ def _parser() -> _Parser:
         help=f"the scaling plot of --full (default {BENCH_PLOT} in the current folder)",
     )
     b.set_defaults(func=_cmd_bench)
+
+    rb = add("robustness", help="each sensor's accuracy as each perturbation grows")
+    config_options(rb)
+    rb.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for robustness.csv, robustness.png, robustness.md and fusion_rules.csv, "
+        "created if missing; its parent must exist (required)",
+    )
+    rb.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"four or five levels per perturbation, {ROBUSTNESS_QUICK_POSES} poses "
+        f"(default: the whole sweep, {ROBUSTNESS_POSES} poses)",
+    )
+    rb.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
+    rb.add_argument(
+        "--poses", type=_positive_int, default=None, help="poses per level (default: see --quick)"
+    )
+    rb.add_argument(
+        "--seed",
+        type=_nonneg_int,
+        default=0,
+        help="seed of the poses, motions and noise (default 0)",
+    )
+    rb.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
+    rb.set_defaults(func=_cmd_robustness, on_sigterm=True)
 
     a = add("audit", help="how often each sensor reads a wall within 10 cm in the near bin")
     a.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")

@@ -11,7 +11,14 @@ confidence per direction, the peak of the averaged tuning curve (``docs/model.md
   (``sigma_distance^2``: 0.1^2 for stereo, log 2 for flow), the maximum-likelihood
   combination of two Gaussian read-outs;
 - ``maxconf`` — the estimate of the more confident cue (stereo on ties);
-- ``stereo_first`` — stereo's estimate wherever it has one, flow's elsewhere.
+- ``stereo_first`` — stereo's estimate wherever it has one, flow's elsewhere;
+- ``calibrated`` (the default) — weights ``c^2 / v``: the squared confidence (the peak of
+  an averaged Gaussian curve falls as ``sigma / sqrt(sigma^2 + s^2)`` with the samples'
+  spread ``s``, so ``sigma^2 / c^2`` estimates the read-out's variance) over the cue's
+  variance ``v``, for stereo ``0.1^2`` plus the known matcher's error in log range
+  (:func:`stereo_log_variance`: disparity noise and steps relative to the disparity the
+  reading implies), for flow ``log 2``. A pitch or a mount-height error is unknown to
+  the robot and enters no weight.
 
 Whatever the rule, a flow reading of confidence 0 is an upper bound on the distance — the
 bank's upper end ("far"), or, in a frame without ground, the floor's visibility limit
@@ -36,13 +43,45 @@ from torch import Tensor
 
 from layers.tuning import tuning_readout
 
-__all__ = ["DEFAULT_RULE", "RULES", "fuse", "product_readout"]
+__all__ = ["DEFAULT_RULE", "RULES", "fuse", "product_readout", "stereo_log_variance"]
 
 #: The rules of :func:`fuse`.
-RULES: tuple[str, ...] = ("logmean", "precision", "maxconf", "stereo_first")
+RULES: tuple[str, ...] = ("logmean", "precision", "maxconf", "stereo_first", "calibrated")
 
 #: The rule of the ``fused`` sensor (chosen by measurement, ``docs/robustness.md``).
-DEFAULT_RULE = "logmean"
+DEFAULT_RULE = "calibrated"
+
+#: :func:`stereo_log_variance`'s factors on the disparity noise's and the step's standard
+#: deviations, measured (``docs/robustness.md``): noise degrades the segmentation beyond its
+#: effect on one averaged range, and a step is a bias that averaging does not remove.
+NOISE_FACTOR, STEP_FACTOR = 4.0, 2.0
+
+
+def stereo_log_variance(
+    stereo: Tensor,
+    cos_beta: Tensor,
+    fb: float,
+    sigma_cm: float = 0.0,
+    step_cm: float = 0.0,
+) -> Tensor:
+    """The known matcher's error of a stereo reading, a variance in log range.
+
+    A reading ``R`` along ``beta`` implies the disparity ``d = f b / (R cos beta)``; a
+    disparity error ``e`` moves ``log R`` by ``e / d``. With noise of standard deviation
+    ``sigma`` and steps ``step`` (image-plane cm) this is
+    ``((NOISE_FACTOR sigma)^2 + (STEP_FACTOR step)^2) / d^2``.
+
+    Shape:
+        - stereo: ``(..., L)`` cm; cos_beta: ``(L,)``; output: ``(..., L)``
+
+    Example:
+        >>> v = stereo_log_variance(torch.tensor([[20.0]]), torch.ones(1), 1.82, 0.0, 0.02)
+        >>> round(float(v), 4)  # a 0.02 cm step at d = 0.091 cm
+        0.1932
+    """
+    d = fb / (stereo * cos_beta)
+    return ((NOISE_FACTOR * sigma_cm) ** 2 + (STEP_FACTOR * step_cm) ** 2) / (d * d)
+
 
 #: Eq. 8's and eq. 12's tuning widths (``StereoParams``/``FlowParams.sigma_distance``).
 _SIGMA_STEREO, _SIGMA_FLOW = 0.1, math.sqrt(math.log(2.0))
@@ -57,6 +96,7 @@ def fuse(
     *,
     sigma_stereo: float = _SIGMA_STEREO,
     sigma_flow: float = _SIGMA_FLOW,
+    stereo_variance: Tensor | float = 0.0,
 ) -> tuple[Tensor, Tensor]:
     """Fuse per direction the stereo and flow distances by ``rule`` (module docstring).
 
@@ -66,8 +106,11 @@ def fuse(
         flow: Flow distances in cm (positive).
         flow_confidence: Their confidences; 0 marks a reading that is an upper bound.
         rule: One of :data:`RULES`.
-        sigma_stereo: Stereo's tuning width in natural-log units (``precision`` only).
-        sigma_flow: Flow's (``precision`` only).
+        sigma_stereo: Stereo's tuning width in natural-log units (``precision``,
+            ``calibrated``).
+        sigma_flow: Flow's (``precision``, ``calibrated``).
+        stereo_variance: The known matcher's error in log range (``calibrated`` only,
+            :func:`stereo_log_variance`; default none).
 
     Returns:
         ``(distances, confidences)``, the inputs' shape and dtype.
@@ -80,7 +123,7 @@ def fuse(
 
     Example:
         >>> d, c = fuse(torch.tensor([10.0, 100.0]), torch.tensor([0.5, 0.0]),
-        ...             torch.tensor([40.0, 3.9]), torch.tensor([0.5, 0.0]))
+        ...             torch.tensor([40.0, 3.9]), torch.tensor([0.5, 0.0]), "logmean")
         >>> [round(v, 3) for v in d.tolist()], c.tolist()
         ([20.0, 3.9], [0.5, 0.0])
     """
@@ -95,10 +138,13 @@ def fuse(
         ws, wf = cs, cf
         if rule == "precision":
             ws, wf = cs / sigma_stereo**2, cf / sigma_flow**2
+        elif rule == "calibrated":
+            ws, wf = cs * cs / (sigma_stereo**2 + stereo_variance), cf * cf / sigma_flow**2
         total = ws + wf
         safe = torch.where(total > 0, total, 1.0)
         log_mean = (ws * torch.log(stereo) + wf * torch.log(flow)) / safe
         out = torch.where(total > 0, torch.exp(log_mean), torch.minimum(stereo, flow))
+        out = torch.where(ws <= 0, flow, torch.where(wf <= 0, stereo, out))  # one cue: as read
     none = (cs <= 0) & (cf <= 0)
     out = torch.where(none, torch.minimum(stereo, flow), out)
     out = torch.where(cf <= 0, torch.minimum(out, flow), out)

@@ -32,12 +32,12 @@ from layers import checks
 from torchnav.camera import Camera
 from torchnav.config import EnvConfig
 from torchnav.envs.navigation import distance_bins
-from torchnav.fusion import DEFAULT_RULE, RULES, fuse
+from torchnav.fusion import DEFAULT_RULE, RULES
 from torchnav.kinematics import sample_free_poses
 from torchnav.perturb import PerturbConfig, frame_streams
 from torchnav.rng import make_generator
 from torchnav.scene import Scene, load_scene
-from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor
+from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor, fuse_estimates
 
 __all__ = [
     "COLUMNS",
@@ -172,6 +172,7 @@ def robustness_study(
     dirs = config.directions_deg
     gt = GroundTruthSensor(sc, camera, dirs, None if backend in ("auto", "native") else False)(p)
     in_bank = (gt >= 1.0) & (gt <= 100.0)
+    cos_b = torch.cos(torch.deg2rad(torch.tensor(list(dirs), dtype=torch.float64)))
     edges = config.bin_edges
     rows: list[dict[str, Any]] = []
     rules: list[dict[str, Any]] = []
@@ -186,7 +187,8 @@ def robustness_study(
                 df, cf = flow(p, v, om, streams=streams, confidence=True)
             est = {"gt": gt, "stereo": ds, "flow": df}
             for rule in RULES:
-                fused = fuse(ds, cs, df, cf, rule)[0]
+                fused = fuse_estimates(ds, cs, df, cf, rule, perturb, camera, stereo.params,
+                                       cos_b)[0]  # fmt: skip
                 if rule == DEFAULT_RULE:
                     est["fused"] = fused
                 w, b = _scores(fused, gt, in_bank, edges)

@@ -44,7 +44,7 @@ from layers import (
 from layers.checks import as_tensor, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
-from torchnav.fusion import DEFAULT_RULE, fuse
+from torchnav.fusion import DEFAULT_RULE, fuse, stereo_log_variance
 from torchnav.perturb import (
     PerturbConfig,
     PerturbStreams,
@@ -71,6 +71,7 @@ __all__ = [
     "check_poses_in_scene",
     "chunk_frames",
     "estimate_poses",
+    "fuse_estimates",
     "make_sensor",
     "render_signals",
 ]
@@ -563,6 +564,14 @@ class FusedSensor:
         self.rule = rule
         self.perturb = self.stereo.perturb
         self.camera = camera
+        self._cos_b = torch.cos(torch.deg2rad(torch.tensor(self.stereo.directions_deg,
+                                                           dtype=torch.float64)))  # fmt: skip
+
+    def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
+        """:func:`torchnav.fusion.fuse` by :attr:`rule`, with this sensor's known matcher
+        error (:func:`torchnav.fusion.stereo_log_variance`)."""
+        return fuse_estimates(stereo, cs, flow, cf, self.rule, self.perturb, self.camera,
+                              self.stereo.params, self._cos_b)  # fmt: skip
 
     def __call__(
         self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *,
@@ -574,7 +583,7 @@ class FusedSensor:
         st = _streams_arg(streams, p.shape[0], self.perturb) if self.perturb.signal_noise else None
         ds, cs = self.stereo(p, streams=st, confidence=True)
         df, cf = self.flow(p, forward_speed, yaw_rate, streams=st, confidence=True)
-        d, c = fuse(ds, cs, df, cf, self.rule)
+        d, c = self.fuse(ds, cs, df, cf)
         return (d, c) if confidence else d
 
     def estimate(
@@ -595,8 +604,25 @@ class FusedSensor:
         s = self.stereo.estimate(p, chunk_pixels=chunk_pixels, method=method, streams=st)
         f = self.flow.estimate(p, forward_speed, yaw_rate, chunk_pixels=chunk_pixels,
                                method=method, streams=st)  # fmt: skip
-        d, c = fuse(s.distances, s.confidence, f.distances, f.confidence, self.rule)
+        d, c = self.fuse(s.distances, s.confidence, f.distances, f.confidence)
         return FusedEstimate(d, c, s, f)
+
+
+def fuse_estimates(
+    stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor, rule: str, perturb: PerturbConfig,
+    camera: Camera, params: StereoParams, cos_beta: Tensor,
+) -> tuple[Tensor, Tensor]:  # fmt: skip
+    """:func:`torchnav.fusion.fuse` of a stereo and a flow estimate ``(N, L)``, with the
+    stereo matcher's known error under ``perturb`` (its disparity noise and steps)."""
+    px = camera.plane_size / camera.width
+    var = stereo_log_variance(
+        stereo,
+        cos_beta,
+        camera.focal_length * params.baseline,
+        perturb.disparity_sigma_px * px,
+        perturb.disparity_step_px * px,
+    )
+    return fuse(stereo, cs, flow, cf, rule, stereo_variance=var)  # fmt: skip
 
 
 def _pose_label(labels: Sequence[str] | None, k: int) -> str:
@@ -795,7 +821,13 @@ def estimate_poses(
                     "v_trans": float(fres.v_trans[k]),
                 }
         if fused:
-            d, c = fuse(res.distances, res.confidence, fres.distances, fres.confidence)
+            cos_b = torch.cos(
+                torch.deg2rad(torch.tensor(list(directions_deg), dtype=torch.float64))
+            )
+            d, c = fuse_estimates(
+                res.distances, res.confidence, fres.distances, fres.confidence, DEFAULT_RULE,
+                perturb, camera, stereo_sensor.params, cos_b,
+            )  # fmt: skip
             for k, item in enumerate(out[block]):
                 item["fused"] = {"distances": d[k].tolist(), "confidence": c[k].tolist()}
         if progress is not None:

@@ -85,14 +85,21 @@ def test_console_script_entry_point(tmp_path):
 
 @pytest.mark.parametrize(
     ("sensor", "keys"),
-    [("stereo", {"stereo"}), ("flow", {"flow"}), ("all", {"stereo", "flow"})],
+    [
+        ("stereo", {"stereo"}),
+        ("flow", {"flow"}),
+        ("fused", {"fused"}),
+        ("all", {"stereo", "flow", "fused"}),
+    ],
 )
 def test_estimate_sensor_keys(capsys, sensor, keys):
     code, out, err = run_cli(capsys, "estimate", "--scene", "fig3", "--sensor", sensor, "--json")
     assert code == 0 and err == ""
     (res,) = json_lines(out)
     assert {"pose", "motion", "directions_deg", "ground_truth"} <= set(res)
-    assert keys == set(res) & {"stereo", "flow"}
+    assert keys == set(res) & {"stereo", "flow", "fused"}
+    if "fused" in keys:
+        assert res["fused"]["distances"] == pytest.approx(FIG3_TRUTH, abs=1.0)
     if "stereo" in keys:
         assert len(res["stereo"]["distances"]) == 3
         assert res["stereo"]["distances"] == pytest.approx(FIG3_TRUTH, abs=1.0)
@@ -539,6 +546,7 @@ SUBCOMMANDS = {
     "reproduce": ("reproduce", "--out", "{d}/rep"),
     "bench": ("bench",),
     "audit": ("audit", "--steps", "2"),
+    "robustness": ("robustness", "--out", "{d}/rob"),
 }
 
 
@@ -1039,6 +1047,159 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ("audit-steps-zero", Bad(("audit", "--steps", "0"), "--steps: expected a positive")),
     ("audit-bad-sensor", Bad(("audit", "--sensor", "sonar"), "--sensor: invalid choice")),
     ("audit-bad-scene", Bad(("audit", "--scene", "nowhere"), "--scene:")),
+    # --- --config FILE.toml and --set KEY=VALUE (estimate, render, robustness)
+    (
+        "set-unknown-section",
+        Bad(_est("fig3", "--set", "perturbs.dropout=0.1"), "perturbs: unknown key"),
+    ),
+    (
+        "set-unknown-key",
+        Bad(_est("fig3", "--set", "perturb.drop=0.1"), "perturb.drop: unknown key"),
+    ),
+    ("set-no-equals", Bad(_est("fig3", "--set", "perturb.dropout"), "expected KEY=VALUE")),
+    ("set-empty-key-part", Bad(_est("fig3", "--set", "perturb..dropout=1"), "expected KEY=VALUE")),
+    (
+        "set-wrong-type",
+        Bad(
+            _est("fig3", "--set", "perturb.flow_sigma_px=abc"),
+            "perturb.flow_sigma_px: expected a number like 0.0, got abc",
+        ),
+    ),
+    (
+        "set-bool-for-number",
+        Bad(
+            _est("fig3", "--set", "perturb.pitch_deg=true"), "perturb.pitch_deg: expected a number"
+        ),
+    ),
+    (
+        "set-dropout-one",
+        Bad(
+            _est("fig3", "--set", "perturb.dropout=1"),
+            "perturb.dropout: expected a value in [0, 1), got 1.0",
+        ),
+    ),
+    (
+        "set-negative-sigma",
+        Bad(
+            _est("fig3", "--set", "perturb.disparity_sigma_px=-0.5"),
+            "perturb.disparity_sigma_px: expected a value in [0, inf]",
+        ),
+    ),
+    (
+        "set-pitch-too-large",
+        Bad(
+            _est("fig3", "--set", "perturb.pitch_deg=45"),
+            "perturb.pitch_deg: expected a value in [-30, 30]",
+        ),
+    ),
+    (
+        "set-height-below-floor",
+        Bad(
+            _est("fig3", "--set", "perturb.height_error_cm=-10"),
+            "perturb.height_error_cm: expected more than -10 cm",
+        ),
+    ),
+    (
+        "set-seed-negative",
+        Bad(
+            _est("fig3", "--set", "perturb.seed=-1"),
+            "perturb.seed: expected a non-negative integer",
+        ),
+    ),
+    (
+        "set-seed-float",
+        Bad(
+            _est("fig3", "--set", "perturb.seed=1.5"),
+            "perturb.seed: expected an integer like 0, got 1.5",
+        ),
+    ),
+    ("set-table", Bad(_est("fig3", "--set", "perturb=1"), "perturb: is a table")),
+    ("set-training-key", Bad(_est("fig3", "--set", "epochs=3"), "epochs: unknown key")),
+    ("set-camera-width", Bad(_est("fig3", "--set", "camera.width=2"), "camera: width")),
+    (
+        "config-missing",
+        Bad(_est("fig3", "--config", "{d}/none.toml"), "--config: cannot read {d}/none.toml"),
+    ),
+    (
+        "config-not-toml",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "--config: {d}/c.toml is not valid TOML",
+            {"c.toml": "perturb = ["},
+        ),
+    ),
+    (
+        "config-unknown-key",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "perturb.noise: unknown key",
+            {"c.toml": "[perturb]\nnoise = 1\n"},
+        ),
+    ),
+    (
+        "config-wrong-type",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "perturb.dropout: expected",
+            {"c.toml": '[perturb]\ndropout = "a"\n'},
+        ),
+    ),
+    (
+        "config-out-of-range",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "perturb.dropout: expected a value in [0, 1)",
+            {"c.toml": "[perturb]\ndropout = 2.0\n"},
+        ),
+    ),
+    (
+        "config-unknown-top-key",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "scenery: unknown key",
+            {"c.toml": "scenery = 1\n"},
+        ),
+    ),
+    _render(
+        "render-set-unknown",
+        *POSE,
+        "--out",
+        "{d}/out.npz",
+        "--set",
+        "perturb.blur=1",
+        expect="perturb.blur: unknown key",
+    ),
+    _render(
+        "render-config-missing",
+        *POSE,
+        "--out",
+        "{d}/out.npz",
+        "--config",
+        "{d}/x.toml",
+        expect="--config: cannot read",
+    ),
+    (
+        "robustness-set-bad",
+        Bad(
+            ("robustness", "--out", "{d}/rob", "--set", "camera.fov_deg=200"),
+            "camera: fov_deg",
+            absent=("rob",),
+        ),
+    ),
+    (
+        "robustness-bad-scene",
+        Bad(("robustness", "--out", "{d}/rob", "--scene", "nowhere"), "--scene:", absent=("rob",)),
+    ),
+    ("robustness-out-parent", Bad(("robustness", "--out", "{d}/no/rob"), "does not exist")),
+    ("robustness-out-file", Bad(("robustness", "--out", "{d}/f"), "is not a folder", {"f": "x"})),
+    (
+        "robustness-poses-zero",
+        Bad(
+            ("robustness", "--out", "{d}/rob", "--poses", "0"),
+            "expected a positive integer",
+            absent=("rob",),
+        ),
+    ),
     # --- the command itself
     ("unknown-subcommand", Bad(("frobnicate",), "invalid choice: 'frobnicate'")),
     ("no-arguments", Bad((), "required: command")),
@@ -1134,3 +1295,70 @@ def test_audit_reports_the_near_bin_share_per_sensor(capsys):
         assert {"near_samples", "near_bin", "far", "far_by_distance", "false_near"} <= set(r)
         assert 0.0 <= r["near_bin"] <= 1.0 and 0.0 <= r["far"] <= 1.0
     assert rows[0]["far"] == 0.0 and rows[0]["false_near"] == 0.0  # ground truth
+
+
+# ------------------------------------------------------------- --config, --set, robustness
+
+
+def test_estimate_config_file_of_a_run_and_set_overrides(capsys, tmp_path):
+    """A training run's config.toml is accepted (its learning keys ignored); its perturb
+    section changes the sensed distances, and --set applies after the file."""
+    from training.experiments import TrainConfig, config_toml_text
+
+    cfg = tmp_path / "config.toml"
+    cfg.write_text(config_toml_text(TrainConfig(epochs=3)) + "\n[perturb]\nflow_sigma_px = 0.5\n")
+    base = ("estimate", "--scene", "fig3", "--json", "--sensor", "all")
+    code, clean, err = run_cli(capsys, *base)
+    assert code == 0 and err == ""
+    code, noisy, err = run_cli(capsys, *base, "--config", str(cfg))
+    assert code == 0 and err == ""
+    (a,), (b,) = json_lines(clean), json_lines(noisy)
+    assert a["stereo"] == b["stereo"]  # the flow's noise alone
+    assert a["flow"]["distances"] != b["flow"]["distances"]
+    code, again, err = run_cli(
+        capsys, *base, "--config", str(cfg), "--set", "perturb.flow_sigma_px=0"
+    )
+    assert code == 0 and json_lines(again) == json_lines(clean)
+
+
+def test_estimate_set_noise_is_reproducible_from_its_seed(capsys):
+    base = ("estimate", "--scene", "fig3", "--json", "--sensor", "stereo", "--set",
+            "perturb.disparity_sigma_px=1.0")  # fmt: skip
+    outs = [run_cli(capsys, *base, "--set", f"perturb.seed={s}")[1] for s in (0, 0, 1)]
+    assert outs[0] == outs[1] != outs[2]
+
+
+def test_render_set_pitch_changes_depth_and_zero_does_not(capsys, tmp_path):
+    arrays = {}
+    for name, extra in (("level", ()), ("zero", ("--set", "perturb.pitch_deg=0")),
+                        ("pitched", ("--set", "perturb.pitch_deg=5"))):  # fmt: skip
+        out = tmp_path / f"{name}.npz"
+        code, _, err = run_cli(capsys, "render", "--scene", "fig3", "--pose", "10", "5", "30",
+                               "--out", str(out), *extra)  # fmt: skip
+        assert code == 0 and err == ""
+        arrays[name] = dict(np.load(out))
+    assert all(np.array_equal(arrays["level"][k], arrays["zero"][k]) for k in arrays["level"])
+    assert not np.array_equal(arrays["level"]["depth"], arrays["pitched"]["depth"])
+
+
+def test_robustness_quick_writes_its_outputs(capsys, tmp_path):
+    out = tmp_path / "rob"
+    code, stdout, err = run_cli(capsys, "robustness", "--out", str(out), "--quick", "--quiet",
+                                "--poses", "12")  # fmt: skip
+    assert code == 0 and err == ""
+    names = {"robustness.csv", "robustness.png", "robustness.md", "fusion_rules.csv"}
+    assert {p.name for p in out.iterdir()} == names
+    assert stdout.split() == [
+        str(out / n)
+        for n in ("robustness.csv", "robustness.png", "robustness.md", "fusion_rules.csv")
+    ]
+    import csv as csv_module
+
+    rows = list(csv_module.DictReader((out / "robustness.csv").open()))
+    assert list(rows[0]) == ["perturbation", "level", "sensor", "within_10pct", "bin_accuracy"]
+    from torchnav.robustness import QUICK_LEVELS
+
+    assert len(rows) == 4 * sum(len(v) for v in QUICK_LEVELS.values())
+    gt = [r for r in rows if r["sensor"] == "gt"]
+    assert all(float(r["within_10pct"]) == 1.0 and float(r["bin_accuracy"]) == 1.0 for r in gt)
+    assert (out / "robustness.png").read_bytes()[:4] == b"\x89PNG"

@@ -3,7 +3,8 @@
 Subcommands: ``estimate`` (wall distances at given poses), ``render`` (depth, disparity and
 flow arrays), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-learner, or
 ``--learner dqn``), ``reproduce`` (the paper's six experiments), ``bench`` (speed),
-``audit`` (near-wall bins) and ``robustness`` (accuracy under perturbations). ``estimate``,
+``audit`` (near-wall bins), ``robustness`` (accuracy under perturbations) and
+``learn-perturbed`` (the learners under one moderate level of each perturbation). ``estimate``,
 ``render`` and ``robustness`` read a run's ``config.toml`` (``--config``) and dotted-key
 overrides (``--set perturb.flow_sigma_px=0.2``). Bad
 input prints one line on stderr and exits with status 2; nothing half-written is left behind.
@@ -580,6 +581,19 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_learn_perturbed(args: argparse.Namespace) -> int:
+    from training.perturbed import learn_perturbed
+
+    result = learn_perturbed(
+        args.out, epochs=args.epochs, seeds=args.seeds, jobs=args.jobs, progress=not args.quiet
+    )
+    for (name, scene, sensor), (mean, std) in result["runs"].items():
+        print(f"{name:<20} {scene:<8} {sensor:<7} mean path (last 100 epochs) {mean:6.2f} m "
+              f"+- {std:.2f}")  # fmt: skip
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_audit(args: argparse.Namespace) -> int:
     from torchnav.audit import near_wall_audit
 
@@ -614,6 +628,7 @@ DEFAULT_THREADS: dict[str, int | None] = {
     "bench": None,
     "audit": 1,
     "robustness": 1,
+    "learn-perturbed": 1,
 }
 
 
@@ -903,6 +918,27 @@ def _parser() -> _Parser:
         "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
     )
     rb.set_defaults(func=_cmd_robustness, on_sigterm=True)
+
+    lp = add("learn-perturbed", help="stereo, flow and fused learners under each perturbation")
+    lp.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for the runs, summary.md and fig4_perturbed.png; finished runs in it are "
+        "reused (required)",
+    )
+    lp.add_argument(
+        "--epochs", type=_positive_int, default=300, help="epochs per seed (default 300)"
+    )
+    lp.add_argument("--seeds", type=_positive_int, default=4, help="seeds per run (default 4)")
+    lp.add_argument(
+        "--jobs", type=_positive_int, default=None, help="worker processes (default: CPU count)"
+    )
+    lp.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
+    lp.set_defaults(func=_cmd_learn_perturbed)
 
     a = add("audit", help="how often each sensor reads a wall within 10 cm in the near bin")
     a.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")

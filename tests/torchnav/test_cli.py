@@ -547,6 +547,7 @@ SUBCOMMANDS = {
     "bench": ("bench",),
     "audit": ("audit", "--steps", "2"),
     "robustness": ("robustness", "--out", "{d}/rob"),
+    "learn-perturbed": ("learn-perturbed", "--out", "{d}/lp"),
 }
 
 
@@ -572,7 +573,7 @@ def test_threads_option_of_every_subcommand(
         assert cli.DEFAULT_THREADS[command] == expected
 
     seen = []
-    func = f"_cmd_{command}"
+    func = f"_cmd_{command.replace('-', '_')}"
     monkeypatch.setattr(cli, func, lambda args: seen.append(torch.get_num_threads()) or 0)
     if env is None:
         monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
@@ -1362,3 +1363,20 @@ def test_robustness_quick_writes_its_outputs(capsys, tmp_path):
     gt = [r for r in rows if r["sensor"] == "gt"]
     assert all(float(r["within_10pct"]) == 1.0 and float(r["bin_accuracy"]) == 1.0 for r in gt)
     assert (out / "robustness.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_learn_perturbed_runs_and_reuses_finished_runs(tmp_path):
+    """Two epochs of one seed per run: every run's metrics, the summary and the figure;
+    a second call reuses the finished runs (same curves)."""
+    from training.perturbed import MODERATE, learn_perturbed
+
+    levels = {"flow_sigma_px": MODERATE["flow_sigma_px"]}
+    first = learn_perturbed(tmp_path / "lp", epochs=2, seeds=1, levels=levels,
+                            scenes=("simple",), jobs=1, progress=False)  # fmt: skip
+    runs = sorted(p.parent.name for p in (tmp_path / "lp").rglob("metrics.csv"))
+    assert runs == ["simple_flow", "simple_fused", "simple_stereo"]
+    assert (tmp_path / "lp" / "fig4_perturbed.png").read_bytes()[:4] == b"\x89PNG"
+    assert "flow_sigma_px | 0.2 | simple" in (tmp_path / "lp" / "summary.md").read_text()
+    again = learn_perturbed(tmp_path / "lp", epochs=2, seeds=1, levels=levels,
+                            scenes=("simple",), jobs=1, progress=False)  # fmt: skip
+    assert again == first

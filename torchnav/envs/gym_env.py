@@ -33,8 +33,9 @@ class GymNavigationEnv(gym.Env):
 
     Args:
         scene: Scene name, path or :class:`~torchnav.scene.Scene`.
-        sensor: ``"gt"``, ``"stereo"`` or ``"flow"``.
-        **kwargs: Passed to :class:`NavigationEnv` (``camera``, ``config``, ``stereo``, ``flow``).
+        sensor: ``"gt"``, ``"stereo"``, ``"flow"`` or ``"fused"``.
+        **kwargs: Passed to :class:`NavigationEnv` (``camera``, ``config``, ``stereo``, ``flow``,
+            ``perturb``).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012

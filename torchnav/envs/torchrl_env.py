@@ -39,11 +39,12 @@ class TorchRLNavigationEnv(EnvBase):
 
     Args:
         scene: Scene name, path or :class:`~torchnav.scene.Scene`.
-        sensor: ``"gt"``, ``"stereo"`` or ``"flow"``.
+        sensor: ``"gt"``, ``"stereo"``, ``"flow"`` or ``"fused"``.
         num_envs: Number of robots ``N`` (the batch size).
         seed: Seed of robot 0 (robot ``k`` uses ``seed + k``).
         device: Device of the returned tensors (the simulation runs on the CPU).
-        **kwargs: Passed to :class:`NavigationEnv` (``camera``, ``config``, ``stereo``, ``flow``).
+        **kwargs: Passed to :class:`NavigationEnv` (``camera``, ``config``, ``stereo``, ``flow``,
+            ``perturb``).
 
     Example:
         >>> from torchrl.envs.utils import check_env_specs

@@ -25,8 +25,59 @@ static double cast_segments(const tn_caster *g, double ox, double oz, double dx,
     return best;
 }
 
+/* torchnav.render._floor_interval: [s_in, s_out] of the ray o + s d over the floor */
+static void floor_interval(const tn_caster *g, double ox, double oz, double dx, double dz,
+                           double *s_in, double *s_out) {
+    double o[2] = {ox, oz}, d[2] = {dx, dz};
+    double a[2] = {g->xmin, g->zmin}, b[2] = {g->xmax, g->zmax};
+    *s_in = -INFINITY;
+    *s_out = INFINITY;
+    for (int ax = 0; ax < 2; ax++) {
+        double t_lo, t_hi;
+        if (d[ax] == 0) {
+            int in = o[ax] >= a[ax] && o[ax] <= b[ax];
+            t_lo = in ? -INFINITY : INFINITY;
+            t_hi = in ? INFINITY : -INFINITY;
+        } else {
+            double t1 = (a[ax] - o[ax]) / d[ax], t2 = (b[ax] - o[ax]) / d[ax];
+            t_lo = t1 < t2 ? t1 : t2;
+            t_hi = t1 > t2 ? t1 : t2;
+        }
+        if (t_lo > *s_in) *s_in = t_lo;
+        if (t_hi < *s_out) *s_out = t_hi;
+    }
+}
+
+/* torchnav.render._render_walls_pitched: one 2-D cast per pixel */
+static void render_one_pitched(const tn_caster *g, const double *p, double *depth,
+                               uint8_t *valid) {
+    double sin_h = sin(p[2]), cos_h = cos(p[2]);
+    for (int64_t r = 0; r < g->h; r++) {
+        for (int64_t j = 0; j < g->c; j++) {
+            double dx = g->xs[j] * cos_h + g->fwd[r] * sin_h;
+            double dz = g->fwd[r] * cos_h - g->xs[j] * sin_h;
+            double s_wall = cast_segments(g, p[0], p[1], dx, dz);
+            double s_in, s_out;
+            floor_interval(g, p[0], p[1], dx, dz, &s_in, &s_out);
+            double sf = g->s_floor[r];
+            int floor_ok = sf >= s_in && sf <= s_out;
+            double at_wall = g->hcam - g->drop[r] * s_wall;
+            int wall_ok = at_wall >= 0 && at_wall <= g->height;
+            double s = wall_ok ? s_wall : (floor_ok ? sf : INFINITY);
+            int64_t q = r * g->c + j;
+            int ok = s * g->norm[q] <= g->max_range;
+            valid[q] = (uint8_t)ok;
+            depth[q] = ok ? s * g->f : 0.0;
+        }
+    }
+}
+
 /* depth [h*c], valid [h*c] of one pose p = (x, z, heading) */
 static void render_one(const tn_caster *g, const double *p, double *depth, uint8_t *valid) {
+    if (g->pitched) {
+        render_one_pitched(g, p, depth, valid);
+        return;
+    }
     double sin_h = sin(p[2]), cos_h = cos(p[2]);
     double ox = p[0], oz = p[1];
     int inside = ox > g->xmin && ox < g->xmax && oz > g->zmin && oz < g->zmax;
@@ -109,7 +160,8 @@ int tn_render_disparity(const tn_caster *g, int64_t n, const double *poses, doub
 }
 
 /* torchnav.signals._curvilinear_flow (eq. 3) of the rendered depth, all columns:
- * flow [n][2][h*c] for the motions (vz, om) [n] and the mounting offset a */
+ * flow [n][2][h*c] for the motions (vz, om) [n] and the mounting offset a (a level
+ * camera's: torchnav.caster takes a pitched camera's flow from its depth) */
 int tn_render_flow(const tn_caster *g, int64_t n, const double *poses, const double *vz,
                    const double *om, double a, double *flow, uint8_t *valid) {
     int64_t h = g->h, c = g->c, np = h * c;

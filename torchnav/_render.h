@@ -24,6 +24,9 @@ typedef struct {
     double f;
     double hcam;
     double max_range;
+    int64_t pitched;        /* 1: a pitched camera, each pixel its own horizontal ray */
+    const double *fwd;      /* [h] pitched: forward part of a row's rays, f cos p - y sin p */
+    const double *drop;     /* [h] pitched: their fall per unit s, y cos p + f sin p */
 } tn_caster;
 
 int tn_render(const tn_caster *g, int64_t n, const double *poses, double *depth, uint8_t *valid);

@@ -88,6 +88,9 @@ class _Native:
             "edge_tol": _EDGE_TOL[F64], "par_tol": _PARALLEL_TOL[F64], "h": h, "c": c,
             "xs": grid.xs, "ys": grid.ys, "norm": grid.norm, "s_floor": grid.s_floor,
             "f": grid.f, "hcam": grid.hcam, "max_range": grid.max_range,
+            "pitched": int(grid.fwd is not None),
+            "fwd": grid.fwd if grid.fwd is not None else torch.zeros(h, dtype=F64),
+            "drop": grid.drop,
         }  # fmt: skip
         self.struct = CStruct(self.ffi, "tn_caster", values)
         self.shape = (h, c)
@@ -144,9 +147,9 @@ class SceneCaster:
         native: Use the C walls renderer: ``None`` (default) where it builds, ``False``
             never (the torch walls path).
         pitch_deg: Tilt of the optical axis, degrees down (:func:`torchnav.render.
-            render_depth`'s). The C renderer draws level cameras only: a pitched camera's
-            images take the torch walls path, whose rays are cast one per pixel (ground
-            truth, horizontal, stays in C).
+            render_depth`'s): the walls renderers (C and torch) then cast one ray per
+            pixel; a pitched camera's flow is eq. 2's of its depth
+            (:func:`torchnav.signals.pitched_curvilinear_flow`).
 
     Shape:
         - poses: ``(B, 3)`` float64 on the CPU, trusted (finite, as built by the caller)
@@ -192,8 +195,8 @@ class SceneCaster:
         return grid
 
     def _image_kernel(self, key: tuple[int, ...] | None) -> _Native | None:
-        """The C renderer of images: a level camera's only."""
-        return self._kernel(key) if self.walls_images and self.pitch == 0 else None
+        """The C renderer of images (walls scenes below the wall tops)."""
+        return self._kernel(key) if self.walls_images else None
 
     def _kernel(self, key: tuple[int, ...] | None) -> _Native | None:
         if key not in self._native:
@@ -249,7 +252,7 @@ class SceneCaster:
             - poses: ``(B, 3)``; forward_speed, yaw_rate: ``(B,)``; output: flow
               ``(B, 2, H, W)``, valid ``(B, H, W)``
         """
-        kernel = self._image_kernel(None)
+        kernel = self._image_kernel(None) if self.pitch == 0 else None
         if kernel is not None:
             return kernel.flow(poses, forward_speed, yaw_rate, offset)
         depth, valid = self.render(poses)

@@ -241,15 +241,23 @@ def test_pitched_walls_path_equals_the_mesh(scene_name, pitch):
     assert not torch.equal(dw, level)
 
 
-def test_pitched_caster_columns_equal_the_full_image():
+@pytest.mark.parametrize("use_c", [None, False], ids=["c-where-it-builds", "torch"])
+def test_pitched_caster_equals_the_renderer(use_c):
+    """The caster's pitched images (the C walls renderer where it builds, else torch): the
+    columns of the full image, and the torch renderer's depths to rounding."""
     scene = get_scene("complex")
-    p = _poses("complex", 4)
-    caster = SceneCaster(scene, CAM, pitch_deg=7.0)
-    full, _ = caster.render(p)
-    cols = [3, 8, 24, 41]
-    part, _ = caster.render(p, cols)
-    assert torch.equal(part, full[..., cols])
-    assert torch.equal(full, render_depth(scene, p, CAM, pitch_deg=7.0)[0])
+    p = _poses("complex", 6)
+    for pitch in (-15.0, 7.0):
+        caster = SceneCaster(scene, CAM, use_c, pitch_deg=pitch)
+        full, ok = caster.render(p)
+        cols = [3, 8, 24, 41]
+        part, _ = caster.render(p, cols)
+        assert torch.equal(part, full[..., cols])
+        ref, ref_ok = render_depth(scene, p, CAM, method="walls", pitch_deg=pitch)
+        assert torch.equal(ok, ref_ok)
+        assert torch.allclose(full, ref, rtol=1e-12, atol=1e-12)
+        disp, _ = caster.disparity(p, 1.8, cols)
+        assert torch.allclose(disp, torch.where(ok, 1.8 / full.clamp_min(1e-300), 0.0)[..., cols])
 
 
 def _pitched_camera_coords(world: np.ndarray, pose: np.ndarray, hcam: float, pitch: float):

@@ -21,7 +21,7 @@ comparison).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -128,7 +128,7 @@ def robustness_study(
     scene: Scene | str = "simple",
     *,
     poses: int = 400,
-    levels: dict[str, Sequence[float]] | None = None,
+    levels: Mapping[str, Sequence[float]] | None = None,
     seed: int = 0,
     camera: Camera | None = None,
     config: EnvConfig | None = None,

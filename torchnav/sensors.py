@@ -821,6 +821,7 @@ def estimate_poses(
                     "v_trans": float(fres.v_trans[k]),
                 }
         if fused:
+            assert stereo_sensor is not None
             cos_b = torch.cos(
                 torch.deg2rad(torch.tensor(list(directions_deg), dtype=torch.float64))
             )

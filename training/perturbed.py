@@ -112,7 +112,7 @@ def run_one(
 def _job(args: tuple[str, str, str, float, int, list[int], str]) -> tuple[str, str, str, list]:
     name, scene, sensor, level, epochs, seeds, folder = args
     torch.set_num_threads(1)
-    perturb = PerturbConfig(**{name: level})
+    perturb = PerturbConfig(**{name: level})  # type: ignore[arg-type]
     return name, scene, sensor, run_one(scene, sensor, perturb, epochs, seeds, folder)
 
 

@@ -135,11 +135,12 @@ def test_estimate_text_table_aligned_with_units_and_confidence(capsys):
     assert code == 0 and err == ""
     code, js, _ = run_cli(capsys, *argv, "--json")
     (res,) = json_lines(js)
-    header, *rows = [_cells(line) for line in out.splitlines()[1:7]]
+    header, *rows = [_cells(line) for line in out.splitlines()[1:9]]
     assert [c for c, _ in header] == ["d1 (+60 deg)", "d2 (+0 deg)", "d3 (-60 deg)"]
     table = {row[0][0]: row[1:] for row in rows}
     assert list(table) == ["ground truth (cm)", "stereo (cm)", "stereo confidence",
-                           "flow (cm)", "flow confidence"]  # fmt: skip
+                           "flow (cm)", "flow confidence", "fused (cm)",
+                           "fused confidence"]  # fmt: skip
     for name, cells in table.items():
         assert [end for _, end in cells] == [end for _, end in header], name
     for name, values in (
@@ -148,12 +149,14 @@ def test_estimate_text_table_aligned_with_units_and_confidence(capsys):
         ("stereo confidence", res["stereo"]["confidence"]),
         ("flow (cm)", res["flow"]["distances"]),
         ("flow confidence", res["flow"]["confidence"]),
+        ("fused (cm)", res["fused"]["distances"]),
+        ("fused confidence", res["fused"]["confidence"]),
     ):
         assert [float(c) for c, _ in table[name]] == pytest.approx(values, abs=5e-4), name
     assert out.splitlines()[0] == (
         "pose x=3 cm, z=2 cm, heading=30 deg; motion v=2 cm/frame, omega=5 deg/frame"
     )
-    motion = out.splitlines()[7]
+    motion = out.splitlines()[9]
     assert f"omega={res['flow']['omega_deg']:.3f} deg/frame" in motion
     assert f"v_trans={res['flow']['v_trans']:.3f} cm/frame" in motion
 

@@ -137,7 +137,7 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         assert set(r["ratio"][key]) == backends
     assert set(r["env"]) == ({"native", "torch"} if native else {"torch"})
     for rates in r["env"].values():
-        assert set(rates) == {"gt", "stereo", "flow"}
+        assert set(rates) == {"gt", "stereo", "flow", "fused"}
         assert all(set(v) == {"1", "2"} for v in rates.values())
     assert set(r["baseline"]) == {"loop", "vectorized"}
     assert set(r["baseline"]["loop"]) == {"render", "stereo", "flow"}

@@ -4,7 +4,11 @@ Subcommands: ``estimate`` (wall distances at given poses, or from camera images 
 ``--images``), ``render`` (depth, disparity and flow arrays; camera images with
 ``--images``), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-learner, or
 ``--learner dqn``), ``reproduce`` (the paper's six experiments), ``accuracy`` (the image
-sensors against the analytic ones) and ``bench`` (speed). Bad
+sensors against the analytic ones), ``bench`` (speed), ``audit`` (near-wall bins),
+``robustness`` (accuracy under perturbations) and ``learn-perturbed`` (the learners under
+one moderate level of each perturbation). ``estimate``, ``render`` and ``robustness`` read
+a run's ``config.toml`` (``--config``) and dotted-key overrides
+(``--set perturb.flow_sigma_px=0.2``). Bad
 input prints one line on stderr and exits with status 2; nothing half-written is left behind.
 
 Outputs go through :mod:`torchnav.io`: an output path that exists and is not a regular file
@@ -219,12 +223,24 @@ def _progress_bar(total: int) -> Any:
     return tqdm(total=total, unit="pose", desc="estimate", file=sys.stderr, leave=False)
 
 
+def _sensing_config(args: argparse.Namespace) -> Any:
+    """The :class:`torchnav.config.SensingConfig` of ``--config`` and ``--set`` (one-line
+    errors naming the key)."""
+    from torchnav.config import RUN_ONLY_KEYS, ConfigError, SensingConfig, read_config
+
+    try:
+        return read_config(SensingConfig, args.config, args.set or (), ignore=RUN_ONLY_KEYS)
+    except ConfigError as err:
+        raise CliError(str(err)) from None
+
+
 def _cmd_estimate(args: argparse.Namespace) -> int:
     from torchnav.scene import FIG3_MOTION, FIG3_POSE
     from torchnav.sensors import estimate_poses
 
+    cfg = _sensing_config(args)
     if args.images is not None:
-        return _estimate_images(args)
+        return _estimate_images(args, cfg)
     if args.scene is None:
         raise CliError("--scene: required (or --images DIR to read images)")
     scene = _scene_arg(args.scene)
@@ -249,7 +265,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             motion = list(args.motion) if args.motion is not None else [2.0, 0.0]
         poses, motions, labels = [pose], [motion], ["--pose"]
     sensors = (
-        ["gt", "stereo", "flow"]
+        ["gt", "stereo", "flow", "fused"]
         if args.sensor == "all"
         else (["gt"] if args.sensor == "gt" else ["gt", args.sensor])
     )
@@ -260,8 +276,14 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             poses,
             motions,
             sensors,
+            cfg.camera,
+            cfg.env.directions_deg,
+            cfg.stereo,
+            cfg.flow,
             labels=labels,
             progress=bar.update if bar is not None else None,
+            perturb=cfg.perturb,
+            images=cfg.images,
         )
     except ValueError as err:
         raise CliError(str(err)) from None
@@ -280,8 +302,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 _IMAGE_SENSORS = {"all": ("stereo", "flow"), "stereo": ("stereo",), "flow": ("flow",)}
 
 
-def _estimate_images(args: argparse.Namespace) -> int:
-    """``estimate --images DIR``: the stereo and flow distances of a folder of images."""
+def _estimate_images(args: argparse.Namespace, cfg: Any) -> int:
+    """``estimate --images DIR``: the stereo and flow distances of a folder of images, with
+    the templates and directions of ``cfg`` (``--config``/``--set``; no perturbation)."""
     from torchnav.images import ImageError, estimate_image_set
 
     for option, value in (("--scene", args.scene), ("--pose", args.pose),
@@ -292,8 +315,17 @@ def _estimate_images(args: argparse.Namespace) -> int:
         raise CliError(
             f"--sensor: with --images one of {', '.join(_IMAGE_SENSORS)}, got {args.sensor!r}"
         )
+    if cfg.perturb.active:
+        raise CliError("--set: perturb.*: not with --images (the images are measured as they are)")
     try:
-        res = estimate_image_set(args.images, _IMAGE_SENSORS[args.sensor])
+        res = estimate_image_set(
+            args.images,
+            _IMAGE_SENSORS[args.sensor],
+            cfg.stereo,
+            cfg.flow,
+            cfg.images,
+            directions_deg=cfg.env.directions_deg,
+        )
     except ImageError as err:
         raise CliError(f"--images: {err}") from None
     if args.json:
@@ -331,7 +363,7 @@ def _format_rows(res: dict[str, Any]) -> str:
     """The direction header, the ground truth (where given) and each sensor's distances,
     confidences and flow motion estimate, as rows of the ``estimate`` table."""
 
-    names = ("stereo", "flow", "stereo-image", "flow-image")
+    names = ("stereo", "flow", "fused", "stereo-image", "flow-image")
     width = max([_NAME_WIDTH] + [len(n) + 12 for n in names if n in res])
 
     def row(name: str, cells: list[str]) -> str:
@@ -375,8 +407,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
         option = "--out" if args.out == STDOUT else "--png"
         raise CliError(f"{option}: - writes binary data; redirect standard output first")
     motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
+    cfg = _sensing_config(args)
     try:
-        arrays = render_signals(scene, list(args.pose), motion, label="--pose")
+        arrays = render_signals(
+            scene, list(args.pose), motion, cfg.camera, cfg.stereo.baseline, cfg.flow.offset,
+            label="--pose", perturb=cfg.perturb,
+        )  # fmt: skip
     except ValueError as err:
         raise CliError(str(err)) from None
     buf = io.BytesIO()
@@ -498,14 +534,15 @@ def _cmd_figure3(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
+    from torchnav.config import ConfigError, apply_overrides, read_config
+    from training.dqn import DQNTrainConfig, train_dqn
     from training.qlearning import TrainConfig, train
     from training.runs import (
         Interrupted,
         RunConfig,
         RunError,
         check_run_folder,
-        read_config,
+        load_run_config,
         resume_changes,
     )
 
@@ -519,26 +556,33 @@ def _cmd_train(args: argparse.Namespace) -> int:
     config: RunConfig
     try:
         if args.resume:  # the run's own configuration, with the options given applied
+            if args.config is not None:
+                raise CliError(
+                    "--config: not with --resume (the run's configuration is in its folder; "
+                    "--set changes its keys)"
+                )
             check_run_folder(Path(args.out), resume=True)
-            previous = read_config(args.out, (TrainConfig, DQNTrainConfig))
+            previous = load_run_config(args.out, (TrainConfig, DQNTrainConfig))
             learner = args.learner or previous.learner
         else:
-            learner = args.learner or "tabular"
+            learner = args.learner or _file_learner(args.config) or "tabular"
         for option, (_, value) in dqn_options.items():
             if value is not None and learner != "dqn":
                 raise CliError(f"{option}: only with --learner dqn")
-        if "scene" in given or not args.resume:
-            _scene_arg(given.get("scene", "simple"))  # validate early, nothing written
         if args.resume and learner == previous.learner:
             if isinstance(previous, DQNTrainConfig) and dqn_given:
                 given["dqn"] = dataclasses.replace(previous.dqn, **dqn_given)
-            config = dataclasses.replace(previous, **given)
+            config = apply_overrides(dataclasses.replace(previous, **given), args.set or ())
             for key, was, now in resume_changes(previous, config, args.out):
                 print(f"torchnav: --resume: {key} {was!r} -> {now!r}", file=sys.stderr)
-        elif learner == "dqn":
-            config = DQNTrainConfig(**given, dqn=DQNConfig(**dqn_given))
         else:
-            config = TrainConfig(**given)
+            cls = DQNTrainConfig if learner == "dqn" else TrainConfig
+            base = read_config(cls, args.config, (), ignore=("learner",))
+            if isinstance(base, DQNTrainConfig):
+                given["dqn"] = dataclasses.replace(base.dqn, **dqn_given)
+            config = apply_overrides(dataclasses.replace(base, **given), args.set or ())
+        if "scene" in given or not args.resume:
+            _scene_arg(config.scene)  # validate early, nothing written
         if isinstance(config, DQNTrainConfig):
             result = train_dqn(config, args.out, resume=args.resume, progress=not args.quiet)
             what = f"DQN ({config.dqn.input}) {config.seeds} seed(s)"
@@ -547,7 +591,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             assert isinstance(config, TrainConfig)
             result = train(config, args.out, resume=args.resume, progress=not args.quiet)
             what, frames = f"{config.seeds} seed(s)", ""
-    except RunError as err:
+    except (RunError, ConfigError) as err:
         raise CliError(str(err)) from None
     except Interrupted as stop:
         command = ["torchnav", "train", "--out", args.out, "--resume"]
@@ -559,6 +603,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
         f"wrote {args.out}"
     )
     return 0
+
+
+def _file_learner(path: str | None) -> str | None:
+    """The ``learner`` key of a ``--config`` file, if it is readable TOML and has one (the
+    file's errors are reported when it is read in full)."""
+    import tomllib
+
+    if path is None:
+        return None
+    try:
+        value = tomllib.loads(Path(path).read_text()).get("learner")
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    return value if value in ("tabular", "dqn") else None
 
 
 def _interrupted(stop: Any, saved: str, command: list[str]) -> int:
@@ -690,6 +748,83 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``torchnav robustness``'s poses per level, and with ``--quick``.
+ROBUSTNESS_POSES, ROBUSTNESS_QUICK_POSES = 400, 100
+
+
+def _cmd_robustness(args: argparse.Namespace) -> int:
+    import matplotlib.pyplot as plt
+    from tqdm import tqdm
+
+    from torchnav.io import OutputError, atomic_write_many
+    from torchnav.plotting import png_bytes
+    from torchnav.robustness import (
+        COLUMNS,
+        LEVELS,
+        QUICK_LEVELS,
+        robustness_markdown,
+        robustness_study,
+        study_figure,
+    )
+
+    cfg = _sensing_config(args)
+    scene = _scene_arg(args.scene)
+    out = Path(args.out)
+    names = ("robustness.csv", "robustness.png", "robustness.md", "fusion_rules.csv")
+    if out.is_dir():  # outputs that cannot be written are refused before any work
+        for name in names:
+            _out_file(str(out / name), "--out")
+    levels = QUICK_LEVELS if args.quick else LEVELS
+    poses = args.poses or (ROBUSTNESS_QUICK_POSES if args.quick else ROBUSTNESS_POSES)
+    total = sum(len(v) for v in levels.values())
+    with tqdm(total=total, unit="level", desc="robustness", file=sys.stderr,
+              disable=args.quiet, leave=False) as bar:  # fmt: skip
+        result = robustness_study(
+            scene, poses=poses, levels=levels, seed=args.seed, camera=cfg.camera,
+            config=cfg.env, progress=bar.update,
+        )  # fmt: skip
+
+    def csv_text(rows: list[dict[str, Any]], columns: Sequence[str]) -> bytes:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+        return buf.getvalue().encode()
+
+    fig = study_figure(result)
+    png = png_bytes(fig)
+    plt.close(fig)
+    rule_columns = ("perturbation", "level", "rule", "within_10pct", "bin_accuracy")
+    out.mkdir(exist_ok=True)
+    files = [
+        (out / "robustness.csv", csv_text(result.rows, COLUMNS)),
+        (out / "robustness.png", png),
+        (out / "robustness.md", robustness_markdown(result).encode()),
+        (out / "fusion_rules.csv", csv_text(result.rules, rule_columns)),
+    ]
+    try:
+        atomic_write_many(files)
+    except OutputError as err:
+        raise CliError(f"--out: {err}") from None
+    for path, _ in files:
+        print(path)
+    return 0
+
+
+def _cmd_learn_perturbed(args: argparse.Namespace) -> int:
+    from training.perturbed import learn_perturbed
+
+    result = learn_perturbed(
+        args.out, epochs=args.epochs, seeds=args.seeds, jobs=args.jobs, progress=not args.quiet
+    )
+    for (name, scene, sensor), (mean, std) in result["runs"].items():
+        print(f"{name:<20} {scene:<8} {sensor:<7} mean path (last 100 epochs) {mean:6.2f} m "
+              f"+- {std:.2f}")  # fmt: skip
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_audit(args: argparse.Namespace) -> int:
     from torchnav.audit import near_wall_audit
 
@@ -724,6 +859,8 @@ DEFAULT_THREADS: dict[str, int | None] = {
     "reproduce": 1,
     "bench": None,
     "audit": 1,
+    "robustness": 1,
+    "learn-perturbed": 1,
 }
 
 
@@ -770,7 +907,23 @@ def _parser() -> _Parser:
         )
         return command
 
+    def config_options(command: _Parser) -> None:
+        command.add_argument(
+            "--config",
+            metavar="FILE.toml",
+            help="the camera, stereo, flow, env and perturb sections of a run's config.toml "
+            "(a training run's other keys are ignored; default: Table 1's values)",
+        )
+        command.add_argument(
+            "--set",
+            action="append",
+            metavar="KEY=VALUE",
+            help="override one dotted key after --config, e.g. perturb.flow_sigma_px=0.2 or "
+            "camera.width=100; repeatable (default: none)",
+        )
+
     e = add("estimate", help="wall distances at given poses, or from camera images")
+    config_options(e)
     e.add_argument(
         "--scene",
         help=f"the scene: {_SCENE_HELP} (required, except with --images; no default)",
@@ -800,10 +953,10 @@ def _parser() -> _Parser:
     )
     e.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "stereo-image", "flow-image", "all"],
+        choices=["gt", "stereo", "flow", "fused", "stereo-image", "flow-image", "all"],
         default="all",
-        help="which distances besides the ground truth; all: stereo and flow (default all); "
-        "with --images stereo, flow or all",
+        help="which distances besides the ground truth; all: stereo, flow and fused (both "
+        "cues fused per direction) (default all); with --images stereo, flow or all",
     )
     e.add_argument(
         "--images",
@@ -821,6 +974,7 @@ def _parser() -> _Parser:
     e.set_defaults(func=_cmd_estimate)
 
     r = add("render", help="depth, disparity and optic flow arrays (.npz)")
+    config_options(r)
     r.add_argument("--scene", required=True, help=f"the scene: {_SCENE_HELP} (required)")
     r.add_argument(
         "--pose",
@@ -881,7 +1035,21 @@ def _parser() -> _Parser:
         help="train the tabular Q-learner (or a DQN)",
         description="Train a learner into DIR. With --resume the run's configuration comes "
         "from DIR; of the options given, only a higher --epochs (training continues) and "
-        "--checkpoint-every may differ from it.",
+        "--checkpoint-every may differ from it. The configuration is --config's file, then "
+        "the options named, then each --set.",
+    )
+    t.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        help="a run's configuration in the format of its config.toml (any subset of keys; "
+        "default: every key's default)",
+    )
+    t.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override one dotted key, e.g. env.turn_deg=20 or perturb.flow_sigma_px=0.2; "
+        "repeatable (default: none)",
     )
     t.add_argument("--scene", default=None, help=f"the scene: {_SCENE_HELP} (default simple)")
     t.add_argument(
@@ -1040,6 +1208,58 @@ def _parser() -> _Parser:
         help=f"the scaling plot of --full (default {BENCH_PLOT} in the current folder)",
     )
     b.set_defaults(func=_cmd_bench)
+
+    rb = add("robustness", help="each sensor's accuracy as each perturbation grows")
+    config_options(rb)
+    rb.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for robustness.csv, robustness.png, robustness.md and fusion_rules.csv, "
+        "created if missing; its parent must exist (required)",
+    )
+    rb.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"four or five levels per perturbation, {ROBUSTNESS_QUICK_POSES} poses "
+        f"(default: the whole sweep, {ROBUSTNESS_POSES} poses)",
+    )
+    rb.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
+    rb.add_argument(
+        "--poses", type=_positive_int, default=None, help="poses per level (default: see --quick)"
+    )
+    rb.add_argument(
+        "--seed",
+        type=_nonneg_int,
+        default=0,
+        help="seed of the poses, motions and noise (default 0)",
+    )
+    rb.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
+    rb.set_defaults(func=_cmd_robustness, on_sigterm=True)
+
+    lp = add("learn-perturbed", help="stereo, flow and fused learners under each perturbation")
+    lp.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for the runs, summary.md and fig4_perturbed.png; finished runs in it are "
+        "reused (required)",
+    )
+    lp.add_argument(
+        "--epochs", type=_positive_int, default=300, help="epochs per seed (default 300)"
+    )
+    lp.add_argument("--seeds", type=_positive_int, default=4, help="seeds per run (default 4)")
+    lp.add_argument(
+        "--jobs", type=_positive_int, default=None, help="worker processes (default: CPU count)"
+    )
+    lp.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
+    lp.set_defaults(func=_cmd_learn_perturbed)
 
     a = add("audit", help="how often each sensor reads a wall within 10 cm in the near bin")
     a.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")

@@ -375,6 +375,8 @@ class _Learner:
             config=config.env,
             stereo=config.stereo,
             flow=config.flow,
+            perturb=config.perturb,
+            images=config.images,
         )
         spec = self.env.action_spec_unbatched
         self.network = make_q_network(cfg)  # the actor's (and the loss's online) parameters

@@ -251,6 +251,8 @@ def train(
             config=config.env,
             stereo=config.stereo,
             flow=config.flow,
+            perturb=config.perturb,
+            images=config.images,
         )
         agent = TabularQLearner(seeds, config.learning)
 

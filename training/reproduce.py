@@ -191,7 +191,7 @@ def _check_folder(folder: Path, config: RunConfig) -> None:
     if not (folder / runs.CONFIG).exists():
         return
     try:
-        same = runs.same_run(runs.read_config(folder, (type(config),)), config)
+        same = runs.same_run(runs.load_run_config(folder, (type(config),)), config)
     except RunError:
         same = False
     if not same:

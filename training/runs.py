@@ -4,7 +4,7 @@ interrupts, the worker processes that run experiments side by side, and their su
 A run folder holds:
 
 - ``config.toml`` — ``learner = "tabular"`` or ``"dqn"`` and the run's whole configuration
-  (:func:`config_toml_text`; :func:`read_config` reads it back, and also reads the folders
+  (:func:`config_toml_text`; :func:`load_run_config` reads it back, and also reads the folders
   of earlier versions, whose tabular runs recorded no learner);
 - ``scene.toml`` / ``scene.obj`` — for a scene given as a file, a copy of it: a resumed run
   reads the copy, so it resumes from any working directory;
@@ -49,9 +49,11 @@ from torch import Tensor
 from torchnav.camera import Camera
 from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES
+from torchnav.images import ImageParams
 from torchnav.io import atomic_write_bytes, atomic_write_text
+from torchnav.perturb import PerturbConfig
 from torchnav.scene import SCENES
-from torchnav.sensors import SENSOR_NAMES
+from torchnav.sensors import IMAGE_SENSOR_NAMES, SENSOR_NAMES
 
 __all__ = [
     "CHECKPOINT",
@@ -76,9 +78,9 @@ __all__ = [
     "is_int",
     "is_real",
     "load_checkpoint",
+    "load_run_config",
     "open_run",
     "policy_rows",
-    "read_config",
     "read_metrics",
     "resume_changes",
     "run_experiment",
@@ -172,7 +174,8 @@ class RunConfig:
     scene: str = "simple"
     """Fixed scene name (``simple``, ``complex``, ``fig3``) or a scene file path."""
     sensor: str = "gt"
-    """Where the distances come from: ``gt``, ``stereo`` or ``flow``."""
+    """Where the distances come from (:data:`torchnav.sensors.SENSOR_NAMES`): ``gt``,
+    ``stereo``, ``flow``, ``fused``, ``stereo-image`` or ``flow-image``."""
     epochs: int = 500
     """Epochs per seed (the paper: 500)."""
     seeds: int = 1
@@ -190,9 +193,17 @@ class RunConfig:
     """Stereo template models."""
     flow: FlowConfig = field(default_factory=FlowConfig)
     """Flow template models."""
+    perturb: PerturbConfig = field(default_factory=PerturbConfig)
+    """Perturbations between the simulator and the templates (default none)."""
+    images: ImageParams = field(default_factory=ImageParams)
+    """How the image sensors render and measure (``stereo-image``, ``flow-image`` only)."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, ("epochs", "seeds", "checkpoint_every"))
+        check(
+            not (self.perturb.active and self.sensor in IMAGE_SENSOR_NAMES),
+            f"perturb: the image sensor {self.sensor!r} takes no perturbation",
+        )
         check(
             is_int(self.seed) and self.seed >= 0,
             f"seed: expected a non-negative integer, got {self.seed!r}",
@@ -270,7 +281,7 @@ def config_from_toml_text(text: str, classes: Sequence[type[C]], where: str = CO
         ) from None
 
 
-def read_config(out: str | Path, classes: Sequence[type[C]]) -> C:
+def load_run_config(out: str | Path, classes: Sequence[type[C]]) -> C:
     """The configuration of the run in ``out``: its ``config.toml``, or, where that is
     missing, the copy inside its checkpoint.
 
@@ -406,13 +417,13 @@ def open_run(
         The learner's state from the checkpoint, or ``None`` for a new run.
 
     Raises:
-        RunError: what :func:`check_run_folder`, :func:`read_config`,
+        RunError: what :func:`check_run_folder`, :func:`load_run_config`,
             :func:`resume_changes` and :func:`load_checkpoint` raise.
     """
     ckpt_path, _ = check_run_folder(out, resume)
     if not resume:
         return None
-    resume_changes(read_config(out, (type(config),)), config, out)
+    resume_changes(load_run_config(out, (type(config),)), config, out)
     return load_checkpoint(ckpt_path, config.learner, required, upgrade)
 
 
@@ -717,7 +728,7 @@ def run_experiment(
     config, folder = experiment.config, Path(experiment.folder)
     info_path = folder / RUN_INFO
     if info_path.exists() and (folder / CONFIG).exists():
-        if same_run(read_config(folder, (type(config),)), config):
+        if same_run(load_run_config(folder, (type(config),)), config):
             if on_epoch is not None:
                 on_epoch(config.epochs * config.seeds)
             return dict(json.loads(info_path.read_text()))

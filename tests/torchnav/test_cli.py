@@ -85,14 +85,21 @@ def test_console_script_entry_point(tmp_path):
 
 @pytest.mark.parametrize(
     ("sensor", "keys"),
-    [("stereo", {"stereo"}), ("flow", {"flow"}), ("all", {"stereo", "flow"})],
+    [
+        ("stereo", {"stereo"}),
+        ("flow", {"flow"}),
+        ("fused", {"fused"}),
+        ("all", {"stereo", "flow", "fused"}),
+    ],
 )
 def test_estimate_sensor_keys(capsys, sensor, keys):
     code, out, err = run_cli(capsys, "estimate", "--scene", "fig3", "--sensor", sensor, "--json")
     assert code == 0 and err == ""
     (res,) = json_lines(out)
     assert {"pose", "motion", "directions_deg", "ground_truth"} <= set(res)
-    assert keys == set(res) & {"stereo", "flow"}
+    assert keys == set(res) & {"stereo", "flow", "fused"}
+    if "fused" in keys:
+        assert res["fused"]["distances"] == pytest.approx(FIG3_TRUTH, abs=1.0)
     if "stereo" in keys:
         assert len(res["stereo"]["distances"]) == 3
         assert res["stereo"]["distances"] == pytest.approx(FIG3_TRUTH, abs=1.0)
@@ -128,11 +135,12 @@ def test_estimate_text_table_aligned_with_units_and_confidence(capsys):
     assert code == 0 and err == ""
     code, js, _ = run_cli(capsys, *argv, "--json")
     (res,) = json_lines(js)
-    header, *rows = [_cells(line) for line in out.splitlines()[1:7]]
+    header, *rows = [_cells(line) for line in out.splitlines()[1:9]]
     assert [c for c, _ in header] == ["d1 (+60 deg)", "d2 (+0 deg)", "d3 (-60 deg)"]
     table = {row[0][0]: row[1:] for row in rows}
     assert list(table) == ["ground truth (cm)", "stereo (cm)", "stereo confidence",
-                           "flow (cm)", "flow confidence"]  # fmt: skip
+                           "flow (cm)", "flow confidence", "fused (cm)",
+                           "fused confidence"]  # fmt: skip
     for name, cells in table.items():
         assert [end for _, end in cells] == [end for _, end in header], name
     for name, values in (
@@ -141,12 +149,14 @@ def test_estimate_text_table_aligned_with_units_and_confidence(capsys):
         ("stereo confidence", res["stereo"]["confidence"]),
         ("flow (cm)", res["flow"]["distances"]),
         ("flow confidence", res["flow"]["confidence"]),
+        ("fused (cm)", res["fused"]["distances"]),
+        ("fused confidence", res["fused"]["confidence"]),
     ):
         assert [float(c) for c, _ in table[name]] == pytest.approx(values, abs=5e-4), name
     assert out.splitlines()[0] == (
         "pose x=3 cm, z=2 cm, heading=30 deg; motion v=2 cm/frame, omega=5 deg/frame"
     )
-    motion = out.splitlines()[7]
+    motion = out.splitlines()[9]
     assert f"omega={res['flow']['omega_deg']:.3f} deg/frame" in motion
     assert f"v_trans={res['flow']['v_trans']:.3f} cm/frame" in motion
 
@@ -540,6 +550,8 @@ SUBCOMMANDS = {
     "accuracy": ("accuracy", "--poses", "1"),
     "bench": ("bench",),
     "audit": ("audit", "--steps", "2"),
+    "robustness": ("robustness", "--out", "{d}/rob"),
+    "learn-perturbed": ("learn-perturbed", "--out", "{d}/lp"),
 }
 
 
@@ -565,7 +577,7 @@ def test_threads_option_of_every_subcommand(
         assert cli.DEFAULT_THREADS[command] == expected
 
     seen = []
-    func = f"_cmd_{command}"
+    func = f"_cmd_{command.replace('-', '_')}"
     monkeypatch.setattr(cli, func, lambda args: seen.append(torch.get_num_threads()) or 0)
     if env is None:
         monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
@@ -1040,6 +1052,159 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ("audit-steps-zero", Bad(("audit", "--steps", "0"), "--steps: expected a positive")),
     ("audit-bad-sensor", Bad(("audit", "--sensor", "sonar"), "--sensor: invalid choice")),
     ("audit-bad-scene", Bad(("audit", "--scene", "nowhere"), "--scene:")),
+    # --- --config FILE.toml and --set KEY=VALUE (estimate, render, robustness)
+    (
+        "set-unknown-section",
+        Bad(_est("fig3", "--set", "perturbs.dropout=0.1"), "perturbs: unknown key"),
+    ),
+    (
+        "set-unknown-key",
+        Bad(_est("fig3", "--set", "perturb.drop=0.1"), "perturb.drop: unknown key"),
+    ),
+    ("set-no-equals", Bad(_est("fig3", "--set", "perturb.dropout"), "expected KEY=VALUE")),
+    ("set-empty-key-part", Bad(_est("fig3", "--set", "perturb..dropout=1"), "expected KEY=VALUE")),
+    (
+        "set-wrong-type",
+        Bad(
+            _est("fig3", "--set", "perturb.flow_sigma_px=abc"),
+            "perturb.flow_sigma_px: expected a number like 0.0, got abc",
+        ),
+    ),
+    (
+        "set-bool-for-number",
+        Bad(
+            _est("fig3", "--set", "perturb.pitch_deg=true"), "perturb.pitch_deg: expected a number"
+        ),
+    ),
+    (
+        "set-dropout-one",
+        Bad(
+            _est("fig3", "--set", "perturb.dropout=1"),
+            "perturb.dropout: expected a value in [0, 1), got 1.0",
+        ),
+    ),
+    (
+        "set-negative-sigma",
+        Bad(
+            _est("fig3", "--set", "perturb.disparity_sigma_px=-0.5"),
+            "perturb.disparity_sigma_px: expected a value in [0, inf]",
+        ),
+    ),
+    (
+        "set-pitch-too-large",
+        Bad(
+            _est("fig3", "--set", "perturb.pitch_deg=45"),
+            "perturb.pitch_deg: expected a value in [-30, 30]",
+        ),
+    ),
+    (
+        "set-height-below-floor",
+        Bad(
+            _est("fig3", "--set", "perturb.height_error_cm=-10"),
+            "perturb.height_error_cm: expected more than -10 cm",
+        ),
+    ),
+    (
+        "set-seed-negative",
+        Bad(
+            _est("fig3", "--set", "perturb.seed=-1"),
+            "perturb.seed: expected a non-negative integer",
+        ),
+    ),
+    (
+        "set-seed-float",
+        Bad(
+            _est("fig3", "--set", "perturb.seed=1.5"),
+            "perturb.seed: expected an integer like 0, got 1.5",
+        ),
+    ),
+    ("set-table", Bad(_est("fig3", "--set", "perturb=1"), "perturb: is a table")),
+    ("set-training-key", Bad(_est("fig3", "--set", "epochs=3"), "epochs: unknown key")),
+    ("set-camera-width", Bad(_est("fig3", "--set", "camera.width=2"), "camera: width")),
+    (
+        "config-missing",
+        Bad(_est("fig3", "--config", "{d}/none.toml"), "--config: cannot read {d}/none.toml"),
+    ),
+    (
+        "config-not-toml",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "--config: {d}/c.toml is not valid TOML",
+            {"c.toml": "perturb = ["},
+        ),
+    ),
+    (
+        "config-unknown-key",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "perturb.noise: unknown key",
+            {"c.toml": "[perturb]\nnoise = 1\n"},
+        ),
+    ),
+    (
+        "config-wrong-type",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "perturb.dropout: expected",
+            {"c.toml": '[perturb]\ndropout = "a"\n'},
+        ),
+    ),
+    (
+        "config-out-of-range",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "perturb.dropout: expected a value in [0, 1)",
+            {"c.toml": "[perturb]\ndropout = 2.0\n"},
+        ),
+    ),
+    (
+        "config-unknown-top-key",
+        Bad(
+            _est("fig3", "--config", "{d}/c.toml"),
+            "scenery: unknown key",
+            {"c.toml": "scenery = 1\n"},
+        ),
+    ),
+    _render(
+        "render-set-unknown",
+        *POSE,
+        "--out",
+        "{d}/out.npz",
+        "--set",
+        "perturb.blur=1",
+        expect="perturb.blur: unknown key",
+    ),
+    _render(
+        "render-config-missing",
+        *POSE,
+        "--out",
+        "{d}/out.npz",
+        "--config",
+        "{d}/x.toml",
+        expect="--config: cannot read",
+    ),
+    (
+        "robustness-set-bad",
+        Bad(
+            ("robustness", "--out", "{d}/rob", "--set", "camera.fov_deg=200"),
+            "camera: fov_deg",
+            absent=("rob",),
+        ),
+    ),
+    (
+        "robustness-bad-scene",
+        Bad(("robustness", "--out", "{d}/rob", "--scene", "nowhere"), "--scene:", absent=("rob",)),
+    ),
+    ("robustness-out-parent", Bad(("robustness", "--out", "{d}/no/rob"), "does not exist")),
+    ("robustness-out-file", Bad(("robustness", "--out", "{d}/f"), "is not a folder", {"f": "x"})),
+    (
+        "robustness-poses-zero",
+        Bad(
+            ("robustness", "--out", "{d}/rob", "--poses", "0"),
+            "expected a positive integer",
+            absent=("rob",),
+        ),
+    ),
     # --- the command itself
     ("unknown-subcommand", Bad(("frobnicate",), "invalid choice: 'frobnicate'")),
     ("no-arguments", Bad((), "required: command")),
@@ -1135,3 +1300,89 @@ def test_audit_reports_the_near_bin_share_per_sensor(capsys):
         assert {"near_samples", "near_bin", "far", "far_by_distance", "false_near"} <= set(r)
         assert 0.0 <= r["near_bin"] <= 1.0 and 0.0 <= r["far"] <= 1.0
     assert rows[0]["far"] == 0.0 and rows[0]["false_near"] == 0.0  # ground truth
+
+
+# ------------------------------------------------------------- --config, --set, robustness
+
+
+def test_estimate_config_file_of_a_run_and_set_overrides(capsys, tmp_path):
+    """A training run's config.toml is accepted (its learning keys ignored); its perturb
+    section changes the sensed distances, and --set applies after the file."""
+    from training.qlearning import TrainConfig
+    from training.runs import config_toml_text
+
+    cfg = tmp_path / "config.toml"
+    text = config_toml_text(TrainConfig(epochs=3))
+    cfg.write_text(text.replace("flow_sigma_px = 0.0", "flow_sigma_px = 0.5"))
+    base = ("estimate", "--scene", "fig3", "--json", "--sensor", "all")
+    code, clean, err = run_cli(capsys, *base)
+    assert code == 0 and err == ""
+    code, noisy, err = run_cli(capsys, *base, "--config", str(cfg))
+    assert code == 0 and err == ""
+    (a,), (b,) = json_lines(clean), json_lines(noisy)
+    assert a["stereo"] == b["stereo"]  # the flow's noise alone
+    assert a["flow"]["distances"] != b["flow"]["distances"]
+    code, again, err = run_cli(
+        capsys, *base, "--config", str(cfg), "--set", "perturb.flow_sigma_px=0"
+    )
+    assert code == 0 and json_lines(again) == json_lines(clean)
+
+
+def test_estimate_set_noise_is_reproducible_from_its_seed(capsys):
+    base = ("estimate", "--scene", "fig3", "--json", "--sensor", "stereo", "--set",
+            "perturb.disparity_sigma_px=1.0")  # fmt: skip
+    outs = [run_cli(capsys, *base, "--set", f"perturb.seed={s}")[1] for s in (0, 0, 1)]
+    assert outs[0] == outs[1] != outs[2]
+
+
+def test_render_set_pitch_changes_depth_and_zero_does_not(capsys, tmp_path):
+    arrays = {}
+    for name, extra in (("level", ()), ("zero", ("--set", "perturb.pitch_deg=0")),
+                        ("pitched", ("--set", "perturb.pitch_deg=5"))):  # fmt: skip
+        out = tmp_path / f"{name}.npz"
+        code, _, err = run_cli(capsys, "render", "--scene", "fig3", "--pose", "10", "5", "30",
+                               "--out", str(out), *extra)  # fmt: skip
+        assert code == 0 and err == ""
+        arrays[name] = dict(np.load(out))
+    assert all(np.array_equal(arrays["level"][k], arrays["zero"][k]) for k in arrays["level"])
+    assert not np.array_equal(arrays["level"]["depth"], arrays["pitched"]["depth"])
+
+
+def test_robustness_quick_writes_its_outputs(capsys, tmp_path):
+    out = tmp_path / "rob"
+    code, stdout, err = run_cli(capsys, "robustness", "--out", str(out), "--quick", "--quiet",
+                                "--poses", "12")  # fmt: skip
+    assert code == 0 and err == ""
+    names = {"robustness.csv", "robustness.png", "robustness.md", "fusion_rules.csv"}
+    assert {p.name for p in out.iterdir()} == names
+    assert stdout.split() == [
+        str(out / n)
+        for n in ("robustness.csv", "robustness.png", "robustness.md", "fusion_rules.csv")
+    ]
+    import csv as csv_module
+
+    rows = list(csv_module.DictReader((out / "robustness.csv").open()))
+    assert list(rows[0]) == ["perturbation", "level", "sensor", "within_10pct", "bin_accuracy"]
+    from torchnav.robustness import QUICK_LEVELS
+
+    assert len(rows) == 4 * sum(len(v) for v in QUICK_LEVELS.values())
+    gt = [r for r in rows if r["sensor"] == "gt"]
+    assert all(float(r["within_10pct"]) == 1.0 and float(r["bin_accuracy"]) == 1.0 for r in gt)
+    assert (out / "robustness.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_learn_perturbed_runs_and_reuses_finished_runs(tmp_path):
+    """Two epochs of one seed per run: every run's metrics, the summary and the figure;
+    a second call reuses the finished runs (same curves)."""
+    from training.perturbed import MODERATE, learn_perturbed
+
+    levels = {"flow_sigma_px": MODERATE["flow_sigma_px"]}
+    first = learn_perturbed(tmp_path / "lp", epochs=2, seeds=1, levels=levels,
+                            scenes=("simple",), jobs=1, progress=False)  # fmt: skip
+    runs = sorted(p.parent.name for p in (tmp_path / "lp").rglob("metrics.csv"))
+    assert runs == ["simple_flow", "simple_fused", "simple_stereo"]
+    assert (tmp_path / "lp" / "fig4_perturbed.png").read_bytes()[:4] == b"\x89PNG"
+    assert "flow_sigma_px | 0.2 | simple" in (tmp_path / "lp" / "summary.md").read_text()
+    again = learn_perturbed(tmp_path / "lp", epochs=2, seeds=1, levels=levels,
+                            scenes=("simple",), jobs=1, progress=False)  # fmt: skip
+    assert again == first

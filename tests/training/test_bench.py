@@ -143,7 +143,7 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         for costs in r["image_sensors"].values():
             assert set(costs) == {"1"} and all(v > 0 for v in costs.values())
     for rates in r["env"].values():
-        assert set(rates) == {"gt", "stereo", "flow"}
+        assert set(rates) == {"gt", "stereo", "flow", "fused"}
         assert all(set(v) == {"1", "2"} for v in rates.values())
     assert set(r["baseline"]) == {"loop", "vectorized"}
     assert set(r["baseline"]["loop"]) == {"render", "stereo", "flow"}

@@ -13,7 +13,7 @@ from torchnav.cli import main
 from training.dqn import DQNConfig, DQNTrainConfig, _Learner, train_dqn
 from training.qlearning import TrainConfig, train
 from training.reproduce import reproduce
-from training.runs import METRICS_COLUMNS, POLICY_COLUMNS, RunError, read_config, read_metrics
+from training.runs import METRICS_COLUMNS, POLICY_COLUMNS, RunError, load_run_config, read_metrics
 
 #: A tiny budget that still runs gradient updates and several checkpoints.
 SMALL = DQNConfig(buffer_size=1000, batch_size=32, learning_starts=48, frames_per_batch=16)
@@ -61,7 +61,7 @@ def test_cli_train_dqn_outputs(tmp_path, capsys):
     assert len(policy) == 27 and {p["action"] for p in policy} <= {"forward", "cw", "ccw"}
     saved = torch.load(out / "dqn.pt", weights_only=False)
     assert saved["seeds"] == [2] and saved["q_representative"].shape == (1, 27, 3)
-    cfg = read_config(out, (DQNTrainConfig,))
+    cfg = load_run_config(out, (DQNTrainConfig,))
     assert cfg.learner == "dqn" and cfg.dqn.input == "state" and cfg.seed == 2
     assert (out / "checkpoint.pt").exists()
     events = list((out / "tb" / "seed_2").glob("events.out.tfevents.*"))
@@ -80,7 +80,7 @@ def test_cli_train_dqn_distances_annealed(tmp_path):
     argv = ["train", "--learner", "dqn", "--dqn-input", "distances", "--dqn-epsilon"]
     argv += ["exploration", "--epochs", "2", "--out", str(out), "--quiet"]
     assert main(argv) == 0
-    cfg = read_config(out, (DQNTrainConfig,))
+    cfg = load_run_config(out, (DQNTrainConfig,))
     assert (cfg.dqn.input, cfg.dqn.epsilon_meaning) == ("distances", "exploration")
     assert len(read_metrics(out / "metrics.csv")) == 2
     with open(out / "policy.csv") as fh:  # the network at the bins' representative distances

@@ -14,7 +14,7 @@ import torch
 from torchnav.cli import main
 from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
 from training.qlearning import TrainConfig, train
-from training.runs import RunError, read_config, read_metrics
+from training.runs import RunError, load_run_config, read_metrics
 
 DATA = Path(__file__).parent / "data"
 SMALL = DQNConfig(buffer_size=1000, batch_size=32, learning_starts=48, frames_per_batch=16)
@@ -54,7 +54,7 @@ def test_resume_takes_the_configuration_from_the_folder(tmp_path, capsys):
     flags = ["--sensor", "stereo", "--epochs", "4", "--seeds", "2", "--seed", "3"]
     flags += ["--checkpoint-every", "40", "--quiet"]
     assert main(["train", *flags, "--out", str(tmp_path / "full")]) == 0
-    config = read_config(tmp_path / "full", (TrainConfig,))
+    config = load_run_config(tmp_path / "full", (TrainConfig,))
     with pytest.raises(_Stop):
         train(config, tmp_path / "cut", progress=False, on_checkpoint=_stop_at(2))
     code, _, err = _cli(capsys, "train", "--out", str(tmp_path / "cut"), "--resume", "--quiet")
@@ -85,7 +85,7 @@ def test_resume_with_more_epochs_trains_them(tmp_path, capsys):
     assert main(["train", "--epochs", "7", "--quiet", "--out", str(long)]) == 0
     # One seed: continuing is the same as having asked for 7 epochs from the start.
     assert _same_metrics(short, long)
-    assert read_config(short, (TrainConfig,)).epochs == 7
+    assert load_run_config(short, (TrainConfig,)).epochs == 7
     # Several seeds: every seed gets its extra epochs.
     many = tmp_path / "many"
     assert main(["train", "--epochs", "2", "--seeds", "3", "--quiet", "--out", str(many)]) == 0
@@ -154,7 +154,7 @@ def test_folders_of_the_earlier_format_resume(tmp_path, learner):
     run = tmp_path / "old"
     shutil.copytree(DATA / "format1" / learner, run)
     try:
-        config = read_config(run, (TrainConfig, DQNTrainConfig))
+        config = load_run_config(run, (TrainConfig, DQNTrainConfig))
     except RunError as err:
         assert "\n" not in str(err) and "start a new run" in str(err)
         return
@@ -168,3 +168,66 @@ def test_folders_of_the_earlier_format_resume(tmp_path, learner):
     fit(config, run, resume=True, progress=False)  # type: ignore[arg-type]
     fit(config, tmp_path / "fresh", progress=False)  # type: ignore[arg-type]
     assert _same_metrics(run, tmp_path / "fresh")
+
+
+def test_train_config_file_then_options_then_set(tmp_path, capsys):
+    """``train --config FILE``: the file's keys, then the options named, then each ``--set``
+    in order; the run's config.toml records the result, and the file's learner is taken."""
+    base = tmp_path / "base.toml"
+    base.write_text(
+        'epochs = 9\nsensor = "stereo"\n[env]\nturn_deg = 25.0\n[perturb]\ndropout = 0.4\n'
+    )
+    run = tmp_path / "run"
+    code, _, err = _cli(capsys, "train", "--config", str(base), "--epochs", "2", "--quiet",
+                        "--set", "env.turn_deg=20", "--set", "perturb.flow_sigma_px=0.3",
+                        "--out", str(run))  # fmt: skip
+    assert code == 0, err
+    config = load_run_config(run, (TrainConfig,))
+    assert (config.epochs, config.sensor, config.env.turn_deg) == (2, "stereo", 20.0)
+    assert (config.perturb.dropout, config.perturb.flow_sigma_px) == (0.4, 0.3)
+    # the perturbation reaches the sensor: another run without it differs
+    plain = tmp_path / "plain"
+    code, _, err = _cli(capsys, "train", "--config", str(base), "--epochs", "2", "--quiet",
+                        "--set", "env.turn_deg=20", "--set", "perturb.dropout=0",
+                        "--out", str(plain))  # fmt: skip
+    assert code == 0, err
+    assert not _same_metrics(run, plain)
+    dqn = tmp_path / "dqn.toml"
+    dqn.write_text('learner = "dqn"\nepochs = 1\n[dqn]\ninput = "distances"\n')
+    code, _, err = _cli(capsys, "train", "--config", str(dqn), "--out", str(tmp_path / "d"),
+                        "--quiet", "--set", "dqn.buffer_size=1000",
+                        "--set", "dqn.learning_starts=48")  # fmt: skip
+    assert code == 0, err
+    got = load_run_config(tmp_path / "d", (DQNTrainConfig,))
+    assert (got.dqn.input, got.dqn.buffer_size) == ("distances", 1000)
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (("--set", "env.bogus=1"), "env.bogus: unknown key"),
+        (("--set", "env.turn_deg=left"), "env.turn_deg: expected"),
+        (("--set", "perturb.dropout=2"), "perturb.dropout: expected a value in [0, 1)"),
+        (("--set", "perturb.dropout=0.1", "--sensor", "stereo-image"), "perturb:"),
+        (("--config", "missing.toml"), "--config: cannot read"),
+    ],
+)
+def test_train_config_errors_are_one_line_and_write_nothing(tmp_path, capsys, argv, needle):
+    monkey = tmp_path / "run"
+    code, out, err = _cli(capsys, "train", "--quiet", "--out", str(monkey), *argv)
+    assert code == 2 and out == ""
+    assert len(err.splitlines()) == 1 and needle in err, err
+    assert not monkey.exists()
+
+
+def test_resume_takes_set_only_for_what_may_change(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--epochs", "2", "--quiet", "--out", str(run)]) == 0
+    code, _, err = _cli(capsys, "train", "--out", str(run), "--resume", "--set", "epochs=3",
+                        "--quiet")  # fmt: skip
+    assert code == 0 and "epochs 2 -> 3" in err
+    code, _, err = _cli(capsys, "train", "--out", str(run), "--resume", "--set",
+                        "env.turn_deg=20")  # fmt: skip
+    assert code == 2 and "env.turn_deg" in err and len(err.splitlines()) == 1
+    code, _, err = _cli(capsys, "train", "--out", str(run), "--resume", "--config", "x.toml")
+    assert code == 2 and "--config: not with --resume" in err

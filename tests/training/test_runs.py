@@ -23,7 +23,7 @@ from training.runs import (
     config_from_toml_text,
     config_toml_text,
     load_checkpoint,
-    read_config,
+    load_run_config,
     resume_changes,
     save_checkpoint,
 )
@@ -72,9 +72,9 @@ def test_read_config_falls_back_to_the_checkpoint(tmp_path):
     config = TrainConfig(epochs=3, sensor="flow")
     save_checkpoint(tmp_path, config, {"x": 1}, [])
     assert not (tmp_path / CONFIG).exists()
-    assert read_config(tmp_path, BOTH) == config
+    assert load_run_config(tmp_path, BOTH) == config
     with pytest.raises(RunError, match="nothing to resume"):
-        read_config(tmp_path / "none", BOTH)
+        load_run_config(tmp_path / "none", BOTH)
 
 
 def test_resume_changes():

@@ -64,6 +64,8 @@ __all__ = [
     "StereoKernel",
     "available",
     "build_library",
+    "library_reason",
+    "load_library",
     "status",
 ]
 
@@ -225,6 +227,32 @@ def build_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any
         return ffi, ffi.dlopen(str(path))
     except OSError as err:
         raise NativeBuildError(f"cannot load {path}: {err}") from None
+
+
+_loaded: dict[str, tuple[tuple[Any, Any] | None, str]] = {}
+_loaded_lock = threading.Lock()
+
+
+def load_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any, Any] | None:
+    """:func:`build_library`'s ``(ffi, lib)``, built once per process and ``name``; ``None``
+    where native code is disabled or does not build (:func:`library_reason` says why).
+
+    The packages' other C code (``torchnav``'s renderer and environment step, the tabular
+    learner of ``training``) is loaded through it.
+    """
+    with _loaded_lock:
+        if name not in _loaded:
+            try:
+                _loaded[name] = (build_library(name, sources, header), "")
+            except NativeBuildError as err:
+                _loaded[name] = (None, str(err))
+    return _loaded[name][0]
+
+
+def library_reason(name: str) -> str:
+    """Why :func:`load_library` returned ``None`` for ``name`` (empty where it loaded or
+    was not tried)."""
+    return _loaded[name][1] if name in _loaded else ""
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,5 +1,6 @@
-/* The walls renderer's layout: read by cffi (torchnav/caster.py), which fills each field by
- * name, and included by _render.c. Plain declarations only (no preprocessor). */
+/* The layout of torchnav's C code, the walls renderer (_render.c) and the environment's step
+ * (_env.c): read by cffi (torchnav/caster.py, torchnav/envs/navigation.py), which fills each
+ * field by name, and included by both sources. Plain declarations only (no preprocessor). */
 
 typedef struct {
     int64_t nwalls;
@@ -36,3 +37,27 @@ int tn_render_disparity(const tn_caster *g, int64_t n, const double *poses, doub
                         double *disp, uint8_t *valid);
 int tn_render_flow(const tn_caster *g, int64_t n, const double *poses, const double *vz,
                    const double *om, double a, double *flow, uint8_t *valid);
+
+typedef struct {
+    int64_t nwalls;
+    const double *walls;    /* [nwalls 4] the collision segments (x1, z1, x2, z2) */
+    const double *box_lo;   /* [nwalls 2] their boxes (torchnav.kinematics.wall_boxes) */
+    const double *box_hi;
+    double eps;             /* touching tolerance, cm */
+    const double *table;    /* [3 2] per action: forward cm, turn rad */
+    double two_pi;
+    double turn_reward;     /* the rewards as the torch path adds them (float32 values) */
+    double collision_reward;
+    int64_t max_steps;
+    const double *beta;     /* [3] the visual directions, rad */
+    double bin0;            /* the state's bin edges */
+    double bin1;
+} tn_env;
+
+int tn_states(const tn_env *e, int64_t n, const double *distances, int64_t *states);
+int tn_env_step(const tn_env *e, const tn_caster *g, int64_t n, const int64_t *actions,
+                const double *poses, const double *sin_h, const double *cos_h,
+                const double *odometer, const int64_t *steps, double *new_poses,
+                double *new_odometer, int64_t *new_steps, double *reward, uint8_t *collided,
+                uint8_t *truncated, double *forward, double *turn, double *truth,
+                int64_t *states);

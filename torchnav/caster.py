@@ -5,7 +5,7 @@ ranges at trusted float64 poses, as :func:`torchnav.render.render_depth` and
 :func:`torchnav.render.ground_truth_distances` do, without checking them again and with the
 scene's data built once. Scenes of vertical walls on a flat floor take the exact walls path
 (:func:`torchnav.render.wall_geometry`), in C (:file:`_render.c`, built and loaded like the
-``native`` backend of ``layers``: :func:`layers.native.build_library`) where native code is
+``native`` backend of ``layers``: :func:`layers.native.load_library`) where native code is
 enabled and builds, in torch otherwise; other scenes take the mesh path with its triangle
 table built once. Both walls paths give the same images to the last bits of libm's
 ``sin``/``cos``/``hypot`` (``tests/torchnav/test_caster.py``).
@@ -13,7 +13,6 @@ table built once. Both walls paths give the same images to the last bits of libm
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,7 +20,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from layers.native import CStruct, NativeBuildError, build_library
+from layers.native import CStruct, library_reason, load_library
 from torchnav.camera import Camera
 from torchnav.render import (
     _EDGE_TOL,
@@ -44,29 +43,19 @@ __all__ = ["SceneCaster", "native_status"]
 
 F64 = torch.float64
 _HERE = Path(__file__).parent
-_lib: dict[str, Any] = {}
-_lock = threading.Lock()
+_SOURCES = (_HERE / "_render.c", _HERE / "_env.c")
 
 
 def _library() -> tuple[Any, Any] | None:
-    """The compiled walls renderer, or ``None`` (disabled, or it does not build)."""
-    with _lock:
-        if "lib" not in _lib:
-            try:
-                _lib["lib"] = build_library(
-                    "torchnav-render", [_HERE / "_render.c"], _HERE / "_render.h"
-                )
-                _lib["reason"] = ""
-            except NativeBuildError as err:
-                _lib["lib"] = None
-                _lib["reason"] = str(err)
-    return _lib["lib"]
+    """The compiled walls renderer (and environment step), or ``None`` (disabled, or it
+    does not build)."""
+    return load_library("torchnav-render", _SOURCES, _HERE / "_render.h")
 
 
 def native_status() -> dict[str, Any]:
     """``{"native": bool, "reason": str}``: whether the C walls renderer is in use."""
     got = _library()
-    return {"native": got is not None, "reason": "" if got is not None else _lib["reason"]}
+    return {"native": got is not None, "reason": library_reason("torchnav-render")}
 
 
 def _ptr(ffi: Any, kind: str, t: Tensor) -> Any:
@@ -210,6 +199,13 @@ class SceneCaster:
     def native(self) -> bool:
         """Whether the C walls renderer runs (a walls scene, enabled, and it builds)."""
         return self._kernel(None) is not None
+
+    def ground_truth_struct(self) -> Any:
+        """The C renderer's structure (a cffi ``tn_caster *``) that :meth:`ground_truth`
+        casts with, for other C code of the same library; ``None`` where that runs in torch
+        (a mesh scene, native code disabled, or it does not build)."""
+        kernel = self._kernel((0,)) if self.geometry is not None else None
+        return None if kernel is None else kernel.struct.ptr
 
     def ground_truth(self, poses: Tensor, beta: Tensor) -> Tensor:
         """:func:`torchnav.render.ground_truth_distances` of trusted ``poses``, ``beta`` rad.

@@ -25,6 +25,7 @@ import torch
 from layers import FlowParams, StereoParams
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster, native_status
+from torchnav.config import EnvConfig
 from torchnav.envs.navigation import NavigationEnv, Observation, state_index
 from torchnav.kinematics import (
     _straight_collides,
@@ -36,6 +37,7 @@ from torchnav.kinematics import (
     step_poses,
     wall_boxes,
 )
+from torchnav.perturb import PerturbConfig
 from torchnav.render import RenderError, ground_truth_distances, render_depth, wall_geometry
 from torchnav.scene import Scene, get_scene, load_scene, parse_obj
 from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor
@@ -463,3 +465,122 @@ def test_environment_pickles_and_copies(sensor: str) -> None:
         got = twin.step(torch.tensor([0, 2]))
         assert torch.equal(got.observation.distances, want.observation.distances)
         assert torch.equal(got.observation.state, want.observation.state)
+
+
+# --------------------------------------------------------------------------- the C step
+
+_L_ROOM = Path(__file__).resolve().parents[2] / "torchnav" / "scenes" / "l_room.toml"
+
+
+def _step_twins(scene: str, sensor: str, **kw) -> tuple[NavigationEnv, NavigationEnv]:
+    """Two equal environments: the C step and the torch step (the same sensors)."""
+    spec = str(_L_ROOM) if scene == "l_room" else scene
+    native = NavigationEnv(spec, sensor, seeds=[7, 8, 9, 10], **kw)
+    ref = NavigationEnv(spec, sensor, seeds=[7, 8, 9, 10], **kw)
+    ref._use_native = False  # the reference: NavigationEnv.step's torch path
+    native.reset()
+    ref.reset()
+    assert ref._native_step() is None
+    return native, ref
+
+
+def _assert_same(a, b) -> None:
+    if isinstance(a, tuple):
+        assert type(a) is type(b) and len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _assert_same(x, y)
+    else:  # the same dtype, shape and bits (NaN where the other has NaN)
+        assert a.dtype == b.dtype and a.shape == b.shape
+        assert torch.equal(a.view(torch.int64) if a.dtype == F64 else a,
+                           b.view(torch.int64) if b.dtype == F64 else b)  # fmt: skip
+
+
+@needs_native
+@pytest.mark.parametrize("scene", ["simple", "complex", "l_room"])
+def test_native_step_equals_the_torch_step_bitwise(scene: str) -> None:
+    """Poses, rewards, flags, states, odometers, truth: bit for bit over many random steps
+    with collisions, truncations and automatic resets."""
+    cfg = EnvConfig(max_steps=12)
+    native, ref = _step_twins(scene, "gt", config=cfg)
+    assert native._native_step() is not None
+    gen = torch.Generator().manual_seed(11)
+    collided = truncated = 0
+    for _ in range(400):
+        acts = torch.where(
+            torch.rand(4, generator=gen) < 0.6, 0, torch.randint(1, 3, (4,), generator=gen)
+        )
+        got, want = native.step(acts), ref.step(acts)
+        _assert_same(tuple(got), tuple(want))
+        _assert_same(native.poses, ref.poses)
+        for name in ("odometer", "steps", "epochs", "finished"):
+            _assert_same(getattr(native._robot_state, name), getattr(ref._robot_state, name))
+        collided += int(want.terminated.sum())
+        truncated += int(want.truncated.sum())
+    assert collided > 5 and truncated > 5
+
+
+@needs_native
+@pytest.mark.parametrize(
+    ("sensor", "perturb"),
+    [
+        ("stereo", None),
+        ("flow", None),
+        ("stereo", PerturbConfig(disparity_sigma_px=0.3, dropout=0.1, pitch_deg=2.0)),
+        ("flow", PerturbConfig(flow_sigma_px=0.2, height_error_cm=0.5)),
+    ],
+)
+def test_native_step_with_a_sensor_equals_the_torch_step(
+    sensor: str, perturb: PerturbConfig | None
+) -> None:
+    """The step does not perturb (the sensor does, with its streams): bit for bit."""
+    native, ref = _step_twins("complex", sensor, perturb=perturb)
+    assert native._native_step() is not None
+    gen = torch.Generator().manual_seed(12)
+    for _ in range(25):
+        acts = torch.randint(0, 3, (4,), generator=gen)
+        _assert_same(tuple(native.step(acts)), tuple(ref.step(acts)))
+
+
+@needs_native
+def test_native_step_rejects_what_the_torch_step_rejects() -> None:
+    native, ref = _step_twins("simple", "gt")
+    for bad in ([0, 1, 3, 0], [-1, 0, 0, 0], [0, 0, 0, 9]):
+        errors = []
+        for env in (native, ref):
+            with pytest.raises(ValueError) as err:
+                env.step(torch.tensor(bad))
+            errors.append(str(err.value))
+        assert errors[0] == errors[1] and "0..2" in errors[0]
+    _assert_same(native.poses, ref.poses)  # nothing moved
+    _assert_same(tuple(native.step(torch.tensor([0, 1, 2, 0]))),
+                 tuple(ref.step(torch.tensor([0, 1, 2, 0]))))  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"backend": "torch"},
+        {"backend": "reference"},
+        {"config": EnvConfig(mounted_camera=True)},
+    ],
+)
+def test_native_step_declined_where_unsupported(kw) -> None:
+    env = NavigationEnv("simple", "gt", seeds=[0, 1], **kw)
+    env.reset()
+    assert env._native_step() is None
+    env.step(torch.tensor([0, 1]))
+
+
+@needs_native
+def test_native_states_equal_state_index_at_the_edges() -> None:
+    env = NavigationEnv("simple", "stereo", seeds=[0])
+    stepper = env._native_step()
+    assert stepper is not None
+    lo, hi = (float(b) for b in env._bounds)
+    values = torch.tensor([0.0, lo, math.nextafter(lo, 0), math.nextafter(lo, math.inf), hi,
+                           math.nextafter(hi, math.inf), math.inf, -math.inf, math.nan],
+                          dtype=F64)  # fmt: skip
+    grid = torch.cartesian_prod(values, values, values).contiguous()
+    want = (torch.bucketize(grid, env._bounds) * torch.tensor([9, 3, 1])).sum(dim=1)
+    assert torch.equal(stepper.states(grid), want)
+    assert torch.equal(stepper.states(grid), state_index(grid, env.config.bin_edges))

@@ -20,16 +20,19 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, NoReturn
 
 import torch
 from torch import Tensor
 
 from layers import FlowParams, StereoParams, checks
 from layers.backends import BACKENDS
+from layers.native import CStruct
 from torchnav.camera import Camera
+from torchnav.caster import _library as _c_library
 from torchnav.config import EnvConfig
 from torchnav.kinematics import (
+    TWO_PI,
     _advance,
     _straight_collides,
     sample_free_poses,
@@ -132,6 +135,10 @@ def _replace_rows(values: Tensor, rows: Tensor, new: Tensor) -> Tensor:
     return out
 
 
+def _bad_actions(actions: Tensor) -> NoReturn:
+    raise ValueError(f"actions: expected values in 0..{NUM_ACTIONS - 1}, got {actions.tolist()}")
+
+
 @dataclass
 class _RobotState:
     poses: Tensor  # [N,3]
@@ -141,6 +148,75 @@ class _RobotState:
     finished: Tensor  # [N] the epoch ended and the robot awaits its reset
     generators: list[torch.Generator] = field(default_factory=list)
     streams: PerturbStreams | None = None  # the sensors' noise, under signal perturbations
+
+
+def _float32(value: float) -> float:
+    """``value`` rounded to float32, as ``torch.where(mask, value, 0.0)`` holds it."""
+    return float(torch.tensor(value, dtype=torch.float32))
+
+
+class _NativeStep:
+    """The environment's step in one C call (:file:`torchnav/_env.c`), for a camera that
+    turns in place in a scene whose ground truth the C renderer casts.
+
+    It computes what :meth:`NavigationEnv.step`'s torch path computes, to the bit: the
+    headings' sines and cosines come from torch, the rest is the same arithmetic in the
+    same order. Built on first use (cffi structures do not pickle).
+    """
+
+    def __init__(self, env: NavigationEnv, lib: tuple[Any, Any], caster: Any) -> None:
+        self.ffi, self.lib = lib
+        self.caster = caster
+        cfg = env.config
+        lo, hi = env._wall_boxes
+        values = {
+            "nwalls": env._walls.shape[0], "walls": env._walls, "box_lo": lo, "box_hi": hi,
+            "eps": 1e-9, "table": env.action_table, "two_pi": TWO_PI,
+            "turn_reward": _float32(cfg.turn_reward),
+            "collision_reward": _float32(cfg.collision_reward), "max_steps": cfg.max_steps,
+            "beta": env.truth._beta, "bin0": float(env._bounds[0]),
+            "bin1": float(env._bounds[1]),
+        }  # fmt: skip
+        self.struct = CStruct(self.ffi, "tn_env", values)
+
+    def step(
+        self, r: _RobotState, actions: Tensor, states: bool
+    ) -> tuple[tuple[Tensor, ...], Tensor | None] | None:
+        """``((poses, odometer, steps, reward, collided, truncated, forward, turn, truth),
+        state)`` after ``actions`` (``(N,)`` int64, contiguous) from ``r``; ``state`` only
+        with ``states`` (else ``None``). ``None`` if an action is out of range."""
+        p, odometer, steps = r.poses.contiguous(), r.odometer.contiguous(), r.steps.contiguous()
+        n = p.shape[0]
+        h = p[:, 2]
+        sin_h, cos_h = torch.sin(h), torch.cos(h)
+        f64, long = torch.float64, torch.long
+        out = (
+            torch.empty((n, 3), dtype=f64), torch.empty(n, dtype=f64),
+            torch.empty(n, dtype=long), torch.empty(n, dtype=f64),
+            torch.empty(n, dtype=torch.bool), torch.empty(n, dtype=torch.bool),
+            torch.empty(n, dtype=f64), torch.empty(n, dtype=f64),
+            torch.empty((n, 3), dtype=f64),
+        )  # fmt: skip
+        state = torch.empty(n, dtype=long) if states else None
+        cast = self.ffi.cast
+        d, i, u = "double *", "int64_t *", "uint8_t *"
+        code = self.lib.tn_env_step(
+            self.struct.ptr, self.caster, n, cast(i, actions.data_ptr()),
+            cast(d, p.data_ptr()), cast(d, sin_h.data_ptr()), cast(d, cos_h.data_ptr()),
+            cast(d, odometer.data_ptr()), cast(i, steps.data_ptr()),
+            *(cast(k, t.data_ptr()) for k, t in zip((d, d, i, d, u, u, d, d, d), out, strict=True)),
+            self.ffi.NULL if state is None else cast(i, state.data_ptr()),
+        )  # fmt: skip
+        return None if code else (out, state)
+
+    def states(self, distances: Tensor) -> Tensor:
+        """State indices ``(N,)`` of sensed distances ``(N, 3)`` (float64, contiguous)."""
+        state = torch.empty(distances.shape[0], dtype=torch.long)
+        cast = self.ffi.cast
+        self.lib.tn_states(self.struct.ptr, distances.shape[0],
+                           cast("double *", distances.data_ptr()),
+                           cast("int64_t *", state.data_ptr()))  # fmt: skip
+        return state
 
 
 class NavigationEnv:
@@ -163,6 +239,10 @@ class NavigationEnv:
             TorchRL and Gymnasium adapters use this).
         backend: The sensors' backend (:mod:`layers.backends`: ``auto``, ``native``,
             ``torch`` or ``reference``); every backend gives the same states to rounding.
+            With ``auto`` or ``native`` the step itself (kinematics, collisions, rewards,
+            ground truth, states) is one C call where the C renderer runs and the camera
+            turns in place (:file:`torchnav/_env.c`; the same poses, rewards and states as
+            the torch path to the bit); otherwise it runs in torch.
         images: How the image sensors (``stereo-image``, ``flow-image``) render and
             measure, a :class:`torchnav.images.ImageParams` (default ``ImageParams()``).
         perturb: Perturbations between the simulator and the templates (default none,
@@ -244,6 +324,25 @@ class NavigationEnv:
         self._wall_boxes = wall_boxes(self._walls)
         self._bounds = torch.tensor(tuple(cfg.bin_edges)[:2], dtype=torch.float64)
         self._state_weights = torch.tensor([9, 3, 1])
+        #: Whether the step may run in C (built on first use: :meth:`_native_step`).
+        self._use_native = native is None and self.arm == 0 and len(directions) == 3
+        self._stepper: _NativeStep | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_stepper"] = None  # C structures do not pickle: a copy builds its own
+        return state
+
+    def _native_step(self) -> _NativeStep | None:
+        """The C step, or ``None`` where the step runs in torch."""
+        if self._stepper is None and self._use_native:
+            lib = _c_library()
+            caster = self.truth.caster.ground_truth_struct() if lib is not None else None
+            if caster is None:
+                self._use_native = False
+            else:
+                self._stepper = _NativeStep(self, lib, caster)  # type: ignore[arg-type]
+        return self._stepper
 
     # ------------------------------------------------------------------ helpers
     def _sense(
@@ -254,23 +353,27 @@ class NavigationEnv:
         ``rows``: the robots sensing (default all), whose perturbation streams are drawn."""
         if motion is None:
             motion = self.action_table[actions]  # [N,2] velocities of the action just taken
-        with checks.disabled():  # poses and motions built here
+        with checks.disabled():  # poses built here
             true = self.truth(poses)
-            if self.sensor_name == "gt":
-                sensed = true
-            else:
-                v, om = motion[:, 0].contiguous(), motion[:, 1].contiguous()
-                if self._noisy:
-                    streams = self._robot_state.streams
-                    assert streams is not None
-                    if rows is not None:
-                        streams = streams.select(rows)
-                    sensed = self.sensor(poses, v, om, streams=streams)
-                else:
-                    sensed = self.sensor(poses, v, om)
+        if self.sensor_name == "gt":
+            sensed = true
+        else:
+            sensed = self._read(poses, motion[:, 0].contiguous(), motion[:, 1].contiguous(), rows)
         # state_index(sensed, bin_edges), with the edges cached
         state = (torch.bucketize(sensed, self._bounds) * self._state_weights).sum(dim=1)
         return Observation(sensed, state, true)
+
+    def _read(self, poses: Tensor, v: Tensor, om: Tensor, rows: list[int] | None) -> Tensor:
+        """The sensor's distances at trusted poses after the motion ``(v, om)``; ``rows``:
+        the robots sensing (default all), whose perturbation streams are drawn."""
+        with checks.disabled():  # poses and motions built here
+            if self._noisy:
+                streams = self._robot_state.streams
+                assert streams is not None
+                if rows is not None:
+                    streams = streams.select(rows)
+                return self.sensor(poses, v, om, streams=streams)
+            return self.sensor(poses, v, om)
 
     def _spawn(self, index: list[int]) -> Tensor:
         r = self._robot_state
@@ -327,11 +430,12 @@ class NavigationEnv:
                 f"actions: expected an integer tensor of shape ({self.num_envs},), "
                 f"got {actions.dtype} {tuple(actions.shape)}"
             )
-        if ((actions < 0) | (actions >= NUM_ACTIONS)).any():
-            raise ValueError(
-                f"actions: expected values in 0..{NUM_ACTIONS - 1}, got {actions.tolist()}"
-            )
+        if self._native_step() is None and ((actions < 0) | (actions >= NUM_ACTIONS)).any():
+            _bad_actions(actions)
         actions = actions.long()
+        stepper = self._stepper
+        if stepper is not None:
+            return self._step_native(stepper, r, actions.contiguous())
         cfg = self.config
         move = self.action_table[actions]  # [N,2]
         if self.arm == 0:
@@ -374,6 +478,30 @@ class NavigationEnv:
             observation, reward, terminated, truncated, final_state, path_length, steps
         )
 
+    def _step_native(self, stepper: _NativeStep, r: _RobotState, actions: Tensor) -> StepResult:
+        """:meth:`step` in one C call (and the sensor's, for sensors other than ``gt``)."""
+        gt = self.sensor_name == "gt"
+        out = stepper.step(r, actions, states=gt)
+        if out is None:
+            _bad_actions(actions)
+        (poses, odometer, steps, reward, collided, truncated, fwd, turn, true), state = out
+        r.poses, r.odometer, r.steps = poses, odometer, steps
+        if gt:
+            sensed = true
+        else:
+            sensed = self._read(poses, fwd, turn, None)
+            state = stepper.states(sensed.contiguous())
+        assert state is not None  # the C step's with gt
+        observation = Observation(sensed, state, true)
+        done = collided | truncated
+        r.finished = r.finished | done
+        if self.auto_reset and bool(done.any()):
+            fresh = self.reset_where(done)
+            observation = Observation(
+                *(_replace_rows(o, done, f) for o, f in zip(observation, fresh, strict=True))
+            )
+        return StepResult(observation, reward, collided, truncated, state, odometer, steps)
+
     def reset_where(self, mask: Tensor) -> Observation:
         """Start a new epoch for the robots where ``mask`` is true (new random start poses).
 
@@ -387,8 +515,9 @@ class NavigationEnv:
             raise ValueError(f"mask: expected shape ({self.num_envs},), got {tuple(mask.shape)}")
         index = torch.nonzero(mask).flatten().tolist()
         r.poses[mask] = self._spawn(index)
-        r.odometer[mask] = 0.0
-        r.steps[mask] = 0
+        # new tensors: a step's path_length and steps may be these (the C step's are)
+        r.odometer = r.odometer.masked_fill(mask, 0.0)
+        r.steps = r.steps.masked_fill(mask, 0)
         r.epochs[mask] += r.finished[mask].long()
         r.finished[mask] = False
         return self._sense(r.poses[mask], torch.zeros(len(index), dtype=torch.long), rows=index)

@@ -237,8 +237,8 @@ def load_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any,
     """:func:`build_library`'s ``(ffi, lib)``, built once per process and ``name``; ``None``
     where native code is disabled or does not build (:func:`library_reason` says why).
 
-    The packages' other C code (``torchnav``'s renderer and environment step, the tabular
-    learner of ``training``) is loaded through it.
+    ``torchnav``'s C code (the walls renderer and the environment's step) is loaded through
+    it.
     """
     with _loaded_lock:
         if name not in _loaded:

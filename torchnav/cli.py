@@ -363,7 +363,7 @@ def _format_rows(res: dict[str, Any]) -> str:
     """The direction header, the ground truth (where given) and each sensor's distances,
     confidences and flow motion estimate, as rows of the ``estimate`` table."""
 
-    names = ("stereo", "flow", "fused", "stereo-image", "flow-image")
+    names = ("stereo", "flow", "fused", "stereo-image", "flow-image", "fused-image")
     width = max([_NAME_WIDTH] + [len(n) + 12 for n in names if n in res])
 
     def row(name: str, cells: list[str]) -> str:
@@ -953,7 +953,16 @@ def _parser() -> _Parser:
     )
     e.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "fused", "stereo-image", "flow-image", "all"],
+        choices=[
+            "gt",
+            "stereo",
+            "flow",
+            "fused",
+            "stereo-image",
+            "flow-image",
+            "fused-image",
+            "all",
+        ],
         default="all",
         help="which distances besides the ground truth; all: stereo, flow and fused (both "
         "cues fused per direction) (default all); with --images stereo, flow or all",
@@ -1054,10 +1063,11 @@ def _parser() -> _Parser:
     t.add_argument("--scene", default=None, help=f"the scene: {_SCENE_HELP} (default simple)")
     t.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "stereo-image", "flow-image"],
+        choices=["gt", "stereo", "flow", "fused", "stereo-image", "flow-image", "fused-image"],
         default=None,
-        help="where the robot's distances come from (default gt, the ground truth); the "
-        "-image sensors measure in rendered images (the extra 'images')",
+        help="where the robot's distances come from (default gt, the ground truth); fused: "
+        "stereo and flow fused per direction; the -image sensors measure in rendered images "
+        "(the extra 'images')",
     )
     t.add_argument(
         "--epochs", type=_positive_int, default=None, help="epochs per seed (default 500)"

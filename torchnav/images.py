@@ -69,6 +69,7 @@ from layers import FlowParams, FlowPerception, FlowResult, StereoParams, StereoP
 from layers.checks import as_tensor, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
+from torchnav.fusion import DEFAULT_RULE, fuse
 from torchnav.kinematics import _advance
 from torchnav.render import _check_poses, _segment_hits, wall_geometry
 from torchnav.rng import derive_seed
@@ -82,6 +83,7 @@ __all__ = [
     "Calibration",
     "ExtraMissingError",
     "FlowImageSensor",
+    "FusedImageSensor",
     "ImageError",
     "ImageParams",
     "ImageRenderer",
@@ -822,6 +824,57 @@ class FlowImageSensor(_ImageSensor):
         return self.module(flow, valid)
 
 
+class FusedImageSensor:
+    """:class:`StereoImageSensor` and :class:`FlowImageSensor` at once, their distances fused
+    per direction by :func:`torchnav.fusion.fuse` (the ``fused-image`` sensor).
+
+    The rule is :data:`torchnav.fusion.DEFAULT_RULE`, as for the analytic ``fused`` sensor,
+    without a known matcher error: the image matchers' errors are measured
+    (``docs/images.md``), not modelled, so stereo's weight is its confidence alone. Each
+    cue renders its own frames (the stereo rig's and the flow camera's).
+
+    Args:
+        scene: The scene (and its textures).
+        camera: The template grid's camera.
+        directions_deg: Visual directions, deg, positive to the right.
+        stereo: The stereo template parameters (default :class:`layers.StereoParams`).
+        flow: The flow template parameters (default :class:`layers.FlowParams`).
+        images: :class:`ImageParams`.
+        backend: Both template models' backend.
+
+    Raises:
+        ExtraMissingError: without OpenCV (the extra ``images``).
+    """
+
+    def __init__(
+        self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
+        stereo: StereoParams | None = None, flow: FlowParams | None = None,
+        images: ImageParams | None = None, *, backend: str = "auto",
+    ) -> None:  # fmt: skip
+        self.stereo = StereoImageSensor(scene, camera, directions_deg, stereo, images,
+                                        backend=backend)  # fmt: skip
+        self.flow = FlowImageSensor(scene, camera, directions_deg, flow, images, backend=backend)
+        self.rule = DEFAULT_RULE
+
+    def estimate(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, backend: str
+    ) -> tuple[Tensor, Tensor]:
+        """Fused ``(distances, confidences)``, each ``(N, L)``, on ``backend``."""
+        p = _trusted_poses(poses)
+        n = p.shape[0]
+        vz = _speeds(forward_speed, n, "forward_speed")
+        om = _speeds(yaw_rate, n, "yaw_rate")
+        ds, cs = self.stereo.module.distances(*self.stereo.maps(p), backend=backend,
+                                              confidence=True)  # fmt: skip
+        df, cf = self.flow.module.distances(*self.flow.maps(p, vz, om), backend=backend,
+                                            confidence=True)  # fmt: skip
+        return fuse(ds, cs, df, cf, self.rule)
+
+    def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
+        """Fused distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion."""
+        return self.estimate(poses, forward_speed, yaw_rate, self.stereo.backend)[0]
+
+
 def _trusted_poses(poses: object) -> Tensor:
     if not enabled() and isinstance(poses, Tensor):
         return poses
@@ -1159,7 +1212,7 @@ def estimate_image_set(
 
 
 def image_estimates(
-    sensor: StereoImageSensor | FlowImageSensor,
+    sensor: StereoImageSensor | FlowImageSensor | FusedImageSensor,
     poses: Tensor,
     forward_speed: Tensor,
     yaw_rate: Tensor,
@@ -1171,7 +1224,13 @@ def image_estimates(
     out: list[dict[str, Any]] = []
     for s in range(0, poses.shape[0], chunk):
         p = poses[s : s + chunk]
-        if isinstance(sensor, StereoImageSensor):
+        if isinstance(sensor, FusedImageSensor):
+            d, c = sensor.estimate(p, forward_speed[s : s + chunk], yaw_rate[s : s + chunk],
+                                   "reference")  # fmt: skip
+            out += [
+                {"distances": d[k].tolist(), "confidence": c[k].tolist()} for k in range(p.shape[0])
+            ]
+        elif isinstance(sensor, StereoImageSensor):
             res = sensor.read(p)
             out += [
                 {"distances": res.distances[k].tolist(), "confidence": res.confidence[k].tolist()}

@@ -83,7 +83,7 @@ __all__ = [
 ANALYTIC_SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow", "fused")
 #: The sensors that measure disparity and flow in rendered images (:mod:`torchnav.images`;
 #: they need the extra ``images``, OpenCV).
-IMAGE_SENSOR_NAMES: tuple[str, ...] = ("stereo-image", "flow-image")
+IMAGE_SENSOR_NAMES: tuple[str, ...] = ("stereo-image", "flow-image", "fused-image")
 #: The valid sensor names.
 SENSOR_NAMES: tuple[str, ...] = ANALYTIC_SENSOR_NAMES + IMAGE_SENSOR_NAMES
 
@@ -262,7 +262,7 @@ def make_sensor(
     """
     native = None if backend in ("auto", "native") else False
     if name in IMAGE_SENSOR_NAMES:
-        from torchnav.images import FlowImageSensor, StereoImageSensor
+        from torchnav.images import FlowImageSensor, FusedImageSensor, StereoImageSensor
 
         if perturb is not None and perturb.active:
             raise ConfigError(
@@ -273,8 +273,11 @@ def make_sensor(
         if name == "stereo-image":
             return StereoImageSensor(scene, camera, directions_deg, stereo, images,  # type: ignore[arg-type]
                                      backend=backend)  # fmt: skip
-        return FlowImageSensor(scene, camera, directions_deg, flow, images,  # type: ignore[arg-type]
-                               backend=backend)  # fmt: skip
+        if name == "flow-image":
+            return FlowImageSensor(scene, camera, directions_deg, flow, images,  # type: ignore[arg-type]
+                                   backend=backend)  # fmt: skip
+        return FusedImageSensor(scene, camera, directions_deg, stereo, flow, images,  # type: ignore[arg-type]
+                                backend=backend)  # fmt: skip
     if name == "gt":
         return GroundTruthSensor(scene, camera, directions_deg, native)
     if name == "stereo":

@@ -34,8 +34,10 @@ SENSOR_TITLES = {
     "gt": "ground truth",
     "stereo": "stereo",
     "flow": "optic flow",
+    "fused": "stereo + flow fused",
     "stereo-image": "stereo from images",
     "flow-image": "optic flow from images",
+    "fused-image": "stereo + flow fused, from images",
 }
 BIN_LABELS = ("10", "20", "40")
 

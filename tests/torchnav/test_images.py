@@ -330,6 +330,32 @@ def test_estimate_with_image_sensors_at_poses(capsys):
     assert all(abs(g - t) <= 0.1 * t for g, t in zip(got, truth, strict=True)), (got, truth)
 
 
+def test_fused_image_sensor_lies_between_its_cues_and_near_the_truth(capsys):
+    """``fused-image``: per direction between the two image cues' distances (a weighted
+    log mean, or the lower where flow reads an upper bound); the CLI's reference pipeline
+    gives the environment path's distances to rounding."""
+    from torchnav.images import FusedImageSensor
+
+    scene = get_scene("simple")
+    cam = Camera()
+    p = torch.cat([_pose(*POSE_DEG), _pose(-5.0, 3.0, 10.0)])
+    v = torch.tensor([2.0, 0.0], dtype=torch.float64)
+    om = torch.tensor([0.0, math.radians(30)], dtype=torch.float64)
+    fused = FusedImageSensor(scene, cam, DIRS)(p, v, om)
+    ds = StereoImageSensor(scene, cam, DIRS)(p)
+    df = FlowImageSensor(scene, cam, DIRS)(p, v, om)
+    assert bool((fused >= torch.minimum(ds, df) - 1e-9).all())
+    assert bool((fused <= torch.maximum(ds, df) + 1e-9).all())
+    truth = ground_truth_distances(scene, p, cam, DIRS)
+    assert float(((fused - truth).abs() <= 0.1 * truth).double().mean()) >= 0.5
+    x, z, h = POSE_DEG
+    code, text, err = _cli(capsys, "estimate", "--scene", "simple", "--pose", str(x), str(z),
+                           str(h), "--sensor", "fused-image", "--json")  # fmt: skip
+    assert code == 0 and err == ""
+    got = json.loads(text)["fused-image"]["distances"]
+    assert got == pytest.approx(fused[0].tolist(), rel=1e-9)
+
+
 def test_missing_opencv_names_the_extra(capsys, monkeypatch, shot):
     monkeypatch.setitem(sys.modules, "cv2", None)  # import cv2 raises ImportError
     with pytest.raises(ExtraMissingError, match="install the extra 'images'"):
@@ -345,7 +371,7 @@ def test_missing_opencv_names_the_extra(capsys, monkeypatch, shot):
 def test_navigation_env_with_image_sensors():
     from torchnav.envs.navigation import NavigationEnv
 
-    for sensor in ("stereo-image", "flow-image"):
+    for sensor in ("stereo-image", "flow-image", "fused-image"):
         runs = []
         for _ in range(2):
             env = NavigationEnv("simple", sensor, num_envs=2, seed=3)

@@ -881,23 +881,16 @@ def _threads_help(command: str) -> str:
     return f"torch threads (default {default}; OMP_NUM_THREADS instead if set{extra})"
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("torchnav")
-    except PackageNotFoundError:  # run from a source tree that was never installed
-        return "unknown (not installed)"
-
-
 #: ``--scene``'s help: the fixed scenes and the scene files.
 _SCENE_HELP = "fig3, simple, complex, or a scene file PATH.toml or PATH.obj"
 _POSE_HELP = "position x, z in cm and heading in deg from +z toward +x (|heading| <= 1e9 deg)"
 
 
 def _parser() -> _Parser:
+    from torchnav import __version__
+
     p = _Parser(prog="torchnav", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version=f"torchnav {_version()}")
+    p.add_argument("--version", action="version", version=f"torchnav {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def add(name: str, **kwargs: Any) -> _Parser:

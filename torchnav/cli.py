@@ -828,10 +828,15 @@ def _cmd_learn_perturbed(args: argparse.Namespace) -> int:
 def _cmd_audit(args: argparse.Namespace) -> int:
     from torchnav.audit import near_wall_audit
 
+    cfg = _sensing_config(args)
     scene = _scene_arg(args.scene)
-    sensors = ["gt", "stereo", "flow"] if args.sensor == "all" else [args.sensor]
+    sensors = ["gt", "stereo", "flow", "fused"] if args.sensor == "all" else [args.sensor]
     for name in sensors:
-        res = near_wall_audit(scene, name, steps=args.steps, num_envs=args.robots, seed=args.seed)
+        res = near_wall_audit(
+            scene, name, steps=args.steps, num_envs=args.robots, seed=args.seed,
+            camera=cfg.camera, config=cfg.env, stereo=cfg.stereo, flow=cfg.flow,
+            perturb=cfg.perturb,
+        )  # fmt: skip
         if args.json:
             print(json.dumps({"scene": args.scene, "sensor": name, **res}))
             continue
@@ -1265,12 +1270,13 @@ def _parser() -> _Parser:
     lp.set_defaults(func=_cmd_learn_perturbed)
 
     a = add("audit", help="how often each sensor reads a wall within 10 cm in the near bin")
+    config_options(a)
     a.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
     a.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "all"],
+        choices=["gt", "stereo", "flow", "fused", "all"],
         default="all",
-        help="the sensor(s) audited (default all)",
+        help="the sensor(s) audited; all: gt, stereo, flow and fused (default all)",
     )
     a.add_argument(
         "--steps",

@@ -1295,11 +1295,26 @@ def test_audit_reports_the_near_bin_share_per_sensor(capsys):
     code, out, err = run_cli(capsys, "audit", "--steps", "40", "--robots", "4", "--json")
     assert code == 0 and err == ""
     rows = [json.loads(line) for line in out.splitlines()]
-    assert [r["sensor"] for r in rows] == ["gt", "stereo", "flow"]
+    assert [r["sensor"] for r in rows] == ["gt", "stereo", "flow", "fused"]
     for r in rows:
         assert {"near_samples", "near_bin", "far", "far_by_distance", "false_near"} <= set(r)
         assert 0.0 <= r["near_bin"] <= 1.0 and 0.0 <= r["far"] <= 1.0
     assert rows[0]["far"] == 0.0 and rows[0]["false_near"] == 0.0  # ground truth
+
+
+def test_audit_takes_the_flow_rule_from_set(capsys):
+    """``--set flow.no_ground=far`` audits the paper's rule: the same robots and actions
+    (the same near-wall samples) and, near walls, more far readings."""
+    argv = ("audit", "--steps", "150", "--robots", "8", "--sensor", "flow", "--json")
+    code, bound, err = run_cli(capsys, *argv)
+    assert code == 0 and err == ""
+    code, far, err = run_cli(capsys, *argv, "--set", "flow.no_ground=far")
+    assert code == 0 and err == ""
+    b, f = json.loads(bound), json.loads(far)
+    assert b["near_samples"] == f["near_samples"] > 0
+    assert f["far"] > b["far"]  # 150 steps of 8 robots meet frames without ground
+    code, _, err = run_cli(capsys, *argv, "--set", "flow.no_ground=near")
+    assert code == 2 and "flow.no_ground" in err
 
 
 # ------------------------------------------------------------- --config, --set, robustness

@@ -20,12 +20,18 @@ from torch import Tensor
 from layers import FlowParams, StereoParams
 from torchnav.camera import Camera
 from torchnav.envs.navigation import distance_bins
-from torchnav.images import F64, FlowImageSensor, ImageParams, StereoImageSensor
+from torchnav.images import (
+    F64,
+    FlowImageSensor,
+    FusedImageSensor,
+    ImageParams,
+    StereoImageSensor,
+)
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import _check_poses, render_depth
 from torchnav.rng import make_generator
 from torchnav.scene import Scene
-from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor
+from torchnav.sensors import FusedSensor, GroundTruthSensor
 from torchnav.signals import _curvilinear_flow, _disparity
 
 __all__ = ["accuracy_figure", "accuracy_study", "format_accuracy"]
@@ -96,8 +102,9 @@ def accuracy_study(
     pipelines) read each pose.
 
     Returns:
-        ``scene``, ``poses``, ``seed`` and, for ``stereo``, ``stereo-image``, ``flow`` and
-        ``flow-image``: ``within10`` (share of distances within 10 % of the ground truth),
+        ``scene``, ``poses``, ``seed`` and, for ``stereo``, ``stereo-image``, ``flow``,
+        ``flow-image``, ``fused`` and ``fused-image``: ``within10`` (share of distances
+        within 10 % of the ground truth),
         ``within10_by_direction``, ``bins`` (share in the ground truth's distance bin);
         ``ratio``: each image sensor's ``within10`` over its analytic twin's; ``pixels``:
         per-pixel errors on the template grid of the estimated disparity and flow against
@@ -112,19 +119,21 @@ def accuracy_study(
     dirs = (60.0, 0.0, -60.0)
     poses, v, om = _study_poses(scene, n_poses, seed)
     truth = GroundTruthSensor(scene, camera, dirs)(poses)
-    st_a = StereoSensor(scene, camera, dirs, stereo).estimate(poses).distances
-    fl_a = FlowSensor(scene, camera, dirs, flow).estimate(poses, v, om).distances
-    st_s = StereoImageSensor(scene, camera, dirs, stereo, images)
-    fl_s = FlowImageSensor(scene, camera, dirs, flow, images)
+    fused_a = FusedSensor(scene, camera, dirs, stereo, flow).estimate(poses, v, om)
+    fused_s = FusedImageSensor(scene, camera, dirs, stereo, flow, images)
+    st_s, fl_s = fused_s.stereo, fused_s.flow
     x, y = camera.grid(F64)
-    st_i, fl_i = [], []
+    st_i, fl_i, fu_i = [], [], []
     maps: dict[str, list[Tensor]] = {k: [] for k in ("d", "dv", "da", "av", "f", "fv", "fa")}
     for s in range(0, n_poses, chunk):
         p, vs, oms = poses[s : s + chunk], v[s : s + chunk], om[s : s + chunk]
         d, dv = st_s.maps(p)
-        st_i.append(st_s.module(d, dv).distances)
+        sr = st_s.module(d, dv)
         fm, fv = fl_s.maps(p, vs, oms)
-        fl_i.append(fl_s.module(fm, fv).distances)
+        fr = fl_s.module(fm, fv)
+        st_i.append(sr.distances)
+        fl_i.append(fr.distances)
+        fu_i.append(fused_s.fuse(sr.distances, sr.confidence, fr.distances, fr.confidence)[0])
         depth, valid = render_depth(scene, p, camera)
         maps["d"].append(d)
         maps["dv"].append(dv)
@@ -138,12 +147,15 @@ def accuracy_study(
             progress(p.shape[0])
     m = {k: torch.cat(t) for k, t in maps.items()}
     out: dict[str, Any] = {"scene": scene.name, "poses": n_poses, "seed": seed}
-    for name, est in (("stereo", st_a), ("stereo-image", torch.cat(st_i)), ("flow", fl_a),
-                      ("flow-image", torch.cat(fl_i))):  # fmt: skip
+    for name, est in (
+        ("stereo", fused_a.stereo.distances), ("stereo-image", torch.cat(st_i)),
+        ("flow", fused_a.flow.distances), ("flow-image", torch.cat(fl_i)),
+        ("fused", fused_a.distances), ("fused-image", torch.cat(fu_i)),
+    ):  # fmt: skip
         out[name] = _shares(est, truth)
     out["ratio"] = {
         name: out[name]["within10"] / max(out[name[:-6]]["within10"], 1e-12)
-        for name in ("stereo-image", "flow-image")
+        for name in ("stereo-image", "flow-image", "fused-image")
     }
     out["pixels"] = {
         "disparity_cm": _pixel_errors(m["d"], m["dv"], m["da"], m["av"]),
@@ -159,7 +171,7 @@ def format_accuracy(rows: Sequence[dict[str, Any]]) -> str:
         "|---|---:|---|---:|---|---:|---:|",
     ]
     for r in rows:
-        for name in ("stereo", "stereo-image", "flow", "flow-image"):
+        for name in ("stereo", "stereo-image", "flow", "flow-image", "fused", "fused-image"):
             res = r[name]
             ratio = f"{r['ratio'][name]:.2f}" if name in r["ratio"] else ""
             by = ", ".join(f"{v:.2f}" for v in res["within10_by_direction"])

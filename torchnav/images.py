@@ -868,7 +868,12 @@ class FusedImageSensor:
                                               confidence=True)  # fmt: skip
         df, cf = self.flow.module.distances(*self.flow.maps(p, vz, om), backend=backend,
                                             confidence=True)  # fmt: skip
-        return fuse(ds, cs, df, cf, self.rule)
+        return self.fuse(ds, cs, df, cf)
+
+    def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
+        """:func:`torchnav.fusion.fuse` by :attr:`rule` of the two cues' distances and
+        confidences ``(N, L)``."""
+        return fuse(stereo, cs, flow, cf, self.rule)
 
     def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
         """Fused distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion."""

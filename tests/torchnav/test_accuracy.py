@@ -23,6 +23,8 @@ def test_small_accuracy_study(capsys):
     assert r["stereo"]["within10"] >= 0.8
     assert r["stereo-image"]["within10"] >= 0.6 * r["stereo"]["within10"]
     assert r["flow-image"]["within10"] >= 0.5 * r["flow"]["within10"]
+    assert r["fused-image"]["within10"] >= 0.5 * r["fused"]["within10"]
+    assert r["ratio"]["fused-image"] == r["fused-image"]["within10"] / r["fused"]["within10"]
     assert r["pixels"]["disparity_cm"]["median_rel"] < 0.05
     assert r["pixels"]["flow_cm_per_step"]["median_rel"] < 0.1
     assert 0.5 < r["pixels"]["disparity_cm"]["coverage"] <= 1.0

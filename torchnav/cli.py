@@ -363,7 +363,7 @@ def _format_rows(res: dict[str, Any]) -> str:
     """The direction header, the ground truth (where given) and each sensor's distances,
     confidences and flow motion estimate, as rows of the ``estimate`` table."""
 
-    names = ("stereo", "flow", "fused", "stereo-image", "flow-image")
+    names = ("stereo", "flow", "fused", "stereo-image", "flow-image", "fused-image")
     width = max([_NAME_WIDTH] + [len(n) + 12 for n in names if n in res])
 
     def row(name: str, cells: list[str]) -> str:
@@ -828,10 +828,15 @@ def _cmd_learn_perturbed(args: argparse.Namespace) -> int:
 def _cmd_audit(args: argparse.Namespace) -> int:
     from torchnav.audit import near_wall_audit
 
+    cfg = _sensing_config(args)
     scene = _scene_arg(args.scene)
-    sensors = ["gt", "stereo", "flow"] if args.sensor == "all" else [args.sensor]
+    sensors = ["gt", "stereo", "flow", "fused"] if args.sensor == "all" else [args.sensor]
     for name in sensors:
-        res = near_wall_audit(scene, name, steps=args.steps, num_envs=args.robots, seed=args.seed)
+        res = near_wall_audit(
+            scene, name, steps=args.steps, num_envs=args.robots, seed=args.seed,
+            camera=cfg.camera, config=cfg.env, stereo=cfg.stereo, flow=cfg.flow,
+            perturb=cfg.perturb,
+        )  # fmt: skip
         if args.json:
             print(json.dumps({"scene": args.scene, "sensor": name, **res}))
             continue
@@ -881,23 +886,16 @@ def _threads_help(command: str) -> str:
     return f"torch threads (default {default}; OMP_NUM_THREADS instead if set{extra})"
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("torchnav")
-    except PackageNotFoundError:  # run from a source tree that was never installed
-        return "unknown (not installed)"
-
-
 #: ``--scene``'s help: the fixed scenes and the scene files.
 _SCENE_HELP = "fig3, simple, complex, or a scene file PATH.toml or PATH.obj"
 _POSE_HELP = "position x, z in cm and heading in deg from +z toward +x (|heading| <= 1e9 deg)"
 
 
 def _parser() -> _Parser:
+    from torchnav import __version__
+
     p = _Parser(prog="torchnav", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version=f"torchnav {_version()}")
+    p.add_argument("--version", action="version", version=f"torchnav {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def add(name: str, **kwargs: Any) -> _Parser:
@@ -953,7 +951,16 @@ def _parser() -> _Parser:
     )
     e.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "fused", "stereo-image", "flow-image", "all"],
+        choices=[
+            "gt",
+            "stereo",
+            "flow",
+            "fused",
+            "stereo-image",
+            "flow-image",
+            "fused-image",
+            "all",
+        ],
         default="all",
         help="which distances besides the ground truth; all: stereo, flow and fused (both "
         "cues fused per direction) (default all); with --images stereo, flow or all",
@@ -1054,10 +1061,11 @@ def _parser() -> _Parser:
     t.add_argument("--scene", default=None, help=f"the scene: {_SCENE_HELP} (default simple)")
     t.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "stereo-image", "flow-image"],
+        choices=["gt", "stereo", "flow", "fused", "stereo-image", "flow-image", "fused-image"],
         default=None,
-        help="where the robot's distances come from (default gt, the ground truth); the "
-        "-image sensors measure in rendered images (the extra 'images')",
+        help="where the robot's distances come from (default gt, the ground truth); fused: "
+        "stereo and flow fused per direction; the -image sensors measure in rendered images "
+        "(the extra 'images')",
     )
     t.add_argument(
         "--epochs", type=_positive_int, default=None, help="epochs per seed (default 500)"
@@ -1262,12 +1270,13 @@ def _parser() -> _Parser:
     lp.set_defaults(func=_cmd_learn_perturbed)
 
     a = add("audit", help="how often each sensor reads a wall within 10 cm in the near bin")
+    config_options(a)
     a.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")
     a.add_argument(
         "--sensor",
-        choices=["gt", "stereo", "flow", "all"],
+        choices=["gt", "stereo", "flow", "fused", "all"],
         default="all",
-        help="the sensor(s) audited (default all)",
+        help="the sensor(s) audited; all: gt, stereo, flow and fused (default all)",
     )
     a.add_argument(
         "--steps",

@@ -12,6 +12,9 @@
   renderer against the torch walls path.
 - The environment's cached step against a step written with the public functions only, and
   on every backend.
+- The environment's C step against its torch step, bit for bit (simple, complex, l_room;
+  collisions, truncations, resets, sensors, perturbations, bad actions), and the cases where
+  it is declined.
 """
 
 from __future__ import annotations

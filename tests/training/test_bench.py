@@ -139,7 +139,7 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         assert set(r["ratio"][key]) == backends
     assert set(r["env"]) == ({"native", "torch"} if native else {"torch"})
     if "skipped" not in r["image_sensors"]:  # OpenCV (the extra 'images') is there
-        assert set(r["image_sensors"]) == {"stereo-image", "flow-image"}
+        assert set(r["image_sensors"]) == {"stereo-image", "flow-image", "fused-image"}
         for costs in r["image_sensors"].values():
             assert set(costs) == {"1"} and all(v > 0 for v in costs.values())
     for rates in r["env"].values():

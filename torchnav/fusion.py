@@ -12,20 +12,28 @@ confidence per direction, the peak of the averaged tuning curve (``docs/model.md
   combination of two Gaussian read-outs;
 - ``maxconf`` — the estimate of the more confident cue (stereo on ties);
 - ``stereo_first`` — stereo's estimate wherever it has one, flow's elsewhere;
-- ``calibrated`` (the default) — weights ``c^2 / v``: the squared confidence (the peak of
-  an averaged Gaussian curve falls as ``sigma / sqrt(sigma^2 + s^2)`` with the samples'
-  spread ``s``, so ``sigma^2 / c^2`` estimates the read-out's variance) over the cue's
-  variance ``v``, for stereo ``0.1^2`` plus the known matcher's error in log range
+- ``calibrated`` — weights ``c^2 / v``: the squared confidence (the peak of an averaged
+  Gaussian curve falls as ``sigma / sqrt(sigma^2 + s^2)`` with the samples' spread ``s``,
+  so ``sigma^2 / c^2`` estimates the read-out's variance) over the cue's variance ``v``,
+  for stereo ``0.1^2`` plus the known matcher's error in log range
   (:func:`stereo_log_variance`: disparity noise and steps relative to the disparity the
   reading implies), for flow ``log 2``. A pitch or a mount-height error is unknown to
   the robot and enters no weight.
+- ``gated`` (the default) — the weights of :func:`gated_weights`: ``c^3 / v`` with flow's
+  variance ``FLOW_VARIANCE_FACTOR log 2`` (flow's estimate carries the geometric errors a
+  level, correctly mounted camera would not: its confidence stays high where its speed
+  estimate is biased); where the two readings differ by more than a factor
+  ``exp(GATE_LOG)`` they cannot both be right and the more heavily weighted one is taken
+  alone; else the weighted mean in log distance.
 
 Whatever the rule, a flow reading of confidence 0 is an upper bound on the distance — the
 bank's upper end ("far"), or, in a frame without ground, the floor's visibility limit
 (``FlowResult.distance_bounded``: a wall hides the floor that the lowest wall row would
-see) — so the fused distance is at most that reading; where neither cue has a confidence
-the fused distance is the smaller reading (the visibility limit where there is one, else
-"far"). The fused confidence is the larger of the two.
+see). The visibility limit assumes the templates' mount height and a level camera, so it
+is enforced with a margin: a fused distance beyond ``BOUND_SLACK`` times the bound is
+replaced by the bound. Where neither cue has a confidence the fused distance is the
+smaller reading (the visibility limit where there is one, else "far"). The fused
+confidence is the larger of the two.
 
 :func:`product_readout` is the fusion of the whole population responses, the product of
 the two cues' averaged curves over the shared bank, read out like a single curve; it needs
@@ -43,18 +51,35 @@ from torch import Tensor
 
 from layers.tuning import tuning_readout
 
-__all__ = ["DEFAULT_RULE", "RULES", "fuse", "product_readout", "stereo_log_variance"]
+__all__ = [
+    "DEFAULT_RULE",
+    "RULES",
+    "fuse",
+    "gated_weights",
+    "product_readout",
+    "stereo_log_variance",
+]
 
 #: The rules of :func:`fuse`.
-RULES: tuple[str, ...] = ("logmean", "precision", "maxconf", "stereo_first", "calibrated")
+RULES: tuple[str, ...] = (
+    "logmean", "precision", "maxconf", "stereo_first", "calibrated", "gated",
+)  # fmt: skip
 
 #: The rule of the ``fused`` sensor (chosen by measurement, ``docs/robustness.md``).
-DEFAULT_RULE = "calibrated"
+DEFAULT_RULE = "gated"
 
 #: :func:`stereo_log_variance`'s factors on the disparity noise's and the step's standard
-#: deviations, measured (``docs/robustness.md``): noise degrades the segmentation beyond its
-#: effect on one averaged range, and a step is a bias that averaging does not remove.
-NOISE_FACTOR, STEP_FACTOR = 4.0, 2.0
+#: deviations: noise degrades the segmentation beyond its effect on one averaged range, and
+#: a step is a bias that averaging does not remove. Fitted with the other constants below
+#: on the robustness sweep's poses of seed 0, evaluated on seed 1000 (``docs/robustness.md``).
+NOISE_FACTOR, STEP_FACTOR = 16.0, 8.0
+
+#: ``gated``: the power of the confidences in the weights, the factor on flow's tuning
+#: variance, and the log ratio beyond which two readings are not averaged.
+CONFIDENCE_POWER, FLOW_VARIANCE_FACTOR, GATE_LOG = 3.0, 3.0, 1.0
+
+#: Every rule: a fused distance beyond this many times a flow bound is the bound.
+BOUND_SLACK = 2.0
 
 
 def stereo_log_variance(
@@ -77,7 +102,7 @@ def stereo_log_variance(
     Example:
         >>> v = stereo_log_variance(torch.tensor([[20.0]]), torch.ones(1), 1.82, 0.0, 0.02)
         >>> round(float(v), 4)  # a 0.02 cm step at d = 0.091 cm
-        0.1932
+        3.0914
     """
     d = fb / (stereo * cos_beta)
     return ((NOISE_FACTOR * sigma_cm) ** 2 + (STEP_FACTOR * step_cm) ** 2) / (d * d)
@@ -85,6 +110,33 @@ def stereo_log_variance(
 
 #: Eq. 8's and eq. 12's tuning widths (``StereoParams``/``FlowParams.sigma_distance``).
 _SIGMA_STEREO, _SIGMA_FLOW = 0.1, math.sqrt(math.log(2.0))
+
+
+def gated_weights(
+    stereo_confidence: Tensor,
+    flow_confidence: Tensor,
+    *,
+    sigma_stereo: float = _SIGMA_STEREO,
+    sigma_flow: float = _SIGMA_FLOW,
+    stereo_variance: Tensor | float = 0.0,
+) -> tuple[Tensor, Tensor]:
+    """The ``gated`` rule's weights of the two cues, inverse variances of their readings.
+
+    ``w_s = c_s^P / (sigma_s^2 + v_s)`` and ``w_f = c_f^P / (F sigma_f^2)`` with
+    ``P = CONFIDENCE_POWER``, ``F = FLOW_VARIANCE_FACTOR`` and ``v_s`` the stereo matcher's
+    known error (:func:`stereo_log_variance`). A confidence of 0 gives the weight 0.
+
+    Shape:
+        - confidences: ``(..., L)``; stereo_variance: broadcast to them; outputs: ``(..., L)``
+
+    Example:
+        >>> ws, wf = gated_weights(torch.tensor([0.5]), torch.tensor([0.5]))
+        >>> round(float(ws), 3), round(float(wf), 4)  # 0.125 / 0.01, 0.125 / (3 log 2)
+        (12.5, 0.0601)
+    """
+    ws = stereo_confidence**CONFIDENCE_POWER / (sigma_stereo**2 + stereo_variance)
+    wf = flow_confidence**CONFIDENCE_POWER / (FLOW_VARIANCE_FACTOR * sigma_flow**2)
+    return ws, wf
 
 
 def fuse(
@@ -100,6 +152,9 @@ def fuse(
 ) -> tuple[Tensor, Tensor]:
     """Fuse per direction the stereo and flow distances by ``rule`` (module docstring).
 
+    Each direction is fused on its own: a batch gives, row for row, what each row gives
+    alone.
+
     Args:
         stereo: Stereo distances in cm (positive).
         stereo_confidence: Their confidences in ``[0, 1]``.
@@ -107,10 +162,10 @@ def fuse(
         flow_confidence: Their confidences; 0 marks a reading that is an upper bound.
         rule: One of :data:`RULES`.
         sigma_stereo: Stereo's tuning width in natural-log units (``precision``,
-            ``calibrated``).
-        sigma_flow: Flow's (``precision``, ``calibrated``).
-        stereo_variance: The known matcher's error in log range (``calibrated`` only,
-            :func:`stereo_log_variance`; default none).
+            ``calibrated``, ``gated``).
+        sigma_flow: Flow's (``precision``, ``calibrated``, ``gated``).
+        stereo_variance: The known matcher's error in log range (``calibrated`` and
+            ``gated``, :func:`stereo_log_variance`; default none).
 
     Returns:
         ``(distances, confidences)``, the inputs' shape and dtype.
@@ -140,14 +195,21 @@ def fuse(
             ws, wf = cs / sigma_stereo**2, cf / sigma_flow**2
         elif rule == "calibrated":
             ws, wf = cs * cs / (sigma_stereo**2 + stereo_variance), cf * cf / sigma_flow**2
+        elif rule == "gated":
+            ws, wf = gated_weights(cs, cf, sigma_stereo=sigma_stereo, sigma_flow=sigma_flow,
+                                   stereo_variance=stereo_variance)  # fmt: skip
         total = ws + wf
         safe = torch.where(total > 0, total, 1.0)
-        log_mean = (ws * torch.log(stereo) + wf * torch.log(flow)) / safe
-        out = torch.where(total > 0, torch.exp(log_mean), torch.minimum(stereo, flow))
+        log_s, log_f = torch.log(stereo), torch.log(flow)
+        out = torch.exp((ws * log_s + wf * log_f) / safe)
+        if rule == "gated":  # readings too far apart to both be right: the heavier alone
+            apart = (log_s - log_f).abs() > GATE_LOG
+            out = torch.where(apart, torch.where(ws >= wf, stereo, flow), out)
+        out = torch.where(total > 0, out, torch.minimum(stereo, flow))
         out = torch.where(ws <= 0, flow, torch.where(wf <= 0, stereo, out))  # one cue: as read
     none = (cs <= 0) & (cf <= 0)
     out = torch.where(none, torch.minimum(stereo, flow), out)
-    out = torch.where(cf <= 0, torch.minimum(out, flow), out)
+    out = torch.where((cf <= 0) & (out > BOUND_SLACK * flow), flow, out)
     return out, torch.maximum(cs, cf)
 
 
@@ -180,5 +242,5 @@ def product_readout(
     curve = torch.where(any_live, torch.exp(log_prod - log_prod.amax(-1, keepdim=True)), 0.0)
     out = tuning_readout(curve, bank, neighbors=neighbors, log_space=True).value
     if flow is not None and flow_confidence is not None:
-        out = torch.where(flow_confidence <= 0, torch.minimum(out, flow), out)
+        out = torch.where((flow_confidence <= 0) & (out > BOUND_SLACK * flow), flow, out)
     return out

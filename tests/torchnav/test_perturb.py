@@ -22,7 +22,7 @@ from layers.checks import ConfigError
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.envs import NavigationEnv
-from torchnav.fusion import RULES, fuse, product_readout
+from torchnav.fusion import BOUND_SLACK, RULES, fuse, gated_weights, product_readout
 from torchnav.kinematics import sample_free_poses, step_poses
 from torchnav.perturb import (
     PerturbConfig,
@@ -367,6 +367,46 @@ def test_fusion_weights_follow_the_rule():
     assert float(fuse(ds, cs, df, cf, "calibrated")[0]) < noisy
     with pytest.raises(ValueError, match="rule: expected one of"):
         fuse(ds, cs, df, cf, "average")
+
+
+def test_gated_rule_known_values():
+    """``gated``: weights c^3 / v (stereo 0.1^2 plus its matcher's error, flow 3 log 2);
+    readings within a factor e are averaged in log distance, farther apart the heavier is
+    taken alone."""
+    c = torch.tensor([0.5], dtype=F64)
+    ws, wf = gated_weights(c, c)
+    assert float(ws) == pytest.approx(12.5) and float(wf) == pytest.approx(0.0601123, rel=1e-5)
+    near, far = torch.tensor([12.0], dtype=F64), torch.tensor([40.0], dtype=F64)
+    ten = torch.tensor([10.0], dtype=F64)
+    assert float(fuse(ten, c, near, c, "gated")[0]) == pytest.approx(10.0087297, rel=1e-7)
+    noisy = fuse(ten, c, near, c, "gated", stereo_variance=1.0)[0]
+    assert float(noisy) == pytest.approx(10.6141673, rel=1e-7)  # stereo weighs 0.1238
+    assert float(fuse(ten, c, far, c, "gated")[0]) == 10.0  # a factor 4 apart: stereo alone
+    assert float(fuse(ten, c, far, c, "gated", stereo_variance=1e3)[0]) == 40.0  # flow alone
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_flow_bound_is_enforced_beyond_its_slack(rule):
+    """A zero-confidence flow reading bounds the fused distance only beyond BOUND_SLACK
+    times it (the bound assumes the templates' height and a level camera)."""
+    bound = torch.tensor([6.0, 6.0], dtype=F64)
+    ds = torch.tensor([0.9 * BOUND_SLACK * 6.0, 1.1 * BOUND_SLACK * 6.0], dtype=F64)
+    d, _ = fuse(ds, torch.full((2,), 0.9, dtype=F64), bound, torch.zeros(2, dtype=F64), rule)
+    assert d.tolist() == [ds[0].item(), 6.0]
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_fusion_of_a_batch_equals_each_row_alone(rule):
+    g = torch.Generator().manual_seed(3)
+    ds, df = (torch.exp(torch.rand(6, 3, generator=g, dtype=F64) * 4.6) for _ in range(2))
+    cs, cf = (torch.rand(6, 3, generator=g, dtype=F64) for _ in range(2))
+    cs[0, 1], cf[1, 2], cs[2, 0], cf[2, 0] = 0.0, 0.0, 0.0, 0.0
+    var = torch.rand(6, 3, generator=g, dtype=F64)
+    d, c = fuse(ds, cs, df, cf, rule, stereo_variance=var)
+    for k in range(6):
+        dk, ck = fuse(ds[k : k + 1], cs[k : k + 1], df[k : k + 1], cf[k : k + 1], rule,
+                      stereo_variance=var[k : k + 1])  # fmt: skip
+        assert torch.equal(dk[0], d[k]) and torch.equal(ck[0], c[k])
 
 
 def test_fused_sensor_fuses_what_the_single_sensors_read():

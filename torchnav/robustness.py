@@ -225,6 +225,8 @@ def robustness_markdown(result: RobustnessResult) -> str:
         "`torchnav robustness`.",
     ]
     perturbations = list(dict.fromkeys(r["perturbation"] for r in rows))
+    # Every perturbation's level 0 is the unperturbed model; a sweep without one has none.
+    clean = {r["sensor"]: r["within_10pct"] for r in rows if r["level"] == 0.0}
     worst: list[str] = []
     for name in perturbations:
         out += ["", f"## {name} ({UNITS.get(name, '')})", ""]
@@ -244,10 +246,17 @@ def robustness_markdown(result: RobustnessResult) -> str:
             cells = [f"{100 * rules[(name, level, r)]['within_10pct']:.1f}" for r in RULES]
             out.append(f"| {level:g} | " + " | ".join(cells) + f" | {100 * best:.1f} |")
             fused = by[(name, level, "fused")]["within_10pct"]
-            if fused < best - 0.005:
-                worst.append(f"{name} = {level:g}: fused {100 * fused:.1f} % < {100 * best:.1f} %")
-    out += ["", "## Fused against the better single cue (within 10 %, 0.5 point tolerance)", ""]
-    out += [f"- {w}" for w in worst] or ["- fused is at least the better cue at every level"]
+            both = all(by[(name, level, s)]["within_10pct"] < clean.get(s, 0.0) - 0.01
+                       for s in ("stereo", "flow"))  # fmt: skip
+            if fused < best - 0.005 or (both and best >= 0.005 and fused <= best):
+                note = " (both cues degrade)" if both else ""
+                worst.append(f"{name} = {level:g}: fused {100 * fused:.1f} % against "
+                             f"{100 * best:.1f} %{note}")  # fmt: skip
+    out += ["", "## Fused against the better single cue (within 10 %)", "",
+            "The target: at least the better cue's share less 0.5 points, and strictly "
+            "above it where both cues are more than a point under their level-0 share.",
+            ""]  # fmt: skip
+    out += [f"- {w}" for w in worst] or ["- met at every level"]
     return "\n".join(out) + "\n"
 
 

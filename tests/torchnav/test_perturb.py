@@ -427,3 +427,26 @@ def test_product_readout_of_one_curve_reads_it():
     got = product_readout(curve[None, None], zero[None, None], bank)
     assert float(got) == pytest.approx(20.0, rel=0.02)
     assert float(product_readout(zero[None, None], zero[None, None], bank)) == float(bank[-1])
+
+
+def _study(fused_at_1: float):
+    from torchnav.robustness import RULES as STUDY_RULES
+    from torchnav.robustness import RobustnessResult
+
+    shares = {0.0: {"gt": 1.0, "stereo": 0.9, "flow": 0.8, "fused": 0.9},
+              1.0: {"gt": 1.0, "stereo": 0.6, "flow": 0.5, "fused": fused_at_1}}  # fmt: skip
+    rows = [{"perturbation": "dropout", "level": lv, "sensor": s, "within_10pct": w,
+             "bin_accuracy": w} for lv, by in shares.items() for s, w in by.items()]  # fmt: skip
+    rules = [{"perturbation": "dropout", "level": lv, "rule": r, "within_10pct": 0.5,
+              "bin_accuracy": 0.5} for lv in shares for r in STUDY_RULES]  # fmt: skip
+    return RobustnessResult(rows, rules, "simple", 4, 0)
+
+
+def test_robustness_markdown_checks_the_fusion_target():
+    """Where both cues degrade the fused sensor must be strictly above the better one."""
+    from torchnav.robustness import robustness_markdown
+
+    assert "- met at every level" in robustness_markdown(_study(0.61))
+    tied = robustness_markdown(_study(0.6))
+    assert "- dropout = 1: fused 60.0 % against 60.0 % (both cues degrade)" in tied
+    assert "- dropout = 1: fused 59.0 % against 60.0 %" in robustness_markdown(_study(0.59))

@@ -22,7 +22,7 @@ from layers.checks import ConfigError
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.envs import NavigationEnv
-from torchnav.fusion import RULES, fuse, product_readout
+from torchnav.fusion import BOUND_SLACK, RULES, fuse, gated_weights, product_readout
 from torchnav.kinematics import sample_free_poses, step_poses
 from torchnav.perturb import (
     PerturbConfig,
@@ -369,6 +369,46 @@ def test_fusion_weights_follow_the_rule():
         fuse(ds, cs, df, cf, "average")
 
 
+def test_gated_rule_known_values():
+    """``gated``: weights c^3 / v (stereo 0.1^2 plus its matcher's error, flow 3 log 2);
+    readings within a factor e are averaged in log distance, farther apart the heavier is
+    taken alone."""
+    c = torch.tensor([0.5], dtype=F64)
+    ws, wf = gated_weights(c, c)
+    assert float(ws) == pytest.approx(12.5) and float(wf) == pytest.approx(0.0601123, rel=1e-5)
+    near, far = torch.tensor([12.0], dtype=F64), torch.tensor([40.0], dtype=F64)
+    ten = torch.tensor([10.0], dtype=F64)
+    assert float(fuse(ten, c, near, c, "gated")[0]) == pytest.approx(10.0087297, rel=1e-7)
+    noisy = fuse(ten, c, near, c, "gated", stereo_variance=1.0)[0]
+    assert float(noisy) == pytest.approx(10.6141673, rel=1e-7)  # stereo weighs 0.1238
+    assert float(fuse(ten, c, far, c, "gated")[0]) == 10.0  # a factor 4 apart: stereo alone
+    assert float(fuse(ten, c, far, c, "gated", stereo_variance=1e3)[0]) == 40.0  # flow alone
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_flow_bound_is_enforced_beyond_its_slack(rule):
+    """A zero-confidence flow reading bounds the fused distance only beyond BOUND_SLACK
+    times it (the bound assumes the templates' height and a level camera)."""
+    bound = torch.tensor([6.0, 6.0], dtype=F64)
+    ds = torch.tensor([0.9 * BOUND_SLACK * 6.0, 1.1 * BOUND_SLACK * 6.0], dtype=F64)
+    d, _ = fuse(ds, torch.full((2,), 0.9, dtype=F64), bound, torch.zeros(2, dtype=F64), rule)
+    assert d.tolist() == [ds[0].item(), 6.0]
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_fusion_of_a_batch_equals_each_row_alone(rule):
+    g = torch.Generator().manual_seed(3)
+    ds, df = (torch.exp(torch.rand(6, 3, generator=g, dtype=F64) * 4.6) for _ in range(2))
+    cs, cf = (torch.rand(6, 3, generator=g, dtype=F64) for _ in range(2))
+    cs[0, 1], cf[1, 2], cs[2, 0], cf[2, 0] = 0.0, 0.0, 0.0, 0.0
+    var = torch.rand(6, 3, generator=g, dtype=F64)
+    d, c = fuse(ds, cs, df, cf, rule, stereo_variance=var)
+    for k in range(6):
+        dk, ck = fuse(ds[k : k + 1], cs[k : k + 1], df[k : k + 1], cf[k : k + 1], rule,
+                      stereo_variance=var[k : k + 1])  # fmt: skip
+        assert torch.equal(dk[0], d[k]) and torch.equal(ck[0], c[k])
+
+
 def test_fused_sensor_fuses_what_the_single_sensors_read():
     scene = get_scene("complex")
     p = _poses("complex", 10, seed=2)
@@ -387,3 +427,26 @@ def test_product_readout_of_one_curve_reads_it():
     got = product_readout(curve[None, None], zero[None, None], bank)
     assert float(got) == pytest.approx(20.0, rel=0.02)
     assert float(product_readout(zero[None, None], zero[None, None], bank)) == float(bank[-1])
+
+
+def _study(fused_at_1: float):
+    from torchnav.robustness import RULES as STUDY_RULES
+    from torchnav.robustness import RobustnessResult
+
+    shares = {0.0: {"gt": 1.0, "stereo": 0.9, "flow": 0.8, "fused": 0.9},
+              1.0: {"gt": 1.0, "stereo": 0.6, "flow": 0.5, "fused": fused_at_1}}  # fmt: skip
+    rows = [{"perturbation": "dropout", "level": lv, "sensor": s, "within_10pct": w,
+             "bin_accuracy": w} for lv, by in shares.items() for s, w in by.items()]  # fmt: skip
+    rules = [{"perturbation": "dropout", "level": lv, "rule": r, "within_10pct": 0.5,
+              "bin_accuracy": 0.5} for lv in shares for r in STUDY_RULES]  # fmt: skip
+    return RobustnessResult(rows, rules, "simple", 4, 0)
+
+
+def test_robustness_markdown_checks_the_fusion_target():
+    """Where both cues degrade the fused sensor must be strictly above the better one."""
+    from torchnav.robustness import robustness_markdown
+
+    assert "- met at every level" in robustness_markdown(_study(0.61))
+    tied = robustness_markdown(_study(0.6))
+    assert "- dropout = 1: fused 60.0 % against 60.0 % (both cues degrade)" in tied
+    assert "- dropout = 1: fused 59.0 % against 60.0 %" in robustness_markdown(_study(0.59))

@@ -23,7 +23,7 @@ import math
 import tomllib
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -49,6 +49,7 @@ __all__ = [
     "load_toml",
     "read_config",
     "save_toml",
+    "set_keys",
     "to_dict",
     "upgrade_params",
 ]
@@ -251,9 +252,7 @@ def apply_overrides(config: T, assignments: Sequence[str]) -> T:
         A new configuration of ``config``'s class, validated as a whole.
 
     Raises:
-        ConfigError: a malformed assignment, an unknown key (the message lists the valid
-            ones at that level), a table assigned a value (or the reverse), or a value its
-            field refuses; the message starts with the dotted key.
+        ConfigError: a malformed assignment, or what :func:`set_keys` raises.
 
     Example:
         >>> apply_overrides(EnvConfig(), ["turn_deg=20", "mounted_camera=true"]).turn_deg
@@ -263,12 +262,55 @@ def apply_overrides(config: T, assignments: Sequence[str]) -> T:
         ...
         layers.checks.ConfigError: turn: unknown key; expected one of [...]
     """
-    data = to_dict(config)
+    values: list[tuple[str, Any, str]] = []
     for item in assignments:
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key or any(not part for part in key.split(".")):
             raise ConfigError(f"--set: expected KEY=VALUE with a dotted KEY, got {item!r}")
+        values.append((key, _parse_value(key, text.strip()), text.strip()))
+    return _assign(config, values)
+
+
+def set_keys(config: T, values: Mapping[str, Any]) -> T:
+    """``config`` with dotted keys set to typed values (a sweep's grid cell).
+
+    Args:
+        config: A (nested) dataclass configuration.
+        values: ``{"env.turn_deg": 20.0, "sensor": "stereo", ...}``; an integer is taken for
+            a number field, a list for a tuple field.
+
+    Returns:
+        A new configuration of ``config``'s class, validated as a whole.
+
+    Raises:
+        ConfigError: an unknown key (the message lists the valid ones at that level), a table
+            given a value (or the reverse), a value of the wrong type, or one its field
+            refuses; the message starts with the dotted key.
+
+    Example:
+        >>> set_keys(EnvConfig(), {"turn_deg": 20, "bin_edges": [5, 10, 40]}).bin_edges
+        (5, 10, 40)
+        >>> set_keys(EnvConfig(), {"turn_deg": "20"})
+        Traceback (most recent call last):
+        ...
+        layers.checks.ConfigError: turn_deg: expected a number like 30.0, got "20"
+    """
+    return _assign(config, [(key, value, _toml_value(value)) for key, value in values.items()])
+
+
+def _toml_value(value: Any) -> str:
+    """``value`` as written in TOML (for error messages)."""
+    try:
+        return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+    except TypeError:
+        return repr(value)
+
+
+def _assign(config: T, values: Sequence[tuple[str, Any, str]]) -> T:
+    """``config`` with each ``(dotted key, value, value as given)`` set, then validated."""
+    data = to_dict(config)
+    for key, value, given in values:
         *path, last = key.split(".")
         table = data
         for depth, part in enumerate(path):
@@ -282,7 +324,6 @@ def apply_overrides(config: T, assignments: Sequence[str]) -> T:
             raise ConfigError(f"{key}: unknown key; expected one of {sorted(table)}")
         if isinstance(table[last], dict):
             raise ConfigError(f"{key}: is a table; set one of its keys {sorted(table[last])}")
-        value = _parse_value(key, text.strip())
         old = table[last]
         if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
@@ -290,8 +331,7 @@ def apply_overrides(config: T, assignments: Sequence[str]) -> T:
         wrong_kind = old is not None and not isinstance(value, kind)
         if wrong_kind or isinstance(value, bool) != (kind is bool):
             what = _KINDS.get(kind, kind.__name__)
-            like = tomli_w.dumps({"v": old}).split("=", 1)[1].strip()
-            raise ConfigError(f"{key}: expected {what} like {like}, got {text.strip()}")
+            raise ConfigError(f"{key}: expected {what} like {_toml_value(old)}, got {given}")
         table[last] = value
     return from_dict(type(config), data)
 

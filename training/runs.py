@@ -63,7 +63,10 @@ __all__ = [
     "METRICS_COLUMNS",
     "POLICY_COLUMNS",
     "Experiment",
+    "ExperimentPool",
+    "Failure",
     "Interrupted",
+    "ProcessPool",
     "RunConfig",
     "RunError",
     "StopSignals",
@@ -75,6 +78,9 @@ __all__ = [
     "check_run_folder",
     "config_from_toml_text",
     "config_toml_text",
+    "csv_text",
+    "experiment_outcome",
+    "finished_info",
     "is_int",
     "is_real",
     "load_checkpoint",
@@ -529,7 +535,8 @@ def load_checkpoint(
 
 
 # ---------------------------------------------------------------------------- csv files
-def _csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
+def csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
+    """CSV text with a header of ``columns``, one line per row, ``\\n`` line ends."""
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
     writer.writeheader()
@@ -544,7 +551,7 @@ def sorted_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def write_metrics(out: str | Path, rows: Iterable[dict[str, Any]]) -> None:
     """Write ``out/metrics.csv`` from rows with :data:`METRICS_COLUMNS`, sorted."""
-    atomic_write_text(Path(out) / "metrics.csv", _csv_text(METRICS_COLUMNS, sorted_rows(rows)))
+    atomic_write_text(Path(out) / "metrics.csv", csv_text(METRICS_COLUMNS, sorted_rows(rows)))
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:
@@ -583,7 +590,7 @@ def policy_rows(seeds: Sequence[int], policy: Tensor) -> list[dict[str, Any]]:
 def write_policy(out: str | Path, seeds: Sequence[int], policy: Tensor) -> None:
     """Write ``out/policy.csv`` from a ``(K, 27)`` greedy policy."""
     atomic_write_text(
-        Path(out) / "policy.csv", _csv_text(POLICY_COLUMNS, policy_rows(seeds, policy))
+        Path(out) / "policy.csv", csv_text(POLICY_COLUMNS, policy_rows(seeds, policy))
     )
 
 
@@ -711,6 +718,20 @@ class Experiment:
     folder: Path
 
 
+def finished_info(experiment: Experiment) -> dict[str, Any] | None:
+    """``run.json``'s content where the experiment's folder holds its finished run (the same
+    configuration, checkpoint spacing aside), else ``None``."""
+    folder = Path(experiment.folder)
+    info_path = folder / RUN_INFO
+    if not (info_path.is_file() and (folder / CONFIG).is_file()):
+        return None
+    try:
+        same = same_run(load_run_config(folder, (type(experiment.config),)), experiment.config)
+    except RunError:
+        return None
+    return dict(json.loads(info_path.read_text())) if same else None
+
+
 def run_experiment(
     experiment: Experiment, on_epoch: Callable[[int], None] | None = None
 ) -> dict[str, Any]:
@@ -726,124 +747,191 @@ def run_experiment(
         Interrupted: SIGINT or SIGTERM while training (a checkpoint was written).
     """
     config, folder = experiment.config, Path(experiment.folder)
-    info_path = folder / RUN_INFO
-    if info_path.exists() and (folder / CONFIG).exists():
-        if same_run(load_run_config(folder, (type(config),)), config):
-            if on_epoch is not None:
-                on_epoch(config.epochs * config.seeds)
-            return dict(json.loads(info_path.read_text()))
+    info = finished_info(experiment)
+    if info is not None:
+        if on_epoch is not None:
+            on_epoch(config.epochs * config.seeds)
+        return info
     resume = (folder / CHECKPOINT).exists()
     result = experiment.train(config, folder, resume=resume, progress=False, on_epoch=on_epoch)
     info = {"wall_time_s": result.wall_time, "env_steps": result.env_steps}
-    atomic_write_text(info_path, json.dumps(info))
+    atomic_write_text(folder / RUN_INFO, json.dumps(info))
     return info
 
 
-def _worker(key: str, experiment: Experiment, messages: Any) -> None:
-    """A worker process's body: one torch thread, progress and the outcome as messages."""
+@dataclass(frozen=True)
+class Failure:
+    """An experiment that raised.
+
+    Attributes:
+        error: What it raised (picklable: a :class:`RuntimeError` with its ``repr``
+            otherwise).
+        traceback: The traceback's text, where it ran.
+    """
+
+    error: BaseException
+    traceback: str
+
+    @property
+    def message(self) -> str:
+        """One line: the error's type (unless a :class:`RunError`) and text."""
+        text = str(self.error).splitlines()[0] if str(self.error) else ""
+        if isinstance(self.error, RunError):
+            return text
+        return f"{type(self.error).__name__}: {text}" if text else type(self.error).__name__
+
+
+def experiment_outcome(
+    key: str, experiment: Experiment, on_epoch: Callable[[int], None] | None = None
+) -> tuple:
+    """:func:`run_experiment` as a message for :class:`ExperimentPool`, in the process
+    that runs it (one torch thread): ``("done", key, info)``, ``("interrupted", key,
+    signum)`` or ``("failed", key, Failure)``."""
     torch.set_num_threads(1)
-
-    def on_epoch(n: int) -> None:
-        messages.put(("epochs", key, n))
-
     try:
         info = run_experiment(experiment, on_epoch)
     except Interrupted as err:
-        messages.put(("interrupted", key, err.signum))
+        return ("interrupted", key, err.signum)
     except BaseException as err:
+        text = traceback.format_exc()
         try:
             pickle.dumps(err)
         except Exception:
             err = RuntimeError(repr(err))
-        messages.put(("failed", key, err, traceback.format_exc()))
-    else:
-        messages.put(("done", key, info))
+        return ("failed", key, Failure(err, text))
+    return ("done", key, info)
+
+
+class ExperimentPool:
+    """What :func:`run_experiments` drives: experiments started at most ``jobs`` at a time,
+    in the given order, and the messages they send.
+
+    A subclass says how one starts (:meth:`start`), how messages come (:meth:`receive`,
+    which passes each to :meth:`handle`) and how all stop (:meth:`stop`):
+    :class:`ProcessPool` (worker processes), ``training.sweep``'s Ray pool (Ray tasks).
+    Messages are ``("epochs", key, n)`` (progress), ``("done", key, info)``,
+    ``("interrupted", key, signum)`` and ``("failed", key, Failure)``.
+
+    Args:
+        experiments: By name.
+        jobs: Experiments running at once, at most.
+        on_message: Called with every message handled (the progress bar).
+    """
+
+    def __init__(
+        self,
+        experiments: Mapping[str, Experiment],
+        jobs: int,
+        on_message: Callable[[tuple], None] | None = None,
+    ) -> None:
+        self.experiments = experiments
+        self.waiting = list(experiments)
+        self.jobs = max(1, int(jobs))
+        self.on_message = on_message
+        self.running: dict[str, Any] = {}
+        self.infos: dict[str, dict[str, Any]] = {}
+        self.failures: dict[str, Failure] = {}
+        self.interrupted: int | None = None
+        self.ended: set[str] = set()
+
+    def start(self, key: str) -> Any:
+        """Start experiment ``key``; returns its handle (kept in :attr:`running`)."""
+        raise NotImplementedError
+
+    def receive(self, timeout: float) -> None:
+        """Handle the messages that come within ``timeout`` seconds; drop the experiments
+        that ended from :attr:`running`."""
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        """Stop every running experiment (resumable where the backend allows) and start no
+        more."""
+        raise NotImplementedError
+
+    def start_more(self) -> None:
+        """Start waiting experiments while fewer than ``jobs`` run."""
+        while self.waiting and len(self.running) < self.jobs:
+            key = self.waiting.pop(0)
+            self.running[key] = self.start(key)
+
+    def handle(self, message: tuple) -> None:
+        """Record a message's outcome and pass it on to ``on_message``."""
+        kind, key = message[0], message[1]
+        if kind != "epochs":
+            self.ended.add(key)
+        if kind == "done":
+            self.infos[key] = message[2]
+        elif kind == "interrupted":
+            self.interrupted = self.interrupted or message[2]
+        elif kind == "failed":
+            self.failures[key] = message[2]
+        if self.on_message is not None:
+            self.on_message(message)
+
+
+def _worker(key: str, experiment: Experiment, messages: Any) -> None:
+    """A worker process's body: progress and the outcome as messages."""
+    messages.put(experiment_outcome(key, experiment, lambda n: messages.put(("epochs", key, n))))
 
 
 #: Seconds the workers get to write their checkpoints and exit once asked to stop.
 STOP_GRACE_S = 30.0
 
 
-class _Pool:
-    """Worker processes (spawned, at most ``jobs`` at a time) and their messages."""
+class ProcessPool(ExperimentPool):
+    """Worker processes, spawned, one per running experiment: SIGTERM (:meth:`stop`) makes
+    each write its checkpoint and exit."""
 
-    def __init__(self, experiments: Mapping[str, Experiment], jobs: int, bar: Any) -> None:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
         self.ctx = get_context("spawn")
         self.messages = self.ctx.Queue()
-        self.waiting = list(experiments)
-        self.experiments = experiments
-        self.jobs = jobs
-        self.bar = bar
-        self.running: dict[str, Any] = {}
-        self.infos: dict[str, dict[str, Any]] = {}
-        self.failure: BaseException | None = None
-        self.interrupted: int | None = None
-        self._ended: set[str] = set()
 
-    def start_more(self) -> None:
-        while self.waiting and len(self.running) < self.jobs:
-            key = self.waiting.pop(0)
-            process = self.ctx.Process(
-                target=_worker,
-                args=(key, self.experiments[key], self.messages),
-                name=f"torchnav-{key}",
-                daemon=True,
-            )
-            # Started with SIGINT ignored (inherited through exec), a worker shows no
-            # traceback for a Ctrl-C that reaches the whole process group: the learner's
-            # own StopSignals handles it once training, this process otherwise.
-            main = threading.current_thread() is threading.main_thread()
-            previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-            try:
-                process.start()
-            finally:
-                if main:
-                    signal.signal(signal.SIGINT, previous)
-            self.running[key] = process
+    def start(self, key: str) -> Any:
+        process = self.ctx.Process(
+            target=_worker,
+            args=(key, self.experiments[key], self.messages),
+            name=f"torchnav-{key}",
+            daemon=True,
+        )
+        # Started with SIGINT ignored (inherited through exec), a worker shows no
+        # traceback for a Ctrl-C that reaches the whole process group: the learner's
+        # own StopSignals handles it once training, this process otherwise.
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            process.start()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
+        return process
 
     def receive(self, timeout: float) -> None:
-        """Handle the messages that come within ``timeout`` seconds, then reap the workers
-        that ended."""
         deadline = time.monotonic() + timeout
         while True:
             try:
                 message = self.messages.get(timeout=max(deadline - time.monotonic(), 0.0))
             except queue.Empty:
                 break
-            self._handle(message)
+            self.handle(message)
         for key, process in list(self.running.items()):
             if process.is_alive():
                 continue
             process.join()
             # Once a worker has exited, all it sent is in the pipe (its queue's feeder thread
             # is joined at exit): read what is left, without waiting for more.
-            while key not in self._ended:
+            while key not in self.ended:
                 try:
-                    self._handle(self.messages.get(timeout=0.05))
+                    self.handle(self.messages.get(timeout=0.05))
                 except queue.Empty:
                     break
             del self.running[key]
-            if key not in self._ended and self.failure is None and self.interrupted is None:
-                self.failure = RunError(
+            if key not in self.ended and self.interrupted is None:
+                error = RunError(
                     f"{key}: its worker process ended without a result (exit code "
                     f"{process.exitcode})"
                 )
-
-    def _handle(self, message: tuple) -> None:
-        kind, key = message[0], message[1]
-        if kind == "epochs":
-            self.bar.update(message[2])
-            return
-        self._ended.add(key)
-        if kind == "done":
-            self.infos[key] = message[2]
-        elif kind == "interrupted":
-            self.interrupted = self.interrupted or message[2]
-        elif self.failure is None:
-            err, text = message[2], message[3]
-            if not isinstance(err, RunError):
-                err.add_note(f"in the worker process of {key}:\n{text}")
-            self.failure = err
+                self.handle(("failed", key, Failure(error, "")))
 
     def stop(self) -> None:
         """Ask every running worker to stop (SIGTERM: each writes its checkpoint), wait for
@@ -860,55 +948,125 @@ class _Pool:
         self.running.clear()
 
 
+class _Progress:
+    """The progress bar of :func:`run_experiments`: experiments done of all, a fraction of
+    one for each epoch it reports, the time left; ``k/n <unit> done`` after the times."""
+
+    FORMAT = "{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]"
+
+    def __init__(
+        self, experiments: Mapping[str, Experiment], done: int, desc: str, unit: str, show: bool
+    ) -> None:
+        from tqdm.auto import tqdm
+
+        self.epochs = {k: e.config.epochs * e.config.seeds for k, e in experiments.items()}
+        self.part = dict.fromkeys(experiments, 0.0)
+        self.total, self.done, self.failed, self.unit = len(experiments), done, 0, unit
+        self.bar = tqdm(
+            total=self.total,
+            initial=done,
+            desc=desc,
+            bar_format=self.FORMAT,
+            postfix=self._text(),
+            disable=not show,
+        )
+
+    def _text(self) -> str:
+        text = f"{self.done}/{self.total} {self.unit} done"
+        return text + (f", {self.failed} failed" if self.failed else "")
+
+    def message(self, message: tuple) -> None:
+        kind, key = message[0], message[1]
+        if kind == "epochs":
+            step = min(message[2] / self.epochs[key], 0.99 - self.part[key])
+            if step > 0:
+                self.part[key] += step
+                self.bar.update(step)
+        elif kind in ("done", "failed"):
+            self.bar.update(1.0 - self.part[key])
+            self.part[key] = 1.0
+            self.done += kind == "done"
+            self.failed += kind == "failed"
+            self.bar.set_postfix_str(self._text())
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def run_experiments(
     experiments: Mapping[str, Experiment],
     jobs: int,
     progress: bool = True,
     desc: str = "runs",
+    *,
+    pool: Callable[..., ExperimentPool] = ProcessPool,
+    failures: dict[str, Failure] | None = None,
+    unit: str = "runs",
 ) -> dict[str, dict[str, Any]]:
-    """Run experiments in worker processes (spawned, one torch thread each), at most
-    ``jobs`` at a time, in the given order, each through :func:`run_experiment`.
+    """Run experiments, at most ``jobs`` at a time, in the given order, each through
+    :func:`run_experiment`; by default in worker processes (spawned, one torch thread each).
 
-    SIGINT or SIGTERM (a Ctrl-C reaches the workers too) stops every worker at its next
-    safe point: it writes its checkpoint and exits; experiments not started are not
-    started. Finished runs stay as they are, so calling again with the same experiments
-    continues where they stopped.
+    Experiments whose folders hold their finished runs are not started again. SIGINT or
+    SIGTERM (a Ctrl-C reaches the workers too) stops every running experiment at its next
+    safe point (worker processes write their checkpoints and exit); experiments not started
+    are not started. Finished runs stay as they are, so calling again with the same
+    experiments continues where they stopped.
 
     Args:
         experiments: By name.
-        jobs: Worker processes at most.
-        progress: Show a progress bar over all epochs.
+        jobs: Experiments running at once, at most.
+        progress: Show a progress bar: experiments done of all, the time left.
         desc: The bar's label.
+        pool: The :class:`ExperimentPool` class to run them in, called as
+            ``pool(experiments, jobs, on_message)`` (default :class:`ProcessPool`).
+        failures: Where given, an experiment that fails is recorded in it by name and the
+            others go on; otherwise the first failure stops the others and is raised.
+        unit: What the bar calls the experiments.
 
     Returns:
-        Per name, :func:`run_experiment`'s result.
+        Per finished experiment, :func:`run_experiment`'s result (in the given order).
 
     Raises:
-        Interrupted: after SIGINT or SIGTERM, once the workers have ended.
-        RunError: an experiment's (the others are stopped first, resumable); any other
-            exception of a worker carries the worker's traceback as a note.
+        Interrupted: after SIGINT or SIGTERM, once the running experiments have stopped.
+        RunError: an experiment's, without ``failures`` (the others are stopped first,
+            resumable); any other exception carries the traceback as a note.
     """
-    from tqdm.auto import tqdm
-
-    total = sum(e.config.epochs * e.config.seeds for e in experiments.values())
-    bar = tqdm(total=total, unit="epoch", desc=desc, disable=not progress)
+    infos: dict[str, dict[str, Any]] = {}
+    todo: dict[str, Experiment] = {}
+    for key, experiment in experiments.items():
+        info = finished_info(experiment)
+        if info is None:
+            todo[key] = experiment
+        else:
+            infos[key] = info
+    bar = _Progress(experiments, len(infos), desc, unit, progress)
+    keep_going = failures is not None
     with StopSignals() as signals:
-        pool = _Pool(experiments, max(1, jobs), bar)
+        runner = pool(todo, max(1, jobs), bar.message)
         try:
-            while pool.waiting or pool.running:
-                if signals.signum is not None or pool.interrupted or pool.failure:
+            while runner.waiting or runner.running:
+                if signals.signum is not None or runner.interrupted is not None:
                     break
-                pool.start_more()
-                pool.receive(0.2)
+                if runner.failures and not keep_going:
+                    break
+                runner.start_more()
+                runner.receive(0.2)
         finally:
-            pool.stop()
+            runner.stop()
             bar.close()
-    if signals.signum is not None or pool.interrupted is not None:
-        signum = signals.signum or pool.interrupted or signal.SIGINT
+    infos.update(runner.infos)
+    if failures is not None:
+        failures.update(runner.failures)
+    if signals.signum is not None or runner.interrupted is not None:
+        signum = signals.signum or runner.interrupted or signal.SIGINT
         raise Interrupted(signum, f"{desc}: interrupted by {signal.Signals(signum).name}")
-    if pool.failure is not None:
-        raise pool.failure
-    return pool.infos
+    if runner.failures and not keep_going:
+        key, failure = next(iter(runner.failures.items()))
+        err = failure.error
+        if not isinstance(err, RunError) and failure.traceback:
+            err.add_note(f"in the worker of {key}:\n{failure.traceback}")
+        raise err
+    return {key: infos[key] for key in experiments if key in infos}
 
 
 # ---------------------------------------------------------------------------- summaries

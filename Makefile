@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	# The CPU build of torch first (it lies on disk); a bare `torch` would pull a CUDA build.
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[native,rl,gym,dev,images]'
+	$(PY) -m pip install -q -e '.[native,rl,gym,dev,images,ray]'
 	-$(PY) -m pip install -q -e '.[bench]'
 	touch $(STAMP)
 

@@ -5,20 +5,21 @@ Subcommands: ``estimate`` (wall distances at given poses, or from camera images 
 ``--images``), ``figure3`` (the paper's Fig. 3 panels), ``train`` (the tabular Q-learner, or
 ``--learner dqn``), ``reproduce`` (the paper's six experiments), ``accuracy`` (the image
 sensors against the analytic ones), ``bench`` (speed), ``audit`` (near-wall bins),
-``robustness`` (accuracy under perturbations) and ``learn-perturbed`` (the learners under
-one moderate level of each perturbation). ``estimate``, ``render`` and ``robustness`` read
-a run's ``config.toml`` (``--config``) and dotted-key overrides
-(``--set perturb.flow_sigma_px=0.2``). Bad
-input prints one line on stderr and exits with status 2; nothing half-written is left behind.
+``robustness`` (accuracy under perturbations), ``learn-perturbed`` (the learners under
+one moderate level of each perturbation) and ``sweep`` (a grid of training runs over
+configuration keys, on this machine or a Ray cluster). ``estimate``, ``render`` and
+``robustness`` read a run's ``config.toml`` (``--config``) and dotted-key overrides
+(``--set perturb.flow_sigma_px=0.2``). Bad input prints one line on stderr and exits with
+status 2; nothing half-written is left behind.
 
 Outputs go through :mod:`torchnav.io`: an output path that exists and is not a regular file
 (a folder, FIFO, device node such as ``/dev/null``, or a link to one) is refused before any
 work, never replaced; ``render`` writes to standard output where ``--out`` or ``--png`` is
 ``-``. Errors name the option and the path as given.
 
-``train``, ``reproduce`` and ``bench`` import :mod:`training` inside their functions — the one
-place where the dependency ``layers <- torchnav <- training`` is reached upward, which keeps
-``torchnav estimate`` quick to start.
+``train``, ``reproduce``, ``sweep`` and the other training commands import :mod:`training`
+inside their functions — the one place where the dependency ``layers <- torchnav <-
+training`` is reached upward, which keeps ``torchnav estimate`` quick to start.
 """
 
 from __future__ import annotations
@@ -814,14 +815,64 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
 
 def _cmd_learn_perturbed(args: argparse.Namespace) -> int:
     from training.perturbed import learn_perturbed
+    from training.runs import Interrupted, RunError
 
-    result = learn_perturbed(
-        args.out, epochs=args.epochs, seeds=args.seeds, jobs=args.jobs, progress=not args.quiet
-    )
+    try:
+        result = learn_perturbed(
+            args.out, epochs=args.epochs, seeds=args.seeds, jobs=args.jobs, progress=not args.quiet
+        )
+    except RunError as err:
+        raise CliError(str(err)) from None
+    except Interrupted as stop:
+        command = ["torchnav", "learn-perturbed", "--out", args.out, f"--epochs={args.epochs}",
+                   f"--seeds={args.seeds}"] + ["--quiet"] * args.quiet  # fmt: skip
+        command += [f"--jobs={args.jobs}"] * (args.jobs is not None)
+        return _interrupted(stop, "finished runs are kept, the others checkpointed", command)
     for (name, scene, sensor), (mean, std) in result["runs"].items():
         print(f"{name:<20} {scene:<8} {sensor:<7} mean path (last 100 epochs) {mean:6.2f} m "
               f"+- {std:.2f}")  # fmt: skip
     print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from torchnav.config import ConfigError
+    from training.runs import Interrupted, RunError
+    from training.sweep import load_spec, run_sweep
+
+    try:
+        spec = load_spec(args.spec)
+        result = run_sweep(
+            spec,
+            args.out,
+            backend=args.backend,
+            workers=args.workers,
+            address=args.ray_address,
+            progress=not args.quiet,
+        )
+    except (RunError, ConfigError) as err:
+        raise CliError(str(err)) from None
+    except Interrupted as stop:
+        command = ["torchnav", "sweep", args.spec, "--out", args.out]
+        command += [f"--backend={args.backend}"] * (args.backend != "local")
+        command += [f"--ray-address={args.ray_address}"] * (args.ray_address is not None)
+        command += [f"--workers={args.workers}"] * (args.workers is not None)
+        command += ["--quiet"] * args.quiet
+        others = "checkpointed" if args.backend == "local" else "start again"
+        return _interrupted(stop, f"finished cells are kept, the others {others}", command)
+    late = min(spec.late_epochs, spec.epochs)
+    for cell in result.cells:
+        rows = [r for r in result.rows if r["cell"] == cell.folder]
+        if rows:
+            mean = sum(r["late_mean_path_cm"] for r in rows) / len(rows) / 100
+            print(f"{cell.folder}  mean path (last {late} epochs) {mean:.2f} m")
+    if result.failures:
+        raise CliError(result.failure_message())
+    print(
+        f"swept {len(result.cells)} cells x {spec.seeds} seeds x {spec.epochs} epochs in "
+        f"{result.wall_time_s:.1f} s ({result.backend}, {result.workers} at once); wrote "
+        f"{Path(args.out) / 'sweep.csv'}, summary.md and sweep.png"
+    )
     return 0
 
 
@@ -861,6 +912,7 @@ DEFAULT_THREADS: dict[str, int | None] = {
     "audit": 1,
     "robustness": 1,
     "learn-perturbed": 1,
+    "sweep": 1,
 }
 
 
@@ -1260,6 +1312,53 @@ def _parser() -> _Parser:
         "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
     )
     lp.set_defaults(func=_cmd_learn_perturbed)
+
+    sw = add(
+        "sweep",
+        help="a grid of training runs over configuration keys, on this machine or Ray",
+        description="Train one run per cell of SPEC's grid into DIR/<cell>/ (docs/sweeps.md), "
+        "then write DIR/sweep.csv, summary.md (mean and 95 %% t-interval over seeds) and "
+        "sweep.png. Rerunning the same command skips finished cells and resumes interrupted "
+        "ones; a cell that fails is reported and the others go on.",
+    )
+    sw.add_argument(
+        "spec",
+        metavar="SPEC.toml",
+        help="the sweep: epochs, seeds, an optional [base] configuration (a run's "
+        "config.toml) and a [grid] (or [[grid]] tables) of dotted keys with lists of values",
+    )
+    sw.add_argument(
+        "--out",
+        required=True,
+        type=_out_dir_arg,
+        metavar="DIR",
+        help="folder for the cells' run folders and the results, created if missing; its "
+        "parent must exist (required)",
+    )
+    sw.add_argument(
+        "--backend",
+        default="local",
+        metavar="NAME",
+        help="local: worker processes on this machine; ray: one Ray task per cell with one "
+        "CPU each, needs the ray extra (default local)",
+    )
+    sw.add_argument(
+        "--ray-address",
+        metavar="ADDR",
+        help="with --backend ray: a running Ray cluster, HOST:PORT (ray start --head prints "
+        "it), ray://HOST:PORT or auto (default: start a local Ray for the sweep)",
+    )
+    sw.add_argument(
+        "--workers",
+        type=_positive_int,
+        metavar="N",
+        help="cells trained at once, at most (default: local, the CPU count; ray, as many "
+        "as the cluster's CPUs take, and a local Ray gets N CPUs)",
+    )
+    sw.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
+    sw.set_defaults(func=_cmd_sweep)
 
     a = add("audit", help="how often each sensor reads a wall within 10 cm in the near bin")
     a.add_argument("--scene", default="simple", help=f"the scene: {_SCENE_HELP} (default simple)")

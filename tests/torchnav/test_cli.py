@@ -552,6 +552,7 @@ SUBCOMMANDS = {
     "audit": ("audit", "--steps", "2"),
     "robustness": ("robustness", "--out", "{d}/rob"),
     "learn-perturbed": ("learn-perturbed", "--out", "{d}/lp"),
+    "sweep": ("sweep", "{d}/spec.toml", "--out", "{d}/sw"),
 }
 
 
@@ -673,6 +674,17 @@ def _checkpoint_bytes(obj: object) -> bytes:
 
 POSE = ("--pose", "0", "0", "0")
 ON_TOML = f"walls = {BOX_WALLS}\n"
+GRID = '[grid]\nsensor = ["gt"]\n'
+
+
+def _sweep(name: str, spec: str | bytes, expect: str, *rest: str, files=None) -> tuple[str, Bad]:
+    """A ``torchnav sweep`` case: the spec ``{d}/spec.toml`` (``epochs`` and ``seeds``
+    first unless the text starts with ``!``), the options, nothing left in ``{d}/sw``."""
+    if isinstance(spec, str):
+        spec = spec[1:] if spec.startswith("!") else "epochs = 1\nseeds = 1\n" + spec
+    argv = ("sweep", "{d}/spec.toml", "--out", "{d}/sw", "--quiet", *rest)
+    return name, Bad(argv, expect, {"spec.toml": spec, **(files or {})}, absent=("sw",))
+
 
 BAD_INPUT: list[tuple[str, Bad]] = [
     # --- scene names and files
@@ -1203,6 +1215,121 @@ BAD_INPUT: list[tuple[str, Bad]] = [
             ("robustness", "--out", "{d}/rob", "--poses", "0"),
             "expected a positive integer",
             absent=("rob",),
+        ),
+    ),
+    # --- sweep: the spec file and its top level
+    (
+        "sweep-spec-missing",
+        Bad(("sweep", "{d}/no.toml", "--out", "{d}/sw"), "cannot read the spec", absent=("sw",)),
+    ),
+    _sweep("sweep-spec-not-toml", "[grid\n", "not valid TOML"),
+    _sweep("sweep-spec-not-utf8", b"epochs = 1\xff\n", "not a UTF-8 text file"),
+    _sweep("sweep-unknown-top-key", "epoch = 3\n" + GRID, "epoch: unknown key"),
+    _sweep("sweep-no-epochs", "!seeds = 1\n" + GRID, "epochs: missing"),
+    _sweep("sweep-no-seeds", "!epochs = 1\n" + GRID, "seeds: missing"),
+    _sweep("sweep-epochs-zero", "!epochs = 0\nseeds = 1\n" + GRID, "epochs: expected a positi"),
+    _sweep("sweep-seeds-text", '!epochs = 1\nseeds = "2"\n' + GRID, "seeds: expected a positive"),
+    _sweep("sweep-late-epochs-zero", "late_epochs = 0\n" + GRID, "late_epochs: expected a pos"),
+    _sweep("sweep-seed-negative", "seed = -1\n" + GRID, "seed: expected a non-negative"),
+    _sweep("sweep-x-not-a-key", 'x = "env.step_cm"\n' + GRID, "x: 'env.step_cm' is not a grid"),
+    # --- sweep: the grid
+    _sweep("sweep-no-grid", "", "grid: empty"),
+    _sweep("sweep-empty-grid", "[grid]\n", "grid: empty"),
+    _sweep("sweep-grid-not-table", "grid = 3\n", "grid: expected a table"),
+    _sweep("sweep-value-not-list", '[grid]\nsensor = "gt"\n', "sensor: expected a list"),
+    _sweep("sweep-empty-list", "[grid]\nsensor = []\n", "sensor: empty list"),
+    _sweep("sweep-repeated-value", '[grid]\nsensor = ["gt", "gt"]\n', "'gt' is given twice"),
+    _sweep("sweep-mistyped-key", '[grid]\n"env.turn" = [20.0]\n', "env.turn: unknown key"),
+    _sweep("sweep-unknown-section", '[grid]\n"enviro.turn_deg" = [1.0]\n', "enviro: unknown"),
+    _sweep(
+        "sweep-wrong-type",
+        '[grid]\n"env.turn_deg" = ["20"]\n',
+        "env.turn_deg: expected a number like 30.0",
+    ),
+    _sweep(
+        "sweep-out-of-range",
+        '[grid]\n"env.turn_deg" = [-5.0]\n',
+        "env.turn_deg: expected a positive number",
+    ),
+    _sweep("sweep-unknown-sensor", '[grid]\nsensor = ["sonar"]\n', "sensor: unknown name"),
+    _sweep("sweep-unknown-learner", '[grid]\nlearner = ["sarsa"]\n', "learner: unknown 'sars"),
+    _sweep("sweep-table-key", "[grid]\nenv = [1]\n", "env: is a table"),
+    _sweep("sweep-grid-seeds", "[grid]\nseeds = [1, 2]\n", "seeds: set it at the spec's top"),
+    _sweep(
+        "sweep-learning-for-dqn",
+        '[grid]\nlearner = ["tabular", "dqn"]\n"learning.alpha" = [0.1]\n',
+        "grid (dqn cells): learning: unknown key",
+    ),
+    _sweep("sweep-unknown-scene", '[grid]\nscene = ["nowhere"]\n', "unknown name 'nowhere'"),
+    _sweep("sweep-missing-scene-file", '[grid]\nscene = ["room.toml"]\n', "no such scene file"),
+    _sweep("sweep-folder-unknown-key", 'folder = "{scene}"\n' + GRID, "folder: {scene} is not"),
+    _sweep("sweep-folder-outside", 'folder = "../x{sensor}"\n' + GRID, "not a relative folder"),
+    _sweep(
+        "sweep-folder-collision",
+        'folder = "one"\n[grid]\nsensor = ["gt", "flow"]\n',
+        "share the folder 'one'",
+    ),
+    _sweep("sweep-folder-is-output", 'folder = "sweep.csv"\n' + GRID, "the sweep's own files"),
+    _sweep("sweep-base-missing", 'base = "nope.toml"\n' + GRID, "base: cannot read nope.toml"),
+    _sweep("sweep-base-bad-key", "[base]\nturn_deg = 3.0\n" + GRID, "base: turn_deg: unknown"),
+    _sweep("sweep-base-not-table", "base = 3\n" + GRID, "base: expected a table"),
+    # --- sweep: the options
+    _sweep(
+        "sweep-unknown-backend",
+        GRID,
+        "--backend: unknown 'dask'; expected one of ['local'",
+        "--backend",
+        "dask",
+    ),
+    _sweep(
+        "sweep-address-without-ray",
+        GRID,
+        "--ray-address: only with --backend ray",
+        "--ray-address",
+        "127.0.0.1:1",
+    ),
+    _sweep(
+        "sweep-address-malformed",
+        GRID,
+        "--ray-address: expected HOST:PORT",
+        "--backend",
+        "ray",
+        "--ray-address",
+        "nowhere",
+    ),
+    _sweep(
+        "sweep-address-unreachable",
+        GRID,
+        "--ray-address: cannot reach 127.0.0.1:1",
+        "--backend",
+        "ray",
+        "--ray-address",
+        "127.0.0.1:1",
+    ),
+    _sweep("sweep-workers-zero", GRID, "--workers: expected a positive integer", "--workers", "0"),
+    (
+        "sweep-out-parent",
+        Bad(
+            ("sweep", "{d}/spec.toml", "--out", "{d}/no/sw"),
+            "does not exist",
+            {"spec.toml": "epochs = 1\nseeds = 1\n" + GRID},
+        ),
+    ),
+    (
+        "sweep-out-file",
+        Bad(
+            ("sweep", "{d}/spec.toml", "--out", "{d}/f"),
+            "is not a folder",
+            {"spec.toml": "epochs = 1\nseeds = 1\n" + GRID, "f": "x"},
+        ),
+    ),
+    (
+        "sweep-output-is-folder",
+        Bad(
+            ("sweep", "{d}/spec.toml", "--out", "{d}/sw"),
+            "sweep.csv exists and is a folder",
+            {"spec.toml": "epochs = 1\nseeds = 1\n" + GRID, "sw/sweep.csv/": ""},
+            untouched=("sw",),
         ),
     ),
     # --- the command itself

@@ -1,11 +1,13 @@
 """SIGINT and SIGTERM: ``torchnav train`` checkpoints and resumes losing nothing;
-``torchnav reproduce`` stops its workers, keeps what finished and resumes the rest.
+``torchnav reproduce`` and ``torchnav sweep`` (both backends) stop their workers, keep what
+finished and resume the rest.
 
 Real processes get real signals. Every wait is bounded (``DEADLINE_S``), none is asserted.
 """
 
 from __future__ import annotations
 
+import csv
 import os
 import shlex
 import signal
@@ -20,6 +22,7 @@ import torch
 from torchnav.cli import main
 from training.qlearning import TrainConfig, train
 from training.runs import CHECKPOINT, Experiment, load_checkpoint, read_metrics, run_experiment
+from training.sweep import load_spec
 
 DEADLINE_S = 180.0
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -127,3 +130,79 @@ def test_reproduce_stops_its_workers_on_ctrl_c(tmp_path):
     assert (folder / "metrics.csv").read_bytes() == (
         tmp_path / "fresh" / "metrics.csv"
     ).read_bytes()
+
+
+# ---------------------------------------------------------------------------- sweeps
+def _sweep_spec(tmp_path: Path) -> Path:
+    spec = tmp_path / "spec.toml"
+    spec.write_text('epochs = 25\nseeds = 1\n[grid]\n"env.turn_deg" = [20.0, 25.0, 30.0]\n')
+    return spec
+
+
+def _files_of(folders: list[Path]) -> dict[Path, tuple[bytes, int]]:
+    return {p: (p.read_bytes(), p.stat().st_mtime_ns) for d in folders for p in d.rglob("*")
+            if p.is_file()}  # fmt: skip
+
+
+def _terminated(proc: subprocess.Popen) -> str:
+    """SIGTERM to ``proc``; its one line on stderr once it has exited with 128 + SIGTERM."""
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=DEADLINE_S)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    lines = err.decode().splitlines()
+    assert len(lines) == 1 and "interrupted by SIGTERM" in lines[0], lines
+    return lines[0]
+
+
+@pytest.mark.slow
+def test_killed_sweep_driver_loses_no_finished_cell(tmp_path):
+    """SIGTERM to the driver of a local sweep: the finished cell stays as it was, the
+    running one checkpoints, and the command it prints finishes the sweep."""
+    spec, out = _sweep_spec(tmp_path), tmp_path / "sw"
+    proc = _cli("sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet")
+
+    def finished() -> list[Path]:
+        return [d for d in out.glob("env.*") if (d / "run.json").exists()]
+
+    def training() -> list[Path]:
+        return [d for d in out.glob("env.*") if (d / "tb").exists() and d not in finished()]
+
+    _wait(lambda: finished() and training(), proc, "one cell finished and one training")
+    done = finished()
+    kept = _files_of(done)
+    line = _terminated(proc)
+    (cut,) = [d for d in out.glob("env.*") if (d / CHECKPOINT).exists() and d not in done]
+    assert len(read_metrics(cut / "metrics.csv")) < 25
+    command = shlex.split(line.split("resume with ", 1)[1])
+    assert command[:3] == ["torchnav", "sweep", str(spec)] and "--workers=1" in command
+    assert main(command[1:]) == 0
+    assert _files_of(done) == kept
+    assert len(list(csv.DictReader((out / "sweep.csv").open()))) == 3
+    config = next(c.config for c in load_spec(spec).cells() if out / c.folder == cut)
+    train(config, tmp_path / "fresh", progress=False)
+    assert (cut / "metrics.csv").read_bytes() == (tmp_path / "fresh" / "metrics.csv").read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_killed_ray_sweep_driver_loses_no_finished_cell(tmp_path):
+    """SIGTERM to the driver of a Ray sweep (a local Ray of one CPU): the cell the driver
+    had collected stays; its Ray is shut down; a local rerun finishes the rest."""
+    pytest.importorskip("ray")
+    psutil = pytest.importorskip("psutil")
+    spec, out = _sweep_spec(tmp_path), tmp_path / "sw"
+    proc = _cli("sweep", str(spec), "--out", str(out), "--backend", "ray", "--workers", "1",
+                "--quiet")  # fmt: skip
+    _wait(lambda: any(out.glob("env.*/run.json")), proc, "a finished cell")
+    children = [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
+    done = [d for d in out.glob("env.*") if (d / "run.json").exists()]
+    kept = _files_of(done)
+    assert "the others start again" in _terminated(proc)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(psutil.pid_exists(p) for p in children):
+        time.sleep(0.2)
+    alive = [p for p in children if psutil.pid_exists(p)]
+    assert [p for p in alive if psutil.Process(p).status() != psutil.STATUS_ZOMBIE] == []
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0
+    assert _files_of(done) == kept
+    assert len(list(csv.DictReader((out / "sweep.csv").open()))) == 3

@@ -1,0 +1,316 @@
+"""``torchnav sweep`` (training.sweep): the spec, cells that are ordinary runs, the results
+computed again from the cells' own metrics, rerun and resume, a failing cell, the local and
+Ray backends, and ``reproduce`` and ``learn-perturbed`` through the engine.
+
+The bad-input cases of the command are in the CLI's table (tests/torchnav/test_cli.py), a
+driver killed mid-sweep in tests/training/test_interrupts.py.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+from torchnav.cli import main
+from torchnav.config import ConfigError, EnvConfig
+from torchnav.perturb import PerturbConfig
+from training.dqn import DQNConfig, DQNTrainConfig
+from training.qlearning import QLearningConfig, TrainConfig, train
+from training.runs import RunError, config_toml_text, read_metrics
+from training.sweep import BACKENDS, Spec, get_backend, load_spec, run_sweep, t_quantile
+
+#: The issue's example, as written.
+EXAMPLE = """\
+epochs = 4
+seeds = 2
+[grid]
+scene = ["simple"]
+sensor = ["gt", "stereo"]
+"env.turn_deg" = [20.0, 30.0]
+"""
+FOLDERS = [
+    f"scene=simple,sensor={s},env.turn_deg={t}" for s in ("gt", "stereo") for t in (20.0, 30.0)
+]
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    """The example spec swept once on the local backend: (spec path, sweep folder)."""
+    root = tmp_path_factory.mktemp("sweep")
+    spec = root / "example.toml"
+    spec.write_text(EXAMPLE)
+    out = root / "local"
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0
+    return spec, out
+
+
+def _files(folder: Path, names=("metrics.csv", "policy.csv", "config.toml")) -> dict[str, bytes]:
+    return {f"{c}/{n}": (folder / c / n).read_bytes() for c in FOLDERS for n in names}
+
+
+# ---------------------------------------------------------------------------- the spec
+def test_example_spec_cells(tmp_path):
+    path = tmp_path / "example.toml"
+    path.write_text(EXAMPLE)
+    cells = load_spec(path).cells()
+    assert [c.folder for c in cells] == FOLDERS
+    for cell in cells:
+        sensor, turn = cell.keys["sensor"], cell.keys["env.turn_deg"]
+        assert cell.config == TrainConfig(
+            scene="simple", sensor=sensor, epochs=4, seeds=2, env=EnvConfig(turn_deg=turn)
+        )
+
+
+def test_dotted_keys_as_tables_are_the_same_spec():
+    nested = EXAMPLE.replace('"env.turn_deg" = [20.0, 30.0]\n', "env.turn_deg = [20, 30]\n")
+    tables = EXAMPLE.replace('"env.turn_deg" = [20.0, 30.0]\n', "[grid.env]\nturn_deg = [20, 30]\n")
+    configs = [c.config for c in Spec.from_toml_text(EXAMPLE).cells()]
+    for text in (nested, tables):
+        assert [c.config for c in Spec.from_toml_text(text).cells()] == configs
+
+
+def test_union_of_grids_base_file_learners_and_scene_files(tmp_path):
+    """A base from a run's config.toml (its epochs give way to the spec's), two grids (the
+    second with the DQN and a dqn. key), folder templates, a scene file beside the spec."""
+    sub = tmp_path / "study"
+    sub.mkdir()
+    (sub / "room.toml").write_text("walls = [[-40, -20, 40, -20], [40, -20, 40, 20], "
+                                   "[40, 20, -40, 20], [-40, 20, -40, -20]]\n")  # fmt: skip
+    base = TrainConfig(epochs=77, env=EnvConfig(step_cm=3.0), learning=QLearningConfig(alpha=0.1))
+    (sub / "base.toml").write_text(config_toml_text(base))
+    (sub / "spec.toml").write_text(
+        'epochs = 2\nseeds = 1\nseed = 5\nbase = "base.toml"\n'
+        '[[grid]]\nfolder = "tab/{scene}_{learning.alpha}"\nscene = ["simple", "room.toml"]\n'
+        '"learning.alpha" = [0.2]\n'
+        '[[grid]]\nlearner = ["dqn"]\n"dqn.lr" = [0.01]\n[grid.env]\nturn_deg = [15]\n'
+    )
+    spec = load_spec(sub / "spec.toml")
+    cells = spec.cells()
+    assert [c.folder for c in cells] == [
+        "tab/simple_0.2",
+        "tab/room_0.2",
+        "learner=dqn,dqn.lr=0.01,env.turn_deg=15",
+    ]
+    common = {"epochs": 2, "seeds": 1, "seed": 5}
+    assert cells[0].config == TrainConfig(
+        **common, env=EnvConfig(step_cm=3.0), learning=QLearningConfig(alpha=0.2)
+    )
+    assert cells[1].config.scene == str((sub / "room.toml").resolve())
+    assert cells[2].config == DQNTrainConfig(
+        **common, env=EnvConfig(step_cm=3.0, turn_deg=15.0), dqn=DQNConfig(lr=0.01)
+    )
+    # A grid key of the other learner is refused, naming the grid and the key.
+    text = (sub / "spec.toml").read_text().replace('"dqn.lr"', '"learning.alpha"')
+    with pytest.raises(ConfigError, match=r"grid 2 \(dqn cells\): learning: unknown key"):
+        Spec.from_toml_text(text, "spec.toml", sub).cells()
+
+
+def test_spec_round_trips_through_its_record():
+    import tomli_w
+
+    spec = Spec.from_toml_text('x = "env.turn_deg"\nlate_epochs = 3\n' + EXAMPLE)
+    again = Spec.from_toml_text(tomli_w.dumps(spec.to_dict()))
+    assert again == spec and again.cells() == spec.cells()
+
+
+# ---------------------------------------------------------------------------- statistics
+def _t_by_integration(p: float, df: int) -> float:
+    """Student's t quantile from its density, integrated numerically (Simpson's rule)."""
+    c = math.exp(math.lgamma((df + 1) / 2) - math.lgamma(df / 2)) / math.sqrt(df * math.pi)
+
+    def cdf(t: float, n: int = 4000) -> float:
+        h = t / n
+        f = [c * (1 + (i * h) ** 2 / df) ** (-(df + 1) / 2) for i in range(n + 1)]
+        return 0.5 + h / 3 * (f[0] + f[-1] + 4 * sum(f[1:-1:2]) + 2 * sum(f[2:-1:2]))
+
+    lo, hi = 0.0, 100.0
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if cdf(mid) < p else (lo, mid)
+    return (lo + hi) / 2
+
+
+@pytest.mark.parametrize("df", [1, 2, 3, 4, 7, 10, 31])
+def test_t_quantile_equals_the_integrated_density(df):
+    assert t_quantile(0.975, df) == pytest.approx(_t_by_integration(0.975, df), abs=1e-5)
+    assert t_quantile(0.9, df) == pytest.approx(_t_by_integration(0.9, df), abs=1e-5)
+
+
+def test_t_quantile_refuses_bad_arguments():
+    with pytest.raises(ValueError, match="df: expected a positive integer"):
+        t_quantile(0.975, 0)
+    with pytest.raises(ValueError, match=r"p: expected a probability in \[0.5, 1\)"):
+        t_quantile(1.0, 3)
+
+
+# ---------------------------------------------------------------------------- results
+def test_sweep_csv_and_summary_from_the_cells_metrics(example):
+    """Every number of sweep.csv and summary.md computed again from the cells' metrics.csv
+    (read with the csv module), the interval from the integrated t density."""
+    _, out = example
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert list(rows[0]) == ["cell", "scene", "sensor", "env.turn_deg", "seed", "epochs",
+                             "final_path_cm", "late_mean_path_cm", "steps", "collisions",
+                             "late_collision_rate"]  # fmt: skip
+    assert [r["cell"] for r in rows] == [f for f in FOLDERS for _ in (0, 1)]
+    summary = (out / "summary.md").read_text()
+    assert "Fixed: scene = simple" in summary and "Student's t" in summary
+    t = _t_by_integration(0.975, 1)
+    for folder in FOLDERS:
+        metrics = list(csv.DictReader((out / folder / "metrics.csv").open()))
+        lates = []
+        for seed in (0, 1):
+            mine = [m for m in metrics if m["seed"] == str(seed)]
+            row = next(r for r in rows if r["cell"] == folder and r["seed"] == str(seed))
+            paths = [float(m["path_length_cm"]) for m in mine]
+            assert len(mine) == int(row["epochs"]) == 4
+            assert float(row["final_path_cm"]) == paths[-1]
+            assert float(row["late_mean_path_cm"]) == pytest.approx(sum(paths) / 4, abs=1e-6)
+            assert int(row["steps"]) == sum(int(m["steps"]) for m in mine)
+            assert int(row["collisions"]) == sum(int(m["collided"]) for m in mine)
+            assert row["sensor"] == folder.split(",")[1].split("=")[1]
+            lates.append(sum(paths) / 4 / 100)
+        mean = sum(lates) / 2
+        half = t * abs(lates[0] - lates[1]) / math.sqrt(2) / math.sqrt(2)
+        line = next(x for x in summary.splitlines() if x.startswith(f"| {folder} |"))
+        assert f"| {mean:.2f} | [{mean - half:.2f}, {mean + half:.2f}] |" in line, line
+    assert (out / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (out / "failures.txt").exists()
+
+
+def test_cells_are_ordinary_runs(example, tmp_path):
+    """A cell's folder is what torchnav train writes for its configuration, and it can be
+    rerun from its config.toml and resumed alone."""
+    spec, out = example
+    cell = load_spec(spec).cells()[3]
+    folder = out / cell.folder
+    train(cell.config, tmp_path / "direct", progress=False)
+    for name in ("metrics.csv", "policy.csv", "config.toml"):
+        assert (folder / name).read_bytes() == (tmp_path / "direct" / name).read_bytes()
+    argv = ["train", "--config", str(folder / "config.toml"), "--out", str(tmp_path / "again")]
+    assert main([*argv, "--quiet"]) == 0
+    again = (tmp_path / "again" / "metrics.csv").read_bytes()
+    assert again == (folder / "metrics.csv").read_bytes()
+    shutil.copytree(folder, tmp_path / "copy")
+    assert main(["train", "--out", str(tmp_path / "copy"), "--resume", "--epochs", "6",
+                 "--quiet"]) == 0  # fmt: skip
+    rows = read_metrics(tmp_path / "copy" / "metrics.csv")
+    assert [r["epoch"] for r in rows if r["seed"] == 0] == list(range(6))
+
+
+def test_rerun_skips_finished_cells_and_another_spec_is_refused(example, capsys):
+    spec, out = example
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("metrics.csv")}
+    assert len(before) == 4
+    capsys.readouterr()
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("metrics.csv")} == before
+    other = spec.with_name("other.toml")
+    other.write_text(EXAMPLE.replace("epochs = 4", "epochs = 5"))
+    files = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    assert main(["sweep", str(other), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds a sweep of another spec (epochs: 4 there, 5 here)" in err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == files
+
+
+def test_a_failing_cell_is_reported_and_the_others_finish(tmp_path, capsys):
+    """No start pose lies 1000 cm from every wall: that cell fails in its worker."""
+    spec = tmp_path / "spec.toml"
+    spec.write_text('epochs = 2\nseeds = 1\n[grid]\n"env.clearance" = [1000.0, 2.0]\n')
+    out = tmp_path / "sw"
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and "Traceback" not in captured.err, captured.err
+    assert lines[0].startswith("torchnav: error: 1 of 2 cells failed")
+    assert f"{out / 'env.clearance=1000.0'} (SamplingError: sample_free_poses" in lines[0]
+    assert "Traceback" in (out / "failures.txt").read_text()
+    good = out / "env.clearance=2.0"
+    assert len(read_metrics(good / "metrics.csv")) == 2
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [r["cell"] for r in rows] == ["env.clearance=2.0"]
+    assert "| env.clearance=1000.0 | 1000.0 | failed |" in (out / "summary.md").read_text()
+    mtime = (good / "metrics.csv").stat().st_mtime_ns
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 2
+    assert (good / "metrics.csv").stat().st_mtime_ns == mtime
+
+
+# ---------------------------------------------------------------------------- backends
+def test_backends_table_names_the_valid_ones():
+    assert list(BACKENDS) == ["local", "ray"]
+    with pytest.raises(RunError, match=r"--backend: unknown 'dask'; expected one of \['local', "):
+        get_backend("dask")
+
+
+def test_ray_backend_without_the_extra_is_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    spec = tmp_path / "spec.toml"
+    spec.write_text(EXAMPLE)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "sw"), "--backend", "ray"]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        "torchnav: error: --backend ray: Ray is not installed; install the extra: "
+        "pip install 'torchnav[ray]'\n"
+    )
+    assert not (tmp_path / "sw").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_ray_backend_equals_local(example, tmp_path):
+    """A local Ray with 2 CPUs, started and shut down by the sweep: every cell's files and
+    sweep.csv byte for byte as on the local backend."""
+    ray = pytest.importorskip("ray")
+    spec, local = example
+    result = run_sweep(load_spec(spec), tmp_path / "ray", backend="ray", workers=2, progress=False)
+    assert not ray.is_initialized()
+    assert result.backend == "ray" and not result.failures
+    assert _files(tmp_path / "ray") == _files(local)
+    assert (tmp_path / "ray" / "sweep.csv").read_bytes() == (local / "sweep.csv").read_bytes()
+
+
+# ---------------------------------------------------------------------------- the engine's users
+def test_reproduce_runs_its_spec_and_equals_direct_runs(tmp_path):
+    from training.reproduce import SPEC, reproduce
+
+    out = tmp_path / "rep"
+    pairs = (("simple", "gt"), ("complex", "stereo"))
+    reproduce(out, epochs=3, seeds=2, experiments=pairs, progress=False, jobs=2)
+    for scene, sensor in pairs:
+        direct = tmp_path / f"direct_{scene}_{sensor}"
+        train(TrainConfig(scene=scene, sensor=sensor, epochs=3, seeds=2), direct, progress=False)
+        for name in ("metrics.csv", "config.toml"):
+            got = (out / f"{scene}_{sensor}" / name).read_bytes()
+            assert got == (direct / name).read_bytes()
+    import dataclasses
+    import tomllib
+
+    shipped = dataclasses.replace(load_spec(SPEC), epochs=3, seeds=2)
+    assert tomllib.loads((out / "sweep.toml").read_text()) == shipped.to_dict()
+
+
+def test_learn_perturbed_runs_are_ordinary_runs(tmp_path):
+    from training.perturbed import learn_perturbed
+
+    out = tmp_path / "lp"
+    result = learn_perturbed(out, epochs=2, seeds=2, levels={"dropout": 0.15},
+                             scenes=("simple",), sensors=("stereo", "fused"), jobs=2,
+                             progress=False)  # fmt: skip
+    assert set(result["runs"]) == {("dropout", "simple", "stereo"), ("dropout", "simple", "fused")}
+    config = TrainConfig(sensor="fused", epochs=2, seeds=2, perturb=PerturbConfig(dropout=0.15))
+    train(config, tmp_path / "direct", progress=False)
+    for name in ("metrics.csv", "config.toml"):
+        got = (out / "dropout" / "simple_fused" / name).read_bytes()
+        assert got == (tmp_path / "direct" / name).read_bytes()
+    summary = (out / "summary.md").read_text()
+    assert "fused >= best single" in summary and "| dropout | 0.15 | simple |" in summary
+    assert (out / "fig4_perturbed.png").read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(RunError, match="levels: unknown perturbation 'fog'"):
+        learn_perturbed(out, levels={"fog": 1.0})

@@ -873,7 +873,10 @@ def _cost(cell: Cell) -> tuple[int, float, int]:
     """Sort key starting the costliest cells first (DQN, then the sensors' cost per step,
     ``simple`` before ``complex``, whose epochs are shorter), so that the workers finish
     together; the results do not depend on the order."""
+    # Rough milliseconds per environment step of 4 robots (gt, stereo, flow from the
+    # README's --full run; the others estimated): only their order is used.
     step_ms = {
+        "fused-image": 60.0,
         "stereo-image": 30.0,
         "flow-image": 30.0,
         "fused": 2.0,

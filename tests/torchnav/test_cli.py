@@ -456,18 +456,20 @@ def _subparsers() -> dict[str, argparse.ArgumentParser]:
 
 
 def test_every_option_has_help_with_its_default():
-    """Every option of every subcommand explains itself; an optional one that takes a value
-    names its default, and a required one says so."""
+    """Every argument of every subcommand explains itself; an optional one that takes a
+    value names its default, and a required option says so (a positional one is required
+    by its place)."""
     parsers = _subparsers()
     assert set(parsers) == set(SUBCOMMANDS)
     for command, parser in parsers.items():
         for action in parser._actions:
             if isinstance(action, argparse._HelpAction):
                 continue
-            name = f"{command} {action.option_strings[0]}"
+            name = f"{command} {(action.option_strings or [action.dest])[0]}"
             assert action.help and len(action.help) > 15, name
             if action.required:
-                assert "(required)" in action.help, name
+                positional = not action.option_strings
+                assert positional or "(required)" in action.help, name
             elif action.nargs != 0:  # not a flag: it has a default to name
                 assert "default" in action.help, name
             if action.default not in (None, False):

@@ -155,7 +155,10 @@ class FlowParams:
     the floor's visibility limit at its lowest wall pixel, ``f hcam / (y cos beta)``: the
     wall hides the floor that pixel would otherwise see at depth ``f hcam / y``, so it is at
     most that far (about 4 cm straight ahead from the image's lowest rows, Table 1's
-    camera); confidence 0; the other directions read "far". ``"far"``: every direction reads
+    camera); confidence 0; the other directions read "far". The labels bound it: a floor
+    strip of up to two rows under a wall is labelled wall by the 3 x 3 gradients, and the
+    true range can then exceed the bound by the factor ``y / (y - 2 dy)`` (``dy`` the row
+    pitch; 1.09 at the lowest labelled row of Table 1's grid). ``"far"``: every direction reads
     "far" with confidence 0 (the paper's rule)."""
 
     def __post_init__(self) -> None:

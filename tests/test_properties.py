@@ -631,7 +631,13 @@ def test_visibility_bound_never_invents_a_near_wall(data, room, fov):
     res = FlowSensor(room.scene, camera, (60.0, 0.0, -60.0)).read(poses, v, w)
     truth = GroundTruthSensor(room.scene, camera, (60.0, 0.0, -60.0))(poses)
     b = res.distance_bounded
-    assert bool((truth[b] <= res.distances[b] * (1 + 1e-9)).all())  # an upper bound
+    # an upper bound up to the labels' reach: a floor strip of up to two rows under a wall
+    # is labelled wall, so the bound holds at the row two above its own (FlowParams.no_ground)
+    cos_b = torch.cos(torch.deg2rad(torch.tensor([60.0, 0.0, -60.0], dtype=F64)))
+    f = 0.5 * camera.plane_size / math.tan(math.radians(fov / 2))
+    y = f * camera.mount_height / (res.distances * cos_b)  # the row the bound was read at
+    reach = y / (y - 2 * camera.plane_size / camera.height)
+    assert bool((truth[b] <= (res.distances * reach)[b] * (1 + 1e-9)).all())
     open_ahead = truth > 20.0
     assert not bool((b & open_ahead).any())
     assert not bool((b & (res.confidence > 0)).any())

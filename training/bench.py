@@ -19,9 +19,10 @@
 - ``env``: robot steps per second of :class:`torchnav.envs.NavigationEnv` (random
   actions, auto-reset) for each sensor with ``N = 1`` and ``N = 64`` robots (a batched step
   of ``N`` robots counts ``N``), per backend (``native`` where it builds, and ``torch``);
-- ``image_sensors``: milliseconds per robot step of the environment with ``stereo-image``
-  and ``flow-image`` (:mod:`torchnav.images`: rendering, OpenCV's matching, the templates)
-  with ``N = 1`` and ``N = 4`` robots (``skipped`` without OpenCV);
+- ``image_sensors``: milliseconds per robot step of the environment with each image
+  sensor, ``stereo-image``, ``flow-image`` and ``fused-image`` (:mod:`torchnav.images`:
+  rendering, OpenCV's matching, the templates) with ``N = 1`` and ``N = 4`` robots
+  (``skipped`` without OpenCV);
 - ``trimesh``: rays per second of trimesh's ray–triangle intersector (and trimesh with
   Embree where ``embreex`` imports) against the mesh path and the walls path on the same
   rays, and their ratios;

@@ -18,6 +18,7 @@ from torchnav.camera import Camera
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import render_depth
 from torchnav.scene import FIG3_POSE, get_scene
+from torchnav.sensors import IMAGE_SENSOR_NAMES
 from torchnav.signals import curvilinear_flow, disparity
 from training._baseline import (
     BaselineFlow,
@@ -139,7 +140,7 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         assert set(r["ratio"][key]) == backends
     assert set(r["env"]) == ({"native", "torch"} if native else {"torch"})
     if "skipped" not in r["image_sensors"]:  # OpenCV (the extra 'images') is there
-        assert set(r["image_sensors"]) == {"stereo-image", "flow-image"}
+        assert set(r["image_sensors"]) == set(IMAGE_SENSOR_NAMES)
         for costs in r["image_sensors"].values():
             assert set(costs) == {"1"} and all(v > 0 for v in costs.values())
     for rates in r["env"].values():

@@ -61,6 +61,7 @@ class UniformStreams:
         self.block = int(block)
         self.buffer = torch.empty(len(seeds), self.block, dtype=torch.float64)
         self.pointer = torch.full((len(seeds),), self.block, dtype=torch.long)
+        self._rows = np.arange(len(seeds))[:, None]
 
     def __len__(self) -> int:
         return len(self.generators)
@@ -77,12 +78,13 @@ class UniformStreams:
         """Draw ``n`` numbers from every stream. Returns ``(K, n)``."""
         if n > self.block:
             raise ValueError(f"n: expected at most {self.block} numbers per draw, got {n}")
-        for k in torch.nonzero(self.pointer + n > self.block).flatten().tolist():
+        pointer = self.pointer.numpy()  # views: a few numbers a step cost less in numpy
+        for k in np.flatnonzero(pointer + n > self.block).tolist():
             self._refill(k)
-        idx = self.pointer[:, None] + torch.arange(n)
-        out = torch.gather(self.buffer, 1, idx)
-        self.pointer += n
-        return out
+        idx = pointer[:, None] + np.arange(n)
+        out = self.buffer.numpy()[self._rows, idx]
+        pointer += n
+        return torch.from_numpy(out)
 
     def state_dict(self) -> dict:
         """Generator states, buffer and pointers, for checkpoints."""

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -99,7 +100,7 @@ class TabularQLearner:
             (len(self.seeds), num_states, num_actions), self.config.initial_q, dtype=torch.float64
         )
         self.streams = UniformStreams(self.seeds, "agent")
-        self._rows = torch.arange(len(self.seeds))
+        self._rows = np.arange(len(self.seeds))
 
     @property
     def num_runs(self) -> int:
@@ -112,16 +113,17 @@ class TabularQLearner:
         Shape:
             states ``(K,)`` long -> ``(K,)`` long.
         """
-        u = self.streams.draw(2)  # [K,2]: explore-or-exploit, which action
-        values = self.q[self._rows, states]  # [K,A]
-        best = values == values.max(dim=1, keepdim=True).values  # [K,A] ties
-        count = best.sum(dim=1)
+        u = self.streams.draw(2).numpy()  # [K,2]: explore-or-exploit, which action
+        values = self.q.numpy()[self._rows, states.numpy()]  # [K,A]
+        best = values == values.max(axis=1, keepdims=True)  # [K,A] ties
+        count = best.sum(axis=1)
         # The floor(u * count)-th maximal action, ties broken uniformly at random.
-        pick = (u[:, 1] * count).long().clamp(max=self.num_actions - 1)
-        rank = best.cumsum(dim=1) - 1
-        greedy = torch.argmax((best & (rank == pick[:, None])).to(torch.int8), dim=1)
-        random_action = (u[:, 1] * self.num_actions).long().clamp(max=self.num_actions - 1)
-        return torch.where(u[:, 0] < self.config.epsilon, greedy, random_action)
+        last = self.num_actions - 1
+        pick = np.minimum((u[:, 1] * count).astype(np.int64), last)
+        rank = best.cumsum(axis=1) - 1
+        greedy = np.argmax(best & (rank == pick[:, None]), axis=1)
+        random_action = np.minimum((u[:, 1] * self.num_actions).astype(np.int64), last)
+        return torch.from_numpy(np.where(u[:, 0] < self.config.epsilon, greedy, random_action))
 
     def update(
         self,
@@ -139,15 +141,17 @@ class TabularQLearner:
         with ``active == False`` are left unchanged.
         """
         cfg = self.config
-        q_sa = self.q[self._rows, states, actions]
-        bootstrap = self.q[self._rows, next_states].max(dim=1).values
+        q = self.q.numpy()  # the table itself: the update writes through
+        s, a = states.numpy(), actions.numpy()
+        q_sa = q[self._rows, s, a]
+        bootstrap = q[self._rows, next_states.numpy()].max(axis=1)
         if not cfg.bootstrap_terminal:
-            bootstrap = torch.where(terminated, 0.0, bootstrap)
-        td = rewards.to(torch.float64) + cfg.gamma * bootstrap - q_sa
+            bootstrap = np.where(terminated.numpy(), 0.0, bootstrap)
+        td = rewards.numpy().astype(np.float64) + cfg.gamma * bootstrap - q_sa
         if active is not None:
-            td = torch.where(active, td, 0.0)
-        self.q[self._rows, states, actions] = q_sa + cfg.alpha * td
-        return td
+            td = np.where(active.numpy(), td, 0.0)
+        q[self._rows, s, a] = q_sa + cfg.alpha * td
+        return torch.from_numpy(td)
 
     def greedy_policy(self) -> Tensor:
         """Greedy action per run and state, ties to the lowest index. Returns ``(K, 27)``."""

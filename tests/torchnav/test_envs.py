@@ -138,6 +138,30 @@ def test_torchrl_env_passes_check_env_specs():
     assert td["next", "state"].max() < 27 and td["next", "done"].any()
 
 
+def test_torchrl_env_robot_k_is_the_single_robot_env_of_seed_plus_k():
+    pytest.importorskip("torchrl")
+    from torchnav.envs import TorchRLNavigationEnv
+
+    many = TorchRLNavigationEnv(scene="simple", sensor="gt", num_envs=3, seed=4)
+    ones = [
+        TorchRLNavigationEnv(scene="simple", sensor="gt", num_envs=1, seed=4 + k) for k in range(3)
+    ]
+    td, tds = many.reset(), [e.reset() for e in ones]
+    acts = torch.randint(0, 3, (120, 3), generator=torch.Generator().manual_seed(1))
+    acts[:, 0] = 0  # robot 0 runs into walls: partial resets while the others go on
+    ended = 0
+    for a in acts:
+        td["action"] = a
+        out, td = many.step_and_maybe_reset(td)
+        ended += int(out["next", "done"].sum())
+        for k, env in enumerate(ones):
+            tds[k]["action"] = a[k : k + 1]
+            one, tds[k] = env.step_and_maybe_reset(tds[k])
+            for key in ("distances", "state", "path_length", "steps", "reward", "done"):
+                assert torch.equal(out["next", key][k], one["next", key][0]), key
+    assert ended >= 2
+
+
 def test_gymnasium_env_passes_check_env():
     gym = pytest.importorskip("gymnasium")
     from gymnasium.utils.env_checker import check_env

@@ -138,20 +138,24 @@ class DQNConfig:
     """Rewards are multiplied by this in the loss only (-100 -> -1); the policy is unchanged."""
     buffer_size: int = 100_000
     """Replay buffer capacity (transitions)."""
-    batch_size: int = 128
-    """Transitions per gradient update."""
+    batch_size: int = 512
+    """Transitions per gradient update. An update costs nearly the same at 128 and at 512
+    transitions (its cost is torchrl's per-call overhead); with ``utd_ratio`` it sets the
+    replayed transitions per frame, 512 x 0.0625 = 32."""
     learning_starts: int = 1_000
     """Frames collected before the first gradient update."""
     frames_per_batch: int = 16
     """Frames per collector batch, over all robots (a multiple of ``num_envs``)."""
-    utd_ratio: float = 0.25
+    utd_ratio: float = 0.0625
     """Gradient updates per collected frame (``round(utd_ratio * frames_per_batch)`` per
-    batch, at least one)."""
+    batch, at least one): one update per 16 frames."""
     target_update: str = "soft"
     """Target network updates: ``soft`` (:class:`SoftUpdate`, ``tau``) or ``hard``
     (:class:`HardUpdate`, every ``hard_update_period`` gradient updates)."""
-    tau: float = 0.005
-    """Soft update rate: ``target += tau * (online - target)`` after each gradient update."""
+    tau: float = 0.02
+    """Soft update rate: ``target += tau * (online - target)`` after each gradient update
+    (at one update per 16 frames, 0.02 makes the target follow per frame about as fast as
+    0.005 at four updates)."""
     hard_update_period: int = 500
     """Gradient updates between two copies of the online network into the target."""
     grad_clip: float = 10.0
@@ -175,8 +179,13 @@ class DQNConfig:
     distance_clip: float = 2.0
     """``distances`` input: scaled distances are clipped to ``[0, distance_clip]`` (missing
     or infinite estimates count as far, as for the bins)."""
-    num_envs: int = 1
-    """Robots sharing the network (one TorchRL environment with batch size ``num_envs``)."""
+    num_envs: int = 16
+    """Robots sharing the network: one TorchRL environment with batch size ``num_envs``,
+    stepped together by the collector, each step adding ``num_envs`` transitions to the
+    replay buffer. Each robot's life is one epoch of the run (the budget ``epochs`` counts
+    the robots' epochs together, as it counts one robot's with ``num_envs = 1``). 16 was
+    the fastest measured (``docs/benchmarks.md``): the per-step overhead of the collector
+    is shared by 16 frames."""
 
     def __post_init__(self) -> None:
         runs.check(
@@ -768,6 +777,7 @@ def _hparams(config: DQNTrainConfig, seed: int) -> dict[str, Any]:
         "epsilon_meaning": c.epsilon_meaning,
         "batch_size": c.batch_size,
         "utd_ratio": c.utd_ratio,
+        "num_envs": c.num_envs,
         "seed": seed,
     }
 

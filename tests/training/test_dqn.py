@@ -16,7 +16,9 @@ from training.reproduce import reproduce
 from training.runs import METRICS_COLUMNS, POLICY_COLUMNS, RunError, load_run_config, read_metrics
 
 #: A tiny budget that still runs gradient updates and several checkpoints.
-SMALL = DQNConfig(buffer_size=1000, batch_size=32, learning_starts=48, frames_per_batch=16)
+SMALL = DQNConfig(
+    buffer_size=1000, batch_size=32, learning_starts=48, frames_per_batch=16, num_envs=1
+)
 
 
 def _tiny(epochs: int = 4, **dqn: object) -> DQNTrainConfig:
@@ -87,18 +89,38 @@ def test_cli_train_dqn_distances_annealed(tmp_path):
         assert len(list(csv.DictReader(fh))) == 27
 
 
-def test_same_seed_identical_and_td_loss_logged(tmp_path):
-    cfg = _tiny()
+def _trained_twice(cfg: DQNTrainConfig, tmp_path: Path):
+    """Train ``cfg`` into ``a`` and ``b``; both give the same files and result."""
     a = train_dqn(cfg, tmp_path / "a", progress=False)
     b = train_dqn(cfg, tmp_path / "b", progress=False)
     assert (tmp_path / "a" / "metrics.csv").read_bytes() == (
         tmp_path / "b" / "metrics.csv"
     ).read_bytes()
     assert torch.equal(a.q, b.q) and a.env_steps == b.env_steps
+    return a
+
+
+def test_same_seed_identical_and_td_loss_logged(tmp_path):
+    cfg = _tiny()
+    a = _trained_twice(cfg, tmp_path)
     assert a.env_steps[0] >= sum(r["steps"] for r in a.metrics)
     assert "losses/td_loss" in _tags(tmp_path / "a" / "tb" / "seed_0")
     other = train_dqn(dataclasses.replace(cfg, seed=1), tmp_path / "c", progress=False)
     assert [r["path_length_cm"] for r in other.metrics] != [r["path_length_cm"] for r in a.metrics]
+
+
+def test_batched_robots_reproducible_and_counted_per_epoch(tmp_path):
+    cfg = _tiny(epochs=6, num_envs=4)
+    a = _trained_twice(cfg, tmp_path)
+    # one row per robot's epoch, numbered in the order they end; 4 frames a step
+    assert [r["epoch"] for r in a.metrics] == list(range(6))
+    assert a.env_steps[0] % 16 == 0 and a.env_steps[0] >= sum(r["steps"] for r in a.metrics)
+    for r in a.metrics:  # each a whole life: a collision or the step limit
+        assert r["collided"] == 1 or r["steps"] == cfg.env.max_steps
+        assert r["path_length_cm"] <= 2 * r["steps"]
+    one = train_dqn(dataclasses.replace(cfg, dqn=SMALL), tmp_path / "one", progress=False)
+    assert [r["epoch"] for r in one.metrics] == list(range(6))
+    assert one.metrics != a.metrics
 
 
 @pytest.mark.parametrize(

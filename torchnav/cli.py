@@ -731,6 +731,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                 + " robot steps/s  "
                 + ", ".join(f"N={n}: {v:.0f}" for n, v in rates.items())
             )
+    learners = result["learners"]
+    print(
+        f"{'tabular, 4 seeds':<24} env steps/s  {learners['tabular']['steps_per_s']:.0f} "
+        f"({learners['tabular']['steps_per_cpu_s']:.0f} per CPU second)"
+    )
+    if "skipped" in learners["dqn"]:
+        print(f"DQN not measured: {learners['dqn']['skipped']}")
+    for n, item in learners["dqn"].items():
+        if n != "skipped":
+            print(
+                f"DQN, N={n}".ljust(24)
+                + f" env steps/s  {item['steps_per_s']:.0f} "
+                + f"({item['steps_per_cpu_s']:.0f} per CPU second)"
+            )
     images = result.get("image_sensors", {})
     if "skipped" in images:
         print(f"image sensors not measured: {images['skipped']}")

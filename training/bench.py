@@ -22,6 +22,9 @@
 - ``image_sensors``: milliseconds per robot step of the environment with ``stereo-image``
   and ``flow-image`` (:mod:`torchnav.images`: rendering, OpenCV's matching, the templates)
   with ``N = 1`` and ``N = 4`` robots (``skipped`` without OpenCV);
+- ``learners``: environment steps per second of the tabular learner (4 seeds batched) and
+  of the DQN with one robot and with its default number of robots, over a short training
+  run of each, wall and CPU time;
 - ``trimesh``: rays per second of trimesh's ray–triangle intersector (and trimesh with
   Embree where ``embreex`` imports) against the mesh path and the walls path on the same
   rays, and their ratios;
@@ -42,6 +45,7 @@ here is a pass/fail test. ``docs/benchmarks.md`` keeps the measured tables.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -382,6 +386,63 @@ def _image_sensor_costs(
     return out
 
 
+def _learner_rates(
+    scene_name: str, epochs: int, dqn_robots: Sequence[int] | None, progress: bool
+) -> dict[str, Any]:
+    """Environment steps/s of the two learners in training, ``gt`` sensor.
+
+    ``tabular``: :func:`training.qlearning.train` with 4 seeds batched; ``dqn``: per number
+    of robots ``N``, :func:`training.dqn.train_dqn` with one seed and the default
+    :class:`~training.dqn.DQNConfig` but ``num_envs = N`` (``frames_per_batch`` raised to
+    ``N`` where smaller) and ``learning_starts = batch_size``, so that its gradient updates
+    run over the whole measurement. Each runs ``epochs`` epochs per seed in a temporary
+    folder; ``steps`` counts all robots' steps, ``steps_per_s`` is over wall time,
+    ``steps_per_cpu_s`` over the process's CPU time. ``dqn`` is ``{"skipped": why}`` without
+    torchrl (the extra ``rl``).
+    """
+    import tempfile
+
+    from training.qlearning import TrainConfig, train
+
+    def rate(fn: Callable[[Path], Any]) -> dict[str, float]:
+        with tempfile.TemporaryDirectory() as d:
+            wall, cpu = time.perf_counter(), time.process_time()
+            result = fn(Path(d) / "run")
+            wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        steps = sum(result.env_steps)
+        return {
+            "steps": steps,
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "steps_per_s": steps / wall,
+            "steps_per_cpu_s": steps / cpu,
+        }
+
+    tab = TrainConfig(scene=scene_name, sensor="gt", epochs=epochs, seeds=4)
+    out: dict[str, Any] = {"epochs": epochs, "sensor": "gt"}
+    out["tabular"] = rate(functools.partial(train, tab, progress=False))
+    _log(progress, f"  tabular, 4 seeds: {out['tabular']['steps_per_s']:.0f} steps/s")
+    try:
+        from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
+
+        base = DQNConfig()
+        dqn: dict[str, Any] = {}
+        for n in (1, base.num_envs) if dqn_robots is None else dqn_robots:
+            cfg = dataclasses.replace(
+                base,
+                num_envs=n,
+                frames_per_batch=max(base.frames_per_batch, n),
+                learning_starts=base.batch_size,
+            )
+            run = DQNTrainConfig(scene=scene_name, sensor="gt", epochs=epochs, dqn=cfg)
+            dqn[str(n)] = rate(functools.partial(train_dqn, run, progress=False))
+            _log(progress, f"  DQN, N={n}: {dqn[str(n)]['steps_per_s']:.0f} steps/s")
+    except ImportError as err:
+        dqn = {"skipped": f"torchrl is not installed (the extra 'rl'): {err}"}
+    out["dqn"] = dqn
+    return out
+
+
 def _trimesh_rates(
     camera: Camera, data: dict[str, Any], frames: int, min_time: float
 ) -> dict[str, Any]:
@@ -627,6 +688,8 @@ def run_bench(
     bounded_chunk_pixels: int | None = None,
     image_sizes: Sequence[int] = (1, 4),
     image_steps: int = 8,
+    learner_epochs: int = 20,
+    dqn_robots: Sequence[int] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its results as a JSON-ready dictionary.
 
@@ -651,12 +714,16 @@ def run_bench(
             :data:`torchnav.sensors.CHUNK_PIXELS`, 2^20).
         image_sizes: Numbers of robots of the image sensors' per-step costs.
         image_steps: Batched steps per image sensor measurement.
+        learner_epochs: Epochs per seed of the learners' measurement.
+        dqn_robots: Numbers of robots of the DQN's measurement (``None``: 1 and the
+            default ``DQNConfig.num_envs``).
 
     Returns:
         ``render``, ``render_mesh`` (batch -> frames/s), ``stereo`` and ``flow`` (backend ->
         batch -> frames/s), ``baseline`` (``loop`` and ``vectorized`` -> frames/s),
         ``ratio``, ``exp_bound``, ``env`` (backend -> sensor -> robots -> robot steps/s),
         ``image_sensors`` (sensor -> robots -> ms per robot step, or ``skipped``),
+        ``learners`` (``tabular`` and ``dqn`` -> robots -> steps and steps/s),
         ``trimesh``, ``load``, ``native``, ``threads``, ``machine``, ``settings`` and, with
         ``full``, ``resolutions``, ``peak_rss_mb``, ``plot`` and ``bounded`` (module
         docstring).
@@ -694,6 +761,8 @@ def run_bench(
     result["image_sensors"] = _image_sensor_costs(
         scene, image_sizes, image_steps, min_time, progress
     )
+    _log(progress, "  learners ...")
+    result["learners"] = _learner_rates(scene, learner_epochs, dqn_robots, progress)
     _log(progress, "  trimesh comparison ...")
     result["trimesh"] = _trimesh_rates(camera, data, trimesh_frames, min_time)
     if full:

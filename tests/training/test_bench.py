@@ -18,6 +18,7 @@ from torchnav.camera import Camera
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import render_depth
 from torchnav.scene import FIG3_POSE, get_scene
+from torchnav.sensors import IMAGE_SENSOR_NAMES
 from torchnav.signals import curvilinear_flow, disparity
 from training._baseline import (
     BaselineFlow,
@@ -113,6 +114,8 @@ def _tiny(run_bench=None, **kw):
         min_time=0.0,
         image_sizes=(1,),
         image_steps=1,
+        learner_epochs=1,
+        dqn_robots=(1, 2),
     )
     args.update(kw)
     return run_bench(**args)
@@ -139,12 +142,18 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         assert set(r["ratio"][key]) == backends
     assert set(r["env"]) == ({"native", "torch"} if native else {"torch"})
     if "skipped" not in r["image_sensors"]:  # OpenCV (the extra 'images') is there
-        assert set(r["image_sensors"]) == {"stereo-image", "flow-image"}
+        assert set(r["image_sensors"]) == set(IMAGE_SENSOR_NAMES)
         for costs in r["image_sensors"].values():
             assert set(costs) == {"1"} and all(v > 0 for v in costs.values())
     for rates in r["env"].values():
         assert set(rates) == {"gt", "stereo", "flow", "fused"}
         assert all(set(v) == {"1", "2"} for v in rates.values())
+    learners = r["learners"]
+    assert set(learners["dqn"]) == {"1", "2"}  # the tests run with torchrl
+    for item in (learners["tabular"], *learners["dqn"].values()):
+        assert item["steps"] >= 1 and item["steps_per_s"] > 0 and item["steps_per_cpu_s"] > 0
+    assert learners["tabular"]["steps"] >= 4  # four seeds, one epoch each
+    assert learners["dqn"]["2"]["steps"] % 2 == 0  # two robots a step
     assert set(r["baseline"]) == {"loop", "vectorized"}
     assert set(r["baseline"]["loop"]) == {"render", "stereo", "flow"}
     assert set(r["baseline"]["vectorized"]) == {"stereo", "flow"}

@@ -396,7 +396,8 @@ def _learner_rates(
     :class:`~training.dqn.DQNConfig` but ``num_envs = N`` (``frames_per_batch`` raised to
     ``N`` where smaller) and ``learning_starts = batch_size``, so that its gradient updates
     run over the whole measurement. Each runs ``epochs`` epochs per seed in a temporary
-    folder; ``steps`` counts all robots' steps, ``steps_per_s`` is over wall time,
+    folder, after an untimed one-epoch run of each (imports and first calls); ``steps``
+    counts all robots' steps, ``steps_per_s`` is over wall time,
     ``steps_per_cpu_s`` over the process's CPU time. ``dqn`` is ``{"skipped": why}`` without
     torchrl (the extra ``rl``).
     """
@@ -419,6 +420,7 @@ def _learner_rates(
         }
 
     tab = TrainConfig(scene=scene_name, sensor="gt", epochs=epochs, seeds=4)
+    rate(functools.partial(train, dataclasses.replace(tab, epochs=1), progress=False))  # imports
     out: dict[str, Any] = {"epochs": epochs, "sensor": "gt"}
     out["tabular"] = rate(functools.partial(train, tab, progress=False))
     _log(progress, f"  tabular, 4 seeds: {out['tabular']['steps_per_s']:.0f} steps/s")
@@ -426,6 +428,8 @@ def _learner_rates(
         from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
 
         base = DQNConfig()
+        warm = DQNTrainConfig(scene=scene_name, sensor="gt", epochs=1, dqn=base)
+        rate(functools.partial(train_dqn, warm, progress=False))  # torchrl's first calls
         dqn: dict[str, Any] = {}
         for n in (1, base.num_envs) if dqn_robots is None else dqn_robots:
             cfg = dataclasses.replace(
@@ -688,7 +692,7 @@ def run_bench(
     bounded_chunk_pixels: int | None = None,
     image_sizes: Sequence[int] = (1, 4),
     image_steps: int = 8,
-    learner_epochs: int = 20,
+    learner_epochs: int = 40,
     dqn_robots: Sequence[int] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its results as a JSON-ready dictionary.

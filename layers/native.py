@@ -372,6 +372,19 @@ _DROP = 2 * float(np.exp(_FLOOR))
 
 #: Pixels per call below which a batch runs on one thread (a thread pool costs ~0.1 ms).
 _THREAD_PIXELS = 1 << 16
+_POOL: dict[int, ThreadPoolExecutor] = {}  # threads -> the pool kept for them
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """A pool of ``threads`` threads, kept between calls: making one per call costs more
+    than a batch of a few hundred stereo frames (a child process after ``fork`` starts
+    without pools, since their threads do not survive it)."""
+    if threads not in _POOL:
+        _POOL[threads] = ThreadPoolExecutor(threads, thread_name_prefix="torchnav-native")
+    return _POOL[threads]
+
+
+os.register_at_fork(after_in_child=_POOL.clear)
 
 
 class _Kernel:
@@ -408,8 +421,7 @@ class _Kernel:
             codes = [rows(0, n)] if n else []
         else:
             step = -(-n // threads)
-            with ThreadPoolExecutor(threads) as pool:
-                codes = list(pool.map(lambda i: rows(i, min(n, i + step)), range(0, n, step)))
+            codes = list(_pool(threads).map(lambda i: rows(i, min(n, i + step)), range(0, n, step)))
         if any(codes):
             raise MemoryError(f"torchnav native kernel {type(self).__name__}: out of memory")
         return out, conf

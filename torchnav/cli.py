@@ -633,10 +633,28 @@ def _interrupted(stop: Any, saved: str, command: list[str]) -> int:
     return 128 + int(stop.signum)
 
 
+def _reproduce_base(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The experiments' shared configuration from ``--config`` and ``--set`` (a run's
+    ``config.toml`` table without the keys each experiment sets), ``None`` without them."""
+    from torchnav.config import ConfigError, read_config, to_dict
+    from training.qlearning import TrainConfig
+
+    if args.config is None and not args.set:
+        return None
+    try:
+        table = to_dict(read_config(TrainConfig, args.config, args.set, ignore=("learner",)))
+    except ConfigError as err:
+        raise CliError(str(err)) from None
+    for key in ("scene", "sensor", "epochs", "seeds", "seed"):  # each experiment's own
+        table.pop(key, None)
+    return table
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from training.reproduce import reproduce
     from training.runs import Interrupted, RunError
 
+    base = _reproduce_base(args)
     try:
         summary = reproduce(
             args.out,
@@ -645,6 +663,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             full=args.full,
             progress=not args.quiet,
             with_dqn=args.with_dqn,
+            base=base,
         )
     except RunError as err:
         raise CliError(str(err)) from None
@@ -652,6 +671,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         command = ["torchnav", "reproduce", "--out", args.out]
         command += [f"--epochs={args.epochs}"] * (args.epochs is not None)
         command += [f"--seeds={args.seeds}"] * (args.seeds is not None)
+        command += [f"--config={args.config}"] * (args.config is not None)
+        command += [f"--set={item}" for item in args.set or ()]
         flags = (("--full", args.full), ("--with-dqn", args.with_dqn), ("--quiet", args.quiet))
         command += [flag for flag, on in flags if on]
         return _interrupted(stop, "finished experiments are kept, the others checkpointed", command)
@@ -1220,6 +1241,20 @@ def _parser() -> _Parser:
     )
     rp.add_argument(
         "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
+    rp.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        help="the env, stereo, flow, perturb and learning sections of a run's config.toml for "
+        "every experiment (its scene, sensor, epochs and seeds are the experiments' own; "
+        "default: the paper's values)",
+    )
+    rp.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override one dotted key of every experiment after --config, e.g. "
+        "flow.no_ground=far (the paper's rule); repeatable (default: none)",
     )
     rp.add_argument(
         "--with-dqn",

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,7 @@ def reproduce(
     experiments: tuple[tuple[str, str], ...] = EXPERIMENTS,
     with_dqn: bool = False,
     dqn_sensors: tuple[str, ...] = DQN_SENSORS,
+    base: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run the six experiments and write ``fig4.png``, ``table2.md``, ``summary.json``.
 
@@ -87,6 +89,10 @@ def reproduce(
             ``OUT/dqn_simple_<sensor>/``, write ``dqn_comparison.png`` and add a ``"dqn"``
             entry to ``summary.json``.
         dqn_sensors: The sensors of the DQN runs (default :data:`DQN_SENSORS`).
+        base: The configuration every experiment starts from, a run's ``config.toml`` as a
+            table (:attr:`training.sweep.Spec.base`; ``torchnav reproduce --config/--set``),
+            each experiment then setting its scene, sensor, learner, epochs and seeds;
+            default: the shipped spec's (the paper's values).
 
     Returns:
         The content of ``summary.json``.
@@ -104,6 +110,8 @@ def reproduce(
     seeds = seeds or (FULL_SEEDS if full else DEFAULT_SEEDS)
     out = Path(out)
     spec = dataclasses.replace(_SHIPPED, epochs=epochs, seeds=seeds)
+    if base is not None:
+        spec = dataclasses.replace(spec, base=dict(base))
     cells = {(c.learner, c.config.scene, c.config.sensor): c for c in spec.cells()}
     wanted = [("tabular", scene, sensor) for scene, sensor in experiments]
     wanted += [("dqn", "simple", sensor) for sensor in dqn_sensors] if with_dqn else []

@@ -64,3 +64,29 @@ def test_figure3_cli(tmp_path):
     assert main(["figure3", "--out", str(tmp_path / "f3")]) == 0
     names = sorted(p.name for p in (tmp_path / "f3").glob("*.png"))
     assert "figure3.png" in names and len(names) == 12
+
+
+def test_reproduce_takes_the_experiments_configuration_from_config_and_set(
+    tmp_path, capsys
+) -> None:
+    import tomllib
+
+    common = ["--epochs", "2", "--seeds", "1", "--quiet"]
+    out = tmp_path / "far"
+    assert main(["reproduce", "--out", str(out), *common, "--set", "flow.no_ground=far",
+                 "--set", "env.turn_deg=20"]) == 0  # fmt: skip
+    for scene, sensor in EXPERIMENTS:
+        cfg = tomllib.loads((out / f"{scene}_{sensor}" / "config.toml").read_text())
+        assert (cfg["scene"], cfg["sensor"]) == (scene, sensor)  # each experiment's own
+        assert cfg["flow"]["no_ground"] == "far" and cfg["env"]["turn_deg"] == 20.0
+    again = tmp_path / "file"  # the same through a run's config.toml
+    assert main(["reproduce", "--out", str(again), *common,
+                 "--config", str(out / "simple_flow" / "config.toml")]) == 0  # fmt: skip
+    for scene, sensor in EXPERIMENTS:
+        name = f"{scene}_{sensor}/metrics.csv"
+        assert (again / name).read_bytes() == (out / name).read_bytes()
+    capsys.readouterr()
+    assert main(["reproduce", "--out", str(tmp_path / "bad"), *common, "--set", "flow.nope=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "flow.nope: unknown key" in err[0]
+    assert not (tmp_path / "bad").exists()

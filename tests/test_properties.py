@@ -19,6 +19,13 @@ Properties:
   (walls lower than the camera, poses a fraction of a cm from a wall, no motion);
 - the segmentation's labels partition the image (ground and wall disjoint, the rest junk;
   borders and pixels next to an invalid one are junk) on random maps and rendered disparity;
+- every backend of distance-only inference (``torch``, and ``native`` where it builds) gives
+  the reference pipeline's distances, over the configuration space: segmentation widths and
+  threshold, tuning widths, banks (range and size), read-out widths, the mounting offset,
+  the visual directions, cameras, random rooms and the fixed scenes, motions;
+- in a frame without ground, the flow sensor's visibility bound (``no_ground = "bound"``)
+  is an upper bound of the true range, so it never reads a wall near where the view ahead
+  is open (random rooms, poses close to and far from walls, motions);
 - the state index is always in ``0..26``.
 
 Every test is ``derandomize=True`` with no example database, so CI runs the same examples
@@ -36,13 +43,20 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from layers import segment
+from layers import (
+    Bank,
+    FlowParams,
+    SegmentationParams,
+    StereoParams,
+    native,
+    segment,
+)
 from torchnav.camera import Camera
 from torchnav.envs.navigation import NUM_STATES, distance_bins, state_index
 from torchnav.kinematics import sample_free_poses, step_poses
 from torchnav.render import render_depth
-from torchnav.scene import Scene, box_walls, scene_from_walls
-from torchnav.sensors import make_sensor
+from torchnav.scene import Scene, box_walls, get_scene, scene_from_walls
+from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor, make_sensor
 from torchnav.signals import curvilinear_flow, disparity, optic_flow
 
 F64 = torch.float64
@@ -57,6 +71,8 @@ EXAMPLES = {
     "segmentation_random_maps": 50,
     "segmentation_rendered_disparity": 30,
     "state_index_range": 50,
+    "backends_equal_reference": 40,
+    "no_ground_bound": 20,
 }
 
 
@@ -125,7 +141,7 @@ def poses_in(draw, room: Room, max_poses: int = 3, clearances=(0.05, 0.5, 2.0, 5
 
 def _pixel_dirs(camera: Camera) -> np.ndarray:
     """Camera-frame ray directions ``(x, y, f)`` through the pixel centres, ``(H, W, 3)``,
-    from PAPER.md §1 directly (not from Camera.grid)."""
+    from docs/model.md §1 directly (not from Camera.grid)."""
     half = camera.plane_size / 2
     xs = -half + (np.arange(camera.width) + 0.5) * camera.plane_size / camera.width
     ys = -half + (np.arange(camera.height) + 0.5) * camera.plane_size / camera.height
@@ -149,7 +165,7 @@ def _world_rays(camera: Camera, pose: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _to_camera(points: np.ndarray, pose: np.ndarray, hcam: float) -> np.ndarray:
-    """World points ``(..., 3)`` in the camera frame of ``pose`` (PAPER.md §1)."""
+    """World points ``(..., 3)`` in the camera frame of ``pose`` (docs/model.md §1)."""
     x, z, h = pose
     dx, dz = points[..., 0] - x, points[..., 2] - z
     big_x = dx * math.cos(h) - dz * math.sin(h)
@@ -441,7 +457,7 @@ def test_segmentation_partitions_random_maps(data, shape, with_mask, sx, sy, eta
     mask = None
     if with_mask:
         mask = torch.from_numpy(data.draw(hnp.arrays(np.bool_, shape)))
-    seg = segment(m, mask, sx=sx, sy=sy, eta=eta)
+    seg = segment(m, mask, SegmentationParams(sigma_x=sx, sigma_y=sy, eta=eta))
     ok = torch.isfinite(m) if mask is None else mask & torch.isfinite(m)
     _check_partition(seg, ok)
 
@@ -484,3 +500,144 @@ def test_state_index_always_in_range(rows, float32):
     far = torch.isnan(d) | (d > 20.0)
     assert bool((b[far] == 2).all())  # no estimate (NaN) and beyond 20 cm count as far
     assert bool((b[~torch.isnan(d) & (d <= 10.0)] == 0).all())
+
+
+# ------------------------------------------------------------------------ backends
+
+_BACKENDS = ("torch", "native") if native.available() else ("torch",)
+
+
+@st.composite
+def segmentation_params(draw) -> SegmentationParams:
+    return SegmentationParams(
+        sigma_x=draw(st.floats(0.003, 0.05)),
+        sigma_y=draw(st.floats(0.03, 0.5)),
+        eta=draw(st.floats(0.1, 0.9)),
+    )
+
+
+def _log_bank_of(draw, low: tuple[float, float], high: tuple[float, float], count, spacing="log"):
+    return Bank(draw(st.floats(*low)), draw(st.floats(*high)), draw(count), spacing)
+
+
+@st.composite
+def stereo_params(draw) -> StereoParams:
+    return StereoParams(
+        baseline=draw(st.floats(2.0, 20.0)),
+        segmentation=draw(segmentation_params()),
+        sigma_distance=draw(st.floats(0.05, 0.4)),
+        distance_bank=_log_bank_of(draw, (0.5, 2.0), (60.0, 300.0), st.integers(20, 150)),
+        neighbors=draw(st.integers(0, 2)),
+    )
+
+
+@st.composite
+def flow_params(draw) -> FlowParams:
+    # odd yaw bank sizes on a symmetric range: 0 deg/frame is an entry, not a midpoint
+    yaw = draw(st.sampled_from([(-100.0, 100.0, 101), (-100.0, 100.0, 51), (-60.0, 60.0, 121)]))
+    return FlowParams(
+        offset=draw(st.floats(0.0, 20.0)),
+        segmentation=draw(segmentation_params()),
+        sigma_yaw_deg=draw(st.floats(0.2, 2.0)),
+        yaw_bank_deg=Bank(*yaw, "linear"),
+        sigma_reciprocal_depth=draw(st.floats(0.3, 2.0)),
+        reciprocal_depth_bank=_log_bank_of(draw, (1e-6, 1e-4), (10.0, 1e3), st.integers(100, 300)),
+        depth_neighbors=draw(st.integers(0, 2)),
+        sigma_speed=draw(st.floats(0.05, 0.3)),
+        speed_bank=_log_bank_of(
+            draw, (1e-3, 1e-1), (10.0, 1e3), st.integers(30, 120).map(lambda n: 2 * n), "signed_log"
+        ),
+        sigma_distance=draw(st.floats(0.4, 1.2)),
+        distance_bank=_log_bank_of(draw, (0.5, 2.0), (60.0, 300.0), st.integers(20, 150)),
+        neighbors=draw(st.integers(0, 2)),
+    )
+
+
+@_settings("backends_equal_reference")
+@given(
+    data=st.data(),
+    scene_name=st.sampled_from(["room", "simple", "complex"]),
+    size=st.sampled_from([(16, 16), (31, 24), (50, 50)]),
+    fov=st.sampled_from([100.0, 140.0]),
+    directions=st.lists(st.floats(-40.0, 40.0), min_size=1, max_size=5),
+    stereo=stereo_params(),
+    flow=flow_params(),
+)
+def test_every_backend_equals_the_reference(data, scene_name, size, fov, directions, stereo, flow):
+    """Distance-only inference on every backend against the reference pipeline's
+    distances, at rendered poses with the learning motions or arbitrary ones."""
+    if scene_name == "room":
+        room = data.draw(rooms())
+        scene, height = room.scene, room.height
+    else:
+        scene, height = get_scene(scene_name), 100.0
+        room = Room(scene, (0.0, 0.0, 0.0, 0.0), height)
+    camera = Camera(width=size[0], height=size[1], fov_deg=fov,
+                    mount_height=min(10.0, 0.9 * height))  # fmt: skip
+    poses = data.draw(poses_in(room, max_poses=4))
+    n = poses.shape[0]
+    # arbitrary motions are offset off round numbers: a yaw rate exactly halfway between two
+    # bank entries is a tie that rounding breaks differently on each backend
+    motion = data.draw(st.lists(st.tuples(st.floats(-1.0, 4.0), st.floats(-70.0, 70.0)),
+                                min_size=n, max_size=n))  # fmt: skip
+    v = torch.tensor([m[0] + 1e-3 * math.sqrt(2) for m in motion], dtype=F64)
+    w = torch.deg2rad(torch.tensor([m[1] + 1e-3 * math.sqrt(3) for m in motion], dtype=F64))
+    dirs = tuple(directions)
+    ref_s = StereoSensor(scene, camera, dirs, stereo).read(poses).distances
+    ref_f = FlowSensor(scene, camera, dirs, flow).read(poses, v, w).distances
+    for backend in _BACKENDS:
+        got_s = StereoSensor(scene, camera, dirs, stereo, backend=backend)(poses)
+        got_f = FlowSensor(scene, camera, dirs, flow, backend=backend)(poses, v, w)
+        torch.testing.assert_close(got_s, ref_s, rtol=1e-9, atol=1e-12, msg=backend)
+        torch.testing.assert_close(got_f, ref_f, rtol=1e-9, atol=1e-12, msg=backend)
+
+
+@st.composite
+def poses_facing_the_box(draw, room: Room, count: int = 4) -> torch.Tensor:
+    """Poses ``(count, 3)`` 0.3–8 cm from the room's box walls, facing them within 40 deg."""
+    xmin, zmin, xmax, zmax = room.box
+    rows = []
+    for _ in range(count):
+        side = draw(st.integers(0, 3))
+        u = draw(st.floats(0.1, 0.9))
+        d = draw(st.floats(0.3, 8.0))
+        off = math.radians(draw(st.floats(-40.0, 40.0)))
+        # heading 0 faces +z; the walls at zmax, xmax, zmin, xmin face headings 0, 90, 180, 270
+        if side == 0:
+            x, z, h = xmin + u * (xmax - xmin), zmax - d, 0.0
+        elif side == 1:
+            x, z, h = xmax - d, zmin + u * (zmax - zmin), math.pi / 2
+        elif side == 2:
+            x, z, h = xmin + u * (xmax - xmin), zmin + d, math.pi
+        else:
+            x, z, h = xmin + d, zmin + u * (zmax - zmin), 1.5 * math.pi
+        rows.append([x, z, h + off])
+    return torch.tensor(rows, dtype=F64)
+
+
+@_settings("no_ground_bound")
+@given(data=st.data(), room=rooms(), fov=st.sampled_from([130.0, 140.0]))
+def test_visibility_bound_never_invents_a_near_wall(data, room, fov):
+    camera = Camera(fov_deg=fov, mount_height=min(10.0, 0.9 * room.height))
+    anywhere = data.draw(poses_in(room, max_poses=2, clearances=(0.05, 1.0, 4.0)))
+    poses = torch.cat([anywhere, data.draw(poses_facing_the_box(room))])
+    inside = GroundTruthSensor(room.scene, camera, (0.0,))(poses)[:, 0] > 0.05
+    poses = poses[inside]  # not on (or through) an inner wall
+    n = poses.shape[0]
+    motion = data.draw(st.lists(st.tuples(st.floats(0.5, 4.0), st.floats(-45.0, 45.0)),
+                                min_size=n, max_size=n))  # fmt: skip
+    v = torch.tensor([m[0] for m in motion], dtype=F64)
+    w = torch.deg2rad(torch.tensor([m[1] for m in motion], dtype=F64))
+    res = FlowSensor(room.scene, camera, (60.0, 0.0, -60.0)).read(poses, v, w)
+    truth = GroundTruthSensor(room.scene, camera, (60.0, 0.0, -60.0))(poses)
+    b = res.distance_bounded
+    # an upper bound up to the labels' reach: a floor strip of up to two rows under a wall
+    # is labelled wall, so the bound holds at the row two above its own (FlowParams.no_ground)
+    cos_b = torch.cos(torch.deg2rad(torch.tensor([60.0, 0.0, -60.0], dtype=F64)))
+    f = 0.5 * camera.plane_size / math.tan(math.radians(fov / 2))
+    y = f * camera.mount_height / (res.distances * cos_b)  # the row the bound was read at
+    reach = y / (y - 2 * camera.plane_size / camera.height)
+    assert bool((truth[b] <= (res.distances * reach)[b] * (1 + 1e-9)).all())
+    open_ahead = truth > 20.0
+    assert not bool((b & open_ahead).any())
+    assert not bool((b & (res.confidence > 0)).any())

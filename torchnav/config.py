@@ -1,10 +1,19 @@
-"""Configuration dataclasses with the paper's defaults, and their TOML round trip.
+"""Configuration: the template models' parameter objects, the task, and their TOML round trip.
 
-One dataclass per concern: the camera (:class:`torchnav.camera.Camera`), the stereo and
-flow template models (:class:`StereoConfig`, :class:`FlowConfig`), the environment
-(:class:`EnvConfig`). Learning has its own dataclass beside the learner
+The stereo and flow template models are configured by ``layers``' own parameter objects,
+:class:`layers.StereoParams` and :class:`layers.FlowParams` (declared there once, with
+units and Table 1's defaults; ``StereoConfig`` and ``FlowConfig`` are the same classes under
+their former names); the camera by :class:`torchnav.camera.Camera`; the navigation task by
+:class:`EnvConfig`. Learning has its own dataclass beside the learner
 (``training.qlearning.QLearningConfig``). :func:`to_dict` / :func:`from_dict` convert any
 of them (nested too) to plain dictionaries, :func:`save_toml` / :func:`load_toml` to files.
+A bad value is a :class:`ConfigError` naming its dotted key, e.g.
+``flow.segmentation.eta: expected a finite positive number, got -1``.
+
+``config.toml`` files of earlier versions, whose ``[stereo]``/``[flow]`` sections held
+``sigma_x``/``sigma_y``/``eta`` at the top, ``neighbours`` and banks as ``[low, high,
+count]`` lists (the speed bank's count per sign), load unchanged: :func:`from_dict` converts
+them (:func:`upgrade_params`).
 """
 
 from __future__ import annotations
@@ -14,29 +23,42 @@ import math
 import tomllib
 import types
 import typing
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
 import tomli_w
 
+from layers.checks import ConfigError
+from layers.params import FlowParams, StereoParams
+from torchnav.camera import Camera
+from torchnav.images import ImageParams
 from torchnav.io import atomic_write_text
+from torchnav.perturb import PerturbConfig
 
 __all__ = [
+    "RUN_ONLY_KEYS",
     "ConfigError",
     "EnvConfig",
     "FlowConfig",
+    "PerturbConfig",
+    "SensingConfig",
     "StereoConfig",
+    "apply_overrides",
     "from_dict",
     "load_toml",
+    "read_config",
     "save_toml",
+    "set_keys",
     "to_dict",
+    "upgrade_params",
 ]
 
 T = TypeVar("T")
 
-
-class ConfigError(ValueError):
-    """A configuration value or file is invalid."""
+#: The former names of the template models' parameter objects.
+StereoConfig = StereoParams
+FlowConfig = FlowParams
 
 
 def _positive(name: str, value: float) -> None:
@@ -46,93 +68,49 @@ def _positive(name: str, value: float) -> None:
         raise ConfigError(f"{name}: expected a positive number, got {value!r}")
 
 
-def _bank(name: str, bank: tuple) -> None:
-    if len(bank) != 3:
-        raise ConfigError(f"{name}: expected (low, high, count), got {bank!r}")
-    lo, hi, n = bank
-    if not (isinstance(n, int) and n >= 2) or not lo < hi:
-        raise ConfigError(f"{name}: expected low < high and an integer count >= 2, got {bank!r}")
+#: Spacing of each bank field of the parameter objects (for :func:`upgrade_params`).
+_BANK_SPACING = {
+    "distance_bank": "log",
+    "yaw_bank_deg": "linear",
+    "reciprocal_depth_bank": "log",
+    "speed_bank": "signed_log",
+}
 
 
-@dataclasses.dataclass(frozen=True)
-class StereoConfig:
-    """Stereo template models (eqs. 1, 4–8; Table 1)."""
+def upgrade_params(cls: type, data: dict[str, Any]) -> dict[str, Any]:
+    """A ``[stereo]`` or ``[flow]`` table of an earlier ``config.toml`` in today's form.
 
-    baseline: float = 10.0
-    """Stereo baseline ``b`` in cm (eq. 1)."""
-    sigma_x: float = 0.01
-    """Width of the horizontal-gradient tuning (ground), eq. 5."""
-    sigma_y: float = 0.1
-    """Width of the vertical-gradient tuning (wall), eq. 6."""
-    eta: float = 0.4
-    """Segmentation threshold, eq. 7."""
-    sigma_distance: float = 0.1
-    """Width of the log-distance tuning, eq. 8 (natural-log units)."""
-    distance_bank: tuple[float, float, int] = (1.0, 100.0, 99)
-    """Log-spaced distance bank ``(low cm, high cm, count)``."""
-    neighbours: int = 1
-    """Read-out width: bank values on each side of the argmax in the weighted mean."""
+    Moves ``sigma_x``/``sigma_y``/``eta`` into ``segmentation``, renames ``neighbours`` to
+    ``neighbors`` and turns ``[low, high, count]`` bank lists into :class:`layers.Bank`
+    tables (``speed_bank``'s count was per sign: it is doubled). Today's tables pass
+    unchanged.
 
-    def __post_init__(self) -> None:
-        for name in ("baseline", "sigma_x", "sigma_y", "eta", "sigma_distance"):
-            _positive(name, getattr(self, name))
-        _bank("distance_bank", self.distance_bank)
-        if self.neighbours < 0:
-            raise ConfigError(f"neighbours: expected >= 0, got {self.neighbours}")
-
-
-@dataclasses.dataclass(frozen=True)
-class FlowConfig:
-    """Optic-flow template models (eqs. 2–3, 9–12; Table 1)."""
-
-    offset: float = 10.0
-    """Camera offset ``a`` from the rotation axis in cm (eq. 3)."""
-    sigma_x: float = 0.01
-    """Width of the horizontal-gradient tuning of the ``|V|`` map (ground)."""
-    sigma_y: float = 0.1
-    """Width of the vertical-gradient tuning of the ``|V|`` map (wall)."""
-    eta: float = 0.4
-    """Segmentation threshold (Table 1 gives it for disparity only; ours for flow too)."""
-    sigma_yaw_deg: float = 0.573
-    """Width of the yaw-rate tuning, deg/frame (0.01 rad), eq. 9."""
-    yaw_bank_deg: tuple[float, float, int] = (-100.0, 100.0, 101)
-    """Linear yaw-rate bank ``(low, high, count)`` in deg/frame."""
-    sigma_reciprocal_depth: float = 1.0
-    """Width of the ``|V|`` tuning in natural-log units, eq. 10."""
-    reciprocal_depth_bank: tuple[float, float, int] = (1e-5, 1e2, 245)
-    """Log-spaced ``|V|`` bank ``(low, high, count)`` in 1/frame."""
-    sigma_speed: float = 0.1
-    """Width of the log-speed tuning of eq. 11."""
-    speed_bank: tuple[float, float, int] = (1e-2, 1e2, 90)
-    """Magnitudes of the signed speed bank: ``-logspace`` reversed then ``+logspace``."""
-    sigma_distance: float = 0.8325546111576977
-    """Width of the flow distance tuning, ``sqrt(log 2)``, eq. 12."""
-    distance_bank: tuple[float, float, int] = (1.0, 100.0, 99)
-    """Log-spaced distance bank ``(low cm, high cm, count)``."""
-    neighbours: int = 1
-    """Read-out width: bank values on each side of the argmax in the weighted mean."""
-
-    def __post_init__(self) -> None:
-        for name in (
-            "offset",
-            "sigma_x",
-            "sigma_y",
-            "eta",
-            "sigma_yaw_deg",
-            "sigma_reciprocal_depth",
-            "sigma_speed",
-            "sigma_distance",
-        ):
-            _positive(name, getattr(self, name))
-        for name in ("yaw_bank_deg", "reciprocal_depth_bank", "speed_bank", "distance_bank"):
-            _bank(name, getattr(self, name))
-        if self.neighbours < 0:
-            raise ConfigError(f"neighbours: expected >= 0, got {self.neighbours}")
+    Example:
+        >>> new = upgrade_params(StereoParams, {"eta": 0.5, "distance_bank": [1.0, 100.0, 99]})
+        >>> new["segmentation"], new["distance_bank"]["spacing"]
+        ({'eta': 0.5}, 'log')
+    """
+    if cls not in (StereoParams, FlowParams):
+        return data
+    out = dict(data)
+    seg = {k: out.pop(k) for k in ("sigma_x", "sigma_y", "eta") if k in out}
+    if "neighbours" in out:
+        out["neighbors"] = out.pop("neighbours")
+    for name, spacing in _BANK_SPACING.items():
+        value = out.get(name)
+        if isinstance(value, list) and len(value) == 3:
+            low, high, count = value
+            if spacing == "signed_log" and isinstance(count, int):
+                count *= 2
+            out[name] = {"low": low, "high": high, "count": count, "spacing": spacing}
+    if seg:
+        out["segmentation"] = {**seg, **out.get("segmentation", {})}
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """The navigation task of ``PAPER.md`` §4."""
+    """The navigation task of ``docs/model.md`` §5."""
 
     step_cm: float = 2.0
     """Length of the forward action in cm (the Discussion's 2 cm/frame)."""
@@ -184,27 +162,40 @@ def to_dict(config: Any) -> dict[str, Any]:
     return out
 
 
-def from_dict(cls: type[T], data: dict[str, Any]) -> T:
+def from_dict(cls: type[T], data: dict[str, Any], key: str = "") -> T:
     """Build dataclass ``cls`` from :func:`to_dict`'s output; unknown keys are errors.
+
+    Args:
+        cls: The dataclass.
+        data: Its fields, nested dataclasses as tables.
+        key: The dotted key of ``data`` in the whole configuration (for error messages).
+
+    Raises:
+        ConfigError: a key ``cls`` does not have, a value of the wrong type, or one its
+            validation refuses; the message starts with the offending dotted key.
 
     >>> from_dict(EnvConfig, to_dict(EnvConfig(step_cm=10.0))).step_cm
     10.0
+    >>> from_dict(FlowParams, {"segmentation": {"eta": -1}}, "flow")
+    Traceback (most recent call last):
+    ...
+    layers.checks.ConfigError: flow.segmentation.eta: expected a finite positive number, got -1
     """
+    where = f"{key}." if key else ""
     if not isinstance(data, dict):
-        raise ConfigError(f"{cls.__name__}: expected a table, got {type(data).__name__}")
+        raise ConfigError(f"{key or cls.__name__}: expected a table, got {type(data).__name__}")
+    data = upgrade_params(cls, data)
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - names)
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(names))
     if unknown:
-        raise ConfigError(
-            f"{cls.__name__}: unknown keys {unknown}; expected some of {sorted(names)}"
-        )
+        raise ConfigError(f"{where}{unknown[0]}: unknown key; expected one of {names}")
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         hint = hints[name]
         origin = typing.get_origin(hint)
         if dataclasses.is_dataclass(hint):
-            kwargs[name] = from_dict(hint, value)  # type: ignore[arg-type]
+            kwargs[name] = from_dict(hint, value, f"{where}{name}")  # type: ignore[arg-type]
         elif origin is tuple and isinstance(value, list):
             kwargs[name] = tuple(value)
         elif origin in (typing.Union, types.UnionType) and isinstance(value, list):
@@ -213,8 +204,11 @@ def from_dict(cls: type[T], data: dict[str, Any]) -> T:
             kwargs[name] = value
     try:
         return cls(**kwargs)
-    except TypeError as err:
-        raise ConfigError(f"{cls.__name__}: {err}") from None
+    except ConfigError as err:
+        text = str(err)
+        raise ConfigError(f"{where}{text}" if key else text) from None
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{key or cls.__name__}: {err}") from None
 
 
 def save_toml(config: Any, path: str | Path) -> None:
@@ -231,3 +225,199 @@ def load_toml(cls: type[T], path: str | Path) -> T:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"config: {path} is not valid TOML: {err}") from None
     return from_dict(cls, data)
+
+
+def _parse_value(key: str, text: str) -> Any:
+    """A ``--set`` value: a TOML value (``20``, ``0.5``, ``true``, ``"x"``, ``[1, 2]``), or
+    the text itself where it is not one (``simple``, ``runs/a.toml``)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+#: How a ``--set`` error names the type a key expects.
+_KINDS = {float: "a number", int: "an integer", bool: "true or false", str: "text", list: "a list"}
+
+
+def apply_overrides(config: T, assignments: Sequence[str]) -> T:
+    """``config`` with dotted-key assignments ``KEY=VALUE`` applied (``--set``).
+
+    Args:
+        config: A (nested) dataclass configuration.
+        assignments: ``"env.turn_deg=20"``, ``"flow.segmentation.eta=0.5"``, ...; values
+            are TOML values, or plain text for strings.
+
+    Returns:
+        A new configuration of ``config``'s class, validated as a whole.
+
+    Raises:
+        ConfigError: a malformed assignment, or what :func:`set_keys` raises.
+
+    Example:
+        >>> apply_overrides(EnvConfig(), ["turn_deg=20", "mounted_camera=true"]).turn_deg
+        20.0
+        >>> apply_overrides(EnvConfig(), ["turn=20"])
+        Traceback (most recent call last):
+        ...
+        layers.checks.ConfigError: turn: unknown key; expected one of [...]
+    """
+    values: list[tuple[str, Any, str]] = []
+    for item in assignments:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"--set: expected KEY=VALUE with a dotted KEY, got {item!r}")
+        values.append((key, _parse_value(key, text.strip()), text.strip()))
+    return _assign(config, values)
+
+
+def set_keys(config: T, values: Mapping[str, Any]) -> T:
+    """``config`` with dotted keys set to typed values (a sweep's grid cell).
+
+    Args:
+        config: A (nested) dataclass configuration.
+        values: ``{"env.turn_deg": 20.0, "sensor": "stereo", ...}``; an integer is taken for
+            a number field, a list for a tuple field.
+
+    Returns:
+        A new configuration of ``config``'s class, validated as a whole.
+
+    Raises:
+        ConfigError: an unknown key (the message lists the valid ones at that level), a table
+            given a value (or the reverse), a value of the wrong type, or one its field
+            refuses; the message starts with the dotted key.
+
+    Example:
+        >>> set_keys(EnvConfig(), {"turn_deg": 20, "bin_edges": [5, 10, 40]}).bin_edges
+        (5, 10, 40)
+        >>> set_keys(EnvConfig(), {"turn_deg": "20"})
+        Traceback (most recent call last):
+        ...
+        layers.checks.ConfigError: turn_deg: expected a number like 30.0, got "20"
+    """
+    return _assign(config, [(key, value, _toml_value(value)) for key, value in values.items()])
+
+
+def _toml_value(value: Any) -> str:
+    """``value`` as written in TOML (for error messages)."""
+    try:
+        return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+    except TypeError:
+        return repr(value)
+
+
+def _assign(config: T, values: Sequence[tuple[str, Any, str]]) -> T:
+    """``config`` with each ``(dotted key, value, value as given)`` set, then validated."""
+    data = to_dict(config)
+    for key, value, given in values:
+        *path, last = key.split(".")
+        table = data
+        for depth, part in enumerate(path):
+            here = ".".join(path[: depth + 1])
+            if part not in table:
+                raise ConfigError(f"{here}: unknown key; expected one of {sorted(table)}")
+            if not isinstance(table[part], dict):
+                raise ConfigError(f"{here}: is a value, not a table; cannot set {key}")
+            table = table[part]
+        if last not in table:
+            raise ConfigError(f"{key}: unknown key; expected one of {sorted(table)}")
+        if isinstance(table[last], dict):
+            raise ConfigError(f"{key}: is a table; set one of its keys {sorted(table[last])}")
+        old = table[last]
+        if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        kind = type(old)
+        wrong_kind = old is not None and not isinstance(value, kind)
+        if wrong_kind or isinstance(value, bool) != (kind is bool):
+            what = _KINDS.get(kind, kind.__name__)
+            raise ConfigError(f"{key}: expected {what} like {_toml_value(old)}, got {given}")
+        table[last] = value
+    return from_dict(type(config), data)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensingConfig:
+    """The sections of a run's ``config.toml`` that sensing reads (``torchnav estimate``,
+    ``torchnav render``): a run's configuration without its learning.
+
+    A training run's file holds these sections and more (:data:`RUN_ONLY_KEYS`), which
+    :func:`read_config` passes over for this class.
+    """
+
+    camera: Camera = dataclasses.field(default_factory=Camera)
+    """The camera (Table 1)."""
+    stereo: StereoParams = dataclasses.field(default_factory=StereoParams)
+    """Stereo template models."""
+    flow: FlowParams = dataclasses.field(default_factory=FlowParams)
+    """Flow template models."""
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    """The task (its visual directions and bins)."""
+    perturb: PerturbConfig = dataclasses.field(default_factory=PerturbConfig)
+    """Perturbations between the simulator and the templates (none by default)."""
+    images: ImageParams = dataclasses.field(default_factory=ImageParams)
+    """How the image sensors render and measure (``stereo-image``, ``flow-image``)."""
+
+    def __post_init__(self) -> None:
+        self.perturb.check_camera(self.camera)
+
+
+#: Top-level keys of a training run's ``config.toml`` that belong to the run, not to
+#: sensing: a file given to ``estimate`` or ``render`` may hold them, and they are ignored.
+RUN_ONLY_KEYS: tuple[str, ...] = (
+    "scene", "sensor", "epochs", "seeds", "seed", "checkpoint_every", "q_image_every",
+    "learner", "learning", "dqn",
+)  # fmt: skip
+
+
+def read_config(
+    cls: type[T],
+    path: str | Path | None = None,
+    assignments: Sequence[str] = (),
+    *,
+    ignore: Sequence[str] = (),
+) -> T:
+    """A configuration of ``cls`` from a TOML file (``--config``) and ``--set`` assignments.
+
+    The file has the format of a run's ``config.toml`` (:func:`to_dict` of ``cls``); keys
+    it does not give keep their defaults, and top-level keys named in ``ignore`` are passed
+    over (:data:`RUN_ONLY_KEYS` for :class:`SensingConfig`). The assignments
+    (:func:`apply_overrides`) apply after the file, in order.
+
+    Args:
+        cls: The configuration's dataclass (:class:`SensingConfig`, a run's configuration).
+        path: The TOML file, or ``None`` for the defaults.
+        assignments: ``KEY=VALUE`` items with dotted keys.
+        ignore: Top-level keys the file may hold that ``cls`` does not use.
+
+    Returns:
+        The configuration, validated as a whole.
+
+    Raises:
+        ConfigError: an unreadable or invalid file (the message names ``--config`` and the
+            path), an unknown key, a value of the wrong type or out of range (the message
+            starts with the dotted key and says what was expected).
+
+    Example:
+        >>> cfg = read_config(SensingConfig, None, ["perturb.flow_sigma_px=0.2"])
+        >>> cfg.perturb.flow_sigma_px, cfg.camera.width
+        (0.2, 50)
+        >>> read_config(SensingConfig, None, ["perturb.dropout=2"])
+        Traceback (most recent call last):
+        ...
+        layers.checks.ConfigError: perturb.dropout: expected a value in [0, 1), got 2.0
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except OSError as err:
+            raise ConfigError(f"--config: cannot read {path}: {err.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"--config: {path} is not a UTF-8 text file") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"--config: {path} is not valid TOML: {err}") from None
+        for key in ignore:
+            data.pop(key, None)
+    config = from_dict(cls, data)
+    return apply_overrides(config, assignments) if assignments else config

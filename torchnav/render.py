@@ -1,10 +1,13 @@
 """Batched ray casting: Möller–Trumbore ray–triangle tests, depth images, ground-truth ranges.
 
-The simulator of ``PAPER.md`` §2 renders a depth image by casting one ray per pixel from the
+The simulator of ``docs/model.md`` §2 renders a depth image by casting one ray per pixel from the
 camera's nodal point against every triangle of the scene (non-recursive ray casting with
 the barycentric Möller–Trumbore test) and keeps the nearest hit within the range of
-visibility. Ground-truth distances (``PAPER.md`` §1) are horizontal ray casts at camera
-height against the same triangles, with the same intersector.
+visibility. Ground-truth distances (``docs/model.md`` §1) measure what the robot can hit: the
+range in the floor plane to the scene's wall segments (``scene.walls``, which the collision
+check uses), whatever the walls' height — also where they are lower than the camera and the
+images see over them. For an OBJ mesh (whose segments are its slice at the camera height)
+they are horizontal ray casts at camera height against its triangles.
 
 Everything is vectorized over rays x triangles and chunked over rays, so that the extra
 memory stays bounded whatever the batch size or the resolution. All functions run on the
@@ -22,7 +25,8 @@ Two paths compute the same images:
   ``f hcam / y`` (``y > 0``) where the floor point lies on the floor rectangle. With the
   camera no higher than the walls this is exactly the first hit of the mesh (a rising ray
   that clears the nearest wall clears every farther one; a falling ray meets the nearest
-  wall below the camera). Ground-truth ranges are likewise 2-D casts against the segments.
+  wall below the camera). Ground-truth ranges are 2-D casts against the segments, for any
+  wall height.
   :func:`wall_geometry` recognises such a scene by rebuilding its triangles.
 
 ``method="auto"`` (the default) takes the walls path where it is exact and the mesh path
@@ -347,6 +351,16 @@ def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeo
     """
     if geom.walls.shape[0] == 0:
         return torch.full_like(dx, math.inf)
+    return _segment_hits(ox, oz, dx, dz, geom).amin(dim=-1)
+
+
+def _segment_hits(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeometry) -> Tensor:
+    """:func:`_cast_segments`'s ``s`` for every wall, ``+inf`` where a wall is not met.
+
+    Shape:
+        - ox, oz: ``(B, 1)``; dx, dz: ``(B, K)``; ``geom.walls``: ``(W, 4)``, ``W >= 1``
+        - output: ``(B, K, W)``
+    """
     ax, az, ex, ez, elen = geom.parts
     aox = (ax - ox).unsqueeze(1)  # [B,1,W]
     aoz = (az - oz).unsqueeze(1)
@@ -357,7 +371,7 @@ def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeo
     tol = _EDGE_TOL[dx.dtype]
     par = (_PARALLEL_TOL[dx.dtype] * torch.hypot(dx, dz)).unsqueeze(-1) * elen
     hit = (denom.abs() > par) & (s > 0) & (u >= -tol) & (u <= 1 + tol)
-    return torch.where(hit, s, math.inf).amin(dim=-1)
+    return torch.where(hit, s, math.inf)
 
 
 def _floor_interval(
@@ -380,11 +394,18 @@ def _floor_interval(
 
 
 class _ColumnGrid:
-    """Per-camera constants of the walls renderer for a set of pixel columns."""
+    """Per-camera constants of the walls renderer for a set of pixel columns.
+
+    With a pitch ``p`` (rad, down positive) the ray through ``(x, y, f)`` runs horizontally
+    along ``x right + (f cos p - y sin p) forward`` (:attr:`fwd`, per row) and falls by
+    ``y cos p + f sin p`` (:attr:`drop`) per unit of the ray parameter ``s`` (depth
+    ``Z = s f``); level (``p = 0``): ``f`` and ``y``.
+    """
 
     def __init__(
-        self, camera: Camera, dtype: torch.dtype, device: torch.device, columns: Tensor | None
-    ) -> None:
+        self, camera: Camera, dtype: torch.dtype, device: torch.device, columns: Tensor | None,
+        pitch: float = 0.0,
+    ) -> None:  # fmt: skip
         x, y = camera.grid(dtype, device)
         xs = x[0] if columns is None else x[0, columns]
         ys = y[:, 0]
@@ -392,8 +413,18 @@ class _ColumnGrid:
         self.xs = xs  # [C]
         self.ys = ys[:, None]  # [H,1]
         self.norm = torch.sqrt(xs * xs + self.ys * self.ys + f * f)  # [H,C] |(x, y, f)|
+        self.pitch = float(pitch)
+        if self.pitch == 0:
+            self.fwd = None
+            self.drop = self.ys
+        else:
+            cp, sp = math.cos(self.pitch), math.sin(self.pitch)
+            self.fwd = f * cp - self.ys * sp  # [H,1]
+            self.drop = self.ys * cp + f * sp  # [H,1]
         self.s_floor = torch.where(
-            self.ys > 0, camera.mount_height / torch.where(self.ys > 0, self.ys, 1.0), math.inf
+            self.drop > 0,
+            camera.mount_height / torch.where(self.drop > 0, self.drop, 1.0),
+            math.inf,
         )  # [H,1]
         self.f = f
         self.hcam = camera.mount_height
@@ -414,6 +445,8 @@ def _render_walls(
     if b > step:
         parts = [_render_walls(geom, p[i : i + step], grid, step) for i in range(0, b, step)]
         return torch.cat([q[0] for q in parts]), torch.cat([q[1] for q in parts])
+    if grid.fwd is not None:
+        return _render_walls_pitched(geom, p, grid)
     sin_h = torch.sin(p[:, 2:3])
     cos_h = torch.cos(p[:, 2:3])
     # Horizontal direction of a column's rays: x * right + f * forward, right = (cos, -sin).
@@ -441,10 +474,39 @@ def _render_walls(
     return depth, valid
 
 
+def _render_walls_pitched(
+    geom: WallGeometry, p: Tensor, grid: _ColumnGrid
+) -> tuple[Tensor, Tensor]:
+    """:func:`_render_walls` for a pitched camera: every pixel's ray has its own horizontal
+    direction, so each is its own 2-D cast (``docs/model.md`` §2.2 holds per ray: a rising
+    ray that clears the nearest wall clears every farther one, a falling ray meets it below
+    the camera)."""
+    b = p.shape[0]
+    h, c = grid.norm.shape
+    assert grid.fwd is not None
+    sin_h = torch.sin(p[:, 2]).view(b, 1, 1)
+    cos_h = torch.cos(p[:, 2]).view(b, 1, 1)
+    dx = (grid.xs * cos_h + grid.fwd * sin_h).reshape(b, h * c)  # [B,H*C]
+    dz = (grid.fwd * cos_h - grid.xs * sin_h).reshape(b, h * c)
+    ox, oz = p[:, 0:1], p[:, 1:2]
+    s_wall = _cast_segments(ox, oz, dx, dz, geom).view(b, h, c)
+    at_wall = grid.hcam - grid.drop * s_wall
+    wall_ok = (at_wall >= 0) & (at_wall <= geom.height)
+    s_in, s_out = _floor_interval(ox, oz, dx, dz, geom.floor)
+    sf = grid.s_floor  # [H,1]
+    floor_ok = (sf >= s_in.view(b, h, c)) & (sf <= s_out.view(b, h, c))
+    s = torch.where(wall_ok, s_wall, torch.where(floor_ok, sf, math.inf))
+    valid = s * grid.norm <= grid.max_range
+    depth = torch.where(valid, s * grid.f, 0.0)
+    return depth, valid
+
+
 def _gt_walls(geom: WallGeometry, p: Tensor, camera: Camera, beta: Tensor) -> Tensor:
-    """Ground-truth ranges of the walls path on trusted inputs (``beta`` in radians)."""
-    if not 0.0 <= camera.mount_height <= geom.height:
-        return p.new_full((p.shape[0], beta.shape[0]), camera.max_range)
+    """Ground-truth ranges of the walls path on trusted inputs (``beta`` in radians).
+
+    The range to the nearest wall segment, whatever the walls' height relative to the
+    camera: the robot collides with a wall lower than its camera all the same.
+    """
     angle = p[:, 2:3] + beta  # (B, K) world heading of each ray
     t = _cast_segments(p[:, 0:1], p[:, 1:2], torch.sin(angle), torch.cos(angle), geom)
     return torch.where(t <= camera.max_range, t, camera.max_range)
@@ -478,8 +540,9 @@ def render_depth(
     chunk_size: int | None = None,
     *,
     method: str = "auto",
+    pitch_deg: float = 0.0,
 ) -> tuple[Tensor, Tensor]:
-    """Depth images for a batch of poses by casting one ray per pixel (``PAPER.md`` §2).
+    """Depth images for a batch of poses by casting one ray per pixel (``docs/model.md`` §2).
 
     Each pixel's ray leaves the nodal point, at ``(x, camera.mount_height, z)`` in world
     coordinates (the floor is ``y = 0``), through the pixel centre ``(x_j, y_i, f)`` of
@@ -499,6 +562,10 @@ def render_depth(
         method: ``"mesh"`` casts every ray against every triangle (the reference);
             ``"walls"`` uses the exact walls-on-a-floor path (module docstring; raises for a
             scene it does not fit); ``"auto"`` takes ``"walls"`` where it fits.
+        pitch_deg: Tilt of the optical axis from the horizontal in degrees, down ``+``
+            (:class:`torchnav.perturb.PerturbConfig`): camera ``X`` stays horizontal, ``Z``
+            points ``pitch_deg`` below the horizon. The depth is still the camera-frame
+            ``Z``; 0 (default) is the level camera of ``docs/model.md``.
 
     Returns:
         ``(depth, valid)``: depth in cm, in the dtype and on the device of ``poses`` (float64
@@ -524,13 +591,23 @@ def render_depth(
     """
     scene, camera = _check_scene_camera(scene, camera)
     p = _check_poses(poses)
+    pitch = _check_pitch(pitch_deg)
     tri = scene.triangles.to(dtype=p.dtype, device=p.device)
     chunk = _check_chunk_size(chunk_size, tri.shape[0])
     geom = _choose_method(method, scene, camera)
     if geom is not None:
-        grid = _ColumnGrid(camera, p.dtype, p.device, None)
+        grid = _ColumnGrid(camera, p.dtype, p.device, None, pitch)
         return _render_walls(geom.to(p.dtype, p.device), p, grid)
-    return _render_mesh(tri, p, camera, chunk)
+    return _render_mesh(tri, p, camera, chunk, pitch=pitch)
+
+
+def _check_pitch(pitch_deg: object) -> float:
+    """``pitch_deg`` in radians (finite, ``|pitch| < 90`` deg)."""
+    if isinstance(pitch_deg, bool) or not isinstance(pitch_deg, int | float):
+        raise RenderError(f"pitch_deg: expected a number of degrees, got {pitch_deg!r}")
+    if not (math.isfinite(pitch_deg) and abs(pitch_deg) < 90):
+        raise RenderError(f"pitch_deg: expected degrees in (-90, 90), got {pitch_deg!r}")
+    return math.radians(pitch_deg) if pitch_deg != 0 else 0.0
 
 
 def _render_mesh(
@@ -540,8 +617,10 @@ def _render_mesh(
     chunk: int,
     mesh: tuple[Tensor, Tensor] | None = None,
     columns: Tensor | None = None,
+    pitch: float = 0.0,
 ) -> tuple[Tensor, Tensor]:
-    """The mesh path of :func:`render_depth` on trusted inputs (``columns``: only those)."""
+    """The mesh path of :func:`render_depth` on trusted inputs (``columns``: only those;
+    ``pitch`` in radians, down positive)."""
     if mesh is None:
         mesh = _prepare_mesh(tri)
     b = p.shape[0]
@@ -552,6 +631,12 @@ def _render_mesh(
     cam_dirs = cam_dirs.reshape(h * w, 3)
     cam_dirs = cam_dirs / torch.linalg.vector_norm(cam_dirs, dim=1, keepdim=True)
     big_x, big_y, big_z = cam_dirs.unbind(1)
+    # Along forward and up: (Z, -Y) level; pitched, Z = cos p forward - sin p up and
+    # Y = -cos p up - sin p forward.
+    along, rise = big_z, -big_y
+    if pitch != 0:
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        along, rise = big_z * cp - big_y * sp, -(big_y * cp + big_z * sp)
     depth = p.new_zeros(b, h * w)
     valid = torch.zeros(b, h * w, dtype=torch.bool, device=p.device)
     # A block of whole frames per call keeps the ray tensors themselves bounded too.
@@ -563,9 +648,9 @@ def _render_mesh(
         # World direction = X * right + Y * (0, -1, 0) + Z * forward, right = (cos, 0, -sin).
         dirs = torch.stack(
             [
-                big_x * cos_h + big_z * sin_h,
-                (-big_y).expand(blk.shape[0], -1),
-                big_z * cos_h - big_x * sin_h,
+                big_x * cos_h + along * sin_h,
+                rise.expand(blk.shape[0], -1),
+                along * cos_h - big_x * sin_h,
             ],
             dim=-1,
         ).reshape(-1, 3)
@@ -588,16 +673,24 @@ def ground_truth_distances(
     *,
     method: str = "auto",
 ) -> Tensor:
-    """Ranges to the first wall along the visual directions (``PAPER.md`` §1–2).
+    """Ranges to the first wall along the visual directions (``docs/model.md`` §1–2).
 
     For each pose and each visual direction ``beta`` (degrees, positive to the camera's
-    right, so the world heading of the ray is ``heading + beta``), a horizontal ray leaves
-    the nodal point at camera height ``camera.mount_height`` and is cast against the
-    scene's triangles with :func:`ray_triangle_intersect`. The result is the Euclidean
-    range in the floor plane to the first hit (not the depth ``Z``; at image column
-    ``x = f tan(beta)`` a wall at depth ``Z`` is at range ``Z / cos(beta)``). The floor is
-    parallel to these rays and never hit; a wall lower than the camera is not seen. No hit
-    within ``camera.max_range`` gives ``camera.max_range`` (the range of visibility, "far").
+    right, so the world heading of the ray is ``heading + beta``), the range in the floor
+    plane from ``(x, z)`` to the first wall along the heading ``heading + beta`` (not the
+    depth ``Z``; at image column ``x = f tan(beta)`` a wall at depth ``Z`` is at range
+    ``Z / cos(beta)``). No hit within ``camera.max_range`` gives ``camera.max_range`` (the
+    range of visibility, "far").
+
+    Ground truth is what the robot can hit. For a scene of vertical walls (a wall list or
+    TOML scene) it is the 2-D ray cast against ``scene.walls`` — the segments the collision
+    check uses — whatever the walls' height, also where they are lower than the camera
+    (the images then see over them; the robot still collides with them). For another mesh
+    (an OBJ file, whose ``walls`` are its slice at the camera height) a horizontal ray
+    leaves the nodal point at ``camera.mount_height`` and is cast against the triangles
+    with :func:`ray_triangle_intersect`; the floor is parallel to it and never hit. The
+    mesh path casts the same rays; for a wall scene lower than the camera it casts them at
+    half the walls' height instead (any height within the walls gives the same ranges).
 
     Args:
         scene: The scene.
@@ -605,10 +698,9 @@ def ground_truth_distances(
         camera: Supplies ``mount_height`` and ``max_range`` (default: Table 1's).
         directions_deg: Visual directions ``beta`` in degrees, in output order (default the
             paper's ``(+60, 0, -60)``, i.e. ``d1, d2, d3``).
-        method: ``"mesh"`` casts against the triangles (the reference); ``"walls"`` casts
-            2-D rays against the wall segments, exact for scenes of vertical walls of one
-            height (a wall list or TOML scene; raises otherwise); ``"auto"`` takes
-            ``"walls"`` where it fits.
+        method: ``"mesh"`` casts horizontal rays against the triangles (the reference);
+            ``"walls"`` casts 2-D rays against the wall segments (a wall list or TOML
+            scene; raises otherwise); ``"auto"`` takes ``"walls"`` where it fits.
 
     Returns:
         Ranges in cm, in the dtype and on the device of ``poses`` (float64 if it is not a
@@ -636,19 +728,30 @@ def ground_truth_distances(
     if geom is not None:
         return _gt_walls(geom.to(p.dtype, p.device), p, camera, beta)
     tri = scene.triangles.to(dtype=p.dtype, device=p.device)
-    return _gt_mesh(tri, p, camera, beta)
+    walls = wall_geometry(scene)
+    ray_height = None  # the camera's, unless it looks over the walls
+    if walls is not None and camera.mount_height > walls.height:
+        ray_height = walls.height / 2
+    return _gt_mesh(tri, p, camera, beta, height=ray_height)
 
 
 def _gt_mesh(
-    tri: Tensor, p: Tensor, camera: Camera, beta: Tensor, mesh: tuple[Tensor, Tensor] | None = None
+    tri: Tensor,
+    p: Tensor,
+    camera: Camera,
+    beta: Tensor,
+    mesh: tuple[Tensor, Tensor] | None = None,
+    height: float | None = None,
 ) -> Tensor:
-    """The mesh path of :func:`ground_truth_distances` on trusted inputs."""
+    """The mesh path of :func:`ground_truth_distances` on trusted inputs: horizontal rays
+    at ``height`` (default the camera's) against the triangles."""
     b, k = p.shape[0], beta.shape[0]
     angle = p[:, 2:3] + beta  # (B, K) world heading of each ray
     dirs = torch.stack(
         [torch.sin(angle), torch.zeros_like(angle), torch.cos(angle)], dim=-1
     ).reshape(-1, 3)
-    eye = torch.stack([p[:, 0], torch.full_like(p[:, 0], camera.mount_height), p[:, 1]], dim=-1)
+    y = camera.mount_height if height is None else height
+    eye = torch.stack([p[:, 0], torch.full_like(p[:, 0], y), p[:, 1]], dim=-1)
     origins = eye[:, None, :].expand(-1, k, -1).reshape(-1, 3)
     chunk = default_chunk_size(tri.shape[0])
     t = _intersect(origins, dirs, tri, camera.max_range, chunk, mesh).view(b, k)

@@ -2,7 +2,7 @@
 
 A :class:`Scene` holds the triangles the renderer casts rays against (walls and floor, in
 world coordinates ``(x, y, z)``, cm, ``+y`` up) and the wall segments in the floor plane
-that collisions and ground-truth distances use. The fixed scenes are ``PAPER.md`` §2's
+that collisions and ground-truth distances use. The fixed scenes are ``docs/model.md`` §2's
 readings: ``fig3`` and ``simple`` are a 60 x 30 cm box, ``complex`` a 90 x 60 cm box with
 ten internal walls.
 """
@@ -12,9 +12,11 @@ from __future__ import annotations
 import math
 import os
 import tomllib
+import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -24,12 +26,15 @@ __all__ = [
     "DEFAULT_WALL_HEIGHT",
     "FIG3_MOTION",
     "FIG3_POSE",
+    "FLOOR_TILT_DEG",
     "SCENES",
     "Scene",
     "SceneError",
+    "SceneWarning",
     "box_walls",
     "floor_quad",
     "get_scene",
+    "has_floor",
     "load_obj_scene",
     "load_scene",
     "load_toml_scene",
@@ -39,7 +44,7 @@ __all__ = [
     "wall_quad",
 ]
 
-#: The Fig. 3 pose ``(x, z, heading_deg)`` in scene ``fig3`` (``PAPER.md`` §2).
+#: The Fig. 3 pose ``(x, z, heading_deg)`` in scene ``fig3`` (``docs/model.md`` §2).
 FIG3_POSE: tuple[float, float, float] = (10.0, 5.0, 30.0)
 #: The Fig. 3 motion ``(v cm/frame, omega deg/frame)``.
 FIG3_MOTION: tuple[float, float] = (0.0, 30.0)
@@ -54,6 +59,10 @@ class SceneError(ValueError):
     """A scene, scene file or scene name is invalid."""
 
 
+class SceneWarning(UserWarning):
+    """A scene loads, but a sensor cannot work in it as it should (e.g. no floor)."""
+
+
 @dataclass(frozen=True)
 class Scene:
     """A static environment.
@@ -64,12 +73,16 @@ class Scene:
             for collisions and ground-truth ranges.
         spawn: ``(xmin, zmin, xmax, zmax)`` box inside which random start poses are drawn.
         name: A label for logs and plots.
+        textures: The surfaces' textures that differ from the defaults, material ->
+            :class:`torchnav.textures.Texture` (``walls``, ``floor``, ``wallN``); only the
+            image sensors (:mod:`torchnav.images`) use them.
     """
 
     triangles: Tensor
     walls: Tensor
     spawn: tuple[float, float, float, float]
     name: str = "scene"
+    textures: dict[str, Any] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
         if self.triangles.dim() != 3 or self.triangles.shape[1:] != (3, 3):
@@ -237,6 +250,48 @@ def get_scene(name: str) -> Scene:
 
 
 # --------------------------------------------------------------------------- slicing
+
+
+#: Scene files already warned about for having no floor: ``(resolved path, slice height)``.
+_WARNED_NO_FLOOR: set[tuple[str, float]] = set()
+
+#: A triangle counts as floor when its normal is within this many degrees of vertical.
+FLOOR_TILT_DEG = 30.0
+
+
+def has_floor(triangles: Tensor, walls: Tensor, height: float) -> bool:
+    """Whether some floor lies under the walls, for the flow sensor's ground plane.
+
+    Floor is a triangle facing up (triangles are two-sided, so: a normal within
+    :data:`FLOOR_TILT_DEG` of vertical) lying wholly below ``y = height`` whose floor-plane
+    bounding box overlaps that of ``walls``.
+
+    Shape:
+        - triangles: ``(T, 3, 3)``; walls: ``(W, 4)``
+
+    Example:
+        >>> tri = torch.cat([wall_quad(0, 0, 10, 0, 50), floor_quad(0, -5, 10, 5)])
+        >>> walls = slice_walls(tri, 10.0)
+        >>> has_floor(tri, walls, 10.0), has_floor(tri[:2], walls, 10.0)
+        (True, False)
+    """
+    tri = torch.as_tensor(triangles, dtype=torch.float64)
+    if tri.shape[0] == 0 or walls.shape[0] == 0:
+        return False
+    n = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = torch.linalg.vector_norm(n, dim=1)
+    flat = (n[:, 1].abs() >= math.cos(math.radians(FLOOR_TILT_DEG)) * norm) & (norm > 0)
+    low = tri[:, :, 1].amax(dim=1) < height
+    xs = torch.cat([walls[:, 0], walls[:, 2]])
+    zs = torch.cat([walls[:, 1], walls[:, 3]])
+    tx, tz = tri[:, :, 0], tri[:, :, 2]
+    under = (
+        (tx.amax(dim=1) > xs.min())
+        & (tx.amin(dim=1) < xs.max())
+        & (tz.amax(dim=1) > zs.min())
+        & (tz.amin(dim=1) < zs.max())
+    )
+    return bool((flat & low & under).any())
 
 
 def slice_walls(triangles: Tensor, height: float, merge: bool = True) -> Tensor:
@@ -407,15 +462,16 @@ def load_scene(
     return load_obj_scene(path, slice_height=slice_height)
 
 
-_TOML_KEYS = ("walls", "wall_height", "spawn", "name")
+_TOML_KEYS = ("walls", "wall_height", "spawn", "name", "textures")
 
 
 def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
-    """A scene from a TOML wall list (``PAPER.md`` §2, "Scene files").
+    """A scene from a TOML wall list (``docs/model.md`` §2, "Scene files").
 
     The file holds ``walls = [[x1, z1, x2, z2], ...]`` (cm, required), and optionally
     ``wall_height`` (cm, default 100), ``spawn = [xmin, zmin, xmax, zmax]`` (default: the
-    walls' bounding box) and ``name`` (default: the file's stem). Each wall becomes a
+    walls' bounding box), ``name`` (default: the file's stem) and a ``[textures]`` table
+    for the image sensors (:func:`torchnav.textures.parse_textures`). Each wall becomes a
     vertical quad of ``wall_height``; a floor covers the walls' bounding box
     (:func:`scene_from_walls`). Other keys are rejected, so a misspelt key is not
     silently ignored. Parsed with the standard library's ``tomllib``.
@@ -465,20 +521,31 @@ def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
     if not isinstance(name, str) or not name:
         raise SceneError(f"{path}: 'name' must be a non-empty string, got {_describe(name)}")
     try:
-        return scene_from_walls(walls, float(wall_height), spawn, name)
+        scene = scene_from_walls(walls, float(wall_height), spawn, name)
     except SceneError as exc:
         raise SceneError(f"{path}: {exc}") from None
+    if "textures" in data:
+        from torchnav.textures import TextureError, parse_textures
+
+        try:
+            scene = replace(scene, textures=parse_textures(data["textures"], len(walls)))
+        except TextureError as exc:
+            raise SceneError(f"{path}: {exc}") from None
+    return scene
 
 
 def load_obj_scene(
     path: str | os.PathLike[str], *, slice_height: float = DEFAULT_SLICE_HEIGHT
 ) -> Scene:
-    """A scene from a Wavefront OBJ mesh (``y`` up, cm), used as it is (``PAPER.md`` §2).
+    """A scene from a Wavefront OBJ mesh (``y`` up, cm), used as it is (``docs/model.md`` §2).
 
     The triangles are the mesh's faces (:func:`parse_obj`). The wall segments used for
     collisions come from slicing the non-horizontal triangles at ``y = slice_height``
     (:func:`slice_walls`); the spawn box is their bounding box; the name is the file's
-    stem. A mesh without a floor renders "sky" below the horizon.
+    stem. A mesh without a floor (:func:`has_floor`) renders "sky" below the horizon, where
+    the flow sensor finds no ground: it cannot measure its speed and reads the far range
+    with confidence 0. Such a mesh loads with a :class:`SceneWarning` naming the file, the
+    first time that file (at that slicing height) is loaded in the process.
 
     Raises:
         SceneError: for an unreadable file, any problem :func:`parse_obj` reports, or a
@@ -506,9 +573,21 @@ def load_obj_scene(
             "axis-parallel line), so there is no spawn box"
         )
     try:
-        return Scene(triangles, walls, (xmin, zmin, xmax, zmax), path.stem)
+        scene = Scene(triangles, walls, (xmin, zmin, xmax, zmax), path.stem)
     except SceneError as exc:
         raise SceneError(f"{path}: {exc}") from None
+    key = (str(path.resolve()), float(slice_height))
+    if key not in _WARNED_NO_FLOOR and not has_floor(triangles, walls, float(slice_height)):
+        _WARNED_NO_FLOOR.add(key)
+        warnings.warn(
+            f"{path}: the mesh has no floor (no upward-facing triangle below y = "
+            f"{slice_height:g} cm under the walls); the flow sensor sees no ground, so its "
+            "distances come from its no-ground rule alone (FlowParams.no_ground: the floor's "
+            "visibility bound, or the far range)",
+            SceneWarning,
+            stacklevel=2,
+        )
+    return scene
 
 
 def parse_obj(text: str, source: str = "<obj>") -> Tensor:

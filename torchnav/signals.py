@@ -6,14 +6,14 @@ output is exactly ``0`` (never ``NaN`` or ``inf``, no division by an invalid dep
 Outputs have the dtype and device of ``depth`` (float32 and float64 both work); velocity
 arguments are cast to it.
 
-Units (``PAPER.md`` §1–2): depth ``Z`` and image coordinates ``x, y`` in cm (the image plane
+Units (``docs/model.md`` §1–2): depth ``Z`` and image coordinates ``x, y`` in cm (the image plane
 is ``[-0.5, 0.5]^2`` cm), focal length in cm, linear velocities in cm/frame, angular
 velocities in rad/frame, flow in image-plane cm/frame, disparity in image-plane cm. Frames:
 camera ``X`` right, ``Y`` down, ``Z`` forward; a positive yaw rate ``omega`` (rotation about
 ``+Y``, i.e. down) turns the camera right, so the scene moves left at the image centre.
 
-The validation helpers (:func:`check_shape`, :func:`as_tensor`, :func:`check_positive`)
-raise :class:`ShapeError` / :class:`SignalError`, both :class:`ValueError` subclasses whose
+Bad arguments raise :class:`SignalError` (or :class:`layers.checks.ShapeError` /
+:class:`layers.checks.DTypeError`), :class:`layers.checks.TorchnavError` subclasses whose
 message names the argument, what was expected and what was given.
 """
 
@@ -25,15 +25,15 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from layers.checks import InputError, InputTypeError, ShapeError, as_tensor, check_shape
+
 __all__ = [
     "ShapeError",
     "SignalError",
-    "as_tensor",
-    "check_positive",
-    "check_shape",
     "curvilinear_flow",
     "disparity",
     "optic_flow",
+    "pitched_curvilinear_flow",
     "scaled_reciprocal_depth",
 ]
 
@@ -43,113 +43,11 @@ DEFAULT_BASELINE = 10.0
 DEFAULT_OFFSET = 10.0
 
 
-class SignalError(ValueError):
+class SignalError(InputError):
     """An argument of a signal or kinematics function is invalid."""
 
 
-class ShapeError(SignalError):
-    """A tensor argument has the wrong shape (or number of dimensions)."""
-
-
-# --------------------------------------------------------------------------- validation
-
-
-def as_tensor(
-    name: str,
-    value: object,
-    dtype: torch.dtype | None = None,
-    device: torch.device | str | None = None,
-    *,
-    floating: bool = True,
-) -> Tensor:
-    """Convert ``value`` to a tensor, checking it is numeric (and floating if asked).
-
-    Args:
-        name: Argument name used in error messages.
-        value: A tensor, number or nested sequence.
-        dtype: Target dtype; ``None`` keeps a tensor's dtype (lists become float64 when
-            ``floating``).
-        device: Target device; ``None`` keeps a tensor's device.
-        floating: Require (or, for non-tensors, produce) a floating-point tensor.
-
-    Raises:
-        SignalError: if the value cannot be converted, or is not floating-point.
-    """
-    if isinstance(value, Tensor):
-        t = value
-    else:
-        try:
-            t = torch.as_tensor(value, dtype=torch.float64 if floating else None)
-        except (TypeError, ValueError, RuntimeError) as exc:
-            raise SignalError(f"{name}: expected a tensor or numbers, got {value!r}") from exc
-    if floating and dtype is None and not t.is_floating_point():
-        raise SignalError(f"{name}: expected a floating-point tensor, got dtype {t.dtype}")
-    if dtype is not None or device is not None:
-        t = t.to(dtype=dtype if dtype is not None else t.dtype, device=device)
-    return t
-
-
-def check_shape(
-    name: str,
-    tensor: Tensor,
-    pattern: Sequence[int | str],
-    dims: dict[str, int] | None = None,
-) -> dict[str, int]:
-    """Check ``tensor.shape`` against a pattern of sizes and named dimensions.
-
-    A named dimension (a string such as ``"B"``) takes the size it first meets, in ``dims``
-    or in this tensor, and must match it everywhere else.
-
-    Args:
-        name: Argument name used in the error message.
-        tensor: The tensor to check.
-        pattern: Expected shape, e.g. ``("B", "H", "W")`` or ``("B", 3)``.
-        dims: Sizes already bound by earlier checks; updated in place and returned.
-
-    Returns:
-        The (updated) mapping of named dimensions to sizes.
-
-    Raises:
-        ShapeError: naming the argument, the expected pattern (with bound sizes) and the
-            actual shape.
-
-    Example:
-        >>> dims = check_shape("depth", torch.zeros(2, 4, 5), ("B", "H", "W"))
-        >>> dims
-        {'B': 2, 'H': 4, 'W': 5}
-        >>> check_shape("valid", torch.zeros(2, 4), ("B", "H", "W"), dims)
-        Traceback (most recent call last):
-        ...
-        torchnav.signals.ShapeError: valid: expected shape (B, H, W) = (2, 4, 5), got (2, 4)
-    """
-    dims = {} if dims is None else dims
-    shape = tuple(tensor.shape)
-    ok = len(shape) == len(pattern)
-    local = dict(dims)
-    if ok:
-        for size, want in zip(shape, pattern, strict=True):
-            if isinstance(want, str):
-                if local.setdefault(want, size) != size:
-                    ok = False
-            elif size != want:
-                ok = False
-    if not ok:
-        text = ", ".join(str(p) for p in pattern)
-        bound = [str(dims[p]) if isinstance(p, str) and p in dims else str(p) for p in pattern]
-        resolved = ", ".join(bound)
-        comma = "," if len(pattern) == 1 else ""
-        extra = f" = ({resolved}{comma})" if resolved != text else ""
-        raise ShapeError(f"{name}: expected shape ({text}{comma}){extra}, got {shape}")
-    dims.update(local)
-    return dims
-
-
-def check_positive(name: str, value: object) -> float:
-    """Return ``value`` as a float, checking it is a finite positive number.
-
-    Raises:
-        SignalError: otherwise.
-    """
+def _positive(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise SignalError(f"{name}: expected a finite positive number, got {value!r}")
     if not (math.isfinite(value) and value > 0):
@@ -157,9 +55,21 @@ def check_positive(name: str, value: object) -> float:
     return float(value)
 
 
+def _tensor(name: str, value: object, like: Tensor | None = None) -> Tensor:
+    try:
+        if like is None:
+            return as_tensor(name, value)
+        return as_tensor(name, value, dtype=like.dtype, device=like.device)
+    except (InputError, InputTypeError) as err:
+        raise SignalError(str(err)) from None
+
+
 def _check_depth(depth: object, valid: object) -> tuple[Tensor, Tensor, dict[str, int]]:
-    depth_t = as_tensor("depth", depth)
-    dims = check_shape("depth", depth_t, ("B", "H", "W"))
+    depth_t = _tensor("depth", depth)
+    if not depth_t.is_floating_point():
+        raise SignalError(f"depth: expected a floating-point tensor, got dtype {depth_t.dtype}")
+    dims: dict[str, int] = {}
+    check_shape("depth", depth_t, ("B", "H", "W"), dims)
     if not isinstance(valid, Tensor):
         raise SignalError(f"valid: expected a bool tensor, got {type(valid).__name__}")
     if valid.dtype != torch.bool:
@@ -169,7 +79,7 @@ def _check_depth(depth: object, valid: object) -> tuple[Tensor, Tensor, dict[str
 
 
 def _check_grid(name: str, value: object, like: Tensor, dims: dict[str, int]) -> Tensor:
-    t = as_tensor(name, value, dtype=like.dtype, device=like.device)
+    t = _tensor(name, value, like)
     if t.dim() == 2:
         check_shape(name, t, ("H", "W"), dims)
     else:
@@ -212,14 +122,19 @@ def disparity(
         [[[0.181985, 0.0]]]
     """
     depth_t, valid_t, _ = _check_depth(depth, valid)
-    f = check_positive("focal_length", focal_length)
-    b = check_positive("baseline", baseline)
-    inv, _ = _safe_inverse(depth_t, valid_t)
-    return (f * b) * inv
+    f = _positive("focal_length", focal_length)
+    b = _positive("baseline", baseline)
+    return _disparity(depth_t, valid_t, f * b)
+
+
+def _disparity(depth: Tensor, valid: Tensor, fb: float) -> Tensor:
+    """:func:`disparity` on trusted inputs (``fb = f b``)."""
+    inv, _ = _safe_inverse(depth, valid)
+    return fb * inv
 
 
 def _velocity(name: str, value: object, like: Tensor, dims: dict[str, int]) -> Tensor:
-    t = as_tensor(name, value, dtype=like.dtype, device=like.device)
+    t = _tensor(name, value, like)
     check_shape(name, t, ("B", 3), dims)
     return t
 
@@ -276,7 +191,7 @@ def optic_flow(
         [-0.1, 0.0]
     """
     depth_t, valid_t, dims = _check_depth(depth, valid)
-    f = check_positive("focal_length", focal_length)
+    f = _positive("focal_length", focal_length)
     xt = _check_grid("x", x, depth_t, dims)
     yt = _check_grid("y", y, depth_t, dims)
     v = _velocity("linear_velocity", linear_velocity, depth_t, dims)
@@ -284,18 +199,26 @@ def optic_flow(
     if nodal_offset is None:
         p0 = torch.zeros_like(v)
     else:
-        p0 = as_tensor("nodal_offset", nodal_offset, dtype=depth_t.dtype, device=depth_t.device)
+        p0 = _tensor("nodal_offset", nodal_offset, depth_t)
         if p0.dim() == 1:
             check_shape("nodal_offset", p0, (3,))
             p0 = p0.expand_as(v)
         else:
             check_shape("nodal_offset", p0, ("B", 3), dims)
-    inv, usable = _safe_inverse(depth_t, valid_t)
+    return _optic_flow(depth_t, valid_t, xt, yt, f, v, w, p0)
+
+
+def _optic_flow(
+    depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, v: Tensor, w: Tensor,
+    p0: Tensor,
+) -> Tensor:  # fmt: skip
+    """:func:`optic_flow` on trusted inputs (``v``, ``w``, ``p0``: ``(B, 3)``)."""
+    inv, usable = _safe_inverse(depth, valid)
     t = v - torch.linalg.cross(p0, w, dim=-1)  # velocity of the nodal point, [B,3]
     tx, ty, tz = (c[:, None, None] for c in t.unbind(-1))
     wx, wy, wz = (c[:, None, None] for c in w.unbind(-1))
-    xdot = inv * (-f * tx + xt * tz) + (xt * yt * wx - (f * f + xt * xt) * wy + f * yt * wz) / f
-    ydot = inv * (-f * ty + yt * tz) + ((f * f + yt * yt) * wx - xt * yt * wy - f * xt * wz) / f
+    xdot = inv * (-f * tx + x * tz) + (x * y * wx - (f * f + x * x) * wy + f * y * wz) / f
+    ydot = inv * (-f * ty + y * tz) + ((f * f + y * y) * wx - x * y * wy - f * x * wz) / f
     flow = torch.stack([xdot, ydot], dim=1)
     return torch.where(usable[:, None], flow, torch.zeros_like(flow))
 
@@ -303,9 +226,9 @@ def optic_flow(
 def _speeds(
     forward_speed: object, yaw_rate: object, like: Tensor, dims: dict[str, int]
 ) -> tuple[Tensor, Tensor]:
-    vz = as_tensor("forward_speed", forward_speed, dtype=like.dtype, device=like.device)
+    vz = _tensor("forward_speed", forward_speed, like)
     check_shape("forward_speed", vz, ("B",), dims)
-    om = as_tensor("yaw_rate", yaw_rate, dtype=like.dtype, device=like.device)
+    om = _tensor("yaw_rate", yaw_rate, like)
     check_shape("yaw_rate", om, ("B",), dims)
     return vz, om
 
@@ -401,15 +324,103 @@ def curvilinear_flow(
         [0.01, 0.0]
     """
     depth_t, valid_t, dims = _check_depth(depth, valid)
-    f = check_positive("focal_length", focal_length)
+    f = _positive("focal_length", focal_length)
     xt = _check_grid("x", x, depth_t, dims)
     yt = _check_grid("y", y, depth_t, dims)
     vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
-    a = _check_offset(offset)
-    inv, usable = _safe_inverse(depth_t, valid_t)
+    return _curvilinear_flow(depth_t, valid_t, xt, yt, f, vz, om, _check_offset(offset))
+
+
+def _curvilinear_flow(
+    depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, vz: Tensor, om: Tensor,
+    a: float,
+) -> Tensor:  # fmt: skip
+    """:func:`curvilinear_flow` on trusted inputs (``vz``, ``om``: ``(B,)`` in depth's dtype)."""
+    inv, usable = _safe_inverse(depth, valid)
     big_v = (vz - a * om)[:, None, None] * inv
     omega = om[:, None, None]
-    xdot = big_v * xt - omega * (f * f + xt * xt) / f
-    ydot = big_v * yt - omega * xt * yt / f
+    xdot = big_v * x - omega * (f * f + x * x) / f
+    ydot = big_v * y - omega * x * y / f
     flow = torch.stack([xdot, ydot], dim=1)
     return torch.where(usable[:, None], flow, torch.zeros_like(flow))
+
+
+def pitched_curvilinear_flow(
+    depth: Tensor,
+    valid: Tensor,
+    x: Tensor,
+    y: Tensor,
+    focal_length: float,
+    forward_speed: Tensor,
+    yaw_rate: Tensor,
+    offset: float = DEFAULT_OFFSET,
+    pitch_deg: float = 0.0,
+) -> Tensor:
+    """Eq. 2's flow of the robot's curvilinear motion seen by a pitched camera.
+
+    The robot moves forward with ``vz`` along the floor and turns with ``omega`` about the
+    world vertical, the nodal point ``a`` to the right of the rotation axis (eq. 3's
+    motion); the camera's optical axis is tilted ``p = pitch_deg`` below the horizon (up for
+    ``p < 0``), its ``X`` axis still horizontal. In the pitched camera frame the forward
+    direction is ``(0, -sin p, cos p)`` and the world's downward vertical ``(0, cos p,
+    sin p)``, so this is :func:`optic_flow` with::
+
+        v  = vz    (0, -sin p, cos p)
+        w  = omega (0,  cos p, sin p)
+        P0 = (a, 0, 0)
+
+    At ``p = 0`` it is eq. 3's :func:`curvilinear_flow` (equal to rounding).
+
+    Args:
+        depth: Depth ``Z`` (along the pitched optical axis) in cm.
+        valid: Pixels with a signal.
+        x: Image-plane x of the pixels in cm.
+        y: Image-plane y of the pixels in cm (downward).
+        focal_length: ``f`` in cm.
+        forward_speed: ``vz`` in cm/frame.
+        yaw_rate: ``omega`` in rad/frame (positive turns right).
+        offset: ``a`` in cm.
+        pitch_deg: ``p`` in degrees, down ``+``, in ``(-90, 90)``.
+
+    Returns:
+        Flow ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not valid.
+
+    Shape:
+        - depth, valid: ``(B, H, W)``; x, y: ``(H, W)`` or ``(B, H, W)``
+        - forward_speed, yaw_rate: ``(B,)``; output: ``(B, 2, H, W)``
+
+    Example:
+        A camera pitched 10 deg down turning in place about its nodal point sees the image
+        centre move left at ``omega f cos p`` (the part of the yaw about its own ``Y``):
+
+        >>> z, ok = torch.full((1, 1, 1), 50.0), torch.ones(1, 1, 1, dtype=torch.bool)
+        >>> zero = torch.zeros(1, 1)
+        >>> flow = pitched_curvilinear_flow(z, ok, zero, zero, 0.2, torch.zeros(1),
+        ...                                 torch.tensor([0.1]), offset=0.0, pitch_deg=10.0)
+        >>> [round(v, 5) for v in flow.flatten().tolist()]
+        [-0.0197, 0.0]
+    """
+    depth_t, valid_t, dims = _check_depth(depth, valid)
+    f = _positive("focal_length", focal_length)
+    xt = _check_grid("x", x, depth_t, dims)
+    yt = _check_grid("y", y, depth_t, dims)
+    vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
+    if isinstance(pitch_deg, bool) or not isinstance(pitch_deg, int | float):
+        raise SignalError(f"pitch_deg: expected a number of degrees, got {pitch_deg!r}")
+    if not (math.isfinite(pitch_deg) and abs(pitch_deg) < 90):
+        raise SignalError(f"pitch_deg: expected degrees in (-90, 90), got {pitch_deg!r}")
+    a = _check_offset(offset)
+    return _pitched_flow(depth_t, valid_t, xt, yt, f, vz, om, a, math.radians(pitch_deg))
+
+
+def _pitched_flow(
+    depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, vz: Tensor, om: Tensor,
+    a: float, pitch: float,
+) -> Tensor:  # fmt: skip
+    """:func:`pitched_curvilinear_flow` on trusted inputs (``pitch`` in radians)."""
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    zero = torch.zeros_like(vz)
+    v = torch.stack([zero, -sp * vz, cp * vz], dim=-1)
+    w = torch.stack([zero, cp * om, sp * om], dim=-1)
+    p0 = torch.tensor([a, 0.0, 0.0], dtype=depth.dtype, device=depth.device).expand_as(v)
+    return _optic_flow(depth, valid, x, y, f, v, w, p0)

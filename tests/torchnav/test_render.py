@@ -2,8 +2,8 @@
 
 Oracles: trimesh's rtree-based ``RayMeshIntersector`` (an independent ray–triangle
 implementation) on random meshes and poses; the closed-form plane depth
-``Z = f d / (nx x + ny y + nz f)`` of ``PAPER.md`` §2 for the box scenes; the paper's Fig. 3
-ground truth; and the spec's reference arrays where they are available.
+``Z = f d / (nx x + ny y + nz f)`` of ``docs/model.md`` §2 for the box scenes; the paper's Fig. 3
+ground truth; and the independent reference arrays of Fig. 3 the repository ships.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from torchnav.camera import Camera, camera_to_world
+from torchnav.caster import native_status
 from torchnav.render import (
     RenderError,
     default_chunk_size,
@@ -23,10 +24,11 @@ from torchnav.render import (
     ray_triangle_intersect,
     render_depth,
 )
-from torchnav.scene import Scene, box_walls, get_scene, scene_from_walls
+from torchnav.scene import Scene, box_walls, get_scene, load_toml_scene, scene_from_walls
 
 F64 = torch.float64
-SPEC = Path(__file__).resolve().parents[3] / "shared" / "spec"
+#: The independent implementation's Fig. 3 arrays the repository ships (tests/layers/data).
+REFERENCE = Path(__file__).resolve().parents[1] / "layers" / "data" / "fig3_reference.npz"
 #: A ray "grazes" a triangle when its plane hit lies within this barycentric margin of an
 #: edge; validity may legitimately differ between two intersectors there.
 GRAZE = 1e-7
@@ -309,7 +311,7 @@ def test_render_known_values_ground_and_frontal_wall() -> None:
     cam = Camera()
     f, x, y = cam.focal_length, *cam.grid()
     depth, valid = render_depth(get_scene("fig3"), _poses([[0, 0, 0]]), cam)
-    # Bottom rows see the floor: Z = f hcam / y (PAPER.md §2, n = (0, 1, 0), d = hcam).
+    # Bottom rows see the floor: Z = f hcam / y (docs/model.md §2, n = (0, 1, 0), d = hcam).
     torch.testing.assert_close(depth[0, 45:], f * 10.0 / y[45:], rtol=0, atol=1e-12)
     # The centre row sees the frontal wall z = 15 (n = (0, 0, 1), d = 15): Z = 15 where
     # the hit lies between the side walls (|x| 15 / f < 30).
@@ -319,11 +321,8 @@ def test_render_known_values_ground_and_frontal_wall() -> None:
     assert bool(valid.all())  # no sky in fig3 from its centre: walls nearer than 33 cm
 
 
-def test_render_matches_spec_reference_arrays() -> None:
-    path = SPEC / "fig3_reference.npz"
-    if not path.exists():
-        pytest.skip("the spec's fig3_reference.npz is not available here")
-    ref = np.load(path)
+def test_render_matches_the_reference_arrays() -> None:
+    ref = np.load(REFERENCE)
     cam = Camera()
     depth, valid = render_depth(get_scene("fig3"), _poses([[10.0, 5.0, 30.0]]), cam)
     np.testing.assert_allclose(cam.grid()[0].numpy(), ref["x"], rtol=0, atol=1e-12)
@@ -454,7 +453,7 @@ def test_render_other_exceptions() -> None:
 
 
 def test_ground_truth_fig3_paper_values() -> None:
-    # PAPER.md §2: (20, 20/sqrt(3), 20/sqrt(3)) for beta = (+60, 0, -60) at (10, 5, 30 deg).
+    # docs/model.md §2: (20, 20/sqrt(3), 20/sqrt(3)) for beta = (+60, 0, -60) at (10, 5, 30 deg).
     gt = ground_truth_distances(get_scene("fig3"), _poses([[10.0, 5.0, 30.0]]))
     assert gt.shape == (1, 3) and gt.dtype == F64
     expected = torch.tensor([[20.0, 20 / math.sqrt(3), 20 / math.sqrt(3)]], dtype=F64)
@@ -481,10 +480,41 @@ def test_ground_truth_axis_aligned_known_values() -> None:
     torch.testing.assert_close(gt, torch.tensor([[30.0, 30.0, 15.0]], dtype=F64))
 
 
+@pytest.mark.parametrize("method", ["auto", "walls", "mesh"])
+def test_ground_truth_sees_walls_lower_than_the_camera(tmp_path, method) -> None:
+    """Walls 5 cm high, camera at 10 cm: the robot collides with them, so ground truth
+    measures them, as for tall walls (it used to read 1000 cm in every direction)."""
+    toml = tmp_path / "low.toml"
+    toml.write_text(f"walls = {box_walls(60.0, 30.0)}\nwall_height = 5\n")
+    low = load_toml_scene(toml)
+    poses = _poses([[0, 0, 0], [3, 4, 45], [-20, 10, 200]])
+    tall = ground_truth_distances(get_scene("simple"), poses, method="mesh")
+    gt = ground_truth_distances(low, poses, method=method)
+    torch.testing.assert_close(gt, tall, rtol=0, atol=1e-9)
+    assert bool((gt < 100.0).all())
+    # the images do see over them: the rows above the horizon are sky
+    _, valid = render_depth(low, poses[:1])
+    assert not bool(valid[0, 0].any()) and bool(valid[0, -1].all())
+
+
+@pytest.mark.parametrize("backend", ["native", "torch"])
+def test_environment_ground_truth_sees_low_walls(tmp_path, backend) -> None:
+    """``NavigationEnv(sensor="gt")`` senses the low walls on every backend (the C walls
+    caster where it builds, the torch one otherwise), and its readings equal
+    :func:`ground_truth_distances` (the ranges the collision check stops the robot at)."""
+    from torchnav.envs.navigation import NavigationEnv
+
+    toml = tmp_path / "low.toml"
+    toml.write_text(f"walls = {box_walls(60.0, 30.0)}\nwall_height = 5\n")
+    env = NavigationEnv(str(toml), "gt", num_envs=8, seed=3, backend=backend)
+    obs = env.reset()
+    assert env.truth.caster.native == (backend == "native" and native_status()["native"])
+    expected = ground_truth_distances(get_scene("simple"), env.poses)
+    torch.testing.assert_close(obs.distances, expected, rtol=0, atol=1e-9)
+    assert bool((obs.distances < 100.0).all())
+
+
 def test_ground_truth_no_hit_gives_max_range_and_float32() -> None:
-    low = scene_from_walls(box_walls(60.0, 30.0), wall_height=5.0)  # below the camera
-    gt = ground_truth_distances(low, _poses([[0, 0, 0], [3, 4, 45]]))
-    assert bool((gt == 1000.0).all())
     near = ground_truth_distances(get_scene("fig3"), _poses([[10, 5, 30]]), Camera(max_range=15.0))
     torch.testing.assert_close(
         near, torch.tensor([[15.0, 20 / math.sqrt(3), 20 / math.sqrt(3)]], dtype=F64)

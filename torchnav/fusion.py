@@ -1,0 +1,246 @@
+"""Fusion of the stereo and flow distance estimates, per visual direction.
+
+The paper names "the fusion of optic flow and stereo information" as future work. Both
+cues estimate the same wall distances on the same distance bank (eqs. 8 and 12) and give a
+confidence per direction, the peak of the averaged tuning curve (``docs/model.md`` §3.3).
+:func:`fuse` combines one estimate of each per direction by one of :data:`RULES`:
+
+- ``logmean`` — the confidence-weighted mean in log distance,
+  ``exp((c_s log d_s + c_f log d_f) / (c_s + c_f))``;
+- ``precision`` — the same with each confidence divided by its cue's tuning variance
+  (``sigma_distance^2``: 0.1^2 for stereo, log 2 for flow), the maximum-likelihood
+  combination of two Gaussian read-outs;
+- ``maxconf`` — the estimate of the more confident cue (stereo on ties);
+- ``stereo_first`` — stereo's estimate wherever it has one, flow's elsewhere;
+- ``calibrated`` — weights ``c^2 / v``: the squared confidence (the peak of an averaged
+  Gaussian curve falls as ``sigma / sqrt(sigma^2 + s^2)`` with the samples' spread ``s``,
+  so ``sigma^2 / c^2`` estimates the read-out's variance) over the cue's variance ``v``,
+  for stereo ``0.1^2`` plus the known matcher's error in log range
+  (:func:`stereo_log_variance`: disparity noise and steps relative to the disparity the
+  reading implies), for flow ``log 2``. A pitch or a mount-height error is unknown to
+  the robot and enters no weight.
+- ``gated`` (the default) — the weights of :func:`gated_weights`: ``c^3 / v`` with flow's
+  variance ``FLOW_VARIANCE_FACTOR log 2`` (flow's estimate carries the geometric errors a
+  level, correctly mounted camera would not: its confidence stays high where its speed
+  estimate is biased); where the two readings differ by more than a factor
+  ``exp(GATE_LOG)`` they cannot both be right and the more heavily weighted one is taken
+  alone; else the weighted mean in log distance.
+
+Whatever the rule, a flow reading of confidence 0 is an upper bound on the distance — the
+bank's upper end ("far"), or, in a frame without ground, the floor's visibility limit
+(``FlowResult.distance_bounded``: a wall hides the floor that the lowest wall row would
+see). The visibility limit assumes the templates' mount height and a level camera, so it
+is enforced with a margin: a fused distance beyond ``BOUND_SLACK`` times the bound is
+replaced by the bound. Where neither cue has a confidence the fused distance is the
+smaller reading (the visibility limit where there is one, else "far"). The fused
+confidence is the larger of the two.
+
+:func:`product_readout` is the fusion of the whole population responses, the product of
+the two cues' averaged curves over the shared bank, read out like a single curve; it needs
+the curves of the reference pipelines and serves as the comparison in
+``docs/robustness.md``, which measured the rules against each other and chose
+:data:`DEFAULT_RULE`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from layers.tuning import tuning_readout
+
+__all__ = [
+    "DEFAULT_RULE",
+    "RULES",
+    "fuse",
+    "gated_weights",
+    "product_readout",
+    "stereo_log_variance",
+]
+
+#: The rules of :func:`fuse`.
+RULES: tuple[str, ...] = (
+    "logmean", "precision", "maxconf", "stereo_first", "calibrated", "gated",
+)  # fmt: skip
+
+#: The rule of the ``fused`` sensor (chosen by measurement, ``docs/robustness.md``).
+DEFAULT_RULE = "gated"
+
+#: :func:`stereo_log_variance`'s factors on the disparity noise's and the step's standard
+#: deviations: noise degrades the segmentation beyond its effect on one averaged range, and
+#: a step is a bias that averaging does not remove. Fitted with the other constants below
+#: on the robustness sweep's poses of seed 0, evaluated on seed 1000 (``docs/robustness.md``).
+NOISE_FACTOR, STEP_FACTOR = 16.0, 8.0
+
+#: ``gated``: the power of the confidences in the weights, the factor on flow's tuning
+#: variance, and the log ratio beyond which two readings are not averaged.
+CONFIDENCE_POWER, FLOW_VARIANCE_FACTOR, GATE_LOG = 3.0, 3.0, 1.0
+
+#: Every rule: a fused distance beyond this many times a flow bound is the bound.
+BOUND_SLACK = 2.0
+
+
+def stereo_log_variance(
+    stereo: Tensor,
+    cos_beta: Tensor,
+    fb: float,
+    sigma_cm: float = 0.0,
+    step_cm: float = 0.0,
+) -> Tensor:
+    """The known matcher's error of a stereo reading, a variance in log range.
+
+    A reading ``R`` along ``beta`` implies the disparity ``d = f b / (R cos beta)``; a
+    disparity error ``e`` moves ``log R`` by ``e / d``. With noise of standard deviation
+    ``sigma`` and steps ``step`` (image-plane cm) this is
+    ``((NOISE_FACTOR sigma)^2 + (STEP_FACTOR step)^2) / d^2``.
+
+    Shape:
+        - stereo: ``(..., L)`` cm; cos_beta: ``(L,)``; output: ``(..., L)``
+
+    Example:
+        >>> v = stereo_log_variance(torch.tensor([[20.0]]), torch.ones(1), 1.82, 0.0, 0.02)
+        >>> round(float(v), 4)  # a 0.02 cm step at d = 0.091 cm
+        3.0914
+    """
+    d = fb / (stereo * cos_beta)
+    return ((NOISE_FACTOR * sigma_cm) ** 2 + (STEP_FACTOR * step_cm) ** 2) / (d * d)
+
+
+#: Eq. 8's and eq. 12's tuning widths (``StereoParams``/``FlowParams.sigma_distance``).
+_SIGMA_STEREO, _SIGMA_FLOW = 0.1, math.sqrt(math.log(2.0))
+
+
+def gated_weights(
+    stereo_confidence: Tensor,
+    flow_confidence: Tensor,
+    *,
+    sigma_stereo: float = _SIGMA_STEREO,
+    sigma_flow: float = _SIGMA_FLOW,
+    stereo_variance: Tensor | float = 0.0,
+) -> tuple[Tensor, Tensor]:
+    """The ``gated`` rule's weights of the two cues, inverse variances of their readings.
+
+    ``w_s = c_s^P / (sigma_s^2 + v_s)`` and ``w_f = c_f^P / (F sigma_f^2)`` with
+    ``P = CONFIDENCE_POWER``, ``F = FLOW_VARIANCE_FACTOR`` and ``v_s`` the stereo matcher's
+    known error (:func:`stereo_log_variance`). A confidence of 0 gives the weight 0.
+
+    Shape:
+        - confidences: ``(..., L)``; stereo_variance: broadcast to them; outputs: ``(..., L)``
+
+    Example:
+        >>> ws, wf = gated_weights(torch.tensor([0.5]), torch.tensor([0.5]))
+        >>> round(float(ws), 3), round(float(wf), 4)  # 0.125 / 0.01, 0.125 / (3 log 2)
+        (12.5, 0.0601)
+    """
+    ws = stereo_confidence**CONFIDENCE_POWER / (sigma_stereo**2 + stereo_variance)
+    wf = flow_confidence**CONFIDENCE_POWER / (FLOW_VARIANCE_FACTOR * sigma_flow**2)
+    return ws, wf
+
+
+def fuse(
+    stereo: Tensor,
+    stereo_confidence: Tensor,
+    flow: Tensor,
+    flow_confidence: Tensor,
+    rule: str = DEFAULT_RULE,
+    *,
+    sigma_stereo: float = _SIGMA_STEREO,
+    sigma_flow: float = _SIGMA_FLOW,
+    stereo_variance: Tensor | float = 0.0,
+) -> tuple[Tensor, Tensor]:
+    """Fuse per direction the stereo and flow distances by ``rule`` (module docstring).
+
+    Each direction is fused on its own: a batch gives, row for row, what each row gives
+    alone.
+
+    Args:
+        stereo: Stereo distances in cm (positive).
+        stereo_confidence: Their confidences in ``[0, 1]``.
+        flow: Flow distances in cm (positive).
+        flow_confidence: Their confidences; 0 marks a reading that is an upper bound.
+        rule: One of :data:`RULES`.
+        sigma_stereo: Stereo's tuning width in natural-log units (``precision``,
+            ``calibrated``, ``gated``).
+        sigma_flow: Flow's (``precision``, ``calibrated``, ``gated``).
+        stereo_variance: The known matcher's error in log range (``calibrated`` and
+            ``gated``, :func:`stereo_log_variance`; default none).
+
+    Returns:
+        ``(distances, confidences)``, the inputs' shape and dtype.
+
+    Raises:
+        ValueError: an unknown rule.
+
+    Shape:
+        - every input: ``(..., L)``, the same; outputs likewise
+
+    Example:
+        >>> d, c = fuse(torch.tensor([10.0, 100.0]), torch.tensor([0.5, 0.0]),
+        ...             torch.tensor([40.0, 3.9]), torch.tensor([0.5, 0.0]), "logmean")
+        >>> [round(v, 3) for v in d.tolist()], c.tolist()
+        ([20.0, 3.9], [0.5, 0.0])
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule: expected one of {list(RULES)}, got {rule!r}")
+    cs, cf = stereo_confidence, flow_confidence
+    if rule == "stereo_first":
+        out = torch.where(cs > 0, stereo, flow)
+    elif rule == "maxconf":
+        out = torch.where(cs >= cf, stereo, flow)
+    else:
+        ws, wf = cs, cf
+        if rule == "precision":
+            ws, wf = cs / sigma_stereo**2, cf / sigma_flow**2
+        elif rule == "calibrated":
+            ws, wf = cs * cs / (sigma_stereo**2 + stereo_variance), cf * cf / sigma_flow**2
+        elif rule == "gated":
+            ws, wf = gated_weights(cs, cf, sigma_stereo=sigma_stereo, sigma_flow=sigma_flow,
+                                   stereo_variance=stereo_variance)  # fmt: skip
+        total = ws + wf
+        safe = torch.where(total > 0, total, 1.0)
+        log_s, log_f = torch.log(stereo), torch.log(flow)
+        out = torch.exp((ws * log_s + wf * log_f) / safe)
+        if rule == "gated":  # readings too far apart to both be right: the heavier alone
+            apart = (log_s - log_f).abs() > GATE_LOG
+            out = torch.where(apart, torch.where(ws >= wf, stereo, flow), out)
+        out = torch.where(total > 0, out, torch.minimum(stereo, flow))
+        out = torch.where(ws <= 0, flow, torch.where(wf <= 0, stereo, out))  # one cue: as read
+    none = (cs <= 0) & (cf <= 0)
+    out = torch.where(none, torch.minimum(stereo, flow), out)
+    out = torch.where((cf <= 0) & (out > BOUND_SLACK * flow), flow, out)
+    return out, torch.maximum(cs, cf)
+
+
+def product_readout(
+    stereo_curves: Tensor,
+    flow_curves: Tensor,
+    bank: Tensor,
+    neighbors: int = 1,
+    flow: Tensor | None = None,
+    flow_confidence: Tensor | None = None,
+) -> Tensor:
+    """The product of the two cues' averaged distance curves, read out (``docs/model.md``
+    §3.3, log space); where one cue's curve is all zero the other's is read alone, where
+    both are the fill value "far" (the bank's upper end) is read. With ``flow`` and
+    ``flow_confidence``, zero-confidence flow readings bound the result as in :func:`fuse`.
+
+    Shape:
+        - stereo_curves, flow_curves: ``(..., L, K)``; bank: ``(K,)``; flow: ``(..., L)``
+        - output: ``(..., L)``
+    """
+
+    def log_or_one(c: Tensor) -> Tensor:  # a curve without responses is left out (log 1)
+        live = c.amax(-1, keepdim=True) > 0
+        return torch.where(live, torch.log(c.clamp_min(1e-300)), 0.0)
+
+    # The product underflows where the curves barely overlap: it is formed in logs and
+    # scaled to a peak of 1 (the read-out does not depend on the scale).
+    log_prod = log_or_one(stereo_curves) + log_or_one(flow_curves)
+    any_live = (stereo_curves.amax(-1, keepdim=True) > 0) | (flow_curves.amax(-1, keepdim=True) > 0)
+    curve = torch.where(any_live, torch.exp(log_prod - log_prod.amax(-1, keepdim=True)), 0.0)
+    out = tuning_readout(curve, bank, neighbors=neighbors, log_space=True).value
+    if flow is not None and flow_confidence is not None:
+        out = torch.where((flow_confidence <= 0) & (out > BOUND_SLACK * flow), flow, out)
+    return out

@@ -992,20 +992,15 @@ def _parser() -> _Parser:
         )
         return command
 
-    def config_options(command: _Parser) -> None:
-        command.add_argument(
-            "--config",
-            metavar="FILE.toml",
-            help="the camera, stereo, flow, env and perturb sections of a run's config.toml "
-            "(a training run's other keys are ignored; default: Table 1's values)",
-        )
-        command.add_argument(
-            "--set",
-            action="append",
-            metavar="KEY=VALUE",
-            help="override one dotted key after --config, e.g. perturb.flow_sigma_px=0.2 or "
-            "camera.width=100; repeatable (default: none)",
-        )
+    def config_options(
+        command: _Parser,
+        config_help: str = "the camera, stereo, flow, env and perturb sections of a run's "
+        "config.toml (a training run's other keys are ignored; default: Table 1's values)",
+        set_help: str = "override one dotted key after --config, e.g. "
+        "perturb.flow_sigma_px=0.2 or camera.width=100; repeatable (default: none)",
+    ) -> None:
+        command.add_argument("--config", metavar="FILE.toml", help=config_help)
+        command.add_argument("--set", action="append", metavar="KEY=VALUE", help=set_help)
 
     e = add("estimate", help="wall distances at given poses, or from camera images")
     config_options(e)
@@ -1242,18 +1237,12 @@ def _parser() -> _Parser:
     rp.add_argument(
         "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
     )
-    rp.add_argument(
-        "--config",
-        metavar="FILE.toml",
-        help="the env, stereo, flow, perturb and learning sections of a run's config.toml for "
+    config_options(
+        rp,
+        "the env, stereo, flow, perturb and learning sections of a run's config.toml for "
         "every experiment (its scene, sensor, epochs and seeds are the experiments' own; "
         "default: the paper's values)",
-    )
-    rp.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="override one dotted key of every experiment after --config, e.g. "
+        "override one dotted key of every experiment after --config, e.g. "
         "flow.no_ground=far (the paper's rule); repeatable (default: none)",
     )
     rp.add_argument(

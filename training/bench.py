@@ -316,6 +316,19 @@ def _exp_bound(camera: Camera, data: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _seconds_per_step(env: Any, count: int, min_time: float) -> float:
+    """Median seconds per batched step of ``env`` (reset first) over ``count`` seeded random
+    actions per robot (:func:`_median_time`, at most 3 repeats)."""
+    env.reset()
+    acts = torch.randint(0, 3, (count, env.num_envs), generator=torch.Generator().manual_seed(0))
+
+    def run() -> None:
+        for a in acts:
+            env.step(a)
+
+    return _median_time(run, min_time, max_repeats=3) / count
+
+
 def _env_rates(
     scene_name: str,
     sizes: Sequence[int],
@@ -332,17 +345,8 @@ def _env_rates(
         out[sensor] = {}
         for n in sizes:
             env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0, backend=backend)
-            env.reset()
-            gen = torch.Generator().manual_seed(0)
             count = max(1, steps if n == 1 else max(1, steps // 8))
-            acts = torch.randint(0, 3, (count + 1, n), generator=gen)
-            env.step(acts[-1])
-
-            def run(env=env, acts=acts, count=count) -> None:
-                for k in range(count):
-                    env.step(acts[k])
-
-            out[sensor][str(n)] = n * count / _median_time(run, min_time, max_repeats=3)
+            out[sensor][str(n)] = n / _seconds_per_step(env, count, min_time)
         _log(
             progress,
             f"  env {sensor} ({backend}): "
@@ -369,15 +373,7 @@ def _image_sensor_costs(
                 env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0)
             except ExtraMissingError as err:
                 return {"skipped": str(err)}
-            env.reset()
-            acts = torch.randint(0, 3, (steps, n), generator=torch.Generator().manual_seed(0))
-
-            def run(env=env, acts=acts) -> None:
-                for a in acts:
-                    env.step(a)
-
-            seconds = _median_time(run, min_time, max_repeats=3)
-            out[sensor][str(n)] = 1000.0 * seconds / (steps * n)
+            out[sensor][str(n)] = 1000.0 * _seconds_per_step(env, steps, min_time) / n
         _log(
             progress,
             f"  env {sensor}: "

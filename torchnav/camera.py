@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from layers.checks import InputError, check_int, check_positive
+
 __all__ = ["Camera", "camera_to_world", "pose_frame", "world_to_camera"]
 
 
@@ -48,16 +50,14 @@ class Camera:
     mount_height: float = 10.0
 
     def __post_init__(self) -> None:
-        _check_finite_positive("fov_deg", self.fov_deg)
+        check_positive("fov_deg", self.fov_deg)
         if not self.fov_deg < 180.0:
-            raise ValueError(f"fov_deg: expected a value in (0, 180) degrees, got {self.fov_deg}")
-        for name in ("width", "height"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 3:
-                raise ValueError(f"{name}: expected an integer >= 3 pixels, got {value!r}")
-        _check_finite_positive("plane_size", self.plane_size)
-        _check_finite_positive("max_range", self.max_range)
-        _check_finite_positive("mount_height", self.mount_height)
+            raise InputError(f"fov_deg: expected a value in (0, 180) degrees, got {self.fov_deg}")
+        check_int("width", self.width, minimum=3)
+        check_int("height", self.height, minimum=3)
+        check_positive("plane_size", self.plane_size)
+        check_positive("max_range", self.max_range)
+        check_positive("mount_height", self.mount_height)
 
     @property
     def focal_length(self) -> float:
@@ -106,13 +106,6 @@ class Camera:
         """
         x, y = self.grid(dtype, device)
         return torch.stack([x, y, torch.full_like(x, self.focal_length)], dim=-1)
-
-
-def _check_finite_positive(name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"{name}: expected a positive number, got {value!r}")
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
 
 
 def pose_frame(poses: Tensor) -> tuple[Tensor, Tensor]:

@@ -25,6 +25,8 @@ import stat
 from collections.abc import Sequence
 from pathlib import Path
 
+from layers.checks import TorchnavError
+
 __all__ = [
     "OutputError",
     "atomic_write_bytes",
@@ -42,8 +44,11 @@ _KINDS = (
 )
 
 
-class OutputError(OSError):
-    """An output file cannot be written; ``path`` is the path as the caller gave it."""
+class OutputError(TorchnavError, OSError):
+    """An output file cannot be written; ``path`` is the path as the caller gave it.
+
+    Also an :class:`OSError`, so ``except OSError`` keeps catching it.
+    """
 
     def __init__(self, path: str | Path, message: str) -> None:
         super().__init__(message)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from layers.checks import as_tensor, check_shape
+from layers.checks import as_tensor, check_int, check_positive, check_shape
 from torchnav.scene import Scene
 from torchnav.signals import SignalError
 
@@ -44,6 +44,7 @@ __all__ = [
     "ActionSet",
     "KinematicsError",
     "SamplingError",
+    "advance",
     "distance_to_walls",
     "inside_room",
     "make_actions",
@@ -54,6 +55,8 @@ __all__ = [
     "step_collides",
     "step_path",
     "step_poses",
+    "straight_collides",
+    "wall_boxes",
     "wrap_heading",
 ]
 
@@ -132,11 +135,8 @@ def make_actions(step_cm: float = 2.0, turn_deg: float = 30.0) -> ActionSet:
         step_cm: Forward step in cm (2).
         turn_deg: Turn in degrees (30); positive ``cw`` turns right (heading increases).
     """
-    for name, value in (("step_cm", step_cm), ("turn_deg", turn_deg)):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise KinematicsError(f"{name}: expected a finite positive number, got {value!r}")
-        if not (math.isfinite(value) and value > 0):
-            raise KinematicsError(f"{name}: expected a finite positive number, got {value!r}")
+    check_positive("step_cm", step_cm)
+    check_positive("turn_deg", turn_deg)
     turn = math.radians(turn_deg)
     table = torch.tensor([[step_cm, 0.0], [0.0, turn], [0.0, -turn]], dtype=torch.float64)
     return ActionSet(("forward", "cw", "ccw"), table)
@@ -160,14 +160,6 @@ def wrap_heading(heading: Tensor) -> Tensor:
     r = torch.remainder(heading, TWO_PI)
     # remainder of a tiny negative number rounds to exactly 2 pi
     return torch.where(r >= TWO_PI, torch.zeros_like(r), r)
-
-
-def _check_arm(arm: object) -> float:
-    if isinstance(arm, bool) or not isinstance(arm, int | float):
-        raise KinematicsError(f"arm: expected a finite number >= 0 cm, got {arm!r}")
-    if not (math.isfinite(arm) and arm >= 0):
-        raise KinematicsError(f"arm: expected a finite number >= 0 cm, got {arm!r}")
-    return float(arm)
 
 
 def _motion_args(
@@ -222,11 +214,21 @@ def step_poses(poses: Tensor, forward: Tensor, turn: Tensor, arm: float = 0.0) -
         (5.176, True)
     """
     p, fwd, trn, _ = _motion_args(poses, forward, turn)
-    return _advance(p, fwd, trn, _check_arm(arm))
+    return advance(p, fwd, trn, check_positive("arm", arm, allow_zero=True))
 
 
-def _advance(p: Tensor, fwd: Tensor, trn: Tensor, a: float) -> Tensor:
-    """:func:`step_poses` on trusted inputs."""
+def advance(p: Tensor, fwd: Tensor, trn: Tensor, a: float) -> Tensor:
+    """:func:`step_poses` on inputs the caller has validated (no checks, no conversion).
+
+    Args:
+        p: Poses ``(B, 3)`` ``(x cm, z cm, heading rad)``, a floating tensor.
+        fwd: Forward steps ``(B,)`` in cm, of ``p``'s dtype and device.
+        trn: Turns ``(B,)`` in radians, likewise.
+        a: Mounting arm in cm, ``>= 0``.
+
+    Returns:
+        The new poses ``(B, 3)``, equal to ``step_poses(p, fwd, trn, a)``.
+    """
     h = p[:, 2]
     xz = p[:, :2] + fwd[:, None] * torch.stack([torch.sin(h), torch.cos(h)], dim=-1)
     h1 = h + trn
@@ -249,9 +251,8 @@ def step_path(
         - output: ``(B, S + 2, 2)`` world ``(x, z)`` in cm
     """
     p, fwd, trn, _ = _motion_args(poses, forward, turn)
-    a = _check_arm(arm)
-    if isinstance(arc_segments, bool) or not isinstance(arc_segments, int) or arc_segments < 1:
-        raise KinematicsError(f"arc_segments: expected an integer >= 1, got {arc_segments!r}")
+    a = check_positive("arm", arm, allow_zero=True)
+    check_int("arc_segments", arc_segments, minimum=1)
     h = p[:, 2]
     start = p[:, :2]
     mid = start + fwd[:, None] * torch.stack([torch.sin(h), torch.cos(h)], dim=-1)
@@ -283,10 +284,9 @@ def step_collides(
     """
     if isinstance(arm, int | float) and not isinstance(arm, bool) and arm == 0:
         p, fwd, _, _ = _motion_args(poses, forward, turn)
-        if isinstance(arc_segments, bool) or not isinstance(arc_segments, int) or arc_segments < 1:
-            raise KinematicsError(f"arc_segments: expected an integer >= 1, got {arc_segments!r}")
+        check_int("arc_segments", arc_segments, minimum=1)
         w = _walls(walls, p)
-        return _straight_collides(p, fwd, w, eps)
+        return straight_collides(p, fwd, w, eps)
     path = step_path(poses, forward, turn, arm, arc_segments)
     b, n, _ = path.shape
     starts = path[:, :-1].reshape(-1, 2)
@@ -301,24 +301,27 @@ def wall_boxes(walls: Tensor, margin: float = 1e-6) -> tuple[Tensor, Tensor]:
     """Bounding boxes ``(lo, hi)``, each ``(W, 2)``, of wall segments grown by ``margin`` cm.
 
     A move whose bounding box misses all of them touches no wall (for ``eps < margin``):
-    :func:`_straight_collides` then skips the exact test.
+    :func:`straight_collides` then skips the exact test.
     """
     lo = torch.minimum(walls[:, 0:2], walls[:, 2:4]) - margin
     hi = torch.maximum(walls[:, 0:2], walls[:, 2:4]) + margin
     return lo, hi
 
 
-def _straight_collides(
+def straight_collides(
     p: Tensor,
     fwd: Tensor,
     walls: Tensor,
     eps: float = 1e-9,
     boxes: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
-    """:func:`step_collides` for ``arm = 0`` on trusted inputs: the forward segment alone.
+    """:func:`step_collides` for ``arm = 0`` on inputs the caller has validated: whether the
+    forward segment alone touches or crosses a wall.
 
-    With ``boxes`` (:func:`wall_boxes`, margin above ``eps``) a batch whose moves are all
-    far from every wall returns at once; otherwise the exact test runs on all of it.
+    ``p`` ``(B, 3)`` poses, ``fwd`` ``(B,)`` steps in cm and ``walls`` ``(W, 4)``, all of one
+    floating dtype and device; returns ``(B,)`` bool. With ``boxes`` (:func:`wall_boxes`,
+    margin above ``eps``) a batch whose moves are all far from every wall returns at once;
+    otherwise the exact test runs on all of it.
     """
     h = p[:, 2]
     start = p[:, :2]
@@ -521,8 +524,7 @@ def inside_room(points: Tensor, walls: Tensor, n_rays: int = 8) -> Tensor:
         [True, True, False]
     """
     p, _ = _points("points", points)
-    if isinstance(n_rays, bool) or not isinstance(n_rays, int) or n_rays < 3:
-        raise KinematicsError(f"n_rays: expected an integer >= 3, got {n_rays!r}")
+    check_int("n_rays", n_rays, minimum=3)
     ang = torch.arange(n_rays, dtype=p.dtype, device=p.device) * (TWO_PI / n_rays)
     dirs = torch.stack([torch.sin(ang), torch.cos(ang)], dim=-1)
     return torch.isfinite(ray_segment_distance(p, dirs, walls)).all(dim=1)
@@ -595,15 +597,10 @@ def sample_free_poses(
         >>> bool((together[2] == alone[0]).all())
         True
     """
-    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        raise KinematicsError(f"n: expected an integer >= 0, got {n!r}")
-    if isinstance(clearance, bool) or not isinstance(clearance, int | float):
-        raise KinematicsError(f"clearance: expected a finite number >= 0 cm, got {clearance!r}")
-    if not (math.isfinite(clearance) and clearance >= 0):
-        raise KinematicsError(f"clearance: expected a finite number >= 0 cm, got {clearance!r}")
-    for name, value in (("batch", batch), ("max_tries", max_tries)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise KinematicsError(f"{name}: expected an integer >= 1, got {value!r}")
+    check_int("n", n)
+    check_positive("clearance", clearance, allow_zero=True)
+    check_int("batch", batch, minimum=1)
+    check_int("max_tries", max_tries, minimum=1)
     if isinstance(generator, int) and not isinstance(generator, bool):
         generator = torch.Generator().manual_seed(generator)
     if isinstance(generator, torch.Generator):
@@ -624,6 +621,11 @@ def sample_free_poses(
     rows = [_sample_shared(scene, 1, g, float(clearance), inside, batch, max_tries) for g in gens]
     device = rows[0].device
     return torch.cat([r.to(device) for r in rows])
+
+
+#: Former private names of :func:`advance` and :func:`straight_collides`.
+_advance = advance
+_straight_collides = straight_collides
 
 
 def _sample_shared(

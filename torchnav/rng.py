@@ -15,6 +15,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from layers.checks import InputError
+
 __all__ = ["UniformStreams", "derive_seed", "make_generator"]
 
 
@@ -24,11 +26,14 @@ def derive_seed(seed: int, purpose: str) -> int:
     Uses :class:`numpy.random.SeedSequence`, so streams for different purposes are
     statistically independent and the mapping is stable across platforms.
 
+    Raises:
+        InputError: ``seed`` is not a non-negative integer.
+
     >>> derive_seed(0, "env") == derive_seed(0, "env") != derive_seed(0, "agent")
     True
     """
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+        raise InputError(f"seed: expected a non-negative integer, got {seed!r}")
     words = [int(seed)] + [ord(c) for c in purpose]
     state = np.random.SeedSequence(words).generate_state(2, dtype=np.uint32)
     return int((int(state[0]) << 31) ^ int(state[1])) & ((1 << 63) - 1)
@@ -56,7 +61,7 @@ class UniformStreams:
 
     def __init__(self, seeds: Sequence[int], purpose: str, block: int = 4096) -> None:
         if len(seeds) == 0:
-            raise ValueError("seeds: expected at least one seed, got none")
+            raise InputError("seeds: expected at least one seed, got none")
         self.generators = [make_generator(int(s), purpose) for s in seeds]
         self.block = int(block)
         self.buffer = torch.empty(len(seeds), self.block, dtype=torch.float64)
@@ -77,7 +82,7 @@ class UniformStreams:
     def draw(self, n: int) -> Tensor:
         """Draw ``n`` numbers from every stream. Returns ``(K, n)``."""
         if n > self.block:
-            raise ValueError(f"n: expected at most {self.block} numbers per draw, got {n}")
+            raise InputError(f"n: expected at most {self.block} numbers per draw, got {n}")
         pointer = self.pointer.numpy()  # views: a few numbers a step cost less in numpy
         for k in np.flatnonzero(pointer + n > self.block).tolist():
             self._refill(k)
@@ -97,7 +102,7 @@ class UniformStreams:
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` returned."""
         if len(state["generators"]) != len(self.generators):
-            raise ValueError(
+            raise InputError(
                 f"state: expected {len(self.generators)} streams, got {len(state['generators'])}"
             )
         for g, s in zip(self.generators, state["generators"], strict=True):

@@ -151,7 +151,8 @@ def robustness_study(
         A :class:`RobustnessResult`.
 
     Raises:
-        ValueError: an unknown perturbation, or a level :class:`PerturbConfig` refuses.
+        InputError: an unknown perturbation (:func:`layers.checks.check_choice`), or a level
+            :class:`PerturbConfig` refuses.
 
     Example:
         >>> res = robustness_study("simple", poses=8, levels={"dropout": [0.0, 0.5]})
@@ -164,8 +165,7 @@ def robustness_study(
     levels = dict(LEVELS if levels is None else levels)
     names = [f.name for f in PerturbConfig.__dataclass_fields__.values() if f.name != "seed"]
     for name in levels:
-        if name not in names:
-            raise ValueError(f"perturbation: unknown name {name!r}; expected one of {names}")
+        checks.check_choice("perturbation", name, names)
     gens = [make_generator(seed + k, "robustness-pose") for k in range(poses)]
     p = sample_free_poses(sc, poses, gens, clearance=config.clearance)
     v, om = _motions(poses, seed, config)

@@ -21,6 +21,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from layers.checks import InputError
+
 __all__ = [
     "DEFAULT_SLICE_HEIGHT",
     "DEFAULT_WALL_HEIGHT",
@@ -55,8 +57,9 @@ DEFAULT_WALL_HEIGHT = 100.0
 DEFAULT_SLICE_HEIGHT = 10.0
 
 
-class SceneError(ValueError):
-    """A scene, scene file or scene name is invalid."""
+class SceneError(InputError):
+    """A scene, scene file or scene name is invalid (an :class:`~layers.checks.InputError`,
+    hence a :class:`ValueError`)."""
 
 
 class SceneWarning(UserWarning):

@@ -44,6 +44,8 @@ from dataclasses import dataclass, fields, replace
 import torch
 from torch import Tensor
 
+from layers.checks import InputError
+
 __all__ = [
     "DEFAULT_TEXTURES",
     "TEXEL_CM",
@@ -64,8 +66,9 @@ TILE_TEXELS = 1024
 TEXTURE_KINDS: tuple[str, ...] = ("noise", "plain")
 
 
-class TextureError(ValueError):
-    """A texture or a ``[textures]`` table is invalid."""
+class TextureError(InputError):
+    """A texture or a ``[textures]`` table is invalid (an :class:`~layers.checks.InputError`,
+    hence a :class:`ValueError`)."""
 
 
 @dataclass(frozen=True)

@@ -88,11 +88,13 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+from layers.checks import InputError, check_choice, check_int, check_positive
 from torchnav.envs.navigation import ACTION_NAMES, NUM_ACTIONS, NUM_STATES
 from torchnav.io import atomic_write_bytes
 from torchnav.rng import derive_seed
 from torchnav.scene import load_scene
 from training import runs
+from training.qlearning import check_in_range, hyperparameter_checks
 from training.runs import RunConfig, TrainResult
 
 __all__ = [
@@ -188,80 +190,41 @@ class DQNConfig:
     is shared by 16 frames."""
 
     def __post_init__(self) -> None:
-        runs.check(
-            self.input in DQN_INPUTS,
-            f"input: unknown {self.input!r}; expected one of {list(DQN_INPUTS)}",
-        )
-        runs.check(
-            self.loss_function in ("l2", "smooth_l1"),
-            f"loss_function: unknown {self.loss_function!r}; expected 'l2' or 'smooth_l1'",
-        )
-        runs.check(
-            self.target_update in ("soft", "hard"),
-            f"target_update: unknown {self.target_update!r}; expected 'soft' or 'hard'",
-        )
-        runs.check(
-            self.epsilon_meaning in EPSILON_MEANINGS,
-            f"epsilon_meaning: unknown {self.epsilon_meaning!r}; expected one of "
-            f"{list(EPSILON_MEANINGS)}",
-        )
-        runs.check(
-            isinstance(self.double_dqn, bool),
-            f"double_dqn: expected a boolean, got {self.double_dqn!r}",
-        )
-        runs.check(
-            isinstance(self.hidden_sizes, tuple)
-            and len(self.hidden_sizes) >= 1
-            and all(runs.is_int(h) and h >= 1 for h in self.hidden_sizes),
-            f"hidden_sizes: expected positive integers, got {self.hidden_sizes!r}",
-        )
-        for name in (
-            "buffer_size",
-            "batch_size",
-            "frames_per_batch",
-            "hard_update_period",
-            "epsilon_anneal_frames",
-            "num_envs",
-        ):
-            value = getattr(self, name)
-            runs.check(
-                runs.is_int(value) and value >= 1,
-                f"{name}: expected a positive integer, got {value!r}",
-            )
-        runs.check(
-            runs.is_int(self.learning_starts) and self.learning_starts >= 0,
-            f"learning_starts: expected a non-negative integer, got {self.learning_starts!r}",
-        )
-        for name, lo, hi in (
-            ("gamma", 0.0, 1.0),
-            ("epsilon", 0.0, 1.0),
-            ("epsilon_start", 0.0, 1.0),
-            ("epsilon_end", 0.0, 1.0),
-        ):
-            value = getattr(self, name)
-            runs.check(
-                runs.is_real(value) and lo <= value <= hi,
-                f"{name}: expected a number in [{lo}, {hi}], got {value!r}",
-            )
-        for name in ("lr", "reward_scale", "utd_ratio", "distance_scale_cm", "distance_clip"):
-            value = getattr(self, name)
-            runs.check(
-                runs.is_real(value) and value > 0,
-                f"{name}: expected a positive number, got {value!r}",
-            )
-        runs.check(
-            runs.is_real(self.tau) and 0 < self.tau <= 1,
-            f"tau: expected a number in (0, 1], got {self.tau!r}",
-        )
-        runs.check(
-            runs.is_real(self.grad_clip) and self.grad_clip >= 0,
-            f"grad_clip: expected a non-negative number, got {self.grad_clip!r}",
-        )
-        runs.check(
-            self.frames_per_batch % self.num_envs == 0,
-            f"frames_per_batch: expected a multiple of num_envs ({self.num_envs}), got "
-            f"{self.frames_per_batch}",
-        )
+        with hyperparameter_checks():
+            check_choice("input", self.input, DQN_INPUTS)
+            check_choice("loss_function", self.loss_function, ("l2", "smooth_l1"))
+            check_choice("target_update", self.target_update, ("soft", "hard"))
+            check_choice("epsilon_meaning", self.epsilon_meaning, EPSILON_MEANINGS)
+            if not isinstance(self.double_dqn, bool):
+                raise InputError(f"double_dqn: expected a boolean, got {self.double_dqn!r}")
+            if not isinstance(self.hidden_sizes, tuple) or not self.hidden_sizes:
+                raise InputError(
+                    f"hidden_sizes: expected positive integers, got {self.hidden_sizes!r}"
+                )
+            for k, size in enumerate(self.hidden_sizes):
+                check_int(f"hidden_sizes[{k}]", size, minimum=1)
+            for name in (
+                "buffer_size",
+                "batch_size",
+                "frames_per_batch",
+                "hard_update_period",
+                "epsilon_anneal_frames",
+                "num_envs",
+            ):
+                check_int(name, getattr(self, name), minimum=1)
+            check_int("learning_starts", self.learning_starts)
+            for name in ("gamma", "epsilon", "epsilon_start", "epsilon_end"):
+                check_in_range(name, getattr(self, name), 0.0, 1.0)
+            for name in ("lr", "reward_scale", "utd_ratio", "distance_scale_cm", "distance_clip"):
+                check_positive(name, getattr(self, name))
+            check_positive("tau", self.tau)
+            check_in_range("tau", self.tau, 0.0, 1.0)
+            check_positive("grad_clip", self.grad_clip, allow_zero=True)
+            if self.frames_per_batch % self.num_envs:
+                raise InputError(
+                    f"frames_per_batch: expected a multiple of num_envs ({self.num_envs}), "
+                    f"got {self.frames_per_batch}"
+                )
 
     @property
     def updates_per_batch(self) -> int:

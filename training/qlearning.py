@@ -21,8 +21,9 @@ with ``resume=True`` and ends with exactly the metrics of an uninterrupted run.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -31,13 +32,66 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from layers.checks import ConfigError, InputError
 from torchnav.envs.navigation import ACTION_NAMES, NavigationEnv
 from torchnav.io import atomic_write_bytes
 from torchnav.rng import UniformStreams
 from training import runs
-from training.runs import RunConfig, TrainResult
+from training.runs import RunConfig, RunError, TrainResult
 
-__all__ = ["QLearningConfig", "TabularQLearner", "TrainConfig", "train"]
+__all__ = [
+    "LearnerConfigError",
+    "QLearningConfig",
+    "TabularQLearner",
+    "TrainConfig",
+    "check_in_range",
+    "hyperparameter_checks",
+    "train",
+]
+
+
+class LearnerConfigError(ConfigError, RunError):
+    """A learner's hyperparameter is invalid.
+
+    A :class:`~layers.checks.ConfigError` (hence a :class:`ValueError`) and a
+    :class:`~training.runs.RunError`, as every other invalid part of a run's configuration.
+    """
+
+
+@contextlib.contextmanager
+def hyperparameter_checks() -> Iterator[None]:
+    """Raise the :class:`~layers.checks.InputError` of a check inside the block (the
+    :mod:`layers.checks` functions, :func:`check_in_range`) as :class:`LearnerConfigError`.
+
+    Example:
+        >>> from layers.checks import check_positive
+        >>> with hyperparameter_checks():
+        ...     check_positive("lr", -1.0)
+        Traceback (most recent call last):
+        ...
+        training.qlearning.LearnerConfigError: lr: expected a finite positive number, got -1.0
+    """
+    try:
+        yield
+    except InputError as err:
+        raise LearnerConfigError(str(err)) from None
+
+
+def check_in_range(name: str, value: object, low: float, high: float) -> float:
+    """``value`` as a float after checking that it is a real number in ``[low, high]``.
+
+    Raises:
+        InputError: a bool, a non-number, NaN, or a number outside ``[low, high]``.
+
+    Example:
+        >>> check_in_range("gamma", 1.5, 0.0, 1.0)
+        Traceback (most recent call last):
+        ...
+        layers.checks.InputError: gamma: expected a number in [0.0, 1.0], got 1.5
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+        raise InputError(f"{name}: expected a number in [{low}, {high}], got {value!r}")
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -57,14 +111,9 @@ class QLearningConfig:
     """Initial value of every Q-table entry."""
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (("alpha", 0.0, 1.0), ("gamma", 0.0, 1.0), ("epsilon", 0.0, 1.0)):
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float)
-                or not lo <= value <= hi
-            ):
-                raise ValueError(f"{name}: expected a number in [{lo}, {hi}], got {value!r}")
+        with hyperparameter_checks():
+            for name in ("alpha", "gamma", "epsilon"):
+                check_in_range(name, getattr(self, name), 0.0, 1.0)
 
 
 class TabularQLearner:
@@ -168,9 +217,9 @@ class TabularQLearner:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` returned."""
         if list(state["seeds"]) != self.seeds:
-            raise ValueError(f"state: expected seeds {self.seeds}, got {list(state['seeds'])}")
+            raise InputError(f"state: expected seeds {self.seeds}, got {list(state['seeds'])}")
         if state["q"].shape != self.q.shape:
-            raise ValueError(
+            raise InputError(
                 f"state: expected q {tuple(self.q.shape)}, got {tuple(state['q'].shape)}"
             )
         self.q = state["q"].clone()

@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from layers.checks import InputError
 from torchnav.camera import Camera, camera_to_world, pose_frame, world_to_camera
 
 
@@ -83,7 +84,7 @@ def test_camera_column_of_known_values() -> None:
     ],
 )
 def test_camera_exceptions(kwargs: dict, fragment: str) -> None:
-    with pytest.raises(ValueError, match=fragment):
+    with pytest.raises(InputError, match=fragment):
         Camera(**kwargs)
 
 

@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from layers.checks import InputError, ShapeError
 from torchnav.kinematics import (
     ACTIONS,
     CCW,
@@ -26,7 +27,6 @@ from torchnav.kinematics import (
     wrap_heading,
 )
 from torchnav.scene import box_walls, get_scene, scene_from_walls
-from torchnav.signals import ShapeError
 
 D64 = torch.float64
 BOX = torch.tensor(box_walls(60.0, 30.0), dtype=D64)  # x in [-30, 30], z in [-15, 15]
@@ -64,9 +64,9 @@ def test_actions_configurable_and_exceptions():
         acts.lookup(torch.tensor([0.0]))
     with pytest.raises(ShapeError, match="actions"):
         acts.lookup(torch.zeros(2, 2, dtype=torch.long))
-    with pytest.raises(KinematicsError, match="step_cm"):
+    with pytest.raises(InputError, match="step_cm"):
         make_actions(step_cm=0.0)
-    with pytest.raises(KinematicsError, match="turn_deg"):
+    with pytest.raises(InputError, match="turn_deg"):
         make_actions(turn_deg=math.nan)
 
 
@@ -141,11 +141,11 @@ def test_step_poses_exceptions():
         step_poses(torch.zeros(2, 3), torch.zeros(3), torch.zeros(2))
     with pytest.raises(ShapeError, match="turn"):
         step_poses(torch.zeros(2, 3), torch.zeros(2), torch.zeros(2, 1))
-    with pytest.raises(KinematicsError, match="arm"):
+    with pytest.raises(InputError, match="arm"):
         step_poses(torch.zeros(2, 3), torch.zeros(2), torch.zeros(2), arm=-1.0)
     with pytest.raises(KinematicsError, match="forward: expected finite"):
         step_poses(torch.zeros(1, 3), t(math.nan), torch.zeros(1))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError, match="arc_segments"):
         step_path(torch.zeros(1, 3), torch.zeros(1), torch.zeros(1), arc_segments=0)
 
 
@@ -358,9 +358,9 @@ def test_sample_free_poses_exceptions():
         sample_free_poses(scene, 3, [gen, gen])
     with pytest.raises(KinematicsError, match="got float"):
         sample_free_poses(scene, 3, 1.5)  # type: ignore[arg-type]
-    with pytest.raises(KinematicsError, match="clearance"):
+    with pytest.raises(InputError, match="clearance"):
         sample_free_poses(scene, 3, gen, clearance=-1.0)
-    with pytest.raises(KinematicsError, match="n: expected"):
+    with pytest.raises(InputError, match="n: expected"):
         sample_free_poses(scene, -1, gen)
     # a clearance no position can satisfy
     with pytest.raises(SamplingError, match=r"found 0 of 2 poses at least 20\.0 cm"):

@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from layers.checks import InputError
 from torchnav.rng import UniformStreams, derive_seed, make_generator
 
 
@@ -15,7 +16,7 @@ def test_derive_seed_known_properties():
 
 @pytest.mark.parametrize("bad", [-1, 1.5, True, "3"])
 def test_derive_seed_exceptions(bad):
-    with pytest.raises(ValueError, match="seed"):
+    with pytest.raises(InputError, match="seed"):
         derive_seed(bad, "env")
 
 
@@ -42,7 +43,7 @@ def test_streams_state_dict_round_trip():
 
 
 def test_streams_exceptions():
-    with pytest.raises(ValueError, match="seeds"):
+    with pytest.raises(InputError, match="seeds"):
         UniformStreams([], "agent")
-    with pytest.raises(ValueError, match="n: expected at most"):
+    with pytest.raises(InputError, match="n: expected at most"):
         UniformStreams([0], "agent", block=4).draw(5)

@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from layers import FlowParams, StereoParams
+from layers.checks import as_tensor, check_shape
 from torchnav.camera import Camera
 from torchnav.envs.navigation import distance_bins
 from torchnav.images import (
@@ -28,11 +29,11 @@ from torchnav.images import (
     StereoImageSensor,
 )
 from torchnav.kinematics import sample_free_poses
-from torchnav.render import _check_poses, render_depth
+from torchnav.render import render_depth
 from torchnav.rng import make_generator
 from torchnav.scene import Scene
 from torchnav.sensors import FusedSensor, GroundTruthSensor
-from torchnav.signals import _curvilinear_flow, _disparity
+from torchnav.signals import curvilinear_flow, disparity
 
 __all__ = ["accuracy_figure", "accuracy_study", "format_accuracy"]
 
@@ -137,12 +138,13 @@ def accuracy_study(
         depth, valid = render_depth(scene, p, camera)
         maps["d"].append(d)
         maps["dv"].append(dv)
-        maps["da"].append(_disparity(depth, valid, camera.focal_length * stereo.baseline))
+        maps["da"].append(disparity(depth, valid, camera.focal_length, stereo.baseline))
         maps["av"].append(valid)
         maps["f"].append(fm)
         maps["fv"].append(fv)
-        maps["fa"].append(_curvilinear_flow(depth, valid, x, y, camera.focal_length, vs, oms,
-                                            flow.offset))  # fmt: skip
+        maps["fa"].append(
+            curvilinear_flow(depth, valid, x, y, camera.focal_length, vs, oms, flow.offset)
+        )
         if progress is not None:
             progress(p.shape[0])
     m = {k: torch.cat(t) for k, t in maps.items()}
@@ -214,7 +216,7 @@ def accuracy_figure(
     from torchnav.plotting import _image, quiver
 
     camera = camera or Camera()
-    p = _check_poses(pose).to(F64)
+    p = check_shape("pose", as_tensor("pose", pose, dtype=F64), (1, 3))
     dirs = (60.0, 0.0, -60.0)
     st = StereoImageSensor(scene, camera, dirs, None, images)
     fl = FlowImageSensor(scene, camera, dirs, None, images)
@@ -225,8 +227,8 @@ def accuracy_figure(
     f, fv = fl.maps(p, v, om)
     depth, valid = render_depth(scene, p, camera)
     x, y = camera.grid(F64)
-    da = _disparity(depth, valid, camera.focal_length * st.params.baseline)
-    fa = _curvilinear_flow(depth, valid, x, y, camera.focal_length, v, om, fl.params.offset)
+    da = disparity(depth, valid, camera.focal_length, st.params.baseline)
+    fa = curvilinear_flow(depth, valid, x, y, camera.focal_length, v, om, fl.params.offset)
     fig, axes = plt.subplots(2, 4, figsize=(18, 8.4))
     axes[0, 0].imshow(left, cmap="gray", vmin=0, vmax=255, extent=(-0.5, 0.5, 0.5, -0.5))
     axes[0, 0].set_title("left image")

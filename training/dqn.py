@@ -1,7 +1,7 @@
 """A deep Q-network learner from torchrl's own parts, on the same navigation task.
 
 The tabular learner of :mod:`training.qlearning` against a DQN built from torchrl's pieces,
-cleanrl style (one readable file, one config dataclass, one loop):
+cleanrl style (one config dataclass, :mod:`training.dqn_model` with the network; one loop):
 
 - :class:`torchrl.modules.QValueActor` over a :class:`torchrl.modules.MLP`, preceded by a small
   feature module for the chosen input variant (:data:`DQN_INPUTS`):
@@ -29,41 +29,16 @@ cleanrl style (one readable file, one config dataclass, one loop):
 :func:`train_dqn` trains seeds one after another (seed ``s`` seeds ``torch`` with
 ``derive_seed(s, "dqn")`` and robot ``k`` of its environment with ``s + k``, so robot 0 starts
 where the tabular learner's robot of seed ``s`` starts) until each seed has ``epochs``
-epochs, and writes the run folder of :mod:`training.runs`:
+epochs (an epoch is one robot's life), and writes the run folder of :mod:`training.runs`:
+``metrics.csv``, ``policy.csv``, ``dqn.pt``, ``tb/seed_<s>/`` and ``checkpoint.pt``
+(``docs/dqn.md`` lists what each holds).
 
-- ``metrics.csv`` — one row per epoch: an epoch is one robot's life from a reset to its
-  collision or the step limit, its path length the odometer (the environment's
-  ``"path_length"`` key at the step that ends it). With ``num_envs > 1`` the robots' epochs
-  are numbered in the order they end (by step, then robot); the batch that completes the
-  last epoch is the last one collected;
-- ``policy.csv`` — the greedy action per state: for ``state`` the network at the 27 one-hot
-  inputs; for ``distances`` the network evaluated at the bins' representative distances (5,
-  15 and 40 cm for the bins ``(0,10]``, ``(10,20]``, ``>20``) — a summary of a policy that
-  sees more than the bins;
-- ``dqn.pt`` — per seed the Q-network's ``state_dict`` and the Q values at the 27
-  representative inputs;
-- ``tb/seed_<s>/`` — ``charts/path_length_cm``, ``charts/steps``, ``charts/collided``,
-  ``charts/epsilon`` (exploration probability at the end of the epoch), ``losses/td_loss``
-  (mean DQN loss of the updates since the previous epoch ended), ``charts/frames``;
-- ``checkpoint.pt`` — written at collector-batch boundaries every ``checkpoint_every``
-  frames, when a seed ends, and at the end of the batch in which SIGINT or SIGTERM came
-  (the run then raises :class:`training.runs.Interrupted`).
-
-Resume is exact: a checkpoint is taken between two collector batches, after the batch's
-gradient updates, and holds everything the rest of the run depends on — the network, target
-network and optimizer (``DQNLoss.state_dict``, ``Adam.state_dict``), the exploration module
-(its ``eps`` buffer) and the target updater's counter, the replay buffer's contents and
-cursor (``ReplayBuffer.state_dict``), the robots (:meth:`TorchRLNavigationEnv.run_state`:
-poses, odometers, random streams, last observation), the collector (its ``state_dict``:
-frame and iteration counters, trajectory ids; and its carrier, the tensordict it steps from
-next, which ``Collector.state_dict`` does not hold and which is restored into the private
-``Collector._carrier``), torch's global random state (the exploration draws of
-``EGreedyModule`` and the replay buffer's sampling use it) and the metrics so far. A
-resumed run rebuilds the same modules and collector, then loads all of that, so its
-``metrics.csv`` equals an uninterrupted run's bit for bit on the same machine and thread
-count. Finished seeds keep their whole state too, with the epochs that ended in their last
-batch after the last one counted: resuming with a higher ``epochs`` continues every seed
-and gives the run that was started with it.
+Resume is exact: a checkpoint, taken between two collector batches after the batch's
+gradient updates, holds everything the rest of the run depends on (:meth:`DQNLearner.state_dict`:
+the networks and optimizer, the exploration and target updater, the replay buffer, the
+robots, the collector and its carrier, torch's global random state), and the metrics so
+far; a resumed run's ``metrics.csv`` equals an uninterrupted run's bit for bit on the same
+machine and thread count (``docs/dqn.md``).
 
 Example:
     >>> import tempfile
@@ -81,26 +56,36 @@ import io
 import logging
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from layers.checks import InputError, check_choice, check_int, check_positive
-from torchnav.envs.navigation import ACTION_NAMES, NUM_ACTIONS, NUM_STATES
+from torchnav.envs.navigation import ACTION_NAMES
 from torchnav.io import atomic_write_bytes
 from torchnav.rng import derive_seed
 from torchnav.scene import load_scene
 from training import runs
-from training.qlearning import check_in_range, hyperparameter_checks
-from training.runs import RunConfig, TrainResult
+from training.dqn_model import (
+    BIN_REPRESENTATIVES_CM,
+    DQN_INPUTS,
+    EPSILON_MEANINGS,
+    DQNConfig,
+    DQNTrainConfig,
+    ScaledDistances,
+    StateOneHot,
+    make_q_network,
+    representative_inputs,
+)
+from training.runs import TrainResult
 
 __all__ = [
+    "BIN_REPRESENTATIVES_CM",
     "DQN_INPUTS",
     "EPSILON_MEANINGS",
     "DQNConfig",
+    "DQNLearner",
     "DQNTrainConfig",
     "ScaledDistances",
     "StateOneHot",
@@ -110,219 +95,15 @@ __all__ = [
     "train_dqn",
 ]
 
-#: The input variants: the one-hot state index, or the three scaled distances.
-DQN_INPUTS: tuple[str, ...] = ("state", "distances")
-#: ``paper``: epsilon is the probability of the greedy action; ``exploration``: the usual
-#: annealed probability of a random action.
-EPSILON_MEANINGS: tuple[str, ...] = ("paper", "exploration")
-#: Representative distance (cm) of each bin ``(0,10]``, ``(10,20]``, ``>20`` for ``policy.csv``.
-BIN_REPRESENTATIVES_CM: tuple[float, float, float] = (5.0, 15.0, 40.0)
-
-
-@dataclass(frozen=True)
-class DQNConfig:
-    """Hyperparameters of the DQN learner (cleanrl style: one field per knob)."""
-
-    input: str = "state"
-    """Input variant: ``state`` (one-hot of the 27-state index, the tabular learner's
-    information) or ``distances`` (the three sensed distances, scaled and clipped)."""
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    """Widths of the MLP's hidden layers (ReLU)."""
-    lr: float = 1e-3
-    """Adam learning rate."""
-    gamma: float = 0.98
-    """Discount factor (Table 5)."""
-    loss_function: str = "smooth_l1"
-    """TD loss: ``l2`` or ``smooth_l1`` (Huber); rewards of -100 make Huber the calmer one."""
-    double_dqn: bool = False
-    """Double DQN targets (the online network picks the next action)."""
-    reward_scale: float = 0.01
-    """Rewards are multiplied by this in the loss only (-100 -> -1); the policy is unchanged."""
-    buffer_size: int = 100_000
-    """Replay buffer capacity (transitions)."""
-    batch_size: int = 512
-    """Transitions per gradient update. An update costs nearly the same at 128 and at 512
-    transitions (its cost is torchrl's per-call overhead); with ``utd_ratio`` it sets the
-    replayed transitions per frame, 512 x 0.0625 = 32."""
-    learning_starts: int = 1_000
-    """Frames collected before the first gradient update."""
-    frames_per_batch: int = 16
-    """Frames per collector batch, over all robots (a multiple of ``num_envs``)."""
-    utd_ratio: float = 0.0625
-    """Gradient updates per collected frame (``round(utd_ratio * frames_per_batch)`` per
-    batch, at least one): one update per 16 frames."""
-    target_update: str = "soft"
-    """Target network updates: ``soft`` (:class:`SoftUpdate`, ``tau``) or ``hard``
-    (:class:`HardUpdate`, every ``hard_update_period`` gradient updates)."""
-    tau: float = 0.02
-    """Soft update rate: ``target += tau * (online - target)`` after each gradient update
-    (at one update per 16 frames, 0.02 makes the target follow per frame about as fast as
-    0.005 at four updates)."""
-    hard_update_period: int = 500
-    """Gradient updates between two copies of the online network into the target."""
-    grad_clip: float = 10.0
-    """Clip the gradients' global norm to this (``0`` disables)."""
-    epsilon_meaning: str = "paper"
-    """``paper``: ``epsilon`` is the probability of the greedy action (the paper's meaning;
-    the exploration module explores with ``1 - epsilon``, constant). ``exploration``: the
-    standard annealed probability of a random action, ``epsilon_start -> epsilon_end``."""
-    epsilon: float = 0.7
-    """Probability of the greedy action (``epsilon_meaning = "paper"``; the paper: 0.7)."""
-    epsilon_start: float = 1.0
-    """Initial exploration probability (``epsilon_meaning = "exploration"``)."""
-    epsilon_end: float = 0.05
-    """Final exploration probability (``epsilon_meaning = "exploration"``)."""
-    epsilon_anneal_frames: int = 10_000
-    """Frames over which the exploration probability anneals linearly
-    (``epsilon_meaning = "exploration"``). Short, because the budget counts epochs and a
-    nearly random robot's epochs are short: 10 000 frames are the first ~100 epochs."""
-    distance_scale_cm: float = 40.0
-    """``distances`` input: distances are divided by this (40 cm: the top of the bins' scale)."""
-    distance_clip: float = 2.0
-    """``distances`` input: scaled distances are clipped to ``[0, distance_clip]`` (missing
-    or infinite estimates count as far, as for the bins)."""
-    num_envs: int = 16
-    """Robots sharing the network: one TorchRL environment with batch size ``num_envs``,
-    stepped together by the collector, each step adding ``num_envs`` transitions to the
-    replay buffer. Each robot's life is one epoch of the run (the budget ``epochs`` counts
-    the robots' epochs together, as it counts one robot's with ``num_envs = 1``). 16 was
-    the fastest measured (``docs/benchmarks.md``): the per-step overhead of the collector
-    is shared by 16 frames."""
-
-    def __post_init__(self) -> None:
-        with hyperparameter_checks():
-            check_choice("input", self.input, DQN_INPUTS)
-            check_choice("loss_function", self.loss_function, ("l2", "smooth_l1"))
-            check_choice("target_update", self.target_update, ("soft", "hard"))
-            check_choice("epsilon_meaning", self.epsilon_meaning, EPSILON_MEANINGS)
-            if not isinstance(self.double_dqn, bool):
-                raise InputError(f"double_dqn: expected a boolean, got {self.double_dqn!r}")
-            if not isinstance(self.hidden_sizes, tuple) or not self.hidden_sizes:
-                raise InputError(
-                    f"hidden_sizes: expected positive integers, got {self.hidden_sizes!r}"
-                )
-            for k, size in enumerate(self.hidden_sizes):
-                check_int(f"hidden_sizes[{k}]", size, minimum=1)
-            for name in (
-                "buffer_size",
-                "batch_size",
-                "frames_per_batch",
-                "hard_update_period",
-                "epsilon_anneal_frames",
-                "num_envs",
-            ):
-                check_int(name, getattr(self, name), minimum=1)
-            check_int("learning_starts", self.learning_starts)
-            for name in ("gamma", "epsilon", "epsilon_start", "epsilon_end"):
-                check_in_range(name, getattr(self, name), 0.0, 1.0)
-            for name in ("lr", "reward_scale", "utd_ratio", "distance_scale_cm", "distance_clip"):
-                check_positive(name, getattr(self, name))
-            check_positive("tau", self.tau)
-            check_in_range("tau", self.tau, 0.0, 1.0)
-            check_positive("grad_clip", self.grad_clip, allow_zero=True)
-            if self.frames_per_batch % self.num_envs:
-                raise InputError(
-                    f"frames_per_batch: expected a multiple of num_envs ({self.num_envs}), "
-                    f"got {self.frames_per_batch}"
-                )
-
-    @property
-    def updates_per_batch(self) -> int:
-        """Gradient updates after each collector batch."""
-        return max(1, round(self.utd_ratio * self.frames_per_batch))
-
-    @property
-    def exploration_start(self) -> float:
-        """Probability of a random action at the start (what the exploration module holds)."""
-        if self.epsilon_meaning == "paper":
-            return 1.0 - self.epsilon
-        return self.epsilon_start
-
-    @property
-    def exploration_end(self) -> float:
-        """Probability of a random action after annealing."""
-        if self.epsilon_meaning == "paper":
-            return 1.0 - self.epsilon
-        return self.epsilon_end
-
-
-@dataclass(frozen=True)
-class DQNTrainConfig(RunConfig):
-    """One DQN training run: ``seeds`` seeds ``seed, seed+1, ...`` trained one after another."""
-
-    learner: ClassVar[str] = "dqn"
-
-    dqn: DQNConfig = field(default_factory=DQNConfig)
-    """The learner's hyperparameters."""
-
-
-# ---------------------------------------------------------------------------- network
-class StateOneHot(nn.Module):
-    """The state index ``(...,)`` in ``0..26`` as a one-hot float vector ``(..., 27)``."""
-
-    def forward(self, state: Tensor) -> Tensor:
-        return nn.functional.one_hot(state.long(), NUM_STATES).to(torch.float32)
-
-
-class ScaledDistances(nn.Module):
-    """Distances ``(..., 3)`` in cm divided by ``scale_cm`` and clipped to ``[0, clip]``.
-
-    A missing (NaN) or infinite estimate counts as far (``clip``).
-
-    >>> ScaledDistances(40.0, 2.0)(torch.tensor([20.0, 200.0, float("nan")])).tolist()
-    [0.5, 2.0, 2.0]
-    """
-
-    def __init__(self, scale_cm: float, clip: float) -> None:
-        super().__init__()
-        self.scale_cm = float(scale_cm)
-        self.clip = float(clip)
-
-    def forward(self, distances: Tensor) -> Tensor:
-        x = distances.to(torch.float32) / self.scale_cm
-        x = torch.nan_to_num(x, nan=self.clip, posinf=self.clip, neginf=0.0)
-        return x.clamp(0.0, self.clip)
-
-
-def make_q_network(config: DQNConfig) -> nn.Module:
-    """Feature module of the input variant followed by an MLP with one output per action."""
-    from torchrl.modules import MLP
-
-    if config.input == "state":
-        features: nn.Module = StateOneHot()
-        width = NUM_STATES
-    else:
-        features = ScaledDistances(config.distance_scale_cm, config.distance_clip)
-        width = 3
-    mlp = MLP(
-        in_features=width,
-        out_features=NUM_ACTIONS,
-        num_cells=list(config.hidden_sizes),
-        activation_class=nn.ReLU,
-    )
-    return nn.Sequential(features, mlp)
-
-
-def representative_inputs(config: DQNConfig) -> Tensor:
-    """The 27 network inputs that stand for the 27 states (``policy.csv``).
-
-    ``state``: the indices ``0..26``; ``distances``: ``(N, 3)`` bin representatives
-    (:data:`BIN_REPRESENTATIVES_CM`) in the state order ``9 b1 + 3 b2 + b3``.
-
-    >>> representative_inputs(DQNConfig(input="distances"))[[0, 5, 26]].tolist()
-    [[5.0, 5.0, 5.0], [5.0, 15.0, 40.0], [40.0, 40.0, 40.0]]
-    """
-    states = torch.arange(NUM_STATES)
-    if config.input == "state":
-        return states
-    reps = torch.tensor(BIN_REPRESENTATIVES_CM, dtype=torch.float32)
-    bins = torch.stack([states // 9, (states // 3) % 3, states % 3], dim=1)
-    return reps[bins]
-
 
 # ---------------------------------------------------------------------------- learner
-class _Learner:
-    """Everything of one seed's DQN: environment, modules, buffer, collector."""
+class DQNLearner:
+    """Everything of one seed's DQN: environment, modules, buffer, collector.
+
+    Seeds torch's global random state with ``derive_seed(seed, "dqn")`` (network init,
+    exploration, replay sampling); ``scene`` overrides ``config.scene`` (a resumed run's
+    saved scene file).
+    """
 
     def __init__(self, config: DQNTrainConfig, seed: int, scene: str | None = None) -> None:
         from tensordict.nn import TensorDictSequential
@@ -458,16 +239,8 @@ class _Learner:
 def _new_progress() -> dict[str, Any]:
     """A seed's progress: its rows, counters, loss since the last epoch, the epochs that
     ended after its target in its last batch (``overflow``: row and scalars each)."""
-    return {
-        "rows": [],
-        "epochs": 0,
-        "frames": 0,
-        "batches": 0,
-        "loss_sum": 0.0,
-        "loss_count": 0,
-        "elapsed": 0.0,
-        "overflow": [],
-    }
+    counts = {"epochs": 0, "frames": 0, "batches": 0, "loss_sum": 0.0, "loss_count": 0}
+    return {"rows": [], **counts, "elapsed": 0.0, "overflow": []}
 
 
 def train_dqn(
@@ -618,7 +391,7 @@ def _train_seed(
     """Train one seed from ``entry`` (``None``: from the start) to ``config.epochs`` epochs,
     handing each checkpoint's entry to ``checkpoint``."""
     cfg, target = config.dqn, config.epochs
-    learner = _Learner(config, seed, scene)
+    learner = DQNLearner(config, seed, scene)
     if entry is None:
         prog = _new_progress()
     else:
@@ -676,7 +449,7 @@ def _record_epochs(
     prog: dict[str, Any],
     seed: int,
     target: int,
-    learner: _Learner,
+    learner: DQNLearner,
     tb: runs.TensorBoard,
 ) -> int:
     """Append a ``metrics.csv`` row per epoch that ended in ``batch`` ``[N, T]``, in step
@@ -728,21 +501,13 @@ def _take_overflow(prog: dict[str, Any], seed: int, target: int, tb: runs.Tensor
     return count
 
 
+#: The hyperparameters each seed's TensorBoard run records, beside scene, sensor and seed.
+_HPARAMS = ("input", "lr", "gamma", "epsilon_meaning", "batch_size", "utd_ratio", "num_envs")
+
+
 def _hparams(config: DQNTrainConfig, seed: int) -> dict[str, Any]:
-    c = config.dqn
-    return {
-        "learner": "dqn",
-        "scene": config.scene,
-        "sensor": config.sensor,
-        "input": c.input,
-        "lr": c.lr,
-        "gamma": c.gamma,
-        "epsilon_meaning": c.epsilon_meaning,
-        "batch_size": c.batch_size,
-        "utd_ratio": c.utd_ratio,
-        "num_envs": c.num_envs,
-        "seed": seed,
-    }
+    given = {name: getattr(config.dqn, name) for name in _HPARAMS}
+    return {"learner": "dqn", "scene": config.scene, "sensor": config.sensor, **given, "seed": seed}
 
 
 def _upgrade_state(version: int, state: dict[str, Any]) -> dict[str, Any]:

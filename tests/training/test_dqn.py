@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from torchnav.cli import main
-from training.dqn import DQNConfig, DQNTrainConfig, _Learner, train_dqn
+from training.dqn import DQNConfig, DQNLearner, DQNTrainConfig, train_dqn
 from training.qlearning import TrainConfig, train
 from training.reproduce import reproduce
 from training.runs import METRICS_COLUMNS, POLICY_COLUMNS, RunError, load_run_config, read_metrics
@@ -185,11 +185,11 @@ def test_torchrl_env_reports_the_odometer():
 
 
 def test_epsilon_meanings_and_inputs():
-    paper = _Learner(_tiny(), 0)
+    paper = DQNLearner(_tiny(), 0)
     assert paper.epsilon == pytest.approx(0.3)  # the paper's 0.7 is the greedy probability
     assert paper.q_representative().shape == (27, 3)
     cfg = _tiny(epsilon_meaning="exploration", epsilon_anneal_frames=10, input="distances")
-    annealed = _Learner(cfg, 0)
+    annealed = DQNLearner(cfg, 0)
     assert annealed.epsilon == pytest.approx(1.0) and annealed.key == "distances"
     annealed.explore.step(20)
     assert annealed.epsilon == pytest.approx(0.05)

@@ -259,6 +259,70 @@ _STATE_KEYS = (
 )
 
 
+@dataclass
+class _Loop:
+    """The training loop's own state, beside the environment's and the learner's; a
+    checkpoint holds it under :data:`_STATE_KEYS`.
+
+    Attributes:
+        obs_state: The state ``(K,)`` each run observes now.
+        rows: ``metrics.csv`` rows so far.
+        epochs_done: Epochs finished per run ``(K,)``.
+        err_sum: Per run, the sensed distances' mean absolute error summed over the
+            current epoch's steps ``(K,)`` (cm).
+        td_sum: Per run, ``|TD error|`` summed over the current epoch's steps ``(K,)``.
+        total_steps: Environment steps per run while it trained ``(K,)``.
+        global_step: Steps of the batched environment.
+        elapsed: Seconds trained before this segment of the run (resumed runs).
+    """
+
+    obs_state: Tensor
+    rows: list[dict[str, Any]]
+    epochs_done: Tensor
+    err_sum: Tensor
+    td_sum: Tensor
+    total_steps: Tensor
+    global_step: int = 0
+    elapsed: float = 0.0
+
+    @classmethod
+    def begin(
+        cls, env: NavigationEnv, agent: TabularQLearner, state: dict[str, Any] | None
+    ) -> _Loop:
+        """A fresh run (``state is None``: resets ``env``), or the checkpointed ``state``
+        restored into ``env``, ``agent`` and the loop."""
+        if state is None:
+            k_runs = agent.num_runs
+            zeros = torch.zeros(k_runs, dtype=torch.float64)
+            return cls(
+                obs_state=env.reset().state,
+                rows=[],
+                epochs_done=torch.zeros(k_runs, dtype=torch.long),
+                err_sum=zeros,
+                td_sum=zeros.clone(),
+                total_steps=torch.zeros(k_runs, dtype=torch.long),
+            )
+        env.load_state_dict(state["env"])
+        agent.load_state_dict(state["agent"])
+        return cls(
+            obs_state=state["obs_state"],
+            rows=state["rows"],
+            epochs_done=state["epochs_done"],
+            err_sum=state["err_sum"],
+            td_sum=state["td_sum"],
+            total_steps=state["total_steps"],
+            global_step=int(state["global_step"]),
+            elapsed=float(state["elapsed"]),
+        )
+
+    def state_dict(
+        self, env: NavigationEnv, agent: TabularQLearner, elapsed: float
+    ) -> dict[str, Any]:
+        """The checkpoint state, ``elapsed`` seconds trained in all."""
+        loop = {k: getattr(self, k) for k in _STATE_KEYS[2:-1]}
+        return {"env": env.state_dict(), "agent": agent.state_dict(), **loop, "elapsed": elapsed}
+
+
 def train(
     config: TrainConfig,
     out: str | Path,
@@ -295,7 +359,6 @@ def train(
     with runs.StopSignals() as stop:
         state = runs.open_run(config, out, resume, _STATE_KEYS)
         seeds = config.seed_list
-        k_runs = len(seeds)
         env = NavigationEnv(
             runs.scene_for(out, config, resume),
             config.sensor,
@@ -308,38 +371,16 @@ def train(
             images=config.images,
         )
         agent = TabularQLearner(seeds, config.learning)
-
-        # ---- one explicit seeding / state block -------------------------------------
-        if state is None:
-            observation = env.reset()
-            obs_state = observation.state
-            rows: list[dict[str, Any]] = []
-            epochs_done = torch.zeros(k_runs, dtype=torch.long)
-            err_sum = torch.zeros(k_runs, dtype=torch.float64)
-            td_sum = torch.zeros(k_runs, dtype=torch.float64)
-            total_steps = torch.zeros(k_runs, dtype=torch.long)
-            global_step = 0
-            elapsed = 0.0
-        else:
-            env.load_state_dict(state["env"])
-            agent.load_state_dict(state["agent"])
-            obs_state = state["obs_state"]
-            rows = state["rows"]
-            epochs_done = state["epochs_done"]
-            err_sum = state["err_sum"]
-            td_sum = state["td_sum"]
-            total_steps = state["total_steps"]
-            global_step = int(state["global_step"])
-            elapsed = float(state["elapsed"])
+        loop = _Loop.begin(env, agent, state)
 
         # Touch the folder only now: a run whose setup fails leaves it as it was.
         runs.begin_run(out, config, resume)
-        tb = runs.TensorBoard(out, seeds, {s: int(epochs_done[k]) for k, s in enumerate(seeds)})
+        done = {s: int(loop.epochs_done[k]) for k, s in enumerate(seeds)}
+        tb = runs.TensorBoard(out, seeds, done)
         start = time.perf_counter()
-        target = config.epochs
         bar = tqdm(
-            total=k_runs * target,
-            initial=int(epochs_done.clamp(max=target).sum()),
+            total=len(seeds) * config.epochs,
+            initial=int(loop.epochs_done.clamp(max=config.epochs).sum()),
             desc=f"{config.scene}/{config.sensor}",
             unit="epoch",
             disable=not progress,
@@ -347,69 +388,23 @@ def train(
         )
 
         def checkpoint() -> None:
-            learner_state = {
-                "env": env.state_dict(),
-                "agent": agent.state_dict(),
-                "obs_state": obs_state,
-                "rows": rows,
-                "epochs_done": epochs_done,
-                "err_sum": err_sum,
-                "td_sum": td_sum,
-                "total_steps": total_steps,
-                "global_step": global_step,
-                "elapsed": elapsed + time.perf_counter() - start,
-            }
-            runs.save_checkpoint(out, config, learner_state, rows)
+            elapsed = loop.elapsed + time.perf_counter() - start
+            runs.save_checkpoint(out, config, loop.state_dict(env, agent, elapsed), loop.rows)
             tb.flush()
             if on_checkpoint is not None:
-                on_checkpoint(global_step)
+                on_checkpoint(loop.global_step)
 
         try:
-            while bool((epochs_done < target).any()):
+            while bool((loop.epochs_done < config.epochs).any()):
                 if stop.signum is not None:
                     checkpoint()
                     raise stop.interrupted(f"training {out}")
-                active = epochs_done < target
-                actions = agent.act(obs_state)
-                result = env.step(actions)
-                td = agent.update(
-                    obs_state, actions, result.reward, result.final_state, result.terminated, active
-                )
-                obs = result.observation
-                global_step += 1
-                total_steps += active.long()
-                # Error of the sensed distances against ground truth (the state the learner sees).
-                err_sum += torch.where(
-                    active, (obs.distances - obs.true_distances).abs().mean(dim=1), 0.0
-                )
-                td_sum += td.abs()
-                done = (result.terminated | result.truncated) & active
-                if bool(done.any()):
-                    for k in torch.nonzero(done).flatten().tolist():
-                        n = int(result.steps[k])
-                        row = {
-                            "seed": seeds[k],
-                            "epoch": int(epochs_done[k]),
-                            "path_length_cm": round(float(result.path_length[k]), 6),
-                            "steps": n,
-                            "collided": int(result.terminated[k]),
-                        }
-                        rows.append(row)
-                        scalars = {
-                            "charts/sensor_error_cm": float(err_sum[k]) / n,
-                            "losses/td_error": float(td_sum[k]) / n,
-                        }
-                        tb.epoch(seeds[k], row, scalars)
-                        if row["epoch"] % config.q_image_every == 0:
-                            tb.image(seeds[k], "charts/q_table", row["epoch"], _image(agent.q[k]))
-                        err_sum[k] = 0.0
-                        td_sum[k] = 0.0
-                    epochs_done += done.long()
-                    bar.update(int(done.sum()))
+                finished = _step(config, env, agent, loop, tb)
+                if finished:
+                    bar.update(finished)
                     if on_epoch is not None:
-                        on_epoch(int(done.sum()))
-                obs_state = obs.state
-                if global_step % config.checkpoint_every == 0:
+                        on_epoch(finished)
+                if loop.global_step % config.checkpoint_every == 0:
                     checkpoint()
             checkpoint()
         except BaseException:
@@ -417,8 +412,70 @@ def train(
             raise
         finally:
             bar.close()
+    return _finish(config, out, agent, loop, tb, loop.elapsed + time.perf_counter() - start)
 
-    rows = runs.sorted_rows(rows)
+
+def _step(
+    config: TrainConfig,
+    env: NavigationEnv,
+    agent: TabularQLearner,
+    loop: _Loop,
+    tb: runs.TensorBoard,
+) -> int:
+    """One step of every run that has not finished its epochs (act, step, update, record);
+    returns how many epochs ended."""
+    active = loop.epochs_done < config.epochs
+    actions = agent.act(loop.obs_state)
+    result = env.step(actions)
+    td = agent.update(
+        loop.obs_state, actions, result.reward, result.final_state, result.terminated, active
+    )
+    obs = result.observation
+    loop.global_step += 1
+    loop.total_steps += active.long()
+    # Error of the sensed distances against ground truth (the state the learner sees).
+    loop.err_sum += torch.where(active, (obs.distances - obs.true_distances).abs().mean(dim=1), 0.0)
+    loop.td_sum += td.abs()
+    done = (result.terminated | result.truncated) & active
+    finished = 0
+    if bool(done.any()):
+        seeds = config.seed_list
+        for k in torch.nonzero(done).flatten().tolist():
+            n = int(result.steps[k])
+            row = {
+                "seed": seeds[k],
+                "epoch": int(loop.epochs_done[k]),
+                "path_length_cm": round(float(result.path_length[k]), 6),
+                "steps": n,
+                "collided": int(result.terminated[k]),
+            }
+            loop.rows.append(row)
+            scalars = {
+                "charts/sensor_error_cm": float(loop.err_sum[k]) / n,
+                "losses/td_error": float(loop.td_sum[k]) / n,
+            }
+            tb.epoch(seeds[k], row, scalars)
+            if row["epoch"] % config.q_image_every == 0:
+                tb.image(seeds[k], "charts/q_table", row["epoch"], _image(agent.q[k]))
+            loop.err_sum[k] = 0.0
+            loop.td_sum[k] = 0.0
+        loop.epochs_done += done.long()
+        finished = int(done.sum())
+    loop.obs_state = obs.state
+    return finished
+
+
+def _finish(
+    config: TrainConfig,
+    out: Path,
+    agent: TabularQLearner,
+    loop: _Loop,
+    tb: runs.TensorBoard,
+    wall_time: float,
+) -> TrainResult:
+    """Write the finished run's policy, Q tables and hyperparameters; its result."""
+    seeds = config.seed_list
+    rows = runs.sorted_rows(loop.rows)
     policy = agent.greedy_policy()
     runs.write_policy(out, seeds, policy)
     _save_q_tables(out, seeds, agent.q)
@@ -438,8 +495,8 @@ def train(
         metrics=rows,
         q=agent.q.clone(),
         policy=policy,
-        wall_time=elapsed + time.perf_counter() - start,
-        env_steps=[int(t) for t in total_steps],
+        wall_time=wall_time,
+        env_steps=[int(t) for t in loop.total_steps],
     )
 
 

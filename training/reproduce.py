@@ -104,7 +104,7 @@ def reproduce(
         training.runs.Interrupted: SIGINT or SIGTERM; finished experiments are kept, the
             others resume from their checkpoints when called again with the same arguments.
     """
-    from training.plots import fig4, table2_markdown
+    from training.plots import fig4
 
     epochs = epochs or (FULL_EPOCHS if full else DEFAULT_EPOCHS)
     seeds = seeds or (FULL_SEEDS if full else DEFAULT_SEEDS)
@@ -140,18 +140,7 @@ def reproduce(
     scenes = {sc: load_scene(sc) for sc in dict.fromkeys(s for s, _ in experiments)}
     _save_png(fig4(results, scenes), out / "fig4.png")
     if ("simple", "gt") in experiments:
-        q_state = torch.load(
-            out / cells[("tabular", "simple", "gt")].folder / "q_table.pt", weights_only=False
-        )
-        policy = q_state["q"].argmax(dim=2)
-        atomic_write_text(
-            out / "table2.md",
-            table2_markdown(
-                policy,
-                q_state["seeds"],
-                f"Greedy policy after {epochs} epochs, ground truth, simple scene",
-            ),
-        )
+        _write_table2(out / cells[("tabular", "simple", "gt")].folder / "q_table.pt", out, epochs)
     summary: dict[str, Any] = {
         "epochs": epochs,
         "seeds": seeds,
@@ -164,17 +153,39 @@ def reproduce(
     }
     if with_dqn:
         dqn = {("simple", s): metrics(("dqn", "simple", s)) for s in dqn_sensors}
-        _save_png(dqn_comparison_figure(results, dqn), out / "dqn_comparison.png")
-        summary["dqn"] = {
-            "input": "state",
-            "figure": "dqn_comparison.png",
-            "experiments": {
-                f"simple/{s}": {**summarize(rows, epochs), **infos[("dqn", "simple", s)]}
-                for (_, s), rows in dqn.items()
-            },
-        }
+        summary["dqn"] = _dqn_report(out, results, dqn, infos, epochs)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
+
+
+def _dqn_report(
+    out: Path,
+    tabular: dict[tuple[str, str], list[dict[str, Any]]],
+    dqn: dict[tuple[str, str], list[dict[str, Any]]],
+    infos: dict[tuple[str, str, str], dict[str, Any]],
+    epochs: int,
+) -> dict[str, Any]:
+    """Write ``OUT/dqn_comparison.png``; the ``"dqn"`` entry of ``summary.json``."""
+    _save_png(dqn_comparison_figure(tabular, dqn), out / "dqn_comparison.png")
+    return {
+        "input": "state",
+        "figure": "dqn_comparison.png",
+        "experiments": {
+            f"simple/{s}": {**summarize(rows, epochs), **infos[("dqn", "simple", s)]}
+            for (_, s), rows in dqn.items()
+        },
+    }
+
+
+def _write_table2(q_table: Path, out: Path, epochs: int) -> None:
+    """``OUT/table2.md``: the greedy policies of the tabular run whose ``q_table.pt`` is
+    ``q_table`` (ground truth in ``simple``)."""
+    from training.plots import table2_markdown
+
+    q_state = torch.load(q_table, weights_only=False)
+    policy = q_state["q"].argmax(dim=2)
+    title = f"Greedy policy after {epochs} epochs, ground truth, simple scene"
+    atomic_write_text(out / "table2.md", table2_markdown(policy, q_state["seeds"], title))
 
 
 def _save_png(fig: Any, path: Path) -> None:

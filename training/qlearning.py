@@ -21,8 +21,9 @@ with ``resume=True`` and ends with exactly the metrics of an uninterrupted run.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -31,13 +32,66 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from layers.checks import ConfigError, InputError
 from torchnav.envs.navigation import ACTION_NAMES, NavigationEnv
 from torchnav.io import atomic_write_bytes
 from torchnav.rng import UniformStreams
 from training import runs
-from training.runs import RunConfig, TrainResult
+from training.runs import RunConfig, RunError, TrainResult
 
-__all__ = ["QLearningConfig", "TabularQLearner", "TrainConfig", "train"]
+__all__ = [
+    "LearnerConfigError",
+    "QLearningConfig",
+    "TabularQLearner",
+    "TrainConfig",
+    "check_in_range",
+    "hyperparameter_checks",
+    "train",
+]
+
+
+class LearnerConfigError(ConfigError, RunError):
+    """A learner's hyperparameter is invalid.
+
+    A :class:`~layers.checks.ConfigError` (hence a :class:`ValueError`) and a
+    :class:`~training.runs.RunError`, as every other invalid part of a run's configuration.
+    """
+
+
+@contextlib.contextmanager
+def hyperparameter_checks() -> Iterator[None]:
+    """Raise the :class:`~layers.checks.InputError` of a check inside the block (the
+    :mod:`layers.checks` functions, :func:`check_in_range`) as :class:`LearnerConfigError`.
+
+    Example:
+        >>> from layers.checks import check_positive
+        >>> with hyperparameter_checks():
+        ...     check_positive("lr", -1.0)
+        Traceback (most recent call last):
+        ...
+        training.qlearning.LearnerConfigError: lr: expected a finite positive number, got -1.0
+    """
+    try:
+        yield
+    except InputError as err:
+        raise LearnerConfigError(str(err)) from None
+
+
+def check_in_range(name: str, value: object, low: float, high: float) -> float:
+    """``value`` as a float after checking that it is a real number in ``[low, high]``.
+
+    Raises:
+        InputError: a bool, a non-number, NaN, or a number outside ``[low, high]``.
+
+    Example:
+        >>> check_in_range("gamma", 1.5, 0.0, 1.0)
+        Traceback (most recent call last):
+        ...
+        layers.checks.InputError: gamma: expected a number in [0.0, 1.0], got 1.5
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+        raise InputError(f"{name}: expected a number in [{low}, {high}], got {value!r}")
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -57,14 +111,9 @@ class QLearningConfig:
     """Initial value of every Q-table entry."""
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (("alpha", 0.0, 1.0), ("gamma", 0.0, 1.0), ("epsilon", 0.0, 1.0)):
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float)
-                or not lo <= value <= hi
-            ):
-                raise ValueError(f"{name}: expected a number in [{lo}, {hi}], got {value!r}")
+        with hyperparameter_checks():
+            for name in ("alpha", "gamma", "epsilon"):
+                check_in_range(name, getattr(self, name), 0.0, 1.0)
 
 
 class TabularQLearner:
@@ -168,9 +217,9 @@ class TabularQLearner:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` returned."""
         if list(state["seeds"]) != self.seeds:
-            raise ValueError(f"state: expected seeds {self.seeds}, got {list(state['seeds'])}")
+            raise InputError(f"state: expected seeds {self.seeds}, got {list(state['seeds'])}")
         if state["q"].shape != self.q.shape:
-            raise ValueError(
+            raise InputError(
                 f"state: expected q {tuple(self.q.shape)}, got {tuple(state['q'].shape)}"
             )
         self.q = state["q"].clone()
@@ -210,6 +259,70 @@ _STATE_KEYS = (
 )
 
 
+@dataclass
+class _Loop:
+    """The training loop's own state, beside the environment's and the learner's; a
+    checkpoint holds it under :data:`_STATE_KEYS`.
+
+    Attributes:
+        obs_state: The state ``(K,)`` each run observes now.
+        rows: ``metrics.csv`` rows so far.
+        epochs_done: Epochs finished per run ``(K,)``.
+        err_sum: Per run, the sensed distances' mean absolute error summed over the
+            current epoch's steps ``(K,)`` (cm).
+        td_sum: Per run, ``|TD error|`` summed over the current epoch's steps ``(K,)``.
+        total_steps: Environment steps per run while it trained ``(K,)``.
+        global_step: Steps of the batched environment.
+        elapsed: Seconds trained before this segment of the run (resumed runs).
+    """
+
+    obs_state: Tensor
+    rows: list[dict[str, Any]]
+    epochs_done: Tensor
+    err_sum: Tensor
+    td_sum: Tensor
+    total_steps: Tensor
+    global_step: int = 0
+    elapsed: float = 0.0
+
+    @classmethod
+    def begin(
+        cls, env: NavigationEnv, agent: TabularQLearner, state: dict[str, Any] | None
+    ) -> _Loop:
+        """A fresh run (``state is None``: resets ``env``), or the checkpointed ``state``
+        restored into ``env``, ``agent`` and the loop."""
+        if state is None:
+            k_runs = agent.num_runs
+            zeros = torch.zeros(k_runs, dtype=torch.float64)
+            return cls(
+                obs_state=env.reset().state,
+                rows=[],
+                epochs_done=torch.zeros(k_runs, dtype=torch.long),
+                err_sum=zeros,
+                td_sum=zeros.clone(),
+                total_steps=torch.zeros(k_runs, dtype=torch.long),
+            )
+        env.load_state_dict(state["env"])
+        agent.load_state_dict(state["agent"])
+        return cls(
+            obs_state=state["obs_state"],
+            rows=state["rows"],
+            epochs_done=state["epochs_done"],
+            err_sum=state["err_sum"],
+            td_sum=state["td_sum"],
+            total_steps=state["total_steps"],
+            global_step=int(state["global_step"]),
+            elapsed=float(state["elapsed"]),
+        )
+
+    def state_dict(
+        self, env: NavigationEnv, agent: TabularQLearner, elapsed: float
+    ) -> dict[str, Any]:
+        """The checkpoint state, ``elapsed`` seconds trained in all."""
+        loop = {k: getattr(self, k) for k in _STATE_KEYS[2:-1]}
+        return {"env": env.state_dict(), "agent": agent.state_dict(), **loop, "elapsed": elapsed}
+
+
 def train(
     config: TrainConfig,
     out: str | Path,
@@ -246,7 +359,6 @@ def train(
     with runs.StopSignals() as stop:
         state = runs.open_run(config, out, resume, _STATE_KEYS)
         seeds = config.seed_list
-        k_runs = len(seeds)
         env = NavigationEnv(
             runs.scene_for(out, config, resume),
             config.sensor,
@@ -259,38 +371,16 @@ def train(
             images=config.images,
         )
         agent = TabularQLearner(seeds, config.learning)
-
-        # ---- one explicit seeding / state block -------------------------------------
-        if state is None:
-            observation = env.reset()
-            obs_state = observation.state
-            rows: list[dict[str, Any]] = []
-            epochs_done = torch.zeros(k_runs, dtype=torch.long)
-            err_sum = torch.zeros(k_runs, dtype=torch.float64)
-            td_sum = torch.zeros(k_runs, dtype=torch.float64)
-            total_steps = torch.zeros(k_runs, dtype=torch.long)
-            global_step = 0
-            elapsed = 0.0
-        else:
-            env.load_state_dict(state["env"])
-            agent.load_state_dict(state["agent"])
-            obs_state = state["obs_state"]
-            rows = state["rows"]
-            epochs_done = state["epochs_done"]
-            err_sum = state["err_sum"]
-            td_sum = state["td_sum"]
-            total_steps = state["total_steps"]
-            global_step = int(state["global_step"])
-            elapsed = float(state["elapsed"])
+        loop = _Loop.begin(env, agent, state)
 
         # Touch the folder only now: a run whose setup fails leaves it as it was.
         runs.begin_run(out, config, resume)
-        tb = runs.TensorBoard(out, seeds, {s: int(epochs_done[k]) for k, s in enumerate(seeds)})
+        done = {s: int(loop.epochs_done[k]) for k, s in enumerate(seeds)}
+        tb = runs.TensorBoard(out, seeds, done)
         start = time.perf_counter()
-        target = config.epochs
         bar = tqdm(
-            total=k_runs * target,
-            initial=int(epochs_done.clamp(max=target).sum()),
+            total=len(seeds) * config.epochs,
+            initial=int(loop.epochs_done.clamp(max=config.epochs).sum()),
             desc=f"{config.scene}/{config.sensor}",
             unit="epoch",
             disable=not progress,
@@ -298,69 +388,23 @@ def train(
         )
 
         def checkpoint() -> None:
-            learner_state = {
-                "env": env.state_dict(),
-                "agent": agent.state_dict(),
-                "obs_state": obs_state,
-                "rows": rows,
-                "epochs_done": epochs_done,
-                "err_sum": err_sum,
-                "td_sum": td_sum,
-                "total_steps": total_steps,
-                "global_step": global_step,
-                "elapsed": elapsed + time.perf_counter() - start,
-            }
-            runs.save_checkpoint(out, config, learner_state, rows)
+            elapsed = loop.elapsed + time.perf_counter() - start
+            runs.save_checkpoint(out, config, loop.state_dict(env, agent, elapsed), loop.rows)
             tb.flush()
             if on_checkpoint is not None:
-                on_checkpoint(global_step)
+                on_checkpoint(loop.global_step)
 
         try:
-            while bool((epochs_done < target).any()):
+            while bool((loop.epochs_done < config.epochs).any()):
                 if stop.signum is not None:
                     checkpoint()
                     raise stop.interrupted(f"training {out}")
-                active = epochs_done < target
-                actions = agent.act(obs_state)
-                result = env.step(actions)
-                td = agent.update(
-                    obs_state, actions, result.reward, result.final_state, result.terminated, active
-                )
-                obs = result.observation
-                global_step += 1
-                total_steps += active.long()
-                # Error of the sensed distances against ground truth (the state the learner sees).
-                err_sum += torch.where(
-                    active, (obs.distances - obs.true_distances).abs().mean(dim=1), 0.0
-                )
-                td_sum += td.abs()
-                done = (result.terminated | result.truncated) & active
-                if bool(done.any()):
-                    for k in torch.nonzero(done).flatten().tolist():
-                        n = int(result.steps[k])
-                        row = {
-                            "seed": seeds[k],
-                            "epoch": int(epochs_done[k]),
-                            "path_length_cm": round(float(result.path_length[k]), 6),
-                            "steps": n,
-                            "collided": int(result.terminated[k]),
-                        }
-                        rows.append(row)
-                        scalars = {
-                            "charts/sensor_error_cm": float(err_sum[k]) / n,
-                            "losses/td_error": float(td_sum[k]) / n,
-                        }
-                        tb.epoch(seeds[k], row, scalars)
-                        if row["epoch"] % config.q_image_every == 0:
-                            tb.image(seeds[k], "charts/q_table", row["epoch"], _image(agent.q[k]))
-                        err_sum[k] = 0.0
-                        td_sum[k] = 0.0
-                    epochs_done += done.long()
-                    bar.update(int(done.sum()))
+                finished = _step(config, env, agent, loop, tb)
+                if finished:
+                    bar.update(finished)
                     if on_epoch is not None:
-                        on_epoch(int(done.sum()))
-                obs_state = obs.state
-                if global_step % config.checkpoint_every == 0:
+                        on_epoch(finished)
+                if loop.global_step % config.checkpoint_every == 0:
                     checkpoint()
             checkpoint()
         except BaseException:
@@ -368,8 +412,70 @@ def train(
             raise
         finally:
             bar.close()
+    return _finish(config, out, agent, loop, tb, loop.elapsed + time.perf_counter() - start)
 
-    rows = runs.sorted_rows(rows)
+
+def _step(
+    config: TrainConfig,
+    env: NavigationEnv,
+    agent: TabularQLearner,
+    loop: _Loop,
+    tb: runs.TensorBoard,
+) -> int:
+    """One step of every run that has not finished its epochs (act, step, update, record);
+    returns how many epochs ended."""
+    active = loop.epochs_done < config.epochs
+    actions = agent.act(loop.obs_state)
+    result = env.step(actions)
+    td = agent.update(
+        loop.obs_state, actions, result.reward, result.final_state, result.terminated, active
+    )
+    obs = result.observation
+    loop.global_step += 1
+    loop.total_steps += active.long()
+    # Error of the sensed distances against ground truth (the state the learner sees).
+    loop.err_sum += torch.where(active, (obs.distances - obs.true_distances).abs().mean(dim=1), 0.0)
+    loop.td_sum += td.abs()
+    done = (result.terminated | result.truncated) & active
+    finished = 0
+    if bool(done.any()):
+        seeds = config.seed_list
+        for k in torch.nonzero(done).flatten().tolist():
+            n = int(result.steps[k])
+            row = {
+                "seed": seeds[k],
+                "epoch": int(loop.epochs_done[k]),
+                "path_length_cm": round(float(result.path_length[k]), 6),
+                "steps": n,
+                "collided": int(result.terminated[k]),
+            }
+            loop.rows.append(row)
+            scalars = {
+                "charts/sensor_error_cm": float(loop.err_sum[k]) / n,
+                "losses/td_error": float(loop.td_sum[k]) / n,
+            }
+            tb.epoch(seeds[k], row, scalars)
+            if row["epoch"] % config.q_image_every == 0:
+                tb.image(seeds[k], "charts/q_table", row["epoch"], _image(agent.q[k]))
+            loop.err_sum[k] = 0.0
+            loop.td_sum[k] = 0.0
+        loop.epochs_done += done.long()
+        finished = int(done.sum())
+    loop.obs_state = obs.state
+    return finished
+
+
+def _finish(
+    config: TrainConfig,
+    out: Path,
+    agent: TabularQLearner,
+    loop: _Loop,
+    tb: runs.TensorBoard,
+    wall_time: float,
+) -> TrainResult:
+    """Write the finished run's policy, Q tables and hyperparameters; its result."""
+    seeds = config.seed_list
+    rows = runs.sorted_rows(loop.rows)
     policy = agent.greedy_policy()
     runs.write_policy(out, seeds, policy)
     _save_q_tables(out, seeds, agent.q)
@@ -389,8 +495,8 @@ def train(
         metrics=rows,
         q=agent.q.clone(),
         policy=policy,
-        wall_time=elapsed + time.perf_counter() - start,
-        env_steps=[int(t) for t in total_steps],
+        wall_time=wall_time,
+        env_steps=[int(t) for t in loop.total_steps],
     )
 
 

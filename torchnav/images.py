@@ -66,7 +66,14 @@ import torch.nn.functional as nnf
 from torch import Tensor
 
 from layers import FlowParams, FlowPerception, FlowResult, StereoParams, StereoPerception
-from layers.checks import as_tensor, check_shape, enabled
+from layers.checks import (
+    ConfigError,
+    InputError,
+    TorchnavError,
+    as_tensor,
+    check_shape,
+    enabled,
+)
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse
@@ -109,12 +116,14 @@ FLOW_METHODS: tuple[str, ...] = ("dis", "farneback")
 IMAGE_FILES: tuple[str, ...] = ("left.png", "right.png", "prev.png", "next.png")
 
 
-class ImageError(ValueError):
-    """Images or their calibration are missing, unreadable or inconsistent."""
+class ImageError(InputError):
+    """Images or their calibration are missing, unreadable or inconsistent (also a
+    :class:`ValueError`)."""
 
 
-class ExtraMissingError(ImportError):
-    """An optional extra of torchnav is not installed; ``extra`` names it."""
+class ExtraMissingError(TorchnavError, ImportError):
+    """An optional extra of torchnav is not installed; ``extra`` names it (also an
+    :class:`ImportError`)."""
 
     def __init__(self, extra: str, message: str) -> None:
         super().__init__(message)
@@ -192,23 +201,25 @@ class ImageParams:
             value = getattr(self, name)
             least = 0 if name == "dis_finest_scale" else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
-                raise ValueError(f"{name}: expected an integer >= {least}, got {value!r}")
+                raise ConfigError(f"{name}: expected an integer >= {least}, got {value!r}")
         if self.block_size % 2 == 0 or self.block_size < 3:
-            raise ValueError(f"block_size: expected an odd integer >= 3, got {self.block_size}")
+            raise ConfigError(f"block_size: expected an odd integer >= 3, got {self.block_size}")
         if (
             isinstance(self.texture_seed, bool)
             or not isinstance(self.texture_seed, int)
             or (self.texture_seed < 0)
         ):
-            raise ValueError(
+            raise ConfigError(
                 f"texture_seed: expected a non-negative integer, got {self.texture_seed!r}"
             )
         if self.stereo not in STEREO_METHODS:
-            raise ValueError(f"stereo: expected one of {list(STEREO_METHODS)}, got {self.stereo!r}")
+            raise ConfigError(
+                f"stereo: expected one of {list(STEREO_METHODS)}, got {self.stereo!r}"
+            )
         if not isinstance(self.central, bool):
-            raise ValueError(f"central: expected true or false, got {self.central!r}")
+            raise ConfigError(f"central: expected true or false, got {self.central!r}")
         if self.flow not in FLOW_METHODS:
-            raise ValueError(f"flow: expected one of {list(FLOW_METHODS)}, got {self.flow!r}")
+            raise ConfigError(f"flow: expected one of {list(FLOW_METHODS)}, got {self.flow!r}")
         for name, low, high, closed in (
             ("sky", 0.0, 1.0, True),
             ("stereo_baseline", 0.0, math.inf, False),
@@ -227,7 +238,7 @@ class ImageParams:
             if ok and name == "frame_interval" and value == 0:
                 ok = False
             if not ok:
-                raise ValueError(f"{name}: expected a finite number in range, got {value!r}")
+                raise ConfigError(f"{name}: expected a finite number in range, got {value!r}")
 
 
 # --------------------------------------------------------------------------- cameras
@@ -646,7 +657,7 @@ class _ImageSensor:
     def renderer(self) -> ImageRenderer:
         """The :class:`ImageRenderer` of the sensor's scene."""
         if self._renderer is None:
-            raise ValueError("scene: this sensor was built without a scene; it cannot render")
+            raise InputError("scene: this sensor was built without a scene; it cannot render")
         return self._renderer
 
     def _pool(self, values: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
@@ -892,7 +903,7 @@ def _speeds(value: object, n: int, name: str) -> Tensor:
     t = as_tensor(name, value, dtype=F64).reshape(-1)
     check_shape(name, t, (n,))
     if not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{name}: expected {n} finite numbers, got NaN or inf")
+        raise InputError(f"{name}: expected {n} finite numbers, got NaN or inf")
     return t
 
 

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from layers.checks import InputError
 from torchnav.camera import Camera
 from torchnav.scene import Scene, SceneError, scene_from_walls
 
@@ -72,8 +73,9 @@ _EDGE_TOL = {torch.float64: 1e-9, torch.float32: 1e-5}
 _PARALLEL_TOL = {torch.float64: 1e-12, torch.float32: 1e-6}
 
 
-class RenderError(ValueError):
-    """An argument of a rendering function has the wrong type, shape or value."""
+class RenderError(InputError):
+    """An argument of a rendering function has the wrong type, shape or value (also a
+    :class:`ValueError`)."""
 
 
 def default_chunk_size(num_triangles: int) -> int:

@@ -16,6 +16,7 @@ import torch
 
 pytest.importorskip("cv2")
 
+from layers.checks import ConfigError, InputError, TorchnavError
 from torchnav.camera import Camera
 from torchnav.cli import main
 from torchnav.images import (
@@ -354,6 +355,16 @@ def test_fused_image_sensor_lies_between_its_cues_and_near_the_truth(capsys):
     assert code == 0 and err == ""
     got = json.loads(text)["fused-image"]["distances"]
     assert got == pytest.approx(fused[0].tolist(), rel=1e-9)
+
+
+def test_errors_derive_from_the_project_root():
+    assert issubclass(ImageError, InputError) and issubclass(ImageError, ValueError)
+    assert issubclass(ExtraMissingError, TorchnavError)
+    assert issubclass(ExtraMissingError, ImportError)
+    with pytest.raises(ConfigError, match="scale"):
+        ImageParams(scale=0)
+    with pytest.raises(InputError, match="without a scene"):
+        _ = StereoImageSensor(None, Camera(), DIRS).renderer
 
 
 def test_missing_opencv_names_the_extra(capsys, monkeypatch, shot):

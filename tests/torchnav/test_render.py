@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from layers.checks import InputError, TorchnavError
 from torchnav.camera import Camera, camera_to_world
 from torchnav.caster import native_status
 from torchnav.render import (
@@ -447,6 +448,7 @@ def test_render_other_exceptions() -> None:
     with pytest.raises(RenderError, match="directions_deg"):
         ground_truth_distances(scene, pose, directions_deg="60")
     assert issubclass(RenderError, ValueError)
+    assert issubclass(RenderError, InputError) and issubclass(RenderError, TorchnavError)
 
 
 # --------------------------------------------------------------------- ground truth

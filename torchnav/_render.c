@@ -4,14 +4,18 @@
  * hypot round differently from torch's in the last bits. The layout is _render.h's.
  */
 #include <math.h>
+#include <stddef.h>
 #include <stdint.h>
 
 #include "_render.h"
 
 /* ------------------------------------------------------------------ rendering (walls) */
 
-static double cast_segments(const tn_caster *g, double ox, double oz, double dx, double dz) {
+/* the nearest wall's s along o + s d, and its index (the first nearest; 0 where none) */
+static double cast_segments_at(const tn_caster *g, double ox, double oz, double dx, double dz,
+                               int64_t *index) {
     double best = INFINITY;
+    int64_t at = 0;
     double par0 = g->par_tol * hypot(dx, dz);
     for (int64_t i = 0; i < g->nwalls; i++) {
         double aox = g->ax[i] - ox, aoz = g->az[i] - oz;
@@ -19,10 +23,17 @@ static double cast_segments(const tn_caster *g, double ox, double oz, double dx,
         double s = (aox * g->ez[i] - aoz * g->ex[i]) / denom;
         double u = (aox * dz - aoz * dx) / denom;
         double par = par0 * g->elen[i];
-        if (fabs(denom) > par && s > 0 && u >= -g->edge_tol && u <= 1 + g->edge_tol && s < best)
+        if (fabs(denom) > par && s > 0 && u >= -g->edge_tol && u <= 1 + g->edge_tol && s < best) {
             best = s;
+            at = i;
+        }
     }
+    if (index) *index = at;
     return best;
+}
+
+static double cast_segments(const tn_caster *g, double ox, double oz, double dx, double dz) {
+    return cast_segments_at(g, ox, oz, dx, dz, NULL);
 }
 
 /* torchnav.render._floor_interval: [s_in, s_out] of the ray o + s d over the floor */
@@ -184,6 +195,126 @@ int tn_render_flow(const tn_caster *g, int64_t n, const double *poses, const dou
                 double big_v = scale * (1.0 / fx[q]);
                 fy[q] = big_v * y - ((w * x) * y) / f;
                 fx[q] = big_v * x - (w * (f * f + x * x)) / f;
+            }
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ textured images */
+
+/* torch.lerp's formula for float32 (both sides computed: a select, not a branch) */
+static inline float lerp_f(float a, float b, float w) {
+    float d = b - a;
+    float both[2] = {b - d * (1.0f - w), a + w * d};
+    return both[fabsf(w) < 0.5f];
+}
+
+/* the larger of two numbers (no NaN here) */
+static inline float max_f(float a, float b) { return a > b ? a : b; }
+
+/* torchnav.textures.TextureBank._bilinear: level ``slot`` at (u, v) cm, ``scale`` texels/cm */
+static inline float bilinear(const tn_shader *s, int64_t slot, float scale, float u, float v) {
+    int64_t off = s->offsets[slot], mask = s->masks[slot], n = mask + 1;
+    float su = u * scale - 0.5f, sv = v * scale - 0.5f;
+    float fu = floorf(su), fv = floorf(sv);
+    float wu = su - fu, wv = sv - fv;
+    int64_t iu = (int64_t)fu, iv = (int64_t)fv;
+    int64_t c0 = iu & mask, c1 = (iu + 1) & mask;
+    int64_t r0 = (iv & mask) * n + off, r1 = ((iv + 1) & mask) * n + off;
+    const float *d = s->texels;
+    float top = lerp_f(d[r0 + c0], d[r0 + c1], wu);
+    float bottom = lerp_f(d[r1 + c0], d[r1 + c1], wu);
+    return lerp_f(top, bottom, wv);
+}
+
+/* torchnav.textures.TextureBank.sample: trilinear at the mip level of the footprint (cm) */
+static float sample(const tn_shader *s, int64_t material, float u, float v, float footprint) {
+    int64_t top = s->depth - 1;
+    float per_cm = 1.0f / s->texel_cm;
+    float level = log2f(max_f(footprint, s->texel_cm) * per_cm);
+    level = level < 0.0f ? 0.0f : (level > (float)top ? (float)top : level);
+    float l0 = floorf(level);
+    float frac = level - l0;
+    int64_t i0 = (int64_t)l0;
+    int64_t i1 = i0 + 1 < top ? i0 + 1 : top;
+    int64_t base = material * s->depth;
+    /* exp2(-level) * per_cm: exact for a whole level, as ldexpf */
+    float lo = bilinear(s, base + i0, ldexpf(per_cm, (int)-i0), u, v);
+    if (frac == 0.0f) return lo; /* lerp(lo, hi, 0) is lo */
+    float hi = bilinear(s, base + i1, ldexpf(per_cm, (int)-i1), u, v);
+    return lerp_f(lo, hi, frac);
+}
+
+/* per column of tn_render_image: its ray's floor-plane direction and its nearest wall */
+static void shade_columns(const tn_caster *g, const tn_shader *s, const double *p,
+                          double sin_h, double cos_h, shade_column *cols) {
+    double f = g->f;
+    float sin32 = (float)sin_h, cos32 = (float)cos_h;
+    for (int64_t j = 0; j < g->c; j++) {
+        shade_column *k = cols + j;
+        k->dx = g->xs[j] * cos_h + f * sin_h;
+        k->dz = f * cos_h - g->xs[j] * sin_h;
+        int64_t w = 0;
+        if (g->nwalls > 0) cast_segments_at(g, p[0], p[1], k->dx, k->dz, &w);
+        k->wdx = s->wall_dir[2 * w];
+        k->wdz = s->wall_dir[2 * w + 1];
+        k->w0x = s->wall_start[2 * w];
+        k->w0z = s->wall_start[2 * w + 1];
+        k->offu = s->wall_offset[2 * w];
+        k->offv = s->wall_offset[2 * w + 1];
+        k->material = s->wall_material[w];
+        /* the wall's normal n = (-wd_z, 0, wd_x): n.R, n.F and n.D of the column's ray */
+        float n_r = -k->wdz * cos32 - k->wdx * sin32;
+        float n_f = -k->wdz * sin32 + k->wdx * cos32;
+        float n_d = (float)g->xs[j] * n_r + (float)f * n_f;
+        k->rx = n_r / (fabsf(n_d) > 1e-9f ? n_d : 1e-9f);
+    }
+}
+
+/* torchnav.images.ImageRenderer.shade of a level camera: intensities value [n][h*c] of the
+ * poses [n][3], with their depth and validity; the wall of a pixel is its column's nearest.
+ * cols: scratch space for c columns. Rows outer, so that the texture is read along its rows. */
+int tn_render_image(const tn_caster *g, const tn_shader *s, int64_t n, const double *poses,
+                    double *depth, uint8_t *valid, float *value, shade_column *cols) {
+    int64_t h = g->h, c = g->c, np = h * c;
+    double f = g->f;
+    float hcam = (float)g->hcam;
+    for (int64_t b = 0; b < n; b++) {
+        const double *p = poses + 3 * b;
+        double *dep = depth + b * np;
+        uint8_t *ok = valid + b * np;
+        float *out = value + b * np;
+        render_one(g, p, dep, ok);
+        double sin_h = sin(p[2]), cos_h = cos(p[2]);
+        float sin32 = (float)sin_h, cos32 = (float)cos_h;
+        shade_columns(g, s, p, sin_h, cos_h, cols);
+        for (int64_t r = 0; r < h; r++) {
+            float y = (float)g->ys[r];
+            float ry = -1.0f / (fabsf(y) > 1e-9f ? y : 1e-9f);
+            for (int64_t j = 0; j < c; j++) {
+                int64_t q = r * c + j;
+                if (!ok[q]) {
+                    out[q] = s->sky;
+                    continue;
+                }
+                const shade_column *k = cols + j;
+                double t64 = dep[q] / f;
+                float px = (float)(p[0] + t64 * k->dx), pz = (float)(p[1] + t64 * k->dz);
+                float t = (float)t64;
+                float py = hcam - t * y;
+                float dx32 = (float)k->dx, dz32 = (float)k->dz;
+                if (py <= s->floor_tol) {
+                    float gx = ry * dx32, gy = 1.0f + ry * y, gz = ry * dz32;
+                    float gf = sqrtf(gx * gx + gy * gy + gz * gz);
+                    out[q] = sample(s, 0, px, pz, t * max_f(s->pitch_x, gf * s->pitch_y));
+                } else {
+                    float u = (px - k->w0x) * k->wdx + (pz - k->w0z) * k->wdz + k->offu;
+                    float gx = cos32 - k->rx * dx32, gy = k->rx * y, gz = sin32 + k->rx * dz32;
+                    float gw = sqrtf(gx * gx + gy * gy + gz * gz);
+                    out[q] = sample(s, k->material, u, py + k->offv,
+                                    t * max_f(gw * s->pitch_x, s->pitch_y));
+                }
             }
         }
     }

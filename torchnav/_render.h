@@ -30,7 +30,40 @@ typedef struct {
     const double *drop;     /* [h] pitched: their fall per unit s, y cos p + f sin p */
 } tn_caster;
 
+/* The textured images of torchnav.images.ImageRenderer (a level camera): per wall its
+ * material's texture coordinates, and the materials' mip pyramids (torchnav.textures). */
+typedef struct {
+    const float *wall_dir;       /* [nwalls 2] unit direction of each wall in the floor plane */
+    const float *wall_start;     /* [nwalls 2] its start point */
+    const float *wall_offset;    /* [nwalls 2] its texture offset (u, v) */
+    const int64_t *wall_material; /* [nwalls] its material (0 is the floor) */
+    float pitch_x;               /* the samples' pitch on the image plane along x, y */
+    float pitch_y;
+    float floor_tol;             /* a hit at most this high is on the floor */
+    float sky;                   /* intensity where nothing is hit */
+    int64_t depth;               /* mip levels per material */
+    const float *texels;         /* all levels of all materials, row-major */
+    const int64_t *offsets;      /* [materials depth] first texel of each level */
+    const int64_t *masks;        /* [materials depth] its side - 1 (a power of two - 1) */
+    float texel_cm;
+} tn_shader;
+
 int tn_render(const tn_caster *g, int64_t n, const double *poses, double *depth, uint8_t *valid);
+typedef struct {
+    double dx;
+    double dz;
+    float wdx;
+    float wdz;
+    float w0x;
+    float w0z;
+    float offu;
+    float offv;
+    float rx;
+    int64_t material;
+} shade_column;         /* scratch space of tn_render_image, one per column */
+
+int tn_render_image(const tn_caster *g, const tn_shader *s, int64_t n, const double *poses,
+                    double *depth, uint8_t *valid, float *value, shade_column *cols);
 int tn_ground_truth(const tn_caster *g, int64_t n, const double *poses, int64_t nb,
                     const double *beta, double *out);
 int tn_render_disparity(const tn_caster *g, int64_t n, const double *poses, double fb,

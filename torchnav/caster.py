@@ -207,6 +207,14 @@ class SceneCaster:
         kernel = self._kernel((0,)) if self.geometry is not None else None
         return None if kernel is None else kernel.struct.ptr
 
+    def image_struct(self) -> tuple[Any, Any, Any] | None:
+        """``(ffi, lib, struct)``: the C library and its renderer's structure of whole images
+        (a cffi ``tn_caster *``) for other C code of the same library (the textured images
+        of :class:`torchnav.images.ImageRenderer`); ``None`` where images render in torch
+        (a mesh scene, a pitched camera, native code disabled, or it does not build)."""
+        kernel = self._image_kernel(None) if self.pitch == 0 else None
+        return None if kernel is None else (kernel.ffi, kernel.lib, kernel.struct.ptr)
+
     def ground_truth(self, poses: Tensor, beta: Tensor) -> Tensor:
         """:func:`torchnav.render.ground_truth_distances` of trusted ``poses``, ``beta`` rad.
 

@@ -341,6 +341,8 @@ class ImageRenderer:
         self._f = self.sample_camera.focal_length
         self._pitch = self.sample_camera.plane_size / self.sample_camera.width
         self._pitch_y = self.sample_camera.plane_size / self.sample_camera.height
+        #: A hit at most this high (cm) is on the floor.
+        self._floor_tol = 1e-5 * max(1.0, self.camera.mount_height)
         textures, wall_material = _materials(scene, p)
         self.textures = textures
         self.bank = TextureBank(textures)
@@ -359,6 +361,40 @@ class ImageRenderer:
         self._geometry = geom.to(F64) if geom is not None else None
         # Per-column wall look-up is exact where the caster takes the walls path.
         self._by_column = self._geometry is not None and self.caster.walls_images
+        self._shader = self._native_shader() if self._by_column else None
+
+    def _native_shader(self) -> tuple[Any, Any, Any, Any, Any, list[Tensor]] | None:
+        """``(ffi, lib, caster, shader, columns, kept)`` of the C renderer of textured images
+        (``tn_render_image``), or ``None`` where the caster renders in torch."""
+        got = self.caster.image_struct()
+        if got is None:
+            return None
+        ffi, lib, caster = got
+        bank = self.bank
+        kept = [t.contiguous() for t in (
+            self._wall_dir, self._wall_start, self._wall_offset, self._wall_material,
+            bank.data.to(torch.float32), bank.offsets, bank.sizes - 1,
+        )]  # fmt: skip
+        s = ffi.new("tn_shader *")
+        for name, t in zip(("wall_dir", "wall_start", "wall_offset"), kept, strict=False):
+            setattr(s, name, ffi.cast("const float *", t.data_ptr()))
+        s.wall_material = ffi.cast("const int64_t *", kept[3].data_ptr())
+        s.texels = ffi.cast("const float *", kept[4].data_ptr())
+        s.offsets = ffi.cast("const int64_t *", kept[5].data_ptr())
+        s.masks = ffi.cast("const int64_t *", kept[6].data_ptr())
+        s.pitch_x, s.pitch_y = self._pitch, self._pitch_y
+        s.floor_tol = self._floor_tol
+        s.sky = float(self.params.sky)
+        s.depth = bank.depth
+        s.texel_cm = TEXEL_CM
+        columns = ffi.new("shade_column[]", self.sample_camera.width)
+        return ffi, lib, caster, s, columns, kept
+
+    @property
+    def native(self) -> bool:
+        """Whether the images are shaded in C (``tn_render_image``: a walls scene, native
+        code enabled and built), else in torch (:meth:`shade`, the reference)."""
+        return self._shader is not None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -370,15 +406,35 @@ class ImageRenderer:
         p = poses.to(F64)
         if p.shape[0] == 0:
             return torch.zeros((0, *self.shape), dtype=torch.uint8)
-        depth, valid = self.caster.render(p)
-        value = self._shade(p, depth, valid)
+        if self._shader is not None:
+            value = self._render_native(p)
+        else:
+            depth, valid = self.caster.render(p)
+            value = self.shade(p, depth, valid)
         ss = self.params.supersample
         if ss > 1:
             value = nnf.avg_pool2d(value.unsqueeze(1), ss).squeeze(1)
         return (value * 255.0).round_().clamp_(0, 255).to(torch.uint8)
 
-    def _shade(self, p: Tensor, depth: Tensor, valid: Tensor) -> Tensor:
-        """Intensities ``(B, Hs, Ws)`` float32 of the samples: textures, sky elsewhere.
+    def _render_native(self, p: Tensor) -> Tensor:
+        """:meth:`shade` of the caster's depth, both in one C call: ``(B, Hs, Ws)`` float32."""
+        assert self._shader is not None
+        ffi, lib, caster, shader, columns, _ = self._shader
+        p = p.contiguous()
+        shape = (p.shape[0], *self.sample_camera.shape)
+        depth = torch.empty(shape, dtype=F64)
+        valid = torch.empty(shape, dtype=torch.bool)
+        value = torch.empty(shape, dtype=torch.float32)
+        lib.tn_render_image(caster, shader, p.shape[0], ffi.cast("double *", p.data_ptr()),
+                            ffi.cast("double *", depth.data_ptr()),
+                            ffi.cast("uint8_t *", valid.data_ptr()),
+                            ffi.cast("float *", value.data_ptr()), columns)  # fmt: skip
+        return value
+
+    def shade(self, p: Tensor, depth: Tensor, valid: Tensor) -> Tensor:
+        """Intensities ``(B, Hs, Ws)`` float32 of the samples at depth ``(B, Hs, Ws)`` from
+        trusted poses ``p`` ``(B, 3)``: textures, sky elsewhere (the reference of the C
+        renderer, which shades the same way in ``tn_render_image``).
 
         A sample at depth ``Z`` lies at ``E + t D``, ``t = Z / f``, on the ray ``D = x R - y U
         + f F`` (camera right ``R``, up ``U``, forward ``F``). Its footprint on a plane of
@@ -399,7 +455,7 @@ class ImageRenderer:
         pz = (p[:, 1].view(b, 1, 1) + t64 * dz).to(torch.float32)
         t = t64.to(torch.float32)
         py = self.camera.mount_height - t * y
-        floor = valid & (py <= 1e-5 * max(1.0, self.camera.mount_height))
+        floor = valid & (py <= self._floor_tol)
         wall = valid & ~floor
         dx32, dz32 = dx.to(torch.float32), dz.to(torch.float32)
         sin32, cos32 = sin_h.to(torch.float32).unsqueeze(1), cos_h.to(torch.float32).unsqueeze(1)
@@ -639,7 +695,7 @@ class _ImageSensor:
 
     def __init__(
         self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
-        images: ImageParams | None, backend: str,
+        images: ImageParams | None, backend: str, renderer: ImageRenderer | None = None,
     ) -> None:  # fmt: skip
         _cv2()  # fail now, with the extra's name, rather than at the first step
         self.scene = scene
@@ -649,7 +705,9 @@ class _ImageSensor:
         self.directions_deg = tuple(float(d) for d in directions_deg)
         native = None if backend in ("auto", "native") else False
         # Without a scene the sensor measures images it is given (maps_from_images).
-        self._renderer = None if scene is None else ImageRenderer(scene, camera, p, native)
+        if renderer is None and scene is not None:
+            renderer = ImageRenderer(scene, camera, p, native)
+        self._renderer = renderer
         self.image_camera = replace(camera, width=camera.width * p.scale,
                                     height=camera.height * p.scale)  # fmt: skip
 
@@ -662,6 +720,13 @@ class _ImageSensor:
 
     def _pool(self, values: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
         return pool_valid(values, valid, self.images.scale, self.images.min_valid)
+
+    def render_frames(self, frames: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The images of the cameras at the poses ``frames`` (name -> ``(B, 3)``), all in one
+        call of the renderer: name -> ``(B, H, W)`` uint8."""
+        names = list(frames)
+        images = self.renderer.render(torch.cat([frames[k] for k in names]))
+        return dict(zip(names, images.split(images.shape[0] // len(names)), strict=True))
 
 
 class StereoImageSensor(_ImageSensor):
@@ -683,6 +748,8 @@ class StereoImageSensor(_ImageSensor):
             ``baseline`` is eq. 1's).
         images: :class:`ImageParams`.
         backend: The template model's backend of ``sensor(poses)`` (:mod:`layers.backends`).
+        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
+            (``None``: the sensor builds its own).
 
     Raises:
         ExtraMissingError: without OpenCV (the extra ``images``).
@@ -691,22 +758,24 @@ class StereoImageSensor(_ImageSensor):
     def __init__(
         self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
         params: StereoParams | None = None, images: ImageParams | None = None, *,
-        backend: str = "auto",
+        backend: str = "auto", renderer: ImageRenderer | None = None,
     ) -> None:  # fmt: skip
-        super().__init__(scene, camera, directions_deg, images, backend)
+        super().__init__(scene, camera, directions_deg, images, backend, renderer)
         self.params = params or StereoParams()
         x, y = camera.grid(F64)
         self.module = StereoPerception(
             x, y, camera.focal_length, self.params, directions_deg=self.directions_deg
         )
 
+    def frame_poses(self, poses: Tensor) -> dict[str, Tensor]:
+        """The rig's cameras at trusted poses: ``left`` (the sensor's camera) and ``right``
+        (``stereo_baseline`` cm to its right), each ``(B, 3)``."""
+        return {"left": poses, "right": stereo_poses(poses, self.images.stereo_baseline)}
+
     def render(self, poses: Tensor) -> dict[str, Tensor]:
-        """The rig's images at trusted poses: ``left`` (the sensor's camera) and ``right``
-        (``stereo_baseline`` cm to its right), each ``(B, H, W)`` uint8."""
-        b = self.images.stereo_baseline
-        out = {"left": self.renderer.render(poses),
-               "right": self.renderer.render(stereo_poses(poses, b))}  # fmt: skip
-        return out
+        """The rig's images at trusted poses (:meth:`frame_poses`), each ``(B, H, W)``
+        uint8."""
+        return self.render_frames(self.frame_poses(poses))
 
     def maps(self, poses: Tensor) -> tuple[Tensor, Tensor]:
         """Disparity on the template grid in cm, and its validity, at trusted poses.
@@ -765,6 +834,8 @@ class FlowImageSensor(_ImageSensor):
         params: The flow template parameters (default :class:`layers.FlowParams`).
         images: :class:`ImageParams`.
         backend: The template model's backend of ``sensor(poses, v, omega)``.
+        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
+            (``None``: the sensor builds its own).
 
     Raises:
         ExtraMissingError: without OpenCV (the extra ``images``).
@@ -773,9 +844,9 @@ class FlowImageSensor(_ImageSensor):
     def __init__(
         self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
         params: FlowParams | None = None, images: ImageParams | None = None, *,
-        backend: str = "auto",
+        backend: str = "auto", renderer: ImageRenderer | None = None,
     ) -> None:  # fmt: skip
-        super().__init__(scene, camera, directions_deg, images, backend)
+        super().__init__(scene, camera, directions_deg, images, backend, renderer)
         self.params = params or FlowParams()
         x, y = camera.grid(F64)
         self.module = FlowPerception(
@@ -783,15 +854,21 @@ class FlowImageSensor(_ImageSensor):
             directions_deg=self.directions_deg,
         )  # fmt: skip
 
-    def render(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> dict[str, Tensor]:
-        """The frames ``left`` (at the poses), ``next`` and (``central``) ``prev``, each
-        ``(B, H, W)`` uint8."""
+    def frame_poses(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor
+    ) -> dict[str, Tensor]:
+        """The camera's poses ``left`` (the poses), ``next`` and (``central``) ``prev``
+        (:func:`flow_frame_poses`), each ``(B, 3)``."""
         prev, nxt = flow_frame_poses(poses, forward_speed, yaw_rate,
                                      self.images.frame_interval, self.params.offset)  # fmt: skip
-        out = {"left": self.renderer.render(poses), "next": self.renderer.render(nxt)}
+        out = {"left": poses, "next": nxt}
         if self.images.central:
-            out["prev"] = self.renderer.render(prev)
+            out["prev"] = prev
         return out
+
+    def render(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> dict[str, Tensor]:
+        """The frames at :meth:`frame_poses`, each ``(B, H, W)`` uint8."""
+        return self.render_frames(self.frame_poses(poses, forward_speed, yaw_rate))
 
     def maps(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> tuple[Tensor, Tensor]:
         """Flow per step on the template grid in image-plane cm, and its validity.
@@ -842,7 +919,8 @@ class FusedImageSensor:
     The rule is :data:`torchnav.fusion.DEFAULT_RULE`, as for the analytic ``fused`` sensor,
     without a known matcher error: the image matchers' errors are measured
     (``docs/images.md``), not modelled, so stereo's weight is its confidence alone. Each
-    cue renders its own frames (the stereo rig's and the flow camera's).
+    cue measures its own frames (the stereo rig's and the flow camera's), rendered in one
+    call, the sensor's camera (``left``, in both) once.
 
     Args:
         scene: The scene (and its textures).
@@ -864,7 +942,8 @@ class FusedImageSensor:
     ) -> None:  # fmt: skip
         self.stereo = StereoImageSensor(scene, camera, directions_deg, stereo, images,
                                         backend=backend)  # fmt: skip
-        self.flow = FlowImageSensor(scene, camera, directions_deg, flow, images, backend=backend)
+        self.flow = FlowImageSensor(scene, camera, directions_deg, flow, images, backend=backend,
+                                    renderer=self.stereo._renderer)  # fmt: skip
         self.rule = DEFAULT_RULE
 
     def estimate(
@@ -875,10 +954,13 @@ class FusedImageSensor:
         n = p.shape[0]
         vz = _speeds(forward_speed, n, "forward_speed")
         om = _speeds(yaw_rate, n, "yaw_rate")
-        ds, cs = self.stereo.module.distances(*self.stereo.maps(p), backend=backend,
-                                              confidence=True)  # fmt: skip
-        df, cf = self.flow.module.distances(*self.flow.maps(p, vz, om), backend=backend,
-                                            confidence=True)  # fmt: skip
+        frames = {**self.stereo.frame_poses(p), **self.flow.frame_poses(p, vz, om)}
+        images = self.stereo.render_frames(frames)
+        ds, cs = self.stereo.module.distances(*self.stereo.maps_from_images(images),
+                                              backend=backend, confidence=True)  # fmt: skip
+        dt = self.flow.images.frame_interval
+        df, cf = self.flow.module.distances(*self.flow.maps_from_images(images, dt),
+                                            backend=backend, confidence=True)  # fmt: skip
         return self.fuse(ds, cs, df, cf)
 
     def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:

@@ -18,6 +18,7 @@ pytest.importorskip("cv2")
 
 from layers.checks import ConfigError, InputError, TorchnavError
 from torchnav.camera import Camera
+from torchnav.caster import native_status
 from torchnav.cli import main
 from torchnav.images import (
     Calibration,
@@ -39,6 +40,7 @@ from torchnav.scene import SceneError, get_scene, load_scene
 from torchnav.textures import Texture, TextureBank, TextureError, texture_tile
 
 DIRS = (60.0, 0.0, -60.0)
+GALLERY = Path(__file__).resolve().parents[2] / "torchnav" / "scenes" / "gallery.toml"
 POSE_DEG = (-10.0, -5.0, 60.0)
 
 
@@ -121,6 +123,32 @@ def test_rendered_images_are_reproducible_from_the_seed():
     assert float((a.float() - c.float()).abs().mean()) > 5.0  # other textures, same room
     torch_path = ImageRenderer(scene, cam, ImageParams(), native=False).render(p)
     assert float((a.int() - torch_path.int()).abs().max()) <= 1  # C or torch depth: same images
+
+
+@pytest.mark.parametrize("name", ["simple", "complex", "gallery"])
+@pytest.mark.parametrize("supersample", [1, 2])
+def test_c_images_equal_the_torch_reference(name, supersample):
+    """``tn_render_image`` shades as :meth:`ImageRenderer.shade` does, in float32 like it:
+    the same grey levels but where the last bit of a float32 rounds a level the other way
+    (libm's sin, cos and log2 against torch's)."""
+    if not native_status()["native"]:
+        pytest.skip("the C renderer does not build here")
+    scene = load_scene(GALLERY) if name == "gallery" else get_scene(name)
+    camera = Camera(width=20, height=20)
+    params = ImageParams(supersample=supersample)
+    fast = ImageRenderer(scene, camera, params)
+    reference = ImageRenderer(scene, camera, params, native=False)
+    assert fast.native and not reference.native
+    gen = torch.Generator().manual_seed(1)
+    xz = torch.cat([scene.walls[:, :2], scene.walls[:, 2:]])
+    lo, hi = xz.amin(0).double() + 2, xz.amax(0).double() - 2
+    u = torch.rand(24, 3, generator=gen, dtype=torch.float64)
+    poses = torch.cat([lo + (hi - lo) * u[:, :2], (u[:, 2:] - 0.5) * 2 * math.pi], dim=1)
+    a, b = fast.render(poses), reference.render(poses)
+    diff = (a.int() - b.int()).abs()
+    assert int(diff.max()) <= 1
+    assert float((diff > 0).double().mean()) <= 1e-3
+    assert bool((a != round(0.8 * 255)).any())  # not all sky
 
 
 def test_sky_and_walls_render_where_the_analytic_map_says():

@@ -180,6 +180,15 @@ class ImageParams:
     dis_finest_scale: int = 0
     """DIS's finest pyramid level (0: the full resolution; OpenCV's medium preset stops at
     1, half of it)."""
+    flow_patch_stride: int = 4
+    """DIS's patch stride in pixels for the optic flow (OpenCV's medium preset, which the
+    disparity keeps: 3). The flow has the margin to its accuracy target that the
+    disparity lacks in the complex room (``docs/images.md`` measures both)."""
+    flow_descent_iterations: int = 12
+    """DIS's gradient-descent iterations per patch for the optic flow (medium preset: 25)."""
+    flow_refinement_iterations: int = 1
+    """DIS's variational refinement iterations per level for the optic flow (medium
+    preset: 5)."""
     frame_interval: float = 0.125
     """Time between the flow camera's frames in steps (``dt``)."""
     central: bool = True
@@ -197,9 +206,11 @@ class ImageParams:
     """Share of a template pixel's image pixels that must be valid for it to be valid."""
 
     def __post_init__(self) -> None:
-        for name in ("scale", "supersample", "block_size", "dis_finest_scale"):
+        for name in ("scale", "supersample", "block_size", "dis_finest_scale",
+                     "flow_patch_stride", "flow_descent_iterations",
+                     "flow_refinement_iterations"):  # fmt: skip
             value = getattr(self, name)
-            least = 0 if name == "dis_finest_scale" else 1
+            least = 0 if name in ("dis_finest_scale", "flow_refinement_iterations") else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise ConfigError(f"{name}: expected an integer >= {least}, got {value!r}")
         if self.block_size % 2 == 0 or self.block_size < 3:
@@ -602,11 +613,19 @@ def _dis_disparity(
     return np.where(valid, d, 0.0).astype(np.float32), valid
 
 
-def _flow_px(cv2: Any, a: np.ndarray, b: np.ndarray, params: ImageParams) -> np.ndarray:
-    """Dense flow ``(H, W, 2)`` float32 pixels with ``a(p) = b(p + flow(p))``."""
-    if params.flow == "dis":
+def _flow_px(
+    cv2: Any, a: np.ndarray, b: np.ndarray, params: ImageParams, motion: bool = False
+) -> np.ndarray:
+    """Dense flow ``(H, W, 2)`` float32 pixels with ``a(p) = b(p + flow(p))``: DIS of
+    OpenCV's medium preset from ``dis_finest_scale``, for the optic flow (``motion``) with
+    the ``flow_*`` patch stride and iterations (or Farneback's where ``flow`` says so)."""
+    if params.flow == "dis" or not motion:
         dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
         dis.setFinestScale(params.dis_finest_scale)
+        if motion:
+            dis.setPatchStride(params.flow_patch_stride)
+            dis.setGradientDescentIterations(params.flow_descent_iterations)
+            dis.setVariationalRefinementIterations(params.flow_refinement_iterations)
         return dis.calc(a, b, None)
     return cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 5, 15, 3, 5, 1.1, 0)
 
@@ -634,9 +653,9 @@ def estimate_flow(
     """
     cv2 = _cv2()
     h, w = frame.shape
-    fwd = _flow_px(cv2, frame, nxt, params)
+    fwd = _flow_px(cv2, frame, nxt, params, motion=True)
     if prev is not None:
-        bwd = _flow_px(cv2, frame, prev, params)
+        bwd = _flow_px(cv2, frame, prev, params, motion=True)
         flow = 0.5 * (fwd - bwd)
         gap = np.hypot(fwd[..., 0] + bwd[..., 0], fwd[..., 1] + bwd[..., 1])
         size = np.hypot(flow[..., 0], flow[..., 1])

@@ -28,6 +28,8 @@ from torchnav.images import (
     ImageParams,
     ImageRenderer,
     StereoImageSensor,
+    estimate_disparity,
+    estimate_flow,
     estimate_image_set,
     pool_valid,
     read_image_set,
@@ -226,6 +228,29 @@ def test_flow_image_sensor_measures_the_motion():
         assert res.yaw_rate_deg.tolist() == pytest.approx([om_deg] * 2, abs=2.5)
         vt = v - 10.0 * math.radians(om_deg)
         assert res.v_trans.tolist() == pytest.approx([vt] * 2, rel=0.1, abs=0.1)
+
+
+def test_flow_settings_set_the_flow_and_leave_the_disparity_alone():
+    """The ``flow_*`` DIS settings change the measured flow; the disparity is DIS's medium
+    preset whatever they (or ``flow``) say."""
+    scene, cam = get_scene("simple"), Camera()
+    images = StereoImageSensor(scene, cam, DIRS).render(_pose(*POSE_DEG))
+    left, right = images["left"][0].numpy(), images["right"][0].numpy()
+    f_px = 36.0
+    base = estimate_disparity(left, right, ImageParams(), f_px)
+    for other in (ImageParams(flow="farneback"), ImageParams(flow_patch_stride=6)):
+        got = estimate_disparity(left, right, other, f_px)
+        assert np.array_equal(got[0], base[0]) and np.array_equal(got[1], base[1])
+    fine = estimate_flow(left, right, None, ImageParams(flow_patch_stride=3,
+                                                        flow_descent_iterations=25,
+                                                        flow_refinement_iterations=5))  # fmt: skip
+    coarse = estimate_flow(left, right, None, ImageParams())
+    assert not np.array_equal(fine[0], coarse[0])
+    for name in ("flow_patch_stride", "flow_descent_iterations"):
+        with pytest.raises(ConfigError, match=name):
+            ImageParams(**{name: 0})
+    with pytest.raises(ConfigError, match="flow_refinement_iterations"):
+        ImageParams(flow_refinement_iterations=-1)
 
 
 # ------------------------------------------------------------------------- files & CLI

@@ -11,7 +11,9 @@ cameras would see instead, and measure both signals from the pictures:
    (:mod:`torchnav.textures`) is sampled at the mip level of the sample's footprint. The
    image is ``scale`` times the template grid (200 x 200 for the 50 x 50 grid),
    ``supersample`` x ``supersample`` samples per pixel averaged, in 8-bit grey levels.
-   Pixels without a surface ("sky") get the uniform intensity ``sky``.
+   Pixels without a surface ("sky") get the uniform intensity ``sky``. Where the caster's
+   C walls renderer runs, the shading runs in C too, in the same call
+   (:attr:`ImageRenderer.native`; :meth:`ImageRenderer.shade` is the reference).
 2. **Cameras**: the stereo rig of eq. 1 is the sensor's camera (``left``) and a camera
    displaced by ``stereo_baseline`` (``b_s``, 2 cm) to its right (``right``), so that a
    point at depth ``Z`` shifts by ``f b_s / Z`` to the left in the right image (eq. 1's
@@ -31,8 +33,9 @@ cameras would see instead, and measure both signals from the pictures:
    match leaves its row), or by semi-global block matching (``sgbm``) or block matching
    (``bm``) with their own left-right check and speckle filter (``docs/images.md``
    compares them: block matching's sub-pixel disparity locks to whole pixels, 7 % off at
-   2.4 pixels); flow by DIS (:data:`FLOW_METHODS`: ``dis``, or
-   ``farneback``), pixels invalid where the two flows of the central difference disagree
+   2.4 pixels); flow by DIS with its own patch stride and iterations
+   (:data:`FLOW_METHODS`: ``dis``, ``ImageParams.flow_*``; or ``farneback``), pixels
+   invalid where the two flows of the central difference disagree
    or leave the image. Both drop pixels whose neighbourhood has no texture (local standard
    deviation below ``min_texture`` grey levels): a matcher fills such regions from their
    borders, which would give a texture-less wall a distance it never measured.
@@ -317,8 +320,10 @@ class ImageRenderer:
             its field of view, plane, range and mount height.
         params: :class:`ImageParams` (``scale``, ``supersample``, ``sky``,
             ``texture_seed``).
-        native: The caster's C walls renderer where it builds (``None``) or never
-            (``False``); both give the same images.
+        native: The C renderer where it builds (``None``) or never (``False``): the
+            caster's C walls renderer casts the rays and, in the same call, shades them
+            (``tn_render_image``) as :meth:`shade` does in torch; both give the same grey
+            levels but where a float32 rounding of libm against torch moves one.
 
     Attributes:
         image_camera: The camera of the images (``scale`` times the grid).

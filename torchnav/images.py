@@ -379,8 +379,8 @@ class ImageRenderer:
         self._by_column = self._geometry is not None and self.caster.walls_images
         self._shader = self._native_shader() if self._by_column else None
 
-    def _native_shader(self) -> tuple[Any, Any, Any, Any, Any, list[Tensor]] | None:
-        """``(ffi, lib, caster, shader, columns, kept)`` of the C renderer of textured images
+    def _native_shader(self) -> tuple[Any, Any, Any, Any, list[Tensor]] | None:
+        """``(ffi, lib, caster, shader, kept)`` of the C renderer of textured images
         (``tn_render_image``), or ``None`` where the caster renders in torch."""
         got = self.caster.image_struct()
         if got is None:
@@ -403,8 +403,17 @@ class ImageRenderer:
         s.sky = float(self.params.sky)
         s.depth = bank.depth
         s.texel_cm = TEXEL_CM
-        columns = ffi.new("shade_column[]", self.sample_camera.width)
-        return ffi, lib, caster, s, columns, kept
+        return ffi, lib, caster, s, kept
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_shader"] = None  # C structures do not pickle: a copy builds its own
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self._by_column and self.caster.use_native:
+            self._shader = self._native_shader()
 
     @property
     def native(self) -> bool:
@@ -435,8 +444,9 @@ class ImageRenderer:
     def _render_native(self, p: Tensor) -> Tensor:
         """:meth:`shade` of the caster's depth, both in one C call: ``(B, Hs, Ws)`` float32."""
         assert self._shader is not None
-        ffi, lib, caster, shader, columns, _ = self._shader
+        ffi, lib, caster, shader, _ = self._shader
         p = p.contiguous()
+        columns = ffi.new("shade_column[]", self.sample_camera.width)  # per call: reentrant
         shape = (p.shape[0], *self.sample_camera.shape)
         depth = torch.empty(shape, dtype=F64)
         valid = torch.empty(shape, dtype=torch.bool)
@@ -750,6 +760,8 @@ class _ImageSensor:
         call of the renderer: name -> ``(B, H, W)`` uint8."""
         names = list(frames)
         images = self.renderer.render(torch.cat([frames[k] for k in names]))
+        if images.shape[0] == 0:
+            return dict.fromkeys(names, images)
         return dict(zip(names, images.split(images.shape[0] // len(names)), strict=True))
 
 

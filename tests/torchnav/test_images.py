@@ -153,6 +153,16 @@ def test_c_images_equal_the_torch_reference(name, supersample):
     assert bool((a != round(0.8 * 255)).any())  # not all sky
 
 
+def test_a_pickled_renderer_renders_the_same_images():
+    import pickle
+
+    renderer = ImageRenderer(get_scene("simple"), Camera(width=10, height=10))
+    copy = pickle.loads(pickle.dumps(renderer))
+    p = _pose(*POSE_DEG)
+    assert copy.native == renderer.native
+    assert torch.equal(copy.render(p), renderer.render(p))
+
+
 def test_sky_and_walls_render_where_the_analytic_map_says():
     """Pixels without a surface have the sky's intensity; the others a texture's."""
     from torchnav.render import render_depth

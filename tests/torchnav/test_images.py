@@ -439,6 +439,30 @@ def test_missing_opencv_names_the_extra(capsys, monkeypatch, shot):
     assert "opencv-python-headless" in err and "'images'" in err
 
 
+def test_fused_image_sensor_shares_its_frames_and_gives_its_cues_results():
+    """``fused-image`` renders the sensor's camera once for both cues and one renderer
+    serves both: the cues' distances and confidences are those of the two sensors alone."""
+    from torchnav.images import FusedImageSensor
+
+    scene, cam = get_scene("simple"), Camera()
+    p = torch.cat([_pose(*POSE_DEG), _pose(-5.0, 3.0, 10.0)])
+    v = torch.tensor([2.0, 0.0], dtype=torch.float64)
+    om = torch.tensor([0.0, math.radians(-30)], dtype=torch.float64)
+    sensor = FusedImageSensor(scene, cam, DIRS)
+    assert sensor.flow.renderer is sensor.stereo.renderer
+    stereo, flow = StereoImageSensor(scene, cam, DIRS), FlowImageSensor(scene, cam, DIRS)
+    ds, cs = stereo.module.distances(*stereo.maps(p), confidence=True)
+    df, cf = flow.module.distances(*flow.maps(p, v, om), confidence=True)
+    want = sensor.fuse(ds, cs, df, cf)
+    got = sensor.estimate(p, v, om, "auto")
+    assert torch.equal(got[0], want[0]) and torch.equal(got[1], want[1])
+    frames = {**stereo.frame_poses(p), **flow.frame_poses(p, v, om)}
+    assert sorted(frames) == ["left", "next", "prev", "right"]
+    images = stereo.render_frames(frames)
+    assert torch.equal(images["right"], stereo.render(p)["right"])
+    assert torch.equal(images["prev"], flow.render(p, v, om)["prev"])
+
+
 # ------------------------------------------------------------------------- environment
 
 

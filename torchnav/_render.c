@@ -2,6 +2,8 @@
  * ranges of scenes of vertical walls on a flat floor, one pose after the other, in the torch
  * path's order of operations (_cast_segments, _render_walls, _gt_walls). libm's sin, cos and
  * hypot round differently from torch's in the last bits. The layout is _render.h's.
+ * tn_render_image shades the image sensors' textured images in the same pass
+ * (torchnav.images.ImageRenderer.shade, float32 like it).
  */
 #include <math.h>
 #include <stddef.h>

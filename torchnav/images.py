@@ -11,7 +11,9 @@ cameras would see instead, and measure both signals from the pictures:
    (:mod:`torchnav.textures`) is sampled at the mip level of the sample's footprint. The
    image is ``scale`` times the template grid (200 x 200 for the 50 x 50 grid),
    ``supersample`` x ``supersample`` samples per pixel averaged, in 8-bit grey levels.
-   Pixels without a surface ("sky") get the uniform intensity ``sky``.
+   Pixels without a surface ("sky") get the uniform intensity ``sky``. Where the caster's
+   C walls renderer runs, the shading runs in C too, in the same call
+   (:attr:`ImageRenderer.native`; :meth:`ImageRenderer.shade` is the reference).
 2. **Cameras**: the stereo rig of eq. 1 is the sensor's camera (``left``) and a camera
    displaced by ``stereo_baseline`` (``b_s``, 2 cm) to its right (``right``), so that a
    point at depth ``Z`` shifts by ``f b_s / Z`` to the left in the right image (eq. 1's
@@ -31,8 +33,9 @@ cameras would see instead, and measure both signals from the pictures:
    match leaves its row), or by semi-global block matching (``sgbm``) or block matching
    (``bm``) with their own left-right check and speckle filter (``docs/images.md``
    compares them: block matching's sub-pixel disparity locks to whole pixels, 7 % off at
-   2.4 pixels); flow by DIS (:data:`FLOW_METHODS`: ``dis``, or
-   ``farneback``), pixels invalid where the two flows of the central difference disagree
+   2.4 pixels); flow by DIS with its own patch stride and iterations
+   (:data:`FLOW_METHODS`: ``dis``, ``ImageParams.flow_*``; or ``farneback``), pixels
+   invalid where the two flows of the central difference disagree
    or leave the image. Both drop pixels whose neighbourhood has no texture (local standard
    deviation below ``min_texture`` grey levels): a matcher fills such regions from their
    borders, which would give a texture-less wall a distance it never measured.
@@ -66,7 +69,14 @@ import torch.nn.functional as nnf
 from torch import Tensor
 
 from layers import FlowParams, FlowPerception, FlowResult, StereoParams, StereoPerception
-from layers.checks import as_tensor, check_shape, enabled
+from layers.checks import (
+    ConfigError,
+    InputError,
+    TorchnavError,
+    as_tensor,
+    check_shape,
+    enabled,
+)
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse
@@ -109,12 +119,14 @@ FLOW_METHODS: tuple[str, ...] = ("dis", "farneback")
 IMAGE_FILES: tuple[str, ...] = ("left.png", "right.png", "prev.png", "next.png")
 
 
-class ImageError(ValueError):
-    """Images or their calibration are missing, unreadable or inconsistent."""
+class ImageError(InputError):
+    """Images or their calibration are missing, unreadable or inconsistent (also a
+    :class:`ValueError`)."""
 
 
-class ExtraMissingError(ImportError):
-    """An optional extra of torchnav is not installed; ``extra`` names it."""
+class ExtraMissingError(TorchnavError, ImportError):
+    """An optional extra of torchnav is not installed; ``extra`` names it (also an
+    :class:`ImportError`)."""
 
     def __init__(self, extra: str, message: str) -> None:
         super().__init__(message)
@@ -171,6 +183,15 @@ class ImageParams:
     dis_finest_scale: int = 0
     """DIS's finest pyramid level (0: the full resolution; OpenCV's medium preset stops at
     1, half of it)."""
+    flow_patch_stride: int = 4
+    """DIS's patch stride in pixels for the optic flow (OpenCV's medium preset, which the
+    disparity keeps: 3). The flow has the margin to its accuracy target that the
+    disparity lacks in the complex room (``docs/images.md`` measures both)."""
+    flow_descent_iterations: int = 12
+    """DIS's gradient-descent iterations per patch for the optic flow (medium preset: 25)."""
+    flow_refinement_iterations: int = 1
+    """DIS's variational refinement iterations per level for the optic flow (medium
+    preset: 5)."""
     frame_interval: float = 0.125
     """Time between the flow camera's frames in steps (``dt``)."""
     central: bool = True
@@ -188,27 +209,31 @@ class ImageParams:
     """Share of a template pixel's image pixels that must be valid for it to be valid."""
 
     def __post_init__(self) -> None:
-        for name in ("scale", "supersample", "block_size", "dis_finest_scale"):
+        for name in ("scale", "supersample", "block_size", "dis_finest_scale",
+                     "flow_patch_stride", "flow_descent_iterations",
+                     "flow_refinement_iterations"):  # fmt: skip
             value = getattr(self, name)
-            least = 0 if name == "dis_finest_scale" else 1
+            least = 0 if name in ("dis_finest_scale", "flow_refinement_iterations") else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
-                raise ValueError(f"{name}: expected an integer >= {least}, got {value!r}")
+                raise ConfigError(f"{name}: expected an integer >= {least}, got {value!r}")
         if self.block_size % 2 == 0 or self.block_size < 3:
-            raise ValueError(f"block_size: expected an odd integer >= 3, got {self.block_size}")
+            raise ConfigError(f"block_size: expected an odd integer >= 3, got {self.block_size}")
         if (
             isinstance(self.texture_seed, bool)
             or not isinstance(self.texture_seed, int)
             or (self.texture_seed < 0)
         ):
-            raise ValueError(
+            raise ConfigError(
                 f"texture_seed: expected a non-negative integer, got {self.texture_seed!r}"
             )
         if self.stereo not in STEREO_METHODS:
-            raise ValueError(f"stereo: expected one of {list(STEREO_METHODS)}, got {self.stereo!r}")
+            raise ConfigError(
+                f"stereo: expected one of {list(STEREO_METHODS)}, got {self.stereo!r}"
+            )
         if not isinstance(self.central, bool):
-            raise ValueError(f"central: expected true or false, got {self.central!r}")
+            raise ConfigError(f"central: expected true or false, got {self.central!r}")
         if self.flow not in FLOW_METHODS:
-            raise ValueError(f"flow: expected one of {list(FLOW_METHODS)}, got {self.flow!r}")
+            raise ConfigError(f"flow: expected one of {list(FLOW_METHODS)}, got {self.flow!r}")
         for name, low, high, closed in (
             ("sky", 0.0, 1.0, True),
             ("stereo_baseline", 0.0, math.inf, False),
@@ -227,7 +252,7 @@ class ImageParams:
             if ok and name == "frame_interval" and value == 0:
                 ok = False
             if not ok:
-                raise ValueError(f"{name}: expected a finite number in range, got {value!r}")
+                raise ConfigError(f"{name}: expected a finite number in range, got {value!r}")
 
 
 # --------------------------------------------------------------------------- cameras
@@ -295,8 +320,10 @@ class ImageRenderer:
             its field of view, plane, range and mount height.
         params: :class:`ImageParams` (``scale``, ``supersample``, ``sky``,
             ``texture_seed``).
-        native: The caster's C walls renderer where it builds (``None``) or never
-            (``False``); both give the same images.
+        native: The C renderer where it builds (``None``) or never (``False``): the
+            caster's C walls renderer casts the rays and, in the same call, shades them
+            (``tn_render_image``) as :meth:`shade` does in torch; both give the same grey
+            levels but where a float32 rounding of libm against torch moves one.
 
     Attributes:
         image_camera: The camera of the images (``scale`` times the grid).
@@ -330,6 +357,8 @@ class ImageRenderer:
         self._f = self.sample_camera.focal_length
         self._pitch = self.sample_camera.plane_size / self.sample_camera.width
         self._pitch_y = self.sample_camera.plane_size / self.sample_camera.height
+        #: A hit at most this high (cm) is on the floor.
+        self._floor_tol = 1e-5 * max(1.0, self.camera.mount_height)
         textures, wall_material = _materials(scene, p)
         self.textures = textures
         self.bank = TextureBank(textures)
@@ -348,6 +377,49 @@ class ImageRenderer:
         self._geometry = geom.to(F64) if geom is not None else None
         # Per-column wall look-up is exact where the caster takes the walls path.
         self._by_column = self._geometry is not None and self.caster.walls_images
+        self._shader = self._native_shader() if self._by_column else None
+
+    def _native_shader(self) -> tuple[Any, Any, Any, Any, list[Tensor]] | None:
+        """``(ffi, lib, caster, shader, kept)`` of the C renderer of textured images
+        (``tn_render_image``), or ``None`` where the caster renders in torch."""
+        got = self.caster.image_struct()
+        if got is None:
+            return None
+        ffi, lib, caster = got
+        bank = self.bank
+        kept = [t.contiguous() for t in (
+            self._wall_dir, self._wall_start, self._wall_offset, self._wall_material,
+            bank.data.to(torch.float32), bank.offsets, bank.sizes - 1,
+        )]  # fmt: skip
+        s = ffi.new("tn_shader *")
+        for name, t in zip(("wall_dir", "wall_start", "wall_offset"), kept, strict=False):
+            setattr(s, name, ffi.cast("const float *", t.data_ptr()))
+        s.wall_material = ffi.cast("const int64_t *", kept[3].data_ptr())
+        s.texels = ffi.cast("const float *", kept[4].data_ptr())
+        s.offsets = ffi.cast("const int64_t *", kept[5].data_ptr())
+        s.masks = ffi.cast("const int64_t *", kept[6].data_ptr())
+        s.pitch_x, s.pitch_y = self._pitch, self._pitch_y
+        s.floor_tol = self._floor_tol
+        s.sky = float(self.params.sky)
+        s.depth = bank.depth
+        s.texel_cm = TEXEL_CM
+        return ffi, lib, caster, s, kept
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_shader"] = None  # C structures do not pickle: a copy builds its own
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self._by_column and self.caster.use_native:
+            self._shader = self._native_shader()
+
+    @property
+    def native(self) -> bool:
+        """Whether the images are shaded in C (``tn_render_image``: a walls scene, native
+        code enabled and built), else in torch (:meth:`shade`, the reference)."""
+        return self._shader is not None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -359,15 +431,36 @@ class ImageRenderer:
         p = poses.to(F64)
         if p.shape[0] == 0:
             return torch.zeros((0, *self.shape), dtype=torch.uint8)
-        depth, valid = self.caster.render(p)
-        value = self._shade(p, depth, valid)
+        if self._shader is not None:
+            value = self._render_native(p)
+        else:
+            depth, valid = self.caster.render(p)
+            value = self.shade(p, depth, valid)
         ss = self.params.supersample
         if ss > 1:
             value = nnf.avg_pool2d(value.unsqueeze(1), ss).squeeze(1)
         return (value * 255.0).round_().clamp_(0, 255).to(torch.uint8)
 
-    def _shade(self, p: Tensor, depth: Tensor, valid: Tensor) -> Tensor:
-        """Intensities ``(B, Hs, Ws)`` float32 of the samples: textures, sky elsewhere.
+    def _render_native(self, p: Tensor) -> Tensor:
+        """:meth:`shade` of the caster's depth, both in one C call: ``(B, Hs, Ws)`` float32."""
+        assert self._shader is not None
+        ffi, lib, caster, shader, _ = self._shader
+        p = p.contiguous()
+        columns = ffi.new("shade_column[]", self.sample_camera.width)  # per call: reentrant
+        shape = (p.shape[0], *self.sample_camera.shape)
+        depth = torch.empty(shape, dtype=F64)
+        valid = torch.empty(shape, dtype=torch.bool)
+        value = torch.empty(shape, dtype=torch.float32)
+        lib.tn_render_image(caster, shader, p.shape[0], ffi.cast("double *", p.data_ptr()),
+                            ffi.cast("double *", depth.data_ptr()),
+                            ffi.cast("uint8_t *", valid.data_ptr()),
+                            ffi.cast("float *", value.data_ptr()), columns)  # fmt: skip
+        return value
+
+    def shade(self, p: Tensor, depth: Tensor, valid: Tensor) -> Tensor:
+        """Intensities ``(B, Hs, Ws)`` float32 of the samples at depth ``(B, Hs, Ws)`` from
+        trusted poses ``p`` ``(B, 3)``: textures, sky elsewhere (the reference of the C
+        renderer, which shades the same way in ``tn_render_image``).
 
         A sample at depth ``Z`` lies at ``E + t D``, ``t = Z / f``, on the ray ``D = x R - y U
         + f F`` (camera right ``R``, up ``U``, forward ``F``). Its footprint on a plane of
@@ -388,7 +481,7 @@ class ImageRenderer:
         pz = (p[:, 1].view(b, 1, 1) + t64 * dz).to(torch.float32)
         t = t64.to(torch.float32)
         py = self.camera.mount_height - t * y
-        floor = valid & (py <= 1e-5 * max(1.0, self.camera.mount_height))
+        floor = valid & (py <= self._floor_tol)
         wall = valid & ~floor
         dx32, dz32 = dx.to(torch.float32), dz.to(torch.float32)
         sin32, cos32 = sin_h.to(torch.float32).unsqueeze(1), cos_h.to(torch.float32).unsqueeze(1)
@@ -535,11 +628,19 @@ def _dis_disparity(
     return np.where(valid, d, 0.0).astype(np.float32), valid
 
 
-def _flow_px(cv2: Any, a: np.ndarray, b: np.ndarray, params: ImageParams) -> np.ndarray:
-    """Dense flow ``(H, W, 2)`` float32 pixels with ``a(p) = b(p + flow(p))``."""
-    if params.flow == "dis":
+def _flow_px(
+    cv2: Any, a: np.ndarray, b: np.ndarray, params: ImageParams, motion: bool = False
+) -> np.ndarray:
+    """Dense flow ``(H, W, 2)`` float32 pixels with ``a(p) = b(p + flow(p))``: DIS of
+    OpenCV's medium preset from ``dis_finest_scale``, for the optic flow (``motion``) with
+    the ``flow_*`` patch stride and iterations (or Farneback's where ``flow`` says so)."""
+    if params.flow == "dis" or not motion:
         dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
         dis.setFinestScale(params.dis_finest_scale)
+        if motion:
+            dis.setPatchStride(params.flow_patch_stride)
+            dis.setGradientDescentIterations(params.flow_descent_iterations)
+            dis.setVariationalRefinementIterations(params.flow_refinement_iterations)
         return dis.calc(a, b, None)
     return cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 5, 15, 3, 5, 1.1, 0)
 
@@ -567,9 +668,9 @@ def estimate_flow(
     """
     cv2 = _cv2()
     h, w = frame.shape
-    fwd = _flow_px(cv2, frame, nxt, params)
+    fwd = _flow_px(cv2, frame, nxt, params, motion=True)
     if prev is not None:
-        bwd = _flow_px(cv2, frame, prev, params)
+        bwd = _flow_px(cv2, frame, prev, params, motion=True)
         flow = 0.5 * (fwd - bwd)
         gap = np.hypot(fwd[..., 0] + bwd[..., 0], fwd[..., 1] + bwd[..., 1])
         size = np.hypot(flow[..., 0], flow[..., 1])
@@ -628,7 +729,7 @@ class _ImageSensor:
 
     def __init__(
         self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
-        images: ImageParams | None, backend: str,
+        images: ImageParams | None, backend: str, renderer: ImageRenderer | None = None,
     ) -> None:  # fmt: skip
         _cv2()  # fail now, with the extra's name, rather than at the first step
         self.scene = scene
@@ -638,7 +739,9 @@ class _ImageSensor:
         self.directions_deg = tuple(float(d) for d in directions_deg)
         native = None if backend in ("auto", "native") else False
         # Without a scene the sensor measures images it is given (maps_from_images).
-        self._renderer = None if scene is None else ImageRenderer(scene, camera, p, native)
+        if renderer is None and scene is not None:
+            renderer = ImageRenderer(scene, camera, p, native)
+        self._renderer = renderer
         self.image_camera = replace(camera, width=camera.width * p.scale,
                                     height=camera.height * p.scale)  # fmt: skip
 
@@ -646,11 +749,20 @@ class _ImageSensor:
     def renderer(self) -> ImageRenderer:
         """The :class:`ImageRenderer` of the sensor's scene."""
         if self._renderer is None:
-            raise ValueError("scene: this sensor was built without a scene; it cannot render")
+            raise InputError("scene: this sensor was built without a scene; it cannot render")
         return self._renderer
 
     def _pool(self, values: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
         return pool_valid(values, valid, self.images.scale, self.images.min_valid)
+
+    def render_frames(self, frames: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The images of the cameras at the poses ``frames`` (name -> ``(B, 3)``), all in one
+        call of the renderer: name -> ``(B, H, W)`` uint8."""
+        names = list(frames)
+        images = self.renderer.render(torch.cat([frames[k] for k in names]))
+        if images.shape[0] == 0:
+            return dict.fromkeys(names, images)
+        return dict(zip(names, images.split(images.shape[0] // len(names)), strict=True))
 
 
 class StereoImageSensor(_ImageSensor):
@@ -672,6 +784,8 @@ class StereoImageSensor(_ImageSensor):
             ``baseline`` is eq. 1's).
         images: :class:`ImageParams`.
         backend: The template model's backend of ``sensor(poses)`` (:mod:`layers.backends`).
+        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
+            (``None``: the sensor builds its own).
 
     Raises:
         ExtraMissingError: without OpenCV (the extra ``images``).
@@ -680,22 +794,24 @@ class StereoImageSensor(_ImageSensor):
     def __init__(
         self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
         params: StereoParams | None = None, images: ImageParams | None = None, *,
-        backend: str = "auto",
+        backend: str = "auto", renderer: ImageRenderer | None = None,
     ) -> None:  # fmt: skip
-        super().__init__(scene, camera, directions_deg, images, backend)
+        super().__init__(scene, camera, directions_deg, images, backend, renderer)
         self.params = params or StereoParams()
         x, y = camera.grid(F64)
         self.module = StereoPerception(
             x, y, camera.focal_length, self.params, directions_deg=self.directions_deg
         )
 
+    def frame_poses(self, poses: Tensor) -> dict[str, Tensor]:
+        """The rig's cameras at trusted poses: ``left`` (the sensor's camera) and ``right``
+        (``stereo_baseline`` cm to its right), each ``(B, 3)``."""
+        return {"left": poses, "right": stereo_poses(poses, self.images.stereo_baseline)}
+
     def render(self, poses: Tensor) -> dict[str, Tensor]:
-        """The rig's images at trusted poses: ``left`` (the sensor's camera) and ``right``
-        (``stereo_baseline`` cm to its right), each ``(B, H, W)`` uint8."""
-        b = self.images.stereo_baseline
-        out = {"left": self.renderer.render(poses),
-               "right": self.renderer.render(stereo_poses(poses, b))}  # fmt: skip
-        return out
+        """The rig's images at trusted poses (:meth:`frame_poses`), each ``(B, H, W)``
+        uint8."""
+        return self.render_frames(self.frame_poses(poses))
 
     def maps(self, poses: Tensor) -> tuple[Tensor, Tensor]:
         """Disparity on the template grid in cm, and its validity, at trusted poses.
@@ -754,6 +870,8 @@ class FlowImageSensor(_ImageSensor):
         params: The flow template parameters (default :class:`layers.FlowParams`).
         images: :class:`ImageParams`.
         backend: The template model's backend of ``sensor(poses, v, omega)``.
+        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
+            (``None``: the sensor builds its own).
 
     Raises:
         ExtraMissingError: without OpenCV (the extra ``images``).
@@ -762,9 +880,9 @@ class FlowImageSensor(_ImageSensor):
     def __init__(
         self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
         params: FlowParams | None = None, images: ImageParams | None = None, *,
-        backend: str = "auto",
+        backend: str = "auto", renderer: ImageRenderer | None = None,
     ) -> None:  # fmt: skip
-        super().__init__(scene, camera, directions_deg, images, backend)
+        super().__init__(scene, camera, directions_deg, images, backend, renderer)
         self.params = params or FlowParams()
         x, y = camera.grid(F64)
         self.module = FlowPerception(
@@ -772,15 +890,21 @@ class FlowImageSensor(_ImageSensor):
             directions_deg=self.directions_deg,
         )  # fmt: skip
 
-    def render(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> dict[str, Tensor]:
-        """The frames ``left`` (at the poses), ``next`` and (``central``) ``prev``, each
-        ``(B, H, W)`` uint8."""
+    def frame_poses(
+        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor
+    ) -> dict[str, Tensor]:
+        """The camera's poses ``left`` (the poses), ``next`` and (``central``) ``prev``
+        (:func:`flow_frame_poses`), each ``(B, 3)``."""
         prev, nxt = flow_frame_poses(poses, forward_speed, yaw_rate,
                                      self.images.frame_interval, self.params.offset)  # fmt: skip
-        out = {"left": self.renderer.render(poses), "next": self.renderer.render(nxt)}
+        out = {"left": poses, "next": nxt}
         if self.images.central:
-            out["prev"] = self.renderer.render(prev)
+            out["prev"] = prev
         return out
+
+    def render(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> dict[str, Tensor]:
+        """The frames at :meth:`frame_poses`, each ``(B, H, W)`` uint8."""
+        return self.render_frames(self.frame_poses(poses, forward_speed, yaw_rate))
 
     def maps(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> tuple[Tensor, Tensor]:
         """Flow per step on the template grid in image-plane cm, and its validity.
@@ -831,7 +955,8 @@ class FusedImageSensor:
     The rule is :data:`torchnav.fusion.DEFAULT_RULE`, as for the analytic ``fused`` sensor,
     without a known matcher error: the image matchers' errors are measured
     (``docs/images.md``), not modelled, so stereo's weight is its confidence alone. Each
-    cue renders its own frames (the stereo rig's and the flow camera's).
+    cue measures its own frames (the stereo rig's and the flow camera's), rendered in one
+    call, the sensor's camera (``left``, in both) once.
 
     Args:
         scene: The scene (and its textures).
@@ -853,7 +978,8 @@ class FusedImageSensor:
     ) -> None:  # fmt: skip
         self.stereo = StereoImageSensor(scene, camera, directions_deg, stereo, images,
                                         backend=backend)  # fmt: skip
-        self.flow = FlowImageSensor(scene, camera, directions_deg, flow, images, backend=backend)
+        self.flow = FlowImageSensor(scene, camera, directions_deg, flow, images, backend=backend,
+                                    renderer=self.stereo._renderer)  # fmt: skip
         self.rule = DEFAULT_RULE
 
     def estimate(
@@ -864,10 +990,13 @@ class FusedImageSensor:
         n = p.shape[0]
         vz = _speeds(forward_speed, n, "forward_speed")
         om = _speeds(yaw_rate, n, "yaw_rate")
-        ds, cs = self.stereo.module.distances(*self.stereo.maps(p), backend=backend,
-                                              confidence=True)  # fmt: skip
-        df, cf = self.flow.module.distances(*self.flow.maps(p, vz, om), backend=backend,
-                                            confidence=True)  # fmt: skip
+        frames = {**self.stereo.frame_poses(p), **self.flow.frame_poses(p, vz, om)}
+        images = self.stereo.render_frames(frames)
+        ds, cs = self.stereo.module.distances(*self.stereo.maps_from_images(images),
+                                              backend=backend, confidence=True)  # fmt: skip
+        dt = self.flow.images.frame_interval
+        df, cf = self.flow.module.distances(*self.flow.maps_from_images(images, dt),
+                                            backend=backend, confidence=True)  # fmt: skip
         return self.fuse(ds, cs, df, cf)
 
     def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
@@ -892,7 +1021,7 @@ def _speeds(value: object, n: int, name: str) -> Tensor:
     t = as_tensor(name, value, dtype=F64).reshape(-1)
     check_shape(name, t, (n,))
     if not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{name}: expected {n} finite numbers, got NaN or inf")
+        raise InputError(f"{name}: expected {n} finite numbers, got NaN or inf")
     return t
 
 

@@ -16,7 +16,9 @@ import torch
 
 pytest.importorskip("cv2")
 
+from layers.checks import ConfigError, InputError, TorchnavError
 from torchnav.camera import Camera
+from torchnav.caster import native_status
 from torchnav.cli import main
 from torchnav.images import (
     Calibration,
@@ -26,6 +28,8 @@ from torchnav.images import (
     ImageParams,
     ImageRenderer,
     StereoImageSensor,
+    estimate_disparity,
+    estimate_flow,
     estimate_image_set,
     pool_valid,
     read_image_set,
@@ -38,6 +42,7 @@ from torchnav.scene import SceneError, get_scene, load_scene
 from torchnav.textures import Texture, TextureBank, TextureError, texture_tile
 
 DIRS = (60.0, 0.0, -60.0)
+GALLERY = Path(__file__).resolve().parents[2] / "torchnav" / "scenes" / "gallery.toml"
 POSE_DEG = (-10.0, -5.0, 60.0)
 
 
@@ -122,6 +127,42 @@ def test_rendered_images_are_reproducible_from_the_seed():
     assert float((a.int() - torch_path.int()).abs().max()) <= 1  # C or torch depth: same images
 
 
+@pytest.mark.parametrize("name", ["simple", "complex", "gallery"])
+@pytest.mark.parametrize("supersample", [1, 2])
+def test_c_images_equal_the_torch_reference(name, supersample):
+    """``tn_render_image`` shades as :meth:`ImageRenderer.shade` does, in float32 like it:
+    the same grey levels but where the last bit of a float32 rounds a level the other way
+    (libm's sin, cos and log2 against torch's)."""
+    if not native_status()["native"]:
+        pytest.skip("the C renderer does not build here")
+    scene = load_scene(GALLERY) if name == "gallery" else get_scene(name)
+    camera = Camera(width=20, height=20)
+    params = ImageParams(supersample=supersample)
+    fast = ImageRenderer(scene, camera, params)
+    reference = ImageRenderer(scene, camera, params, native=False)
+    assert fast.native and not reference.native
+    gen = torch.Generator().manual_seed(1)
+    xz = torch.cat([scene.walls[:, :2], scene.walls[:, 2:]])
+    lo, hi = xz.amin(0).double() + 2, xz.amax(0).double() - 2
+    u = torch.rand(24, 3, generator=gen, dtype=torch.float64)
+    poses = torch.cat([lo + (hi - lo) * u[:, :2], (u[:, 2:] - 0.5) * 2 * math.pi], dim=1)
+    a, b = fast.render(poses), reference.render(poses)
+    diff = (a.int() - b.int()).abs()
+    assert int(diff.max()) <= 1
+    assert float((diff > 0).double().mean()) <= 1e-3
+    assert bool((a != round(0.8 * 255)).any())  # not all sky
+
+
+def test_a_pickled_renderer_renders_the_same_images():
+    import pickle
+
+    renderer = ImageRenderer(get_scene("simple"), Camera(width=10, height=10))
+    copy = pickle.loads(pickle.dumps(renderer))
+    p = _pose(*POSE_DEG)
+    assert copy.native == renderer.native
+    assert torch.equal(copy.render(p), renderer.render(p))
+
+
 def test_sky_and_walls_render_where_the_analytic_map_says():
     """Pixels without a surface have the sky's intensity; the others a texture's."""
     from torchnav.render import render_depth
@@ -197,6 +238,29 @@ def test_flow_image_sensor_measures_the_motion():
         assert res.yaw_rate_deg.tolist() == pytest.approx([om_deg] * 2, abs=2.5)
         vt = v - 10.0 * math.radians(om_deg)
         assert res.v_trans.tolist() == pytest.approx([vt] * 2, rel=0.1, abs=0.1)
+
+
+def test_flow_settings_set_the_flow_and_leave_the_disparity_alone():
+    """The ``flow_*`` DIS settings change the measured flow; the disparity is DIS's medium
+    preset whatever they (or ``flow``) say."""
+    scene, cam = get_scene("simple"), Camera()
+    images = StereoImageSensor(scene, cam, DIRS).render(_pose(*POSE_DEG))
+    left, right = images["left"][0].numpy(), images["right"][0].numpy()
+    f_px = 36.0
+    base = estimate_disparity(left, right, ImageParams(), f_px)
+    for other in (ImageParams(flow="farneback"), ImageParams(flow_patch_stride=6)):
+        got = estimate_disparity(left, right, other, f_px)
+        assert np.array_equal(got[0], base[0]) and np.array_equal(got[1], base[1])
+    fine = estimate_flow(left, right, None, ImageParams(flow_patch_stride=3,
+                                                        flow_descent_iterations=25,
+                                                        flow_refinement_iterations=5))  # fmt: skip
+    coarse = estimate_flow(left, right, None, ImageParams())
+    assert not np.array_equal(fine[0], coarse[0])
+    for name in ("flow_patch_stride", "flow_descent_iterations"):
+        with pytest.raises(ConfigError, match=name):
+            ImageParams(**{name: 0})
+    with pytest.raises(ConfigError, match="flow_refinement_iterations"):
+        ImageParams(flow_refinement_iterations=-1)
 
 
 # ------------------------------------------------------------------------- files & CLI
@@ -356,6 +420,16 @@ def test_fused_image_sensor_lies_between_its_cues_and_near_the_truth(capsys):
     assert got == pytest.approx(fused[0].tolist(), rel=1e-9)
 
 
+def test_errors_derive_from_the_project_root():
+    assert issubclass(ImageError, InputError) and issubclass(ImageError, ValueError)
+    assert issubclass(ExtraMissingError, TorchnavError)
+    assert issubclass(ExtraMissingError, ImportError)
+    with pytest.raises(ConfigError, match="scale"):
+        ImageParams(scale=0)
+    with pytest.raises(InputError, match="without a scene"):
+        _ = StereoImageSensor(None, Camera(), DIRS).renderer
+
+
 def test_missing_opencv_names_the_extra(capsys, monkeypatch, shot):
     monkeypatch.setitem(sys.modules, "cv2", None)  # import cv2 raises ImportError
     with pytest.raises(ExtraMissingError, match="install the extra 'images'"):
@@ -363,6 +437,30 @@ def test_missing_opencv_names_the_extra(capsys, monkeypatch, shot):
     code, out, err = _cli(capsys, "estimate", "--images", str(shot))
     assert code == 2 and out == "" and err.count("\n") == 1
     assert "opencv-python-headless" in err and "'images'" in err
+
+
+def test_fused_image_sensor_shares_its_frames_and_gives_its_cues_results():
+    """``fused-image`` renders the sensor's camera once for both cues and one renderer
+    serves both: the cues' distances and confidences are those of the two sensors alone."""
+    from torchnav.images import FusedImageSensor
+
+    scene, cam = get_scene("simple"), Camera()
+    p = torch.cat([_pose(*POSE_DEG), _pose(-5.0, 3.0, 10.0)])
+    v = torch.tensor([2.0, 0.0], dtype=torch.float64)
+    om = torch.tensor([0.0, math.radians(-30)], dtype=torch.float64)
+    sensor = FusedImageSensor(scene, cam, DIRS)
+    assert sensor.flow.renderer is sensor.stereo.renderer
+    stereo, flow = StereoImageSensor(scene, cam, DIRS), FlowImageSensor(scene, cam, DIRS)
+    ds, cs = stereo.module.distances(*stereo.maps(p), confidence=True)
+    df, cf = flow.module.distances(*flow.maps(p, v, om), confidence=True)
+    want = sensor.fuse(ds, cs, df, cf)
+    got = sensor.estimate(p, v, om, "auto")
+    assert torch.equal(got[0], want[0]) and torch.equal(got[1], want[1])
+    frames = {**stereo.frame_poses(p), **flow.frame_poses(p, v, om)}
+    assert sorted(frames) == ["left", "next", "prev", "right"]
+    images = stereo.render_frames(frames)
+    assert torch.equal(images["right"], stereo.render(p)["right"])
+    assert torch.equal(images["prev"], flow.render(p, v, om)["prev"])
 
 
 # ------------------------------------------------------------------------- environment

@@ -8,19 +8,20 @@ confidence per direction, the peak of the averaged tuning curve (``docs/model.md
 - ``logmean`` — the confidence-weighted mean in log distance,
   ``exp((c_s log d_s + c_f log d_f) / (c_s + c_f))``;
 - ``precision`` — the same with each confidence divided by its cue's tuning variance
-  (``sigma_distance^2``: 0.1^2 for stereo, log 2 for flow), the maximum-likelihood
-  combination of two Gaussian read-outs;
+  (``sigma_distance^2`` of its parameter object, :class:`layers.StereoParams` and
+  :class:`layers.FlowParams`: Table 1's 0.1^2 for stereo, log 2 for flow), the
+  maximum-likelihood combination of two Gaussian read-outs;
 - ``maxconf`` — the estimate of the more confident cue (stereo on ties);
 - ``stereo_first`` — stereo's estimate wherever it has one, flow's elsewhere;
 - ``calibrated`` — weights ``c^2 / v``: the squared confidence (the peak of an averaged
   Gaussian curve falls as ``sigma / sqrt(sigma^2 + s^2)`` with the samples' spread ``s``,
   so ``sigma^2 / c^2`` estimates the read-out's variance) over the cue's variance ``v``,
-  for stereo ``0.1^2`` plus the known matcher's error in log range
+  for stereo ``sigma_s^2`` plus the known matcher's error in log range
   (:func:`stereo_log_variance`: disparity noise and steps relative to the disparity the
-  reading implies), for flow ``log 2``. A pitch or a mount-height error is unknown to
+  reading implies), for flow ``sigma_f^2``. A pitch or a mount-height error is unknown to
   the robot and enters no weight.
 - ``gated`` (the default) — the weights of :func:`gated_weights`: ``c^3 / v`` with flow's
-  variance ``FLOW_VARIANCE_FACTOR log 2`` (flow's estimate carries the geometric errors a
+  variance ``FLOW_VARIANCE_FACTOR sigma_f^2`` (flow's estimate carries the geometric errors a
   level, correctly mounted camera would not: its confidence stays high where its speed
   estimate is biased); where the two readings differ by more than a factor
   ``exp(GATE_LOG)`` they cannot both be right and the more heavily weighted one is taken
@@ -40,20 +41,25 @@ the two cues' averaged curves over the shared bank, read out like a single curve
 the curves of the reference pipelines and serves as the comparison in
 ``docs/robustness.md``, which measured the rules against each other and chose
 :data:`DEFAULT_RULE`.
+
+The tuning widths ``sigma_s`` and ``sigma_f`` are the configured ones: each rule reads
+them from the cues' parameter objects (:func:`cue_widths`), so ``--set
+stereo.sigma_distance=0.2`` moves the stereo template and its weight in the fusion alike.
 """
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
+from layers.checks import InputError
+from layers.params import FlowParams, StereoParams
 from layers.tuning import tuning_readout
 
 __all__ = [
     "DEFAULT_RULE",
     "RULES",
+    "cue_widths",
     "fuse",
     "gated_weights",
     "product_readout",
@@ -108,23 +114,36 @@ def stereo_log_variance(
     return ((NOISE_FACTOR * sigma_cm) ** 2 + (STEP_FACTOR * step_cm) ** 2) / (d * d)
 
 
-#: Eq. 8's and eq. 12's tuning widths (``StereoParams``/``FlowParams.sigma_distance``).
-_SIGMA_STEREO, _SIGMA_FLOW = 0.1, math.sqrt(math.log(2.0))
+def cue_widths(
+    stereo: StereoParams | None = None, flow: FlowParams | None = None
+) -> tuple[float, float]:
+    """The two cues' tuning widths in natural-log units, read from their parameter objects.
+
+    Stereo's is eq. 8's ``sigma_distance``, flow's eq. 12's; a cue given no parameter object
+    has Table 1's (:class:`layers.StereoParams`, :class:`layers.FlowParams`).
+
+    Example:
+        >>> cue_widths(StereoParams(sigma_distance=0.2))
+        (0.2, 0.8325546111576977)
+    """
+    return (stereo or StereoParams()).sigma_distance, (flow or FlowParams()).sigma_distance
 
 
 def gated_weights(
     stereo_confidence: Tensor,
     flow_confidence: Tensor,
     *,
-    sigma_stereo: float = _SIGMA_STEREO,
-    sigma_flow: float = _SIGMA_FLOW,
+    stereo_params: StereoParams | None = None,
+    flow_params: FlowParams | None = None,
     stereo_variance: Tensor | float = 0.0,
 ) -> tuple[Tensor, Tensor]:
     """The ``gated`` rule's weights of the two cues, inverse variances of their readings.
 
     ``w_s = c_s^P / (sigma_s^2 + v_s)`` and ``w_f = c_f^P / (F sigma_f^2)`` with
-    ``P = CONFIDENCE_POWER``, ``F = FLOW_VARIANCE_FACTOR`` and ``v_s`` the stereo matcher's
-    known error (:func:`stereo_log_variance`). A confidence of 0 gives the weight 0.
+    ``P = CONFIDENCE_POWER``, ``F = FLOW_VARIANCE_FACTOR``, the widths ``sigma_s`` and
+    ``sigma_f`` of the parameter objects (:func:`cue_widths`) and ``v_s`` the stereo
+    matcher's known error (:func:`stereo_log_variance`). A confidence of 0 gives the
+    weight 0.
 
     Shape:
         - confidences: ``(..., L)``; stereo_variance: broadcast to them; outputs: ``(..., L)``
@@ -133,9 +152,14 @@ def gated_weights(
         >>> ws, wf = gated_weights(torch.tensor([0.5]), torch.tensor([0.5]))
         >>> round(float(ws), 3), round(float(wf), 4)  # 0.125 / 0.01, 0.125 / (3 log 2)
         (12.5, 0.0601)
+        >>> ws, _ = gated_weights(torch.tensor([0.5]), torch.tensor([0.5]),
+        ...                       stereo_params=StereoParams(sigma_distance=0.2))
+        >>> round(float(ws), 4)  # 0.125 / 0.04
+        3.125
     """
-    ws = stereo_confidence**CONFIDENCE_POWER / (sigma_stereo**2 + stereo_variance)
-    wf = flow_confidence**CONFIDENCE_POWER / (FLOW_VARIANCE_FACTOR * sigma_flow**2)
+    sigma_s, sigma_f = cue_widths(stereo_params, flow_params)
+    ws = stereo_confidence**CONFIDENCE_POWER / (sigma_s**2 + stereo_variance)
+    wf = flow_confidence**CONFIDENCE_POWER / (FLOW_VARIANCE_FACTOR * sigma_f**2)
     return ws, wf
 
 
@@ -146,8 +170,8 @@ def fuse(
     flow_confidence: Tensor,
     rule: str = DEFAULT_RULE,
     *,
-    sigma_stereo: float = _SIGMA_STEREO,
-    sigma_flow: float = _SIGMA_FLOW,
+    stereo_params: StereoParams | None = None,
+    flow_params: FlowParams | None = None,
     stereo_variance: Tensor | float = 0.0,
 ) -> tuple[Tensor, Tensor]:
     """Fuse per direction the stereo and flow distances by ``rule`` (module docstring).
@@ -161,9 +185,10 @@ def fuse(
         flow: Flow distances in cm (positive).
         flow_confidence: Their confidences; 0 marks a reading that is an upper bound.
         rule: One of :data:`RULES`.
-        sigma_stereo: Stereo's tuning width in natural-log units (``precision``,
-            ``calibrated``, ``gated``).
-        sigma_flow: Flow's (``precision``, ``calibrated``, ``gated``).
+        stereo_params: The stereo cue's parameters, whose ``sigma_distance`` is its tuning
+            width in the ``precision``, ``calibrated`` and ``gated`` weights (default
+            :class:`layers.StereoParams`).
+        flow_params: The flow cue's (default :class:`layers.FlowParams`).
         stereo_variance: The known matcher's error in log range (``calibrated`` and
             ``gated``, :func:`stereo_log_variance`; default none).
 
@@ -171,7 +196,7 @@ def fuse(
         ``(distances, confidences)``, the inputs' shape and dtype.
 
     Raises:
-        ValueError: an unknown rule.
+        InputError: an unknown rule (a ``ValueError``).
 
     Shape:
         - every input: ``(..., L)``, the same; outputs likewise
@@ -183,8 +208,9 @@ def fuse(
         ([20.0, 3.9], [0.5, 0.0])
     """
     if rule not in RULES:
-        raise ValueError(f"rule: expected one of {list(RULES)}, got {rule!r}")
+        raise InputError(f"rule: expected one of {list(RULES)}, got {rule!r}")
     cs, cf = stereo_confidence, flow_confidence
+    sigma_stereo, sigma_flow = cue_widths(stereo_params, flow_params)
     if rule == "stereo_first":
         out = torch.where(cs > 0, stereo, flow)
     elif rule == "maxconf":
@@ -196,7 +222,7 @@ def fuse(
         elif rule == "calibrated":
             ws, wf = cs * cs / (sigma_stereo**2 + stereo_variance), cf * cf / sigma_flow**2
         elif rule == "gated":
-            ws, wf = gated_weights(cs, cf, sigma_stereo=sigma_stereo, sigma_flow=sigma_flow,
+            ws, wf = gated_weights(cs, cf, stereo_params=stereo_params, flow_params=flow_params,
                                    stereo_variance=stereo_variance)  # fmt: skip
         total = ws + wf
         safe = torch.where(total > 0, total, 1.0)

@@ -604,7 +604,8 @@ class FusedSensor:
         """:func:`torchnav.fusion.fuse` by :attr:`rule`, with this sensor's known matcher
         error (:func:`torchnav.fusion.stereo_log_variance`)."""
         return fuse_estimates(stereo, cs, flow, cf, self.rule, self.perturb, self.camera,
-                              self.stereo.params, self._cos_b)  # fmt: skip
+                              self.stereo.params, self._cos_b,
+                              flow_params=self.flow.params)  # fmt: skip
 
     def __call__(
         self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *,
@@ -643,10 +644,14 @@ class FusedSensor:
 
 def fuse_estimates(
     stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor, rule: str, perturb: PerturbConfig,
-    camera: Camera, params: StereoParams, cos_beta: Tensor,
+    camera: Camera, params: StereoParams, cos_beta: Tensor, *,
+    flow_params: FlowParams | None = None,
 ) -> tuple[Tensor, Tensor]:  # fmt: skip
     """:func:`torchnav.fusion.fuse` of a stereo and a flow estimate ``(N, L)``, with the
-    stereo matcher's known error under ``perturb`` (its disparity noise and steps)."""
+    stereo matcher's known error under ``perturb`` (its disparity noise and steps).
+
+    The cues' tuning widths are those of ``params`` (stereo) and ``flow_params`` (default
+    :class:`layers.FlowParams`), the parameters the estimates were made with."""
     px = camera.plane_size / camera.width
     var = stereo_log_variance(
         stereo,
@@ -655,7 +660,8 @@ def fuse_estimates(
         perturb.disparity_sigma_px * px,
         perturb.disparity_step_px * px,
     )
-    return fuse(stereo, cs, flow, cf, rule, stereo_variance=var)  # fmt: skip
+    return fuse(stereo, cs, flow, cf, rule, stereo_params=params, flow_params=flow_params,
+                stereo_variance=var)  # fmt: skip
 
 
 def _pose_label(labels: Sequence[str] | None, k: int) -> str:
@@ -866,13 +872,13 @@ def estimate_poses(
                     "v_trans": float(fres.v_trans[k]),
                 }
         if fused:
-            assert stereo_sensor is not None
+            assert stereo_sensor is not None and flow_sensor is not None
             cos_b = torch.cos(
                 torch.deg2rad(torch.tensor(list(directions_deg), dtype=torch.float64))
             )
             d, c = fuse_estimates(
                 res.distances, res.confidence, fres.distances, fres.confidence, DEFAULT_RULE,
-                perturb, camera, stereo_sensor.params, cos_b,
+                perturb, camera, stereo_sensor.params, cos_b, flow_params=flow_sensor.params,
             )  # fmt: skip
             for k, item in enumerate(out[block]):
                 item["fused"] = {"distances": d[k].tolist(), "confidence": c[k].tolist()}

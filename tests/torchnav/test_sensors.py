@@ -327,3 +327,52 @@ def test_flow_reads_near_walls_near(scene_name, backend):
     assert float((got[close] > 20.0).double().mean()) <= 0.01
     paper = FlowSensor(scene, CAM, DIRS, FlowParams(no_ground="far")).read(poses, v, w)
     assert float((paper.distances[close] > 20.0).double().mean()) > 0.02  # what was fixed
+
+
+def _gated_by_hand(ds, cs, df, cf, sigma_s, sigma_f):
+    """The ``gated`` rule's fused distance where both cues weigh and agree within a factor
+    e, from the widths given (``torchnav.fusion``'s docstring), and that mask."""
+    ws = cs**3 / sigma_s**2
+    wf = cf**3 / (3.0 * sigma_f**2)
+    mean = torch.exp((ws * torch.log(ds) + wf * torch.log(df)) / (ws + wf).clamp_min(1e-300))
+    both = (ws > 0) & (wf > 0) & ((torch.log(ds) - torch.log(df)).abs() <= 1.0)
+    return mean, both
+
+
+def test_fused_weights_read_the_configured_widths():
+    """``stereo.sigma_distance`` and ``flow.sigma_distance`` set the fusion's weights:
+    ``estimate_poses`` and the ``fused`` sensor fuse by the configured widths."""
+    from torchnav.sensors import make_sensor
+
+    scene = get_scene("simple")
+    n = 40
+    poses = sample_free_poses(scene, n, torch.Generator().manual_seed(11))
+    _, v, w = _action_motions(n)
+    stereo, flow = StereoParams(sigma_distance=0.5), FlowParams(sigma_distance=0.3)
+    rows = [[float(p[0]), float(p[1]), math.degrees(float(p[2]))] for p in poses]
+    motions = [[float(a), math.degrees(float(b))] for a, b in zip(v, w, strict=True)]
+    out = estimate_poses(scene, rows, motions, ("stereo", "flow", "fused"), stereo=stereo,
+                         flow=flow)  # fmt: skip
+
+    def field(sensor, name):
+        return torch.tensor([item[sensor][name] for item in out], dtype=torch.float64)
+
+    ds, cs = field("stereo", "distances"), field("stereo", "confidence")
+    df, cf = field("flow", "distances"), field("flow", "confidence")
+    fused = field("fused", "distances")
+    want, both = _gated_by_hand(ds, cs, df, cf, 0.5, 0.3)
+    table1, _ = _gated_by_hand(ds, cs, df, cf, 0.1, math.sqrt(math.log(2.0)))
+    assert int(both.sum()) >= 20
+    assert torch.allclose(fused[both], want[both], rtol=1e-12, atol=0)
+    assert float(((fused - table1).abs() / fused)[both].max()) > 0.01
+
+    sensor = make_sensor("fused", scene, CAM, DIRS, stereo, flow, backend="torch")
+    ds, cs = make_sensor("stereo", scene, CAM, DIRS, stereo, backend="torch")(
+        poses, v, w, confidence=True
+    )
+    df, cf = make_sensor("flow", scene, CAM, DIRS, None, flow, backend="torch")(
+        poses, v, w, confidence=True
+    )
+    want, both = _gated_by_hand(ds, cs, df, cf, 0.5, 0.3)
+    assert int(both.sum()) >= 20
+    assert torch.allclose(sensor(poses, v, w)[both], want[both], rtol=1e-12, atol=0)

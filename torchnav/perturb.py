@@ -38,19 +38,25 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from layers.checks import ConfigError
+from layers.checks import ConfigError, InputError
 from torchnav.camera import Camera
 from torchnav.rng import make_generator
 
 __all__ = [
     "CUES",
     "MAX_PITCH_DEG",
+    "Dropout",
+    "GaussianNoise",
     "PerturbConfig",
     "PerturbStreams",
+    "Quantise",
+    "SignalTransform",
+    "apply_transforms",
     "frame_streams",
     "perturb_disparity",
     "perturb_flow",
     "render_camera",
+    "signal_transforms",
     "stream_generator",
 ]
 
@@ -178,7 +184,7 @@ def stream_generator(seed: int, cue: str, perturb_seed: int = 0) -> torch.Genera
         True
     """
     if cue not in CUES:
-        raise ValueError(f"cue: expected one of {list(CUES)}, got {cue!r}")
+        raise InputError(f"cue: expected one of {list(CUES)}, got {cue!r}")
     return make_generator(int(seed), f"perturb-{cue}-{int(perturb_seed)}")
 
 
@@ -231,7 +237,7 @@ class PerturbStreams:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` returned (the same seeds)."""
         if list(state["seeds"]) != self.seeds or int(state["perturb_seed"]) != self.perturb_seed:
-            raise ValueError(
+            raise InputError(
                 f"state: expected perturbation streams of seeds {self.seeds} "
                 f"(perturb.seed {self.perturb_seed}), got {list(state['seeds'])} "
                 f"(perturb.seed {state['perturb_seed']})"
@@ -251,26 +257,165 @@ def _pixel(camera: Camera) -> float:
     return camera.plane_size / camera.width
 
 
-def _draws(
-    gens: Sequence[torch.Generator], shape: tuple[int, ...], sigma: float, dropout: float
-) -> tuple[Tensor | None, Tensor | None]:
-    """Each frame's standard normal noise ``(B, *shape)`` (where ``sigma > 0``), then its
-    uniform numbers ``(B, H, W)`` (where ``dropout > 0``), from its own generator."""
-    noise, keep = [], []
-    for g in gens:
-        if sigma > 0:
-            noise.append(torch.randn(shape, generator=g, dtype=torch.float64))
-        if dropout > 0:
-            keep.append(torch.rand(shape[-2:], generator=g, dtype=torch.float64) >= dropout)
-    return (
-        torch.stack(noise) if noise else None,
-        torch.stack(keep) if keep else None,
-    )
+class SignalTransform:
+    """One perturbation of a cue's signal maps, composable (in the style of TorchRL's
+    transforms): ``transform(signal, valid, generators, columns)`` gives the perturbed
+    ``(signal, valid)``, float64, invalid pixels reading 0.
+
+    A transform that draws (:attr:`draws`) takes each frame's numbers from that frame's
+    generator for the whole ``(H, W)`` image, whatever ``columns`` the signal holds, so a
+    frame's noise depends neither on its batch nor on the columns a sensor reads. The
+    transforms of one cue run in the order of :func:`signal_transforms`, which is the
+    order of the draws of every frame's stream.
+
+    Attributes:
+        cue: The cue whose maps it perturbs (:data:`CUES`), and whose streams it draws.
+        draws: Whether it draws random numbers.
+    """
+
+    cue: str = "stereo"
+    draws: bool = False
+    #: The constructor's arguments that :func:`repr` shows.
+    args: tuple[str, ...] = ()
+
+    def __call__(
+        self, signal: Tensor, valid: Tensor, generators: Sequence[torch.Generator] = (),
+        columns: Sequence[int] | None = None,
+    ) -> tuple[Tensor, Tensor]:  # fmt: skip
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{k}={getattr(self, k)!r}" for k in self.args)
+        return f"{type(self).__name__}({fields})"
 
 
-def _check_batch(gens: Sequence[torch.Generator], n: int) -> None:
+def _image_draws(
+    gens: Sequence[torch.Generator], n: int, shape: tuple[int, ...], columns: Sequence[int] | None,
+    draw: Any,
+) -> Tensor:  # fmt: skip
+    """Each frame's ``draw(shape, generator)`` from its own generator, stacked ``(B, *shape)``,
+    keeping ``columns`` of the last axis (default all)."""
     if len(gens) != n:
-        raise ValueError(f"streams: expected one per frame ({n}), got {len(gens)}")
+        raise InputError(f"streams: expected one per frame ({n}), got {len(gens)}")
+    out = torch.stack([draw(shape, generator=g, dtype=torch.float64) for g in gens])
+    if columns is not None:
+        out = out.index_select(-1, torch.as_tensor(list(columns), dtype=torch.long))
+    return out
+
+
+class GaussianNoise(SignalTransform):
+    """Additive Gaussian noise of ``sigma_px`` template-grid pixels on each component of the
+    signal (disparity: ``(B, H, W)``; flow: ``(B, 2, H, W)``) where it is valid.
+
+    Args:
+        cue: ``"stereo"`` (the disparity) or ``"flow"``.
+        sigma_px: The standard deviation in pixels (``> 0``).
+        camera: The template grid (its pixel size and image shape).
+    """
+
+    draws = True
+    args = ("cue", "sigma_px")
+
+    def __init__(self, cue: str, sigma_px: float, camera: Camera) -> None:
+        self.cue, self.sigma_px = cue, float(sigma_px)
+        self.scale = self.sigma_px * _pixel(camera)
+        self.shape = camera.shape if cue == "stereo" else (2, *camera.shape)
+
+    def __call__(self, signal, valid, generators=(), columns=None):  # type: ignore[no-untyped-def]
+        """The noisy signal and ``valid`` (``signal`` ``(B, ...)``, ``generators``: ``B``)."""
+        noise = _image_draws(generators, signal.shape[0], self.shape, columns, torch.randn)
+        out = signal.to(torch.float64) + self.scale * noise
+        return torch.where(_maps(valid, out), out, 0.0), valid
+
+
+class Quantise(SignalTransform):
+    """The disparity rounded to the nearest multiple of ``step_px`` pixels (as a block
+    matcher's integer search gives); draws nothing.
+
+    Args:
+        step_px: The step in pixels (``> 0``).
+        camera: The template grid.
+    """
+
+    args = ("step_px",)
+
+    def __init__(self, step_px: float, camera: Camera) -> None:
+        self.step_px = float(step_px)
+        self.step = self.step_px * _pixel(camera)
+
+    def __call__(self, signal, valid, generators=(), columns=None):  # type: ignore[no-untyped-def]
+        """The rounded signal and ``valid``."""
+        out = torch.round(signal.to(torch.float64) / self.step) * self.step
+        return torch.where(_maps(valid, out), out, 0.0), valid
+
+
+class Dropout(SignalTransform):
+    """Each valid pixel kept with probability ``1 - rate``, drawn per pixel and frame; the
+    dropped pixels become invalid and read 0.
+
+    Args:
+        cue: The cue whose streams it draws.
+        rate: The share dropped, in ``(0, 1)``.
+        camera: The template grid (its image shape).
+    """
+
+    draws = True
+    args = ("cue", "rate")
+
+    def __init__(self, cue: str, rate: float, camera: Camera) -> None:
+        self.cue, self.rate = cue, float(rate)
+        self.shape = camera.shape
+
+    def __call__(self, signal, valid, generators=(), columns=None):  # type: ignore[no-untyped-def]
+        """``signal`` where kept (0 elsewhere) and the kept pixels."""
+        keep = _image_draws(generators, signal.shape[0], self.shape, columns, torch.rand)
+        ok = valid & (keep >= self.rate)
+        return torch.where(_maps(ok, signal), signal.to(torch.float64), 0.0), ok
+
+
+def _maps(valid: Tensor, signal: Tensor) -> Tensor:
+    """``valid`` ``(B, H, W)`` broadcast to a signal's shape (flow's ``(B, 2, H, W)``)."""
+    return valid if valid.dim() == signal.dim() else valid.unsqueeze(1)
+
+
+def signal_transforms(perturb: PerturbConfig, cue: str, camera: Camera) -> list[SignalTransform]:
+    """The transforms of ``cue``'s maps under ``perturb``, in order: noise, then (disparity)
+    quantisation, then dropout; each only where its level is positive (none: ``[]``).
+
+    Example:
+        >>> signal_transforms(PerturbConfig(dropout=0.1, flow_sigma_px=0.2), "flow", Camera())
+        [GaussianNoise(cue='flow', sigma_px=0.2), Dropout(cue='flow', rate=0.1)]
+    """
+    if cue not in CUES:
+        raise InputError(f"cue: expected one of {list(CUES)}, got {cue!r}")
+    sigma = perturb.disparity_sigma_px if cue == "stereo" else perturb.flow_sigma_px
+    out: list[SignalTransform] = []
+    if sigma > 0:
+        out.append(GaussianNoise(cue, sigma, camera))
+    if cue == "stereo" and perturb.disparity_step_px > 0:
+        out.append(Quantise(perturb.disparity_step_px, camera))
+    if perturb.dropout > 0:
+        out.append(Dropout(cue, perturb.dropout, camera))
+    return out
+
+
+def apply_transforms(
+    transforms: Sequence[SignalTransform], signal: Tensor, valid: Tensor,
+    streams: PerturbStreams | None, columns: Sequence[int] | None = None,
+) -> tuple[Tensor, Tensor]:  # fmt: skip
+    """``transforms`` applied in order; each draws from ``streams``' generators of its cue.
+
+    Raises:
+        InputError: a drawing transform without streams, or streams of another length.
+    """
+    for t in transforms:
+        gens: Sequence[torch.Generator] = ()
+        if t.draws:
+            if streams is None:
+                raise InputError(f"streams: {t!r} draws from per-frame streams; got none")
+            gens = streams.generators[t.cue]
+        signal, valid = t(signal, valid, gens, columns)
+    return signal, valid
 
 
 def perturb_disparity(
@@ -312,24 +457,9 @@ def perturb_disparity(
         >>> float(q[0, 0, 0])  # 0.05 cm is 0.2 pixels of 0.25 cm: rounds to 0
         0.0
     """
-    if not perturb.stereo_noise:
-        return disparity, valid
-    _check_batch(generators, disparity.shape[0])
-    h, w = camera.shape
-    px = _pixel(camera)
-    noise, keep = _draws(generators, (h, w), perturb.disparity_sigma_px, perturb.dropout)
-    if columns is not None:
-        cols = torch.as_tensor(list(columns), dtype=torch.long)
-        noise = None if noise is None else noise.index_select(-1, cols)
-        keep = None if keep is None else keep.index_select(-1, cols)
-    d = disparity.to(torch.float64)
-    if noise is not None:
-        d = d + (perturb.disparity_sigma_px * px) * noise
-    if perturb.disparity_step_px > 0:
-        step = perturb.disparity_step_px * px
-        d = torch.round(d / step) * step
-    ok = valid if keep is None else valid & keep
-    return torch.where(ok, d, 0.0), ok
+    streams = _frame_gens("stereo", generators)
+    chain = signal_transforms(perturb, "stereo", camera)
+    return apply_transforms(chain, disparity, valid, streams, columns)
 
 
 def perturb_flow(
@@ -358,13 +488,13 @@ def perturb_flow(
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)``; generators: ``B``
     """
-    if not perturb.flow_noise:
-        return flow, valid
-    _check_batch(generators, flow.shape[0])
-    h, w = camera.shape
-    noise, keep = _draws(generators, (2, h, w), perturb.flow_sigma_px, perturb.dropout)
-    fl = flow.to(torch.float64)
-    if noise is not None:
-        fl = fl + (perturb.flow_sigma_px * _pixel(camera)) * noise
-    ok = valid if keep is None else valid & keep
-    return torch.where(ok.unsqueeze(1), fl, 0.0), ok
+    streams = _frame_gens("flow", generators)
+    return apply_transforms(signal_transforms(perturb, "flow", camera), flow, valid, streams)
+
+
+def _frame_gens(cue: str, generators: Sequence[torch.Generator]) -> PerturbStreams:
+    """Streams holding ``generators`` as ``cue``'s (the generators themselves)."""
+    out = PerturbStreams.__new__(PerturbStreams)
+    out.seeds, out.perturb_seed = [], 0
+    out.generators = {c: list(generators) if c == cue else [] for c in CUES}
+    return out

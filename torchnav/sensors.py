@@ -1,12 +1,28 @@
-"""Distance sensors: ground truth, and the stereo and flow template pipelines of ``layers``.
+"""Distance sensors: one protocol from a signal source to distances and confidences.
 
 A sensor maps poses ``(N, 3)`` (and the velocities of the motion just taken, which the flow
-sensor needs) to the wall distances ``(N, L)`` in cm along the visual directions (``beta =
-(+60, 0, -60)`` deg by default). The stereo and flow sensors render depth with a
-:class:`torchnav.caster.SceneCaster`, turn it into disparity (eq. 1) or eq. 3's optic flow,
-and run :class:`layers.StereoPerception` / :class:`layers.FlowPerception` on it.
+cue needs) to the wall distances ``(N, L)`` in cm along the rig's visual directions
+(:class:`torchnav.rig.Rig`; ``beta = (+60, 0, -60)`` deg by default). Every template sensor
+is the composition
 
-Each sensor has three entry points:
+    source -> transforms -> template pipeline -> distances, confidences
+
+- a *source* gives a cue's signal maps at the poses: :class:`AnalyticSource` renders depth
+  with a :class:`torchnav.caster.SceneCaster` and takes its disparity (eq. 1) or its optic
+  flow (eq. 3; eq. 2 under a pitch); the image sensors (:mod:`torchnav.images`) measure
+  them in rendered images instead;
+- zero or more *transforms* perturb the maps, each one perturbation, composable
+  (:class:`torchnav.perturb.SignalTransform`: noise, quantisation, dropout, drawn from each
+  frame's own stream);
+- the *template pipeline* is :class:`layers.StereoPerception` or
+  :class:`layers.FlowPerception`.
+
+:class:`Fusion` combines a stereo and a flow sensor per direction
+(:func:`torchnav.fusion.fuse`), reading each cue's tuning width from its parameter object.
+:func:`make_sensor` builds a sensor by its name (:data:`SENSOR_NAMES`), the table users
+choose from.
+
+Each template sensor has three entry points:
 
 - ``sensor(poses, forward_speed, yaw_rate)`` — the distances alone, computed by the
   sensor's backend (:mod:`layers.backends`; ``auto`` by default: the C kernels where they
@@ -28,7 +44,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -41,19 +57,21 @@ from layers import (
     StereoPerception,
     StereoResult,
 )
-from layers.checks import ConfigError, as_tensor, check_shape, enabled
+from layers.checks import ConfigError, InputError, as_tensor, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse, stereo_log_variance
 from torchnav.perturb import (
     PerturbConfig,
     PerturbStreams,
+    SignalTransform,
+    apply_transforms,
     frame_streams,
-    perturb_disparity,
-    perturb_flow,
     render_camera,
+    signal_transforms,
 )
 from torchnav.render import _check_poses, ground_truth_distances, render_depth
+from torchnav.rig import DIRECTIONS_DEG, Rig
 from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity, pitched_curvilinear_flow
 
@@ -63,13 +81,16 @@ __all__ = [
     "IMAGE_SENSOR_NAMES",
     "MAX_HEADING_DEG",
     "SENSOR_NAMES",
+    "AnalyticSource",
     "FlowEstimate",
     "FlowSensor",
     "FusedEstimate",
     "FusedSensor",
+    "Fusion",
     "GroundTruthSensor",
     "StereoEstimate",
     "StereoSensor",
+    "TemplateSensor",
     "check_poses_in_scene",
     "chunk_frames",
     "estimate_poses",
@@ -128,7 +149,7 @@ class FlowEstimate(NamedTuple):
 
 
 class FusedEstimate(NamedTuple):
-    """Per-pose output of :meth:`FusedSensor.estimate`.
+    """Per-pose output of :meth:`Fusion.estimate`.
 
     Attributes:
         distances: ``(N, 3)`` fused wall distances in cm (:func:`torchnav.fusion.fuse`).
@@ -147,14 +168,14 @@ def chunk_frames(camera: Camera, chunk_pixels: int = CHUNK_PIXELS) -> int:
     """Frames per chunk of the bounded-memory paths: ``max(1, chunk_pixels // (H W))``.
 
     Raises:
-        ValueError: if ``chunk_pixels`` is not a positive integer.
+        InputError: if ``chunk_pixels`` is not a positive integer (a ``ValueError``).
 
     Example:
         >>> chunk_frames(Camera(width=200, height=200)), chunk_frames(Camera(), 1)
         (26, 1)
     """
     if isinstance(chunk_pixels, bool) or not isinstance(chunk_pixels, int) or chunk_pixels < 1:
-        raise ValueError(
+        raise InputError(
             f"chunk_pixels: expected a positive integer number of pixels, got {chunk_pixels!r}"
         )
     h, w = camera.shape
@@ -202,8 +223,22 @@ def _speed_arg(value: object, n: int, name: str) -> Tensor:
         return value
     t = as_tensor(name, value, dtype=torch.float64).reshape(-1)
     if t.shape != (n,) or not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{name}: expected {n} finite numbers, got shape {tuple(t.shape)}")
+        raise InputError(f"{name}: expected {n} finite numbers, got shape {tuple(t.shape)}")
     return t
+
+
+def _streams_arg(streams: PerturbStreams | None, n: int, perturb: PerturbConfig) -> PerturbStreams:
+    """The caller's per-frame streams, or frames ``0 .. n - 1``'s (:func:`frame_streams`)."""
+    if streams is None:
+        return frame_streams(n, perturb.seed)
+    if len(streams) != n:
+        raise InputError(f"streams: expected one per pose ({n}), got {len(streams)}")
+    return streams
+
+
+def _native(backend: str) -> bool | None:
+    """The C renderer where it builds (``None``) for these backends, else never (``False``)."""
+    return None if backend in ("auto", "native") else False
 
 
 class GroundTruthSensor:
@@ -217,190 +252,209 @@ class GroundTruthSensor:
         camera: The camera (its height and range of visibility).
         directions_deg: Visual directions, deg, positive to the right.
         native: The C walls renderer where it builds (``None``), or never (``False``).
+
+    Attributes:
+        beta: ``(L,)`` the directions in radians.
     """
 
     def __init__(
         self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
         native: bool | None = None,
     ) -> None:  # fmt: skip
+        rig = Rig.of(camera, directions_deg=directions_deg)
         self.scene = scene
         self.camera = camera
-        self.directions_deg = tuple(float(d) for d in directions_deg)
+        self.directions_deg = rig.directions_deg
         self.caster = SceneCaster(scene, camera, native)
-        self._beta = torch.tensor(
-            [math.radians(d) for d in self.directions_deg], dtype=torch.float64
-        )
+        self.beta = rig.beta()
 
     def __call__(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None
     ) -> Tensor:
         """Ranges ``(N, L)`` in cm at poses ``(N, 3)`` (the speeds are not used)."""
-        return self.caster.ground_truth(_poses_arg(poses), self._beta)
+        return self.caster.ground_truth(_poses_arg(poses), self.beta)
 
 
-def make_sensor(
-    name: str,
-    scene: Scene,
-    camera: Camera,
-    directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
-    stereo: StereoParams | None = None,
-    flow: FlowParams | None = None,
-    *,
-    backend: str = "auto",
-    images: object = None,
-    perturb: PerturbConfig | None = None,
-):
-    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``, its signals
-    perturbed by ``perturb`` (ground truth never is).
+class AnalyticSource:
+    """A cue's analytic signal maps: depth rendered by the simulator, then eq. 1's disparity
+    (``cue="stereo"``) or eq. 3's optic flow of the motion just taken (``cue="flow"``;
+    eq. 2's under a pitch, :func:`torchnav.signals.pitched_curvilinear_flow`).
 
-    ``images`` is the image sensors' :class:`torchnav.images.ImageParams` (default
-    ``ImageParams()``); the other sensors ignore it. The image sensors take no
-    perturbation (their errors are the matchers' own).
-
-    Raises:
-        ConfigError: a perturbation for an image sensor.
-    """
-    native = None if backend in ("auto", "native") else False
-    if name in IMAGE_SENSOR_NAMES:
-        from torchnav.images import FlowImageSensor, FusedImageSensor, StereoImageSensor
-
-        if perturb is not None and perturb.active:
-            raise ConfigError(
-                f"perturb: the image sensor {name!r} takes no perturbation; set every "
-                "perturb level to 0 or use an analytic sensor"
-            )
-
-        if name == "stereo-image":
-            return StereoImageSensor(scene, camera, directions_deg, stereo, images,  # type: ignore[arg-type]
-                                     backend=backend)  # fmt: skip
-        if name == "flow-image":
-            return FlowImageSensor(scene, camera, directions_deg, flow, images,  # type: ignore[arg-type]
-                                   backend=backend)  # fmt: skip
-        return FusedImageSensor(scene, camera, directions_deg, stereo, flow, images,  # type: ignore[arg-type]
-                                backend=backend)  # fmt: skip
-    if name == "gt":
-        return GroundTruthSensor(scene, camera, directions_deg, native)
-    if name == "stereo":
-        return StereoSensor(scene, camera, directions_deg, stereo, backend=backend,
-                            perturb=perturb)  # fmt: skip
-    if name == "flow":
-        return FlowSensor(scene, camera, directions_deg, flow, backend=backend, perturb=perturb)
-    if name == "fused":
-        return FusedSensor(scene, camera, directions_deg, stereo, flow, backend=backend,
-                           perturb=perturb)  # fmt: skip
-    raise ValueError(f"sensor: unknown name {name!r}; expected one of {list(SENSOR_NAMES)}")
-
-
-def _streams_arg(streams: PerturbStreams | None, n: int, perturb: PerturbConfig) -> PerturbStreams:
-    """The caller's per-frame streams, or frames ``0 .. n - 1``'s (:func:`frame_streams`)."""
-    if streams is None:
-        return frame_streams(n, perturb.seed)
-    if len(streams) != n:
-        raise ValueError(f"streams: expected one per pose ({n}), got {len(streams)}")
-    return streams
-
-
-def _caster(scene: Scene, camera: Camera, backend: str, perturb: PerturbConfig) -> SceneCaster:
-    """The renderer of a perturbed sensor: the true mount height, the pitch."""
-    native = None if backend in ("auto", "native") else False
-    return SceneCaster(scene, render_camera(camera, perturb), native, pitch_deg=perturb.pitch_deg)
-
-
-class StereoSensor:
-    """Render depth, take its disparity (eq. 1), run :class:`layers.StereoPerception`.
+    The geometric perturbations act here: the camera renders at its true height
+    (``camera.mount_height + perturb.height_error_cm``) and pitched by ``perturb.pitch_deg``,
+    while the rig keeps the geometry the templates assume.
 
     Args:
+        cue: ``"stereo"`` or ``"flow"``.
         scene: The scene.
-        camera: The camera (its grid and focal length; the templates' mount height).
-        directions_deg: Visual directions, deg, positive to the right.
-        params: The stereo template parameters (default :class:`layers.StereoParams`).
-        backend: The backend of ``sensor(poses)`` (:mod:`layers.backends`).
-        perturb: Perturbations between the simulator and the templates (default none):
-            the camera renders pitched and at its true height, the disparity is perturbed
-            (:func:`torchnav.perturb.perturb_disparity`) with each frame's ``stereo`` stream.
+        rig: The rig (camera, baseline, flow arm, directions).
+        perturb: The perturbations (only ``pitch_deg`` and ``height_error_cm`` are read).
+        native: The C walls renderer where it builds (``None``), or never (``False``).
     """
 
     def __init__(
-        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
-        params: StereoParams | None = None, *, backend: str = "auto",
-        perturb: PerturbConfig | None = None,
+        self, cue: str, scene: Scene, rig: Rig, perturb: PerturbConfig,
+        native: bool | None = None,
     ) -> None:  # fmt: skip
-        self.scene = scene
-        self.camera = camera
-        self.params = params or StereoParams()
+        if cue not in ("stereo", "flow"):
+            raise InputError(f"cue: expected 'stereo' or 'flow', got {cue!r}")
+        self.cue, self.scene, self.rig = cue, scene, rig
+        self.pitch_deg = perturb.pitch_deg
+        self.render_camera = render_camera(rig.camera, perturb)
+        self.caster = SceneCaster(scene, self.render_camera, native, pitch_deg=self.pitch_deg)
+        self.x, self.y = rig.camera.grid(torch.float64)
+
+    @property
+    def exact(self) -> bool:
+        """Whether the maps are exactly eq. 3's flow (a level camera): eq. 9 by rows."""
+        return self.cue == "flow" and self.pitch_deg == 0
+
+    def __call__(
+        self, poses: Tensor, forward_speed: Tensor | None, yaw_rate: Tensor | None,
+        columns: Sequence[int] | None = None,
+    ) -> tuple[Tensor, Tensor]:  # fmt: skip
+        """The maps at trusted float64 ``poses`` ``(N, 3)``, by the scene's caster: the
+        disparity of image ``columns`` (default all) ``(N, H, C)``, or the flow
+        ``(N, 2, H, W)``; and their validity."""
+        if self.cue == "stereo":
+            return self.caster.disparity(poses, self.rig.fb, columns)
+        assert forward_speed is not None and yaw_rate is not None
+        return self.caster.flow(poses, forward_speed, yaw_rate, self.rig.arm)
+
+    def from_depth(
+        self, depth: Tensor, valid: Tensor, forward_speed: Tensor | None, yaw_rate: Tensor | None
+    ) -> Tensor:
+        """The cue's maps of rendered ``depth`` ``(N, H, W)`` (full images)."""
+        f = self.rig.camera.focal_length
+        if self.cue == "stereo":
+            return disparity(depth, valid, f, self.rig.baseline)
+        vz, om, a = forward_speed, yaw_rate, self.rig.arm
+        if self.pitch_deg == 0:
+            return curvilinear_flow(depth, valid, self.x, self.y, f, vz, om, offset=a)
+        return pitched_curvilinear_flow(depth, valid, self.x, self.y, f, vz, om, offset=a,
+                                        pitch_deg=self.pitch_deg)  # fmt: skip
+
+    def images(
+        self, poses: Tensor, forward_speed: Tensor | None, yaw_rate: Tensor | None,
+        method: str = "auto",
+    ) -> tuple[Tensor, Tensor]:  # fmt: skip
+        """The full maps at ``poses`` and their validity, rendered by
+        :func:`torchnav.render.render_depth` (``method``: its)."""
+        depth, valid = render_depth(self.scene, poses, self.render_camera, method=method,
+                                    pitch_deg=self.pitch_deg)  # fmt: skip
+        return self.from_depth(depth, valid, forward_speed, yaw_rate), valid
+
+
+class TemplateSensor:
+    """A source, its transforms and a template pipeline: ``source -> transforms ->
+    pipeline -> (distances, confidences)`` (the module docstring).
+
+    Args:
+        source: The signal source (:class:`AnalyticSource`).
+        transforms: The perturbations of its maps, applied in order.
+        module: The template pipeline (:class:`layers.StereoPerception` or
+            :class:`layers.FlowPerception`).
+        params: The pipeline's parameter object.
+        backend: The backend of ``sensor(poses, ...)`` (:mod:`layers.backends`).
+        perturb: The run's perturbations (their ``seed`` gives the default streams).
+    """
+
+    #: The per-pose fields :meth:`estimate` keeps.
+    estimate_type: type = StereoEstimate
+
+    def __init__(
+        self, source: AnalyticSource, transforms: Sequence[SignalTransform], module: Any,
+        params: Any, *, backend: str = "auto", perturb: PerturbConfig | None = None,
+    ) -> None:  # fmt: skip
+        self.source = source
+        self.transforms = tuple(transforms)
+        self.module = module
+        self.params = params
         self.backend = backend
         self.perturb = perturb or PerturbConfig()
-        self.directions_deg = tuple(float(d) for d in directions_deg)
-        x, y = camera.grid(torch.float64)
-        self.module = StereoPerception(
-            x, y, camera.focal_length, self.params, directions_deg=self.directions_deg
-        )
-        self.caster = _caster(scene, camera, backend, self.perturb)
-        self._fb = camera.focal_length * self.params.baseline
+        self.rig = source.rig
+        self.scene, self.camera = source.scene, source.rig.camera
+        self.directions_deg = source.rig.directions_deg
+        self.caster = source.caster
+
+    @property
+    def columns(self) -> Sequence[int] | None:
+        """The image columns the distance-only path renders (``None``: all)."""
+        return None
+
+    def _speeds(self, forward_speed: object, yaw_rate: object, n: int) -> tuple[Any, Any]:
+        return None, None
+
+    def _estimate_speeds(self, p: Tensor, forward_speed: object, yaw_rate: object) -> tuple:
+        return None, None
+
+    def _distances(
+        self, signal: Tensor, valid: Tensor, yaw_rate: Tensor | None, confidence: bool
+    ) -> Tensor | tuple[Tensor, Tensor]:
+        raise NotImplementedError
+
+    def _transformed(
+        self, signal: Tensor, valid: Tensor, n: int, streams: PerturbStreams | None,
+        columns: Sequence[int] | None,
+    ) -> tuple[Tensor, Tensor]:  # fmt: skip
+        if not self.transforms:
+            return signal, valid
+        st = _streams_arg(streams, n, self.perturb)
+        return apply_transforms(self.transforms, signal, valid, st, columns)
 
     def __call__(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
         *, streams: PerturbStreams | None = None, confidence: bool = False,
     ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
-        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` (the speeds are not used).
+        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion ``(v, omega)``
+        (the stereo sensor does not use it).
 
         ``streams``: each pose's perturbation streams (default :func:`torchnav.perturb.
         frame_streams`); with ``confidence``, ``(distances, confidences)``.
         """
         p = _poses_arg(poses)
-        cols = self.module.columns
-        disp, valid = self.caster.disparity(p, self._fb, cols)
-        if self.perturb.stereo_noise:
-            gens = _streams_arg(streams, p.shape[0], self.perturb).generators["stereo"]
-            disp, valid = perturb_disparity(disp, valid, self.perturb, self.camera, gens, cols)
-        return self.module.column_distances(
-            disp, valid, backend=self.backend, confidence=confidence
-        )
+        n = p.shape[0]
+        vz, om = self._speeds(forward_speed, yaw_rate, n)
+        signal, valid = self.source(p, vz, om, self.columns)
+        signal, valid = self._transformed(signal, valid, n, streams, self.columns)
+        return self._distances(signal, valid, om, confidence)
 
     def signals(
-        self, poses: Tensor, *, method: str = "auto", streams: PerturbStreams | None = None
-    ) -> tuple[Tensor, Tensor]:
-        """The disparity the templates see at ``poses`` ``(N, 3)``, and its validity, full
-        images ``(N, H, W)`` (perturbed as configured; ``method``:
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
+        *, method: str = "auto", streams: PerturbStreams | None = None,
+    ) -> tuple[Tensor, Tensor]:  # fmt: skip
+        """The full maps the templates see at ``poses`` ``(N, 3)`` (after the motion, for
+        flow), and their validity ``(N, H, W)``, perturbed as configured (``method``:
         :func:`torchnav.render.render_depth`'s)."""
-        depth, valid = render_depth(self.scene, poses, render_camera(self.camera, self.perturb),
-                                    method=method, pitch_deg=self.perturb.pitch_deg)  # fmt: skip
-        disp = disparity(depth, valid, self.camera.focal_length, self.params.baseline)
-        if self.perturb.stereo_noise:
-            gens = _streams_arg(streams, depth.shape[0], self.perturb).generators["stereo"]
-            disp, valid = perturb_disparity(disp, valid, self.perturb, self.camera, gens)
-        return disp, valid
+        signal, valid = self.source.images(poses, forward_speed, yaw_rate, method)
+        return self._transformed(signal, valid, signal.shape[0], streams, None)
 
     def read(
-        self, poses: Tensor, *, method: str = "auto", streams: PerturbStreams | None = None
-    ) -> StereoResult:
-        """The reference pipeline's whole :class:`layers.StereoResult` at ``poses`` ``(N, 3)``
-        (``method``: :func:`torchnav.render.render_depth`'s; ``streams``: as in
-        :meth:`__call__`)."""
-        disp, valid = self.signals(poses, method=method, streams=streams)
-        return self.module(disp, valid)
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
+        *, method: str = "auto", streams: PerturbStreams | None = None,
+    ) -> Any:  # fmt: skip
+        """The reference pipeline's whole result (:class:`layers.StereoResult` or
+        :class:`layers.FlowResult`) on :meth:`signals`."""
+        signal, valid = self.signals(poses, forward_speed, yaw_rate, method=method,
+                                     streams=streams)  # fmt: skip
+        return self.module(signal, valid)
 
     def estimate(
-        self,
-        poses: Tensor,
-        forward_speed: Tensor | None = None,
-        yaw_rate: Tensor | None = None,
-        *,
-        chunk_pixels: int = CHUNK_PIXELS,
-        method: str = "auto",
+        self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
+        *, chunk_pixels: int = CHUNK_PIXELS, method: str = "auto",
         streams: PerturbStreams | None = None,
-    ) -> StereoEstimate:
-        """The reference pipeline's distances and confidences, in chunks (bounded memory).
+    ) -> Any:  # fmt: skip
+        """The reference pipeline's per-pose estimates, in chunks (bounded memory).
 
         The poses are rendered (:func:`torchnav.render.render_depth`) and perceived
-        :func:`chunk_frames` frames at a time; only the ``(N, L)`` outputs are kept, so
-        the peak memory is that of one chunk whatever ``N``, and the results do not depend
-        on the chunking. ``docs/benchmarks.md`` has measured peaks.
+        :func:`chunk_frames` frames at a time; only the per-pose outputs are kept, so the
+        peak memory is that of one chunk whatever ``N``, and the results do not depend on
+        the chunking. ``docs/benchmarks.md`` has measured peaks.
 
         Args:
             poses: Rows ``(x, z, heading)``, cm and radians.
-            forward_speed: Unused (the sensors' common signature).
-            yaw_rate: Unused.
+            forward_speed: ``v`` in cm/frame of the motion just taken, one per pose (flow).
+            yaw_rate: ``omega`` in rad/frame (``> 0`` turns right), one per pose (flow).
             chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`); a chunk
                 holds ``max(1, chunk_pixels // (H W))`` frames.
             method: :func:`torchnav.render.render_depth`'s.
@@ -408,138 +462,7 @@ class StereoSensor:
                 :func:`torchnav.perturb.frame_streams`'s stream ``k``, whatever the chunks).
 
         Returns:
-            A :class:`StereoEstimate`.
-
-        Shape:
-            - poses: ``(N, 3)``
-            - distances, confidence: ``(N, L)``
-
-        Raises:
-            ValueError: if ``chunk_pixels`` is not a positive integer, or the poses are bad.
-        """
-        step = chunk_frames(self.camera, chunk_pixels)
-        p = _check_poses(poses)
-        st = _streams_arg(streams, p.shape[0], self.perturb)
-        fields = _gather(lambda s: self.read(p[s], method=method, streams=st.select(s)),
-                         p.shape[0], step, StereoEstimate._fields)  # fmt: skip
-        return StereoEstimate(*fields)
-
-
-class FlowSensor:
-    """Render depth, take eq. 3's optic flow for the motion, run :class:`layers.FlowPerception`.
-
-    The flow seen is that of the motion just taken: forward speed ``v`` (cm/frame) and yaw
-    rate ``omega`` (rad/frame), with the mounting offset ``a`` of the parameters.
-
-    Args:
-        scene: The scene.
-        camera: The camera (its grid, focal length and the templates' mount height ``hcam``).
-        directions_deg: Visual directions, deg, positive to the right.
-        params: The flow template parameters (default :class:`layers.FlowParams`).
-        backend: The backend of ``sensor(poses, v, omega)`` (:mod:`layers.backends`).
-        perturb: Perturbations between the simulator and the templates (default none):
-            the camera renders pitched (its flow is then eq. 2's,
-            :func:`torchnav.signals.pitched_curvilinear_flow`) and at its true height, and
-            the flow is perturbed (:func:`torchnav.perturb.perturb_flow`) with each frame's
-            ``flow`` stream; the templates keep ``hcam = camera.mount_height``.
-    """
-
-    def __init__(
-        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
-        params: FlowParams | None = None, *, backend: str = "auto",
-        perturb: PerturbConfig | None = None,
-    ) -> None:  # fmt: skip
-        self.scene = scene
-        self.camera = camera
-        self.params = params or FlowParams()
-        self.backend = backend
-        self.perturb = perturb or PerturbConfig()
-        self.x, self.y = camera.grid(torch.float64)
-        self.module = FlowPerception(
-            self.x, self.y, camera.focal_length, self.params, hcam=camera.mount_height,
-            directions_deg=tuple(directions_deg),
-        )  # fmt: skip
-        self.caster = _caster(scene, camera, backend, self.perturb)
-
-    def __call__(
-        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *,
-        streams: PerturbStreams | None = None, confidence: bool = False,
-    ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
-        """Distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion ``(v, omega)``.
-
-        The backend is told the flow is eq. 3's (eq. 9 by rows) only where it is: no noise
-        or dropout on it and a level camera (:attr:`torchnav.perturb.PerturbConfig.
-        exact_flow`). ``streams`` and ``confidence``: as :meth:`StereoSensor.__call__`'s.
-        """
-        p = _poses_arg(poses)
-        n = p.shape[0]
-        vz = _speed_arg(forward_speed, n, "forward_speed")
-        om = _speed_arg(yaw_rate, n, "yaw_rate")
-        flow, valid = self.caster.flow(p, vz, om, self.params.offset)
-        if self.perturb.flow_noise:
-            gens = _streams_arg(streams, n, self.perturb).generators["flow"]
-            flow, valid = perturb_flow(flow, valid, self.perturb, self.camera, gens)
-        analytic = om if self.perturb.exact_flow else None
-        return self.module.distances(flow, valid, backend=self.backend,
-                                     analytic_yaw_rate=analytic, confidence=confidence)  # fmt: skip
-
-    def signals(
-        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto",
-        streams: PerturbStreams | None = None,
-    ) -> tuple[Tensor, Tensor]:  # fmt: skip
-        """The flow the templates see at ``poses`` ``(N, 3)`` after the motion
-        ``(v, omega)``, ``(N, 2, H, W)``, and its validity ``(N, H, W)`` (perturbed as
-        configured)."""
-        vz, om = forward_speed, yaw_rate
-        pitch = self.perturb.pitch_deg
-        depth, valid = render_depth(self.scene, poses, render_camera(self.camera, self.perturb),
-                                    method=method, pitch_deg=pitch)  # fmt: skip
-        f, a = self.camera.focal_length, self.params.offset
-        if pitch == 0:
-            flow = curvilinear_flow(depth, valid, self.x, self.y, f, vz, om, offset=a)
-        else:
-            flow = pitched_curvilinear_flow(depth, valid, self.x, self.y, f, vz, om, offset=a,
-                                            pitch_deg=pitch)  # fmt: skip
-        if self.perturb.flow_noise:
-            gens = _streams_arg(streams, depth.shape[0], self.perturb).generators["flow"]
-            flow, valid = perturb_flow(flow, valid, self.perturb, self.camera, gens)
-        return flow, valid
-
-    def read(
-        self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *, method: str = "auto",
-        streams: PerturbStreams | None = None,
-    ) -> FlowResult:  # fmt: skip
-        """The reference pipeline's whole :class:`layers.FlowResult` at ``poses`` ``(N, 3)``
-        after the motion ``(v, omega)`` (``method``: :func:`torchnav.render.render_depth`'s;
-        ``streams``: as in :meth:`__call__`)."""
-        flow, valid = self.signals(poses, forward_speed, yaw_rate, method=method,
-                                   streams=streams)  # fmt: skip
-        return self.module(flow, valid)
-
-    def estimate(
-        self,
-        poses: Tensor,
-        forward_speed: Tensor,
-        yaw_rate: Tensor,
-        *,
-        chunk_pixels: int = CHUNK_PIXELS,
-        method: str = "auto",
-        streams: PerturbStreams | None = None,
-    ) -> FlowEstimate:
-        """The reference pipeline's per-pose estimates, in chunks (bounded memory).
-
-        As :meth:`StereoSensor.estimate`, for the flow of the motion ``(v, omega)``.
-
-        Args:
-            poses: Rows ``(x, z, heading)``, cm and radians.
-            forward_speed: ``v`` in cm/frame of the motion just taken, one per pose.
-            yaw_rate: ``omega`` in rad/frame (``> 0`` turns right), one per pose.
-            chunk_pixels: Pixel budget of one chunk (default :data:`CHUNK_PIXELS`).
-            method: :func:`torchnav.render.render_depth`'s.
-            streams: As :meth:`StereoSensor.estimate`'s.
-
-        Returns:
-            A :class:`FlowEstimate`.
+            A :class:`StereoEstimate` or :class:`FlowEstimate`.
 
         Shape:
             - poses: ``(N, 3)``; forward_speed, yaw_rate: ``(N,)``
@@ -551,58 +474,158 @@ class FlowSensor:
         """
         step = chunk_frames(self.camera, chunk_pixels)
         p = _check_poses(poses)
+        vz, om = self._estimate_speeds(p, forward_speed, yaw_rate)
+        st = _streams_arg(streams, p.shape[0], self.perturb)
+
+        def read(s: slice) -> Any:
+            v_s, om_s = (None, None) if vz is None else (vz[s], om[s])
+            return self.read(p[s], v_s, om_s, method=method, streams=st.select(s))
+
+        fields = _gather(read, p.shape[0], step, self.estimate_type._fields)  # type: ignore[attr-defined]
+        return self.estimate_type(*fields)
+
+
+class StereoSensor(TemplateSensor):
+    """Eq. 1's disparity of the rendered depth, perturbed, into :class:`layers.StereoPerception`.
+
+    Args:
+        scene: The scene.
+        camera: The camera (its grid and focal length; the templates' mount height).
+        directions_deg: Visual directions, deg, positive to the right.
+        params: The stereo template parameters (default :class:`layers.StereoParams`).
+        backend: The backend of ``sensor(poses)`` (:mod:`layers.backends`).
+        perturb: Perturbations between the simulator and the templates (default none):
+            the camera renders pitched and at its true height, the disparity is perturbed
+            (:func:`torchnav.perturb.signal_transforms`) with each frame's ``stereo`` stream.
+    """
+
+    estimate_type = StereoEstimate
+
+    def __init__(
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
+        params: StereoParams | None = None, *, backend: str = "auto",
+        perturb: PerturbConfig | None = None,
+    ) -> None:  # fmt: skip
+        perturb = perturb or PerturbConfig()
+        rig = Rig.of(camera, params, None, directions_deg)
+        x, y = camera.grid(torch.float64)
+        module = StereoPerception(
+            x, y, camera.focal_length, rig.stereo, directions_deg=rig.directions_deg
+        )
+        super().__init__(
+            AnalyticSource("stereo", scene, rig, perturb, _native(backend)),
+            signal_transforms(perturb, "stereo", camera), module, rig.stereo,
+            backend=backend, perturb=perturb,
+        )  # fmt: skip
+
+    @property
+    def columns(self) -> Sequence[int] | None:
+        """The image columns the distances depend on (:attr:`layers.StereoPerception.columns`)."""
+        return self.module.columns
+
+    def _distances(self, signal, valid, yaw_rate, confidence):  # type: ignore[no-untyped-def]
+        return self.module.column_distances(
+            signal, valid, backend=self.backend, confidence=confidence
+        )
+
+    def read(self, poses, forward_speed=None, yaw_rate=None, *, method="auto", streams=None):  # type: ignore[no-untyped-def]
+        """The reference pipeline's whole :class:`layers.StereoResult` at ``poses`` ``(N, 3)``."""
+        result: StereoResult = super().read(poses, method=method, streams=streams)
+        return result
+
+
+class FlowSensor(TemplateSensor):
+    """Eq. 3's optic flow of the motion just taken, perturbed, into :class:`layers.FlowPerception`.
+
+    The flow seen is that of the motion just taken: forward speed ``v`` (cm/frame) and yaw
+    rate ``omega`` (rad/frame), with the rig's arm ``a`` (``params.offset``).
+
+    Args:
+        scene: The scene.
+        camera: The camera (its grid, focal length and the templates' mount height ``hcam``).
+        directions_deg: Visual directions, deg, positive to the right.
+        params: The flow template parameters (default :class:`layers.FlowParams`).
+        backend: The backend of ``sensor(poses, v, omega)`` (:mod:`layers.backends`).
+        perturb: Perturbations between the simulator and the templates (default none):
+            the camera renders pitched (its flow is then eq. 2's,
+            :func:`torchnav.signals.pitched_curvilinear_flow`) and at its true height, and
+            the flow is perturbed (:func:`torchnav.perturb.signal_transforms`) with each
+            frame's ``flow`` stream; the templates keep ``hcam = camera.mount_height``.
+    """
+
+    estimate_type = FlowEstimate
+
+    def __init__(
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
+        params: FlowParams | None = None, *, backend: str = "auto",
+        perturb: PerturbConfig | None = None,
+    ) -> None:  # fmt: skip
+        perturb = perturb or PerturbConfig()
+        rig = Rig.of(camera, None, params, directions_deg)
+        source = AnalyticSource("flow", scene, rig, perturb, _native(backend))
+        module = FlowPerception(
+            source.x, source.y, camera.focal_length, rig.flow, hcam=rig.height,
+            directions_deg=rig.directions_deg,
+        )  # fmt: skip
+        super().__init__(source, signal_transforms(perturb, "flow", camera), module, rig.flow,
+                         backend=backend, perturb=perturb)  # fmt: skip
+        self.x, self.y = source.x, source.y
+
+    def _speeds(self, forward_speed: object, yaw_rate: object, n: int) -> tuple[Any, Any]:
+        return _speed_arg(forward_speed, n, "forward_speed"), _speed_arg(yaw_rate, n, "yaw_rate")
+
+    def _estimate_speeds(self, p: Tensor, forward_speed: object, yaw_rate: object) -> tuple:
         dims = {"B": p.shape[0]}
         vz = as_tensor("forward_speed", forward_speed, dtype=p.dtype)
         check_shape("forward_speed", vz, ("B",), dims)
         om = as_tensor("yaw_rate", yaw_rate, dtype=p.dtype)
         check_shape("yaw_rate", om, ("B",), dims)
-        st = _streams_arg(streams, p.shape[0], self.perturb)
-        fields = _gather(
-            lambda s: self.read(p[s], vz[s], om[s], method=method, streams=st.select(s)),
-            p.shape[0], step, FlowEstimate._fields,
-        )  # fmt: skip
-        return FlowEstimate(*fields)
+        return vz, om
+
+    def _distances(self, signal, valid, yaw_rate, confidence):  # type: ignore[no-untyped-def]
+        # eq. 9 by rows only where the flow is eq. 3's: no noise or dropout, a level camera
+        analytic = yaw_rate if self.source.exact and not self.transforms else None
+        return self.module.distances(signal, valid, backend=self.backend,
+                                     analytic_yaw_rate=analytic, confidence=confidence)  # fmt: skip
+
+    def read(self, poses, forward_speed, yaw_rate, *, method="auto", streams=None):  # type: ignore[no-untyped-def,override]
+        """The reference pipeline's whole :class:`layers.FlowResult` at ``poses`` ``(N, 3)``
+        after the motion ``(v, omega)``."""
+        result: FlowResult = super().read(poses, forward_speed, yaw_rate, method=method,
+                                          streams=streams)  # fmt: skip
+        return result
 
 
-class FusedSensor:
-    """Stereo and flow at once, their distances fused per direction (:func:`torchnav.fusion.fuse`).
+class Fusion:
+    """A stereo and a flow sensor combined per direction (:func:`torchnav.fusion.fuse`).
 
-    Each cue runs as its own sensor (:class:`StereoSensor`, :class:`FlowSensor`, the same
-    backend and perturbations, each with its own stream), so the fused sensor's cues are
-    exactly what the single sensors read. The fusion rule is
-    :data:`torchnav.fusion.DEFAULT_RULE` (``docs/robustness.md`` compares the rules).
+    Each cue runs as its own sensor, each with its own stream, so the fused cues are
+    exactly what the single sensors read; each cue's tuning width is read from its
+    sensor's parameter object. The known matcher error of the stereo cue
+    (:func:`torchnav.fusion.stereo_log_variance`) is that of the stereo sensor's
+    perturbations.
 
     Args:
-        scene: The scene.
-        camera: The camera.
-        directions_deg: Visual directions, deg, positive to the right.
-        stereo: The stereo template parameters.
-        flow: The flow template parameters.
-        backend: Both cues' backend.
-        perturb: Both cues' perturbations.
+        stereo: The stereo sensor.
+        flow: The flow sensor.
         rule: A rule of :data:`torchnav.fusion.RULES` computed from distances and
-            confidences.
+            confidences (default :data:`torchnav.fusion.DEFAULT_RULE`,
+            ``docs/robustness.md``).
+
+    Raises:
+        InputError: an unknown rule.
     """
 
-    def __init__(
-        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
-        stereo: StereoParams | None = None, flow: FlowParams | None = None, *,
-        backend: str = "auto", perturb: PerturbConfig | None = None, rule: str = DEFAULT_RULE,
-    ) -> None:  # fmt: skip
-        self.stereo = StereoSensor(scene, camera, directions_deg, stereo, backend=backend,
-                                   perturb=perturb)  # fmt: skip
-        self.flow = FlowSensor(scene, camera, directions_deg, flow, backend=backend,
-                               perturb=perturb)  # fmt: skip
+    def __init__(self, stereo: StereoSensor, flow: FlowSensor, rule: str = DEFAULT_RULE) -> None:
         fuse(torch.ones(1, 1), torch.ones(1, 1), torch.ones(1, 1), torch.ones(1, 1), rule)
-        self.rule = rule
-        self.perturb = self.stereo.perturb
-        self.camera = camera
-        self._cos_b = torch.cos(torch.deg2rad(torch.tensor(self.stereo.directions_deg,
-                                                           dtype=torch.float64)))  # fmt: skip
+        self.stereo, self.flow, self.rule = stereo, flow, rule
+        self.perturb = stereo.perturb
+        self.camera = stereo.camera
+        self._cos_b = stereo.rig.cos_beta()
 
     def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
-        """:func:`torchnav.fusion.fuse` by :attr:`rule`, with this sensor's known matcher
-        error (:func:`torchnav.fusion.stereo_log_variance`)."""
+        """:func:`torchnav.fusion.fuse` by :attr:`rule` of the two cues' ``(N, L)``
+        estimates, with this sensor's known matcher error and the cues' tuning widths."""
         return fuse_estimates(stereo, cs, flow, cf, self.rule, self.perturb, self.camera,
                               self.stereo.params, self._cos_b,
                               flow_params=self.flow.params)  # fmt: skip
@@ -612,9 +635,10 @@ class FusedSensor:
         streams: PerturbStreams | None = None, confidence: bool = False,
     ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
         """Fused distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion
-        ``(v, omega)`` (``streams``, ``confidence``: as :meth:`StereoSensor.__call__`'s)."""
+        ``(v, omega)`` (``streams``, ``confidence``: as :meth:`TemplateSensor.__call__`'s)."""
         p = _poses_arg(poses)
-        st = _streams_arg(streams, p.shape[0], self.perturb) if self.perturb.signal_noise else None
+        noisy = bool(self.stereo.transforms or self.flow.transforms)
+        st = _streams_arg(streams, p.shape[0], self.perturb) if noisy else None
         ds, cs = self.stereo(p, streams=st, confidence=True)
         df, cf = self.flow(p, forward_speed, yaw_rate, streams=st, confidence=True)
         d, c = self.fuse(ds, cs, df, cf)
@@ -631,7 +655,7 @@ class FusedSensor:
             A :class:`FusedEstimate`.
 
         Shape:
-            As :meth:`FlowSensor.estimate`'s; distances, confidence ``(N, L)``.
+            As :meth:`TemplateSensor.estimate`'s; distances, confidence ``(N, L)``.
         """
         p = _check_poses(poses)
         st = _streams_arg(streams, p.shape[0], self.perturb)
@@ -640,6 +664,33 @@ class FusedSensor:
                                method=method, streams=st)  # fmt: skip
         d, c = self.fuse(s.distances, s.confidence, f.distances, f.confidence)
         return FusedEstimate(d, c, s, f)
+
+
+class FusedSensor(Fusion):
+    """:class:`Fusion` of a :class:`StereoSensor` and a :class:`FlowSensor` built from the
+    same scene, camera, directions, backend and perturbations (the ``fused`` sensor).
+
+    Args:
+        scene: The scene.
+        camera: The camera.
+        directions_deg: Visual directions, deg, positive to the right.
+        stereo: The stereo template parameters.
+        flow: The flow template parameters.
+        backend: Both cues' backend.
+        perturb: Both cues' perturbations.
+        rule: As :class:`Fusion`'s.
+    """
+
+    def __init__(
+        self, scene: Scene, camera: Camera, directions_deg: Sequence[float],
+        stereo: StereoParams | None = None, flow: FlowParams | None = None, *,
+        backend: str = "auto", perturb: PerturbConfig | None = None, rule: str = DEFAULT_RULE,
+    ) -> None:  # fmt: skip
+        super().__init__(
+            StereoSensor(scene, camera, directions_deg, stereo, backend=backend, perturb=perturb),
+            FlowSensor(scene, camera, directions_deg, flow, backend=backend, perturb=perturb),
+            rule,
+        )
 
 
 def fuse_estimates(
@@ -664,12 +715,75 @@ def fuse_estimates(
                 stereo_variance=var)  # fmt: skip
 
 
+def _image_sensor(name: str, scene: Scene, rig: Rig, backend: str, images: object) -> Any:
+    """The image sensor ``name`` (:data:`IMAGE_SENSOR_NAMES`, :mod:`torchnav.images`)."""
+    from torchnav.images import FlowImageSensor, FusedImageSensor, StereoImageSensor
+
+    cam, dirs = rig.camera, rig.directions_deg
+    if name == "stereo-image":
+        return StereoImageSensor(scene, cam, dirs, rig.stereo, images, backend=backend)  # type: ignore[arg-type]
+    if name == "flow-image":
+        return FlowImageSensor(scene, cam, dirs, rig.flow, images, backend=backend)  # type: ignore[arg-type]
+    return FusedImageSensor(scene, cam, dirs, rig.stereo, rig.flow, images, backend=backend)  # type: ignore[arg-type]
+
+
+#: How :func:`make_sensor` builds each analytic sensor from ``(scene, rig, backend, perturb)``.
+_ANALYTIC: dict[str, Callable[[Scene, Rig, str, PerturbConfig], Any]] = {
+    "gt": lambda sc, rig, backend, _: GroundTruthSensor(sc, rig.camera, rig.directions_deg,
+                                                        _native(backend)),
+    "stereo": lambda sc, rig, backend, pt: StereoSensor(sc, rig.camera, rig.directions_deg,
+                                                        rig.stereo, backend=backend, perturb=pt),
+    "flow": lambda sc, rig, backend, pt: FlowSensor(sc, rig.camera, rig.directions_deg,
+                                                    rig.flow, backend=backend, perturb=pt),
+    "fused": lambda sc, rig, backend, pt: FusedSensor(sc, rig.camera, rig.directions_deg,
+                                                      rig.stereo, rig.flow, backend=backend,
+                                                      perturb=pt),
+}  # fmt: skip
+
+
+def make_sensor(
+    name: str,
+    scene: Scene,
+    camera: Camera,
+    directions_deg: Sequence[float] = DIRECTIONS_DEG,
+    stereo: StereoParams | None = None,
+    flow: FlowParams | None = None,
+    *,
+    backend: str = "auto",
+    images: object = None,
+    perturb: PerturbConfig | None = None,
+) -> Any:
+    """The sensor called ``name`` (one of :data:`SENSOR_NAMES`) on ``backend``, its signals
+    perturbed by ``perturb`` (ground truth never is).
+
+    ``images`` is the image sensors' :class:`torchnav.images.ImageParams` (default
+    ``ImageParams()``); the other sensors ignore it. The image sensors take no
+    perturbation (their errors are the matchers' own).
+
+    Raises:
+        ConfigError: a perturbation for an image sensor.
+        InputError: an unknown name (a ``ValueError``).
+    """
+    rig = Rig.of(camera, stereo, flow, directions_deg)
+    if name in IMAGE_SENSOR_NAMES:
+        if perturb is not None and perturb.active:
+            raise ConfigError(
+                f"perturb: the image sensor {name!r} takes no perturbation; set every "
+                "perturb level to 0 or use an analytic sensor"
+            )
+        return _image_sensor(name, scene, rig, backend, images)
+    if name not in _ANALYTIC:
+        raise InputError(f"sensor: unknown name {name!r}; expected one of {list(SENSOR_NAMES)}")
+    return _ANALYTIC[name](scene, rig, backend, perturb or PerturbConfig())
+
+
 def _pose_label(labels: Sequence[str] | None, k: int) -> str:
     return labels[k] if labels is not None else f"pose {k}"
 
 
 def check_poses_in_scene(scene: Scene, poses: Tensor, labels: Sequence[str] | None = None) -> None:
-    """Raise ``ValueError`` for a pose outside the room or on (inside) a wall.
+    """Raise :class:`layers.checks.InputError` (a ``ValueError``) for a pose outside the
+    room or on (inside) a wall.
 
     A pose is outside when some horizontal ray from it meets no wall
     (:func:`torchnav.kinematics.inside_room`); it is inside a wall when it lies within
@@ -684,7 +798,7 @@ def check_poses_in_scene(scene: Scene, poses: Tensor, labels: Sequence[str] | No
     from torchnav.kinematics import distance_to_walls, inside_room
 
     if not torch.isfinite(poses).all():
-        raise ValueError("pose: expected finite numbers, got NaN or inf")
+        raise InputError("pose: expected finite numbers, got NaN or inf")
     points = poses[:, :2]
     inside = inside_room(points, scene.walls)
     gap = distance_to_walls(points, scene.walls)
@@ -692,9 +806,9 @@ def check_poses_in_scene(scene: Scene, poses: Tensor, labels: Sequence[str] | No
         x, z = points[k].tolist()
         name = _pose_label(labels, k)
         if not bool(inside[k]):
-            raise ValueError(f"{name}: ({x:g}, {z:g}) is outside the room of scene {scene.name!r}")
+            raise InputError(f"{name}: ({x:g}, {z:g}) is outside the room of scene {scene.name!r}")
         if float(gap[k]) < 1e-6:
-            raise ValueError(f"{name}: ({x:g}, {z:g}) lies on a wall of scene {scene.name!r}")
+            raise InputError(f"{name}: ({x:g}, {z:g}) lies on a wall of scene {scene.name!r}")
 
 
 #: The largest ``|heading|`` in degrees that :func:`estimate_poses` and
@@ -727,21 +841,69 @@ def _poses_tensor(
     """Rows ``(x, z, heading_deg)`` as ``(N, 3)`` float64 ``(x, z, heading rad)``.
 
     Raises:
-        ValueError: for rows that are not three numbers, or ``|heading| >``
+        InputError: for rows that are not three numbers, or ``|heading| >``
             :data:`MAX_HEADING_DEG`.
     """
     p = torch.tensor([list(map(float, row)) for row in poses_deg], dtype=torch.float64)
     if p.dim() != 2 or p.shape[1] != 3:
-        raise ValueError(f"poses: expected rows (x, z, heading_deg), got shape {tuple(p.shape)}")
+        raise InputError(f"poses: expected rows (x, z, heading_deg), got shape {tuple(p.shape)}")
     headings = p[:, 2].tolist()
     for k, h in enumerate(headings):
         if math.isfinite(h) and abs(h) > MAX_HEADING_DEG:
-            raise ValueError(
+            raise InputError(
                 f"{_pose_label(labels, k)}: heading {h:g} deg is too large; expected "
                 f"|heading| <= {MAX_HEADING_DEG:g} deg"
             )
     p[:, 2] = torch.tensor([_heading_rad(h) for h in headings], dtype=torch.float64)
     return p
+
+
+def _motions_tensor(motions: Sequence[Sequence[float]], n: int) -> Tensor:
+    """Rows ``(v, omega_deg)`` as ``(n, 2)`` float64.
+
+    Raises:
+        InputError: not ``n`` rows of two finite numbers.
+    """
+    mot = torch.tensor([list(map(float, m)) for m in motions], dtype=torch.float64)
+    if mot.shape != (n, 2):
+        raise InputError(f"motions: expected {n} rows (v, omega_deg), got {tuple(mot.shape)}")
+    if not torch.isfinite(mot).all():
+        raise InputError("motion: expected finite numbers, got NaN or inf")
+    return mot
+
+
+def _template_sensors(
+    scene: Scene, rig: Rig, sensors: Sequence[str], perturb: PerturbConfig
+) -> tuple[StereoSensor | None, FlowSensor | None, Fusion | None]:
+    """The stereo and flow sensors ``sensors`` needs (``fused`` needs both), and their
+    fusion where asked for."""
+    fused = "fused" in sensors
+    stereo = (
+        StereoSensor(scene, rig.camera, rig.directions_deg, rig.stereo, perturb=perturb)
+        if "stereo" in sensors or fused
+        else None
+    )
+    flow = (
+        FlowSensor(scene, rig.camera, rig.directions_deg, rig.flow, perturb=perturb)
+        if "flow" in sensors or fused
+        else None
+    )
+    fusion = Fusion(stereo, flow) if fused and stereo is not None and flow is not None else None
+    return stereo, flow, fusion
+
+
+def _flow_item(est: FlowEstimate, k: int) -> dict[str, Any]:
+    return {
+        "distances": est.distances[k].tolist(),
+        "confidence": est.confidence[k].tolist(),
+        "omega_deg": float(est.yaw_rate_deg[k]),
+        "v": float(est.v[k]),
+        "v_trans": float(est.v_trans[k]),
+    }
+
+
+def _pair_item(distances: Tensor, confidence: Tensor, k: int) -> dict[str, Any]:
+    return {"distances": distances[k].tolist(), "confidence": confidence[k].tolist()}
 
 
 def estimate_poses(
@@ -750,7 +912,7 @@ def estimate_poses(
     motions: Sequence[Sequence[float]],
     sensors: Sequence[str] = ("gt", "stereo", "flow"),
     camera: Camera | None = None,
-    directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
+    directions_deg: Sequence[float] = DIRECTIONS_DEG,
     stereo: StereoParams | None = None,
     flow: FlowParams | None = None,
     *,
@@ -802,46 +964,37 @@ def estimate_poses(
     """
     unknown = [s for s in sensors if s not in SENSOR_NAMES]
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"sensor: unknown name {unknown[0]!r}; expected one of {list(SENSOR_NAMES)}"
         )
-    camera = camera or Camera()
-    step = chunk_frames(camera, chunk_pixels)  # a bad budget fails before any work
+    rig = Rig.of(camera, stereo, flow, directions_deg)
+    step = chunk_frames(rig.camera, chunk_pixels)  # a bad budget fails before any work
     poses = _poses_tensor(poses_deg, labels)
-    mot = torch.tensor([list(map(float, m)) for m in motions], dtype=torch.float64)
-    if mot.shape != (poses.shape[0], 2):
-        raise ValueError(
-            f"motions: expected {poses.shape[0]} rows (v, omega_deg), got {tuple(mot.shape)}"
-        )
-    if not torch.isfinite(mot).all():
-        raise ValueError("motion: expected finite numbers, got NaN or inf")
+    mot = _motions_tensor(motions, poses.shape[0])
     check_poses_in_scene(scene, poses, labels)
-    gt = ground_truth_distances(scene, poses, camera, tuple(directions_deg))
+    gt = ground_truth_distances(scene, poses, rig.camera, rig.directions_deg)
     out: list[dict] = [
         {
             "pose": [float(v) for v in row],
             "motion": [float(v) for v in m],
-            "directions_deg": [float(d) for d in directions_deg],
+            "directions_deg": list(rig.directions_deg),
             "ground_truth": gt[k].tolist(),
         }
         for k, (row, m) in enumerate(zip(poses_deg, mot.tolist(), strict=True))
     ]
     perturb = perturb or PerturbConfig()
-    perturb.check_camera(camera)
-    fused = "fused" in sensors
-    stereo_sensor = (
-        StereoSensor(scene, camera, directions_deg, stereo, perturb=perturb)
-        if "stereo" in sensors or fused
-        else None
-    )
-    flow_sensor = (
-        FlowSensor(scene, camera, directions_deg, flow, perturb=perturb)
-        if "flow" in sensors or fused
-        else None
-    )
+    perturb.check_camera(rig.camera)
+    stereo_sensor, flow_sensor, fusion = _template_sensors(scene, rig, sensors, perturb)
     image_sensors = {
         name: make_sensor(
-            name, scene, camera, directions_deg, stereo, flow, perturb=perturb, images=images
+            name,
+            scene,
+            rig.camera,
+            rig.directions_deg,
+            rig.stereo,
+            rig.flow,
+            perturb=perturb,
+            images=images,
         )
         for name in sensors
         if name in IMAGE_SENSOR_NAMES
@@ -850,44 +1003,27 @@ def estimate_poses(
     streams = frame_streams(len(out), perturb.seed)
     for start in range(0, len(out), step):
         block = slice(start, min(start + step, len(out)))
-        st = streams.select(block)
+        st, items = streams.select(block), out[block]
         if stereo_sensor is not None:
             res = stereo_sensor.estimate(poses[block], chunk_pixels=chunk_pixels, streams=st)
-            for k, item in enumerate(out[block]):
-                if "stereo" in sensors:
-                    item["stereo"] = {
-                        "distances": res.distances[k].tolist(),
-                        "confidence": res.confidence[k].tolist(),
-                    }
+            for k, item in enumerate(items if "stereo" in sensors else []):
+                item["stereo"] = _pair_item(res.distances, res.confidence, k)
         if flow_sensor is not None:
             fres = flow_sensor.estimate(
                 poses[block], mot[block, 0], omega[block], chunk_pixels=chunk_pixels, streams=st
             )
-            for k, item in enumerate(out[block] if "flow" in sensors else []):
-                item["flow"] = {
-                    "distances": fres.distances[k].tolist(),
-                    "confidence": fres.confidence[k].tolist(),
-                    "omega_deg": float(fres.yaw_rate_deg[k]),
-                    "v": float(fres.v[k]),
-                    "v_trans": float(fres.v_trans[k]),
-                }
-        if fused:
-            assert stereo_sensor is not None and flow_sensor is not None
-            cos_b = torch.cos(
-                torch.deg2rad(torch.tensor(list(directions_deg), dtype=torch.float64))
-            )
-            d, c = fuse_estimates(
-                res.distances, res.confidence, fres.distances, fres.confidence, DEFAULT_RULE,
-                perturb, camera, stereo_sensor.params, cos_b, flow_params=flow_sensor.params,
-            )  # fmt: skip
-            for k, item in enumerate(out[block]):
-                item["fused"] = {"distances": d[k].tolist(), "confidence": c[k].tolist()}
+            for k, item in enumerate(items if "flow" in sensors else []):
+                item["flow"] = _flow_item(fres, k)
+        if fusion is not None:
+            d, c = fusion.fuse(res.distances, res.confidence, fres.distances, fres.confidence)
+            for k, item in enumerate(items):
+                item["fused"] = _pair_item(d, c, k)
         if image_sensors:
             from torchnav.images import image_estimates
 
             for name, sensor in image_sensors.items():
                 found = image_estimates(sensor, poses[block], mot[block, 0], omega[block])
-                for item, est in zip(out[block], found, strict=True):
+                for item, est in zip(items, found, strict=True):
                     item[name] = est
         if progress is not None:
             progress(block.stop - block.start)
@@ -899,8 +1035,8 @@ def render_signals(
     pose_deg: Sequence[float],
     motion: Sequence[float] = (0.0, 0.0),
     camera: Camera | None = None,
-    baseline: float = 10.0,
-    offset: float = 10.0,
+    baseline: float | None = None,
+    offset: float | None = None,
     *,
     label: str = "pose",
     perturb: PerturbConfig | None = None,
@@ -909,7 +1045,9 @@ def render_signals(
 
     ``pose_deg`` is ``(x, z, heading_deg)``; the heading is reduced exactly to
     ``(-180, 180]`` degrees, and ``|heading_deg| >`` :data:`MAX_HEADING_DEG` is refused
-    (``ValueError``, naming the pose ``label``).
+    (``InputError``, a ``ValueError``, naming the pose ``label``). ``baseline`` and
+    ``offset`` (the flow arm ``a``) are the rig's, cm (default: those of
+    :class:`layers.StereoParams` and :class:`layers.FlowParams`).
 
     With ``perturb``, the signals are those the perturbed sensors see: the camera rendered
     pitched and at its true height (eq. 2's flow for a pitch), the disparity and flow
@@ -921,38 +1059,38 @@ def render_signals(
         ``x (H, W)``, ``y (H, W)``; with a signal perturbation also ``disparity_valid`` and
         ``flow_valid`` ``(H, W)``.
     """
-    camera = camera or Camera()
     perturb = perturb or PerturbConfig()
+    rig = Rig.of(
+        camera,
+        None if baseline is None else StereoParams(baseline=baseline),
+        None if offset is None else FlowParams(offset=offset),
+    )
     poses = _poses_tensor([pose_deg], [label])
     check_poses_in_scene(scene, poses, [label])
     v, omega_deg = (float(m) for m in motion)
     if not (math.isfinite(v) and math.isfinite(omega_deg)):
-        raise ValueError("motion: expected finite numbers, got NaN or inf")
-    depth, valid = render_depth(scene, poses, render_camera(camera, perturb),
-                                pitch_deg=perturb.pitch_deg)  # fmt: skip
-    x, y = camera.grid(torch.float64)
-    disp = disparity(depth, valid, camera.focal_length, baseline)
+        raise InputError("motion: expected finite numbers, got NaN or inf")
+    stereo = AnalyticSource("stereo", scene, rig, perturb)
+    flow_source = AnalyticSource("flow", scene, rig, perturb)
+    depth, valid = render_depth(scene, poses, stereo.render_camera, pitch_deg=perturb.pitch_deg)
     vz = torch.tensor([v], dtype=torch.float64)
     om = torch.tensor([math.radians(omega_deg)], dtype=torch.float64)
-    f = camera.focal_length
-    if perturb.pitch_deg == 0:
-        flow = curvilinear_flow(depth, valid, x, y, f, vz, om, offset=offset)
-    else:
-        flow = pitched_curvilinear_flow(depth, valid, x, y, f, vz, om, offset=offset,
-                                        pitch_deg=perturb.pitch_deg)  # fmt: skip
+    disp = stereo.from_depth(depth, valid, None, None)
+    flow = flow_source.from_depth(depth, valid, vz, om)
     out = {}
     if perturb.signal_noise:
         streams = frame_streams(1, perturb.seed)
-        disp, disp_ok = perturb_disparity(disp, valid, perturb, camera,
-                                          streams.generators["stereo"])  # fmt: skip
-        flow, flow_ok = perturb_flow(flow, valid, perturb, camera, streams.generators["flow"])
+        disp, disp_ok = apply_transforms(signal_transforms(perturb, "stereo", rig.camera),
+                                         disp, valid, streams)  # fmt: skip
+        flow, flow_ok = apply_transforms(signal_transforms(perturb, "flow", rig.camera),
+                                         flow, valid, streams)  # fmt: skip
         out = {"disparity_valid": disp_ok[0].numpy(), "flow_valid": flow_ok[0].numpy()}
     return {
         "depth": depth[0].numpy(),
         "valid": valid[0].numpy(),
         "disparity": disp[0].numpy(),
         "flow": flow[0].numpy(),
-        "x": x.numpy(),
-        "y": y.numpy(),
+        "x": stereo.x.numpy(),
+        "y": stereo.y.numpy(),
         **out,
     }

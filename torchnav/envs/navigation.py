@@ -17,6 +17,7 @@ in :meth:`NavigationEnv.state_dict` like the others.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -25,12 +26,12 @@ from typing import Any, NamedTuple, NoReturn
 import torch
 from torch import Tensor
 
-from layers import FlowParams, StereoParams, checks
+from layers import checks
 from layers.backends import BACKENDS
+from layers.checks import InputError, InputTypeError, TorchnavError
 from layers.native import CStruct
-from torchnav.camera import Camera
 from torchnav.caster import _library as _c_library
-from torchnav.config import EnvConfig
+from torchnav.config import SensingConfig
 from torchnav.kinematics import (
     TWO_PI,
     _advance,
@@ -40,7 +41,8 @@ from torchnav.kinematics import (
     step_poses,
     wall_boxes,
 )
-from torchnav.perturb import PerturbConfig, PerturbStreams
+from torchnav.perturb import PerturbStreams
+from torchnav.rig import Rig
 from torchnav.rng import make_generator
 from torchnav.scene import Scene, load_scene
 from torchnav.sensors import SENSOR_NAMES, GroundTruthSensor, make_sensor
@@ -49,6 +51,8 @@ __all__ = [
     "ACTION_NAMES",
     "NUM_ACTIONS",
     "NUM_STATES",
+    "SENSING_SECTIONS",
+    "EnvStateError",
     "NavigationEnv",
     "Observation",
     "StepResult",
@@ -60,6 +64,17 @@ __all__ = [
 ACTION_NAMES: tuple[str, str, str] = ("forward", "cw", "ccw")
 NUM_ACTIONS = 3
 NUM_STATES = 27
+
+#: The keywords of :class:`NavigationEnv` that replace a section of its sensing
+#: configuration, and the section each replaces (``config`` is the former name of ``env``).
+SENSING_SECTIONS: dict[str, str] = {
+    "camera": "camera", "env": "env", "config": "env", "stereo": "stereo", "flow": "flow",
+    "perturb": "perturb", "images": "images",
+}  # fmt: skip
+
+
+class EnvStateError(TorchnavError, RuntimeError):
+    """The environment is used before :meth:`NavigationEnv.reset`."""
 
 
 def distance_bins(distances: Tensor, edges: Sequence[float] = (10.0, 20.0, 40.0)) -> Tensor:
@@ -136,7 +151,7 @@ def _replace_rows(values: Tensor, rows: Tensor, new: Tensor) -> Tensor:
 
 
 def _bad_actions(actions: Tensor) -> NoReturn:
-    raise ValueError(f"actions: expected values in 0..{NUM_ACTIONS - 1}, got {actions.tolist()}")
+    raise InputError(f"actions: expected values in 0..{NUM_ACTIONS - 1}, got {actions.tolist()}")
 
 
 @dataclass
@@ -174,7 +189,7 @@ class _NativeStep:
             "eps": 1e-9, "table": env.action_table, "two_pi": TWO_PI,
             "turn_reward": _float32(cfg.turn_reward),
             "collision_reward": _float32(cfg.collision_reward), "max_steps": cfg.max_steps,
-            "beta": env.truth._beta, "bin0": float(env._bounds[0]),
+            "beta": env.truth.beta, "bin0": float(env._bounds[0]),
             "bin1": float(env._bounds[1]),
         }  # fmt: skip
         self.struct = CStruct(self.ffi, "tn_env", values)
@@ -219,21 +234,60 @@ class _NativeStep:
         return state
 
 
+def _seed_list(num_envs: object, seed: object, seeds: Sequence[int] | None) -> list[int]:
+    """The robots' seeds: ``seeds``, or ``seed, seed + 1, ...`` for ``num_envs`` robots.
+
+    Raises:
+        InputError: a bad ``num_envs`` or ``seed``, or no seeds.
+    """
+    if seeds is None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise InputError(f"num_envs: expected a positive integer, got {num_envs!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise InputError(f"seed: expected a non-negative integer, got {seed!r}")
+        seeds = [seed + k for k in range(num_envs)]
+    if len(seeds) == 0:
+        raise InputError("seeds: expected at least one seed, got none")
+    return [int(s) for s in seeds]
+
+
+def _sensing(sensing: SensingConfig | None, sections: dict[str, Any]) -> SensingConfig:
+    """``sensing`` (default :class:`SensingConfig`) with the named ``sections`` replaced.
+
+    Raises:
+        InputTypeError: ``sensing`` of another type, or an unknown section name.
+    """
+    if sensing is None:
+        sensing = SensingConfig()
+    elif not isinstance(sensing, SensingConfig):
+        raise InputTypeError(
+            f"sensing: expected a torchnav.config.SensingConfig, got {type(sensing).__name__}"
+        )
+    unknown = sorted(set(sections) - set(SENSING_SECTIONS))
+    if unknown:
+        raise InputTypeError(
+            f"NavigationEnv: unexpected keyword {unknown[0]!r}; expected one of "
+            f"{sorted(SENSING_SECTIONS)} (sections of sensing)"
+        )
+    given = {SENSING_SECTIONS[k]: v for k, v in sections.items() if v is not None}
+    return dataclasses.replace(sensing, **given) if given else sensing
+
+
 class NavigationEnv:
     """``N`` robots learning collision avoidance in one scene (``docs/model.md`` §5).
 
     Args:
         scene: A :class:`~torchnav.scene.Scene`, a fixed scene name or a scene file path.
         sensor: ``"gt"``, ``"stereo"``, ``"flow"``, ``"fused"`` (both cues fused,
-            :class:`torchnav.sensors.FusedSensor`), ``"stereo-image"`` or ``"flow-image"``
-            (:data:`torchnav.sensors.SENSOR_NAMES`) — where the distances come from.
+            :class:`torchnav.sensors.FusedSensor`), ``"stereo-image"``, ``"flow-image"`` or
+            ``"fused-image"`` (:data:`torchnav.sensors.SENSOR_NAMES`) — where the distances
+            come from.
         num_envs: Number of robots ``N``.
         seed: Seed of robot 0; robot ``k`` uses ``seed + k`` (or pass ``seeds``).
         seeds: One seed per robot (overrides ``seed`` and ``num_envs``).
-        camera: The camera (Table 1 defaults).
-        config: Task parameters (actions, rewards, step limit, bins).
-        stereo: Stereo template parameters (``sensor="stereo"``).
-        flow: Flow template parameters (``sensor="flow"``).
+        sensing: The sensing configuration (:class:`torchnav.config.SensingConfig`: the
+            camera, the stereo and flow template parameters, the task ``env``, the
+            perturbations, the image sensors' parameters; default: all defaults).
         auto_reset: Reset finished robots inside :meth:`step` (default). With ``False`` a
             finished robot keeps its last pose until :meth:`reset_where` is called (the
             TorchRL and Gymnasium adapters use this).
@@ -243,10 +297,16 @@ class NavigationEnv:
             ground truth, states) is one C call where the C renderer runs and the camera
             turns in place (:file:`torchnav/_env.c`; the same poses, rewards and states as
             the torch path to the bit); otherwise it runs in torch.
-        images: How the image sensors (``stereo-image``, ``flow-image``) render and
-            measure, a :class:`torchnav.images.ImageParams` (default ``ImageParams()``).
-        perturb: Perturbations between the simulator and the templates (default none,
-            :class:`torchnav.perturb.PerturbConfig`); ground truth is never perturbed.
+        **sections: Sections of ``sensing`` replaced by name (:data:`SENSING_SECTIONS`):
+            ``camera=``, ``env=`` (or ``config=``), ``stereo=``, ``flow=``, ``perturb=``,
+            ``images=``; ``None`` keeps the section.
+
+    Raises:
+        InputError: a bad ``num_envs``, ``seed``, ``seeds``, ``sensor`` or ``backend``.
+        InputTypeError: ``sensing`` that is not a :class:`~torchnav.config.SensingConfig`,
+            or an unknown keyword.
+        ConfigError: sections that do not fit together (a mount height error that puts
+            the camera below the floor).
 
     Example:
         >>> env = NavigationEnv("simple", "gt", num_envs=2, seed=0)
@@ -263,52 +323,36 @@ class NavigationEnv:
         num_envs: int = 1,
         seed: int = 0,
         seeds: Sequence[int] | None = None,
-        camera: Camera | None = None,
-        config: EnvConfig | None = None,
-        stereo: StereoParams | None = None,
-        flow: FlowParams | None = None,
+        sensing: SensingConfig | None = None,
+        *,
         auto_reset: bool = True,
         backend: str = "auto",
-        images: Any = None,
-        perturb: PerturbConfig | None = None,
+        **sections: Any,
     ) -> None:
         self.auto_reset = bool(auto_reset)
-        if seeds is None:
-            if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-                raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
-            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-                raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
-            seeds = [seed + k for k in range(num_envs)]
-        if len(seeds) == 0:
-            raise ValueError("seeds: expected at least one seed, got none")
+        self.seeds = _seed_list(num_envs, seed, seeds)
+        self.num_envs = len(self.seeds)
         if sensor not in SENSOR_NAMES:
-            raise ValueError(
+            raise InputError(
                 f"sensor: unknown name {sensor!r}; expected one of {list(SENSOR_NAMES)}"
             )
-        self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
-        self.camera = camera or Camera()
-        self.config = config or EnvConfig()
         checks.check_choice("backend", backend, (*BACKENDS, "auto"))
-        self.stereo_config = stereo or StereoParams()
-        self.flow_config = flow or FlowParams()
-        self.perturb = perturb or PerturbConfig()
+        self.sensing = _sensing(sensing, sections)
+        self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self.camera = self.sensing.camera
+        self.config = self.sensing.env
+        self.stereo_config = self.sensing.stereo
+        self.flow_config = self.sensing.flow
+        self.perturb = self.sensing.perturb
+        self.rig = Rig.of(self.camera, self.stereo_config, self.flow_config,
+                          self.config.directions_deg)  # fmt: skip
         self.sensor_name = sensor
-        self.seeds = [int(s) for s in seeds]
-        self.num_envs = len(self.seeds)
-        directions = self.config.directions_deg
         native = None if backend in ("auto", "native") else False
-        self.truth = GroundTruthSensor(self.scene, self.camera, directions, native)
+        self.truth = GroundTruthSensor(self.scene, self.camera, self.rig.directions_deg, native)
         self.sensor = make_sensor(
-            sensor,
-            self.scene,
-            self.camera,
-            directions,
-            self.stereo_config,
-            self.flow_config,
-            backend=backend,
-            images=images,
-            perturb=self.perturb,
-        )
+            sensor, self.scene, self.camera, self.rig.directions_deg, self.stereo_config,
+            self.flow_config, backend=backend, images=self.sensing.images, perturb=self.perturb,
+        )  # fmt: skip
         #: Whether the sensor draws noise (then every robot has its perturbation streams).
         self._noisy = self.sensor_name != "gt" and self.perturb.signal_noise
         cfg = self.config
@@ -317,7 +361,7 @@ class NavigationEnv:
         self.action_table = torch.tensor(
             [[cfg.step_cm, 0.0], [0.0, turn], [0.0, -turn]], dtype=torch.float64
         )
-        self.arm = self.flow_config.offset if cfg.mounted_camera else 0.0
+        self.arm = self.rig.arm if cfg.mounted_camera else 0.0
         self._robots: _RobotState | None = None
         # Per-scene data for the step's fast path (the sensors cache their own).
         self._walls = self.scene.walls.to(torch.float64)
@@ -325,7 +369,8 @@ class NavigationEnv:
         self._bounds = torch.tensor(tuple(cfg.bin_edges)[:2], dtype=torch.float64)
         self._state_weights = torch.tensor([9, 3, 1])
         #: Whether the step may run in C (built on first use: :meth:`_native_step`).
-        self._use_native = native is None and self.arm == 0 and len(directions) == 3
+        n_dirs = len(self.rig.directions_deg)
+        self._use_native = native is None and self.arm == 0 and n_dirs == 3
         self._stepper: _NativeStep | None = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -383,7 +428,7 @@ class NavigationEnv:
     @property
     def _robot_state(self) -> _RobotState:
         if self._robots is None:
-            raise RuntimeError("NavigationEnv: call reset() before step()")
+            raise EnvStateError("NavigationEnv: call reset() before step()")
         return self._robots
 
     @property
@@ -426,7 +471,7 @@ class NavigationEnv:
         r = self._robot_state
         actions = torch.as_tensor(actions)
         if actions.shape != (self.num_envs,) or actions.dtype.is_floating_point:
-            raise ValueError(
+            raise InputError(
                 f"actions: expected an integer tensor of shape ({self.num_envs},), "
                 f"got {actions.dtype} {tuple(actions.shape)}"
             )
@@ -512,7 +557,7 @@ class NavigationEnv:
         r = self._robot_state
         mask = torch.as_tensor(mask, dtype=torch.bool)
         if mask.shape != (self.num_envs,):
-            raise ValueError(f"mask: expected shape ({self.num_envs},), got {tuple(mask.shape)}")
+            raise InputError(f"mask: expected shape ({self.num_envs},), got {tuple(mask.shape)}")
         index = torch.nonzero(mask).flatten().tolist()
         r.poses[mask] = self._spawn(index)
         # new tensors: a step's path_length and steps may be these (the C step's are)
@@ -542,14 +587,14 @@ class NavigationEnv:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` returned."""
         if list(state["seeds"]) != self.seeds:
-            raise ValueError(f"state: expected seeds {self.seeds}, got {list(state['seeds'])}")
+            raise InputError(f"state: expected seeds {self.seeds}, got {list(state['seeds'])}")
         gens = [make_generator(s, "env") for s in self.seeds]
         for g, s in zip(gens, state["generators"], strict=True):
             g.set_state(s)
         streams = self._new_streams()
         if streams is not None:
             if "perturb_streams" not in state:
-                raise ValueError("state: holds no perturbation streams; it is not this env's")
+                raise InputError("state: holds no perturbation streams; it is not this env's")
             streams.load_state_dict(state["perturb_streams"])
         self._robots = _RobotState(
             poses=state["poses"].clone(),

@@ -35,6 +35,7 @@ from torchnav.camera import Camera
 from torchnav.images import ImageParams
 from torchnav.io import atomic_write_text
 from torchnav.perturb import PerturbConfig
+from torchnav.rig import DIRECTIONS_DEG
 
 __all__ = [
     "RUN_ONLY_KEYS",
@@ -129,8 +130,9 @@ class EnvConfig:
     """Reward of a rotation (added to the collision reward if both happen)."""
     bin_edges: tuple[float, float, float] = (10.0, 20.0, 40.0)
     """Upper edges of the distance bins ``(0, 10]``, ``(10, 20]``, ``(20, 40]`` (and beyond)."""
-    directions_deg: tuple[float, float, float] = (60.0, 0.0, -60.0)
-    """Visual directions ``beta``, positive to the camera's right (``d1, d2, d3``)."""
+    directions_deg: tuple[float, float, float] = DIRECTIONS_DEG
+    """Visual directions ``beta``, positive to the camera's right (``d1, d2, d3``; the
+    paper's ``(60, 0, -60)``, :data:`torchnav.rig.DIRECTIONS_DEG`)."""
 
     def __post_init__(self) -> None:
         _positive("step_cm", self.step_cm)
@@ -338,28 +340,46 @@ def _assign(config: T, values: Sequence[tuple[str, Any, str]]) -> T:
 
 @dataclasses.dataclass(frozen=True)
 class SensingConfig:
-    """The sections of a run's ``config.toml`` that sensing reads (``torchnav estimate``,
-    ``torchnav render``): a run's configuration without its learning.
+    """The sections of a configuration that sensing reads: the task, the camera, the two
+    template models, the perturbations and the image sensors' parameters.
 
-    A training run's file holds these sections and more (:data:`RUN_ONLY_KEYS`), which
-    :func:`read_config` passes over for this class.
+    ``torchnav estimate`` and ``torchnav render`` read it, the environment takes it
+    (:class:`torchnav.envs.NavigationEnv`), and a training run's configuration extends it
+    (``training.runs.RunConfig``) with its learning: a training run's file holds these
+    sections and more (:data:`RUN_ONLY_KEYS`), which :func:`read_config` passes over for
+    this class.
+
+    Raises:
+        ConfigError: ``perturb.height_error_cm`` that puts the camera at or below the floor.
     """
 
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    """The task (actions, rewards, step limit, bins, visual directions)."""
     camera: Camera = dataclasses.field(default_factory=Camera)
     """The camera (Table 1)."""
     stereo: StereoParams = dataclasses.field(default_factory=StereoParams)
     """Stereo template models."""
     flow: FlowParams = dataclasses.field(default_factory=FlowParams)
     """Flow template models."""
-    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
-    """The task (its visual directions and bins)."""
     perturb: PerturbConfig = dataclasses.field(default_factory=PerturbConfig)
     """Perturbations between the simulator and the templates (none by default)."""
     images: ImageParams = dataclasses.field(default_factory=ImageParams)
-    """How the image sensors render and measure (``stereo-image``, ``flow-image``)."""
+    """How the image sensors render and measure (``stereo-image``, ``flow-image``,
+    ``fused-image`` only)."""
 
     def __post_init__(self) -> None:
         self.perturb.check_camera(self.camera)
+
+    @property
+    def sensing(self) -> SensingConfig:
+        """These sections alone, as a :class:`SensingConfig` (itself for one; a run's
+        configuration drops its learning)."""
+        if type(self) is SensingConfig:
+            return self
+        return SensingConfig(**{f.name: getattr(self, f.name) for f in _SENSING_FIELDS})
+
+
+_SENSING_FIELDS = dataclasses.fields(SensingConfig)
 
 
 #: Top-level keys of a training run's ``config.toml`` that belong to the run, not to

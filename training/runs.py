@@ -38,7 +38,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
@@ -46,12 +46,9 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import Tensor
 
-from torchnav.camera import Camera
-from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
+from torchnav.config import ConfigError, SensingConfig, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES
-from torchnav.images import ImageParams
 from torchnav.io import atomic_write_bytes, atomic_write_text
-from torchnav.perturb import PerturbConfig
 from torchnav.scene import SCENES
 from torchnav.sensors import IMAGE_SENSOR_NAMES, SENSOR_NAMES
 
@@ -165,9 +162,11 @@ def check_positive_ints(config: Any, names: Iterable[str]) -> None:
 
 # ---------------------------------------------------------------------------- configs
 @dataclass(frozen=True)
-class RunConfig:
-    """What every training run has: the task and its sensor, the seeds, the checkpoints and
-    the parameters of the simulator and template models.
+class RunConfig(SensingConfig):
+    """What every training run has: the task and its sensor, the seeds, the checkpoints,
+    and the sensing configuration it extends (:class:`torchnav.config.SensingConfig`: the
+    sections ``env``, ``camera``, ``stereo``, ``flow``, ``perturb``, ``images``, in
+    ``config.toml`` as before; :attr:`sensing` gives them alone).
 
     Each learner's configuration extends it (``training.qlearning.TrainConfig``,
     ``training.dqn.DQNTrainConfig``) and names itself in :attr:`learner`, which
@@ -181,7 +180,7 @@ class RunConfig:
     """Fixed scene name (``simple``, ``complex``, ``fig3``) or a scene file path."""
     sensor: str = "gt"
     """Where the distances come from (:data:`torchnav.sensors.SENSOR_NAMES`): ``gt``,
-    ``stereo``, ``flow``, ``fused``, ``stereo-image`` or ``flow-image``."""
+    ``stereo``, ``flow``, ``fused``, ``stereo-image``, ``flow-image`` or ``fused-image``."""
     epochs: int = 500
     """Epochs per seed (the paper: 500)."""
     seeds: int = 1
@@ -191,20 +190,9 @@ class RunConfig:
     """First seed."""
     checkpoint_every: int = 5000
     """Environment steps between checkpoints (DQN: at the next collector batch's end)."""
-    env: EnvConfig = field(default_factory=EnvConfig)
-    """The task (actions, rewards, step limit, bins)."""
-    camera: Camera = field(default_factory=Camera)
-    """The camera (Table 1)."""
-    stereo: StereoConfig = field(default_factory=StereoConfig)
-    """Stereo template models."""
-    flow: FlowConfig = field(default_factory=FlowConfig)
-    """Flow template models."""
-    perturb: PerturbConfig = field(default_factory=PerturbConfig)
-    """Perturbations between the simulator and the templates (default none)."""
-    images: ImageParams = field(default_factory=ImageParams)
-    """How the image sensors render and measure (``stereo-image``, ``flow-image`` only)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         check_positive_ints(self, ("epochs", "seeds", "checkpoint_every"))
         check(
             not (self.perturb.active and self.sensor in IMAGE_SENSOR_NAMES),

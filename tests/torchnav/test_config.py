@@ -139,3 +139,14 @@ def test_dotted_key_overrides():
 def test_dotted_key_override_errors_name_the_key(assignment, match):
     with pytest.raises(ConfigError, match=match):
         apply_overrides(_Nested(), [assignment])
+
+
+def test_sensing_config_sections_and_its_view():
+    """The six sections, in ``config.toml``'s order; ``sensing`` of one is itself."""
+    from torchnav.config import SensingConfig
+
+    names = [f.name for f in dataclasses.fields(SensingConfig)]
+    assert names == ["env", "camera", "stereo", "flow", "perturb", "images"]
+    cfg = SensingConfig()
+    assert cfg.sensing is cfg
+    assert from_dict(SensingConfig, to_dict(cfg)) == cfg

@@ -185,3 +185,34 @@ def test_toml_like_scene_object():
     env = NavigationEnv(scene, "gt", num_envs=2, seed=0)
     obs = env.reset()
     assert (obs.true_distances > 0).all() and (obs.true_distances < 30).all()
+
+
+def test_env_takes_one_sensing_configuration():
+    """``sensing=`` gives the trajectories of the same sections passed one by one; a
+    section keyword replaces that section; wrong arguments are refused by name."""
+    from layers import StereoParams
+    from layers.checks import InputTypeError
+    from torchnav.config import SensingConfig
+    from torchnav.perturb import PerturbConfig
+
+    sensing = SensingConfig(
+        env=EnvConfig(turn_deg=20.0), stereo=StereoParams(sigma_distance=0.2),
+        perturb=PerturbConfig(disparity_sigma_px=0.4, dropout=0.05),
+    )  # fmt: skip
+    one = NavigationEnv("simple", "stereo", num_envs=3, seed=2, sensing=sensing)
+    apart = NavigationEnv("simple", "stereo", num_envs=3, seed=2, config=sensing.env,
+                          stereo=sensing.stereo, perturb=sensing.perturb)  # fmt: skip
+    assert one.sensing == apart.sensing and one.config.turn_deg == 20.0
+    a, b = one.reset(), apart.reset()
+    g = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        act = torch.randint(0, 3, (3,), generator=g)
+        a, b = one.step(act).observation, apart.step(act).observation
+        assert torch.equal(a.distances, b.distances) and torch.equal(a.state, b.state)
+    assert NavigationEnv("simple", sensing=sensing, env=EnvConfig()).config == EnvConfig()
+    with pytest.raises(InputTypeError, match="unexpected keyword 'camra'"):
+        NavigationEnv("simple", camra=None)
+    with pytest.raises(
+        InputTypeError, match=r"sensing: expected a torchnav\.config\.Sensing"
+    ):
+        NavigationEnv("simple", "gt", 1, 0, None, EnvConfig())

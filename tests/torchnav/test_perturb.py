@@ -450,3 +450,64 @@ def test_robustness_markdown_checks_the_fusion_target():
     tied = robustness_markdown(_study(0.6))
     assert "- dropout = 1: fused 60.0 % against 60.0 % (both cues degrade)" in tied
     assert "- dropout = 1: fused 59.0 % against 60.0 %" in robustness_markdown(_study(0.59))
+
+
+# ------------------------------------------------------------------- signal transforms
+
+
+def test_signal_transforms_one_per_positive_level_in_order():
+    from torchnav.perturb import Dropout, GaussianNoise, Quantise, signal_transforms
+
+    assert signal_transforms(PerturbConfig(pitch_deg=5.0), "stereo", CAM) == []
+    kinds = [type(t) for t in signal_transforms(NOISY, "stereo", CAM)]
+    assert kinds == [GaussianNoise, Quantise, Dropout]
+    assert [type(t) for t in signal_transforms(NOISY, "flow", CAM)] == [GaussianNoise, Dropout]
+    with pytest.raises(ValueError, match="cue: expected one of"):
+        signal_transforms(NOISY, "sonar", CAM)
+
+
+def test_each_transform_known_values():
+    """Noise adds sigma px times each frame's own standard normals; quantisation rounds to
+    the step; dropout keeps a pixel where its uniform number reaches the rate."""
+    from torchnav.perturb import Dropout, GaussianNoise, Quantise
+
+    cam = Camera(width=4, height=3)
+    px = cam.plane_size / cam.width
+    d = torch.full((2, 3, 4), 0.3, dtype=F64)
+    ok = torch.ones(2, 3, 4, dtype=torch.bool)
+    ok[1, 0, 0] = False
+    gens = [make_generator(k, "t") for k in range(2)]
+    noisy, v = GaussianNoise("stereo", 0.5, cam)(d, ok, gens)
+    want = torch.stack([0.3 + 0.5 * px * torch.randn((3, 4), generator=make_generator(k, "t"),
+                                                       dtype=F64) for k in range(2)])  # fmt: skip
+    assert torch.equal(noisy, torch.where(ok, want, 0.0)) and torch.equal(v, ok)
+    q, _ = Quantise(1.0, cam)(torch.tensor([[[0.26, 0.24, -0.13, -0.12]]], dtype=F64),
+                              torch.ones(1, 1, 4, dtype=torch.bool))  # fmt: skip
+    assert q.tolist() == [[[0.25, 0.25, -0.25, 0.0]]]
+    kept, k_ok = Dropout("stereo", 0.5, cam)(d, ok, [make_generator(k, "t") for k in range(2)])
+    u = torch.stack([torch.rand((3, 4), generator=make_generator(k, "t"), dtype=F64)
+                     for k in range(2)])  # fmt: skip
+    assert torch.equal(k_ok, ok & (u >= 0.5)) and torch.equal(kept, torch.where(k_ok, d, 0.0))
+
+
+def test_transforms_compose_as_perturb_disparity_and_draw_per_frame():
+    """The chain of a configuration is :func:`perturb_disparity`; a frame's draws are the
+    same alone or in a batch, and a drawing transform needs streams."""
+    from layers.checks import InputError
+    from torchnav.perturb import apply_transforms, signal_transforms
+
+    scene = get_scene("simple")
+    p = _poses("simple", 3)
+    depth, valid = render_depth(scene, p, CAM)
+    disp = torch.where(valid, CAM.focal_length * 10.0 / depth.clamp_min(1e-9), 0.0)
+    st = frame_streams(3, NOISY.seed)
+    chain = signal_transforms(NOISY, "stereo", CAM)
+    got, ok = apply_transforms(chain, disp, valid, st)
+    ref, ref_ok = perturb_disparity(disp, valid, NOISY, CAM, frame_streams(3).generators["stereo"])
+    assert torch.equal(got, ref) and torch.equal(ok, ref_ok)
+    for k in range(3):
+        one, one_ok = apply_transforms(chain, disp[k : k + 1], valid[k : k + 1],
+                                       frame_streams(3).select([k]))  # fmt: skip
+        assert torch.equal(one[0], got[k]) and torch.equal(one_ok[0], ok[k])
+    with pytest.raises(InputError, match="streams"):
+        apply_transforms(chain, disp, valid, None)

@@ -376,3 +376,59 @@ def test_fused_weights_read_the_configured_widths():
     want, both = _gated_by_hand(ds, cs, df, cf, 0.5, 0.3)
     assert int(both.sum()) >= 20
     assert torch.allclose(sensor(poses, v, w)[both], want[both], rtol=1e-12, atol=0)
+
+
+def test_rig_reads_the_geometry_and_the_sensors_read_the_rig():
+    """Mount height, baseline, arm and directions come from their one configuration field."""
+    from torchnav.rig import DIRECTIONS_DEG, Rig
+
+    cam = Camera(mount_height=12.0)
+    rig = Rig.of(cam, StereoParams(baseline=5.0), FlowParams(offset=3.0), [30, 0, -30])
+    assert (rig.height, rig.baseline, rig.arm) == (12.0, 5.0, 3.0)
+    assert rig.directions_deg == (30.0, 0.0, -30.0)
+    assert rig.fb == cam.focal_length * 5.0
+    assert torch.allclose(rig.cos_beta(), torch.tensor([math.sqrt(3) / 2, 1.0, math.sqrt(3) / 2],
+                                                       dtype=torch.float64))  # fmt: skip
+    assert Rig().directions_deg == DIRECTIONS_DEG == DIRS
+    flow = FlowSensor(get_scene("simple"), cam, (30, 0, -30), FlowParams(offset=3.0))
+    assert float(flow.module.hcam) == 12.0 and flow.rig.arm == 3.0
+    assert flow.directions_deg == (30.0, 0.0, -30.0)
+    with pytest.raises(ValueError, match="directions_deg: expected finite numbers"):
+        Rig.of(directions_deg=[math.nan])
+
+
+def test_fusion_combines_any_stereo_and_flow_sensor():
+    """``Fusion`` of two sensors is the ``fused`` sensor of their parameters, bit for bit,
+    and fuses by their widths."""
+    from torchnav.fusion import fuse
+    from torchnav.perturb import PerturbConfig
+    from torchnav.sensors import FusedSensor, Fusion, make_sensor
+
+    scene = get_scene("complex")
+    poses = sample_free_poses(scene, 6, torch.Generator().manual_seed(4))
+    _, v, w = _action_motions(6)
+    sp, fp = StereoParams(sigma_distance=0.3), FlowParams(sigma_distance=0.5)
+    pert = PerturbConfig(disparity_sigma_px=0.3, dropout=0.05)
+    st, fl = StereoSensor(scene, CAM, DIRS, sp, perturb=pert), FlowSensor(scene, CAM, DIRS, fp,
+                                                                          perturb=pert)  # fmt: skip
+    both = Fusion(st, fl)
+    d, c = both(poses, v, w, confidence=True)
+    d2, c2 = FusedSensor(scene, CAM, DIRS, sp, fp, perturb=pert)(poses, v, w, confidence=True)
+    assert torch.equal(d, d2) and torch.equal(c, c2)
+    assert torch.equal(d, make_sensor("fused", scene, CAM, DIRS, sp, fp, perturb=pert)(poses, v, w))
+    ds, cs = st(poses, confidence=True)
+    df, cf = fl(poses, v, w, confidence=True)
+    plain = Fusion(st, fl, "precision").fuse(ds, cs, df, cf)[0]
+    assert torch.equal(plain, fuse(ds, cs, df, cf, "precision", stereo_params=sp,
+                                   flow_params=fp)[0])  # fmt: skip
+    with pytest.raises(ValueError, match="rule: expected one of"):
+        Fusion(st, fl, "average")
+
+
+def test_make_sensor_refuses_an_unknown_name():
+    from layers.checks import InputError
+    from torchnav.sensors import SENSOR_NAMES, make_sensor
+
+    with pytest.raises(InputError, match="sensor: unknown name 'sonar'"):
+        make_sensor("sonar", get_scene("simple"), CAM)
+    assert {"gt", "stereo", "flow", "fused"} <= set(SENSOR_NAMES)

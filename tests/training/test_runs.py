@@ -171,3 +171,14 @@ def test_stop_signals_record_the_first_signal_and_restore_the_handlers(signum):
         err = stop.interrupted("here")
     assert {s: signal.getsignal(s) for s in StopSignals.SIGNALS} == before
     assert isinstance(err, KeyboardInterrupt) and err.signum == signum
+
+
+def test_run_config_extends_the_sensing_configuration():
+    """A run's configuration is a SensingConfig and more; ``sensing`` drops the rest."""
+    from torchnav.config import EnvConfig, SensingConfig
+    from training.qlearning import TrainConfig
+
+    cfg = TrainConfig(epochs=3, env=EnvConfig(turn_deg=20.0))
+    assert isinstance(cfg, SensingConfig)
+    assert cfg.sensing == SensingConfig(env=EnvConfig(turn_deg=20.0))
+    assert type(cfg.sensing) is SensingConfig

@@ -892,6 +892,21 @@ def _template_sensors(
     return stereo, flow, fusion
 
 
+def _pose_items(
+    poses_deg: Sequence[Sequence[float]], motions: Tensor, rig: Rig, truth: Tensor
+) -> list[dict]:
+    """:func:`estimate_poses`'s dictionaries before the sensors' entries."""
+    return [
+        {
+            "pose": [float(v) for v in row],
+            "motion": [float(v) for v in m],
+            "directions_deg": list(rig.directions_deg),
+            "ground_truth": truth[k].tolist(),
+        }
+        for k, (row, m) in enumerate(zip(poses_deg, motions.tolist(), strict=True))
+    ]
+
+
 def _flow_item(est: FlowEstimate, k: int) -> dict[str, Any]:
     return {
         "distances": est.distances[k].tolist(),
@@ -904,6 +919,40 @@ def _flow_item(est: FlowEstimate, k: int) -> dict[str, Any]:
 
 def _pair_item(distances: Tensor, confidence: Tensor, k: int) -> dict[str, Any]:
     return {"distances": distances[k].tolist(), "confidence": confidence[k].tolist()}
+
+
+def _estimate_block(
+    sensors: Sequence[str],
+    cues: tuple[StereoSensor | None, FlowSensor | None, Fusion | None],
+    image_sensors: dict[str, Any],
+    items: list[dict],
+    poses: Tensor,
+    v: Tensor,
+    omega: Tensor,
+    streams: PerturbStreams,
+    chunk_pixels: int,
+) -> None:
+    """:func:`estimate_poses`'s results of one block of poses, written into its ``items``."""
+    stereo, flow, fusion = cues
+    if stereo is not None:
+        res = stereo.estimate(poses, chunk_pixels=chunk_pixels, streams=streams)
+        for k, item in enumerate(items if "stereo" in sensors else []):
+            item["stereo"] = _pair_item(res.distances, res.confidence, k)
+    if flow is not None:
+        fres = flow.estimate(poses, v, omega, chunk_pixels=chunk_pixels, streams=streams)
+        for k, item in enumerate(items if "flow" in sensors else []):
+            item["flow"] = _flow_item(fres, k)
+    if fusion is not None:
+        d, c = fusion.fuse(res.distances, res.confidence, fres.distances, fres.confidence)
+        for k, item in enumerate(items):
+            item["fused"] = _pair_item(d, c, k)
+    if image_sensors:
+        from torchnav.images import image_estimates
+
+        for name, sensor in image_sensors.items():
+            found = image_estimates(sensor, poses, v, omega)
+            for item, est in zip(items, found, strict=True):
+                item[name] = est
 
 
 def estimate_poses(
@@ -973,18 +1022,10 @@ def estimate_poses(
     mot = _motions_tensor(motions, poses.shape[0])
     check_poses_in_scene(scene, poses, labels)
     gt = ground_truth_distances(scene, poses, rig.camera, rig.directions_deg)
-    out: list[dict] = [
-        {
-            "pose": [float(v) for v in row],
-            "motion": [float(v) for v in m],
-            "directions_deg": list(rig.directions_deg),
-            "ground_truth": gt[k].tolist(),
-        }
-        for k, (row, m) in enumerate(zip(poses_deg, mot.tolist(), strict=True))
-    ]
+    out = _pose_items(poses_deg, mot, rig, gt)
     perturb = perturb or PerturbConfig()
     perturb.check_camera(rig.camera)
-    stereo_sensor, flow_sensor, fusion = _template_sensors(scene, rig, sensors, perturb)
+    cues = _template_sensors(scene, rig, sensors, perturb)
     image_sensors = {
         name: make_sensor(
             name,
@@ -1003,28 +1044,8 @@ def estimate_poses(
     streams = frame_streams(len(out), perturb.seed)
     for start in range(0, len(out), step):
         block = slice(start, min(start + step, len(out)))
-        st, items = streams.select(block), out[block]
-        if stereo_sensor is not None:
-            res = stereo_sensor.estimate(poses[block], chunk_pixels=chunk_pixels, streams=st)
-            for k, item in enumerate(items if "stereo" in sensors else []):
-                item["stereo"] = _pair_item(res.distances, res.confidence, k)
-        if flow_sensor is not None:
-            fres = flow_sensor.estimate(
-                poses[block], mot[block, 0], omega[block], chunk_pixels=chunk_pixels, streams=st
-            )
-            for k, item in enumerate(items if "flow" in sensors else []):
-                item["flow"] = _flow_item(fres, k)
-        if fusion is not None:
-            d, c = fusion.fuse(res.distances, res.confidence, fres.distances, fres.confidence)
-            for k, item in enumerate(items):
-                item["fused"] = _pair_item(d, c, k)
-        if image_sensors:
-            from torchnav.images import image_estimates
-
-            for name, sensor in image_sensors.items():
-                found = image_estimates(sensor, poses[block], mot[block, 0], omega[block])
-                for item, est in zip(items, found, strict=True):
-                    item[name] = est
+        _estimate_block(sensors, cues, image_sensors, out[block], poses[block], mot[block, 0],
+                        omega[block], streams.select(block), chunk_pixels)  # fmt: skip
         if progress is not None:
             progress(block.stop - block.start)
     return out

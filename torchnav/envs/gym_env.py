@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from layers.checks import InputError
 from torchnav.envs.navigation import NUM_ACTIONS, NUM_STATES, NavigationEnv, Observation
 
 __all__ = ["GymNavigationEnv"]
@@ -74,7 +75,7 @@ class GymNavigationEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
-            raise ValueError(f"action: expected an integer in 0..{NUM_ACTIONS - 1}, got {action!r}")
+            raise InputError(f"action: expected an integer in 0..{NUM_ACTIONS - 1}, got {action!r}")
         result = self.nav.step(torch.tensor([int(action)]))
         info = {
             "true_distances": result.observation.true_distances[0].numpy(),

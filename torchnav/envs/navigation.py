@@ -119,6 +119,11 @@ class Observation(NamedTuple):
     state: Tensor
     true_distances: Tensor
 
+    def with_rows(self, rows: Tensor, fresh: Observation) -> Observation:
+        """This observation with the robots ``rows`` (an ``(N,)`` mask) replaced by
+        ``fresh``'s (one row per robot of ``rows``), as new tensors."""
+        return Observation(*(_replace_rows(o, rows, f) for o, f in zip(self, fresh, strict=True)))
+
 
 class StepResult(NamedTuple):
     """One environment step for all robots.
@@ -516,9 +521,7 @@ class NavigationEnv:
         r.finished = r.finished | done
         if self.auto_reset and bool(done.any()):
             fresh = self.reset_where(done)
-            observation = Observation(
-                *(_replace_rows(o, done, f) for o, f in zip(observation, fresh, strict=True))
-            )
+            observation = observation.with_rows(done, fresh)
         return StepResult(
             observation, reward, terminated, truncated, final_state, path_length, steps
         )
@@ -542,9 +545,7 @@ class NavigationEnv:
         r.finished = r.finished | done
         if self.auto_reset and bool(done.any()):
             fresh = self.reset_where(done)
-            observation = Observation(
-                *(_replace_rows(o, done, f) for o, f in zip(observation, fresh, strict=True))
-            )
+            observation = observation.with_rows(done, fresh)
         return StepResult(observation, reward, collided, truncated, state, odometer, steps)
 
     def reset_where(self, mask: Tensor) -> Observation:

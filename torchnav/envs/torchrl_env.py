@@ -26,9 +26,9 @@ from torchrl.envs import EnvBase
 from torchnav.envs.navigation import (
     NUM_ACTIONS,
     NUM_STATES,
+    EnvStateError,
     NavigationEnv,
     Observation,
-    _replace_rows,
 )
 
 __all__ = ["TorchRLNavigationEnv"]
@@ -114,9 +114,7 @@ class TorchRLNavigationEnv(EnvBase):
             if mask is None:
                 mask = torch.ones(self.nav.num_envs, dtype=torch.bool)
             fresh = self.nav.reset_where(mask)
-            self._obs = Observation(
-                *(_replace_rows(o, mask, f) for o, f in zip(self._obs, fresh, strict=True))
-            )
+            self._obs = self._obs.with_rows(mask, fresh)
             self._path_length = torch.where(mask, 0.0, self._path_length)
             self._steps = torch.where(mask, 0, self._steps)
         return self._observation_td(self._obs)
@@ -144,7 +142,7 @@ class TorchRLNavigationEnv(EnvBase):
         sensor: it depends on the last action). Restore with :meth:`load_run_state`.
         """
         if self._obs is None:
-            raise RuntimeError("TorchRLNavigationEnv: call reset() before run_state()")
+            raise EnvStateError("TorchRLNavigationEnv: call reset() before run_state()")
         return {
             "nav": self.nav.state_dict(),
             "obs": tuple(o.clone() for o in self._obs),

@@ -321,7 +321,7 @@ class GaussianNoise(SignalTransform):
         self.scale = self.sigma_px * _pixel(camera)
         self.shape = camera.shape if cue == "stereo" else (2, *camera.shape)
 
-    def __call__(self, signal, valid, generators=(), columns=None):  # type: ignore[no-untyped-def]
+    def __call__(self, signal, valid, generators=(), columns=None):
         """The noisy signal and ``valid`` (``signal`` ``(B, ...)``, ``generators``: ``B``)."""
         noise = _image_draws(generators, signal.shape[0], self.shape, columns, torch.randn)
         out = signal.to(torch.float64) + self.scale * noise
@@ -343,7 +343,7 @@ class Quantise(SignalTransform):
         self.step_px = float(step_px)
         self.step = self.step_px * _pixel(camera)
 
-    def __call__(self, signal, valid, generators=(), columns=None):  # type: ignore[no-untyped-def]
+    def __call__(self, signal, valid, generators=(), columns=None):
         """The rounded signal and ``valid``."""
         out = torch.round(signal.to(torch.float64) / self.step) * self.step
         return torch.where(_maps(valid, out), out, 0.0), valid
@@ -366,7 +366,7 @@ class Dropout(SignalTransform):
         self.cue, self.rate = cue, float(rate)
         self.shape = camera.shape
 
-    def __call__(self, signal, valid, generators=(), columns=None):  # type: ignore[no-untyped-def]
+    def __call__(self, signal, valid, generators=(), columns=None):
         """``signal`` where kept (0 elsewhere) and the kept pixels."""
         keep = _image_draws(generators, signal.shape[0], self.shape, columns, torch.rand)
         ok = valid & (keep >= self.rate)

@@ -329,6 +329,7 @@ class AnalyticSource:
         if self.cue == "stereo":
             return disparity(depth, valid, f, self.rig.baseline)
         vz, om, a = forward_speed, yaw_rate, self.rig.arm
+        assert vz is not None and om is not None, "the flow source needs the motion"
         if self.pitch_deg == 0:
             return curvilinear_flow(depth, valid, self.x, self.y, f, vz, om, offset=a)
         return pitched_curvilinear_flow(depth, valid, self.x, self.y, f, vz, om, offset=a,
@@ -523,12 +524,12 @@ class StereoSensor(TemplateSensor):
         """The image columns the distances depend on (:attr:`layers.StereoPerception.columns`)."""
         return self.module.columns
 
-    def _distances(self, signal, valid, yaw_rate, confidence):  # type: ignore[no-untyped-def]
+    def _distances(self, signal, valid, yaw_rate, confidence):
         return self.module.column_distances(
             signal, valid, backend=self.backend, confidence=confidence
         )
 
-    def read(self, poses, forward_speed=None, yaw_rate=None, *, method="auto", streams=None):  # type: ignore[no-untyped-def]
+    def read(self, poses, forward_speed=None, yaw_rate=None, *, method="auto", streams=None):
         """The reference pipeline's whole :class:`layers.StereoResult` at ``poses`` ``(N, 3)``."""
         result: StereoResult = super().read(poses, method=method, streams=streams)
         return result
@@ -582,13 +583,13 @@ class FlowSensor(TemplateSensor):
         check_shape("yaw_rate", om, ("B",), dims)
         return vz, om
 
-    def _distances(self, signal, valid, yaw_rate, confidence):  # type: ignore[no-untyped-def]
+    def _distances(self, signal, valid, yaw_rate, confidence):
         # eq. 9 by rows only where the flow is eq. 3's: no noise or dropout, a level camera
         analytic = yaw_rate if self.source.exact and not self.transforms else None
         return self.module.distances(signal, valid, backend=self.backend,
                                      analytic_yaw_rate=analytic, confidence=confidence)  # fmt: skip
 
-    def read(self, poses, forward_speed, yaw_rate, *, method="auto", streams=None):  # type: ignore[no-untyped-def,override]
+    def read(self, poses, forward_speed, yaw_rate, *, method="auto", streams=None):  # type: ignore[override]
         """The reference pipeline's whole :class:`layers.FlowResult` at ``poses`` ``(N, 3)``
         after the motion ``(v, omega)``."""
         result: FlowResult = super().read(poses, forward_speed, yaw_rate, method=method,

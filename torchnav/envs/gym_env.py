@@ -35,8 +35,9 @@ class GymNavigationEnv(gym.Env):
     Args:
         scene: Scene name, path or :class:`~torchnav.scene.Scene`.
         sensor: ``"gt"``, ``"stereo"``, ``"flow"`` or ``"fused"``.
-        **kwargs: Passed to :class:`NavigationEnv` (``camera``, ``config``, ``stereo``, ``flow``,
-            ``perturb``).
+        **kwargs: Passed to :class:`NavigationEnv`: ``sensing`` (a
+            :class:`torchnav.config.SensingConfig`), ``backend``, or a section of it by name
+            (``camera``, ``env``, ``stereo``, ``flow``, ``perturb``, ``images``).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012

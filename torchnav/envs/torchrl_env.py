@@ -43,8 +43,9 @@ class TorchRLNavigationEnv(EnvBase):
         num_envs: Number of robots ``N`` (the batch size).
         seed: Seed of robot 0 (robot ``k`` uses ``seed + k``).
         device: Device of the returned tensors (the simulation runs on the CPU).
-        **kwargs: Passed to :class:`NavigationEnv` (``camera``, ``config``, ``stereo``, ``flow``,
-            ``perturb``).
+        **kwargs: Passed to :class:`NavigationEnv`: ``sensing`` (a
+            :class:`torchnav.config.SensingConfig`), ``backend``, or a section of it by name
+            (``camera``, ``env``, ``stereo``, ``flow``, ``perturb``, ``images``).
 
     Example:
         >>> from torchrl.envs.utils import check_env_specs

@@ -31,7 +31,7 @@ from layers.backends import BACKENDS
 from layers.checks import InputError, InputTypeError, TorchnavError
 from layers.native import CStruct
 from torchnav.caster import _library as _c_library
-from torchnav.config import SensingConfig
+from torchnav.config import EnvConfig, SensingConfig
 from torchnav.kinematics import (
     TWO_PI,
     _advance,
@@ -77,7 +77,11 @@ class EnvStateError(TorchnavError, RuntimeError):
     """The environment is used before :meth:`NavigationEnv.reset`."""
 
 
-def distance_bins(distances: Tensor, edges: Sequence[float] = (10.0, 20.0, 40.0)) -> Tensor:
+#: The task's default bin edges (:attr:`torchnav.config.EnvConfig.bin_edges`).
+_BIN_EDGES: tuple[float, ...] = tuple(EnvConfig().bin_edges)
+
+
+def distance_bins(distances: Tensor, edges: Sequence[float] = _BIN_EDGES) -> Tensor:
     """Bin each distance: ``(0, e0]`` -> 0, ``(e0, e1]`` -> 1, beyond -> 2 (``docs/model.md`` §5).
 
     The top edge (40 cm) is the top of the scale: farther counts as the last bin, and so does
@@ -93,7 +97,7 @@ def distance_bins(distances: Tensor, edges: Sequence[float] = (10.0, 20.0, 40.0)
     return torch.bucketize(distances, boundaries, right=False)
 
 
-def state_index(distances: Tensor, edges: Sequence[float] = (10.0, 20.0, 40.0)) -> Tensor:
+def state_index(distances: Tensor, edges: Sequence[float] = _BIN_EDGES) -> Tensor:
     """State ``9 b1 + 3 b2 + b3`` in ``0..26`` of three distances ``(d1, d2, d3)``.
 
     Shape:

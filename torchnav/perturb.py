@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import torch
@@ -401,19 +401,21 @@ def signal_transforms(perturb: PerturbConfig, cue: str, camera: Camera) -> list[
 
 def apply_transforms(
     transforms: Sequence[SignalTransform], signal: Tensor, valid: Tensor,
-    streams: PerturbStreams | None, columns: Sequence[int] | None = None,
+    generators: Mapping[str, Sequence[torch.Generator]] | None,
+    columns: Sequence[int] | None = None,
 ) -> tuple[Tensor, Tensor]:  # fmt: skip
-    """``transforms`` applied in order; each draws from ``streams``' generators of its cue.
+    """``transforms`` applied in order; each draws from its cue's per-frame generators
+    (``{cue: [generator per frame]}``, e.g. :attr:`PerturbStreams.generators`).
 
     Raises:
-        InputError: a drawing transform without streams, or streams of another length.
+        InputError: a drawing transform without generators, or not one per frame.
     """
     for t in transforms:
         gens: Sequence[torch.Generator] = ()
         if t.draws:
-            if streams is None:
+            if generators is None or t.cue not in generators:
                 raise InputError(f"streams: {t!r} draws from per-frame streams; got none")
-            gens = streams.generators[t.cue]
+            gens = generators[t.cue]
         signal, valid = t(signal, valid, gens, columns)
     return signal, valid
 
@@ -457,9 +459,8 @@ def perturb_disparity(
         >>> float(q[0, 0, 0])  # 0.05 cm is 0.2 pixels of 0.25 cm: rounds to 0
         0.0
     """
-    streams = _frame_gens("stereo", generators)
     chain = signal_transforms(perturb, "stereo", camera)
-    return apply_transforms(chain, disparity, valid, streams, columns)
+    return apply_transforms(chain, disparity, valid, {"stereo": generators}, columns)
 
 
 def perturb_flow(
@@ -488,13 +489,5 @@ def perturb_flow(
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)``; generators: ``B``
     """
-    streams = _frame_gens("flow", generators)
-    return apply_transforms(signal_transforms(perturb, "flow", camera), flow, valid, streams)
-
-
-def _frame_gens(cue: str, generators: Sequence[torch.Generator]) -> PerturbStreams:
-    """Streams holding ``generators`` as ``cue``'s (the generators themselves)."""
-    out = PerturbStreams.__new__(PerturbStreams)
-    out.seeds, out.perturb_seed = [], 0
-    out.generators = {c: list(generators) if c == cue else [] for c in CUES}
-    return out
+    chain = signal_transforms(perturb, "flow", camera)
+    return apply_transforms(chain, flow, valid, {"flow": generators})

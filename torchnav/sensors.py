@@ -401,7 +401,7 @@ class TemplateSensor:
         if not self.transforms:
             return signal, valid
         st = _streams_arg(streams, n, self.perturb)
-        return apply_transforms(self.transforms, signal, valid, st, columns)
+        return apply_transforms(self.transforms, signal, valid, st.generators, columns)
 
     def __call__(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
@@ -433,9 +433,9 @@ class TemplateSensor:
     def read(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
         *, method: str = "auto", streams: PerturbStreams | None = None,
-    ) -> Any:  # fmt: skip
-        """The reference pipeline's whole result (:class:`layers.StereoResult` or
-        :class:`layers.FlowResult`) on :meth:`signals`."""
+    ) -> StereoResult | FlowResult:  # fmt: skip
+        """The reference pipeline's whole result on :meth:`signals`: a
+        :class:`layers.StereoResult` or :class:`layers.FlowResult` (every map and curve)."""
         signal, valid = self.signals(poses, forward_speed, yaw_rate, method=method,
                                      streams=streams)  # fmt: skip
         return self.module(signal, valid)
@@ -529,11 +529,6 @@ class StereoSensor(TemplateSensor):
             signal, valid, backend=self.backend, confidence=confidence
         )
 
-    def read(self, poses, forward_speed=None, yaw_rate=None, *, method="auto", streams=None):
-        """The reference pipeline's whole :class:`layers.StereoResult` at ``poses`` ``(N, 3)``."""
-        result: StereoResult = super().read(poses, method=method, streams=streams)
-        return result
-
 
 class FlowSensor(TemplateSensor):
     """Eq. 3's optic flow of the motion just taken, perturbed, into :class:`layers.FlowPerception`.
@@ -588,13 +583,6 @@ class FlowSensor(TemplateSensor):
         analytic = yaw_rate if self.source.exact and not self.transforms else None
         return self.module.distances(signal, valid, backend=self.backend,
                                      analytic_yaw_rate=analytic, confidence=confidence)  # fmt: skip
-
-    def read(self, poses, forward_speed, yaw_rate, *, method="auto", streams=None):  # type: ignore[override]
-        """The reference pipeline's whole :class:`layers.FlowResult` at ``poses`` ``(N, 3)``
-        after the motion ``(v, omega)``."""
-        result: FlowResult = super().read(poses, forward_speed, yaw_rate, method=method,
-                                          streams=streams)  # fmt: skip
-        return result
 
 
 class Fusion:
@@ -1101,11 +1089,11 @@ def render_signals(
     flow = flow_source.from_depth(depth, valid, vz, om)
     out = {}
     if perturb.signal_noise:
-        streams = frame_streams(1, perturb.seed)
+        gens = frame_streams(1, perturb.seed).generators
         disp, disp_ok = apply_transforms(signal_transforms(perturb, "stereo", rig.camera),
-                                         disp, valid, streams)  # fmt: skip
+                                         disp, valid, gens)  # fmt: skip
         flow, flow_ok = apply_transforms(signal_transforms(perturb, "flow", rig.camera),
-                                         flow, valid, streams)  # fmt: skip
+                                         flow, valid, gens)  # fmt: skip
         out = {"disparity_valid": disp_ok[0].numpy(), "flow_valid": flow_ok[0].numpy()}
     return {
         "depth": depth[0].numpy(),

@@ -502,12 +502,12 @@ def test_transforms_compose_as_perturb_disparity_and_draw_per_frame():
     disp = torch.where(valid, CAM.focal_length * 10.0 / depth.clamp_min(1e-9), 0.0)
     st = frame_streams(3, NOISY.seed)
     chain = signal_transforms(NOISY, "stereo", CAM)
-    got, ok = apply_transforms(chain, disp, valid, st)
+    got, ok = apply_transforms(chain, disp, valid, st.generators)
     ref, ref_ok = perturb_disparity(disp, valid, NOISY, CAM, frame_streams(3).generators["stereo"])
     assert torch.equal(got, ref) and torch.equal(ok, ref_ok)
     for k in range(3):
         one, one_ok = apply_transforms(chain, disp[k : k + 1], valid[k : k + 1],
-                                       frame_streams(3).select([k]))  # fmt: skip
+                                       frame_streams(3).select([k]).generators)  # fmt: skip
         assert torch.equal(one[0], got[k]) and torch.equal(one_ok[0], ok[k])
     with pytest.raises(InputError, match="streams"):
         apply_transforms(chain, disp, valid, None)

@@ -327,3 +327,108 @@ def test_flow_reads_near_walls_near(scene_name, backend):
     assert float((got[close] > 20.0).double().mean()) <= 0.01
     paper = FlowSensor(scene, CAM, DIRS, FlowParams(no_ground="far")).read(poses, v, w)
     assert float((paper.distances[close] > 20.0).double().mean()) > 0.02  # what was fixed
+
+
+def _gated_by_hand(ds, cs, df, cf, sigma_s, sigma_f):
+    """The ``gated`` rule's fused distance where both cues weigh and agree within a factor
+    e, from the widths given (``torchnav.fusion``'s docstring), and that mask."""
+    ws = cs**3 / sigma_s**2
+    wf = cf**3 / (3.0 * sigma_f**2)
+    mean = torch.exp((ws * torch.log(ds) + wf * torch.log(df)) / (ws + wf).clamp_min(1e-300))
+    both = (ws > 0) & (wf > 0) & ((torch.log(ds) - torch.log(df)).abs() <= 1.0)
+    return mean, both
+
+
+def test_fused_weights_read_the_configured_widths():
+    """``stereo.sigma_distance`` and ``flow.sigma_distance`` set the fusion's weights:
+    ``estimate_poses`` and the ``fused`` sensor fuse by the configured widths."""
+    from torchnav.sensors import make_sensor
+
+    scene = get_scene("simple")
+    n = 40
+    poses = sample_free_poses(scene, n, torch.Generator().manual_seed(11))
+    _, v, w = _action_motions(n)
+    stereo, flow = StereoParams(sigma_distance=0.5), FlowParams(sigma_distance=0.3)
+    rows = [[float(p[0]), float(p[1]), math.degrees(float(p[2]))] for p in poses]
+    motions = [[float(a), math.degrees(float(b))] for a, b in zip(v, w, strict=True)]
+    out = estimate_poses(scene, rows, motions, ("stereo", "flow", "fused"), stereo=stereo,
+                         flow=flow)  # fmt: skip
+
+    def field(sensor, name):
+        return torch.tensor([item[sensor][name] for item in out], dtype=torch.float64)
+
+    ds, cs = field("stereo", "distances"), field("stereo", "confidence")
+    df, cf = field("flow", "distances"), field("flow", "confidence")
+    fused = field("fused", "distances")
+    want, both = _gated_by_hand(ds, cs, df, cf, 0.5, 0.3)
+    table1, _ = _gated_by_hand(ds, cs, df, cf, 0.1, math.sqrt(math.log(2.0)))
+    assert int(both.sum()) >= 20
+    assert torch.allclose(fused[both], want[both], rtol=1e-12, atol=0)
+    assert float(((fused - table1).abs() / fused)[both].max()) > 0.01
+
+    sensor = make_sensor("fused", scene, CAM, DIRS, stereo, flow, backend="torch")
+    ds, cs = make_sensor("stereo", scene, CAM, DIRS, stereo, backend="torch")(
+        poses, v, w, confidence=True
+    )
+    df, cf = make_sensor("flow", scene, CAM, DIRS, None, flow, backend="torch")(
+        poses, v, w, confidence=True
+    )
+    want, both = _gated_by_hand(ds, cs, df, cf, 0.5, 0.3)
+    assert int(both.sum()) >= 20
+    assert torch.allclose(sensor(poses, v, w)[both], want[both], rtol=1e-12, atol=0)
+
+
+def test_rig_reads_the_geometry_and_the_sensors_read_the_rig():
+    """Mount height, baseline, arm and directions come from their one configuration field."""
+    from torchnav.rig import DIRECTIONS_DEG, Rig
+
+    cam = Camera(mount_height=12.0)
+    rig = Rig.of(cam, StereoParams(baseline=5.0), FlowParams(offset=3.0), [30, 0, -30])
+    assert (rig.height, rig.baseline, rig.arm) == (12.0, 5.0, 3.0)
+    assert rig.directions_deg == (30.0, 0.0, -30.0)
+    assert rig.fb == cam.focal_length * 5.0
+    assert torch.allclose(rig.cos_beta(), torch.tensor([math.sqrt(3) / 2, 1.0, math.sqrt(3) / 2],
+                                                       dtype=torch.float64))  # fmt: skip
+    assert Rig().directions_deg == DIRECTIONS_DEG == DIRS
+    flow = FlowSensor(get_scene("simple"), cam, (30, 0, -30), FlowParams(offset=3.0))
+    assert float(flow.module.hcam) == 12.0 and flow.rig.arm == 3.0
+    assert flow.directions_deg == (30.0, 0.0, -30.0)
+    with pytest.raises(ValueError, match="directions_deg: expected finite numbers"):
+        Rig.of(directions_deg=[math.nan])
+
+
+def test_fusion_combines_any_stereo_and_flow_sensor():
+    """``Fusion`` of two sensors is the ``fused`` sensor of their parameters, bit for bit,
+    and fuses by their widths."""
+    from torchnav.fusion import fuse
+    from torchnav.perturb import PerturbConfig
+    from torchnav.sensors import FusedSensor, Fusion, make_sensor
+
+    scene = get_scene("complex")
+    poses = sample_free_poses(scene, 6, torch.Generator().manual_seed(4))
+    _, v, w = _action_motions(6)
+    sp, fp = StereoParams(sigma_distance=0.3), FlowParams(sigma_distance=0.5)
+    pert = PerturbConfig(disparity_sigma_px=0.3, dropout=0.05)
+    st, fl = StereoSensor(scene, CAM, DIRS, sp, perturb=pert), FlowSensor(scene, CAM, DIRS, fp,
+                                                                          perturb=pert)  # fmt: skip
+    both = Fusion(st, fl)
+    d, c = both(poses, v, w, confidence=True)
+    d2, c2 = FusedSensor(scene, CAM, DIRS, sp, fp, perturb=pert)(poses, v, w, confidence=True)
+    assert torch.equal(d, d2) and torch.equal(c, c2)
+    assert torch.equal(d, make_sensor("fused", scene, CAM, DIRS, sp, fp, perturb=pert)(poses, v, w))
+    ds, cs = st(poses, confidence=True)
+    df, cf = fl(poses, v, w, confidence=True)
+    plain = Fusion(st, fl, "precision").fuse(ds, cs, df, cf)[0]
+    assert torch.equal(plain, fuse(ds, cs, df, cf, "precision", stereo_params=sp,
+                                   flow_params=fp)[0])  # fmt: skip
+    with pytest.raises(ValueError, match="rule: expected one of"):
+        Fusion(st, fl, "average")
+
+
+def test_make_sensor_refuses_an_unknown_name():
+    from layers.checks import InputError
+    from torchnav.sensors import SENSOR_NAMES, make_sensor
+
+    with pytest.raises(InputError, match="sensor: unknown name 'sonar'"):
+        make_sensor("sonar", get_scene("simple"), CAM)
+    assert {"gt", "stereo", "flow", "fused"} <= set(SENSOR_NAMES)

@@ -1001,8 +1001,10 @@ class FusedImageSensor:
 
     def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
         """:func:`torchnav.fusion.fuse` by :attr:`rule` of the two cues' distances and
-        confidences ``(N, L)``."""
-        return fuse(stereo, cs, flow, cf, self.rule)
+        confidences ``(N, L)``, each cue weighted by the tuning width of its own parameter
+        object."""
+        return fuse(stereo, cs, flow, cf, self.rule, stereo_params=self.stereo.params,
+                    flow_params=self.flow.params)  # fmt: skip
 
     def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
         """Fused distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion."""

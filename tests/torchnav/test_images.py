@@ -420,6 +420,26 @@ def test_fused_image_sensor_lies_between_its_cues_and_near_the_truth(capsys):
     assert got == pytest.approx(fused[0].tolist(), rel=1e-9)
 
 
+def test_fused_image_weights_read_the_configured_widths():
+    """``fused-image`` weighs its cues by the widths of the parameter objects it was built
+    with (``--set stereo.sigma_distance=...`` reaches the fusion), not Table 1's."""
+    from layers import FlowParams, StereoParams
+    from torchnav.fusion import fuse
+    from torchnav.images import FusedImageSensor
+
+    stereo, flow = StereoParams(sigma_distance=0.4), FlowParams(sigma_distance=0.3)
+    sensor = FusedImageSensor(get_scene("simple"), Camera(), DIRS, stereo, flow)
+    ds = torch.tensor([[12.0, 30.0, 55.0]], dtype=torch.float64)
+    df = torch.tensor([[14.0, 25.0, 70.0]], dtype=torch.float64)
+    cs = torch.tensor([[0.9, 0.5, 0.7]], dtype=torch.float64)
+    cf = torch.tensor([[0.6, 0.8, 0.4]], dtype=torch.float64)
+    got = sensor.fuse(ds, cs, df, cf)[0]
+    want = fuse(ds, cs, df, cf, sensor.rule, stereo_params=stereo, flow_params=flow)[0]
+    default = fuse(ds, cs, df, cf, sensor.rule)[0]
+    assert torch.equal(got, want)
+    assert not torch.allclose(got, default)
+
+
 def test_errors_derive_from_the_project_root():
     assert issubclass(ImageError, InputError) and issubclass(ImageError, ValueError)
     assert issubclass(ExtraMissingError, TorchnavError)

@@ -124,12 +124,7 @@ class DQNLearner:
             config.sensor,
             num_envs=cfg.num_envs,
             seed=seed,
-            camera=config.camera,
-            config=config.env,
-            stereo=config.stereo,
-            flow=config.flow,
-            perturb=config.perturb,
-            images=config.images,
+            sensing=config.sensing,
         )
         spec = self.env.action_spec_unbatched
         self.network = make_q_network(cfg)  # the actor's (and the loss's online) parameters

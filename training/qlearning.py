@@ -363,12 +363,7 @@ def train(
             runs.scene_for(out, config, resume),
             config.sensor,
             seeds=seeds,
-            camera=config.camera,
-            config=config.env,
-            stereo=config.stereo,
-            flow=config.flow,
-            perturb=config.perturb,
-            images=config.images,
+            sensing=config.sensing,
         )
         agent = TabularQLearner(seeds, config.learning)
         loop = _Loop.begin(env, agent, state)

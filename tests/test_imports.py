@@ -1,8 +1,8 @@
 """The import graph of the packages: ``layers <- torchnav <- training``, no cycles.
 
 Every ``import`` and ``from ... import`` is read from the source, those inside functions
-too. The one upward edge allowed is ``torchnav.cli`` importing :mod:`training` inside its
-subcommand functions.
+too. The one upward edge allowed is the command line (``torchnav.cli`` and its modules)
+importing :mod:`training` inside its subcommand functions.
 """
 
 from __future__ import annotations
@@ -116,5 +116,9 @@ def test_no_upward_imports(package):
         for t in GRAPH[m]
         if rank[t.split(".")[0]] > rank[package]
     ]
-    allowed = [(m, t) for m, t in upward if m == "torchnav.cli" and not TOP_LEVEL[(m, t)]]
+    allowed = [
+        (m, t)
+        for m, t in upward
+        if m.split(".")[:2] == ["torchnav", "cli"] and not TOP_LEVEL[(m, t)]
+    ]
     assert sorted(set(upward) - set(allowed)) == []

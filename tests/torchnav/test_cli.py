@@ -222,7 +222,7 @@ def test_estimate_poses_csv_batch_equals_single(capsys, tmp_path, with_motion):
 def test_estimate_poses_progress_bar(capsys, tmp_path, monkeypatch, poses, tty, bar):
     """A progress bar on stderr for a large ``--poses`` file (500 poses or more), only where
     stderr is a terminal; stdout holds the results either way."""
-    import torchnav.cli as cli
+    import torchnav.cli.estimate as cli
 
     csv = tmp_path / "many.csv"
     rows = [f"{(k % 50) - 25},{(k % 20) - 10},{k % 360}" for k in range(poses)]
@@ -449,9 +449,9 @@ def test_render_sigterm_before_rename_leaves_nothing(tmp_path):
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:
-    from torchnav.cli import _parser
+    from torchnav.cli import build_parser
 
-    (sub,) = [a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
     return dict(sub.choices)
 
 
@@ -476,16 +476,16 @@ def test_every_option_has_help_with_its_default():
                 assert str(action.default) in action.help, (name, action.default)
 
 
-def test_help_states_the_protocols_of_training_reproduce():
-    """The help texts name reproduce's protocols without importing training at start-up."""
-    import torchnav.cli as cli
+def test_help_states_the_protocols_of_training_reproduce(capsys):
+    """``reproduce --help`` names the protocols of :mod:`training.reproduce` (read from
+    there, not copied)."""
     from training import reproduce
 
-    assert (cli.REPRODUCE_EPOCHS, cli.REPRODUCE_SEEDS) == (
-        reproduce.DEFAULT_EPOCHS,
-        reproduce.DEFAULT_SEEDS,
-    )
-    assert (cli.FULL_EPOCHS, cli.FULL_SEEDS) == (reproduce.FULL_EPOCHS, reproduce.FULL_SEEDS)
+    code, out, _ = run_cli(capsys, "reproduce", "--help")
+    assert code == 0
+    text = " ".join(out.split())
+    assert f"(default {reproduce.DEFAULT_EPOCHS}, or {reproduce.FULL_EPOCHS} with --full)" in text
+    assert f"(default {reproduce.DEFAULT_SEEDS}, or {reproduce.FULL_SEEDS} with --full)" in text
 
 
 def test_version_from_package_metadata(capsys):
@@ -580,8 +580,9 @@ def test_threads_option_of_every_subcommand(
         assert cli.DEFAULT_THREADS[command] == expected
 
     seen = []
-    func = f"_cmd_{command.replace('-', '_')}"
-    monkeypatch.setattr(cli, func, lambda args: seen.append(torch.get_num_threads()) or 0)
+    monkeypatch.setattr(
+        cli.COMMANDS[command], "run", lambda args: seen.append(torch.get_num_threads()) or 0
+    )
     if env is None:
         monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     else:

@@ -1,0 +1,108 @@
+"""``torchnav accuracy``: the image sensors against the analytic ones."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from torchnav.cli.common import (
+    POSE_HELP,
+    CliError,
+    add_json,
+    add_motion,
+    add_pose,
+    add_scene,
+    add_seed,
+    out_file,
+    positive_int,
+    scene_arg,
+    write_outputs,
+)
+
+HELP = "the image sensors against the analytic ones (docs/images.md)"
+DESCRIPTION = (
+    "Measure the image sensors (disparity and flow matched in rendered camera images) "
+    "against the analytic ones at random poses in each scene: the share of distances "
+    "within 10 % and of bins read right, as Markdown tables (docs/images.md); --figure "
+    "draws one pose's maps side by side."
+)
+THREADS: int | None = 1
+ON_SIGTERM = True
+
+
+def add_arguments(a: argparse.ArgumentParser) -> None:
+    """``accuracy``'s options."""
+    add_scene(a, repeat=True, note="default: simple, complex and torchnav/scenes/gallery.toml")
+    a.add_argument(
+        "--poses", type=positive_int, default=200, help="random poses per scene (default 200)"
+    )
+    add_seed(a, "the poses' seed")
+    add_json(a, "the results as JSON", "Markdown tables")
+    a.add_argument(
+        "--figure",
+        metavar="PNG",
+        help="also analytic and estimated disparity and flow side by side at --figure-pose "
+        "in the first scene (default: none)",
+    )
+    add_pose(a, f"the figure's pose: {POSE_HELP} (default -10 -5 60)", "--figure-pose")
+    add_motion(a, "the figure's motion, cm/step and deg/step (default 2 0)", "--figure-motion")
+
+
+def accuracy_scenes(specs: Sequence[str] | None) -> list[str]:
+    """The scenes of ``accuracy``: those given, or simple, complex and the gallery room."""
+    if specs:
+        return list(specs)
+    return ["simple", "complex", str(Path(__file__).parents[1] / "scenes" / "gallery.toml")]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the accuracy tables (and write the figure); 0."""
+    from torchnav.accuracy import accuracy_figure, accuracy_study, format_accuracy
+
+    scenes = [scene_arg(spec) for spec in accuracy_scenes(args.scene)]
+    figure = out_file(args.figure, "--figure") if args.figure else None
+    rows = []
+    bar = None
+    if not args.json and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.poses * len(scenes), unit="pose", desc="accuracy", file=sys.stderr,
+                   leave=False)  # fmt: skip
+    try:
+        update = bar.update if bar is not None else None
+        for scene in scenes:
+            rows.append(accuracy_study(scene, args.poses, args.seed, progress=update))
+    finally:
+        if bar is not None:
+            bar.close()
+    if figure is not None:
+        import matplotlib.pyplot as plt
+
+        from torchnav.plotting import png_bytes
+        from torchnav.sensors import _poses_tensor, check_poses_in_scene
+
+        scene = scenes[0]
+        where = list(args.figure_pose) if args.figure_pose is not None else [-10.0, -5.0, 60.0]
+        pose = _poses_tensor([where], ["--figure-pose"])
+        try:
+            check_poses_in_scene(scene, pose, ["--figure-pose"])
+        except ValueError as err:
+            raise CliError(str(err)) from None
+        v, omega = args.figure_motion if args.figure_motion is not None else (2.0, 0.0)
+        x, z, h = where
+        fig = accuracy_figure(scene, pose, v, math.radians(omega),
+                              title=f"scene {scene.name}: pose x = {x:g} cm, z = {z:g} cm, "
+                              f"heading = {h:g} deg; motion v = {v:g} cm/step, omega = "
+                              f"{omega:g} deg/step")  # fmt: skip
+        data = png_bytes(fig)
+        plt.close(fig)
+        write_outputs([("--figure", figure, data)])
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print(format_accuracy(rows))
+    return 0

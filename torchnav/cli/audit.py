@@ -1,0 +1,73 @@
+"""``torchnav audit``: how often each sensor reads a wall within 10 cm in the near bin."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from torchnav.cli.common import (
+    add_config,
+    add_json,
+    add_scene,
+    add_seed,
+    positive_int,
+    scene_arg,
+    sensing_config,
+)
+
+HELP = "how often each sensor reads a wall within 10 cm in the near bin"
+DESCRIPTION = (
+    "Drive robots with random actions and count, for each sensor, how often a wall closer "
+    "than 10 cm falls into the near bin (and how often it is read as far, or a far wall as "
+    "near): the audit behind the bins of the 27 states."
+)
+THREADS: int | None = 1
+
+
+def add_arguments(a: argparse.ArgumentParser) -> None:
+    """``audit``'s options."""
+    from torchnav.sensors import ANALYTIC_SENSOR_NAMES
+
+    add_config(a)
+    add_scene(a)
+    a.add_argument(
+        "--sensor",
+        choices=[*ANALYTIC_SENSOR_NAMES, "all"],
+        default="all",
+        help="the sensor(s) audited; all: gt, stereo, flow and fused (default all)",
+    )
+    a.add_argument(
+        "--steps",
+        type=positive_int,
+        default=1500,
+        help="batched random-action steps (default 1500)",
+    )
+    a.add_argument("--robots", type=positive_int, default=32, help="robots (default 32)")
+    add_seed(a, "seed of the start poses and the actions")
+    add_json(a, "one JSON object per sensor", "a text line")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print one line (or JSON object) per sensor; 0."""
+    from torchnav.audit import near_wall_audit
+    from torchnav.sensors import ANALYTIC_SENSOR_NAMES
+
+    cfg = sensing_config(args)
+    scene = scene_arg(args.scene)
+    sensors = list(ANALYTIC_SENSOR_NAMES) if args.sensor == "all" else [args.sensor]
+    for name in sensors:
+        res = near_wall_audit(
+            scene, name, steps=args.steps, num_envs=args.robots, seed=args.seed,
+            camera=cfg.camera, config=cfg.env, stereo=cfg.stereo, flow=cfg.flow,
+            perturb=cfg.perturb,
+        )  # fmt: skip
+        if args.json:
+            print(json.dumps({"scene": args.scene, "sensor": name, **res}))
+            continue
+        by = "  ".join(f"{k} {100 * v:.1f}%" for k, v in res["far_by_distance"].items())
+        print(
+            f"{args.scene} {name:<6} walls within 10 cm: near bin {100 * res['near_bin']:.1f}%, "
+            f"far {100 * res['far']:.2f}% of {res['near_samples']} samples; far by cm: {by}; "
+            f"false near {100 * res['false_near']:.2f}%"
+        )
+    return 0

@@ -1,0 +1,328 @@
+"""What the subcommands share: the error, the parser, argument types, outputs and the
+options every subcommand declares the same way (``--out``, ``--scene``, ``--seed``,
+``--json``, ``--quiet``, ``--threads``, ``--config``/``--set``).
+
+Each option is declared here once; a subcommand states only what is its own (what its
+``--out`` holds, what its ``--seed`` seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from layers.checks import InputError
+
+__all__ = [
+    "POSE_HELP",
+    "STDOUT",
+    "CliError",
+    "Parser",
+    "add_config",
+    "add_json",
+    "add_motion",
+    "add_out",
+    "add_pose",
+    "add_quiet",
+    "add_scene",
+    "add_seed",
+    "add_threads",
+    "finite",
+    "in_dir",
+    "interrupted",
+    "nonneg_int",
+    "out_dir",
+    "out_file",
+    "positive_int",
+    "scene_arg",
+    "sensing_config",
+    "write_outputs",
+]
+
+
+class CliError(InputError):
+    """A user error: printed as one line, exit status 2."""
+
+
+#: Arguments such as ``-1e3``, ``-inf`` or ``-nan`` are numbers, not options (argparse's own
+#: pattern knows only ``-12`` and ``-1.5``): ``--pose -1e3 0 0`` reaches the number check.
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.I)
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are :class:`CliError` (one line, exit 2), and that
+    reads ``-1e3`` as a number."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
+
+    def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage)
+        raise CliError(message)
+
+
+# ------------------------------------------------------------------------ argument types
+def finite(text: str) -> float:
+    """A finite number (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _integer(text: str, minimum: int, what: str) -> int:
+    """``text`` as an integer >= ``minimum`` (argparse type); errors say ``what``."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+    return value
+
+
+def nonneg_int(text: str) -> int:
+    """An integer >= 0 (argparse type)."""
+    return _integer(text, 0, "a non-negative integer")
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1 (argparse type)."""
+    return _integer(text, 1, "a positive integer")
+
+
+def in_dir(text: str) -> str:
+    """An existing folder to read (argparse type)."""
+    if not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is not a folder")
+    return text
+
+
+def out_dir(text: str) -> str:
+    """An output folder: its parent exists, and it is a folder if it exists (argparse type)."""
+    p = Path(text)
+    if not p.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"folder {p.parent} does not exist")
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{p} exists and is not a folder")
+    return text
+
+
+# ------------------------------------------------------------------------ outputs
+#: The output options that accept ``-`` for standard output.
+STDOUT = "-"
+
+
+def out_file(path: str, option: str, *, stdout: bool = False) -> Path | None:
+    """``path`` checked as a new or replaceable regular file; ``None`` for ``-`` (stdout).
+
+    Raises:
+        CliError: a missing folder, a folder, or anything that exists and is not a regular
+            file (a device node, FIFO, socket or a link to one): those are never replaced.
+    """
+    from torchnav.io import OutputError, check_output_path
+
+    if stdout and path == STDOUT:
+        return None
+    p = Path(path)
+    if not p.parent.exists() or not p.parent.is_dir():
+        raise CliError(f"{option}: folder {p.parent} does not exist")
+    if p.is_dir():
+        raise CliError(f"{option}: {p} is a folder, expected a file name")
+    try:
+        check_output_path(p)
+    except OutputError as err:
+        hint = f" (give {STDOUT} for standard output)" if stdout else ""
+        raise CliError(f"{option}: {err}{hint}") from None
+    return p
+
+
+def write_outputs(items: Sequence[tuple[str, Path | None, bytes]]) -> None:
+    """Write ``(option, path, data)`` all or none (``path`` ``None``: to stdout, last).
+
+    Raises:
+        CliError: a file that cannot be written; the message names the option and the
+            user's path (:class:`torchnav.io.OutputError`).
+    """
+    from torchnav.io import OutputError, atomic_write_many
+
+    files = [(path, data) for _, path, data in items if path is not None]
+    options = {str(path): option for option, path, _ in items if path is not None}
+    try:
+        atomic_write_many(files)
+    except OutputError as err:
+        raise CliError(f"{options.get(err.path, 'output')}: {err}") from None
+    for _, path, data in items:
+        if path is None:
+            sys.stdout.flush()
+            sys.stdout.buffer.write(data)
+            sys.stdout.buffer.flush()
+
+
+# ------------------------------------------------------------------------ shared options
+#: ``--scene``'s help: the fixed scenes and the scene files.
+SCENE_HELP = "fig3, simple, complex, or a scene file PATH.toml or PATH.obj"
+
+
+#: ``--pose``'s help.
+POSE_HELP = "position x, z in cm and heading in deg from +z toward +x (|heading| <= 1e9 deg)"
+
+
+def add_pose(
+    parser: argparse.ArgumentParser, help: str, option: str = "--pose", required: bool = False
+) -> None:
+    """A pose option, ``X Z HEADING_DEG`` (cm, cm, deg)."""
+    parser.add_argument(
+        option, nargs=3, type=finite, required=required, metavar=("X", "Z", "HEADING_DEG"),
+        help=help,
+    )  # fmt: skip
+
+
+def add_motion(parser: argparse.ArgumentParser, help: str, option: str = "--motion") -> None:
+    """A motion option, ``V OMEGA_DEG`` (cm and deg per frame)."""
+    parser.add_argument(option, nargs=2, type=finite, metavar=("V", "OMEGA_DEG"), help=help)
+
+
+def add_threads(parser: argparse.ArgumentParser, default: int | None, extra: str = "") -> None:
+    """``--threads N``: torch threads (``default``; ``None``: torch's own choice)."""
+    if default is None:
+        text = "torch threads (default: OMP_NUM_THREADS if set, else torch's own, one per core)"
+    else:
+        text = f"torch threads (default {default}; OMP_NUM_THREADS instead if set{extra})"
+    parser.add_argument("--threads", type=positive_int, default=None, metavar="N", help=text)
+
+
+def add_out(
+    parser: argparse.ArgumentParser,
+    holds: str,
+    *,
+    folder: bool = True,
+    required: bool = True,
+    metavar: str | None = None,
+) -> None:
+    """``--out``: a folder (``folder``; checked by :func:`out_dir`) or a file holding
+    ``holds``; the help says what it holds and whether it is required."""
+    parser.add_argument(
+        "--out",
+        required=required and folder,
+        type=out_dir if folder else str,
+        metavar=metavar or ("DIR" if folder else "FILE"),
+        help=f"{holds}{' (required)' if required and folder else ''}",
+    )
+
+
+def add_scene(
+    parser: argparse.ArgumentParser,
+    default: str | None = "simple",
+    *,
+    required: bool = False,
+    note: str = "",
+    repeat: bool = False,
+) -> None:
+    """``--scene``: a fixed scene or a scene file (:func:`scene_arg` reads it)."""
+    if repeat:
+        parser.add_argument(
+            "--scene",
+            action="append",
+            metavar="SCENE",
+            help=f"a scene ({SCENE_HELP}), repeatable ({note})",
+        )
+        return
+    if required:
+        tail = "(required)"
+    elif default is None:
+        tail = f"({note})"
+    else:
+        tail = f"(default {default})"
+    parser.add_argument(
+        "--scene", default=None if required else default, required=required,
+        help=f"the scene: {SCENE_HELP} {tail}",
+    )  # fmt: skip
+
+
+def add_seed(
+    parser: argparse.ArgumentParser, what: str, default: int | None = 0, shown: object = None
+) -> None:
+    """``--seed N``: the seed of ``what``; its help names ``default`` (or ``shown``)."""
+    parser.add_argument(
+        "--seed",
+        type=nonneg_int,
+        default=default,
+        help=f"{what} (default {default if shown is None else shown})",
+    )
+
+
+def add_json(parser: argparse.ArgumentParser, what: str, otherwise: str) -> None:
+    """``--json``: ``what`` as JSON on stdout instead of ``otherwise``."""
+    parser.add_argument("--json", action="store_true", help=f"{what} (default: {otherwise})")
+
+
+def add_quiet(parser: argparse.ArgumentParser) -> None:
+    """``--quiet``: no progress bar."""
+    parser.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: a bar on stderr)"
+    )
+
+
+def add_config(
+    parser: argparse.ArgumentParser,
+    config_help: str = "the camera, stereo, flow, env and perturb sections of a run's "
+    "config.toml (a training run's other keys are ignored; default: Table 1's values)",
+    set_help: str = "override one dotted key after --config, e.g. "
+    "perturb.flow_sigma_px=0.2 or camera.width=100; repeatable (default: none)",
+) -> None:
+    """``--config FILE.toml`` and ``--set KEY=VALUE`` (repeatable)."""
+    parser.add_argument("--config", metavar="FILE.toml", help=config_help)
+    parser.add_argument("--set", action="append", metavar="KEY=VALUE", help=set_help)
+
+
+# ------------------------------------------------------------------------ reading inputs
+def scene_arg(spec: str, option: str = "--scene") -> Any:
+    """The scene ``spec`` names (:func:`torchnav.scene.load_scene`).
+
+    Raises:
+        CliError: an unknown name or a bad scene file; the message starts with ``option``.
+    """
+    from torchnav.scene import SceneError, load_scene
+
+    try:
+        return load_scene(spec)
+    except SceneError as err:
+        message = str(err)
+        message = message[len("scene: ") :] if message.startswith("scene: ") else message
+        raise CliError(f"{option}: {message}") from None
+
+
+def sensing_config(args: argparse.Namespace) -> Any:
+    """The :class:`torchnav.config.SensingConfig` of ``--config`` and ``--set``.
+
+    Raises:
+        CliError: a bad file or key (one line naming the key).
+    """
+    from torchnav.config import RUN_ONLY_KEYS, ConfigError, SensingConfig, read_config
+
+    try:
+        return read_config(SensingConfig, args.config, args.set or (), ignore=RUN_ONLY_KEYS)
+    except ConfigError as err:
+        raise CliError(str(err)) from None
+
+
+def interrupted(stop: Any, saved: str, command: list[str]) -> int:
+    """One line on stderr saying how to resume; the exit status 128 + the signal's number."""
+    import shlex
+    import signal
+
+    name = signal.Signals(stop.signum).name
+    print(
+        f"torchnav: interrupted by {name}; {saved}: resume with {shlex.join(command)}",
+        file=sys.stderr,
+    )
+    return 128 + int(stop.signum)

@@ -1,0 +1,53 @@
+"""``torchnav learn-perturbed``: the learners under one moderate level of each
+perturbation."""
+
+from __future__ import annotations
+
+import argparse
+
+from torchnav.cli.common import CliError, add_out, add_quiet, interrupted, positive_int
+
+HELP = "stereo, flow and fused learners under each perturbation"
+DESCRIPTION = (
+    "Train the stereo, flow and fused learners under one moderate level of each "
+    "perturbation into DIR (one run per perturbation, scene and sensor), then write "
+    "summary.md and fig4_perturbed.png. Rerunning the same command reuses the finished runs."
+)
+THREADS: int | None = 1
+
+
+def add_arguments(lp: argparse.ArgumentParser) -> None:
+    """``learn-perturbed``'s options."""
+    add_out(lp, "folder for the runs, summary.md and fig4_perturbed.png; finished runs in it "
+            "are reused")  # fmt: skip
+    lp.add_argument(
+        "--epochs", type=positive_int, default=300, help="epochs per seed (default 300)"
+    )
+    lp.add_argument("--seeds", type=positive_int, default=4, help="seeds per run (default 4)")
+    lp.add_argument(
+        "--jobs", type=positive_int, default=None, help="worker processes (default: CPU count)"
+    )
+    add_quiet(lp)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train the runs and print each one's mean path; 0."""
+    from training.perturbed import learn_perturbed
+    from training.runs import Interrupted, RunError
+
+    try:
+        result = learn_perturbed(
+            args.out, epochs=args.epochs, seeds=args.seeds, jobs=args.jobs, progress=not args.quiet
+        )
+    except RunError as err:
+        raise CliError(str(err)) from None
+    except Interrupted as stop:
+        command = ["torchnav", "learn-perturbed", "--out", args.out, f"--epochs={args.epochs}",
+                   f"--seeds={args.seeds}"] + ["--quiet"] * args.quiet  # fmt: skip
+        command += [f"--jobs={args.jobs}"] * (args.jobs is not None)
+        return interrupted(stop, "finished runs are kept, the others checkpointed", command)
+    for (name, scene, sensor), (mean, std) in result["runs"].items():
+        print(f"{name:<20} {scene:<8} {sensor:<7} mean path (last 100 epochs) {mean:6.2f} m "
+              f"+- {std:.2f}")  # fmt: skip
+    print(f"wrote {args.out}")
+    return 0

@@ -953,8 +953,8 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     _render("render-missing-pose", "--out", "{d}/out.npz", expect="--pose"),
     # --- figure3
     (
-        "figure3-out-no-folder",
-        Bad(("figure3", "--out", "{d}/no/figs"), "--out: folder", absent=("no",)),
+        "figure3-out-under-a-file",
+        Bad(("figure3", "--out", "{d}/f.txt/a/figs"), "is not a folder", {"f.txt": "keep"}),
     ),
     (
         "figure3-out-is-file",
@@ -966,7 +966,9 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         ),
     ),
     # --- train
-    _train("train-out-no-folder", "--out", "{d}/no/run", expect="folder"),
+    _train(
+        "train-out-under-a-file", "--out", "{d}/f/run", expect="is not a folder", files={"f": "x"}
+    ),
     _train("train-epochs-negative", "--epochs", "-1", expect="--epochs: expected a positive"),
     _train("train-epochs-zero", "--epochs", "0", expect="--epochs: expected a positive"),
     _train("train-epochs-not-int", "--epochs", "2.5", expect="--epochs: expected a positive"),
@@ -1210,7 +1212,12 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "robustness-bad-scene",
         Bad(("robustness", "--out", "{d}/rob", "--scene", "nowhere"), "--scene:", absent=("rob",)),
     ),
-    ("robustness-out-parent", Bad(("robustness", "--out", "{d}/no/rob"), "does not exist")),
+    (
+        "robustness-out-parent-made-then-removed",
+        Bad(
+            ("robustness", "--out", "{d}/no/rob", "--scene", "nowhere"), "--scene:", absent=("no",)
+        ),
+    ),
     ("robustness-out-file", Bad(("robustness", "--out", "{d}/f"), "is not a folder", {"f": "x"})),
     (
         "robustness-poses-zero",
@@ -1311,11 +1318,11 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ),
     _sweep("sweep-workers-zero", GRID, "--workers: expected a positive integer", "--workers", "0"),
     (
-        "sweep-out-parent",
+        "sweep-out-under-a-file",
         Bad(
-            ("sweep", "{d}/spec.toml", "--out", "{d}/no/sw"),
-            "does not exist",
-            {"spec.toml": "epochs = 1\nseeds = 1\n" + GRID},
+            ("sweep", "{d}/spec.toml", "--out", "{d}/f/no/sw"),
+            "is not a folder",
+            {"spec.toml": "epochs = 1\nseeds = 1\n" + GRID, "f": "x"},
         ),
     ),
     (

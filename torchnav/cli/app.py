@@ -25,7 +25,7 @@ from torchnav.cli import (
     sweep,
     train,
 )
-from torchnav.cli.common import CliError, Parser, add_threads
+from torchnav.cli.common import CliError, Parser, add_threads, make_out_parents, remove_empty
 
 __all__ = ["COMMANDS", "DEFAULT_THREADS", "build_parser", "main"]
 
@@ -114,15 +114,28 @@ def _run_command(args: argparse.Namespace) -> int:
     file."""
     module = COMMANDS[args.command]
     if not getattr(module, "ON_SIGTERM", False):
-        return int(module.run(args))
+        return _run_making_parents(module, args)
     try:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
     except ValueError:  # not the main thread: leave signals alone
-        return int(module.run(args))
+        return _run_making_parents(module, args)
     try:
-        return int(module.run(args))
+        return _run_making_parents(module, args)
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def _run_making_parents(module: ModuleType, args: argparse.Namespace) -> int:
+    """``module.run(args)`` with the missing parents of its output folders made first, and
+    removed again where it fails before writing into them."""
+    made = make_out_parents(args)
+    status = 1
+    try:
+        status = int(module.run(args))
+        return status
+    finally:
+        if status != 0:
+            remove_empty(made)
 
 
 def _show_warning(

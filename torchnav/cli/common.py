@@ -27,6 +27,7 @@ __all__ = [
     "add_json",
     "add_motion",
     "add_out",
+    "add_out_folder",
     "add_pose",
     "add_quiet",
     "add_scene",
@@ -35,10 +36,12 @@ __all__ = [
     "finite",
     "in_dir",
     "interrupted",
+    "make_out_parents",
     "nonneg_int",
     "out_dir",
     "out_file",
     "positive_int",
+    "remove_empty",
     "scene_arg",
     "sensing_config",
     "write_outputs",
@@ -107,13 +110,41 @@ def in_dir(text: str) -> str:
 
 
 def out_dir(text: str) -> str:
-    """An output folder: its parent exists, and it is a folder if it exists (argparse type)."""
+    """An output folder (argparse type): a folder if it exists, and its nearest existing
+    parent a folder; the missing parents are made when the command starts
+    (:func:`make_out_parents`), the folder itself by the command."""
     p = Path(text)
-    if not p.parent.is_dir():
-        raise argparse.ArgumentTypeError(f"folder {p.parent} does not exist")
     if p.exists() and not p.is_dir():
         raise argparse.ArgumentTypeError(f"{p} exists and is not a folder")
+    parent = next((q for q in p.parents if q.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{parent} exists and is not a folder")
     return text
+
+
+def make_out_parents(args: argparse.Namespace) -> list[Path]:
+    """Make the missing parents of the output folders of ``args`` (those declared with
+    :func:`add_out_folder`); returns the folders made, outermost first."""
+    made: list[Path] = []
+    for name in getattr(args, "out_folders", None) or ():
+        value = getattr(args, name, None)
+        if value is None:
+            continue
+        for parent in reversed(Path(value).parents):
+            if not parent.exists():
+                parent.mkdir()
+                made.append(parent)
+    return made
+
+
+def remove_empty(folders: Sequence[Path]) -> None:
+    """Remove each of ``folders`` that is still empty, innermost first (a failed command
+    leaves no folder it made behind)."""
+    for folder in reversed(folders):
+        try:
+            folder.rmdir()
+        except OSError:
+            pass  # not empty, or gone
 
 
 # ------------------------------------------------------------------------ outputs
@@ -208,15 +239,37 @@ def add_out(
     required: bool = True,
     metavar: str | None = None,
 ) -> None:
-    """``--out``: a folder (``folder``; checked by :func:`out_dir`) or a file holding
-    ``holds``; the help says what it holds and whether it is required."""
-    parser.add_argument(
-        "--out",
-        required=required and folder,
-        type=out_dir if folder else str,
-        metavar=metavar or ("DIR" if folder else "FILE"),
-        help=f"{holds}{' (required)' if required and folder else ''}",
+    """``--out``: a folder (``folder``: :func:`add_out_folder`) or a file holding
+    ``holds``; the help says what it holds."""
+    if folder:
+        add_out_folder(parser, "--out", holds, required=required, metavar=metavar or "DIR")
+    else:
+        parser.add_argument("--out", metavar=metavar or "FILE", help=holds)
+
+
+#: The rule of every output folder, in its help.
+OUT_FOLDER_RULE = "created if missing, with its parents"
+
+
+def add_out_folder(
+    parser: argparse.ArgumentParser,
+    option: str,
+    holds: str,
+    *,
+    required: bool = True,
+    metavar: str = "DIR",
+) -> None:
+    """An output folder option: checked by :func:`out_dir`, made with its parents
+    (:func:`make_out_parents`; the help says so, and whether it is required)."""
+    action = parser.add_argument(
+        option,
+        required=required,
+        type=out_dir,
+        metavar=metavar,
+        help=f"{holds}; {OUT_FOLDER_RULE}{' (required)' if required else ''}",
     )
+    folders = parser.get_default("out_folders") or ()
+    parser.set_defaults(out_folders=(*folders, action.dest))
 
 
 def add_scene(

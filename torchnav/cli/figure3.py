@@ -19,7 +19,7 @@ ON_SIGTERM = True
 
 def add_arguments(f: argparse.ArgumentParser) -> None:
     """``figure3``'s options."""
-    add_out(f, "folder for fig3_*.png and figure3.png, created if missing; its parent must exist")
+    add_out(f, "folder for fig3_*.png and figure3.png")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,10 +16,10 @@ from torchnav.cli.common import (
     add_config,
     add_motion,
     add_out,
+    add_out_folder,
     add_pose,
     add_scene,
     nonneg_int,
-    out_dir,
     out_file,
     scene_arg,
     sensing_config,
@@ -53,12 +53,12 @@ def add_arguments(r: argparse.ArgumentParser) -> None:
         folder=False,
         metavar="FILE.npz",
     )
-    r.add_argument(
+    add_out_folder(
+        r,
         "--images",
-        metavar="DIR",
-        type=out_dir,
-        help="also (or only) the image sensors' camera images: left.png, right.png, "
-        "prev.png, next.png and camera.toml, in DIR, created if missing (default: none)",
+        "also (or only) the image sensors' camera images: left.png, right.png, prev.png, "
+        "next.png and camera.toml, in DIR (default: none)",
+        required=False,
     )
     r.add_argument(
         "--texture-seed",

@@ -25,8 +25,7 @@ def add_arguments(sw: argparse.ArgumentParser) -> None:
         help="the sweep: epochs, seeds, an optional [base] configuration (a run's "
         "config.toml) and a [grid] (or [[grid]] tables) of dotted keys with lists of values",
     )
-    add_out(sw, "folder for the cells' run folders and the results, created if missing; its "
-            "parent must exist")  # fmt: skip
+    add_out(sw, "folder for the cells' run folders and the results")
     sw.add_argument(
         "--backend",
         default="local",

@@ -208,7 +208,10 @@ def from_dict(cls: type[T], data: dict[str, Any], key: str = "") -> T:
         text = str(err)
         raise ConfigError(f"{where}{text}" if key else text) from None
     except (TypeError, ValueError) as err:
-        raise ConfigError(f"{key or cls.__name__}: {err}") from None
+        text = str(err)
+        if key and text.partition(":")[0] in names:  # "alpha: ..." of "learning"
+            raise ConfigError(f"{key}.{text}") from None
+        raise ConfigError(f"{key or cls.__name__}: {text}") from None
 
 
 def save_toml(config: Any, path: str | Path) -> None:
@@ -300,7 +303,9 @@ def set_keys(config: T, values: Mapping[str, Any]) -> T:
 
 
 def _toml_value(value: Any) -> str:
-    """``value`` as written in TOML (for error messages)."""
+    """``value`` as written in TOML, on one line (for error messages)."""
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     try:
         return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
     except TypeError:
@@ -419,5 +424,10 @@ def read_config(
             raise ConfigError(f"--config: {path} is not valid TOML: {err}") from None
         for key in ignore:
             data.pop(key, None)
-    config = from_dict(cls, data)
+    try:
+        config = from_dict(cls, data)
+    except ConfigError as err:
+        if path is None:
+            raise
+        raise ConfigError(f"{err} (in --config {path})") from None
     return apply_overrides(config, assignments) if assignments else config

@@ -760,11 +760,21 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ("pose-inf", Bad(_est("fig3", "--pose", "0", "-inf", "0"), "--pose: expected a finite")),
     ("pose-minus-nan", Bad(_est("fig3", "--pose", "0", "0", "-nan"), "--pose: expected a finite")),
     ("pose-not-a-number", Bad(_est("fig3", "--pose", "a", "0", "0"), "--pose: expected a number")),
-    ("pose-missing-value", Bad(_est("fig3", "--pose", "1", "2"), "--pose: expected 3 arguments")),
+    (
+        "pose-missing-value",
+        Bad(_est("fig3", "--pose", "1", "2"), "--pose: expected 3 values, got fewer"),
+    ),
     ("pose-required", Bad(_est("simple"), "--pose: required")),
     ("motion-nan", Bad(_est("fig3", *POSE, "--motion", "nan", "0"), "--motion: expected a fin")),
     ("motion-missing-value", Bad(_est("fig3", *POSE, "--motion", "1"), "--motion: expected 2")),
-    ("unknown-sensor", Bad(_est("fig3", "--sensor", "lidar"), "--sensor: invalid choice: 'lidar'")),
+    (
+        "unknown-sensor",
+        Bad(
+            _est("fig3", "--sensor", "lidar"),
+            "--sensor: expected one of gt, stereo, flow, fused, stereo-image, flow-image, "
+            "fused-image, all, got 'lidar'",
+        ),
+    ),
     (
         "pose-and-poses",
         Bad(
@@ -1051,7 +1061,7 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         expect="spawn",
         files={"s.toml": ON_TOML + "spawn = [100, 100, 200, 200]\n"},
     ),
-    _train("train-unknown-sensor", "--sensor", "sonar", expect="--sensor: invalid choice"),
+    _train("train-unknown-sensor", "--sensor", "sonar", expect="--sensor: expected one of gt,"),
     # --- --threads, an option of every subcommand
     *(
         (
@@ -1067,7 +1077,13 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ),
     ("threads-negative", Bad((*SUBCOMMANDS["estimate"], "--threads", "-1"), "--threads: exp")),
     ("audit-steps-zero", Bad(("audit", "--steps", "0"), "--steps: expected a positive")),
-    ("audit-bad-sensor", Bad(("audit", "--sensor", "sonar"), "--sensor: invalid choice")),
+    (
+        "audit-bad-sensor",
+        Bad(
+            ("audit", "--sensor", "sonar"),
+            "--sensor: expected one of gt, stereo, flow, fused, all, got",
+        ),
+    ),
     ("audit-bad-scene", Bad(("audit", "--scene", "nowhere"), "--scene:")),
     # --- --config FILE.toml and --set KEY=VALUE (estimate, render, robustness)
     (
@@ -1137,7 +1153,10 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ),
     ("set-table", Bad(_est("fig3", "--set", "perturb=1"), "perturb: is a table")),
     ("set-training-key", Bad(_est("fig3", "--set", "epochs=3"), "epochs: unknown key")),
-    ("set-camera-width", Bad(_est("fig3", "--set", "camera.width=2"), "camera: width")),
+    (
+        "set-camera-width",
+        Bad(_est("fig3", "--set", "camera.width=2"), "camera.width: expected an integer"),
+    ),
     (
         "config-missing",
         Bad(_est("fig3", "--config", "{d}/none.toml"), "--config: cannot read {d}/none.toml"),
@@ -1204,7 +1223,7 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "robustness-set-bad",
         Bad(
             ("robustness", "--out", "{d}/rob", "--set", "camera.fov_deg=200"),
-            "camera: fov_deg",
+            "camera.fov_deg: expected",
             absent=("rob",),
         ),
     ),
@@ -1343,9 +1362,9 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         ),
     ),
     # --- the command itself
-    ("unknown-subcommand", Bad(("frobnicate",), "invalid choice: 'frobnicate'")),
-    ("no-arguments", Bad((), "required: command")),
-    ("unknown-option", Bad(("estimate", "--scene", "fig3", "--frob"), "unrecognized arguments")),
+    ("unknown-subcommand", Bad(("frobnicate",), "command: expected one of estimate, render,")),
+    ("no-arguments", Bad((), "command: required")),
+    ("unknown-option", Bad(("estimate", "--scene", "fig3", "--frob"), "--frob: unknown argument")),
 ]
 
 
@@ -1400,6 +1419,7 @@ def test_bad_input(capsys, tmp_path, name, case):
     lines = err.splitlines()
     assert len(lines) == 1, err
     assert lines[0].startswith("torchnav: error: "), err
+    assert not lines[0].startswith(("torchnav: error: argument ", "torchnav: error: out: ")), err
     expect = case.expect.replace("{d}", str(tmp_path))
     assert expect in lines[0], (expect, lines[0])
     assert ".tmp" not in lines[0], "the message names a temporary file"

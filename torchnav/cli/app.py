@@ -25,7 +25,14 @@ from torchnav.cli import (
     sweep,
     train,
 )
-from torchnav.cli.common import CliError, Parser, add_threads, make_out_parents, remove_empty
+from torchnav.cli.common import (
+    CliError,
+    Parser,
+    add_threads,
+    library_message,
+    make_out_parents,
+    remove_empty,
+)
 
 __all__ = ["COMMANDS", "DEFAULT_THREADS", "build_parser", "main"]
 
@@ -188,16 +195,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Terminated:
         print("torchnav: terminated", file=sys.stderr)
         return 128 + signal.SIGTERM
-    except CliError as err:
-        print(f"torchnav: error: {err}", file=sys.stderr)
-        return 2
-    except (ValueError, TypeError, OSError) as err:  # library validation errors
-        print(f"torchnav: error: {err}", file=sys.stderr)
+    except (CliError, ValueError, TypeError, OSError) as err:  # and library validation errors
+        print(f"torchnav: error: {library_message(err)}", file=sys.stderr)
         return 2
     except ImportError as err:  # an optional extra that is not installed names itself
         if getattr(err, "extra", None) is None:
             raise
-        print(f"torchnav: error: {err}", file=sys.stderr)
+        print(f"torchnav: error: {library_message(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("torchnav: interrupted", file=sys.stderr)

@@ -33,9 +33,11 @@ __all__ = [
     "add_scene",
     "add_seed",
     "add_threads",
+    "argparse_message",
     "finite",
     "in_dir",
     "interrupted",
+    "library_message",
     "make_out_parents",
     "nonneg_int",
     "out_dir",
@@ -66,7 +68,42 @@ class Parser(argparse.ArgumentParser):
         self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage)
-        raise CliError(message)
+        raise CliError(argparse_message(message, self.prog))
+
+
+def argparse_message(message: str, prog: str = "torchnav") -> str:
+    """argparse's error ``message`` in the form of every other error, ``OPTION: expected
+    WHAT, got VALUE`` (``argument --pose: invalid choice: ...`` -> ``--pose: expected one
+    of ..., got ...``).
+
+    >>> argparse_message("argument --sensor: invalid choice: 'x' (choose from 'gt', 'flow')")
+    "--sensor: expected one of gt, flow, got 'x'"
+    >>> argparse_message("the following arguments are required: --pose, --out")
+    '--pose, --out: required'
+    """
+    if m := re.fullmatch(r"the following arguments are required: (.*)", message):
+        return f"{m[1]}: required"
+    if m := re.fullmatch(r"unrecognized arguments: (.*)", message):
+        return f"{m[1]}: unknown argument (see {prog} --help)"
+    option, sep, rest = message.partition(": ")
+    if not sep or not option.startswith("argument "):
+        return message
+    option = option.removeprefix("argument ")
+    if m := re.fullmatch(r"invalid choice: (.*) \(choose from (.*)\)", rest):
+        choices = ", ".join(c.strip().strip("'") for c in m[2].split(","))
+        given = m[1] if m[1].startswith("'") else repr(m[1])
+        return f"{option}: expected one of {choices}, got {given}"
+    if m := re.fullmatch(r"expected (one|\d+) arguments?", rest):
+        count = "a value" if m[1] == "one" else f"{m[1]} values"
+        return f"{option}: expected {count}, got fewer"
+    return f"{option}: {rest}"
+
+
+def library_message(err: BaseException) -> str:
+    """A library error's message with its ``out:`` prefix (the argument of
+    :mod:`training`'s functions) named as the option, ``--out:``."""
+    text = " ".join(str(err).splitlines())
+    return "--out: " + text[len("out: ") :] if text.startswith("out: ") else text
 
 
 # ------------------------------------------------------------------------ argument types

@@ -32,6 +32,7 @@
 - ``load``: whether the machine was busy — the load average before and after, and how far
   the repeats of each measurement disagree; ``trusted`` is false when either says the
   numbers cannot be compared (the text output then says so instead of printing ratios);
+- ``early_load``: :func:`early_load` before the first measurement;
 - ``threads`` (``torch.get_num_threads()``), ``native`` (which native code was used) and
   ``machine``.
 
@@ -125,6 +126,34 @@ def _loadavg() -> float | None:
         return os.getloadavg()[0]
     except (OSError, AttributeError):
         return None
+
+
+def _running_others() -> int | None:
+    """Processes running on a CPU now besides this one (``/proc/loadavg``), ``None`` where
+    the system does not say."""
+    try:
+        running = int(Path("/proc/loadavg").read_text().split()[3].split("/")[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return max(running - 1, 0)
+
+
+def early_load() -> dict[str, Any]:
+    """Whether the machine is busy before the first measurement: the 1-minute load average
+    above :data:`LOAD_LIMIT`, or other processes running on a CPU now.
+
+    Returns:
+        ``load_before``, ``running_others`` (``None`` where unknown), ``busy`` and
+        ``reason`` (empty when not busy).
+    """
+    before, others = _loadavg(), _running_others()
+    reasons = []
+    if before is not None and before > LOAD_LIMIT:
+        reasons.append(f"load average {before:.2f} before the run (limit {LOAD_LIMIT})")
+    if others:
+        reasons.append(f"{others} other process{'es' * (others > 1)} running")
+    return {"load_before": before, "running_others": others, "busy": bool(reasons),
+            "reason": "; ".join(reasons)}  # fmt: skip
 
 
 def _load_report(before: float | None) -> dict[str, Any]:
@@ -669,6 +698,65 @@ def _plot(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def _full_rates(
+    result: dict[str, Any],
+    main: dict[str, Any],
+    camera: Camera,
+    batches: Sequence[int],
+    scene: str,
+    min_time: float,
+    progress: bool,
+    out: str | Path | None,
+    full_resolutions: Sequence[int],
+    full_batches: Sequence[int],
+    bounded_batch: int,
+    bounded_resolution: int,
+    bounded_chunk_pixels: int | None,
+    allocator: str,
+) -> None:
+    """``run_bench(full=True)``'s part, into ``result`` (``main``: the main table, extended
+    with the large batches): the larger resolutions, the large batches, peak memory, the
+    bounded-memory run and the plot."""
+    resolution = camera.width
+    resolutions: dict[str, Any] = {f"{resolution}x{resolution}": main}
+    big_batches = (*tuple(batches), *tuple(full_batches))
+    for side in full_resolutions:
+        _log(progress, f"  {side}x{side} ...")
+        cam = Camera(width=side, height=side)
+        with torch.inference_mode():
+            table, _ = _pipeline_rates(cam, batches, scene, min_time, progress)
+        resolutions[f"{side}x{side}"] = table
+    _log(progress, f"  {resolution}x{resolution}, batches {list(full_batches)} ...")
+    with torch.inference_mode():
+        extra, _ = _pipeline_rates(camera, full_batches, scene, min_time, progress)
+    for key in ("render", "render_mesh"):
+        main[key].update(extra[key])
+    for key in ("stereo", "flow"):
+        for backend, rates in extra[key].items():
+            main[key][backend].update(rates)
+    result["resolutions"] = resolutions
+    result["batches_full"] = list(big_batches)
+    result["peak_rss_mb"] = _peak_rss_mb()
+    side = bounded_resolution
+    budget = ESTIMATE_CHUNK_PIXELS if bounded_chunk_pixels is None else bounded_chunk_pixels
+    _log(
+        progress,
+        f"  bounded memory: {bounded_batch} poses at {side}x{side}, chunks of "
+        f"{budget} pixels, in a fresh process ...",
+    )
+    bounded = _bounded(scene, bounded_batch, side, budget, allocator != "default")
+    _log(
+        progress,
+        f"  bounded: stereo {bounded['stereo_fps']:.1f}, flow {bounded['flow_fps']:.1f} "
+        f"frames/s; peak RSS {bounded['peak_rss_mb']:.0f} MB "
+        f"(after setup {bounded['baseline_rss_mb']:.0f} MB)",
+    )
+    result["bounded"] = bounded
+    path = Path(out) if out is not None else Path("bench_scaling.png")
+    _plot(result, path)
+    result["plot"] = str(path)
+
+
 def run_bench(
     full: bool = False,
     progress: bool = True,
@@ -691,6 +779,7 @@ def run_bench(
     image_steps: int = 8,
     learner_epochs: int = 40,
     dqn_robots: Sequence[int] | None = None,
+    on_table: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its results as a JSON-ready dictionary.
 
@@ -718,6 +807,9 @@ def run_bench(
         learner_epochs: Epochs per seed of the learners' measurement.
         dqn_robots: Numbers of robots of the DQN's measurement (``None``: 1 and the
             default ``DQNConfig.num_envs``).
+        on_table: Called with ``(name, result so far)`` as soon as each part is measured:
+            ``"start"`` (before any measurement, with ``early_load``: :func:`early_load`),
+            ``"perception"``, ``"env"``, ``"image_sensors"``, ``"learners"``, ``"done"``.
 
     Returns:
         ``render``, ``render_mesh`` (batch -> frames/s), ``stereo`` and ``flow`` (backend ->
@@ -730,15 +822,19 @@ def run_bench(
         docstring).
     """
     t_start = time.perf_counter()
-    load_before = _loadavg()
+    early = early_load()
+    load_before = early["load_before"]
     _SPREADS.clear()
     allocator = tune_allocator()
     threads = torch.get_num_threads()
     camera = Camera(width=resolution, height=resolution)
+    report = on_table or (lambda name, result: None)
+    result: dict[str, Any] = {"early_load": early, "threads": threads, "machine": _machine()}
+    report("start", result)
     _log(progress, f"torchnav bench: {threads} torch threads, scene {scene!r}")
     with torch.inference_mode():
         main, data = _pipeline_rates(camera, batches, scene, min_time, progress)
-    result: dict[str, Any] = dict(main)
+    result.update(main)
     _log(progress, "  baselines (numpy, one frame at a time) ...")
     result["baseline"] = _baseline_rates(camera, data, baseline_frames, min_time)
     top = str(max(batches))
@@ -752,61 +848,29 @@ def run_bench(
     result["exp_bound"] = _exp_bound(camera, data)
     for k in ("stereo", "flow"):
         result["exp_bound"][f"{k}_over_bound"] = _best(result[k])[top] / result["exp_bound"][k]
+    report("perception", result)
     _log(progress, "  environment ...")
     result["native"] = {"layers": layers_native.status(), "render": render_native_status()}
     env_backends = ("native", "torch") if layers_native.available() else ("torch",)
     result["env"] = {
         b: _env_rates(scene, env_sizes, env_steps, min_time, progress, b) for b in env_backends
     }
+    report("env", result)
     _log(progress, "  image sensors ...")
     result["image_sensors"] = _image_sensor_costs(
         scene, image_sizes, image_steps, min_time, progress
     )
+    report("image_sensors", result)
     _log(progress, "  learners ...")
     result["learners"] = _learner_rates(scene, learner_epochs, dqn_robots, progress)
+    report("learners", result)
     _log(progress, "  trimesh comparison ...")
     result["trimesh"] = _trimesh_rates(camera, data, trimesh_frames, min_time)
     if full:
-        resolutions: dict[str, Any] = {f"{resolution}x{resolution}": main}
-        big_batches = (*tuple(batches), *tuple(full_batches))
-        for side in full_resolutions:
-            _log(progress, f"  {side}x{side} ...")
-            cam = Camera(width=side, height=side)
-            with torch.inference_mode():
-                table, _ = _pipeline_rates(cam, batches, scene, min_time, progress)
-            resolutions[f"{side}x{side}"] = table
-        _log(progress, f"  {resolution}x{resolution}, batches {list(full_batches)} ...")
-        with torch.inference_mode():
-            extra, _ = _pipeline_rates(camera, full_batches, scene, min_time, progress)
-        for key in ("render", "render_mesh"):
-            main[key].update(extra[key])
-        for key in ("stereo", "flow"):
-            for backend, rates in extra[key].items():
-                main[key][backend].update(rates)
-        result["resolutions"] = resolutions
-        result["batches_full"] = list(big_batches)
-        result["peak_rss_mb"] = _peak_rss_mb()
-        side = bounded_resolution
-        budget = ESTIMATE_CHUNK_PIXELS if bounded_chunk_pixels is None else bounded_chunk_pixels
-        _log(
-            progress,
-            f"  bounded memory: {bounded_batch} poses at {side}x{side}, chunks of "
-            f"{budget} pixels, in a fresh process ...",
-        )
-        bounded = _bounded(scene, bounded_batch, side, budget, allocator != "default")
-        _log(
-            progress,
-            f"  bounded: stereo {bounded['stereo_fps']:.1f}, flow {bounded['flow_fps']:.1f} "
-            f"frames/s; peak RSS {bounded['peak_rss_mb']:.0f} MB "
-            f"(after setup {bounded['baseline_rss_mb']:.0f} MB)",
-        )
-        result["bounded"] = bounded
-        path = Path(out) if out is not None else Path("bench_scaling.png")
-        _plot(result, path)
-        result["plot"] = str(path)
+        _full_rates(result, main, camera, batches, scene, min_time, progress, out,
+                    full_resolutions, full_batches, bounded_batch, bounded_resolution,
+                    bounded_chunk_pixels, allocator)  # fmt: skip
     result["load"] = _load_report(load_before)
-    result["threads"] = threads
-    result["machine"] = _machine()
     result["settings"] = {
         "scene": scene,
         "resolution": resolution,
@@ -817,4 +881,5 @@ def run_bench(
         "env_rate": "robot steps per second (a batched step of N robots counts N)",
         "wall_time_s": time.perf_counter() - t_start,
     }
+    report("done", result)
     return result

@@ -568,7 +568,7 @@ def test_threads_option_of_every_subcommand(
     capsys, tmp_path, monkeypatch, command, option, env, expected
 ):
     """``--threads N`` sets torch's threads before the command's work starts; without it
-    the command's default applies (one thread; bench: torch's own), unless
+    the command's default applies (one thread, bench too), unless
     ``OMP_NUM_THREADS`` is set (then torch's own choice stays). The caller's setting is
     restored afterwards."""
     import torch
@@ -576,7 +576,7 @@ def test_threads_option_of_every_subcommand(
     import torchnav.cli as cli
 
     if expected == "default":
-        expected = {"bench": None}.get(command, 1)
+        expected = 1
         assert cli.DEFAULT_THREADS[command] == expected
 
     seen = []

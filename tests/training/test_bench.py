@@ -190,14 +190,14 @@ def test_cli_bench_json(monkeypatch, capsys) -> None:
     seen = {}
     original = bench.run_bench
 
-    def tiny(full: bool, progress: bool):
-        seen["args"] = (full, progress)
-        return _tiny(original, env_sizes=(1,))
+    def tiny(full: bool, progress: bool, **kw):
+        seen["args"] = (full, progress, kw)
+        return _tiny(original, env_sizes=(1,), **kw)
 
     monkeypatch.setattr(bench, "run_bench", tiny)
     assert main(["bench", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert seen["args"] == (False, False)
+    assert seen["args"] == (False, False, {})
     assert {"render", "stereo", "flow", "env", "baseline", "exp_bound", "threads"} <= set(out)
 
 
@@ -229,13 +229,80 @@ def test_cli_bench_text_hides_ratios_on_a_busy_machine(monkeypatch, capsys) -> N
 
     original = bench.run_bench
 
-    def busy(full: bool, progress: bool):
-        r = _tiny(original, env_sizes=(1,))
-        r["load"] = {**r["load"], "trusted": False, "reason": "load average 3.00 before the run"}
-        return r
+    def busy(full: bool, progress: bool, on_table):
+        def report(name, result):
+            if name == "done":
+                result["load"] = {**result["load"], "trusted": False,
+                                  "reason": "load average 3.00 before the run"}  # fmt: skip
+            on_table(name, result)
+
+        return _tiny(original, env_sizes=(1,), on_table=report)
 
     monkeypatch.setattr(bench, "run_bench", busy)
     assert main(["bench"]) == 0
     out = capsys.readouterr().out
     assert "machine busy (load average 3.00 before the run): ratios not shown" in out
     assert "x numpy" not in out
+
+
+def test_cli_bench_prints_each_table_as_it_is_measured(monkeypatch, capsys) -> None:
+    """Each part's table is on stdout when its measurement ends, not only at the end."""
+    import training.bench as bench
+    from torchnav.cli import main
+
+    original = bench.run_bench
+    parts: list[tuple[str, str]] = []
+
+    def watched(full: bool, progress: bool, on_table):
+        def report(name, result):
+            on_table(name, result)
+            parts.append((name, capsys.readouterr().out))
+
+        return _tiny(original, env_sizes=(1,), on_table=report)
+
+    monkeypatch.setattr(bench, "run_bench", watched)
+    assert main(["bench"]) == 0
+    out = dict(parts)
+    assert [name for name, _ in parts] == [
+        "start", "perception", "env", "image_sensors", "learners", "done"
+    ]  # fmt: skip
+    assert out["start"].startswith("threads 1, ")
+    assert "render" in out["perception"] and "stereo numpy" in out["perception"]
+    assert "robot steps/s" in out["env"] and "frames/s" not in out["env"]
+    assert "tabular, 4 seeds" in out["learners"]
+    assert "ratios" in out["done"]
+
+
+def test_cli_bench_says_first_that_the_machine_is_busy(monkeypatch, capsys) -> None:
+    import training.bench as bench
+    from torchnav.cli import main
+
+    original = bench.run_bench
+    reason = "load average 3.00 before the run (limit 0.5); 2 other processes running"
+    busy = {"load_before": 3.0, "running_others": 2, "busy": True, "reason": reason}
+    monkeypatch.setattr(bench, "early_load", lambda: busy)
+    monkeypatch.setattr(bench, "run_bench", lambda full, progress, on_table: _tiny(
+        original, env_sizes=(1,), on_table=on_table))  # fmt: skip
+    assert main(["bench"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == (
+        "machine busy (load average 3.00 before the run (limit 0.5); 2 other processes "
+        "running): the rates will be low and may not compare"
+    )
+    assert "frames/s" in lines[2]
+
+
+def test_early_load_reads_the_load_and_the_running_processes(monkeypatch) -> None:
+    import training.bench as bench
+
+    monkeypatch.setattr(bench, "_loadavg", lambda: 0.1)
+    monkeypatch.setattr(bench, "_running_others", lambda: 0)
+    assert bench.early_load() == {"load_before": 0.1, "running_others": 0, "busy": False,
+                                  "reason": ""}  # fmt: skip
+    monkeypatch.setattr(bench, "_loadavg", lambda: 1.7)
+    monkeypatch.setattr(bench, "_running_others", lambda: 1)
+    early = bench.early_load()
+    assert early["busy"] and early["reason"] == (
+        "load average 1.70 before the run (limit 0.5); 1 other process running"
+    )
+    assert bench._running_others() is None or bench._running_others() >= 0

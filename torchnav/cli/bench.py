@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from torchnav.cli.common import CliError, add_json, add_out, out_file
 
 HELP = "frames/s of rendering and perception, env steps/s"
 DESCRIPTION = (
-    "Measure the library's speed on this machine: frames/s of rendering and of the stereo "
+    "Measure the library's speed on this machine (one torch thread unless --threads: on a "
+    "shared machine extra threads wait on each other): frames/s of rendering and of the stereo "
     "and flow pipelines on each backend against a numpy reference, robot steps/s of the "
     "batched environment, env steps/s of both learners and the image sensors' cost. On a "
     "busy machine the ratios are not shown."
 )
-THREADS: int | None = None
+THREADS: int | None = 1
 
 #: ``bench --full``'s scaling plot without ``--out`` (:func:`training.bench.run_bench`).
 BENCH_PLOT = "bench_scaling.png"
@@ -39,48 +41,72 @@ def add_arguments(b: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Measure and print the tables (or the JSON); 0."""
+    """Measure, printing each table as soon as it is measured (or the JSON at the end); 0."""
     from training.bench import run_bench
 
     if args.out is not None or args.full:  # the plot is refused before minutes of work
         out = out_file(args.out if args.out is not None else BENCH_PLOT, "--out")
     if args.out is not None and not args.full:
         raise CliError("--out: names the scaling plot of --full; add --full")
+    kwargs: dict[str, Any] = {} if args.json else {"on_table": print_table}
     if args.out is not None:
-        result = run_bench(full=args.full, progress=not args.json, out=out)
-    else:
-        result = run_bench(full=args.full, progress=not args.json)
+        kwargs["out"] = out
+    result = run_bench(full=args.full, progress=not args.json, **kwargs)
     if args.json:
         print(json.dumps(result))
-        return 0
-    print_tables(result)
     return 0
 
 
-def print_tables(result: dict[str, Any]) -> None:
-    """The text tables of :func:`training.bench.run_bench`'s result."""
-    print(f"threads {result['threads']}, {result['machine']['processor']}")
-    load = result["load"]
-    top = str(result["ratio"]["batch"])
-    rates = ", ".join(f"{b}: {v:.0f}" for b, v in result["render"].items())
-    print(f"{'render':<17} frames/s  {rates}")
-    for key in ("stereo", "flow"):
-        for backend, table in result[key].items():
-            rates = ", ".join(f"{b}: {v:.0f}" for b, v in table.items())
-            ratio = f"  ({result['ratio'][key][backend]:.1f}x numpy)" if load["trusted"] else ""
-            print(f"{key + ' ' + backend:<17} frames/s  {rates}{ratio}")
-        print(
-            f"{key + ' numpy':<17} frames/s  vectorized {result['baseline']['vectorized'][key]:.0f}"
-            f", loop {result['baseline']['loop'][key]:.0f} (one frame at a time)"
-        )
-    for backend, table in result["env"].items():
-        for sensor, rates in table.items():
+def _rates(table: dict[str, float], prefix: str = "") -> str:
+    return ", ".join(f"{prefix}{key}: {value:.0f}" for key, value in table.items())
+
+
+def print_table(name: str, result: dict[str, Any]) -> None:
+    """Print the table of part ``name`` of :func:`training.bench.run_bench` as soon as it
+    is measured (its ``on_table``); ``start`` says first whether the machine is busy."""
+    if name == "start":
+        print(f"threads {result['threads']}, {result['machine']['processor']}")
+        early = result["early_load"]
+        if early["busy"]:
+            print(f"machine busy ({early['reason']}): the rates will be low and may not compare")
+    elif name == "perception":
+        print(f"{'render':<17} frames/s  {_rates(result['render'])}")
+        for key in ("stereo", "flow"):
+            for backend, table in result[key].items():
+                print(f"{key + ' ' + backend:<17} frames/s  {_rates(table)}")
+            base = result["baseline"]
             print(
-                f"env {sensor} ({backend})".ljust(24)
-                + " robot steps/s  "
-                + ", ".join(f"N={n}: {v:.0f}" for n, v in rates.items())
+                f"{key + ' numpy':<17} frames/s  vectorized {base['vectorized'][key]:.0f}, "
+                f"loop {base['loop'][key]:.0f} (one frame at a time)"
             )
-    learners = result["learners"]
+    elif name == "env":
+        for backend, table in result["env"].items():
+            for sensor, rates in table.items():
+                print(
+                    f"env {sensor} ({backend})".ljust(24) + f" robot steps/s  {_rates(rates, 'N=')}"
+                )
+    elif name == "image_sensors":
+        _print_image_sensors(result["image_sensors"])
+    elif name == "learners":
+        _print_learners(result["learners"])
+    elif name == "done":
+        _print_verdict(result)
+    sys.stdout.flush()
+
+
+def _print_image_sensors(images: dict[str, Any]) -> None:
+    if "skipped" in images:
+        print(f"image sensors not measured: {images['skipped']}")
+    for sensor, costs in images.items():
+        if sensor != "skipped":
+            print(
+                f"env {sensor}".ljust(24)
+                + " ms per robot step  "
+                + ", ".join(f"N={n}: {v:.1f}" for n, v in costs.items())
+            )
+
+
+def _print_learners(learners: dict[str, Any]) -> None:
     print(
         f"{'tabular, 4 seeds':<24} env steps/s  {learners['tabular']['steps_per_s']:.0f} "
         f"({learners['tabular']['steps_per_cpu_s']:.0f} per CPU second)"
@@ -94,17 +120,16 @@ def print_tables(result: dict[str, Any]) -> None:
                 + f" env steps/s  {item['steps_per_s']:.0f} "
                 + f"({item['steps_per_cpu_s']:.0f} per CPU second)"
             )
-    images = result.get("image_sensors", {})
-    if "skipped" in images:
-        print(f"image sensors not measured: {images['skipped']}")
-    for sensor, costs in images.items():
-        if sensor != "skipped":
-            print(
-                f"env {sensor}".ljust(24)
-                + " ms per robot step  "
-                + ", ".join(f"N={n}: {v:.1f}" for n, v in costs.items())
-            )
+
+
+def _print_verdict(result: dict[str, Any]) -> None:
+    """The ratios over numpy, or why they are not shown (the whole run's load report)."""
+    load = result["load"]
     if not load["trusted"]:
         print(f"machine busy ({load['reason']}): ratios not shown; rerun on a quiet machine")
-    else:
-        print(f"ratios at batch {top} over numpy vectorized, one frame at a time, one thread")
+        return
+    top = result["ratio"]["batch"]
+    for key in ("stereo", "flow"):
+        ratios = ", ".join(f"{b} {r:.1f}x numpy" for b, r in result["ratio"][key].items())
+        print(f"{key + ' ratios':<17} {ratios}")
+    print(f"ratios at batch {top} over numpy vectorized, one frame at a time, one thread")

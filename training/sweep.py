@@ -319,6 +319,11 @@ class Spec:
             return set_keys(config, values)
         except ConfigError as err:
             text = _strip_class(err, cls)
+            key = text.partition(":")[0]
+            if "." not in key and text.startswith(f"{key}: unknown key"):  # learner is one too
+                text = (
+                    f"{key}: unknown key; expected one of {sorted([*to_dict(config), 'learner'])}"
+                )
             where = name if "learner" not in keys else f"{name} ({learner} cells)"
             self._error(f"{where}: {text}")
         raise AssertionError  # unreachable: _error raises

@@ -62,7 +62,11 @@ COMMANDS: dict[str, ModuleType] = {
 DEFAULT_THREADS: dict[str, int | None] = {name: m.THREADS for name, m in COMMANDS.items()}
 
 #: The top level's ``--help`` paragraph.
-DESCRIPTION = "The torchnav command line."
+DESCRIPTION = (
+    "The torchnav command line: the template models of stereo disparity and optic flow "
+    "(Raudies et al. 2014) in a ray-traced room, and the learners that navigate it with "
+    "them. Each command's own --help says what it does and what its options default to."
+)
 
 
 def build_parser(only: str | None = None) -> Parser:

@@ -10,7 +10,7 @@ from torchnav.cli.common import CliError, add_out, add_quiet, interrupted, posit
 HELP = "a grid of training runs over configuration keys, on this machine or Ray"
 DESCRIPTION = (
     "Train one run per cell of SPEC's grid into DIR/<cell>/ (docs/sweeps.md), then write "
-    "DIR/sweep.csv, summary.md (mean and 95 %% t-interval over seeds) and sweep.png. "
+    "DIR/sweep.csv, summary.md (mean and 95 % t-interval over seeds) and sweep.png. "
     "Rerunning the same command skips finished cells and resumes interrupted ones; a cell "
     "that fails is reported and the others go on."
 )

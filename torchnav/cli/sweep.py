@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from torchnav.cli.common import CliError, add_out, add_quiet, interrupted, positive_int
 
@@ -49,6 +50,13 @@ def add_arguments(sw: argparse.ArgumentParser) -> None:
     add_quiet(sw)
 
 
+def cells_done(spec: Any, out: str) -> int:
+    """Cells of ``spec`` whose finished runs are in ``out`` already (those a run skips)."""
+    from training.runs import finished_info
+
+    return sum(finished_info(cell.experiment(Path(out))) is not None for cell in spec.cells())
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the sweep, print each cell's mean path and a summary line; 0."""
     from torchnav.config import ConfigError
@@ -57,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         spec = load_spec(args.spec)
+        before = cells_done(spec, args.out)
         result = run_sweep(
             spec,
             args.out,
@@ -83,9 +92,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"{cell.folder}  mean path (last {late} epochs) {mean:.2f} m")
     if result.failures:
         raise CliError(result.failure_message())
-    print(
-        f"swept {len(result.cells)} cells x {spec.seeds} seeds x {spec.epochs} epochs in "
-        f"{result.wall_time_s:.1f} s ({result.backend}, {result.workers} at once); wrote "
-        f"{Path(args.out) / 'sweep.csv'}, summary.md and sweep.png"
-    )
+    wrote = f"wrote {Path(args.out) / 'sweep.csv'}, summary.md and sweep.png"
+    each = f"{spec.seeds} seeds x {spec.epochs} epochs"
+    if before == len(result.cells):
+        print(f"all {before} cells already done ({each} each); {wrote}")
+    else:
+        done = f"swept {len(result.cells) - before} of {len(result.cells)} cells x {each}"
+        print(
+            f"{done} in {result.wall_time_s:.1f} s ({result.backend}, {result.workers} at "
+            f"once; {before} already done); {wrote}"
+        )
     return 0

@@ -159,9 +159,42 @@ def configure(args: argparse.Namespace) -> Any:
     return config
 
 
+def epochs_done(out: str | Path) -> int:
+    """Epochs every seed of the run in ``out`` has finished (its ``metrics.csv``; 0 without
+    one)."""
+    from training.runs import read_metrics
+
+    path = Path(out) / "metrics.csv"
+    if not path.is_file():
+        return 0
+    counts: dict[int, int] = {}
+    for row in read_metrics(path):
+        counts[row["seed"]] = counts.get(row["seed"], 0) + 1
+    return min(counts.values(), default=0)
+
+
+def summary(what: str, epochs: int, before: int, seconds: float) -> str:
+    """What this command trained: all ``epochs``, or (resumed) those after the ``before``
+    already there, or nothing.
+
+    >>> summary("1 seed", 30, 20, 1.25)
+    'trained epochs 20-29 of 1 seed in 1.2 s (20 already there)'
+    >>> summary("1 seed", 20, 20, 0.0)
+    'nothing to train: 1 seed x 20 epochs already there'
+    """
+    if before >= epochs:
+        return f"nothing to train: {what} x {epochs} epochs already there"
+    if before == 0:
+        return f"trained {what} x {epochs} epochs in {seconds:.1f} s"
+    done = f"trained epochs {before}-{epochs - 1} of {what}"
+    return f"{done} in {seconds:.1f} s ({before} already there)"
+
+
 def run(args: argparse.Namespace) -> int:
-    """Train (or resume) the run and print a one-line summary; 0 (128 + signal when
-    interrupted)."""
+    """Train (or resume) the run and print a one-line summary of what was trained this
+    time; 0 (128 + signal when interrupted)."""
+    import time
+
     from torchnav.config import ConfigError
     from training.dqn import DQNTrainConfig, train_dqn
     from training.qlearning import TrainConfig, train
@@ -169,14 +202,17 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = configure(args)
+        before = epochs_done(args.out) if args.resume else 0
+        start = time.perf_counter()
+        seeds = f"{config.seeds} seed{'s' * (config.seeds > 1)}"
         if isinstance(config, DQNTrainConfig):
             result = train_dqn(config, args.out, resume=args.resume, progress=not args.quiet)
-            what = f"DQN ({config.dqn.input}) {config.seeds} seed(s)"
-            frames = f", {sum(result.env_steps)} frames"
+            what = f"DQN ({config.dqn.input}) {seeds}"
+            frames = f", {sum(result.env_steps)} frames in all"
         else:
             assert isinstance(config, TrainConfig)
             result = train(config, args.out, resume=args.resume, progress=not args.quiet)
-            what, frames = f"{config.seeds} seed(s)", ""
+            what, frames = seeds, ""
     except (RunError, ConfigError) as err:
         raise CliError(str(err)) from None
     except Interrupted as stop:
@@ -184,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         return interrupted(stop, "the run is saved", command + (["--quiet"] * args.quiet))
     tail = [r["path_length_cm"] for r in result.metrics[-100 * config.seeds :]]
     print(
-        f"trained {what} x {config.epochs} epochs in {result.wall_time:.1f} s{frames}; "
+        f"{summary(what, config.epochs, before, time.perf_counter() - start)}{frames}; "
         f"mean path length over the last epochs {sum(tail) / max(len(tail), 1) / 100:.2f} m; "
         f"wrote {args.out}"
     )

@@ -226,16 +226,23 @@ def _complex() -> Scene:
     return scene_from_walls(box_walls(90.0, 60.0) + COMPLEX_INNER_WALLS, name="complex")
 
 
-#: Registry of the fixed scenes by name.
+#: The scene files shipped with the package (``torchnav/scenes/NAME.toml``): each is a
+#: scene by its name, as the fixed scenes are.
+SHIPPED_SCENES = Path(__file__).parent / "scenes"
+
+#: Registry of the scenes by name: the fixed scenes (``fig3``, ``simple``, ``complex``) and
+#: the shipped scene files (``gallery``, ``l_room``).
 SCENES: dict[str, Callable[[], Scene]] = {
     "fig3": lambda: _simple("fig3"),
     "simple": _simple,
     "complex": _complex,
+    **{p.stem: (lambda p=p: load_toml_scene(p)) for p in sorted(SHIPPED_SCENES.glob("*.toml"))},
 }
 
 
 def get_scene(name: str) -> Scene:
-    """A fixed scene by name (``fig3``, ``simple``, ``complex``).
+    """A scene by name (:data:`SCENES`: ``fig3``, ``simple``, ``complex``, ``gallery``,
+    ``l_room``).
 
     Raises:
         SceneError: for an unknown name, listing the valid ones.
@@ -420,7 +427,7 @@ def load_scene(
     """A scene from a fixed name or from a ``.toml`` or ``.obj`` file.
 
     Args:
-        spec: ``fig3``, ``simple``, ``complex`` (:data:`SCENES`), or a path to a TOML wall
+        spec: A name of :data:`SCENES` (``simple``, ``l_room``, ...), or a path to a TOML wall
             list (:func:`load_toml_scene`) or a Wavefront OBJ mesh (:func:`load_obj_scene`).
             The extension decides the format (case-insensitive).
         slice_height: For OBJ meshes, the height at which the mesh is sliced into wall

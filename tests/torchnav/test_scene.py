@@ -67,7 +67,7 @@ f 1 2 3 4
 
 
 def test_fixed_scenes_smoke_and_shapes() -> None:
-    assert sorted(SCENES) == ["complex", "fig3", "simple"]
+    assert sorted(SCENES) == ["complex", "fig3", "gallery", "l_room", "simple"]
     for name in SCENES:
         scene = get_scene(name)
         assert isinstance(scene, Scene) and scene.name == name

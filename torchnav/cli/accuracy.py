@@ -7,7 +7,6 @@ import json
 import math
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from torchnav.cli.common import (
     POSE_HELP,
@@ -33,10 +32,13 @@ DESCRIPTION = (
 THREADS: int | None = 1
 ON_SIGTERM = True
 
+#: The scenes measured without ``--scene``: the fixed two and the textured gallery room.
+DEFAULT_SCENES = ("simple", "complex", "gallery")
+
 
 def add_arguments(a: argparse.ArgumentParser) -> None:
     """``accuracy``'s options."""
-    add_scene(a, repeat=True, note="default: simple, complex and torchnav/scenes/gallery.toml")
+    add_scene(a, repeat=True, note=f"default: {', '.join(DEFAULT_SCENES)}")
     a.add_argument(
         "--poses", type=positive_int, default=200, help="random poses per scene (default 200)"
     )
@@ -53,10 +55,8 @@ def add_arguments(a: argparse.ArgumentParser) -> None:
 
 
 def accuracy_scenes(specs: Sequence[str] | None) -> list[str]:
-    """The scenes of ``accuracy``: those given, or simple, complex and the gallery room."""
-    if specs:
-        return list(specs)
-    return ["simple", "complex", str(Path(__file__).parents[1] / "scenes" / "gallery.toml")]
+    """The scenes of ``accuracy``: those given, or :data:`DEFAULT_SCENES`."""
+    return list(specs) if specs else list(DEFAULT_SCENES)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -45,6 +45,7 @@ __all__ = [
     "positive_int",
     "remove_empty",
     "scene_arg",
+    "scene_help",
     "sensing_config",
     "write_outputs",
 ]
@@ -236,8 +237,12 @@ def write_outputs(items: Sequence[tuple[str, Path | None, bytes]]) -> None:
 
 
 # ------------------------------------------------------------------------ shared options
-#: ``--scene``'s help: the fixed scenes and the scene files.
-SCENE_HELP = "fig3, simple, complex, or a scene file PATH.toml or PATH.obj"
+def scene_help() -> str:
+    """``--scene``'s help: the scenes by name (:data:`torchnav.scene.SCENES`) and the
+    scene files."""
+    from torchnav.scene import SCENES
+
+    return f"one of {', '.join(SCENES)}, or a scene file PATH.toml or PATH.obj"
 
 
 #: ``--pose``'s help.
@@ -323,7 +328,7 @@ def add_scene(
             "--scene",
             action="append",
             metavar="SCENE",
-            help=f"a scene ({SCENE_HELP}), repeatable ({note})",
+            help=f"a scene ({scene_help()}), repeatable ({note})",
         )
         return
     if required:
@@ -334,7 +339,7 @@ def add_scene(
         tail = f"(default {default})"
     parser.add_argument(
         "--scene", default=None if required else default, required=required,
-        help=f"the scene: {SCENE_HELP} {tail}",
+        help=f"the scene: {scene_help()} {tail}",
     )  # fmt: skip
 
 

@@ -37,7 +37,8 @@ THREADS: int | None = 1
 PROGRESS_MIN_POSES = 500
 
 #: ``estimate --images``'s ``--sensor`` choices and the pipelines each runs.
-IMAGE_SENSORS = {"all": ("stereo", "flow"), "stereo": ("stereo",), "flow": ("flow",)}
+IMAGE_SENSORS = {"all": ("stereo", "flow"), "stereo": ("stereo",), "flow": ("flow",),
+                 "fused": ("stereo", "flow")}  # fmt: skip
 
 #: Widths of the text table of ``estimate``: the row names, then each direction's column.
 NAME_WIDTH, COLUMN_WIDTH = 20, 14
@@ -71,7 +72,7 @@ def add_arguments(e: argparse.ArgumentParser) -> None:
         choices=[*SENSOR_NAMES, "all"],
         default="all",
         help="which distances besides the ground truth; all: stereo, flow and fused (both "
-        "cues fused per direction) (default all); with --images stereo, flow or all",
+        "cues fused per direction) (default all); with --images stereo, flow, fused or all",
     )
     e.add_argument(
         "--images",
@@ -237,6 +238,10 @@ def estimate_images(args: argparse.Namespace, cfg: Any) -> int:
         )
     except ImageError as err:
         raise CliError(f"--images: {err}") from None
+    if "stereo" in res and "flow" in res:  # all, fused: both cues fused, as the scene form
+        res["fused"] = fused_entry(res["stereo"], res["flow"])
+        if args.sensor == "fused":
+            del res["stereo"], res["flow"]
     if args.json:
         print(json.dumps(res))
         return 0
@@ -248,6 +253,21 @@ def estimate_images(args: argparse.Namespace, cfg: Any) -> int:
     )
     print(format_rows(res))
     return 0
+
+
+def fused_entry(stereo: dict[str, Any], flow: dict[str, Any]) -> dict[str, Any]:
+    """The fused ``{distances, confidence}`` of an image set's stereo and flow entries, by
+    :func:`torchnav.fusion.fuse`'s default rule, as the ``fused-image`` sensor fuses."""
+    import torch
+
+    from torchnav.fusion import fuse
+
+    def t(entry: dict[str, Any], key: str) -> Any:
+        return torch.tensor([entry[key]], dtype=torch.float64)
+
+    d, c = fuse(t(stereo, "distances"), t(stereo, "confidence"), t(flow, "distances"),
+                t(flow, "confidence"))  # fmt: skip
+    return {"distances": d[0].tolist(), "confidence": c[0].tolist()}
 
 
 def format_estimate(res: dict[str, Any]) -> str:

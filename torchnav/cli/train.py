@@ -15,6 +15,7 @@ from torchnav.cli.common import (
     nonneg_int,
     positive_int,
     scene_arg,
+    scene_help,
 )
 
 HELP = "train the tabular Q-learner (or a DQN)"
@@ -29,8 +30,7 @@ THREADS: int | None = 1
 #: The options that are another spelling of one dotted key of the run's configuration
 #: (``--epochs 30`` is ``--set epochs=30``): option -> (key, argparse keywords, help).
 ALIASES: dict[str, tuple[str, dict[str, Any], str]] = {
-    "--scene": ("scene", {}, "the scene: fig3, simple, complex, or a scene file PATH.toml or "
-                "PATH.obj"),
+    "--scene": ("scene", {}, "the scene: {scenes}"),
     "--sensor": ("sensor", {"choices": ()}, "where the robot's distances come from (gt: the "
                  "ground truth; fused: stereo and flow fused per direction; the -image sensors "
                  "measure in rendered images, the extra 'images')"),
@@ -84,7 +84,8 @@ def add_arguments(t: argparse.ArgumentParser) -> None:
             kwargs = {**kwargs, "choices": list(SENSOR_NAMES)}
         t.add_argument(
             option, default=None, **kwargs,
-            help=f"{text} (the key {key}; default {key_default(defaults, key)})",
+            help=f"{text.format(scenes=scene_help())} (the key {key}; default "
+            f"{key_default(defaults, key)})",
         )  # fmt: skip
     add_out(t, "the run's folder: config, metrics, checkpoints, policy")
     t.add_argument(

@@ -698,6 +698,21 @@ def _plot(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def _ratios(result: dict[str, Any], top: str, camera: Camera, data: dict[str, Any]) -> None:
+    """``ratio`` (batch ``top`` over the vectorized numpy baseline) and ``exp_bound`` into
+    ``result``."""
+    vec = result["baseline"]["vectorized"]
+    result["ratio"] = {
+        "batch": int(top),
+        "over": "numpy, vectorized, one frame at a time",
+        "render_over_loop": result["render"][top] / result["baseline"]["loop"]["render"],
+        **{k: {b: r[top] / vec[k] for b, r in result[k].items()} for k in ("stereo", "flow")},
+    }
+    result["exp_bound"] = _exp_bound(camera, data)
+    for k in ("stereo", "flow"):
+        result["exp_bound"][f"{k}_over_bound"] = _best(result[k])[top] / result["exp_bound"][k]
+
+
 def _full_rates(
     result: dict[str, Any],
     main: dict[str, Any],
@@ -837,17 +852,7 @@ def run_bench(
     result.update(main)
     _log(progress, "  baselines (numpy, one frame at a time) ...")
     result["baseline"] = _baseline_rates(camera, data, baseline_frames, min_time)
-    top = str(max(batches))
-    vec = result["baseline"]["vectorized"]
-    result["ratio"] = {
-        "batch": int(top),
-        "over": "numpy, vectorized, one frame at a time",
-        "render_over_loop": result["render"][top] / result["baseline"]["loop"]["render"],
-        **{k: {b: r[top] / vec[k] for b, r in result[k].items()} for k in ("stereo", "flow")},
-    }
-    result["exp_bound"] = _exp_bound(camera, data)
-    for k in ("stereo", "flow"):
-        result["exp_bound"][f"{k}_over_bound"] = _best(result[k])[top] / result["exp_bound"][k]
+    _ratios(result, str(max(batches)), camera, data)
     report("perception", result)
     _log(progress, "  environment ...")
     result["native"] = {"layers": layers_native.status(), "render": render_native_status()}
@@ -871,15 +876,9 @@ def run_bench(
                     full_resolutions, full_batches, bounded_batch, bounded_resolution,
                     bounded_chunk_pixels, allocator)  # fmt: skip
     result["load"] = _load_report(load_before)
-    result["settings"] = {
-        "scene": scene,
-        "resolution": resolution,
-        "batches": list(batches),
-        "env_sizes": list(env_sizes),
-        "dtype": "float64",
-        "allocator": allocator,
-        "env_rate": "robot steps per second (a batched step of N robots counts N)",
-        "wall_time_s": time.perf_counter() - t_start,
-    }
+    result["settings"] = {"scene": scene, "resolution": resolution, "batches": list(batches),
+                          "env_sizes": list(env_sizes), "dtype": "float64", "allocator": allocator,
+                          "env_rate": "robot steps per second (a batched step of N robots "
+                          "counts N)", "wall_time_s": time.perf_counter() - t_start}  # fmt: skip
     report("done", result)
     return result

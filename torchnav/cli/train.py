@@ -9,6 +9,7 @@ from typing import Any
 
 from torchnav.cli.common import (
     CliError,
+    add_config,
     add_out,
     add_quiet,
     interrupted,
@@ -66,17 +67,11 @@ def add_arguments(t: argparse.ArgumentParser) -> None:
     from training.dqn import DQNTrainConfig
 
     defaults = DQNTrainConfig()
-    t.add_argument(
-        "--config",
-        metavar="FILE.toml",
-        help="a run's configuration in the format of its config.toml (any subset of keys; "
+    add_config(
+        t,
+        "a run's configuration in the format of its config.toml (any subset of keys; "
         "default: every key's default)",
-    )
-    t.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="override one dotted key, e.g. env.turn_deg=20 or perturb.flow_sigma_px=0.2; "
+        "override one dotted key, e.g. env.turn_deg=20 or perturb.flow_sigma_px=0.2; "
         "repeatable (default: none)",
     )
     for option, (key, kwargs, text) in ALIASES.items():

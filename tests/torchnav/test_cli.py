@@ -222,7 +222,7 @@ def test_estimate_poses_csv_batch_equals_single(capsys, tmp_path, with_motion):
 def test_estimate_poses_progress_bar(capsys, tmp_path, monkeypatch, poses, tty, bar):
     """A progress bar on stderr for a large ``--poses`` file (500 poses or more), only where
     stderr is a terminal; stdout holds the results either way."""
-    import torchnav.cli as cli
+    import torchnav.cli.estimate as cli
 
     csv = tmp_path / "many.csv"
     rows = [f"{(k % 50) - 25},{(k % 20) - 10},{k % 360}" for k in range(poses)]
@@ -449,9 +449,9 @@ def test_render_sigterm_before_rename_leaves_nothing(tmp_path):
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:
-    from torchnav.cli import _parser
+    from torchnav.cli import build_parser
 
-    (sub,) = [a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
     return dict(sub.choices)
 
 
@@ -476,16 +476,16 @@ def test_every_option_has_help_with_its_default():
                 assert str(action.default) in action.help, (name, action.default)
 
 
-def test_help_states_the_protocols_of_training_reproduce():
-    """The help texts name reproduce's protocols without importing training at start-up."""
-    import torchnav.cli as cli
+def test_help_states_the_protocols_of_training_reproduce(capsys):
+    """``reproduce --help`` names the protocols of :mod:`training.reproduce` (read from
+    there, not copied)."""
     from training import reproduce
 
-    assert (cli.REPRODUCE_EPOCHS, cli.REPRODUCE_SEEDS) == (
-        reproduce.DEFAULT_EPOCHS,
-        reproduce.DEFAULT_SEEDS,
-    )
-    assert (cli.FULL_EPOCHS, cli.FULL_SEEDS) == (reproduce.FULL_EPOCHS, reproduce.FULL_SEEDS)
+    code, out, _ = run_cli(capsys, "reproduce", "--help")
+    assert code == 0
+    text = " ".join(out.split())
+    assert f"(default {reproduce.DEFAULT_EPOCHS}, or {reproduce.FULL_EPOCHS} with --full)" in text
+    assert f"(default {reproduce.DEFAULT_SEEDS}, or {reproduce.FULL_SEEDS} with --full)" in text
 
 
 def test_version_from_package_metadata(capsys):
@@ -568,7 +568,7 @@ def test_threads_option_of_every_subcommand(
     capsys, tmp_path, monkeypatch, command, option, env, expected
 ):
     """``--threads N`` sets torch's threads before the command's work starts; without it
-    the command's default applies (one thread; bench: torch's own), unless
+    the command's default applies (one thread, bench too), unless
     ``OMP_NUM_THREADS`` is set (then torch's own choice stays). The caller's setting is
     restored afterwards."""
     import torch
@@ -576,12 +576,13 @@ def test_threads_option_of_every_subcommand(
     import torchnav.cli as cli
 
     if expected == "default":
-        expected = {"bench": None}.get(command, 1)
+        expected = 1
         assert cli.DEFAULT_THREADS[command] == expected
 
     seen = []
-    func = f"_cmd_{command.replace('-', '_')}"
-    monkeypatch.setattr(cli, func, lambda args: seen.append(torch.get_num_threads()) or 0)
+    monkeypatch.setattr(
+        cli.COMMANDS[command], "run", lambda args: seen.append(torch.get_num_threads()) or 0
+    )
     if env is None:
         monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     else:
@@ -759,11 +760,21 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ("pose-inf", Bad(_est("fig3", "--pose", "0", "-inf", "0"), "--pose: expected a finite")),
     ("pose-minus-nan", Bad(_est("fig3", "--pose", "0", "0", "-nan"), "--pose: expected a finite")),
     ("pose-not-a-number", Bad(_est("fig3", "--pose", "a", "0", "0"), "--pose: expected a number")),
-    ("pose-missing-value", Bad(_est("fig3", "--pose", "1", "2"), "--pose: expected 3 arguments")),
+    (
+        "pose-missing-value",
+        Bad(_est("fig3", "--pose", "1", "2"), "--pose: expected 3 values, got fewer"),
+    ),
     ("pose-required", Bad(_est("simple"), "--pose: required")),
     ("motion-nan", Bad(_est("fig3", *POSE, "--motion", "nan", "0"), "--motion: expected a fin")),
     ("motion-missing-value", Bad(_est("fig3", *POSE, "--motion", "1"), "--motion: expected 2")),
-    ("unknown-sensor", Bad(_est("fig3", "--sensor", "lidar"), "--sensor: invalid choice: 'lidar'")),
+    (
+        "unknown-sensor",
+        Bad(
+            _est("fig3", "--sensor", "lidar"),
+            "--sensor: expected one of gt, stereo, flow, fused, stereo-image, flow-image, "
+            "fused-image, all, got 'lidar'",
+        ),
+    ),
     (
         "pose-and-poses",
         Bad(
@@ -952,8 +963,8 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     _render("render-missing-pose", "--out", "{d}/out.npz", expect="--pose"),
     # --- figure3
     (
-        "figure3-out-no-folder",
-        Bad(("figure3", "--out", "{d}/no/figs"), "--out: folder", absent=("no",)),
+        "figure3-out-under-a-file",
+        Bad(("figure3", "--out", "{d}/f.txt/a/figs"), "is not a folder", {"f.txt": "keep"}),
     ),
     (
         "figure3-out-is-file",
@@ -965,7 +976,9 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         ),
     ),
     # --- train
-    _train("train-out-no-folder", "--out", "{d}/no/run", expect="folder"),
+    _train(
+        "train-out-under-a-file", "--out", "{d}/f/run", expect="is not a folder", files={"f": "x"}
+    ),
     _train("train-epochs-negative", "--epochs", "-1", expect="--epochs: expected a positive"),
     _train("train-epochs-zero", "--epochs", "0", expect="--epochs: expected a positive"),
     _train("train-epochs-not-int", "--epochs", "2.5", expect="--epochs: expected a positive"),
@@ -1048,7 +1061,7 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         expect="spawn",
         files={"s.toml": ON_TOML + "spawn = [100, 100, 200, 200]\n"},
     ),
-    _train("train-unknown-sensor", "--sensor", "sonar", expect="--sensor: invalid choice"),
+    _train("train-unknown-sensor", "--sensor", "sonar", expect="--sensor: expected one of gt,"),
     # --- --threads, an option of every subcommand
     *(
         (
@@ -1064,7 +1077,13 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ),
     ("threads-negative", Bad((*SUBCOMMANDS["estimate"], "--threads", "-1"), "--threads: exp")),
     ("audit-steps-zero", Bad(("audit", "--steps", "0"), "--steps: expected a positive")),
-    ("audit-bad-sensor", Bad(("audit", "--sensor", "sonar"), "--sensor: invalid choice")),
+    (
+        "audit-bad-sensor",
+        Bad(
+            ("audit", "--sensor", "sonar"),
+            "--sensor: expected one of gt, stereo, flow, fused, all, got",
+        ),
+    ),
     ("audit-bad-scene", Bad(("audit", "--scene", "nowhere"), "--scene:")),
     # --- --config FILE.toml and --set KEY=VALUE (estimate, render, robustness)
     (
@@ -1134,7 +1153,10 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ),
     ("set-table", Bad(_est("fig3", "--set", "perturb=1"), "perturb: is a table")),
     ("set-training-key", Bad(_est("fig3", "--set", "epochs=3"), "epochs: unknown key")),
-    ("set-camera-width", Bad(_est("fig3", "--set", "camera.width=2"), "camera: width")),
+    (
+        "set-camera-width",
+        Bad(_est("fig3", "--set", "camera.width=2"), "camera.width: expected an integer"),
+    ),
     (
         "config-missing",
         Bad(_est("fig3", "--config", "{d}/none.toml"), "--config: cannot read {d}/none.toml"),
@@ -1201,7 +1223,7 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "robustness-set-bad",
         Bad(
             ("robustness", "--out", "{d}/rob", "--set", "camera.fov_deg=200"),
-            "camera: fov_deg",
+            "camera.fov_deg: expected",
             absent=("rob",),
         ),
     ),
@@ -1209,7 +1231,12 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "robustness-bad-scene",
         Bad(("robustness", "--out", "{d}/rob", "--scene", "nowhere"), "--scene:", absent=("rob",)),
     ),
-    ("robustness-out-parent", Bad(("robustness", "--out", "{d}/no/rob"), "does not exist")),
+    (
+        "robustness-out-parent-made-then-removed",
+        Bad(
+            ("robustness", "--out", "{d}/no/rob", "--scene", "nowhere"), "--scene:", absent=("no",)
+        ),
+    ),
     ("robustness-out-file", Bad(("robustness", "--out", "{d}/f"), "is not a folder", {"f": "x"})),
     (
         "robustness-poses-zero",
@@ -1310,11 +1337,11 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ),
     _sweep("sweep-workers-zero", GRID, "--workers: expected a positive integer", "--workers", "0"),
     (
-        "sweep-out-parent",
+        "sweep-out-under-a-file",
         Bad(
-            ("sweep", "{d}/spec.toml", "--out", "{d}/no/sw"),
-            "does not exist",
-            {"spec.toml": "epochs = 1\nseeds = 1\n" + GRID},
+            ("sweep", "{d}/spec.toml", "--out", "{d}/f/no/sw"),
+            "is not a folder",
+            {"spec.toml": "epochs = 1\nseeds = 1\n" + GRID, "f": "x"},
         ),
     ),
     (
@@ -1335,9 +1362,9 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         ),
     ),
     # --- the command itself
-    ("unknown-subcommand", Bad(("frobnicate",), "invalid choice: 'frobnicate'")),
-    ("no-arguments", Bad((), "required: command")),
-    ("unknown-option", Bad(("estimate", "--scene", "fig3", "--frob"), "unrecognized arguments")),
+    ("unknown-subcommand", Bad(("frobnicate",), "command: expected one of estimate, render,")),
+    ("no-arguments", Bad((), "command: required")),
+    ("unknown-option", Bad(("estimate", "--scene", "fig3", "--frob"), "--frob: unknown argument")),
 ]
 
 
@@ -1392,6 +1419,7 @@ def test_bad_input(capsys, tmp_path, name, case):
     lines = err.splitlines()
     assert len(lines) == 1, err
     assert lines[0].startswith("torchnav: error: "), err
+    assert not lines[0].startswith(("torchnav: error: argument ", "torchnav: error: out: ")), err
     expect = case.expect.replace("{d}", str(tmp_path))
     assert expect in lines[0], (expect, lines[0])
     assert ".tmp" not in lines[0], "the message names a temporary file"

@@ -239,7 +239,7 @@ def estimate_images(args: argparse.Namespace, cfg: Any) -> int:
     except ImageError as err:
         raise CliError(f"--images: {err}") from None
     if "stereo" in res and "flow" in res:  # all, fused: both cues fused, as the scene form
-        res["fused"] = fused_entry(res["stereo"], res["flow"])
+        res["fused"] = fused_entry(res["stereo"], res["flow"], cfg.stereo, cfg.flow)
         if args.sensor == "fused":
             del res["stereo"], res["flow"]
     if args.json:
@@ -255,9 +255,12 @@ def estimate_images(args: argparse.Namespace, cfg: Any) -> int:
     return 0
 
 
-def fused_entry(stereo: dict[str, Any], flow: dict[str, Any]) -> dict[str, Any]:
+def fused_entry(
+    stereo: dict[str, Any], flow: dict[str, Any], stereo_params: Any, flow_params: Any
+) -> dict[str, Any]:
     """The fused ``{distances, confidence}`` of an image set's stereo and flow entries, by
-    :func:`torchnav.fusion.fuse`'s default rule, as the ``fused-image`` sensor fuses."""
+    :func:`torchnav.fusion.fuse`'s default rule with each cue's width from its parameter
+    object (``stereo_params``, ``flow_params``), as the ``fused-image`` sensor fuses."""
     import torch
 
     from torchnav.fusion import fuse
@@ -266,7 +269,8 @@ def fused_entry(stereo: dict[str, Any], flow: dict[str, Any]) -> dict[str, Any]:
         return torch.tensor([entry[key]], dtype=torch.float64)
 
     d, c = fuse(t(stereo, "distances"), t(stereo, "confidence"), t(flow, "distances"),
-                t(flow, "confidence"))  # fmt: skip
+                t(flow, "confidence"), stereo_params=stereo_params,
+                flow_params=flow_params)  # fmt: skip
     return {"distances": d[0].tolist(), "confidence": c[0].tolist()}
 
 

@@ -226,7 +226,6 @@ static void column_distances(int64_t ndir, int64_t h, const double *ranges, cons
 int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
                         double *out, double *conf) {
     int64_t h = s->h, c = s->c, L = s->ndir, np = h * c;
-    double sx2 = (2.0 * s->sx) * s->sx, sy2 = (2.0 * s->sy) * s->sy;
     double *clean = malloc(sizeof(double) * (size_t)(np + 4 * L * h + s->dist.n));
     uint8_t *bytes = malloc((size_t)(3 * np + L * h));
     if (!clean || !bytes) { free(clean); free(bytes); return 1; }
@@ -241,7 +240,7 @@ int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const
             ok[q] = (uint8_t)okq;
             clean[q] = okq ? d[q] : 0.0;
         }
-        segment(h, c, clean, ok, sx2, sy2, s->eta, s->floor, ground, wall);
+        segment(h, c, clean, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
         for (int64_t l = 0; l < L; l++) {
             double t = s->t[l];
             int64_t c0 = s->pair[l], c1 = s->pair[l + L];
@@ -400,7 +399,6 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
                       const double *omega_rows, double *out, double *conf_out) {
     int64_t h = s->h, w = s->w, np = h * w, L = s->ndir;
     int64_t nd = s->dist.n > s->speed.n ? s->dist.n : s->speed.n;
-    double sx2 = (2.0 * s->sx) * s->sx, sy2 = (2.0 * s->sy) * s->sy;
     size_t nf = (size_t)(10 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
     double *fx = malloc(sizeof(double) * nf);
     uint8_t *bytes = malloc((size_t)(5 * np + L * h));
@@ -440,7 +438,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
             yt[q] = (fyv[q] - ((-om_e) * xy[q]) / f) * okf;
         }
         reciprocal_depth_map(s, np, xt, yt, ok, tnorm, mag, work, pos);
-        segment(h, w, mag, ok, sx2, sy2, s->eta, s->floor, ground, wall);
+        segment(h, w, mag, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
         /* eq. 11: the signed speed curve from the ground pixels, positive-cos samples in
          * (pu, pw), negative ones in (nu, nw), each in pixel order */
         int64_t count = 0;

@@ -15,8 +15,8 @@ typedef struct {
     int64_t h;            /* rows */
     int64_t c;            /* columns of the crop (layers.backends.crop_columns) */
     double fb;            /* f b */
-    double sx;            /* segmentation widths and threshold */
-    double sy;
+    double sx2;           /* segmentation: 2 sigma^2 of each tuning, and the threshold */
+    double sy2;
     double eta;
     double floor;         /* layers.tuning.exp_floor(float64) */
     double drop;          /* curve entries at most this are 0 (layers.tuning.drop_floor) */
@@ -53,8 +53,8 @@ typedef struct {
     double v_step;
     double v_bank0;          /* the bank's ends */
     double v_bank1;
-    double sx;               /* segmentation of |V| */
-    double sy;
+    double sx2;              /* segmentation of |V| */
+    double sy2;
     double eta;
     tn_bank speed;           /* eq. 11: the magnitudes' log bank */
     int64_t sp_m;            /* signed bank size */

@@ -39,10 +39,9 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 from layers.checks import (
-    InputError,
     as_scalar,
     check_bool_mask,
     check_floating,
@@ -51,45 +50,61 @@ from layers.checks import (
     check_shape,
 )
 from layers.params import FlowParams
+from layers.segmentation import SegmentationPlan, segmentation_plan
 from layers.stereo import (
     DEFAULT_DIRECTIONS_DEG,
     Columns,
-    _log_distance,
     direction_columns,
     directions_tensor,
+    distance_bank_plan,
+    log_distance_curve,
     sample_column_mask,
     sample_columns,
 )
 from layers.tuning import (
-    _gaussian_readout,
-    _readout,
-    _signed_readout,
-    _uniform_step,
-    _Window,
-    _window,
+    BankPlan,
+    PlanModule,
+    bank_plan,
+    cast,
     drop_floor,
     exp_floor,
-    gauss_of_difference,
+    gaussian,
+    inverse_width,
+    per_element_readout,
+    readout,
+    signed_readout,
+    uniform_step,
+    window_curve,
 )
 
 __all__ = [
     "FlowDistanceEstimate",
+    "FlowPlan",
     "FlowWallDistance",
     "ReciprocalDepth",
     "ReciprocalDepthMap",
     "SpeedEstimate",
+    "SpeedPlan",
     "TranslationalSpeed",
     "YawRate",
     "YawRateEstimate",
+    "check_flow",
+    "flow_plan",
     "flow_wall_distance",
+    "flow_wall_distance_kernel",
     "reciprocal_depth",
+    "reciprocal_depth_kernel",
     "rotational_flow",
+    "rotational_flow_kernel",
     "translational_flow",
     "translational_speed",
+    "translational_speed_kernel",
+    "yaw_curve_kernel",
     "yaw_rate",
     "yaw_rate_curve",
 ]
 
+_F64 = torch.float64
 _IMG = ("B", "H", "W")
 _FLOW = ("B", 2, "H", "W")
 
@@ -162,9 +177,14 @@ class SpeedEstimate(NamedTuple):
     curve: Tensor
 
 
-def _check_flow(flow: object, x: Tensor, y: Tensor, valid: Tensor | None) -> tuple[Tensor, ...]:
-    """The flow with invalid and non-finite pixels zeroed, the grid in its dtype, and the
-    valid pixels."""
+def check_flow(flow: object, x: Tensor, y: Tensor, valid: Tensor | None) -> tuple[Tensor, ...]:
+    """``(flow, x, y, ok)``: the flow ``(B, 2, H, W)`` with invalid and non-finite pixels
+    zeroed, the grid ``(H, W)`` in its dtype, and the valid pixels ``(B, H, W)`` (finite,
+    and ``valid`` where given).
+
+    Raises:
+        ShapeError, DTypeError, InputTypeError: an argument is not as documented.
+    """
     dims: dict[str, int] = {}
     fl = check_shape("flow", flow, _FLOW, dims)
     check_floating("flow", fl)
@@ -186,6 +206,116 @@ def _check_omega(omega: object, batch: int, ref: Tensor) -> Tensor:
     return om.to(dtype=ref.dtype, device=ref.device)
 
 
+# --------------------------------------------------------------------------------------------
+# The plan
+
+
+class SpeedPlan(NamedTuple):
+    """Eq. 11's signed bank split: ``mags`` its distinct magnitudes (a log :class:`BankPlan`
+    with the width ``s_v`` and the read-out), ``inverse`` the magnitude of each signed entry,
+    ``positive`` the entries' signs, ``log_abs`` ``log|vt_k|``, ``bank`` the signed bank."""
+
+    mags: BankPlan
+    inverse: Tensor
+    positive: Tensor
+    log_abs: Tensor
+    bank: Tensor
+
+
+def _speed_plan(p: FlowParams) -> SpeedPlan:
+    bank = p.speed_bank.values()
+    mags, inverse = torch.unique(bank.abs(), return_inverse=True)
+    log_mags = torch.log(mags)
+    m = BankPlan(mags, log_mags, inverse_width(p.sigma_speed), uniform_step(log_mags, 1e-6),
+                 p.neighbors, None)  # fmt: skip
+    return SpeedPlan(m, inverse, bank > 0, torch.log(bank.abs()), bank)
+
+
+def _yaw_plan(p: FlowParams) -> BankPlan:
+    """Eq. 9's bank in rad/frame with the width ``s_omega`` in rad/frame."""
+    return bank_plan(torch.deg2rad(p.yaw_bank_deg.values()), math.radians(p.sigma_yaw_deg),
+                     p.neighbors, log_space=False)  # fmt: skip
+
+
+def _depth_plan(p: FlowParams) -> BankPlan:
+    return bank_plan(p.reciprocal_depth_bank.values(), p.sigma_reciprocal_depth,
+                     p.depth_neighbors, log_space=True)  # fmt: skip
+
+
+class FlowPlan(NamedTuple):
+    """Everything the flow models read, built once from a :class:`FlowParams` and the camera
+    (:func:`flow_plan`); float64, the grid's tensors on its device.
+
+    Attributes:
+        x, y: ``(H, W)`` the image grid; ``f``: the focal length.
+        hcam: The camera's height above the ground; ``offset``: eq. 3's ``a``.
+        r_xy, c_rot, xy: ``(H, W)`` ``|(x, y)|``, ``f^2 + x^2`` and ``x y`` (eq. 3's rotation).
+        y_nonzero: ``(H, W)`` bool, ``y != 0``.
+        directions_deg, columns, cos_b: The visual directions, their columns, ``(L, 1)``
+            ``cos beta`` (``None`` for a plan without directions).
+        bound: ``(L, H)`` the visibility limits of :attr:`FlowParams.no_ground` ``"bound"``
+            (``None`` for ``"far"`` or without directions).
+        yaw, depth, speed, distance: The banks of eqs. 9–12; ``segmentation``: eqs. 4–7.
+    """
+
+    x: Tensor
+    y: Tensor
+    f: float
+    hcam: Tensor
+    offset: Tensor
+    r_xy: Tensor
+    c_rot: Tensor
+    xy: Tensor
+    y_nonzero: Tensor
+    directions_deg: Tensor | None
+    columns: Columns | None
+    cos_b: Tensor | None
+    bound: Tensor | None
+    yaw: BankPlan
+    depth: BankPlan
+    segmentation: SegmentationPlan
+    speed: SpeedPlan
+    distance: BankPlan
+
+
+def flow_plan(
+    params: FlowParams, x: Tensor, y: Tensor, f: float, hcam: float = 10.0,
+    directions_deg: Sequence[float] | Tensor | None = DEFAULT_DIRECTIONS_DEG,
+) -> FlowPlan:  # fmt: skip
+    """The :class:`FlowPlan` of a model on the grid ``x, y`` ``(H, W)`` (checked).
+
+    Raises:
+        InputError: a bad grid, ``f`` or ``hcam``, or a direction outside the image.
+    """
+    p = params
+    xg, yg = (t.detach().to(torch.float64).clone().contiguous() for t in (x, y))
+    fv, h = check_positive("f", f), check_positive("hcam", hcam)
+    cols = cos_b = bound = dirs = None
+    if directions_deg is not None:
+        dirs = directions_tensor(directions_deg)
+        cols = direction_columns(xg, fv, dirs)
+        cos_b = torch.cos(torch.deg2rad(dirs)).unsqueeze(-1).to(xg.device)
+        bound = _visibility_bound(yg, fv, h, cos_b) if p.no_ground == "bound" else None
+        dirs = dirs.to(xg.device)
+    return FlowPlan(
+        xg, yg, fv, torch.tensor(h, dtype=_F64), torch.tensor(p.offset, dtype=_F64),
+        torch.hypot(xg, yg), fv * fv + xg * xg, xg * yg, yg != 0, dirs, cols, cos_b, bound,
+        _yaw_plan(p), _depth_plan(p), segmentation_plan(p.segmentation), _speed_plan(p),
+        distance_bank_plan(p),
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Eq. 3's rotation
+
+
+def rotational_flow_kernel(c_rot: Tensor, xy: Tensor, f: float, omega: Tensor) -> Tensor:
+    """:func:`rotational_flow` from the grid terms ``c_rot = f^2 + x^2`` and ``xy = x y``
+    ``(H, W)`` (:class:`FlowPlan`) and ``omega`` ``(B,)``: ``(B, 2, H, W)``."""
+    om = omega.reshape(-1, 1, 1)
+    return torch.stack([-om * c_rot / f, -om * xy / f], dim=1)
+
+
 def rotational_flow(x: Tensor, y: Tensor, f: float, omega: Tensor) -> Tensor:
     """Rotational part of eq. 3: ``(-omega (f^2 + x^2) / f, -omega x y / f)``.
 
@@ -204,8 +334,7 @@ def rotational_flow(x: Tensor, y: Tensor, f: float, omega: Tensor) -> Tensor:
         [-0.1..., -0.0]
     """
     fv = check_positive("f", f)
-    om = omega.reshape(-1, 1, 1)
-    return torch.stack([-om * (fv * fv + x * x) / fv, -om * (x * y) / fv], dim=1)
+    return rotational_flow_kernel(fv * fv + x * x, x * y, fv, omega)
 
 
 def translational_flow(flow: Tensor, x: Tensor, y: Tensor, f: float, omega: Tensor) -> Tensor:
@@ -236,29 +365,40 @@ def translational_flow(flow: Tensor, x: Tensor, y: Tensor, f: float, omega: Tens
 # Eq. 9
 
 
-def _yaw_curve(fl: Tensor, ok: Tensor, xg: Tensor, yg: Tensor, f: float, om: Tensor,
-               scale: Tensor) -> Tensor:  # fmt: skip
-    """Eq. 9's averaged curve on trusted inputs (``fl`` zero where not ``ok``; ``om`` the
-    bank in rad/frame; ``scale = 1 / (2 s_omega^2)``)."""
+def yaw_curve_kernel(
+    fl: Tensor, ok: Tensor, x: Tensor, y: Tensor, f: float, plan: BankPlan,
+    analytic_omega: Tensor | None = None,
+) -> Tensor:  # fmt: skip
+    """Eq. 9's averaged curve ``(B, K)`` on trusted inputs (``fl`` zero where not ``ok``;
+    ``plan``: :func:`flow_plan`'s ``yaw``, in ``fl``'s dtype).
+
+    Strategies: over every valid pixel (the float64 exponents expanded, without autograd:
+    :func:`_yaw_curve_expanded`; otherwise directly, in chunks of frames); or, given
+    ``analytic_omega`` ``(B,)``, the yaw rate of eq. 3's analytic flow, by image rows
+    (:func:`_yaw_by_rows`).
+    """
+    if analytic_omega is not None:
+        return _yaw_by_rows(ok, y, f, plan, analytic_omega.to(fl))
+    om, scale = plan.bank, plan.scale
     b = fl.shape[0]
-    p = xg.numel()
-    a = (fl[:, 1] * xg - fl[:, 0] * yg).reshape(b, p)  # (B, P)
+    p = x.numel()
+    a = (fl[:, 1] * x - fl[:, 0] * y).reshape(b, p)  # (B, P)
     w = ok.reshape(b, p).to(fl.dtype)
     w = w / w.sum(-1, keepdim=True).clamp(min=1)
     # float64 without autograd: the expanded exponent (float32 would lose too many digits)
-    if fl.dtype == torch.float64 and not (fl.requires_grad or scale.requires_grad):
-        return drop_floor(_yaw_curve_expanded(a, (f * yg).reshape(-1), om, w, scale))
-    shift = (f * yg).reshape(-1, 1) * om  # (P, K): f y omega_k
+    if fl.dtype == torch.float64 and not fl.requires_grad:
+        return drop_floor(_yaw_curve_expanded(a, (f * y).reshape(-1), om, w, scale))
+    shift = (f * y).reshape(-1, 1) * om  # (P, K): f y omega_k
     rows = max(1, _CHUNK // max(1, shift.numel()))
     parts = [a.new_zeros(0, om.shape[0])]  # an empty batch has an empty curve
     for b0 in range(0, b, rows):  # chunks of frames bound the (frames, P, K) temporary
-        r = gauss_of_difference(a[b0 : b0 + rows].unsqueeze(-1) - shift, scale)
+        r = gaussian(a[b0 : b0 + rows].unsqueeze(-1) - shift, scale)
         # Product and sum, not bmm: the result of a frame must not depend on its batch.
         parts.append((r * w[b0 : b0 + rows].unsqueeze(-1)).sum(-2))
     return drop_floor(torch.cat(parts, dim=0))
 
 
-def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: Tensor) -> Tensor:
+def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: float) -> Tensor:
     """``sum_p w_p exp(-scale (a_p - c_p omega_k)^2)`` with the exponent expanded.
 
     ``-scale (a - c omega)^2 = alpha + beta omega + gamma omega^2`` (``alpha = -scale a^2``,
@@ -288,11 +428,34 @@ def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: Tens
     return out
 
 
-def _yaw_terms(params: FlowParams, like: Tensor) -> tuple[Tensor, Tensor]:
-    """The yaw bank in rad/frame and ``1 / (2 s_omega^2)``, in ``like``'s dtype and device."""
-    bank = torch.deg2rad(params.yaw_bank_deg.values()).to(like)
-    s = math.radians(params.sigma_yaw_deg)
-    return bank, torch.tensor(1.0 / (2 * s * s), dtype=like.dtype, device=like.device)
+def _yaw_by_rows(ok: Tensor, y: Tensor, f: float, plan: BankPlan, omega: Tensor) -> Tensor:
+    """Eq. 9 for eq. 3's analytic flow of yaw rate ``omega``: the residual
+    ``(ydot x - xdot y) = f y omega`` is the same along an image row, so the averaged curve is
+    a sum over rows weighted by their valid-pixel counts, and its argmax is a bank entry next
+    to ``omega``: only a window of ``2 k + 5`` entries around it is evaluated."""
+    n_row = ok.sum(-1).to(omega.dtype)  # (B, H) valid pixels per row
+    w = n_row / n_row.sum(-1, keepdim=True).clamp(min=1)
+    fy_row = (f * y[:, 0]).reshape(-1, 1)  # (H, 1)
+    a = fy_row.squeeze(-1) * omega.unsqueeze(-1)  # (B, H)
+    bank, k = plan.bank, plan.neighbors
+    nk = bank.shape[0]
+    if plan.step is None:
+        r = gaussian(a.unsqueeze(-1) - fy_row * bank, plan.scale)  # (B, H, K)
+        return drop_floor((r * w.unsqueeze(-1)).sum(-2))
+    width = min(nk, 2 * k + 5)
+    j = torch.round((omega - bank[0]) / plan.step).clamp_(-1e6, 1e6).long()
+    start = (j - (k + 2)).clamp(0, nk - width)
+    cols = start.unsqueeze(-1) + torch.arange(width, device=omega.device)  # (B, width)
+    shift = fy_row * bank[cols].unsqueeze(1)  # (B, H, width)
+    r = gaussian(a.unsqueeze(-1) - shift, plan.scale)
+    part = (r * w.unsqueeze(-1)).sum(-2)
+    curve = torch.zeros(omega.shape[0], nk, dtype=omega.dtype, device=omega.device)
+    return drop_floor(curve.scatter_(1, cols, part))
+
+
+def _yaw_estimate(curve: Tensor, plan: BankPlan) -> YawRateEstimate:
+    out = readout(curve, plan.bank, plan.neighbors, False, 0.0)
+    return YawRateEstimate(out.value, out.peak, curve)
 
 
 def yaw_rate_curve(
@@ -329,9 +492,9 @@ def yaw_rate_curve(
         >>> int(yaw_rate_curve(flow, x, y, 0.18).argmax())  # bank[65] = 30 deg
         65
     """
-    fl, xg, yg, ok = _check_flow(flow, x, y, valid)
-    om, scale = _yaw_terms(params or FlowParams(), fl)
-    return _yaw_curve(fl, ok, xg, yg, check_positive("f", f), om, scale)
+    fl, xg, yg, ok = check_flow(flow, x, y, valid)
+    plan = cast(_yaw_plan(params or FlowParams()), fl)
+    return yaw_curve_kernel(fl, ok, xg, yg, check_positive("f", f), plan)
 
 
 def yaw_rate(
@@ -368,38 +531,25 @@ def yaw_rate(
         >>> round(math.degrees(float(yaw_rate(flow, x, y, 0.18).omega[0])), 3)
         -12.0
     """
-    p = params or FlowParams()
-    fl, xg, yg, ok = _check_flow(flow, x, y, valid)
-    om, scale = _yaw_terms(p, fl)
-    curve = _yaw_curve(fl, ok, xg, yg, check_positive("f", f), om, scale)
-    out = _readout(curve, om, p.neighbors, False, 0.0)
-    return YawRateEstimate(out.value, out.peak, curve)
+    fl, xg, yg, ok = check_flow(flow, x, y, valid)
+    plan = cast(_yaw_plan(params or FlowParams()), fl)
+    return _yaw_estimate(yaw_curve_kernel(fl, ok, xg, yg, check_positive("f", f), plan), plan)
 
 
 # --------------------------------------------------------------------------------------------
 # Eq. 10
 
 
-def _reciprocal_depth(
-    fl: Tensor, ok: Tensor, r_xy: Tensor, bank: Tensor, g: Tensor, scale: Tensor | float,
-    neighbors: int, window: _Window | None,
-) -> ReciprocalDepthMap:  # fmt: skip
-    """Eq. 10 on trusted inputs (``g = log bank``, ``r_xy = |(x, y)|``)."""
+def reciprocal_depth_kernel(
+    fl: Tensor, ok: Tensor, r_xy: Tensor, plan: BankPlan
+) -> ReciprocalDepthMap:
+    """Eq. 10 on trusted inputs (``r_xy = |(x, y)|``; ``plan``: :func:`flow_plan`'s ``depth``
+    in ``fl``'s dtype, read out on its window where it has one)."""
     ok = ok & (r_xy > 0)
     ratio = torch.hypot(fl[:, 0], fl[:, 1]) / torch.where(r_xy > 0, r_xy, 1.0)
     ratio = torch.where(ok, ratio, 1.0)
-    mag = _gaussian_readout(ratio, g, bank, scale, neighbors, True, window)
+    mag = per_element_readout(ratio, plan, True)
     return ReciprocalDepthMap(torch.where(ok, mag, 0.0), ok)
-
-
-def _depth_terms(params: FlowParams, like: Tensor) -> tuple[Tensor, Tensor, Tensor, _Window | None]:
-    """The ``V_k`` bank, its logs, ``1 / (2 s_V^2)`` and its read-out window."""
-    bank = params.reciprocal_depth_bank.values(like.dtype, like.device)
-    g = torch.log(bank)
-    s = params.sigma_reciprocal_depth
-    step = _uniform_step(g)
-    window = None if step is None else _window(g, step, params.depth_neighbors)
-    return bank, g, torch.tensor(1.0 / (2 * s * s), dtype=like.dtype, device=like.device), window
 
 
 def reciprocal_depth(
@@ -440,32 +590,13 @@ def reciprocal_depth(
         >>> reciprocal_depth(flow_t, x, y).magnitude  # 0.5 quantised by the 245-entry bank
         tensor([[[0.5069, 0.5069]]], dtype=torch.float64)
     """
-    p = params or FlowParams()
-    fl, xg, yg, ok = _check_flow(flow_t, x, y, valid)
-    bank, g, scale, window = _depth_terms(p, fl)
-    return _reciprocal_depth(fl, ok, torch.hypot(xg, yg), bank, g, scale, p.depth_neighbors,
-                             window)  # fmt: skip
+    fl, xg, yg, ok = check_flow(flow_t, x, y, valid)
+    plan = cast(_depth_plan(params or FlowParams()), fl)
+    return reciprocal_depth_kernel(fl, ok, torch.hypot(xg, yg), plan)
 
 
 # --------------------------------------------------------------------------------------------
 # Eq. 11
-
-
-class _SpeedBank(NamedTuple):
-    """The signed speed bank split for eq. 11: its distinct magnitudes (log), the magnitude
-    of each signed entry, the entries' signs and ``log|vt_k|``."""
-
-    log_mags: Tensor
-    inverse: Tensor
-    positive: Tensor
-    log_abs: Tensor
-
-
-def _speed_bank(bank: Tensor) -> _SpeedBank:
-    if not bool((bank != 0).all()):
-        raise InputError("speed_bank: the signed speed bank must not contain 0")
-    mags, inverse = torch.unique(bank.abs(), return_inverse=True)
-    return _SpeedBank(torch.log(mags), inverse, bank > 0, torch.log(bank.abs()))
 
 
 def _ground_samples(
@@ -498,30 +629,32 @@ def _ground_samples(
     return u, w, rows, count
 
 
-def _translational_speed(
-    fl: Tensor, use: Tensor, xg: Tensor, yg: Tensor, f: float, hcam: Tensor | float,
-    sb: _SpeedBank, scale: Tensor | float, neighbors: int,
+def translational_speed_kernel(
+    fl: Tensor, use: Tensor, x: Tensor, y: Tensor, f: float, hcam: Tensor | float,
+    plan: SpeedPlan, windowed: bool = False,
 ) -> SpeedEstimate:  # fmt: skip
-    """Eq. 11 on trusted inputs (``use``: ground pixels with a signal and ``y != 0``).
+    """Eq. 11 on trusted inputs (``use``: ground pixels with a signal and ``y != 0``;
+    ``plan`` in ``fl``'s dtype).
 
-    On the CPU only the ground pixels are gathered (:func:`_ground_samples`); elsewhere
-    every pixel is tuned and the others weigh 0, which reads nothing back from the device
-    (and runs on ``meta`` tensors)."""
+    On the CPU, or ``windowed``, only the ground pixels are gathered
+    (:func:`_ground_samples`) and summed one after the other; ``windowed`` evaluates only the
+    bank window the read-out needs (:func:`layers.tuning.window_curve`: the distance-only
+    path). Elsewhere every pixel is tuned and the others weigh 0, which reads nothing back
+    from the device (and runs on ``meta`` tensors)."""
     bsz = fl.shape[0]
-    if fl.device.type == "cpu":
-        u, w, rows, _ = _ground_samples(fl, use, xg, yg, f, hcam)
-        g = gauss_of_difference(u.unsqueeze(-1) - sb.log_mags, scale)  # (P, U)
-        contrib = g.mul_(w.unsqueeze(-1)) if not g.requires_grad else g * w.unsqueeze(-1)
-        acc = torch.zeros(2 * bsz, sb.log_mags.shape[0], dtype=fl.dtype, device=fl.device)
-        acc = acc.index_add(0, rows, contrib)
+    m = plan.mags
+    if windowed or fl.device.type == "cpu":
+        u, w, rows, _ = _ground_samples(fl, use, x, y, f, hcam)
+        step = m.step if windowed else None
+        acc = window_curve(u, w, rows, 2 * bsz, m.coords, step, m.scale, m.neighbors + 2)
         pos, neg = acc[:bsz], acc[bsz:]
     else:
-        u, w, negative = _dense_ground_samples(fl, use, xg, yg, f, hcam)
-        g = gauss_of_difference(u.unsqueeze(-1) - sb.log_mags, scale)  # (B, P, U)
+        u, w, negative = _dense_ground_samples(fl, use, x, y, f, hcam)
+        g = gaussian(u.unsqueeze(-1) - m.coords, m.scale)  # (B, P, U)
         pos = (g * (w * ~negative).unsqueeze(-1)).sum(1)
         neg = (g * (w * negative).unsqueeze(-1)).sum(1)
-    curve = drop_floor(torch.where(sb.positive, pos[:, sb.inverse], neg[:, sb.inverse]))
-    out = _signed_readout(curve, sb.positive, sb.log_abs, neighbors, 0.0)
+    curve = drop_floor(torch.where(plan.positive, pos[:, plan.inverse], neg[:, plan.inverse]))
+    out = signed_readout(curve, plan.positive, plan.log_abs, m.neighbors, 0.0)
     return SpeedEstimate(out.value, out.peak, curve)
 
 
@@ -595,15 +728,12 @@ def translational_speed(
         >>> round(float(est.v_trans[0]), 2)
         -4.98
     """
-    p = params or FlowParams()
-    fl, xg, yg, ok = _check_flow(flow_t, x, y, valid)
+    fl, xg, yg, ok = check_flow(flow_t, x, y, valid)
     gr = check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
-    fv = check_positive("f", f)
+    plan = cast(_speed_plan(params or FlowParams()), fl)
     h = as_scalar("hcam", hcam, fl)
-    sb = _speed_bank(p.speed_bank.values(fl.dtype, fl.device))
-    s = p.sigma_speed
-    return _translational_speed(fl, gr & ok & (yg != 0), xg, yg, fv, h, sb, 1.0 / (2 * s * s),
-                                p.neighbors)  # fmt: skip
+    return translational_speed_kernel(fl, gr & ok & (yg != 0), xg, yg, check_positive("f", f),
+                                      h, plan)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
@@ -657,22 +787,35 @@ def _no_ground(walls: Tensor, defined: Tensor, bound: Tensor) -> tuple[Tensor, T
     return bounded, b
 
 
-def _flow_wall_distance(
-    fl: Tensor, use: Tensor, yg: Tensor, columns: Columns, cos_b: Tensor, vt: Tensor,
-    defined: Tensor, bank: Tensor, scale: Tensor | float, neighbors: int,
-    bound: Tensor | None,
+def flow_wall_distance_kernel(
+    fl: Tensor, use: Tensor, y: Tensor, columns: Columns, cos_b: Tensor, vt: Tensor,
+    defined: Tensor, plan: BankPlan, bound: Tensor | None, windowed: bool = False,
 ) -> FlowDistanceEstimate:  # fmt: skip
-    """Eq. 12 on trusted inputs (``use``: wall pixels with a signal; ``bound``: the
-    visibility limits of :attr:`FlowParams.no_ground` ``"bound"``, or ``None`` for
-    ``"far"``)."""
-    ranges, mask, walls = _flow_ranges(fl, use, yg, columns, cos_b, vt, defined)
-    log_bank = torch.log(bank)
-    curve = _log_distance(ranges, mask, log_bank, scale)
-    out = _readout(curve, log_bank, neighbors, True, bank[-1])
+    """Eq. 12 on trusted inputs (``use``: wall pixels with a signal; ``defined``: frames with
+    a finite ``vt``; ``plan``: the distance bank in ``fl``'s dtype; ``bound``: the visibility
+    limits of :attr:`FlowParams.no_ground` ``"bound"``, or ``None`` for ``"far"``;
+    ``windowed``: :func:`layers.stereo.log_distance_curve`'s distance-only evaluation)."""
+    ranges, mask, walls = _flow_ranges(fl, use, y, columns, cos_b, vt, defined)
+    curve = log_distance_curve(ranges, mask, plan, windowed)
+    out = readout(curve, plan.coords, plan.neighbors, True, plan.bank[-1])
     if bound is None:
         return FlowDistanceEstimate(out.value, out.peak, curve, torch.zeros_like(mask[..., 0]))
     bounded, b = _no_ground(walls, defined, bound)
     return FlowDistanceEstimate(torch.where(bounded, b, out.value), out.peak, curve, bounded)
+
+
+def _wall_inputs(
+    fl: Tensor, ok: Tensor, wall: object, v_trans: object, v_trans_valid: object
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The checked ``(wall & ok, vt, defined)`` of eq. 12's arguments."""
+    wl = check_bool_mask("wall", wall, "flow_t[:, 0]", ok.shape, _IMG)
+    vt = check_floating("v_trans", check_shape("v_trans", v_trans, ("B",), {"B": fl.shape[0]}))
+    vt = vt.to(fl)
+    if v_trans_valid is None:
+        defined = vt != 0
+    else:
+        defined = check_bool_mask("v_trans_valid", v_trans_valid, "v_trans", vt.shape, ("B",))
+    return wl & ok, vt, defined & torch.isfinite(vt)
 
 
 def flow_wall_distance(
@@ -732,53 +875,36 @@ def flow_wall_distance(
         29.47
     """
     p = params or FlowParams()
-    fl, xg, yg, ok = _check_flow(flow_t, x, y, valid)
-    wl = check_bool_mask("wall", wall, "flow_t[:, 0]", ok.shape, _IMG)
-    fv = check_positive("f", f)
-    bsz = fl.shape[0]
-    vt = check_floating("v_trans", check_shape("v_trans", v_trans, ("B",), {"B": bsz}))
-    vt = vt.to(fl)
-    if v_trans_valid is None:
-        defined = vt != 0
-    else:
-        defined = check_bool_mask("v_trans_valid", v_trans_valid, "v_trans", vt.shape, ("B",))
-    cols = direction_columns(xg, fv, directions_deg)
-    cols = Columns(cols.column, cols.weight.to(fl), cols.x.to(fl))
-    betas = torch.deg2rad(directions_tensor(directions_deg)).to(fl)
-    s = p.sigma_distance
-    cos_b = torch.cos(betas).unsqueeze(-1)
-    bound = None
-    if p.no_ground == "bound":
-        bound = _visibility_bound(yg, fv, check_positive("hcam", hcam), cos_b)
-    return _flow_wall_distance(
-        fl, wl & ok, yg, cols, cos_b, vt, defined & torch.isfinite(vt),
-        p.distance_bank.values(fl.dtype, fl.device), 1.0 / (2 * s * s), p.neighbors, bound,
-    )  # fmt: skip
+    fl, xg, yg, ok = check_flow(flow_t, x, y, valid)
+    use, vt, defined = _wall_inputs(fl, ok, wall, v_trans, v_trans_valid)
+    plan = cast(flow_plan(p, xg, yg, f, hcam, directions_deg), fl)
+    return flow_wall_distance_kernel(fl, use, plan.y, plan.columns, plan.cos_b, vt, defined,
+                                     plan.distance, plan.bound)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
-# Module twins
+# Module twins: their buffers are the tensors of a FlowPlan
 
 
-class _GridModule(nn.Module):
-    """A flow template model on one pixel grid: the grid and the parameters' banks as buffers."""
+class _FlowModule(PlanModule):
+    """A flow template model on one pixel grid; its buffers are a :class:`FlowPlan`'s."""
 
-    x: Tensor
-    y: Tensor
-
-    def __init__(self, x: Tensor, y: Tensor, f: float | None, params: FlowParams | None) -> None:
-        super().__init__()
-        xg, yg = check_grid(x, y)
-        self.register_buffer("x", xg.clone(), persistent=False)
-        self.register_buffer("y", yg.clone(), persistent=False)
-        self.f = 1.0 if f is None else check_positive("f", f)
+    def __init__(
+        self, x: Tensor, y: Tensor, f: float | None, params: FlowParams | None, hcam: float = 10.0,
+        directions_deg: Sequence[float] | Tensor | None = None,
+    ) -> None:  # fmt: skip
         self.params = params or FlowParams()
+        xg, yg = check_grid(x, y)
+        super().__init__(flow_plan(self.params, xg, yg, 1.0 if f is None else f, hcam,
+                                   directions_deg))  # fmt: skip
+        self.f = self._template.f
 
-    def _buffer(self, name: str, value: Tensor) -> None:
-        self.register_buffer(name, value.to(self.x.device), persistent=False)
+    def _inputs(self, flow: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor, FlowPlan]:
+        fl, _, _, ok = check_flow(flow, self.x, self.y, valid)
+        return fl, ok, self.plan_for(fl)
 
 
-class YawRate(_GridModule):
+class YawRate(_FlowModule):
     """Module twin of :func:`yaw_rate` (eq. 9).
 
     Args:
@@ -786,9 +912,6 @@ class YawRate(_GridModule):
         y: Image y coordinates (down), ``(H, W)``.
         f: Focal length in cm.
         params: Default :class:`FlowParams`.
-
-    Attributes:
-        bank: ``(K,)`` buffer, the yaw rates in rad/frame.
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
@@ -798,28 +921,19 @@ class YawRate(_GridModule):
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
         ...                       indexing="ij")
         >>> m = YawRate(x, y, 0.18)
-        >>> m.bank.shape, round(math.degrees(float(m.bank[65])), 6)
+        >>> m.yaw_bank.shape, round(math.degrees(float(m.yaw_bank[65])), 6)
         (torch.Size([101]), 30.0)
     """
 
-    bank: Tensor
-    scale: Tensor
-
     def __init__(self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None) -> None:
         super().__init__(x, y, f, params)
-        bank, scale = _yaw_terms(self.params, self.x)
-        self._buffer("bank", bank)
-        self._buffer("scale", scale)
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> YawRateEstimate:
-        fl, xg, yg, ok = _check_flow(flow, self.x, self.y, valid)
-        om = self.bank.to(fl)
-        curve = _yaw_curve(fl, ok, xg, yg, self.f, om, self.scale.to(fl))
-        out = _readout(curve, om, self.params.neighbors, False, 0.0)
-        return YawRateEstimate(out.value, out.peak, curve)
+        fl, ok, p = self._inputs(flow, valid)
+        return _yaw_estimate(yaw_curve_kernel(fl, ok, p.x, p.y, p.f, p.yaw), p.yaw)
 
 
-class ReciprocalDepth(_GridModule):
+class ReciprocalDepth(_FlowModule):
     """Module twin of :func:`reciprocal_depth` (eq. 10): per-pixel ``|V|``.
 
     Args:
@@ -839,35 +953,15 @@ class ReciprocalDepth(_GridModule):
         torch.Size([1, 4, 4])
     """
 
-    bank: Tensor
-    scale: Tensor
-    r_xy: Tensor
-    tuned: Tensor
-    coords: Tensor
-
     def __init__(self, x: Tensor, y: Tensor, params: FlowParams | None = None) -> None:
         super().__init__(x, y, None, params)
-        bank, _, scale, window = _depth_terms(self.params, torch.zeros((), dtype=torch.float64))
-        self._buffer("bank", bank)
-        self._buffer("scale", scale)
-        self._buffer("r_xy", torch.hypot(self.x, self.y))
-        self._step = None if window is None else window.step
-        if window is not None:
-            self._buffer("tuned", window.tuned)
-            self._buffer("coords", window.coords)
 
     def forward(self, flow_t: Tensor, valid: Tensor | None = None) -> ReciprocalDepthMap:
-        fl, _, _, ok = _check_flow(flow_t, self.x, self.y, valid)
-        bank = self.bank.to(fl)
-        g = torch.log(bank)
-        window = None
-        if self._step is not None:
-            window = _Window(g[0], self._step, g.shape[0], self.tuned.to(fl), self.coords.to(fl))
-        return _reciprocal_depth(fl, ok, self.r_xy.to(fl), bank, g, self.scale.to(fl),
-                                 self.params.depth_neighbors, window)  # fmt: skip
+        fl, ok, p = self._inputs(flow_t, valid)
+        return reciprocal_depth_kernel(fl, ok, p.r_xy, p.depth)
 
 
-class TranslationalSpeed(_GridModule):
+class TranslationalSpeed(_FlowModule):
     """Module twin of :func:`translational_speed` (eq. 11).
 
     Args:
@@ -884,38 +978,24 @@ class TranslationalSpeed(_GridModule):
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 4), torch.linspace(-.4, .4, 4),
         ...                       indexing="ij")
-        >>> TranslationalSpeed(x, y, 0.18).bank.shape
+        >>> TranslationalSpeed(x, y, 0.18).speed_bank.shape
         torch.Size([180])
     """
-
-    bank: Tensor
-    hcam: Tensor
-    log_mags: Tensor
-    inverse: Tensor
-    positive: Tensor
-    log_abs: Tensor
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
         hcam: float = 10.0,
     ) -> None:  # fmt: skip
-        super().__init__(x, y, f, params)
-        bank = self.params.speed_bank.values()
-        self._buffer("bank", bank)
-        self._buffer("hcam", torch.tensor(check_positive("hcam", hcam), dtype=torch.float64))
-        for name, value in _speed_bank(bank)._asdict().items():
-            self._buffer(name, value)
+        super().__init__(x, y, f, params, hcam)
 
     def forward(self, flow_t: Tensor, ground: Tensor, valid: Tensor | None = None) -> SpeedEstimate:
-        fl, xg, yg, ok = _check_flow(flow_t, self.x, self.y, valid)
+        fl, ok, p = self._inputs(flow_t, valid)
         gr = check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
-        sb = _SpeedBank(self.log_mags.to(fl), self.inverse, self.positive, self.log_abs.to(fl))
-        s = self.params.sigma_speed
-        return _translational_speed(fl, gr & ok & (yg != 0), xg, yg, self.f, self.hcam.to(fl),
-                                    sb, 1.0 / (2 * s * s), self.params.neighbors)  # fmt: skip
+        return translational_speed_kernel(fl, gr & ok & p.y_nonzero, p.x, p.y, p.f, p.hcam,
+                                          p.speed)  # fmt: skip
 
 
-class FlowWallDistance(_GridModule):
+class FlowWallDistance(_FlowModule):
     """Module twin of :func:`flow_wall_distance` (eq. 12).
 
     The direction columns are found once, when the module is built.
@@ -940,29 +1020,11 @@ class FlowWallDistance(_GridModule):
         [60.0, 0.0, -60.0]
     """
 
-    bank: Tensor
-    directions_deg: Tensor
-    column: Tensor
-    weight: Tensor
-    column_x: Tensor
-    cos_b: Tensor
-    bound: Tensor
-
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG, hcam: float = 10.0,
     ) -> None:  # fmt: skip
-        super().__init__(x, y, f, params)
-        dirs = directions_tensor(directions_deg)
-        cols = direction_columns(self.x, self.f, dirs)
-        self._buffer("directions_deg", dirs)
-        self._buffer("bank", self.params.distance_bank.values())
-        self._buffer("column", cols.column)
-        self._buffer("weight", cols.weight)
-        self._buffer("column_x", cols.x)
-        self._buffer("cos_b", torch.cos(torch.deg2rad(dirs)).unsqueeze(-1))
-        bound = _visibility_bound(self.y, self.f, check_positive("hcam", hcam), self.cos_b)
-        self._buffer("bound", bound)
+        super().__init__(x, y, f, params, hcam, directions_deg)
 
     def forward(
         self,
@@ -972,18 +1034,8 @@ class FlowWallDistance(_GridModule):
         v_trans_valid: Tensor | None = None,
         valid: Tensor | None = None,
     ) -> FlowDistanceEstimate:
-        fl, _, yg, ok = _check_flow(flow_t, self.x, self.y, valid)
-        wl = check_bool_mask("wall", wall, "flow_t[:, 0]", ok.shape, _IMG)
-        vt = check_floating("v_trans", check_shape("v_trans", v_trans, ("B",), {"B": fl.shape[0]}))
-        vt = vt.to(fl)
-        if v_trans_valid is None:
-            defined = vt != 0
-        else:
-            defined = check_bool_mask("v_trans_valid", v_trans_valid, "v_trans", vt.shape, ("B",))
-        cols = Columns(self.column, self.weight.to(fl), self.column_x.to(fl))
-        s = self.params.sigma_distance
-        return _flow_wall_distance(
-            fl, wl & ok, yg, cols, self.cos_b.to(fl), vt, defined & torch.isfinite(vt),
-            self.bank.to(fl), 1.0 / (2 * s * s), self.params.neighbors,
-            self.bound.to(fl) if self.params.no_ground == "bound" else None,
-        )  # fmt: skip
+        fl, ok, p = self._inputs(flow_t, valid)
+        use, vt, defined = _wall_inputs(fl, ok, wall, v_trans, v_trans_valid)
+        assert p.columns is not None and p.cos_b is not None
+        return flow_wall_distance_kernel(fl, use, p.y, p.columns, p.cos_b, vt, defined,
+                                         p.distance, p.bound)  # fmt: skip

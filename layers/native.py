@@ -1,13 +1,15 @@
 """The ``native`` backend of :mod:`layers.backends`, and how its C code is built and loaded.
 
-:file:`_native.c` does the arithmetic of the ``torch`` backend (:func:`layers.backends.
-torch_stereo`, :func:`~layers.backends.torch_flow`) in plain loops, one frame after the
-other, so a batch is one call; :file:`_native.h` declares its parameter layout once, and
-`cffi <https://cffi.readthedocs.io>`_ reads that header and fills each field by name from
-the backend's plan (a field the plan does not give, or one the header does not know, is an
-error). Why C and not a library: the per-pixel read-out and segmentation are short chains of
-scalar branches that torch runs as dozens of whole-array passes; ``torch.compile`` gained
-little on them, and numba would add a JIT dependency whose first call compiles for seconds
+:file:`_native.c` does the arithmetic of the distance-only pipelines
+(:func:`layers.perception.stereo_pipeline`, :func:`~layers.perception.flow_pipeline` with
+``distances_only``) in plain loops, one frame after the other, so a batch is one call;
+:file:`_native.h` declares its parameter layout once, and `cffi
+<https://cffi.readthedocs.io>`_ reads that header and fills each field by name from the
+model's plan (:class:`layers.stereo.StereoPlan`, :class:`layers.flow.FlowPlan`; a field the
+plan does not give, or one the header does not know, is an error). Why C and not a
+library: the per-pixel read-out and segmentation are short chains of scalar branches that
+torch runs as dozens of whole-array passes; ``torch.compile`` gained little on them, and
+numba would add a JIT dependency whose first call compiles for seconds
 in every worker process. The C needs only the C library; it builds in about a second.
 
 - **Build** (:func:`build_library`): on first use, ``$CC`` (default ``cc``) compiles the
@@ -53,20 +55,25 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from layers.backends import FlowPlan, StereoPlan
 from layers.checks import TorchnavError
+from layers.flow import FlowPlan
 from layers.params import FlowParams, StereoParams
-from layers.tuning import _uniform_step, exp_floor
+from layers.stereo import StereoPlan
+from layers.tuning import BankPlan, exp_floor, uniform_step
 
 __all__ = [
+    "CStruct",
     "FlowKernel",
     "NativeBuildError",
     "StereoKernel",
     "available",
     "build_library",
+    "kernel",
     "library_reason",
     "load_library",
     "status",
+    "supports",
+    "why_not",
 ]
 
 _HERE = Path(__file__).parent
@@ -297,26 +304,16 @@ def status() -> dict[str, Any]:
     return {"native": False, "vector": False, "reason": reason}
 
 
-def _uniform(*coords: Tensor) -> bool:
-    return all(_uniform_step(c, 1e-6) is not None for c in coords)
-
-
-def supports_stereo(params: StereoParams) -> bool:
-    """Whether the native backend runs these parameters (it needs a uniform log bank) here."""
-    return _uniform(torch.log(params.distance_bank.values())) and available()
-
-
-def supports_flow(params: FlowParams) -> bool:
-    """Whether the native backend runs these parameters here (uniformly spaced banks)."""
-    speeds = params.speed_bank.values()
-    mags = torch.log(speeds[speeds > 0])
-    return (
-        _uniform(
-            params.yaw_bank_deg.values(), torch.log(params.reciprocal_depth_bank.values()),
-            mags, torch.log(params.distance_bank.values()),
-        )
-        and available()
-    )  # fmt: skip
+def supports(params: StereoParams | FlowParams) -> bool:
+    """Whether the native backend runs these parameters here (it needs uniformly spaced
+    banks: the distance bank in log space, and for flow the yaw bank, the ``|V|`` bank in log
+    space and the speed magnitudes in log space)."""
+    banks = [torch.log(params.distance_bank.values())]
+    if isinstance(params, FlowParams):
+        speeds = params.speed_bank.values()
+        banks += [params.yaw_bank_deg.values(), torch.log(params.reciprocal_depth_bank.values()),
+                  torch.log(speeds[speeds > 0])]  # fmt: skip
+    return all(uniform_step(c, 1e-6) is not None for c in banks) and available()
 
 
 def why_not(ok: bool) -> str:
@@ -360,10 +357,11 @@ class CStruct:
         return self.ffi.cast(f"{cname} *", a.ctypes.data)
 
 
-def _bank(coords: Tensor, step: float | None, scale: float, k: int) -> dict[str, Any]:
-    assert step is not None
-    return {"n": coords.numel(), "k": k, "bank": coords, "step": step, "scale": scale,
-            "q": float(np.exp(-2.0 * scale * step * step))}  # fmt: skip
+def _bank(b: BankPlan) -> dict[str, Any]:
+    """A :class:`BankPlan` as the header's ``tn_bank``."""
+    assert b.step is not None
+    return {"n": b.coords.numel(), "k": b.neighbors, "bank": b.coords, "step": b.step,
+            "scale": b.scale, "q": float(np.exp(-2.0 * b.scale * b.step * b.step))}  # fmt: skip
 
 
 _FLOOR = exp_floor(_F64)
@@ -446,24 +444,19 @@ def _u8(t: Tensor) -> Tensor:
 
 
 class StereoKernel(_Kernel):
-    """The native twin of :func:`layers.backends.torch_stereo` for one :class:`StereoPlan`."""
+    """The native stereo pipeline (distances only) of one float64 :class:`StereoPlan`."""
 
-    def __init__(self, plan: StereoPlan, height: int) -> None:
-        cols, curve = plan.columns, plan.curve
+    def __init__(self, plan: StereoPlan) -> None:
+        cols, d, seg = plan.crop_columns, plan.distance, plan.segmentation
         ndir = cols.column.numel()
         values = {
-            "h": height, "c": plan.crop.numel(), "fb": float(plan.fb), "sx": float(plan.sx),
-            "sy": float(plan.sy), "eta": float(plan.eta), "floor": _FLOOR, "drop": _DROP,
-            "fill": float(curve.bank[-1]), "ndir": ndir,
+            "h": plan.x.shape[0], "c": plan.crop.numel(), "fb": float(plan.fb),
+            "sx2": float(seg.two_var_x), "sy2": float(seg.two_var_y), "eta": float(seg.eta),
+            "floor": _FLOOR, "drop": _DROP, "fill": float(d.bank[-1]), "ndir": ndir,
             "pair": torch.cat([cols.column, cols.column + 1]), "t": cols.weight,
-            "cos_b": plan.cos_b.reshape(-1),
-            "dist": _bank(curve.log_bank, curve.step, curve.scale, curve.neighbors),
+            "cos_b": plan.cos_b.reshape(-1), "dist": _bank(d),
         }  # fmt: skip
         super().__init__(plan, "tn_stereo", values, ndir)
-        self.height = height
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (type(self), (self.plan, self.height))
 
     def __call__(self, disparity: Tensor, valid: Tensor, confidence: bool = False) -> Any:
         """``(B, H, C)`` cropped disparity and validity -> ``(B, L)`` distances; with
@@ -481,41 +474,35 @@ class StereoKernel(_Kernel):
 
 
 class FlowKernel(_Kernel):
-    """The native twin of :func:`layers.backends.torch_flow` for one :class:`FlowPlan`."""
+    """The native flow pipeline (distances only) of one float64 :class:`FlowPlan`."""
 
     def __init__(self, plan: FlowPlan) -> None:
         p = plan
-        x, y = p.x.to(_F64), p.y.to(_F64)
+        x, y = p.x, p.y
         h, w = x.shape
         r_ok = p.r_xy > 0
-        win = p.depth_window
-        assert win is not None
-        sb = p.speed
-        hcam = float(p.hcam)
+        dp, win, sp, seg = p.depth, p.depth.window, p.speed, p.segmentation
+        assert win is not None and p.columns is not None and p.cos_b is not None
         cols = p.columns
-        rb = torch.hypot(cols.x.to(_F64).unsqueeze(-1), y[:, 0])  # (L, H)
+        rb = torch.hypot(cols.x.unsqueeze(-1), y[:, 0])  # (L, H)
         ndir = cols.column.numel()
+        span = 1e3 * (dp.coords[-1] - dp.coords[0] + 1)
         values = {
             "h": h, "w": w, "f": p.f, "floor": _FLOOR, "drop": _DROP, "x": x, "y": y,
             "c_rot": p.c_rot, "xy": p.xy, "fy": p.f * y, "r_ok": r_ok,
-            "r_safe": torch.where(r_ok, p.r_xy, 1.0),
-            "yaw": _bank(p.yaw_bank, p.yaw_step, float(p.yaw_scale), p.yaw_k),
-            "v_n": p.depth_bank.numel(), "v_k": p.depth_k, "v_tuned": win.tuned,
-            "v_coords": win.coords, "v_scale": float(p.depth_scale),
-            "v_lo": float(p.depth_g[0] - 1e3 * (p.depth_g[-1] - p.depth_g[0] + 1)),
-            "v_hi": float(p.depth_g[-1] + 1e3 * (p.depth_g[-1] - p.depth_g[0] + 1)),
-            "v_g0": float(win.g0), "v_step": win.step, "v_bank0": float(p.depth_bank[0]),
-            "v_bank1": float(p.depth_bank[-1]),
-            "sx": float(p.sx), "sy": float(p.sy), "eta": float(p.eta),
-            "speed": _bank(sb.log_mags, p.speed_step, p.speed_scale, p.speed_k),
-            "sp_m": sb.positive.numel(), "sp_inverse": sb.inverse, "sp_positive": sb.positive,
-            "sp_logabs": sb.log_abs, "y_nonzero": p.y_nonzero, "sign_y": torch.sign(y),
-            "lterm": torch.log(y.abs() * torch.hypot(x, y) / (hcam * p.f)),
+            "r_safe": torch.where(r_ok, p.r_xy, 1.0), "yaw": _bank(p.yaw),
+            "v_n": dp.bank.numel(), "v_k": dp.neighbors, "v_tuned": win.tuned,
+            "v_coords": win.coords, "v_scale": dp.scale,
+            "v_lo": float(dp.coords[0] - span), "v_hi": float(dp.coords[-1] + span),
+            "v_g0": float(win.g0), "v_step": win.step, "v_bank0": float(dp.bank[0]),
+            "v_bank1": float(dp.bank[-1]), "sx2": float(seg.two_var_x),
+            "sy2": float(seg.two_var_y), "eta": float(seg.eta), "speed": _bank(sp.mags),
+            "sp_m": sp.positive.numel(), "sp_inverse": sp.inverse, "sp_positive": sp.positive,
+            "sp_logabs": sp.log_abs, "y_nonzero": p.y_nonzero, "sign_y": torch.sign(y),
+            "lterm": torch.log(y.abs() * torch.hypot(x, y) / (float(p.hcam) * p.f)),
             "ndir": ndir, "j0": cols.column, "t": cols.weight, "cos_b": p.cos_b.reshape(-1),
-            "rb_ok": rb > 0, "rb_safe": torch.where(rb > 0, rb, 1.0),
-            "dist": _bank(p.curve.log_bank, p.curve.step, p.curve.scale, p.curve.neighbors),
-            "dist_fill": float(p.curve.bank[-1]),
-            "no_ground": int(p.bound is not None),
+            "rb_ok": rb > 0, "rb_safe": torch.where(rb > 0, rb, 1.0), "dist": _bank(p.distance),
+            "dist_fill": float(p.distance.bank[-1]), "no_ground": int(p.bound is not None),
             "bound": p.bound if p.bound is not None else torch.full((ndir, h), math.inf),
         }  # fmt: skip
         super().__init__(plan, "tn_flow", values, ndir)
@@ -544,11 +531,7 @@ class FlowKernel(_Kernel):
         return self._result(*self._run(call, v.shape[0], pixels, confidence), flow.dtype)
 
 
-def stereo_kernel(plan: StereoPlan, height: int) -> StereoKernel:
-    """The :class:`StereoKernel` of a plan (raises :class:`NativeBuildError` if unavailable)."""
-    return StereoKernel(plan, height)
-
-
-def flow_kernel(plan: FlowPlan) -> FlowKernel:
-    """The :class:`FlowKernel` of a plan (raises :class:`NativeBuildError` if unavailable)."""
-    return FlowKernel(plan)
+def kernel(plan: StereoPlan | FlowPlan) -> StereoKernel | FlowKernel:
+    """The native kernel of a float64 CPU plan (raises :class:`NativeBuildError` if the
+    backend is unavailable)."""
+    return StereoKernel(plan) if isinstance(plan, StereoPlan) else FlowKernel(plan)

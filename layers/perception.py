@@ -29,39 +29,23 @@ from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 from layers import backends, native
-from layers.checks import (
-    as_scalar,
-    check_bool_mask,
-    check_floating,
-    check_grid,
-    check_positive,
-    check_shape,
-)
+from layers.checks import check_bool_mask, check_floating, check_grid, check_shape
 from layers.flow import (
-    FlowDistanceEstimate,
-    FlowWallDistance,
-    ReciprocalDepth,
-    ReciprocalDepthMap,
-    SpeedEstimate,
-    TranslationalSpeed,
-    YawRate,
-    YawRateEstimate,
-    flow_wall_distance,
-    reciprocal_depth,
-    translational_flow,
-    translational_speed,
-    yaw_rate,
+    FlowPlan,
+    flow_plan,
+    flow_wall_distance_kernel,
+    reciprocal_depth_kernel,
+    rotational_flow_kernel,
+    translational_speed_kernel,
+    yaw_curve_kernel,
 )
 from layers.params import FlowParams, StereoParams
-from layers.segmentation import Segmentation, SegmentationResult, segment
-from layers.stereo import (
-    DEFAULT_DIRECTIONS_DEG,
-    StereoDistance,
-    stereo_distance,
-)
+from layers.segmentation import segment_kernel
+from layers.stereo import DEFAULT_DIRECTIONS_DEG, StereoPlan, stereo_distance_kernel, stereo_plan
+from layers.tuning import PlanModule, cast, readout
 
 __all__ = [
     "FlowPerception",
@@ -69,7 +53,9 @@ __all__ = [
     "StereoPerception",
     "StereoResult",
     "flow_perception",
+    "flow_pipeline",
     "stereo_perception",
+    "stereo_pipeline",
 ]
 
 
@@ -155,17 +141,6 @@ class FlowResult(NamedTuple):
 CHUNK_FRAMES = 32
 
 
-def _in_chunks(fn: Callable[..., Any], n: int, *tensors: Tensor | None) -> Any:
-    """``fn(*tensors)`` over chunks of :data:`CHUNK_FRAMES` frames, results concatenated."""
-    if n <= CHUNK_FRAMES:
-        return fn(*tensors)
-    parts = [
-        fn(*(t if t is None else t[i : i + CHUNK_FRAMES] for t in tensors))
-        for i in range(0, n, CHUNK_FRAMES)
-    ]
-    return type(parts[0])(*(torch.cat(field) for field in zip(*parts, strict=True)))
-
-
 def _check_image(
     name: str, value: object, valid: object, grid_shape: Sequence[int] | None
 ) -> Tensor:
@@ -181,6 +156,32 @@ def _check_image(
         like = "flow[:, 0]" if name == "flow" else name
         check_bool_mask("valid", valid, like, shape, ("B", "H", "W"))
     return t
+
+
+def stereo_pipeline(
+    plan: StereoPlan, disparity: Tensor, valid: Tensor | None, *, distances_only: bool = False,
+    cropped: bool = False,
+) -> StereoResult:  # fmt: skip
+    """The stereo pipeline on trusted inputs: segmentation (eqs. 4–7), then eq. 8.
+
+    The one composition of :func:`stereo_perception`, :class:`StereoPerception` and its
+    distance-only backends. ``plan`` is in the disparity's dtype and device
+    (:func:`layers.tuning.cast`). ``distances_only`` evaluates each distance curve only on
+    the bank window its read-out needs (the ``torch`` backend: the curves are 0 outside it,
+    the distances equal to rounding); ``cropped``: the disparity holds only the plan's
+    ``crop`` columns.
+
+    Shape:
+        - disparity: ``(B, H, W)`` (``(B, H, C)`` cropped); valid: the same, bool, or ``None``
+    """
+    ok = torch.isfinite(disparity)
+    if valid is not None:
+        ok = valid & ok
+    clean = torch.where(ok, disparity, 0.0)
+    seg = segment_kernel(clean, ok, plan.segmentation)
+    cols = plan.crop_columns if cropped else plan.columns
+    est = stereo_distance_kernel(clean, seg.wall, cols, plan, distances_only)
+    return StereoResult(est.distance, est.confidence, est.curve, *seg)
 
 
 def stereo_perception(
@@ -215,13 +216,52 @@ def stereo_perception(
         >>> out.distances[:, 1].tolist()  # 30 cm ahead, read out on the 99-distance bank
         [29.54..., 29.54...]
     """
-    p = params or StereoParams()
-    _check_image("disparity", disparity, valid, None)
-    seg = segment(disparity, valid, p.segmentation)
-    est = stereo_distance(disparity, seg.wall, x, f, p, directions_deg=directions_deg, valid=valid)
-    return StereoResult(
-        est.distance, est.confidence, est.curve, seg.ground, seg.wall, seg.tune_x, seg.tune_y
-    )
+    d = _check_image("disparity", disparity, valid, None)
+    plan = stereo_plan(params or StereoParams(), x, f, directions_deg)
+    return stereo_pipeline(cast(plan, d), d, valid)
+
+
+def flow_pipeline(
+    plan: FlowPlan, flow: Tensor, valid: Tensor | None, *, distances_only: bool = False,
+    analytic_yaw_rate: Tensor | None = None,
+) -> FlowResult:  # fmt: skip
+    """The flow pipeline on trusted inputs: eqs. 9, 10, 4–7 on ``|V|``, 11 and 12.
+
+    The one composition of :func:`flow_perception`, :class:`FlowPerception` and its
+    distance-only backends; ``plan`` (with directions) in the flow's dtype and device.
+    ``distances_only`` evaluates the speed and distance curves only on the bank window their
+    read-outs need (the ``torch`` backend: those curves are 0 outside it, the estimates equal
+    to rounding); ``analytic_yaw_rate`` ``(B,)`` evaluates eq. 9 by image rows
+    (:meth:`FlowPerception.distances`).
+
+    Shape:
+        - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
+    """
+    p = plan
+    assert p.columns is not None and p.cos_b is not None
+    ok = torch.isfinite(flow).all(dim=1)
+    if valid is not None:
+        ok = valid & ok
+    fl = torch.where(ok.unsqueeze(1), flow, 0.0)
+    yaw_curve = yaw_curve_kernel(fl, ok, p.x, p.y, p.f, p.yaw, analytic_yaw_rate)
+    yaw = readout(yaw_curve, p.yaw.bank, p.yaw.neighbors, False, 0.0)
+    flow_t = fl - rotational_flow_kernel(p.c_rot, p.xy, p.f, yaw.value)
+    depth = reciprocal_depth_kernel(flow_t, ok, p.r_xy, p.depth)
+    flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, 0.0)
+    seg = segment_kernel(depth.magnitude, depth.valid, p.segmentation)
+    speed = translational_speed_kernel(flow_t, seg.ground & p.y_nonzero, p.x, p.y, p.f, p.hcam,
+                                       p.speed, distances_only)  # fmt: skip
+    defined = speed.confidence > 0
+    dist = flow_wall_distance_kernel(
+        flow_t, seg.wall & depth.valid, p.y, p.columns, p.cos_b, speed.v_trans,
+        defined & torch.isfinite(speed.v_trans), p.distance, p.bound, distances_only,
+    )  # fmt: skip
+    v = torch.where(defined, speed.v_trans + p.offset * yaw.value, 0.0)
+    return FlowResult(
+        dist.distance, dist.confidence, yaw.value, yaw.peak, speed.v_trans, v, speed.confidence,
+        yaw_curve, speed.curve, dist.curve, depth.magnitude, depth.valid, seg.ground, seg.wall,
+        flow_t, dist.bounded,
+    )  # fmt: skip
 
 
 def flow_perception(
@@ -266,96 +306,54 @@ def flow_perception(
         >>> [abs(d - t) < 1.0 for d, t in zip(out.distances[0].tolist(), truth)]
         [True, True, True]
     """
-    p = params or FlowParams()
     fl = _check_image("flow", flow, valid, None)
-    fv = check_positive("f", f)
-    yaw = yaw_rate(fl, x, y, fv, p, valid=valid)
-    flow_t = translational_flow(fl, x, y, fv, yaw.omega)
-    depth = reciprocal_depth(flow_t, x, y, p, valid=valid)
-    flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, 0.0)
-    seg = segment(depth.magnitude, depth.valid, p.segmentation)
-    speed = translational_speed(flow_t, x, y, fv, seg.ground, p, hcam=hcam, valid=depth.valid)
-    dist = flow_wall_distance(
-        flow_t, x, y, fv, speed.v_trans, seg.wall, p, directions_deg=directions_deg,
-        v_trans_valid=speed.confidence > 0, valid=depth.valid, hcam=hcam,
-    )  # fmt: skip
-    a = as_scalar("offset", p.offset, fl, allow_zero=True)
-    return _flow_result(yaw, flow_t, depth, seg, speed, dist, a)
+    xg, yg = check_grid(x, y)
+    plan = flow_plan(params or FlowParams(), xg, yg, f, hcam, directions_deg)
+    return flow_pipeline(cast(plan, fl), fl, valid)
 
 
-def _flow_result(
-    yaw: YawRateEstimate,
-    flow_t: Tensor,
-    depth: ReciprocalDepthMap,
-    seg: SegmentationResult,
-    speed: SpeedEstimate,
-    dist: FlowDistanceEstimate,
-    offset: Tensor,
-) -> FlowResult:
-    defined = speed.confidence > 0
-    v = speed.v_trans + offset * yaw.omega
-    v = torch.where(defined, v, 0.0)
-    return FlowResult(
-        distances=dist.distance,
-        confidence=dist.confidence,
-        yaw_rate=yaw.omega,
-        yaw_rate_confidence=yaw.confidence,
-        v_trans=speed.v_trans,
-        v=v,
-        v_trans_confidence=speed.confidence,
-        yaw_curve=yaw.curve,
-        vt_curve=speed.curve,
-        distance_curves=dist.curve,
-        reciprocal_depth=depth.magnitude,
-        reciprocal_depth_valid=depth.valid,
-        ground=seg.ground,
-        wall=seg.wall,
-        translational_flow=flow_t,
-        distance_bounded=dist.bounded,
-    )
+class _Pipeline(PlanModule):
+    """A pipeline module: its plan's tensors as buffers, the backend each kind of input
+    resolves to (memoised), and its native kernel (built on first use)."""
 
-
-class _Backends:
-    """The distance-only plans of one model, per backend, device and dtype (built once), and
-    whether the native backend runs its parameters here (asked once)."""
-
-    def __init__(self, params: StereoParams | FlowParams) -> None:
-        self.plans: dict[tuple[str, str, torch.dtype], Any] = {}
-        self._params = params
-        self._ok: bool | None = None
+    def __init__(self, plan: Any, params: StereoParams | FlowParams) -> None:
+        super().__init__(plan)
+        self.params = params
+        self._native_ok: bool | None = None
         self._resolved: dict[tuple[Any, ...], str] = {}
+        self._kernel: Any = None
 
-    def resolve(self, backend: str, inputs: tuple[Tensor, ...]) -> str:
-        """:func:`layers.backends.resolve` for this model (memoised per kind of input)."""
-        key = (backend, *((t.device.type, t.requires_grad) for t in inputs))
-        name = self._resolved.get(key)
-        if name is None:
-            name = self._resolved[key] = self._resolve(backend, inputs)
-        return name
+    def _backend(self, backend: str, t: Tensor) -> str:
+        """:func:`layers.backends.resolve` for this model and input."""
+        key = (backend, t.device.type, t.requires_grad)
+        if key not in self._resolved:
+            if self._native_ok is None:
+                self._native_ok = native.supports(self.params)
+            why = native.why_not(self._native_ok)
+            self._resolved[key] = backends.resolve(backend, (t,), self._native_ok, why)
+        return self._resolved[key]
 
-    def _resolve(self, backend: str, inputs: tuple[Tensor, ...]) -> str:
-        if self._ok is None:
-            p = self._params
-            ok = (
-                native.supports_stereo(p)
-                if isinstance(p, StereoParams)
-                else native.supports_flow(p)
-            )
-            self._ok = ok
-        return backends.resolve(backend, inputs, self._ok, native.why_not(self._ok))
+    def _native(self) -> Any:
+        if self._kernel is None:
+            self._kernel = native.kernel(cast(self.plan, torch.zeros((), dtype=torch.float64)))
+        return self._kernel
 
-    def get(self, key: tuple[str, str, torch.dtype], build: Callable[[], Any]) -> Any:
-        plan = self.plans.get(key)
-        if plan is None:
-            plan = self.plans[key] = build()
-        return plan
+    def _in_chunks(self, fn: Callable[..., Any], n: int, *tensors: Tensor | None) -> Any:
+        """``fn(*tensors)`` over chunks of :data:`CHUNK_FRAMES` frames, results concatenated."""
+        if n <= CHUNK_FRAMES:
+            return fn(*tensors)
+        parts = [
+            fn(*(t if t is None else t[i : i + CHUNK_FRAMES] for t in tensors))
+            for i in range(0, n, CHUNK_FRAMES)
+        ]
+        return type(parts[0])(*(torch.cat(field) for field in zip(*parts, strict=True)))
 
 
 def _valid_or_all(valid: Tensor | None, shape: torch.Size, device: torch.device) -> Tensor:
     return torch.ones(shape, dtype=torch.bool, device=device) if valid is None else valid
 
 
-class StereoPerception(nn.Module):
+class StereoPerception(_Pipeline):
     """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8).
 
     Args:
@@ -366,7 +364,7 @@ class StereoPerception(nn.Module):
         directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
 
     Attributes:
-        columns: The image columns the distances depend on (:func:`layers.backends.crop_columns`).
+        columns: The image columns the distances depend on (:func:`layers.stereo.crop_columns`).
 
     Shape:
         - disparity: ``(B, H, W)`` float32 or float64; valid: ``(B, H, W)`` bool or ``None``
@@ -393,40 +391,16 @@ class StereoPerception(nn.Module):
         *,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
     ) -> None:
-        super().__init__()
-        self.params = p = params or StereoParams()
+        p = params or StereoParams()
         xg, _ = check_grid(x, y)
-        self.segmentation = Segmentation(p.segmentation)
-        self.distance = StereoDistance(xg, f, p, directions_deg=directions_deg)
-        self.width = int(xg.shape[1])
-        self.columns: list[int] = (
-            [] if xg.is_meta else backends.crop_columns(self.distance.column, self.width)
-        )
-        self._backends = _Backends(p)
+        super().__init__(stereo_plan(p, xg, f, directions_deg), p)
+        self.f = float(f)
+        self.columns: list[int] = [] if self.crop.is_meta else self.crop.tolist()
 
     def forward(self, disparity: Tensor, valid: Tensor | None = None) -> StereoResult:
-        d = _check_image("disparity", disparity, valid, self.distance.x.shape)
-        return _in_chunks(self._forward, d.shape[0], d, valid)
-
-    def _forward(self, disparity: Tensor, valid: Tensor | None) -> StereoResult:
-        seg = self.segmentation(disparity, valid)
-        est = self.distance(disparity, seg.wall, valid)
-        return StereoResult(
-            est.distance, est.confidence, est.curve, seg.ground, seg.wall, seg.tune_x, seg.tune_y
-        )
-
-    def _plan(self, kind: str, like: Tensor) -> Any:
-        def build() -> Any:
-            plan = backends.stereo_plan(
-                self.distance.column, self.distance.weight, self.distance.column_x, self.width,
-                self.distance.f, self.params, self.distance.directions_deg,
-                like.device, torch.float64 if kind == "native" else like.dtype,
-            )  # fmt: skip
-            return (
-                native.stereo_kernel(plan, self.distance.x.shape[0]) if kind == "native" else plan
-            )
-
-        return self._backends.get((kind, str(like.device), like.dtype), build)
+        d = _check_image("disparity", disparity, valid, self.x.shape)
+        plan = self.plan_for(d)
+        return self._in_chunks(lambda dd, vv: stereo_pipeline(plan, dd, vv), d.shape[0], d, valid)
 
     def distances(
         self, disparity: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
@@ -452,12 +426,12 @@ class StereoPerception(nn.Module):
             - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool or ``None``
             - Output: ``(B, L)``
         """
-        d = _check_image("disparity", disparity, valid, self.distance.x.shape)
-        name = self._backends.resolve(backend, (d,))
+        d = _check_image("disparity", disparity, valid, self.x.shape)
+        name = self._backend(backend, d)
         if name == "reference":
             res = self(d, valid)
             return (res.distances, res.confidence) if confidence else res.distances
-        crop = torch.tensor(self.columns, dtype=torch.long, device=d.device)
+        crop = self.crop.to(d.device)
         mask = _valid_or_all(valid, d.shape, d.device)
         return self.column_distances(
             d.index_select(-1, crop), mask.index_select(-1, crop), backend=name,
@@ -478,30 +452,20 @@ class StereoPerception(nn.Module):
             - disparity: ``(B, H, C)``; valid: ``(B, H, C)`` bool, ``C = len(columns)``
             - Output: ``(B, L)`` (each of the pair with ``confidence``)
         """
-        shape = (self.distance.x.shape[0], len(self.columns))
-        d = _check_image("disparity", disparity, valid, shape)
-        name = self._backends.resolve(backend, (d,))
-        if name == "reference":
-            res = self._cropped_reference()(d, valid)
-            return (res.distances, res.confidence) if confidence else res.distances
-        plan = self._plan(name, d)
+        d = _check_image("disparity", disparity, valid, (self.x.shape[0], len(self.columns)))
+        name = self._backend(backend, d)
         if name == "native":
-            return plan(d, valid, confidence)
-        return backends.torch_stereo(plan, d, valid, confidence)
-
-    def _cropped_reference(self) -> StereoPerception:
-        def build() -> StereoPerception:
-            crop = torch.tensor(self.columns, dtype=torch.long)
-            x = self.distance.x.cpu()[:, crop]
-            y = torch.zeros_like(x) + torch.arange(x.shape[0], dtype=x.dtype).unsqueeze(-1)
-            return StereoPerception(x, y, self.distance.f, self.params,
-                                    directions_deg=self.distance.directions_deg.cpu())  # fmt: skip
-
-        module = self._backends.get(("crop", "cpu", torch.float64), build)
-        return module.to(self.distance.x.device)
+            return self._native()(d, valid, confidence)
+        plan = self.plan_for(d)
+        if name == "reference":
+            res = self._in_chunks(lambda dd, vv: stereo_pipeline(plan, dd, vv, cropped=True),
+                                  d.shape[0], d, valid)  # fmt: skip
+        else:
+            res = stereo_pipeline(plan, d, valid, distances_only=True, cropped=True)
+        return (res.distances, res.confidence) if confidence else res.distances
 
 
-class FlowPerception(nn.Module):
+class FlowPerception(_Pipeline):
     """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances.
 
     Eqs. 9, 10, 4–7 (on ``|V|``), 11 and 12; see :func:`flow_perception` for the steps and
@@ -529,8 +493,6 @@ class FlowPerception(nn.Module):
         ([100.0, 100.0, 100.0], [0.0, 0.0, 0.0])
     """
 
-    offset: Tensor
-
     def __init__(
         self,
         x: Tensor,
@@ -541,35 +503,15 @@ class FlowPerception(nn.Module):
         hcam: float = 10.0,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
     ) -> None:
-        super().__init__()
-        self.params = p = params or FlowParams()
+        p = params or FlowParams()
         xg, yg = check_grid(x, y)
-        self.f = check_positive("f", f)
-        self.hcam = check_positive("hcam", hcam)
-        self.register_buffer("offset", torch.tensor(p.offset, dtype=torch.float64),
-                             persistent=False)  # fmt: skip
-        self.yaw = YawRate(xg, yg, f, p)
-        self.depth = ReciprocalDepth(xg, yg, p)
-        self.segmentation = Segmentation(p.segmentation)
-        self.speed = TranslationalSpeed(xg, yg, f, p, hcam=hcam)
-        self.distance = FlowWallDistance(xg, yg, f, p, directions_deg=directions_deg, hcam=hcam)
-        self._backends = _Backends(p)
+        super().__init__(flow_plan(p, xg, yg, f, hcam, directions_deg), p)
+        self.f = self._template.f
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:
-        fl = _check_image("flow", flow, valid, self.yaw.x.shape)
-        return _in_chunks(self._forward, fl.shape[0], fl, valid)
-
-    def _forward(self, fl: Tensor, valid: Tensor | None) -> FlowResult:
-        yaw = self.yaw(fl, valid)
-        flow_t = translational_flow(fl, self.yaw.x, self.yaw.y, self.f, yaw.omega)
-        depth = self.depth(flow_t, valid)
-        flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, 0.0)
-        seg = self.segmentation(depth.magnitude, depth.valid)
-        speed = self.speed(flow_t, seg.ground, depth.valid)
-        defined = speed.confidence > 0
-        dist = self.distance(flow_t, speed.v_trans, seg.wall, defined, depth.valid)
-        a = as_scalar("offset", self.offset, fl)
-        return _flow_result(yaw, flow_t, depth, seg, speed, dist, a)
+        fl = _check_image("flow", flow, valid, self.x.shape)
+        plan = self.plan_for(fl)
+        return self._in_chunks(lambda ff, vv: flow_pipeline(plan, ff, vv), fl.shape[0], fl, valid)
 
     def distances(
         self,
@@ -609,25 +551,16 @@ class FlowPerception(nn.Module):
               analytic_yaw_rate: ``(B,)``
             - Output: ``(B, L)``
         """
-        fl = _check_image("flow", flow, valid, self.yaw.x.shape)
+        fl = _check_image("flow", flow, valid, self.x.shape)
         if analytic_yaw_rate is not None:
             check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
-        name = self._backends.resolve(backend, (fl,))
+        name = self._backend(backend, fl)
         if name == "reference":
             res = self(fl, valid)
             return (res.distances, res.confidence) if confidence else res.distances
         mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
-        dtype = torch.float64 if name == "native" else fl.dtype
-
-        def build() -> Any:
-            plan = backends.flow_plan(
-                self.yaw.x, self.yaw.y, self.f, self.hcam, self.params, self.distance.column,
-                self.distance.weight, self.distance.column_x, self.distance.directions_deg,
-                fl.device, dtype,
-            )  # fmt: skip
-            return native.flow_kernel(plan) if name == "native" else plan
-
-        plan = self._backends.get((name, str(fl.device), fl.dtype), build)
         if name == "native":
-            return plan(fl, mask, analytic_yaw_rate, confidence)
-        return backends.torch_flow(plan, fl, mask, analytic_yaw_rate, confidence)
+            return self._native()(fl, mask, analytic_yaw_rate, confidence)
+        res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
+                            analytic_yaw_rate=analytic_yaw_rate)  # fmt: skip
+        return (res.distances, res.confidence) if confidence else res.distances

@@ -22,17 +22,20 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from layers.checks import (
-    ShapeError,
-    as_scalar,
-    check_bool_mask,
-    check_floating,
-    check_shape,
-)
+from layers.checks import ShapeError, check_bool_mask, check_floating, check_shape
 from layers.params import SegmentationParams
-from layers.tuning import exp_flush
+from layers.tuning import cast, gaussian
 
-__all__ = ["SOBEL_X", "Segmentation", "SegmentationResult", "segment", "sobel"]
+__all__ = [
+    "SOBEL_X",
+    "Segmentation",
+    "SegmentationPlan",
+    "SegmentationResult",
+    "segment",
+    "segment_kernel",
+    "segmentation_plan",
+    "sobel",
+]
 
 #: The un-normalised Sobel kernel ``DiffX`` of eq. 4 (correlation); ``DiffY = -DiffX^T``.
 SOBEL_X: tuple[tuple[float, ...], ...] = ((1.0, 0.0, -1.0), (2.0, 0.0, -2.0), (1.0, 0.0, -1.0))
@@ -103,20 +106,44 @@ def _any_in_window(bad: Tensor) -> Tensor:
     return r[..., :-2, :] | r[..., 1:-1, :] | r[..., 2:, :]
 
 
-def _segment(clean: Tensor, ok: Tensor, sx: Tensor, sy: Tensor, eta: Tensor) -> SegmentationResult:
-    """:func:`segment` of a map ``clean`` that is 0 where not ``ok`` (trusted inputs).
+class SegmentationPlan(NamedTuple):
+    """The constants of eqs. 4–7, built once (:func:`segmentation_plan`): ``2 sigma^2`` of
+    each tuning (0-dim float64; eqs. 5–6 divide by it) and the threshold ``eta``."""
+
+    two_var_x: Tensor
+    two_var_y: Tensor
+    eta: Tensor
+
+
+def segmentation_plan(params: SegmentationParams) -> SegmentationPlan:
+    """The :class:`SegmentationPlan` of a parameter object.
+
+    Example:
+        >>> segmentation_plan(SegmentationParams()).eta
+        tensor(0.4000, dtype=torch.float64)
+    """
+    p = params
+    return SegmentationPlan(
+        *(torch.tensor(v, dtype=torch.float64) for v in
+          (2.0 * p.sigma_x * p.sigma_x, 2.0 * p.sigma_y * p.sigma_y, p.eta))
+    )  # fmt: skip
+
+
+def segment_kernel(clean: Tensor, ok: Tensor, plan: SegmentationPlan) -> SegmentationResult:
+    """:func:`segment` of a map ``clean`` that is 0 where not ``ok`` (trusted inputs; ``plan``
+    in ``clean``'s dtype, :func:`layers.tuning.cast`).
 
     Shape:
-        - clean: ``(B, H, W)``; ok: ``(B, H, W)`` bool; sx, sy, eta: 0-dim, ``clean``'s dtype
+        - clean: ``(B, H, W)``; ok: ``(B, H, W)`` bool
     """
     g = _sobel(clean)
-    tx = exp_flush(-(g[:, 0] ** 2) / (2.0 * sx * sx))
-    ty = exp_flush(-(g[:, 1] ** 2) / (2.0 * sy * sy))
+    tx = gaussian(g[:, 0], plan.two_var_x, flush=True, divide=True)
+    ty = gaussian(g[:, 1], plan.two_var_y, flush=True, divide=True)
     usable = F.pad(~_any_in_window(~ok), (1, 1, 1, 1), value=False)
     tx = torch.where(usable, F.pad(tx, (1, 1, 1, 1)), 0.0)
     ty = torch.where(usable, F.pad(ty, (1, 1, 1, 1)), 0.0)
-    ground = usable & (tx > ty) & (tx > eta)
-    wall = usable & ~ground & (ty > eta)
+    ground = usable & (tx > ty) & (tx > plan.eta)
+    wall = usable & ~ground & (ty > plan.eta)
     return SegmentationResult(ground, wall, tx, ty)
 
 
@@ -154,22 +181,13 @@ def segment(
         >>> seg.ground[0, 0].any().item()  # the border is junk
         False
     """
-    p = params or SegmentationParams()
-    return _segment_map(map, valid, p.sigma_x, p.sigma_y, p.eta)
+    return _segment_map(map, valid, segmentation_plan(params or SegmentationParams()))
 
 
-def _segment_map(
-    map: object, valid: Tensor | None, sx: float | Tensor, sy: float | Tensor, eta: float | Tensor
-) -> SegmentationResult:
-    """The checks of :func:`segment`, then its kernel (numbers, or a module's buffers)."""
+def _segment_map(map: object, valid: Tensor | None, plan: SegmentationPlan) -> SegmentationResult:
+    """The checks of :func:`segment`, then its kernel."""
     m, ok = _check_map("map", map, valid)
-    return _segment(
-        torch.where(ok, m, 0.0),
-        ok,
-        as_scalar("sigma_x", sx, m),
-        as_scalar("sigma_y", sy, m),
-        as_scalar("eta", eta, m),
-    )
+    return segment_kernel(torch.where(ok, m, 0.0), ok, cast(plan, m))
 
 
 class Segmentation(nn.Module):
@@ -188,19 +206,23 @@ class Segmentation(nn.Module):
         (18, 0)
     """
 
-    sigma_x: Tensor
-    sigma_y: Tensor
+    two_var_x: Tensor
+    two_var_y: Tensor
     eta: Tensor
 
     def __init__(self, params: SegmentationParams | None = None) -> None:
         super().__init__()
         self.params = params or SegmentationParams()
-        for name in ("sigma_x", "sigma_y", "eta"):
-            value = torch.tensor(getattr(self.params, name), dtype=torch.float64)
+        for name, value in segmentation_plan(self.params)._asdict().items():
             self.register_buffer(name, value, persistent=False)
 
+    @property
+    def plan(self) -> SegmentationPlan:
+        """The :class:`SegmentationPlan` (the module's buffers)."""
+        return SegmentationPlan(self.two_var_x, self.two_var_y, self.eta)
+
     def forward(self, map: Tensor, valid: Tensor | None = None) -> SegmentationResult:
-        return _segment_map(map, valid, self.sigma_x, self.sigma_y, self.eta)
+        return _segment_map(map, valid, self.plan)
 
     def extra_repr(self) -> str:
         return repr(self.params)

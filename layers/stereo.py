@@ -18,31 +18,49 @@ bank) has an all-zero curve; its distance is then reported as "far", the bank's 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 from layers.checks import (
     InputError,
-    as_scalar,
     check_bool_mask,
     check_floating,
     check_positive,
     check_shape,
 )
 from layers.params import StereoParams
-from layers.tuning import _curve, _readout, _sample_weights
+from layers.segmentation import SegmentationPlan, segmentation_plan
+from layers.tuning import (
+    BankPlan,
+    PlanModule,
+    averaged_curve,
+    bank_plan,
+    cast,
+    drop_floor,
+    readout,
+    sample_weights,
+    window_curve,
+)
 
 __all__ = [
     "DEFAULT_DIRECTIONS_DEG",
     "Columns",
     "DistanceEstimate",
     "StereoDistance",
+    "StereoPlan",
+    "crop_columns",
     "direction_columns",
+    "directions_tensor",
+    "distance_bank_plan",
+    "log_distance_curve",
     "sample_column_mask",
     "sample_columns",
     "stereo_distance",
+    "stereo_distance_kernel",
+    "stereo_plan",
+    "stereo_ranges",
 ]
 
 #: The paper's visual directions ``beta = (+60, 0, -60)`` deg, positive to the camera's right.
@@ -224,29 +242,119 @@ def stereo_ranges(
     return fb / (safe * cos_b), mask
 
 
-def _log_distance(ranges: Tensor, mask: Tensor, log_bank: Tensor, scale: Tensor | float) -> Tensor:
-    """Eqs. 8 and 12's averaged curves over the log distance bank (trusted inputs)."""
+def log_distance_curve(ranges: Tensor, mask: Tensor, plan: BankPlan, windowed: bool) -> Tensor:
+    """Eqs. 8 and 12's averaged curves over the log distance bank (trusted inputs).
+
+    ``windowed`` evaluates only the bank window the read-out needs
+    (:func:`layers.tuning.window_curve`, entries outside are 0: the distance-only path);
+    otherwise every entry (:func:`layers.tuning.averaged_curve`). The two agree to rounding.
+
+    Shape:
+        - ranges, mask: ``(B, L, N)``; output: ``(B, L, K)``
+    """
     ok = torch.isfinite(ranges) & (ranges > 0)
-    u = torch.log(torch.where(mask & ok, ranges, 1.0))
-    return _curve(u, _sample_weights(mask, ok, ranges.dtype), log_bank, scale)
+    if not windowed:
+        u = torch.log(torch.where(mask & ok, ranges, 1.0))
+        return averaged_curve(u, sample_weights(mask, ok, ranges.dtype), plan.coords, plan.scale)
+    b, ll, n = ranges.shape
+    count = mask.sum(-1).clamp_(min=1).to(ranges.dtype)  # a sample that cannot respond counts
+    flat = (mask & ok).reshape(-1).nonzero().squeeze(1)
+    rows = flat // n
+    u = torch.log(ranges.reshape(-1).index_select(0, flat))
+    w = (1.0 / count).reshape(-1).index_select(0, rows)
+    margin = plan.neighbors + 2
+    acc = window_curve(u, w, rows, b * ll, plan.coords, plan.step, plan.scale, margin)
+    return drop_floor(acc).view(b, ll, plan.coords.shape[0])
 
 
-def _stereo_distance(
-    disparity: Tensor,
-    wall: Tensor,
-    columns: Columns,
-    fb: Tensor,
-    cos_b: Tensor,
-    bank: Tensor,
-    scale: Tensor | float,
-    neighbors: int,
+def stereo_distance_kernel(
+    disparity: Tensor, wall: Tensor, columns: Columns, plan: StereoPlan, windowed: bool = False
 ) -> DistanceEstimate:
-    """:func:`stereo_distance` on trusted inputs (``bank`` the distances in cm)."""
-    ranges, mask = stereo_ranges(disparity, wall, columns, fb, cos_b)
-    log_bank = torch.log(bank)
-    curve = _log_distance(ranges, mask, log_bank, scale)
-    out = _readout(curve, log_bank, neighbors, True, bank[-1])
+    """:func:`stereo_distance` on trusted inputs, ``plan`` in the disparity's dtype and device
+    (:func:`layers.tuning.cast`) and ``columns`` the plan's columns of the image given
+    (``plan.columns``, or ``plan.crop_columns`` for an image of the ``plan.crop`` columns);
+    ``windowed``: :func:`log_distance_curve`'s distance-only evaluation."""
+    ranges, mask = stereo_ranges(disparity, wall, columns, plan.fb, plan.cos_b)
+    curve = log_distance_curve(ranges, mask, plan.distance, windowed)
+    d = plan.distance
+    out = readout(curve, d.coords, d.neighbors, True, d.bank[-1])
     return DistanceEstimate(out.value, out.peak, curve)
+
+
+def crop_columns(column: Tensor, width: int) -> list[int]:
+    """The pixel columns the stereo distances depend on, sorted.
+
+    A direction is interpolated between columns ``j0`` and ``j0 + 1``, whose segmentation's
+    3x3 windows reach ``j0 - 1`` and ``j0 + 2``: the union of those four per direction,
+    inside the image. Segmented on their own, these columns give the needed pixels exactly
+    the labels they have in the whole image (their windows are contiguous in the crop, and
+    the image's border columns stay the crop's border).
+
+    Example:
+        >>> crop_columns(torch.tensor([40, 24, 8]), 50)
+        [7, 8, 9, 10, 23, 24, 25, 26, 39, 40, 41, 42]
+    """
+    near = {int(c) + d for c in column.tolist() for d in (-1, 0, 1, 2)}
+    return sorted(j for j in near if 0 <= j < width)
+
+
+class StereoPlan(NamedTuple):
+    """Everything the stereo models read, built once from a :class:`StereoParams` and the
+    camera (:func:`stereo_plan`); float64, the grid's tensors on its device.
+
+    Attributes:
+        x: ``(H, W)`` image x coordinates.
+        directions_deg: ``(L,)`` the visual directions.
+        columns: The directions' columns in the image.
+        crop: ``(C,)`` long, the image columns the distances depend on (:func:`crop_columns`).
+        crop_columns: The directions' columns in an image of only the ``crop`` columns.
+        fb: ``f b``, eq. 8's numerator.
+        cos_b: ``(L, 1)`` ``cos beta``.
+        distance: The distance bank ``d_k`` (log space) and its read-out.
+        segmentation: Eqs. 4–7 on the disparity.
+    """
+
+    x: Tensor
+    directions_deg: Tensor
+    columns: Columns
+    crop: Tensor
+    crop_columns: Columns
+    fb: Tensor
+    cos_b: Tensor
+    distance: BankPlan
+    segmentation: SegmentationPlan
+
+
+def distance_bank_plan(params: StereoParams | Any) -> BankPlan:
+    """The log distance bank of eq. 8 or 12 (``distance_bank``, ``sigma_distance``,
+    ``neighbors`` of a :class:`StereoParams` or :class:`layers.params.FlowParams`)."""
+    p = params
+    return bank_plan(p.distance_bank.values(), p.sigma_distance, p.neighbors, log_space=True)
+
+
+def stereo_plan(
+    params: StereoParams, x: Tensor, f: float, directions_deg: Sequence[float] | Tensor
+) -> StereoPlan:
+    """The :class:`StereoPlan` of a model on the image x coordinates ``x`` ``(H, W)``.
+
+    Raises:
+        InputError: ``f`` is not positive, or a direction falls outside the image.
+    """
+    xg = x.detach().to(torch.float64)
+    fv = check_positive("f", f)
+    dirs = directions_tensor(directions_deg)
+    cols = direction_columns(xg, fv, dirs)
+    crop = [] if xg.is_meta else crop_columns(cols.column, int(xg.shape[1]))
+    pos = {c: i for i, c in enumerate(crop)}
+    j0 = [pos[int(c)] for c in cols.column.tolist()] if crop else []
+    dev = xg.device
+    return StereoPlan(
+        xg, dirs.to(dev), cols, torch.tensor(crop, dtype=torch.long, device=dev),
+        Columns(torch.tensor(j0, dtype=torch.long, device=dev), cols.weight, cols.x),
+        torch.tensor(fv * params.baseline, dtype=torch.float64, device=dev),
+        torch.cos(torch.deg2rad(dirs)).unsqueeze(-1).to(dev), distance_bank_plan(params),
+        segmentation_plan(params.segmentation),
+    )  # fmt: skip
 
 
 def _check_disparity(disparity: object, x: object, valid: object, wall: object) -> Tensor:
@@ -304,28 +412,15 @@ def stereo_distance(
         >>> round(float(est.distance[0, 0]), 1), round(float(est.confidence[0, 0]), 2)
         (20.2, 0.99)
     """
-    p = params or StereoParams()
     d = _check_disparity(disparity, x, valid, wall)
     wl = wall if valid is None else wall & valid
-    fv = check_positive("f", f)
-    cols = direction_columns(x, fv, directions_deg)
-    cols = Columns(cols.column.to(d.device), cols.weight.to(d), cols.x.to(d))
-    betas = torch.deg2rad(directions_tensor(directions_deg)).to(d)
-    fb = fv * as_scalar("baseline", p.baseline, d)
-    return _stereo_distance(
-        d,
-        wl,
-        cols,
-        fb,
-        torch.cos(betas).unsqueeze(-1),
-        p.distance_bank.values(d.dtype, d.device),
-        1.0 / (2 * as_scalar("sigma_distance", p.sigma_distance, d) ** 2),
-        p.neighbors,
-    )
+    plan = cast(stereo_plan(params or StereoParams(), x, f, directions_deg), d)
+    return stereo_distance_kernel(d, wl, plan.columns, plan)
 
 
-class StereoDistance(nn.Module):
-    """Module twin of :func:`stereo_distance` (eq. 8); bank, columns and widths are buffers.
+class StereoDistance(PlanModule):
+    """Module twin of :func:`stereo_distance` (eq. 8); its buffers are the
+    :class:`StereoPlan`'s tensors.
 
     The direction columns are found once, when the module is built, so the forward pass
     reads no value back from the device.
@@ -344,19 +439,9 @@ class StereoDistance(nn.Module):
         >>> import math
         >>> xs = (torch.arange(50.0) + 0.5) / 50 - 0.5
         >>> m = StereoDistance(xs.expand(50, 50), 0.5 / math.tan(math.radians(70)))
-        >>> m.bank.shape, m.directions_deg.tolist()
+        >>> m.distance_bank.shape, m.directions_deg.tolist()
         (torch.Size([99]), [60.0, 0.0, -60.0])
     """
-
-    x: Tensor
-    bank: Tensor
-    directions_deg: Tensor
-    column: Tensor
-    weight: Tensor
-    column_x: Tensor
-    cos_b: Tensor
-    fb: Tensor
-    scale: Tensor
 
     def __init__(
         self,
@@ -366,46 +451,15 @@ class StereoDistance(nn.Module):
         *,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
     ) -> None:
-        super().__init__()
-        self.params = p = params or StereoParams()
-        xg = check_floating("x", check_shape("x", x, ("H", "W"))).detach().to(torch.float64)
+        self.params = params or StereoParams()
+        xg = check_floating("x", check_shape("x", x, ("H", "W")))
+        super().__init__(stereo_plan(self.params, xg, f, directions_deg))
         self.f = check_positive("f", f)
-        dirs = directions_tensor(directions_deg)
-        cols = direction_columns(xg, self.f, dirs)
-        buffers = {
-            "x": xg.clone(),
-            "directions_deg": dirs.to(xg.device),
-            "bank": p.distance_bank.values(device=xg.device),
-            "column": cols.column,
-            "weight": cols.weight,
-            "column_x": cols.x,
-            "cos_b": torch.cos(torch.deg2rad(dirs)).unsqueeze(-1).to(xg.device),
-            "fb": torch.tensor(self.f * p.baseline, dtype=torch.float64, device=xg.device),
-            "scale": torch.tensor(
-                1.0 / (2 * p.sigma_distance**2), dtype=torch.float64, device=xg.device
-            ),
-        }
-        for name, value in buffers.items():
-            self.register_buffer(name, value, persistent=False)
-
-    @property
-    def columns(self) -> Columns:
-        """The direction columns (on the module's device)."""
-        return Columns(self.column, self.weight, self.column_x)
 
     def forward(
         self, disparity: Tensor, wall: Tensor, valid: Tensor | None = None
     ) -> DistanceEstimate:
         d = _check_disparity(disparity, self.x, valid, wall)
         wl = wall if valid is None else wall & valid
-        cols = Columns(self.column, self.weight.to(d), self.column_x.to(d))
-        return _stereo_distance(
-            d,
-            wl,
-            cols,
-            self.fb.to(d),
-            self.cos_b.to(d),
-            self.bank.to(d),
-            self.scale.to(d),
-            self.params.neighbors,
-        )
+        plan = self.plan_for(d)
+        return stereo_distance_kernel(d, wl, plan.columns, plan)

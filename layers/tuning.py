@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -207,7 +207,7 @@ class Bank:
         return SPACINGS[self.spacing](self, dtype=dtype, device=device)
 
 
-def _check_bank(name: str, bank: object) -> Tensor:
+def check_bank(name: str, bank: object) -> Tensor:
     b = check_shape(name, bank, ("K",))
     check_floating(name, b)
     if b.numel() < 1:
@@ -219,11 +219,11 @@ def _buffer_bank(bank: Tensor | Bank) -> Tensor:
     """A module's float64 bank buffer from a tensor or a :class:`Bank`."""
     if isinstance(bank, Bank):
         return bank.values()
-    return _check_bank("bank", bank).detach().to(torch.float64).clone()
+    return check_bank("bank", bank).detach().to(torch.float64).clone()
 
 
 # --------------------------------------------------------------------------------------------
-# The exponent floor
+# The Gaussian
 
 
 def exp_floor(dtype: torch.dtype) -> float:
@@ -238,6 +238,17 @@ def exp_floor(dtype: torch.dtype) -> float:
     return math.log(torch.finfo(dtype).tiny) + 30.0
 
 
+def inverse_width(sigma: float | Tensor) -> float | Tensor:
+    """``1 / (2 sigma^2)``: the factor of every tuning's exponent (:func:`gaussian`), computed
+    once where a model's banks are built (:class:`BankPlan`).
+
+    Example:
+        >>> inverse_width(0.5)
+        2.0
+    """
+    return 1.0 / (2 * sigma * sigma)
+
+
 def exp_flush(exponent: Tensor) -> Tensor:
     """``exp(exponent)`` with results below ``exp(exp_floor)`` flushed to exactly 0.
 
@@ -250,22 +261,39 @@ def exp_flush(exponent: Tensor) -> Tensor:
     return torch.where(exponent > floor, r, 0.0)
 
 
-def gauss_of_difference(z: Tensor, scale: float | Tensor) -> Tensor:
-    """``exp(-scale * z^2)`` of a temporary ``z``, the exponent clamped at :func:`exp_floor`.
+def log_gaussian(z: Tensor, scale: float | Tensor, *, divide: bool = False) -> Tensor:
+    """The exponent of the Gaussian tuning of a difference ``z``: ``-z^2 scale``.
 
-    Responses below ``exp(exp_floor)`` come out as that value instead of smaller or zero;
-    callers that average such responses drop curve entries at that level
-    (:func:`drop_floor`). When autograd does not track ``z`` it is overwritten in place:
-    pass a fresh tensor.
+    ``scale`` is :func:`inverse_width` of the tuning width; with ``divide`` it is
+    ``2 sigma^2`` and divides instead (the rounding of eqs. 4–7 and :func:`gaussian_tuning`).
+    When autograd tracks neither argument ``z`` is overwritten in place: pass a fresh tensor.
+    """
+    grad = z.requires_grad or (isinstance(scale, Tensor) and scale.requires_grad)
+    sq = z * z if grad else z.square_()
+    if divide:
+        return -sq / scale if grad else sq.neg_().div_(scale)
+    return -sq * scale if grad else sq.mul_(-scale)
+
+
+def gaussian(
+    z: Tensor, scale: float | Tensor, *, flush: bool = False, divide: bool = False
+) -> Tensor:
+    """The Gaussian tuning of every model: ``exp(-z^2 scale)`` of a difference ``z``
+    (:func:`log_gaussian`), the exponent clamped at :func:`exp_floor`.
+
+    Responses below ``exp(exp_floor)`` come out as that value (callers that average them drop
+    curve entries at that level, :func:`drop_floor`), or with ``flush`` as exactly 0. When
+    autograd does not track ``z`` it is overwritten in place: pass a fresh tensor.
 
     Example:
-        >>> gauss_of_difference(torch.tensor([0.0, 1.0, 1e3]), 0.5)
+        >>> gaussian(torch.tensor([0.0, 1.0, 1e3]), 0.5)
         tensor([1.0000e+00, 6.0653e-01, 1.2...e-25])
     """
-    floor = exp_floor(z.dtype)
-    if z.requires_grad:
-        return torch.exp((-(z * z) * scale).clamp(min=floor))
-    return z.square_().mul_(-scale).clamp_(min=floor).exp_()
+    e = log_gaussian(z, scale, divide=divide)
+    if flush:
+        return exp_flush(e)
+    floor = exp_floor(e.dtype)
+    return torch.exp(e.clamp(min=floor)) if e.requires_grad else e.clamp_(min=floor).exp_()
 
 
 def drop_floor(curve: Tensor) -> Tensor:
@@ -283,7 +311,7 @@ def drop_floor(curve: Tensor) -> Tensor:
 # Tuning
 
 
-def _tuning_inputs(values: Tensor, mask: Tensor, log_space: bool) -> tuple[Tensor, Tensor]:
+def tuning_inputs(values: Tensor, mask: Tensor, log_space: bool) -> tuple[Tensor, Tensor]:
     """``(u, ok)``: ``g(values)`` (0, or log 1, where not ``mask & ok``) and the samples that
     can respond (finite, and positive for ``log_space``)."""
     if log_space:
@@ -293,7 +321,7 @@ def _tuning_inputs(values: Tensor, mask: Tensor, log_space: bool) -> tuple[Tenso
     return torch.where(mask & ok, values, 0.0), ok
 
 
-def _coordinates(bank: Tensor, log_space: bool) -> Tensor:
+def coordinates(bank: Tensor, log_space: bool) -> Tensor:
     return torch.log(bank) if log_space else bank
 
 
@@ -331,14 +359,14 @@ def gaussian_tuning(
         (torch.Size([1, 5]), 1.0)
     """
     v = check_floating("values", check_tensor("values", values))
-    b = _check_bank("bank", bank).to(dtype=v.dtype, device=v.device)
+    b = check_bank("bank", bank).to(dtype=v.dtype, device=v.device)
     s = as_scalar("sigma", sigma, v)
-    u, ok = _tuning_inputs(v, torch.ones_like(v, dtype=torch.bool), log_space)
-    r = exp_flush(-((u.unsqueeze(-1) - _coordinates(b, log_space)) ** 2) / (2 * s * s))
+    u, ok = tuning_inputs(v, torch.ones_like(v, dtype=torch.bool), log_space)
+    r = gaussian(u.unsqueeze(-1) - coordinates(b, log_space), 2 * s * s, flush=True, divide=True)
     return torch.where(ok.unsqueeze(-1), r, 0.0)
 
 
-def _curve(u: Tensor, w: Tensor, g: Tensor, scale: Tensor | float) -> Tensor:
+def averaged_curve(u: Tensor, w: Tensor, g: Tensor, scale: Tensor | float) -> Tensor:
     """``sum_n w[..., n] exp(-scale (u[..., n] - g_k)^2)``, floor dropped: the averaged curve.
 
     An elementwise product and a sum over ``N``, not einsum/matmul: BLAS picks kernels by
@@ -347,11 +375,11 @@ def _curve(u: Tensor, w: Tensor, g: Tensor, scale: Tensor | float) -> Tensor:
     Shape:
         - u, w: ``(*, N)``; g: ``(K,)``; output: ``(*, K)``
     """
-    r = gauss_of_difference(u.unsqueeze(-1) - g, scale)  # (*, N, K)
+    r = gaussian(u.unsqueeze(-1) - g, scale)  # (*, N, K)
     return drop_floor((r * w.unsqueeze(-1)).sum(-2))
 
 
-def _sample_weights(mask: Tensor, ok: Tensor, dtype: torch.dtype) -> Tensor:
+def sample_weights(mask: Tensor, ok: Tensor, dtype: torch.dtype) -> Tensor:
     """``mask / count`` where the sample can respond, 0 elsewhere; a masked sample that cannot
     respond still counts in ``count``."""
     w = mask.to(dtype)
@@ -399,11 +427,11 @@ def tuning_curve(
         m = torch.ones(values.shape, dtype=torch.bool, device=values.device)
     else:
         m = check_bool_mask("mask", mask, "values", values.shape, ("*", "N"))
-    b = _check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
+    b = check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
     s = as_scalar("sigma", sigma, values)
-    u, ok = _tuning_inputs(values, m, log_space)
-    w = _sample_weights(m, ok, values.dtype)
-    return _curve(u, w, _coordinates(b, log_space), 1.0 / (2 * s * s))
+    u, ok = tuning_inputs(values, m, log_space)
+    w = sample_weights(m, ok, values.dtype)
+    return averaged_curve(u, w, coordinates(b, log_space), inverse_width(s))
 
 
 def window_curve(
@@ -435,10 +463,9 @@ def window_curve(
     nk = coords.shape[0]
     dt, dev = u.dtype, u.device
     if step is None or u.numel() == 0:
-        g = gauss_of_difference(u.unsqueeze(-1) - coords, scale)
-        return torch.zeros(n_rows, nk, dtype=dt, device=dev).index_add_(
-            0, rows, g.mul_(w.unsqueeze(-1))
-        )
+        g = gaussian(u.unsqueeze(-1) - coords, scale)
+        g = g * w.unsqueeze(-1) if g.requires_grad else g.mul_(w.unsqueeze(-1))
+        return torch.zeros(n_rows, nk, dtype=dt, device=dev).index_add(0, rows, g)
     live = w > 0
     umin = torch.full((n_rows,), math.inf, dtype=dt, device=dev).scatter_reduce_(
         0, rows, torch.where(live, u, math.inf), "amin"
@@ -457,7 +484,7 @@ def window_curve(
     width = int((j_hi - j_lo).max()) + 1
     start = j_lo.clamp(max=nk - width)
     cols = start.unsqueeze(-1) + torch.arange(width, device=dev)  # (n_rows, width)
-    g = gauss_of_difference(u.unsqueeze(-1) - coords[cols.index_select(0, rows)], scale)
+    g = gaussian(u.unsqueeze(-1) - coords[cols.index_select(0, rows)], scale)
     acc = torch.zeros(n_rows, width, dtype=dt, device=dev).index_add_(
         0, rows, g.mul_(w.unsqueeze(-1))
     )
@@ -505,7 +532,7 @@ def _weighted_mean_around(
     return mean, total
 
 
-def _readout(
+def readout(
     curve: Tensor, coords: Tensor, neighbors: int, log_space: bool, fill: float | Tensor
 ) -> Readout:
     """:func:`tuning_readout` on trusted inputs: ``coords`` is ``log bank`` when ``log_space``."""
@@ -517,7 +544,7 @@ def _readout(
     return Readout(torch.where(good, value, fill), torch.where(good, peak, 0.0))
 
 
-def _signed_readout(
+def signed_readout(
     curve: Tensor, positive: Tensor, log_abs: Tensor, neighbors: int, fill: float
 ) -> Readout:
     """:func:`signed_tuning_readout` on trusted inputs (``positive = bank > 0``,
@@ -536,7 +563,7 @@ def _signed_readout(
 
 def _check_curve(curve: object, bank: object) -> tuple[Tensor, Tensor]:
     c = check_floating("curve", check_tensor("curve", curve))
-    b = _check_bank("bank", bank).to(dtype=c.dtype, device=c.device)
+    b = check_bank("bank", bank).to(dtype=c.dtype, device=c.device)
     if c.dim() < 1 or c.shape[-1] != b.shape[0]:
         raise ShapeError(
             f"curve: expected shape (*, K) = (*, {b.shape[0]}) (K = len(bank)), "
@@ -586,7 +613,7 @@ def tuning_readout(
     k = check_int("neighbors", neighbors)
     if log_space and not bool((b > 0).all()):
         raise InputError("bank: a log-space read-out needs a positive bank")
-    return _readout(c, _coordinates(b, log_space), k, log_space, b[-1] if fill is None else fill)
+    return readout(c, coordinates(b, log_space), k, log_space, b[-1] if fill is None else fill)
 
 
 def signed_tuning_readout(
@@ -618,10 +645,10 @@ def signed_tuning_readout(
     k = check_int("neighbors", neighbors)
     if not bool((b != 0).all()):
         raise InputError("bank: a signed log bank must not contain 0")
-    return _signed_readout(c, b > 0, torch.log(b.abs()), k, float(fill))
+    return signed_readout(c, b > 0, torch.log(b.abs()), k, float(fill))
 
 
-def _uniform_step(coords: Tensor, rtol: float = 1e-3) -> float | None:
+def uniform_step(coords: Tensor, rtol: float = 1e-3) -> float | None:
     """The spacing of uniformly spaced ascending coordinates, ``None`` if they are not."""
     n = coords.shape[0]
     if n < 2 or coords.is_meta:
@@ -633,15 +660,15 @@ def _uniform_step(coords: Tensor, rtol: float = 1e-3) -> float | None:
 
 def _readout_full(u: Tensor, g: Tensor, scale: Tensor | float, neighbors: int) -> Tensor:
     """The per-element read-out's mean coordinate, every bank entry evaluated (reference)."""
-    logr = -((u.unsqueeze(-1) - g) ** 2) * scale
+    logr = log_gaussian(u.unsqueeze(-1) - g, scale)
     idx = torch.argmax(logr, dim=-1)
     best = torch.gather(logr, -1, idx.unsqueeze(-1))
     mean, _ = _weighted_mean_around(exp_flush(logr - best), g, idx, neighbors)
     return mean
 
 
-class _Window(NamedTuple):
-    """A uniform bank padded for the windowed read-out (:func:`_window`)."""
+class Window(NamedTuple):
+    """A uniform bank padded for the windowed read-out (:func:`bank_window`)."""
 
     g0: Tensor  # first coordinate
     step: float  # spacing
@@ -650,16 +677,17 @@ class _Window(NamedTuple):
     coords: Tensor  # the coordinates padded with the end values
 
 
-def _window(g: Tensor, step: float, neighbors: int) -> _Window:
+def bank_window(g: Tensor, step: float, neighbors: int) -> Window:
+    """The :class:`Window` of uniform coordinates ``g`` with spacing ``step``."""
     half = neighbors + 1
     span = 1e3 * (g[-1] - g[0] + 1)
     far = 4 * span
     tuned = torch.cat([(g[0] - far).expand(half), g, (g[-1] + far).expand(half)])
     coords = torch.cat([g[0].expand(half), g, g[-1].expand(half)])
-    return _Window(g[0], step, g.shape[0], tuned, coords)
+    return Window(g[0], step, g.shape[0], tuned, coords)
 
 
-def _readout_window(u: Tensor, win: _Window, scale: Tensor | float, neighbors: int) -> Tensor:
+def _readout_window(u: Tensor, win: Window, scale: Tensor | float, neighbors: int) -> Tensor:
     """The per-element read-out's mean coordinate on a uniform bank, windowed.
 
     A Gaussian peaks at the bank entry nearest its input: the winner is the rounded position
@@ -675,7 +703,7 @@ def _readout_window(u: Tensor, win: _Window, scale: Tensor | float, neighbors: i
         return _readout_window_planes(u, centre, win.tuned, win.coords, scale, half)
     # Padded positions centre + j hold bank entries centre - half + j, j = 0 .. 2 half.
     idx_win = centre.unsqueeze(-1) + torch.arange(2 * half + 1, device=u.device)
-    logr = -((u.unsqueeze(-1) - win.tuned[idx_win]) ** 2) * scale
+    logr = log_gaussian(u.unsqueeze(-1) - win.tuned[idx_win], scale)
     # The true winner is within one entry of the rounded position: the window's middle 3.
     idx = torch.argmax(logr[..., k : k + 3], dim=-1) + k
     best = torch.gather(logr, -1, idx.unsqueeze(-1))
@@ -701,7 +729,7 @@ def _readout_window_planes(
     floor = exp_floor(u.dtype)
 
     def logr(pos: Tensor) -> Tensor:
-        return -((uf - tuned.index_select(0, pos)) ** 2) * scale
+        return log_gaussian(uf - tuned.index_select(0, pos), scale)
 
     lm, l0, lp = logr(c + (half - 1)), logr(c + half), logr(c + (half + 1))
     wl = torch.exp((lm - l0).clamp_(min=floor))
@@ -712,7 +740,7 @@ def _readout_window_planes(
     if not bool(middle.all()):
         other = (~middle).nonzero().squeeze(1)
         win = c.index_select(0, other).unsqueeze(-1) + torch.arange(2 * half + 1, device=u.device)
-        lr = -((uf.index_select(0, other).unsqueeze(-1) - tuned[win]) ** 2) * scale
+        lr = log_gaussian(uf.index_select(0, other).unsqueeze(-1) - tuned[win], scale)
         idx = torch.argmax(lr[..., 1:4], dim=-1) + 1
         best = torch.gather(lr, -1, idx.unsqueeze(-1))
         nb = idx.unsqueeze(-1) + torch.arange(-1, 2, device=u.device)
@@ -722,17 +750,16 @@ def _readout_window_planes(
     return mean.view_as(u)
 
 
-def _gaussian_readout(
-    values: Tensor,
-    g: Tensor,
-    bank: Tensor,
-    scale: Tensor | float,
-    neighbors: int,
-    log_space: bool,
-    window: _Window | None,
-) -> Tensor:
-    """:func:`gaussian_readout` on trusted inputs (``g = log bank`` when ``log_space``;
-    ``window``: :func:`_window` of a uniform bank, or ``None`` for the full evaluation)."""
+def per_element_readout(values: Tensor, plan: BankPlan, log_space: bool) -> Tensor:
+    """:func:`gaussian_readout` on trusted inputs, the bank a :class:`BankPlan` (evaluated in
+    full where its ``window`` is ``None``)."""
+    g, bank, scale, neighbors, window = (
+        plan.coords,
+        plan.bank,
+        plan.scale,
+        plan.neighbors,
+        plan.window,
+    )
     if log_space:
         info = torch.finfo(values.dtype)
         u = torch.log(values.clamp(min=info.tiny, max=info.max))
@@ -795,15 +822,117 @@ def gaussian_readout(
         [1e-05, 0.2988..., 0.5068..., 98.32...]
     """
     check_floating("values", check_tensor("values", values))
-    b = _check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
+    b = check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
     s = as_scalar("sigma", sigma, values)
     k = check_int("neighbors", neighbors)
     if log_space and not bool((b > 0).all()):
         raise InputError("bank: a log-space read-out needs a positive bank")
-    g = _coordinates(b, log_space)
-    step = _uniform_step(g)
-    window = None if step is None else _window(g, step, k)
-    return _gaussian_readout(values, g, b, 1.0 / (2 * s * s), k, log_space, window)
+    return per_element_readout(
+        values, bank_plan(b, s, k, log_space=log_space, rtol=1e-3), log_space
+    )
+
+
+class BankPlan(NamedTuple):
+    """A model's bank as its plan holds it, built once by :func:`bank_plan`.
+
+    Attributes:
+        bank: ``(K,)`` the values, ascending.
+        coords: ``(K,)`` the tuning coordinates: ``log bank`` for a log bank, else the values.
+        scale: ``1 / (2 sigma^2)`` (:func:`inverse_width`), the width conversion of the bank.
+        step: The coordinates' uniform spacing; ``None`` where they are not uniform.
+        neighbors: Read-out neighbours on each side of the winner.
+        window: The padded coordinates of the windowed read-out (:func:`bank_window`), or
+            ``None`` where the coordinates are not uniform.
+    """
+
+    bank: Tensor
+    coords: Tensor
+    scale: float
+    step: float | None
+    neighbors: int
+    window: Window | None
+
+
+def bank_plan(
+    bank: Tensor, sigma: float, neighbors: int, *, log_space: bool, rtol: float = 1e-6
+) -> BankPlan:
+    """The :class:`BankPlan` of a bank (float64) tuned with width ``sigma`` (natural-log
+    units when ``log_space``) and read out with ``neighbors``.
+
+    Example:
+        >>> p = bank_plan(log_bank(1, 100, 99), 0.1, 1, log_space=True)
+        >>> p.scale, round(p.step, 6)
+        (49.99999999999999, 0.046992)
+    """
+    coords = coordinates(bank, log_space)
+    step = uniform_step(coords, rtol)
+    window = None if step is None else bank_window(coords, step, neighbors)
+    return BankPlan(bank, coords, inverse_width(sigma), step, neighbors, window)
+
+
+def cast(value: Any, like: Tensor) -> Any:
+    """A plan (nested named tuples of tensors and numbers) with its floating-point tensors in
+    ``like``'s dtype and every tensor on its device; numbers and ``None`` unchanged."""
+    if isinstance(value, Tensor):
+        if value.is_floating_point():
+            return value.to(dtype=like.dtype, device=like.device)
+        return value.to(like.device)
+    if isinstance(value, tuple) and hasattr(value, "_fields"):
+        return type(value)(*(cast(v, like) for v in value))
+    return value
+
+
+def _leaves(plan: Any, prefix: str = "") -> list[tuple[str, Tensor]]:
+    out: list[tuple[str, Tensor]] = []
+    for name, value in zip(plan._fields, plan, strict=True):
+        if isinstance(value, Tensor):
+            out.append((prefix + name, value))
+        elif isinstance(value, tuple) and hasattr(value, "_fields"):
+            out += _leaves(value, f"{prefix}{name}_")
+    return out
+
+
+class PlanModule(nn.Module):
+    """A module whose buffers are the tensors of one plan (nested named tuples, e.g.
+    :class:`BankPlan`), named by their field paths joined with ``_`` (``distance_bank``).
+
+    :attr:`plan` rebuilds the plan from the buffers (so it follows ``.to()``), and
+    :meth:`plan_for` is it in an input's dtype and device (:func:`cast`, kept per dtype and
+    device).
+    """
+
+    def __init__(self, plan: Any) -> None:
+        super().__init__()
+        self._template = plan
+        self._casts: dict[tuple[torch.dtype, torch.device], Any] = {}
+        for name, value in _leaves(plan):
+            self.register_buffer(name, value, persistent=False)
+
+    def _rebuild(self, plan: Any, prefix: str) -> Any:
+        fields = []
+        for name, value in zip(plan._fields, plan, strict=True):
+            if isinstance(value, Tensor):
+                value = getattr(self, prefix + name)
+            elif isinstance(value, tuple) and hasattr(value, "_fields"):
+                value = self._rebuild(value, f"{prefix}{name}_")
+            fields.append(value)
+        return type(plan)(*fields)
+
+    @property
+    def plan(self) -> Any:
+        """The plan, its tensors the module's buffers."""
+        return self._rebuild(self._template, "")
+
+    def plan_for(self, like: Tensor) -> Any:
+        """:attr:`plan` in ``like``'s dtype and on its device."""
+        key = (like.dtype, like.device)
+        if key not in self._casts:
+            self._casts[key] = cast(self.plan, like)
+        return self._casts[key]
+
+    def _apply(self, fn: Any, recurse: bool = True) -> Any:
+        self._casts = {}
+        return super()._apply(fn, recurse)
 
 
 # --------------------------------------------------------------------------------------------

@@ -59,7 +59,7 @@ def test_the_crop_reads_what_the_whole_image_reads(fig3, grid, focal, backend):
     x, y = grid
     d, _, v = _frames(fig3)
     stereo = StereoPerception(x, y, focal)
-    assert stereo.columns == crop_columns(stereo.distance.column, 50)
+    assert stereo.columns == crop_columns(stereo.plan.columns.column, 50)
     assert len(stereo.columns) == 12
     crop = torch.tensor(stereo.columns)
     got = stereo.column_distances(d[..., crop], v[..., crop], backend=backend)

@@ -30,7 +30,7 @@ from layers import (
     yaw_rate,
 )
 from layers.flow import yaw_rate_curve
-from layers.tuning import _gaussian_readout
+from layers.tuning import bank_plan, per_element_readout
 
 OMEGA = math.radians(30.0)  # Fig. 3: turning right in place at 30 deg/frame, a = 10 cm
 VT = -10.0 * OMEGA  # vt = vz - a omega with vz = 0
@@ -149,7 +149,8 @@ def test_reciprocal_depth_fast_equals_full(grid_of, focal, neighbors):
         bank = log_bank(1e-5, 1e2, 245, dtype=dtype)
         r_xy = torch.hypot(xg, yg)
         ratio = torch.hypot(flow_t[:, 0], flow_t[:, 1]) / r_xy
-        full = _gaussian_readout(ratio, torch.log(bank), bank, 0.5, neighbors, True, None)
+        plan = bank_plan(bank, 1.0, neighbors, log_space=True)._replace(window=None)
+        full = per_element_readout(ratio, plan, True)
         assert bool(fast.valid.all())
         assert torch.allclose(fast.magnitude, full, rtol=1e-5, atol=0)
         assert fast.magnitude[0, :5].eq(fast.magnitude.new_tensor(1e-5)).all()
@@ -355,13 +356,14 @@ def test_batched_equals_single_and_modules_equal_functions(grid_of, focal):
 def test_modules_hold_buffers_and_follow_input_dtype(grid_of, focal):
     x, y = grid_of(10)
     mod = YawRate(x.float(), y.float(), focal)
-    assert list(mod.parameters()) == [] and mod.bank.dtype == torch.float64
-    assert set(dict(mod.named_buffers())) == {"x", "y", "bank", "scale"}
+    assert list(mod.parameters()) == [] and mod.yaw_bank.dtype == torch.float64
+    assert {"x", "y", "yaw_bank", "depth_coords"} <= set(dict(mod.named_buffers()))
+    assert mod.plan.yaw.bank is mod.yaw_bank  # the buffers are the plan's tensors
     flow = rotational_flow(x, y, focal, torch.tensor([0.3], dtype=torch.float64))
     out32 = mod(flow.float())
     assert out32.omega.dtype == torch.float32
     assert math.degrees(out32.omega.item()) == pytest.approx(math.degrees(0.3), abs=1.0)
-    assert TranslationalSpeed(x, y, focal).bank.shape == (180,)
+    assert TranslationalSpeed(x, y, focal).speed_bank.shape == (180,)
 
 
 def test_gradcheck_flow_tuning_stages(grid_of, focal):

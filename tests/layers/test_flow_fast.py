@@ -14,7 +14,7 @@ import torch
 
 from layers import FlowParams
 from layers.flow import rotational_flow, yaw_rate, yaw_rate_curve
-from layers.tuning import _gaussian_readout, drop_floor, exp_floor, linear_bank
+from layers.tuning import bank_plan, drop_floor, exp_floor, linear_bank, per_element_readout
 
 F64 = torch.float64
 
@@ -88,12 +88,16 @@ def test_windowed_readout_planes_equal_the_full_evaluation() -> None:
     ).reshape(-1, 1)
     for sigma in (1.0, 0.05, 7.0):
         fast = gaussian_readout(values, bank, sigma, 1, log_space=True)
-        full = _gaussian_readout(values, g, bank, 1 / (2 * sigma**2), 1, True, None)
+        full = per_element_readout(
+            values, bank_plan(bank, sigma, 1, log_space=True)._replace(window=None), True
+        )
         assert torch.allclose(fast, full, rtol=1e-12, atol=0)
     lin = linear_bank(-3.0, 3.0, 61)
     x = torch.rand(3000, generator=gen, dtype=F64) * 10 - 5
     fast = gaussian_readout(x, lin, 0.2, 1)
-    full = _gaussian_readout(x, lin, lin, 1 / (2 * 0.2**2), 1, False, None)
+    full = per_element_readout(
+        x, bank_plan(lin, 0.2, 1, log_space=False)._replace(window=None), False
+    )
     assert torch.allclose(fast, full, rtol=1e-12, atol=1e-15)
 
 

@@ -105,12 +105,12 @@ def test_fig3_flow(fig3, sensors, fig3_truth, dtype):
 
 
 def test_fig3_windowed_and_full_depth_readouts_agree(fig3, grid, focal, monkeypatch):
-    import layers.flow
+    import layers.tuning
 
     x, y = grid
     flow = fig3["flow"][None]
     windowed = FlowPerception(x, y, focal)(flow)
-    monkeypatch.setattr(layers.flow, "_uniform_step", lambda g: None)  # the whole bank
+    monkeypatch.setattr(layers.tuning, "uniform_step", lambda g, rtol=0: None)  # the whole bank
     full = flow_perception(flow, x, y, focal)
     assert torch.allclose(windowed.reciprocal_depth, full.reciprocal_depth, rtol=1e-12)
     assert torch.allclose(windowed.distances, full.distances, rtol=1e-12)

@@ -90,7 +90,7 @@ def test_batched_equals_single_and_module_equals_function(fig3):
             assert torch.equal(a[i : i + 1], b)
     params = SegmentationParams(sigma_x=0.02, sigma_y=0.2, eta=0.5)
     custom = Segmentation(params)
-    assert [n for n, _ in custom.named_buffers()] == ["sigma_x", "sigma_y", "eta"]
+    assert [n for n, _ in custom.named_buffers()] == ["two_var_x", "two_var_y", "eta"]
     assert list(custom.parameters()) == []
     for a, b in zip(custom(maps), segment(maps, None, params), strict=True):
         assert torch.equal(a, b)

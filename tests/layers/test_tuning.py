@@ -23,14 +23,13 @@ from layers import (
     tuning_curve,
     tuning_readout,
 )
-from layers.tuning import _gaussian_readout, exp_floor, exp_flush, gauss_of_difference
+from layers.tuning import bank_plan, exp_floor, exp_flush, gaussian, per_element_readout
 
 
 def full_readout(values, bank, sigma, neighbors=1, *, log_space=False):
     """The per-element read-out with every bank entry evaluated (no window)."""
-    b = bank.to(values.dtype)
-    g = torch.log(b) if log_space else b
-    return _gaussian_readout(values, g, b, 1.0 / (2 * sigma * sigma), neighbors, log_space, None)
+    plan = bank_plan(bank.to(values.dtype), sigma, neighbors, log_space=log_space)
+    return per_element_readout(values, plan._replace(window=None), log_space)
 
 
 # --------------------------------------------------------------------------------------------
@@ -150,7 +149,7 @@ def test_exp_flush_and_floor():
         assert torch.equal(got[keep], torch.exp(e[keep]))  # exactly exp above the floor
         assert bool((got[~keep] == 0).all())  # exactly zero below it
         z = torch.linspace(-50, 50, 1001, dtype=dtype)
-        g = gauss_of_difference(z.clone(), 0.5)
+        g = gaussian(z.clone(), 0.5)
         assert torch.allclose(g, torch.exp(-0.5 * z * z).clamp(min=math.exp(floor)), rtol=1e-5)
 
 

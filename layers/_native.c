@@ -1,8 +1,10 @@
 /* The native backend of distance-only inference (layers.backends, layers.native).
  *
- * Each function is the arithmetic of the torch backend (layers.backends.torch_stereo,
- * torch_flow), written as loops over one frame at a time, in the torch path's order of
- * operations. A distance differs from the torch backend's by rounding only: libm's (or
+ * One function per equation and one composition per pipeline, the arithmetic of the
+ * distance-only torch pipelines (layers.perception.stereo_pipeline, flow_pipeline), written
+ * as loops over one frame at a time, in the torch path's order of operations, reading the
+ * model's plan (layers.stereo.StereoPlan, layers.flow.FlowPlan). The Gaussian tuning is
+ * written once (log_gauss). A distance differs from the torch backend's by rounding only: libm's (or
  * libmvec's) exp/log/hypot round differently from torch's SLEEF in the last bits, the
  * window curves' Gaussians come from a recurrence (within 5e-12 relative), and the
  * segmentation compares tuning exponents where their order is clear (see tune_gt). Compiled
@@ -46,9 +48,16 @@ static inline double rint_even(double x) {
     return copysign((a + 0x1p52) - 0x1p52, x);
 }
 
+/* The Gaussian tuning of every model (layers.tuning.log_gaussian): the exponent -z^2 scale,
+ * scale = 1 / (2 sigma^2); with divide, -z^2 / scale, scale = 2 sigma^2 (eqs. 5-6) */
+static inline double log_gauss(double z, double scale, int divide) {
+    double sq = z * z;
+    return divide ? -sq / scale : sq * (-scale);
+}
+
 static inline double gauss(double z, double scale, double efloor) {
-    /* layers.tuning.gauss_of_difference: exp(max(-(z^2) scale, floor)), floor = layers.tuning.exp_floor */
-    double e = (z * z) * (-scale);
+    /* layers.tuning.gaussian: exp(max(log_gauss, floor)), floor = layers.tuning.exp_floor */
+    double e = log_gauss(z, scale, 0);
     return exp(e < efloor ? efloor : e);
 }
 
@@ -101,7 +110,7 @@ static void segment(int64_t h, int64_t w, const double *m, const uint8_t *ok, do
             /* dy = m[r+1] - m[r-1]; gy = dy[c-1] + 2 dy[c] + dy[c+1] */
             double gy = (d[c - 1] - u[c - 1]) + 2 * (d[c] - u[c]);
             gy = gy + (d[c + 1] - u[c + 1]);
-            double ex = -(gx * gx) / sx2, ey = -(gy * gy) / sy2;
+            double ex = log_gauss(gx, sx2, 1), ey = log_gauss(gy, sy2, 1);
             int g = above(ex, eta, ln_eta, efloor) && tune_gt(ex, ey, efloor);
             ground[r * w + c] = (uint8_t)g;
             wall[r * w + c] = (uint8_t)(!g && above(ey, eta, ln_eta, efloor));
@@ -110,7 +119,7 @@ static void segment(int64_t h, int64_t w, const double *m, const uint8_t *ok, do
 }
 
 /* curve [n] of samples (u, w) (w > 0 counts), evaluated on the window of the bank that
- * spans the inputs (torchnav.fast._Tuning.window_curve), 0 elsewhere; floor dropped. */
+ * spans the inputs (layers.tuning.window_curve), 0 elsewhere; floor dropped. */
 static void window_curve(int64_t ns, const double *u, const double *w, const tn_bank *b,
                          int64_t margin, double efloor, double drop, double *curve) {
     int64_t n = b->n;
@@ -126,7 +135,7 @@ static void window_curve(int64_t ns, const double *u, const double *w, const tn_
     if (!any) return;
     double lo = clampd((umin - b->bank[0]) / b->step, -1e6, 1e6);
     double hi = clampd((umax - b->bank[0]) / b->step, -1e6, 1e6);
-    /* the bracket clamped into the bank, then widened by the margin (see fast.py) */
+    /* the bracket clamped into the bank, then widened by the margin (see layers.tuning.window_curve) */
     int64_t jlo = (int64_t)clampd(floor(lo), 0.0, (double)(n - 1)) - margin;
     int64_t jhi = (int64_t)clampd(ceil(hi), 0.0, (double)(n - 1)) + margin;
     if (jlo < 0) jlo = 0;
@@ -141,13 +150,11 @@ static void window_curve(int64_t ns, const double *u, const double *w, const tn_
         double ui = u[i], wi = w[i];
         double jd = clampd(rint_even((ui - b->bank[0]) / b->step), (double)jlo, (double)jhi);
         int64_t jp = (int64_t)jd;
-        double zp = ui - b->bank[jp];
-        double ep = -(zp * zp) * b->scale;
+        double ep = log_gauss(ui - b->bank[jp], b->scale, 0);
         double g = exp(ep < efloor ? efloor : ep);
         curve[jp] += g * wi;
         if (jp < jhi) {
-            double z1 = ui - b->bank[jp + 1];
-            double r = exp(-(z1 * z1) * b->scale - ep), v = g;
+            double r = exp(log_gauss(ui - b->bank[jp + 1], b->scale, 0) - ep), v = g;
             for (int64_t j = jp + 1; j <= jhi; j++) {
                 v *= r;
                 r *= b->q;
@@ -155,8 +162,7 @@ static void window_curve(int64_t ns, const double *u, const double *w, const tn_
             }
         }
         if (jp > jlo) {
-            double z1 = ui - b->bank[jp - 1];
-            double r = exp(-(z1 * z1) * b->scale - ep), v = g;
+            double r = exp(log_gauss(ui - b->bank[jp - 1], b->scale, 0) - ep), v = g;
             for (int64_t j = jp - 1; j >= jlo; j--) {
                 v *= r;
                 r *= b->q;
@@ -221,8 +227,26 @@ static void column_distances(int64_t ndir, int64_t h, const double *ranges, cons
 
 /* ------------------------------------------------------------------ stereo */
 
-/* layers.backends.torch_stereo: disparity and validity of the crop [n][h*c] -> out [n][ndir],
- * and the confidences conf [n][ndir] where conf is not NULL */
+/* eq. 8 (layers.stereo.stereo_ranges): the ranges f b / (d cos beta) at the direction
+ * columns of the crop's disparity, and which count, mask, ranges [ndir*h] */
+static void stereo_ranges(const tn_stereo *s, const double *clean, const uint8_t *wall,
+                          uint8_t *mask, double *ranges) {
+    int64_t h = s->h, c = s->c, L = s->ndir;
+    for (int64_t l = 0; l < L; l++) {
+        double t = s->t[l];
+        int64_t c0 = s->pair[l], c1 = s->pair[l + L];
+        for (int64_t r = 0; r < h; r++) {
+            double sample = (1 - t) * clean[r * c + c0] + t * clean[r * c + c1];
+            int m = (wall[r * c + c0] || t >= 1) && (wall[r * c + c1] || t <= 0) && sample > 0;
+            mask[l * h + r] = (uint8_t)m;
+            ranges[l * h + r] = s->fb / ((m ? sample : 1.0) * s->cos_b[l]);
+        }
+    }
+}
+
+/* The stereo pipeline (layers.perception.stereo_pipeline, distances only): disparity and
+ * validity of the crop [n][h*c] -> out [n][ndir], and the confidences conf [n][ndir] where
+ * conf is not NULL */
 int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
                         double *out, double *conf) {
     int64_t h = s->h, c = s->c, L = s->ndir, np = h * c;
@@ -241,16 +265,7 @@ int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const
             clean[q] = okq ? d[q] : 0.0;
         }
         segment(h, c, clean, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
-        for (int64_t l = 0; l < L; l++) {
-            double t = s->t[l];
-            int64_t c0 = s->pair[l], c1 = s->pair[l + L];
-            for (int64_t r = 0; r < h; r++) {
-                double sample = (1 - t) * clean[r * c + c0] + t * clean[r * c + c1];
-                int m = (wall[r * c + c0] || t >= 1) && (wall[r * c + c1] || t <= 0) && sample > 0;
-                mask[l * h + r] = (uint8_t)m;
-                ranges[l * h + r] = s->fb / ((m ? sample : 1.0) * s->cos_b[l]);
-            }
-        }
+        stereo_ranges(s, clean, wall, mask, ranges);
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->fill, u, w, curve,
                          out + L * b, conf ? conf + L * b : NULL);
     }
@@ -261,7 +276,7 @@ int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const
 
 /* ------------------------------------------------------------------ flow */
 
-/* eq. 9 by rows (layers.backends._yaw_by_rows): for eq. 3's flow of yaw rate om the
+/* eq. 9 by rows (layers.flow._yaw_by_rows): for eq. 3's flow of yaw rate om the
  * residual is f y om on every valid pixel of a row */
 static double yaw_by_rows(const tn_flow *s, const uint8_t *ok, double om, double *curve,
                           int64_t *n_row /* scratch [h] */) {
@@ -292,7 +307,7 @@ static double yaw_by_rows(const tn_flow *s, const uint8_t *ok, double om, double
     return readout(curve, b->bank, nk, k, 0, 0.0, NULL, NULL);
 }
 
-/* eq. 9 over every valid pixel (layers.flow._yaw_curve): the residual a = ydot x - xdot y
+/* eq. 9 over every valid pixel (layers.flow.yaw_curve_kernel): the residual a = ydot x - xdot y
  * of each pixel against f y omega_k, for every bank entry */
 static double yaw_full(const tn_flow *s, const double *fx, const double *fy_flow,
                        const uint8_t *ok, double *curve, double *a /* scratch [h w] */,
@@ -308,11 +323,7 @@ static double yaw_full(const tn_flow *s, const double *fx, const double *fy_flow
     for (int64_t j = 0; j < nk; j++) {
         double om = b->bank[j], part = 0.0;
 #pragma omp simd
-        for (int64_t q = 0; q < np; q++) {
-            double z = a[q] - fyg[q] * om;
-            double x = (z * z) * (-b->scale);
-            e[q] = exp(x < s->floor ? s->floor : x);
-        }
+        for (int64_t q = 0; q < np; q++) e[q] = gauss(a[q] - fyg[q] * om, b->scale, s->floor);
         for (int64_t q = 0; q < np; q++)
             if (ok[q]) part += e[q] * inv;
         curve[j] = part > s->drop ? part : 0.0;
@@ -321,9 +332,8 @@ static double yaw_full(const tn_flow *s, const double *fx, const double *fy_flow
 }
 
 /* The |V| map of eq. 10 for one frame, mag [np] (0 where not ok), and the translational
- * flow's magnitude tnorm [np]: layers.tuning.gaussian_readout(|(xt, yt)| / |(x, y)|, bank,
- * s_V, k, log_space=True, fast=True) as torchnav.fast.FlowFast._reciprocal_depth computes
- * it, in passes over the pixels so that the exps and logs run as vector calls (work:
+ * flow's magnitude tnorm [np]: layers.flow.reciprocal_depth_kernel's windowed read-out
+ * (layers.tuning.per_element_readout), in passes over the pixels so that the exps and logs run as vector calls (work:
  * np (2 k + 2) doubles, pos: np). */
 static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
                                  const double *yt, const uint8_t *ok, double *tnorm,
@@ -354,10 +364,7 @@ static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
                                          (double)(s->v_n - 1));
         const double *tuned = s->v_tuned + centre;
         double lr[3];
-        for (int64_t i = 0; i < 3; i++) {
-            double z = uq - tuned[k + i];
-            lr[i] = -(z * z) * s->v_scale;
-        }
+        for (int64_t i = 0; i < 3; i++) lr[i] = log_gauss(uq - tuned[k + i], s->v_scale, 0);
         int64_t idx = k;
         if (lr[1] > lr[0]) idx = k + 1;
         if (lr[2] > lr[idx - k]) idx = k + 2;
@@ -365,8 +372,7 @@ static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
         double *eq = e + q * nw;
         for (int64_t j = -k, i = 0; j <= k; j++) {
             if (j == 0) continue;
-            double z = uq - tuned[idx + j];
-            double x = -(z * z) * s->v_scale - best;
+            double x = log_gauss(uq - tuned[idx + j], s->v_scale, 0) - best;
             eq[i++] = x < s->floor ? s->floor : x;
         }
         pos[q] = centre + idx;
@@ -392,9 +398,107 @@ static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
     }
 }
 
-/* layers.backends.torch_flow: flow [n][2][h*w] and validity [n][h*w] -> out [n][ndir], and
- * the confidences conf_out [n][ndir] where it is not NULL (0 for a visibility bound);
- * omega_rows [n] (or NULL): the yaw rate of eq. 3's analytic flow, for eq. 9 by rows */
+/* eq. 3's rotation removed (layers.flow.rotational_flow_kernel): the translational flow
+ * xt, yt [np] of the yaw rate om, 0 where not ok = ok0 & |(x, y)| > 0 */
+static void translational_flow(const tn_flow *s, const double *fx, const double *fyv,
+                               const uint8_t *ok0, double om, double *xt, double *yt,
+                               uint8_t *ok) {
+    const double *restrict c_rot = s->c_rot, *restrict xy = s->xy;
+    const uint8_t *restrict r_ok = s->r_ok;
+    double f = s->f;
+    int64_t np = s->h * s->w;
+#pragma omp simd
+    for (int64_t q = 0; q < np; q++) {
+        int okq = ok0[q] & r_ok[q];
+        double okf = okq ? 1.0 : 0.0;
+        ok[q] = (uint8_t)okq;
+        xt[q] = (fx[q] - ((-om) * c_rot[q]) / f) * okf;
+        yt[q] = (fyv[q] - ((-om) * xy[q]) / f) * okf;
+    }
+}
+
+/* eq. 11 (layers.flow.translational_speed_kernel, windowed): the signed speed curve [sp_m]
+ * from the ground pixels, positive-cos samples in (pu, pw), negative ones in (nu, nw), each
+ * in pixel order (scratch [np] each, acc [2 speed.n]); returns vt, its confidence in conf */
+static double speed(const tn_flow *s, const double *xt, const double *yt, const double *tnorm,
+                    const uint8_t *ground, double *pu, double *pw, double *nu, double *nw,
+                    double *acc, double *curve, double *conf) {
+    int64_t np = s->h * s->w;
+    int64_t count = 0;
+    for (int64_t q = 0; q < np; q++) count += ground[q] && s->y_nonzero[q];
+    double cden = (double)(count > 1 ? count : 1);
+    int64_t npos = 0, nneg = 0;
+    for (int64_t q = 0; q < np; q++) {
+        if (!(ground[q] && s->y_nonzero[q])) continue;
+        double x_t = xt[q], y_t = yt[q], t_norm = tnorm[q];
+        int moving = t_norm > 0;
+        double t_safe = moving ? t_norm : 1.0;
+        double cs = s->sign_y[q] * (x_t * s->x[q] + y_t * s->y[q]);
+        cs = moving ? cs / (t_safe * s->r_safe[q]) : 0.0;
+        double uu = log(t_safe) - s->lterm[q];
+        double ww = fabs(cs) / cden;
+        if (cs < 0) {
+            nu[nneg] = uu;
+            nw[nneg++] = ww;
+        } else {
+            pu[npos] = uu;
+            pw[npos++] = ww;
+        }
+    }
+    window_curve(npos, pu, pw, &s->speed, s->speed.k + 2, s->floor, s->drop, acc);
+    window_curve(nneg, nu, nw, &s->speed, s->speed.k + 2, s->floor, s->drop,
+                 acc + s->speed.n);
+    for (int64_t j = 0; j < s->sp_m; j++)
+        curve[j] = acc[s->sp_inverse[j] + (s->sp_positive[j] ? 0 : s->speed.n)];
+    /* layers.tuning.signed_readout (the drop of the floor is already applied) */
+    return readout(curve, s->sp_logabs, s->sp_m, s->speed.k, 1, 0.0, conf, s->sp_positive);
+}
+
+/* eq. 12 (layers.flow._flow_ranges): the ranges |vt| |(x, y)| / (|t| cos beta) at the
+ * direction columns (infinite without translational flow), and which count, mask,
+ * ranges [ndir*h]; speed = |vt| where defined */
+static void flow_ranges(const tn_flow *s, const double *tnorm, const uint8_t *wall,
+                        int defined, double speed, uint8_t *mask, double *ranges) {
+    int64_t h = s->h, w = s->w;
+    for (int64_t l = 0; l < s->ndir; l++) {
+        double t = s->t[l];
+        int64_t c0 = s->j0[l], c1 = c0 + 1;
+        for (int64_t r = 0; r < h; r++) {
+            int64_t q0 = r * w + c0, q1 = r * w + c1;
+            double t_col = (1 - t) * tnorm[q0] + t * tnorm[q1];
+            int mk = (wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r]
+                     && defined;
+            int moving = t_col > 0;
+            double den = (moving ? t_col : 1.0) * s->cos_b[l];
+            mask[l * h + r] = (uint8_t)mk;
+            ranges[l * h + r] = moving ? (speed * s->rb_safe[l * h + r]) / den : INFINITY;
+        }
+    }
+}
+
+/* layers.flow._no_ground: without vt, a column with a wall sample that has translational
+ * flow reads the floor's visibility limit at its lowest such sample, out [ndir] */
+static void visibility_bound(const tn_flow *s, const double *tnorm, const uint8_t *wall,
+                             double *out) {
+    int64_t h = s->h, w = s->w;
+    for (int64_t l = 0; l < s->ndir; l++) {
+        double t = s->t[l];
+        for (int64_t r = h - 1; r >= 0; r--) {
+            int64_t q0 = r * w + s->j0[l], q1 = q0 + 1;
+            double t_col = (1 - t) * tnorm[q0] + t * tnorm[q1];
+            if ((wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r]
+                && t_col > 0) {
+                if (isfinite(s->bound[l * h + r])) out[l] = s->bound[l * h + r];
+                break;
+            }
+        }
+    }
+}
+
+/* The flow pipeline (layers.perception.flow_pipeline, distances only): flow [n][2][h*w]
+ * and validity [n][h*w] -> out [n][ndir], and the confidences conf_out [n][ndir] where it
+ * is not NULL (0 for a visibility bound); omega_rows [n] (or NULL): the yaw rate of eq. 3's
+ * analytic flow, for eq. 9 by rows */
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
                       const double *omega_rows, double *out, double *conf_out) {
     int64_t h = s->h, w = s->w, np = h * w, L = s->ndir;
@@ -415,7 +519,6 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
     double *curve = acc + 2 * s->speed.n, *dcurve = curve + s->sp_m;
     uint8_t *ok0 = bytes, *ok = bytes + np, *ground = bytes + 2 * np, *wall = bytes + 3 * np;
     uint8_t *mask = bytes + 5 * np;
-    double f = s->f;
     for (int64_t b = 0; b < n; b++) {
         const double *in_x = flow + 2 * b * np, *in_y = in_x + np;
         const uint8_t *v = valid + b * np;
@@ -427,85 +530,16 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
         }
         double om_e = omega_rows ? yaw_by_rows(s, ok0, omega_rows[b], yaw_curve, pos)
                                  : yaw_full(s, fx, fyv, ok0, yaw_curve, xt, yt);
-        const double *restrict c_rot = s->c_rot, *restrict xy = s->xy;
-        const uint8_t *restrict r_ok = s->r_ok;
-#pragma omp simd
-        for (int64_t q = 0; q < np; q++) {
-            int okq = ok0[q] & r_ok[q];
-            double okf = okq ? 1.0 : 0.0;
-            ok[q] = (uint8_t)okq;
-            xt[q] = (fx[q] - ((-om_e) * c_rot[q]) / f) * okf;
-            yt[q] = (fyv[q] - ((-om_e) * xy[q]) / f) * okf;
-        }
+        translational_flow(s, fx, fyv, ok0, om_e, xt, yt, ok);
         reciprocal_depth_map(s, np, xt, yt, ok, tnorm, mag, work, pos);
         segment(h, w, mag, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
-        /* eq. 11: the signed speed curve from the ground pixels, positive-cos samples in
-         * (pu, pw), negative ones in (nu, nw), each in pixel order */
-        int64_t count = 0;
-        for (int64_t q = 0; q < np; q++) count += ground[q] && s->y_nonzero[q];
-        double cden = (double)(count > 1 ? count : 1);
-        int64_t npos = 0, nneg = 0;
-        for (int64_t q = 0; q < np; q++) {
-            if (!(ground[q] && s->y_nonzero[q])) continue;
-            double x_t = xt[q], y_t = yt[q], t_norm = tnorm[q];
-            int moving = t_norm > 0;
-            double t_safe = moving ? t_norm : 1.0;
-            double cs = s->sign_y[q] * (x_t * s->x[q] + y_t * s->y[q]);
-            cs = moving ? cs / (t_safe * s->r_safe[q]) : 0.0;
-            double uu = log(t_safe) - s->lterm[q];
-            double ww = fabs(cs) / cden;
-            if (cs < 0) {
-                nu[nneg] = uu;
-                nw[nneg++] = ww;
-            } else {
-                pu[npos] = uu;
-                pw[npos++] = ww;
-            }
-        }
-        window_curve(npos, pu, pw, &s->speed, s->speed.k + 2, s->floor, s->drop, acc);
-        window_curve(nneg, nu, nw, &s->speed, s->speed.k + 2, s->floor, s->drop,
-                     acc + s->speed.n);
-        for (int64_t j = 0; j < s->sp_m; j++)
-            curve[j] = acc[s->sp_inverse[j] + (s->sp_positive[j] ? 0 : s->speed.n)];
-        /* layers.tuning._signed_readout (the drop of the floor is already applied) */
         double conf;
-        double vt = readout(curve, s->sp_logabs, s->sp_m, s->speed.k, 1, 0.0, &conf,
-                            s->sp_positive);
+        double vt = speed(s, xt, yt, tnorm, ground, pu, pw, nu, nw, acc, curve, &conf);
         int defined = conf > 0 && isfinite(vt);
-        /* eq. 12 */
-        double speed = defined ? fabs(vt) : 1.0;
-        for (int64_t l = 0; l < L; l++) {
-            double t = s->t[l];
-            int64_t c0 = s->j0[l], c1 = c0 + 1;
-            for (int64_t r = 0; r < h; r++) {
-                int64_t q0 = r * w + c0, q1 = r * w + c1;
-                double t_col = (1 - t) * tnorm[q0] + t * tnorm[q1];
-                int mk = (wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r]
-                         && defined;
-                int moving = t_col > 0;
-                double den = (moving ? t_col : 1.0) * s->cos_b[l];
-                mask[l * h + r] = (uint8_t)mk;
-                ranges[l * h + r] = moving ? (speed * s->rb_safe[l * h + r]) / den : INFINITY;
-            }
-        }
+        flow_ranges(s, tnorm, wall, defined, defined ? fabs(vt) : 1.0, mask, ranges);
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->dist_fill, du, dw,
                          dcurve, out + L * b, conf_out ? conf_out + L * b : NULL);
-        /* layers.flow._no_ground: without vt, a column with a wall sample that has
-         * translational flow reads the floor's visibility limit at its lowest such sample */
-        if (!defined && s->no_ground) {
-            for (int64_t l = 0; l < L; l++) {
-                double t = s->t[l];
-                for (int64_t r = h - 1; r >= 0; r--) {
-                    int64_t q0 = r * w + s->j0[l], q1 = q0 + 1;
-                    double t_col = (1 - t) * tnorm[q0] + t * tnorm[q1];
-                    if ((wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r]
-                        && t_col > 0) {
-                        if (isfinite(s->bound[l * h + r])) out[L * b + l] = s->bound[l * h + r];
-                        break;
-                    }
-                }
-            }
-        }
+        if (!defined && s->no_ground) visibility_bound(s, tnorm, wall, out + L * b);
     }
     free(fx);
     free(bytes);

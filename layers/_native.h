@@ -13,7 +13,7 @@ typedef struct {
 
 typedef struct {
     int64_t h;            /* rows */
-    int64_t c;            /* columns of the crop (layers.backends.crop_columns) */
+    int64_t c;            /* columns of the crop (layers.stereo.crop_columns) */
     double fb;            /* f b */
     double sx2;           /* segmentation: 2 sigma^2 of each tuning, and the threshold */
     double sy2;

@@ -32,7 +32,7 @@ from torchnav.render import _check_poses, render_depth
 from torchnav.rng import make_generator
 from torchnav.scene import Scene
 from torchnav.sensors import FusedSensor, GroundTruthSensor
-from torchnav.signals import _curvilinear_flow, _disparity
+from torchnav.signals import curvilinear_flow_kernel, disparity_kernel
 
 __all__ = ["accuracy_figure", "accuracy_study", "format_accuracy"]
 
@@ -137,11 +137,11 @@ def accuracy_study(
         depth, valid = render_depth(scene, p, camera)
         maps["d"].append(d)
         maps["dv"].append(dv)
-        maps["da"].append(_disparity(depth, valid, camera.focal_length * stereo.baseline))
+        maps["da"].append(disparity_kernel(depth, valid, camera.focal_length * stereo.baseline))
         maps["av"].append(valid)
         maps["f"].append(fm)
         maps["fv"].append(fv)
-        maps["fa"].append(_curvilinear_flow(depth, valid, x, y, camera.focal_length, vs, oms,
+        maps["fa"].append(curvilinear_flow_kernel(depth, valid, x, y, camera.focal_length, vs, oms,
                                             flow.offset))  # fmt: skip
         if progress is not None:
             progress(p.shape[0])
@@ -225,8 +225,8 @@ def accuracy_figure(
     f, fv = fl.maps(p, v, om)
     depth, valid = render_depth(scene, p, camera)
     x, y = camera.grid(F64)
-    da = _disparity(depth, valid, camera.focal_length * st.params.baseline)
-    fa = _curvilinear_flow(depth, valid, x, y, camera.focal_length, v, om, fl.params.offset)
+    da = disparity_kernel(depth, valid, camera.focal_length * st.params.baseline)
+    fa = curvilinear_flow_kernel(depth, valid, x, y, camera.focal_length, v, om, fl.params.offset)
     fig, axes = plt.subplots(2, 4, figsize=(18, 8.4))
     axes[0, 0].imshow(left, cmap="gray", vmin=0, vmax=255, extent=(-0.5, 0.5, 0.5, -0.5))
     axes[0, 0].set_title("left image")

@@ -37,7 +37,7 @@ from torchnav.render import (
     wall_geometry,
 )
 from torchnav.scene import Scene
-from torchnav.signals import _curvilinear_flow, _disparity, _pitched_flow
+from torchnav.signals import curvilinear_flow_kernel, disparity_kernel, pitched_flow_kernel
 
 __all__ = ["SceneCaster", "native_status"]
 
@@ -234,7 +234,7 @@ class SceneCaster:
         if kernel is not None:
             return kernel.disparity(poses, fb)
         depth, valid = self.render(poses, columns)
-        return _disparity(depth, valid, fb), valid
+        return disparity_kernel(depth, valid, fb), valid
 
     def flow(
         self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, offset: float
@@ -255,10 +255,11 @@ class SceneCaster:
         x, y = self._grid_xy()
         f = self.camera.focal_length
         if self.pitch != 0:
-            flow = _pitched_flow(depth, valid, x, y, f, forward_speed, yaw_rate, offset,
+            flow = pitched_flow_kernel(depth, valid, x, y, f, forward_speed, yaw_rate, offset,
                                  self.pitch)  # fmt: skip
             return flow, valid
-        return _curvilinear_flow(depth, valid, x, y, f, forward_speed, yaw_rate, offset), valid
+        flow = curvilinear_flow_kernel(depth, valid, x, y, f, forward_speed, yaw_rate, offset)
+        return flow, valid
 
     def _grid_xy(self) -> tuple[Tensor, Tensor]:
         if self._xy is None:

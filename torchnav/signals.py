@@ -31,9 +31,13 @@ __all__ = [
     "ShapeError",
     "SignalError",
     "curvilinear_flow",
+    "curvilinear_flow_kernel",
     "disparity",
+    "disparity_kernel",
     "optic_flow",
+    "optic_flow_kernel",
     "pitched_curvilinear_flow",
+    "pitched_flow_kernel",
     "scaled_reciprocal_depth",
 ]
 
@@ -124,11 +128,12 @@ def disparity(
     depth_t, valid_t, _ = _check_depth(depth, valid)
     f = _positive("focal_length", focal_length)
     b = _positive("baseline", baseline)
-    return _disparity(depth_t, valid_t, f * b)
+    return disparity_kernel(depth_t, valid_t, f * b)
 
 
-def _disparity(depth: Tensor, valid: Tensor, fb: float) -> Tensor:
-    """:func:`disparity` on trusted inputs (``fb = f b``)."""
+def disparity_kernel(depth: Tensor, valid: Tensor, fb: float) -> Tensor:
+    """Eq. 1, :func:`disparity` on trusted inputs (``depth``, ``valid`` ``(B, H, W)``,
+    ``fb = f b``): the one statement of eq. 1, which the renderers call."""
     inv, _ = _safe_inverse(depth, valid)
     return fb * inv
 
@@ -205,14 +210,14 @@ def optic_flow(
             p0 = p0.expand_as(v)
         else:
             check_shape("nodal_offset", p0, ("B", 3), dims)
-    return _optic_flow(depth_t, valid_t, xt, yt, f, v, w, p0)
+    return optic_flow_kernel(depth_t, valid_t, xt, yt, f, v, w, p0)
 
 
-def _optic_flow(
+def optic_flow_kernel(
     depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, v: Tensor, w: Tensor,
     p0: Tensor,
 ) -> Tensor:  # fmt: skip
-    """:func:`optic_flow` on trusted inputs (``v``, ``w``, ``p0``: ``(B, 3)``)."""
+    """Eq. 2, :func:`optic_flow` on trusted inputs (``v``, ``w``, ``p0``: ``(B, 3)``)."""
     inv, usable = _safe_inverse(depth, valid)
     t = v - torch.linalg.cross(p0, w, dim=-1)  # velocity of the nodal point, [B,3]
     tx, ty, tz = (c[:, None, None] for c in t.unbind(-1))
@@ -268,8 +273,12 @@ def scaled_reciprocal_depth(
     """
     depth_t, valid_t, dims = _check_depth(depth, valid)
     vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
-    a = _check_offset(offset)
     inv, _ = _safe_inverse(depth_t, valid_t)
+    return _scaled_inverse(inv, vz, om, _check_offset(offset))
+
+
+def _scaled_inverse(inv: Tensor, vz: Tensor, om: Tensor, a: float) -> Tensor:
+    """Eq. 3's ``V = (vz - a omega) / Z`` from ``1 / Z`` (``inv``, ``(B, H, W)``)."""
     return (vz - a * om)[:, None, None] * inv
 
 
@@ -328,16 +337,18 @@ def curvilinear_flow(
     xt = _check_grid("x", x, depth_t, dims)
     yt = _check_grid("y", y, depth_t, dims)
     vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
-    return _curvilinear_flow(depth_t, valid_t, xt, yt, f, vz, om, _check_offset(offset))
+    return curvilinear_flow_kernel(depth_t, valid_t, xt, yt, f, vz, om, _check_offset(offset))
 
 
-def _curvilinear_flow(
+def curvilinear_flow_kernel(
     depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, vz: Tensor, om: Tensor,
     a: float,
 ) -> Tensor:  # fmt: skip
-    """:func:`curvilinear_flow` on trusted inputs (``vz``, ``om``: ``(B,)`` in depth's dtype)."""
+    """Eq. 3, :func:`curvilinear_flow` on trusted inputs (``vz``, ``om``: ``(B,)`` in the
+    depth's dtype; ``x``, ``y`` ``(H, W)`` or ``(B, H, W)``): the one statement of eq. 3's
+    flow, which the renderers call."""
     inv, usable = _safe_inverse(depth, valid)
-    big_v = (vz - a * om)[:, None, None] * inv
+    big_v = _scaled_inverse(inv, vz, om, a)
     omega = om[:, None, None]
     xdot = big_v * x - omega * (f * f + x * x) / f
     ydot = big_v * y - omega * x * y / f
@@ -410,17 +421,18 @@ def pitched_curvilinear_flow(
     if not (math.isfinite(pitch_deg) and abs(pitch_deg) < 90):
         raise SignalError(f"pitch_deg: expected degrees in (-90, 90), got {pitch_deg!r}")
     a = _check_offset(offset)
-    return _pitched_flow(depth_t, valid_t, xt, yt, f, vz, om, a, math.radians(pitch_deg))
+    return pitched_flow_kernel(depth_t, valid_t, xt, yt, f, vz, om, a, math.radians(pitch_deg))
 
 
-def _pitched_flow(
+def pitched_flow_kernel(
     depth: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, vz: Tensor, om: Tensor,
     a: float, pitch: float,
 ) -> Tensor:  # fmt: skip
-    """:func:`pitched_curvilinear_flow` on trusted inputs (``pitch`` in radians)."""
+    """:func:`pitched_curvilinear_flow` on trusted inputs (``pitch`` in radians): eq. 2's
+    :func:`optic_flow_kernel` of the pitched camera's motion."""
     cp, sp = math.cos(pitch), math.sin(pitch)
     zero = torch.zeros_like(vz)
     v = torch.stack([zero, -sp * vz, cp * vz], dim=-1)
     w = torch.stack([zero, cp * om, sp * om], dim=-1)
     p0 = torch.tensor([a, 0.0, 0.0], dtype=depth.dtype, device=depth.device).expand_as(v)
-    return _optic_flow(depth, valid, x, y, f, v, w, p0)
+    return optic_flow_kernel(depth, valid, x, y, f, v, w, p0)

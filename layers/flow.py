@@ -398,7 +398,9 @@ def yaw_curve_kernel(
     return drop_floor(torch.cat(parts, dim=0))
 
 
-def _yaw_curve_expanded(a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: float) -> Tensor:
+def _yaw_curve_expanded(
+    a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: float | Tensor
+) -> Tensor:
     """``sum_p w_p exp(-scale (a_p - c_p omega_k)^2)`` with the exponent expanded.
 
     ``-scale (a - c omega)^2 = alpha + beta omega + gamma omega^2`` (``alpha = -scale a^2``,
@@ -888,6 +890,9 @@ def flow_wall_distance(
 
 class _FlowModule(PlanModule):
     """A flow template model on one pixel grid; its buffers are a :class:`FlowPlan`'s."""
+
+    x: Tensor
+    y: Tensor
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float | None, params: FlowParams | None, hcam: float = 10.0,

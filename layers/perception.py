@@ -316,6 +316,9 @@ class _Pipeline(PlanModule):
     """A pipeline module: its plan's tensors as buffers, the backend each kind of input
     resolves to (memoised), and its native kernel (built on first use)."""
 
+    x: Tensor
+    crop: Tensor
+
     def __init__(self, plan: Any, params: StereoParams | FlowParams) -> None:
         super().__init__(plan)
         self.params = params

@@ -847,14 +847,14 @@ class BankPlan(NamedTuple):
 
     bank: Tensor
     coords: Tensor
-    scale: float
+    scale: float | Tensor
     step: float | None
     neighbors: int
     window: Window | None
 
 
 def bank_plan(
-    bank: Tensor, sigma: float, neighbors: int, *, log_space: bool, rtol: float = 1e-6
+    bank: Tensor, sigma: float | Tensor, neighbors: int, *, log_space: bool, rtol: float = 1e-6
 ) -> BankPlan:
     """The :class:`BankPlan` of a bank (float64) tuned with width ``sigma`` (natural-log
     units when ``log_space``) and read out with ``neighbors``.

@@ -265,27 +265,15 @@ def library_reason(name: str) -> str:
 # --------------------------------------------------------------------------------------------
 # The layers library
 
-_state: dict[str, Any] = {"tried": False, "ffi": None, "lib": None, "reason": ""}
-_lock = threading.Lock()
+_NAME = "layers-native"
 
 
 def _library() -> tuple[Any, Any] | None:
-    """The compiled kernels, or ``None`` (disabled, or the build failed)."""
+    """The compiled kernels (:func:`load_library`), or ``None`` (disabled, or the build
+    failed)."""
     if not _enabled():
         return None
-    with _lock:
-        if not _state["tried"]:
-            _state["tried"] = True
-            try:
-                _state["ffi"], _state["lib"] = build_library(
-                    "layers-native", [_HERE / "_native.c"], _HERE / "_native.h"
-                )
-                _state["reason"] = ""
-            except NativeBuildError as err:
-                _state["reason"] = str(err)
-    if _state["lib"] is None:
-        return None
-    return _state["ffi"], _state["lib"]
+    return load_library(_NAME, [_HERE / "_native.c"], _HERE / "_native.h")
 
 
 def available() -> bool:
@@ -300,7 +288,7 @@ def status() -> dict[str, Any]:
     got = _library()
     if got is not None:
         return {"native": True, "vector": bool(got[1].tn_vectorized()), "reason": ""}
-    reason = "disabled by TORCHNAV_NATIVE=0" if not _enabled() else _state["reason"]
+    reason = "disabled by TORCHNAV_NATIVE=0" if not _enabled() else library_reason(_NAME)
     return {"native": False, "vector": False, "reason": reason}
 
 

@@ -965,7 +965,7 @@ class GaussianTuning(nn.Module):
         super().__init__()
         b = _buffer_bank(bank)
         if log_space and not bool((b > 0).all()):
-            raise InputError("bank: a log-space tuning needs a positive bank")
+            raise InputError("bank: log-space tuning needs a positive bank")
         self.register_buffer("bank", b, persistent=False)
         self.register_buffer(
             "sigma",
@@ -1050,14 +1050,9 @@ class TuningReadout(nn.Module):
         )
 
 
-class GaussianReadout(nn.Module):
-    """Module twin of :func:`gaussian_readout` (per-element tuning and read-out).
-
-    Args:
-        bank: The bank, ascending (a tensor or a :class:`Bank`).
-        sigma: Tuning width.
-        neighbors: Neighbours on each side of the winner.
-        log_space: Tune and average in log space.
+class GaussianReadout(GaussianTuning):
+    """Module twin of :func:`gaussian_readout` (per-element tuning and read-out); arguments
+    as :class:`GaussianTuning`, and ``neighbors`` on each side of the winner.
 
     Shape:
         - Input: ``(*)``
@@ -1069,24 +1064,11 @@ class GaussianReadout(nn.Module):
         torch.Size([1])
     """
 
-    bank: Tensor
-    sigma: Tensor
-
     def __init__(
         self, bank: Tensor | Bank, sigma: float, neighbors: int = 1, *, log_space: bool = False
     ) -> None:
-        super().__init__()
-        b = _buffer_bank(bank)
-        if log_space and not bool((b > 0).all()):
-            raise InputError("bank: a log-space read-out needs a positive bank")
-        self.register_buffer("bank", b, persistent=False)
-        self.register_buffer(
-            "sigma",
-            torch.tensor(check_positive("sigma", sigma), dtype=torch.float64),
-            persistent=False,
-        )
+        super().__init__(bank, sigma, log_space=log_space)
         self.neighbors = check_int("neighbors", neighbors)
-        self.log_space = log_space
 
     def forward(self, values: Tensor) -> Tensor:
         return gaussian_readout(

@@ -239,7 +239,7 @@ NB01 = [
     ),
     code(
         """
-        bank = stereo.distance.bank                        # (99,) cm, a buffer of the module
+        bank = stereo.distance_bank                        # (99,) cm, a buffer of the module
         names = ["d1 (+60 deg)", "d2 (0 deg)", "d3 (-60 deg)"]
         fig, axes = plt.subplots(1, 2, figsize=(13, 4))
         for k in range(3):
@@ -327,10 +327,10 @@ NB01 = [
     ),
     code(
         """
-        yaw_bank_deg = torch.rad2deg(flow_model.yaw.bank)
-        v_bank = flow_model.depth.bank
-        speed_bank = flow_model.speed.bank
-        dist_bank = flow_model.distance.bank
+        yaw_bank_deg = torch.rad2deg(flow_model.yaw_bank)
+        v_bank = flow_model.depth_bank
+        speed_bank = flow_model.speed_bank
+        dist_bank = flow_model.distance_bank
         a = 10.0
         true_vt = V - a * math.radians(OMEGA_DEG)
 

@@ -35,7 +35,7 @@ DATA = Path(__file__).parent / "data" / "fig3_reference.npz"
 @pytest.fixture
 def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
     """A module state that has not tried to build yet, with its own cache folder."""
-    monkeypatch.setattr(native, "_state", {"tried": False, "ffi": None, "lib": None, "reason": ""})
+    monkeypatch.setattr(native, "_loaded", {})
     monkeypatch.setenv("TORCHNAV_CACHE", str(tmp_path / "cache"))
     return tmp_path / "cache"
 
@@ -64,7 +64,7 @@ def test_builds_caches_and_loads_only_private_files(fresh: Path) -> None:
     (lib,) = fresh.glob("layers-native-*.so")
     assert stat.S_IMODE(lib.stat().st_mode) & 0o022 == 0
     stamp = lib.stat().st_mtime_ns
-    native._state["tried"] = False  # a second process reuses the cached build
+    native._loaded.clear()  # a second process reuses the cached build
     assert native.available() and lib.stat().st_mtime_ns == stamp
 
 
@@ -75,7 +75,7 @@ def test_a_library_others_can_write_is_refused_and_rebuilt(fresh: Path) -> None:
     lib.unlink()  # (never rewrite a loaded library in place)
     lib.write_bytes(b"not a library: loading this would fail")
     lib.chmod(0o777)  # writable by everyone: anybody could have planted it
-    native._state["tried"] = False
+    native._loaded.clear()
     with pytest.warns(RuntimeWarning, match="not a private file of this user"):
         assert native.available()
     assert stat.S_IMODE(lib.stat().st_mode) & 0o022 == 0 and lib.stat().st_size > 1000
@@ -98,7 +98,7 @@ def test_a_library_planted_by_another_user_is_never_loaded(fresh: Path) -> None:
     os.system(f"cc -shared -fPIC -o {lib} {planted}")
     os.chown(lib, 65534, 65534)  # owned by 'nobody'
     lib.chmod(0o755)
-    native._state["tried"] = False
+    native._loaded.clear()
     with pytest.warns(RuntimeWarning, match="not a private file"):
         assert native.available()  # a load of the planted file would have exited the process
     assert lib.stat().st_uid == os.getuid()
@@ -111,7 +111,7 @@ def test_a_cache_folder_of_others_is_not_used(
     shared = tmp_path / "shared"
     shared.mkdir()
     shared.chmod(0o777)  # e.g. a folder under /tmp that every user can write
-    monkeypatch.setattr(native, "_state", {"tried": False, "ffi": None, "lib": None, "reason": ""})
+    monkeypatch.setattr(native, "_loaded", {})
     monkeypatch.setenv("TORCHNAV_CACHE", str(shared))
     assert native._cache_dir() is None
     assert native.available()  # built into a private folder of this process instead
@@ -130,7 +130,7 @@ def test_plain_build_gives_the_same_distances(fresh: Path, monkeypatch: pytest.M
     """Without libmvec's vector exp/log (forced here) the scalar build agrees to rounding."""
     vector = _distances("native")
     monkeypatch.setenv("TORCHNAV_NATIVE_VECTOR", "0")
-    monkeypatch.setattr(native, "_state", {"tried": False, "ffi": None, "lib": None, "reason": ""})
+    monkeypatch.setattr(native, "_loaded", {})
     assert native.status() == {"native": True, "vector": False, "reason": ""}
     for got, want in zip(_distances("native"), vector, strict=True):
         torch.testing.assert_close(got, want, rtol=1e-12, atol=0)
@@ -157,7 +157,7 @@ def test_disabled_or_failed_builds_leave_the_torch_backend(
     for got, want in zip(auto, _distances("torch"), strict=True):
         assert torch.equal(got, want)
     monkeypatch.setenv("CC", str(fresh.parent / "missing-cc"))
-    native._state["tried"] = False
+    native._loaded.clear()
     assert "no C compiler" in native.status()["reason"]
 
 

@@ -17,6 +17,25 @@ speeds in cm/frame. Distance-only inference runs on a named backend (:mod:`layer
 ``reference``, ``torch``, ``native``, ``auto``). Nothing here imports ``torchnav`` or
 ``training``; every error raised derives from :class:`TorchnavError` (:mod:`layers.checks`).
 
+Equation -> function:
+
+====================================  =========================================================
+eqs. 4–7, segmentation                :func:`segment`, :class:`Segmentation` (:func:`sobel`)
+eq. 8, stereo wall distance           :func:`stereo_distance`, :class:`StereoDistance`
+eq. 9, yaw rate                       :func:`yaw_rate`, :class:`YawRate` (:func:`yaw_rate_curve`)
+eq. 10, per-pixel ``|V|``             :func:`translational_flow`, :func:`reciprocal_depth`,
+                                      :class:`ReciprocalDepth`
+eq. 11, translational speed           :func:`translational_speed`, :class:`TranslationalSpeed`
+eq. 12, flow wall distance            :func:`flow_wall_distance`, :class:`FlowWallDistance`
+tunings and read-outs (all)           :func:`gaussian_tuning`, :func:`tuning_curve`,
+                                      :func:`tuning_readout`, :func:`signed_tuning_readout`,
+                                      :func:`gaussian_readout`
+pipelines                             :func:`stereo_perception`, :class:`StereoPerception`,
+                                      :func:`flow_perception`, :class:`FlowPerception`
+                                      (one composition each: ``stereo_pipeline``,
+                                      ``flow_pipeline`` in :mod:`layers.perception`)
+====================================  =========================================================
+
 Each model has one plan (:class:`layers.stereo.StereoPlan`, :class:`layers.flow.FlowPlan`),
 built once from its parameter object and the camera, which the functions, the modules (their
 buffers), the distance-only backends and the C code all read; each pipeline is one

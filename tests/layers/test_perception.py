@@ -16,10 +16,12 @@ from layers import (
     FlowResult,
     SegmentationParams,
     ShapeError,
+    StereoDistance,
     StereoParams,
     StereoPerception,
     StereoResult,
     flow_perception,
+    stereo_distance,
     stereo_perception,
 )
 
@@ -187,6 +189,25 @@ def test_modules_equal_functions(fig3, grid, focal):
     fn = flow_perception(flows[:1], x, y, focal, fp)
     assert torch.equal(mod.v, fn.v) and torch.equal(mod.reciprocal_depth, fn.reciprocal_depth)
     assert torch.equal(mod.v, mod.v_trans)  # a = 0: forward speed is the translational speed
+
+
+def test_modules_equal_functions_in_float32(fig3, grid, focal):
+    """One plan per model, its constants rounded once: in float32 too the functions and the
+    modules (and the stereo twin of eq. 8) give the same bits."""
+    x, y = grid
+    flows, valid = _flow_batch(fig3)
+    fl = flows.float()
+    mod = FlowPerception(x, y, focal)(fl, valid)
+    fn = flow_perception(fl, x, y, focal, valid=valid)
+    for name, a, b in zip(FlowResult._fields, mod, fn, strict=True):
+        assert a.dtype in (torch.float32, torch.bool) and torch.equal(a, b), name
+    disp = fig3["disparity"][None].expand(2, 50, 50).float()
+    mod = StereoPerception(x, y, focal)(disp)
+    fn = stereo_perception(disp, x, focal)
+    for name, a, b in zip(StereoResult._fields, mod, fn, strict=True):
+        assert torch.equal(a, b), name
+    twin = StereoDistance(x, focal)(disp, mod.wall)
+    assert torch.equal(twin.distance, stereo_distance(disp, mod.wall, x, focal).distance)
 
 
 @pytest.mark.parametrize("device", DEVICES)

@@ -32,10 +32,17 @@ tunings and read-outs (all)           :func:`gaussian_tuning`, :func:`tuning_cur
                                       :func:`gaussian_readout`
 pipelines                             :func:`stereo_perception`, :class:`StereoPerception`,
                                       :func:`flow_perception`, :class:`FlowPerception`
+                                      (one composition each: ``stereo_pipeline``,
+                                      ``flow_pipeline`` in :mod:`layers.perception`)
 ====================================  =========================================================
 
-Eqs. 1–3 (disparity and optic flow from depth) belong to the simulator:
-``torchnav.signals``.
+Each model has one plan (:class:`layers.stereo.StereoPlan`, :class:`layers.flow.FlowPlan`),
+built once from its parameter object and the camera, which the functions, the modules (their
+buffers), the distance-only backends and the C code all read; each pipeline is one
+composition (:func:`layers.perception.stereo_pipeline`,
+:func:`~layers.perception.flow_pipeline`). The function of each equation, in torch and C:
+``docs/model.md`` §3.10. Eqs. 1–3 (disparity and optic flow from depth) belong to the
+simulator: ``torchnav.signals``.
 """
 
 from layers.backends import BACKENDS

@@ -30,7 +30,9 @@ runs the cells on a backend of :data:`BACKENDS` and writes
   deviation);
 - ``sweep.png`` — the late-epoch mean path length against the swept key
   (:func:`plot_key`), one line per combination of the other varying keys;
-- ``failures.txt`` — where cells failed: their folders, errors and tracebacks.
+- ``failures.txt`` — where cells failed: their folders, errors and tracebacks;
+- ``ray.log`` — ``--backend ray``: what Ray's own code printed on stderr while the sweep
+  started or stopped it (its C++ log lines), kept off the terminal.
 
 Rerunning the same command skips finished cells and resumes interrupted ones from their
 checkpoints; a cell that fails is reported and the others go on.
@@ -47,6 +49,7 @@ import math
 import os
 import re
 import socket
+import sys
 import tempfile
 import time
 import tomllib
@@ -70,6 +73,7 @@ __all__ = [
     "CSV_COLUMNS",
     "LEARNERS",
     "OUTPUTS",
+    "RAY_LOG",
     "Backend",
     "Cell",
     "Grid",
@@ -77,6 +81,7 @@ __all__ = [
     "SweepResult",
     "cell_rows",
     "load_spec",
+    "native_stderr_to",
     "plot_key",
     "run_sweep",
     "t_quantile",
@@ -87,8 +92,10 @@ LEARNERS: dict[str, tuple[type[RunConfig], Callable[..., Any]]] = {
     "tabular": (TrainConfig, train),
     "dqn": (DQNTrainConfig, train_dqn),
 }
+#: What Ray's own code prints on stderr while a sweep starts or stops it (``--backend ray``).
+RAY_LOG = "ray.log"
 #: The files a sweep writes in its folder, beside the cells.
-OUTPUTS = ("sweep.toml", "sweep.csv", "summary.md", "sweep.png", "failures.txt")
+OUTPUTS = ("sweep.toml", "sweep.csv", "summary.md", "sweep.png", "failures.txt", RAY_LOG)
 #: ``sweep.csv``'s columns after ``cell`` and the cell's keys.
 CSV_COLUMNS = (
     "seed",
@@ -606,18 +613,19 @@ class Backend:
     Attributes:
         name: Its name (``--backend``).
         description: What it runs the cells in.
-        open: ``open(workers, address)``, a context manager that yields the
+        open: ``open(workers, address, log)``, a context manager that yields the
             :class:`training.runs.ExperimentPool` class to run the cells in, and the number
-            of cells that may run at once (``None``: all).
+            of cells that may run at once (``None``: all); ``log`` is the file that takes
+            what the backend's own code prints on stderr (appended once its folder exists).
     """
 
     name: str
     description: str
-    open: Callable[[int | None, str | None], contextlib.AbstractContextManager[Any]]
+    open: Callable[[int | None, str | None, Path], contextlib.AbstractContextManager[Any]]
 
 
 @contextlib.contextmanager
-def _local(workers: int | None, address: str | None) -> Iterator[tuple[Any, int | None]]:
+def _local(workers: int | None, address: str | None, log: Path) -> Iterator[tuple[Any, int | None]]:
     if address is not None:
         raise RunError("--ray-address: only with --backend ray")
     yield runs.ProcessPool, workers or os.cpu_count() or 1
@@ -652,7 +660,34 @@ def _probe(address: str) -> None:
 
 
 @contextlib.contextmanager
-def _ray(workers: int | None, address: str | None) -> Iterator[tuple[Any, int | None]]:
+def native_stderr_to(log: Path) -> Iterator[None]:
+    """Send what is written on this process's file descriptor 2 while inside (by C and C++
+    code, and by Python's ``sys.stderr`` where it writes there) to the end of ``log``
+    instead of the terminal. Nothing is written where nothing was captured; where the
+    block raised, the capture is kept only if ``log``'s folder exists (a failed start
+    writes nothing new), else that folder is made (its parent must exist)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    raised = True
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            yield
+            raised = False
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            captured.seek(0)
+            text = captured.read()
+            if text and not (raised and not log.parent.is_dir()):
+                log.parent.mkdir(exist_ok=True)
+                with log.open("ab") as file:
+                    file.write(text)
+
+
+@contextlib.contextmanager
+def _ray(workers: int | None, address: str | None, log: Path) -> Iterator[tuple[Any, int | None]]:
     ray = _import_ray()
     started = not ray.is_initialized()
     if started:
@@ -667,7 +702,8 @@ def _ray(workers: int | None, address: str | None) -> Iterator[tuple[Any, int | 
             _probe(address)
             options["address"] = address
         try:
-            ray.init(**options)
+            with native_stderr_to(log):  # e.g. a first start's "Generated new ... token"
+                ray.init(**options)
         except Exception as err:  # Ray raises many kinds (ConnectionError, RuntimeError, ...)
             where = f"cannot connect to {address}" if address else "cannot start a local Ray"
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -676,7 +712,8 @@ def _ray(workers: int | None, address: str | None) -> Iterator[tuple[Any, int | 
         yield (lambda *args: _RayPool(*args, ray=ray)), workers
     finally:
         if started:
-            ray.shutdown()
+            with native_stderr_to(log):
+                ray.shutdown()
 
 
 #: The backends by name (``--backend``).
@@ -829,7 +866,7 @@ def _check_out(out: Path, spec: Spec, cells: Sequence[Cell], reports: bool) -> N
         raise RunError(f"out: folder {out.parent} does not exist")
     if out.exists() and not out.is_dir():
         raise RunError(f"out: {out} exists and is not a folder")
-    names = OUTPUTS if reports else OUTPUTS[:1]
+    names = OUTPUTS if reports else (OUTPUTS[0], RAY_LOG)
     for name in names:
         try:
             check_output_path(out / name)
@@ -943,7 +980,7 @@ def run_sweep(
         cells = [by_folder[name] for name in dict.fromkeys(only)]
     _check_out(out, spec, cells, reports)
     start = time.perf_counter()
-    with chosen.open(workers, address) as (pool, jobs):
+    with chosen.open(workers, address, out / RAY_LOG) as (pool, jobs):
         out.mkdir(exist_ok=True)
         atomic_write_text(out / OUTPUTS[0], _record_text(spec))
         experiments = {}

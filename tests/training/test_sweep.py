@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -22,7 +24,15 @@ from torchnav.perturb import PerturbConfig
 from training.dqn import DQNConfig, DQNTrainConfig
 from training.qlearning import QLearningConfig, TrainConfig, train
 from training.runs import RunError, config_toml_text, read_metrics
-from training.sweep import BACKENDS, Spec, get_backend, load_spec, run_sweep, t_quantile
+from training.sweep import (
+    BACKENDS,
+    Spec,
+    get_backend,
+    load_spec,
+    native_stderr_to,
+    run_sweep,
+    t_quantile,
+)
 
 #: The issue's example, as written.
 EXAMPLE = """\
@@ -274,6 +284,46 @@ def test_ray_backend_equals_local(example, tmp_path):
     assert result.backend == "ray" and not result.failures
     assert _files(tmp_path / "ray") == _files(local)
     assert (tmp_path / "ray" / "sweep.csv").read_bytes() == (local / "sweep.csv").read_bytes()
+
+
+def test_native_stderr_goes_to_the_log_not_the_terminal(tmp_path, capfd):
+    """What C code writes on file descriptor 2 (as Ray's C++ logging does) ends up in the
+    log, appended; the terminal does not see it."""
+    log = tmp_path / "sw" / "ray.log"
+    with native_stderr_to(log):
+        os.write(2, b"native line\n")
+    with native_stderr_to(log):
+        os.write(2, b"second\n")
+    assert capfd.readouterr().err == ""
+    assert log.read_bytes() == b"native line\nsecond\n"
+    print("after", file=sys.stderr)  # stderr is the terminal's again
+    assert capfd.readouterr().err == "after\n"
+
+
+def test_native_stderr_of_a_failed_start_writes_no_folder(tmp_path, capfd):
+    log = tmp_path / "sw" / "ray.log"
+    with pytest.raises(RuntimeError), native_stderr_to(log):
+        os.write(2, b"cannot start\n")
+        raise RuntimeError("no")
+    assert not log.parent.exists() and capfd.readouterr().err == ""
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_ray_sweep_prints_nothing_of_rays_own_in_an_empty_home(tmp_path):
+    """Ray's first start in a new HOME logs from its C++ code on stderr (a new
+    authentication token, ...): that goes to the sweep's ray.log, the terminal stays
+    quiet under --quiet."""
+    pytest.importorskip("ray")
+    spec, home = tmp_path / "spec.toml", tmp_path / "home"
+    spec.write_text('epochs = 2\nseeds = 1\n[grid]\nsensor = ["gt"]\n')
+    home.mkdir()
+    env = {**os.environ, "HOME": str(home), "OMP_NUM_THREADS": "1"}
+    argv = ["sweep", str(spec), "--out", str(tmp_path / "sw"), "--backend", "ray", "--quiet"]
+    cmd = [sys.executable, "-m", "torchnav.cli", *argv, "--workers", "1"]
+    done = subprocess.run(cmd, env=env, capture_output=True, timeout=240)
+    assert (done.returncode, done.stderr.decode()) == (0, "")
+    assert (tmp_path / "sw" / "sensor=gt" / "run.json").is_file()
 
 
 # ---------------------------------------------------------------------------- the engine's users

@@ -46,6 +46,7 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import Tensor
 
+from layers.checks import TorchnavError
 from torchnav.camera import Camera
 from torchnav.config import ConfigError, EnvConfig, FlowConfig, StereoConfig, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES
@@ -62,6 +63,7 @@ __all__ = [
     "CONFIG",
     "METRICS_COLUMNS",
     "POLICY_COLUMNS",
+    "RUN_FILES",
     "Experiment",
     "ExperimentPool",
     "Failure",
@@ -81,6 +83,7 @@ __all__ = [
     "csv_text",
     "experiment_outcome",
     "finished_info",
+    "foreign_names",
     "is_int",
     "is_real",
     "load_checkpoint",
@@ -96,6 +99,7 @@ __all__ = [
     "scene_for",
     "sorted_rows",
     "summarize",
+    "trained_epochs",
     "write_metrics",
     "write_policy",
 ]
@@ -106,20 +110,28 @@ BIN_LABELS = ("10", "20", "40")
 CONFIG = "config.toml"
 CHECKPOINT = "checkpoint.pt"
 RUN_INFO = "run.json"
+#: What a run writes in its folder (besides ``scene.<suffix>``, the copy of a scene file,
+#: and the ``*.tmp`` files of a write under way): a new run goes into an empty folder or
+#: one holding only these (what a run that stopped before its first checkpoint left).
+RUN_FILES = frozenset(
+    {CONFIG, CHECKPOINT, RUN_INFO, "metrics.csv", "policy.csv", "q_table.pt", "dqn.pt", "tb"}
+)
 #: Format of ``checkpoint.pt``: 2 wraps the learner's state with the learner and the config;
 #: 1 (earlier versions) was the tabular state itself, or the DQN's with ``kind``.
 CHECKPOINT_VERSION = 2
 CHECKPOINT_KIND = "torchnav-run"
 _DQN_V1_KIND = "torchnav-dqn"
-#: What a resumed run may change, and how: ``epochs`` only upwards (training continues),
-#: ``checkpoint_every`` freely (it does not change results).
-RESUMABLE = {"epochs": "raise", "checkpoint_every": "any"}
+#: What a resumed run may change, and how: ``epochs`` to no fewer than any seed has trained
+#: (:func:`trained_epochs`: training continues to the new target, which an interrupted run
+#: may lower), ``checkpoint_every`` freely (it does not change results).
+RESUMABLE = {"epochs": "trained", "checkpoint_every": "any"}
 
 C = TypeVar("C", bound="RunConfig")
 
 
-class RunError(ValueError):
-    """A training run cannot start or continue (bad arguments, nothing to resume, ...)."""
+class RunError(TorchnavError, ValueError):
+    """A training run cannot start or continue (bad arguments, nothing to resume, an
+    unusable folder, ...)."""
 
 
 class Interrupted(KeyboardInterrupt):
@@ -329,15 +341,17 @@ def resume_changes(
 ) -> list[tuple[str, Any, Any]]:
     """What resuming the run ``previous`` (in ``out``) with ``config`` changes.
 
-    Only :data:`RESUMABLE` keys may change: ``epochs`` upwards (the run trains the extra
-    epochs) and ``checkpoint_every``.
+    Only :data:`RESUMABLE` keys may change: ``epochs`` (the run trains up to the new
+    target; a run that has not reached its target may lower it, to no fewer than the most
+    epochs a seed has trained, :func:`trained_epochs`) and ``checkpoint_every``.
 
     Returns:
         ``(key, run's value, new value)`` for each change, keys dotted (``dqn.input``).
 
     Raises:
         RunError: another learner, or a change of any other key (naming the first such key,
-            the run's value and the given one), or fewer epochs.
+            the run's value and the given one), or fewer epochs than trained (a run with
+            no checkpoint in ``out`` counts as having trained all of its epochs).
     """
     if type(previous) is not type(config):
         raise RunError(
@@ -352,12 +366,46 @@ def resume_changes(
                 f"--resume: {key}: the run in {out} has {was!r}, given {now!r}; a resumed run "
                 f"keeps its configuration (only {' and '.join(RESUMABLE)} may change)"
             )
-        if rule == "raise" and now < was:
-            raise RunError(
-                f"--resume: {key}: the run in {out} has {was!r}, given {now!r}; it can only be "
-                "raised"
-            )
+        if rule == "trained" and now < was:
+            trained = trained_epochs(out)
+            trained = was if trained is None else min(trained, was)
+            if trained >= was:
+                raise RunError(
+                    f"--resume: {key}: the run in {out} has {was!r}, given {now!r}; it has "
+                    "trained them all, so it can only be raised"
+                )
+            if now < trained:
+                raise RunError(
+                    f"--resume: {key}: expected at least {trained} (the epochs the run in "
+                    f"{out} has trained of its {was}), got {now!r}"
+                )
     return changes
+
+
+def trained_epochs(out: str | Path) -> int | None:
+    """The most epochs any seed of the run in ``out`` has trained, as its checkpoint
+    records it (for a checkpoint of an earlier version, as its ``metrics.csv`` does);
+    ``None`` where ``out`` holds no checkpoint.
+
+    Raises:
+        RunError: what :func:`load_checkpoint` raises for an unusable checkpoint.
+    """
+    out = Path(out)
+    if not (out / CHECKPOINT).is_file():
+        return None
+    trained = _read_checkpoint(out / CHECKPOINT)["epochs_trained"]
+    if isinstance(trained, int):
+        return trained
+    rows = read_metrics(out / "metrics.csv") if (out / "metrics.csv").is_file() else []
+    return _epochs_trained(rows)
+
+
+def _epochs_trained(rows: Iterable[Mapping[str, Any]]) -> int:
+    """The most rows (epochs) of any one seed."""
+    counts: dict[Any, int] = {}
+    for row in rows:
+        counts[row["seed"]] = counts.get(row["seed"], 0) + 1
+    return max(counts.values(), default=0)
 
 
 # ---------------------------------------------------------------------------- scene
@@ -385,7 +433,8 @@ def check_run_folder(out: str | Path, resume: bool) -> tuple[Path, Path]:
 
     Raises:
         RunError: the parent folder is missing, ``out`` is a file, ``resume`` without a
-            checkpoint, or a new run into a folder that already holds one.
+            checkpoint, or a new run into a folder that already holds one or holds anything
+            a run does not write (:func:`foreign_names`).
     """
     out = Path(out)
     if not out.parent.exists():
@@ -399,7 +448,26 @@ def check_run_folder(out: str | Path, resume: bool) -> tuple[Path, Path]:
         raise RunError(
             f"out: {out} already holds a run; pass --resume to continue it or choose another folder"
         )
+    foreign = foreign_names(out)
+    if foreign:
+        shown = ", ".join(repr(name) for name in foreign[:3]) + (", ..." if foreign[3:] else "")
+        raise RunError(
+            f"out: expected an empty folder or a torchnav run, got {out} holding {shown}"
+        )
     return ckpt_path, out / CONFIG
+
+
+def foreign_names(out: str | Path) -> list[str]:
+    """The names in the folder ``out`` that no run writes (:data:`RUN_FILES`, a scene copy
+    ``scene.*``, ``*.tmp``), sorted; empty where ``out`` is missing."""
+    out = Path(out)
+    if not out.is_dir():
+        return []
+    return sorted(
+        p.name
+        for p in out.iterdir()
+        if p.name not in RUN_FILES and not p.name.startswith("scene.") and p.suffix != ".tmp"
+    )
 
 
 def open_run(
@@ -451,13 +519,15 @@ def save_checkpoint(
     out: str | Path, config: RunConfig, state: dict[str, Any], rows: list[dict[str, Any]]
 ) -> None:
     """Write ``checkpoint.pt`` (the learner's ``state``, with the learner and the
-    configuration) and ``metrics.csv`` (``rows`` so far), each whole, then renamed."""
+    configuration and the most epochs a seed has trained, :func:`trained_epochs`) and
+    ``metrics.csv`` (``rows`` so far), each whole, then renamed."""
     out = Path(out)
     payload = {
         "kind": CHECKPOINT_KIND,
         "version": CHECKPOINT_VERSION,
         "learner": config.learner,
         "config": config_toml_text(config),
+        "epochs_trained": _epochs_trained(rows),
         "state": state,
     }
     buf = io.BytesIO()
@@ -467,7 +537,8 @@ def save_checkpoint(
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
-    """``{"learner", "version", "config", "state"}`` of any checkpoint version."""
+    """``{"learner", "version", "config", "epochs_trained", "state"}`` of any checkpoint
+    version (``epochs_trained`` is ``None`` where it does not record it)."""
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # torch raises many kinds for a truncated or foreign file
@@ -482,6 +553,7 @@ def _read_checkpoint(path: Path) -> dict[str, Any]:
             "learner": payload.get("learner"),
             "version": version,
             "config": payload.get("config"),
+            "epochs_trained": payload.get("epochs_trained"),
             "state": payload.get("state"),
         }
     if kind == CHECKPOINT_KIND:
@@ -491,7 +563,13 @@ def _read_checkpoint(path: Path) -> dict[str, Any]:
         )
     if version == 1 and kind in (None, _DQN_V1_KIND):
         learner = "dqn" if kind == _DQN_V1_KIND else "tabular"
-        return {"learner": learner, "version": 1, "config": payload.get("config"), "state": payload}
+        return {
+            "learner": learner,
+            "version": 1,
+            "config": payload.get("config"),
+            "epochs_trained": None,
+            "state": payload,
+        }
     raise RunError(f"checkpoint: {path} is not a torchnav checkpoint (formats 1 to 2)")
 
 

@@ -14,7 +14,7 @@ import torch
 from torchnav.cli import main
 from training.dqn import DQNConfig, DQNTrainConfig, train_dqn
 from training.qlearning import TrainConfig, train
-from training.runs import RunError, load_run_config, read_metrics
+from training.runs import RunError, load_run_config, read_metrics, trained_epochs
 
 DATA = Path(__file__).parent / "data"
 SMALL = DQNConfig(buffer_size=1000, batch_size=32, learning_starts=48, frames_per_batch=16)
@@ -93,7 +93,60 @@ def test_resume_with_more_epochs_trains_them(tmp_path, capsys):
     rows = read_metrics(many / "metrics.csv")
     assert [(r["seed"], r["epoch"]) for r in rows] == [(s, e) for s in range(3) for e in range(5)]
     code, _, err = _cli(capsys, "train", "--out", str(many), "--resume", "--epochs", "4")
-    assert code == 2 and "only be raised" in err
+    assert code == 2 and "it has trained them all, so it can only be raised" in err
+
+
+def test_an_interrupted_run_finishes_at_fewer_epochs(tmp_path, capsys):
+    """A 3000-epoch run cut early is finished at fewer epochs: the target may drop to no
+    fewer than the epochs trained, and the run then equals one asked for that many."""
+    cut = tmp_path / "cut"
+    with pytest.raises(_Stop):
+        train(TrainConfig(epochs=3000, checkpoint_every=60), cut, progress=False,
+              on_checkpoint=_stop_at(3))  # fmt: skip
+    trained = trained_epochs(cut)
+    assert trained is not None and 0 < trained < 3000
+    assert trained == max(r["epoch"] for r in read_metrics(cut / "metrics.csv")) + 1
+    code, _, err = _cli(capsys, "train", "--out", str(cut), "--resume", "--epochs",
+                        str(trained - 1))  # fmt: skip
+    assert code == 2
+    assert err == (
+        f"torchnav: error: --resume: epochs: expected at least {trained} (the epochs the run "
+        f"in {cut} has trained of its 3000), got {trained - 1}\n"
+    )
+    target = trained + 2
+    code, _, err = _cli(capsys, "train", "--out", str(cut), "--resume", "--epochs", str(target),
+                        "--quiet")  # fmt: skip
+    assert code == 0 and f"epochs 3000 -> {target}" in err
+    train(TrainConfig(epochs=target), tmp_path / "fresh", progress=False)
+    assert _same_metrics(cut, tmp_path / "fresh")
+    assert load_run_config(cut, (TrainConfig,)).epochs == target
+    code, _, err = _cli(capsys, "train", "--out", str(cut), "--resume", "--epochs", "3")
+    assert code == 2 and "it has trained them all, so it can only be raised" in err
+
+
+def test_a_new_run_refuses_a_folder_holding_other_files(tmp_path, capsys):
+    """Only an empty folder, or one holding what a run writes, takes a new run; the error
+    names what is there and nothing is written."""
+    out = tmp_path / "mine"
+    out.mkdir()
+    for name in ("x.txt", "notes", "a.csv", "b.png"):
+        (out / name).write_text("mine")
+    code, _, err = _cli(capsys, "train", "--epochs", "2", "--out", str(out))
+    assert code == 2
+    assert err == (
+        "torchnav: error: out: expected an empty folder or a torchnav run, got "
+        f"{out} holding 'a.csv', 'b.png', 'notes', ...\n"
+    )
+    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "b.png", "notes", "x.txt"]
+    (tmp_path / "empty").mkdir()
+    assert main(["train", "--epochs", "2", "--quiet", "--out", str(tmp_path / "empty")]) == 0
+    # What a run that stopped before its first checkpoint left takes a new run.
+    left = tmp_path / "left"
+    shutil.copytree(tmp_path / "empty", left)
+    for name in ("checkpoint.pt", "metrics.csv", "policy.csv", "q_table.pt"):
+        (left / name).unlink()
+    assert main(["train", "--epochs", "2", "--quiet", "--out", str(left)]) == 0
+    assert _same_metrics(left, tmp_path / "empty")
 
 
 def test_dqn_resume_with_more_epochs_equals_a_longer_run(tmp_path):

@@ -11,6 +11,7 @@ import pytest
 import tomli_w
 import torch
 
+from layers.checks import TorchnavError
 from torchnav.config import to_dict
 from training.dqn import DQNConfig, DQNTrainConfig
 from training.qlearning import TrainConfig
@@ -20,12 +21,15 @@ from training.runs import (
     RunError,
     StopSignals,
     TensorBoard,
+    check_run_folder,
     config_from_toml_text,
     config_toml_text,
+    foreign_names,
     load_checkpoint,
     load_run_config,
     resume_changes,
     save_checkpoint,
+    trained_epochs,
 )
 
 BOTH = (TrainConfig, DQNTrainConfig)
@@ -83,7 +87,7 @@ def test_resume_changes():
     assert resume_changes(run, more, "R") == [("epochs", 5, 8), ("checkpoint_every", 100, 7)]
     assert resume_changes(run, run, "R") == []
     with pytest.raises(
-        RunError, match="epochs: the run in R has 5, given 4; it can only be raised"
+        RunError, match="epochs: the run in R has 5, given 4; it has trained them all, so it "
     ):
         resume_changes(run, DQNTrainConfig(epochs=4, checkpoint_every=100), "R")
     other = DQNTrainConfig(epochs=5, checkpoint_every=100, dqn=DQNConfig(input="distances"))
@@ -91,6 +95,42 @@ def test_resume_changes():
         resume_changes(run, other, "R")
     with pytest.raises(RunError, match="holds a 'dqn' run, not a 'tabular' run"):
         resume_changes(run, TrainConfig(epochs=5), "R")
+
+
+def test_resume_changes_lower_the_target_to_no_fewer_than_trained(tmp_path):
+    run = TrainConfig(epochs=10)
+    rows = [{"seed": s, "epoch": e, "path_length_cm": 1.0, "steps": 2, "collided": 0}
+            for s, n in ((0, 3), (1, 4)) for e in range(n)]  # fmt: skip
+    save_checkpoint(tmp_path, run, {}, rows)
+    assert trained_epochs(tmp_path) == 4
+    assert resume_changes(run, TrainConfig(epochs=4), tmp_path) == [("epochs", 10, 4)]
+    with pytest.raises(RunError, match=r"epochs: expected at least 4 \(the epochs the run in "):
+        resume_changes(run, TrainConfig(epochs=3), tmp_path)
+    # A checkpoint that does not record it: the count comes from metrics.csv.
+    payload = torch.load(tmp_path / CHECKPOINT, weights_only=False)
+    del payload["epochs_trained"]
+    (tmp_path / CHECKPOINT).write_bytes(_payload(payload))
+    assert trained_epochs(tmp_path) == 4
+    assert trained_epochs(tmp_path / "none") is None
+
+
+def test_run_error_is_a_torchnav_error_and_a_value_error():
+    assert issubclass(RunError, TorchnavError) and issubclass(RunError, ValueError)
+
+
+def test_check_run_folder_takes_an_empty_folder_or_a_runs_files(tmp_path):
+    (tmp_path / "tb").mkdir()
+    for name in (CONFIG, "scene.toml", "metrics.csv.tmp"):
+        (tmp_path / name).write_text("")
+    assert foreign_names(tmp_path) == []
+    check_run_folder(tmp_path, resume=False)
+    (tmp_path / "x.txt").write_text("")
+    assert foreign_names(tmp_path) == ["x.txt"]
+    with pytest.raises(RunError) as err:
+        check_run_folder(tmp_path, resume=False)
+    assert str(err.value) == (
+        f"out: expected an empty folder or a torchnav run, got {tmp_path} holding 'x.txt'"
+    )
 
 
 def _payload(obj: object) -> bytes:

@@ -61,6 +61,7 @@ __all__ = [
     "CHECKPOINT_KIND",
     "CHECKPOINT_VERSION",
     "CONFIG",
+    "HPARAMS_SUFFIX",
     "METRICS_COLUMNS",
     "POLICY_COLUMNS",
     "RUN_FILES",
@@ -100,6 +101,7 @@ __all__ = [
     "sorted_rows",
     "summarize",
     "trained_epochs",
+    "write_hparams",
     "write_metrics",
     "write_policy",
 ]
@@ -718,10 +720,11 @@ class TensorBoard:
 
     def hparams(self, seed: int, hparams: dict[str, Any], rows: Sequence[Mapping]) -> None:
         """Log the seed's hyperparameters against ``hparam/mean_path_last100_cm``, the mean
-        path length of its last 100 ``rows``."""
+        path length of its last 100 ``rows``, replacing what an earlier part of the run
+        logged (:func:`write_hparams`: one final value per seed)."""
         tail = [r["path_length_cm"] for r in rows[-100:]]
         metrics = {"hparam/mean_path_last100_cm": sum(tail) / max(len(tail), 1)}
-        self._writers[seed].add_hparams(hparams, metrics, run_name=".")
+        write_hparams(self._writers[seed].log_dir, hparams, metrics)
 
     def flush(self) -> None:
         """Write the events so far to disk."""
@@ -732,6 +735,62 @@ class TensorBoard:
         """Flush and close the event files."""
         for w in self._writers.values():
             w.close()
+
+
+#: The name ending of the events file that holds a seed's hyperparameters and final metrics.
+HPARAMS_SUFFIX = ".hparams"
+_HPARAMS_TAGS = ("_hparams_/", "hparam/")
+
+
+def write_hparams(
+    folder: str | Path,
+    hparams: Mapping[str, Any],
+    metrics: Mapping[str, float],
+    domains: Mapping[str, Sequence[Any]] | None = None,
+) -> None:
+    """Write one TensorBoard HParams session into ``folder`` (a seed's ``tb/seed_<s>``):
+    its ``hparams`` (numbers, strings, booleans) against its ``metrics`` (tags
+    ``hparam/...``), in an events file ``*.hparams``; then remove the events files in
+    ``folder`` that held nothing but an earlier session (what a resumed run or an earlier
+    version logged), so that the seed has one final value per metric.
+
+    Args:
+        folder: The seed's TensorBoard folder (created).
+        hparams: Name -> value.
+        metrics: Tag -> value; every tag starts with ``hparam/``.
+        domains: Name -> all values the hyperparameter takes in the experiment (a sweep's
+            grid), so that every session of it describes the same experiment.
+
+    Raises:
+        ValueError: a metric tag that does not start with ``hparam/``.
+    """
+    from torch.utils.tensorboard import SummaryWriter
+    from torch.utils.tensorboard.summary import hparams as hparams_summaries
+
+    bad = [tag for tag in metrics if not tag.startswith("hparam/")]
+    if bad:
+        raise ValueError(f"metrics: expected tags starting with 'hparam/', got {bad[0]!r}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    earlier = [p for p in folder.glob("events.out.tfevents.*") if _only_hparams(p)]
+    summaries = hparams_summaries(
+        dict(hparams), dict(metrics), {k: list(v) for k, v in (domains or {}).items()}
+    )
+    with SummaryWriter(str(folder), filename_suffix=HPARAMS_SUFFIX) as writer:
+        for summary in summaries:
+            writer.file_writer.add_summary(summary)
+        for tag, value in metrics.items():
+            writer.add_scalar(tag, value)
+    for path in earlier:
+        path.unlink()
+
+
+def _only_hparams(path: Path) -> bool:
+    """Whether the events file ``path`` holds an HParams session and nothing else."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    tags = [v.tag for event in EventFileLoader(str(path)).Load() for v in event.summary.value]
+    return bool(tags) and all(tag.startswith(_HPARAMS_TAGS) for tag in tags)
 
 
 # ---------------------------------------------------------------------------- interrupts

@@ -31,6 +31,9 @@ runs the cells on a backend of :data:`BACKENDS` and writes
 - ``sweep.png`` — the late-epoch mean path length against the swept key
   (:func:`plot_key`), one line per combination of the other varying keys;
 - ``failures.txt`` — where cells failed: their folders, errors and tracebacks;
+- in each finished cell's ``tb/seed_<s>``, the HParams session of the cell's keys and the
+  seed against ``hparam/late_mean_path_cm``, so that ``tensorboard --logdir OUT`` shows
+  every cell and seed in one HParams view;
 - ``ray.log`` — ``--backend ray``: what Ray's own code printed on stderr while the sweep
   started or stopped it (its C++ log lines), kept off the terminal.
 
@@ -1005,6 +1008,7 @@ def run_sweep(
         wall_time_s=time.perf_counter() - start,
     )
     result.rows = _sweep_rows(spec, result)
+    _write_sessions(spec, result)
     if reports:
         _write_reports(spec, result)
     return result
@@ -1021,6 +1025,42 @@ def _sweep_rows(spec: Spec, result: SweepResult) -> list[dict[str, Any]]:
         head = {"cell": cell.folder, **{k: _text(_value(cell.config, k)) for k in keys}}
         rows.extend({**head, **row} for row in cell_rows(metrics, spec.late_epochs))
     return rows
+
+
+def _hparam(value: Any) -> float | str | bool | None:
+    """A key's value as a TensorBoard hyperparameter (numbers as floats, lists as text)."""
+    if value is None or isinstance(value, bool | str):
+        return value
+    return float(value) if runs.is_real(value) else _text(value)
+
+
+def _write_sessions(spec: Spec, result: SweepResult) -> None:
+    """Make the sweep's folder one TensorBoard HParams view: each finished cell's seeds
+    log the cell (its folder and its keys' values) and the seed against
+    ``hparam/late_mean_path_cm`` (``sweep.csv``'s late-epoch mean path), replacing the
+    learner's own session (:func:`training.runs.write_hparams`). Every session describes
+    the same experiment: each key's domain is its values over all of the spec's cells."""
+    every = spec.cells()
+    values = {"cell": [c.folder for c in every]}
+    values.update({k: [_hparam(_value(c.config, k)) for c in every] for k in spec.keys()})
+    values["seed"] = [float(s) for c in every for s in c.config.seed_list]
+    by_cell = {cell.folder: cell for cell in result.cells}
+    for row in result.rows:
+        cell = by_cell[row["cell"]]
+        hparams = {"cell": cell.folder}
+        hparams.update({k: _hparam(_value(cell.config, k)) for k in spec.keys()})
+        hparams["seed"] = float(row["seed"])
+        given = {k: v for k, v in hparams.items() if v is not None}
+        domains = {
+            k: sorted({v for v in values[k] if type(v) is type(value)})
+            for k, value in given.items()
+        }
+        runs.write_hparams(
+            result.out / cell.folder / "tb" / f"seed_{row['seed']}",
+            given,
+            {"hparam/late_mean_path_cm": float(row["late_mean_path_cm"])},
+            domains,
+        )
 
 
 def _cell_stats(result: SweepResult) -> dict[str, dict[str, tuple[float, float | None]]]:

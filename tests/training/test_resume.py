@@ -124,6 +124,46 @@ def test_an_interrupted_run_finishes_at_fewer_epochs(tmp_path, capsys):
     assert code == 2 and "it has trained them all, so it can only be raised" in err
 
 
+def _sessions(seed_dir: Path) -> list[tuple[dict, dict]]:
+    """Each HParams session logged in a seed's TensorBoard folder: (hparams, metrics)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import metadata
+
+    sessions = []
+    for path in sorted(seed_dir.glob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(path))
+        acc.Reload()
+        try:
+            content = acc.PluginTagToContent("hparams")
+        except KeyError:  # a file of scalars and images only
+            continue
+        if metadata.SESSION_START_INFO_TAG in content:
+            start = metadata.parse_session_start_info_plugin_data(
+                content[metadata.SESSION_START_INFO_TAG]
+            )
+            hparams = {k: v.WhichOneof("kind") and getattr(v, v.WhichOneof("kind"))
+                       for k, v in start.hparams.items()}  # fmt: skip
+            metrics = {t: acc.Scalars(t)[-1].value for t in acc.Tags()["scalars"]
+                       if t.startswith("hparam/")}  # fmt: skip
+            sessions.append((hparams, metrics))
+    return sessions
+
+
+def test_a_resumed_run_logs_one_hparams_session_per_seed(tmp_path):
+    """The hparams of a run resumed twice: one session per seed, its metric over the
+    whole run's last epochs."""
+    run = tmp_path / "run"
+    train(TrainConfig(epochs=3, seeds=2), run, progress=False)
+    train(TrainConfig(epochs=5, seeds=2), run, resume=True, progress=False)
+    train(TrainConfig(epochs=7, seeds=2), run, resume=True, progress=False)
+    rows = read_metrics(run / "metrics.csv")
+    for seed in (0, 1):
+        ((hparams, metrics),) = _sessions(run / "tb" / f"seed_{seed}")
+        assert hparams["seed"] == seed and hparams["sensor"] == "gt"
+        paths = [r["path_length_cm"] for r in rows if r["seed"] == seed]
+        assert metrics == {"hparam/mean_path_last100_cm": pytest.approx(sum(paths) / 7)}
+
+
 def test_a_new_run_refuses_a_folder_holding_other_files(tmp_path, capsys):
     """Only an empty folder, or one holding what a run writes, takes a new run; the error
     names what is there and nothing is written."""

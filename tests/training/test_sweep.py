@@ -193,6 +193,49 @@ def test_sweep_csv_and_summary_from_the_cells_metrics(example):
     assert not (out / "failures.txt").exists()
 
 
+def test_the_sweep_folder_is_one_hparams_view(example):
+    """What TensorBoard's HParams plugin reads from ``--logdir SWEEP_DIR`` (per run, per
+    tag, the plugin's content): one session per cell and seed, with the cell's keys and
+    the seed, against sweep.csv's late-epoch mean path; every run describes the same
+    experiment (so whichever TensorBoard picks, the view lists every key)."""
+    from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
+    from tensorboard.plugins.hparams import metadata
+
+    _, out = example
+    mux = EventMultiplexer().AddRunsFromDirectory(str(out))
+    mux.Reload()
+    content = mux.PluginRunToTagToContent(metadata.PLUGIN_NAME)
+    start_tag = metadata.SESSION_START_INFO_TAG
+    starts = {run: metadata.parse_session_start_info_plugin_data(tags[start_tag])
+              for run, tags in content.items() if start_tag in tags}  # fmt: skip
+    expected = {f"{c}/tb/seed_{s}" for c in FOLDERS for s in (0, 1)}
+    assert set(starts) == expected
+    late = {f"{r['cell']}/tb/seed_{r['seed']}": float(r["late_mean_path_cm"])
+            for r in csv.DictReader((out / "sweep.csv").open())}  # fmt: skip
+    for run, start in starts.items():
+        cell, seed = run.split("/tb/seed_")
+        keys = dict(part.split("=") for part in cell.split(","))
+        assert {k: v.WhichOneof("kind") for k, v in start.hparams.items()} == {
+            "cell": "string_value", "scene": "string_value", "sensor": "string_value",
+            "env.turn_deg": "number_value", "seed": "number_value",
+        }  # fmt: skip
+        assert start.hparams["cell"].string_value == cell
+        assert start.hparams["sensor"].string_value == keys["sensor"]
+        assert start.hparams["env.turn_deg"].number_value == float(keys["env.turn_deg"])
+        assert start.hparams["seed"].number_value == int(seed)
+        (metric,) = mux.Scalars(run, "hparam/late_mean_path_cm")
+        assert metric.value == pytest.approx(late[run], rel=1e-6)
+    experiments = {content[run][metadata.EXPERIMENT_TAG] for run in starts}
+    assert len(experiments) == 1
+    experiment = metadata.parse_experiment_plugin_data(experiments.pop())
+    assert [h.name for h in experiment.hparam_infos] == [
+        "cell", "scene", "sensor", "env.turn_deg", "seed"
+    ]  # fmt: skip
+    turn = next(h for h in experiment.hparam_infos if h.name == "env.turn_deg")
+    assert [v.number_value for v in turn.domain_discrete.values] == [20.0, 30.0]
+    assert [m.name.tag for m in experiment.metric_infos] == ["hparam/late_mean_path_cm"]
+
+
 def test_cells_are_ordinary_runs(example, tmp_path):
     """A cell's folder is what torchnav train writes for its configuration, and it can be
     rerun from its config.toml and resumed alone."""

@@ -29,7 +29,8 @@ runs the cells on a backend of :data:`BACKENDS` and writes
   (Student's t: ``mean +- t(0.975, n - 1) s / sqrt(n)``, ``s`` the seeds' sample standard
   deviation);
 - ``sweep.png`` — the late-epoch mean path length against the swept key
-  (:func:`plot_key`), one line per combination of the other varying keys;
+  (:func:`plot_key`, :func:`sweep_figure`), one series per combination of the other
+  varying keys: lines over a numeric key, points over a categorical one;
 - ``failures.txt`` — where cells failed: their folders, errors and tracebacks;
 - in each finished cell's ``tb/seed_<s>``, the HParams session of the cell's keys and the
   seed against ``hparam/late_mean_path_cm``, so that ``tensorboard --logdir OUT`` shows
@@ -83,10 +84,13 @@ __all__ = [
     "Spec",
     "SweepResult",
     "cell_rows",
+    "field_doc",
+    "key_unit",
     "load_spec",
     "native_stderr_to",
     "plot_key",
     "run_sweep",
+    "sweep_figure",
     "t_quantile",
 ]
 
@@ -1127,13 +1131,64 @@ def _summary_text(spec: Spec, result: SweepResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _figure_png(spec: Spec, result: SweepResult) -> bytes:
+#: Unit words of the configuration's field documentation, as ``sweep.png`` writes them.
+_UNITS = {"cm": "cm", "mm": "mm", "m": "m", "deg": "deg", "degrees": "deg", "rad": "rad",
+          "radians": "rad", "px": "px", "pixels": "px", "seconds": "s"}  # fmt: skip
+_UNIT_RE = re.compile(r"(?:\bin |, |\()(" + "|".join(_UNITS) + r")\b")
+
+
+def field_doc(config: Any, key: str) -> str:
+    """The documentation of a dotted key's field (the string after the field in its
+    dataclass, as in :class:`torchnav.config.EnvConfig`); empty where there is none."""
+    import ast
+    import inspect
+
+    *path, name = key.split(".")
+    owner = config
+    for part in path:
+        owner = getattr(owner, part, None)
+    if not dataclasses.is_dataclass(owner):
+        return ""
+    for cls in type(owner).__mro__:
+        try:
+            tree = ast.parse(inspect.getsource(cls))
+        except (OSError, TypeError, SyntaxError):
+            continue
+        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+        for field_node, doc in itertools.pairwise(body):
+            if (
+                isinstance(field_node, ast.AnnAssign)
+                and isinstance(field_node.target, ast.Name)
+                and field_node.target.id == name
+                and isinstance(doc, ast.Expr)
+                and isinstance(doc.value, ast.Constant)
+                and isinstance(doc.value.value, str)
+            ):
+                return inspect.cleandoc(doc.value.value)
+    return ""
+
+
+def key_unit(config: Any, key: str) -> str:
+    """A dotted key's unit: from the field's name (``turn_deg``: deg, ``step_cm``: cm),
+    else the first unit its documentation names ("in degrees", ", cm", "(px)"); empty
+    where neither names one."""
+    suffix = key.rsplit(".", 1)[-1].rsplit("_", 1)[-1]
+    if "_" in key.rsplit(".", 1)[-1] and suffix in _UNITS:
+        return _UNITS[suffix]
+    found = _UNIT_RE.search(field_doc(config, key))
+    return _UNITS[found.group(1)] if found else ""
+
+
+def sweep_figure(spec: Spec, result: SweepResult) -> Any:
+    """``sweep.png``'s figure: per finished cell the late-epoch mean path length over the
+    seeds against :func:`plot_key`, one series per combination of the other varying keys.
+    A numeric key's series are lines; a categorical key's (``sensor``, ``learner``) are
+    points side by side at each value. Whiskers are the 95 % t-intervals (drawn with two
+    seeds or more, clipped at 0 m); the axis names the key's unit (:func:`key_unit`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from torchnav.plotting import png_bytes
 
     stats = _cell_stats(result)
     done = [c for c in result.cells if c.folder in stats]
@@ -1141,37 +1196,52 @@ def _figure_png(spec: Spec, result: SweepResult) -> bytes:
     varying, fixed = _varying(spec, result.cells)
     others = [k for k in varying if k != x_key]
     numeric = all(runs.is_real(_value(c.config, x_key)) for c in result.cells)
-    positions = {}
-    if not numeric:
-        labels = _unique([_text(_value(c.config, x_key)) for c in result.cells])
-        positions = {label: i for i, label in enumerate(labels)}
-    lines: dict[tuple[str, ...], list[tuple[float, float, float]]] = {}
+    labels = _unique([_text(_value(c.config, x_key)) for c in result.cells])
+    series: dict[tuple[str, ...], list[tuple[float, float, float | None]]] = {}
     for cell in done:
         group = tuple(f"{k}={_text(_value(cell.config, k))}" for k in others)
         x = _value(cell.config, x_key)
-        x = float(x) if numeric else positions[_text(x)]
-        mean, half = stats[cell.folder]["late"]
-        lines.setdefault(group, []).append((x, mean, 0.0 if half is None else half))
+        x = float(x) if numeric else labels.index(_text(x))
+        series.setdefault(group, []).append((x, *stats[cell.folder]["late"]))
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for group, points in lines.items():
+    width = 0.0 if numeric else min(0.6 / max(len(series), 1), 0.2)
+    intervals = False
+    for i, (group, points) in enumerate(series.items()):
         points.sort()
-        xs, ys, es = zip(*points, strict=True)
-        ax.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label=", ".join(group) or None)
+        xs = [x + (i - (len(series) - 1) / 2) * width for x, _, _ in points]
+        ys = [mean for _, mean, _ in points]
+        halves = [0.0 if half is None else half for _, _, half in points]
+        intervals |= any(half is not None for _, _, half in points)
+        below = [min(half, mean) for half, mean in zip(halves, ys, strict=True)]  # >= 0 m
+        style = "-" if numeric else "none"
+        label = ", ".join(group) or None
+        ax.errorbar(xs, ys, yerr=[below, halves], marker="o", capsize=3, ls=style, label=label)
     if not numeric:
-        ax.set_xticks(list(positions.values()), list(positions))
+        ax.set_xticks(range(len(labels)), labels)
+        ax.set_xlim(-0.5, len(labels) - 0.5)
+    unit = key_unit(result.cells[0].config, x_key)
+    ax.set_xlabel(f"{x_key} ({unit})" if unit else x_key)
     late = min(spec.late_epochs, spec.epochs)
-    ax.set_xlabel(x_key)
     ax.set_ylabel(f"path length (m), mean of the last {late} epochs")
-    title = f"{spec.seeds} seeds, 95 % CI (t)"
+    ax.set_ylim(bottom=0.0)
+    title = f"{spec.seeds} seeds, mean" + (" and 95 % CI (t)" if intervals else "")
     if fixed:
-        title += "; " + ", ".join(
-            f"{k} = {_text(_value(result.cells[0].config, k))}" for k in fixed
-        )
+        first = result.cells[0].config
+        title += "; " + ", ".join(f"{k} = {_text(_value(first, k))}" for k in fixed)
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     if others:
-        ax.legend(fontsize=7, ncol=1 if len(lines) <= 8 else 2)
+        ax.legend(fontsize=7, ncol=1 if len(series) <= 8 else 2)
     fig.tight_layout()
+    return fig
+
+
+def _figure_png(spec: Spec, result: SweepResult) -> bytes:
+    import matplotlib.pyplot as plt
+
+    from torchnav.plotting import png_bytes
+
+    fig = sweep_figure(spec, result)
     data = png_bytes(fig)
     plt.close(fig)
     return data

@@ -27,10 +27,14 @@ from training.runs import RunError, config_toml_text, read_metrics
 from training.sweep import (
     BACKENDS,
     Spec,
+    SweepResult,
+    field_doc,
     get_backend,
+    key_unit,
     load_spec,
     native_stderr_to,
     run_sweep,
+    sweep_figure,
     t_quantile,
 )
 
@@ -234,6 +238,65 @@ def test_the_sweep_folder_is_one_hparams_view(example):
     turn = next(h for h in experiment.hparam_infos if h.name == "env.turn_deg")
     assert [v.number_value for v in turn.domain_discrete.values] == [20.0, 30.0]
     assert [m.name.tag for m in experiment.metric_infos] == ["hparam/late_mean_path_cm"]
+
+
+def _result(spec: Spec, late_m: dict[str, list[float]]) -> SweepResult:
+    """A finished sweep of ``spec`` whose cells' seeds had these late mean paths (m)."""
+    cells = spec.cells()
+    rows = [{"cell": c.folder, "seed": s, "late_mean_path_cm": 100 * v, "final_path_cm": 0.0,
+             "collisions": 0} for c in cells for s, v in enumerate(late_m[c.folder])]  # fmt: skip
+    infos = {c.folder: {} for c in cells}
+    return SweepResult(Path("sw"), cells, infos, {}, rows, "local", 1, 0.0)
+
+
+def _whiskers(ax) -> list[float]:
+    """The lower and upper ends of every interval drawn."""
+    from matplotlib.collections import LineCollection
+
+    ends = [y for c in ax.collections if isinstance(c, LineCollection)
+            for seg in c.get_segments() for _, y in seg]  # fmt: skip
+    return ends
+
+
+def test_sweep_figure_of_a_categorical_key_draws_points_with_clipped_intervals():
+    import matplotlib.pyplot as plt
+
+    spec = Spec.from_toml_text('epochs = 5\nseeds = 3\n[grid]\nsensor = ["gt", "stereo"]\n')
+    late = {"sensor=gt": [0.1, 0.1, 3.0], "sensor=stereo": [2.0, 2.1, 2.2]}
+    fig = sweep_figure(spec, _result(spec, late))
+    ax = fig.axes[0]
+    (line,) = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+    assert line.get_linestyle() == "None"  # points, not a line between sensors
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["gt", "stereo"]
+    assert "95 % CI" in ax.get_title()
+    ends = _whiskers(ax)
+    assert min(ends) == 0.0  # gt's interval reaches below 0 m: clipped there
+    assert max(ends) > 3.0
+    assert ax.get_xlabel() == "sensor"
+    plt.close(fig)
+
+
+def test_sweep_figure_of_a_numeric_key_draws_lines_and_names_the_unit():
+    import matplotlib.pyplot as plt
+
+    spec = Spec.from_toml_text('epochs = 5\nseeds = 1\n[grid]\n"env.turn_deg" = [20.0, 30.0]\n')
+    late = {"env.turn_deg=20.0": [1.0], "env.turn_deg=30.0": [2.0]}
+    fig = sweep_figure(spec, _result(spec, late))
+    ax = fig.axes[0]
+    (line,) = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+    assert line.get_linestyle() == "-"
+    assert ax.get_xlabel() == "env.turn_deg (deg)"
+    assert "CI" not in ax.get_title()  # one seed: no interval drawn, none named
+    plt.close(fig)
+
+
+def test_key_units_come_from_the_field_and_its_documentation():
+    config = TrainConfig()
+    assert key_unit(config, "env.turn_deg") == "deg"
+    assert key_unit(config, "env.clearance") == "cm"  # "Minimum distance ..., cm."
+    assert key_unit(config, "learning.alpha") == ""
+    assert key_unit(config, "sensor") == ""
+    assert field_doc(config, "env.clearance").startswith("Minimum distance of a start pose")
 
 
 def test_cells_are_ordinary_runs(example, tmp_path):

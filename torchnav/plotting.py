@@ -16,6 +16,8 @@ from torchnav.io import atomic_write_many, check_output_path
 __all__ = [
     "FIG3_PANELS",
     "SKY",
+    "fig3_panels",
+    "fig3_signals",
     "figure3",
     "png_bytes",
     "quiver",
@@ -205,7 +207,8 @@ def _segmentation(ax: Any, ground: np.ndarray, wall: np.ndarray, title: str) -> 
 
 
 #: Curves closer than this (max absolute difference of the mean response) are drawn as one
-#: above the other: the later one dashed, and its legend entry says which it equals.
+#: above the other: the later one dashed, and its legend entry says which one it is close to
+#: and how close.
 _SAME_CURVE = 0.02
 
 
@@ -218,16 +221,24 @@ def _curves(
     xlabel: str,
     labels: list[str],
     log: bool | str = True,
+    legend_loc: str = "best",
 ) -> None:
-    """Tuning curves over ``bank`` with dotted lines at the true values. A curve that
-    coincides with an earlier one is dashed and labelled so, e.g. ``d3 (-60) = d2``."""
+    """Tuning curves over ``bank`` with dotted lines at the true values. A curve within
+    :data:`_SAME_CURVE` of an earlier one is dashed over it and its label says how close
+    it is, e.g. ``d3 (-60), dashed: within 0.015 of d2`` (close, not equal: the distances
+    read from the two may still differ), or ``same curve as d2`` (within 0.0005). The
+    legend goes to ``legend_loc`` (matplotlib's name of a place)."""
     rows = np.atleast_2d(curves)
     for k, c in enumerate(rows):
         label = labels[k] if k < len(labels) else None
-        same = [j for j in range(k) if np.max(np.abs(rows[j] - c)) < _SAME_CURVE]
+        gaps = {j: float(np.max(np.abs(rows[j] - c))) for j in range(k)}
+        same = [j for j, gap in gaps.items() if gap < _SAME_CURVE]
         style: dict[str, Any] = {}
         if same and label is not None:
-            label += f" = {labels[same[0]].split()[0]} (dashed)"
+            gap, other = gaps[same[0]], labels[same[0]].split()[0]
+            label += (
+                f", dashed: {'same curve as' if gap < 5e-4 else f'within {gap:.2g} of'} {other}"
+            )
             style = {"ls": (0, (4, 3)), "lw": 1.8}
         line = ax.plot(bank, c, label=label, **style)[0]
         if truth is not None:
@@ -243,7 +254,7 @@ def _curves(
     ax.set_xlabel(xlabel)
     ax.set_ylabel("mean response")
     if labels:
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc=legend_loc)
 
 
 def figure3(out: Path) -> list[Path]:
@@ -272,6 +283,37 @@ def figure3(out: Path) -> list[Path]:
     out = Path(out)
     for name in (*(f"fig3_{p}.png" for p in FIG3_PANELS), "figure3.png"):
         check_output_path(out / name)
+    signals = fig3_signals()
+    panels = fig3_panels(signals)
+    assert [name for name, _ in panels] == list(FIG3_PANELS)
+    files: list[tuple[Path, bytes]] = []
+    big, axes = plt.subplots(3, 4, figsize=(18, 12))
+    for (name, draw), ax in zip(panels, axes.flat, strict=False):
+        draw(ax)
+        fig, single = plt.subplots(figsize=(5.5, 4.5))
+        draw(single)
+        fig.tight_layout()
+        files.append((out / f"fig3_{name}.png", png_bytes(fig, 100)))
+        plt.close(fig)
+    axes.flat[-1].axis("off")
+    text = _fig3_text(signals["gt"], signals["stereo"], signals["flow"])
+    axes.flat[-1].text(0.0, 0.5, text, family="monospace", fontsize=9, va="center")
+    big.suptitle("Fig. 3 reproduced: scene fig3, pose (10, 5, 30 deg), v = 0, omega = 30 deg/frame")
+    big.tight_layout()
+    files.append((out / "figure3.png", png_bytes(big, 90)))
+    plt.close(big)
+    atomic_write_many(files)
+    return [path for path, _ in files]
+
+
+def fig3_signals() -> dict[str, Any]:
+    """What Fig. 3 shows, computed: the scene ``fig3`` seen from its pose with its motion.
+
+    Returns:
+        ``scene``, ``directions`` (deg), ``arrays`` (:func:`torchnav.sensors.render_signals`),
+        ``valid`` (bool image), ``gt`` (true distances, cm), ``stereo`` and ``flow`` (the
+        sensors' module outputs), ``omega_deg`` and ``true_vt`` (cm/frame).
+    """
     import torch
 
     from layers import FlowParams
@@ -288,39 +330,68 @@ def figure3(out: Path) -> list[Path]:
     )
     v, omega_deg = FIG3_MOTION
     arrays = render_signals(scene, FIG3_POSE, FIG3_MOTION, camera)
-    gt = ground_truth_distances(scene, pose, camera, directions)[0].tolist()
     valid = arrays["valid"].astype(bool)
     valid_t = torch.from_numpy(valid)[None]
-    stereo = StereoSensor(scene, camera, directions).module(
-        torch.from_numpy(arrays["disparity"])[None], valid_t
-    )
-    flow = FlowSensor(scene, camera, directions).module(
-        torch.from_numpy(arrays["flow"])[None], valid_t
-    )
-    dist_bank = stereo.curves.new_tensor(np.exp(np.linspace(0, np.log(100.0), 99))).numpy()
-    names = ["d1 (+60)", "d2 (0)", "d3 (-60)"]
-    a = FlowParams().offset
-    true_vt = v - a * np.radians(omega_deg)
+    return {
+        "scene": scene,
+        "directions": directions,
+        "arrays": arrays,
+        "valid": valid,
+        "gt": ground_truth_distances(scene, pose, camera, directions)[0].tolist(),
+        "stereo": StereoSensor(scene, camera, directions).module(
+            torch.from_numpy(arrays["disparity"])[None], valid_t
+        ),
+        "flow": FlowSensor(scene, camera, directions).module(
+            torch.from_numpy(arrays["flow"])[None], valid_t
+        ),
+        "omega_deg": omega_deg,
+        "true_vt": v - FlowParams().offset * np.radians(omega_deg),
+    }
 
-    yaw_bank = np.linspace(-100, 100, int(flow.yaw_curve.shape[-1]))
-    mags = np.exp(np.linspace(np.log(1e-2), np.log(1e2), flow.vt_curve.shape[-1] // 2))
-    vt_bank = np.concatenate([-mags[::-1], mags])
-    panels: list[tuple[str, Any]] = [
+
+#: The rays' names in Fig. 3's legends.
+_RAY_NAMES = ["d1 (+60)", "d2 (0)", "d3 (-60)"]
+
+
+def fig3_panels(signals: dict[str, Any]) -> list[tuple[str, Any]]:
+    """Fig. 3's panels for :func:`fig3_signals`' ``signals``: ``(name, draw)`` per name of
+    :data:`FIG3_PANELS`, ``draw(ax)`` drawing the panel into a matplotlib axes."""
+    return [*_fig3_stereo_panels(signals), *_fig3_flow_panels(signals)]
+
+
+def _distance_bank(signals: dict[str, Any]) -> np.ndarray:
+    """The distances (cm) of the sensors' tuning curves, as drawn."""
+    return signals["stereo"].curves.new_tensor(np.exp(np.linspace(0, np.log(100.0), 99))).numpy()
+
+
+def _fig3_stereo_panels(signals: dict[str, Any]) -> list[tuple[str, Any]]:
+    """Panels (a) to (e): the top view, depth, disparity, the stereo segmentation and the
+    stereo distance tuning."""
+    from torchnav.scene import FIG3_POSE
+
+    arrays, valid, gt, stereo = (signals[k] for k in ("arrays", "valid", "gt", "stereo"))
+    estimates = {
+        "stereo": stereo.distances[0].tolist(),
+        "flow": signals["flow"].distances[0].tolist(),
+    }
+    return [
         (
             "a_top_view",
             lambda ax: _top_view(
-                ax,
-                scene,
-                FIG3_POSE,
-                directions,
-                gt,
-                {"stereo": stereo.distances[0].tolist(), "flow": flow.distances[0].tolist()},
+                ax, signals["scene"], FIG3_POSE, signals["directions"], gt, estimates
             ),
         ),
-        ("b_depth", lambda ax: _image(ax, arrays["depth"], valid, "(b) depth Z (cm)", "magma")),
+        (
+            "b_depth",
+            lambda ax: _image(
+                ax, arrays["depth"], valid, "(b) depth Z (cm)", "magma", label="Z (cm)"
+            ),
+        ),
         (
             "c_disparity",
-            lambda ax: _image(ax, arrays["disparity"], valid, "(c) disparity (cm), eq. 1"),
+            lambda ax: _image(
+                ax, arrays["disparity"], valid, "(c) disparity (cm), eq. 1", label="disparity (cm)"
+            ),
         ),
         (
             "d_stereo_segmentation",
@@ -332,14 +403,25 @@ def figure3(out: Path) -> list[Path]:
             "e_stereo_tuning",
             lambda ax: _curves(
                 ax,
-                dist_bank,
+                _distance_bank(signals),
                 stereo.curves[0].numpy(),
                 gt,
                 "(e) stereo distance tuning, eq. 8",
                 "distance (cm)",
-                names,
+                _RAY_NAMES,
             ),
         ),
+    ]
+
+
+def _fig3_flow_panels(signals: dict[str, Any]) -> list[tuple[str, Any]]:
+    """Panels (f) to (k): the optic flow, yaw-rate tuning, the ``|V|`` map, the flow
+    segmentation, speed tuning and the flow distance tuning."""
+    arrays, valid, flow = signals["arrays"], signals["valid"], signals["flow"]
+    yaw_bank = np.linspace(-100, 100, int(flow.yaw_curve.shape[-1]))
+    mags = np.exp(np.linspace(np.log(1e-2), np.log(1e2), flow.vt_curve.shape[-1] // 2))
+    vt_bank = np.concatenate([-mags[::-1], mags])
+    return [
         ("f_flow", lambda ax: quiver(ax, arrays["flow"], valid, "(f) optic flow, eq. 3")),
         (
             "g_yaw_tuning",
@@ -347,7 +429,7 @@ def figure3(out: Path) -> list[Path]:
                 ax,
                 yaw_bank,
                 flow.yaw_curve[0].numpy()[None],
-                [omega_deg],
+                [signals["omega_deg"]],
                 "(g) yaw-rate tuning, eq. 9",
                 "omega (deg/frame)",
                 [],
@@ -361,6 +443,7 @@ def figure3(out: Path) -> list[Path]:
                 flow.reciprocal_depth[0].numpy(),
                 flow.reciprocal_depth_valid[0].numpy(),
                 "(h) |V| map (1/frame), eq. 10",
+                label="|V| (1/frame)",
             ),
         ),
         (
@@ -373,7 +456,7 @@ def figure3(out: Path) -> list[Path]:
                 ax,
                 vt_bank,
                 flow.vt_curve[0].numpy()[None],
-                [true_vt],
+                [signals["true_vt"]],
                 "(j) translational speed tuning, eq. 11",
                 "vt (cm/frame)",
                 [],
@@ -384,35 +467,16 @@ def figure3(out: Path) -> list[Path]:
             "k_flow_distance_tuning",
             lambda ax: _curves(
                 ax,
-                dist_bank,
+                _distance_bank(signals),
                 flow.distance_curves[0].numpy(),
-                gt,
+                signals["gt"],
                 "(k) flow distance tuning, eq. 12",
                 "distance (cm)",
-                names,
+                _RAY_NAMES,
+                legend_loc="lower center",
             ),
         ),
     ]
-    assert [name for name, _ in panels] == list(FIG3_PANELS)
-    files: list[tuple[Path, bytes]] = []
-    big, axes = plt.subplots(3, 4, figsize=(18, 12))
-    for (name, draw), ax in zip(panels, axes.flat, strict=False):
-        draw(ax)
-        fig, single = plt.subplots(figsize=(5.5, 4.5))
-        draw(single)
-        fig.tight_layout()
-        files.append((out / f"fig3_{name}.png", png_bytes(fig, 100)))
-        plt.close(fig)
-    axes.flat[-1].axis("off")
-    axes.flat[-1].text(
-        0.0, 0.5, _fig3_text(gt, stereo, flow), family="monospace", fontsize=9, va="center"
-    )
-    big.suptitle("Fig. 3 reproduced: scene fig3, pose (10, 5, 30 deg), v = 0, omega = 30 deg/frame")
-    big.tight_layout()
-    files.append((out / "figure3.png", png_bytes(big, 90)))
-    plt.close(big)
-    atomic_write_many(files)
-    return [path for path, _ in files]
 
 
 def png_bytes(fig: Figure, dpi: int = 110) -> bytes:

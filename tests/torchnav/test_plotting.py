@@ -58,8 +58,9 @@ def test_speed_tuning_tick_labels_do_not_overlap():
 
 
 def test_coinciding_tuning_curves_are_told_apart():
-    """Panels (e), (k): at the Fig. 3 pose d2 = d3, so their curves coincide; the later
-    one is dashed and its legend entry says which curve it equals."""
+    """Panels (e), (k): at the Fig. 3 pose d2 = d3, so their curves nearly coincide; the
+    later one is dashed and its legend entry says which curve it is close to, and how
+    close (not that they are equal)."""
     fig, ax = _figure3_axes()
     bank = np.linspace(1.0, 100.0, 99)
     d1 = np.exp(-0.5 * ((bank - 20.0) / 2.0) ** 2)
@@ -70,7 +71,43 @@ def test_coinciding_tuning_curves_are_told_apart():
     assert [ln.get_linestyle() for ln in lines[:2]] == ["-", "-"]
     assert lines[2].get_linestyle() != "-"  # dashed over the curve it equals
     texts = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert texts[:2] == names[:2] and texts[2].startswith("d3 (-60) = d2")
+    assert texts[:2] == names[:2] and texts[2] == "d3 (-60), dashed: within 0.001 of d2"
+    plt.close(fig)
+
+
+@pytest.fixture(scope="module")
+def fig3():
+    """Fig. 3's signals and panels (rendered once)."""
+    signals = plotting.fig3_signals()
+    return signals, dict(plotting.fig3_panels(signals))
+
+
+def _drawn(panels, name):
+    fig, ax = _figure3_axes()
+    panels[name](ax)
+    return fig, ax
+
+
+def test_figure3_colourbars_name_their_units(fig3):
+    _, panels = fig3
+    for name, label in [("b_depth", "Z (cm)"), ("c_disparity", "disparity (cm)"),
+                        ("h_reciprocal_depth", "|V| (1/frame)")]:  # fmt: skip
+        fig, ax = _drawn(panels, name)
+        (bar,) = [a for a in fig.axes if a is not ax and a.get_ylabel()]
+        assert bar.get_ylabel() == label
+        plt.close(fig)
+
+
+def test_figure3_flow_legend_states_what_is_drawn(fig3):
+    """Panel (k): flow reads d2 and d3 apart (10.99 and 11.51 cm); the legend says the
+    dashed d3 curve is close to d2's, not that the two are equal."""
+    signals, panels = fig3
+    d2, d3 = signals["flow"].distances[0, 1:].tolist()
+    assert abs(d2 - d3) > 0.1
+    fig, ax = _drawn(panels, "k_flow_distance_tuning")
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert not any("=" in t for t in texts), texts
+    assert texts[2].startswith("d3 (-60), dashed: within 0.0") and texts[2].endswith(" of d2")
     plt.close(fig)
 
 

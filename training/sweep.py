@@ -78,6 +78,7 @@ __all__ = [
     "LEARNERS",
     "OUTPUTS",
     "RAY_LOG",
+    "RAY_TASK_RETRIES",
     "Backend",
     "Cell",
     "Grid",
@@ -99,6 +100,9 @@ LEARNERS: dict[str, tuple[type[RunConfig], Callable[..., Any]]] = {
     "tabular": (TrainConfig, train),
     "dqn": (DQNTrainConfig, train_dqn),
 }
+#: Times Ray runs a cell again where its worker process or node died (a cell that raises
+#: is not run again: it is reported as failed).
+RAY_TASK_RETRIES = 3
 #: What Ray's own code prints on stderr while a sweep starts or stops it (``--backend ray``).
 RAY_LOG = "ray.log"
 #: The files a sweep writes in its folder, beside the cells.
@@ -778,14 +782,17 @@ def _ray_cell(key: str, experiment: Experiment, files: Mapping[str, bytes]) -> t
 
 class _RayPool(runs.ExperimentPool):
     """One Ray task per cell (one CPU); a finished task's files are written into the cell's
-    folder on the driver, so the cluster's nodes need no shared folder. Stopping cancels
+    folder on the driver, so the cluster's nodes need no shared folder. A task whose
+    worker or node dies is retried (:data:`RAY_TASK_RETRIES`) on another node, from the
+    files it was given. Stopping cancels
     the running tasks (their cells start again, from the state the driver holds, next
     time)."""
 
     def __init__(self, *args: Any, ray: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.ray = ray
-        self.task = ray.remote(num_cpus=1, max_retries=0)(_ray_cell)
+        # A task whose worker or node dies is run again elsewhere, from the same files.
+        self.task = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES)(_ray_cell)
 
     def start(self, key: str) -> Any:
         experiment = self.experiments[key]

@@ -14,6 +14,8 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -430,6 +432,93 @@ def test_ray_sweep_prints_nothing_of_rays_own_in_an_empty_home(tmp_path):
     done = subprocess.run(cmd, env=env, capture_output=True, timeout=240)
     assert (done.returncode, done.stderr.decode()) == (0, "")
     assert (tmp_path / "sw" / "sensor=gt" / "run.json").is_file()
+
+
+#: A tiny sweep for the multi-node cluster: three cells, one CPU each.
+CLUSTER_SPEC = 'epochs = {epochs}\nseeds = 1\n[grid]\n"env.turn_deg" = [20.0, 25.0, 30.0]\n'
+CLUSTER_FOLDERS = [f"env.turn_deg={t}" for t in (20.0, 25.0, 30.0)]
+
+
+@pytest.fixture
+def cluster(monkeypatch):
+    """Ray's multi-node test cluster on this machine: a head without CPUs and two worker
+    nodes of one CPU each (each its own raylet), so that every cell runs on a worker
+    node. Its processes' temporary folder is a fresh one (``TMPDIR``), where the cells'
+    Ray tasks lay out their folders. Yields (cluster, worker nodes, that folder)."""
+    cluster_utils = pytest.importorskip("ray.cluster_utils")
+    tmp = Path(tempfile.mkdtemp(prefix="tn", dir="/tmp"))  # short: Ray's sockets live here
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    cluster = cluster_utils.Cluster(
+        initialize_head=True, head_node_args={"num_cpus": 0}, enable_token_auth=False
+    )
+    try:
+        nodes = [cluster.add_node(num_cpus=1) for _ in range(2)]
+        cluster.wait_for_nodes()
+        yield cluster, nodes, tmp
+    finally:
+        cluster.shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _cell_files(folder: Path) -> dict[str, bytes]:
+    names = ("metrics.csv", "policy.csv", "config.toml", "q_table.pt")
+    files = {f"{c}/{n}": (folder / c / n).read_bytes() for c in CLUSTER_FOLDERS for n in names}
+    files["sweep.csv"] = (folder / "sweep.csv").read_bytes()
+    return files
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_ray_sweep_on_a_multi_node_cluster_equals_local(cluster, tmp_path):
+    """A sweep driver connecting to the cluster's address: every cell's files and
+    sweep.csv byte for byte as on the local backend."""
+    ray = pytest.importorskip("ray")
+    cluster, _, _ = cluster
+    spec = load_spec(_write(tmp_path / "spec.toml", CLUSTER_SPEC.format(epochs=3)))
+    result = run_sweep(spec, tmp_path / "ray", backend="ray", address=cluster.address,
+                       progress=False)  # fmt: skip
+    assert not ray.is_initialized()  # the driver's connection is closed, the cluster runs
+    assert result.backend == "ray" and not result.failures
+    run_sweep(spec, tmp_path / "local", workers=2, progress=False)
+    assert _cell_files(tmp_path / "ray") == _cell_files(tmp_path / "local")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_a_worker_node_killed_mid_sweep_has_its_cell_rerun_elsewhere(cluster, tmp_path):
+    """Both worker nodes train a cell when one is killed (``Cluster.remove_node``): the
+    cell it ran is retried on the other node, the sweep (a ``torchnav sweep`` driver
+    given ``--ray-address``) finishes, and every cell equals a local run's."""
+    cluster, nodes, tmp = cluster
+    spec = _write(tmp_path / "spec.toml", CLUSTER_SPEC.format(epochs=20))
+    out = tmp_path / "ray"
+    argv = ["sweep", str(spec), "--out", str(out), "--backend", "ray", "--quiet",
+            "--ray-address", cluster.address]  # fmt: skip
+    driver = subprocess.Popen([sys.executable, "-m", "torchnav.cli", *argv], env=dict(os.environ),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    try:
+        training = lambda: list(tmp.glob("torchnav-cell-*/cell/tb"))  # noqa: E731
+        deadline = time.monotonic() + 90
+        while len(training()) < 2:  # a cell on each node
+            assert driver.poll() is None, driver.communicate()
+            assert time.monotonic() < deadline, "no two cells training within 90 s"
+            time.sleep(0.05)
+        cluster.remove_node(nodes[0], allow_graceful=False)
+        _, err = driver.communicate(timeout=120)
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+    assert (driver.returncode, err.decode()) == (0, "")
+    # The killed node's task never cleaned up its folder: a cell was cut short there.
+    assert len(training()) >= 1
+    run_sweep(load_spec(spec), tmp_path / "local", workers=2, progress=False)
+    assert _cell_files(out) == _cell_files(tmp_path / "local")
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
 
 
 # ---------------------------------------------------------------------------- the engine's users

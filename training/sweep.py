@@ -1052,13 +1052,13 @@ def _write_sessions(spec: Spec, result: SweepResult) -> None:
     learner's own session (:func:`training.runs.write_hparams`). Every session describes
     the same experiment: each key's domain is its values over all of the spec's cells."""
     every = spec.cells()
-    values = {"cell": [c.folder for c in every]}
+    values: dict[str, list[Any]] = {"cell": [c.folder for c in every]}
     values.update({k: [_hparam(_value(c.config, k)) for c in every] for k in spec.keys()})
     values["seed"] = [float(s) for c in every for s in c.config.seed_list]
     by_cell = {cell.folder: cell for cell in result.cells}
     for row in result.rows:
         cell = by_cell[row["cell"]]
-        hparams = {"cell": cell.folder}
+        hparams: dict[str, Any] = {"cell": cell.folder}
         hparams.update({k: _hparam(_value(cell.config, k)) for k in spec.keys()})
         hparams["seed"] = float(row["seed"])
         given = {k: v for k, v in hparams.items() if v is not None}

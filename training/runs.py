@@ -72,6 +72,7 @@ __all__ = [
     "ProcessPool",
     "RunConfig",
     "RunError",
+    "Session",
     "StopSignals",
     "TensorBoard",
     "TrainResult",
@@ -87,6 +88,7 @@ __all__ = [
     "foreign_names",
     "is_int",
     "is_real",
+    "late_mean_path_cm",
     "load_checkpoint",
     "load_run_config",
     "open_run",
@@ -747,10 +749,11 @@ def write_hparams(
     hparams: Mapping[str, Any],
     metrics: Mapping[str, float],
     domains: Mapping[str, Sequence[Any]] | None = None,
+    suffix: str = HPARAMS_SUFFIX,
 ) -> None:
     """Write one TensorBoard HParams session into ``folder`` (a seed's ``tb/seed_<s>``):
     its ``hparams`` (numbers, strings, booleans) against its ``metrics`` (tags
-    ``hparam/...``), in an events file ``*.hparams``; then remove the events files in
+    ``hparam/...``), in an events file ``*<suffix>``; then remove the events files in
     ``folder`` that held nothing but an earlier session (what a resumed run or an earlier
     version logged), so that the seed has one final value per metric.
 
@@ -760,6 +763,8 @@ def write_hparams(
         metrics: Tag -> value; every tag starts with ``hparam/``.
         domains: Name -> all values the hyperparameter takes in the experiment (a sweep's
             grid), so that every session of it describes the same experiment.
+        suffix: The events file's name ending (what wrote it: :data:`HPARAMS_SUFFIX`, a
+            run's learner; a sweep's own).
 
     Raises:
         ValueError: a metric tag that does not start with ``hparam/``.
@@ -776,7 +781,7 @@ def write_hparams(
     summaries = hparams_summaries(
         dict(hparams), dict(metrics), {k: list(v) for k, v in (domains or {}).items()}
     )
-    with SummaryWriter(str(folder), filename_suffix=HPARAMS_SUFFIX) as writer:
+    with SummaryWriter(str(folder), filename_suffix=suffix) as writer:
         for summary in summaries:
             writer.file_writer.add_summary(summary)
         for tag, value in metrics.items():
@@ -853,6 +858,34 @@ class Experiment:
     train: Callable[..., TrainResult]
     config: RunConfig
     folder: Path
+    session: Session | None = None
+
+
+@dataclass(frozen=True)
+class Session:
+    """The TensorBoard HParams session that :func:`run_experiment` writes into each seed's
+    ``tb/seed_<s>`` once it has trained the run, before ``run.json`` (so that a finished
+    run holds it; a sweep's cells log theirs so).
+
+    Attributes:
+        hparams: Name -> value (numbers, strings, booleans); ``seed`` is added per seed.
+        domains: Name -> every value the experiment gives it (``seed`` included).
+        late_epochs: The metric ``hparam/late_mean_path_cm`` is the seed's mean path
+            length over its last ``late_epochs`` epochs (:func:`late_mean_path_cm`).
+        suffix: The events file's name ending (:func:`write_hparams`).
+    """
+
+    hparams: Mapping[str, Any]
+    domains: Mapping[str, Sequence[Any]]
+    late_epochs: int
+    suffix: str = HPARAMS_SUFFIX
+
+
+def late_mean_path_cm(rows: Sequence[Mapping[str, Any]], late_epochs: int) -> float:
+    """The mean path length (cm) of one seed's last ``late_epochs`` epochs (all, if fewer),
+    ``rows`` its ``metrics.csv`` rows in epoch order; rounded to 6 decimals."""
+    late = rows[-min(late_epochs, len(rows)) :]
+    return round(sum(r["path_length_cm"] for r in late) / len(late), 6)
 
 
 def finished_info(experiment: Experiment) -> dict[str, Any] | None:
@@ -873,7 +906,8 @@ def run_experiment(
     experiment: Experiment, on_epoch: Callable[[int], None] | None = None
 ) -> dict[str, Any]:
     """Run one experiment: reuse its finished run if the folder holds one of the same
-    configuration, resume it from its checkpoint if interrupted, else train it.
+    configuration, resume it from its checkpoint if interrupted, else train it (and then
+    write its :class:`Session`, where it has one).
 
     Returns:
         ``run.json``'s content: ``wall_time_s`` (training time, summed over resumed
@@ -891,6 +925,16 @@ def run_experiment(
         return info
     resume = (folder / CHECKPOINT).exists()
     result = experiment.train(config, folder, resume=resume, progress=False, on_epoch=on_epoch)
+    session = experiment.session
+    if session is not None:
+        for seed in config.seed_list:
+            rows = sorted(
+                (r for r in result.metrics if r["seed"] == seed), key=lambda r: r["epoch"]
+            )
+            metrics = {"hparam/late_mean_path_cm": late_mean_path_cm(rows, session.late_epochs)}
+            hparams = {**session.hparams, "seed": float(seed)}
+            write_hparams(folder / "tb" / f"seed_{seed}", hparams, metrics, session.domains,
+                          session.suffix)  # fmt: skip
     info = {"wall_time_s": result.wall_time, "env_steps": result.env_steps}
     atomic_write_text(folder / RUN_INFO, json.dumps(info))
     return info

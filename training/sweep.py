@@ -79,6 +79,7 @@ __all__ = [
     "OUTPUTS",
     "RAY_LOG",
     "RAY_TASK_RETRIES",
+    "SESSION_SUFFIX",
     "Backend",
     "Cell",
     "Grid",
@@ -103,6 +104,9 @@ LEARNERS: dict[str, tuple[type[RunConfig], Callable[..., Any]]] = {
 #: Times Ray runs a cell again where its worker process or node died (a cell that raises
 #: is not run again: it is reported as failed).
 RAY_TASK_RETRIES = 3
+#: The name ending of the events file of a cell's seed that holds the sweep's HParams
+#: session (the cell's keys against the late-epoch mean path, :func:`_sessions`).
+SESSION_SUFFIX = ".sweep" + runs.HPARAMS_SUFFIX
 #: What Ray's own code prints on stderr while a sweep starts or stops it (``--backend ray``).
 RAY_LOG = "ray.log"
 #: The files a sweep writes in its folder, beside the cells.
@@ -566,7 +570,7 @@ def cell_rows(metrics: Sequence[Mapping[str, Any]], late_epochs: int) -> list[di
                 "seed": seed,
                 "epochs": len(rows),
                 "final_path_cm": rows[-1]["path_length_cm"],
-                "late_mean_path_cm": round(sum(r["path_length_cm"] for r in late) / len(late), 6),
+                "late_mean_path_cm": runs.late_mean_path_cm(rows, late_epochs),
                 "steps": sum(r["steps"] for r in rows),
                 "collisions": sum(r["collided"] for r in rows),
                 "late_collision_rate": round(sum(r["collided"] for r in late) / len(late), 6),
@@ -998,9 +1002,12 @@ def run_sweep(
         out.mkdir(exist_ok=True)
         atomic_write_text(out / OUTPUTS[0], _record_text(spec))
         experiments = {}
+        sessions = _sessions(spec, cells)
         for cell in sorted(cells, key=_cost):
             (out / cell.folder).parent.mkdir(parents=True, exist_ok=True)
-            experiments[cell.folder] = cell.experiment(out)
+            experiments[cell.folder] = dataclasses.replace(
+                cell.experiment(out), session=sessions[cell.folder]
+            )
         if jobs is None:
             jobs = len(experiments)
         jobs = max(1, min(jobs, len(experiments)))
@@ -1019,7 +1026,6 @@ def run_sweep(
         wall_time_s=time.perf_counter() - start,
     )
     result.rows = _sweep_rows(spec, result)
-    _write_sessions(spec, result)
     if reports:
         _write_reports(spec, result)
     return result
@@ -1045,33 +1051,27 @@ def _hparam(value: Any) -> float | str | bool | None:
     return float(value) if runs.is_real(value) else _text(value)
 
 
-def _write_sessions(spec: Spec, result: SweepResult) -> None:
-    """Make the sweep's folder one TensorBoard HParams view: each finished cell's seeds
-    log the cell (its folder and its keys' values) and the seed against
-    ``hparam/late_mean_path_cm`` (``sweep.csv``'s late-epoch mean path), replacing the
-    learner's own session (:func:`training.runs.write_hparams`). Every session describes
-    the same experiment: each key's domain is its values over all of the spec's cells."""
+def _sessions(spec: Spec, cells: Sequence[Cell]) -> dict[str, runs.Session]:
+    """Per cell's folder, the HParams session its seeds log once trained
+    (:class:`training.runs.Session`): the cell (its folder and its keys' values) and the
+    seed against ``hparam/late_mean_path_cm`` (``sweep.csv``'s late-epoch mean), so that
+    the sweep's folder is one TensorBoard HParams view. Every session describes the same
+    experiment: each key's domain is its values over all of the spec's cells."""
     every = spec.cells()
     values: dict[str, list[Any]] = {"cell": [c.folder for c in every]}
     values.update({k: [_hparam(_value(c.config, k)) for c in every] for k in spec.keys()})
     values["seed"] = [float(s) for c in every for s in c.config.seed_list]
-    by_cell = {cell.folder: cell for cell in result.cells}
-    for row in result.rows:
-        cell = by_cell[row["cell"]]
+    sessions = {}
+    for cell in cells:
         hparams: dict[str, Any] = {"cell": cell.folder}
         hparams.update({k: _hparam(_value(cell.config, k)) for k in spec.keys()})
-        hparams["seed"] = float(row["seed"])
         given = {k: v for k, v in hparams.items() if v is not None}
         domains = {
-            k: sorted({v for v in values[k] if type(v) is type(value)})
-            for k, value in given.items()
+            k: tuple(sorted({v for v in values[k] if type(v) is type(value)}))
+            for k, value in [*given.items(), ("seed", 0.0)]
         }
-        runs.write_hparams(
-            result.out / cell.folder / "tb" / f"seed_{row['seed']}",
-            given,
-            {"hparam/late_mean_path_cm": float(row["late_mean_path_cm"])},
-            domains,
-        )
+        sessions[cell.folder] = runs.Session(given, domains, spec.late_epochs, SESSION_SUFFIX)
+    return sessions
 
 
 def _cell_stats(result: SweepResult) -> dict[str, dict[str, tuple[float, float | None]]]:

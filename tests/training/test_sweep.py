@@ -207,7 +207,7 @@ def test_the_sweep_folder_is_one_hparams_view(example):
     from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
     from tensorboard.plugins.hparams import metadata
 
-    _, out = example
+    spec, out = example
     mux = EventMultiplexer().AddRunsFromDirectory(str(out))
     mux.Reload()
     content = mux.PluginRunToTagToContent(metadata.PLUGIN_NAME)
@@ -240,6 +240,10 @@ def test_the_sweep_folder_is_one_hparams_view(example):
     turn = next(h for h in experiment.hparam_infos if h.name == "env.turn_deg")
     assert [v.number_value for v in turn.domain_discrete.values] == [20.0, 30.0]
     assert [m.name.tag for m in experiment.metric_infos] == ["hparam/late_mean_path_cm"]
+    # A rerun leaves the finished cells' events as they were.
+    events = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.glob("*/tb/*/*")}
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0
+    assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.glob("*/tb/*/*")} == events
 
 
 def _result(spec: Spec, late_m: dict[str, list[float]]) -> SweepResult:

@@ -438,7 +438,8 @@ def check_run_folder(out: str | Path, resume: bool) -> tuple[Path, Path]:
     Raises:
         RunError: the parent folder is missing, ``out`` is a file, ``resume`` without a
             checkpoint, or a new run into a folder that already holds one or holds anything
-            a run does not write (:func:`foreign_names`).
+            a run does not write (:func:`foreign_names`; a resumed run's folder may hold
+            more).
     """
     out = Path(out)
     if not out.parent.exists():
@@ -452,7 +453,7 @@ def check_run_folder(out: str | Path, resume: bool) -> tuple[Path, Path]:
         raise RunError(
             f"out: {out} already holds a run; pass --resume to continue it or choose another folder"
         )
-    foreign = foreign_names(out)
+    foreign = [] if resume else foreign_names(out)
     if foreign:
         shown = ", ".join(repr(name) for name in foreign[:3]) + (", ..." if foreign[3:] else "")
         raise RunError(

@@ -131,6 +131,8 @@ def test_check_run_folder_takes_an_empty_folder_or_a_runs_files(tmp_path):
     assert str(err.value) == (
         f"out: expected an empty folder or a torchnav run, got {tmp_path} holding 'x.txt'"
     )
+    (tmp_path / CHECKPOINT).write_bytes(b"")
+    check_run_folder(tmp_path, resume=True)  # a run being resumed may hold more
 
 
 def _payload(obj: object) -> bytes:

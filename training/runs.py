@@ -46,6 +46,7 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import Tensor
 
+from layers.checks import TorchnavError
 from torchnav.config import ConfigError, SensingConfig, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES
 from torchnav.io import atomic_write_bytes, atomic_write_text
@@ -57,8 +58,10 @@ __all__ = [
     "CHECKPOINT_KIND",
     "CHECKPOINT_VERSION",
     "CONFIG",
+    "HPARAMS_SUFFIX",
     "METRICS_COLUMNS",
     "POLICY_COLUMNS",
+    "RUN_FILES",
     "Experiment",
     "ExperimentPool",
     "Failure",
@@ -66,6 +69,7 @@ __all__ = [
     "ProcessPool",
     "RunConfig",
     "RunError",
+    "Session",
     "StopSignals",
     "TensorBoard",
     "TrainResult",
@@ -78,8 +82,10 @@ __all__ = [
     "csv_text",
     "experiment_outcome",
     "finished_info",
+    "foreign_names",
     "is_int",
     "is_real",
+    "late_mean_path_cm",
     "load_checkpoint",
     "load_run_config",
     "open_run",
@@ -93,6 +99,8 @@ __all__ = [
     "scene_for",
     "sorted_rows",
     "summarize",
+    "trained_epochs",
+    "write_hparams",
     "write_metrics",
     "write_policy",
 ]
@@ -103,20 +111,28 @@ BIN_LABELS = ("10", "20", "40")
 CONFIG = "config.toml"
 CHECKPOINT = "checkpoint.pt"
 RUN_INFO = "run.json"
+#: What a run writes in its folder (besides ``scene.<suffix>``, the copy of a scene file,
+#: and the ``*.tmp`` files of a write under way): a new run goes into an empty folder or
+#: one holding only these (what a run that stopped before its first checkpoint left).
+RUN_FILES = frozenset(
+    {CONFIG, CHECKPOINT, RUN_INFO, "metrics.csv", "policy.csv", "q_table.pt", "dqn.pt", "tb"}
+)
 #: Format of ``checkpoint.pt``: 2 wraps the learner's state with the learner and the config;
 #: 1 (earlier versions) was the tabular state itself, or the DQN's with ``kind``.
 CHECKPOINT_VERSION = 2
 CHECKPOINT_KIND = "torchnav-run"
 _DQN_V1_KIND = "torchnav-dqn"
-#: What a resumed run may change, and how: ``epochs`` only upwards (training continues),
-#: ``checkpoint_every`` freely (it does not change results).
-RESUMABLE = {"epochs": "raise", "checkpoint_every": "any"}
+#: What a resumed run may change, and how: ``epochs`` to no fewer than any seed has trained
+#: (:func:`trained_epochs`: training continues to the new target, which an interrupted run
+#: may lower), ``checkpoint_every`` freely (it does not change results).
+RESUMABLE = {"epochs": "trained", "checkpoint_every": "any"}
 
 C = TypeVar("C", bound="RunConfig")
 
 
-class RunError(ValueError):
-    """A training run cannot start or continue (bad arguments, nothing to resume, ...)."""
+class RunError(TorchnavError, ValueError):
+    """A training run cannot start or continue (bad arguments, nothing to resume, an
+    unusable folder, ...)."""
 
 
 class Interrupted(KeyboardInterrupt):
@@ -317,15 +333,17 @@ def resume_changes(
 ) -> list[tuple[str, Any, Any]]:
     """What resuming the run ``previous`` (in ``out``) with ``config`` changes.
 
-    Only :data:`RESUMABLE` keys may change: ``epochs`` upwards (the run trains the extra
-    epochs) and ``checkpoint_every``.
+    Only :data:`RESUMABLE` keys may change: ``epochs`` (the run trains up to the new
+    target; a run that has not reached its target may lower it, to no fewer than the most
+    epochs a seed has trained, :func:`trained_epochs`) and ``checkpoint_every``.
 
     Returns:
         ``(key, run's value, new value)`` for each change, keys dotted (``dqn.input``).
 
     Raises:
         RunError: another learner, or a change of any other key (naming the first such key,
-            the run's value and the given one), or fewer epochs.
+            the run's value and the given one), or fewer epochs than trained (a run with
+            no checkpoint in ``out`` counts as having trained all of its epochs).
     """
     if type(previous) is not type(config):
         raise RunError(
@@ -340,12 +358,46 @@ def resume_changes(
                 f"--resume: {key}: the run in {out} has {was!r}, given {now!r}; a resumed run "
                 f"keeps its configuration (only {' and '.join(RESUMABLE)} may change)"
             )
-        if rule == "raise" and now < was:
-            raise RunError(
-                f"--resume: {key}: the run in {out} has {was!r}, given {now!r}; it can only be "
-                "raised"
-            )
+        if rule == "trained" and now < was:
+            trained = trained_epochs(out)
+            trained = was if trained is None else min(trained, was)
+            if trained >= was:
+                raise RunError(
+                    f"--resume: {key}: the run in {out} has {was!r}, given {now!r}; it has "
+                    "trained them all, so it can only be raised"
+                )
+            if now < trained:
+                raise RunError(
+                    f"--resume: {key}: expected at least {trained} (the epochs the run in "
+                    f"{out} has trained of its {was}), got {now!r}"
+                )
     return changes
+
+
+def trained_epochs(out: str | Path) -> int | None:
+    """The most epochs any seed of the run in ``out`` has trained, as its checkpoint
+    records it (for a checkpoint of an earlier version, as its ``metrics.csv`` does);
+    ``None`` where ``out`` holds no checkpoint.
+
+    Raises:
+        RunError: what :func:`load_checkpoint` raises for an unusable checkpoint.
+    """
+    out = Path(out)
+    if not (out / CHECKPOINT).is_file():
+        return None
+    trained = _read_checkpoint(out / CHECKPOINT)["epochs_trained"]
+    if isinstance(trained, int):
+        return trained
+    rows = read_metrics(out / "metrics.csv") if (out / "metrics.csv").is_file() else []
+    return _epochs_trained(rows)
+
+
+def _epochs_trained(rows: Iterable[Mapping[str, Any]]) -> int:
+    """The most rows (epochs) of any one seed."""
+    counts: dict[Any, int] = {}
+    for row in rows:
+        counts[row["seed"]] = counts.get(row["seed"], 0) + 1
+    return max(counts.values(), default=0)
 
 
 # ---------------------------------------------------------------------------- scene
@@ -373,7 +425,9 @@ def check_run_folder(out: str | Path, resume: bool) -> tuple[Path, Path]:
 
     Raises:
         RunError: the parent folder is missing, ``out`` is a file, ``resume`` without a
-            checkpoint, or a new run into a folder that already holds one.
+            checkpoint, or a new run into a folder that already holds one or holds anything
+            a run does not write (:func:`foreign_names`; a resumed run's folder may hold
+            more).
     """
     out = Path(out)
     if not out.parent.exists():
@@ -387,7 +441,26 @@ def check_run_folder(out: str | Path, resume: bool) -> tuple[Path, Path]:
         raise RunError(
             f"out: {out} already holds a run; pass --resume to continue it or choose another folder"
         )
+    foreign = [] if resume else foreign_names(out)
+    if foreign:
+        shown = ", ".join(repr(name) for name in foreign[:3]) + (", ..." if foreign[3:] else "")
+        raise RunError(
+            f"out: expected an empty folder or a torchnav run, got {out} holding {shown}"
+        )
     return ckpt_path, out / CONFIG
+
+
+def foreign_names(out: str | Path) -> list[str]:
+    """The names in the folder ``out`` that no run writes (:data:`RUN_FILES`, a scene copy
+    ``scene.*``, ``*.tmp``), sorted; empty where ``out`` is missing."""
+    out = Path(out)
+    if not out.is_dir():
+        return []
+    return sorted(
+        p.name
+        for p in out.iterdir()
+        if p.name not in RUN_FILES and not p.name.startswith("scene.") and p.suffix != ".tmp"
+    )
 
 
 def open_run(
@@ -439,13 +512,15 @@ def save_checkpoint(
     out: str | Path, config: RunConfig, state: dict[str, Any], rows: list[dict[str, Any]]
 ) -> None:
     """Write ``checkpoint.pt`` (the learner's ``state``, with the learner and the
-    configuration) and ``metrics.csv`` (``rows`` so far), each whole, then renamed."""
+    configuration and the most epochs a seed has trained, :func:`trained_epochs`) and
+    ``metrics.csv`` (``rows`` so far), each whole, then renamed."""
     out = Path(out)
     payload = {
         "kind": CHECKPOINT_KIND,
         "version": CHECKPOINT_VERSION,
         "learner": config.learner,
         "config": config_toml_text(config),
+        "epochs_trained": _epochs_trained(rows),
         "state": state,
     }
     buf = io.BytesIO()
@@ -455,7 +530,8 @@ def save_checkpoint(
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
-    """``{"learner", "version", "config", "state"}`` of any checkpoint version."""
+    """``{"learner", "version", "config", "epochs_trained", "state"}`` of any checkpoint
+    version (``epochs_trained`` is ``None`` where it does not record it)."""
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # torch raises many kinds for a truncated or foreign file
@@ -470,6 +546,7 @@ def _read_checkpoint(path: Path) -> dict[str, Any]:
             "learner": payload.get("learner"),
             "version": version,
             "config": payload.get("config"),
+            "epochs_trained": payload.get("epochs_trained"),
             "state": payload.get("state"),
         }
     if kind == CHECKPOINT_KIND:
@@ -479,7 +556,13 @@ def _read_checkpoint(path: Path) -> dict[str, Any]:
         )
     if version == 1 and kind in (None, _DQN_V1_KIND):
         learner = "dqn" if kind == _DQN_V1_KIND else "tabular"
-        return {"learner": learner, "version": 1, "config": payload.get("config"), "state": payload}
+        return {
+            "learner": learner,
+            "version": 1,
+            "config": payload.get("config"),
+            "epochs_trained": None,
+            "state": payload,
+        }
     raise RunError(f"checkpoint: {path} is not a torchnav checkpoint (formats 1 to 2)")
 
 
@@ -628,10 +711,11 @@ class TensorBoard:
 
     def hparams(self, seed: int, hparams: dict[str, Any], rows: Sequence[Mapping]) -> None:
         """Log the seed's hyperparameters against ``hparam/mean_path_last100_cm``, the mean
-        path length of its last 100 ``rows``."""
+        path length of its last 100 ``rows``, replacing what an earlier part of the run
+        logged (:func:`write_hparams`: one final value per seed)."""
         tail = [r["path_length_cm"] for r in rows[-100:]]
         metrics = {"hparam/mean_path_last100_cm": sum(tail) / max(len(tail), 1)}
-        self._writers[seed].add_hparams(hparams, metrics, run_name=".")
+        write_hparams(self._writers[seed].log_dir, hparams, metrics)
 
     def flush(self) -> None:
         """Write the events so far to disk."""
@@ -642,6 +726,65 @@ class TensorBoard:
         """Flush and close the event files."""
         for w in self._writers.values():
             w.close()
+
+
+#: The name ending of the events file that holds a seed's hyperparameters and final metrics.
+HPARAMS_SUFFIX = ".hparams"
+_HPARAMS_TAGS = ("_hparams_/", "hparam/")
+
+
+def write_hparams(
+    folder: str | Path,
+    hparams: Mapping[str, Any],
+    metrics: Mapping[str, float],
+    domains: Mapping[str, Sequence[Any]] | None = None,
+    suffix: str = HPARAMS_SUFFIX,
+) -> None:
+    """Write one TensorBoard HParams session into ``folder`` (a seed's ``tb/seed_<s>``):
+    its ``hparams`` (numbers, strings, booleans) against its ``metrics`` (tags
+    ``hparam/...``), in an events file ``*<suffix>``; then remove the events files in
+    ``folder`` that held nothing but an earlier session (what a resumed run or an earlier
+    version logged), so that the seed has one final value per metric.
+
+    Args:
+        folder: The seed's TensorBoard folder (created).
+        hparams: Name -> value.
+        metrics: Tag -> value; every tag starts with ``hparam/``.
+        domains: Name -> all values the hyperparameter takes in the experiment (a sweep's
+            grid), so that every session of it describes the same experiment.
+        suffix: The events file's name ending (what wrote it: :data:`HPARAMS_SUFFIX`, a
+            run's learner; a sweep's own).
+
+    Raises:
+        ValueError: a metric tag that does not start with ``hparam/``.
+    """
+    from torch.utils.tensorboard import SummaryWriter
+    from torch.utils.tensorboard.summary import hparams as hparams_summaries
+
+    bad = [tag for tag in metrics if not tag.startswith("hparam/")]
+    if bad:
+        raise ValueError(f"metrics: expected tags starting with 'hparam/', got {bad[0]!r}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    earlier = [p for p in folder.glob("events.out.tfevents.*") if _only_hparams(p)]
+    summaries = hparams_summaries(
+        dict(hparams), dict(metrics), {k: list(v) for k, v in (domains or {}).items()}
+    )
+    with SummaryWriter(str(folder), filename_suffix=suffix) as writer:
+        for summary in summaries:
+            writer.file_writer.add_summary(summary)
+        for tag, value in metrics.items():
+            writer.add_scalar(tag, value)
+    for path in earlier:
+        path.unlink()
+
+
+def _only_hparams(path: Path) -> bool:
+    """Whether the events file ``path`` holds an HParams session and nothing else."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    tags = [v.tag for event in EventFileLoader(str(path)).Load() for v in event.summary.value]
+    return bool(tags) and all(tag.startswith(_HPARAMS_TAGS) for tag in tags)
 
 
 # ---------------------------------------------------------------------------- interrupts
@@ -704,6 +847,34 @@ class Experiment:
     train: Callable[..., TrainResult]
     config: RunConfig
     folder: Path
+    session: Session | None = None
+
+
+@dataclass(frozen=True)
+class Session:
+    """The TensorBoard HParams session that :func:`run_experiment` writes into each seed's
+    ``tb/seed_<s>`` once it has trained the run, before ``run.json`` (so that a finished
+    run holds it; a sweep's cells log theirs so).
+
+    Attributes:
+        hparams: Name -> value (numbers, strings, booleans); ``seed`` is added per seed.
+        domains: Name -> every value the experiment gives it (``seed`` included).
+        late_epochs: The metric ``hparam/late_mean_path_cm`` is the seed's mean path
+            length over its last ``late_epochs`` epochs (:func:`late_mean_path_cm`).
+        suffix: The events file's name ending (:func:`write_hparams`).
+    """
+
+    hparams: Mapping[str, Any]
+    domains: Mapping[str, Sequence[Any]]
+    late_epochs: int
+    suffix: str = HPARAMS_SUFFIX
+
+
+def late_mean_path_cm(rows: Sequence[Mapping[str, Any]], late_epochs: int) -> float:
+    """The mean path length (cm) of one seed's last ``late_epochs`` epochs (all, if fewer),
+    ``rows`` its ``metrics.csv`` rows in epoch order; rounded to 6 decimals."""
+    late = rows[-min(late_epochs, len(rows)) :]
+    return round(sum(r["path_length_cm"] for r in late) / len(late), 6)
 
 
 def finished_info(experiment: Experiment) -> dict[str, Any] | None:
@@ -724,7 +895,8 @@ def run_experiment(
     experiment: Experiment, on_epoch: Callable[[int], None] | None = None
 ) -> dict[str, Any]:
     """Run one experiment: reuse its finished run if the folder holds one of the same
-    configuration, resume it from its checkpoint if interrupted, else train it.
+    configuration, resume it from its checkpoint if interrupted, else train it (and then
+    write its :class:`Session`, where it has one).
 
     Returns:
         ``run.json``'s content: ``wall_time_s`` (training time, summed over resumed
@@ -742,6 +914,16 @@ def run_experiment(
         return info
     resume = (folder / CHECKPOINT).exists()
     result = experiment.train(config, folder, resume=resume, progress=False, on_epoch=on_epoch)
+    session = experiment.session
+    if session is not None:
+        for seed in config.seed_list:
+            rows = sorted(
+                (r for r in result.metrics if r["seed"] == seed), key=lambda r: r["epoch"]
+            )
+            metrics = {"hparam/late_mean_path_cm": late_mean_path_cm(rows, session.late_epochs)}
+            hparams = {**session.hparams, "seed": float(seed)}
+            write_hparams(folder / "tb" / f"seed_{seed}", hparams, metrics, session.domains,
+                          session.suffix)  # fmt: skip
     info = {"wall_time_s": result.wall_time, "env_steps": result.env_steps}
     atomic_write_text(folder / RUN_INFO, json.dumps(info))
     return info

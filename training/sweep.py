@@ -29,8 +29,14 @@ runs the cells on a backend of :data:`BACKENDS` and writes
   (Student's t: ``mean +- t(0.975, n - 1) s / sqrt(n)``, ``s`` the seeds' sample standard
   deviation);
 - ``sweep.png`` — the late-epoch mean path length against the swept key
-  (:func:`plot_key`), one line per combination of the other varying keys;
-- ``failures.txt`` — where cells failed: their folders, errors and tracebacks.
+  (:func:`plot_key`, :func:`sweep_figure`), one series per combination of the other
+  varying keys: lines over a numeric key, points over a categorical one;
+- ``failures.txt`` — where cells failed: their folders, errors and tracebacks;
+- in each finished cell's ``tb/seed_<s>``, the HParams session of the cell's keys and the
+  seed against ``hparam/late_mean_path_cm``, so that ``tensorboard --logdir OUT`` shows
+  every cell and seed in one HParams view;
+- ``ray.log`` — ``--backend ray``: what Ray's own code printed on stderr while the sweep
+  started or stopped it (its C++ log lines), kept off the terminal.
 
 Rerunning the same command skips finished cells and resumes interrupted ones from their
 checkpoints; a cell that fails is reported and the others go on.
@@ -47,6 +53,7 @@ import math
 import os
 import re
 import socket
+import sys
 import tempfile
 import time
 import tomllib
@@ -70,15 +77,22 @@ __all__ = [
     "CSV_COLUMNS",
     "LEARNERS",
     "OUTPUTS",
+    "RAY_LOG",
+    "RAY_TASK_RETRIES",
+    "SESSION_SUFFIX",
     "Backend",
     "Cell",
     "Grid",
     "Spec",
     "SweepResult",
     "cell_rows",
+    "field_doc",
+    "key_unit",
     "load_spec",
+    "native_stderr_to",
     "plot_key",
     "run_sweep",
+    "sweep_figure",
     "t_quantile",
 ]
 
@@ -87,8 +101,16 @@ LEARNERS: dict[str, tuple[type[RunConfig], Callable[..., Any]]] = {
     "tabular": (TrainConfig, train),
     "dqn": (DQNTrainConfig, train_dqn),
 }
+#: Times Ray runs a cell again where its worker process or node died (a cell that raises
+#: is not run again: it is reported as failed).
+RAY_TASK_RETRIES = 3
+#: The name ending of the events file of a cell's seed that holds the sweep's HParams
+#: session (the cell's keys against the late-epoch mean path, :func:`_sessions`).
+SESSION_SUFFIX = ".sweep" + runs.HPARAMS_SUFFIX
+#: What Ray's own code prints on stderr while a sweep starts or stops it (``--backend ray``).
+RAY_LOG = "ray.log"
 #: The files a sweep writes in its folder, beside the cells.
-OUTPUTS = ("sweep.toml", "sweep.csv", "summary.md", "sweep.png", "failures.txt")
+OUTPUTS = ("sweep.toml", "sweep.csv", "summary.md", "sweep.png", "failures.txt", RAY_LOG)
 #: ``sweep.csv``'s columns after ``cell`` and the cell's keys.
 CSV_COLUMNS = (
     "seed",
@@ -553,7 +575,7 @@ def cell_rows(metrics: Sequence[Mapping[str, Any]], late_epochs: int) -> list[di
                 "seed": seed,
                 "epochs": len(rows),
                 "final_path_cm": rows[-1]["path_length_cm"],
-                "late_mean_path_cm": round(sum(r["path_length_cm"] for r in late) / len(late), 6),
+                "late_mean_path_cm": runs.late_mean_path_cm(rows, late_epochs),
                 "steps": sum(r["steps"] for r in rows),
                 "collisions": sum(r["collided"] for r in rows),
                 "late_collision_rate": round(sum(r["collided"] for r in late) / len(late), 6),
@@ -611,18 +633,19 @@ class Backend:
     Attributes:
         name: Its name (``--backend``).
         description: What it runs the cells in.
-        open: ``open(workers, address)``, a context manager that yields the
+        open: ``open(workers, address, log)``, a context manager that yields the
             :class:`training.runs.ExperimentPool` class to run the cells in, and the number
-            of cells that may run at once (``None``: all).
+            of cells that may run at once (``None``: all); ``log`` is the file that takes
+            what the backend's own code prints on stderr (appended once its folder exists).
     """
 
     name: str
     description: str
-    open: Callable[[int | None, str | None], contextlib.AbstractContextManager[Any]]
+    open: Callable[[int | None, str | None, Path], contextlib.AbstractContextManager[Any]]
 
 
 @contextlib.contextmanager
-def _local(workers: int | None, address: str | None) -> Iterator[tuple[Any, int | None]]:
+def _local(workers: int | None, address: str | None, log: Path) -> Iterator[tuple[Any, int | None]]:
     if address is not None:
         raise RunError("--ray-address: only with --backend ray")
     yield runs.ProcessPool, workers or os.cpu_count() or 1
@@ -657,7 +680,34 @@ def _probe(address: str) -> None:
 
 
 @contextlib.contextmanager
-def _ray(workers: int | None, address: str | None) -> Iterator[tuple[Any, int | None]]:
+def native_stderr_to(log: Path) -> Iterator[None]:
+    """Send what is written on this process's file descriptor 2 while inside (by C and C++
+    code, and by Python's ``sys.stderr`` where it writes there) to the end of ``log``
+    instead of the terminal. Nothing is written where nothing was captured; where the
+    block raised, the capture is kept only if ``log``'s folder exists (a failed start
+    writes nothing new), else that folder is made (its parent must exist)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    raised = True
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            yield
+            raised = False
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            captured.seek(0)
+            text = captured.read()
+            if text and not (raised and not log.parent.is_dir()):
+                log.parent.mkdir(exist_ok=True)
+                with log.open("ab") as file:
+                    file.write(text)
+
+
+@contextlib.contextmanager
+def _ray(workers: int | None, address: str | None, log: Path) -> Iterator[tuple[Any, int | None]]:
     ray = _import_ray()
     started = not ray.is_initialized()
     if started:
@@ -672,7 +722,8 @@ def _ray(workers: int | None, address: str | None) -> Iterator[tuple[Any, int | 
             _probe(address)
             options["address"] = address
         try:
-            ray.init(**options)
+            with native_stderr_to(log):  # e.g. a first start's "Generated new ... token"
+                ray.init(**options)
         except Exception as err:  # Ray raises many kinds (ConnectionError, RuntimeError, ...)
             where = f"cannot connect to {address}" if address else "cannot start a local Ray"
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -681,7 +732,8 @@ def _ray(workers: int | None, address: str | None) -> Iterator[tuple[Any, int | 
         yield (lambda *args: _RayPool(*args, ray=ray)), workers
     finally:
         if started:
-            ray.shutdown()
+            with native_stderr_to(log):
+                ray.shutdown()
 
 
 #: The backends by name (``--backend``).
@@ -739,14 +791,17 @@ def _ray_cell(key: str, experiment: Experiment, files: Mapping[str, bytes]) -> t
 
 class _RayPool(runs.ExperimentPool):
     """One Ray task per cell (one CPU); a finished task's files are written into the cell's
-    folder on the driver, so the cluster's nodes need no shared folder. Stopping cancels
+    folder on the driver, so the cluster's nodes need no shared folder. A task whose
+    worker or node dies is retried (:data:`RAY_TASK_RETRIES`) on another node, from the
+    files it was given. Stopping cancels
     the running tasks (their cells start again, from the state the driver holds, next
     time)."""
 
     def __init__(self, *args: Any, ray: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.ray = ray
-        self.task = ray.remote(num_cpus=1, max_retries=0)(_ray_cell)
+        # A task whose worker or node dies is run again elsewhere, from the same files.
+        self.task = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES)(_ray_cell)
 
     def start(self, key: str) -> Any:
         experiment = self.experiments[key]
@@ -834,7 +889,7 @@ def _check_out(out: Path, spec: Spec, cells: Sequence[Cell], reports: bool) -> N
         raise RunError(f"out: folder {out.parent} does not exist")
     if out.exists() and not out.is_dir():
         raise RunError(f"out: {out} exists and is not a folder")
-    names = OUTPUTS if reports else OUTPUTS[:1]
+    names = OUTPUTS if reports else (OUTPUTS[0], RAY_LOG)
     for name in names:
         try:
             check_output_path(out / name)
@@ -948,13 +1003,16 @@ def run_sweep(
         cells = [by_folder[name] for name in dict.fromkeys(only)]
     _check_out(out, spec, cells, reports)
     start = time.perf_counter()
-    with chosen.open(workers, address) as (pool, jobs):
+    with chosen.open(workers, address, out / RAY_LOG) as (pool, jobs):
         out.mkdir(exist_ok=True)
         atomic_write_text(out / OUTPUTS[0], _record_text(spec))
         experiments = {}
+        sessions = _sessions(spec, cells)
         for cell in sorted(cells, key=_cost):
             (out / cell.folder).parent.mkdir(parents=True, exist_ok=True)
-            experiments[cell.folder] = cell.experiment(out)
+            experiments[cell.folder] = dataclasses.replace(
+                cell.experiment(out), session=sessions[cell.folder]
+            )
         if jobs is None:
             jobs = len(experiments)
         jobs = max(1, min(jobs, len(experiments)))
@@ -989,6 +1047,36 @@ def _sweep_rows(spec: Spec, result: SweepResult) -> list[dict[str, Any]]:
         head = {"cell": cell.folder, **{k: _text(_value(cell.config, k)) for k in keys}}
         rows.extend({**head, **row} for row in cell_rows(metrics, spec.late_epochs))
     return rows
+
+
+def _hparam(value: Any) -> float | str | bool | None:
+    """A key's value as a TensorBoard hyperparameter (numbers as floats, lists as text)."""
+    if value is None or isinstance(value, bool | str):
+        return value
+    return float(value) if runs.is_real(value) else _text(value)
+
+
+def _sessions(spec: Spec, cells: Sequence[Cell]) -> dict[str, runs.Session]:
+    """Per cell's folder, the HParams session its seeds log once trained
+    (:class:`training.runs.Session`): the cell (its folder and its keys' values) and the
+    seed against ``hparam/late_mean_path_cm`` (``sweep.csv``'s late-epoch mean), so that
+    the sweep's folder is one TensorBoard HParams view. Every session describes the same
+    experiment: each key's domain is its values over all of the spec's cells."""
+    every = spec.cells()
+    values: dict[str, list[Any]] = {"cell": [c.folder for c in every]}
+    values.update({k: [_hparam(_value(c.config, k)) for c in every] for k in spec.keys()})
+    values["seed"] = [float(s) for c in every for s in c.config.seed_list]
+    sessions = {}
+    for cell in cells:
+        hparams: dict[str, Any] = {"cell": cell.folder}
+        hparams.update({k: _hparam(_value(cell.config, k)) for k in spec.keys()})
+        given = {k: v for k, v in hparams.items() if v is not None}
+        domains = {
+            k: tuple(sorted({v for v in values[k] if type(v) is type(value)}))
+            for k, value in [*given.items(), ("seed", 0.0)]
+        }
+        sessions[cell.folder] = runs.Session(given, domains, spec.late_epochs, SESSION_SUFFIX)
+    return sessions
 
 
 def _cell_stats(result: SweepResult) -> dict[str, dict[str, tuple[float, float | None]]]:
@@ -1055,13 +1143,64 @@ def _summary_text(spec: Spec, result: SweepResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _figure_png(spec: Spec, result: SweepResult) -> bytes:
+#: Unit words of the configuration's field documentation, as ``sweep.png`` writes them.
+_UNITS = {"cm": "cm", "mm": "mm", "m": "m", "deg": "deg", "degrees": "deg", "rad": "rad",
+          "radians": "rad", "px": "px", "pixels": "px", "seconds": "s"}  # fmt: skip
+_UNIT_RE = re.compile(r"(?:\bin |, |\()(" + "|".join(_UNITS) + r")\b")
+
+
+def field_doc(config: Any, key: str) -> str:
+    """The documentation of a dotted key's field (the string after the field in its
+    dataclass, as in :class:`torchnav.config.EnvConfig`); empty where there is none."""
+    import ast
+    import inspect
+
+    *path, name = key.split(".")
+    owner = config
+    for part in path:
+        owner = getattr(owner, part, None)
+    if not dataclasses.is_dataclass(owner):
+        return ""
+    for cls in type(owner).__mro__:
+        try:
+            tree = ast.parse(inspect.getsource(cls))
+        except (OSError, TypeError, SyntaxError):
+            continue
+        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+        for field_node, doc in itertools.pairwise(body):
+            if (
+                isinstance(field_node, ast.AnnAssign)
+                and isinstance(field_node.target, ast.Name)
+                and field_node.target.id == name
+                and isinstance(doc, ast.Expr)
+                and isinstance(doc.value, ast.Constant)
+                and isinstance(doc.value.value, str)
+            ):
+                return inspect.cleandoc(doc.value.value)
+    return ""
+
+
+def key_unit(config: Any, key: str) -> str:
+    """A dotted key's unit: from the field's name (``turn_deg``: deg, ``step_cm``: cm),
+    else the first unit its documentation names ("in degrees", ", cm", "(px)"); empty
+    where neither names one."""
+    suffix = key.rsplit(".", 1)[-1].rsplit("_", 1)[-1]
+    if "_" in key.rsplit(".", 1)[-1] and suffix in _UNITS:
+        return _UNITS[suffix]
+    found = _UNIT_RE.search(field_doc(config, key))
+    return _UNITS[found.group(1)] if found else ""
+
+
+def sweep_figure(spec: Spec, result: SweepResult) -> Any:
+    """``sweep.png``'s figure: per finished cell the late-epoch mean path length over the
+    seeds against :func:`plot_key`, one series per combination of the other varying keys.
+    A numeric key's series are lines; a categorical key's (``sensor``, ``learner``) are
+    points side by side at each value. Whiskers are the 95 % t-intervals (drawn with two
+    seeds or more, clipped at 0 m); the axis names the key's unit (:func:`key_unit`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from torchnav.plotting import png_bytes
 
     stats = _cell_stats(result)
     done = [c for c in result.cells if c.folder in stats]
@@ -1069,37 +1208,52 @@ def _figure_png(spec: Spec, result: SweepResult) -> bytes:
     varying, fixed = _varying(spec, result.cells)
     others = [k for k in varying if k != x_key]
     numeric = all(runs.is_real(_value(c.config, x_key)) for c in result.cells)
-    positions = {}
-    if not numeric:
-        labels = _unique([_text(_value(c.config, x_key)) for c in result.cells])
-        positions = {label: i for i, label in enumerate(labels)}
-    lines: dict[tuple[str, ...], list[tuple[float, float, float]]] = {}
+    labels = _unique([_text(_value(c.config, x_key)) for c in result.cells])
+    series: dict[tuple[str, ...], list[tuple[float, float, float | None]]] = {}
     for cell in done:
         group = tuple(f"{k}={_text(_value(cell.config, k))}" for k in others)
         x = _value(cell.config, x_key)
-        x = float(x) if numeric else positions[_text(x)]
-        mean, half = stats[cell.folder]["late"]
-        lines.setdefault(group, []).append((x, mean, 0.0 if half is None else half))
+        x = float(x) if numeric else labels.index(_text(x))
+        series.setdefault(group, []).append((x, *stats[cell.folder]["late"]))
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for group, points in lines.items():
+    width = 0.0 if numeric else min(0.6 / max(len(series), 1), 0.2)
+    intervals = False
+    for i, (group, points) in enumerate(series.items()):
         points.sort()
-        xs, ys, es = zip(*points, strict=True)
-        ax.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label=", ".join(group) or None)
+        xs = [x + (i - (len(series) - 1) / 2) * width for x, _, _ in points]
+        ys = [mean for _, mean, _ in points]
+        halves = [0.0 if half is None else half for _, _, half in points]
+        intervals |= any(half is not None for _, _, half in points)
+        below = [min(half, mean) for half, mean in zip(halves, ys, strict=True)]  # >= 0 m
+        style = "-" if numeric else "none"
+        label = ", ".join(group) or None
+        ax.errorbar(xs, ys, yerr=[below, halves], marker="o", capsize=3, ls=style, label=label)
     if not numeric:
-        ax.set_xticks(list(positions.values()), list(positions))
+        ax.set_xticks(range(len(labels)), labels)
+        ax.set_xlim(-0.5, len(labels) - 0.5)
+    unit = key_unit(result.cells[0].config, x_key)
+    ax.set_xlabel(f"{x_key} ({unit})" if unit else x_key)
     late = min(spec.late_epochs, spec.epochs)
-    ax.set_xlabel(x_key)
     ax.set_ylabel(f"path length (m), mean of the last {late} epochs")
-    title = f"{spec.seeds} seeds, 95 % CI (t)"
+    ax.set_ylim(bottom=0.0)
+    title = f"{spec.seeds} seeds, mean" + (" and 95 % CI (t)" if intervals else "")
     if fixed:
-        title += "; " + ", ".join(
-            f"{k} = {_text(_value(result.cells[0].config, k))}" for k in fixed
-        )
+        first = result.cells[0].config
+        title += "; " + ", ".join(f"{k} = {_text(_value(first, k))}" for k in fixed)
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     if others:
-        ax.legend(fontsize=7, ncol=1 if len(lines) <= 8 else 2)
+        ax.legend(fontsize=7, ncol=1 if len(series) <= 8 else 2)
     fig.tight_layout()
+    return fig
+
+
+def _figure_png(spec: Spec, result: SweepResult) -> bytes:
+    import matplotlib.pyplot as plt
+
+    from torchnav.plotting import png_bytes
+
+    fig = sweep_figure(spec, result)
     data = png_bytes(fig)
     plt.close(fig)
     return data

@@ -10,8 +10,12 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import shutil
+import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -22,7 +26,19 @@ from torchnav.perturb import PerturbConfig
 from training.dqn import DQNConfig, DQNTrainConfig
 from training.qlearning import QLearningConfig, TrainConfig, train
 from training.runs import RunError, config_toml_text, read_metrics
-from training.sweep import BACKENDS, Spec, get_backend, load_spec, run_sweep, t_quantile
+from training.sweep import (
+    BACKENDS,
+    Spec,
+    SweepResult,
+    field_doc,
+    get_backend,
+    key_unit,
+    load_spec,
+    native_stderr_to,
+    run_sweep,
+    sweep_figure,
+    t_quantile,
+)
 
 #: The issue's example, as written.
 EXAMPLE = """\
@@ -183,6 +199,112 @@ def test_sweep_csv_and_summary_from_the_cells_metrics(example):
     assert not (out / "failures.txt").exists()
 
 
+def test_the_sweep_folder_is_one_hparams_view(example):
+    """What TensorBoard's HParams plugin reads from ``--logdir SWEEP_DIR`` (per run, per
+    tag, the plugin's content): one session per cell and seed, with the cell's keys and
+    the seed, against sweep.csv's late-epoch mean path; every run describes the same
+    experiment (so whichever TensorBoard picks, the view lists every key)."""
+    from tensorboard.backend.event_processing.event_multiplexer import EventMultiplexer
+    from tensorboard.plugins.hparams import metadata
+
+    spec, out = example
+    mux = EventMultiplexer().AddRunsFromDirectory(str(out))
+    mux.Reload()
+    content = mux.PluginRunToTagToContent(metadata.PLUGIN_NAME)
+    start_tag = metadata.SESSION_START_INFO_TAG
+    starts = {run: metadata.parse_session_start_info_plugin_data(tags[start_tag])
+              for run, tags in content.items() if start_tag in tags}  # fmt: skip
+    expected = {f"{c}/tb/seed_{s}" for c in FOLDERS for s in (0, 1)}
+    assert set(starts) == expected
+    late = {f"{r['cell']}/tb/seed_{r['seed']}": float(r["late_mean_path_cm"])
+            for r in csv.DictReader((out / "sweep.csv").open())}  # fmt: skip
+    for run, start in starts.items():
+        cell, seed = run.split("/tb/seed_")
+        keys = dict(part.split("=") for part in cell.split(","))
+        assert {k: v.WhichOneof("kind") for k, v in start.hparams.items()} == {
+            "cell": "string_value", "scene": "string_value", "sensor": "string_value",
+            "env.turn_deg": "number_value", "seed": "number_value",
+        }  # fmt: skip
+        assert start.hparams["cell"].string_value == cell
+        assert start.hparams["sensor"].string_value == keys["sensor"]
+        assert start.hparams["env.turn_deg"].number_value == float(keys["env.turn_deg"])
+        assert start.hparams["seed"].number_value == int(seed)
+        (metric,) = mux.Scalars(run, "hparam/late_mean_path_cm")
+        assert metric.value == pytest.approx(late[run], rel=1e-6)
+    experiments = {content[run][metadata.EXPERIMENT_TAG] for run in starts}
+    assert len(experiments) == 1
+    experiment = metadata.parse_experiment_plugin_data(experiments.pop())
+    assert [h.name for h in experiment.hparam_infos] == [
+        "cell", "scene", "sensor", "env.turn_deg", "seed"
+    ]  # fmt: skip
+    turn = next(h for h in experiment.hparam_infos if h.name == "env.turn_deg")
+    assert [v.number_value for v in turn.domain_discrete.values] == [20.0, 30.0]
+    assert [m.name.tag for m in experiment.metric_infos] == ["hparam/late_mean_path_cm"]
+    # A rerun leaves the finished cells' events as they were.
+    events = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.glob("*/tb/*/*")}
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0
+    assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.glob("*/tb/*/*")} == events
+
+
+def _result(spec: Spec, late_m: dict[str, list[float]]) -> SweepResult:
+    """A finished sweep of ``spec`` whose cells' seeds had these late mean paths (m)."""
+    cells = spec.cells()
+    rows = [{"cell": c.folder, "seed": s, "late_mean_path_cm": 100 * v, "final_path_cm": 0.0,
+             "collisions": 0} for c in cells for s, v in enumerate(late_m[c.folder])]  # fmt: skip
+    infos = {c.folder: {} for c in cells}
+    return SweepResult(Path("sw"), cells, infos, {}, rows, "local", 1, 0.0)
+
+
+def _whiskers(ax) -> list[float]:
+    """The lower and upper ends of every interval drawn."""
+    from matplotlib.collections import LineCollection
+
+    ends = [y for c in ax.collections if isinstance(c, LineCollection)
+            for seg in c.get_segments() for _, y in seg]  # fmt: skip
+    return ends
+
+
+def test_sweep_figure_of_a_categorical_key_draws_points_with_clipped_intervals():
+    import matplotlib.pyplot as plt
+
+    spec = Spec.from_toml_text('epochs = 5\nseeds = 3\n[grid]\nsensor = ["gt", "stereo"]\n')
+    late = {"sensor=gt": [0.1, 0.1, 3.0], "sensor=stereo": [2.0, 2.1, 2.2]}
+    fig = sweep_figure(spec, _result(spec, late))
+    ax = fig.axes[0]
+    (line,) = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+    assert line.get_linestyle() == "None"  # points, not a line between sensors
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["gt", "stereo"]
+    assert "95 % CI" in ax.get_title()
+    ends = _whiskers(ax)
+    assert min(ends) == 0.0  # gt's interval reaches below 0 m: clipped there
+    assert max(ends) > 3.0
+    assert ax.get_xlabel() == "sensor"
+    plt.close(fig)
+
+
+def test_sweep_figure_of_a_numeric_key_draws_lines_and_names_the_unit():
+    import matplotlib.pyplot as plt
+
+    spec = Spec.from_toml_text('epochs = 5\nseeds = 1\n[grid]\n"env.turn_deg" = [20.0, 30.0]\n')
+    late = {"env.turn_deg=20.0": [1.0], "env.turn_deg=30.0": [2.0]}
+    fig = sweep_figure(spec, _result(spec, late))
+    ax = fig.axes[0]
+    (line,) = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+    assert line.get_linestyle() == "-"
+    assert ax.get_xlabel() == "env.turn_deg (deg)"
+    assert "CI" not in ax.get_title()  # one seed: no interval drawn, none named
+    plt.close(fig)
+
+
+def test_key_units_come_from_the_field_and_its_documentation():
+    config = TrainConfig()
+    assert key_unit(config, "env.turn_deg") == "deg"
+    assert key_unit(config, "env.clearance") == "cm"  # "Minimum distance ..., cm."
+    assert key_unit(config, "learning.alpha") == ""
+    assert key_unit(config, "sensor") == ""
+    assert field_doc(config, "env.clearance").startswith("Minimum distance of a start pose")
+
+
 def test_cells_are_ordinary_runs(example, tmp_path):
     """A cell's folder is what torchnav train writes for its configuration, and it can be
     rerun from its config.toml and resumed alone."""
@@ -274,6 +396,133 @@ def test_ray_backend_equals_local(example, tmp_path):
     assert result.backend == "ray" and not result.failures
     assert _files(tmp_path / "ray") == _files(local)
     assert (tmp_path / "ray" / "sweep.csv").read_bytes() == (local / "sweep.csv").read_bytes()
+
+
+def test_native_stderr_goes_to_the_log_not_the_terminal(tmp_path, capfd):
+    """What C code writes on file descriptor 2 (as Ray's C++ logging does) ends up in the
+    log, appended; the terminal does not see it."""
+    log = tmp_path / "sw" / "ray.log"
+    with native_stderr_to(log):
+        os.write(2, b"native line\n")
+    with native_stderr_to(log):
+        os.write(2, b"second\n")
+    assert capfd.readouterr().err == ""
+    assert log.read_bytes() == b"native line\nsecond\n"
+    print("after", file=sys.stderr)  # stderr is the terminal's again
+    assert capfd.readouterr().err == "after\n"
+
+
+def test_native_stderr_of_a_failed_start_writes_no_folder(tmp_path, capfd):
+    log = tmp_path / "sw" / "ray.log"
+    with pytest.raises(RuntimeError), native_stderr_to(log):
+        os.write(2, b"cannot start\n")
+        raise RuntimeError("no")
+    assert not log.parent.exists() and capfd.readouterr().err == ""
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_ray_sweep_prints_nothing_of_rays_own_in_an_empty_home(tmp_path):
+    """Ray's first start in a new HOME logs from its C++ code on stderr (a new
+    authentication token, ...): that goes to the sweep's ray.log, the terminal stays
+    quiet under --quiet."""
+    pytest.importorskip("ray")
+    spec, home = tmp_path / "spec.toml", tmp_path / "home"
+    spec.write_text('epochs = 2\nseeds = 1\n[grid]\nsensor = ["gt"]\n')
+    home.mkdir()
+    env = {**os.environ, "HOME": str(home), "OMP_NUM_THREADS": "1"}
+    argv = ["sweep", str(spec), "--out", str(tmp_path / "sw"), "--backend", "ray", "--quiet"]
+    cmd = [sys.executable, "-m", "torchnav.cli", *argv, "--workers", "1"]
+    done = subprocess.run(cmd, env=env, capture_output=True, timeout=240)
+    assert (done.returncode, done.stderr.decode()) == (0, "")
+    assert (tmp_path / "sw" / "sensor=gt" / "run.json").is_file()
+
+
+#: A tiny sweep for the multi-node cluster: three cells, one CPU each.
+CLUSTER_SPEC = 'epochs = {epochs}\nseeds = 1\n[grid]\n"env.turn_deg" = [20.0, 25.0, 30.0]\n'
+CLUSTER_FOLDERS = [f"env.turn_deg={t}" for t in (20.0, 25.0, 30.0)]
+
+
+@pytest.fixture
+def cluster(monkeypatch):
+    """Ray's multi-node test cluster on this machine: a head without CPUs and two worker
+    nodes of one CPU each (each its own raylet), so that every cell runs on a worker
+    node. Its processes' temporary folder is a fresh one (``TMPDIR``), where the cells'
+    Ray tasks lay out their folders. Yields (cluster, worker nodes, that folder)."""
+    cluster_utils = pytest.importorskip("ray.cluster_utils")
+    tmp = Path(tempfile.mkdtemp(prefix="tn", dir="/tmp"))  # short: Ray's sockets live here
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    cluster = cluster_utils.Cluster(
+        initialize_head=True, head_node_args={"num_cpus": 0}, enable_token_auth=False
+    )
+    try:
+        nodes = [cluster.add_node(num_cpus=1) for _ in range(2)]
+        cluster.wait_for_nodes()
+        yield cluster, nodes, tmp
+    finally:
+        cluster.shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _cell_files(folder: Path) -> dict[str, bytes]:
+    names = ("metrics.csv", "policy.csv", "config.toml", "q_table.pt")
+    files = {f"{c}/{n}": (folder / c / n).read_bytes() for c in CLUSTER_FOLDERS for n in names}
+    files["sweep.csv"] = (folder / "sweep.csv").read_bytes()
+    return files
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_ray_sweep_on_a_multi_node_cluster_equals_local(cluster, tmp_path):
+    """A sweep driver connecting to the cluster's address: every cell's files and
+    sweep.csv byte for byte as on the local backend."""
+    ray = pytest.importorskip("ray")
+    cluster, _, _ = cluster
+    spec = load_spec(_write(tmp_path / "spec.toml", CLUSTER_SPEC.format(epochs=3)))
+    result = run_sweep(spec, tmp_path / "ray", backend="ray", address=cluster.address,
+                       progress=False)  # fmt: skip
+    assert not ray.is_initialized()  # the driver's connection is closed, the cluster runs
+    assert result.backend == "ray" and not result.failures
+    run_sweep(spec, tmp_path / "local", workers=2, progress=False)
+    assert _cell_files(tmp_path / "ray") == _cell_files(tmp_path / "local")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_a_worker_node_killed_mid_sweep_has_its_cell_rerun_elsewhere(cluster, tmp_path):
+    """Both worker nodes train a cell when one is killed (``Cluster.remove_node``): the
+    cell it ran is retried on the other node, the sweep (a ``torchnav sweep`` driver
+    given ``--ray-address``) finishes, and every cell equals a local run's."""
+    cluster, nodes, tmp = cluster
+    spec = _write(tmp_path / "spec.toml", CLUSTER_SPEC.format(epochs=20))
+    out = tmp_path / "ray"
+    argv = ["sweep", str(spec), "--out", str(out), "--backend", "ray", "--quiet",
+            "--ray-address", cluster.address]  # fmt: skip
+    driver = subprocess.Popen([sys.executable, "-m", "torchnav.cli", *argv], env=dict(os.environ),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    try:
+        training = lambda: list(tmp.glob("torchnav-cell-*/cell/tb"))  # noqa: E731
+        deadline = time.monotonic() + 90
+        while len(training()) < 2:  # a cell on each node
+            assert driver.poll() is None, driver.communicate()
+            assert time.monotonic() < deadline, "no two cells training within 90 s"
+            time.sleep(0.05)
+        cluster.remove_node(nodes[0], allow_graceful=False)
+        _, err = driver.communicate(timeout=120)
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+    assert (driver.returncode, err.decode()) == (0, "")
+    # The killed node's task never cleaned up its folder: a cell was cut short there.
+    assert len(training()) >= 1
+    run_sweep(load_spec(spec), tmp_path / "local", workers=2, progress=False)
+    assert _cell_files(out) == _cell_files(tmp_path / "local")
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
 
 
 # ---------------------------------------------------------------------------- the engine's users

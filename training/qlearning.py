@@ -340,10 +340,11 @@ def train(
         config: The run.
         out: Output folder; created if its parent exists.
         resume: Continue the run in ``out`` from its checkpoint. ``config`` must equal the
-            run's configuration but for ``checkpoint_every`` and a raised ``epochs``, up to
-            which the run then trains. (A seed that reached the former ``epochs`` before the
-            others waited, its robot moving and its table unchanged, so with several seeds
-            the continued run differs from one started with the higher ``epochs``.)
+            run's configuration but for ``checkpoint_every`` and ``epochs``, raised or
+            lowered (to no fewer than a seed has trained), up to which the run then trains.
+            (A seed that reached the former ``epochs`` before the others waited, its robot
+            moving and its table unchanged, so with several seeds the continued run differs
+            from one started with the higher ``epochs``.)
         progress: Show a progress bar (epochs over all seeds).
         on_checkpoint: Called with the global step after each checkpoint (tests use it).
         on_epoch: Called with the number of epochs that finished at a step.
@@ -474,6 +475,8 @@ def _finish(
     policy = agent.greedy_policy()
     runs.write_policy(out, seeds, policy)
     _save_q_tables(out, seeds, agent.q)
+    for k, s in enumerate(seeds):  # the final table too, whatever q_image_every is
+        tb.image(s, "charts/q_table", int(loop.epochs_done[k]), _image(agent.q[k]))
     for s in seeds:
         hparams = {
             "scene": config.scene,

@@ -72,6 +72,24 @@ def test_tensorboard_tags(tmp_path):
     assert values == pytest.approx([r["path_length_cm"] for r in rows])
 
 
+def test_q_table_image_of_the_final_table(tmp_path):
+    """A run shorter than ``q_image_every`` epochs still shows its learnt table: the last
+    ``charts/q_table`` image is the final Q table's, at the run's epoch count."""
+    import io
+
+    from PIL import Image
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = TrainConfig(**TINY, seeds=1)
+    result = train(cfg, tmp_path / "run", progress=False)
+    acc = EventAccumulator(str(tmp_path / "run" / "tb" / "seed_0"))
+    acc.Reload()
+    images = acc.Images("charts/q_table")
+    assert images[-1].step == cfg.epochs and cfg.epochs < cfg.q_image_every
+    pixels = torch.tensor(list(Image.open(io.BytesIO(images[-1].encoded_image_string)).getdata()))
+    assert bool(result.q.abs().sum() > 0) and bool(pixels.float().std() > 0)
+
+
 def test_same_seed_identical_metrics(tmp_path):
     cfg = TrainConfig(**TINY, seeds=1, seed=11)
     train(cfg, tmp_path / "a", progress=False)

@@ -343,7 +343,7 @@ def _assign(config: T, values: Sequence[tuple[str, Any, str]]) -> T:
     return from_dict(type(config), data)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class SensingConfig:
     """The sections of a configuration that sensing reads: the task, the camera, the two
     template models, the perturbations and the image sensors' parameters.
@@ -352,7 +352,8 @@ class SensingConfig:
     (:class:`torchnav.envs.NavigationEnv`), and a training run's configuration extends it
     (``training.runs.RunConfig``) with its learning: a training run's file holds these
     sections and more (:data:`RUN_ONLY_KEYS`), which :func:`read_config` passes over for
-    this class.
+    this class. Its sections are keyword-only, so an extending configuration keeps its own
+    fields first (``TrainConfig("simple", "stereo", 100)``).
 
     Raises:
         ConfigError: ``perturb.height_error_cm`` that puts the camera at or below the floor.

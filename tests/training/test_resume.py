@@ -174,7 +174,7 @@ def test_a_new_run_refuses_a_folder_holding_other_files(tmp_path, capsys):
     code, _, err = _cli(capsys, "train", "--epochs", "2", "--out", str(out))
     assert code == 2
     assert err == (
-        "torchnav: error: out: expected an empty folder or a torchnav run, got "
+        "torchnav: error: --out: expected an empty folder or a torchnav run, got "
         f"{out} holding 'a.csv', 'b.png', 'notes', ...\n"
     )
     assert sorted(p.name for p in out.iterdir()) == ["a.csv", "b.png", "notes", "x.txt"]

@@ -1,6 +1,6 @@
 /* The navigation environment's step in C (torchnav.envs.navigation.NavigationEnv.step where
- * the camera turns in place): torchnav.kinematics' _advance, the straight move's collision
- * test (_straight_collides, _hits), the rewards and counters of the step, the ground truth
+ * the camera turns in place): torchnav.kinematics' advance, the straight move's collision
+ * test (straight_collides, _hits), the rewards and counters of the step, the ground truth
  * at the new poses (tn_ground_truth of _render.c) and the state index (state_index). Each
  * expression is the torch path's, in its order of operations (compiled without fused
  * multiply-adds), so the poses, collisions, rewards and states are the torch path's bit for
@@ -47,7 +47,7 @@ static int hits(double px, double pz, double qx, double qz, const double *w, dou
     return d <= eps;
 }
 
-/* torchnav.kinematics._straight_collides: only walls whose box (wall_boxes) meets the
+/* torchnav.kinematics.straight_collides: only walls whose box (wall_boxes) meets the
  * move's box are tested (a move missing a box cannot touch its wall) */
 static int collides(const tn_env *e, double px, double pz, double qx, double qz) {
     double lox = px < qx ? px : qx, hix = px < qx ? qx : px;

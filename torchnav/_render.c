@@ -1,6 +1,6 @@
 /* The walls renderer of torchnav.render in C (torchnav.caster): depth images and ground-truth
  * ranges of scenes of vertical walls on a flat floor, one pose after the other, in the torch
- * path's order of operations (_cast_segments, _render_walls, _gt_walls). libm's sin, cos and
+ * path's order of operations (_cast_segments, render_walls, gt_walls). libm's sin, cos and
  * hypot round differently from torch's in the last bits. The layout is _render.h's.
  * tn_render_image shades the image sensors' textured images in the same pass
  * (torchnav.images.ImageRenderer.shade, float32 like it).
@@ -135,7 +135,7 @@ static void render_one(const tn_caster *g, const double *p, double *depth, uint8
     }
 }
 
-/* torchnav.render._gt_walls: ranges [n*nb] to the wall segments along the directions
+/* torchnav.render.gt_walls: ranges [n*nb] to the wall segments along the directions
  * beta [nb], whatever the walls' height */
 int tn_ground_truth(const tn_caster *g, int64_t n, const double *poses, int64_t nb,
                     const double *beta, double *out) {
@@ -150,7 +150,7 @@ int tn_ground_truth(const tn_caster *g, int64_t n, const double *poses, int64_t 
     return 0;
 }
 
-/* torchnav.render._render_walls: depth, valid [n][h*c] of the poses [n][3] */
+/* torchnav.render.render_walls: depth, valid [n][h*c] of the poses [n][3] */
 int tn_render(const tn_caster *g, int64_t n, const double *poses, double *depth,
               uint8_t *valid) {
     int64_t np = g->h * g->c;

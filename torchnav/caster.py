@@ -23,17 +23,17 @@ from torch import Tensor
 from layers.native import CStruct, library_reason, load_library
 from torchnav.camera import Camera
 from torchnav.render import (
-    _EDGE_TOL,
-    _PARALLEL_TOL,
+    EDGE_TOL,
+    PARALLEL_TOL,
+    ColumnGrid,
     WallGeometry,
-    _check_pitch,
-    _ColumnGrid,
-    _gt_mesh,
-    _gt_walls,
-    _prepare_mesh,
-    _render_mesh,
-    _render_walls,
+    check_pitch,
     default_chunk_size,
+    gt_mesh,
+    gt_walls,
+    prepare_mesh,
+    render_mesh,
+    render_walls,
     wall_geometry,
 )
 from torchnav.scene import Scene
@@ -46,7 +46,7 @@ _HERE = Path(__file__).parent
 _SOURCES = (_HERE / "_render.c", _HERE / "_env.c")
 
 
-def _library() -> tuple[Any, Any] | None:
+def native_library() -> tuple[Any, Any] | None:
     """The compiled walls renderer (and environment step), or ``None`` (disabled, or it
     does not build)."""
     return load_library("torchnav-render", _SOURCES, _HERE / "_render.h")
@@ -54,7 +54,7 @@ def _library() -> tuple[Any, Any] | None:
 
 def native_status() -> dict[str, Any]:
     """``{"native": bool, "reason": str}``: whether the C walls renderer is in use."""
-    got = _library()
+    got = native_library()
     return {"native": got is not None, "reason": library_reason("torchnav-render")}
 
 
@@ -66,7 +66,7 @@ def _ptr(ffi: Any, kind: str, t: Tensor) -> Any:
 class _Native:
     """The C walls renderer for one geometry and set of columns."""
 
-    def __init__(self, geometry: WallGeometry, grid: _ColumnGrid, lib: tuple[Any, Any]) -> None:
+    def __init__(self, geometry: WallGeometry, grid: ColumnGrid, lib: tuple[Any, Any]) -> None:
         self.ffi, self.lib = lib
         ax, az, ex, ez, elen = geometry.parts
         xmin, zmin, xmax, zmax = geometry.floor
@@ -74,7 +74,7 @@ class _Native:
         values = {
             "nwalls": ax.numel(), "ax": ax, "az": az, "ex": ex, "ez": ez, "elen": elen,
             "height": geometry.height, "xmin": xmin, "zmin": zmin, "xmax": xmax, "zmax": zmax,
-            "edge_tol": _EDGE_TOL[F64], "par_tol": _PARALLEL_TOL[F64], "h": h, "c": c,
+            "edge_tol": EDGE_TOL[F64], "par_tol": PARALLEL_TOL[F64], "h": h, "c": c,
             "xs": grid.xs, "ys": grid.ys, "norm": grid.norm, "s_floor": grid.s_floor,
             "f": grid.f, "hcam": grid.hcam, "max_range": grid.max_range,
             "pitched": int(grid.fwd is not None),
@@ -150,7 +150,7 @@ class SceneCaster:
         self.scene = scene
         self.camera = camera
         self.use_native = native is not False
-        self.pitch = _check_pitch(pitch_deg)
+        self.pitch = check_pitch(pitch_deg)
         geom = wall_geometry(scene)
         self.geometry: WallGeometry | None = geom.to(F64) if geom is not None else None
         self.walls_images = self.geometry is not None and (
@@ -158,7 +158,7 @@ class SceneCaster:
         )
         self._tri = scene.triangles.to(F64)
         self._mesh: tuple[Tensor, Tensor] | None = None
-        self._grids: dict[tuple[int, ...] | None, _ColumnGrid] = {}
+        self._grids: dict[tuple[int, ...] | None, ColumnGrid] = {}
         self._native: dict[tuple[int, ...] | None, _Native | None] = {}
         self._xy: tuple[Tensor, Tensor] | None = None
 
@@ -171,14 +171,14 @@ class SceneCaster:
     def mesh(self) -> tuple[Tensor, Tensor]:
         """The mesh path's ``(centre, table)``, built on first use."""
         if self._mesh is None:
-            self._mesh = _prepare_mesh(self._tri)
+            self._mesh = prepare_mesh(self._tri)
         return self._mesh
 
-    def _grid(self, key: tuple[int, ...] | None) -> _ColumnGrid:
+    def _grid(self, key: tuple[int, ...] | None) -> ColumnGrid:
         grid = self._grids.get(key)
         if grid is None:
             cols = None if key is None else torch.tensor(key, dtype=torch.long)
-            grid = self._grids[key] = _ColumnGrid(
+            grid = self._grids[key] = ColumnGrid(
                 self.camera, F64, torch.device("cpu"), cols, self.pitch
             )
         return grid
@@ -189,7 +189,7 @@ class SceneCaster:
 
     def _kernel(self, key: tuple[int, ...] | None) -> _Native | None:
         if key not in self._native:
-            lib = _library() if self.use_native and self.geometry is not None else None
+            lib = native_library() if self.use_native and self.geometry is not None else None
             self._native[key] = (
                 None if lib is None else _Native(self.geometry, self._grid(key), lib)  # type: ignore[arg-type]
             )
@@ -225,8 +225,8 @@ class SceneCaster:
             kernel = self._kernel((0,))
             if kernel is not None:
                 return kernel.ground_truth(poses, beta)
-            return _gt_walls(self.geometry, poses, self.camera, beta)
-        return _gt_mesh(self._tri, poses, self.camera, beta, self.mesh)
+            return gt_walls(self.geometry, poses, self.camera, beta)
+        return gt_mesh(self._tri, poses, self.camera, beta, self.mesh)
 
     def disparity(
         self, poses: Tensor, fb: float, columns: Sequence[int] | None = None
@@ -287,7 +287,7 @@ class SceneCaster:
             kernel = self._image_kernel(key)
             if kernel is not None:
                 return kernel.render(poses)
-            return _render_walls(self.geometry, poses, self._grid(key))
+            return render_walls(self.geometry, poses, self._grid(key))
         cols = None if key is None else torch.tensor(key, dtype=torch.long)
         chunk = default_chunk_size(self._tri.shape[0])
-        return _render_mesh(self._tri, poses, self.camera, chunk, self.mesh, cols, self.pitch)
+        return render_mesh(self._tri, poses, self.camera, chunk, self.mesh, cols, self.pitch)

@@ -80,8 +80,8 @@ from layers.checks import (
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse
-from torchnav.kinematics import _advance
-from torchnav.render import _check_poses, _segment_hits, wall_geometry
+from torchnav.kinematics import advance
+from torchnav.render import check_poses, segment_hits, wall_geometry
 from torchnav.rng import derive_seed
 from torchnav.scene import Scene
 from torchnav.textures import DEFAULT_TEXTURES, TEXEL_CM, TILE_TEXELS, Texture, TextureBank
@@ -284,8 +284,8 @@ def flow_frame_poses(
     Shape:
         - poses: ``(B, 3)``; forward_speed, yaw_rate: ``(B,)``; outputs ``(B, 3)`` each
     """
-    prev = _advance(poses, -dt * forward_speed, -dt * yaw_rate, arm)
-    nxt = _advance(poses, dt * forward_speed, dt * yaw_rate, arm)
+    prev = advance(poses, -dt * forward_speed, -dt * yaw_rate, arm)
+    nxt = advance(poses, dt * forward_speed, dt * yaw_rate, arm)
     return prev, nxt
 
 
@@ -526,7 +526,7 @@ class ImageRenderer:
             cos_h = torch.cos(p[:, 2:3])
             cdx = xs * cos_h + self._f * sin_h  # [B,Ws]
             cdz = self._f * cos_h - xs * sin_h
-            hits = _segment_hits(p[:, 0:1], p[:, 1:2], cdx, cdz, self._geometry)  # [B,Ws,W]
+            hits = segment_hits(p[:, 0:1], p[:, 1:2], cdx, cdz, self._geometry)  # [B,Ws,W]
             return hits.argmin(dim=-1).unsqueeze(1)  # [B,1,Ws]
         # General scenes: the wall segment nearest to each hit point (in the floor plane).
         w = self._walls
@@ -848,7 +848,7 @@ class StereoImageSensor(_ImageSensor):
     def read(self, poses: Tensor, forward_speed: Tensor | None = None,
              yaw_rate: Tensor | None = None) -> Any:  # fmt: skip
         """The reference pipeline's whole :class:`layers.StereoResult` at ``poses``."""
-        disp, valid = self.maps(_check_poses(poses).to(F64))
+        disp, valid = self.maps(check_poses(poses).to(F64))
         return self.module(disp, valid)
 
 
@@ -941,7 +941,7 @@ class FlowImageSensor(_ImageSensor):
 
     def read(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> FlowResult:
         """The reference pipeline's whole :class:`layers.FlowResult` at ``poses``."""
-        p = _check_poses(poses).to(F64)
+        p = check_poses(poses).to(F64)
         n = p.shape[0]
         flow, valid = self.maps(p, _speeds(forward_speed, n, "forward_speed"),
                                 _speeds(yaw_rate, n, "yaw_rate"))  # fmt: skip
@@ -1014,7 +1014,7 @@ class FusedImageSensor:
 def _trusted_poses(poses: object) -> Tensor:
     if not enabled() and isinstance(poses, Tensor):
         return poses
-    return _check_poses(poses).to(F64)
+    return check_poses(poses).to(F64)
 
 
 def _speeds(value: object, n: int, name: str) -> Tensor:
@@ -1171,7 +1171,7 @@ def render_image_set(
     stereo = stereo or StereoParams()
     flow = flow or FlowParams()
     prm = images or ImageParams()
-    p = _check_poses(pose).to(F64)
+    p = check_poses(pose).to(F64)
     renderer = ImageRenderer(scene, camera, prm)
     v = torch.tensor([float(forward_speed)], dtype=F64)
     om = torch.tensor([float(yaw_rate)], dtype=F64)

@@ -623,11 +623,6 @@ def sample_free_poses(
     return torch.cat([r.to(device) for r in rows])
 
 
-#: Former private names of :func:`advance` and :func:`straight_collides`.
-_advance = advance
-_straight_collides = straight_collides
-
-
 def _sample_shared(
     scene: Scene,
     n: int,

@@ -68,9 +68,9 @@ METHODS: tuple[str, ...] = ("auto", "mesh", "walls")
 DEFAULT_PAIRS_PER_CHUNK = 2**18
 
 #: Barycentric slack by dtype: edges count as inside up to this fraction of the triangle.
-_EDGE_TOL = {torch.float64: 1e-9, torch.float32: 1e-5}
+EDGE_TOL = {torch.float64: 1e-9, torch.float32: 1e-5}
 #: A ray whose direction makes ``|cos(angle to the normal)| <= this`` is parallel: no hit.
-_PARALLEL_TOL = {torch.float64: 1e-12, torch.float32: 1e-6}
+PARALLEL_TOL = {torch.float64: 1e-12, torch.float32: 1e-6}
 
 
 class RenderError(InputError):
@@ -214,10 +214,10 @@ def _triangle_table(tri: Tensor, edge_tol: float) -> Tensor:
     return table.reshape(10, -1)
 
 
-def _prepare_mesh(tri: Tensor) -> tuple[Tensor, Tensor]:
+def prepare_mesh(tri: Tensor) -> tuple[Tensor, Tensor]:
     """``(centre, table)`` of :func:`_intersect` for ``tri``: build once, cast many times."""
     centre = 0.5 * (tri.amax(dim=(0, 1)) + tri.amin(dim=(0, 1)))
-    return centre, _triangle_table(tri - centre, _EDGE_TOL[tri.dtype])
+    return centre, _triangle_table(tri - centre, EDGE_TOL[tri.dtype])
 
 
 def _intersect(
@@ -230,17 +230,17 @@ def _intersect(
 ) -> Tensor:
     """Core of :func:`ray_triangle_intersect` on validated inputs with unit ``d``.
 
-    ``mesh`` is :func:`_prepare_mesh` of ``tri`` (built here when ``None``).
+    ``mesh`` is :func:`prepare_mesh` of ``tri`` (built here when ``None``).
     """
     r = o.shape[0]
     out = o.new_full((r,), math.inf)
     if r == 0 or tri.shape[0] == 0:
         return out
-    centre, table = _prepare_mesh(tri) if mesh is None else mesh
+    centre, table = prepare_mesh(tri) if mesh is None else mesh
     t = table.shape[1] // 5
     if t == 0:
         return out
-    par_tol = _PARALLEL_TOL[o.dtype]
+    par_tol = PARALLEL_TOL[o.dtype]
     for start in range(0, r, chunk):
         stop = min(start + chunk, r)
         oc = o[start:stop] - centre
@@ -353,10 +353,10 @@ def _cast_segments(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeo
     """
     if geom.walls.shape[0] == 0:
         return torch.full_like(dx, math.inf)
-    return _segment_hits(ox, oz, dx, dz, geom).amin(dim=-1)
+    return segment_hits(ox, oz, dx, dz, geom).amin(dim=-1)
 
 
-def _segment_hits(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeometry) -> Tensor:
+def segment_hits(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeometry) -> Tensor:
     """:func:`_cast_segments`'s ``s`` for every wall, ``+inf`` where a wall is not met.
 
     Shape:
@@ -370,8 +370,8 @@ def _segment_hits(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, geom: WallGeom
     denom = dxe * ez - dze * ex  # d x e
     s = (aox * ez - aoz * ex) / denom  # (a - o) x e / (d x e)
     u = (aox * dze - aoz * dxe) / denom  # (a - o) x d / (d x e)
-    tol = _EDGE_TOL[dx.dtype]
-    par = (_PARALLEL_TOL[dx.dtype] * torch.hypot(dx, dz)).unsqueeze(-1) * elen
+    tol = EDGE_TOL[dx.dtype]
+    par = (PARALLEL_TOL[dx.dtype] * torch.hypot(dx, dz)).unsqueeze(-1) * elen
     hit = (denom.abs() > par) & (s > 0) & (u >= -tol) & (u <= 1 + tol)
     return torch.where(hit, s, math.inf)
 
@@ -395,7 +395,7 @@ def _floor_interval(
     return lo, hi
 
 
-class _ColumnGrid:
+class ColumnGrid:
     """Per-camera constants of the walls renderer for a set of pixel columns.
 
     With a pitch ``p`` (rad, down positive) the ray through ``(x, y, f)`` runs horizontally
@@ -433,8 +433,8 @@ class _ColumnGrid:
         self.max_range = camera.max_range
 
 
-def _render_walls(
-    geom: WallGeometry, p: Tensor, grid: _ColumnGrid, frames: int | None = None
+def render_walls(
+    geom: WallGeometry, p: Tensor, grid: ColumnGrid, frames: int | None = None
 ) -> tuple[Tensor, Tensor]:
     """Depth and validity of the walls path on trusted inputs (``geom`` in ``p``'s dtype).
 
@@ -445,7 +445,7 @@ def _render_walls(
     h, c = grid.norm.shape
     step = frames if frames is not None else max(1, (1 << 18) // max(1, h * c))
     if b > step:
-        parts = [_render_walls(geom, p[i : i + step], grid, step) for i in range(0, b, step)]
+        parts = [render_walls(geom, p[i : i + step], grid, step) for i in range(0, b, step)]
         return torch.cat([q[0] for q in parts]), torch.cat([q[1] for q in parts])
     if grid.fwd is not None:
         return _render_walls_pitched(geom, p, grid)
@@ -476,10 +476,8 @@ def _render_walls(
     return depth, valid
 
 
-def _render_walls_pitched(
-    geom: WallGeometry, p: Tensor, grid: _ColumnGrid
-) -> tuple[Tensor, Tensor]:
-    """:func:`_render_walls` for a pitched camera: every pixel's ray has its own horizontal
+def _render_walls_pitched(geom: WallGeometry, p: Tensor, grid: ColumnGrid) -> tuple[Tensor, Tensor]:
+    """:func:`render_walls` for a pitched camera: every pixel's ray has its own horizontal
     direction, so each is its own 2-D cast (``docs/model.md`` §2.2 holds per ray: a rising
     ray that clears the nearest wall clears every farther one, a falling ray meets it below
     the camera)."""
@@ -503,7 +501,7 @@ def _render_walls_pitched(
     return depth, valid
 
 
-def _gt_walls(geom: WallGeometry, p: Tensor, camera: Camera, beta: Tensor) -> Tensor:
+def gt_walls(geom: WallGeometry, p: Tensor, camera: Camera, beta: Tensor) -> Tensor:
     """Ground-truth ranges of the walls path on trusted inputs (``beta`` in radians).
 
     The range to the nearest wall segment, whatever the walls' height relative to the
@@ -592,18 +590,18 @@ def render_depth(
         ((1, 5, 5), 15.0, True)
     """
     scene, camera = _check_scene_camera(scene, camera)
-    p = _check_poses(poses)
-    pitch = _check_pitch(pitch_deg)
+    p = check_poses(poses)
+    pitch = check_pitch(pitch_deg)
     tri = scene.triangles.to(dtype=p.dtype, device=p.device)
     chunk = _check_chunk_size(chunk_size, tri.shape[0])
     geom = _choose_method(method, scene, camera)
     if geom is not None:
-        grid = _ColumnGrid(camera, p.dtype, p.device, None, pitch)
-        return _render_walls(geom.to(p.dtype, p.device), p, grid)
-    return _render_mesh(tri, p, camera, chunk, pitch=pitch)
+        grid = ColumnGrid(camera, p.dtype, p.device, None, pitch)
+        return render_walls(geom.to(p.dtype, p.device), p, grid)
+    return render_mesh(tri, p, camera, chunk, pitch=pitch)
 
 
-def _check_pitch(pitch_deg: object) -> float:
+def check_pitch(pitch_deg: object) -> float:
     """``pitch_deg`` in radians (finite, ``|pitch| < 90`` deg)."""
     if isinstance(pitch_deg, bool) or not isinstance(pitch_deg, int | float):
         raise RenderError(f"pitch_deg: expected a number of degrees, got {pitch_deg!r}")
@@ -612,7 +610,7 @@ def _check_pitch(pitch_deg: object) -> float:
     return math.radians(pitch_deg) if pitch_deg != 0 else 0.0
 
 
-def _render_mesh(
+def render_mesh(
     tri: Tensor,
     p: Tensor,
     camera: Camera,
@@ -624,7 +622,7 @@ def _render_mesh(
     """The mesh path of :func:`render_depth` on trusted inputs (``columns``: only those;
     ``pitch`` in radians, down positive)."""
     if mesh is None:
-        mesh = _prepare_mesh(tri)
+        mesh = prepare_mesh(tri)
     b = p.shape[0]
     cam_dirs = camera.ray_directions(p.dtype, p.device)
     if columns is not None:
@@ -723,21 +721,21 @@ def ground_truth_distances(
         tensor([[20.0000, 11.5470, 11.5470]], dtype=torch.float64)
     """
     scene, camera = _check_scene_camera(scene, camera)
-    p = _check_poses(poses)
+    p = check_poses(poses)
     betas = _check_directions(directions_deg)
     beta = torch.tensor([math.radians(x) for x in betas], dtype=p.dtype, device=p.device)
     geom = _choose_method(method, scene, camera, images=False)
     if geom is not None:
-        return _gt_walls(geom.to(p.dtype, p.device), p, camera, beta)
+        return gt_walls(geom.to(p.dtype, p.device), p, camera, beta)
     tri = scene.triangles.to(dtype=p.dtype, device=p.device)
     walls = wall_geometry(scene)
     ray_height = None  # the camera's, unless it looks over the walls
     if walls is not None and camera.mount_height > walls.height:
         ray_height = walls.height / 2
-    return _gt_mesh(tri, p, camera, beta, height=ray_height)
+    return gt_mesh(tri, p, camera, beta, height=ray_height)
 
 
-def _gt_mesh(
+def gt_mesh(
     tri: Tensor,
     p: Tensor,
     camera: Camera,
@@ -780,7 +778,7 @@ def _as_float_tensor(
     return t.to(dtype=dtype, device=device if device is not None else t.device)
 
 
-def _check_poses(poses: object) -> Tensor:
+def check_poses(poses: object) -> Tensor:
     p = _as_float_tensor("poses", poses, None, None)
     if p.dim() != 2 or p.shape[1] != 3:
         raise RenderError(

@@ -70,7 +70,7 @@ from torchnav.perturb import (
     render_camera,
     signal_transforms,
 )
-from torchnav.render import _check_poses, ground_truth_distances, render_depth
+from torchnav.render import check_poses, ground_truth_distances, render_depth
 from torchnav.rig import DIRECTIONS_DEG, Rig
 from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity, pitched_curvilinear_flow
@@ -215,7 +215,7 @@ def _poses_arg(poses: object) -> Tensor:
     they are inside :func:`layers.checks.disabled`)."""
     if not enabled() and isinstance(poses, Tensor):
         return poses
-    return _check_poses(poses).to(torch.float64)
+    return check_poses(poses).to(torch.float64)
 
 
 def _speed_arg(value: object, n: int, name: str) -> Tensor:
@@ -474,7 +474,7 @@ class TemplateSensor:
                 ``(N,)``, or the poses are bad.
         """
         step = chunk_frames(self.camera, chunk_pixels)
-        p = _check_poses(poses)
+        p = check_poses(poses)
         vz, om = self._estimate_speeds(p, forward_speed, yaw_rate)
         st = _streams_arg(streams, p.shape[0], self.perturb)
 
@@ -646,7 +646,7 @@ class Fusion:
         Shape:
             As :meth:`TemplateSensor.estimate`'s; distances, confidence ``(N, L)``.
         """
-        p = _check_poses(poses)
+        p = check_poses(poses)
         st = _streams_arg(streams, p.shape[0], self.perturb)
         s = self.stereo.estimate(p, chunk_pixels=chunk_pixels, method=method, streams=st)
         f = self.flow.estimate(p, forward_speed, yaw_rate, chunk_pixels=chunk_pixels,
@@ -824,7 +824,7 @@ def _heading_rad(heading_deg: float) -> float:
     return math.radians(r)
 
 
-def _poses_tensor(
+def poses_tensor(
     poses_deg: Sequence[Sequence[float]], labels: Sequence[str] | None = None
 ) -> Tensor:
     """Rows ``(x, z, heading_deg)`` as ``(N, 3)`` float64 ``(x, z, heading rad)``.
@@ -1007,7 +1007,7 @@ def estimate_poses(
         )
     rig = Rig.of(camera, stereo, flow, directions_deg)
     step = chunk_frames(rig.camera, chunk_pixels)  # a bad budget fails before any work
-    poses = _poses_tensor(poses_deg, labels)
+    poses = poses_tensor(poses_deg, labels)
     mot = _motions_tensor(motions, poses.shape[0])
     check_poses_in_scene(scene, poses, labels)
     gt = ground_truth_distances(scene, poses, rig.camera, rig.directions_deg)
@@ -1075,7 +1075,7 @@ def render_signals(
         None if baseline is None else StereoParams(baseline=baseline),
         None if offset is None else FlowParams(offset=offset),
     )
-    poses = _poses_tensor([pose_deg], [label])
+    poses = poses_tensor([pose_deg], [label])
     check_poses_in_scene(scene, poses, [label])
     v, omega_deg = (float(m) for m in motion)
     if not (math.isfinite(v) and math.isfinite(omega_deg)):

@@ -9,7 +9,7 @@
   :class:`layers.FlowPerception` on eq. 3's flow (the three learning motions in turn), per
   backend of :mod:`layers.backends` (``reference``: every map and curve; ``torch`` and
   ``native``: distance-only inference) and batch;
-- ``baseline``: the same work one frame at a time in numpy (:mod:`training._baseline`):
+- ``baseline``: the same work one frame at a time in numpy (:mod:`training.baselines`):
   ``loop`` (every bank a Python loop over its entries, and a per-frame numpy renderer) and
   ``vectorized`` (whole-array numpy, every bank a broadcast), one thread; ``ratio``: the
   batch-256 rate of each backend over the vectorized baseline's;
@@ -70,7 +70,7 @@ from torchnav.camera import Camera
 from torchnav.caster import native_status as render_native_status
 from torchnav.io import atomic_write_bytes
 from torchnav.kinematics import sample_free_poses
-from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
+from torchnav.render import prepare_mesh, ray_triangle_intersect, render_depth
 from torchnav.scene import get_scene
 from torchnav.sensors import ANALYTIC_SENSOR_NAMES, FlowSensor, StereoSensor, chunk_frames
 from torchnav.sensors import CHUNK_PIXELS as ESTIMATE_CHUNK_PIXELS
@@ -266,8 +266,8 @@ def _pipeline_rates(
 def _baseline_rates(
     camera: Camera, data: dict[str, Any], frames: int, min_time: float
 ) -> dict[str, dict[str, float]]:
-    """Frames/s of the one-frame-at-a-time numpy baselines (:mod:`training._baseline`)."""
-    from training._baseline import (
+    """Frames/s of the one-frame-at-a-time numpy baselines (:mod:`training.baselines`)."""
+    from training.baselines import (
         BaselineFlow,
         BaselineStereo,
         VectorizedFlow,
@@ -491,7 +491,7 @@ def _trimesh_rates(
     rays = origins.shape[0]
     out: dict[str, Any] = {"rays": rays}
     tri = scene.triangles
-    _prepare_mesh(tri)
+    prepare_mesh(tri)
     out["ours_mesh"] = rays / _median_time(
         lambda: ray_triangle_intersect(origins, dirs, tri, camera.max_range), min_time
     )
@@ -645,7 +645,7 @@ def _bounded_worker(
     }
 
 
-def _bounded(
+def measure_bounded(
     scene_name: str, batch: int, side: int, chunk_pixels: int, tune: bool
 ) -> dict[str, Any]:
     """:func:`_bounded_worker` in a fresh spawned process, so its peak RSS is its own."""
@@ -759,7 +759,7 @@ def _full_rates(
         f"  bounded memory: {bounded_batch} poses at {side}x{side}, chunks of "
         f"{budget} pixels, in a fresh process ...",
     )
-    bounded = _bounded(scene, bounded_batch, side, budget, allocator != "default")
+    bounded = measure_bounded(scene, bounded_batch, side, budget, allocator != "default")
     _log(
         progress,
         f"  bounded: stereo {bounded['stereo_fps']:.1f}, flow {bounded['flow_fps']:.1f} "

@@ -31,13 +31,13 @@ from torchnav.caster import SceneCaster, native_status
 from torchnav.config import EnvConfig
 from torchnav.envs.navigation import NavigationEnv, Observation, state_index
 from torchnav.kinematics import (
-    _straight_collides,
     point_segment_distance,
     sample_free_poses,
     segment_hits_walls,
     step_collides,
     step_path,
     step_poses,
+    straight_collides,
     wall_boxes,
 )
 from torchnav.perturb import PerturbConfig
@@ -218,10 +218,10 @@ def test_straight_moves_equal_the_polyline_test() -> None:
     ref = _reference_hits(path[:, :-1].reshape(-1, 2), path[:, 1:].reshape(-1, 2), walls)
     ref = ref.reshape(b, n - 1).any(dim=1)
     assert torch.equal(step_collides(poses, fwd, turn, walls), ref)
-    assert torch.equal(_straight_collides(poses, fwd, walls), ref)
-    assert torch.equal(_straight_collides(poses, fwd, walls, boxes=wall_boxes(walls)), ref)
+    assert torch.equal(straight_collides(poses, fwd, walls), ref)
+    assert torch.equal(straight_collides(poses, fwd, walls, boxes=wall_boxes(walls)), ref)
     far = torch.tensor([[0.0, 0.0, 0.3]], dtype=F64)  # far from every wall: the box test
-    assert not bool(_straight_collides(far, fwd[:1], walls, boxes=wall_boxes(walls)).any())
+    assert not bool(straight_collides(far, fwd[:1], walls, boxes=wall_boxes(walls)).any())
     assert 20 < int(ref.sum()) < 300
 
 

@@ -20,7 +20,7 @@ from torchnav.render import render_depth
 from torchnav.scene import FIG3_POSE, get_scene
 from torchnav.sensors import IMAGE_SENSOR_NAMES
 from torchnav.signals import curvilinear_flow, disparity
-from training._baseline import (
+from training.baselines import (
     BaselineFlow,
     BaselineStereo,
     VectorizedFlow,
@@ -177,10 +177,10 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
 
 
 def test_bounded_bad_chunk_pixels() -> None:
-    from training.bench import _bounded
+    from training.bench import measure_bounded
 
     with pytest.raises(ValueError, match="chunk_pixels"):
-        _bounded("complex", 4, 12, 0, False)
+        measure_bounded("complex", 4, 12, 0, False)
 
 
 def test_cli_bench_json(monkeypatch, capsys) -> None:

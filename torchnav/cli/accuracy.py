@@ -83,11 +83,11 @@ def run(args: argparse.Namespace) -> int:
         import matplotlib.pyplot as plt
 
         from torchnav.plotting import png_bytes
-        from torchnav.sensors import _poses_tensor, check_poses_in_scene
+        from torchnav.sensors import check_poses_in_scene, poses_tensor
 
         scene = scenes[0]
         where = list(args.figure_pose) if args.figure_pose is not None else [-10.0, -5.0, 60.0]
-        pose = _poses_tensor([where], ["--figure-pose"])
+        pose = poses_tensor([where], ["--figure-pose"])
         try:
             check_poses_in_scene(scene, pose, ["--figure-pose"])
         except ValueError as err:

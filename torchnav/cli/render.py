@@ -125,11 +125,11 @@ def render_images(args: argparse.Namespace, scene: Any) -> int:
     """``render --images DIR``: the image sensors' images and ``camera.toml``."""
     from torchnav.images import ImageParams, render_image_set, write_image_set
     from torchnav.io import OutputError
-    from torchnav.sensors import _poses_tensor, check_poses_in_scene
+    from torchnav.sensors import check_poses_in_scene, poses_tensor
 
     motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
     try:
-        pose = _poses_tensor([list(args.pose)], ["--pose"])
+        pose = poses_tensor([list(args.pose)], ["--pose"])
         check_poses_in_scene(scene, pose, ["--pose"])
         image_set = render_image_set(
             scene, pose, motion[0], math.radians(motion[1]),

@@ -30,15 +30,15 @@ from layers import checks
 from layers.backends import BACKENDS
 from layers.checks import InputError, InputTypeError, TorchnavError
 from layers.native import CStruct
-from torchnav.caster import _library as _c_library
+from torchnav.caster import native_library
 from torchnav.config import EnvConfig, SensingConfig
 from torchnav.kinematics import (
     TWO_PI,
-    _advance,
-    _straight_collides,
+    advance,
     sample_free_poses,
     step_collides,
     step_poses,
+    straight_collides,
     wall_boxes,
 )
 from torchnav.perturb import PerturbStreams
@@ -390,7 +390,7 @@ class NavigationEnv:
     def _native_step(self) -> _NativeStep | None:
         """The C step, or ``None`` where the step runs in torch."""
         if self._stepper is None and self._use_native:
-            lib = _c_library()
+            lib = native_library()
             caster = self.truth.caster.ground_truth_struct() if lib is not None else None
             if caster is None:
                 self._use_native = False
@@ -495,10 +495,10 @@ class NavigationEnv:
         if self.arm == 0:
             # Turns stay in place; a forward step collides when its straight segment
             # touches a wall (step_collides without arc sub-segments, on trusted inputs).
-            new_poses = _advance(r.poses, move[:, 0], move[:, 1], 0.0)
+            new_poses = advance(r.poses, move[:, 0], move[:, 1], 0.0)
             moved = (new_poses[:, :2] != r.poses[:, :2]).any(dim=1)
             collided = (
-                _straight_collides(r.poses, move[:, 0], self._walls, boxes=self._wall_boxes) & moved
+                straight_collides(r.poses, move[:, 0], self._walls, boxes=self._wall_boxes) & moved
             )
         else:
             new_poses = step_poses(r.poses, move[:, 0], move[:, 1], arm=self.arm)

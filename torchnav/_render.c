@@ -104,22 +104,7 @@ static void render_one(const tn_caster *g, const double *p, double *depth, uint8
             double tz = (dz >= 0 ? g->zmax - oz : oz - g->zmin) / fabs(dz);
             t_far = tx < tz ? tx : tz;
         } else {
-            double o[2] = {ox, oz}, d[2] = {dx, dz};
-            double a[2] = {g->xmin, g->zmin}, b[2] = {g->xmax, g->zmax};
-            for (int ax = 0; ax < 2; ax++) {
-                double t_lo, t_hi;
-                if (d[ax] == 0) {
-                    int in = o[ax] >= a[ax] && o[ax] <= b[ax];
-                    t_lo = in ? -INFINITY : INFINITY;
-                    t_hi = in ? INFINITY : -INFINITY;
-                } else {
-                    double t1 = (a[ax] - o[ax]) / d[ax], t2 = (b[ax] - o[ax]) / d[ax];
-                    t_lo = t1 < t2 ? t1 : t2;
-                    t_hi = t1 > t2 ? t1 : t2;
-                }
-                if (t_lo > s_in) s_in = t_lo;
-                if (t_hi < s_out) s_out = t_hi;
-            }
+            floor_interval(g, ox, oz, dx, dz, &s_in, &s_out);
         }
         for (int64_t r = 0; r < g->h; r++) {
             double sf = g->s_floor[r];

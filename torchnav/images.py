@@ -725,11 +725,29 @@ def _to_cm(values: Tensor, camera: Camera) -> Tensor:
 
 
 class _ImageSensor:
-    """What both image sensors share: the renderer, the grid and the chunked estimate."""
+    """What both image sensors share: the renderer, the grid and the chunked estimate.
+
+    Args:
+        scene: The scene (and its textures); ``None`` for a sensor that only measures
+            images it is given (:meth:`maps_from_images`).
+        camera: The template grid's camera.
+        directions_deg: Visual directions, deg, positive to the right.
+        params: The template parameters (default: those of the sensor's model).
+        images: :class:`ImageParams`.
+        backend: The template model's backend of ``sensor(...)`` (:mod:`layers.backends`).
+        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
+            (``None``: the sensor builds its own).
+
+    Raises:
+        ExtraMissingError: without OpenCV (the extra ``images``).
+    """
+
+    params_type: Any
 
     def __init__(
         self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
-        images: ImageParams | None, backend: str, renderer: ImageRenderer | None = None,
+        params: Any = None, images: ImageParams | None = None, *,
+        backend: str = "auto", renderer: ImageRenderer | None = None,
     ) -> None:  # fmt: skip
         _cv2()  # fail now, with the extra's name, rather than at the first step
         self.scene = scene
@@ -744,6 +762,11 @@ class _ImageSensor:
         self._renderer = renderer
         self.image_camera = replace(camera, width=camera.width * p.scale,
                                     height=camera.height * p.scale)  # fmt: skip
+        self.params = params or self.params_type()
+        self.module = self._module(*camera.grid(F64))
+
+    def _module(self, x: Tensor, y: Tensor) -> Any:
+        raise NotImplementedError
 
     @property
     def renderer(self) -> ImageRenderer:
@@ -775,33 +798,15 @@ class StereoImageSensor(_ImageSensor):
     (:func:`pool_valid`) and read by the same template model as
     :class:`torchnav.sensors.StereoSensor`'s.
 
-    Args:
-        scene: The scene (and its textures); ``None`` for a sensor that only measures
-            images it is given (:meth:`maps_from_images`).
-        camera: The template grid's camera.
-        directions_deg: Visual directions, deg, positive to the right.
-        params: The stereo template parameters (default :class:`layers.StereoParams`; its
-            ``baseline`` is eq. 1's).
-        images: :class:`ImageParams`.
-        backend: The template model's backend of ``sensor(poses)`` (:mod:`layers.backends`).
-        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
-            (``None``: the sensor builds its own).
-
-    Raises:
-        ExtraMissingError: without OpenCV (the extra ``images``).
+    Args: those of every image sensor, ``params`` a :class:`layers.StereoParams` (its
+    ``baseline`` is eq. 1's).
     """
 
-    def __init__(
-        self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
-        params: StereoParams | None = None, images: ImageParams | None = None, *,
-        backend: str = "auto", renderer: ImageRenderer | None = None,
-    ) -> None:  # fmt: skip
-        super().__init__(scene, camera, directions_deg, images, backend, renderer)
-        self.params = params or StereoParams()
-        x, y = camera.grid(F64)
-        self.module = StereoPerception(
-            x, y, camera.focal_length, self.params, directions_deg=self.directions_deg
-        )
+    params_type = StereoParams
+
+    def _module(self, x: Tensor, y: Tensor) -> StereoPerception:
+        f = self.camera.focal_length
+        return StereoPerception(x, y, f, self.params, directions_deg=self.directions_deg)
 
     def frame_poses(self, poses: Tensor) -> dict[str, Tensor]:
         """The rig's cameras at trusted poses: ``left`` (the sensor's camera) and ``right``
@@ -862,31 +867,14 @@ class FlowImageSensor(_ImageSensor):
     and read by the same template model as :class:`torchnav.sensors.FlowSensor`'s (without
     its shortcut for analytic flow).
 
-    Args:
-        scene: The scene (and its textures); ``None`` for a sensor that only measures
-            images it is given (:meth:`maps_from_images`).
-        camera: The template grid's camera.
-        directions_deg: Visual directions, deg, positive to the right.
-        params: The flow template parameters (default :class:`layers.FlowParams`).
-        images: :class:`ImageParams`.
-        backend: The template model's backend of ``sensor(poses, v, omega)``.
-        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
-            (``None``: the sensor builds its own).
-
-    Raises:
-        ExtraMissingError: without OpenCV (the extra ``images``).
+    Args: those of every image sensor, ``params`` a :class:`layers.FlowParams`.
     """
 
-    def __init__(
-        self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
-        params: FlowParams | None = None, images: ImageParams | None = None, *,
-        backend: str = "auto", renderer: ImageRenderer | None = None,
-    ) -> None:  # fmt: skip
-        super().__init__(scene, camera, directions_deg, images, backend, renderer)
-        self.params = params or FlowParams()
-        x, y = camera.grid(F64)
-        self.module = FlowPerception(
-            x, y, camera.focal_length, self.params, hcam=camera.mount_height,
+    params_type = FlowParams
+
+    def _module(self, x: Tensor, y: Tensor) -> FlowPerception:
+        return FlowPerception(
+            x, y, self.camera.focal_length, self.params, hcam=self.camera.mount_height,
             directions_deg=self.directions_deg,
         )  # fmt: skip
 

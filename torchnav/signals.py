@@ -332,12 +332,23 @@ def curvilinear_flow(
         >>> [round(v, 6) for v in flow.flatten().tolist()]
         [0.01, 0.0]
     """
+    depth_t, valid_t, xt, yt, f, vz, om = _flow_args(
+        depth, valid, x, y, focal_length, forward_speed, yaw_rate
+    )
+    return curvilinear_flow_kernel(depth_t, valid_t, xt, yt, f, vz, om, _check_offset(offset))
+
+
+def _flow_args(
+    depth: object, valid: object, x: object, y: object, focal_length: object,
+    forward_speed: object, yaw_rate: object,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, float, Tensor, Tensor]:  # fmt: skip
+    """The checked arguments of a flow function: depth, valid, x, y, f, vz, omega."""
     depth_t, valid_t, dims = _check_depth(depth, valid)
     f = _positive("focal_length", focal_length)
     xt = _check_grid("x", x, depth_t, dims)
     yt = _check_grid("y", y, depth_t, dims)
     vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
-    return curvilinear_flow_kernel(depth_t, valid_t, xt, yt, f, vz, om, _check_offset(offset))
+    return depth_t, valid_t, xt, yt, f, vz, om
 
 
 def curvilinear_flow_kernel(
@@ -411,11 +422,9 @@ def pitched_curvilinear_flow(
         >>> [round(v, 5) for v in flow.flatten().tolist()]
         [-0.0197, 0.0]
     """
-    depth_t, valid_t, dims = _check_depth(depth, valid)
-    f = _positive("focal_length", focal_length)
-    xt = _check_grid("x", x, depth_t, dims)
-    yt = _check_grid("y", y, depth_t, dims)
-    vz, om = _speeds(forward_speed, yaw_rate, depth_t, dims)
+    depth_t, valid_t, xt, yt, f, vz, om = _flow_args(
+        depth, valid, x, y, focal_length, forward_speed, yaw_rate
+    )
     if isinstance(pitch_deg, bool) or not isinstance(pitch_deg, int | float):
         raise SignalError(f"pitch_deg: expected a number of degrees, got {pitch_deg!r}")
     if not (math.isfinite(pitch_deg) and abs(pitch_deg) < 90):

@@ -376,13 +376,14 @@ def _env_rates(
             env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0, backend=backend)
             count = max(1, steps if n == 1 else max(1, steps // 8))
             out[sensor][str(n)] = n / _seconds_per_step(env, count, min_time)
-        _log(
-            progress,
-            f"  env {sensor} ({backend}): "
-            + ", ".join(f"N={k} {v:.0f}" for k, v in out[sensor].items())
-            + " robot steps/s",
-        )
+        _log_sizes(progress, f"{sensor} ({backend})", out[sensor], 0, "robot steps/s")
     return out
+
+
+def _log_sizes(progress: bool, label: str, rates: dict[str, float], digits: int, unit: str) -> None:
+    """Log one environment's figure per number of robots ``N``."""
+    figures = ", ".join(f"N={k} {v:.{digits}f}" for k, v in rates.items())
+    _log(progress, f"  env {label}: {figures} {unit}")
 
 
 def _image_sensor_costs(
@@ -403,12 +404,7 @@ def _image_sensor_costs(
             except ExtraMissingError as err:
                 return {"skipped": str(err)}
             out[sensor][str(n)] = 1000.0 * _seconds_per_step(env, steps, min_time) / n
-        _log(
-            progress,
-            f"  env {sensor}: "
-            + ", ".join(f"N={k} {v:.1f}" for k, v in out[sensor].items())
-            + " ms per robot step",
-        )
+        _log_sizes(progress, sensor, out[sensor], 1, "ms per robot step")
     return out
 
 

@@ -30,6 +30,7 @@ from torchnav.images import (
 )
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import render_depth
+from torchnav.rig import DIRECTIONS_DEG
 from torchnav.rng import make_generator
 from torchnav.scene import Scene
 from torchnav.sensors import FusedSensor, GroundTruthSensor
@@ -117,7 +118,7 @@ def accuracy_study(
     camera = camera or Camera()
     stereo = stereo or StereoParams()
     flow = flow or FlowParams()
-    dirs = (60.0, 0.0, -60.0)
+    dirs = DIRECTIONS_DEG
     poses, v, om = _study_poses(scene, n_poses, seed)
     truth = GroundTruthSensor(scene, camera, dirs)(poses)
     fused_a = FusedSensor(scene, camera, dirs, stereo, flow).estimate(poses, v, om)
@@ -217,7 +218,7 @@ def accuracy_figure(
 
     camera = camera or Camera()
     p = check_shape("pose", as_tensor("pose", pose, dtype=F64), (1, 3))
-    dirs = (60.0, 0.0, -60.0)
+    dirs = DIRECTIONS_DEG
     st = StereoImageSensor(scene, camera, dirs, None, images)
     fl = FlowImageSensor(scene, camera, dirs, None, images)
     v = torch.tensor([float(forward_speed)], dtype=F64)

@@ -82,6 +82,7 @@ from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse
 from torchnav.kinematics import advance
 from torchnav.render import check_poses, segment_hits, wall_geometry
+from torchnav.rig import DIRECTIONS_DEG
 from torchnav.rng import derive_seed
 from torchnav.scene import Scene
 from torchnav.textures import DEFAULT_TEXTURES, TEXEL_CM, TILE_TEXELS, Texture, TextureBank
@@ -1278,7 +1279,7 @@ def estimate_image_set(
     stereo: StereoParams | None = None,
     flow: FlowParams | None = None,
     images: ImageParams | None = None,
-    directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
+    directions_deg: Sequence[float] = DIRECTIONS_DEG,
 ) -> dict[str, Any]:
     """Distances from a folder of images: stereo from ``left.png`` and ``right.png``, flow
     from ``left.png`` and ``next.png`` (and ``prev.png`` where present: the central

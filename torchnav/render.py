@@ -45,6 +45,7 @@ from torch import Tensor
 
 from layers.checks import InputError
 from torchnav.camera import Camera
+from torchnav.rig import DIRECTIONS_DEG
 from torchnav.scene import Scene, SceneError, scene_from_walls
 
 __all__ = [
@@ -669,7 +670,7 @@ def ground_truth_distances(
     scene: Scene,
     poses: Tensor,
     camera: Camera | None = None,
-    directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
+    directions_deg: Sequence[float] = DIRECTIONS_DEG,
     *,
     method: str = "auto",
 ) -> Tensor:

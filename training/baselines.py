@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from torchnav.rig import DIRECTIONS_DEG
+
 __all__ = [
     "BaselineFlow",
     "BaselineStereo",
@@ -137,7 +139,7 @@ class BaselineStereo:
         directions_deg: Visual directions.
     """
 
-    def __init__(self, x: np.ndarray, f: float, cfg: Any, directions_deg=(60.0, 0.0, -60.0)):
+    def __init__(self, x: np.ndarray, f: float, cfg: Any, directions_deg=DIRECTIONS_DEG):
         self.x = np.asarray(x, dtype=np.float64)
         self.f = float(f)
         self.cfg = cfg
@@ -185,7 +187,7 @@ class BaselineFlow:
         f: float,
         hcam: float,
         cfg: Any,
-        directions_deg=(60.0, 0.0, -60.0),
+        directions_deg=DIRECTIONS_DEG,
     ):
         self.x = np.asarray(x, dtype=np.float64)
         self.y = np.asarray(y, dtype=np.float64)
@@ -376,7 +378,7 @@ class VectorizedStereo(BaselineStereo):
     """:class:`BaselineStereo` in whole-array numpy: no Python loop over bank entries or
     directions (one frame at a time)."""
 
-    def __init__(self, x: np.ndarray, f: float, cfg: Any, directions_deg=(60.0, 0.0, -60.0)):
+    def __init__(self, x: np.ndarray, f: float, cfg: Any, directions_deg=DIRECTIONS_DEG):
         super().__init__(x, f, cfg, directions_deg)
         self.j0 = np.array([c[0] for c in self.cols])
         self.t = np.array([c[1] for c in self.cols])[:, None]
@@ -402,7 +404,7 @@ class VectorizedFlow(BaselineFlow):
     (one frame at a time)."""
 
     def __init__(self, x: np.ndarray, y: np.ndarray, f: float, hcam: float, cfg: Any,
-                 directions_deg=(60.0, 0.0, -60.0)):  # fmt: skip
+                 directions_deg=DIRECTIONS_DEG):  # fmt: skip
         super().__init__(x, y, f, hcam, cfg, directions_deg)
         self.j0 = np.array([c[0] for c in self.cols])
         self.t = np.array([c[1] for c in self.cols])[:, None]

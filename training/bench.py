@@ -71,6 +71,7 @@ from torchnav.caster import native_status as render_native_status
 from torchnav.io import atomic_write_bytes
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import prepare_mesh, ray_triangle_intersect, render_depth
+from torchnav.rig import DIRECTIONS_DEG
 from torchnav.scene import get_scene
 from torchnav.sensors import ANALYTIC_SENSOR_NAMES, FlowSensor, StereoSensor, chunk_frames
 from torchnav.sensors import CHUNK_PIXELS as ESTIMATE_CHUNK_PIXELS
@@ -78,7 +79,6 @@ from torchnav.signals import curvilinear_flow, disparity
 
 __all__ = ["run_bench", "tune_allocator"]
 
-DIRECTIONS = (60.0, 0.0, -60.0)
 #: Pixels per call above which a batch is processed in chunks of frames.
 CHUNK_PIXELS = 1 << 21
 
@@ -219,9 +219,9 @@ def _pipeline_rates(
     each batch size."""
     h, w = camera.shape
     x, y = camera.grid(torch.float64)
-    sm = StereoPerception(x, y, camera.focal_length, directions_deg=DIRECTIONS)
+    sm = StereoPerception(x, y, camera.focal_length, directions_deg=DIRECTIONS_DEG)
     fm = FlowPerception(x, y, camera.focal_length, hcam=camera.mount_height,
-                        directions_deg=DIRECTIONS)  # fmt: skip
+                        directions_deg=DIRECTIONS_DEG)  # fmt: skip
     backends = _perception_backends()
     out: dict[str, Any] = {
         "render": {}, "render_mesh": {},
@@ -286,10 +286,10 @@ def _baseline_rates(
     valid = data["valid"][:n].numpy()
     sp, fp = StereoParams(), FlowParams()
     kinds = {
-        "loop": (BaselineStereo(x, f, sp, DIRECTIONS),
-                 BaselineFlow(x, y, f, camera.mount_height, fp, DIRECTIONS)),
-        "vectorized": (VectorizedStereo(x, f, sp, DIRECTIONS),
-                       VectorizedFlow(x, y, f, camera.mount_height, fp, DIRECTIONS)),
+        "loop": (BaselineStereo(x, f, sp, DIRECTIONS_DEG),
+                 BaselineFlow(x, y, f, camera.mount_height, fp, DIRECTIONS_DEG)),
+        "vectorized": (VectorizedStereo(x, f, sp, DIRECTIONS_DEG),
+                       VectorizedFlow(x, y, f, camera.mount_height, fp, DIRECTIONS_DEG)),
     }  # fmt: skip
 
     def render() -> None:
@@ -327,7 +327,7 @@ def _exp_bound(camera: Camera, data: dict[str, Any]) -> dict[str, Any]:
     res = fm(data["flow"][:n], data["valid"][:n])
     ground = float(res.ground.reshape(n, -1).sum(-1).double().mean())
     seg = 2 * (h - 2) * (w - 2)
-    ndir = len(DIRECTIONS)
+    ndir = len(DIRECTIONS_DEG)
     stereo_exps = seg + ndir * h * sc.distance_bank.count
     flow_exps = (
         seg
@@ -609,8 +609,8 @@ def _bounded_worker(
     camera = Camera(width=side, height=side)
     poses = sample_free_poses(scene, batch, 0)
     v, w = _motions(batch)
-    stereo = StereoSensor(scene, camera, DIRECTIONS)
-    flow = FlowSensor(scene, camera, DIRECTIONS)
+    stereo = StereoSensor(scene, camera, DIRECTIONS_DEG)
+    flow = FlowSensor(scene, camera, DIRECTIONS_DEG)
     baseline = _own_rss_mb("VmRSS")
     with torch.inference_mode():
         t0 = time.perf_counter()

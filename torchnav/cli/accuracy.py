@@ -29,8 +29,6 @@ DESCRIPTION = (
     "within 10 % and of bins read right, as Markdown tables (docs/images.md); --figure "
     "draws one pose's maps side by side."
 )
-THREADS: int | None = 1
-ON_SIGTERM = True
 
 #: The scenes measured without ``--scene``: the fixed two and the textured gallery room.
 DEFAULT_SCENES = ("simple", "complex", "gallery")

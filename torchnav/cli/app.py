@@ -37,10 +37,8 @@ from torchnav.cli.common import (
 __all__ = ["COMMANDS", "DEFAULT_THREADS", "build_parser", "main"]
 
 #: The subcommands, in the order ``--help`` lists them. Each module has ``HELP`` (its line
-#: in the list), ``DESCRIPTION`` (its ``--help`` paragraph), ``THREADS`` (torch threads
-#: unless ``--threads`` or ``OMP_NUM_THREADS`` says otherwise), ``add_arguments(parser)``
-#: and ``run(args) -> int``; ``ON_SIGTERM`` marks those that write files (SIGTERM becomes
-#: an exception while they run).
+#: in the list), ``DESCRIPTION`` (its ``--help`` paragraph), ``add_arguments(parser)`` and
+#: ``run(args) -> int``.
 COMMANDS: dict[str, ModuleType] = {
     "estimate": estimate,
     "render": render,
@@ -55,11 +53,18 @@ COMMANDS: dict[str, ModuleType] = {
     "audit": audit,
 }
 
-#: Torch threads per subcommand (``None``: torch's own choice, one thread per core). One
-#: thread where the work is many small operations (the learners' per-step tensors, one
-#: 50 x 50 frame at a time) and for ``estimate``'s batches: on a machine whose cores are
-#: busy, extra threads wait on each other instead of working.
-DEFAULT_THREADS: dict[str, int | None] = {name: m.THREADS for name, m in COMMANDS.items()}
+#: Torch threads per subcommand unless ``--threads`` or ``OMP_NUM_THREADS`` says otherwise
+#: (``None``: torch's own choice, one thread per core). One thread everywhere: the work is
+#: many small operations (the learners' per-step tensors, one 50 x 50 frame at a time) or
+#: batches that one thread keeps busy, and on a machine whose cores are busy extra threads
+#: wait on each other instead of working.
+DEFAULT_THREADS: dict[str, int | None] = dict.fromkeys(COMMANDS, 1)
+
+#: What ``--threads``' help adds for a subcommand.
+THREADS_NOTES = {"reproduce": "; each experiment's worker process uses one"}
+
+#: The subcommands that write files: SIGTERM becomes an exception while they run.
+ON_SIGTERM = frozenset({"render", "figure3", "accuracy", "robustness"})
 
 #: The top level's ``--help`` paragraph.
 DESCRIPTION = (
@@ -81,7 +86,7 @@ def build_parser(only: str | None = None) -> Parser:
     for name, module in COMMANDS.items():
         command = sub.add_parser(name, help=module.HELP, description=module.DESCRIPTION)
         if only is None or only == name:
-            add_threads(command, module.THREADS, getattr(module, "THREADS_NOTE", ""))
+            add_threads(command, DEFAULT_THREADS[name], THREADS_NOTES.get(name, ""))
             module.add_arguments(command)
     return p
 
@@ -124,7 +129,7 @@ def _run_command(args: argparse.Namespace) -> int:
     exception while they run, so a kill between writing and renaming leaves no temporary
     file."""
     module = COMMANDS[args.command]
-    if not getattr(module, "ON_SIGTERM", False):
+    if args.command not in ON_SIGTERM:
         return _run_making_parents(module, args)
     try:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)

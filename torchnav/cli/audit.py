@@ -21,7 +21,6 @@ DESCRIPTION = (
     "than 10 cm falls into the near bin (and how often it is read as far, or a far wall as "
     "near): the audit behind the bins of the 27 states."
 )
-THREADS: int | None = 1
 
 
 def add_arguments(a: argparse.ArgumentParser) -> None:

@@ -17,7 +17,6 @@ DESCRIPTION = (
     "batched environment, env steps/s of both learners and the image sensors' cost. On a "
     "busy machine the ratios are not shown."
 )
-THREADS: int | None = 1
 
 #: ``bench --full``'s scaling plot without ``--out`` (:func:`training.bench.run_bench`).
 BENCH_PLOT = "bench_scaling.png"

@@ -31,7 +31,6 @@ DESCRIPTION = (
     "or from a folder of camera images (--images, as render --images writes them). The "
     "templates come from --config and --set."
 )
-THREADS: int | None = 1
 
 #: ``estimate --poses`` shows a progress bar from this many poses on (stderr a terminal).
 PROGRESS_MIN_POSES = 500

@@ -13,8 +13,6 @@ DESCRIPTION = (
     "maps, the template responses and the distances read from them, one PNG per panel and "
     "all panels in figure3.png."
 )
-THREADS: int | None = 1
-ON_SIGTERM = True
 
 
 def add_arguments(f: argparse.ArgumentParser) -> None:

@@ -13,7 +13,6 @@ DESCRIPTION = (
     "perturbation into DIR (one run per perturbation, scene and sensor), then write "
     "summary.md and fig4_perturbed.png. Rerunning the same command reuses the finished runs."
 )
-THREADS: int | None = 1
 
 
 def add_arguments(lp: argparse.ArgumentParser) -> None:

@@ -32,8 +32,6 @@ DESCRIPTION = (
     "optic flow) into an .npz file (--out), a picture of them (--png), and the image "
     "sensors' camera images (--images), which estimate --images reads back."
 )
-THREADS: int | None = 1
-ON_SIGTERM = True
 
 
 def add_arguments(r: argparse.ArgumentParser) -> None:

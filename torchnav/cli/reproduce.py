@@ -20,8 +20,6 @@ DESCRIPTION = (
     "finished experiments and resumes the interrupted ones (Ctrl-C stops them at a "
     "checkpoint)."
 )
-THREADS: int | None = 1
-THREADS_NOTE = "; each experiment's worker process uses one"
 
 
 def add_arguments(rp: argparse.ArgumentParser) -> None:

@@ -29,8 +29,6 @@ DESCRIPTION = (
     "poses as each perturbation grows level by level, and how each fusion rule does; write "
     "robustness.csv, robustness.png, robustness.md and fusion_rules.csv into DIR."
 )
-THREADS: int | None = 1
-ON_SIGTERM = True
 
 #: ``torchnav robustness``'s poses per level, and with ``--quick``.
 POSES, QUICK_POSES = 400, 100

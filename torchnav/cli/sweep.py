@@ -15,7 +15,6 @@ DESCRIPTION = (
     "Rerunning the same command skips finished cells and resumes interrupted ones; a cell "
     "that fails is reported and the others go on."
 )
-THREADS: int | None = 1
 
 
 def add_arguments(sw: argparse.ArgumentParser) -> None:

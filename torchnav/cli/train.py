@@ -26,7 +26,6 @@ DESCRIPTION = (
     "differ from it. The configuration is --config's file, then the options named, then "
     "each --set."
 )
-THREADS: int | None = 1
 
 #: The options that are another spelling of one dotted key of the run's configuration
 #: (``--epochs 30`` is ``--set epochs=30``): option -> (key, argparse keywords, help).

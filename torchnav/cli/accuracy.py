@@ -10,12 +10,12 @@ from collections.abc import Sequence
 
 from torchnav.cli.common import (
     POSE_HELP,
-    CliError,
     add_json,
     add_motion,
     add_pose,
     add_scene,
     add_seed,
+    figure_png,
     out_file,
     positive_int,
     scene_arg,
@@ -78,27 +78,19 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     if figure is not None:
-        import matplotlib.pyplot as plt
-
-        from torchnav.plotting import png_bytes
         from torchnav.sensors import check_poses_in_scene, poses_tensor
 
         scene = scenes[0]
         where = list(args.figure_pose) if args.figure_pose is not None else [-10.0, -5.0, 60.0]
         pose = poses_tensor([where], ["--figure-pose"])
-        try:
-            check_poses_in_scene(scene, pose, ["--figure-pose"])
-        except ValueError as err:
-            raise CliError(str(err)) from None
+        check_poses_in_scene(scene, pose, ["--figure-pose"])
         v, omega = args.figure_motion if args.figure_motion is not None else (2.0, 0.0)
         x, z, h = where
         fig = accuracy_figure(scene, pose, v, math.radians(omega),
                               title=f"scene {scene.name}: pose x = {x:g} cm, z = {z:g} cm, "
                               f"heading = {h:g} deg; motion v = {v:g} cm/step, omega = "
                               f"{omega:g} deg/step")  # fmt: skip
-        data = png_bytes(fig)
-        plt.close(fig)
-        write_outputs([("--figure", figure, data)])
+        write_outputs([("--figure", figure, figure_png(fig))])
     if args.json:
         print(json.dumps(rows))
     else:

@@ -19,36 +19,13 @@ from typing import Any, NoReturn
 from layers.checks import InputError
 
 __all__ = [
-    "POSE_HELP",
-    "STDOUT",
-    "CliError",
-    "Parser",
-    "add_config",
-    "add_json",
-    "add_motion",
-    "add_out",
-    "add_out_folder",
-    "add_pose",
-    "add_quiet",
-    "add_scene",
-    "add_seed",
-    "add_threads",
-    "argparse_message",
-    "finite",
-    "in_dir",
-    "interrupted",
-    "library_message",
-    "make_out_parents",
-    "nonneg_int",
-    "out_dir",
-    "out_file",
-    "positive_int",
-    "remove_empty",
-    "scene_arg",
-    "scene_help",
-    "sensing_config",
-    "write_outputs",
-]
+    "POSE_HELP", "STDOUT", "CliError", "Parser", "add_config", "add_json", "add_motion",
+    "add_out", "add_out_folder", "add_pose", "add_quiet", "add_scene", "add_seed",
+    "add_threads", "argparse_message", "figure_png", "finite", "in_dir", "interrupted",
+    "library_message", "make_out_parents", "nonneg_int", "out_dir", "out_file",
+    "positive_int", "remove_empty", "scene_arg", "scene_help", "sensing_config",
+    "write_outputs"
+]  # fmt: skip
 
 
 class CliError(InputError):
@@ -234,6 +211,17 @@ def write_outputs(items: Sequence[tuple[str, Path | None, bytes]]) -> None:
             sys.stdout.flush()
             sys.stdout.buffer.write(data)
             sys.stdout.buffer.flush()
+
+
+def figure_png(fig: Any) -> bytes:
+    """A matplotlib figure as PNG bytes (:func:`torchnav.plotting.png_bytes`), then closed."""
+    import matplotlib.pyplot as plt
+
+    from torchnav.plotting import png_bytes
+
+    data = png_bytes(fig)
+    plt.close(fig)
+    return data
 
 
 # ------------------------------------------------------------------------ shared options

@@ -177,37 +177,20 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--scene: required (or --images DIR to read images)")
     scene = scene_arg(args.scene)
     poses, motions, labels = _poses(args)
-    sensors = (
-        ["gt", "stereo", "flow", "fused"]
-        if args.sensor == "all"
-        else (["gt"] if args.sensor == "gt" else ["gt", args.sensor])
-    )
+    named = {"all": ["stereo", "flow", "fused"], "gt": []}.get(args.sensor, [args.sensor])
+    sensors = ["gt", *named]
     bar = progress_bar(len(poses)) if args.poses is not None else None
     try:
         results = estimate_poses(
-            scene,
-            poses,
-            motions,
-            sensors,
-            cfg.camera,
-            cfg.env.directions_deg,
-            cfg.stereo,
-            cfg.flow,
-            labels=labels,
-            progress=bar.update if bar is not None else None,
-            perturb=cfg.perturb,
-            images=cfg.images,
-        )
-    except ValueError as err:
-        raise CliError(str(err)) from None
+            scene, poses, motions, sensors, cfg.camera, cfg.env.directions_deg, cfg.stereo,
+            cfg.flow, labels=labels, progress=bar.update if bar is not None else None,
+            perturb=cfg.perturb, images=cfg.images,
+        )  # fmt: skip
     finally:
         if bar is not None:
             bar.close()
     for res in results:
-        if args.json:
-            print(json.dumps(res))
-        else:
-            print(format_estimate(res))
+        print(json.dumps(res) if args.json else format_estimate(res))
     return 0
 
 
@@ -227,14 +210,8 @@ def estimate_images(args: argparse.Namespace, cfg: Any) -> int:
     if cfg.perturb.active:
         raise CliError("--set: perturb.*: not with --images (the images are measured as they are)")
     try:
-        res = estimate_image_set(
-            args.images,
-            IMAGE_SENSORS[args.sensor],
-            cfg.stereo,
-            cfg.flow,
-            cfg.images,
-            directions_deg=cfg.env.directions_deg,
-        )
+        res = estimate_image_set(args.images, IMAGE_SENSORS[args.sensor], cfg.stereo, cfg.flow,
+                                 cfg.images, directions_deg=cfg.env.directions_deg)  # fmt: skip
     except ImageError as err:
         raise CliError(f"--images: {err}") from None
     if "stereo" in res and "flow" in res:  # all, fused: both cues fused, as the scene form
@@ -278,19 +255,15 @@ def format_estimate(res: dict[str, Any]) -> str:
     direction, then the flow sensor's motion estimate."""
     x, z, h = res["pose"]
     v, omega = res["motion"]
-    lines = [
+    return (
         f"pose x={x:g} cm, z={z:g} cm, heading={h:g} deg; "
-        f"motion v={v:g} cm/frame, omega={omega:g} deg/frame"
-    ]
-
-    lines.append(format_rows(res))
-    return "\n".join(lines)
+        f"motion v={v:g} cm/frame, omega={omega:g} deg/frame\n{format_rows(res)}"
+    )
 
 
 def format_rows(res: dict[str, Any]) -> str:
     """The direction header, the ground truth (where given) and each sensor's distances,
     confidences and flow motion estimate, as rows of the ``estimate`` table."""
-
     names = ("stereo", "flow", "fused", "stereo-image", "flow-image", "fused-image")
     width = max([NAME_WIDTH] + [len(n) + 12 for n in names if n in res])
 

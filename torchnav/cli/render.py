@@ -19,6 +19,7 @@ from torchnav.cli.common import (
     add_out_folder,
     add_pose,
     add_scene,
+    figure_png,
     nonneg_int,
     out_file,
     scene_arg,
@@ -94,25 +95,18 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{option}: - writes binary data; redirect standard output first")
     motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
     cfg = sensing_config(args)
-    try:
-        arrays = render_signals(
-            scene, list(args.pose), motion, cfg.camera, cfg.stereo.baseline, cfg.flow.offset,
-            label="--pose", perturb=cfg.perturb,
-        )  # fmt: skip
-    except ValueError as err:
-        raise CliError(str(err)) from None
+    arrays = render_signals(
+        scene, list(args.pose), motion, cfg.camera, cfg.stereo.baseline, cfg.flow.offset,
+        label="--pose", perturb=cfg.perturb,
+    )  # fmt: skip
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     items: list[tuple[str, Path | None, bytes]] = [("--out", out, buf.getvalue())]
     if args.png:
-        import matplotlib.pyplot as plt
-
-        from torchnav.plotting import png_bytes, signals_figure, signals_title
+        from torchnav.plotting import signals_figure, signals_title
 
         fig = signals_figure(arrays, title=signals_title(args.scene, args.pose, motion))
-        data = png_bytes(fig)
-        plt.close(fig)
-        items.append(("--png", png, data))
+        items.append(("--png", png, figure_png(fig)))
     write_outputs(items)
     if args.images is not None:
         return render_images(args, scene)
@@ -126,15 +120,12 @@ def render_images(args: argparse.Namespace, scene: Any) -> int:
     from torchnav.sensors import check_poses_in_scene, poses_tensor
 
     motion = list(args.motion) if args.motion is not None else [0.0, 0.0]
-    try:
-        pose = poses_tensor([list(args.pose)], ["--pose"])
-        check_poses_in_scene(scene, pose, ["--pose"])
-        image_set = render_image_set(
-            scene, pose, motion[0], math.radians(motion[1]),
-            images=ImageParams(texture_seed=args.texture_seed),
-        )  # fmt: skip
-    except ValueError as err:
-        raise CliError(str(err)) from None
+    pose = poses_tensor([list(args.pose)], ["--pose"])
+    check_poses_in_scene(scene, pose, ["--pose"])
+    image_set = render_image_set(
+        scene, pose, motion[0], math.radians(motion[1]),
+        images=ImageParams(texture_seed=args.texture_seed),
+    )  # fmt: skip
     try:
         write_image_set(args.images, image_set)
     except OutputError as err:

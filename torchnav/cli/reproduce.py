@@ -87,14 +87,9 @@ def run(args: argparse.Namespace) -> int:
     base = base_config(args)
     try:
         summary = reproduce(
-            args.out,
-            epochs=args.epochs,
-            seeds=args.seeds,
-            full=args.full,
-            progress=not args.quiet,
-            with_dqn=args.with_dqn,
-            base=base,
-        )
+            args.out, epochs=args.epochs, seeds=args.seeds, full=args.full,
+            progress=not args.quiet, with_dqn=args.with_dqn, base=base,
+        )  # fmt: skip
     except RunError as err:
         raise CliError(str(err)) from None
     except Interrupted as stop:

@@ -17,6 +17,7 @@ from torchnav.cli.common import (
     add_quiet,
     add_scene,
     add_seed,
+    figure_png,
     out_file,
     positive_int,
     scene_arg,
@@ -67,11 +68,9 @@ def csv_text(rows: list[dict[str, Any]], columns: Sequence[str]) -> bytes:
 
 def run(args: argparse.Namespace) -> int:
     """Run the study, write its files and print their paths; 0."""
-    import matplotlib.pyplot as plt
     from tqdm import tqdm
 
     from torchnav.io import OutputError, atomic_write_many
-    from torchnav.plotting import png_bytes
     from torchnav.robustness import (
         COLUMNS,
         LEVELS,
@@ -96,9 +95,7 @@ def run(args: argparse.Namespace) -> int:
             scene, poses=poses, levels=levels, seed=args.seed, camera=cfg.camera,
             config=cfg.env, progress=bar.update,
         )  # fmt: skip
-    fig = study_figure(result)
-    png = png_bytes(fig)
-    plt.close(fig)
+    png = figure_png(study_figure(result))
     rule_columns = ("perturbation", "level", "rule", "within_10pct", "bin_accuracy")
     out.mkdir(exist_ok=True)
     files = [

@@ -66,13 +66,9 @@ def run(args: argparse.Namespace) -> int:
         spec = load_spec(args.spec)
         before = cells_done(spec, args.out)
         result = run_sweep(
-            spec,
-            args.out,
-            backend=args.backend,
-            workers=args.workers,
-            address=args.ray_address,
-            progress=not args.quiet,
-        )
+            spec, args.out, backend=args.backend, workers=args.workers,
+            address=args.ray_address, progress=not args.quiet,
+        )  # fmt: skip
     except (RunError, ConfigError) as err:
         raise CliError(str(err)) from None
     except Interrupted as stop:

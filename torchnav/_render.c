@@ -61,6 +61,19 @@ static void floor_interval(const tn_caster *g, double ox, double oz, double dx, 
     }
 }
 
+/* depth and validity of pixel (r, j): the wall at s_wall where the ray (falling by drop
+ * per unit s) meets it within its height, else the floor at s_floor[r] where floor_ok */
+static void store_pixel(const tn_caster *g, int64_t r, int64_t j, double s_wall, double drop,
+                        int floor_ok, double *depth, uint8_t *valid) {
+    double at_wall = g->hcam - drop * s_wall;
+    int wall_ok = at_wall >= 0 && at_wall <= g->height;
+    double s = wall_ok ? s_wall : (floor_ok ? g->s_floor[r] : INFINITY);
+    int64_t q = r * g->c + j;
+    int ok = s * g->norm[q] <= g->max_range;
+    valid[q] = (uint8_t)ok;
+    depth[q] = ok ? s * g->f : 0.0;
+}
+
 /* torchnav.render._render_walls_pitched: one 2-D cast per pixel */
 static void render_one_pitched(const tn_caster *g, const double *p, double *depth,
                                uint8_t *valid) {
@@ -73,14 +86,7 @@ static void render_one_pitched(const tn_caster *g, const double *p, double *dept
             double s_in, s_out;
             floor_interval(g, p[0], p[1], dx, dz, &s_in, &s_out);
             double sf = g->s_floor[r];
-            int floor_ok = sf >= s_in && sf <= s_out;
-            double at_wall = g->hcam - g->drop[r] * s_wall;
-            int wall_ok = at_wall >= 0 && at_wall <= g->height;
-            double s = wall_ok ? s_wall : (floor_ok ? sf : INFINITY);
-            int64_t q = r * g->c + j;
-            int ok = s * g->norm[q] <= g->max_range;
-            valid[q] = (uint8_t)ok;
-            depth[q] = ok ? s * g->f : 0.0;
+            store_pixel(g, r, j, s_wall, g->drop[r], sf >= s_in && sf <= s_out, depth, valid);
         }
     }
 }
@@ -109,13 +115,7 @@ static void render_one(const tn_caster *g, const double *p, double *depth, uint8
         for (int64_t r = 0; r < g->h; r++) {
             double sf = g->s_floor[r];
             int floor_ok = inside ? sf <= t_far : (sf >= s_in && sf <= s_out);
-            double at_wall = g->hcam - g->ys[r] * s_wall;
-            int wall_ok = at_wall >= 0 && at_wall <= g->height;
-            double s = wall_ok ? s_wall : (floor_ok ? sf : INFINITY);
-            int64_t q = r * g->c + j;
-            int ok = s * g->norm[q] <= g->max_range;
-            valid[q] = (uint8_t)ok;
-            depth[q] = ok ? s * g->f : 0.0;
+            store_pixel(g, r, j, s_wall, g->ys[r], floor_ok, depth, valid);
         }
     }
 }

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 
 from torchnav.cli.common import (
     POSE_HELP,
+    add_count,
     add_json,
     add_motion,
     add_pose,
@@ -17,7 +18,6 @@ from torchnav.cli.common import (
     add_seed,
     figure_png,
     out_file,
-    positive_int,
     scene_arg,
     write_outputs,
 )
@@ -37,9 +37,7 @@ DEFAULT_SCENES = ("simple", "complex", "gallery")
 def add_arguments(a: argparse.ArgumentParser) -> None:
     """``accuracy``'s options."""
     add_scene(a, repeat=True, note=f"default: {', '.join(DEFAULT_SCENES)}")
-    a.add_argument(
-        "--poses", type=positive_int, default=200, help="random poses per scene (default 200)"
-    )
+    add_count(a, "--poses", 200, "random poses per scene")
     add_seed(a, "the poses' seed")
     add_json(a, "the results as JSON", "Markdown tables")
     a.add_argument(

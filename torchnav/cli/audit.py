@@ -7,10 +7,10 @@ import json
 
 from torchnav.cli.common import (
     add_config,
+    add_count,
     add_json,
     add_scene,
     add_seed,
-    positive_int,
     scene_arg,
     sensing_config,
 )
@@ -35,13 +35,8 @@ def add_arguments(a: argparse.ArgumentParser) -> None:
         default="all",
         help="the sensor(s) audited; all: gt, stereo, flow and fused (default all)",
     )
-    a.add_argument(
-        "--steps",
-        type=positive_int,
-        default=1500,
-        help="batched random-action steps (default 1500)",
-    )
-    a.add_argument("--robots", type=positive_int, default=32, help="robots (default 32)")
+    add_count(a, "--steps", 1500, "batched random-action steps")
+    add_count(a, "--robots", 32, "robots")
     add_seed(a, "seed of the start poses and the actions")
     add_json(a, "one JSON object per sensor", "a text line")
 

@@ -19,8 +19,8 @@ from typing import Any, NoReturn
 from layers.checks import InputError
 
 __all__ = [
-    "POSE_HELP", "STDOUT", "CliError", "Parser", "add_config", "add_json", "add_motion",
-    "add_out", "add_out_folder", "add_pose", "add_quiet", "add_scene", "add_seed",
+    "POSE_HELP", "STDOUT", "CliError", "Parser", "add_config", "add_count", "add_json",
+    "add_motion", "add_out", "add_out_folder", "add_pose", "add_quiet", "add_scene", "add_seed",
     "add_threads", "argparse_message", "figure_png", "finite", "in_dir", "interrupted",
     "library_message", "make_out_parents", "nonneg_int", "out_dir", "out_file",
     "positive_int", "remove_empty", "scene_arg", "scene_help", "sensing_config",
@@ -341,6 +341,15 @@ def add_seed(
         default=default,
         help=f"{what} (default {default if shown is None else shown})",
     )
+
+
+def add_count(
+    parser: argparse.ArgumentParser, option: str, default: int | None, what: str,
+    shown: str | None = None,
+) -> None:  # fmt: skip
+    """A positive count option; its help is ``what (default DEFAULT)``, or ``what (shown)``."""
+    text = f"default {default}" if shown is None else shown
+    parser.add_argument(option, type=positive_int, default=default, help=f"{what} ({text})")
 
 
 def add_json(parser: argparse.ArgumentParser, what: str, otherwise: str) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from torchnav.cli.common import CliError, add_out, add_quiet, interrupted, positive_int
+from torchnav.cli.common import CliError, add_count, add_out, add_quiet, interrupted
 
 HELP = "stereo, flow and fused learners under each perturbation"
 DESCRIPTION = (
@@ -19,13 +19,9 @@ def add_arguments(lp: argparse.ArgumentParser) -> None:
     """``learn-perturbed``'s options."""
     add_out(lp, "folder for the runs, summary.md and fig4_perturbed.png; finished runs in it "
             "are reused")  # fmt: skip
-    lp.add_argument(
-        "--epochs", type=positive_int, default=300, help="epochs per seed (default 300)"
-    )
-    lp.add_argument("--seeds", type=positive_int, default=4, help="seeds per run (default 4)")
-    lp.add_argument(
-        "--jobs", type=positive_int, default=None, help="worker processes (default: CPU count)"
-    )
+    add_count(lp, "--epochs", 300, "epochs per seed")
+    add_count(lp, "--seeds", 4, "seeds per run")
+    add_count(lp, "--jobs", None, "worker processes", "default: CPU count")
     add_quiet(lp)
 
 

@@ -8,10 +8,10 @@ from typing import Any
 from torchnav.cli.common import (
     CliError,
     add_config,
+    add_count,
     add_out,
     add_quiet,
     interrupted,
-    positive_int,
 )
 
 HELP = "the paper's six experiments, Fig. 4 and Table 2"
@@ -27,18 +27,10 @@ def add_arguments(rp: argparse.ArgumentParser) -> None:
     from training.reproduce import DEFAULT_EPOCHS, DEFAULT_SEEDS, FULL_EPOCHS, FULL_SEEDS
 
     add_out(rp, "folder for the runs, fig4.png, table2.md and summary.json")
-    rp.add_argument(
-        "--epochs",
-        type=positive_int,
-        default=None,
-        help=f"epochs per seed (default {DEFAULT_EPOCHS}, or {FULL_EPOCHS} with --full)",
-    )
-    rp.add_argument(
-        "--seeds",
-        type=positive_int,
-        default=None,
-        help=f"seeds per experiment (default {DEFAULT_SEEDS}, or {FULL_SEEDS} with --full)",
-    )
+    add_count(rp, "--epochs", None, "epochs per seed",
+              f"default {DEFAULT_EPOCHS}, or {FULL_EPOCHS} with --full")  # fmt: skip
+    add_count(rp, "--seeds", None, "seeds per experiment",
+              f"default {DEFAULT_SEEDS}, or {FULL_SEEDS} with --full")  # fmt: skip
     rp.add_argument(
         "--full",
         action="store_true",

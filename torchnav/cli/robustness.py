@@ -13,13 +13,13 @@ from typing import Any
 from torchnav.cli.common import (
     CliError,
     add_config,
+    add_count,
     add_out,
     add_quiet,
     add_scene,
     add_seed,
     figure_png,
     out_file,
-    positive_int,
     scene_arg,
     sensing_config,
 )
@@ -49,9 +49,7 @@ def add_arguments(rb: argparse.ArgumentParser) -> None:
         f"(default: the whole sweep, {POSES} poses)",
     )
     add_scene(rb)
-    rb.add_argument(
-        "--poses", type=positive_int, default=None, help="poses per level (default: see --quick)"
-    )
+    add_count(rb, "--poses", None, "poses per level", "default: see --quick")
     add_seed(rb, "seed of the poses, motions and noise")
     add_quiet(rb)
 

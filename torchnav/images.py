@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import io
 import math
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -80,6 +79,7 @@ from layers.checks import (
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse
+from torchnav.io import load_toml_table
 from torchnav.kinematics import advance
 from torchnav.render import check_poses, segment_hits, wall_geometry
 from torchnav.rig import DIRECTIONS_DEG
@@ -1070,16 +1070,7 @@ class Calibration:
     @classmethod
     def from_toml(cls, text: str, source: str = "camera.toml") -> Calibration:
         """Parse ``camera.toml``; :class:`ImageError` naming ``source`` and the key."""
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as err:
-            raise ImageError(f"{source}: not valid TOML ({err})") from None
-        unknown = sorted(set(data) - set(_CALIBRATION_KEYS))
-        if unknown:
-            raise ImageError(
-                f"{source}: unknown key {unknown[0]!r}; expected only "
-                f"{', '.join(_CALIBRATION_KEYS)}"
-            )
+        data = load_toml_table(text, source, _CALIBRATION_KEYS, ImageError)
         values: dict[str, Any] = {}
         for key in ("width", "height"):
             v = data.get(key)

@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import os
 import stat
+import tomllib
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from layers.checks import TorchnavError
 
@@ -33,6 +35,7 @@ __all__ = [
     "atomic_write_many",
     "atomic_write_text",
     "check_output_path",
+    "load_toml_table",
 ]
 
 _KINDS = (
@@ -182,3 +185,22 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_write_bytes`)."""
     atomic_write_bytes(path, text.encode())
+
+
+def load_toml_table(
+    text: str, source: object, keys: Sequence[str], error: type[Exception]
+) -> dict[str, Any]:
+    """``text`` parsed as TOML whose top-level keys are among ``keys``.
+
+    Raises:
+        error: ``SOURCE: not valid TOML (...)``, or ``SOURCE: unknown key 'k'; expected only
+            ...`` naming the first unknown key in sorted order.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{source}: not valid TOML ({exc})") from None
+    unknown = sorted(set(data) - set(keys))
+    if unknown:
+        raise error(f"{source}: unknown key {unknown[0]!r}; expected only {', '.join(keys)}")
+    return data

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -22,6 +21,7 @@ import torch
 from torch import Tensor
 
 from layers.checks import InputError
+from torchnav.io import load_toml_table
 
 __all__ = [
     "DEFAULT_SLICE_HEIGHT",
@@ -497,15 +497,7 @@ def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
     """
     path = Path(path)
     text = _read_text(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"{path}: not valid TOML ({exc})") from None
-    unknown = sorted(set(data) - set(_TOML_KEYS))
-    if unknown:
-        raise SceneError(
-            f"{path}: unknown key {unknown[0]!r}; expected only {', '.join(_TOML_KEYS)}"
-        )
+    data = load_toml_table(text, path, _TOML_KEYS, SceneError)
     if "walls" not in data:
         raise SceneError(
             f"{path}: missing the required key 'walls' (a list of [x1, z1, x2, z2] in cm)"

@@ -186,3 +186,19 @@ def test_stale_temporary_of_a_kill_is_removed(tmp_path):
     os.mkfifo(tmp_path / ".a.txt.tmp")
     atomic_write_bytes(tmp_path / "a.txt", b"new")
     assert _kinds(tmp_path) == {"a.txt": "new"}
+
+
+def test_load_toml_table() -> None:
+    from torchnav.io import load_toml_table
+
+    class Bad(ValueError):
+        pass
+
+    assert load_toml_table("a = 1\n[b]\nc = 2", "f.toml", ("a", "b"), Bad) == {
+        "a": 1,
+        "b": {"c": 2},
+    }
+    with pytest.raises(Bad, match=r"^f.toml: not valid TOML \("):
+        load_toml_table("a =", "f.toml", ("a",), Bad)
+    with pytest.raises(Bad, match=r"^f.toml: unknown key 'c'; expected only a, b$"):
+        load_toml_table("d = 1\nc = 2", "f.toml", ("a", "b"), Bad)

@@ -61,19 +61,6 @@ static void floor_interval(const tn_caster *g, double ox, double oz, double dx, 
     }
 }
 
-/* depth and validity of pixel (r, j): the wall at s_wall where the ray (falling by drop
- * per unit s) meets it within its height, else the floor at s_floor[r] where floor_ok */
-static void store_pixel(const tn_caster *g, int64_t r, int64_t j, double s_wall, double drop,
-                        int floor_ok, double *depth, uint8_t *valid) {
-    double at_wall = g->hcam - drop * s_wall;
-    int wall_ok = at_wall >= 0 && at_wall <= g->height;
-    double s = wall_ok ? s_wall : (floor_ok ? g->s_floor[r] : INFINITY);
-    int64_t q = r * g->c + j;
-    int ok = s * g->norm[q] <= g->max_range;
-    valid[q] = (uint8_t)ok;
-    depth[q] = ok ? s * g->f : 0.0;
-}
-
 /* torchnav.render._render_walls_pitched: one 2-D cast per pixel */
 static void render_one_pitched(const tn_caster *g, const double *p, double *depth,
                                uint8_t *valid) {
@@ -86,7 +73,14 @@ static void render_one_pitched(const tn_caster *g, const double *p, double *dept
             double s_in, s_out;
             floor_interval(g, p[0], p[1], dx, dz, &s_in, &s_out);
             double sf = g->s_floor[r];
-            store_pixel(g, r, j, s_wall, g->drop[r], sf >= s_in && sf <= s_out, depth, valid);
+            int floor_ok = sf >= s_in && sf <= s_out;
+            double at_wall = g->hcam - g->drop[r] * s_wall;
+            int wall_ok = at_wall >= 0 && at_wall <= g->height;
+            double s = wall_ok ? s_wall : (floor_ok ? sf : INFINITY);
+            int64_t q = r * g->c + j;
+            int ok = s * g->norm[q] <= g->max_range;
+            valid[q] = (uint8_t)ok;
+            depth[q] = ok ? s * g->f : 0.0;
         }
     }
 }
@@ -110,12 +104,33 @@ static void render_one(const tn_caster *g, const double *p, double *depth, uint8
             double tz = (dz >= 0 ? g->zmax - oz : oz - g->zmin) / fabs(dz);
             t_far = tx < tz ? tx : tz;
         } else {
-            floor_interval(g, ox, oz, dx, dz, &s_in, &s_out);
+            double o[2] = {ox, oz}, d[2] = {dx, dz};
+            double a[2] = {g->xmin, g->zmin}, b[2] = {g->xmax, g->zmax};
+            for (int ax = 0; ax < 2; ax++) {
+                double t_lo, t_hi;
+                if (d[ax] == 0) {
+                    int in = o[ax] >= a[ax] && o[ax] <= b[ax];
+                    t_lo = in ? -INFINITY : INFINITY;
+                    t_hi = in ? INFINITY : -INFINITY;
+                } else {
+                    double t1 = (a[ax] - o[ax]) / d[ax], t2 = (b[ax] - o[ax]) / d[ax];
+                    t_lo = t1 < t2 ? t1 : t2;
+                    t_hi = t1 > t2 ? t1 : t2;
+                }
+                if (t_lo > s_in) s_in = t_lo;
+                if (t_hi < s_out) s_out = t_hi;
+            }
         }
         for (int64_t r = 0; r < g->h; r++) {
             double sf = g->s_floor[r];
             int floor_ok = inside ? sf <= t_far : (sf >= s_in && sf <= s_out);
-            store_pixel(g, r, j, s_wall, g->ys[r], floor_ok, depth, valid);
+            double at_wall = g->hcam - g->ys[r] * s_wall;
+            int wall_ok = at_wall >= 0 && at_wall <= g->height;
+            double s = wall_ok ? s_wall : (floor_ok ? sf : INFINITY);
+            int64_t q = r * g->c + j;
+            int ok = s * g->norm[q] <= g->max_range;
+            valid[q] = (uint8_t)ok;
+            depth[q] = ok ? s * g->f : 0.0;
         }
     }
 }

@@ -39,7 +39,7 @@ from torchnav.render import (
 from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow_kernel, disparity_kernel, pitched_flow_kernel
 
-__all__ = ["SceneCaster", "native_status"]
+__all__ = ["SceneCaster", "native_library", "native_status"]
 
 F64 = torch.float64
 _HERE = Path(__file__).parent

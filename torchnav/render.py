@@ -49,16 +49,11 @@ from torchnav.rig import DIRECTIONS_DEG
 from torchnav.scene import Scene, SceneError, scene_from_walls
 
 __all__ = [
-    "DEFAULT_PAIRS_PER_CHUNK",
-    "METHODS",
-    "RenderError",
-    "WallGeometry",
-    "default_chunk_size",
-    "ground_truth_distances",
-    "ray_triangle_intersect",
-    "render_depth",
-    "wall_geometry",
-]
+    "DEFAULT_PAIRS_PER_CHUNK", "EDGE_TOL", "METHODS", "PARALLEL_TOL", "ColumnGrid",
+    "RenderError", "WallGeometry", "check_pitch", "check_poses", "default_chunk_size",
+    "ground_truth_distances", "gt_mesh", "gt_walls", "prepare_mesh", "ray_triangle_intersect",
+    "render_depth", "render_mesh", "render_walls", "segment_hits", "wall_geometry"
+]  # fmt: skip
 
 #: Rendering paths accepted by :func:`render_depth` and :func:`ground_truth_distances`.
 METHODS: tuple[str, ...] = ("auto", "mesh", "walls")
@@ -780,6 +775,11 @@ def _as_float_tensor(
 
 
 def check_poses(poses: object) -> Tensor:
+    """``poses`` as a float ``(B, 3)`` tensor of finite rows ``(x, z, heading)``.
+
+    Raises:
+        RenderError: another shape, or a row that is not finite (naming its index).
+    """
     p = _as_float_tensor("poses", poses, None, None)
     if p.dim() != 2 or p.shape[1] != 3:
         raise RenderError(

@@ -96,6 +96,7 @@ __all__ = [
     "estimate_poses",
     "fuse_estimates",
     "make_sensor",
+    "poses_tensor",
     "render_signals",
 ]
 

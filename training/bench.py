@@ -77,7 +77,7 @@ from torchnav.sensors import ANALYTIC_SENSOR_NAMES, FlowSensor, StereoSensor, ch
 from torchnav.sensors import CHUNK_PIXELS as ESTIMATE_CHUNK_PIXELS
 from torchnav.signals import curvilinear_flow, disparity
 
-__all__ = ["run_bench", "tune_allocator"]
+__all__ = ["measure_bounded", "run_bench", "tune_allocator"]
 
 #: Pixels per call above which a batch is processed in chunks of frames.
 CHUNK_PIXELS = 1 << 21

@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import io
 import math
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -80,8 +79,10 @@ from layers.checks import (
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse
-from torchnav.kinematics import _advance
-from torchnav.render import _check_poses, _segment_hits, wall_geometry
+from torchnav.io import load_toml_table
+from torchnav.kinematics import advance
+from torchnav.render import check_poses, segment_hits, wall_geometry
+from torchnav.rig import DIRECTIONS_DEG
 from torchnav.rng import derive_seed
 from torchnav.scene import Scene
 from torchnav.textures import DEFAULT_TEXTURES, TEXEL_CM, TILE_TEXELS, Texture, TextureBank
@@ -284,8 +285,8 @@ def flow_frame_poses(
     Shape:
         - poses: ``(B, 3)``; forward_speed, yaw_rate: ``(B,)``; outputs ``(B, 3)`` each
     """
-    prev = _advance(poses, -dt * forward_speed, -dt * yaw_rate, arm)
-    nxt = _advance(poses, dt * forward_speed, dt * yaw_rate, arm)
+    prev = advance(poses, -dt * forward_speed, -dt * yaw_rate, arm)
+    nxt = advance(poses, dt * forward_speed, dt * yaw_rate, arm)
     return prev, nxt
 
 
@@ -526,7 +527,7 @@ class ImageRenderer:
             cos_h = torch.cos(p[:, 2:3])
             cdx = xs * cos_h + self._f * sin_h  # [B,Ws]
             cdz = self._f * cos_h - xs * sin_h
-            hits = _segment_hits(p[:, 0:1], p[:, 1:2], cdx, cdz, self._geometry)  # [B,Ws,W]
+            hits = segment_hits(p[:, 0:1], p[:, 1:2], cdx, cdz, self._geometry)  # [B,Ws,W]
             return hits.argmin(dim=-1).unsqueeze(1)  # [B,1,Ws]
         # General scenes: the wall segment nearest to each hit point (in the floor plane).
         w = self._walls
@@ -725,11 +726,29 @@ def _to_cm(values: Tensor, camera: Camera) -> Tensor:
 
 
 class _ImageSensor:
-    """What both image sensors share: the renderer, the grid and the chunked estimate."""
+    """What both image sensors share: the renderer, the grid and the chunked estimate.
+
+    Args:
+        scene: The scene (and its textures); ``None`` for a sensor that only measures
+            images it is given (:meth:`maps_from_images`).
+        camera: The template grid's camera.
+        directions_deg: Visual directions, deg, positive to the right.
+        params: The template parameters (default: those of the sensor's model).
+        images: :class:`ImageParams`.
+        backend: The template model's backend of ``sensor(...)`` (:mod:`layers.backends`).
+        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
+            (``None``: the sensor builds its own).
+
+    Raises:
+        ExtraMissingError: without OpenCV (the extra ``images``).
+    """
+
+    params_type: Any
 
     def __init__(
         self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
-        images: ImageParams | None, backend: str, renderer: ImageRenderer | None = None,
+        params: Any = None, images: ImageParams | None = None, *,
+        backend: str = "auto", renderer: ImageRenderer | None = None,
     ) -> None:  # fmt: skip
         _cv2()  # fail now, with the extra's name, rather than at the first step
         self.scene = scene
@@ -744,6 +763,11 @@ class _ImageSensor:
         self._renderer = renderer
         self.image_camera = replace(camera, width=camera.width * p.scale,
                                     height=camera.height * p.scale)  # fmt: skip
+        self.params = params or self.params_type()
+        self.module = self._module(*camera.grid(F64))
+
+    def _module(self, x: Tensor, y: Tensor) -> Any:
+        raise NotImplementedError
 
     @property
     def renderer(self) -> ImageRenderer:
@@ -775,33 +799,15 @@ class StereoImageSensor(_ImageSensor):
     (:func:`pool_valid`) and read by the same template model as
     :class:`torchnav.sensors.StereoSensor`'s.
 
-    Args:
-        scene: The scene (and its textures); ``None`` for a sensor that only measures
-            images it is given (:meth:`maps_from_images`).
-        camera: The template grid's camera.
-        directions_deg: Visual directions, deg, positive to the right.
-        params: The stereo template parameters (default :class:`layers.StereoParams`; its
-            ``baseline`` is eq. 1's).
-        images: :class:`ImageParams`.
-        backend: The template model's backend of ``sensor(poses)`` (:mod:`layers.backends`).
-        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
-            (``None``: the sensor builds its own).
-
-    Raises:
-        ExtraMissingError: without OpenCV (the extra ``images``).
+    Args: those of every image sensor, ``params`` a :class:`layers.StereoParams` (its
+    ``baseline`` is eq. 1's).
     """
 
-    def __init__(
-        self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
-        params: StereoParams | None = None, images: ImageParams | None = None, *,
-        backend: str = "auto", renderer: ImageRenderer | None = None,
-    ) -> None:  # fmt: skip
-        super().__init__(scene, camera, directions_deg, images, backend, renderer)
-        self.params = params or StereoParams()
-        x, y = camera.grid(F64)
-        self.module = StereoPerception(
-            x, y, camera.focal_length, self.params, directions_deg=self.directions_deg
-        )
+    params_type = StereoParams
+
+    def _module(self, x: Tensor, y: Tensor) -> StereoPerception:
+        f = self.camera.focal_length
+        return StereoPerception(x, y, f, self.params, directions_deg=self.directions_deg)
 
     def frame_poses(self, poses: Tensor) -> dict[str, Tensor]:
         """The rig's cameras at trusted poses: ``left`` (the sensor's camera) and ``right``
@@ -848,7 +854,7 @@ class StereoImageSensor(_ImageSensor):
     def read(self, poses: Tensor, forward_speed: Tensor | None = None,
              yaw_rate: Tensor | None = None) -> Any:  # fmt: skip
         """The reference pipeline's whole :class:`layers.StereoResult` at ``poses``."""
-        disp, valid = self.maps(_check_poses(poses).to(F64))
+        disp, valid = self.maps(check_poses(poses).to(F64))
         return self.module(disp, valid)
 
 
@@ -862,31 +868,14 @@ class FlowImageSensor(_ImageSensor):
     and read by the same template model as :class:`torchnav.sensors.FlowSensor`'s (without
     its shortcut for analytic flow).
 
-    Args:
-        scene: The scene (and its textures); ``None`` for a sensor that only measures
-            images it is given (:meth:`maps_from_images`).
-        camera: The template grid's camera.
-        directions_deg: Visual directions, deg, positive to the right.
-        params: The flow template parameters (default :class:`layers.FlowParams`).
-        images: :class:`ImageParams`.
-        backend: The template model's backend of ``sensor(poses, v, omega)``.
-        renderer: An :class:`ImageRenderer` of the same scene, camera and ``images`` to share
-            (``None``: the sensor builds its own).
-
-    Raises:
-        ExtraMissingError: without OpenCV (the extra ``images``).
+    Args: those of every image sensor, ``params`` a :class:`layers.FlowParams`.
     """
 
-    def __init__(
-        self, scene: Scene | None, camera: Camera, directions_deg: Sequence[float],
-        params: FlowParams | None = None, images: ImageParams | None = None, *,
-        backend: str = "auto", renderer: ImageRenderer | None = None,
-    ) -> None:  # fmt: skip
-        super().__init__(scene, camera, directions_deg, images, backend, renderer)
-        self.params = params or FlowParams()
-        x, y = camera.grid(F64)
-        self.module = FlowPerception(
-            x, y, camera.focal_length, self.params, hcam=camera.mount_height,
+    params_type = FlowParams
+
+    def _module(self, x: Tensor, y: Tensor) -> FlowPerception:
+        return FlowPerception(
+            x, y, self.camera.focal_length, self.params, hcam=self.camera.mount_height,
             directions_deg=self.directions_deg,
         )  # fmt: skip
 
@@ -941,7 +930,7 @@ class FlowImageSensor(_ImageSensor):
 
     def read(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> FlowResult:
         """The reference pipeline's whole :class:`layers.FlowResult` at ``poses``."""
-        p = _check_poses(poses).to(F64)
+        p = check_poses(poses).to(F64)
         n = p.shape[0]
         flow, valid = self.maps(p, _speeds(forward_speed, n, "forward_speed"),
                                 _speeds(yaw_rate, n, "yaw_rate"))  # fmt: skip
@@ -1014,7 +1003,7 @@ class FusedImageSensor:
 def _trusted_poses(poses: object) -> Tensor:
     if not enabled() and isinstance(poses, Tensor):
         return poses
-    return _check_poses(poses).to(F64)
+    return check_poses(poses).to(F64)
 
 
 def _speeds(value: object, n: int, name: str) -> Tensor:
@@ -1081,16 +1070,7 @@ class Calibration:
     @classmethod
     def from_toml(cls, text: str, source: str = "camera.toml") -> Calibration:
         """Parse ``camera.toml``; :class:`ImageError` naming ``source`` and the key."""
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as err:
-            raise ImageError(f"{source}: not valid TOML ({err})") from None
-        unknown = sorted(set(data) - set(_CALIBRATION_KEYS))
-        if unknown:
-            raise ImageError(
-                f"{source}: unknown key {unknown[0]!r}; expected only "
-                f"{', '.join(_CALIBRATION_KEYS)}"
-            )
+        data = load_toml_table(text, source, _CALIBRATION_KEYS, ImageError)
         values: dict[str, Any] = {}
         for key in ("width", "height"):
             v = data.get(key)
@@ -1171,7 +1151,7 @@ def render_image_set(
     stereo = stereo or StereoParams()
     flow = flow or FlowParams()
     prm = images or ImageParams()
-    p = _check_poses(pose).to(F64)
+    p = check_poses(pose).to(F64)
     renderer = ImageRenderer(scene, camera, prm)
     v = torch.tensor([float(forward_speed)], dtype=F64)
     om = torch.tensor([float(yaw_rate)], dtype=F64)
@@ -1290,7 +1270,7 @@ def estimate_image_set(
     stereo: StereoParams | None = None,
     flow: FlowParams | None = None,
     images: ImageParams | None = None,
-    directions_deg: Sequence[float] = (60.0, 0.0, -60.0),
+    directions_deg: Sequence[float] = DIRECTIONS_DEG,
 ) -> dict[str, Any]:
     """Distances from a folder of images: stereo from ``left.png`` and ``right.png``, flow
     from ``left.png`` and ``next.png`` (and ``prev.png`` where present: the central

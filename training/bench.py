@@ -9,7 +9,7 @@
   :class:`layers.FlowPerception` on eq. 3's flow (the three learning motions in turn), per
   backend of :mod:`layers.backends` (``reference``: every map and curve; ``torch`` and
   ``native``: distance-only inference) and batch;
-- ``baseline``: the same work one frame at a time in numpy (:mod:`training._baseline`):
+- ``baseline``: the same work one frame at a time in numpy (:mod:`training.baselines`):
   ``loop`` (every bank a Python loop over its entries, and a per-frame numpy renderer) and
   ``vectorized`` (whole-array numpy, every bank a broadcast), one thread; ``ratio``: the
   batch-256 rate of each backend over the vectorized baseline's;
@@ -70,15 +70,15 @@ from torchnav.camera import Camera
 from torchnav.caster import native_status as render_native_status
 from torchnav.io import atomic_write_bytes
 from torchnav.kinematics import sample_free_poses
-from torchnav.render import _prepare_mesh, ray_triangle_intersect, render_depth
+from torchnav.render import prepare_mesh, ray_triangle_intersect, render_depth
+from torchnav.rig import DIRECTIONS_DEG
 from torchnav.scene import get_scene
 from torchnav.sensors import ANALYTIC_SENSOR_NAMES, FlowSensor, StereoSensor, chunk_frames
 from torchnav.sensors import CHUNK_PIXELS as ESTIMATE_CHUNK_PIXELS
 from torchnav.signals import curvilinear_flow, disparity
 
-__all__ = ["run_bench", "tune_allocator"]
+__all__ = ["measure_bounded", "run_bench", "tune_allocator"]
 
-DIRECTIONS = (60.0, 0.0, -60.0)
 #: Pixels per call above which a batch is processed in chunks of frames.
 CHUNK_PIXELS = 1 << 21
 
@@ -219,9 +219,9 @@ def _pipeline_rates(
     each batch size."""
     h, w = camera.shape
     x, y = camera.grid(torch.float64)
-    sm = StereoPerception(x, y, camera.focal_length, directions_deg=DIRECTIONS)
+    sm = StereoPerception(x, y, camera.focal_length, directions_deg=DIRECTIONS_DEG)
     fm = FlowPerception(x, y, camera.focal_length, hcam=camera.mount_height,
-                        directions_deg=DIRECTIONS)  # fmt: skip
+                        directions_deg=DIRECTIONS_DEG)  # fmt: skip
     backends = _perception_backends()
     out: dict[str, Any] = {
         "render": {}, "render_mesh": {},
@@ -266,8 +266,8 @@ def _pipeline_rates(
 def _baseline_rates(
     camera: Camera, data: dict[str, Any], frames: int, min_time: float
 ) -> dict[str, dict[str, float]]:
-    """Frames/s of the one-frame-at-a-time numpy baselines (:mod:`training._baseline`)."""
-    from training._baseline import (
+    """Frames/s of the one-frame-at-a-time numpy baselines (:mod:`training.baselines`)."""
+    from training.baselines import (
         BaselineFlow,
         BaselineStereo,
         VectorizedFlow,
@@ -286,10 +286,10 @@ def _baseline_rates(
     valid = data["valid"][:n].numpy()
     sp, fp = StereoParams(), FlowParams()
     kinds = {
-        "loop": (BaselineStereo(x, f, sp, DIRECTIONS),
-                 BaselineFlow(x, y, f, camera.mount_height, fp, DIRECTIONS)),
-        "vectorized": (VectorizedStereo(x, f, sp, DIRECTIONS),
-                       VectorizedFlow(x, y, f, camera.mount_height, fp, DIRECTIONS)),
+        "loop": (BaselineStereo(x, f, sp, DIRECTIONS_DEG),
+                 BaselineFlow(x, y, f, camera.mount_height, fp, DIRECTIONS_DEG)),
+        "vectorized": (VectorizedStereo(x, f, sp, DIRECTIONS_DEG),
+                       VectorizedFlow(x, y, f, camera.mount_height, fp, DIRECTIONS_DEG)),
     }  # fmt: skip
 
     def render() -> None:
@@ -327,7 +327,7 @@ def _exp_bound(camera: Camera, data: dict[str, Any]) -> dict[str, Any]:
     res = fm(data["flow"][:n], data["valid"][:n])
     ground = float(res.ground.reshape(n, -1).sum(-1).double().mean())
     seg = 2 * (h - 2) * (w - 2)
-    ndir = len(DIRECTIONS)
+    ndir = len(DIRECTIONS_DEG)
     stereo_exps = seg + ndir * h * sc.distance_bank.count
     flow_exps = (
         seg
@@ -376,13 +376,14 @@ def _env_rates(
             env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0, backend=backend)
             count = max(1, steps if n == 1 else max(1, steps // 8))
             out[sensor][str(n)] = n / _seconds_per_step(env, count, min_time)
-        _log(
-            progress,
-            f"  env {sensor} ({backend}): "
-            + ", ".join(f"N={k} {v:.0f}" for k, v in out[sensor].items())
-            + " robot steps/s",
-        )
+        _log_sizes(progress, f"{sensor} ({backend})", out[sensor], 0, "robot steps/s")
     return out
+
+
+def _log_sizes(progress: bool, label: str, rates: dict[str, float], digits: int, unit: str) -> None:
+    """Log one environment's figure per number of robots ``N``."""
+    figures = ", ".join(f"N={k} {v:.{digits}f}" for k, v in rates.items())
+    _log(progress, f"  env {label}: {figures} {unit}")
 
 
 def _image_sensor_costs(
@@ -403,12 +404,7 @@ def _image_sensor_costs(
             except ExtraMissingError as err:
                 return {"skipped": str(err)}
             out[sensor][str(n)] = 1000.0 * _seconds_per_step(env, steps, min_time) / n
-        _log(
-            progress,
-            f"  env {sensor}: "
-            + ", ".join(f"N={k} {v:.1f}" for k, v in out[sensor].items())
-            + " ms per robot step",
-        )
+        _log_sizes(progress, sensor, out[sensor], 1, "ms per robot step")
     return out
 
 
@@ -491,7 +487,7 @@ def _trimesh_rates(
     rays = origins.shape[0]
     out: dict[str, Any] = {"rays": rays}
     tri = scene.triangles
-    _prepare_mesh(tri)
+    prepare_mesh(tri)
     out["ours_mesh"] = rays / _median_time(
         lambda: ray_triangle_intersect(origins, dirs, tri, camera.max_range), min_time
     )
@@ -613,8 +609,8 @@ def _bounded_worker(
     camera = Camera(width=side, height=side)
     poses = sample_free_poses(scene, batch, 0)
     v, w = _motions(batch)
-    stereo = StereoSensor(scene, camera, DIRECTIONS)
-    flow = FlowSensor(scene, camera, DIRECTIONS)
+    stereo = StereoSensor(scene, camera, DIRECTIONS_DEG)
+    flow = FlowSensor(scene, camera, DIRECTIONS_DEG)
     baseline = _own_rss_mb("VmRSS")
     with torch.inference_mode():
         t0 = time.perf_counter()
@@ -645,7 +641,7 @@ def _bounded_worker(
     }
 
 
-def _bounded(
+def measure_bounded(
     scene_name: str, batch: int, side: int, chunk_pixels: int, tune: bool
 ) -> dict[str, Any]:
     """:func:`_bounded_worker` in a fresh spawned process, so its peak RSS is its own."""
@@ -759,7 +755,7 @@ def _full_rates(
         f"  bounded memory: {bounded_batch} poses at {side}x{side}, chunks of "
         f"{budget} pixels, in a fresh process ...",
     )
-    bounded = _bounded(scene, bounded_batch, side, budget, allocator != "default")
+    bounded = measure_bounded(scene, bounded_batch, side, budget, allocator != "default")
     _log(
         progress,
         f"  bounded: stereo {bounded['stereo_fps']:.1f}, flow {bounded['flow_fps']:.1f} "

@@ -10,14 +10,14 @@ from collections.abc import Sequence
 
 from torchnav.cli.common import (
     POSE_HELP,
-    CliError,
+    add_count,
     add_json,
     add_motion,
     add_pose,
     add_scene,
     add_seed,
+    figure_png,
     out_file,
-    positive_int,
     scene_arg,
     write_outputs,
 )
@@ -29,8 +29,6 @@ DESCRIPTION = (
     "within 10 % and of bins read right, as Markdown tables (docs/images.md); --figure "
     "draws one pose's maps side by side."
 )
-THREADS: int | None = 1
-ON_SIGTERM = True
 
 #: The scenes measured without ``--scene``: the fixed two and the textured gallery room.
 DEFAULT_SCENES = ("simple", "complex", "gallery")
@@ -39,9 +37,7 @@ DEFAULT_SCENES = ("simple", "complex", "gallery")
 def add_arguments(a: argparse.ArgumentParser) -> None:
     """``accuracy``'s options."""
     add_scene(a, repeat=True, note=f"default: {', '.join(DEFAULT_SCENES)}")
-    a.add_argument(
-        "--poses", type=positive_int, default=200, help="random poses per scene (default 200)"
-    )
+    add_count(a, "--poses", 200, "random poses per scene")
     add_seed(a, "the poses' seed")
     add_json(a, "the results as JSON", "Markdown tables")
     a.add_argument(
@@ -80,27 +76,19 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     if figure is not None:
-        import matplotlib.pyplot as plt
-
-        from torchnav.plotting import png_bytes
-        from torchnav.sensors import _poses_tensor, check_poses_in_scene
+        from torchnav.sensors import check_poses_in_scene, poses_tensor
 
         scene = scenes[0]
         where = list(args.figure_pose) if args.figure_pose is not None else [-10.0, -5.0, 60.0]
-        pose = _poses_tensor([where], ["--figure-pose"])
-        try:
-            check_poses_in_scene(scene, pose, ["--figure-pose"])
-        except ValueError as err:
-            raise CliError(str(err)) from None
+        pose = poses_tensor([where], ["--figure-pose"])
+        check_poses_in_scene(scene, pose, ["--figure-pose"])
         v, omega = args.figure_motion if args.figure_motion is not None else (2.0, 0.0)
         x, z, h = where
         fig = accuracy_figure(scene, pose, v, math.radians(omega),
                               title=f"scene {scene.name}: pose x = {x:g} cm, z = {z:g} cm, "
                               f"heading = {h:g} deg; motion v = {v:g} cm/step, omega = "
                               f"{omega:g} deg/step")  # fmt: skip
-        data = png_bytes(fig)
-        plt.close(fig)
-        write_outputs([("--figure", figure, data)])
+        write_outputs([("--figure", figure, figure_png(fig))])
     if args.json:
         print(json.dumps(rows))
     else:

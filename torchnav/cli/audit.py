@@ -7,10 +7,10 @@ import json
 
 from torchnav.cli.common import (
     add_config,
+    add_count,
     add_json,
     add_scene,
     add_seed,
-    positive_int,
     scene_arg,
     sensing_config,
 )
@@ -21,7 +21,6 @@ DESCRIPTION = (
     "than 10 cm falls into the near bin (and how often it is read as far, or a far wall as "
     "near): the audit behind the bins of the 27 states."
 )
-THREADS: int | None = 1
 
 
 def add_arguments(a: argparse.ArgumentParser) -> None:
@@ -36,13 +35,8 @@ def add_arguments(a: argparse.ArgumentParser) -> None:
         default="all",
         help="the sensor(s) audited; all: gt, stereo, flow and fused (default all)",
     )
-    a.add_argument(
-        "--steps",
-        type=positive_int,
-        default=1500,
-        help="batched random-action steps (default 1500)",
-    )
-    a.add_argument("--robots", type=positive_int, default=32, help="robots (default 32)")
+    add_count(a, "--steps", 1500, "batched random-action steps")
+    add_count(a, "--robots", 32, "robots")
     add_seed(a, "seed of the start poses and the actions")
     add_json(a, "one JSON object per sensor", "a text line")
 

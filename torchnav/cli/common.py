@@ -19,36 +19,13 @@ from typing import Any, NoReturn
 from layers.checks import InputError
 
 __all__ = [
-    "POSE_HELP",
-    "STDOUT",
-    "CliError",
-    "Parser",
-    "add_config",
-    "add_json",
-    "add_motion",
-    "add_out",
-    "add_out_folder",
-    "add_pose",
-    "add_quiet",
-    "add_scene",
-    "add_seed",
-    "add_threads",
-    "argparse_message",
-    "finite",
-    "in_dir",
-    "interrupted",
-    "library_message",
-    "make_out_parents",
-    "nonneg_int",
-    "out_dir",
-    "out_file",
-    "positive_int",
-    "remove_empty",
-    "scene_arg",
-    "scene_help",
-    "sensing_config",
-    "write_outputs",
-]
+    "POSE_HELP", "STDOUT", "CliError", "Parser", "add_config", "add_count", "add_json",
+    "add_motion", "add_out", "add_out_folder", "add_pose", "add_quiet", "add_scene", "add_seed",
+    "add_threads", "argparse_message", "figure_png", "finite", "in_dir", "interrupted",
+    "library_message", "make_out_parents", "nonneg_int", "out_dir", "out_file",
+    "positive_int", "remove_empty", "scene_arg", "scene_help", "sensing_config",
+    "write_outputs"
+]  # fmt: skip
 
 
 class CliError(InputError):
@@ -236,6 +213,17 @@ def write_outputs(items: Sequence[tuple[str, Path | None, bytes]]) -> None:
             sys.stdout.buffer.flush()
 
 
+def figure_png(fig: Any) -> bytes:
+    """A matplotlib figure as PNG bytes (:func:`torchnav.plotting.png_bytes`), then closed."""
+    import matplotlib.pyplot as plt
+
+    from torchnav.plotting import png_bytes
+
+    data = png_bytes(fig)
+    plt.close(fig)
+    return data
+
+
 # ------------------------------------------------------------------------ shared options
 def scene_help() -> str:
     """``--scene``'s help: the scenes by name (:data:`torchnav.scene.SCENES`) and the
@@ -353,6 +341,15 @@ def add_seed(
         default=default,
         help=f"{what} (default {default if shown is None else shown})",
     )
+
+
+def add_count(
+    parser: argparse.ArgumentParser, option: str, default: int | None, what: str,
+    shown: str | None = None,
+) -> None:  # fmt: skip
+    """A positive count option; its help is ``what (default DEFAULT)``, or ``what (shown)``."""
+    text = f"default {default}" if shown is None else shown
+    parser.add_argument(option, type=positive_int, default=default, help=f"{what} ({text})")
 
 
 def add_json(parser: argparse.ArgumentParser, what: str, otherwise: str) -> None:

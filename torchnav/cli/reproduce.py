@@ -8,10 +8,10 @@ from typing import Any
 from torchnav.cli.common import (
     CliError,
     add_config,
+    add_count,
     add_out,
     add_quiet,
     interrupted,
-    positive_int,
 )
 
 HELP = "the paper's six experiments, Fig. 4 and Table 2"
@@ -20,8 +20,6 @@ DESCRIPTION = (
     "finished experiments and resumes the interrupted ones (Ctrl-C stops them at a "
     "checkpoint)."
 )
-THREADS: int | None = 1
-THREADS_NOTE = "; each experiment's worker process uses one"
 
 
 def add_arguments(rp: argparse.ArgumentParser) -> None:
@@ -29,18 +27,10 @@ def add_arguments(rp: argparse.ArgumentParser) -> None:
     from training.reproduce import DEFAULT_EPOCHS, DEFAULT_SEEDS, FULL_EPOCHS, FULL_SEEDS
 
     add_out(rp, "folder for the runs, fig4.png, table2.md and summary.json")
-    rp.add_argument(
-        "--epochs",
-        type=positive_int,
-        default=None,
-        help=f"epochs per seed (default {DEFAULT_EPOCHS}, or {FULL_EPOCHS} with --full)",
-    )
-    rp.add_argument(
-        "--seeds",
-        type=positive_int,
-        default=None,
-        help=f"seeds per experiment (default {DEFAULT_SEEDS}, or {FULL_SEEDS} with --full)",
-    )
+    add_count(rp, "--epochs", None, "epochs per seed",
+              f"default {DEFAULT_EPOCHS}, or {FULL_EPOCHS} with --full")  # fmt: skip
+    add_count(rp, "--seeds", None, "seeds per experiment",
+              f"default {DEFAULT_SEEDS}, or {FULL_SEEDS} with --full")  # fmt: skip
     rp.add_argument(
         "--full",
         action="store_true",
@@ -89,14 +79,9 @@ def run(args: argparse.Namespace) -> int:
     base = base_config(args)
     try:
         summary = reproduce(
-            args.out,
-            epochs=args.epochs,
-            seeds=args.seeds,
-            full=args.full,
-            progress=not args.quiet,
-            with_dqn=args.with_dqn,
-            base=base,
-        )
+            args.out, epochs=args.epochs, seeds=args.seeds, full=args.full,
+            progress=not args.quiet, with_dqn=args.with_dqn, base=base,
+        )  # fmt: skip
     except RunError as err:
         raise CliError(str(err)) from None
     except Interrupted as stop:

@@ -13,12 +13,13 @@ from typing import Any
 from torchnav.cli.common import (
     CliError,
     add_config,
+    add_count,
     add_out,
     add_quiet,
     add_scene,
     add_seed,
+    figure_png,
     out_file,
-    positive_int,
     scene_arg,
     sensing_config,
 )
@@ -29,8 +30,6 @@ DESCRIPTION = (
     "poses as each perturbation grows level by level, and how each fusion rule does; write "
     "robustness.csv, robustness.png, robustness.md and fusion_rules.csv into DIR."
 )
-THREADS: int | None = 1
-ON_SIGTERM = True
 
 #: ``torchnav robustness``'s poses per level, and with ``--quick``.
 POSES, QUICK_POSES = 400, 100
@@ -50,9 +49,7 @@ def add_arguments(rb: argparse.ArgumentParser) -> None:
         f"(default: the whole sweep, {POSES} poses)",
     )
     add_scene(rb)
-    rb.add_argument(
-        "--poses", type=positive_int, default=None, help="poses per level (default: see --quick)"
-    )
+    add_count(rb, "--poses", None, "poses per level", "default: see --quick")
     add_seed(rb, "seed of the poses, motions and noise")
     add_quiet(rb)
 
@@ -69,11 +66,9 @@ def csv_text(rows: list[dict[str, Any]], columns: Sequence[str]) -> bytes:
 
 def run(args: argparse.Namespace) -> int:
     """Run the study, write its files and print their paths; 0."""
-    import matplotlib.pyplot as plt
     from tqdm import tqdm
 
     from torchnav.io import OutputError, atomic_write_many
-    from torchnav.plotting import png_bytes
     from torchnav.robustness import (
         COLUMNS,
         LEVELS,
@@ -98,9 +93,7 @@ def run(args: argparse.Namespace) -> int:
             scene, poses=poses, levels=levels, seed=args.seed, camera=cfg.camera,
             config=cfg.env, progress=bar.update,
         )  # fmt: skip
-    fig = study_figure(result)
-    png = png_bytes(fig)
-    plt.close(fig)
+    png = figure_png(study_figure(result))
     rule_columns = ("perturbation", "level", "rule", "within_10pct", "bin_accuracy")
     out.mkdir(exist_ok=True)
     files = [

@@ -15,7 +15,6 @@ DESCRIPTION = (
     "Rerunning the same command skips finished cells and resumes interrupted ones; a cell "
     "that fails is reported and the others go on."
 )
-THREADS: int | None = 1
 
 
 def add_arguments(sw: argparse.ArgumentParser) -> None:
@@ -67,13 +66,9 @@ def run(args: argparse.Namespace) -> int:
         spec = load_spec(args.spec)
         before = cells_done(spec, args.out)
         result = run_sweep(
-            spec,
-            args.out,
-            backend=args.backend,
-            workers=args.workers,
-            address=args.ray_address,
-            progress=not args.quiet,
-        )
+            spec, args.out, backend=args.backend, workers=args.workers,
+            address=args.ray_address, progress=not args.quiet,
+        )  # fmt: skip
     except (RunError, ConfigError) as err:
         raise CliError(str(err)) from None
     except Interrupted as stop:

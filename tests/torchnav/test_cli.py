@@ -18,6 +18,7 @@ import json
 import math
 import os
 import re
+import shlex
 import stat
 import subprocess
 import sys
@@ -655,16 +656,36 @@ def _csv(name: str, text: str | bytes, expect: str) -> tuple[str, Bad]:
     return name, Bad(argv, expect, {f"{name}.csv": text})
 
 
-def _render(name: str, *rest: str, expect: str, scene: str = "fig3") -> tuple[str, Bad]:
-    argv = ("render", "--scene", scene, *rest)
+def _render(name: str, opts: str, expect: str, scene: str = "fig3") -> tuple[str, Bad]:
+    """A ``torchnav render`` case: ``opts`` (split as a shell would) after ``--scene``."""
+    argv = ("render", "--scene", scene, *shlex.split(opts))
     return name, Bad(argv, expect, absent=("out.npz", "out.png", ".out.npz.tmp", ".out.png.tmp"))
 
 
-def _train(name: str, *rest: str, expect: str, files=None, untouched=()) -> tuple[str, Bad]:
+def _train(name: str, opts: str, expect: str, files=None, untouched=()) -> tuple[str, Bad]:
+    """A ``torchnav train`` case: ``opts`` (split as a shell would), ``--out {d}/run`` unless
+    they name one."""
+    rest = tuple(shlex.split(opts))
     argv = ("train", "--epochs", "1", "--quiet", *rest)
     if "--out" not in rest:
         argv += ("--out", "{d}/run")
     return name, Bad(argv, expect, files or {}, absent=("run",), untouched=untouched)
+
+
+def _set(name: str, assignment: str, expect: str) -> tuple[str, Bad]:
+    """An ``estimate --scene fig3 --set KEY=VALUE`` case."""
+    return name, Bad(_est("fig3", "--set", assignment), expect)
+
+
+def _config(name: str, text: str, expect: str) -> tuple[str, Bad]:
+    """An ``estimate --scene fig3 --config {d}/c.toml`` case, the file holding ``text``."""
+    return name, Bad(_est("fig3", "--config", "{d}/c.toml"), expect, {"c.toml": text})
+
+
+def _resume(name: str, files: dict[str, str | bytes], expect: str) -> tuple[str, Bad]:
+    """A ``train --resume --out {d}/old`` case, ``{d}/old`` holding ``files`` (untouched)."""
+    held = {f"old/{rel}": content for rel, content in files.items()} or {"old/": ""}
+    return _train(name, "--resume --out {d}/old", expect, files=held, untouched=("old",))
 
 
 def _checkpoint_bytes(obj: object) -> bytes:
@@ -680,9 +701,13 @@ ON_TOML = f"walls = {BOX_WALLS}\n"
 GRID = '[grid]\nsensor = ["gt"]\n'
 
 
-def _sweep(name: str, spec: str | bytes, expect: str, *rest: str, files=None) -> tuple[str, Bad]:
+def _sweep(
+    name: str, spec: str | bytes, expect: str, opts: str = "", files=None
+) -> tuple[str, Bad]:
     """A ``torchnav sweep`` case: the spec ``{d}/spec.toml`` (``epochs`` and ``seeds``
-    first unless the text starts with ``!``), the options, nothing left in ``{d}/sw``."""
+    first unless the text starts with ``!``), the options ``opts`` (split as a shell would),
+    nothing left in ``{d}/sw``."""
+    rest = shlex.split(opts)
     if isinstance(spec, str):
         spec = spec[1:] if spec.startswith("!") else "epochs = 1\nseeds = 1\n" + spec
     argv = ("sweep", "{d}/spec.toml", "--out", "{d}/sw", "--quiet", *rest)
@@ -810,80 +835,39 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     _csv("csv-not-utf8", b"x,z,heading_deg\n\xff\xfe,0,0\n", "--poses"),
     ("csv-missing-file", Bad(_est("fig3", "--poses", "{d}/nope.csv"), "--poses: cannot read")),
     # --- render
-    _render("render-out-no-folder", *POSE, "--out", "{d}/no/out.npz", expect="--out: folder"),
+    _render("render-out-no-folder", "--pose 0 0 0 --out {d}/no/out.npz", expect="--out: folder"),
     _render(
         "render-png-no-folder",
-        *POSE,
-        "--out",
-        "{d}/out.npz",
-        "--png",
-        "{d}/no/out.png",
+        "--pose 0 0 0 --out {d}/out.npz --png {d}/no/out.png",
         expect="--png: folder",
     ),
-    _render("render-out-is-folder", *POSE, "--out", "{d}", expect="is a folder"),
+    _render("render-out-is-folder", "--pose 0 0 0 --out {d}", expect="is a folder"),
     _render(
         "render-pose-outside",
-        "--pose",
-        "100",
-        "0",
-        "0",
-        "--out",
-        "{d}/out.npz",
-        "--png",
-        "{d}/out.png",
+        "--pose 100 0 0 --out {d}/out.npz --png {d}/out.png",
         expect="--pose: (100, 0) is outside the room",
     ),
-    _render(
-        "render-pose-on-wall",
-        "--pose",
-        "-30",
-        "3",
-        "0",
-        "--out",
-        "{d}/out.npz",
-        expect="lies on a wall",
-    ),
+    _render("render-pose-on-wall", "--pose -30 3 0 --out {d}/out.npz", expect="lies on a wall"),
     _render(
         "render-huge-heading",
-        "--pose",
-        "0",
-        "0",
-        "1e300",
-        "--out",
-        "{d}/out.npz",
+        "--pose 0 0 1e300 --out {d}/out.npz",
         expect="--pose: heading 1e+300 deg is too large",
     ),
     _render(
-        "render-pose-nan",
-        "--pose",
-        "0",
-        "0",
-        "nan",
-        "--out",
-        "{d}/out.npz",
-        expect="--pose: expected a finite",
+        "render-pose-nan", "--pose 0 0 nan --out {d}/out.npz", expect="--pose: expected a finite"
     ),
     _render(
         "render-motion-inf",
-        *POSE,
-        "--motion",
-        "inf",
-        "0",
-        "--out",
-        "{d}/out.npz",
+        "--pose 0 0 0 --motion inf 0 --out {d}/out.npz",
         expect="--motion: expected a finite",
     ),
     _render(
         "render-unknown-scene",
-        *POSE,
-        "--out",
-        "{d}/out.npz",
-        "--png",
-        "{d}/out.png",
+        "--pose 0 0 0 --out {d}/out.npz --png {d}/out.png",
         expect="unknown name 'atlantis'",
         scene="atlantis",
     ),
-    _render("render-missing-out", *POSE, expect="--out"),
+    _render("render-missing-out", "--pose 0 0 0", expect="--out"),
     # --- outputs that exist and are not regular files are never replaced
     *(
         (
@@ -950,7 +934,7 @@ BAD_INPUT: list[tuple[str, Bad]] = [
             untouched=(".",),
         ),
     ),
-    _train("train-out-is-fifo", "--out", "{d}/p", expect="not a folder", files={"p": FIFO}),
+    _train("train-out-is-fifo", "--out {d}/p", expect="not a folder", files={"p": FIFO}),
     (
         "bench-out-is-fifo",
         Bad(
@@ -960,7 +944,7 @@ BAD_INPUT: list[tuple[str, Bad]] = [
             untouched=(".",),
         ),
     ),
-    _render("render-missing-pose", "--out", "{d}/out.npz", expect="--pose"),
+    _render("render-missing-pose", "--out {d}/out.npz", expect="--pose"),
     # --- figure3
     (
         "figure3-out-under-a-file",
@@ -976,92 +960,56 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         ),
     ),
     # --- train
-    _train(
-        "train-out-under-a-file", "--out", "{d}/f/run", expect="is not a folder", files={"f": "x"}
-    ),
-    _train("train-epochs-negative", "--epochs", "-1", expect="--epochs: expected a positive"),
-    _train("train-epochs-zero", "--epochs", "0", expect="--epochs: expected a positive"),
-    _train("train-epochs-not-int", "--epochs", "2.5", expect="--epochs: expected a positive"),
-    _train("train-seeds-zero", "--seeds", "0", expect="--seeds: expected a positive"),
-    _train("train-seed-negative", "--seed", "-3", expect="--seed: expected a non-negative"),
+    _train("train-out-under-a-file", "--out {d}/f/run", expect="is not a folder", files={"f": "x"}),
+    _train("train-epochs-negative", "--epochs -1", expect="--epochs: expected a positive"),
+    _train("train-epochs-zero", "--epochs 0", expect="--epochs: expected a positive"),
+    _train("train-epochs-not-int", "--epochs 2.5", expect="--epochs: expected a positive"),
+    _train("train-seeds-zero", "--seeds 0", expect="--seeds: expected a positive"),
+    _train("train-seed-negative", "--seed -3", expect="--seed: expected a non-negative"),
     _train("train-resume-nothing", "--resume", expect="nothing to resume"),
-    _train(
-        "train-resume-empty-folder",
-        "--resume",
-        "--out",
-        "{d}/empty",
-        expect="nothing to resume",
-        files={"empty/": ""},
-        untouched=("empty",),
-    ),
-    _train(
-        "train-resume-corrupt",
-        "--resume",
-        "--out",
-        "{d}/old",
-        expect="truncated or corrupt",
-        files={"old/checkpoint.pt": b"\x00garbage"},
-        untouched=("old",),
-    ),
-    _train(
+    _resume("train-resume-empty-folder", {}, "nothing to resume"),
+    _resume("train-resume-corrupt", {"checkpoint.pt": b"\x00garbage"}, "truncated or corrupt"),
+    _resume(
         "train-resume-bad-config",
-        "--resume",
-        "--out",
-        "{d}/old",
-        expect="config.toml",
-        files={"old/checkpoint.pt": b"x", "old/config.toml": "epochs = ["},
-        untouched=("old",),
+        {"checkpoint.pt": b"x", "config.toml": "epochs = ["},
+        "config.toml",
     ),
-    _train(
+    _resume(
         "train-resume-incomplete",
-        "--resume",
-        "--out",
-        "{d}/old",
-        expect="incomplete",
-        files={"old/checkpoint.pt": _checkpoint_bytes({"version": 1})},
-        untouched=("old",),
+        {"checkpoint.pt": _checkpoint_bytes({"version": 1})},
+        "incomplete",
     ),
-    _train(
-        "train-resume-foreign",
-        "--resume",
-        "--out",
-        "{d}/old",
-        expect="not a torchnav",
-        files={"old/checkpoint.pt": _checkpoint_bytes([1, 2, 3])},
-        untouched=("old",),
+    _resume(
+        "train-resume-foreign", {"checkpoint.pt": _checkpoint_bytes([1, 2, 3])}, "not a torchnav"
     ),
     _train(
         "train-existing-run",
-        "--out",
-        "{d}/old",
+        "--out {d}/old",
         expect="already holds a run",
         files={"old/metrics.csv": "seed,epoch\n"},
         untouched=("old",),
     ),
     _train(
         "train-out-is-file",
-        "--out",
-        "{d}/f.txt",
+        "--out {d}/f.txt",
         expect="not a folder",
         files={"f.txt": "keep"},
         untouched=(".",),
     ),
-    _train("train-unknown-scene", "--scene", "atlantis", expect="unknown name 'atlantis'"),
+    _train("train-unknown-scene", "--scene atlantis", expect="unknown name 'atlantis'"),
     _train(
         "train-bad-scene-file",
-        "--scene",
-        "{d}/bad.toml",
+        "--scene {d}/bad.toml",
         expect="not valid TOML",
         files={"bad.toml": "walls = ["},
     ),
     _train(
         "train-spawn-outside",
-        "--scene",
-        "{d}/s.toml",
+        "--scene {d}/s.toml",
         expect="spawn",
         files={"s.toml": ON_TOML + "spawn = [100, 100, 200, 200]\n"},
     ),
-    _train("train-unknown-sensor", "--sensor", "sonar", expect="--sensor: expected one of gt,"),
+    _train("train-unknown-sensor", "--sensor sonar", expect="--sensor: expected one of gt,"),
     # --- --threads, an option of every subcommand
     *(
         (
@@ -1086,137 +1034,62 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     ),
     ("audit-bad-scene", Bad(("audit", "--scene", "nowhere"), "--scene:")),
     # --- --config FILE.toml and --set KEY=VALUE (estimate, render, robustness)
-    (
-        "set-unknown-section",
-        Bad(_est("fig3", "--set", "perturbs.dropout=0.1"), "perturbs: unknown key"),
-    ),
-    (
-        "set-unknown-key",
-        Bad(_est("fig3", "--set", "perturb.drop=0.1"), "perturb.drop: unknown key"),
-    ),
-    ("set-no-equals", Bad(_est("fig3", "--set", "perturb.dropout"), "expected KEY=VALUE")),
-    ("set-empty-key-part", Bad(_est("fig3", "--set", "perturb..dropout=1"), "expected KEY=VALUE")),
-    (
+    _set("set-unknown-section", "perturbs.dropout=0.1", "perturbs: unknown key"),
+    _set("set-unknown-key", "perturb.drop=0.1", "perturb.drop: unknown key"),
+    _set("set-no-equals", "perturb.dropout", "expected KEY=VALUE"),
+    _set("set-empty-key-part", "perturb..dropout=1", "expected KEY=VALUE"),
+    _set(
         "set-wrong-type",
-        Bad(
-            _est("fig3", "--set", "perturb.flow_sigma_px=abc"),
-            "perturb.flow_sigma_px: expected a number like 0.0, got abc",
-        ),
+        "perturb.flow_sigma_px=abc",
+        "perturb.flow_sigma_px: expected a number like 0.0, got abc",
     ),
-    (
-        "set-bool-for-number",
-        Bad(
-            _est("fig3", "--set", "perturb.pitch_deg=true"), "perturb.pitch_deg: expected a number"
-        ),
-    ),
-    (
+    _set("set-bool-for-number", "perturb.pitch_deg=true", "perturb.pitch_deg: expected a number"),
+    _set(
         "set-dropout-one",
-        Bad(
-            _est("fig3", "--set", "perturb.dropout=1"),
-            "perturb.dropout: expected a value in [0, 1), got 1.0",
-        ),
+        "perturb.dropout=1",
+        "perturb.dropout: expected a value in [0, 1), got 1.0",
     ),
-    (
+    _set(
         "set-negative-sigma",
-        Bad(
-            _est("fig3", "--set", "perturb.disparity_sigma_px=-0.5"),
-            "perturb.disparity_sigma_px: expected a value in [0, inf]",
-        ),
+        "perturb.disparity_sigma_px=-0.5",
+        "perturb.disparity_sigma_px: expected a value in [0, inf]",
     ),
-    (
+    _set(
         "set-pitch-too-large",
-        Bad(
-            _est("fig3", "--set", "perturb.pitch_deg=45"),
-            "perturb.pitch_deg: expected a value in [-30, 30]",
-        ),
+        "perturb.pitch_deg=45",
+        "perturb.pitch_deg: expected a value in [-30, 30]",
     ),
-    (
+    _set(
         "set-height-below-floor",
-        Bad(
-            _est("fig3", "--set", "perturb.height_error_cm=-10"),
-            "perturb.height_error_cm: expected more than -10 cm",
-        ),
+        "perturb.height_error_cm=-10",
+        "perturb.height_error_cm: expected more than -10 cm",
     ),
-    (
-        "set-seed-negative",
-        Bad(
-            _est("fig3", "--set", "perturb.seed=-1"),
-            "perturb.seed: expected a non-negative integer",
-        ),
-    ),
-    (
-        "set-seed-float",
-        Bad(
-            _est("fig3", "--set", "perturb.seed=1.5"),
-            "perturb.seed: expected an integer like 0, got 1.5",
-        ),
-    ),
-    ("set-table", Bad(_est("fig3", "--set", "perturb=1"), "perturb: is a table")),
-    ("set-training-key", Bad(_est("fig3", "--set", "epochs=3"), "epochs: unknown key")),
-    (
-        "set-camera-width",
-        Bad(_est("fig3", "--set", "camera.width=2"), "camera.width: expected an integer"),
-    ),
+    _set("set-seed-negative", "perturb.seed=-1", "perturb.seed: expected a non-negative integer"),
+    _set("set-seed-float", "perturb.seed=1.5", "perturb.seed: expected an integer like 0, got 1.5"),
+    _set("set-table", "perturb=1", "perturb: is a table"),
+    _set("set-training-key", "epochs=3", "epochs: unknown key"),
+    _set("set-camera-width", "camera.width=2", "camera.width: expected an integer"),
     (
         "config-missing",
         Bad(_est("fig3", "--config", "{d}/none.toml"), "--config: cannot read {d}/none.toml"),
     ),
-    (
-        "config-not-toml",
-        Bad(
-            _est("fig3", "--config", "{d}/c.toml"),
-            "--config: {d}/c.toml is not valid TOML",
-            {"c.toml": "perturb = ["},
-        ),
-    ),
-    (
-        "config-unknown-key",
-        Bad(
-            _est("fig3", "--config", "{d}/c.toml"),
-            "perturb.noise: unknown key",
-            {"c.toml": "[perturb]\nnoise = 1\n"},
-        ),
-    ),
-    (
-        "config-wrong-type",
-        Bad(
-            _est("fig3", "--config", "{d}/c.toml"),
-            "perturb.dropout: expected",
-            {"c.toml": '[perturb]\ndropout = "a"\n'},
-        ),
-    ),
-    (
+    _config("config-not-toml", "perturb = [", "--config: {d}/c.toml is not valid TOML"),
+    _config("config-unknown-key", "[perturb]\nnoise = 1\n", "perturb.noise: unknown key"),
+    _config("config-wrong-type", '[perturb]\ndropout = "a"\n', "perturb.dropout: expected"),
+    _config(
         "config-out-of-range",
-        Bad(
-            _est("fig3", "--config", "{d}/c.toml"),
-            "perturb.dropout: expected a value in [0, 1)",
-            {"c.toml": "[perturb]\ndropout = 2.0\n"},
-        ),
+        "[perturb]\ndropout = 2.0\n",
+        "perturb.dropout: expected a value in [0, 1)",
     ),
-    (
-        "config-unknown-top-key",
-        Bad(
-            _est("fig3", "--config", "{d}/c.toml"),
-            "scenery: unknown key",
-            {"c.toml": "scenery = 1\n"},
-        ),
-    ),
+    _config("config-unknown-top-key", "scenery = 1\n", "scenery: unknown key"),
     _render(
         "render-set-unknown",
-        *POSE,
-        "--out",
-        "{d}/out.npz",
-        "--set",
-        "perturb.blur=1",
+        "--pose 0 0 0 --out {d}/out.npz --set perturb.blur=1",
         expect="perturb.blur: unknown key",
     ),
     _render(
         "render-config-missing",
-        *POSE,
-        "--out",
-        "{d}/out.npz",
-        "--config",
-        "{d}/x.toml",
+        "--pose 0 0 0 --out {d}/out.npz --config {d}/x.toml",
         expect="--config: cannot read",
     ),
     (
@@ -1307,35 +1180,27 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "sweep-unknown-backend",
         GRID,
         "--backend: unknown 'dask'; expected one of ['local'",
-        "--backend",
-        "dask",
+        "--backend dask",
     ),
     _sweep(
         "sweep-address-without-ray",
         GRID,
         "--ray-address: only with --backend ray",
-        "--ray-address",
-        "127.0.0.1:1",
+        "--ray-address 127.0.0.1:1",
     ),
     _sweep(
         "sweep-address-malformed",
         GRID,
         "--ray-address: expected HOST:PORT",
-        "--backend",
-        "ray",
-        "--ray-address",
-        "nowhere",
+        "--backend ray --ray-address nowhere",
     ),
     _sweep(
         "sweep-address-unreachable",
         GRID,
         "--ray-address: cannot reach 127.0.0.1:1",
-        "--backend",
-        "ray",
-        "--ray-address",
-        "127.0.0.1:1",
+        "--backend ray --ray-address 127.0.0.1:1",
     ),
-    _sweep("sweep-workers-zero", GRID, "--workers: expected a positive integer", "--workers", "0"),
+    _sweep("sweep-workers-zero", GRID, "--workers: expected a positive integer", "--workers 0"),
     (
         "sweep-out-under-a-file",
         Bad(

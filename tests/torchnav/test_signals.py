@@ -306,23 +306,22 @@ def _random_poses(gen, b):
     return torch.cat([xz, h], dim=1)
 
 
-def test_mounted_camera_turn_makes_eq3_exact():
-    """step_poses(arm=10) by a tiny turn: FD flow per rad times omega == eq. 3 with vz = 0."""
-    gen = torch.Generator().manual_seed(6)
+def _pure_turn(seed: int, arm: float):
+    """Six random poses, 400 points each, six turn rates (rad/s) and the FD flow per rad of a
+    tiny pure turn of the camera mounted ``arm`` cm ahead of the turning axis."""
+    gen = torch.Generator().manual_seed(seed)
     b, n = 6, 400
     x, y, z, _ = _points(gen, b, n)
     poses = _random_poses(gen, b)
     om = torch.tensor([0.5236, -0.5236, 0.1, -0.3, 1.0, 0.05], dtype=torch.float64)
-    fd_per_rad = _mounted_fd(
-        poses,
-        torch.zeros(b, dtype=torch.float64),
-        torch.ones(b, dtype=torch.float64),
-        10.0,
-        x,
-        y,
-        z,
-        10.0,
-    )
+    still, unit = torch.zeros(b, dtype=torch.float64), torch.ones(b, dtype=torch.float64)
+    return x, y, z, om, _mounted_fd(poses, still, unit, arm, x, y, z, 10.0)
+
+
+def test_mounted_camera_turn_makes_eq3_exact():
+    """step_poses(arm=10) by a tiny turn: FD flow per rad times omega == eq. 3 with vz = 0."""
+    x, y, z, om, fd_per_rad = _pure_turn(6, arm=10.0)
+    b = om.shape[0]
     valid = torch.ones_like(z, dtype=torch.bool)
     flow = curvilinear_flow(z, valid, x, y, F, torch.zeros(b), om, offset=10.0)
     assert (fd_per_rad * om[:, None, None, None] - flow).abs().max() < TOL
@@ -345,21 +344,8 @@ def test_mounted_camera_forward_and_turn_step_matches_eq3():
 
 def test_turn_in_place_matches_eq2_without_offset():
     """arm = 0: a pure tiny turn is a rotation about the nodal point, eq. 2 with P0 = 0."""
-    gen = torch.Generator().manual_seed(8)
-    b, n = 6, 400
-    x, y, z, _ = _points(gen, b, n)
-    poses = _random_poses(gen, b)
-    om = torch.tensor([0.5236, -0.5236, 0.1, -0.3, 1.0, 0.05], dtype=torch.float64)
-    fd_per_rad = _mounted_fd(
-        poses,
-        torch.zeros(b, dtype=torch.float64),
-        torch.ones(b, dtype=torch.float64),
-        0.0,
-        x,
-        y,
-        z,
-        10.0,
-    )
+    x, y, z, om, fd_per_rad = _pure_turn(8, arm=0.0)
+    b = om.shape[0]
     zero = torch.zeros_like(om)
     w = torch.stack([zero, om, zero], -1)
     valid = torch.ones_like(z, dtype=torch.bool)

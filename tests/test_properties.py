@@ -117,14 +117,9 @@ def rooms(draw, max_inner: int = 4) -> Room:
     return Room(scene, (cx - sx / 2, cz - sz / 2, cx + sx / 2, cz + sz / 2), height)
 
 
-@st.composite
-def cameras(draw) -> Camera:
-    return Camera(
-        width=draw(st.integers(8, 14)),
-        height=draw(st.integers(8, 14)),
-        fov_deg=draw(st.floats(60.0, 150.0)),
-        mount_height=draw(st.floats(2.0, 30.0)),
-    )
+def cameras() -> st.SearchStrategy[Camera]:
+    side, fov, mount = st.integers(8, 14), st.floats(60.0, 150.0), st.floats(2.0, 30.0)
+    return st.builds(Camera, width=side, height=side, fov_deg=fov, mount_height=mount)
 
 
 @st.composite
@@ -507,13 +502,9 @@ def test_state_index_always_in_range(rows, float32):
 _BACKENDS = ("torch", "native") if native.available() else ("torch",)
 
 
-@st.composite
-def segmentation_params(draw) -> SegmentationParams:
-    return SegmentationParams(
-        sigma_x=draw(st.floats(0.003, 0.05)),
-        sigma_y=draw(st.floats(0.03, 0.5)),
-        eta=draw(st.floats(0.1, 0.9)),
-    )
+def segmentation_params() -> st.SearchStrategy[SegmentationParams]:
+    sigma_x, sigma_y, eta = st.floats(0.003, 0.05), st.floats(0.03, 0.5), st.floats(0.1, 0.9)
+    return st.builds(SegmentationParams, sigma_x=sigma_x, sigma_y=sigma_y, eta=eta)
 
 
 def _log_bank_of(draw, low: tuple[float, float], high: tuple[float, float], count, spacing="log"):

@@ -226,6 +226,17 @@ def test_slice_walls_exceptions() -> None:
 
 # ---------------------------------------------------------------------------- bad input
 
+
+def _scene_error(path: Path, text: str, fragment: str) -> SceneError:
+    """Writes ``text`` to ``path``; ``load_scene(path)`` must raise a SceneError that matches
+    ``fragment`` and names the file. Returns it."""
+    path.write_text(text)
+    with pytest.raises(SceneError, match=fragment) as info:
+        load_scene(path)
+    assert str(path) in str(info.value)
+    return info.value
+
+
 WALLS_OK = "[[-30, -15, 30, -15], [30, -15, 30, 15], [30, 15, -30, 15], [-30, 15, -30, -15]]"
 
 
@@ -256,12 +267,8 @@ WALLS_OK = "[[-30, -15, 30, -15], [30, -15, 30, 15], [30, 15, -30, 15], [-30, 15
     ],
 )
 def test_toml_exceptions(tmp_path: Path, text: str, fragment: str) -> None:
-    path = tmp_path / "bad.toml"
-    path.write_text(text)
-    with pytest.raises(SceneError, match=fragment) as info:
-        load_scene(path)
-    assert str(path) in str(info.value)
-    assert "\n" not in str(info.value)
+    error = _scene_error(tmp_path / "bad.toml", text, fragment)
+    assert "\n" not in str(error)
 
 
 def test_toml_not_utf8(tmp_path: Path) -> None:
@@ -291,11 +298,7 @@ def test_toml_not_utf8(tmp_path: Path) -> None:
     ],
 )
 def test_obj_exceptions(tmp_path: Path, text: str, fragment: str) -> None:
-    path = tmp_path / "bad.obj"
-    path.write_text(text)
-    with pytest.raises(SceneError, match=fragment) as info:
-        load_scene(path)
-    assert str(path) in str(info.value)
+    _scene_error(tmp_path / "bad.obj", text, fragment)
 
 
 def test_file_exceptions(tmp_path: Path) -> None:

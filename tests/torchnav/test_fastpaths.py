@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from layers import DEFAULT_DIRECTIONS_DEG as DIRS  # the visual directions of the paper, deg
 from layers import FlowParams, StereoParams
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster, native_status
@@ -47,7 +48,6 @@ from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor
 
 F64 = torch.float64
 CAM = Camera()
-DIRS = (60.0, 0.0, -60.0)
 BACKENDS = ("native", "torch")
 needs_native = pytest.mark.skipif(
     not native_status()["native"], reason="native code does not build here"

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 
+from layers import DEFAULT_DIRECTIONS_DEG as DIRS  # the visual directions of the paper, deg
 from layers import native
 from layers.checks import ConfigError
 from torchnav.camera import Camera
@@ -39,7 +40,6 @@ from torchnav.signals import curvilinear_flow, pitched_curvilinear_flow
 
 F64 = torch.float64
 CAM = Camera()
-DIRS = (60.0, 0.0, -60.0)
 NOISY = PerturbConfig(disparity_sigma_px=0.5, disparity_step_px=0.5, flow_sigma_px=0.2,
                       dropout=0.05)  # fmt: skip
 BACKENDS = ["torch", "reference"] + (["native"] if native.available() else [])

@@ -13,15 +13,8 @@ from torchnav.scene import scene_from_walls
 
 
 def test_state_index_known_values():
-    d = torch.tensor(
-        [
-            [5.0, 5.0, 5.0],
-            [15.0, 15.0, 15.0],
-            [40.0, 10.0, 10.0],
-            [10.0, 10.0, 40.0],
-            [1e9, 0.0, 20.0],
-        ]
-    )
+    near, middle = [5.0, 5.0, 5.0], [15.0, 15.0, 15.0]  # all near; all middle
+    d = torch.tensor([near, middle, [40.0, 10.0, 10.0], [10.0, 10.0, 40.0], [1e9, 0.0, 20.0]])
     assert state_index(d).tolist() == [0, 13, 18, 2, 9 * 2 + 0 + 1]
     assert distance_bins(torch.tensor([10.0, 10.0001, 20.0, 20.0001])).tolist() == [0, 1, 1, 2]
 
@@ -212,7 +205,5 @@ def test_env_takes_one_sensing_configuration():
     assert NavigationEnv("simple", sensing=sensing, env=EnvConfig()).config == EnvConfig()
     with pytest.raises(InputTypeError, match="unexpected keyword 'camra'"):
         NavigationEnv("simple", camra=None)
-    with pytest.raises(
-        InputTypeError, match=r"sensing: expected a torchnav\.config\.Sensing"
-    ):
+    with pytest.raises(InputTypeError, match=r"sensing: expected a torchnav\.config\.Sensing"):
         NavigationEnv("simple", "gt", 1, 0, None, EnvConfig())

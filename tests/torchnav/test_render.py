@@ -152,20 +152,7 @@ def test_intersect_known_values_edges_vertices_parallel() -> None:
         ],
         dtype=F64,
     )
-    d = torch.tensor(
-        [
-            [0, 0, 1],
-            [0, 0, 1],
-            [0, 0, 1],
-            [0, 0, 1],
-            [0, 0, 1],
-            [0, 0, 1],
-            [1, 0, 0],
-            [1, 0, 0],
-            [0, 0.1, 2],
-        ],
-        dtype=F64,
-    )
+    d = torch.tensor([[0, 0, 1]] * 6 + [[1, 0, 0]] * 2 + [[0, 0.1, 2]], dtype=F64)  # one per ray
     t = ray_triangle_intersect(o, d, quad)
     expected = torch.tensor([5, 5, 5, 5, math.inf, math.inf, math.inf, math.inf, 2.5], dtype=F64)
     torch.testing.assert_close(t, expected, rtol=0, atol=1e-12)

@@ -30,19 +30,23 @@ def _modules() -> dict[str, Path]:
 MODULES = _modules()
 
 
+def _source(module: str, node: ast.ImportFrom) -> str:
+    """The absolute name of what ``from ... import`` in ``module`` imports from."""
+    if not node.level:
+        return node.module or ""
+    base = module.split(".")
+    if MODULES[module].name != "__init__.py":
+        base.pop()
+    base = base[: len(base) - node.level + 1]
+    return ".".join([*base, node.module] if node.module else base)
+
+
 def _targets(module: str, node: ast.Import | ast.ImportFrom) -> list[str]:
     """The project modules an import statement of ``module`` names."""
     if isinstance(node, ast.Import):
         names = [alias.name for alias in node.names]
     else:
-        if node.level:
-            base = module.split(".")
-            if MODULES[module].name != "__init__.py":
-                base.pop()
-            base = base[: len(base) - node.level + 1]
-            parent = ".".join([*base, node.module] if node.module else base)
-        else:
-            parent = node.module or ""
+        parent = _source(module, node)
         names = [
             f"{parent}.{a.name}" if f"{parent}.{a.name}" in MODULES else parent for a in node.names
         ]
@@ -122,3 +126,56 @@ def test_no_upward_imports(package):
         if m.split(".")[:2] == ["torchnav", "cli"] and not TOP_LEVEL[(m, t)]
     ]
     assert sorted(set(upward) - set(allowed)) == []
+
+
+def _private_in(module: str, tree: ast.Module) -> list[str]:
+    """Every ``from X import _y`` in ``module`` (inside functions too) where ``X`` is another
+    module of ours (or ``X._y`` is one) and ``_y`` is private: one leading underscore, not
+    a dunder."""
+    found = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        source = _source(module, node)
+        if source.split(".")[0] not in PACKAGES:
+            continue
+        for alias in node.names:
+            name = alias.name
+            if not name.startswith("_") or (name.startswith("__") and name.endswith("__")):
+                continue
+            if source != module or f"{source}.{name}" in MODULES:
+                found.append(f"{module}:{node.lineno} imports {source}.{name}")
+    return found
+
+
+PRIVATE_IMPORTS = [
+    found
+    for module, path in MODULES.items()
+    for found in _private_in(module, ast.parse(path.read_text(), str(path)))
+]
+
+
+def test_private_imports_are_found():
+    """The scan reads relative imports and imports inside functions; dunders, public names
+    and other packages' private names are not ours to report."""
+    source = (
+        "from ..render import _check_poses, ray_triangle_intersect\n"
+        "from numpy import _globals\n"
+        "def f():\n"
+        "    from layers.tuning import __all__, _width\n"
+    )
+    assert _private_in("torchnav.envs.navigation", ast.parse(source)) == [
+        "torchnav.envs.navigation:1 imports torchnav.render._check_poses",
+        "torchnav.envs.navigation:4 imports layers.tuning._width",
+    ]
+
+
+@pytest.mark.xfail(
+    bool(PRIVATE_IMPORTS),
+    strict=False,
+    reason="private names still imported across modules: " + "; ".join(PRIVATE_IMPORTS),
+)
+def test_no_private_name_imported_from_another_module():
+    """What a sibling needs is public API of its module: no ``from X import _y`` between
+    modules of ``layers``, ``torchnav`` and ``training``."""
+    assert PRIVATE_IMPORTS == [], "\n".join(PRIVATE_IMPORTS)

@@ -688,6 +688,12 @@ def _resume(name: str, files: dict[str, str | bytes], expect: str) -> tuple[str,
     return _train(name, "--resume --out {d}/old", expect, files=held, untouched=("old",))
 
 
+def _robustness(name: str, opts: str, expect: str, out: str = "rob") -> tuple[str, Bad]:
+    """A ``torchnav robustness --out {d}/OUT`` case: nothing left of ``OUT``'s first part."""
+    argv = ("robustness", "--out", f"{{d}}/{out}", *shlex.split(opts))
+    return name, Bad(argv, expect, absent=(out.split("/")[0],))
+
+
 def _checkpoint_bytes(obj: object) -> bytes:
     import torch
 
@@ -903,23 +909,20 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "render-out-and-png-both-stdout",
         Bad(("render", "--scene", "fig3", *POSE, "--out", "-", "--png", "-"), "only one of them"),
     ),
-    (
-        "figure3-panel-is-chardev",
-        Bad(
-            ("figure3", "--out", "{d}/figs"),
-            "--out: {d}/figs/fig3_f_flow.png exists and is a character device",
-            {"figs/fig3_f_flow.png": CHARDEV},
-            untouched=(".",),
-        ),
-    ),
-    (
-        "figure3-panel-is-fifo",
-        Bad(
-            ("figure3", "--out", "{d}/figs"),
-            "--out: {d}/figs/figure3.png exists and is a FIFO",
-            {"figs/figure3.png": FIFO},
-            untouched=(".",),
-        ),
+    *(
+        (
+            f"figure3-panel-is-{node.kind}",
+            Bad(
+                ("figure3", "--out", "{d}/figs"),
+                f"--out: {{d}}/figs/{panel} exists and is a {what}",
+                {f"figs/{panel}": node},
+                untouched=(".",),
+            ),
+        )
+        for panel, node, what in (
+            ("fig3_f_flow.png", CHARDEV, "character device"),
+            ("figure3.png", FIFO, "FIFO"),
+        )
     ),
     (
         "figure3-out-is-fifo",
@@ -1092,33 +1095,11 @@ BAD_INPUT: list[tuple[str, Bad]] = [
         "--pose 0 0 0 --out {d}/out.npz --config {d}/x.toml",
         expect="--config: cannot read",
     ),
-    (
-        "robustness-set-bad",
-        Bad(
-            ("robustness", "--out", "{d}/rob", "--set", "camera.fov_deg=200"),
-            "camera.fov_deg: expected",
-            absent=("rob",),
-        ),
-    ),
-    (
-        "robustness-bad-scene",
-        Bad(("robustness", "--out", "{d}/rob", "--scene", "nowhere"), "--scene:", absent=("rob",)),
-    ),
-    (
-        "robustness-out-parent-made-then-removed",
-        Bad(
-            ("robustness", "--out", "{d}/no/rob", "--scene", "nowhere"), "--scene:", absent=("no",)
-        ),
-    ),
+    _robustness("robustness-set-bad", "--set camera.fov_deg=200", "camera.fov_deg: expected"),
+    _robustness("robustness-bad-scene", "--scene nowhere", "--scene:"),
+    _robustness("robustness-out-parent-made-then-removed", "--scene nowhere", "--scene:", "no/rob"),
+    _robustness("robustness-poses-zero", "--poses 0", "expected a positive integer"),
     ("robustness-out-file", Bad(("robustness", "--out", "{d}/f"), "is not a folder", {"f": "x"})),
-    (
-        "robustness-poses-zero",
-        Bad(
-            ("robustness", "--out", "{d}/rob", "--poses", "0"),
-            "expected a positive integer",
-            absent=("rob",),
-        ),
-    ),
     # --- sweep: the spec file and its top level
     (
         "sweep-spec-missing",

@@ -645,6 +645,11 @@ def _toml(name: str, text: str | bytes, expect: str) -> tuple[str, Bad]:
     )
 
 
+def _room(name: str, keys: str, expect: str) -> tuple[str, Bad]:
+    """A :func:`_toml` case: the walls of a valid box room (``ON_TOML``), then ``keys``."""
+    return _toml(name, ON_TOML + keys, expect)
+
+
 def _obj(name: str, text: str, expect: str) -> tuple[str, Bad]:
     return name, Bad(
         _est(f"{{d}}/{name}.obj", "--pose", "0", "0", "0"), expect, {f"{name}.obj": text}
@@ -737,22 +742,22 @@ BAD_INPUT: list[tuple[str, Bad]] = [
     _toml("missing-walls", "wall_height = 50\n", "missing the required key 'walls'"),
     _toml("wall-3-numbers", "walls = [[-30, -15, 30], [30, -15, 30, 15]]\n", "exactly 4 numbers"),
     _toml("wall-5-numbers", "walls = [[-30, -15, 30, -15, 1]]\n", "exactly 4 numbers"),
-    _toml("negative-height", ON_TOML + "wall_height = -5\n", "'wall_height' must be a positive"),
-    _toml("zero-height", ON_TOML + "wall_height = 0\n", "'wall_height' must be a positive"),
-    _toml("nan-height-string", ON_TOML + 'wall_height = "nan"\n', "'wall_height' must be a posit"),
-    _toml("nan-height-literal", ON_TOML + "wall_height = nan\n", "'wall_height' must be a positi"),
-    _toml("inf-height", ON_TOML + "wall_height = inf\n", "'wall_height' must be a positive"),
+    _room("negative-height", "wall_height = -5\n", "'wall_height' must be a positive"),
+    _room("zero-height", "wall_height = 0\n", "'wall_height' must be a positive"),
+    _room("nan-height-string", 'wall_height = "nan"\n', "'wall_height' must be a posit"),
+    _room("nan-height-literal", "wall_height = nan\n", "'wall_height' must be a positi"),
+    _room("inf-height", "wall_height = inf\n", "'wall_height' must be a positive"),
     _toml("nan-wall-string", 'walls = [[-30, -15, "nan", -15]]\n', "must hold numbers only"),
     _toml("nan-wall-literal", "walls = [[nan, -15, 30, -15]]\n", "must hold finite numbers"),
     _toml("walls-a-string", 'walls = "abc"\n', "'walls' must be a non-empty list"),
     _toml("walls-empty", "walls = []\n", "'walls' must be a non-empty list"),
     _toml("walls-flat", "walls = [-30, -15, 30, -15]\n", "'walls[0]' must be a list"),
-    _toml("height-bool", ON_TOML + "wall_height = true\n", "'wall_height' must be a positive"),
-    _toml("name-not-string", ON_TOML + "name = 3\n", "'name' must be a non-empty string"),
-    _toml("spawn-3-numbers", ON_TOML + "spawn = [1, 2, 3]\n", "'spawn' must have exactly 4"),
-    _toml("spawn-inverted", ON_TOML + "spawn = [5, 0, 1, 1]\n", "xmin < xmax"),
-    _toml("spawn-outside", ON_TOML + "spawn = [100, 100, 200, 200]\n", "spawn"),
-    _toml("unknown-key", ON_TOML + "wal_height = 3\n", "unknown key 'wal_height'"),
+    _room("height-bool", "wall_height = true\n", "'wall_height' must be a positive"),
+    _room("name-not-string", "name = 3\n", "'name' must be a non-empty string"),
+    _room("spawn-3-numbers", "spawn = [1, 2, 3]\n", "'spawn' must have exactly 4"),
+    _room("spawn-inverted", "spawn = [5, 0, 1, 1]\n", "xmin < xmax"),
+    _room("spawn-outside", "spawn = [100, 100, 200, 200]\n", "spawn"),
+    _room("unknown-key", "wal_height = 3\n", "unknown key 'wal_height'"),
     _toml("zero-length-wall", "walls = [[0, 0, 0, 0], [1, 0, 2, 0]]\n", "two distinct end points"),
     _toml("collinear-walls", "walls = [[0, 0, 1, 0], [1, 0, 2, 0]]\n", "spanning an area"),
     _toml("not-utf8", b"\xff\xfe\x00walls", "not a UTF-8 text file"),

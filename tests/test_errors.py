@@ -26,9 +26,6 @@ from layers.checks import TorchnavError
 
 PACKAGES = ("layers", "torchnav", "training")
 
-# Not yet under the root; the mark makes this test fail (strict) once it is.
-PENDING = {"training.runs.RunError": "RunError does not derive from TorchnavError yet"}
-
 
 def _modules() -> list[ModuleType]:
     """Every module of the packages, the packages themselves included, ``__main__`` aside."""
@@ -61,12 +58,7 @@ ERRORS = sorted(
 )
 
 
-def _case(name: str, cls: type[Exception]):
-    marks = [pytest.mark.xfail(strict=True, reason=PENDING[name])] if name in PENDING else []
-    return pytest.param(cls, id=name, marks=marks)
-
-
-@pytest.mark.parametrize("cls", [_case(name, cls) for name, cls in ERRORS])
+@pytest.mark.parametrize("cls", [pytest.param(cls, id=name) for name, cls in ERRORS])
 def test_every_error_derives_from_torchnav_error(cls: type[Exception]) -> None:
     assert issubclass(cls, TorchnavError), [base.__name__ for base in cls.__mro__]
 
@@ -79,7 +71,6 @@ def test_the_walk_finds_every_module_and_error() -> None:
     found = {name.rpartition(".")[2] for name, _ in ERRORS}
     assert {"KinematicsError", "LearnerConfigError", "OutputError", "SceneError"} <= found
     assert {"SamplingError", "TextureError", "TorchnavError", "RunError", "CliError"} <= found
-    assert set(PENDING) <= {name for name, _ in ERRORS}, "a pending class no longer exists"
 
 
 def test_control_flow_signals_and_warnings_are_exempt() -> None:

@@ -170,11 +170,6 @@ def test_private_imports_are_found():
     ]
 
 
-@pytest.mark.xfail(
-    bool(PRIVATE_IMPORTS),
-    strict=False,
-    reason="private names still imported across modules: " + "; ".join(PRIVATE_IMPORTS),
-)
 def test_no_private_name_imported_from_another_module():
     """What a sibling needs is public API of its module: no ``from X import _y`` between
     modules of ``layers``, ``torchnav`` and ``training``."""

@@ -214,7 +214,7 @@ def accuracy_figure(
     """
     import matplotlib.pyplot as plt
 
-    from torchnav.plotting import _image, quiver
+    from torchnav.plotting import image_panel, quiver
 
     camera = camera or Camera()
     p = check_shape("pose", as_tensor("pose", pose, dtype=F64), (1, 3))
@@ -237,17 +237,17 @@ def accuracy_figure(
     hi = float(da[0][valid[0]].max()) if bool(valid.any()) else 1.0
     for ax, values, ok, name in ((axes[0, 1], da[0], ok_a, "disparity, eq. 1"),
                                  (axes[0, 2], d[0], ok_e, "disparity, estimated")):  # fmt: skip
-        _image(ax, np.clip(values.numpy(), 0, hi), ok, name, label="disparity (cm)")
+        image_panel(ax, np.clip(values.numpy(), 0, hi), ok, name, label="disparity (cm)")
     both = ok_a & ok_e
-    _image(axes[0, 3], (d[0] - da[0]).numpy(), both, "estimated - eq. 1", "RdBu",
+    image_panel(axes[0, 3], (d[0] - da[0]).numpy(), both, "estimated - eq. 1", "RdBu",
            "disparity error (cm)")  # fmt: skip
     quiver(axes[1, 0], fa[0].numpy(), ok_a, "optic flow, eq. 3", unit="cm/step")
     quiver(axes[1, 1], f[0].numpy(), fv[0].numpy(), "optic flow, estimated", unit="cm/step")
     fboth = ok_a & fv[0].numpy()
     err = torch.linalg.vector_norm(f[0] - fa[0], dim=0).numpy()
-    _image(axes[1, 2], err, fboth, "|estimated - eq. 3|", "magma", "flow error (cm/step)")
+    image_panel(axes[1, 2], err, fboth, "|estimated - eq. 3|", "magma", "flow error (cm/step)")
     rel = err / np.maximum(np.hypot(*fa[0].numpy()), 1e-12)
-    _image(axes[1, 3], np.clip(rel, 0, 0.5), fboth, "relative flow error (clipped at 0.5)",
+    image_panel(axes[1, 3], np.clip(rel, 0, 0.5), fboth, "relative flow error (clipped at 0.5)",
            "magma", "relative error")  # fmt: skip
     if title:
         fig.suptitle(title)

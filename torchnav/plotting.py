@@ -19,6 +19,7 @@ __all__ = [
     "fig3_panels",
     "fig3_signals",
     "figure3",
+    "image_panel",
     "png_bytes",
     "quiver",
     "signals_figure",
@@ -46,7 +47,7 @@ SKY = "#cfcfcf"
 _SKY_NOTE = "Grey: no surface within range ('sky', invalid pixels)"
 
 
-def _image(
+def image_panel(
     ax: Any,
     values: np.ndarray,
     valid: np.ndarray,
@@ -54,7 +55,9 @@ def _image(
     cmap: str = "viridis",
     label: str = "",
 ) -> None:
-    """``values`` as an image on the image plane (cm), invalid pixels in :data:`SKY`."""
+    """Draw ``values`` (``(H, W)``) on ``ax`` as an image over the image plane (cm), with
+    ``title``, colour map ``cmap`` and a colourbar labelled ``label`` (its unit); pixels
+    where ``valid`` (``(H, W)`` bool) is false are drawn in :data:`SKY`."""
     shown = np.ma.masked_array(values, mask=~valid)
     colours = plt.get_cmap(cmap).with_extremes(bad=SKY)
     im = ax.imshow(shown, extent=(-0.5, 0.5, 0.5, -0.5), cmap=colours)
@@ -135,8 +138,8 @@ def signals_figure(arrays: dict[str, np.ndarray], title: str = "") -> Figure:
     """
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.6))
     valid = arrays["valid"].astype(bool)
-    _image(axes[0], arrays["depth"], valid, "depth Z", "magma", "depth Z (cm)")
-    _image(axes[1], arrays["disparity"], valid, "disparity, eq. 1", label="disparity (cm)")
+    image_panel(axes[0], arrays["depth"], valid, "depth Z", "magma", "depth Z (cm)")
+    image_panel(axes[1], arrays["disparity"], valid, "disparity, eq. 1", label="disparity (cm)")
     quiver(axes[2], arrays["flow"], valid, "optic flow, eq. 3")
     if title:
         fig.suptitle(title)
@@ -383,13 +386,13 @@ def _fig3_stereo_panels(signals: dict[str, Any]) -> list[tuple[str, Any]]:
         ),
         (
             "b_depth",
-            lambda ax: _image(
+            lambda ax: image_panel(
                 ax, arrays["depth"], valid, "(b) depth Z (cm)", "magma", label="Z (cm)"
             ),
         ),
         (
             "c_disparity",
-            lambda ax: _image(
+            lambda ax: image_panel(
                 ax, arrays["disparity"], valid, "(c) disparity (cm), eq. 1", label="disparity (cm)"
             ),
         ),
@@ -438,7 +441,7 @@ def _fig3_flow_panels(signals: dict[str, Any]) -> list[tuple[str, Any]]:
         ),
         (
             "h_reciprocal_depth",
-            lambda ax: _image(
+            lambda ax: image_panel(
                 ax,
                 flow.reciprocal_depth[0].numpy(),
                 flow.reciprocal_depth_valid[0].numpy(),

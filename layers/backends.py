@@ -1,27 +1,13 @@
 """Distance-only inference: one operation, three named backends, one rule to choose.
 
-:meth:`layers.StereoPerception.distances` and :meth:`layers.FlowPerception.distances` (and
-the environment's per-step sensors, which call them) return only the ``(B, L)`` wall
-distances. They run on one of the backends of :data:`BACKENDS`:
-
-- ``reference`` — the full pipeline (:meth:`~layers.StereoPerception.forward`): every map
-  and curve, autograd, any device and dtype. The definition the others are tested against.
-- ``torch`` — the same composition (:func:`layers.perception.stereo_pipeline`,
-  :func:`~layers.perception.flow_pipeline`) in its distance-only mode: stereo reads only the
-  pixel columns its distances depend on (:func:`layers.stereo.crop_columns`), the averaged
-  distance and speed curves are evaluated on the bank window their read-out needs
-  (:func:`layers.tuning.window_curve`), and, for flow known to be eq. 3's analytic flow,
-  eq. 9 is evaluated by image rows. Any device; no autograd.
-- ``native`` — :mod:`layers.native`: the distance-only mode's arithmetic in C, one call per
-  batch, on the CPU (float32 inputs are computed in float64), reading the same plan
-  (:class:`layers.stereo.StereoPlan`, :class:`layers.flow.FlowPlan`); built on first use
-  where a C compiler is found.
-
-``auto`` (the default) picks, in this order: ``reference`` where an input requires
-gradients; ``native`` for CPU inputs where it is available and supports the parameters
-(uniformly spaced banks); ``torch`` otherwise. Every backend gives the reference's
-distances to rounding (``tests/layers/test_backends.py`` checks it over the configuration
-space); a wrong name raises :class:`layers.checks.InputError` listing the valid ones.
+:meth:`layers.StereoPerception.distances` and :meth:`layers.FlowPerception.distances` run on
+one of :data:`BACKENDS` (``docs/model.md`` §4): ``reference``, the full pipeline (every map,
+autograd, any device: the definition); ``torch``, the same composition in its distance-only
+mode (column crop, windowed curves, eq. 9 by rows for analytic flow; no autograd);
+``native``, that mode's arithmetic in C on the CPU (:mod:`layers.native`), reading the same
+plan. ``auto`` picks ``reference`` for inputs that require gradients, else ``native`` on the
+CPU where it is built and supports the parameters (uniform banks), else ``torch``. Every
+backend equals the reference to rounding (``tests/layers/test_backends.py``).
 """
 
 from __future__ import annotations
@@ -29,11 +15,10 @@ from __future__ import annotations
 from torch import Tensor
 
 from layers.checks import InputError, check_choice
-from layers.stereo import crop_columns
 
-__all__ = ["BACKENDS", "crop_columns", "resolve"]
+__all__ = ["BACKENDS", "resolve"]
 
-#: The backends of distance-only inference (``auto`` chooses among them, see the module).
+#: The backends of distance-only inference (``auto`` chooses among them).
 BACKENDS: tuple[str, ...] = ("reference", "torch", "native")
 
 

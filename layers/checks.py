@@ -1,18 +1,11 @@
 """Argument checks and the error hierarchy of every torchnav package.
 
-One place words every check: each names the offending argument, what was expected (with
-the sizes bound so far) and what was given, e.g.
-``disparity: expected shape (B, H, W) = (B, 50, 50), got (2, 40, 50)``.
-
-Every error torchnav raises on bad input derives from :class:`TorchnavError`, and is also a
-:class:`ValueError` (bad values, shapes, configurations: :class:`InputError` and its
-subclasses) or a :class:`TypeError` (:class:`InputTypeError`, :class:`DTypeError`), so that
-``except ValueError`` keeps working. ``torchnav`` and ``training`` derive their own errors
-(scene files, run folders, ...) from these.
-
-The tensor checks (shapes, dtypes, masks, grids) can be switched off with
-:func:`disabled` where a caller has validated its inputs already; parameter objects
-(:mod:`layers.params`) are validated once, when they are built, either way.
+Each check names the argument, what was expected (with the sizes bound so far) and what was
+given: ``disparity: expected shape (B, H, W) = (B, 50, 50), got (2, 40, 50)``. Every error
+derives from :class:`TorchnavError` and is also a :class:`ValueError` (:class:`InputError`
+and its subclasses) or a :class:`TypeError` (:class:`InputTypeError`, :class:`DTypeError`).
+The tensor checks can be switched off with :func:`disabled`; parameter objects are
+validated when built either way.
 """
 
 from __future__ import annotations
@@ -25,26 +18,11 @@ import torch
 from torch import Tensor
 
 __all__ = [
-    "ConfigError",
-    "DTypeError",
-    "InputError",
-    "InputTypeError",
-    "ShapeError",
-    "TorchnavError",
-    "as_scalar",
-    "as_tensor",
-    "check_bool_mask",
-    "check_choice",
-    "check_floating",
-    "check_grid",
-    "check_int",
-    "check_number",
-    "check_positive",
-    "check_shape",
-    "check_tensor",
-    "disabled",
+    "ConfigError", "DTypeError", "InputError", "InputTypeError", "ShapeError", "TorchnavError",
+    "as_scalar", "as_tensor", "check_bool_mask", "check_choice", "check_floating", "check_grid",
+    "check_int", "check_number", "check_positive", "check_shape", "check_tensor", "disabled",
     "enabled",
-]
+]  # fmt: skip
 
 
 class TorchnavError(Exception):
@@ -83,10 +61,8 @@ def enabled() -> bool:
 
 @contextlib.contextmanager
 def disabled() -> Iterator[None]:
-    """Skip the tensor checks (shapes, dtypes, masks, grids) inside the block.
-
-    For callers that built their inputs themselves; a wrong input then fails in torch with
-    its own message, or gives a wrong result.
+    """Skip the tensor checks (shapes, dtypes, masks, grids) inside the block, for callers
+    that built their inputs themselves (a wrong input then fails in torch, or is wrong).
 
     Example:
         >>> with disabled():
@@ -112,17 +88,14 @@ def _fmt(spec: Sequence[int | str]) -> str:
 def check_shape(
     name: str, value: object, spec: Sequence[int | str], dims: dict[str, int] | None = None
 ) -> Tensor:
-    """Check that ``value`` is a tensor of shape ``spec``.
+    """``value`` after checking that it is a tensor of shape ``spec``.
 
     Args:
-        name: Argument name used in the error message.
+        name: Argument name for the message.
         value: The object to check.
-        spec: Expected shape; an ``int`` is a fixed size, a ``str`` a named size that is bound
-            on first use in ``dims`` and must agree afterwards (``"B"``, ``"H"``, ``"W"`` ...).
-        dims: Named sizes bound so far; updated in place. ``None`` binds nothing across calls.
-
-    Returns:
-        ``value``, typed as a tensor.
+        spec: Expected shape: an ``int`` a fixed size, a ``str`` a named size, bound on first
+            use in ``dims`` (updated in place; ``None``: nothing bound across calls).
+        dims: Named sizes bound so far.
 
     Raises:
         InputTypeError: ``value`` is not a tensor.
@@ -202,19 +175,11 @@ def check_floating(name: str, value: Tensor) -> Tensor:
 def check_bool_mask(
     name: str, mask: object, like_name: str, like_shape: Sequence[int], spec: Sequence[int | str]
 ) -> Tensor:
-    """Check that ``mask`` is a ``bool`` tensor of exactly ``like_shape``.
-
-    Args:
-        name: The mask's argument name.
-        mask: The object to check.
-        like_name: The argument whose shape the mask must have (for the message).
-        like_shape: The shape it must have.
-        spec: Symbolic form of that shape, e.g. ``("B", "H", "W")``.
+    """``mask`` after checking that it is a bool tensor of the shape ``like_shape`` of the
+    argument ``like_name`` (``spec``: that shape's symbols, for the message).
 
     Raises:
-        InputTypeError: not a tensor.
-        DTypeError: not ``torch.bool``.
-        ShapeError: a shape other than ``like_shape``.
+        InputTypeError, DTypeError, ShapeError: not a tensor, not bool, another shape.
     """
     if not isinstance(mask, Tensor):
         raise InputTypeError(f"{name}: expected a bool torch.Tensor, got {type(mask).__name__}")
@@ -247,9 +212,8 @@ def check_number(name: str, value: object) -> float:
 
 
 def check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a float after checking that it is a finite positive number.
-
-    ``value`` may be a Python number or a one-element tensor.
+    """``value`` (a number or one-element tensor) as a float, after checking that it is a
+    finite positive (with ``allow_zero``: non-negative) number.
 
     Example:
         >>> check_positive("sd", 0.1)
@@ -302,16 +266,10 @@ def check_choice(name: str, value: object, choices: Sequence[str]) -> str:
 
 
 def check_grid(x: object, y: object) -> tuple[Tensor, Tensor]:
-    """Check an image grid: ``x``, ``y`` of one shape ``(H, W)`` with ``H, W >= 3``.
-
-    ``x`` must be constant down each column and strictly increasing along a row; ``y``
-    constant along each row and strictly increasing down a column (row 0 is the top of the
-    image, ``y`` grows downward), as ``torchnav.camera.Camera.grid`` builds them. The values
-    of a grid on the ``meta`` device cannot be read: only its shapes and dtypes are checked.
-
-    Returns:
-        ``(x, y)`` as float64 tensors on their device.
-    """
+    """``(x, y)`` as float64 after checking an image grid of one shape ``(H, W)``,
+    ``H, W >= 3``: ``x`` constant down each column and increasing along a row, ``y``
+    constant along each row and increasing down a column (row 0 at the top). Only shapes and
+    dtypes are checked on the ``meta`` device."""
     xt = check_shape("x", x, ("H", "W"))
     dims = {"H": xt.shape[0], "W": xt.shape[1]}
     yt = check_shape("y", y, ("H", "W"), dims)
@@ -339,12 +297,9 @@ def check_grid(x: object, y: object) -> tuple[Tensor, Tensor]:
 
 
 def as_scalar(name: str, value: object, like: Tensor, *, allow_zero: bool = False) -> Tensor:
-    """A positive scalar parameter as a 0-dim tensor of ``like``'s dtype and device.
-
-    Python numbers are validated (finite, positive); a one-element tensor (a module's
-    buffer) is reshaped to 0-dim and cast without a device synchronisation (module
-    constructors validate their buffers once). Both take the same arithmetic path, so a
-    module and its functional twin agree bit for bit.
+    """A positive scalar as a 0-dim tensor of ``like``'s dtype and device: numbers are
+    checked, a one-element tensor (a module's buffer, checked when built) is cast without a
+    device synchronisation; a module and its function then agree bit for bit.
 
     Example:
         >>> as_scalar("sigma", 2, torch.zeros(1, dtype=torch.float64))
@@ -368,15 +323,9 @@ def as_tensor(
     *,
     floating: bool = True,
 ) -> Tensor:
-    """Convert ``value`` to a tensor, checking it is numeric (and floating if asked).
-
-    Args:
-        name: Argument name used in error messages.
-        value: A tensor, number or nested sequence.
-        dtype: Target dtype; ``None`` keeps a tensor's dtype (lists become float64 when
-            ``floating``).
-        device: Target device; ``None`` keeps a tensor's device.
-        floating: Require (or, for non-tensors, produce) a floating-point tensor.
+    """``value`` (a tensor, number or nested sequence) as a tensor of ``dtype`` and
+    ``device`` (``None``: a tensor's own; sequences become float64 when ``floating``);
+    ``floating`` requires a floating-point tensor.
 
     Raises:
         InputError: the value cannot be converted.

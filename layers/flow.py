@@ -1,35 +1,16 @@
-"""Optic-flow template models (eqs. 9–12, paper Table 4; ``docs/model.md``).
+"""Optic-flow template models (eqs. 9–12, paper Table 4; ``docs/model.md`` §3).
 
-Curvilinear motion (eq. 3) with yaw rate ``omega`` (rad/frame, ``> 0`` turns right) and
-scaled reciprocal depth ``V = vt / Z``, ``vt = vz - a omega``:
-
-    xdot = V x - omega (f^2 + x^2) / f,      ydot = V y - omega x y / f
-
-1. **Yaw rate (eq. 9).** The translational flow is parallel to ``(x, y)``, so the residual
-   ``(ydot + x y w/f) x - (xdot + (f^2 + x^2) w/f) y = (ydot x - xdot y) - f y w`` vanishes
-   at ``w = omega``. It is tuned with ``s_omega = 0.573`` deg/frame and averaged over valid
-   pixels, over 101 values linear in ``[-100, 100]`` deg/frame.
-2. **Scaled reciprocal depth (eq. 10)**, per pixel: the translational flow
-   ``(xt, yt) = (xdot + omega (f^2 + x^2)/f, ydot + omega x y / f)`` is tuned
-   ``exp(-(log|(xt, yt)| - log|V_k (x, y)|)^2 / 2)`` (``s_V = 1``) over 245 log-spaced
-   ``V_k`` in ``[1e-5, 1e2]``; read out ``|V|`` (the bank is positive: the sign is lost).
-3. **Translational speed (eq. 11)** from ground pixels, template flow
-   ``vt_k / (hcam f) (x y, y^2)``, tuned with the half-wave rectified cosine of the angle
-   times ``exp(-(log|input| - log|template|)^2 / (2 s_v^2))``, ``s_v = 0.1``, over the signed
-   bank ``-logspace(-2, 2, 90)`` reversed then ``+logspace(-2, 2, 90)`` cm/frame.
-4. **Wall distance (eq. 12)** along each direction ``beta``: wall samples of the column
-   ``x = f tan(beta)`` (the translational flow magnitude interpolated between pixel columns)
-   tuned ``exp(-(log|(xt, yt)| - log|vt / Z_k (x, y)|)^2 / (2 sd^2))``, ``Z_k = d_k cos beta``,
-   the 99 distances of eq. 8, ``sd = sqrt(log 2)``.
-
-The parameters are a :class:`layers.params.FlowParams`; the camera's focal length ``f`` and
-mount height ``hcam`` are arguments. Degenerate cases (never NaN): no valid pixel gives
-``omega = 0`` with confidence 0; pixels without a signal, and the image centre
-``|(x, y)| = 0``, have no ``|V|`` (0, invalid); no ground pixel leaves ``vt`` undefined:
-``vt = 0`` with confidence 0, and then a direction whose column shows a moving wall reads
-the floor's visibility limit at its lowest wall pixel (an upper bound,
-:attr:`FlowParams.no_ground`; ``"far"`` is the paper's rule), the others "far" (the bank's
-upper end, 100 cm) with confidence 0, as is any direction without wall samples.
+Eq. 3's curvilinear flow with yaw rate ``omega`` (rad/frame, ``> 0`` turns right) and scaled
+reciprocal depth ``V = vt / Z`` (``vt = vz - a omega``) is
+``xdot = V x - omega (f^2 + x^2) / f``, ``ydot = V y - omega x y / f``. Eq. 9 tunes the
+residual ``(ydot x - xdot y) - f y omega_k`` over the yaw bank; eq. 10 reads each pixel's
+``|V|`` from the translational flow ``(xt, yt)``; eq. 11 tunes the ground flow against the
+templates ``vt_k / (hcam f) (x y, y^2)`` over the signed speed bank; eq. 12 tunes the wall
+samples of each direction's column against ``vt / Z_k (x, y)``, ``Z_k = d_k cos beta``. The
+parameters are a :class:`layers.params.FlowParams`. Degenerate cases never give NaN: no
+valid pixel gives ``omega = 0``, no ground pixel ``vt = 0``, each with confidence 0, and the
+distances then follow :attr:`FlowParams.no_ground`; a direction without wall samples reads
+"far" with confidence 0.
 """
 
 from __future__ import annotations
@@ -49,10 +30,9 @@ from layers.checks import (
     check_positive,
     check_shape,
 )
-from layers.params import FlowParams
+from layers.params import DEFAULT_DIRECTIONS_DEG, DEFAULT_MOUNT_HEIGHT, FlowParams
 from layers.segmentation import SegmentationPlan, segmentation_plan
 from layers.stereo import (
-    DEFAULT_DIRECTIONS_DEG,
     Columns,
     direction_columns,
     directions_tensor,
@@ -78,39 +58,19 @@ from layers.tuning import (
 )
 
 __all__ = [
-    "FlowDistanceEstimate",
-    "FlowPlan",
-    "FlowWallDistance",
-    "ReciprocalDepth",
-    "ReciprocalDepthMap",
-    "SpeedEstimate",
-    "SpeedPlan",
-    "TranslationalSpeed",
-    "YawRate",
-    "YawRateEstimate",
-    "check_flow",
-    "flow_plan",
-    "flow_wall_distance",
-    "flow_wall_distance_kernel",
-    "reciprocal_depth",
-    "reciprocal_depth_kernel",
-    "rotational_flow",
-    "rotational_flow_kernel",
-    "translational_flow",
-    "translational_speed",
-    "translational_speed_kernel",
-    "yaw_curve_kernel",
-    "yaw_rate",
-    "yaw_rate_curve",
-]
+    "FlowDistanceEstimate", "FlowPlan", "FlowWallDistance", "ReciprocalDepth",
+    "ReciprocalDepthMap", "SpeedEstimate", "SpeedPlan", "TranslationalSpeed", "YawRate",
+    "YawRateEstimate", "check_flow", "flow_plan", "flow_wall_distance",
+    "flow_wall_distance_kernel", "reciprocal_depth", "reciprocal_depth_kernel",
+    "rotational_flow", "rotational_flow_kernel", "translational_flow", "translational_speed",
+    "translational_speed_kernel", "yaw_curve_kernel", "yaw_rate", "yaw_rate_curve",
+]  # fmt: skip
 
 _F64 = torch.float64
 _IMG = ("B", "H", "W")
 _FLOW = ("B", 2, "H", "W")
 
-# Elements per chunk of the (frames, pixels, bank) yaw-rate responses of the direct
-# evaluation (4 frames at 50 x 50): bounds the memory, and keeps the chain of in-place
-# passes in cache.
+# Elements per chunk of the direct evaluation's (frames, pixels, bank) yaw-rate responses.
 _CHUNK = 1 << 20
 #: Pixels per block of the expanded yaw-rate curve (:func:`_yaw_curve_expanded`).
 _YAW_BLOCK = 1024
@@ -178,13 +138,8 @@ class SpeedEstimate(NamedTuple):
 
 
 def check_flow(flow: object, x: Tensor, y: Tensor, valid: Tensor | None) -> tuple[Tensor, ...]:
-    """``(flow, x, y, ok)``: the flow ``(B, 2, H, W)`` with invalid and non-finite pixels
-    zeroed, the grid ``(H, W)`` in its dtype, and the valid pixels ``(B, H, W)`` (finite,
-    and ``valid`` where given).
-
-    Raises:
-        ShapeError, DTypeError, InputTypeError: an argument is not as documented.
-    """
+    """``(flow, x, y, ok)``: the checked flow ``(B, 2, H, W)`` zeroed where not ``ok``, the
+    grid ``(H, W)`` in its dtype, and the valid pixels ``ok`` (finite, and ``valid``)."""
     dims: dict[str, int] = {}
     fl = check_shape("flow", flow, _FLOW, dims)
     check_floating("flow", fl)
@@ -279,14 +234,11 @@ class FlowPlan(NamedTuple):
 
 
 def flow_plan(
-    params: FlowParams, x: Tensor, y: Tensor, f: float, hcam: float = 10.0,
+    params: FlowParams, x: Tensor, y: Tensor, f: float, hcam: float = DEFAULT_MOUNT_HEIGHT,
     directions_deg: Sequence[float] | Tensor | None = DEFAULT_DIRECTIONS_DEG,
 ) -> FlowPlan:  # fmt: skip
-    """The :class:`FlowPlan` of a model on the grid ``x, y`` ``(H, W)`` (checked).
-
-    Raises:
-        InputError: a bad grid, ``f`` or ``hcam``, or a direction outside the image.
-    """
+    """The :class:`FlowPlan` of a model on the grid ``x, y`` ``(H, W)``; :class:`InputError`
+    for a bad ``f`` or ``hcam``, or a direction outside the image."""
     p = params
     xg, yg = (t.detach().to(torch.float64).clone().contiguous() for t in (x, y))
     fv, h = check_positive("f", f), check_positive("hcam", hcam)
@@ -317,16 +269,9 @@ def rotational_flow_kernel(c_rot: Tensor, xy: Tensor, f: float, omega: Tensor) -
 
 
 def rotational_flow(x: Tensor, y: Tensor, f: float, omega: Tensor) -> Tensor:
-    """Rotational part of eq. 3: ``(-omega (f^2 + x^2) / f, -omega x y / f)``.
-
-    Args:
-        x: Image x coordinates, ``(H, W)``.
-        y: Image y coordinates (down), ``(H, W)``.
-        f: Focal length in cm.
-        omega: Yaw rate in rad/frame, ``(B,)``.
-
-    Shape:
-        - Output: ``(B, 2, H, W)``, image cm/frame
+    """Rotational part of eq. 3, ``(-omega (f^2 + x^2) / f, -omega x y / f)`` in image
+    cm/frame, of the grid ``x, y`` ``(H, W)`` (``y`` down), ``f`` in cm and yaw rates
+    ``omega`` ``(B,)`` in rad/frame: ``(B, 2, H, W)``.
 
     Example:
         >>> x = torch.zeros(1, 1); y = torch.zeros(1, 1)
@@ -338,13 +283,8 @@ def rotational_flow(x: Tensor, y: Tensor, f: float, omega: Tensor) -> Tensor:
 
 
 def translational_flow(flow: Tensor, x: Tensor, y: Tensor, f: float, omega: Tensor) -> Tensor:
-    """Remove the rotational flow of yaw rate ``omega`` (eq. 10): ``(xt, yt)``.
-
-    ``xt = xdot + omega (f^2 + x^2) / f``, ``yt = ydot + omega x y / f``.
-
-    Shape:
-        - flow: ``(B, 2, H, W)``; x, y: ``(H, W)``; omega: ``(B,)`` rad/frame
-        - Output: ``(B, 2, H, W)``
+    """The translational flow ``(xt, yt) = flow - rotational_flow(x, y, f, omega)`` (eq. 10)
+    of ``flow`` ``(B, 2, H, W)``; ``omega`` ``(B,)`` or a number, rad/frame.
 
     Example:
         >>> x = torch.tensor([[0.1]]); y = torch.tensor([[0.2]])
@@ -370,13 +310,9 @@ def yaw_curve_kernel(
     analytic_omega: Tensor | None = None,
 ) -> Tensor:  # fmt: skip
     """Eq. 9's averaged curve ``(B, K)`` on trusted inputs (``fl`` zero where not ``ok``;
-    ``plan``: :func:`flow_plan`'s ``yaw``, in ``fl``'s dtype).
-
-    Strategies: over every valid pixel (the float64 exponents expanded, without autograd:
-    :func:`_yaw_curve_expanded`; otherwise directly, in chunks of frames); or, given
-    ``analytic_omega`` ``(B,)``, the yaw rate of eq. 3's analytic flow, by image rows
-    (:func:`_yaw_by_rows`).
-    """
+    ``plan``: the plan's ``yaw`` in ``fl``'s dtype): over every valid pixel (float64 without
+    autograd: :func:`_yaw_curve_expanded`; else directly, by chunks of frames), or given
+    ``analytic_omega`` ``(B,)``, eq. 3's flow's yaw rate, by rows (:func:`_yaw_by_rows`)."""
     if analytic_omega is not None:
         return _yaw_by_rows(ok, y, f, plan, analytic_omega.to(fl))
     om, scale = plan.bank, plan.scale
@@ -401,17 +337,11 @@ def yaw_curve_kernel(
 def _yaw_curve_expanded(
     a: Tensor, c: Tensor, om: Tensor, w: Tensor, scale: float | Tensor
 ) -> Tensor:
-    """``sum_p w_p exp(-scale (a_p - c_p omega_k)^2)`` with the exponent expanded.
-
-    ``-scale (a - c omega)^2 = alpha + beta omega + gamma omega^2`` (``alpha = -scale a^2``,
-    ``beta = 2 scale a c``, ``gamma = -scale c^2``): one ``(P, 3) @ (3, K)`` product per
-    frame forms all exponents, then the clamp at :func:`layers.tuning.exp_floor`, ``exp``
-    and the weighted sum (a matrix-vector product) — four passes over the ``(P, K)``
-    responses instead of seven. The expanded terms stay small (``|alpha| = scale a^2``), so
-    the exponents agree with the direct ``(a - c omega)^2`` to about ``1e-14`` absolute. The
-    pixels are taken :data:`_YAW_BLOCK` at a time, so that the ``(block, K)`` responses stay
-    in the CPU's cache; each frame is its own sequence of products of the same shapes, so a
-    frame's curve does not depend on its batch.
+    """``sum_p w_p exp(-scale (a_p - c_p omega_k)^2)``, the exponent expanded as
+    ``-scale a^2 + 2 scale a c omega - scale c^2 omega^2``: one ``(P, 3) @ (3, K)`` product
+    per frame and block of :data:`_YAW_BLOCK` pixels (cache-sized), then clamp, ``exp`` and a
+    matrix-vector product; within about ``1e-14`` of the direct exponents. Each frame is its
+    own sequence of products, so its curve does not depend on its batch.
 
     Shape:
         - a, w: ``(B, P)``; c: ``(P,)``; om: ``(K,)``; output: ``(B, K)``
@@ -431,10 +361,9 @@ def _yaw_curve_expanded(
 
 
 def _yaw_by_rows(ok: Tensor, y: Tensor, f: float, plan: BankPlan, omega: Tensor) -> Tensor:
-    """Eq. 9 for eq. 3's analytic flow of yaw rate ``omega``: the residual
-    ``(ydot x - xdot y) = f y omega`` is the same along an image row, so the averaged curve is
-    a sum over rows weighted by their valid-pixel counts, and its argmax is a bank entry next
-    to ``omega``: only a window of ``2 k + 5`` entries around it is evaluated."""
+    """Eq. 9 for eq. 3's analytic flow of yaw rate ``omega``: the residual ``f y omega`` is
+    constant along a row, so the curve is a sum over rows weighted by their valid pixels,
+    on the ``2 k + 5`` entries around ``omega`` (its argmax is next to it)."""
     n_row = ok.sum(-1).to(omega.dtype)  # (B, H) valid pixels per row
     w = n_row / n_row.sum(-1, keepdim=True).clamp(min=1)
     fy_row = (f * y[:, 0]).reshape(-1, 1)  # (H, 1)
@@ -461,31 +390,26 @@ def _yaw_estimate(curve: Tensor, plan: BankPlan) -> YawRateEstimate:
 
 
 def yaw_rate_curve(
-    flow: Tensor,
-    x: Tensor,
-    y: Tensor,
-    f: float,
-    params: FlowParams | None = None,
-    *,
+    flow: Tensor, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
     valid: Tensor | None = None,
-) -> Tensor:
-    """Averaged yaw-rate tuning curve (eq. 9), ``mean_p exp(-r_k(p)^2 / (2 s_omega^2))``.
-
-    ``r_k = (ydot x - xdot y) - f y omega_k``, i.e. the residual
-    ``(ydot + x y omega_k/f) x - (xdot + (f^2 + x^2) omega_k/f) y`` with ``x^2 y`` cancelled.
+) -> Tensor:  # fmt: skip
+    """Averaged yaw-rate tuning curve (eq. 9), ``mean_p exp(-r_k(p)^2 / (2 s_omega^2))`` with
+    ``r_k = (ydot x - xdot y) - f y omega_k`` over the valid pixels (0 without any).
 
     Args:
         flow: Optic flow ``(xdot, ydot)`` in image cm/frame.
         x: Image x coordinates.
         y: Image y coordinates (down).
         f: Focal length in cm.
-        params: The bank ``yaw_bank_deg`` and width ``sigma_yaw_deg`` (default
-            :class:`FlowParams`).
+        params: ``yaw_bank_deg``, ``sigma_yaw_deg``, ``neighbors`` (default :class:`FlowParams`).
         valid: Pixels with a signal; non-finite flow is invalid either way.
+
+    Raises:
+        ShapeError, DTypeError, InputTypeError, InputError: an argument not as documented.
 
     Shape:
         - flow: ``(B, 2, H, W)``; x, y: ``(H, W)``; valid: ``(B, H, W)`` bool
-        - Output: ``(B, K)``, zero without valid pixels
+        - Output: ``(B, K)``
 
     Example:
         >>> x, y = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
@@ -494,36 +418,25 @@ def yaw_rate_curve(
         >>> int(yaw_rate_curve(flow, x, y, 0.18).argmax())  # bank[65] = 30 deg
         65
     """
+    return _yaw_curve(flow, x, y, f, params, valid)[0]
+
+
+def _yaw_curve(
+    flow: Tensor, x: Tensor, y: Tensor, f: float, params: FlowParams | None, valid: Tensor | None
+) -> tuple[Tensor, BankPlan]:
     fl, xg, yg, ok = check_flow(flow, x, y, valid)
     plan = cast(_yaw_plan(params or FlowParams()), fl)
-    return yaw_curve_kernel(fl, ok, xg, yg, check_positive("f", f), plan)
+    return yaw_curve_kernel(fl, ok, xg, yg, check_positive("f", f), plan), plan
 
 
 def yaw_rate(
-    flow: Tensor,
-    x: Tensor,
-    y: Tensor,
-    f: float,
-    params: FlowParams | None = None,
-    *,
+    flow: Tensor, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
     valid: Tensor | None = None,
-) -> YawRateEstimate:
-    """Yaw rate of the camera from optic flow (eq. 9).
-
-    Args:
-        flow: Optic flow in image cm/frame.
-        x: Image x coordinates.
-        y: Image y coordinates (down).
-        f: Focal length in cm.
-        params: Default :class:`FlowParams` (``yaw_bank_deg``, ``sigma_yaw_deg``,
-            ``neighbors``).
-        valid: Pixels with a signal.
-
-    Returns:
-        :class:`YawRateEstimate`; without valid pixels ``omega = 0``, confidence 0.
+) -> YawRateEstimate:  # fmt: skip
+    """Yaw rate of the camera from optic flow (eq. 9): :func:`yaw_rate_curve` read out
+    (arguments as there); without valid pixels ``omega = 0`` with confidence 0.
 
     Shape:
-        - flow: ``(B, 2, H, W)``; x, y: ``(H, W)``; valid: ``(B, H, W)`` bool
         - Output: omega, confidence ``(B,)``; curve ``(B, K)``
 
     Example:
@@ -533,9 +446,7 @@ def yaw_rate(
         >>> round(math.degrees(float(yaw_rate(flow, x, y, 0.18).omega[0])), 3)
         -12.0
     """
-    fl, xg, yg, ok = check_flow(flow, x, y, valid)
-    plan = cast(_yaw_plan(params or FlowParams()), fl)
-    return _yaw_estimate(yaw_curve_kernel(fl, ok, xg, yg, check_positive("f", f), plan), plan)
+    return _yaw_estimate(*_yaw_curve(flow, x, y, f, params, valid))
 
 
 # --------------------------------------------------------------------------------------------
@@ -555,31 +466,23 @@ def reciprocal_depth_kernel(
 
 
 def reciprocal_depth(
-    flow_t: Tensor,
-    x: Tensor,
-    y: Tensor,
-    params: FlowParams | None = None,
-    *,
+    flow_t: Tensor, x: Tensor, y: Tensor, params: FlowParams | None = None, *,
     valid: Tensor | None = None,
-) -> ReciprocalDepthMap:
-    """Per-pixel ``|V|`` from the translational flow (eq. 10).
-
-    Each pixel tunes ``log|(xt, yt)| - log|(x, y)|`` against ``log V_k`` with width ``s_V``
-    and is read out on its own curve (:func:`layers.tuning.gaussian_readout`: only the
-    window of bank entries around the nearest one is evaluated).
+) -> ReciprocalDepthMap:  # fmt: skip
+    """Per-pixel ``|V|`` from the translational flow (eq. 10): each pixel tunes
+    ``log|(xt, yt)| - log|(x, y)|`` against ``log V_k`` and reads its own curve out
+    (:func:`layers.tuning.gaussian_readout`).
 
     Args:
         flow_t: Translational flow ``(xt, yt)`` (:func:`translational_flow`).
         x: Image x coordinates.
         y: Image y coordinates (down).
-        params: Default :class:`FlowParams` (``reciprocal_depth_bank``,
-            ``sigma_reciprocal_depth``, ``depth_neighbors``).
-        valid: Pixels with a signal; the image centre ``|(x, y)| = 0`` and non-finite flow
-            are invalid either way.
+        params: ``reciprocal_depth_bank``, ``sigma_reciprocal_depth``, ``depth_neighbors``
+            (default :class:`FlowParams`).
+        valid: Pixels with a signal; the image centre and non-finite flow are invalid.
 
     Returns:
-        :class:`ReciprocalDepthMap`; ``magnitude`` is 0 at invalid pixels, and a pixel with
-        zero translational flow reads the bank's lower end.
+        :class:`ReciprocalDepthMap`: 0 at invalid pixels; zero flow reads the bank's low end.
 
     Shape:
         - flow_t: ``(B, 2, H, W)``; x, y: ``(H, W)``; valid: ``(B, H, W)`` bool
@@ -604,13 +507,10 @@ def reciprocal_depth(
 def _ground_samples(
     fl: Tensor, use: Tensor, xg: Tensor, yg: Tensor, f: float, hcam: Tensor | float
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Eq. 11's samples on the pixels ``use``: ``(u, weight, row, count)``.
-
-    ``u = log|t| - log(|y| |(x, y)| / (hcam f))`` is the log of the speed each pixel implies,
-    its weight ``|cos| / count`` the rectified cosine to the template direction
-    ``sign(y) (x, y)`` over the frame's pixel count, and its row ``b`` (positive cosine) or
-    ``B + b`` (negative): the rectification gives each pixel to one sign only.
-    """
+    """Eq. 11's samples on the pixels ``use``: ``(u, weight, row, count)``: the log speed
+    ``u = log|t| - log(|y| |(x, y)| / (hcam f))`` each pixel implies, ``|cos| / count`` (the
+    cosine to the template direction ``sign(y) (x, y)``), and the row ``b`` (positive cosine)
+    or ``B + b`` (negative): the rectification gives each pixel to one sign."""
     bsz = fl.shape[0]
     count = use.reshape(bsz, use.shape[-2] * use.shape[-1]).sum(-1)
     bi, ii, jj = torch.nonzero(use, as_tuple=True)
@@ -635,14 +535,10 @@ def translational_speed_kernel(
     fl: Tensor, use: Tensor, x: Tensor, y: Tensor, f: float, hcam: Tensor | float,
     plan: SpeedPlan, windowed: bool = False,
 ) -> SpeedEstimate:  # fmt: skip
-    """Eq. 11 on trusted inputs (``use``: ground pixels with a signal and ``y != 0``;
-    ``plan`` in ``fl``'s dtype).
-
-    On the CPU, or ``windowed``, only the ground pixels are gathered
-    (:func:`_ground_samples`) and summed one after the other; ``windowed`` evaluates only the
-    bank window the read-out needs (:func:`layers.tuning.window_curve`: the distance-only
-    path). Elsewhere every pixel is tuned and the others weigh 0, which reads nothing back
-    from the device (and runs on ``meta`` tensors)."""
+    """Eq. 11 on trusted inputs (``use``: ground pixels with a signal and ``y != 0``; ``plan``
+    in ``fl``'s dtype). On the CPU or ``windowed`` the ground pixels are gathered and summed
+    in order (``windowed``: on the bank window the read-out needs); elsewhere every pixel is
+    tuned, the others weighing 0, which reads nothing back from the device."""
     bsz = fl.shape[0]
     m = plan.mags
     if windowed or fl.device.type == "cpu":
@@ -683,24 +579,16 @@ def _dense_ground_samples(
 
 
 def translational_speed(
-    flow_t: Tensor,
-    x: Tensor,
-    y: Tensor,
-    f: float,
-    ground: Tensor,
-    params: FlowParams | None = None,
-    *,
-    hcam: float = 10.0,
+    flow_t: Tensor, x: Tensor, y: Tensor, f: float, ground: Tensor,
+    params: FlowParams | None = None, *, hcam: float = DEFAULT_MOUNT_HEIGHT,
     valid: Tensor | None = None,
-) -> SpeedEstimate:
+) -> SpeedEstimate:  # fmt: skip
     """Signed total translational speed ``vt = vz - a omega`` from the ground flow (eq. 11).
 
-    On a ground pixel the template for ``vt_k`` is ``vt_k / (hcam f) (x y, y^2)``; the
-    response is ``relu(cos angle(t, template)) * exp(-(log|t| - log|template|)^2 /
-    (2 s_v^2))``, averaged over ground pixels. The cosine only depends on the template's sign
-    and the Gaussian only on ``|vt_k|``, so each distinct ``|vt_k|`` is evaluated once per
-    pixel, and only on ground pixels. The read-out is
-    :func:`layers.tuning.signed_tuning_readout`.
+    A ground pixel responds ``relu(cos angle(t, template)) exp(-(log|t| - log|template|)^2 /
+    (2 s_v^2))`` to the template ``vt_k / (hcam f) (x y, y^2)``, averaged over the ground
+    pixels; the cosine depends only on the sign of ``vt_k``, the Gaussian only on ``|vt_k|``
+    (each evaluated once). Read out by :func:`layers.tuning.signed_tuning_readout`.
 
     Args:
         flow_t: Translational flow ``(xt, yt)`` in image cm/frame.
@@ -708,14 +596,13 @@ def translational_speed(
         y: Image y coordinates (down; the ground is at ``y > 0``).
         f: Focal length in cm.
         ground: Ground pixels (segmentation of the ``|V|`` map).
-        params: Default :class:`FlowParams` (``speed_bank``, ``sigma_speed``,
-            ``neighbors``).
-        hcam: The camera's height above the ground in cm (10).
-        valid: Pixels with a signal (optional; ground pixels are valid already).
+        params: ``speed_bank``, ``sigma_speed``, ``neighbors`` (default :class:`FlowParams`).
+        hcam: The camera's height above the ground in cm.
+        valid: Pixels with a signal (ground pixels are valid already).
 
     Returns:
-        :class:`SpeedEstimate`; without ground pixels (e.g. within about 3.6 cm of a wall)
-        ``vt`` is undefined: 0 with confidence 0.
+        :class:`SpeedEstimate`; without ground pixels (within about 3.6 cm of a wall) ``vt``
+        is undefined: 0 with confidence 0.
 
     Shape:
         - flow_t: ``(B, 2, H, W)``; x, y: ``(H, W)``; ground, valid: ``(B, H, W)`` bool
@@ -747,10 +634,8 @@ def _flow_ranges(
     defined: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
     """Eq. 12's samples: the ranges ``|vt| |(x, y)| / (|t| cos beta)`` at the direction columns
-    and which count (``use`` on both interpolated pixels, ``|(x, y)| > 0``, ``vt`` defined);
-    a sample without translational flow is infinitely far (it responds 0 and still counts).
-    Also the wall samples that have translational flow, whether ``vt`` is defined or not
-    (for :func:`_no_ground`).
+    (infinite without translational flow: it responds 0 and counts), which count (``use`` on
+    both pixels, ``|(x, y)| > 0``, ``vt`` defined), and the moving wall samples.
 
     Shape:
         - fl: ``(B, 2, H, W)``; use: ``(B, H, W)``; yg: ``(H, W)``; cos_b: ``(L, 1)``;
@@ -769,19 +654,17 @@ def _flow_ranges(
 
 
 def _visibility_bound(yg: Tensor, f: float, hcam: Tensor | float, cos_b: Tensor) -> Tensor:
-    """``f hcam / (y cos beta)`` ``(L, H)`` for every image row: a wall seen in a row hides
-    the floor, which that row would see at depth ``f hcam / y``, so the wall is at most
-    this range away along ``beta`` (``inf`` for rows not below the horizon)."""
+    """``f hcam / (y cos beta)`` ``(L, H)`` of each row (``inf`` not below the horizon): the
+    farthest a wall seen there can be (:attr:`FlowParams.no_ground`)."""
     y = yg[:, 0]
     bound = (f * hcam) / (y * cos_b.reshape(-1, 1))
     return torch.where(y > 0, bound, math.inf)
 
 
 def _no_ground(walls: Tensor, defined: Tensor, bound: Tensor) -> tuple[Tensor, Tensor]:
-    """``(bounded, distance)`` ``(B, L)``: the directions of frames without ``vt`` whose
-    column has a wall sample with translational flow (``walls``, ``(B, L, H)``: without
-    motion nothing is seen to be near) below the horizon, and the bound at the column's
-    lowest such sample (the tightest)."""
+    """``(bounded, distance)`` ``(B, L)``: the directions of frames without ``vt`` with a
+    moving wall sample (``walls`` ``(B, L, H)``) below the horizon, and the bound at the
+    lowest one (the tightest)."""
     rows = torch.arange(walls.shape[-1], device=walls.device)
     low = torch.where(walls, rows, -1).amax(-1)  # (B, L), -1: no wall sample
     b = bound.expand(walls.shape).gather(-1, low.clamp(min=0).unsqueeze(-1)).squeeze(-1)
@@ -794,9 +677,8 @@ def flow_wall_distance_kernel(
     defined: Tensor, plan: BankPlan, bound: Tensor | None, windowed: bool = False,
 ) -> FlowDistanceEstimate:  # fmt: skip
     """Eq. 12 on trusted inputs (``use``: wall pixels with a signal; ``defined``: frames with
-    a finite ``vt``; ``plan``: the distance bank in ``fl``'s dtype; ``bound``: the visibility
-    limits of :attr:`FlowParams.no_ground` ``"bound"``, or ``None`` for ``"far"``;
-    ``windowed``: :func:`layers.stereo.log_distance_curve`'s distance-only evaluation)."""
+    a finite ``vt``; ``plan``: the distance bank in ``fl``'s dtype; ``bound``: the plan's,
+    ``None`` for ``"far"``; ``windowed`` as :func:`layers.stereo.log_distance_curve`)."""
     ranges, mask, walls = _flow_ranges(fl, use, y, columns, cos_b, vt, defined)
     curve = log_distance_curve(ranges, mask, plan, windowed)
     out = readout(curve, plan.coords, plan.neighbors, True, plan.bank[-1])
@@ -821,51 +703,42 @@ def _wall_inputs(
 
 
 def flow_wall_distance(
-    flow_t: Tensor,
-    x: Tensor,
-    y: Tensor,
-    f: float,
-    v_trans: Tensor,
-    wall: Tensor,
-    params: FlowParams | None = None,
-    *,
+    flow_t: Tensor, x: Tensor, y: Tensor, f: float, v_trans: Tensor, wall: Tensor,
+    params: FlowParams | None = None, *,
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    v_trans_valid: Tensor | None = None,
-    valid: Tensor | None = None,
-    hcam: float = 10.0,
-) -> FlowDistanceEstimate:
+    v_trans_valid: Tensor | None = None, valid: Tensor | None = None,
+    hcam: float = DEFAULT_MOUNT_HEIGHT,
+) -> FlowDistanceEstimate:  # fmt: skip
     """Wall distance along each visual direction from the translational flow (eq. 12).
 
-    Over wall samples of the column ``x = f tan(beta)`` (``|(xt, yt)|`` interpolated
-    linearly between pixel columns, a row counting where both pixels are wall), the implied
-    range ``R = |vt| |(x, y)| / (|(xt, yt)| cos beta)`` is tuned against the distance bank:
-    ``exp(-(log|t| - log|vt / Z_k (x, y)|)^2 / (2 sd^2))`` with ``Z_k = d_k cos beta`` is the
-    same Gaussian.
+    The wall samples of the column ``x = f tan(beta)`` (``|(xt, yt)|`` interpolated between
+    pixel columns, a row counting where both are wall) give ranges
+    ``R = |vt| |(x, y)| / (|(xt, yt)| cos beta)``, tuned against the distance bank (the
+    same Gaussian as ``exp(-(log|t| - log|vt / Z_k (x, y)|)^2 / (2 sd^2))``).
 
     Args:
         flow_t: Translational flow in image cm/frame.
         x: Image x coordinates.
         y: Image y coordinates (down).
         f: Focal length in cm.
-        v_trans: Translational speed ``vt`` in cm/frame (only ``|vt|`` enters).
+        v_trans: ``vt`` in cm/frame (only ``|vt|`` enters).
         wall: Wall pixels (segmentation of the ``|V|`` map).
-        params: Default :class:`FlowParams` (``distance_bank``, ``sigma_distance``,
-            ``neighbors``).
+        params: ``distance_bank``, ``sigma_distance``, ``neighbors``, ``no_ground`` (default
+            :class:`FlowParams`).
         directions_deg: Visual directions, deg, positive to the right.
-        v_trans_valid: Frames whose ``vt`` is defined; default ``v_trans != 0``. Frames
-            without it follow :attr:`FlowParams.no_ground`.
-        valid: Pixels with a signal (optional; wall pixels are valid already).
-        hcam: The camera's height above the ground in cm (10), for the visibility bound.
+        v_trans_valid: Frames whose ``vt`` is defined (default ``v_trans != 0``); the others
+            follow :attr:`FlowParams.no_ground`.
+        valid: Pixels with a signal (wall pixels are valid already).
+        hcam: The camera's height above the ground in cm, for the visibility bound.
 
     Returns:
-        :class:`FlowDistanceEstimate`; "far" (``bank[-1]``, 100 cm) with confidence 0
-        where a direction has no wall sample, and where ``vt`` is undefined unless the
-        direction is ``bounded``.
+        :class:`FlowDistanceEstimate`; "far" (``bank[-1]``) with confidence 0 without wall
+        samples, and without ``vt`` unless ``bounded``.
 
     Shape:
         - flow_t: ``(B, 2, H, W)``; x, y: ``(H, W)``; v_trans, v_trans_valid: ``(B,)``;
           wall, valid: ``(B, H, W)`` bool
-        - Output: distance, confidence ``(B, L)``; curve ``(B, L, K)``
+        - Output: distance, confidence, bounded ``(B, L)``; curve ``(B, L, K)``
 
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 9), torch.linspace(-.4, .4, 9),
@@ -889,20 +762,21 @@ def flow_wall_distance(
 
 
 class _FlowModule(PlanModule):
-    """A flow template model on one pixel grid; its buffers are a :class:`FlowPlan`'s."""
+    """A flow template model on the grid ``x, y`` ``(H, W)``: arguments, shapes and outputs as
+    its function's; its buffers are a :class:`FlowPlan`'s tensors."""
 
     x: Tensor
     y: Tensor
 
     def __init__(
-        self, x: Tensor, y: Tensor, f: float | None, params: FlowParams | None, hcam: float = 10.0,
-        directions_deg: Sequence[float] | Tensor | None = None,
+        self, x: Tensor, y: Tensor, f: float | None, params: FlowParams | None,
+        hcam: float = DEFAULT_MOUNT_HEIGHT, directions_deg: Sequence[float] | Tensor | None = None,
     ) -> None:  # fmt: skip
         self.params = params or FlowParams()
         xg, yg = check_grid(x, y)
         super().__init__(flow_plan(self.params, xg, yg, 1.0 if f is None else f, hcam,
                                    directions_deg))  # fmt: skip
-        self.f = self._template.f
+        self.f = self.template.f
 
     def _inputs(self, flow: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor, FlowPlan]:
         fl, _, _, ok = check_flow(flow, self.x, self.y, valid)
@@ -911,16 +785,6 @@ class _FlowModule(PlanModule):
 
 class YawRate(_FlowModule):
     """Module twin of :func:`yaw_rate` (eq. 9).
-
-    Args:
-        x: Image x coordinates, ``(H, W)``.
-        y: Image y coordinates (down), ``(H, W)``.
-        f: Focal length in cm.
-        params: Default :class:`FlowParams`.
-
-    Shape:
-        - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
-        - Output: :class:`YawRateEstimate`
 
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
@@ -939,16 +803,7 @@ class YawRate(_FlowModule):
 
 
 class ReciprocalDepth(_FlowModule):
-    """Module twin of :func:`reciprocal_depth` (eq. 10): per-pixel ``|V|``.
-
-    Args:
-        x: Image x coordinates, ``(H, W)``.
-        y: Image y coordinates, ``(H, W)``.
-        params: Default :class:`FlowParams`.
-
-    Shape:
-        - flow_t: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
-        - Output: :class:`ReciprocalDepthMap`
+    """Module twin of :func:`reciprocal_depth` (eq. 10).
 
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 4), torch.linspace(-.4, .4, 4),
@@ -969,17 +824,6 @@ class ReciprocalDepth(_FlowModule):
 class TranslationalSpeed(_FlowModule):
     """Module twin of :func:`translational_speed` (eq. 11).
 
-    Args:
-        x: Image x coordinates, ``(H, W)``.
-        y: Image y coordinates (down), ``(H, W)``.
-        f: Focal length in cm.
-        params: Default :class:`FlowParams`.
-        hcam: The camera's height above the ground in cm (10).
-
-    Shape:
-        - flow_t: ``(B, 2, H, W)``; ground, valid: ``(B, H, W)`` bool
-        - Output: :class:`SpeedEstimate`
-
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 4), torch.linspace(-.4, .4, 4),
         ...                       indexing="ij")
@@ -989,7 +833,7 @@ class TranslationalSpeed(_FlowModule):
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
-        hcam: float = 10.0,
+        hcam: float = DEFAULT_MOUNT_HEIGHT,
     ) -> None:  # fmt: skip
         super().__init__(x, y, f, params, hcam)
 
@@ -1003,21 +847,6 @@ class TranslationalSpeed(_FlowModule):
 class FlowWallDistance(_FlowModule):
     """Module twin of :func:`flow_wall_distance` (eq. 12).
 
-    The direction columns are found once, when the module is built.
-
-    Args:
-        x: Image x coordinates, ``(H, W)``.
-        y: Image y coordinates (down), ``(H, W)``.
-        f: Focal length in cm.
-        params: Default :class:`FlowParams`.
-        directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
-        hcam: The camera's height above the ground in cm (10), for the visibility bound.
-
-    Shape:
-        - flow_t: ``(B, 2, H, W)``; v_trans, v_trans_valid: ``(B,)``; wall, valid:
-          ``(B, H, W)`` bool
-        - Output: :class:`FlowDistanceEstimate`
-
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
         ...                       indexing="ij")
@@ -1027,18 +856,15 @@ class FlowWallDistance(_FlowModule):
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
-        directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG, hcam: float = 10.0,
+        directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
+        hcam: float = DEFAULT_MOUNT_HEIGHT,
     ) -> None:  # fmt: skip
         super().__init__(x, y, f, params, hcam, directions_deg)
 
     def forward(
-        self,
-        flow_t: Tensor,
-        v_trans: Tensor,
-        wall: Tensor,
-        v_trans_valid: Tensor | None = None,
+        self, flow_t: Tensor, v_trans: Tensor, wall: Tensor, v_trans_valid: Tensor | None = None,
         valid: Tensor | None = None,
-    ) -> FlowDistanceEstimate:
+    ) -> FlowDistanceEstimate:  # fmt: skip
         fl, ok, p = self._inputs(flow_t, valid)
         use, vt, defined = _wall_inputs(fl, ok, wall, v_trans, v_trans_valid)
         assert p.columns is not None and p.cos_b is not None

@@ -1,26 +1,15 @@
-"""The template models' parameters: one frozen object per model family, with Table 1's values.
+"""The template models' parameters: one frozen object per model family (Table 1's values),
+and the geometry the models assume by default.
 
-- :class:`SegmentationParams` — eqs. 4–7, shared by the disparity and the ``|V|`` map;
-- :class:`StereoParams` — eq. 1's baseline and eq. 8;
-- :class:`FlowParams` — eqs. 3 and 9–12;
-- banks are :class:`layers.tuning.Bank` values ``(low, high, count, spacing)``.
-
-Each field is declared once, here, with its unit and equation; the objects validate
-themselves when built (a wrong value raises :class:`layers.checks.ConfigError` naming the
-field) and are used unchanged by the functions, the modules, the accelerated backend and
-``torchnav``'s configuration (its ``[stereo]`` and ``[flow]`` TOML sections are these
-objects' fields, e.g. ``flow.segmentation.eta``). The camera's geometry — its pixel grid,
-focal length ``f`` and mount height ``hcam`` — is not a parameter of the models but of the
-camera: the functions and modules take it as arguments.
+:class:`SegmentationParams` (eqs. 4–7), :class:`StereoParams` (eqs. 1, 8), :class:`FlowParams`
+(eqs. 3, 9–12); banks are :class:`layers.tuning.Bank` values. Each field is declared once,
+with its unit; the objects validate themselves when built (:class:`ConfigError` naming the
+field) and are ``torchnav``'s ``[stereo]`` and ``[flow]`` configuration sections. The
+camera's grid, focal length and mount height are arguments of the functions and modules.
 
 Example:
-    >>> p = FlowParams(sigma_speed=0.2)
-    >>> p.speed_bank
+    >>> FlowParams(sigma_speed=0.2).speed_bank
     Bank(low=0.01, high=100.0, count=180, spacing='signed_log')
-    >>> FlowParams(eta=-1)
-    Traceback (most recent call last):
-    ...
-    TypeError: FlowParams.__init__() got an unexpected keyword argument 'eta'
     >>> SegmentationParams(eta=-1)
     Traceback (most recent call last):
     ...
@@ -35,7 +24,17 @@ from dataclasses import dataclass, field
 from layers.checks import ConfigError, InputError, check_choice, check_int, check_positive
 from layers.tuning import Bank
 
-__all__ = ["NO_GROUND_RULES", "FlowParams", "SegmentationParams", "StereoParams"]
+__all__ = [
+    "DEFAULT_DIRECTIONS_DEG", "DEFAULT_MOUNT_HEIGHT", "NO_GROUND_RULES", "SD_FLOW", "FlowParams",
+    "SegmentationParams", "StereoParams",
+]  # fmt: skip
+
+#: The paper's visual directions ``beta = (+60, 0, -60)`` deg, positive to the camera's right.
+DEFAULT_DIRECTIONS_DEG: tuple[float, float, float] = (60.0, 0.0, -60.0)
+
+#: The camera's mount height ``hcam`` in cm that the flow models assume by default (Table 1):
+#: the default of every ``hcam`` argument, and of ``torchnav``'s camera.
+DEFAULT_MOUNT_HEIGHT: float = 10.0
 
 #: What eq. 12 reports for a frame without ground pixels (:attr:`FlowParams.no_ground`).
 NO_GROUND_RULES: tuple[str, ...] = ("bound", "far")
@@ -51,10 +50,9 @@ def _validate(
     banks: dict[str, str] | None = None,
     nonnegative: tuple[str, ...] = (),
 ) -> None:
-    """Raise :class:`ConfigError` naming the first field that is not a finite positive number
-    (``positive``) or a finite non-negative one (``nonnegative``), a non-negative integer
-    (``ints``), a :class:`Bank` of the given spacing (``banks``: name -> spacing) or, for
-    ``segmentation``, a :class:`SegmentationParams`."""
+    """Raise :class:`ConfigError` naming the first field that is not as its group says:
+    positive, non-negative, a non-negative integer, a :class:`Bank` of the given spacing
+    (name -> spacing), a :class:`SegmentationParams` (``segmentation``)."""
     try:
         for name in positive:
             check_positive(name, getattr(obj, name))
@@ -77,12 +75,8 @@ def _validate(
 
 @dataclass(frozen=True)
 class SegmentationParams:
-    """Ground/wall segmentation of a disparity or ``|V|`` map (eqs. 4–7, Table 1).
-
-    The un-normalised 3x3 Sobel responses ``g`` of the raw map are tuned with
-    ``exp(-g^2 / (2 sigma^2))``; a pixel is ground where the ``x`` tuning wins and exceeds
-    ``eta``, wall where it is not ground and the ``y`` tuning exceeds ``eta``.
-    """
+    """Ground/wall segmentation of a disparity or ``|V|`` map (eqs. 4–7,
+    :mod:`layers.segmentation`)."""
 
     sigma_x: float = 0.01
     """Width of the ground tuning of the horizontal gradient (eq. 5), in the map's units
@@ -149,17 +143,14 @@ class FlowParams:
     neighbors: int = 1
     """Read-out width of the averaged curves (yaw rate, speed, distances)."""
     no_ground: str = "bound"
-    """What eq. 12 reports for a frame whose ``|V|`` map has no ground pixel, where eq. 11's
-    speed ``vt`` and so every flow distance is undefined (a wall within a few cm hides the
-    floor). ``"bound"``: a direction whose column has wall pixels below the horizon reads
-    the floor's visibility limit at its lowest wall pixel, ``f hcam / (y cos beta)``: the
-    wall hides the floor that pixel would otherwise see at depth ``f hcam / y``, so it is at
-    most that far (about 4 cm straight ahead from the image's lowest rows, Table 1's
-    camera); confidence 0; the other directions read "far". The labels bound it: a floor
-    strip of up to two rows under a wall is labelled wall by the 3 x 3 gradients, and the
-    true range can then exceed the bound by the factor ``y / (y - 2 dy)`` (``dy`` the row
-    pitch; 1.09 at the lowest labelled row of Table 1's grid). ``"far"``: every direction reads
-    "far" with confidence 0 (the paper's rule)."""
+    """What eq. 12 reports for a frame without ground pixels, where eq. 11's ``vt`` and so
+    every flow distance is undefined (a wall within a few cm hides the floor). ``"bound"``:
+    a direction with moving wall pixels below the horizon reads the floor's visibility limit
+    at its lowest one, ``f hcam / (y cos beta)`` (the wall hides the floor that pixel would
+    see at depth ``f hcam / y``; about 4 cm ahead at the lowest rows), confidence 0, the
+    others "far"; a floor strip of up to two rows labelled wall can put the true range up to
+    ``y / (y - 2 dy)`` beyond it (1.09 on Table 1's grid). ``"far"``: every direction reads
+    "far", confidence 0 (the paper's rule)."""
 
     def __post_init__(self) -> None:
         try:

@@ -1,26 +1,13 @@
-"""The stereo and flow perception pipelines (paper §2.4; ``docs/model.md``).
+"""The stereo and flow perception pipelines (paper §2.4; ``docs/model.md`` §3).
 
-- :class:`StereoPerception`: disparity -> segmentation (eqs. 4–7) -> three wall distances
-  (eq. 8).
-- :class:`FlowPerception`: flow -> yaw rate (eq. 9) -> translational flow and the per-pixel
-  ``|V|`` map (eq. 10) -> segmentation of ``|V|`` -> translational speed ``vt`` from the
-  ground (eq. 11) and forward speed ``v = vt + a omega`` -> three wall distances (eq. 12).
-
-Each has a functional twin (:func:`stereo_perception`, :func:`flow_perception`) and returns
-a small typed result carrying the estimates, their confidences (the peak of the averaged
-tuning curve, 0 without samples), the intermediate maps and the tuning curves. The modules'
-:meth:`~StereoPerception.distances` is distance-only inference on a chosen backend
-(:mod:`layers.backends`).
-
-Units: distances in cm along the visual directions ``beta = (+60, 0, -60)`` deg (positive to
-the camera's right, always in that order), yaw rate in rad/frame (``> 0`` turns right),
-speeds in cm/frame. Degenerate inputs never give NaN: a direction without wall samples, or
-a frame without any valid pixel, reads "far" — the distance bank's upper end, 100 cm — with
-confidence 0; in a frame without ground pixels (``vt`` undefined) a direction that sees a
-moving wall reads the floor's visibility limit instead (``FlowResult.distance_bounded``,
-:attr:`layers.FlowParams.no_ground`); an undefined ``vt`` is reported as
-``v_trans = v = 0`` with ``v_trans_confidence = 0``; no valid pixel gives ``omega = 0`` with
-confidence 0.
+:class:`StereoPerception`: disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8).
+:class:`FlowPerception`: flow -> yaw rate (eq. 9) -> translational flow and ``|V|`` map
+(eq. 10) -> its segmentation -> ``vt`` from the ground (eq. 11), ``v = vt + a omega`` -> wall
+distances (eq. 12). Each pipeline is one composition (:func:`stereo_pipeline`,
+:func:`flow_pipeline`) that the functions, the modules and their distance-only backends
+(:meth:`StereoPerception.distances`, :mod:`layers.backends`) run. Distances are in cm along
+the visual directions, yaw rates in rad/frame, speeds in cm/frame; degenerate inputs read
+"far" (the distance bank's upper end) or 0 with confidence 0, never NaN (:mod:`layers.flow`).
 """
 
 from __future__ import annotations
@@ -42,21 +29,15 @@ from layers.flow import (
     translational_speed_kernel,
     yaw_curve_kernel,
 )
-from layers.params import FlowParams, StereoParams
+from layers.params import DEFAULT_DIRECTIONS_DEG, DEFAULT_MOUNT_HEIGHT, FlowParams, StereoParams
 from layers.segmentation import segment_kernel
-from layers.stereo import DEFAULT_DIRECTIONS_DEG, StereoPlan, stereo_distance_kernel, stereo_plan
+from layers.stereo import StereoPlan, stereo_distance_kernel, stereo_plan
 from layers.tuning import PlanModule, cast, readout
 
 __all__ = [
-    "FlowPerception",
-    "FlowResult",
-    "StereoPerception",
-    "StereoResult",
-    "flow_perception",
-    "flow_pipeline",
-    "stereo_perception",
-    "stereo_pipeline",
-]
+    "FlowPerception", "FlowResult", "StereoPerception", "StereoResult", "flow_perception",
+    "flow_pipeline", "stereo_perception", "stereo_pipeline",
+]  # fmt: skip
 
 
 class StereoResult(NamedTuple):
@@ -134,10 +115,8 @@ class FlowResult(NamedTuple):
         return torch.rad2deg(self.yaw_rate)
 
 
-#: Frames per chunk of the pipeline modules' forward. A frame's results do not depend on
-#: the batch it is in, so a large batch is run in chunks of this many frames, which keeps
-#: the temporaries (``(frames, 3, H, 99)`` tunings, ``(frames, H, W)`` maps) cache-sized;
-#: the outputs are the same, bit for bit.
+#: Frames per chunk of the modules' forward: a frame's results do not depend on its batch, so
+#: a large batch runs in chunks, keeping the temporaries cache-sized (the same bits).
 CHUNK_FRAMES = 32
 
 
@@ -162,14 +141,10 @@ def stereo_pipeline(
     plan: StereoPlan, disparity: Tensor, valid: Tensor | None, *, distances_only: bool = False,
     cropped: bool = False,
 ) -> StereoResult:  # fmt: skip
-    """The stereo pipeline on trusted inputs: segmentation (eqs. 4–7), then eq. 8.
-
-    The one composition of :func:`stereo_perception`, :class:`StereoPerception` and its
-    distance-only backends. ``plan`` is in the disparity's dtype and device
-    (:func:`layers.tuning.cast`). ``distances_only`` evaluates each distance curve only on
-    the bank window its read-out needs (the ``torch`` backend: the curves are 0 outside it,
-    the distances equal to rounding); ``cropped``: the disparity holds only the plan's
-    ``crop`` columns.
+    """The stereo pipeline on trusted inputs, ``plan`` in the disparity's dtype and device
+    (:func:`layers.tuning.cast`): segmentation (eqs. 4–7), then eq. 8. ``distances_only``
+    evaluates each curve only on the window its read-out needs (the ``torch`` backend: 0
+    outside, the distances equal to rounding); ``cropped``: only the plan's ``crop`` columns.
 
     Shape:
         - disparity: ``(B, H, W)`` (``(B, H, C)`` cropped); valid: the same, bool, or ``None``
@@ -185,14 +160,9 @@ def stereo_pipeline(
 
 
 def stereo_perception(
-    disparity: Tensor,
-    x: Tensor,
-    f: float,
-    params: StereoParams | None = None,
-    *,
-    valid: Tensor | None = None,
-    directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-) -> StereoResult:
+    disparity: Tensor, x: Tensor, f: float, params: StereoParams | None = None, *,
+    valid: Tensor | None = None, directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
+) -> StereoResult:  # fmt: skip
     """Functional twin of :class:`StereoPerception`: segment, then eq. 8.
 
     Args:
@@ -202,6 +172,9 @@ def stereo_perception(
         params: Default :class:`StereoParams` (Table 1).
         valid: Pixels with a signal (bool); all finite pixels if ``None``.
         directions_deg: Visual directions, deg, positive to the right.
+
+    Raises:
+        ShapeError, DTypeError, InputTypeError, InputError: an argument not as documented.
 
     Shape:
         - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool; x: ``(H, W)``
@@ -225,14 +198,10 @@ def flow_pipeline(
     plan: FlowPlan, flow: Tensor, valid: Tensor | None, *, distances_only: bool = False,
     analytic_yaw_rate: Tensor | None = None,
 ) -> FlowResult:  # fmt: skip
-    """The flow pipeline on trusted inputs: eqs. 9, 10, 4–7 on ``|V|``, 11 and 12.
-
-    The one composition of :func:`flow_perception`, :class:`FlowPerception` and its
-    distance-only backends; ``plan`` (with directions) in the flow's dtype and device.
-    ``distances_only`` evaluates the speed and distance curves only on the bank window their
-    read-outs need (the ``torch`` backend: those curves are 0 outside it, the estimates equal
-    to rounding); ``analytic_yaw_rate`` ``(B,)`` evaluates eq. 9 by image rows
-    (:meth:`FlowPerception.distances`).
+    """The flow pipeline on trusted inputs, ``plan`` (with directions) in the flow's dtype
+    and device: eqs. 9, 10, 4–7 on ``|V|``, 11 and 12. ``distances_only`` as in
+    :func:`stereo_pipeline` (for the speed and distance curves); ``analytic_yaw_rate``
+    ``(B,)``: eq. 9 by image rows (:meth:`FlowPerception.distances`).
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
@@ -265,16 +234,10 @@ def flow_pipeline(
 
 
 def flow_perception(
-    flow: Tensor,
-    x: Tensor,
-    y: Tensor,
-    f: float,
-    params: FlowParams | None = None,
-    *,
-    hcam: float = 10.0,
-    valid: Tensor | None = None,
+    flow: Tensor, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
+    hcam: float = DEFAULT_MOUNT_HEIGHT, valid: Tensor | None = None,
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-) -> FlowResult:
+) -> FlowResult:  # fmt: skip
     """Functional twin of :class:`FlowPerception`: eqs. 9, 10, 4–7 on ``|V|``, 11, 12.
 
     Args:
@@ -283,9 +246,12 @@ def flow_perception(
         y: Image y coordinates (down; ground at ``y > 0``).
         f: Focal length in cm.
         params: Default :class:`FlowParams` (Table 1).
-        hcam: The camera's height above the ground in cm (10).
+        hcam: The camera's height above the ground in cm.
         valid: Pixels with a signal (bool); all pixels with finite flow if ``None``.
         directions_deg: Visual directions, deg, positive to the right.
+
+    Raises:
+        ShapeError, DTypeError, InputTypeError, InputError: an argument not as documented.
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool; x, y: ``(H, W)``
@@ -314,7 +280,7 @@ def flow_perception(
 
 class _Pipeline(PlanModule):
     """A pipeline module: its plan's tensors as buffers, the backend each kind of input
-    resolves to (memoised), and its native kernel (built on first use)."""
+    resolves to (memoised), its native kernel (built on first use)."""
 
     x: Tensor
     crop: Tensor
@@ -356,15 +322,14 @@ def _valid_or_all(valid: Tensor | None, shape: torch.Size, device: torch.device)
     return torch.ones(shape, dtype=torch.bool, device=device) if valid is None else valid
 
 
-class StereoPerception(_Pipeline):
-    """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8).
+def _outputs(res: StereoResult | FlowResult, confidence: bool) -> Any:
+    return (res.distances, res.confidence) if confidence else res.distances
 
-    Args:
-        x: Image x coordinates of the pixel centres, ``(H, W)``.
-        y: Image y coordinates (down), ``(H, W)`` (checked with ``x`` as a grid).
-        f: Focal length in cm (``0.5 / tan(70 deg)`` for Table 1).
-        params: Default :class:`StereoParams` (Table 1).
-        directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
+
+class StereoPerception(_Pipeline):
+    """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8); arguments as
+    :func:`stereo_perception`, on the grid ``x, y`` ``(H, W)`` (``f = 0.5 / tan(70 deg)``
+    for Table 1).
 
     Attributes:
         columns: The image columns the distances depend on (:func:`layers.stereo.crop_columns`).
@@ -386,14 +351,9 @@ class StereoPerception(_Pipeline):
     """
 
     def __init__(
-        self,
-        x: Tensor,
-        y: Tensor,
-        f: float,
-        params: StereoParams | None = None,
-        *,
+        self, x: Tensor, y: Tensor, f: float, params: StereoParams | None = None, *,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    ) -> None:
+    ) -> None:  # fmt: skip
         p = params or StereoParams()
         xg, _ = check_grid(x, y)
         super().__init__(stereo_plan(p, xg, f, directions_deg), p)
@@ -412,28 +372,23 @@ class StereoPerception(_Pipeline):
         """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
 
         Args:
-            disparity: Disparity in cm.
-            valid: Pixels with a signal (all finite pixels if ``None``).
+            disparity: Disparity in cm, ``(B, H, W)``.
+            valid: Pixels with a signal, ``(B, H, W)`` bool (all finite pixels if ``None``).
             backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
             confidence: Also return the confidences (the curves' peaks).
 
         Returns:
-            ``(B, L)`` distances in cm, ``disparity``'s dtype and device; equal to
-            ``self(disparity, valid).distances`` to rounding. With ``confidence``, the pair
+            ``(B, L)`` distances in cm in the input's dtype and device, equal to
+            ``self(disparity, valid).distances`` to rounding; with ``confidence`` the pair
             ``(distances, confidences)``, the latter equal to ``.confidence`` to rounding.
 
         Raises:
             InputError: an unknown or unusable backend (the message lists the valid ones).
-
-        Shape:
-            - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool or ``None``
-            - Output: ``(B, L)``
         """
         d = _check_image("disparity", disparity, valid, self.x.shape)
         name = self._backend(backend, d)
         if name == "reference":
-            res = self(d, valid)
-            return (res.distances, res.confidence) if confidence else res.distances
+            return _outputs(self(d, valid), confidence)
         crop = self.crop.to(d.device)
         mask = _valid_or_all(valid, d.shape, d.device)
         return self.column_distances(
@@ -444,12 +399,9 @@ class StereoPerception(_Pipeline):
     def column_distances(
         self, disparity: Tensor, valid: Tensor, *, backend: str = "auto", confidence: bool = False
     ) -> Any:
-        """:meth:`distances` of an image of which only :attr:`columns` are given.
-
-        The per-step stereo sensor renders only these columns (a quarter of a 50-column
-        image): this is the one entry point of the ``torch`` and ``native`` backends, and
-        ``reference`` runs the full pipeline on a grid of these columns. With
-        ``confidence``, returns ``(distances, confidences)``.
+        """:meth:`distances` of an image of only the :attr:`columns` (the per-step sensor
+        renders only these): the entry point of the ``torch`` and ``native`` backends;
+        ``reference`` runs the full pipeline on these columns.
 
         Shape:
             - disparity: ``(B, H, C)``; valid: ``(B, H, C)`` bool, ``C = len(columns)``
@@ -465,22 +417,12 @@ class StereoPerception(_Pipeline):
                                   d.shape[0], d, valid)  # fmt: skip
         else:
             res = stereo_pipeline(plan, d, valid, distances_only=True, cropped=True)
-        return (res.distances, res.confidence) if confidence else res.distances
+        return _outputs(res, confidence)
 
 
 class FlowPerception(_Pipeline):
-    """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances.
-
-    Eqs. 9, 10, 4–7 (on ``|V|``), 11 and 12; see :func:`flow_perception` for the steps and
-    the degenerate cases.
-
-    Args:
-        x: Image x coordinates, ``(H, W)``.
-        y: Image y coordinates (down), ``(H, W)``.
-        f: Focal length in cm.
-        params: Default :class:`FlowParams` (Table 1).
-        hcam: The camera's height above the ground in cm (10).
-        directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
+    """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances
+    (eqs. 9, 10, 4–7, 11, 12); arguments as :func:`flow_perception`, on the grid ``x, y``.
 
     Shape:
         - flow: ``(B, 2, H, W)`` float32 or float64; valid: ``(B, H, W)`` bool or ``None``
@@ -497,19 +439,14 @@ class FlowPerception(_Pipeline):
     """
 
     def __init__(
-        self,
-        x: Tensor,
-        y: Tensor,
-        f: float,
-        params: FlowParams | None = None,
-        *,
-        hcam: float = 10.0,
+        self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
+        hcam: float = DEFAULT_MOUNT_HEIGHT,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    ) -> None:
+    ) -> None:  # fmt: skip
         p = params or FlowParams()
         xg, yg = check_grid(x, y)
         super().__init__(flow_plan(p, xg, yg, f, hcam, directions_deg), p)
-        self.f = self._template.f
+        self.f = self.template.f
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:
         fl = _check_image("flow", flow, valid, self.x.shape)
@@ -517,53 +454,28 @@ class FlowPerception(_Pipeline):
         return self._in_chunks(lambda ff, vv: flow_pipeline(plan, ff, vv), fl.shape[0], fl, valid)
 
     def distances(
-        self,
-        flow: Tensor,
-        valid: Tensor | None = None,
-        *,
-        backend: str = "auto",
-        analytic_yaw_rate: Tensor | None = None,
-        confidence: bool = False,
-    ) -> Any:
-        """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
+        self, flow: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
+        analytic_yaw_rate: Tensor | None = None, confidence: bool = False,
+    ) -> Any:  # fmt: skip
+        """The wall distances of :meth:`forward` alone: as :meth:`StereoPerception.distances`
+        of a flow ``(B, 2, H, W)`` in image cm/frame (a confidence is 0 where its distance is
+        "far" or a visibility bound).
 
-        Args:
-            flow: Optic flow in image cm/frame.
-            valid: Pixels with a signal (all pixels with finite flow if ``None``).
-            backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
-            analytic_yaw_rate: ``(B,)`` rad/frame, only for flow that is exactly eq. 3's
-                curvilinear flow of this yaw rate (no noise): eq. 9's residual is then
-                ``f y omega`` on every valid pixel, and the ``torch`` and ``native``
-                backends evaluate eq. 9 by image rows — the same curve to rounding, 50
-                times fewer exponentials. The yaw rate is still estimated from the curve;
-                ``reference`` ignores the argument. Wrong for any other flow (noisy, or
-                seen by a pitched camera).
-            confidence: Also return the confidences (the curves' peaks; 0 where a distance
-                is "far" or a visibility bound, ``FlowResult.distance_bounded``).
-
-        Returns:
-            ``(B, L)`` distances in cm, ``flow``'s dtype and device; equal to
-            ``self(flow, valid).distances`` to rounding. With ``confidence``, the pair
-            ``(distances, confidences)``, the latter equal to ``.confidence`` to rounding.
-
-        Raises:
-            InputError: an unknown or unusable backend (the message lists the valid ones).
-
-        Shape:
-            - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``;
-              analytic_yaw_rate: ``(B,)``
-            - Output: ``(B, L)``
+        ``analytic_yaw_rate`` ``(B,)`` rad/frame is only for flow that is exactly eq. 3's
+        curvilinear flow of that yaw rate (no noise, no pitch): eq. 9's residual is then
+        ``f y omega`` on every valid pixel, and ``torch`` and ``native`` evaluate eq. 9 by
+        image rows (the same curve to rounding, 50 times fewer exponentials; the yaw rate is
+        still read from the curve). ``reference`` ignores it.
         """
         fl = _check_image("flow", flow, valid, self.x.shape)
         if analytic_yaw_rate is not None:
             check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
         name = self._backend(backend, fl)
         if name == "reference":
-            res = self(fl, valid)
-            return (res.distances, res.confidence) if confidence else res.distances
+            return _outputs(self(fl, valid), confidence)
         mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
         if name == "native":
             return self._native()(fl, mask, analytic_yaw_rate, confidence)
         res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
                             analytic_yaw_rate=analytic_yaw_rate)  # fmt: skip
-        return (res.distances, res.confidence) if confidence else res.distances
+        return _outputs(res, confidence)

@@ -1,17 +1,11 @@
 """Ground/wall segmentation of a disparity or ``|V|`` map (eqs. 4–7, ``docs/model.md`` §3).
 
-Un-normalised 3x3 Sobel filters, applied as correlation on the raw map (pixel units):
-
-    DiffX = [[1, 0, -1], [2, 0, -2], [1, 0, -1]],   DiffY = -DiffX^T
-    tune_x = exp(-(DiffX * M)^2 / (2 sx^2))      # high where d/dx M = 0: ground
-    tune_y = exp(-(DiffY * M)^2 / (2 sy^2))      # high where d/dy M = 0: wall
-    ground: tune_x > tune_y and tune_x > eta
-    wall:   not ground and tune_y > eta          # a frontal wall (both ~1) is wall
-    else junk
-
-Border pixels and pixels with any invalid pixel in their 3x3 neighbourhood are junk (neither
-ground nor wall, tuning 0). The paper's eq. 5/6 labels are swapped; its Table 3 and this
-module have them right. The widths and threshold are a :class:`layers.params.SegmentationParams`.
+The un-normalised 3x3 Sobel correlations ``DiffX * M`` (``DiffX = [[1, 0, -1], [2, 0, -2],
+[1, 0, -1]]``) and ``DiffY * M`` (``DiffY = -DiffX^T``) of the raw map are tuned
+``tune_x = exp(-(DiffX * M)^2 / (2 sx^2))`` (high on the ground) and ``tune_y`` likewise
+(high on walls); ground: ``tune_x > tune_y`` and ``tune_x > eta``; wall: not ground and
+``tune_y > eta``; else junk, as are the border and pixels with an invalid neighbour (tunings
+0). The paper's eq. 5/6 labels are swapped; its Table 3 and this module have them right.
 """
 
 from __future__ import annotations
@@ -20,22 +14,16 @@ from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
 from layers.checks import ShapeError, check_bool_mask, check_floating, check_shape
 from layers.params import SegmentationParams
-from layers.tuning import cast, gaussian
+from layers.tuning import PlanModule, cast, gaussian
 
 __all__ = [
-    "SOBEL_X",
-    "Segmentation",
-    "SegmentationPlan",
-    "SegmentationResult",
-    "segment",
-    "segment_kernel",
-    "segmentation_plan",
-    "sobel",
-]
+    "SOBEL_X", "Segmentation", "SegmentationPlan", "SegmentationResult", "segment",
+    "segment_kernel", "segmentation_plan", "sobel",
+]  # fmt: skip
 
 #: The un-normalised Sobel kernel ``DiffX`` of eq. 4 (correlation); ``DiffY = -DiffX^T``.
 SOBEL_X: tuple[tuple[float, ...], ...] = ((1.0, 0.0, -1.0), (2.0, 0.0, -2.0), (1.0, 0.0, -1.0))
@@ -71,10 +59,7 @@ def _check_map(name: str, value: object, valid: Tensor | None) -> tuple[Tensor, 
 
 
 def sobel(map: Tensor) -> Tensor:
-    """Un-normalised Sobel responses ``(DiffX * M, DiffY * M)`` on the interior (eq. 4).
-
-    Correlation (not convolution) of the raw map with ``DiffX`` and ``DiffY = -DiffX^T``;
-    only the interior, where the 3x3 window fits, is returned.
+    """Un-normalised Sobel correlations ``(DiffX * M, DiffY * M)`` on the interior (eq. 4).
 
     Shape:
         - map: ``(B, H, W)``
@@ -90,9 +75,7 @@ def sobel(map: Tensor) -> Tensor:
 
 
 def _sobel(m: Tensor) -> Tensor:
-    """:func:`sobel` on a trusted map."""
-    # Separable form of the 3x3 correlations (elementwise ops: no convolution set-up cost):
-    # DiffX * M = [1, 2, 1]^T (rows)  x  [1, 0, -1] (columns); DiffY = -DiffX^T.
+    # Separable: DiffX * M = [1, 2, 1]^T (rows) x [1, 0, -1] (columns); DiffY = -DiffX^T.
     dx = m[..., :, :-2] - m[..., :, 2:]
     gx = dx[..., :-2, :] + 2 * dx[..., 1:-1, :] + dx[..., 2:, :]
     dy = m[..., 2:, :] - m[..., :-2, :]
@@ -116,7 +99,7 @@ class SegmentationPlan(NamedTuple):
 
 
 def segmentation_plan(params: SegmentationParams) -> SegmentationPlan:
-    """The :class:`SegmentationPlan` of a parameter object.
+    """The :class:`SegmentationPlan` of a :class:`SegmentationParams`.
 
     Example:
         >>> segmentation_plan(SegmentationParams()).eta
@@ -130,12 +113,8 @@ def segmentation_plan(params: SegmentationParams) -> SegmentationPlan:
 
 
 def segment_kernel(clean: Tensor, ok: Tensor, plan: SegmentationPlan) -> SegmentationResult:
-    """:func:`segment` of a map ``clean`` that is 0 where not ``ok`` (trusted inputs; ``plan``
-    in ``clean``'s dtype, :func:`layers.tuning.cast`).
-
-    Shape:
-        - clean: ``(B, H, W)``; ok: ``(B, H, W)`` bool
-    """
+    """:func:`segment` of a trusted map ``clean`` ``(B, H, W)``, 0 where not ``ok``, ``plan``
+    in its dtype (:func:`layers.tuning.cast`)."""
     g = _sobel(clean)
     tx = gaussian(g[:, 0], plan.two_var_x, flush=True, divide=True)
     ty = gaussian(g[:, 1], plan.two_var_y, flush=True, divide=True)
@@ -159,19 +138,12 @@ def segment(
         params: The tuning widths and threshold (default :class:`SegmentationParams`:
             Table 1's ``sx = 0.01``, ``sy = 0.1``, ``eta = 0.4``).
 
-    Returns:
-        :class:`SegmentationResult`; border pixels and pixels with an invalid pixel in their
-        3x3 neighbourhood are junk: neither ground nor wall, tunings 0.
-
     Raises:
-        InputTypeError: ``map`` is not a tensor.
-        DTypeError: ``map`` is not floating-point, or ``valid`` not bool.
+        InputTypeError, DTypeError: not a tensor, not floating (``valid``: not bool).
         ShapeError: ``map`` is not ``(B, H, W)`` with ``H, W >= 3``, or ``valid`` differs.
 
     Shape:
-        - map: ``(B, H, W)``, ``H, W >= 3``
-        - valid: ``(B, H, W)``, bool
-        - Output: four ``(B, H, W)`` tensors
+        - map, valid (bool): ``(B, H, W)``; output: :class:`SegmentationResult`
 
     Example:
         >>> rows = torch.arange(6.0).view(1, 6, 1).expand(1, 6, 6)  # varies down the image
@@ -190,15 +162,9 @@ def _segment_map(map: object, valid: Tensor | None, plan: SegmentationPlan) -> S
     return segment_kernel(torch.where(ok, m, 0.0), ok, cast(plan, m))
 
 
-class Segmentation(nn.Module):
-    """Module twin of :func:`segment` (eqs. 4–7); the widths and threshold are buffers.
-
-    Args:
-        params: Widths and threshold (default :class:`SegmentationParams`).
-
-    Shape:
-        - map: ``(B, H, W)``; valid: ``(B, H, W)`` bool or ``None``
-        - Output: :class:`SegmentationResult` of ``(B, H, W)`` tensors
+class Segmentation(PlanModule):
+    """Module twin of :func:`segment` (arguments and shapes as there); the
+    :class:`SegmentationPlan` is its buffers.
 
     Example:
         >>> seg = Segmentation()(torch.zeros(2, 5, 5))   # flat map: frontal wall
@@ -206,20 +172,9 @@ class Segmentation(nn.Module):
         (18, 0)
     """
 
-    two_var_x: Tensor
-    two_var_y: Tensor
-    eta: Tensor
-
     def __init__(self, params: SegmentationParams | None = None) -> None:
-        super().__init__()
         self.params = params or SegmentationParams()
-        for name, value in segmentation_plan(self.params)._asdict().items():
-            self.register_buffer(name, value, persistent=False)
-
-    @property
-    def plan(self) -> SegmentationPlan:
-        """The :class:`SegmentationPlan` (the module's buffers)."""
-        return SegmentationPlan(self.two_var_x, self.two_var_y, self.eta)
+        super().__init__(segmentation_plan(self.params))
 
     def forward(self, map: Tensor, valid: Tensor | None = None) -> SegmentationResult:
         return _segment_map(map, valid, self.plan)

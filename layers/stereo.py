@@ -1,18 +1,11 @@
 """Stereo wall distance (eq. 8) and the visual-direction columns it samples.
 
-For each visual direction ``beta_l`` (positive to the camera's right) the image column is
-``x = f tan(beta_l)``, generally between two pixel columns: maps are interpolated linearly
-between them, and a row counts as a wall sample only where both pixels it interpolates are
-wall (with a zero interpolation weight, only the other pixel). Each disparity sample is turned
-into the range in the floor plane ``R = f b / (d cos beta_l)`` (the correction of the printed
-eq. 8, which tunes the depth ``Z``; see ``docs/model.md``) and tuned against ``d_k``, 99
-log-spaced distances in ``[1, 100]`` cm with ``sd = 0.1``:
-
-    curve_l[k] = mean over wall samples of exp(-(log R - log d_k)^2 / (2 sd^2))
-
-Degenerate cases: a direction with no wall sample (or whose samples all lie far outside the
-bank) has an all-zero curve; its distance is then reported as "far", the bank's upper end
-(100 cm), with confidence 0 — never NaN. Walls beyond 100 cm saturate near 100 cm.
+Direction ``beta_l`` (positive to the right) falls at the image column ``x = f tan(beta_l)``,
+between two pixel columns: maps are interpolated linearly, and a row is a wall sample where
+both pixels are wall. Each disparity sample gives the floor-plane range
+``R = f b / (d cos beta_l)`` (``docs/model.md`` corrects the printed eq. 8), tuned in log space
+against the distance bank; a direction without samples reads "far" (the bank's upper end)
+with confidence 0, never NaN.
 """
 
 from __future__ import annotations
@@ -30,7 +23,7 @@ from layers.checks import (
     check_positive,
     check_shape,
 )
-from layers.params import StereoParams
+from layers.params import DEFAULT_DIRECTIONS_DEG, StereoParams
 from layers.segmentation import SegmentationPlan, segmentation_plan
 from layers.tuning import (
     BankPlan,
@@ -45,26 +38,11 @@ from layers.tuning import (
 )
 
 __all__ = [
-    "DEFAULT_DIRECTIONS_DEG",
-    "Columns",
-    "DistanceEstimate",
-    "StereoDistance",
-    "StereoPlan",
-    "crop_columns",
-    "direction_columns",
-    "directions_tensor",
-    "distance_bank_plan",
-    "log_distance_curve",
-    "sample_column_mask",
-    "sample_columns",
-    "stereo_distance",
-    "stereo_distance_kernel",
-    "stereo_plan",
-    "stereo_ranges",
-]
-
-#: The paper's visual directions ``beta = (+60, 0, -60)`` deg, positive to the camera's right.
-DEFAULT_DIRECTIONS_DEG: tuple[float, float, float] = (60.0, 0.0, -60.0)
+    "DEFAULT_DIRECTIONS_DEG", "Columns", "DistanceEstimate", "StereoDistance", "StereoPlan",
+    "crop_columns", "direction_columns", "directions_tensor", "distance_bank_plan",
+    "log_distance_curve", "sample_column_mask", "sample_columns", "stereo_distance",
+    "stereo_distance_kernel", "stereo_plan", "stereo_ranges",
+]  # fmt: skip
 
 
 class Columns(NamedTuple):
@@ -99,11 +77,8 @@ class DistanceEstimate(NamedTuple):
 
 
 def directions_tensor(directions_deg: Sequence[float] | Tensor) -> Tensor:
-    """The directions as a float64 ``(L,)`` tensor on the CPU, checked to lie in (-90, 90).
-
-    Raises:
-        InputError: no direction, or one that is not finite or not in ``(-90, 90)`` deg.
-    """
+    """The directions as a float64 CPU ``(L,)`` tensor; :class:`InputError` for none, or one
+    that is not finite in ``(-90, 90)`` deg."""
     d = torch.as_tensor(
         directions_deg.detach().cpu() if isinstance(directions_deg, Tensor) else directions_deg,
         dtype=torch.float64,
@@ -117,29 +92,12 @@ def directions_tensor(directions_deg: Sequence[float] | Tensor) -> Tensor:
     return d
 
 
-def _columns(row: Tensor, f: float, betas_deg: Tensor) -> Columns:
-    """:func:`direction_columns` from the grid's ``(W,)`` x row, on its device (no checks)."""
-    xb = f * torch.tan(torch.deg2rad(betas_deg.to(row)))
-    w = row.shape[0]
-    j0 = (torch.searchsorted(row, xb, right=True) - 1).clamp(0, w - 2)
-    t = ((xb - row[j0]) / (row[j0 + 1] - row[j0])).clamp(0.0, 1.0)
-    return Columns(j0, t, xb)
-
-
 def direction_columns(
     x: Tensor, f: float, directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG
 ) -> Columns:
-    """Pixel columns and interpolation weights of the visual directions.
-
-    The image column of direction ``beta`` is ``x = f tan(beta)``; between pixel columns it
-    is interpolated linearly. Computed on ``x``'s device; the range check reads the grid's
-    two outer columns (skipped for a grid on the ``meta`` device).
-
-    Args:
-        x: Image x coordinates of the pixel centres (constant down each column, increasing
-            along a row).
-        f: Focal length in cm.
-        directions_deg: Visual directions in degrees, positive to the camera's right.
+    """Pixel columns and interpolation weights of the visual directions ``x = f tan(beta)``
+    on the image x coordinates ``x`` (``f`` in cm, directions in deg, positive to the right),
+    computed on ``x``'s device (not range-checked on ``meta``).
 
     Raises:
         InputError: a direction falls outside the image's columns.
@@ -162,19 +120,19 @@ def direction_columns(
     row = xg[0].detach().to(torch.float64)
     if row.numel() < 2:
         raise InputError("x: expected at least 2 image columns")
-    cols = _columns(row, fv, betas.to(row.device))
-    if not row.is_meta:
-        if not bool((row.diff() > 0).all()):
-            raise InputError("x: expected image x coordinates strictly increasing along a row")
-        lo, hi = float(row[0]), float(row[-1])
-        xb = cols.x.cpu()
-        outside = (xb < lo) | (xb > hi)
-        if bool(outside.any()):
-            raise InputError(
-                f"directions_deg: directions {betas[outside].tolist()} deg map to "
-                f"x = f tan(beta) outside the image columns [{lo:g}, {hi:g}] cm"
-            )
-    return cols
+    xb = fv * torch.tan(torch.deg2rad(betas.to(row)))
+    j0 = (torch.searchsorted(row, xb, right=True) - 1).clamp(0, row.shape[0] - 2)
+    t = ((xb - row[j0]) / (row[j0 + 1] - row[j0])).clamp(0.0, 1.0)
+    if row.is_meta:
+        return Columns(j0, t, xb)
+    if not bool((row.diff() > 0).all()):
+        raise InputError("x: expected image x coordinates strictly increasing along a row")
+    lo, hi = float(row[0]), float(row[-1])
+    outside = [b for b, v in zip(betas.tolist(), xb.tolist(), strict=True) if not lo <= v <= hi]
+    if outside:
+        raise InputError(f"directions_deg: directions {outside} deg map to x = f tan(beta) "
+                         f"outside the image columns [{lo:g}, {hi:g}] cm")  # fmt: skip
+    return Columns(j0, t, xb)
 
 
 def sample_columns(map: Tensor, columns: Columns) -> Tensor:
@@ -223,10 +181,8 @@ def stereo_ranges(
     disparity: Tensor, wall: Tensor, columns: Columns, fb: Tensor, cos_b: Tensor
 ) -> tuple[Tensor, Tensor]:
     """Eq. 8's samples: the ranges ``R = f b / (d cos beta)`` at the direction columns and
-    which of them count (wall on both interpolated pixels, finite positive disparity).
-
-    Only the columns ``j0`` and ``j0 + 1`` are read: they are taken first (direction ``l``'s
-    pair becomes columns ``2 l`` and ``2 l + 1``), then cleaned, instead of the whole map.
+    which count (wall on both interpolated pixels, finite positive disparity). Only the
+    columns ``j0``, ``j0 + 1`` are read (direction ``l``'s become ``2 l``, ``2 l + 1``).
 
     Shape:
         - disparity: ``(B, H, W)``; wall: ``(B, H, W)`` bool; cos_b: ``(L, 1)``
@@ -243,11 +199,9 @@ def stereo_ranges(
 
 
 def log_distance_curve(ranges: Tensor, mask: Tensor, plan: BankPlan, windowed: bool) -> Tensor:
-    """Eqs. 8 and 12's averaged curves over the log distance bank (trusted inputs).
-
-    ``windowed`` evaluates only the bank window the read-out needs
-    (:func:`layers.tuning.window_curve`, entries outside are 0: the distance-only path);
-    otherwise every entry (:func:`layers.tuning.averaged_curve`). The two agree to rounding.
+    """Eqs. 8 and 12's averaged curves over the log distance bank (trusted inputs): every
+    entry (:func:`layers.tuning.averaged_curve`), or ``windowed`` only the window the
+    read-out needs (:func:`layers.tuning.window_curve`; the same to rounding).
 
     Shape:
         - ranges, mask: ``(B, L, N)``; output: ``(B, L, K)``
@@ -270,10 +224,9 @@ def log_distance_curve(ranges: Tensor, mask: Tensor, plan: BankPlan, windowed: b
 def stereo_distance_kernel(
     disparity: Tensor, wall: Tensor, columns: Columns, plan: StereoPlan, windowed: bool = False
 ) -> DistanceEstimate:
-    """:func:`stereo_distance` on trusted inputs, ``plan`` in the disparity's dtype and device
-    (:func:`layers.tuning.cast`) and ``columns`` the plan's columns of the image given
-    (``plan.columns``, or ``plan.crop_columns`` for an image of the ``plan.crop`` columns);
-    ``windowed``: :func:`log_distance_curve`'s distance-only evaluation."""
+    """:func:`stereo_distance` on trusted inputs: ``plan`` in the disparity's dtype and device
+    (:func:`layers.tuning.cast`), ``columns`` ``plan.columns`` (or ``plan.crop_columns`` for
+    an image of the ``plan.crop`` columns); ``windowed`` as :func:`log_distance_curve`."""
     ranges, mask = stereo_ranges(disparity, wall, columns, plan.fb, plan.cos_b)
     curve = log_distance_curve(ranges, mask, plan.distance, windowed)
     d = plan.distance
@@ -282,13 +235,9 @@ def stereo_distance_kernel(
 
 
 def crop_columns(column: Tensor, width: int) -> list[int]:
-    """The pixel columns the stereo distances depend on, sorted.
-
-    A direction is interpolated between columns ``j0`` and ``j0 + 1``, whose segmentation's
-    3x3 windows reach ``j0 - 1`` and ``j0 + 2``: the union of those four per direction,
-    inside the image. Segmented on their own, these columns give the needed pixels exactly
-    the labels they have in the whole image (their windows are contiguous in the crop, and
-    the image's border columns stay the crop's border).
+    """The pixel columns the stereo distances depend on, sorted: ``j0 - 1 .. j0 + 2`` of each
+    direction (its pair and their 3x3 windows) inside the image. Segmented on their own they
+    give the needed pixels the labels they have in the whole image.
 
     Example:
         >>> crop_columns(torch.tensor([40, 24, 8]), 50)
@@ -335,11 +284,8 @@ def distance_bank_plan(params: StereoParams | Any) -> BankPlan:
 def stereo_plan(
     params: StereoParams, x: Tensor, f: float, directions_deg: Sequence[float] | Tensor
 ) -> StereoPlan:
-    """The :class:`StereoPlan` of a model on the image x coordinates ``x`` ``(H, W)``.
-
-    Raises:
-        InputError: ``f`` is not positive, or a direction falls outside the image.
-    """
+    """The :class:`StereoPlan` of a model on the image x coordinates ``x`` ``(H, W)``;
+    :class:`InputError` where ``f`` is not positive or a direction is outside the image."""
     xg = x.detach().to(torch.float64)
     fv = check_positive("f", f)
     dirs = directions_tensor(directions_deg)
@@ -357,27 +303,24 @@ def stereo_plan(
     )  # fmt: skip
 
 
-def _check_disparity(disparity: object, x: object, valid: object, wall: object) -> Tensor:
+def _wall_samples(
+    disparity: object, x: object, valid: Tensor | None, wall: Tensor
+) -> tuple[Tensor, Tensor]:
+    """The checked disparity and ``wall & valid``."""
     dims: dict[str, int] = {}
     d = check_shape("disparity", disparity, ("B", "H", "W"), dims)
     check_floating("disparity", d)
     check_bool_mask("wall", wall, "disparity", d.shape, ("B", "H", "W"))
     check_shape("x", x, ("H", "W"), dims)
-    if valid is not None:
-        check_bool_mask("valid", valid, "disparity", d.shape, ("B", "H", "W"))
-    return d
+    if valid is None:
+        return d, wall
+    return d, wall & check_bool_mask("valid", valid, "disparity", d.shape, ("B", "H", "W"))
 
 
 def stereo_distance(
-    disparity: Tensor,
-    wall: Tensor,
-    x: Tensor,
-    f: float,
-    params: StereoParams | None = None,
-    *,
-    directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    valid: Tensor | None = None,
-) -> DistanceEstimate:
+    disparity: Tensor, wall: Tensor, x: Tensor, f: float, params: StereoParams | None = None, *,
+    directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG, valid: Tensor | None = None,
+) -> DistanceEstimate:  # fmt: skip
     """Wall distance along each visual direction from a disparity map (eq. 8).
 
     Args:
@@ -412,28 +355,14 @@ def stereo_distance(
         >>> round(float(est.distance[0, 0]), 1), round(float(est.confidence[0, 0]), 2)
         (20.2, 0.99)
     """
-    d = _check_disparity(disparity, x, valid, wall)
-    wl = wall if valid is None else wall & valid
+    d, wl = _wall_samples(disparity, x, valid, wall)
     plan = cast(stereo_plan(params or StereoParams(), x, f, directions_deg), d)
     return stereo_distance_kernel(d, wl, plan.columns, plan)
 
 
 class StereoDistance(PlanModule):
-    """Module twin of :func:`stereo_distance` (eq. 8); its buffers are the
-    :class:`StereoPlan`'s tensors.
-
-    The direction columns are found once, when the module is built, so the forward pass
-    reads no value back from the device.
-
-    Args:
-        x: Image x coordinates of the pixel centres, ``(H, W)``.
-        f: Focal length in cm.
-        params: Default :class:`StereoParams`.
-        directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
-
-    Shape:
-        - disparity: ``(B, H, W)``; wall, valid: ``(B, H, W)`` bool
-        - Output: :class:`DistanceEstimate` with ``(B, L)`` and ``(B, L, K)`` tensors
+    """Module twin of :func:`stereo_distance` (arguments and shapes as there), its buffers
+    the :class:`StereoPlan`'s tensors: the forward pass reads no value back from the device.
 
     Example:
         >>> import math
@@ -444,13 +373,9 @@ class StereoDistance(PlanModule):
     """
 
     def __init__(
-        self,
-        x: Tensor,
-        f: float,
-        params: StereoParams | None = None,
-        *,
+        self, x: Tensor, f: float, params: StereoParams | None = None, *,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    ) -> None:
+    ) -> None:  # fmt: skip
         self.params = params or StereoParams()
         xg = check_floating("x", check_shape("x", x, ("H", "W")))
         super().__init__(stereo_plan(self.params, xg, f, directions_deg))
@@ -459,7 +384,6 @@ class StereoDistance(PlanModule):
     def forward(
         self, disparity: Tensor, wall: Tensor, valid: Tensor | None = None
     ) -> DistanceEstimate:
-        d = _check_disparity(disparity, self.x, valid, wall)
-        wl = wall if valid is None else wall & valid
+        d, wl = _wall_samples(disparity, self.x, valid, wall)
         plan = self.plan_for(d)
         return stereo_distance_kernel(d, wl, plan.columns, plan)

@@ -1,21 +1,11 @@
-"""Gaussian tuning over a fixed parameter bank, and the template models' read-out.
+"""Gaussian tuning over a fixed bank, and the read-out of every template model.
 
-A template model (paper §2.4; ``docs/model.md``) evaluates Gaussian tuning responses of its
-input against a fixed bank of parameter values ``b_k`` and reads the winner out:
-
-    r_k = exp(-(g(v) - g(b_k))^2 / (2 sigma^2)),   g = identity, or log for log banks
-
-**Read-out** (all models): the argmax over the bank, then the response-weighted mean of the
-bank values at the argmax and its ``neighbors`` immediate neighbours on each side (``+-1`` by
-default, ``0`` is a plain argmax), taken in log space for log-sampled banks. Ties go to the
-first (lowest-index) maximum. The signed velocity bank of eq. 11 is read out in ``log|b|``
-among the winner's neighbours of the same sign, with the winner's sign.
-
-Each public function checks its arguments and calls an unchecked kernel (a function whose
-name starts with ``_``, or :func:`window_curve`), which the distance-only backends
-(:mod:`layers.backends`) call directly. Everything here is pure torch, batched over any
-leading dimensions, differentiable in the responses (the argmax itself is piecewise
-constant), and NaN-free for masked samples.
+``r_k = exp(-(g(v) - g(b_k))^2 / (2 sigma^2))`` with ``g`` the identity, or the log for log
+banks (paper §2.4). **Read-out**: the argmax (ties: the first), then the response-weighted
+mean of the bank values at it and its ``neighbors`` on each side (in log space for log
+banks); the signed bank of eq. 11 is averaged in ``log|b|`` over same-sign neighbours. Each
+public function checks its arguments and calls an unchecked kernel, which the pipelines
+call directly. Pure torch, batched, differentiable in the responses, NaN-free when masked.
 """
 
 from __future__ import annotations
@@ -43,30 +33,18 @@ from layers.checks import (
 )
 
 __all__ = [
-    "SPACINGS",
-    "Bank",
-    "GaussianReadout",
-    "GaussianTuning",
-    "Readout",
-    "TuningCurve",
-    "TuningReadout",
-    "gaussian_readout",
-    "gaussian_tuning",
-    "linear_bank",
-    "log_bank",
-    "signed_log_bank",
-    "signed_tuning_readout",
-    "tuning_curve",
-    "tuning_readout",
-    "window_curve",
-]
+    "SPACINGS", "Bank", "GaussianReadout", "GaussianTuning", "Readout", "TuningCurve",
+    "TuningReadout", "gaussian_readout", "gaussian_tuning", "linear_bank", "log_bank",
+    "signed_log_bank", "signed_tuning_readout", "tuning_curve", "tuning_readout", "window_curve",
+]  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
 # Banks
 
 
-def _check_bank_args(lo: float, hi: float, n: int, *, log: bool) -> None:
+def _bank_values(lo: float, hi: float, n: int, log: bool, dtype: torch.dtype,
+                 device: torch.device | str | None) -> Tensor:  # fmt: skip
     check_int("n", n, minimum=1)
     for name, v in (("lo", lo), ("hi", hi)):
         check_number(name, v)
@@ -74,72 +52,45 @@ def _check_bank_args(lo: float, hi: float, n: int, *, log: bool) -> None:
             raise InputError(f"{name}: a log-spaced bank needs positive bounds, got {v!r}")
     if not hi > lo and not (n == 1 and hi == lo):
         raise InputError(f"hi: expected hi > lo, got lo={lo!r}, hi={hi!r}")
+    if not log:
+        return torch.linspace(lo, hi, n, dtype=dtype, device=device)
+    bank = torch.exp(torch.linspace(math.log(lo), math.log(hi), n, dtype=torch.float64,
+                                    device=device))  # fmt: skip
+    bank[0], bank[-1] = lo, hi  # the ends exactly: "far" reads exactly ``hi``
+    return bank.to(dtype)
 
 
-def linear_bank(
-    lo: float,
-    hi: float,
-    n: int,
-    *,
-    dtype: torch.dtype = torch.float64,
-    device: torch.device | str | None = None,
-) -> Tensor:
-    """Linearly spaced bank ``linspace(lo, hi, n)`` (the yaw-rate bank of eq. 9).
+def linear_bank(lo: float, hi: float, n: int, *, dtype: torch.dtype = torch.float64,
+                device: torch.device | str | None = None) -> Tensor:  # fmt: skip
+    """Linearly spaced bank ``linspace(lo, hi, n)``, shape ``(n,)`` (eq. 9's yaw rates).
 
-    Shape:
-        - Output: ``(n,)``.
+    Raises:
+        InputError: ``n < 1``, bounds not finite, or ``hi <= lo``.
 
     Example:
         >>> linear_bank(-100, 100, 101)[[0, 50, 65, 100]].tolist()
         [-100.0, 0.0, 30.0, 100.0]
     """
-    _check_bank_args(lo, hi, n, log=False)
-    return torch.linspace(lo, hi, n, dtype=dtype, device=device)
+    return _bank_values(lo, hi, n, False, dtype, device)
 
 
-def log_bank(
-    lo: float,
-    hi: float,
-    n: int,
-    *,
-    dtype: torch.dtype = torch.float64,
-    device: torch.device | str | None = None,
-) -> Tensor:
-    """Log-spaced bank ``exp(linspace(log lo, log hi, n))``, its ends exactly ``lo`` and ``hi``.
-
-    Shape:
-        - Output: ``(n,)``.
+def log_bank(lo: float, hi: float, n: int, *, dtype: torch.dtype = torch.float64,
+             device: torch.device | str | None = None) -> Tensor:  # fmt: skip
+    """Log-spaced bank ``exp(linspace(log lo, log hi, n))``, shape ``(n,)``, its ends exactly
+    ``lo`` and ``hi``; errors as :func:`linear_bank`, and bounds must be positive.
 
     Example:
         >>> b = log_bank(1, 100, 99)
         >>> round(float(b[0]), 6), round(float(b[49]), 6), round(float(b[-1]), 6)
         (1.0, 10.0, 100.0)
     """
-    _check_bank_args(lo, hi, n, log=True)
-    bank = torch.exp(
-        torch.linspace(math.log(lo), math.log(hi), n, dtype=torch.float64, device=device)
-    )
-    # The ends exactly (exp(log(100)) is 100.00000000000004): "far" reads exactly ``hi``.
-    bank[0] = lo
-    bank[-1] = hi
-    return bank.to(dtype)
+    return _bank_values(lo, hi, n, True, dtype, device)
 
 
-def signed_log_bank(
-    lo: float,
-    hi: float,
-    n: int,
-    *,
-    dtype: torch.dtype = torch.float64,
-    device: torch.device | str | None = None,
-) -> Tensor:
-    """Signed log bank of eq. 11: ``-log_bank(lo, hi, n)`` reversed, then ``+log_bank(lo, hi, n)``.
-
-    Sorted ascending, ``2 n`` values; the default speed bank is ``signed_log_bank(1e-2,
-    1e2, 90)`` (180 values).
-
-    Shape:
-        - Output: ``(2 n,)``.
+def signed_log_bank(lo: float, hi: float, n: int, *, dtype: torch.dtype = torch.float64,
+                    device: torch.device | str | None = None) -> Tensor:  # fmt: skip
+    """Signed log bank of eq. 11, ascending, shape ``(2 n,)``: ``-log_bank(lo, hi, n)``
+    reversed, then ``+log_bank(lo, hi, n)`` (the speeds: ``signed_log_bank(1e-2, 1e2, 90)``).
 
     Example:
         >>> b = signed_log_bank(1e-2, 1e2, 90)
@@ -160,12 +111,11 @@ SPACINGS = {
 
 @dataclass(frozen=True)
 class Bank:
-    """A fixed bank of ``count`` parameter values, ascending.
+    """A fixed bank of ``count`` ascending values, in the unit of the field that holds it.
 
-    ``spacing`` is ``"linear"`` (:func:`linear_bank`), ``"log"`` (:func:`log_bank`) or
-    ``"signed_log"`` (:func:`signed_log_bank`: ``count / 2`` magnitudes in
-    ``[low, high]`` of each sign, so ``count`` is even). The values are in the unit of the
-    parameter object field that holds the bank.
+    ``spacing``: ``"linear"`` (:func:`linear_bank`), ``"log"`` (:func:`log_bank`) or
+    ``"signed_log"`` (:func:`signed_log_bank`: ``count / 2`` magnitudes in ``[low, high]``
+    of each sign). A bad value raises :class:`ConfigError` naming the field.
 
     Example:
         >>> Bank(1.0, 100.0, 99).values().shape
@@ -181,7 +131,7 @@ class Bank:
     high: float
     """Highest value (the largest magnitude for ``signed_log``)."""
     count: int
-    """Number of entries (both signs together for ``signed_log``)."""
+    """Number of entries (both signs together for ``signed_log``: even)."""
     spacing: str = "log"
     """``linear``, ``log`` or ``signed_log``."""
 
@@ -208,6 +158,7 @@ class Bank:
 
 
 def check_bank(name: str, bank: object) -> Tensor:
+    """``bank`` after checking that it is a floating ``(K,)`` tensor with ``K >= 1``."""
     b = check_shape(name, bank, ("K",))
     check_floating(name, b)
     if b.numel() < 1:
@@ -215,11 +166,9 @@ def check_bank(name: str, bank: object) -> Tensor:
     return b
 
 
-def _buffer_bank(bank: Tensor | Bank) -> Tensor:
-    """A module's float64 bank buffer from a tensor or a :class:`Bank`."""
-    if isinstance(bank, Bank):
-        return bank.values()
-    return check_bank("bank", bank).detach().to(torch.float64).clone()
+def _positive_bank(b: Tensor, what: str, log_space: bool = True) -> None:
+    if log_space and not bool((b > 0).all()):
+        raise InputError(f"bank: {what} needs a positive bank")
 
 
 # --------------------------------------------------------------------------------------------
@@ -229,18 +178,16 @@ def _buffer_bank(bank: Tensor | Bank) -> Tensor:
 def exp_floor(dtype: torch.dtype) -> float:
     """The exponent below which tunings are clamped or flushed: ``log(finfo.tiny) + 30``.
 
-    ``exp`` of it is ``1.07e13 * finfo.tiny`` (``1.3e-25`` in float32, ``2.4e-295`` in
-    float64): far below any response that matters, and far enough above the subnormal range
-    that weighting it by ``1 / N`` for any realistic sample count ``N`` stays normal. CPUs
-    take a slow path for ``exp`` and arithmetic near the subnormal range; the floor keeps the
-    tunings off it.
+    ``exp`` of it (``1.3e-25`` in float32, ``2.4e-295`` in float64) is far below any response
+    that matters and far enough above the subnormal range (where CPUs take a slow path) that
+    weighting it by ``1 / N`` stays normal.
     """
     return math.log(torch.finfo(dtype).tiny) + 30.0
 
 
 def inverse_width(sigma: float | Tensor) -> float | Tensor:
-    """``1 / (2 sigma^2)``: the factor of every tuning's exponent (:func:`gaussian`), computed
-    once where a model's banks are built (:class:`BankPlan`).
+    """``1 / (2 sigma^2)``, the factor of every tuning's exponent, computed once where a
+    model's banks are built (:func:`bank_plan`).
 
     Example:
         >>> inverse_width(0.5)
@@ -250,7 +197,7 @@ def inverse_width(sigma: float | Tensor) -> float | Tensor:
 
 
 def exp_flush(exponent: Tensor) -> Tensor:
-    """``exp(exponent)`` with results below ``exp(exp_floor)`` flushed to exactly 0.
+    """``exp(exponent)``, results below ``exp(exp_floor)`` flushed to exactly 0.
 
     Example:
         >>> exp_flush(torch.tensor([0.0, -1.0, -1e4]))
@@ -264,9 +211,9 @@ def exp_flush(exponent: Tensor) -> Tensor:
 def log_gaussian(z: Tensor, scale: float | Tensor, *, divide: bool = False) -> Tensor:
     """The exponent of the Gaussian tuning of a difference ``z``: ``-z^2 scale``.
 
-    ``scale`` is :func:`inverse_width` of the tuning width; with ``divide`` it is
-    ``2 sigma^2`` and divides instead (the rounding of eqs. 4–7 and :func:`gaussian_tuning`).
-    When autograd tracks neither argument ``z`` is overwritten in place: pass a fresh tensor.
+    ``scale`` is :func:`inverse_width` of the width; with ``divide`` it is ``2 sigma^2`` and
+    divides (the rounding of eqs. 4–7 and :func:`gaussian_tuning`). Where autograd tracks
+    neither argument ``z`` is overwritten in place: pass a fresh tensor.
     """
     grad = z.requires_grad or (isinstance(scale, Tensor) and scale.requires_grad)
     sq = z * z if grad else z.square_()
@@ -278,12 +225,9 @@ def log_gaussian(z: Tensor, scale: float | Tensor, *, divide: bool = False) -> T
 def gaussian(
     z: Tensor, scale: float | Tensor, *, flush: bool = False, divide: bool = False
 ) -> Tensor:
-    """The Gaussian tuning of every model: ``exp(-z^2 scale)`` of a difference ``z``
-    (:func:`log_gaussian`), the exponent clamped at :func:`exp_floor`.
-
-    Responses below ``exp(exp_floor)`` come out as that value (callers that average them drop
-    curve entries at that level, :func:`drop_floor`), or with ``flush`` as exactly 0. When
-    autograd does not track ``z`` it is overwritten in place: pass a fresh tensor.
+    """The Gaussian tuning of every model, ``exp(log_gaussian(z, scale))``, the exponent
+    clamped at :func:`exp_floor` (with ``flush``: such responses are exactly 0; otherwise
+    averaging callers drop them, :func:`drop_floor`). ``z`` may be overwritten in place.
 
     Example:
         >>> gaussian(torch.tensor([0.0, 1.0, 1e3]), 0.5)
@@ -297,8 +241,8 @@ def gaussian(
 
 
 def drop_floor(curve: Tensor) -> Tensor:
-    """Zero the entries of an averaged curve (weights summing to at most 1) that only hold
-    responses clamped at the exp floor, so that a curve without any real response is 0.
+    """Zero the entries of an averaged curve (weights summing to at most 1) that hold only
+    floor-level responses, so that a curve without a real response is 0.
 
     Example:
         >>> drop_floor(torch.tensor([0.5, 1e-26, 1e-20]))
@@ -322,36 +266,29 @@ def tuning_inputs(values: Tensor, mask: Tensor, log_space: bool) -> tuple[Tensor
 
 
 def coordinates(bank: Tensor, log_space: bool) -> Tensor:
+    """The tuning coordinates of a bank: ``log bank`` when ``log_space``, else the values."""
     return torch.log(bank) if log_space else bank
 
 
 def gaussian_tuning(
     values: Tensor, bank: Tensor, sigma: float | Tensor, *, log_space: bool = False
 ) -> Tensor:
-    """Gaussian tuning responses of every value against every bank entry (eqs. 8–12).
-
-    ``r[..., k] = exp(-(g(values) - g(bank[k]))^2 / (2 sigma^2))`` with ``g`` the identity,
-    or the natural log when ``log_space`` (then ``sigma`` is in natural-log units).
+    """Responses of every value to every bank entry (eqs. 8–12), in ``[0, 1]``:
+    ``r[..., k] = exp(-(g(values) - g(bank[k]))^2 / (2 sigma^2))``.
 
     Args:
-        values: Input values, any shape.
+        values: Input values.
         bank: The bank ``b_k``, ascending.
-        sigma: Tuning width (a positive number or a scalar tensor).
-        log_space: Tune ``log values`` against ``log bank``. Values that are not positive
-            and finite then respond 0 to every entry (no NaN).
-
-    Returns:
-        The responses, in ``[0, 1]``.
+        sigma: Tuning width, a positive number or scalar tensor (natural-log units when
+            ``log_space``).
+        log_space: ``g = log``; values that are not positive and finite then respond 0.
 
     Raises:
-        InputTypeError: ``values`` or ``bank`` is not a tensor.
-        DTypeError: not floating-point.
+        InputTypeError, DTypeError: not floating-point tensors.
         InputError: ``sigma`` is not a positive number.
 
     Shape:
-        - values: ``(*)``
-        - bank: ``(K,)``
-        - Output: ``(*, K)``
+        - values: ``(*)``; bank: ``(K,)``; output: ``(*, K)``
 
     Example:
         >>> r = gaussian_tuning(torch.tensor([10.0]), log_bank(1, 100, 5), 0.1, log_space=True)
@@ -367,14 +304,9 @@ def gaussian_tuning(
 
 
 def averaged_curve(u: Tensor, w: Tensor, g: Tensor, scale: Tensor | float) -> Tensor:
-    """``sum_n w[..., n] exp(-scale (u[..., n] - g_k)^2)``, floor dropped: the averaged curve.
-
-    An elementwise product and a sum over ``N``, not einsum/matmul: BLAS picks kernels by
-    the batch size, which would make a frame's result depend on the batch it is in.
-
-    Shape:
-        - u, w: ``(*, N)``; g: ``(K,)``; output: ``(*, K)``
-    """
+    """``sum_n w[..., n] exp(-scale (u[..., n] - g_k)^2)`` ``(*, K)`` of ``u, w`` ``(*, N)``,
+    floor dropped. A product and a sum, not a matmul: BLAS picks kernels by batch size,
+    which would make a frame's result depend on its batch."""
     r = gaussian(u.unsqueeze(-1) - g, scale)  # (*, N, K)
     return drop_floor((r * w.unsqueeze(-1)).sum(-2))
 
@@ -388,30 +320,17 @@ def sample_weights(mask: Tensor, ok: Tensor, dtype: torch.dtype) -> Tensor:
 
 
 def tuning_curve(
-    values: Tensor,
-    bank: Tensor,
-    sigma: float | Tensor,
-    mask: Tensor | None = None,
-    *,
+    values: Tensor, bank: Tensor, sigma: float | Tensor, mask: Tensor | None = None, *,
     log_space: bool = False,
-) -> Tensor:
-    """Tuning curve averaged over samples: the mean of :func:`gaussian_tuning` over the last dim.
+) -> Tensor:  # fmt: skip
+    """The mean of :func:`gaussian_tuning` over the last dimension's (masked) samples.
 
-    ``curve[..., k] = sum_n m[..., n] r[..., n, k] / sum_n m[..., n]``, and 0 where a row has
-    no sample (``sum_n m = 0``), so an empty row is a zero curve (a read-out then reports its
-    fill value with zero confidence). Masked-out samples may hold anything, NaN included.
-
-    Args:
-        values: Samples along the last dimension.
-        bank: The bank, ascending.
-        sigma: Tuning width (natural-log units when ``log_space``).
-        mask: Which samples count; all of them if ``None``.
-        log_space: Tune in log space (see :func:`gaussian_tuning`).
+    ``curve[..., k] = sum_n m_n r[..., n, k] / sum_n m_n``; a row without samples is a zero
+    curve (read out as its fill value, confidence 0). Masked-out samples may hold NaN.
+    Arguments as :func:`gaussian_tuning`; ``mask``: which samples count (all if ``None``).
 
     Shape:
-        - values: ``(*, N)``
-        - mask: ``(*, N)``, bool
-        - Output: ``(*, K)``
+        - values, mask (bool): ``(*, N)``; output: ``(*, K)``
 
     Example:
         >>> v = torch.tensor([[10.0, 10.0, float("nan")]])
@@ -435,26 +354,18 @@ def tuning_curve(
 
 
 def window_curve(
-    u: Tensor,
-    w: Tensor,
-    rows: Tensor,
-    n_rows: int,
-    coords: Tensor,
-    step: float | None,
-    scale: Tensor | float,
-    margin: int,
-) -> Tensor:
+    u: Tensor, w: Tensor, rows: Tensor, n_rows: int, coords: Tensor, step: float | None,
+    scale: Tensor | float, margin: int,
+) -> Tensor:  # fmt: skip
     """The averaged curves ``curve[r, k] = sum_p w_p exp(-scale (u_p - coords_k)^2)`` over the
-    samples ``p`` of row ``r``, evaluated only on the bank window that their read-out needs.
+    samples ``p`` of each row ``r``, evaluated only on the bank window their read-out needs.
 
-    A sum of Gaussians of one width rises below its smallest centre and falls above its
-    largest, so its argmax lies between the bank entries bracketing ``[min u, max u]``;
-    with ``margin`` more entries on each side (the read-out's neighbours and rounding)
-    every entry a read-out looks at is evaluated; entries outside are 0. ``step`` is the
-    coordinates' uniform spacing (``None``: not uniform, the whole bank is evaluated). The
-    samples are summed one after the other (``index_add``), so an entry does not depend on
-    the window's width, hence not on the other rows. The kernel of the distance-only torch
-    backend (:mod:`layers.backends`); floor-level entries are not dropped here.
+    A sum of equal-width Gaussians rises below its smallest centre and falls above its
+    largest, so its argmax lies between the entries bracketing ``[min u, max u]``; with
+    ``margin`` entries more on each side every entry a read-out looks at is evaluated, the
+    others are 0. ``step``: the coordinates' uniform spacing (``None``: the whole bank).
+    Samples are summed in order (``index_add``), so an entry does not depend on the window.
+    Floor-level entries are not dropped here.
 
     Shape:
         - u, w, rows: ``(P,)`` (``rows`` long, in ``[0, n_rows)``); coords: ``(K,)``
@@ -476,9 +387,8 @@ def window_curve(
     has = umin <= umax
     lo = torch.where(has, (umin - coords[0]) / step, 0.0).clamp_(-1e6, 1e6)
     hi = torch.where(has, (umax - coords[0]) / step, 0.0).clamp_(-1e6, 1e6)
-    # the bracket, clamped into the bank, then widened by the margin: where every input
-    # lies beyond an end of the bank the argmax is that end, and its read-out neighbours
-    # must be in the window too
+    # the bracket clamped into the bank, then widened by the margin (inputs beyond an end
+    # read that end, and its read-out neighbours must be in the window too)
     j_lo = (torch.floor(lo).clamp_(0, nk - 1) - margin).clamp_(min=0).long()
     j_hi = (torch.ceil(hi).clamp_(0, nk - 1) + margin).clamp_(max=nk - 1).long()
     width = int((j_hi - j_lo).max()) + 1
@@ -500,8 +410,8 @@ class Readout(NamedTuple):
 
     Attributes:
         value: The read-out, in the bank's units; the fill value where the curve is all zero.
-        peak: The curve's maximum (the winner's response), 0 for an all-zero curve; use it as
-            the estimate's confidence.
+        peak: The curve's maximum (the winner's response; 0 for an all-zero curve): the
+            estimate's confidence.
     """
 
     value: Tensor
@@ -511,12 +421,9 @@ class Readout(NamedTuple):
 def _weighted_mean_around(
     weights: Tensor, coords: Tensor, idx: Tensor, neighbors: int, allowed: Tensor | None = None
 ) -> tuple[Tensor, Tensor]:
-    """Weighted mean of ``coords`` at ``idx`` and its ``+-neighbors`` along the last dim.
-
-    ``weights`` is ``(*, M)``, ``coords`` either ``(M,)`` or ``(*, M)``; ``allowed`` (same
-    shape as the gathered window, bool) further restricts the neighbours. Returns the mean and
-    the sum of weights (0 where no weight: the mean is then 0, not NaN).
-    """
+    """``(mean, total)``: the ``weights``-weighted mean of ``coords`` (``(M,)`` or like
+    ``weights`` ``(*, M)``) at ``idx`` and its ``+-neighbors`` (and ``allowed``), and the
+    sum of the weights (the mean is 0, not NaN, without weight)."""
     m = weights.shape[-1]
     offsets = torch.arange(-neighbors, neighbors + 1, device=weights.device)
     nb = idx.unsqueeze(-1) + offsets
@@ -532,12 +439,16 @@ def _weighted_mean_around(
     return mean, total
 
 
+def _argmax_peak(curve: Tensor) -> tuple[Tensor, Tensor]:
+    idx = torch.argmax(curve, dim=-1)
+    return idx, torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
+
+
 def readout(
     curve: Tensor, coords: Tensor, neighbors: int, log_space: bool, fill: float | Tensor
 ) -> Readout:
     """:func:`tuning_readout` on trusted inputs: ``coords`` is ``log bank`` when ``log_space``."""
-    idx = torch.argmax(curve, dim=-1)
-    peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
+    idx, peak = _argmax_peak(curve)
     mean, total = _weighted_mean_around(curve, coords, idx, neighbors)
     value = torch.exp(mean) if log_space else mean
     good = (peak > 0) & (total > 0)
@@ -550,8 +461,7 @@ def signed_readout(
     """:func:`signed_tuning_readout` on trusted inputs (``positive = bank > 0``,
     ``log_abs = log|bank|``)."""
     m = curve.shape[-1]
-    idx = torch.argmax(curve, dim=-1)
-    peak = torch.gather(curve, -1, idx.unsqueeze(-1)).squeeze(-1)
+    idx, peak = _argmax_peak(curve)
     offsets = torch.arange(-neighbors, neighbors + 1, device=curve.device)
     nb = (idx.unsqueeze(-1) + offsets).clamp(0, m - 1)
     same = positive[nb] == positive[idx].unsqueeze(-1)
@@ -561,7 +471,7 @@ def signed_readout(
     return Readout(torch.where(good, sign * torch.exp(mean), fill), torch.where(good, peak, 0.0))
 
 
-def _check_curve(curve: object, bank: object) -> tuple[Tensor, Tensor]:
+def _check_curve(curve: object, bank: object, neighbors: object) -> tuple[Tensor, Tensor, int]:
     c = check_floating("curve", check_tensor("curve", curve))
     b = check_bank("bank", bank).to(dtype=c.dtype, device=c.device)
     if c.dim() < 1 or c.shape[-1] != b.shape[0]:
@@ -569,38 +479,26 @@ def _check_curve(curve: object, bank: object) -> tuple[Tensor, Tensor]:
             f"curve: expected shape (*, K) = (*, {b.shape[0]}) (K = len(bank)), "
             f"got {tuple(c.shape)}"
         )
-    return c, b
+    return c, b, check_int("neighbors", neighbors)
 
 
 def tuning_readout(
-    curve: Tensor,
-    bank: Tensor,
-    neighbors: int = 1,
-    *,
-    log_space: bool = False,
+    curve: Tensor, bank: Tensor, neighbors: int = 1, *, log_space: bool = False,
     fill: float | None = None,
-) -> Readout:
-    """Read a tuning curve out: argmax, then the response-weighted mean of the winner's window.
-
-    The window is the argmax and its ``neighbors`` neighbours on each side (clipped at the
-    bank's ends); the mean is taken over ``log bank`` when ``log_space`` and exponentiated.
+) -> Readout:  # fmt: skip
+    """Read tuning curves out: the argmax, then the response-weighted mean of it and its
+    ``neighbors`` on each side (clipped at the ends; over ``log bank`` when ``log_space``).
 
     Args:
         curve: Non-negative tuning curves over the bank.
         bank: The bank, ascending.
         neighbors: Neighbours on each side of the winner (``0``: plain argmax).
         log_space: Average in log space (log-sampled banks).
-        fill: Value reported where a curve is all zero (no samples, or every response
-            underflowed): its ``peak`` is then 0. ``None`` means the bank's upper end
-            (``bank[-1]``), i.e. "far" for the distance banks.
-
-    Returns:
-        :class:`Readout` ``(value, peak)``, each of shape ``(*)``.
+        fill: Value where a curve is all zero (its ``peak`` is then 0); ``None``: the bank's
+            upper end, "far" for the distance banks.
 
     Shape:
-        - curve: ``(*, K)``
-        - bank: ``(K,)``
-        - Output: ``value`` and ``peak`` ``(*)``
+        - curve: ``(*, K)``; bank: ``(K,)``; output: :class:`Readout` of ``(*)`` tensors
 
     Example:
         >>> bank = torch.tensor([1.0, 2.0, 3.0, 4.0])
@@ -609,43 +507,31 @@ def tuning_readout(
         >>> tuning_readout(torch.zeros(4), bank, fill=0.0)
         Readout(value=tensor(0.), peak=tensor(0.))
     """
-    c, b = _check_curve(curve, bank)
-    k = check_int("neighbors", neighbors)
-    if log_space and not bool((b > 0).all()):
-        raise InputError("bank: a log-space read-out needs a positive bank")
+    c, b, k = _check_curve(curve, bank, neighbors)
+    _positive_bank(b, "a log-space read-out", log_space)
     return readout(c, coordinates(b, log_space), k, log_space, b[-1] if fill is None else fill)
 
 
 def signed_tuning_readout(
     curve: Tensor, bank: Tensor, neighbors: int = 1, *, fill: float = 0.0
 ) -> Readout:
-    """Read out a signed log bank (eq. 11): log ``|b|`` among same-sign neighbours.
-
-    The argmax picks the winner; its window (``+-neighbors``, clipped at the bank's ends)
-    keeps only entries of the winner's sign; the response-weighted mean of ``log|b|`` there is
-    exponentiated and given the winner's sign.
-
-    Args:
-        curve: Non-negative tuning curves over the bank.
-        bank: A signed bank without zeros, ascending (e.g. :func:`signed_log_bank`).
-        neighbors: Neighbours on each side of the winner.
-        fill: Value reported where a curve is all zero (its ``peak`` is then 0).
-
-    Shape:
-        - curve: ``(*, K)``
-        - bank: ``(K,)``
-        - Output: ``value`` and ``peak`` ``(*)``
+    """Read out a signed log bank (eq. 11): as :func:`tuning_readout`, the window keeping
+    only entries of the winner's sign, averaged in ``log|b|``, with the winner's sign.
+    ``bank``: a signed bank without zeros (:func:`signed_log_bank`).
 
     Example:
         >>> bank = torch.tensor([-4.0, -2.0, -1.0, 1.0, 2.0, 4.0])
         >>> signed_tuning_readout(torch.tensor([0.0, 0.0, 1.0, 1.0, 0.0, 0.0]), bank).value
         tensor(-1.)
     """
-    c, b = _check_curve(curve, bank)
-    k = check_int("neighbors", neighbors)
+    c, b, k = _check_curve(curve, bank, neighbors)
+    _nonzero_bank(b)
+    return signed_readout(c, b > 0, torch.log(b.abs()), k, float(fill))
+
+
+def _nonzero_bank(b: Tensor) -> None:
     if not bool((b != 0).all()):
         raise InputError("bank: a signed log bank must not contain 0")
-    return signed_readout(c, b > 0, torch.log(b.abs()), k, float(fill))
 
 
 def uniform_step(coords: Tensor, rtol: float = 1e-3) -> float | None:
@@ -688,14 +574,9 @@ def bank_window(g: Tensor, step: float, neighbors: int) -> Window:
 
 
 def _readout_window(u: Tensor, win: Window, scale: Tensor | float, neighbors: int) -> Tensor:
-    """The per-element read-out's mean coordinate on a uniform bank, windowed.
-
-    A Gaussian peaks at the bank entry nearest its input: the winner is the rounded position
-    ``(u - g_0) / step`` up to one entry, so only a window of ``2 neighbors + 3`` entries
-    around it is evaluated, with the same winner as the full evaluation and the same value
-    up to rounding. Weights are relative to the winner's, so values far outside the bank
-    still read out its nearest end.
-    """
+    """The per-element read-out's mean coordinate on a uniform bank: the winner is the
+    rounded position ``(u - g_0) / step`` up to one entry, so only ``2 neighbors + 3``
+    entries around it are evaluated (the full evaluation's winner, its value to rounding)."""
     k = neighbors
     half = k + 1
     centre = torch.round((u - win.g0) / win.step).clamp(0, win.n - 1).to(torch.long)
@@ -716,14 +597,10 @@ def _readout_window(u: Tensor, win: Window, scale: Tensor | float, neighbors: in
 def _readout_window_planes(
     u: Tensor, centre: Tensor, tuned: Tensor, coords: Tensor, scale: Tensor | float, half: int
 ) -> Tensor:
-    """:func:`_readout_window` for ``neighbors = 1``, by planes.
-
-    The same arithmetic as the general window, with each window entry a separate ``(*)``
-    tensor instead of a trailing dimension of 5, whose gathers, arg-max and sums are slow.
-    Where the winner is the middle entry (nearly every value) its neighbours are the
-    window's entries 1 and 3; the few others take the general window. ``half`` is 2 (padded
-    position ``centre + 2`` holds bank entry ``centre``).
-    """
+    """:func:`_readout_window` for ``neighbors = 1`` (``half = 2``) by planes: each window
+    entry a ``(*)`` tensor, not a trailing dimension of 5 (slow gathers and sums). Where the
+    middle entry wins (nearly always) its neighbours are entries 1 and 3; the others take
+    the general window."""
     c = centre.reshape(-1)
     uf = u.reshape(-1)
     floor = exp_floor(u.dtype)
@@ -753,13 +630,8 @@ def _readout_window_planes(
 def per_element_readout(values: Tensor, plan: BankPlan, log_space: bool) -> Tensor:
     """:func:`gaussian_readout` on trusted inputs, the bank a :class:`BankPlan` (evaluated in
     full where its ``window`` is ``None``)."""
-    g, bank, scale, neighbors, window = (
-        plan.coords,
-        plan.bank,
-        plan.scale,
-        plan.neighbors,
-        plan.window,
-    )
+    g, bank, scale = plan.coords, plan.bank, plan.scale
+    neighbors, window = plan.neighbors, plan.window
     if log_space:
         info = torch.finfo(values.dtype)
         u = torch.log(values.clamp(min=info.tiny, max=info.max))
@@ -781,39 +653,21 @@ def per_element_readout(values: Tensor, plan: BankPlan, log_space: bool) -> Tens
 
 
 def gaussian_readout(
-    values: Tensor,
-    bank: Tensor,
-    sigma: float | Tensor,
-    neighbors: int = 1,
-    *,
+    values: Tensor, bank: Tensor, sigma: float | Tensor, neighbors: int = 1, *,
     log_space: bool = False,
-) -> Tensor:
-    """Per-element read-out of each value's own tuning curve (the per-pixel ``|V|`` of eq. 10).
+) -> Tensor:  # fmt: skip
+    """Per-element read-out of each value's own tuning curve (eq. 10's per-pixel ``|V|``).
 
-    Equivalent to ``tuning_readout(gaussian_tuning(values, bank, sigma), bank, neighbors)``
-    (in log space when ``log_space``), evaluated stably: the argmax is taken on the log
-    responses ``-(g(v) - g(b_k))^2 / (2 sigma^2)`` and the weights are normalised by the
-    winner's response, so values far outside the bank still read out the nearest end instead
-    of underflowing. On a uniformly spaced bank (linear, or log-uniform with ``log_space``)
-    only the window of ``2 neighbors + 3`` entries around the nearest entry is evaluated
-    (same winner, same value to rounding); other banks are evaluated in full.
-
-    Args:
-        values: The inputs. With ``log_space``, values ``<= 0`` read exactly the bank's
-            lower end (a zero ``|V|`` is below any positive bank) and ``+inf`` exactly the
-            upper end. NaN inputs give NaN: mask them before.
-        bank: The bank, ascending.
-        sigma: Tuning width (natural-log units when ``log_space``).
-        neighbors: Neighbours on each side of the winner (``0``: plain argmax).
-        log_space: Tune and average in log space.
-
-    Returns:
-        The read-out values, in the bank's units.
+    ``tuning_readout(gaussian_tuning(values, bank, sigma), bank, neighbors)``, evaluated
+    stably: the argmax is taken on the exponents and the weights are relative to the
+    winner's, so values far outside the bank read the nearest end instead of underflowing.
+    On a uniformly spaced bank (log-uniform with ``log_space``) only the ``2 neighbors + 3``
+    entries around the nearest one are evaluated (same winner, same value to rounding).
+    With ``log_space``, values ``<= 0`` read exactly the bank's lower end and ``+inf`` its
+    upper end; NaN gives NaN. Arguments as :func:`gaussian_tuning` and :func:`tuning_readout`.
 
     Shape:
-        - values: ``(*)``
-        - bank: ``(K,)``
-        - Output: ``(*)``
+        - values: ``(*)``; bank: ``(K,)``; output: ``(*)``, the bank's units
 
     Example:
         >>> bank = log_bank(1e-5, 1e2, 245)
@@ -825,20 +679,19 @@ def gaussian_readout(
     b = check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
     s = as_scalar("sigma", sigma, values)
     k = check_int("neighbors", neighbors)
-    if log_space and not bool((b > 0).all()):
-        raise InputError("bank: a log-space read-out needs a positive bank")
+    _positive_bank(b, "a log-space read-out", log_space)
     return per_element_readout(
         values, bank_plan(b, s, k, log_space=log_space, rtol=1e-3), log_space
     )
 
 
 class BankPlan(NamedTuple):
-    """A model's bank as its plan holds it, built once by :func:`bank_plan`.
+    """A model's bank as its plan holds it (:func:`bank_plan`).
 
     Attributes:
         bank: ``(K,)`` the values, ascending.
         coords: ``(K,)`` the tuning coordinates: ``log bank`` for a log bank, else the values.
-        scale: ``1 / (2 sigma^2)`` (:func:`inverse_width`), the width conversion of the bank.
+        scale: ``1 / (2 sigma^2)`` (:func:`inverse_width`).
         step: The coordinates' uniform spacing; ``None`` where they are not uniform.
         neighbors: Read-out neighbours on each side of the winner.
         window: The padded coordinates of the windowed read-out (:func:`bank_window`), or
@@ -856,8 +709,8 @@ class BankPlan(NamedTuple):
 def bank_plan(
     bank: Tensor, sigma: float | Tensor, neighbors: int, *, log_space: bool, rtol: float = 1e-6
 ) -> BankPlan:
-    """The :class:`BankPlan` of a bank (float64) tuned with width ``sigma`` (natural-log
-    units when ``log_space``) and read out with ``neighbors``.
+    """The :class:`BankPlan` of a float64 bank tuned with width ``sigma`` (natural-log units
+    when ``log_space``) and read out with ``neighbors``.
 
     Example:
         >>> p = bank_plan(log_bank(1, 100, 99), 0.1, 1, log_space=True)
@@ -882,46 +735,36 @@ def cast(value: Any, like: Tensor) -> Any:
     return value
 
 
-def _leaves(plan: Any, prefix: str = "") -> list[tuple[str, Tensor]]:
-    out: list[tuple[str, Tensor]] = []
+def _walk(plan: Any, prefix: str, leaf: Any) -> Any:
+    """``plan`` rebuilt with each tensor ``t`` at field path ``name`` as ``leaf(name, t)``."""
+    fields = []
     for name, value in zip(plan._fields, plan, strict=True):
         if isinstance(value, Tensor):
-            out.append((prefix + name, value))
+            value = leaf(prefix + name, value)
         elif isinstance(value, tuple) and hasattr(value, "_fields"):
-            out += _leaves(value, f"{prefix}{name}_")
-    return out
+            value = _walk(value, f"{prefix}{name}_", leaf)
+        fields.append(value)
+    return type(plan)(*fields)
 
 
 class PlanModule(nn.Module):
     """A module whose buffers are the tensors of one plan (nested named tuples, e.g.
     :class:`BankPlan`), named by their field paths joined with ``_`` (``distance_bank``).
 
-    :attr:`plan` rebuilds the plan from the buffers (so it follows ``.to()``), and
-    :meth:`plan_for` is it in an input's dtype and device (:func:`cast`, kept per dtype and
-    device).
+    :attr:`plan` rebuilds the plan from the buffers (so it follows ``.to()``);
+    :meth:`plan_for` is it in an input's dtype and device (:func:`cast`, kept per both).
     """
 
     def __init__(self, plan: Any) -> None:
         super().__init__()
-        self._template = plan
+        self.template = plan
         self._casts: dict[tuple[torch.dtype, torch.device], Any] = {}
-        for name, value in _leaves(plan):
-            self.register_buffer(name, value, persistent=False)
-
-    def _rebuild(self, plan: Any, prefix: str) -> Any:
-        fields = []
-        for name, value in zip(plan._fields, plan, strict=True):
-            if isinstance(value, Tensor):
-                value = getattr(self, prefix + name)
-            elif isinstance(value, tuple) and hasattr(value, "_fields"):
-                value = self._rebuild(value, f"{prefix}{name}_")
-            fields.append(value)
-        return type(plan)(*fields)
+        _walk(plan, "", lambda name, t: self.register_buffer(name, t, persistent=False))
 
     @property
     def plan(self) -> Any:
         """The plan, its tensors the module's buffers."""
-        return self._rebuild(self._template, "")
+        return _walk(self.template, "", lambda name, _: getattr(self, name))
 
     def plan_for(self, like: Tensor) -> Any:
         """:attr:`plan` in ``like``'s dtype and on its device."""
@@ -936,21 +779,17 @@ class PlanModule(nn.Module):
 
 
 # --------------------------------------------------------------------------------------------
-# Module twins
+# Module twins: the bank and width as buffers (a tensor bank is copied into float64)
+
+
+def _buffer_bank(bank: Tensor | Bank) -> Tensor:
+    if isinstance(bank, Bank):
+        return bank.values()
+    return check_bank("bank", bank).detach().to(torch.float64).clone()
 
 
 class GaussianTuning(nn.Module):
-    """Module twin of :func:`gaussian_tuning`: a fixed bank and width as buffers.
-
-    Args:
-        bank: The bank ``b_k``, ascending: a tensor (copied into a float64 buffer) or a
-            :class:`Bank`.
-        sigma: Tuning width (natural-log units when ``log_space``).
-        log_space: Tune in log space.
-
-    Shape:
-        - Input: ``(*)``
-        - Output: ``(*, K)``
+    """Module twin of :func:`gaussian_tuning`; ``bank`` a tensor or a :class:`Bank`.
 
     Example:
         >>> m = GaussianTuning(Bank(1, 100, 99), 0.1, log_space=True)
@@ -964,14 +803,10 @@ class GaussianTuning(nn.Module):
     def __init__(self, bank: Tensor | Bank, sigma: float, *, log_space: bool = False) -> None:
         super().__init__()
         b = _buffer_bank(bank)
-        if log_space and not bool((b > 0).all()):
-            raise InputError("bank: log-space tuning needs a positive bank")
+        _positive_bank(b, "log-space tuning", log_space)
         self.register_buffer("bank", b, persistent=False)
-        self.register_buffer(
-            "sigma",
-            torch.tensor(check_positive("sigma", sigma), dtype=torch.float64),
-            persistent=False,
-        )
+        sd = torch.tensor(check_positive("sigma", sigma), dtype=torch.float64)
+        self.register_buffer("sigma", sd, persistent=False)
         self.log_space = log_space
 
     def forward(self, values: Tensor) -> Tensor:
@@ -982,11 +817,7 @@ class GaussianTuning(nn.Module):
 
 
 class TuningCurve(GaussianTuning):
-    """Module twin of :func:`tuning_curve`: responses averaged over the last input dimension.
-
-    Shape:
-        - values: ``(*, N)``; mask: ``(*, N)`` bool or ``None``
-        - Output: ``(*, K)``
+    """Module twin of :func:`tuning_curve`; arguments as :class:`GaussianTuning`.
 
     Example:
         >>> m = TuningCurve(log_bank(1, 100, 99), 0.1, log_space=True)
@@ -999,18 +830,8 @@ class TuningCurve(GaussianTuning):
 
 
 class TuningReadout(nn.Module):
-    """Module twin of :func:`tuning_readout` (and, with ``signed``, :func:`signed_tuning_readout`).
-
-    Args:
-        bank: The bank, ascending (a tensor or a :class:`Bank`).
-        neighbors: Neighbours on each side of the winner.
-        log_space: Average in log space (ignored when ``signed``, which always is).
-        signed: Read a signed log bank out (eq. 11).
-        fill: Value for all-zero curves; ``None``: ``bank[-1]`` (``0.0`` when ``signed``).
-
-    Shape:
-        - Input: ``(*, K)``
-        - Output: :class:`Readout` of ``(*)`` tensors
+    """Module twin of :func:`tuning_readout`, and with ``signed`` of
+    :func:`signed_tuning_readout` (then ``fill`` ``None`` is 0 and ``log_space`` ignored).
 
     Example:
         >>> m = TuningReadout(torch.tensor([1.0, 2.0, 3.0]))
@@ -1021,14 +842,9 @@ class TuningReadout(nn.Module):
     bank: Tensor
 
     def __init__(
-        self,
-        bank: Tensor | Bank,
-        neighbors: int = 1,
-        *,
-        log_space: bool = False,
-        signed: bool = False,
-        fill: float | None = None,
-    ) -> None:
+        self, bank: Tensor | Bank, neighbors: int = 1, *, log_space: bool = False,
+        signed: bool = False, fill: float | None = None,
+    ) -> None:  # fmt: skip
         super().__init__()
         b = _buffer_bank(bank)
         self.register_buffer("bank", b, persistent=False)
@@ -1036,10 +852,10 @@ class TuningReadout(nn.Module):
         self.log_space = log_space
         self.signed = signed
         self.fill = fill
-        if signed and not bool((b != 0).all()):
-            raise InputError("bank: a signed log bank must not contain 0")
-        if log_space and not signed and not bool((b > 0).all()):
-            raise InputError("bank: a log-space read-out needs a positive bank")
+        if signed:
+            _nonzero_bank(b)
+        else:
+            _positive_bank(b, "a log-space read-out", log_space)
 
     def forward(self, curve: Tensor) -> Readout:
         if self.signed:
@@ -1051,12 +867,8 @@ class TuningReadout(nn.Module):
 
 
 class GaussianReadout(GaussianTuning):
-    """Module twin of :func:`gaussian_readout` (per-element tuning and read-out); arguments
-    as :class:`GaussianTuning`, and ``neighbors`` on each side of the winner.
-
-    Shape:
-        - Input: ``(*)``
-        - Output: ``(*)``
+    """Module twin of :func:`gaussian_readout`; arguments as :class:`GaussianTuning`, and
+    ``neighbors``.
 
     Example:
         >>> m = GaussianReadout(Bank(1e-5, 1e2, 245), 1.0, log_space=True)

@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from layers.checks import InputError, check_int, check_positive
+from layers.params import DEFAULT_MOUNT_HEIGHT
 
 __all__ = ["Camera", "camera_to_world", "pose_frame", "world_to_camera"]
 
@@ -47,7 +48,7 @@ class Camera:
     height: int = 50
     plane_size: float = 1.0
     max_range: float = 1000.0
-    mount_height: float = 10.0
+    mount_height: float = DEFAULT_MOUNT_HEIGHT
 
     def __post_init__(self) -> None:
         check_positive("fov_deg", self.fov_deg)

@@ -15,8 +15,9 @@ import pytest
 import torch
 
 from layers import BACKENDS, FlowParams, FlowPerception, StereoPerception, native
-from layers.backends import crop_columns, resolve
+from layers.backends import resolve
 from layers.flow import rotational_flow
+from layers.stereo import crop_columns
 
 HAVE_NATIVE = native.available()
 TESTED = [b for b in ("torch", "native") if b != "native" or HAVE_NATIVE]

@@ -437,3 +437,20 @@ def test_exceptions_name_the_argument(grid_of, focal):
         FlowParams(speed_bank=Bank(1e-2, 1e2, 180, "log"))
     with pytest.raises(ValueError, match="directions_deg"):
         FlowWallDistance(x, y, focal, directions_deg=(80.0,))
+
+
+def test_every_hcam_default_is_the_declared_mount_height():
+    import inspect
+
+    import layers
+    from layers import perception
+
+    takers = [layers.translational_speed, layers.flow_wall_distance, layers.flow_perception,
+              layers.TranslationalSpeed, layers.FlowWallDistance, layers.FlowPerception,
+              layers.flow.flow_plan, perception.FlowPerception]  # fmt: skip
+    for fn in takers:
+        assert inspect.signature(fn).parameters["hcam"].default == layers.DEFAULT_MOUNT_HEIGHT
+    plan = layers.FlowPerception(*torch.meshgrid(torch.linspace(-.4, .4, 5),
+                                                 torch.linspace(-.4, .4, 5), indexing="xy"),
+                                 0.18).plan  # fmt: skip
+    assert float(plan.hcam) == layers.DEFAULT_MOUNT_HEIGHT == 10.0

@@ -161,10 +161,6 @@ def _check_omega(omega: object, batch: int, ref: Tensor) -> Tensor:
     return om.to(dtype=ref.dtype, device=ref.device)
 
 
-# --------------------------------------------------------------------------------------------
-# The plan
-
-
 class SpeedPlan(NamedTuple):
     """Eq. 11's signed bank split: ``mags`` its distinct magnitudes (a log :class:`BankPlan`
     with the width ``s_v`` and the read-out), ``inverse`` the magnitude of each signed entry,
@@ -257,10 +253,6 @@ def flow_plan(
     )  # fmt: skip
 
 
-# --------------------------------------------------------------------------------------------
-# Eq. 3's rotation
-
-
 def rotational_flow_kernel(c_rot: Tensor, xy: Tensor, f: float, omega: Tensor) -> Tensor:
     """:func:`rotational_flow` from the grid terms ``c_rot = f^2 + x^2`` and ``xy = x y``
     ``(H, W)`` (:class:`FlowPlan`) and ``omega`` ``(B,)``: ``(B, 2, H, W)``."""
@@ -299,10 +291,6 @@ def translational_flow(flow: Tensor, x: Tensor, y: Tensor, f: float, omega: Tens
     xg = check_shape("x", x, fl.shape[-2:]).to(fl).contiguous()
     yg = check_shape("y", y, fl.shape[-2:]).to(fl).contiguous()
     return fl - rotational_flow(xg, yg, f, om)
-
-
-# --------------------------------------------------------------------------------------------
-# Eq. 9
 
 
 def yaw_curve_kernel(
@@ -449,10 +437,6 @@ def yaw_rate(
     return _yaw_estimate(*_yaw_curve(flow, x, y, f, params, valid))
 
 
-# --------------------------------------------------------------------------------------------
-# Eq. 10
-
-
 def reciprocal_depth_kernel(
     fl: Tensor, ok: Tensor, r_xy: Tensor, plan: BankPlan
 ) -> ReciprocalDepthMap:
@@ -498,10 +482,6 @@ def reciprocal_depth(
     fl, xg, yg, ok = check_flow(flow_t, x, y, valid)
     plan = cast(_depth_plan(params or FlowParams()), fl)
     return reciprocal_depth_kernel(fl, ok, torch.hypot(xg, yg), plan)
-
-
-# --------------------------------------------------------------------------------------------
-# Eq. 11
 
 
 def _ground_samples(
@@ -623,10 +603,6 @@ def translational_speed(
     h = as_scalar("hcam", hcam, fl)
     return translational_speed_kernel(fl, gr & ok & (yg != 0), xg, yg, check_positive("f", f),
                                       h, plan)  # fmt: skip
-
-
-# --------------------------------------------------------------------------------------------
-# Eq. 12
 
 
 def _flow_ranges(
@@ -755,10 +731,6 @@ def flow_wall_distance(
     plan = cast(flow_plan(p, xg, yg, f, hcam, directions_deg), fl)
     return flow_wall_distance_kernel(fl, use, plan.y, plan.columns, plan.cos_b, vt, defined,
                                      plan.distance, plan.bound)  # fmt: skip
-
-
-# --------------------------------------------------------------------------------------------
-# Module twins: their buffers are the tensors of a FlowPlan
 
 
 class _FlowModule(PlanModule):

@@ -1,35 +1,22 @@
 """The ``native`` backend of :mod:`layers.backends`, and how its C code is built and loaded.
 
-:file:`_native.c` does the arithmetic of the distance-only pipelines
-(:func:`layers.perception.stereo_pipeline`, :func:`~layers.perception.flow_pipeline` with
-``distances_only``) in plain loops, one frame after the other, so a batch is one call;
-:file:`_native.h` declares its parameter layout once, and `cffi
-<https://cffi.readthedocs.io>`_ reads that header and fills each field by name from the
-model's plan (:class:`layers.stereo.StereoPlan`, :class:`layers.flow.FlowPlan`; a field the
-plan does not give, or one the header does not know, is an error). Why C and not a
-library: the per-pixel read-out and segmentation are short chains of scalar branches that
-torch runs as dozens of whole-array passes; ``torch.compile`` gained little on them, and
-numba would add a JIT dependency whose first call compiles for seconds
-in every worker process. The C needs only the C library; it builds in about a second.
+:file:`_native.c` does the arithmetic of the distance-only pipelines in plain loops, a frame
+at a time, a batch per call; :file:`_native.h` declares its parameter layout, which `cffi
+<https://cffi.readthedocs.io>`_ fills by field name from the model's plan (a field missing
+on either side is an error). C rather than ``torch.compile`` (little gain on these chains of
+scalar branches) or numba (a JIT compile of seconds in every worker).
 
-- **Build** (:func:`build_library`): on first use, ``$CC`` (default ``cc``) compiles the
-  source with ``-O2 -ffp-contract=off`` (no fused multiply-adds: each product and sum is
-  rounded as in torch) and, where they work, ``-march=native -fopenmp-simd`` with glibc's
-  vector ``exp``/``log`` (libmvec); otherwise without them (``TORCHNAV_NATIVE_VECTOR=0``
-  forces that plain build). The library is named by a hash of the source, header, flags and
-  CPU.
-- **Where it is kept, and what is loaded**: ``$TORCHNAV_CACHE``, else
-  ``$XDG_CACHE_HOME/torchnav`` or ``~/.cache/torchnav``, created private (mode 0700). A
-  folder is used only if it is a real folder owned by the user and writable by nobody else;
-  a library is loaded only if it is a regular file (not a link) owned by the user and
-  writable by nobody else. Where the cache cannot be used, the library is built into a
-  private temporary folder of this process and loaded from there. A library that fails the
-  checks is never loaded: it is rebuilt in place when the folder is the user's own, or in a
-  private folder otherwise (a warning says so).
-- **Opting out**: ``TORCHNAV_NATIVE=0``. Without a working compiler the backend is
-  unavailable (``auto`` then runs ``torch``; :func:`status` says why).
-- **Threads**: a batch is split over ``torch.get_num_threads()`` threads (the C call
-  releases the GIL); a frame's result does not depend on its batch or thread.
+- **Build** (:func:`build_library`): ``$CC`` (default ``cc``) with ``-O2 -ffp-contract=off``
+  (each product and sum rounded as in torch) and, where they work, ``-march=native
+  -fopenmp-simd`` with glibc's vector ``exp``/``log`` (``TORCHNAV_NATIVE_VECTOR=0``: never);
+  the library is named by a hash of the source, header, flags and CPU.
+- **Cache** (:func:`cache_dir`): ``$TORCHNAV_CACHE``, else ``$XDG_CACHE_HOME/torchnav`` or
+  ``~/.cache/torchnav``, used only if it is a real folder of the user's, writable by nobody
+  else (else a private temporary folder); a library is loaded only if it is a regular file
+  of the user's writable by nobody else, and rebuilt otherwise (with a warning).
+- ``TORCHNAV_NATIVE=0`` disables it; without a compiler it is unavailable (:func:`status`
+  says why, ``auto`` runs ``torch``). A batch is split over ``torch.get_num_threads()``
+  threads (the call releases the GIL); a frame's result does not depend on its batch.
 """
 
 from __future__ import annotations
@@ -62,19 +49,10 @@ from layers.stereo import StereoPlan
 from layers.tuning import BankPlan, exp_floor, uniform_step
 
 __all__ = [
-    "CStruct",
-    "FlowKernel",
-    "NativeBuildError",
-    "StereoKernel",
-    "available",
-    "build_library",
-    "kernel",
-    "library_reason",
-    "load_library",
-    "status",
-    "supports",
-    "why_not",
-]
+    "CStruct", "FlowKernel", "NativeBuildError", "StereoKernel", "available", "build_library",
+    "cache_dir", "forget_libraries", "kernel", "library", "library_reason", "load_library",
+    "status", "supports", "why_not",
+]  # fmt: skip
 
 _HERE = Path(__file__).parent
 _FLAGS = (
@@ -90,13 +68,16 @@ class NativeBuildError(TorchnavError, OSError):
     """The native code cannot be built or loaded (no compiler, a failed build, no cffi)."""
 
 
+def _flag(name: str) -> bool:
+    return os.environ.get(name, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
 def _enabled() -> bool:
-    return os.environ.get("TORCHNAV_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
+    return _flag("TORCHNAV_NATIVE")
 
 
 def _vector_allowed() -> bool:
-    flag = os.environ.get("TORCHNAV_NATIVE_VECTOR", "1").strip().lower()
-    return flag not in ("0", "false", "no", "off")
+    return _flag("TORCHNAV_NATIVE_VECTOR")
 
 
 def _cpu() -> str:
@@ -107,10 +88,6 @@ def _cpu() -> str:
         return platform.processor()
     keep = [ln for ln in lines if ln.startswith(("model name", "flags"))]
     return "\n".join(sorted(set(keep)))
-
-
-# --------------------------------------------------------------------------------------------
-# Where libraries are kept, and which may be loaded
 
 
 def _private(path: Path, *, folder: bool) -> bool:
@@ -125,10 +102,9 @@ def _private(path: Path, *, folder: bool) -> bool:
     return kind and mine and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
 
 
-def _cache_dir() -> Path | None:
-    """The user's cache folder for compiled libraries, made private where it is new; ``None``
-    where no usable one exists (``$TORCHNAV_CACHE`` or the home cache is another user's, is
-    writable by others, or cannot be created)."""
+def cache_dir() -> Path | None:
+    """The user's cache folder for compiled libraries (see the module), made private where
+    it is new; ``None`` where it is another user's, writable by others, or cannot be made."""
     env = os.environ.get("TORCHNAV_CACHE")
     try:
         if env:
@@ -193,20 +169,14 @@ def _build_into(folder: Path, name: str, key: str, cc: str, sources: Sequence[Pa
 
 
 def build_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any, Any]:
-    """Build (or find cached) and load a C library whose interface is ``header``.
-
-    Args:
-        name: The library's name (its file is ``<name>-<hash>.so``).
-        sources: The C sources.
-        header: Plain C declarations, both ``#include``-d by the sources and read by cffi.
+    """Build (or find cached) and load the C library ``name`` (file ``<name>-<hash>.so``) of
+    ``sources``; ``header`` holds plain declarations, included by them and read by cffi.
 
     Returns:
-        ``(ffi, lib)``: the :class:`cffi.FFI` holding the header's declarations and the
-        loaded library.
+        ``(ffi, lib)``: the :class:`cffi.FFI` of the header and the loaded library.
 
     Raises:
-        NativeBuildError: native code is disabled, cffi or a compiler is missing, or the
-            build fails.
+        NativeBuildError: disabled, cffi or a compiler missing, or the build failed.
     """
     if not _enabled():
         raise NativeBuildError("disabled by TORCHNAV_NATIVE=0")
@@ -222,7 +192,7 @@ def build_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any
     key = hashlib.sha256(blob + meta).hexdigest()[:16]
     if shutil.which(cc) is None:
         raise NativeBuildError(f"no C compiler {cc!r} on PATH (set CC)")
-    folder = _cache_dir()
+    folder = cache_dir()
     if folder is None:
         folder = _scratch_dir()
     path = _build_into(folder, name, key, cc, sources, header)
@@ -241,12 +211,8 @@ _loaded_lock = threading.Lock()
 
 
 def load_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any, Any] | None:
-    """:func:`build_library`'s ``(ffi, lib)``, built once per process and ``name``; ``None``
-    where native code is disabled or does not build (:func:`library_reason` says why).
-
-    ``torchnav``'s C code (the walls renderer and the environment's step) is loaded through
-    it.
-    """
+    """:func:`build_library`'s ``(ffi, lib)``, built once per process and ``name`` (also
+    ``torchnav``'s C code); ``None`` where disabled or failed (:func:`library_reason`)."""
     with _loaded_lock:
         if name not in _loaded:
             try:
@@ -262,15 +228,22 @@ def library_reason(name: str) -> str:
     return _loaded[name][1] if name in _loaded else ""
 
 
+def forget_libraries() -> None:
+    """Forget what :func:`load_library` loaded or failed to build in this process, so that
+    its next call looks again (after the environment or the cache has changed)."""
+    with _loaded_lock:
+        _loaded.clear()
+
+
 # --------------------------------------------------------------------------------------------
 # The layers library
 
 _NAME = "layers-native"
 
 
-def _library() -> tuple[Any, Any] | None:
-    """The compiled kernels (:func:`load_library`), or ``None`` (disabled, or the build
-    failed)."""
+def library() -> tuple[Any, Any] | None:
+    """``(ffi, lib)`` of the compiled kernels (:func:`load_library`), or ``None`` (disabled,
+    or the build failed)."""
     if not _enabled():
         return None
     return load_library(_NAME, [_HERE / "_native.c"], _HERE / "_native.h")
@@ -278,14 +251,13 @@ def _library() -> tuple[Any, Any] | None:
 
 def available() -> bool:
     """Whether the native backend can run here (enabled, and the library built)."""
-    return _library() is not None
+    return library() is not None
 
 
 def status() -> dict[str, Any]:
-    """``{"native": bool, "vector": bool, "reason": str}``: whether the native backend is
-    available, whether it was built with the CPU's vector instructions and libmvec's
-    exp/log, and why not where it is unavailable."""
-    got = _library()
+    """``{"native": bool, "vector": bool, "reason": str}``: whether the backend is available,
+    built with the vector instructions and exp/log, and why not where it is unavailable."""
+    got = library()
     if got is not None:
         return {"native": True, "vector": bool(got[1].tn_vectorized()), "reason": ""}
     reason = "disabled by TORCHNAV_NATIVE=0" if not _enabled() else library_reason(_NAME)
@@ -293,9 +265,8 @@ def status() -> dict[str, Any]:
 
 
 def supports(params: StereoParams | FlowParams) -> bool:
-    """Whether the native backend runs these parameters here (it needs uniformly spaced
-    banks: the distance bank in log space, and for flow the yaw bank, the ``|V|`` bank in log
-    space and the speed magnitudes in log space)."""
+    """Whether the native backend runs these parameters here: it needs uniform banks (the
+    distance, ``|V|`` and speed-magnitude banks in log space, the yaw bank)."""
     banks = [torch.log(params.distance_bank.values())]
     if isinstance(params, FlowParams):
         speeds = params.speed_bank.values()
@@ -362,9 +333,8 @@ _POOL: dict[int, ThreadPoolExecutor] = {}  # threads -> the pool kept for them
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
-    """A pool of ``threads`` threads, kept between calls: making one per call costs more
-    than a batch of a few hundred stereo frames (a child process after ``fork`` starts
-    without pools, since their threads do not survive it)."""
+    """A pool of ``threads`` threads, kept between calls (a new one costs more than a few
+    hundred stereo frames; a child after ``fork`` starts without)."""
     if threads not in _POOL:
         _POOL[threads] = ThreadPoolExecutor(threads, thread_name_prefix="torchnav-native")
     return _POOL[threads]
@@ -377,7 +347,7 @@ class _Kernel:
     """A native kernel with its filled structure; large batches split over torch's threads."""
 
     def __init__(self, plan: Any, kind: str, values: dict[str, Any], ndir: int) -> None:
-        got = _library()
+        got = library()
         if got is None:
             raise NativeBuildError(status()["reason"])
         self.plan = plan

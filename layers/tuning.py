@@ -39,10 +39,6 @@ __all__ = [
 ]  # fmt: skip
 
 
-# --------------------------------------------------------------------------------------------
-# Banks
-
-
 def _bank_values(lo: float, hi: float, n: int, log: bool, dtype: torch.dtype,
                  device: torch.device | str | None) -> Tensor:  # fmt: skip
     check_int("n", n, minimum=1)
@@ -171,10 +167,6 @@ def _positive_bank(b: Tensor, what: str, log_space: bool = True) -> None:
         raise InputError(f"bank: {what} needs a positive bank")
 
 
-# --------------------------------------------------------------------------------------------
-# The Gaussian
-
-
 def exp_floor(dtype: torch.dtype) -> float:
     """The exponent below which tunings are clamped or flushed: ``log(finfo.tiny) + 30``.
 
@@ -249,10 +241,6 @@ def drop_floor(curve: Tensor) -> Tensor:
         tensor([5.0000e-01, 0.0000e+00, 1.0000e-20])
     """
     return torch.where(curve > 2 * math.exp(exp_floor(curve.dtype)), curve, 0.0)
-
-
-# --------------------------------------------------------------------------------------------
-# Tuning
 
 
 def tuning_inputs(values: Tensor, mask: Tensor, log_space: bool) -> tuple[Tensor, Tensor]:
@@ -399,10 +387,6 @@ def window_curve(
         0, rows, g.mul_(w.unsqueeze(-1))
     )
     return torch.zeros(n_rows, nk, dtype=dt, device=dev).scatter_(1, cols, acc)
-
-
-# --------------------------------------------------------------------------------------------
-# Read-out
 
 
 class Readout(NamedTuple):
@@ -776,10 +760,6 @@ class PlanModule(nn.Module):
     def _apply(self, fn: Any, recurse: bool = True) -> Any:
         self._casts = {}
         return super()._apply(fn, recurse)
-
-
-# --------------------------------------------------------------------------------------------
-# Module twins: the bank and width as buffers (a tensor bank is copied into float64)
 
 
 def _buffer_bank(bank: Tensor | Bank) -> Tensor:

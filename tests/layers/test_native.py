@@ -18,6 +18,7 @@ import os
 import pickle
 import shutil
 import stat
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -33,9 +34,16 @@ DATA = Path(__file__).parent / "data" / "fig3_reference.npz"
 
 
 @pytest.fixture
-def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
+def forgetful() -> Iterator[None]:
+    """Nothing loaded before the test, and what it loaded forgotten after it."""
+    native.forget_libraries()
+    yield
+    native.forget_libraries()
+
+
+@pytest.fixture
+def fresh(forgetful: None, monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
     """A module state that has not tried to build yet, with its own cache folder."""
-    monkeypatch.setattr(native, "_loaded", {})
     monkeypatch.setenv("TORCHNAV_CACHE", str(tmp_path / "cache"))
     return tmp_path / "cache"
 
@@ -64,7 +72,7 @@ def test_builds_caches_and_loads_only_private_files(fresh: Path) -> None:
     (lib,) = fresh.glob("layers-native-*.so")
     assert stat.S_IMODE(lib.stat().st_mode) & 0o022 == 0
     stamp = lib.stat().st_mtime_ns
-    native._loaded.clear()  # a second process reuses the cached build
+    native.forget_libraries()  # a second process reuses the cached build
     assert native.available() and lib.stat().st_mtime_ns == stamp
 
 
@@ -75,7 +83,7 @@ def test_a_library_others_can_write_is_refused_and_rebuilt(fresh: Path) -> None:
     lib.unlink()  # (never rewrite a loaded library in place)
     lib.write_bytes(b"not a library: loading this would fail")
     lib.chmod(0o777)  # writable by everyone: anybody could have planted it
-    native._loaded.clear()
+    native.forget_libraries()
     with pytest.warns(RuntimeWarning, match="not a private file of this user"):
         assert native.available()
     assert stat.S_IMODE(lib.stat().st_mode) & 0o022 == 0 and lib.stat().st_size > 1000
@@ -98,7 +106,7 @@ def test_a_library_planted_by_another_user_is_never_loaded(fresh: Path) -> None:
     os.system(f"cc -shared -fPIC -o {lib} {planted}")
     os.chown(lib, 65534, 65534)  # owned by 'nobody'
     lib.chmod(0o755)
-    native._loaded.clear()
+    native.forget_libraries()
     with pytest.warns(RuntimeWarning, match="not a private file"):
         assert native.available()  # a load of the planted file would have exited the process
     assert lib.stat().st_uid == os.getuid()
@@ -106,23 +114,22 @@ def test_a_library_planted_by_another_user_is_never_loaded(fresh: Path) -> None:
 
 @needs_cc
 def test_a_cache_folder_of_others_is_not_used(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+    forgetful: None, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
     shared = tmp_path / "shared"
     shared.mkdir()
     shared.chmod(0o777)  # e.g. a folder under /tmp that every user can write
-    monkeypatch.setattr(native, "_loaded", {})
     monkeypatch.setenv("TORCHNAV_CACHE", str(shared))
-    assert native._cache_dir() is None
+    assert native.cache_dir() is None
     assert native.available()  # built into a private folder of this process instead
     assert list(shared.iterdir()) == []
     monkeypatch.delenv("TORCHNAV_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert native._cache_dir() == tmp_path / "xdg" / "torchnav"
+    assert native.cache_dir() == tmp_path / "xdg" / "torchnav"
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))  # the cache cannot be created
-    assert native._cache_dir() is None
+    assert native.cache_dir() is None
 
 
 @needs_cc
@@ -130,7 +137,7 @@ def test_plain_build_gives_the_same_distances(fresh: Path, monkeypatch: pytest.M
     """Without libmvec's vector exp/log (forced here) the scalar build agrees to rounding."""
     vector = _distances("native")
     monkeypatch.setenv("TORCHNAV_NATIVE_VECTOR", "0")
-    monkeypatch.setattr(native, "_loaded", {})
+    native.forget_libraries()
     assert native.status() == {"native": True, "vector": False, "reason": ""}
     for got, want in zip(_distances("native"), vector, strict=True):
         torch.testing.assert_close(got, want, rtol=1e-12, atol=0)
@@ -157,13 +164,13 @@ def test_disabled_or_failed_builds_leave_the_torch_backend(
     for got, want in zip(auto, _distances("torch"), strict=True):
         assert torch.equal(got, want)
     monkeypatch.setenv("CC", str(fresh.parent / "missing-cc"))
-    native._loaded.clear()
+    native.forget_libraries()
     assert "no C compiler" in native.status()["reason"]
 
 
 @needs_cc
 def test_structure_fields_are_filled_by_name() -> None:
-    ffi, _ = native._library()
+    ffi, _ = native.library()
     fields = [name for name, _ in ffi.typeof("tn_bank").fields]
     values = {"n": 3, "k": 1, "bank": np.zeros(3), "step": 1.0, "scale": 0.5, "q": 0.1}
     s = CStruct(ffi, "tn_bank", values)

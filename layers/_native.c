@@ -1,16 +1,10 @@
-/* The native backend of distance-only inference (layers.backends, layers.native).
- *
- * One function per equation and one composition per pipeline, the arithmetic of the
- * distance-only torch pipelines (layers.perception.stereo_pipeline, flow_pipeline), written
- * as loops over one frame at a time, in the torch path's order of operations, reading the
- * model's plan (layers.stereo.StereoPlan, layers.flow.FlowPlan). The Gaussian tuning is
- * written once (log_gauss). A distance differs from the torch backend's by rounding only: libm's (or
- * libmvec's) exp/log/hypot round differently from torch's SLEEF in the last bits, the
- * window curves' Gaussians come from a recurrence (within 5e-12 relative), and the
- * segmentation compares tuning exponents where their order is clear (see tune_gt). Compiled
- * without -ffast-math and with -ffp-contract=off (no fused multiply-adds). The parameter
- * layout is _native.h's.
- */
+/* The native backend of distance-only inference (layers.backends, layers.native): one
+ * function per equation and one composition per pipeline, the arithmetic of the distance-only
+ * torch pipelines in their order of operations, a frame at a time, reading the model's plan
+ * (the layout of _native.h). The Gaussian tuning is written once (log_gauss). A distance
+ * differs from the torch backend's by rounding only: libm's (or libmvec's) exp/log/hypot,
+ * the window curves' recurrence (within 5e-12 relative) and the segmentation's comparison
+ * of exponents (tune_gt). Compiled without -ffast-math, with -ffp-contract=off. */
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -60,10 +54,6 @@ static inline double gauss(double z, double scale, double efloor) {
     double e = log_gauss(z, scale, 0);
     return exp(e < efloor ? efloor : e);
 }
-
-/* ------------------------------------------------------------------ tuning */
-
-
 
 /* The segmentation compares the tunings tx = exp(ex), ty = exp(ey) (0 where the exponent is
  * at most the floor) with each other and with eta. exp is increasing and accurate to an ulp,
@@ -225,8 +215,6 @@ static void column_distances(int64_t ndir, int64_t h, const double *ranges, cons
     }
 }
 
-/* ------------------------------------------------------------------ stereo */
-
 /* eq. 8 (layers.stereo.stereo_ranges): the ranges f b / (d cos beta) at the direction
  * columns of the crop's disparity, and which count, mask, ranges [ndir*h] */
 static void stereo_ranges(const tn_stereo *s, const double *clean, const uint8_t *wall,
@@ -273,8 +261,6 @@ int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const
     free(bytes);
     return 0;
 }
-
-/* ------------------------------------------------------------------ flow */
 
 /* eq. 9 by rows (layers.flow._yaw_by_rows): for eq. 3's flow of yaw rate om the
  * residual is f y om on every valid pixel of a row */

@@ -11,6 +11,14 @@ parameters are a :class:`layers.params.FlowParams`. Degenerate cases never give 
 valid pixel gives ``omega = 0``, no ground pixel ``vt = 0``, each with confidence 0, and the
 distances then follow :attr:`FlowParams.no_ground`; a direction without wall samples reads
 "far" with confidence 0.
+
+The arguments every function shares: ``x``, ``y`` the image grid ``(H, W)`` (``y`` down; the
+ground at ``y > 0``), ``f`` the focal length in cm, ``params`` a :class:`FlowParams`
+(default Table 1's), ``valid`` ``(B, H, W)`` bool the pixels with a signal (non-finite flow is
+invalid either way), ``hcam`` the camera's height above the ground in cm, ``directions_deg``
+the visual directions in deg, positive to the right. Flows are ``(B, 2, H, W)`` in image
+cm/frame; a tensor argument not as documented raises :class:`layers.checks.ShapeError`,
+``DTypeError`` or ``InputTypeError``, a bad number :class:`layers.checks.InputError`.
 """
 
 from __future__ import annotations
@@ -77,14 +85,9 @@ _YAW_BLOCK = 1024
 
 
 class YawRateEstimate(NamedTuple):
-    """Yaw rate from flow (eq. 9).
-
-    Attributes:
-        omega: ``(B,)`` yaw rate in rad/frame, ``> 0`` turning right; 0 where
-            ``confidence`` is 0.
-        confidence: ``(B,)`` peak of the averaged tuning curve; 0 without valid pixels.
-        curve: ``(B, K)`` averaged tuning curve over the yaw-rate bank.
-    """
+    """Eq. 9: the yaw rate ``omega`` ``(B,)`` in rad/frame (``> 0`` turns right), its
+    ``confidence`` ``(B,)`` (the curve's peak; both 0 without valid pixels) and the averaged
+    ``curve`` ``(B, K)`` over the yaw bank."""
 
     omega: Tensor
     confidence: Tensor
@@ -92,29 +95,17 @@ class YawRateEstimate(NamedTuple):
 
 
 class ReciprocalDepthMap(NamedTuple):
-    """Per-pixel scaled reciprocal depth magnitude (eq. 10).
-
-    Attributes:
-        magnitude: ``(B, H, W)`` ``|V|`` in 1/frame; 0 at invalid pixels.
-        valid: ``(B, H, W)`` bool, pixels with a read-out (a signal, ``|(x, y)| > 0``).
-    """
+    """Eq. 10: the ``magnitude`` ``|V|`` ``(B, H, W)`` in 1/frame (0 where not ``valid``) and
+    the pixels with a read-out, ``valid`` ``(B, H, W)`` bool (a signal, ``|(x, y)| > 0``)."""
 
     magnitude: Tensor
     valid: Tensor
 
 
 class FlowDistanceEstimate(NamedTuple):
-    """Wall distances from flow along the visual directions (eq. 12).
-
-    Attributes:
-        distance: ``(B, L)`` range in cm; the bank's upper end ("far") where ``confidence``
-            is 0 and the distance is not ``bounded``.
-        confidence: ``(B, L)`` peak of the averaged tuning curve; 0 without a sample or a
-            defined ``vt``.
-        curve: ``(B, L, K)`` averaged tuning curves over the distance bank.
-        bounded: ``(B, L)`` bool: ``distance`` is the floor's visibility limit, an upper
-            bound, not a tuning estimate (:attr:`layers.FlowParams.no_ground`).
-    """
+    """Eq. 12: as :class:`layers.stereo.DistanceEstimate` (confidence 0 also without a
+    defined ``vt``), and ``bounded`` ``(B, L)`` bool: the ``distance`` is the floor's
+    visibility limit, an upper bound (:attr:`layers.FlowParams.no_ground`)."""
 
     distance: Tensor
     confidence: Tensor
@@ -123,14 +114,9 @@ class FlowDistanceEstimate(NamedTuple):
 
 
 class SpeedEstimate(NamedTuple):
-    """Translational speed from the ground (eq. 11).
-
-    Attributes:
-        v_trans: ``(B,)`` signed total translational speed ``vt = vz - a omega`` in
-            cm/frame; 0 where ``confidence`` is 0 (no ground pixel: undefined).
-        confidence: ``(B,)`` peak of the averaged tuning curve; 0 without ground pixels.
-        curve: ``(B, K)`` averaged tuning curve over the signed speed bank.
-    """
+    """Eq. 11: the signed translational speed ``v_trans`` ``vt = vz - a omega`` ``(B,)`` in
+    cm/frame, its ``confidence`` ``(B,)`` (both 0 without ground pixels: undefined) and the
+    ``curve`` ``(B, K)`` over the signed speed bank."""
 
     v_trans: Tensor
     confidence: Tensor
@@ -153,18 +139,9 @@ def check_flow(flow: object, x: Tensor, y: Tensor, valid: Tensor | None) -> tupl
     return fl, xg, yg, ok
 
 
-def _check_omega(omega: object, batch: int, ref: Tensor) -> Tensor:
-    if isinstance(omega, int | float) and not isinstance(omega, bool):
-        return torch.full((batch,), float(omega), dtype=ref.dtype, device=ref.device)
-    om = check_shape("omega", omega, ("B",), {"B": batch})
-    check_floating("omega", om)
-    return om.to(dtype=ref.dtype, device=ref.device)
-
-
 class SpeedPlan(NamedTuple):
-    """Eq. 11's signed bank split: ``mags`` its distinct magnitudes (a log :class:`BankPlan`
-    with the width ``s_v`` and the read-out), ``inverse`` the magnitude of each signed entry,
-    ``positive`` the entries' signs, ``log_abs`` ``log|vt_k|``, ``bank`` the signed bank."""
+    """Eq. 11's signed bank: its distinct magnitudes ``mags`` (a log :class:`BankPlan`), the
+    magnitude of each entry ``inverse``, their signs ``positive``, ``log|vt_k|``, the bank."""
 
     mags: BankPlan
     inverse: Tensor
@@ -182,8 +159,7 @@ def _speed_plan(p: FlowParams) -> SpeedPlan:
     return SpeedPlan(m, inverse, bank > 0, torch.log(bank.abs()), bank)
 
 
-def _yaw_plan(p: FlowParams) -> BankPlan:
-    """Eq. 9's bank in rad/frame with the width ``s_omega`` in rad/frame."""
+def _yaw_plan(p: FlowParams) -> BankPlan:  # in rad/frame
     return bank_plan(torch.deg2rad(p.yaw_bank_deg.values()), math.radians(p.sigma_yaw_deg),
                      p.neighbors, log_space=False)  # fmt: skip
 
@@ -195,19 +171,11 @@ def _depth_plan(p: FlowParams) -> BankPlan:
 
 class FlowPlan(NamedTuple):
     """Everything the flow models read, built once from a :class:`FlowParams` and the camera
-    (:func:`flow_plan`); float64, the grid's tensors on its device.
-
-    Attributes:
-        x, y: ``(H, W)`` the image grid; ``f``: the focal length.
-        hcam: The camera's height above the ground; ``offset``: eq. 3's ``a``.
-        r_xy, c_rot, xy: ``(H, W)`` ``|(x, y)|``, ``f^2 + x^2`` and ``x y`` (eq. 3's rotation).
-        y_nonzero: ``(H, W)`` bool, ``y != 0``.
-        directions_deg, columns, cos_b: The visual directions, their columns, ``(L, 1)``
-            ``cos beta`` (``None`` for a plan without directions).
-        bound: ``(L, H)`` the visibility limits of :attr:`FlowParams.no_ground` ``"bound"``
-            (``None`` for ``"far"`` or without directions).
-        yaw, depth, speed, distance: The banks of eqs. 9–12; ``segmentation``: eqs. 4–7.
-    """
+    (:func:`flow_plan`), float64 on the grid's device: the grid ``x, y`` ``(H, W)``, ``f``,
+    ``hcam``, eq. 3's ``offset`` ``a``, ``r_xy = |(x, y)|``, ``c_rot = f^2 + x^2``,
+    ``xy = x y``, ``y != 0``; the directions, their columns and ``(L, 1)`` ``cos beta``, the
+    ``(L, H)`` visibility limits of ``no_ground = "bound"`` (``None`` without directions or
+    for ``"far"``); the banks of eqs. 9–12 and the segmentation's constants."""
 
     x: Tensor
     y: Tensor
@@ -285,9 +253,12 @@ def translational_flow(flow: Tensor, x: Tensor, y: Tensor, f: float, omega: Tens
         >>> translational_flow(rot, x, y, 0.2, om).abs().max().item() < 1e-7
         True
     """
-    fl = check_shape("flow", flow, _FLOW)
-    check_floating("flow", fl)
-    om = _check_omega(omega, fl.shape[0], fl)
+    fl = check_floating("flow", check_shape("flow", flow, _FLOW))
+    if isinstance(omega, int | float) and not isinstance(omega, bool):
+        om = torch.full((fl.shape[0],), float(omega), dtype=fl.dtype, device=fl.device)
+    else:
+        om = check_floating("omega", check_shape("omega", omega, ("B",), {"B": fl.shape[0]}))
+        om = om.to(fl)
     xg = check_shape("x", x, fl.shape[-2:]).to(fl).contiguous()
     yg = check_shape("y", y, fl.shape[-2:]).to(fl).contiguous()
     return fl - rotational_flow(xg, yg, f, om)
@@ -384,20 +355,8 @@ def yaw_rate_curve(
     """Averaged yaw-rate tuning curve (eq. 9), ``mean_p exp(-r_k(p)^2 / (2 s_omega^2))`` with
     ``r_k = (ydot x - xdot y) - f y omega_k`` over the valid pixels (0 without any).
 
-    Args:
-        flow: Optic flow ``(xdot, ydot)`` in image cm/frame.
-        x: Image x coordinates.
-        y: Image y coordinates (down).
-        f: Focal length in cm.
-        params: ``yaw_bank_deg``, ``sigma_yaw_deg``, ``neighbors`` (default :class:`FlowParams`).
-        valid: Pixels with a signal; non-finite flow is invalid either way.
-
-    Raises:
-        ShapeError, DTypeError, InputTypeError, InputError: an argument not as documented.
-
     Shape:
-        - flow: ``(B, 2, H, W)``; x, y: ``(H, W)``; valid: ``(B, H, W)`` bool
-        - Output: ``(B, K)``
+        - flow: ``(B, 2, H, W)`` ``(xdot, ydot)``; output: ``(B, K)``
 
     Example:
         >>> x, y = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
@@ -421,11 +380,8 @@ def yaw_rate(
     flow: Tensor, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
     valid: Tensor | None = None,
 ) -> YawRateEstimate:  # fmt: skip
-    """Yaw rate of the camera from optic flow (eq. 9): :func:`yaw_rate_curve` read out
-    (arguments as there); without valid pixels ``omega = 0`` with confidence 0.
-
-    Shape:
-        - Output: omega, confidence ``(B,)``; curve ``(B, K)``
+    """Yaw rate of the camera from optic flow (eq. 9): :func:`yaw_rate_curve` read out,
+    a :class:`YawRateEstimate` (``omega = 0``, confidence 0 without valid pixels).
 
     Example:
         >>> x, y = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
@@ -457,20 +413,10 @@ def reciprocal_depth(
     ``log|(xt, yt)| - log|(x, y)|`` against ``log V_k`` and reads its own curve out
     (:func:`layers.tuning.gaussian_readout`).
 
-    Args:
-        flow_t: Translational flow ``(xt, yt)`` (:func:`translational_flow`).
-        x: Image x coordinates.
-        y: Image y coordinates (down).
-        params: ``reciprocal_depth_bank``, ``sigma_reciprocal_depth``, ``depth_neighbors``
-            (default :class:`FlowParams`).
-        valid: Pixels with a signal; the image centre and non-finite flow are invalid.
-
     Returns:
-        :class:`ReciprocalDepthMap`: 0 at invalid pixels; zero flow reads the bank's low end.
-
-    Shape:
-        - flow_t: ``(B, 2, H, W)``; x, y: ``(H, W)``; valid: ``(B, H, W)`` bool
-        - Output: two ``(B, H, W)`` tensors
+        :class:`ReciprocalDepthMap` of the translational flow ``flow_t``
+        (:func:`translational_flow`): 0 at invalid pixels (and the image centre), the bank's
+        low end for zero flow.
 
     Example:
         >>> x = torch.tensor([[0.1, -0.2]], dtype=torch.float64)
@@ -570,23 +516,10 @@ def translational_speed(
     pixels; the cosine depends only on the sign of ``vt_k``, the Gaussian only on ``|vt_k|``
     (each evaluated once). Read out by :func:`layers.tuning.signed_tuning_readout`.
 
-    Args:
-        flow_t: Translational flow ``(xt, yt)`` in image cm/frame.
-        x: Image x coordinates.
-        y: Image y coordinates (down; the ground is at ``y > 0``).
-        f: Focal length in cm.
-        ground: Ground pixels (segmentation of the ``|V|`` map).
-        params: ``speed_bank``, ``sigma_speed``, ``neighbors`` (default :class:`FlowParams`).
-        hcam: The camera's height above the ground in cm.
-        valid: Pixels with a signal (ground pixels are valid already).
-
     Returns:
-        :class:`SpeedEstimate`; without ground pixels (within about 3.6 cm of a wall) ``vt``
-        is undefined: 0 with confidence 0.
-
-    Shape:
-        - flow_t: ``(B, 2, H, W)``; x, y: ``(H, W)``; ground, valid: ``(B, H, W)`` bool
-        - Output: v_trans, confidence ``(B,)``; curve ``(B, K)``
+        :class:`SpeedEstimate` of the translational flow ``flow_t`` on the ``ground`` pixels
+        ``(B, H, W)`` bool (the ``|V|`` map's); without any (within about 3.6 cm of a wall)
+        ``vt`` is undefined: 0 with confidence 0.
 
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(0.1, 0.4, 4), torch.linspace(-.3, .3, 4),
@@ -693,28 +626,15 @@ def flow_wall_distance(
     same Gaussian as ``exp(-(log|t| - log|vt / Z_k (x, y)|)^2 / (2 sd^2))``).
 
     Args:
-        flow_t: Translational flow in image cm/frame.
-        x: Image x coordinates.
-        y: Image y coordinates (down).
-        f: Focal length in cm.
-        v_trans: ``vt`` in cm/frame (only ``|vt|`` enters).
-        wall: Wall pixels (segmentation of the ``|V|`` map).
-        params: ``distance_bank``, ``sigma_distance``, ``neighbors``, ``no_ground`` (default
-            :class:`FlowParams`).
-        directions_deg: Visual directions, deg, positive to the right.
-        v_trans_valid: Frames whose ``vt`` is defined (default ``v_trans != 0``); the others
-            follow :attr:`FlowParams.no_ground`.
-        valid: Pixels with a signal (wall pixels are valid already).
-        hcam: The camera's height above the ground in cm, for the visibility bound.
+        flow_t: Translational flow.
+        v_trans: ``(B,)`` ``vt`` in cm/frame (only ``|vt|`` enters).
+        wall: ``(B, H, W)`` bool, wall pixels (of the ``|V|`` map).
+        v_trans_valid: ``(B,)`` bool, frames whose ``vt`` is defined (default
+            ``v_trans != 0``); the others follow :attr:`FlowParams.no_ground`.
 
     Returns:
-        :class:`FlowDistanceEstimate`; "far" (``bank[-1]``) with confidence 0 without wall
-        samples, and without ``vt`` unless ``bounded``.
-
-    Shape:
-        - flow_t: ``(B, 2, H, W)``; x, y: ``(H, W)``; v_trans, v_trans_valid: ``(B,)``;
-          wall, valid: ``(B, H, W)`` bool
-        - Output: distance, confidence, bounded ``(B, L)``; curve ``(B, L, K)``
+        :class:`FlowDistanceEstimate` ``(B, L)`` (curves ``(B, L, K)``): "far" with
+        confidence 0 without wall samples, and without ``vt`` unless ``bounded``.
 
     Example:
         >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 9), torch.linspace(-.4, .4, 9),

@@ -8,6 +8,8 @@ distances (eq. 12). Each pipeline is one composition (:func:`stereo_pipeline`,
 (:meth:`StereoPerception.distances`, :mod:`layers.backends`) run. Distances are in cm along
 the visual directions, yaw rates in rad/frame, speeds in cm/frame; degenerate inputs read
 "far" (the distance bank's upper end) or 0 with confidence 0, never NaN (:mod:`layers.flow`).
+The arguments are those of :mod:`layers.stereo` and :mod:`layers.flow`; ``valid`` defaults
+to every pixel with a finite signal.
 """
 
 from __future__ import annotations
@@ -44,14 +46,12 @@ class StereoResult(NamedTuple):
     """Output of :class:`StereoPerception`.
 
     Attributes:
-        distances: ``(B, L)`` wall distances in cm for ``beta = (+60, 0, -60)`` deg; 100 cm
-            ("far") where ``confidence`` is 0.
-        confidence: ``(B, L)`` peak of each averaged tuning curve; 0 without wall samples.
-        curves: ``(B, L, 99)`` averaged distance tuning curves (eq. 8).
-        ground: ``(B, H, W)`` bool, ground pixels of the disparity map.
-        wall: ``(B, H, W)`` bool, wall pixels of the disparity map.
-        tune_x: ``(B, H, W)`` ground tuning map (eq. 5), 0 at junk pixels.
-        tune_y: ``(B, H, W)`` wall tuning map (eq. 6), 0 at junk pixels.
+        distances: ``(B, L)`` wall distances in cm along the directions; "far" (100 cm)
+            where ``confidence`` is 0.
+        confidence: ``(B, L)`` the peak of each averaged curve; 0 without wall samples.
+        curves: ``(B, L, K)`` the averaged distance tuning curves (eq. 8).
+        ground, wall: ``(B, H, W)`` bool, the disparity map's ground and wall pixels.
+        tune_x, tune_y: ``(B, H, W)`` the ground and wall tunings (eqs. 5, 6), 0 at junk.
     """
 
     distances: Tensor
@@ -67,27 +67,19 @@ class FlowResult(NamedTuple):
     """Output of :class:`FlowPerception`.
 
     Attributes:
-        distances: ``(B, L)`` wall distances in cm for ``beta = (+60, 0, -60)`` deg; 100 cm
-            ("far") where ``confidence`` is 0.
-        confidence: ``(B, L)`` peak of each averaged distance tuning curve; 0 without wall
-            samples or without a defined ``vt``.
-        yaw_rate: ``(B,)`` yaw rate ``omega`` in rad/frame, ``> 0`` turning right
-            (:attr:`yaw_rate_deg` in deg/frame).
+        distances, confidence: As :class:`StereoResult`'s (eq. 12); confidence 0 also where
+            ``vt`` is undefined.
+        yaw_rate: ``(B,)`` ``omega`` in rad/frame, ``> 0`` turning right (:attr:`yaw_rate_deg`).
         yaw_rate_confidence: ``(B,)`` peak of the yaw-rate curve; 0 without valid pixels.
-        v_trans: ``(B,)`` signed total translational speed ``vt = vz - a omega`` in
-            cm/frame; 0 where undefined.
-        v: ``(B,)`` forward speed ``vz = vt + a omega`` in cm/frame; 0 where ``vt`` is
-            undefined.
-        v_trans_confidence: ``(B,)`` peak of the speed curve; 0 without ground pixels
-            (``vt`` undefined).
-        yaw_curve: ``(B, 101)`` yaw-rate tuning curve (eq. 9).
-        vt_curve: ``(B, 180)`` signed speed tuning curve (eq. 11).
-        distance_curves: ``(B, L, 99)`` distance tuning curves (eq. 12).
-        reciprocal_depth: ``(B, H, W)`` the ``|V|`` map in 1/frame (eq. 10), 0 where invalid.
-        reciprocal_depth_valid: ``(B, H, W)`` bool, pixels with a ``|V|`` read-out.
-        ground: ``(B, H, W)`` bool, ground pixels of the ``|V|`` map.
-        wall: ``(B, H, W)`` bool, wall pixels of the ``|V|`` map.
-        translational_flow: ``(B, 2, H, W)`` flow with the estimated rotation removed.
+        v_trans: ``(B,)`` signed ``vt = vz - a omega`` in cm/frame; 0 where undefined.
+        v: ``(B,)`` forward speed ``vz = vt + a omega`` in cm/frame; 0 where ``vt`` is not.
+        v_trans_confidence: ``(B,)`` peak of the speed curve; 0 without ground pixels.
+        yaw_curve, vt_curve, distance_curves: ``(B, 101)``, ``(B, 180)``, ``(B, L, 99)``
+            the tuning curves of eqs. 9, 11, 12 (for Table 1's banks).
+        reciprocal_depth, reciprocal_depth_valid: ``(B, H, W)`` the ``|V|`` map in 1/frame
+            (eq. 10; 0 where invalid), and bool, the pixels with a read-out.
+        ground, wall: ``(B, H, W)`` bool, the ``|V|`` map's ground and wall pixels.
+        translational_flow: ``(B, 2, H, W)`` the flow, the estimated rotation removed.
         distance_bounded: ``(B, L)`` bool, distances that are the floor's visibility limit
             (an upper bound) in frames without ground (:attr:`layers.FlowParams.no_ground`).
     """
@@ -165,17 +157,6 @@ def stereo_perception(
 ) -> StereoResult:  # fmt: skip
     """Functional twin of :class:`StereoPerception`: segment, then eq. 8.
 
-    Args:
-        disparity: Disparity ``f b / Z`` in cm.
-        x: Image x coordinates of the pixel centres.
-        f: Focal length in cm.
-        params: Default :class:`StereoParams` (Table 1).
-        valid: Pixels with a signal (bool); all finite pixels if ``None``.
-        directions_deg: Visual directions, deg, positive to the right.
-
-    Raises:
-        ShapeError, DTypeError, InputTypeError, InputError: an argument not as documented.
-
     Shape:
         - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool; x: ``(H, W)``
         - Output: :class:`StereoResult`
@@ -240,19 +221,6 @@ def flow_perception(
 ) -> FlowResult:  # fmt: skip
     """Functional twin of :class:`FlowPerception`: eqs. 9, 10, 4–7 on ``|V|``, 11, 12.
 
-    Args:
-        flow: Optic flow ``(xdot, ydot)`` in image cm/frame.
-        x: Image x coordinates.
-        y: Image y coordinates (down; ground at ``y > 0``).
-        f: Focal length in cm.
-        params: Default :class:`FlowParams` (Table 1).
-        hcam: The camera's height above the ground in cm.
-        valid: Pixels with a signal (bool); all pixels with finite flow if ``None``.
-        directions_deg: Visual directions, deg, positive to the right.
-
-    Raises:
-        ShapeError, DTypeError, InputTypeError, InputError: an argument not as documented.
-
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool; x, y: ``(H, W)``
         - Output: :class:`FlowResult`
@@ -307,14 +275,19 @@ class _Pipeline(PlanModule):
             self._kernel = native.kernel(cast(self.plan, torch.zeros((), dtype=torch.float64)))
         return self._kernel
 
-    def _in_chunks(self, fn: Callable[..., Any], n: int, *tensors: Tensor | None) -> Any:
-        """``fn(*tensors)`` over chunks of :data:`CHUNK_FRAMES` frames, results concatenated."""
-        if n <= CHUNK_FRAMES:
-            return fn(*tensors)
+    def _in_chunks(
+        self, pipeline: Callable[..., Any], t: Tensor, valid: Tensor | None, **kw: Any
+    ) -> Any:
+        """``pipeline`` on the checked input ``t`` over chunks of :data:`CHUNK_FRAMES`
+        frames, results concatenated."""
+        plan = self.plan_for(t)
+        if t.shape[0] <= CHUNK_FRAMES:
+            return pipeline(plan, t, valid, **kw)
         parts = [
-            fn(*(t if t is None else t[i : i + CHUNK_FRAMES] for t in tensors))
-            for i in range(0, n, CHUNK_FRAMES)
-        ]
+            pipeline(plan, *(v if v is None else v[i : i + CHUNK_FRAMES] for v in (t, valid)),
+                     **kw)
+            for i in range(0, t.shape[0], CHUNK_FRAMES)
+        ]  # fmt: skip
         return type(parts[0])(*(torch.cat(field) for field in zip(*parts, strict=True)))
 
 
@@ -327,16 +300,9 @@ def _outputs(res: StereoResult | FlowResult, confidence: bool) -> Any:
 
 
 class StereoPerception(_Pipeline):
-    """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8); arguments as
-    :func:`stereo_perception`, on the grid ``x, y`` ``(H, W)`` (``f = 0.5 / tan(70 deg)``
-    for Table 1).
-
-    Attributes:
-        columns: The image columns the distances depend on (:func:`layers.stereo.crop_columns`).
-
-    Shape:
-        - disparity: ``(B, H, W)`` float32 or float64; valid: ``(B, H, W)`` bool or ``None``
-        - Output: :class:`StereoResult`
+    """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8): arguments and shapes
+    as :func:`stereo_perception`, on the grid ``x, y`` ``(H, W)``. :attr:`columns`: the
+    image columns the distances depend on (:func:`layers.stereo.crop_columns`).
 
     Example:
         >>> import math
@@ -361,9 +327,8 @@ class StereoPerception(_Pipeline):
         self.columns: list[int] = [] if self.crop.is_meta else self.crop.tolist()
 
     def forward(self, disparity: Tensor, valid: Tensor | None = None) -> StereoResult:
-        d = _check_image("disparity", disparity, valid, self.x.shape)
-        plan = self.plan_for(d)
-        return self._in_chunks(lambda dd, vv: stereo_pipeline(plan, dd, vv), d.shape[0], d, valid)
+        return self._in_chunks(stereo_pipeline, _check_image("disparity", disparity, valid,
+                                                             self.x.shape), valid)  # fmt: skip
 
     def distances(
         self, disparity: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
@@ -411,22 +376,16 @@ class StereoPerception(_Pipeline):
         name = self._backend(backend, d)
         if name == "native":
             return self._native()(d, valid, confidence)
-        plan = self.plan_for(d)
         if name == "reference":
-            res = self._in_chunks(lambda dd, vv: stereo_pipeline(plan, dd, vv, cropped=True),
-                                  d.shape[0], d, valid)  # fmt: skip
+            res = self._in_chunks(stereo_pipeline, d, valid, cropped=True)
         else:
-            res = stereo_pipeline(plan, d, valid, distances_only=True, cropped=True)
+            res = stereo_pipeline(self.plan_for(d), d, valid, distances_only=True, cropped=True)
         return _outputs(res, confidence)
 
 
 class FlowPerception(_Pipeline):
     """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances
-    (eqs. 9, 10, 4–7, 11, 12); arguments as :func:`flow_perception`, on the grid ``x, y``.
-
-    Shape:
-        - flow: ``(B, 2, H, W)`` float32 or float64; valid: ``(B, H, W)`` bool or ``None``
-        - Output: :class:`FlowResult`
+    (eqs. 9, 10, 4–7, 11, 12): arguments and shapes as :func:`flow_perception`.
 
     Example:
         >>> import math
@@ -450,8 +409,7 @@ class FlowPerception(_Pipeline):
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:
         fl = _check_image("flow", flow, valid, self.x.shape)
-        plan = self.plan_for(fl)
-        return self._in_chunks(lambda ff, vv: flow_pipeline(plan, ff, vv), fl.shape[0], fl, valid)
+        return self._in_chunks(flow_pipeline, fl, valid)
 
     def distances(
         self, flow: Tensor, valid: Tensor | None = None, *, backend: str = "auto",

@@ -5,7 +5,11 @@ between two pixel columns: maps are interpolated linearly, and a row is a wall s
 both pixels are wall. Each disparity sample gives the floor-plane range
 ``R = f b / (d cos beta_l)`` (``docs/model.md`` corrects the printed eq. 8), tuned in log space
 against the distance bank; a direction without samples reads "far" (the bank's upper end)
-with confidence 0, never NaN.
+with confidence 0, never NaN. Arguments: ``disparity`` ``(B, H, W)`` in cm; ``x`` the image
+x coordinates ``(H, W)`` of the pixel centres; ``f`` the focal length in cm; ``params`` a
+:class:`StereoParams` (default Table 1's); ``directions_deg`` in deg, positive to the right;
+``valid`` ``(B, H, W)`` bool, the pixels with a signal. Bad tensors raise ``ShapeError``,
+``DTypeError`` or ``InputTypeError``, bad numbers ``InputError`` (:mod:`layers.checks`).
 """
 
 from __future__ import annotations
@@ -321,29 +325,13 @@ def stereo_distance(
     disparity: Tensor, wall: Tensor, x: Tensor, f: float, params: StereoParams | None = None, *,
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG, valid: Tensor | None = None,
 ) -> DistanceEstimate:  # fmt: skip
-    """Wall distance along each visual direction from a disparity map (eq. 8).
-
-    Args:
-        disparity: Disparity map ``d = f b / Z`` in cm.
-        wall: Wall pixels of the disparity segmentation (:func:`layers.segmentation.segment`).
-        x: Image x coordinates of the pixel centres.
-        f: Focal length in cm.
-        params: The baseline, bank, width and read-out (default :class:`StereoParams`).
-        directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
-        valid: Pixels with a signal (optional; ``wall`` pixels are valid already). Samples
-            with a non-positive or non-finite disparity are dropped either way.
+    """Wall distance along each visual direction from a disparity map (eq. 8), over the
+    ``wall`` pixels ``(B, H, W)`` bool (:func:`layers.segmentation.segment`; with ``valid``);
+    samples with a non-positive or non-finite disparity are dropped.
 
     Returns:
-        :class:`DistanceEstimate`; a direction without wall samples reads "far"
-        (``bank[-1]``, 100 cm) with confidence 0.
-
-    Raises:
-        ShapeError, DTypeError, InputTypeError: a tensor argument is not as documented.
-        InputError: ``f`` is not positive, or a direction falls outside the image.
-
-    Shape:
-        - disparity: ``(B, H, W)``; wall, valid: ``(B, H, W)`` bool; x: ``(H, W)``
-        - Output: distance, confidence ``(B, L)``; curve ``(B, L, K)``
+        :class:`DistanceEstimate` ``(B, L)`` (curves ``(B, L, K)``); a direction without
+        wall samples reads "far" (``bank[-1]``, 100 cm) with confidence 0.
 
     Example:
         >>> import math

@@ -6,6 +6,13 @@ mean of the bank values at it and its ``neighbors`` on each side (in log space f
 banks); the signed bank of eq. 11 is averaged in ``log|b|`` over same-sign neighbours. Each
 public function checks its arguments and calls an unchecked kernel, which the pipelines
 call directly. Pure torch, batched, differentiable in the responses, NaN-free when masked.
+
+The arguments the functions share: ``bank`` the bank ``b_k`` ``(K,)``, ascending; ``sigma``
+the tuning width, a positive number or scalar tensor (natural-log units when ``log_space``);
+``neighbors`` the read-out's neighbours on each side of the winner (``0``: plain argmax);
+``log_space`` tune and average in log space (values that are not positive and finite then
+respond 0). Tensors must be float32 or float64 (:class:`layers.checks.DTypeError`,
+``InputTypeError``, ``ShapeError``); a bad number raises :class:`layers.checks.InputError`.
 """
 
 from __future__ import annotations
@@ -262,18 +269,7 @@ def gaussian_tuning(
     values: Tensor, bank: Tensor, sigma: float | Tensor, *, log_space: bool = False
 ) -> Tensor:
     """Responses of every value to every bank entry (eqs. 8–12), in ``[0, 1]``:
-    ``r[..., k] = exp(-(g(values) - g(bank[k]))^2 / (2 sigma^2))``.
-
-    Args:
-        values: Input values.
-        bank: The bank ``b_k``, ascending.
-        sigma: Tuning width, a positive number or scalar tensor (natural-log units when
-            ``log_space``).
-        log_space: ``g = log``; values that are not positive and finite then respond 0.
-
-    Raises:
-        InputTypeError, DTypeError: not floating-point tensors.
-        InputError: ``sigma`` is not a positive number.
+    ``r[..., k] = exp(-(g(values) - g(bank[k]))^2 / (2 sigma^2))``, ``g = log`` in log space.
 
     Shape:
         - values: ``(*)``; bank: ``(K,)``; output: ``(*, K)``
@@ -314,8 +310,8 @@ def tuning_curve(
     """The mean of :func:`gaussian_tuning` over the last dimension's (masked) samples.
 
     ``curve[..., k] = sum_n m_n r[..., n, k] / sum_n m_n``; a row without samples is a zero
-    curve (read out as its fill value, confidence 0). Masked-out samples may hold NaN.
-    Arguments as :func:`gaussian_tuning`; ``mask``: which samples count (all if ``None``).
+    curve (read out as its fill value, confidence 0). ``mask``: the samples that count
+    (all if ``None``); masked-out samples may hold NaN.
 
     Shape:
         - values, mask (bool): ``(*, N)``; output: ``(*, K)``
@@ -473,13 +469,8 @@ def tuning_readout(
     """Read tuning curves out: the argmax, then the response-weighted mean of it and its
     ``neighbors`` on each side (clipped at the ends; over ``log bank`` when ``log_space``).
 
-    Args:
-        curve: Non-negative tuning curves over the bank.
-        bank: The bank, ascending.
-        neighbors: Neighbours on each side of the winner (``0``: plain argmax).
-        log_space: Average in log space (log-sampled banks).
-        fill: Value where a curve is all zero (its ``peak`` is then 0); ``None``: the bank's
-            upper end, "far" for the distance banks.
+    ``fill``: the value where a curve is all zero (its ``peak`` is then 0); ``None``: the
+    bank's upper end, "far" for the distance banks.
 
     Shape:
         - curve: ``(*, K)``; bank: ``(K,)``; output: :class:`Readout` of ``(*)`` tensors
@@ -648,7 +639,7 @@ def gaussian_readout(
     On a uniformly spaced bank (log-uniform with ``log_space``) only the ``2 neighbors + 3``
     entries around the nearest one are evaluated (same winner, same value to rounding).
     With ``log_space``, values ``<= 0`` read exactly the bank's lower end and ``+inf`` its
-    upper end; NaN gives NaN. Arguments as :func:`gaussian_tuning` and :func:`tuning_readout`.
+    upper end; NaN gives NaN.
 
     Shape:
         - values: ``(*)``; bank: ``(K,)``; output: ``(*)``, the bank's units

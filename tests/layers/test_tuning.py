@@ -7,23 +7,26 @@ import math
 import pytest
 import torch
 
-from layers import (
-    DTypeError,
+from layers import DTypeError, ShapeError
+from layers.tuning import (
     GaussianReadout,
     GaussianTuning,
-    ShapeError,
     TuningCurve,
     TuningReadout,
+    bank_plan,
+    exp_floor,
+    exp_flush,
+    gaussian,
     gaussian_readout,
     gaussian_tuning,
     linear_bank,
     log_bank,
+    per_element_readout,
     signed_log_bank,
     signed_tuning_readout,
     tuning_curve,
     tuning_readout,
 )
-from layers.tuning import bank_plan, exp_floor, exp_flush, gaussian, per_element_readout
 
 
 def full_readout(values, bank, sigma, neighbors=1, *, log_space=False):

@@ -257,8 +257,7 @@ int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->fill, u, w, curve,
                          out + L * b, conf ? conf + L * b : NULL);
     }
-    free(clean);
-    free(bytes);
+    free(clean); free(bytes);
     return 0;
 }
 
@@ -527,9 +526,6 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
                          dcurve, out + L * b, conf_out ? conf_out + L * b : NULL);
         if (!defined && s->no_ground) visibility_bound(s, tnorm, wall, out + L * b);
     }
-    free(fx);
-    free(bytes);
-    free(work);
-    free(pos);
+    free(fx); free(bytes); free(work); free(pos);
     return 0;
 }

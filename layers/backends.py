@@ -15,8 +15,9 @@ from __future__ import annotations
 from torch import Tensor
 
 from layers.checks import InputError, check_choice
+from layers.stereo import crop_columns
 
-__all__ = ["BACKENDS", "resolve"]
+__all__ = ["BACKENDS", "crop_columns", "resolve"]  # crop_columns: kept from 0.2.0
 
 #: The backends of distance-only inference (``auto`` chooses among them).
 BACKENDS: tuple[str, ...] = ("reference", "torch", "native")

@@ -90,16 +90,9 @@ def check_shape(
 ) -> Tensor:
     """``value`` after checking that it is a tensor of shape ``spec``.
 
-    Args:
-        name: Argument name for the message.
-        value: The object to check.
-        spec: Expected shape: an ``int`` a fixed size, a ``str`` a named size, bound on first
-            use in ``dims`` (updated in place; ``None``: nothing bound across calls).
-        dims: Named sizes bound so far.
-
-    Raises:
-        InputTypeError: ``value`` is not a tensor.
-        ShapeError: wrong number of dimensions or a size that disagrees.
+    ``spec``: an ``int`` is a fixed size, a ``str`` a named size, bound on first use in
+    ``dims`` (updated in place; ``None``: nothing bound across calls). Raises
+    :class:`InputTypeError` for a non-tensor, :class:`ShapeError` for another shape.
 
     Example:
         >>> dims = {}

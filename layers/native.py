@@ -387,18 +387,12 @@ class _Kernel:
         return out.to(dtype) if conf is None else (out.to(dtype), conf.to(dtype))
 
 
-def _f64(t: Tensor) -> Tensor:
-    """A contiguous float64 CPU copy of ``t`` (``t`` itself where it already is one)."""
-    if t.dtype is _F64 and not t.requires_grad and t.is_contiguous() and not t.is_cuda:
+def _f64(t: Tensor, dtype: torch.dtype = _F64) -> Tensor:
+    """A contiguous CPU copy of ``t`` in ``dtype`` (float64, or bool: a ``uint8_t`` array);
+    ``t`` itself where it already is one."""
+    if t.dtype is dtype and not t.requires_grad and t.is_contiguous() and not t.is_cuda:
         return t
-    return t.detach().to(device="cpu", dtype=_F64).contiguous()
-
-
-def _u8(t: Tensor) -> Tensor:
-    """A contiguous bool CPU tensor (one byte per element: a ``uint8_t`` array)."""
-    if t.dtype is torch.bool and t.is_contiguous() and not t.is_cuda:
-        return t
-    return t.detach().to(device="cpu", dtype=torch.bool).contiguous()
+    return t.detach().to(device="cpu", dtype=dtype).contiguous()
 
 
 class StereoKernel(_Kernel):
@@ -419,7 +413,7 @@ class StereoKernel(_Kernel):
     def __call__(self, disparity: Tensor, valid: Tensor, confidence: bool = False) -> Any:
         """``(B, H, C)`` cropped disparity and validity -> ``(B, L)`` distances; with
         ``confidence``, ``(distances, confidences)``."""
-        d, v = _f64(disparity), _u8(valid)
+        d, v = _f64(disparity), _f64(valid, torch.bool)
         cast, fn, s = self.ffi.cast, self.lib.tn_stereo_distances, self.struct.ptr
         per = d[0].numel() if d.shape[0] else 0
         dp, vp = d.data_ptr(), v.data_ptr()
@@ -471,7 +465,7 @@ class FlowKernel(_Kernel):
         """``(B, 2, H, W)`` flow and ``(B, H, W)`` validity -> ``(B, L)`` distances; ``omega``
         ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``; with
         ``confidence``, ``(distances, confidences)``."""
-        fl, v = _f64(flow), _u8(valid)
+        fl, v = _f64(flow), _f64(valid, torch.bool)
         om = None if omega is None else _f64(omega.reshape(-1))
         cast, fn, s = self.ffi.cast, self.lib.tn_flow_distances, self.struct.ptr
         per = v[0].numel() if v.shape[0] else 0

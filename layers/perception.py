@@ -364,14 +364,9 @@ class StereoPerception(_Pipeline):
     def column_distances(
         self, disparity: Tensor, valid: Tensor, *, backend: str = "auto", confidence: bool = False
     ) -> Any:
-        """:meth:`distances` of an image of only the :attr:`columns` (the per-step sensor
-        renders only these): the entry point of the ``torch`` and ``native`` backends;
-        ``reference`` runs the full pipeline on these columns.
-
-        Shape:
-            - disparity: ``(B, H, C)``; valid: ``(B, H, C)`` bool, ``C = len(columns)``
-            - Output: ``(B, L)`` (each of the pair with ``confidence``)
-        """
+        """:meth:`distances` of an image of only the :attr:`columns`, ``(B, H, C)`` (the
+        per-step sensor renders only these; ``valid`` is required): the entry point of the
+        ``torch`` and ``native`` backends; ``reference`` runs the full pipeline on them."""
         d = _check_image("disparity", disparity, valid, (self.x.shape[0], len(self.columns)))
         name = self._backend(backend, d)
         if name == "native":

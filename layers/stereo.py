@@ -50,14 +50,9 @@ __all__ = [
 
 
 class Columns(NamedTuple):
-    """Where the visual directions fall between pixel columns.
-
-    Attributes:
-        column: ``(L,)`` long, the left pixel column ``j0`` of each direction.
-        weight: ``(L,)`` float64 interpolation weight ``t`` in ``[0, 1]``: a map reads
-            ``(1 - t) M[:, j0] + t M[:, j0 + 1]``.
-        x: ``(L,)`` float64 image coordinate ``x = f tan(beta)`` of each direction.
-    """
+    """Where the visual directions fall between pixel columns: the left ``column`` ``j0``
+    ``(L,)`` long, the interpolation ``weight`` ``t`` ``(L,)`` in ``[0, 1]`` (a map reads
+    ``(1 - t) M[:, j0] + t M[:, j0 + 1]``) and ``x = f tan(beta)`` ``(L,)``."""
 
     column: Tensor
     weight: Tensor
@@ -65,15 +60,10 @@ class Columns(NamedTuple):
 
 
 class DistanceEstimate(NamedTuple):
-    """Wall distances along the visual directions (eqs. 8 and 12).
-
-    Attributes:
-        distance: ``(B, L)`` range in cm; the bank's upper end ("far") where ``confidence``
-            is 0.
-        confidence: ``(B, L)`` peak of the averaged tuning curve, in ``[0, 1]``; 0 where the
-            direction had no sample.
-        curve: ``(B, L, K)`` averaged tuning curves over the distance bank.
-    """
+    """Wall distances along the visual directions (eq. 8): the range ``distance`` ``(B, L)``
+    in cm ("far", the bank's upper end, where ``confidence`` is 0), the ``confidence``
+    ``(B, L)`` in ``[0, 1]`` (the curve's peak; 0 without samples) and the averaged ``curve``
+    ``(B, L, K)`` over the distance bank."""
 
     distance: Tensor
     confidence: Tensor
@@ -253,19 +243,10 @@ def crop_columns(column: Tensor, width: int) -> list[int]:
 
 class StereoPlan(NamedTuple):
     """Everything the stereo models read, built once from a :class:`StereoParams` and the
-    camera (:func:`stereo_plan`); float64, the grid's tensors on its device.
-
-    Attributes:
-        x: ``(H, W)`` image x coordinates.
-        directions_deg: ``(L,)`` the visual directions.
-        columns: The directions' columns in the image.
-        crop: ``(C,)`` long, the image columns the distances depend on (:func:`crop_columns`).
-        crop_columns: The directions' columns in an image of only the ``crop`` columns.
-        fb: ``f b``, eq. 8's numerator.
-        cos_b: ``(L, 1)`` ``cos beta``.
-        distance: The distance bank ``d_k`` (log space) and its read-out.
-        segmentation: Eqs. 4–7 on the disparity.
-    """
+    camera (:func:`stereo_plan`), float64 on the grid's device: ``x`` ``(H, W)``, the
+    directions, their ``columns``, the ``crop`` ``(C,)`` of :func:`crop_columns` and the
+    directions' columns in it, eq. 8's ``f b``, ``cos beta`` ``(L, 1)``, the log distance
+    bank and the segmentation's constants."""
 
     x: Tensor
     directions_deg: Tensor

@@ -1,26 +1,15 @@
-"""The stereo and flow perception pipelines (paper §2.4; ``docs/model.md``).
+"""The stereo and flow perception pipelines (paper §2.4; ``docs/model.md`` §3).
 
-- :class:`StereoPerception`: disparity -> segmentation (eqs. 4–7) -> three wall distances
-  (eq. 8).
-- :class:`FlowPerception`: flow -> yaw rate (eq. 9) -> translational flow and the per-pixel
-  ``|V|`` map (eq. 10) -> segmentation of ``|V|`` -> translational speed ``vt`` from the
-  ground (eq. 11) and forward speed ``v = vt + a omega`` -> three wall distances (eq. 12).
-
-Each has a functional twin (:func:`stereo_perception`, :func:`flow_perception`) and returns
-a small typed result carrying the estimates, their confidences (the peak of the averaged
-tuning curve, 0 without samples), the intermediate maps and the tuning curves. The modules'
-:meth:`~StereoPerception.distances` is distance-only inference on a chosen backend
-(:mod:`layers.backends`).
-
-Units: distances in cm along the visual directions ``beta = (+60, 0, -60)`` deg (positive to
-the camera's right, always in that order), yaw rate in rad/frame (``> 0`` turns right),
-speeds in cm/frame. Degenerate inputs never give NaN: a direction without wall samples, or
-a frame without any valid pixel, reads "far" — the distance bank's upper end, 100 cm — with
-confidence 0; in a frame without ground pixels (``vt`` undefined) a direction that sees a
-moving wall reads the floor's visibility limit instead (``FlowResult.distance_bounded``,
-:attr:`layers.FlowParams.no_ground`); an undefined ``vt`` is reported as
-``v_trans = v = 0`` with ``v_trans_confidence = 0``; no valid pixel gives ``omega = 0`` with
-confidence 0.
+:class:`StereoPerception`: disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8).
+:class:`FlowPerception`: flow -> yaw rate (eq. 9) -> translational flow and ``|V|`` map
+(eq. 10) -> its segmentation -> ``vt`` from the ground (eq. 11), ``v = vt + a omega`` -> wall
+distances (eq. 12). Each pipeline is one composition (:func:`stereo_pipeline`,
+:func:`flow_pipeline`) that the functions, the modules and their distance-only backends
+(:meth:`StereoPerception.distances`, :mod:`layers.backends`) run. Distances are in cm along
+the visual directions, yaw rates in rad/frame, speeds in cm/frame; degenerate inputs read
+"far" (the distance bank's upper end) or 0 with confidence 0, never NaN (:mod:`layers.flow`).
+The arguments are those of :mod:`layers.stereo` and :mod:`layers.flow`; ``valid`` defaults
+to every pixel with a finite signal.
 """
 
 from __future__ import annotations
@@ -42,35 +31,27 @@ from layers.flow import (
     translational_speed_kernel,
     yaw_curve_kernel,
 )
-from layers.params import FlowParams, StereoParams
+from layers.params import DEFAULT_DIRECTIONS_DEG, DEFAULT_MOUNT_HEIGHT, FlowParams, StereoParams
 from layers.segmentation import segment_kernel
-from layers.stereo import DEFAULT_DIRECTIONS_DEG, StereoPlan, stereo_distance_kernel, stereo_plan
+from layers.stereo import StereoPlan, stereo_distance_kernel, stereo_plan
 from layers.tuning import PlanModule, cast, readout
 
 __all__ = [
-    "FlowPerception",
-    "FlowResult",
-    "StereoPerception",
-    "StereoResult",
-    "flow_perception",
-    "flow_pipeline",
-    "stereo_perception",
-    "stereo_pipeline",
-]
+    "FlowPerception", "FlowResult", "StereoPerception", "StereoResult", "flow_perception",
+    "flow_pipeline", "stereo_perception", "stereo_pipeline",
+]  # fmt: skip
 
 
 class StereoResult(NamedTuple):
     """Output of :class:`StereoPerception`.
 
     Attributes:
-        distances: ``(B, L)`` wall distances in cm for ``beta = (+60, 0, -60)`` deg; 100 cm
-            ("far") where ``confidence`` is 0.
-        confidence: ``(B, L)`` peak of each averaged tuning curve; 0 without wall samples.
-        curves: ``(B, L, 99)`` averaged distance tuning curves (eq. 8).
-        ground: ``(B, H, W)`` bool, ground pixels of the disparity map.
-        wall: ``(B, H, W)`` bool, wall pixels of the disparity map.
-        tune_x: ``(B, H, W)`` ground tuning map (eq. 5), 0 at junk pixels.
-        tune_y: ``(B, H, W)`` wall tuning map (eq. 6), 0 at junk pixels.
+        distances: ``(B, L)`` wall distances in cm along the directions; "far" (100 cm)
+            where ``confidence`` is 0.
+        confidence: ``(B, L)`` the peak of each averaged curve; 0 without wall samples.
+        curves: ``(B, L, K)`` the averaged distance tuning curves (eq. 8).
+        ground, wall: ``(B, H, W)`` bool, the disparity map's ground and wall pixels.
+        tune_x, tune_y: ``(B, H, W)`` the ground and wall tunings (eqs. 5, 6), 0 at junk.
     """
 
     distances: Tensor
@@ -86,27 +67,19 @@ class FlowResult(NamedTuple):
     """Output of :class:`FlowPerception`.
 
     Attributes:
-        distances: ``(B, L)`` wall distances in cm for ``beta = (+60, 0, -60)`` deg; 100 cm
-            ("far") where ``confidence`` is 0.
-        confidence: ``(B, L)`` peak of each averaged distance tuning curve; 0 without wall
-            samples or without a defined ``vt``.
-        yaw_rate: ``(B,)`` yaw rate ``omega`` in rad/frame, ``> 0`` turning right
-            (:attr:`yaw_rate_deg` in deg/frame).
+        distances, confidence: As :class:`StereoResult`'s (eq. 12); confidence 0 also where
+            ``vt`` is undefined.
+        yaw_rate: ``(B,)`` ``omega`` in rad/frame, ``> 0`` turning right (:attr:`yaw_rate_deg`).
         yaw_rate_confidence: ``(B,)`` peak of the yaw-rate curve; 0 without valid pixels.
-        v_trans: ``(B,)`` signed total translational speed ``vt = vz - a omega`` in
-            cm/frame; 0 where undefined.
-        v: ``(B,)`` forward speed ``vz = vt + a omega`` in cm/frame; 0 where ``vt`` is
-            undefined.
-        v_trans_confidence: ``(B,)`` peak of the speed curve; 0 without ground pixels
-            (``vt`` undefined).
-        yaw_curve: ``(B, 101)`` yaw-rate tuning curve (eq. 9).
-        vt_curve: ``(B, 180)`` signed speed tuning curve (eq. 11).
-        distance_curves: ``(B, L, 99)`` distance tuning curves (eq. 12).
-        reciprocal_depth: ``(B, H, W)`` the ``|V|`` map in 1/frame (eq. 10), 0 where invalid.
-        reciprocal_depth_valid: ``(B, H, W)`` bool, pixels with a ``|V|`` read-out.
-        ground: ``(B, H, W)`` bool, ground pixels of the ``|V|`` map.
-        wall: ``(B, H, W)`` bool, wall pixels of the ``|V|`` map.
-        translational_flow: ``(B, 2, H, W)`` flow with the estimated rotation removed.
+        v_trans: ``(B,)`` signed ``vt = vz - a omega`` in cm/frame; 0 where undefined.
+        v: ``(B,)`` forward speed ``vz = vt + a omega`` in cm/frame; 0 where ``vt`` is not.
+        v_trans_confidence: ``(B,)`` peak of the speed curve; 0 without ground pixels.
+        yaw_curve, vt_curve, distance_curves: ``(B, 101)``, ``(B, 180)``, ``(B, L, 99)``
+            the tuning curves of eqs. 9, 11, 12 (for Table 1's banks).
+        reciprocal_depth, reciprocal_depth_valid: ``(B, H, W)`` the ``|V|`` map in 1/frame
+            (eq. 10; 0 where invalid), and bool, the pixels with a read-out.
+        ground, wall: ``(B, H, W)`` bool, the ``|V|`` map's ground and wall pixels.
+        translational_flow: ``(B, 2, H, W)`` the flow, the estimated rotation removed.
         distance_bounded: ``(B, L)`` bool, distances that are the floor's visibility limit
             (an upper bound) in frames without ground (:attr:`layers.FlowParams.no_ground`).
     """
@@ -134,10 +107,8 @@ class FlowResult(NamedTuple):
         return torch.rad2deg(self.yaw_rate)
 
 
-#: Frames per chunk of the pipeline modules' forward. A frame's results do not depend on
-#: the batch it is in, so a large batch is run in chunks of this many frames, which keeps
-#: the temporaries (``(frames, 3, H, 99)`` tunings, ``(frames, H, W)`` maps) cache-sized;
-#: the outputs are the same, bit for bit.
+#: Frames per chunk of the modules' forward: a frame's results do not depend on its batch, so
+#: a large batch runs in chunks, keeping the temporaries cache-sized (the same bits).
 CHUNK_FRAMES = 32
 
 
@@ -162,14 +133,10 @@ def stereo_pipeline(
     plan: StereoPlan, disparity: Tensor, valid: Tensor | None, *, distances_only: bool = False,
     cropped: bool = False,
 ) -> StereoResult:  # fmt: skip
-    """The stereo pipeline on trusted inputs: segmentation (eqs. 4–7), then eq. 8.
-
-    The one composition of :func:`stereo_perception`, :class:`StereoPerception` and its
-    distance-only backends. ``plan`` is in the disparity's dtype and device
-    (:func:`layers.tuning.cast`). ``distances_only`` evaluates each distance curve only on
-    the bank window its read-out needs (the ``torch`` backend: the curves are 0 outside it,
-    the distances equal to rounding); ``cropped``: the disparity holds only the plan's
-    ``crop`` columns.
+    """The stereo pipeline on trusted inputs, ``plan`` in the disparity's dtype and device
+    (:func:`layers.tuning.cast`): segmentation (eqs. 4–7), then eq. 8. ``distances_only``
+    evaluates each curve only on the window its read-out needs (the ``torch`` backend: 0
+    outside, the distances equal to rounding); ``cropped``: only the plan's ``crop`` columns.
 
     Shape:
         - disparity: ``(B, H, W)`` (``(B, H, C)`` cropped); valid: the same, bool, or ``None``
@@ -185,23 +152,10 @@ def stereo_pipeline(
 
 
 def stereo_perception(
-    disparity: Tensor,
-    x: Tensor,
-    f: float,
-    params: StereoParams | None = None,
-    *,
-    valid: Tensor | None = None,
-    directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-) -> StereoResult:
+    disparity: Tensor, x: Tensor, f: float, params: StereoParams | None = None, *,
+    valid: Tensor | None = None, directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
+) -> StereoResult:  # fmt: skip
     """Functional twin of :class:`StereoPerception`: segment, then eq. 8.
-
-    Args:
-        disparity: Disparity ``f b / Z`` in cm.
-        x: Image x coordinates of the pixel centres.
-        f: Focal length in cm.
-        params: Default :class:`StereoParams` (Table 1).
-        valid: Pixels with a signal (bool); all finite pixels if ``None``.
-        directions_deg: Visual directions, deg, positive to the right.
 
     Shape:
         - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool; x: ``(H, W)``
@@ -225,14 +179,10 @@ def flow_pipeline(
     plan: FlowPlan, flow: Tensor, valid: Tensor | None, *, distances_only: bool = False,
     analytic_yaw_rate: Tensor | None = None,
 ) -> FlowResult:  # fmt: skip
-    """The flow pipeline on trusted inputs: eqs. 9, 10, 4–7 on ``|V|``, 11 and 12.
-
-    The one composition of :func:`flow_perception`, :class:`FlowPerception` and its
-    distance-only backends; ``plan`` (with directions) in the flow's dtype and device.
-    ``distances_only`` evaluates the speed and distance curves only on the bank window their
-    read-outs need (the ``torch`` backend: those curves are 0 outside it, the estimates equal
-    to rounding); ``analytic_yaw_rate`` ``(B,)`` evaluates eq. 9 by image rows
-    (:meth:`FlowPerception.distances`).
+    """The flow pipeline on trusted inputs, ``plan`` (with directions) in the flow's dtype
+    and device: eqs. 9, 10, 4–7 on ``|V|``, 11 and 12. ``distances_only`` as in
+    :func:`stereo_pipeline` (for the speed and distance curves); ``analytic_yaw_rate``
+    ``(B,)``: eq. 9 by image rows (:meth:`FlowPerception.distances`).
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
@@ -265,27 +215,11 @@ def flow_pipeline(
 
 
 def flow_perception(
-    flow: Tensor,
-    x: Tensor,
-    y: Tensor,
-    f: float,
-    params: FlowParams | None = None,
-    *,
-    hcam: float = 10.0,
-    valid: Tensor | None = None,
+    flow: Tensor, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
+    hcam: float = DEFAULT_MOUNT_HEIGHT, valid: Tensor | None = None,
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-) -> FlowResult:
+) -> FlowResult:  # fmt: skip
     """Functional twin of :class:`FlowPerception`: eqs. 9, 10, 4–7 on ``|V|``, 11, 12.
-
-    Args:
-        flow: Optic flow ``(xdot, ydot)`` in image cm/frame.
-        x: Image x coordinates.
-        y: Image y coordinates (down; ground at ``y > 0``).
-        f: Focal length in cm.
-        params: Default :class:`FlowParams` (Table 1).
-        hcam: The camera's height above the ground in cm (10).
-        valid: Pixels with a signal (bool); all pixels with finite flow if ``None``.
-        directions_deg: Visual directions, deg, positive to the right.
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool; x, y: ``(H, W)``
@@ -314,7 +248,7 @@ def flow_perception(
 
 class _Pipeline(PlanModule):
     """A pipeline module: its plan's tensors as buffers, the backend each kind of input
-    resolves to (memoised), and its native kernel (built on first use)."""
+    resolves to (memoised), its native kernel (built on first use)."""
 
     x: Tensor
     crop: Tensor
@@ -341,14 +275,19 @@ class _Pipeline(PlanModule):
             self._kernel = native.kernel(cast(self.plan, torch.zeros((), dtype=torch.float64)))
         return self._kernel
 
-    def _in_chunks(self, fn: Callable[..., Any], n: int, *tensors: Tensor | None) -> Any:
-        """``fn(*tensors)`` over chunks of :data:`CHUNK_FRAMES` frames, results concatenated."""
-        if n <= CHUNK_FRAMES:
-            return fn(*tensors)
+    def _in_chunks(
+        self, pipeline: Callable[..., Any], t: Tensor, valid: Tensor | None, **kw: Any
+    ) -> Any:
+        """``pipeline`` on the checked input ``t`` over chunks of :data:`CHUNK_FRAMES`
+        frames, results concatenated."""
+        plan = self.plan_for(t)
+        if t.shape[0] <= CHUNK_FRAMES:
+            return pipeline(plan, t, valid, **kw)
         parts = [
-            fn(*(t if t is None else t[i : i + CHUNK_FRAMES] for t in tensors))
-            for i in range(0, n, CHUNK_FRAMES)
-        ]
+            pipeline(plan, *(v if v is None else v[i : i + CHUNK_FRAMES] for v in (t, valid)),
+                     **kw)
+            for i in range(0, t.shape[0], CHUNK_FRAMES)
+        ]  # fmt: skip
         return type(parts[0])(*(torch.cat(field) for field in zip(*parts, strict=True)))
 
 
@@ -356,22 +295,14 @@ def _valid_or_all(valid: Tensor | None, shape: torch.Size, device: torch.device)
     return torch.ones(shape, dtype=torch.bool, device=device) if valid is None else valid
 
 
+def _outputs(res: StereoResult | FlowResult, confidence: bool) -> Any:
+    return (res.distances, res.confidence) if confidence else res.distances
+
+
 class StereoPerception(_Pipeline):
-    """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8).
-
-    Args:
-        x: Image x coordinates of the pixel centres, ``(H, W)``.
-        y: Image y coordinates (down), ``(H, W)`` (checked with ``x`` as a grid).
-        f: Focal length in cm (``0.5 / tan(70 deg)`` for Table 1).
-        params: Default :class:`StereoParams` (Table 1).
-        directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
-
-    Attributes:
-        columns: The image columns the distances depend on (:func:`layers.stereo.crop_columns`).
-
-    Shape:
-        - disparity: ``(B, H, W)`` float32 or float64; valid: ``(B, H, W)`` bool or ``None``
-        - Output: :class:`StereoResult`
+    """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8): arguments and shapes
+    as :func:`stereo_perception`, on the grid ``x, y`` ``(H, W)``. :attr:`columns`: the
+    image columns the distances depend on (:func:`layers.stereo.crop_columns`).
 
     Example:
         >>> import math
@@ -386,14 +317,9 @@ class StereoPerception(_Pipeline):
     """
 
     def __init__(
-        self,
-        x: Tensor,
-        y: Tensor,
-        f: float,
-        params: StereoParams | None = None,
-        *,
+        self, x: Tensor, y: Tensor, f: float, params: StereoParams | None = None, *,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    ) -> None:
+    ) -> None:  # fmt: skip
         p = params or StereoParams()
         xg, _ = check_grid(x, y)
         super().__init__(stereo_plan(p, xg, f, directions_deg), p)
@@ -401,9 +327,8 @@ class StereoPerception(_Pipeline):
         self.columns: list[int] = [] if self.crop.is_meta else self.crop.tolist()
 
     def forward(self, disparity: Tensor, valid: Tensor | None = None) -> StereoResult:
-        d = _check_image("disparity", disparity, valid, self.x.shape)
-        plan = self.plan_for(d)
-        return self._in_chunks(lambda dd, vv: stereo_pipeline(plan, dd, vv), d.shape[0], d, valid)
+        return self._in_chunks(stereo_pipeline, _check_image("disparity", disparity, valid,
+                                                             self.x.shape), valid)  # fmt: skip
 
     def distances(
         self, disparity: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
@@ -412,28 +337,23 @@ class StereoPerception(_Pipeline):
         """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
 
         Args:
-            disparity: Disparity in cm.
-            valid: Pixels with a signal (all finite pixels if ``None``).
+            disparity: Disparity in cm, ``(B, H, W)``.
+            valid: Pixels with a signal, ``(B, H, W)`` bool (all finite pixels if ``None``).
             backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
             confidence: Also return the confidences (the curves' peaks).
 
         Returns:
-            ``(B, L)`` distances in cm, ``disparity``'s dtype and device; equal to
-            ``self(disparity, valid).distances`` to rounding. With ``confidence``, the pair
+            ``(B, L)`` distances in cm in the input's dtype and device, equal to
+            ``self(disparity, valid).distances`` to rounding; with ``confidence`` the pair
             ``(distances, confidences)``, the latter equal to ``.confidence`` to rounding.
 
         Raises:
             InputError: an unknown or unusable backend (the message lists the valid ones).
-
-        Shape:
-            - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool or ``None``
-            - Output: ``(B, L)``
         """
         d = _check_image("disparity", disparity, valid, self.x.shape)
         name = self._backend(backend, d)
         if name == "reference":
-            res = self(d, valid)
-            return (res.distances, res.confidence) if confidence else res.distances
+            return _outputs(self(d, valid), confidence)
         crop = self.crop.to(d.device)
         mask = _valid_or_all(valid, d.shape, d.device)
         return self.column_distances(
@@ -444,47 +364,23 @@ class StereoPerception(_Pipeline):
     def column_distances(
         self, disparity: Tensor, valid: Tensor, *, backend: str = "auto", confidence: bool = False
     ) -> Any:
-        """:meth:`distances` of an image of which only :attr:`columns` are given.
-
-        The per-step stereo sensor renders only these columns (a quarter of a 50-column
-        image): this is the one entry point of the ``torch`` and ``native`` backends, and
-        ``reference`` runs the full pipeline on a grid of these columns. With
-        ``confidence``, returns ``(distances, confidences)``.
-
-        Shape:
-            - disparity: ``(B, H, C)``; valid: ``(B, H, C)`` bool, ``C = len(columns)``
-            - Output: ``(B, L)`` (each of the pair with ``confidence``)
-        """
+        """:meth:`distances` of an image of only the :attr:`columns`, ``(B, H, C)`` (the
+        per-step sensor renders only these; ``valid`` is required): the entry point of the
+        ``torch`` and ``native`` backends; ``reference`` runs the full pipeline on them."""
         d = _check_image("disparity", disparity, valid, (self.x.shape[0], len(self.columns)))
         name = self._backend(backend, d)
         if name == "native":
             return self._native()(d, valid, confidence)
-        plan = self.plan_for(d)
         if name == "reference":
-            res = self._in_chunks(lambda dd, vv: stereo_pipeline(plan, dd, vv, cropped=True),
-                                  d.shape[0], d, valid)  # fmt: skip
+            res = self._in_chunks(stereo_pipeline, d, valid, cropped=True)
         else:
-            res = stereo_pipeline(plan, d, valid, distances_only=True, cropped=True)
-        return (res.distances, res.confidence) if confidence else res.distances
+            res = stereo_pipeline(self.plan_for(d), d, valid, distances_only=True, cropped=True)
+        return _outputs(res, confidence)
 
 
 class FlowPerception(_Pipeline):
-    """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances.
-
-    Eqs. 9, 10, 4–7 (on ``|V|``), 11 and 12; see :func:`flow_perception` for the steps and
-    the degenerate cases.
-
-    Args:
-        x: Image x coordinates, ``(H, W)``.
-        y: Image y coordinates (down), ``(H, W)``.
-        f: Focal length in cm.
-        params: Default :class:`FlowParams` (Table 1).
-        hcam: The camera's height above the ground in cm (10).
-        directions_deg: Visual directions, deg, positive to the right (``(60, 0, -60)``).
-
-    Shape:
-        - flow: ``(B, 2, H, W)`` float32 or float64; valid: ``(B, H, W)`` bool or ``None``
-        - Output: :class:`FlowResult`
+    """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances
+    (eqs. 9, 10, 4–7, 11, 12): arguments and shapes as :func:`flow_perception`.
 
     Example:
         >>> import math
@@ -497,73 +393,42 @@ class FlowPerception(_Pipeline):
     """
 
     def __init__(
-        self,
-        x: Tensor,
-        y: Tensor,
-        f: float,
-        params: FlowParams | None = None,
-        *,
-        hcam: float = 10.0,
+        self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
+        hcam: float = DEFAULT_MOUNT_HEIGHT,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
-    ) -> None:
+    ) -> None:  # fmt: skip
         p = params or FlowParams()
         xg, yg = check_grid(x, y)
         super().__init__(flow_plan(p, xg, yg, f, hcam, directions_deg), p)
-        self.f = self._template.f
+        self.f = self.template.f
 
     def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:
         fl = _check_image("flow", flow, valid, self.x.shape)
-        plan = self.plan_for(fl)
-        return self._in_chunks(lambda ff, vv: flow_pipeline(plan, ff, vv), fl.shape[0], fl, valid)
+        return self._in_chunks(flow_pipeline, fl, valid)
 
     def distances(
-        self,
-        flow: Tensor,
-        valid: Tensor | None = None,
-        *,
-        backend: str = "auto",
-        analytic_yaw_rate: Tensor | None = None,
-        confidence: bool = False,
-    ) -> Any:
-        """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
+        self, flow: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
+        analytic_yaw_rate: Tensor | None = None, confidence: bool = False,
+    ) -> Any:  # fmt: skip
+        """The wall distances of :meth:`forward` alone: as :meth:`StereoPerception.distances`
+        of a flow ``(B, 2, H, W)`` in image cm/frame (a confidence is 0 where its distance is
+        "far" or a visibility bound).
 
-        Args:
-            flow: Optic flow in image cm/frame.
-            valid: Pixels with a signal (all pixels with finite flow if ``None``).
-            backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
-            analytic_yaw_rate: ``(B,)`` rad/frame, only for flow that is exactly eq. 3's
-                curvilinear flow of this yaw rate (no noise): eq. 9's residual is then
-                ``f y omega`` on every valid pixel, and the ``torch`` and ``native``
-                backends evaluate eq. 9 by image rows — the same curve to rounding, 50
-                times fewer exponentials. The yaw rate is still estimated from the curve;
-                ``reference`` ignores the argument. Wrong for any other flow (noisy, or
-                seen by a pitched camera).
-            confidence: Also return the confidences (the curves' peaks; 0 where a distance
-                is "far" or a visibility bound, ``FlowResult.distance_bounded``).
-
-        Returns:
-            ``(B, L)`` distances in cm, ``flow``'s dtype and device; equal to
-            ``self(flow, valid).distances`` to rounding. With ``confidence``, the pair
-            ``(distances, confidences)``, the latter equal to ``.confidence`` to rounding.
-
-        Raises:
-            InputError: an unknown or unusable backend (the message lists the valid ones).
-
-        Shape:
-            - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``;
-              analytic_yaw_rate: ``(B,)``
-            - Output: ``(B, L)``
+        ``analytic_yaw_rate`` ``(B,)`` rad/frame is only for flow that is exactly eq. 3's
+        curvilinear flow of that yaw rate (no noise, no pitch): eq. 9's residual is then
+        ``f y omega`` on every valid pixel, and ``torch`` and ``native`` evaluate eq. 9 by
+        image rows (the same curve to rounding, 50 times fewer exponentials; the yaw rate is
+        still read from the curve). ``reference`` ignores it.
         """
         fl = _check_image("flow", flow, valid, self.x.shape)
         if analytic_yaw_rate is not None:
             check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
         name = self._backend(backend, fl)
         if name == "reference":
-            res = self(fl, valid)
-            return (res.distances, res.confidence) if confidence else res.distances
+            return _outputs(self(fl, valid), confidence)
         mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
         if name == "native":
             return self._native()(fl, mask, analytic_yaw_rate, confidence)
         res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
                             analytic_yaw_rate=analytic_yaw_rate)  # fmt: skip
-        return (res.distances, res.confidence) if confidence else res.distances
+        return _outputs(res, confidence)

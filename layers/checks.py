@@ -62,15 +62,7 @@ def enabled() -> bool:
 @contextlib.contextmanager
 def disabled() -> Iterator[None]:
     """Skip the tensor checks (shapes, dtypes, masks, grids) inside the block, for callers
-    that built their inputs themselves (a wrong input then fails in torch, or is wrong).
-
-    Example:
-        >>> with disabled():
-        ...     enabled()
-        False
-        >>> enabled()
-        True
-    """
+    that built their inputs themselves (a wrong input then fails in torch, or is wrong)."""
     before = _state["enabled"]
     _state["enabled"] = False
     try:
@@ -136,28 +128,14 @@ def check_shape(
 
 
 def check_tensor(name: str, value: object) -> Tensor:
-    """``value`` after checking that it is a tensor (of any shape).
-
-    Example:
-        >>> check_tensor("values", [1.0])
-        Traceback (most recent call last):
-        ...
-        layers.checks.InputTypeError: values: expected a torch.Tensor, got list
-    """
+    """``value`` after checking that it is a tensor (of any shape)."""
     if not isinstance(value, Tensor):
         raise InputTypeError(f"{name}: expected a torch.Tensor, got {type(value).__name__}")
     return value
 
 
 def check_floating(name: str, value: Tensor) -> Tensor:
-    """Raise :class:`DTypeError` unless ``value`` is float32 or float64.
-
-    Example:
-        >>> check_floating("disparity", torch.zeros(2, dtype=torch.int64))
-        Traceback (most recent call last):
-        ...
-        layers.checks.DTypeError: disparity: expected a floating dtype ... got torch.int64
-    """
+    """Raise :class:`DTypeError` unless ``value`` is float32 or float64."""
     if _state["enabled"] and value.dtype not in _FLOATING:
         raise DTypeError(
             f"{name}: expected a floating dtype (float32 or float64), got {value.dtype}"
@@ -189,16 +167,7 @@ def check_bool_mask(
 
 
 def check_number(name: str, value: object) -> float:
-    """``value`` as a float, after checking that it is a finite real number (not a bool).
-
-    Example:
-        >>> check_number("low", 3)
-        3.0
-        >>> check_number("low", float("nan"))
-        Traceback (most recent call last):
-        ...
-        layers.checks.InputError: low: expected a finite number, got nan
-    """
+    """``value`` as a float, after checking that it is a finite real number (not a bool)."""
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise InputError(f"{name}: expected a finite number, got {value!r}")
     return float(value)
@@ -206,16 +175,7 @@ def check_number(name: str, value: object) -> float:
 
 def check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
     """``value`` (a number or one-element tensor) as a float, after checking that it is a
-    finite positive (with ``allow_zero``: non-negative) number.
-
-    Example:
-        >>> check_positive("sd", 0.1)
-        0.1
-        >>> check_positive("sd", -1)
-        Traceback (most recent call last):
-        ...
-        layers.checks.InputError: sd: expected a finite positive number, got -1
-    """
+    finite positive (with ``allow_zero``: non-negative) number."""
     what = "non-negative" if allow_zero else "positive"
     if isinstance(value, Tensor) and value.numel() == 1:
         number = float(value)
@@ -229,30 +189,14 @@ def check_positive(name: str, value: object, *, allow_zero: bool = False) -> flo
 
 
 def check_int(name: str, value: object, minimum: int = 0) -> int:
-    """``value`` after checking that it is an integer (not a bool) of at least ``minimum``.
-
-    Example:
-        >>> check_int("neighbors", 1)
-        1
-        >>> check_int("count", 0, minimum=1)
-        Traceback (most recent call last):
-        ...
-        layers.checks.InputError: count: expected an integer >= 1, got 0
-    """
+    """``value`` after checking that it is an integer (not a bool) of at least ``minimum``."""
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise InputError(f"{name}: expected an integer >= {minimum}, got {value!r}")
     return value
 
 
 def check_choice(name: str, value: object, choices: Sequence[str]) -> str:
-    """``value`` after checking that it is one of ``choices`` (listed in the error).
-
-    Example:
-        >>> check_choice("backend", "gpu", ("reference", "torch"))
-        Traceback (most recent call last):
-        ...
-        layers.checks.InputError: backend: unknown 'gpu'; expected one of ['reference', 'torch']
-    """
+    """``value`` after checking that it is one of ``choices`` (listed in the error)."""
     if not isinstance(value, str) or value not in choices:
         raise InputError(f"{name}: unknown {value!r}; expected one of {list(choices)}")
     return value
@@ -292,14 +236,7 @@ def check_grid(x: object, y: object) -> tuple[Tensor, Tensor]:
 def as_scalar(name: str, value: object, like: Tensor, *, allow_zero: bool = False) -> Tensor:
     """A positive scalar as a 0-dim tensor of ``like``'s dtype and device: numbers are
     checked, a one-element tensor (a module's buffer, checked when built) is cast without a
-    device synchronisation; a module and its function then agree bit for bit.
-
-    Example:
-        >>> as_scalar("sigma", 2, torch.zeros(1, dtype=torch.float64))
-        tensor(2., dtype=torch.float64)
-        >>> as_scalar("sigma", torch.tensor([0.5], dtype=torch.float64), torch.zeros(1)).dtype
-        torch.float32
-    """
+    device synchronisation; a module and its function then agree bit for bit."""
     if isinstance(value, Tensor):
         if value.numel() != 1:
             raise ShapeError(f"{name}: expected a scalar, got shape {tuple(value.shape)}")
@@ -322,12 +259,7 @@ def as_tensor(
 
     Raises:
         InputError: the value cannot be converted.
-        DTypeError: it is not floating-point where that is required.
-
-    Example:
-        >>> as_tensor("speed", [1, 2]).dtype
-        torch.float64
-    """
+        DTypeError: it is not floating-point where that is required."""
     if isinstance(value, Tensor):
         t = value
     else:

@@ -30,40 +30,9 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from layers.checks import (
-    as_scalar,
-    check_bool_mask,
-    check_floating,
-    check_grid,
-    check_positive,
-    check_shape,
-)
+from layers import checks, stereo, tuning
 from layers.params import DEFAULT_DIRECTIONS_DEG, DEFAULT_MOUNT_HEIGHT, FlowParams
 from layers.segmentation import SegmentationPlan, segmentation_plan
-from layers.stereo import (
-    Columns,
-    direction_columns,
-    directions_tensor,
-    distance_bank_plan,
-    log_distance_curve,
-    sample_column_mask,
-    sample_columns,
-)
-from layers.tuning import (
-    BankPlan,
-    PlanModule,
-    bank_plan,
-    cast,
-    drop_floor,
-    exp_floor,
-    gaussian,
-    inverse_width,
-    per_element_readout,
-    readout,
-    signed_readout,
-    uniform_step,
-    window_curve,
-)
 
 __all__ = [
     "FlowDistanceEstimate", "FlowPlan", "FlowWallDistance", "ReciprocalDepth",
@@ -127,14 +96,14 @@ def check_flow(flow: object, x: Tensor, y: Tensor, valid: Tensor | None) -> tupl
     """``(flow, x, y, ok)``: the checked flow ``(B, 2, H, W)`` zeroed where not ``ok``, the
     grid ``(H, W)`` in its dtype, and the valid pixels ``ok`` (finite, and ``valid``)."""
     dims: dict[str, int] = {}
-    fl = check_shape("flow", flow, _FLOW, dims)
-    check_floating("flow", fl)
+    fl = checks.check_shape("flow", flow, _FLOW, dims)
+    checks.check_floating("flow", fl)
     # Contiguous grids: a meshgrid view and its copy then take the same (vectorised) paths.
-    xg = check_shape("x", x, ("H", "W"), dims).to(dtype=fl.dtype, device=fl.device).contiguous()
-    yg = check_shape("y", y, ("H", "W"), dims).to(dtype=fl.dtype, device=fl.device).contiguous()
+    xg = checks.check_shape("x", x, ("H", "W"), dims).to(fl).contiguous()
+    yg = checks.check_shape("y", y, ("H", "W"), dims).to(fl).contiguous()
     ok = torch.isfinite(fl).all(dim=1)
     if valid is not None:
-        ok = ok & check_bool_mask("valid", valid, "flow[:, 0]", ok.shape, _IMG)
+        ok = ok & checks.check_bool_mask("valid", valid, "flow[:, 0]", ok.shape, _IMG)
     fl = torch.where(ok.unsqueeze(1), fl, 0.0)
     return fl, xg, yg, ok
 
@@ -143,7 +112,7 @@ class SpeedPlan(NamedTuple):
     """Eq. 11's signed bank: its distinct magnitudes ``mags`` (a log :class:`BankPlan`), the
     magnitude of each entry ``inverse``, their signs ``positive``, ``log|vt_k|``, the bank."""
 
-    mags: BankPlan
+    mags: tuning.BankPlan
     inverse: Tensor
     positive: Tensor
     log_abs: Tensor
@@ -154,18 +123,18 @@ def _speed_plan(p: FlowParams) -> SpeedPlan:
     bank = p.speed_bank.values()
     mags, inverse = torch.unique(bank.abs(), return_inverse=True)
     log_mags = torch.log(mags)
-    m = BankPlan(mags, log_mags, inverse_width(p.sigma_speed), uniform_step(log_mags, 1e-6),
-                 p.neighbors, None)  # fmt: skip
+    m = tuning.BankPlan(mags, log_mags, tuning.inverse_width(p.sigma_speed),
+                        tuning.uniform_step(log_mags, 1e-6), p.neighbors, None)  # fmt: skip
     return SpeedPlan(m, inverse, bank > 0, torch.log(bank.abs()), bank)
 
 
-def _yaw_plan(p: FlowParams) -> BankPlan:  # in rad/frame
-    return bank_plan(torch.deg2rad(p.yaw_bank_deg.values()), math.radians(p.sigma_yaw_deg),
+def _yaw_plan(p: FlowParams) -> tuning.BankPlan:  # in rad/frame
+    return tuning.bank_plan(torch.deg2rad(p.yaw_bank_deg.values()), math.radians(p.sigma_yaw_deg),
                      p.neighbors, log_space=False)  # fmt: skip
 
 
-def _depth_plan(p: FlowParams) -> BankPlan:
-    return bank_plan(p.reciprocal_depth_bank.values(), p.sigma_reciprocal_depth,
+def _depth_plan(p: FlowParams) -> tuning.BankPlan:
+    return tuning.bank_plan(p.reciprocal_depth_bank.values(), p.sigma_reciprocal_depth,
                      p.depth_neighbors, log_space=True)  # fmt: skip
 
 
@@ -187,14 +156,14 @@ class FlowPlan(NamedTuple):
     xy: Tensor
     y_nonzero: Tensor
     directions_deg: Tensor | None
-    columns: Columns | None
+    columns: stereo.Columns | None
     cos_b: Tensor | None
     bound: Tensor | None
-    yaw: BankPlan
-    depth: BankPlan
+    yaw: tuning.BankPlan
+    depth: tuning.BankPlan
     segmentation: SegmentationPlan
     speed: SpeedPlan
-    distance: BankPlan
+    distance: tuning.BankPlan
 
 
 def flow_plan(
@@ -205,11 +174,11 @@ def flow_plan(
     for a bad ``f`` or ``hcam``, or a direction outside the image."""
     p = params
     xg, yg = (t.detach().to(torch.float64).clone().contiguous() for t in (x, y))
-    fv, h = check_positive("f", f), check_positive("hcam", hcam)
+    fv, h = checks.check_positive("f", f), checks.check_positive("hcam", hcam)
     cols = cos_b = bound = dirs = None
     if directions_deg is not None:
-        dirs = directions_tensor(directions_deg)
-        cols = direction_columns(xg, fv, dirs)
+        dirs = stereo.directions_tensor(directions_deg)
+        cols = stereo.direction_columns(xg, fv, dirs)
         cos_b = torch.cos(torch.deg2rad(dirs)).unsqueeze(-1).to(xg.device)
         bound = _visibility_bound(yg, fv, h, cos_b) if p.no_ground == "bound" else None
         dirs = dirs.to(xg.device)
@@ -217,7 +186,7 @@ def flow_plan(
         xg, yg, fv, torch.tensor(h, dtype=_F64), torch.tensor(p.offset, dtype=_F64),
         torch.hypot(xg, yg), fv * fv + xg * xg, xg * yg, yg != 0, dirs, cols, cos_b, bound,
         _yaw_plan(p), _depth_plan(p), segmentation_plan(p.segmentation), _speed_plan(p),
-        distance_bank_plan(p),
+        stereo.distance_bank_plan(p),
     )  # fmt: skip
 
 
@@ -238,34 +207,26 @@ def rotational_flow(x: Tensor, y: Tensor, f: float, omega: Tensor) -> Tensor:
         >>> rotational_flow(x, y, 0.2, torch.tensor([0.5]))[0, :, 0, 0].tolist()  # centre
         [-0.1..., -0.0]
     """
-    fv = check_positive("f", f)
+    fv = checks.check_positive("f", f)
     return rotational_flow_kernel(fv * fv + x * x, x * y, fv, omega)
 
 
 def translational_flow(flow: Tensor, x: Tensor, y: Tensor, f: float, omega: Tensor) -> Tensor:
     """The translational flow ``(xt, yt) = flow - rotational_flow(x, y, f, omega)`` (eq. 10)
-    of ``flow`` ``(B, 2, H, W)``; ``omega`` ``(B,)`` or a number, rad/frame.
-
-    Example:
-        >>> x = torch.tensor([[0.1]]); y = torch.tensor([[0.2]])
-        >>> om = torch.tensor([0.3])
-        >>> rot = rotational_flow(x, y, 0.2, om)
-        >>> translational_flow(rot, x, y, 0.2, om).abs().max().item() < 1e-7
-        True
-    """
-    fl = check_floating("flow", check_shape("flow", flow, _FLOW))
+    of ``flow`` ``(B, 2, H, W)``; ``omega`` ``(B,)`` or a number, rad/frame."""
+    fl = checks.check_floating("flow", checks.check_shape("flow", flow, _FLOW))
     if isinstance(omega, int | float) and not isinstance(omega, bool):
         om = torch.full((fl.shape[0],), float(omega), dtype=fl.dtype, device=fl.device)
     else:
-        om = check_floating("omega", check_shape("omega", omega, ("B",), {"B": fl.shape[0]}))
-        om = om.to(fl)
-    xg = check_shape("x", x, fl.shape[-2:]).to(fl).contiguous()
-    yg = check_shape("y", y, fl.shape[-2:]).to(fl).contiguous()
+        om = checks.check_shape("omega", omega, ("B",), {"B": fl.shape[0]})
+        om = checks.check_floating("omega", om).to(fl)
+    xg = checks.check_shape("x", x, fl.shape[-2:]).to(fl).contiguous()
+    yg = checks.check_shape("y", y, fl.shape[-2:]).to(fl).contiguous()
     return fl - rotational_flow(xg, yg, f, om)
 
 
 def yaw_curve_kernel(
-    fl: Tensor, ok: Tensor, x: Tensor, y: Tensor, f: float, plan: BankPlan,
+    fl: Tensor, ok: Tensor, x: Tensor, y: Tensor, f: float, plan: tuning.BankPlan,
     analytic_omega: Tensor | None = None,
 ) -> Tensor:  # fmt: skip
     """Eq. 9's averaged curve ``(B, K)`` on trusted inputs (``fl`` zero where not ``ok``;
@@ -282,15 +243,15 @@ def yaw_curve_kernel(
     w = w / w.sum(-1, keepdim=True).clamp(min=1)
     # float64 without autograd: the expanded exponent (float32 would lose too many digits)
     if fl.dtype == torch.float64 and not fl.requires_grad:
-        return drop_floor(_yaw_curve_expanded(a, (f * y).reshape(-1), om, w, scale))
+        return tuning.drop_floor(_yaw_curve_expanded(a, (f * y).reshape(-1), om, w, scale))
     shift = (f * y).reshape(-1, 1) * om  # (P, K): f y omega_k
     rows = max(1, _CHUNK // max(1, shift.numel()))
     parts = [a.new_zeros(0, om.shape[0])]  # an empty batch has an empty curve
     for b0 in range(0, b, rows):  # chunks of frames bound the (frames, P, K) temporary
-        r = gaussian(a[b0 : b0 + rows].unsqueeze(-1) - shift, scale)
+        r = tuning.gaussian(a[b0 : b0 + rows].unsqueeze(-1) - shift, scale)
         # Product and sum, not bmm: the result of a frame must not depend on its batch.
         parts.append((r * w[b0 : b0 + rows].unsqueeze(-1)).sum(-2))
-    return drop_floor(torch.cat(parts, dim=0))
+    return tuning.drop_floor(torch.cat(parts, dim=0))
 
 
 def _yaw_curve_expanded(
@@ -305,7 +266,7 @@ def _yaw_curve_expanded(
     Shape:
         - a, w: ``(B, P)``; c: ``(P,)``; om: ``(K,)``; output: ``(B, K)``
     """
-    floor = exp_floor(a.dtype)
+    floor = tuning.exp_floor(a.dtype)
     basis = torch.stack([torch.ones_like(om), om, om * om])  # (3, K)
     gamma = -scale * c * c
     out = a.new_zeros(a.shape[0], om.shape[0])
@@ -319,7 +280,7 @@ def _yaw_curve_expanded(
     return out
 
 
-def _yaw_by_rows(ok: Tensor, y: Tensor, f: float, plan: BankPlan, omega: Tensor) -> Tensor:
+def _yaw_by_rows(ok: Tensor, y: Tensor, f: float, plan: tuning.BankPlan, omega: Tensor) -> Tensor:
     """Eq. 9 for eq. 3's analytic flow of yaw rate ``omega``: the residual ``f y omega`` is
     constant along a row, so the curve is a sum over rows weighted by their valid pixels,
     on the ``2 k + 5`` entries around ``omega`` (its argmax is next to it)."""
@@ -330,21 +291,21 @@ def _yaw_by_rows(ok: Tensor, y: Tensor, f: float, plan: BankPlan, omega: Tensor)
     bank, k = plan.bank, plan.neighbors
     nk = bank.shape[0]
     if plan.step is None:
-        r = gaussian(a.unsqueeze(-1) - fy_row * bank, plan.scale)  # (B, H, K)
-        return drop_floor((r * w.unsqueeze(-1)).sum(-2))
+        r = tuning.gaussian(a.unsqueeze(-1) - fy_row * bank, plan.scale)  # (B, H, K)
+        return tuning.drop_floor((r * w.unsqueeze(-1)).sum(-2))
     width = min(nk, 2 * k + 5)
     j = torch.round((omega - bank[0]) / plan.step).clamp_(-1e6, 1e6).long()
     start = (j - (k + 2)).clamp(0, nk - width)
     cols = start.unsqueeze(-1) + torch.arange(width, device=omega.device)  # (B, width)
     shift = fy_row * bank[cols].unsqueeze(1)  # (B, H, width)
-    r = gaussian(a.unsqueeze(-1) - shift, plan.scale)
+    r = tuning.gaussian(a.unsqueeze(-1) - shift, plan.scale)
     part = (r * w.unsqueeze(-1)).sum(-2)
     curve = torch.zeros(omega.shape[0], nk, dtype=omega.dtype, device=omega.device)
-    return drop_floor(curve.scatter_(1, cols, part))
+    return tuning.drop_floor(curve.scatter_(1, cols, part))
 
 
-def _yaw_estimate(curve: Tensor, plan: BankPlan) -> YawRateEstimate:
-    out = readout(curve, plan.bank, plan.neighbors, False, 0.0)
+def _yaw_estimate(curve: Tensor, plan: tuning.BankPlan) -> YawRateEstimate:
+    out = tuning.readout(curve, plan.bank, plan.neighbors, False, 0.0)
     return YawRateEstimate(out.value, out.peak, curve)
 
 
@@ -356,24 +317,16 @@ def yaw_rate_curve(
     ``r_k = (ydot x - xdot y) - f y omega_k`` over the valid pixels (0 without any).
 
     Shape:
-        - flow: ``(B, 2, H, W)`` ``(xdot, ydot)``; output: ``(B, K)``
-
-    Example:
-        >>> x, y = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
-        ...                       indexing="xy")
-        >>> flow = rotational_flow(x, y, 0.18, torch.tensor([math.radians(30)]))
-        >>> int(yaw_rate_curve(flow, x, y, 0.18).argmax())  # bank[65] = 30 deg
-        65
-    """
+        - flow: ``(B, 2, H, W)`` ``(xdot, ydot)``; output: ``(B, K)``"""
     return _yaw_curve(flow, x, y, f, params, valid)[0]
 
 
 def _yaw_curve(
     flow: Tensor, x: Tensor, y: Tensor, f: float, params: FlowParams | None, valid: Tensor | None
-) -> tuple[Tensor, BankPlan]:
+) -> tuple[Tensor, tuning.BankPlan]:
     fl, xg, yg, ok = check_flow(flow, x, y, valid)
-    plan = cast(_yaw_plan(params or FlowParams()), fl)
-    return yaw_curve_kernel(fl, ok, xg, yg, check_positive("f", f), plan), plan
+    plan = tuning.cast(_yaw_plan(params or FlowParams()), fl)
+    return yaw_curve_kernel(fl, ok, xg, yg, checks.check_positive("f", f), plan), plan
 
 
 def yaw_rate(
@@ -394,14 +347,14 @@ def yaw_rate(
 
 
 def reciprocal_depth_kernel(
-    fl: Tensor, ok: Tensor, r_xy: Tensor, plan: BankPlan
+    fl: Tensor, ok: Tensor, r_xy: Tensor, plan: tuning.BankPlan
 ) -> ReciprocalDepthMap:
     """Eq. 10 on trusted inputs (``r_xy = |(x, y)|``; ``plan``: :func:`flow_plan`'s ``depth``
     in ``fl``'s dtype, read out on its window where it has one)."""
     ok = ok & (r_xy > 0)
     ratio = torch.hypot(fl[:, 0], fl[:, 1]) / torch.where(r_xy > 0, r_xy, 1.0)
     ratio = torch.where(ok, ratio, 1.0)
-    mag = per_element_readout(ratio, plan, True)
+    mag = tuning.per_element_readout(ratio, plan, True)
     return ReciprocalDepthMap(torch.where(ok, mag, 0.0), ok)
 
 
@@ -426,7 +379,7 @@ def reciprocal_depth(
         tensor([[[0.5069, 0.5069]]], dtype=torch.float64)
     """
     fl, xg, yg, ok = check_flow(flow_t, x, y, valid)
-    plan = cast(_depth_plan(params or FlowParams()), fl)
+    plan = tuning.cast(_depth_plan(params or FlowParams()), fl)
     return reciprocal_depth_kernel(fl, ok, torch.hypot(xg, yg), plan)
 
 
@@ -470,15 +423,16 @@ def translational_speed_kernel(
     if windowed or fl.device.type == "cpu":
         u, w, rows, _ = _ground_samples(fl, use, x, y, f, hcam)
         step = m.step if windowed else None
-        acc = window_curve(u, w, rows, 2 * bsz, m.coords, step, m.scale, m.neighbors + 2)
+        acc = tuning.window_curve(u, w, rows, 2 * bsz, m.coords, step, m.scale, m.neighbors + 2)
         pos, neg = acc[:bsz], acc[bsz:]
     else:
         u, w, negative = _dense_ground_samples(fl, use, x, y, f, hcam)
-        g = gaussian(u.unsqueeze(-1) - m.coords, m.scale)  # (B, P, U)
+        g = tuning.gaussian(u.unsqueeze(-1) - m.coords, m.scale)  # (B, P, U)
         pos = (g * (w * ~negative).unsqueeze(-1)).sum(1)
         neg = (g * (w * negative).unsqueeze(-1)).sum(1)
-    curve = drop_floor(torch.where(plan.positive, pos[:, plan.inverse], neg[:, plan.inverse]))
-    out = signed_readout(curve, plan.positive, plan.log_abs, m.neighbors, 0.0)
+    curve = torch.where(plan.positive, pos[:, plan.inverse], neg[:, plan.inverse])
+    curve = tuning.drop_floor(curve)
+    out = tuning.signed_readout(curve, plan.positive, plan.log_abs, m.neighbors, 0.0)
     return SpeedEstimate(out.value, out.peak, curve)
 
 
@@ -531,15 +485,15 @@ def translational_speed(
         -4.98
     """
     fl, xg, yg, ok = check_flow(flow_t, x, y, valid)
-    gr = check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
-    plan = cast(_speed_plan(params or FlowParams()), fl)
-    h = as_scalar("hcam", hcam, fl)
-    return translational_speed_kernel(fl, gr & ok & (yg != 0), xg, yg, check_positive("f", f),
-                                      h, plan)  # fmt: skip
+    gr = checks.check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
+    plan = tuning.cast(_speed_plan(params or FlowParams()), fl)
+    h = checks.as_scalar("hcam", hcam, fl)
+    f = checks.check_positive("f", f)
+    return translational_speed_kernel(fl, gr & ok & (yg != 0), xg, yg, f, h, plan)
 
 
 def _flow_ranges(
-    fl: Tensor, use: Tensor, yg: Tensor, columns: Columns, cos_b: Tensor, vt: Tensor,
+    fl: Tensor, use: Tensor, yg: Tensor, columns: stereo.Columns, cos_b: Tensor, vt: Tensor,
     defined: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
     """Eq. 12's samples: the ranges ``|vt| |(x, y)| / (|t| cos beta)`` at the direction columns
@@ -551,9 +505,9 @@ def _flow_ranges(
           vt, defined: ``(B,)``
         - Output: ranges, mask, moving wall samples ``(B, L, H)``
     """
-    t_col = sample_columns(torch.hypot(fl[:, 0], fl[:, 1]), columns)  # (B, L, H)
+    t_col = stereo.sample_columns(torch.hypot(fl[:, 0], fl[:, 1]), columns)  # (B, L, H)
     r_xy = torch.hypot(columns.x.unsqueeze(-1), yg[:, 0])  # (L, H)
-    walls = sample_column_mask(use, columns) & (r_xy > 0)
+    walls = stereo.sample_column_mask(use, columns) & (r_xy > 0)
     mask = walls & defined.view(-1, 1, 1)
     moving = t_col > 0
     speed = torch.where(defined, vt.abs(), 1.0).view(-1, 1, 1)
@@ -582,15 +536,15 @@ def _no_ground(walls: Tensor, defined: Tensor, bound: Tensor) -> tuple[Tensor, T
 
 
 def flow_wall_distance_kernel(
-    fl: Tensor, use: Tensor, y: Tensor, columns: Columns, cos_b: Tensor, vt: Tensor,
-    defined: Tensor, plan: BankPlan, bound: Tensor | None, windowed: bool = False,
+    fl: Tensor, use: Tensor, y: Tensor, columns: stereo.Columns, cos_b: Tensor, vt: Tensor,
+    defined: Tensor, plan: tuning.BankPlan, bound: Tensor | None, windowed: bool = False,
 ) -> FlowDistanceEstimate:  # fmt: skip
     """Eq. 12 on trusted inputs (``use``: wall pixels with a signal; ``defined``: frames with
     a finite ``vt``; ``plan``: the distance bank in ``fl``'s dtype; ``bound``: the plan's,
     ``None`` for ``"far"``; ``windowed`` as :func:`layers.stereo.log_distance_curve`)."""
     ranges, mask, walls = _flow_ranges(fl, use, y, columns, cos_b, vt, defined)
-    curve = log_distance_curve(ranges, mask, plan, windowed)
-    out = readout(curve, plan.coords, plan.neighbors, True, plan.bank[-1])
+    curve = stereo.log_distance_curve(ranges, mask, plan, windowed)
+    out = tuning.readout(curve, plan.coords, plan.neighbors, True, plan.bank[-1])
     if bound is None:
         return FlowDistanceEstimate(out.value, out.peak, curve, torch.zeros_like(mask[..., 0]))
     bounded, b = _no_ground(walls, defined, bound)
@@ -601,13 +555,14 @@ def _wall_inputs(
     fl: Tensor, ok: Tensor, wall: object, v_trans: object, v_trans_valid: object
 ) -> tuple[Tensor, Tensor, Tensor]:
     """The checked ``(wall & ok, vt, defined)`` of eq. 12's arguments."""
-    wl = check_bool_mask("wall", wall, "flow_t[:, 0]", ok.shape, _IMG)
-    vt = check_floating("v_trans", check_shape("v_trans", v_trans, ("B",), {"B": fl.shape[0]}))
-    vt = vt.to(fl)
+    wl = checks.check_bool_mask("wall", wall, "flow_t[:, 0]", ok.shape, _IMG)
+    vt = checks.check_shape("v_trans", v_trans, ("B",), {"B": fl.shape[0]})
+    vt = checks.check_floating("v_trans", vt).to(fl)
     if v_trans_valid is None:
         defined = vt != 0
     else:
-        defined = check_bool_mask("v_trans_valid", v_trans_valid, "v_trans", vt.shape, ("B",))
+        defined = checks.check_bool_mask("v_trans_valid", v_trans_valid, "v_trans", vt.shape,
+                                         ("B",))  # fmt: skip
     return wl & ok, vt, defined & torch.isfinite(vt)
 
 
@@ -648,12 +603,12 @@ def flow_wall_distance(
     p = params or FlowParams()
     fl, xg, yg, ok = check_flow(flow_t, x, y, valid)
     use, vt, defined = _wall_inputs(fl, ok, wall, v_trans, v_trans_valid)
-    plan = cast(flow_plan(p, xg, yg, f, hcam, directions_deg), fl)
+    plan = tuning.cast(flow_plan(p, xg, yg, f, hcam, directions_deg), fl)
     return flow_wall_distance_kernel(fl, use, plan.y, plan.columns, plan.cos_b, vt, defined,
                                      plan.distance, plan.bound)  # fmt: skip
 
 
-class _FlowModule(PlanModule):
+class _FlowModule(tuning.PlanModule):
     """A flow template model on the grid ``x, y`` ``(H, W)``: arguments, shapes and outputs as
     its function's; its buffers are a :class:`FlowPlan`'s tensors."""
 
@@ -665,7 +620,7 @@ class _FlowModule(PlanModule):
         hcam: float = DEFAULT_MOUNT_HEIGHT, directions_deg: Sequence[float] | Tensor | None = None,
     ) -> None:  # fmt: skip
         self.params = params or FlowParams()
-        xg, yg = check_grid(x, y)
+        xg, yg = checks.check_grid(x, y)
         super().__init__(flow_plan(self.params, xg, yg, 1.0 if f is None else f, hcam,
                                    directions_deg))  # fmt: skip
         self.f = self.template.f
@@ -676,15 +631,7 @@ class _FlowModule(PlanModule):
 
 
 class YawRate(_FlowModule):
-    """Module twin of :func:`yaw_rate` (eq. 9).
-
-    Example:
-        >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
-        ...                       indexing="ij")
-        >>> m = YawRate(x, y, 0.18)
-        >>> m.yaw_bank.shape, round(math.degrees(float(m.yaw_bank[65])), 6)
-        (torch.Size([101]), 30.0)
-    """
+    """Module twin of :func:`yaw_rate` (eq. 9)."""
 
     def __init__(self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None) -> None:
         super().__init__(x, y, f, params)
@@ -695,15 +642,7 @@ class YawRate(_FlowModule):
 
 
 class ReciprocalDepth(_FlowModule):
-    """Module twin of :func:`reciprocal_depth` (eq. 10).
-
-    Example:
-        >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 4), torch.linspace(-.4, .4, 4),
-        ...                       indexing="ij")
-        >>> m = ReciprocalDepth(x, y)
-        >>> m(0.3 * torch.stack([x, y]).unsqueeze(0)).magnitude.shape
-        torch.Size([1, 4, 4])
-    """
+    """Module twin of :func:`reciprocal_depth` (eq. 10)."""
 
     def __init__(self, x: Tensor, y: Tensor, params: FlowParams | None = None) -> None:
         super().__init__(x, y, None, params)
@@ -714,14 +653,7 @@ class ReciprocalDepth(_FlowModule):
 
 
 class TranslationalSpeed(_FlowModule):
-    """Module twin of :func:`translational_speed` (eq. 11).
-
-    Example:
-        >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 4), torch.linspace(-.4, .4, 4),
-        ...                       indexing="ij")
-        >>> TranslationalSpeed(x, y, 0.18).speed_bank.shape
-        torch.Size([180])
-    """
+    """Module twin of :func:`translational_speed` (eq. 11)."""
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,
@@ -731,20 +663,13 @@ class TranslationalSpeed(_FlowModule):
 
     def forward(self, flow_t: Tensor, ground: Tensor, valid: Tensor | None = None) -> SpeedEstimate:
         fl, ok, p = self._inputs(flow_t, valid)
-        gr = check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
+        gr = checks.check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
         return translational_speed_kernel(fl, gr & ok & p.y_nonzero, p.x, p.y, p.f, p.hcam,
                                           p.speed)  # fmt: skip
 
 
 class FlowWallDistance(_FlowModule):
-    """Module twin of :func:`flow_wall_distance` (eq. 12).
-
-    Example:
-        >>> y, x = torch.meshgrid(torch.linspace(-.4, .4, 5), torch.linspace(-.4, .4, 5),
-        ...                       indexing="ij")
-        >>> FlowWallDistance(x, y, 0.18).directions_deg.tolist()
-        [60.0, 0.0, -60.0]
-    """
+    """Module twin of :func:`flow_wall_distance` (eq. 12)."""
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,

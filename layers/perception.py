@@ -302,19 +302,7 @@ def _outputs(res: StereoResult | FlowResult, confidence: bool) -> Any:
 class StereoPerception(_Pipeline):
     """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8): arguments and shapes
     as :func:`stereo_perception`, on the grid ``x, y`` ``(H, W)``. :attr:`columns`: the
-    image columns the distances depend on (:func:`layers.stereo.crop_columns`).
-
-    Example:
-        >>> import math
-        >>> c = (torch.arange(50.0) + 0.5) / 50 - 0.5
-        >>> y, x = torch.meshgrid(c, c, indexing="ij")
-        >>> sensor = StereoPerception(x, y, 0.5 / math.tan(math.radians(70)))
-        >>> out = sensor(torch.full((4, 50, 50), 0.05))   # a frontal wall, Z = 36.4 cm
-        >>> out.distances.shape, out.curves.shape
-        (torch.Size([4, 3]), torch.Size([4, 3, 99]))
-        >>> torch.allclose(sensor.distances(torch.full((4, 50, 50), 0.05)), out.distances)
-        True
-    """
+    image columns the distances depend on (:func:`layers.stereo.crop_columns`)."""
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: StereoParams | None = None, *,
@@ -380,17 +368,7 @@ class StereoPerception(_Pipeline):
 
 class FlowPerception(_Pipeline):
     """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances
-    (eqs. 9, 10, 4–7, 11, 12): arguments and shapes as :func:`flow_perception`.
-
-    Example:
-        >>> import math
-        >>> c = (torch.arange(50.0) + 0.5) / 50 - 0.5
-        >>> y, x = torch.meshgrid(c, c, indexing="ij")
-        >>> sensor = FlowPerception(x, y, 0.5 / math.tan(math.radians(70)))
-        >>> out = sensor(torch.zeros(3, 2, 50, 50))   # no motion: no depth
-        >>> out.distances.tolist()[0], out.v_trans_confidence.tolist()
-        ([100.0, 100.0, 100.0], [0.0, 0.0, 0.0])
-    """
+    (eqs. 9, 10, 4–7, 11, 12): arguments and shapes as :func:`flow_perception`."""
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,

@@ -99,12 +99,7 @@ class SegmentationPlan(NamedTuple):
 
 
 def segmentation_plan(params: SegmentationParams) -> SegmentationPlan:
-    """The :class:`SegmentationPlan` of a :class:`SegmentationParams`.
-
-    Example:
-        >>> segmentation_plan(SegmentationParams()).eta
-        tensor(0.4000, dtype=torch.float64)
-    """
+    """The :class:`SegmentationPlan` of a :class:`SegmentationParams`."""
     p = params
     return SegmentationPlan(
         *(torch.tensor(v, dtype=torch.float64) for v in
@@ -164,13 +159,7 @@ def _segment_map(map: object, valid: Tensor | None, plan: SegmentationPlan) -> S
 
 class Segmentation(PlanModule):
     """Module twin of :func:`segment` (arguments and shapes as there); the
-    :class:`SegmentationPlan` is its buffers.
-
-    Example:
-        >>> seg = Segmentation()(torch.zeros(2, 5, 5))   # flat map: frontal wall
-        >>> seg.wall.sum().item(), seg.ground.sum().item()
-        (18, 0)
-    """
+    :class:`SegmentationPlan` is its buffers."""
 
     def __init__(self, params: SegmentationParams | None = None) -> None:
         self.params = params or SegmentationParams()

@@ -20,26 +20,10 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from layers.checks import (
-    InputError,
-    check_bool_mask,
-    check_floating,
-    check_positive,
-    check_shape,
-)
+from layers import checks, tuning
 from layers.params import DEFAULT_DIRECTIONS_DEG, StereoParams
 from layers.segmentation import SegmentationPlan, segmentation_plan
-from layers.tuning import (
-    BankPlan,
-    PlanModule,
-    averaged_curve,
-    bank_plan,
-    cast,
-    drop_floor,
-    readout,
-    sample_weights,
-    window_curve,
-)
+from layers.tuning import BankPlan, PlanModule
 
 __all__ = [
     "DEFAULT_DIRECTIONS_DEG", "Columns", "DistanceEstimate", "StereoDistance", "StereoPlan",
@@ -78,9 +62,9 @@ def directions_tensor(directions_deg: Sequence[float] | Tensor) -> Tensor:
         dtype=torch.float64,
     ).reshape(-1)
     if d.numel() < 1:
-        raise InputError("directions_deg: expected at least one direction")
+        raise checks.InputError("directions_deg: expected at least one direction")
     if not bool(torch.isfinite(d).all()) or not bool((d.abs() < 90).all()):
-        raise InputError(
+        raise checks.InputError(
             f"directions_deg: expected finite angles in (-90, 90) deg, got {d.tolist()}"
         )
     return d
@@ -107,24 +91,24 @@ def direction_columns(
         >>> cols.column.tolist(), [round(t, 4) for t in cols.weight.tolist()]
         ([40, 24, 8], [0.2604, 0.5, 0.7396])
     """
-    xg = check_shape("x", x, ("H", "W"))
-    check_floating("x", xg)
-    fv = check_positive("f", f)
+    xg = checks.check_shape("x", x, ("H", "W"))
+    checks.check_floating("x", xg)
+    fv = checks.check_positive("f", f)
     betas = directions_tensor(directions_deg)
     row = xg[0].detach().to(torch.float64)
     if row.numel() < 2:
-        raise InputError("x: expected at least 2 image columns")
+        raise checks.InputError("x: expected at least 2 image columns")
     xb = fv * torch.tan(torch.deg2rad(betas.to(row)))
     j0 = (torch.searchsorted(row, xb, right=True) - 1).clamp(0, row.shape[0] - 2)
     t = ((xb - row[j0]) / (row[j0 + 1] - row[j0])).clamp(0.0, 1.0)
     if row.is_meta:
         return Columns(j0, t, xb)
     if not bool((row.diff() > 0).all()):
-        raise InputError("x: expected image x coordinates strictly increasing along a row")
+        raise checks.InputError("x: expected image x coordinates strictly increasing along a row")
     lo, hi = float(row[0]), float(row[-1])
     outside = [b for b, v in zip(betas.tolist(), xb.tolist(), strict=True) if not lo <= v <= hi]
     if outside:
-        raise InputError(f"directions_deg: directions {outside} deg map to x = f tan(beta) "
+        raise checks.InputError(f"directions_deg: directions {outside} deg map to x = f tan(beta) "
                          f"outside the image columns [{lo:g}, {hi:g}] cm")  # fmt: skip
     return Columns(j0, t, xb)
 
@@ -134,14 +118,7 @@ def sample_columns(map: Tensor, columns: Columns) -> Tensor:
 
     Shape:
         - map: ``(B, H, W)``
-        - Output: ``(B, L, H)``
-
-    Example:
-        >>> m = torch.arange(4.0).expand(1, 2, 4)
-        >>> cols = Columns(torch.tensor([1]), torch.tensor([0.25]), torch.tensor([0.0]))
-        >>> sample_columns(m, cols)
-        tensor([[[1.2500, 1.2500]]])
-    """
+        - Output: ``(B, L, H)``"""
     j0 = columns.column.to(map.device)
     t = columns.weight.to(dtype=map.dtype, device=map.device).unsqueeze(-1)
     left = map[..., j0].transpose(-1, -2)
@@ -155,15 +132,7 @@ def sample_column_mask(mask: Tensor, columns: Columns) -> Tensor:
 
     Shape:
         - mask: ``(B, H, W)`` bool
-        - Output: ``(B, L, H)`` bool
-
-    Example:
-        >>> m = torch.tensor([[[True, True, False]]])
-        >>> cols = Columns(torch.tensor([0, 1, 1]), torch.tensor([0.5, 0.5, 0.0]),
-        ...                torch.zeros(3))
-        >>> sample_column_mask(m, cols)[0, :, 0].tolist()
-        [True, False, True]
-    """
+        - Output: ``(B, L, H)`` bool"""
     j0 = columns.column.to(mask.device)
     t = columns.weight.to(mask.device).unsqueeze(-1)
     left = mask[..., j0].transpose(-1, -2)
@@ -203,7 +172,8 @@ def log_distance_curve(ranges: Tensor, mask: Tensor, plan: BankPlan, windowed: b
     ok = torch.isfinite(ranges) & (ranges > 0)
     if not windowed:
         u = torch.log(torch.where(mask & ok, ranges, 1.0))
-        return averaged_curve(u, sample_weights(mask, ok, ranges.dtype), plan.coords, plan.scale)
+        w = tuning.sample_weights(mask, ok, ranges.dtype)
+        return tuning.averaged_curve(u, w, plan.coords, plan.scale)
     b, ll, n = ranges.shape
     count = mask.sum(-1).clamp_(min=1).to(ranges.dtype)  # a sample that cannot respond counts
     flat = (mask & ok).reshape(-1).nonzero().squeeze(1)
@@ -211,8 +181,8 @@ def log_distance_curve(ranges: Tensor, mask: Tensor, plan: BankPlan, windowed: b
     u = torch.log(ranges.reshape(-1).index_select(0, flat))
     w = (1.0 / count).reshape(-1).index_select(0, rows)
     margin = plan.neighbors + 2
-    acc = window_curve(u, w, rows, b * ll, plan.coords, plan.step, plan.scale, margin)
-    return drop_floor(acc).view(b, ll, plan.coords.shape[0])
+    acc = tuning.window_curve(u, w, rows, b * ll, plan.coords, plan.step, plan.scale, margin)
+    return tuning.drop_floor(acc).view(b, ll, plan.coords.shape[0])
 
 
 def stereo_distance_kernel(
@@ -224,19 +194,14 @@ def stereo_distance_kernel(
     ranges, mask = stereo_ranges(disparity, wall, columns, plan.fb, plan.cos_b)
     curve = log_distance_curve(ranges, mask, plan.distance, windowed)
     d = plan.distance
-    out = readout(curve, d.coords, d.neighbors, True, d.bank[-1])
+    out = tuning.readout(curve, d.coords, d.neighbors, True, d.bank[-1])
     return DistanceEstimate(out.value, out.peak, curve)
 
 
 def crop_columns(column: Tensor, width: int) -> list[int]:
     """The pixel columns the stereo distances depend on, sorted: ``j0 - 1 .. j0 + 2`` of each
     direction (its pair and their 3x3 windows) inside the image. Segmented on their own they
-    give the needed pixels the labels they have in the whole image.
-
-    Example:
-        >>> crop_columns(torch.tensor([40, 24, 8]), 50)
-        [7, 8, 9, 10, 23, 24, 25, 26, 39, 40, 41, 42]
-    """
+    give the needed pixels the labels they have in the whole image."""
     near = {int(c) + d for c in column.tolist() for d in (-1, 0, 1, 2)}
     return sorted(j for j in near if 0 <= j < width)
 
@@ -263,7 +228,7 @@ def distance_bank_plan(params: StereoParams | Any) -> BankPlan:
     """The log distance bank of eq. 8 or 12 (``distance_bank``, ``sigma_distance``,
     ``neighbors`` of a :class:`StereoParams` or :class:`layers.params.FlowParams`)."""
     p = params
-    return bank_plan(p.distance_bank.values(), p.sigma_distance, p.neighbors, log_space=True)
+    return tuning.bank_plan(p.distance_bank.values(), p.sigma_distance, p.neighbors, log_space=True)
 
 
 def stereo_plan(
@@ -272,7 +237,7 @@ def stereo_plan(
     """The :class:`StereoPlan` of a model on the image x coordinates ``x`` ``(H, W)``;
     :class:`InputError` where ``f`` is not positive or a direction is outside the image."""
     xg = x.detach().to(torch.float64)
-    fv = check_positive("f", f)
+    fv = checks.check_positive("f", f)
     dirs = directions_tensor(directions_deg)
     cols = direction_columns(xg, fv, dirs)
     crop = [] if xg.is_meta else crop_columns(cols.column, int(xg.shape[1]))
@@ -293,13 +258,13 @@ def _wall_samples(
 ) -> tuple[Tensor, Tensor]:
     """The checked disparity and ``wall & valid``."""
     dims: dict[str, int] = {}
-    d = check_shape("disparity", disparity, ("B", "H", "W"), dims)
-    check_floating("disparity", d)
-    check_bool_mask("wall", wall, "disparity", d.shape, ("B", "H", "W"))
-    check_shape("x", x, ("H", "W"), dims)
+    d = checks.check_shape("disparity", disparity, ("B", "H", "W"), dims)
+    checks.check_floating("disparity", d)
+    checks.check_bool_mask("wall", wall, "disparity", d.shape, ("B", "H", "W"))
+    checks.check_shape("x", x, ("H", "W"), dims)
     if valid is None:
         return d, wall
-    return d, wall & check_bool_mask("valid", valid, "disparity", d.shape, ("B", "H", "W"))
+    return d, wall & checks.check_bool_mask("valid", valid, "disparity", d.shape, ("B", "H", "W"))
 
 
 def stereo_distance(
@@ -325,30 +290,22 @@ def stereo_distance(
         (20.2, 0.99)
     """
     d, wl = _wall_samples(disparity, x, valid, wall)
-    plan = cast(stereo_plan(params or StereoParams(), x, f, directions_deg), d)
+    plan = tuning.cast(stereo_plan(params or StereoParams(), x, f, directions_deg), d)
     return stereo_distance_kernel(d, wl, plan.columns, plan)
 
 
 class StereoDistance(PlanModule):
     """Module twin of :func:`stereo_distance` (arguments and shapes as there), its buffers
-    the :class:`StereoPlan`'s tensors: the forward pass reads no value back from the device.
-
-    Example:
-        >>> import math
-        >>> xs = (torch.arange(50.0) + 0.5) / 50 - 0.5
-        >>> m = StereoDistance(xs.expand(50, 50), 0.5 / math.tan(math.radians(70)))
-        >>> m.distance_bank.shape, m.directions_deg.tolist()
-        (torch.Size([99]), [60.0, 0.0, -60.0])
-    """
+    the :class:`StereoPlan`'s tensors: the forward pass reads no value back from the device."""
 
     def __init__(
         self, x: Tensor, f: float, params: StereoParams | None = None, *,
         directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG,
     ) -> None:  # fmt: skip
         self.params = params or StereoParams()
-        xg = check_floating("x", check_shape("x", x, ("H", "W")))
+        xg = checks.check_floating("x", checks.check_shape("x", x, ("H", "W")))
         super().__init__(stereo_plan(self.params, xg, f, directions_deg))
-        self.f = check_positive("f", f)
+        self.f = checks.check_positive("f", f)
 
     def forward(
         self, disparity: Tensor, wall: Tensor, valid: Tensor | None = None

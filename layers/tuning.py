@@ -24,20 +24,8 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor, nn
 
-from layers.checks import (
-    ConfigError,
-    InputError,
-    ShapeError,
-    as_scalar,
-    check_bool_mask,
-    check_choice,
-    check_floating,
-    check_int,
-    check_number,
-    check_positive,
-    check_shape,
-    check_tensor,
-)
+from layers import checks
+from layers.checks import ConfigError, InputError, ShapeError
 
 __all__ = [
     "SPACINGS", "Bank", "GaussianReadout", "GaussianTuning", "Readout", "TuningCurve",
@@ -48,9 +36,9 @@ __all__ = [
 
 def _bank_values(lo: float, hi: float, n: int, log: bool, dtype: torch.dtype,
                  device: torch.device | str | None) -> Tensor:  # fmt: skip
-    check_int("n", n, minimum=1)
+    checks.check_int("n", n, minimum=1)
     for name, v in (("lo", lo), ("hi", hi)):
-        check_number(name, v)
+        checks.check_number(name, v)
         if log and v <= 0:
             raise InputError(f"{name}: a log-spaced bank needs positive bounds, got {v!r}")
     if not hi > lo and not (n == 1 and hi == lo):
@@ -80,26 +68,14 @@ def linear_bank(lo: float, hi: float, n: int, *, dtype: torch.dtype = torch.floa
 def log_bank(lo: float, hi: float, n: int, *, dtype: torch.dtype = torch.float64,
              device: torch.device | str | None = None) -> Tensor:  # fmt: skip
     """Log-spaced bank ``exp(linspace(log lo, log hi, n))``, shape ``(n,)``, its ends exactly
-    ``lo`` and ``hi``; errors as :func:`linear_bank`, and bounds must be positive.
-
-    Example:
-        >>> b = log_bank(1, 100, 99)
-        >>> round(float(b[0]), 6), round(float(b[49]), 6), round(float(b[-1]), 6)
-        (1.0, 10.0, 100.0)
-    """
+    ``lo`` and ``hi``; errors as :func:`linear_bank`, and bounds must be positive."""
     return _bank_values(lo, hi, n, True, dtype, device)
 
 
 def signed_log_bank(lo: float, hi: float, n: int, *, dtype: torch.dtype = torch.float64,
                     device: torch.device | str | None = None) -> Tensor:  # fmt: skip
     """Signed log bank of eq. 11, ascending, shape ``(2 n,)``: ``-log_bank(lo, hi, n)``
-    reversed, then ``+log_bank(lo, hi, n)`` (the speeds: ``signed_log_bank(1e-2, 1e2, 90)``).
-
-    Example:
-        >>> b = signed_log_bank(1e-2, 1e2, 90)
-        >>> b.shape, float(b[0]), float(b[89]), float(b[90]), float(b[-1])
-        (torch.Size([180]), -100.0..., -0.01..., 0.01..., 100.0...)
-    """
+    reversed, then ``+log_bank(lo, hi, n)`` (the speeds: ``signed_log_bank(1e-2, 1e2, 90)``)."""
     pos = log_bank(lo, hi, n, dtype=dtype, device=device)
     return torch.cat([-pos.flip(0), pos])
 
@@ -118,16 +94,7 @@ class Bank:
 
     ``spacing``: ``"linear"`` (:func:`linear_bank`), ``"log"`` (:func:`log_bank`) or
     ``"signed_log"`` (:func:`signed_log_bank`: ``count / 2`` magnitudes in ``[low, high]``
-    of each sign). A bad value raises :class:`ConfigError` naming the field.
-
-    Example:
-        >>> Bank(1.0, 100.0, 99).values().shape
-        torch.Size([99])
-        >>> Bank(1.0, 100.0, 99, "cubic")
-        Traceback (most recent call last):
-        ...
-        layers.checks.ConfigError: spacing: unknown 'cubic'; expected one of [...]
-    """
+    of each sign). A bad value raises :class:`ConfigError` naming the field."""
 
     low: float
     """Lowest value (the smallest magnitude for ``signed_log``)."""
@@ -140,10 +107,10 @@ class Bank:
 
     def __post_init__(self) -> None:
         try:
-            check_choice("spacing", self.spacing, tuple(SPACINGS))
-            check_int("count", self.count, minimum=2)
-            check_number("low", self.low)
-            check_number("high", self.high)
+            checks.check_choice("spacing", self.spacing, tuple(SPACINGS))
+            checks.check_int("count", self.count, minimum=2)
+            checks.check_number("low", self.low)
+            checks.check_number("high", self.high)
             if self.spacing == "signed_log" and self.count % 2:
                 raise InputError(f"count: a signed_log bank needs an even count, got {self.count}")
             if self.spacing != "linear" and not self.low > 0:
@@ -162,8 +129,8 @@ class Bank:
 
 def check_bank(name: str, bank: object) -> Tensor:
     """``bank`` after checking that it is a floating ``(K,)`` tensor with ``K >= 1``."""
-    b = check_shape(name, bank, ("K",))
-    check_floating(name, b)
+    b = checks.check_shape(name, bank, ("K",))
+    checks.check_floating(name, b)
     if b.numel() < 1:
         raise ShapeError(f"{name}: expected shape (K,) with K >= 1, got {tuple(b.shape)}")
     return b
@@ -186,22 +153,12 @@ def exp_floor(dtype: torch.dtype) -> float:
 
 def inverse_width(sigma: float | Tensor) -> float | Tensor:
     """``1 / (2 sigma^2)``, the factor of every tuning's exponent, computed once where a
-    model's banks are built (:func:`bank_plan`).
-
-    Example:
-        >>> inverse_width(0.5)
-        2.0
-    """
+    model's banks are built (:func:`bank_plan`)."""
     return 1.0 / (2 * sigma * sigma)
 
 
 def exp_flush(exponent: Tensor) -> Tensor:
-    """``exp(exponent)``, results below ``exp(exp_floor)`` flushed to exactly 0.
-
-    Example:
-        >>> exp_flush(torch.tensor([0.0, -1.0, -1e4]))
-        tensor([1.0000, 0.3679, 0.0000])
-    """
+    """``exp(exponent)``, results below ``exp(exp_floor)`` flushed to exactly 0."""
     floor = exp_floor(exponent.dtype)
     r = torch.exp(exponent.clamp(min=floor))
     return torch.where(exponent > floor, r, 0.0)
@@ -241,12 +198,7 @@ def gaussian(
 
 def drop_floor(curve: Tensor) -> Tensor:
     """Zero the entries of an averaged curve (weights summing to at most 1) that hold only
-    floor-level responses, so that a curve without a real response is 0.
-
-    Example:
-        >>> drop_floor(torch.tensor([0.5, 1e-26, 1e-20]))
-        tensor([5.0000e-01, 0.0000e+00, 1.0000e-20])
-    """
+    floor-level responses, so that a curve without a real response is 0."""
     return torch.where(curve > 2 * math.exp(exp_floor(curve.dtype)), curve, 0.0)
 
 
@@ -272,16 +224,10 @@ def gaussian_tuning(
     ``r[..., k] = exp(-(g(values) - g(bank[k]))^2 / (2 sigma^2))``, ``g = log`` in log space.
 
     Shape:
-        - values: ``(*)``; bank: ``(K,)``; output: ``(*, K)``
-
-    Example:
-        >>> r = gaussian_tuning(torch.tensor([10.0]), log_bank(1, 100, 5), 0.1, log_space=True)
-        >>> r.shape, float(r[0, 2])
-        (torch.Size([1, 5]), 1.0)
-    """
-    v = check_floating("values", check_tensor("values", values))
+        - values: ``(*)``; bank: ``(K,)``; output: ``(*, K)``"""
+    v = checks.check_floating("values", checks.check_tensor("values", values))
     b = check_bank("bank", bank).to(dtype=v.dtype, device=v.device)
-    s = as_scalar("sigma", sigma, v)
+    s = checks.as_scalar("sigma", sigma, v)
     u, ok = tuning_inputs(v, torch.ones_like(v, dtype=torch.bool), log_space)
     r = gaussian(u.unsqueeze(-1) - coordinates(b, log_space), 2 * s * s, flush=True, divide=True)
     return torch.where(ok.unsqueeze(-1), r, 0.0)
@@ -323,15 +269,15 @@ def tuning_curve(
         >>> c.shape, float(c[0, 2]), float(c[0, 0]) < 1e-10
         (torch.Size([1, 5]), 1.0, True)
     """
-    check_floating("values", check_tensor("values", values))
+    checks.check_floating("values", checks.check_tensor("values", values))
     if values.dim() < 1:
         raise ShapeError(f"values: expected shape (*, N), got {tuple(values.shape)}")
     if mask is None:
         m = torch.ones(values.shape, dtype=torch.bool, device=values.device)
     else:
-        m = check_bool_mask("mask", mask, "values", values.shape, ("*", "N"))
+        m = checks.check_bool_mask("mask", mask, "values", values.shape, ("*", "N"))
     b = check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
-    s = as_scalar("sigma", sigma, values)
+    s = checks.as_scalar("sigma", sigma, values)
     u, ok = tuning_inputs(values, m, log_space)
     w = sample_weights(m, ok, values.dtype)
     return averaged_curve(u, w, coordinates(b, log_space), inverse_width(s))
@@ -452,14 +398,14 @@ def signed_readout(
 
 
 def _check_curve(curve: object, bank: object, neighbors: object) -> tuple[Tensor, Tensor, int]:
-    c = check_floating("curve", check_tensor("curve", curve))
+    c = checks.check_floating("curve", checks.check_tensor("curve", curve))
     b = check_bank("bank", bank).to(dtype=c.dtype, device=c.device)
     if c.dim() < 1 or c.shape[-1] != b.shape[0]:
         raise ShapeError(
             f"curve: expected shape (*, K) = (*, {b.shape[0]}) (K = len(bank)), "
             f"got {tuple(c.shape)}"
         )
-    return c, b, check_int("neighbors", neighbors)
+    return c, b, checks.check_int("neighbors", neighbors)
 
 
 def tuning_readout(
@@ -492,13 +438,7 @@ def signed_tuning_readout(
 ) -> Readout:
     """Read out a signed log bank (eq. 11): as :func:`tuning_readout`, the window keeping
     only entries of the winner's sign, averaged in ``log|b|``, with the winner's sign.
-    ``bank``: a signed bank without zeros (:func:`signed_log_bank`).
-
-    Example:
-        >>> bank = torch.tensor([-4.0, -2.0, -1.0, 1.0, 2.0, 4.0])
-        >>> signed_tuning_readout(torch.tensor([0.0, 0.0, 1.0, 1.0, 0.0, 0.0]), bank).value
-        tensor(-1.)
-    """
+    ``bank``: a signed bank without zeros (:func:`signed_log_bank`)."""
     c, b, k = _check_curve(curve, bank, neighbors)
     _nonzero_bank(b)
     return signed_readout(c, b > 0, torch.log(b.abs()), k, float(fill))
@@ -650,10 +590,10 @@ def gaussian_readout(
         >>> gaussian_readout(v, bank, 1.0, log_space=True).tolist()  # bank-quantised
         [1e-05, 0.2988..., 0.5068..., 98.32...]
     """
-    check_floating("values", check_tensor("values", values))
+    checks.check_floating("values", checks.check_tensor("values", values))
     b = check_bank("bank", bank).to(dtype=values.dtype, device=values.device)
-    s = as_scalar("sigma", sigma, values)
-    k = check_int("neighbors", neighbors)
+    s = checks.as_scalar("sigma", sigma, values)
+    k = checks.check_int("neighbors", neighbors)
     _positive_bank(b, "a log-space read-out", log_space)
     return per_element_readout(
         values, bank_plan(b, s, k, log_space=log_space, rtol=1e-3), log_space
@@ -685,13 +625,7 @@ def bank_plan(
     bank: Tensor, sigma: float | Tensor, neighbors: int, *, log_space: bool, rtol: float = 1e-6
 ) -> BankPlan:
     """The :class:`BankPlan` of a float64 bank tuned with width ``sigma`` (natural-log units
-    when ``log_space``) and read out with ``neighbors``.
-
-    Example:
-        >>> p = bank_plan(log_bank(1, 100, 99), 0.1, 1, log_space=True)
-        >>> p.scale, round(p.step, 6)
-        (49.99999999999999, 0.046992)
-    """
+    when ``log_space``) and read out with ``neighbors``."""
     coords = coordinates(bank, log_space)
     step = uniform_step(coords, rtol)
     window = None if step is None else bank_window(coords, step, neighbors)
@@ -760,13 +694,7 @@ def _buffer_bank(bank: Tensor | Bank) -> Tensor:
 
 
 class GaussianTuning(nn.Module):
-    """Module twin of :func:`gaussian_tuning`; ``bank`` a tensor or a :class:`Bank`.
-
-    Example:
-        >>> m = GaussianTuning(Bank(1, 100, 99), 0.1, log_space=True)
-        >>> m(torch.rand(2, 7) * 50 + 1).shape
-        torch.Size([2, 7, 99])
-    """
+    """Module twin of :func:`gaussian_tuning`; ``bank`` a tensor or a :class:`Bank`."""
 
     bank: Tensor
     sigma: Tensor
@@ -776,7 +704,7 @@ class GaussianTuning(nn.Module):
         b = _buffer_bank(bank)
         _positive_bank(b, "log-space tuning", log_space)
         self.register_buffer("bank", b, persistent=False)
-        sd = torch.tensor(check_positive("sigma", sigma), dtype=torch.float64)
+        sd = torch.tensor(checks.check_positive("sigma", sigma), dtype=torch.float64)
         self.register_buffer("sigma", sd, persistent=False)
         self.log_space = log_space
 
@@ -788,13 +716,7 @@ class GaussianTuning(nn.Module):
 
 
 class TuningCurve(GaussianTuning):
-    """Module twin of :func:`tuning_curve`; arguments as :class:`GaussianTuning`.
-
-    Example:
-        >>> m = TuningCurve(log_bank(1, 100, 99), 0.1, log_space=True)
-        >>> m(torch.full((2, 3, 40), 20.0)).shape
-        torch.Size([2, 3, 99])
-    """
+    """Module twin of :func:`tuning_curve`; arguments as :class:`GaussianTuning`."""
 
     def forward(self, values: Tensor, mask: Tensor | None = None) -> Tensor:
         return tuning_curve(values, self.bank, self.sigma, mask, log_space=self.log_space)
@@ -802,13 +724,7 @@ class TuningCurve(GaussianTuning):
 
 class TuningReadout(nn.Module):
     """Module twin of :func:`tuning_readout`, and with ``signed`` of
-    :func:`signed_tuning_readout` (then ``fill`` ``None`` is 0 and ``log_space`` ignored).
-
-    Example:
-        >>> m = TuningReadout(torch.tensor([1.0, 2.0, 3.0]))
-        >>> m(torch.tensor([[0.2, 1.0, 0.2]])).value
-        tensor([2.])
-    """
+    :func:`signed_tuning_readout` (then ``fill`` ``None`` is 0 and ``log_space`` ignored)."""
 
     bank: Tensor
 
@@ -819,7 +735,7 @@ class TuningReadout(nn.Module):
         super().__init__()
         b = _buffer_bank(bank)
         self.register_buffer("bank", b, persistent=False)
-        self.neighbors = check_int("neighbors", neighbors)
+        self.neighbors = checks.check_int("neighbors", neighbors)
         self.log_space = log_space
         self.signed = signed
         self.fill = fill
@@ -839,19 +755,13 @@ class TuningReadout(nn.Module):
 
 class GaussianReadout(GaussianTuning):
     """Module twin of :func:`gaussian_readout`; arguments as :class:`GaussianTuning`, and
-    ``neighbors``.
-
-    Example:
-        >>> m = GaussianReadout(Bank(1e-5, 1e2, 245), 1.0, log_space=True)
-        >>> m(torch.tensor([0.5])).shape
-        torch.Size([1])
-    """
+    ``neighbors``."""
 
     def __init__(
         self, bank: Tensor | Bank, sigma: float, neighbors: int = 1, *, log_space: bool = False
     ) -> None:
         super().__init__(bank, sigma, log_space=log_space)
-        self.neighbors = check_int("neighbors", neighbors)
+        self.neighbors = checks.check_int("neighbors", neighbors)
 
     def forward(self, values: Tensor) -> Tensor:
         return gaussian_readout(

@@ -15,9 +15,7 @@ typedef struct {
     int64_t h;            /* rows */
     int64_t c;            /* columns of the crop (layers.stereo.crop_columns) */
     double fb;            /* f b */
-    double sx2;           /* segmentation: 2 sigma^2 of each tuning, and the threshold */
-    double sy2;
-    double eta;
+    double sx2, sy2, eta; /* segmentation: 2 sigma^2 of each tuning, and the threshold */
     double floor;         /* layers.tuning.exp_floor(float64) */
     double drop;          /* curve entries at most this are 0 (layers.tuning.drop_floor) */
     double fill;          /* "far": the distance bank's upper end */
@@ -29,33 +27,22 @@ typedef struct {
 } tn_stereo;
 
 typedef struct {
-    int64_t h;
-    int64_t w;
-    double f;
-    double floor;
-    double drop;
-    const double *x;         /* [h w] image grid */
-    const double *y;
+    int64_t h, w;
+    double f, floor, drop;
+    const double *x, *y;     /* [h w] image grid */
     const double *c_rot;     /* [h w] f^2 + x^2 */
     const double *xy;        /* [h w] x y */
     const double *fy;        /* [h w] f y */
     const uint8_t *r_ok;     /* [h w] |(x, y)| > 0 */
     const double *r_safe;    /* [h w] |(x, y)|, 1 where 0 */
     tn_bank yaw;             /* eq. 9: the linear bank in rad/frame */
-    int64_t v_n;             /* eq. 10: the log bank's size, read-out neighbours */
-    int64_t v_k;
-    const double *v_tuned;   /* [v_n + 2 (v_k + 1)] the padded log bank */
-    const double *v_coords;
+    int64_t v_n, v_k;        /* eq. 10: the log bank's size, read-out neighbours */
+    const double *v_tuned, *v_coords; /* [v_n + 2 (v_k + 1)] the padded log bank */
     double v_scale;
-    double v_lo;             /* inputs are clamped to [v_lo, v_hi] */
-    double v_hi;
-    double v_g0;             /* first log entry, and the spacing */
-    double v_step;
-    double v_bank0;          /* the bank's ends */
-    double v_bank1;
-    double sx2;              /* segmentation of |V| */
-    double sy2;
-    double eta;
+    double v_lo, v_hi;       /* inputs are clamped to [v_lo, v_hi] */
+    double v_g0, v_step;     /* first log entry, and the spacing */
+    double v_bank0, v_bank1; /* the bank's ends */
+    double sx2, sy2, eta;    /* segmentation of |V| */
     tn_bank speed;           /* eq. 11: the magnitudes' log bank */
     int64_t sp_m;            /* signed bank size */
     const int64_t *sp_inverse;   /* [sp_m] magnitude of each signed entry */

@@ -69,15 +69,8 @@ class NativeBuildError(TorchnavError, OSError):
 
 
 def _flag(name: str) -> bool:
+    """Whether the switch ``name`` is on (unset, or anything but ``0``/``false``/``no``/``off``)."""
     return os.environ.get(name, "1").strip().lower() not in ("0", "false", "no", "off")
-
-
-def _enabled() -> bool:
-    return _flag("TORCHNAV_NATIVE")
-
-
-def _vector_allowed() -> bool:
-    return _flag("TORCHNAV_NATIVE_VECTOR")
 
 
 def _cpu() -> str:
@@ -134,7 +127,7 @@ def _scratch_dir() -> Path:
 def _compile(cc: str, sources: Sequence[Path], include: Path, out: Path) -> bool:
     """Compile ``sources`` into ``out``; returns whether the vector build was the one made."""
     errors = []
-    tries = [(_VECTOR, ("-lmvec", "-lm"))] if _vector_allowed() else []
+    tries = [(_VECTOR, ("-lmvec", "-lm"))] if _flag("TORCHNAV_NATIVE_VECTOR") else []
     for extra, libs in (*tries, ((), ("-lm",))):
         cmd = [cc, *_FLAGS, *extra, f"-I{include}", "-o", str(out), *map(str, sources), *libs]
         run = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -178,7 +171,7 @@ def build_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any
     Raises:
         NativeBuildError: disabled, cffi or a compiler missing, or the build failed.
     """
-    if not _enabled():
+    if not _flag("TORCHNAV_NATIVE"):
         raise NativeBuildError("disabled by TORCHNAV_NATIVE=0")
     try:
         import cffi
@@ -187,7 +180,7 @@ def build_library(name: str, sources: Sequence[Path], header: Path) -> tuple[Any
     cc = os.environ.get("CC", "cc")
     text = header.read_text()
     blob = b"".join(p.read_bytes() for p in sources) + text.encode()
-    flags = " ".join((cc, *_FLAGS, *_VECTOR, str(_vector_allowed())))
+    flags = " ".join((cc, *_FLAGS, *_VECTOR, str(_flag("TORCHNAV_NATIVE_VECTOR"))))
     meta = " ".join((flags, platform.machine(), sys.platform, _cpu())).encode()
     key = hashlib.sha256(blob + meta).hexdigest()[:16]
     if shutil.which(cc) is None:
@@ -235,16 +228,13 @@ def forget_libraries() -> None:
         _loaded.clear()
 
 
-# --------------------------------------------------------------------------------------------
-# The layers library
-
 _NAME = "layers-native"
 
 
 def library() -> tuple[Any, Any] | None:
     """``(ffi, lib)`` of the compiled kernels (:func:`load_library`), or ``None`` (disabled,
     or the build failed)."""
-    if not _enabled():
+    if not _flag("TORCHNAV_NATIVE"):
         return None
     return load_library(_NAME, [_HERE / "_native.c"], _HERE / "_native.h")
 
@@ -260,7 +250,7 @@ def status() -> dict[str, Any]:
     got = library()
     if got is not None:
         return {"native": True, "vector": bool(got[1].tn_vectorized()), "reason": ""}
-    reason = "disabled by TORCHNAV_NATIVE=0" if not _enabled() else library_reason(_NAME)
+    reason = library_reason(_NAME) if _flag("TORCHNAV_NATIVE") else "disabled by TORCHNAV_NATIVE=0"
     return {"native": False, "vector": False, "reason": reason}
 
 

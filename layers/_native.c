@@ -1,10 +1,7 @@
-/* The native backend of distance-only inference (layers.backends, layers.native): one
- * function per equation and one composition per pipeline, the arithmetic of the distance-only
- * torch pipelines in their order of operations, a frame at a time, reading the model's plan
- * (the layout of _native.h). The Gaussian tuning is written once (log_gauss). A distance
- * differs from the torch backend's by rounding only: libm's (or libmvec's) exp/log/hypot,
- * the window curves' recurrence (within 5e-12 relative) and the segmentation's comparison
- * of exponents (tune_gt). Compiled without -ffast-math, with -ffp-contract=off. */
+/* The native backend (layers.native): one function per equation, one composition per
+ * pipeline, the distance-only torch pipelines' arithmetic in their order, a frame at a time,
+ * reading the plan (_native.h). A distance differs from torch's by rounding only: exp, log,
+ * hypot, the window recurrence (5e-12 relative), tune_gt. No -ffast-math, no FMA. */
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -30,8 +27,7 @@ int tn_vectorized(void) {
 #endif
 }
 
-static inline double clampd(double v, double lo, double hi) {
-    /* torch.clamp: NaN stays NaN */
+static inline double clampd(double v, double lo, double hi) { /* torch.clamp: NaN stays */
     return v < lo ? lo : (v > hi ? hi : v);
 }
 
@@ -49,16 +45,14 @@ static inline double log_gauss(double z, double scale, int divide) {
     return divide ? -sq / scale : sq * (-scale);
 }
 
-static inline double gauss(double z, double scale, double efloor) {
-    /* layers.tuning.gaussian: exp(max(log_gauss, floor)), floor = layers.tuning.exp_floor */
+static inline double gauss(double z, double scale, double efloor) { /* tuning.gaussian */
     double e = log_gauss(z, scale, 0);
     return exp(e < efloor ? efloor : e);
 }
 
-/* The segmentation compares the tunings tx = exp(ex), ty = exp(ey) (0 where the exponent is
- * at most the floor) with each other and with eta. exp is increasing and accurate to an ulp,
- * so where the exponents differ by more than TUNE_TOL relative, their order decides and no
- * exp is taken; closer than that, the exps are compared as torch compares them. */
+/* The segmentation compares tx = exp(ex), ty = exp(ey) (0 at or below the floor) with each
+ * other and eta: exp is increasing, so exponents more than TUNE_TOL apart (relative) decide
+ * by their order without an exp; closer ones compare the exps as torch does. */
 #define TUNE_TOL 1e-12
 
 static inline int tune_gt(double a, double b, double efloor) { /* exp-tuning(a) > (b) */
@@ -125,7 +119,7 @@ static void window_curve(int64_t ns, const double *u, const double *w, const tn_
     if (!any) return;
     double lo = clampd((umin - b->bank[0]) / b->step, -1e6, 1e6);
     double hi = clampd((umax - b->bank[0]) / b->step, -1e6, 1e6);
-    /* the bracket clamped into the bank, then widened by the margin (see layers.tuning.window_curve) */
+    /* the bracket clamped into the bank, widened by the margin (layers.tuning.window_curve) */
     int64_t jlo = (int64_t)clampd(floor(lo), 0.0, (double)(n - 1)) - margin;
     int64_t jhi = (int64_t)clampd(ceil(hi), 0.0, (double)(n - 1)) + margin;
     if (jlo < 0) jlo = 0;
@@ -171,9 +165,8 @@ static int64_t argmax(const double *v, int64_t n) {
     return best;
 }
 
-/* layers.tuning.tuning_readout: value (exp of the mean if log_space), fill without peak.
- * With sign (signed_tuning_readout's positive entries), the neighbours of the other sign
- * than the argmax's are left out, and the value is negated for a negative argmax. */
+/* layers.tuning.readout: value (exp of the mean if log_space), fill without peak; with sign
+ * (signed_readout's bank > 0) only the argmax's sign is averaged, negated if negative. */
 static double readout(const double *curve, const double *coords, int64_t n, int64_t k,
                       int log_space, double fill, double *peak_out, const uint8_t *sign) {
     int64_t idx = argmax(curve, n);
@@ -233,8 +226,7 @@ static void stereo_ranges(const tn_stereo *s, const double *clean, const uint8_t
 }
 
 /* The stereo pipeline (layers.perception.stereo_pipeline, distances only): disparity and
- * validity of the crop [n][h*c] -> out [n][ndir], and the confidences conf [n][ndir] where
- * conf is not NULL */
+ * validity of the crop [n][h*c] -> out, conf (or NULL) [n][ndir] */
 int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
                         double *out, double *conf) {
     int64_t h = s->h, c = s->c, L = s->ndir, np = h * c;
@@ -316,10 +308,9 @@ static double yaw_full(const tn_flow *s, const double *fx, const double *fy_flow
     return readout(curve, b->bank, nk, b->k, 0, 0.0, NULL, NULL);
 }
 
-/* The |V| map of eq. 10 for one frame, mag [np] (0 where not ok), and the translational
- * flow's magnitude tnorm [np]: layers.flow.reciprocal_depth_kernel's windowed read-out
- * (layers.tuning.per_element_readout), in passes over the pixels so that the exps and logs run as vector calls (work:
- * np (2 k + 2) doubles, pos: np). */
+/* eq. 10's |V| map of one frame, mag [np] (0 where not ok), and tnorm [np] = |(xt, yt)|:
+ * layers.tuning.per_element_readout's windowed read-out, in passes over the pixels so that
+ * exp and log run as vector calls (work: np (2 k + 2) doubles, pos: np). */
 static void reciprocal_depth_map(const tn_flow *s, int64_t np, const double *xt,
                                  const double *yt, const uint8_t *ok, double *tnorm,
                                  double *mag, double *work, int64_t *pos) {
@@ -439,9 +430,8 @@ static double speed(const tn_flow *s, const double *xt, const double *yt, const 
     return readout(curve, s->sp_logabs, s->sp_m, s->speed.k, 1, 0.0, conf, s->sp_positive);
 }
 
-/* eq. 12 (layers.flow._flow_ranges): the ranges |vt| |(x, y)| / (|t| cos beta) at the
- * direction columns (infinite without translational flow), and which count, mask,
- * ranges [ndir*h]; speed = |vt| where defined */
+/* eq. 12 (layers.flow._flow_ranges): mask, ranges [ndir*h] |vt| |(x, y)| / (|t| cos beta)
+ * at the direction columns (inf without translational flow); speed = |vt| where defined */
 static void flow_ranges(const tn_flow *s, const double *tnorm, const uint8_t *wall,
                         int defined, double speed, uint8_t *mask, double *ranges) {
     int64_t h = s->h, w = s->w;
@@ -480,10 +470,9 @@ static void visibility_bound(const tn_flow *s, const double *tnorm, const uint8_
     }
 }
 
-/* The flow pipeline (layers.perception.flow_pipeline, distances only): flow [n][2][h*w]
- * and validity [n][h*w] -> out [n][ndir], and the confidences conf_out [n][ndir] where it
- * is not NULL (0 for a visibility bound); omega_rows [n] (or NULL): the yaw rate of eq. 3's
- * analytic flow, for eq. 9 by rows */
+/* The flow pipeline (layers.perception.flow_pipeline, distances only): flow [n][2][h*w],
+ * validity [n][h*w] -> out, conf_out (or NULL; 0 for a bound) [n][ndir]; omega_rows [n]
+ * (or NULL): eq. 3's analytic yaw rate, for eq. 9 by rows */
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
                       const double *omega_rows, double *out, double *conf_out) {
     int64_t h = s->h, w = s->w, np = h * w, L = s->ndir;

@@ -246,13 +246,9 @@ def as_scalar(name: str, value: object, like: Tensor, *, allow_zero: bool = Fals
 
 
 def as_tensor(
-    name: str,
-    value: object,
-    dtype: torch.dtype | None = None,
-    device: torch.device | str | None = None,
-    *,
-    floating: bool = True,
-) -> Tensor:
+    name: str, value: object, dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None, *, floating: bool = True,
+) -> Tensor:  # fmt: skip
     """``value`` (a tensor, number or nested sequence) as a tensor of ``dtype`` and
     ``device`` (``None``: a tensor's own; sequences become float64 when ``floating``);
     ``floating`` requires a floating-point tensor.

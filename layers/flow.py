@@ -581,7 +581,6 @@ def flow_wall_distance(
     same Gaussian as ``exp(-(log|t| - log|vt / Z_k (x, y)|)^2 / (2 sd^2))``).
 
     Args:
-        flow_t: Translational flow.
         v_trans: ``(B,)`` ``vt`` in cm/frame (only ``|vt|`` enters).
         wall: ``(B, H, W)`` bool, wall pixels (of the ``|V|`` map).
         v_trans_valid: ``(B,)`` bool, frames whose ``vt`` is defined (default

@@ -143,12 +143,8 @@ def _build_into(folder: Path, name: str, key: str, cc: str, sources: Sequence[Pa
     if target.exists() and _private(target, folder=False):
         return target
     if target.exists() or target.is_symlink():
-        warnings.warn(
-            f"torchnav: not loading {target}: it is not a private file of this user; "
-            "building it again",
-            RuntimeWarning,
-            stacklevel=4,
-        )
+        warnings.warn(f"torchnav: not loading {target}: it is not a private file of this "
+                      "user; building it again", RuntimeWarning, stacklevel=4)  # fmt: skip
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
     os.close(fd)
     try:

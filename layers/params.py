@@ -44,12 +44,9 @@ SD_FLOW: float = math.sqrt(math.log(2.0))
 
 
 def _validate(
-    obj: object,
-    positive: tuple[str, ...],
-    ints: tuple[str, ...] = (),
-    banks: dict[str, str] | None = None,
-    nonnegative: tuple[str, ...] = (),
-) -> None:
+    obj: object, positive: tuple[str, ...], ints: tuple[str, ...] = (),
+    banks: dict[str, str] | None = None, nonnegative: tuple[str, ...] = (),
+) -> None:  # fmt: skip
     """Raise :class:`ConfigError` naming the first field that is not as its group says:
     positive, non-negative, a non-negative integer, a :class:`Bank` of the given spacing
     (name -> spacing), a :class:`SegmentationParams` (``segmentation``)."""

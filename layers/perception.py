@@ -159,17 +159,7 @@ def stereo_perception(
 
     Shape:
         - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool; x: ``(H, W)``
-        - Output: :class:`StereoResult`
-
-    Example:
-        >>> import math
-        >>> f = 0.5 / math.tan(math.radians(70))
-        >>> xs = (torch.arange(50.0, dtype=torch.float64) + 0.5) / 50 - 0.5
-        >>> disp = torch.full((2, 50, 50), f * 10 / 30.0, dtype=torch.float64)  # frontal wall
-        >>> out = stereo_perception(disp, xs.expand(50, 50), f)
-        >>> out.distances[:, 1].tolist()  # 30 cm ahead, read out on the 99-distance bank
-        [29.54..., 29.54...]
-    """
+        - Output: :class:`StereoResult`"""
     d = _check_image("disparity", disparity, valid, None)
     plan = stereo_plan(params or StereoParams(), x, f, directions_deg)
     return stereo_pipeline(cast(plan, d), d, valid)
@@ -236,8 +226,7 @@ def flow_perception(
         >>> out = flow_perception(flow, x, y, f)
         >>> round(float(out.yaw_rate_deg[0]), 3), round(float(out.v[0]), 1)
         (0.0, 2.0)
-        >>> truth = (40.0, 20.0, 40.0)   # ranges to the wall along beta = 60, 0, -60 deg
-        >>> [abs(d - t) < 1.0 for d, t in zip(out.distances[0].tolist(), truth)]
+        >>> [abs(d - t) < 1 for d, t in zip(out.distances[0].tolist(), (40, 20, 40))]
         [True, True, True]
     """
     fl = _check_image("flow", flow, valid, None)
@@ -325,8 +314,6 @@ class StereoPerception(_Pipeline):
         """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
 
         Args:
-            disparity: Disparity in cm, ``(B, H, W)``.
-            valid: Pixels with a signal, ``(B, H, W)`` bool (all finite pixels if ``None``).
             backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
             confidence: Also return the confidences (the curves' peaks).
 

@@ -63,13 +63,7 @@ def sobel(map: Tensor) -> Tensor:
 
     Shape:
         - map: ``(B, H, W)``
-        - Output: ``(B, 2, H - 2, W - 2)``, channel 0 ``DiffX * M``, channel 1 ``DiffY * M``
-
-    Example:
-        >>> ramp = torch.arange(5.0).expand(1, 4, 5)  # M = column index
-        >>> sobel(ramp)[0, :, 0].tolist()
-        [[-8.0, -8.0, -8.0], [0.0, 0.0, 0.0]]
-    """
+        - Output: ``(B, 2, H - 2, W - 2)``, channel 0 ``DiffX * M``, channel 1 ``DiffY * M``"""
     m, _ = _check_map("map", map, None)
     return _sobel(m)
 

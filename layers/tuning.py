@@ -308,12 +308,9 @@ def window_curve(
         g = g * w.unsqueeze(-1) if g.requires_grad else g.mul_(w.unsqueeze(-1))
         return torch.zeros(n_rows, nk, dtype=dt, device=dev).index_add(0, rows, g)
     live = w > 0
-    umin = torch.full((n_rows,), math.inf, dtype=dt, device=dev).scatter_reduce_(
-        0, rows, torch.where(live, u, math.inf), "amin"
-    )
-    umax = torch.full((n_rows,), -math.inf, dtype=dt, device=dev).scatter_reduce_(
-        0, rows, torch.where(live, u, -math.inf), "amax"
-    )
+    umin, umax = (torch.full((n_rows,), v, dtype=dt, device=dev) for v in (math.inf, -math.inf))
+    umin = umin.scatter_reduce_(0, rows, torch.where(live, u, math.inf), "amin")
+    umax = umax.scatter_reduce_(0, rows, torch.where(live, u, -math.inf), "amax")
     has = umin <= umax
     lo = torch.where(has, (umin - coords[0]) / step, 0.0).clamp_(-1e6, 1e6)
     hi = torch.where(has, (umax - coords[0]) / step, 0.0).clamp_(-1e6, 1e6)
@@ -325,9 +322,8 @@ def window_curve(
     start = j_lo.clamp(max=nk - width)
     cols = start.unsqueeze(-1) + torch.arange(width, device=dev)  # (n_rows, width)
     g = gaussian(u.unsqueeze(-1) - coords[cols.index_select(0, rows)], scale)
-    acc = torch.zeros(n_rows, width, dtype=dt, device=dev).index_add_(
-        0, rows, g.mul_(w.unsqueeze(-1))
-    )
+    acc = torch.zeros(n_rows, width, dtype=dt, device=dev)
+    acc = acc.index_add_(0, rows, g.mul_(w.unsqueeze(-1)))
     return torch.zeros(n_rows, nk, dtype=dt, device=dev).scatter_(1, cols, acc)
 
 

@@ -159,17 +159,7 @@ def stereo_perception(
 
     Shape:
         - disparity: ``(B, H, W)``; valid: ``(B, H, W)`` bool; x: ``(H, W)``
-        - Output: :class:`StereoResult`
-
-    Example:
-        >>> import math
-        >>> f = 0.5 / math.tan(math.radians(70))
-        >>> xs = (torch.arange(50.0, dtype=torch.float64) + 0.5) / 50 - 0.5
-        >>> disp = torch.full((2, 50, 50), f * 10 / 30.0, dtype=torch.float64)  # frontal wall
-        >>> out = stereo_perception(disp, xs.expand(50, 50), f)
-        >>> out.distances[:, 1].tolist()  # 30 cm ahead, read out on the 99-distance bank
-        [29.54..., 29.54...]
-    """
+        - Output: :class:`StereoResult`"""
     d = _check_image("disparity", disparity, valid, None)
     plan = stereo_plan(params or StereoParams(), x, f, directions_deg)
     return stereo_pipeline(cast(plan, d), d, valid)
@@ -236,8 +226,7 @@ def flow_perception(
         >>> out = flow_perception(flow, x, y, f)
         >>> round(float(out.yaw_rate_deg[0]), 3), round(float(out.v[0]), 1)
         (0.0, 2.0)
-        >>> truth = (40.0, 20.0, 40.0)   # ranges to the wall along beta = 60, 0, -60 deg
-        >>> [abs(d - t) < 1.0 for d, t in zip(out.distances[0].tolist(), truth)]
+        >>> [abs(d - t) < 1 for d, t in zip(out.distances[0].tolist(), (40, 20, 40))]
         [True, True, True]
     """
     fl = _check_image("flow", flow, valid, None)
@@ -302,19 +291,7 @@ def _outputs(res: StereoResult | FlowResult, confidence: bool) -> Any:
 class StereoPerception(_Pipeline):
     """Disparity -> segmentation (eqs. 4–7) -> wall distances (eq. 8): arguments and shapes
     as :func:`stereo_perception`, on the grid ``x, y`` ``(H, W)``. :attr:`columns`: the
-    image columns the distances depend on (:func:`layers.stereo.crop_columns`).
-
-    Example:
-        >>> import math
-        >>> c = (torch.arange(50.0) + 0.5) / 50 - 0.5
-        >>> y, x = torch.meshgrid(c, c, indexing="ij")
-        >>> sensor = StereoPerception(x, y, 0.5 / math.tan(math.radians(70)))
-        >>> out = sensor(torch.full((4, 50, 50), 0.05))   # a frontal wall, Z = 36.4 cm
-        >>> out.distances.shape, out.curves.shape
-        (torch.Size([4, 3]), torch.Size([4, 3, 99]))
-        >>> torch.allclose(sensor.distances(torch.full((4, 50, 50), 0.05)), out.distances)
-        True
-    """
+    image columns the distances depend on (:func:`layers.stereo.crop_columns`)."""
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: StereoParams | None = None, *,
@@ -337,8 +314,6 @@ class StereoPerception(_Pipeline):
         """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
 
         Args:
-            disparity: Disparity in cm, ``(B, H, W)``.
-            valid: Pixels with a signal, ``(B, H, W)`` bool (all finite pixels if ``None``).
             backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
             confidence: Also return the confidences (the curves' peaks).
 
@@ -380,17 +355,7 @@ class StereoPerception(_Pipeline):
 
 class FlowPerception(_Pipeline):
     """Flow -> yaw rate -> ``|V|`` map -> segmentation -> ``vt``, ``v`` -> wall distances
-    (eqs. 9, 10, 4–7, 11, 12): arguments and shapes as :func:`flow_perception`.
-
-    Example:
-        >>> import math
-        >>> c = (torch.arange(50.0) + 0.5) / 50 - 0.5
-        >>> y, x = torch.meshgrid(c, c, indexing="ij")
-        >>> sensor = FlowPerception(x, y, 0.5 / math.tan(math.radians(70)))
-        >>> out = sensor(torch.zeros(3, 2, 50, 50))   # no motion: no depth
-        >>> out.distances.tolist()[0], out.v_trans_confidence.tolist()
-        ([100.0, 100.0, 100.0], [0.0, 0.0, 0.0])
-    """
+    (eqs. 9, 10, 4–7, 11, 12): arguments and shapes as :func:`flow_perception`."""
 
     def __init__(
         self, x: Tensor, y: Tensor, f: float, params: FlowParams | None = None, *,

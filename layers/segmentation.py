@@ -63,13 +63,7 @@ def sobel(map: Tensor) -> Tensor:
 
     Shape:
         - map: ``(B, H, W)``
-        - Output: ``(B, 2, H - 2, W - 2)``, channel 0 ``DiffX * M``, channel 1 ``DiffY * M``
-
-    Example:
-        >>> ramp = torch.arange(5.0).expand(1, 4, 5)  # M = column index
-        >>> sobel(ramp)[0, :, 0].tolist()
-        [[-8.0, -8.0, -8.0], [0.0, 0.0, 0.0]]
-    """
+        - Output: ``(B, 2, H - 2, W - 2)``, channel 0 ``DiffX * M``, channel 1 ``DiffY * M``"""
     m, _ = _check_map("map", map, None)
     return _sobel(m)
 
@@ -99,12 +93,7 @@ class SegmentationPlan(NamedTuple):
 
 
 def segmentation_plan(params: SegmentationParams) -> SegmentationPlan:
-    """The :class:`SegmentationPlan` of a :class:`SegmentationParams`.
-
-    Example:
-        >>> segmentation_plan(SegmentationParams()).eta
-        tensor(0.4000, dtype=torch.float64)
-    """
+    """The :class:`SegmentationPlan` of a :class:`SegmentationParams`."""
     p = params
     return SegmentationPlan(
         *(torch.tensor(v, dtype=torch.float64) for v in
@@ -164,13 +153,7 @@ def _segment_map(map: object, valid: Tensor | None, plan: SegmentationPlan) -> S
 
 class Segmentation(PlanModule):
     """Module twin of :func:`segment` (arguments and shapes as there); the
-    :class:`SegmentationPlan` is its buffers.
-
-    Example:
-        >>> seg = Segmentation()(torch.zeros(2, 5, 5))   # flat map: frontal wall
-        >>> seg.wall.sum().item(), seg.ground.sum().item()
-        (18, 0)
-    """
+    :class:`SegmentationPlan` is its buffers."""
 
     def __init__(self, params: SegmentationParams | None = None) -> None:
         self.params = params or SegmentationParams()

@@ -21,13 +21,7 @@ from layers import FlowParams, StereoParams
 from layers.checks import as_tensor, check_shape
 from torchnav.camera import Camera
 from torchnav.envs.navigation import distance_bins
-from torchnav.images import (
-    F64,
-    FlowImageSensor,
-    FusedImageSensor,
-    ImageParams,
-    StereoImageSensor,
-)
+from torchnav.images import F64, FlowImageSensor, FusedImageSensor, ImageParams, StereoImageSensor
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import render_depth
 from torchnav.rig import DIRECTIONS_DEG

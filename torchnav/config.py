@@ -38,22 +38,10 @@ from torchnav.perturb import PerturbConfig
 from torchnav.rig import DIRECTIONS_DEG
 
 __all__ = [
-    "RUN_ONLY_KEYS",
-    "ConfigError",
-    "EnvConfig",
-    "FlowConfig",
-    "PerturbConfig",
-    "SensingConfig",
-    "StereoConfig",
-    "apply_overrides",
-    "from_dict",
-    "load_toml",
-    "read_config",
-    "save_toml",
-    "set_keys",
-    "to_dict",
-    "upgrade_params",
-]
+    "RUN_ONLY_KEYS", "ConfigError", "EnvConfig", "FlowConfig", "PerturbConfig", "SensingConfig",
+    "StereoConfig", "apply_overrides", "from_dict", "load_toml", "read_config", "save_toml",
+    "set_keys", "to_dict", "upgrade_params"
+]  # fmt: skip
 
 T = TypeVar("T")
 

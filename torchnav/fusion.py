@@ -57,14 +57,9 @@ from layers.params import FlowParams, StereoParams
 from layers.tuning import tuning_readout
 
 __all__ = [
-    "DEFAULT_RULE",
-    "RULES",
-    "cue_widths",
-    "fuse",
-    "gated_weights",
-    "product_readout",
-    "stereo_log_variance",
-]
+    "DEFAULT_RULE", "RULES", "cue_widths", "fuse", "gated_weights", "product_readout",
+    "stereo_log_variance"
+]  # fmt: skip
 
 #: The rules of :func:`fuse`.
 RULES: tuple[str, ...] = (

@@ -1,56 +1,20 @@
 """Camera images of textured rooms, and disparity and optic flow measured from them.
 
-The analytic sensors (:mod:`torchnav.sensors`) hand the templates eq. 1's disparity and
-eq. 3's flow computed from the rendered depth. The image sensors here see what a robot's
-cameras would see instead, and measure both signals from the pictures:
+The image sensors see what a robot's cameras would see and measure both signals from the
+pictures (``docs/images.md`` describes each stage and measures its defaults):
+:class:`ImageRenderer` shades the caster's depth with the scene's textures (in C in the same
+call where the C walls renderer runs; :meth:`ImageRenderer.shade` is the reference); the
+stereo pair is the sensor's camera and one ``stereo_baseline`` to its right, the disparity
+scaled by ``b / b_s`` to eq. 1's; the flow camera takes frames at ``-dt``, 0, ``+dt`` on
+eq. 3's arm, the flow being their central difference; OpenCV (the extra ``images``)
+estimates both (:data:`STEREO_METHODS`, :data:`FLOW_METHODS`), pixels without texture
+invalid; :func:`pool_valid` averages each template pixel's ``scale x scale`` block for the
+same :class:`layers.StereoPerception` and :class:`layers.FlowPerception`.
 
-1. **Rendering** (:class:`ImageRenderer`): the depth of every image sample comes from the
-   scene's caster (:class:`torchnav.caster.SceneCaster`, the same rays as the analytic
-   sensors); the hit point, its surface (the floor, or the wall met by the sample's
-   column) and its texture coordinates follow from it, and the surface's texture
-   (:mod:`torchnav.textures`) is sampled at the mip level of the sample's footprint. The
-   image is ``scale`` times the template grid (200 x 200 for the 50 x 50 grid),
-   ``supersample`` x ``supersample`` samples per pixel averaged, in 8-bit grey levels.
-   Pixels without a surface ("sky") get the uniform intensity ``sky``. Where the caster's
-   C walls renderer runs, the shading runs in C too, in the same call
-   (:attr:`ImageRenderer.native`; :meth:`ImageRenderer.shade` is the reference).
-2. **Cameras**: the stereo rig of eq. 1 is the sensor's camera (``left``) and a camera
-   displaced by ``stereo_baseline`` (``b_s``, 2 cm) to its right (``right``), so that a
-   point at depth ``Z`` shifts by ``f b_s / Z`` to the left in the right image (eq. 1's
-   sign: disparity positive). The measured disparity is scaled by ``b / b_s`` to eq. 1's
-   for the templates' baseline ``b`` (``StereoParams.baseline``, 10 cm): with cameras 10
-   cm apart 10 cm from a wall, one view of a side wall is twice as wide as the other and
-   no window matcher follows it (``docs/images.md`` measures the baselines). The flow
-   camera takes frames ``prev``, ``left`` and ``next`` at times ``-dt``, 0 and ``+dt``
-   steps (``dt = frame_interval``) of the motion ``(v, omega)``, the camera on eq. 3's
-   arm ``a`` (:func:`torchnav.kinematics.step_poses` with ``arm = a``, the geometry whose
-   flow eq. 3 is exactly). The central difference of the two measured flows,
-   ``(F(left -> next) - F(left -> prev)) / (2 dt)``, is the flow per step at the pose: a
-   finite turn of 30 deg does not move the image as eq. 3's instantaneous flow says
-   (``docs/images.md`` measures it), a short interval does.
-3. **Estimation** (OpenCV, the optional extra ``images``): disparity by DIS optic flow
-   along the rectified rows (:data:`STEREO_METHODS`: ``dis``; pixels invalid where the
-   match leaves its row), or by semi-global block matching (``sgbm``) or block matching
-   (``bm``) with their own left-right check and speckle filter (``docs/images.md``
-   compares them: block matching's sub-pixel disparity locks to whole pixels, 7 % off at
-   2.4 pixels); flow by DIS with its own patch stride and iterations
-   (:data:`FLOW_METHODS`: ``dis``, ``ImageParams.flow_*``; or ``farneback``), pixels
-   invalid where the two flows of the central difference disagree
-   or leave the image. Both drop pixels whose neighbourhood has no texture (local standard
-   deviation below ``min_texture`` grey levels): a matcher fills such regions from their
-   borders, which would give a texture-less wall a distance it never measured.
-4. **Pooling** (:func:`pool_valid`): the estimates, converted to image-plane cm (a pixel of
-   a ``W``-wide image is ``plane_size / W`` cm), are averaged over each template pixel's
-   ``scale x scale`` block where at least ``min_valid`` of the block is valid; other
-   template pixels are invalid. The same :class:`layers.StereoPerception` and
-   :class:`layers.FlowPerception` as the analytic sensors read them.
-
-:class:`StereoImageSensor` and :class:`FlowImageSensor` are sensors of
-:func:`torchnav.sensors.make_sensor` (``stereo-image``, ``flow-image``) with the analytic
-sensors' entry points. :func:`write_image_set` and :func:`read_image_set` keep a set of
-images with its calibration (``camera.toml``) in a folder, and :func:`estimate_image_set`
-runs both pipelines on any camera's such files (``torchnav render --images``,
-``torchnav estimate --images``).
+:class:`StereoImageSensor` and :class:`FlowImageSensor` are the sensors ``stereo-image``
+and ``flow-image`` of :func:`torchnav.sensors.make_sensor`. :func:`write_image_set`,
+:func:`read_image_set` and :func:`estimate_image_set` keep and measure a set of images with
+its calibration (``camera.toml``) in a folder.
 """
 
 from __future__ import annotations
@@ -68,14 +32,7 @@ import torch.nn.functional as nnf
 from torch import Tensor
 
 from layers import FlowParams, FlowPerception, FlowResult, StereoParams, StereoPerception
-from layers.checks import (
-    ConfigError,
-    InputError,
-    TorchnavError,
-    as_tensor,
-    check_shape,
-    enabled,
-)
+from layers.checks import ConfigError, InputError, TorchnavError, as_tensor, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse
@@ -88,27 +45,11 @@ from torchnav.scene import Scene
 from torchnav.textures import DEFAULT_TEXTURES, TEXEL_CM, TILE_TEXELS, Texture, TextureBank
 
 __all__ = [
-    "FLOW_METHODS",
-    "IMAGE_FILES",
-    "STEREO_METHODS",
-    "Calibration",
-    "ExtraMissingError",
-    "FlowImageSensor",
-    "FusedImageSensor",
-    "ImageError",
-    "ImageParams",
-    "ImageRenderer",
-    "ImageSet",
-    "StereoImageSensor",
-    "estimate_disparity",
-    "estimate_flow",
-    "estimate_image_set",
-    "flow_frame_poses",
-    "pool_valid",
-    "read_image_set",
-    "stereo_poses",
-    "write_image_set",
-]
+    "FLOW_METHODS", "IMAGE_FILES", "STEREO_METHODS", "Calibration", "ExtraMissingError",
+    "FlowImageSensor", "FusedImageSensor", "ImageError", "ImageParams", "ImageRenderer", "ImageSet",
+    "StereoImageSensor", "estimate_disparity", "estimate_flow", "estimate_image_set",
+    "flow_frame_poses", "pool_valid", "read_image_set", "stereo_poses", "write_image_set"
+]  # fmt: skip
 
 F64 = torch.float64
 

@@ -30,13 +30,9 @@ from typing import Any
 from layers.checks import TorchnavError
 
 __all__ = [
-    "OutputError",
-    "atomic_write_bytes",
-    "atomic_write_many",
-    "atomic_write_text",
-    "check_output_path",
-    "load_toml_table",
-]
+    "OutputError", "atomic_write_bytes", "atomic_write_many", "atomic_write_text",
+    "check_output_path", "load_toml_table"
+]  # fmt: skip
 
 _KINDS = (
     (stat.S_ISDIR, "a folder"),

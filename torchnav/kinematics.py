@@ -37,28 +37,11 @@ from torchnav.scene import Scene
 from torchnav.signals import SignalError
 
 __all__ = [
-    "ACTIONS",
-    "CCW",
-    "CW",
-    "FORWARD",
-    "ActionSet",
-    "KinematicsError",
-    "SamplingError",
-    "advance",
-    "distance_to_walls",
-    "inside_room",
-    "make_actions",
-    "point_segment_distance",
-    "ray_segment_distance",
-    "sample_free_poses",
-    "segment_hits_walls",
-    "step_collides",
-    "step_path",
-    "step_poses",
-    "straight_collides",
-    "wall_boxes",
-    "wrap_heading",
-]
+    "ACTIONS", "CCW", "CW", "FORWARD", "ActionSet", "KinematicsError", "SamplingError", "advance",
+    "distance_to_walls", "inside_room", "make_actions", "point_segment_distance",
+    "ray_segment_distance", "sample_free_poses", "segment_hits_walls", "step_collides", "step_path",
+    "step_poses", "straight_collides", "wall_boxes", "wrap_heading"
+]  # fmt: skip
 
 TWO_PI = 2.0 * math.pi
 

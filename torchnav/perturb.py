@@ -43,22 +43,10 @@ from torchnav.camera import Camera
 from torchnav.rng import make_generator
 
 __all__ = [
-    "CUES",
-    "MAX_PITCH_DEG",
-    "Dropout",
-    "GaussianNoise",
-    "PerturbConfig",
-    "PerturbStreams",
-    "Quantise",
-    "SignalTransform",
-    "apply_transforms",
-    "frame_streams",
-    "perturb_disparity",
-    "perturb_flow",
-    "render_camera",
-    "signal_transforms",
-    "stream_generator",
-]
+    "CUES", "MAX_PITCH_DEG", "Dropout", "GaussianNoise", "PerturbConfig", "PerturbStreams",
+    "Quantise", "SignalTransform", "apply_transforms", "frame_streams", "perturb_disparity",
+    "perturb_flow", "render_camera", "signal_transforms", "stream_generator"
+]  # fmt: skip
 
 #: The cues with their own random streams.
 CUES: tuple[str, ...] = ("stereo", "flow")

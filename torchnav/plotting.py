@@ -14,17 +14,9 @@ from matplotlib.figure import Figure
 from torchnav.io import atomic_write_many, check_output_path
 
 __all__ = [
-    "FIG3_PANELS",
-    "SKY",
-    "fig3_panels",
-    "fig3_signals",
-    "figure3",
-    "image_panel",
-    "png_bytes",
-    "quiver",
-    "signals_figure",
-    "signals_title",
-]
+    "FIG3_PANELS", "SKY", "fig3_panels", "fig3_signals", "figure3", "image_panel", "png_bytes",
+    "quiver", "signals_figure", "signals_title"
+]  # fmt: skip
 
 #: The panels of :func:`figure3`, one file ``fig3_<name>.png`` each.
 FIG3_PANELS: tuple[str, ...] = (

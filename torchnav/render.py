@@ -1,37 +1,15 @@
 """Batched ray casting: Möller–Trumbore ray–triangle tests, depth images, ground-truth ranges.
 
-The simulator of ``docs/model.md`` §2 renders a depth image by casting one ray per pixel from the
-camera's nodal point against every triangle of the scene (non-recursive ray casting with
-the barycentric Möller–Trumbore test) and keeps the nearest hit within the range of
-visibility. Ground-truth distances (``docs/model.md`` §1) measure what the robot can hit: the
-range in the floor plane to the scene's wall segments (``scene.walls``, which the collision
-check uses), whatever the walls' height — also where they are lower than the camera and the
-images see over them. For an OBJ mesh (whose segments are its slice at the camera height)
-they are horizontal ray casts at camera height against its triangles.
-
-Everything is vectorized over rays x triangles and chunked over rays, so that the extra
-memory stays bounded whatever the batch size or the resolution. All functions run on the
-device and in the floating dtype of their tensor inputs (``float64`` by default, ``float32``
-allowed).
-
-Two paths compute the same images:
-
-- ``method="mesh"``, the general path and the reference: every ray against every triangle.
-- ``method="walls"``, exact for scenes built from a wall list (:func:`scene_from_walls`,
-  TOML scene files and the fixed scenes): vertical walls of one height standing on a flat
-  floor. A pixel column's rays share one horizontal direction, so the nearest wall of a
-  column is one 2-D ray cast against the wall segments; a pixel's depth is that wall's
-  depth if the ray meets it between the floor and the wall top, else the floor's
-  ``f hcam / y`` (``y > 0``) where the floor point lies on the floor rectangle. With the
-  camera no higher than the walls this is exactly the first hit of the mesh (a rising ray
-  that clears the nearest wall clears every farther one; a falling ray meets the nearest
-  wall below the camera). Ground-truth ranges are 2-D casts against the segments, for any
-  wall height.
-  :func:`wall_geometry` recognises such a scene by rebuilding its triangles.
-
-``method="auto"`` (the default) takes the walls path where it is exact and the mesh path
-otherwise (OBJ meshes, a camera above the walls); the tests prove both give the same
-validity and depths equal to rounding (``1e-9``) on the fixed and random scenes.
+Depth images (``docs/model.md`` §2) cast one ray per pixel against the scene's triangles;
+ground-truth distances (§1) are ranges in the floor plane to the wall segments the collision
+check uses. Everything is vectorized over rays x triangles and chunked over rays (bounded
+memory whatever the batch), on the device and in the floating dtype of the inputs
+(``float64`` by default, ``float32`` allowed). ``method="mesh"`` casts every ray against
+every triangle (the reference); ``method="walls"`` is exact for vertical walls of one height
+on a flat floor (:func:`scene_from_walls`, TOML scenes, the fixed scenes) seen from no higher
+than the walls: a pixel column's nearest wall is one 2-D cast, a pixel's depth that wall's or
+the floor's ``f hcam / y``. ``method="auto"`` (the default) takes the walls path where it is
+exact (:func:`wall_geometry`); the tests show both equal to ``1e-9``.
 """
 
 from __future__ import annotations
@@ -92,35 +70,13 @@ def ray_triangle_intersect(
     ``e2 = v2 - v0`` and ``s = o - v0``, Möller–Trumbore computes ``p = d x e2``,
     ``q = s x e1``, ``det = e1 . p``, ``u = s . p / det``, ``v = d . q / det`` and
     ``t = e2 . q / det``, and reports a hit where ``u >= 0``, ``v >= 0``, ``u + v <= 1`` and
-    ``t > 0``. Here the same four numbers are evaluated through scalar-triple-product
-    identities, with ``n = e1 x e2`` and the ray moment ``m = o x d``::
-
-        det = -d . n
-        s . p = m . e2 - d . (e2 x v0)
-        d . q = -m . e1 + d . (e1 x v0)
-        e2 . q = o . n - v0 . n
-
-    Each is bilinear in a per-ray feature ``(d, m, o, 1)`` and a per-triangle column, so a
-    whole chunk of ray–triangle pairs is one matrix product against a table built once per
-    call (edge vectors, normals and the ``e x v0`` moments precomputed per triangle). The
-    coordinates are first shifted to the centre of the triangles' bounding box, which keeps
-    the cancellation in ``m . e2 - d . (e2 x v0)`` at the size of the scene, not of its
-    offset from the origin.
-
-    Edges and degenerate cases:
-        * Edges and vertices are inside (closed triangles) with a barycentric slack of
-          1e-9 (float64) or 1e-5 (float32), so a ray through an edge shared by two triangles
-          never slips through a rounding crack; the nearest of the equal hits is kept.
-        * A ray parallel to a triangle's plane (``|cos|`` of its angle to the normal at most
-          1e-12 in float64, 1e-6 in float32), coplanar rays included, does not hit it.
-        * Hits at ``t <= 0`` (behind or at the origin) and at ``t > t_max`` are ignored.
-        * Zero-area triangles are never hit. ``t`` is in units of ``|d|``: with unit
-          directions it is the Euclidean distance along the ray.
-
-    Memory: the working set beyond the inputs and the ``(R,)`` output is at most about
-    ``10 * chunk_size * T * itemsize`` bytes (80 bytes per ray–triangle pair in float64),
-    whatever ``R``; the default ``chunk_size`` keeps it near ``DEFAULT_PAIRS_PER_CHUNK``
-    pairs (20 MiB).
+    ``t > 0``; here each of the four is bilinear in a per-ray feature ``(d, o x d, o, 1)``
+    and a per-triangle column (:func:`_triangle_table`), so a chunk of pairs is one matrix
+    product, in coordinates centred on the triangles' bounding box. Edges and vertices are
+    inside with a slack of :data:`EDGE_TOL` (no ray slips through a shared edge); a ray
+    within :data:`PARALLEL_TOL` of a triangle's plane, a zero-area triangle, and hits at
+    ``t <= 0`` or ``t > t_max`` are no hit. ``t`` is in units of ``|d|``. Extra memory: about
+    80 bytes per ray–triangle pair of a chunk (float64).
 
     Args:
         origins: Ray origins.
@@ -540,14 +496,10 @@ def render_depth(
 ) -> tuple[Tensor, Tensor]:
     """Depth images for a batch of poses by casting one ray per pixel (``docs/model.md`` §2).
 
-    Each pixel's ray leaves the nodal point, at ``(x, camera.mount_height, z)`` in world
-    coordinates (the floor is ``y = 0``), through the pixel centre ``(x_j, y_i, f)`` of
-    :meth:`Camera.ray_directions`, rotated into the world by the pose (camera ``X`` right,
-    ``Y`` down, ``Z`` forward along the heading). The depth is the camera-frame ``Z`` of the
-    first hit (not the ray length): a point at depth ``Z`` along pixel ``(x, y)`` is
-    ``Z / f * (x, y, f)``. The range of visibility is measured as the Euclidean distance
-    along the ray: a first hit farther than ``camera.max_range`` from the nodal point, or
-    no hit at all ("sky" above walls), gives depth 0 and ``valid = False``.
+    Rays leave the nodal point ``(x, camera.mount_height, z)`` (floor ``y = 0``) through the
+    pixel centres of :meth:`Camera.ray_directions` (camera ``X`` right, ``Y`` down, ``Z``
+    along the heading). The depth is the camera-frame ``Z`` of the first hit; a hit farther
+    than ``camera.max_range`` along the ray, or none ("sky"), gives 0 and ``valid = False``.
 
     Args:
         scene: The scene whose triangles are cast against.
@@ -558,10 +510,8 @@ def render_depth(
         method: ``"mesh"`` casts every ray against every triangle (the reference);
             ``"walls"`` uses the exact walls-on-a-floor path (module docstring; raises for a
             scene it does not fit); ``"auto"`` takes ``"walls"`` where it fits.
-        pitch_deg: Tilt of the optical axis from the horizontal in degrees, down ``+``
-            (:class:`torchnav.perturb.PerturbConfig`): camera ``X`` stays horizontal, ``Z``
-            points ``pitch_deg`` below the horizon. The depth is still the camera-frame
-            ``Z``; 0 (default) is the level camera of ``docs/model.md``.
+        pitch_deg: Tilt of the optical axis below the horizon in degrees (``X`` stays
+            horizontal; :class:`torchnav.perturb.PerturbConfig`); 0: level (default).
 
     Returns:
         ``(depth, valid)``: depth in cm, in the dtype and on the device of ``poses`` (float64
@@ -573,9 +523,8 @@ def render_depth(
         - depth, valid: ``(B, H, W)`` with ``(H, W) = camera.shape``
 
     Raises:
-        RenderError: if ``scene`` is not a :class:`Scene`, ``camera`` not a :class:`Camera`,
-            ``poses`` is not ``(B, 3)`` or not finite, ``chunk_size`` is not a positive
-            integer, or ``method`` is unknown or ``"walls"`` for a scene it does not fit.
+        RenderError: a bad scene, camera, poses (``(B, 3)``, finite), ``chunk_size`` or
+            ``method`` (``"walls"`` for a scene it does not fit).
 
     Example:
         >>> from torchnav.scene import get_scene
@@ -671,22 +620,12 @@ def ground_truth_distances(
 ) -> Tensor:
     """Ranges to the first wall along the visual directions (``docs/model.md`` §1–2).
 
-    For each pose and each visual direction ``beta`` (degrees, positive to the camera's
-    right, so the world heading of the ray is ``heading + beta``), the range in the floor
-    plane from ``(x, z)`` to the first wall along the heading ``heading + beta`` (not the
-    depth ``Z``; at image column ``x = f tan(beta)`` a wall at depth ``Z`` is at range
-    ``Z / cos(beta)``). No hit within ``camera.max_range`` gives ``camera.max_range`` (the
-    range of visibility, "far").
-
-    Ground truth is what the robot can hit. For a scene of vertical walls (a wall list or
-    TOML scene) it is the 2-D ray cast against ``scene.walls`` — the segments the collision
-    check uses — whatever the walls' height, also where they are lower than the camera
-    (the images then see over them; the robot still collides with them). For another mesh
-    (an OBJ file, whose ``walls`` are its slice at the camera height) a horizontal ray
-    leaves the nodal point at ``camera.mount_height`` and is cast against the triangles
-    with :func:`ray_triangle_intersect`; the floor is parallel to it and never hit. The
-    mesh path casts the same rays; for a wall scene lower than the camera it casts them at
-    half the walls' height instead (any height within the walls gives the same ranges).
+    The range in the floor plane from ``(x, z)`` to the first wall along the heading
+    ``heading + beta`` (``beta`` positive to the right; a range, not the depth ``Z``);
+    ``camera.max_range`` ("far") where none is that near. Ground truth is what the robot
+    can hit: ``scene.walls`` whatever their height (for an OBJ mesh, horizontal rays at the
+    camera height against its triangles; for walls lower than the camera the mesh path casts
+    at half their height).
 
     Args:
         scene: The scene.

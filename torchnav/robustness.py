@@ -40,15 +40,9 @@ from torchnav.scene import Scene, load_scene
 from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor, fuse_estimates
 
 __all__ = [
-    "COLUMNS",
-    "LEVELS",
-    "QUICK_LEVELS",
-    "SENSORS",
-    "RobustnessResult",
-    "robustness_markdown",
-    "robustness_study",
-    "study_figure",
-]
+    "COLUMNS", "LEVELS", "QUICK_LEVELS", "SENSORS", "RobustnessResult", "robustness_markdown",
+    "robustness_study", "study_figure"
+]  # fmt: skip
 
 #: The sensors of the study, in the order of the outputs.
 SENSORS: tuple[str, ...] = ("gt", "stereo", "flow", "fused")

@@ -24,27 +24,11 @@ from layers.checks import InputError
 from torchnav.io import load_toml_table
 
 __all__ = [
-    "DEFAULT_SLICE_HEIGHT",
-    "DEFAULT_WALL_HEIGHT",
-    "FIG3_MOTION",
-    "FIG3_POSE",
-    "FLOOR_TILT_DEG",
-    "SCENES",
-    "Scene",
-    "SceneError",
-    "SceneWarning",
-    "box_walls",
-    "floor_quad",
-    "get_scene",
-    "has_floor",
-    "load_obj_scene",
-    "load_scene",
-    "load_toml_scene",
-    "parse_obj",
-    "scene_from_walls",
-    "slice_walls",
-    "wall_quad",
-]
+    "DEFAULT_SLICE_HEIGHT", "DEFAULT_WALL_HEIGHT", "FIG3_MOTION", "FIG3_POSE", "FLOOR_TILT_DEG",
+    "SCENES", "Scene", "SceneError", "SceneWarning", "box_walls", "floor_quad", "get_scene",
+    "has_floor", "load_obj_scene", "load_scene", "load_toml_scene", "parse_obj", "scene_from_walls",
+    "slice_walls", "wall_quad"
+]  # fmt: skip
 
 #: The Fig. 3 pose ``(x, z, heading_deg)`` in scene ``fig3`` (``docs/model.md`` §2).
 FIG3_POSE: tuple[float, float, float] = (10.0, 5.0, 30.0)

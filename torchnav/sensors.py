@@ -22,22 +22,12 @@ is the composition
 :func:`make_sensor` builds a sensor by its name (:data:`SENSOR_NAMES`), the table users
 choose from.
 
-Each template sensor has three entry points:
-
-- ``sensor(poses, forward_speed, yaw_rate)`` — the distances alone, computed by the
-  sensor's backend (:mod:`layers.backends`; ``auto`` by default: the C kernels where they
-  build, torch otherwise). The stereo sensor renders only the image columns its distances
-  depend on; the flow sensor tells the backend that its flow is eq. 3's analytic flow
-  (:meth:`layers.FlowPerception.distances`). The environment calls this every step, with
-  the input checks switched off (:func:`layers.checks.disabled`).
-- ``sensor.read(...)`` — the reference pipeline's whole result (:class:`layers.StereoResult`
-  or :class:`layers.FlowResult`: every map and tuning curve) on the full rendered images.
-- ``sensor.estimate(...)`` — the reference pipeline's per-pose estimates (distances,
-  confidences, and for flow the yaw rate and speeds), in bounded memory: the poses are
-  rendered and perceived in chunks of at most ``chunk_pixels`` pixels
-  (:data:`CHUNK_PIXELS`, 2^20, by default; :func:`chunk_frames` frames, at least one) and
-  only the per-pose estimates are kept. Its results do not depend on the chunking.
-  :func:`estimate_poses` (``torchnav estimate``) uses it.
+Each template sensor has three entry points: ``sensor(poses, forward_speed, yaw_rate)``,
+the distances alone by the sensor's backend (:mod:`layers.backends`; the stereo sensor
+renders only the columns they depend on; the environment's every step); ``sensor.read``,
+the reference pipeline's whole result on the full images; ``sensor.estimate``, its per-pose
+estimates in chunks of at most ``chunk_pixels`` pixels (bounded memory, results independent
+of the chunking; :func:`estimate_poses`, ``torchnav estimate``).
 """
 
 from __future__ import annotations
@@ -76,29 +66,12 @@ from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity, pitched_curvilinear_flow
 
 __all__ = [
-    "ANALYTIC_SENSOR_NAMES",
-    "CHUNK_PIXELS",
-    "IMAGE_SENSOR_NAMES",
-    "MAX_HEADING_DEG",
-    "SENSOR_NAMES",
-    "AnalyticSource",
-    "FlowEstimate",
-    "FlowSensor",
-    "FusedEstimate",
-    "FusedSensor",
-    "Fusion",
-    "GroundTruthSensor",
-    "StereoEstimate",
-    "StereoSensor",
-    "TemplateSensor",
-    "check_poses_in_scene",
-    "chunk_frames",
-    "estimate_poses",
-    "fuse_estimates",
-    "make_sensor",
-    "poses_tensor",
-    "render_signals",
-]
+    "ANALYTIC_SENSOR_NAMES", "CHUNK_PIXELS", "IMAGE_SENSOR_NAMES", "MAX_HEADING_DEG",
+    "SENSOR_NAMES", "AnalyticSource", "FlowEstimate", "FlowSensor", "FusedEstimate", "FusedSensor",
+    "Fusion", "GroundTruthSensor", "StereoEstimate", "StereoSensor", "TemplateSensor",
+    "check_poses_in_scene", "chunk_frames", "estimate_poses", "fuse_estimates", "make_sensor",
+    "poses_tensor", "render_signals"
+]  # fmt: skip
 
 #: The sensors fed by the simulator's analytic signals: the ground truth, the two template
 #: pipelines and their fusion (:class:`FusedSensor`).
@@ -963,14 +936,9 @@ def estimate_poses(
 ) -> list[dict]:
     """Distances from each sensor at a batch of poses, as JSON-ready dictionaries.
 
-    The stereo and flow sensors run in bounded memory (:meth:`StereoSensor.estimate`,
-    :meth:`FlowSensor.estimate`): blocks of :func:`chunk_frames` poses (at most
-    ``chunk_pixels`` pixels), stereo then flow for each block, whatever the number of
-    poses. The results do not depend on the blocks.
-
-    Headings are reduced exactly to ``(-180, 180]`` degrees before they become radians, so
-    ``h`` and ``h + 360 k`` give the same results to the bit; ``|heading|`` above
-    :data:`MAX_HEADING_DEG` is refused.
+    Blocks of :func:`chunk_frames` poses run through each sensor's ``estimate`` (bounded
+    memory; the results do not depend on the blocks). Headings are reduced exactly to
+    ``(-180, 180]`` degrees, so ``h`` and ``h + 360 k`` give the same results to the bit.
 
     Args:
         scene: The scene.

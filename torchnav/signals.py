@@ -28,18 +28,10 @@ from torch import Tensor
 from layers.checks import InputError, InputTypeError, ShapeError, as_tensor, check_shape
 
 __all__ = [
-    "ShapeError",
-    "SignalError",
-    "curvilinear_flow",
-    "curvilinear_flow_kernel",
-    "disparity",
-    "disparity_kernel",
-    "optic_flow",
-    "optic_flow_kernel",
-    "pitched_curvilinear_flow",
-    "pitched_flow_kernel",
-    "scaled_reciprocal_depth",
-]
+    "ShapeError", "SignalError", "curvilinear_flow", "curvilinear_flow_kernel", "disparity",
+    "disparity_kernel", "optic_flow", "optic_flow_kernel", "pitched_curvilinear_flow",
+    "pitched_flow_kernel", "scaled_reciprocal_depth"
+]  # fmt: skip
 
 #: Stereo baseline of Table 1 in cm.
 DEFAULT_BASELINE = 10.0
@@ -305,23 +297,14 @@ def curvilinear_flow(
     mounted camera of :func:`torchnav.kinematics.step_poses` with ``arm = a``.
 
     Args:
-        depth: Depth ``Z`` in cm.
-        valid: Pixels with a signal.
-        x: Image-plane x of the pixels in cm.
-        y: Image-plane y of the pixels in cm (downward).
-        focal_length: ``f`` in cm.
-        forward_speed: ``vz`` in cm/frame.
-        yaw_rate: ``omega`` in rad/frame (positive turns right).
+        depth, valid, x, y, focal_length: As :func:`optic_flow`.
+        forward_speed: ``vz`` in cm/frame, ``(B,)``.
+        yaw_rate: ``omega`` in rad/frame (positive turns right), ``(B,)``.
         offset: ``a`` in cm (Table 1: 10).
 
     Returns:
-        Flow ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not valid.
-
-    Shape:
-        - depth, valid: ``(B, H, W)``
-        - x, y: ``(H, W)`` or ``(B, H, W)``
-        - forward_speed, yaw_rate: ``(B,)``
-        - output: ``(B, 2, H, W)``, dtype of ``depth``
+        Flow ``(B, 2, H, W)`` ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not
+        valid; the dtype of ``depth``.
 
     Example:
         Forward motion at 2 cm/frame toward a pixel at ``x = 0.1`` and depth 20 cm:
@@ -393,23 +376,8 @@ def pitched_curvilinear_flow(
 
     At ``p = 0`` it is eq. 3's :func:`curvilinear_flow` (equal to rounding).
 
-    Args:
-        depth: Depth ``Z`` (along the pitched optical axis) in cm.
-        valid: Pixels with a signal.
-        x: Image-plane x of the pixels in cm.
-        y: Image-plane y of the pixels in cm (downward).
-        focal_length: ``f`` in cm.
-        forward_speed: ``vz`` in cm/frame.
-        yaw_rate: ``omega`` in rad/frame (positive turns right).
-        offset: ``a`` in cm.
-        pitch_deg: ``p`` in degrees, down ``+``, in ``(-90, 90)``.
-
-    Returns:
-        Flow ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not valid.
-
-    Shape:
-        - depth, valid: ``(B, H, W)``; x, y: ``(H, W)`` or ``(B, H, W)``
-        - forward_speed, yaw_rate: ``(B,)``; output: ``(B, 2, H, W)``
+    Args, returns and shapes are :func:`curvilinear_flow`'s (``depth`` along the pitched
+    optical axis), with ``pitch_deg``: ``p`` in degrees, down ``+``, in ``(-90, 90)``.
 
     Example:
         A camera pitched 10 deg down turning in place about its nodal point sees the image

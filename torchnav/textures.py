@@ -47,16 +47,9 @@ from torch import Tensor
 from layers.checks import InputError
 
 __all__ = [
-    "DEFAULT_TEXTURES",
-    "TEXEL_CM",
-    "TEXTURE_KINDS",
-    "TILE_TEXELS",
-    "Texture",
-    "TextureBank",
-    "TextureError",
-    "parse_textures",
-    "texture_tile",
-]
+    "DEFAULT_TEXTURES", "TEXEL_CM", "TEXTURE_KINDS", "TILE_TEXELS", "Texture", "TextureBank",
+    "TextureError", "parse_textures", "texture_tile"
+]  # fmt: skip
 
 #: Side of one texel of a noise tile in cm.
 TEXEL_CM = 0.25

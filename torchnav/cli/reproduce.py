@@ -5,14 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from torchnav.cli.common import (
-    CliError,
-    add_config,
-    add_count,
-    add_out,
-    add_quiet,
-    interrupted,
-)
+from torchnav.cli.common import CliError, add_config, add_count, add_out, add_quiet, interrupted
 
 HELP = "the paper's six experiments, Fig. 4 and Table 2"
 DESCRIPTION = (

@@ -20,17 +20,9 @@ from torchnav.envs.navigation import (
 )
 
 __all__ = [
-    "ACTION_NAMES",
-    "NUM_ACTIONS",
-    "NUM_STATES",
-    "GymNavigationEnv",
-    "NavigationEnv",
-    "Observation",
-    "StepResult",
-    "TorchRLNavigationEnv",
-    "distance_bins",
-    "state_index",
-]
+    "ACTION_NAMES", "NUM_ACTIONS", "NUM_STATES", "GymNavigationEnv", "NavigationEnv", "Observation",
+    "StepResult", "TorchRLNavigationEnv", "distance_bins", "state_index"
+]  # fmt: skip
 
 
 def __getattr__(name: str) -> Any:

@@ -48,17 +48,9 @@ from torchnav.scene import Scene, load_scene
 from torchnav.sensors import SENSOR_NAMES, GroundTruthSensor, make_sensor
 
 __all__ = [
-    "ACTION_NAMES",
-    "NUM_ACTIONS",
-    "NUM_STATES",
-    "SENSING_SECTIONS",
-    "EnvStateError",
-    "NavigationEnv",
-    "Observation",
-    "StepResult",
-    "distance_bins",
-    "state_index",
-]
+    "ACTION_NAMES", "NUM_ACTIONS", "NUM_STATES", "SENSING_SECTIONS", "EnvStateError",
+    "NavigationEnv", "Observation", "StepResult", "distance_bins", "state_index"
+]  # fmt: skip
 
 #: Action indices: 0 forward, 1 clockwise (heading increases), 2 counter-clockwise.
 ACTION_NAMES: tuple[str, str, str] = ("forward", "cw", "ccw")

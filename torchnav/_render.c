@@ -11,8 +11,6 @@
 
 #include "_render.h"
 
-/* ------------------------------------------------------------------ rendering (walls) */
-
 /* the nearest wall's s along o + s d, and its index (the first nearest; 0 where none) */
 static double cast_segments_at(const tn_caster *g, double ox, double oz, double dx, double dz,
                                int64_t *index) {
@@ -202,8 +200,6 @@ int tn_render_flow(const tn_caster *g, int64_t n, const double *poses, const dou
     }
     return 0;
 }
-
-/* ------------------------------------------------------------------ textured images */
 
 /* torch.lerp's formula for float32 (both sides computed: a select, not a branch) */
 static inline float lerp_f(float a, float b, float w) {

@@ -100,8 +100,8 @@ def accuracy_study(
     Returns:
         ``scene``, ``poses``, ``seed`` and, for ``stereo``, ``stereo-image``, ``flow``,
         ``flow-image``, ``fused`` and ``fused-image``: ``within10`` (share of distances
-        within 10 % of the ground truth),
-        ``within10_by_direction``, ``bins`` (share in the ground truth's distance bin);
+        within 10 % of the ground truth), ``within10_by_direction``, ``bins`` (share in the
+        ground truth's distance bin);
         ``ratio``: each image sensor's ``within10`` over its analytic twin's; ``pixels``:
         per-pixel errors on the template grid of the estimated disparity and flow against
         eq. 1's and eq. 3's (:func:`_pixel_errors`: cm and cm/step).

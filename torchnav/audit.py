@@ -42,8 +42,7 @@ def near_wall_audit(
     Args:
         scene: A scene, a fixed scene's name or a scene file path.
         sensor: A sensor name of :data:`torchnav.sensors.SENSOR_NAMES`.
-        steps: Batched steps of the run.
-        num_envs: Robots.
+        steps, num_envs: Batched steps of the run, and robots.
         seed: Seed of the robots (start poses) and of the actions.
         p_forward: Probability of the forward action; a turn (either side) otherwise.
         **env_kwargs: Passed to :class:`torchnav.envs.NavigationEnv` (``config``,

@@ -110,15 +110,8 @@ class Camera:
 
 
 def pose_frame(poses: Tensor) -> tuple[Tensor, Tensor]:
-    """Forward and right unit vectors in the floor plane for each pose.
-
-    Args:
-        poses: ``(B, 3)`` rows ``(x, z, heading)``, heading in radians.
-
-    Returns:
-        ``(forward, right)``, each ``(B, 2)`` in world ``(x, z)``: forward is
-        ``(sin h, cos h)``, right is ``(cos h, -sin h)``.
-    """
+    """``(forward, right)`` unit vectors ``(B, 2)`` in the floor plane of poses ``(B, 3)``
+    ``(x, z, heading rad)``: ``(sin h, cos h)`` and ``(cos h, -sin h)``."""
     h = poses[:, 2]
     forward = torch.stack([torch.sin(h), torch.cos(h)], dim=-1)
     right = torch.stack([torch.cos(h), -torch.sin(h)], dim=-1)
@@ -148,16 +141,8 @@ def world_to_camera(points: Tensor, poses: Tensor, mount_height: float) -> Tenso
 
 
 def camera_to_world(points: Tensor, poses: Tensor, mount_height: float) -> Tensor:
-    """Inverse of :func:`world_to_camera`: camera ``(X, Y, Z)`` to world ``(x, y, z)``.
-
-    Args:
-        points: ``(B, N, 3)`` camera-frame points.
-        poses: ``(B, 3)`` rows ``(x, z, heading)``.
-        mount_height: Height of the nodal point above the floor (cm).
-
-    Returns:
-        ``(B, N, 3)`` world points.
-    """
+    """Inverse of :func:`world_to_camera` (its arguments, ``points`` ``(B, N, 3)`` in the
+    camera frame): ``(B, N, 3)`` world points ``(x, y, z)``."""
     forward, right = pose_frame(poses)
     big_x, big_y, big_z = points.unbind(-1)
     wx = poses[:, None, 0] + big_x * right[:, None, 0] + big_z * forward[:, None, 0]

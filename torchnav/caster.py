@@ -247,10 +247,8 @@ class SceneCaster:
     def flow(
         self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, offset: float
     ) -> tuple[Tensor, Tensor]:
-        """Eq. 3's optic flow (:func:`torchnav.signals.curvilinear_flow`) of the motion
-        ``(v, omega)`` with the mounting offset ``a``, on the depth :meth:`render` gives; for
-        a pitched camera eq. 2's flow of the same motion
-        (:func:`torchnav.signals.pitched_curvilinear_flow`).
+        """Eq. 3's flow (eq. 2's when pitched: :func:`torchnav.signals.curvilinear_flow`,
+        :func:`~torchnav.signals.pitched_curvilinear_flow`) of :meth:`render`'s depth.
 
         Shape:
             - poses: ``(B, 3)``; forward_speed, yaw_rate: ``(B,)``; output: flow

@@ -336,12 +336,9 @@ class SensingConfig:
     """The sections of a configuration that sensing reads: the task, the camera, the two
     template models, the perturbations and the image sensors' parameters.
 
-    ``torchnav estimate`` and ``torchnav render`` read it, the environment takes it
-    (:class:`torchnav.envs.NavigationEnv`), and a training run's configuration extends it
-    (``training.runs.RunConfig``) with its learning: a training run's file holds these
-    sections and more (:data:`RUN_ONLY_KEYS`), which :func:`read_config` passes over for
-    this class. Its sections are keyword-only, so an extending configuration keeps its own
-    fields first (``TrainConfig("simple", "stereo", 100)``).
+    The environment takes it; a training run's configuration (``training.runs.RunConfig``)
+    extends it with its learning (:data:`RUN_ONLY_KEYS`). Its sections are keyword-only,
+    so an extending configuration keeps its own fields first.
 
     Raises:
         ConfigError: ``perturb.height_error_cm`` that puts the camera at or below the floor.

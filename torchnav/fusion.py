@@ -13,19 +13,14 @@ confidence per direction, the peak of the averaged tuning curve (``docs/model.md
   maximum-likelihood combination of two Gaussian read-outs;
 - ``maxconf`` — the estimate of the more confident cue (stereo on ties);
 - ``stereo_first`` — stereo's estimate wherever it has one, flow's elsewhere;
-- ``calibrated`` — weights ``c^2 / v``: the squared confidence (the peak of an averaged
-  Gaussian curve falls as ``sigma / sqrt(sigma^2 + s^2)`` with the samples' spread ``s``,
-  so ``sigma^2 / c^2`` estimates the read-out's variance) over the cue's variance ``v``,
-  for stereo ``sigma_s^2`` plus the known matcher's error in log range
-  (:func:`stereo_log_variance`: disparity noise and steps relative to the disparity the
-  reading implies), for flow ``sigma_f^2``. A pitch or a mount-height error is unknown to
-  the robot and enters no weight.
-- ``gated`` (the default) — the weights of :func:`gated_weights`: ``c^3 / v`` with flow's
-  variance ``FLOW_VARIANCE_FACTOR sigma_f^2`` (flow's estimate carries the geometric errors a
-  level, correctly mounted camera would not: its confidence stays high where its speed
-  estimate is biased); where the two readings differ by more than a factor
-  ``exp(GATE_LOG)`` they cannot both be right and the more heavily weighted one is taken
-  alone; else the weighted mean in log distance.
+- ``calibrated`` — weights ``c^2 / v``, ``v`` the cue's variance: for stereo ``sigma_s^2``
+  plus the known matcher's error (:func:`stereo_log_variance`), for flow ``sigma_f^2``
+  (``sigma^2 / c^2`` estimates a Gaussian read-out's variance). A pitch or a mount-height
+  error is unknown to the robot and enters no weight.
+- ``gated`` (the default) — the weights of :func:`gated_weights` (``c^3 / v``, flow's
+  variance ``FLOW_VARIANCE_FACTOR sigma_f^2``); where the two readings differ by more than
+  a factor ``exp(GATE_LOG)`` the more heavily weighted one alone, else the weighted mean
+  in log distance.
 
 Whatever the rule, a flow reading of confidence 0 is an upper bound on the distance — the
 bank's upper end ("far"), or, in a frame without ground, the floor's visibility limit
@@ -38,9 +33,7 @@ confidence is the larger of the two.
 
 :func:`product_readout` is the fusion of the whole population responses, the product of
 the two cues' averaged curves over the shared bank, read out like a single curve; it needs
-the curves of the reference pipelines and serves as the comparison in
-``docs/robustness.md``, which measured the rules against each other and chose
-:data:`DEFAULT_RULE`.
+the curves of the reference pipelines (``docs/robustness.md`` compares the rules).
 
 The tuning widths ``sigma_s`` and ``sigma_f`` are the configured ones: each rule reads
 them from the cues' parameter objects (:func:`cue_widths`), so ``--set
@@ -84,11 +77,7 @@ BOUND_SLACK = 2.0
 
 
 def stereo_log_variance(
-    stereo: Tensor,
-    cos_beta: Tensor,
-    fb: float,
-    sigma_cm: float = 0.0,
-    step_cm: float = 0.0,
+    stereo: Tensor, cos_beta: Tensor, fb: float, sigma_cm: float = 0.0, step_cm: float = 0.0
 ) -> Tensor:
     """The known matcher's error of a stereo reading, a variance in log range.
 

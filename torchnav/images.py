@@ -160,14 +160,9 @@ class ImageParams:
                 raise ConfigError(f"{name}: expected an integer >= {least}, got {value!r}")
         if self.block_size % 2 == 0 or self.block_size < 3:
             raise ConfigError(f"block_size: expected an odd integer >= 3, got {self.block_size}")
-        if (
-            isinstance(self.texture_seed, bool)
-            or not isinstance(self.texture_seed, int)
-            or (self.texture_seed < 0)
-        ):
-            raise ConfigError(
-                f"texture_seed: expected a non-negative integer, got {self.texture_seed!r}"
-            )
+        seed = self.texture_seed
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"texture_seed: expected a non-negative integer, got {seed!r}")
         if self.stereo not in STEREO_METHODS:
             raise ConfigError(
                 f"stereo: expected one of {list(STEREO_METHODS)}, got {self.stereo!r}"
@@ -180,7 +175,7 @@ class ImageParams:
             ("sky", 0.0, 1.0, True),
             ("stereo_baseline", 0.0, math.inf, False),
             ("min_depth", 0.0, math.inf, False),
-            ("frame_interval", 0.0, 1.0, True),
+            ("frame_interval", 0.0, 1.0, False),
             ("flow_tolerance", 0.0, math.inf, False),
             ("flow_tolerance_rel", 0.0, math.inf, True),
             ("min_texture", 0.0, math.inf, True),
@@ -189,15 +184,8 @@ class ImageParams:
             value = getattr(self, name)
             ok = isinstance(value, int | float) and not isinstance(value, bool)
             ok = ok and math.isfinite(value) and low <= value <= high
-            if ok and not closed and value == low:
-                ok = False
-            if ok and name == "frame_interval" and value == 0:
-                ok = False
-            if not ok:
+            if not ok or (not closed and value == low):
                 raise ConfigError(f"{name}: expected a finite number in range, got {value!r}")
-
-
-# --------------------------------------------------------------------------- cameras
 
 
 def stereo_poses(poses: Tensor, baseline: float) -> Tensor:
@@ -231,9 +219,6 @@ def flow_frame_poses(
     return prev, nxt
 
 
-# --------------------------------------------------------------------------- rendering
-
-
 def _materials(scene: Scene, params: ImageParams) -> tuple[list[Texture], list[int]]:
     """The scene's textures (material 0 the floor, 1 the walls, then the walls' own) and
     each wall's material."""
@@ -254,7 +239,7 @@ def _materials(scene: Scene, params: ImageParams) -> tuple[list[Texture], list[i
 
 
 class ImageRenderer:
-    """Intensity images of one scene and camera (module docstring, step 1).
+    """Intensity images of one scene and camera (``docs/images.md``).
 
     Args:
         scene: The scene; its ``textures`` (:mod:`torchnav.textures`) or the defaults.
@@ -262,10 +247,8 @@ class ImageRenderer:
             its field of view, plane, range and mount height.
         params: :class:`ImageParams` (``scale``, ``supersample``, ``sky``,
             ``texture_seed``).
-        native: The C renderer where it builds (``None``) or never (``False``): the
-            caster's C walls renderer casts the rays and, in the same call, shades them
-            (``tn_render_image``) as :meth:`shade` does in torch; both give the same grey
-            levels but where a float32 rounding of libm against torch moves one.
+        native: The C renderer where it builds (``None``) or never (``False``;
+            :attr:`native`).
 
     Attributes:
         image_camera: The camera of the images (``scale`` times the grid).
@@ -486,9 +469,6 @@ class ImageRenderer:
         return out.view(b, hs, ws)
 
 
-# --------------------------------------------------------------------------- estimation
-
-
 def _num_disparities(params: ImageParams, width: int, f_px: float) -> int:
     """The disparity range in pixels: ``f stereo_baseline / min_depth`` rounded up to a
     multiple of 16, at least 16."""
@@ -508,7 +488,7 @@ def _textured(cv2: Any, image: np.ndarray, window: int, min_std: float) -> np.nd
 def estimate_disparity(
     left: np.ndarray, right: np.ndarray, params: ImageParams, f_px: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Disparity of a rectified pair, in pixels, with OpenCV's matcher (module docstring).
+    """Disparity of a rectified pair, in pixels, with OpenCV's matcher (``docs/images.md``).
 
     Both images are padded on the left by the search range, so that the matcher returns
     disparities over the whole left image (OpenCV leaves the first ``numDisparities``
@@ -594,7 +574,7 @@ def estimate_flow(
     params: ImageParams,
     window: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Optic flow at ``frame``'s pixels, in pixels per frame interval (module docstring).
+    """Optic flow at ``frame``'s pixels, in pixels per frame interval (``docs/images.md``).
 
     With ``prev`` it is the central difference ``(F(frame -> next) - F(frame -> prev)) / 2``,
     invalid where ``|F(frame -> next) + F(frame -> prev)|`` exceeds ``flow_tolerance +
@@ -672,8 +652,7 @@ class _ImageSensor:
     Args:
         scene: The scene (and its textures); ``None`` for a sensor that only measures
             images it is given (:meth:`maps_from_images`).
-        camera: The template grid's camera.
-        directions_deg: Visual directions, deg, positive to the right.
+        camera, directions_deg: The template grid's camera and the visual directions.
         params: The template parameters (default: those of the sensor's model).
         images: :class:`ImageParams`.
         backend: The template model's backend of ``sensor(...)`` (:mod:`layers.backends`).
@@ -888,17 +867,8 @@ class FusedImageSensor:
     cue measures its own frames (the stereo rig's and the flow camera's), rendered in one
     call, the sensor's camera (``left``, in both) once.
 
-    Args:
-        scene: The scene (and its textures).
-        camera: The template grid's camera.
-        directions_deg: Visual directions, deg, positive to the right.
-        stereo: The stereo template parameters (default :class:`layers.StereoParams`).
-        flow: The flow template parameters (default :class:`layers.FlowParams`).
-        images: :class:`ImageParams`.
-        backend: Both template models' backend.
-
-    Raises:
-        ExtraMissingError: without OpenCV (the extra ``images``).
+    Args: those of every image sensor, ``stereo`` and ``flow`` the two cues' ``params``,
+    ``backend`` both models'. Raises :class:`ExtraMissingError` without OpenCV.
     """
 
     def __init__(
@@ -956,8 +926,6 @@ def _speeds(value: object, n: int, name: str) -> Tensor:
         raise InputError(f"{name}: expected {n} finite numbers, got NaN or inf")
     return t
 
-
-# --------------------------------------------------------------------------- files
 
 #: The template grid's side that :func:`read_image_set` pools onto (Table 1's 50).
 GRID = 50

@@ -103,11 +103,8 @@ def check_output_path(path: str | Path) -> Path:
 
 
 def _temporary(path: str | Path, target: Path) -> tuple[int, Path]:
-    """The temporary file ``.NAME.tmp`` beside ``target``, new (mode 0666 minus the umask).
-
-    The name is fixed, so a temporary file that a ``SIGKILL`` left behind (no handler can
-    run then) is removed by the next write of the same target.
-    """
+    """The temporary file ``.NAME.tmp`` beside ``target``, new (mode 0666 minus the umask;
+    one a ``SIGKILL`` left behind is removed first)."""
     tmp = target.with_name(f".{target.name}.tmp")
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
     try:

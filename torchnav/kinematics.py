@@ -7,20 +7,15 @@ camera's right ``(cos h, -sin h)``. :func:`step_poses` keeps headings wrapped to
 ``[0, 2 pi)``.
 
 - A forward step moves the nodal point along the heading.
-- A turn changes the heading. By default (``arm = 0``) it leaves the nodal point in place;
-  the offset ``a`` of eq. 3 then enters the flow model only. With ``arm = a > 0`` (the
-  physically mounted camera) the turn swings the nodal point about a vertical axis ``a`` cm
-  to the camera's left, ``(-a, 0, 0)`` in camera coordinates, which makes eq. 3 exact; a
-  right turn then moves the nodal point backward along a chord of ``2 a sin(theta / 2)``
-  (5.176 cm for ``a = 10`` cm and 30 deg).
+- A turn changes the heading, in place (``arm = 0``, the default) or swinging the nodal
+  point about a vertical axis ``a`` cm to the camera's left (:func:`step_poses`).
 - A step collides when the path of the nodal point touches or crosses a wall segment. The
   path is the straight forward segment followed, for the mounted camera, by the swing arc,
   which :func:`step_path` approximates by ``arc_segments`` chords (default 8: the chords lie
   at most ``a (1 - cos(theta / 16))`` = 5.4e-3 cm inside the arc for ``a = 10``, 30 deg).
 
-Tensors are float64 by default (lists become float64; tensors keep their floating dtype) and
-every function is batched over ``B`` robots; the only Python loop over robots is in
-:func:`sample_free_poses` when each robot has its own generator.
+Tensors are float64 by default (tensors keep their floating dtype); every function is
+batched over ``B`` robots (a Python loop only in :func:`sample_free_poses` per generator).
 """
 
 from __future__ import annotations
@@ -55,9 +50,6 @@ class KinematicsError(SignalError):
 
 class SamplingError(KinematicsError):
     """No free pose was found within the allowed number of tries."""
-
-
-# --------------------------------------------------------------------------- actions
 
 
 @dataclass(frozen=True)
@@ -127,9 +119,6 @@ def make_actions(step_cm: float = 2.0, turn_deg: float = 30.0) -> ActionSet:
 
 #: The paper's actions: forward 2 cm, turns of 30 deg.
 ACTIONS = make_actions()
-
-
-# --------------------------------------------------------------------------- motion
 
 
 def wrap_heading(heading: Tensor) -> Tensor:
@@ -275,9 +264,6 @@ def step_collides(
     starts = path[:, :-1].reshape(-1, 2)
     ends = path[:, 1:].reshape(-1, 2)
     return segment_hits_walls(starts, ends, walls, eps).reshape(b, n - 1).any(dim=1)
-
-
-# --------------------------------------------------------------------------- geometry
 
 
 def wall_boxes(walls: Tensor, margin: float = 1e-6) -> tuple[Tensor, Tensor]:
@@ -511,9 +497,6 @@ def inside_room(points: Tensor, walls: Tensor, n_rays: int = 8) -> Tensor:
     ang = torch.arange(n_rays, dtype=p.dtype, device=p.device) * (TWO_PI / n_rays)
     dirs = torch.stack([torch.sin(ang), torch.cos(ang)], dim=-1)
     return torch.isfinite(ray_segment_distance(p, dirs, walls)).all(dim=1)
-
-
-# --------------------------------------------------------------------------- start poses
 
 
 def _candidates(scene: Scene, count: int, generator: torch.Generator) -> tuple[Tensor, Tensor]:

@@ -8,10 +8,8 @@ departs from that in six ways:
 - **signals** (:func:`perturb_disparity`, :func:`perturb_flow`): additive Gaussian noise on
   the disparity and on each flow component, quantisation of the disparity to steps (as a
   block matcher gives), and a share of pixels whose measurement is missing (invalid);
-- **geometry** (applied by the sensors when they render): the optical axis pitched down
-  (``+``) or up (``-``) from the horizontal — rendered, and in eq. 2's flow of the robot's
-  motion — while the templates still assume a level camera; and a mount height that
-  differs from the ``hcam`` the templates assume.
+- **geometry** (applied by the sensors when they render): a pitched optical axis and a
+  mount height other than the ``hcam`` the templates assume.
 
 Pixel units are the template grid's: one pixel is ``camera.plane_size / camera.width`` cm
 of the image plane (0.02 cm for Table 1's camera).
@@ -248,13 +246,8 @@ def _pixel(camera: Camera) -> float:
 class SignalTransform:
     """One perturbation of a cue's signal maps, composable (in the style of TorchRL's
     transforms): ``transform(signal, valid, generators, columns)`` gives the perturbed
-    ``(signal, valid)``, float64, invalid pixels reading 0.
-
-    A transform that draws (:attr:`draws`) takes each frame's numbers from that frame's
-    generator for the whole ``(H, W)`` image, whatever ``columns`` the signal holds, so a
-    frame's noise depends neither on its batch nor on the columns a sensor reads. The
-    transforms of one cue run in the order of :func:`signal_transforms`, which is the
-    order of the draws of every frame's stream.
+    ``(signal, valid)``, float64, invalid pixels reading 0; one that draws takes each
+    frame's numbers for the whole image (module docstring, "Random streams").
 
     Attributes:
         cue: The cue whose maps it perturbs (:data:`CUES`), and whose streams it draws.
@@ -464,15 +457,8 @@ def perturb_flow(
     normal); a pixel stays valid with probability ``1 - dropout``; invalid pixels read 0.
     Without a flow perturbation the inputs are returned as they are.
 
-    Args:
-        flow: ``(xdot, ydot)`` in image-plane cm/frame.
-        valid: Pixels with a signal.
-        perturb: The levels.
-        camera: The template grid.
-        generators: One per frame (:attr:`PerturbStreams.generators` ``["flow"]``).
-
-    Returns:
-        ``(flow, valid)``, new tensors, float64.
+    Args and returns as :func:`perturb_disparity`'s (``flow``: ``(xdot, ydot)`` in
+    image-plane cm/frame; ``generators``: the ``["flow"]`` streams; no ``columns``).
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)``; generators: ``B``

@@ -259,11 +259,8 @@ def figure3(out: Path) -> list[Path]:
     (c) disparity; (d) stereo segmentation; (e) stereo distance tuning curves (eq. 8);
     (f) optic flow; (g) yaw-rate tuning (eq. 9); (h) the ``|V|`` map (eq. 10); (i) flow
     segmentation; (j) translational speed tuning (eq. 11); (k) flow distance tuning (eq. 12).
-    Dotted vertical lines mark the true values.
-
-    The files are written together (:func:`torchnav.io.atomic_write_many`); every target
-    is checked first, so an existing non-regular file of one of the names (a FIFO, a device
-    node) is refused before any work.
+    Dotted vertical lines mark the true values. The files are written together
+    (:func:`torchnav.io.atomic_write_many`), every target checked before any work.
 
     Args:
         out: An existing folder.

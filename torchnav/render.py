@@ -210,9 +210,6 @@ def _intersect(
     return out
 
 
-# --------------------------------------------------------------------------- walls path
-
-
 @dataclass(frozen=True)
 class WallGeometry:
     """A scene of vertical walls of one height on a flat floor, as 2-D data.

@@ -1,13 +1,10 @@
 """The rig: the geometry the template models assume, read from one place.
 
-A robot's sensing rig is its camera (pixel grid, focal length ``f``, mount height
-``hcam``), the stereo baseline ``b`` of eq. 1, the flow arm ``a`` of eq. 3 (the nodal
-point's distance from the rotation axis) and the visual directions ``beta`` along which the
-distances are read (the paper's ``(+60, 0, -60)`` deg, positive to the camera's right).
-Each of these is a field of one configuration object — ``camera.mount_height``,
-``stereo.baseline``, ``flow.offset``, ``env.directions_deg`` — and :class:`Rig` is the one
-view of them that the sensors, the fusion and the environment read: nothing in sensing
-restates a default of them.
+The camera (grid, ``f``, ``hcam = camera.mount_height``), eq. 1's baseline
+``stereo.baseline``, eq. 3's arm ``flow.offset`` and the visual directions
+``env.directions_deg`` (``(+60, 0, -60)`` deg, positive to the right) are each a field of
+one configuration object; :class:`Rig` is the one view of them that the sensors, the fusion
+and the environment read.
 
 Example:
     >>> rig = Rig()

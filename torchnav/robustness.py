@@ -1,13 +1,10 @@
 """The robustness study: each sensor's accuracy as each perturbation grows (``torchnav
 robustness``, ``docs/robustness.md``).
 
-For every perturbation of :class:`torchnav.perturb.PerturbConfig` a sweep of levels runs
-from none to where the sensors fail (:data:`LEVELS`). At each level the ground-truth,
-stereo, flow and fused sensors read the same seeded random poses and motions (each a
-random action of the task: forward 2 cm, or a 30 deg turn to either side, as the
-environment senses them), on the per-step paths the environment uses, with the noise of
-pose ``k`` drawn from its own stream (:func:`torchnav.perturb.frame_streams`): the fused
-sensor fuses exactly what the single sensors read. Two numbers per level and sensor:
+For every perturbation a sweep of levels (:data:`LEVELS`) runs from none to where the
+sensors fail; at each level every sensor reads the same seeded random poses and actions on
+the environment's per-step paths, pose ``k``'s noise from its own stream
+(:func:`torchnav.perturb.frame_streams`). Two numbers per level and sensor:
 
 - ``within_10pct`` — the share of distances within 10 % of the true range, over the
   directions whose true range lies in the distance bank (1 to 100 cm);
@@ -136,9 +133,7 @@ def robustness_study(
         poses: Random free poses per level (the same at every level).
         levels: ``{perturbation: levels}`` (default :data:`LEVELS`).
         seed: Seed of the poses, the motions and the perturbations' noise.
-        camera: The camera (default Table 1's).
-        config: The task (its directions, bins, step and turn).
-        backend: The sensors' backend.
+        camera, config, backend: The camera, the task and the sensors' backend.
         progress: Called with 1 after each level (a progress bar's ``update``).
 
     Returns:

@@ -243,9 +243,6 @@ def get_scene(name: str) -> Scene:
         ) from None
 
 
-# --------------------------------------------------------------------------- slicing
-
-
 #: Scene files already warned about for having no floor: ``(resolved path, slice height)``.
 _WARNED_NO_FLOOR: set[tuple[str, float]] = set()
 
@@ -291,13 +288,10 @@ def has_floor(triangles: Tensor, walls: Tensor, height: float) -> bool:
 def slice_walls(triangles: Tensor, height: float, merge: bool = True) -> Tensor:
     """Wall segments where the non-horizontal triangles cross the plane ``y = height``.
 
-    Each triangle that is not horizontal and has vertices on both sides of the plane (or on
-    it) contributes the segment in which it meets the plane, in floor coordinates
-    ``(x1, z1, x2, z2)``; a triangle that only touches the plane at a vertex contributes
-    nothing. With ``merge`` (default), collinear segments that overlap or touch are joined,
-    so the two triangles of a wall quad give one wall, and an edge lying in the plane that
-    two triangles share appears once. Merged segments keep the original end points that
-    bound them, ordered along a canonical direction (angle in ``[0, pi)``).
+    Each such triangle with vertices on both sides of the plane (or on it) gives the segment
+    where it meets the plane, ``(x1, z1, x2, z2)``; one touching it only at a vertex gives
+    nothing. With ``merge``, collinear segments that overlap or touch are joined (a wall
+    quad gives one wall), ordered along a canonical direction (angle in ``[0, pi)``).
 
     Args:
         triangles: World vertices ``(x, y, z)``, ``+y`` up.
@@ -405,9 +399,6 @@ def _merge_collinear(
     return out
 
 
-# --------------------------------------------------------------------------- loading
-
-
 def load_scene(
     spec: str | os.PathLike[str], *, slice_height: float = DEFAULT_SLICE_HEIGHT
 ) -> Scene:
@@ -419,9 +410,6 @@ def load_scene(
             The extension decides the format (case-insensitive).
         slice_height: For OBJ meshes, the height at which the mesh is sliced into wall
             segments (default the camera height, 10 cm).
-
-    Returns:
-        The scene.
 
     Raises:
         SceneError: for an unknown name (listing the valid ones), a missing file, an
@@ -467,8 +455,7 @@ def load_toml_scene(path: str | os.PathLike[str]) -> Scene:
     walls' bounding box), ``name`` (default: the file's stem) and a ``[textures]`` table
     for the image sensors (:func:`torchnav.textures.parse_textures`). Each wall becomes a
     vertical quad of ``wall_height``; a floor covers the walls' bounding box
-    (:func:`scene_from_walls`). Other keys are rejected, so a misspelt key is not
-    silently ignored. Parsed with the standard library's ``tomllib``.
+    (:func:`scene_from_walls`). Other keys are rejected.
 
     Example:
         ``walls = [[-30, -15, 30, -15], [30, -15, 30, 15], [30, 15, -30, 15],
@@ -585,11 +572,6 @@ def parse_obj(text: str, source: str = "<obj>") -> Tensor:
     last vertex defined so far. Faces with more than three vertices are fan-triangulated
     ``(v0, vk, vk+1)``. Comments (``#``), line continuations (``\\``) and all other
     statements (``vt``, ``vn``, ``o``, ``g``, ``s``, ``usemtl``, ``l``, ...) are skipped.
-
-    Hand-written rather than taken from trimesh: trimesh is only a dev/test dependency of
-    torchnav, the subset needed is small, and trimesh's loader repairs input silently
-    (merging vertices, dropping degenerate faces), whereas a broken scene file must give an
-    error naming the line.
 
     Args:
         text: The file's contents.

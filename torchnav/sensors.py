@@ -222,9 +222,8 @@ class GroundTruthSensor:
     cached (in C for wall scenes where it builds, :class:`torchnav.caster.SceneCaster`).
 
     Args:
-        scene: The scene.
-        camera: The camera (its height and range of visibility).
-        directions_deg: Visual directions, deg, positive to the right.
+        scene, camera, directions_deg: As :class:`StereoSensor`'s (the camera's height and
+            range of visibility are read).
         native: The C walls renderer where it builds (``None``), or never (``False``).
 
     Attributes:
@@ -421,10 +420,8 @@ class TemplateSensor:
     ) -> Any:  # fmt: skip
         """The reference pipeline's per-pose estimates, in chunks (bounded memory).
 
-        The poses are rendered (:func:`torchnav.render.render_depth`) and perceived
-        :func:`chunk_frames` frames at a time; only the per-pose outputs are kept, so the
-        peak memory is that of one chunk whatever ``N``, and the results do not depend on
-        the chunking. ``docs/benchmarks.md`` has measured peaks.
+        The poses are rendered and perceived :func:`chunk_frames` frames at a time,
+        keeping only the per-pose outputs (``docs/benchmarks.md`` measures the peaks).
 
         Args:
             poses: Rows ``(x, z, heading)``, cm and radians.
@@ -510,17 +507,9 @@ class FlowSensor(TemplateSensor):
     The flow seen is that of the motion just taken: forward speed ``v`` (cm/frame) and yaw
     rate ``omega`` (rad/frame), with the rig's arm ``a`` (``params.offset``).
 
-    Args:
-        scene: The scene.
-        camera: The camera (its grid, focal length and the templates' mount height ``hcam``).
-        directions_deg: Visual directions, deg, positive to the right.
-        params: The flow template parameters (default :class:`layers.FlowParams`).
-        backend: The backend of ``sensor(poses, v, omega)`` (:mod:`layers.backends`).
-        perturb: Perturbations between the simulator and the templates (default none):
-            the camera renders pitched (its flow is then eq. 2's,
-            :func:`torchnav.signals.pitched_curvilinear_flow`) and at its true height, and
-            the flow is perturbed (:func:`torchnav.perturb.signal_transforms`) with each
-            frame's ``flow`` stream; the templates keep ``hcam = camera.mount_height``.
+    Args: as :class:`StereoSensor`'s, ``params`` a :class:`layers.FlowParams`; under a pitch
+    the flow is eq. 2's (:func:`torchnav.signals.pitched_curvilinear_flow`), perturbed with
+    each frame's ``flow`` stream; the templates keep ``hcam = camera.mount_height``.
     """
 
     estimate_type = FlowEstimate
@@ -569,11 +558,9 @@ class Fusion:
     perturbations.
 
     Args:
-        stereo: The stereo sensor.
-        flow: The flow sensor.
-        rule: A rule of :data:`torchnav.fusion.RULES` computed from distances and
-            confidences (default :data:`torchnav.fusion.DEFAULT_RULE`,
-            ``docs/robustness.md``).
+        stereo, flow: The two sensors.
+        rule: A rule of :data:`torchnav.fusion.RULES` (default
+            :data:`torchnav.fusion.DEFAULT_RULE`, ``docs/robustness.md``).
 
     Raises:
         InputError: an unknown rule.
@@ -633,15 +620,8 @@ class FusedSensor(Fusion):
     """:class:`Fusion` of a :class:`StereoSensor` and a :class:`FlowSensor` built from the
     same scene, camera, directions, backend and perturbations (the ``fused`` sensor).
 
-    Args:
-        scene: The scene.
-        camera: The camera.
-        directions_deg: Visual directions, deg, positive to the right.
-        stereo: The stereo template parameters.
-        flow: The flow template parameters.
-        backend: Both cues' backend.
-        perturb: Both cues' perturbations.
-        rule: As :class:`Fusion`'s.
+    Args: as :class:`StereoSensor`'s and :class:`FlowSensor`'s (``stereo``, ``flow``: their
+    ``params``; ``backend`` and ``perturb`` both cues'), ``rule`` as :class:`Fusion`'s.
     """
 
     def __init__(

@@ -1,10 +1,8 @@
 """Analytic stereo disparity (eq. 1) and optic flow (eqs. 2–3) from a depth image.
 
-All functions are batched over ``B`` robots and masked: a pixel is used only where the
-validity mask is ``True`` **and** its depth is finite and positive; everywhere else the
-output is exactly ``0`` (never ``NaN`` or ``inf``, no division by an invalid depth).
-Outputs have the dtype and device of ``depth`` (float32 and float64 both work); velocity
-arguments are cast to it.
+All functions are batched over ``B`` robots and masked: a pixel is used only where it is
+valid **and** its depth is finite and positive; elsewhere the output is exactly ``0``.
+Outputs have the dtype and device of ``depth`` (float32 or float64); velocities are cast.
 
 Units (``docs/model.md`` §1–2): depth ``Z`` and image coordinates ``x, y`` in cm (the image plane
 is ``[-0.5, 0.5]^2`` cm), focal length in cm, linear velocities in cm/frame, angular
@@ -12,9 +10,8 @@ velocities in rad/frame, flow in image-plane cm/frame, disparity in image-plane 
 camera ``X`` right, ``Y`` down, ``Z`` forward; a positive yaw rate ``omega`` (rotation about
 ``+Y``, i.e. down) turns the camera right, so the scene moves left at the image centre.
 
-Bad arguments raise :class:`SignalError` (or :class:`layers.checks.ShapeError` /
-:class:`layers.checks.DTypeError`), :class:`layers.checks.TorchnavError` subclasses whose
-message names the argument, what was expected and what was given.
+Bad arguments raise :class:`SignalError`, :class:`layers.checks.ShapeError` or
+:class:`layers.checks.DTypeError`, naming the argument.
 """
 
 from __future__ import annotations
@@ -88,9 +85,6 @@ def _safe_inverse(depth: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
     usable = valid & torch.isfinite(depth) & (depth > 0)
     inv = torch.where(usable, 1.0 / torch.where(usable, depth, torch.ones_like(depth)), 0.0)
     return inv, usable
-
-
-# --------------------------------------------------------------------------- signals
 
 
 def disparity(

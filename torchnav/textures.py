@@ -6,32 +6,12 @@ list (``wall0``, ``wall1``, ...: 0-based indices into ``walls``); a wall without
 of its own takes the walls' texture, shifted by an offset drawn from its index, so that no
 two walls look alike. Textures are :class:`Texture` values:
 
-- ``kind = "noise"`` (the default): band-limited noise with the ``1/k`` amplitude spectrum of
-  natural images (equal contrast in every octave), from ``feature_cm`` (the largest
-  feature) down to two texels (0.5 cm), drawn from ``seed``; a periodic tile of 1024 x 1024
-  texels of 0.25 cm (256 cm: larger than any wall of the fixed scenes, so no pattern
-  repeats on a surface), its intensity ``mean + contrast * noise`` clipped to ``[0, 1]``.
-- ``kind = "plain"``: the uniform intensity ``mean``, no texture at all. A stereo matcher or
-  an optic-flow estimator finds nothing to match on it, as on a white wall in a real room.
-
-Defaults (:data:`DEFAULT_TEXTURES`): walls ``noise`` of seed 1, mean 0.5, contrast 0.2;
-floor ``noise`` of seed 2, mean 0.35, contrast 0.15.
-
-A TOML scene file names textures in an optional ``[textures]`` table (``PAPER.md`` §2,
-"Scene files")::
-
-    [textures]
-    walls = { seed = 7, contrast = 0.25 }
-    floor = { seed = 8, feature_cm = 32 }
-    wall2 = { kind = "plain", mean = 0.8 }   # the third wall of `walls` is texture-less
-
-Each entry's omitted fields take :class:`Texture`'s defaults (for ``walls`` and ``floor``,
-the defaults of that material).
-
-Look-up (:class:`TextureBank`): every material becomes a mip pyramid (levels of 2 x 2 box
-averages) and a point is sampled trilinearly at the level of its footprint (the texels one
-image sample covers), with wrap-around addressing: texture detail finer than the image can
-resolve is filtered away instead of aliasing into noise that no matcher could follow.
+``kind = "noise"`` (the default) is a periodic tile of seeded band-limited ``1/k`` noise,
+``mean + contrast * noise`` clipped to ``[0, 1]``; ``kind = "plain"`` the uniform ``mean``,
+nothing to match on (``docs/images.md``). A TOML scene names textures in an optional
+``[textures]`` table (``walls``, ``floor``, ``wallN``; omitted fields take the material's
+defaults, :data:`DEFAULT_TEXTURES`). :class:`TextureBank` samples each material's mip
+pyramid trilinearly at the level of a point's footprint, with wrap-around addressing.
 """
 
 from __future__ import annotations

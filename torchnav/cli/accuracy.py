@@ -35,7 +35,6 @@ DEFAULT_SCENES = ("simple", "complex", "gallery")
 
 
 def add_arguments(a: argparse.ArgumentParser) -> None:
-    """``accuracy``'s options."""
     add_scene(a, repeat=True, note=f"default: {', '.join(DEFAULT_SCENES)}")
     add_count(a, "--poses", 200, "random poses per scene")
     add_seed(a, "the poses' seed")

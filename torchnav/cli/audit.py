@@ -24,7 +24,6 @@ DESCRIPTION = (
 
 
 def add_arguments(a: argparse.ArgumentParser) -> None:
-    """``audit``'s options."""
     from torchnav.sensors import ANALYTIC_SENSOR_NAMES
 
     add_config(a)

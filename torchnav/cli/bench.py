@@ -23,7 +23,6 @@ BENCH_PLOT = "bench_scaling.png"
 
 
 def add_arguments(b: argparse.ArgumentParser) -> None:
-    """``bench``'s options."""
     add_json(b, "the results as JSON on stdout", "a table")
     b.add_argument(
         "--full",

@@ -84,7 +84,6 @@ def library_message(err: BaseException) -> str:
     return "--out: " + text[len("out: ") :] if text.startswith("out: ") else text
 
 
-# ------------------------------------------------------------------------ argument types
 def finite(text: str) -> float:
     """A finite number (argparse type)."""
     try:
@@ -162,7 +161,6 @@ def remove_empty(folders: Sequence[Path]) -> None:
             pass  # not empty, or gone
 
 
-# ------------------------------------------------------------------------ outputs
 #: The output options that accept ``-`` for standard output.
 STDOUT = "-"
 
@@ -224,7 +222,6 @@ def figure_png(fig: Any) -> bytes:
     return data
 
 
-# ------------------------------------------------------------------------ shared options
 def scene_help() -> str:
     """``--scene``'s help: the scenes by name (:data:`torchnav.scene.SCENES`) and the
     scene files."""
@@ -376,7 +373,6 @@ def add_config(
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", help=set_help)
 
 
-# ------------------------------------------------------------------------ reading inputs
 def scene_arg(spec: str, option: str = "--scene") -> Any:
     """The scene ``spec`` names (:func:`torchnav.scene.load_scene`).
 

@@ -44,7 +44,6 @@ NAME_WIDTH, COLUMN_WIDTH = 20, 14
 
 
 def add_arguments(e: argparse.ArgumentParser) -> None:
-    """``estimate``'s options."""
     from torchnav.sensors import SENSOR_NAMES
 
     add_config(e)

@@ -16,7 +16,6 @@ DESCRIPTION = (
 
 
 def add_arguments(f: argparse.ArgumentParser) -> None:
-    """``figure3``'s options."""
     add_out(f, "folder for fig3_*.png and figure3.png")
 
 

@@ -16,7 +16,6 @@ DESCRIPTION = (
 
 
 def add_arguments(lp: argparse.ArgumentParser) -> None:
-    """``learn-perturbed``'s options."""
     add_out(lp, "folder for the runs, summary.md and fig4_perturbed.png; finished runs in it "
             "are reused")  # fmt: skip
     add_count(lp, "--epochs", 300, "epochs per seed")

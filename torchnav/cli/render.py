@@ -36,7 +36,6 @@ DESCRIPTION = (
 
 
 def add_arguments(r: argparse.ArgumentParser) -> None:
-    """``render``'s options."""
     add_config(r)
     add_scene(r, required=True)
     add_pose(r, f"the pose: {POSE_HELP} (required)", required=True)

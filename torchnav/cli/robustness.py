@@ -39,7 +39,6 @@ NAMES = ("robustness.csv", "robustness.png", "robustness.md", "fusion_rules.csv"
 
 
 def add_arguments(rb: argparse.ArgumentParser) -> None:
-    """``robustness``'s options."""
     add_config(rb)
     add_out(rb, f"folder for {', '.join(NAMES[:-1])} and {NAMES[-1]}")
     rb.add_argument(

@@ -18,7 +18,6 @@ DESCRIPTION = (
 
 
 def add_arguments(sw: argparse.ArgumentParser) -> None:
-    """``sweep``'s arguments."""
     sw.add_argument(
         "spec",
         metavar="SPEC.toml",

@@ -1,18 +1,15 @@
 """The batched navigation environment of ``docs/model.md`` §5, natively in torch.
 
-``N`` independent point robots move in one scene. Each step every robot takes one of the
-three actions (forward 2 cm, clockwise 30 deg, counter-clockwise 30 deg), is checked for a
-collision, and senses the three wall distances with the chosen sensor; the distances fall
-into three bins each, giving one of 27 states. A collision ends the epoch (terminated); the
-step limit truncates it. Finished robots are reset at once (auto-reset), the observation
-returned for them being the first one of their new epoch; what they saw last is in
-``StepResult.final_state``.
+``N`` independent point robots move in one scene: each step every robot takes one of three
+actions, is checked for a collision (which terminates its epoch; the step limit truncates
+it) and senses three wall distances, binned into one of 27 states. Finished robots are
+reset at once (auto-reset), the observation returned for them the first of their new
+epoch; what they saw last is in ``StepResult.final_state``.
 
-Each robot owns a :class:`torch.Generator` seeded from its own seed, used only for its start
-poses, so robot ``k`` follows the same trajectory whether it runs alone or among others.
-Under signal perturbations (:class:`torchnav.perturb.PerturbConfig`) each robot also owns
-one stream per cue for its sensor's noise (:class:`torchnav.perturb.PerturbStreams`), kept
-in :meth:`NavigationEnv.state_dict` like the others.
+Each robot owns a :class:`torch.Generator` from its own seed for its start poses (and, under
+signal perturbations, one stream per cue, :class:`torchnav.perturb.PerturbStreams`), kept in
+:meth:`NavigationEnv.state_dict`: robot ``k`` follows the same trajectory alone or among
+others.
 """
 
 from __future__ import annotations
@@ -279,25 +276,20 @@ class NavigationEnv:
 
     Args:
         scene: A :class:`~torchnav.scene.Scene`, a fixed scene name or a scene file path.
-        sensor: ``"gt"``, ``"stereo"``, ``"flow"``, ``"fused"`` (both cues fused,
-            :class:`torchnav.sensors.FusedSensor`), ``"stereo-image"``, ``"flow-image"`` or
-            ``"fused-image"`` (:data:`torchnav.sensors.SENSOR_NAMES`) — where the distances
-            come from.
+        sensor: Where the distances come from, one of
+            :data:`torchnav.sensors.SENSOR_NAMES` (``"gt"``, ``"stereo"``, ``"fused"``, ...).
         num_envs: Number of robots ``N``.
         seed: Seed of robot 0; robot ``k`` uses ``seed + k`` (or pass ``seeds``).
         seeds: One seed per robot (overrides ``seed`` and ``num_envs``).
-        sensing: The sensing configuration (:class:`torchnav.config.SensingConfig`: the
-            camera, the stereo and flow template parameters, the task ``env``, the
-            perturbations, the image sensors' parameters; default: all defaults).
+        sensing: The sensing configuration (:class:`torchnav.config.SensingConfig`;
+            default: all defaults).
         auto_reset: Reset finished robots inside :meth:`step` (default). With ``False`` a
             finished robot keeps its last pose until :meth:`reset_where` is called (the
             TorchRL and Gymnasium adapters use this).
-        backend: The sensors' backend (:mod:`layers.backends`: ``auto``, ``native``,
-            ``torch`` or ``reference``); every backend gives the same states to rounding.
-            With ``auto`` or ``native`` the step itself (kinematics, collisions, rewards,
-            ground truth, states) is one C call where the C renderer runs and the camera
-            turns in place (:file:`torchnav/_env.c`; the same poses, rewards and states as
-            the torch path to the bit); otherwise it runs in torch.
+        backend: The sensors' backend (:mod:`layers.backends`, or ``auto``). With ``auto``
+            or ``native`` the whole step is one C call where the C renderer runs and the
+            camera turns in place (:file:`torchnav/_env.c`, equal to the torch path to the
+            bit).
         **sections: Sections of ``sensing`` replaced by name (:data:`SENSING_SECTIONS`):
             ``camera=``, ``env=`` (or ``config=``), ``stereo=``, ``flow=``, ``perturb=``,
             ``images=``; ``None`` keeps the section.
@@ -390,7 +382,6 @@ class NavigationEnv:
                 self._stepper = _NativeStep(self, lib, caster)  # type: ignore[arg-type]
         return self._stepper
 
-    # ------------------------------------------------------------------ helpers
     def _sense(
         self, poses: Tensor, actions: Tensor, motion: Tensor | None = None,
         rows: list[int] | None = None,
@@ -442,7 +433,6 @@ class NavigationEnv:
         """``(N,)`` number of finished epochs per robot."""
         return self._robot_state.epochs
 
-    # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None) -> Observation:
         """Start a new epoch for every robot; ``seed`` re-seeds robot ``k`` with ``seed + k``.
 

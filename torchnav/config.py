@@ -390,16 +390,14 @@ def read_config(
 ) -> T:
     """A configuration of ``cls`` from a TOML file (``--config``) and ``--set`` assignments.
 
-    The file has the format of a run's ``config.toml`` (:func:`to_dict` of ``cls``); keys
-    it does not give keep their defaults, and top-level keys named in ``ignore`` are passed
-    over (:data:`RUN_ONLY_KEYS` for :class:`SensingConfig`). The assignments
-    (:func:`apply_overrides`) apply after the file, in order.
-
     Args:
         cls: The configuration's dataclass (:class:`SensingConfig`, a run's configuration).
-        path: The TOML file, or ``None`` for the defaults.
-        assignments: ``KEY=VALUE`` items with dotted keys.
-        ignore: Top-level keys the file may hold that ``cls`` does not use.
+        path: A file in the format of a run's ``config.toml`` (:func:`to_dict` of ``cls``;
+            keys it does not give keep their defaults), or ``None`` for the defaults.
+        assignments: ``KEY=VALUE`` items with dotted keys (:func:`apply_overrides`), applied
+            after the file, in order.
+        ignore: Top-level keys the file may hold that ``cls`` does not use, passed over
+            (:data:`RUN_ONLY_KEYS` for :class:`SensingConfig`).
 
     Returns:
         The configuration, validated as a whole.

@@ -21,13 +21,7 @@ from layers import FlowParams, StereoParams
 from layers.checks import as_tensor, check_shape
 from torchnav.camera import Camera
 from torchnav.envs.navigation import distance_bins
-from torchnav.images import (
-    F64,
-    FlowImageSensor,
-    FusedImageSensor,
-    ImageParams,
-    StereoImageSensor,
-)
+from torchnav.images import F64, FlowImageSensor, FusedImageSensor, ImageParams, StereoImageSensor
 from torchnav.kinematics import sample_free_poses
 from torchnav.render import render_depth
 from torchnav.rig import DIRECTIONS_DEG
@@ -106,8 +100,8 @@ def accuracy_study(
     Returns:
         ``scene``, ``poses``, ``seed`` and, for ``stereo``, ``stereo-image``, ``flow``,
         ``flow-image``, ``fused`` and ``fused-image``: ``within10`` (share of distances
-        within 10 % of the ground truth),
-        ``within10_by_direction``, ``bins`` (share in the ground truth's distance bin);
+        within 10 % of the ground truth), ``within10_by_direction``, ``bins`` (share in the
+        ground truth's distance bin);
         ``ratio``: each image sensor's ``within10`` over its analytic twin's; ``pixels``:
         per-pixel errors on the template grid of the estimated disparity and flow against
         eq. 1's and eq. 3's (:func:`_pixel_errors`: cm and cm/step).

@@ -38,22 +38,10 @@ from torchnav.perturb import PerturbConfig
 from torchnav.rig import DIRECTIONS_DEG
 
 __all__ = [
-    "RUN_ONLY_KEYS",
-    "ConfigError",
-    "EnvConfig",
-    "FlowConfig",
-    "PerturbConfig",
-    "SensingConfig",
-    "StereoConfig",
-    "apply_overrides",
-    "from_dict",
-    "load_toml",
-    "read_config",
-    "save_toml",
-    "set_keys",
-    "to_dict",
-    "upgrade_params",
-]
+    "RUN_ONLY_KEYS", "ConfigError", "EnvConfig", "FlowConfig", "PerturbConfig", "SensingConfig",
+    "StereoConfig", "apply_overrides", "from_dict", "load_toml", "read_config", "save_toml",
+    "set_keys", "to_dict", "upgrade_params"
+]  # fmt: skip
 
 T = TypeVar("T")
 
@@ -348,12 +336,9 @@ class SensingConfig:
     """The sections of a configuration that sensing reads: the task, the camera, the two
     template models, the perturbations and the image sensors' parameters.
 
-    ``torchnav estimate`` and ``torchnav render`` read it, the environment takes it
-    (:class:`torchnav.envs.NavigationEnv`), and a training run's configuration extends it
-    (``training.runs.RunConfig``) with its learning: a training run's file holds these
-    sections and more (:data:`RUN_ONLY_KEYS`), which :func:`read_config` passes over for
-    this class. Its sections are keyword-only, so an extending configuration keeps its own
-    fields first (``TrainConfig("simple", "stereo", 100)``).
+    The environment takes it; a training run's configuration (``training.runs.RunConfig``)
+    extends it with its learning (:data:`RUN_ONLY_KEYS`). Its sections are keyword-only,
+    so an extending configuration keeps its own fields first.
 
     Raises:
         ConfigError: ``perturb.height_error_cm`` that puts the camera at or below the floor.
@@ -405,16 +390,14 @@ def read_config(
 ) -> T:
     """A configuration of ``cls`` from a TOML file (``--config``) and ``--set`` assignments.
 
-    The file has the format of a run's ``config.toml`` (:func:`to_dict` of ``cls``); keys
-    it does not give keep their defaults, and top-level keys named in ``ignore`` are passed
-    over (:data:`RUN_ONLY_KEYS` for :class:`SensingConfig`). The assignments
-    (:func:`apply_overrides`) apply after the file, in order.
-
     Args:
         cls: The configuration's dataclass (:class:`SensingConfig`, a run's configuration).
-        path: The TOML file, or ``None`` for the defaults.
-        assignments: ``KEY=VALUE`` items with dotted keys.
-        ignore: Top-level keys the file may hold that ``cls`` does not use.
+        path: A file in the format of a run's ``config.toml`` (:func:`to_dict` of ``cls``;
+            keys it does not give keep their defaults), or ``None`` for the defaults.
+        assignments: ``KEY=VALUE`` items with dotted keys (:func:`apply_overrides`), applied
+            after the file, in order.
+        ignore: Top-level keys the file may hold that ``cls`` does not use, passed over
+            (:data:`RUN_ONLY_KEYS` for :class:`SensingConfig`).
 
     Returns:
         The configuration, validated as a whole.

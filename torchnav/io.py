@@ -30,13 +30,9 @@ from typing import Any
 from layers.checks import TorchnavError
 
 __all__ = [
-    "OutputError",
-    "atomic_write_bytes",
-    "atomic_write_many",
-    "atomic_write_text",
-    "check_output_path",
-    "load_toml_table",
-]
+    "OutputError", "atomic_write_bytes", "atomic_write_many", "atomic_write_text",
+    "check_output_path", "load_toml_table"
+]  # fmt: skip
 
 _KINDS = (
     (stat.S_ISDIR, "a folder"),
@@ -107,11 +103,8 @@ def check_output_path(path: str | Path) -> Path:
 
 
 def _temporary(path: str | Path, target: Path) -> tuple[int, Path]:
-    """The temporary file ``.NAME.tmp`` beside ``target``, new (mode 0666 minus the umask).
-
-    The name is fixed, so a temporary file that a ``SIGKILL`` left behind (no handler can
-    run then) is removed by the next write of the same target.
-    """
+    """The temporary file ``.NAME.tmp`` beside ``target``, new (mode 0666 minus the umask;
+    one a ``SIGKILL`` left behind is removed first)."""
     tmp = target.with_name(f".{target.name}.tmp")
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
     try:

@@ -22,22 +22,12 @@ is the composition
 :func:`make_sensor` builds a sensor by its name (:data:`SENSOR_NAMES`), the table users
 choose from.
 
-Each template sensor has three entry points:
-
-- ``sensor(poses, forward_speed, yaw_rate)`` — the distances alone, computed by the
-  sensor's backend (:mod:`layers.backends`; ``auto`` by default: the C kernels where they
-  build, torch otherwise). The stereo sensor renders only the image columns its distances
-  depend on; the flow sensor tells the backend that its flow is eq. 3's analytic flow
-  (:meth:`layers.FlowPerception.distances`). The environment calls this every step, with
-  the input checks switched off (:func:`layers.checks.disabled`).
-- ``sensor.read(...)`` — the reference pipeline's whole result (:class:`layers.StereoResult`
-  or :class:`layers.FlowResult`: every map and tuning curve) on the full rendered images.
-- ``sensor.estimate(...)`` — the reference pipeline's per-pose estimates (distances,
-  confidences, and for flow the yaw rate and speeds), in bounded memory: the poses are
-  rendered and perceived in chunks of at most ``chunk_pixels`` pixels
-  (:data:`CHUNK_PIXELS`, 2^20, by default; :func:`chunk_frames` frames, at least one) and
-  only the per-pose estimates are kept. Its results do not depend on the chunking.
-  :func:`estimate_poses` (``torchnav estimate``) uses it.
+Each template sensor has three entry points: ``sensor(poses, forward_speed, yaw_rate)``,
+the distances alone by the sensor's backend (:mod:`layers.backends`; the stereo sensor
+renders only the columns they depend on; the environment's every step); ``sensor.read``,
+the reference pipeline's whole result on the full images; ``sensor.estimate``, its per-pose
+estimates in chunks of at most ``chunk_pixels`` pixels (bounded memory, results independent
+of the chunking; :func:`estimate_poses`, ``torchnav estimate``).
 """
 
 from __future__ import annotations
@@ -76,29 +66,12 @@ from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity, pitched_curvilinear_flow
 
 __all__ = [
-    "ANALYTIC_SENSOR_NAMES",
-    "CHUNK_PIXELS",
-    "IMAGE_SENSOR_NAMES",
-    "MAX_HEADING_DEG",
-    "SENSOR_NAMES",
-    "AnalyticSource",
-    "FlowEstimate",
-    "FlowSensor",
-    "FusedEstimate",
-    "FusedSensor",
-    "Fusion",
-    "GroundTruthSensor",
-    "StereoEstimate",
-    "StereoSensor",
-    "TemplateSensor",
-    "check_poses_in_scene",
-    "chunk_frames",
-    "estimate_poses",
-    "fuse_estimates",
-    "make_sensor",
-    "poses_tensor",
-    "render_signals",
-]
+    "ANALYTIC_SENSOR_NAMES", "CHUNK_PIXELS", "IMAGE_SENSOR_NAMES", "MAX_HEADING_DEG",
+    "SENSOR_NAMES", "AnalyticSource", "FlowEstimate", "FlowSensor", "FusedEstimate", "FusedSensor",
+    "Fusion", "GroundTruthSensor", "StereoEstimate", "StereoSensor", "TemplateSensor",
+    "check_poses_in_scene", "chunk_frames", "estimate_poses", "fuse_estimates", "make_sensor",
+    "poses_tensor", "render_signals"
+]  # fmt: skip
 
 #: The sensors fed by the simulator's analytic signals: the ground truth, the two template
 #: pipelines and their fusion (:class:`FusedSensor`).
@@ -249,9 +222,8 @@ class GroundTruthSensor:
     cached (in C for wall scenes where it builds, :class:`torchnav.caster.SceneCaster`).
 
     Args:
-        scene: The scene.
-        camera: The camera (its height and range of visibility).
-        directions_deg: Visual directions, deg, positive to the right.
+        scene, camera, directions_deg: As :class:`StereoSensor`'s (the camera's height and
+            range of visibility are read).
         native: The C walls renderer where it builds (``None``), or never (``False``).
 
     Attributes:
@@ -448,10 +420,8 @@ class TemplateSensor:
     ) -> Any:  # fmt: skip
         """The reference pipeline's per-pose estimates, in chunks (bounded memory).
 
-        The poses are rendered (:func:`torchnav.render.render_depth`) and perceived
-        :func:`chunk_frames` frames at a time; only the per-pose outputs are kept, so the
-        peak memory is that of one chunk whatever ``N``, and the results do not depend on
-        the chunking. ``docs/benchmarks.md`` has measured peaks.
+        The poses are rendered and perceived :func:`chunk_frames` frames at a time,
+        keeping only the per-pose outputs (``docs/benchmarks.md`` measures the peaks).
 
         Args:
             poses: Rows ``(x, z, heading)``, cm and radians.
@@ -537,17 +507,9 @@ class FlowSensor(TemplateSensor):
     The flow seen is that of the motion just taken: forward speed ``v`` (cm/frame) and yaw
     rate ``omega`` (rad/frame), with the rig's arm ``a`` (``params.offset``).
 
-    Args:
-        scene: The scene.
-        camera: The camera (its grid, focal length and the templates' mount height ``hcam``).
-        directions_deg: Visual directions, deg, positive to the right.
-        params: The flow template parameters (default :class:`layers.FlowParams`).
-        backend: The backend of ``sensor(poses, v, omega)`` (:mod:`layers.backends`).
-        perturb: Perturbations between the simulator and the templates (default none):
-            the camera renders pitched (its flow is then eq. 2's,
-            :func:`torchnav.signals.pitched_curvilinear_flow`) and at its true height, and
-            the flow is perturbed (:func:`torchnav.perturb.signal_transforms`) with each
-            frame's ``flow`` stream; the templates keep ``hcam = camera.mount_height``.
+    Args: as :class:`StereoSensor`'s, ``params`` a :class:`layers.FlowParams`; under a pitch
+    the flow is eq. 2's (:func:`torchnav.signals.pitched_curvilinear_flow`), perturbed with
+    each frame's ``flow`` stream; the templates keep ``hcam = camera.mount_height``.
     """
 
     estimate_type = FlowEstimate
@@ -596,11 +558,9 @@ class Fusion:
     perturbations.
 
     Args:
-        stereo: The stereo sensor.
-        flow: The flow sensor.
-        rule: A rule of :data:`torchnav.fusion.RULES` computed from distances and
-            confidences (default :data:`torchnav.fusion.DEFAULT_RULE`,
-            ``docs/robustness.md``).
+        stereo, flow: The two sensors.
+        rule: A rule of :data:`torchnav.fusion.RULES` (default
+            :data:`torchnav.fusion.DEFAULT_RULE`, ``docs/robustness.md``).
 
     Raises:
         InputError: an unknown rule.
@@ -660,15 +620,8 @@ class FusedSensor(Fusion):
     """:class:`Fusion` of a :class:`StereoSensor` and a :class:`FlowSensor` built from the
     same scene, camera, directions, backend and perturbations (the ``fused`` sensor).
 
-    Args:
-        scene: The scene.
-        camera: The camera.
-        directions_deg: Visual directions, deg, positive to the right.
-        stereo: The stereo template parameters.
-        flow: The flow template parameters.
-        backend: Both cues' backend.
-        perturb: Both cues' perturbations.
-        rule: As :class:`Fusion`'s.
+    Args: as :class:`StereoSensor`'s and :class:`FlowSensor`'s (``stereo``, ``flow``: their
+    ``params``; ``backend`` and ``perturb`` both cues'), ``rule`` as :class:`Fusion`'s.
     """
 
     def __init__(
@@ -963,14 +916,9 @@ def estimate_poses(
 ) -> list[dict]:
     """Distances from each sensor at a batch of poses, as JSON-ready dictionaries.
 
-    The stereo and flow sensors run in bounded memory (:meth:`StereoSensor.estimate`,
-    :meth:`FlowSensor.estimate`): blocks of :func:`chunk_frames` poses (at most
-    ``chunk_pixels`` pixels), stereo then flow for each block, whatever the number of
-    poses. The results do not depend on the blocks.
-
-    Headings are reduced exactly to ``(-180, 180]`` degrees before they become radians, so
-    ``h`` and ``h + 360 k`` give the same results to the bit; ``|heading|`` above
-    :data:`MAX_HEADING_DEG` is refused.
+    Blocks of :func:`chunk_frames` poses run through each sensor's ``estimate`` (bounded
+    memory; the results do not depend on the blocks). Headings are reduced exactly to
+    ``(-180, 180]`` degrees, so ``h`` and ``h + 360 k`` give the same results to the bit.
 
     Args:
         scene: The scene.

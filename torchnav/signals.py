@@ -1,10 +1,8 @@
 """Analytic stereo disparity (eq. 1) and optic flow (eqs. 2–3) from a depth image.
 
-All functions are batched over ``B`` robots and masked: a pixel is used only where the
-validity mask is ``True`` **and** its depth is finite and positive; everywhere else the
-output is exactly ``0`` (never ``NaN`` or ``inf``, no division by an invalid depth).
-Outputs have the dtype and device of ``depth`` (float32 and float64 both work); velocity
-arguments are cast to it.
+All functions are batched over ``B`` robots and masked: a pixel is used only where it is
+valid **and** its depth is finite and positive; elsewhere the output is exactly ``0``.
+Outputs have the dtype and device of ``depth`` (float32 or float64); velocities are cast.
 
 Units (``docs/model.md`` §1–2): depth ``Z`` and image coordinates ``x, y`` in cm (the image plane
 is ``[-0.5, 0.5]^2`` cm), focal length in cm, linear velocities in cm/frame, angular
@@ -12,9 +10,8 @@ velocities in rad/frame, flow in image-plane cm/frame, disparity in image-plane 
 camera ``X`` right, ``Y`` down, ``Z`` forward; a positive yaw rate ``omega`` (rotation about
 ``+Y``, i.e. down) turns the camera right, so the scene moves left at the image centre.
 
-Bad arguments raise :class:`SignalError` (or :class:`layers.checks.ShapeError` /
-:class:`layers.checks.DTypeError`), :class:`layers.checks.TorchnavError` subclasses whose
-message names the argument, what was expected and what was given.
+Bad arguments raise :class:`SignalError`, :class:`layers.checks.ShapeError` or
+:class:`layers.checks.DTypeError`, naming the argument.
 """
 
 from __future__ import annotations
@@ -28,18 +25,10 @@ from torch import Tensor
 from layers.checks import InputError, InputTypeError, ShapeError, as_tensor, check_shape
 
 __all__ = [
-    "ShapeError",
-    "SignalError",
-    "curvilinear_flow",
-    "curvilinear_flow_kernel",
-    "disparity",
-    "disparity_kernel",
-    "optic_flow",
-    "optic_flow_kernel",
-    "pitched_curvilinear_flow",
-    "pitched_flow_kernel",
-    "scaled_reciprocal_depth",
-]
+    "ShapeError", "SignalError", "curvilinear_flow", "curvilinear_flow_kernel", "disparity",
+    "disparity_kernel", "optic_flow", "optic_flow_kernel", "pitched_curvilinear_flow",
+    "pitched_flow_kernel", "scaled_reciprocal_depth"
+]  # fmt: skip
 
 #: Stereo baseline of Table 1 in cm.
 DEFAULT_BASELINE = 10.0
@@ -96,9 +85,6 @@ def _safe_inverse(depth: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
     usable = valid & torch.isfinite(depth) & (depth > 0)
     inv = torch.where(usable, 1.0 / torch.where(usable, depth, torch.ones_like(depth)), 0.0)
     return inv, usable
-
-
-# --------------------------------------------------------------------------- signals
 
 
 def disparity(
@@ -305,23 +291,14 @@ def curvilinear_flow(
     mounted camera of :func:`torchnav.kinematics.step_poses` with ``arm = a``.
 
     Args:
-        depth: Depth ``Z`` in cm.
-        valid: Pixels with a signal.
-        x: Image-plane x of the pixels in cm.
-        y: Image-plane y of the pixels in cm (downward).
-        focal_length: ``f`` in cm.
-        forward_speed: ``vz`` in cm/frame.
-        yaw_rate: ``omega`` in rad/frame (positive turns right).
+        depth, valid, x, y, focal_length: As :func:`optic_flow`.
+        forward_speed: ``vz`` in cm/frame, ``(B,)``.
+        yaw_rate: ``omega`` in rad/frame (positive turns right), ``(B,)``.
         offset: ``a`` in cm (Table 1: 10).
 
     Returns:
-        Flow ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not valid.
-
-    Shape:
-        - depth, valid: ``(B, H, W)``
-        - x, y: ``(H, W)`` or ``(B, H, W)``
-        - forward_speed, yaw_rate: ``(B,)``
-        - output: ``(B, 2, H, W)``, dtype of ``depth``
+        Flow ``(B, 2, H, W)`` ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not
+        valid; the dtype of ``depth``.
 
     Example:
         Forward motion at 2 cm/frame toward a pixel at ``x = 0.1`` and depth 20 cm:
@@ -393,23 +370,8 @@ def pitched_curvilinear_flow(
 
     At ``p = 0`` it is eq. 3's :func:`curvilinear_flow` (equal to rounding).
 
-    Args:
-        depth: Depth ``Z`` (along the pitched optical axis) in cm.
-        valid: Pixels with a signal.
-        x: Image-plane x of the pixels in cm.
-        y: Image-plane y of the pixels in cm (downward).
-        focal_length: ``f`` in cm.
-        forward_speed: ``vz`` in cm/frame.
-        yaw_rate: ``omega`` in rad/frame (positive turns right).
-        offset: ``a`` in cm.
-        pitch_deg: ``p`` in degrees, down ``+``, in ``(-90, 90)``.
-
-    Returns:
-        Flow ``(xdot, ydot)`` in image-plane cm/frame, ``0`` where not valid.
-
-    Shape:
-        - depth, valid: ``(B, H, W)``; x, y: ``(H, W)`` or ``(B, H, W)``
-        - forward_speed, yaw_rate: ``(B,)``; output: ``(B, 2, H, W)``
+    Args, returns and shapes are :func:`curvilinear_flow`'s (``depth`` along the pitched
+    optical axis), with ``pitch_deg``: ``p`` in degrees, down ``+``, in ``(-90, 90)``.
 
     Example:
         A camera pitched 10 deg down turning in place about its nodal point sees the image

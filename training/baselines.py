@@ -1,22 +1,12 @@
 """The baselines of the benchmark: the template models one frame at a time, in numpy.
 
-Two independent numpy statements of the paper's pseudo-code (Tables 3–4, ``docs/model.md``),
-which ``torchnav bench`` runs beside ``layers``:
-
-- :class:`BaselineStereo`, :class:`BaselineFlow` — the pseudo-code written the obvious
-  way: every function takes **one** frame; within a frame the pixels are vectorised, but
-  every tuning bank is a Python loop over its entries (one response map per entry, as the
-  pseudo-code's ``for k = 1 .. N``), the banks are evaluated in full, and nothing is
-  skipped or windowed. :func:`render_frame` is a per-frame numpy Möller–Trumbore test of
-  every pixel's ray against every triangle.
-- :class:`VectorizedStereo`, :class:`VectorizedFlow` — what a competent numpy user writes
-  instead: still one frame at a time and every bank in full, but whole-array numpy, no
-  Python loop over pixels or bank entries (the tunings are ``(pixels, bank)`` broadcasts).
-
-Both follow the conventions of :mod:`layers` (read-out, validity, degenerate cases, the
-exponent floor) and take its parameter objects, so their outputs equal
-:class:`layers.StereoPerception` and :class:`layers.FlowPerception` to rounding
-(``tests/training/test_bench.py``).
+Two independent numpy statements of the paper's pseudo-code (Tables 3–4, ``docs/model.md``):
+:class:`BaselineStereo`, :class:`BaselineFlow` (every tuning bank a Python loop over its
+entries, banks in full; :func:`render_frame`, a per-frame Möller–Trumbore renderer) and
+:class:`VectorizedStereo`, :class:`VectorizedFlow` (whole-array numpy, every bank a
+``(pixels, bank)`` broadcast). Both follow the conventions of :mod:`layers` and take its
+parameter objects, so their outputs equal :class:`layers.StereoPerception` and
+:class:`layers.FlowPerception` to rounding.
 """
 
 from __future__ import annotations
@@ -130,14 +120,9 @@ def _distance(ranges: np.ndarray, mask: np.ndarray, bank: np.ndarray, sd: float,
 
 
 class BaselineStereo:
-    """Disparity -> segmentation -> eq. 8, one frame at a time (numpy).
-
-    Args:
-        x: ``(H, W)`` image x coordinates.
-        f: Focal length (cm).
-        cfg: A :class:`layers.StereoParams`.
-        directions_deg: Visual directions.
-    """
+    """Disparity -> segmentation -> eq. 8, one frame at a time (numpy), from the ``(H, W)``
+    image x coordinates, the focal length ``f`` (cm), a :class:`layers.StereoParams` and the
+    visual directions."""
 
     def __init__(self, x: np.ndarray, f: float, cfg: Any, directions_deg=DIRECTIONS_DEG):
         self.x = np.asarray(x, dtype=np.float64)
@@ -170,15 +155,9 @@ class BaselineStereo:
 
 
 class BaselineFlow:
-    """Flow -> yaw rate -> ``|V|`` -> segmentation -> speed -> distances, one frame at a time.
-
-    Args:
-        x, y: ``(H, W)`` image coordinates.
-        f: Focal length (cm).
-        hcam: Camera height (cm).
-        cfg: A :class:`layers.FlowParams`.
-        directions_deg: Visual directions.
-    """
+    """Flow -> yaw rate -> ``|V|`` -> segmentation -> speed -> distances, one frame at a
+    time, from the ``(H, W)`` image coordinates, the focal length ``f`` and camera height
+    ``hcam`` (cm), a :class:`layers.FlowParams` and the visual directions."""
 
     def __init__(
         self,

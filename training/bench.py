@@ -1,48 +1,15 @@
 """``torchnav bench``: frames per second of rendering and perception, environment steps/s.
 
-:func:`run_bench` measures, in one run and on this machine:
-
-- ``render``, ``render_mesh``: frames per second of :func:`torchnav.render.render_depth` at
-  50 x 50 for batches of 1, 16 and 256 frames of the ``complex`` scene (the default path,
-  which for this wall scene is the exact walls path, and the general ray–triangle path);
-- ``perception``: frames per second of :class:`layers.StereoPerception` on disparity and
-  :class:`layers.FlowPerception` on eq. 3's flow (the three learning motions in turn), per
-  backend of :mod:`layers.backends` (``reference``: every map and curve; ``torch`` and
-  ``native``: distance-only inference) and batch;
-- ``baseline``: the same work one frame at a time in numpy (:mod:`training.baselines`):
-  ``loop`` (every bank a Python loop over its entries, and a per-frame numpy renderer) and
-  ``vectorized`` (whole-array numpy, every bank a broadcast), one thread; ``ratio``: the
-  batch-256 rate of each backend over the vectorized baseline's;
-- ``exp_bound``: the frames/s that the exponentials of the full banks allow — exponentials
-  per frame of the naive evaluation divided by the measured ``torch.exp`` float64
-  elements per second;
-- ``env``: robot steps per second of :class:`torchnav.envs.NavigationEnv` (random
-  actions, auto-reset) for each sensor with ``N = 1`` and ``N = 64`` robots (a batched step
-  of ``N`` robots counts ``N``), per backend (``native`` where it builds, and ``torch``);
-- ``image_sensors``: milliseconds per robot step of the environment with each image
-  sensor, ``stereo-image``, ``flow-image`` and ``fused-image`` (:mod:`torchnav.images`:
-  rendering, OpenCV's matching, the templates) with ``N = 1`` and ``N = 4`` robots
-  (``skipped`` without OpenCV);
-- ``learners``: environment steps per second of the tabular learner (4 seeds batched) and
-  of the DQN with one robot and with its default number of robots, over a short training
-  run of each, wall and CPU time;
-- ``trimesh``: rays per second of trimesh's ray–triangle intersector (and trimesh with
-  Embree where ``embreex`` imports) against the mesh path and the walls path on the same
-  rays, and their ratios;
-- ``load``: whether the machine was busy — the load average before and after, and how far
-  the repeats of each measurement disagree; ``trusted`` is false when either says the
-  numbers cannot be compared (the text output then says so instead of printing ratios);
-- ``early_load``: :func:`early_load` before the first measurement;
-- ``threads`` (``torch.get_num_threads()``), ``native`` (which native code was used) and
-  ``machine``.
-
-``full=True`` adds resolutions 100 x 100 and 200 x 200, batches 1024 and 4096 (large batches
-run in chunks of at most 2^21 pixels, so memory stays bounded), the peak resident memory,
-a scaling plot (``bench_scaling.png``), and ``bounded``: poses to estimates in bounded
-memory at batch 4096 and 200 x 200 (:meth:`torchnav.sensors.StereoSensor.estimate` and
-:meth:`~torchnav.sensors.FlowSensor.estimate`, chunks of 2^20 pixels) in a fresh process
-whose peak resident memory (``VmHWM``) is its own. Timings are medians of repeats; nothing
-here is a pass/fail test. ``docs/benchmarks.md`` keeps the measured tables.
+:func:`run_bench` measures, in one run and on this machine (``docs/benchmarks.md`` explains
+each entry and keeps the measured tables): ``render``/``render_mesh`` (frames/s of
+:func:`torchnav.render.render_depth`), ``perception`` (per backend of
+:mod:`layers.backends` and batch), ``baseline`` and ``ratio`` (the numpy baselines of
+:mod:`training.baselines`), ``exp_bound``, ``env`` (robot steps/s per sensor and backend),
+``image_sensors``, ``learners``, ``trimesh``, ``load``/``early_load`` (whether the machine
+was busy; ``trusted``), ``threads``, ``native`` and ``machine``. ``full=True`` adds larger
+resolutions and batches (run in chunks of at most 2^21 pixels), the peak resident memory,
+``bench_scaling.png`` and ``bounded`` (poses to estimates in bounded memory, in a fresh
+process). Timings are medians of repeats; nothing here is a pass/fail test.
 """
 
 from __future__ import annotations
@@ -411,18 +378,9 @@ def _image_sensor_costs(
 def _learner_rates(
     scene_name: str, epochs: int, dqn_robots: Sequence[int] | None, progress: bool
 ) -> dict[str, Any]:
-    """Environment steps/s of the two learners in training, ``gt`` sensor.
-
-    ``tabular``: :func:`training.qlearning.train` with 4 seeds batched; ``dqn``: per number
-    of robots ``N``, :func:`training.dqn.train_dqn` with one seed and the default
-    :class:`~training.dqn.DQNConfig` but ``num_envs = N`` (``frames_per_batch`` raised to
-    ``N`` where smaller) and ``learning_starts = batch_size``, so that its gradient updates
-    run over the whole measurement. Each runs ``epochs`` epochs per seed in a temporary
-    folder, after an untimed one-epoch run of each (imports and first calls); ``steps``
-    counts all robots' steps, ``steps_per_s`` is over wall time,
-    ``steps_per_cpu_s`` over the process's CPU time. ``dqn`` is ``{"skipped": why}`` without
-    torchrl (the extra ``rl``).
-    """
+    """Environment steps/s (wall and CPU) of the tabular learner (4 seeds) and the DQN per
+    number of robots (``learning_starts = batch_size``), ``gt`` sensor, after an untimed
+    one-epoch run of each; ``dqn`` is ``{"skipped": why}`` without torchrl."""
     import tempfile
 
     from training.qlearning import TrainConfig, train
@@ -531,14 +489,9 @@ def _trimesh_rates(
 
 
 def tune_allocator() -> str:
-    """Let glibc's ``malloc`` reuse large freed blocks instead of unmapping them.
-
-    By default glibc serves blocks above a (dynamic) threshold with ``mmap`` and returns
-    freed memory at the top of the heap to the system, so every batch-sized temporary of a
-    torch or numpy operation is page-faulted in anew — at batch 256 that costs more than the
-    arithmetic. Raising ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` keeps it in the heap
-    (the benchmark's process only; nothing else changes). Returns what was done.
-    """
+    """Raise glibc's ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` in this process, so that
+    batch-sized temporaries stay in the heap instead of being page-faulted in anew each
+    time. Returns what was done."""
     if not sys.platform.startswith("linux"):
         return "default"
     try:
@@ -583,12 +536,8 @@ def _peak_rss_mb() -> float:
 
 
 def _own_rss_mb(field: str = "VmHWM") -> float:
-    """This process's own peak (``VmHWM``) or current (``VmRSS``) resident memory in MB.
-
-    Linux keeps ``ru_maxrss`` across ``fork`` and ``execve``, so a spawned child's starts at
-    its parent's peak; ``VmHWM`` of ``/proc/self/status`` is the high-water mark of this
-    process's own address space. Without ``/proc``: ``ru_maxrss``.
-    """
+    """This process's own peak (``VmHWM``, unlike ``ru_maxrss`` not inherited from the
+    parent) or current (``VmRSS``) resident memory in MB; ``ru_maxrss`` without ``/proc``."""
     try:
         with open("/proc/self/status") as fh:
             for line in fh:
@@ -829,8 +778,7 @@ def run_bench(
         ``image_sensors`` (sensor -> robots -> ms per robot step, or ``skipped``),
         ``learners`` (``tabular`` and ``dqn`` -> robots -> steps and steps/s),
         ``trimesh``, ``load``, ``native``, ``threads``, ``machine``, ``settings`` and, with
-        ``full``, ``resolutions``, ``peak_rss_mb``, ``plot`` and ``bounded`` (module
-        docstring).
+        ``full``, ``resolutions``, ``peak_rss_mb``, ``plot`` and ``bounded``.
     """
     t_start = time.perf_counter()
     early = early_load()

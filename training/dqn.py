@@ -1,44 +1,20 @@
-"""A deep Q-network learner from torchrl's own parts, on the same navigation task.
+"""A deep Q-network learner from torchrl's own parts, on the same navigation task
+(``docs/dqn.md`` describes the model, the run folder and exact resume).
 
-The tabular learner of :mod:`training.qlearning` against a DQN built from torchrl's pieces,
-cleanrl style (one config dataclass, :mod:`training.dqn_model` with the network; one loop):
-
-- :class:`torchrl.modules.QValueActor` over a :class:`torchrl.modules.MLP`, preceded by a small
-  feature module for the chosen input variant (:data:`DQN_INPUTS`):
-
-  * ``state`` — a one-hot of the 27-state index (:class:`StateOneHot`): exactly the
-    information the tabular learner has;
-  * ``distances`` — the three sensed wall distances, divided by ``distance_scale_cm`` and
-    clipped to ``[0, distance_clip]`` (:class:`ScaledDistances`): what a function
-    approximator can exploit beyond the bins;
-
-- :class:`torchrl.modules.EGreedyModule` for exploration. ``epsilon_meaning = "paper"``
-  keeps the paper's meaning of epsilon, the probability of the *greedy* action
-  (``epsilon = 0.7``, constant, so the module explores with ``1 - 0.7 = 0.3``);
-  ``"exploration"`` is the standard annealed exploration probability
-  (``epsilon_start -> epsilon_end`` over ``epsilon_anneal_frames`` frames);
-- :class:`torchrl.data.ReplayBuffer` over a :class:`torchrl.data.LazyTensorStorage`;
-- :class:`torchrl.objectives.DQNLoss` with a target network (``delay_value=True``), a
-  one-step TD target with ``gamma``: a collision (``terminated``) does not bootstrap, the
-  step limit (``truncated``) does — as the tabular learner; the target network follows by
-  :class:`torchrl.objectives.SoftUpdate` (``tau``) or :class:`~torchrl.objectives.HardUpdate`;
-- torchrl's :class:`torchrl.collectors.Collector` over
-  :class:`torchnav.envs.torchrl_env.TorchRLNavigationEnv` (``num_envs`` robots share the
-  network), ``frames_per_batch`` frames per batch, ``utd_ratio`` gradient updates per frame.
+cleanrl style: one config dataclass, :mod:`training.dqn_model` with the network, one loop.
+A :class:`torchrl.modules.QValueActor` over an MLP behind the feature module of the input
+variant (:data:`DQN_INPUTS`: ``state``, a one-hot of the 27 states; ``distances``, the
+scaled and clipped wall distances), :class:`torchrl.modules.EGreedyModule` exploration
+(``epsilon_meaning = "paper"``: the probability of the *greedy* action; ``"exploration"``:
+the standard annealed one), a replay buffer, :class:`torchrl.objectives.DQNLoss` with a
+target network (a collision does not bootstrap, the step limit does) and torchrl's
+collector over :class:`torchnav.envs.torchrl_env.TorchRLNavigationEnv`.
 
 :func:`train_dqn` trains seeds one after another (seed ``s`` seeds ``torch`` with
-``derive_seed(s, "dqn")`` and robot ``k`` of its environment with ``s + k``, so robot 0 starts
-where the tabular learner's robot of seed ``s`` starts) until each seed has ``epochs``
-epochs (an epoch is one robot's life), and writes the run folder of :mod:`training.runs`:
-``metrics.csv``, ``policy.csv``, ``dqn.pt``, ``tb/seed_<s>/`` and ``checkpoint.pt``
-(``docs/dqn.md`` lists what each holds).
-
-Resume is exact: a checkpoint, taken between two collector batches after the batch's
-gradient updates, holds everything the rest of the run depends on (:meth:`DQNLearner.state_dict`:
-the networks and optimizer, the exploration and target updater, the replay buffer, the
-robots, the collector and its carrier, torch's global random state), and the metrics so
-far; a resumed run's ``metrics.csv`` equals an uninterrupted run's bit for bit on the same
-machine and thread count (``docs/dqn.md``).
+``derive_seed(s, "dqn")`` and robot ``k`` with ``s + k``) and writes the run folder of
+:mod:`training.runs`. A checkpoint, taken between two collector batches, holds everything
+the rest of the run depends on (:meth:`DQNLearner.state_dict`), so a resumed run's
+``metrics.csv`` equals an uninterrupted run's bit for bit on the same machine and threads.
 
 Example:
     >>> import tempfile
@@ -96,14 +72,10 @@ __all__ = [
 ]
 
 
-# ---------------------------------------------------------------------------- learner
 class DQNLearner:
-    """Everything of one seed's DQN: environment, modules, buffer, collector.
-
-    Seeds torch's global random state with ``derive_seed(seed, "dqn")`` (network init,
-    exploration, replay sampling); ``scene`` overrides ``config.scene`` (a resumed run's
-    saved scene file).
-    """
+    """Everything of one seed's DQN: environment, modules, buffer, collector. Seeds torch's
+    global random state with ``derive_seed(seed, "dqn")``; ``scene`` overrides
+    ``config.scene`` (a resumed run's scene copy)."""
 
     def __init__(self, config: DQNTrainConfig, seed: int, scene: str | None = None) -> None:
         from tensordict.nn import TensorDictSequential
@@ -230,7 +202,6 @@ class DQNLearner:
         self.collector.shutdown()
 
 
-# ---------------------------------------------------------------------------- training
 def _new_progress() -> dict[str, Any]:
     """A seed's progress: its rows, counters, loss since the last epoch, the epochs that
     ended after its target in its last batch (``overflow``: row and scalars each)."""
@@ -246,23 +217,20 @@ def train_dqn(
     on_checkpoint: Callable[[int], None] | None = None,
     on_epoch: Callable[[int], None] | None = None,
 ) -> TrainResult:
-    """Train ``config.seeds`` DQN seeds one after another; write the run's files to ``out``.
+    """Train ``config.seeds`` DQN seeds one after another; write the run's files to ``out``
+    (created if its parent exists), as :func:`training.qlearning.train` does.
 
-    Sets torch's global random state (restored on return) — the exploration module and the
-    replay buffer draw from it. SIGINT and SIGTERM stop the run at the end of the current
-    collector batch: it writes its checkpoint and raises :class:`training.runs.Interrupted`.
-    torchrl's log lines below WARNING are dropped while it trains (the rest goes through
-    the progress bar).
+    Sets torch's global random state (restored on return). SIGINT and SIGTERM stop the run
+    at the end of the current collector batch: it writes its checkpoint and raises
+    :class:`training.runs.Interrupted`. torchrl's log lines below WARNING are dropped.
 
     Args:
         config: The run.
-        out: Output folder; created if its parent exists.
-        resume: Continue the run in ``out`` from its checkpoint. ``config`` must equal the
-            run's configuration but for ``checkpoint_every`` and a raised ``epochs``, up to
-            which every seed then trains. Without it, ``out`` must not already hold a run.
+        out: Output folder.
+        resume: Continue the run in ``out``; ``config`` may change only
+            :data:`training.runs.RESUMABLE` keys.
         progress: Show a progress bar (epochs over all seeds).
-        on_checkpoint: Called with the seed's frame count after each checkpoint (tests use
-            it to interrupt a run).
+        on_checkpoint: Called with the seed's frame count after each checkpoint.
         on_epoch: Called with the number of epochs that ended in a collector batch.
 
     Returns:
@@ -557,7 +525,6 @@ def _torchrl_warnings_only() -> Iterator[None]:
         logger.setLevel(level)
 
 
-# ---------------------------------------------------------------------------- figure
 def dqn_comparison_figure(
     tabular: dict[tuple[str, str], list[dict[str, Any]]],
     dqn: dict[tuple[str, str], list[dict[str, Any]]],

@@ -177,7 +177,6 @@ class DQNTrainConfig(RunConfig):
     """The learner's hyperparameters."""
 
 
-# ---------------------------------------------------------------------------- network
 class StateOneHot(nn.Module):
     """The state index ``(...,)`` in ``0..26`` as a one-hot float vector ``(..., 27)``."""
 
@@ -186,9 +185,8 @@ class StateOneHot(nn.Module):
 
 
 class ScaledDistances(nn.Module):
-    """Distances ``(..., 3)`` in cm divided by ``scale_cm`` and clipped to ``[0, clip]``.
-
-    A missing (NaN) or infinite estimate counts as far (``clip``).
+    """Distances ``(..., 3)`` in cm divided by ``scale_cm`` and clipped to ``[0, clip]``; a
+    missing (NaN) or infinite estimate counts as far (``clip``).
 
     >>> ScaledDistances(40.0, 2.0)(torch.tensor([20.0, 200.0, float("nan")])).tolist()
     [0.5, 2.0, 2.0]
@@ -225,10 +223,8 @@ def make_q_network(config: DQNConfig) -> nn.Module:
 
 
 def representative_inputs(config: DQNConfig) -> Tensor:
-    """The 27 network inputs that stand for the 27 states (``policy.csv``).
-
-    ``state``: the indices ``0..26``; ``distances``: ``(N, 3)`` bin representatives
-    (:data:`BIN_REPRESENTATIVES_CM`) in the state order ``9 b1 + 3 b2 + b3``.
+    """The 27 network inputs that stand for the 27 states (``policy.csv``): ``state``, the
+    indices; ``distances``, ``(27, 3)`` :data:`BIN_REPRESENTATIVES_CM` in state order.
 
     >>> representative_inputs(DQNConfig(input="distances"))[[0, 5, 26]].tolist()
     [[5.0, 5.0, 5.0], [5.0, 15.0, 40.0], [40.0, 40.0, 40.0]]

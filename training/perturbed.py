@@ -1,18 +1,13 @@
 """Learning under perturbation: the tabular learner with perturbed stereo, flow and fused
 sensors in both rooms (``torchnav learn-perturbed``, ``docs/robustness.md``).
 
-At one moderate level of each perturbation (:data:`MODERATE`, from the robustness sweep:
-where a cue degrades but does not fail) the stereo, flow and fused learners train in the
-simple and complex rooms. The runs are the cells of the shipped spec
-``training/specs/learn-perturbed.toml`` (:data:`SPEC`), one grid per perturbation, run by
-the sweep engine (:func:`training.sweep.run_sweep`): each is a run folder of
-:func:`training.qlearning.train` (the seeds batched in one environment),
-``OUT/<perturbation>/<scene>_<sensor>/``, with its ``config.toml`` (``[perturb]`` holding
-the level). A finished run with the same configuration is reused and an interrupted one
-resumed, so a rerun after a kill continues with the runs not yet done. Then
-``OUT/summary.md`` (the mean path over the last 100 epochs per run, mean and spread over
-seeds) and ``OUT/fig4_perturbed.png`` (Fig. 4's curves, one row per perturbation, one
-column per room, one line per sensor).
+At one moderate level of each perturbation (:data:`MODERATE`: where a cue degrades but
+does not fail) the stereo, flow and fused learners train in both rooms: the cells of the
+shipped spec ``training/specs/learn-perturbed.toml`` (:data:`SPEC`), run by
+:func:`training.sweep.run_sweep` into ``OUT/<perturbation>/<scene>_<sensor>/`` (reused
+where finished, resumed where interrupted). Then ``OUT/summary.md`` (the last-100-epoch
+mean path per run over seeds) and ``OUT/fig4_perturbed.png`` (Fig. 4's curves per
+perturbation and room).
 """
 
 from __future__ import annotations
@@ -72,7 +67,7 @@ def learn_perturbed(
         scenes: The rooms.
         sensors: The sensors.
         jobs: Worker processes (default: the CPU count).
-        progress: One progress bar: runs done of all, the time left.
+        progress: Show a progress bar.
 
     Returns:
         ``{(perturbation, scene, sensor): (mean, std)}`` of the last-100-epoch mean path (m)

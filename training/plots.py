@@ -82,13 +82,9 @@ def fig4(
     scenes: Mapping[str, Scene],
     window: int = 10,
 ) -> Figure:
-    """The paper's Fig. 4 layout: per scene a row with its top view and one panel per sensor.
-
-    Each panel shows the path length per epoch (m): the mean over seeds (smoothed over
-    ``window`` epochs) and the spread (min to max over seeds, smoothed the same way). The
-    sensor panels of one row (one scene) share their y-limits, so that they compare at a
-    glance.
-    """
+    """The paper's Fig. 4 layout: per scene a row with its top view and one panel per sensor
+    (sharing y-limits): the path length per epoch (m), mean and min–max over seeds, each
+    smoothed over ``window`` epochs."""
     scene_names = list(dict.fromkeys(s for s, _ in results))
     sensors = list(dict.fromkeys(s for _, s in results))
     fig, axes = plt.subplots(

@@ -2,21 +2,14 @@
 training loop.
 
 ``K`` runs (one per seed) each own a ``27 x 3`` Q table and a random stream; one call of
-:meth:`TabularQLearner.act` / :meth:`~TabularQLearner.update` serves all of them, so ``K``
-seeds train in one pass and run ``k`` gives the same result alone or among others.
+:meth:`TabularQLearner.act` / :meth:`~TabularQLearner.update` serves all of them, and run
+``k`` gives the same result alone or among others. Epsilon keeps the paper's meaning: the
+probability of the *greedy* action (ties broken at random).
 
-Epsilon keeps the paper's meaning: with probability ``epsilon = 0.7`` the robot takes the
-*greedy* action (ties broken at random), otherwise a uniformly random one.
-
-:func:`train` runs the ``K`` seeds of a :class:`TrainConfig` in one batched environment and
-writes the run folder of :mod:`training.runs` (``metrics.csv``, ``policy.csv``,
-``config.toml``, ``checkpoint.pt``, ``tb/seed_<s>/``) and ``q_table.pt``, the Q tables
-``(K, 27, 3)`` and the seeds. TensorBoard gets ``charts/path_length_cm``, ``charts/steps``,
-``charts/collided``, ``charts/sensor_error_cm``, ``losses/td_error``, the Q table as an
-image (``charts/q_table``) and the hyperparameters. The checkpoint holds the whole state
-(environment, learner, random streams, metrics so far); it is written every
-``checkpoint_every`` steps and on SIGINT or SIGTERM, so a run stopped at any moment continues
-with ``resume=True`` and ends with exactly the metrics of an uninterrupted run.
+:func:`train` runs the seeds of a :class:`TrainConfig` in one batched environment and writes
+the run folder of :mod:`training.runs` and ``q_table.pt`` (the ``(K, 27, 3)`` tables and the
+seeds); its checkpoint holds the whole state, so ``resume=True`` ends with exactly the
+metrics of an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -226,7 +219,6 @@ class TabularQLearner:
         self.streams.load_state_dict(state["streams"])
 
 
-# ---------------------------------------------------------------------------- training
 @dataclass(frozen=True)
 class TrainConfig(RunConfig):
     """One run of the tabular learner: ``seeds`` runs with seeds ``seed, seed+1, ...``
@@ -244,37 +236,17 @@ class TrainConfig(RunConfig):
         runs.check_positive_ints(self, ("q_image_every",))
 
 
+_LOOP_KEYS = ("obs_state", "rows", "epochs_done", "err_sum", "td_sum", "total_steps")
 #: What the learner's checkpoint state holds.
-_STATE_KEYS = (
-    "env",
-    "agent",
-    "obs_state",
-    "rows",
-    "epochs_done",
-    "err_sum",
-    "td_sum",
-    "total_steps",
-    "global_step",
-    "elapsed",
-)
+_STATE_KEYS = ("env", "agent", *_LOOP_KEYS, "global_step", "elapsed")
 
 
 @dataclass
 class _Loop:
-    """The training loop's own state, beside the environment's and the learner's; a
-    checkpoint holds it under :data:`_STATE_KEYS`.
-
-    Attributes:
-        obs_state: The state ``(K,)`` each run observes now.
-        rows: ``metrics.csv`` rows so far.
-        epochs_done: Epochs finished per run ``(K,)``.
-        err_sum: Per run, the sensed distances' mean absolute error summed over the
-            current epoch's steps ``(K,)`` (cm).
-        td_sum: Per run, ``|TD error|`` summed over the current epoch's steps ``(K,)``.
-        total_steps: Environment steps per run while it trained ``(K,)``.
-        global_step: Steps of the batched environment.
-        elapsed: Seconds trained before this segment of the run (resumed runs).
-    """
+    """The training loop's own state (a checkpoint holds it under :data:`_STATE_KEYS`): per
+    run ``(K,)`` the observed state, epochs done, the current epoch's summed sensor error
+    (cm) and ``|TD error|``, and steps trained; the ``metrics.csv`` rows so far, the batched
+    environment's steps, and the seconds trained before this segment."""
 
     obs_state: Tensor
     rows: list[dict[str, Any]]
@@ -305,12 +277,7 @@ class _Loop:
         env.load_state_dict(state["env"])
         agent.load_state_dict(state["agent"])
         return cls(
-            obs_state=state["obs_state"],
-            rows=state["rows"],
-            epochs_done=state["epochs_done"],
-            err_sum=state["err_sum"],
-            td_sum=state["td_sum"],
-            total_steps=state["total_steps"],
+            **{k: state[k] for k in _LOOP_KEYS},
             global_step=int(state["global_step"]),
             elapsed=float(state["elapsed"]),
         )
@@ -331,28 +298,24 @@ def train(
     on_checkpoint: Callable[[int], None] | None = None,
     on_epoch: Callable[[int], None] | None = None,
 ) -> TrainResult:
-    """Train ``config.seeds`` seeds of the tabular Q-learner; write the run's files to ``out``.
-
-    SIGINT and SIGTERM stop the run after the current step: it writes its checkpoint and
-    raises :class:`training.runs.Interrupted`.
+    """Train ``config.seeds`` seeds of the tabular Q-learner; write the run's files to ``out``
+    (created if its parent exists). SIGINT and SIGTERM stop the run after the current step:
+    it writes its checkpoint and raises :class:`training.runs.Interrupted`.
 
     Args:
         config: The run.
-        out: Output folder; created if its parent exists.
-        resume: Continue the run in ``out`` from its checkpoint. ``config`` must equal the
-            run's configuration but for ``checkpoint_every`` and ``epochs``, raised or
-            lowered (to no fewer than a seed has trained), up to which the run then trains.
-            (A seed that reached the former ``epochs`` before the others waited, its robot
-            moving and its table unchanged, so with several seeds the continued run differs
-            from one started with the higher ``epochs``.)
+        out: Output folder.
+        resume: Continue the run in ``out``; ``config`` may change only
+            :data:`training.runs.RESUMABLE` keys. (A seed that reached the former ``epochs``
+            first waited with its table unchanged, so with several seeds the continued run
+            differs from one started with the higher ``epochs``.)
         progress: Show a progress bar (epochs over all seeds).
-        on_checkpoint: Called with the global step after each checkpoint (tests use it).
+        on_checkpoint: Called with the global step after each checkpoint.
         on_epoch: Called with the number of epochs that finished at a step.
 
     Raises:
         RunError: ``out`` unusable, nothing to resume, a corrupt checkpoint, or a config
             that differs from the run being resumed.
-        Interrupted: SIGINT or SIGTERM (the checkpoint is written).
     """
     from tqdm.auto import tqdm
 

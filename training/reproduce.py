@@ -1,18 +1,10 @@
 """The paper's six experiments: simple and complex scenes x ground truth, stereo and flow.
 
 :func:`reproduce` runs the shipped spec ``training/specs/reproduce.toml`` (:data:`SPEC`)
-with the sweep engine (:func:`training.sweep.run_sweep`): each experiment trains the
-tabular learner (:func:`training.qlearning.train`) into ``OUT/<scene>_<sensor>/`` and,
-``with_dqn``, the DQN (:func:`training.dqn.train_dqn`) in ``simple`` for each sensor into
-``OUT/dqn_simple_<sensor>/``. It then writes ``OUT/fig4.png`` (path length per epoch, mean
-and spread over seeds, the paper's panel layout), ``OUT/table2.md`` (the greedy policy per
-state for ground truth in the simple scene), ``OUT/summary.json`` and, with the DQN,
-``OUT/dqn_comparison.png``; the engine records the spec it ran in ``OUT/sweep.toml``.
-
-Experiments run in parallel worker processes (one torch thread each, as many workers as
-CPU cores, at most one per experiment). A finished experiment whose folder holds the same
-configuration is reused, an interrupted one is resumed from its checkpoint, so rerunning
-the command after a kill or a Ctrl-C continues where it stopped.
+with :func:`training.sweep.run_sweep` (tabular runs in ``OUT/<scene>_<sensor>/``, with the
+DQN ``OUT/dqn_simple_<sensor>/``), then writes ``fig4.png``, ``table2.md``,
+``summary.json`` and, with the DQN, ``dqn_comparison.png``. Finished experiments are
+reused and interrupted ones resumed, so a rerun continues where it stopped.
 """
 
 from __future__ import annotations
@@ -81,28 +73,22 @@ def reproduce(
         epochs: Epochs per seed (default :data:`DEFAULT_EPOCHS`, or 500 with ``full``).
         seeds: Seeds per experiment (default :data:`DEFAULT_SEEDS`, or 4 with ``full``).
         full: The paper's protocol (500 epochs, 4 seeds) unless overridden.
-        progress: Show a progress bar: experiments done of all, the time left.
+        progress: Show a progress bar.
         jobs: Worker processes (default: CPU count, at most the number of experiments).
         experiments: ``(scene, sensor)`` pairs to run (of :data:`EXPERIMENTS`).
-        with_dqn: Also train the DQN learner (default :class:`training.dqn.DQNConfig`: state
-            input) in ``simple`` with each of ``dqn_sensors`` into
-            ``OUT/dqn_simple_<sensor>/``, write ``dqn_comparison.png`` and add a ``"dqn"``
-            entry to ``summary.json``.
-        dqn_sensors: The sensors of the DQN runs (default :data:`DQN_SENSORS`).
-        base: The configuration every experiment starts from, a run's ``config.toml`` as a
-            table (:attr:`training.sweep.Spec.base`; ``torchnav reproduce --config/--set``),
-            each experiment then setting its scene, sensor, learner, epochs and seeds;
-            default: the shipped spec's (the paper's values).
+        with_dqn: Also train the default DQN in ``simple`` with each of ``dqn_sensors``,
+            write ``dqn_comparison.png`` and add ``"dqn"`` to ``summary.json``.
+        dqn_sensors: The sensors of the DQN runs.
+        base: The configuration every experiment starts from (a run's ``config.toml`` as
+            a table, :attr:`training.sweep.Spec.base`); default: the shipped spec's.
 
     Returns:
         The content of ``summary.json``.
 
     Raises:
-        RunError: ``out`` unusable, holding the experiments of another budget (its
-            ``sweep.toml``), or one of its experiment folders holds a run with another
-            configuration; an experiment that failed (once the others have finished).
-        training.runs.Interrupted: SIGINT or SIGTERM; finished experiments are kept, the
-            others resume from their checkpoints when called again with the same arguments.
+        RunError: ``out`` unusable or holding other experiments' runs; an experiment
+            that failed (once the others have finished).
+        training.runs.Interrupted: SIGINT or SIGTERM (a rerun resumes).
     """
     from training.plots import fig4
 

@@ -1,27 +1,13 @@
 """Training runs, for every learner: the run folder and its files, checkpoints, TensorBoard,
 interrupts, the worker processes that run experiments side by side, and their summaries.
 
-A run folder holds:
-
-- ``config.toml`` — ``learner = "tabular"`` or ``"dqn"`` and the run's whole configuration
-  (:func:`config_toml_text`; :func:`load_run_config` reads it back, and also reads the folders
-  of earlier versions, whose tabular runs recorded no learner);
-- ``scene.toml`` / ``scene.obj`` — for a scene given as a file, a copy of it: a resumed run
-  reads the copy, so it resumes from any working directory;
-- ``metrics.csv`` — ``seed,epoch,path_length_cm,steps,collided``, one row per seed and epoch,
-  sorted by seed then epoch (:data:`METRICS_COLUMNS`);
-- ``policy.csv`` — the greedy action per seed and state, ``seed,d1,d2,d3,action``;
-- ``checkpoint.pt`` — the learner's whole state, versioned (:func:`save_checkpoint`,
-  :func:`load_checkpoint`), rewritten with ``metrics.csv`` at every checkpoint;
-- ``tb/seed_<s>/`` — TensorBoard events (:class:`TensorBoard`), x axis the epoch;
-- ``run.json`` — wall time and environment steps, written by :func:`run_experiment` when the
-  run has finished;
-- the learner's own result (``q_table.pt`` or ``dqn.pt``).
-
-Every file is written whole to a temporary name and then renamed, so a kill never leaves a
-half-written file behind. While a learner trains, SIGINT and SIGTERM ask it to stop at its
-next safe point (:class:`StopSignals`): it writes a checkpoint and raises
-:class:`Interrupted`, and ``resume=True`` continues exactly where it stopped.
+A run folder holds ``config.toml`` (the learner and the whole configuration), a copy of a
+scene file (``scene.toml``/``scene.obj``), ``metrics.csv`` (:data:`METRICS_COLUMNS`, sorted
+by seed then epoch), ``policy.csv``, ``checkpoint.pt`` (versioned, rewritten with
+``metrics.csv``), ``tb/seed_<s>/``, ``run.json`` (written once finished) and the learner's
+result (``q_table.pt`` or ``dqn.pt``). Every file is written whole, then renamed. SIGINT
+and SIGTERM make a learner write a checkpoint and raise :class:`Interrupted`
+(:class:`StopSignals`); ``resume=True`` continues exactly where it stopped.
 """
 
 from __future__ import annotations
@@ -111,9 +97,8 @@ BIN_LABELS = ("10", "20", "40")
 CONFIG = "config.toml"
 CHECKPOINT = "checkpoint.pt"
 RUN_INFO = "run.json"
-#: What a run writes in its folder (besides ``scene.<suffix>``, the copy of a scene file,
-#: and the ``*.tmp`` files of a write under way): a new run goes into an empty folder or
-#: one holding only these (what a run that stopped before its first checkpoint left).
+#: What a run writes in its folder (besides a scene copy ``scene.*`` and ``*.tmp`` files):
+#: a new run goes into an empty folder or one holding only these.
 RUN_FILES = frozenset(
     {CONFIG, CHECKPOINT, RUN_INFO, "metrics.csv", "policy.csv", "q_table.pt", "dqn.pt", "tb"}
 )
@@ -122,9 +107,8 @@ RUN_FILES = frozenset(
 CHECKPOINT_VERSION = 2
 CHECKPOINT_KIND = "torchnav-run"
 _DQN_V1_KIND = "torchnav-dqn"
-#: What a resumed run may change, and how: ``epochs`` to no fewer than any seed has trained
-#: (:func:`trained_epochs`: training continues to the new target, which an interrupted run
-#: may lower), ``checkpoint_every`` freely (it does not change results).
+#: What a resumed run may change: ``epochs`` to no fewer than any seed has trained
+#: (:func:`trained_epochs`), ``checkpoint_every`` freely (it does not change results).
 RESUMABLE = {"epochs": "trained", "checkpoint_every": "any"}
 
 C = TypeVar("C", bound="RunConfig")
@@ -147,7 +131,6 @@ class Interrupted(KeyboardInterrupt):
         self.signum = int(signum)
 
 
-# ---------------------------------------------------------------------------- checks
 def check(cond: bool, message: str) -> None:
     """Raise :class:`RunError` with ``message`` unless ``cond``."""
     if not cond:
@@ -176,18 +159,11 @@ def check_positive_ints(config: Any, names: Iterable[str]) -> None:
         check(is_int(value) and value >= 1, f"{name}: expected a positive integer, got {value!r}")
 
 
-# ---------------------------------------------------------------------------- configs
 @dataclass(frozen=True)
 class RunConfig(SensingConfig):
     """What every training run has: the task and its sensor, the seeds, the checkpoints,
-    and the sensing configuration it extends (:class:`torchnav.config.SensingConfig`: the
-    sections ``env``, ``camera``, ``stereo``, ``flow``, ``perturb``, ``images``, in
-    ``config.toml`` as before; :attr:`sensing` gives them alone).
-
-    Each learner's configuration extends it (``training.qlearning.TrainConfig``,
-    ``training.dqn.DQNTrainConfig``) and names itself in :attr:`learner`, which
-    ``config.toml`` records.
-    """
+    and the sensing sections it extends (:class:`torchnav.config.SensingConfig`). Each
+    learner's configuration extends it and names itself in :attr:`learner`."""
 
     learner: ClassVar[str] = ""
     """The learner's name in ``config.toml`` (``tabular``, ``dqn``)."""
@@ -231,16 +207,10 @@ class RunConfig(SensingConfig):
 
 @dataclass
 class TrainResult:
-    """What a learner's ``train`` returns.
-
-    Attributes:
-        metrics: Rows of ``metrics.csv`` as dictionaries, sorted by seed then epoch.
-        q: ``(K, 27, 3)`` Q values (tabular: the tables; DQN: the network at the 27
-            representative inputs).
-        policy: ``(K, 27)`` greedy actions.
-        wall_time: Seconds spent training (summed over resumed segments).
-        env_steps: Environment steps per seed.
-    """
+    """What a learner's ``train`` returns: ``metrics`` (``metrics.csv``'s rows, sorted),
+    ``q`` ``(K, 27, 3)`` Q values (DQN: at the 27 representative inputs), ``policy``
+    ``(K, 27)`` greedy actions, ``wall_time`` (s, summed over resumed segments) and
+    ``env_steps`` per seed."""
 
     metrics: list[dict[str, Any]]
     q: Tensor
@@ -263,9 +233,8 @@ def config_toml_text(config: RunConfig) -> str:
 
 
 def config_from_toml_text(text: str, classes: Sequence[type[C]], where: str = CONFIG) -> C:
-    """Parse a run's ``config.toml`` into whichever of ``classes`` its learner names.
-
-    A text without ``learner`` (a tabular run of an earlier version) is a ``tabular`` run.
+    """Parse a run's ``config.toml`` into whichever of ``classes`` its learner names (none
+    named: ``tabular``, as earlier versions wrote).
 
     Raises:
         RunError: invalid TOML, unknown or invalid keys, or a learner none of ``classes``
@@ -331,19 +300,12 @@ def _flat(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def resume_changes(
     previous: RunConfig, config: RunConfig, out: str | Path
 ) -> list[tuple[str, Any, Any]]:
-    """What resuming the run ``previous`` (in ``out``) with ``config`` changes.
-
-    Only :data:`RESUMABLE` keys may change: ``epochs`` (the run trains up to the new
-    target; a run that has not reached its target may lower it, to no fewer than the most
-    epochs a seed has trained, :func:`trained_epochs`) and ``checkpoint_every``.
-
-    Returns:
-        ``(key, run's value, new value)`` for each change, keys dotted (``dqn.input``).
+    """``(dotted key, run's value, new value)`` for each change that resuming the run
+    ``previous`` (in ``out``) with ``config`` makes; only :data:`RESUMABLE` keys may change.
 
     Raises:
-        RunError: another learner, or a change of any other key (naming the first such key,
-            the run's value and the given one), or fewer epochs than trained (a run with
-            no checkpoint in ``out`` counts as having trained all of its epochs).
+        RunError: another learner, a change of any other key, or fewer epochs than trained
+            (a run without a checkpoint counts as having trained all of them).
     """
     if type(previous) is not type(config):
         raise RunError(
@@ -375,13 +337,9 @@ def resume_changes(
 
 
 def trained_epochs(out: str | Path) -> int | None:
-    """The most epochs any seed of the run in ``out`` has trained, as its checkpoint
-    records it (for a checkpoint of an earlier version, as its ``metrics.csv`` does);
-    ``None`` where ``out`` holds no checkpoint.
-
-    Raises:
-        RunError: what :func:`load_checkpoint` raises for an unusable checkpoint.
-    """
+    """The most epochs any seed of the run in ``out`` has trained, as its checkpoint (or,
+    for an earlier version, ``metrics.csv``) records it; ``None`` without a checkpoint.
+    Raises :class:`RunError` for an unusable checkpoint."""
     out = Path(out)
     if not (out / CHECKPOINT).is_file():
         return None
@@ -400,7 +358,6 @@ def _epochs_trained(rows: Iterable[Mapping[str, Any]]) -> int:
     return max(counts.values(), default=0)
 
 
-# ---------------------------------------------------------------------------- scene
 def _scene_copy(out: Path, scene: str) -> Path | None:
     if scene in SCENES:
         return None
@@ -416,18 +373,13 @@ def scene_for(out: str | Path, config: RunConfig, resume: bool) -> str:
     return config.scene
 
 
-# ---------------------------------------------------------------------------- folder
 def check_run_folder(out: str | Path, resume: bool) -> tuple[Path, Path]:
-    """Check that ``out`` can take a new run, or (``resume``) holds one to continue.
-
-    Returns:
-        The paths of its checkpoint and its ``config.toml``.
+    """Check that ``out`` can take a new run, or (``resume``) holds one to continue;
+    returns the paths of its checkpoint and its ``config.toml``.
 
     Raises:
-        RunError: the parent folder is missing, ``out`` is a file, ``resume`` without a
-            checkpoint, or a new run into a folder that already holds one or holds anything
-            a run does not write (:func:`foreign_names`; a resumed run's folder may hold
-            more).
+        RunError: a missing parent, ``out`` a file, ``resume`` without a checkpoint, or a
+            new run into a folder holding a run or anything :func:`foreign_names` lists.
     """
     out = Path(out)
     if not out.parent.exists():
@@ -470,23 +422,9 @@ def open_run(
     required: Sequence[str],
     upgrade: Callable[[int, dict[str, Any]], dict[str, Any]] | None = None,
 ) -> dict[str, Any] | None:
-    """Check ``out`` for a new run of ``config``, or load the state of the run to resume.
-
-    Args:
-        config: The run.
-        out: Its folder.
-        resume: Continue the run in ``out``: its configuration must equal ``config`` but for
-            :func:`resume_changes`' allowed changes.
-        required: Keys the learner's state must hold.
-        upgrade: Turns the state of an earlier checkpoint version into the current one.
-
-    Returns:
-        The learner's state from the checkpoint, or ``None`` for a new run.
-
-    Raises:
-        RunError: what :func:`check_run_folder`, :func:`load_run_config`,
-            :func:`resume_changes` and :func:`load_checkpoint` raise.
-    """
+    """Check ``out`` for a new run of ``config`` (returns ``None``), or (``resume``) return
+    the state of the run to resume: :func:`check_run_folder`, :func:`resume_changes`, then
+    :func:`load_checkpoint` with ``required`` and ``upgrade``, whose errors it raises."""
     ckpt_path, _ = check_run_folder(out, resume)
     if not resume:
         return None
@@ -507,7 +445,6 @@ def begin_run(out: str | Path, config: RunConfig, resume: bool) -> None:
     atomic_write_text(out / CONFIG, config_toml_text(config))
 
 
-# ---------------------------------------------------------------------------- checkpoints
 def save_checkpoint(
     out: str | Path, config: RunConfig, state: dict[str, Any], rows: list[dict[str, Any]]
 ) -> None:
@@ -572,18 +509,12 @@ def load_checkpoint(
     required: Sequence[str],
     upgrade: Callable[[int, dict[str, Any]], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """The learner's state saved by :func:`save_checkpoint` (or by an earlier version).
-
-    Args:
-        path: The checkpoint.
-        learner: The learner that reads it (``tabular``, ``dqn``).
-        required: Keys the state must hold.
-        upgrade: Called with an earlier format's number and state; returns the state in the
-            current layout (without it, earlier states are taken as they are).
+    """The ``learner``'s state saved by :func:`save_checkpoint` (or an earlier version,
+    passed through ``upgrade(format, state)``), holding every key of ``required``.
 
     Raises:
-        RunError: one line for each way a checkpoint can be unusable: truncated or corrupt,
-            not a torchnav checkpoint, an unknown format, another learner's, incomplete.
+        RunError: a truncated or corrupt file, not a torchnav checkpoint, an unknown
+            format, another learner's, incomplete.
     """
     path = Path(path)
     payload = _read_checkpoint(path)
@@ -605,7 +536,6 @@ def load_checkpoint(
     return state
 
 
-# ---------------------------------------------------------------------------- csv files
 def csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
     """CSV text with a header of ``columns``, one line per row, ``\\n`` line ends."""
     buf = io.StringIO()
@@ -665,17 +595,11 @@ def write_policy(out: str | Path, seeds: Sequence[int], policy: Tensor) -> None:
     )
 
 
-# ---------------------------------------------------------------------------- tensorboard
 class TensorBoard:
-    """TensorBoard event files of a run, one folder per seed (``tb/seed_<s>``), x axis the
-    epoch, tags namespaced as in cleanrl (``charts/...``, ``losses/...``).
-
-    Args:
-        out: The run folder.
-        seeds: The seeds to write for.
-        purge: Per seed, the first epoch to drop from earlier event files (what a killed
-            run logged after its last checkpoint).
-    """
+    """TensorBoard event files of the run in ``out``, one folder per seed
+    (``tb/seed_<s>``), x axis the epoch, tags ``charts/...`` and ``losses/...``; ``purge``:
+    per seed, the first epoch to drop from earlier event files (logged after the last
+    checkpoint)."""
 
     NAMESPACES = ("charts/", "losses/")
 
@@ -740,20 +664,10 @@ def write_hparams(
     domains: Mapping[str, Sequence[Any]] | None = None,
     suffix: str = HPARAMS_SUFFIX,
 ) -> None:
-    """Write one TensorBoard HParams session into ``folder`` (a seed's ``tb/seed_<s>``):
-    its ``hparams`` (numbers, strings, booleans) against its ``metrics`` (tags
-    ``hparam/...``), in an events file ``*<suffix>``; then remove the events files in
-    ``folder`` that held nothing but an earlier session (what a resumed run or an earlier
-    version logged), so that the seed has one final value per metric.
-
-    Args:
-        folder: The seed's TensorBoard folder (created).
-        hparams: Name -> value.
-        metrics: Tag -> value; every tag starts with ``hparam/``.
-        domains: Name -> all values the hyperparameter takes in the experiment (a sweep's
-            grid), so that every session of it describes the same experiment.
-        suffix: The events file's name ending (what wrote it: :data:`HPARAMS_SUFFIX`, a
-            run's learner; a sweep's own).
+    """Write one TensorBoard HParams session into ``folder`` (created): ``hparams``
+    (numbers, strings, booleans; ``domains``: every value each takes in the experiment)
+    against ``metrics`` (tags ``hparam/...``), in an events file ``*<suffix>``; then remove
+    the events files there that held only an earlier session, so that one value is final.
 
     Raises:
         ValueError: a metric tag that does not start with ``hparam/``.
@@ -787,14 +701,10 @@ def _only_hparams(path: Path) -> bool:
     return bool(tags) and all(tag.startswith(_HPARAMS_TAGS) for tag in tags)
 
 
-# ---------------------------------------------------------------------------- interrupts
 class StopSignals:
-    """While active (``with``), SIGINT and SIGTERM ask for a stop instead of interrupting.
-
-    A training loop looks at :attr:`signum` at its safe points; once a signal came, it
-    writes a checkpoint and raises :meth:`interrupted`. More signals change nothing. Outside
-    the main thread (where handlers cannot be installed) it is inert. The previous handlers
-    come back on exit.
+    """While active (``with``), SIGINT and SIGTERM set :attr:`signum` (the first one)
+    instead of interrupting; a loop checks it at its safe points, writes a checkpoint and
+    raises :meth:`interrupted`. Inert outside the main thread; restores the handlers on exit.
 
     Example:
         >>> import os, signal
@@ -831,18 +741,11 @@ class StopSignals:
         return Interrupted(signum, f"{what}: interrupted by {signal.Signals(signum).name}")
 
 
-# ---------------------------------------------------------------------------- workers
 @dataclass(frozen=True)
 class Experiment:
-    """One training run for :func:`run_experiments`.
-
-    Attributes:
-        train: The learner's ``train(config, folder, resume=, progress=, on_epoch=)``
-            (``training.qlearning.train``, ``training.dqn.train_dqn``); a module-level
-            function, so that worker processes can import it.
-        config: The run.
-        folder: Its folder.
-    """
+    """One training run for :func:`run_experiments`: the learner's module-level
+    ``train(config, folder, resume=, progress=, on_epoch=)``, the run's configuration, its
+    folder and the HParams :class:`Session` to write once trained (if any)."""
 
     train: Callable[..., TrainResult]
     config: RunConfig
@@ -852,17 +755,10 @@ class Experiment:
 
 @dataclass(frozen=True)
 class Session:
-    """The TensorBoard HParams session that :func:`run_experiment` writes into each seed's
-    ``tb/seed_<s>`` once it has trained the run, before ``run.json`` (so that a finished
-    run holds it; a sweep's cells log theirs so).
-
-    Attributes:
-        hparams: Name -> value (numbers, strings, booleans); ``seed`` is added per seed.
-        domains: Name -> every value the experiment gives it (``seed`` included).
-        late_epochs: The metric ``hparam/late_mean_path_cm`` is the seed's mean path
-            length over its last ``late_epochs`` epochs (:func:`late_mean_path_cm`).
-        suffix: The events file's name ending (:func:`write_hparams`).
-    """
+    """The HParams session that :func:`run_experiment` writes into each seed's
+    ``tb/seed_<s>`` before ``run.json`` (:func:`write_hparams`): ``hparams`` (``seed`` added
+    per seed) and their ``domains`` against ``hparam/late_mean_path_cm``, the seed's
+    :func:`late_mean_path_cm` over ``late_epochs``."""
 
     hparams: Mapping[str, Any]
     domains: Mapping[str, Sequence[Any]]
@@ -894,18 +790,9 @@ def finished_info(experiment: Experiment) -> dict[str, Any] | None:
 def run_experiment(
     experiment: Experiment, on_epoch: Callable[[int], None] | None = None
 ) -> dict[str, Any]:
-    """Run one experiment: reuse its finished run if the folder holds one of the same
-    configuration, resume it from its checkpoint if interrupted, else train it (and then
-    write its :class:`Session`, where it has one).
-
-    Returns:
-        ``run.json``'s content: ``wall_time_s`` (training time, summed over resumed
-        segments) and ``env_steps`` (per seed).
-
-    Raises:
-        RunError: what the learner's ``train`` raises.
-        Interrupted: SIGINT or SIGTERM while training (a checkpoint was written).
-    """
+    """Run one experiment: reuse its finished run, resume an interrupted one, else train
+    it (then write its :class:`Session`). Returns ``run.json``'s content (``wall_time_s``,
+    ``env_steps`` per seed); raises what the learner's ``train`` raises."""
     config, folder = experiment.config, Path(experiment.folder)
     info = finished_info(experiment)
     if info is not None:
@@ -931,13 +818,8 @@ def run_experiment(
 
 @dataclass(frozen=True)
 class Failure:
-    """An experiment that raised.
-
-    Attributes:
-        error: What it raised (picklable: a :class:`RuntimeError` with its ``repr``
-            otherwise).
-        traceback: The traceback's text, where it ran.
-    """
+    """An experiment that raised: the error (a :class:`RuntimeError` of its ``repr`` where
+    it does not pickle) and the traceback's text where it ran."""
 
     error: BaseException
     traceback: str
@@ -973,20 +855,11 @@ def experiment_outcome(
 
 
 class ExperimentPool:
-    """What :func:`run_experiments` drives: experiments started at most ``jobs`` at a time,
-    in the given order, and the messages they send.
-
-    A subclass says how one starts (:meth:`start`), how messages come (:meth:`receive`,
-    which passes each to :meth:`handle`) and how all stop (:meth:`stop`):
-    :class:`ProcessPool` (worker processes), ``training.sweep``'s Ray pool (Ray tasks).
-    Messages are ``("epochs", key, n)`` (progress), ``("done", key, info)``,
-    ``("interrupted", key, signum)`` and ``("failed", key, Failure)``.
-
-    Args:
-        experiments: By name.
-        jobs: Experiments running at once, at most.
-        on_message: Called with every message handled (the progress bar).
-    """
+    """What :func:`run_experiments` drives: ``experiments`` (by name) started at most
+    ``jobs`` at a time, in order. A subclass defines :meth:`start`, :meth:`receive` (passing
+    each message to :meth:`handle`, which calls ``on_message``) and :meth:`stop`. Messages:
+    ``("epochs", key, n)``, ``("done", key, info)``, ``("interrupted", key, signum)``,
+    ``("failed", key, Failure)``."""
 
     def __init__(
         self,
@@ -1064,9 +937,7 @@ class ProcessPool(ExperimentPool):
             name=f"torchnav-{key}",
             daemon=True,
         )
-        # Started with SIGINT ignored (inherited through exec), a worker shows no
-        # traceback for a Ctrl-C that reaches the whole process group: the learner's
-        # own StopSignals handles it once training, this process otherwise.
+        # SIGINT ignored (inherited): a group-wide Ctrl-C reaches the worker's StopSignals.
         main = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
         try:
@@ -1088,8 +959,7 @@ class ProcessPool(ExperimentPool):
             if process.is_alive():
                 continue
             process.join()
-            # Once a worker has exited, all it sent is in the pipe (its queue's feeder thread
-            # is joined at exit): read what is left, without waiting for more.
+            # An exited worker's messages are all in the pipe: read what is left.
             while key not in self.ended:
                 try:
                     self.handle(self.messages.get(timeout=0.05))
@@ -1119,8 +989,7 @@ class ProcessPool(ExperimentPool):
 
 
 class _Progress:
-    """The progress bar of :func:`run_experiments`: experiments done of all, a fraction of
-    one for each epoch it reports, the time left; ``k/n <unit> done`` after the times."""
+    """:func:`run_experiments`' bar: experiments done (epochs as fractions), time left."""
 
     FORMAT = "{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]"
 
@@ -1173,33 +1042,16 @@ def run_experiments(
     failures: dict[str, Failure] | None = None,
     unit: str = "runs",
 ) -> dict[str, dict[str, Any]]:
-    """Run experiments, at most ``jobs`` at a time, in the given order, each through
-    :func:`run_experiment`; by default in worker processes (spawned, one torch thread each).
+    """Run experiments (by name), at most ``jobs`` at a time, in order, each through
+    :func:`run_experiment`, in ``pool(todo, jobs, on_message)`` (default: spawned worker
+    processes, one torch thread each), with a progress bar labelled ``desc``/``unit``.
 
-    Experiments whose folders hold their finished runs are not started again. SIGINT or
-    SIGTERM (a Ctrl-C reaches the workers too) stops every running experiment at its next
-    safe point (worker processes write their checkpoints and exit); experiments not started
-    are not started. Finished runs stay as they are, so calling again with the same
-    experiments continues where they stopped.
-
-    Args:
-        experiments: By name.
-        jobs: Experiments running at once, at most.
-        progress: Show a progress bar: experiments done of all, the time left.
-        desc: The bar's label.
-        pool: The :class:`ExperimentPool` class to run them in, called as
-            ``pool(experiments, jobs, on_message)`` (default :class:`ProcessPool`).
-        failures: Where given, an experiment that fails is recorded in it by name and the
-            others go on; otherwise the first failure stops the others and is raised.
-        unit: What the bar calls the experiments.
-
-    Returns:
-        Per finished experiment, :func:`run_experiment`'s result (in the given order).
-
-    Raises:
-        Interrupted: after SIGINT or SIGTERM, once the running experiments have stopped.
-        RunError: an experiment's, without ``failures`` (the others are stopped first,
-            resumable); any other exception carries the traceback as a note.
+    Finished runs are not started again, so calling again continues where it stopped.
+    ``failures``, where given, collects failed experiments by name and the others go on;
+    otherwise the first failure stops the others and is raised (with the worker's traceback
+    as a note where it is not a :class:`RunError`). Returns :func:`run_experiment`'s result
+    per finished experiment; raises :class:`Interrupted` after SIGINT or SIGTERM, once the
+    running experiments have written their checkpoints.
     """
     infos: dict[str, dict[str, Any]] = {}
     todo: dict[str, Experiment] = {}
@@ -1239,15 +1091,10 @@ def run_experiments(
     return {key: infos[key] for key in experiments if key in infos}
 
 
-# ---------------------------------------------------------------------------- summaries
 def summarize(rows: list[dict[str, Any]], epochs: int) -> dict[str, Any]:
-    """Summary of an experiment's ``metrics.csv`` rows over its seeds.
-
-    Returns:
-        ``mean_path_last100_cm``: the mean path length over the last 100 epochs;
-        ``first_epoch_mean20_5m``: the first epoch whose 20-epoch mean (of the
-        seed-averaged curve) reaches 5 m (``None`` if never); ``collision_rate_last100``:
-        the fraction of the last 100 epochs that ended in a collision.
+    """Summary of ``metrics.csv`` rows over the seeds: ``mean_path_last100_cm``,
+    ``first_epoch_mean20_5m`` (the first epoch whose 20-epoch mean of the seed-averaged
+    curve reaches 5 m, or ``None``) and ``collision_rate_last100``.
 
     Example:
         >>> rows = [{"seed": 0, "epoch": e, "path_length_cm": 600.0, "collided": 1}

@@ -1,45 +1,17 @@
 """Parameter studies: a grid of training runs over dotted configuration keys, run on this
-machine's cores or on a Ray cluster (``torchnav sweep``; the spec format in
-``docs/sweeps.md``).
+machine's cores or on a Ray cluster (``torchnav sweep``; the spec format and every file
+written are described in ``docs/sweeps.md``).
 
-A spec (:class:`Spec`, read by :func:`load_spec`) holds the epochs and seeds of every run,
-an optional base configuration in the format of a run's ``config.toml``, and one grid or a
-list of grids (:class:`Grid`) over dotted keys (``scene``, ``sensor``, ``learner`` and any
-key of the run's configuration: ``env.turn_deg``, ``perturb.dropout``,
-``learning.alpha``, ``dqn.lr``, ...)::
-
-    epochs = 300
-    seeds = 4
-    [grid]
-    scene = ["simple", "complex"]
-    sensor = ["stereo", "flow"]
-    "perturb.dropout" = [0.0, 0.1, 0.2]
-
-Each cell of a grid (one value per key) is one run folder ``OUT/<cell>/`` written by the
-learner's own ``train`` (:func:`training.qlearning.train`, :func:`training.dqn.train_dqn`)
-through :func:`training.runs.run_experiment`, exactly as ``torchnav train`` writes it, so a
-cell can be opened in TensorBoard, resumed (``torchnav train --out OUT/<cell> --resume``)
-or rerun alone (``torchnav train --config OUT/<cell>/config.toml``). :func:`run_sweep`
-runs the cells on a backend of :data:`BACKENDS` and writes
-
-- ``sweep.toml`` — the spec as run (the base written out); a rerun with another spec into
-  the same folder is refused;
-- ``sweep.csv`` — one row per cell and seed (:data:`CSV_COLUMNS` after the cell's keys);
-- ``summary.md`` — per cell the mean over seeds and its 95 % confidence interval
-  (Student's t: ``mean +- t(0.975, n - 1) s / sqrt(n)``, ``s`` the seeds' sample standard
-  deviation);
-- ``sweep.png`` — the late-epoch mean path length against the swept key
-  (:func:`plot_key`, :func:`sweep_figure`), one series per combination of the other
-  varying keys: lines over a numeric key, points over a categorical one;
-- ``failures.txt`` — where cells failed: their folders, errors and tracebacks;
-- in each finished cell's ``tb/seed_<s>``, the HParams session of the cell's keys and the
-  seed against ``hparam/late_mean_path_cm``, so that ``tensorboard --logdir OUT`` shows
-  every cell and seed in one HParams view;
-- ``ray.log`` — ``--backend ray``: what Ray's own code printed on stderr while the sweep
-  started or stopped it (its C++ log lines), kept off the terminal.
-
-Rerunning the same command skips finished cells and resumes interrupted ones from their
-checkpoints; a cell that fails is reported and the others go on.
+A :class:`Spec` (read by :func:`load_spec`) holds the epochs and seeds of every run, an
+optional base configuration (a run's ``config.toml``) and one or more :class:`Grid` over
+dotted keys (``scene``, ``sensor``, ``learner``, ``env.turn_deg``, ``dqn.lr``, ...). Each
+cell of a grid is one run folder ``OUT/<cell>/`` written by the learner's own ``train``
+through :func:`training.runs.run_experiment`, exactly as ``torchnav train`` writes it.
+:func:`run_sweep` runs the cells on a backend of :data:`BACKENDS` and writes
+:data:`OUTPUTS` (``sweep.toml``, ``sweep.csv``, ``summary.md`` with 95 % Student's t
+intervals, ``sweep.png``, ``failures.txt``, ``ray.log``) and each finished cell's HParams
+session. Rerunning skips finished cells and resumes interrupted ones; a cell that fails is
+reported and the others go on.
 """
 
 from __future__ import annotations
@@ -101,11 +73,9 @@ LEARNERS: dict[str, tuple[type[RunConfig], Callable[..., Any]]] = {
     "tabular": (TrainConfig, train),
     "dqn": (DQNTrainConfig, train_dqn),
 }
-#: Times Ray runs a cell again where its worker process or node died (a cell that raises
-#: is not run again: it is reported as failed).
+#: Times Ray runs a cell again where its worker process or node died (not where it raised).
 RAY_TASK_RETRIES = 3
-#: The name ending of the events file of a cell's seed that holds the sweep's HParams
-#: session (the cell's keys against the late-epoch mean path, :func:`_sessions`).
+#: The name ending of the events file of a cell's seed holding the sweep's HParams session.
 SESSION_SUFFIX = ".sweep" + runs.HPARAMS_SUFFIX
 #: What Ray's own code prints on stderr while a sweep starts or stops it (``--backend ray``).
 RAY_LOG = "ray.log"
@@ -127,17 +97,11 @@ SPEC_KEYS = ("epochs", "seeds", "seed", "late_epochs", "x", "folder", "base", "g
 TOP_LEVEL_ONLY = ("epochs", "seeds", "seed")
 
 
-# ---------------------------------------------------------------------------- spec
 @dataclass(frozen=True)
 class Grid:
-    """One grid: its cells are all combinations of one value per key.
-
-    Attributes:
-        keys: Dotted key -> its values, in order (``{"env.turn_deg": (20.0, 30.0)}``).
-        folder: The cells' folder names, a template with ``{key}`` for a key's value
-            (``"{scene}_{sensor}"``; ``/`` makes subfolders); ``None``:
-            ``key=value,key=value`` over every key of the grid.
-    """
+    """One grid: its cells are all combinations of one value per key of ``keys`` (dotted
+    key -> its values, in order). ``folder``: the cells' folder names, a template with
+    ``{key}`` for a key's value (``/`` makes subfolders); ``None``: ``key=value,...``."""
 
     keys: Mapping[str, tuple[Any, ...]]
     folder: str | None = None
@@ -153,13 +117,8 @@ class Grid:
 
 @dataclass(frozen=True)
 class Cell:
-    """One run of a sweep.
-
-    Attributes:
-        folder: Its folder, relative to the sweep's (``/``-separated).
-        keys: The grid's keys and this cell's values.
-        config: The run's whole configuration.
-    """
+    """One run of a sweep: its folder (relative, ``/``-separated), the grid's keys with
+    this cell's values, and the run's whole configuration."""
 
     folder: str
     keys: Mapping[str, Any]
@@ -177,22 +136,12 @@ class Cell:
 
 @dataclass(frozen=True)
 class Spec:
-    """A parameter study (the module docstring; ``docs/sweeps.md``).
-
-    Attributes:
-        epochs: Epochs per seed of every cell.
-        seeds: Seeds per cell (``seed, seed + 1, ...``).
-        grids: The grids; the sweep's cells are the union of theirs.
-        seed: The first seed.
-        base: The base configuration, a run's ``config.toml`` as a table (``learner``
-            optional, default ``tabular``); its ``epochs``, ``seeds`` and ``seed`` give way
-            to the spec's, and a cell of another learner passes over the keys that only the
-            base's learner has (``learning``, ``q_image_every``; ``dqn``).
-        late_epochs: ``sweep.csv``'s late-epoch window: the last ``late_epochs`` epochs
-            (all if fewer).
-        x: ``sweep.png``'s x axis (a grid key), or ``None`` for :func:`plot_key`'s choice.
-        where: The spec's name in error messages (its path).
-    """
+    """A parameter study (``docs/sweeps.md``): ``epochs`` and ``seeds`` (from ``seed``) of
+    every cell, the ``grids`` (the cells are the union of theirs), the ``base``
+    configuration (a run's ``config.toml`` as a table; a cell of another learner passes
+    over the keys only the base's learner has), ``late_epochs`` (``sweep.csv``'s late
+    window), ``x`` (``sweep.png``'s axis, ``None``: :func:`plot_key`'s choice) and ``where``
+    (the spec's name in error messages)."""
 
     epochs: int
     seeds: int
@@ -221,19 +170,13 @@ class Spec:
 
     @classmethod
     def from_toml_text(cls, text: str, where: str = "spec", root: str | Path = ".") -> Spec:
-        """Parse a spec's TOML text.
-
-        Args:
-            text: The spec.
-            where: Its name in error messages (the file's path).
-            root: The folder that relative paths in it (``base``, scene files) start from:
-                the spec file's.
+        """Parse a spec's TOML ``text``; relative paths in it (``base``, scene files)
+        start from ``root``.
 
         Raises:
-            ConfigError: invalid TOML, an unknown top-level key, a missing or invalid
-                ``epochs``/``seeds``, an unreadable base, an empty grid, a grid value that
-                is not a non-empty list, a repeated value; the message starts with
-                ``where``.
+            ConfigError: invalid TOML, an unknown key, missing or invalid ``epochs`` or
+                ``seeds``, an unreadable base, an empty grid or value list, a repeated
+                value; the message starts with ``where``.
         """
         try:
             data = tomllib.loads(text)
@@ -503,7 +446,6 @@ def load_spec(path: str | Path) -> Spec:
     return spec
 
 
-# ---------------------------------------------------------------------------- statistics
 def _t_two_sided(t: float, df: int) -> float:
     """``P(|T| < t)`` for Student's t with ``df`` (integer) degrees of freedom: the closed
     forms of Abramowitz & Stegun 26.7.3 (odd ``df``) and 26.7.4 (even)."""
@@ -556,7 +498,6 @@ def _mean_ci(values: Sequence[float]) -> tuple[float, float | None]:
     return mean, t_quantile(0.975, n - 1) * sd / math.sqrt(n)
 
 
-# ---------------------------------------------------------------------------- results
 def cell_rows(metrics: Sequence[Mapping[str, Any]], late_epochs: int) -> list[dict[str, Any]]:
     """``sweep.csv``'s values (:data:`CSV_COLUMNS`) of one cell, one row per seed, from its
     ``metrics.csv`` rows.
@@ -625,19 +566,12 @@ def _varying(spec: Spec, cells: Sequence[Cell]) -> tuple[list[str], list[str]]:
     return varying, [k for k in keys if k not in varying]
 
 
-# ---------------------------------------------------------------------------- backends
 @dataclass(frozen=True)
 class Backend:
-    """A way to run a sweep's cells.
-
-    Attributes:
-        name: Its name (``--backend``).
-        description: What it runs the cells in.
-        open: ``open(workers, address, log)``, a context manager that yields the
-            :class:`training.runs.ExperimentPool` class to run the cells in, and the number
-            of cells that may run at once (``None``: all); ``log`` is the file that takes
-            what the backend's own code prints on stderr (appended once its folder exists).
-    """
+    """A way to run a sweep's cells: its ``--backend`` name, a description, and
+    ``open(workers, address, log)``, a context manager yielding the
+    :class:`training.runs.ExperimentPool` class and the cells that may run at once
+    (``None``: all); ``log`` takes what the backend's own code prints on stderr."""
 
     name: str
     description: str
@@ -681,11 +615,9 @@ def _probe(address: str) -> None:
 
 @contextlib.contextmanager
 def native_stderr_to(log: Path) -> Iterator[None]:
-    """Send what is written on this process's file descriptor 2 while inside (by C and C++
-    code, and by Python's ``sys.stderr`` where it writes there) to the end of ``log``
-    instead of the terminal. Nothing is written where nothing was captured; where the
-    block raised, the capture is kept only if ``log``'s folder exists (a failed start
-    writes nothing new), else that folder is made (its parent must exist)."""
+    """Append what is written on file descriptor 2 while inside (C, C++ and Python) to
+    ``log`` instead of the terminal: nothing where nothing came; where the block raised,
+    only if ``log``'s folder exists; otherwise its folder is made."""
     sys.stderr.flush()
     saved = os.dup(2)
     raised = True
@@ -791,16 +723,12 @@ def _ray_cell(key: str, experiment: Experiment, files: Mapping[str, bytes]) -> t
 
 class _RayPool(runs.ExperimentPool):
     """One Ray task per cell (one CPU); a finished task's files are written into the cell's
-    folder on the driver, so the cluster's nodes need no shared folder. A task whose
-    worker or node dies is retried (:data:`RAY_TASK_RETRIES`) on another node, from the
-    files it was given. Stopping cancels
-    the running tasks (their cells start again, from the state the driver holds, next
-    time)."""
+    folder on the driver, so the nodes need no shared folder. Stopping cancels the running
+    tasks (they start again next time, from the state the driver holds)."""
 
     def __init__(self, *args: Any, ray: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.ray = ray
-        # A task whose worker or node dies is run again elsewhere, from the same files.
         self.task = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES)(_ray_cell)
 
     def start(self, key: str) -> Any:
@@ -842,21 +770,11 @@ class _RayPool(runs.ExperimentPool):
         self.running.clear()
 
 
-# ---------------------------------------------------------------------------- running
 @dataclass
 class SweepResult:
-    """What :func:`run_sweep` did.
-
-    Attributes:
-        out: The sweep's folder.
-        cells: The cells run (all of the spec's, or those selected).
-        infos: Per finished cell's folder, its ``run.json`` (wall time, environment steps).
-        failures: Per failed cell's folder, what it raised.
-        rows: ``sweep.csv``'s rows (the finished cells').
-        backend: The backend's name.
-        workers: Cells run at once, at most.
-        wall_time_s: Seconds the sweep took.
-    """
+    """What :func:`run_sweep` did: the cells run, per finished cell's folder its
+    ``run.json`` (``infos``), per failed one what it raised, ``sweep.csv``'s rows, the
+    backend, the most cells run at once and the seconds it took."""
 
     out: Path
     cells: list[Cell]
@@ -930,11 +848,8 @@ def _short(value: Any, limit: int = 60) -> str:
 
 
 def _cost(cell: Cell) -> tuple[int, float, int]:
-    """Sort key starting the costliest cells first (DQN, then the sensors' cost per step,
-    ``simple`` before ``complex``, whose epochs are shorter), so that the workers finish
-    together; the results do not depend on the order."""
-    # Rough milliseconds per environment step of 4 robots (gt, stereo, flow from the
-    # README's --full run; the others estimated): only their order is used.
+    """Sort key starting the costliest cells first, so that the workers finish together
+    (rough ms per step of each sensor; only their order matters)."""
     step_ms = {
         "fused-image": 60.0,
         "stereo-image": 30.0,
@@ -964,22 +879,20 @@ def run_sweep(
     reports: bool = True,
     desc: str = "sweep",
 ) -> SweepResult:
-    """Run a sweep's cells and write its results into ``out``.
+    """Run a sweep's cells and write its results into ``out`` (created; its parent must
+    exist).
 
     Args:
         spec: The sweep.
-        out: Its folder (created; its parent must exist).
-        backend: A name in :data:`BACKENDS`: ``local`` (worker processes) or ``ray``.
-        workers: Cells run at once, at most (default: ``local``, the CPU count; ``ray``,
-            as many as the cluster's CPUs take; a local Ray started here gets this many
-            CPUs).
-        address: ``ray``: the address of a running cluster (``HOST:PORT``,
-            ``ray://HOST:PORT`` or ``auto``); default a local Ray started for the sweep.
-        progress: One progress bar: cells done of all, the time left.
+        out: Its folder.
+        backend: A name in :data:`BACKENDS`.
+        workers: Cells run at once, at most (default: the CPU count; ``ray``, the cluster's).
+        address: ``ray``: a running cluster's ``HOST:PORT``, ``ray://HOST:PORT`` or
+            ``auto``; default a local Ray started for the sweep.
+        progress: Show a progress bar (labelled ``desc``).
         only: Run only the cells in these folders (relative to ``out``).
-        reports: Write ``sweep.csv``, ``summary.md``, ``sweep.png`` (and ``failures.txt``
-            where cells failed); ``sweep.toml`` is written either way.
-        desc: The progress bar's label.
+        reports: Write the reports besides ``sweep.toml``.
+        desc: The bar's label.
 
     Returns:
         :class:`SweepResult`; failed cells are in its ``failures`` (the others ran).
@@ -1036,7 +949,6 @@ def run_sweep(
     return result
 
 
-# ---------------------------------------------------------------------------- reports
 def _sweep_rows(spec: Spec, result: SweepResult) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     keys = spec.keys()
@@ -1057,11 +969,9 @@ def _hparam(value: Any) -> float | str | bool | None:
 
 
 def _sessions(spec: Spec, cells: Sequence[Cell]) -> dict[str, runs.Session]:
-    """Per cell's folder, the HParams session its seeds log once trained
-    (:class:`training.runs.Session`): the cell (its folder and its keys' values) and the
-    seed against ``hparam/late_mean_path_cm`` (``sweep.csv``'s late-epoch mean), so that
-    the sweep's folder is one TensorBoard HParams view. Every session describes the same
-    experiment: each key's domain is its values over all of the spec's cells."""
+    """Per cell's folder, its :class:`training.runs.Session`: the cell, its keys' values and
+    the seed against ``hparam/late_mean_path_cm``, each key's domain its values over all of
+    the spec's cells, so that the sweep's folder is one HParams view."""
     every = spec.cells()
     values: dict[str, list[Any]] = {"cell": [c.folder for c in every]}
     values.update({k: [_hparam(_value(c.config, k)) for c in every] for k in spec.keys()})
@@ -1192,11 +1102,9 @@ def key_unit(config: Any, key: str) -> str:
 
 
 def sweep_figure(spec: Spec, result: SweepResult) -> Any:
-    """``sweep.png``'s figure: per finished cell the late-epoch mean path length over the
-    seeds against :func:`plot_key`, one series per combination of the other varying keys.
-    A numeric key's series are lines; a categorical key's (``sensor``, ``learner``) are
-    points side by side at each value. Whiskers are the 95 % t-intervals (drawn with two
-    seeds or more, clipped at 0 m); the axis names the key's unit (:func:`key_unit`)."""
+    """``sweep.png``'s figure (``docs/sweeps.md``): the late-epoch mean path length against
+    :func:`plot_key`, one series per combination of the other varying keys, with 95 %
+    t-intervals clipped at 0 m; the axis names the key's unit (:func:`key_unit`)."""
     import matplotlib
 
     matplotlib.use("Agg")

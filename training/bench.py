@@ -106,13 +106,9 @@ def _running_others() -> int | None:
 
 
 def early_load() -> dict[str, Any]:
-    """Whether the machine is busy before the first measurement: the 1-minute load average
-    above :data:`LOAD_LIMIT`, or other processes running on a CPU now.
-
-    Returns:
-        ``load_before``, ``running_others`` (``None`` where unknown), ``busy`` and
-        ``reason`` (empty when not busy).
-    """
+    """Whether the machine is busy before the first measurement (the 1-minute load average
+    above :data:`LOAD_LIMIT`, or other processes running now): ``load_before``,
+    ``running_others`` (``None`` where unknown), ``busy`` and ``reason``."""
     before, others = _loadavg(), _running_others()
     reasons = []
     if before is not None and before > LOAD_LIMIT:
@@ -750,20 +746,17 @@ def run_bench(
         resolution: Image side of the main table (50, the paper's).
         batches: Batch sizes of the main table.
         env_sizes: Numbers of robots of the environment rates.
-        env_steps: Batched steps per environment measurement with one robot (an eighth of
-            it with more).
+        env_steps: Batched steps per environment measurement with one robot (an eighth
+            with more).
         baseline_frames: Frames the one-frame-at-a-time baselines process per repeat.
         trimesh_frames: Frames whose pixel rays the trimesh comparison casts.
         min_time: Seconds each measurement repeats for (at least 3 repeats).
         out: The scaling plot's path with ``full`` (default ``bench_scaling.png`` here).
-        full_resolutions: The extra image sides of ``full`` (batches of the main table).
-        full_batches: The extra batch sizes of ``full`` (at ``resolution``).
-        bounded_batch: Poses of ``full``'s bounded-memory measurement (4096).
-        bounded_resolution: Its image side (200).
-        bounded_chunk_pixels: Its pixel budget per chunk (``None``:
-            :data:`torchnav.sensors.CHUNK_PIXELS`, 2^20).
-        image_sizes: Numbers of robots of the image sensors' per-step costs.
-        image_steps: Batched steps per image sensor measurement.
+        full_resolutions, full_batches: The extra image sides and batch sizes of ``full``.
+        bounded_batch, bounded_resolution, bounded_chunk_pixels: Poses, image side and
+            pixels per chunk (``None``: :data:`torchnav.sensors.CHUNK_PIXELS`) of ``full``'s
+            bounded-memory measurement.
+        image_sizes, image_steps: Robots and batched steps of the image sensors' costs.
         learner_epochs: Epochs per seed of the learners' measurement.
         dqn_robots: Numbers of robots of the DQN's measurement (``None``: 1 and the
             default ``DQNConfig.num_envs``).

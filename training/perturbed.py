@@ -56,18 +56,10 @@ def learn_perturbed(
     jobs: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Every run of the protocol (module docstring), in parallel worker processes.
-
-    Args:
-        out: The output folder (created; its parent must exist).
-        epochs: Epochs per seed.
-        seeds: Seeds ``0 .. seeds - 1`` per run.
-        levels: ``{perturbation: level}`` (default :data:`MODERATE`), perturbations of
-            :data:`MODERATE`.
-        scenes: The rooms.
-        sensors: The sensors.
-        jobs: Worker processes (default: the CPU count).
-        progress: Show a progress bar.
+    """Every run of the protocol (module docstring), in parallel worker processes (``jobs``,
+    default the CPU count), into ``out`` (created; its parent must exist): ``epochs`` per
+    seed, seeds ``0 .. seeds - 1``, ``levels`` ``{perturbation: level}`` (default
+    :data:`MODERATE`) over ``scenes`` and ``sensors``; ``progress`` shows a progress bar.
 
     Returns:
         ``{(perturbation, scene, sensor): (mean, std)}`` of the last-100-epoch mean path (m)
@@ -76,8 +68,7 @@ def learn_perturbed(
     Raises:
         RunError: an unknown perturbation, an unusable ``out`` (or one holding the runs of
             other arguments), or a run that failed (once the others have finished).
-        training.runs.Interrupted: SIGINT or SIGTERM; finished runs are kept, the others
-            resume from their checkpoints when called again with the same arguments.
+        training.runs.Interrupted: SIGINT or SIGTERM (a rerun resumes).
     """
     levels = dict(MODERATE if levels is None else levels)
     unknown = [name for name in levels if name not in MODERATE]

@@ -1,18 +1,13 @@
 """Learning under perturbation: the tabular learner with perturbed stereo, flow and fused
 sensors in both rooms (``torchnav learn-perturbed``, ``docs/robustness.md``).
 
-At one moderate level of each perturbation (:data:`MODERATE`, from the robustness sweep:
-where a cue degrades but does not fail) the stereo, flow and fused learners train in the
-simple and complex rooms. The runs are the cells of the shipped spec
-``training/specs/learn-perturbed.toml`` (:data:`SPEC`), one grid per perturbation, run by
-the sweep engine (:func:`training.sweep.run_sweep`): each is a run folder of
-:func:`training.qlearning.train` (the seeds batched in one environment),
-``OUT/<perturbation>/<scene>_<sensor>/``, with its ``config.toml`` (``[perturb]`` holding
-the level). A finished run with the same configuration is reused and an interrupted one
-resumed, so a rerun after a kill continues with the runs not yet done. Then
-``OUT/summary.md`` (the mean path over the last 100 epochs per run, mean and spread over
-seeds) and ``OUT/fig4_perturbed.png`` (Fig. 4's curves, one row per perturbation, one
-column per room, one line per sensor).
+At one moderate level of each perturbation (:data:`MODERATE`: where a cue degrades but
+does not fail) the stereo, flow and fused learners train in both rooms: the cells of the
+shipped spec ``training/specs/learn-perturbed.toml`` (:data:`SPEC`), run by
+:func:`training.sweep.run_sweep` into ``OUT/<perturbation>/<scene>_<sensor>/`` (reused
+where finished, resumed where interrupted). Then ``OUT/summary.md`` (the last-100-epoch
+mean path per run over seeds) and ``OUT/fig4_perturbed.png`` (Fig. 4's curves per
+perturbation and room).
 """
 
 from __future__ import annotations
@@ -61,18 +56,10 @@ def learn_perturbed(
     jobs: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Every run of the protocol (module docstring), in parallel worker processes.
-
-    Args:
-        out: The output folder (created; its parent must exist).
-        epochs: Epochs per seed.
-        seeds: Seeds ``0 .. seeds - 1`` per run.
-        levels: ``{perturbation: level}`` (default :data:`MODERATE`), perturbations of
-            :data:`MODERATE`.
-        scenes: The rooms.
-        sensors: The sensors.
-        jobs: Worker processes (default: the CPU count).
-        progress: One progress bar: runs done of all, the time left.
+    """Every run of the protocol (module docstring), in parallel worker processes (``jobs``,
+    default the CPU count), into ``out`` (created; its parent must exist): ``epochs`` per
+    seed, seeds ``0 .. seeds - 1``, ``levels`` ``{perturbation: level}`` (default
+    :data:`MODERATE`) over ``scenes`` and ``sensors``; ``progress`` shows a progress bar.
 
     Returns:
         ``{(perturbation, scene, sensor): (mean, std)}`` of the last-100-epoch mean path (m)
@@ -81,8 +68,7 @@ def learn_perturbed(
     Raises:
         RunError: an unknown perturbation, an unusable ``out`` (or one holding the runs of
             other arguments), or a run that failed (once the others have finished).
-        training.runs.Interrupted: SIGINT or SIGTERM; finished runs are kept, the others
-            resume from their checkpoints when called again with the same arguments.
+        training.runs.Interrupted: SIGINT or SIGTERM (a rerun resumes).
     """
     levels = dict(MODERATE if levels is None else levels)
     unknown = [name for name in levels if name not in MODERATE]

@@ -513,9 +513,9 @@ def test_a_worker_node_killed_mid_sweep_has_its_cell_rerun_elsewhere(cluster, tm
     finally:
         if driver.poll() is None:
             driver.kill()
+    # Each node was training a cell when one was killed (the loop above); whether the killed
+    # worker still removes its folder depends on how fast it dies, so nothing is read there.
     assert (driver.returncode, err.decode()) == (0, "")
-    # The killed node's task never cleaned up its folder: a cell was cut short there.
-    assert len(training()) >= 1
     run_sweep(load_spec(spec), tmp_path / "local", workers=2, progress=False)
     assert _cell_files(out) == _cell_files(tmp_path / "local")
 

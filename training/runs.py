@@ -32,7 +32,7 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import Tensor
 
-from layers.checks import TorchnavError
+from layers.checks import InputError, TorchnavError
 from torchnav.config import ConfigError, SensingConfig, from_dict, to_dict
 from torchnav.envs.navigation import ACTION_NAMES
 from torchnav.io import atomic_write_bytes, atomic_write_text
@@ -618,14 +618,14 @@ class TensorBoard:
         ``charts/collided``) and the learner's ``scalars`` (``None`` values are skipped).
 
         Raises:
-            ValueError: a tag outside :attr:`NAMESPACES`.
+            InputError: a tag outside :attr:`NAMESPACES` (a ``ValueError``).
         """
         w, e = self._writers[seed], int(row["epoch"])
         for name in ("path_length_cm", "steps", "collided"):
             w.add_scalar(f"charts/{name}", row[name], e)
         for tag, value in scalars.items():
             if not tag.startswith(self.NAMESPACES):
-                raise ValueError(f"tag: expected one of {self.NAMESPACES} first, got {tag!r}")
+                raise InputError(f"tag: expected one of {self.NAMESPACES} first, got {tag!r}")
             if value is not None:
                 w.add_scalar(tag, value, e)
 
@@ -670,14 +670,14 @@ def write_hparams(
     the events files there that held only an earlier session, so that one value is final.
 
     Raises:
-        ValueError: a metric tag that does not start with ``hparam/``.
+        InputError: a metric tag that does not start with ``hparam/``.
     """
     from torch.utils.tensorboard import SummaryWriter
     from torch.utils.tensorboard.summary import hparams as hparams_summaries
 
     bad = [tag for tag in metrics if not tag.startswith("hparam/")]
     if bad:
-        raise ValueError(f"metrics: expected tags starting with 'hparam/', got {bad[0]!r}")
+        raise InputError(f"metrics: expected tags starting with 'hparam/', got {bad[0]!r}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     earlier = [p for p in folder.glob("events.out.tfevents.*") if _only_hparams(p)]

@@ -36,6 +36,7 @@ from typing import Any
 
 import tomli_w
 
+from layers.checks import InputError
 from torchnav.config import ConfigError, from_dict, set_keys, to_dict
 from torchnav.io import atomic_write_bytes, atomic_write_text, check_output_path
 from torchnav.scene import SCENES, load_scene
@@ -474,9 +475,9 @@ def t_quantile(p: float, df: int) -> float:
         (12.706, 2.228)
     """
     if not (runs.is_int(df) and df >= 1):
-        raise ValueError(f"df: expected a positive integer, got {df!r}")
+        raise InputError(f"df: expected a positive integer, got {df!r}")
     if not 0.5 <= p < 1.0:
-        raise ValueError(f"p: expected a probability in [0.5, 1), got {p!r}")
+        raise InputError(f"p: expected a probability in [0.5, 1), got {p!r}")
     target = 2.0 * p - 1.0
     lo, hi = 0.0, 1.0
     while _t_two_sided(hi, df) < target:

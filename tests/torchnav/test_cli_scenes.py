@@ -55,3 +55,17 @@ def test_estimate_images_gives_the_fused_result_of_the_scene_form(capsys, tmp_pa
     only = _json(capsys, "estimate", "--images", str(tmp_path / "im"), "--sensor", "fused",
                  "--json")  # fmt: skip
     assert only["fused"] == images["fused"] and "stereo" not in only and "flow" not in only
+
+
+def test_estimate_images_fuses_with_the_configured_widths(capsys, tmp_path):
+    """With ``--set`` tuning widths, the image set's fused result still equals the scene
+    form's ``fused-image``: both weigh the cues by the configured widths."""
+    pytest.importorskip("cv2")
+    where = ("--pose", "0", "0", "0", "--motion", "2", "0")
+    widths = ("--set", "stereo.sigma_distance=0.4", "--set", "flow.sigma_distance=0.3")
+    assert main(["render", "--scene", "l_room", *where, "--images", str(tmp_path / "im")]) == 0
+    images = _json(capsys, "estimate", "--images", str(tmp_path / "im"), *widths, "--json")
+    scene = _json(capsys, "estimate", "--scene", "l_room", *where, "--sensor", "fused-image",
+                  *widths, "--json")  # fmt: skip
+    assert images["fused"]["distances"] == pytest.approx(scene["fused-image"]["distances"])
+    assert images["fused"]["confidence"] == pytest.approx(scene["fused-image"]["confidence"])

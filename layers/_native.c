@@ -284,26 +284,65 @@ static double yaw_by_rows(const tn_flow *s, const uint8_t *ok, double om, double
     return readout(curve, b->bank, nk, k, 0, 0.0, NULL, NULL);
 }
 
-/* eq. 9 over every valid pixel (layers.flow.yaw_curve_kernel): the residual a = ydot x - xdot y
- * of each pixel against f y omega_k, for every bank entry */
+/* eq. 9 over every valid pixel (layers.flow.yaw_curve_kernel): the residual
+ * u_k = a - f y omega_k of each pixel (a = ydot x - xdot y) tuned for every bank entry k and
+ * averaged. Along the uniform bank u falls by d = f y step an entry, so g_k = exp(-scale u_k^2)
+ * follows g_{k+1} = g_k r_k, r_{k+1} = r_k exp(-2 scale d^2): exact exponentials at every
+ * YAW_ANCHOR-th entry, the recurrence between, vectorised over the pixels (within about
+ * 1e-13 relative of the direct evaluation; 15 exps a pixel instead of the bank's 101). A
+ * pixel whose anchor lies below the normal range, where the recurrence would start from a
+ * rounded value, is evaluated directly in that block (work: [5 np], low: [np]). */
+#define YAW_ANCHOR 16
+#define EXP_NORMAL (-708.0) /* exp of at least this is a normal double */
 static double yaw_full(const tn_flow *s, const double *fx, const double *fy_flow,
-                       const uint8_t *ok, double *curve, double *a /* scratch [h w] */,
-                       double *e /* scratch [h w] */) {
+                       const uint8_t *ok, double *curve, double *work, int64_t *low) {
     const tn_bank *b = &s->yaw;
     int64_t np = s->h * s->w, nk = b->n, total = 0;
-    for (int64_t q = 0; q < np; q++) {
-        total += ok[q];
-        a[q] = ok[q] ? fy_flow[q] * s->x[q] - fx[q] * s->y[q] : 0.0;
-    }
-    double inv = 1.0 / (double)(total > 1 ? total : 1);
+    double *restrict a = work, *restrict g = a + np, *restrict r = g + np;
+    double *restrict qv = r + np, *restrict wb = qv + np;
     const double *restrict fyg = s->fy;
-    for (int64_t j = 0; j < nk; j++) {
-        double om = b->bank[j], part = 0.0;
+    for (int64_t i = 0; i < np; i++) {
+        total += ok[i];
+        a[i] = ok[i] ? fy_flow[i] * s->x[i] - fx[i] * s->y[i] : 0.0;
+    }
+    double inv = 1.0 / (double)(total > 1 ? total : 1), gfloor = exp(s->floor);
 #pragma omp simd
-        for (int64_t q = 0; q < np; q++) e[q] = gauss(a[q] - fyg[q] * om, b->scale, s->floor);
-        for (int64_t q = 0; q < np; q++)
-            if (ok[q]) part += e[q] * inv;
-        curve[j] = part > s->drop ? part : 0.0;
+    for (int64_t i = 0; i < np; i++) {
+        double d = fyg[i] * b->step;
+        qv[i] = exp(-2.0 * b->scale * d * d);
+    }
+    for (int64_t j0 = 0; j0 < nk; j0 += YAW_ANCHOR) {
+        int64_t j1 = j0 + YAW_ANCHOR < nk ? j0 + YAW_ANCHOR : nk, nlow = 0;
+        double om0 = b->bank[j0], om1 = b->bank[j0 + 1 < nk ? j0 + 1 : j0];
+#pragma omp simd
+        for (int64_t i = 0; i < np; i++) {
+            double u0 = a[i] - fyg[i] * om0, u1 = a[i] - fyg[i] * om1;
+            double e0 = log_gauss(u0, b->scale, 0);
+            wb[i] = e0;
+            g[i] = exp(e0 < EXP_NORMAL ? EXP_NORMAL : e0);
+            r[i] = exp(b->scale * (u0 - u1) * (u0 + u1)); /* exp(e_1 - e_0) */
+        }
+        for (int64_t i = 0; i < np; i++) {
+            int below = !(wb[i] >= EXP_NORMAL);
+            if (ok[i] && below) low[nlow++] = i;
+            if (!ok[i] || below) g[i] = r[i] = 0.0;
+            wb[i] = ok[i] && !below ? inv : 0.0;
+        }
+        for (int64_t j = j0; j < j1; j++) {
+            double part = 0.0;
+#pragma omp simd reduction(+ : part)
+            for (int64_t i = 0; i < np; i++) {
+                double v = g[i];
+                part += (v > gfloor ? v : gfloor) * wb[i];
+                g[i] = v * r[i];
+                r[i] *= qv[i];
+            }
+            for (int64_t t = 0; t < nlow; t++) {
+                int64_t i = low[t];
+                part += gauss(a[i] - fyg[i] * b->bank[j], b->scale, s->floor) * inv;
+            }
+            curve[j] = part > s->drop ? part : 0.0;
+        }
     }
     return readout(curve, b->bank, nk, b->k, 0, 0.0, NULL, NULL);
 }
@@ -503,7 +542,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
             fyv[q] = okq ? in_y[q] : 0.0;
         }
         double om_e = omega_rows ? yaw_by_rows(s, ok0, omega_rows[b], yaw_curve, pos)
-                                 : yaw_full(s, fx, fyv, ok0, yaw_curve, xt, yt);
+                                 : yaw_full(s, fx, fyv, ok0, yaw_curve, xt, pos);
         translational_flow(s, fx, fyv, ok0, om_e, xt, yt, ok);
         reciprocal_depth_map(s, np, xt, yt, ok, tnorm, mag, work, pos);
         segment(h, w, mag, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);

@@ -59,9 +59,11 @@ __all__ = [
     "Spec",
     "SweepResult",
     "cell_rows",
+    "difference_ci",
     "field_doc",
     "key_unit",
     "load_spec",
+    "mean_ci",
     "native_stderr_to",
     "plot_key",
     "run_sweep",
@@ -488,15 +490,44 @@ def t_quantile(p: float, df: int) -> float:
     return 0.5 * (lo + hi)
 
 
-def _mean_ci(values: Sequence[float]) -> tuple[float, float | None]:
+def mean_ci(values: Sequence[float]) -> tuple[float, float | None]:
     """The mean and the 95 % confidence interval's half width (Student's t over the values'
-    sample standard deviation; ``None`` for one value)."""
+    sample standard deviation; ``None`` for one value).
+
+    Example:
+        >>> mean, half = mean_ci([1.0, 2.0, 3.0])  # t(0.975, 2) = 4.303, sd 1, n 3
+        >>> mean, round(half, 3)
+        (2.0, 2.484)
+    """
     n = len(values)
     mean = sum(values) / n
     if n < 2:
         return mean, None
     sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
     return mean, t_quantile(0.975, n - 1) * sd / math.sqrt(n)
+
+
+def difference_ci(a: Sequence[float], b: Sequence[float]) -> tuple[float, float | None]:
+    """``mean(a) - mean(b)`` and the half width of its 95 % interval: Welch's standard error
+    with ``min(len(a), len(b)) - 1`` degrees of freedom (the conservative choice); ``None``
+    where either has one value.
+
+    Example:
+        >>> diff, half = difference_ci([1.0, 2.0, 3.0], [0.0, 0.0, 0.0])  # se = 1 / sqrt(3)
+        >>> diff, round(half, 3)
+        (2.0, 2.484)
+    """
+    diff = mean_ci(a)[0] - mean_ci(b)[0]
+    n = min(len(a), len(b))
+    if n < 2:
+        return diff, None
+
+    def var(v: Sequence[float]) -> float:
+        m = sum(v) / len(v)
+        return sum((x - m) ** 2 for x in v) / (len(v) - 1)
+
+    se = math.sqrt(var(a) / len(a) + var(b) / len(b))
+    return diff, t_quantile(0.975, n - 1) * se
 
 
 def cell_rows(metrics: Sequence[Mapping[str, Any]], late_epochs: int) -> list[dict[str, Any]]:
@@ -998,9 +1029,9 @@ def _cell_stats(result: SweepResult) -> dict[str, dict[str, tuple[float, float |
         rows = [r for r in result.rows if r["cell"] == cell.folder]
         if rows:
             stats[cell.folder] = {
-                "late": _mean_ci([r["late_mean_path_cm"] / 100 for r in rows]),
-                "final": _mean_ci([r["final_path_cm"] / 100 for r in rows]),
-                "collisions": _mean_ci([float(r["collisions"]) for r in rows]),
+                "late": mean_ci([r["late_mean_path_cm"] / 100 for r in rows]),
+                "final": mean_ci([r["final_path_cm"] / 100 for r in rows]),
+                "collisions": mean_ci([float(r["collisions"]) for r in rows]),
             }
     return stats
 

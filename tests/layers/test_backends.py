@@ -4,7 +4,8 @@
   invalid pixels, in float64 and float32 (the property over the whole configuration space
   is in ``tests/test_properties.py``).
 - The crop: distances from the columns alone equal those of the whole image.
-- Eq. 9 by rows for analytic flow equals eq. 9 over every pixel.
+- Eq. 9 by rows for analytic flow equals eq. 9 over every pixel; eq. 9 over every pixel
+  for yaw rates beyond the bank.
 - Batched equals single; empty batches; ``auto``'s rule; bad names and gradients.
 - The modules on the ``meta`` device (shape inference: nothing is read back).
 """
@@ -67,6 +68,13 @@ def test_the_crop_reads_what_the_whole_image_reads(fig3, grid, focal, backend):
     torch.testing.assert_close(got, stereo(d, v).distances, rtol=1e-9, atol=1e-12)
 
 
+def _moving_flow(x, y, focal, vt, depth, omega):
+    """Eq. 3's flow of translational speeds ``vt`` ``(B,)`` at ``depth`` ``(B, H, W)`` and yaw
+    rates ``omega`` ``(B,)``."""
+    trans = (vt.view(-1, 1, 1).double() / depth).unsqueeze(1) * torch.stack([x, y])
+    return trans + rotational_flow(x, y, focal, omega)
+
+
 @pytest.mark.parametrize("backend", TESTED)
 def test_eq9_by_rows_equals_eq9_over_every_pixel(grid, focal, backend):
     x, y = grid
@@ -76,14 +84,35 @@ def test_eq9_by_rows_equals_eq9_over_every_pixel(grid, focal, backend):
     vt = torch.rand(n, generator=gen, dtype=torch.float64) * 4
     depth = torch.where(y > 0.02, focal * 10 / y.clamp(min=1e-3), torch.full_like(y, 40.0))
     depth = depth.clamp(max=40.0) + 5 * torch.rand(n, 50, 50, generator=gen, dtype=torch.float64)
-    flow = (vt.view(-1, 1, 1) / depth).unsqueeze(1) * torch.stack([x, y])
-    flow = flow + rotational_flow(x, y, focal, omega)
+    flow = _moving_flow(x, y, focal, vt, depth, omega)
     valid = torch.rand(n, 50, 50, generator=gen) > 0.05
     model = FlowPerception(x, y, focal)
     rows = model.distances(flow, valid, backend=backend, analytic_yaw_rate=omega)
     full = model.distances(flow, valid, backend=backend)
     torch.testing.assert_close(rows, full, rtol=1e-9, atol=1e-12)
     torch.testing.assert_close(rows, model(flow, valid).distances, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", TESTED)
+def test_eq9_over_every_pixel_with_yaw_rates_beyond_the_bank(grid, focal, backend):
+    # The top rows turn at 250-300 deg/frame, beyond the bank's 100: their tuning is below
+    # the normal range at some bank entries and above exp_floor at others (the native
+    # backend's recurrence along the bank restarts from direct exponentials there).
+    x, y = grid
+    depth = 20 + 10 * torch.rand(4, 50, 50, generator=torch.Generator().manual_seed(3))
+    omega = torch.deg2rad(torch.tensor([20.0, -36.0, 50.0, 6.0], dtype=torch.float64))
+    fast = torch.deg2rad(torch.tensor([250.0, -280.0, 300.0, 260.0], dtype=torch.float64))
+    flow = _moving_flow(x, y, focal, torch.full((4,), 1.5), depth.double(), omega)
+    flow[..., :15, :] = _moving_flow(x, y, focal, torch.full((4,), 1.5), depth.double(), fast)[
+        ..., :15, :
+    ]
+    model, plan = FlowPerception(x, y, focal), FlowPerception(x, y, focal).plan
+    a = (flow[:, 1] * x - flow[:, 0] * y).reshape(4, -1, 1)
+    e = -plan.yaw.scale * (a - (focal * y).reshape(1, -1, 1) * plan.yaw.bank) ** 2
+    assert ((e < -708).any(-1) & (e > -600).any(-1)).any()  # the premise
+    valid = torch.ones(4, 50, 50, dtype=torch.bool)
+    got = model.distances(flow, valid, backend=backend)
+    torch.testing.assert_close(got, model(flow, valid).distances, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("backend", ["reference", *TESTED])

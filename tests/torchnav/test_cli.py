@@ -1409,3 +1409,25 @@ def test_learn_perturbed_runs_and_reuses_finished_runs(tmp_path):
     again = learn_perturbed(tmp_path / "lp", epochs=2, seeds=1, levels=levels,
                             scenes=("simple",), jobs=1, progress=False)  # fmt: skip
     assert again == first
+
+
+def test_learn_perturbed_report_reads_the_finished_runs(capsys, tmp_path):
+    """``--report`` trains nothing: the finished runs are printed, the others "not run"."""
+    from training.perturbed import learn_perturbed
+
+    lp = tmp_path / "lp"
+    learn_perturbed(lp, epochs=2, seeds=2, levels={"pitch_deg": 5.0}, scenes=("simple",),
+                    sensors=("stereo",), jobs=1, progress=False)  # fmt: skip
+    (lp / "summary.md").unlink()
+    before = {p.relative_to(lp) for p in lp.rglob("*")}
+    args = ("learn-perturbed", "--out", str(lp), "--epochs", "2", "--seeds", "2", "--report")
+    code, out, err = run_cli(capsys, *args)
+    assert code == 0, err
+    assert out.splitlines()[0].startswith("pitch_deg            simple   stereo  mean path")
+    assert len(out.splitlines()) == 2  # the one finished run, then "wrote"
+    summary = (lp / "summary.md").read_text()
+    assert summary.count("not run |") == 6 * 2 * 3 - 1  # every other perturbation, room, sensor
+    assert {p.relative_to(lp) for p in lp.rglob("*")} == {*before, Path("summary.md")}
+    code, out, err = run_cli(capsys, "learn-perturbed", "--out", str(tmp_path / "x"), "--report")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "out: expected a folder of learn-perturbed runs" in err

@@ -30,6 +30,7 @@ from training.sweep import (
     BACKENDS,
     Spec,
     SweepResult,
+    difference_ci,
     field_doc,
     get_backend,
     key_unit,
@@ -546,7 +547,7 @@ def test_reproduce_runs_its_spec_and_equals_direct_runs(tmp_path):
 
 
 def test_learn_perturbed_runs_are_ordinary_runs(tmp_path):
-    from training.perturbed import learn_perturbed
+    from training.perturbed import learn_perturbed, perturbed_spec, report
 
     out = tmp_path / "lp"
     result = learn_perturbed(out, epochs=2, seeds=2, levels={"dropout": 0.15},
@@ -559,7 +560,36 @@ def test_learn_perturbed_runs_are_ordinary_runs(tmp_path):
         got = (out / "dropout" / "simple_fused" / name).read_bytes()
         assert got == (tmp_path / "direct" / name).read_bytes()
     summary = (out / "summary.md").read_text()
-    assert "fused >= best single" in summary and "| dropout | 0.15 | simple |" in summary
+    assert "fused vs better cue" in summary and "| dropout | 0.15 | simple |" in summary
     assert (out / "fig4_perturbed.png").read_bytes()[:4] == b"\x89PNG"
+    # the verdict is the interval of the difference of the per-seed means (here: 2 epochs)
+    per_seed = {}
+    for sensor in ("stereo", "fused"):
+        rows = read_metrics(out / "dropout" / f"simple_{sensor}" / "metrics.csv")
+        per_seed[sensor] = [
+            sum(float(r["path_length_cm"]) for r in rows if int(r["seed"]) == s) / 200
+            for s in (0, 1)
+        ]  # fmt: skip
+    diff, half = difference_ci(per_seed["fused"], per_seed["stereo"])
+    verdict, got_diff, got_half = result["verdicts"][("dropout", "simple")]
+    assert (got_diff, got_half) == pytest.approx((diff, half))
+    assert verdict == ("better" if diff > half else "worse" if diff < -half else "equal")
+    assert f"| {verdict} ({diff:+.2f} ± {half:.2f}) |" in summary
     with pytest.raises(RunError, match="levels: unknown perturbation 'fog'"):
         learn_perturbed(out, levels={"fog": 1.0})
+    # a run not finished reads "not run", and the report is written all the same
+    (out / "dropout" / "simple_fused" / "run.json").unlink()
+    spec = perturbed_spec(2, 2, {"dropout": 0.15}, ("simple",), ("stereo", "fused"))
+    partial = report(out, spec)
+    assert set(partial["runs"]) == {("dropout", "simple", "stereo")} and not partial["verdicts"]
+    assert "| not run |" in (out / "summary.md").read_text()
+    with pytest.raises(RunError, match="out: expected a folder of learn-perturbed runs"):
+        report(tmp_path / "direct", spec)
+
+
+def test_difference_ci_is_antisymmetric_and_needs_two_values():
+    a, b = [10.0, 12.0, 11.0, 13.0], [9.0, 9.5, 11.0]
+    diff, half = difference_ci(a, b)
+    assert difference_ci(b, a) == pytest.approx((-diff, half))
+    assert diff == pytest.approx(11.5 - 9.833333333333334)
+    assert difference_ci([1.0], a) == (1.0 - 11.5, None)

@@ -11,7 +11,8 @@ HELP = "stereo, flow and fused learners under each perturbation"
 DESCRIPTION = (
     "Train the stereo, flow and fused learners under one moderate level of each "
     "perturbation into DIR (one run per perturbation, scene and sensor), then write "
-    "summary.md and fig4_perturbed.png. Rerunning the same command reuses the finished runs."
+    "summary.md and fig4_perturbed.png. Rerunning the same command reuses the finished runs; "
+    "--report writes the summary and the figure of the runs finished so far without training."
 )
 
 
@@ -22,17 +23,22 @@ def add_arguments(lp: argparse.ArgumentParser) -> None:
     add_count(lp, "--seeds", 4, "seeds per run")
     add_count(lp, "--jobs", None, "worker processes", "default: CPU count")
     add_quiet(lp)
+    lp.add_argument("--report", action="store_true",
+                    help="only write summary.md and fig4_perturbed.png from the runs finished "
+                    "in DIR (the others read \"not run\"); trains nothing")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
     """Train the runs and print each one's mean path; 0."""
-    from training.perturbed import learn_perturbed
+    from training.perturbed import learn_perturbed, perturbed_spec, report
     from training.runs import Interrupted, RunError
 
     try:
-        result = learn_perturbed(
-            args.out, epochs=args.epochs, seeds=args.seeds, jobs=args.jobs, progress=not args.quiet
-        )
+        if args.report:
+            result = report(args.out, perturbed_spec(args.epochs, args.seeds))
+        else:
+            result = learn_perturbed(args.out, epochs=args.epochs, seeds=args.seeds,
+                                     jobs=args.jobs, progress=not args.quiet)  # fmt: skip
     except RunError as err:
         raise CliError(str(err)) from None
     except Interrupted as stop:
@@ -40,8 +46,8 @@ def run(args: argparse.Namespace) -> int:
                    f"--seeds={args.seeds}"] + ["--quiet"] * args.quiet  # fmt: skip
         command += [f"--jobs={args.jobs}"] * (args.jobs is not None)
         return interrupted(stop, "finished runs are kept, the others checkpointed", command)
-    for (name, scene, sensor), (mean, std) in result["runs"].items():
-        print(f"{name:<20} {scene:<8} {sensor:<7} mean path (last 100 epochs) {mean:6.2f} m "
-              f"+- {std:.2f}")  # fmt: skip
+    for (name, scene, sensor), (mean, half) in result["runs"].items():
+        ci = "" if half is None else f" +- {half:.2f} (95 % t)"
+        print(f"{name:<20} {scene:<8} {sensor:<7} mean path (last 100 epochs) {mean:6.2f} m{ci}")
     print(f"wrote {args.out}")
     return 0

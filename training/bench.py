@@ -371,6 +371,38 @@ def _image_sensor_costs(
     return out
 
 
+def _perturbed_costs(
+    scene_name: str, sizes: Sequence[int], steps: int, min_time: float, progress: bool
+) -> dict[str, Any]:
+    """Milliseconds per robot step of the stereo, flow and fused sensors on the native
+    backend where it builds, unperturbed (``none``) and at each perturbation's moderate level
+    (:data:`training.perturbed.MODERATE`), per number of robots; and ``ratio``: each over
+    the unperturbed step of the same sensor and ``N``."""
+    from torchnav.envs.navigation import NavigationEnv
+    from torchnav.perturb import PerturbConfig
+    from training.perturbed import MODERATE, SENSORS
+
+    conditions = {"none": PerturbConfig()}
+    for key, level in MODERATE.items():
+        one: dict[str, Any] = {key: level}
+        conditions[key] = dataclasses.replace(PerturbConfig(), **one)
+    costs: dict[str, dict[str, dict[str, float]]] = {}
+    ratio: dict[str, dict[str, dict[str, float]]] = {}
+    for sensor in SENSORS:
+        costs[sensor], ratio[sensor] = {}, {}
+        for name, perturb in conditions.items():
+            costs[sensor][name] = {}
+            for n in sizes:
+                env = NavigationEnv(scene_name, sensor, num_envs=n, seed=0, perturb=perturb)
+                count = max(1, steps if n == 1 else steps // 8)
+                costs[sensor][name][str(n)] = 1000.0 * _seconds_per_step(env, count, min_time) / n
+            if name != "none":
+                ratio[sensor][name] = {n: v / costs[sensor]["none"][n]
+                                       for n, v in costs[sensor][name].items()}  # fmt: skip
+        _log_sizes(progress, f"{sensor} unperturbed", costs[sensor]["none"], 3, "ms per robot step")
+    return {"ms": costs, "ratio": ratio}
+
+
 def _learner_rates(
     scene_name: str, epochs: int, dqn_robots: Sequence[int] | None, progress: bool
 ) -> dict[str, Any]:
@@ -762,12 +794,15 @@ def run_bench(
             default ``DQNConfig.num_envs``).
         on_table: Called with ``(name, result so far)`` as soon as each part is measured:
             ``"start"`` (before any measurement, with ``early_load``: :func:`early_load`),
-            ``"perception"``, ``"env"``, ``"image_sensors"``, ``"learners"``, ``"done"``.
+            ``"perception"``, ``"env"``, ``"perturbed"``, ``"image_sensors"``,
+            ``"learners"``, ``"done"``.
 
     Returns:
         ``render``, ``render_mesh`` (batch -> frames/s), ``stereo`` and ``flow`` (backend ->
         batch -> frames/s), ``baseline`` (``loop`` and ``vectorized`` -> frames/s),
         ``ratio``, ``exp_bound``, ``env`` (backend -> sensor -> robots -> robot steps/s),
+        ``perturbed`` (``ms``: sensor -> ``none`` or perturbation -> robots -> ms per
+        robot step at the moderate level; ``ratio``: each over ``none``),
         ``image_sensors`` (sensor -> robots -> ms per robot step, or ``skipped``),
         ``learners`` (``tabular`` and ``dqn`` -> robots -> steps and steps/s),
         ``trimesh``, ``load``, ``native``, ``threads``, ``machine``, ``settings`` and, with
@@ -798,6 +833,9 @@ def run_bench(
         b: _env_rates(scene, env_sizes, env_steps, min_time, progress, b) for b in env_backends
     }
     report("env", result)
+    _log(progress, "  perturbed sensors ...")
+    result["perturbed"] = _perturbed_costs(scene, env_sizes, env_steps, min_time, progress)
+    report("perturbed", result)
     _log(progress, "  image sensors ...")
     result["image_sensors"] = _image_sensor_costs(
         scene, image_sizes, image_steps, min_time, progress

@@ -27,6 +27,7 @@ from training.baselines import (
     VectorizedStereo,
     render_frame,
 )
+from training.perturbed import MODERATE
 
 CAM = Camera()
 DIRS = (60.0, 0.0, -60.0)
@@ -145,6 +146,13 @@ def test_run_bench_tiny_report_has_its_keys(tmp_path) -> None:
         assert set(r["image_sensors"]) == set(IMAGE_SENSOR_NAMES)
         for costs in r["image_sensors"].values():
             assert set(costs) == {"1"} and all(v > 0 for v in costs.values())
+    perturbed = r["perturbed"]
+    assert set(perturbed["ms"]) == {"stereo", "flow", "fused"}
+    for sensor, table in perturbed["ms"].items():
+        assert set(table) == {"none", *MODERATE}
+        assert all(set(v) == {"1", "2"} for v in table.values())
+        for name, ratios in perturbed["ratio"][sensor].items():
+            assert ratios == {n: table[name][n] / table["none"][n] for n in ("1", "2")}
     for rates in r["env"].values():
         assert set(rates) == {"gt", "stereo", "flow", "fused"}
         assert all(set(v) == {"1", "2"} for v in rates.values())
@@ -264,11 +272,12 @@ def test_cli_bench_prints_each_table_as_it_is_measured(monkeypatch, capsys) -> N
     assert main(["bench"]) == 0
     out = dict(parts)
     assert [name for name, _ in parts] == [
-        "start", "perception", "env", "image_sensors", "learners", "done"
+        "start", "perception", "env", "perturbed", "image_sensors", "learners", "done"
     ]  # fmt: skip
     assert out["start"].startswith("threads 1, ")
     assert "render" in out["perception"] and "stereo numpy" in out["perception"]
     assert "robot steps/s" in out["env"] and "frames/s" not in out["env"]
+    assert "env flow unperturbed" in out["perturbed"] and "pitch_deg" in out["perturbed"]
     assert "tabular, 4 seeds" in out["learners"]
     assert "ratios" in out["done"]
 

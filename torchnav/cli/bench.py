@@ -83,6 +83,8 @@ def print_table(name: str, result: dict[str, Any]) -> None:
                 print(
                     f"env {sensor} ({backend})".ljust(24) + f" robot steps/s  {_rates(rates, 'N=')}"
                 )
+    elif name == "perturbed":
+        _print_perturbed(result["perturbed"])
     elif name == "image_sensors":
         _print_image_sensors(result["image_sensors"])
     elif name == "learners":
@@ -90,6 +92,17 @@ def print_table(name: str, result: dict[str, Any]) -> None:
     elif name == "done":
         _print_verdict(result)
     sys.stdout.flush()
+
+
+def _print_perturbed(perturbed: dict[str, Any]) -> None:
+    """ms per robot step of each sensor unperturbed, and each moderate perturbation's cost
+    over it (the levels of ``learn-perturbed``)."""
+    for sensor, table in perturbed["ms"].items():
+        base = ", ".join(f"N={n}: {v:.3f}" for n, v in table["none"].items())
+        print(f"env {sensor} unperturbed".ljust(24) + f" ms per robot step  {base}")
+        for name, ratios in perturbed["ratio"][sensor].items():
+            figures = ", ".join(f"N={n}: {v:.2f}x" for n, v in ratios.items())
+            print(f"  {name}".ljust(24) + f" over unperturbed  {figures}")
 
 
 def _print_image_sensors(images: dict[str, Any]) -> None:

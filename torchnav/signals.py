@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from layers.checks import InputError, InputTypeError, ShapeError, as_tensor, check_shape
+from layers.flow import rotational_flow_kernel
 
 __all__ = [
     "ShapeError", "SignalError", "curvilinear_flow", "curvilinear_flow_kernel", "disparity",
@@ -334,13 +335,12 @@ def curvilinear_flow_kernel(
 ) -> Tensor:  # fmt: skip
     """Eq. 3, :func:`curvilinear_flow` on trusted inputs (``vz``, ``om``: ``(B,)`` in the
     depth's dtype; ``x``, ``y`` ``(H, W)`` or ``(B, H, W)``): the one statement of eq. 3's
-    flow, which the renderers call."""
+    flow, which the torch renderers call: ``V (x, y)`` plus the rotational part of the
+    template model's own :func:`layers.flow.rotational_flow_kernel`."""
     inv, usable = _safe_inverse(depth, valid)
     big_v = _scaled_inverse(inv, vz, om, a)
-    omega = om[:, None, None]
-    xdot = big_v * x - omega * (f * f + x * x) / f
-    ydot = big_v * y - omega * x * y / f
-    flow = torch.stack([xdot, ydot], dim=1)
+    rotation = rotational_flow_kernel(f * f + x * x, x * y, f, om)
+    flow = torch.stack([big_v * x, big_v * y], dim=1) + rotation
     return torch.where(usable[:, None], flow, torch.zeros_like(flow))
 
 

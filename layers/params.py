@@ -25,8 +25,8 @@ from layers.checks import ConfigError, InputError, check_choice, check_int, chec
 from layers.tuning import Bank
 
 __all__ = [
-    "DEFAULT_DIRECTIONS_DEG", "DEFAULT_MOUNT_HEIGHT", "NO_GROUND_RULES", "SD_FLOW", "FlowParams",
-    "SegmentationParams", "StereoParams",
+    "CALIBRATIONS", "DEFAULT_DIRECTIONS_DEG", "DEFAULT_MOUNT_HEIGHT", "NO_GROUND_RULES", "SD_FLOW",
+    "FlowParams", "SegmentationParams", "StereoParams",
 ]  # fmt: skip
 
 #: The paper's visual directions ``beta = (+60, 0, -60)`` deg, positive to the camera's right.
@@ -35,6 +35,11 @@ DEFAULT_DIRECTIONS_DEG: tuple[float, float, float] = (60.0, 0.0, -60.0)
 #: The camera's mount height ``hcam`` in cm that the flow models assume by default (Table 1):
 #: the default of every ``hcam`` argument, and of ``torchnav``'s camera.
 DEFAULT_MOUNT_HEIGHT: float = 10.0
+
+#: The stereo sensor's camera calibration (:attr:`StereoParams.calibration`): ``none`` (the
+#: paper's level camera) or ``ground-plane`` (the pitch estimated from the ground's disparity,
+#: :mod:`layers.calibration`).
+CALIBRATIONS: tuple[str, ...] = ("none", "ground-plane")
 
 #: What eq. 12 reports for a frame without ground pixels (:attr:`FlowParams.no_ground`).
 NO_GROUND_RULES: tuple[str, ...] = ("bound", "far")
@@ -103,9 +108,33 @@ class StereoParams:
     neighbors: int = 1
     """Read-out width: bank entries on each side of the argmax in the weighted mean
     (``0`` is a plain argmax)."""
+    calibration: str = "none"
+    """The camera's pitch before the templates (:data:`CALIBRATIONS`): ``none`` assumes a
+    level camera (the paper); ``ground-plane`` estimates the pitch from the ground's
+    disparity and levels the map first (:mod:`layers.calibration`, ``docs/model.md`` §3.11)."""
+    calibration_band: float = 0.5
+    """Ground pixels for the pitch estimate: the vertical disparity gradient within this
+    share of the level ground's ``b / hcam`` (both one-sided differences), in ``(0, 1)``."""
+    calibration_max_pitch_deg: float = 20.0
+    """Ground pixels for the pitch estimate: the disparity within the ground line of a pitch
+    of at most this many degrees."""
+    calibration_min_pixels: int = 20
+    """Ground pixels a frame needs for a pitch estimate; with fewer the last one holds."""
 
     def __post_init__(self) -> None:
-        _validate(self, ("baseline", "sigma_distance"), ("neighbors",), {"distance_bank": "log"})
+        _validate(self, ("baseline", "sigma_distance", "calibration_max_pitch_deg"),
+                  ("neighbors",), {"distance_bank": "log"})  # fmt: skip
+        try:
+            check_int("calibration_min_pixels", self.calibration_min_pixels, minimum=2)
+            check_choice("calibration", self.calibration, CALIBRATIONS)
+            band = check_positive("calibration_band", self.calibration_band)
+        except InputError as err:
+            raise ConfigError(str(err)) from None
+        if band >= 1:
+            raise ConfigError(f"calibration_band: expected a share in (0, 1), got {band}")
+        if self.calibration_max_pitch_deg >= 60:
+            raise ConfigError("calibration_max_pitch_deg: expected degrees in (0, 60), got "
+                              f"{self.calibration_max_pitch_deg}")  # fmt: skip
 
 
 @dataclass(frozen=True)

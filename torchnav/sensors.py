@@ -47,6 +47,7 @@ from layers import (
     StereoPerception,
     StereoResult,
 )
+from layers.calibration import GroundPlaneCalibration
 from layers.checks import ConfigError, InputError, as_tensor, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
@@ -68,7 +69,8 @@ from torchnav.signals import curvilinear_flow, disparity, pitched_curvilinear_fl
 __all__ = [
     "ANALYTIC_SENSOR_NAMES", "CHUNK_PIXELS", "IMAGE_SENSOR_NAMES", "MAX_HEADING_DEG",
     "SENSOR_NAMES", "AnalyticSource", "FlowEstimate", "FlowSensor", "FusedEstimate", "FusedSensor",
-    "Fusion", "GroundTruthSensor", "StereoEstimate", "StereoSensor", "TemplateSensor",
+    "Fusion", "GroundTruthSensor", "SensorMemory", "StereoEstimate", "StereoSensor",
+    "TemplateSensor",
     "check_poses_in_scene", "chunk_frames", "estimate_poses", "fuse_estimates", "make_sensor",
     "poses_tensor", "render_signals"
 ]  # fmt: skip
@@ -319,6 +321,54 @@ class AnalyticSource:
         return self.from_depth(depth, valid, forward_speed, yaw_rate), valid
 
 
+class SensorMemory:
+    """What a sensor keeps from one frame to the next, one entry per robot: the stereo
+    sensor's last pitch estimate under ``calibration = "ground-plane"`` (rad; NaN: none
+    yet, a level camera holds). :class:`torchnav.envs.NavigationEnv` keeps one per run,
+    forgets a robot's entry when the robot restarts, and saves it in its ``state_dict``.
+
+    Args:
+        n: The robots.
+    """
+
+    def __init__(self, n: int) -> None:
+        self.values = torch.full((int(n),), math.nan, dtype=torch.float64)
+        self.rows: list[int] | None = None
+
+    def select(self, rows: Sequence[int]) -> SensorMemory:
+        """The entries of ``rows`` (the same storage: :meth:`set` writes through)."""
+        out = SensorMemory.__new__(SensorMemory)
+        out.values, out.rows = self.values, [int(r) for r in rows]
+        return out
+
+    def get(self) -> Tensor:
+        """The entries ``(N,)``."""
+        return self.values.clone() if self.rows is None else self.values[self.rows]
+
+    def set(self, values: Tensor) -> None:
+        """Replace the entries with ``values`` ``(N,)``."""
+        if self.rows is None:
+            self.values.copy_(values.to(self.values))
+        else:
+            self.values[self.rows] = values.to(self.values)
+
+    def forget(self, rows: Sequence[int]) -> None:
+        """Clear the entries of ``rows`` (robots that restart)."""
+        self.values[[int(r) for r in rows]] = math.nan
+
+    def state_dict(self) -> dict[str, Any]:
+        """The entries (for checkpoints)."""
+        return {"values": self.values.clone()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        values = state["values"]
+        if values.shape != self.values.shape:
+            raise InputError(f"state: expected {self.values.numel()} sensor memory entries, "
+                             f"got {values.numel()}")  # fmt: skip
+        self.values = values.to(torch.float64).clone()
+
+
 class TemplateSensor:
     """A source, its transforms and a template pipeline: ``source -> transforms ->
     pipeline -> (distances, confidences)`` (the module docstring).
@@ -335,6 +385,8 @@ class TemplateSensor:
 
     #: The per-pose fields :meth:`estimate` keeps.
     estimate_type: type = StereoEstimate
+    #: Whether the sensor keeps a :class:`SensorMemory` from frame to frame.
+    stateful: bool = False
 
     def __init__(
         self, source: AnalyticSource, transforms: Sequence[SignalTransform], module: Any,
@@ -363,9 +415,15 @@ class TemplateSensor:
         return None, None
 
     def _distances(
-        self, signal: Tensor, valid: Tensor, yaw_rate: Tensor | None, confidence: bool
-    ) -> Tensor | tuple[Tensor, Tensor]:
+        self, signal: Tensor, valid: Tensor, yaw_rate: Tensor | None, confidence: bool,
+        memory: SensorMemory | None = None,
+    ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
         raise NotImplementedError
+
+    def _template_input(self, signal: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+        """The whole-image map the reference pipeline reads, and its validity (a frame on
+        its own, no memory)."""
+        return signal, valid
 
     def _transformed(
         self, signal: Tensor, valid: Tensor, n: int, streams: PerturbStreams | None,
@@ -379,19 +437,22 @@ class TemplateSensor:
     def __call__(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
         *, streams: PerturbStreams | None = None, confidence: bool = False,
+        memory: SensorMemory | None = None,
     ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
         """Distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion ``(v, omega)``
         (the stereo sensor does not use it).
 
         ``streams``: each pose's perturbation streams (default :func:`torchnav.perturb.
-        frame_streams`); with ``confidence``, ``(distances, confidences)``.
+        frame_streams`); with ``confidence``, ``(distances, confidences)``; ``memory``: each
+        pose's :class:`SensorMemory` entry, read and updated (a :attr:`stateful` sensor;
+        without it each frame stands alone).
         """
         p = _poses_arg(poses)
         n = p.shape[0]
         vz, om = self._speeds(forward_speed, yaw_rate, n)
         signal, valid = self.source(p, vz, om, self.columns)
         signal, valid = self._transformed(signal, valid, n, streams, self.columns)
-        return self._distances(signal, valid, om, confidence)
+        return self._distances(signal, valid, om, confidence, memory)
 
     def signals(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
@@ -411,7 +472,7 @@ class TemplateSensor:
         :class:`layers.StereoResult` or :class:`layers.FlowResult` (every map and curve)."""
         signal, valid = self.signals(poses, forward_speed, yaw_rate, method=method,
                                      streams=streams)  # fmt: skip
-        return self.module(signal, valid)
+        return self.module(*self._template_input(signal, valid))
 
     def estimate(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
@@ -489,16 +550,42 @@ class StereoSensor(TemplateSensor):
             signal_transforms(perturb, "stereo", camera), module, rig.stereo,
             backend=backend, perturb=perturb,
         )  # fmt: skip
+        #: The pitch calibration before the templates (``None``: a level camera assumed).
+        self.calibration: GroundPlaneCalibration | None = None
+        self._rendered: list[int] | None = None
+        if rig.stereo.calibration == "ground-plane":
+            self.calibration = GroundPlaneCalibration(
+                x, y, camera.focal_length, rig.stereo, hcam=rig.height
+            )
+            # levelling moves a pixel by up to a pixel: one more column on each side
+            near = {c + k for c in module.columns for k in (-1, 0, 1)}
+            self._rendered = sorted(c for c in near if 0 <= c < camera.width)
+            self._pick = torch.tensor([self._rendered.index(c) for c in module.columns])
+        self.stateful = self.calibration is not None
 
     @property
     def columns(self) -> Sequence[int] | None:
-        """The image columns the distances depend on (:attr:`layers.StereoPerception.columns`)."""
-        return self.module.columns
+        """The image columns the distances depend on (:attr:`layers.StereoPerception.columns`;
+        calibrated, a column more on each side)."""
+        return self.module.columns if self._rendered is None else self._rendered
 
-    def _distances(self, signal, valid, yaw_rate, confidence):
+    def _distances(self, signal, valid, yaw_rate, confidence, memory=None):
+        if self.calibration is not None:
+            previous = None if memory is None else memory.get()
+            cols = torch.tensor(self._rendered)
+            signal, valid, pitch, _ = self.calibration(signal, valid, previous, cols)
+            if memory is not None:
+                memory.set(pitch)
+            signal, valid = signal[..., self._pick], valid[..., self._pick]
         return self.module.column_distances(
             signal, valid, backend=self.backend, confidence=confidence
         )
+
+    def _template_input(self, signal: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+        if self.calibration is None:
+            return signal, valid
+        level, ok, _, _ = self.calibration(signal, valid)
+        return level, ok
 
 
 class FlowSensor(TemplateSensor):
@@ -541,7 +628,7 @@ class FlowSensor(TemplateSensor):
         check_shape("yaw_rate", om, ("B",), dims)
         return vz, om
 
-    def _distances(self, signal, valid, yaw_rate, confidence):
+    def _distances(self, signal, valid, yaw_rate, confidence, memory=None):
         # eq. 9 by rows only where the flow is eq. 3's: no noise or dropout, a level camera
         analytic = yaw_rate if self.source.exact and not self.transforms else None
         return self.module.distances(signal, valid, backend=self.backend,
@@ -572,6 +659,7 @@ class Fusion:
         self.perturb = stereo.perturb
         self.camera = stereo.camera
         self._cos_b = stereo.rig.cos_beta()
+        self.stateful = stereo.stateful
 
     def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
         """:func:`torchnav.fusion.fuse` by :attr:`rule` of the two cues' ``(N, L)``

@@ -42,7 +42,7 @@ from torchnav.perturb import PerturbStreams
 from torchnav.rig import Rig
 from torchnav.rng import make_generator
 from torchnav.scene import Scene, load_scene
-from torchnav.sensors import SENSOR_NAMES, GroundTruthSensor, make_sensor
+from torchnav.sensors import SENSOR_NAMES, GroundTruthSensor, SensorMemory, make_sensor
 
 __all__ = [
     "ACTION_NAMES", "NUM_ACTIONS", "NUM_STATES", "SENSING_SECTIONS", "EnvStateError",
@@ -161,6 +161,7 @@ class _RobotState:
     finished: Tensor  # [N] the epoch ended and the robot awaits its reset
     generators: list[torch.Generator] = field(default_factory=list)
     streams: PerturbStreams | None = None  # the sensors' noise, under signal perturbations
+    memory: SensorMemory | None = None  # a stateful sensor's per-robot memory
 
 
 def _float32(value: float) -> float:
@@ -403,14 +404,18 @@ class NavigationEnv:
     def _read(self, poses: Tensor, v: Tensor, om: Tensor, rows: list[int] | None) -> Tensor:
         """The sensor's distances at trusted poses after the motion ``(v, om)``; ``rows``:
         the robots sensing (default all), whose perturbation streams are drawn."""
+        kw: dict[str, Any] = {}
+        memory = self._robot_state.memory
+        if memory is not None:
+            kw["memory"] = memory if rows is None else memory.select(rows)
         with checks.disabled():  # poses and motions built here
             if self._noisy:
                 streams = self._robot_state.streams
                 assert streams is not None
                 if rows is not None:
                     streams = streams.select(rows)
-                return self.sensor(poses, v, om, streams=streams)
-            return self.sensor(poses, v, om)
+                return self.sensor(poses, v, om, streams=streams, **kw)
+            return self.sensor(poses, v, om, **kw)
 
     def _spawn(self, index: list[int]) -> Tensor:
         r = self._robot_state
@@ -449,6 +454,7 @@ class NavigationEnv:
             finished=torch.zeros(n, dtype=torch.bool),
             generators=[make_generator(s, "env") for s in self.seeds],
             streams=self._new_streams(),
+            memory=self._new_memory(),
         )
         self._robots.poses = self._spawn(list(range(n)))
         return self._sense(self._robots.poses, torch.zeros(n, dtype=torch.long))
@@ -552,10 +558,15 @@ class NavigationEnv:
         r.steps = r.steps.masked_fill(mask, 0)
         r.epochs[mask] += r.finished[mask].long()
         r.finished[mask] = False
+        if r.memory is not None:
+            r.memory.forget(index)
         return self._sense(r.poses[mask], torch.zeros(len(index), dtype=torch.long), rows=index)
 
     def _new_streams(self) -> PerturbStreams | None:
         return PerturbStreams(self.seeds, self.perturb.seed) if self._noisy else None
+
+    def _new_memory(self) -> SensorMemory | None:
+        return SensorMemory(self.num_envs) if getattr(self.sensor, "stateful", False) else None
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly where the robots are (for checkpoints)."""
@@ -569,6 +580,7 @@ class NavigationEnv:
             "finished": r.finished.clone(),
             "generators": [g.get_state() for g in r.generators],
             **({"perturb_streams": r.streams.state_dict()} if r.streams is not None else {}),
+            **({"sensor_memory": r.memory.state_dict()} if r.memory is not None else {}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -583,6 +595,11 @@ class NavigationEnv:
             if "perturb_streams" not in state:
                 raise InputError("state: holds no perturbation streams; it is not this env's")
             streams.load_state_dict(state["perturb_streams"])
+        memory = self._new_memory()
+        if memory is not None:
+            if "sensor_memory" not in state:
+                raise InputError("state: holds no sensor memory; it is not this env's")
+            memory.load_state_dict(state["sensor_memory"])
         self._robots = _RobotState(
             poses=state["poses"].clone(),
             odometer=state["odometer"].clone(),
@@ -591,6 +608,7 @@ class NavigationEnv:
             finished=state["finished"].clone(),
             generators=gens,
             streams=streams,
+            memory=memory,
         )
 
     def observe(self, actions: Tensor | None = None) -> Observation:

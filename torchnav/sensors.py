@@ -67,12 +67,11 @@ from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity, pitched_curvilinear_flow
 
 __all__ = [
-    "ANALYTIC_SENSOR_NAMES", "CHUNK_PIXELS", "IMAGE_SENSOR_NAMES", "MAX_HEADING_DEG",
-    "SENSOR_NAMES", "AnalyticSource", "FlowEstimate", "FlowSensor", "FusedEstimate", "FusedSensor",
-    "Fusion", "GroundTruthSensor", "SensorMemory", "StereoEstimate", "StereoSensor",
-    "TemplateSensor",
-    "check_poses_in_scene", "chunk_frames", "estimate_poses", "fuse_estimates", "make_sensor",
-    "poses_tensor", "render_signals"
+    "ANALYTIC_SENSOR_NAMES", "CALIBRATION_MARGIN", "CHUNK_PIXELS", "IMAGE_SENSOR_NAMES",
+    "MAX_HEADING_DEG", "SENSOR_NAMES", "AnalyticSource", "FlowEstimate", "FlowSensor",
+    "FusedEstimate", "FusedSensor", "Fusion", "GroundTruthSensor", "SensorMemory",
+    "StereoEstimate", "StereoSensor", "TemplateSensor", "check_poses_in_scene", "chunk_frames",
+    "estimate_poses", "fuse_estimates", "make_sensor", "poses_tensor", "render_signals",
 ]  # fmt: skip
 
 #: The sensors fed by the simulator's analytic signals: the ground truth, the two template
@@ -83,6 +82,11 @@ ANALYTIC_SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow", "fused")
 IMAGE_SENSOR_NAMES: tuple[str, ...] = ("stereo-image", "flow-image", "fused-image")
 #: The valid sensor names.
 SENSOR_NAMES: tuple[str, ...] = ANALYTIC_SENSOR_NAMES + IMAGE_SENSOR_NAMES
+
+#: Columns a calibrated stereo sensor renders on each side of its read-out columns:
+#: levelling a pitch ``p`` moves a pixel sideways by about ``(y / f) p x`` (``layers.
+#: calibration``), 4 pixels at the top and bottom rows of the +-60 deg columns at 5 deg.
+CALIBRATION_MARGIN = 4
 
 #: Default pixel budget of one chunk of :meth:`StereoSensor.estimate` and
 #: :meth:`FlowSensor.estimate` (2^20 pixels: 26 frames at 200 x 200, 419 at 50 x 50).
@@ -557,8 +561,8 @@ class StereoSensor(TemplateSensor):
             self.calibration = GroundPlaneCalibration(
                 x, y, camera.focal_length, rig.stereo, hcam=rig.height
             )
-            # levelling moves a pixel by up to a pixel: one more column on each side
-            near = {c + k for c in module.columns for k in (-1, 0, 1)}
+            m = CALIBRATION_MARGIN
+            near = {c + k for c in module.columns for k in range(-m, m + 1)}
             self._rendered = sorted(c for c in near if 0 <= c < camera.width)
             self._pick = torch.tensor([self._rendered.index(c) for c in module.columns])
         self.stateful = self.calibration is not None
@@ -566,7 +570,7 @@ class StereoSensor(TemplateSensor):
     @property
     def columns(self) -> Sequence[int] | None:
         """The image columns the distances depend on (:attr:`layers.StereoPerception.columns`;
-        calibrated, a column more on each side)."""
+        calibrated, :data:`CALIBRATION_MARGIN` more on each side)."""
         return self.module.columns if self._rendered is None else self._rendered
 
     def _distances(self, signal, valid, yaw_rate, confidence, memory=None):
@@ -671,13 +675,15 @@ class Fusion:
     def __call__(
         self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *,
         streams: PerturbStreams | None = None, confidence: bool = False,
+        memory: SensorMemory | None = None,
     ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
         """Fused distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion
-        ``(v, omega)`` (``streams``, ``confidence``: as :meth:`TemplateSensor.__call__`'s)."""
+        ``(v, omega)`` (``streams``, ``confidence``, ``memory``: as
+        :meth:`TemplateSensor.__call__`'s; the memory is the stereo cue's)."""
         p = _poses_arg(poses)
         noisy = bool(self.stereo.transforms or self.flow.transforms)
         st = _streams_arg(streams, p.shape[0], self.perturb) if noisy else None
-        ds, cs = self.stereo(p, streams=st, confidence=True)
+        ds, cs = self.stereo(p, streams=st, confidence=True, memory=memory)
         df, cf = self.flow(p, forward_speed, yaw_rate, streams=st, confidence=True)
         d, c = self.fuse(ds, cs, df, cf)
         return (d, c) if confidence else d

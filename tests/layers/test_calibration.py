@@ -1,0 +1,145 @@
+"""layers.calibration: the camera's pitch from the ground plane, the levelled disparity.
+
+The oracle is a closed-form room: a camera at height ``h`` pitched down by ``p`` facing a
+wall at horizontal distance ``D``; each pixel's ray meets the floor or the wall first.
+
+- The pitch is recovered (eq. G2) at several pitches, and alone equals in a batch.
+- The levelled map (eq. G3) is the level camera's closed-form map wherever the four pitched
+  pixels it interpolates see one surface; eqs. 4-8 on it give the level camera's distance.
+- Without ground the previous estimate holds (NaN: a level camera); the module equals the
+  functions; bad parameters are refused.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from layers import ConfigError, StereoParams, StereoPerception
+from layers.calibration import GroundPlaneCalibration, ground_plane_pitch, level_disparity
+
+F, B, H = 0.18, 10.0, 10.0
+ROWS = COLS = 50
+
+
+def _grid() -> tuple[torch.Tensor, torch.Tensor]:
+    s = (torch.arange(COLS, dtype=torch.float64) + 0.5) * (0.2 / COLS) - 0.1
+    y, x = torch.meshgrid(s, s, indexing="ij")
+    return x, y
+
+
+def _room(pitch_deg: float, wall_cm: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Disparity, validity and surface (0 floor, 1 wall) of the closed-form room."""
+    _, y = _grid()
+    p = math.radians(pitch_deg)
+    down = y * math.cos(p) + F * math.sin(p)  # the ray (x, y, f)'s parts in the level frame
+    fwd = F * math.cos(p) - y * math.sin(p)
+    t_floor = torch.where(down > 0, H / down.clamp(min=1e-12), math.inf)
+    t_wall = torch.where(fwd > 0, wall_cm / fwd.clamp(min=1e-12), math.inf)
+    t = torch.minimum(t_floor, t_wall)
+    valid = torch.isfinite(t)
+    depth = torch.where(valid, t * F, 1.0)  # Z along the optical axis
+    disp = torch.where(valid, F * B / depth, 0.0)
+    return disp[None], valid[None], (t_wall <= t_floor)[None].long()
+
+
+@pytest.mark.parametrize("pitch_deg", [-10.0, -5.0, 0.0, 2.0, 5.0, 10.0])
+def test_the_pitch_of_a_floor_and_wall_is_recovered(pitch_deg):
+    d, v, _ = _room(pitch_deg, 60.0)
+    _, y = _grid()
+    est = ground_plane_pitch(d, v, y, F, B / H)
+    assert bool(est.seen[0])
+    assert math.degrees(float(est.pitch[0])) == pytest.approx(pitch_deg, abs=1e-9)
+
+
+def test_a_batch_equals_its_frames():
+    frames = [_room(p, w) for p, w in ((5.0, 30.0), (-4.0, 12.0), (0.0, 0.5), (8.0, 60.0))]
+    d, v = torch.cat([f[0] for f in frames]), torch.cat([f[1] for f in frames])
+    _, y = _grid()
+    batch = ground_plane_pitch(d, v, y, F, B / H)
+    for k in range(len(frames)):
+        one = ground_plane_pitch(d[k : k + 1], v[k : k + 1], y, F, B / H)
+        assert torch.equal(one.pitch, batch.pitch[k : k + 1])
+        assert torch.equal(one.seen, batch.seen[k : k + 1])
+
+
+def test_without_ground_the_previous_estimate_holds():
+    d, v, surface = _room(5.0, 0.5)  # a wall half a centimetre ahead fills the image
+    assert bool((surface[v] == 1).all())
+    _, y = _grid()
+    previous = torch.tensor([math.radians(3.0)], dtype=torch.float64)
+    est = ground_plane_pitch(d, v, y, F, B / H, previous=previous)
+    assert not bool(est.seen[0]) and torch.equal(est.pitch, previous)
+    nan = ground_plane_pitch(d, v, y, F, B / H, previous=torch.tensor([math.nan]))
+    assert float(nan.pitch[0]) == 0.0  # none yet: a level camera
+
+
+@pytest.mark.parametrize("pitch_deg", [-5.0, 5.0])
+def test_the_levelled_map_is_the_level_camera_s(pitch_deg):
+    # Exact on the wall (a constant); on the floor within the bilinear interpolation of its
+    # level disparity b y / h, which is not linear in the pitched pixels.
+    x, y = _grid()
+    d, v, surface = _room(pitch_deg, 30.0)
+    level, level_ok, level_surface = _room(0.0, 30.0)
+    got, ok = level_disparity(d, v, x[0], y[:, 0], F, torch.tensor([math.radians(pitch_deg)]))
+    # level pixels whose four pitched neighbours see the level pixel's surface
+    p = math.radians(pitch_deg)
+    fwd = F * math.cos(p) + y * math.sin(p)
+    r0 = torch.floor(
+        ((F * (y * math.cos(p) - F * math.sin(p)) / fwd) - y[0, 0]) / (y[1, 0] - y[0, 0])
+    )
+    c0 = torch.floor((F * x / fwd - x[0, 0]) / (x[0, 1] - x[0, 0]))
+    one = torch.ones_like(ok)
+    for dr in (0, 1):
+        for dc in (0, 1):
+            r, c = (r0 + dr).long().clamp(0, ROWS - 1), (c0 + dc).long().clamp(0, COLS - 1)
+            one &= surface[0, r, c] == level_surface[0]
+    check = ok & level_ok & one
+    wall, floor = check & (level_surface == 1), check & (level_surface == 0)
+    assert wall.sum() > 0.5 * ROWS * COLS and floor.sum() > 0.05 * ROWS * COLS
+    torch.testing.assert_close(got[wall], level[wall], rtol=1e-8, atol=1e-12)
+    torch.testing.assert_close(got[floor], level[floor], rtol=5e-3, atol=0.0)
+
+
+@pytest.mark.parametrize("pitch_deg", [-5.0, 5.0])
+def test_eq8_on_the_levelled_map_reads_the_level_camera_s_distance(pitch_deg):
+    x, y = _grid()
+    d, v, _ = _room(pitch_deg, 40.0)
+    model = StereoPerception(x, y, F, StereoParams(baseline=B), directions_deg=(0.0,))
+    raw = float(model(d, v).distances[0, 0])
+    cal = GroundPlaneCalibration(x, y, F, StereoParams(baseline=B, calibration="ground-plane"),
+                                 hcam=H)  # fmt: skip
+    level, ok, pitch, seen = cal(d, v)
+    assert bool(seen[0]) and math.degrees(float(pitch[0])) == pytest.approx(pitch_deg, abs=1e-9)
+    seen_level = float(model(*_room(0.0, 40.0)[:2]).distances[0, 0])  # the level camera's
+    assert seen_level == pytest.approx(40.0, rel=0.05)
+    assert float(model(level, ok).distances[0, 0]) == pytest.approx(seen_level, rel=1e-9)
+    assert abs(raw - 6.0) > 10  # uncalibrated, the wall reads as ground: "far"
+
+
+def test_the_module_equals_the_functions():
+    x, y = _grid()
+    d, v, _ = _room(4.0, 20.0)
+    params = StereoParams(baseline=B, calibration="ground-plane")
+    level, ok, pitch, seen = GroundPlaneCalibration(x, y, F, params, hcam=H)(d, v)
+    est = ground_plane_pitch(d, v, y[:, :1], F, B / H, params)
+    assert torch.equal(pitch, est.pitch) and torch.equal(seen, est.seen)
+    want, want_ok = level_disparity(d, v, x[0], y[:, 0], F, est.pitch)
+    assert torch.equal(level, want) and torch.equal(ok, want_ok)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("calibration", "sky", "calibration: unknown 'sky'"),
+        ("calibration_band", 1.5, "calibration_band: expected a share in"),
+        ("calibration_band", 0.0, "calibration_band: expected a finite positive"),
+        ("calibration_min_pixels", 1, "calibration_min_pixels: expected an integer >= 2"),
+        ("calibration_max_pitch_deg", 75.0, "calibration_max_pitch_deg: expected degrees"),
+    ],
+)
+def test_bad_calibration_parameters_are_refused(field, value, match):
+    with pytest.raises(ConfigError, match=match):
+        StereoParams(**{field: value})

@@ -1,0 +1,113 @@
+"""The calibrated stereo sensor (``stereo.calibration = "ground-plane"``) in the simulator.
+
+- The pitch estimate follows a pitch that changes from frame to frame (a drift, a step).
+- In the environment each robot keeps its last estimate (``SensorMemory``), which holds in
+  frames without ground, is forgotten when the robot restarts, and is saved in
+  ``state_dict``; the fused sensor shares its stereo cue's memory.
+- Near walls at +-5 deg of pitch the calibrated sensor reads the near bin (the audit), and
+  with a level camera its distances are today's to within half a point of accuracy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from layers import StereoParams
+from torchnav.audit import near_wall_audit
+from torchnav.camera import Camera
+from torchnav.envs.navigation import NavigationEnv
+from torchnav.kinematics import sample_free_poses
+from torchnav.perturb import PerturbConfig
+from torchnav.scene import get_scene
+from torchnav.sensors import GroundTruthSensor, SensorMemory, StereoSensor
+
+CALIBRATED = StereoParams(calibration="ground-plane")
+DIRS = (60.0, 0.0, -60.0)
+
+
+def _sensor(pitch_deg: float, params: StereoParams = CALIBRATED) -> StereoSensor:
+    return StereoSensor(get_scene("simple"), Camera(), DIRS, params,
+                        perturb=PerturbConfig(pitch_deg=pitch_deg))  # fmt: skip
+
+
+def test_the_estimate_follows_a_drift_and_a_step():
+    pose = torch.tensor([[0.0, -5.0, 0.0]], dtype=torch.float64)  # 20 cm from a wall
+    truth = [0.5 * k for k in range(11)] + [-3.0] * 3  # a drift to 5 deg, then a step to -3
+    memory = SensorMemory(1)
+    got = []
+    for pitch in truth:
+        _sensor(pitch)(pose, memory=memory)
+        got.append(math.degrees(float(memory.get()[0])))
+    assert got == pytest.approx(truth, abs=1e-6)
+
+
+def test_without_ground_the_robot_s_last_estimate_holds():
+    sensor = _sensor(5.0)
+    memory = SensorMemory(2)
+    far = torch.tensor([[0.0, -5.0, 0.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    sensor(far, memory=memory)
+    assert [math.degrees(v) for v in memory.get().tolist()] == pytest.approx([5.0, 5.0])
+    touching = torch.tensor([[0.0, 14.5, 0.0]], dtype=torch.float64)  # 0.5 cm from the wall
+    one = memory.select([1])
+    sensor(touching, memory=one)  # no ground in view: the estimate holds
+    assert math.degrees(float(memory.get()[1])) == pytest.approx(5.0)
+    fresh = SensorMemory(1)
+    d_fresh = sensor(touching, memory=fresh)  # none yet: a level camera, and "far" ahead
+    d_held = sensor(touching, memory=one)
+    assert float(d_held[0, 1]) < 2.0 < float(d_fresh[0, 1])
+
+
+@pytest.mark.parametrize("name", ["stereo", "fused"])
+def test_the_environment_keeps_forgets_and_saves_each_robot_s_estimate(name):
+    perturb = PerturbConfig(pitch_deg=5.0)
+    env = NavigationEnv("simple", name, num_envs=4, seed=3, stereo=CALIBRATED, perturb=perturb)
+    env.reset()
+    actions = torch.zeros(4, dtype=torch.long)
+    for _ in range(5):
+        env.step(actions)
+    state = env.state_dict()
+    values = state["sensor_memory"]["values"]
+    seen = ~torch.isnan(values)
+    assert seen.any() and torch.allclose(torch.rad2deg(values[seen]), torch.tensor(5.0).double())
+    twin = NavigationEnv("simple", name, num_envs=4, seed=3, stereo=CALIBRATED, perturb=perturb)
+    twin.load_state_dict(state)
+    for _ in range(40):  # bumps into walls: robots restart, forget and re-estimate
+        a, b = env.step(actions), twin.step(actions)
+        assert torch.equal(a.observation.distances, b.observation.distances)
+    memory = env._robot_state.memory
+    assert memory is not None
+    memory.forget([0])
+    assert math.isnan(float(memory.get()[0]))
+    uncalibrated = NavigationEnv("simple", name, num_envs=2, perturb=perturb)
+    uncalibrated.reset()
+    assert "sensor_memory" not in uncalibrated.state_dict()
+
+
+@pytest.mark.parametrize("pitch_deg", [5.0, -5.0])
+def test_near_walls_at_a_pitch_the_calibrated_sensor_reads_the_near_bin(pitch_deg):
+    perturb = PerturbConfig(pitch_deg=pitch_deg)
+    kw = {"steps": 300, "num_envs": 16, "perturb": perturb}
+    calibrated = near_wall_audit("simple", "stereo", stereo=CALIBRATED, **kw)
+    assert calibrated["near_bin"] >= 0.97 and calibrated["far"] <= 0.01
+    level = near_wall_audit("simple", "stereo", **kw)
+    assert level["far"] > 0.05  # the uncalibrated sensor's failure that calibration mends
+
+
+def test_with_a_level_camera_the_distances_keep_their_accuracy():
+    scene, camera = get_scene("complex"), Camera()
+    poses = sample_free_poses(scene, 300, 0)
+    truth = GroundTruthSensor(scene, camera, DIRS)(poses)
+
+    def within(params: StereoParams) -> float:
+        got = StereoSensor(scene, camera, DIRS, params)(poses)
+        inside = (truth >= 1) & (truth <= 100)
+        return float(((got - truth).abs() <= 0.1 * truth)[inside].double().mean())
+
+    assert (
+        abs(within(CALIBRATED) - within(dataclasses.replace(CALIBRATED, calibration="none")))
+        <= 0.005
+    )

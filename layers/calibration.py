@@ -92,51 +92,68 @@ def ground_plane_pitch(
     docstring).
 
     Args:
-        disparity: ``d = f b / Z`` in cm, any columns of the image (a crop too).
-        valid: Pixels with a disparity.
-        y: The image rows' ``y`` in cm (``y`` down), broadcastable to ``(H, C)``.
+        disparity: ``d = f b / Z`` in cm (any columns of the image: a crop too).
+        valid: Pixels with a disparity (the others are not read).
+        y: ``(H,)`` the rows' ``y`` in cm (``y`` down).
         f: The focal length in cm.
         slope: ``b / hcam``, the level ground's disparity per cm of ``y``.
         params: The thresholds (``calibration_*``; default :class:`StereoParams`').
-        previous: ``(B,)`` pitches (rad) that hold where a frame has too few ground pixels
+        previous: ``(B,)`` pitches (rad) that hold where a frame has no estimate of its own
             (default 0, a level camera); NaN entries count as 0.
 
     Returns:
-        A :class:`PitchEstimate`.
+        A :class:`PitchEstimate`; a frame is ``seen`` with at least ``calibration_min_pixels``
+        ground pixels, a rising floor line, and a pitch within ``calibration_max_pitch_deg``.
 
     Shape:
         - disparity, valid: ``(B, H, C)``, ``H >= 3``
         - pitch, seen: ``(B,)``
+
+    Raises:
+        InputError: a bad shape, dtype, ``f`` or ``slope``.
     """
     p = params or StereoParams()
     d = checks.check_floating("disparity", checks.check_shape("disparity", disparity,
                                                              ("B", "H", "C")))  # fmt: skip
-    ok = checks.check_shape("valid", valid, ("B", "H", "C"), {"B": d.shape[0]}).bool()
-    yy = torch.as_tensor(y, dtype=d.dtype, device=d.device).expand(d.shape[1:])
+    dims = {"B": d.shape[0], "H": d.shape[1], "C": d.shape[2]}
+    ok = checks.check_shape("valid", valid, ("B", "H", "C"), dims).bool()
+    if d.shape[1] < 3:
+        raise checks.ShapeError(f"disparity: expected at least 3 rows, got {d.shape[1]}")
+    ys = checks.check_shape("y", torch.as_tensor(y), ("H",), dims).to(d).view(-1, 1)
+    if previous is not None:
+        previous = checks.check_shape("previous", previous, ("B",), dims).to(d)
     fv, s0 = checks.check_positive("f", f), checks.check_positive("slope", slope)
+    d = torch.where(ok, d, 0.0)  # invalid pixels are never read, whatever they hold
     up, mid, down = d[:, :-2], d[:, 1:-1], d[:, 2:]
-    yc = yy[1:-1].expand_as(mid)
-    g_up = (mid - up) / (yy[1:-1] - yy[:-2])
-    g_down = (down - mid) / (yy[2:] - yy[1:-1])
+    yc = ys[1:-1].expand(mid.shape[1:])
+    g_up = (mid - up) / (ys[1:-1] - ys[:-2])
+    g_down = (down - mid) / (ys[2:] - ys[1:-1])
     lo, hi = (1 - p.calibration_band) * s0, (1 + p.calibration_band) * s0
     ground = ok[:, :-2] & ok[:, 1:-1] & ok[:, 2:]
     ground &= (g_up >= lo) & (g_up <= hi) & (g_down >= lo) & (g_down <= hi)
-    reach = s0 * fv * math.tan(math.radians(p.calibration_max_pitch_deg))
-    ground &= (mid - s0 * yc).abs() <= reach
+    max_pitch = math.radians(p.calibration_max_pitch_deg)
+    ground &= (mid - s0 * yc).abs() <= s0 * fv * math.tan(max_pitch)
     w = ground.to(d.dtype)
     s, c, _, _ = _line(w, yc, mid)
     off = (mid - s.view(-1, 1, 1) * yc - c.view(-1, 1, 1)).abs()
     w = w * (off <= _TRIM * s0 * fv)
     s, c, n, spread = _line(w, yc, mid)
-    seen = (n >= p.calibration_min_pixels) & (spread > 0) & (s > 0)
-    fallback = d.new_zeros(d.shape[0]) if previous is None else previous.to(d).nan_to_num(0.0)
-    return PitchEstimate(torch.where(seen, torch.atan2(c, fv * s), fallback), seen)
+    pitch = torch.atan2(c, fv * s)
+    seen = (n >= p.calibration_min_pixels) & (spread > 0) & (s > 0) & (pitch.abs() <= max_pitch)
+    fallback = d.new_zeros(d.shape[0]) if previous is None else previous.nan_to_num(0.0)
+    return PitchEstimate(torch.where(seen, pitch, fallback), seen)
+
+
+def _snap(v: Tensor) -> Tensor:
+    """``v`` with values within 1e-9 of an integer on it (a level camera's pixels map onto
+    pixels, not a rounding error beside them)."""
+    r = torch.round(v)
+    return torch.where((v - r).abs() < 1e-9, r, v)
 
 
 def level_disparity(
-    disparity: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, pitch: Tensor,
-    columns: Tensor | None = None,
-) -> tuple[Tensor, Tensor]:  # fmt: skip
+    disparity: Tensor, valid: Tensor, x: Tensor, y: Tensor, f: float, pitch: Tensor
+) -> tuple[Tensor, Tensor]:
     """Eq. G3: the disparity map a level camera at the same place would see, on the same
     pixel grid, and its validity.
 
@@ -144,58 +161,78 @@ def level_disparity(
     ``x_p = f x / (f cos p + y sin p)``, ``y_p = f (y cos p - f sin p) / (f cos p + y sin p)``;
     there the level disparity of the world point is ``d / (cos p - (y_p / f) sin p)`` (the
     level camera's depth is the forward part of the ray). The map is interpolated bilinearly
-    at ``(x_p, y_p)`` from the given columns; a level pixel is valid where its four pitched
-    neighbours are (and present among ``columns``).
+    at ``(x_p, y_p)``; a level pixel is valid where the pitched pixels it weighs are (inside
+    the image, valid, and the rays pointing forward).
 
     Args:
-        disparity, valid: The pitched camera's map of the image columns ``columns``.
-        x: ``(W,)`` every image column's ``x`` in cm (uniform).
+        disparity, valid: The pitched camera's whole map.
+        x: ``(W,)`` the columns' ``x`` in cm (uniform).
         y: ``(H,)`` the rows' ``y`` in cm (uniform, ``y`` down).
         f: The focal length in cm.
         pitch: ``(B,)`` rad, ``> 0`` down.
-        columns: ``(C,)`` the columns' indices among the ``W`` (default all).
 
     Shape:
-        - disparity, valid: ``(B, H, C)``; output: ``(B, H, C)`` each
+        - disparity, valid: ``(B, H, W)``; output: ``(B, H, W)`` each
+
+    Raises:
+        InputError: a bad shape, dtype or ``f``.
     """
-    d, ok = disparity, valid.bool()
-    b, h, c = d.shape
-    xs = torch.as_tensor(x, dtype=d.dtype, device=d.device)
-    ys = torch.as_tensor(y, dtype=d.dtype, device=d.device)
-    cols = torch.arange(c, device=d.device) if columns is None else columns.to(d.device).long()
-    pv = pitch.to(d).view(-1, 1, 1)
+    d = checks.check_floating("disparity", checks.check_shape("disparity", disparity,
+                                                             ("B", "H", "W")))  # fmt: skip
+    b, h, w = d.shape
+    dims = {"B": b, "H": h, "W": w}
+    ok = checks.check_shape("valid", valid, ("B", "H", "W"), dims).bool()
+    xs = checks.check_shape("x", torch.as_tensor(x), ("W",), dims).to(d)
+    ys = checks.check_shape("y", torch.as_tensor(y), ("H",), dims).to(d)
+    pv = checks.check_shape("pitch", pitch, ("B",), dims).to(d).view(-1, 1, 1)
+    fv = checks.check_positive("f", f)
     cp, sp = torch.cos(pv), torch.sin(pv)
-    yl, xl = ys.view(1, -1, 1), xs[cols].view(1, 1, -1)
-    fwd = f * cp + yl * sp
-    xp, yp = f * xl / fwd, f * (yl * cp - f * sp) / fwd  # (B, H, C), (B, H, 1)
-    m = torch.where(ok, d / (cp - (ys.view(1, -1, 1) / f) * sp), 0.0)
-    # fractional row and (whole-image) column of each level pixel in the pitched image
-    rf = (yp - ys[0]) / (ys[1] - ys[0])
-    cf = (xp - xs[0]) / (xs[1] - xs[0])
+    yl, xl = ys.view(1, -1, 1), xs.view(1, 1, -1)
+    fwd = fv * cp + yl * sp  # (B, H, 1): the level ray's forward part in the pitched frame
+    den = cp - (yl / fv) * sp  # the pitched ray's forward part over f
+    usable = ok & (den > 0)
+    m = torch.where(usable, d / den.clamp(min=1e-300), 0.0)
+    safe = fwd.clamp(min=1e-300)
+    rf = _snap(((fv * (yl * cp - fv * sp) / safe) - ys[0]) / (ys[1] - ys[0])).expand(b, h, w)
+    cf = _snap((fv * xl / safe - xs[0]) / (xs[1] - xs[0]))
     r0, c0 = torch.floor(rf), torch.floor(cf)
-    wr, wc = (rf - r0).expand(b, h, c), cf - c0
-    where = torch.full((xs.numel() + 2,), -1, dtype=torch.long, device=d.device)
-    where[cols + 1] = torch.arange(c, device=d.device)  # whole-image column -> its position
-    rows = [(r0 + k).long().expand(b, h, c) for k in (0, 1)]
-    pos = [where[(c0 + k).long().clamp(-1, xs.numel()) + 1] for k in (0, 1)]
-    value = torch.zeros_like(d)
-    good = torch.ones_like(ok)
-    flat_m, flat_ok = m.reshape(b, -1), ok.reshape(b, -1)
-    for i, row in enumerate(rows):
-        for j, col in enumerate(pos):
-            inside = (row >= 0) & (row < h) & (col >= 0)
-            index = (row.clamp(0, h - 1) * c + col.clamp(min=0)).reshape(b, -1)
-            sample = torch.gather(flat_m, 1, index).view(b, h, c)
-            good &= inside & torch.gather(flat_ok, 1, index).view(b, h, c)
-            weight = (wr if i else 1 - wr) * (wc if j else 1 - wc)
-            value = value + weight * sample
+    wr, wc = rf - r0, cf - c0
+    flat_m, flat_ok = m.reshape(b, h * w), usable.reshape(b, h * w)
+    value, good = torch.zeros_like(d), (fwd > 0).expand(b, h, w).clone()
+    for dr in (0, 1):
+        for dc in (0, 1):
+            weight = (wr if dr else 1 - wr) * (wc if dc else 1 - wc)
+            r, c = (r0 + dr).long(), (c0 + dc).long()
+            inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+            index = (r.clamp(0, h - 1) * w + c.clamp(0, w - 1)).reshape(b, h * w)
+            sample = torch.gather(flat_m, 1, index).view(b, h, w)
+            sample_ok = torch.gather(flat_ok, 1, index).view(b, h, w)
+            needed = weight > 0
+            good &= ~needed | (inside & sample_ok)
+            value = value + torch.where(needed, weight * sample, 0.0)
     return torch.where(good, value, 0.0), good
 
 
 class GroundPlaneCalibration(nn.Module):
-    """:func:`ground_plane_pitch` then :func:`level_disparity` on the image grid ``x, y``
-    ``(H, W)``, for a rig of focal length ``f``, baseline ``params.baseline`` and mount
-    height ``hcam``.
+    """:func:`ground_plane_pitch` then :func:`level_disparity`: a pitched camera's disparity
+    map as a level camera's, for the templates of :class:`layers.StereoPerception` (which
+    assume a level camera and do not level by themselves).
+
+    Args:
+        x, y: The image grid ``(H, W)`` in cm.
+        f: The focal length in cm.
+        params: The stereo parameters (``baseline`` and the ``calibration_*`` thresholds).
+        hcam: The mount height in cm the templates assume.
+
+    ``forward(disparity, valid, previous=None)`` returns ``(levelled, levelled_valid, pitch,
+    seen)``: ``previous`` ``(B,)`` rad holds where a frame has no estimate (NaN or ``None``:
+    a level camera).
+
+    Shape:
+        - disparity, valid, levelled, levelled_valid: ``(B, H, W)``; pitch, seen: ``(B,)``
+
+    Raises:
+        InputError: a bad grid, ``f`` or ``hcam`` (here), or bad inputs (``forward``).
     """
 
     x: Tensor
@@ -214,13 +251,9 @@ class GroundPlaneCalibration(nn.Module):
         self.register_buffer("y", yg[:, 0].clone(), persistent=False)
 
     def forward(
-        self, disparity: Tensor, valid: Tensor, previous: Tensor | None = None,
-        columns: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
-        """``(levelled, levelled_valid, pitch, seen)`` of the map of ``columns`` (default
-        all): :func:`ground_plane_pitch`, then :func:`level_disparity`."""
+        self, disparity: Tensor, valid: Tensor, previous: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         x, y = self.x.to(disparity), self.y.to(disparity)
-        est = ground_plane_pitch(disparity, valid, y.view(-1, 1), self.f, self.slope,
-                                 self.params, previous)  # fmt: skip
-        level, ok = level_disparity(disparity, valid, x, y, self.f, est.pitch, columns)
+        est = ground_plane_pitch(disparity, valid, y, self.f, self.slope, self.params, previous)
+        level, ok = level_disparity(disparity, valid, x, y, self.f, est.pitch)
         return level, ok, est.pitch, est.seen

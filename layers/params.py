@@ -111,7 +111,10 @@ class StereoParams:
     calibration: str = "none"
     """The camera's pitch before the templates (:data:`CALIBRATIONS`): ``none`` assumes a
     level camera (the paper); ``ground-plane`` estimates the pitch from the ground's
-    disparity and levels the map first (:mod:`layers.calibration`, ``docs/model.md`` §3.11)."""
+    disparity and levels the map first (:mod:`layers.calibration`, ``docs/model.md`` §3.11).
+    It is a step of ``torchnav``'s analytic stereo sensor (and its fused sensor's stereo cue),
+    made with :class:`layers.calibration.GroundPlaneCalibration` before the templates;
+    :class:`layers.StereoPerception` itself assumes a level camera."""
     calibration_band: float = 0.5
     """Ground pixels for the pitch estimate: the vertical disparity gradient within this
     share of the level ground's ``b / hcam`` (both one-sided differences), in ``(0, 1)``."""

@@ -15,7 +15,9 @@ is the composition
   (:class:`torchnav.perturb.SignalTransform`: noise, quantisation, dropout, drawn from each
   frame's own stream);
 - the *template pipeline* is :class:`layers.StereoPerception` or
-  :class:`layers.FlowPerception`.
+  :class:`layers.FlowPerception`; with ``StereoParams.calibration = "ground-plane"`` the
+  stereo sensor first levels the map (:class:`layers.calibration.GroundPlaneCalibration`),
+  each robot keeping its last pitch estimate in a :class:`SensorMemory`.
 
 :class:`Fusion` combines a stereo and a flow sensor per direction
 (:func:`torchnav.fusion.fuse`), reading each cue's tuning width from its parameter object.
@@ -24,7 +26,8 @@ choose from.
 
 Each template sensor has three entry points: ``sensor(poses, forward_speed, yaw_rate)``,
 the distances alone by the sensor's backend (:mod:`layers.backends`; the stereo sensor
-renders only the columns they depend on; the environment's every step); ``sensor.read``,
+renders only the columns they depend on, the whole image when calibrated; the environment's
+every step); ``sensor.read``,
 the reference pipeline's whole result on the full images; ``sensor.estimate``, its per-pose
 estimates in chunks of at most ``chunk_pixels`` pixels (bounded memory, results independent
 of the chunking; :func:`estimate_poses`, ``torchnav estimate``).
@@ -67,11 +70,11 @@ from torchnav.scene import Scene
 from torchnav.signals import curvilinear_flow, disparity, pitched_curvilinear_flow
 
 __all__ = [
-    "ANALYTIC_SENSOR_NAMES", "CALIBRATION_MARGIN", "CHUNK_PIXELS", "IMAGE_SENSOR_NAMES",
-    "MAX_HEADING_DEG", "SENSOR_NAMES", "AnalyticSource", "FlowEstimate", "FlowSensor",
-    "FusedEstimate", "FusedSensor", "Fusion", "GroundTruthSensor", "SensorMemory",
-    "StereoEstimate", "StereoSensor", "TemplateSensor", "check_poses_in_scene", "chunk_frames",
-    "estimate_poses", "fuse_estimates", "make_sensor", "poses_tensor", "render_signals",
+    "ANALYTIC_SENSOR_NAMES", "CHUNK_PIXELS", "IMAGE_SENSOR_NAMES", "MAX_HEADING_DEG",
+    "SENSOR_NAMES", "AnalyticSource", "FlowEstimate", "FlowSensor", "FusedEstimate",
+    "FusedSensor", "Fusion", "GroundTruthSensor", "SensorMemory", "StereoEstimate",
+    "StereoSensor", "TemplateSensor", "check_poses_in_scene", "chunk_frames", "estimate_poses",
+    "fuse_estimates", "make_sensor", "poses_tensor", "render_signals",
 ]  # fmt: skip
 
 #: The sensors fed by the simulator's analytic signals: the ground truth, the two template
@@ -82,11 +85,6 @@ ANALYTIC_SENSOR_NAMES: tuple[str, ...] = ("gt", "stereo", "flow", "fused")
 IMAGE_SENSOR_NAMES: tuple[str, ...] = ("stereo-image", "flow-image", "fused-image")
 #: The valid sensor names.
 SENSOR_NAMES: tuple[str, ...] = ANALYTIC_SENSOR_NAMES + IMAGE_SENSOR_NAMES
-
-#: Columns a calibrated stereo sensor renders on each side of its read-out columns:
-#: levelling a pitch ``p`` moves a pixel sideways by about ``(y / f) p x`` (``layers.
-#: calibration``), 4 pixels at the top and bottom rows of the +-60 deg columns at 5 deg.
-CALIBRATION_MARGIN = 4
 
 #: Default pixel budget of one chunk of :meth:`StereoSensor.estimate` and
 #: :meth:`FlowSensor.estimate` (2^20 pixels: 26 frames at 200 x 200, 419 at 50 x 50).
@@ -328,8 +326,9 @@ class AnalyticSource:
 class SensorMemory:
     """What a sensor keeps from one frame to the next, one entry per robot: the stereo
     sensor's last pitch estimate under ``calibration = "ground-plane"`` (rad; NaN: none
-    yet, a level camera holds). :class:`torchnav.envs.NavigationEnv` keeps one per run,
-    forgets a robot's entry when the robot restarts, and saves it in its ``state_dict``.
+    yet, a level camera holds; a frame without an estimate keeps the entry).
+    :class:`torchnav.envs.NavigationEnv` keeps one per run, forgets a robot's entry when the
+    robot restarts, and saves it in its ``state_dict``.
 
     Args:
         n: The robots.
@@ -556,30 +555,26 @@ class StereoSensor(TemplateSensor):
         )  # fmt: skip
         #: The pitch calibration before the templates (``None``: a level camera assumed).
         self.calibration: GroundPlaneCalibration | None = None
-        self._rendered: list[int] | None = None
         if rig.stereo.calibration == "ground-plane":
             self.calibration = GroundPlaneCalibration(
                 x, y, camera.focal_length, rig.stereo, hcam=rig.height
             )
-            m = CALIBRATION_MARGIN
-            near = {c + k for c in module.columns for k in range(-m, m + 1)}
-            self._rendered = sorted(c for c in near if 0 <= c < camera.width)
-            self._pick = torch.tensor([self._rendered.index(c) for c in module.columns])
+            self._pick = torch.tensor(module.columns)
         self.stateful = self.calibration is not None
 
     @property
     def columns(self) -> Sequence[int] | None:
         """The image columns the distances depend on (:attr:`layers.StereoPerception.columns`;
-        calibrated, :data:`CALIBRATION_MARGIN` more on each side)."""
-        return self.module.columns if self._rendered is None else self._rendered
+        calibrated, the whole image: the pitch is fitted on every column and levelling moves
+        pixels sideways)."""
+        return self.module.columns if self.calibration is None else None
 
     def _distances(self, signal, valid, yaw_rate, confidence, memory=None):
         if self.calibration is not None:
             previous = None if memory is None else memory.get()
-            cols = torch.tensor(self._rendered)
-            signal, valid, pitch, _ = self.calibration(signal, valid, previous, cols)
-            if memory is not None:
-                memory.set(pitch)
+            signal, valid, pitch, seen = self.calibration(signal, valid, previous)
+            if memory is not None and previous is not None:  # no estimate: the last one holds
+                memory.set(torch.where(seen, pitch, previous))
             signal, valid = signal[..., self._pick], valid[..., self._pick]
         return self.module.column_distances(
             signal, valid, backend=self.backend, confidence=confidence
@@ -757,6 +752,9 @@ def _image_sensor(name: str, scene: Scene, rig: Rig, backend: str, images: objec
     from torchnav.images import FlowImageSensor, FusedImageSensor, StereoImageSensor
 
     cam, dirs = rig.camera, rig.directions_deg
+    if name != "flow-image" and rig.stereo.calibration != "none":
+        raise InputError(f"stereo.calibration: {rig.stereo.calibration!r} levels the analytic "
+                         f"stereo sensor's disparity only; {name} needs 'none'")  # fmt: skip
     if name == "stereo-image":
         return StereoImageSensor(scene, cam, dirs, rig.stereo, images, backend=backend)  # type: ignore[arg-type]
     if name == "flow-image":

@@ -112,8 +112,9 @@ def learn_perturbed(
 
 def report(out: str | Path, spec: Spec | None = None) -> dict[str, Any]:
     """Write ``out/summary.md`` and ``out/fig4_perturbed.png`` from the finished runs of
-    ``spec`` (default :func:`perturbed_spec`'s) in ``out``; runs not finished are "not run"
-    in the table and left out of the figure, so a study can be reported while it runs.
+    ``spec`` (default: the one the folder's ``sweep.toml`` records) in ``out``; runs not
+    finished are "not run" in the table and left out of the figure, so a study can be
+    reported while it runs.
 
     The table gives, per run, the mean over seeds of each seed's mean path over the last
     :data:`LATE_EPOCHS` epochs (epochs 200-299 of 300) with its 95 % Student's t interval,
@@ -124,16 +125,18 @@ def report(out: str | Path, spec: Spec | None = None) -> dict[str, Any]:
     Returns:
         ``{"runs": {(perturbation, scene, sensor): (mean, half_width)}, "levels": ...,
         "verdicts": {(perturbation, scene): (verdict, difference, half_width)}}`` of the
-        finished runs (``half_width`` ``None`` with one seed).
+        finished runs (``half_width`` ``None`` with one seed, and then no verdict).
 
     Raises:
         RunError: ``out`` holds no sweep (no ``sweep.toml``).
     """
-    spec = perturbed_spec() if spec is None else spec
     out = Path(out)
-    if not (out / "sweep.toml").is_file():
+    record = out / "sweep.toml"
+    if not record.is_file():
         raise RunError(f"out: expected a folder of learn-perturbed runs (with its sweep.toml), "
                        f"got {str(out)!r}")  # fmt: skip
+    if spec is None:
+        spec = Spec.from_toml_text(record.read_text(), str(record), out)
     seeds: dict[tuple[str, str, str], list[float]] = {}
     curves: dict[tuple[str, str, str], np.ndarray] = {}
     levels: dict[str, float] = {}
@@ -173,15 +176,17 @@ def _unique(items: Sequence[str]) -> list[str]:
 def _verdict(seeds: dict[str, list[float] | None]) -> tuple[str, float, float | None] | None:
     """The fused sensor against the better single cue (the larger mean), from each sensor's
     per-seed values: ``(verdict, difference, half_width)`` (:func:`training.sweep.
-    difference_ci`), or ``None`` where a run is missing or there is no fused sensor."""
+    difference_ci`), or ``None`` where a run is missing, there is no fused sensor, or one
+    seed gives no interval."""
     fused = seeds.get("fused")
     singles = [v for s, v in seeds.items() if s != "fused"]
     if fused is None or not singles or any(v is None for v in singles):
         return None
     best = max((v for v in singles if v is not None), key=lambda v: mean_ci(v)[0])
     diff, half = difference_ci(fused, best)
-    low, high = (diff, diff) if half is None else (diff - half, diff + half)
-    return ("better" if low > 0 else "worse" if high < 0 else "equal"), diff, half
+    if half is None:  # one seed: no interval to judge by
+        return None
+    return ("better" if diff > half else "worse" if diff < -half else "equal"), diff, half
 
 
 def _summary(runs: dict, verdicts: dict, levels: dict[str, float], scenes: Sequence[str],

@@ -49,7 +49,7 @@ def _room(pitch_deg: float, wall_cm: float) -> tuple[torch.Tensor, torch.Tensor,
 def test_the_pitch_of_a_floor_and_wall_is_recovered(pitch_deg):
     d, v, _ = _room(pitch_deg, 60.0)
     _, y = _grid()
-    est = ground_plane_pitch(d, v, y, F, B / H)
+    est = ground_plane_pitch(d, v, y[:, 0], F, B / H)
     assert bool(est.seen[0])
     assert math.degrees(float(est.pitch[0])) == pytest.approx(pitch_deg, abs=1e-9)
 
@@ -58,9 +58,9 @@ def test_a_batch_equals_its_frames():
     frames = [_room(p, w) for p, w in ((5.0, 30.0), (-4.0, 12.0), (0.0, 0.5), (8.0, 60.0))]
     d, v = torch.cat([f[0] for f in frames]), torch.cat([f[1] for f in frames])
     _, y = _grid()
-    batch = ground_plane_pitch(d, v, y, F, B / H)
+    batch = ground_plane_pitch(d, v, y[:, 0], F, B / H)
     for k in range(len(frames)):
-        one = ground_plane_pitch(d[k : k + 1], v[k : k + 1], y, F, B / H)
+        one = ground_plane_pitch(d[k : k + 1], v[k : k + 1], y[:, 0], F, B / H)
         assert torch.equal(one.pitch, batch.pitch[k : k + 1])
         assert torch.equal(one.seen, batch.seen[k : k + 1])
 
@@ -70,10 +70,33 @@ def test_without_ground_the_previous_estimate_holds():
     assert bool((surface[v] == 1).all())
     _, y = _grid()
     previous = torch.tensor([math.radians(3.0)], dtype=torch.float64)
-    est = ground_plane_pitch(d, v, y, F, B / H, previous=previous)
+    est = ground_plane_pitch(d, v, y[:, 0], F, B / H, previous=previous)
     assert not bool(est.seen[0]) and torch.equal(est.pitch, previous)
-    nan = ground_plane_pitch(d, v, y, F, B / H, previous=torch.tensor([math.nan]))
+    nan = ground_plane_pitch(d, v, y[:, 0], F, B / H, previous=torch.tensor([math.nan]))
     assert float(nan.pitch[0]) == 0.0  # none yet: a level camera
+
+
+def test_a_pitch_beyond_the_limit_is_no_estimate():
+    d, v, _ = _room(12.0, 60.0)
+    _, y = _grid()
+    params = StereoParams(calibration="ground-plane", calibration_max_pitch_deg=20.0)
+    assert bool(ground_plane_pitch(d, v, y[:, 0], F, B / H, params).seen[0])
+    tight = StereoParams(calibration="ground-plane", calibration_max_pitch_deg=10.0)
+    assert not bool(ground_plane_pitch(d, v, y[:, 0], F, B / H, tight).seen[0])
+
+
+def test_invalid_pixels_are_never_read_and_empty_batches_work():
+    x, y = _grid()
+    d, v, _ = _room(5.0, 30.0)
+    v = v.clone()
+    v[0, 10:20] = False
+    poisoned = torch.where(v, d, torch.nan)
+    clean = torch.where(v, d, 0.0)
+    cal = GroundPlaneCalibration(x, y, F, StereoParams(calibration="ground-plane"), hcam=H)
+    for got, want in zip(cal(poisoned, v), cal(clean, v), strict=True):
+        assert torch.equal(got, want)
+    empty = cal(d[:0], v[:0])
+    assert [tuple(t.shape) for t in empty] == [(0, ROWS, COLS), (0, ROWS, COLS), (0,), (0,)]
 
 
 @pytest.mark.parametrize("pitch_deg", [-5.0, 5.0])
@@ -116,7 +139,7 @@ def test_eq8_on_the_levelled_map_reads_the_level_camera_s_distance(pitch_deg):
     seen_level = float(model(*_room(0.0, 40.0)[:2]).distances[0, 0])  # the level camera's
     assert seen_level == pytest.approx(40.0, rel=0.05)
     assert float(model(level, ok).distances[0, 0]) == pytest.approx(seen_level, rel=1e-9)
-    assert abs(raw - 6.0) > 10  # uncalibrated, the wall reads as ground: "far"
+    assert raw > seen_level + 10  # uncalibrated, the wall reads as ground: "far"
 
 
 def test_the_module_equals_the_functions():
@@ -124,7 +147,7 @@ def test_the_module_equals_the_functions():
     d, v, _ = _room(4.0, 20.0)
     params = StereoParams(baseline=B, calibration="ground-plane")
     level, ok, pitch, seen = GroundPlaneCalibration(x, y, F, params, hcam=H)(d, v)
-    est = ground_plane_pitch(d, v, y[:, :1], F, B / H, params)
+    est = ground_plane_pitch(d, v, y[:, 0], F, B / H, params)
     assert torch.equal(pitch, est.pitch) and torch.equal(seen, est.seen)
     want, want_ok = level_disparity(d, v, x[0], y[:, 0], F, est.pitch)
     assert torch.equal(level, want) and torch.equal(ok, want_ok)

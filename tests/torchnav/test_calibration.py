@@ -4,6 +4,7 @@
 - In the environment each robot keeps its last estimate (``SensorMemory``), which holds in
   frames without ground, is forgotten when the robot restarts, and is saved in
   ``state_dict``; the fused sensor shares its stereo cue's memory.
+- The per-step distances (the whole image levelled) equal the reference path's.
 - Near walls at +-5 deg of pitch the calibrated sensor reads the near bin (the audit), and
   with a level camera its distances are today's to within half a point of accuracy.
 """
@@ -16,7 +17,7 @@ import math
 import pytest
 import torch
 
-from layers import StereoParams
+from layers import InputError, StereoParams
 from torchnav.audit import near_wall_audit
 from torchnav.camera import Camera
 from torchnav.envs.navigation import NavigationEnv
@@ -57,12 +58,13 @@ def test_without_ground_the_robot_s_last_estimate_holds():
     assert math.degrees(float(memory.get()[1])) == pytest.approx(5.0)
     fresh = SensorMemory(1)
     d_fresh = sensor(touching, memory=fresh)  # none yet: a level camera, and "far" ahead
+    assert math.isnan(float(fresh.get()[0]))  # and still none
     d_held = sensor(touching, memory=one)
     assert float(d_held[0, 1]) < 2.0 < float(d_fresh[0, 1])
 
 
 @pytest.mark.parametrize("name", ["stereo", "fused"])
-def test_the_environment_keeps_forgets_and_saves_each_robot_s_estimate(name):
+def test_the_environment_keeps_forgets_and_saves_each_robot_s_estimate(name, monkeypatch):
     perturb = PerturbConfig(pitch_deg=5.0)
     env = NavigationEnv("simple", name, num_envs=4, seed=3, stereo=CALIBRATED, perturb=perturb)
     env.reset()
@@ -75,13 +77,23 @@ def test_the_environment_keeps_forgets_and_saves_each_robot_s_estimate(name):
     assert seen.any() and torch.allclose(torch.rad2deg(values[seen]), torch.tensor(5.0).double())
     twin = NavigationEnv("simple", name, num_envs=4, seed=3, stereo=CALIBRATED, perturb=perturb)
     twin.load_state_dict(state)
+    torch.testing.assert_close(
+        twin.state_dict()["sensor_memory"]["values"], values, rtol=0, atol=0, equal_nan=True
+    )
+    forgotten: list[int] = []
+    forget = SensorMemory.forget
+
+    def watched(self, rows):
+        forgotten.extend(int(r) for r in rows)
+        forget(self, rows)
+
+    monkeypatch.setattr(SensorMemory, "forget", watched)
+    restarted = []
     for _ in range(40):  # bumps into walls: robots restart, forget and re-estimate
         a, b = env.step(actions), twin.step(actions)
         assert torch.equal(a.observation.distances, b.observation.distances)
-    memory = env._robot_state.memory
-    assert memory is not None
-    memory.forget([0])
-    assert math.isnan(float(memory.get()[0]))
+        restarted += [int(k) for k in torch.nonzero(a.terminated).flatten()] * 2  # env and twin
+    assert restarted and sorted(forgotten) == sorted(restarted)
     uncalibrated = NavigationEnv("simple", name, num_envs=2, perturb=perturb)
     uncalibrated.reset()
     assert "sensor_memory" not in uncalibrated.state_dict()
@@ -111,3 +123,21 @@ def test_with_a_level_camera_the_distances_keep_their_accuracy():
         abs(within(CALIBRATED) - within(dataclasses.replace(CALIBRATED, calibration="none")))
         <= 0.005
     )
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, 5.0, -8.0])
+def test_the_per_step_distances_equal_the_reference_path_s(pitch_deg):
+    sensor = _sensor(pitch_deg)
+    poses = sample_free_poses(get_scene("simple"), 48, 1)
+    torch.testing.assert_close(sensor(poses), sensor.estimate(poses).distances, rtol=1e-9,
+                               atol=1e-9)  # fmt: skip
+
+
+def test_the_image_sensors_refuse_the_calibration():
+    pytest.importorskip("cv2")
+    from torchnav.sensors import make_sensor
+
+    with pytest.raises(
+        InputError, match=r"stereo\.calibration: 'ground-plane' levels the analytic"
+    ):
+        make_sensor("stereo-image", get_scene("simple"), Camera(), DIRS, CALIBRATED)

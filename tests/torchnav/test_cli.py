@@ -1412,21 +1412,22 @@ def test_learn_perturbed_runs_and_reuses_finished_runs(tmp_path):
 
 
 def test_learn_perturbed_report_reads_the_finished_runs(capsys, tmp_path):
-    """``--report`` trains nothing: the finished runs are printed, the others "not run"."""
+    """``--report`` trains nothing: the study the folder records, its finished runs printed,
+    the others "not run"."""
     from training.perturbed import learn_perturbed
 
     lp = tmp_path / "lp"
     learn_perturbed(lp, epochs=2, seeds=2, levels={"pitch_deg": 5.0}, scenes=("simple",),
-                    sensors=("stereo",), jobs=1, progress=False)  # fmt: skip
+                    sensors=("stereo", "fused"), jobs=1, progress=False)  # fmt: skip
     (lp / "summary.md").unlink()
+    (lp / "pitch_deg" / "simple_fused" / "run.json").unlink()  # as if still running
     before = {p.relative_to(lp) for p in lp.rglob("*")}
-    args = ("learn-perturbed", "--out", str(lp), "--epochs", "2", "--seeds", "2", "--report")
-    code, out, err = run_cli(capsys, *args)
+    code, out, err = run_cli(capsys, "learn-perturbed", "--out", str(lp), "--report")
     assert code == 0, err
     assert out.splitlines()[0].startswith("pitch_deg            simple   stereo  mean path")
     assert len(out.splitlines()) == 2  # the one finished run, then "wrote"
     summary = (lp / "summary.md").read_text()
-    assert summary.count("not run |") == 6 * 2 * 3 - 1  # every other perturbation, room, sensor
+    assert "(2 epochs x 2 seeds)" in summary and summary.count("not run |") == 1
     assert {p.relative_to(lp) for p in lp.rglob("*")} == {*before, Path("summary.md")}
     code, out, err = run_cli(capsys, "learn-perturbed", "--out", str(tmp_path / "x"), "--report")
     assert code == 2 and len(err.strip().splitlines()) == 1

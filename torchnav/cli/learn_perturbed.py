@@ -25,17 +25,18 @@ def add_arguments(lp: argparse.ArgumentParser) -> None:
     add_quiet(lp)
     lp.add_argument("--report", action="store_true",
                     help="only write summary.md and fig4_perturbed.png from the runs finished "
-                    "in DIR (the others read \"not run\"); trains nothing")  # fmt: skip
+                    "in DIR, of the study DIR's sweep.toml records (--epochs and --seeds are "
+                    "not read; the others read \"not run\"); trains nothing")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
     """Train the runs and print each one's mean path; 0."""
-    from training.perturbed import learn_perturbed, perturbed_spec, report
+    from training.perturbed import learn_perturbed, report
     from training.runs import Interrupted, RunError
 
     try:
         if args.report:
-            result = report(args.out, perturbed_spec(args.epochs, args.seeds))
+            result = report(args.out)
         else:
             result = learn_perturbed(args.out, epochs=args.epochs, seeds=args.seeds,
                                      jobs=args.jobs, progress=not args.quiet)  # fmt: skip

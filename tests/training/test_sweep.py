@@ -593,3 +593,24 @@ def test_difference_ci_is_antisymmetric_and_needs_two_values():
     assert difference_ci(b, a) == pytest.approx((-diff, half))
     assert diff == pytest.approx(11.5 - 9.833333333333334)
     assert difference_ci([1.0], a) == (1.0 - 11.5, None)
+
+
+def test_the_shipped_specs_load_and_the_calibration_study_is_its_documented_grid():
+    import itertools
+
+    import training
+
+    folder = Path(training.__file__).parent / "specs"
+    names = {p.name for p in folder.glob("*.toml")}
+    assert {"reproduce.toml", "learn-perturbed.toml", "calibrated-pitch.toml"} <= names
+    for name in names:
+        assert load_spec(folder / name).cells()
+    spec = load_spec(folder / "calibrated-pitch.toml")
+    cells = {
+        (c.config.perturb.pitch_deg, c.config.stereo.calibration, c.config.scene, c.config.sensor)
+        for c in spec.cells()
+    }
+    grid = itertools.product((0.0, 5.0), ("none", "ground-plane"), ("simple", "complex"),
+                             ("stereo", "fused"))  # fmt: skip
+    assert cells == set(grid) and len(spec.cells()) == 16
+    assert (spec.epochs, spec.seeds, spec.late_epochs) == (100, 4, 50)  # docs/robustness.md

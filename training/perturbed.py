@@ -140,7 +140,8 @@ def report(out: str | Path, spec: Spec | None = None) -> dict[str, Any]:
     seeds: dict[tuple[str, str, str], list[float]] = {}
     curves: dict[tuple[str, str, str], np.ndarray] = {}
     levels: dict[str, float] = {}
-    for cell in spec.cells():
+    cells = spec.cells()  # each builds and checks its run's configuration: once
+    for cell in cells:
         key, name = next((k, k.removeprefix("perturb.")) for k in cell.keys
                          if k.startswith("perturb."))  # fmt: skip
         levels[name] = float(cell.keys[key])
@@ -151,8 +152,8 @@ def report(out: str | Path, spec: Spec | None = None) -> dict[str, Any]:
         curves[run] = per_epoch
         seeds[run] = [float(v) for v in np.nanmean(per_epoch[:, -LATE_EPOCHS:], axis=1)]
     runs = {run: mean_ci(values) for run, values in seeds.items()}
-    scenes = _unique([cell.config.scene for cell in spec.cells()])
-    sensors = _unique([cell.config.sensor for cell in spec.cells()])
+    scenes = list(dict.fromkeys(cell.config.scene for cell in cells))
+    sensors = list(dict.fromkeys(cell.config.sensor for cell in cells))
     verdicts = {}
     for name in levels:
         for scene in scenes:
@@ -167,10 +168,6 @@ def report(out: str | Path, spec: Spec | None = None) -> dict[str, Any]:
 
 #: Epochs at the end of a run whose mean path :func:`report` compares (the paper's last 100).
 LATE_EPOCHS = 100
-
-
-def _unique(items: Sequence[str]) -> list[str]:
-    return list(dict.fromkeys(items))
 
 
 def _verdict(seeds: dict[str, list[float] | None]) -> tuple[str, float, float | None] | None:

@@ -493,7 +493,7 @@ static void flow_ranges(const tn_flow *s, const double *tnorm, const uint8_t *wa
 /* layers.flow._no_ground: without vt, a column with a wall sample that has translational
  * flow reads the floor's visibility limit at its lowest such sample, out [ndir] */
 static void visibility_bound(const tn_flow *s, const double *tnorm, const uint8_t *wall,
-                             double *out) {
+                             double scale, double *out) {
     int64_t h = s->h, w = s->w;
     for (int64_t l = 0; l < s->ndir; l++) {
         double t = s->t[l];
@@ -502,18 +502,32 @@ static void visibility_bound(const tn_flow *s, const double *tnorm, const uint8_
             double t_col = (1 - t) * tnorm[q0] + t * tnorm[q1];
             if ((wall[q0] || t >= 1) && (wall[q1] || t <= 0) && s->rb_ok[l * h + r]
                 && t_col > 0) {
-                if (isfinite(s->bound[l * h + r])) out[l] = s->bound[l * h + r];
+                if (isfinite(s->bound[l * h + r])) out[l] = s->bound[l * h + r] * scale;
                 break;
             }
         }
     }
 }
 
+/* eqs. G4, G5 (layers.calibration.height_ratio): the running h / hcam after a frame with
+ * speed vt (defined or not), the known motion's vt `known` and the estimate before, prev
+ * (NAN: unknown, none) */
+static double height_ratio(double vt, int defined, double known, double prev, double rate) {
+    if (!(defined && isfinite(known) && known != 0.0 && vt != 0.0 && (known > 0) == (vt > 0)))
+        return prev;
+    double q = log(fabs(known) / fabs(vt));
+    if (isnan(prev)) return exp(q);
+    double lp = log(prev);
+    return exp(lp + rate * (q - lp));
+}
+
 /* The flow pipeline (layers.perception.flow_pipeline, distances only): flow [n][2][h*w],
  * validity [n][h*w] -> out, conf_out (or NULL; 0 for a bound) [n][ndir]; omega_rows [n]
- * (or NULL): eq. 3's analytic yaw rate, for eq. 9 by rows */
+ * (or NULL): eq. 3's analytic yaw rate, for eq. 9 by rows; with s->calibrate, known_vt and
+ * previous [n] (or NULL: unknown, none) -> ratio_out [n] (or NULL) */
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
-                      const double *omega_rows, double *out, double *conf_out) {
+                      const double *omega_rows, const double *known_vt, const double *previous,
+                      double *out, double *conf_out, double *ratio_out) {
     int64_t h = s->h, w = s->w, np = h * w, L = s->ndir;
     int64_t nd = s->dist.n > s->speed.n ? s->dist.n : s->speed.n;
     size_t nf = (size_t)(10 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
@@ -549,10 +563,17 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
         double conf;
         double vt = speed(s, xt, yt, tnorm, ground, pu, pw, nu, nw, acc, curve, &conf);
         int defined = conf > 0 && isfinite(vt);
-        flow_ranges(s, tnorm, wall, defined, defined ? fabs(vt) : 1.0, mask, ranges);
+        double scale = 1.0;
+        if (s->calibrate) {
+            double r = height_ratio(vt, defined, known_vt ? known_vt[b] : NAN,
+                                    previous ? previous[b] : NAN, s->cal_rate);
+            if (ratio_out) ratio_out[b] = r;
+            if (!isnan(r)) scale = r;
+        }
+        flow_ranges(s, tnorm, wall, defined, defined ? fabs(vt * scale) : 1.0, mask, ranges);
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->dist_fill, du, dw,
                          dcurve, out + L * b, conf_out ? conf_out + L * b : NULL);
-        if (!defined && s->no_ground) visibility_bound(s, tnorm, wall, out + L * b);
+        if (!defined && s->no_ground) visibility_bound(s, tnorm, wall, scale, out + L * b);
     }
     free(fx); free(bytes); free(work); free(pos);
     return 0;

@@ -61,6 +61,8 @@ typedef struct {
     double dist_fill;
     int64_t no_ground;       /* 1: FlowParams.no_ground "bound", 0: "far" */
     const double *bound;     /* [ndir h] the visibility limits f hcam / (y cos beta) per row */
+    int64_t calibrate;       /* 1: FlowParams.calibration "ground-plane" */
+    double cal_rate;         /* its FlowParams.calibration_rate */
 } tn_flow;
 
 int tn_vectorized(void);
@@ -68,4 +70,5 @@ int tn_vectorized(void);
 int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
                         double *out, double *conf);
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
-                      const double *omega_rows, double *out, double *conf_out);
+                      const double *omega_rows, const double *known_vt, const double *previous,
+                      double *out, double *conf_out, double *ratio_out);

@@ -1,5 +1,6 @@
-"""The camera's pitch from the ground plane's disparity, and the disparity a level camera
-would see (``docs/model.md`` §3.11; :attr:`layers.StereoParams.calibration`).
+"""The camera's pitch from the ground plane's disparity, the disparity a level camera would
+see, and the mount height from the ground's flow of a known motion (``docs/model.md`` §3.11;
+:attr:`layers.StereoParams.calibration`, :attr:`layers.FlowParams.calibration`).
 
 A camera at height ``h`` pitched down by ``p`` sees the floor at the disparity
 
@@ -32,6 +33,17 @@ on the levelled map unchanged. A frame with fewer than
 ``calibration_min_pixels`` ground pixels gets no estimate; the caller's previous one (a
 robot's running estimate) or a level camera holds.
 
+Flow: eq. 11's templates ``vt_k / (hcam f) (x y, y^2)`` depend on ``vt / hcam`` alone, so the
+ground of a camera at the true height ``h`` reads ``vt_hat = vt hcam / h``. A robot knows the
+motion it just made (``vt = v - a omega``, :attr:`layers.FlowParams.offset`), and each frame
+with a speed estimate of the known sign gives the ratio
+
+    q = |vt| / |vt_hat| = h / hcam                                             (G4)
+
+kept as a running estimate ``log r_t = log r_(t-1) + rate (log q_t - log r_(t-1))`` (the first
+``r = q``; ``rate = 1``: each frame alone). Eqs. 11 and 12 at height ``r hcam`` give the speed
+``r vt_hat`` and scale every range and visibility limit by ``r`` (G5), on the same banks.
+
 Example:
     >>> import torch
     >>> from layers import StereoParams
@@ -58,7 +70,10 @@ from torch import Tensor, nn
 from layers import checks
 from layers.params import DEFAULT_MOUNT_HEIGHT, StereoParams
 
-__all__ = ["GroundPlaneCalibration", "PitchEstimate", "ground_plane_pitch", "level_disparity"]
+__all__ = [
+    "GroundPlaneCalibration", "PitchEstimate", "ground_plane_pitch", "height_ratio",
+    "level_disparity",
+]  # fmt: skip
 
 #: A second fit keeps the pixels within this share of ``b f / hcam`` of the first line.
 _TRIM = 0.02
@@ -257,3 +272,42 @@ class GroundPlaneCalibration(nn.Module):
         est = ground_plane_pitch(disparity, valid, y, self.f, self.slope, self.params, previous)
         level, ok = level_disparity(disparity, valid, x, y, self.f, est.pitch)
         return level, ok, est.pitch, est.seen
+
+
+def height_ratio(
+    v_trans: Tensor, defined: Tensor, known: Tensor | None, previous: Tensor | None,
+    rate: float,
+) -> Tensor:  # fmt: skip
+    """The running estimate of ``h / hcam`` after a frame (eqs. G4, G5; module docstring).
+
+    Args:
+        v_trans: Eq. 11's ``vt_hat`` in cm/frame, read at the assumed ``hcam``.
+        defined: The frames whose ``vt_hat`` is defined (ground pixels seen).
+        known: The motion's ``vt = v - a omega`` in cm/frame (``None`` or NaN: unknown).
+        previous: The estimates before the frame (``None`` or NaN: none yet).
+        rate: The share of the new frame, in ``(0, 1]``.
+
+    Returns:
+        ``(B,)`` the estimate after the frame; ``previous`` where the frame gives none
+        (``vt_hat`` undefined or 0, the motion unknown, 0 or of the other sign); NaN where
+        there is none yet.
+
+    Shape:
+        - all: ``(B,)``
+
+    Example:
+        >>> vt_hat = torch.tensor([2.0 * 10 / 11, 0.0], dtype=torch.float64)  # h = 11
+        >>> r = height_ratio(vt_hat, vt_hat != 0, torch.tensor([2.0, 2.0]), None, 1.0)
+        >>> round(float(r[0]), 6), bool(r[1].isnan())
+        (1.1, True)
+    """
+    prev = torch.full_like(v_trans, math.nan) if previous is None else previous.to(v_trans)
+    if known is None:
+        return prev
+    kn = known.to(v_trans)
+    seen = defined & torch.isfinite(kn) & (kn != 0) & (v_trans != 0)
+    seen &= (kn > 0) == (v_trans > 0)
+    q = torch.log(torch.where(seen, kn.abs() / torch.where(seen, v_trans.abs(), 1.0), 1.0))
+    lp = torch.log(prev)
+    new = torch.where(torch.isnan(prev), torch.exp(q), torch.exp(lp + rate * (q - lp)))
+    return torch.where(seen, new, prev)

@@ -144,7 +144,8 @@ class FlowPlan(NamedTuple):
     ``hcam``, eq. 3's ``offset`` ``a``, ``r_xy = |(x, y)|``, ``c_rot = f^2 + x^2``,
     ``xy = x y``, ``y != 0``; the directions, their columns and ``(L, 1)`` ``cos beta``, the
     ``(L, H)`` visibility limits of ``no_ground = "bound"`` (``None`` without directions or
-    for ``"far"``); the banks of eqs. 9–12 and the segmentation's constants."""
+    for ``"far"``); the banks of eqs. 9–12 and the segmentation's constants; the height
+    calibration's rate (``None``: ``calibration = "none"``)."""
 
     x: Tensor
     y: Tensor
@@ -164,6 +165,7 @@ class FlowPlan(NamedTuple):
     segmentation: SegmentationPlan
     speed: SpeedPlan
     distance: tuning.BankPlan
+    calibration_rate: float | None
 
 
 def flow_plan(
@@ -187,6 +189,7 @@ def flow_plan(
         torch.hypot(xg, yg), fv * fv + xg * xg, xg * yg, yg != 0, dirs, cols, cos_b, bound,
         _yaw_plan(p), _depth_plan(p), segmentation_plan(p.segmentation), _speed_plan(p),
         stereo.distance_bank_plan(p),
+        p.calibration_rate if p.calibration == "ground-plane" else None,
     )  # fmt: skip
 
 

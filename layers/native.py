@@ -442,31 +442,46 @@ class FlowKernel(_Kernel):
             "rb_ok": rb > 0, "rb_safe": torch.where(rb > 0, rb, 1.0), "dist": _bank(p.distance),
             "dist_fill": float(p.distance.bank[-1]), "no_ground": int(p.bound is not None),
             "bound": p.bound if p.bound is not None else torch.full((ndir, h), math.inf),
+            "calibrate": int(p.calibration_rate is not None),
+            "cal_rate": p.calibration_rate or 0.0,
         }  # fmt: skip
         super().__init__(plan, "tn_flow", values, ndir)
 
     def __call__(
-        self, flow: Tensor, valid: Tensor, omega: Tensor | None = None, confidence: bool = False
-    ) -> Any:
+        self, flow: Tensor, valid: Tensor, omega: Tensor | None = None, confidence: bool = False,
+        known_speed: Tensor | None = None, previous: Tensor | None = None,
+    ) -> Any:  # fmt: skip
         """``(B, 2, H, W)`` flow and ``(B, H, W)`` validity -> ``(B, L)`` distances; ``omega``
         ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``; with
-        ``confidence``, ``(distances, confidences)``."""
+        ``confidence``, ``(distances, confidences)``; a calibrating plan reads
+        ``known_speed``, ``previous`` ``(B,)`` (or ``None``) and returns the height ratios
+        ``(B,)`` last (:meth:`layers.FlowPerception.distances`)."""
         fl, v = _f64(flow), _f64(valid, torch.bool)
-        om = None if omega is None else _f64(omega.reshape(-1))
+        n = v.shape[0]
+        om, kn, pr = (None if t is None else _f64(t.reshape(-1)) for t in (omega, known_speed,
+                                                                           previous))  # fmt: skip
+        calibrate = self.plan.calibration_rate is not None
+        ratio = torch.full((n,), math.nan, dtype=_F64) if calibrate else None
         cast, fn, s = self.ffi.cast, self.lib.tn_flow_distances, self.struct.ptr
-        per = v[0].numel() if v.shape[0] else 0
+        per = v[0].numel() if n else 0
         fp, vp = fl.data_ptr(), v.data_ptr()
-        op = None if om is None else om.data_ptr()
         null = self.ffi.NULL
 
+        def row(t: Tensor | None, i: int) -> Any:
+            return null if t is None else cast("double *", t.data_ptr() + 8 * i)
+
         def call(i: int, j: int, out: Any, conf: Any) -> int:
-            rows = null if op is None else cast("double *", op + 8 * i)
             return fn(s, j - i, cast("double *", fp + 16 * i * per),
-                      cast("uint8_t *", vp + i * per), rows, out, conf)  # fmt: skip
+                      cast("uint8_t *", vp + i * per), row(om, i), row(kn, i), row(pr, i), out,
+                      conf, row(ratio, i))  # fmt: skip
 
         # eq. 9 over every pixel costs a bank's worth of exponentials per pixel
         pixels = per * (1 if om is not None else 100)
-        return self._result(*self._run(call, v.shape[0], pixels, confidence), flow.dtype)
+        res = self._result(*self._run(call, n, pixels, confidence), flow.dtype)
+        if ratio is None:
+            return res
+        ratio = ratio.to(flow.dtype)
+        return (*res, ratio) if confidence else (res, ratio)
 
 
 def kernel(plan: StereoPlan | FlowPlan) -> StereoKernel | FlowKernel:

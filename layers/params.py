@@ -36,8 +36,9 @@ DEFAULT_DIRECTIONS_DEG: tuple[float, float, float] = (60.0, 0.0, -60.0)
 #: the default of every ``hcam`` argument, and of ``torchnav``'s camera.
 DEFAULT_MOUNT_HEIGHT: float = 10.0
 
-#: The stereo sensor's camera calibration (:attr:`StereoParams.calibration`): ``none`` (the
-#: paper's level camera) or ``ground-plane`` (the pitch estimated from the ground's disparity,
+#: The camera calibrations (:attr:`StereoParams.calibration`, :attr:`FlowParams.calibration`):
+#: ``none`` (the paper's level camera at ``hcam``) or ``ground-plane`` (stereo: the pitch from
+#: the ground's disparity; flow: the mount height from the ground's flow of a known motion;
 #: :mod:`layers.calibration`).
 CALIBRATIONS: tuple[str, ...] = ("none", "ground-plane")
 
@@ -180,12 +181,27 @@ class FlowParams:
     others "far"; a floor strip of up to two rows labelled wall can put the true range up to
     ``y / (y - 2 dy)`` beyond it (1.09 on Table 1's grid). ``"far"``: every direction reads
     "far", confidence 0 (the paper's rule)."""
+    calibration: str = "none"
+    """The camera's mount height (:data:`CALIBRATIONS`): ``none`` assumes ``hcam`` (the
+    paper); ``ground-plane`` estimates the ratio ``h / hcam`` of the true height from eq.
+    11's speed and the known motion's ``vt`` (the pipeline's ``known_speed``), and eqs. 11 and
+    12 then use ``h`` (:func:`layers.calibration.height_ratio`, ``docs/model.md`` §3.11)."""
+    calibration_rate: float = 1.0
+    """The share of a new frame in the running height estimate, in ``(0, 1]``: with less than
+    1 the log ratio is a running mean over about ``1 / calibration_rate`` frames; ``1`` (the
+    default, chosen by measurement, ``docs/robustness.md``) takes each frame's own ratio, so
+    that ``vt`` is the known one wherever the ground is seen, and the last estimate holds
+    only where it is not (a running mean carries each frame's eq. 11 error into it)."""
 
     def __post_init__(self) -> None:
         try:
             check_choice("no_ground", self.no_ground, NO_GROUND_RULES)
+            check_choice("calibration", self.calibration, CALIBRATIONS)
+            rate = check_positive("calibration_rate", self.calibration_rate)
         except InputError as err:
             raise ConfigError(str(err)) from None
+        if rate > 1:
+            raise ConfigError(f"calibration_rate: expected a share in (0, 1], got {rate}")
         _validate(
             self,
             ("sigma_yaw_deg", "sigma_reciprocal_depth", "sigma_speed", "sigma_distance"),

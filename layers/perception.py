@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from layers import backends, native
+from layers.calibration import height_ratio
 from layers.checks import check_bool_mask, check_floating, check_grid, check_shape
 from layers.flow import (
     FlowPlan,
@@ -82,6 +83,9 @@ class FlowResult(NamedTuple):
         translational_flow: ``(B, 2, H, W)`` the flow, the estimated rotation removed.
         distance_bounded: ``(B, L)`` bool, distances that are the floor's visibility limit
             (an upper bound) in frames without ground (:attr:`layers.FlowParams.no_ground`).
+        height_ratio: ``(B,)`` the estimate of ``h / hcam`` that ``v_trans`` and the
+            distances use: 1 without a calibration (:attr:`layers.FlowParams.calibration`),
+            NaN with one but no estimate yet (``hcam`` used).
     """
 
     distances: Tensor
@@ -100,6 +104,7 @@ class FlowResult(NamedTuple):
     wall: Tensor
     translational_flow: Tensor
     distance_bounded: Tensor
+    height_ratio: Tensor
 
     @property
     def yaw_rate_deg(self) -> Tensor:
@@ -167,12 +172,15 @@ def stereo_perception(
 
 def flow_pipeline(
     plan: FlowPlan, flow: Tensor, valid: Tensor | None, *, distances_only: bool = False,
-    analytic_yaw_rate: Tensor | None = None,
+    analytic_yaw_rate: Tensor | None = None, known_speed: Tensor | None = None,
+    previous: Tensor | None = None,
 ) -> FlowResult:  # fmt: skip
     """The flow pipeline on trusted inputs, ``plan`` (with directions) in the flow's dtype
     and device: eqs. 9, 10, 4–7 on ``|V|``, 11 and 12. ``distances_only`` as in
     :func:`stereo_pipeline` (for the speed and distance curves); ``analytic_yaw_rate``
-    ``(B,)``: eq. 9 by image rows (:meth:`FlowPerception.distances`).
+    ``(B,)``: eq. 9 by image rows (:meth:`FlowPerception.distances`); ``known_speed``,
+    ``previous`` ``(B,)``: the height calibration's (:func:`layers.calibration.height_ratio`;
+    read only where the plan calibrates).
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
@@ -192,15 +200,22 @@ def flow_pipeline(
     speed = translational_speed_kernel(flow_t, seg.ground & p.y_nonzero, p.x, p.y, p.f, p.hcam,
                                        p.speed, distances_only)  # fmt: skip
     defined = speed.confidence > 0
+    vt, bound, ratio = speed.v_trans, p.bound, torch.ones_like(speed.v_trans)
+    if p.calibration_rate is not None:  # eqs. G4, G5: the templates at height r hcam
+        ratio = height_ratio(vt, defined & torch.isfinite(vt), known_speed, previous,
+                             p.calibration_rate)  # fmt: skip
+        scale = torch.where(torch.isnan(ratio), 1.0, ratio)
+        vt = vt * scale
+        bound = None if bound is None else bound * scale.view(-1, 1, 1)
     dist = flow_wall_distance_kernel(
-        flow_t, seg.wall & depth.valid, p.y, p.columns, p.cos_b, speed.v_trans,
-        defined & torch.isfinite(speed.v_trans), p.distance, p.bound, distances_only,
+        flow_t, seg.wall & depth.valid, p.y, p.columns, p.cos_b, vt,
+        defined & torch.isfinite(vt), p.distance, bound, distances_only,
     )  # fmt: skip
-    v = torch.where(defined, speed.v_trans + p.offset * yaw.value, 0.0)
+    v = torch.where(defined, vt + p.offset * yaw.value, 0.0)
     return FlowResult(
-        dist.distance, dist.confidence, yaw.value, yaw.peak, speed.v_trans, v, speed.confidence,
+        dist.distance, dist.confidence, yaw.value, yaw.peak, vt, v, speed.confidence,
         yaw_curve, speed.curve, dist.curve, depth.magnitude, depth.valid, seg.ground, seg.wall,
-        flow_t, dist.bounded,
+        flow_t, dist.bounded, ratio,
     )  # fmt: skip
 
 
@@ -265,16 +280,23 @@ class _Pipeline(PlanModule):
         return self._kernel
 
     def _in_chunks(
-        self, pipeline: Callable[..., Any], t: Tensor, valid: Tensor | None, **kw: Any
-    ) -> Any:
+        self, pipeline: Callable[..., Any], t: Tensor, valid: Tensor | None,
+        frames: dict[str, Tensor | None] | None = None, **kw: Any,
+    ) -> Any:  # fmt: skip
         """``pipeline`` on the checked input ``t`` over chunks of :data:`CHUNK_FRAMES`
-        frames, results concatenated."""
+        frames, results concatenated; ``frames``: keyword arguments with one row per frame,
+        chunked with ``t``."""
         plan = self.plan_for(t)
+        frames = frames or {}
         if t.shape[0] <= CHUNK_FRAMES:
-            return pipeline(plan, t, valid, **kw)
+            return pipeline(plan, t, valid, **frames, **kw)
+
+        def rows(v: Tensor | None, i: int) -> Tensor | None:
+            return v if v is None else v[i : i + CHUNK_FRAMES]
+
         parts = [
-            pipeline(plan, *(v if v is None else v[i : i + CHUNK_FRAMES] for v in (t, valid)),
-                     **kw)
+            pipeline(plan, rows(t, i), rows(valid, i),
+                     **{k: rows(v, i) for k, v in frames.items()}, **kw)
             for i in range(0, t.shape[0], CHUNK_FRAMES)
         ]  # fmt: skip
         return type(parts[0])(*(torch.cat(field) for field in zip(*parts, strict=True)))
@@ -367,13 +389,38 @@ class FlowPerception(_Pipeline):
         super().__init__(flow_plan(p, xg, yg, f, hcam, directions_deg), p)
         self.f = self.template.f
 
-    def forward(self, flow: Tensor, valid: Tensor | None = None) -> FlowResult:
+    def forward(
+        self, flow: Tensor, valid: Tensor | None = None, *, known_speed: Tensor | None = None,
+        previous: Tensor | None = None,
+    ) -> FlowResult:  # fmt: skip
+        """The pipeline's every output; ``known_speed`` ``(B,)``: the ``vt = v - a omega``
+        in cm/frame of the motion that made each frame, and ``previous`` ``(B,)`` the height
+        ratios before it (NaN: none), for ``calibration = "ground-plane"``
+        (:func:`layers.calibration.height_ratio`; otherwise not read)."""
         fl = _check_image("flow", flow, valid, self.x.shape)
-        return self._in_chunks(flow_pipeline, fl, valid)
+        frames = self._calibration_inputs(fl, known_speed, previous)
+        return self._in_chunks(flow_pipeline, fl, valid, frames)
+
+    @property
+    def calibrates(self) -> bool:
+        """Whether the model estimates its height (:attr:`FlowParams.calibration`)."""
+        return self.params.calibration != "none"
+
+    def _calibration_inputs(
+        self, fl: Tensor, known_speed: object, previous: object
+    ) -> dict[str, Tensor | None]:
+        dims = {"B": fl.shape[0]}
+        out: dict[str, Tensor | None] = {}
+        for name, value in (("known_speed", known_speed), ("previous", previous)):
+            if value is not None:
+                value = check_floating(name, check_shape(name, value, ("B",), dims)).to(fl)
+            out[name] = value
+        return out
 
     def distances(
         self, flow: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
         analytic_yaw_rate: Tensor | None = None, confidence: bool = False,
+        known_speed: Tensor | None = None, previous: Tensor | None = None,
     ) -> Any:  # fmt: skip
         """The wall distances of :meth:`forward` alone: as :meth:`StereoPerception.distances`
         of a flow ``(B, 2, H, W)`` in image cm/frame (a confidence is 0 where its distance is
@@ -383,17 +430,24 @@ class FlowPerception(_Pipeline):
         curvilinear flow of that yaw rate (no noise, no pitch): eq. 9's residual is then
         ``f y omega`` on every valid pixel, and ``torch`` and ``native`` evaluate eq. 9 by
         image rows (the same curve to rounding, 50 times fewer exponentials; the yaw rate is
-        still read from the curve). ``reference`` ignores it.
+        still read from the curve). ``reference`` ignores it. ``known_speed``, ``previous``:
+        as :meth:`forward`'s; a model that :attr:`calibrates` returns the height ratios
+        ``(B,)`` last (:attr:`FlowResult.height_ratio`).
         """
         fl = _check_image("flow", flow, valid, self.x.shape)
         if analytic_yaw_rate is not None:
             check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
+        frames = self._calibration_inputs(fl, known_speed, previous)
         name = self._backend(backend, fl)
         if name == "reference":
-            return _outputs(self(fl, valid), confidence)
-        mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
-        if name == "native":
-            return self._native()(fl, mask, analytic_yaw_rate, confidence)
-        res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
-                            analytic_yaw_rate=analytic_yaw_rate)  # fmt: skip
-        return _outputs(res, confidence)
+            res = self._in_chunks(flow_pipeline, fl, valid, frames)
+        else:
+            mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
+            if name == "native":
+                return self._native()(fl, mask, analytic_yaw_rate, confidence, **frames)
+            res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
+                                analytic_yaw_rate=analytic_yaw_rate, **frames)  # fmt: skip
+        out = _outputs(res, confidence)
+        if not self.calibrates:
+            return out
+        return (*out, res.height_ratio) if confidence else (out, res.height_ratio)

@@ -17,7 +17,9 @@ is the composition
 - the *template pipeline* is :class:`layers.StereoPerception` or
   :class:`layers.FlowPerception`; with ``StereoParams.calibration = "ground-plane"`` the
   stereo sensor first levels the map (:class:`layers.calibration.GroundPlaneCalibration`),
-  each robot keeping its last pitch estimate in a :class:`SensorMemory`.
+  and with ``FlowParams.calibration = "ground-plane"`` the flow sensor estimates its height
+  from the known motion (:func:`layers.calibration.height_ratio`), each robot keeping its
+  last estimates in a :class:`SensorMemory`.
 
 :class:`Fusion` combines a stereo and a flow sensor per direction
 (:func:`torchnav.fusion.fuse`), reading each cue's tuning width from its parameter object.
@@ -51,7 +53,7 @@ from layers import (
     StereoResult,
 )
 from layers.calibration import GroundPlaneCalibration
-from layers.checks import ConfigError, InputError, as_tensor, check_shape, enabled
+from layers.checks import ConfigError, InputError, as_tensor, check_choice, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
 from torchnav.fusion import DEFAULT_RULE, fuse, stereo_log_variance
@@ -324,36 +326,44 @@ class AnalyticSource:
 
 
 class SensorMemory:
-    """What a sensor keeps from one frame to the next, one entry per robot: the stereo
-    sensor's last pitch estimate under ``calibration = "ground-plane"`` (rad; NaN: none
-    yet, a level camera holds; a frame without an estimate keeps the entry).
-    :class:`torchnav.envs.NavigationEnv` keeps one per run, forgets a robot's entry when the
-    robot restarts, and saves it in its ``state_dict``.
+    """What a sensor keeps from one frame to the next, per robot one entry of each field:
+    ``pitch``, the stereo sensor's last pitch estimate (rad), and ``height``, the flow
+    sensor's running ``h / hcam``, each under its ``calibration = "ground-plane"`` (NaN: none
+    yet, a level camera at ``hcam`` holds; a frame without an estimate keeps the entry).
+    :class:`torchnav.envs.NavigationEnv` keeps one per run, forgets a robot's entries when
+    the robot restarts, and saves it in its ``state_dict``.
 
     Args:
         n: The robots.
+        fields: The entries per robot (a sensor's :attr:`TemplateSensor.memory_fields`).
     """
 
-    def __init__(self, n: int) -> None:
-        self.values = torch.full((int(n),), math.nan, dtype=torch.float64)
+    def __init__(self, n: int, fields: Sequence[str] = ("pitch",)) -> None:
+        self.fields = tuple(fields)
+        self.values = torch.full((int(n), len(self.fields)), math.nan, dtype=torch.float64)
         self.rows: list[int] | None = None
 
     def select(self, rows: Sequence[int]) -> SensorMemory:
         """The entries of ``rows`` (the same storage: :meth:`set` writes through)."""
         out = SensorMemory.__new__(SensorMemory)
-        out.values, out.rows = self.values, [int(r) for r in rows]
+        out.fields, out.values, out.rows = self.fields, self.values, [int(r) for r in rows]
         return out
 
-    def get(self) -> Tensor:
-        """The entries ``(N,)``."""
-        return self.values.clone() if self.rows is None else self.values[self.rows]
+    def _column(self, field: str) -> int:
+        return self.fields.index(check_choice("field", field, self.fields))
 
-    def set(self, values: Tensor) -> None:
-        """Replace the entries with ``values`` ``(N,)``."""
+    def get(self, field: str = "pitch") -> Tensor:
+        """The entries ``(N,)`` of ``field``."""
+        col = self.values[:, self._column(field)]
+        return col.clone() if self.rows is None else col[self.rows]
+
+    def set(self, values: Tensor, field: str = "pitch") -> None:
+        """Replace the entries of ``field`` with ``values`` ``(N,)``."""
+        col = self._column(field)
         if self.rows is None:
-            self.values.copy_(values.to(self.values))
+            self.values[:, col] = values.to(self.values)
         else:
-            self.values[self.rows] = values.to(self.values)
+            self.values[self.rows, col] = values.to(self.values)
 
     def forget(self, rows: Sequence[int]) -> None:
         """Clear the entries of ``rows`` (robots that restart)."""
@@ -388,8 +398,9 @@ class TemplateSensor:
 
     #: The per-pose fields :meth:`estimate` keeps.
     estimate_type: type = StereoEstimate
-    #: Whether the sensor keeps a :class:`SensorMemory` from frame to frame.
-    stateful: bool = False
+    #: The :class:`SensorMemory` fields the sensor keeps from frame to frame (none: each
+    #: frame stands alone).
+    memory_fields: tuple[str, ...] = ()
 
     def __init__(
         self, source: AnalyticSource, transforms: Sequence[SignalTransform], module: Any,
@@ -407,6 +418,11 @@ class TemplateSensor:
         self.caster = source.caster
 
     @property
+    def stateful(self) -> bool:
+        """Whether the sensor keeps a :class:`SensorMemory` (:attr:`memory_fields`)."""
+        return bool(self.memory_fields)
+
+    @property
     def columns(self) -> Sequence[int] | None:
         """The image columns the distance-only path renders (``None``: all)."""
         return None
@@ -418,15 +434,17 @@ class TemplateSensor:
         return None, None
 
     def _distances(
-        self, signal: Tensor, valid: Tensor, yaw_rate: Tensor | None, confidence: bool,
+        self, signal: Tensor, valid: Tensor, motion: tuple[Any, Any], confidence: bool,
         memory: SensorMemory | None = None,
     ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
+        """The distances (and confidences) of the maps after the motion ``(v, omega)``
+        (``None`` for stereo), reading and updating ``memory``."""
         raise NotImplementedError
 
-    def _template_input(self, signal: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
-        """The whole-image map the reference pipeline reads, and its validity (a frame on
-        its own, no memory)."""
-        return signal, valid
+    def _reference(self, signal: Tensor, valid: Tensor, motion: tuple[Any, Any]) -> Any:
+        """The reference pipeline's result on whole-image maps (a frame on its own, no
+        memory)."""
+        return self.module(signal, valid)
 
     def _transformed(
         self, signal: Tensor, valid: Tensor, n: int, streams: PerturbStreams | None,
@@ -455,7 +473,7 @@ class TemplateSensor:
         vz, om = self._speeds(forward_speed, yaw_rate, n)
         signal, valid = self.source(p, vz, om, self.columns)
         signal, valid = self._transformed(signal, valid, n, streams, self.columns)
-        return self._distances(signal, valid, om, confidence, memory)
+        return self._distances(signal, valid, (vz, om), confidence, memory)
 
     def signals(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
@@ -475,7 +493,7 @@ class TemplateSensor:
         :class:`layers.StereoResult` or :class:`layers.FlowResult` (every map and curve)."""
         signal, valid = self.signals(poses, forward_speed, yaw_rate, method=method,
                                      streams=streams)  # fmt: skip
-        return self.module(*self._template_input(signal, valid))
+        return self._reference(signal, valid, (forward_speed, yaw_rate))
 
     def estimate(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
@@ -560,7 +578,7 @@ class StereoSensor(TemplateSensor):
                 x, y, camera.focal_length, rig.stereo, hcam=rig.height
             )
             self._pick = torch.tensor(module.columns)
-        self.stateful = self.calibration is not None
+            self.memory_fields = ("pitch",)
 
     @property
     def columns(self) -> Sequence[int] | None:
@@ -569,22 +587,21 @@ class StereoSensor(TemplateSensor):
         pixels sideways)."""
         return self.module.columns if self.calibration is None else None
 
-    def _distances(self, signal, valid, yaw_rate, confidence, memory=None):
+    def _distances(self, signal, valid, motion, confidence, memory=None):
         if self.calibration is not None:
-            previous = None if memory is None else memory.get()
+            previous = None if memory is None else memory.get("pitch")
             signal, valid, pitch, seen = self.calibration(signal, valid, previous)
             if memory is not None and previous is not None:  # no estimate: the last one holds
-                memory.set(torch.where(seen, pitch, previous))
+                memory.set(torch.where(seen, pitch, previous), "pitch")
             signal, valid = signal[..., self._pick], valid[..., self._pick]
         return self.module.column_distances(
             signal, valid, backend=self.backend, confidence=confidence
         )
 
-    def _template_input(self, signal: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
-        if self.calibration is None:
-            return signal, valid
-        level, ok, _, _ = self.calibration(signal, valid)
-        return level, ok
+    def _reference(self, signal: Tensor, valid: Tensor, motion: tuple[Any, Any]) -> Any:
+        if self.calibration is not None:
+            signal, valid, _, _ = self.calibration(signal, valid)
+        return self.module(signal, valid)
 
 
 class FlowSensor(TemplateSensor):
@@ -595,7 +612,10 @@ class FlowSensor(TemplateSensor):
 
     Args: as :class:`StereoSensor`'s, ``params`` a :class:`layers.FlowParams`; under a pitch
     the flow is eq. 2's (:func:`torchnav.signals.pitched_curvilinear_flow`), perturbed with
-    each frame's ``flow`` stream; the templates keep ``hcam = camera.mount_height``.
+    each frame's ``flow`` stream; the templates assume ``hcam = camera.mount_height``. With
+    ``params.calibration = "ground-plane"`` the motion's ``vt = v - a omega`` is the known
+    speed of the height calibration (:meth:`layers.FlowPerception.forward`): a frame on its
+    own uses its own ratio, a robot with a :class:`SensorMemory` its running estimate.
     """
 
     estimate_type = FlowEstimate
@@ -615,6 +635,8 @@ class FlowSensor(TemplateSensor):
         super().__init__(source, signal_transforms(perturb, "flow", camera), module, rig.flow,
                          backend=backend, perturb=perturb)  # fmt: skip
         self.x, self.y = source.x, source.y
+        if rig.flow.calibration != "none":
+            self.memory_fields = ("height",)
 
     def _speeds(self, forward_speed: object, yaw_rate: object, n: int) -> tuple[Any, Any]:
         return _speed_arg(forward_speed, n, "forward_speed"), _speed_arg(yaw_rate, n, "yaw_rate")
@@ -627,11 +649,30 @@ class FlowSensor(TemplateSensor):
         check_shape("yaw_rate", om, ("B",), dims)
         return vz, om
 
-    def _distances(self, signal, valid, yaw_rate, confidence, memory=None):
+    def _known_speed(self, motion: tuple[Any, Any]) -> Tensor | None:
+        """The motion's ``vt = v - a omega`` (``None`` without a calibration)."""
+        vz, om = motion
+        if not self.memory_fields or vz is None:
+            return None
+        return torch.as_tensor(vz, dtype=torch.float64) - self.params.offset * torch.as_tensor(
+            om, dtype=torch.float64)  # fmt: skip
+
+    def _distances(self, signal, valid, motion, confidence, memory=None):
         # eq. 9 by rows only where the flow is eq. 3's: no noise or dropout, a level camera
-        analytic = yaw_rate if self.source.exact and not self.transforms else None
-        return self.module.distances(signal, valid, backend=self.backend,
-                                     analytic_yaw_rate=analytic, confidence=confidence)  # fmt: skip
+        analytic = motion[1] if self.source.exact and not self.transforms else None
+        kw = {"backend": self.backend, "analytic_yaw_rate": analytic, "confidence": confidence}
+        if not self.memory_fields:
+            return self.module.distances(signal, valid, **kw)
+        previous = None if memory is None else memory.get("height")
+        *out, ratio = self.module.distances(
+            signal, valid, known_speed=self._known_speed(motion), previous=previous, **kw
+        )
+        if memory is not None:
+            memory.set(ratio, "height")
+        return tuple(out) if confidence else out[0]
+
+    def _reference(self, signal: Tensor, valid: Tensor, motion: tuple[Any, Any]) -> Any:
+        return self.module(signal, valid, known_speed=self._known_speed(motion))
 
 
 class Fusion:
@@ -658,7 +699,9 @@ class Fusion:
         self.perturb = stereo.perturb
         self.camera = stereo.camera
         self._cos_b = stereo.rig.cos_beta()
-        self.stateful = stereo.stateful
+        #: The cues' :class:`SensorMemory` fields (:attr:`TemplateSensor.memory_fields`).
+        self.memory_fields = stereo.memory_fields + flow.memory_fields
+        self.stateful = bool(self.memory_fields)
 
     def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
         """:func:`torchnav.fusion.fuse` by :attr:`rule` of the two cues' ``(N, L)``
@@ -674,12 +717,13 @@ class Fusion:
     ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
         """Fused distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion
         ``(v, omega)`` (``streams``, ``confidence``, ``memory``: as
-        :meth:`TemplateSensor.__call__`'s; the memory is the stereo cue's)."""
+        :meth:`TemplateSensor.__call__`'s, holding both cues' fields)."""
         p = _poses_arg(poses)
         noisy = bool(self.stereo.transforms or self.flow.transforms)
         st = _streams_arg(streams, p.shape[0], self.perturb) if noisy else None
         ds, cs = self.stereo(p, streams=st, confidence=True, memory=memory)
-        df, cf = self.flow(p, forward_speed, yaw_rate, streams=st, confidence=True)
+        df, cf = self.flow(p, forward_speed, yaw_rate, streams=st, confidence=True,
+                           memory=memory)  # fmt: skip
         d, c = self.fuse(ds, cs, df, cf)
         return (d, c) if confidence else d
 
@@ -755,6 +799,9 @@ def _image_sensor(name: str, scene: Scene, rig: Rig, backend: str, images: objec
     if name != "flow-image" and rig.stereo.calibration != "none":
         raise InputError(f"stereo.calibration: {rig.stereo.calibration!r} levels the analytic "
                          f"stereo sensor's disparity only; {name} needs 'none'")  # fmt: skip
+    if name != "stereo-image" and rig.flow.calibration != "none":
+        raise InputError(f"flow.calibration: {rig.flow.calibration!r} calibrates the analytic "
+                         f"flow sensor's height only; {name} needs 'none'")  # fmt: skip
     if name == "stereo-image":
         return StereoImageSensor(scene, cam, dirs, rig.stereo, images, backend=backend)  # type: ignore[arg-type]
     if name == "flow-image":

@@ -1,4 +1,5 @@
-"""layers.calibration: the camera's pitch from the ground plane, the levelled disparity.
+"""layers.calibration: the camera's pitch from the ground plane, the levelled disparity, the
+mount height from the ground's flow of a known motion.
 
 The oracle is a closed-form room: a camera at height ``h`` pitched down by ``p`` facing a
 wall at horizontal distance ``D``; each pixel's ray meets the floor or the wall first.
@@ -8,6 +9,10 @@ wall at horizontal distance ``D``; each pixel's ray meets the floor or the wall 
   pixels it interpolates see one surface; eqs. 4-8 on it give the level camera's distance.
 - Without ground the previous estimate holds (NaN: a level camera); the module equals the
   functions; bad parameters are refused.
+- Flow (eqs. G4, G5): a camera at the true height ``h`` moving at a known ``vt`` over the
+  closed-form floor reads ``h / hcam``, and its calibrated distances are those at ``hcam``;
+  the running estimate's known values; every backend equals the reference, a batch its
+  frames; an uncalibrated model ignores the known speed.
 """
 
 from __future__ import annotations
@@ -17,8 +22,20 @@ import math
 import pytest
 import torch
 
-from layers import ConfigError, StereoParams, StereoPerception
-from layers.calibration import GroundPlaneCalibration, ground_plane_pitch, level_disparity
+from layers import (
+    ConfigError,
+    FlowParams,
+    FlowPerception,
+    ShapeError,
+    StereoParams,
+    StereoPerception,
+)
+from layers.calibration import (
+    GroundPlaneCalibration,
+    ground_plane_pitch,
+    height_ratio,
+    level_disparity,
+)
 
 F, B, H = 0.18, 10.0, 10.0
 ROWS = COLS = 50
@@ -166,3 +183,102 @@ def test_the_module_equals_the_functions():
 def test_bad_calibration_parameters_are_refused(field, value, match):
     with pytest.raises(ConfigError, match=match):
         StereoParams(**{field: value})
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("calibration", "sky", "calibration: unknown 'sky'"),
+        ("calibration_rate", 0.0, "calibration_rate: expected a finite positive"),
+        ("calibration_rate", 1.5, "calibration_rate: expected a share in"),
+    ],
+)
+def test_bad_flow_calibration_parameters_are_refused(field, value, match):
+    with pytest.raises(ConfigError, match=match):
+        FlowParams(**{field: value})
+
+
+CAL_FLOW = FlowParams(calibration="ground-plane")
+
+
+def _flow_room(h: float, wall_cm: float, vt: float = 2.0) -> torch.Tensor:
+    """Eq. 3's flow of a level camera at height ``h`` moving ``vt`` straight at a frontal wall
+    (no rotation): ``vt / Z (x, y)``, ``Z = f h / y`` on the floor."""
+    x, y = _grid()
+    z_floor = torch.where(y > 0, F * h / y.clamp(min=1e-12), math.inf)
+    z = torch.minimum(z_floor, torch.full_like(y, wall_cm))
+    return (vt / z * torch.stack([x, y]))[None]
+
+
+def _flow_model(params: FlowParams = CAL_FLOW) -> FlowPerception:
+    x, y = _grid()
+    return FlowPerception(x, y, F, params, hcam=H, directions_deg=[0.0])
+
+
+def test_the_running_height_ratio_s_known_values():
+    vt_hat = torch.tensor([2.0 * H / 11.0, 1.0, -1.0, 1.0, 0.0, 1.0], dtype=torch.float64)
+    defined = torch.tensor([True, True, True, False, True, True])
+    known = torch.tensor([2.0, 2.0, 2.0, 2.0, 2.0, math.nan], dtype=torch.float64)
+    first = height_ratio(vt_hat, defined, known, None, 0.5)
+    assert float(first[0]) == pytest.approx(1.1, rel=1e-12)  # eq. G4 alone
+    assert float(first[1]) == pytest.approx(2.0, rel=1e-12)
+    assert torch.isnan(first[2:]).all()  # the other sign, undefined, 0, unknown: none
+    prev = torch.full_like(vt_hat, 1.21)
+    running = height_ratio(vt_hat, defined, known, prev, 0.5)
+    assert float(running[0]) == pytest.approx(math.sqrt(1.21 * 1.1), rel=1e-12)  # eq. G5
+    assert torch.equal(running[2:], prev[2:])  # no estimate: the last one holds
+    assert torch.equal(height_ratio(vt_hat, defined, None, prev, 0.5), prev)
+
+
+@pytest.mark.parametrize("h", [8.0, 9.0, 11.0, 12.5])
+def test_the_flow_of_a_camera_at_the_true_height_reads_its_ratio(h):
+    model, known = _flow_model(), torch.tensor([2.0], dtype=torch.float64)
+    at_hcam = model(_flow_room(H, 30.0), known_speed=known)
+    res = model(_flow_room(h, 30.0), known_speed=known)
+    # eq. 11's own bias at hcam cancels in the ratio; its 10 % bank spacing leaves 1 %
+    assert float(res.height_ratio[0] / at_hcam.height_ratio[0]) == pytest.approx(h / H, rel=1e-2)
+    assert float(res.distances[0, 0]) == pytest.approx(float(at_hcam.distances[0, 0]), rel=1e-4)
+    assert float(res.v_trans[0]) == pytest.approx(2.0, rel=1e-12)  # r vt_hat, eq. G5
+    raw = float(_flow_model(FlowParams())(_flow_room(h, 30.0)).distances[0, 0])
+    ratio = raw / float(res.distances[0, 0])  # uncalibrated: off by about hcam / h
+    assert abs(ratio - H / h) < abs(H / h - 1) / 2
+
+
+def test_every_flow_backend_equals_the_reference_with_a_calibration():
+    pytest.importorskip("cffi")
+    model = _flow_model()
+    flows = torch.cat([_flow_room(h, w) for h, w in ((11.0, 30.0), (9.0, 12.0), (10.0, 0.5),
+                                                     (12.0, 60.0), (10.5, 20.0))])  # fmt: skip
+    known = torch.tensor([2.0, 2.0, 2.0, -2.0, math.nan], dtype=torch.float64)
+    previous = torch.tensor([math.nan, 0.9, 1.2, 1.1, 1.05], dtype=torch.float64)
+    want = model(flows, known_speed=known, previous=previous)
+    assert torch.isfinite(want.height_ratio).all()
+    for backend in ("reference", "torch", "native"):
+        d, c, ratio = model.distances(flows, backend=backend, confidence=True,
+                                      known_speed=known, previous=previous)  # fmt: skip
+        torch.testing.assert_close(d, want.distances, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(c, want.confidence, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(ratio, want.height_ratio, rtol=1e-14, atol=0)
+
+
+def test_a_calibrated_flow_batch_equals_its_frames():
+    model = _flow_model()
+    heights = [9.0 + 0.1 * k for k in range(40)]  # more frames than one chunk
+    flows = torch.cat([_flow_room(h, 25.0) for h in heights])
+    known = torch.full((40,), 2.0, dtype=torch.float64)
+    batch = model(flows, known_speed=known)
+    for k in (0, 33, 39):
+        one = model(flows[k : k + 1], known_speed=known[k : k + 1])
+        assert torch.equal(batch.height_ratio[k : k + 1], one.height_ratio)
+        assert torch.equal(batch.distances[k : k + 1], one.distances)
+
+
+def test_an_uncalibrated_flow_model_ignores_the_known_speed():
+    model = _flow_model(FlowParams())
+    flow, known = _flow_room(11.0, 30.0), torch.tensor([2.0], dtype=torch.float64)
+    res = model(flow, known_speed=known)
+    assert torch.equal(res.distances, model(flow).distances)
+    assert torch.equal(res.height_ratio, torch.ones(1, dtype=torch.float64))
+    assert torch.equal(model.distances(flow, known_speed=known), model.distances(flow))
+    with pytest.raises(ShapeError, match="known_speed"):
+        model(flow, known_speed=torch.ones(2, dtype=torch.float64))

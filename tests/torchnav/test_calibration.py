@@ -1,4 +1,5 @@
-"""The calibrated stereo sensor (``stereo.calibration = "ground-plane"``) in the simulator.
+"""The calibrated sensors (``stereo.calibration``, ``flow.calibration = "ground-plane"``) in
+the simulator.
 
 - The pitch estimate follows a pitch that changes from frame to frame (a drift, a step).
 - In the environment each robot keeps its last estimate (``SensorMemory``), which holds in
@@ -7,6 +8,9 @@
 - The per-step distances (the whole image levelled) equal the reference path's.
 - Near walls at +-5 deg of pitch the calibrated sensor reads the near bin (the audit), and
   with a level camera its distances are today's to within half a point of accuracy.
+- The calibrated flow keeps 90 % of its distances within 10 % at +-1 cm of height error and
+  today's accuracy at the right height; a robot's running estimate converges to the true
+  ratio, and the fused sensor keeps both cues' estimates.
 """
 
 from __future__ import annotations
@@ -17,16 +21,17 @@ import math
 import pytest
 import torch
 
-from layers import InputError, StereoParams
+from layers import FlowParams, InputError, StereoParams
 from torchnav.audit import near_wall_audit
 from torchnav.camera import Camera
 from torchnav.envs.navigation import NavigationEnv
 from torchnav.kinematics import sample_free_poses
 from torchnav.perturb import PerturbConfig
 from torchnav.scene import get_scene
-from torchnav.sensors import GroundTruthSensor, SensorMemory, StereoSensor
+from torchnav.sensors import FlowSensor, FusedSensor, GroundTruthSensor, SensorMemory, StereoSensor
 
 CALIBRATED = StereoParams(calibration="ground-plane")
+CAL_FLOW = FlowParams(calibration="ground-plane")
 DIRS = (60.0, 0.0, -60.0)
 
 
@@ -133,6 +138,61 @@ def test_the_per_step_distances_equal_the_reference_path_s(pitch_deg):
                                atol=1e-9)  # fmt: skip
 
 
+def _flow_within(scene_name: str, params: FlowParams, height_error_cm: float) -> float:
+    """The share of flow distances within 10 % at 200 free poses after a forward step or a
+    turn (a third each)."""
+    scene, camera = get_scene(scene_name), Camera()
+    poses = sample_free_poses(scene, 200, 0)
+    kind = torch.arange(200) % 3
+    v = torch.where(kind == 0, 2.0, 0.0).double()
+    turn = math.radians(30.0)  # the task's turn, on the yaw bank
+    om = torch.where(kind == 1, turn, torch.where(kind == 2, -turn, 0.0)).double()
+    truth = GroundTruthSensor(scene, camera, DIRS)(poses)
+    sensor = FlowSensor(scene, camera, DIRS, params,
+                        perturb=PerturbConfig(height_error_cm=height_error_cm))  # fmt: skip
+    got = sensor(poses, v, om)
+    inside = (truth >= 1) & (truth <= 100)
+    return float(((got - truth).abs() <= 0.1 * truth)[inside].double().mean())
+
+
+@pytest.mark.parametrize("scene_name", ["simple", "complex"])
+@pytest.mark.parametrize("error_cm", [1.0, -1.0])
+def test_at_a_height_error_the_calibrated_flow_keeps_its_distances(scene_name, error_cm):
+    assert _flow_within(scene_name, CAL_FLOW, error_cm) >= 0.90
+    assert _flow_within(scene_name, FlowParams(), error_cm) < 0.75  # the failure it mends
+
+
+def test_at_the_right_height_the_calibrated_flow_keeps_its_accuracy():
+    for scene_name in ("simple", "complex"):
+        cal = _flow_within(scene_name, CAL_FLOW, 0.0)
+        raw = _flow_within(scene_name, FlowParams(), 0.0)
+        # no worse by half a point; up to a point better (it removes eq. 11's bank bias)
+        assert raw - 0.005 <= cal <= raw + 0.01, scene_name
+
+
+def test_a_robot_s_height_estimate_converges_and_the_fused_sensor_keeps_both():
+    perturb = PerturbConfig(height_error_cm=1.5, pitch_deg=3.0, seed=2)
+    env = NavigationEnv("simple", "fused", num_envs=3, seed=1, stereo=CALIBRATED,
+                        flow=dataclasses.replace(CAL_FLOW, calibration_rate=0.5),
+                        perturb=perturb)  # fmt: skip
+    env.reset()
+    for _ in range(6):
+        env.step(torch.zeros(3, dtype=torch.long))
+    memory = env.state_dict()["sensor_memory"]["values"]
+    assert memory.shape == (3, 2)  # pitch, height
+    assert torch.rad2deg(memory[:, 0]).tolist() == pytest.approx([3.0] * 3, abs=0.05)
+    # eq. 11 is biased by its bank (0.7 % at the right height) and by the pitch
+    assert memory[:, 1].tolist() == pytest.approx([1.15] * 3, rel=0.05)
+    assert not torch.equal(memory[:, 1], memory[0, 1].expand(3))  # each robot its own
+    alone = FlowSensor(get_scene("simple"), Camera(), DIRS, CAL_FLOW)
+    assert (
+        alone.memory_fields == ("height",)
+        and not FlowSensor(get_scene("simple"), Camera(), DIRS).stateful
+    )
+    fused = FusedSensor(get_scene("simple"), Camera(), DIRS, None, CAL_FLOW)
+    assert fused.memory_fields == ("height",)
+
+
 def test_the_image_sensors_refuse_the_calibration():
     pytest.importorskip("cv2")
     from torchnav.sensors import make_sensor
@@ -141,3 +201,5 @@ def test_the_image_sensors_refuse_the_calibration():
         InputError, match=r"stereo\.calibration: 'ground-plane' levels the analytic"
     ):
         make_sensor("stereo-image", get_scene("simple"), Camera(), DIRS, CALIBRATED)
+    with pytest.raises(InputError, match=r"flow\.calibration: 'ground-plane' calibrates the"):
+        make_sensor("flow-image", get_scene("simple"), Camera(), DIRS, None, CAL_FLOW)

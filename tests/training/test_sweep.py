@@ -607,10 +607,15 @@ def test_the_shipped_specs_load_and_the_calibration_study_is_its_documented_grid
         assert load_spec(folder / name).cells()
     spec = load_spec(folder / "calibrated-pitch.toml")
     cells = {
-        (c.config.perturb.pitch_deg, c.config.stereo.calibration, c.config.scene, c.config.sensor)
+        (c.config.perturb.pitch_deg, c.config.stereo.calibration, c.config.flow.calibration,
+         c.config.scene, c.config.sensor)
         for c in spec.cells()
-    }
-    grid = itertools.product((0.0, 5.0), ("none", "ground-plane"), ("simple", "complex"),
-                             ("stereo", "fused"))  # fmt: skip
-    assert cells == set(grid) and len(spec.cells()) == 16
+    }  # fmt: skip
+    rooms, cal = ("simple", "complex"), ("none", "ground-plane")
+    grid = {(p, s, "none", r, n) for p, s, r, n in itertools.product(
+        (0.0, 5.0), cal, rooms, ("stereo", "fused"))}  # fmt: skip
+    grid |= {(p, "none", "none", r, "flow") for p in (0.0, 5.0) for r in rooms}
+    grid |= {(5.0, "none", "ground-plane", r, "flow") for r in rooms}
+    grid |= {(5.0, "ground-plane", "ground-plane", r, "fused") for r in rooms}
+    assert cells == grid and len(spec.cells()) == 24
     assert (spec.epochs, spec.seeds, spec.late_epochs) == (100, 4, 50)  # docs/robustness.md

@@ -566,7 +566,8 @@ class NavigationEnv:
         return PerturbStreams(self.seeds, self.perturb.seed) if self._noisy else None
 
     def _new_memory(self) -> SensorMemory | None:
-        return SensorMemory(self.num_envs) if getattr(self.sensor, "stateful", False) else None
+        fields = getattr(self.sensor, "memory_fields", ())
+        return SensorMemory(self.num_envs, fields) if fields else None
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly where the robots are (for checkpoints)."""

@@ -27,15 +27,15 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from layers.checks import as_tensor, check_int, check_positive, check_shape
+from layers.checks import InputError, as_tensor, check_int, check_positive, check_shape
 from torchnav.scene import Scene
 from torchnav.signals import SignalError
 
 __all__ = [
     "ACTIONS", "CCW", "CW", "FORWARD", "ActionSet", "KinematicsError", "SamplingError", "advance",
     "distance_to_walls", "inside_room", "make_actions", "point_segment_distance",
-    "ray_segment_distance", "sample_free_poses", "segment_hits_walls", "step_collides", "step_path",
-    "step_poses", "straight_collides", "wall_boxes", "wrap_heading"
+    "ray_segment_distance", "sample_free_poses", "sample_near_wall_poses", "segment_hits_walls",
+    "step_collides", "step_path", "step_poses", "straight_collides", "wall_boxes", "wrap_heading"
 ]  # fmt: skip
 
 TWO_PI = 2.0 * math.pi
@@ -499,6 +499,22 @@ def inside_room(points: Tensor, walls: Tensor, n_rays: int = 8) -> Tensor:
     return torch.isfinite(ray_segment_distance(p, dirs, walls)).all(dim=1)
 
 
+#: A distance band to the nearest wall: at least the first, under the second (None: no bound).
+_Band = tuple[float, float | None]
+
+
+def _band(clearance: float, max_clearance: float | None) -> _Band:
+    low = check_positive("clearance", clearance, allow_zero=True)
+    if max_clearance is None:
+        return low, None
+    high = check_positive("max_clearance", max_clearance)
+    if high <= low:
+        raise InputError(
+            f"max_clearance: expected a number above clearance = {low}, got {max_clearance!r}"
+        )
+    return low, high
+
+
 def _candidates(scene: Scene, count: int, generator: torch.Generator) -> tuple[Tensor, Tensor]:
     xmin, zmin, xmax, zmax = scene.spawn
     u = torch.rand(count, 3, generator=generator, dtype=torch.float64, device=generator.device)
@@ -509,8 +525,11 @@ def _candidates(scene: Scene, count: int, generator: torch.Generator) -> tuple[T
     return poses, poses[:, :2]
 
 
-def _acceptable(points: Tensor, walls: Tensor, clearance: float, inside: bool) -> Tensor:
-    ok = distance_to_walls(points, walls) >= clearance
+def _acceptable(points: Tensor, walls: Tensor, band: _Band, inside: bool) -> Tensor:
+    dist = distance_to_walls(points, walls)
+    ok = dist >= band[0]
+    if band[1] is not None:
+        ok &= dist < band[1]
     if inside:
         ok &= inside_room(points, walls)
     return ok
@@ -522,6 +541,7 @@ def sample_free_poses(
     generator: torch.Generator | int | Sequence[torch.Generator],
     clearance: float = 2.0,
     *,
+    max_clearance: float | None = None,
     inside: bool = True,
     batch: int = 64,
     max_tries: int = 100_000,
@@ -529,8 +549,10 @@ def sample_free_poses(
     """Random collision-free start poses.
 
     Positions are uniform in ``scene.spawn`` and rejection-sampled to lie at least
-    ``clearance`` cm from every wall (and, with ``inside``, inside the room, see
-    :func:`inside_room`); headings are uniform in ``[0, 2 pi)``.
+    ``clearance`` cm from every wall (with ``max_clearance``, also under ``max_clearance``
+    cm from the nearest one: a band along the walls, see :func:`sample_near_wall_poses`;
+    and, with ``inside``, inside the room, see :func:`inside_room`); headings are uniform
+    in ``[0, 2 pi)``.
 
     Reproducibility: with one generator (or an int seed) the ``n`` poses are a function of
     its state alone. With a list of ``n`` generators, pose ``k`` is drawn from generator
@@ -542,6 +564,79 @@ def sample_free_poses(
         n: Number of poses.
         generator: A ``torch.Generator``, an int seed, or a sequence of ``n`` generators.
         clearance: Minimum distance to every wall in cm (2).
+        max_clearance: With a number (above ``clearance``), the distance to the nearest wall
+            is also under it, in cm; ``None`` (the default): no upper bound.
+        inside: Also require the position to be enclosed by walls.
+        batch: Candidates drawn per block.
+        max_tries: Give up after this many candidates per call (or per robot).
+
+    Returns:
+        Poses ``(x cm, z cm, heading rad)``, float64, on the generator's device.
+
+    Raises:
+        SamplingError: if too few acceptable candidates were found.
+        InputError: a bad count or distance (``max_clearance`` not above ``clearance``).
+
+    Shape:
+        - output: ``(n, 3)``
+
+    Example:
+        >>> from torchnav.scene import get_scene
+        >>> gens = [torch.Generator().manual_seed(s) for s in (1, 2, 3)]
+        >>> together = sample_free_poses(get_scene("simple"), 3, gens)
+        >>> alone = sample_free_poses(get_scene("simple"), 1, [torch.Generator().manual_seed(3)])
+        >>> bool((together[2] == alone[0]).all())
+        True
+    """
+    check_int("n", n)
+    band = _band(clearance, max_clearance)
+    check_int("batch", batch, minimum=1)
+    check_int("max_tries", max_tries, minimum=1)
+    if isinstance(generator, int) and not isinstance(generator, bool):
+        generator = torch.Generator().manual_seed(generator)
+    if isinstance(generator, torch.Generator):
+        return _sample_shared(scene, n, generator, band, inside, batch, max_tries)
+    if not isinstance(generator, Sequence):
+        raise KinematicsError(
+            f"generator: expected a torch.Generator, an int seed or a list of n = {n} "
+            f"generators, got {type(generator).__name__}"
+        )
+    gens = list(generator)
+    if len(gens) != n or not all(isinstance(g, torch.Generator) for g in gens):
+        raise KinematicsError(
+            f"generator: expected a torch.Generator, an int seed or a list of n = {n} "
+            f"generators, got {len(gens)} items"
+        )
+    if n == 0:
+        return torch.zeros(0, 3, dtype=torch.float64)
+    rows = [_sample_shared(scene, 1, g, band, inside, batch, max_tries) for g in gens]
+    device = rows[0].device
+    return torch.cat([r.to(device) for r in rows])
+
+
+def sample_near_wall_poses(
+    scene: Scene,
+    n: int,
+    generator: torch.Generator | int | Sequence[torch.Generator],
+    clearance: float = 2.0,
+    *,
+    inside: bool = True,
+    batch: int = 64,
+    max_tries: int = 100_000,
+) -> Tensor:
+    """Random poses near a wall: the nearest wall under ``clearance`` cm away.
+
+    The positions :func:`sample_free_poses` leaves out at the same ``clearance``: uniform
+    in ``scene.spawn``, rejection-sampled to a distance in ``[0, clearance)`` from the
+    nearest wall (and, with ``inside``, inside the room, so never behind an outer wall);
+    headings uniform in ``[0, 2 pi)``. It is ``sample_free_poses(scene, n, generator, 0.0,
+    max_clearance=clearance, ...)``, with the same reproducibility per generator.
+
+    Args:
+        scene: The scene (its ``walls`` and ``spawn``).
+        n: Number of poses.
+        generator: A ``torch.Generator``, an int seed, or a sequence of ``n`` generators.
+        clearance: The band's width in cm (2): the nearest wall is closer than this.
         inside: Also require the position to be enclosed by walls.
         batch: Candidates drawn per block.
         max_tries: Give up after this many candidates per call (or per robot).
@@ -557,43 +652,21 @@ def sample_free_poses(
 
     Example:
         >>> from torchnav.scene import get_scene
-        >>> gens = [torch.Generator().manual_seed(s) for s in (1, 2, 3)]
-        >>> together = sample_free_poses(get_scene("simple"), 3, gens)
-        >>> alone = sample_free_poses(get_scene("simple"), 1, [torch.Generator().manual_seed(3)])
-        >>> bool((together[2] == alone[0]).all())
+        >>> room = get_scene("simple")
+        >>> near = sample_near_wall_poses(room, 4, 0)
+        >>> bool((distance_to_walls(near[:, :2], room.walls) < 2.0).all())
         True
     """
-    check_int("n", n)
-    check_positive("clearance", clearance, allow_zero=True)
-    check_int("batch", batch, minimum=1)
-    check_int("max_tries", max_tries, minimum=1)
-    if isinstance(generator, int) and not isinstance(generator, bool):
-        generator = torch.Generator().manual_seed(generator)
-    if isinstance(generator, torch.Generator):
-        return _sample_shared(scene, n, generator, float(clearance), inside, batch, max_tries)
-    if not isinstance(generator, Sequence):
-        raise KinematicsError(
-            f"generator: expected a torch.Generator, an int seed or a list of n = {n} "
-            f"generators, got {type(generator).__name__}"
-        )
-    gens = list(generator)
-    if len(gens) != n or not all(isinstance(g, torch.Generator) for g in gens):
-        raise KinematicsError(
-            f"generator: expected a torch.Generator, an int seed or a list of n = {n} "
-            f"generators, got {len(gens)} items"
-        )
-    if n == 0:
-        return torch.zeros(0, 3, dtype=torch.float64)
-    rows = [_sample_shared(scene, 1, g, float(clearance), inside, batch, max_tries) for g in gens]
-    device = rows[0].device
-    return torch.cat([r.to(device) for r in rows])
+    check_positive("clearance", clearance)
+    return sample_free_poses(scene, n, generator, 0.0, max_clearance=clearance, inside=inside,
+                             batch=batch, max_tries=max_tries)  # fmt: skip
 
 
 def _sample_shared(
     scene: Scene,
     n: int,
     generator: torch.Generator,
-    clearance: float,
+    band: _Band,
     inside: bool,
     batch: int,
     max_tries: int,
@@ -603,15 +676,19 @@ def _sample_shared(
     have, tried = 0, 0
     while have < n:
         if tried >= max_tries:
+            low, high = band
+            where = f"at least {low} cm from every wall"
+            if high is not None:
+                where = f"at least {low} and under {high} cm from the nearest wall"
             raise SamplingError(
-                f"sample_free_poses: found {have} of {n} poses at least {clearance} cm from "
-                f"every wall{' and inside the room' if inside else ''} after {tried} "
+                f"sample_free_poses: found {have} of {n} poses {where}"
+                f"{' and inside the room' if inside else ''} after {tried} "
                 f"candidates in spawn {list(scene.spawn)} of scene {scene.name!r}"
             )
         count = max(batch, 2 * (n - have))
         poses, points = _candidates(scene, count, generator)
         tried += count
-        good = poses[_acceptable(points, walls, clearance, inside)]
+        good = poses[_acceptable(points, walls, band, inside)]
         found.append(good[: n - have])
         have += found[-1].shape[0]
     if not found:

@@ -20,6 +20,7 @@ from torchnav.kinematics import (
     make_actions,
     ray_segment_distance,
     sample_free_poses,
+    sample_near_wall_poses,
     segment_hits_walls,
     step_collides,
     step_path,
@@ -349,6 +350,58 @@ def test_sample_free_poses_per_robot_generators():
     first = sample_free_poses(scene, 1, [g])
     second = sample_free_poses(scene, 1, [g])
     assert not torch.equal(first, second)
+
+
+@pytest.mark.parametrize("name", ["simple", "complex"])
+def test_sample_near_wall_poses_within_the_band_and_inside(name):
+    """Near-wall poses: the nearest wall in [0, clearance), inside the room and the spawn
+    box, headings around the circle; the complement of the free poses' distances."""
+    scene = get_scene(name)
+    poses = sample_near_wall_poses(scene, 300, torch.Generator().manual_seed(4), clearance=2.0)
+    assert poses.shape == (300, 3) and poses.dtype == D64
+    dist = distance_to_walls(poses[:, :2], scene.walls)
+    assert ((dist >= 0.0) & (dist < 2.0)).all()
+    assert inside_room(poses[:, :2], scene.walls).all()
+    xmin, zmin, xmax, zmax = scene.spawn
+    assert ((poses[:, 0] >= xmin) & (poses[:, 0] <= xmax)).all()
+    assert ((poses[:, 1] >= zmin) & (poses[:, 1] <= zmax)).all()
+    assert ((poses[:, 2] >= 0) & (poses[:, 2] < 2 * math.pi)).all()
+    assert poses[:, 2].min() < 0.2 and poses[:, 2].max() > 2 * math.pi - 0.2
+    assert dist.max() > 1.8 and dist.min() < 0.2  # the whole band
+    # a band of sample_free_poses: between 1 and 1.5 cm
+    band = sample_free_poses(scene, 50, 5, 1.0, max_clearance=1.5)
+    dist = distance_to_walls(band[:, :2], scene.walls)
+    assert ((dist >= 1.0) & (dist < 1.5)).all()
+
+
+def test_sample_near_wall_poses_per_robot_generators():
+    scene = get_scene("complex")
+    seeds = [21, 22, 23, 24]
+    together = sample_near_wall_poses(scene, 4, [torch.Generator().manual_seed(s) for s in seeds])
+    for k, s in enumerate(seeds):
+        alone = sample_near_wall_poses(scene, 1, [torch.Generator().manual_seed(s)])
+        assert torch.equal(alone[0], together[k])
+    again = sample_near_wall_poses(scene, 4, [torch.Generator().manual_seed(s) for s in seeds])
+    assert torch.equal(together, again)
+    # the same generators as the free sampler's, another band: other poses
+    free = sample_free_poses(scene, 4, [torch.Generator().manual_seed(s) for s in seeds])
+    assert not torch.equal(free, together)
+
+
+def test_sample_near_wall_poses_exceptions():
+    scene = get_scene("simple")
+    gen = torch.Generator().manual_seed(0)
+    with pytest.raises(InputError, match="clearance: expected a finite positive number"):
+        sample_near_wall_poses(scene, 2, gen, clearance=0.0)
+    with pytest.raises(InputError, match=r"max_clearance: expected a number above clearance"):
+        sample_free_poses(scene, 2, gen, 2.0, max_clearance=2.0)
+    with pytest.raises(InputError, match="max_clearance: expected a finite positive"):
+        sample_free_poses(scene, 2, gen, 0.0, max_clearance=-1.0)
+    # a spawn box 5 cm inside the walls has no position near them
+    inset = scene_from_walls(box_walls(60.0, 30.0), spawn=[-25, -10, 25, 10])
+    with pytest.raises(SamplingError, match=r"at least 0\.0 and under 2\.0 cm from the nearest"):
+        sample_near_wall_poses(inset, 1, gen, max_tries=200)
+    assert sample_near_wall_poses(scene, 0, [], 2.0).shape == (0, 3)
 
 
 def test_sample_free_poses_exceptions():

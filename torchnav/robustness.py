@@ -2,9 +2,13 @@
 robustness``, ``docs/robustness.md``).
 
 For every perturbation a sweep of levels (:data:`LEVELS`) runs from none to where the
-sensors fail; at each level every sensor reads the same seeded random poses and actions on
-the environment's per-step paths, pose ``k``'s noise from its own stream
-(:func:`torchnav.perturb.frame_streams`). Two numbers per level and sensor:
+sensors fail; at each level every sensor reads the same seeded random poses and
+actions on the environment's per-step paths, pose ``k``'s noise from its own stream
+(:func:`torchnav.perturb.frame_streams`). The poses come in two sets (:data:`POSE_SETS`),
+each scored on its own: ``free``, at least ``EnvConfig.clearance`` (2 cm) from every wall
+(:func:`torchnav.kinematics.sample_free_poses`), and ``near``, whose nearest wall is closer
+than that (:func:`torchnav.kinematics.sample_near_wall_poses`), where the learner's
+collisions are decided. Two numbers per level, pose set and sensor:
 
 - ``within_10pct`` — the share of distances within 10 % of the true range, over the
   directions whose true range lies in the distance bank (1 to 100 cm);
@@ -13,10 +17,16 @@ the environment's per-step paths, pose ``k``'s noise from its own stream
 
 Every rule of :data:`torchnav.fusion.RULES` is scored on the same readings (the fusion-rule
 comparison).
+
+Seeds: free pose ``k`` of seed ``s`` comes from stream ``s + k`` of ``robustness-pose``, near
+pose ``k`` from stream ``s + k`` of ``robustness-near-pose``; each set has its own motions'
+stream, and the near poses' noise takes the frame streams after the free poses', so adding
+the near set leaves every free number as it was.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -30,22 +40,33 @@ from torchnav.camera import Camera
 from torchnav.config import EnvConfig
 from torchnav.envs.navigation import distance_bins
 from torchnav.fusion import DEFAULT_RULE, RULES
-from torchnav.kinematics import sample_free_poses
+from torchnav.kinematics import sample_free_poses, sample_near_wall_poses
 from torchnav.perturb import PerturbConfig, frame_streams
 from torchnav.rng import make_generator
 from torchnav.scene import Scene, load_scene
 from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor, fuse_estimates
 
 __all__ = [
-    "COLUMNS", "LEVELS", "QUICK_LEVELS", "SENSORS", "RobustnessResult", "robustness_markdown",
-    "robustness_study", "study_figure"
+    "COLUMNS", "LEVELS", "POSE_SETS", "QUICK_LEVELS", "RULE_COLUMNS", "SENSORS", "UNITS",
+    "RobustnessResult", "robustness_markdown", "robustness_study", "study_figure"
 ]  # fmt: skip
 
 #: The sensors of the study, in the order of the outputs.
 SENSORS: tuple[str, ...] = ("gt", "stereo", "flow", "fused")
 
+#: The pose sets, in the order of the outputs: free (at least ``EnvConfig.clearance`` from
+#: every wall) and near (the nearest wall closer than that).
+POSE_SETS: tuple[str, ...] = ("free", "near")
+
 #: Columns of ``robustness.csv``.
-COLUMNS: tuple[str, ...] = ("perturbation", "level", "sensor", "within_10pct", "bin_accuracy")
+COLUMNS: tuple[str, ...] = (
+    "perturbation", "level", "poses", "sensor", "within_10pct", "bin_accuracy"
+)  # fmt: skip
+
+#: Columns of ``fusion_rules.csv``.
+RULE_COLUMNS: tuple[str, ...] = (
+    "perturbation", "level", "poses", "rule", "within_10pct", "bin_accuracy"
+)  # fmt: skip
 
 #: The sweep of each perturbation (its :class:`PerturbConfig` field and unit), none first.
 LEVELS: dict[str, tuple[float, ...]] = {
@@ -77,18 +98,23 @@ UNITS: dict[str, str] = {
     "height_error_cm": "cm",
 }
 
+#: Each pose set's random streams: its poses' and its motions'.
+_STREAMS = {"free": ("robustness-pose", "robustness-motion"),
+            "near": ("robustness-near-pose", "robustness-near-motion")}  # fmt: skip
+
 
 @dataclass
 class RobustnessResult:
     """What :func:`robustness_study` returns.
 
     Attributes:
-        rows: One dictionary per perturbation, level and sensor (:data:`COLUMNS`).
-        rules: The same for every fusion rule: ``perturbation, level, rule, within_10pct,
-            bin_accuracy``.
+        rows: One dictionary per perturbation, level, pose set and sensor (:data:`COLUMNS`).
+        rules: The same for every fusion rule (:data:`RULE_COLUMNS`).
         scene: The scene's name.
-        poses: Poses per level.
+        poses: Free poses per level.
         seed: The seed of the poses, motions and noise.
+        near_poses: Near-wall poses per level (0: none).
+        clearance: The distance in cm that separates the two sets.
     """
 
     rows: list[dict[str, Any]]
@@ -96,6 +122,21 @@ class RobustnessResult:
     scene: str
     poses: int
     seed: int
+    near_poses: int = 0
+    clearance: float = 2.0
+
+
+@dataclass
+class _PoseSet:
+    """One pose set's poses, motions, true ranges and first frame stream."""
+
+    name: str
+    poses: Tensor
+    v: Tensor
+    om: Tensor
+    gt: Tensor
+    in_bank: Tensor
+    start: int
 
 
 def _scores(
@@ -106,13 +147,54 @@ def _scores(
     return float(within), float(bins)
 
 
-def _motions(n: int, seed: int, config: EnvConfig) -> tuple[Tensor, Tensor]:
+def _motions(n: int, seed: int, config: EnvConfig, stream: str) -> tuple[Tensor, Tensor]:
     """Random actions' motions: forward, or a turn to either side, each a third."""
-    action = torch.randint(0, 3, (n,), generator=make_generator(seed, "robustness-motion"))
+    action = torch.randint(0, 3, (n,), generator=make_generator(seed, stream))
     turn = math.radians(config.turn_deg)
     v = torch.where(action == 0, config.step_cm, 0.0).to(torch.float64)
     om = torch.where(action == 1, turn, torch.where(action == 2, -turn, 0.0)).to(torch.float64)
     return v, om
+
+
+def _pose_set(
+    name: str, n: int, start: int, sc: Scene, seed: int, config: EnvConfig,
+    truth: Callable[[Tensor], Tensor],
+) -> _PoseSet:  # fmt: skip
+    """Pose set ``name``: ``n`` poses of their own streams, with motions and true ranges."""
+    pose_stream, motion_stream = _STREAMS[name]
+    gens = [make_generator(seed + k, pose_stream) for k in range(n)]
+    if name == "free":
+        p = sample_free_poses(sc, n, gens, clearance=config.clearance)
+    else:
+        p = sample_near_wall_poses(sc, n, gens, config.clearance)
+    v, om = _motions(n, seed, config, motion_stream)
+    gt = truth(p)
+    return _PoseSet(name, p, v, om, gt, (gt >= 1.0) & (gt <= 100.0), start)
+
+
+def _score_set(
+    ps: _PoseSet, stereo: StereoSensor, flow: FlowSensor, perturb: PerturbConfig,
+    camera: Camera, cos_b: Tensor, edges: Sequence[float],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
+    """Every sensor's and every fusion rule's scores on one pose set (without the keys of
+    the perturbation and level)."""
+    streams = frame_streams(ps.poses.shape[0], perturb.seed, ps.start)
+    with checks.disabled():
+        ds, cs = stereo(ps.poses, streams=streams, confidence=True)
+        df, cf = flow(ps.poses, ps.v, ps.om, streams=streams, confidence=True)
+    est = {"gt": ps.gt, "stereo": ds, "flow": df}
+    rules: list[dict[str, Any]] = []
+    for rule in RULES:
+        fused = fuse_estimates(ds, cs, df, cf, rule, perturb, camera, stereo.params, cos_b)[0]
+        if rule == DEFAULT_RULE:
+            est["fused"] = fused
+        w, b = _scores(fused, ps.gt, ps.in_bank, edges)
+        rules.append({"rule": rule, "within_10pct": w, "bin_accuracy": b})
+    rows: list[dict[str, Any]] = []
+    for sensor in SENSORS:
+        w, b = _scores(est[sensor], ps.gt, ps.in_bank, edges)
+        rows.append({"sensor": sensor, "within_10pct": w, "bin_accuracy": b})
+    return rows, rules
 
 
 def robustness_study(
@@ -125,6 +207,7 @@ def robustness_study(
     config: EnvConfig | None = None,
     backend: str = "auto",
     progress: Callable[[int], object] | None = None,
+    near_poses: int | None = None,
 ) -> RobustnessResult:
     """Each sensor's accuracy at each level of each perturbation (module docstring).
 
@@ -135,34 +218,37 @@ def robustness_study(
         seed: Seed of the poses, the motions and the perturbations' noise.
         camera, config, backend: The camera, the task and the sensors' backend.
         progress: Called with 1 after each level (a progress bar's ``update``).
+        near_poses: Random near-wall poses per level, the nearest wall under
+            ``config.clearance`` (default ``None``: as many as ``poses``; 0: no near set).
 
     Returns:
-        A :class:`RobustnessResult`.
+        A :class:`RobustnessResult`: the free set's rows, then the near set's, per level.
 
     Raises:
-        InputError: an unknown perturbation (:func:`layers.checks.check_choice`), or a level
-            :class:`PerturbConfig` refuses.
+        InputError: an unknown perturbation (:func:`layers.checks.check_choice`), a bad
+            count, or a level :class:`PerturbConfig` refuses.
 
     Example:
         >>> res = robustness_study("simple", poses=8, levels={"dropout": [0.0, 0.5]})
-        >>> sorted({r["sensor"] for r in res.rows}), len(res.rows)
-        (['flow', 'fused', 'gt', 'stereo'], 8)
+        >>> sorted({r["sensor"] for r in res.rows}), sorted({r["poses"] for r in res.rows})
+        (['flow', 'fused', 'gt', 'stereo'], ['free', 'near'])
+        >>> len(res.rows)
+        16
     """
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
     camera = camera or Camera()
     config = config or EnvConfig()
     levels = dict(LEVELS if levels is None else levels)
-    names = [f.name for f in PerturbConfig.__dataclass_fields__.values() if f.name != "seed"]
+    names = [f.name for f in dataclasses.fields(PerturbConfig) if f.name != "seed"]
     for name in levels:
         checks.check_choice("perturbation", name, names)
-    gens = [make_generator(seed + k, "robustness-pose") for k in range(poses)]
-    p = sample_free_poses(sc, poses, gens, clearance=config.clearance)
-    v, om = _motions(poses, seed, config)
+    near = checks.check_int("near_poses", poses if near_poses is None else near_poses)
     dirs = config.directions_deg
-    gt = GroundTruthSensor(sc, camera, dirs, None if backend in ("auto", "native") else False)(p)
-    in_bank = (gt >= 1.0) & (gt <= 100.0)
+    truth = GroundTruthSensor(sc, camera, dirs, None if backend in ("auto", "native") else False)
+    sets = [_pose_set("free", poses, 0, sc, seed, config, truth)]
+    if near > 0:
+        sets.append(_pose_set("near", near, poses, sc, seed, config, truth))
     cos_b = torch.cos(torch.deg2rad(torch.tensor(list(dirs), dtype=torch.float64)))
-    edges = config.bin_edges
     rows: list[dict[str, Any]] = []
     rules: list[dict[str, Any]] = []
     for name, values in levels.items():
@@ -170,112 +256,144 @@ def robustness_study(
             perturb = PerturbConfig(**{name: float(level)}, seed=seed)
             stereo = StereoSensor(sc, camera, dirs, backend=backend, perturb=perturb)
             flow = FlowSensor(sc, camera, dirs, backend=backend, perturb=perturb)
-            streams = frame_streams(poses, seed)
-            with checks.disabled():
-                ds, cs = stereo(p, streams=streams, confidence=True)
-                df, cf = flow(p, v, om, streams=streams, confidence=True)
-            est = {"gt": gt, "stereo": ds, "flow": df}
-            for rule in RULES:
-                fused = fuse_estimates(ds, cs, df, cf, rule, perturb, camera, stereo.params,
-                                       cos_b)[0]  # fmt: skip
-                if rule == DEFAULT_RULE:
-                    est["fused"] = fused
-                w, b = _scores(fused, gt, in_bank, edges)
-                rules.append({"perturbation": name, "level": float(level), "rule": rule,
-                              "within_10pct": w, "bin_accuracy": b})  # fmt: skip
-            for sensor in SENSORS:
-                w, b = _scores(est[sensor], gt, in_bank, edges)
-                rows.append({"perturbation": name, "level": float(level), "sensor": sensor,
-                             "within_10pct": w, "bin_accuracy": b})  # fmt: skip
+            for ps in sets:
+                key = {"perturbation": name, "level": float(level), "poses": ps.name}
+                got, by_rule = _score_set(ps, stereo, flow, perturb, camera, cos_b,
+                                          config.bin_edges)  # fmt: skip
+                rows += [{**key, **r} for r in got]
+                rules += [{**key, **r} for r in by_rule]
             if progress is not None:
                 progress(1)
-    return RobustnessResult(rows, rules, sc.name, poses, seed)
+    return RobustnessResult(rows, rules, sc.name, poses, seed, near, config.clearance)
 
 
 def _sorted_levels(rows: Sequence[dict[str, Any]], name: str) -> list[float]:
     return sorted({r["level"] for r in rows if r["perturbation"] == name})
 
 
-def _table(rows: Sequence[dict[str, Any]], key: str, names: Sequence[str]) -> dict:
-    return {(r["perturbation"], r["level"], r[key]): r for r in rows}
+def _keyed(rows: Sequence[dict[str, Any]], key: str) -> dict[tuple[Any, ...], dict[str, Any]]:
+    """``rows`` by perturbation, level, pose set and ``key`` (the sensor or the rule)."""
+    return {(r["perturbation"], r["level"], r["poses"], r[key]): r for r in rows}
+
+
+def _pose_sets(result: RobustnessResult) -> list[str]:
+    return [s for s in POSE_SETS if any(r["poses"] == s for r in result.rows)]
+
+
+def _set_label(result: RobustnessResult, name: str) -> str:
+    if name == "free":
+        return f"free poses (every wall at least {result.clearance:g} cm away)"
+    return f"near walls (the nearest under {result.clearance:g} cm)"
+
+
+def _set_tables(
+    result: RobustnessResult, name: str, pose_set: str, several: bool, worst: list[str]
+) -> list[str]:
+    """One pose set's tables of perturbation ``name``: the sensors' scores and the fusion
+    rules'; the levels that miss the fusion target are appended to ``worst``."""
+    rows, by = result.rows, _keyed(result.rows, "sensor")
+    rules = _keyed(result.rules, "rule")
+    # Every perturbation's level 0 is the unperturbed model; a sweep without one has none.
+    clean = {r["sensor"]: r["within_10pct"] for r in rows
+             if r["level"] == 0.0 and r["poses"] == pose_set}  # fmt: skip
+    label = f", {_set_label(result, pose_set)}" if several else ""
+    out = ["", f"Sensors{label}, within 10 % / bins (%):", ""] if several else [""]
+    head = "| level | " + " | ".join(f"{s} within 10 % | {s} bins" for s in SENSORS)
+    out += [head + " |", "|---" * (1 + 2 * len(SENSORS)) + "|"]
+    for level in _sorted_levels(rows, name):
+        cells = []
+        for s in SENSORS:
+            r = by[(name, level, pose_set, s)]
+            cells += [f"{100 * r['within_10pct']:.1f}", f"{100 * r['bin_accuracy']:.1f}"]
+        out.append(f"| {level:g} | " + " | ".join(cells) + " |")
+    out += ["", f"Fusion rules{label}, within 10 % (%):", ""]
+    out += ["| level | " + " | ".join(RULES) + " | better single cue |",
+            "|---" * (2 + len(RULES)) + "|"]  # fmt: skip
+    for level in _sorted_levels(rows, name):
+        share = {s: by[(name, level, pose_set, s)]["within_10pct"] for s in SENSORS}
+        best = max(share["stereo"], share["flow"])
+        cells = [f"{100 * rules[(name, level, pose_set, r)]['within_10pct']:.1f}" for r in RULES]
+        out.append(f"| {level:g} | " + " | ".join(cells) + f" | {100 * best:.1f} |")
+        fused = share["fused"]
+        both = all(share[s] < clean.get(s, 0.0) - 0.01 for s in ("stereo", "flow"))
+        if fused < best - 0.005 or (both and best >= 0.005 and fused <= best):
+            note = " (both cues degrade)" if both else ""
+            worst.append(f"{name} = {level:g}: fused {100 * fused:.1f} % against "
+                         f"{100 * best:.1f} %{note}")  # fmt: skip
+    return out
 
 
 def robustness_markdown(result: RobustnessResult) -> str:
-    """``robustness.md``: per perturbation a table of both scores by level and sensor, the
-    fusion rules' within-10 % shares, and the fused sensor against the better single cue."""
-    rows, by = result.rows, _table(result.rows, "sensor", SENSORS)
-    rules = _table(result.rules, "rule", RULES)
+    """``robustness.md``: per perturbation and pose set (free first) a table of both scores
+    by level and sensor and one of the fusion rules' within-10 % shares; then, per pose set,
+    the fused sensor against the better single cue."""
+    sets = _pose_sets(result)
+    several = len(sets) > 1
+    near = (f", and {result.near_poses} near a wall (the nearest under {result.clearance:g} "
+            "cm) with motions of their own" if "near" in sets else "")  # fmt: skip
     out = [
         f"# Robustness of the distance sensors ({result.scene})",
         "",
-        f"{result.poses} seeded random free poses and motions (seed {result.seed}) per level; "
-        "within 10 %: share of distances within 10 % of the true range (true range 1-100 cm); "
-        "bins: share of distances in the true range's state bin. Written by "
+        f"{result.poses} seeded random free poses and motions (seed {result.seed}) per level"
+        f"{near}; within 10 %: share of distances within 10 % of the true range (true range "
+        "1-100 cm); bins: share of distances in the true range's state bin. Written by "
         "`torchnav robustness`.",
     ]
-    perturbations = list(dict.fromkeys(r["perturbation"] for r in rows))
-    # Every perturbation's level 0 is the unperturbed model; a sweep without one has none.
-    clean = {r["sensor"]: r["within_10pct"] for r in rows if r["level"] == 0.0}
-    worst: list[str] = []
+    perturbations = list(dict.fromkeys(r["perturbation"] for r in result.rows))
+    worst: dict[str, list[str]] = {s: [] for s in sets}
     for name in perturbations:
-        out += ["", f"## {name} ({UNITS.get(name, '')})", ""]
-        head = "| level | " + " | ".join(f"{s} within 10 % | {s} bins" for s in SENSORS)
-        out += [head + " |", "|---" * (1 + 2 * len(SENSORS)) + "|"]
-        for level in _sorted_levels(rows, name):
-            cells = []
-            for s in SENSORS:
-                r = by[(name, level, s)]
-                cells += [f"{100 * r['within_10pct']:.1f}", f"{100 * r['bin_accuracy']:.1f}"]
-            out.append(f"| {level:g} | " + " | ".join(cells) + " |")
-        out += ["", "Fusion rules, within 10 % (%):", ""]
-        out += ["| level | " + " | ".join(RULES) + " | better single cue |",
-                "|---" * (2 + len(RULES)) + "|"]  # fmt: skip
-        for level in _sorted_levels(rows, name):
-            best = max(by[(name, level, s)]["within_10pct"] for s in ("stereo", "flow"))
-            cells = [f"{100 * rules[(name, level, r)]['within_10pct']:.1f}" for r in RULES]
-            out.append(f"| {level:g} | " + " | ".join(cells) + f" | {100 * best:.1f} |")
-            fused = by[(name, level, "fused")]["within_10pct"]
-            both = all(by[(name, level, s)]["within_10pct"] < clean.get(s, 0.0) - 0.01
-                       for s in ("stereo", "flow"))  # fmt: skip
-            if fused < best - 0.005 or (both and best >= 0.005 and fused <= best):
-                note = " (both cues degrade)" if both else ""
-                worst.append(f"{name} = {level:g}: fused {100 * fused:.1f} % against "
-                             f"{100 * best:.1f} %{note}")  # fmt: skip
-    out += ["", "## Fused against the better single cue (within 10 %)", "",
-            "The target: at least the better cue's share less 0.5 points, and strictly "
-            "above it where both cues are more than a point under their level-0 share.",
-            ""]  # fmt: skip
-    out += [f"- {w}" for w in worst] or ["- met at every level"]
+        out += ["", f"## {name} ({UNITS.get(name, '')})"]
+        for pose_set in sets:
+            out += _set_tables(result, name, pose_set, several, worst[pose_set])
+    out += [
+        "",
+        "## Fused against the better single cue (within 10 %)",
+        "",
+        "The target: at least the better cue's share less 0.5 points, and strictly above it "
+        "where both cues are more than a point under their level-0 share.",
+    ]
+    for pose_set in sets:
+        out += ["", f"{_set_label(result, pose_set).capitalize()}:", ""] if several else [""]
+        out += [f"- {w}" for w in worst[pose_set]] or ["- met at every level"]
     return "\n".join(out) + "\n"
 
 
 def study_figure(result: RobustnessResult) -> Any:
-    """``robustness.png``: one column per perturbation; within-10 % share (top) and bin
-    accuracy (bottom) against the level, one line per sensor."""
+    """``robustness.png``: one column per perturbation; per pose set (free on top, then
+    near) the within-10 % share and the bin accuracy against the level, one line per
+    sensor."""
     import matplotlib.pyplot as plt
 
     rows = result.rows
+    sets = _pose_sets(result)
     perturbations = list(dict.fromkeys(r["perturbation"] for r in rows))
-    by = _table(rows, "sensor", SENSORS)
-    fig, axes = plt.subplots(2, len(perturbations), figsize=(3.2 * len(perturbations), 6.0),
+    by = _keyed(rows, "sensor")
+    nrows = 2 * len(sets)
+    fig, axes = plt.subplots(nrows, len(perturbations),
+                             figsize=(3.2 * len(perturbations), 3.0 * nrows),
                              squeeze=False, sharey=True)  # fmt: skip
     styles = {"gt": ("k", ":"), "stereo": ("tab:blue", "-"), "flow": ("tab:orange", "-"),
               "fused": ("tab:green", "--")}  # fmt: skip
+    metrics = (("within_10pct", "within 10 % (%)"), ("bin_accuracy", "right state bin (%)"))
     for j, name in enumerate(perturbations):
         levels = _sorted_levels(rows, name)
-        for i, key in enumerate(("within_10pct", "bin_accuracy")):
-            ax = axes[i, j]
-            for s in SENSORS:
-                color, ls = styles[s]
-                ys = [100 * by[(name, lv, s)][key] for lv in levels]
-                ax.plot(levels, ys, ls, color=color, marker="o", ms=3, label=s)
-            ax.set_ylim(0, 102)
-            ax.grid(alpha=0.3)
-            if i == 1:
-                ax.set_xlabel(f"{name} ({UNITS.get(name, '')})")
-            if j == 0:
-                ax.set_ylabel("within 10 % (%)" if i == 0 else "right state bin (%)")
+        for k, pose_set in enumerate(sets):
+            for m, (key, what) in enumerate(metrics):
+                i = 2 * k + m
+                ax = axes[i, j]
+                for s in SENSORS:
+                    color, ls = styles[s]
+                    ys = [100 * by[(name, lv, pose_set, s)][key] for lv in levels]
+                    ax.plot(levels, ys, ls, color=color, marker="o", ms=3, label=s)
+                ax.set_ylim(0, 102)
+                ax.grid(alpha=0.3)
+                if i == nrows - 1:
+                    ax.set_xlabel(f"{name} ({UNITS.get(name, '')})")
+                if j == 0:
+                    ax.set_ylabel(f"{pose_set}: {what}" if len(sets) > 1 else what)
     axes[0, 0].legend(loc="lower left", fontsize=8)
-    fig.suptitle(f"Sensor accuracy under perturbations ({result.scene}, {result.poses} poses)")
+    near = f", {result.near_poses} near a wall" if "near" in sets else ""
+    fig.suptitle(f"Sensor accuracy under perturbations ({result.scene}, {result.poses} "
+                 f"free poses{near})")  # fmt: skip
     fig.tight_layout()
     return fig

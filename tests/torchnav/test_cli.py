@@ -1385,10 +1385,16 @@ def test_robustness_quick_writes_its_outputs(capsys, tmp_path):
     import csv as csv_module
 
     rows = list(csv_module.DictReader((out / "robustness.csv").open()))
-    assert list(rows[0]) == ["perturbation", "level", "sensor", "within_10pct", "bin_accuracy"]
+    assert list(rows[0]) == [
+        "perturbation", "level", "poses", "sensor", "within_10pct", "bin_accuracy"
+    ]  # fmt: skip
     from torchnav.robustness import QUICK_LEVELS
 
-    assert len(rows) == 4 * sum(len(v) for v in QUICK_LEVELS.values())
+    levels = sum(len(v) for v in QUICK_LEVELS.values())
+    assert [r["poses"] for r in rows[:8]] == ["free"] * 4 + ["near"] * 4
+    assert len(rows) == 2 * 4 * levels  # 12 free and 12 near poses
+    rules = list(csv_module.DictReader((out / "fusion_rules.csv").open()))
+    assert list(rules[0])[:3] == ["perturbation", "level", "poses"]
     gt = [r for r in rows if r["sensor"] == "gt"]
     assert all(float(r["within_10pct"]) == 1.0 and float(r["bin_accuracy"]) == 1.0 for r in gt)
     assert (out / "robustness.png").read_bytes()[:4] == b"\x89PNG"

@@ -435,10 +435,12 @@ def _study(fused_at_1: float):
 
     shares = {0.0: {"gt": 1.0, "stereo": 0.9, "flow": 0.8, "fused": 0.9},
               1.0: {"gt": 1.0, "stereo": 0.6, "flow": 0.5, "fused": fused_at_1}}  # fmt: skip
-    rows = [{"perturbation": "dropout", "level": lv, "sensor": s, "within_10pct": w,
-             "bin_accuracy": w} for lv, by in shares.items() for s, w in by.items()]  # fmt: skip
-    rules = [{"perturbation": "dropout", "level": lv, "rule": r, "within_10pct": 0.5,
-              "bin_accuracy": 0.5} for lv in shares for r in STUDY_RULES]  # fmt: skip
+    rows = [{"perturbation": "dropout", "level": lv, "poses": "free", "sensor": s,
+             "within_10pct": w, "bin_accuracy": w}
+            for lv, by in shares.items() for s, w in by.items()]  # fmt: skip
+    rules = [{"perturbation": "dropout", "level": lv, "poses": "free", "rule": r,
+              "within_10pct": 0.5, "bin_accuracy": 0.5}
+             for lv in shares for r in STUDY_RULES]  # fmt: skip
     return RobustnessResult(rows, rules, "simple", 4, 0)
 
 

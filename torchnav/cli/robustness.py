@@ -19,6 +19,7 @@ from torchnav.cli.common import (
     add_scene,
     add_seed,
     figure_png,
+    nonneg_int,
     out_file,
     scene_arg,
     sensing_config,
@@ -27,8 +28,9 @@ from torchnav.cli.common import (
 HELP = "each sensor's accuracy as each perturbation grows"
 DESCRIPTION = (
     "Measure each sensor's accuracy (distances within 10 %, bins read right) at random "
-    "poses as each perturbation grows level by level, and how each fusion rule does; write "
-    "robustness.csv, robustness.png, robustness.md and fusion_rules.csv into DIR."
+    "free poses and at poses near a wall as each perturbation grows level by level, and how "
+    "each fusion rule does; write robustness.csv, robustness.png, robustness.md and "
+    "fusion_rules.csv into DIR."
 )
 
 #: ``torchnav robustness``'s poses per level, and with ``--quick``.
@@ -48,7 +50,14 @@ def add_arguments(rb: argparse.ArgumentParser) -> None:
         f"(default: the whole sweep, {POSES} poses)",
     )
     add_scene(rb)
-    add_count(rb, "--poses", None, "poses per level", "default: see --quick")
+    add_count(rb, "--poses", None, "free poses per level", "default: see --quick")
+    rb.add_argument(
+        "--near-poses",
+        type=nonneg_int,
+        default=None,
+        help="poses per level whose nearest wall is under env.clearance (default: as many "
+        "as --poses; 0: none)",
+    )
     add_seed(rb, "seed of the poses, motions and noise")
     add_quiet(rb)
 
@@ -72,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         COLUMNS,
         LEVELS,
         QUICK_LEVELS,
+        RULE_COLUMNS,
         robustness_markdown,
         robustness_study,
         study_figure,
@@ -90,16 +100,15 @@ def run(args: argparse.Namespace) -> int:
               disable=args.quiet, leave=False) as bar:  # fmt: skip
         result = robustness_study(
             scene, poses=poses, levels=levels, seed=args.seed, camera=cfg.camera,
-            config=cfg.env, progress=bar.update,
+            config=cfg.env, progress=bar.update, near_poses=args.near_poses,
         )  # fmt: skip
     png = figure_png(study_figure(result))
-    rule_columns = ("perturbation", "level", "rule", "within_10pct", "bin_accuracy")
     out.mkdir(exist_ok=True)
     files = [
         (out / NAMES[0], csv_text(result.rows, COLUMNS)),
         (out / NAMES[1], png),
         (out / NAMES[2], robustness_markdown(result).encode()),
-        (out / NAMES[3], csv_text(result.rules, rule_columns)),
+        (out / NAMES[3], csv_text(result.rules, RULE_COLUMNS)),
     ]
     try:
         atomic_write_many(files)

@@ -2,7 +2,9 @@
 robustness``, ``docs/robustness.md``).
 
 For every perturbation a sweep of levels (:data:`LEVELS`) runs from none to where the
-sensors fail; at each level every sensor reads the same seeded random poses and
+sensors fail; a perturbation is a :class:`PerturbConfig` field, or a combination of fields
+set to the same level at once (:data:`COMBINED`: ``noise_both``, the disparity's and the
+flow's noise together). At each level every sensor reads the same seeded random poses and
 actions on the environment's per-step paths, pose ``k``'s noise from its own stream
 (:func:`torchnav.perturb.frame_streams`). The poses come in two sets (:data:`POSE_SETS`),
 each scored on its own: ``free``, at least ``EnvConfig.clearance`` (2 cm) from every wall
@@ -47,8 +49,9 @@ from torchnav.scene import Scene, load_scene
 from torchnav.sensors import FlowSensor, GroundTruthSensor, StereoSensor, fuse_estimates
 
 __all__ = [
-    "COLUMNS", "LEVELS", "POSE_SETS", "QUICK_LEVELS", "RULE_COLUMNS", "SENSORS", "UNITS",
-    "RobustnessResult", "robustness_markdown", "robustness_study", "study_figure"
+    "COLUMNS", "COMBINED", "LEVELS", "PERTURBATIONS", "POSE_SETS", "QUICK_LEVELS", "RULE_COLUMNS",
+    "SENSORS", "UNITS", "RobustnessResult", "perturbation_config", "robustness_markdown",
+    "robustness_study", "study_figure"
 ]  # fmt: skip
 
 #: The sensors of the study, in the order of the outputs.
@@ -68,11 +71,23 @@ RULE_COLUMNS: tuple[str, ...] = (
     "perturbation", "level", "poses", "rule", "within_10pct", "bin_accuracy"
 )  # fmt: skip
 
-#: The sweep of each perturbation (its :class:`PerturbConfig` field and unit), none first.
+#: Combined perturbations: each name sets these :class:`PerturbConfig` fields to its level.
+COMBINED: dict[str, tuple[str, ...]] = {
+    "noise_both": ("disparity_sigma_px", "flow_sigma_px"),
+}
+
+#: Every perturbation the study knows: the :class:`PerturbConfig` fields (but ``seed``),
+#: then :data:`COMBINED`'s names.
+PERTURBATIONS: tuple[str, ...] = (
+    *(f.name for f in dataclasses.fields(PerturbConfig) if f.name != "seed"), *COMBINED
+)  # fmt: skip
+
+#: The sweep of each perturbation (:data:`PERTURBATIONS`; units in :data:`UNITS`), none first.
 LEVELS: dict[str, tuple[float, ...]] = {
     "disparity_sigma_px": (0.0, 0.1, 0.2, 0.5, 1.0, 2.0, 4.0),
     "disparity_step_px": (0.0, 0.25, 0.5, 1.0, 2.0, 4.0),
     "flow_sigma_px": (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0),
+    "noise_both": (0.0, 0.1, 0.2, 0.5, 1.0, 2.0),
     "dropout": (0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6),
     "pitch_deg": (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, -1.0, -2.0, -5.0, -10.0, -20.0),
     "height_error_cm": (0.0, 0.5, 1.0, 2.0, 5.0, -0.5, -1.0, -2.0, -5.0),
@@ -83,6 +98,7 @@ QUICK_LEVELS: dict[str, tuple[float, ...]] = {
     "disparity_sigma_px": (0.0, 0.2, 1.0, 4.0),
     "disparity_step_px": (0.0, 0.5, 1.0, 4.0),
     "flow_sigma_px": (0.0, 0.05, 0.2, 1.0),
+    "noise_both": (0.0, 0.5, 1.0),
     "dropout": (0.0, 0.1, 0.4, 0.8),
     "pitch_deg": (0.0, 2.0, 10.0, -2.0, -10.0),
     "height_error_cm": (0.0, 1.0, 5.0, -1.0, -5.0),
@@ -93,6 +109,7 @@ UNITS: dict[str, str] = {
     "disparity_sigma_px": "px",
     "disparity_step_px": "px",
     "flow_sigma_px": "px/frame",
+    "noise_both": "px and px/frame",
     "dropout": "share",
     "pitch_deg": "deg",
     "height_error_cm": "cm",
@@ -137,6 +154,33 @@ class _PoseSet:
     gt: Tensor
     in_bank: Tensor
     start: int
+
+
+def perturbation_config(name: str, level: float, seed: int = 0) -> PerturbConfig:
+    """The perturbations of one level of the study: ``name`` (one of :data:`PERTURBATIONS`)
+    at ``level``, every other field 0.
+
+    Args:
+        name: A :class:`PerturbConfig` field or a name of :data:`COMBINED` (each of its
+            fields set to ``level``).
+        level: The level, in the perturbation's unit (:data:`UNITS`).
+        seed: The perturbations' seed (``PerturbConfig.seed``).
+
+    Returns:
+        A :class:`PerturbConfig`.
+
+    Raises:
+        InputError: an unknown name (the valid ones listed).
+        ConfigError: a level :class:`PerturbConfig` refuses.
+
+    Example:
+        >>> cfg = perturbation_config("noise_both", 0.5)
+        >>> cfg.disparity_sigma_px, cfg.flow_sigma_px, cfg.dropout
+        (0.5, 0.5, 0.0)
+    """
+    checks.check_choice("perturbation", name, PERTURBATIONS)
+    fields = COMBINED.get(name, (name,))
+    return PerturbConfig(**{f: float(level) for f in fields}, seed=seed)
 
 
 def _scores(
@@ -214,7 +258,8 @@ def robustness_study(
     Args:
         scene: The scene (a name, a file or a :class:`Scene`).
         poses: Random free poses per level (the same at every level).
-        levels: ``{perturbation: levels}`` (default :data:`LEVELS`).
+        levels: ``{perturbation: levels}`` (default :data:`LEVELS`; the names of
+            :data:`PERTURBATIONS`).
         seed: Seed of the poses, the motions and the perturbations' noise.
         camera, config, backend: The camera, the task and the sensors' backend.
         progress: Called with 1 after each level (a progress bar's ``update``).
@@ -239,9 +284,8 @@ def robustness_study(
     camera = camera or Camera()
     config = config or EnvConfig()
     levels = dict(LEVELS if levels is None else levels)
-    names = [f.name for f in dataclasses.fields(PerturbConfig) if f.name != "seed"]
     for name in levels:
-        checks.check_choice("perturbation", name, names)
+        checks.check_choice("perturbation", name, PERTURBATIONS)
     near = checks.check_int("near_poses", poses if near_poses is None else near_poses)
     dirs = config.directions_deg
     truth = GroundTruthSensor(sc, camera, dirs, None if backend in ("auto", "native") else False)
@@ -253,7 +297,7 @@ def robustness_study(
     rules: list[dict[str, Any]] = []
     for name, values in levels.items():
         for level in values:
-            perturb = PerturbConfig(**{name: float(level)}, seed=seed)
+            perturb = perturbation_config(name, float(level), seed)
             stereo = StereoSensor(sc, camera, dirs, backend=backend, perturb=perturb)
             flow = FlowSensor(sc, camera, dirs, backend=backend, perturb=perturb)
             for ps in sets:
@@ -343,6 +387,8 @@ def robustness_markdown(result: RobustnessResult) -> str:
     worst: dict[str, list[str]] = {s: [] for s in sets}
     for name in perturbations:
         out += ["", f"## {name} ({UNITS.get(name, '')})"]
+        if name in COMBINED:
+            out += ["", f"Both at once: {' and '.join(COMBINED[name])} at the level."]
         for pose_set in sets:
             out += _set_tables(result, name, pose_set, several, worst[pose_set])
     out += [

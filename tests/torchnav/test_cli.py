@@ -1391,6 +1391,7 @@ def test_robustness_quick_writes_its_outputs(capsys, tmp_path):
     from torchnav.robustness import QUICK_LEVELS
 
     levels = sum(len(v) for v in QUICK_LEVELS.values())
+    assert "noise_both" in {r["perturbation"] for r in rows}
     assert [r["poses"] for r in rows[:8]] == ["free"] * 4 + ["near"] * 4
     assert len(rows) == 2 * 4 * levels  # 12 free and 12 near poses
     rules = list(csv_module.DictReader((out / "fusion_rules.csv").open()))

@@ -28,9 +28,9 @@ from torchnav.cli.common import (
 HELP = "each sensor's accuracy as each perturbation grows"
 DESCRIPTION = (
     "Measure each sensor's accuracy (distances within 10 %, bins read right) at random "
-    "free poses and at poses near a wall as each perturbation grows level by level, and how "
-    "each fusion rule does; write robustness.csv, robustness.png, robustness.md and "
-    "fusion_rules.csv into DIR."
+    "free poses and at poses near a wall as each perturbation (and both noises at once) "
+    "grows level by level, and how each fusion rule does; write robustness.csv, "
+    "robustness.png, robustness.md and fusion_rules.csv into DIR."
 )
 
 #: ``torchnav robustness``'s poses per level, and with ``--quick``.
@@ -46,7 +46,7 @@ def add_arguments(rb: argparse.ArgumentParser) -> None:
     rb.add_argument(
         "--quick",
         action="store_true",
-        help=f"four or five levels per perturbation, {QUICK_POSES} poses "
+        help=f"three to five levels per perturbation, {QUICK_POSES} poses "
         f"(default: the whole sweep, {POSES} poses)",
     )
     add_scene(rb)

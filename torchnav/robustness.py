@@ -18,7 +18,9 @@ collisions are decided. Two numbers per level, pose set and sensor:
   beyond; ``docs/model.md`` §5) is the true range's, over all directions.
 
 Every rule of :data:`torchnav.fusion.RULES` is scored on the same readings (the fusion-rule
-comparison).
+comparison). The calibrated sensors (``stereo-cal``, ``flow-cal``, ``fused-cal``: both cues
+with ``calibration = "ground-plane"``, ``docs/model.md`` §3.11) read the same poses, each
+frame on its own (its own pitch and height estimate).
 
 Seeds: free pose ``k`` of seed ``s`` comes from stream ``s + k`` of ``robustness-pose``, near
 pose ``k`` from stream ``s + k`` of ``robustness-near-pose``; each set has its own motions'
@@ -37,7 +39,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from layers import checks
+from layers import FlowParams, StereoParams, checks
 from torchnav.camera import Camera
 from torchnav.config import EnvConfig
 from torchnav.envs.navigation import distance_bins
@@ -54,8 +56,8 @@ __all__ = [
     "robustness_study", "study_figure"
 ]  # fmt: skip
 
-#: The sensors of the study, in the order of the outputs.
-SENSORS: tuple[str, ...] = ("gt", "stereo", "flow", "fused")
+#: The sensors of the study, in the order of the outputs: today's and the calibrated ones.
+SENSORS: tuple[str, ...] = ("gt", "stereo", "flow", "fused", "stereo-cal", "flow-cal", "fused-cal")
 
 #: The pose sets, in the order of the outputs: free (at least ``EnvConfig.clearance`` from
 #: every wall) and near (the nearest wall closer than that).
@@ -114,6 +116,10 @@ UNITS: dict[str, str] = {
     "pitch_deg": "deg",
     "height_error_cm": "cm",
 }
+
+#: The calibrated sensors' parameters (the ``-cal`` sensors of :data:`SENSORS`).
+_CAL_STEREO = StereoParams(calibration="ground-plane")
+_CAL_FLOW = FlowParams(calibration="ground-plane")
 
 #: Each pose set's random streams: its poses' and its motions'.
 _STREAMS = {"free": ("robustness-pose", "robustness-motion"),
@@ -216,16 +222,25 @@ def _pose_set(
     return _PoseSet(name, p, v, om, gt, (gt >= 1.0) & (gt <= 100.0), start)
 
 
-def _score_set(
+def _cues(
     ps: _PoseSet, stereo: StereoSensor, flow: FlowSensor, perturb: PerturbConfig,
-    camera: Camera, cos_b: Tensor, edges: Sequence[float],
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
-    """Every sensor's and every fusion rule's scores on one pose set (without the keys of
-    the perturbation and level)."""
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
+    """Both cues' distances and confidences at the pose set, each pose's own noise."""
     streams = frame_streams(ps.poses.shape[0], perturb.seed, ps.start)
     with checks.disabled():
         ds, cs = stereo(ps.poses, streams=streams, confidence=True)
         df, cf = flow(ps.poses, ps.v, ps.om, streams=streams, confidence=True)
+    return ds, cs, df, cf
+
+
+def _score_set(
+    ps: _PoseSet, sensors: Sequence[tuple[StereoSensor, FlowSensor]], perturb: PerturbConfig,
+    camera: Camera, cos_b: Tensor, edges: Sequence[float],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
+    """Every sensor's and every fusion rule's scores on one pose set (without the keys of
+    the perturbation and level); ``sensors``: today's cues, then the calibrated ones."""
+    (stereo, flow), (stereo_cal, flow_cal) = sensors
+    ds, cs, df, cf = _cues(ps, stereo, flow, perturb)
     est = {"gt": ps.gt, "stereo": ds, "flow": df}
     rules: list[dict[str, Any]] = []
     for rule in RULES:
@@ -234,6 +249,11 @@ def _score_set(
             est["fused"] = fused
         w, b = _scores(fused, ps.gt, ps.in_bank, edges)
         rules.append({"rule": rule, "within_10pct": w, "bin_accuracy": b})
+    ds, cs, df, cf = _cues(ps, stereo_cal, flow_cal, perturb)
+    est["stereo-cal"], est["flow-cal"] = ds, df
+    est["fused-cal"] = fuse_estimates(ds, cs, df, cf, DEFAULT_RULE, perturb, camera,
+                                      stereo_cal.params, cos_b,
+                                      flow_params=flow_cal.params)[0]  # fmt: skip
     rows: list[dict[str, Any]] = []
     for sensor in SENSORS:
         w, b = _scores(est[sensor], ps.gt, ps.in_bank, edges)
@@ -276,9 +296,9 @@ def robustness_study(
     Example:
         >>> res = robustness_study("simple", poses=8, levels={"dropout": [0.0, 0.5]})
         >>> sorted({r["sensor"] for r in res.rows}), sorted({r["poses"] for r in res.rows})
-        (['flow', 'fused', 'gt', 'stereo'], ['free', 'near'])
+        (['flow', 'flow-cal', 'fused', 'fused-cal', 'gt', 'stereo', 'stereo-cal'], ['free', 'near'])
         >>> len(res.rows)
-        16
+        28
     """
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
     camera = camera or Camera()
@@ -298,11 +318,14 @@ def robustness_study(
     for name, values in levels.items():
         for level in values:
             perturb = perturbation_config(name, float(level), seed)
-            stereo = StereoSensor(sc, camera, dirs, backend=backend, perturb=perturb)
-            flow = FlowSensor(sc, camera, dirs, backend=backend, perturb=perturb)
+            sensors = [
+                (StereoSensor(sc, camera, dirs, sp, backend=backend, perturb=perturb),
+                 FlowSensor(sc, camera, dirs, fp, backend=backend, perturb=perturb))
+                for sp, fp in ((None, None), (_CAL_STEREO, _CAL_FLOW))
+            ]  # fmt: skip
             for ps in sets:
                 key = {"perturbation": name, "level": float(level), "poses": ps.name}
-                got, by_rule = _score_set(ps, stereo, flow, perturb, camera, cos_b,
+                got, by_rule = _score_set(ps, sensors, perturb, camera, cos_b,
                                           config.bin_edges)  # fmt: skip
                 rows += [{**key, **r} for r in got]
                 rules += [{**key, **r} for r in by_rule]
@@ -419,7 +442,8 @@ def study_figure(result: RobustnessResult) -> Any:
                              figsize=(3.2 * len(perturbations), 3.0 * nrows),
                              squeeze=False, sharey=True)  # fmt: skip
     styles = {"gt": ("k", ":"), "stereo": ("tab:blue", "-"), "flow": ("tab:orange", "-"),
-              "fused": ("tab:green", "--")}  # fmt: skip
+              "fused": ("tab:green", "--"), "stereo-cal": ("tab:purple", "-."),
+              "flow-cal": ("tab:brown", "-."), "fused-cal": ("tab:olive", ":")}  # fmt: skip
     metrics = (("within_10pct", "within 10 % (%)"), ("bin_accuracy", "right state bin (%)"))
     for j, name in enumerate(perturbations):
         levels = _sorted_levels(rows, name)

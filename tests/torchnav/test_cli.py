@@ -1388,12 +1388,13 @@ def test_robustness_quick_writes_its_outputs(capsys, tmp_path):
     assert list(rows[0]) == [
         "perturbation", "level", "poses", "sensor", "within_10pct", "bin_accuracy"
     ]  # fmt: skip
-    from torchnav.robustness import QUICK_LEVELS
+    from torchnav.robustness import QUICK_LEVELS, SENSORS
 
-    levels = sum(len(v) for v in QUICK_LEVELS.values())
+    levels, k = sum(len(v) for v in QUICK_LEVELS.values()), len(SENSORS)
     assert "noise_both" in {r["perturbation"] for r in rows}
-    assert [r["poses"] for r in rows[:8]] == ["free"] * 4 + ["near"] * 4
-    assert len(rows) == 2 * 4 * levels  # 12 free and 12 near poses
+    assert {"stereo-cal", "flow-cal", "fused-cal"} <= {r["sensor"] for r in rows}
+    assert [r["poses"] for r in rows[: 2 * k]] == ["free"] * k + ["near"] * k
+    assert len(rows) == 2 * k * levels  # 12 free and 12 near poses
     rules = list(csv_module.DictReader((out / "fusion_rules.csv").open()))
     assert list(rules[0])[:3] == ["perturbation", "level", "poses"]
     gt = [r for r in rows if r["sensor"] == "gt"]

@@ -435,6 +435,8 @@ def _study(fused_at_1: float):
 
     shares = {0.0: {"gt": 1.0, "stereo": 0.9, "flow": 0.8, "fused": 0.9},
               1.0: {"gt": 1.0, "stereo": 0.6, "flow": 0.5, "fused": fused_at_1}}  # fmt: skip
+    for by in shares.values():  # the calibrated sensors read as today's
+        by.update({f"{s}-cal": by[s] for s in ("stereo", "flow", "fused")})
     rows = [{"perturbation": "dropout", "level": lv, "poses": "free", "sensor": s,
              "within_10pct": w, "bin_accuracy": w}
             for lv, by in shares.items() for s, w in by.items()]  # fmt: skip

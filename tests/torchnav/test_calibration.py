@@ -51,6 +51,22 @@ def test_the_estimate_follows_a_drift_and_a_step():
     assert got == pytest.approx(truth, abs=1e-6)
 
 
+def test_a_robot_s_estimate_follows_the_drift_and_step_along_its_run():
+    from torchnav.audit import DRIFT_AND_STEP_DEG, pitch_trace
+
+    schedule = DRIFT_AND_STEP_DEG[::2]  # a faster drift: 0.1 deg per frame
+    trace = pitch_trace("complex", schedule, seed=3)
+    err = [abs(e - p) for e, p in zip(trace["estimate"], trace["truth"], strict=True)]
+    # a frame without ground keeps the last estimate (a short lag); one frame of the 130
+    # misreads (3.2 deg at -4: a wall face fitted as floor), and the next is right again
+    assert sum(e > 0.5 for e in err) <= 0.02 * len(err)
+    assert sum(e < 1e-6 for e in err) >= 0.9 * len(err)
+    assert err[-1] < 1e-6
+    assert sum(trace["restart"]) > 0  # collisions: the memory was forgotten and refilled
+    with pytest.raises(InputError, match="pitch_deg: expected at least one frame"):
+        pitch_trace("simple", [])
+
+
 def test_without_ground_the_robot_s_last_estimate_holds():
     sensor = _sensor(5.0)
     memory = SensorMemory(2)

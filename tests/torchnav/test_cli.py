@@ -1371,6 +1371,16 @@ def test_render_set_pitch_changes_depth_and_zero_does_not(capsys, tmp_path):
     assert not np.array_equal(arrays["level"]["depth"], arrays["pitched"]["depth"])
 
 
+def test_audit_pitch_trace_writes_its_figure(capsys, tmp_path):
+    png = tmp_path / "trace.png"
+    code, out, err = run_cli(capsys, "audit", "--pitch-trace", str(png), "--scene", "simple")
+    assert code == 0 and err == ""
+    assert png.read_bytes().startswith(b"\x89PNG")
+    assert re.search(r"simple: 260 frames, 260 with an estimate, largest error 0\.\d+ deg", out)
+    code, _, err = run_cli(capsys, "audit", "--pitch-trace", str(tmp_path))
+    assert code == 2 and err.strip().endswith("is a folder, expected a file name")
+
+
 def test_robustness_quick_writes_its_outputs(capsys, tmp_path):
     out = tmp_path / "rob"
     code, stdout, err = run_cli(capsys, "robustness", "--out", str(out), "--quick", "--quiet",

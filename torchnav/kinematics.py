@@ -632,23 +632,8 @@ def sample_near_wall_poses(
     headings uniform in ``[0, 2 pi)``. It is ``sample_free_poses(scene, n, generator, 0.0,
     max_clearance=clearance, ...)``, with the same reproducibility per generator.
 
-    Args:
-        scene: The scene (its ``walls`` and ``spawn``).
-        n: Number of poses.
-        generator: A ``torch.Generator``, an int seed, or a sequence of ``n`` generators.
-        clearance: The band's width in cm (2): the nearest wall is closer than this.
-        inside: Also require the position to be enclosed by walls.
-        batch: Candidates drawn per block.
-        max_tries: Give up after this many candidates per call (or per robot).
-
-    Returns:
-        Poses ``(x cm, z cm, heading rad)``, float64, on the generator's device.
-
-    Raises:
-        SamplingError: if too few acceptable candidates were found.
-
-    Shape:
-        - output: ``(n, 3)``
+    Args, returns, shape and errors: as :func:`sample_free_poses`'s, ``clearance`` (2) the
+    band's width in cm: the nearest wall is closer than this.
 
     Example:
         >>> from torchnav.scene import get_scene

@@ -13,6 +13,7 @@ from torchnav.cli.common import (
     add_count,
     add_json,
     add_motion,
+    add_png,
     add_pose,
     add_scene,
     add_seed,
@@ -39,12 +40,8 @@ def add_arguments(a: argparse.ArgumentParser) -> None:
     add_count(a, "--poses", 200, "random poses per scene")
     add_seed(a, "the poses' seed")
     add_json(a, "the results as JSON", "Markdown tables")
-    a.add_argument(
-        "--figure",
-        metavar="PNG",
-        help="also analytic and estimated disparity and flow side by side at --figure-pose "
-        "in the first scene (default: none)",
-    )
+    add_png(a, "--figure", "also analytic and estimated disparity and flow side by side at "
+            "--figure-pose in the first scene")  # fmt: skip
     add_pose(a, f"the figure's pose: {POSE_HELP} (default -10 -5 60)", "--figure-pose")
     add_motion(a, "the figure's motion, cm/step and deg/step (default 2 0)", "--figure-motion")
 

@@ -10,6 +10,7 @@ from torchnav.cli.common import (
     add_config,
     add_count,
     add_json,
+    add_png,
     add_scene,
     add_seed,
     figure_png,
@@ -44,14 +45,10 @@ def add_arguments(a: argparse.ArgumentParser) -> None:
     add_count(a, "--robots", 32, "robots")
     add_seed(a, "seed of the start poses and the actions")
     add_json(a, "one JSON object per sensor", "a text line")
-    a.add_argument(
-        "--pitch-trace",
-        metavar="FILE.png",
-        help="instead of the audit, drive one robot (--seed) while the true pitch drifts from "
-        "0 to 6 deg and steps to -4 deg (torchnav.audit.DRIFT_AND_STEP_DEG), and write the "
-        "calibrated stereo sensor's estimate against it to FILE.png; prints the largest "
-        "error (default: the audit)",
-    )
+    add_png(a, "--pitch-trace", "instead of the audit, drive one robot (--seed) while the "
+            "true pitch drifts from 0 to 6 deg and steps to -4 deg "
+            "(torchnav.audit.DRIFT_AND_STEP_DEG), and draw the calibrated stereo sensor's "
+            "estimate against it; prints the largest error")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

@@ -354,6 +354,11 @@ def add_json(parser: argparse.ArgumentParser, what: str, otherwise: str) -> None
     parser.add_argument("--json", action="store_true", help=f"{what} (default: {otherwise})")
 
 
+def add_png(parser: argparse.ArgumentParser, option: str, what: str) -> None:
+    """An optional PNG file ``option`` (``FILE.png``) for the figure ``what`` (no default)."""
+    parser.add_argument(option, metavar="FILE.png", help=f"{what} (default: none)")
+
+
 def add_quiet(parser: argparse.ArgumentParser) -> None:
     """``--quiet``: no progress bar."""
     parser.add_argument(

@@ -17,6 +17,7 @@ from torchnav.cli.common import (
     add_motion,
     add_out,
     add_out_folder,
+    add_png,
     add_pose,
     add_scene,
     figure_png,
@@ -65,11 +66,7 @@ def add_arguments(r: argparse.ArgumentParser) -> None:
         metavar="N",
         help="added to every texture's seed for --images: other textures, same room (default 0)",
     )
-    r.add_argument(
-        "--png",
-        metavar="FILE.png",
-        help="also a picture of depth, disparity and flow; - for stdout (default: none)",
-    )
+    add_png(r, "--png", "also a picture of depth, disparity and flow; - for stdout")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -186,6 +186,18 @@ def test_at_the_right_height_the_calibrated_flow_keeps_its_accuracy():
         assert raw - 0.005 <= cal <= raw + 0.01, scene_name
 
 
+@pytest.mark.parametrize(("pitch_deg", "error_cm"), [(0.0, 0.0), (0.0, 1.5), (4.0, -1.0)])
+def test_the_calibrated_flow_per_step_equals_the_reference_path(pitch_deg, error_cm):
+    scene = get_scene("simple")
+    perturb = PerturbConfig(pitch_deg=pitch_deg, height_error_cm=error_cm)
+    sensor = FlowSensor(scene, Camera(), DIRS, CAL_FLOW, perturb=perturb)
+    poses = sample_free_poses(scene, 24, 2)
+    v = torch.where(torch.arange(24) % 2 == 0, 2.0, 0.0).double()
+    om = torch.where(torch.arange(24) % 2 == 0, 0.0, math.radians(30.0)).double()
+    torch.testing.assert_close(sensor(poses, v, om), sensor.estimate(poses, v, om).distances,
+                               rtol=1e-9, atol=1e-9)  # fmt: skip
+
+
 def test_a_robot_s_height_estimate_converges_and_the_fused_sensor_keeps_both():
     perturb = PerturbConfig(height_error_cm=1.5, pitch_deg=3.0, seed=2)
     env = NavigationEnv("simple", "fused", num_envs=3, seed=1, stereo=CALIBRATED,

@@ -20,8 +20,8 @@ from torch import Tensor
 __all__ = [
     "ConfigError", "DTypeError", "InputError", "InputTypeError", "ShapeError", "TorchnavError",
     "as_scalar", "as_tensor", "check_bool_mask", "check_choice", "check_floating", "check_grid",
-    "check_int", "check_number", "check_positive", "check_shape", "check_tensor", "disabled",
-    "enabled",
+    "check_int", "check_number", "check_positive", "check_positive_or_nan", "check_shape",
+    "check_tensor", "disabled", "enabled",
 ]  # fmt: skip
 
 
@@ -186,6 +186,15 @@ def check_positive(name: str, value: object, *, allow_zero: bool = False) -> flo
     if not math.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
         raise InputError(f"{name}: expected a finite {what} number, got {value!r}")
     return number
+
+
+def check_positive_or_nan(name: str, value: Tensor) -> Tensor:
+    """``value``, after checking that every entry is NaN (none) or finite and positive."""
+    bad = (value <= 0) | torch.isinf(value)
+    if bool(bad.any()):
+        raise InputError(f"{name}: expected NaN (none) or finite positive values, got "
+                         f"{value[bad][0].item()!r}")  # fmt: skip
+    return value
 
 
 def check_int(name: str, value: object, minimum: int = 0) -> int:

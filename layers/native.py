@@ -444,18 +444,26 @@ class FlowKernel(_Kernel):
             "bound": p.bound if p.bound is not None else torch.full((ndir, h), math.inf),
             "calibrate": int(p.calibration_rate is not None),
             "cal_rate": p.calibration_rate or 0.0,
+            "cal_max_ratio": p.calibration_max_ratio,
         }  # fmt: skip
         super().__init__(plan, "tn_flow", values, ndir)
 
     def __call__(
-        self, flow: Tensor, valid: Tensor, omega: Tensor | None = None, confidence: bool = False,
-        known_speed: Tensor | None = None, previous: Tensor | None = None,
-    ) -> Any:  # fmt: skip
+        self, flow: Tensor, valid: Tensor, omega: Tensor | None = None, confidence: bool = False
+    ) -> Any:
         """``(B, 2, H, W)`` flow and ``(B, H, W)`` validity -> ``(B, L)`` distances; ``omega``
         ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``; with
-        ``confidence``, ``(distances, confidences)``; a calibrating plan reads
-        ``known_speed``, ``previous`` ``(B,)`` (or ``None``) and returns the height ratios
-        ``(B,)`` last (:meth:`layers.FlowPerception.distances`)."""
+        ``confidence``, ``(distances, confidences)``."""
+        d, c, _ = self.run(flow, valid, omega, confidence)
+        return d if c is None else (d, c)
+
+    def run(
+        self, flow: Tensor, valid: Tensor, omega: Tensor | None = None, confidence: bool = False,
+        known_speed: Tensor | None = None, previous: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor | None, Tensor | None]:  # fmt: skip
+        """:meth:`__call__`'s ``(distances, confidences or None, height ratios or None)``; a
+        calibrating plan reads ``known_speed`` and ``previous`` ``(B,)`` (or ``None``) and
+        gives the ratios ``(B,)`` (:meth:`layers.FlowPerception.distances`)."""
         fl, v = _f64(flow), _f64(valid, torch.bool)
         n = v.shape[0]
         om, kn, pr = (None if t is None else _f64(t.reshape(-1)) for t in (omega, known_speed,
@@ -477,11 +485,8 @@ class FlowKernel(_Kernel):
 
         # eq. 9 over every pixel costs a bank's worth of exponentials per pixel
         pixels = per * (1 if om is not None else 100)
-        res = self._result(*self._run(call, n, pixels, confidence), flow.dtype)
-        if ratio is None:
-            return res
-        ratio = ratio.to(flow.dtype)
-        return (*res, ratio) if confidence else (res, ratio)
+        out, conf = self._run(call, n, pixels, confidence)
+        return tuple(None if t is None else t.to(flow.dtype) for t in (out, conf, ratio))  # type: ignore[return-value]
 
 
 def kernel(plan: StereoPlan | FlowPlan) -> StereoKernel | FlowKernel:

@@ -22,7 +22,13 @@ from torch import Tensor
 
 from layers import backends, native
 from layers.calibration import height_ratio
-from layers.checks import check_bool_mask, check_floating, check_grid, check_shape
+from layers.checks import (
+    check_bool_mask,
+    check_floating,
+    check_grid,
+    check_positive_or_nan,
+    check_shape,
+)
 from layers.flow import (
     FlowPlan,
     flow_plan,
@@ -203,7 +209,7 @@ def flow_pipeline(
     vt, bound, ratio = speed.v_trans, p.bound, torch.ones_like(speed.v_trans)
     if p.calibration_rate is not None:  # eqs. G4, G5: the templates at height r hcam
         ratio = height_ratio(vt, defined & torch.isfinite(vt), known_speed, previous,
-                             p.calibration_rate)  # fmt: skip
+                             p.calibration_rate, p.calibration_max_ratio)  # fmt: skip
         scale = torch.where(torch.isnan(ratio), 1.0, ratio)
         vt = vt * scale
         bound = None if bound is None else bound * scale.view(-1, 1, 1)
@@ -414,6 +420,8 @@ class FlowPerception(_Pipeline):
         for name, value in (("known_speed", known_speed), ("previous", previous)):
             if value is not None:
                 value = check_floating(name, check_shape(name, value, ("B",), dims)).to(fl)
+            if name == "previous" and value is not None:
+                check_positive_or_nan(name, value)
             out[name] = value
         return out
 
@@ -421,6 +429,7 @@ class FlowPerception(_Pipeline):
         self, flow: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
         analytic_yaw_rate: Tensor | None = None, confidence: bool = False,
         known_speed: Tensor | None = None, previous: Tensor | None = None,
+        with_ratio: bool = False,
     ) -> Any:  # fmt: skip
         """The wall distances of :meth:`forward` alone: as :meth:`StereoPerception.distances`
         of a flow ``(B, 2, H, W)`` in image cm/frame (a confidence is 0 where its distance is
@@ -431,23 +440,26 @@ class FlowPerception(_Pipeline):
         ``f y omega`` on every valid pixel, and ``torch`` and ``native`` evaluate eq. 9 by
         image rows (the same curve to rounding, 50 times fewer exponentials; the yaw rate is
         still read from the curve). ``reference`` ignores it. ``known_speed``, ``previous``:
-        as :meth:`forward`'s; a model that :attr:`calibrates` returns the height ratios
-        ``(B,)`` last (:attr:`FlowResult.height_ratio`).
+        as :meth:`forward`'s; ``with_ratio``: also return the height ratios ``(B,)`` last
+        (:attr:`FlowResult.height_ratio`: 1 for a model that does not :attr:`calibrate
+        <calibrates>`).
         """
         fl = _check_image("flow", flow, valid, self.x.shape)
         if analytic_yaw_rate is not None:
             check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
         frames = self._calibration_inputs(fl, known_speed, previous)
         name = self._backend(backend, fl)
-        if name == "reference":
-            res = self._in_chunks(flow_pipeline, fl, valid, frames)
+        mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
+        if name == "native":
+            d, c, ratio = self._native().run(fl, mask, analytic_yaw_rate, confidence, **frames)
         else:
-            mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
-            if name == "native":
-                return self._native()(fl, mask, analytic_yaw_rate, confidence, **frames)
-            res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
-                                analytic_yaw_rate=analytic_yaw_rate, **frames)  # fmt: skip
-        out = _outputs(res, confidence)
-        if not self.calibrates:
-            return out
-        return (*out, res.height_ratio) if confidence else (out, res.height_ratio)
+            if name == "reference":
+                res = self._in_chunks(flow_pipeline, fl, valid, frames)
+            else:
+                res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
+                                    analytic_yaw_rate=analytic_yaw_rate, **frames)  # fmt: skip
+            d, c, ratio = res.distances, res.confidence, res.height_ratio
+        out = (d, c) if confidence else (d,)
+        if with_ratio:
+            out += (torch.ones_like(d[:, 0]) if ratio is None else ratio,)
+        return out if len(out) > 1 else out[0]

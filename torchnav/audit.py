@@ -140,7 +140,8 @@ def pitch_trace(
     Args:
         scene: The scene (a name, a file or a :class:`Scene`).
         pitch_deg: The true pitch per frame, deg (down positive).
-        seed, p_forward: The robot's start and actions, as :func:`near_wall_audit`'s.
+        seed, p_forward: The robot's start (the environment's ``seed``) and the seed and
+            forward probability of its random actions (their own draws).
         camera: The camera (default :class:`Camera`).
         stereo: The stereo parameters (default :class:`StereoParams`), calibrated
             (``calibration = "ground-plane"``) whatever they say.

@@ -684,6 +684,7 @@ class _ImageSensor:
         self.image_camera = replace(camera, width=camera.width * p.scale,
                                     height=camera.height * p.scale)  # fmt: skip
         self.params = params or self.params_type()
+        _refuse_calibration(self.params)
         self.module = self._module(*camera.grid(F64))
 
     def _module(self, x: Tensor, y: Tensor) -> Any:
@@ -707,6 +708,19 @@ class _ImageSensor:
         if images.shape[0] == 0:
             return dict.fromkeys(names, images)
         return dict(zip(names, images.split(images.shape[0] // len(names)), strict=True))
+
+
+def _refuse_calibration(params: StereoParams | FlowParams) -> None:
+    """Raise :class:`InputError` for a calibrated cue: the calibrations are steps of the
+    analytic sensors (:mod:`layers.calibration`), which the image sensors do not take."""
+    if params.calibration == "none":
+        return
+    if isinstance(params, StereoParams):
+        cue, what = "stereo", "levels the analytic stereo sensor's disparity only"
+    else:
+        cue, what = "flow", "calibrates the analytic flow sensor's height only"
+    raise InputError(f"{cue}.calibration: {params.calibration!r} {what}; the image sensors "
+                     "need 'none'")  # fmt: skip
 
 
 class StereoImageSensor(_ImageSensor):

@@ -339,6 +339,8 @@ class SensorMemory:
     """
 
     def __init__(self, n: int, fields: Sequence[str] = ("pitch",)) -> None:
+        if isinstance(fields, str) or not all(isinstance(f, str) for f in fields):
+            raise InputError(f"fields: expected a sequence of field names, got {fields!r}")
         self.fields = tuple(fields)
         self.values = torch.full((int(n), len(self.fields)), math.nan, dtype=torch.float64)
         self.rows: list[int] | None = None
@@ -370,15 +372,21 @@ class SensorMemory:
         self.values[[int(r) for r in rows]] = math.nan
 
     def state_dict(self) -> dict[str, Any]:
-        """The entries (for checkpoints)."""
-        return {"values": self.values.clone()}
+        """The fields and their entries (for checkpoints)."""
+        return {"fields": list(self.fields), "values": self.values.clone()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state_dict` returned."""
+        """Restore what :meth:`state_dict` returned (a state without ``fields``, one entry
+        per robot, is a pitch memory's)."""
         values = state["values"]
-        if values.shape != self.values.shape:
-            raise InputError(f"state: expected {self.values.numel()} sensor memory entries, "
-                             f"got {values.numel()}")  # fmt: skip
+        fields = tuple(state.get("fields", ("pitch",)))
+        if values.dim() == 1:
+            values = values.unsqueeze(-1)
+        if fields != self.fields or values.shape != self.values.shape:
+            raise InputError(
+                f"state: expected a sensor memory of {list(self.fields)} for "
+                f"{self.values.shape[0]} robots, got {list(fields)} of shape {tuple(values.shape)}"
+            )
         self.values = values.to(torch.float64).clone()
 
 
@@ -665,8 +673,9 @@ class FlowSensor(TemplateSensor):
             return self.module.distances(signal, valid, **kw)
         previous = None if memory is None else memory.get("height")
         *out, ratio = self.module.distances(
-            signal, valid, known_speed=self._known_speed(motion), previous=previous, **kw
-        )
+            signal, valid, known_speed=self._known_speed(motion), previous=previous,
+            with_ratio=True, **kw
+        )  # fmt: skip
         if memory is not None:
             memory.set(ratio, "height")
         return tuple(out) if confidence else out[0]
@@ -796,12 +805,6 @@ def _image_sensor(name: str, scene: Scene, rig: Rig, backend: str, images: objec
     from torchnav.images import FlowImageSensor, FusedImageSensor, StereoImageSensor
 
     cam, dirs = rig.camera, rig.directions_deg
-    if name != "flow-image" and rig.stereo.calibration != "none":
-        raise InputError(f"stereo.calibration: {rig.stereo.calibration!r} levels the analytic "
-                         f"stereo sensor's disparity only; {name} needs 'none'")  # fmt: skip
-    if name != "stereo-image" and rig.flow.calibration != "none":
-        raise InputError(f"flow.calibration: {rig.flow.calibration!r} calibrates the analytic "
-                         f"flow sensor's height only; {name} needs 'none'")  # fmt: skip
     if name == "stereo-image":
         return StereoImageSensor(scene, cam, dirs, rig.stereo, images, backend=backend)  # type: ignore[arg-type]
     if name == "flow-image":

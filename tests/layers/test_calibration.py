@@ -17,6 +17,7 @@ wall at horizontal distance ``D``; each pixel's ray meets the floor or the wall 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -26,6 +27,7 @@ from layers import (
     ConfigError,
     FlowParams,
     FlowPerception,
+    InputError,
     ShapeError,
     StereoParams,
     StereoPerception,
@@ -219,15 +221,38 @@ def test_the_running_height_ratio_s_known_values():
     vt_hat = torch.tensor([2.0 * H / 11.0, 1.0, -1.0, 1.0, 0.0, 1.0], dtype=torch.float64)
     defined = torch.tensor([True, True, True, False, True, True])
     known = torch.tensor([2.0, 2.0, 2.0, 2.0, 2.0, math.nan], dtype=torch.float64)
-    first = height_ratio(vt_hat, defined, known, None, 0.5)
+    first = height_ratio(vt_hat, defined, known, None, 0.5, 4.0)
     assert float(first[0]) == pytest.approx(1.1, rel=1e-12)  # eq. G4 alone
     assert float(first[1]) == pytest.approx(2.0, rel=1e-12)
     assert torch.isnan(first[2:]).all()  # the other sign, undefined, 0, unknown: none
     prev = torch.full_like(vt_hat, 1.21)
-    running = height_ratio(vt_hat, defined, known, prev, 0.5)
+    running = height_ratio(vt_hat, defined, known, prev, 0.5, 4.0)
     assert float(running[0]) == pytest.approx(math.sqrt(1.21 * 1.1), rel=1e-12)  # eq. G5
     assert torch.equal(running[2:], prev[2:])  # no estimate: the last one holds
-    assert torch.equal(height_ratio(vt_hat, defined, None, prev, 0.5), prev)
+    assert torch.equal(height_ratio(vt_hat, defined, None, prev, 0.5, 4.0), prev)
+    bounded = height_ratio(vt_hat, defined, known, None, 0.5, 1.5)  # 2.0 is beyond 1.5
+    assert float(bounded[0]) == pytest.approx(1.1) and torch.isnan(bounded[1])
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"rate": 0.0}, "rate: expected a share in"),
+        ({"rate": 1.5}, "rate: expected a share in"),
+        ({"max_ratio": 1.0}, "max_ratio: expected a ratio above 1"),
+        ({"previous": torch.tensor([-1.0])}, "previous: expected NaN .none. or finite positive"),
+        ({"previous": torch.tensor([math.inf])}, "previous: expected NaN"),
+    ],
+)
+def test_bad_height_ratio_arguments_are_refused(kw, match):
+    args = {"rate": 1.0, "max_ratio": 2.0, "previous": None, **kw}
+    one = torch.ones(1, dtype=torch.float64)
+    with pytest.raises(InputError, match=match):
+        height_ratio(one, one > 0, one, args["previous"], args["rate"], args["max_ratio"])
+    if "previous" in kw:  # every backend's entry point refuses it too
+        with pytest.raises(InputError, match=match):
+            _flow_model().distances(_flow_room(H, 30.0), known_speed=one,
+                                    previous=kw["previous"].double())  # fmt: skip
 
 
 @pytest.mark.parametrize("h", [8.0, 9.0, 11.0, 12.5])
@@ -238,7 +263,13 @@ def test_the_flow_of_a_camera_at_the_true_height_reads_its_ratio(h):
     # eq. 11's own bias at hcam cancels in the ratio; its 10 % bank spacing leaves 1 %
     assert float(res.height_ratio[0] / at_hcam.height_ratio[0]) == pytest.approx(h / H, rel=1e-2)
     assert float(res.distances[0, 0]) == pytest.approx(float(at_hcam.distances[0, 0]), rel=1e-4)
-    assert float(res.v_trans[0]) == pytest.approx(2.0, rel=1e-12)  # r vt_hat, eq. G5
+    assert float(res.v_trans[0]) == pytest.approx(2.0, rel=1e-12)  # r vt_hat = vt at rate 1
+    slow = _flow_model(dataclasses.replace(CAL_FLOW, calibration_rate=0.5))
+    prev = torch.tensor([1.0], dtype=torch.float64)
+    half = slow(_flow_room(h, 30.0), known_speed=known, previous=prev)
+    r = math.sqrt(float(res.height_ratio[0]))  # eq. G5 from 1 at rate 0.5
+    assert float(half.height_ratio[0]) == pytest.approx(r, rel=1e-12)
+    assert float(half.v_trans[0]) == pytest.approx(2.0 * r / float(res.height_ratio[0]))
     raw = float(_flow_model(FlowParams())(_flow_room(h, 30.0)).distances[0, 0])
     ratio = raw / float(res.distances[0, 0])  # uncalibrated: off by about hcam / h
     assert abs(ratio - H / h) < abs(H / h - 1) / 2
@@ -250,25 +281,34 @@ def test_every_flow_backend_equals_the_reference_with_a_calibration():
     flows = torch.cat([_flow_room(h, w) for h, w in ((11.0, 30.0), (9.0, 12.0), (10.0, 0.5),
                                                      (12.0, 60.0), (10.5, 20.0))])  # fmt: skip
     known = torch.tensor([2.0, 2.0, 2.0, -2.0, math.nan], dtype=torch.float64)
-    previous = torch.tensor([math.nan, 0.9, 1.2, 1.1, 1.05], dtype=torch.float64)
-    want = model(flows, known_speed=known, previous=previous)
-    assert torch.isfinite(want.height_ratio).all()
-    for backend in ("reference", "torch", "native"):
-        d, c, ratio = model.distances(flows, backend=backend, confidence=True,
-                                      known_speed=known, previous=previous)  # fmt: skip
-        torch.testing.assert_close(d, want.distances, rtol=1e-12, atol=1e-12)
-        torch.testing.assert_close(c, want.confidence, rtol=1e-12, atol=1e-12)
-        torch.testing.assert_close(ratio, want.height_ratio, rtol=1e-14, atol=0)
+    for previous in (torch.tensor([math.nan, 0.9, 1.2, 1.1, 1.05], dtype=torch.float64),
+                     torch.tensor([math.nan, math.nan, 1.2, math.nan, math.nan],
+                                  dtype=torch.float64)):  # fmt: skip
+        want = model(flows, known_speed=known, previous=previous)
+        for backend in ("reference", "torch", "native"):
+            d, c, ratio = model.distances(flows, backend=backend, confidence=True,
+                                          known_speed=known, previous=previous,
+                                          with_ratio=True)  # fmt: skip
+            torch.testing.assert_close(d, want.distances, rtol=1e-12, atol=1e-12)
+            torch.testing.assert_close(c, want.confidence, rtol=1e-12, atol=1e-12)
+            torch.testing.assert_close(ratio, want.height_ratio, rtol=1e-14, atol=0,
+                                       equal_nan=True)  # fmt: skip
+    assert torch.isnan(want.height_ratio[3:]).all()  # the other sign, unknown: none, hcam
+    fresh = _flow_model(FlowParams())(flows[3:])
+    torch.testing.assert_close(want.distances[3:], fresh.distances, rtol=0, atol=0)
+    plain = model.distances(flows, backend="native", known_speed=known)
+    torch.testing.assert_close(plain, model(flows, known_speed=known).distances)
 
 
 def test_a_calibrated_flow_batch_equals_its_frames():
-    model = _flow_model()
     heights = [9.0 + 0.1 * k for k in range(40)]  # more frames than one chunk
     flows = torch.cat([_flow_room(h, 25.0) for h in heights])
     known = torch.full((40,), 2.0, dtype=torch.float64)
-    batch = model(flows, known_speed=known)
+    previous = torch.linspace(0.9, 1.2, 40, dtype=torch.float64)
+    slow = _flow_model(dataclasses.replace(CAL_FLOW, calibration_rate=0.3))
+    batch = slow(flows, known_speed=known, previous=previous)
     for k in (0, 33, 39):
-        one = model(flows[k : k + 1], known_speed=known[k : k + 1])
+        one = slow(flows[k : k + 1], known_speed=known[k : k + 1], previous=previous[k : k + 1])
         assert torch.equal(batch.height_ratio[k : k + 1], one.height_ratio)
         assert torch.equal(batch.distances[k : k + 1], one.distances)
 
@@ -280,5 +320,7 @@ def test_an_uncalibrated_flow_model_ignores_the_known_speed():
     assert torch.equal(res.distances, model(flow).distances)
     assert torch.equal(res.height_ratio, torch.ones(1, dtype=torch.float64))
     assert torch.equal(model.distances(flow, known_speed=known), model.distances(flow))
+    _, ones = model.distances(flow, known_speed=known, with_ratio=True)
+    assert torch.equal(ones, torch.ones(1, dtype=torch.float64))
     with pytest.raises(ShapeError, match="known_speed"):
         model(flow, known_speed=torch.ones(2, dtype=torch.float64))

@@ -84,6 +84,23 @@ def test_without_ground_the_robot_s_last_estimate_holds():
     assert float(d_held[0, 1]) < 2.0 < float(d_fresh[0, 1])
 
 
+def test_a_memory_state_names_its_fields_and_a_pitch_only_state_still_loads():
+    memory = SensorMemory(2, ("pitch", "height"))
+    memory.set(torch.tensor([0.1, 0.2], dtype=torch.float64), "height")
+    twin = SensorMemory(2, ("pitch", "height"))
+    twin.load_state_dict(memory.state_dict())
+    assert twin.get("height").tolist() == [0.1, 0.2] and torch.isnan(twin.get("pitch")).all()
+    legacy = SensorMemory(2)
+    legacy.load_state_dict({"values": torch.tensor([0.05, math.nan], dtype=torch.float64)})
+    assert legacy.get("pitch")[0] == 0.05
+    with pytest.raises(InputError, match=r"expected a sensor memory of \['pitch'\] for 2 "):
+        SensorMemory(2).load_state_dict(SensorMemory(2, ("height",)).state_dict())
+    with pytest.raises(InputError, match="fields: expected a sequence of field names"):
+        SensorMemory(2, "height")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="field: unknown 'height'"):
+        SensorMemory(2).get("height")
+
+
 @pytest.mark.parametrize("name", ["stereo", "fused"])
 def test_the_environment_keeps_forgets_and_saves_each_robot_s_estimate(name, monkeypatch):
     perturb = PerturbConfig(pitch_deg=5.0)

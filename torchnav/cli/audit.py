@@ -48,7 +48,8 @@ def add_arguments(a: argparse.ArgumentParser) -> None:
     add_png(a, "--pitch-trace", "instead of the audit, drive one robot (--seed) while the "
             "true pitch drifts from 0 to 6 deg and steps to -4 deg "
             "(torchnav.audit.DRIFT_AND_STEP_DEG), and draw the calibrated stereo sensor's "
-            "estimate against it; prints the largest error")  # fmt: skip
+            "estimate against it; prints the largest error (--sensor, --steps, --robots, "
+            "--json and the perturbations are not read)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

@@ -511,13 +511,11 @@ static void visibility_bound(const tn_flow *s, const double *tnorm, const uint8_
 
 /* eqs. G4, G5 (layers.calibration.height_ratio): the running h / hcam after a frame with
  * speed vt (defined or not), the known motion's vt `known` and the estimate before, prev
- * (NAN: unknown, none); a frame's ratio beyond [1 / max_ratio, max_ratio] is none */
-static double height_ratio(double vt, int defined, double known, double prev, double rate,
-                           double max_ratio) {
+ * (NAN: unknown, none) */
+static double height_ratio(double vt, int defined, double known, double prev, double rate) {
     if (!(defined && isfinite(known) && known != 0.0 && vt != 0.0 && (known > 0) == (vt > 0)))
         return prev;
     double q = log(fabs(known) / fabs(vt));
-    if (fabs(q) > log(max_ratio)) return prev;
     if (isnan(prev)) return exp(q);
     double lp = log(prev);
     return exp(lp + rate * (q - lp));
@@ -568,8 +566,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
         double scale = 1.0;
         if (s->calibrate) {
             double r = height_ratio(vt, defined, known_vt ? known_vt[b] : NAN,
-                                    previous ? previous[b] : NAN, s->cal_rate,
-                                    s->cal_max_ratio);
+                                    previous ? previous[b] : NAN, s->cal_rate);
             if (ratio_out) ratio_out[b] = r;
             if (!isnan(r)) scale = r;
         }

@@ -63,7 +63,6 @@ typedef struct {
     const double *bound;     /* [ndir h] the visibility limits f hcam / (y cos beta) per row */
     int64_t calibrate;       /* 1: FlowParams.calibration "ground-plane" */
     double cal_rate;         /* its FlowParams.calibration_rate */
-    double cal_max_ratio;    /* its FlowParams.calibration_max_ratio */
 } tn_flow;
 
 int tn_vectorized(void);

@@ -276,7 +276,7 @@ class GroundPlaneCalibration(nn.Module):
 
 def height_ratio(
     v_trans: Tensor, defined: Tensor, known: Tensor | None, previous: Tensor | None,
-    rate: float, max_ratio: float,
+    rate: float,
 ) -> Tensor:  # fmt: skip
     """The running estimate of ``h / hcam`` after a frame (eqs. G4, G5; module docstring).
 
@@ -288,31 +288,28 @@ def height_ratio(
             and finite).
         rate: The share of the new frame, in ``(0, 1]``
             (:attr:`layers.FlowParams.calibration_rate`).
-        max_ratio: A frame's ratio counts only within ``[1 / max_ratio, max_ratio]``, more
-            than 1 (:attr:`layers.FlowParams.calibration_max_ratio`).
 
     Returns:
         ``(B,)`` the estimate after the frame; ``previous`` where the frame gives none
-        (``vt_hat`` undefined or 0, the motion unknown, 0 or of the other sign, the ratio
-        beyond ``max_ratio``); NaN where there is none yet.
+        (``vt_hat`` undefined or 0, the motion unknown, 0 or of the other sign); NaN where
+        there is none yet. A frame's ratio is not bounded: near a wall eq. 11 can be far off,
+        and the known speed then mends it (``docs/model.md`` §3.11).
 
     Raises:
-        InputError: ``rate`` or ``max_ratio`` out of range, a ``previous`` neither NaN nor
-            positive and finite.
+        InputError: ``rate`` out of range, a ``previous`` neither NaN nor positive and
+            finite.
 
     Shape:
         - all: ``(B,)``
 
     Example:
         >>> vt_hat = torch.tensor([2.0 * 10 / 11, 0.0], dtype=torch.float64)  # h = 11
-        >>> r = height_ratio(vt_hat, vt_hat != 0, torch.tensor([2.0, 2.0]), None, 1.0, 2.0)
+        >>> r = height_ratio(vt_hat, vt_hat != 0, torch.tensor([2.0, 2.0]), None, 1.0)
         >>> round(float(r[0]), 6), bool(r[1].isnan())
         (1.1, True)
     """
     if not 0 < rate <= 1:
         raise checks.InputError(f"rate: expected a share in (0, 1], got {rate!r}")
-    if not 1 < max_ratio <= math.inf:
-        raise checks.InputError(f"max_ratio: expected a ratio above 1, got {max_ratio!r}")
     prev = torch.full_like(v_trans, math.nan) if previous is None else previous.to(v_trans)
     checks.check_positive_or_nan("previous", prev)
     if known is None:
@@ -321,7 +318,6 @@ def height_ratio(
     seen = defined & torch.isfinite(kn) & (kn != 0) & (v_trans != 0)
     seen &= (kn > 0) == (v_trans > 0)
     q = torch.log(torch.where(seen, kn.abs() / torch.where(seen, v_trans.abs(), 1.0), 1.0))
-    seen &= q.abs() <= math.log(max_ratio)
     lp = torch.log(prev)
     new = torch.where(torch.isnan(prev), torch.exp(q), torch.exp(lp + rate * (q - lp)))
     return torch.where(seen, new, prev)

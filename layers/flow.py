@@ -145,7 +145,7 @@ class FlowPlan(NamedTuple):
     ``xy = x y``, ``y != 0``; the directions, their columns and ``(L, 1)`` ``cos beta``, the
     ``(L, H)`` visibility limits of ``no_ground = "bound"`` (``None`` without directions or
     for ``"far"``); the banks of eqs. 9–12 and the segmentation's constants; the height
-    calibration's rate (``None``: ``calibration = "none"``) and largest ratio."""
+    calibration's rate (``None``: ``calibration = "none"``)."""
 
     x: Tensor
     y: Tensor
@@ -166,7 +166,6 @@ class FlowPlan(NamedTuple):
     speed: SpeedPlan
     distance: tuning.BankPlan
     calibration_rate: float | None
-    calibration_max_ratio: float
 
 
 def flow_plan(
@@ -191,7 +190,6 @@ def flow_plan(
         _yaw_plan(p), _depth_plan(p), segmentation_plan(p.segmentation), _speed_plan(p),
         stereo.distance_bank_plan(p),
         p.calibration_rate if p.calibration == "ground-plane" else None,
-        p.calibration_max_ratio,
     )  # fmt: skip
 
 

@@ -444,7 +444,6 @@ class FlowKernel(_Kernel):
             "bound": p.bound if p.bound is not None else torch.full((ndir, h), math.inf),
             "calibrate": int(p.calibration_rate is not None),
             "cal_rate": p.calibration_rate or 0.0,
-            "cal_max_ratio": p.calibration_max_ratio,
         }  # fmt: skip
         super().__init__(plan, "tn_flow", values, ndir)
 

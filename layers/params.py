@@ -192,23 +192,17 @@ class FlowParams:
     default, chosen by measurement, ``docs/robustness.md``) takes each frame's own ratio, so
     that ``vt`` is the known one wherever the ground is seen, and the last estimate holds
     only where it is not (a running mean carries each frame's eq. 11 error into it)."""
-    calibration_max_ratio: float = 2.0
-    """A frame's ratio ``h / hcam`` counts only within ``[1 / calibration_max_ratio,
-    calibration_max_ratio]``, more than 1 (a speed estimate from a wall read as floor is no
-    estimate of the height)."""
 
     def __post_init__(self) -> None:
         try:
             check_choice("no_ground", self.no_ground, NO_GROUND_RULES)
             check_choice("calibration", self.calibration, CALIBRATIONS)
             rate = check_positive("calibration_rate", self.calibration_rate)
-            bound = check_positive("calibration_max_ratio", self.calibration_max_ratio)
         except InputError as err:
             raise ConfigError(str(err)) from None
         if rate > 1:
             raise ConfigError(f"calibration_rate: expected a share in (0, 1], got {rate}")
-        if bound <= 1:
-            raise ConfigError(f"calibration_max_ratio: expected a ratio above 1, got {bound}")
+
         _validate(
             self,
             ("sigma_yaw_deg", "sigma_reciprocal_depth", "sigma_speed", "sigma_distance"),

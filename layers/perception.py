@@ -209,7 +209,7 @@ def flow_pipeline(
     vt, bound, ratio = speed.v_trans, p.bound, torch.ones_like(speed.v_trans)
     if p.calibration_rate is not None:  # eqs. G4, G5: the templates at height r hcam
         ratio = height_ratio(vt, defined & torch.isfinite(vt), known_speed, previous,
-                             p.calibration_rate, p.calibration_max_ratio)  # fmt: skip
+                             p.calibration_rate)  # fmt: skip
         scale = torch.where(torch.isnan(ratio), 1.0, ratio)
         vt = vt * scale
         bound = None if bound is None else bound * scale.view(-1, 1, 1)

@@ -221,17 +221,15 @@ def test_the_running_height_ratio_s_known_values():
     vt_hat = torch.tensor([2.0 * H / 11.0, 1.0, -1.0, 1.0, 0.0, 1.0], dtype=torch.float64)
     defined = torch.tensor([True, True, True, False, True, True])
     known = torch.tensor([2.0, 2.0, 2.0, 2.0, 2.0, math.nan], dtype=torch.float64)
-    first = height_ratio(vt_hat, defined, known, None, 0.5, 4.0)
+    first = height_ratio(vt_hat, defined, known, None, 0.5)
     assert float(first[0]) == pytest.approx(1.1, rel=1e-12)  # eq. G4 alone
     assert float(first[1]) == pytest.approx(2.0, rel=1e-12)
     assert torch.isnan(first[2:]).all()  # the other sign, undefined, 0, unknown: none
     prev = torch.full_like(vt_hat, 1.21)
-    running = height_ratio(vt_hat, defined, known, prev, 0.5, 4.0)
+    running = height_ratio(vt_hat, defined, known, prev, 0.5)
     assert float(running[0]) == pytest.approx(math.sqrt(1.21 * 1.1), rel=1e-12)  # eq. G5
     assert torch.equal(running[2:], prev[2:])  # no estimate: the last one holds
-    assert torch.equal(height_ratio(vt_hat, defined, None, prev, 0.5, 4.0), prev)
-    bounded = height_ratio(vt_hat, defined, known, None, 0.5, 1.5)  # 2.0 is beyond 1.5
-    assert float(bounded[0]) == pytest.approx(1.1) and torch.isnan(bounded[1])
+    assert torch.equal(height_ratio(vt_hat, defined, None, prev, 0.5), prev)
 
 
 @pytest.mark.parametrize(
@@ -239,16 +237,15 @@ def test_the_running_height_ratio_s_known_values():
     [
         ({"rate": 0.0}, "rate: expected a share in"),
         ({"rate": 1.5}, "rate: expected a share in"),
-        ({"max_ratio": 1.0}, "max_ratio: expected a ratio above 1"),
         ({"previous": torch.tensor([-1.0])}, "previous: expected NaN .none. or finite positive"),
         ({"previous": torch.tensor([math.inf])}, "previous: expected NaN"),
     ],
 )
 def test_bad_height_ratio_arguments_are_refused(kw, match):
-    args = {"rate": 1.0, "max_ratio": 2.0, "previous": None, **kw}
+    args = {"rate": 1.0, "previous": None, **kw}
     one = torch.ones(1, dtype=torch.float64)
     with pytest.raises(InputError, match=match):
-        height_ratio(one, one > 0, one, args["previous"], args["rate"], args["max_ratio"])
+        height_ratio(one, one > 0, one, args["previous"], args["rate"])
     if "previous" in kw:  # every backend's entry point refuses it too
         with pytest.raises(InputError, match=match):
             _flow_model().distances(_flow_room(H, 30.0), known_speed=one,

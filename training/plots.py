@@ -5,9 +5,11 @@ Matplotlib only, with the Agg backend (no screen needed).
 
 from __future__ import annotations
 
+import itertools
 import math
+import string
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +79,13 @@ def draw_scene(ax: Any, scene: Scene, title: str | None = None) -> None:
         ax.set_title(title)
 
 
+def _panel_letters() -> Iterator[str]:
+    """Panel labels ``a``, ``b``, ..., ``z``, ``aa``, ``ab``, ..."""
+    for n in itertools.count(1):
+        for combo in itertools.product(string.ascii_lowercase, repeat=n):
+            yield "".join(combo)
+
+
 def fig4(
     results: Mapping[tuple[str, str], Sequence[Mapping[str, Any]]],
     scenes: Mapping[str, Scene],
@@ -93,7 +102,7 @@ def fig4(
         figsize=(4 * (1 + len(sensors)), 3.4 * len(scene_names)),
         squeeze=False,
     )
-    letters = iter("abcdefghijklmnop")
+    letters = _panel_letters()
     for i, sc in enumerate(scene_names):
         draw_scene(axes[i, 0], scenes[sc], f"({next(letters)}) {sc} environment")
         for j, sensor in enumerate(sensors):

@@ -38,3 +38,14 @@ def test_fig4_panels_of_a_row_share_y_limits():
             assert limits[0] <= ax.dataLim.y0 and ax.dataLim.y1 <= limits[1], ax.get_title()
     assert simple[0].get_ylim()[1] > 2 * complex_[0].get_ylim()[1]  # rows keep their own
     plt.close(fig)
+
+
+def test_fig4_labels_more_panels_than_the_alphabet_has_letters():
+    """Two rooms of 14 runs each: 30 panels, labelled a to z and then aa to ad."""
+    results = {
+        (sc, f"run {k}"): _rows(100.0 + k) for sc in ("simple", "complex") for k in range(14)
+    }
+    fig = fig4(results, {name: get_scene(name) for name in ("simple", "complex")})
+    labels = [ax.get_title().split(")")[0] + ")" for ax in fig.axes if ax.get_title()]
+    assert labels[:2] == ["(a)", "(b)"] and labels[-1] == "(ad)" and len(set(labels)) == 30
+    plt.close(fig)

@@ -441,8 +441,8 @@ class FlowPerception(_Pipeline):
         image rows (the same curve to rounding, 50 times fewer exponentials; the yaw rate is
         still read from the curve). ``reference`` ignores it. ``known_speed``, ``previous``:
         as :meth:`forward`'s; ``with_ratio``: also return the height ratios ``(B,)`` last
-        (:attr:`FlowResult.height_ratio`: 1 for a model that does not :attr:`calibrate
-        <calibrates>`).
+        (:attr:`FlowResult.height_ratio`; 1 where the model does not calibrate,
+        :attr:`calibrates`).
         """
         fl = _check_image("flow", flow, valid, self.x.shape)
         if analytic_yaw_rate is not None:

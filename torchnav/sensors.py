@@ -662,8 +662,8 @@ class FlowSensor(TemplateSensor):
         vz, om = motion
         if not self.memory_fields or vz is None:
             return None
-        return torch.as_tensor(vz, dtype=torch.float64) - self.params.offset * torch.as_tensor(
-            om, dtype=torch.float64)  # fmt: skip
+        v = torch.as_tensor(vz, dtype=torch.float64)
+        return v - self.params.offset * torch.as_tensor(om, dtype=torch.float64)
 
     def _distances(self, signal, valid, motion, confidence, memory=None):
         # eq. 9 by rows only where the flow is eq. 3's: no noise or dropout, a level camera

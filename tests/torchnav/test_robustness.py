@@ -115,3 +115,18 @@ def test_outputs_report_both_pose_sets(study):
     fig = study_figure(study)
     assert len(fig.axes) == 2 * len(POSE_SETS) * len(TINY)
     plt.close(fig)
+
+
+def test_the_calibrated_sensors_mend_what_they_calibrate():
+    """At 5 deg of pitch the calibrated stereo beats today's, at a 1 cm height error the
+    calibrated flow does, and at level both read as today's (stereo exactly)."""
+    levels = {"pitch_deg": (0.0, 5.0), "height_error_cm": (1.0,)}
+    rows = robustness_study("simple", poses=60, near_poses=30, levels=levels, seed=4).rows
+    for pose_set in POSE_SETS:
+        level = _scores(rows, "pitch_deg", 0.0, pose_set)
+        assert level["stereo-cal"] == level["stereo"]
+        assert abs(level["flow-cal"][0] - level["flow"][0]) <= 0.05
+        pitched = _scores(rows, "pitch_deg", 5.0, pose_set)
+        assert pitched["stereo-cal"][1] > pitched["stereo"][1] + 0.02  # bins read right
+        high = _scores(rows, "height_error_cm", 1.0, pose_set)
+        assert high["flow-cal"][0] > high["flow"][0] + 0.2

@@ -449,16 +449,18 @@ class FlowPerception(_Pipeline):
             check_shape("analytic_yaw_rate", analytic_yaw_rate, ("B",), {"B": fl.shape[0]})
         frames = self._calibration_inputs(fl, known_speed, previous)
         name = self._backend(backend, fl)
-        mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
-        if name == "native":
-            d, c, ratio = self._native().run(fl, mask, analytic_yaw_rate, confidence, **frames)
+        if name == "reference":
+            res = self._in_chunks(flow_pipeline, fl, valid, frames)
+            d, c, ratio = res.distances, res.confidence, res.height_ratio
         else:
-            if name == "reference":
-                res = self._in_chunks(flow_pipeline, fl, valid, frames)
+            mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
+            if name == "native":
+                d, c, ratio = self._native().run(fl, mask, analytic_yaw_rate, confidence,
+                                                 **frames)  # fmt: skip
             else:
                 res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
                                     analytic_yaw_rate=analytic_yaw_rate, **frames)  # fmt: skip
-            d, c, ratio = res.distances, res.confidence, res.height_ratio
+                d, c, ratio = res.distances, res.confidence, res.height_ratio
         out = (d, c) if confidence else (d,)
         if with_ratio:
             out += (torch.ones_like(d[:, 0]) if ratio is None else ratio,)

@@ -78,9 +78,7 @@ def near_wall_audit(
     gen = torch.Generator().manual_seed(seed + 1000)
     true_parts, sensed_parts = [], []
     for _ in range(steps):
-        forward = torch.rand(num_envs, generator=gen) < p_forward
-        turn = torch.randint(1, 3, (num_envs,), generator=gen)
-        obs = env.step(torch.where(forward, 0, turn)).observation
+        obs = env.step(_random_actions(gen, num_envs, p_forward)).observation
         true_parts.append(obs.true_distances)
         sensed_parts.append(obs.distances)
     truth, sensed = torch.cat(true_parts), torch.cat(sensed_parts)
@@ -112,11 +110,12 @@ DRIFT_AND_STEP_DEG: tuple[float, ...] = (
 )
 
 
-def _actions(n: int, seed: int, p_forward: float) -> list[int]:
-    gen = torch.Generator().manual_seed(seed + 1000)
+def _random_actions(gen: torch.Generator, n: int, p_forward: float) -> torch.Tensor:
+    """One step's actions of ``n`` robots: forward with probability ``p_forward``, else a
+    turn to either side."""
     forward = torch.rand(n, generator=gen) < p_forward
     turn = torch.randint(1, 3, (n,), generator=gen)
-    return torch.where(forward, 0, turn).tolist()
+    return torch.where(forward, 0, turn)
 
 
 def pitch_trace(
@@ -140,8 +139,7 @@ def pitch_trace(
     Args:
         scene: The scene (a name, a file or a :class:`Scene`).
         pitch_deg: The true pitch per frame, deg (down positive).
-        seed, p_forward: The robot's start (the environment's ``seed``) and the seed and
-            forward probability of its random actions (their own draws).
+        seed, p_forward: The robot's start and actions, as :func:`near_wall_audit`'s.
         camera: The camera (default :class:`Camera`).
         stereo: The stereo parameters (default :class:`StereoParams`), calibrated
             (``calibration = "ground-plane"``) whatever they say.
@@ -172,13 +170,14 @@ def pitch_trace(
     memory = SensorMemory(1)
     sensors: dict[float, StereoSensor] = {}
     estimate, restart = [], []
-    for pitch, action in zip(truth, _actions(len(truth), seed, p_forward), strict=True):
+    gen = torch.Generator().manual_seed(seed + 1000)
+    for pitch in truth:
         if pitch not in sensors:
             sensors[pitch] = StereoSensor(sc, camera, env.config.directions_deg, params,
                                           perturb=PerturbConfig(pitch_deg=pitch))  # fmt: skip
         sensors[pitch](env.poses, memory=memory)
         estimate.append(math.degrees(float(memory.get("pitch")[0])))
-        done = bool(env.step(torch.tensor([action])).terminated[0])
+        done = bool(env.step(_random_actions(gen, 1, p_forward)).terminated[0])
         restart.append(float(done))
         if done:
             memory.forget([0])

@@ -660,7 +660,7 @@ class FlowSensor(TemplateSensor):
     def _known_speed(self, motion: tuple[Any, Any]) -> Tensor | None:
         """The motion's ``vt = v - a omega`` (``None`` without a calibration)."""
         vz, om = motion
-        if not self.memory_fields or vz is None:
+        if not self.module.calibrates or vz is None:
             return None
         v = torch.as_tensor(vz, dtype=torch.float64)
         return v - self.params.offset * torch.as_tensor(om, dtype=torch.float64)
@@ -710,7 +710,11 @@ class Fusion:
         self._cos_b = stereo.rig.cos_beta()
         #: The cues' :class:`SensorMemory` fields (:attr:`TemplateSensor.memory_fields`).
         self.memory_fields = stereo.memory_fields + flow.memory_fields
-        self.stateful = bool(self.memory_fields)
+
+    @property
+    def stateful(self) -> bool:
+        """Whether either cue keeps a :class:`SensorMemory` (:attr:`memory_fields`)."""
+        return bool(self.memory_fields)
 
     def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
         """:func:`torchnav.fusion.fuse` by :attr:`rule` of the two cues' ``(N, L)``

@@ -58,7 +58,7 @@ def test_a_robot_s_estimate_follows_the_drift_and_step_along_its_run():
     trace = pitch_trace("complex", schedule, seed=3)
     err = [abs(e - p) for e, p in zip(trace["estimate"], trace["truth"], strict=True)]
     # a frame without ground keeps the last estimate (a short lag); one frame of the 130
-    # misreads (3.2 deg at -4: a wall face fitted as floor), and the next is right again
+    # can misread (a wall face fitted as floor: 3.2 deg at -4 on one run), the next is right
     assert sum(e > 0.5 for e in err) <= 0.02 * len(err)
     assert sum(e < 1e-6 for e in err) >= 0.9 * len(err)
     assert err[-1] < 1e-6

@@ -913,7 +913,15 @@ class ExperimentPool:
 
 
 def _worker(key: str, experiment: Experiment, messages: Any) -> None:
-    """A worker process's body: progress and the outcome as messages."""
+    """A worker process's body: progress and the outcome as messages.
+
+    tqdm's lock is a thread lock here: its default, a multiprocessing lock, is a named
+    semaphore that the resource tracker would report as leaked if the worker were killed.
+    A worker draws no bar (its progress goes to the parent as messages), so no other process
+    shares the lock."""
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
     messages.put(experiment_outcome(key, experiment, lambda n: messages.put(("epochs", key, n))))
 
 

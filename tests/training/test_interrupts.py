@@ -132,6 +132,31 @@ def test_reproduce_stops_its_workers_on_ctrl_c(tmp_path):
     ).read_bytes()
 
 
+@pytest.mark.slow
+def test_reproduce_with_a_killed_worker_leaves_nothing_to_clean_up(tmp_path):
+    """A worker killed outright (SIGKILL: no handler, no exit code of its own) holds no
+    named semaphore, so the resource tracker has nothing to report at the run's end."""
+    psutil = pytest.importorskip("psutil")
+    out = tmp_path / "res"
+    proc = _cli("reproduce", "--out", str(out), "--epochs=30", "--seeds=1", "--quiet",
+                start_new_session=True)  # fmt: skip
+
+    def training() -> list[Path]:
+        rows = [d / "metrics.csv" for d in out.iterdir()] if out.exists() else []
+        return [m for m in rows if m.exists() and len(read_metrics(m)) >= 1]
+
+    _wait(lambda: len(training()) >= 2, proc, "two experiments past their first epoch")
+    children = psutil.Process(proc.pid).children(recursive=True)
+    workers = [c for c in children if "spawn_main" in " ".join(c.cmdline())]
+    assert workers
+    workers[0].kill()
+    workers[0].wait(DEADLINE_S)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=DEADLINE_S)
+    assert proc.returncode == 130, err
+    assert "leaked" not in err.decode() and "Traceback" not in err.decode(), err.decode()
+
+
 # ---------------------------------------------------------------------------- sweeps
 def _sweep_spec(tmp_path: Path) -> Path:
     spec = tmp_path / "spec.toml"

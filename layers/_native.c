@@ -187,10 +187,42 @@ static double readout(const double *curve, const double *coords, int64_t n, int6
     return good ? value : fill;
 }
 
-/* The column curves and read-outs of eq. 8 / eq. 12: ranges, mask [ndir*h] -> out [ndir] */
+/* eq. R4 (layers.reliability.log_spread): the unbiased variance of u [n], 0 for n < 2 */
+static double log_spread(int64_t n, const double *u) {
+    if (n < 2) return 0.0;
+    double sum = 0.0, dev = 0.0;
+    for (int64_t i = 0; i < n; i++) sum += u[i];
+    double mean = sum / (double)n;
+    for (int64_t i = 0; i < n; i++) dev += (u[i] - mean) * (u[i] - mean);
+    return dev / (double)(n - 1);
+}
+
+static int cmp_double(const void *a, const void *b) {
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* eq. R1 (layers.reliability.robust_spread): (MAD_TO_SD MAD)^2 n / (n - 1) of u [n] (0 for
+ * n < 2), the MAD the lower median of |u - lower median|, scratch [n] */
+static double robust_spread(int64_t n, const double *u, double *scratch) {
+    if (n < 2) return 0.0;
+    memcpy(scratch, u, sizeof(double) * (size_t)n);
+    qsort(scratch, (size_t)n, sizeof(double), cmp_double);
+    double med = scratch[(n - 1) / 2];
+    for (int64_t i = 0; i < n; i++) scratch[i] = fabs(u[i] - med);
+    qsort(scratch, (size_t)n, sizeof(double), cmp_double);
+    double sd = 1.4826 * scratch[(n - 1) / 2];
+    return sd * sd * (double)n / (double)(n - 1);
+}
+
+/* The column curves and read-outs of eq. 8 / eq. 12: ranges, mask [ndir*h] -> out [ndir];
+ * var (or NULL) [ndir]: eqs. R1-R2 (layers.reliability.reading_variance), with counts [ndir]
+ * (u's and w's room: 2 h each) */
 static void column_distances(int64_t ndir, int64_t h, const double *ranges, const uint8_t *mask,
                              const tn_bank *b, double efloor, double drop, double fill,
-                             double *u, double *w, double *curve, double *out, double *conf) {
+                             double *u, double *w, double *curve, double *out, double *conf,
+                             double *var, double *counts) {
+    double pool = 0.0, dof = 0.0;
     for (int64_t l = 0; l < ndir; l++) {
         int64_t count = 0, ns = 0;
         for (int64_t r = 0; r < h; r++) count += mask[l * h + r];
@@ -205,7 +237,36 @@ static void column_distances(int64_t ndir, int64_t h, const double *ranges, cons
         }
         window_curve(ns, u, w, b, b->k + 2, efloor, drop, curve);
         out[l] = readout(curve, b->bank, b->n, b->k, 1, fill, conf ? conf + l : NULL, NULL);
+        if (var) {
+            var[l] = robust_spread(ns, u, w);
+            counts[l] = (double)ns;
+            if (ns >= 2) { pool += var[l] * (double)(ns - 1); dof += (double)(ns - 1); }
+        }
     }
+    if (!var) return;
+    pool = pool / (dof > 1 ? dof : 1);
+    for (int64_t l = 0; l < ndir; l++) {
+        double d = counts[l] > 1 ? counts[l] - 1 : 0;
+        var[l] = (var[l] * d + pool) / (d + 1) / (counts[l] > 1 ? counts[l] : 1);
+    }
+}
+
+/* eq. R3 (layers.reliability.resolution): the smallest positive difference of the crop's
+ * positive disparities at the direction columns (0: none), scratch [2 ndir h] */
+static double resolution(const tn_stereo *s, const double *clean, double *scratch) {
+    int64_t h = s->h, c = s->c, L = s->ndir, m = 0;
+    for (int64_t k = 0; k < 2 * L; k++)
+        for (int64_t r = 0; r < h; r++) {
+            double v = clean[r * c + s->pair[k]];
+            if (v > 0 && isfinite(v)) scratch[m++] = v;
+        }
+    qsort(scratch, (size_t)m, sizeof(double), cmp_double);
+    double best = INFINITY;
+    for (int64_t i = 1; i < m; i++) {
+        double d = scratch[i] - scratch[i - 1];
+        if (d > 0 && d < best) best = d;
+    }
+    return isfinite(best) ? best : 0.0;
 }
 
 /* eq. 8 (layers.stereo.stereo_ranges): the ranges f b / (d cos beta) at the direction
@@ -226,15 +287,15 @@ static void stereo_ranges(const tn_stereo *s, const double *clean, const uint8_t
 }
 
 /* The stereo pipeline (layers.perception.stereo_pipeline, distances only): disparity and
- * validity of the crop [n][h*c] -> out, conf (or NULL) [n][ndir] */
+ * validity of the crop [n][h*c] -> out, conf (or NULL), var (or NULL: eqs. R1-R3) [n][ndir] */
 int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
-                        double *out, double *conf) {
+                        double *out, double *conf, double *var) {
     int64_t h = s->h, c = s->c, L = s->ndir, np = h * c;
-    double *clean = malloc(sizeof(double) * (size_t)(np + 4 * L * h + s->dist.n));
+    double *clean = malloc(sizeof(double) * (size_t)(np + 6 * L * h + s->dist.n + L));
     uint8_t *bytes = malloc((size_t)(3 * np + L * h));
     if (!clean || !bytes) { free(clean); free(bytes); return 1; }
     double *ranges = clean + np, *u = ranges + L * h, *w = u + L * h;
-    double *curve = w + 2 * L * h;
+    double *curve = w + 2 * L * h, *counts = curve + s->dist.n, *scratch = counts + L;
     uint8_t *ok = bytes, *ground = bytes + np, *wall = bytes + 2 * np, *mask = bytes + 3 * np;
     for (int64_t b = 0; b < n; b++) {
         const double *d = disp + b * np;
@@ -246,8 +307,16 @@ int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const
         }
         segment(h, c, clean, ok, s->sx2, s->sy2, s->eta, s->floor, ground, wall);
         stereo_ranges(s, clean, wall, mask, ranges);
+        double *vb = var ? var + L * b : NULL;
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->fill, u, w, curve,
-                         out + L * b, conf ? conf + L * b : NULL);
+                         out + L * b, conf ? conf + L * b : NULL, vb, counts);
+        if (!vb) continue;
+        double delta = resolution(s, clean, scratch);
+        for (int64_t l = 0; l < L; l++) { /* eq. R3 */
+            double dd = out[L * b + l] * s->cos_b[l] / s->fb, t = s->t[l];
+            double mix = (1 - t) * (1 - t) + t * t;
+            vb[l] += mix * (delta * delta / 12 * dd * dd);
+        }
     }
     free(clean); free(bytes);
     return 0;
@@ -490,6 +559,24 @@ static void flow_ranges(const tn_flow *s, const double *tnorm, const uint8_t *wa
     }
 }
 
+/* eqs. R1-R2 of eq. 11's moving ground samples (layers.flow.translational_speed_kernel),
+ * scratch [np] */
+static double speed_variance(const tn_flow *s, const double *tnorm, const uint8_t *ground,
+                             double *scratch) {
+    int64_t np = s->h * s->w, m = 0;
+    for (int64_t q = 0; q < np; q++)
+        if (ground[q] && s->y_nonzero[q] && tnorm[q] > 0) scratch[m++] = log(tnorm[q]) - s->lterm[q];
+    return log_spread(m, scratch) / (double)(m > 1 ? m : 1);
+}
+
+/* eq. R5 (layers.reliability.scale_variance): (log(|vt| / |known|))^2, 0 where undefined */
+static double scale_variance(double vt, double known) {
+    double a = fabs(vt), k = fabs(known);
+    if (!(isfinite(a) && isfinite(k) && a > 0 && k > 0)) return 0.0;
+    double q = log(a / k);
+    return q * q;
+}
+
 /* layers.flow._no_ground: without vt, a column with a wall sample that has translational
  * flow reads the floor's visibility limit at its lowest such sample, out [ndir] */
 static void visibility_bound(const tn_flow *s, const double *tnorm, const uint8_t *wall,
@@ -522,15 +609,16 @@ static double height_ratio(double vt, int defined, double known, double prev, do
 }
 
 /* The flow pipeline (layers.perception.flow_pipeline, distances only): flow [n][2][h*w],
- * validity [n][h*w] -> out, conf_out (or NULL; 0 for a bound) [n][ndir]; omega_rows [n]
- * (or NULL): eq. 3's analytic yaw rate, for eq. 9 by rows; with s->calibrate, known_vt and
- * previous [n] (or NULL: unknown, none) -> ratio_out [n] (or NULL) */
+ * validity [n][h*w] -> out, conf_out (or NULL; 0 for a bound), var_out (or NULL: eqs. R1,
+ * R2, R4, R5) [n][ndir]; omega_rows [n] (or NULL): eq. 3's analytic yaw rate, for eq. 9 by
+ * rows; known_vt [n] (or NULL: unknown), read with s->calibrate or var_out, and with
+ * s->calibrate previous [n] (or NULL: none) -> ratio_out [n] (or NULL) */
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
                       const double *omega_rows, const double *known_vt, const double *previous,
-                      double *out, double *conf_out, double *ratio_out) {
+                      double *out, double *conf_out, double *var_out, double *ratio_out) {
     int64_t h = s->h, w = s->w, np = h * w, L = s->ndir;
     int64_t nd = s->dist.n > s->speed.n ? s->dist.n : s->speed.n;
-    size_t nf = (size_t)(10 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd);
+    size_t nf = (size_t)(10 * np + 3 * L * h + s->yaw.n + 2 * s->speed.n + s->sp_m + nd + L);
     double *fx = malloc(sizeof(double) * nf);
     uint8_t *bytes = malloc((size_t)(5 * np + L * h));
     double *work = malloc(sizeof(double) * (size_t)(np * (2 * s->v_k + 2)));
@@ -543,7 +631,7 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
     double *pu = mag + np, *pw = pu + np, *nu = pw + np, *nw = nu + np; /* eq. 11's samples */
     double *ranges = nw + np, *du = ranges + L * h, *dw = du + L * h;   /* eq. 12's */
     double *yaw_curve = dw + L * h, *acc = yaw_curve + s->yaw.n;
-    double *curve = acc + 2 * s->speed.n, *dcurve = curve + s->sp_m;
+    double *curve = acc + 2 * s->speed.n, *dcurve = curve + s->sp_m, *counts = dcurve + nd;
     uint8_t *ok0 = bytes, *ok = bytes + np, *ground = bytes + 2 * np, *wall = bytes + 3 * np;
     uint8_t *mask = bytes + 5 * np;
     for (int64_t b = 0; b < n; b++) {
@@ -571,9 +659,14 @@ int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uin
             if (!isnan(r)) scale = r;
         }
         flow_ranges(s, tnorm, wall, defined, defined ? fabs(vt * scale) : 1.0, mask, ranges);
+        double *vb = var_out ? var_out + L * b : NULL;
         column_distances(L, h, ranges, mask, &s->dist, s->floor, s->drop, s->dist_fill, du, dw,
-                         dcurve, out + L * b, conf_out ? conf_out + L * b : NULL);
+                         dcurve, out + L * b, conf_out ? conf_out + L * b : NULL, vb, counts);
         if (!defined && s->no_ground) visibility_bound(s, tnorm, wall, scale, out + L * b);
+        if (!vb) continue;
+        double shared = speed_variance(s, tnorm, ground, pu)
+                        + scale_variance(vt * scale, known_vt ? known_vt[b] : NAN);
+        for (int64_t l = 0; l < L; l++) vb[l] += shared; /* eqs. R4, R5 */
     }
     free(fx); free(bytes); free(work); free(pos);
     return 0;

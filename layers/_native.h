@@ -68,7 +68,7 @@ typedef struct {
 int tn_vectorized(void);
 /* out [n ndir] the distances; conf [n ndir] their confidences, or NULL */
 int tn_stereo_distances(const tn_stereo *s, int64_t n, const double *disp, const uint8_t *valid,
-                        double *out, double *conf);
+                        double *out, double *conf, double *var);
 int tn_flow_distances(const tn_flow *s, int64_t n, const double *flow, const uint8_t *valid,
                       const double *omega_rows, const double *known_vt, const double *previous,
-                      double *out, double *conf_out, double *ratio_out);
+                      double *out, double *conf_out, double *var_out, double *ratio_out);

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from layers import checks, stereo, tuning
+from layers import checks, reliability, stereo, tuning
 from layers.params import DEFAULT_DIRECTIONS_DEG, DEFAULT_MOUNT_HEIGHT, FlowParams
 from layers.segmentation import SegmentationPlan, segmentation_plan
 
@@ -74,22 +74,26 @@ class ReciprocalDepthMap(NamedTuple):
 class FlowDistanceEstimate(NamedTuple):
     """Eq. 12: as :class:`layers.stereo.DistanceEstimate` (confidence 0 also without a
     defined ``vt``), and ``bounded`` ``(B, L)`` bool: the ``distance`` is the floor's
-    visibility limit, an upper bound (:attr:`layers.FlowParams.no_ground`)."""
+    visibility limit, an upper bound (:attr:`layers.FlowParams.no_ground`); ``variance``
+    ``(B, L)``: the readings' spread alone (eqs. R1–R2), where it was asked for."""
 
     distance: Tensor
     confidence: Tensor
     curve: Tensor
     bounded: Tensor
+    variance: Tensor | None = None
 
 
 class SpeedEstimate(NamedTuple):
     """Eq. 11: the signed translational speed ``v_trans`` ``vt = vz - a omega`` ``(B,)`` in
     cm/frame, its ``confidence`` ``(B,)`` (both 0 without ground pixels: undefined) and the
-    ``curve`` ``(B, K)`` over the signed speed bank."""
+    ``curve`` ``(B, K)`` over the signed speed bank; ``variance`` ``(B,)``: the reading's in
+    log speed from its moving ground samples (eqs. R1–R2), where it was asked for."""
 
     v_trans: Tensor
     confidence: Tensor
     curve: Tensor
+    variance: Tensor | None = None
 
 
 def check_flow(flow: object, x: Tensor, y: Tensor, valid: Tensor | None) -> tuple[Tensor, ...]:
@@ -415,38 +419,44 @@ def _ground_samples(
 
 def translational_speed_kernel(
     fl: Tensor, use: Tensor, x: Tensor, y: Tensor, f: float, hcam: Tensor | float,
-    plan: SpeedPlan, windowed: bool = False,
+    plan: SpeedPlan, windowed: bool = False, variance: bool = False,
 ) -> SpeedEstimate:  # fmt: skip
     """Eq. 11 on trusted inputs (``use``: ground pixels with a signal and ``y != 0``; ``plan``
     in ``fl``'s dtype). On the CPU or ``windowed`` the ground pixels are gathered and summed
     in order (``windowed``: on the bank window the read-out needs); elsewhere every pixel is
-    tuned, the others weighing 0, which reads nothing back from the device."""
+    tuned, the others weighing 0, which reads nothing back from the device. ``variance``:
+    also the reading's (eqs. R1–R2 over the moving samples)."""
     bsz = fl.shape[0]
     m = plan.mags
+    var = None
+    if variance:
+        u, _, _, moving = _dense_ground_samples(fl, use, x, y, f, hcam)
+        spread, n = reliability.log_spread(u, moving)
+        var = spread / n.clamp(min=1)
     if windowed or fl.device.type == "cpu":
         u, w, rows, _ = _ground_samples(fl, use, x, y, f, hcam)
         step = m.step if windowed else None
         acc = tuning.window_curve(u, w, rows, 2 * bsz, m.coords, step, m.scale, m.neighbors + 2)
         pos, neg = acc[:bsz], acc[bsz:]
     else:
-        u, w, negative = _dense_ground_samples(fl, use, x, y, f, hcam)
+        u, w, negative, _ = _dense_ground_samples(fl, use, x, y, f, hcam)
         g = tuning.gaussian(u.unsqueeze(-1) - m.coords, m.scale)  # (B, P, U)
         pos = (g * (w * ~negative).unsqueeze(-1)).sum(1)
         neg = (g * (w * negative).unsqueeze(-1)).sum(1)
     curve = torch.where(plan.positive, pos[:, plan.inverse], neg[:, plan.inverse])
     curve = tuning.drop_floor(curve)
     out = tuning.signed_readout(curve, plan.positive, plan.log_abs, m.neighbors, 0.0)
-    return SpeedEstimate(out.value, out.peak, curve)
+    return SpeedEstimate(out.value, out.peak, curve, var)
 
 
 def _dense_ground_samples(
     fl: Tensor, use: Tensor, xg: Tensor, yg: Tensor, f: float, hcam: Tensor | float
-) -> tuple[Tensor, Tensor, Tensor]:
-    """:func:`_ground_samples` for every pixel: ``(u, weight, negative)``, each ``(B, P)``,
-    weight 0 off the pixels ``use``."""
-    bsz = fl.shape[0]
-    m = use.reshape(bsz, -1)
-    xt, yt = fl[:, 0].reshape(bsz, -1), fl[:, 1].reshape(bsz, -1)
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`_ground_samples` for every pixel: ``(u, weight, negative, moving)``, each
+    ``(B, P)``, weight 0 off the pixels ``use``; ``moving``: those of them with translational
+    flow."""
+    m = use.flatten(1)
+    xt, yt = fl[:, 0].flatten(1), fl[:, 1].flatten(1)
     xp, yp = xg.reshape(-1), yg.reshape(-1)
     t_norm = torch.hypot(xt, yt)
     moving = t_norm > 0
@@ -458,7 +468,7 @@ def _dense_ground_samples(
     lterm = torch.log(torch.where(m, yp.abs() * r_xy / (hcam * f), 1.0))
     u = torch.where(m, torch.log(t_safe) - lterm, 0.0)
     count = m.sum(-1, keepdim=True).clamp(min=1).to(fl.dtype)
-    return u, cos.abs() / count, cos < 0
+    return u, cos.abs() / count, cos < 0, moving & m
 
 
 def translational_speed(
@@ -492,7 +502,7 @@ def translational_speed(
     plan = tuning.cast(_speed_plan(params or FlowParams()), fl)
     h = checks.as_scalar("hcam", hcam, fl)
     f = checks.check_positive("f", f)
-    return translational_speed_kernel(fl, gr & ok & (yg != 0), xg, yg, f, h, plan)
+    return translational_speed_kernel(fl, gr & ok & (yg != 0), xg, yg, f, h, plan, variance=True)
 
 
 def _flow_ranges(
@@ -541,17 +551,20 @@ def _no_ground(walls: Tensor, defined: Tensor, bound: Tensor) -> tuple[Tensor, T
 def flow_wall_distance_kernel(
     fl: Tensor, use: Tensor, y: Tensor, columns: stereo.Columns, cos_b: Tensor, vt: Tensor,
     defined: Tensor, plan: tuning.BankPlan, bound: Tensor | None, windowed: bool = False,
+    variance: bool = False,
 ) -> FlowDistanceEstimate:  # fmt: skip
     """Eq. 12 on trusted inputs (``use``: wall pixels with a signal; ``defined``: frames with
     a finite ``vt``; ``plan``: the distance bank in ``fl``'s dtype; ``bound``: the plan's,
-    ``None`` for ``"far"``; ``windowed`` as :func:`layers.stereo.log_distance_curve`)."""
+    ``None`` for ``"far"``; ``windowed`` as :func:`layers.stereo.log_distance_curve`;
+    ``variance``: also the readings' spread, eqs. R1–R2)."""
     ranges, mask, walls = _flow_ranges(fl, use, y, columns, cos_b, vt, defined)
     curve = stereo.log_distance_curve(ranges, mask, plan, windowed)
     out = tuning.readout(curve, plan.coords, plan.neighbors, True, plan.bank[-1])
+    var = reliability.reading_variance(ranges, mask) if variance else None
     if bound is None:
-        return FlowDistanceEstimate(out.value, out.peak, curve, torch.zeros_like(mask[..., 0]))
+        return FlowDistanceEstimate(out.value, out.peak, curve, torch.zeros_like(mask[..., 0]), var)
     bounded, b = _no_ground(walls, defined, bound)
-    return FlowDistanceEstimate(torch.where(bounded, b, out.value), out.peak, curve, bounded)
+    return FlowDistanceEstimate(torch.where(bounded, b, out.value), out.peak, curve, bounded, var)
 
 
 def _wall_inputs(
@@ -607,7 +620,7 @@ def flow_wall_distance(
     use, vt, defined = _wall_inputs(fl, ok, wall, v_trans, v_trans_valid)
     plan = tuning.cast(flow_plan(p, xg, yg, f, hcam, directions_deg), fl)
     return flow_wall_distance_kernel(fl, use, plan.y, plan.columns, plan.cos_b, vt, defined,
-                                     plan.distance, plan.bound)  # fmt: skip
+                                     plan.distance, plan.bound, variance=True)  # fmt: skip
 
 
 class _FlowModule(tuning.PlanModule):
@@ -667,7 +680,7 @@ class TranslationalSpeed(_FlowModule):
         fl, ok, p = self._inputs(flow_t, valid)
         gr = checks.check_bool_mask("ground", ground, "flow_t[:, 0]", ok.shape, _IMG)
         return translational_speed_kernel(fl, gr & ok & p.y_nonzero, p.x, p.y, p.f, p.hcam,
-                                          p.speed)  # fmt: skip
+                                          p.speed, variance=True)  # fmt: skip
 
 
 class FlowWallDistance(_FlowModule):
@@ -688,4 +701,4 @@ class FlowWallDistance(_FlowModule):
         use, vt, defined = _wall_inputs(fl, ok, wall, v_trans, v_trans_valid)
         assert p.columns is not None and p.cos_b is not None
         return flow_wall_distance_kernel(fl, use, p.y, p.columns, p.cos_b, vt, defined,
-                                         p.distance, p.bound)  # fmt: skip
+                                         p.distance, p.bound, variance=True)  # fmt: skip

@@ -346,17 +346,21 @@ class _Kernel:
         return (type(self), (self.plan,))
 
     def _run(
-        self, call: Callable[[int, int, Any, Any], int], n: int, pixels: int, confidence: bool
-    ) -> tuple[Tensor, Tensor | None]:
-        """``call(i, j, out, conf)`` over frames ``[i, j)`` with C pointers to rows ``i`` of
-        ``out`` ``(n, L)`` float64 and, with ``confidence``, of ``conf`` (else ``NULL``)."""
+        self, call: Callable[..., int], n: int, pixels: int, confidence: bool, variance: bool
+    ) -> tuple[Tensor, Tensor | None, Tensor | None]:
+        """``call(i, j, out, conf, var)`` over frames ``[i, j)`` with C pointers to rows
+        ``i`` of ``out`` ``(n, L)`` float64 and, with ``confidence`` and ``variance``, of
+        ``conf`` and ``var`` (else ``NULL``)."""
         out = torch.empty((n, self.ndir), dtype=_F64)
-        conf = torch.empty((n, self.ndir), dtype=_F64) if confidence else None
+        conf, var = (torch.empty((n, self.ndir), dtype=_F64) if on else None
+                     for on in (confidence, variance))  # fmt: skip
         cast, row = self.ffi.cast, 8 * self.ndir
 
+        def at(t: Tensor | None, i: int) -> Any:
+            return self.ffi.NULL if t is None else cast("double *", t.data_ptr() + row * i)
+
         def rows(i: int, j: int) -> int:
-            c = self.ffi.NULL if conf is None else cast("double *", conf.data_ptr() + row * i)
-            return call(i, j, cast("double *", out.data_ptr() + row * i), c)
+            return call(i, j, at(out, i), at(conf, i), at(var, i))
 
         threads = min(torch.get_num_threads(), n) if n * pixels >= _THREAD_PIXELS else 1
         if threads <= 1:
@@ -366,11 +370,13 @@ class _Kernel:
             codes = list(_pool(threads).map(lambda i: rows(i, min(n, i + step)), range(0, n, step)))
         if any(codes):
             raise MemoryError(f"torchnav native kernel {type(self).__name__}: out of memory")
-        return out, conf
+        return out, conf, var
 
     @staticmethod
-    def _result(out: Tensor, conf: Tensor | None, dtype: torch.dtype) -> Any:
-        return out.to(dtype) if conf is None else (out.to(dtype), conf.to(dtype))
+    def _result(outputs: tuple[Tensor | None, ...], dtype: torch.dtype) -> Any:
+        """The outputs that were asked for, in ``dtype``: one tensor alone, else a tuple."""
+        got = tuple(t.to(dtype) for t in outputs if t is not None)
+        return got if len(got) > 1 else got[0]
 
 
 def _f64(t: Tensor, dtype: torch.dtype = _F64) -> Tensor:
@@ -396,19 +402,23 @@ class StereoKernel(_Kernel):
         }  # fmt: skip
         super().__init__(plan, "tn_stereo", values, ndir)
 
-    def __call__(self, disparity: Tensor, valid: Tensor, confidence: bool = False) -> Any:
+    def __call__(
+        self, disparity: Tensor, valid: Tensor, confidence: bool = False, variance: bool = False
+    ) -> Any:
         """``(B, H, C)`` cropped disparity and validity -> ``(B, L)`` distances; with
-        ``confidence``, ``(distances, confidences)``."""
+        ``confidence`` and ``variance`` also the confidences and the variances (eqs. R1–R3),
+        in that order."""
         d, v = _f64(disparity), _f64(valid, torch.bool)
         cast, fn, s = self.ffi.cast, self.lib.tn_stereo_distances, self.struct.ptr
         per = d[0].numel() if d.shape[0] else 0
         dp, vp = d.data_ptr(), v.data_ptr()
 
-        def call(i: int, j: int, out: Any, conf: Any) -> int:
+        def call(i: int, j: int, out: Any, conf: Any, var: Any) -> int:
             return fn(s, j - i, cast("double *", dp + 8 * i * per),
-                      cast("uint8_t *", vp + i * per), out, conf)  # fmt: skip
+                      cast("uint8_t *", vp + i * per), out, conf, var)  # fmt: skip
 
-        return self._result(*self._run(call, d.shape[0], per, confidence), disparity.dtype)
+        outputs = self._run(call, d.shape[0], per, confidence, variance)
+        return self._result(outputs, disparity.dtype)
 
 
 class FlowKernel(_Kernel):
@@ -453,16 +463,19 @@ class FlowKernel(_Kernel):
         """``(B, 2, H, W)`` flow and ``(B, H, W)`` validity -> ``(B, L)`` distances; ``omega``
         ``(B,)``: the yaw rate of eq. 3's analytic flow (eq. 9 by rows), or ``None``; with
         ``confidence``, ``(distances, confidences)``."""
-        d, c, _ = self.run(flow, valid, omega, confidence)
+        d, c, _, _ = self.run(flow, valid, omega, confidence)
         return d if c is None else (d, c)
 
     def run(
         self, flow: Tensor, valid: Tensor, omega: Tensor | None = None, confidence: bool = False,
         known_speed: Tensor | None = None, previous: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor | None, Tensor | None]:  # fmt: skip
-        """:meth:`__call__`'s ``(distances, confidences or None, height ratios or None)``; a
-        calibrating plan reads ``known_speed`` and ``previous`` ``(B,)`` (or ``None``) and
-        gives the ratios ``(B,)`` (:meth:`layers.FlowPerception.distances`)."""
+        variance: bool = False,
+    ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:  # fmt: skip
+        """:meth:`__call__`'s ``(distances, confidences, variances, height ratios)``, each
+        ``None`` where not asked for; a calibrating plan reads ``known_speed`` and
+        ``previous`` ``(B,)`` (or ``None``) and gives the ratios ``(B,)``, and the variances
+        (eqs. R1, R2, R4, R5) read ``known_speed`` too
+        (:meth:`layers.FlowPerception.distances`)."""
         fl, v = _f64(flow), _f64(valid, torch.bool)
         n = v.shape[0]
         om, kn, pr = (None if t is None else _f64(t.reshape(-1)) for t in (omega, known_speed,
@@ -477,15 +490,15 @@ class FlowKernel(_Kernel):
         def row(t: Tensor | None, i: int) -> Any:
             return null if t is None else cast("double *", t.data_ptr() + 8 * i)
 
-        def call(i: int, j: int, out: Any, conf: Any) -> int:
+        def call(i: int, j: int, out: Any, conf: Any, var: Any) -> int:
             return fn(s, j - i, cast("double *", fp + 16 * i * per),
                       cast("uint8_t *", vp + i * per), row(om, i), row(kn, i), row(pr, i), out,
-                      conf, row(ratio, i))  # fmt: skip
+                      conf, var, row(ratio, i))  # fmt: skip
 
         # eq. 9 over every pixel costs a bank's worth of exponentials per pixel
         pixels = per * (1 if om is not None else 100)
-        out, conf = self._run(call, n, pixels, confidence)
-        return tuple(None if t is None else t.to(flow.dtype) for t in (out, conf, ratio))  # type: ignore[return-value]
+        out, conf, var = self._run(call, n, pixels, confidence, variance)
+        return tuple(None if t is None else t.to(flow.dtype) for t in (out, conf, var, ratio))  # type: ignore[return-value]
 
 
 def kernel(plan: StereoPlan | FlowPlan) -> StereoKernel | FlowKernel:

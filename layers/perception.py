@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from layers import backends, native
+from layers import backends, native, reliability
 from layers.calibration import height_ratio
 from layers.checks import (
     check_bool_mask,
@@ -59,6 +59,8 @@ class StereoResult(NamedTuple):
         curves: ``(B, L, K)`` the averaged distance tuning curves (eq. 8).
         ground, wall: ``(B, H, W)`` bool, the disparity map's ground and wall pixels.
         tune_x, tune_y: ``(B, H, W)`` the ground and wall tunings (eqs. 5, 6), 0 at junk.
+        variance: ``(B, L)`` each reading's measured variance in log range (eqs. R1–R3,
+            :mod:`layers.reliability`); ``None`` from a distance-only path not asked for it.
     """
 
     distances: Tensor
@@ -68,6 +70,7 @@ class StereoResult(NamedTuple):
     wall: Tensor
     tune_x: Tensor
     tune_y: Tensor
+    variance: Tensor | None = None
 
 
 class FlowResult(NamedTuple):
@@ -92,6 +95,9 @@ class FlowResult(NamedTuple):
         height_ratio: ``(B,)`` the estimate of ``h / hcam`` that ``v_trans`` and the
             distances use: 1 without a calibration (:attr:`layers.FlowParams.calibration`),
             NaN with one but no estimate yet (``hcam`` used).
+        variance: ``(B, L)`` each reading's measured variance in log range (eqs. R1, R2,
+            R4, R5 with the ``known_speed`` given; :mod:`layers.reliability`); ``None`` as
+            :attr:`StereoResult.variance`.
     """
 
     distances: Tensor
@@ -111,6 +117,7 @@ class FlowResult(NamedTuple):
     translational_flow: Tensor
     distance_bounded: Tensor
     height_ratio: Tensor
+    variance: Tensor | None = None
 
     @property
     def yaw_rate_deg(self) -> Tensor:
@@ -142,12 +149,13 @@ def _check_image(
 
 def stereo_pipeline(
     plan: StereoPlan, disparity: Tensor, valid: Tensor | None, *, distances_only: bool = False,
-    cropped: bool = False,
+    cropped: bool = False, variance: bool = False,
 ) -> StereoResult:  # fmt: skip
     """The stereo pipeline on trusted inputs, ``plan`` in the disparity's dtype and device
     (:func:`layers.tuning.cast`): segmentation (eqs. 4–7), then eq. 8. ``distances_only``
     evaluates each curve only on the window its read-out needs (the ``torch`` backend: 0
-    outside, the distances equal to rounding); ``cropped``: only the plan's ``crop`` columns.
+    outside, the distances equal to rounding), and the variances only with ``variance``;
+    ``cropped``: only the plan's ``crop`` columns.
 
     Shape:
         - disparity: ``(B, H, W)`` (``(B, H, C)`` cropped); valid: the same, bool, or ``None``
@@ -158,8 +166,9 @@ def stereo_pipeline(
     clean = torch.where(ok, disparity, 0.0)
     seg = segment_kernel(clean, ok, plan.segmentation)
     cols = plan.crop_columns if cropped else plan.columns
-    est = stereo_distance_kernel(clean, seg.wall, cols, plan, distances_only)
-    return StereoResult(est.distance, est.confidence, est.curve, *seg)
+    est = stereo_distance_kernel(clean, seg.wall, cols, plan, distances_only,
+                                 variance or not distances_only)  # fmt: skip
+    return StereoResult(est.distance, est.confidence, est.curve, *seg, est.variance)
 
 
 def stereo_perception(
@@ -179,14 +188,15 @@ def stereo_perception(
 def flow_pipeline(
     plan: FlowPlan, flow: Tensor, valid: Tensor | None, *, distances_only: bool = False,
     analytic_yaw_rate: Tensor | None = None, known_speed: Tensor | None = None,
-    previous: Tensor | None = None,
+    previous: Tensor | None = None, variance: bool = False,
 ) -> FlowResult:  # fmt: skip
     """The flow pipeline on trusted inputs, ``plan`` (with directions) in the flow's dtype
     and device: eqs. 9, 10, 4–7 on ``|V|``, 11 and 12. ``distances_only`` as in
     :func:`stereo_pipeline` (for the speed and distance curves); ``analytic_yaw_rate``
     ``(B,)``: eq. 9 by image rows (:meth:`FlowPerception.distances`); ``known_speed``,
     ``previous`` ``(B,)``: the height calibration's (:func:`layers.calibration.height_ratio`;
-    read only where the plan calibrates).
+    read only where the plan calibrates; ``known_speed`` also by eq. R5); ``variance`` as
+    in :func:`stereo_pipeline`.
 
     Shape:
         - flow: ``(B, 2, H, W)``; valid: ``(B, H, W)`` bool or ``None``
@@ -203,8 +213,9 @@ def flow_pipeline(
     depth = reciprocal_depth_kernel(flow_t, ok, p.r_xy, p.depth)
     flow_t = torch.where(depth.valid.unsqueeze(1), flow_t, 0.0)
     seg = segment_kernel(depth.magnitude, depth.valid, p.segmentation)
+    variance = variance or not distances_only
     speed = translational_speed_kernel(flow_t, seg.ground & p.y_nonzero, p.x, p.y, p.f, p.hcam,
-                                       p.speed, distances_only)  # fmt: skip
+                                       p.speed, distances_only, variance)  # fmt: skip
     defined = speed.confidence > 0
     vt, bound, ratio = speed.v_trans, p.bound, torch.ones_like(speed.v_trans)
     if p.calibration_rate is not None:  # eqs. G4, G5: the templates at height r hcam
@@ -215,13 +226,18 @@ def flow_pipeline(
         bound = None if bound is None else bound * scale.view(-1, 1, 1)
     dist = flow_wall_distance_kernel(
         flow_t, seg.wall & depth.valid, p.y, p.columns, p.cos_b, vt,
-        defined & torch.isfinite(vt), p.distance, bound, distances_only,
+        defined & torch.isfinite(vt), p.distance, bound, distances_only, variance,
     )  # fmt: skip
     v = torch.where(defined, vt + p.offset * yaw.value, 0.0)
+    var = None
+    if variance:  # eqs. R2 + R4 + R5
+        assert dist.variance is not None and speed.variance is not None
+        shared = speed.variance + reliability.scale_variance(vt, known_speed)
+        var = dist.variance + shared.unsqueeze(-1)
     return FlowResult(
         dist.distance, dist.confidence, yaw.value, yaw.peak, vt, v, speed.confidence,
         yaw_curve, speed.curve, dist.curve, depth.magnitude, depth.valid, seg.ground, seg.wall,
-        flow_t, dist.bounded, ratio,
+        flow_t, dist.bounded, ratio, var,
     )  # fmt: skip
 
 
@@ -312,8 +328,12 @@ def _valid_or_all(valid: Tensor | None, shape: torch.Size, device: torch.device)
     return torch.ones(shape, dtype=torch.bool, device=device) if valid is None else valid
 
 
-def _outputs(res: StereoResult | FlowResult, confidence: bool) -> Any:
-    return (res.distances, res.confidence) if confidence else res.distances
+def _outputs(res: StereoResult | FlowResult, confidence: bool, variance: bool) -> Any:
+    """The distances, then the confidences and the variances where asked for: one tensor
+    alone, else a tuple."""
+    out: tuple[Any, ...] = (res.distances,) + ((res.confidence,) if confidence else ())
+    out += (res.variance,) if variance else ()
+    return out if len(out) > 1 else out[0]
 
 
 class StereoPerception(_Pipeline):
@@ -337,18 +357,21 @@ class StereoPerception(_Pipeline):
 
     def distances(
         self, disparity: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
-        confidence: bool = False,
+        confidence: bool = False, variance: bool = False,
     ) -> Any:  # fmt: skip
         """The wall distances of :meth:`forward` alone, on a backend of :mod:`layers.backends`.
 
         Args:
             backend: ``auto`` (default), ``reference``, ``torch`` or ``native``.
             confidence: Also return the confidences (the curves' peaks).
+            variance: Also return the readings' measured variances in log range
+                (:attr:`StereoResult.variance`, eqs. R1–R3).
 
         Returns:
             ``(B, L)`` distances in cm in the input's dtype and device, equal to
-            ``self(disparity, valid).distances`` to rounding; with ``confidence`` the pair
-            ``(distances, confidences)``, the latter equal to ``.confidence`` to rounding.
+            ``self(disparity, valid).distances`` to rounding; with ``confidence`` and
+            ``variance`` the tuple ``(distances, confidences, variances)`` (those asked
+            for, in that order), equal to ``.confidence`` and ``.variance`` to rounding.
 
         Raises:
             InputError: an unknown or unusable backend (the message lists the valid ones).
@@ -356,29 +379,31 @@ class StereoPerception(_Pipeline):
         d = _check_image("disparity", disparity, valid, self.x.shape)
         name = self._backend(backend, d)
         if name == "reference":
-            return _outputs(self(d, valid), confidence)
+            return _outputs(self(d, valid), confidence, variance)
         crop = self.crop.to(d.device)
         mask = _valid_or_all(valid, d.shape, d.device)
         return self.column_distances(
             d.index_select(-1, crop), mask.index_select(-1, crop), backend=name,
-            confidence=confidence,
+            confidence=confidence, variance=variance,
         )  # fmt: skip
 
     def column_distances(
-        self, disparity: Tensor, valid: Tensor, *, backend: str = "auto", confidence: bool = False
-    ) -> Any:
+        self, disparity: Tensor, valid: Tensor, *, backend: str = "auto", confidence: bool = False,
+        variance: bool = False,
+    ) -> Any:  # fmt: skip
         """:meth:`distances` of an image of only the :attr:`columns`, ``(B, H, C)`` (the
         per-step sensor renders only these; ``valid`` is required): the entry point of the
         ``torch`` and ``native`` backends; ``reference`` runs the full pipeline on them."""
         d = _check_image("disparity", disparity, valid, (self.x.shape[0], len(self.columns)))
         name = self._backend(backend, d)
         if name == "native":
-            return self._native()(d, valid, confidence)
+            return self._native()(d, valid, confidence, variance)
         if name == "reference":
             res = self._in_chunks(stereo_pipeline, d, valid, cropped=True)
         else:
-            res = stereo_pipeline(self.plan_for(d), d, valid, distances_only=True, cropped=True)
-        return _outputs(res, confidence)
+            res = stereo_pipeline(self.plan_for(d), d, valid, distances_only=True, cropped=True,
+                                  variance=variance)  # fmt: skip
+        return _outputs(res, confidence, variance)
 
 
 class FlowPerception(_Pipeline):
@@ -429,7 +454,7 @@ class FlowPerception(_Pipeline):
         self, flow: Tensor, valid: Tensor | None = None, *, backend: str = "auto",
         analytic_yaw_rate: Tensor | None = None, confidence: bool = False,
         known_speed: Tensor | None = None, previous: Tensor | None = None,
-        with_ratio: bool = False,
+        variance: bool = False, with_ratio: bool = False,
     ) -> Any:  # fmt: skip
         """The wall distances of :meth:`forward` alone: as :meth:`StereoPerception.distances`
         of a flow ``(B, 2, H, W)`` in image cm/frame (a confidence is 0 where its distance is
@@ -440,7 +465,9 @@ class FlowPerception(_Pipeline):
         ``f y omega`` on every valid pixel, and ``torch`` and ``native`` evaluate eq. 9 by
         image rows (the same curve to rounding, 50 times fewer exponentials; the yaw rate is
         still read from the curve). ``reference`` ignores it. ``known_speed``, ``previous``:
-        as :meth:`forward`'s; ``with_ratio``: also return the height ratios ``(B,)`` last
+        as :meth:`forward`'s (``known_speed`` also read by eq. R5 of the variances);
+        ``variance``: also the readings' measured variances (:attr:`FlowResult.variance`),
+        after the confidences; ``with_ratio``: also the height ratios ``(B,)`` last
         (:attr:`FlowResult.height_ratio`; 1 where the model does not calibrate,
         :attr:`calibrates`).
         """
@@ -451,17 +478,18 @@ class FlowPerception(_Pipeline):
         name = self._backend(backend, fl)
         if name == "reference":
             res = self._in_chunks(flow_pipeline, fl, valid, frames)
-            d, c, ratio = res.distances, res.confidence, res.height_ratio
+            d, c, v, ratio = res.distances, res.confidence, res.variance, res.height_ratio
         else:
             mask = _valid_or_all(valid, fl.shape[:1] + fl.shape[2:], fl.device)
             if name == "native":
-                d, c, ratio = self._native().run(fl, mask, analytic_yaw_rate, confidence,
-                                                 **frames)  # fmt: skip
+                d, c, v, ratio = self._native().run(fl, mask, analytic_yaw_rate, confidence,
+                                                    variance=variance, **frames)  # fmt: skip
             else:
                 res = flow_pipeline(self.plan_for(fl), fl, mask, distances_only=True,
-                                    analytic_yaw_rate=analytic_yaw_rate, **frames)  # fmt: skip
-                d, c, ratio = res.distances, res.confidence, res.height_ratio
-        out = (d, c) if confidence else (d,)
+                                    analytic_yaw_rate=analytic_yaw_rate, variance=variance,
+                                    **frames)  # fmt: skip
+                d, c, v, ratio = res.distances, res.confidence, res.variance, res.height_ratio
+        out = ((d, c) if confidence else (d,)) + ((v,) if variance else ())
         if with_ratio:
             out += (torch.ones_like(d[:, 0]) if ratio is None else ratio,)
         return out if len(out) > 1 else out[0]

@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from layers import checks, tuning
+from layers import checks, reliability, tuning
 from layers.params import DEFAULT_DIRECTIONS_DEG, StereoParams
 from layers.segmentation import SegmentationPlan, segmentation_plan
 from layers.tuning import BankPlan, PlanModule
@@ -47,11 +47,14 @@ class DistanceEstimate(NamedTuple):
     """Wall distances along the visual directions (eq. 8): the range ``distance`` ``(B, L)``
     in cm ("far", the bank's upper end, where ``confidence`` is 0), the ``confidence``
     ``(B, L)`` in ``[0, 1]`` (the curve's peak; 0 without samples) and the averaged ``curve``
-    ``(B, L, K)`` over the distance bank."""
+    ``(B, L, K)`` over the distance bank; the reading's measured ``variance`` ``(B, L)`` in
+    log range (eqs. R1–R3, :mod:`layers.reliability`), where it was asked for (else
+    ``None``)."""
 
     distance: Tensor
     confidence: Tensor
     curve: Tensor
+    variance: Tensor | None = None
 
 
 def directions_tensor(directions_deg: Sequence[float] | Tensor) -> Tensor:
@@ -186,16 +189,26 @@ def log_distance_curve(ranges: Tensor, mask: Tensor, plan: BankPlan, windowed: b
 
 
 def stereo_distance_kernel(
-    disparity: Tensor, wall: Tensor, columns: Columns, plan: StereoPlan, windowed: bool = False
-) -> DistanceEstimate:
+    disparity: Tensor, wall: Tensor, columns: Columns, plan: StereoPlan, windowed: bool = False,
+    variance: bool = False,
+) -> DistanceEstimate:  # fmt: skip
     """:func:`stereo_distance` on trusted inputs: ``plan`` in the disparity's dtype and device
     (:func:`layers.tuning.cast`), ``columns`` ``plan.columns`` (or ``plan.crop_columns`` for
-    an image of the ``plan.crop`` columns); ``windowed`` as :func:`log_distance_curve`."""
+    an image of the ``plan.crop`` columns); ``windowed`` as :func:`log_distance_curve`;
+    ``variance``: also the readings' (eqs. R1–R3; ``disparity`` 0 where it is invalid)."""
     ranges, mask = stereo_ranges(disparity, wall, columns, plan.fb, plan.cos_b)
     curve = log_distance_curve(ranges, mask, plan.distance, windowed)
     d = plan.distance
     out = tuning.readout(curve, d.coords, d.neighbors, True, d.bank[-1])
-    return DistanceEstimate(out.value, out.peak, curve)
+    if not variance:
+        return DistanceEstimate(out.value, out.peak, curve)
+    pair = torch.stack([columns.column, columns.column + 1], dim=-1).reshape(-1)
+    values = disparity.index_select(-1, pair).flatten(1)
+    delta = reliability.resolution(values, values > 0)
+    v = reliability.reading_variance(ranges, mask)
+    v = v + reliability.resolution_variance(delta, out.value, plan.fb, plan.cos_b.reshape(-1),
+                                            columns.weight)  # fmt: skip
+    return DistanceEstimate(out.value, out.peak, curve, v)
 
 
 def crop_columns(column: Tensor, width: int) -> list[int]:
@@ -267,6 +280,12 @@ def _wall_samples(
     return d, wall & checks.check_bool_mask("valid", valid, "disparity", d.shape, ("B", "H", "W"))
 
 
+def _zero_invalid(d: Tensor, valid: Tensor | None) -> Tensor:
+    """``d`` with 0 off ``valid`` and where it is not finite (eq. R3 reads the rest)."""
+    ok = torch.isfinite(d) if valid is None else valid & torch.isfinite(d)
+    return torch.where(ok, d, 0.0)
+
+
 def stereo_distance(
     disparity: Tensor, wall: Tensor, x: Tensor, f: float, params: StereoParams | None = None, *,
     directions_deg: Sequence[float] | Tensor = DEFAULT_DIRECTIONS_DEG, valid: Tensor | None = None,
@@ -291,7 +310,7 @@ def stereo_distance(
     """
     d, wl = _wall_samples(disparity, x, valid, wall)
     plan = tuning.cast(stereo_plan(params or StereoParams(), x, f, directions_deg), d)
-    return stereo_distance_kernel(d, wl, plan.columns, plan)
+    return stereo_distance_kernel(_zero_invalid(d, valid), wl, plan.columns, plan, variance=True)
 
 
 class StereoDistance(PlanModule):
@@ -312,4 +331,5 @@ class StereoDistance(PlanModule):
     ) -> DistanceEstimate:
         d, wl = _wall_samples(disparity, self.x, valid, wall)
         plan = self.plan_for(d)
-        return stereo_distance_kernel(d, wl, plan.columns, plan)
+        return stereo_distance_kernel(_zero_invalid(d, valid), wl, plan.columns, plan,
+                                      variance=True)  # fmt: skip

@@ -126,10 +126,12 @@ def accuracy_study(
         d, dv = st_s.maps(p)
         sr = st_s.module(d, dv)
         fm, fv = fl_s.maps(p, vs, oms)
-        fr = fl_s.module(fm, fv)
+        fr = fl_s.module(fm, fv, known_speed=vs - fl_s.params.offset * oms)
         st_i.append(sr.distances)
         fl_i.append(fr.distances)
-        fu_i.append(fused_s.fuse(sr.distances, sr.confidence, fr.distances, fr.confidence)[0])
+        measured = (sr.variance, fr.variance)
+        fu_i.append(fused_s.fuse(sr.distances, sr.confidence, fr.distances, fr.confidence,
+                                 measured)[0])  # fmt: skip
         depth, valid = render_depth(scene, p, camera)
         maps["d"].append(d)
         maps["dv"].append(dv)

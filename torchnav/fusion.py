@@ -17,10 +17,18 @@ confidence per direction, the peak of the averaged tuning curve (``docs/model.md
   plus the known matcher's error (:func:`stereo_log_variance`), for flow ``sigma_f^2``
   (``sigma^2 / c^2`` estimates a Gaussian read-out's variance). A pitch or a mount-height
   error is unknown to the robot and enters no weight.
-- ``gated`` (the default) — the weights of :func:`gated_weights` (``c^3 / v``, flow's
-  variance ``FLOW_VARIANCE_FACTOR sigma_f^2``); where the two readings differ by more than
-  a factor ``exp(GATE_LOG)`` the more heavily weighted one alone, else the weighted mean
-  in log distance.
+- ``gated`` — the weights of :func:`gated_weights` (``c^3 / v``, flow's variance
+  ``FLOW_VARIANCE_FACTOR sigma_f^2``); where the two readings differ by more than a factor
+  ``exp(GATE_LOG)`` the more heavily weighted one alone, else the weighted mean in log
+  distance.
+- ``reliability`` — each reading weighed by the inverse of the variance its pipeline
+  measured in the same frame (:mod:`layers.reliability`, eqs. R1–R5: the spread of its
+  samples, the signal's resolution, the speed read-out's spread and, for a known motion,
+  the speed's error); where the readings differ by more than ``GATE_SIGMAS`` standard
+  deviations of their difference, ``|log d_s - log d_f| > GATE_SIGMAS sqrt(v_s + v_f)``,
+  the one of smaller variance alone, else the weighted mean in log distance
+  (:func:`reliability_weights`; the default). No constant of it is fitted:
+  ``GATE_SIGMAS = 2`` is the two-sided 95 % level of a Gaussian difference.
 
 Whatever the rule, a flow reading of confidence 0 is an upper bound on the distance — the
 bank's upper end ("far"), or, in a frame without ground, the floor's visibility limit
@@ -50,17 +58,20 @@ from layers.params import FlowParams, StereoParams
 from layers.tuning import tuning_readout
 
 __all__ = [
-    "DEFAULT_RULE", "RULES", "cue_widths", "fuse", "gated_weights", "product_readout",
-    "stereo_log_variance"
+    "DEFAULT_RULE", "GATE_SIGMAS", "MEASURED_RULES", "RULES", "cue_widths", "fuse",
+    "gated_weights", "product_readout", "reliability_weights", "stereo_log_variance"
 ]  # fmt: skip
 
 #: The rules of :func:`fuse`.
 RULES: tuple[str, ...] = (
-    "logmean", "precision", "maxconf", "stereo_first", "calibrated", "gated",
+    "logmean", "precision", "maxconf", "stereo_first", "calibrated", "gated", "reliability",
 )  # fmt: skip
 
-#: The rule of the ``fused`` sensor (chosen by measurement, ``docs/robustness.md``).
-DEFAULT_RULE = "gated"
+#: The rules that read the cues' measured variances (``fuse(..., measured=...)``).
+MEASURED_RULES: tuple[str, ...] = ("reliability",)
+
+#: The rule of the ``fused`` sensor (``docs/robustness.md``; ``gated`` until 0.2.0).
+DEFAULT_RULE = "reliability"
 
 #: :func:`stereo_log_variance`'s factors on the disparity noise's and the step's standard
 #: deviations: noise degrades the segmentation beyond its effect on one averaged range, and
@@ -74,6 +85,14 @@ CONFIDENCE_POWER, FLOW_VARIANCE_FACTOR, GATE_LOG = 3.0, 3.0, 1.0
 
 #: Every rule: a fused distance beyond this many times a flow bound is the bound.
 BOUND_SLACK = 2.0
+
+#: ``reliability``: readings further apart than this many standard deviations of their
+#: difference are not averaged (the two-sided 95 % level).
+GATE_SIGMAS = 2.0
+
+#: ``reliability``: the smallest variance a reading is given, a numerical floor (a log-range
+#: standard deviation of 1e-6) so that two noise-free readings weigh alike.
+VARIANCE_FLOOR = 1e-12
 
 
 def stereo_log_variance(
@@ -147,6 +166,29 @@ def gated_weights(
     return ws, wf
 
 
+def reliability_weights(
+    stereo_confidence: Tensor, flow_confidence: Tensor, measured: tuple[Tensor, Tensor]
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The ``reliability`` rule's weights ``1 / v`` of the two cues (0 where a confidence is
+    0) and the standard deviation ``sqrt(v_s + v_f)`` of their difference, ``measured`` the
+    cues' variances in log range (:attr:`layers.StereoResult.variance`,
+    :attr:`layers.FlowResult.variance`), floored at :data:`VARIANCE_FLOOR`.
+
+    Shape:
+        - every input and output: ``(..., L)``
+
+    Example:
+        >>> ws, wf, sd = reliability_weights(torch.tensor([0.9]), torch.tensor([0.4]),
+        ...                                  (torch.tensor([0.01]), torch.tensor([0.03])))
+        >>> [round(float(t), 3) for t in (ws, wf, sd)]
+        [100.0, 33.333, 0.2]
+    """
+    vs, vf = (v.clamp(min=VARIANCE_FLOOR) for v in measured)
+    ws = torch.where(stereo_confidence > 0, 1.0 / vs, 0.0)
+    wf = torch.where(flow_confidence > 0, 1.0 / vf, 0.0)
+    return ws, wf, torch.sqrt(vs + vf)
+
+
 def fuse(
     stereo: Tensor,
     stereo_confidence: Tensor,
@@ -157,6 +199,7 @@ def fuse(
     stereo_params: StereoParams | None = None,
     flow_params: FlowParams | None = None,
     stereo_variance: Tensor | float = 0.0,
+    measured: tuple[Tensor, Tensor] | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Fuse per direction the stereo and flow distances by ``rule`` (module docstring).
 
@@ -175,12 +218,15 @@ def fuse(
         flow_params: The flow cue's (default :class:`layers.FlowParams`).
         stereo_variance: The known matcher's error in log range (``calibrated`` and
             ``gated``, :func:`stereo_log_variance`; default none).
+        measured: ``(stereo, flow)`` variances in log range that the pipelines measured
+            (the rules of :data:`MEASURED_RULES`, which require them).
 
     Returns:
         ``(distances, confidences)``, the inputs' shape and dtype.
 
     Raises:
-        InputError: an unknown rule (a ``ValueError``).
+        InputError: an unknown rule, or a rule of :data:`MEASURED_RULES` without
+            ``measured`` (a ``ValueError``).
 
     Shape:
         - every input: ``(..., L)``, the same; outputs likewise
@@ -193,6 +239,8 @@ def fuse(
     """
     if rule not in RULES:
         raise InputError(f"rule: expected one of {list(RULES)}, got {rule!r}")
+    if rule in MEASURED_RULES and measured is None:
+        raise InputError(f"measured: the rule {rule!r} needs the cues' measured variances")
     cs, cf = stereo_confidence, flow_confidence
     sigma_stereo, sigma_flow = cue_widths(stereo_params, flow_params)
     if rule == "stereo_first":
@@ -208,12 +256,16 @@ def fuse(
         elif rule == "gated":
             ws, wf = gated_weights(cs, cf, stereo_params=stereo_params, flow_params=flow_params,
                                    stereo_variance=stereo_variance)  # fmt: skip
+        elif rule == "reliability":
+            assert measured is not None
+            ws, wf, spread = reliability_weights(cs, cf, measured)
         total = ws + wf
         safe = torch.where(total > 0, total, 1.0)
         log_s, log_f = torch.log(stereo), torch.log(flow)
         out = torch.exp((ws * log_s + wf * log_f) / safe)
-        if rule == "gated":  # readings too far apart to both be right: the heavier alone
-            apart = (log_s - log_f).abs() > GATE_LOG
+        if rule in ("gated", "reliability"):  # too far apart to both be right: the heavier
+            gate = GATE_LOG if rule == "gated" else GATE_SIGMAS * spread
+            apart = (log_s - log_f).abs() > gate
             out = torch.where(apart, torch.where(ws >= wf, stereo, flow), out)
         out = torch.where(total > 0, out, torch.minimum(stereo, flow))
         out = torch.where(ws <= 0, flow, torch.where(wf <= 0, stereo, out))  # one cue: as read

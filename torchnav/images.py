@@ -35,7 +35,7 @@ from layers import FlowParams, FlowPerception, FlowResult, StereoParams, StereoP
 from layers.checks import ConfigError, InputError, TorchnavError, as_tensor, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
-from torchnav.fusion import DEFAULT_RULE, fuse
+from torchnav.fusion import DEFAULT_RULE, MEASURED_RULES, fuse
 from torchnav.io import load_toml_table
 from torchnav.kinematics import advance
 from torchnav.render import check_poses, segment_hits, wall_geometry
@@ -875,11 +875,13 @@ class FusedImageSensor:
     """:class:`StereoImageSensor` and :class:`FlowImageSensor` at once, their distances fused
     per direction by :func:`torchnav.fusion.fuse` (the ``fused-image`` sensor).
 
-    The rule is :data:`torchnav.fusion.DEFAULT_RULE`, as for the analytic ``fused`` sensor,
-    without a known matcher error: the image matchers' errors are measured
-    (``docs/images.md``), not modelled, so stereo's weight is its confidence alone. Each
-    cue measures its own frames (the stereo rig's and the flow camera's), rendered in one
-    call, the sensor's camera (``left``, in both) once.
+    The rule is :data:`torchnav.fusion.DEFAULT_RULE`, as for the analytic ``fused`` sensor:
+    each reading weighed by the variance its pipeline measures from the matchers' maps
+    (:mod:`layers.reliability`, the motion's ``vt`` known; a rule of fixed weights has no
+    known matcher error here, the image matchers' errors being measured in
+    ``docs/images.md``, not modelled). Each cue measures its own frames (the stereo rig's
+    and the flow camera's), rendered in one call, the sensor's camera (``left``, in both)
+    once.
 
     Args: those of every image sensor, ``stereo`` and ``flow`` the two cues' ``params``,
     ``backend`` both models'. Raises :class:`ExtraMissingError` without OpenCV.
@@ -906,19 +908,24 @@ class FusedImageSensor:
         om = _speeds(yaw_rate, n, "yaw_rate")
         frames = {**self.stereo.frame_poses(p), **self.flow.frame_poses(p, vz, om)}
         images = self.stereo.render_frames(frames)
-        ds, cs = self.stereo.module.distances(*self.stereo.maps_from_images(images),
-                                              backend=backend, confidence=True)  # fmt: skip
+        measured = self.rule in MEASURED_RULES
+        kw = {"backend": backend, "confidence": True, "variance": measured}
+        ds, cs, *vs = self.stereo.module.distances(*self.stereo.maps_from_images(images), **kw)
         dt = self.flow.images.frame_interval
-        df, cf = self.flow.module.distances(*self.flow.maps_from_images(images, dt),
-                                            backend=backend, confidence=True)  # fmt: skip
-        return self.fuse(ds, cs, df, cf)
+        known = vz - self.flow.params.offset * om if measured else None
+        df, cf, *vf = self.flow.module.distances(*self.flow.maps_from_images(images, dt),
+                                                 known_speed=known, **kw)  # fmt: skip
+        return self.fuse(ds, cs, df, cf, (vs[0], vf[0]) if measured else None)
 
-    def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
+    def fuse(
+        self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor,
+        measured: tuple[Tensor, Tensor] | None = None,
+    ) -> tuple[Tensor, Tensor]:  # fmt: skip
         """:func:`torchnav.fusion.fuse` by :attr:`rule` of the two cues' distances and
         confidences ``(N, L)``, each cue weighted by the tuning width of its own parameter
-        object."""
+        object, or by its ``measured`` variances (:data:`torchnav.fusion.MEASURED_RULES`)."""
         return fuse(stereo, cs, flow, cf, self.rule, stereo_params=self.stereo.params,
-                    flow_params=self.flow.params)  # fmt: skip
+                    flow_params=self.flow.params, measured=measured)  # fmt: skip
 
     def __call__(self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor) -> Tensor:
         """Fused distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion."""
@@ -1236,13 +1243,15 @@ def estimate_image_set(
         s = StereoImageSensor(scene, camera, directions_deg, stereo, prm)
         res = s.module(*s.maps_from_images(tensors))
         out["stereo"] = {"distances": res.distances[0].tolist(),
-                         "confidence": res.confidence[0].tolist()}  # fmt: skip
+                         "confidence": res.confidence[0].tolist(),
+                         "variance": res.variance[0].tolist()}  # fmt: skip
     if "flow" in sensors:
         fs = FlowImageSensor(scene, camera, directions_deg, flow, prm)
         fres = fs.module(*fs.maps_from_images(tensors, cal.frame_interval))
         out["flow"] = {
             "distances": fres.distances[0].tolist(),
             "confidence": fres.confidence[0].tolist(),
+            "variance": fres.variance[0].tolist(),
             "omega_deg": float(fres.yaw_rate_deg[0]),
             "v": float(fres.v[0]),
             "v_trans": float(fres.v_trans[0]),

@@ -224,13 +224,14 @@ def _pose_set(
 
 def _cues(
     ps: _PoseSet, stereo: StereoSensor, flow: FlowSensor, perturb: PerturbConfig,
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
-    """Both cues' distances and confidences at the pose set, each pose's own noise."""
+) -> tuple[Any, ...]:  # fmt: skip
+    """Both cues' distances, confidences and measured variances at the pose set, each
+    pose's own noise: ``(ds, cs, df, cf, (vs, vf))``."""
     streams = frame_streams(ps.poses.shape[0], perturb.seed, ps.start)
     with checks.disabled():
-        ds, cs = stereo(ps.poses, streams=streams, confidence=True)
-        df, cf = flow(ps.poses, ps.v, ps.om, streams=streams, confidence=True)
-    return ds, cs, df, cf
+        ds, cs, vs = stereo(ps.poses, streams=streams, confidence=True, variance=True)
+        df, cf, vf = flow(ps.poses, ps.v, ps.om, streams=streams, confidence=True, variance=True)
+    return ds, cs, df, cf, (vs, vf)
 
 
 def _score_set(
@@ -240,20 +241,21 @@ def _score_set(
     """Every sensor's and every fusion rule's scores on one pose set (without the keys of
     the perturbation and level); ``sensors``: today's cues, then the calibrated ones."""
     (stereo, flow), (stereo_cal, flow_cal) = sensors
-    ds, cs, df, cf = _cues(ps, stereo, flow, perturb)
+    ds, cs, df, cf, measured = _cues(ps, stereo, flow, perturb)
     est = {"gt": ps.gt, "stereo": ds, "flow": df}
     rules: list[dict[str, Any]] = []
     for rule in RULES:
-        fused = fuse_estimates(ds, cs, df, cf, rule, perturb, camera, stereo.params, cos_b)[0]
+        fused = fuse_estimates(ds, cs, df, cf, rule, perturb, camera, stereo.params, cos_b,
+                               measured=measured)[0]  # fmt: skip
         if rule == DEFAULT_RULE:
             est["fused"] = fused
         w, b = _scores(fused, ps.gt, ps.in_bank, edges)
         rules.append({"rule": rule, "within_10pct": w, "bin_accuracy": b})
-    ds, cs, df, cf = _cues(ps, stereo_cal, flow_cal, perturb)
+    ds, cs, df, cf, measured = _cues(ps, stereo_cal, flow_cal, perturb)
     est["stereo-cal"], est["flow-cal"] = ds, df
     est["fused-cal"] = fuse_estimates(ds, cs, df, cf, DEFAULT_RULE, perturb, camera,
-                                      stereo_cal.params, cos_b,
-                                      flow_params=flow_cal.params)[0]  # fmt: skip
+                                      stereo_cal.params, cos_b, flow_params=flow_cal.params,
+                                      measured=measured)[0]  # fmt: skip
     rows: list[dict[str, Any]] = []
     for sensor in SENSORS:
         w, b = _scores(est[sensor], ps.gt, ps.in_bank, edges)

@@ -56,7 +56,7 @@ from layers.calibration import GroundPlaneCalibration
 from layers.checks import ConfigError, InputError, as_tensor, check_choice, check_shape, enabled
 from torchnav.camera import Camera
 from torchnav.caster import SceneCaster
-from torchnav.fusion import DEFAULT_RULE, fuse, stereo_log_variance
+from torchnav.fusion import DEFAULT_RULE, MEASURED_RULES, fuse, stereo_log_variance
 from torchnav.perturb import (
     PerturbConfig,
     PerturbStreams,
@@ -99,10 +99,13 @@ class StereoEstimate(NamedTuple):
     Attributes:
         distances: ``(N, 3)`` wall distances in cm, as :class:`layers.StereoResult`'s.
         confidence: ``(N, 3)`` their confidences.
+        variance: ``(N, 3)`` their measured variances in log range
+            (:attr:`layers.StereoResult.variance`).
     """
 
     distances: Tensor
     confidence: Tensor
+    variance: Tensor
 
 
 class FlowEstimate(NamedTuple):
@@ -111,6 +114,8 @@ class FlowEstimate(NamedTuple):
     Attributes:
         distances: ``(N, 3)`` wall distances in cm, as :class:`layers.FlowResult`'s.
         confidence: ``(N, 3)`` their confidences.
+        variance: ``(N, 3)`` their measured variances in log range
+            (:attr:`layers.FlowResult.variance`, the motion's ``vt`` known).
         yaw_rate: ``(N,)`` estimated yaw rate in rad/frame (:attr:`yaw_rate_deg`: deg/frame).
         v: ``(N,)`` estimated forward speed in cm/frame.
         v_trans: ``(N,)`` estimated translational speed in cm/frame.
@@ -118,6 +123,7 @@ class FlowEstimate(NamedTuple):
 
     distances: Tensor
     confidence: Tensor
+    variance: Tensor
     yaw_rate: Tensor
     v: Tensor
     v_trans: Tensor
@@ -443,10 +449,11 @@ class TemplateSensor:
 
     def _distances(
         self, signal: Tensor, valid: Tensor, motion: tuple[Any, Any], confidence: bool,
-        memory: SensorMemory | None = None,
-    ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
-        """The distances (and confidences) of the maps after the motion ``(v, omega)``
-        (``None`` for stereo), reading and updating ``memory``."""
+        memory: SensorMemory | None = None, variance: bool = False,
+    ) -> Any:  # fmt: skip
+        """The distances (and the confidences and variances asked for, in that order) of the
+        maps after the motion ``(v, omega)`` (``None`` for stereo), reading and updating
+        ``memory``."""
         raise NotImplementedError
 
     def _reference(self, signal: Tensor, valid: Tensor, motion: tuple[Any, Any]) -> Any:
@@ -466,22 +473,24 @@ class TemplateSensor:
     def __call__(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
         *, streams: PerturbStreams | None = None, confidence: bool = False,
-        memory: SensorMemory | None = None,
-    ) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
+        memory: SensorMemory | None = None, variance: bool = False,
+    ) -> Any:  # fmt: skip
         """Distances ``(N, L)`` in cm at poses ``(N, 3)`` after the motion ``(v, omega)``
         (the stereo sensor does not use it).
 
         ``streams``: each pose's perturbation streams (default :func:`torchnav.perturb.
-        frame_streams`); with ``confidence``, ``(distances, confidences)``; ``memory``: each
-        pose's :class:`SensorMemory` entry, read and updated (a :attr:`stateful` sensor;
-        without it each frame stands alone).
+        frame_streams`); with ``confidence`` and ``variance``, the tuple of the distances
+        and those asked for, in that order (the variances: each reading's, measured in the
+        frame, :attr:`layers.StereoResult.variance`); ``memory``: each pose's
+        :class:`SensorMemory` entry, read and updated (a :attr:`stateful` sensor; without
+        it each frame stands alone).
         """
         p = _poses_arg(poses)
         n = p.shape[0]
         vz, om = self._speeds(forward_speed, yaw_rate, n)
         signal, valid = self.source(p, vz, om, self.columns)
         signal, valid = self._transformed(signal, valid, n, streams, self.columns)
-        return self._distances(signal, valid, (vz, om), confidence, memory)
+        return self._distances(signal, valid, (vz, om), confidence, memory, variance)
 
     def signals(
         self, poses: Tensor, forward_speed: Tensor | None = None, yaw_rate: Tensor | None = None,
@@ -595,7 +604,7 @@ class StereoSensor(TemplateSensor):
         pixels sideways)."""
         return self.module.columns if self.calibration is None else None
 
-    def _distances(self, signal, valid, motion, confidence, memory=None):
+    def _distances(self, signal, valid, motion, confidence, memory=None, variance=False):
         if self.calibration is not None:
             previous = None if memory is None else memory.get("pitch")
             signal, valid, pitch, seen = self.calibration(signal, valid, previous)
@@ -603,7 +612,7 @@ class StereoSensor(TemplateSensor):
                 memory.set(torch.where(seen, pitch, previous), "pitch")
             signal, valid = signal[..., self._pick], valid[..., self._pick]
         return self.module.column_distances(
-            signal, valid, backend=self.backend, confidence=confidence
+            signal, valid, backend=self.backend, confidence=confidence, variance=variance
         )
 
     def _reference(self, signal: Tensor, valid: Tensor, motion: tuple[Any, Any]) -> Any:
@@ -658,27 +667,29 @@ class FlowSensor(TemplateSensor):
         return vz, om
 
     def _known_speed(self, motion: tuple[Any, Any]) -> Tensor | None:
-        """The motion's ``vt = v - a omega`` (``None`` without a calibration)."""
+        """The motion's ``vt = v - a omega``, read by the height calibration and by eq. R5
+        of the variances (``None`` without a motion)."""
         vz, om = motion
-        if not self.module.calibrates or vz is None:
+        if vz is None:
             return None
         v = torch.as_tensor(vz, dtype=torch.float64)
         return v - self.params.offset * torch.as_tensor(om, dtype=torch.float64)
 
-    def _distances(self, signal, valid, motion, confidence, memory=None):
+    def _distances(self, signal, valid, motion, confidence, memory=None, variance=False):
         # eq. 9 by rows only where the flow is eq. 3's: no noise or dropout, a level camera
         analytic = motion[1] if self.source.exact and not self.transforms else None
-        kw = {"backend": self.backend, "analytic_yaw_rate": analytic, "confidence": confidence}
+        kw = {"backend": self.backend, "analytic_yaw_rate": analytic, "confidence": confidence,
+              "variance": variance}  # fmt: skip
+        if self.module.calibrates or variance:
+            kw["known_speed"] = self._known_speed(motion)
         if not self.memory_fields:
             return self.module.distances(signal, valid, **kw)
         previous = None if memory is None else memory.get("height")
-        *out, ratio = self.module.distances(
-            signal, valid, known_speed=self._known_speed(motion), previous=previous,
-            with_ratio=True, **kw
-        )  # fmt: skip
+        *out, ratio = self.module.distances(signal, valid, previous=previous, with_ratio=True,
+                                            **kw)  # fmt: skip
         if memory is not None:
             memory.set(ratio, "height")
-        return tuple(out) if confidence else out[0]
+        return tuple(out) if len(out) > 1 else out[0]
 
     def _reference(self, signal: Tensor, valid: Tensor, motion: tuple[Any, Any]) -> Any:
         return self.module(signal, valid, known_speed=self._known_speed(motion))
@@ -689,7 +700,9 @@ class Fusion:
 
     Each cue runs as its own sensor, each with its own stream, so the fused cues are
     exactly what the single sensors read; each cue's tuning width is read from its
-    sensor's parameter object. The known matcher error of the stereo cue
+    sensor's parameter object. A rule of :data:`torchnav.fusion.MEASURED_RULES` (the
+    default) reads the variances each cue measures in the frame (:mod:`layers.reliability`);
+    the others' known matcher error of the stereo cue
     (:func:`torchnav.fusion.stereo_log_variance`) is that of the stereo sensor's
     perturbations.
 
@@ -703,7 +716,8 @@ class Fusion:
     """
 
     def __init__(self, stereo: StereoSensor, flow: FlowSensor, rule: str = DEFAULT_RULE) -> None:
-        fuse(torch.ones(1, 1), torch.ones(1, 1), torch.ones(1, 1), torch.ones(1, 1), rule)
+        one = torch.ones(1, 1)
+        fuse(one, one, one, one, rule, measured=(one, one))  # an unknown rule raises here
         self.stereo, self.flow, self.rule = stereo, flow, rule
         self.perturb = stereo.perturb
         self.camera = stereo.camera
@@ -716,12 +730,22 @@ class Fusion:
         """Whether either cue keeps a :class:`SensorMemory` (:attr:`memory_fields`)."""
         return bool(self.memory_fields)
 
-    def fuse(self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor) -> tuple[Tensor, Tensor]:
+    @property
+    def measures(self) -> bool:
+        """Whether :attr:`rule` reads the cues' measured variances
+        (:data:`torchnav.fusion.MEASURED_RULES`)."""
+        return self.rule in MEASURED_RULES
+
+    def fuse(
+        self, stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor,
+        measured: tuple[Tensor, Tensor] | None = None,
+    ) -> tuple[Tensor, Tensor]:  # fmt: skip
         """:func:`torchnav.fusion.fuse` by :attr:`rule` of the two cues' ``(N, L)``
-        estimates, with this sensor's known matcher error and the cues' tuning widths."""
+        estimates, with this sensor's known matcher error, the cues' tuning widths and
+        their ``measured`` variances."""
         return fuse_estimates(stereo, cs, flow, cf, self.rule, self.perturb, self.camera,
-                              self.stereo.params, self._cos_b,
-                              flow_params=self.flow.params)  # fmt: skip
+                              self.stereo.params, self._cos_b, flow_params=self.flow.params,
+                              measured=measured)  # fmt: skip
 
     def __call__(
         self, poses: Tensor, forward_speed: Tensor, yaw_rate: Tensor, *,
@@ -734,10 +758,12 @@ class Fusion:
         p = _poses_arg(poses)
         noisy = bool(self.stereo.transforms or self.flow.transforms)
         st = _streams_arg(streams, p.shape[0], self.perturb) if noisy else None
-        ds, cs = self.stereo(p, streams=st, confidence=True, memory=memory)
-        df, cf = self.flow(p, forward_speed, yaw_rate, streams=st, confidence=True,
-                           memory=memory)  # fmt: skip
-        d, c = self.fuse(ds, cs, df, cf)
+        measures = self.measures
+        ds, cs, *vs = self.stereo(p, streams=st, confidence=True, memory=memory,
+                                  variance=measures)  # fmt: skip
+        df, cf, *vf = self.flow(p, forward_speed, yaw_rate, streams=st, confidence=True,
+                                memory=memory, variance=measures)  # fmt: skip
+        d, c = self.fuse(ds, cs, df, cf, (vs[0], vf[0]) if self.measures else None)
         return (d, c) if confidence else d
 
     def estimate(
@@ -758,7 +784,8 @@ class Fusion:
         s = self.stereo.estimate(p, chunk_pixels=chunk_pixels, method=method, streams=st)
         f = self.flow.estimate(p, forward_speed, yaw_rate, chunk_pixels=chunk_pixels,
                                method=method, streams=st)  # fmt: skip
-        d, c = self.fuse(s.distances, s.confidence, f.distances, f.confidence)
+        d, c = self.fuse(s.distances, s.confidence, f.distances, f.confidence,
+                         (s.variance, f.variance))  # fmt: skip
         return FusedEstimate(d, c, s, f)
 
 
@@ -785,10 +812,11 @@ class FusedSensor(Fusion):
 def fuse_estimates(
     stereo: Tensor, cs: Tensor, flow: Tensor, cf: Tensor, rule: str, perturb: PerturbConfig,
     camera: Camera, params: StereoParams, cos_beta: Tensor, *,
-    flow_params: FlowParams | None = None,
+    flow_params: FlowParams | None = None, measured: tuple[Tensor, Tensor] | None = None,
 ) -> tuple[Tensor, Tensor]:  # fmt: skip
     """:func:`torchnav.fusion.fuse` of a stereo and a flow estimate ``(N, L)``, with the
-    stereo matcher's known error under ``perturb`` (its disparity noise and steps).
+    stereo matcher's known error under ``perturb`` (its disparity noise and steps) and the
+    cues' ``measured`` variances (the ``reliability`` rule's).
 
     The cues' tuning widths are those of ``params`` (stereo) and ``flow_params`` (default
     :class:`layers.FlowParams`), the parameters the estimates were made with."""
@@ -801,7 +829,7 @@ def fuse_estimates(
         perturb.disparity_step_px * px,
     )
     return fuse(stereo, cs, flow, cf, rule, stereo_params=params, flow_params=flow_params,
-                stereo_variance=var)  # fmt: skip
+                stereo_variance=var, measured=measured)  # fmt: skip
 
 
 def _image_sensor(name: str, scene: Scene, rig: Rig, backend: str, images: object) -> Any:
@@ -1000,14 +1028,18 @@ def _flow_item(est: FlowEstimate, k: int) -> dict[str, Any]:
     return {
         "distances": est.distances[k].tolist(),
         "confidence": est.confidence[k].tolist(),
+        "variance": est.variance[k].tolist(),
         "omega_deg": float(est.yaw_rate_deg[k]),
         "v": float(est.v[k]),
         "v_trans": float(est.v_trans[k]),
     }
 
 
-def _pair_item(distances: Tensor, confidence: Tensor, k: int) -> dict[str, Any]:
-    return {"distances": distances[k].tolist(), "confidence": confidence[k].tolist()}
+def _pair_item(
+    distances: Tensor, confidence: Tensor, k: int, variance: Tensor | None = None
+) -> dict[str, Any]:
+    out = {"distances": distances[k].tolist(), "confidence": confidence[k].tolist()}
+    return out if variance is None else {**out, "variance": variance[k].tolist()}
 
 
 def _estimate_block(
@@ -1026,13 +1058,14 @@ def _estimate_block(
     if stereo is not None:
         res = stereo.estimate(poses, chunk_pixels=chunk_pixels, streams=streams)
         for k, item in enumerate(items if "stereo" in sensors else []):
-            item["stereo"] = _pair_item(res.distances, res.confidence, k)
+            item["stereo"] = _pair_item(res.distances, res.confidence, k, res.variance)
     if flow is not None:
         fres = flow.estimate(poses, v, omega, chunk_pixels=chunk_pixels, streams=streams)
         for k, item in enumerate(items if "flow" in sensors else []):
             item["flow"] = _flow_item(fres, k)
     if fusion is not None:
-        d, c = fusion.fuse(res.distances, res.confidence, fres.distances, fres.confidence)
+        d, c = fusion.fuse(res.distances, res.confidence, fres.distances, fres.confidence,
+                           (res.variance, fres.variance))  # fmt: skip
         for k, item in enumerate(items):
             item["fused"] = _pair_item(d, c, k)
     if image_sensors:

@@ -429,6 +429,7 @@ def test_fused_image_weights_read_the_configured_widths():
 
     stereo, flow = StereoParams(sigma_distance=0.4), FlowParams(sigma_distance=0.3)
     sensor = FusedImageSensor(get_scene("simple"), Camera(), DIRS, stereo, flow)
+    sensor.rule = "gated"  # a rule that reads the widths (the default reads variances)
     ds = torch.tensor([[12.0, 30.0, 55.0]], dtype=torch.float64)
     df = torch.tensor([[14.0, 25.0, 70.0]], dtype=torch.float64)
     cs = torch.tensor([[0.9, 0.5, 0.7]], dtype=torch.float64)
@@ -471,9 +472,10 @@ def test_fused_image_sensor_shares_its_frames_and_gives_its_cues_results():
     sensor = FusedImageSensor(scene, cam, DIRS)
     assert sensor.flow.renderer is sensor.stereo.renderer
     stereo, flow = StereoImageSensor(scene, cam, DIRS), FlowImageSensor(scene, cam, DIRS)
-    ds, cs = stereo.module.distances(*stereo.maps(p), confidence=True)
-    df, cf = flow.module.distances(*flow.maps(p, v, om), confidence=True)
-    want = sensor.fuse(ds, cs, df, cf)
+    ds, cs, vs = stereo.module.distances(*stereo.maps(p), confidence=True, variance=True)
+    df, cf, vf = flow.module.distances(*flow.maps(p, v, om), confidence=True, variance=True,
+                                       known_speed=v - flow.params.offset * om)  # fmt: skip
+    want = sensor.fuse(ds, cs, df, cf, (vs, vf))
     got = sensor.estimate(p, v, om, "auto")
     assert torch.equal(got[0], want[0]) and torch.equal(got[1], want[1])
     frames = {**stereo.frame_poses(p), **flow.frame_poses(p, v, om)}

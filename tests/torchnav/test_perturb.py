@@ -348,7 +348,8 @@ def test_fusion_contracts(rule):
     cs = torch.tensor([0.9, 0.0, 0.0, 0.8], dtype=F64)
     df = torch.tensor([12.0, 25.0, 3.9, 100.0], dtype=F64)
     cf = torch.tensor([0.7, 0.6, 0.0, 0.0], dtype=F64)
-    d, c = fuse(ds, cs, df, cf, rule)
+    measured = (torch.full_like(ds, 0.01), torch.full_like(ds, 0.04))
+    d, c = fuse(ds, cs, df, cf, rule, measured=measured)
     assert torch.equal(c, torch.maximum(cs, cf))
     assert 10.0 <= float(d[0]) <= 12.0  # between the two readings
     assert float(d[1]) == 25.0  # stereo has no reading: flow's
@@ -367,6 +368,26 @@ def test_fusion_weights_follow_the_rule():
     assert float(fuse(ds, cs, df, cf, "calibrated")[0]) < noisy
     with pytest.raises(ValueError, match="rule: expected one of"):
         fuse(ds, cs, df, cf, "average")
+
+
+def test_reliability_rule_known_values():
+    """``reliability``: weights 1 / v of the measured variances; readings more than two
+    standard deviations of their difference apart: the one of smaller variance alone."""
+    ten, c = torch.tensor([10.0], dtype=F64), torch.tensor([0.5], dtype=F64)
+    near, far = torch.tensor([11.0], dtype=F64), torch.tensor([20.0], dtype=F64)
+    v = (torch.tensor([0.01], dtype=F64), torch.tensor([0.03], dtype=F64))  # sd 0.2 apart
+    # within 2 sd (log 1.1 = 0.095 < 0.4): exp((100 log 10 + 33.3 log 11) / 133.3)
+    expected = math.exp((3 * math.log(10.0) + math.log(11.0)) / 4)
+    assert float(fuse(ten, c, near, c, "reliability", measured=v)[0]) == pytest.approx(expected)
+    assert float(fuse(ten, c, far, c, "reliability", measured=v)[0]) == 10.0  # log 2 > 0.4
+    swapped = (v[1], v[0])
+    assert float(fuse(ten, c, far, c, "reliability", measured=swapped)[0]) == 20.0
+    # noise-free readings (variance 0) weigh alike, at the floor
+    zero = (torch.zeros(1, dtype=F64), torch.zeros(1, dtype=F64))
+    close = fuse(ten, c, ten * (1 + 1e-7), c, "reliability", measured=zero)[0]
+    assert float(close) == pytest.approx(10.0)
+    with pytest.raises(ValueError, match="measured: the rule 'reliability' needs"):
+        fuse(ten, c, near, c, "reliability")
 
 
 def test_gated_rule_known_values():
@@ -391,7 +412,9 @@ def test_flow_bound_is_enforced_beyond_its_slack(rule):
     times it (the bound assumes the templates' height and a level camera)."""
     bound = torch.tensor([6.0, 6.0], dtype=F64)
     ds = torch.tensor([0.9 * BOUND_SLACK * 6.0, 1.1 * BOUND_SLACK * 6.0], dtype=F64)
-    d, _ = fuse(ds, torch.full((2,), 0.9, dtype=F64), bound, torch.zeros(2, dtype=F64), rule)
+    measured = (torch.full_like(ds, 0.01), torch.full_like(ds, 0.01))
+    d, _ = fuse(ds, torch.full((2,), 0.9, dtype=F64), bound, torch.zeros(2, dtype=F64), rule,
+                measured=measured)  # fmt: skip
     assert d.tolist() == [ds[0].item(), 6.0]
 
 
@@ -402,10 +425,12 @@ def test_fusion_of_a_batch_equals_each_row_alone(rule):
     cs, cf = (torch.rand(6, 3, generator=g, dtype=F64) for _ in range(2))
     cs[0, 1], cf[1, 2], cs[2, 0], cf[2, 0] = 0.0, 0.0, 0.0, 0.0
     var = torch.rand(6, 3, generator=g, dtype=F64)
-    d, c = fuse(ds, cs, df, cf, rule, stereo_variance=var)
+    vs, vf = (torch.rand(6, 3, generator=g, dtype=F64) * 0.1 for _ in range(2))
+    d, c = fuse(ds, cs, df, cf, rule, stereo_variance=var, measured=(vs, vf))
     for k in range(6):
         dk, ck = fuse(ds[k : k + 1], cs[k : k + 1], df[k : k + 1], cf[k : k + 1], rule,
-                      stereo_variance=var[k : k + 1])  # fmt: skip
+                      stereo_variance=var[k : k + 1],
+                      measured=(vs[k : k + 1], vf[k : k + 1]))  # fmt: skip
         assert torch.equal(dk[0], d[k]) and torch.equal(ck[0], c[k])
 
 
@@ -416,8 +441,16 @@ def test_fused_sensor_fuses_what_the_single_sensors_read():
     st = frame_streams(10, NOISY.seed)
     ds, cs = StereoSensor(scene, CAM, DIRS, perturb=NOISY)(p, streams=st, confidence=True)
     df, cf = FlowSensor(scene, CAM, DIRS, perturb=NOISY)(p, v, om, streams=st, confidence=True)
-    fused = FusedSensor(scene, CAM, DIRS, perturb=NOISY)
+    fused = FusedSensor(scene, CAM, DIRS, perturb=NOISY, rule="gated")
     assert torch.equal(fused(p, v, om), fused.fuse(ds, cs, df, cf)[0])
+    st = frame_streams(10, NOISY.seed)  # the streams drawn from again, from their start
+    kw = {"streams": st, "confidence": True, "variance": True}
+    ds2, cs2, vs = StereoSensor(scene, CAM, DIRS, perturb=NOISY)(p, **kw)
+    df2, cf2, vf = FlowSensor(scene, CAM, DIRS, perturb=NOISY)(p, v, om, **kw)
+    assert all(torch.equal(a, b) for a, b in ((ds, ds2), (cs, cs2), (df, df2), (cf, cf2)))
+    measuring = FusedSensor(scene, CAM, DIRS, perturb=NOISY)  # the default rule measures
+    assert measuring.measures
+    assert torch.equal(measuring(p, v, om), measuring.fuse(ds, cs, df, cf, (vs, vf))[0])
 
 
 def test_product_readout_of_one_curve_reads_it():

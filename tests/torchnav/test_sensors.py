@@ -339,10 +339,22 @@ def _gated_by_hand(ds, cs, df, cf, sigma_s, sigma_f):
     return mean, both
 
 
+def _reliability_by_hand(ds, cs, vs, df, cf, vf):
+    """The ``reliability`` rule's fused distance where both cues weigh and agree within two
+    standard deviations of their difference (``torchnav.fusion``'s docstring), and that
+    mask."""
+    ws, wf = 1 / vs.clamp_min(1e-12), 1 / vf.clamp_min(1e-12)
+    mean = torch.exp((ws * torch.log(ds) + wf * torch.log(df)) / (ws + wf))
+    gate = 2.0 * torch.sqrt(vs.clamp_min(1e-12) + vf.clamp_min(1e-12))
+    both = (cs > 0) & (cf > 0) & ((torch.log(ds) - torch.log(df)).abs() <= gate)
+    return mean, both
+
+
 def test_fused_weights_read_the_configured_widths():
-    """``stereo.sigma_distance`` and ``flow.sigma_distance`` set the fusion's weights:
-    ``estimate_poses`` and the ``fused`` sensor fuse by the configured widths."""
-    from torchnav.sensors import make_sensor
+    """``stereo.sigma_distance`` and ``flow.sigma_distance`` set the weights of the rules
+    that read widths (``gated``): the ``fused`` sensor fuses by the configured ones; the
+    default rule reads the measured variances, which ``estimate_poses`` reports."""
+    from torchnav.sensors import FusedSensor, make_sensor
 
     scene = get_scene("simple")
     n = 40
@@ -357,16 +369,13 @@ def test_fused_weights_read_the_configured_widths():
     def field(sensor, name):
         return torch.tensor([item[sensor][name] for item in out], dtype=torch.float64)
 
-    ds, cs = field("stereo", "distances"), field("stereo", "confidence")
-    df, cf = field("flow", "distances"), field("flow", "confidence")
-    fused = field("fused", "distances")
-    want, both = _gated_by_hand(ds, cs, df, cf, 0.5, 0.3)
-    table1, _ = _gated_by_hand(ds, cs, df, cf, 0.1, math.sqrt(math.log(2.0)))
+    ds, cs, vs = (field("stereo", k) for k in ("distances", "confidence", "variance"))
+    df, cf, vf = (field("flow", k) for k in ("distances", "confidence", "variance"))
+    want, both = _reliability_by_hand(ds, cs, vs, df, cf, vf)
     assert int(both.sum()) >= 20
-    assert torch.allclose(fused[both], want[both], rtol=1e-12, atol=0)
-    assert float(((fused - table1).abs() / fused)[both].max()) > 0.01
+    assert torch.allclose(field("fused", "distances")[both], want[both], rtol=1e-12, atol=0)
 
-    sensor = make_sensor("fused", scene, CAM, DIRS, stereo, flow, backend="torch")
+    gated = FusedSensor(scene, CAM, DIRS, stereo, flow, backend="torch", rule="gated")
     ds, cs = make_sensor("stereo", scene, CAM, DIRS, stereo, backend="torch")(
         poses, v, w, confidence=True
     )
@@ -374,8 +383,11 @@ def test_fused_weights_read_the_configured_widths():
         poses, v, w, confidence=True
     )
     want, both = _gated_by_hand(ds, cs, df, cf, 0.5, 0.3)
+    table1, _ = _gated_by_hand(ds, cs, df, cf, 0.1, math.sqrt(math.log(2.0)))
     assert int(both.sum()) >= 20
-    assert torch.allclose(sensor(poses, v, w)[both], want[both], rtol=1e-12, atol=0)
+    got = gated(poses, v, w)
+    assert torch.allclose(got[both], want[both], rtol=1e-12, atol=0)
+    assert float(((got - table1).abs() / got)[both].max()) > 0.01
 
 
 def test_rig_reads_the_geometry_and_the_sensors_read_the_rig():

@@ -234,7 +234,8 @@ def fused_entry(
     stereo: dict[str, Any], flow: dict[str, Any], stereo_params: Any, flow_params: Any
 ) -> dict[str, Any]:
     """The fused ``{distances, confidence}`` of an image set's stereo and flow entries, by
-    :func:`torchnav.fusion.fuse`'s default rule with each cue's width from its parameter
+    :func:`torchnav.fusion.fuse`'s default rule from their measured ``variance`` (an image
+    set has no known motion: eq. R5 is absent) with each cue's width from its parameter
     object (``stereo_params``, ``flow_params``), as the ``fused-image`` sensor fuses."""
     import torch
 
@@ -244,7 +245,8 @@ def fused_entry(
         return torch.tensor([entry[key]], dtype=torch.float64)
 
     d, c = fuse(t(stereo, "distances"), t(stereo, "confidence"), t(flow, "distances"),
-                t(flow, "confidence"), stereo_params=stereo_params,
+                t(flow, "confidence"), measured=(t(stereo, "variance"), t(flow, "variance")),
+                stereo_params=stereo_params,
                 flow_params=flow_params)  # fmt: skip
     return {"distances": d[0].tolist(), "confidence": c[0].tolist()}
 

@@ -6,7 +6,9 @@ banks (buffers, never parameters) and the argmax-neighbourhood read-out
 stereo wall distance (:mod:`layers.stereo`, eq. 8); yaw rate, ``|V|``, translational speed
 and wall distance from optic flow (:mod:`layers.flow`, eqs. 9–12); the pipelines
 :class:`StereoPerception` and :class:`FlowPerception` (:mod:`layers.perception`), whose
-distance-only inference runs on a backend of :mod:`layers.backends`.
+distance-only inference runs on a backend of :mod:`layers.backends`; each reading's measured
+variance (:mod:`layers.reliability`, eqs. R1–R5) and the calibrations from the ground plane
+(:mod:`layers.calibration`), beyond the paper.
 
 Each model is a checked function around an unchecked kernel, with a thin ``nn.Module`` twin;
 each model family has one frozen parameter object (:mod:`layers.params`) and one plan built

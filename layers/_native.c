@@ -202,22 +202,29 @@ static int cmp_double(const void *a, const void *b) {
     return (x > y) - (x < y);
 }
 
+/* the median of sorted v [n] (n >= 1): the mean of the two middle values for an even n,
+ * as torch.nanquantile(0.5) */
+static double median_sorted(int64_t n, const double *v) {
+    double lo = v[(n - 1) / 2], hi = v[n / 2];
+    return lo + 0.5 * (hi - lo);
+}
+
 /* eq. R1 (layers.reliability.robust_spread): (MAD_TO_SD MAD)^2 n / (n - 1) of u [n] (0 for
- * n < 2), the MAD the lower median of |u - lower median|, scratch [n] */
+ * n < 2), the MAD the median of |u - median|, scratch [n] */
 static double robust_spread(int64_t n, const double *u, double *scratch) {
     if (n < 2) return 0.0;
     memcpy(scratch, u, sizeof(double) * (size_t)n);
     qsort(scratch, (size_t)n, sizeof(double), cmp_double);
-    double med = scratch[(n - 1) / 2];
+    double med = median_sorted(n, scratch);
     for (int64_t i = 0; i < n; i++) scratch[i] = fabs(u[i] - med);
     qsort(scratch, (size_t)n, sizeof(double), cmp_double);
-    double sd = 1.4826 * scratch[(n - 1) / 2];
+    double sd = 1.4826 * median_sorted(n, scratch);
     return sd * sd * (double)n / (double)(n - 1);
 }
 
 /* The column curves and read-outs of eq. 8 / eq. 12: ranges, mask [ndir*h] -> out [ndir];
- * var (or NULL) [ndir]: eqs. R1-R2 (layers.reliability.reading_variance), with counts [ndir]
- * (u's and w's room: 2 h each) */
+ * var (or NULL) [ndir]: eqs. R1-R2 (layers.reliability.reading_variance, the bank's
+ * resolution step^2 / 12 included), with counts [ndir] (u's and w's room: h each at least) */
 static void column_distances(int64_t ndir, int64_t h, const double *ranges, const uint8_t *mask,
                              const tn_bank *b, double efloor, double drop, double fill,
                              double *u, double *w, double *curve, double *out, double *conf,
@@ -247,7 +254,8 @@ static void column_distances(int64_t ndir, int64_t h, const double *ranges, cons
     pool = pool / (dof > 1 ? dof : 1);
     for (int64_t l = 0; l < ndir; l++) {
         double d = counts[l] > 1 ? counts[l] - 1 : 0;
-        var[l] = (var[l] * d + pool) / (d + 1) / (counts[l] > 1 ? counts[l] : 1);
+        var[l] = (var[l] * d + pool) / (d + 1) / (counts[l] > 1 ? counts[l] : 1)
+                 + b->step * b->step / 12;
     }
 }
 
@@ -559,14 +567,15 @@ static void flow_ranges(const tn_flow *s, const double *tnorm, const uint8_t *wa
     }
 }
 
-/* eqs. R1-R2 of eq. 11's moving ground samples (layers.flow.translational_speed_kernel),
- * scratch [np] */
+/* eq. R4 of eq. 11's moving ground samples (layers.flow.translational_speed_kernel), the
+ * speed bank's resolution included, scratch [np] */
 static double speed_variance(const tn_flow *s, const double *tnorm, const uint8_t *ground,
                              double *scratch) {
     int64_t np = s->h * s->w, m = 0;
     for (int64_t q = 0; q < np; q++)
         if (ground[q] && s->y_nonzero[q] && tnorm[q] > 0) scratch[m++] = log(tnorm[q]) - s->lterm[q];
-    return log_spread(m, scratch) / (double)(m > 1 ? m : 1);
+    return log_spread(m, scratch) / (double)(m > 1 ? m : 1)
+           + s->speed.step * s->speed.step / 12;
 }
 
 /* eq. R5 (layers.reliability.scale_variance): (log(|vt| / |known|))^2, 0 where undefined */

@@ -88,7 +88,7 @@ class SpeedEstimate(NamedTuple):
     """Eq. 11: the signed translational speed ``v_trans`` ``vt = vz - a omega`` ``(B,)`` in
     cm/frame, its ``confidence`` ``(B,)`` (both 0 without ground pixels: undefined) and the
     ``curve`` ``(B, K)`` over the signed speed bank; ``variance`` ``(B,)``: the reading's in
-    log speed from its moving ground samples (eqs. R1–R2), where it was asked for."""
+    log speed from its moving ground samples (eq. R4), where it was asked for."""
 
     v_trans: Tensor
     confidence: Tensor
@@ -425,14 +425,14 @@ def translational_speed_kernel(
     in ``fl``'s dtype). On the CPU or ``windowed`` the ground pixels are gathered and summed
     in order (``windowed``: on the bank window the read-out needs); elsewhere every pixel is
     tuned, the others weighing 0, which reads nothing back from the device. ``variance``:
-    also the reading's (eqs. R1–R2 over the moving samples)."""
+    also the reading's (eq. R4 over the moving samples)."""
     bsz = fl.shape[0]
     m = plan.mags
     var = None
     if variance:
         u, _, _, moving = _dense_ground_samples(fl, use, x, y, f, hcam)
         spread, n = reliability.log_spread(u, moving)
-        var = spread / n.clamp(min=1)
+        var = spread / n.clamp(min=1) + reliability.bank_resolution(m)
     if windowed or fl.device.type == "cpu":
         u, w, rows, _ = _ground_samples(fl, use, x, y, f, hcam)
         step = m.step if windowed else None
@@ -556,11 +556,12 @@ def flow_wall_distance_kernel(
     """Eq. 12 on trusted inputs (``use``: wall pixels with a signal; ``defined``: frames with
     a finite ``vt``; ``plan``: the distance bank in ``fl``'s dtype; ``bound``: the plan's,
     ``None`` for ``"far"``; ``windowed`` as :func:`layers.stereo.log_distance_curve`;
-    ``variance``: also the readings' spread, eqs. R1–R2)."""
+    ``variance``: also the readings' spread and the bank's resolution, eqs. R1–R2)."""
     ranges, mask, walls = _flow_ranges(fl, use, y, columns, cos_b, vt, defined)
     curve = stereo.log_distance_curve(ranges, mask, plan, windowed)
     out = tuning.readout(curve, plan.coords, plan.neighbors, True, plan.bank[-1])
-    var = reliability.reading_variance(ranges, mask) if variance else None
+    floor = reliability.bank_resolution(plan) if variance else 0.0
+    var = reliability.reading_variance(ranges, mask, floor) if variance else None
     if bound is None:
         return FlowDistanceEstimate(out.value, out.peak, curve, torch.zeros_like(mask[..., 0]), var)
     bounded, b = _no_ground(walls, defined, bound)

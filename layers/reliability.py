@@ -6,11 +6,13 @@ A distance read-out (eqs. 8 and 12) reads one value from the ``n`` samples
 same frame:
 
 - **R1**, the samples' robust spread ``s^2 = (1.4826 MAD)^2 n / (n - 1)``, ``MAD`` the
-  (lower) median of ``|u_i - median(u)|`` (the read-out, the peak of averaged Gaussians,
-  ignores outlying samples as the median does), joined with the frame's pooled spread
+  median of ``|u_i - median(u)|`` (the read-out, the peak of averaged Gaussians, ignores
+  outlying samples as the median does), joined with the frame's pooled spread
   ``P = sum_l (n_l - 1) s_l^2 / sum_l (n_l - 1)`` as one more degree of freedom:
   ``((n - 1) s^2 + P) / n`` (``P`` alone where ``n < 2``);
-- **R2**, the reading's variance: R1 over ``n`` (0 without samples);
+- **R2**, the reading's variance: R1 over ``n``, plus ``h^2 / 12``, the resolution of a
+  read-out on a bank of coordinate spacing ``h`` (the log distance bank's): the floor of
+  what a template reads, even from samples that all agree;
 - **R3** (stereo), the signal's resolution: ``delta``, the smallest positive difference
   between the disparities at the read-out columns (as small as rounding for a continuous
   matcher), adds ``((1 - t)^2 + t^2) (delta^2 / 12) / d^2`` with ``d = f b / (R cos beta)``
@@ -18,9 +20,10 @@ same frame:
   columns: a rounding error that a column's samples share (a wall's disparity is constant
   down a column), so no ``n`` divides it, and the two columns' are independent;
 - **R4** (flow), eq. 11's speed read-out: the plain variance of its moving ground samples
-  over their number, an error every direction shares;
+  over their number, plus its bank's ``h^2 / 12``, an error every direction shares;
 - **R5** (flow, a known motion), ``(log(|vt| / |vt_known|))^2``: the speed's error where
-  the motion is known (``vt_known`` the motion's ``v - a omega``).
+  the motion is known (``vt_known`` the motion's ``v - a omega``; the signs are not
+  compared, as the distances use ``|vt|``).
 
 Flow's variance is R2 + R4 + R5, stereo's R2 + R3. :func:`torchnav.fusion.fuse`'s
 ``reliability`` rule weighs two readings by the inverse of these.
@@ -33,8 +36,10 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["log_spread", "reading_variance", "resolution", "resolution_variance",
-           "robust_spread", "scale_variance"]  # fmt: skip
+from layers.tuning import BankPlan
+
+__all__ = ["bank_resolution", "log_spread", "reading_variance", "resolution",
+           "resolution_variance", "robust_spread", "scale_variance"]  # fmt: skip
 
 #: The MAD's factor to a Gaussian's standard deviation, ``1 / Phi^-1(3/4)``.
 MAD_TO_SD = 1.4826
@@ -62,27 +67,42 @@ def log_spread(u: Tensor, ok: Tensor) -> tuple[Tensor, Tensor]:
 
 def robust_spread(u: Tensor, ok: Tensor) -> tuple[Tensor, Tensor]:
     """Eq. R1's robust spread of the samples ``u`` on ``ok`` along the last dimension,
-    ``(MAD_TO_SD MAD)^2 n / (n - 1)`` (0 with fewer than two samples), and the counts.
+    ``(MAD_TO_SD MAD)^2 n / (n - 1)`` (0 with fewer than two samples), and the counts;
+    medians of an even count are the mean of the two middle values.
 
     Shape:
         - u, ok: ``(..., N)``; outputs: ``(...)``
 
     Example:
         >>> var, n = robust_spread(torch.tensor([[0.0, 1.0, 2.0, 40.0]]), torch.ones(1, 4) > 0)
-        >>> round(float(var), 4), float(n)  # MAD 1 (the lower median), the outlier ignored
+        >>> round(float(var), 4), float(n)  # median 1.5, MAD 1: the outlier ignored
         (2.9308, 4.0)
     """
-    x = torch.where(ok, u, math.nan)
-    med = x.nanmedian(-1, keepdim=True).values
-    mad = (x - med).abs().nanmedian(-1).values
     n = ok.to(u.dtype).sum(-1)
+    if u.numel() == 0:  # quantile refuses empty inputs
+        return torch.zeros_like(n), n
+    x = torch.where(ok, u, math.nan)
+    med = x.nanquantile(0.5, dim=-1, keepdim=True)
+    mad = (x - med).abs().nanquantile(0.5, dim=-1)
     var = (MAD_TO_SD * mad) ** 2 * n / (n - 1).clamp(min=1)
-    return torch.where(n >= 2, var, 0.0), n
+    return torch.where(n >= 2, torch.nan_to_num(var), 0.0), n
 
 
-def reading_variance(ranges: Tensor, mask: Tensor) -> Tensor:
+def bank_resolution(plan: BankPlan) -> Tensor | float:
+    """Eqs. R2 and R4's ``h^2 / 12`` of a bank plan: ``h`` its coordinates' spacing (their
+    mean spacing where it is not uniform)."""
+    if plan.step is not None:
+        return plan.step**2 / 12
+    c = plan.coords
+    h = (c[-1] - c[0]) / max(c.numel() - 1, 1)
+    return h * h / 12
+
+
+def reading_variance(ranges: Tensor, mask: Tensor, floor: Tensor | float = 0.0) -> Tensor:
     """Eqs. R1–R2: the variance in log range of each direction's reading from its samples
-    (those of ``mask`` with a finite positive range), with the frame's pooled spread.
+    (those of ``mask`` with a finite positive range), with the frame's pooled spread;
+    ``floor``: the bank's resolution (:func:`bank_resolution`). A direction without samples
+    takes the pool (its reading, "far" with confidence 0, is not weighed).
 
     Shape:
         - ranges, mask: ``(B, L, N)``; output: ``(B, L)``
@@ -97,7 +117,7 @@ def reading_variance(ranges: Tensor, mask: Tensor) -> Tensor:
     var, count = robust_spread(torch.log(torch.where(ok, ranges, 1.0)), ok)
     dof = (count - 1).clamp(min=0)
     pool = (var * dof).sum(-1, keepdim=True) / dof.sum(-1, keepdim=True).clamp(min=1)
-    return (var * dof + pool) / (dof + 1) / count.clamp(min=1)
+    return (var * dof + pool) / (dof + 1) / count.clamp(min=1) + floor
 
 
 def resolution(values: Tensor, ok: Tensor) -> Tensor:

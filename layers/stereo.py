@@ -205,7 +205,7 @@ def stereo_distance_kernel(
     pair = torch.stack([columns.column, columns.column + 1], dim=-1).reshape(-1)
     values = disparity.index_select(-1, pair).flatten(1)
     delta = reliability.resolution(values, values > 0)
-    v = reliability.reading_variance(ranges, mask)
+    v = reliability.reading_variance(ranges, mask, reliability.bank_resolution(d))
     v = v + reliability.resolution_variance(delta, out.value, plan.fb, plan.cos_b.reshape(-1),
                                             columns.weight)  # fmt: skip
     return DistanceEstimate(out.value, out.peak, curve, v)

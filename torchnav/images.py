@@ -1213,8 +1213,10 @@ def estimate_image_set(
 
     Returns:
         ``directions_deg``, ``calibration`` (its fields) and, as asked for, ``stereo:
-        {distances, confidence}`` and ``flow: {distances, confidence, omega_deg, v,
-        v_trans}`` (cm, cm/step, deg/step), as :func:`torchnav.sensors.estimate_poses`.
+        {distances, confidence, variance}`` and ``flow: {distances, confidence, variance,
+        omega_deg, v, v_trans}`` (cm, log range squared, cm/step, deg/step; the flow's
+        variance without eq. R5, the motion being unknown), as
+        :func:`torchnav.sensors.estimate_poses`.
 
     Raises:
         ImageError: bad files (:func:`read_image_set`).

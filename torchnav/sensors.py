@@ -1123,10 +1123,11 @@ def estimate_poses(
 
     Returns:
         One dictionary per pose: ``pose``, ``motion``, ``directions_deg``, ``ground_truth``
-        and, if asked for, ``stereo: {distances, confidence}``,
-        ``flow: {distances, confidence, omega_deg, v, v_trans}`` (cm, cm/frame, deg/frame),
-        ``fused: {distances, confidence}``, and ``stereo-image`` and ``flow-image`` as
-        ``stereo`` and ``flow``.
+        and, if asked for, ``stereo: {distances, confidence, variance}``,
+        ``flow: {distances, confidence, variance, omega_deg, v, v_trans}`` (cm, log range
+        squared, cm/frame, deg/frame; :attr:`StereoEstimate.variance`), ``fused:
+        {distances, confidence}``, and ``stereo-image`` and ``flow-image`` as ``stereo`` and
+        ``flow`` without the variance.
     """
     unknown = [s for s in sensors if s not in SENSOR_NAMES]
     if unknown:

@@ -12,13 +12,14 @@ import torch
 
 from layers import FlowPerception, StereoPerception, native
 from layers.reliability import (
+    bank_resolution,
     log_spread,
     reading_variance,
     resolution,
     resolution_variance,
     robust_spread,
     scale_variance,
-)  # fmt: skip
+)
 
 F64 = torch.float64
 TESTED = [b for b in ("torch", "native") if b != "native" or native.available()]
@@ -126,7 +127,7 @@ def test_backends_measure_the_reference_variances(fig3, grid, focal, backend, no
     ref = stereo(d, v).variance
     got = stereo.distances(d, v, backend=backend, confidence=True, variance=True)[2]
     torch.testing.assert_close(got, ref, rtol=1e-9, atol=1e-15)
-    known = torch.tensor([2.0, 2.2, 1.8], dtype=F64)
+    known = torch.tensor([-5.2, -5.0, -5.4], dtype=F64)  # fig3: v 0, omega 30 deg: vt -5.24
     ref = flow(f, v, known_speed=known).variance
     got = flow.distances(f, v, backend=backend, variance=True, known_speed=known)[1]
     torch.testing.assert_close(got, ref, rtol=1e-9, atol=1e-15)
@@ -138,7 +139,10 @@ def test_variances_grow_with_the_noise_and_see_the_steps(fig3, grid, focal):
     x, y = grid
     stereo, flow = StereoPerception(x, y, focal), FlowPerception(x, y, focal)
     slight, noisy, stepped = (_noisy(fig3, s, q) for s, q in ((5e-4, 0), (5e-3, 0), (5e-4, 0.01)))
-    vs = [stereo(d, v).variance for d, _, v in (slight, noisy, stepped)]
+    floor = bank_resolution(stereo.plan.distance)  # the bank's h^2 / 12, in every variance
+    vs = [stereo(d, v).variance - floor for d, _, v in (slight, noisy, stepped)]
+    assert bool((vs[0] > 0).all())
     assert bool((vs[1] > 3 * vs[0]).all()) and bool((vs[2] > 3 * vs[0]).all())
-    vf = [flow(f, v).variance for _, f, v in (slight, noisy)]
+    floor = bank_resolution(flow.plan.distance) + bank_resolution(flow.plan.speed.mags)
+    vf = [flow(f, v).variance - floor for _, f, v in (slight, noisy)]
     assert bool((vf[1] > vf[0]).all()) and float(vf[1].sum()) > 3 * float(vf[0].sum())

@@ -130,3 +130,20 @@ def test_the_calibrated_sensors_mend_what_they_calibrate():
         assert pitched["stereo-cal"][1] > pitched["stereo"][1] + 0.02  # bins read right
         high = _scores(rows, "height_error_cm", 1.0, pose_set)
         assert high["flow-cal"][0] > high["flow"][0] + 0.2
+
+
+def test_the_measured_reliability_keeps_to_the_better_cue():
+    """Both noises at once (0.5 px and px/frame; stereo the better cue) and disparity noise
+    alone (2 px; flow the better cue): the default rule, weighing by the variances the
+    pipelines measure, reads within 2 points of the better cue in both, while ``gated``,
+    which knows only the disparity noise, falls well below it under both noises."""
+    levels = {"noise_both": (0.5,), "disparity_sigma_px": (2.0,)}
+    res = robustness_study("simple", poses=80, near_poses=0, levels=levels, seed=7)
+    for name, level in (("noise_both", 0.5), ("disparity_sigma_px", 2.0)):
+        cues = _scores(res.rows, name, level)
+        rules = {r["rule"]: r["within_10pct"] for r in res.rules
+                 if (r["perturbation"], r["level"]) == (name, level)}  # fmt: skip
+        best = max(cues["stereo"][0], cues["flow"][0])
+        assert cues["fused"][0] == rules["reliability"] >= best - 0.02, (name, cues, rules)
+        if name == "noise_both":
+            assert rules["gated"] < best - 0.03

@@ -126,7 +126,7 @@ def accuracy_study(
         d, dv = st_s.maps(p)
         sr = st_s.module(d, dv)
         fm, fv = fl_s.maps(p, vs, oms)
-        fr = fl_s.module(fm, fv, known_speed=vs - fl_s.params.offset * oms)
+        fr = fl_s.module(fm, fv)  # from the images alone, as the fused-image sensor reads
         st_i.append(sr.distances)
         fl_i.append(fr.distances)
         measured = (sr.variance, fr.variance)

@@ -877,7 +877,8 @@ class FusedImageSensor:
 
     The rule is :data:`torchnav.fusion.DEFAULT_RULE`, as for the analytic ``fused`` sensor:
     each reading weighed by the variance its pipeline measures from the matchers' maps
-    (:mod:`layers.reliability`, the motion's ``vt`` known; a rule of fixed weights has no
+    (:mod:`layers.reliability`, from the images alone: no eq. R5, as for a folder of images,
+    ``torchnav estimate --images``, which carries no motion; a rule of fixed weights has no
     known matcher error here, the image matchers' errors being measured in
     ``docs/images.md``, not modelled). Each cue measures its own frames (the stereo rig's
     and the flow camera's), rendered in one call, the sensor's camera (``left``, in both)
@@ -912,9 +913,7 @@ class FusedImageSensor:
         kw = {"backend": backend, "confidence": True, "variance": measured}
         ds, cs, *vs = self.stereo.module.distances(*self.stereo.maps_from_images(images), **kw)
         dt = self.flow.images.frame_interval
-        known = vz - self.flow.params.offset * om if measured else None
-        df, cf, *vf = self.flow.module.distances(*self.flow.maps_from_images(images, dt),
-                                                 known_speed=known, **kw)  # fmt: skip
+        df, cf, *vf = self.flow.module.distances(*self.flow.maps_from_images(images, dt), **kw)
         return self.fuse(ds, cs, df, cf, (vs[0], vf[0]) if measured else None)
 
     def fuse(

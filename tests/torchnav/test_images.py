@@ -473,8 +473,7 @@ def test_fused_image_sensor_shares_its_frames_and_gives_its_cues_results():
     assert sensor.flow.renderer is sensor.stereo.renderer
     stereo, flow = StereoImageSensor(scene, cam, DIRS), FlowImageSensor(scene, cam, DIRS)
     ds, cs, vs = stereo.module.distances(*stereo.maps(p), confidence=True, variance=True)
-    df, cf, vf = flow.module.distances(*flow.maps(p, v, om), confidence=True, variance=True,
-                                       known_speed=v - flow.params.offset * om)  # fmt: skip
+    df, cf, vf = flow.module.distances(*flow.maps(p, v, om), confidence=True, variance=True)
     want = sensor.fuse(ds, cs, df, cf, (vs, vf))
     got = sensor.estimate(p, v, om, "auto")
     assert torch.equal(got[0], want[0]) and torch.equal(got[1], want[1])

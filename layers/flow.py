@@ -75,7 +75,8 @@ class FlowDistanceEstimate(NamedTuple):
     """Eq. 12: as :class:`layers.stereo.DistanceEstimate` (confidence 0 also without a
     defined ``vt``), and ``bounded`` ``(B, L)`` bool: the ``distance`` is the floor's
     visibility limit, an upper bound (:attr:`layers.FlowParams.no_ground`); ``variance``
-    ``(B, L)``: the readings' spread alone (eqs. R1–R2), where it was asked for."""
+    ``(B, L)``: the readings' spread and the bank's resolution (eqs. R1–R2; the speed's R4
+    and R5 are added by :func:`layers.perception.flow_pipeline`), where it was asked for."""
 
     distance: Tensor
     confidence: Tensor
